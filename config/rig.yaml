@@ -1,0 +1,43 @@
+# MA-TEE rig: the paper's hardware (Sec. V-A), read by every node and by the offline tools.
+# SI units. Positions and directions in the array frame {W}: origin at the array centre, z up.
+
+array:                       # 6 x 6 IIS2MDC on 9 boards of 2 x 2 sensors, 120 mm pitch
+  xs: [-0.300, -0.180, -0.060, 0.060, 0.180, 0.300]   # m, sensor x coordinates
+  ys: [-0.300, -0.180, -0.060, 0.060, 0.180, 0.300]   # m, sensor y coordinates
+  z: 0.0                     # m, height of the sensing elements
+  boards: 2                  # sensors per board edge (2 -> 2 x 2 = 4 sensors per board)
+  lsb: 1.5e-7                # T per LSB: IIS2MDC sensitivity 1.5 mG/LSB (datasheet DS12150)
+  full_scale: 5.0e-3         # T: +-50 G full scale (datasheet)
+  noise_std: 3.0e-7          # T: RMS noise 3 mG, high-resolution mode (datasheet)
+  rate: 100.0                # Hz, output data rate used by the paper
+
+capsule:                     # magnet in the probe tip, axis = probe z
+  shape: cuboid
+  dimensions: [0.020, 0.015, 0.011]   # m; x (heading) y z (magnetization)
+  remanence: 1.45            # T, N52 (1.43-1.48 T)
+  moment: 0.0                # A m^2; 0 = Br V / mu0 (about 3.8 A m^2)
+
+actuator:                    # magnet on the UR5, axis = actuator z
+  shape: cylinder
+  dimensions: [0.090, 0.090]  # m; diameter, length
+  remanence: 1.35            # T, N45 (1.32-1.38 T)
+  moment: 0.0                # A m^2; 0 = Br V / mu0 (about 611 A m^2)
+
+flange_to_magnet: 0.100      # m, magnet centre from the UR5 flange along tool z (paper)
+
+arm_base:                    # UR5 base in {W} (measured by hand on the real rig)
+  xyz: [0.0, -0.60, 0.0]     # m
+  rpy: [0.0, 0.0, 0.0]       # rad, R = Rz(yaw) Ry(pitch) Rx(roll)
+
+earth_field: [0.0, 2.2e-5, -4.3e-5]   # T, {W}: a mid-latitude geomagnetic field (approx.)
+
+probe_workspace:             # the paper's 0.5 x 0.5 x 0.2 m workspace above the array
+  lo: [-0.25, -0.25, 0.030]  # m
+  hi: [0.25, 0.25, 0.230]    # m
+
+actuator_workspace:          # the safe box W of eq. 20, for the actuator magnet centre
+  lo: [-0.30, -0.30, 0.200]  # m
+  hi: [0.30, 0.30, 0.500]    # m
+
+probe_mass: 0.032            # kg, probe tip with magnet, IMU and shell
+gravity: [0.0, 0.0, -9.81]   # m/s^2, {W}

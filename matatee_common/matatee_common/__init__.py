@@ -1,0 +1,1 @@
+"""MA-TEE shared ROS glue: message/numpy conversions, QoS profiles, parameter loading, diagnostics."""

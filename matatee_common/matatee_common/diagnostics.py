@@ -1,0 +1,65 @@
+"""/diagnostics in the robot_localization / diagnostic_updater style, without diagnostic_updater
+(not on PyPI): each node reports one status per concern, with key/value details that say what
+is wrong, at a fixed rate and on every change of level."""
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+STALE = DiagnosticStatus.STALE
+
+
+def make_status(name, level, message, values=None, hardware_id='') -> DiagnosticStatus:
+    st = DiagnosticStatus()
+    st.name = name
+    st.level = bytes([level]) if isinstance(st.level, bytes) else level
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in (values or {}).items()]
+    return st
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f'{v:.6g}'
+    return str(v)
+
+
+class DiagnosticsPublisher:
+    """Publishes DiagnosticArray for one node; `report()` collects from a callback."""
+
+    def __init__(self, node, collect, period=1.0):
+        from .topics import DIAGNOSTICS
+        self._node = node
+        self._collect = collect
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._timer = node.create_timer(period, self.report)
+
+    def report(self):
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = list(self._collect())
+        self._pub.publish(msg)
+
+
+class Throttle:
+    """At most one log line per key per period (rclpy's throttle needs a ROS clock per call
+    site; this works the same for every message that shares a key)."""
+
+    def __init__(self, period=2.0):
+        self._period = period
+        self._last = {}
+        self.suppressed = {}
+
+    def __call__(self, key) -> bool:
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is None or now - last >= self._period:
+            self._last[key] = now
+            return True
+        self.suppressed[key] = self.suppressed.get(key, 0) + 1
+        return False

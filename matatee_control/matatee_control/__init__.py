@@ -1,0 +1,1 @@
+"""MA-TEE control nodes: PD actuator-pose controller, joystick/keyboard teleop, trajectories."""

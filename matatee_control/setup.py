@@ -1,0 +1,27 @@
+from setuptools import find_packages, setup
+
+package_name = 'matatee_control'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='MA-TEE developers',
+    maintainer_email='dev@matatee.invalid',
+    description=open('package.xml').read().split('<description>')[1].split('</description>')[0],
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'controller_node = matatee_control.controller_node:main',
+            'teleop_node = matatee_control.teleop_node:main',
+            'keyboard_teleop = matatee_control.keyboard_teleop:main',
+            'trajectory_node = matatee_control.trajectory_node:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""MA-TEE localization node: least-squares initialization and EKF tracking of the probe."""

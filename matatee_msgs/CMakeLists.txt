@@ -1,0 +1,23 @@
+cmake_minimum_required(VERSION 3.8)
+project(matatee_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/SensorArrayField.msg"
+  "msg/ArrayGeometry.msg"
+  "msg/BackgroundField.msg"
+  "msg/MagnetParameters.msg"
+  "msg/ProbeState.msg"
+  "msg/ProbeTarget.msg"
+  "msg/ActuatorCommand.msg"
+  "srv/CalibrateBackground.srv"
+  "srv/SetEmergencyStop.srv"
+  DEPENDENCIES std_msgs geometry_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

@@ -1,0 +1,23 @@
+# The localization node's estimate of the probe (capsule frame {C} in {W}). /probe/state.
+
+uint8 STATUS_INITIALIZING = 0  # no estimate yet (waiting for data or the initial LS)
+uint8 STATUS_TRACKING = 1      # estimate valid
+uint8 STATUS_LOST = 2          # estimate invalid; re-initializing
+uint8 STATUS_DEGRADED = 3      # tracking, but an input is stale (IMU or actuator pose)
+
+std_msgs/Header header         # stamp: of the array sample used; frame_id: "array" = {W}
+geometry_msgs/Pose pose        # m, {W}; orientation R_c = Rz(yaw) Ry(pitch) Rx(roll)
+float64[16] covariance         # row-major 4x4 of [x y z yaw]; m^2, m rad, rad^2
+geometry_msgs/Vector3 heading  # unit, {W}; probe x axis (advance direction)
+geometry_msgs/Vector3 magnet_axis  # unit, {W}; probe z axis = capsule moment direction m_c
+float64 roll                   # rad, from the IMU
+float64 pitch                  # rad, from the IMU
+float64 yaw                    # rad, estimated
+uint8 status                   # STATUS_*
+string status_message          # why, in words (e.g. "IMU stale 0.31 s")
+string filter                  # "paper", "team" or "ls"
+float64 residual_rms           # T, RMS of measured minus modelled capsule field over used sensors
+float64 nis                    # normalized innovation squared of the last update (dimensionless)
+uint16 sensors_used            # sensors that entered the update
+float64 latency                # s, from the array message's arrival to this estimate
+float64 compute_time           # s, CPU time of the update

@@ -1,0 +1,260 @@
+"""PD control of the probe pose: velocity estimate, pose errors, desired wrench.
+
+Paper Sec. IV-D-2 (Algorithm 2, lines 2-4):
+  - the probe velocity (p_c dot, m_hat_c dot) is the simple moving average of
+    pose differences between consecutive steps over a short period;
+  - e_p = p_d - p_c, de_p = -p_c dot; e_o = m_hat_c x m_hat_d,
+    de_o = m_hat_c dot x m_hat_d;
+  - eq. 19: f_d = Kp e_p + Kd de_p - f_g - f_res,  tau_d = Kpo e_o + Kdo de_o,
+    with f_g = m g (gravity on the probe) and f_res the constant friction of
+    eq. 17, f_res = -f_res |.| p_c dot / |p_c dot|.
+
+Friction at rest (eq. 17 is undefined at zero velocity): inside a velocity
+deadband v_db the direction is replaced by a linear ramp,
+    f_res = -f_res_mag * v / max(|v|, v_db),
+which is eq. 17 exactly for |v| >= v_db, continuous, and zero at rest (no
+compensation is applied to a probe that is not moving; the static friction it
+must break is then carried by the P term: a steady error of up to
+f_res_mag / Kp remains). The deadband also keeps estimator noise on a probe at
+rest from flipping a full f_res_mag back and forth.
+
+Default gains (PDGains), reasoned for the paper's hardware: a ~30 g probe,
+~0.85 N maximum force and ~0.06 N m maximum torque with the 600 A m^2
+actuator 200 mm from the 3.8 A m^2 capsule (PAPER-NOTES item 8):
+  - Kp = 15 N/m: 10 mm of error asks for 0.15 N, of the order of the friction
+    (0.05-0.2 N); 50 mm asks for 0.75 N, near the coupling limit.
+  - Kd = 1.5 N s/m: critical damping of the bare 30 g mass would be
+    2 sqrt(Kp m) = 1.34 N s/m; slightly over it (tether and tissue add more).
+    With a 5-sample velocity window at 100 Hz the noise of a ~2 mm position
+    estimate gives ~0.05 m/s of velocity noise, i.e. ~0.08 N: a larger Kd would
+    mostly feed noise to the actuator.
+  - Kpo = 0.02 N m/rad: 15 deg of error asks for 5 mN m, 90 deg for 20 mN m,
+    a third of the available torque, leaving the force budget intact.
+  - Kdo = 1e-3 N m s/rad: about critical for the probe's inertia about its
+    short axes, ~m L^2 / 12 = 8e-6 kg m^2 for 58 mm and 30 g
+    (2 sqrt(Kpo I) = 8e-4).
+  - velocity_deadband = 0.01 m/s: the paper's propulsion speed (200 mm in 20 s).
+"""
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    'PDGains', 'VelocityEstimator', 'pose_errors', 'velocity_errors',
+    'friction_force', 'pd_wrench', 'STANDARD_GRAVITY',
+]
+
+# Gravitational acceleration in {W} (z up), m/s^2.
+STANDARD_GRAVITY = (0.0, 0.0, -9.80665)
+
+
+def _vec3(v, name):
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,):
+        raise ValueError(f'{name} must have shape (3,), got {a.shape} ({v!r})')
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f'{name} must be finite, got {v!r}')
+    return a
+
+
+def _unit3(v, name):
+    a = _vec3(v, name)
+    n = math.sqrt(float(a @ a))
+    if n < 1e-9:
+        raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
+    return a / n
+
+
+def _gain(value, name):
+    """A gain as a 3x3 matrix: scalar -> k I, 3-vector -> diag, 3x3 as is.
+    Must be finite and non-negative (a negative gain destabilizes)."""
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        K = float(a) * np.eye(3)
+    elif a.shape == (3,):
+        K = np.diag(a)
+    elif a.shape == (3, 3):
+        K = a.copy()
+    else:
+        raise ValueError(f'{name} must be a scalar, 3-vector or 3x3, got shape {a.shape}')
+    if not np.all(np.isfinite(K)):
+        raise ValueError(f'{name} must be finite, got {value!r}')
+    if np.any(np.linalg.eigvalsh(0.5 * (K + K.T)) < -1e-12):
+        raise ValueError(f'{name} must be positive semi-definite, got {value!r}')
+    return K
+
+
+def _nonneg(x, name):
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a real number, got {x!r}') from None
+    if not math.isfinite(v) or v < 0.0:
+        raise ValueError(f'{name} must be finite and >= 0, got {x!r}')
+    return v
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Gains of eq. 19 (SI). Each gain is a scalar (k I), a 3-vector (diag) or
+    a 3x3 matrix in {W}. See the module docstring for how defaults were chosen.
+
+    kp: N/m, kd: N s/m, kpo: N m/rad, kdo: N m s/rad,
+    velocity_deadband: m/s, below which eq. 17's direction is ramped to zero.
+    """
+
+    kp: object = 15.0
+    kd: object = 1.5
+    kpo: object = 0.02
+    kdo: object = 1e-3
+    velocity_deadband: float = 0.01
+
+    def __post_init__(self):
+        mats = []
+        for name in ('kp', 'kd', 'kpo', 'kdo'):
+            value = getattr(self, name)
+            K = _gain(value, name)
+            mats.append(K)
+            # hashable, comparable storage (arrays would break == of the dataclass)
+            a = np.asarray(value, dtype=float)
+            object.__setattr__(self, name, float(a) if a.ndim == 0 else
+                               tuple(tuple(r) for r in a.tolist()) if a.ndim == 2 else tuple(a.tolist()))
+        v = _nonneg(self.velocity_deadband, 'velocity_deadband')
+        if v == 0.0:
+            raise ValueError('velocity_deadband must be > 0 (eq. 17 is undefined at rest)')
+        object.__setattr__(self, 'velocity_deadband', v)
+        for K in mats:
+            K.setflags(write=False)
+        object.__setattr__(self, '_matrices', tuple(mats))
+
+    def matrices(self):
+        """(Kp, Kd, Kpo, Kdo) as read-only 3x3 arrays."""
+        return self._matrices
+
+
+class VelocityEstimator:
+    """Probe velocity (p_c dot, m_hat_c dot) from successive pose estimates:
+    the simple moving average of pose differences over the last `window`
+    steps (paper Sec. IV-D-2).
+
+    The average is sum(dp) / sum(dt) over the window, which is the mean of
+    dp_k / dt_k at a constant rate and does not blow up on one short, jittery
+    dt. A gap longer than max_gap (s) between samples restarts the window
+    (differences across a dropout are not a velocity).
+    Before two samples exist the velocity is zero.
+    """
+
+    def __init__(self, window=5, max_gap=0.5):
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+            raise ValueError(f'window must be an integer >= 1, got {window!r}')
+        self._max_gap = _nonneg(max_gap, 'max_gap')
+        if self._max_gap == 0.0:
+            raise ValueError(f'max_gap must be > 0, got {max_gap!r}')
+        self._window = int(window)
+        self._samples = deque(maxlen=self._window + 1)
+
+    @property
+    def window(self):
+        return self._window
+
+    def reset(self):
+        self._samples.clear()
+
+    def update(self, t, p_c, m_hat_c):
+        """Add the pose estimate at time t (s); return (p_c dot (m/s),
+        m_hat_c dot (1/s)). m_hat_c is normalized here.
+
+        A sample at the same time as the previous one is ignored; a time
+        earlier than the previous one raises ValueError (call reset() after a
+        clock jump, e.g. a looping bag).
+        """
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f't must be finite, got {t!r}')
+        p = _vec3(p_c, 'p_c')
+        m = _unit3(m_hat_c, 'm_hat_c')
+        if self._samples:
+            t_last = self._samples[-1][0]
+            if t < t_last:
+                raise ValueError(f't = {t} is earlier than the previous sample {t_last}')
+            if t == t_last:
+                return self.velocity()
+            if t - t_last > self._max_gap:
+                self._samples.clear()
+        self._samples.append((t, p, m))
+        return self.velocity()
+
+    def velocity(self):
+        """Current (p_c dot, m_hat_c dot) without adding a sample."""
+        if len(self._samples) < 2:
+            return np.zeros(3), np.zeros(3)
+        t0, p0, m0 = self._samples[0]
+        t1, p1, m1 = self._samples[-1]
+        # sum of consecutive differences telescopes to last - first
+        dt = t1 - t0
+        return (p1 - p0) / dt, (m1 - m0) / dt
+
+
+def pose_errors(p_c, m_c, p_d, m_d):
+    """Paper Sec. IV-D-2: e_p = p_d - p_c (m), e_o = m_hat_c x m_hat_d
+    (unitless, |e_o| = sin of the angle). Moments are normalized first."""
+    p_c = _vec3(p_c, 'p_c')
+    p_d = _vec3(p_d, 'p_d')
+    m_c = _unit3(m_c, 'm_c')
+    m_d = _unit3(m_d, 'm_d')
+    return p_d - p_c, np.cross(m_c, m_d)
+
+
+def velocity_errors(p_c_dot, m_c_dot, m_d, p_d_dot=None):
+    """Paper Sec. IV-D-2: de_p = -p_c dot, de_o = m_hat_c dot x m_hat_d.
+
+    The paper's de_p assumes a still target; pass p_d_dot (m/s) to use
+    de_p = p_d dot - p_c dot for a moving one (default: the paper's).
+    """
+    v = _vec3(p_c_dot, 'p_c_dot')
+    w = _vec3(m_c_dot, 'm_c_dot')
+    m_d = _unit3(m_d, 'm_d')
+    de_p = -v if p_d_dot is None else _vec3(p_d_dot, 'p_d_dot') - v
+    return de_p, np.cross(w, m_d)
+
+
+def friction_force(p_c_dot, friction, velocity_deadband):
+    """Constant friction resistance of eq. 17, f_res = -f_res v / |v| (N),
+    with the deadband ramp -f_res v / max(|v|, v_db) so that it is defined
+    (and zero) at rest. friction: f_res magnitude (N)."""
+    v = _vec3(p_c_dot, 'p_c_dot')
+    f = _nonneg(friction, 'friction')
+    db = _nonneg(velocity_deadband, 'velocity_deadband')
+    if db == 0.0:
+        raise ValueError('velocity_deadband must be > 0')
+    return -f * v / max(math.sqrt(float(v @ v)), db)
+
+
+def pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction,
+              gravity=STANDARD_GRAVITY):
+    """Desired force and torque on the probe, paper eq. 19:
+
+        f_d   = Kp e_p + Kd de_p - f_g - f_res,   f_g = mass * gravity,
+        tau_d = Kpo e_o + Kdo de_o,
+
+    f_res from friction_force(p_c_dot, friction, gains.velocity_deadband)
+    (eq. 17). mass in kg, friction (f_res magnitude) in N, gravity in m/s^2
+    ({W}, z up). Returns (f_d (N), tau_d (N m)).
+    """
+    if not isinstance(gains, PDGains):
+        raise ValueError(f'gains must be a PDGains, got {type(gains).__name__}')
+    e_p = _vec3(e_p, 'e_p')
+    de_p = _vec3(de_p, 'de_p')
+    e_o = _vec3(e_o, 'e_o')
+    de_o = _vec3(de_o, 'de_o')
+    mass = _nonneg(mass, 'mass')
+    g = _vec3(gravity, 'gravity')
+    Kp, Kd, Kpo, Kdo = gains.matrices()
+    f_g = mass * g
+    f_res = friction_force(p_c_dot, friction, gains.velocity_deadband)
+    f_d = Kp @ e_p + Kd @ de_p - f_g - f_res
+    tau_d = Kpo @ e_o + Kdo @ de_o
+    return f_d, tau_d

@@ -1,0 +1,5 @@
+"""Make matatee_core importable without installing it."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
