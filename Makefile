@@ -16,7 +16,7 @@ setup:
 	@tools/setup_env.sh
 
 install/.matatee-build: $(SOURCES) requirements/constraints.txt | setup
-	@$(ENV) env -u PYTHONDONTWRITEBYTECODE colcon --log-base log build --base-paths $(PACKAGES) --metas colcon.meta \
+	@$(ENV) env -u PYTHONDONTWRITEBYTECODE flock log/.build.lock colcon --log-base log build --base-paths $(PACKAGES) --metas colcon.meta \
 	  --event-handlers console_cohesion- summary+ status- >log/colcon-build.txt 2>&1 \
 	  || { cat log/colcon-build.txt; exit 1; }
 	@grep -i "warning" log/colcon-build.txt | grep -v "^Summary" || true
