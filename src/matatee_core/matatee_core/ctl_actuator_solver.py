@@ -36,9 +36,10 @@ What is added to eq. 20, and why:
   limit is a box, intersected with W. A minimum actuator-to-capsule distance
   caps the force (the dipole force grows as 1/r^4).
 
-Constraint handling: box bounds by an active set (a variable at a bound whose
-gradient points out of the box is frozen for the step), the distance and
-rotation limits by projection after each step. Every returned pose satisfies
+Constraint handling: an active set (a constraint at its boundary that the
+descent direction would violate is held as an equality for the step: box
+faces, the rotation cone, the distance sphere), then projection of the trial
+point onto the feasible set (the cone and the sphere are curved). Every returned pose satisfies
 W, the per-cycle limits and (when any such point exists) the minimum
 distance; when none exists the farthest reachable point is returned with
 status FAILED.
@@ -135,6 +136,8 @@ class ActuatorSolverConfig:
         paper's magnets near 2.7 N.
     force_scale (N), torque_scale (N m): residual weights 1/scale (module doc).
     magnitude_weight: weight of (|m_a|/M - 1); 0 = the paper's free m_a.
+    motion_weight: weight of the motion from the previous pose,
+        [(p_a - p_prev) / 0.05 m; (m_a - M m_hat_prev) / M]; 0 = none.
     ok_tolerance: relative weighted wrench error accepted as OK.
     max_iterations: LM iterations per solve.
     """
@@ -151,6 +154,7 @@ class ActuatorSolverConfig:
     force_scale: float = 0.1
     torque_scale: float = 0.005
     magnitude_weight: float = 1.0
+    motion_weight: float = 0.0
     ok_tolerance: float = 0.02
     max_iterations: int = 30
 
@@ -170,6 +174,7 @@ class ActuatorSolverConfig:
         object.__setattr__(self, 'min_distance', _nonneg(self.min_distance, 'min_distance'))
         object.__setattr__(self, 'magnitude_weight',
                            _nonneg(self.magnitude_weight, 'magnitude_weight'))
+        object.__setattr__(self, 'motion_weight', _nonneg(self.motion_weight, 'motion_weight'))
         it = self.max_iterations
         if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
             raise ValueError(f'max_iterations must be an integer >= 1, got {it!r}')
@@ -186,9 +191,9 @@ class ActuatorSolution:
     force_desired, torque_desired: the request (torque projected normal to m_c);
     cost: 0.5 |weighted wrench residual|^2 of the prediction;
     relative_error: |weighted residual| / |weighted request|;
-    iterations, status (SolverStatus), active (names of active constraints:
-    'workspace', 'translation_step', 'rotation_step', 'min_distance'),
-    solve_time (s, wall clock), message.
+    iterations (LM steps), evaluations (model calls), status (SolverStatus),
+    active (names of active constraints: 'workspace', 'translation_step',
+    'rotation_step', 'min_distance'), solve_time (s, wall clock), message.
     """
 
     p_a: np.ndarray
@@ -205,6 +210,13 @@ class ActuatorSolution:
     active: tuple = field(default_factory=tuple)
     solve_time: float = 0.0
     message: str = ''
+    evaluations: int = 0
+
+
+# m: length scale of the actuator position (a few per-cycle steps): scales the
+# LM variables and the motion residual
+_L_REF = 0.05
+_EYE3 = np.eye(3)
 
 
 def _default_model():
@@ -233,46 +245,81 @@ def _rotate_towards(u_from, u_to, max_angle):
 
 
 class _Problem:
-    """One cycle's constraints and residual for eq. 20."""
+    """One cycle of eq. 20 in scaled variables z = [p_a / L; m_a / M]:
 
-    def __init__(self, cfg, model, p_c, m_c, f_d, tau_d, lo, hi, m_hat_prev, max_rot):
+        cost(z) = 1/2 |r_w|^2 + 1/2 (w_m (|m_a| / M - 1))^2 + 1/2 w_r^2 |z - z_prev|^2,
+
+    r_w = [(f - f_d) / force_scale; (tau - tau_d) / torque_scale], with its
+    constraints (box [lo, hi] for p_a, rotation cone about m_hat_prev,
+    min-distance sphere about p_c)."""
+
+    def __init__(self, cfg, model, p_c, m_c, f_d, tau_d, lo, hi, p_prev, m_hat_prev, max_rot):
         self.cfg = cfg
         self.model = model
         self.p_c = p_c
         self.m_c = m_c
-        self.f_d = f_d
-        self.tau_d = tau_d
         self.lo = lo
         self.hi = hi
         self.m_hat_prev = m_hat_prev
         self.max_rot = max_rot
-        self.M = cfg.actuator_moment
-        self.wf = 1.0 / cfg.force_scale
-        self.wt = 1.0 / cfg.torque_scale
+        self.M = M = cfg.actuator_moment
+        self.scale = np.array([_L_REF] * 3 + [M] * 3)
+        w = np.array([1.0 / cfg.force_scale] * 3 + [1.0 / cfg.torque_scale] * 3)
+        self.w = w
+        self.target = w * np.concatenate([f_d, tau_d])
+        # d r_w / d z = diag(w) J diag(scale)
+        self.jscale = np.outer(w, self.scale)
         self.wm = cfg.magnitude_weight
+        self.wr2 = cfg.motion_weight ** 2
+        self.z_prev = np.concatenate([p_prev / _L_REF, m_hat_prev])
         self.d2min = cfg.min_distance ** 2
+        self.cos_rot = math.cos(max_rot)
 
-    def evaluate(self, p, m):
-        """(weighted residual r (7,), Jacobian dr/d[p; m] (7, 6))."""
+    def evaluate(self, z):
+        """(cost, gradient (6,), Gauss-Newton matrix (6, 6), wrench part of the
+        cost) at z, or None if the model is not finite there."""
+        p = z[:3] * _L_REF
+        m = z[3:] * self.M
         f, tau, J = self.model(self.p_c, self.m_c, p, m)
-        nm = math.sqrt(float(m @ m))
-        r = np.empty(7)
-        r[:3] = self.wf * (np.asarray(f) - self.f_d)
-        r[3:6] = self.wt * (np.asarray(tau) - self.tau_d)
-        r[6] = self.wm * (nm / self.M - 1.0)
-        Jr = np.empty((7, 6))
-        Jr[:3] = self.wf * J[:3]
-        Jr[3:6] = self.wt * J[3:]
-        Jr[6, :3] = 0.0
-        Jr[6, 3:] = (self.wm / (self.M * nm)) * m
-        return r, Jr
+        r = self.w * np.concatenate([f, tau]) - self.target
+        Js = J * self.jscale
+        u = z[3:]
+        nu = math.sqrt(float(u @ u))
+        rm = self.wm * (nu - 1.0)
+        dz = z - self.z_prev
+        cw = 0.5 * float(r @ r)
+        cost = cw + 0.5 * (rm * rm + self.wr2 * float(dz @ dz))
+        if not math.isfinite(cost) or not np.isfinite(Js).all():
+            return None
+        g = Js.T @ r + self.wr2 * dz
+        A = Js.T @ Js
+        a = u / nu
+        g[3:] += (self.wm * rm) * a
+        A[3:, 3:] += (self.wm * self.wm) * np.outer(a, a)
+        A[_DIAG6] += self.wr2
+        return cost, g, A, cw
 
-    def project_position(self, p):
-        """Nearest-ish point of box [lo, hi] outside the min-distance ball.
-        Returns (p, ok)."""
-        p = np.minimum(np.maximum(p, self.lo), self.hi)
-        if self.d2min == 0.0:
-            return p, True
+    def project(self, z, z_fallback):
+        """z moved onto the feasible set. Returns (z, position_ok)."""
+        p = np.minimum(np.maximum(z[:3] * _L_REF, self.lo), self.hi)
+        ok = True
+        if self.d2min > 0.0:
+            p, ok = self._push_out(p)
+        u = z[3:]
+        nu = math.sqrt(float(u @ u))
+        if not math.isfinite(nu) or nu < 1e-6:
+            u = z_fallback[3:]
+            nu = math.sqrt(float(u @ u))
+        if self.max_rot < math.pi and float(u @ self.m_hat_prev) < nu * self.cos_rot:
+            u = _rotate_towards(self.m_hat_prev, u / nu, self.max_rot)[0] * nu
+        out = np.empty(6)
+        out[:3] = p / _L_REF
+        out[3:] = u
+        return out, ok
+
+    def _push_out(self, p):
+        """Nearest-ish point of the box outside the min-distance ball."""
+        dmin = self.cfg.min_distance
         for _ in range(4):
             d = p - self.p_c
             d2 = float(d @ d)
@@ -281,8 +328,7 @@ class _Problem:
             if d2 < 1e-24:
                 d = np.array([0.0, 0.0, 1.0])
                 d2 = 1.0
-            p = self.p_c + d * (self.cfg.min_distance / math.sqrt(d2))
-            p = np.minimum(np.maximum(p, self.lo), self.hi)
+            p = np.minimum(np.maximum(self.p_c + d * (dmin / math.sqrt(d2)), self.lo), self.hi)
         d = p - self.p_c
         if float(d @ d) >= self.d2min * (1.0 - 1e-12):
             return p, True
@@ -292,76 +338,108 @@ class _Problem:
         d = far - self.p_c
         return far, float(d @ d) >= self.d2min * (1.0 - 1e-12)
 
-    def project_moment(self, m, m_fallback):
-        nm = math.sqrt(float(m @ m))
-        if not math.isfinite(nm) or nm < 1e-6 * self.M:
-            m = m_fallback
-            nm = math.sqrt(float(m @ m))
-        u, _ = _rotate_towards(self.m_hat_prev, m / nm, self.max_rot)
-        return u * nm
+    def active_rows(self, z, g):
+        """Linearized constraints a . dz <= 0 at their boundary that the
+        descent direction -g would violate: box faces of p_a, the rotation
+        cone, the min-distance sphere. (k, 6) array or None."""
+        rows = []
+        p = z[:3] * _L_REF
+        for i in range(3):
+            if p[i] <= self.lo[i] + 1e-12 and g[i] > 0.0:
+                a = np.zeros(6)
+                a[i] = -1.0
+                rows.append(a)
+            elif p[i] >= self.hi[i] - 1e-12 and g[i] < 0.0:
+                a = np.zeros(6)
+                a[i] = 1.0
+                rows.append(a)
+        if self.max_rot < math.pi:
+            u = z[3:]
+            nu = math.sqrt(float(u @ u))
+            c = float(u @ self.m_hat_prev) / nu
+            if c <= self.cos_rot + 1e-9:
+                # d angle / d u points away from m_hat_prev in the tangent plane
+                w = c * u / nu - self.m_hat_prev
+                nw = math.sqrt(float(w @ w))
+                if nw > 1e-12:
+                    a = np.zeros(6)
+                    a[3:] = w / nw
+                    if float(a @ g) < 0.0:
+                        rows.append(a)
+        if self.d2min > 0.0:
+            d = p - self.p_c
+            d2 = float(d @ d)
+            if d2 <= self.d2min * (1.0 + 1e-9):
+                a = np.zeros(6)
+                a[:3] = -d / math.sqrt(d2)
+                if float(a @ g) < 0.0:
+                    rows.append(a)
+        return np.array(rows) if rows else None
 
-    def project(self, p, m, m_fallback):
-        p, ok = self.project_position(p)
-        return p, self.project_moment(m, m_fallback), ok
+
+_DIAG6 = np.diag_indices(6)
+_EYE6 = np.eye(6)
 
 
-def _lm(prob, p, m, max_iter):
-    """Bounded Levenberg-Marquardt in scaled variables [p / L; m / M].
-    Returns (p, m, iterations, ok_position, finite)."""
-    L = 0.05  # m: length of the order of a few per-cycle steps
-    scale = np.array([L, L, L, prob.M, prob.M, prob.M])
-    p, m, ok_pos = prob.project(p, m, prob.M * prob.m_hat_prev)
-    r, Jr = prob.evaluate(p, m)
-    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(Jr))):
-        return p, m, 0, ok_pos, False
-    cost = 0.5 * float(r @ r)
-    lam = None
+def _lm(prob, z, max_iter, cost_stop):
+    """Levenberg-Marquardt with an active set: constraints at their boundary
+    that the descent direction would violate are held as equalities for the
+    step (the step is solved in their null space, with the projector
+    P = I - C^T (C C^T)^-1 C: (P A P + lam I) y = -P g gives y = P y), then the
+    trial point is projected onto the feasible set (the cone and the sphere are
+    curved). Nielsen's damping update (Madsen, Nielsen & Tingleff, "Methods
+    for non-linear least squares problems", 2004, Sec. 3.2). Stops early once
+    the cost is below cost_stop.
+    Returns (z, iterations, evaluations, position_ok, finite)."""
+    z, ok_pos = prob.project(z, prob.z_prev)
+    ev = prob.evaluate(z)
+    n_eval = 1
+    if ev is None:
+        return z, 0, n_eval, ok_pos, False
+    cost, g, A, cw = ev
+    lam = 1e-3 * max(float(np.max(A[_DIAG6])), 1e-12)
+    nu = 2.0
     it = 0
-    eps_b = 1e-12
-    while it < max_iter:
+    while it < max_iter and cw >= cost_stop:
         it += 1
-        Js = Jr * scale
-        g = Js.T @ r
-        free = np.ones(6, dtype=bool)
-        at_lo = p <= prob.lo + eps_b
-        at_hi = p >= prob.hi - eps_b
-        # frozen: at a bound with the descent direction (-g) pointing out
-        free[:3] = ~((at_lo & (g[:3] > 0.0)) | (at_hi & (g[:3] < 0.0)))
-        A = Js[:, free].T @ Js[:, free]
-        gf = g[free]
-        if lam is None:
-            lam = 1e-3 * max(float(np.max(np.diag(A))), 1e-12)
-        if float(np.max(np.abs(gf), initial=0.0)) < 1e-14:
+        C = prob.active_rows(z, g)
+        if C is None:
+            Ap, gp = A, g
+        else:
+            P = _EYE6 - C.T @ np.linalg.solve(C @ C.T, C)
+            Ap, gp = P @ A @ P, P @ g
+        if float(np.max(np.abs(gp))) < 1e-14:
             break
         improved = False
-        while lam < 1e12:
+        while lam < 1e12 and n_eval < 4 * max_iter:
             try:
-                step = -np.linalg.solve(A + lam * np.eye(A.shape[0]), gf)
+                y = -np.linalg.solve(Ap + lam * _EYE6, gp)
             except np.linalg.LinAlgError:
-                lam *= 10.0
+                lam *= nu
+                nu *= 2.0
                 continue
-            ds = np.zeros(6)
-            ds[free] = step
-            dx = ds * scale
-            p_t, m_t, ok_t = prob.project(p + dx[:3], m + dx[3:], m)
-            r_t, J_t = prob.evaluate(p_t, m_t)
-            if not (np.all(np.isfinite(r_t)) and np.all(np.isfinite(J_t))):
-                lam *= 10.0
-                continue
-            cost_t = 0.5 * float(r_t @ r_t)
-            if cost_t < cost:
-                moved = float(np.max(np.abs((np.concatenate([p_t - p, m_t - m])) / scale)))
-                rel = (cost - cost_t) / max(cost, 1e-300)
-                p, m, r, Jr, cost, ok_pos = p_t, m_t, r_t, J_t, cost_t, ok_t
-                lam = max(lam / 3.0, 1e-15)
+            z_t, ok_t = prob.project(z + y, z)
+            ev = prob.evaluate(z_t)
+            n_eval += 1
+            if ev is not None and ev[0] < cost:
+                # gain ratio: actual / predicted (by the damped model) decrease
+                pred = 0.5 * float(y @ (lam * y - gp))
+                rho = (cost - ev[0]) / pred if pred > 0 else 0.0
+                moved = float(np.max(np.abs(z_t - z)))
+                rel = (cost - ev[0]) / cost
+                z, ok_pos = z_t, ok_t
+                cost, g, A, cw = ev
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
                 improved = True
                 break
-            lam *= 4.0
-        if not improved:
+            lam *= nu
+            nu *= 2.0
+        # converged when a step no longer changes the cost (1e-9 relative)
+        # or the pose (1e-7 of L and M: 5 nm, 6e-5 A m^2)
+        if not improved or rel < 1e-9 or moved < 1e-7:
             break
-        if cost < 1e-20 or rel < 1e-12 or moved < 1e-12:
-            break
-    return p, m, it, ok_pos, True
+    return z, it, n_eval, ok_pos, True
 
 
 def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt,
@@ -403,7 +481,7 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
     lo = np.maximum(w_lo, p_prev - step)
     hi = np.minimum(w_hi, p_prev + step)
 
-    def finish(p, m, iterations, status, active, message):
+    def finish(p, m, iterations, status, active, message, evaluations=0):
         nm = math.sqrt(float(m @ m))
         m_hat = m / nm if nm > 0 and math.isfinite(nm) else m_hat_prev
         try:
@@ -432,7 +510,7 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
             force_desired=f_d.copy(), torque_desired=tau_p, cost=0.5 * err * err,
             relative_error=rel, iterations=int(iterations), status=status,
             active=tuple(active), solve_time=time.perf_counter() - t_start,
-            message=message)
+            message=message, evaluations=int(evaluations) + 1)
 
     if np.any(lo > hi):
         # previous pose farther from W than one step: no pose meets both
@@ -445,12 +523,18 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
     else:
         p0 = _vec3(warm_start[0], 'warm_start[0]')
         m0 = _vec3(warm_start[1], 'warm_start[1]')
-    prob = _Problem(cfg, model, p_c, m_c, f_d, tau_p, lo, hi, m_hat_prev, max_rot)
-    p, m, it, ok_pos, finite = _lm(prob, p0, m0, cfg.max_iterations)
+    prob = _Problem(cfg, model, p_c, m_c, f_d, tau_p, lo, hi, p_prev, m_hat_prev, max_rot)
+    # a residual 1e-4 of the request is far inside ok_tolerance: stop there
+    req2 = float(f_d @ f_d) / cfg.force_scale ** 2 + float(tau_p @ tau_p) / cfg.torque_scale ** 2
+    cost_stop = 0.5 * max(1e-8 * req2, 1e-20)
+    z, it, n_eval, ok_pos, finite = _lm(prob, np.concatenate([p0 / _L_REF, m0 / M]),
+                                        cfg.max_iterations, cost_stop)
     if not finite:
-        p, _ = prob.project_position(p_prev)
-        return finish(p, M * m_hat_prev, it, SolverStatus.FAILED, (),
-                      'model returned non-finite values; holding')
+        z, _ = prob.project(prob.z_prev, prob.z_prev)
+        return finish(z[:3] * _L_REF, M * m_hat_prev, it, SolverStatus.FAILED, (),
+                      'model returned non-finite values; holding', n_eval)
+    p = z[:3] * _L_REF
+    m = z[3:] * M
 
     tol = 1e-9
     active = []
@@ -469,8 +553,8 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
     if not ok_pos:
         return finish(p, m, it, SolverStatus.FAILED, active,
                       f'capsule within min_distance {cfg.min_distance} m of every reachable '
-                      'actuator position; moved to the farthest one')
-    return finish(p, m, it, None, active, '')
+                      'actuator position; moved to the farthest one', n_eval)
+    return finish(p, m, it, None, active, '', n_eval)
 
 
 class ActuatorSolver:

@@ -3,7 +3,8 @@
 Derby & Olbert, "Cylindrical magnets and ideal solenoids", Am. J. Phys.
 78(3), 229-235 (2010), eqs. for B_rho and B_z, through Bulirsch's generalized
 complete elliptic integral cel (Numer. Math. 13, 305-315 (1969)). This is the
-paper's eqs. 2-13 (Sec. IV-C-1) with ONE CORRECTION: the paper's
+paper's cylinder block, eqs. 2-13 (Sec. IV-C-1: C(kc, p, c, s), b_rho, b_z,
+b_phi, alpha, beta, k, xi, eta, P_1, P_2), with ONE CORRECTION: the paper's
 eta = (rho - R)/(rho + R) has the wrong sign; Derby & Olbert's
 gamma = (R - rho)/(R + rho) is used (PAPER-NOTES item 1; with the paper's sign
 b_z of the 90 x 90 mm actuator is wrong by ~0.2 T).
@@ -57,6 +58,8 @@ def _agm_iterations(kc):
 def _cel(kc, p, c, s):
     """Bulirsch's cel for broadcast float arrays, kc != 0 (not checked)."""
     k = np.abs(kc)
+    if k.size == 0:
+        return np.empty(k.shape)
     pos = p > 0.0
     if pos.all():
         pp = np.sqrt(p)
@@ -143,7 +146,7 @@ def _local(rho, z, R, L, b0):
     zm2 = zm * zm
     rp2 = rp * rp
     rm2 = rm * rm
-    # alpha_+- / R of the paper (eq. for alpha_+-), and k_+- (eq. for k_+-).
+    # The paper's alpha_+- and k_+- (Derby's alpha_+- is R times ours).
     ap = 1.0 / np.sqrt(zp2 + rp2)
     am = 1.0 / np.sqrt(zm2 + rp2)
     kp = np.sqrt(zp2 + rm2) * ap
@@ -164,6 +167,8 @@ def _local(rho, z, R, L, b0):
     P1p, P1m, P2p, P2m = (C[i * n:(i + 1) * n].reshape(kp.shape) for i in range(4))
     b_rho = (b0 * R) * (ap * P1p - am * P1m)
     b_z = (b0 * R) / rp * (zp * ap * P2p - zm * am * P2m)
+    # On the axis P1(k+-) = 0 analytically, but k+- = 1 - ulp leaves ~1e-18 T.
+    b_rho[rho == 0.0] = 0.0
     if edge.any():
         on_edge = (edge[:n] | edge[n:]).reshape(kp.shape)
         b_rho = np.where(on_edge, 0.0, b_rho)

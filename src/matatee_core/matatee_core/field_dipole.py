@@ -33,8 +33,6 @@ def _sensors(sensors):
     s = np.asarray(sensors, dtype=float)
     if s.ndim != 2 or s.shape[1] != 3:
         raise ValueError(f'sensors must have shape (N, 3), got {s.shape}')
-    if not np.isfinite(s).all():
-        raise ValueError('sensors must be finite')
     return s
 
 
@@ -48,10 +46,19 @@ def _vec3(v, name):
 
 
 def _geometry(sensors, position):
-    """r = p_i - p (N, 3), 1/|r|^2 and 1/|r|^3 (N,); rejects r = 0."""
+    """r = p_i - p (N, 3), 1/|r|^2 and 1/|r|^3 (N,).
+
+    Finiteness of sensors and position is checked through |r|^2 (one
+    reduction instead of two isfinite passes: this is the EKF's hot path);
+    the slow path then names the bad argument. Rejects r = 0.
+    """
     r = sensors - position
     r2 = (r * r) @ _ONES3
-    if r2.size and r2.min() < _MIN_R2:
+    if r2.size and not (r2.min() >= _MIN_R2 and math.isfinite(r2.sum())):
+        if not np.isfinite(sensors).all():
+            raise ValueError('sensors must be finite')
+        if not np.isfinite(position).all():
+            raise ValueError(f'position must be finite, got {position!r}')
         i = int(np.argmin(r2))
         raise ValueError(f'sensor {i} coincides with the dipole at {position}: '
                          'the dipole field is singular there')
@@ -72,8 +79,8 @@ def _jac_from(r, t, c, a, m):
         -3 mu0 / (4 pi |r|^5) [ (r.m)(I - 5 r r^T / |r|^2) + m r^T + r m^T ],
 
     regrouped as c [ a I + r w^T + w r^T ] with a = r.m, t = a r / |r|^2,
-    w = m - 5/2 t, c = -3 mu0 / (4 pi |r|^5): two outer products instead of
-    three, no explicit identity stack. Symmetric (b is curl- and div-free).
+    w = m - 5/2 t, c = -3 mu0 / (4 pi |r|^5): one outer product and its
+    transpose instead of three products. Symmetric (b is curl- and div-free).
     """
     w = c[:, None] * (m - 2.5 * t)
     J = r[:, :, None] * w[:, None, :]
@@ -93,7 +100,9 @@ def dipole_field(sensors, position, moment):
     position (3,) m, at sensors (N, 3) m. Paper eq. 1 with m = |m_c| m_hat_c.
     """
     s = _sensors(sensors)
-    p = _vec3(position, 'position')
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,):
+        raise ValueError(f'position must have shape (3,), got {p.shape}')
     m = _vec3(moment, 'moment')
     r, inv_r2, inv_r3 = _geometry(s, p)
     return _field(r, inv_r2, inv_r3, m)
@@ -105,7 +114,9 @@ def dipole_field_jacobian_position(sensors, position, moment):
     The paper's closed form for d b_ic / d p_c (Sec. IV-C-3, in J_i).
     """
     s = _sensors(sensors)
-    p = _vec3(position, 'position')
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,):
+        raise ValueError(f'position must have shape (3,), got {p.shape}')
     m = _vec3(moment, 'moment')
     r, inv_r2, inv_r3 = _geometry(s, p)
     return _jac_position(r, inv_r2, inv_r3, m)
@@ -122,22 +133,34 @@ def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch,
     for a vertical moment (PAPER-NOTES item 3).
     """
     s = _sensors(sensors)
-    p = _vec3(position, 'position')
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,):
+        raise ValueError(f'position must have shape (3,), got {p.shape}')
     mag = float(moment_magnitude)
     if not math.isfinite(mag) or mag <= 0.0:
         raise ValueError('moment_magnitude must be positive and finite, '
                          f'got {moment_magnitude!r}')
     md = magnet_axis_and_d_yaw(roll, pitch, yaw)      # (3, 2): [m_hat, dm_hat/dyaw]
     md *= mag
-    m, dm = md[:, 0], md[:, 1]
-    r, inv_r2, inv_r3 = _geometry(s, p)
-    k3 = _K * inv_r3
-    q = (r @ md) * inv_r2[:, None]     # (N, 2): (r.m)/|r|^2, (r.dm)/|r|^2, one product
-    t = q[:, 0, None] * r
-    B = k3[:, None] * (3.0 * t - m)
+    r, inv_r2, k3 = _geometry(s, p)
+    k3 = _K * k3                                    # mu0 / (4 pi |r|^3)
+    # B and dB/dyaw together, eq. 1 for m and dm: k3 (3 (r.v) r/|r|^2 - v).
+    # Layout (2, N, 3) so that B = X[0] comes out contiguous.
+    q3 = (md.T @ r.T) * (3.0 * inv_r2)              # (2, N)
+    X = q3[:, :, None] * r
+    X -= md.T[:, None, :]
+    X *= k3[:, None]                                # X[0] = B, X[1] = dB/dyaw
+    B = X[0]
     J = np.empty((s.shape[0], 3, 4))
-    J[:, :, :3] = _jac_from(r, t, -3.0 * k3 * inv_r2, q[:, 0] / inv_r2, m)
-    J[:, :, 3] = k3[:, None] * ((3.0 * q[:, 1, None]) * r - dm)
+    J[:, :, 3] = X[1]
+    # Paper's d b / d p_c as c [a I + r w^T + w r^T] (see _jac_from), with
+    # w and c a rewritten in terms of B to reuse it:
+    # w = (5 B - k3 m) / (2 |r|^2), c a = -k3 q3[0].
+    w = (5.0 * B - k3[:, None] * md[:, 0]) * (0.5 * inv_r2)[:, None]
+    Jp = r[:, :, None] * w[:, None, :]
+    Jp += Jp.transpose(0, 2, 1)
+    Jp += (-k3 * q3[0])[:, None, None] * _EYE3
+    J[:, :, :3] = Jp
     return B, J
 
 
@@ -168,6 +191,8 @@ def dipole_field_many(sensors, positions, moments):
         M = np.broadcast_to(M, P.shape)
     if M.shape != P.shape:
         raise ValueError(f'moments must have shape (3,) or {P.shape}, got {M.shape}')
+    if not np.isfinite(s).all():
+        raise ValueError('sensors must be finite')
     if not (np.isfinite(P).all() and np.isfinite(M).all()):
         raise ValueError('positions and moments must be finite')
     r = s[None, :, :] - P[:, None, :]                       # (K, N, 3)

@@ -8,9 +8,11 @@ the input to its actuator-pose solver (eq. 20).
                                  - 5 (m_a.p)(m_c.p) p / |p|^2 ]
     tau = m_c x b                                                       (eq. 15)
 
-The closed form of f is Yung, Landecker & Villani, "An analytic solution for
-the force between two magnetic dipoles", Magn. Electr. Separation 9, 39-52
-(1998), eq. 13. All vectors world frame, SI (m, A m^2, N, N m).
+The closed form of f is that of Yung, Landecker & Villani, "An analytic
+solution for the force between two magnetic dipoles", Magn. Electr.
+Separation 9, 39-52 (1998). All vectors world frame, SI (m, A m^2, N, N m).
+Equation numbers follow the project's numbering of the paper (14 = F_f,
+16 = F_b, 20 = F_actuator_update in the LaTeX labels).
 """
 
 import math
@@ -45,7 +47,15 @@ def _separation(a, b, what):
 
 
 def _skew(v):
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _cross(u, v):
+    # np.cross costs ~15 us on 3-vectors (generic axis handling); this ~1 us.
+    u0, u1, u2 = u
+    v0, v1, v2 = v
+    return np.array([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
 
 
 def _gradient(p, p2, m):
@@ -55,8 +65,9 @@ def _gradient(p, p2, m):
     """
     a = float(m @ p)
     c = 3.0 * _K / (p2 * p2 * math.sqrt(p2))
-    mp = np.outer(m, p)
-    return c * (a * _EYE3 - (5.0 * a / p2) * np.outer(p, p) + mp + mp.T)
+    w = m - (2.5 * a / p2) * p
+    pw = p[:, None] * w
+    return c * (pw + pw.T + a * _EYE3)
 
 
 def _field(p, p2, m):
@@ -89,7 +100,7 @@ def dipole_force_torque(p_c, m_c, p_a, m_a):
     ma = _vec3(m_a, 'm_a')
     p, p2 = _separation(pc, pa, 'p_c and p_a')
     f = _force(p, p2, mc, ma)
-    tau = np.cross(mc, _field(p, p2, ma))
+    tau = _cross(mc, _field(p, p2, ma))
     return f, tau
 
 
@@ -133,20 +144,19 @@ def dipole_force_torque_jacobian(p_c, m_c, p_a, m_a):
     s9 = s7 / s
     f = 3.0 * _K * (s5 * (al * mc + be * ma + ga * p) - 5.0 * s7 * al * be * p)
 
-    pp = np.outer(p, p)
-    cma = np.outer(mc, ma)
-    cp = np.outer(mc, p)
-    ap = np.outer(ma, p)
+    # The six outer products of df/dp pair up: with u = alpha m_c + beta m_a,
+    # alpha m_c p^T + beta m_a p^T = u p^T and beta p m_a^T + alpha p m_c^T = p u^T.
+    pp = p[:, None] * p
+    cma = mc[:, None] * ma
+    up = (al * mc + be * ma)[:, None] * p
     dfdp = 3.0 * _K * (
-        s5 * (cma + cma.T + ga * _EYE3)
-        - 5.0 * s7 * (al * cp + be * ap + ga * pp + be * ap.T + al * cp.T
-                      + al * be * _EYE3)
-        + 35.0 * s9 * al * be * pp)
+        s5 * (cma + cma.T) - 5.0 * s7 * (up + up.T)
+        + (35.0 * s9 * al * be - 5.0 * s7 * ga) * pp
+        + (s5 * ga - 5.0 * s7 * al * be) * _EYE3)
 
     Sc = _skew(mc)
     D = _K * s5 * (3.0 * pp - s * _EYE3)     # b = D m_a (eq. 16)
-    b = D @ ma
-    tau = np.cross(mc, b)
+    tau = Sc @ (D @ ma)
 
     J = np.empty((6, 6))
     J[:3, :3] = -dfdp

@@ -40,9 +40,12 @@ def moment_from_remanence(remanence, volume):
 
 def cuboid_volume(dims):
     """Volume a b c (m^3) of a cuboid with edge lengths dims = (a, b, c) in m."""
-    d = np.asarray(dims, dtype=float) if not isinstance(dims, str) else None
+    try:
+        d = np.asarray(dims, dtype=float)
+    except (TypeError, ValueError):
+        d = None
     if d is None or d.shape != (3,):
-        raise ValueError(f'dims must be three edge lengths (a, b, c), got {dims!r}')
+        raise ValueError(f'dims must be three edge lengths (a, b, c) in m, got {dims!r}')
     a, b, c = (_positive(v, f'dims[{i}]') for i, v in enumerate(d))
     return a * b * c
 

@@ -16,13 +16,14 @@ import numpy as np
 
 __all__ = [
     'rot_x', 'rot_y', 'rot_z', 'rpy_to_matrix', 'matrix_to_rpy',
-    'magnet_axis', 'magnet_axis_d_yaw', 'magnet_axis_and_d_yaw', 'quat_from_matrix', 'matrix_from_quat',
+    'magnet_axis', 'magnet_axis_d_yaw', 'magnet_axis_and_d_yaw',
+    'quat_from_matrix', 'matrix_from_quat',
     'rotvec_to_matrix', 'matrix_to_rotvec', 'rotation_angle',
     'axis_angle_between', 'frame_from_axis', 'skew',
 ]
 
-# Below this |theta| Rodrigues' coefficients use their Taylor series
-# (sin(t)/t loses digits to cancellation in (1 - cos t)/t^2 first).
+# Below this |theta| Rodrigues' coefficients use their Taylor series:
+# (1 - cos t)/t^2 loses digits to cancellation for small t.
 _SMALL_ANGLE = 1e-4
 # Tolerance for "is this a rotation matrix": loose enough for matrices
 # assembled from float32 messages, tight enough to catch wrong inputs.
@@ -244,7 +245,8 @@ def matrix_from_quat(q):
     """Rotation matrix of a quaternion [x, y, z, w] (ROS order); q is
     normalized first (messages carry rounded quaternions).
 
-    Standard formula, e.g. Diebel, "Representing attitude", 2006, eq. 125.
+    The standard formula for the Hamilton convention, active rotation (the
+    one ROS / tf2 and scipy's Rotation use; the tests check it against scipy).
     """
     q = np.asarray(q, dtype=float)
     if q.shape != (4,):
@@ -264,8 +266,15 @@ def matrix_from_quat(q):
 
 def skew(v):
     """[v]_x, the matrix with [v]_x u = v x u."""
-    v = _vec3(v, 'v')
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    x, y, z = _vec3(v, 'v')
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _cross(u, v):
+    # np.cross costs ~15 us on 3-vectors (generic axis handling); this ~1 us.
+    u0, u1, u2 = u
+    v0, v1, v2 = v
+    return np.array([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
 
 
 def rotvec_to_matrix(w):
@@ -294,7 +303,7 @@ def matrix_to_rotvec(R):
     """
     x, y, z, w = quat_from_matrix(R)
     s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
+    if s == 0.0:
         return np.zeros(3)
     angle = 2.0 * math.atan2(s, w)
     return np.array([x, y, z]) * (angle / s)
@@ -325,7 +334,7 @@ def axis_angle_between(u, v):
     """
     u = _unit3(u, 'u')
     v = _unit3(v, 'v')
-    c = np.cross(u, v)
+    c = _cross(u, v)
     return math.atan2(math.sqrt(c @ c), float(u @ v))
 
 
@@ -348,5 +357,5 @@ def frame_from_axis(z_axis, x_hint=None):
         # sin(angle) > 1e-6: below, the projected x is dominated by rounding.
         if n > 1e-6:
             x = x / n
-            return np.column_stack([x, np.cross(z, x), z])
+            return np.column_stack([x, _cross(z, x), z])
     raise AssertionError('unreachable: world x and y cannot both be parallel to z')

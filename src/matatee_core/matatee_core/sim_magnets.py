@@ -180,6 +180,10 @@ class CapsuleWrench:
         self.q = np.vstack([top, bottom])                 # face nodes in {C}
         M = float(capsule_polarization) / MU0             # A/m
         self.sw = np.concatenate([W, -W]) * M             # sigma * weight, A m
+        self._sw_col = self.sw[:, None]
+        # Per-axis bound of the refresh test (a cube inscribed in the refresh ball
+        # would be too strict; |d|_inf <= r / sqrt(3) keeps |d|_2 <= r).
+        self._cube_limit = self.refresh_distance / math.sqrt(3.0)
         steps = np.vstack([np.zeros(3), np.eye(3) * self.h, -np.eye(3) * self.h])
         self._steps = steps                               # (7,3)
         self._y0 = None                                   # cache: local nodes (K,3)
@@ -208,26 +212,24 @@ class CapsuleWrench:
         p_a (3,), R_a (3,3) actuator centre and frame (moment along R_a[:,2]).
         """
         self.calls += 1
-        # Face nodes in the actuator frame.
-        y = (p_c - p_a + self.q @ R_c.T) @ R_a
-        if self._y0 is None:
+        # Face nodes in the actuator frame: y = y_c + r, r = R_a^T R_c q.
+        y_c = (p_c - p_a) @ R_a
+        r = self.q @ (R_a.T @ R_c).T
+        y = r + y_c
+        y0 = self._y0
+        if y0 is None:
             self._refresh(y)
             B = self._B0
         else:
-            d = y - self._y0
-            if self.refresh_distance <= 0.0 or float(np.max(np.einsum('ij,ij->i', d, d))) > \
-                    self.refresh_distance * self.refresh_distance:
+            d = y - y0
+            if self.refresh_distance <= 0.0 or float(np.max(np.abs(d))) > self._cube_limit:
                 self._refresh(y)
                 B = self._B0
             else:
-                B = self._B0 + np.einsum('kij,kj->ki', self._G0, d)
-        sw = self.sw
-        f_local = sw @ B
-        r = y - (p_c - p_a) @ R_a
-        sB = B * sw[:, None]
-        tau_local = np.array([
-            r[:, 1] @ sB[:, 2] - r[:, 2] @ sB[:, 1],
-            r[:, 2] @ sB[:, 0] - r[:, 0] @ sB[:, 2],
-            r[:, 0] @ sB[:, 1] - r[:, 1] @ sB[:, 0],
-        ])
-        return R_a @ f_local, R_a @ tau_local
+                B = self._B0 + (self._G0 @ d[:, :, None])[:, :, 0]
+        sB = B * self._sw_col
+        # tau = sum_k r_k x (sigma_k w_k B_k) from C = sum_k r_k (sigma w B)_k^T.
+        C = r.T @ sB
+        out = np.array([sB.sum(axis=0),
+                        (C[1, 2] - C[2, 1], C[2, 0] - C[0, 2], C[0, 1] - C[1, 0])]) @ R_a.T
+        return out[0], out[1]

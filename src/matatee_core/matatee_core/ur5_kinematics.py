@@ -17,9 +17,11 @@ calculations of kinematics and dynamics", universal-robots.com):
 
 Inverse kinematics: K. P. Hawkins, "Analytic Inverse Kinematics for the
 Universal Robots UR-5/UR-10 Arms", Georgia Tech, 2013. theta_1 from the wrist
-centre p_05 (2 solutions), theta_5 from the flange position along the shoulder
-axis z_1 (2), theta_6 from z_1 seen in the flange frame, then the planar
-2-link problem of joints 2-3 (2) and theta_4 from theta_2+3+4: up to 8.
+centre p_05 (2 solutions), theta_5 (2) and theta_6 from the shoulder axis z_1
+seen in the flange frame, then the planar 2-link problem of joints 2-3 (2) and
+theta_4 from theta_2+3+4: up to 8. Angles come from atan2 wherever Hawkins
+has acos of a quantity that can sit at +-1 (theta_1, theta_5), so boundary
+poses keep full precision.
 
 Singularities: the wrist centre inside the cylinder of radius d4 about z_0 and
 poses beyond reach have no solution. At the wrist singularity (sin theta_5 = 0,
@@ -54,8 +56,9 @@ _TWO_PI = 2.0 * math.pi
 # A cosine this far beyond +-1 is rounding at a boundary pose (stretched
 # elbow, wrist centre on the d4 cylinder), not an unreachable pose.
 _COS_TOL = 1e-10
-# |sin theta_5| below this: wrist singular (theta_6 would be fixed by rounding).
-_SING_TOL = 1e-9
+# |sin theta_5| below this: wrist singular. theta_6 is resolved to about
+# 1e-16 / |sin theta_5| rad, so above it every solution's FK matches to 1e-9.
+_SING_TOL = 1e-7
 
 
 class UnreachableError(ValueError):
@@ -179,10 +182,11 @@ def ur5_ik_branches(T, q6_singular=None):
 
     Returns (q, valid): q (..., 8, 6) with angles in [-pi, pi), valid (..., 8)
     bool. Branch index = 4*i1 + 2*i5 + i3 with i1 the shoulder (theta_1 =
-    psi +- phi + pi/2), i5 the wrist (theta_5 = +-acos), i3 the elbow
+    psi +- phi + pi/2), i5 the wrist (theta_5 >= 0 or <= 0), i3 the elbow
     (theta_3 = +-acos). Invalid branches hold NaN. q6_singular (scalar, or
-    T's batch shape) fixes theta_6 where |sin theta_5| < 1e-9 instead of
-    dropping the branch.
+    T's batch shape) sets theta_6 where |sin theta_5| < 1e-7 instead of
+    dropping the branch (the flange's rotation about its z axis is then off
+    by at most 1e-7 rad; its position and z axis are exact).
     """
     T = _transform(T)
     batch = T.shape[:-2]
@@ -195,25 +199,27 @@ def ur5_ik_branches(T, q6_singular=None):
     p05 = p - _D6 * z6
     r = np.hypot(p05[:, 0], p05[:, 1])
     ok1 = r >= _D4 * (1.0 - _COS_TOL)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        phi = np.arccos(np.clip(_D4 / r, -1.0, 1.0))
+    # phi = acos(d4 / r), via atan2: acos loses half the digits near r = d4.
+    phi = np.arctan2(np.sqrt(np.maximum(r * r - _D4 * _D4, 0.0)), _D4)
     psi = np.arctan2(p05[:, 1], p05[:, 0])
     sign = np.array([1.0, -1.0])
     th1 = (psi[:, None] + sign[None, :] * phi[:, None] + 0.5 * math.pi)[:, :, None, None]
     c1, s1 = np.cos(th1), np.sin(th1)
 
-    # theta_5: flange height along the shoulder axis z_1 = (s1, -c1, 0) is d4 + d6 c5.
-    c5 = (col(p[:, 0]) * s1 - col(p[:, 1]) * c1 - _D4) / _D6
-    ok5 = np.abs(c5) <= 1.0 + _COS_TOL
-    th5 = sign[None, None, :, None] * np.arccos(np.clip(c5, -1.0, 1.0))
-    s5 = np.sin(th5)
-
-    # theta_6: z_1 in the flange frame is (s5 c6, -s5 s6, c5).
+    # theta_5, theta_6: z_1 = (s1, -c1, 0) seen in the flange frame is
+    # (s5 c6, -s5 s6, c5). Hawkins takes c5 from the flange height along z_1,
+    # (p_06 . z_1 - d4) / d6; with p_05 . z_1 = d4 (theta_1's condition) that
+    # equals z_6 . z_1, used here with |s5| = |(x_6 . z_1, y_6 . z_1)| so
+    # theta_5 = atan2 keeps full precision near the singularity.
     zx = col(x6[:, 0]) * s1 - col(x6[:, 1]) * c1
     zy = col(y6[:, 0]) * s1 - col(y6[:, 1]) * c1
-    singular = np.abs(s5) < _SING_TOL
-    safe5 = np.where(singular, 1.0, s5)
-    th6 = np.arctan2(-zy / safe5, zx / safe5)
+    c5 = col(z6[:, 0]) * s1 - col(z6[:, 1]) * c1
+    s5abs = np.hypot(zx, zy)
+    sign5 = sign[None, None, :, None]
+    th5 = sign5 * np.arctan2(s5abs, c5)
+    s5 = sign5 * s5abs
+    singular = s5abs < _SING_TOL
+    th6 = np.arctan2(-sign5 * zy, sign5 * zx)
     if q6_singular is None:
         ok6 = ~singular
     else:
@@ -242,9 +248,10 @@ def ur5_ik_branches(T, q6_singular=None):
     th4 = th234 - th2 - th3
 
     shape = th3.shape
-    q = np.stack([np.broadcast_to(t, shape) for t in (th1, th2, th3, th4, th5, th6)], axis=-1)
-    valid = col(ok1) & ok5 & ok6 & ok3
-    valid = np.broadcast_to(valid, shape)
+    q = np.empty(shape + (6,))
+    for i, t in enumerate((th1, th2, th3, th4, th5, th6)):
+        q[..., i] = t
+    valid = np.broadcast_to(col(ok1) & ok6 & ok3, shape)
     q = np.where(valid[..., None], _wrap_pi(q), np.nan)
     return q.reshape(batch + (8, 6)), valid.reshape(batch + (8,))
 
@@ -256,6 +263,8 @@ def wrap_to_limits(q, limits=_DEFAULT_LIMITS):
     """
     q = _wrap_pi(_joints(q))
     lo, hi = np.asarray(limits.q_min), np.asarray(limits.q_max)
+    if np.all((q >= lo) & (q <= hi)):
+        return q
     best = np.full(q.shape, np.nan)
     # Visit k = 0, 1, -1, 2, -2 ...: the first in range is nearest 0.
     kmax = int(math.ceil(max(np.abs(lo).max(), np.abs(hi).max()) / _TWO_PI)) + 1
@@ -282,11 +291,9 @@ def ur5_ik(T, limits=_DEFAULT_LIMITS, q6_singular=None):
     q = q[~np.isnan(q).any(axis=1)]
     # Boundary poses (stretched elbow, wrist centre on the d4 cylinder) give
     # coincident branches: keep one of each.
-    keep = []
-    for i in range(len(q)):
-        if all(np.abs(q[i] - q[j]).max() > 1e-9 for j in keep):
-            keep.append(i)
-    return q[keep]
+    close = np.abs(q[:, None, :] - q[None, :, :]).max(axis=-1) <= 1e-9
+    dup = np.tril(close, k=-1).any(axis=1)
+    return q[~dup]
 
 
 def _weights(weights):

@@ -1,0 +1,230 @@
+#!/usr/bin/env python3
+"""Actuator-pose solver (paper eq. 20) in a realistic control sequence, and
+the force the paper's magnets exert at 200 mm.
+
+1. Solver time per cycle: the closed loop of Algorithm 2 at 100 Hz on the
+   paper's line experiment (Sec. V-C): the probe between two horizontal planes
+   at 100 mm height (the planes carry z), a straight-line target at 10 mm/s
+   with m_d = -z, the actuator starting 220 mm above the probe. Each cycle:
+   noisy pose estimate -> VelocityEstimator -> PD (eq. 19) -> ActuatorSolver
+   (eq. 20, default limits) -> the probe moves under the dipole force, friction
+   and a tether damping. Reports solve time p50 / p99 / max, iterations, status
+   counts, actuator-probe distance and the lateral tracking error after 9 s.
+   The plant uses the same point-dipole force as the controller (this bench
+   times the solver; it is not a model-mismatch study).
+2. The force on the probe with the actuator 200 mm above (coaxial, the
+   strongest orientation): the closed form 3 mu0 m_a m_c / (2 pi r^4), the
+   dipole model, and magpylib's getFT on the finite N45 cylinder and N52
+   cuboid (meshed). Paper: 0.85 N maximum.
+
+Physical numbers from config/rig.yaml. Prints a table of targets vs measured
+values and writes bench/results/control_solver.json.
+
+Usage: python bench/bench_control_solver.py [--seconds S]
+"""
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve()
+sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
+
+from matatee_core.config import load_rig  # noqa: E402
+from matatee_core.ctl_actuator_solver import (  # noqa: E402
+    ActuatorSolver, ActuatorSolverConfig, SolverStatus)
+from matatee_core.ctl_pd import (  # noqa: E402
+    PDGains, VelocityEstimator, friction_force, pd_wrench, pose_errors, velocity_errors)
+from matatee_core.ctl_trajectory import LinePath  # noqa: E402
+from matatee_core.force_dipole import dipole_force_torque  # noqa: E402
+from matatee_core.magnets import MU0  # noqa: E402
+
+RESULTS = HERE.parent / 'results' / 'control_solver.json'
+RIG = HERE.parents[1] / 'config' / 'rig.yaml'
+
+RATE = 100.0          # Hz, control loop (the EKF's rate)
+SUBSTEPS = 10         # plant integration steps per cycle
+FRICTION = 0.1        # N, constant friction of eq. 17 (paper: 0.05-0.2 N range; both plant
+                      # and controller)
+TETHER_DAMPING = 0.3  # N s/m, the tether as a damper (Sec. IV-D-1), plant only
+POS_NOISE = 1.0e-3    # m, std of the position estimate per axis
+AXIS_NOISE = math.radians(1.0)   # rad, std of the moment-direction estimate
+
+
+def closed_loop(rig, seconds, seed=0):
+    rng = np.random.default_rng(seed)
+    m_c_mag = rig.capsule.moment
+    m_a_mag = rig.actuator.moment
+    mass = rig.probe_mass
+    g = rig.gravity
+    z_probe = 0.10
+    path = LinePath([-0.12, 0.0, z_probe], [0.18, 0.0, z_probe], speed=0.01, m_d=[0, 0, -1.0])
+    cfg = ActuatorSolverConfig(workspace_lo=tuple(rig.actuator_workspace.lo),
+                               workspace_hi=tuple(rig.actuator_workspace.hi),
+                               capsule_moment=m_c_mag, actuator_moment=m_a_mag)
+    solver = ActuatorSolver(cfg)
+    gains = PDGains()
+    est = VelocityEstimator(window=5)
+    # the line experiment's start: probe ~on the line, actuator 220 mm above it
+    p = np.array([-0.12, 0.0, z_probe])
+    v = np.zeros(3)
+    m_c_true = np.array([0.0, 0.0, -1.0])
+    solver.reset(p + [0.0, 0.0, 0.22], [0.0, 0.0, -1.0])
+    dt = 1.0 / RATE
+    n = int(round(seconds * RATE))
+    rec = {'solve_time': [], 'iterations': [], 'evaluations': [], 'status': [],
+           'distance': [], 'lateral': [], 't': [], 'force_pred': [], 'force_req': []}
+    for k in range(n):
+        t = k * dt
+        p_hat = p + rng.normal(0.0, POS_NOISE, 3)
+        m_hat = m_c_true + rng.normal(0.0, AXIS_NOISE, 3)
+        m_hat /= np.linalg.norm(m_hat)
+        v_hat, m_dot = est.update(t, p_hat, m_hat)
+        p_d, m_d, _, _ = path.target(t)
+        e_p, e_o = pose_errors(p_hat, m_hat, p_d, m_d)
+        de_p, de_o = velocity_errors(v_hat, m_dot, m_d)
+        f_d, tau_d = pd_wrench(e_p, de_p, e_o, de_o, v_hat, gains, mass, FRICTION, gravity=g)
+        sol = solver.solve(p_hat, m_hat, f_d, tau_d, dt)
+        rec['solve_time'].append(sol.solve_time)
+        rec['iterations'].append(sol.iterations)
+        rec['evaluations'].append(sol.evaluations)
+        rec['status'].append(sol.status.value)
+        rec['distance'].append(float(np.linalg.norm(sol.p_a - p)))
+        rec['lateral'].append(float(p[1]))
+        rec['t'].append(t)
+        rec['force_pred'].append(float(np.linalg.norm(sol.force)))
+        rec['force_req'].append(float(np.linalg.norm(f_d)))
+        # plant: the probe between the planes (z carried by them), eq. 18 in x, y
+        h = dt / SUBSTEPS
+        for _ in range(SUBSTEPS):
+            f_mag, _ = dipole_force_torque(p, m_c_mag * m_c_true, sol.p_a, m_a_mag * sol.m_hat_a)
+            f = f_mag + mass * g + friction_force(v, FRICTION, 0.002) - TETHER_DAMPING * v
+            f[2] = 0.0
+            v = v + f / mass * h
+            p = p + v * h
+    return rec
+
+
+def force_at_200mm(rig):
+    mc = rig.capsule.moment
+    ma = rig.actuator.moment
+    r = 0.200
+    closed = 3.0 * MU0 * ma * mc / (2.0 * math.pi * r ** 4)
+    f_dip, _ = dipole_force_torque([0, 0, 0.1], [0, 0, -mc], [0, 0, 0.1 + r], [0, 0, -ma])
+    out = {'closed_form_N': closed, 'dipole_model_N': float(f_dip[2])}
+    # off-axis: the largest force over actuator directions at 200 mm straight
+    # above (a coarse sweep); coaxial should be the maximum
+    best = 0.0
+    for th in np.linspace(0, math.pi, 37):
+        for ph in np.linspace(0, 2 * math.pi, 36, endpoint=False):
+            u = np.array([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th)])
+            f, _ = dipole_force_torque([0, 0, 0.1], [0, 0, -mc], [0, 0, 0.1 + r], ma * u)
+            best = max(best, float(np.linalg.norm(f)))
+    out['max_over_actuator_direction_N'] = best
+    try:
+        import magpylib as magpy
+        cyl = magpy.magnet.Cylinder(dimension=tuple(rig.actuator.dimensions),
+                                    polarization=(0, 0, -rig.actuator.remanence),
+                                    position=(0, 0, 0.1 + r))
+        cub = magpy.magnet.Cuboid(dimension=tuple(rig.capsule.dimensions),
+                                  polarization=(0, 0, -rig.capsule.remanence),
+                                  position=(0, 0, 0.1))
+        F, T = magpy.getFT(cyl, cub, meshing=(8, 8, 8))
+        out['magpylib_finite_magnets_N'] = float(np.asarray(F).ravel()[2])
+    except Exception as exc:   # magpylib is an oracle here, not a dependency
+        out['magpylib_finite_magnets_N'] = None
+        out['magpylib_error'] = repr(exc)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--seconds', type=float, default=30.0, help='simulated seconds (default 30)')
+    args = ap.parse_args()
+    rig = load_rig(RIG)
+    wall = time.perf_counter()
+    rec = closed_loop(rig, args.seconds)
+    wall = time.perf_counter() - wall
+    st = np.array(rec['solve_time']) * 1e3
+    it = np.array(rec['iterations'])
+    ev = np.array(rec['evaluations'])
+    t = np.array(rec['t'])
+    lat = np.abs(np.array(rec['lateral']))
+    dist = np.array(rec['distance'])
+    statuses = {s.value: rec['status'].count(s.value) for s in SolverStatus}
+    after9 = lat[t >= 9.0]
+    forces = force_at_200mm(rig)
+
+    rows = [
+        ('solver time p50 (ms)', '-', f'{np.percentile(st, 50):.3f}'),
+        ('solver time p99 (ms)', '< 5', f'{np.percentile(st, 99):.3f}'),
+        ('solver time max (ms)', '-', f'{st.max():.3f}'),
+        ('LM iterations p50 / p99 / max', '-',
+         f'{np.percentile(it, 50):.0f} / {np.percentile(it, 99):.0f} / {it.max()}'),
+        ('model evaluations p50 / p99', '-',
+         f'{np.percentile(ev, 50):.0f} / {np.percentile(ev, 99):.0f}'),
+        ('status counts', '-', ', '.join(f'{k} {v}' for k, v in statuses.items())),
+        ('actuator-probe distance (mm)', '200-250',
+         f'{1e3 * np.percentile(dist, 5):.0f}-{1e3 * np.percentile(dist, 95):.0f} (5-95 %)'),
+        ('lateral error after 9 s (mm)', 'paper 1.97 +- 2.97',
+         f'{1e3 * after9.mean():.2f} +- {1e3 * after9.std():.2f}' if after9.size else 'n/a'),
+        ('force at 200 mm, closed form (N)', 'paper 0.85', f'{forces["closed_form_N"]:.3f}'),
+        ('force at 200 mm, dipole model (N)', 'paper 0.85', f'{forces["dipole_model_N"]:.3f}'),
+        ('max over actuator direction (N)', '= coaxial',
+         f'{forces["max_over_actuator_direction_N"]:.3f}'),
+        ('force at 200 mm, magpylib finite (N)', 'paper 0.85',
+         'n/a' if forces['magpylib_finite_magnets_N'] is None
+         else f'{forces["magpylib_finite_magnets_N"]:.3f}'),
+    ]
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    print(f'bench_control_solver: {len(st)} cycles at {RATE:.0f} Hz '
+          f'({args.seconds:.0f} s simulated, {wall:.1f} s wall)')
+    print(f'{"quantity".ljust(w0)}  {"target".ljust(w1)}  measured')
+    for a, b, c in rows:
+        print(f'{a.ljust(w0)}  {b.ljust(w1)}  {c}')
+
+    result = {
+        'bench': 'control_solver',
+        'python': platform.python_version(),
+        'numpy': np.__version__,
+        'machine': platform.machine(),
+        'cycles': int(len(st)),
+        'rate_hz': RATE,
+        'capsule_moment_Am2': rig.capsule.moment,
+        'actuator_moment_Am2': rig.actuator.moment,
+        'solver_time_ms': {'p50': float(np.percentile(st, 50)),
+                           'p99': float(np.percentile(st, 99)),
+                           'max': float(st.max()), 'target_p99': 5.0},
+        'iterations': {'p50': float(np.percentile(it, 50)),
+                       'p99': float(np.percentile(it, 99)), 'max': int(it.max())},
+        'evaluations': {'p50': float(np.percentile(ev, 50)),
+                        'p99': float(np.percentile(ev, 99)), 'max': int(ev.max())},
+        'status_counts': statuses,
+        'distance_mm': {'p5': float(1e3 * np.percentile(dist, 5)),
+                        'p50': float(1e3 * np.percentile(dist, 50)),
+                        'p95': float(1e3 * np.percentile(dist, 95))},
+        'lateral_error_after_9s_mm': ({'mean': float(1e3 * after9.mean()),
+                                       'std': float(1e3 * after9.std())}
+                                      if after9.size else None),
+        'force_at_200mm': forces,
+        'paper_force_N': 0.85,
+        'p99_target_met': bool(np.percentile(st, 99) < 5.0),
+    }
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(result, indent=2) + '\n')
+    print(f'wrote {RESULTS}')
+
+
+if __name__ == '__main__':
+    main()

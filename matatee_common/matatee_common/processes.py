@@ -1,0 +1,94 @@
+"""Start nodes from their installed executables, as `ros2 run` would, each in its own process
+group (so a stop reaches its children too), with output to a log file. Used by bringup and tests."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+
+def ros_env(domain_id: int, **extra) -> dict:
+    """This environment with loopback-only DDS on the given domain id."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    env.update({k: str(v) for k, v in extra.items()})
+    return env
+
+
+def executable(package: str, name: str) -> Path:
+    """Where `ros2 run package name` finds it: <prefix>/lib/<package>/<name>."""
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        path = Path(prefix) / 'lib' / package / name
+        if path.is_file():
+            return path
+    raise FileNotFoundError(f'{package}/{name} not installed (run colcon build; source install/setup.bash)')
+
+
+class NodeProcess:
+    """A node started from its installed executable, as `ros2 run` would; output to a log file."""
+
+    def __init__(self, package, name, domain_id, args=(), params_file=None, params=None, log_dir=None):
+        cmd = [str(executable(package, name))]
+        ros_args = []
+        if params_file:
+            ros_args += ['--params-file', str(params_file)]
+        for k, v in (params or {}).items():
+            ros_args += ['-p', f'{k}:={_param(v)}']
+        cmd += list(args)
+        if ros_args:
+            cmd += ['--ros-args'] + ros_args
+        log_dir = Path(log_dir or os.environ.get('MATATEE_TEST_LOGS', '/tmp'))
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log_path = log_dir / f'{name}-{domain_id}-{os.getpid()}-{time.monotonic_ns()}.log'
+        self._log = open(self.log_path, 'w')
+        self.name = name
+        self.proc = subprocess.Popen(cmd, env=ros_env(domain_id), stdout=self._log,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig=signal.SIGINT):
+        """Send a signal to the node's whole process group (no-op once it is gone)."""
+        try:
+            os.killpg(self.proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop(self, timeout=10.0) -> int:
+        """SIGINT (as Ctrl-C), then SIGKILL after `timeout`; leaves nothing of the group behind."""
+        if self.proc.poll() is None:
+            self.signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.proc.wait(5)
+        self.signal(signal.SIGKILL)  # any child the node left in its group
+        if not self._log.closed:
+            self._log.close()
+        return self.proc.returncode
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def _param(v) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, (list, tuple)):
+        return '[' + ','.join(_param(x) for x in v) + ']'
+    return str(v)
+
+

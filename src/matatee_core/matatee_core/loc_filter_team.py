@@ -1,0 +1,357 @@
+"""The team's tracking filter for the capsule: the paper's measurement model
+(dipole, eq. 1; Jacobian J_i of Sec. IV-C-3) with a consistent noise model,
+robust gating, and an information-form iterated update.
+
+Differences from the paper's EKF (loc_ekf_paper) and why:
+
+* Process noise in consistent units, scaled by the step dt (PAPER-NOTES
+  item 4). Motion model 'constant_velocity' (state [p, yaw, v], white
+  acceleration of spectral density q_a m^2/s^3; Bar-Shalom, Li & Kirubarajan,
+  "Estimation with Applications to Tracking and Navigation", 2001, Sec. 6.2.2)
+  or 'random_walk' (state [p, yaw], q_p m^2/s). The accelerometer is not
+  integrated: at 100 Hz 1/2 (R a + g) dt^2 is micrometres, while a 1 deg
+  roll/pitch error makes it a 0.17 m/s^2 bias.
+* Yaw from the gyro, R_bar = R_c R{omega dt} as in the paper, with angle
+  random walk q_yaw rad^2/s; its variance is capped at max_yaw_std^2 so a
+  vertical magnet axis (yaw unobservable from the field, PAPER-NOTES item 3)
+  leaves yaw to the gyro without the covariance blowing up. Yaw is wrapped
+  to (-pi, pi] after every step and in every state difference.
+* Measurement covariance per sensor, isotropic: sigma_i^2 = sigma_noise,i^2
+  + (k_c |b_c,i|)^2 + (k_a |b_a,i|)^2 -- the sensor's own noise (IIS2MDC
+  ~3 mG RMS = 3e-7 T; or what the background run measured), plus model error
+  terms proportional to the predicted capsule field (dipole vs finite
+  magnet) and to the actuator's field at that sensor (the actuator model is
+  imperfect and its field is 10-100x the capsule's).
+* Sensors dropped by the caller's mask (status flags, saturation) and by a
+  per-sensor Mahalanobis gate on the predicted innovation, nu_i' S_i^-1 nu_i
+  > chi2_3(p) with S_i = J_i P J_i' + sigma_i^2 I_3 (3 x 3 each); a whole
+  update gate on NIS > chi2_3M(p) (update skipped, the prior kept).
+* Information-form update (Gauss-Newton on the MAP cost, an iterated EKF;
+  Bell & Cathey, IEEE TAC 38(2), 1993): Y = P_bar^-1 + H' W H (state-sized),
+  never the 3N x 3N innovation covariance; the NIS comes from the Woodbury
+  identity nu' S^-1 nu = nu' W nu - g' Y^-1 g, g = H' W nu. Extra iterations
+  run only while the step is large (re-acquisition), so tracking costs one
+  model evaluation per update.
+"""
+
+import math
+
+import numpy as np
+from scipy.stats import chi2
+
+from .field_dipole import capsule_field_and_jacobian
+from .loc_ekf_paper import EKFUpdate, check_field, check_mask
+from .loc_least_squares import wrap_angle
+from .rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
+
+__all__ = ['TeamFilter']
+
+_YAW = 3
+
+
+def _real(v, name, lo=None):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a real number, got {v!r}') from None
+    if not math.isfinite(f) or (lo is not None and f < lo):
+        raise ValueError(f'{name} must be finite{"" if lo is None else f" and >= {lo}"}, got {v!r}')
+    return f
+
+
+def _prob(v, name):
+    f = _real(v, name)
+    if not 0.0 < f < 1.0:
+        raise ValueError(f'{name} must be a probability in (0, 1), got {v!r}')
+    return f
+
+
+class TeamFilter:
+    """Capsule tracker; see the module docstring for the model.
+
+    sensors (N, 3) m; moment_magnitude |m_c| A m^2.
+    motion_model: 'constant_velocity' (7 states) or 'random_walk' (4).
+    accel_noise q_a (m^2/s^3, constant velocity) / position_noise q_p (m^2/s,
+    random walk); yaw_noise q_yaw (rad^2/s) with a gyro sample,
+    yaw_noise_no_gyro without; velocity_damping: velocity is multiplied by
+    exp(-dt / tau) with tau = velocity_time_constant (s; inf = none).
+    sensor_noise: sigma per axis (T), scalar or (N,); capsule_model_error,
+    actuator_model_error: the relative k_c, k_a. sensor_gate, update_gate:
+    acceptance probabilities of the chi-square gates (None = no gate);
+    max_rejected_fraction: if the per-sensor gate would drop more than this
+    fraction, the prior is judged wrong rather than the sensors and no sensor
+    is dropped. max_iterations; another Gauss-Newton iteration runs while the last step
+    exceeds iterate_tol (m) in position or iterate_tol_yaw (rad) in yaw.
+    """
+
+    name = 'team'
+
+    def __init__(self, sensors, moment_magnitude, *, motion_model='constant_velocity',
+                 accel_noise=0.05, position_noise=1e-5, yaw_noise=1e-4,
+                 yaw_noise_no_gyro=0.1, velocity_time_constant=1.0,
+                 sensor_noise=3e-7, capsule_model_error=0.0, actuator_model_error=0.01,
+                 sensor_gate=0.9999, update_gate=1.0 - 1e-6, max_rejected_fraction=0.5,
+                 max_iterations=3, iterate_tol=5e-4, iterate_tol_yaw=2e-2, max_yaw_std=math.pi / 2,
+                 min_sensors=3):
+        s = np.asarray(sensors, dtype=float)
+        if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
+            raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
+        self.sensors = s
+        self.n_sensors = n = s.shape[0]
+        self.moment_magnitude = _real(moment_magnitude, 'moment_magnitude', 0.0)
+        if self.moment_magnitude <= 0:
+            raise ValueError(f'moment_magnitude must be positive, got {moment_magnitude!r}')
+        if motion_model not in ('constant_velocity', 'random_walk'):
+            raise ValueError("motion_model must be 'constant_velocity' or 'random_walk', "
+                             f'got {motion_model!r}')
+        self.motion_model = motion_model
+        self.dim = 7 if motion_model == 'constant_velocity' else 4
+        self.accel_noise = _real(accel_noise, 'accel_noise', 0.0)
+        self.position_noise = _real(position_noise, 'position_noise', 0.0)
+        self.yaw_noise = _real(yaw_noise, 'yaw_noise', 0.0)
+        self.yaw_noise_no_gyro = _real(yaw_noise_no_gyro, 'yaw_noise_no_gyro', 0.0)
+        tau = float(velocity_time_constant)
+        if not tau > 0:
+            raise ValueError(f'velocity_time_constant must be > 0, got {velocity_time_constant!r}')
+        self.velocity_time_constant = tau
+        sn = np.broadcast_to(np.asarray(sensor_noise, dtype=float), (n,)).copy()
+        if not (np.isfinite(sn).all() and (sn > 0).all()):
+            raise ValueError(f'sensor_noise must be positive and finite, got {sensor_noise!r}')
+        self.sensor_noise = sn
+        self.capsule_model_error = _real(capsule_model_error, 'capsule_model_error', 0.0)
+        self.actuator_model_error = _real(actuator_model_error, 'actuator_model_error', 0.0)
+        self.sensor_gate = None if sensor_gate is None else _prob(sensor_gate, 'sensor_gate')
+        self.update_gate = None if update_gate is None else _prob(update_gate, 'update_gate')
+        self._gate3 = math.inf if sensor_gate is None else float(chi2.ppf(self.sensor_gate, 3))
+        dofs = np.arange(3 * n + 1)
+        self._gate_all = (np.full(dofs.size, np.inf) if update_gate is None else
+                          np.r_[np.inf, chi2.ppf(self.update_gate, dofs[1:])])
+        self.max_rejected_fraction = _real(max_rejected_fraction, 'max_rejected_fraction', 0.0)
+        self.max_iterations = int(max_iterations)
+        if self.max_iterations < 1:
+            raise ValueError(f'max_iterations must be >= 1, got {max_iterations!r}')
+        self.iterate_tol = _real(iterate_tol, 'iterate_tol', 0.0)
+        self.iterate_tol_yaw = _real(iterate_tol_yaw, 'iterate_tol_yaw', 0.0)
+        self.max_yaw_std = _real(max_yaw_std, 'max_yaw_std', 0.0)
+        self.min_sensors = int(min_sensors)
+        if self.min_sensors < 2:
+            raise ValueError(f'min_sensors must be >= 2, got {min_sensors!r}')
+        self.x = None
+        self.P = None
+        self.roll = 0.0
+        self.pitch = 0.0
+        self._fq = None
+
+    # --- state ---------------------------------------------------------------
+
+    @property
+    def initialized(self):
+        return self.x is not None
+
+    @property
+    def covariance(self):
+        """4 x 4 covariance of [x y z yaw] (m^2, rad^2)."""
+        return self.P[:4, :4].copy()
+
+    @property
+    def velocity(self):
+        return self.x[4:7].copy() if self.dim == 7 else np.zeros(3)
+
+    def initialize(self, x0, roll, pitch, P0=None, velocity=None):
+        """Start at x0 = [p, yaw] with 4 x 4 covariance P0 (default: 1 mm,
+        ~3 deg std; e.g. the LS covariance); velocity (3,) m/s (default 0,
+        std 20 mm/s) for the constant velocity model."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (4,) or not np.isfinite(x0).all():
+            raise ValueError(f'x0 must be a finite [x, y, z, yaw], got {x0!r}')
+        P0 = np.diag([1e-6, 1e-6, 1e-6, 3e-3]) if P0 is None else np.array(P0, dtype=float)
+        if P0.shape != (4, 4) or not np.isfinite(P0).all():
+            raise ValueError(f'P0 must be a finite 4 x 4 matrix, got shape {P0.shape}')
+        x = np.zeros(self.dim)
+        x[:4] = x0
+        x[_YAW] = wrap_angle(x[_YAW])
+        P = np.zeros((self.dim, self.dim))
+        P[:4, :4] = 0.5 * (P0 + P0.T)
+        if self.dim == 7:
+            if velocity is not None:
+                v = np.asarray(velocity, dtype=float)
+                if v.shape != (3,) or not np.isfinite(v).all():
+                    raise ValueError(f'velocity must be a finite 3-vector, got {velocity!r}')
+                x[4:] = v
+            P[4:, 4:] = np.eye(3) * 0.02 ** 2
+        self.x, self.P = x, P
+        self.roll, self.pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
+        self._cap_yaw()
+
+    def _require(self):
+        if self.x is None:
+            raise ValueError('TeamFilter used before initialize()')
+
+    def _cap_yaw(self):
+        vmax = self.max_yaw_std ** 2
+        v = self.P[_YAW, _YAW]
+        if v > vmax:
+            f = math.sqrt(vmax / v)   # scale row and column: stays PSD
+            self.P[_YAW, :] *= f
+            self.P[:, _YAW] *= f
+
+    # --- prediction ----------------------------------------------------------
+
+    def transition(self, dt):
+        """(F, Q) of the motion model for a step dt (s) with a gyro sample
+        (copies)."""
+        if self._fq is None or self._fq[0] != dt:
+            self._fq = (dt,) + self._transition(dt)
+        return self._fq[1].copy(), self._fq[2].copy()
+
+    def _transition(self, dt):
+        d = self.dim
+        F = np.eye(d)
+        Q = np.zeros((d, d))
+        Q[_YAW, _YAW] = self.yaw_noise * dt
+        if d == 4:
+            Q[:3, :3] = np.eye(3) * self.position_noise * dt
+        else:
+            a = math.exp(-dt / self.velocity_time_constant)
+            F[:3, 4:] = np.eye(3) * dt
+            F[4:, 4:] = np.eye(3) * a
+            q = self.accel_noise
+            Q[:3, :3] = np.eye(3) * q * dt ** 3 / 3.0
+            Q[:3, 4:] = Q[4:, :3] = np.eye(3) * q * dt ** 2 / 2.0
+            Q[4:, 4:] = np.eye(3) * q * dt
+        return F, Q
+
+    def predict(self, dt, accel=None, gyro=None):
+        """Advance by dt (s). gyro (3,) rad/s, probe frame (None: no IMU
+        sample, yaw held with the larger yaw_noise_no_gyro). accel is
+        accepted for interface parity with PaperEKF and not used."""
+        self._require()
+        dt = _real(dt, 'dt', 0.0)
+        if accel is not None:
+            a = np.asarray(accel, dtype=float)
+            if a.shape != (3,) or not np.isfinite(a).all():
+                raise ValueError(f'accel must be a finite 3-vector, got {accel!r}')
+        F, Q = self.transition(dt)
+        if gyro is not None:
+            w = np.asarray(gyro, dtype=float)
+            if w.shape != (3,) or not np.isfinite(w).all():
+                raise ValueError(f'gyro must be a finite 3-vector, got {gyro!r}')
+            yaw = self._yaw_after(w, dt)
+        else:
+            yaw = self.x[_YAW]
+            Q[_YAW, _YAW] = self.yaw_noise_no_gyro * dt
+        x = F @ self.x
+        x[_YAW] = wrap_angle(yaw)
+        P = F @ self.P @ F.T + Q
+        self.x, self.P = x, 0.5 * (P + P.T)
+        self._cap_yaw()
+
+    def _yaw_after(self, w, dt):
+        """Yaw of R_c R{omega dt}. ZYX Euler-angle kinematics, yaw_dot =
+        (w_y sin(roll) + w_z cos(roll)) / cos(pitch) (e.g. Titterton & Weston,
+        "Strapdown Inertial Navigation Technology", 2004, eq. 3.52): first
+        order in dt like the composition, and a few scalar operations. Near
+        gimbal lock the exact composition (paper eq. 18) is used."""
+        cp = math.cos(self.pitch)
+        if abs(cp) < 0.05:
+            R = rpy_to_matrix(self.roll, self.pitch, self.x[_YAW]) @ rotvec_to_matrix(w * dt)
+            return matrix_to_rpy(R)[2]
+        sr, cr = math.sin(self.roll), math.cos(self.roll)
+        return self.x[_YAW] + dt * (w[1] * sr + w[2] * cr) / cp
+
+    # --- measurement ---------------------------------------------------------
+
+    def measurement_variance(self, capsule_pred, actuator_field=None, mask=None):
+        """sigma_i^2 (N,) or (M,) (T^2): sensor noise + model error terms."""
+        sn = self.sensor_noise if mask is None else self.sensor_noise[mask]
+        var = sn ** 2 + (self.capsule_model_error ** 2) * np.sum(capsule_pred ** 2, axis=1)
+        if actuator_field is not None and self.actuator_model_error > 0:
+            ba = actuator_field if mask is None else actuator_field[mask]
+            var = var + (self.actuator_model_error ** 2) * np.sum(ba ** 2, axis=1)
+        return var
+
+    def update(self, field, roll, pitch, mask=None, actuator_field=None):
+        """One measurement update. field: capsule field b~_c (N, 3) T;
+        roll, pitch: IMU angles now (rad); mask (N,) bool usable sensors;
+        actuator_field (N, 3) T: the actuator model field at the sensors
+        (for the model-error term; None = no actuator). Returns EKFUpdate,
+        whose mask is the set of sensors actually used."""
+        self._require()
+        n = self.n_sensors
+        z = check_field(field, n)
+        roll, pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
+        mask = check_mask(mask, n) & np.isfinite(z).all(axis=1)
+        if actuator_field is not None:
+            actuator_field = check_field(actuator_field, n, 'actuator_field')
+            mask &= np.isfinite(actuator_field).all(axis=1)
+        idx = np.flatnonzero(mask)
+        if idx.size < self.min_sensors:
+            self.roll, self.pitch = roll, pitch
+            return EKFUpdate(False, math.nan, math.nan, 3 * idx.size, idx.size, mask,
+                             reason=f'only {idx.size} usable sensors (< {self.min_sensors})')
+        x0, P0, d = self.x.copy(), self.P, self.dim
+        mm = self.moment_magnitude
+        B, J = capsule_field_and_jacobian(self.sensors[idx], x0[:3], x0[_YAW], roll, pitch, mm)
+        nu = z[idx] - B
+        var = self.measurement_variance(B, actuator_field, idx)
+        prior_mismatch = False
+        if self.sensor_gate is not None:
+            # Per-sensor gate: S_i = J_i P4 J_i' + var_i I (only [p, yaw] enter h).
+            S = J @ P0[:4, :4] @ J.transpose(0, 2, 1)
+            S[:, [0, 1, 2], [0, 1, 2]] += var[:, None]
+            d2 = np.einsum('ni,ni->n', nu, np.linalg.solve(S, nu[:, :, None])[:, :, 0])
+            keep = d2 <= self._gate3
+            if keep.sum() < max(self.min_sensors, (1.0 - self.max_rejected_fraction) * idx.size):
+                prior_mismatch = True   # the prior is off, not most of the sensors
+            elif not keep.all():
+                idx, nu, J, var = idx[keep], nu[keep], J[keep], var[keep]
+        used = np.zeros(n, dtype=bool)
+        used[idx] = True
+        w3 = np.repeat(1.0 / var, 3)                   # W = diag(1 / sigma_i^2), per component
+        Y0 = np.linalg.inv(P0)
+        Hf = J.reshape(-1, 4)
+        HtW = Hf.T * w3
+        nuf = nu.reshape(-1)
+        Y = Y0.copy()
+        Y[:4, :4] += HtW @ Hf
+        gd = np.zeros(d)
+        gd[:4] = HtW @ nuf
+        Yinv = np.linalg.inv(Y)
+        delta = Yinv @ gd
+        # Woodbury: nu' S^-1 nu = nu' W nu - g' Y^-1 g.
+        nis = float(nuf @ (w3 * nuf) - gd @ delta)
+        dof = nuf.size
+        innov_rms = float(np.sqrt(np.mean(nuf * nuf)))
+        if nis > self._gate_all[dof]:
+            self.roll, self.pitch = roll, pitch
+            return EKFUpdate(False, innov_rms, nis, dof, idx.size, used,
+                             reason=f'update gated: NIS {nis:.3g} > chi2_{dof} threshold '
+                                    f'{self._gate_all[dof]:.3g}'
+                                    + (' (prior mismatch)' if prior_mismatch else ''))
+        x = x0 + delta
+        it = 1
+        s_sub, zs = self.sensors[idx], z[idx]
+        while it < self.max_iterations and (
+                delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol ** 2
+                or abs(delta[_YAW]) > self.iterate_tol_yaw):
+            x[_YAW] = wrap_angle(x[_YAW])
+            B, J = capsule_field_and_jacobian(s_sub, x[:3], x[_YAW], roll, pitch, mm)
+            Hf = J.reshape(-1, 4)
+            HtW = Hf.T * w3
+            Y = Y0.copy()
+            Y[:4, :4] += HtW @ Hf
+            dx = x0 - x
+            dx[_YAW] = wrap_angle(dx[_YAW])
+            gd = Y0 @ dx
+            gd[:4] += HtW @ (zs - B).reshape(-1)
+            Yinv = np.linalg.inv(Y)
+            delta = Yinv @ gd
+            x = x + delta
+            it += 1
+        x[_YAW] = wrap_angle(x[_YAW])
+        self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
+        self.roll, self.pitch = roll, pitch
+        self._cap_yaw()
+        return EKFUpdate(True, innov_rms, nis, dof, idx.size, used,
+                         reason='prior mismatch: per-sensor gate disabled' if prior_mismatch else '',
+                         iterations=it)

@@ -1,0 +1,508 @@
+"""Localization health and the whole localization pipeline (paper Algorithm 1
+plus the bookkeeping a running system needs).
+
+`HealthMonitor` is the status machine
+
+    INITIALIZING --(global LS succeeds)--> TRACKING --(bad for lost_timeout)--> LOST
+    LOST --(global LS succeeds)--> TRACKING
+
+"bad" = the update was rejected or inconsistent (NIS / dof above a limit,
+fewer than min_sensors usable, LS failure, estimate outside the workspace).
+DEGRADED is a flag beside the status: the IMU or the actuator pose is stale.
+
+`LocalizationPipeline` ties together the background (loc_background), the
+separation of the capsule field (loc_separation), the global LS
+initialization (loc_least_squares), the chosen tracker ('paper' =
+loc_ekf_paper.PaperEKF, 'team' = loc_filter_team.TeamFilter, 'ls' =
+loc_least_squares.LeastSquaresTracker) and the monitor. ROS-free: a node
+calls on_imu / on_actuator_pose / on_array with numpy arrays.
+"""
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from .field_dipole import capsule_field_and_jacobian
+from .loc_background import BackgroundAccumulator, SENSOR_OK, check_array_sample
+from .loc_ekf_paper import PaperEKF
+from .loc_filter_team import TeamFilter
+from .loc_least_squares import (CapsuleLeastSquares, LeastSquaresTracker,
+                                DEFAULT_WORKSPACE_HI, DEFAULT_WORKSPACE_LO)
+from .loc_separation import ActuatorParams, actuator_field, saturated_mask
+from .rotation import magnet_axis, rpy_to_matrix
+
+__all__ = ['Status', 'HealthConfig', 'HealthMonitor', 'LocalizationEstimate',
+           'LocalizationPipeline']
+
+
+class Status(str, Enum):
+    INITIALIZING = 'INITIALIZING'
+    TRACKING = 'TRACKING'
+    LOST = 'LOST'
+
+
+@dataclass(frozen=True)
+class HealthConfig:
+    """lost_timeout (s): how long updates must stay bad before LOST.
+    max_nis_per_dof: NIS / dof above which an update counts as bad (None =
+    the filter's default: team 10, paper 1000 -- its N = (1e-5 T)^2 I is not
+    the real noise, so its NIS scale is arbitrary). min_sensors: fewer usable
+    sensors is bad. imu_timeout, actuator_timeout (s): older inputs set
+    DEGRADED. reinit_interval (s): minimum time between global LS attempts
+    while not tracking (each costs tens of ms)."""
+    lost_timeout: float = 0.3
+    max_nis_per_dof: float = None
+    min_sensors: int = 8
+    imu_timeout: float = 0.1
+    actuator_timeout: float = 0.2
+    reinit_interval: float = 0.1
+
+    def __post_init__(self):
+        for name in ('lost_timeout', 'imu_timeout', 'actuator_timeout', 'reinit_interval'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f'HealthConfig.{name} must be finite and >= 0, got {v!r}')
+        if self.max_nis_per_dof is not None and not self.max_nis_per_dof > 0:
+            raise ValueError(f'HealthConfig.max_nis_per_dof must be > 0, got {self.max_nis_per_dof!r}')
+        if int(self.min_sensors) < 3:
+            raise ValueError(f'HealthConfig.min_sensors must be >= 3, got {self.min_sensors!r}')
+
+
+_DEFAULT_NIS = {'team': 10.0, 'paper': 1000.0, 'ls': math.inf}
+
+
+class HealthMonitor:
+    """Status machine; see the module docstring. Times in seconds."""
+
+    def __init__(self, config=None, filter_name='team'):
+        self.config = HealthConfig() if config is None else config
+        self.max_nis_per_dof = (self.config.max_nis_per_dof if self.config.max_nis_per_dof
+                                is not None else _DEFAULT_NIS[filter_name])
+        self.reset()
+
+    def reset(self):
+        self.status = Status.INITIALIZING
+        self.bad_since = None
+        self.last_reinit_attempt = None
+        self.reason = ''
+
+    def judge(self, accepted, nis, dof, sensors_used, inside=True):
+        """'' if an update is good, else why not."""
+        if sensors_used < self.config.min_sensors:
+            return f'{sensors_used} usable sensors < min_sensors {self.config.min_sensors}'
+        if not accepted:
+            return 'update rejected'
+        if not inside:
+            return 'estimate left the workspace'
+        if dof > 0 and math.isfinite(nis) and nis / dof > self.max_nis_per_dof:
+            return f'NIS/dof {nis / dof:.3g} > {self.max_nis_per_dof:.3g}'
+        if not math.isfinite(nis) and math.isfinite(self.max_nis_per_dof):
+            return 'NIS not finite'
+        return ''
+
+    def on_update(self, t, bad_reason):
+        """Record a tracking update at time t; returns the status."""
+        if self.status != Status.TRACKING:
+            return self.status
+        if not bad_reason:
+            self.bad_since = None
+            self.reason = ''
+        else:
+            if self.bad_since is None:
+                self.bad_since = t
+            self.reason = bad_reason
+            if t - self.bad_since >= self.config.lost_timeout:
+                self.status = Status.LOST
+                self.reason = f'LOST: {bad_reason} for {t - self.bad_since:.3f} s'
+        return self.status
+
+    def reinit_due(self, t):
+        return (self.last_reinit_attempt is None
+                or t - self.last_reinit_attempt >= self.config.reinit_interval)
+
+    def on_reinit(self, t, success, reason=''):
+        self.last_reinit_attempt = t
+        if success:
+            self.status = Status.TRACKING
+            self.bad_since = None
+            self.reason = ''
+        else:
+            self.reason = reason
+        return self.status
+
+
+@dataclass(frozen=True)
+class LocalizationEstimate:
+    """One output of the pipeline (what /probe/state carries).
+
+    t (s); status ('INITIALIZING' | 'TRACKING' | 'LOST'); degraded and
+    degraded_reasons (stale IMU / actuator pose); valid = status TRACKING.
+    position (3,) m, yaw/roll/pitch rad, R (3, 3) = Rz Ry Rx, magnet_axis =
+    R[:, 2], heading = R[:, 0] (NaN before the first fix; the last estimate
+    while LOST). covariance (4, 4) of [x y z yaw] (m^2, rad^2).
+    residual_rms (T): field residual after the update over the used sensors.
+    nis, nis_dof: normalized innovation squared and its degrees of freedom.
+    sensors_used, sensor_mask (N,) bool. filter: 'paper' | 'team' | 'ls'.
+    source: 'filter', 'ls_init' (this frame was a global LS fix) or 'none'.
+    reason: why not tracking / why the update was bad, or ''.
+    """
+    t: float
+    status: str
+    degraded: bool
+    degraded_reasons: tuple
+    valid: bool
+    position: np.ndarray
+    yaw: float
+    roll: float
+    pitch: float
+    R: np.ndarray
+    magnet_axis: np.ndarray
+    heading: np.ndarray
+    covariance: np.ndarray
+    residual_rms: float
+    nis: float
+    nis_dof: int
+    sensors_used: int
+    sensor_mask: np.ndarray
+    filter: str
+    source: str
+    reason: str = ''
+
+
+def _finite_time(t, name='t'):
+    try:
+        v = float(t)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a real number, got {t!r}') from None
+    if not math.isfinite(v):
+        raise ValueError(f'{name} must be finite, got {t!r}')
+    return v
+
+
+def _vec(v, name, n=3):
+    a = np.asarray(v, dtype=float)
+    if a.shape != (n,) or not np.isfinite(a).all():
+        raise ValueError(f'{name} must be a finite vector of length {n}, got {v!r}')
+    return a
+
+
+class LocalizationPipeline:
+    """Background + separation + global LS + tracker + health.
+
+    sensors (N, 3) m; moment_magnitude |m_c| A m^2.
+    filter: 'team' | 'paper' | 'ls'.
+    background: (N, 3) T array, a ready BackgroundAccumulator, or None to
+        collect `background_samples` frames first (no magnet present).
+    actuator: ActuatorParams (or mapping radius/diameter, length, remanence),
+        or None if there is no actuator in the scene.
+    full_scale (T): per-axis saturation; readings within 2 % of it are
+        dropped (None: no check). sensor_noise (T): nominal per-axis noise;
+        with an accumulated background the per-sensor measured std is used
+        where larger (team filter only).
+    workspace_lo/hi (m): the probe workspace (LS search and health check).
+    health: HealthConfig. ls_options / filter_options: extra keyword
+        arguments for CapsuleLeastSquares and the filter's constructor.
+    ls_solver: an existing CapsuleLeastSquares for the same array to share
+        (its precomputed search grid); ls_options is then ignored.
+    """
+
+    def __init__(self, sensors, moment_magnitude, *, filter='team', background=None,
+                 background_samples=100, actuator=None, full_scale=5e-3, sensor_noise=3e-7,
+                 workspace_lo=DEFAULT_WORKSPACE_LO, workspace_hi=DEFAULT_WORKSPACE_HI,
+                 health=None, ls_options=None, filter_options=None, ls_solver=None):
+        s = np.asarray(sensors, dtype=float)
+        if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 3 or not np.isfinite(s).all():
+            raise ValueError(f'sensors must be a finite (N, 3) array with N >= 3, got shape {s.shape}')
+        self.sensors = s
+        self.n_sensors = n = s.shape[0]
+        if filter not in ('team', 'paper', 'ls'):
+            raise ValueError(f"filter must be 'team', 'paper' or 'ls', got {filter!r}")
+        self.filter_name = filter
+        self.moment_magnitude = float(moment_magnitude)
+        self.actuator = None if actuator is None else ActuatorParams.coerce(actuator)
+        self.full_scale = None if full_scale is None else float(full_scale)
+        self.sensor_noise = float(sensor_noise)
+        self.workspace_lo = np.asarray(workspace_lo, dtype=float)
+        self.workspace_hi = np.asarray(workspace_hi, dtype=float)
+        self.health_config = HealthConfig() if health is None else health
+        if ls_solver is not None:
+            if not isinstance(ls_solver, CapsuleLeastSquares) or ls_solver.sensors.shape != s.shape \
+                    or not np.array_equal(ls_solver.sensors, s) \
+                    or ls_solver.moment_magnitude != self.moment_magnitude:
+                raise ValueError('ls_solver must be a CapsuleLeastSquares for the same sensors '
+                                 'and moment_magnitude')
+            self.ls = ls_solver
+        else:
+            ls_kw = dict(workspace_lo=self.workspace_lo, workspace_hi=self.workspace_hi)
+            ls_kw.update(ls_options or {})
+            self.ls = CapsuleLeastSquares(s, self.moment_magnitude, **ls_kw)
+        self._filter_options = dict(filter_options or {})
+        self._background_samples = int(background_samples)
+        self._initial_background = background
+        self._set_background(background)
+        self.reset()
+
+    # --- setup ---------------------------------------------------------------
+
+    def _set_background(self, background):
+        n = self.n_sensors
+        if background is None:
+            self._bg_acc = BackgroundAccumulator(n, self._background_samples)
+            self.background = None
+            self._bg_valid = None
+            self._bg_std = None
+        elif isinstance(background, BackgroundAccumulator):
+            if background.n_sensors != n:
+                raise ValueError(f'background has {background.n_sensors} sensors, expected {n}')
+            if not background.ready:
+                self._bg_acc = background
+                self.background = None
+            else:
+                self._bg_acc = None
+                self._use_background(background.mean, background.std)
+        else:
+            b = np.asarray(background, dtype=float)
+            if b.shape != (n, 3):
+                raise ValueError(f'background must have shape ({n}, 3), got {b.shape}')
+            self._bg_acc = None
+            self._use_background(b, None)
+
+    def _use_background(self, mean, std):
+        self.background = np.array(mean, dtype=float)
+        self._bg_valid = np.isfinite(self.background).all(axis=1)
+        self._bg_std = None
+        if std is not None:
+            sd = np.asarray(std, dtype=float)
+            with np.errstate(invalid='ignore'):
+                rms = np.sqrt(np.nanmean(sd ** 2, axis=1))
+            self._bg_std = np.where(np.isfinite(rms), rms, np.nan)
+
+    def _make_filter(self):
+        n, mm, opts = self.n_sensors, self.moment_magnitude, dict(self._filter_options)
+        if self.filter_name == 'paper':
+            return PaperEKF(self.sensors, mm, **opts)
+        if self.filter_name == 'ls':
+            return LeastSquaresTracker(self.ls, **opts)
+        noise = np.full(n, self.sensor_noise)
+        if self._bg_std is not None:
+            noise = np.where(np.isfinite(self._bg_std), np.maximum(noise, self._bg_std), noise)
+        opts.setdefault('sensor_noise', noise)
+        opts.setdefault('min_sensors', max(3, min(self.health_config.min_sensors, n)))
+        return TeamFilter(self.sensors, mm, **opts)
+
+    def reset(self):
+        """Back to INITIALIZING (background kept if it was given or finished)."""
+        self.health = HealthMonitor(self.health_config, self.filter_name)
+        self.filter = self._make_filter() if self.background is not None else None
+        self._imu = None              # (t, accel, gyro, roll, pitch) latest
+        self._imu_since = []          # samples since the last array frame
+        self._actuator = None         # (t, p_a, R_a)
+        self._t_array = None
+        self._t_filter = None
+        self.last_estimate = None
+
+    @property
+    def status(self):
+        return self.health.status.value
+
+    # --- inputs --------------------------------------------------------------
+
+    def on_imu(self, t, accel, gyro, roll, pitch):
+        """IMU sample: accel (3,) m/s^2 specific force and gyro (3,) rad/s in
+        the probe frame; roll, pitch (rad) from the IMU's fusion."""
+        t = _finite_time(t)
+        a = _vec(accel, 'accel')
+        w = _vec(gyro, 'gyro')
+        r = _finite_time(roll, 'roll')
+        p = _finite_time(pitch, 'pitch')
+        if self._imu is not None and t < self._imu[0]:
+            raise ValueError(f't = {t} is before the previous IMU sample at {self._imu[0]}')
+        self._imu = (t, a, w, r, p)
+        self._imu_since.append((t, a, w))
+        if len(self._imu_since) > 1000:     # no array frames for a while
+            del self._imu_since[:-1000]
+
+    def on_actuator_pose(self, t, p_a, R_a):
+        """Actuator magnet pose in {W}: centre p_a (3,) m, orientation R_a
+        (3, 3) with the magnet axis R_a[:, 2]."""
+        t = _finite_time(t)
+        p = _vec(p_a, 'p_a')
+        R = np.asarray(R_a, dtype=float)
+        if R.shape != (3, 3) or not np.isfinite(R).all():
+            raise ValueError(f'R_a must be a finite 3 x 3 matrix, got {R_a!r}')
+        err = float(np.abs(R.T @ R - np.eye(3)).max())
+        if err > 1e-4 or np.linalg.det(R) < 0:
+            raise ValueError(f'R_a is not a rotation matrix (|R^T R - I| = {err:.2e})')
+        if self._actuator is not None and t < self._actuator[0]:
+            raise ValueError(f't = {t} is before the previous actuator pose at {self._actuator[0]}')
+        self._actuator = (t, p, R)
+
+    def on_array(self, t, field, status=None):
+        """Array sample: field (N, 3) T (raw, sensor readings), status (N,)
+        ints, 0 = OK (None: all OK). Returns a LocalizationEstimate. Raises
+        ValueError on malformed input, leaving the pipeline unchanged."""
+        t = _finite_time(t)
+        f, st = check_array_sample(field, status, self.n_sensors)
+        if self._t_array is not None and t < self._t_array:
+            raise ValueError(f't = {t} is before the previous array sample at {self._t_array}')
+        # Inputs are valid: from here on state may change.
+        self._t_array = t
+        if self.background is None:
+            done = self._bg_acc.add(f, st)
+            if done:
+                self._use_background(self._bg_acc.mean, self._bg_acc.std)
+                self.filter = self._make_filter()
+            return self._estimate(t, None, reason=f'collecting background '
+                                  f'({self._bg_acc.frames}/{self._bg_acc.n_samples})')
+        imu = self._imu
+        degraded = []
+        if imu is None:
+            return self._estimate(t, None, reason='waiting for the first IMU sample (roll, pitch)')
+        imu_fresh = t - imu[0] <= self.health_config.imu_timeout
+        if not imu_fresh:
+            degraded.append(f'IMU stale ({t - imu[0]:.3f} s)')
+        b_a = None
+        if self.actuator is not None:
+            if self._actuator is None:
+                degraded.append('no actuator pose: actuator field not subtracted')
+            else:
+                ta, pa, Ra = self._actuator
+                if t - ta > self.health_config.actuator_timeout:
+                    degraded.append(f'actuator pose stale ({t - ta:.3f} s)')
+                b_a = actuator_field(self.sensors, pa, Ra[:, 2], self.actuator)
+        mask = (st == SENSOR_OK) & self._bg_valid & np.isfinite(f).all(axis=1)
+        if self.full_scale is not None:
+            mask &= ~saturated_mask(f, self.full_scale)
+        z = f - self.background
+        if b_a is not None:
+            z = z - b_a
+        z = np.where(mask[:, None], z, np.nan)
+        roll, pitch = imu[3], imu[4]
+        since, self._imu_since = self._imu_since, []
+        if self.health.status != Status.TRACKING:
+            return self._try_init(t, z, mask, roll, pitch, b_a, degraded)
+        return self._track(t, z, mask, roll, pitch, b_a, since if imu_fresh else [], degraded)
+
+    # --- internals -----------------------------------------------------------
+
+    def _try_init(self, t, z, mask, roll, pitch, b_a, degraded):
+        if not self.health.reinit_due(t):
+            return self._estimate(t, None, degraded, reason=self.health.reason or 'waiting to re-initialize')
+        if mask.sum() < self.health_config.min_sensors:
+            self.health.on_reinit(t, False, f'{int(mask.sum())} usable sensors < min_sensors '
+                                            f'{self.health_config.min_sensors}')
+            return self._estimate(t, None, degraded, reason=self.health.reason)
+        res = self.ls.solve(z, roll, pitch, mask=mask)
+        self.health.on_reinit(t, res.success, f'global LS failed: {res.reason}')
+        if not res.success:
+            return self._estimate(t, None, degraded, reason=self.health.reason)
+        P0 = res.covariance + np.diag([1e-8, 1e-8, 1e-8, 1e-4])
+        if self.filter_name == 'ls':
+            self.filter.reset(res.x, res.covariance)
+        elif self.filter_name == 'paper':
+            self.filter.initialize(res.x, roll, pitch)
+        else:
+            self.filter.initialize(res.x, roll, pitch, P0=P0)
+        self._t_filter = t
+        self._imu_since = []
+        n_used = res.sensors_used
+        rec = dict(x=res.x, roll=roll, pitch=pitch, cov=P0 if self.filter_name == 'team'
+                   else self._cov(), nis=math.nan, dof=3 * n_used,
+                   used=mask.copy(), rms=res.residual_rms, source='ls_init')
+        return self._estimate(t, rec, degraded)
+
+    def _cov(self):
+        return self.filter.covariance
+
+    def _track(self, t, z, mask, roll, pitch, b_a, imu_samples, degraded):
+        dt = max(t - self._t_filter, 0.0)
+        if self.filter_name == 'ls':
+            if mask.sum() < 2:
+                res = None
+            else:
+                res = self.filter.update(z, roll, pitch, mask=mask)
+            x = self.filter.x
+            if res is None:
+                accepted, nis, dof, used, rms = False, math.nan, 0, mask & False, math.nan
+            else:
+                accepted, used, rms = res.success, mask.copy(), res.residual_rms
+                dof = 3 * res.sensors_used
+                nis = math.nan
+            bad = self.health.judge(accepted, nis, dof, int(used.sum()), self._inside(x))
+            if res is not None and not res.success and res.reason:
+                bad = f'{bad}: {res.reason}'
+            cov = self.filter.covariance
+        else:
+            if imu_samples:
+                accel = np.mean([s[1] for s in imu_samples], axis=0)
+                gyro = np.mean([s[2] for s in imu_samples], axis=0)
+            else:
+                accel = gyro = None
+            self.filter.predict(dt, accel, gyro)
+            if self.filter_name == 'team':
+                u = self.filter.update(z, roll, pitch, mask=mask, actuator_field=b_a)
+            else:
+                u = self.filter.update(z, roll, pitch, mask=mask)
+            x = self.filter.x[:4].copy()
+            used = u.mask
+            nis, dof = u.nis, u.dof
+            bad = self.health.judge(u.accepted, nis, dof, u.sensors_used, self._inside(x))
+            if not u.accepted and u.reason:
+                bad = f'{bad}: {u.reason}'
+            rms = self._residual_rms(z, used, x, roll, pitch)
+            cov = self.filter.covariance
+        self._t_filter = t
+        self.health.on_update(t, bad)
+        rec = dict(x=x, roll=roll, pitch=pitch, cov=cov, nis=nis, dof=dof, used=used,
+                   rms=rms, source='filter')
+        return self._estimate(t, rec, degraded, reason=self.health.reason)
+
+    def _inside(self, x):
+        m = 0.05
+        return bool(np.all(x[:3] >= self.workspace_lo - m) and np.all(x[:3] <= self.workspace_hi + m))
+
+    def _residual_rms(self, z, used, x, roll, pitch):
+        if used.sum() == 0:
+            return math.nan
+        try:
+            B, _ = capsule_field_and_jacobian(self.sensors[used], x[:3], x[3], roll, pitch,
+                                              self.moment_magnitude)
+        except ValueError:
+            return math.nan
+        r = z[used] - B
+        return float(np.sqrt(np.mean(r * r)))
+
+    def _estimate(self, t, rec, degraded=(), reason=''):
+        n = self.n_sensors
+        status = self.health.status.value
+        if rec is None and self.last_estimate is not None \
+                and np.isfinite(self.last_estimate.position).all():
+            last = self.last_estimate
+            rec = dict(x=np.r_[last.position, last.yaw], roll=last.roll, pitch=last.pitch,
+                       cov=last.covariance, nis=math.nan, dof=0, used=np.zeros(n, bool),
+                       rms=math.nan, source='none')
+        if rec is None:
+            nan3 = np.full(3, np.nan)
+            est = LocalizationEstimate(
+                t=t, status=status, degraded=bool(degraded), degraded_reasons=tuple(degraded),
+                valid=False, position=nan3, yaw=math.nan, roll=math.nan, pitch=math.nan,
+                R=np.full((3, 3), np.nan), magnet_axis=nan3.copy(), heading=nan3.copy(),
+                covariance=np.full((4, 4), np.nan), residual_rms=math.nan, nis=math.nan,
+                nis_dof=0, sensors_used=0, sensor_mask=np.zeros(n, bool),
+                filter=self.filter_name, source='none', reason=reason)
+        else:
+            x = rec['x']
+            R = rpy_to_matrix(rec['roll'], rec['pitch'], x[3])
+            est = LocalizationEstimate(
+                t=t, status=status, degraded=bool(degraded), degraded_reasons=tuple(degraded),
+                valid=status == Status.TRACKING.value, position=np.array(x[:3], dtype=float),
+                yaw=float(x[3]), roll=float(rec['roll']), pitch=float(rec['pitch']), R=R,
+                magnet_axis=magnet_axis(rec['roll'], rec['pitch'], x[3]), heading=R[:, 0].copy(),
+                covariance=np.array(rec['cov'], dtype=float), residual_rms=float(rec['rms']),
+                nis=float(rec['nis']), nis_dof=int(rec['dof']),
+                sensors_used=int(np.sum(rec['used'])), sensor_mask=np.array(rec['used'], bool),
+                filter=self.filter_name, source=rec['source'], reason=reason)
+        self.last_estimate = est
+        return est

@@ -1,0 +1,408 @@
+"""The simulated world that replaces all hardware: UR5 + actuator magnet
+(`actuator_arm.ArmServo`), the probe (`sim_probe`), its surroundings
+(`sim_contacts`) and the sensors (`sim_sensors`), advanced at a fixed physics
+step with the sensors sampled at their own (jittered) rates.
+
+A ROS node wraps this (matatee_sim); this module knows nothing of ROS. Typical
+use::
+
+    world = SimWorld(SimConfig(contact='plates', ...))
+    while world.t < 10.0:
+        world.advance(world.t + 0.01)
+        for s in world.read_array(): ...      # ArraySample(stamp, field, status)
+        for s in world.read_imu(): ...        # ImuSample(stamp, accel, gyro, roll, pitch)
+        world.command_actuator(p_a, m_a)
+
+Frames and units: {W} = array frame (REP-103), SI units. The capsule pose is
+the magnet centre and frame {C}; the actuator pose is the magnet centre and
+frame {A} (z = magnet axis).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from .actuator_arm import (DEFAULT_BASE_POSE_WORLD, DEFAULT_FLANGE_TO_MAGNET, DEFAULT_Q_HOME,
+                           ArmGeometry, ArmServo, UnreachableError, joints_for_magnet)
+from .rotation import rpy_to_matrix
+from .sim_contacts import TUBE_DEFAULTS, ContactParams, HeldPose, PlateContact, TubeContact
+from .sim_magnets import CapsuleWrench, capsule_energy_exact
+from .sim_probe import ProbeBody, ProbeParams, TetherParams
+from .sim_sensors import ArrayParams, ImuModel, ImuParams, MagnetArrayModel, SampleClock, grid_positions
+
+__all__ = ['SimConfig', 'SimWorld', 'Disturbance', 'CONTACT_MODELS']
+
+CONTACT_MODELS = ('plates', 'tube', 'held', 'free', 'absent')
+
+
+def _default_sensors():
+    return tuple(tuple(r) for r in grid_positions().tolist())
+
+
+@dataclasses.dataclass
+class SimConfig:
+    """Every number of the simulated rig; defaults = the paper's hardware
+    (Sec. V-A; DESIGN.md) and the assumptions documented in sim_probe,
+    sim_contacts and sim_sensors. Positions in m in {W}."""
+    seed: int = 0
+    physics_rate: float = 1000.0             # Hz, fixed integration step
+    arm_rate: float = 125.0                  # Hz, UR5 (CB3) servo/RTDE rate
+    gravity: tuple = (0.0, 0.0, -9.81)       # m/s^2, {W}
+    # magnets (paper Sec. V-A; Br ranges in PAPER-NOTES item 8)
+    probe: ProbeParams = dataclasses.field(default_factory=ProbeParams)  # capsule: magnet_size, magnet_remanence
+    actuator_diameter: float = 0.090         # m
+    actuator_length: float = 0.090           # m
+    actuator_remanence: float = 1.35         # T, N45
+    actuator_present: bool = True            # False: no actuator magnet at all
+    wrench_gauss: int = 2                    # Gauss nodes per capsule face edge
+    wrench_refresh: float = 5e-4             # m, see sim_magnets.CapsuleWrench
+    # array and environment
+    sensor_positions: tuple = dataclasses.field(default_factory=_default_sensors)  # (36,3) m
+    earth_field: tuple = (0.0, 2.2e-5, -4.3e-5)  # T, {W} (rig.yaml; WMM mid-latitude)
+    array: ArrayParams = dataclasses.field(default_factory=ArrayParams)
+    imu: ImuParams = dataclasses.field(default_factory=ImuParams)
+    # arm (actuator_arm defaults: pillar mount, 100 mm flange offset)
+    arm_base_pose_world: tuple = DEFAULT_BASE_POSE_WORLD   # 4x4 T_WB
+    flange_to_magnet: float = DEFAULT_FLANGE_TO_MAGNET     # m
+    arm_q_home: tuple = DEFAULT_Q_HOME                     # rad
+    actuator_box_lo: tuple = (-0.30, -0.30, 0.20)          # m, safe box W (rig.yaml)
+    actuator_box_hi: tuple = (0.30, 0.30, 0.50)            # m
+    actuator_position: tuple = (0.0, 0.0, 0.35)            # m, initial actuator centre
+    actuator_axis: tuple = (0.0, 0.0, -1.0)                # initial magnet axis, {W}
+    # probe and surroundings
+    contact: str = 'free'                    # one of CONTACT_MODELS
+    probe_position: tuple = (0.0, 0.0, 0.10)  # m, initial capsule centre
+    probe_rpy: tuple = (0.0, 0.0, 0.0)       # rad, initial R_c = Rz(y) Ry(p) Rx(r)
+    plates_z: tuple = (0.0915, 0.1085)       # m, floor and ceiling (15 mm probe + 2 mm play at 100 mm)
+    plate_params: ContactParams = dataclasses.field(default_factory=ContactParams)
+    tube_centreline: tuple = ()              # (M,3) m, centreline points
+    tube_radius: float = 0.010               # m (esophagus ~20 mm diameter, paper Sec. IV-D-1)
+    tube_params: ContactParams = TUBE_DEFAULTS
+    tether: TetherParams = dataclasses.field(default_factory=TetherParams)
+
+    def validate(self):
+        def fin(name, v, positive=False):
+            arr = np.asarray(v, dtype=float)
+            if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
+                raise ValueError(f'SimConfig.{name} must be finite{" and positive" if positive else ""}, got {v!r}')
+        for name in ('physics_rate', 'arm_rate', 'actuator_diameter', 'actuator_length',
+                     'actuator_remanence', 'tube_radius'):
+            fin(name, getattr(self, name), positive=True)
+        for name in ('gravity', 'earth_field', 'actuator_box_lo', 'actuator_box_hi',
+                     'actuator_position', 'actuator_axis', 'probe_position', 'probe_rpy', 'plates_z'):
+            fin(name, getattr(self, name))
+        if self.contact not in CONTACT_MODELS:
+            raise ValueError(f'SimConfig.contact must be one of {CONTACT_MODELS}, got {self.contact!r}')
+        if self.contact == 'tube' and len(self.tube_centreline) < 4:
+            raise ValueError('SimConfig.tube_centreline needs >= 4 points for contact="tube"')
+        if np.asarray(self.sensor_positions, float).ndim != 2:
+            raise ValueError('SimConfig.sensor_positions must be (N,3)')
+        if self.arm_rate > self.physics_rate:
+            raise ValueError(f'SimConfig.arm_rate {self.arm_rate!r} exceeds physics_rate {self.physics_rate!r}')
+
+
+@dataclasses.dataclass
+class Disturbance:
+    """A push on the probe (the line_push experiment's manual disturbances).
+
+    kind 'push': a finger spring (stiffness N/m) whose anchor starts at the
+    probe and moves `distance` m along `direction` over `duration` s, pushing
+    only (no pull), then lets go - displaces the probe by about `distance`
+    whatever the friction. kind 'impulse': constant `force` (3,) N for
+    `duration` s. Trigger: at_time (s) or at_travel (m of capsule travel along
+    travel_axis from its initial position)."""
+    kind: str = 'push'
+    at_time: Optional[float] = None
+    at_travel: Optional[float] = None
+    travel_axis: tuple = (1.0, 0.0, 0.0)
+    direction: tuple = (0.0, 1.0, 0.0)
+    distance: float = 0.10
+    duration: float = 1.0
+    stiffness: float = 30.0
+    force: tuple = (0.0, 0.0, 0.0)
+    # runtime
+    t_start: Optional[float] = None
+    anchor0: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        if self.kind not in ('push', 'impulse'):
+            raise ValueError(f'Disturbance.kind must be push or impulse, got {self.kind!r}')
+        if (self.at_time is None) == (self.at_travel is None):
+            raise ValueError('Disturbance needs exactly one of at_time, at_travel')
+
+
+class SimWorld:
+    """Arm + actuator + probe + contacts + sensors.
+
+    config: SimConfig. held_pose: t -> (p_c, R_c) for contact='held'.
+    actuator_script: t -> (p_a, m_a) or None; when given, the actuator
+    follows it (sampled at the arm rate) and command_actuator is refused.
+    disturbances: Disturbance list.
+    """
+
+    def __init__(self, config: SimConfig, *, held_pose: Callable | None = None,
+                 actuator_script: Callable | None = None, disturbances=()):
+        config.validate()
+        self.config = cfg = config
+        self.dt = 1.0 / cfg.physics_rate
+        self._arm_every = max(1, int(round(cfg.physics_rate / cfg.arm_rate)))
+        self.steps = 0
+        seq = np.random.SeedSequence(int(cfg.seed))
+        r_array, r_imu, r_aclk, r_iclk = (np.random.default_rng(s) for s in seq.spawn(4))
+        self.box_lo = np.asarray(cfg.actuator_box_lo, float)
+        self.box_hi = np.asarray(cfg.actuator_box_hi, float)
+        pr = cfg.probe
+        self._j_c = float(pr.magnet_remanence)
+        self.capsule_present = cfg.contact != 'absent'
+
+        # arm and actuator
+        self.arm = None
+        self._script = actuator_script
+        self._p_a = np.asarray(cfg.actuator_position, float)
+        self._R_a = None
+        if cfg.actuator_present:
+            geom = ArmGeometry(base_pose_world=cfg.arm_base_pose_world,
+                               flange_to_magnet=cfg.flange_to_magnet)
+            p0, m0 = (actuator_script(0.0) if actuator_script is not None
+                      else (cfg.actuator_position, cfg.actuator_axis))
+            self._check_actuator_target(p0, m0)
+            try:
+                q0 = joints_for_magnet(np.asarray(p0, float), np.asarray(m0, float),
+                                       np.asarray(cfg.arm_q_home, float), geom)
+            except UnreachableError as exc:
+                raise ValueError(f'initial actuator pose unreachable: {exc}') from None
+            self.arm = ArmServo(geom, q0)
+            self._p_a, self._R_a = (np.asarray(a) for a in self.arm.pose())
+        self._target = None if self.arm is None else (self._p_a.copy(), self._R_a[:, 2].copy())
+
+        # probe and contact
+        R_c0 = rpy_to_matrix(*cfg.probe_rpy)
+        p_c0 = np.asarray(cfg.probe_position, float)
+        self.held = None
+        self.body = None
+        self.contact = None
+        wrench = None
+        if self.arm is not None and cfg.contact in ('plates', 'tube', 'free'):
+            wrench = CapsuleWrench(pr.magnet_size, self._j_c, cfg.actuator_diameter,
+                                   cfg.actuator_length, cfg.actuator_remanence,
+                                   n_gauss=cfg.wrench_gauss, refresh_distance=cfg.wrench_refresh)
+        self.wrench = wrench
+        if cfg.contact == 'held':
+            if held_pose is None:
+                raise ValueError('contact="held" needs a held_pose script')
+            self.held = HeldPose(held_pose)
+            self._p_c, self._R_c = (np.asarray(a, float) for a in held_pose(0.0))
+        elif cfg.contact in ('plates', 'tube', 'free'):
+            if cfg.contact == 'plates':
+                self.contact = PlateContact(cfg.plates_z[0], cfg.plates_z[1], cfg.plate_params)
+            elif cfg.contact == 'tube':
+                self.contact = TubeContact(np.asarray(cfg.tube_centreline, float), cfg.tube_radius,
+                                           cfg.tube_params)
+            self.body = ProbeBody(pr, p_c0, R_c0, gravity=cfg.gravity, tether=cfg.tether,
+                                  contact=self.contact, wrench=wrench)
+            self._p_c, self._R_c = self.body.capsule_pose()
+        else:
+            self._p_c, self._R_c = p_c0, R_c0
+        self._p_c_start = self._p_c.copy()
+
+        # sensors
+        self.array = MagnetArrayModel(
+            np.asarray(cfg.sensor_positions, float), cfg.array, r_array, cfg.earth_field,
+            capsule=(pr.magnet_size, self._j_c) if self.capsule_present else None,
+            actuator=((cfg.actuator_diameter, cfg.actuator_length, cfg.actuator_remanence)
+                      if self.arm is not None else None))
+        self.imu = ImuModel(cfg.imu, r_imu, cfg.gravity) if self.capsule_present else None
+        self._array_clock = SampleClock(cfg.array.rate, cfg.array.jitter_std, r_aclk)
+        self._imu_clock = SampleClock(cfg.imu.rate, cfg.imu.jitter_std, r_iclk)
+        self._array_queue = []
+        self._imu_queue = []
+        self.disturbances = list(disturbances)
+        self._push = None
+
+    # ---------------------------------------------------------------- time
+    @property
+    def t(self):
+        """Sim time (s)."""
+        return self.steps * self.dt
+
+    def advance(self, t_end):
+        """Step until the sim time reaches t_end (s)."""
+        if not math.isfinite(t_end):
+            raise ValueError(f't_end must be finite, got {t_end!r}')
+        n = int(math.floor((t_end - self.t) / self.dt + 1e-9))
+        for _ in range(max(n, 0)):
+            self.step()
+
+    def step(self):
+        """One physics step of dt = 1 / physics_rate."""
+        dt = self.dt
+        t_next = (self.steps + 1) * dt
+        if self.arm is not None and self.steps % self._arm_every == 0:
+            if self._script is not None:
+                p, m = self._script(self.t)
+                self._set_arm_target(p, m)
+            adt = self._arm_every * dt
+            if not self.arm.at_target():
+                self.arm.step(adt)
+                p_a, R_a = self.arm.pose()
+                self._p_a, self._R_a = np.asarray(p_a), np.asarray(R_a)
+        if self.body is not None:
+            pf, pp = self._push_force(self.t)
+            self.body.step(dt, self._p_a if self.arm is not None else None, self._R_a, pf, pp)
+            self._p_c, self._R_c = self.body.capsule_pose()
+        elif self.held is not None:
+            self._p_c, self._R_c = (np.asarray(a, float) for a in self.held.pose(t_next))
+        self.steps += 1
+        t = self.t
+        if self._array_clock.due(t):
+            self._array_queue.append(self.array.sample(
+                t, (self._p_c, self._R_c) if self.capsule_present else None,
+                (self._p_a, self._R_a) if self.arm is not None else None))
+        if self.imu is not None and self._imu_clock.due(t):
+            self._imu_queue.append(self._imu_sample(t))
+
+    # ---------------------------------------------------------------- actuator
+    def _check_actuator_target(self, p_a, m_a):
+        p = np.asarray(p_a, dtype=float)
+        m = np.asarray(m_a, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f'p_a must be 3 finite numbers, got {p_a!r}')
+        if m.shape != (3,) or not np.all(np.isfinite(m)) or np.linalg.norm(m) < 1e-9:
+            raise ValueError(f'm_a must be a finite non-zero 3-vector, got {m_a!r}')
+        if np.any(p < self.box_lo - 1e-12) or np.any(p > self.box_hi + 1e-12):
+            raise ValueError(f'p_a={p.tolist()} is outside the actuator box '
+                             f'{self.box_lo.tolist()}..{self.box_hi.tolist()}')
+        return p, m / np.linalg.norm(m)
+
+    def _set_arm_target(self, p_a, m_a):
+        p, m = self._check_actuator_target(p_a, m_a)
+        try:
+            self.arm.set_target(p, m)
+        except UnreachableError as exc:
+            raise ValueError(f'actuator pose unreachable: {exc}') from None
+        self._target = (p, m)
+
+    def command_actuator(self, p_a, m_a):
+        """Command the actuator magnet centre p_a (3,) m and axis m_a (3,) in
+        {W}. ValueError (target kept) on NaN/inf, a point outside the actuator
+        box, or a pose the UR5 cannot reach."""
+        if self.arm is None:
+            raise ValueError('no actuator in this world (actuator_present=False)')
+        if self._script is not None:
+            raise ValueError('the actuator follows a script in this world; commands are refused')
+        self._set_arm_target(p_a, m_a)
+
+    def actuator_pose(self):
+        """Actual actuator (p_a (3,), R_a (3,3)) in {W} (None, None if absent)."""
+        if self.arm is None:
+            return None, None
+        return self._p_a.copy(), self._R_a.copy()
+
+    def actuator_target(self):
+        """Last accepted (p_a, m_a) command, or None."""
+        return self._target
+
+    # ---------------------------------------------------------------- probe
+    def ground_truth(self):
+        """(p_c (3,), R_c (3,3)): capsule magnet centre and frame in {W}."""
+        return self._p_c.copy(), self._R_c.copy()
+
+    def probe_velocity(self):
+        """(v_c {W} m/s, w {C} rad/s) of the capsule."""
+        if self.body is not None:
+            return self.body.capsule_velocity()
+        if self.held is not None:
+            _, _, v, w, _, _ = self.held.kinematics(self.t)
+            return v, w
+        return np.zeros(3), np.zeros(3)
+
+    def magnetic_wrench(self):
+        """Last (f, tau) of the actuator on the capsule ({W}, N, N m about p_c)."""
+        if self.body is None:
+            return np.zeros(3), np.zeros(3)
+        return self.body.last_magnetic
+
+    def energy(self):
+        """Kinetic + gravity + exact magnetic interaction energy (J) of the
+        free probe (for conservation checks)."""
+        if self.body is None:
+            raise ValueError('energy() needs a dynamic probe')
+        e = self.body.kinetic_energy() + self.body.gravity_energy()
+        if self.arm is not None:
+            cfg = self.config
+            e += capsule_energy_exact(self._p_c, self._R_c, cfg.probe.magnet_size, self._j_c,
+                                      self._p_a, self._R_a, cfg.actuator_diameter,
+                                      cfg.actuator_length, cfg.actuator_remanence)
+        return e
+
+    def _push_force(self, t):
+        if not self.disturbances and self._push is None:
+            return None, None
+        if self._push is None:
+            for d in self.disturbances:
+                if d.t_start is not None:
+                    continue
+                hit = (d.at_time is not None and t >= d.at_time) or (
+                    d.at_travel is not None and
+                    float(np.dot(self._p_c - self._p_c_start, d.travel_axis)) >= d.at_travel)
+                if hit:
+                    d.t_start = t
+                    d.anchor0 = self.body.p.copy()
+                    self._push = d
+                    break
+        d = self._push
+        if d is None:
+            return None, None
+        tau = t - d.t_start
+        if tau > d.duration:
+            self._push = None
+            self.disturbances.remove(d)
+            return None, None
+        if d.kind == 'impulse':
+            return np.asarray(d.force, float), None
+        u = np.asarray(d.direction, float)
+        u = u / np.linalg.norm(u)
+        anchor = d.anchor0 + u * (d.distance * min(tau / d.duration, 1.0))
+        x = float((anchor - self.body.p) @ u)
+        return (d.stiffness * max(x, 0.0)) * u, None
+
+    # ---------------------------------------------------------------- sensors
+    def _imu_sample(self, t):
+        cfg = self.config
+        r_imu_c = np.asarray(cfg.probe.imu_position, float)
+        if self.body is not None:
+            b = self.body
+            R = b.R
+            r = R @ (r_imu_c - b.com)
+            w = R @ b.w
+            alpha = R @ b.last_alpha
+            a = b.last_accel + np.cross(alpha, r) + np.cross(w, np.cross(w, r))
+            return self.imu.measure(t, R, b.w, a)
+        if self.held is not None:
+            p, R, v, w_b, a_c, alpha_b = self.held.kinematics(t)
+            r = R @ r_imu_c
+            w = R @ w_b
+            a = a_c + np.cross(R @ alpha_b, r) + np.cross(w, np.cross(w, r))
+            return self.imu.measure(t, R, w_b, a)
+        return self.imu.measure(t, self._R_c, np.zeros(3), np.zeros(3))
+
+    def read_array(self):
+        """Array samples (ArraySample) due since the last call, oldest first."""
+        out, self._array_queue = self._array_queue, []
+        return out
+
+    def read_imu(self):
+        """IMU samples (ImuSample) due since the last call, oldest first."""
+        out, self._imu_queue = self._imu_queue, []
+        return out
+
+    def stats(self):
+        """Counters: physics steps, exact wrench evaluations, wrench calls,
+        exact array-field evaluations."""
+        return {'steps': self.steps,
+                'wrench_evaluations': 0 if self.wrench is None else self.wrench.evaluations,
+                'wrench_calls': 0 if self.wrench is None else self.wrench.calls,
+                'array_field_evaluations': self.array.evaluations}

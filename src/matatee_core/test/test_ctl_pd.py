@@ -1,0 +1,182 @@
+"""PD law of eq. 19, pose/velocity errors and the velocity estimator
+(paper Sec. IV-D-2)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from matatee_core.ctl_pd import (PDGains, VelocityEstimator, friction_force, pd_wrench,
+                                 pose_errors, velocity_errors)
+
+G = (0.0, 0.0, -9.81)
+
+
+def test_pd_wrench_hand_computed():
+    gains = PDGains(kp=10.0, kd=2.0, kpo=0.03, kdo=0.002, velocity_deadband=0.01)
+    v = np.array([0.02, 0.0, 0.0])            # |v| above the deadband
+    e_p = np.array([0.01, -0.02, 0.0])
+    de_p = -v
+    e_o = np.array([0.0, 0.5, 0.0])
+    de_o = np.array([0.1, 0.0, 0.0])
+    f, tau = pd_wrench(e_p, de_p, e_o, de_o, v, gains, mass=0.03, friction=0.1, gravity=G)
+    # by hand: 10 e_p = (0.1, -0.2, 0); 2 de_p = (-0.04, 0, 0);
+    # -m g = (0, 0, 0.2943); -f_res = +0.1 v/|v| = (0.1, 0, 0)
+    np.testing.assert_allclose(f, [0.16, -0.2, 0.2943], atol=1e-12)
+    # 0.03 (0, .5, 0) + 0.002 (0.1, 0, 0)
+    np.testing.assert_allclose(tau, [0.0002, 0.015, 0.0], atol=1e-15)
+
+
+def test_pd_wrench_matrix_gains_hand_computed():
+    gains = PDGains(kp=(1.0, 2.0, 3.0), kd=0.0, kpo=[[0, 0, 0], [0, 0, 0], [0, 0, 1.0]], kdo=0.0)
+    f, tau = pd_wrench([1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0], [0, 0, 0], gains,
+                       mass=0.0, friction=0.0, gravity=G)
+    np.testing.assert_allclose(f, [1, 2, 3])
+    np.testing.assert_allclose(tau, [0, 0, 1])
+
+
+def test_friction_deadband_ramp_and_rest():
+    np.testing.assert_array_equal(friction_force([0, 0, 0], 0.1, 0.01), [0, 0, 0])
+    # half the deadband: half the friction, still opposing the motion
+    np.testing.assert_allclose(friction_force([0.005, 0, 0], 0.1, 0.01), [-0.05, 0, 0])
+    # outside: eq. 17 exactly, magnitude f_res whatever the speed
+    f = friction_force([0.0, -3.0, 4.0], 0.1, 0.01)
+    np.testing.assert_allclose(f, [0.0, 0.06, -0.08])
+    # continuous at the deadband edge
+    a = friction_force([0.01 - 1e-9, 0, 0], 0.1, 0.01)
+    b = friction_force([0.01 + 1e-9, 0, 0], 0.1, 0.01)
+    assert abs(a[0] - b[0]) < 1e-7
+
+
+def test_pose_errors_closed_form():
+    th = 0.3
+    m_d = np.array([math.sin(th), 0.0, math.cos(th)])
+    e_p, e_o = pose_errors([0.1, 0.2, 0.3], [0, 0, 2.0], [0.15, 0.1, 0.3], m_d)
+    np.testing.assert_allclose(e_p, [0.05, -0.1, 0.0], atol=1e-15)
+    # z x (sin, 0, cos) = (0, sin, 0): torque about +y turns z towards +x
+    np.testing.assert_allclose(e_o, [0.0, math.sin(th), 0.0], atol=1e-15)
+    de_p, de_o = velocity_errors([0.01, 0, 0], [0.2, 0, 0], [0, 0, 1])
+    np.testing.assert_allclose(de_p, [-0.01, 0, 0])
+    np.testing.assert_allclose(de_o, np.cross([0.2, 0, 0], [0, 0, 1]))
+    de_p, _ = velocity_errors([0.01, 0, 0], [0, 0, 0], [0, 0, 1], p_d_dot=[0.03, 0, 0])
+    np.testing.assert_allclose(de_p, [0.02, 0, 0])
+
+
+def test_closed_loop_position_converges_with_plant_of_eq18():
+    """The probe dynamics of eq. 18 (gravity + constant friction) driven by
+    f = f_d: the compensation cancels them and the PD converges."""
+    gains = PDGains()
+    m, fr, dt = 0.03, 0.1, 5e-4
+    p, v = np.array([0.05, -0.03, 0.02]), np.zeros(3)
+    p_d = np.zeros(3)
+    for _ in range(int(3.0 / dt)):
+        e_p, _ = pose_errors(p, [0, 0, 1], p_d, [0, 0, 1])
+        f_d, _ = pd_wrench(e_p, -v, np.zeros(3), np.zeros(3), v, gains, m, fr, gravity=G)
+        f_tot = f_d + m * np.array(G) + friction_force(v, fr, gains.velocity_deadband)
+        v = v + f_tot / m * dt
+        p = p + v * dt
+    assert np.linalg.norm(p - p_d) < 1e-3
+
+
+def test_closed_loop_orientation_converges():
+    """A rigid rotor (I = 8e-6 kg m^2) with the magnetic torque tau_d: m_c
+    turns onto m_d, i.e. the signs of e_o and de_o are right."""
+    gains = PDGains()
+    inertia, dt = 8e-6, 1e-4
+    m_d = np.array([0.0, 0.0, -1.0])
+    R = np.eye(3)
+    th = 1.0
+    R = np.array([[1, 0, 0], [0, math.cos(th), -math.sin(th)], [0, math.sin(th), math.cos(th)]]) @ \
+        np.array([[0, 0, 1.0], [0, 1, 0], [-1.0, 0, 0]])
+    w = np.zeros(3)
+    for _ in range(int(0.5 / dt)):
+        m_c = R[:, 2]
+        m_dot = np.cross(w, m_c)
+        _, e_o = pose_errors([0, 0, 0], m_c, [0, 0, 0], m_d)
+        _, de_o = velocity_errors([0, 0, 0], m_dot, m_d)
+        _, tau = pd_wrench(np.zeros(3), np.zeros(3), e_o, de_o, np.zeros(3), gains, 0.0, 0.0)
+        w = w + tau / inertia * dt
+        a = np.linalg.norm(w) * dt
+        if a > 0:
+            k = w / np.linalg.norm(w)
+            K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            R = (np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K) @ R
+    assert math.degrees(math.acos(np.clip(R[:, 2] @ m_d, -1, 1))) < 0.5
+
+
+def test_velocity_estimator_ramp_with_jitter():
+    rng = np.random.default_rng(1)
+    v = np.array([0.01, -0.02, 0.005])
+    w = 0.4  # rad/s, moment turning about y
+    est = VelocityEstimator(window=5)
+    t = 0.0
+    times = []
+    for k in range(40):
+        t += 0.01 + rng.uniform(-0.003, 0.003)
+        times.append(t)
+        p = np.array([0.1, 0.2, 0.05]) + v * t
+        m = np.array([math.sin(w * t), 0.0, math.cos(w * t)])
+        vp, vm = est.update(t, p, m)
+    np.testing.assert_allclose(vp, v, rtol=1e-9)
+    # SMA of moment differences over the window: the chord over 5 steps
+    t0 = times[-6]
+    chord = (np.array([math.sin(w * t), 0, math.cos(w * t)])
+             - np.array([math.sin(w * t0), 0, math.cos(w * t0)])) / (t - t0)
+    np.testing.assert_allclose(vm, chord, rtol=1e-9)
+    # close to the derivative at the window's middle
+    tm = 0.5 * (t + t0)
+    np.testing.assert_allclose(vm, [w * math.cos(w * tm), 0, -w * math.sin(w * tm)], atol=1e-4)
+
+
+def test_velocity_estimator_window_is_a_moving_average():
+    """After a velocity step, the estimate is the mix k/N of the new and old
+    velocity for k < N steps and the new one after N steps."""
+    n, dt = 4, 0.01
+    est = VelocityEstimator(window=n)
+    v1, v2 = 0.02, -0.01
+    p = 0.0
+    for k in range(10):
+        est.update(k * dt, [p, 0, 0], [0, 0, 1])
+        p += v1 * dt
+    p -= v1 * dt
+    t0 = 9 * dt
+    for k in range(1, n + 2):
+        p += v2 * dt
+        vp, _ = est.update(t0 + k * dt, [p, 0, 0], [0, 0, 1])
+        expect = (min(k, n) * v2 + max(n - k, 0) * v1) / n
+        assert vp[0] == pytest.approx(expect, abs=1e-12)
+
+
+def test_velocity_estimator_edges():
+    est = VelocityEstimator(window=3, max_gap=0.2)
+    vp, vm = est.update(0.0, [0, 0, 0], [0, 0, 1])
+    assert not vp.any() and not vm.any()
+    est.update(0.01, [0.001, 0, 0], [0, 0, 1])
+    # duplicate time ignored
+    vp, _ = est.update(0.01, [5.0, 0, 0], [0, 0, 1])
+    assert vp[0] == pytest.approx(0.1)
+    with pytest.raises(ValueError, match='earlier'):
+        est.update(0.005, [0, 0, 0], [0, 0, 1])
+    # a gap restarts the window: no velocity across a dropout
+    vp, _ = est.update(1.0, [1.0, 0, 0], [0, 0, 1])
+    assert not vp.any()
+    with pytest.raises(ValueError, match='window'):
+        VelocityEstimator(window=0)
+    with pytest.raises(ValueError, match='m_hat_c'):
+        est.update(2.0, [0, 0, 0], [0, 0, 0])
+
+
+def test_gain_validation():
+    with pytest.raises(ValueError, match='kp'):
+        PDGains(kp=-1.0)
+    with pytest.raises(ValueError, match='kd'):
+        PDGains(kd=[1.0, 2.0])
+    with pytest.raises(ValueError, match='velocity_deadband'):
+        PDGains(velocity_deadband=0.0)
+    with pytest.raises(ValueError, match='mass'):
+        pd_wrench(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), PDGains(),
+                  mass=-1, friction=0.1)
+    with pytest.raises(ValueError, match='friction'):
+        pd_wrench(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), PDGains(),
+                  mass=0.03, friction=float('nan'))
+    assert PDGains(kp=np.array([1.0, 2.0, 3.0])) == PDGains(kp=(1.0, 2.0, 3.0))
