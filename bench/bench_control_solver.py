@@ -11,7 +11,11 @@ the force the paper's magnets exert at 200 mm.
    and a tether damping. Reports solve time p50 / p99 / max, iterations, status
    counts, actuator-probe distance and the lateral tracking error after 9 s.
    The plant uses the same point-dipole force as the controller (this bench
-   times the solver; it is not a model-mismatch study).
+   times the solver; it is not a model-mismatch study). Run once noise-free,
+   starting on the line, and once with white localization noise, starting
+   100 mm off the line as in the paper's trials. Wall time per solve is the target;
+   the thread's CPU time is printed beside it, since on a shared machine the
+   wall-time tail is mostly preemption.
 2. The force on the probe with the actuator 200 mm above (coaxial, the
    strongest orientation): the closed form 3 mu0 m_a m_c / (2 pi r^4), the
    dipole model, and magpylib's getFT on the finite N45 cylinder and N52
@@ -57,11 +61,15 @@ SUBSTEPS = 10         # plant integration steps per cycle
 FRICTION = 0.1        # N, constant friction of eq. 17 (paper: 0.05-0.2 N range; both plant
                       # and controller)
 TETHER_DAMPING = 0.3  # N s/m, the tether as a damper (Sec. IV-D-1), plant only
-POS_NOISE = 1.0e-3    # m, std of the position estimate per axis
-AXIS_NOISE = math.radians(1.0)   # rad, std of the moment-direction estimate
+# Localization noise of the noisy scenario, white per 100 Hz sample (an
+# assumption: the paper reports errors over whole runs, 1-3 mm and < 1 deg,
+# not their spectrum).
+Y_OFFSET = 0.10       # m, initial lateral offset of the noisy run (paper: ~100 mm)
+POS_NOISE = 0.5e-3    # m, std of the position estimate per axis
+AXIS_NOISE = math.radians(0.5)   # rad, std of the moment-direction estimate
 
 
-def closed_loop(rig, seconds, seed=0):
+def closed_loop(rig, seconds, pos_noise, axis_noise, y_offset=0.0, seed=0):
     rng = np.random.default_rng(seed)
     m_c_mag = rig.capsule.moment
     m_a_mag = rig.actuator.moment
@@ -75,26 +83,29 @@ def closed_loop(rig, seconds, seed=0):
     solver = ActuatorSolver(cfg)
     gains = PDGains()
     est = VelocityEstimator(window=5)
-    # the line experiment's start: probe ~on the line, actuator 220 mm above it
-    p = np.array([-0.12, 0.0, z_probe])
+    # the line experiment's start: probe y_offset off the line, actuator
+    # 220 mm above it
+    p = np.array([-0.12, y_offset, z_probe])
     v = np.zeros(3)
     m_c_true = np.array([0.0, 0.0, -1.0])
     solver.reset(p + [0.0, 0.0, 0.22], [0.0, 0.0, -1.0])
     dt = 1.0 / RATE
     n = int(round(seconds * RATE))
-    rec = {'solve_time': [], 'iterations': [], 'evaluations': [], 'status': [],
+    rec = {'solve_time': [], 'cpu_time': [], 'iterations': [], 'evaluations': [], 'status': [],
            'distance': [], 'lateral': [], 't': [], 'force_pred': [], 'force_req': []}
     for k in range(n):
         t = k * dt
-        p_hat = p + rng.normal(0.0, POS_NOISE, 3)
-        m_hat = m_c_true + rng.normal(0.0, AXIS_NOISE, 3)
+        p_hat = p + rng.normal(0.0, pos_noise, 3)
+        m_hat = m_c_true + rng.normal(0.0, axis_noise, 3)
         m_hat /= np.linalg.norm(m_hat)
         v_hat, m_dot = est.update(t, p_hat, m_hat)
         p_d, m_d, _, _ = path.target(t)
         e_p, e_o = pose_errors(p_hat, m_hat, p_d, m_d)
         de_p, de_o = velocity_errors(v_hat, m_dot, m_d)
         f_d, tau_d = pd_wrench(e_p, de_p, e_o, de_o, v_hat, gains, mass, FRICTION, gravity=g)
+        c0 = time.thread_time()
         sol = solver.solve(p_hat, m_hat, f_d, tau_d, dt)
+        rec['cpu_time'].append(time.thread_time() - c0)
         rec['solve_time'].append(sol.solve_time)
         rec['iterations'].append(sol.iterations)
         rec['evaluations'].append(sol.evaluations)
@@ -147,37 +158,68 @@ def force_at_200mm(rig):
     return out
 
 
+def summarize(rec):
+    st = np.array(rec['solve_time']) * 1e3
+    ct = np.array(rec['cpu_time']) * 1e3
+    it = np.array(rec['iterations'])
+    ev = np.array(rec['evaluations'])
+    t = np.array(rec['t'])
+    lat = np.abs(np.array(rec['lateral']))
+    dist = np.array(rec['distance'])
+    after9 = lat[t >= 9.0]
+    return {
+        'cycles': int(len(st)),
+        'solver_time_ms': {'p50': float(np.percentile(st, 50)),
+                           'p99': float(np.percentile(st, 99)), 'max': float(st.max())},
+        'solver_cpu_time_ms': {'p50': float(np.percentile(ct, 50)),
+                               'p99': float(np.percentile(ct, 99)), 'max': float(ct.max())},
+        'iterations': {'p50': float(np.percentile(it, 50)),
+                       'p99': float(np.percentile(it, 99)), 'max': int(it.max())},
+        'evaluations': {'p50': float(np.percentile(ev, 50)),
+                        'p99': float(np.percentile(ev, 99)), 'max': int(ev.max())},
+        'status_counts': {s.value: rec['status'].count(s.value) for s in SolverStatus},
+        'distance_mm': {'p5': float(1e3 * np.percentile(dist, 5)),
+                        'p50': float(1e3 * np.percentile(dist, 50)),
+                        'p95': float(1e3 * np.percentile(dist, 95))},
+        'lateral_error_after_9s_mm': ({'mean': float(1e3 * after9.mean()),
+                                       'std': float(1e3 * after9.std())}
+                                      if after9.size else None),
+    }
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--seconds', type=float, default=30.0, help='simulated seconds (default 30)')
     args = ap.parse_args()
     rig = load_rig(RIG)
     wall = time.perf_counter()
-    rec = closed_loop(rig, args.seconds)
+    runs = {
+        'noise_free': summarize(closed_loop(rig, args.seconds, 0.0, 0.0)),
+        'noisy': summarize(closed_loop(rig, args.seconds, POS_NOISE, AXIS_NOISE,
+                                       y_offset=Y_OFFSET)),
+    }
     wall = time.perf_counter() - wall
-    st = np.array(rec['solve_time']) * 1e3
-    it = np.array(rec['iterations'])
-    ev = np.array(rec['evaluations'])
-    t = np.array(rec['t'])
-    lat = np.abs(np.array(rec['lateral']))
-    dist = np.array(rec['distance'])
-    statuses = {s.value: rec['status'].count(s.value) for s in SolverStatus}
-    after9 = lat[t >= 9.0]
     forces = force_at_200mm(rig)
 
+    def per_run(fmt):
+        return ' | '.join(fmt(runs[k]) for k in ('noise_free', 'noisy'))
+
     rows = [
-        ('solver time p50 (ms)', '-', f'{np.percentile(st, 50):.3f}'),
-        ('solver time p99 (ms)', '< 5', f'{np.percentile(st, 99):.3f}'),
-        ('solver time max (ms)', '-', f'{st.max():.3f}'),
-        ('LM iterations p50 / p99 / max', '-',
-         f'{np.percentile(it, 50):.0f} / {np.percentile(it, 99):.0f} / {it.max()}'),
-        ('model evaluations p50 / p99', '-',
-         f'{np.percentile(ev, 50):.0f} / {np.percentile(ev, 99):.0f}'),
-        ('status counts', '-', ', '.join(f'{k} {v}' for k, v in statuses.items())),
-        ('actuator-probe distance (mm)', '200-250',
-         f'{1e3 * np.percentile(dist, 5):.0f}-{1e3 * np.percentile(dist, 95):.0f} (5-95 %)'),
-        ('lateral error after 9 s (mm)', 'paper 1.97 +- 2.97',
-         f'{1e3 * after9.mean():.2f} +- {1e3 * after9.std():.2f}' if after9.size else 'n/a'),
+        ('solver time p50 (ms)', '-', per_run(lambda r: f"{r['solver_time_ms']['p50']:.3f}")),
+        ('solver time p99 (ms)', '< 5', per_run(lambda r: f"{r['solver_time_ms']['p99']:.3f}")),
+        ('solver time max (ms)', '-', per_run(lambda r: f"{r['solver_time_ms']['max']:.3f}")),
+        ('solver CPU time p50 / p99 (ms)', '< 5', per_run(
+            lambda r: '{p50:.3f} / {p99:.3f}'.format(**r['solver_cpu_time_ms']))),
+        ('LM iterations p50 / p99 / max', '-', per_run(
+            lambda r: '{p50:.0f} / {p99:.0f} / {max}'.format(**r['iterations']))),
+        ('model evaluations p50 / p99', '-', per_run(
+            lambda r: '{p50:.0f} / {p99:.0f}'.format(**r['evaluations']))),
+        ('status OK / LIMITED / INFEAS. / FAILED', '-', per_run(
+            lambda r: ' / '.join(str(r['status_counts'][s.value]) for s in SolverStatus))),
+        ('actuator-probe distance p5-p95 (mm)', '200-250', per_run(
+            lambda r: '{p5:.0f}-{p95:.0f}'.format(**r['distance_mm']))),
+        ('lateral error after 9 s (mm)', 'paper 1.97 +- 2.97', per_run(
+            lambda r: '{mean:.2f} +- {std:.2f}'.format(**r['lateral_error_after_9s_mm']))),
         ('force at 200 mm, closed form (N)', 'paper 0.85', f'{forces["closed_form_N"]:.3f}'),
         ('force at 200 mm, dipole model (N)', 'paper 0.85', f'{forces["dipole_model_N"]:.3f}'),
         ('max over actuator direction (N)', '= coaxial',
@@ -188,38 +230,33 @@ def main():
     ]
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
-    print(f'bench_control_solver: {len(st)} cycles at {RATE:.0f} Hz '
-          f'({args.seconds:.0f} s simulated, {wall:.1f} s wall)')
+    print(f'bench_control_solver: 2 x {runs["noisy"]["cycles"]} cycles at {RATE:.0f} Hz '
+          f'({args.seconds:.0f} s simulated each, {wall:.1f} s wall); closed-loop columns: '
+          f'noise-free, on the line | noisy ({1e3 * POS_NOISE:.1f} mm, '
+          f'{math.degrees(AXIS_NOISE):.1f} deg), starting {1e3 * Y_OFFSET:.0f} mm off the line')
+    load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan')
+    print(f'(wall times include preemption: 1-min load average {load:.2f} on '
+          f'{os.cpu_count()} CPUs; CPU time is this thread only)')
     print(f'{"quantity".ljust(w0)}  {"target".ljust(w1)}  measured')
     for a, b, c in rows:
         print(f'{a.ljust(w0)}  {b.ljust(w1)}  {c}')
 
+    p99 = max(r['solver_time_ms']['p99'] for r in runs.values())
     result = {
         'bench': 'control_solver',
         'python': platform.python_version(),
         'numpy': np.__version__,
         'machine': platform.machine(),
-        'cycles': int(len(st)),
+        'load_average_1min': os.getloadavg()[0] if hasattr(os, 'getloadavg') else None,
         'rate_hz': RATE,
         'capsule_moment_Am2': rig.capsule.moment,
         'actuator_moment_Am2': rig.actuator.moment,
-        'solver_time_ms': {'p50': float(np.percentile(st, 50)),
-                           'p99': float(np.percentile(st, 99)),
-                           'max': float(st.max()), 'target_p99': 5.0},
-        'iterations': {'p50': float(np.percentile(it, 50)),
-                       'p99': float(np.percentile(it, 99)), 'max': int(it.max())},
-        'evaluations': {'p50': float(np.percentile(ev, 50)),
-                        'p99': float(np.percentile(ev, 99)), 'max': int(ev.max())},
-        'status_counts': statuses,
-        'distance_mm': {'p5': float(1e3 * np.percentile(dist, 5)),
-                        'p50': float(1e3 * np.percentile(dist, 50)),
-                        'p95': float(1e3 * np.percentile(dist, 95))},
-        'lateral_error_after_9s_mm': ({'mean': float(1e3 * after9.mean()),
-                                       'std': float(1e3 * after9.std())}
-                                      if after9.size else None),
+        'noise': {'position_m': POS_NOISE, 'axis_rad': AXIS_NOISE},
+        'runs': runs,
+        'target_p99_ms': 5.0,
+        'p99_target_met': bool(p99 < 5.0),
         'force_at_200mm': forces,
         'paper_force_N': 0.85,
-        'p99_target_met': bool(np.percentile(st, 99) < 5.0),
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2) + '\n')

@@ -25,9 +25,11 @@ actuator:                    # magnet on the UR5, axis = actuator z
 
 flange_to_magnet: 0.100      # m, magnet centre from the UR5 flange along tool z (paper)
 
-arm_base:                    # UR5 base in {W} (measured by hand on the real rig)
-  xyz: [0.0, -0.60, 0.0]     # m
-  rpy: [0.0, 0.0, 0.0]       # rad, R = Rz(yaw) Ry(pitch) Rx(roll)
+arm_base:                    # UR5 controller's DH base frame in {W} (measured by hand on a real rig)
+  # A pedestal beside the array, leaning 30 deg toward it: a floor mount cannot reach the
+  # whole workspace with 45 deg magnet tilts (see matatee_core/actuator_arm.py).
+  xyz: [0.0, -0.41, 0.75]    # m
+  rpy: [-0.5235987755982988, 0.0, 0.0]   # rad, R = Rz(yaw) Ry(pitch) Rx(roll): Rx(-30 deg)
 
 earth_field: [0.0, 2.2e-5, -4.3e-5]   # T, {W}: a mid-latitude geomagnetic field (approx.)
 
@@ -36,8 +38,8 @@ probe_workspace:             # the paper's 0.5 x 0.5 x 0.2 m workspace above the
   hi: [0.25, 0.25, 0.230]    # m
 
 actuator_workspace:          # the safe box W of eq. 20, for the actuator magnet centre
-  lo: [-0.30, -0.30, 0.200]  # m
-  hi: [0.30, 0.30, 0.500]    # m
+  lo: [-0.28, -0.28, 0.200]  # m (reachable with the mount above, tilts up to 45 deg)
+  hi: [0.28, 0.28, 0.450]    # m
 
 probe_mass: 0.032            # kg, probe tip with magnet, IMU and shell
 gravity: [0.0, 0.0, -9.81]   # m/s^2, {W}

@@ -126,8 +126,11 @@ class ImuNode(Node):
         statuses = []
         for concern, level, message, values in out:
             if self._levels.get(concern) != level:
-                log = self.get_logger().info if level == 0 else self.get_logger().warning
-                log(f'{concern}: {message}')
+                # One call site per severity: rclpy refuses a severity change at one site.
+                if level == 0:
+                    self.get_logger().info(f'{concern}: {message}')
+                else:
+                    self.get_logger().warning(f'{concern}: {message}')
                 self._levels[concern] = level
             statuses.append(diagnostics.make_status(f'{name}: {concern}', level, message, values,
                                                     hardware_id=self.p.port))

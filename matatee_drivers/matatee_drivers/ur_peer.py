@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from matatee_core import rotation
+from matatee_core.actuator_arm import ArmGeometry, ArmServo
 from matatee_core.ur5_kinematics import UR5Limits, select_closest, ur5_fk, ur5_ik
 
 RTDE_PORT = 30004
@@ -176,11 +177,8 @@ class ServoPacket:
 
 @dataclass
 class PeerState:
-    q: np.ndarray
-    qd: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    q_target: np.ndarray | None = None
+    arm: ArmServo                   # joints, velocities, joint target
     mode: str = 'idle'              # idle | servo | stopping
-    stop_decel: float = 10.0
     tcp: np.ndarray = field(default_factory=lambda: np.zeros(6))   # flange -> TCP offset
     runtime_state: int = RUNTIME_STOPPED
     robot_status_bits: int = STATUS_POWER_ON
@@ -229,7 +227,9 @@ class URPeer:
         self.script_start_delay = float(script_start_delay)
         self.ports = tuple(ports)
         self.verbose = bool(verbose)
-        self.state = PeerState(q=q0.copy())
+        # The arm in its own base frame: joint servo of matatee_core.actuator_arm.
+        self._geom = ArmGeometry(base_pose_world=np.eye(4), flange_to_magnet=0.0, limits=self.limits)
+        self.state = PeerState(arm=ArmServo(self._geom, q0=q0))
         if tcp_offset is not None:
             self.state.tcp = np.asarray(tcp_offset, dtype=float).copy()
         self.lock = threading.RLock()
@@ -330,8 +330,7 @@ class URPeer:
             st = self.state
             st.safety_status_bits = SAFETY_PROTECTIVE_STOPPED
             st.safety_mode = SAFETY_MODE_PROTECTIVE_STOP
-            st.qd[:] = 0.0
-            st.mode = 'idle'
+            self._halt_locked()
             if self.pstop_kills_script:
                 self._end_script_locked()
         self._event('protective_stop', None)
@@ -347,22 +346,20 @@ class URPeer:
         """The control program dies (runtime error, operator pressed stop)."""
         with self.lock:
             self._end_script_locked()
-            self.state.mode = 'idle'
-            self.state.qd[:] = 0.0
+            self._halt_locked()
         self._event('script_killed', None)
 
     def set_joints(self, q):
         with self.lock:
-            self.state.q = np.asarray(q, dtype=float).copy()
-            self.state.qd[:] = 0.0
+            self.state.arm = ArmServo(self._geom, q0=q)
             self.state.mode = 'idle'
 
     def snapshot(self) -> dict:
         """A consistent copy of the arm's state and register handshake."""
         with self.lock:
             st = self.state
-            return dict(q=st.q.copy(), qd=st.qd.copy(), tcp_pose=self._tcp_pose_locked(),
-                        flange=ur5_fk(st.q), tcp_offset=st.tcp.copy(), mode=st.mode,
+            return dict(q=st.arm.q, qd=st.arm.qd, q_target=st.arm.q_target,
+                        tcp_pose=self._tcp_pose_locked(), flange=ur5_fk(st.arm.q), tcp_offset=st.tcp.copy(), mode=st.mode,
                         runtime_state=st.runtime_state, robot_status_bits=st.robot_status_bits,
                         safety_status_bits=st.safety_status_bits, out_int0=st.out_int0,
                         servo_count=len(self.servo_log), stop_count=len(self.stop_log))
@@ -378,7 +375,12 @@ class URPeer:
     # ------------------------------------------------------------------ arm model
 
     def _tcp_pose_locked(self):
-        return transform_to_pose(ur5_fk(self.state.q) @ pose_to_transform(self.state.tcp))
+        return transform_to_pose(ur5_fk(self.state.arm.q) @ pose_to_transform(self.state.tcp))
+
+    def _halt_locked(self):
+        """Motion stops at once (a protective stop's brakes): zero velocity, target = here."""
+        self.state.arm = ArmServo(self._geom, q0=self.state.arm.q)
+        self.state.mode = 'idle'
 
     def _end_script_locked(self):
         st = self.state
@@ -401,31 +403,16 @@ class URPeer:
 
     def _step_locked(self, dt):
         st = self.state
-        vmax = np.asarray(self.limits.qd_max)
-        amax = np.asarray(self.limits.qdd_max)
-        if st.mode == 'servo' and st.q_target is not None:
-            e = st.q_target - st.q
-            # Fastest approach that can still brake within the remaining error (no overshoot),
-            # at most one tick to close the error, capped at the joint speed limit.
-            v_brake = np.sqrt(2.0 * amax * np.abs(e))
-            v_des = np.sign(e) * np.minimum(np.minimum(v_brake, np.abs(e) / dt), vmax)
-            dv = np.clip(v_des - st.qd, -amax * dt, amax * dt)
-            st.qd = st.qd + dv
-        elif st.mode == 'stopping':
-            dv = np.clip(-st.qd, -st.stop_decel * dt, st.stop_decel * dt)
-            st.qd = st.qd + dv
-            if not np.any(st.qd):
-                st.mode = 'idle'
-        else:
-            st.qd[:] = 0.0
-        st.q = st.q + st.qd * dt
+        st.arm.step(dt)
+        if st.mode == 'stopping' and not np.any(st.arm.qd):
+            st.mode = 'idle'
 
     def _servo_target(self, pkt: ServoPacket):
         """Joint target of a servoL pose: IK of the flange, nearest the current joints."""
         st = self.state
         T_flange = pose_to_transform(pkt.pose) @ np.linalg.inv(pose_to_transform(st.tcp))
         sols = ur5_ik(T_flange, self.limits)
-        return select_closest(sols, st.q, limits=self.limits)
+        return select_closest(sols, st.arm.q, limits=self.limits)
 
     # ------------------------------------------------------------------ control script
 
@@ -452,12 +439,11 @@ class URPeer:
             if st.safety_status_bits & SAFETY_PROTECTIVE_STOPPED:
                 return
             try:
-                st.q_target = self._servo_target(pkt)
+                st.arm.set_target_joints(self._servo_target(pkt))
             except ValueError as exc:  # UnreachableError: a real controller halts the program
                 self._event('servo_unreachable', str(exc))
                 self._end_script_locked()
-                st.mode = 'idle'
-                st.qd[:] = 0.0
+                self._halt_locked()
                 return
             st.mode = 'servo'
         elif cmd in REALTIME_COMMANDS:
@@ -466,16 +452,18 @@ class URPeer:
             return                    # the same blocking command again: already answered
         elif cmd == CMD_SERVOSTOP:
             self.stop_log.append((time.monotonic(), d[0]))
-            st.stop_decel = d[0] if d[0] > 0.0 else 10.0
-            st.mode = 'stopping' if np.any(st.qd) else 'idle'
-            st.q_target = None
+            # Brake to rest: the target becomes the stopping point at the joint acceleration
+            # limit (the deceleration argument is recorded, not used).
+            qd = st.arm.qd
+            stop = st.arm.q + np.sign(qd) * qd * qd / (2.0 * np.asarray(self.limits.qdd_max))
+            st.arm.set_target_joints(np.clip(stop, self.limits.q_min, self.limits.q_max))
+            st.mode = 'stopping' if np.any(qd) else 'idle'
             # Observed: ur_rtde 1.6.5 waits for "done" after servoStop (not fire-and-forget).
             st.out_int0 = SCRIPT_DONE
         elif cmd == CMD_STOP_SCRIPT:
             self._event('stop_script', None)
             self._end_script_locked()
-            st.mode = 'idle'
-            st.qd[:] = 0.0
+            self._halt_locked()
         else:
             # A blocking command: act on the ones we model, then report "done".
             if cmd == CMD_SET_TCP:
@@ -489,8 +477,7 @@ class URPeer:
             self.scripts.append(text)
             # A new upload replaces the running program.
             self._end_script_locked()
-            self.state.mode = 'idle'
-            self.state.qd[:] = 0.0
+            self._halt_locked()
         self._event('script_uploaded', len(text))
 
         def run():
@@ -682,10 +669,12 @@ class URPeer:
         kind = output_type(name)
         if name == 'timestamp':
             return time.monotonic() - st.start_time
-        if name in ('actual_q', 'target_q'):
-            return tuple(st.q if name == 'actual_q' or st.q_target is None else st.q_target)
+        if name == 'actual_q':
+            return tuple(st.arm.q)
+        if name == 'target_q':
+            return tuple(st.arm.q_target)
         if name in ('actual_qd', 'target_qd'):
-            return tuple(st.qd)
+            return tuple(st.arm.qd)
         if name in ('actual_TCP_pose', 'target_TCP_pose'):
             return tuple(self._tcp_pose_locked())
         if name == 'robot_mode':

@@ -129,13 +129,13 @@ class FrameDecoder:
             self.stats.sequence_resets += 1
 
     def _starts_inside(self, start: int, end: int) -> bool:
-        """True if a valid header begins in buf[start:end] (the frame there was cut short)."""
+        """True if a valid header begins at buf[start:end] (the frame there was cut short)."""
         buf = self._buf
-        i = buf.find(SYNC, start, end)
+        i = buf.find(SYNC, start, end + 1)
         while i >= 0:
             if i + HEADER_SIZE <= len(buf) and self._header_ok(i):
                 return True
-            i = buf.find(SYNC, i + 1, end)
+            i = buf.find(SYNC, i + 1, end + 1)
         return False
 
     def feed(self, data) -> list:
@@ -170,6 +170,11 @@ class FrameDecoder:
             if n < end:
                 break
             if crc16(memoryview(buf)[pos + 2:end - CRC_SIZE]) != _U16.unpack_from(buf, end - CRC_SIZE)[0]:
+                # Truncated or corrupted? A header starting inside (up to the last byte) says
+                # truncated; wait until such a header would be complete, so the verdict does
+                # not depend on where the chunks end.
+                if n < end + HEADER_SIZE - 1:
+                    break
                 if self._starts_inside(pos + 1, end):
                     stats.truncated += 1
                 else:

@@ -8,21 +8,29 @@ frame {A} is the flange frame moved ``flange_to_magnet`` (100 mm, paper
 Sec. V-A) along the tool z axis: z of {A} = actuator magnet axis m_a = tool z.
 
 Default mount. A floor-standing UR5 beside the array (base at (0, -0.55, 0),
-z up) cannot cover the task: with the magnet tilted 45 deg back towards the
-base over the far edge of the array it is out of reach (about 13 % of the
-poses in the test grid fail). Near the base, poses tilted away from it put
-the wrist centre inside the d4 = 0.109 m cylinder about the base axis, which
-no UR5 configuration reaches. The default is therefore a pillar mount: base at
-(0, -0.40, 0.75) m, just outside the array's -y edge (sensors end at
-y = -0.30 m) and 0.75 m above it, base z axis pointing at the array (+y)
-tilted 20 deg above horizontal (base = Rx(-70 deg)). From DEFAULT_Q_HOME it
-reaches every actuator pose with centre over the 0.5 x 0.5 m workspace
-(|x|, |y| <= 0.25 m), height 0.25-0.45 m, magnet axis down (-z) or tilted by
-up to 45 deg in any direction, without changing IK branch (test_actuator_arm).
-The links stay above the actuator, away from the patient. The mount is a
-default only: config/ will carry the measured transform (paper Sec. V-A: "the
-transformation between the robot base and the external sensor array was
-measured before the experiments").
+z up) cannot cover the task: about 13 % of the test poses fail, over the far
+edge (the magnet tilted back towards the base puts the wrist centre out of
+reach) and over the near edge (tilted away from the base, the wrist centre
+p_05 = p_a - 0.1823 m_a falls inside the d4 = 0.109 m cylinder about the base
+axis, which no UR5 configuration reaches). Raising an upright base helps the
+far edge but not the near one, the cylinder being vertical. What works is a
+pedestal above the array's -y edge with the base leaning towards the array:
+base at (0, -0.41, 0.75) m, base z tilted 30 deg from vertical towards +y
+(T_WB rotation Rx(-30 deg)). Below the base the axis then runs down and away
+from the array, clear of the near-edge wrist centres, while the shoulder sits
+close enough for the far edge. The lean is kept at 30 deg because the wrist
+singularity (tool z parallel to joint 2's axis, which is normal to the base
+axis) comes within (45 - lean) deg of the 45 deg-tilted poses; at this mount
+|theta_5| >= 15 deg over the workspace. Verified (test_actuator_arm): every
+actuator pose with centre over the 0.5 x 0.5 m workspace (|x|, |y| <= 0.25 m),
+height 0.25-0.45 m, axis -z or tilted up to 45 deg in any direction is reached
+on the IK branch of DEFAULT_Q_HOME (elbow up, links above the actuator). The
+margin is small: a UR5 with a 100 mm magnet offset is at its limit here, and
+poses a centimetre or a degree beyond that set already fail at the edges
+(about 0.1 % of them). The
+mount is a default only: config/ carries the measured transform (paper
+Sec. V-A: "the transformation between the robot base and the external sensor
+array was measured before the experiments").
 
 Free rotation. The actuator is axially symmetric, so its pose is 5-DOF and
 the rotation about m_a is free. The tool z axis is joint 6's axis, so that
@@ -55,19 +63,20 @@ __all__ = [
 ]
 
 
-def _pillar_mount(x, y, z, tilt_deg):
-    c, s = math.cos(math.radians(tilt_deg)), math.sin(math.radians(tilt_deg))
-    # Rx(-tilt): base z = (0, s, c).
+def _leaning_mount(x, y, z, lean_deg):
+    """Base at (x, y, z) with its z axis tilted lean_deg from vertical towards
+    +y: rotation Rx(-lean), base z = (0, sin lean, cos lean)."""
+    c, s = math.cos(math.radians(lean_deg)), math.sin(math.radians(lean_deg))
     return ((1.0, 0.0, 0.0, x), (0.0, c, s, y), (0.0, -s, c, z), (0.0, 0.0, 0.0, 1.0))
 
 
 #: UR5 DH base frame {0} in world {W} (4x4 as nested tuples): see module docstring.
-DEFAULT_BASE_POSE_WORLD = _pillar_mount(0.0, -0.40, 0.75, 70.0)
+DEFAULT_BASE_POSE_WORLD = _leaning_mount(0.0, -0.41, 0.75, 30.0)
 #: Actuator magnet centre from the flange along tool z, m (paper Sec. V-A).
 DEFAULT_FLANGE_TO_MAGNET = 0.100
 #: Joints (rad) putting the actuator at about (0, 0, 0.35) m, axis -z, with the
 #: default mount; the IK branch that covers the whole workspace.
-DEFAULT_Q_HOME = (-1.896243, -1.485343, 2.354301, 2.639389, -1.265632, 0.0)
+DEFAULT_Q_HOME = (-1.8083, -0.691705, 2.15769, 2.735046, -1.452885, 0.0)
 
 
 def _pose4(T, name):
@@ -81,6 +90,12 @@ def _pose4(T, name):
     if err > 1e-6 or np.linalg.det(R) < 0.0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-12:
         raise ValueError(f'{name} must be a rigid transform (|R^T R - I| = {err:.1e}, '
                          f'last row {T[3]})')
+    # Nearest rotation (polar factor), so a pose rounded in a message or YAML
+    # file is stored exactly rigid and its inverse is exact.
+    U, _, Vt = np.linalg.svd(R)
+    T = T.copy()
+    T[:3, :3] = U @ Vt
+    T[3] = [0.0, 0.0, 0.0, 1.0]
     return T
 
 
@@ -108,13 +123,15 @@ class ArmGeometry:
         T = _pose4(self.base_pose_world, 'base_pose_world')
         off = float(self.flange_to_magnet)
         if not math.isfinite(off) or off < 0.0:
-            raise ValueError(f'flange_to_magnet must be finite and >= 0, got {self.flange_to_magnet!r}')
+            raise ValueError('flange_to_magnet must be finite and >= 0, '
+                             f'got {self.flange_to_magnet!r}')
         if not isinstance(self.limits, UR5Limits):
             raise ValueError(f'limits must be a UR5Limits, got {type(self.limits).__name__}')
         R, t = T[:3, :3], T[:3, 3]
         Tinv = np.eye(4)
         Tinv[:3, :3], Tinv[:3, 3] = R.T, -R.T @ t
-        object.__setattr__(self, 'base_pose_world', tuple(tuple(float(v) for v in row) for row in T))
+        nested = tuple(tuple(float(v) for v in row) for row in T)
+        object.__setattr__(self, 'base_pose_world', nested)
         object.__setattr__(self, 'flange_to_magnet', off)
         object.__setattr__(self, 'T_world_base', _read_only(T))
         object.__setattr__(self, 'T_base_world', _read_only(Tinv))

@@ -82,6 +82,14 @@ class RigConfig:
     gravity: np.ndarray        # (3,) m/s^2, {W}
     source: str                # the file it came from
 
+    def arm_base_pose(self) -> np.ndarray:
+        """4x4 pose of the UR5 DH base frame in {W}."""
+        from .rotation import rpy_to_matrix
+        T = np.eye(4)
+        T[:3, :3] = rpy_to_matrix(*self.arm_base_rpy)
+        T[:3, 3] = self.arm_base_xyz
+        return T
+
 
 # ---------------------------------------------------------------- validation helpers
 

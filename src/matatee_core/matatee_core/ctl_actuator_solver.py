@@ -5,9 +5,11 @@
     m_hat_a = m_a* / |m_a*|,
 
 with the point-dipole force and torque of eqs. 14-16 (force_dipole). Solved by
-a bounded Levenberg-Marquardt on the 6 unknowns [p_a; m_a], using the analytic
-Jacobian d[f; tau]/d[p_a; m_a] of force_dipole.dipole_force_torque_jacobian,
-warm-started from the previous solution.
+Levenberg-Marquardt on the 6 unknowns (p_a, m_a), m_a written s M u
+(u unit, s = |m_a| / M: still m_a free in R^3), using the analytic Jacobian
+d[f; tau]/d[p_a; m_a] of force_dipole.dipole_force_torque_jacobian,
+warm-started from the previous solution. A 6x6 problem: a few model calls per
+cycle (bench/bench_control_solver.py).
 
 What is added to eq. 20, and why:
 
@@ -35,14 +37,21 @@ What is added to eq. 20, and why:
   by at most min(max_rotation_step, max_angular_speed dt); the translation
   limit is a box, intersected with W. A minimum actuator-to-capsule distance
   caps the force (the dipole force grows as 1/r^4).
+- Optional motion term motion_weight * [(p_a - p_prev) / 0.05 m;
+  m_a / M - m_hat_prev] (default 0: it biases reachable solutions).
 
-Constraint handling: an active set (a constraint at its boundary that the
-descent direction would violate is held as an equality for the step: box
-faces, the rotation cone, the distance sphere), then projection of the trial
-point onto the feasible set (the cone and the sphere are curved). Every returned pose satisfies
-W, the per-cycle limits and (when any such point exists) the minimum
-distance; when none exists the farthest reachable point is returned with
-status FAILED.
+Constraint handling: steps are taken in local coordinates (position, a
+rotation of u in its tangent plane, s). Position constraints at their
+boundary that the descent direction would violate (box faces, the distance
+sphere) are held as equalities for the step; the rotation limit is a disk in
+the rotation coordinates and each step is solved against it exactly (a
+trust-region-like multiplier); the trial point is then projected onto the
+feasible set. Every returned pose satisfies W, the per-cycle limits and
+(when any such point exists) the minimum distance; when none exists the
+farthest reachable point is returned with status FAILED. The one exception:
+a previous pose more than one step outside W is held (status FAILED), as no
+pose meets both W and the step limit; bringing the arm into W is the
+approach phase's job, not this solver's.
 
 Status:
   OK          the predicted wrench (normalized moment) is within ok_tolerance
@@ -63,6 +72,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .force_dipole import dipole_force_torque_jacobian
 
 __all__ = [
     'SolverStatus', 'ActuatorSolverConfig', 'ActuatorSolution',
@@ -100,7 +111,8 @@ def _positive(x, name, allow_inf=False):
     except (TypeError, ValueError):
         raise ValueError(f'{name} must be a real number, got {x!r}') from None
     if math.isnan(v) or v <= 0.0 or (math.isinf(v) and not allow_inf):
-        raise ValueError(f'{name} must be positive{" (inf allowed)" if allow_inf else " and finite"}, got {x!r}')
+        what = 'positive (inf allowed)' if allow_inf else 'positive and finite'
+        raise ValueError(f'{name} must be {what}, got {x!r}')
     return v
 
 
@@ -162,7 +174,8 @@ class ActuatorSolverConfig:
         lo = _vec3(self.workspace_lo, 'workspace_lo')
         hi = _vec3(self.workspace_hi, 'workspace_hi')
         if np.any(lo >= hi):
-            raise ValueError(f'workspace_lo {tuple(lo)} must be below workspace_hi {tuple(hi)} on every axis')
+            raise ValueError(f'workspace_lo {tuple(lo)} must be below workspace_hi {tuple(hi)} '
+                             'on every axis')
         object.__setattr__(self, 'workspace_lo', tuple(lo.tolist()))
         object.__setattr__(self, 'workspace_hi', tuple(hi.tolist()))
         for name in ('capsule_moment', 'actuator_moment', 'force_scale', 'torque_scale',
@@ -180,7 +193,7 @@ class ActuatorSolverConfig:
             raise ValueError(f'max_iterations must be an integer >= 1, got {it!r}')
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ActuatorSolution:
     """Result of one solve. Vectors in {W}, SI.
 
@@ -219,11 +232,6 @@ _L_REF = 0.05
 _EYE3 = np.eye(3)
 
 
-def _default_model():
-    from .force_dipole import dipole_force_torque_jacobian
-    return dipole_force_torque_jacobian
-
-
 def _rotate_towards(u_from, u_to, max_angle):
     """Unit vector at most max_angle from u_from on the great circle to u_to
     (both unit). Returns (vector, clipped)."""
@@ -244,14 +252,30 @@ def _rotate_towards(u_from, u_to, max_angle):
     return math.cos(max_angle) * u_from + math.sin(max_angle) * w, True
 
 
+def _tangent_basis(u):
+    """Orthonormal t1, t2 with u, t1, t2 a right-handed basis (u unit)."""
+    k = 0 if abs(u[0]) <= abs(u[1]) and abs(u[0]) <= abs(u[2]) else (
+        1 if abs(u[1]) <= abs(u[2]) else 2)
+    e = np.zeros(3)
+    e[k] = 1.0
+    t1 = e - u[k] * u
+    t1 /= math.sqrt(float(t1 @ t1))
+    return t1, np.cross(u, t1)
+
+
 class _Problem:
-    """One cycle of eq. 20 in scaled variables z = [p_a / L; m_a / M]:
+    """One cycle of eq. 20. The moment is m_a = s M u (u unit, s = |m_a| / M),
+    which is m_a free in R^3 as in the paper; the cost is
 
-        cost(z) = 1/2 |r_w|^2 + 1/2 (w_m (|m_a| / M - 1))^2 + 1/2 w_r^2 |z - z_prev|^2,
+        1/2 |r_w|^2 + 1/2 (w_m (s - 1))^2
+          + 1/2 w_r^2 (|(p_a - p_prev) / L|^2 + |s u - m_hat_prev|^2),
 
-    r_w = [(f - f_d) / force_scale; (tau - tau_d) / torque_scale], with its
-    constraints (box [lo, hi] for p_a, rotation cone about m_hat_prev,
-    min-distance sphere about p_c)."""
+    r_w = [(f - f_d) / force_scale; (tau - tau_d) / torque_scale]. Steps are
+    taken in local coordinates d = [dp / L (3), dw (2), ds (1)], dw a rotation
+    of u in its tangent plane (u <- exp_u(dw)), so the per-cycle rotation limit
+    is a disk in dw and each step can be solved against it exactly.
+    Constraints: box [lo, hi] and min-distance sphere about p_c for p_a,
+    rotation cone of half-angle max_rot about m_hat_prev for u."""
 
     def __init__(self, cfg, model, p_c, m_c, f_d, tau_d, lo, hi, p_prev, m_hat_prev, max_rot):
         self.cfg = cfg
@@ -260,62 +284,82 @@ class _Problem:
         self.m_c = m_c
         self.lo = lo
         self.hi = hi
+        self.p_prev = p_prev
         self.m_hat_prev = m_hat_prev
         self.max_rot = max_rot
+        self.limit_rot = max_rot < math.pi
         self.M = M = cfg.actuator_moment
-        self.scale = np.array([_L_REF] * 3 + [M] * 3)
         w = np.array([1.0 / cfg.force_scale] * 3 + [1.0 / cfg.torque_scale] * 3)
         self.w = w
         self.target = w * np.concatenate([f_d, tau_d])
-        # d r_w / d z = diag(w) J diag(scale)
-        self.jscale = np.outer(w, self.scale)
+        # d r_w / d x with x = [p_a / L; m_a / M]
+        self.jscale = np.outer(w, np.array([_L_REF] * 3 + [M] * 3))
         self.wm = cfg.magnitude_weight
         self.wr2 = cfg.motion_weight ** 2
-        self.z_prev = np.concatenate([p_prev / _L_REF, m_hat_prev])
         self.d2min = cfg.min_distance ** 2
-        self.cos_rot = math.cos(max_rot)
 
-    def evaluate(self, z):
-        """(cost, gradient (6,), Gauss-Newton matrix (6, 6), wrench part of the
-        cost) at z, or None if the model is not finite there."""
-        p = z[:3] * _L_REF
-        m = z[3:] * self.M
-        f, tau, J = self.model(self.p_c, self.m_c, p, m)
+    def evaluate(self, p, u, s):
+        """Cost, gradient (6,) and Gauss-Newton matrix (6, 6) in the local
+        coordinates at (p, u, s), the wrench part of the cost, and the tangent
+        basis; None if the model is not finite there."""
+        f, tau, J = self.model(self.p_c, self.m_c, p, (s * self.M) * u)
         r = self.w * np.concatenate([f, tau]) - self.target
-        Js = J * self.jscale
-        u = z[3:]
-        nu = math.sqrt(float(u @ u))
-        rm = self.wm * (nu - 1.0)
-        dz = z - self.z_prev
+        Jx = J * self.jscale
+        t1, t2 = _tangent_basis(u)
+        # d x / d local: identity for p, [s t1, s t2, u] for the moment
+        Q = np.column_stack([s * t1, s * t2, u])
+        Jd = np.empty((6, 6))
+        Jd[:, :3] = Jx[:, :3]
+        Jd[:, 3:] = Jx[:, 3:] @ Q
         cw = 0.5 * float(r @ r)
-        cost = cw + 0.5 * (rm * rm + self.wr2 * float(dz @ dz))
-        if not math.isfinite(cost) or not np.isfinite(Js).all():
+        rm = self.wm * (s - 1.0)
+        g = Jd.T @ r
+        A = Jd.T @ Jd
+        g[5] += self.wm * rm
+        A[5, 5] += self.wm * self.wm
+        cost = cw + 0.5 * rm * rm
+        if self.wr2 > 0.0:
+            dp = (p - self.p_prev) / _L_REF
+            dm = s * u - self.m_hat_prev
+            cost += 0.5 * self.wr2 * (float(dp @ dp) + float(dm @ dm))
+            g[:3] += self.wr2 * dp
+            g[3:] += self.wr2 * (Q.T @ dm)
+            A[_DIAG6] += self.wr2 * np.array([1.0, 1.0, 1.0, s * s, s * s, 1.0])
+        if not (math.isfinite(cost) and np.isfinite(A).all()):
             return None
-        g = Js.T @ r + self.wr2 * dz
-        A = Js.T @ Js
-        a = u / nu
-        g[3:] += (self.wm * rm) * a
-        A[3:, 3:] += (self.wm * self.wm) * np.outer(a, a)
-        A[_DIAG6] += self.wr2
-        return cost, g, A, cw
+        return cost, g, A, cw, (t1, t2)
 
-    def project(self, z, z_fallback):
-        """z moved onto the feasible set. Returns (z, position_ok)."""
-        p = np.minimum(np.maximum(z[:3] * _L_REF, self.lo), self.hi)
+    def disk(self, u, basis):
+        """Centre (2,) in dw of the rotation cone seen from u: log_u(m_hat_prev)."""
+        c = float(u @ self.m_hat_prev)
+        v = self.m_hat_prev - c * u
+        nv = math.sqrt(float(v @ v))
+        if nv < 1e-15:
+            return np.zeros(2)
+        th = math.atan2(nv, c)
+        v *= th / nv
+        return np.array([float(v @ basis[0]), float(v @ basis[1])])
+
+    def retract(self, p, u, s, d, basis):
+        """(p, u, s) moved by the local step d, then projected onto the
+        feasible set. Returns (p, u, s, position_ok)."""
+        p = p + _L_REF * d[:3]
+        w = d[3] * basis[0] + d[4] * basis[1]
+        th = math.sqrt(float(w @ w))
+        if th > 0.0:
+            u = math.cos(th) * u + (math.sin(th) / th) * w
+            u /= math.sqrt(float(u @ u))
+        s = max(s + d[5], 1e-3)
+        return self.project(p, u, s)
+
+    def project(self, p, u, s):
+        p = np.minimum(np.maximum(p, self.lo), self.hi)
         ok = True
         if self.d2min > 0.0:
             p, ok = self._push_out(p)
-        u = z[3:]
-        nu = math.sqrt(float(u @ u))
-        if not math.isfinite(nu) or nu < 1e-6:
-            u = z_fallback[3:]
-            nu = math.sqrt(float(u @ u))
-        if self.max_rot < math.pi and float(u @ self.m_hat_prev) < nu * self.cos_rot:
-            u = _rotate_towards(self.m_hat_prev, u / nu, self.max_rot)[0] * nu
-        out = np.empty(6)
-        out[:3] = p / _L_REF
-        out[3:] = u
-        return out, ok
+        if self.limit_rot:
+            u = _rotate_towards(self.m_hat_prev, u, self.max_rot)[0]
+        return p, u, s, ok
 
     def _push_out(self, p):
         """Nearest-ish point of the box outside the min-distance ball."""
@@ -338,12 +382,11 @@ class _Problem:
         d = far - self.p_c
         return far, float(d @ d) >= self.d2min * (1.0 - 1e-12)
 
-    def active_rows(self, z, g):
-        """Linearized constraints a . dz <= 0 at their boundary that the
-        descent direction -g would violate: box faces of p_a, the rotation
-        cone, the min-distance sphere. (k, 6) array or None."""
+    def position_rows(self, p, g):
+        """Linearized position constraints a . d <= 0 at their boundary that
+        the descent direction -g would violate (box faces, the min-distance
+        sphere). (k, 6) array or None."""
         rows = []
-        p = z[:3] * _L_REF
         for i in range(3):
             if p[i] <= self.lo[i] + 1e-12 and g[i] > 0.0:
                 a = np.zeros(6)
@@ -353,19 +396,6 @@ class _Problem:
                 a = np.zeros(6)
                 a[i] = 1.0
                 rows.append(a)
-        if self.max_rot < math.pi:
-            u = z[3:]
-            nu = math.sqrt(float(u @ u))
-            c = float(u @ self.m_hat_prev) / nu
-            if c <= self.cos_rot + 1e-9:
-                # d angle / d u points away from m_hat_prev in the tangent plane
-                w = c * u / nu - self.m_hat_prev
-                nw = math.sqrt(float(w @ w))
-                if nw > 1e-12:
-                    a = np.zeros(6)
-                    a[3:] = w / nw
-                    if float(a @ g) < 0.0:
-                        rows.append(a)
         if self.d2min > 0.0:
             d = p - self.p_c
             d2 = float(d @ d)
@@ -379,67 +409,106 @@ class _Problem:
 
 _DIAG6 = np.diag_indices(6)
 _EYE6 = np.eye(6)
+_EW = np.zeros((6, 6))
+_EW[3, 3] = _EW[4, 4] = 1.0     # E^T E: selects the rotation step dw
 
 
-def _lm(prob, z, max_iter, cost_stop):
-    """Levenberg-Marquardt with an active set: constraints at their boundary
-    that the descent direction would violate are held as equalities for the
-    step (the step is solved in their null space, with the projector
-    P = I - C^T (C C^T)^-1 C: (P A P + lam I) y = -P g gives y = P y), then the
-    trial point is projected onto the feasible set (the cone and the sphere are
-    curved). Nielsen's damping update (Madsen, Nielsen & Tingleff, "Methods
-    for non-linear least squares problems", 2004, Sec. 3.2). Stops early once
-    the cost is below cost_stop.
-    Returns (z, iterations, evaluations, position_ok, finite)."""
-    z, ok_pos = prob.project(z, prob.z_prev)
-    ev = prob.evaluate(z)
+def _step(Ap, gp, lam, c, rho):
+    """Damped Gauss-Newton step y of (Ap + lam I) y = -gp, subject to the
+    rotation disk |y_w - c| <= rho (c None: no disk). On the disk boundary the
+    multiplier mu of (Ap + lam I + mu E^T E) y = -gp + mu E^T c is found by
+    Newton's method on 1/|y_w - c| - 1/rho, which is nearly linear in mu
+    (More & Sorensen, SIAM J. Sci. Stat. Comput. 4(3), 1983). 1 % of rho is
+    close enough: the retraction projects onto the cone exactly."""
+    K = Ap + lam * _EYE6
+    y = np.linalg.solve(K, -gp)
+    if c is None:
+        return y
+    e = y[3:5] - c
+    phi = math.sqrt(float(e @ e))
+    if phi <= rho:
+        return y
+    mu = 0.0
+    Km = K
+    for _ in range(20):
+        de = np.zeros(6)
+        de[3:5] = -e
+        dy = np.linalg.solve(Km, de)            # d y / d mu
+        dphi = float(e @ dy[3:5]) / phi
+        if dphi >= 0.0:
+            break
+        mu = max(mu + (1.0 / phi - 1.0 / rho) * phi * phi / dphi, 0.0)
+        Km = K + mu * _EW
+        rhs = -gp.copy()
+        rhs[3:5] += mu * c
+        y = np.linalg.solve(Km, rhs)
+        e = y[3:5] - c
+        phi = math.sqrt(float(e @ e))
+        if abs(phi - rho) <= 0.01 * rho:
+            break
+    return y
+
+
+def _lm(prob, p, u, s, max_iter, cost_stop):
+    """Levenberg-Marquardt in local coordinates (see _Problem) with an active
+    set for the position constraints (held as equalities for the step by the
+    projector P = I - C^T (C C^T)^-1 C: (P A P + lam I) y = -P g gives y = P y)
+    and the rotation disk solved exactly per step; the trial point is then
+    projected onto the feasible set. Nielsen's damping update (Madsen,
+    Nielsen & Tingleff, "Methods for non-linear least squares problems", 2004,
+    Sec. 3.2). Stops early once the wrench part of the cost is below
+    cost_stop. Returns (p, u, s, iterations, evaluations, position_ok, finite)."""
+    p, u, s, ok_pos = prob.project(p, u, s)
+    ev = prob.evaluate(p, u, s)
     n_eval = 1
     if ev is None:
-        return z, 0, n_eval, ok_pos, False
-    cost, g, A, cw = ev
+        return p, u, s, 0, n_eval, ok_pos, False
+    cost, g, A, cw, basis = ev
     lam = 1e-3 * max(float(np.max(A[_DIAG6])), 1e-12)
     nu = 2.0
     it = 0
     while it < max_iter and cw >= cost_stop:
         it += 1
-        C = prob.active_rows(z, g)
+        C = prob.position_rows(p, g)
         if C is None:
             Ap, gp = A, g
         else:
             P = _EYE6 - C.T @ np.linalg.solve(C @ C.T, C)
             Ap, gp = P @ A @ P, P @ g
+        c = prob.disk(u, basis) if prob.limit_rot else None
         if float(np.max(np.abs(gp))) < 1e-14:
             break
         improved = False
         while lam < 1e12 and n_eval < 4 * max_iter:
             try:
-                y = -np.linalg.solve(Ap + lam * _EYE6, gp)
+                y = _step(Ap, gp, lam, c, prob.max_rot)
             except np.linalg.LinAlgError:
                 lam *= nu
                 nu *= 2.0
                 continue
-            z_t, ok_t = prob.project(z + y, z)
-            ev = prob.evaluate(z_t)
+            p_t, u_t, s_t, ok_t = prob.retract(p, u, s, y, basis)
+            ev = prob.evaluate(p_t, u_t, s_t)
             n_eval += 1
             if ev is not None and ev[0] < cost:
-                # gain ratio: actual / predicted (by the damped model) decrease
-                pred = 0.5 * float(y @ (lam * y - gp))
+                # gain ratio: actual / predicted decrease of the GN model
+                pred = -float(gp @ y) - 0.5 * float(y @ (Ap @ y))
                 rho = (cost - ev[0]) / pred if pred > 0 else 0.0
-                moved = float(np.max(np.abs(z_t - z)))
+                moved = float(np.max(np.abs(y)))
                 rel = (cost - ev[0]) / cost
-                z, ok_pos = z_t, ok_t
-                cost, g, A, cw = ev
+                p, u, s, ok_pos = p_t, u_t, s_t, ok_t
+                cost, g, A, cw, basis = ev
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
                 improved = True
                 break
             lam *= nu
             nu *= 2.0
-        # converged when a step no longer changes the cost (1e-9 relative)
-        # or the pose (1e-7 of L and M: 5 nm, 6e-5 A m^2)
-        if not improved or rel < 1e-9 or moved < 1e-7:
+        # converged when a step changes the cost by < 1e-6 (relative; the
+        # residual by < 5e-7) or the pose by < 1e-6 of L (50 nm), of a radian
+        # and of M
+        if not improved or rel < 1e-6 or moved < 1e-6:
             break
-    return z, it, n_eval, ok_pos, True
+    return p, u, s, it, n_eval, ok_pos, True
 
 
 def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt,
@@ -469,7 +538,7 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
     m_hat_prev = _unit3(m_hat_a_prev, 'm_hat_a_prev')
     dt = _positive(dt, 'dt')
     if model is None:
-        model = _default_model()
+        model = dipole_force_torque_jacobian
     M = cfg.actuator_moment
     m_c = cfg.capsule_moment * m_hat_c
     tau_p = tau_d - (tau_d @ m_hat_c) * m_hat_c
@@ -527,14 +596,16 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
     # a residual 1e-4 of the request is far inside ok_tolerance: stop there
     req2 = float(f_d @ f_d) / cfg.force_scale ** 2 + float(tau_p @ tau_p) / cfg.torque_scale ** 2
     cost_stop = 0.5 * max(1e-8 * req2, 1e-20)
-    z, it, n_eval, ok_pos, finite = _lm(prob, np.concatenate([p0 / _L_REF, m0 / M]),
-                                        cfg.max_iterations, cost_stop)
+    n0 = math.sqrt(float(m0 @ m0))
+    if n0 < 1e-9 * M:
+        m0, n0 = M * m_hat_prev, M
+    p, u, s_m, it, n_eval, ok_pos, finite = _lm(prob, p0, m0 / n0, n0 / M,
+                                                 cfg.max_iterations, cost_stop)
     if not finite:
-        z, _ = prob.project(prob.z_prev, prob.z_prev)
-        return finish(z[:3] * _L_REF, M * m_hat_prev, it, SolverStatus.FAILED, (),
+        p, _, _, _ = prob.project(p_prev, m_hat_prev, 1.0)
+        return finish(p, M * m_hat_prev, it, SolverStatus.FAILED, (),
                       'model returned non-finite values; holding', n_eval)
-    p = z[:3] * _L_REF
-    m = z[3:] * M
+    m = (s_m * M) * u
 
     tol = 1e-9
     active = []
@@ -563,9 +634,10 @@ class ActuatorSolver:
 
     def __init__(self, config, model=None):
         if not isinstance(config, ActuatorSolverConfig):
-            raise ValueError(f'config must be an ActuatorSolverConfig, got {type(config).__name__}')
+            raise ValueError('config must be an ActuatorSolverConfig, '
+                             f'got {type(config).__name__}')
         self.config = config
-        self._model = model if model is not None else _default_model()
+        self._model = model if model is not None else dipole_force_torque_jacobian
         self._last = None  # (p_a, m_hat_a, m_a raw)
 
     @property

@@ -16,7 +16,9 @@ which is eq. 17 exactly for |v| >= v_db, continuous, and zero at rest (no
 compensation is applied to a probe that is not moving; the static friction it
 must break is then carried by the P term: a steady error of up to
 f_res_mag / Kp remains). The deadband also keeps estimator noise on a probe at
-rest from flipping a full f_res_mag back and forth.
+rest from flipping a full f_res_mag back and forth; it should exceed the
+velocity-estimate noise (about sqrt(2) sigma_p / (window dt)), or the
+compensation is mostly noise.
 
 Default gains (PDGains), reasoned for the paper's hardware: a ~30 g probe,
 ~0.85 N maximum force and ~0.06 N m maximum torque with the 600 A m^2
@@ -120,8 +122,13 @@ class PDGains:
             mats.append(K)
             # hashable, comparable storage (arrays would break == of the dataclass)
             a = np.asarray(value, dtype=float)
-            object.__setattr__(self, name, float(a) if a.ndim == 0 else
-                               tuple(tuple(r) for r in a.tolist()) if a.ndim == 2 else tuple(a.tolist()))
+            if a.ndim == 0:
+                stored = float(a)
+            elif a.ndim == 1:
+                stored = tuple(a.tolist())
+            else:
+                stored = tuple(tuple(r) for r in a.tolist())
+            object.__setattr__(self, name, stored)
         v = _nonneg(self.velocity_deadband, 'velocity_deadband')
         if v == 0.0:
             raise ValueError('velocity_deadband must be > 0 (eq. 17 is undefined at rest)')

@@ -84,7 +84,9 @@ def _positive(x, name):
 class SafetyConfig:
     """workspace_lo/hi: probe workspace box (m, {W}) for targets;
     state_timeout, target_timeout (None disables), future_tolerance: s;
-    healthy_statuses: localization statuses that allow motion (upper case);
+    healthy_statuses: localization statuses that allow motion (names of
+        matatee_msgs/ProbeState STATUS_*; DEGRADED = tracking with a stale IMU
+        or actuator pose, allowed by default; use ('TRACKING',) to hold then);
     history: number of transitions kept."""
 
     workspace_lo: tuple
@@ -92,7 +94,7 @@ class SafetyConfig:
     state_timeout: float = 0.1
     target_timeout: object = 1.0
     future_tolerance: float = 0.05
-    healthy_statuses: tuple = ('OK', 'TRACKING')
+    healthy_statuses: tuple = ('TRACKING', 'DEGRADED')
     history: int = 1000
 
     def __post_init__(self):
@@ -112,7 +114,8 @@ class SafetyConfig:
                                _positive(self.target_timeout, 'target_timeout'))
         ft = float(self.future_tolerance)
         if not math.isfinite(ft) or ft < 0:
-            raise ValueError(f'future_tolerance must be finite and >= 0, got {self.future_tolerance!r}')
+            raise ValueError('future_tolerance must be finite and >= 0, '
+                             f'got {self.future_tolerance!r}')
         object.__setattr__(self, 'future_tolerance', ft)
         hs = self.healthy_statuses
         if isinstance(hs, str) or not all(isinstance(s, str) for s in hs) or len(hs) == 0:

@@ -217,6 +217,13 @@ class TeleopIntegrator:
         return TeleopTarget(p_new, z_new, x_new, True, reason)
 
 
+    def step(self, t, axes, buttons, p_d, m_d, x_d):
+        """on_joy(t, axes, buttons) then update(t, p_d, m_d, x_d): for a node
+        that integrates on each Joy message."""
+        self.on_joy(t, axes, buttons)
+        return self.update(t, p_d, m_d, x_d)
+
+
 # key -> (advance, turn, flex) axis values; upper case = turbo
 KEY_BINDINGS = {
     'w': (1.0, 0.0, 0.0),    # advance

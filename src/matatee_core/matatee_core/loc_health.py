@@ -49,11 +49,15 @@ class HealthConfig:
     max_nis_per_dof: NIS / dof above which an update counts as bad (None =
     the filter's default: team 10, paper 1000 -- its N = (1e-5 T)^2 I is not
     the real noise, so its NIS scale is arbitrary). min_sensors: fewer usable
-    sensors is bad. imu_timeout, actuator_timeout (s): older inputs set
+    sensors is bad. max_relative_residual: |z - h(x)| / |z| after the update
+    above this is bad (the dipole no longer explains the capsule field: the
+    probe is gone, or the filter diverged; filter-independent, unlike the
+    NIS). imu_timeout, actuator_timeout (s): older inputs set
     DEGRADED. reinit_interval (s): minimum time between global LS attempts
     while not tracking (each costs tens of ms)."""
     lost_timeout: float = 0.3
     max_nis_per_dof: float = None
+    max_relative_residual: float = 0.5
     min_sensors: int = 8
     imu_timeout: float = 0.1
     actuator_timeout: float = 0.2
@@ -64,6 +68,10 @@ class HealthConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f'HealthConfig.{name} must be finite and >= 0, got {v!r}')
+        if not (isinstance(self.max_relative_residual, (int, float))
+                and self.max_relative_residual > 0):
+            raise ValueError('HealthConfig.max_relative_residual must be > 0, '
+                             f'got {self.max_relative_residual!r}')
         if self.max_nis_per_dof is not None and not self.max_nis_per_dof > 0:
             raise ValueError(f'HealthConfig.max_nis_per_dof must be > 0, got {self.max_nis_per_dof!r}')
         if int(self.min_sensors) < 3:
@@ -88,7 +96,7 @@ class HealthMonitor:
         self.last_reinit_attempt = None
         self.reason = ''
 
-    def judge(self, accepted, nis, dof, sensors_used, inside=True):
+    def judge(self, accepted, nis, dof, sensors_used, inside=True, relative_residual=0.0):
         """'' if an update is good, else why not."""
         if sensors_used < self.config.min_sensors:
             return f'{sensors_used} usable sensors < min_sensors {self.config.min_sensors}'
@@ -96,6 +104,9 @@ class HealthMonitor:
             return 'update rejected'
         if not inside:
             return 'estimate left the workspace'
+        if relative_residual > self.config.max_relative_residual:
+            return (f'relative residual {relative_residual:.3g} > '
+                    f'{self.config.max_relative_residual:.3g}')
         if dof > 0 and math.isfinite(nis) and nis / dof > self.max_nis_per_dof:
             return f'NIS/dof {nis / dof:.3g} > {self.max_nis_per_dof:.3g}'
         if not math.isfinite(nis) and math.isfinite(self.max_nis_per_dof):
@@ -394,7 +405,10 @@ class LocalizationPipeline:
             self.health.on_reinit(t, False, f'{int(mask.sum())} usable sensors < min_sensors '
                                             f'{self.health_config.min_sensors}')
             return self._estimate(t, None, degraded, reason=self.health.reason)
-        res = self.ls.solve(z, roll, pitch, mask=mask)
+        # Keep the last yaw if the axis is vertical (yaw unobservable).
+        last = self.last_estimate
+        yaw_prior = last.yaw if last is not None and math.isfinite(last.yaw) else 0.0
+        res = self.ls.solve(z, roll, pitch, mask=mask, yaw_prior=yaw_prior)
         self.health.on_reinit(t, res.success, f'global LS failed: {res.reason}')
         if not res.success:
             return self._estimate(t, None, degraded, reason=self.health.reason)
@@ -448,10 +462,11 @@ class LocalizationPipeline:
             x = self.filter.x[:4].copy()
             used = u.mask
             nis, dof = u.nis, u.dof
-            bad = self.health.judge(u.accepted, nis, dof, u.sensors_used, self._inside(x))
+            rms, rel = self._residual(z, used, x, roll, pitch)
+            bad = self.health.judge(u.accepted, nis, dof, u.sensors_used, self._inside(x),
+                                    0.0 if math.isnan(rel) else rel)
             if not u.accepted and u.reason:
                 bad = f'{bad}: {u.reason}'
-            rms = self._residual_rms(z, used, x, roll, pitch)
             cov = self.filter.covariance
         self._t_filter = t
         self.health.on_update(t, bad)
@@ -463,16 +478,18 @@ class LocalizationPipeline:
         m = 0.05
         return bool(np.all(x[:3] >= self.workspace_lo - m) and np.all(x[:3] <= self.workspace_hi + m))
 
-    def _residual_rms(self, z, used, x, roll, pitch):
+    def _residual(self, z, used, x, roll, pitch):
+        """(RMS (T), |r| / |z|) of the field residual over the used sensors."""
         if used.sum() == 0:
-            return math.nan
+            return math.nan, math.nan
         try:
             B, _ = capsule_field_and_jacobian(self.sensors[used], x[:3], x[3], roll, pitch,
                                               self.moment_magnitude)
         except ValueError:
-            return math.nan
+            return math.nan, math.nan
         r = z[used] - B
-        return float(np.sqrt(np.mean(r * r)))
+        zn = float(np.linalg.norm(z[used]))
+        return float(np.sqrt(np.mean(r * r))), (float(np.linalg.norm(r)) / zn if zn > 0 else math.inf)
 
     def _estimate(self, t, rec, degraded=(), reason=''):
         n = self.n_sensors

@@ -227,14 +227,14 @@ class CapsuleLeastSquares:
         return self.moment_magnitude * np.stack(
             [c * u[0] - s * u[1], s * u[0] + c * u[1], np.full_like(yaws, u[2])], axis=1)
 
-    def grid_search(self, field, roll, pitch, mask=None, sigma=None):
+    def grid_search(self, field, roll, pitch, mask=None, sigma=None, yaw_prior=0.0):
         """Cost on the position x yaw grid; returns (positions (K,3), best yaw
         per node (K,), best weighted cost per node (K,))."""
         z, mask, w = self._prepare(field, mask, sigma)
         roll, pitch = _angle(roll, 'roll'), _angle(pitch, 'pitch')
-        return self._grid_search(z, mask, w, roll, pitch)
+        return self._grid_search(z, mask, w, roll, pitch, _angle(yaw_prior, 'yaw_prior'))
 
-    def _grid_search(self, z, mask, w, roll, pitch):
+    def _grid_search(self, z, mask, w, roll, pitch, yaw_prior=0.0):
         if self._grid is None:
             self._build_grid()
         P, G, GtG = self._grid
@@ -243,7 +243,13 @@ class CapsuleLeastSquares:
         zz = float(np.sum(zw * np.where(mask[:, None], z, 0.0)))
         b = np.einsum('knij,ni->kj', G, zw)                      # G'Wz (K, 3)
         A = (GtG.transpose(0, 2, 1) @ wm).reshape(-1, 3, 3)      # G'WG (K, 3, 3)
-        yaws = np.linspace(-math.pi, math.pi, self.n_yaw, endpoint=False)
+        u_h = math.hypot(math.sin(pitch) * math.cos(roll), math.sin(roll))
+        if u_h < 1e-6:
+            # Vertical moment: the field does not depend on yaw (PAPER-NOTES
+            # item 3); keep the prior instead of an arbitrary grid value.
+            yaws = np.array([float(yaw_prior)])
+        else:
+            yaws = np.linspace(-math.pi, math.pi, self.n_yaw, endpoint=False)
         M = self._moments(roll, pitch, yaws)                     # (Y, 3)
         quad = np.einsum('kij,yi,yj->ky', A, M, M, optimize=True)
         cost = zz - 2.0 * (b @ M.T) + quad                       # (K, Y)
@@ -276,9 +282,11 @@ class CapsuleLeastSquares:
             x0 = np.clip(x0, kw['bounds'][0] + 1e-9, kw['bounds'][1] - 1e-9)
         return least_squares(fun, x0, **kw)
 
-    def solve(self, field, roll, pitch, mask=None, sigma=None, x0=None):
+    def solve(self, field, roll, pitch, mask=None, sigma=None, x0=None, yaw_prior=None):
         """Global localization: grid search over the workspace, then LM from
         the best `n_starts` nodes (and from x0 = [p, yaw] if given).
+        yaw_prior (rad): the yaw kept when the moment is vertical and yaw
+        is unobservable (default: x0's yaw, else 0).
 
         field (N, 3) T: the capsule field b~_c (loc_separation). mask (N,)
         bool: sensors to use (non-finite rows are dropped too). sigma: per
@@ -288,7 +296,10 @@ class CapsuleLeastSquares:
         t0 = time.perf_counter()
         z, mask, w = self._prepare(field, mask, sigma)
         roll, pitch = _angle(roll, 'roll'), _angle(pitch, 'pitch')
-        P, yaw_best, cost = self._grid_search(z, mask, w, roll, pitch)
+        if yaw_prior is None:
+            yaw_prior = 0.0 if x0 is None else self._x0(x0)[3]
+        P, yaw_best, cost = self._grid_search(z, mask, w, roll, pitch,
+                                              _angle(yaw_prior, 'yaw_prior'))
         order = np.argsort(cost)
         starts = []
         sep2 = (2.5 * self.grid_spacing) ** 2

@@ -52,11 +52,12 @@ class ContactParams:
     be ~3600 rad/s (omega dt > 2 explicit).
     """
     k_n: float = 2.0e4           # N/m, normal stiffness per sphere
-    c_n: float = 5.0             # N s/m, normal damping per sphere
+    c_n: float = 20.0            # N s/m, normal damping per sphere (zeta ~ 0.8 on 4 spheres)
     mu_s: float = 0.45           # static friction coefficient
     mu_k: float = 0.35           # kinetic friction coefficient (<= mu_s)
     k_t: float = 5.0e3           # N/m, tangential (stick) stiffness per sphere
-    c_t: float = 2.0             # N s/m, tangential damping per sphere
+    c_t: float = 10.0            # N s/m, tangential damping per sphere (zeta ~ 0.8: a load step
+                                 # does not overshoot past mu_s N before the static limit)
     angular_damping: float = 2e-4  # N m s about the centre of mass while touching
 
     def __post_init__(self):
@@ -352,15 +353,17 @@ def load_centreline(path):
 
 class TubeContact:
     """A tube of radius R (m) around a centreline (points (M,3) in {W});
-    wall contact is radial (towards the axis), friction along the wall.
-    Open ends: no wall beyond the first and last centreline point."""
+    wall contact is radial (towards the axis), friction along the wall. The
+    tube continues straight along the end tangents for `extension` m (the
+    esophagus goes on beyond the segmented part) and is open beyond."""
 
     def __init__(self, centreline_points, radius=0.010, params: ContactParams = TUBE_DEFAULTS,
-                 count=8, spacing=5e-4, window=24):
+                 count=8, spacing=5e-4, window=24, extension=0.10):
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f'tube radius must be positive, got {radius!r}')
         self.samples, self.tangents, self.arclength = fit_centreline(centreline_points, spacing=spacing)
         self.radius = float(radius)
+        self.extension = float(extension)
         self.params = params
         self.angular_damping = params.angular_damping
         self._fr = _Friction(params, count)
@@ -402,8 +405,12 @@ class TubeContact:
         t = np.einsum('ij,ij->i', x - S[i0], self._segs[i0]) / self._seglen2[i0]
         i0 = np.where((t < 0) & (i0 > 0), i0 - 1, i0)
         t = np.einsum('ij,ij->i', x - S[i0], self._segs[i0]) / self._seglen2[i0]
-        inside = ~(((i0 == 0) & (t < 0)) | ((i0 == nS - 2) & (t > 1)))
-        t = np.clip(t, 0.0, 1.0)
+        # The tube continues straight along its end tangents for `extension` m.
+        seg = np.sqrt(self._seglen2[i0])
+        before = (i0 == 0) & (t < 0)
+        after = (i0 == nS - 2) & (t > 1)
+        inside = ~((before & (-t * seg > self.extension)) | (after & ((t - 1) * seg > self.extension)))
+        t = np.where(before | after, t, np.clip(t, 0.0, 1.0))
         foot = S[i0] + t[:, None] * self._segs[i0]
         tang = self._segs[i0] / np.sqrt(self._seglen2[i0])[:, None]
         s = self.arclength[i0] + t * np.sqrt(self._seglen2[i0])

@@ -147,6 +147,8 @@ def probe_mass_properties(params: ProbeParams):
 
 
 _EYE3 = np.eye(3)
+# Symmetric splitting of the free rigid body (axis, fraction of the step).
+_DLM = ((0, 0.5), (1, 0.5), (2, 1.0), (1, 0.5), (0, 0.5))
 
 
 def _quat_mul(a, b):
@@ -230,6 +232,10 @@ class ProbeBody:
         self._attach_com = np.asarray(params.tether_attach, dtype=float) - self.com
         self._insert_l = None if self.tether is None else \
             [float(v) for v in self.tether.insertion_point]
+        self._attach_com_l = self._attach_com.tolist()
+        self._com_l = self.com.tolist()
+        self._I_l = self.I.tolist()
+        self._weight = (self.mass * self.gravity).tolist()
         self.set_pose(p_c, R_c)
         self.last_accel = np.zeros(3)       # {W} centre-of-mass acceleration of the last step
         self.last_alpha = np.zeros(3)       # body angular acceleration of the last step
@@ -261,71 +267,116 @@ class ProbeBody:
     def gravity_energy(self):
         return -self.mass * float(self.gravity @ self.p)
 
+    def tether_energy(self):
+        """Potential of the tether pull (J): tension L + stiffness max(0, L - slack)^2 / 2."""
+        tp = self.tether
+        if tp is None:
+            return 0.0
+        x_t = self.p + self.R @ self._attach_com
+        L = float(np.linalg.norm(np.asarray(tp.insertion_point, float) - x_t))
+        return tp.tension * L + 0.5 * tp.stiffness * max(0.0, L - tp.slack) ** 2
+
     # ---------------------------------------------------------------- dynamics
     def step(self, dt, p_a=None, R_a=None, push_force=None, push_point=None):
         """Advance by dt (s). p_a, R_a: actuator pose (ignored without a wrench);
         push_force (3,) N applied at push_point (3,) {W} (default: the centre
-        of mass)."""
+        of mass).
+
+        Written with plain floats for the 3-vectors: at the 1 kHz step numpy's
+        per-call overhead on 3-element arrays would dominate the budget.
+        """
         R = self.R
-        p = self.p
-        Rcom = R @ self.com
-        p_c = p - Rcom
-        w_world = R @ self.w
-        F = self.mass * self.gravity
-        T = np.zeros(3)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = Rl = R.tolist()
+        px, py, pz = self.p.tolist()
+        vx, vy, vz = self.v.tolist()
+        wbx, wby, wbz = self.w.tolist()
+        cx, cy, cz = self._com_l
+        gx = r00 * cx + r01 * cy + r02 * cz          # R com
+        gy = r10 * cx + r11 * cy + r12 * cz
+        gz = r20 * cx + r21 * cy + r22 * cz
+        pcx, pcy, pcz = px - gx, py - gy, pz - gz    # capsule centre
+        wx = r00 * wbx + r01 * wby + r02 * wbz       # world angular velocity
+        wy = r10 * wbx + r11 * wby + r12 * wbz
+        wz = r20 * wbx + r21 * wby + r22 * wbz
+        m = self.mass
+        Fx, Fy, Fz = self._weight
+        Tx = Ty = Tz = 0.0
         ang_drag = 0.0
         if self.wrench is not None and p_a is not None:
-            f_m, t_m = self.wrench.wrench(p_c, R, p_a, R_a)
+            f_m, t_m = self.wrench.wrench(np.array((pcx, pcy, pcz)), R, p_a, R_a)
             self.last_magnetic = (f_m, t_m)
-            F = F + f_m
-            T = T + t_m - _cross(Rcom, f_m)
-        pl = p.tolist()
-        vl = self.v.tolist()
-        wl = w_world.tolist()
+            fx, fy, fz = f_m.tolist()
+            tx, ty, tz = t_m.tolist()
+            Fx += fx
+            Fy += fy
+            Fz += fz
+            # torque about the centre of mass: tau_c + (p_c - p) x f, p_c - p = -R com
+            Tx += tx - (gy * fz - gz * fy)
+            Ty += ty - (gz * fx - gx * fz)
+            Tz += tz - (gx * fy - gy * fx)
+        n = 0
+        acc = None
         if self.contact is not None:
-            centres = (p_c + self._spheres @ R.T).tolist()
+            centres = ((pcx, pcy, pcz) + self._spheres @ R.T).tolist()
             acc = [0.0] * 38
-            Fc, Tc, n = self.contact.wrench(centres, self._sphere_r, pl, vl, wl, dt, acc)
+            Fc, Tc, n = self.contact.wrench(centres, self._sphere_r, (px, py, pz), (vx, vy, vz),
+                                            (wx, wy, wz), dt, acc)
             self.last_contacts = n
             if n:
-                F = F + Fc
-                T = T + Tc
+                Fx += Fc[0]
+                Fy += Fc[1]
+                Fz += Fc[2]
+                Tx += Tc[0]
+                Ty += Tc[1]
+                Tz += Tc[2]
                 ang_drag += self.contact.angular_damping
-        if self.tether is not None:
-            tp = self.tether
-            rx, ry, rz = (R @ self._attach_com).tolist()
+        tp = self.tether
+        if tp is not None:
+            ax, ay, az = self._attach_com_l
+            rx = r00 * ax + r01 * ay + r02 * az
+            ry = r10 * ax + r11 * ay + r12 * az
+            rz = r20 * ax + r21 * ay + r22 * az
             ix, iy, iz = self._insert_l
-            ux, uy, uz = ix - pl[0] - rx, iy - pl[1] - ry, iz - pl[2] - rz
+            ux, uy, uz = ix - px - rx, iy - py - ry, iz - pz - rz
             L = math.sqrt(ux * ux + uy * uy + uz * uz)
             fx = fy = fz = 0.0
             if L > 1e-9:
                 pull = (tp.tension + tp.stiffness * max(0.0, L - tp.slack)) / L
                 fx, fy, fz = pull * ux, pull * uy, pull * uz
             # Viscous drag at the attachment point (explicit: c dt / m ~ 3e-3).
-            wx, wy, wz = wl
             c = tp.drag
-            fx -= c * (vl[0] + wy * rz - wz * ry)
-            fy -= c * (vl[1] + wz * rx - wx * rz)
-            fz -= c * (vl[2] + wx * ry - wy * rx)
-            F = F + (fx, fy, fz)
-            T = T + (ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
+            fx -= c * (vx + wy * rz - wz * ry)
+            fy -= c * (vy + wz * rx - wx * rz)
+            fz -= c * (vz + wx * ry - wy * rx)
+            Fx += fx
+            Fy += fy
+            Fz += fz
+            Tx += ry * fz - rz * fy
+            Ty += rz * fx - rx * fz
+            Tz += rx * fy - ry * fx
             ang_drag += tp.angular_drag
         if push_force is not None:
-            pf = np.asarray(push_force, dtype=float)
-            F = F + pf
+            fx, fy, fz = (float(v) for v in push_force)
+            Fx += fx
+            Fy += fy
+            Fz += fz
             if push_point is not None:
-                T = T + _cross(np.asarray(push_point, dtype=float) - p, pf)
+                rx, ry, rz = push_point[0] - px, push_point[1] - py, push_point[2] - pz
+                Tx += ry * fz - rz * fy
+                Ty += rz * fx - rx * fz
+                Tz += rx * fy - ry * fx
 
-        I = self.I
-        w = self.w
-        if self.contact is not None and n:
+        I0, I1, I2 = self._I_l
+        if n:
             # Contacts are stiff: linearly implicit (backward) Euler in the
             # 6-DOF velocity, (M + dt C + dt^2 K) dxi = dt (f - dt K xi), with K, C
             # the contact stiffness and damping seen through each contact's
             # Jacobian J = [I, -[r]x] (unconditionally stable for the springs).
             H, g = implicit_matrix(acc)
-            m = self.mass
-            Iw = ((R * I) @ R.T + (dt * ang_drag) * _EYE3).tolist()
+            # world inertia R diag(I) R^T (+ implicit angular damping)
+            Iw = [[I0 * Rl[i][0] * Rl[j][0] + I1 * Rl[i][1] * Rl[j][1] + I2 * Rl[i][2] * Rl[j][2]
+                   for j in range(3)] for i in range(3)]
+            cd = dt * ang_drag
             for i in range(3):
                 H[i][i] += m
                 Hi = H[3 + i]
@@ -333,29 +384,75 @@ class ProbeBody:
                 Hi[3] += Ii[0]
                 Hi[4] += Ii[1]
                 Hi[5] += Ii[2]
-            Iw_np = (R * I) @ R.T
-            T = T - _cross(w_world, Iw_np @ w_world) - ang_drag * w_world
+                Hi[3 + i] += cd
+            # gyroscopic torque -w x (Iw w) and damping
+            lx = Iw[0][0] * wx + Iw[0][1] * wy + Iw[0][2] * wz
+            ly = Iw[1][0] * wx + Iw[1][1] * wy + Iw[1][2] * wz
+            lz = Iw[2][0] * wx + Iw[2][1] * wy + Iw[2][2] * wz
+            Tx += -(wy * lz - wz * ly) - ang_drag * wx
+            Ty += -(wz * lx - wx * lz) - ang_drag * wy
+            Tz += -(wx * ly - wy * lx) - ang_drag * wz
             dt2 = dt * dt
-            fl = F.tolist()
-            tl = T.tolist()
-            rhs = [dt * fl[0] - dt2 * g[0], dt * fl[1] - dt2 * g[1], dt * fl[2] - dt2 * g[2],
-                   dt * tl[0] - dt2 * g[3], dt * tl[1] - dt2 * g[4], dt * tl[2] - dt2 * g[5]]
-            dxi = np.array(solve_spd(H, rhs))
-            v_new = self.v + dxi[:3]
-            w_new = (w_world + dxi[3:]) @ R
+            d = solve_spd(H, [dt * Fx - dt2 * g[0], dt * Fy - dt2 * g[1], dt * Fz - dt2 * g[2],
+                              dt * Tx - dt2 * g[3], dt * Ty - dt2 * g[4], dt * Tz - dt2 * g[5]])
+            nvx, nvy, nvz = vx + d[0], vy + d[1], vz + d[2]
+            nwx, nwy, nwz = wx + d[3], wy + d[4], wz + d[5]
+            # back to the body frame: R^T w
+            nbx = r00 * nwx + r10 * nwy + r20 * nwz
+            nby = r01 * nwx + r11 * nwy + r21 * nwz
+            nbz = r02 * nwx + r12 * nwy + r22 * nwz
         else:
-            # Free: symplectic Euler; Euler's equations in the body frame with
-            # the gyroscopic term explicit and damping implicit per axis.
-            v_new = self.v + (dt / self.mass) * F
-            tb = T @ R - _cross(w, I * w)
-            w_new = (w + dt * tb / I) / (1.0 + dt * ang_drag / I)
-        self.last_accel = (v_new - self.v) / dt
-        self.v = v_new
-        self.p = p + dt * v_new
-        self.last_alpha = (w_new - w) / dt
-        self.w = w_new
+            # Free: symplectic Euler - kick with the forces at the current pose,
+            # then drift. The rotational drift is the free rigid body's exact
+            # split flow (Dullweber, Leimkuhler & McLachlan, J. Chem. Phys. 107,
+            # 1997): rotations about the body axes 1,2,3,2,1, each exact, so the
+            # scheme stays symplectic (no energy drift) with the gyroscopic term.
+            h = dt / m
+            nvx, nvy, nvz = vx + h * Fx, vy + h * Fy, vz + h * Fz
+            tbx = r00 * Tx + r10 * Ty + r20 * Tz
+            tby = r01 * Tx + r11 * Ty + r21 * Tz
+            tbz = r02 * Tx + r12 * Ty + r22 * Tz
+            # angular momentum kick, damping implicit per axis
+            p0 = (I0 * wbx + dt * tbx) / (1.0 + dt * ang_drag / I0)
+            p1 = (I1 * wby + dt * tby) / (1.0 + dt * ang_drag / I1)
+            p2 = (I2 * wbz + dt * tbz) / (1.0 + dt * ang_drag / I2)
+            q = self.q
+            for axis, frac in _DLM:
+                if axis == 0:
+                    th = frac * dt * p0 / I0
+                    c, s = math.cos(th), math.sin(th)
+                    p1, p2 = c * p1 + s * p2, c * p2 - s * p1
+                elif axis == 1:
+                    th = frac * dt * p1 / I1
+                    c, s = math.cos(th), math.sin(th)
+                    p0, p2 = c * p0 - s * p2, s * p0 + c * p2
+                else:
+                    th = frac * dt * p2 / I2
+                    c, s = math.cos(th), math.sin(th)
+                    p0, p1 = c * p0 + s * p1, c * p1 - s * p0
+                sh, ch = math.sin(0.5 * th), math.cos(0.5 * th)
+                e = [0.0, 0.0, 0.0, ch]
+                e[axis] = sh
+                q = _quat_mul(q, e)
+            nbx, nby, nbz = p0 / I0, p1 / I1, p2 / I2
+            idt = 1.0 / dt
+            self.last_accel = np.array(((nvx - vx) * idt, (nvy - vy) * idt, (nvz - vz) * idt))
+            self.last_alpha = np.array(((nbx - wbx) * idt, (nby - wby) * idt, (nbz - wbz) * idt))
+            self.v = np.array((nvx, nvy, nvz))
+            self.p = np.array((px + dt * nvx, py + dt * nvy, pz + dt * nvz))
+            self.w = np.array((nbx, nby, nbz))
+            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            self.q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+            self.R = _quat_to_matrix(self.q)
+            return
+        idt = 1.0 / dt
+        self.last_accel = np.array(((nvx - vx) * idt, (nvy - vy) * idt, (nvz - vz) * idt))
+        self.last_alpha = np.array(((nbx - wbx) * idt, (nby - wby) * idt, (nbz - wbz) * idt))
+        self.v = np.array((nvx, nvy, nvz))
+        self.p = np.array((px + dt * nvx, py + dt * nvy, pz + dt * nvz))
+        self.w = np.array((nbx, nby, nbz))
         # Exponential map: q <- q * exp(w dt / 2).
-        wx, wy, wz = (w_new * dt).tolist()
+        wx, wy, wz = nbx * dt, nby * dt, nbz * dt
         th = math.sqrt(wx * wx + wy * wy + wz * wz)
         if th < 1e-8:
             s, c = 0.5, 1.0

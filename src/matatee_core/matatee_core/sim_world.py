@@ -30,7 +30,7 @@ from .actuator_arm import (DEFAULT_BASE_POSE_WORLD, DEFAULT_FLANGE_TO_MAGNET, DE
 from .rotation import rpy_to_matrix
 from .sim_contacts import TUBE_DEFAULTS, ContactParams, HeldPose, PlateContact, TubeContact
 from .sim_magnets import CapsuleWrench, capsule_energy_exact
-from .sim_probe import ProbeBody, ProbeParams, TetherParams
+from .sim_probe import ProbeBody, ProbeParams, TetherParams, _cross
 from .sim_sensors import ArrayParams, ImuModel, ImuParams, MagnetArrayModel, SampleClock, grid_positions
 
 __all__ = ['SimConfig', 'SimWorld', 'Disturbance', 'CONTACT_MODELS']
@@ -76,7 +76,7 @@ class SimConfig:
     contact: str = 'free'                    # one of CONTACT_MODELS
     probe_position: tuple = (0.0, 0.0, 0.10)  # m, initial capsule centre
     probe_rpy: tuple = (0.0, 0.0, 0.0)       # rad, initial R_c = Rz(y) Ry(p) Rx(r)
-    plates_z: tuple = (0.0915, 0.1085)       # m, floor and ceiling (15 mm probe + 2 mm play at 100 mm)
+    plates_z: tuple = (0.0915, 0.1085)       # m, floor and ceiling (15 mm probe + 2 mm play at 100 mm; ceiling may be inf)
     plate_params: ContactParams = dataclasses.field(default_factory=ContactParams)
     tube_centreline: tuple = ()              # (M,3) m, centreline points
     tube_radius: float = 0.010               # m (esophagus ~20 mm diameter, paper Sec. IV-D-1)
@@ -92,8 +92,11 @@ class SimConfig:
                      'actuator_remanence', 'tube_radius'):
             fin(name, getattr(self, name), positive=True)
         for name in ('gravity', 'earth_field', 'actuator_box_lo', 'actuator_box_hi',
-                     'actuator_position', 'actuator_axis', 'probe_position', 'probe_rpy', 'plates_z'):
+                     'actuator_position', 'actuator_axis', 'probe_position', 'probe_rpy'):
             fin(name, getattr(self, name))
+        z = np.asarray(self.plates_z, dtype=float)
+        if z.shape != (2,) or not math.isfinite(z[0]) or np.isnan(z[1]) or z[1] <= z[0]:
+            raise ValueError(f'SimConfig.plates_z must be (z_low, z_high > z_low; z_high may be inf), got {self.plates_z!r}')
         if self.contact not in CONTACT_MODELS:
             raise ValueError(f'SimConfig.contact must be one of {CONTACT_MODELS}, got {self.contact!r}')
         if self.contact == 'tube' and len(self.tube_centreline) < 4:
@@ -207,6 +210,7 @@ class SimWorld:
         else:
             self._p_c, self._R_c = p_c0, R_c0
         self._p_c_start = self._p_c.copy()
+        self._pose_stale = False
 
         # sensors
         self.array = MagnetArrayModel(
@@ -252,16 +256,18 @@ class SimWorld:
         if self.body is not None:
             pf, pp = self._push_force(self.t)
             self.body.step(dt, self._p_a if self.arm is not None else None, self._R_a, pf, pp)
-            self._p_c, self._R_c = self.body.capsule_pose()
+            self._pose_stale = True
         elif self.held is not None:
             self._p_c, self._R_c = (np.asarray(a, float) for a in self.held.pose(t_next))
         self.steps += 1
         t = self.t
         if self._array_clock.due(t):
+            self._sync_pose()
             self._array_queue.append(self.array.sample(
                 t, (self._p_c, self._R_c) if self.capsule_present else None,
                 (self._p_a, self._R_a) if self.arm is not None else None))
         if self.imu is not None and self._imu_clock.due(t):
+            self._sync_pose()
             self._imu_queue.append(self._imu_sample(t))
 
     # ---------------------------------------------------------------- actuator
@@ -306,9 +312,27 @@ class SimWorld:
         return self._target
 
     # ---------------------------------------------------------------- probe
+    def _sync_pose(self):
+        if self._pose_stale:
+            self._p_c, self._R_c = self.body.capsule_pose()
+            self._pose_stale = False
+
     def ground_truth(self):
         """(p_c (3,), R_c (3,3)): capsule magnet centre and frame in {W}."""
+        self._sync_pose()
         return self._p_c.copy(), self._R_c.copy()
+
+    def set_probe_pose(self, p_c, R_c):
+        """Teleport the probe (dynamic probes only): capsule centre p_c, frame
+        R_c, at rest; contact anchors are released."""
+        if self.body is None:
+            raise ValueError('set_probe_pose needs a dynamic probe (contact plates/tube/free)')
+        self.body.set_pose(p_c, R_c)
+        if self.contact is not None:
+            self.contact.reset()
+        if self.wrench is not None:
+            self.wrench.invalidate()
+        self._pose_stale = True
 
     def probe_velocity(self):
         """(v_c {W} m/s, w {C} rad/s) of the capsule."""
@@ -326,11 +350,12 @@ class SimWorld:
         return self.body.last_magnetic
 
     def energy(self):
-        """Kinetic + gravity + exact magnetic interaction energy (J) of the
-        free probe (for conservation checks)."""
+        """Kinetic + gravity + tether-spring + exact magnetic interaction
+        energy (J) of the dynamic probe (for conservation checks)."""
         if self.body is None:
             raise ValueError('energy() needs a dynamic probe')
-        e = self.body.kinetic_energy() + self.body.gravity_energy()
+        self._sync_pose()
+        e = self.body.kinetic_energy() + self.body.gravity_energy() + self.body.tether_energy()
         if self.arm is not None:
             cfg = self.config
             e += capsule_energy_exact(self._p_c, self._R_c, cfg.probe.magnet_size, self._j_c,
@@ -345,6 +370,8 @@ class SimWorld:
             for d in self.disturbances:
                 if d.t_start is not None:
                     continue
+                if d.at_travel is not None:
+                    self._sync_pose()
                 hit = (d.at_time is not None and t >= d.at_time) or (
                     d.at_travel is not None and
                     float(np.dot(self._p_c - self._p_c_start, d.travel_axis)) >= d.at_travel)
@@ -379,13 +406,13 @@ class SimWorld:
             r = R @ (r_imu_c - b.com)
             w = R @ b.w
             alpha = R @ b.last_alpha
-            a = b.last_accel + np.cross(alpha, r) + np.cross(w, np.cross(w, r))
+            a = b.last_accel + _cross(alpha, r) + _cross(w, _cross(w, r))
             return self.imu.measure(t, R, b.w, a)
         if self.held is not None:
             p, R, v, w_b, a_c, alpha_b = self.held.kinematics(t)
             r = R @ r_imu_c
             w = R @ w_b
-            a = a_c + np.cross(R @ alpha_b, r) + np.cross(w, np.cross(w, r))
+            a = a_c + _cross(R @ alpha_b, r) + _cross(w, _cross(w, r))
             return self.imu.measure(t, R, w_b, a)
         return self.imu.measure(t, self._R_c, np.zeros(3), np.zeros(3))
 

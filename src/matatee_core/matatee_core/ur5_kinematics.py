@@ -66,7 +66,10 @@ class UnreachableError(ValueError):
 
 
 def _six(values, name, positive=False):
-    t = tuple(float(v) for v in np.broadcast_to(np.asarray(values, dtype=float), (6,)))
+    try:
+        t = tuple(float(v) for v in np.broadcast_to(np.asarray(values, dtype=float), (6,)))
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a scalar or 6 numbers, got {values!r}') from None
     if not all(math.isfinite(v) for v in t):
         raise ValueError(f'{name} must be finite, got {t}')
     if positive and not all(v > 0.0 for v in t):
@@ -285,7 +288,8 @@ def ur5_ik(T, limits=_DEFAULT_LIMITS, q6_singular=None):
     """
     T = _transform(T)
     if T.shape != (4, 4):
-        raise ValueError(f'T must have shape (4, 4), got {T.shape}; use ur5_ik_branches for batches')
+        raise ValueError(f'T must have shape (4, 4), got {T.shape} '
+                         '(ur5_ik_branches takes batches)')
     q, valid = ur5_ik_branches(T, q6_singular)
     q = wrap_to_limits(q[valid], limits) if valid.any() else np.empty((0, 6))
     q = q[~np.isnan(q).any(axis=1)]

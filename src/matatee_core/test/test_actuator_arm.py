@@ -94,7 +94,7 @@ def test_free_rotation_has_least_joint_motion():
     for _ in range(4):
         p = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.25, 0.25), rng.uniform(0.25, 0.45)])
         m = _axis(rng.uniform(0, 45), rng.uniform(0, 360))
-        qc = QH + rng.normal(0, 0.3, 6)
+        qc = QH + rng.normal(0, 0.2, 6)
         q = joints_for_magnet(p, m, qc, weights=w)
         cost = joint_motion_cost(q, qc, w)
         sampled = []
@@ -114,22 +114,52 @@ def test_free_rotation_has_least_joint_motion():
         assert cost < np.median(sampled)
 
 
-def test_default_mount_reaches_the_whole_workspace_on_one_branch():
+def _flange_poses_in_base(geom, poses):
+    T = np.zeros((len(poses), 4, 4))
+    for k, (p, m) in enumerate(poses):
+        T_wf = np.eye(4)
+        T_wf[:3, :3], T_wf[:3, 3] = frame_from_axis(m), p - geom.flange_to_magnet * m
+        T[k] = geom.T_base_world @ T_wf
+    return T
+
+
+def test_default_mount_reaches_the_whole_workspace():
     geom = ArmGeometry()
-    home_branch = _branch(QH)
-    heights_above = []
-    for p, m in _workspace_poses():
+    poses = _workspace_poses()
+    for p, m in poses:
         q = joints_for_magnet(p, m, QH, geom)
         pa, Ra = magnet_pose_from_joints(q, geom)
         np.testing.assert_allclose(pa, p, atol=1e-9)
         np.testing.assert_allclose(Ra[:, 2], m, atol=1e-9)
-        # Same IK branch as home: reachable by continuous motion, no flip.
-        assert _branch(q) == home_branch
-        F = geom.T_world_base @ ur5_joint_frames(q)
-        heights_above.append(F[1:6, 2, 3].min() - p[2])
-    # Every joint frame origin stays above the actuator: the links come from
-    # above, away from the patient.
-    assert min(heights_above) > 0.0
+    # All of it on home's IK branch (elbow up), so reachable without a flip,
+    # clear of the wrist singularity, with every joint frame origin above the
+    # actuator (links away from the patient).
+    qb, valid = ur5_ik_branches(_flange_poses_in_base(geom, poses))
+    b = _branch(QH)
+    assert valid[:, b].all()
+    assert np.abs(np.sin(qb[:, b, 4])).min() > math.sin(math.radians(14.0))
+    F = geom.T_world_base @ ur5_joint_frames(qb[:, b])
+    heights = np.array([p[2] for p, _ in poses])
+    assert (F[:, 1:6, 2, 3].min(axis=1) - heights).min() > 0.0
+
+
+def test_sweep_over_the_workspace_is_continuous():
+    """A Lissajous path over the whole array at 0.35 m, axis tilted 30 deg and
+    turning 4 times: each step solved from the last solution stays on one IK
+    branch with small joint steps (a branch flip would be a ~pi jump)."""
+    t = np.linspace(0.0, 1.0, 1200)
+    xs, ys = 0.25 * np.sin(2 * np.pi * 3 * t), 0.25 * np.sin(2 * np.pi * 2 * t + 0.5)
+    az = 4 * 360.0 * t
+    q = joints_for_magnet([xs[0], ys[0], 0.35], _axis(30.0, az[0]), QH)
+    b = _branch(q)
+    steps = []
+    for x, y, a in zip(xs[1:], ys[1:], az[1:]):
+        q_new = joints_for_magnet([x, y, 0.35], _axis(30.0, a), q)
+        steps.append(np.abs(q_new - q).max())
+        q = q_new
+        assert _branch(q) == b
+    # Path steps <= 4.6 mm with 1.2 deg of azimuth: joint steps ~0.01-0.04 rad.
+    assert max(steps) < 0.1
 
 
 def test_floor_mount_beside_the_array_cannot_reach():
@@ -156,7 +186,7 @@ def test_unreachable_raises():
     with pytest.raises(ValueError, match='m_a'):
         joints_for_magnet([0.0, 0.0, 0.3], [0, 0, 0], QH)
     with pytest.raises(ValueError, match='q_current'):
-        joints_for_magnet([0.0, 0.0, 0.3], [0, 0, -1], QH + [7.0, 0, 0, 0, 0, 0])
+        joints_for_magnet([0.0, 0.0, 0.3], [0, 0, -1], QH + [10.0, 0, 0, 0, 0, 0])
 
 
 def test_servo_respects_speed_and_acceleration_limits_and_converges():

@@ -84,3 +84,9 @@ def test_box_contains():
     assert rig.probe_workspace.contains([0.0, 0.0, 0.1])
     assert not rig.probe_workspace.contains([0.0, 0.0, 0.5])
     assert not rig.probe_workspace.contains([np.nan, 0.0, 0.1])
+
+
+def test_arm_base_pose_is_the_reachable_default_mount():
+    from matatee_core import actuator_arm
+    rig = config.load_rig(RIG)
+    np.testing.assert_allclose(rig.arm_base_pose(), np.array(actuator_arm.DEFAULT_BASE_POSE_WORLD), atol=1e-12)

@@ -7,7 +7,7 @@ import math
 import magpylib as magpy
 import numpy as np
 import pytest
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
 
 from matatee_core.ctl_actuator_solver import (ActuatorSolver, ActuatorSolverConfig, SolverStatus,
                                               project_torque, solve_actuator_pose)
@@ -147,6 +147,61 @@ def test_matches_scipy_finite_difference_least_squares(seed):
     np.testing.assert_allclose(sol.m_a, ref.x[3:], atol=0.01 * M_A)
     assert sol.status is SolverStatus.INFEASIBLE
     assert 'workspace' in sol.active
+
+
+def test_per_cycle_limited_optimum_matches_slsqp():
+    """With the step box and the rotation cone both active (LIMITED), the
+    solution is the constrained optimum: scipy's SLSQP with the cone as an
+    explicit inequality finds no lower cost."""
+    step, rot = 0.003, math.radians(2.0)
+    cfg = ActuatorSolverConfig(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
+                               actuator_moment=M_A, max_translation_step=step,
+                               max_rotation_step=rot, max_speed=INF, max_angular_speed=INF,
+                               min_distance=0.0)
+    p_c = np.array([0.0, 0.0, 0.1])
+    m_hat_c = unit([0.1, 0.0, -1.0])
+    p_prev, u_prev = np.array([0.0, 0.0, 0.33]), np.array([0.0, 0.0, -1.0])
+    # the wrench of a pose 30 mm and 25 deg away: not reachable in one cycle
+    f_req, tau_req = dipole_force_torque(p_c, M_C * m_hat_c, [0.03, 0.01, 0.31],
+                                         M_A * rotate(u_prev, [0, 1, 0], math.radians(25)))
+    tau_p = project_torque(tau_req, m_hat_c)
+    sol = solve_actuator_pose(cfg, p_c, m_hat_c, f_req, tau_req, p_prev, u_prev, dt=0.01)
+    assert sol.status is SolverStatus.LIMITED
+    assert {'translation_step', 'rotation_step'} <= set(sol.active)
+
+    def cost(x):
+        p, m = x[:3], x[3:] * M_A
+        f, tau = dipole_force_torque(p_c, M_C * m_hat_c, p, m)
+        r = np.concatenate([(f - f_req) / cfg.force_scale, (tau - tau_p) / cfg.torque_scale,
+                            [cfg.magnitude_weight * (np.linalg.norm(m) / M_A - 1)]])
+        return 0.5 * float(r @ r)
+    cone = {'type': 'ineq',
+            'fun': lambda x: x[3:] @ u_prev / np.linalg.norm(x[3:]) - math.cos(rot)}
+    bounds = [(p_prev[i] - step, p_prev[i] + step) for i in range(3)] + [(None, None)] * 3
+    ref = minimize(cost, np.concatenate([p_prev, u_prev]), method='SLSQP', bounds=bounds,
+                   constraints=[cone], options={'ftol': 1e-14, 'maxiter': 1000})
+    mine = cost(np.concatenate([sol.p_a, sol.m_a / M_A]))
+    assert ref.success
+    assert mine <= ref.fun * (1 + 1e-3)
+    np.testing.assert_allclose(sol.p_a, ref.x[:3], atol=2e-5)
+    assert math.acos(np.clip(sol.m_hat_a @ u_prev, -1, 1)) == pytest.approx(rot, abs=1e-9)
+
+
+def test_motion_weight_trades_wrench_for_smaller_moves():
+    rng = np.random.default_rng(9)
+    p_c = np.array([0.0, 0.0, 0.1])
+    m_hat_c = np.array([0.0, 0.0, -1.0])
+    p_true, u_true = random_reachable(rng, p_c)
+    f_req, tau_req = dipole_force_torque(p_c, M_C * m_hat_c, p_true, M_A * u_true)
+    p0 = p_true + [0.02, 0.02, 0.0]
+    moves, errors = [], []
+    for w in (0.0, 0.1, 1.0):
+        sol = solve_actuator_pose(free_config(motion_weight=w), p_c, m_hat_c, f_req, tau_req,
+                                  p0, u_true, dt=0.01)
+        moves.append(np.linalg.norm(sol.p_a - p0))
+        errors.append(sol.relative_error)
+    assert moves[0] > moves[1] > moves[2]
+    assert errors[0] < 1e-3 < errors[1] < errors[2]
 
 
 def test_infeasible_requests_stay_inside_w_and_limits():

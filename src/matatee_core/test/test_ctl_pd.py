@@ -84,10 +84,10 @@ def test_closed_loop_orientation_converges():
     gains = PDGains()
     inertia, dt = 8e-6, 1e-4
     m_d = np.array([0.0, 0.0, -1.0])
-    R = np.eye(3)
     th = 1.0
-    R = np.array([[1, 0, 0], [0, math.cos(th), -math.sin(th)], [0, math.sin(th), math.cos(th)]]) @ \
-        np.array([[0, 0, 1.0], [0, 1, 0], [-1.0, 0, 0]])
+    rx = np.array([[1, 0, 0], [0, math.cos(th), -math.sin(th)], [0, math.sin(th), math.cos(th)]])
+    ry90 = np.array([[0, 0, 1.0], [0, 1, 0], [-1.0, 0, 0]])
+    R = rx @ ry90                               # m_c = x: 90 deg from m_d
     w = np.zeros(3)
     for _ in range(int(0.5 / dt)):
         m_c = R[:, 2]

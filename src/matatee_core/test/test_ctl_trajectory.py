@@ -85,7 +85,7 @@ def test_centreline_target_axis_normal_vertical_plane_down():
         assert m[2] == pytest.approx(-math.sqrt(1 - tan[2] ** 2), abs=1e-12)
 
 
-def test_centreline_refuses_vertical_tangent_and_bad_points(tmp_path):
+def test_centreline_refuses_vertical_tangent_and_bad_points():
     vertical = np.column_stack([np.zeros(6), np.linspace(0, 0.001, 6), np.linspace(0, 0.1, 6)])
     with pytest.raises(ValueError, match='vertical'):
         CentrelinePath(vertical, speed=0.01)

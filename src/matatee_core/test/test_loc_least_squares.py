@@ -119,3 +119,10 @@ def test_bad_inputs_raise(solver):
         solver.refine(np.zeros((36, 3)), 0, 0, x0=[0, 0, 0.1])
     with pytest.raises(ValueError, match='moment_magnitude'):
         CapsuleLeastSquares(SENSORS, -1.0)
+
+
+def test_vertical_axis_keeps_the_yaw_prior(solver):
+    p = np.array([0.12, 0.02, 0.09])
+    res = solver.solve(dipole_capsule(p, 0.0, 0.0, 0.0), 0.0, 0.0, yaw_prior=1.234)
+    assert res.success and res.yaw == pytest.approx(1.234)
+    assert np.linalg.norm(res.position - p) < 1e-6

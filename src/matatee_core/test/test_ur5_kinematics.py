@@ -249,5 +249,7 @@ def test_limits_defaults_and_validation():
         UR5Limits(qdd_max=(1, 1, 1, 1, 1, float('nan')))
     with pytest.raises(ValueError, match='q_min'):
         UR5Limits(q_min=(1.0,) * 6, q_max=(0.0,) * 6)
+    with pytest.raises(ValueError, match='qd_max'):
+        UR5Limits(qd_max=(1.0,) * 5)
     with pytest.raises(Exception):
         lim.qd_max = (1.0,) * 6  # frozen

@@ -1,0 +1,187 @@
+#!/usr/bin/env python3
+"""Speed of the localization algorithms of matatee_core on one core.
+
+  - EKF steps/s (predict + update, 36 sensors) of the paper's EKF
+    (loc_ekf_paper.PaperEKF, with its 108 x 108 innovation covariance) and of
+    the team filter (loc_filter_team.TeamFilter, both motion models);
+  - warm-started LS tracking solves/s (loc_least_squares.LeastSquaresTracker);
+  - global initial localization time (grid search + multi-start LM, no prior),
+    and the one-off grid precomputation;
+  - the whole LocalizationPipeline.on_array (team filter) for context.
+
+Data: a probe moving at 10 mm/s (paper's spiral speed) with a tilted axis,
+dipole field + 3e-7 T noise, regenerated per step so every update differs.
+Best of several blocks is reported beside the median (other processes only
+slow a block down). Writes bench/results/localization_speed.json.
+
+Usage: python bench/bench_localization_speed.py [--seconds S]
+"""
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve()
+sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
+
+from matatee_core.field_dipole import dipole_field  # noqa: E402
+from matatee_core.loc_ekf_paper import PaperEKF  # noqa: E402
+from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
+from matatee_core.loc_health import LocalizationPipeline  # noqa: E402
+from matatee_core.loc_least_squares import CapsuleLeastSquares, LeastSquaresTracker  # noqa: E402
+from matatee_core.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
+from matatee_core.rotation import magnet_axis, rpy_to_matrix  # noqa: E402
+
+RESULTS = HERE.parent / 'results' / 'localization_speed.json'
+_XS = np.array([-300.0, -180.0, -60.0, 60.0, 180.0, 300.0]) * 1e-3
+SENSORS = np.array([(x, y, 0.0) for x in _XS for y in _XS])
+MOMENT = moment_from_remanence(1.45, cuboid_volume((0.020, 0.015, 0.011)))
+DT = 0.01
+ROLL, PITCH = 0.35, -0.25
+SIGMA = 3e-7
+
+
+def make_frames(n, seed=0):
+    """n frames of a probe moving at 10 mm/s: (p, yaw, field (36, 3), accel, gyro)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    p0, v = np.array([-0.05, 0.02, 0.10]), np.array([0.008, 0.006, 0.0])
+    for k in range(n):
+        p = p0 + v * DT * (k % 1000)
+        yaw = 0.5 + 0.2 * math.sin(0.01 * k)
+        R = rpy_to_matrix(ROLL, PITCH, yaw)
+        B = dipole_field(SENSORS, p, MOMENT * magnet_axis(ROLL, PITCH, yaw))
+        out.append((p, yaw, B + rng.normal(0, SIGMA, B.shape),
+                    R.T @ np.array([0, 0, 9.81]), np.array([0.0, 0.0, 0.002])))
+    return out
+
+
+def blocks(step, n_items, seconds, repeats=7):
+    """Items/s per block of n_items calls of step(i); (best, median)."""
+    rates = []
+    t_end = time.perf_counter() + seconds
+    i = 0
+    while len(rates) < repeats or (time.perf_counter() < t_end and len(rates) < 50):
+        t0 = time.perf_counter()
+        for _ in range(n_items):
+            step(i)
+            i += 1
+        rates.append(n_items / (time.perf_counter() - t0))
+    return max(rates), statistics.median(rates)
+
+
+def bench_filter(make, frames, seconds):
+    f = make()
+    p, yaw = frames[0][0], frames[0][1]
+    f.initialize(np.r_[p, yaw], ROLL, PITCH)
+    n = len(frames)
+
+    def step(i):
+        fr = frames[i % n]
+        if i % n == 0:
+            f.initialize(np.r_[fr[0], fr[1]], ROLL, PITCH)
+        f.predict(DT, fr[3], fr[4])
+        f.update(fr[2], ROLL, PITCH)
+
+    return blocks(step, 500, seconds)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--seconds', type=float, default=3.0, help='time per measurement')
+    args = ap.parse_args()
+    frames = make_frames(1000)
+    rows = []
+
+    for label, make in [
+        ('paper EKF step (predict+update)', lambda: PaperEKF(SENSORS, MOMENT)),
+        ('team filter step, constant velocity',
+         lambda: TeamFilter(SENSORS, MOMENT, motion_model='constant_velocity')),
+        ('team filter step, random walk',
+         lambda: TeamFilter(SENSORS, MOMENT, motion_model='random_walk')),
+    ]:
+        best, med = bench_filter(make, frames, args.seconds)
+        rows.append(dict(name=label, unit='steps/s', best=best, median=med,
+                         target=5000.0, higher_is_better=True))
+
+    t0 = time.perf_counter()
+    ls = CapsuleLeastSquares(SENSORS, MOMENT)
+    ls.grid_positions
+    t_grid = time.perf_counter() - t0
+    tr = LeastSquaresTracker(ls)
+    tr.reset(np.r_[frames[0][0], frames[0][1]])
+
+    def ls_step(i):
+        fr = frames[i % len(frames)]
+        if i % len(frames) == 0:
+            tr.reset(np.r_[fr[0], fr[1]])
+        tr.update(fr[2], ROLL, PITCH)
+
+    best, med = blocks(ls_step, 200, args.seconds)
+    rows.append(dict(name='LS tracking solve (warm start)', unit='solves/s', best=best,
+                     median=med, target=500.0, higher_is_better=True))
+
+    # Global init from no prior at random poses over the workspace.
+    rng = np.random.default_rng(7)
+    times, fails = [], 0
+    for _ in range(30):
+        p = rng.uniform([-0.25, -0.25, 0.05], [0.25, 0.25, 0.20])
+        r, pi, y = rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-math.pi, math.pi)
+        z = dipole_field(SENSORS, p, MOMENT * magnet_axis(r, pi, y)) + rng.normal(0, SIGMA, (36, 3))
+        res = ls.solve(z, r, pi)
+        times.append(res.elapsed * 1e3)
+        fails += int(not res.success or np.linalg.norm(res.position - p) > 1e-3)
+    rows.append(dict(name='global init (grid + multi-start LM)', unit='ms', best=min(times),
+                     median=statistics.median(times), worst=max(times), target=100.0,
+                     higher_is_better=False, failures=fails, trials=len(times)))
+    rows.append(dict(name='global init grid precompute (once)', unit='ms', best=t_grid * 1e3,
+                     median=t_grid * 1e3, target=None, higher_is_better=False,
+                     grid_nodes=int(ls.grid_positions.shape[0])))
+
+    pl = LocalizationPipeline(SENSORS, MOMENT, filter='team',
+                              background=np.zeros((36, 3)), ls_solver=ls)
+    state = {'t': 0.0}
+
+    def pl_step(i):
+        fr = frames[i % len(frames)]
+        state['t'] += DT
+        pl.on_imu(state['t'], fr[3], fr[4], ROLL, PITCH)
+        pl.on_array(state['t'], fr[2])
+
+    pl_step(0)
+    best, med = blocks(pl_step, 300, args.seconds)
+    rows.append(dict(name='pipeline on_imu + on_array (team)', unit='frames/s', best=best,
+                     median=med, target=100.0, higher_is_better=True))
+
+    print(f'{"benchmark":44s} {"best":>10s} {"median":>10s} {"target":>10s} unit   ok')
+    for r in rows:
+        tgt = r['target']
+        ok = '' if tgt is None else ('yes' if (r['best'] >= tgt if r['higher_is_better']
+                                                else r.get('worst', r['best']) <= tgt) else 'NO')
+        r['meets_target'] = None if tgt is None else ok == 'yes'
+        tg = '-' if tgt is None else (f'>= {tgt:g}' if r['higher_is_better'] else f'< {tgt:g}')
+        extra = f' (worst {r["worst"]:.1f})' if 'worst' in r else ''
+        print(f'{r["name"]:44s} {r["best"]:10.1f} {r["median"]:10.1f} {tg:>10s} '
+              f'{r["unit"]:6s} {ok}{extra}')
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(dict(
+        benchmark='localization_speed', python=platform.python_version(),
+        numpy=np.__version__, machine=platform.machine(), sensors=int(SENSORS.shape[0]),
+        note='best = fastest block (others only slow blocks down); median beside it',
+        rows=rows), indent=2))
+    print(f'wrote {RESULTS}')
+
+
+if __name__ == '__main__':
+    main()
