@@ -11,7 +11,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 
-from matatee_common import qos, topics
+from matatee_common import topics
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
 
@@ -92,6 +92,8 @@ class Listener:
         return default if v is None else int(float(v))
 
     def close(self):
+        if not self.context.ok():
+            return
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)

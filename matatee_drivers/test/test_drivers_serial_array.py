@@ -67,6 +67,8 @@ class Rig:
     def warm_up(self, pty):
         """Good frames until one arrives: discovery is complete both ways after that. Frames
         published before it may be missed; they are counted apart (they were decoded)."""
+        # pyserial flushes the input when it opens the port: write only once it is open.
+        self.wait_diag(lambda: self.listener.diag(SERIAL).get('state') == 'open', 20.0)
         deadline = time.monotonic() + 20.0
         start = self.seq
         while not self.received():
@@ -89,10 +91,12 @@ class Rig:
         assert ok, f'decoded {self.decoded()} seq {self.seq}, diagnostics: {self.listener.diagnostics}\n{self.node.output()[-3000:]}'
 
     def close(self):
-        alive = self.node.alive()
-        self.node.stop()
-        self.listener.close()
-        return alive
+        """Stop the node; True if it was still running (it must survive every fault)."""
+        if self.node.proc.returncode is None:
+            self.alive_at_close = self.node.alive()
+            self.node.stop()
+            self.listener.close()
+        return self.alive_at_close
 
 
 @pytest.fixture

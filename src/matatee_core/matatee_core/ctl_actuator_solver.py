@@ -47,8 +47,10 @@ sphere) are held as equalities for the step; the rotation limit is a disk in
 the rotation coordinates and each step is solved against it exactly (a
 trust-region-like multiplier); the trial point is then projected onto the
 feasible set. Every returned pose satisfies W, the per-cycle limits and
-(when any such point exists) the minimum distance; when none exists the
-farthest reachable point is returned with status FAILED. The one exception:
+(when any such point exists) the minimum distance; when none exists (the
+capsule came closer than one step can retreat) the farthest reachable point
+is returned, status LIMITED (INFEASIBLE if W, not the step, is what stops
+the retreat). The one exception:
 a previous pose more than one step outside W is held (status FAILED), as no
 pose meets both W and the step limit; bringing the arm into W is the
 approach phase's job, not this solver's.
@@ -61,9 +63,10 @@ Status:
   INFEASIBLE  not within tolerance with no per-cycle limit active: the
               request is not reachable in W (or outside the minimum
               distance); the best pose found is returned;
-  FAILED      no pose satisfies all constraints (previous pose unusable, or
-              the capsule closer than min_distance to every reachable pose),
-              or non-finite model output; a safe pose is returned.
+  FAILED      the previous pose is more than one step outside W (it is
+              returned unchanged: do not move), or the model gave non-finite
+              values (the previous pose, projected into the limits, is
+              returned).
 """
 
 import enum
@@ -144,8 +147,10 @@ class ActuatorSolverConfig:
     max_translation_step (m), max_rotation_step (rad): per-cycle limits from
         the previous commanded pose; max_speed (m/s), max_angular_speed
         (rad/s) limit the same by dt. inf disables a limit.
-    min_distance: least |p_a - p_c| (m); 0.15 m caps the coaxial force of the
-        paper's magnets near 2.7 N.
+    min_distance: least |p_a - p_c| (m). 0.18 m caps the coaxial force of
+        the paper's magnets near 1.3 N (1.5 x the paper's 0.85 N); with
+        0.15 m (2.7 N) the bench's loop, given a 10-sample velocity window,
+        pinned the actuator at the limit and limit-cycled.
     force_scale (N), torque_scale (N m): residual weights 1/scale (module doc).
     magnitude_weight: weight of (|m_a|/M - 1); 0 = the paper's free m_a.
     motion_weight: weight of the motion from the previous pose,
@@ -162,7 +167,7 @@ class ActuatorSolverConfig:
     max_rotation_step: float = math.radians(10.0)
     max_speed: float = 0.25
     max_angular_speed: float = math.radians(90.0)
-    min_distance: float = 0.15
+    min_distance: float = 0.18
     force_scale: float = 0.1
     torque_scale: float = 0.005
     magnitude_weight: float = 1.0
@@ -622,9 +627,14 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
     if cfg.min_distance > 0 and np.linalg.norm(p - p_c) <= cfg.min_distance * (1 + 1e-9):
         active.append('min_distance')
     if not ok_pos:
-        return finish(p, m, it, SolverStatus.FAILED, active,
-                      f'capsule within min_distance {cfg.min_distance} m of every reachable '
-                      'actuator position; moved to the farthest one', n_eval)
+        # retreat as far as this cycle allows: LIMITED when the step limit is
+        # what stops it, INFEASIBLE when W itself does
+        clipped = bool(np.any(lo > w_lo) or np.any(hi < w_hi))
+        if 'min_distance' not in active:
+            active.append('min_distance')
+        return finish(p, m, it, SolverStatus.LIMITED if clipped else SolverStatus.INFEASIBLE,
+                      active, f'capsule within min_distance {cfg.min_distance} m of every '
+                      'reachable actuator position; retreating to the farthest one', n_eval)
     return finish(p, m, it, None, active, '', n_eval)
 
 

@@ -16,12 +16,18 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   vertical magnet axis (yaw unobservable from the field, PAPER-NOTES item 3)
   leaves yaw to the gyro without the covariance blowing up. Yaw is wrapped
   to (-pi, pi] after every step and in every state difference.
-* Measurement covariance per sensor, isotropic: sigma_i^2 = sigma_noise,i^2
-  + (k_c |b_c,i|)^2 + (k_a |b_a,i|)^2 -- the sensor's own noise (IIS2MDC
-  ~3 mG RMS = 3e-7 T; or what the background run measured), plus model error
-  terms proportional to the predicted capsule field (dipole vs finite
-  magnet) and to the actuator's field at that sensor (the actuator model is
-  imperfect and its field is 10-100x the capsule's).
+* Measurement covariance per sensor, isotropic:
+      sigma_i^2 = sigma_noise,i^2 + (k_c^2 + (s_c / r_i^2)^2) |b_c,i|^2
+                  + k_a^2 |b_a,i|^2
+  -- the sensor's own noise (IIS2MDC ~3 mG RMS = 3e-7 T; or what the
+  background run measured); relative errors k_c, k_a of the capsule and
+  actuator fields (sensor gain and misalignment, ~0.5 % and 0.5 deg, and the
+  IMU's roll/pitch error for the capsule; an imperfect actuator model, whose
+  field is 10-100x the capsule's); and the finite size of the capsule: the
+  next multipole term of a magnet of size a falls as r^-5 against the
+  dipole's r^-3, so the dipole's relative error grows as (a / r)^2 near the
+  magnet (s_c ~ 1e-4 m^2 for the 20 x 15 x 11 mm cuboid: 4 % at 50 mm, 1 %
+  at 100 mm, checked against magpylib), with r_i the capsule-sensor distance.
 * Sensors dropped by the caller's mask (status flags, saturation) and by a
   per-sensor Mahalanobis gate on the predicted innovation, nu_i' S_i^-1 nu_i
   > chi2_3(p) with S_i = J_i P J_i' + sigma_i^2 I_3 (3 x 3 each); a whole
@@ -76,7 +82,8 @@ class TeamFilter:
     yaw_noise_no_gyro without; velocity_damping: velocity is multiplied by
     exp(-dt / tau) with tau = velocity_time_constant (s; inf = none).
     sensor_noise: sigma per axis (T), scalar or (N,); capsule_model_error,
-    actuator_model_error: the relative k_c, k_a. sensor_gate, update_gate:
+    actuator_model_error: the relative k_c, k_a; capsule_size_error: s_c
+    (m^2), 0 for a point dipole. sensor_gate, update_gate:
     acceptance probabilities of the chi-square gates (None = no gate);
     max_rejected_fraction: if the per-sensor gate would drop more than this
     fraction, the prior is judged wrong rather than the sensors and no sensor
@@ -89,7 +96,8 @@ class TeamFilter:
     def __init__(self, sensors, moment_magnitude, *, motion_model='constant_velocity',
                  accel_noise=0.05, position_noise=1e-5, yaw_noise=1e-4,
                  yaw_noise_no_gyro=0.1, velocity_time_constant=1.0,
-                 sensor_noise=3e-7, capsule_model_error=0.0, actuator_model_error=0.01,
+                 sensor_noise=3e-7, capsule_model_error=0.012, capsule_size_error=1e-4,
+                 actuator_model_error=0.01,
                  sensor_gate=0.9999, update_gate=1.0 - 1e-6, max_rejected_fraction=0.5,
                  max_iterations=3, iterate_tol=5e-4, iterate_tol_yaw=2e-2, max_yaw_std=math.pi / 2,
                  min_sensors=3):
@@ -119,6 +127,7 @@ class TeamFilter:
             raise ValueError(f'sensor_noise must be positive and finite, got {sensor_noise!r}')
         self.sensor_noise = sn
         self.capsule_model_error = _real(capsule_model_error, 'capsule_model_error', 0.0)
+        self.capsule_size_error = _real(capsule_size_error, 'capsule_size_error', 0.0)
         self.actuator_model_error = _real(actuator_model_error, 'actuator_model_error', 0.0)
         self.sensor_gate = None if sensor_gate is None else _prob(sensor_gate, 'sensor_gate')
         self.update_gate = None if update_gate is None else _prob(update_gate, 'update_gate')
@@ -261,10 +270,17 @@ class TeamFilter:
 
     # --- measurement ---------------------------------------------------------
 
-    def measurement_variance(self, capsule_pred, actuator_field=None, mask=None):
-        """sigma_i^2 (N,) or (M,) (T^2): sensor noise + model error terms."""
+    def measurement_variance(self, capsule_pred, actuator_field=None, mask=None, position=None):
+        """sigma_i^2 (N,) or (M,) (T^2): sensor noise + model error terms.
+        capsule_pred: predicted capsule field at the (masked) sensors;
+        position: capsule position for the finite-size term (None: skip)."""
         sn = self.sensor_noise if mask is None else self.sensor_noise[mask]
-        var = sn ** 2 + (self.capsule_model_error ** 2) * np.sum(capsule_pred ** 2, axis=1)
+        k2 = np.full(sn.shape, self.capsule_model_error ** 2)
+        if position is not None and self.capsule_size_error > 0:
+            s = self.sensors if mask is None else self.sensors[mask]
+            d = s - position
+            k2 = k2 + (self.capsule_size_error / np.einsum('ni,ni->n', d, d)) ** 2
+        var = sn ** 2 + k2 * np.sum(capsule_pred ** 2, axis=1)
         if actuator_field is not None and self.actuator_model_error > 0:
             ba = actuator_field if mask is None else actuator_field[mask]
             var = var + (self.actuator_model_error ** 2) * np.sum(ba ** 2, axis=1)
@@ -293,7 +309,7 @@ class TeamFilter:
         mm = self.moment_magnitude
         B, J = capsule_field_and_jacobian(self.sensors[idx], x0[:3], x0[_YAW], roll, pitch, mm)
         nu = z[idx] - B
-        var = self.measurement_variance(B, actuator_field, idx)
+        var = self.measurement_variance(B, actuator_field, idx, x0[:3])
         prior_mismatch = False
         if self.sensor_gate is not None:
             # Per-sensor gate: S_i = J_i P4 J_i' + var_i I (only [p, yaw] enter h).

@@ -303,14 +303,17 @@ class LocalizationPipeline:
         opts.setdefault('min_sensors', max(3, min(self.health_config.min_sensors, n)))
         return TeamFilter(self.sensors, mm, **opts)
 
-    def reset(self):
-        """Back to INITIALIZING (background kept if it was given or finished)."""
+    def reset(self, clear_inputs=False):
+        """Back to INITIALIZING: a new global LS on the next frame (the
+        background is kept if it was given or has been collected). The
+        latest IMU sample and actuator pose are kept unless clear_inputs."""
         self.health = HealthMonitor(self.health_config, self.filter_name)
         self.filter = self._make_filter() if self.background is not None else None
-        self._imu = None              # (t, accel, gyro, roll, pitch) latest
-        self._imu_since = []          # samples since the last array frame
-        self._actuator = None         # (t, p_a, R_a)
-        self._t_array = None
+        if clear_inputs or not hasattr(self, '_imu'):
+            self._imu = None              # (t, accel, gyro, roll, pitch) latest
+            self._actuator = None         # (t, p_a, R_a)
+            self._t_array = None
+        self._imu_since = []              # samples since the last array frame
         self._t_filter = None
         self.last_estimate = None
 

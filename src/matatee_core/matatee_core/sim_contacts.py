@@ -16,13 +16,14 @@ tangential spring with Coulomb stick-slip (an elasto-plastic "bristle" model;
 e.g. Dupont et al., "Single state elastoplastic friction models", IEEE TAC
 47(5), 2002):
 
-    f_trial = -k_t e_t - c_t v_t        (e_t: tangential offset from the anchor)
+    f_trial = -N (k_t e_t + c_t v_t)    (e_t: tangential offset from the anchor;
+                                         stiffness and damping grow with the load N)
     stick  if |f_trial| <= mu N  (mu = mu_s while sticking, mu_k while slipping)
     slip   otherwise: f_t = mu_k N f_trial/|f_trial|, anchor dragged along.
 
 A stuck contact therefore holds any tangential load below mu_s N with only the
-elastic offset |f|/k_t (micrometres) and no creep; above it, it slides against
-mu_k N. The probe integrates the contact springs implicitly (each model
+elastic offset |f|/(k_t N) (micrometres) and no creep; above it, it slides
+against mu_k N. The probe integrates the contact springs implicitly (each model
 returns its linearization rows), so stiff acrylic contacts are stable at the
 1 kHz step.
 """
@@ -55,9 +56,9 @@ class ContactParams:
     c_n: float = 20.0            # N s/m, normal damping per sphere (zeta ~ 0.8 on 4 spheres)
     mu_s: float = 0.45           # static friction coefficient
     mu_k: float = 0.35           # kinetic friction coefficient (<= mu_s)
-    k_t: float = 5.0e3           # N/m, tangential (stick) stiffness per sphere
-    c_t: float = 10.0            # N s/m, tangential damping per sphere (zeta ~ 0.8: a load step
-                                 # does not overshoot past mu_s N before the static limit)
+    k_t: float = 5.5e4           # N/m per N of normal force: tangential (stick) stiffness
+    c_t: float = 110.0           # N s/m per N of normal force: tangential damping (zeta ~ 0.7
+                                 # for the resting probe: a load step does not overshoot)
     angular_damping: float = 2e-4  # N m s about the centre of mass while touching
 
     def __post_init__(self):
@@ -75,7 +76,7 @@ class ContactParams:
 # gel"): friction of capsules on lubricated GI mucosa is ~0.1-0.3 (e.g. Lin et
 # al. 2017, the paper's [lin2017friction]); tissue is far softer than acrylic.
 TUBE_DEFAULTS = ContactParams(k_n=500.0, c_n=1.0, mu_s=0.2, mu_k=0.15,
-                              k_t=500.0, c_t=1.0, angular_damping=3e-4)
+                              k_t=2.5e4, c_t=50.0, angular_damping=3e-4)
 
 
 class _Friction:
@@ -90,6 +91,7 @@ class _Friction:
         self.anchor = [(0.0, 0.0, 0.0)] * count
         self.active = [False] * count
         self.stick = [True] * count
+        self.kn_eff = self.kt_eff = self.ct_eff = 0.0
 
     def reset(self):
         n = len(self.active)
@@ -103,8 +105,7 @@ class _Friction:
         enter as J^T (h^2 A + h C) J with J = [I, -[r]x], and its velocity
         force h J^T A u (u: contact-point velocity) on the right-hand side.
         Sliding contacts have no tangential stiffness (Coulomb force)."""
-        kn, kt = self.kn_eff, self.kt_eff
-        ct = self.params.c_t if kt > 0.0 else 0.0
+        kn, kt, ct = self.kn_eff, self.kt_eff, self.ct_eff
         cn = self.params.c_n if kn > 0.0 else 0.0
         a = h * h * kt + h * ct
         b = h * h * (kn - kt) + h * (cn - ct)
@@ -170,7 +171,18 @@ class _Friction:
             self.stick[k] = True
             self.anchor[k] = (px, py, pz)
         ax, ay, az = self.anchor[k]
-        kt, ct = prm.k_t, prm.c_t
+        # Tangential stiffness and damping proportional to the normal load (the
+        # contact patch grows with it): every stuck contact then reaches its
+        # limit mu_s N at the same displacement, so a rigid body holds exactly
+        # up to mu_s sum(N) however its weight is shared.
+        kt, ct = prm.k_t * fn, prm.c_t * fn
+        if kt <= 0.0:
+            self.kt_eff = 0.0
+            self.kn_eff = 0.0
+            self.ct_eff = 0.0
+            self.stick[k] = True
+            self.anchor[k] = (px, py, pz)
+            return fn * nx, fn * ny, fn * nz
         tx = -kt * (px - ax) - ct * vx
         ty = -kt * (py - ay) - ct * vy
         tz = -kt * (pz - az) - ct * vz
@@ -181,9 +193,11 @@ class _Friction:
         mag = math.sqrt(tx * tx + ty * ty + tz * tz)
         lim = (prm.mu_s if self.stick[k] else prm.mu_k) * fn
         self.kt_eff = kt
-        self.kn_eff = prm.k_n if fn > 0.0 else 0.0
+        self.ct_eff = ct
+        self.kn_eff = prm.k_n
         if mag > lim:
             self.kt_eff = 0.0          # sliding: Coulomb force, no tangential stiffness
+            self.ct_eff = 0.0
             sc = prm.mu_k * fn / mag
             tx *= sc
             ty *= sc
@@ -358,10 +372,11 @@ class TubeContact:
     esophagus goes on beyond the segmented part) and is open beyond."""
 
     def __init__(self, centreline_points, radius=0.010, params: ContactParams = TUBE_DEFAULTS,
-                 count=8, spacing=5e-4, window=24, extension=0.10):
+                 count=8, spacing=5e-4, window=24, extension=0.10, smoothing=None):
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f'tube radius must be positive, got {radius!r}')
-        self.samples, self.tangents, self.arclength = fit_centreline(centreline_points, spacing=spacing)
+        self.samples, self.tangents, self.arclength = fit_centreline(
+            centreline_points, smoothing=smoothing, spacing=spacing)
         self.radius = float(radius)
         self.extension = float(extension)
         self.params = params

@@ -46,7 +46,7 @@ import math
 import numpy as np
 
 from .magnets import cuboid_volume
-from .sim_contacts import implicit_matrix, solve_spd
+from .sim_contacts import implicit_matrix
 
 __all__ = ['ProbePart', 'ProbeParams', 'TetherParams', 'probe_mass_properties',
            'box_inertia', 'ProbeBody']
@@ -393,8 +393,9 @@ class ProbeBody:
             Ty += -(wz * lx - wx * lz) - ang_drag * wy
             Tz += -(wx * ly - wy * lx) - ang_drag * wz
             dt2 = dt * dt
-            d = solve_spd(H, [dt * Fx - dt2 * g[0], dt * Fy - dt2 * g[1], dt * Fz - dt2 * g[2],
-                              dt * Tx - dt2 * g[3], dt * Ty - dt2 * g[4], dt * Tz - dt2 * g[5]])
+            d = np.linalg.solve(H, [dt * Fx - dt2 * g[0], dt * Fy - dt2 * g[1], dt * Fz - dt2 * g[2],
+                                    dt * Tx - dt2 * g[3], dt * Ty - dt2 * g[4],
+                                    dt * Tz - dt2 * g[5]]).tolist()
             nvx, nvy, nvz = vx + d[0], vy + d[1], vz + d[2]
             nwx, nwy, nwz = wx + d[3], wy + d[4], wz + d[5]
             # back to the body frame: R^T w

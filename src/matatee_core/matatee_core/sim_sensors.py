@@ -203,29 +203,40 @@ class MagnetArrayModel:
         self._cache_c = (None, None)
         self.evaluations = 0
 
-    def _pose_key(self, p, R):
-        return None if p is None else (tuple(np.asarray(p, float).ravel()), tuple(np.asarray(R, float).ravel()))
+    # A magnet that moved less than this (m, and rad-like for R entries) keeps its
+    # cached field: the change is below 1e-3 T/m * 1e-8 m ~ 1e-11 T, 1e-4 LSB.
+    _POSE_TOL = 1e-8
+
+    def _cached(self, cache, pose):
+        p = np.asarray(pose[0], dtype=float)
+        R = np.asarray(pose[1], dtype=float)
+        if cache[0] is None:
+            return None
+        p0, R0 = cache[0]
+        if np.abs(p - p0).max() <= self._POSE_TOL and np.abs(R - R0).max() <= self._POSE_TOL:
+            return cache[1]
+        return None
 
     def true_field(self, capsule_pose=None, actuator_pose=None):
         """Exact field (N,3) T of the magnets present (no earth field).
         capsule_pose / actuator_pose: (p (3,), R (3,3)) or None = absent."""
         B = np.zeros_like(self.positions)
         if actuator_pose is not None and self.actuator is not None:
-            key = self._pose_key(*actuator_pose)
-            if self._cache_a[0] != key:
+            Ba = self._cached(self._cache_a, actuator_pose)
+            if Ba is None:
                 d, L, J = self.actuator
-                self._cache_a = (key, cylinder_field_exact(self.positions, actuator_pose[0],
-                                                           actuator_pose[1], d, L, J))
+                Ba = cylinder_field_exact(self.positions, actuator_pose[0], actuator_pose[1], d, L, J)
+                self._cache_a = ((np.array(actuator_pose[0], float), np.array(actuator_pose[1], float)), Ba)
                 self.evaluations += 1
-            B = B + self._cache_a[1]
+            B = B + Ba
         if capsule_pose is not None and self.capsule is not None:
-            key = self._pose_key(*capsule_pose)
-            if self._cache_c[0] != key:
+            Bc = self._cached(self._cache_c, capsule_pose)
+            if Bc is None:
                 dims, J = self.capsule
-                self._cache_c = (key, cuboid_field_exact(self.positions, capsule_pose[0],
-                                                         capsule_pose[1], dims, J))
+                Bc = cuboid_field_exact(self.positions, capsule_pose[0], capsule_pose[1], dims, J)
+                self._cache_c = ((np.array(capsule_pose[0], float), np.array(capsule_pose[1], float)), Bc)
                 self.evaluations += 1
-            B = B + self._cache_c[1]
+            B = B + Bc
         return B
 
     def measure(self, B_true):

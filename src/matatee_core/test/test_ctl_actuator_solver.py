@@ -248,7 +248,7 @@ def test_unreachable_force_is_infeasible_at_min_distance():
     assert sol.force[2] == pytest.approx(coaxial, rel=1e-3)
 
 
-def test_failed_cases_hold_safe_poses():
+def test_unsatisfiable_constraints_give_safe_poses():
     cfg = ActuatorSolverConfig(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
                                actuator_moment=M_A, max_translation_step=0.005, min_distance=0.15)
     # previous pose far outside W: no pose satisfies both W and the step limit
@@ -257,12 +257,22 @@ def test_failed_cases_hold_safe_poses():
     assert sol.status is SolverStatus.FAILED
     np.testing.assert_array_equal(sol.p_a, [0.0, 0.0, 0.6])
     # capsule right under the actuator, closer than min_distance to all
-    # reachable points: move to the farthest reachable one
+    # reachable points: retreat to the farthest reachable one (LIMITED: the
+    # step limit is what keeps it inside the distance)
     sol = solve_actuator_pose(cfg, [0, 0, 0.14], [0, 0, -1], [0, 0, 0.1], [0, 0, 0],
                               [0.0, 0.0, 0.2], [0, 0, -1], dt=0.01)
-    assert sol.status is SolverStatus.FAILED
+    assert sol.status is SolverStatus.LIMITED and 'min_distance' in sol.active
+    assert 'retreating' in sol.message
     np.testing.assert_allclose(np.abs(sol.p_a - [0, 0, 0.2]), 0.0025, atol=1e-12)
     assert sol.p_a[2] == pytest.approx(0.2025)
+    # no step limit, but all of W is closer than min_distance: INFEASIBLE, at
+    # the point of W farthest from the capsule (a top corner)
+    cfg = free_config(min_distance=0.15, workspace_lo=(-0.05, -0.05, 0.15),
+                      workspace_hi=(0.05, 0.05, 0.22))
+    sol = solve_actuator_pose(cfg, [0, 0, 0.14], [0, 0, -1], [0, 0, 0.1], [0, 0, 0],
+                              [0.0, 0.0, 0.2], [0, 0, -1], dt=0.01)
+    assert sol.status is SolverStatus.INFEASIBLE and 'min_distance' in sol.active
+    np.testing.assert_allclose(np.abs(sol.p_a), [0.05, 0.05, 0.22])
 
 
 def test_torque_along_capsule_axis_is_dropped():

@@ -11,6 +11,8 @@ from matatee_core.loc_filter_team import TeamFilter
 from matatee_core.loc_least_squares import CapsuleLeastSquares
 
 SIGMA = 3e-7
+# Dipole-model data: no model error to budget for.
+EXACT = dict(capsule_model_error=0.0, capsule_size_error=0.0, actuator_model_error=0.0)
 
 
 @pytest.mark.parametrize('model', ['constant_velocity', 'random_walk'])
@@ -20,7 +22,7 @@ def test_converges_from_global_ls_start_and_tracks_noise_free(model):
                           -3.0, -0.4, n=120))        # yaw crosses -pi
     ls = CapsuleLeastSquares(SENSORS, MOMENT)
     res = ls.solve(run[0][5], roll, pitch)
-    f = TeamFilter(SENSORS, MOMENT, motion_model=model, sensor_noise=SIGMA)
+    f = TeamFilter(SENSORS, MOMENT, motion_model=model, sensor_noise=SIGMA, **EXACT)
     f.initialize(res.x, roll, pitch, P0=res.covariance + np.diag([1e-8] * 3 + [1e-4]))
     prev_gyro = run[0][4]
     errs = []
@@ -41,8 +43,7 @@ def test_information_form_equals_the_kalman_gain_form():
     # Y^-1 (information form) and K = P H' (H P H' + R)^-1 must agree.
     p, r, pi, y = np.array([0.04, 0.01, 0.09]), 0.3, 0.2, 0.8
     f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
-                   sensor_gate=None, update_gate=None, max_iterations=1,
-                   actuator_model_error=0.0)
+                   sensor_gate=None, update_gate=None, max_iterations=1, **EXACT)
     x0 = np.r_[p + [3e-4, -2e-4, 1e-4], y - 0.01]
     P0 = np.diag([1e-7, 2e-7, 1e-7, 1e-4])
     f.initialize(x0, r, pi, P0=P0)
@@ -64,7 +65,7 @@ def test_per_sensor_gate_rejects_an_injected_outlier():
     errs = {}
     for gate in (0.9999, None):
         f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
-                       sensor_gate=gate, update_gate=None)
+                       sensor_gate=gate, update_gate=None, **EXACT)
         f.initialize(np.r_[p, y], r, pi, P0=np.diag([1e-8] * 3 + [1e-5]))
         e = []
         for k in range(20):
@@ -85,7 +86,7 @@ def test_per_sensor_gate_rejects_an_injected_outlier():
 
 def test_whole_update_gate_keeps_the_prediction():
     p, r, pi, y = np.array([0.0, 0.0, 0.1]), 0.3, 0.3, 0.0
-    f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA)
+    f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA, **EXACT)
     f.initialize(np.r_[p, y], r, pi, P0=np.diag([1e-8] * 3 + [1e-5]))
     f.predict(0.01, None, np.zeros(3))
     x_pred, P_pred = f.x.copy(), f.P.copy()
@@ -98,7 +99,7 @@ def test_whole_update_gate_keeps_the_prediction():
 def test_vertical_axis_yaw_carried_by_the_gyro_and_variance_capped():
     # m = +z: the field does not depend on yaw (PAPER-NOTES item 3).
     f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
-                   max_yaw_std=0.2)
+                   max_yaw_std=0.2, **EXACT)
     run = list(linear_run([0.05, 0.05, 0.12], [0.0, 0.0, 0.0], 0.0, 0.0, 3.0, 0.8, n=200))
     f.initialize(np.r_[run[0][1], run[0][2]], 0.0, 0.0)
     for k, (t, p, yaw, acc, gyro, B) in enumerate(run[1:]):
@@ -117,11 +118,15 @@ def test_vertical_axis_yaw_carried_by_the_gyro_and_variance_capped():
 
 def test_measurement_variance_closed_form():
     f = TeamFilter(SENSORS[:3], MOMENT, sensor_noise=[1e-7, 2e-7, 3e-7],
-                   capsule_model_error=0.01, actuator_model_error=0.02)
+                   capsule_model_error=0.01, actuator_model_error=0.02, capsule_size_error=2e-4)
     bc = np.array([[1e-5, 0, 0], [0, 2e-5, 0], [0, 0, 0]])
     ba = np.array([[0, 0, 1e-3], [0, 0, 0], [3e-3, 4e-3, 0]])
     expect = np.array([1e-14 + 1e-14 + 4e-10, 4e-14 + 4e-14, 9e-14 + 0.02 ** 2 * 25e-6])
     np.testing.assert_allclose(f.measurement_variance(bc, ba), expect, rtol=1e-12)
+    # finite-size term: (s_c / r^2)^2 |b_c|^2 with r the capsule-sensor distance
+    p = SENSORS[0] + np.array([0.0, 0.0, 0.1])          # r = 0.1 m from sensor 0
+    v = f.measurement_variance(bc, None, position=p)
+    assert v[0] == pytest.approx(1e-14 + (0.01 ** 2 + (2e-4 / 0.01) ** 2) * 1e-10, rel=1e-12)
 
 
 def _nees_runs(model, n_runs=100, n_steps=40, seed=11):
@@ -129,7 +134,7 @@ def _nees_runs(model, n_runs=100, n_steps=40, seed=11):
     rng = np.random.default_rng(seed)
     r, pi = 0.4, -0.3
     kw = dict(motion_model=model, sensor_noise=SIGMA, position_noise=1e-6, accel_noise=1e-3,
-              yaw_noise=1e-4, sensor_gate=None, update_gate=None)
+              yaw_noise=1e-4, sensor_gate=None, update_gate=None, **EXACT)
     f = TeamFilter(SENSORS, MOMENT, **kw)
     F, Q = f.transition(0.01)
     Lq = np.linalg.cholesky(Q)

@@ -1,0 +1,663 @@
+"""ur5_node: the UR5 carrying the actuator magnet, over RTDE with ur_rtde.
+
+/actuator/command (matatee_msgs/ActuatorCommand, {W}) -> checks -> TCP pose in the robot base
+frame (ur5_tcp.ArmTcp: the free rotation about the magnet axis chosen for least joint motion)
+-> servoL streamed at the controller rate, each step speed-limited from the previous one.
+The actual TCP pose (getActualTCPPose) -> the actuator magnet frame in {W} -> /actuator/pose
+(geometry_msgs/PoseStamped) at the controller rate. /diagnostics: connection, robot and safety
+state, commands refused, last error.
+
+Refused (throttled error, counted, and the arm holds with servoStop): a malformed command,
+a magnet centre outside the actuator workspace W (rig.yaml actuator_workspace), a pose farther
+from the ACTUAL pose than the speed limits allow within `command_horizon`, a pose out of the
+arm's reach, any command while the robot is not connected. STATUS_HOLD / STATUS_ESTOP:
+servoStop, no motion. No command for `command_timeout`: servoStop. A protective stop (or any
+safety stop, or robot mode not RUNNING) holds: nothing is sent until the operator clears it on
+the pendant; then the control script is uploaded again and motion resumes with the next
+command, from the actual pose.
+
+ur_rtde runs in a child process (the robot link), never in the node's own: its constructors
+hold the GIL and block indefinitely on a half-open connection, and servoStop waits forever for
+"done" once the link is gone (both observed with ur_rtde 1.6.5). The node watches the link's
+heartbeat and kills and restarts a link that stops answering; the link reconnects with
+exponential backoff by itself.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import multiprocessing
+import signal
+import threading
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+
+from matatee_common import conversions, diagnostics, qos, topics
+from matatee_common.params import ParameterError, Parameters, config_file, run_node
+from matatee_core import config as core_config
+from matatee_core import rotation
+from matatee_core.ur5_kinematics import UnreachableError
+from matatee_msgs.msg import ActuatorCommand
+
+from . import ur5_tcp
+
+ROBOT_MODES = {-1: 'NO_CONTROLLER', 0: 'DISCONNECTED', 1: 'CONFIRM_SAFETY', 2: 'BOOTING',
+               3: 'POWER_OFF', 4: 'POWER_ON', 5: 'IDLE', 6: 'BACKDRIVE', 7: 'RUNNING',
+               8: 'UPDATING_FIRMWARE'}
+ROBOT_MODE_RUNNING = 7
+SAFETY_MODES = {1: 'NORMAL', 2: 'REDUCED', 3: 'PROTECTIVE_STOP', 4: 'RECOVERY',
+                5: 'SAFEGUARD_STOP', 6: 'SYSTEM_EMERGENCY_STOP', 7: 'ROBOT_EMERGENCY_STOP',
+                8: 'VIOLATION', 9: 'FAULT', 10: 'VALIDATE_JOINT_ID', 11: 'UNDEFINED_SAFETY_MODE',
+                12: 'AUTOMATIC_MODE_SAFEGUARD_STOP', 13: 'SYSTEM_THREE_POSITION_ENABLING_STOP'}
+# safety_status_bits (UR RTDE guide): 2 protective stopped, 3 recovery, 4 safeguard stopped,
+# 5 system e-stop, 6 robot e-stop, 7 e-stopped, 8 violation, 9 fault, 10 stopped due to safety.
+SAFETY_BIT_NAMES = {2: 'protective stopped', 3: 'recovery mode', 4: 'safeguard stopped',
+                    5: 'system emergency stopped', 6: 'robot emergency stopped',
+                    7: 'emergency stopped', 8: 'violation', 9: 'fault', 10: 'stopped due to safety'}
+SAFETY_STOP_MASK = sum(1 << b for b in SAFETY_BIT_NAMES)
+PROTECTIVE_STOPPED = 1 << 2
+RECEIVE_VARIABLES = ['timestamp', 'actual_q', 'actual_TCP_pose', 'robot_mode', 'safety_mode',
+                     'safety_status_bits', 'runtime_state', 'robot_status_bits']
+STATUS_NAMES = {ActuatorCommand.STATUS_OK: 'OK', ActuatorCommand.STATUS_LIMITED: 'LIMITED',
+                ActuatorCommand.STATUS_INFEASIBLE: 'INFEASIBLE', ActuatorCommand.STATUS_HOLD: 'HOLD',
+                ActuatorCommand.STATUS_ESTOP: 'ESTOP'}
+MOVING_STATUSES = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED,
+                   ActuatorCommand.STATUS_INFEASIBLE)
+
+
+# DiagnosticStatus levels as ints (make_status wants ints: OK etc. are bytes in rclpy).
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+
+def safety_stop_reason(bits: int) -> str:
+    """Words for the stop bits set in safety_status_bits ('' when none)."""
+    return ', '.join(name for b, name in SAFETY_BIT_NAMES.items() if bits & (1 << b))
+
+
+# ====================================================================== robot link (child)
+
+class _Gone(Exception):
+    """The node (parent) is gone: stop and exit."""
+
+
+class RobotLink:
+    """The child process's loop: one ur_rtde receive and control interface, the servo stream,
+    holds and stops, reconnection with backoff. ROS-free; talks to the node over a Pipe.
+
+    From the node: ('target', t_received, pose6) a TCP target in {B} (fresh for
+    command_timeout after t_received, monotonic clock); ('hold', reason); ('quit',).
+    To the node, every cycle: ('state', dict); before a call that may block: ('busy', what, s).
+    """
+
+    def __init__(self, cfg: dict, conn):
+        self.cfg = cfg
+        self.conn = conn
+        self.dt = 1.0 / cfg['control_rate']
+        self.max_step = cfg['max_linear_speed'] * self.dt
+        self.max_turn = cfg['max_angular_speed'] * self.dt
+        self.point = np.asarray(cfg['magnet_in_tcp'], dtype=float)
+        self.r = None
+        self.c = None
+        self.target = None           # (t_received, pose6)
+        self.hold_reason = 'no command yet'
+        self.servoing = False
+        self.setpoint = None
+        self.counters = collections.Counter()
+        self.last_error = ''
+        self.last_stamp = None
+        self.retry = {k: [0.0, cfg['reconnect_min']] for k in ('receive', 'control', 'script')}
+
+    # -------------------------------------------------------------- plumbing
+
+    def _send(self, *msg):
+        try:
+            self.conn.send(msg)
+        except (OSError, EOFError, BrokenPipeError) as exc:
+            raise _Gone() from exc
+
+    def _busy(self, what, seconds):
+        self._send('busy', what, float(seconds))
+
+    def _error(self, text):
+        self.last_error = text
+        self.counters['errors'] += 1
+
+    def _due(self, key, now):
+        return now >= self.retry[key][0]
+
+    def _failed(self, key, now):
+        at, backoff = self.retry[key]
+        self.retry[key] = [now + backoff, min(2.0 * backoff, self.cfg['reconnect_max'])]
+
+    def _succeeded(self, key):
+        self.retry[key] = [0.0, self.cfg['reconnect_min']]
+
+    def _drain(self):
+        try:
+            while self.conn.poll():
+                msg = self.conn.recv()
+                if msg[0] == 'target':
+                    self.target = (float(msg[1]), np.asarray(msg[2], dtype=float))
+                    self.hold_reason = ''
+                elif msg[0] == 'hold':
+                    self.target = None
+                    self.hold_reason = str(msg[1])
+                elif msg[0] == 'quit':
+                    raise _Gone()
+        except (EOFError, OSError) as exc:
+            raise _Gone() from exc
+
+    # -------------------------------------------------------------- connection
+
+    def _drop_control(self, why):
+        if self.c is not None:
+            self._error(why)
+            c, self.c = self.c, None
+            self.servoing = False
+            self._busy('control disconnect', 5.0)
+            try:
+                c.disconnect()
+            except RuntimeError:
+                pass
+            del c
+
+    def _drop_receive(self, why):
+        self._drop_control(why)
+        if self.r is not None:
+            self._error(why)
+            r, self.r = self.r, None
+            self._busy('receive disconnect', 5.0)
+            try:
+                r.disconnect()
+            except RuntimeError:
+                pass
+            del r
+
+    def _connect(self, now):
+        import rtde_control
+        import rtde_receive
+        ip, rate = self.cfg['robot_ip'], self.cfg['control_rate']
+        if self.r is None and self._due('receive', now):
+            self._busy('RTDE receive connect', self.cfg['connect_timeout'])
+            try:
+                self.r = rtde_receive.RTDEReceiveInterface(ip, rate, RECEIVE_VARIABLES)
+                self.counters['receive_connects'] += 1
+                self._succeeded('receive')
+            except RuntimeError as exc:
+                self._error(f'RTDE receive: {exc}')
+                self._failed('receive', now)
+                return
+        if self.r is not None and self.c is None and self._due('control', now):
+            self._busy('RTDE control connect (script upload)', self.cfg['connect_timeout'])
+            try:
+                c = rtde_control.RTDEControlInterface(ip, rate)
+                if self.cfg['set_tcp_on_connect'] and not c.setTcp(list(self.cfg['tool_offset'])):
+                    raise RuntimeError('setTcp refused by the controller')
+                self.c = c
+                self.counters['control_connects'] += 1
+                self.servoing = False
+                self._succeeded('control')
+            except RuntimeError as exc:
+                self._error(f'RTDE control: {exc}')
+                self._failed('control', now)
+
+    # -------------------------------------------------------------- one cycle
+
+    def _read(self, now):
+        st = dict(t=now, rtde_connected=False, control_connected=False, tcp=None, q=None,
+                  fresh=False, robot_mode=None, safety_mode=None, safety_bits=None,
+                  runtime_state=None, program_running=False)
+        if self.r is None:
+            return st
+        try:
+            if not self.r.isConnected():
+                self._drop_receive('RTDE connection lost')
+                return st
+            stamp = self.r.getTimestamp()
+            st.update(rtde_connected=True,
+                      tcp=list(self.r.getActualTCPPose()), q=list(self.r.getActualQ()),
+                      robot_mode=int(self.r.getRobotMode()), safety_mode=int(self.r.getSafetyMode()),
+                      safety_bits=int(self.r.getSafetyStatusBits()),
+                      runtime_state=int(self.r.getRuntimeState()))
+        except RuntimeError as exc:
+            self._drop_receive(f'RTDE receive: {exc}')
+            return st
+        st['fresh'] = stamp != self.last_stamp
+        self.last_stamp = stamp
+        if self.c is not None:
+            try:
+                if self.c.isConnected():
+                    st['control_connected'] = True
+                    st['program_running'] = bool(self.c.isProgramRunning())
+                else:
+                    self._drop_control('RTDE control connection lost')
+            except RuntimeError as exc:
+                self._drop_control(f'RTDE control: {exc}')
+        return st
+
+    def _act(self, now, st):
+        c = self.c
+        control = st['control_connected'] and c is not None
+        safety = safety_stop_reason(st['safety_bits'] or 0)
+        if st['robot_mode'] is not None and st['robot_mode'] != ROBOT_MODE_RUNNING:
+            safety = safety or f"robot mode {ROBOT_MODES.get(st['robot_mode'], st['robot_mode'])}"
+        usable = control and st['program_running'] and not safety and st['tcp'] is not None
+        if self.target is not None and now - self.target[0] > self.cfg['command_timeout']:
+            self.target = None
+            self.hold_reason = 'command timeout'
+            self.counters['command_timeouts'] += 1
+        if usable and self.target is not None:
+            if not self.servoing or self.setpoint is None:
+                self.setpoint = np.asarray(st['tcp'], dtype=float)   # start from where the arm is
+                self.counters['servo_starts'] += 1
+            self.setpoint, _ = ur5_tcp.step_pose_towards(self.setpoint, self.target[1],
+                                                         self.max_step, self.max_turn, self.point)
+            try:
+                ok = c.servoL(self.setpoint.tolist(), self.cfg['servo_speed'],
+                              self.cfg['servo_acceleration'], self.dt,
+                              self.cfg['servo_lookahead_time'], self.cfg['servo_gain'])
+            except RuntimeError as exc:
+                ok = False
+                self._error(f'servoL: {exc}')
+            self.servoing = bool(ok)
+            if ok:
+                self.counters['servoL'] += 1
+            else:
+                self.counters['servoL_rejected'] += 1
+                self._error('servoL not accepted by the control script')
+        elif self.servoing:
+            self.servoing = False
+            if usable:
+                self._busy('servoStop', self.cfg['stall_timeout'])
+                try:
+                    if c.servoStop(self.cfg['stop_deceleration']):
+                        self.counters['servo_stops'] += 1
+                    else:
+                        self._error('servoStop not accepted by the control script')
+                except RuntimeError as exc:
+                    self._error(f'servoStop: {exc}')
+        # The script stops with a protective stop (and on errors): upload it again once the
+        # robot is back to normal.
+        if control and not st['program_running'] and not safety and self._due('script', now):
+            self._busy('reuploadScript', self.cfg['connect_timeout'])
+            try:
+                ok = c.reuploadScript()
+            except RuntimeError as exc:
+                ok = False
+                self._error(f'reuploadScript: {exc}')
+            self.counters['script_uploads'] += 1
+            if ok:
+                self._succeeded('script')
+            else:
+                self._failed('script', now)
+        if safety:
+            mode = f'safety stop: {safety}'
+        elif not control:
+            mode = 'control interface not connected'
+        elif not st['program_running']:
+            mode = 'control script not running'
+        elif self.servoing:
+            mode = 'servoing'
+        else:
+            mode = f'holding: {self.hold_reason}'
+        st.update(servoing=self.servoing, mode=mode, safety_stop=safety,
+                  counters=dict(self.counters), last_error=self.last_error,
+                  setpoint=None if self.setpoint is None else self.setpoint.tolist())
+
+    def run(self):
+        next_t = time.monotonic()
+        try:
+            while True:
+                now = time.monotonic()
+                self._drain()
+                if self.r is None or self.c is None:
+                    self._connect(now)
+                st = self._read(time.monotonic())
+                self._act(time.monotonic(), st)
+                self._send('state', st)
+                next_t += self.dt
+                delay = next_t - time.monotonic()
+                if delay > 0.0:
+                    time.sleep(delay)
+                else:
+                    next_t = time.monotonic()
+        except _Gone:
+            pass
+        finally:
+            self._shutdown()
+
+    def _shutdown(self):
+        if self.servoing and self.c is not None:
+            try:
+                self.c.servoStop(self.cfg['stop_deceleration'])
+            except RuntimeError:
+                pass
+        for iface in (self.c, self.r):
+            if iface is not None:
+                try:
+                    iface.disconnect()
+                except RuntimeError:
+                    pass
+
+
+def link_main(conn, cfg):
+    """Entry point of the robot-link child process."""
+    # Ctrl-C reaches the whole process group: the node decides when the link stops.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    RobotLink(cfg, conn).run()
+
+
+# ====================================================================== the node
+
+def _six_finite(name):
+    def check(v):
+        if len(v) != 6 or not all(math.isfinite(x) for x in v):
+            raise ParameterError(f'parameter {name!r} must be 6 finite numbers, got {list(v)!r}')
+    return check
+
+
+class UR5Node(Node):
+    def __init__(self):
+        super().__init__('ur5_node')
+        p = Parameters(self)
+        ro = {'read_only': True}
+        p.declare('robot_ip', '192.168.1.10', 'address of the UR controller (RTDE 30004, dashboard 29999, '
+                  'script 30003)', **ro)
+        p.declare('rig_file', '', 'rig description (arm_base, flange_to_magnet, actuator_workspace); '
+                  'empty = config/rig.yaml', **ro)
+        p.declare('control_rate', 125.0, 'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
+                  lo=1.0, hi=500.0, **ro)
+        p.declare('servo_lookahead_time', 0.1, 's, servoL lookahead_time (UR range 0.03-0.2): '
+                  'larger = smoother, more lag', lo=0.03, hi=0.2, **ro)
+        p.declare('servo_gain', 300.0, 'servoL proportional gain (UR range 100-2000)', lo=100.0, hi=2000.0, **ro)
+        p.declare('servo_speed', 0.25, 'm/s, servoL speed argument (ignored by current controllers; logged)',
+                  lo=0.0, hi=3.0, **ro)
+        p.declare('servo_acceleration', 1.2, 'm/s^2, servoL acceleration argument (ignored by current '
+                  'controllers; logged)', lo=0.0, hi=15.0, **ro)
+        p.declare('stop_deceleration', 10.0, 'm/s^2, servoStop deceleration (ur_rtde default 10)',
+                  lo=0.1, hi=40.0, **ro)
+        p.declare('max_linear_speed', 0.25, 'm/s, speed limit of the actuator centre: servo steps and the '
+                  'command check', lo=0.001, hi=1.0, **ro)
+        p.declare('max_angular_speed', 1.5708, 'rad/s, rotation speed limit of the actuator: servo steps '
+                  'and the command check', lo=0.001, hi=3.2, **ro)
+        p.declare('command_horizon', 0.2, 's, a command farther from the ACTUAL pose than the speed '
+                  'limits times this is refused', lo=0.01, hi=10.0, **ro)
+        p.declare('command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro)
+        p.declare('tool_offset', [0.0, 0.0, 0.1, 0.0, 0.0, 0.0], 'm, rad: the controller TCP in the flange '
+                  'frame [x y z rx ry rz] (default: the magnet centre)', check=_six_finite('tool_offset'), **ro)
+        p.declare('set_tcp_on_connect', True, 'set tool_offset as the controller TCP (setTcp) on every '
+                  'connect; false = the pendant TCP must equal tool_offset', **ro)
+        p.declare('joint_weights', [1.0, 1.0, 1.0, 1.0, 1.0, 1.0], 'weights of the least-joint-motion '
+                  'choice of the rotation about the magnet axis', check=_six_finite('joint_weights'), **ro)
+        p.declare('reconnect_min', 0.5, 's, first delay before reconnecting (doubles)', lo=0.01, hi=60.0, **ro)
+        p.declare('reconnect_max', 5.0, 's, cap of the reconnect delay', lo=0.01, hi=600.0, **ro)
+        p.declare('connect_timeout', 10.0, 's a connect or script upload may take before the robot link '
+                  'is restarted', lo=1.0, hi=120.0, **ro)
+        p.declare('stall_timeout', 1.0, 's without a heartbeat from the robot link (outside connects) '
+                  'before it is restarted', lo=0.05, hi=60.0, **ro)
+        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
+        if p.reconnect_max < p.reconnect_min:
+            raise ParameterError(f'reconnect_max = {p.reconnect_max} s is below reconnect_min = {p.reconnect_min} s')
+        if any(w < 0.0 for w in p.joint_weights):
+            raise ParameterError(f"parameter 'joint_weights' must be >= 0, got {list(p.joint_weights)!r}")
+        self.p = p
+        self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
+        self.workspace = self.rig.actuator_workspace
+        self.arm = ur5_tcp.ArmTcp(ur5_tcp.geometry_from_rig(self.rig), list(p.tool_offset))
+        self.weights = np.asarray(p.joint_weights, dtype=float)
+        self.link_cfg = dict(
+            robot_ip=p.robot_ip, control_rate=p.control_rate,
+            servo_lookahead_time=p.servo_lookahead_time, servo_gain=p.servo_gain,
+            servo_speed=p.servo_speed, servo_acceleration=p.servo_acceleration,
+            stop_deceleration=p.stop_deceleration, max_linear_speed=p.max_linear_speed,
+            max_angular_speed=p.max_angular_speed, command_timeout=p.command_timeout,
+            tool_offset=list(p.tool_offset), set_tcp_on_connect=p.set_tcp_on_connect,
+            magnet_in_tcp=self.arm.magnet_in_tcp.tolist(), reconnect_min=p.reconnect_min,
+            reconnect_max=p.reconnect_max, connect_timeout=p.connect_timeout,
+            stall_timeout=p.stall_timeout)
+
+        self.pub = self.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.STATE)
+        self.sub = self.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, self._on_command,
+                                            qos.STATE)
+        self._lock = threading.Lock()
+        self._inbox = collections.deque(maxlen=1000)
+        self._guard = self.create_guard_condition(self._on_link)
+        self.state = None              # latest ('state') dict from the link
+        self.busy = None               # (what, deadline) while the link is in a blocking call
+        self.last_heartbeat = None
+        self.published = 0
+        self.accepted = 0
+        self.refused = collections.Counter()
+        self.held = collections.Counter()
+        self.last_refusal = ''
+        self.node_error = ''
+        self.link_restarts = 0
+        self._restart_at = 0.0
+        self._restart_backoff = p.reconnect_min
+        self._throttle = diagnostics.Throttle(2.0)
+        self._levels = {}
+        self._summary = None
+        self._ctx = multiprocessing.get_context('spawn')
+        self.proc = None
+        self.conn = None
+        self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._collect, p.diagnostics_period)
+        self._start_link()
+        self.watchdog = self.create_timer(0.05, self._watchdog)
+        self.get_logger().info(
+            f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead {p.servo_lookahead_time:g} s, '
+            f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} rad/s, '
+            f'tool {list(p.tool_offset)}, base {self.rig.arm_base_xyz.tolist()} in {{W}}')
+
+    # -------------------------------------------------------------- robot link process
+
+    def _start_link(self):
+        parent, child = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(target=link_main, args=(child, self.link_cfg), daemon=True,
+                                 name='ur5_link')
+        proc.start()
+        child.close()
+        self.proc, self.conn = proc, parent
+        self.last_heartbeat = time.monotonic()
+        self.busy = ('start', time.monotonic() + self.p.connect_timeout)
+        threading.Thread(target=self._reader, args=(parent,), daemon=True, name='ur5_link_reader').start()
+
+    def _reader(self, conn):
+        """Moves link messages into the inbox and wakes the executor."""
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                return
+            with self._lock:
+                self._inbox.append((time.monotonic(), msg))
+            self._guard.trigger()
+
+    def _to_link(self, *msg):
+        try:
+            self.conn.send(msg)
+        except (OSError, BrokenPipeError, ValueError):
+            pass   # the watchdog restarts a dead link
+
+    def _stop_link(self, kill=False):
+        proc, conn = self.proc, self.conn
+        if proc is None:
+            return
+        if not kill:
+            try:
+                conn.send(('quit',))
+            except (OSError, BrokenPipeError, ValueError):
+                pass
+            proc.join(3.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(2.0)
+        conn.close()
+        self.proc = None
+
+    def _watchdog(self):
+        now = time.monotonic()
+        if self.proc is None:
+            if now >= self._restart_at:
+                self._start_link()
+            return
+        if self.busy is not None:
+            what, deadline = self.busy
+            stalled = now > deadline
+        else:
+            what = 'cycle'
+            stalled = now - self.last_heartbeat > self.p.stall_timeout
+        dead = not self.proc.is_alive()
+        if not (stalled or dead):
+            return
+        why = (f'robot link exited (code {self.proc.exitcode})' if dead
+               else f'robot link stalled in {what}')
+        self.node_error = why
+        self.get_logger().error(f'{why}: restarting it in {self._restart_backoff:g} s')
+        self._stop_link(kill=True)
+        self.state = None
+        self.busy = None
+        self.link_restarts += 1
+        self._restart_at = now + self._restart_backoff
+        self._restart_backoff = min(2.0 * self._restart_backoff, self.p.reconnect_max)
+
+    def _on_link(self):
+        with self._lock:
+            batch = list(self._inbox)
+            self._inbox.clear()
+        for t_recv, msg in batch:
+            self.last_heartbeat = t_recv
+            if msg[0] == 'busy':
+                self.busy = (msg[1], t_recv + msg[2])
+            elif msg[0] == 'state':
+                self.busy = None
+                self._on_state(msg[1])
+
+    def _on_state(self, st):
+        self.state = st
+        if st['rtde_connected']:
+            self._restart_backoff = self.p.reconnect_min
+        if st['tcp'] is not None and st['fresh']:
+            p_a, R_a = self.arm.magnet_from_tcp(st['tcp'])
+            age = max(0.0, time.monotonic() - st['t'])
+            t = self.get_clock().now().nanoseconds * 1e-9 - age
+            self.pub.publish(conversions.pose_stamped(t, p_a, R_a, topics.WORLD_FRAME))
+            self.published += 1
+        summary = (st['rtde_connected'], st['control_connected'], st['program_running'],
+                   st.get('safety_stop'), st['robot_mode'])
+        if summary != self._summary:
+            self._summary = summary
+            self.diagnostics.report()   # at once on a change of connection or safety state
+
+    # -------------------------------------------------------------- commands
+
+    def _refuse(self, reason, text):
+        self.refused[reason] += 1
+        self.last_refusal = text
+        if self._throttle(reason):
+            self.get_logger().error(f'actuator command refused, holding: {text}')
+        self._to_link('hold', f'refused: {text}')
+
+    def _on_command(self, msg):
+        try:
+            _, p_a, m_a, status = conversions.command_to_numpy(msg)
+        except conversions.MessageError as exc:
+            return self._refuse('malformed', str(exc))
+        if status in (ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP):
+            name = STATUS_NAMES[status]
+            self.held[name] += 1
+            if self._throttle(f'status {name}'):
+                self.get_logger().warning(f'command status {name}: holding ({msg.status_message})')
+            return self._to_link('hold', f'command status {name}')
+        if status not in MOVING_STATUSES:
+            return self._refuse('malformed', f'unknown command status {status}')
+        st = self.state
+        if st is None or st['tcp'] is None or st['q'] is None:
+            return self._refuse('not_connected', 'no actual pose: robot not connected')
+        if not self.workspace.contains(p_a):
+            return self._refuse('workspace', f'magnet centre {np.round(p_a, 4).tolist()} m is outside the '
+                                f'actuator workspace W {self.workspace.lo.tolist()}..{self.workspace.hi.tolist()}')
+        p_act, R_act = self.arm.magnet_from_tcp(st['tcp'])
+        dist = float(np.linalg.norm(p_a - p_act))
+        turn = rotation.axis_angle_between(m_a, R_act[:, 2])
+        horizon = self.p.command_horizon
+        if dist > self.p.max_linear_speed * horizon or turn > self.p.max_angular_speed * horizon:
+            return self._refuse('speed', f'{dist * 1e3:.1f} mm and {math.degrees(turn):.1f} deg from the actual '
+                                f'pose: beyond {self.p.max_linear_speed:g} m/s, {self.p.max_angular_speed:g} rad/s '
+                                f'over {horizon:g} s')
+        try:
+            tgt = self.arm.command_to_tcp(p_a, m_a, np.asarray(st['q']), self.weights)
+        except UnreachableError as exc:
+            return self._refuse('unreachable', str(exc))
+        except ValueError as exc:
+            return self._refuse('malformed', str(exc))
+        self.accepted += 1
+        self._to_link('target', time.monotonic(), tgt.pose.tolist())
+
+    # -------------------------------------------------------------- diagnostics
+
+    def _collect(self):
+        name = self.get_name()
+        st = self.state
+        c = (st or {}).get('counters', {})
+        link = ('running' if self.proc is not None and self.proc.is_alive() else 'restarting')
+        conn_values = dict(robot_ip=self.p.robot_ip, link=link, link_restarts=self.link_restarts,
+                           rtde_connected=bool(st and st['rtde_connected']),
+                           control_connected=bool(st and st['control_connected']),
+                           program_running=bool(st and st['program_running']),
+                           receive_connects=c.get('receive_connects', 0),
+                           control_connects=c.get('control_connects', 0),
+                           script_uploads=c.get('script_uploads', 0),
+                           poses_published=self.published,
+                           last_error=(st or {}).get('last_error', '') or self.node_error)
+        if st is None or not st['rtde_connected']:
+            conn = (ERROR, 'disconnected', conn_values)
+        elif not st['control_connected']:
+            conn = (WARN, 'receiving only: control interface not connected', conn_values)
+        elif not st['program_running']:
+            conn = (WARN, 'connected, control script not running', conn_values)
+        else:
+            conn = (OK, 'connected', conn_values)
+        bits = (st or {}).get('safety_bits')
+        robot_values = dict(robot_mode=ROBOT_MODES.get((st or {}).get('robot_mode'), 'unknown'),
+                            safety_mode=SAFETY_MODES.get((st or {}).get('safety_mode'), 'unknown'),
+                            safety_status_bits=f'0x{bits:x}' if bits is not None else 'unknown',
+                            protective_stopped=bool(bits is not None and bits & PROTECTIVE_STOPPED),
+                            runtime_state=(st or {}).get('runtime_state'))
+        if st is None or not st['rtde_connected']:
+            robot = (STALE, 'no robot state', robot_values)
+        elif st.get('safety_stop'):
+            robot = (ERROR, f"holding, {st['safety_stop']}", robot_values)
+        else:
+            robot = (OK, robot_values['robot_mode'].lower(), robot_values)
+        cmd_values = dict(mode=(st or {}).get('mode', 'no robot link'), commands_accepted=self.accepted,
+                          commands_refused=sum(self.refused.values()), last_refusal=self.last_refusal,
+                          servoL_sent=c.get('servoL', 0), servo_stops=c.get('servo_stops', 0),
+                          command_timeouts=c.get('command_timeouts', 0))
+        for reason in ('malformed', 'workspace', 'speed', 'unreachable', 'not_connected'):
+            cmd_values[f'refused_{reason}'] = self.refused[reason]
+        for status in ('HOLD', 'ESTOP'):
+            cmd_values[f'held_{status}'] = self.held[status]
+        refused_now = bool(st) and str(st.get('mode', '')).startswith('holding: refused')
+        cmd = ((WARN if refused_now else OK), cmd_values['mode'], cmd_values)
+        statuses = []
+        for concern, (level, message, values) in (('connection', conn), ('robot', robot), ('command', cmd)):
+            if self._levels.get(concern) != level:
+                # One call site per severity: rclpy refuses a severity change at one site.
+                if level == OK:
+                    self.get_logger().info(f'{concern}: {message}')
+                else:
+                    self.get_logger().warning(f'{concern}: {message}')
+                self._levels[concern] = level
+            statuses.append(diagnostics.make_status(f'{name}: {concern}', level, message, values,
+                                                    hardware_id=self.p.robot_ip))
+        return statuses
+
+    def close(self):
+        self._stop_link()
+
+
+def main(args=None):
+    return run_node(UR5Node, args)
