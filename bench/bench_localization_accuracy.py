@@ -9,7 +9,11 @@ quantization, 16-bit clipping, IMU roll/pitch errors and gyro bias). The
 estimators use the paper's models (dipole capsule, Derby-Olbert actuator),
 so the model mismatch is real. Three trackers run on the same recorded
 stream through LocalizationPipeline: 'ls' (paper's LS baseline), 'paper'
-(paper's EKF) and 'team' (loc_filter_team).
+(paper's EKF) and 'team' (loc_filter_team), all with the paper's
+background-only separation; on the runs with the actuator also 'team+cal':
+the team filter after an array calibration against the actuator's field
+(loc_calibration, fitted on config/scenarios/calibration_sweep.yaml run on
+the same simulated array), an addition the paper does not have.
 
 Runs (default set stays within ~2 minutes; --full runs the complete protocols):
   spiral            config/scenarios/spiral.yaml, the probe tilted (roll 25,
@@ -66,7 +70,8 @@ from matatee_core.loc_crlb import crlb, fisher_information, steady_state_pcrb  #
 from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
 from matatee_core.loc_health import LocalizationPipeline  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
-from matatee_core.loc_separation import ActuatorParams  # noqa: E402
+from matatee_core.loc_calibration import fit_array_calibration  # noqa: E402
+from matatee_core.loc_separation import ActuatorParams, actuator_field  # noqa: E402
 from matatee_core.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
 from matatee_core.rotation import (axis_angle_between, magnet_axis, matrix_to_rpy,  # noqa: E402
                                    rotation_angle, rpy_to_matrix)
@@ -101,6 +106,7 @@ class Recording:
     events: list                # (t, kind, payload)
     segments: list              # (t_start, t_end, label) for per-point stats
     tilted: bool
+    seed: object = None         # the sim's seed (= the array's calibration errors)
 
 
 def _sim_recording(name, scn_name, tilted, max_time=None, points=None):
@@ -150,7 +156,8 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None):
         actuator=(ActuatorParams.from_dimensions(cfg.actuator_diameter, cfg.actuator_length,
                                                  cfg.actuator_remanence) if act_present else None),
         full_scale=cfg.array.code_limit * cfg.array.lsb, noise_std=cfg.array.noise_std,
-        lsb=cfg.array.lsb, background=bg, events=events, segments=segments, tilted=tilted)
+        lsb=cfg.array.lsb, background=bg, events=events, segments=segments, tilted=tilted,
+        seed=scn.seed)
 
 
 def dipole_model_frames(n_points=20, dwell=1.5, rate=100.0, sigma=3e-7, seed=5):
@@ -186,13 +193,39 @@ def dipole_model_frames(n_points=20, dwell=1.5, rate=100.0, sigma=3e-7, seed=5):
 
 
 # ------------------------------------------------------------------ replay
-def replay(rec, filter_name, ls_solver):
+def array_calibration(seed, max_time=None):
+    """Team addition: calibrate the array's gains and misalignment
+    (loc_calibration) from config/scenarios/calibration_sweep.yaml run on the
+    same simulated array (same seed = same sensor errors: same hardware)."""
+    from matatee_core.sim_scenarios import build_world, load_scenario, scenario_dir
+    scn = dataclasses.replace(load_scenario(scenario_dir() / 'calibration_sweep.yaml'), seed=seed)
+    world = build_world(scn)
+    cfg = world.config
+    act = ActuatorParams.from_dimensions(cfg.actuator_diameter, cfg.actuator_length,
+                                         cfg.actuator_remanence)
+    meas, model, status = [], [], []
+    duration = scn.duration if max_time is None else min(max_time, scn.duration)
+    while world.t < duration - 1e-9:
+        world.step()
+        for s in world.read_array():
+            p_a, R_a = world.actuator_pose()
+            meas.append(s.field)
+            status.append(s.status)
+            model.append(actuator_field(world.array.positions, p_a, R_a[:, 2], act))
+    return fit_array_calibration(np.array(meas), np.array(model), np.array(status))
+
+
+TEAM_CAL_OPTIONS = dict(capsule_model_error=0.006, actuator_model_error=0.002)
+
+
+def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None):
     """Feed a recording to a pipeline; per array frame: (t, status, p_est,
     R_est, p_true, R_true, estimate)."""
     pl = LocalizationPipeline(rec.sensors, rec.moment, filter=filter_name,
                               background_samples=BACKGROUND_SAMPLES, actuator=rec.actuator,
                               full_scale=rec.full_scale, sensor_noise=rec.noise_std,
-                              ls_solver=ls_solver)
+                              ls_solver=ls_solver, calibration=calibration,
+                              filter_options=filter_options)
     for b in rec.background:
         pl.on_array(0.0, b)
     out = []
@@ -275,10 +308,14 @@ def _pcrb_team(rec, dt=0.01):
     return float(math.sqrt(np.mean(out_p))), float(math.sqrt(np.mean(out_y)))
 
 
-def evaluate(rec, ls_solver):
+def evaluate(rec, ls_solver, calibration=None):
     res = {'frames': sum(1 for e in rec.events if e[1] == 'array'), 'filters': {}}
-    for name in FILTERS:
-        frames, fps = replay(rec, name, ls_solver)
+    names = FILTERS + (('team+cal',) if calibration is not None else ())
+    for name in names:
+        if name == 'team+cal':
+            frames, fps = replay(rec, 'team', ls_solver, calibration, TEAM_CAL_OPTIONS)
+        else:
+            frames, fps = replay(rec, name, ls_solver)
         pos, ori, axis, dpos, drpy, lost = _errors(frames, rec.segments)
         r = dict(pos_mm=_stats(pos), ori_deg=_stats(ori), axis_deg=_stats(axis), pos_rms_mm=float(np.sqrt(np.mean(pos ** 2)))
                  if len(pos) else math.nan, frames_scored=int(len(pos)), frames_not_tracking=lost,
@@ -321,13 +358,14 @@ def main():
     t0 = time.perf_counter()
     solver = None
     results = {}
+    calibrations = {}
     full = args.full
     for run in runs:
         ts = time.perf_counter()
         if run == 'spiral':
-            rec = _sim_recording(run, 'spiral', True, max_time=None if full else 80.0)
+            rec = _sim_recording(run, 'spiral', True, max_time=None if full else 60.0)
         elif run == 'spiral_vertical':
-            rec = _sim_recording(run, 'spiral', False, max_time=None if full else 30.0)
+            rec = _sim_recording(run, 'spiral', False, max_time=None if full else 20.0)
         elif run == 'fixed_points':
             rec = _sim_recording(run, 'fixed_points', True, points=None if full else [0, 7, 13, 19])
         elif run == 'fixed_vertical':
@@ -339,7 +377,12 @@ def main():
         t_rec = time.perf_counter() - ts
         if solver is None or not np.array_equal(solver.sensors, rec.sensors):
             solver = CapsuleLeastSquares(rec.sensors, rec.moment)
-        results[run] = evaluate(rec, solver)
+        cal = None
+        if rec.actuator is not None and rec.seed is not None:
+            if rec.seed not in calibrations:
+                calibrations[rec.seed] = array_calibration(rec.seed)
+            cal = calibrations[rec.seed]
+        results[run] = evaluate(rec, solver, cal)
         results[run]['seconds'] = dict(record=t_rec, total=time.perf_counter() - ts)
         print(f'[{run}: {time.perf_counter() - ts:.1f} s]', flush=True)
 
@@ -347,7 +390,7 @@ def main():
     print(f'{"run":15s} {"estimator":9s} {"position mm":>17s} {"orientation deg":>17s} '
           f'{"axis deg":>15s} {"RMS mm":>7s} {"not trk":>7s} {"paper (mm / deg)":>24s}')
     for run, r in results.items():
-        for name in FILTERS:
+        for name in r['filters']:
             f = r['filters'][name]
             ref = ''
             if run == 'spiral' and name in PAPER['spiral']:
@@ -367,14 +410,14 @@ def main():
                   f'{tr["yaw_rms_deg"] / c["yaw_std_deg"]:.2f} (yaw)')
     if 'fixed_points' in results:
         print('\nfixed_points, team vs paper EKF vs Table I (signed mean +- std per axis, all points):')
-        for name in ('paper', 'team'):
-            f = results['fixed_points']['filters'][name]
+        for name in ('paper', 'team', 'team+cal'):
+            f = results['fixed_points']['filters'].get(name, {})
             if 'signed_pos_mm' in f:
                 sp = ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in f['signed_pos_mm'])
                 so = ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in f['signed_rpy_deg'])
-                print(f'  {name:6s} pos mm x y z: {sp}   rpy deg: {so}')
+                print(f'  {name:8s} pos mm x y z: {sp}   rpy deg: {so}')
         t1 = PAPER['fixed_points_table1']
-        print('  Table I pos mm x y z: ' + ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in t1['pos_mm'])
+        print('  Table I  pos mm x y z: ' + ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in t1['pos_mm'])
               + '   deg x y z: ' + ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in t1['ori_deg']))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(dict(benchmark='localization_accuracy', full=args.full,

@@ -1,7 +1,8 @@
 """Simulator speed: physics steps per second and real-time factor (sim time /
 CPU time of this process, one core) of the esophagus scenario with the
 actuator held still over the probe, of the spiral scenario, and of the line
-scenario, plus the cost of the pieces (exact vs cached wrench, one array
+scenario (actuator still, and commanded along at 20 mm/s as a controller
+would move it), plus the cost of the pieces (exact vs cached wrench, one array
 sample). Target: >= 10x real time. Writes bench/results/sim.json.
 """
 import json
@@ -21,17 +22,27 @@ from matatee_core.sim_scenarios import build_world, load_scenario, scenario_dir 
 TARGET_RTF = 10.0
 
 
-def run(name, sim_seconds):
+def run(name, sim_seconds, actuator_speed=0.0):
+    """actuator_speed > 0: command the actuator along +x at that speed (m/s)
+    every 10 ms, as a controller would, instead of holding it still."""
     world = build_world(load_scenario(scenario_dir() / f'{name}.yaml'))
     world.advance(0.2)                       # settle, warm caches
     world.read_array(), world.read_imu()
     t0, c0 = time.perf_counter(), time.process_time()
     n0 = world.steps
-    world.advance(world.t + sim_seconds)
+    if actuator_speed > 0:
+        p0, R0 = world.actuator_pose()
+        t_start = world.t
+        while world.t < t_start + sim_seconds - 1e-9:
+            world.command_actuator(p0 + np.array([actuator_speed * (world.t - t_start), 0, 0]), R0[:, 2])
+            world.advance(world.t + 0.01)
+    else:
+        world.advance(world.t + sim_seconds)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     steps = world.steps - n0
     st = world.stats()
-    return {'scenario': name, 'sim_s': sim_seconds, 'steps': steps,
+    return {'scenario': name + (f' (actuator {actuator_speed * 1e3:.0f} mm/s)' if actuator_speed else ''),
+            'sim_s': sim_seconds, 'steps': steps,
             'steps_per_cpu_s': steps / cpu, 'rtf_cpu': sim_seconds / cpu, 'rtf_wall': sim_seconds / wall,
             'array_samples': len(world.read_array()), 'imu_samples': len(world.read_imu()),
             'wrench_exact_evaluations': st['wrench_evaluations'],
@@ -65,15 +76,16 @@ def pieces():
 
 
 def main():
-    rows = [run('esophagus', 20.0), run('spiral', 60.0), run('line', 10.0)]
+    rows = [run('esophagus', 20.0), run('spiral', 60.0), run('line', 10.0),
+            run('line', 10.0, actuator_speed=0.02)]
     parts = pieces()
     print(f'load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores '
           '(CPU-time figures; wall figures suffer from other processes)')
-    print(f'{"scenario":12s} {"sim s":>6s} {"steps/s":>9s} {"RTF cpu":>8s} {"RTF wall":>8s} '
+    print(f'{"scenario":30s} {"sim s":>6s} {"steps/s":>9s} {"RTF cpu":>8s} {"RTF wall":>8s} '
           f'{"target":>7s} {"exact wrench":>12s} {"array evals":>11s}')
     for r in rows:
         ok = 'ok' if r['rtf_cpu'] >= TARGET_RTF else 'MISS'
-        print(f'{r["scenario"]:12s} {r["sim_s"]:6.0f} {r["steps_per_cpu_s"]:9.0f} {r["rtf_cpu"]:8.1f} '
+        print(f'{r["scenario"]:30s} {r["sim_s"]:6.0f} {r["steps_per_cpu_s"]:9.0f} {r["rtf_cpu"]:8.1f} '
               f'{r["rtf_wall"]:8.1f} {">=" + str(TARGET_RTF):>7s} {r["wrench_exact_evaluations"]:12d} '
               f'{r["array_field_evaluations"]:11d}  {ok}')
     print(f'exact wrench (one magpylib call, 56 points): {parts["wrench_exact_us"]:.0f} us; '

@@ -20,5 +20,7 @@ imu_node:
     read_timeout: 0.1         # s, longest blocking read of the reader thread. Default 0.1
     exclusive: true           # lock the port against a second reader. Default true
     queue_size: 200           # frames buffered between reader thread and publisher. Default 200
+    expected_rate: 100.0      # Hz, nominal frame rate; /diagnostics warns below half of it while
+                              # frames flow; 0 = not checked. Default 100.0
     stale_timeout: 0.5        # s without bytes before /diagnostics reports the link in ERROR. Default 0.5
     diagnostics_period: 1.0   # s between /diagnostics reports. Default 1.0

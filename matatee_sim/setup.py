@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'sim_node = matatee_sim.sim_node:main',
             'replay_node = matatee_sim.replay_node:main',
+            'bringup = matatee_sim.bringup:main',
         ],
     },
 )

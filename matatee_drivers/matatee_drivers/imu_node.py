@@ -51,6 +51,8 @@ class ImuNode(Node):
         p.declare('read_timeout', 0.1, 's, longest blocking read (bounds stop latency)', lo=0.01, hi=5.0, **ro)
         p.declare('exclusive', True, 'lock the port so no second reader steals bytes', **ro)
         p.declare('queue_size', 200, 'frames held between the reader thread and the publisher', lo=1, hi=100_000, **ro)
+        p.declare('expected_rate', 100.0, 'Hz, nominal IMU frame rate; /diagnostics warns below half of it; '
+                  '0 = not checked', lo=0.0, hi=10_000.0, **ro)
         p.declare('stale_timeout', 0.5, 's without bytes after which the link is reported in ERROR',
                   lo=0.01, hi=60.0, **ro)
         p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
@@ -121,7 +123,7 @@ class ImuNode(Node):
 
     def _collect(self):
         name = self.get_name()
-        out = list(self.stream.summaries(self.p.stale_timeout))
+        out = list(self.stream.summaries(self.p.stale_timeout, self.p.expected_rate))
         out.append(('imu', *self._imu_summary()))
         statuses = []
         for concern, level, message, values in out:

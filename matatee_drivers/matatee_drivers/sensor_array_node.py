@@ -123,7 +123,7 @@ class SensorArrayNode(Node):
     def _collect(self):
         name = self.get_name()
         out = []
-        for concern, level, message, values in self.stream.summaries(self.p.stale_timeout):
+        for concern, level, message, values in self.stream.summaries(self.p.stale_timeout, self.array.rate):
             out.append((concern, level, message, values))
         out.append(('sensors', *self._sensor_summary()))
         statuses = []

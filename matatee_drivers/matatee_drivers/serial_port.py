@@ -215,9 +215,10 @@ class FrameStream:
         values['queue_dropped'] = self.queue_dropped
         return values
 
-    def summaries(self, stale_timeout: float):
+    def summaries(self, stale_timeout: float, expected_rate: float = 0.0):
         """[(concern, level, message, values)] for /diagnostics; level 0 OK, 1 WARN, 2 ERROR
-        (diagnostic_msgs/DiagnosticStatus values). Frame faults since the previous call WARN."""
+        (diagnostic_msgs/DiagnosticStatus values). Frame faults since the previous call WARN, so
+        does a frame rate below half of `expected_rate` (Hz; 0 = not checked) while frames flow."""
         now = time.monotonic()
         link = self.link_values()
         frames = self.frame_values()
@@ -241,6 +242,8 @@ class FrameStream:
         if new:
             frame_level = 1
             frame_msg = 'new faults: ' + ', '.join(f'{v} {k}' for k, v in new.items())
+        elif expected_rate > 0.0 and 0.0 < rate < 0.5 * expected_rate:
+            frame_level, frame_msg = 1, f'{rate:.1f} frames/s, expected {expected_rate:g}'
         else:
             frame_level, frame_msg = 0, f'{rate:.1f} frames/s'
         return [('serial', link_level, link_msg, link), ('frames', frame_level, frame_msg, frames)]

@@ -59,6 +59,12 @@ SAFETY_BIT_NAMES = {2: 'protective stopped', 3: 'recovery mode', 4: 'safeguard s
                     7: 'emergency stopped', 8: 'violation', 9: 'fault', 10: 'stopped due to safety'}
 SAFETY_STOP_MASK = sum(1 << b for b in SAFETY_BIT_NAMES)
 PROTECTIVE_STOPPED = 1 << 2
+RUNTIME_PLAYING = 2
+# s between control-script uploads while it does not run (ur_rtde's own wait for PLAYING is 5 s).
+SCRIPT_START_WAIT = 5.0
+# s the script must be seen stopped, with no safety stop, before it is uploaded again: the two
+# RTDE streams (control and receive interface) are not read at the same instant.
+SCRIPT_DEAD_DEBOUNCE = 0.1
 RECEIVE_VARIABLES = ['timestamp', 'actual_q', 'actual_TCP_pose', 'robot_mode', 'safety_mode',
                      'safety_status_bits', 'runtime_state', 'robot_status_bits']
 STATUS_NAMES = {ActuatorCommand.STATUS_OK: 'OK', ActuatorCommand.STATUS_LIMITED: 'LIMITED',
@@ -108,6 +114,7 @@ class RobotLink:
         self.counters = collections.Counter()
         self.last_error = ''
         self.last_stamp = None
+        self.script_dead_since = None
         self.retry = {k: [0.0, cfg['reconnect_min']] for k in ('receive', 'control', 'script')}
 
     # -------------------------------------------------------------- plumbing
@@ -231,7 +238,10 @@ class RobotLink:
             try:
                 if self.c.isConnected():
                     st['control_connected'] = True
-                    st['program_running'] = bool(self.c.isProgramRunning())
+                    # Running in the control interface's view AND in the receive stream's, so
+                    # that it agrees with the safety bits read from the same packet.
+                    st['program_running'] = (bool(self.c.isProgramRunning())
+                                             and st['runtime_state'] == RUNTIME_PLAYING)
                 else:
                     self._drop_control('RTDE control connection lost')
             except RuntimeError as exc:
@@ -281,18 +291,23 @@ class RobotLink:
                     self._error(f'servoStop: {exc}')
         # The script stops with a protective stop (and on errors): upload it again once the
         # robot is back to normal.
-        if control and not st['program_running'] and not safety and self._due('script', now):
+        if not (control and not st['program_running'] and not safety):
+            self.script_dead_since = None
+            if st['program_running']:
+                self._succeeded('script')
+        elif self.script_dead_since is None:
+            self.script_dead_since = now
+        elif now - self.script_dead_since >= SCRIPT_DEAD_DEBOUNCE and self._due('script', now):
             self._busy('reuploadScript', self.cfg['connect_timeout'])
             try:
-                ok = c.reuploadScript()
+                if not c.reuploadScript():
+                    self._error('reuploadScript failed')
             except RuntimeError as exc:
-                ok = False
                 self._error(f'reuploadScript: {exc}')
             self.counters['script_uploads'] += 1
-            if ok:
-                self._succeeded('script')
-            else:
-                self._failed('script', now)
+            # reuploadScript returns before the program runs (observed): give it time to start.
+            self._failed('script', now)
+            self.retry['script'][0] = max(self.retry['script'][0], now + SCRIPT_START_WAIT)
         if safety:
             mode = f'safety stop: {safety}'
         elif not control:

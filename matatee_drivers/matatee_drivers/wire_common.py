@@ -196,10 +196,16 @@ class FrameDecoder:
 
     def reset(self):
         """The stream ended (port closed): drop what is held, counting a partial frame as
-        truncated. Sequence tracking continues (a reconnect to the same device shows its gap)."""
+        truncated (a complete one held for its verdict as a CRC error). Sequence tracking
+        continues (a reconnect to the same device shows its gap)."""
         buf = self._buf
         if len(buf) >= HEADER_SIZE and buf[:2] == SYNC and self._header_ok(0):
-            self.stats.truncated += 1
+            end = HEADER_SIZE + HEADER.unpack_from(buf, 0)[1] + CRC_SIZE
+            # Complete frames are held only when their CRC failed (waiting for the verdict).
+            if len(buf) >= end and not self._starts_inside(1, end):
+                self.stats.crc_errors += 1
+            else:
+                self.stats.truncated += 1
         self._discard(len(buf))
         buf.clear()
         self._skipping = False

@@ -26,6 +26,7 @@ import numpy as np
 
 from .field_dipole import capsule_field_and_jacobian
 from .loc_background import BackgroundAccumulator, SENSOR_OK, check_array_sample
+from .loc_calibration import ArrayCalibration
 from .loc_ekf_paper import PaperEKF
 from .loc_filter_team import TeamFilter
 from .loc_least_squares import (CapsuleLeastSquares, LeastSquaresTracker,
@@ -217,12 +218,17 @@ class LocalizationPipeline:
         arguments for CapsuleLeastSquares and the filter's constructor.
     ls_solver: an existing CapsuleLeastSquares for the same array to share
         (its precomputed search grid); ls_options is then ignored.
+    calibration: an ArrayCalibration (loc_calibration) of the sensors' gain
+        and misalignment, applied as A_i^-1 (reading - background); sensors
+        it could not calibrate are dropped. None: the paper's plain
+        reading - background.
     """
 
     def __init__(self, sensors, moment_magnitude, *, filter='team', background=None,
                  background_samples=100, actuator=None, full_scale=5e-3, sensor_noise=3e-7,
                  workspace_lo=DEFAULT_WORKSPACE_LO, workspace_hi=DEFAULT_WORKSPACE_HI,
-                 health=None, ls_options=None, filter_options=None, ls_solver=None):
+                 health=None, ls_options=None, filter_options=None, ls_solver=None,
+                 calibration=None):
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 3 or not np.isfinite(s).all():
             raise ValueError(f'sensors must be a finite (N, 3) array with N >= 3, got shape {s.shape}')
@@ -250,6 +256,11 @@ class LocalizationPipeline:
             ls_kw.update(ls_options or {})
             self.ls = CapsuleLeastSquares(s, self.moment_magnitude, **ls_kw)
         self._filter_options = dict(filter_options or {})
+        if calibration is not None:
+            if not isinstance(calibration, ArrayCalibration) or calibration.n_sensors != n:
+                raise ValueError(f'calibration must be an ArrayCalibration for {n} sensors, '
+                                 f'got {calibration!r}')
+        self.calibration = calibration
         self._background_samples = int(background_samples)
         self._initial_background = background
         self._set_background(background)
@@ -389,7 +400,11 @@ class LocalizationPipeline:
         mask = (st == SENSOR_OK) & self._bg_valid & np.isfinite(f).all(axis=1)
         if self.full_scale is not None:
             mask &= ~saturated_mask(f, self.full_scale)
-        z = f - self.background
+        if self.calibration is not None:
+            mask &= self.calibration.valid
+            z = self.calibration.correct(np.where(mask[:, None], f, 0.0), self.background)
+        else:
+            z = f - self.background
         if b_a is not None:
             z = z - b_a
         z = np.where(mask[:, None], z, np.nan)

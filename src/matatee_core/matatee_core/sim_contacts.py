@@ -37,7 +37,7 @@ from scipy.interpolate import splev, splprep
 
 from .rotation import matrix_to_rotvec
 
-__all__ = ['ContactParams', 'PlateContact', 'TubeContact', 'HeldPose', 'implicit_matrix', 'solve_spd',
+__all__ = ['ContactParams', 'PlateContact', 'TubeContact', 'HeldPose', 'implicit_matrix',
            'fit_centreline', 'load_centreline']
 
 
@@ -98,62 +98,30 @@ class _Friction:
         self.active = [False] * n
         self.stick = [True] * n
 
-    def implicit_terms(self, acc, h, rx, ry, rz, nx, ny, nz, ux, uy, uz):
-        """Add this contact's share of the implicit-step matrix to `acc` (38
-        floats, see `implicit_matrix`), for step h: the contact's stiffness
-        A = k_t I + (k_n - k_t) n n^T and damping C (same form with c_t, c_n)
-        enter as J^T (h^2 A + h C) J with J = [I, -[r]x], and its velocity
-        force h J^T A u (u: contact-point velocity) on the right-hand side.
-        Sliding contacts have no tangential stiffness (Coulomb force)."""
+    def implicit_terms(self, h, rx, ry, rz, nx, ny, nz, ux, uy, uz):
+        """This contact's share of the implicit-step matrix (a 38-tuple, summed
+        over the contacts by `implicit_matrix`), for step h: the contact's
+        stiffness A = k_t I + (k_n - k_t) n n^T and damping C (same form with
+        c_t, c_n) enter as J^T (h^2 A + h C) J with J = [I, -[r]x], and its
+        velocity force h J^T A u (u: contact-point velocity) on the right-hand
+        side. Sliding contacts have no tangential stiffness (Coulomb force)."""
         kn, kt, ct = self.kn_eff, self.kt_eff, self.ct_eff
         cn = self.params.c_n if kn > 0.0 else 0.0
         a = h * h * kt + h * ct
         b = h * h * (kn - kt) + h * (cn - ct)
         mx, my, mz = ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx   # r x n
-        acc[0] += a
-        acc[1] += a * rx
-        acc[2] += a * ry
-        acc[3] += a * rz
-        acc[4] += a * (rx * rx + ry * ry + rz * rz)
-        acc[5] += a * rx * rx
-        acc[6] += a * rx * ry
-        acc[7] += a * rx * rz
-        acc[8] += a * ry * ry
-        acc[9] += a * ry * rz
-        acc[10] += a * rz * rz
+        arx, ary, arz = a * rx, a * ry, a * rz
         bx, by, bz = b * nx, b * ny, b * nz
-        acc[11] += bx * nx
-        acc[12] += bx * ny
-        acc[13] += bx * nz
-        acc[14] += by * ny
-        acc[15] += by * nz
-        acc[16] += bz * nz
-        acc[17] += bx * mx
-        acc[18] += bx * my
-        acc[19] += bx * mz
-        acc[20] += by * mx
-        acc[21] += by * my
-        acc[22] += by * mz
-        acc[23] += bz * mx
-        acc[24] += bz * my
-        acc[25] += bz * mz
         bmx, bmy, bmz = b * mx, b * my, b * mz
-        acc[26] += bmx * mx
-        acc[27] += bmx * my
-        acc[28] += bmx * mz
-        acc[29] += bmy * my
-        acc[30] += bmy * mz
-        acc[31] += bmz * mz
         un = ux * nx + uy * ny + uz * nz
         dk = (kn - kt) * un
         gx, gy, gz = kt * ux + dk * nx, kt * uy + dk * ny, kt * uz + dk * nz    # A u
-        acc[32] += gx
-        acc[33] += gy
-        acc[34] += gz
-        acc[35] += ry * gz - rz * gy
-        acc[36] += rz * gx - rx * gz
-        acc[37] += rx * gy - ry * gx
-
+        return (a, arx, ary, arz, arx * rx + ary * ry + arz * rz,
+                arx * rx, arx * ry, arx * rz, ary * ry, ary * rz, arz * rz,
+                bx * nx, bx * ny, bx * nz, by * ny, by * nz, bz * nz,
+                bx * mx, bx * my, bx * mz, by * mx, by * my, by * mz, bz * mx, bz * my, bz * mz,
+                bmx * mx, bmx * my, bmx * mz, bmy * my, bmy * mz, bmz * mz,
+                gx, gy, gz, ry * gz - rz * gy, rz * gx - rx * gz, rx * gy - ry * gx)
 
     def release(self, k):
         self.active[k] = False
@@ -210,9 +178,10 @@ class _Friction:
         return fn * nx + tx, fn * ny + ty, fn * nz + tz
 
 
-def implicit_matrix(acc):
-    """(H (6,6) nested lists, g (6,) list) from the accumulated contact terms:
-    H = sum J^T (h^2 A + h C) J over the contacts, g = sum J^T A u."""
+def implicit_matrix(rows):
+    """(H (6,6) nested lists, g (6,) list) from the contacts' implicit terms
+    (`_Friction.implicit_terms`): H = sum J^T (h^2 A + h C) J, g = sum J^T A u."""
+    acc = [sum(c) for c in zip(*rows)]
     sa, arx, ary, arz, ar2 = acc[0:5]
     xx, xy, xz, yy, yz, zz = acc[5:11]
     h03, h04, h05 = acc[17], acc[18] + arz, acc[19] - ary
@@ -226,42 +195,6 @@ def implicit_matrix(acc):
          [h04, h14, h24, h34, ar2 - yy + acc[29], h45],
          [h05, h15, h25, h35, h45, ar2 - zz + acc[31]]]
     return H, acc[32:38]
-
-
-def solve_spd(H, b):
-    """Solve H x = b for a small symmetric positive-definite H (nested lists)
-    by Cholesky; plain floats (a 6 x 6 solve through numpy costs ~10 us of
-    call overhead, this ~5 us)."""
-    n = len(b)
-    L = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        Li = L[i]
-        Hi = H[i]
-        for j in range(i + 1):
-            Lj = L[j]
-            s = Hi[j]
-            for k in range(j):
-                s -= Li[k] * Lj[k]
-            if i == j:
-                if s <= 0.0:
-                    raise ValueError('implicit contact matrix is not positive definite')
-                Li[i] = math.sqrt(s)
-            else:
-                Li[j] = s / Lj[j]
-    y = [0.0] * n
-    for i in range(n):
-        s = b[i]
-        Li = L[i]
-        for k in range(i):
-            s -= Li[k] * y[k]
-        y[i] = s / Li[i]
-    x = [0.0] * n
-    for i in range(n - 1, -1, -1):
-        s = y[i]
-        for k in range(i + 1, n):
-            s -= L[k][i] * x[k]
-        x[i] = s / L[i][i]
-    return x
 
 
 def _accumulate(F, T, fx, fy, fz, rx, ry, rz):
@@ -295,10 +228,10 @@ class PlateContact:
         """Per sphere: touching and in the stick state."""
         return [a and s for a, s in zip(self._fr.active, self._fr.stick)]
 
-    def wrench(self, centres, radius, p, v, w, h=None, acc=None):
+    def wrench(self, centres, radius, p, v, w, h=None, rows=None):
         """Total contact force (3,) and torque about p (3,) as lists and the
-        number of touching spheres; with step h and a 38-float list acc, also
-        accumulates the implicit-step terms (`_Friction.implicit_terms`). centres: list of (x, y, z) sphere centres
+        number of touching spheres; with step h and a list `rows`, also appends
+        each touching contact's implicit-step terms (`_Friction.implicit_terms`). centres: list of (x, y, z) sphere centres
         in {W}; p, v: centre of mass position and velocity; w: angular
         velocity in {W} (all plain float sequences)."""
         F = [0.0, 0.0, 0.0]
@@ -325,8 +258,8 @@ class PlateContact:
             uz = vz + wx * ry - wy * rx
             fx, fy, fz = fr.contact(k, d, 0.0, 0.0, nz, cx, cy, qz, ux, uy, uz)
             _accumulate(F, T, fx, fy, fz, rx, ry, rz)
-            if acc is not None:
-                fr.implicit_terms(acc, h, rx, ry, rz, 0.0, 0.0, nz, ux, uy, uz)
+            if rows is not None:
+                rows.append(fr.implicit_terms(h, rx, ry, rz, 0.0, 0.0, nz, ux, uy, uz))
             n += 1
         return F, T, n
 
@@ -439,7 +372,7 @@ class TubeContact:
         self._inside[k] = bool(inside[0])
         self._hint[k] = int(idx[0])
 
-    def wrench(self, centres, radius, p, v, w, h=None, acc=None):
+    def wrench(self, centres, radius, p, v, w, h=None, rows=None):
         """As `PlateContact.wrench`, against the tube wall."""
         F = [0.0, 0.0, 0.0]
         T = [0.0, 0.0, 0.0]
@@ -485,8 +418,8 @@ class TubeContact:
             uz = vz + wx * ry - wy * rx
             fx, fy, fz = fr.contact(k, d, nx, ny, nz, qx, qy, qz, ux, uy, uz)
             _accumulate(F, T, fx, fy, fz, rx, ry, rz)
-            if acc is not None:
-                fr.implicit_terms(acc, h, rx, ry, rz, nx, ny, nz, ux, uy, uz)
+            if rows is not None:
+                rows.append(fr.implicit_terms(h, rx, ry, rz, nx, ny, nz, ux, uy, uz))
             n += 1
         return F, T, n
 
@@ -494,9 +427,13 @@ class TubeContact:
 class HeldPose:
     """A scripted, rigidly held probe: pose_fn(t) -> (p_c (3,), R_c (3,3)).
     `kinematics(t)` adds the velocity, body angular velocity and accelerations
-    by central differences of the script (step h s), for the IMU model."""
+    by central differences of the script over +-h s (default 20 ms: smooths
+    the corners of polyline scripts, whose true accelerations are tiny). A
+    script with ``segment_bounds(t) -> (t0, t1)`` (e.g. a probe remounted at a
+    sequence of points) is differenced within its segment only, so a jump
+    between segments is not seen as motion."""
 
-    def __init__(self, pose_fn, h=1e-3):
+    def __init__(self, pose_fn, h=0.02):
         self.pose_fn = pose_fn
         self.h = float(h)
 
@@ -506,11 +443,20 @@ class HeldPose:
     def kinematics(self, t):
         """(p, R, v {W}, w {C}, a {W}, alpha {C}) of the capsule centre at t."""
         h = self.h
-        p0, R0 = self.pose_fn(t - h)
-        p1, R1 = self.pose_fn(t)
-        p2, R2 = self.pose_fn(t + h)
+        lo, hi = -math.inf, math.inf
+        if hasattr(self.pose_fn, 'segment_bounds'):
+            lo, hi = self.pose_fn.segment_bounds(t)
+        # Shift the stencil into the segment (its end instant belongs to the next).
+        eps = 1e-6
+        tc = min(max(t, lo + h), hi - h - eps) if hi - lo > 2 * h + eps else 0.5 * (lo + hi)
+        if not math.isfinite(tc):
+            tc = t
+        p0, R0 = self.pose_fn(tc - h)
+        p1, R1 = self.pose_fn(tc)
+        p2, R2 = self.pose_fn(tc + h)
         v = (p2 - p0) / (2 * h)
         a = (p2 - 2 * p1 + p0) / (h * h)
         w_a = matrix_to_rotvec(R0.T @ R1) / h
         w_b = matrix_to_rotvec(R1.T @ R2) / h
-        return p1, R1, v, 0.5 * (w_a + w_b), a, (w_b - w_a) / h
+        p, R = self.pose_fn(t)
+        return p, R, v, 0.5 * (w_a + w_b), a, (w_b - w_a) / h

@@ -94,6 +94,12 @@ class PiecewiseSchedule:
         t0, d, fn = self.segments[-1]
         return fn(d)
 
+    def segment_bounds(self, t):
+        """(t_start, t_end) of the segment active at t."""
+        k = self.index(t)
+        t0, d, _ = self.segments[k]
+        return t0, t0 + d
+
     def index(self, t):
         for k, (t0, d, _) in enumerate(self.segments):
             if t < t0 + d:

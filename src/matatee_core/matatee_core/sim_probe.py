@@ -44,6 +44,7 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 
 from .magnets import cuboid_volume
 from .sim_contacts import implicit_matrix
@@ -315,12 +316,11 @@ class ProbeBody:
             Ty += ty - (gz * fx - gx * fz)
             Tz += tz - (gx * fy - gy * fx)
         n = 0
-        acc = None
         if self.contact is not None:
             centres = ((pcx, pcy, pcz) + self._spheres @ R.T).tolist()
-            acc = [0.0] * 38
+            rows = []
             Fc, Tc, n = self.contact.wrench(centres, self._sphere_r, (px, py, pz), (vx, vy, vz),
-                                            (wx, wy, wz), dt, acc)
+                                            (wx, wy, wz), dt, rows)
             self.last_contacts = n
             if n:
                 Fx += Fc[0]
@@ -372,7 +372,7 @@ class ProbeBody:
             # 6-DOF velocity, (M + dt C + dt^2 K) dxi = dt (f - dt K xi), with K, C
             # the contact stiffness and damping seen through each contact's
             # Jacobian J = [I, -[r]x] (unconditionally stable for the springs).
-            H, g = implicit_matrix(acc)
+            H, g = implicit_matrix(rows)
             # world inertia R diag(I) R^T (+ implicit angular damping)
             Iw = [[I0 * Rl[i][0] * Rl[j][0] + I1 * Rl[i][1] * Rl[j][1] + I2 * Rl[i][2] * Rl[j][2]
                    for j in range(3)] for i in range(3)]
@@ -393,9 +393,13 @@ class ProbeBody:
             Ty += -(wz * lx - wx * lz) - ang_drag * wy
             Tz += -(wx * ly - wy * lx) - ang_drag * wz
             dt2 = dt * dt
-            d = np.linalg.solve(H, [dt * Fx - dt2 * g[0], dt * Fy - dt2 * g[1], dt * Fz - dt2 * g[2],
-                                    dt * Tx - dt2 * g[3], dt * Ty - dt2 * g[4],
-                                    dt * Tz - dt2 * g[5]]).tolist()
+            # LAPACK Cholesky solve (H is symmetric positive definite); called
+            # directly, it has a third of numpy.linalg.solve's overhead.
+            _, d, info = _dposv(H, [dt * Fx - dt2 * g[0], dt * Fy - dt2 * g[1], dt * Fz - dt2 * g[2],
+                                    dt * Tx - dt2 * g[3], dt * Ty - dt2 * g[4], dt * Tz - dt2 * g[5]])
+            if info != 0:
+                raise FloatingPointError(f'implicit contact step: matrix not positive definite (info={info})')
+            d = d.tolist()
             nvx, nvy, nvz = vx + d[0], vy + d[1], vz + d[2]
             nwx, nwy, nwz = wx + d[3], wy + d[4], wz + d[5]
             # back to the body frame: R^T w

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any, Optional
+from typing import Optional
 
 import numpy as np
 import yaml
@@ -31,7 +31,7 @@ from .sim_world import CONTACT_MODELS, Disturbance, SimConfig, SimWorld
 __all__ = ['Scenario', 'ProbeSpec', 'ActuatorSpec', 'TrajectorySpec', 'DisturbanceSpec',
            'PlatesSpec', 'TubeSpec', 'TetherSpec', 'ProbeScriptSpec', 'ActuatorScriptSpec',
            'load_scenario', 'scenario_from_dict', 'build_world', 'scenario_dir',
-           'actuator_script_fn', 'held_pose_fn']
+           'actuator_script_fn', 'held_pose_fn', 'check_actuator_script']
 
 DRIVES = ('controller', 'script', 'parked', 'absent')
 TRAJECTORIES = ('line', 'esophagus', 'rotation', 'none')

@@ -69,9 +69,10 @@ _G0 = 9.80665      # m/s^2 per g (the datasheet's g)
 
 
 def grid_positions(xs=(-0.300, -0.180, -0.060, 0.060, 0.180, 0.300), ys=None, z=0.0):
-    """Sensor centres (N,3) m in {W}, x-major order (row = fixed x)."""
+    """Sensor centres (N,3) m in {W}, in the order of config.ArrayConfig
+    (x varies fastest: index = i_y * len(xs) + i_x)."""
     ys = xs if ys is None else ys
-    return np.array([[x, y, z] for x in xs for y in ys], dtype=float)
+    return np.array([[x, y, z] for y in ys for x in xs], dtype=float)
 
 
 @dataclasses.dataclass(frozen=True)

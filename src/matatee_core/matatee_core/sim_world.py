@@ -16,6 +16,16 @@ use::
 Frames and units: {W} = array frame (REP-103), SI units. The capsule pose is
 the magnet centre and frame {C}; the actuator pose is the magnet centre and
 frame {A} (z = magnet axis).
+
+Rates: physics at `physics_rate` (1 kHz), the arm servo at `arm_rate` (125 Hz,
+the CB3 UR5's control rate; the actuator pose is held between its ticks),
+array and IMU at 100 Hz with jittered instants; a sample is taken at the first
+physics step at or after its instant and stamped with that step's time.
+
+Speed (bench/bench_sim.py): the exact magpylib wrench costs ~0.23 ms, so it is
+evaluated only when the capsule has moved 0.5 mm relative to the actuator
+(first-order extrapolation with the exact gradient in between, sim_magnets);
+the array's exact fields are cached per magnet while it does not move.
 """
 from __future__ import annotations
 
@@ -33,7 +43,7 @@ from .sim_magnets import CapsuleWrench, capsule_energy_exact
 from .sim_probe import ProbeBody, ProbeParams, TetherParams, _cross
 from .sim_sensors import ArrayParams, ImuModel, ImuParams, MagnetArrayModel, SampleClock, grid_positions
 
-__all__ = ['SimConfig', 'SimWorld', 'Disturbance', 'CONTACT_MODELS']
+__all__ = ['SimConfig', 'SimWorld', 'Disturbance', 'CONTACT_MODELS', 'sim_config_from_rig']
 
 CONTACT_MODELS = ('plates', 'tube', 'held', 'free', 'absent')
 
@@ -105,6 +115,41 @@ class SimConfig:
             raise ValueError('SimConfig.sensor_positions must be (N,3)')
         if self.arm_rate > self.physics_rate:
             raise ValueError(f'SimConfig.arm_rate {self.arm_rate!r} exceeds physics_rate {self.physics_rate!r}')
+
+
+def sim_config_from_rig(rig, use_rig_arm_base=False, **overrides):
+    """A SimConfig whose array, magnets, flange offset, environment, gravity
+    and actuator box come from a `config.RigConfig` (config/rig.yaml), then
+    `overrides` (SimConfig field names). The rig's UR5 base pose replaces the
+    actuator_arm default mount only with use_rig_arm_base=True (the two
+    differ; see actuator_arm's docstring on reach). The probe mass is not
+    taken: the sim derives it from its parts (sim_probe)."""
+    from .rotation import rpy_to_matrix as _rpy
+    a = rig.array
+    cfg = SimConfig()
+    cfg.sensor_positions = tuple(map(tuple, np.asarray(a.positions, float).tolist()))
+    cfg.array = dataclasses.replace(
+        cfg.array, lsb=float(a.lsb), noise_std=float(a.noise_std), rate=float(a.rate),
+        code_limit=int(min(32767, math.floor(float(a.full_scale) / float(a.lsb)))))
+    cfg.probe = dataclasses.replace(cfg.probe, magnet_size=tuple(rig.capsule.dimensions),
+                                    magnet_remanence=float(rig.capsule.remanence))
+    cfg.actuator_diameter, cfg.actuator_length = (float(v) for v in rig.actuator.dimensions)
+    cfg.actuator_remanence = float(rig.actuator.remanence)
+    cfg.flange_to_magnet = float(rig.flange_to_magnet)
+    cfg.earth_field = tuple(float(v) for v in rig.earth_field)
+    cfg.gravity = tuple(float(v) for v in rig.gravity)
+    cfg.actuator_box_lo = tuple(float(v) for v in rig.actuator_workspace.lo)
+    cfg.actuator_box_hi = tuple(float(v) for v in rig.actuator_workspace.hi)
+    if use_rig_arm_base:
+        T = np.eye(4)
+        T[:3, :3] = _rpy(*rig.arm_base_rpy)
+        T[:3, 3] = rig.arm_base_xyz
+        cfg.arm_base_pose_world = tuple(map(tuple, T.tolist()))
+    for k, v in overrides.items():
+        if not hasattr(cfg, k):
+            raise ValueError(f'sim_config_from_rig: unknown SimConfig field {k!r}')
+        setattr(cfg, k, v)
+    return cfg
 
 
 @dataclasses.dataclass

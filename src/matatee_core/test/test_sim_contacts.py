@@ -7,7 +7,7 @@ import pytest
 
 from matatee_core.rotation import rot_z
 from matatee_core.sim_contacts import (ContactParams, HeldPose, PlateContact, TubeContact, _Friction,
-                                       fit_centreline, implicit_matrix, load_centreline, solve_spd)
+                                       fit_centreline, implicit_matrix, load_centreline)
 
 
 def test_mu_k_above_mu_s_is_rejected():
@@ -67,7 +67,7 @@ def test_implicit_matrix_equals_jacobian_form():
     # oracle: H = sum_k J_k^T (h^2 A_k + h C_k) J_k, J_k = [I, -[r_k]x]
     rng = np.random.default_rng(0)
     fr = _Friction(ContactParams(), 4)
-    acc = [0.0] * 38
+    rows = []
     h = 1e-3
     H_ref = np.zeros((6, 6))
     g_ref = np.zeros(6)
@@ -77,7 +77,7 @@ def test_implicit_matrix_equals_jacobian_form():
         n /= np.linalg.norm(n)
         u = rng.normal(0, 0.01, 3)
         fr.kn_eff, fr.kt_eff, fr.ct_eff = 2e4, 3e3 * (k % 2), 7.0 * (k % 2)
-        fr.implicit_terms(acc, h, *r, *n, *u)
+        rows.append(fr.implicit_terms(h, *r, *n, *u))
         S = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
         J = np.hstack([np.eye(3), -S])
         nn = np.outer(n, n)
@@ -85,12 +85,9 @@ def test_implicit_matrix_equals_jacobian_form():
         C = fr.ct_eff * np.eye(3) + (fr.params.c_n - fr.ct_eff) * nn
         H_ref += J.T @ (h * h * A + h * C) @ J
         g_ref += J.T @ (A @ u)
-    H, g = implicit_matrix(acc)
+    H, g = implicit_matrix(rows)
     np.testing.assert_allclose(np.array(H), H_ref, rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-18)
-    b = rng.normal(size=6)
-    M = H_ref + np.diag([0.03, 0.03, 0.03, 1e-6, 4e-6, 5e-6])
-    np.testing.assert_allclose(solve_spd(M.tolist(), b.tolist()), np.linalg.solve(M, b), rtol=1e-9)
 
 
 def _arc(radius=0.1, n=60):
@@ -112,7 +109,8 @@ def test_centreline_fit_and_closest_point_on_an_arc():
     expect = np.column_stack([0.1 * np.cos(ang), 0.1 * np.sin(ang), np.full(10, 0.12)])
     np.testing.assert_allclose(foot, expect, atol=2e-5)
     np.testing.assert_allclose(s, 0.1 * ang, atol=5e-5)
-    np.testing.assert_allclose(tang, np.column_stack([-np.sin(ang), np.cos(ang), 0 * ang]), atol=3e-3)  # chord of 0.5 mm samples
+    # tangents of 0.5 mm chords
+    np.testing.assert_allclose(tang, np.column_stack([-np.sin(ang), np.cos(ang), 0 * ang]), atol=3e-3)
     assert inside.all()
 
 
@@ -156,9 +154,21 @@ def test_held_pose_kinematics_of_a_circle():
     def pose(t):
         a = om * t
         return np.array([rad * math.cos(a), rad * math.sin(a), 0.1]), rot_z(a + math.pi / 2)
-    p, R, v, w, a, alpha = HeldPose(pose).kinematics(2.0)
+    p, R, v, w, a, alpha = HeldPose(pose, h=1e-3).kinematics(2.0)
     ang = om * 2.0
     np.testing.assert_allclose(v, rad * om * np.array([-math.sin(ang), math.cos(ang), 0]), atol=1e-7)
     np.testing.assert_allclose(a, -rad * om ** 2 * np.array([math.cos(ang), math.sin(ang), 0]), atol=1e-6)
     np.testing.assert_allclose(w, [0, 0, om], atol=1e-9)
     np.testing.assert_allclose(alpha, 0.0, atol=1e-6)
+
+
+def test_held_pose_does_not_see_a_remount_as_motion():
+    from matatee_core.sim_paths import PiecewiseSchedule
+    sched = PiecewiseSchedule()
+    for x in (0.0, 0.3):
+        sched.add(1.0, lambda tl, x=x: (np.array([x, 0.0, 0.1]), np.eye(3)))
+    held = HeldPose(sched)
+    for t in (0.0, 0.99, 0.999999, 1.0, 1.005, 2.5):
+        p, R, v, w, a, alpha = held.kinematics(t)
+        assert np.abs(v).max() == 0 and np.abs(a).max() == 0 and np.abs(w).max() == 0
+    assert held.kinematics(1.0)[0][0] == 0.3 and held.kinematics(0.99)[0][0] == 0.0

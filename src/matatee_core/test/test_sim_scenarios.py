@@ -1,8 +1,6 @@
 """Scenario YAMLs: every file loads and runs; bad files are rejected naming
 the file, the key and the value."""
 import copy
-import math
-from pathlib import Path
 
 import numpy as np
 import pytest

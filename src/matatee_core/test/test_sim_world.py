@@ -131,3 +131,19 @@ def test_bad_config_is_rejected():
         SimWorld(SimConfig(physics_rate=float('nan')))
     with pytest.raises(ValueError, match='held_pose'):
         SimWorld(SimConfig(contact='held'))
+
+
+def test_config_from_the_rig_file():
+    from matatee_core.config import default_config_dir, load_rig
+    from matatee_core.sim_world import sim_config_from_rig
+    rig = load_rig(default_config_dir() / 'rig.yaml')
+    cfg = sim_config_from_rig(rig, contact='free')
+    np.testing.assert_allclose(np.array(cfg.sensor_positions), rig.array.positions)
+    assert cfg.array.lsb == rig.array.lsb and cfg.array.code_limit == 32767
+    assert cfg.probe.magnet_size == tuple(rig.capsule.dimensions)
+    assert cfg.actuator_remanence == rig.actuator.remanence and cfg.contact == 'free'
+    w = SimWorld(cfg)
+    w.advance(0.05)
+    assert w.read_array()[0].field.shape == (rig.array.count, 3)
+    with pytest.raises(ValueError, match='unknown SimConfig field'):
+        sim_config_from_rig(rig, colour='red')

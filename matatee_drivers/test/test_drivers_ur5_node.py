@@ -1,0 +1,286 @@
+"""ur5_node as a separate process, with the real ur_rtde client, against the loopback UR peer
+on 127.0.0.1 (ports fixed by ur_rtde: one peer and one node per test, sequential).
+
+Oracles: FK of the peer's joints through matatee_core.actuator_arm (receive path), the
+peer's log of the servoL / servoStop packets it received (command path), /diagnostics.
+"""
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+
+from matatee_common import conversions, qos, testing, topics
+from matatee_core import rotation
+from matatee_core.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet, magnet_pose_from_joints
+from matatee_core.config import default_config_dir, load_rig
+from matatee_drivers import ur5_tcp, ur_peer
+from matatee_msgs.msg import ActuatorCommand
+
+Q0 = np.array(DEFAULT_Q_HOME)
+CONFIG = default_config_dir() / 'ur5_node.yaml'
+PARAMS = yaml.safe_load(Path(CONFIG).read_text())['ur5_node']['ros__parameters']
+RATE = PARAMS['control_rate']
+RIG = load_rig(default_config_dir() / 'rig.yaml')
+GEOM = ur5_tcp.geometry_from_rig(RIG)
+ARM = ur5_tcp.ArmTcp(GEOM, PARAMS['tool_offset'])
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+class Graph:
+    """The test's side of the ROS graph: /actuator/pose and /diagnostics in, commands out."""
+
+    def __init__(self):
+        self.node = rclpy.create_node('ur5_node_test')
+        self.poses = []
+        self.diag = {}
+        self.node.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self.poses.append, qos.STATE)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
+        self.pub = self.node.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
+        self.sent = 0
+        self.last_sent = None
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+            self.diag[st.name.split(': ', 1)[-1]] = (level, st.message, {kv.key: kv.value for kv in st.values})
+
+    def value(self, concern, key, default=None):
+        return self.diag.get(concern, (None, None, {}))[2].get(key, default)
+
+    def until(self, predicate, timeout):
+        return testing.spin_until(self.node, predicate, timeout, period=0.005)
+
+    def command(self, p_a, m_a=DOWN, status=ActuatorCommand.STATUS_OK):
+        msg = conversions.command_msg(time.time(), p_a, m_a, [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3, status)
+        self.pub.publish(msg)
+        self.sent += 1
+        self.last_sent = time.monotonic()
+
+    def stream(self, p_a, m_a=DOWN, status=ActuatorCommand.STATUS_OK, until=None, timeout=5.0, period=0.01):
+        """Publish the command at 1/period Hz (the controller's 100 Hz) until `until()` or timeout."""
+        deadline = time.monotonic() + timeout
+        next_t = time.monotonic()
+        while time.monotonic() < deadline:
+            if until is not None and until():
+                return True
+            if time.monotonic() >= next_t:
+                self.command(p_a, m_a, status)
+                next_t += period
+            rclpy.spin_once(self.node, timeout_sec=0.002)
+        return until is not None and until()
+
+
+@pytest.fixture
+def peer():
+    p = ur_peer.URPeer(Q0).start()
+    yield p
+    p.stop()
+
+
+@pytest.fixture
+def graph():
+    domain = testing.fresh_domain_id()
+    rclpy.init(domain_id=domain)
+    g = Graph()
+    g.domain = domain
+    yield g
+    g.node.destroy_node()
+    rclpy.shutdown()
+
+
+@pytest.fixture
+def node(peer, graph, tmp_path):
+    proc = testing.NodeProcess('matatee_drivers', 'ur5_node', graph.domain, params_file=CONFIG,
+                               params={'robot_ip': '127.0.0.1', 'diagnostics_period': 0.2,
+                                       'reconnect_min': 0.2, 'reconnect_max': 1.0},
+                               log_dir=tmp_path)
+    try:
+        assert graph.until(lambda: graph.pub.get_subscription_count() > 0 and len(graph.poses) > 10, 20), \
+            f'ur5_node did not come up:\n{proc.output()}'
+        assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 10), proc.output()
+        yield proc
+        assert proc.alive(), f'ur5_node died:\n{proc.output()}'
+    finally:
+        rc = proc.stop()
+    assert rc == 0, proc.output()
+
+
+def peer_magnet(peer):
+    """Oracle: the actuator frame in {W} from FK of the peer's actual joints."""
+    return magnet_pose_from_joints(peer.snapshot()['q'], GEOM)
+
+
+def _magnet_point(pose):
+    T = ur5_tcp.ur_pose_to_matrix(pose)
+    return T[:3, :3] @ ARM.magnet_in_tcp + T[:3, 3]
+
+
+# ------------------------------------------------------------------ receive path
+
+def test_actual_pose_published_at_rate_in_the_world_frame(peer, graph, node):
+    n0 = len(graph.poses)
+    assert graph.until(lambda: len(graph.poses) >= n0 + 150, 10)
+    msgs = graph.poses[n0:]
+    assert {m.header.frame_id for m in msgs} == {topics.WORLD_FRAME}
+    p_ref, R_ref = peer_magnet(peer)
+    for m in msgs[-20:]:
+        p, R = conversions.pose_to_numpy(m.pose)
+        np.testing.assert_allclose(p, p_ref, atol=1e-9)
+        np.testing.assert_allclose(R, R_ref, atol=1e-9)
+    # At the controller rate (loose band: a shared machine).
+    t = np.array([conversions.stamp_to_sec(m.header.stamp) for m in msgs])
+    assert np.all(np.diff(t) > 0)
+    rate = (len(t) - 1) / (t[-1] - t[0])
+    assert 0.7 * RATE < rate < 1.3 * RATE, rate
+    # A moved arm is followed: new joints -> the new FK in {W}.
+    q1 = joints_for_magnet(p_ref + [0.03, 0.02, -0.04], [0.1, 0.0, -1.0], Q0, GEOM)
+    peer.set_joints(q1)
+    p1, R1 = magnet_pose_from_joints(q1, GEOM)
+    assert graph.until(lambda: np.allclose(conversions.pose_to_numpy(graph.poses[-1].pose)[0], p1, atol=1e-9), 5)
+    np.testing.assert_allclose(conversions.pose_to_numpy(graph.poses[-1].pose)[1], R1, atol=1e-9)
+    assert graph.diag['connection'][0] == 0 and graph.diag['robot'][0] == 0
+
+
+# ------------------------------------------------------------------ command path
+
+def test_command_inside_w_moves_the_arm_with_speed_limited_servol(peer, graph, node):
+    p0, _ = peer_magnet(peer)
+    p_t = p0 + np.array([0.02, -0.015, 0.01])
+    m_t = np.array([math.sin(math.radians(8)), 0.0, -math.cos(math.radians(8))])
+    assert graph.stream(p_t, m_t, until=lambda: np.linalg.norm(peer_magnet(peer)[0] - p_t) < 2e-4, timeout=10)
+    p, R = peer_magnet(peer)
+    assert math.degrees(rotation.axis_angle_between(R[:, 2], m_t)) < 0.05
+    pkts = list(peer.servo_log)
+    assert len(pkts) > 10
+    # The stream ends on the pose the command becomes: the magnet at the command exactly, the
+    # free rotation about its axis the least-motion one from the arm's joints (joint 6 kept).
+    T_last = ur5_tcp.ur_pose_to_matrix(pkts[-1].pose)
+    p_last, R_last = ARM.magnet_from_tcp(pkts[-1].pose)
+    np.testing.assert_allclose(p_last, p_t, atol=1e-9)
+    np.testing.assert_allclose(R_last[:, 2], m_t, atol=1e-9)
+    expected = ARM.command_to_tcp(p_t, m_t, peer.snapshot()['q']).pose
+    np.testing.assert_allclose(T_last, ur5_tcp.ur_pose_to_matrix(expected), atol=1e-4)
+    # It starts at the actual pose and moves the magnet at most max_linear_speed / rate per packet.
+    p0_base = (ARM.T_BW @ np.append(p0, 1.0))[:3]
+    assert np.linalg.norm(_magnet_point(pkts[0].pose) - p0_base) <= PARAMS['max_linear_speed'] / RATE + 1e-9
+    steps = [ur5_tcp.pose_distance(a.pose, b.pose, ARM.magnet_in_tcp) for a, b in zip(pkts, pkts[1:])]
+    assert max(d for d, _ in steps) <= PARAMS['max_linear_speed'] / RATE * (1 + 1e-9)
+    assert max(a for _, a in steps) <= PARAMS['max_angular_speed'] / RATE * (1 + 1e-9)
+    assert max(d for d, _ in steps) > 0.5 * PARAMS['max_linear_speed'] / RATE   # it did go at speed
+    for k in pkts:
+        assert (k.time, k.lookahead_time, k.gain, k.speed, k.acceleration) == pytest.approx(
+            (1.0 / RATE, PARAMS['servo_lookahead_time'], PARAMS['servo_gain'], PARAMS['servo_speed'],
+             PARAMS['servo_acceleration']))
+    assert graph.until(lambda: int(graph.value('command', 'commands_accepted', 0)) > 0, 3)
+
+
+def test_commands_outside_w_too_fast_or_malformed_are_refused_and_never_sent(peer, graph, node):
+    # Put the arm 10 mm below the top of W, so an outside command is a small step away.
+    top = RIG.actuator_workspace.hi[2]
+    q_top = joints_for_magnet([0.0, 0.0, top - 0.01], DOWN, Q0, GEOM)
+    peer.set_joints(q_top)
+    p0, _ = magnet_pose_from_joints(q_top, GEOM)
+    assert graph.until(lambda: np.allclose(conversions.pose_to_numpy(graph.poses[-1].pose)[0], p0, atol=1e-9), 5)
+    outside = p0 + [0.0, 0.0, 0.02]
+    assert not RIG.actuator_workspace.contains(outside)
+    graph.stream(outside, timeout=0.5)
+    too_fast = p0 + [0.08, 0.0, -0.05]              # inside W, 94 mm from the actual pose
+    assert RIG.actuator_workspace.contains(too_fast)
+    graph.stream(too_fast, timeout=0.5)
+    graph.command([float('nan'), 0.0, 0.3])
+    graph.command(p0, [0.0, 0.0, 0.0])               # not a unit axis
+    assert graph.until(lambda: int(graph.value('command', 'refused_malformed', 0)) >= 2, 5)
+    assert int(graph.value('command', 'refused_workspace')) >= 40
+    assert int(graph.value('command', 'refused_speed')) >= 40
+    assert int(graph.value('command', 'commands_accepted')) == 0
+    assert graph.diag['command'][0] == 1          # WARN while holding on a refusal
+    assert peer.servo_log == []                   # the robot never saw any of them
+    np.testing.assert_allclose(peer.snapshot()['q'], q_top, atol=0)
+    assert 'refused' in node.output()
+
+
+# ------------------------------------------------------------------ stops
+
+def test_command_timeout_stops_the_arm(peer, graph, node):
+    p0, _ = peer_magnet(peer)
+    graph.stream(p0 + [0.004, 0.0, 0.0], until=lambda: len(peer.servo_log) > 20, timeout=5)
+    t_last = graph.last_sent
+    assert peer.wait_for(lambda: peer.stop_log, 5)
+    t_stop = peer.stop_log[0][0]
+    assert t_stop - t_last >= PARAMS['command_timeout']      # not before the timeout ...
+    servo_before_stop = [k for k in peer.servo_log if k.t < t_stop]
+    assert len(servo_before_stop) == len(peer.servo_log)     # ... and nothing after it
+    assert peer.stop_log[0][1] == pytest.approx(PARAMS['stop_deceleration'])
+    assert graph.until(lambda: graph.value('command', 'mode') == 'holding: command timeout', 3)
+    assert int(graph.value('command', 'command_timeouts')) == 1
+    assert len(peer.servo_log) == len(servo_before_stop)
+
+
+def test_hold_and_estop_status_stop_the_arm_and_send_nothing(peer, graph, node):
+    p0, _ = peer_magnet(peer)
+    target = p0 + [0.0, 0.004, 0.0]
+    for status, name in ((ActuatorCommand.STATUS_HOLD, 'HOLD'), (ActuatorCommand.STATUS_ESTOP, 'ESTOP')):
+        n_stops = len(peer.stop_log)
+        graph.stream(target, until=lambda: len(peer.servo_log) > 20, timeout=5)
+        graph.stream(target, status=status, until=lambda: len(peer.stop_log) > n_stops, timeout=5)
+        t_stop = peer.stop_log[-1][0]
+        n = len(peer.servo_log)
+        graph.stream(target, status=status, timeout=0.4)     # holding: still no servoL
+        assert len(peer.servo_log) == n
+        assert all(k.t < t_stop for k in peer.servo_log)
+        assert graph.until(lambda: int(graph.value('command', f'held_{name}', 0)) > 0, 3)
+        peer.servo_log.clear()
+
+
+def test_protective_stop_is_reported_held_and_recovered(peer, graph, node):
+    p0, _ = peer_magnet(peer)
+    target = p0 + [0.0, 0.0, 0.004]
+    graph.stream(target, until=lambda: len(peer.servo_log) > 20, timeout=5)
+    uploads = len(peer.scripts)
+    peer.protective_stop()
+    n = len(peer.servo_log)
+    assert graph.stream(target, until=lambda: graph.value('robot', 'protective_stopped') == 'True', timeout=5)
+    assert graph.diag['robot'][0] == 2 and 'protective stopped' in graph.diag['robot'][1]
+    assert graph.value('robot', 'safety_mode') == 'PROTECTIVE_STOP'
+    graph.stream(target, timeout=0.5)                 # commands keep coming: the arm holds
+    assert len(peer.servo_log) == n                   # none reaches the robot
+    assert len(peer.scripts) == uploads               # no restart while stopped
+    assert node.alive()
+    # The operator clears it: the script is uploaded again and the arm follows commands again.
+    n = len(peer.servo_log)
+    peer.clear_protective_stop()
+    assert graph.stream(target, until=lambda: len(peer.servo_log) > n + 10, timeout=10)
+    assert len(peer.scripts) == uploads + 1
+    assert graph.until(lambda: graph.value('robot', 'protective_stopped') == 'False', 3)
+
+
+def test_robot_vanishes_and_returns_node_reconnects(peer, graph, node):
+    connects = int(graph.value('connection', 'receive_connects'))
+    peer.stop()
+    assert graph.until(lambda: graph.value('connection', 'rtde_connected') == 'False', 10)
+    assert graph.diag['connection'][0] == 2
+    n = len(graph.poses)
+    graph.stream([0.0, 0.0, 0.35], timeout=0.5)       # commands while disconnected: refused
+    assert len(graph.poses) == n                       # no pose without a robot
+    assert graph.until(lambda: int(graph.value('command', 'refused_not_connected', 0)) > 0, 3)
+    assert node.alive()
+    back = ur_peer.URPeer(Q0).start()
+    try:
+        assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 15), node.output()
+        assert int(graph.value('connection', 'receive_connects')) == connects + 1
+        assert back.scripts, 'the control script is uploaded to the returned robot'
+        n = len(graph.poses)
+        assert graph.until(lambda: len(graph.poses) > n + 20, 5)
+        p_ref, _ = magnet_pose_from_joints(Q0, GEOM)
+        np.testing.assert_allclose(conversions.pose_to_numpy(graph.poses[-1].pose)[0], p_ref, atol=1e-9)
+        # And it is commanded again.
+        graph.stream(p_ref + [0.003, 0.0, 0.0], until=lambda: len(back.servo_log) > 10, timeout=5)
+        assert len(back.servo_log) > 10
+    finally:
+        back.stop()

@@ -1,0 +1,193 @@
+"""Bring up the whole graph for one scenario, run it to its end, record it, evaluate it.
+
+Each node is a separate process started from its installed executable, as `ros2 run` would,
+with its config/<node>.yaml parameters, on a domain id of its own and loopback-only DDS
+(launch is not available from PyPI, so this is the launch file). The sim ends the run: it
+exits when the scenario's duration has passed. Ctrl-C (SIGINT) or SIGTERM stops every node
+in reverse order, the recorder last so the bag is closed with everything in it, and nothing
+is left running.
+
+    bringup esophagus                  # the paper's esophagus experiment, recorded + evaluated
+    bringup line --filter paper        # same graph, the paper's EKF in the loop
+    bringup spiral --no-evaluate
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from matatee_common.processes import NodeProcess
+from matatee_core import config as core_config
+from matatee_core import sim_scenarios
+
+
+def _repo_bags_dir(config_dir: Path) -> Path:
+    return config_dir.parent / 'bags'
+
+
+def trajectory_params(scn, config_dir: Path) -> dict | None:
+    """trajectory_node parameters for a scenario's target path; None when it has none."""
+    tr = scn.trajectory
+    if tr.type == 'none':
+        return None
+    params = {'wait_for_tracking': True, 'exit_on_end': False}
+    if tr.type == 'line':
+        params.update(path='line', line_start=list(tr.start), line_end=list(tr.end),
+                      speed=float(tr.speed), magnet_axis=list(tr.moment))
+    elif tr.type == 'esophagus':
+        params.update(path='centreline', centreline_file=str(tr.centreline),
+                      centreline_s_start=float(tr.s_start), centreline_s_end=float(tr.s_end),
+                      speed=float((tr.s_end - tr.s_start) / tr.duration),
+                      centreline_normal=tr.normal)
+    elif tr.type == 'rotation':
+        import math
+        params.update(path='rotation', rotation_axis=tr.axis,
+                      rotation_angle=math.radians(tr.angle_deg),
+                      rotation_rate=abs(math.radians(tr.angle_deg)) / tr.duration,
+                      start_delay=float(tr.start_time or 0.0))
+    return params
+
+
+class Bringup:
+    """The processes of one run; `run()` blocks until the scenario ends or a signal stops it."""
+
+    def __init__(self, scenario: str, *, filter_name='team', domain_id=None, out_dir=None,
+                 record=True, log=print):
+        self.config_dir = core_config.default_config_dir()
+        path = Path(scenario)
+        if not path.suffix:
+            path = sim_scenarios.scenario_dir() / f'{scenario}.yaml'
+        self.scenario = sim_scenarios.load_scenario(path)
+        self.scenario_path = path
+        self.filter = filter_name
+        self.domain_id = domain_id if domain_id is not None else 10 + os.getpid() % 90
+        stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
+        self.bag_dir = Path(out_dir) if out_dir else _repo_bags_dir(self.config_dir) / f'{stamp}_{self.scenario.name}'
+        self.log_dir = self.bag_dir.with_name(self.bag_dir.name + '_logs')
+        self.record = record
+        self.log = log
+        self.nodes: list[NodeProcess] = []
+        self._stopping = False
+
+    def _start(self, package, name, params=None):
+        params_file = self.config_dir / f'{name}.yaml'
+        node = NodeProcess(package, name, self.domain_id,
+                           params_file=params_file if params_file.is_file() else None,
+                           params=params, log_dir=self.log_dir)
+        self.nodes.append(node)
+        self.log(f'  started {package}/{name} (pid {node.proc.pid}, log {node.log_path})')
+        return node
+
+    def start(self):
+        scn = self.scenario
+        self.log(f'bringup: scenario {scn.name!r} ({scn.description}); domain {self.domain_id}, loopback DDS')
+        if self.record:
+            self.recorder = self._start('matatee_drivers', 'recorder_node',
+                                        {'output': str(self.bag_dir), 'scenario': scn.name})
+        self.sim = self._start('matatee_sim', 'sim_node',
+                               {'scenario': str(self.scenario_path), 'exit_on_end': True})
+        if scn.probe.contact != 'absent':
+            self._start('matatee_localization', 'localization_node', {'filter': self.filter})
+        if scn.actuator.drive == 'controller':
+            self._start('matatee_control', 'controller_node')
+        traj = trajectory_params(scn, self.config_dir)
+        if traj is not None and scn.actuator.drive == 'controller':
+            self._start('matatee_control', 'trajectory_node', traj)
+
+    def wait(self, timeout=None) -> bool:
+        """Until the sim exits (scenario over) or any node dies; True when the run completed."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._stopping:
+            if self.sim.proc.poll() is not None:
+                return self.sim.proc.returncode == 0
+            for node in self.nodes:
+                if node.proc.poll() is not None and node is not self.sim:
+                    self.log(f'bringup: {node.name} exited with {node.proc.returncode}; '
+                             f'last lines of {node.log_path}:\n' + _tail(node.log_path))
+                    return False
+            if deadline is not None and time.monotonic() > deadline:
+                self.log('bringup: timed out')
+                return False
+            time.sleep(0.1)
+        return False
+
+    def stop(self):
+        """Stop every node, the recorder last; then make sure no process of the run remains."""
+        self._stopping = True
+        for node in reversed(self.nodes[1:] if self.record else self.nodes):
+            node.stop(timeout=10.0)
+        if self.record:
+            self.recorder.stop(timeout=20.0)
+        leftovers = [n.name for n in self.nodes if n.proc.poll() is None]
+        if leftovers:
+            self.log(f'bringup: could not stop {leftovers}')
+
+    def run(self, timeout=None) -> bool:
+        previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def on_signal(signum, _frame):
+            self.log(f'bringup: {signal.Signals(signum).name}: stopping the graph')
+            self._stopping = True
+            self.interrupted = True
+        self.interrupted = False
+        for s in previous:
+            signal.signal(s, on_signal)
+        try:
+            self.start()
+            ok = self.wait(timeout)
+        finally:
+            self.stop()
+            for s, h in previous.items():
+                signal.signal(s, h)
+        return ok and not self.interrupted
+
+
+def _tail(path, lines=15) -> str:
+    try:
+        return '\n'.join(Path(path).read_text().splitlines()[-lines:])
+    except OSError:
+        return '(no log)'
+
+
+def evaluate(bag_dir: Path, scenario, log=print) -> int:
+    """Run the offline evaluator on the run's bag; prints its table."""
+    cmd = ['matatee', 'evaluate', str(bag_dir), '--out', str(bag_dir.with_name(bag_dir.name + '_report'))]
+    log('bringup: ' + ' '.join(cmd))
+    return subprocess.call(cmd)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog='bringup', description=__doc__.split('\n\n')[0])
+    parser.add_argument('scenario', help='scenario name under config/scenarios/ or a YAML path')
+    parser.add_argument('--filter', default='team', choices=('team', 'paper', 'ls'),
+                        help='localization filter in the loop (default: team)')
+    parser.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: per run)')
+    parser.add_argument('--out', default=None, help='bag directory (default: bags/<date-time>_<scenario>)')
+    parser.add_argument('--no-record', action='store_true', help='do not record a bag')
+    parser.add_argument('--no-evaluate', action='store_true', help='do not evaluate the bag')
+    parser.add_argument('--timeout', type=float, default=None, help='wall seconds before giving up')
+    args = parser.parse_args(argv)
+    try:
+        run = Bringup(args.scenario, filter_name=args.filter, domain_id=args.domain_id,
+                      out_dir=args.out, record=not args.no_record)
+    except (core_config.ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f'bringup: {exc}', file=sys.stderr)
+        return 2
+    ok = run.run(timeout=args.timeout)
+    if not ok:
+        print('bringup: the run did not complete', file=sys.stderr)
+        return 1
+    print(f'bringup: bag at {run.bag_dir}')
+    if run.record and not args.no_evaluate:
+        return evaluate(run.bag_dir, run.scenario)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
