@@ -7,16 +7,22 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-OK = DiagnosticStatus.OK
+OK = DiagnosticStatus.OK        # bytes b'\x00'
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
 
 
+def level_value(level) -> int:
+    """A DiagnosticStatus level as an int, for comparisons (max of several statuses)."""
+    return level[0] if isinstance(level, bytes) else int(level)
+
+
 def make_status(name, level, message, values=None, hardware_id='') -> DiagnosticStatus:
     st = DiagnosticStatus()
     st.name = name
-    st.level = bytes([level]) if isinstance(st.level, bytes) else level
+    # DiagnosticStatus.OK etc. are bytes in rclpy; accept them or plain ints.
+    st.level = level if isinstance(level, bytes) else bytes([int(level)])
     st.message = message
     st.hardware_id = hardware_id
     st.values = [KeyValue(key=str(k), value=_fmt(v)) for k, v in (values or {}).items()]

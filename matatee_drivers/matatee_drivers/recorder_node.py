@@ -98,6 +98,7 @@ class RecorderNode(Node):
         self._patterns = list(p.topics)
         self._exclude = list(p.exclude)
         self._depth = int(p.queue_depth)
+        self._burst = int(p.queue_depth)
         use_sim_time = self.get_parameter('use_sim_time').value
         clock = self.get_clock()
         self._now_ns = (lambda: clock.now().nanoseconds) if use_sim_time else time.time_ns
@@ -153,7 +154,7 @@ class RecorderNode(Node):
                 continue
             qos = subscription_qos([i.qos_profile for i in infos], self._depth)
             self._subs[topic] = self.create_subscription(
-                cls, topic, self._callback(handle), qos, raw=True)
+                cls, topic, self._callback(handle, topic), qos, raw=True)
             self.get_logger().info(
                 f'recording {topic} [{msgtype}] '
                 f'{"latched" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else ""}'.rstrip())
@@ -162,12 +163,28 @@ class RecorderNode(Node):
         self._skipped[topic] = why
         self.get_logger().warning(f'not recording {topic}: {why}')
 
-    def _callback(self, handle):
+    def _callback(self, handle, topic):
+        """The raw callback: queue this message, then drain what else the reader holds.
+
+        The default executor costs tens of microseconds per callback in Python; taking the
+        backlog here (rclpy's own take, under the handle's lock) costs a few, so a burst is
+        recorded at the writer's speed instead of the executor's."""
         put = self._writer.put
         now = self._now_ns
+        subs = self._subs
+        burst = self._burst
 
         def on_message(data):
             put(handle, now(), data)
+            sub = subs.get(topic)
+            if sub is None:
+                return
+            with sub.handle:
+                for _ in range(burst):
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    put(handle, now(), taken[0])
         return on_message
 
     # ------------------------------------------------------------ diagnostics, shutdown
@@ -197,40 +214,7 @@ class RecorderNode(Node):
 
 
 def main(args=None):
-    """run_node's life cycle, spun by rclpy's C++ EventsExecutor when there is one: the
-    default executor's per-message Python overhead caps a raw subscription at a few
-    thousand messages per second on this machine."""
-    try:
-        from rclpy.experimental import EventsExecutor
-    except ImportError:
-        return run_node(RecorderNode, args)
-    import signal
-    import sys
-
-    from rclpy.executors import ExternalShutdownException
-
-    from matatee_common.params import ParameterError
-
-    rclpy.init(args=args)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
-    try:
-        node = RecorderNode()
-    except (ParameterError, core_config.ConfigError, ValueError, OSError) as exc:
-        print(f'[RecorderNode] configuration error: {exc}', file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.close()
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(RecorderNode, args)
 
 
 if __name__ == '__main__':

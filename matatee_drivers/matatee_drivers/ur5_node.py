@@ -60,6 +60,8 @@ SAFETY_BIT_NAMES = {2: 'protective stopped', 3: 'recovery mode', 4: 'safeguard s
 SAFETY_STOP_MASK = sum(1 << b for b in SAFETY_BIT_NAMES)
 PROTECTIVE_STOPPED = 1 << 2
 RUNTIME_PLAYING = 2
+# s the robot-link process may take from spawn to its first message.
+LINK_START_TIMEOUT = 20.0
 # s between control-script uploads while it does not run (ur_rtde's own wait for PLAYING is 5 s).
 SCRIPT_START_WAIT = 5.0
 # s the script must be seen stopped, with no safety stop, before it is uploaded again: the two
@@ -136,7 +138,7 @@ class RobotLink:
         return now >= self.retry[key][0]
 
     def _failed(self, key, now):
-        at, backoff = self.retry[key]
+        backoff = self.retry[key][1]
         self.retry[key] = [now + backoff, min(2.0 * backoff, self.cfg['reconnect_max'])]
 
     def _succeeded(self, key):
@@ -476,7 +478,9 @@ class UR5Node(Node):
         child.close()
         self.proc, self.conn = proc, parent
         self.last_heartbeat = time.monotonic()
-        self.busy = ('start', time.monotonic() + self.p.connect_timeout)
+        # Spawning a Python process and importing ur_rtde, numpy and rclpy takes seconds on a
+        # loaded machine: its own allowance, before the link's first heartbeat.
+        self.busy = ('process start', time.monotonic() + LINK_START_TIMEOUT)
         threading.Thread(target=self._reader, args=(parent,), daemon=True, name='ur5_link_reader').start()
 
     def _reader(self, conn):
@@ -488,7 +492,10 @@ class UR5Node(Node):
                 return
             with self._lock:
                 self._inbox.append((time.monotonic(), msg))
-            self._guard.trigger()
+            try:
+                self._guard.trigger()
+            except Exception:   # the node is being destroyed
+                return
 
     def _to_link(self, *msg):
         try:

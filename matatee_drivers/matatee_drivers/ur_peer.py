@@ -6,8 +6,9 @@ RTDEControlInterface (see /work/shared/UR-RTDE-NOTES.md for the wire facts), and
 an arm where a test can check it:
 
 - joint state integrated at the controller rate (125 Hz for a 3.x controller); servoL targets go
-  through ur5_ik + select_closest (matatee_core.ur5_kinematics) to joint targets, tracked
-  under per-joint speed and acceleration limits (UR5Limits); actual_TCP_pose = FK(q) T_flange_tcp
+  through ur5_ik + select_closest (matatee_core.ur5_kinematics) to joint targets, tracked by
+  matatee_core.actuator_arm.ArmServo under per-joint speed and acceleration limits (UR5Limits;
+  default pi rad/s and 15 rad/s^2); actual_q is those joints, actual_TCP_pose = FK(q) T_flange_tcp
   as UR's axis-angle [x y z rx ry rz];
 - the control script is not run: its register handshake is mimicked (PLAYING after upload,
   robot_status_bits bit 1, output_int_register_0 = 1 ready / 2 done), and the commands ur5_node
@@ -16,17 +17,18 @@ an arm where a test can check it:
 - a test control API: protective_stop(), clear_protective_stop(), kill_script(), set_joints(),
   stop() (the robot vanishes: every socket closed) and the logs servo_log, stop_log, events.
 
-Not modelled: dynamics, payload, joint torques, force sensing, URScript execution, the 30003
-real-time state stream, the servo lookahead filter (gain and lookahead_time are recorded,
-tracking uses a braking-distance law instead), safety planes and joint-limit protective stops
-other than an unreachable servo target.
+Not modelled: dynamics, payload, joint torques, force sensing, URScript execution (commands
+other than those above are answered "done" and do nothing), the 30003 real-time state stream,
+the servo lookahead filter and gain (recorded; tracking is ArmServo's braking curve, so it is
+faster and stiffer than a real servoL), servoStop's deceleration argument (recorded; the joints
+brake at their acceleration limit), safety planes, speed/force limits and joint-limit protective
+stops (only an unreachable servo target stops the program), TCP speed limits.
 
 Run standalone: python -m matatee_drivers.ur_peer [--q0 ...] (Ctrl-C to stop).
 """
 from __future__ import annotations
 
 import argparse
-import math
 import socket
 import struct
 import threading
@@ -35,9 +37,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from matatee_core import rotation
-from matatee_core.actuator_arm import ArmGeometry, ArmServo
+from matatee_core.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, ArmServo
 from matatee_core.ur5_kinematics import UR5Limits, select_closest, ur5_fk, ur5_ik
+
+from .ur5_tcp import matrix_to_ur_pose as transform_to_pose
+from .ur5_tcp import ur_pose_to_matrix as pose_to_transform
 
 RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
@@ -151,18 +155,6 @@ def input_type(name):
     return t or 'NOT_FOUND'
 
 
-def pose_to_transform(pose6):
-    """4x4 transform of a UR pose [x y z rx ry rz] (m, axis-angle rad)."""
-    T = np.eye(4)
-    T[:3, :3] = rotation.rotvec_to_matrix(np.asarray(pose6[3:6], dtype=float))
-    T[:3, 3] = pose6[:3]
-    return T
-
-
-def transform_to_pose(T):
-    return np.concatenate([T[:3, 3], rotation.matrix_to_rotvec(T[:3, :3])])
-
-
 @dataclass
 class ServoPacket:
     """One servoL as the peer received it (the input registers of recipe 2)."""
@@ -213,7 +205,7 @@ class URPeer:
                  ports=(RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT), verbose=False):
         if host not in ('127.0.0.1', 'localhost'):
             raise ValueError(f'host must be loopback, got {host!r}')
-        q0 = np.array([0.0, -1.7, 1.9, -1.77, -1.5708, 0.0] if q0 is None else q0, dtype=float)
+        q0 = np.array(DEFAULT_Q_HOME if q0 is None else q0, dtype=float)
         if q0.shape != (6,) or not np.all(np.isfinite(q0)):
             raise ValueError(f'q0 must be 6 finite joint angles, got {q0!r}')
         if not rate > 0.0:
@@ -411,7 +403,7 @@ class URPeer:
         """Joint target of a servoL pose: IK of the flange, nearest the current joints."""
         st = self.state
         T_flange = pose_to_transform(pkt.pose) @ np.linalg.inv(pose_to_transform(st.tcp))
-        sols = ur5_ik(T_flange, self.limits)
+        sols = ur5_ik(T_flange, self.limits, q6_singular=st.arm.q[5])
         return select_closest(sols, st.arm.q, limits=self.limits)
 
     # ------------------------------------------------------------------ control script

@@ -284,3 +284,53 @@ def test_robot_vanishes_and_returns_node_reconnects(peer, graph, node):
         assert len(back.servo_log) > 10
     finally:
         back.stop()
+
+
+def test_half_open_robot_does_not_freeze_the_node(graph, tmp_path):
+    """A controller that accepts the RTDE connection and never answers: ur_rtde blocks (holding
+    the GIL) in its constructor. The node keeps reporting, restarts its robot link after
+    connect_timeout, and connects once a real controller answers."""
+    import socket
+    mute = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    mute.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    mute.bind(('127.0.0.1', ur_peer.RTDE_PORT))
+    mute.listen(8)                      # the kernel completes the handshake; nobody replies
+    proc = testing.NodeProcess('matatee_drivers', 'ur5_node', graph.domain, params_file=CONFIG,
+                               params={'robot_ip': '127.0.0.1', 'diagnostics_period': 0.2,
+                                       'connect_timeout': 1.0, 'reconnect_min': 0.2, 'reconnect_max': 0.5},
+                               log_dir=tmp_path)
+    peer = None
+    try:
+        assert graph.until(lambda: int(graph.value('connection', 'link_restarts', 0)) >= 2, 20), proc.output()
+        assert graph.diag['connection'][0] == 2
+        assert 'stalled in RTDE receive connect' in graph.value('connection', 'last_error')
+        # Reports kept coming while the link was stuck: the node itself never froze.
+        seen = []
+        graph.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: seen.append(time.monotonic()), 50)
+        assert graph.until(lambda: len(seen) >= 8, 5)
+        assert max(np.diff(seen)) < 0.9     # well under connect_timeout (1 s) between reports
+        mute.close()
+        peer = ur_peer.URPeer(Q0).start()
+        assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 20), proc.output()
+        assert graph.until(lambda: len(graph.poses) > 20, 5)
+        assert proc.alive()
+    finally:
+        mute.close()
+        if peer is not None:
+            peer.stop()
+        rc = proc.stop()
+    assert rc == 0, proc.output()
+
+
+@pytest.mark.parametrize('params, word', [({'tool_offset': [0.0, 0.0, 0.1]}, 'tool_offset'),
+                                          ({'control_rate': 1000.0}, 'control_rate'),
+                                          ({'reconnect_min': 2.0, 'reconnect_max': 1.0}, 'reconnect_max')])
+def test_bad_parameters_stop_the_node_with_a_message(tmp_path, params, word):
+    proc = testing.NodeProcess('matatee_drivers', 'ur5_node', testing.fresh_domain_id(), params_file=CONFIG,
+                               params=dict(params, robot_ip='127.0.0.1'), log_dir=tmp_path)
+    try:
+        proc.proc.wait(30)
+    finally:
+        rc = proc.stop()
+    assert rc == 2, proc.output()
+    assert word in proc.output()

@@ -146,14 +146,41 @@ def test_protective_stop_blocks_servol_until_the_script_is_uploaded_again(peer):
     assert len(peer.servo_log) == n_before + 1
 
 
-def test_stop_script_and_dashboard(peer):
+def test_stop_script_ends_the_program(peer):
     out = run_client('''
         c.stopScript()
-        time.sleep(0.1)
+        deadline = time.monotonic() + 5
+        while r.getRuntimeState() != 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
         out['runtime'] = r.getRuntimeState()
     ''')
     assert out['runtime'] == ur_peer.RUNTIME_STOPPED
     assert any(e[1] == 'stop_script' for e in peer.events)
+
+
+def test_script_death_on_demand_is_seen_by_the_client(peer):
+    body = '''
+        deadline = time.monotonic() + 10
+        out['running'] = c.isProgramRunning()
+        print('UP', flush=True)
+        while c.isProgramRunning() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        out['running_after_kill'] = c.isProgramRunning()
+        out['servo_after_kill'] = c.servoL(r.getActualTCPPose(), 0.3, 0.6, 0.008, 0.1, 300)
+    '''
+    proc = subprocess.Popen([sys.executable, '-c', client_code(body)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == 'UP'
+        peer.kill_script()
+        stdout, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    out = json.loads([ln for ln in stdout.splitlines() if ln.startswith('RESULT ')][-1][7:])
+    assert out['running'] is True and out['running_after_kill'] is False
+    assert out['servo_after_kill'] is False and peer.servo_log == []
 
 
 # ------------------------------------------------------------------ the arm model (no sockets)

@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'matatee_core'
@@ -9,6 +11,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        # config/ of the repository, for installs away from the checkout.
+        ('share/' + package_name + '/config', glob('../../config/*.yaml') + glob('../../config/*.csv')),
+        ('share/' + package_name + '/config/scenarios', glob('../../config/scenarios/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -150,7 +150,7 @@ def _interp_rows(t_src, values, t):
 
 def capsule_data_from_series(t_array, field, status, t_pose, p_c, R_c, sensors, *, noise_std,
                              t_imu=None, roll=None, pitch=None, frame='imu', calibration=None,
-                             actuator_field=None, stride=10, min_distance=0.07, max_pose_gap=0.05,
+                             actuator_field=None, stride=10, min_distance=0.10, max_pose_gap=0.05,
                              source=''):
     """CapsuleData from recorded series: array samples (t_array (S,), field
     (S, N, 3), status (S, N)), known probe poses (t_pose (M,), p_c (M, 3),

@@ -45,7 +45,8 @@ from .rotation import matrix_to_rpy, rot_x, rot_y, rpy_to_matrix
 __all__ = ['SCHEMA_VERSION', 'CALIBRATION_TOPIC', 'Calibration', 'nominal_calibration',
            'calibration_from_dict', 'load_calibration', 'parse_calibration_text',
            'resolve_calibration', 'calibration_text', 'save_calibration', 'to_calib_params',
-           'with_params', 'with_capsule', 'actuator_moment', 'capsule_axis_in_probe']
+           'with_params', 'with_capsule', 'actuator_moment', 'capsule_axis_in_probe',
+           'array_calibration', 'from_sweep_fit', 'from_capsule_fit']
 
 SCHEMA_VERSION = 1
 #: Where the recorder finds the calibration in force (std_msgs/String, latched, YAML text).
@@ -143,12 +144,14 @@ def resolve_calibration(cal, rig):
     """Fill every "nominal" section from rig (config.RigConfig): actuator Br,
     no tilt, offset (0, 0, flange_to_magnet); base from rig.arm_base; sensors
     identity with the rig's ids; capsule moment from rig.capsule."""
+    n = rig.array.count
+    if cal.sensor_ids is not None and 'sensors' not in cal.nominal and len(cal.sensor_ids) != n:
+        raise ConfigError(f'{cal.source}: sensors: {len(cal.sensor_ids)} entries, the rig has {n} sensors')
     if not cal.nominal:
         return cal
     kw = {}
     std = dict(cal.std)
     det = dict(cal.determined)
-    n = rig.array.count
     if 'actuator' in cal.nominal:
         kw.update(actuator_remanence=float(rig.actuator.remanence),
                   actuator_axis_tilt=_ro(np.zeros(2)),
@@ -168,9 +171,6 @@ def resolve_calibration(cal, rig):
         kw.update(capsule_moment=float(rig.capsule.moment), capsule_axis_tilt=_ro(np.zeros(2)))
         for k in ('capsule.moment', 'capsule.axis_tilt'):
             std[k], det[k] = None, False
-    if cal.sensor_ids is not None and 'sensors' not in cal.nominal \
-            and len(cal.sensor_ids) != n:
-        raise ConfigError(f'{cal.source}: sensors: {len(cal.sensor_ids)} entries, the rig has {n} sensors')
     return dataclasses.replace(cal, std=std, determined=det, nominal=frozenset(), **kw)
 
 
@@ -243,6 +243,94 @@ def actuator_moment(cal, volume):
     return moment_from_remanence(abs(cal.actuator_remanence), volume)
 
 
+def from_sweep_fit(cal, fit, source_bag='', date=None):
+    """cal updated with a calib_fit.SweepFit: actuator and base sections
+    (every parameter with its std and determined flag; base.rpy's std is
+    that of the rotation about {W} x, y, z), and the sensors when their
+    gains were fitted. A 'held' parameter keeps cal's std / flag."""
+    e = fit.estimates
+
+    def pick(names, key, default_det):
+        st = [e[n].std if e[n].determined else None for n in names]
+        old_d = cal.determined.get(key, default_det)
+        old_d = list(old_d) if isinstance(old_d, (tuple, list)) else [bool(old_d)] * len(names)
+        det = [e[n].determined if e[n].status != 'held' else old_d[k] for k, n in enumerate(names)]
+        if len(names) == 1:
+            return (st[0], det[0])
+        return (np.array([np.nan if v is None else v for v in st]), tuple(det))
+
+    std, det = {}, {}
+    groups = {'actuator.remanence': ['actuator.remanence'],
+              'actuator.axis_tilt': ['actuator.axis_tilt_x', 'actuator.axis_tilt_y'],
+              'actuator.magnet_offset': ['actuator.offset_x', 'actuator.offset_y', 'actuator.offset_z'],
+              'base.xyz': ['base.x', 'base.y', 'base.z'],
+              'base.rpy': ['base.rot_x', 'base.rot_y', 'base.rot_z']}
+    sections = []
+    for key, names in groups.items():
+        if any(e[n].status != 'held' for n in names):
+            std[key], det[key] = pick(names, key, False)
+            sec = key.split('.')[0]
+            if sec not in sections:
+                sections.append(sec)
+    if 'actuator' in sections:            # the section is written whole
+        for key in ('actuator.remanence', 'actuator.axis_tilt', 'actuator.magnet_offset'):
+            if key not in std:
+                std[key], det[key] = pick(groups[key], key, False)
+    if 'base' in sections:
+        for key in ('base.xyz', 'base.rpy'):
+            if key not in std:
+                std[key], det[key] = pick(groups[key], key, False)
+    if any(s == 'fitted' for s in fit.gain_status):
+        sections.append('sensors')
+        std['sensors.gain'] = _ro(fit.gain_std)
+        std['sensors.offset'] = _ro(fit.offset_std)
+        det['sensors.gain'] = tuple(s == 'fitted' for s in fit.gain_status)
+        det['sensors.offset'] = tuple(s == 'fitted' for s in fit.offset_status)
+    ok = np.isfinite(fit.residual_after)
+    summary = dict(cal.fit)
+    summary['sweep'] = {
+        'source': fit.source, 'poses': fit.n_poses,
+        'jacobian_rank': f'{fit.rank_requested} of {fit.n_requested}',
+        'not_determined': list(fit.not_determined), 'gauge': fit.gauge,
+        'chi2_per_dof': round(fit.chi2 / max(fit.dof, 1), 4),
+        'residual_rms_uT': {'before': round(float(np.sqrt(np.mean(fit.residual_before[ok] ** 2))) * 1e6, 4),
+                            'after': round(float(np.sqrt(np.mean(fit.residual_after[ok] ** 2))) * 1e6, 4),
+                            'noise': round(float(np.sqrt(np.mean(fit.noise[ok] ** 2))) * 1e6, 4)}}
+    return with_params(cal, fit.params, std=std, determined=det, source_bag=source_bag, date=date,
+                       fit=summary, sections=tuple(sections))
+
+
+def from_capsule_fit(cal, fit, source_bag='', date=None):
+    """cal updated with a calib_capsule.CapsuleFit (moment, axis tilt)."""
+    m, t = fit.values()
+    st = fit.status
+    ok = np.isfinite(fit.residual_after)
+    summary = {'source': fit.source, 'poses': fit.n_poses, 'jacobian_rank': f'{fit.rank} of {fit.n_free}',
+               'not_determined': list(fit.not_determined),
+               'residual_rms_uT': {'before': round(float(np.sqrt(np.mean(fit.residual_before[ok] ** 2))) * 1e6, 4),
+                                   'after': round(float(np.sqrt(np.mean(fit.residual_after[ok] ** 2))) * 1e6, 4)}}
+    return with_capsule(
+        cal, m, t, std={'capsule.moment': fit.moment_std,
+                        'capsule.axis_tilt': None if None in fit.axis_tilt_std else np.array(fit.axis_tilt_std)},
+        determined={'capsule.moment': st['capsule.moment'] == 'fitted',
+                    'capsule.axis_tilt': (st['capsule.axis_tilt_x'] == 'fitted',
+                                          st['capsule.axis_tilt_y'] == 'fitted')},
+        source_bag=source_bag, date=date, fit=summary)
+
+
+def array_calibration(cal):
+    """The sensor section as a loc_calibration.ArrayCalibration, the form
+    LocalizationPipeline(calibration=...) takes (a current background
+    replaces the offsets at use time)."""
+    from .loc_calibration import ArrayCalibration
+    cal._need('sensors')
+    n = len(cal.sensor_ids)
+    # A sensor whose gain was not determined keeps G = I and stays usable.
+    return ArrayCalibration(gain=np.array(cal.sensor_gain), offset=np.array(cal.sensor_offset),
+                            residual_rms=np.full(n, np.nan), samples=np.zeros(n, np.int64),
+                            valid=np.ones(n, bool))
+
+
 def capsule_axis_in_probe(cal):
     """The capsule moment direction in {C} (3,): R_y(ty) R_x(tx) e_z."""
     cal._need('capsule')
@@ -291,7 +379,8 @@ class _P:
         if a.shape != shape:
             self.fail(key, f'expected {"a number" if shape == () else "an array of shape " + str(shape)}'
                       + (' or null' if allow_null else ''), v)
-        flat = [self.num(f'{key}[{i}]' if shape else key, x, positive) for i, x in enumerate(a.ravel())]
+        flat = [math.nan if (x is None and allow_null) else
+                self.num(f'{key}[{i}]' if shape else key, x, positive) for i, x in enumerate(a.ravel())]
         return _ro(np.array(flat, dtype=float).reshape(shape))
 
     def param(self, key, v, shape, positive=False, nonneg_std=True):
@@ -299,7 +388,7 @@ class _P:
         self.table(key, v, ['value'], ['std', 'determined'])
         val = self.arr(f'{key}.value', v['value'], shape, positive)
         std = self.arr(f'{key}.std', v.get('std'), shape, allow_null=True)
-        if std is not None and np.any(std < 0):
+        if std is not None and np.any(np.asarray(std) < 0):
             self.fail(f'{key}.std', 'must be >= 0', v.get('std'))
         det = v.get('determined', True)
         if isinstance(det, list):
@@ -435,9 +524,12 @@ def load_calibration(path, rig=None):
 
 # ------------------------------------------------------------------ writing
 def _f(x):
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+    if x is None or not math.isfinite(float(x)):
         return 'null'
-    return repr(float(x))
+    s = repr(float(x))
+    # YAML 1.1 (PyYAML) reads "2e-05" as a string: the mantissa needs a dot.
+    m, e, ex = s.partition('e')
+    return f'{m}.0e{ex}' if e and '.' not in m else s
 
 
 def _lst(a):

@@ -228,7 +228,9 @@ def load_rig(path) -> RigConfig:
 
 
 def default_config_dir() -> Path:
-    """The repository's config/ when running from a checkout; else $MATATEE_CONFIG_DIR."""
+    """Where config/ is: $MATATEE_CONFIG_DIR if set; else the checkout this package was
+    built from (so edits to config/ take effect without a rebuild); else the copy installed
+    in <prefix>/share/matatee_core/config."""
     import os
     env = os.environ.get('MATATEE_CONFIG_DIR')
     if env:
@@ -237,4 +239,6 @@ def default_config_dir() -> Path:
     for parent in here.parents:
         if (parent / 'config' / 'rig.yaml').is_file():
             return parent / 'config'
+        if (parent / 'share' / 'matatee_core' / 'config' / 'rig.yaml').is_file():
+            return parent / 'share' / 'matatee_core' / 'config'
     raise ConfigError('cannot find config/rig.yaml: set MATATEE_CONFIG_DIR')

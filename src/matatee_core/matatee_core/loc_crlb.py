@@ -31,7 +31,8 @@ from scipy.linalg import solve_discrete_are
 
 from .field_dipole import capsule_field_and_jacobian, dipole_field_many
 
-__all__ = ['capsule_jacobian_6dof', 'fisher_information', 'fisher_information_6dof',
+__all__ = ['magnet_axis_d_roll_pitch', 'capsule_field_and_jacobian_6dof',
+           'capsule_jacobian_6dof', 'fisher_information', 'fisher_information_6dof',
            'CRLB', 'crlb', 'crlb_many', 'pcrb_recursion', 'steady_state_pcrb',
            'random_walk_process_noise']
 
@@ -52,10 +53,12 @@ def _mask(mask, n):
     return m
 
 
-def _axis_d_roll_pitch(roll, pitch, yaw):
+def magnet_axis_d_roll_pitch(roll, pitch, yaw):
     """d m_hat / d roll and d m_hat / d pitch (3, 2) for
     m_hat = R_z(yaw) R_y(pitch) R_x(roll) e_z
-          = [cg sb ca + sg sa, sg sb ca - cg sa, cb ca]."""
+          = [cg sb ca + sg sa, sg sb ca - cg sa, cb ca]
+    (a = roll, b = pitch, g = yaw; differentiated by hand, checked by finite
+    differences in test_loc_crlb)."""
     ca, sa = math.cos(roll), math.sin(roll)
     cb, sb = math.cos(pitch), math.sin(pitch)
     cg, sg = math.cos(yaw), math.sin(yaw)
@@ -64,20 +67,28 @@ def _axis_d_roll_pitch(roll, pitch, yaw):
     return np.column_stack([d_roll, d_pitch])
 
 
-def capsule_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
-    """d B / d [p_c, yaw, roll, pitch] (N, 3, 6). The first four columns are
-    the paper's J_i; b is linear in m, so d b / d angle = G(p) |m| d m_hat /
-    d angle with G the field of unit moments (columns from dipole_field_many)."""
+def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
+    """B (N, 3) and d B / d [p_c, yaw, roll, pitch] (N, 3, 6). The first four
+    columns are the paper's J_i (field_dipole.capsule_field_and_jacobian);
+    b is linear in m, so d b / d angle is eq. 1 evaluated for the moment
+    |m| d m_hat / d angle (both at once with dipole_field_many)."""
     s = np.asarray(sensors, dtype=float)
-    _, J4 = capsule_field_and_jacobian(s, position, yaw, roll, pitch, moment_magnitude)
+    B, J4 = capsule_field_and_jacobian(s, position, yaw, roll, pitch, moment_magnitude)
     p = np.asarray(position, dtype=float)
-    G = dipole_field_many(s, np.tile(p, (3, 1)), np.eye(3))   # (3 moments, N, 3)
-    G = G.transpose(1, 2, 0)                                   # (N, 3 field, 3 moment)
-    dm = float(moment_magnitude) * _axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
+    dm = float(moment_magnitude) * magnet_axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
+    d = dipole_field_many(s, np.stack([p, p]), dm.T)            # (2, N, 3)
     J = np.empty((s.shape[0], 3, 6))
     J[:, :, :4] = J4
-    J[:, :, 4:] = G @ dm
-    return J
+    J[:, :, 4] = d[0]
+    J[:, :, 5] = d[1]
+    return B, J
+
+
+def capsule_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
+    """d B / d [p_c, yaw, roll, pitch] (N, 3, 6); see
+    capsule_field_and_jacobian_6dof."""
+    return capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch,
+                                           moment_magnitude)[1]
 
 
 def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, sigma,

@@ -32,6 +32,17 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   per-sensor Mahalanobis gate on the predicted innovation, nu_i' S_i^-1 nu_i
   > chi2_3(p) with S_i = J_i P J_i' + sigma_i^2 I_3 (3 x 3 each); a whole
   update gate on NIS > chi2_3M(p) (update skipped, the prior kept).
+* Optionally (estimate_tilt, default) roll and pitch are states too: the
+  IMU's angles become a measurement (std imu_tilt_noise, default 1 deg: a
+  MEMS IMU's 0.2-0.3 deg includes a slowly varying bias that a white-noise
+  model would average into the estimate) instead of being taken as exact
+  (the paper's assumption, Sec. IV-C-1). The field pins the magnet axis
+  (2 DOF) far better than the IMU, and an axis error biases the position (a
+  tilted dipole looks like a displaced one); estimating the tilt removes
+  both. The rotation about the magnet axis stays with the IMU and the gyro:
+  the field of a dipole does not depend on it. The bound is loc_crlb.crlb(imu_sigma=...).
+  State then [p, yaw, roll, pitch (, v)]; all three angles are propagated
+  with the gyro by ZYX Euler-angle kinematics.
 * Information-form update (Gauss-Newton on the MAP cost, an iterated EKF;
   Bell & Cathey, IEEE TAC 38(2), 1993): Y = P_bar^-1 + H' W H (state-sized),
   never the 3N x 3N innovation covariance; the NIS comes from the Woodbury
@@ -46,13 +57,14 @@ import numpy as np
 from scipy.stats import chi2
 
 from .field_dipole import capsule_field_and_jacobian
+from .loc_crlb import capsule_field_and_jacobian_6dof
 from .loc_ekf_paper import EKFUpdate, check_field, check_mask
 from .loc_least_squares import wrap_angle
 from .rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
 
 __all__ = ['TeamFilter']
 
-_YAW = 3
+_YAW, _ROLL, _PITCH = 3, 4, 5
 
 
 def _real(v, name, lo=None):
@@ -76,31 +88,38 @@ class TeamFilter:
     """Capsule tracker; see the module docstring for the model.
 
     sensors (N, 3) m; moment_magnitude |m_c| A m^2.
-    motion_model: 'constant_velocity' (7 states) or 'random_walk' (4).
+    motion_model: 'constant_velocity' (velocity in the state) or
+    'random_walk'. estimate_tilt: roll and pitch as states, the IMU's as a
+    measurement of std imu_tilt_noise (rad).
     accel_noise q_a (m^2/s^3, constant velocity) / position_noise q_p (m^2/s,
-    random walk); yaw_noise q_yaw (rad^2/s) with a gyro sample,
-    yaw_noise_no_gyro without; velocity_damping: velocity is multiplied by
-    exp(-dt / tau) with tau = velocity_time_constant (s; inf = none).
+    random walk); yaw_noise / tilt_noise (rad^2/s) angle random walk with a
+    gyro sample, yaw_noise_no_gyro without; the velocity decays as
+    exp(-dt / velocity_time_constant) (s).
     sensor_noise: sigma per axis (T), scalar or (N,); capsule_model_error,
     actuator_model_error: the relative k_c, k_a; capsule_size_error: s_c
-    (m^2), 0 for a point dipole. sensor_gate, update_gate:
-    acceptance probabilities of the chi-square gates (None = no gate);
+    (m^2), 0 for a point dipole. sensor_gate, update_gate: acceptance
+    probabilities of the chi-square gates (None = no gate);
     max_rejected_fraction: if the per-sensor gate would drop more than this
     fraction, the prior is judged wrong rather than the sensors and no sensor
-    is dropped. max_iterations; another Gauss-Newton iteration runs while the last step
-    exceeds iterate_tol (m) in position or iterate_tol_yaw (rad) in yaw.
+    is dropped. max_iterations; another Gauss-Newton iteration runs while the
+    last step exceeds iterate_tol (m) in position or iterate_tol_yaw (rad) in
+    an angle. max_yaw_std (rad): cap on the yaw std.
+
+    State layout: x[0:3] = p, x[3] = yaw, (x[4], x[5] = roll, pitch), then
+    the velocity; `covariance` is always the 4 x 4 block of [x y z yaw].
     """
 
     name = 'team'
 
     def __init__(self, sensors, moment_magnitude, *, motion_model='constant_velocity',
-                 accel_noise=0.05, position_noise=1e-5, yaw_noise=1e-4,
+                 estimate_tilt=True, imu_tilt_noise=math.radians(1.0),
+                 accel_noise=0.05, position_noise=1e-5, yaw_noise=1e-4, tilt_noise=1e-4,
                  yaw_noise_no_gyro=0.1, velocity_time_constant=1.0,
                  sensor_noise=3e-7, capsule_model_error=0.012, capsule_size_error=1e-4,
                  actuator_model_error=0.01,
                  sensor_gate=0.9999, update_gate=1.0 - 1e-6, max_rejected_fraction=0.5,
-                 max_iterations=3, iterate_tol=5e-4, iterate_tol_yaw=2e-2, max_yaw_std=math.pi / 2,
-                 min_sensors=3):
+                 max_iterations=3, iterate_tol=5e-4, iterate_tol_yaw=2e-2,
+                 max_yaw_std=math.pi / 2, min_sensors=3):
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
             raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
@@ -113,10 +132,17 @@ class TeamFilter:
             raise ValueError("motion_model must be 'constant_velocity' or 'random_walk', "
                              f'got {motion_model!r}')
         self.motion_model = motion_model
-        self.dim = 7 if motion_model == 'constant_velocity' else 4
+        self.estimate_tilt = bool(estimate_tilt)
+        self.n_h = 6 if self.estimate_tilt else 4          # states the field depends on
+        self._iv = self.n_h if motion_model == 'constant_velocity' else None
+        self.dim = self.n_h + (3 if self._iv is not None else 0)
+        self.imu_tilt_noise = _real(imu_tilt_noise, 'imu_tilt_noise', 0.0)
+        if self.estimate_tilt and self.imu_tilt_noise <= 0:
+            raise ValueError(f'imu_tilt_noise must be > 0, got {imu_tilt_noise!r}')
         self.accel_noise = _real(accel_noise, 'accel_noise', 0.0)
         self.position_noise = _real(position_noise, 'position_noise', 0.0)
         self.yaw_noise = _real(yaw_noise, 'yaw_noise', 0.0)
+        self.tilt_noise = _real(tilt_noise, 'tilt_noise', 0.0)
         self.yaw_noise_no_gyro = _real(yaw_noise_no_gyro, 'yaw_noise_no_gyro', 0.0)
         tau = float(velocity_time_constant)
         if not tau > 0:
@@ -132,7 +158,7 @@ class TeamFilter:
         self.sensor_gate = None if sensor_gate is None else _prob(sensor_gate, 'sensor_gate')
         self.update_gate = None if update_gate is None else _prob(update_gate, 'update_gate')
         self._gate3 = math.inf if sensor_gate is None else float(chi2.ppf(self.sensor_gate, 3))
-        dofs = np.arange(3 * n + 1)
+        dofs = np.arange(3 * n + 3)
         self._gate_all = (np.full(dofs.size, np.inf) if update_gate is None else
                           np.r_[np.inf, chi2.ppf(self.update_gate, dofs[1:])])
         self.max_rejected_fraction = _real(max_rejected_fraction, 'max_rejected_fraction', 0.0)
@@ -147,8 +173,8 @@ class TeamFilter:
             raise ValueError(f'min_sensors must be >= 2, got {min_sensors!r}')
         self.x = None
         self.P = None
-        self.roll = 0.0
-        self.pitch = 0.0
+        self._roll = 0.0      # IMU angles, when not estimated
+        self._pitch = 0.0
         self._fq = None
 
     # --- state ---------------------------------------------------------------
@@ -163,33 +189,49 @@ class TeamFilter:
         return self.P[:4, :4].copy()
 
     @property
+    def roll(self):
+        """Roll used by the model (rad): the state's, or the last IMU value."""
+        return float(self.x[_ROLL]) if self.estimate_tilt and self.x is not None else self._roll
+
+    @property
+    def pitch(self):
+        return float(self.x[_PITCH]) if self.estimate_tilt and self.x is not None else self._pitch
+
+    @property
     def velocity(self):
-        return self.x[4:7].copy() if self.dim == 7 else np.zeros(3)
+        return self.x[self._iv:self._iv + 3].copy() if self._iv is not None else np.zeros(3)
 
     def initialize(self, x0, roll, pitch, P0=None, velocity=None):
         """Start at x0 = [p, yaw] with 4 x 4 covariance P0 (default: 1 mm,
-        ~3 deg std; e.g. the LS covariance); velocity (3,) m/s (default 0,
-        std 20 mm/s) for the constant velocity model."""
+        ~3 deg std; e.g. the LS covariance) and the IMU's roll, pitch;
+        velocity (3,) m/s (default 0, std 20 mm/s) for the constant velocity
+        model."""
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (4,) or not np.isfinite(x0).all():
             raise ValueError(f'x0 must be a finite [x, y, z, yaw], got {x0!r}')
         P0 = np.diag([1e-6, 1e-6, 1e-6, 3e-3]) if P0 is None else np.array(P0, dtype=float)
         if P0.shape != (4, 4) or not np.isfinite(P0).all():
             raise ValueError(f'P0 must be a finite 4 x 4 matrix, got shape {P0.shape}')
+        roll, pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
+        v = None
+        if velocity is not None and self._iv is not None:
+            v = np.asarray(velocity, dtype=float)
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f'velocity must be a finite 3-vector, got {velocity!r}')
         x = np.zeros(self.dim)
         x[:4] = x0
         x[_YAW] = wrap_angle(x[_YAW])
         P = np.zeros((self.dim, self.dim))
         P[:4, :4] = 0.5 * (P0 + P0.T)
-        if self.dim == 7:
-            if velocity is not None:
-                v = np.asarray(velocity, dtype=float)
-                if v.shape != (3,) or not np.isfinite(v).all():
-                    raise ValueError(f'velocity must be a finite 3-vector, got {velocity!r}')
-                x[4:] = v
-            P[4:, 4:] = np.eye(3) * 0.02 ** 2
+        if self.estimate_tilt:
+            x[_ROLL], x[_PITCH] = roll, pitch
+            P[_ROLL, _ROLL] = P[_PITCH, _PITCH] = self.imu_tilt_noise ** 2
+        if self._iv is not None:
+            if v is not None:
+                x[self._iv:] = v
+            P[self._iv:, self._iv:] = np.eye(3) * 0.02 ** 2
         self.x, self.P = x, P
-        self.roll, self.pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
+        self._roll, self._pitch = roll, pitch
         self._cap_yaw()
 
     def _require(self):
@@ -214,25 +256,27 @@ class TeamFilter:
         return self._fq[1].copy(), self._fq[2].copy()
 
     def _transition(self, dt):
-        d = self.dim
+        d, iv = self.dim, self._iv
         F = np.eye(d)
         Q = np.zeros((d, d))
         Q[_YAW, _YAW] = self.yaw_noise * dt
-        if d == 4:
+        if self.estimate_tilt:
+            Q[_ROLL, _ROLL] = Q[_PITCH, _PITCH] = self.tilt_noise * dt
+        if iv is None:
             Q[:3, :3] = np.eye(3) * self.position_noise * dt
         else:
             a = math.exp(-dt / self.velocity_time_constant)
-            F[:3, 4:] = np.eye(3) * dt
-            F[4:, 4:] = np.eye(3) * a
+            F[:3, iv:] = np.eye(3) * dt
+            F[iv:, iv:] = np.eye(3) * a
             q = self.accel_noise
             Q[:3, :3] = np.eye(3) * q * dt ** 3 / 3.0
-            Q[:3, 4:] = Q[4:, :3] = np.eye(3) * q * dt ** 2 / 2.0
-            Q[4:, 4:] = np.eye(3) * q * dt
+            Q[:3, iv:] = Q[iv:, :3] = np.eye(3) * q * dt ** 2 / 2.0
+            Q[iv:, iv:] = np.eye(3) * q * dt
         return F, Q
 
     def predict(self, dt, accel=None, gyro=None):
         """Advance by dt (s). gyro (3,) rad/s, probe frame (None: no IMU
-        sample, yaw held with the larger yaw_noise_no_gyro). accel is
+        sample, the angles held with the larger yaw_noise_no_gyro). accel is
         accepted for interface parity with PaperEKF and not used."""
         self._require()
         dt = _real(dt, 'dt', 0.0)
@@ -240,33 +284,45 @@ class TeamFilter:
             a = np.asarray(accel, dtype=float)
             if a.shape != (3,) or not np.isfinite(a).all():
                 raise ValueError(f'accel must be a finite 3-vector, got {accel!r}')
-        F, Q = self.transition(dt)
+        w = None
         if gyro is not None:
             w = np.asarray(gyro, dtype=float)
             if w.shape != (3,) or not np.isfinite(w).all():
                 raise ValueError(f'gyro must be a finite 3-vector, got {gyro!r}')
-            yaw = self._yaw_after(w, dt)
-        else:
-            yaw = self.x[_YAW]
-            Q[_YAW, _YAW] = self.yaw_noise_no_gyro * dt
+        F, Q = self.transition(dt)
         x = F @ self.x
-        x[_YAW] = wrap_angle(yaw)
+        if w is not None:
+            r, p, y = self._angles_after(w, dt)
+            x[_YAW] = y
+            if self.estimate_tilt:
+                x[_ROLL], x[_PITCH] = wrap_angle(r), p
+        else:
+            Q[_YAW, _YAW] = self.yaw_noise_no_gyro * dt
+            if self.estimate_tilt:
+                Q[_ROLL, _ROLL] = Q[_PITCH, _PITCH] = self.yaw_noise_no_gyro * dt
+        x[_YAW] = wrap_angle(x[_YAW])
         P = F @ self.P @ F.T + Q
         self.x, self.P = x, 0.5 * (P + P.T)
         self._cap_yaw()
 
-    def _yaw_after(self, w, dt):
-        """Yaw of R_c R{omega dt}. ZYX Euler-angle kinematics, yaw_dot =
-        (w_y sin(roll) + w_z cos(roll)) / cos(pitch) (e.g. Titterton & Weston,
-        "Strapdown Inertial Navigation Technology", 2004, eq. 3.52): first
-        order in dt like the composition, and a few scalar operations. Near
-        gimbal lock the exact composition (paper eq. 18) is used."""
-        cp = math.cos(self.pitch)
+    def _angles_after(self, w, dt):
+        """(roll, pitch, yaw) of R_c R{omega dt} (paper eq. 18). ZYX
+        Euler-angle kinematics (e.g. Titterton & Weston, "Strapdown Inertial
+        Navigation Technology", 2004, eq. 3.52):
+            roll_dot  = w_x + (w_y sin r + w_z cos r) tan p
+            pitch_dot = w_y cos r - w_z sin r
+            yaw_dot   = (w_y sin r + w_z cos r) / cos p
+        first order in dt like the composition, and a few scalar operations.
+        Near gimbal lock the exact composition is used."""
+        r, p, y = self.roll, self.pitch, float(self.x[_YAW])
+        cp = math.cos(p)
         if abs(cp) < 0.05:
-            R = rpy_to_matrix(self.roll, self.pitch, self.x[_YAW]) @ rotvec_to_matrix(w * dt)
-            return matrix_to_rpy(R)[2]
-        sr, cr = math.sin(self.roll), math.cos(self.roll)
-        return self.x[_YAW] + dt * (w[1] * sr + w[2] * cr) / cp
+            R = rpy_to_matrix(r, p, y) @ rotvec_to_matrix(w * dt)
+            return matrix_to_rpy(R)
+        sr, cr = math.sin(r), math.cos(r)
+        u = w[1] * sr + w[2] * cr
+        return (r + dt * (w[0] + u * math.sin(p) / cp), p + dt * (w[1] * cr - w[2] * sr),
+                y + dt * u / cp)
 
     # --- measurement ---------------------------------------------------------
 
@@ -286,12 +342,28 @@ class TeamFilter:
             var = var + (self.actuator_model_error ** 2) * np.sum(ba ** 2, axis=1)
         return var
 
+    def _model(self, sensors, x, roll, pitch):
+        """B and d B / d x[:n_h] at state x (roll, pitch: the IMU's when not
+        estimated)."""
+        mm = self.moment_magnitude
+        if self.estimate_tilt:
+            return capsule_field_and_jacobian_6dof(sensors, x[:3], x[_YAW], x[_ROLL],
+                                                   x[_PITCH], mm)
+        return capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
+
+    def _angle_diff(self, dx):
+        dx[_YAW] = wrap_angle(dx[_YAW])
+        if self.estimate_tilt:
+            dx[_ROLL] = wrap_angle(dx[_ROLL])
+        return dx
+
     def update(self, field, roll, pitch, mask=None, actuator_field=None):
         """One measurement update. field: capsule field b~_c (N, 3) T;
-        roll, pitch: IMU angles now (rad); mask (N,) bool usable sensors;
-        actuator_field (N, 3) T: the actuator model field at the sensors
-        (for the model-error term; None = no actuator). Returns EKFUpdate,
-        whose mask is the set of sensors actually used."""
+        roll, pitch: IMU angles now (rad) -- exact, or with estimate_tilt a
+        measurement; mask (N,) bool usable sensors; actuator_field (N, 3) T:
+        the actuator model field at the sensors (for the model-error term;
+        None = no actuator). Returns EKFUpdate, whose mask is the set of
+        sensors actually used (nis/dof include the IMU angles if estimated)."""
         self._require()
         n = self.n_sensors
         z = check_field(field, n)
@@ -302,18 +374,17 @@ class TeamFilter:
             mask &= np.isfinite(actuator_field).all(axis=1)
         idx = np.flatnonzero(mask)
         if idx.size < self.min_sensors:
-            self.roll, self.pitch = roll, pitch
+            self._roll, self._pitch = roll, pitch
             return EKFUpdate(False, math.nan, math.nan, 3 * idx.size, idx.size, mask,
                              reason=f'only {idx.size} usable sensors (< {self.min_sensors})')
-        x0, P0, d = self.x.copy(), self.P, self.dim
-        mm = self.moment_magnitude
-        B, J = capsule_field_and_jacobian(self.sensors[idx], x0[:3], x0[_YAW], roll, pitch, mm)
+        x0, P0, d, nh = self.x.copy(), self.P, self.dim, self.n_h
+        B, J = self._model(self.sensors[idx], x0, roll, pitch)
         nu = z[idx] - B
         var = self.measurement_variance(B, actuator_field, idx, x0[:3])
         prior_mismatch = False
         if self.sensor_gate is not None:
-            # Per-sensor gate: S_i = J_i P4 J_i' + var_i I (only [p, yaw] enter h).
-            S = J @ P0[:4, :4] @ J.transpose(0, 2, 1)
+            # Per-sensor gate: S_i = J_i P_h J_i' + var_i I (P_h: the states h depends on).
+            S = J @ P0[:nh, :nh] @ J.transpose(0, 2, 1)
             S[:, [0, 1, 2], [0, 1, 2]] += var[:, None]
             d2 = np.einsum('ni,ni->n', nu, np.linalg.solve(S, nu[:, :, None])[:, :, 0])
             keep = d2 <= self._gate3
@@ -325,21 +396,40 @@ class TeamFilter:
         used[idx] = True
         w3 = np.repeat(1.0 / var, 3)                   # W = diag(1 / sigma_i^2), per component
         Y0 = np.linalg.inv(P0)
-        Hf = J.reshape(-1, 4)
-        HtW = Hf.T * w3
-        nuf = nu.reshape(-1)
-        Y = Y0.copy()
-        Y[:4, :4] += HtW @ Hf
-        gd = np.zeros(d)
-        gd[:4] = HtW @ nuf
+        w_imu = 1.0 / self.imu_tilt_noise ** 2 if self.estimate_tilt else 0.0
+        z_imu = np.array([roll, pitch])
+
+        def information(J, r, x):
+            """Y and g = H' W r + H_imu' R^-1 r_imu + Y0 (x0 - x) at x."""
+            Hf = J.reshape(-1, nh)
+            HtW = Hf.T * w3
+            Y = Y0.copy()
+            Y[:nh, :nh] += HtW @ Hf
+            g = Y0 @ self._angle_diff(x0 - x)
+            g[:nh] += HtW @ r.reshape(-1)
+            if w_imu:
+                Y[_ROLL, _ROLL] += w_imu
+                Y[_PITCH, _PITCH] += w_imu
+                r_imu = z_imu - x[[_ROLL, _PITCH]]
+                r_imu[0] = wrap_angle(r_imu[0])
+                g[[_ROLL, _PITCH]] += w_imu * r_imu
+            return Y, g
+
+        Y, g = information(J, nu, x0)
         Yinv = np.linalg.inv(Y)
-        delta = Yinv @ gd
-        # Woodbury: nu' S^-1 nu = nu' W nu - g' Y^-1 g.
-        nis = float(nuf @ (w3 * nuf) - gd @ delta)
+        delta = Yinv @ g
+        nuf = nu.reshape(-1)
+        # Woodbury: nu' S^-1 nu = nu' W nu - g' Y^-1 g (field and IMU together).
+        nis = float(nuf @ (w3 * nuf) - g @ delta)
         dof = nuf.size
+        if w_imu:
+            r_imu = z_imu - x0[[_ROLL, _PITCH]]
+            r_imu[0] = wrap_angle(r_imu[0])
+            nis += float(w_imu * (r_imu @ r_imu))
+            dof += 2
         innov_rms = float(np.sqrt(np.mean(nuf * nuf)))
         if nis > self._gate_all[dof]:
-            self.roll, self.pitch = roll, pitch
+            self._roll, self._pitch = roll, pitch
             return EKFUpdate(False, innov_rms, nis, dof, idx.size, used,
                              reason=f'update gated: NIS {nis:.3g} > chi2_{dof} threshold '
                                     f'{self._gate_all[dof]:.3g}'
@@ -349,24 +439,17 @@ class TeamFilter:
         s_sub, zs = self.sensors[idx], z[idx]
         while it < self.max_iterations and (
                 delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol ** 2
-                or abs(delta[_YAW]) > self.iterate_tol_yaw):
-            x[_YAW] = wrap_angle(x[_YAW])
-            B, J = capsule_field_and_jacobian(s_sub, x[:3], x[_YAW], roll, pitch, mm)
-            Hf = J.reshape(-1, 4)
-            HtW = Hf.T * w3
-            Y = Y0.copy()
-            Y[:4, :4] += HtW @ Hf
-            dx = x0 - x
-            dx[_YAW] = wrap_angle(dx[_YAW])
-            gd = Y0 @ dx
-            gd[:4] += HtW @ (zs - B).reshape(-1)
+                or np.abs(delta[_YAW:nh]).max() > self.iterate_tol_yaw):
+            self._angle_diff(x)
+            B, J = self._model(s_sub, x, roll, pitch)
+            Y, g = information(J, zs - B, x)
             Yinv = np.linalg.inv(Y)
-            delta = Yinv @ gd
+            delta = Yinv @ g
             x = x + delta
             it += 1
-        x[_YAW] = wrap_angle(x[_YAW])
+        self._angle_diff(x)
         self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
-        self.roll, self.pitch = roll, pitch
+        self._roll, self._pitch = roll, pitch
         self._cap_yaw()
         return EKFUpdate(True, innov_rms, nis, dof, idx.size, used,
                          reason='prior mismatch: per-sensor gate disabled' if prior_mismatch else '',

@@ -426,7 +426,13 @@ class LocalizationPipeline:
         # Keep the last yaw if the axis is vertical (yaw unobservable).
         last = self.last_estimate
         yaw_prior = last.yaw if last is not None and math.isfinite(last.yaw) else 0.0
-        res = self.ls.solve(z, roll, pitch, mask=mask, yaw_prior=yaw_prior)
+        sigma = None
+        if self.filter_name == 'team':
+            # Weighted by the team's noise model (without the capsule terms,
+            # unknown before the fix): sensors under the actuator count less.
+            var = self.filter.measurement_variance(np.zeros_like(z), b_a)
+            sigma = np.sqrt(var)
+        res = self.ls.solve(z, roll, pitch, mask=mask, yaw_prior=yaw_prior, sigma=sigma)
         self.health.on_reinit(t, res.success, f'global LS failed: {res.reason}')
         if not res.success:
             return self._estimate(t, None, degraded, reason=self.health.reason)
@@ -478,6 +484,7 @@ class LocalizationPipeline:
             else:
                 u = self.filter.update(z, roll, pitch, mask=mask)
             x = self.filter.x[:4].copy()
+            roll, pitch = self.filter.roll, self.filter.pitch   # estimated, or the IMU's
             used = u.mask
             nis, dof = u.nis, u.dof
             rms, rel = self._residual(z, used, x, roll, pitch)

@@ -442,8 +442,9 @@ def load_scenario(path):
 
 
 def scenario_dir():
-    """config/scenarios of the repository (next to src/)."""
-    return Path(__file__).resolve().parents[3] / 'config' / 'scenarios'
+    """config/scenarios (see config.default_config_dir)."""
+    from .config import default_config_dir
+    return default_config_dir() / 'scenarios'
 
 
 # ------------------------------------------------------------------- scripts

@@ -9,10 +9,12 @@ from matatee_core.field_dipole import capsule_field_and_jacobian, stack_jacobian
 from matatee_core.loc_crlb import crlb, fisher_information, steady_state_pcrb
 from matatee_core.loc_filter_team import TeamFilter
 from matatee_core.loc_least_squares import CapsuleLeastSquares
+from matatee_core.rotation import axis_angle_between, magnet_axis
 
 SIGMA = 3e-7
-# Dipole-model data: no model error to budget for.
-EXACT = dict(capsule_model_error=0.0, capsule_size_error=0.0, actuator_model_error=0.0)
+# Dipole-model data and exact IMU angles: no model error to budget for.
+EXACT = dict(capsule_model_error=0.0, capsule_size_error=0.0, actuator_model_error=0.0,
+             estimate_tilt=False)
 
 
 @pytest.mark.parametrize('model', ['constant_velocity', 'random_walk'])
@@ -129,30 +131,40 @@ def test_measurement_variance_closed_form():
     assert v[0] == pytest.approx(1e-14 + (0.01 ** 2 + (2e-4 / 0.01) ** 2) * 1e-10, rel=1e-12)
 
 
-def _nees_runs(model, n_runs=100, n_steps=40, seed=11):
-    """Monte Carlo runs with the truth drawn from the filter's own model."""
+def _nees_runs(model, n_runs=100, n_steps=40, seed=11, tilt=False):
+    """Monte Carlo runs with the truth drawn from the filter's own model
+    (tilt: roll, pitch random-walk too and the IMU reads them with white
+    noise of the filter's imu_tilt_noise)."""
     rng = np.random.default_rng(seed)
     r, pi = 0.4, -0.3
-    kw = dict(motion_model=model, sensor_noise=SIGMA, position_noise=1e-6, accel_noise=1e-3,
-              yaw_noise=1e-4, sensor_gate=None, update_gate=None, **EXACT)
+    kw = dict(EXACT, motion_model=model, sensor_noise=SIGMA, position_noise=1e-6,
+              accel_noise=1e-3, yaw_noise=1e-4, sensor_gate=None, update_gate=None,
+              estimate_tilt=tilt, tilt_noise=1e-4)
     f = TeamFilter(SENSORS, MOMENT, **kw)
     F, Q = f.transition(0.01)
     Lq = np.linalg.cholesky(Q)
     P0 = np.diag([1e-8, 1e-8, 1e-8, 1e-4])
+    s_imu = f.imu_tilt_noise
     nees, err2 = [], []
     for _ in range(n_runs):
         truth = np.zeros(f.dim)
         truth[:4] = [0.05, -0.03, 0.12, 1.0]
+        if tilt:
+            truth[4:6] = [r + rng.normal(0, s_imu), pi + rng.normal(0, s_imu)]
         x0 = truth[:4] + rng.multivariate_normal(np.zeros(4), P0)
         f.initialize(x0, r, pi, P0=P0)
-        if f.dim == 7:
-            f.P[4:, 4:] = 0.0
-            f.P[4:, 4:] += np.eye(3) * 1e-12     # truth starts at rest, known
+        if f._iv is not None:
+            iv = f._iv
+            f.P[iv:, iv:] = np.eye(3) * 1e-12     # truth starts at rest, known
         for k in range(n_steps):
             truth = F @ truth + Lq @ rng.normal(size=f.dim)
+            tr, tp = (truth[4], truth[5]) if tilt else (r, pi)
             f.predict(0.01, None, np.zeros(3))
-            z = dipole_capsule(truth[:3], r, pi, truth[3]) + rng.normal(0, SIGMA, (36, 3))
-            f.update(z, r, pi)
+            z = dipole_capsule(truth[:3], tr, tp, truth[3]) + rng.normal(0, SIGMA, (36, 3))
+            if tilt:
+                f.update(z, tr + rng.normal(0, s_imu), tp + rng.normal(0, s_imu))
+            else:
+                f.update(z, r, pi)
         e = f.x[:4] - truth[:4]
         e[3] = math.remainder(e[3], 2 * math.pi)
         nees.append(e @ np.linalg.solve(f.covariance, e))
@@ -172,6 +184,37 @@ def test_nees_consistency_and_posterior_bound(model):
     P_bound = steady_state_pcrb(I4, Q, F)
     ratio = math.sqrt(err2.mean() / np.trace(P_bound[:3, :3]))
     assert 0.7 < ratio < 1.5, ratio
+
+
+def test_nees_consistency_with_estimated_tilt():
+    nees, err2, f, Q, (r, pi, truth) = _nees_runs('random_walk', seed=13, tilt=True)
+    R = nees.size
+    lo, hi = chi2.ppf([0.025, 0.975], 4 * R) / R
+    assert lo < nees.mean() < hi, (nees.mean(), lo, hi)
+    assert f.estimate_tilt and f.dim == 6
+
+
+def test_estimated_tilt_removes_a_biased_imu():
+    # IMU roll/pitch 0.4 deg off (a fixed bias): the field pins the magnet
+    # axis, so the estimated axis ends far closer to the truth than the
+    # IMU's, and the position is not dragged off by the wrong axis. (The
+    # rotation about the axis itself is invisible to the field.)
+    p, r, pi, y = np.array([0.03, -0.05, 0.15]), 0.3, -0.2, 0.9
+    bias = math.radians(0.4)
+    axis_imu = axis_angle_between(magnet_axis(r + bias, pi - bias, y), magnet_axis(r, pi, y))
+    errs = {}
+    for tilt in (True, False):
+        f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
+                       **dict(EXACT, estimate_tilt=tilt))
+        f.initialize(np.r_[p, y], r + bias, pi - bias)
+        for _ in range(100):
+            f.predict(0.01, None, np.zeros(3))
+            f.update(dipole_capsule(p, r, pi, y), r + bias, pi - bias)
+        axis = axis_angle_between(magnet_axis(f.roll, f.pitch, f.x[3]), magnet_axis(r, pi, y))
+        errs[tilt] = (axis, np.linalg.norm(f.x[:3] - p))
+    assert errs[True][0] < 0.05 * axis_imu
+    assert errs[False][0] > 0.5 * axis_imu        # held to the IMU's (yaw absorbs a little)
+    assert errs[True][1] < 0.05 * errs[False][1] and errs[True][1] < 2e-5
 
 
 def test_bad_inputs_raise_and_state_is_unchanged():

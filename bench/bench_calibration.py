@@ -1,0 +1,382 @@
+#!/usr/bin/env python3
+"""Calibration of the actuator magnet, robot base and sensors from a sweep,
+and of the capsule from the spiral, in simulation; localization on the
+20-fixed-point protocol before and after.
+
+The simulated rig (bench/calib_bench_sim.py, built on matatee_core.sim_sensors)
+has its true parameters drawn away from the nominal ones with the issue's
+spreads: actuator Br +-2 %, axis +-1 deg, flange offset +-2 mm, base
++-3 mm / +-0.5 deg (uniform), sensor gains 2 % and misalignment 1 deg
+(1-sigma, the sim's Gaussian error model), capsule Br +-2 %; plus the sim's
+offsets, Earth field, 3 mG noise, 1.5 mG quantization and clipping, and the
+IMU's roll/pitch bias (0.2 deg 1-sigma). The estimator side knows only the
+nominal values (rig.yaml, actuator_arm defaults).
+
+1. Sweep (docs/calibration.md): 90 poses (3 x 3 positions x 2 heights x
+   5 axes, joint 6 cycling 0 / +-90 deg), 1.5 s dwell, 1 s moves; the driver
+   reports poses through the nominal calibration. `sweep_from_series` +
+   `fit_sweep` (actuator, base, sensors). Also the scenario grid of
+   config/scenarios/calibration_sweep.yaml, for its identifiability.
+2. Capsule: held on the spiral path (tilted probe, no actuator), IMU frame;
+   `fit_capsule` after the sweep's sensor correction.
+3. Fixed points (paper Sec. V-B, Table I): 20 points at 50-200 mm, the
+   actuator on an S 250 mm above each, the probe tilted (roll 25, pitch -15,
+   yaw 30 deg, so yaw is observable, as in bench_localization_accuracy),
+   team filter via LocalizationPipeline, each point its own trial.
+   Before: the nominal calibration. After: the fitted one (reported actuator
+   pose through the fitted base and flange transform, fitted Br, sensor
+   correction, fitted capsule moment).
+
+Targets: residual field after calibration within 1.5x the sensor noise (per
+sensor, on the dwell means against their standard error, and per sample
+against the per-sample noise); fixed-point error after calibration at or
+below Table I at every height (per height, RMS 3D position error against
+the paper's sqrt(sum over axes of mean^2 + std^2), same for orientation).
+
+Writes bench/results/calibration.json (and calibration_bench.yaml, the
+calibration file produced). Usage: python bench/bench_calibration.py [--points N] [--seed S]
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve()
+sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
+sys.path.insert(0, str(HERE.parent))
+
+import calib_bench_sim as sim  # noqa: E402
+from matatee_core import calib_capsule, calib_file, calib_fit, calib_model  # noqa: E402
+from matatee_core.config import load_rig  # noqa: E402
+from matatee_core.loc_health import LocalizationPipeline  # noqa: E402
+from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.loc_separation import ActuatorParams  # noqa: E402
+from matatee_core.rotation import axis_angle_between, rotation_angle  # noqa: E402
+from matatee_core.sim_scenarios import load_scenario, scenario_dir  # noqa: E402
+
+RESULTS = HERE.parent / 'results' / 'calibration.json'
+CAL_OUT = HERE.parent / 'results' / 'calibration_bench.yaml'
+TILT_RPY = tuple(math.radians(a) for a in (25.0, -15.0, 30.0))
+NOISE = 3e-7
+LSB = 1.5e-7
+WARMUP = 0.5                       # s after each point's start, not scored
+# Table I (paper): per height, signed mean +- std per axis (mm; deg).
+TABLE_I = {
+    50: ([(-2.23, 6.24), (1.86, 6.99), (4.69, 8.50)], [(5.71, 7.57), (0.23, 0.20), (5.72, 7.56)]),
+    100: ([(-2.11, 3.78), (1.75, 1.17), (-0.18, 1.15)], [(1.05, 0.81), (0.26, 0.31), (1.12, 0.78)]),
+    150: ([(-1.39, 6.18), (2.06, 3.73), (-0.48, 3.31)], [(3.11, 2.10), (0.34, 0.42), (3.14, 2.09)]),
+    200: ([(-2.42, 8.10), (3.97, 5.16), (-2.23, 8.12)], [(4.11, 3.35), (0.29, 0.34), (4.13, 3.34)]),
+}
+POINTS = [(x, y, z) for z in (0.05, 0.10, 0.15, 0.20)
+          for (x, y) in ((-0.18, -0.18), (-0.18, 0.18), (0.0, 0.0), (0.18, -0.18), (0.18, 0.18))]
+
+
+def paper_rms(rows):
+    return math.sqrt(sum(m * m + s * s for m, s in rows))
+
+
+def rms(x):
+    x = np.asarray(x, float)
+    return float(np.sqrt(np.mean(x ** 2))) if x.size else math.nan
+
+
+# ------------------------------------------------------------------ 1. sweep
+def parameter_table(rig, fit, R_ref):
+    """Fitted vs true, with the gauge-consistent truth for Br (true Br times
+    the true mean diagonal gain: the sweep measures their product)."""
+    T = rig.truth
+    s_true = float(np.mean(np.trace(T.sensor_gain, axis1=1, axis2=2)) / 3.0)
+    th_t = calib_model.global_vector(T, R_ref)
+    th_n = np.array([fit.estimates[n].start for n in calib_model.GLOBAL_NAMES])
+    th_f = calib_model.global_vector(fit.params, R_ref)
+    rows = {}
+    for j, name in enumerate(calib_model.GLOBAL_NAMES):
+        e = fit.estimates[name]
+        truth = th_t[j] * (s_true if j == 0 else 1.0)
+        rows[name] = dict(unit=e.unit, nominal=float(th_n[j]), true=float(truth),
+                          true_absolute=float(th_t[j]), fitted=e.value, std=e.std, status=e.status,
+                          error=None if e.value is None else float(th_f[j] - truth),
+                          error_over_std=None if e.value is None or not e.std else float((th_f[j] - truth) / e.std),
+                          error_before=float(th_n[j] - th_t[j]))
+    G_t = T.sensor_gain / s_true
+    fitted = [i for i, st in enumerate(fit.gain_status) if st == 'fitted']
+    dG = (fit.params.sensor_gain - G_t)[fitted]
+    zG = dG / fit.gain_std[fitted]
+    dO = (fit.params.sensor_offset - T.sensor_offset)[fitted]
+    sensors = dict(gain_error_rms=rms(dG), gain_error_max=float(np.abs(dG).max()),
+                   gain_error_before_rms=rms((np.eye(3) - G_t)[fitted]),
+                   gain_error_over_std_rms=rms(zG), offset_error_rms_T=rms(dO),
+                   offset_error_max_T=float(np.abs(dO).max()), sensors_fitted=len(fitted),
+                   true_mean_gain=s_true)
+    return rows, sensors
+
+
+def per_sample_residual(series, data_poses_t, fit, settle=0.2):
+    """RMS per sensor of raw samples minus the calibrated model, over the
+    dwells (the per-sample noise is what it should be)."""
+    P = fit.params
+    dw = calib_fit.find_dwells(series['t_pose'], series['p_a'], series['R_a'], min_duration=0.7)
+    B = calib_model.sweep_true_field(sim.grid_positions(), data_poses_t, P, 0.045, 0.090)
+    pred = calib_model.apply_sensor_model(B, P.sensor_gain, P.sensor_offset)
+    ta, F, st = series['t_array'], series['field'], series['status']
+    sq = np.zeros(36)
+    n = np.zeros(36)
+    for k, (t0, t1, _) in enumerate(dw):
+        sel = (ta >= t0 + settle) & (ta <= t1)
+        ok = st[sel] == 0
+        r = (F[sel] - pred[k]) ** 2
+        sq += np.where(ok[..., None], r, 0.0).sum(axis=(0, 2))
+        n += 3 * ok.sum(axis=0)
+    return np.sqrt(sq / np.maximum(n, 1))
+
+
+def run_sweep(rig, nominal_cal, q, label):
+    P0 = calib_file.to_calib_params(nominal_cal)
+    ser = sim.sweep_series(rig, q, nominal_cal.base_transform, nominal_cal.flange_to_magnet_transform)
+    data = calib_fit.sweep_from_series(
+        ser['t_array'], ser['field'], ser['status'], ser['t_pose'], ser['p_a'], ser['R_a'],
+        rig.sensors, nominal_cal.base_transform, nominal_cal.flange_to_magnet_transform,
+        0.045, 0.090, noise_std=NOISE, source=label)
+    t0 = time.perf_counter()
+    fit = calib_fit.fit_sweep(data, P0)
+    return ser, data, fit, time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------ 3. fixed points
+def localize(rig, recording, cal, ls_solver, moment, filter_options=None, use_sensor_cal=True):
+    """Replay the fixed-point recording through LocalizationPipeline with a
+    calibration (reported poses, Br, sensor correction, capsule moment)."""
+    T_WB, T_FA = cal.base_transform, cal.flange_to_magnet_transform
+    act = ActuatorParams.from_dimensions(0.090, 0.090, cal.actuator_remanence)
+    arr_cal = calib_file.array_calibration(cal) if use_sensor_cal else None
+    bg = [rig.array.measure(np.zeros((36, 3)))[0] for _ in range(100)]
+    errs = []
+    for seg in recording:
+        pl = LocalizationPipeline(rig.sensors, moment, filter='team', background_samples=100,
+                                  actuator=act, full_scale=32767 * LSB, sensor_noise=NOISE,
+                                  ls_solver=ls_solver, calibration=arr_cal,
+                                  filter_options=filter_options)
+        for b in bg:
+            pl.on_array(0.0, b)
+        t_start = seg['frames'][0][0]
+        p_true, R_true = seg['point'], seg['R_c']
+        out = []
+        for t, q, f, st, imu in seg['frames']:
+            pl.on_imu(t, imu.accel, imu.gyro, imu.roll, imu.pitch)
+            p_a, R_a = sim.reported_pose(q, T_WB, T_FA)
+            pl.on_actuator_pose(t, p_a, R_a)
+            e = pl.on_array(t, f, st)
+            if t - t_start < WARMUP:
+                continue
+            if e.status != 'TRACKING':
+                out.append(None)
+                continue
+            out.append((e.position - p_true, rotation_angle(e.R, R_true),
+                        axis_angle_between(e.R[:, 2], R_true[:, 2])))
+        errs.append(out)
+    return errs
+
+
+def summarize(errs):
+    by_h = {}
+    for seg_err, pt in zip(errs, POINTS):
+        h = int(round(pt[2] * 1000))
+        d = by_h.setdefault(h, dict(dp=[], ori=[], axis=[], lost=0, frames=0))
+        for e in seg_err:
+            d['frames'] += 1
+            if e is None:
+                d['lost'] += 1
+                continue
+            d['dp'].append(e[0] * 1e3)
+            d['ori'].append(math.degrees(e[1]))
+            d['axis'].append(math.degrees(e[2]))
+    out = {}
+    for h, d in sorted(by_h.items()):
+        dp = np.array(d['dp']).reshape(-1, 3)
+        out[h] = dict(signed_pos_mm=[(float(dp[:, i].mean()), float(dp[:, i].std())) for i in range(3)]
+                      if len(dp) else None,
+                      pos_rms_mm=rms(np.linalg.norm(dp, axis=1)) if len(dp) else math.nan,
+                      ori_rms_deg=rms(d['ori']), axis_rms_deg=rms(d['axis']),
+                      frames=d['frames'], not_tracking=d['lost'])
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--seed', type=int, default=7, help='draw of the true rig')
+    ap.add_argument('--points', type=int, default=20, help='fixed points (1-20; 20 = the protocol)')
+    ap.add_argument('--stride', type=int, default=2,
+                    help='use every n-th 100 Hz array frame of the fixed-point runs (2 = 50 Hz)')
+    args = ap.parse_args()
+    t_all = time.perf_counter()
+    rig_cfg = load_rig(HERE.parents[1] / 'config' / 'rig.yaml')
+    nominal = calib_file.load_calibration(HERE.parents[1] / 'config' / 'calibration.yaml', rig_cfg)
+    rig = sim.draw_rig(args.seed)
+    R_ref = nominal.base_transform[:3, :3]
+    res = dict(benchmark='calibration', seed=args.seed, spreads=sim.SPREADS)
+
+    # 1. the recommended sweep
+    q = sim.sweep_poses(geom=rig.nominal)
+    ser, data, fit, t_fit = run_sweep(rig, nominal, q, 'sim sweep (90 poses)')
+    rows, sensors = parameter_table(rig, fit, R_ref)
+    ok = np.isfinite(fit.residual_after)
+    ratio_mean = fit.residual_after[ok] / fit.noise[ok]
+    sample_noise = math.sqrt(NOISE ** 2 + LSB ** 2 / 12.0)
+    ps_after = per_sample_residual(ser, data.flange_poses, fit)
+    res['sweep'] = dict(
+        poses=fit.n_poses, fit_seconds=t_fit, nfev=fit.nfev, chi2_per_dof=fit.chi2 / fit.dof,
+        jacobian_rank=fit.rank_requested, n_requested=fit.n_requested,
+        not_determined=list(fit.not_determined), gauge=fit.gauge, parameters=rows, sensors=sensors,
+        residual_uT=dict(before_rms=rms(fit.residual_before[ok]) * 1e6,
+                         after_rms=rms(fit.residual_after[ok]) * 1e6,
+                         noise_of_mean_rms=rms(fit.noise[ok]) * 1e6,
+                         after_over_noise_max=float(ratio_mean.max()),
+                         after_over_noise_median=float(np.median(ratio_mean)),
+                         per_sample_after_rms=rms(ps_after) * 1e6,
+                         per_sample_noise=sample_noise * 1e6,
+                         per_sample_after_over_noise_max=float((ps_after / sample_noise).max()),
+                         per_sensor_before=(fit.residual_before * 1e6).tolist(),
+                         per_sensor_after=(fit.residual_after * 1e6).tolist()))
+    # the scenario's grid
+    scn = load_scenario(scenario_dir() / 'calibration_sweep.yaml')
+    q_s = sim.scenario_grid_poses(scn, rig.nominal)
+    _, _, fit_s, _ = run_sweep(rig, nominal, q_s, 'calibration_sweep.yaml grid')
+    ok_s = np.isfinite(fit_s.residual_after)
+    res['scenario_sweep'] = dict(
+        poses=fit_s.n_poses, jacobian_rank=fit_s.rank_requested, n_requested=fit_s.n_requested,
+        not_determined=list(fit_s.not_determined), null_directions=list(fit_s.null_directions),
+        residual_after_rms_uT=rms(fit_s.residual_after[ok_s]) * 1e6)
+
+    cal = calib_file.from_sweep_fit(nominal, fit, source_bag='(bench) sim sweep')
+
+    # 2. capsule on the spiral
+    spi = sim.spiral_series(rig, TILT_RPY)
+    cdata = calib_capsule.capsule_data_from_series(
+        spi['t'], spi['field'], spi['status'], spi['t'], spi['p_c'], spi['R_c'], rig.sensors,
+        noise_std=NOISE, t_imu=spi['t'], roll=spi['roll'], pitch=spi['pitch'], frame='imu',
+        calibration=cal, stride=1, source='sim spiral')
+    m_nom = rig_cfg.capsule.moment
+    cfit = calib_capsule.fit_capsule(cdata, m_nom)
+    s_true = sensors['true_mean_gain']
+    m_true = rig.capsule_moment * s_true        # in the gauge's units (array mean gain = 1)
+    imu_bias = rig.imu.roll_pitch_bias
+    res['capsule'] = dict(
+        poses=cfit.n_poses, rank=cfit.rank, not_determined=list(cfit.not_determined),
+        moment_nominal=m_nom, moment_true=m_true, moment_true_absolute=rig.capsule_moment,
+        moment_fitted=cfit.moment, moment_std=cfit.moment_std,
+        moment_error_rel=None if cfit.moment is None else cfit.moment / m_true - 1,
+        moment_error_rel_before=m_nom / m_true - 1,
+        axis_tilt_fitted_deg=[None if v is None else math.degrees(v) for v in cfit.axis_tilt],
+        axis_tilt_std_deg=[None if v is None else math.degrees(v) for v in cfit.axis_tilt_std],
+        imu_roll_pitch_bias_deg=np.degrees(imu_bias).tolist(),
+        note='true magnet axis = probe z; the fitted tilt is the axis in the IMU frame, '
+             'i.e. minus the IMU tilt bias to first order',
+        residual_uT=dict(before=rms(cfit.residual_before[np.isfinite(cfit.residual_before)]) * 1e6,
+                         after=rms(cfit.residual_after[np.isfinite(cfit.residual_after)]) * 1e6))
+    cal = calib_file.from_capsule_fit(cal, cfit, source_bag='(bench) sim spiral')
+    calib_file.save_calibration(cal, CAL_OUT)
+
+    # 3. fixed points before / after
+    pts = POINTS[:max(1, min(args.points, 20))]
+    t0 = time.perf_counter()
+    rec = sim.fixed_point_recording(rig, pts, TILT_RPY, stride=args.stride)
+    t_rec = time.perf_counter() - t0
+    solver = CapsuleLeastSquares(rig.sensors, m_nom)
+    solver_after = CapsuleLeastSquares(rig.sensors, cal.capsule_moment)
+    t0 = time.perf_counter()
+    before = summarize(localize(rig, rec, nominal, solver, m_nom, use_sensor_cal=False))
+    t_before = time.perf_counter() - t0
+    after = summarize(localize(rig, rec, cal, solver_after, cal.capsule_moment,
+                               filter_options=dict(capsule_model_error=0.006,
+                                                   actuator_model_error=0.002)))
+    t_after = time.perf_counter() - t0 - t_before
+    table = {}
+    for h in sorted(after):
+        pos_ref, ori_ref = TABLE_I[h]
+        table[h] = dict(before=before[h], after=after[h], paper_pos_rms_mm=paper_rms(pos_ref),
+                        paper_ori_rms_deg=paper_rms(ori_ref), paper_signed_pos_mm=pos_ref,
+                        paper_signed_ori_deg=ori_ref)
+    res['fixed_points'] = dict(points=len(pts), probe_rpy_deg=[25.0, -15.0, 30.0],
+                               frame_rate_hz=100.0 / args.stride, by_height_mm=table,
+                               seconds=dict(record=t_rec, before=t_before, after=t_after))
+
+    # targets
+    resid_ok = res['sweep']['residual_uT']['after_over_noise_max'] <= 1.5 and \
+        res['sweep']['residual_uT']['per_sample_after_over_noise_max'] <= 1.5
+    fp_ok = all(v['after']['pos_rms_mm'] <= v['paper_pos_rms_mm'] and
+                v['after']['ori_rms_deg'] <= v['paper_ori_rms_deg'] for v in table.values())
+    res['targets'] = dict(residual_within_1p5x_noise=bool(resid_ok),
+                          fixed_points_at_or_below_table_I=bool(fp_ok))
+    res['seconds'] = time.perf_counter() - t_all
+
+    # ------------------------------------------------------------ print
+    print(f'calibration sweep: {fit.n_poses} poses, Jacobian rank {fit.rank_requested} of '
+          f'{fit.n_requested} (gauge: array mean gain = 1), chi2/dof {fit.chi2 / fit.dof:.3f}, '
+          f'fit {t_fit:.2f} s; not determined: {", ".join(fit.not_determined) or "none"}')
+    print(f'{"parameter":22s} {"nominal":>11s} {"true":>11s} {"fitted":>11s} {"error":>10s} '
+          f'{"1-sigma":>9s} {"err/sig":>7s}   (mm, deg, T)')
+    for name, r in rows.items():
+        k = 1e3 if r['unit'] == 'm' else (180 / math.pi if r['unit'] == 'rad' else 1.0)
+        fv = 'n/d' if r['fitted'] is None else f'{r["fitted"] * k:11.5f}'
+        er = '' if r['error'] is None else f'{r["error"] * k:10.2e}'
+        sd = '' if r['std'] is None else f'{r["std"] * k:9.2e}'
+        z = '' if r['error_over_std'] is None else f'{r["error_over_std"]:7.2f}'
+        print(f'{name:22s} {r["nominal"] * k:11.5f} {r["true"] * k:11.5f} {fv:>11s} {er:>10s} {sd:>9s} {z:>7s}')
+    print(f'sensor gains: error RMS {sensors["gain_error_rms"]:.2e} (before {sensors["gain_error_before_rms"]:.2e}), '
+          f'max {sensors["gain_error_max"]:.2e}, err/sigma RMS {sensors["gain_error_over_std_rms"]:.2f}; '
+          f'offsets error RMS {sensors["offset_error_rms_T"] * 1e9:.2f} nT')
+    r = res['sweep']['residual_uT']
+    print(f'residual field (uT, RMS over sensors): before {r["before_rms"]:.3f}, after {r["after_rms"]:.4f}; '
+          f'noise of the dwell means {r["noise_of_mean_rms"]:.4f} -> after/noise max {r["after_over_noise_max"]:.2f} '
+          f'(target <= 1.5); per sample after {r["per_sample_after_rms"]:.3f} vs noise {r["per_sample_noise"]:.3f} '
+          f'-> max ratio {r["per_sample_after_over_noise_max"]:.2f} (target <= 1.5)')
+    s = res['scenario_sweep']
+    print(f'scenario calibration_sweep.yaml ({s["poses"]} poses): rank {s["jacobian_rank"]} of {s["n_requested"]}, '
+          f'not determined: {", ".join(s["not_determined"]) or "none"}')
+    c = res['capsule']
+    print(f'capsule (spiral, {c["poses"]} poses): moment nominal {c["moment_nominal"]:.4f}, true {c["moment_true"]:.4f}, '
+          f'fitted {c["moment_fitted"]:.4f} +- {c["moment_std"]:.1e} A m^2 (error {100 * c["moment_error_rel"]:+.3f} %, '
+          f'before {100 * c["moment_error_rel_before"]:+.2f} %); axis tilt {c["axis_tilt_fitted_deg"][0]:+.3f}, '
+          f'{c["axis_tilt_fitted_deg"][1]:+.3f} deg (IMU bias {c["imu_roll_pitch_bias_deg"][0]:+.3f}, '
+          f'{c["imu_roll_pitch_bias_deg"][1]:+.3f} deg)')
+    print(f'\nfixed points ({len(pts)} points, tilted probe, team filter, {100 / args.stride:.0f} Hz):')
+    print(f'{"height":>6s} {"before: pos RMS mm":>19s} {"ori deg":>8s} {"after: pos RMS mm":>18s} {"ori deg":>8s} '
+          f'{"axis deg":>9s} {"Table I: pos mm":>16s} {"ori deg":>8s}')
+    for h, v in table.items():
+        b, a = v['before'], v['after']
+        print(f'{h:6d} {b["pos_rms_mm"]:19.2f} {b["ori_rms_deg"]:8.2f} {a["pos_rms_mm"]:18.2f} '
+              f'{a["ori_rms_deg"]:8.2f} {a["axis_rms_deg"]:9.2f} {v["paper_pos_rms_mm"]:16.2f} '
+              f'{v["paper_ori_rms_deg"]:8.2f}')
+    for h, v in table.items():
+        a = v['after']['signed_pos_mm']
+        if a:
+            print(f'  {h} mm after, signed per axis: ' + ' '.join(f'{m:+.2f}+-{s:.2f}' for m, s in a)
+                  + '   (Table I: ' + ' '.join(f'{m:+.2f}+-{s:.2f}' for m, s in v['paper_signed_pos_mm']) + ')')
+    print(f'\ntargets: residual <= 1.5 x noise: {"PASS" if resid_ok else "FAIL"}; '
+          f'fixed points <= Table I at every height: {"PASS" if fp_ok else "FAIL"}')
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(res, indent=2, default=_json_default))
+    print(f'wrote {RESULTS} and {CAL_OUT} ({res["seconds"]:.0f} s)')
+
+
+def _json_default(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, tuple):
+        return list(x)
+    raise TypeError(type(x))
+
+
+if __name__ == '__main__':
+    main()

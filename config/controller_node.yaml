@@ -1,0 +1,60 @@
+# controller_node: closed-loop magnetic control (paper Sec. IV-D, Algorithm 2).
+# /probe/state + /probe/target + /actuator/pose -> PD wrench (eq. 19) -> actuator pose (eq. 20)
+# -> /actuator/command, one per probe state. Magnets, the safe box W, the probe workspace, the
+# probe mass and gravity come from config/rig.yaml, not from here. Every parameter is read at start.
+# All positions and directions in the array frame {W}.
+controller_node:
+  ros__parameters:
+    rig_file: ""                  # rig description; "" = config/rig.yaml. Default ""
+    # ---- safety (always on) ----
+    state_timeout: 0.1            # s, a /probe/state older than this holds the actuator (10 EKF periods at
+                                  # 100 Hz); the safety timer notices within one safety period. Default 0.1
+    target_timeout: 1.0           # s, a /probe/target older than this holds the actuator; 0 = a target
+                                  # stays valid until replaced. Default 1.0
+    future_tolerance: 0.05        # s, a state stamped further ahead of the node clock holds. Default 0.05
+    healthy_statuses: [TRACKING, DEGRADED]  # localization statuses that allow motion (LOST and INITIALIZING
+                                  # always hold; [TRACKING] also holds on DEGRADED). Default [TRACKING, DEGRADED]
+    state_age_from: header        # "header": a state's age from its stamp (the array sample's time);
+                                  # "receipt": from when it arrived. Default header
+    actuator_pose_timeout: 0.5    # s, a measured /actuator/pose older than this holds (the per-cycle limits
+                                  # start from where the arm is); 0 = one pose ever received will do. Default 0.5
+    hold_on_refused_target: true  # a target outside the probe workspace (rig.yaml probe_workspace) holds until
+                                  # a valid one arrives; false = the previous target stays until stale. Default true
+    # ---- PD law, eq. 19 (gains in {W}, the same on every axis) ----
+    kp: 15.0                      # N/m, position gain Kp (10 mm error -> 0.15 N). Default 15.0
+    kd: 1.5                       # N s/m, velocity gain Kd (about critical for a 30 g probe). Default 1.5
+    kpo: 0.02                     # N m, orientation gain Kpo on e_o = m_c x m_d (unitless). Default 0.02
+    kdo: 0.001                    # N m s, orientation rate gain Kdo. Default 0.001
+    velocity_deadband: 0.01       # m/s, below this probe speed the friction compensation ramps to 0
+                                  # (eq. 17 is undefined at rest). Default 0.01
+    friction: 0.1                 # N, constant friction resistance f_res compensated (eq. 17; the paper's
+                                  # 0.05-0.2 N range). Default 0.1
+    velocity_window: 5            # probe states in the simple moving average of the velocity (Sec. IV-D-2).
+                                  # Default 5
+    velocity_max_gap: 0.5         # s, a longer gap between states restarts the average. Default 0.5
+    wrench_filter_tau: 0.0        # s, time constant of a first-order low-pass of the desired wrench; 0 = none.
+                                  # (Offline, 0.02-0.1 s did not take the noisy loop out of LIMITED and 10
+                                  # samples + a filter destabilized it; see the report.) Default 0.0
+    # ---- actuator pose solver, eq. 20 (W = rig.yaml actuator_workspace) ----
+    max_translation_step: 0.01    # m, per-cycle actuator translation limit, per axis. Default 0.01
+    max_rotation_step: 0.17453292519943295  # rad, per-cycle actuator rotation limit (10 deg). Default 0.1745
+    max_speed: 0.25               # m/s, actuator speed limit per axis, times the time between states
+                                  # (ur5_node's limit is also 0.25 m/s). Default 0.25
+    max_angular_speed: 1.5707963267948966   # rad/s, actuator rotation speed limit (90 deg/s). Default 1.5708
+    min_distance: 0.18            # m, least actuator-to-probe distance: caps the coaxial force near 1.3 N.
+                                  # Default 0.18
+    force_scale: 0.1              # N, force residuals are divided by this. Default 0.1
+    torque_scale: 0.005           # N m, torque residuals are divided by this. Default 0.005
+    magnitude_weight: 1.0         # weight of (|m_a| / M - 1), picks |m_a| = M; 0 = the paper's free m_a.
+                                  # Default 1.0
+    motion_weight: 0.0            # weight of the motion from the previous pose (biases the solution);
+                                  # 0 = none. Default 0.0
+    ok_tolerance: 0.02            # relative weighted wrench error reported as STATUS_OK. Default 0.02
+    max_iterations: 30            # Levenberg-Marquardt iterations per cycle. Default 30
+    nominal_dt: 0.01              # s, time step assumed for the first cycle after a hold (speed limits).
+                                  # Default 0.01
+    max_dt: 0.05                  # s, cap of the time between states used for the speed limits. Default 0.05
+    # ---- node ----
+    safety_rate: 50.0             # Hz, timer that publishes STATUS_HOLD when no state arrives. Default 50.0
+    diagnostics_period: 1.0       # s between /diagnostics reports (also at once on every transition).
+                                  # Default 1.0

@@ -1,0 +1,337 @@
+"""controller_node: closed-loop magnetic control of the probe (paper Sec. IV-D, Algorithm 2).
+
+/probe/state (localization rate) + /probe/target + /actuator/pose -> PD wrench (eq. 19, gravity
+and friction compensated) -> actuator pose (eq. 20, inside the safe box W, per-cycle limits)
+-> /actuator/command, one per probe state. The cycle itself is control_loop.ControlLoop.
+
+Safety, always on: the actuator holds (STATUS_HOLD, the pose frozen when the hold began) when
+the probe state is stale, LOST or INITIALIZING, the target is stale or was refused (outside the
+probe workspace), no fresh actuator pose is known, or the solver fails; an emergency stop
+(/emergency_stop true, or the service engage=true) gives STATUS_ESTOP until it is released
+with the service. A timer re-checks between states, so a stale state holds within one timer
+period even when no state arrives. Every transition is logged and sent on /diagnostics.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from std_msgs.msg import Bool
+
+from matatee_common import conversions, diagnostics, qos, topics
+from matatee_common.params import ParameterError, Parameters, config_file, run_node
+from matatee_core import config as core_config
+from matatee_core.ctl_actuator_solver import ActuatorSolverConfig
+from matatee_core.ctl_pd import PDGains
+from matatee_core.ctl_safety import SafetyConfig
+from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
+from matatee_msgs.srv import SetEmergencyStop
+
+from .control_loop import CommandStatus, ControlLoop, ControlLoopConfig, reason_kind
+
+STATUS_NAMES = {ProbeState.STATUS_INITIALIZING: 'INITIALIZING', ProbeState.STATUS_TRACKING: 'TRACKING',
+                ProbeState.STATUS_LOST: 'LOST', ProbeState.STATUS_DEGRADED: 'DEGRADED'}
+# DiagnosticStatus levels as ints (make_status wants ints).
+OK, WARN, ERROR = 0, 1, 2
+_MSG_STATUS = {CommandStatus.OK: ActuatorCommand.STATUS_OK,
+               CommandStatus.LIMITED: ActuatorCommand.STATUS_LIMITED,
+               CommandStatus.INFEASIBLE: ActuatorCommand.STATUS_INFEASIBLE,
+               CommandStatus.HOLD: ActuatorCommand.STATUS_HOLD,
+               CommandStatus.ESTOP: ActuatorCommand.STATUS_ESTOP}
+
+
+def _statuses(value):
+    names = list(value)
+    if not names or any(n.upper() not in ('TRACKING', 'DEGRADED') for n in names):
+        raise ParameterError(f"parameter 'healthy_statuses' must be a non-empty subset of "
+                             f"['TRACKING', 'DEGRADED'], got {names!r}")
+
+
+class ControllerNode(Node):
+    def __init__(self):
+        super().__init__('controller_node')
+        p = Parameters(self)
+        ro = {'read_only': True}
+        p.declare('rig_file', '', 'rig description (magnets, W, probe workspace, probe mass, '
+                  'gravity); empty = config/rig.yaml', **ro)
+        # safety
+        p.declare('state_timeout', 0.1, 's, a probe state older than this holds the actuator',
+                  lo=0.001, hi=10.0, **ro)
+        p.declare('target_timeout', 1.0, 's, a target older than this holds the actuator; 0 = a '
+                  'target stays valid until replaced', lo=0.0, hi=3600.0, **ro)
+        p.declare('future_tolerance', 0.05, 's, a state stamped further in the future holds',
+                  lo=0.0, hi=10.0, **ro)
+        p.declare('healthy_statuses', ['TRACKING', 'DEGRADED'], 'localization statuses that allow '
+                  'motion (subset of TRACKING, DEGRADED)', check=_statuses, **ro)
+        p.declare('state_age_from', 'header', 'age of a probe state from its header stamp (the '
+                  'array sample) or from its receipt time', choices=('header', 'receipt'), **ro)
+        p.declare('actuator_pose_timeout', 0.5, 's, a measured actuator pose older than this holds; '
+                  '0 = any pose ever received will do', lo=0.0, hi=3600.0, **ro)
+        p.declare('hold_on_refused_target', True, 'a target outside the probe workspace holds until '
+                  'a valid one arrives (false: the previous target stays until stale)', **ro)
+        # PD (eq. 19) and velocity
+        p.declare('kp', 15.0, 'N/m, position gain Kp', lo=0.0, hi=1e4, **ro)
+        p.declare('kd', 1.5, 'N s/m, velocity gain Kd', lo=0.0, hi=1e4, **ro)
+        p.declare('kpo', 0.02, 'N m, orientation gain Kpo (on e_o = m_c x m_d)', lo=0.0, hi=100.0, **ro)
+        p.declare('kdo', 1e-3, 'N m s, orientation rate gain Kdo', lo=0.0, hi=100.0, **ro)
+        p.declare('velocity_deadband', 0.01, 'm/s, below it the friction direction ramps to 0',
+                  lo=1e-6, hi=1.0, **ro)
+        p.declare('friction', 0.1, 'N, constant friction resistance f_res compensated (eq. 17)',
+                  lo=0.0, hi=10.0, **ro)
+        p.declare('velocity_window', 5, 'probe states in the simple moving average of the velocity',
+                  lo=1, hi=1000, **ro)
+        p.declare('velocity_max_gap', 0.5, 's, a longer gap between states restarts the average',
+                  lo=0.001, hi=60.0, **ro)
+        p.declare('wrench_filter_tau', 0.0, 's, time constant of a first-order low-pass of the '
+                  'desired wrench; 0 = none', lo=0.0, hi=10.0, **ro)
+        # actuator pose solver (eq. 20)
+        p.declare('max_translation_step', 0.01, 'm, per-cycle actuator translation limit (per axis)',
+                  lo=1e-5, hi=1.0, **ro)
+        p.declare('max_rotation_step', math.radians(10.0), 'rad, per-cycle actuator rotation limit',
+                  lo=1e-5, hi=math.pi, **ro)
+        p.declare('max_speed', 0.25, 'm/s, actuator speed limit (per axis, times the cycle dt)',
+                  lo=1e-4, hi=2.0, **ro)
+        p.declare('max_angular_speed', math.radians(90.0), 'rad/s, actuator rotation speed limit',
+                  lo=1e-4, hi=10.0, **ro)
+        p.declare('min_distance', 0.18, 'm, least actuator-to-probe distance (caps the force)',
+                  lo=0.0, hi=1.0, **ro)
+        p.declare('force_scale', 0.1, 'N, force residual weight 1/force_scale', lo=1e-6, hi=100.0, **ro)
+        p.declare('torque_scale', 0.005, 'N m, torque residual weight 1/torque_scale',
+                  lo=1e-9, hi=10.0, **ro)
+        p.declare('magnitude_weight', 1.0, 'weight of (|m_a|/M - 1); 0 = the paper\'s free m_a',
+                  lo=0.0, hi=1e6, **ro)
+        p.declare('motion_weight', 0.0, 'weight of the motion from the previous pose; 0 = none',
+                  lo=0.0, hi=1e6, **ro)
+        p.declare('ok_tolerance', 0.02, 'relative weighted wrench error reported as OK',
+                  lo=1e-9, hi=10.0, **ro)
+        p.declare('max_iterations', 30, 'Levenberg-Marquardt iterations per cycle', lo=1, hi=1000, **ro)
+        p.declare('nominal_dt', 0.01, 's, cycle time assumed for the first cycle after a hold',
+                  lo=1e-4, hi=1.0, **ro)
+        p.declare('max_dt', 0.05, 's, cap of the time between states used for the speed limits',
+                  lo=1e-4, hi=1.0, **ro)
+        # node
+        p.declare('safety_rate', 50.0, 'Hz, timer that holds when no state arrives', lo=1.0, hi=1000.0, **ro)
+        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports (and at once on every '
+                  'transition)', lo=0.05, hi=60.0, **ro)
+        self.p = p
+        if p.max_dt < p.nominal_dt:
+            raise ParameterError(f'max_dt = {p.max_dt} s is below nominal_dt = {p.nominal_dt} s')
+        self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
+        rig = self.rig
+        solver = ActuatorSolverConfig(
+            workspace_lo=tuple(rig.actuator_workspace.lo), workspace_hi=tuple(rig.actuator_workspace.hi),
+            capsule_moment=rig.capsule.moment, actuator_moment=rig.actuator.moment,
+            max_translation_step=p.max_translation_step, max_rotation_step=p.max_rotation_step,
+            max_speed=p.max_speed, max_angular_speed=p.max_angular_speed, min_distance=p.min_distance,
+            force_scale=p.force_scale, torque_scale=p.torque_scale,
+            magnitude_weight=p.magnitude_weight, motion_weight=p.motion_weight,
+            ok_tolerance=p.ok_tolerance, max_iterations=p.max_iterations)
+        safety = SafetyConfig(
+            workspace_lo=tuple(rig.probe_workspace.lo), workspace_hi=tuple(rig.probe_workspace.hi),
+            state_timeout=p.state_timeout, target_timeout=p.target_timeout or None,
+            future_tolerance=p.future_tolerance,
+            healthy_statuses=tuple(s.upper() for s in p.healthy_statuses))
+        gains = PDGains(kp=p.kp, kd=p.kd, kpo=p.kpo, kdo=p.kdo, velocity_deadband=p.velocity_deadband)
+        self.loop = ControlLoop(ControlLoopConfig(
+            gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
+            gravity=tuple(rig.gravity), friction=p.friction, velocity_window=p.velocity_window,
+            velocity_max_gap=p.velocity_max_gap, wrench_filter_tau=p.wrench_filter_tau,
+            hold_on_refused_target=p.hold_on_refused_target,
+            actuator_pose_timeout=p.actuator_pose_timeout, nominal_dt=p.nominal_dt, max_dt=p.max_dt))
+
+        self.pub = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
+        self.create_subscription(ProbeState, topics.PROBE_STATE, self._on_state, qos.STATE)
+        self.create_subscription(ProbeTarget, topics.PROBE_TARGET, self._on_target, qos.STATE)
+        self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self._on_pose, qos.STATE)
+        self.create_subscription(Bool, topics.ESTOP, self._on_estop, qos.STATE)
+        self.create_service(SetEmergencyStop, topics.SET_ESTOP, self._on_set_estop)
+        self.period = 1.0 / p.safety_rate
+        self.create_timer(self.period, self._on_timer)
+        self._throttle = diagnostics.Throttle(2.0)
+        self.counts = {k: 0 for k in ('states', 'states_rejected', 'targets', 'targets_rejected',
+                                      'targets_refused', 'poses', 'poses_rejected', 'estop_true',
+                                      'estop_false_ignored', 'commands')}
+        self._rejected_at_report = 0
+        self.last_error = ''
+        self.last_transition = 'none'
+        self._reason_kinds = ()
+        self._t_state = self._t_target = self._t_pose = None
+        self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._collect, p.diagnostics_period)
+        self.get_logger().info(
+            f'controller: W {rig.actuator_workspace.lo.tolist()}..{rig.actuator_workspace.hi.tolist()} m, '
+            f'probe workspace {rig.probe_workspace.lo.tolist()}..{rig.probe_workspace.hi.tolist()} m, '
+            f'|m_c| {rig.capsule.moment:.3g} A m^2, |m_a| {rig.actuator.moment:.4g} A m^2; '
+            f'state_timeout {p.state_timeout:g} s, target_timeout {p.target_timeout:g} s; holding '
+            'until a state, a target and an actuator pose arrive')
+
+    # ------------------------------------------------------------------ helpers
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reject(self, what, exc):
+        self.counts[f'{what}s_rejected'] += 1
+        self.last_error = f'{what}: {exc}'
+        if self._throttle(f'reject {what}'):
+            self.get_logger().error(f'{what} message rejected: {exc}')
+
+    def _publish(self, cmd):
+        if cmd is not None:
+            msg = conversions.command_msg(
+                cmd.t, cmd.p_a, cmd.m_a, cmd.f_d, cmd.tau_d, cmd.f_pred, cmd.tau_pred,
+                _MSG_STATUS[cmd.status], cmd.message, cost=cmd.cost,
+                iterations=min(cmd.iterations, 65535), solve_time=cmd.solve_time)
+            self.pub.publish(msg)
+            self.counts['commands'] += 1
+        self._report_transitions()
+
+    def _report_transitions(self):
+        changed = False
+        for tr in self.loop.pop_transitions():
+            text = f'{tr.from_mode} -> {tr.to_mode}: {tr.reason}'
+            self.last_transition = f'{tr.time:.3f}: {text}'
+            if tr.to_mode == 'ACTIVE':
+                self.get_logger().info(text)
+            elif tr.to_mode == 'HOLD':
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().error(text)
+            changed = True
+        kinds = tuple(reason_kind(r) for r in self.loop.reasons)
+        if kinds != self._reason_kinds:
+            if not changed and kinds:
+                self.get_logger().info(f'{self.loop.mode}: reasons now {"; ".join(self.loop.reasons)}')
+            self._reason_kinds = kinds
+            changed = True
+        if changed:
+            self.diagnostics.report()
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _on_state(self, msg):
+        now = self._now()
+        try:
+            if msg.header.frame_id not in ('', topics.WORLD_FRAME):
+                raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
+                                               f'{topics.WORLD_FRAME!r}')
+            t, p_c, _, status, _ = conversions.probe_state_to_numpy(msg)
+            m_c = conversions.unit3(msg.magnet_axis, 'probe magnet_axis')
+        except conversions.MessageError as exc:
+            return self._reject('state', exc)
+        self.counts['states'] += 1
+        self._t_state = now
+        name = STATUS_NAMES.get(status, f'UNKNOWN_{status}')
+        stamp = t if self.p.state_age_from == 'header' else now
+        self._publish(self.loop.on_state(now, stamp, p_c, m_c, name))
+
+    def _on_target(self, msg):
+        now = self._now()
+        try:
+            if msg.header.frame_id not in ('', topics.WORLD_FRAME):
+                raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
+                                               f'{topics.WORLD_FRAME!r}')
+            _, p_d, m_d, _ = conversions.target_to_numpy(msg)
+        except conversions.MessageError as exc:
+            return self._reject('target', exc)
+        self.counts['targets'] += 1
+        self._t_target = now
+        check = self.loop.on_target(now, p_d, m_d)
+        if not check.accepted:
+            self.counts['targets_refused'] += 1
+            if self._throttle('refused target'):
+                self.get_logger().warning(f'target refused: {check.reason}')
+        self._report_transitions()
+
+    def _on_pose(self, msg):
+        now = self._now()
+        try:
+            p_a, R_a = conversions.pose_to_numpy(msg.pose, 'actuator pose')
+        except conversions.MessageError as exc:
+            return self._reject('pose', exc)
+        self.counts['poses'] += 1
+        self._t_pose = now
+        self.loop.on_actuator_pose(now, p_a, R_a[:, 2])
+
+    def _on_estop(self, msg):
+        if msg.data:
+            self.counts['estop_true'] += 1
+            if not self.loop.supervisor.estopped:
+                self._publish(self.loop.estop(self._now(), f'{topics.ESTOP} true'))
+        else:
+            # a false is no release: releasing takes the service, on purpose
+            self.counts['estop_false_ignored'] += 1
+            if self.loop.supervisor.estopped and self._throttle('estop false'):
+                self.get_logger().info(f'{topics.ESTOP} false ignored: release with the '
+                                       f'{topics.SET_ESTOP} service')
+
+    def _on_set_estop(self, request, response):
+        now = self._now()
+        if request.engage:
+            reason = request.reason or f'{topics.SET_ESTOP} engage'
+            self._publish(self.loop.estop(now, reason))
+            response.success = True
+            response.message = f'ESTOP engaged: {reason}'
+        else:
+            was = self.loop.supervisor.estopped
+            self.get_logger().warning(f'e-stop release requested ({request.reason or "no reason given"})')
+            self._publish(self.loop.release(now))
+            response.success = True
+            state = 'released' if was else 'was not engaged'
+            response.message = (f'ESTOP {state}; now {self.loop.mode}'
+                                + (f': {"; ".join(self.loop.reasons)}' if self.loop.reasons else ''))
+        return response
+
+    def _on_timer(self):
+        self._publish(self.loop.tick(self._now(), self.period))
+
+    # ------------------------------------------------------------------ diagnostics
+
+    def _collect(self):
+        name = self.get_name()
+        loop = self.loop
+        now = self._now()
+        sup = loop.supervisor
+        hold = None if loop.last_output is None or not loop.last_output.holding else loop.last_output
+        safety_values = dict(
+            mode=loop.mode, reasons='; '.join(loop.reasons) or 'none', supervisor_state=sup.state.value,
+            estop=sup.estopped, last_transition=self.last_transition, transitions=len(loop.transitions),
+            refused_targets=sup.refused_targets,
+            last_refusal=sup.last_refusal[1] if sup.last_refusal else 'none',
+            hold_pose=(np.round(hold.p_a, 4).tolist() if hold is not None else 'none'))
+        level = {'ACTIVE': OK, 'HOLD': WARN, 'ESTOP': ERROR}[loop.mode]
+        message = loop.mode if not loop.reasons else f'{loop.mode}: {"; ".join(loop.reasons)}'
+        p50, p99 = loop.solve_time_percentiles()
+        solver_values = {f'solver_{k}': v for k, v in loop.solver_counts.items()}
+        solver_values.update({f'commands_{k}': v for k, v in loop.output_counts.items()})
+        solver_values.update(solve_time_p50_ms=1e3 * p50, solve_time_p99_ms=1e3 * p99,
+                             last_status=(CommandStatus(loop.last_output.status).name
+                                          if loop.last_output else 'none'),
+                             last_message=(loop.last_output.message if loop.last_output else ''),
+                             last_cost=(loop.last_output.cost if loop.last_output else 0.0))
+        last = loop.last_output
+        if last is not None and last.status == CommandStatus.INFEASIBLE:
+            solver = (WARN, 'desired wrench not reachable inside W: best feasible pose')
+        elif loop.solver_counts['FAILED'] and 'solver_failed' in (reason_kind(r) for r in loop.reasons):
+            solver = (ERROR, f'solver failed: {loop.last_solver_message}')
+        else:
+            solver = (OK, f'p99 {1e3 * p99:.2f} ms' if math.isfinite(p99) else 'no solve yet')
+
+        def age(t):
+            return 'never' if t is None else now - t
+        rejected = sum(self.counts[k] for k in ('states_rejected', 'targets_rejected', 'poses_rejected'))
+        input_values = dict(self.counts, state_age=age(self._t_state), target_age=age(self._t_target),
+                            actuator_pose_age=age(self._t_pose), last_error=self.last_error or 'none')
+        if rejected > self._rejected_at_report:
+            inputs = (WARN, f'{rejected - self._rejected_at_report} malformed message(s) since the last report')
+        else:
+            inputs = (OK, 'inputs well-formed')
+        self._rejected_at_report = rejected
+        return [diagnostics.make_status(f'{name}: safety', level, message, safety_values),
+                diagnostics.make_status(f'{name}: solver', solver[0], solver[1], solver_values),
+                diagnostics.make_status(f'{name}: inputs', inputs[0], inputs[1], input_values)]
+
+
+def main(args=None):
+    return run_node(ControllerNode, args)

@@ -1,0 +1,303 @@
+"""controller_node as a separate process over DDS; the test process plays localization
+(/probe/state), the target source, the arm driver (/actuator/pose) and the operator (e-stop topic
+and service), and reads /actuator/command.
+
+States are sent in lockstep (one state, then its command), so "within one cycle" is exact: the
+command computed on the first faulty state must already hold. Faults that come without a state
+(a stale state, a stale or refused target) must be held by the node's safety timer within one
+timer period. Every hold carries the last commanded pose, never a new one."""
+import math
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from std_msgs.msg import Bool
+
+from matatee_common import conversions, qos, testing, topics
+from matatee_core import config as core_config
+from matatee_core import rotation
+from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
+from matatee_msgs.srv import SetEmergencyStop
+
+from control_support import CONFIG, Harness
+
+NODE = 'controller_node'
+SAFETY = f'{NODE}: safety'
+SOLVER = f'{NODE}: solver'
+INPUTS = f'{NODE}: inputs'
+TARGET_TIMEOUT = 0.3
+STATE_TIMEOUT = 0.1
+SAFETY_RATE = 50.0
+PERIOD = 1.0 / SAFETY_RATE
+MARGIN = 0.05        # s, scheduling slack of a loaded 2-core machine on top of the limits
+DOWN = np.array([0.0, 0.0, -1.0])
+P_C = np.array([0.0, 0.0, 0.10])
+P_D = np.array([0.015, -0.01, 0.10])
+P_A = np.array([0.0, 0.0, 0.33])
+MOVING = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED)
+HOLD, ESTOP = ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP
+RIG = core_config.load_rig(CONFIG / 'rig.yaml')
+
+
+def state_msg(status=ProbeState.STATUS_TRACKING, p=P_C, m=DOWN, stamp=None, nan=False):
+    R = rotation.frame_from_axis(m, [1.0, 0.0, 0.0])
+    msg = ProbeState()
+    msg.header.stamp = conversions.sec_to_stamp(time.time() if stamp is None else stamp)
+    msg.header.frame_id = topics.WORLD_FRAME
+    msg.pose = conversions.numpy_to_pose(p, R)
+    if nan:
+        msg.pose.position.x = float('nan')
+    msg.heading = conversions.to_vector3(R[:, 0])
+    msg.magnet_axis = conversions.to_vector3(R[:, 2])
+    msg.status = status
+    return msg
+
+
+class Loop:
+    """The harness in lockstep with the controller."""
+
+    def __init__(self, h):
+        self.h = h
+        self.cmds = h.msgs['cmd']
+        self.t_target = None
+        self.t_state = None
+
+    def target(self, p=P_D, m=DOWN):
+        self.h.publish('target', conversions.target_msg(time.time(), p, m, source='test'))
+        self.t_target = time.time()
+
+    def pose(self, p=P_A, m=DOWN):
+        self.h.publish('pose', conversions.pose_stamped(time.time(), p, rotation.frame_from_axis(m)))
+
+    def step(self, status=ProbeState.STATUS_TRACKING, target=True, pace=0.01):
+        """Publish (target,) pose and one state; return the first command that follows."""
+        if self.t_state is not None:     # ~100 Hz, the localization rate
+            self.h.spin_until(lambda: time.time() - self.t_state >= pace, 1.0, period=0.002)
+        n = len(self.cmds)
+        if target:
+            self.target()
+        self.pose()
+        self.t_state = time.time()
+        self.h.publish('state', state_msg(status, stamp=self.t_state))
+        assert self.h.spin_until(lambda: len(self.cmds) > n, 3.0, period=0.001), 'no command'
+        return self.cmds[n][1]
+
+    def resumes(self, steps=3):
+        """True when the controller moves again within `steps` states (a target published with a
+        state may reach the node after it: topics are not ordered with each other)."""
+        return any(self.step().status in MOVING for _ in range(steps))
+
+    def next_command(self, timeout=2.0):
+        n = len(self.cmds)
+        assert self.h.spin_until(lambda: len(self.cmds) > n, timeout, period=0.001), 'no command'
+        return self.cmds[n]
+
+    def activate(self, estop_client):
+        """Steps until the controller moves (releasing a latched e-stop first)."""
+        cmd = self.step()
+        if cmd.status == ESTOP:
+            call(self.h, estop_client, False, 'test setup')
+        for _ in range(300):
+            cmd = self.step()
+            if cmd.status in MOVING:
+                return cmd
+        raise AssertionError(f'never active: last {cmd.status} {cmd.status_message}')
+
+
+def call(h, client, engage, reason):
+    req = SetEmergencyStop.Request(engage=engage, reason=reason)
+    fut = client.call_async(req)
+    assert h.spin_until(fut.done, 5.0), 'service did not answer'
+    return fut.result()
+
+
+def pose_of(cmd):
+    return (np.array([cmd.position.x, cmd.position.y, cmd.position.z]),
+            np.array([cmd.magnet_axis.x, cmd.magnet_axis.y, cmd.magnet_axis.z]))
+
+
+def assert_same_pose(cmd, ref):
+    p, m = pose_of(cmd)
+    p0, m0 = pose_of(ref)
+    np.testing.assert_array_equal(p, p0)
+    np.testing.assert_array_equal(m, m0)
+
+
+@pytest.fixture(scope='module')
+def ctl(tmp_path_factory):
+    domain = testing.fresh_domain_id()
+    h = Harness(domain, publishers={
+        'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+        'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
+        'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
+        'estop': (Bool, topics.ESTOP, qos.STATE)},
+        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)})
+    node = testing.NodeProcess('matatee_control', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
+                               params=dict(target_timeout=TARGET_TIMEOUT, state_timeout=STATE_TIMEOUT,
+                                           safety_rate=SAFETY_RATE, diagnostics_period=0.2),
+                               log_dir=tmp_path_factory.mktemp('controller'))
+    client = h.node.create_client(SetEmergencyStop, topics.SET_ESTOP)
+    try:
+        assert h.wait_for_peers(), node.output()
+        assert h.spin_until(client.service_is_ready, 10.0), node.output()
+        yield Loop(h), client, node
+        assert node.alive(), node.output()
+    finally:
+        node.stop()
+        h.close()
+
+
+def test_normal_state_and_target_give_a_command_inside_W(ctl):
+    loop, client, node = ctl
+    first = loop.activate(client)
+    assert first.header.frame_id == topics.WORLD_FRAME
+    for _ in range(5):
+        cmd = loop.step()
+        assert cmd.status in MOVING, cmd.status_message
+        p, m = pose_of(cmd)
+        assert RIG.actuator_workspace.contains(p)
+        assert abs(np.linalg.norm(m) - 1.0) < 1e-9
+        assert np.linalg.norm(p - P_C) >= 0.18 - 1e-9            # min_distance
+        # eq. 19 at rest (a still probe): f_d = Kp e_p - m g, tau_d = Kpo (m_c x m_d) = 0
+        f_d, tau_d = conversions.wrench_to_numpy(cmd.desired_wrench)
+        np.testing.assert_allclose(f_d, 15.0 * (P_D - P_C) - RIG.probe_mass * RIG.gravity, atol=1e-9)
+        np.testing.assert_allclose(tau_d, 0.0, atol=1e-12)
+        assert cmd.solve_time > 0.0 and cmd.solver_iterations >= 0
+    # the first command after the start moved at most one step from the measured pose
+    p0, _ = pose_of(first)
+    assert np.max(np.abs(p0 - P_A)) <= 0.25 * 0.01 + 1e-9
+    def solves():
+        d = loop.h.diag(SOLVER)
+        return int(d.get('solver_OK', 0)) + int(d.get('solver_LIMITED', 0))
+    assert loop.h.spin_until(lambda: solves() >= 6, 3.0), loop.h.diag(SOLVER)
+    d = loop.h.diag(SOLVER)
+    assert float(d['solve_time_p50_ms']) > 0.0 and float(d['solve_time_p99_ms']) >= float(d['solve_time_p50_ms'])
+
+
+@pytest.mark.parametrize('status,reason', [(ProbeState.STATUS_LOST, 'localization_lost'),
+                                           (ProbeState.STATUS_INITIALIZING, 'localization_initializing')])
+def test_lost_or_initializing_holds_within_one_cycle(ctl, status, reason):
+    loop, client, _ = ctl
+    loop.activate(client)
+    last = loop.step()
+    assert last.status in MOVING
+    hold = loop.step(status)
+    assert hold.status == HOLD and reason in hold.status_message
+    assert_same_pose(hold, last)
+    for _ in range(10):
+        again = loop.step(status)
+        assert again.status == HOLD
+        assert_same_pose(again, last)
+    assert loop.h.spin_until(lambda: reason in loop.h.diag(SAFETY).get('last_transition', ''), 3.0)
+    assert loop.h.diagnostics[SAFETY][0] == 1     # WARN while holding
+
+
+def test_stale_state_holds_within_timeout_plus_one_timer_period(ctl):
+    loop, client, _ = ctl
+    loop.activate(client)
+    last = loop.step()
+    assert last.status in MOVING
+    t_last = loop.t_state                      # the last state's stamp; now no more states
+    t_recv, hold = loop.next_command(timeout=2.0)
+    assert hold.status == HOLD and 'state_stale' in hold.status_message
+    age = conversions.stamp_to_sec(hold.header.stamp) - t_last
+    assert STATE_TIMEOUT < age <= STATE_TIMEOUT + PERIOD + MARGIN, age
+    assert_same_pose(hold, last)
+    for _ in range(5):                         # the timer keeps saying HOLD, same pose
+        _, again = loop.next_command()
+        assert again.status == HOLD
+        assert_same_pose(again, last)
+
+
+def test_stale_target_holds(ctl):
+    loop, client, _ = ctl
+    loop.activate(client)
+    t_target = loop.t_target
+    seen = []
+    while time.time() - t_target < TARGET_TIMEOUT + 0.25:
+        t_pub = time.time()
+        seen.append((t_pub - t_target, loop.step(target=False)))
+    last_moving = None
+    for age, cmd in seen:
+        if age < TARGET_TIMEOUT - MARGIN:
+            assert cmd.status in MOVING, (age, cmd.status_message)
+            last_moving = cmd
+        elif age > TARGET_TIMEOUT + MARGIN:
+            assert cmd.status == HOLD and 'target_stale' in cmd.status_message, (age, cmd.status_message)
+    assert last_moving is not None
+    holds = [c for _, c in seen if c.status == HOLD]
+    moving = [c for _, c in seen if c.status in MOVING]
+    assert holds and all(pose_of(c)[0].tolist() == pose_of(moving[-1])[0].tolist() for c in holds)
+    assert loop.resumes()                    # a fresh target resumes
+
+
+def test_target_outside_workspace_is_refused_and_holds(ctl):
+    loop, client, _ = ctl
+    loop.activate(client)
+    last = loop.step()
+    t0 = time.time()
+    loop.target(p=[0.0, 0.0, RIG.probe_workspace.hi[2] + 0.05])      # above the workspace
+    _, hold = loop.next_command(timeout=1.0)      # no state sent: the safety timer says it
+    assert hold.status == HOLD and 'target_refused' in hold.status_message
+    assert conversions.stamp_to_sec(hold.header.stamp) - t0 <= PERIOD + MARGIN
+    assert_same_pose(hold, last)
+    bad = [0.3, 0.0, 0.1]
+    for _ in range(5):
+        loop.target(p=bad)
+        c = loop.step(target=False)
+        assert c.status == HOLD
+        assert_same_pose(c, last)
+    assert loop.h.spin_until(lambda: int(loop.h.diag(SAFETY).get('refused_targets', 0)) >= 6, 3.0)
+    assert loop.resumes()                        # a valid target resumes
+
+
+def test_estop_topic_latches_until_released_by_the_service(ctl):
+    loop, client, _ = ctl
+    loop.activate(client)
+    last = loop.step()
+    loop.h.publish('estop', Bool(data=True))
+    _, stop = loop.next_command()
+    assert stop.status == ESTOP
+    assert_same_pose(stop, last)
+    for _ in range(5):
+        c = loop.step()
+        assert c.status == ESTOP
+        assert_same_pose(c, last)
+    loop.h.publish('estop', Bool(data=False))      # not a release
+    for _ in range(5):
+        assert loop.step().status == ESTOP
+    assert loop.h.spin_until(lambda: loop.h.diagnostics.get(SAFETY, (0,))[0] == 2, 3.0)   # ERROR
+    res = call(loop.h, client, False, 'test release')
+    assert res.success and 'released' in res.message
+    statuses = [loop.step().status for _ in range(3)]
+    assert statuses[-1] in MOVING and ESTOP not in statuses
+
+
+def test_estop_service_latches_until_released(ctl):
+    loop, client, _ = ctl
+    loop.activate(client)
+    last = loop.step()
+    res = call(loop.h, client, True, 'test engage')
+    assert res.success
+    _, stop = loop.next_command()
+    assert stop.status == ESTOP and 'test engage' in stop.status_message
+    assert_same_pose(stop, last)
+    for _ in range(5):
+        c = loop.step()
+        assert c.status == ESTOP
+        assert_same_pose(c, last)
+    assert call(loop.h, client, False, 'test release').success
+    statuses = [loop.step().status for _ in range(3)]
+    assert statuses[-1] in MOVING and ESTOP not in statuses
+
+
+def test_malformed_state_is_rejected_counted_and_the_node_keeps_running(ctl):
+    loop, client, node = ctl
+    loop.activate(client)
+    n = len(loop.cmds)
+    loop.h.publish('state', state_msg(nan=True))
+    assert loop.h.spin_until(lambda: int(loop.h.diag(INPUTS).get('states_rejected', 0)) >= 1, 3.0)
+    assert all(c.status in MOVING or c.status == HOLD for _, c in loop.cmds[n:])
+    assert loop.resumes()
+    assert node.alive()

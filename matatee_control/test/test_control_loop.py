@@ -1,0 +1,225 @@
+"""control_loop.ControlLoop without DDS: the PD wrench against its closed form, the safety holds
+(each within the cycle that sees the fault), the frozen hold pose, the resume from the measured
+actuator pose, the per-cycle limits of the approach, and the solver's failure mapped to a hold."""
+import math
+
+import numpy as np
+import pytest
+
+from matatee_control.control_loop import (CommandStatus, ControlLoop, ControlLoopConfig, LowPass,
+                                          reason_kind)
+from matatee_core.ctl_actuator_solver import ActuatorSolverConfig
+from matatee_core.ctl_pd import PDGains
+from matatee_core.ctl_safety import SafetyConfig
+from matatee_core.force_dipole import dipole_force_torque
+from matatee_core.magnets import MU0
+
+W_LO, W_HI = (-0.28, -0.28, 0.20), (0.28, 0.28, 0.45)
+P_LO, P_HI = (-0.25, -0.25, 0.03), (0.25, 0.25, 0.23)
+MC, MA = 3.8, 615.0
+MASS = 0.032
+G = (0.0, 0.0, -9.81)
+DOWN = np.array([0.0, 0.0, -1.0])
+MOVING = (CommandStatus.OK, CommandStatus.LIMITED, CommandStatus.INFEASIBLE)
+
+
+def make_loop(**kw):
+    safety = SafetyConfig(P_LO, P_HI, state_timeout=kw.pop('state_timeout', 0.1),
+                          target_timeout=kw.pop('target_timeout', 1.0))
+    solver = ActuatorSolverConfig(W_LO, W_HI, MC, MA, **kw.pop('solver', {}))
+    return ControlLoop(ControlLoopConfig(gains=PDGains(), solver=solver, safety=safety,
+                                         probe_mass=MASS, gravity=G, friction=0.1, **kw))
+
+
+def activate(loop, t=0.0, p_c=(0.0, 0.0, 0.10), p_d=(0.01, 0.0, 0.10), p_a=(0.0, 0.0, 0.33)):
+    loop.on_actuator_pose(t, p_a, DOWN)
+    loop.on_target(t, p_d, DOWN)
+    return loop.on_state(t, t, p_c, DOWN, 'TRACKING')
+
+
+def test_pd_wrench_matches_closed_form_and_command_stays_in_limits():
+    loop = make_loop()
+    p_c, p_d, p_a = np.array([0.0, 0.0, 0.10]), np.array([0.02, -0.01, 0.11]), np.array([0.0, 0.0, 0.33])
+    m_d = np.array([math.sin(0.2), 0.0, -math.cos(0.2)])
+    loop.on_actuator_pose(0.0, p_a, DOWN)
+    loop.on_target(0.0, p_d, m_d)
+    for k in range(3):               # the same pose three times: zero velocity
+        cmd = loop.on_state(0.01 * k, 0.01 * k, p_c, DOWN, 'TRACKING')
+        assert cmd.status in MOVING
+        # eq. 19 at rest: f_d = Kp e_p - m g (friction ramps to 0), tau_d = Kpo m_c x m_d
+        np.testing.assert_allclose(cmd.f_d, 15.0 * (p_d - p_c) - MASS * np.array(G), atol=1e-12)
+        np.testing.assert_allclose(cmd.tau_d, 0.02 * np.cross(DOWN, m_d), atol=1e-12)
+        assert np.all(cmd.p_a >= np.array(W_LO) - 1e-12) and np.all(cmd.p_a <= np.array(W_HI) + 1e-12)
+        assert abs(np.linalg.norm(cmd.m_a) - 1.0) < 1e-12
+        # the predicted wrench is the dipole model's at the commanded pose
+        f, tau = dipole_force_torque(p_c, MC * DOWN, cmd.p_a, MA * cmd.m_a)
+        np.testing.assert_allclose(cmd.f_pred, f, atol=1e-12)
+        np.testing.assert_allclose(cmd.tau_pred, tau, atol=1e-12)
+    # first cycle from the measured pose: at most one step (10 mm per axis, 10 deg)
+    first = loop.transitions[-1]
+    assert first.to_mode == 'ACTIVE'
+
+
+def test_first_command_within_one_step_of_measured_pose_and_approach_walks_in():
+    """Actuator 0.2 m away in x at the start: per-cycle limits walk it in, never more than the
+    translation step per axis and the speed limit, and it converges to OK over the probe."""
+    loop = make_loop()
+    p_c, p_d = np.array([0.0, 0.0, 0.10]), np.array([0.0, 0.0, 0.10])
+    prev = np.array([0.2, 0.0, 0.30])
+    loop.on_actuator_pose(0.0, prev, DOWN)
+    loop.on_target(0.0, p_d, DOWN)
+    statuses = []
+    for k in range(200):
+        t = 0.01 * k
+        loop.on_actuator_pose(t, prev, DOWN)     # the arm follows exactly
+        loop.on_target(t, p_d, DOWN)
+        cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
+        assert cmd.status in MOVING
+        step = np.max(np.abs(cmd.p_a - prev))
+        assert step <= min(0.01, 0.25 * 0.01) + 1e-12
+        prev = cmd.p_a
+        statuses.append(cmd.status)
+    assert statuses[0] == CommandStatus.LIMITED
+    assert statuses[-1] == CommandStatus.OK
+    # converged over the probe: coaxial and at the height where the dipole force is m g
+    assert abs(prev[0]) < 1e-3 and abs(prev[1]) < 1e-3
+    r = prev[2] - p_c[2]
+    f_coax = 3 * MU0 * MA * MC / (2 * math.pi * r ** 4)
+    assert abs(f_coax - MASS * 9.81) / (MASS * 9.81) < 0.02
+
+
+@pytest.mark.parametrize('status', ['LOST', 'INITIALIZING', 'NONSENSE'])
+def test_unhealthy_status_holds_in_the_same_cycle_with_the_last_commanded_pose(status):
+    loop = make_loop()
+    cmd = activate(loop)
+    for k in range(1, 5):
+        cmd = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+    assert cmd.status in MOVING
+    hold = loop.on_state(0.05, 0.05, (0.0, 0.0, 0.10), DOWN, status)
+    assert hold.status == CommandStatus.HOLD
+    np.testing.assert_array_equal(hold.p_a, cmd.p_a)
+    np.testing.assert_array_equal(hold.m_a, cmd.m_a)
+    # the arm drifts (measured pose changes) while holding: the hold pose does not
+    for k in range(6, 20):
+        loop.on_actuator_pose(0.01 * k, (0.05, 0.0, 0.3 + 0.001 * k), DOWN)
+        h = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, status)
+        assert h.status == CommandStatus.HOLD
+        np.testing.assert_array_equal(h.p_a, cmd.p_a)
+    # resumed: starts from where the arm really is (the measured pose), within one step
+    res = loop.on_state(0.2, 0.2, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+    assert res.status in MOVING
+    assert np.max(np.abs(res.p_a - np.array([0.05, 0.0, 0.319]))) <= 0.25 * 0.01 + 1e-12
+    kinds = [reason_kind(r) for r in loop.transitions[-2].reason.split('; ')]
+    assert loop.transitions[-2].to_mode == 'HOLD' and kinds[0].startswith('localization')
+
+
+def test_stale_state_is_held_by_the_timer_check_within_one_period():
+    loop = make_loop(state_timeout=0.1)
+    cmd = activate(loop)
+    period = 0.02
+    t = 0.0
+    out = None
+    while out is None:
+        t += period
+        out = loop.tick(t, period)
+        assert t < 1.0
+    assert out.status == CommandStatus.HOLD and reason_kind(out.message) == 'state_stale'
+    assert 0.1 < t <= 0.1 + period + 1e-9
+    np.testing.assert_array_equal(out.p_a, cmd.p_a)
+    # more ticks: HOLD at the timer rate, same pose
+    for k in range(5):
+        t += period
+        again = loop.tick(t, period)
+        assert again.status == CommandStatus.HOLD
+        np.testing.assert_array_equal(again.p_a, cmd.p_a)
+
+
+def test_stale_target_and_refused_target_hold():
+    loop = make_loop(target_timeout=0.3)
+    activate(loop)
+    t = 0.0
+    statuses = []
+    while t < 0.5:
+        t += 0.01
+        loop.on_actuator_pose(t, (0.0, 0.0, 0.33), DOWN)
+        statuses.append((t, loop.on_state(t, t, (0.0, 0.0, 0.10), DOWN, 'TRACKING')))
+    for tk, c in statuses:
+        if tk <= 0.3 - 1e-9:
+            assert c.status in MOVING, tk
+        elif tk > 0.3 + 0.01:
+            assert c.status == CommandStatus.HOLD and 'target_stale' in c.message
+    # a refused target holds at the next check (the timer's), a valid one resumes
+    loop.on_target(t, (0.0, 0.0, 0.10), DOWN)
+    c = loop.on_state(t + 0.01, t + 0.01, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+    assert c.status in MOVING
+    check = loop.on_target(t + 0.015, (0.0, 0.0, 0.50), DOWN)
+    assert not check.accepted
+    h = loop.tick(t + 0.02, 0.02)
+    assert h.status == CommandStatus.HOLD and 'target_refused' in h.message
+    np.testing.assert_array_equal(h.p_a, c.p_a)
+    assert loop.on_target(t + 0.03, (0.0, 0.01, 0.10), DOWN).accepted
+    assert loop.on_state(t + 0.03, t + 0.03, (0.0, 0.0, 0.10), DOWN, 'TRACKING').status in MOVING
+
+
+def test_refused_target_without_hold_option_keeps_previous_target():
+    loop = make_loop(hold_on_refused_target=False)
+    activate(loop, p_d=(0.01, 0.0, 0.10))
+    assert not loop.on_target(0.005, (0.3, 0.0, 0.10), DOWN).accepted
+    c = loop.on_state(0.01, 0.01, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+    assert c.status in MOVING
+    np.testing.assert_allclose(c.f_d[0], 15.0 * 0.01, atol=1e-12)   # still the old target
+
+
+def test_estop_latches_until_released():
+    loop = make_loop()
+    cmd = activate(loop)
+    e = loop.estop(0.005, 'test')
+    assert e.status == CommandStatus.ESTOP
+    np.testing.assert_array_equal(e.p_a, cmd.p_a)
+    for k in range(1, 10):
+        c = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+        assert c.status == CommandStatus.ESTOP
+        np.testing.assert_array_equal(c.p_a, cmd.p_a)
+    assert loop.release(0.095) is None          # nothing else holds
+    assert loop.on_state(0.1, 0.1, (0.0, 0.0, 0.10), DOWN, 'TRACKING').status in MOVING
+    modes = [(tr.from_mode, tr.to_mode) for tr in loop.transitions]
+    assert modes == [('HOLD', 'ACTIVE'), ('ACTIVE', 'ESTOP'), ('ESTOP', 'ACTIVE')]
+
+
+def test_no_actuator_pose_holds_and_publishes_nothing_without_a_pose():
+    loop = make_loop()
+    loop.on_target(0.0, (0.0, 0.0, 0.10), DOWN)
+    assert loop.on_state(0.0, 0.0, (0.0, 0.0, 0.10), DOWN, 'TRACKING') is None
+    assert 'no_actuator_pose' in loop.reasons
+    loop.on_actuator_pose(0.01, (0.0, 0.0, 0.33), DOWN)
+    assert loop.on_state(0.01, 0.01, (0.0, 0.0, 0.10), DOWN, 'TRACKING').status in MOVING
+    # the pose stream stops: hold once it is older than actuator_pose_timeout (0.5 s)
+    c = loop.on_state(0.6, 0.6, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+    assert c.status == CommandStatus.HOLD and 'actuator_pose_stale' in c.message
+
+
+def test_solver_failure_is_a_hold_without_a_new_pose():
+    """The arm measured far outside W (more than one step): the solver fails; the loop holds
+    the measured pose and never commands the solver's fallback."""
+    loop = make_loop()
+    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.60), DOWN)
+    loop.on_target(0.0, (0.0, 0.0, 0.10), DOWN)
+    for k in range(5):
+        c = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+        assert c.status == CommandStatus.HOLD and 'solver_failed' in c.message
+        np.testing.assert_array_equal(c.p_a, [0.0, 0.0, 0.60])
+    assert loop.solver_counts['FAILED'] == 5
+    # brought back to within one step of W (2.5 mm at 0.25 m/s x 10 ms): projected in, moves
+    loop.on_actuator_pose(0.05, (0.0, 0.0, 0.452), DOWN)
+    c = loop.on_state(0.05, 0.05, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+    assert c.status in MOVING and c.p_a[2] <= W_HI[2] + 1e-12
+
+
+def test_low_pass_step_response():
+    lp = LowPass(0.1)
+    y = [lp(np.array([0.0]), 0.01)[0]] + [lp(np.array([1.0]), 0.01)[0] for _ in range(50)]
+    a = 0.01 / 0.11
+    np.testing.assert_allclose(y[1:], 1.0 - (1.0 - a) ** np.arange(1, 51), rtol=1e-12)
+    assert LowPass(0.0)(np.array([3.0]), 0.01)[0] == 3.0
+    with pytest.raises(ValueError, match='tau'):
+        LowPass(-1.0)

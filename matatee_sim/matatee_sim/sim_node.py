@@ -1,0 +1,229 @@
+"""sim_node: the whole rig in magnet physics, in place of the three drivers.
+
+Publishes /array/field, /imu/data and /actuator/pose exactly as sensor_array_node, imu_node
+and ur5_node do, plus /sim/ground_truth and the latched rig description (/array/geometry,
+/array/background, /rig/magnets, /sim/scenario); obeys /actuator/command. The physics is
+matatee_core.sim_world (exact finite magnets; deliberately not the estimator's models).
+
+Time: by default the sim runs in real time against the wall clock and stamps messages with
+the wall time of each sample. With publish_clock=true it runs `rate_factor` times real time
+and publishes /clock from 0; every other node then needs use_sim_time:=true.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
+from std_msgs.msg import String
+
+from matatee_common import conversions as cv
+from matatee_common import diagnostics as diag
+from matatee_common import qos, topics
+from matatee_common.params import Parameters, config_file
+from matatee_core import config as core_config
+from matatee_core import sim_scenarios, sim_sensors, sim_world
+from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, MagnetParameters,
+                              SensorArrayField)
+
+
+class SimNode(Node):
+    def __init__(self):
+        super().__init__('sim_node')
+        P = self.params = Parameters(self)
+        P.declare('scenario', 'esophagus', 'scenario name under config/scenarios/ or a YAML path', read_only=True)
+        P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
+        P.declare('seed', -1, 'seed of every random error; -1 = the scenario\'s own', lo=-1, read_only=True)
+        P.declare('rate_factor', 1.0, 'sim seconds per wall second (1 = real time)', lo=0.05, hi=100.0)
+        P.declare('publish_clock', False, 'publish /clock from 0 (others need use_sim_time:=true)', read_only=True)
+        P.declare('exit_on_end', False, 'exit when the scenario duration has passed', read_only=True)
+        P.declare('tick_period', 0.002, 's, wall period of the stepping timer', lo=0.0005, hi=0.05, read_only=True)
+        P.declare('max_lag', 0.25, 's of sim time the sim may fall behind before it skips ahead (and says so)',
+                  lo=0.01, hi=5.0)
+        # Sensor error model: each value with its source (IIS2MDC DS12150, ICM-20948 DS-000189).
+        P.declare('array_noise_std', 3.0e-7, 'T, per-axis RMS noise (IIS2MDC: 3 mG RMS)', lo=0.0, hi=1e-4, read_only=True)
+        P.declare('array_offset_std', 2.0e-6, 'T, per-axis zero-gauss offset std (IIS2MDC: +-60 mG typ = 3 sigma)',
+                  lo=0.0, hi=1e-3, read_only=True)
+        P.declare('array_gain_std', 0.005, 'relative per-axis sensitivity error std (IIS2MDC sensitivity tolerance)',
+                  lo=0.0, hi=0.2, read_only=True)
+        P.declare('array_misalignment_std', math.radians(0.5), 'rad, per-sensor axis misalignment std (mounting)',
+                  lo=0.0, hi=0.2, read_only=True)
+        P.declare('array_jitter_std', 3.0e-4, 's, std of each sample instant (host polling)', lo=0.0, hi=5e-3, read_only=True)
+        P.declare('imu_accel_noise_density', 230e-6 * 9.80665, 'm/s^2/sqrt(Hz) (ICM-20948: 230 ug/sqrt(Hz))',
+                  lo=0.0, hi=1.0, read_only=True)
+        P.declare('imu_gyro_noise_density', math.radians(0.015), 'rad/s/sqrt(Hz) (ICM-20948: 0.015 dps/sqrt(Hz))',
+                  lo=0.0, hi=1.0, read_only=True)
+        P.declare('imu_tilt_noise_std', math.radians(0.2), 'rad, white error of roll/pitch per sample', lo=0.0, hi=0.2,
+                  read_only=True)
+        P.declare('imu_tilt_bias_std', math.radians(0.2), 'rad, fixed roll/pitch error per run', lo=0.0, hi=0.2,
+                  read_only=True)
+
+        self.rig = core_config.load_rig(config_file(P.rig_file, 'rig.yaml'))
+        path = Path(P.scenario)
+        if not path.suffix:
+            path = sim_scenarios.scenario_dir() / f'{P.scenario}.yaml'
+        self.scenario = sim_scenarios.load_scenario(path)
+        cfg = sim_world.sim_config_from_rig(self.rig, use_rig_arm_base=True)
+        cfg.array = dataclasses.replace(
+            cfg.array, noise_std=P.array_noise_std, offset_std=P.array_offset_std,
+            gain_std=P.array_gain_std, misalignment_std=P.array_misalignment_std,
+            jitter_std=P.array_jitter_std)
+        cfg.imu = dataclasses.replace(
+            cfg.imu, accel_noise_density=P.imu_accel_noise_density,
+            gyro_noise_density=P.imu_gyro_noise_density,
+            roll_pitch_noise_std=P.imu_tilt_noise_std, roll_pitch_bias_std=P.imu_tilt_bias_std)
+        overrides = {} if P.seed < 0 else {'seed': P.seed}
+        self.world = sim_scenarios.build_world(self.scenario, config=cfg, **overrides)
+        self.n = self.rig.array.count
+
+        self.pub_field = self.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
+        self.pub_imu = self.create_publisher(Imu, topics.IMU, qos.SENSOR)
+        self.pub_actuator = self.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.SENSOR)
+        self.pub_truth = self.create_publisher(PoseStamped, topics.GROUND_TRUTH, qos.SENSOR)
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, 10) if P.publish_clock else None
+        self.pub_scenario = self.create_publisher(String, topics.SIM_SCENARIO, qos.LATCHED)
+        self.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.STATE)
+
+        self.time_base = 0.0 if P.publish_clock else time.time()
+        self._publish_latched()
+
+        self.imu_var = dict(accel_var=(cfg.imu.accel_noise_density ** 2) * cfg.imu.bandwidth,
+                            gyro_var=(cfg.imu.gyro_noise_density ** 2) * cfg.imu.bandwidth,
+                            tilt_var=cfg.imu.roll_pitch_noise_std ** 2 + cfg.imu.roll_pitch_bias_std ** 2)
+        self.seq = 0
+        self.arm_ticks = -1
+        self.counts = {'commands': 0, 'refused': 0, 'holds': 0, 'lag_skips': 0}
+        self.last_refusal = ''
+        self.throttle = diag.Throttle(2.0)
+        self.wall0 = time.monotonic()
+        self.sim_offset = 0.0  # sim time skipped after falling behind
+        self.ended = False
+        self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
+        self.timer = self.create_timer(P.tick_period, self.tick)
+        self.get_logger().info(
+            f'scenario {self.scenario.name!r}: {self.scenario.description} ({self.scenario.duration:g} s, '
+            f'seed {self.world.config.seed}, {"clock x%g" % P.rate_factor if P.publish_clock else "real time"})')
+
+    # ---------------------------------------------------------------- latched rig description
+    def _publish_latched(self):
+        latched = qos.LATCHED
+        self.pub_geometry = self.create_publisher(ArrayGeometry, topics.ARRAY_GEOMETRY, latched)
+        self.pub_background = self.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, latched)
+        self.pub_magnets = self.create_publisher(MagnetParameters, topics.RIG_MAGNETS, latched)
+        t = self.time_base
+        self.pub_geometry.publish(cv.geometry_msg(self.rig.array, t))
+        self.pub_magnets.publish(cv.magnets_msg(self.rig, t))
+        # What a long calibration with no magnets present would converge to: the Earth field
+        # seen through each simulated sensor's own offset, gain and misalignment.
+        arr = self.world.array
+        background = np.einsum('nij,j->ni', np.transpose(arr.misalignment, (0, 2, 1)), arr.earth) * arr.gain + arr.offset
+        self.pub_background.publish(cv.background_msg(
+            t, background, np.full_like(background, arr.params.noise_std), 0,
+            'sim: exact background (magnets absent)'))
+        self.pub_scenario.publish(String(data=f'{self.scenario.name}: running'))
+
+    # ---------------------------------------------------------------- commands
+    def on_command(self, msg: ActuatorCommand):
+        self.counts['commands'] += 1
+        try:
+            _, p_a, m_a, status = cv.command_to_numpy(msg)
+        except cv.MessageError as exc:
+            return self._refuse(f'malformed /actuator/command: {exc}', 'malformed')
+        if status in (ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP):
+            self.counts['holds'] += 1
+            return self._hold()
+        try:
+            self.world.command_actuator(p_a, m_a)
+        except ValueError as exc:
+            self._refuse(f'/actuator/command refused: {exc}', 'refused')
+
+    def _hold(self):
+        """Stop the arm where it is (not at its last target)."""
+        p, R = self.world.actuator_pose()
+        if p is None or self.world.arm is None or self.world._script is not None:
+            return
+        try:
+            self.world.command_actuator(p, R[:, 2])
+        except ValueError:
+            pass
+
+    def _refuse(self, text, kind):
+        self.counts['refused'] += 1
+        self.last_refusal = text
+        if self.throttle(kind):
+            self.get_logger().error(text + ' (the arm holds)')
+        self._hold()
+
+    # ---------------------------------------------------------------- stepping
+    def tick(self):
+        if self.ended:
+            return
+        P = self.params
+        target = (time.monotonic() - self.wall0) * P.rate_factor + self.sim_offset
+        if target - self.world.t > P.max_lag:
+            skip = target - self.world.t - P.max_lag
+            self.sim_offset -= skip
+            target -= skip
+            self.counts['lag_skips'] += 1
+            if self.throttle('lag'):
+                self.get_logger().warning(f'sim fell {P.max_lag + skip:.3f} s behind real time: slowing sim time')
+        target = min(target, self.scenario.duration)
+        while self.world.t < target - 1e-12:
+            self.world.step()
+            self._publish_due()
+        if self.pub_clock is not None:
+            self.pub_clock.publish(Clock(clock=cv.sec_to_stamp(self.world.t)))
+        if self.world.t >= self.scenario.duration - 1e-9:
+            self._end()
+
+    def _publish_due(self):
+        tb = self.time_base
+        w = self.world
+        for s in w.read_array():
+            status = np.asarray(s.status, dtype=np.uint8)
+            self.pub_field.publish(cv.numpy_to_array_field(tb + s.stamp, s.field, status, self.seq))
+            self.seq += 1
+            if w.capsule_present:
+                p_c, R_c = w.ground_truth()
+                self.pub_truth.publish(cv.pose_stamped(tb + s.stamp, p_c, R_c))
+        for s in w.read_imu():
+            self.pub_imu.publish(cv.numpy_to_imu(tb + s.stamp, s.accel, s.gyro, s.roll, s.pitch,
+                                                 frame_id=topics.PROBE_FRAME, **self.imu_var))
+        ticks = int(math.floor(w.t * w.config.arm_rate + 1e-9))
+        if ticks != self.arm_ticks:
+            self.arm_ticks = ticks
+            p_a, R_a = w.actuator_pose()
+            if p_a is not None:
+                self.pub_actuator.publish(cv.pose_stamped(tb + w.t, p_a, R_a))
+
+    def _end(self):
+        self.ended = True
+        self.pub_scenario.publish(String(data=f'{self.scenario.name}: done'))
+        self.get_logger().info(f'scenario {self.scenario.name!r} done at t = {self.world.t:.3f} s '
+                               f'({self.counts["refused"]} commands refused)')
+        if self.params.exit_on_end:
+            self.diagnostics.report()
+            rclpy.try_shutdown()
+
+    def collect_diagnostics(self):
+        w = self.world
+        wall = max(time.monotonic() - self.wall0, 1e-9)
+        level = diag.WARN if self.counts['refused'] or self.counts['lag_skips'] else diag.OK
+        msg = 'running' if not self.ended else 'scenario done'
+        if self.last_refusal:
+            msg += f'; last refusal: {self.last_refusal}'
+        yield diag.make_status('sim_node: world', level, msg, {
+            'scenario': self.scenario.name, 'sim_time_s': w.t, 'real_time_factor': w.t / wall,
+            'array_samples': self.seq, **self.counts, **w.stats()})
+
+
+def main(args=None):
+    from matatee_common.params import run_node
+    return run_node(SimNode, args)
