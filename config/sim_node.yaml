@@ -1,0 +1,22 @@
+# sim_node: the rig in magnet physics (matatee_core.sim_world), in place of all three drivers.
+# ros2 run matatee_sim sim_node --ros-args --params-file config/sim_node.yaml -p scenario:=line
+sim_node:
+  ros__parameters:
+    scenario: esophagus      # name under config/scenarios/ or a YAML path (default esophagus)
+    rig_file: ""             # rig description; "" = config/rig.yaml
+    seed: -1                 # seed of every random error; -1 = the scenario's own
+    rate_factor: 1.0         # sim s per wall s (default 1.0 = real time)
+    publish_clock: false     # true: publish /clock from 0 and stamp with sim time (others: use_sim_time)
+    exit_on_end: false       # exit 0 when the scenario's duration has passed (bringup uses true)
+    tick_period: 0.002       # s, wall period of the stepping timer (default 2 ms)
+    max_lag: 0.25            # s of sim time it may fall behind real time before slowing sim time
+    # Sensor error model (defaults: datasheet values).
+    array_noise_std: 3.0e-7          # T, per-axis RMS noise; IIS2MDC DS12150: 3 mG RMS (high resolution)
+    array_offset_std: 2.0e-6         # T, per-axis zero-gauss offset std; IIS2MDC: +-60 mG typical = 3 sigma
+    array_gain_std: 0.005            # relative sensitivity error std per axis; IIS2MDC sensitivity tolerance
+    array_misalignment_std: 0.00873  # rad (0.5 deg), per-sensor axis misalignment std: board mounting
+    array_jitter_std: 3.0e-4         # s, std of each 100 Hz sample instant: host polling
+    imu_accel_noise_density: 2.2555e-3  # m/s^2/sqrt(Hz); ICM-20948 DS-000189 Table 2: 230 ug/sqrt(Hz)
+    imu_gyro_noise_density: 2.618e-4    # rad/s/sqrt(Hz); ICM-20948: 0.015 dps/sqrt(Hz)
+    imu_tilt_noise_std: 0.00349      # rad (0.2 deg), white roll/pitch error per sample: 6-axis attitude estimate
+    imu_tilt_bias_std: 0.00349       # rad (0.2 deg), fixed roll/pitch error per run
