@@ -22,10 +22,12 @@ nominal values (rig.yaml, actuator_arm defaults).
 3. Fixed points (paper Sec. V-B, Table I): 20 points at 50-200 mm, the
    actuator on an S 250 mm above each, the probe tilted (roll 25, pitch -15,
    yaw 30 deg, so yaw is observable, as in bench_localization_accuracy),
-   team filter via LocalizationPipeline, each point its own trial.
+   team filter via LocalizationPipeline, each point its own trial, 50 Hz.
    Before: the nominal calibration. After: the fitted one (reported actuator
    pose through the fitted base and flange transform, fitted Br, sensor
-   correction, fitted capsule moment).
+   correction, fitted capsule moment), with the team filter's model-error
+   settings of a calibrated rig (capsule 0.6 %, actuator 0.2 %, as
+   bench_localization_accuracy's team+cal); also with the defaults.
 
 Targets: residual field after calibration within 1.5x the sensor noise (per
 sensor, on the dwell means against their standard error, and per sample
@@ -57,7 +59,7 @@ sys.path.insert(0, str(HERE.parent))
 import calib_bench_sim as sim  # noqa: E402
 from matatee_core import calib_capsule, calib_file, calib_fit, calib_model  # noqa: E402
 from matatee_core.config import load_rig  # noqa: E402
-from matatee_core.loc_health import LocalizationPipeline  # noqa: E402
+from matatee_core.loc_health import HealthConfig, LocalizationPipeline  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
 from matatee_core.loc_separation import ActuatorParams  # noqa: E402
 from matatee_core.rotation import axis_angle_between, rotation_angle  # noqa: E402
@@ -69,6 +71,9 @@ TILT_RPY = tuple(math.radians(a) for a in (25.0, -15.0, 30.0))
 NOISE = 3e-7
 LSB = 1.5e-7
 WARMUP = 0.5                       # s after each point's start, not scored
+# Global LS retries at most every 0.5 s while not tracking (default 0.1 s): the
+# uncalibrated runs spend most of their time re-initializing otherwise.
+HEALTH = HealthConfig(reinit_interval=0.5)
 # Table I (paper): per height, signed mean +- std per axis (mm; deg).
 TABLE_I = {
     50: ([(-2.23, 6.24), (1.86, 6.99), (4.69, 8.50)], [(5.71, 7.57), (0.23, 0.20), (5.72, 7.56)]),
@@ -164,7 +169,7 @@ def localize(rig, recording, cal, ls_solver, moment, filter_options=None, use_se
         pl = LocalizationPipeline(rig.sensors, moment, filter='team', background_samples=100,
                                   actuator=act, full_scale=32767 * LSB, sensor_noise=NOISE,
                                   ls_solver=ls_solver, calibration=arr_cal,
-                                  filter_options=filter_options)
+                                  filter_options=filter_options, health=HEALTH)
         for b in bg:
             pl.on_array(0.0, b)
         t_start = seg['frames'][0][0]
@@ -206,7 +211,8 @@ def summarize(errs):
                       if len(dp) else None,
                       pos_rms_mm=rms(np.linalg.norm(dp, axis=1)) if len(dp) else math.nan,
                       ori_rms_deg=rms(d['ori']), axis_rms_deg=rms(d['axis']),
-                      frames=d['frames'], not_tracking=d['lost'])
+                      frames=d['frames'], not_tracking=d['lost'],
+                      tracking_fraction=1.0 - d['lost'] / max(d['frames'], 1))
     return out
 
 
@@ -269,6 +275,12 @@ def main():
     s_true = sensors['true_mean_gain']
     m_true = rig.capsule_moment * s_true        # in the gauge's units (array mean gain = 1)
     imu_bias = rig.imu.roll_pitch_bias
+    # Axis error in {W} over the spiral: the IMU's frame times the axis used.
+    R_imu = cdata.rotations
+    true_axis = spi['R_c'][0][:, 2]
+    ax_fit = calib_capsule.capsule_axis(cfit.values()[1])[0]
+    ang_before = [axis_angle_between(R[:, 2], true_axis) for R in R_imu]
+    ang_after = [axis_angle_between(R @ ax_fit, true_axis) for R in R_imu]
     res['capsule'] = dict(
         poses=cfit.n_poses, rank=cfit.rank, not_determined=list(cfit.not_determined),
         moment_nominal=m_nom, moment_true=m_true, moment_true_absolute=rig.capsule_moment,
@@ -278,6 +290,7 @@ def main():
         axis_tilt_fitted_deg=[None if v is None else math.degrees(v) for v in cfit.axis_tilt],
         axis_tilt_std_deg=[None if v is None else math.degrees(v) for v in cfit.axis_tilt_std],
         imu_roll_pitch_bias_deg=np.degrees(imu_bias).tolist(),
+        axis_error_rms_deg=dict(before=math.degrees(rms(ang_before)), after=math.degrees(rms(ang_after))),
         note='true magnet axis = probe z; the fitted tilt is the axis in the IMU frame, '
              'i.e. minus the IMU tilt bias to first order',
         residual_uT=dict(before=rms(cfit.residual_before[np.isfinite(cfit.residual_before)]) * 1e6,
@@ -299,10 +312,14 @@ def main():
                                filter_options=dict(capsule_model_error=0.006,
                                                    actuator_model_error=0.002)))
     t_after = time.perf_counter() - t0 - t_before
+    # The same calibration with the filter's default model-error settings (the
+    # 'after' run tightens them, which the calibration justifies).
+    after_default = summarize(localize(rig, rec, cal, solver_after, cal.capsule_moment))
     table = {}
     for h in sorted(after):
         pos_ref, ori_ref = TABLE_I[h]
-        table[h] = dict(before=before[h], after=after[h], paper_pos_rms_mm=paper_rms(pos_ref),
+        table[h] = dict(before=before[h], after=after[h], after_default_filter=after_default[h],
+                        paper_pos_rms_mm=paper_rms(pos_ref),
                         paper_ori_rms_deg=paper_rms(ori_ref), paper_signed_pos_mm=pos_ref,
                         paper_signed_ori_deg=ori_ref)
     res['fixed_points'] = dict(points=len(pts), probe_rpy_deg=[25.0, -15.0, 30.0],
@@ -312,7 +329,8 @@ def main():
     # targets
     resid_ok = res['sweep']['residual_uT']['after_over_noise_max'] <= 1.5 and \
         res['sweep']['residual_uT']['per_sample_after_over_noise_max'] <= 1.5
-    fp_ok = all(v['after']['pos_rms_mm'] <= v['paper_pos_rms_mm'] and
+    fp_ok = all(v['after']['tracking_fraction'] > 0.9 and
+                v['after']['pos_rms_mm'] <= v['paper_pos_rms_mm'] and
                 v['after']['ori_rms_deg'] <= v['paper_ori_rms_deg'] for v in table.values())
     res['targets'] = dict(residual_within_1p5x_noise=bool(resid_ok),
                           fixed_points_at_or_below_table_I=bool(fp_ok))
@@ -346,16 +364,25 @@ def main():
     print(f'capsule (spiral, {c["poses"]} poses): moment nominal {c["moment_nominal"]:.4f}, true {c["moment_true"]:.4f}, '
           f'fitted {c["moment_fitted"]:.4f} +- {c["moment_std"]:.1e} A m^2 (error {100 * c["moment_error_rel"]:+.3f} %, '
           f'before {100 * c["moment_error_rel_before"]:+.2f} %); axis tilt {c["axis_tilt_fitted_deg"][0]:+.3f}, '
-          f'{c["axis_tilt_fitted_deg"][1]:+.3f} deg (IMU bias {c["imu_roll_pitch_bias_deg"][0]:+.3f}, '
-          f'{c["imu_roll_pitch_bias_deg"][1]:+.3f} deg)')
+          f'{c["axis_tilt_fitted_deg"][1]:+.3f} deg in the IMU frame; magnet axis error in {{W}} '
+          f'{c["axis_error_rms_deg"]["before"]:.3f} -> {c["axis_error_rms_deg"]["after"]:.3f} deg RMS '
+          f'(IMU roll/pitch bias {c["imu_roll_pitch_bias_deg"][0]:+.3f}, {c["imu_roll_pitch_bias_deg"][1]:+.3f} deg)')
     print(f'\nfixed points ({len(pts)} points, tilted probe, team filter, {100 / args.stride:.0f} Hz):')
     print(f'{"height":>6s} {"before: pos RMS mm":>19s} {"ori deg":>8s} {"after: pos RMS mm":>18s} {"ori deg":>8s} '
           f'{"axis deg":>9s} {"Table I: pos mm":>16s} {"ori deg":>8s}')
+    def cell(d, key, w):
+        if d['tracking_fraction'] == 0:
+            return f'{"LOST":>{w}s}'
+        return f'{d[key]:{w}.2f}'
     for h, v in table.items():
         b, a = v['before'], v['after']
-        print(f'{h:6d} {b["pos_rms_mm"]:19.2f} {b["ori_rms_deg"]:8.2f} {a["pos_rms_mm"]:18.2f} '
-              f'{a["ori_rms_deg"]:8.2f} {a["axis_rms_deg"]:9.2f} {v["paper_pos_rms_mm"]:16.2f} '
-              f'{v["paper_ori_rms_deg"]:8.2f}')
+        print(f'{h:6d} {cell(b, "pos_rms_mm", 19)} {cell(b, "ori_rms_deg", 8)} {cell(a, "pos_rms_mm", 18)} '
+              f'{cell(a, "ori_rms_deg", 8)} {cell(a, "axis_rms_deg", 9)} {v["paper_pos_rms_mm"]:16.2f} '
+              f'{v["paper_ori_rms_deg"]:8.2f}   tracking {100 * b["tracking_fraction"]:.0f} % -> '
+              f'{100 * a["tracking_fraction"]:.0f} %')
+    print('  after, with the filter defaults (capsule / actuator model error 1.2 % / 1 %): ' + ', '.join(
+        f'{h} mm {cell(v["after_default_filter"], "pos_rms_mm", 1)} mm {cell(v["after_default_filter"], "ori_rms_deg", 1)} deg'
+        for h, v in table.items()))
     for h, v in table.items():
         a = v['after']['signed_pos_mm']
         if a:

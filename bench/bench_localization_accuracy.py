@@ -66,7 +66,8 @@ HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
 from matatee_core.field_dipole import dipole_field  # noqa: E402
-from matatee_core.loc_crlb import crlb, fisher_information, steady_state_pcrb  # noqa: E402
+from matatee_core.loc_crlb import (crlb, fisher_information, fisher_information_6dof,  # noqa: E402
+                                   steady_state_pcrb)
 from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
 from matatee_core.loc_health import LocalizationPipeline  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
@@ -293,16 +294,25 @@ def _crlb_at(rec, every=1.0):
     return float(math.sqrt(np.mean(pos))), float(math.sqrt(np.mean(yaw))), sigma
 
 
-def _pcrb_team(rec, dt=0.01):
-    """Steady-state posterior bound of the team filter's own model, RMS
-    over the static points ('matched')."""
+def _pcrb_team(rec, dt=0.01, imu_sigma=1e-6):
+    """Steady-state posterior bound for the team filter's own motion model
+    (its state, F and Q), RMS over the static points ('matched'). With roll
+    and pitch in the state, the measurement information is the 6-DOF
+    Fisher information of the field plus the IMU's on roll and pitch: the
+    'matched' IMU angles are exact, so imu_sigma is tiny."""
     f = TeamFilter(rec.sensors, rec.moment)
     F, Q = f.transition(dt)
     out_p, out_y = [], []
+    r, pi, y = np.radians(TILT_RPY_DEG)
     for s0, s1, p in rec.segments:
-        r, pi, y = np.radians(TILT_RPY_DEG)
-        I4 = fisher_information(rec.sensors, np.array(p), y, r, pi, rec.moment, rec.noise_std)
-        P = steady_state_pcrb(I4, Q, F)
+        if f.estimate_tilt:
+            I = fisher_information_6dof(rec.sensors, np.array(p), y, r, pi, rec.moment,
+                                        rec.noise_std)
+            I[4, 4] += imu_sigma ** -2
+            I[5, 5] += imu_sigma ** -2
+        else:
+            I = fisher_information(rec.sensors, np.array(p), y, r, pi, rec.moment, rec.noise_std)
+        P = steady_state_pcrb(I, Q, F)
         out_p.append(1e6 * np.trace(P[:3, :3]))
         out_y.append(math.degrees(1.0) ** 2 * P[3, 3])
     return float(math.sqrt(np.mean(out_p))), float(math.sqrt(np.mean(out_y)))

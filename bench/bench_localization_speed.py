@@ -3,7 +3,8 @@
 
   - EKF steps/s (predict + update, 36 sensors) of the paper's EKF
     (loc_ekf_paper.PaperEKF, with its 108 x 108 innovation covariance) and of
-    the team filter (loc_filter_team.TeamFilter, both motion models);
+    the team filter (loc_filter_team.TeamFilter: default, i.e. constant
+    velocity with roll/pitch states, and two lighter configurations);
   - warm-started LS tracking solves/s (loc_least_squares.LeastSquaresTracker);
   - global initial localization time (grid search + multi-start LM, no prior),
     and the one-off grid precomputation;
@@ -106,10 +107,11 @@ def main():
 
     for label, make in [
         ('paper EKF step (predict+update)', lambda: PaperEKF(SENSORS, MOMENT)),
-        ('team filter step, constant velocity',
-         lambda: TeamFilter(SENSORS, MOMENT, motion_model='constant_velocity')),
-        ('team filter step, random walk',
-         lambda: TeamFilter(SENSORS, MOMENT, motion_model='random_walk')),
+        ('team filter step (default: CV + tilt states)', lambda: TeamFilter(SENSORS, MOMENT)),
+        ('team filter step, CV, IMU tilt taken exact',
+         lambda: TeamFilter(SENSORS, MOMENT, estimate_tilt=False)),
+        ('team filter step, random walk, tilt exact',
+         lambda: TeamFilter(SENSORS, MOMENT, motion_model='random_walk', estimate_tilt=False)),
     ]:
         best, med = bench_filter(make, frames, args.seconds)
         rows.append(dict(name=label, unit='steps/s', best=best, median=med,
@@ -164,7 +166,7 @@ def main():
     rows.append(dict(name='pipeline on_imu + on_array (team)', unit='frames/s', best=best,
                      median=med, target=100.0, higher_is_better=True))
 
-    print(f'{"benchmark":44s} {"best":>10s} {"median":>10s} {"target":>10s} unit   ok')
+    print(f'{"benchmark":46s} {"best":>10s} {"median":>10s} {"target":>10s} unit   ok')
     for r in rows:
         tgt = r['target']
         ok = '' if tgt is None else ('yes' if (r['best'] >= tgt if r['higher_is_better']
@@ -172,7 +174,7 @@ def main():
         r['meets_target'] = None if tgt is None else ok == 'yes'
         tg = '-' if tgt is None else (f'>= {tgt:g}' if r['higher_is_better'] else f'< {tgt:g}')
         extra = f' (worst {r["worst"]:.1f})' if 'worst' in r else ''
-        print(f'{r["name"]:44s} {r["best"]:10.1f} {r["median"]:10.1f} {tg:>10s} '
+        print(f'{r["name"]:46s} {r["best"]:10.1f} {r["median"]:10.1f} {tg:>10s} '
               f'{r["unit"]:6s} {ok}{extra}')
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(dict(

@@ -3,7 +3,7 @@
 # every bag on /rig/calibration. SI units, angles in rad. Each parameter: value, 1-sigma
 # std (null = unknown), determined (false = nominal value kept, or only a combination known).
 schema_version: 1
-date: "2026-12-13T14:21:55+00:00"        # when it was made (ISO 8601)
+date: "2026-12-13T14:25:39+00:00"        # when it was made (ISO 8601)
 source_bag: "(bench) sim spiral"   # bag it was fitted from ("" = none)
 actuator:             # N45 cylinder on the UR5 flange
   remanence: {value: 1.3680757773014958, std: 2.2287016888550185e-06, determined: true}   # T, Br (|m_a| = Br V / mu0)

@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 
 from matatee_common import conversions, diagnostics, qos, topics
@@ -379,47 +380,12 @@ def _six_finite(name):
 class UR5Node(Node):
     def __init__(self):
         super().__init__('ur5_node')
-        p = Parameters(self)
-        ro = {'read_only': True}
-        p.declare('robot_ip', '192.168.1.10', 'address of the UR controller (RTDE 30004, dashboard 29999, '
-                  'script 30003)', **ro)
-        p.declare('rig_file', '', 'rig description (arm_base, flange_to_magnet, actuator_workspace); '
-                  'empty = config/rig.yaml', **ro)
-        p.declare('control_rate', 125.0, 'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
-                  lo=1.0, hi=500.0, **ro)
-        p.declare('servo_lookahead_time', 0.1, 's, servoL lookahead_time (UR range 0.03-0.2): '
-                  'larger = smoother, more lag', lo=0.03, hi=0.2, **ro)
-        p.declare('servo_gain', 300.0, 'servoL proportional gain (UR range 100-2000)', lo=100.0, hi=2000.0, **ro)
-        p.declare('servo_speed', 0.25, 'm/s, servoL speed argument (ignored by current controllers; logged)',
-                  lo=0.0, hi=3.0, **ro)
-        p.declare('servo_acceleration', 1.2, 'm/s^2, servoL acceleration argument (ignored by current '
-                  'controllers; logged)', lo=0.0, hi=15.0, **ro)
-        p.declare('stop_deceleration', 10.0, 'm/s^2, servoStop deceleration (ur_rtde default 10)',
-                  lo=0.1, hi=40.0, **ro)
-        p.declare('max_linear_speed', 0.25, 'm/s, speed limit of the actuator centre: servo steps and the '
-                  'command check', lo=0.001, hi=1.0, **ro)
-        p.declare('max_angular_speed', 1.5708, 'rad/s, rotation speed limit of the actuator: servo steps '
-                  'and the command check', lo=0.001, hi=3.2, **ro)
-        p.declare('command_horizon', 0.2, 's, a command farther from the ACTUAL pose than the speed '
-                  'limits times this is refused', lo=0.01, hi=10.0, **ro)
-        p.declare('command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro)
-        p.declare('tool_offset', [0.0, 0.0, 0.1, 0.0, 0.0, 0.0], 'm, rad: the controller TCP in the flange '
-                  'frame [x y z rx ry rz] (default: the magnet centre)', check=_six_finite('tool_offset'), **ro)
-        p.declare('set_tcp_on_connect', True, 'set tool_offset as the controller TCP (setTcp) on every '
-                  'connect; false = the pendant TCP must equal tool_offset', **ro)
-        p.declare('joint_weights', [1.0, 1.0, 1.0, 1.0, 1.0, 1.0], 'weights of the least-joint-motion '
-                  'choice of the rotation about the magnet axis', check=_six_finite('joint_weights'), **ro)
-        p.declare('reconnect_min', 0.5, 's, first delay before reconnecting (doubles)', lo=0.01, hi=60.0, **ro)
-        p.declare('reconnect_max', 5.0, 's, cap of the reconnect delay', lo=0.01, hi=600.0, **ro)
-        p.declare('connect_timeout', 10.0, 's a connect or script upload may take before the robot link '
-                  'is restarted', lo=1.0, hi=120.0, **ro)
-        p.declare('stall_timeout', 1.0, 's without a heartbeat from the robot link (outside connects) '
-                  'before it is restarted', lo=0.05, hi=60.0, **ro)
-        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
-        if p.reconnect_max < p.reconnect_min:
-            raise ParameterError(f'reconnect_max = {p.reconnect_max} s is below reconnect_min = {p.reconnect_min} s')
-        if any(w < 0.0 for w in p.joint_weights):
-            raise ParameterError(f"parameter 'joint_weights' must be >= 0, got {list(p.joint_weights)!r}")
+        try:
+            p = self._declare()
+        except InvalidParameterValueException as exc:
+            # rclpy's own range check and Parameters' set-callback reject a bad value at
+            # declaration with this; run_node reports ParameterErrors cleanly (exit status 2).
+            raise ParameterError(str(exc)) from None
         self.p = p
         self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         self.workspace = self.rig.actuator_workspace
@@ -467,6 +433,50 @@ class UR5Node(Node):
             f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead {p.servo_lookahead_time:g} s, '
             f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} rad/s, '
             f'tool {list(p.tool_offset)}, base {self.rig.arm_base_xyz.tolist()} in {{W}}')
+
+    def _declare(self):
+        p = Parameters(self)
+        ro = {'read_only': True}
+        p.declare('robot_ip', '192.168.1.10', 'address of the UR controller (RTDE 30004, dashboard 29999, '
+                  'script 30003)', **ro)
+        p.declare('rig_file', '', 'rig description (arm_base, flange_to_magnet, actuator_workspace); '
+                  'empty = config/rig.yaml', **ro)
+        p.declare('control_rate', 125.0, 'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
+                  lo=1.0, hi=500.0, **ro)
+        p.declare('servo_lookahead_time', 0.1, 's, servoL lookahead_time (UR range 0.03-0.2): '
+                  'larger = smoother, more lag', lo=0.03, hi=0.2, **ro)
+        p.declare('servo_gain', 300.0, 'servoL proportional gain (UR range 100-2000)', lo=100.0, hi=2000.0, **ro)
+        p.declare('servo_speed', 0.25, 'm/s, servoL speed argument (ignored by current controllers; logged)',
+                  lo=0.0, hi=3.0, **ro)
+        p.declare('servo_acceleration', 1.2, 'm/s^2, servoL acceleration argument (ignored by current '
+                  'controllers; logged)', lo=0.0, hi=15.0, **ro)
+        p.declare('stop_deceleration', 10.0, 'm/s^2, servoStop deceleration (ur_rtde default 10)',
+                  lo=0.1, hi=40.0, **ro)
+        p.declare('max_linear_speed', 0.25, 'm/s, speed limit of the actuator centre: servo steps and the '
+                  'command check', lo=0.001, hi=1.0, **ro)
+        p.declare('max_angular_speed', 1.5708, 'rad/s, rotation speed limit of the actuator: servo steps '
+                  'and the command check', lo=0.001, hi=3.2, **ro)
+        p.declare('command_horizon', 0.2, 's, a command farther from the ACTUAL pose than the speed '
+                  'limits times this is refused', lo=0.01, hi=10.0, **ro)
+        p.declare('command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro)
+        p.declare('tool_offset', [0.0, 0.0, 0.1, 0.0, 0.0, 0.0], 'm, rad: the controller TCP in the flange '
+                  'frame [x y z rx ry rz] (default: the magnet centre)', check=_six_finite('tool_offset'), **ro)
+        p.declare('set_tcp_on_connect', True, 'set tool_offset as the controller TCP (setTcp) on every '
+                  'connect; false = the pendant TCP must equal tool_offset', **ro)
+        p.declare('joint_weights', [1.0, 1.0, 1.0, 1.0, 1.0, 1.0], 'weights of the least-joint-motion '
+                  'choice of the rotation about the magnet axis', check=_six_finite('joint_weights'), **ro)
+        p.declare('reconnect_min', 0.5, 's, first delay before reconnecting (doubles)', lo=0.01, hi=60.0, **ro)
+        p.declare('reconnect_max', 5.0, 's, cap of the reconnect delay', lo=0.01, hi=600.0, **ro)
+        p.declare('connect_timeout', 10.0, 's a connect or script upload may take before the robot link '
+                  'is restarted', lo=1.0, hi=120.0, **ro)
+        p.declare('stall_timeout', 1.0, 's without a heartbeat from the robot link (outside connects) '
+                  'before it is restarted', lo=0.05, hi=60.0, **ro)
+        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
+        if p.reconnect_max < p.reconnect_min:
+            raise ParameterError(f'reconnect_max = {p.reconnect_max} s is below reconnect_min = {p.reconnect_min} s')
+        if any(w < 0.0 for w in p.joint_weights):
+            raise ParameterError(f"parameter 'joint_weights' must be >= 0, got {list(p.joint_weights)!r}")
+        return p
 
     # -------------------------------------------------------------- robot link process
 

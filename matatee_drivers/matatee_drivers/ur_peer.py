@@ -29,6 +29,8 @@ Run standalone: python -m matatee_drivers.ur_peer [--q0 ...] (Ctrl-C to stop).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import socket
 import struct
 import threading
@@ -181,6 +183,31 @@ class PeerState:
     inputs: dict = field(default_factory=dict)     # latest value of every input variable
     last_cmd: int = 0                              # input_int_register_0 last acted on
     start_time: float = field(default_factory=time.monotonic)
+
+
+# ur_rtde's ports cannot be changed: every test using them (in any concurrent pytest run on this
+# machine) holds this lock for as long as its peer and its node live.
+PORTS_LOCK = '/tmp/matatee-ur-rtde-ports.lock'
+
+
+@contextlib.contextmanager
+def exclusive_ports(timeout=240.0, path=PORTS_LOCK):
+    """Hold the machine-wide lock on 127.0.0.1:30004/29999/30003 (flock: released by the kernel
+    if the holder dies). Waits up to `timeout` s for another holder, then TimeoutError."""
+    f = open(path, 'a+')
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f'{path} held by another process for {timeout} s') from None
+                time.sleep(0.05)
+        yield
+    finally:
+        f.close()   # releases the lock
 
 
 def _recv_exact(sock, n):

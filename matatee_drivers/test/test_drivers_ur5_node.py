@@ -77,7 +77,14 @@ class Graph:
 
 
 @pytest.fixture
-def peer():
+def ports():
+    """ur_rtde's fixed ports, exclusively (other pytest runs on this machine wait)."""
+    with ur_peer.exclusive_ports():
+        yield
+
+
+@pytest.fixture
+def peer(ports):
     p = ur_peer.URPeer(Q0).start()
     yield p
     p.stop()
@@ -286,7 +293,7 @@ def test_robot_vanishes_and_returns_node_reconnects(peer, graph, node):
         back.stop()
 
 
-def test_half_open_robot_does_not_freeze_the_node(graph, tmp_path):
+def test_half_open_robot_does_not_freeze_the_node(ports, graph, tmp_path):
     """A controller that accepts the RTDE connection and never answers: ur_rtde blocks (holding
     the GIL) in its constructor. The node keeps reporting, restarts its robot link after
     connect_timeout, and connects once a real controller answers."""

@@ -24,7 +24,14 @@ Q0 = np.array(DEFAULT_Q_HOME)
 
 
 @pytest.fixture
-def peer():
+def ports():
+    """ur_rtde's fixed ports, exclusively (other pytest runs on this machine wait)."""
+    with ur_peer.exclusive_ports():
+        yield
+
+
+@pytest.fixture
+def peer(ports):
     p = ur_peer.URPeer(Q0).start()
     yield p
     p.stop()

@@ -427,7 +427,7 @@ class TeamFilter:
             r_imu[0] = wrap_angle(r_imu[0])
             nis += float(w_imu * (r_imu @ r_imu))
             dof += 2
-        innov_rms = float(np.sqrt(np.mean(nuf * nuf)))
+        innov_rms = math.sqrt(float(nuf @ nuf) / nuf.size)
         if nis > self._gate_all[dof]:
             self._roll, self._pitch = roll, pitch
             return EKFUpdate(False, innov_rms, nis, dof, idx.size, used,

@@ -262,7 +262,6 @@ class LocalizationPipeline:
                                  f'got {calibration!r}')
         self.calibration = calibration
         self._background_samples = int(background_samples)
-        self._initial_background = background
         self._set_background(background)
         self.reset()
 

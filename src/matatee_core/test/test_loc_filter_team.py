@@ -17,14 +17,17 @@ EXACT = dict(capsule_model_error=0.0, capsule_size_error=0.0, actuator_model_err
              estimate_tilt=False)
 
 
-@pytest.mark.parametrize('model', ['constant_velocity', 'random_walk'])
-def test_converges_from_global_ls_start_and_tracks_noise_free(model):
+@pytest.mark.parametrize('model,config', [('constant_velocity', 'exact'), ('random_walk', 'exact'),
+                                          ('constant_velocity', 'default')])
+def test_converges_from_global_ls_start_and_tracks_noise_free(model, config):
     roll, pitch = -0.3, 0.45
     run = list(linear_run([0.12, -0.1, 0.16], [-0.01, 0.004, -0.003], roll, pitch,
                           -3.0, -0.4, n=120))        # yaw crosses -pi
     ls = CapsuleLeastSquares(SENSORS, MOMENT)
     res = ls.solve(run[0][5], roll, pitch)
-    f = TeamFilter(SENSORS, MOMENT, motion_model=model, sensor_noise=SIGMA, **EXACT)
+    # 'default': the realistic noise budget and roll/pitch estimated.
+    kw = EXACT if config == 'exact' else {}
+    f = TeamFilter(SENSORS, MOMENT, motion_model=model, sensor_noise=SIGMA, **kw)
     f.initialize(res.x, roll, pitch, P0=res.covariance + np.diag([1e-8] * 3 + [1e-4]))
     prev_gyro = run[0][4]
     errs = []
@@ -237,3 +240,24 @@ def test_bad_inputs_raise_and_state_is_unchanged():
         TeamFilter(SENSORS, MOMENT, motion_model='cv')
     with pytest.raises(ValueError, match='sensor_gate'):
         TeamFilter(SENSORS, MOMENT, sensor_gate=1.5)
+
+
+@pytest.mark.parametrize('which', ['team', 'paper'])
+def test_realism_finite_cuboid_capsule_with_noise(which):
+    # magpylib Cuboid (the real magnet shape), 3 mG noise: both filters stay
+    # within the dipole model's own error (sub-mm, about a degree; cf.
+    # test_global_init_cuboid_capsule_realism).
+    from loc_helpers import cuboid_capsule
+    from matatee_core.loc_ekf_paper import PaperEKF
+    rng = np.random.default_rng(8)
+    for p, r, pi, y in [(np.array([0.1, -0.05, 0.08]), 0.3, -0.25, 2.0),
+                        (np.array([-0.15, 0.1, 0.17]), -0.4, 0.2, -1.0)]:
+        B = cuboid_capsule(p, r, pi, y)
+        res = CapsuleLeastSquares(SENSORS, MOMENT, grid_spacing=0.03).solve(B, r, pi)
+        f = TeamFilter(SENSORS, MOMENT) if which == 'team' else PaperEKF(SENSORS, MOMENT)
+        f.initialize(res.x, r, pi)
+        for _ in range(50):
+            f.predict(0.01, None, np.zeros(3))
+            f.update(B + rng.normal(0, SIGMA, B.shape), r, pi)
+        assert np.linalg.norm(f.x[:3] - p) < 1e-3
+        assert math.degrees(yaw_error(f.x[3], y)) < 1.5

@@ -1,0 +1,162 @@
+"""trajectory_node as a separate process over DDS: the test plays localization and reads
+/probe/target.
+
+line: nothing before the probe is TRACKING, the start target during the start delay, then the
+line at the configured speed (consecutive targets against p1 - p0 = v (t1 - t0) d over their own
+stamps), progress 0 -> 1, the end held, exit status 0 with exit_on_end. centreline: through the
+file's first and last points, m_d normal to the tangent in the vertical plane, on the -z side.
+rotation: from the probe's estimated pose, m_d turning about the probe x axis at the rate, by
+the angle. A path that leaves the probe workspace stops the node at start (status 2)."""
+import math
+import time
+
+import numpy as np
+import pytest
+
+from matatee_common import conversions, qos, testing, topics
+from matatee_core import rotation
+from matatee_core.ctl_trajectory import load_centreline_csv
+from matatee_msgs.msg import ProbeState, ProbeTarget
+
+from control_support import CONFIG, Harness
+
+NODE = 'trajectory_node'
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+def state(status, p=(0.0, 0.0, 0.1), R=None):
+    R = np.eye(3) if R is None else R
+    m = ProbeState()
+    m.header.stamp = conversions.sec_to_stamp(time.time())
+    m.header.frame_id = topics.WORLD_FRAME
+    m.pose = conversions.numpy_to_pose(p, R)
+    m.heading = conversions.to_vector3(R[:, 0])
+    m.magnet_axis = conversions.to_vector3(R[:, 2])
+    m.status = status
+    return m
+
+
+def run_path(tmp_path, params, status_plan, timeout=20.0, R=None):
+    """Start the node, publish probe states (status_plan: [(seconds, status), ...], the last one
+    until the node exits), collect targets; returns (targets, exit code, log)."""
+    domain = testing.fresh_domain_id()
+    h = Harness(domain, publishers={'state': (ProbeState, topics.PROBE_STATE, qos.STATE)},
+                subscriptions={'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE)})
+    node = testing.NodeProcess('matatee_control', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
+                               params=dict(exit_on_end=True, **params), log_dir=tmp_path)
+    try:
+        assert h.wait_for_peers(), node.output()
+        deadline = time.time() + timeout
+        phases = []
+        for seconds, status in status_plan:
+            n = len(h.msgs['target'])
+            end = time.time() + seconds
+            while node.alive() and time.time() < min(end, deadline):
+                h.publish('state', state(status, R=R))
+                t_next = time.time() + 0.01
+                h.spin_until(lambda: time.time() >= t_next, 0.05, period=0.002)
+            phases.append(h.msgs['target'][n:])
+        h.spin_until(lambda: False, 0.1)       # the last targets in flight
+        code = node.proc.wait(max(deadline - time.time(), 1.0))
+        targets = [(conversions.target_to_numpy(m), m.progress, m.source) for _, m in h.msgs['target']]
+        return targets, phases, code, node.output()
+    finally:
+        node.stop()
+        h.close()
+
+
+def test_line_at_the_configured_speed_then_exit_0(tmp_path):
+    start, end, speed = np.array([-0.02, 0.01, 0.10]), np.array([0.01, 0.05, 0.10]), 0.05
+    d = (end - start) / np.linalg.norm(end - start)
+    targets, phases, code, log = run_path(
+        tmp_path, dict(path='line', line_start=start.tolist(), line_end=end.tolist(), speed=speed,
+                       start_delay=0.3, hold_at_end=0.3, wait_for_tracking=True),
+        [(0.4, ProbeState.STATUS_INITIALIZING), (30.0, ProbeState.STATUS_TRACKING)])
+    assert code == 0, log
+    assert phases[0] == [], 'targets before the probe was TRACKING'
+    progress = [pr for _, pr, _ in targets]
+    assert progress[0] == 0.0 and progress[-1] == 1.0
+    assert all(b >= a for a, b in zip(progress, progress[1:]))
+    (_, p_first, _, _), _, _ = targets[0]
+    np.testing.assert_allclose(p_first, start, atol=1e-12)
+    n_start = sum(1 for _, pr, _ in targets if pr == 0.0)
+    assert n_start >= 10                 # 0.3 s of start delay at 50 Hz, give or take
+    moving = [(t, p, m, x) for (t, p, m, x), pr, _ in targets if 0.0 < pr < 1.0]
+    assert len(moving) >= 20             # 1 s of line at 50 Hz, give or take
+    for (t0, p0, m0, x0), (t1, p1, m1, x1) in zip(moving, moving[1:]):
+        np.testing.assert_allclose(p1 - p0, speed * (t1 - t0) * d, atol=1e-9)
+        np.testing.assert_allclose(m1, DOWN, atol=1e-12)
+        np.testing.assert_allclose(x1, d, atol=1e-12)      # heading along the line
+    finals = [(t, p) for (t, p, _, _), pr, _ in targets if pr == 1.0]
+    np.testing.assert_allclose(finals[-1][1], end, atol=1e-12)
+    assert 0.3 - 0.05 <= finals[-1][0] - finals[0][0] <= 0.3 + 0.05
+    assert all(src == 'trajectory:line' for *_, src in targets)
+    for pct in range(10, 101, 10):
+        assert f'progress {pct} %' in log
+    assert 'done' in log
+
+
+def test_centreline_axis_normal_to_tangent_in_vertical_plane(tmp_path):
+    points = load_centreline_csv(CONFIG / 'esophagus_centreline.csv')
+    targets, _, code, log = run_path(
+        tmp_path, dict(path='centreline', speed=0.2, start_delay=0.1, hold_at_end=0.1),
+        [(30.0, ProbeState.STATUS_TRACKING)])
+    assert code == 0, log
+    P = np.array([tg[0][1] for tg in targets])
+    M = np.array([tg[0][2] for tg in targets])
+    np.testing.assert_allclose(P[0], points[0], atol=1e-9)
+    np.testing.assert_allclose(P[-1], points[-1], atol=1e-9)
+    assert len(P) >= 20
+    for k in range(1, len(P) - 1):
+        h1, h2 = np.linalg.norm(P[k] - P[k - 1]), np.linalg.norm(P[k + 1] - P[k])
+        if min(h1, h2) < 1e-4:
+            continue                                # at the ends, where the target stands
+        # tangent at P[k]: the non-uniform three-point derivative in (chord) arc length, second
+        # order even though the stamps jitter
+        tangent = (-h2 / (h1 * (h1 + h2)) * P[k - 1] + (h2 - h1) / (h1 * h2) * P[k]
+                   + h1 / (h2 * (h1 + h2)) * P[k + 1])
+        tangent /= np.linalg.norm(tangent)
+        # normal to it (the tangent climbs ~12 deg here, so m_d = -z alone would fail)
+        assert abs(M[k] @ tangent) < 0.025     # (measured 0.011 at worst: the spline's third derivative)
+        side = np.cross([0.0, 0.0, 1.0], tangent)   # normal of the vertical plane holding it
+        assert abs(M[k] @ side) < 1e-2 * np.linalg.norm(side) + 1e-9
+        assert M[k][2] < 0.0
+
+
+def test_rotation_from_the_probe_pose(tmp_path):
+    R0 = rotation.rpy_to_matrix(0.1, 0.2, -0.4)
+    angle, rate = math.radians(20.0), math.radians(40.0)
+    targets, _, code, log = run_path(
+        tmp_path, dict(path='rotation', rotation_axis='x', rotation_angle=angle, rotation_rate=rate,
+                       start_delay=0.0, hold_at_end=0.1),
+        [(30.0, ProbeState.STATUS_TRACKING)], R=R0)
+    assert code == 0, log
+    x0, m0 = R0[:, 0], R0[:, 2]
+    ts = np.array([tg[0][0] for tg in targets])
+    prog = np.array([tg[1] for tg in targets])
+    for (t, p, m, x), pr, _ in targets:
+        np.testing.assert_allclose(p, [0.0, 0.0, 0.1], atol=1e-12)
+        th = rotation.axis_angle_between(m0, m)
+        assert abs(float(m @ x0)) < 1e-9             # m stays normal to the turn axis (probe x)
+        np.testing.assert_allclose(x, x0, atol=1e-9)
+        assert abs(th - pr * angle) < 1e-9
+        # positive about +x: m0 rotates towards x0 x m0
+        if th > 1e-6:
+            assert float(np.cross(m0, m) @ x0) > 0.0
+    moving = np.flatnonzero((prog > 0) & (prog < 1))
+    assert len(moving) >= 10
+    for a, b in zip(moving, moving[1:]):             # turning at the rate, over the stamps
+        assert abs((prog[b] - prog[a]) * angle - rate * (ts[b] - ts[a])) < 1e-9
+    assert prog[-1] == 1.0
+
+
+def test_path_outside_the_workspace_stops_the_node_at_start(tmp_path):
+    node = testing.NodeProcess('matatee_control', NODE, testing.fresh_domain_id(),
+                               params_file=CONFIG / f'{NODE}.yaml',
+                               params=dict(line_end=[0.4, 0.0, 0.1]), log_dir=tmp_path)
+    try:
+        code = node.proc.wait(20)
+    finally:
+        node.stop()
+    assert code == 2
+    assert 'leaves the probe workspace' in node.output()
