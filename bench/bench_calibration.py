@@ -40,6 +40,7 @@ calibration file produced). Usage: python bench/bench_calibration.py [--points N
 """
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -182,11 +183,11 @@ def localize(rig, recording, cal, ls_solver, moment, filter_options=None, use_se
             e = pl.on_array(t, f, st)
             if t - t_start < WARMUP:
                 continue
-            if e.status != 'TRACKING':
-                out.append(None)
-                continue
-            out.append((e.position - p_true, rotation_angle(e.R, R_true),
-                        axis_angle_between(e.R[:, 2], R_true[:, 2])))
+            fresh = e.source != 'none' and np.isfinite(e.position).all()
+            err = (e.position - p_true, rotation_angle(e.R, R_true),
+                   axis_angle_between(e.R[:, 2], R_true[:, 2])) if fresh else None
+            # (tracking?, error of this frame's own estimate or None)
+            out.append((e.status == 'TRACKING', err))
         errs.append(out)
     return errs
 
@@ -195,10 +196,13 @@ def summarize(errs):
     by_h = {}
     for seg_err, pt in zip(errs, POINTS):
         h = int(round(pt[2] * 1000))
-        d = by_h.setdefault(h, dict(dp=[], ori=[], axis=[], lost=0, frames=0))
-        for e in seg_err:
+        d = by_h.setdefault(h, dict(dp=[], ori=[], axis=[], lost=0, frames=0, any_dp=[], any_ori=[]))
+        for tracking, e in seg_err:
             d['frames'] += 1
-            if e is None:
+            if e is not None:
+                d['any_dp'].append(e[0] * 1e3)
+                d['any_ori'].append(math.degrees(e[1]))
+            if not tracking or e is None:
                 d['lost'] += 1
                 continue
             d['dp'].append(e[0] * 1e3)
@@ -212,6 +216,11 @@ def summarize(errs):
                       pos_rms_mm=rms(np.linalg.norm(dp, axis=1)) if len(dp) else math.nan,
                       ori_rms_deg=rms(d['ori']), axis_rms_deg=rms(d['axis']),
                       frames=d['frames'], not_tracking=d['lost'],
+                      # every estimate the pipeline made (LS re-initializations while lost included)
+                      any_estimates=len(d['any_dp']),
+                      any_pos_rms_mm=rms(np.linalg.norm(np.reshape(d['any_dp'], (-1, 3)), axis=1))
+                      if d['any_dp'] else math.nan,
+                      any_ori_rms_deg=rms(d['any_ori']),
                       tracking_fraction=1.0 - d['lost'] / max(d['frames'], 1))
     return out
 
@@ -226,6 +235,9 @@ def main():
     t_all = time.perf_counter()
     rig_cfg = load_rig(HERE.parents[1] / 'config' / 'rig.yaml')
     nominal = calib_file.load_calibration(HERE.parents[1] / 'config' / 'calibration.yaml', rig_cfg)
+    # The sim's sensors are in sim_sensors.grid_positions order (x-major), not
+    # rig.yaml's (y-major): label them by index.
+    nominal = dataclasses.replace(nominal, sensor_ids=tuple(f's{i}' for i in range(36)))
     rig = sim.draw_rig(args.seed)
     R_ref = nominal.base_transform[:3, :3]
     res = dict(benchmark='calibration', seed=args.seed, spreads=sim.SPREADS)
@@ -269,7 +281,7 @@ def main():
     cdata = calib_capsule.capsule_data_from_series(
         spi['t'], spi['field'], spi['status'], spi['t'], spi['p_c'], spi['R_c'], rig.sensors,
         noise_std=NOISE, t_imu=spi['t'], roll=spi['roll'], pitch=spi['pitch'], frame='imu',
-        calibration=cal, stride=1, source='sim spiral')
+        calibration=cal, sample_interval=0.0, source='sim spiral')
     m_nom = rig_cfg.capsule.moment
     cfit = calib_capsule.fit_capsule(cdata, m_nom)
     s_true = sensors['true_mean_gain']
@@ -380,6 +392,9 @@ def main():
               f'{cell(a, "ori_rms_deg", 8)} {cell(a, "axis_rms_deg", 9)} {v["paper_pos_rms_mm"]:16.2f} '
               f'{v["paper_ori_rms_deg"]:8.2f}   tracking {100 * b["tracking_fraction"]:.0f} % -> '
               f'{100 * a["tracking_fraction"]:.0f} %')
+    print('  before, every estimate made (global LS fixes while lost included): ' + ', '.join(
+        f'{h} mm {v["before"]["any_pos_rms_mm"]:.1f} mm {v["before"]["any_ori_rms_deg"]:.1f} deg '
+        f'({v["before"]["any_estimates"]} estimates)' for h, v in table.items()))
     print('  after, with the filter defaults (capsule / actuator model error 1.2 % / 1 %): ' + ', '.join(
         f'{h} mm {cell(v["after_default_filter"], "pos_rms_mm", 1)} mm {cell(v["after_default_filter"], "ori_rms_deg", 1)} deg'
         for h, v in table.items()))

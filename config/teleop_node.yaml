@@ -3,7 +3,8 @@
 # retroflex / anteflex about the probe y axis. teleop_twist_joy-style mapping; nothing moves
 # without the deadman. The target starts at the probe's estimated pose ({W}) when the deadman is
 # first pressed. Defaults: a common gamepad (LB deadman, RB turbo, left stick advance / turn,
-# right stick flex). Every parameter is read at start. keyboard_teleop reads the same mapping keys.
+# right stick flex). Every parameter is read at start. keyboard_teleop declares the same five
+# mapping parameters with the same defaults (pass them with -p there when you change them here).
 teleop_node:
   ros__parameters:
     enable_button: 4              # Joy button index of the deadman: held = enabled. Default 4

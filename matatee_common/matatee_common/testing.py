@@ -29,3 +29,9 @@ def spin_until(node, predicate, timeout, period=0.02) -> bool:
 
 def python_node_cmd(code: str) -> list:
     return [sys.executable, '-c', code]
+
+
+def config_path(name: str):
+    """A file of the repository's config/ (what bringup passes as --params-file)."""
+    from matatee_core.config import default_config_dir
+    return default_config_dir() / name

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Bool
 
@@ -29,6 +30,7 @@ from matatee_core.ctl_safety import SafetyConfig
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
 
+from .control_common import checked
 from .control_loop import CommandStatus, ControlLoop, ControlLoopConfig, reason_kind
 
 STATUS_NAMES = {ProbeState.STATUS_INITIALIZING: 'INITIALIZING', ProbeState.STATUS_TRACKING: 'TRACKING',
@@ -148,7 +150,8 @@ class ControllerNode(Node):
         self.create_subscription(Bool, topics.ESTOP, self._on_estop, qos.STATE)
         self.create_service(SetEmergencyStop, topics.SET_ESTOP, self._on_set_estop)
         self.period = 1.0 / p.safety_rate
-        self.create_timer(self.period, self._on_timer)
+        # a steady timer: it fires even when /clock stops (use_sim_time); ages use the node clock
+        self.create_timer(self.period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._throttle = diagnostics.Throttle(2.0)
         self.counts = {k: 0 for k in ('states', 'states_rejected', 'targets', 'targets_rejected',
                                       'targets_refused', 'poses', 'poses_rejected', 'estop_true',
@@ -334,4 +337,4 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    return run_node(ControllerNode, args)
+    return run_node(checked(ControllerNode), args)

@@ -17,6 +17,7 @@ import sys
 import termios
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
@@ -130,7 +131,7 @@ def main(args=None):
         set_raw(fd)
         try:
             node = KeyboardTeleop(fd)
-        except (ParameterError, ValueError) as exc:
+        except (ParameterError, ParameterException, ValueError) as exc:
             print(f'[keyboard_teleop] configuration error: {exc}', file=sys.stderr, flush=True)
             return 2
         print(KEY_MAP.format(topic=topics.JOY, timeout=node.p.key_timeout), flush=True)

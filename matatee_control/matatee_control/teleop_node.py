@@ -12,8 +12,6 @@ the actuator holds, as teleop_twist_joy stops the robot when the deadman is let 
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
@@ -23,6 +21,8 @@ from matatee_common.params import Parameters, config_file, run_node
 from matatee_core import config as core_config
 from matatee_core.ctl_teleop import TeleopConfig, TeleopIntegrator
 from matatee_msgs.msg import ProbeState, ProbeTarget
+
+from .control_common import checked
 
 OK, WARN = 0, 1
 _USABLE = (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
@@ -187,4 +187,4 @@ class TeleopNode(Node):
 
 
 def main(args=None):
-    return run_node(TeleopNode, args)
+    return run_node(checked(TeleopNode), args)

@@ -6,7 +6,6 @@ States are sent in lockstep (one state, then its command), so "within one cycle"
 command computed on the first faulty state must already hold. Faults that come without a state
 (a stale state, a stale or refused target) must be held by the node's safety timer within one
 timer period. Every hold carries the last commanded pose, never a new one."""
-import math
 import time
 
 import numpy as np

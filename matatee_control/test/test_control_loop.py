@@ -223,3 +223,24 @@ def test_low_pass_step_response():
     assert LowPass(0.0)(np.array([3.0]), 0.01)[0] == 3.0
     with pytest.raises(ValueError, match='tau'):
         LowPass(-1.0)
+
+
+def test_unreachable_wrench_sends_the_best_pose_inside_W_as_infeasible():
+    """The probe at the workspace's low corner asked to rise 0.15 m: Kp e_p = 2.25 N upward is
+    beyond what any pose in W outside min_distance gives. Once the per-cycle limits stop
+    binding, the status says INFEASIBLE; every pose stays in W and outside min_distance."""
+    loop = make_loop()
+    p_c = np.array([0.24, 0.24, 0.04])
+    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.40), DOWN)
+    statuses = []
+    for k in range(300):
+        t = 0.01 * k
+        loop.on_target(t, (0.24, 0.24, 0.19), DOWN)
+        cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
+        loop.on_actuator_pose(t, cmd.p_a, cmd.m_a)
+        assert cmd.status in MOVING
+        assert np.all(cmd.p_a >= np.array(W_LO) - 1e-12) and np.all(cmd.p_a <= np.array(W_HI) + 1e-12)
+        assert np.linalg.norm(cmd.p_a - p_c) >= 0.18 - 1e-9
+        statuses.append(cmd.status)
+    assert statuses[-50:] == [CommandStatus.INFEASIBLE] * 50
+    assert np.linalg.norm(cmd.f_pred) < np.linalg.norm(cmd.f_d)

@@ -127,8 +127,10 @@ def test_teleop_maps_each_axis_and_ignores_input_without_deadman(teleop):
         for (t0, p0, m0, x0), (t1, p1, m1, x1) in steps:
             axis = x0 if about == 'x' else np.cross(m0, x0)
             th = w * (t1 - t0)
-            # Rodrigues about a unit axis k: v cos th + (k x v) sin th + k (k . v)(1 - cos th)
-            rot = lambda v: v * math.cos(th) + np.cross(axis, v) * math.sin(th) + axis * (axis @ v) * (1 - math.cos(th))  # noqa: E731
+            c, s = math.cos(th), math.sin(th)
+
+            def rot(v):   # Rodrigues about the unit axis k: v c + (k x v) s + k (k . v)(1 - c)
+                return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1.0 - c)
             np.testing.assert_allclose(m1, rot(m0), atol=1e-9)
             np.testing.assert_allclose(x1, rot(x0), atol=1e-9)
             np.testing.assert_allclose(p1, p0, atol=1e-12)

@@ -11,7 +11,6 @@ import math
 import time
 
 import numpy as np
-import pytest
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation

@@ -77,7 +77,7 @@ MOVING_STATUSES = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED,
                    ActuatorCommand.STATUS_INFEASIBLE)
 
 
-# DiagnosticStatus levels as ints (make_status wants ints: OK etc. are bytes in rclpy).
+# DiagnosticStatus levels as ints, for comparisons (diagnostics.OK etc. are bytes in rclpy).
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 
@@ -219,7 +219,7 @@ class RobotLink:
     def _read(self, now):
         st = dict(t=now, rtde_connected=False, control_connected=False, tcp=None, q=None,
                   fresh=False, robot_mode=None, safety_mode=None, safety_bits=None,
-                  runtime_state=None, program_running=False)
+                  protective_stopped=False, runtime_state=None, program_running=False)
         if self.r is None:
             return st
         try:
@@ -231,6 +231,7 @@ class RobotLink:
                       tcp=list(self.r.getActualTCPPose()), q=list(self.r.getActualQ()),
                       robot_mode=int(self.r.getRobotMode()), safety_mode=int(self.r.getSafetyMode()),
                       safety_bits=int(self.r.getSafetyStatusBits()),
+                      protective_stopped=bool(self.r.isProtectiveStopped()),
                       runtime_state=int(self.r.getRuntimeState()))
         except RuntimeError as exc:
             self._drop_receive(f'RTDE receive: {exc}')
@@ -254,7 +255,8 @@ class RobotLink:
     def _act(self, now, st):
         c = self.c
         control = st['control_connected'] and c is not None
-        safety = safety_stop_reason(st['safety_bits'] or 0)
+        bits = (st['safety_bits'] or 0) | (PROTECTIVE_STOPPED if st['protective_stopped'] else 0)
+        safety = safety_stop_reason(bits)
         if st['robot_mode'] is not None and st['robot_mode'] != ROBOT_MODE_RUNNING:
             safety = safety or f"robot mode {ROBOT_MODES.get(st['robot_mode'], st['robot_mode'])}"
         usable = control and st['program_running'] and not safety and st['tcp'] is not None
@@ -656,7 +658,7 @@ class UR5Node(Node):
         robot_values = dict(robot_mode=ROBOT_MODES.get((st or {}).get('robot_mode'), 'unknown'),
                             safety_mode=SAFETY_MODES.get((st or {}).get('safety_mode'), 'unknown'),
                             safety_status_bits=f'0x{bits:x}' if bits is not None else 'unknown',
-                            protective_stopped=bool(bits is not None and bits & PROTECTIVE_STOPPED),
+                            protective_stopped=bool((st or {}).get('protective_stopped')),
                             runtime_state=(st or {}).get('runtime_state'))
         if st is None or not st['rtde_connected']:
             robot = (STALE, 'no robot state', robot_values)

@@ -378,7 +378,8 @@ class URPeer:
         with self.lock:
             st = self.state
             return dict(q=st.arm.q, qd=st.arm.qd, q_target=st.arm.q_target,
-                        tcp_pose=self._tcp_pose_locked(), flange=ur5_fk(st.arm.q), tcp_offset=st.tcp.copy(), mode=st.mode,
+                        tcp_pose=self._tcp_pose_locked(), flange=ur5_fk(st.arm.q),
+                        tcp_offset=st.tcp.copy(), mode=st.mode,
                         runtime_state=st.runtime_state, robot_status_bits=st.robot_status_bits,
                         safety_status_bits=st.safety_status_bits, out_int0=st.out_int0,
                         servo_count=len(self.servo_log), stop_count=len(self.stop_log))

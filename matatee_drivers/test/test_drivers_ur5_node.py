@@ -160,7 +160,12 @@ def test_command_inside_w_moves_the_arm_with_speed_limited_servol(peer, graph, n
     p0, _ = peer_magnet(peer)
     p_t = p0 + np.array([0.02, -0.015, 0.01])
     m_t = np.array([math.sin(math.radians(8)), 0.0, -math.cos(math.radians(8))])
-    assert graph.stream(p_t, m_t, until=lambda: np.linalg.norm(peer_magnet(peer)[0] - p_t) < 2e-4, timeout=10)
+    def arrived():
+        # The node has stepped its setpoint onto the command, and the arm has followed.
+        pkts = peer.servo_log
+        return (pkts and np.linalg.norm(ARM.magnet_from_tcp(pkts[-1].pose)[0] - p_t) < 1e-9
+                and np.linalg.norm(peer_magnet(peer)[0] - p_t) < 2e-4)
+    assert graph.stream(p_t, m_t, until=arrived, timeout=10)
     p, R = peer_magnet(peer)
     assert math.degrees(rotation.axis_angle_between(R[:, 2], m_t)) < 0.05
     pkts = list(peer.servo_log)
@@ -272,8 +277,9 @@ def test_robot_vanishes_and_returns_node_reconnects(peer, graph, node):
     peer.stop()
     assert graph.until(lambda: graph.value('connection', 'rtde_connected') == 'False', 10)
     assert graph.diag['connection'][0] == 2
-    n = len(graph.poses)
     graph.stream([0.0, 0.0, 0.35], timeout=0.5)       # commands while disconnected: refused
+    n = len(graph.poses)
+    graph.stream([0.0, 0.0, 0.35], timeout=0.5)
     assert len(graph.poses) == n                       # no pose without a robot
     assert graph.until(lambda: int(graph.value('command', 'refused_not_connected', 0)) > 0, 3)
     assert node.alive()

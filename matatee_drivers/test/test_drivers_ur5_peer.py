@@ -10,7 +10,6 @@ import math
 import subprocess
 import sys
 import textwrap
-import time
 
 import numpy as np
 import pytest
@@ -194,7 +193,8 @@ def test_script_death_on_demand_is_seen_by_the_client(peer):
 
 def _servo_packet(peer, pose):
     regs = {'input_int_register_0': ur_peer.CMD_SERVOL}
-    regs.update({f'input_double_register_{i}': float(v) for i, v in enumerate(list(pose) + [0.25, 1.2, 0.008, 0.1, 300])})
+    values = list(pose) + [0.25, 1.2, 0.008, 0.1, 300]   # pose, speed, accel, time, lookahead, gain
+    regs.update({f'input_double_register_{i}': float(v) for i, v in enumerate(values)})
     with peer.lock:
         peer._on_inputs_locked(regs)
 

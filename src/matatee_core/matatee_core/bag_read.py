@@ -132,7 +132,9 @@ _QUAT = ('x', 'y', 'z', 'w')
 
 
 def _fields(msg):
-    return tuple(getattr(msg, '__dataclass_fields__', {}))
+    # Constants are upper case (ROS 2 field names must be lower case): not columns.
+    return tuple(k for k in getattr(msg, '__dataclass_fields__', {})
+                 if not k.startswith('__') and not k.isupper())
 
 
 def _plan(msg, prefix=''):

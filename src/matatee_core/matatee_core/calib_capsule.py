@@ -32,7 +32,7 @@ from scipy.optimize import least_squares
 from .calib_fit import CalibrationError
 from .field_dipole import dipole_field_many
 from .magnets import MU0
-from .rotation import matrix_to_rpy, rot_x, rot_y, rpy_to_matrix
+from .rotation import matrix_to_rpy, rpy_to_matrix
 
 __all__ = ['CAPSULE_NAMES', 'CAPSULE_PRIOR', 'CapsuleData', 'CapsuleFit', 'capsule_axis',
            'capsule_model', 'capsule_data_from_series', 'fit_capsule', 'format_capsule_report']
@@ -150,7 +150,7 @@ def _interp_rows(t_src, values, t):
 
 def capsule_data_from_series(t_array, field, status, t_pose, p_c, R_c, sensors, *, noise_std,
                              t_imu=None, roll=None, pitch=None, frame='imu', calibration=None,
-                             actuator_field=None, stride=10, min_distance=0.10, max_pose_gap=0.05,
+                             actuator_field=None, sample_interval=0.1, min_distance=0.10, max_pose_gap=0.05,
                              source=''):
     """CapsuleData from recorded series: array samples (t_array (S,), field
     (S, N, 3), status (S, N)), known probe poses (t_pose (M,), p_c (M, 3),
@@ -158,9 +158,9 @@ def capsule_data_from_series(t_array, field, status, t_pose, p_c, R_c, sensors, 
     pitch (t_imu, roll, pitch) for frame='imu'. calibration: a resolved
     calib_file.Calibration whose sensor correction is applied first.
     actuator_field (S, N, 3): a modelled actuator field to subtract (None:
-    no actuator). Every stride-th array sample; pairs nearer than
-    min_distance (m) and samples more than max_pose_gap (s) from a pose
-    sample are dropped."""
+    no actuator). Array samples at least sample_interval (s) apart (the
+    spiral moves 1 mm in 0.1 s); pairs nearer than min_distance (m) and
+    samples more than max_pose_gap (s) from a pose sample are dropped."""
     if frame not in ('imu', 'pose'):
         raise ValueError(f"frame must be 'imu' or 'pose', got {frame!r}")
     ta = np.asarray(t_array, float)
@@ -171,9 +171,14 @@ def capsule_data_from_series(t_array, field, status, t_pose, p_c, R_c, sensors, 
     tp = np.asarray(t_pose, float)
     if tp.size < 2:
         raise CalibrationError(f'{source or "data"}: fewer than 2 known probe poses')
-    if int(stride) < 1:
-        raise ValueError(f'stride must be >= 1, got {stride!r}')
-    sel = np.arange(0, ta.shape[0], int(stride))
+    if not (sample_interval >= 0):
+        raise ValueError(f'sample_interval must be >= 0 s, got {sample_interval!r}')
+    sel, last = [], -math.inf
+    for k, tk in enumerate(ta):
+        if tk - last >= sample_interval - 1e-9:
+            sel.append(k)
+            last = tk
+    sel = np.asarray(sel, dtype=int)
     near = np.abs(tp[np.clip(np.searchsorted(tp, ta[sel]), 0, tp.size - 1)] - ta[sel])
     near = np.minimum(near, np.abs(tp[np.clip(np.searchsorted(tp, ta[sel]) - 1, 0, tp.size - 1)] - ta[sel]))
     sel = sel[(near <= max_pose_gap) & (ta[sel] >= tp[0]) & (ta[sel] <= tp[-1])]

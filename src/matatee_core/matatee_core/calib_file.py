@@ -564,24 +564,33 @@ def calibration_text(cal, header=True):
     def g(k, default=True):
         return sd.get(k), dt.get(k, default)
 
+    def par(name, value, key, comment):
+        L.append(f'  # {comment}')
+        L.append(f'  {name}: {_param(value, *g(key))}')
+
     if 'actuator' in cal.nominal:
         L.append('actuator: nominal    # rig.yaml Br, axis = tool z, centre flange_to_magnet along tool z')
     else:
-        L += ['actuator:             # N45 cylinder on the UR5 flange',
-              f'  remanence: {_param(cal.actuator_remanence, *g("actuator.remanence"))}   # T, Br (|m_a| = Br V / mu0)',
-              f'  axis_tilt: {_param(cal.actuator_axis_tilt, *g("actuator.axis_tilt"))}   # rad (tx, ty): axis = Ry(ty) Rx(tx) tool z',
-              f'  magnet_offset: {_param(cal.actuator_magnet_offset, *g("actuator.magnet_offset"))}   # m, magnet centre in the flange frame']
+        L.append('actuator:             # N45 cylinder on the UR5 flange')
+        par('remanence', cal.actuator_remanence, 'actuator.remanence', 'T, Br (|m_a| = Br V / mu0)')
+        par('axis_tilt', cal.actuator_axis_tilt, 'actuator.axis_tilt',
+            'rad (tx, ty): magnet axis = Ry(ty) Rx(tx) tool z')
+        par('magnet_offset', cal.actuator_magnet_offset, 'actuator.magnet_offset',
+            'm, magnet centre in the flange (tool0) frame')
     if 'base' in cal.nominal:
         L.append('base: nominal        # rig.yaml arm_base')
     else:
-        L += ['base:                 # UR5 base frame in {W}',
-              f'  xyz: {_param(cal.base_xyz, *g("base.xyz"))}   # m',
-              f'  rpy: {_param(cal.base_rpy, *g("base.rpy"))}   # rad, R = Rz(y) Ry(p) Rx(r); std: rotation about {{W}} x y z']
+        L.append('base:                 # UR5 base frame in {W}')
+        par('xyz', cal.base_xyz, 'base.xyz', 'm, base origin in {W}')
+        par('rpy', cal.base_rpy, 'base.rpy',
+            'rad, R = Rz(yaw) Ry(pitch) Rx(roll); std: of the rotation about {W} x, y, z')
     if 'sensors' in cal.nominal:
         L.append('sensors: nominal     # identity: G = I, o = 0 for every sensor')
     else:
-        L += ['sensors:              # reading b = gain @ B + offset on /array/field; apply gain^-1 (b - offset)',
-              '  entries:            # /array/field order; offset T (includes the gain x background of the sweep)']
+        L += ['sensors:              # reading b = gain @ B + offset on /array/field',
+              '  # consumers apply gain^-1 (b - offset); /array/field order; offset in T (includes',
+              '  # gain x the background during the sweep: a current background replaces it)',
+              '  entries:']
         gs = sd.get('sensors.gain')
         os_ = sd.get('sensors.offset')
         dets = dt.get('sensors.gain', (True,) * len(cal.sensor_ids))
@@ -597,9 +606,10 @@ def calibration_text(cal, header=True):
     if 'capsule' in cal.nominal:
         L.append('capsule: nominal     # rig.yaml moment, magnet axis = probe z')
     else:
-        L += ['capsule:              # N52 cuboid in the probe tip',
-              f'  moment: {_param(cal.capsule_moment, *g("capsule.moment"))}   # A m^2, |m_c|',
-              f'  axis_tilt: {_param(cal.capsule_axis_tilt, *g("capsule.axis_tilt"))}   # rad (tx, ty): axis in {{C}} = Ry(ty) Rx(tx) e_z']
+        L.append('capsule:              # N52 cuboid in the probe tip')
+        par('moment', cal.capsule_moment, 'capsule.moment', 'A m^2, |m_c|')
+        par('axis_tilt', cal.capsule_axis_tilt, 'capsule.axis_tilt',
+            'rad (tx, ty): magnet axis in {C} (IMU frame) = Ry(ty) Rx(tx) z')
     if cal.fit:
         L.append('fit:                  # summary of the fit(s) that made this file (informational)')
         body = yaml.safe_dump(_plain(cal.fit), default_flow_style=None, sort_keys=False, width=100)

@@ -562,6 +562,9 @@ def fit_sweep(data, start, fit=('actuator', 'base', 'sensors'), *, gauge='array_
         if sing:                            # too few / too alike poses for a gain matrix
             gain_free[sing] = False
             gain_nd[sing] = True
+            if gauge_on and not gain_free.any():      # no gains left to carry the scale
+                gauge_on = False
+                held.discard(0)
             continue
         if gauge == 'array_scale' and not gauge_on and 0 in prob.free and gain_free.any():
             k = prob.free.index(0)
@@ -584,6 +587,9 @@ def fit_sweep(data, start, fit=('actuator', 'base', 'sensors'), *, gauge='array_
         if sbad:
             gain_free[sbad] = False
             gain_nd[sbad] = True
+            if gauge_on and not gain_free.any():
+                gauge_on = False
+                held.discard(0)
             continue
         break
     prob = _Problem(data, start, [j for j in free_global if j not in held], gain_free, R_ref)

@@ -28,7 +28,6 @@ calibrate (the message says why).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 

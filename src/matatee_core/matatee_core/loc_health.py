@@ -58,7 +58,7 @@ class HealthConfig:
     while not tracking (each costs tens of ms)."""
     lost_timeout: float = 0.3
     max_nis_per_dof: float = None
-    max_relative_residual: float = 0.5
+    max_relative_residual: float = 0.7
     min_sensors: int = 8
     imu_timeout: float = 0.1
     actuator_timeout: float = 0.2
@@ -486,7 +486,7 @@ class LocalizationPipeline:
             roll, pitch = self.filter.roll, self.filter.pitch   # estimated, or the IMU's
             used = u.mask
             nis, dof = u.nis, u.dof
-            rms, rel = self._residual(z, used, x, roll, pitch)
+            rms, rel = self._residual(z, used, x, roll, pitch, b_a)
             bad = self.health.judge(u.accepted, nis, dof, u.sensors_used, self._inside(x),
                                     0.0 if math.isnan(rel) else rel)
             if not u.accepted and u.reason:
@@ -502,8 +502,10 @@ class LocalizationPipeline:
         m = 0.05
         return bool(np.all(x[:3] >= self.workspace_lo - m) and np.all(x[:3] <= self.workspace_hi + m))
 
-    def _residual(self, z, used, x, roll, pitch):
-        """(RMS (T), |r| / |z|) of the field residual over the used sensors."""
+    def _residual(self, z, used, x, roll, pitch, b_a=None):
+        """(RMS (T), |r| / |z|) of the field residual over the used sensors;
+        the ratio is weighted by the team filter's noise model (sensors
+        under the actuator count less), unweighted for the paper's."""
         if used.sum() == 0:
             return math.nan, math.nan
         try:
@@ -512,8 +514,14 @@ class LocalizationPipeline:
         except ValueError:
             return math.nan, math.nan
         r = z[used] - B
-        zn = float(np.linalg.norm(z[used]))
-        return float(np.sqrt(np.mean(r * r))), (float(np.linalg.norm(r)) / zn if zn > 0 else math.inf)
+        rms = float(np.sqrt(np.mean(r * r)))
+        zu = z[used]
+        if self.filter_name == 'team':
+            var = self.filter.measurement_variance(B, b_a, used, x[:3])
+            r = r / np.sqrt(var)[:, None]
+            zu = zu / np.sqrt(var)[:, None]
+        zn = float(np.linalg.norm(zu))
+        return rms, (float(np.linalg.norm(r)) / zn if zn > 0 else math.inf)
 
     def _estimate(self, t, rec, degraded=(), reason=''):
         n = self.n_sensors

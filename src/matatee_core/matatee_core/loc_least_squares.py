@@ -128,13 +128,16 @@ class CapsuleLeastSquares:
     A solution is rejected (success False) if LM did not converge, if it
     lies outside workspace + margin, if residual_rms > max_residual_rms (T),
     or if |r| / |z| > max_relative_residual (the dipole explains too little
-    of the measured field: e.g. no capsule present).
+    of the measured field: e.g. no capsule present; weighted by 1/sigma
+    like the cost when sigma is given). In the simulated rig with the
+    actuator sweeping above and no capsule the ratio stays above 0.83
+    (0.95 weighted); with the capsule it reaches ~0.5 only at 200 mm.
     """
 
     def __init__(self, sensors, moment_magnitude, *,
                  workspace_lo=DEFAULT_WORKSPACE_LO, workspace_hi=DEFAULT_WORKSPACE_HI,
                  margin=0.03, grid_spacing=0.02, n_yaw=24, n_starts=4,
-                 max_residual_rms=5e-5, max_relative_residual=0.35,
+                 max_residual_rms=5e-5, max_relative_residual=0.6,
                  method='lm', max_nfev=100, tol=1e-10):
         self.sensors = _as_sensors(sensors)
         self.n_sensors = self.sensors.shape[0]
@@ -356,8 +359,10 @@ class CapsuleLeastSquares:
         res = B - z[mask]
         n_used = int(mask.sum())
         rms = float(math.sqrt(np.mean(res * res)))
-        zn = float(np.linalg.norm(z[mask]))
-        rel = float(np.linalg.norm(res) / zn) if zn > 0 else math.inf
+        # |r| / |z|, both weighted like the cost (unweighted: the paper's).
+        sw = np.sqrt(w[mask])[:, None]
+        zn = float(np.linalg.norm(z[mask] * sw))
+        rel = float(np.linalg.norm(res * sw) / zn) if zn > 0 else math.inf
         Jw = (J * np.sqrt(w[mask])[:, None, None]).reshape(-1, 4)
         dof = max(3 * n_used - 4, 1)
         # sigma^2 from the weighted residual (= 1 if the given sigma is right).

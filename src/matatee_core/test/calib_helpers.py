@@ -140,6 +140,8 @@ def sweep_bag_messages(q, P, reported_T_WB, reported_T_FA, calibration_text=None
                 sequence=seq, field=f.ravel(), status=sat.astype(_np.uint8))))
             seq += 1
         t += dwell
+        if k + 1 == len(q):
+            break
         w = Rotation.from_matrix(T[:3, :3].T @ Tn[:3, :3]).as_rotvec()
         for j in range(int(move * 125)):
             a = (j + 1) / (move * 125)

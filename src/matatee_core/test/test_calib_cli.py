@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from calib_helpers import (BR, GEOM, SENSORS, T_NOMINAL, pose_msg, sweep_bag_messages, sweep_joints,
+from calib_helpers import (SENSORS, T_NOMINAL, pose_msg, sweep_bag_messages, sweep_joints,
                            true_params, write_bag)
 from matatee_core import calib_file, calib_model as cm
 from matatee_core import cli_calibrate
@@ -129,7 +129,7 @@ def test_capsule_bag(tmp_path, nominal, rig, capsys):
             angular_velocity_covariance=np.zeros(9), linear_acceleration=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=9.81),
             linear_acceleration_covariance=np.zeros(9))))
         f = dipole_field(SENSORS, p, m * a) + np.array([0.0, 2.2e-5, -4.3e-5])
-        msgs.append(('/array/field', 'matatee_msgs/msg/SensorArrayField', t + 0.001, dict(
+        msgs.append(('/array/field', 'matatee_msgs/msg/SensorArrayField', t, dict(
             sequence=k, field=f.ravel(), status=np.zeros(36, np.uint8))))
     path = tmp_path / 'spiral'
     write_bag(path, msgs)
@@ -138,4 +138,7 @@ def test_capsule_bag(tmp_path, nominal, rig, capsys):
     cal = calib_file.load_calibration(out)
     assert abs(cal.capsule_moment - m) <= 1e-6 * m
     assert abs(cal.capsule_axis_tilt[0] - math.radians(0.5)) <= 1e-7 and abs(cal.capsule_axis_tilt[1]) <= 1e-7
-    assert cal.nominal == {'actuator', 'base', 'sensors'} or cal.resolved
+    assert cal.determined['capsule.moment'] is True and cal.std['capsule.moment'] > 0
+    # the other sections are the calibration in force (here the nominal one)
+    assert cal.actuator_remanence == nominal.actuator_remanence
+    assert np.array_equal(cal.sensor_gain, nominal.sensor_gain)

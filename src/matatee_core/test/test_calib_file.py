@@ -1,5 +1,6 @@
 """calib_file: the versioned calibration YAML: round trip, the nominal file,
 resolution with rig.yaml, and errors that name the key."""
+import copy
 import math
 
 import numpy as np
@@ -88,9 +89,13 @@ def test_recorded_text_parses_back(fitted, rig):
     assert np.array_equal(again.sensor_gain, cal.sensor_gain)
 
 
-def _mutated(fitted, fn):
-    _, cal = fitted
-    d = yaml.safe_load(cfile.calibration_text(cal))
+@pytest.fixture(scope='module')
+def fitted_dict(fitted):
+    return yaml.safe_load(cfile.calibration_text(fitted[1]))
+
+
+def _mutated(d, fn):
+    d = copy.deepcopy(d)
     fn(d)
     return d
 
@@ -113,14 +118,14 @@ def _mutated(fitted, fn):
     (lambda d: d['capsule']['moment'].update(value=-3.8), 'capsule.moment.value'),
     (lambda d: d.update(base='nominl'), 'base'),
 ])
-def test_bad_values_are_config_errors_naming_the_key(fitted, mutate, key):
-    d = _mutated(fitted, mutate)
+def test_bad_values_are_config_errors_naming_the_key(fitted_dict, mutate, key):
+    d = _mutated(fitted_dict, mutate)
     with pytest.raises(ConfigError, match=key):
         cfile.calibration_from_dict(d, 'cal.yaml')
 
 
-def test_sensor_count_must_match_the_rig(fitted, rig):
-    d = _mutated(fitted, lambda d: d['sensors']['entries'].pop())
+def test_sensor_count_must_match_the_rig(fitted_dict, rig):
+    d = _mutated(fitted_dict, lambda d: d['sensors']['entries'].pop())
     cal = cfile.calibration_from_dict(d, 'cal.yaml')
     with pytest.raises(ConfigError, match='35 entries, the rig has 36'):
         cfile.resolve_calibration(cal, rig)

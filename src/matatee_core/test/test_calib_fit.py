@@ -220,3 +220,20 @@ def test_find_dwells():
     assert len(d) == 2
     assert d[0][0] == 0.0 and abs(d[0][1] - 4.0) < 0.02
     assert abs(d[1][0] - 6.0) < 0.02 and abs(d[1][1] - 9.99) < 1e-9
+
+
+def test_gauge_is_dropped_when_no_gain_can_be_fitted():
+    # Every sensor sees only three poses: no gain matrix is determined, so the
+    # sensors' own scale fixes Br (no gauge needed) and Br is fitted absolutely.
+    rng = np.random.default_rng(19)
+    P = true_params(rng).replace(sensor_gain=np.tile(np.eye(3), (36, 1, 1)))
+    data = make_data(sweep_joints(zs=(0.35,)), P)
+    mask = np.zeros_like(data.mask)
+    for i in range(36):
+        mask[rng.choice(np.flatnonzero(data.mask[:, i]), 3, replace=False), i] = True
+    data = cf.SweepData(data.sensors, data.flange_poses, data.field, mask, data.sigma,
+                        RADIUS, LENGTH, 'three each')
+    fit = cf.fit_sweep(data, nominal())
+    assert all(s == 'not_determined' for s in fit.gain_status)
+    assert fit.gauge == '' and fit.estimates['actuator.remanence'].status == 'fitted'
+    assert abs(fit.params.remanence - P.remanence) <= 1e-6 * P.remanence

@@ -1,0 +1,323 @@
+"""localization_node: the probe's 6-DOF pose from the array and the IMU (paper Algorithm 1).
+
+Subscribes /array/field, /imu/data, /actuator/pose (and the latched /array/background when
+`background_source` is "topic"); publishes /probe/state, /probe/pose and /diagnostics.
+Services: <calibrate_background> averages /array/field with no magnets present, adopts it,
+saves it and publishes it latched; <reset> restarts from a global least-squares fix.
+The math is matatee_core.loc_health.LocalizationPipeline; this node converts and reports.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import Imu
+from std_srvs.srv import Trigger
+
+from matatee_common import conversions as cv
+from matatee_common import diagnostics as diag
+from matatee_common import qos, topics
+from matatee_common.params import Parameters, config_file, run_node
+from matatee_core import config as core_config
+from matatee_core.loc_background import BackgroundAccumulator
+from matatee_core.loc_health import HealthConfig, LocalizationPipeline
+from matatee_core.loc_separation import ActuatorParams
+from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
+from matatee_msgs.srv import CalibrateBackground
+
+_STATUS = {'INITIALIZING': ProbeState.STATUS_INITIALIZING, 'TRACKING': ProbeState.STATUS_TRACKING,
+           'LOST': ProbeState.STATUS_LOST}
+
+
+class LocalizationNode(Node):
+    def __init__(self):
+        super().__init__('localization_node')
+        P = self.params = Parameters(self)
+        P.declare('filter', 'team', 'tracker: "team" (ours), "paper" (the paper\'s EKF) or "ls" (LS per frame)',
+                  choices=('team', 'paper', 'ls'), read_only=True)
+        P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
+        P.declare('background_source', 'topic',
+                  '"topic": latched /array/background; "file": background_file; "collect": average '
+                  'background_samples frames at start (no magnets present)',
+                  choices=('topic', 'file', 'collect'), read_only=True)
+        P.declare('background_file', '', 'background .npz/.yaml (background_source "file"; calibration output)',
+                  read_only=True)
+        P.declare('background_samples', 200, 'frames averaged by "collect" and by the calibration service',
+                  lo=1, hi=100000, read_only=True)
+        P.declare('background_save_path', 'bags/background.npz',
+                  'where the calibration service writes the background (relative: to the working dir)')
+        P.declare('subtract_actuator', True, 'subtract the actuator field (cylinder model) from each sample',
+                  read_only=True)
+        P.declare('lost_timeout', 0.3, 's of bad updates before LOST', lo=0.0, hi=10.0, read_only=True)
+        P.declare('min_sensors', 8, 'fewer usable sensors than this is a bad update', lo=3, hi=1000, read_only=True)
+        P.declare('imu_timeout', 0.1, 's; an older IMU sample marks the state DEGRADED', lo=0.0, hi=10.0,
+                  read_only=True)
+        P.declare('actuator_timeout', 0.2, 's; an older actuator pose marks the state DEGRADED', lo=0.0, hi=10.0,
+                  read_only=True)
+        P.declare('max_relative_residual', 0.5, '|z - h(x)| / |z| above this is a bad update', lo=1e-3, hi=10.0,
+                  read_only=True)
+        P.declare('reinit_interval', 0.1, 's between global LS attempts while not tracking', lo=0.0, hi=10.0,
+                  read_only=True)
+        P.declare('frame_id', topics.WORLD_FRAME, 'frame of the published pose ({W})', read_only=True)
+
+        self.rig = core_config.load_rig(config_file(P.rig_file, 'rig.yaml'))
+        self.n = self.rig.array.count
+        self.pipeline = None
+        self.health = HealthConfig(lost_timeout=P.lost_timeout, min_sensors=P.min_sensors,
+                                   imu_timeout=P.imu_timeout, actuator_timeout=P.actuator_timeout,
+                                   max_relative_residual=P.max_relative_residual,
+                                   reinit_interval=P.reinit_interval)
+        if P.background_source == 'file':
+            acc = BackgroundAccumulator.load(P.background_file, n_sensors=self.n)
+            self._make_pipeline(acc, f'file {P.background_file}')
+        elif P.background_source == 'collect':
+            self._make_pipeline(None, 'collecting')
+
+        self.pub_state = self.create_publisher(ProbeState, topics.PROBE_STATE, qos.STATE)
+        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, topics.PROBE_POSE, qos.STATE)
+        self.pub_background = self.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED)
+        self.create_subscription(SensorArrayField, topics.ARRAY_FIELD, self.on_array, qos.SENSOR)
+        self.create_subscription(Imu, topics.IMU, self.on_imu, qos.SENSOR)
+        self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self.on_actuator, qos.SENSOR)
+        if P.background_source == 'topic':
+            self.create_subscription(BackgroundField, topics.ARRAY_BACKGROUND, self.on_background, qos.LATCHED)
+        # Its own callback group: while the service coroutine waits for frames, the default
+        # (mutually exclusive) group must stay free to deliver them.
+        self.create_service(CalibrateBackground, topics.CALIBRATE_BACKGROUND, self.on_calibrate,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(Trigger, topics.RESET_LOCALIZATION, self.on_reset)
+
+        self.throttle = diag.Throttle(2.0)
+        self.rejected = {'array': 0, 'imu': 0, 'actuator_pose': 0, 'background': 0}
+        self.last_rejection = ''
+        self.latency = deque(maxlen=2000)
+        self.compute = deque(maxlen=2000)
+        self.status_counts = {k: 0 for k in _STATUS}
+        self.last_estimate = None
+        self.calibration = None  # (accumulator, Future, deadline) while the service runs
+        self.create_timer(0.5, self._calibration_watchdog)
+        self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
+        self.get_logger().info(f'filter {P.filter!r}, background from {P.background_source}')
+
+    # ---------------------------------------------------------------- setup
+    def _make_pipeline(self, background, source):
+        P = self.params
+        actuator = None
+        if P.subtract_actuator:
+            a = self.rig.actuator
+            actuator = ActuatorParams.from_dimensions(a.dimensions[0], a.dimensions[1], a.remanence)
+        self.pipeline = LocalizationPipeline(
+            self.rig.array.positions, self.rig.capsule.moment, filter=P.filter, background=background,
+            background_samples=P.background_samples, actuator=actuator,
+            full_scale=self.rig.array.full_scale, sensor_noise=self.rig.array.noise_std,
+            workspace_lo=self.rig.probe_workspace.lo, workspace_hi=self.rig.probe_workspace.hi,
+            health=self.health)
+        self.background_source = source
+
+    def _reject(self, kind, exc):
+        self.rejected[kind] += 1
+        self.last_rejection = f'{kind}: {exc}'
+        if self.throttle(kind):
+            self.get_logger().error(f'rejected {kind} message: {exc} ({self.rejected[kind]} so far)')
+
+    # ---------------------------------------------------------------- inputs
+    def on_background(self, msg: BackgroundField):
+        try:
+            field = cv.background_to_numpy(msg, expected_count=self.n)
+        except cv.MessageError as exc:
+            return self._reject('background', exc)
+        self._make_pipeline(field, f'topic ({msg.source})')
+        self.get_logger().info(f'background adopted from {topics.ARRAY_BACKGROUND} ({msg.source})')
+
+    def on_imu(self, msg: Imu):
+        if self.pipeline is None:
+            return
+        try:
+            t, accel, gyro, roll, pitch = cv.imu_to_numpy(msg)
+            self.pipeline.on_imu(t, accel, gyro, roll, pitch)
+        except ValueError as exc:
+            self._reject('imu', exc)
+
+    def on_actuator(self, msg: PoseStamped):
+        if self.pipeline is None:
+            return
+        try:
+            p, R = cv.pose_to_numpy(msg.pose, 'actuator pose')
+            self.pipeline.on_actuator_pose(cv.stamp_to_sec(msg.header.stamp), p, R)
+        except ValueError as exc:
+            self._reject('actuator_pose', exc)
+
+    def on_array(self, msg: SensorArrayField):
+        arrival = time.perf_counter()
+        try:
+            t, field, status, _ = cv.array_field_to_numpy(msg, expected_count=self.n)
+        except cv.MessageError as exc:
+            return self._reject('array', exc)
+        if self.calibration is not None:
+            self._calibration_sample(field, status)
+        if self.pipeline is None:
+            return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
+        cpu0 = time.process_time()
+        try:
+            est = self.pipeline.on_array(t, field, status)
+        except ValueError as exc:
+            return self._reject('array', exc)
+        compute = time.process_time() - cpu0
+        self._publish(msg.header.stamp, est, arrival, compute)
+
+    # ---------------------------------------------------------------- outputs
+    def _publish_waiting(self, stamp, why):
+        out = ProbeState()
+        out.header.stamp = stamp
+        out.header.frame_id = self.params.frame_id
+        out.status = ProbeState.STATUS_INITIALIZING
+        out.status_message = why
+        out.filter = self.params.filter
+        out.pose.orientation.w = 1.0
+        out.covariance = [0.0] * 16
+        self.pub_state.publish(out)
+
+    def _publish(self, stamp, est, arrival, compute):
+        self.status_counts[est.status] = self.status_counts.get(est.status, 0) + 1
+        self.last_estimate = est
+        out = ProbeState()
+        out.header.stamp = stamp
+        out.header.frame_id = self.params.frame_id
+        status = _STATUS[est.status]
+        if status == ProbeState.STATUS_TRACKING and est.degraded:
+            status = ProbeState.STATUS_DEGRADED
+        out.status = status
+        out.status_message = '; '.join([r for r in (est.reason, *est.degraded_reasons) if r])
+        out.filter = est.filter
+        have_pose = bool(np.all(np.isfinite(est.position)) and np.all(np.isfinite(est.R)))
+        if have_pose:
+            out.pose = cv.numpy_to_pose(est.position, est.R)
+            out.heading = cv.to_vector3(est.heading)
+            out.magnet_axis = cv.to_vector3(est.magnet_axis)
+            out.roll, out.pitch, out.yaw = float(est.roll), float(est.pitch), float(est.yaw)
+        else:
+            out.pose.orientation.w = 1.0
+        cov = np.asarray(est.covariance, dtype=float)
+        out.covariance = cov.ravel().tolist() if cov.shape == (4, 4) and np.all(np.isfinite(cov)) else [0.0] * 16
+        out.residual_rms = float(est.residual_rms) if math.isfinite(est.residual_rms) else 0.0
+        out.nis = float(est.nis) if math.isfinite(est.nis) else 0.0
+        out.sensors_used = int(est.sensors_used)
+        out.compute_time = float(compute)
+        out.latency = float(time.perf_counter() - arrival)
+        self.pub_state.publish(out)
+        self.latency.append(out.latency)
+        self.compute.append(compute)
+        if have_pose and est.valid:
+            self.pub_pose.publish(self._pose_with_covariance(stamp, out, cov))
+
+    def _pose_with_covariance(self, stamp, state, cov4):
+        """PoseWithCovarianceStamped: 6x6 over (x y z, rotation about X Y Z); the position and
+        yaw block from the filter; roll/pitch variance from the IMU's tilt error (assumed)."""
+        msg = PoseWithCovarianceStamped()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.params.frame_id
+        msg.pose.pose = state.pose
+        c = np.zeros((6, 6))
+        idx = [0, 1, 2, 5]
+        c[np.ix_(idx, idx)] = cov4
+        c[3, 3] = c[4, 4] = math.radians(0.3) ** 2
+        msg.pose.covariance = c.ravel().tolist()
+        return msg
+
+    # ---------------------------------------------------------------- services
+    def on_reset(self, request, response):
+        if self.pipeline is None:
+            response.success, response.message = False, 'no background yet: nothing to reset'
+            return response
+        self.pipeline.reset()
+        response.success, response.message = True, 'reset: re-initializing by global least squares'
+        self.get_logger().info(response.message)
+        return response
+
+    async def on_calibrate(self, request, response):
+        """Average the next `samples` frames (no magnets present), then adopt, save and
+        publish the background. A coroutine: the executor keeps delivering /array/field
+        while it waits."""
+        if self.calibration is not None:
+            response.success, response.message = False, 'a calibration is already running'
+            return response
+        samples = int(request.samples) or self.params.background_samples
+        path = request.save_path or self.params.background_save_path
+        done = Future(executor=self.executor)
+        deadline = time.monotonic() + samples / max(self.rig.array.rate, 1.0) * 3.0 + 5.0
+        self.calibration = (BackgroundAccumulator(self.n, samples), done, deadline)
+        self.get_logger().info(f'calibrating the background over {samples} frames')
+        acc = await done
+        self.calibration = None
+        if acc is None:
+            response.success = False
+            response.message = f'calibration timed out: fewer than {samples} usable frames arrived'
+            return response
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            acc.save(path)
+        except OSError as exc:
+            response.success, response.message = False, f'cannot write {path}: {exc}'
+            return response
+        bg = cv.background_msg(time.time(), acc.mean, acc.std, samples, f'service -> {path}')
+        self.pub_background.publish(bg)
+        self._make_pipeline(acc, f'service ({path})')
+        response.success = True
+        response.message = f'background of {samples} frames adopted and saved to {path}'
+        response.background = bg
+        self.get_logger().info(response.message)
+        return response
+
+    def _calibration_watchdog(self):
+        if self.calibration is not None and not self.calibration[1].done() \
+                and time.monotonic() > self.calibration[2]:
+            self.calibration[1].set_result(None)
+
+    def _calibration_sample(self, field, status):
+        acc, done, deadline = self.calibration
+        if done.done():
+            return
+        try:
+            acc.add(field, status)
+        except ValueError as exc:
+            self._reject('array', exc)
+        if acc.ready:
+            done.set_result(acc)
+        elif time.monotonic() > deadline:
+            done.set_result(None)
+
+    # ---------------------------------------------------------------- diagnostics
+    def collect_diagnostics(self):
+        est = self.last_estimate
+        if self.pipeline is None:
+            yield diag.make_status('localization_node: estimate', diag.WARN, 'waiting for /array/background')
+            return
+        status = est.status if est is not None else 'INITIALIZING'
+        level = {'TRACKING': diag.OK, 'INITIALIZING': diag.WARN, 'LOST': diag.ERROR}[status]
+        if est is not None and est.degraded and level == diag.OK:
+            level = diag.WARN
+        lat = np.array(self.latency) if self.latency else np.zeros(1)
+        values = {'filter': self.params.filter, 'status': status, 'background': self.background_source,
+                  'latency_p50_ms': 1e3 * float(np.percentile(lat, 50)),
+                  'latency_p99_ms': 1e3 * float(np.percentile(lat, 99)),
+                  **{f'rejected_{k}': v for k, v in self.rejected.items()},
+                  **{f'frames_{k.lower()}': v for k, v in self.status_counts.items()}}
+        if est is not None:
+            values.update(sensors_used=est.sensors_used, residual_rms_T=est.residual_rms, nis=est.nis)
+        message = status if est is None else (est.reason or status)
+        if est is not None and est.degraded:
+            message += ' (degraded: ' + '; '.join(est.degraded_reasons) + ')'
+        if self.last_rejection:
+            values['last_rejection'] = self.last_rejection
+        yield diag.make_status('localization_node: estimate', level, message, values)
+
+
+def main(args=None):
+    return run_node(LocalizationNode, args)
