@@ -17,3 +17,5 @@ localization_node:
     max_relative_residual: 0.5 # |z - h(x)| / |z| above this is a bad update (probe gone or filter diverged)
     reinit_interval: 0.1       # s between global LS attempts while INITIALIZING or LOST
     frame_id: array            # frame of /probe/state and /probe/pose: {W}
+    calibration_file: ""       # rig calibration (matatee calibrate; e.g. calibration_sim.yaml for the sim rig):
+                               # sensor gains/misalignment, actuator Br, capsule moment; "" = rig.yaml values

@@ -4,7 +4,9 @@ sim_node:
   ros__parameters:
     scenario: esophagus      # name under config/scenarios/ or a YAML path (default esophagus)
     rig_file: ""             # rig description; "" = config/rig.yaml
-    seed: -1                 # seed of every random error; -1 = the scenario's own
+    seed: -1                 # seed of the noise of every sample; -1 = the scenario's own
+    rig_seed: 2026           # seed of the sensors' offset/gain/misalignment errors: the simulated rig's own,
+                             # fixed across scenarios (config/calibration_sim.yaml was fitted to it); -1 = from seed
     rate_factor: 1.0         # sim s per wall s (default 1.0 = real time)
     publish_clock: false     # true: publish /clock from 0 and stamp with sim time (others: use_sim_time)
     exit_on_end: false       # exit 0 when the scenario's duration has passed (bringup uses true)

@@ -164,7 +164,8 @@ class RobotLink:
 
     def _drop_control(self, why):
         if self.c is not None:
-            self._error(why)
+            if why:
+                self._error(why)
             c, self.c = self.c, None
             self.servoing = False
             self._busy('control disconnect', 5.0)
@@ -175,9 +176,10 @@ class RobotLink:
             del c
 
     def _drop_receive(self, why):
-        self._drop_control(why)
-        if self.r is not None:
+        if self.r is not None or self.c is not None:
             self._error(why)
+        self._drop_control(None)    # the control interface shares the lost robot
+        if self.r is not None:
             r, self.r = self.r, None
             self._busy('receive disconnect', 5.0)
             try:

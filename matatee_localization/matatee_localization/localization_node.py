@@ -53,6 +53,8 @@ class LocalizationNode(Node):
                   lo=1, hi=100000, read_only=True)
         P.declare('background_save_path', 'bags/background.npz',
                   'where the calibration service writes the background (relative: to the working dir)')
+        P.declare('calibration_file', '', 'rig calibration (matatee calibrate): sensor gains/misalignment, actuator '
+                  'Br, capsule moment; empty = none (the nominal rig.yaml values)', read_only=True)
         P.declare('subtract_actuator', True, 'subtract the actuator field (cylinder model) from each sample',
                   read_only=True)
         P.declare('lost_timeout', 0.3, 's of bad updates before LOST', lo=0.0, hi=10.0, read_only=True)
@@ -70,6 +72,8 @@ class LocalizationNode(Node):
         self.rig = core_config.load_rig(config_file(P.rig_file, 'rig.yaml'))
         self.n = self.rig.array.count
         self.pipeline = None
+        self._last_pose_t = None
+        self._load_calibration(P.calibration_file)
         self.health = HealthConfig(lost_timeout=P.lost_timeout, min_sensors=P.min_sensors,
                                    imu_timeout=P.imu_timeout, actuator_timeout=P.actuator_timeout,
                                    max_relative_residual=P.max_relative_residual,
@@ -98,6 +102,7 @@ class LocalizationNode(Node):
         self.rejected = {'array': 0, 'imu': 0, 'actuator_pose': 0, 'background': 0}
         self.last_rejection = ''
         self.latency = deque(maxlen=2000)
+        self.actuator_poses = deque(maxlen=50)  # (t, p_a, R_a), for interpolation to array stamps
         self.compute = deque(maxlen=2000)
         self.status_counts = {k: 0 for k in _STATUS}
         self.last_estimate = None
@@ -107,19 +112,42 @@ class LocalizationNode(Node):
         self.get_logger().info(f'filter {P.filter!r}, background from {P.background_source}')
 
     # ---------------------------------------------------------------- setup
+    def _load_calibration(self, path):
+        """Sensor correction, actuator remanence and capsule moment from a calibration file."""
+        self.sensor_calibration = None
+        self.actuator_remanence = self.rig.actuator.remanence
+        self.capsule_moment = self.rig.capsule.moment
+        if not path:
+            return
+        from matatee_core import calib_file
+        cal_path = Path(path)
+        if not cal_path.is_absolute() and not cal_path.is_file():
+            cal_path = core_config.default_config_dir() / path
+        raw = calib_file.load_calibration(cal_path)
+        cal = calib_file.resolve_calibration(raw, self.rig)
+        if 'sensors' not in raw.nominal:
+            self.sensor_calibration = calib_file.array_calibration(cal)
+        self.actuator_remanence = abs(float(cal.actuator_remanence))
+        self.capsule_moment = float(cal.capsule_moment)
+        self.get_logger().info(f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
+                               f'sensors {"fitted" if self.sensor_calibration is not None else "nominal"}, '
+                               f'actuator Br {self.actuator_remanence:.4f} T, |m_c| {self.capsule_moment:.3f} A m^2')
+
     def _make_pipeline(self, background, source):
         P = self.params
         actuator = None
         if P.subtract_actuator:
             a = self.rig.actuator
-            actuator = ActuatorParams.from_dimensions(a.dimensions[0], a.dimensions[1], a.remanence)
+            actuator = ActuatorParams.from_dimensions(a.dimensions[0], a.dimensions[1], self.actuator_remanence)
         self.pipeline = LocalizationPipeline(
-            self.rig.array.positions, self.rig.capsule.moment, filter=P.filter, background=background,
+            self.rig.array.positions, self.capsule_moment, filter=P.filter, background=background,
+            calibration=self.sensor_calibration,
             background_samples=P.background_samples, actuator=actuator,
             full_scale=self.rig.array.full_scale, sensor_noise=self.rig.array.noise_std,
             workspace_lo=self.rig.probe_workspace.lo, workspace_hi=self.rig.probe_workspace.hi,
             health=self.health)
         self.background_source = source
+        self._last_pose_t = None  # the new pipeline has seen no actuator pose yet
 
     def _reject(self, kind, exc):
         self.rejected[kind] += 1
@@ -146,13 +174,32 @@ class LocalizationNode(Node):
             self._reject('imu', exc)
 
     def on_actuator(self, msg: PoseStamped):
-        if self.pipeline is None:
-            return
         try:
             p, R = cv.pose_to_numpy(msg.pose, 'actuator pose')
-            self.pipeline.on_actuator_pose(cv.stamp_to_sec(msg.header.stamp), p, R)
+            t = cv.stamp_to_sec(msg.header.stamp)
         except ValueError as exc:
-            self._reject('actuator_pose', exc)
+            return self._reject('actuator_pose', exc)
+        if self.actuator_poses and t <= self.actuator_poses[-1][0]:
+            return self._reject('actuator_pose', f'stamp {t:.6f} s not after the previous one')
+        self.actuator_poses.append((t, p, R))
+
+    def _actuator_at(self, t):
+        """The actuator pose at the array sample's instant: interpolated between the two
+        poses around t, or extrapolated at most one arm period past the newest. Why: at
+        0.25 m/s a pose 8 ms old puts the actuator 2 mm off, and its field gradient at the
+        sensors turns that into tens of uT, far above the capsule's signal far away."""
+        poses = self.actuator_poses
+        if not poses:
+            return None
+        t_new, p_new, R_new = poses[-1]
+        if t - t_new > self.params.actuator_timeout:
+            return poses[-1]  # stale: pass its true stamp so the pipeline degrades
+        for (t0, p0, R0), (t1, p1, R1) in zip(reversed(list(poses)[:-1]), reversed(poses)):
+            if t0 <= t <= t1 or t > t1:
+                a = (t - t0) / (t1 - t0)
+                a = min(a, 1.0 + min(t1 - t0, 0.01) / (t1 - t0))
+                return t, p0 + a * (p1 - p0), _blend(R0, R1, a)
+        return poses[0]
 
     def on_array(self, msg: SensorArrayField):
         arrival = time.perf_counter()
@@ -166,6 +213,10 @@ class LocalizationNode(Node):
             return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
         cpu0 = time.process_time()
         try:
+            pose = self._actuator_at(t)
+            if pose is not None and (self._last_pose_t is None or pose[0] > self._last_pose_t):
+                self.pipeline.on_actuator_pose(*pose)
+                self._last_pose_t = pose[0]
             est = self.pipeline.on_array(t, field, status)
         except ValueError as exc:
             return self._reject('array', exc)
@@ -317,6 +368,12 @@ class LocalizationNode(Node):
         if self.last_rejection:
             values['last_rejection'] = self.last_rejection
         yield diag.make_status('localization_node: estimate', level, message, values)
+
+
+def _blend(R0, R1, a):
+    """Rotation a of the way from R0 to R1 (a may slightly exceed 1: extrapolation)."""
+    from matatee_core.rotation import matrix_to_rotvec, rotvec_to_matrix
+    return R0 @ rotvec_to_matrix(a * matrix_to_rotvec(R0.T @ R1))
 
 
 def main(args=None):

@@ -31,6 +31,12 @@ def _repo_bags_dir(config_dir: Path) -> Path:
     return config_dir.parent / 'bags'
 
 
+SUPPORTED_TRAJECTORY_PARAMS = {
+    'path', 'line_start', 'line_end', 'magnet_axis', 'speed', 'centreline_file', 'centreline_s_start',
+    'centreline_s_end', 'centreline_normal', 'rotation_axis', 'rotation_angle', 'rotation_rate',
+    'start_delay', 'wait_for_tracking', 'exit_on_end'}
+
+
 def trajectory_params(scn, config_dir: Path) -> dict | None:
     """trajectory_node parameters for a scenario's target path; None when it has none."""
     tr = scn.trajectory
@@ -45,6 +51,7 @@ def trajectory_params(scn, config_dir: Path) -> dict | None:
                       centreline_s_start=float(tr.s_start), centreline_s_end=float(tr.s_end),
                       speed=float((tr.s_end - tr.s_start) / tr.duration),
                       centreline_normal=tr.normal)
+        params = {k: v for k, v in params.items() if k in SUPPORTED_TRAJECTORY_PARAMS}
     elif tr.type == 'rotation':
         import math
         params.update(path='rotation', rotation_axis=tr.axis,
@@ -76,6 +83,11 @@ class Bringup:
         self._stopping = False
 
     def _start(self, package, name, params=None):
+        # Every node runs on the sim's /clock: a sim slower than real time (a loaded machine)
+        # then slows the whole graph down instead of making its data look stale.
+        params = dict(params or {})
+        if name != 'sim_node':
+            params.setdefault('use_sim_time', True)
         params_file = self.config_dir / f'{name}.yaml'
         node = NodeProcess(package, name, self.domain_id,
                            params_file=params_file if params_file.is_file() else None,
@@ -89,9 +101,10 @@ class Bringup:
         self.log(f'bringup: scenario {scn.name!r} ({scn.description}); domain {self.domain_id}, loopback DDS')
         if self.record:
             self.recorder = self._start('matatee_drivers', 'recorder_node',
-                                        {'output': str(self.bag_dir), 'scenario': scn.name})
+                                        {'bag_path': str(self.bag_dir), 'scenario': scn.name})
         self.sim = self._start('matatee_sim', 'sim_node',
-                               {'scenario': str(self.scenario_path), 'exit_on_end': True})
+                               {'scenario': str(self.scenario_path), 'exit_on_end': True,
+                                'publish_clock': True})
         if scn.probe.contact != 'absent':
             self._start('matatee_localization', 'localization_node', {'filter': self.filter})
         if scn.actuator.drive == 'controller':

@@ -40,7 +40,10 @@ class SimNode(Node):
         P = self.params = Parameters(self)
         P.declare('scenario', 'esophagus', 'scenario name under config/scenarios/ or a YAML path', read_only=True)
         P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
-        P.declare('seed', -1, 'seed of every random error; -1 = the scenario\'s own', lo=-1, read_only=True)
+        P.declare('seed', -1, 'seed of the noise of every sample; -1 = the scenario\'s own', lo=-1, read_only=True)
+        P.declare('rig_seed', 2026, 'seed of the sensors\' offset/gain/misalignment errors (the simulated rig\'s own, '
+                  'fixed across scenarios so one calibration serves them all); -1 = drawn from seed', lo=-1,
+                  read_only=True)
         P.declare('rate_factor', 1.0, 'sim seconds per wall second (1 = real time)', lo=0.05, hi=100.0)
         P.declare('publish_clock', False, 'publish /clock from 0 (others need use_sim_time:=true)', read_only=True)
         P.declare('exit_on_end', False, 'exit when the scenario duration has passed', read_only=True)
@@ -80,6 +83,8 @@ class SimNode(Node):
             gyro_noise_density=P.imu_gyro_noise_density,
             roll_pitch_noise_std=P.imu_tilt_noise_std, roll_pitch_bias_std=P.imu_tilt_bias_std)
         overrides = {} if P.seed < 0 else {'seed': P.seed}
+        if P.rig_seed >= 0:
+            overrides['rig_seed'] = P.rig_seed
         self.world = sim_scenarios.build_world(self.scenario, config=cfg, **overrides)
         self.n = self.rig.array.count
 
@@ -104,6 +109,7 @@ class SimNode(Node):
         self.throttle = diag.Throttle(2.0)
         self.wall0 = time.monotonic()
         self.sim_offset = 0.0  # sim time skipped after falling behind
+        self._clock_t = -1.0
         self.ended = False
         self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
         self.timer = self.create_timer(P.tick_period, self.tick)
@@ -167,26 +173,36 @@ class SimNode(Node):
             return
         P = self.params
         target = (time.monotonic() - self.wall0) * P.rate_factor + self.sim_offset
-        if target - self.world.t > P.max_lag:
-            skip = target - self.world.t - P.max_lag
+        # A sim that cannot keep up slows sim time down rather than catching up in a burst:
+        # on /clock a burst would age every sample of it at once.
+        limit = P.max_lag if self.pub_clock is None else 4.0 * P.tick_period * P.rate_factor
+        if target - self.world.t > limit:
+            skip = target - self.world.t - limit
             self.sim_offset -= skip
             target -= skip
             self.counts['lag_skips'] += 1
-            if self.throttle('lag'):
-                self.get_logger().warning(f'sim fell {P.max_lag + skip:.3f} s behind real time: slowing sim time')
+            if self.pub_clock is None and self.throttle('lag'):
+                self.get_logger().warning(f'sim fell {limit + skip:.3f} s behind real time: slowing sim time')
         target = min(target, self.scenario.duration)
         while self.world.t < target - 1e-12:
             self.world.step()
             self._publish_due()
         if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=cv.sec_to_stamp(self.world.t)))
+            self._publish_clock(self.world.t)
         if self.world.t >= self.scenario.duration - 1e-9:
             self._end()
+
+    def _publish_clock(self, t):
+        if t > self._clock_t:
+            self._clock_t = t
+            self.pub_clock.publish(Clock(clock=cv.sec_to_stamp(t)))
 
     def _publish_due(self):
         tb = self.time_base
         w = self.world
         for s in w.read_array():
+            if self.pub_clock is not None:
+                self._publish_clock(s.stamp)  # the clock never lags the data it stamps
             status = np.asarray(s.status, dtype=np.uint8)
             self.pub_field.publish(cv.numpy_to_array_field(tb + s.stamp, s.field, status, self.seq))
             self.seq += 1

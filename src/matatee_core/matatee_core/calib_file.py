@@ -6,7 +6,8 @@ Schema version 1 (full example: config/calibration.yaml, docs/calibration.md):
 
     schema_version: 1
     date: "2026-12-13T14:00:00+00:00"   # when it was made (ISO 8601)
-    source_bag: ""                      # the bag it was fitted from ("" = none)
+    source_bag: ""                      # the bag of the latest fit ("" = none; each
+                                        # step's bag is in fit.sweep.source / fit.capsule.source)
     actuator: nominal | {remanence, axis_tilt, magnet_offset}
     base:     nominal | {xyz, rpy}
     sensors:  nominal | {entries: [{id, gain, offset, ...}, ...]}

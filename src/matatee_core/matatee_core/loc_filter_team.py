@@ -399,23 +399,24 @@ class TeamFilter:
         w_imu = 1.0 / self.imu_tilt_noise ** 2 if self.estimate_tilt else 0.0
         z_imu = np.array([roll, pitch])
 
-        def information(J, r, x):
+        def information(J, r, x, first=False):
             """Y and g = H' W r + H_imu' R^-1 r_imu + Y0 (x0 - x) at x."""
             Hf = J.reshape(-1, nh)
             HtW = Hf.T * w3
             Y = Y0.copy()
             Y[:nh, :nh] += HtW @ Hf
-            g = Y0 @ self._angle_diff(x0 - x)
+            g = np.zeros(d) if first else Y0 @ self._angle_diff(x0 - x)
             g[:nh] += HtW @ r.reshape(-1)
+            r_imu = None
             if w_imu:
                 Y[_ROLL, _ROLL] += w_imu
                 Y[_PITCH, _PITCH] += w_imu
-                r_imu = z_imu - x[[_ROLL, _PITCH]]
+                r_imu = z_imu - x[_ROLL:_PITCH + 1]
                 r_imu[0] = wrap_angle(r_imu[0])
-                g[[_ROLL, _PITCH]] += w_imu * r_imu
-            return Y, g
+                g[_ROLL:_PITCH + 1] += w_imu * r_imu
+            return Y, g, r_imu
 
-        Y, g = information(J, nu, x0)
+        Y, g, r_imu = information(J, nu, x0, first=True)
         Yinv = np.linalg.inv(Y)
         delta = Yinv @ g
         nuf = nu.reshape(-1)
@@ -423,8 +424,6 @@ class TeamFilter:
         nis = float(nuf @ (w3 * nuf) - g @ delta)
         dof = nuf.size
         if w_imu:
-            r_imu = z_imu - x0[[_ROLL, _PITCH]]
-            r_imu[0] = wrap_angle(r_imu[0])
             nis += float(w_imu * (r_imu @ r_imu))
             dof += 2
         innov_rms = math.sqrt(float(nuf @ nuf) / nuf.size)
@@ -442,7 +441,7 @@ class TeamFilter:
                 or np.abs(delta[_YAW:nh]).max() > self.iterate_tol_yaw):
             self._angle_diff(x)
             B, J = self._model(s_sub, x, roll, pitch)
-            Y, g = information(J, zs - B, x)
+            Y, g, _ = information(J, zs - B, x)
             Yinv = np.linalg.inv(Y)
             delta = Yinv @ g
             x = x + delta

@@ -177,7 +177,7 @@ class MagnetArrayModel:
     """
 
     def __init__(self, positions, params: ArrayParams, rng: np.random.Generator,
-                 earth_field=(0.0, 2.2e-5, -4.3e-5), capsule=None, actuator=None):
+                 earth_field=(0.0, 2.2e-5, -4.3e-5), capsule=None, actuator=None, cal_rng=None):
         self.positions = np.asarray(positions, dtype=float).reshape(-1, 3)
         if not np.all(np.isfinite(self.positions)):
             raise ValueError('sensor positions must be finite')
@@ -186,7 +186,9 @@ class MagnetArrayModel:
         self.earth = np.asarray(earth_field, dtype=float).reshape(3)
         self.capsule = capsule
         self.actuator = actuator
-        cal_rng, self._noise_rng = rng.spawn(2) if hasattr(rng, 'spawn') else (rng, rng)
+        cal_draw, self._noise_rng = rng.spawn(2) if hasattr(rng, 'spawn') else (rng, rng)
+        # cal_rng: the rig's own errors, fixed across runs (a real array keeps its gains).
+        cal_rng = cal_draw if cal_rng is None else cal_rng
         self.offset = cal_rng.normal(0.0, params.offset_std, (n, 3))
         self.gain = 1.0 + cal_rng.normal(0.0, params.gain_std, (n, 3))
         axes = cal_rng.normal(size=(n, 3))
@@ -271,7 +273,9 @@ class ImuModel:
     def __init__(self, params: ImuParams, rng: np.random.Generator, gravity=(0.0, 0.0, -9.81)):
         self.params = params
         self.gravity = np.asarray(gravity, dtype=float).reshape(3)
-        cal_rng, self._noise_rng = rng.spawn(2) if hasattr(rng, 'spawn') else (rng, rng)
+        cal_draw, self._noise_rng = rng.spawn(2) if hasattr(rng, 'spawn') else (rng, rng)
+        # cal_rng: the rig's own errors, fixed across runs (a real array keeps its gains).
+        cal_rng = cal_draw if cal_rng is None else cal_rng
         self.accel_bias = cal_rng.normal(0.0, params.accel_bias_std, 3)
         self.gyro_bias = cal_rng.normal(0.0, params.gyro_bias_std, 3)
         self.roll_pitch_bias = cal_rng.normal(0.0, params.roll_pitch_bias_std, 2)

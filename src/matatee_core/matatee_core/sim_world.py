@@ -58,6 +58,8 @@ class SimConfig:
     (Sec. V-A; DESIGN.md) and the assumptions documented in sim_probe,
     sim_contacts and sim_sensors. Positions in m in {W}."""
     seed: int = 0
+    rig_seed: Optional[int] = None           # seed of the sensors' offset/gain/misalignment errors:
+                                             # the rig's own, fixed across runs; None = from `seed`
     physics_rate: float = 1000.0             # Hz, fixed integration step
     arm_rate: float = 125.0                  # Hz, UR5 (CB3) servo/RTDE rate
     gravity: tuple = (0.0, 0.0, -9.81)       # m/s^2, {W}
@@ -262,7 +264,8 @@ class SimWorld:
             np.asarray(cfg.sensor_positions, float), cfg.array, r_array, cfg.earth_field,
             capsule=(pr.magnet_size, self._j_c) if self.capsule_present else None,
             actuator=((cfg.actuator_diameter, cfg.actuator_length, cfg.actuator_remanence)
-                      if self.arm is not None else None))
+                      if self.arm is not None else None),
+            cal_rng=None if cfg.rig_seed is None else np.random.default_rng(int(cfg.rig_seed)))
         self.imu = ImuModel(cfg.imu, r_imu, cfg.gravity) if self.capsule_present else None
         self._array_clock = SampleClock(cfg.array.rate, cfg.array.jitter_std, r_aclk)
         self._imu_clock = SampleClock(cfg.imu.rate, cfg.imu.jitter_std, r_iclk)

@@ -1,0 +1,173 @@
+"""Evaluation reports: JSON (every number), Markdown (the paper's tables) and PNG plots
+(matplotlib, Agg backend): the 3D trajectory against the truth and the desired path, and the
+errors over time, as in the paper's Figs. 7-9.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _num(x, digits=2):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return 'n/a'
+    return f'{x:.{digits}f}'
+
+
+def _pm(s, digits=2):
+    return f'{_num(s["mean"], digits)} +- {_num(s["std"], digits)}'
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f'{type(o).__name__} is not JSON serializable')
+
+
+def _clean(o):
+    """NaN/inf -> None, so the JSON is standard."""
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def markdown(metrics) -> str:
+    m = metrics
+    src = ('estimates recorded in the bag (/probe/state' + (f', filter {m["filter"]}' if m['filter'] else '')
+           + ')') if m['estimates'] == 'bag' else f'relocalized offline with the {m["filter"]} filter'
+    lines = [f'# Evaluation of `{m["bag"]}`', '',
+             f'- Estimates: {src}' + (f', parameters `{m["params_file"]}`' if m.get('params_file') else ''),
+             f'- Duration: {_num(m["duration_s"])} s, {m["samples"]} samples, {m["valid"]} valid '
+             f'({_num(100 * m["valid_fraction"], 1)} %), {_num(m["estimate_rate_hz"], 1)} Hz of valid estimates',
+             ]
+    if m.get('first_valid_s') is not None:
+        lines.append(f'- First valid estimate after {_num(m["first_valid_s"], 3)} s')
+    if m.get('update_time_ms'):
+        u = m['update_time_ms']
+        lines.append(f'- Update time: {_num(u["mean"], 3)} ms mean, {_num(u["max"], 1)} ms max')
+    if m.get('speed_x_realtime'):
+        lines.append(f'- Evaluated at {_num(m["speed_x_realtime"], 1)} x real time '
+                     f'({_num(m["wall_time_s"], 2)} s wall)')
+    tr = m.get('truth')
+    if tr:
+        pe, re = tr['position_error_mm'], tr['rotation_error_deg']
+        ss = tr['steady_state']
+        lines += ['', f'## Against the ground truth ({tr["topic"]}, {tr["matched"]} matched samples)', '',
+                  '| metric | mean +- std | RMS | median | max |', '|---|---|---|---|---|',
+                  f'| position error (mm) | {_pm(pe)} | {_num(pe["rms"])} | {_num(pe["median"])} | {_num(pe["max"])} |',
+                  f'| orientation error (deg) | {_pm(re)} | {_num(re["rms"])} | {_num(re["median"])} | {_num(re["max"])} |',
+                  f'| position error after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["position_error_mm"])} '
+                  f'| {_num(ss["position_error_mm"]["rms"])} | {_num(ss["position_error_mm"]["median"])} '
+                  f'| {_num(ss["position_error_mm"]["max"])} |',
+                  f'| orientation error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["rotation_error_deg"])} '
+                  f'| {_num(ss["rotation_error_deg"]["rms"])} | {_num(ss["rotation_error_deg"]["median"])} '
+                  f'| {_num(ss["rotation_error_deg"]["max"])} |',
+                  '', 'Per axis, signed estimate - truth, mean +- std (as Table I; orientation as '
+                  'roll / pitch / yaw differences):', '',
+                  '| position x (mm) | position y (mm) | position z (mm) | roll (deg) | pitch (deg) | yaw (deg) |',
+                  '|---|---|---|---|---|---|',
+                  '| ' + ' | '.join(f'{_num(v[0])} +- {_num(v[1])}' for v in
+                                    list(tr['per_axis']['position_mm'].values())
+                                    + list(tr['per_axis']['orientation_deg'].values())) + ' |']
+    pa = m.get('path')
+    if pa:
+        lo, ae, ss = pa['lateral_offset_mm'], pa['axis_error_deg'], pa['steady_state']
+        lines += ['', f'## Tracking of the desired path (/probe/target, path = {pa["mode"]}, '
+                      f'{pa["matched"]} samples)', '',
+                  '| metric | mean +- std | RMS | max |', '|---|---|---|---|',
+                  f'| lateral offset (mm) | {_pm(lo)} | {_num(lo["rms"])} | {_num(lo["max"])} |',
+                  f'| magnet axis error (deg) | {_pm(ae)} | {_num(ae["rms"])} | {_num(ae["max"])} |',
+                  f'| lateral offset after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["lateral_offset_mm"])} '
+                  f'| {_num(ss["lateral_offset_mm"]["rms"])} | {_num(ss["lateral_offset_mm"]["max"])} |',
+                  f'| magnet axis error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["axis_error_deg"])} '
+                  f'| {_num(ss["axis_error_deg"]["rms"])} | {_num(ss["axis_error_deg"]["max"])} |']
+    if m.get('notes'):
+        lines += ['', '## Notes', ''] + [f'- {n}' for n in m['notes']]
+    return '\n'.join(lines) + '\n'
+
+
+def plot_trajectory(series, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection='3d')
+    if 'truth_position' in series:
+        p = series['truth_position'] * 1e3
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], 'k-', lw=1.5, label='ground truth')
+    if 'path' in series:
+        p = series['path'] * 1e3
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], 'r--', lw=1.2, label='desired path')
+    v = series['valid']
+    p = series['position'][v] * 1e3
+    if len(p):
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], '.', ms=2, color='tab:blue', label='estimate')
+    ax.set_xlabel('x (mm)')
+    ax.set_ylabel('y (mm)')
+    ax.set_zlabel('z (mm)')
+    ax.legend(loc='upper left')
+    ax.set_title('Probe trajectory in {W}')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_errors(series, metrics, path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    rows = []
+    if 'position_error' in series:
+        rows.append(('err_t', series['position_error'] * 1e3, 'position error (mm)'))
+        rows.append(('err_t', np.degrees(series['rotation_error']), 'orientation error (deg)'))
+    if 'lateral_offset' in series:
+        rows.append(('path_t', series['lateral_offset'] * 1e3, 'lateral offset (mm)'))
+        rows.append(('path_t', np.degrees(series['axis_error']), 'magnet axis error (deg)'))
+    if not rows:
+        return False
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8, 2.2 * len(rows)), sharex=True, squeeze=False)
+    t0 = metrics.get('steady_after_s', 0.0)
+    for ax, (tkey, y, label) in zip(axes[:, 0], rows):
+        ax.plot(series[tkey], y, lw=0.9)
+        if t0 > 0:
+            ax.axvline(t0, color='k', ls='--', lw=0.8)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel('time (s)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def write_report(evaluation, out_dir, plots=True) -> dict:
+    """Write report.json, report.md and the PNGs into out_dir; returns {kind: path}."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {}
+    metrics = _clean(evaluation.metrics)
+    files['json'] = out / 'report.json'
+    files['json'].write_text(json.dumps(metrics, indent=2, default=_json_default) + '\n')
+    files['markdown'] = out / 'report.md'
+    text = markdown(metrics)
+    if plots:
+        traj = out / 'trajectory.png'
+        plot_trajectory(evaluation.series, traj)
+        files['trajectory'] = traj
+        errs = out / 'errors.png'
+        if plot_errors(evaluation.series, metrics, errs):
+            files['errors'] = errs
+        text += '\n' + ''.join(f'![{k}]({p.name})\n' for k, p in files.items() if p.suffix == '.png')
+    files['markdown'].write_text(text)
+    return files
