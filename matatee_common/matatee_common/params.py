@@ -92,11 +92,14 @@ def run_node(node_class, args=None):
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from rclpy.exceptions import InvalidParameterValueException, ParameterException
+
     rclpy.init(args=args)
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     try:
         node = node_class()
-    except (ParameterError, core_config.ConfigError, ValueError) as exc:
+    except (ParameterError, core_config.ConfigError, ValueError,
+            InvalidParameterValueException, ParameterException) as exc:
         print(f'[{node_class.__name__}] configuration error: {exc}', file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2

@@ -240,6 +240,10 @@ class ControlLoop:
             return self._hold(t_now, reasons)
         return self._solve(t_now, float(stamp), p_c, m_c)
 
+    def fault(self, t_now, reason):
+        """Hold now for a reason of the caller's (e.g. an unexpected error in a cycle)."""
+        return self._hold(t_now, tuple(self._reasons(t_now)) + (str(reason),))
+
     def tick(self, t_now, period):
         """The timer's check (every `period` s): a HOLD when the loop must hold and nothing
         has said so within the last period (no state is arriving, or a target just went

@@ -155,7 +155,7 @@ class ControllerNode(Node):
         self._throttle = diagnostics.Throttle(2.0)
         self.counts = {k: 0 for k in ('states', 'states_rejected', 'targets', 'targets_rejected',
                                       'targets_refused', 'poses', 'poses_rejected', 'estop_true',
-                                      'estop_false_ignored', 'commands')}
+                                      'estop_false_ignored', 'commands', 'cycle_errors')}
         self._rejected_at_report = 0
         self.last_error = ''
         self.last_transition = 'none'
@@ -227,7 +227,16 @@ class ControllerNode(Node):
         self._t_state = now
         name = STATUS_NAMES.get(status, f'UNKNOWN_{status}')
         stamp = t if self.p.state_age_from == 'header' else now
-        self._publish(self.loop.on_state(now, stamp, p_c, m_c, name))
+        try:
+            cmd = self.loop.on_state(now, stamp, p_c, m_c, name)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            # never die in a cycle: hold, say why, keep running
+            self.counts['cycle_errors'] += 1
+            self.last_error = f'cycle: {exc}'
+            if self._throttle('cycle error'):
+                self.get_logger().error(f'control cycle failed, holding: {exc}')
+            cmd = self.loop.fault(now, f'cycle_error: {exc}')
+        self._publish(cmd)
 
     def _on_target(self, msg):
         now = self._now()

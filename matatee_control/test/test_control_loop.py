@@ -244,3 +244,12 @@ def test_unreachable_wrench_sends_the_best_pose_inside_W_as_infeasible():
         statuses.append(cmd.status)
     assert statuses[-50:] == [CommandStatus.INFEASIBLE] * 50
     assert np.linalg.norm(cmd.f_pred) < np.linalg.norm(cmd.f_d)
+
+
+def test_fault_holds_the_frozen_pose_and_resumes_from_the_measured_one():
+    loop = make_loop()
+    cmd = activate(loop)
+    h = loop.fault(0.005, 'cycle_error: test')
+    assert h.status == CommandStatus.HOLD and h.message.endswith('cycle_error: test')
+    np.testing.assert_array_equal(h.p_a, cmd.p_a)
+    assert loop.on_state(0.01, 0.01, (0.0, 0.0, 0.10), DOWN, 'TRACKING').status in MOVING

@@ -177,8 +177,13 @@ class PaperEKF:
         if a is not None:
             self.x[:3] += 0.5 * (R @ a + self.gravity) * dt * dt
         if w is not None:
-            Rb = R @ rotvec_to_matrix(w * dt)
-            self.x[3] = matrix_to_rpy(Rb)[2]
+            # Yaw of R_bar = R_c R{w dt} (ZYX): atan2(R_bar[1,0], R_bar[0,0]),
+            # matrix_to_rpy's formula; only its first column is needed.
+            c0 = R @ rotvec_to_matrix(w * dt)[:, 0]
+            if abs(c0[0]) + abs(c0[1]) > 1e-9:
+                self.x[3] = math.atan2(c0[1], c0[0])
+            else:                                  # gimbal lock: the full extraction
+                self.x[3] = matrix_to_rpy(R @ rotvec_to_matrix(w * dt))[2]
         self.P = self.P + self.Q
 
     def update(self, field, roll, pitch, mask=None):

@@ -336,10 +336,10 @@ class TeamFilter:
             s = self.sensors if mask is None else self.sensors[mask]
             d = s - position
             k2 = k2 + (self.capsule_size_error / np.einsum('ni,ni->n', d, d)) ** 2
-        var = sn ** 2 + k2 * np.sum(capsule_pred ** 2, axis=1)
+        var = sn ** 2 + k2 * np.einsum('ni,ni->n', capsule_pred, capsule_pred)
         if actuator_field is not None and self.actuator_model_error > 0:
             ba = actuator_field if mask is None else actuator_field[mask]
-            var = var + (self.actuator_model_error ** 2) * np.sum(ba ** 2, axis=1)
+            var = var + (self.actuator_model_error ** 2) * np.einsum('ni,ni->n', ba, ba)
         return var
 
     def _model(self, sensors, x, roll, pitch):

@@ -273,9 +273,7 @@ class ImuModel:
     def __init__(self, params: ImuParams, rng: np.random.Generator, gravity=(0.0, 0.0, -9.81)):
         self.params = params
         self.gravity = np.asarray(gravity, dtype=float).reshape(3)
-        cal_draw, self._noise_rng = rng.spawn(2) if hasattr(rng, 'spawn') else (rng, rng)
-        # cal_rng: the rig's own errors, fixed across runs (a real array keeps its gains).
-        cal_rng = cal_draw if cal_rng is None else cal_rng
+        cal_rng, self._noise_rng = rng.spawn(2) if hasattr(rng, 'spawn') else (rng, rng)
         self.accel_bias = cal_rng.normal(0.0, params.accel_bias_std, 3)
         self.gyro_bias = cal_rng.normal(0.0, params.gyro_bias_std, 3)
         self.roll_pitch_bias = cal_rng.normal(0.0, params.roll_pitch_bias_std, 2)
