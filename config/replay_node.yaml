@@ -10,7 +10,7 @@ replay_node:
     topics: ["*"]             # topics to replay, names or fnmatch patterns (default ["*"])
     exclude: ["/clock", "/rosout", "/parameter_events"]  # never replayed (default as shown)
     start_offset: 0.0         # s into the bag where playback starts (default 0.0)
-    delay: 0.0                # s to wait before playback (default 0.0)
+    delay: 0.0                # s between the latched messages and the first timed one (default 0.0)
     wait_for_subscribers: false  # hold playback until every replayed topic has a subscriber (default false)
     wait_timeout: 10.0        # s, longest wait for subscribers (default 10.0)
     queue_depth: 100          # messages, KEEP_LAST depth of the volatile publishers (default 100)

@@ -65,7 +65,7 @@ class Bringup:
     """The processes of one run; `run()` blocks until the scenario ends or a signal stops it."""
 
     def __init__(self, scenario: str, *, filter_name='team', domain_id=None, out_dir=None,
-                 record=True, log=print):
+                 record=True, rate_factor=1.0, log=print):
         self.config_dir = core_config.default_config_dir()
         path = Path(scenario)
         if not path.suffix:
@@ -78,6 +78,7 @@ class Bringup:
         self.bag_dir = Path(out_dir) if out_dir else _repo_bags_dir(self.config_dir) / f'{stamp}_{self.scenario.name}'
         self.log_dir = self.bag_dir.with_name(self.bag_dir.name + '_logs')
         self.record = record
+        self.rate_factor = float(rate_factor)
         self.log = log
         self.nodes: list[NodeProcess] = []
         self._stopping = False
@@ -104,9 +105,11 @@ class Bringup:
                                         {'bag_path': str(self.bag_dir), 'scenario': scn.name})
         self.sim = self._start('matatee_sim', 'sim_node',
                                {'scenario': str(self.scenario_path), 'exit_on_end': True,
-                                'publish_clock': True})
+                                'publish_clock': True, 'rate_factor': self.rate_factor})
         if scn.probe.contact != 'absent':
-            self._start('matatee_localization', 'localization_node', {'filter': self.filter})
+            # The sim rig's sensors carry fixed errors (sim_node rig_seed): use their calibration.
+            self._start('matatee_localization', 'localization_node',
+                        {'filter': self.filter, 'calibration_file': 'calibration_sim.yaml'})
         if scn.actuator.drive == 'controller':
             self._start('matatee_control', 'controller_node')
         traj = trajectory_params(scn, self.config_dir)
@@ -184,11 +187,13 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default=None, help='bag directory (default: bags/<date-time>_<scenario>)')
     parser.add_argument('--no-record', action='store_true', help='do not record a bag')
     parser.add_argument('--no-evaluate', action='store_true', help='do not evaluate the bag')
+    parser.add_argument('--rate', type=float, default=1.0,
+                        help='sim seconds per wall second (default 1: real time; the graph runs on /clock)')
     parser.add_argument('--timeout', type=float, default=None, help='wall seconds before giving up')
     args = parser.parse_args(argv)
     try:
         run = Bringup(args.scenario, filter_name=args.filter, domain_id=args.domain_id,
-                      out_dir=args.out, record=not args.no_record)
+                      out_dir=args.out, record=not args.no_record, rate_factor=args.rate)
     except (core_config.ConfigError, ValueError, FileNotFoundError) as exc:
         print(f'bringup: {exc}', file=sys.stderr)
         return 2

@@ -66,8 +66,8 @@ class ReplayNode(Node):
                   'topics (or patterns) never replayed', read_only=True)
         p.declare('start_offset', 0.0, 's into the bag where playback starts', lo=0.0, hi=1e7,
                   read_only=True)
-        p.declare('delay', 0.0, 's to wait before playback starts', lo=0.0, hi=600.0,
-                  read_only=True)
+        p.declare('delay', 0.0, 's between the latched messages and the first timed one',
+                  lo=0.0, hi=600.0, read_only=True)
         p.declare('wait_for_subscribers', False, 'hold playback until every replayed topic has '
                   'a subscriber (or wait_timeout passes)', read_only=True)
         p.declare('wait_timeout', 10.0, 's, longest wait for subscribers', lo=0.0, hi=600.0,
@@ -122,10 +122,8 @@ class ReplayNode(Node):
     def _run(self):
         try:
             self._wait_subscribers()
-            if self.params.delay > 0.0 and self._stop.wait(self.params.delay):
-                return
             while not self._stop.is_set():
-                self._play_once()
+                self._play_once(first=self.loops == 0)
                 self.loops += 1
                 if not self.params.loop:
                     break
@@ -156,7 +154,7 @@ class ReplayNode(Node):
         for conn, t, raw in reader.messages(connections=conns, start=start):
             yield conn.topic, t, raw
 
-    def _play_once(self):
+    def _play_once(self, first=True):
         from rosbags.rosbag2 import Reader
         rate = self.params.rate
         with Reader(self.bag_path) as reader:
@@ -167,6 +165,9 @@ class ReplayNode(Node):
                 for topic, t, raw in self._messages(reader, latched):
                     self._pubs[topic].publish(bytes(raw))
                     self.published += 1
+            # The delay comes after the latched messages: late subscribers get them first.
+            if first and self.params.delay > 0.0 and self._stop.wait(self.params.delay):
+                return
             start = reader.start_time + int(self.params.start_offset * 1e9)
             self.state = 'playing'
             t0_bag = None

@@ -16,6 +16,7 @@ import sys
 SUBCOMMANDS = {
     'evaluate': 'matatee_core.cli_evaluate',
     'bag': 'matatee_core.cli_bag',
+    'calibrate': 'matatee_core.cli_calibrate',
 }
 
 

@@ -74,6 +74,9 @@ def _poses(td, prefix='pose'):
     return td.stamp, p, rotations(q / n[:, None])
 
 
+HELP = 'calibrate actuator, base, sensors or capsule from a recorded sweep'
+
+
 def add_arguments(p):
     p.add_argument('bag', help='bag folder (rosbag2, MCAP or sqlite3)')
     p.add_argument('--out', default=None,
@@ -225,6 +228,9 @@ def run(args):
     calib_file.save_calibration(new, out)
     print(f'wrote {out} (schema {new.schema_version}, {new.date}, from {new.source_bag})')
     return 0
+
+
+configure = add_arguments  # the cli.py dispatcher's name for it
 
 
 def register(subparsers):

@@ -239,6 +239,7 @@ def default_config_dir() -> Path:
     for parent in here.parents:
         if (parent / 'config' / 'rig.yaml').is_file():
             return parent / 'config'
+    for parent in here.parents:
         if (parent / 'share' / 'matatee_core' / 'config' / 'rig.yaml').is_file():
             return parent / 'share' / 'matatee_core' / 'config'
     raise ConfigError('cannot find config/rig.yaml: set MATATEE_CONFIG_DIR')

@@ -5,8 +5,10 @@ on the bag's raw fields, IMU and actuator poses, and compare them with the groun
 (eval_metrics).
 
 The bag alone is enough (DESIGN.md): the array geometry, background field and magnet
-parameters come from its latched topics. Inputs are fed in header-stamp order; at equal
-stamps the actuator pose and the IMU sample go before the array sample they belong with.
+parameters come from its latched topics. Inputs are fed in header-stamp order (at equal
+stamps the actuator pose and the IMU sample first), so a bag's evaluation depends on its
+content only; the actuator pose is interpolated to each array stamp as localization_node
+does, and the probe workspace comes from the rig description (config/rig.yaml or rig_file).
 """
 from __future__ import annotations
 
@@ -309,14 +311,14 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     if ACTUATOR_POSE in bag:
         td = bag[ACTUATOR_POSE]
         t_act, p_act, q_act = _poses_lenient(td)
-        log_act = td.log_time
     else:
-        t_act, p_act, q_act, log_act = np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0)
+        t_act, p_act, q_act = np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))
         if actuator is not None:
             notes.append(f'no {ACTUATOR_POSE} in the bag: actuator field not subtracted')
-    # Arrival order (the recorder's receive times), as a live node sees its inputs; at equal
-    # times the actuator pose and the IMU sample go first.
-    times = np.concatenate([log_act, imu.log_time, bag[ARRAY_FIELD].log_time])
+    # Header-stamp order, so the result depends on the bag's content only (not on how DDS
+    # interleaved the topics on the way to the recorder); at equal stamps the actuator pose
+    # and the IMU sample go before the array sample.
+    times = np.concatenate([t_act, t_imu, t_arr])
     kinds = np.concatenate([np.zeros(len(t_act), int), np.ones(len(t_imu), int),
                             np.full(len(t_arr), 2)])
     index = np.concatenate([np.arange(len(t_act)), np.arange(len(t_imu)), np.arange(len(t_arr))])

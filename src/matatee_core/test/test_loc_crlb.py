@@ -19,15 +19,19 @@ def _field6(th):
     return dipole_field(SENSORS, p, MOMENT * magnet_axis(roll, pitch, yaw))
 
 
-def test_6dof_jacobian_against_finite_differences():
-    th = np.array([0.03, -0.07, 0.11, 0.9, 0.35, -0.25])
+@pytest.mark.parametrize('angles', [(0.9, 0.35, -0.25), (-2.0, 0.0, 0.0), (0.4, 1e-5, -2e-5)])
+def test_6dof_jacobian_against_finite_differences(angles):
+    # tilted, exactly vertical and nearly vertical axes (two code paths)
+    th = np.array([0.03, -0.07, 0.11, *angles])
     J = capsule_jacobian_6dof(SENSORS, th[:3], th[3], th[4], th[5], MOMENT)
+    scale_angles = np.abs(J[:, :, 3:]).max()     # the yaw column ~0 when vertical
     for k in range(6):
-        h = 1e-6 if k < 3 else 1e-6
+        h = 1e-6
         d = np.zeros(6)
         d[k] = h
         fd = (_field6(th + d) - _field6(th - d)) / (2 * h)
-        np.testing.assert_allclose(J[:, :, k], fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+        scale = np.abs(fd).max() if k < 3 else scale_angles
+        np.testing.assert_allclose(J[:, :, k], fd, rtol=1e-6, atol=1e-6 * scale)
 
 
 def test_crlb_matches_monte_carlo_least_squares():

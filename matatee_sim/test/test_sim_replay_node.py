@@ -1,0 +1,113 @@
+"""replay_node as a separate process over DDS: a bag back onto the graph with its content
+byte for byte, its timing scaled by the rate factor, /clock, a topic filter, latched topics
+for late joiners, looping, and a clear stop on a bad bag."""
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rosbags.rosbag2 import Reader
+
+from matatee_common import qos, testing, topics
+from matatee_core import bag_read, bag_synthetic
+from matatee_msgs.msg import ArrayGeometry, SensorArrayField
+
+
+@pytest.fixture
+def graph():
+    domain = testing.fresh_domain_id()
+    rclpy.init(domain_id=domain)
+    node = rclpy.create_node('replay_test_probe')
+    yield domain, node
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+@pytest.fixture(scope='module')
+def source(tmp_path_factory):
+    run = bag_synthetic.synthetic_run(1.0, seed=2)
+    return bag_synthetic.write_bag(tmp_path_factory.mktemp('src') / 'src', bag_synthetic.messages(run))
+
+
+def _raw(path):
+    out = {}
+    with Reader(path) as reader:
+        for conn, t, data in reader.messages():
+            out.setdefault(conn.topic, []).append((t, bytes(data)))
+    return out
+
+
+def _same_cdr(a, b):
+    """Equal serialized messages: DDS pads a payload to a multiple of 4 bytes with zeros."""
+    short, long_ = sorted((a, b), key=len)
+    return long_[:len(short)] == short and len(long_) - len(short) < 4 and not any(long_[len(short):])
+
+
+def _wait_exit(proc, timeout):
+    deadline = time.monotonic() + timeout
+    while proc.alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return not proc.alive()
+
+
+def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
+    domain, node = graph
+    out = tmp_path / 'again'
+    rate = 2.0
+    with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
+                             params={'bag_path': str(out), 'discovery_period': 0.2,
+                                     'exclude': ['/rosout', '/parameter_events', topics.DIAGNOSTICS]}) as rec:
+        with testing.NodeProcess('matatee_sim', 'replay_node', domain,
+                                 params={'bag': str(source), 'rate': rate, 'wait_for_subscribers': True,
+                                         'wait_timeout': 20.0,
+                                         'exclude': [topics.CLOCK, topics.PROBE_TARGET]}) as rep:
+            assert _wait_exit(rep, 40.0), rep.output()
+            assert rep.proc.returncode == 0, rep.output()
+        testing.spin_until(node, lambda: False, 0.5)
+        assert rec.stop() == 0, rec.output()
+    src, got = _raw(source), _raw(out)
+    assert topics.PROBE_TARGET not in got                      # filtered out
+    for topic, msgs in src.items():
+        if topic == topics.PROBE_TARGET:
+            continue
+        assert len(got[topic]) == len(msgs), topic
+        assert all(_same_cdr(a, b) for (_, a), (_, b) in zip(got[topic], msgs)), topic  # in order
+    # Timing: receive-time offsets scaled by 1/rate (DDS and scheduling add a few ms).
+    ts = np.array([t for t, _ in src[topics.ARRAY_FIELD]]) * 1e-9
+    tr = np.array([t for t, _ in got[topics.ARRAY_FIELD]]) * 1e-9
+    err = (tr - tr[0]) - (ts - ts[0]) / rate
+    assert abs(np.median(err)) < 0.005 and np.max(np.abs(err)) < 0.05, err
+    # Latched topics went out first.
+    assert got[topics.ARRAY_GEOMETRY][0][0] <= got[topics.ARRAY_FIELD][0][0]
+    # /clock: the bag's time, non-decreasing, inside the bag's span, ~100 Hz of wall time.
+    clock = bag_read.read_bag(out, [topics.CLOCK])[topics.CLOCK]['clock']
+    info = bag_read.bag_info(source)
+    assert len(clock) > 20 and np.all(np.diff(clock) >= 0)
+    assert clock[0] >= info.start - 1e-6 and clock[-1] <= info.end + 1e-6
+
+
+def test_latched_for_late_joiners_and_loop(graph, source):
+    domain, node = graph
+    fields = []
+    node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.SENSOR)
+    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
+                             params={'bag': str(source), 'loop': True, 'rate': 4.0,
+                                     'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY]}) as rep:
+        assert testing.spin_until(node, lambda: len(fields) > 150, 30.0), rep.output()
+        seq = [m.sequence for m in fields]
+        assert any(b < a for a, b in zip(seq, seq[1:])), 'looped back to the start'
+        geos = []
+        node.create_subscription(ArrayGeometry, topics.ARRAY_GEOMETRY, geos.append, qos.LATCHED)
+        assert testing.spin_until(node, lambda: geos, 20.0), rep.output()
+        assert len(geos[0].positions) == 108
+        assert rep.alive()
+        assert rep.stop() == 0
+
+
+def test_bad_bag_stops_the_node_with_a_message(graph, tmp_path):
+    domain, _ = graph
+    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
+                             params={'bag': str(tmp_path / 'missing')}) as rep:
+        assert _wait_exit(rep, 20.0)
+        assert rep.proc.returncode == 2
+        assert 'no such bag' in rep.output()
