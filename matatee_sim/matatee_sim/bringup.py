@@ -65,7 +65,7 @@ class Bringup:
     """The processes of one run; `run()` blocks until the scenario ends or a signal stops it."""
 
     def __init__(self, scenario: str, *, filter_name='team', domain_id=None, out_dir=None,
-                 record=True, rate_factor=1.0, log=print):
+                 record=True, rate_factor=1.0, seed=-1, log=print):
         self.config_dir = core_config.default_config_dir()
         path = Path(scenario)
         if not path.suffix:
@@ -79,6 +79,7 @@ class Bringup:
         self.log_dir = self.bag_dir.with_name(self.bag_dir.name + '_logs')
         self.record = record
         self.rate_factor = float(rate_factor)
+        self.seed = int(seed)
         self.log = log
         self.nodes: list[NodeProcess] = []
         self._stopping = False
@@ -105,7 +106,7 @@ class Bringup:
                                         {'bag_path': str(self.bag_dir), 'scenario': scn.name})
         self.sim = self._start('matatee_sim', 'sim_node',
                                {'scenario': str(self.scenario_path), 'exit_on_end': True,
-                                'publish_clock': True, 'rate_factor': self.rate_factor})
+                                'publish_clock': True, 'rate_factor': self.rate_factor, 'seed': self.seed})
         if scn.probe.contact != 'absent':
             # The sim rig's sensors carry fixed errors (sim_node rig_seed): use their calibration.
             self._start('matatee_localization', 'localization_node',
@@ -171,11 +172,65 @@ def _tail(path, lines=15) -> str:
         return '(no log)'
 
 
+# What each scenario is measured by, and the paper's figure for it (DESIGN.md, Sec. V).
+# metric 'path': the estimate against /probe/target (lateral offset, magnet-axis angle), as the
+# paper measures tracking; 'truth': the estimate against /sim/ground_truth (localization).
+EVALUATION = {
+    'line': dict(metric='path', path='line', steady_after=9.0, paper='1.97 +- 2.97 mm, 3.63 +- 1.75 deg',
+                 what='steady-state tracking error after 9 s (5 trials)'),
+    'line_push': dict(metric='path', path='line', steady_after=0.0, paper='3.23 +- 4.80 mm, 3.86 +- 2.40 deg',
+                      what='tracking error around two 100 mm pushes'),
+    'esophagus': dict(metric='path', path='bag', steady_after=0.0, paper='5.40 +- 3.21 mm, 7.84 +- 4.73 deg',
+                      what='tracking error along the esophagus (5 trials)'),
+    'spiral': dict(metric='truth', path=None, steady_after=0.0, paper='3.06 +- 1.33 mm, 0.69 +- 0.29 deg',
+                   what='localization error on the 10 mm/s spiral (EKF)'),
+    'fixed_points': dict(metric='truth', path=None, steady_after=0.0, paper='Table I: mean per axis -2.03 / 2.47 / '
+                         '0.06 mm, 3.29 / 0.28 / 3.33 deg', what='localization error, actuator moving above'),
+    'rotation_roll': dict(metric='path', path='bag', steady_after=0.0, paper='(qualitative: +15 deg turn)',
+                          what='orientation error during the +15 deg roll'),
+    'rotation_pitch': dict(metric='path', path='bag', steady_after=0.0, paper='(qualitative: -15 deg anteflex)',
+                           what='orientation error during the -15 deg pitch'),
+}
+
+
+def results_table(scenario_name, evaluation) -> str:
+    """Markdown table of one run beside the paper."""
+    spec = EVALUATION.get(scenario_name)
+    m = evaluation.metrics
+    rows = ['| scenario | measured | ours | paper |', '|---|---|---|---|']
+
+    def ms(d):
+        return f"{d['mean']:.2f} +- {d['std']:.2f}"
+    if spec and spec['metric'] == 'path' and 'path' in m:
+        ss = m['path']['steady_state']
+        rows.append(f"| {scenario_name} | {spec['what']} | {ms(ss['lateral_offset_mm'])} mm, "
+                    f"{ms(ss['axis_error_deg'])} deg | {spec['paper']} |")
+    if 'truth' in m:
+        tr = m['truth']
+        rows.append(f"| {scenario_name} | localization error vs ground truth | {ms(tr['position_error_mm'])} mm, "
+                    f"{ms(tr['rotation_error_deg'])} deg | {spec['paper'] if spec and spec['metric'] == 'truth' else '-'} |")
+    rows.append(f"| {scenario_name} | valid estimates | {100 * m['valid_fraction']:.1f} % at "
+                f"{m['estimate_rate_hz']:.0f} Hz | 80-90 Hz (EKF) |")
+    return '\n'.join(rows)
+
+
 def evaluate(bag_dir: Path, scenario, log=print) -> int:
-    """Run the offline evaluator on the run's bag; prints its table."""
-    cmd = ['matatee', 'evaluate', str(bag_dir), '--out', str(bag_dir.with_name(bag_dir.name + '_report'))]
+    """Evaluate the run's bag: report + plots beside it (matatee evaluate), table on stdout."""
+    spec = EVALUATION.get(scenario.name, dict(path=None, steady_after=0.0))
+    out = bag_dir.with_name(bag_dir.name + '_report')
+    cmd = ['matatee', 'evaluate', str(bag_dir), '--out', str(out), '--quiet',
+           '--steady-after', str(spec['steady_after'])]
+    if spec.get('path'):
+        cmd += ['--path', spec['path']]
     log('bringup: ' + ' '.join(cmd))
-    return subprocess.call(cmd)
+    code = subprocess.call(cmd, stdout=subprocess.DEVNULL)
+    if code != 0:
+        return code
+    from matatee_core import eval_run
+    ev = eval_run.evaluate(bag_dir, path=spec.get('path'), steady_after=spec['steady_after'])
+    print('\n' + results_table(scenario.name, ev) + '\n')
+    log(f'bringup: report and plots in {out}')
+    return 0
 
 
 def main(argv=None) -> int:
@@ -187,13 +242,14 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default=None, help='bag directory (default: bags/<date-time>_<scenario>)')
     parser.add_argument('--no-record', action='store_true', help='do not record a bag')
     parser.add_argument('--no-evaluate', action='store_true', help='do not evaluate the bag')
+    parser.add_argument('--seed', type=int, default=-1, help="sim noise seed (default: the scenario's)")
     parser.add_argument('--rate', type=float, default=1.0,
                         help='sim seconds per wall second (default 1: real time; the graph runs on /clock)')
     parser.add_argument('--timeout', type=float, default=None, help='wall seconds before giving up')
     args = parser.parse_args(argv)
     try:
         run = Bringup(args.scenario, filter_name=args.filter, domain_id=args.domain_id,
-                      out_dir=args.out, record=not args.no_record, rate_factor=args.rate)
+                      out_dir=args.out, record=not args.no_record, rate_factor=args.rate, seed=args.seed)
     except (core_config.ConfigError, ValueError, FileNotFoundError) as exc:
         print(f'bringup: {exc}', file=sys.stderr)
         return 2
