@@ -181,8 +181,9 @@ def main():
         benchmark='localization_speed', python=platform.python_version(),
         numpy=np.__version__, machine=platform.machine(), sensors=int(SENSORS.shape[0]),
         note='best = fastest block (others only slow blocks down); median beside it',
+        load_average=os.getloadavg(), cores=os.cpu_count(),
         rows=rows), indent=2))
-    print(f'wrote {RESULTS}')
+    print(f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; wrote {RESULTS}')
 
 
 if __name__ == '__main__':

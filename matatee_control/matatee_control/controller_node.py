@@ -30,7 +30,6 @@ from matatee_core.ctl_safety import SafetyConfig
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
 
-from .control_common import checked
 from .control_loop import CommandStatus, ControlLoop, ControlLoopConfig, reason_kind
 
 STATUS_NAMES = {ProbeState.STATUS_INITIALIZING: 'INITIALIZING', ProbeState.STATUS_TRACKING: 'TRACKING',
@@ -346,4 +345,4 @@ class ControllerNode(Node):
 
 
 def main(args=None):
-    return run_node(checked(ControllerNode), args)
+    return run_node(ControllerNode, args)

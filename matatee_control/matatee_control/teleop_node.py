@@ -22,8 +22,6 @@ from matatee_core import config as core_config
 from matatee_core.ctl_teleop import TeleopConfig, TeleopIntegrator
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
-from .control_common import checked
-
 OK, WARN = 0, 1
 _USABLE = (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
 
@@ -187,4 +185,4 @@ class TeleopNode(Node):
 
 
 def main(args=None):
-    return run_node(checked(TeleopNode), args)
+    return run_node(TeleopNode, args)

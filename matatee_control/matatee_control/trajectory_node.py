@@ -26,8 +26,6 @@ from matatee_core import config as core_config
 from matatee_core.ctl_trajectory import CentrelinePath, LinePath, RotationPath
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
-from .control_common import checked
-
 OK, WARN = 0, 1
 
 
@@ -212,4 +210,4 @@ class TrajectoryNode(Node):
 
 
 def main(args=None):
-    return run_node(checked(TrajectoryNode), args)
+    return run_node(TrajectoryNode, args)

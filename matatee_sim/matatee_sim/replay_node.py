@@ -70,6 +70,8 @@ class ReplayNode(Node):
                   lo=0.0, hi=600.0, read_only=True)
         p.declare('wait_for_subscribers', False, 'hold playback until every replayed topic has '
                   'a subscriber (or wait_timeout passes)', read_only=True)
+        p.declare('wait_for_node', '', 'node name (e.g. recorder_node) that must subscribe to '
+                  'every replayed topic before playback; empty = none', read_only=True)
         p.declare('wait_timeout', 10.0, 's, longest wait for subscribers', lo=0.0, hi=600.0,
                   read_only=True)
         p.declare('queue_depth', 100, 'messages, KEEP_LAST depth of the (volatile) publishers',
@@ -137,18 +139,30 @@ class ReplayNode(Node):
             self._diag.report()
             rclpy.try_shutdown(context=self.context)
 
+    def _waiting_for(self):
+        """Replayed topics still missing a subscriber (or the wait_for_node)."""
+        name = self.params.wait_for_node
+        out = []
+        for t, pub in self._pubs.items():
+            if self.params.wait_for_subscribers and pub.get_subscription_count() == 0:
+                out.append(t)
+            elif name and not any(i.node_name == name
+                                  for i in self.get_subscriptions_info_by_topic(t)):
+                out.append(t)
+        return out
+
     def _wait_subscribers(self):
-        if not self.params.wait_for_subscribers:
+        if not (self.params.wait_for_subscribers or self.params.wait_for_node):
             return
         self.state = 'waiting for subscribers'
         deadline = time.monotonic() + self.params.wait_timeout
         while not self._stop.is_set() and time.monotonic() < deadline:
-            if all(pub.get_subscription_count() > 0 for pub in self._pubs.values()):
+            if not self._waiting_for():
                 return
             time.sleep(0.02)
-        lonely = [t for t, pub in self._pubs.items() if pub.get_subscription_count() == 0]
+        lonely = self._waiting_for()
         if lonely:
-            self.get_logger().warning(f'starting without subscribers on {lonely}')
+            self.get_logger().warning(f'starting without the awaited subscribers on {lonely}')
 
     def _messages(self, reader, conns, start=None):
         for conn, t, raw in reader.messages(connections=conns, start=start):

@@ -58,7 +58,7 @@ def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
                              params={'bag_path': str(out), 'discovery_period': 0.2,
                                      'exclude': ['/rosout', '/parameter_events', topics.DIAGNOSTICS]}) as rec:
         with testing.NodeProcess('matatee_sim', 'replay_node', domain,
-                                 params={'bag': str(source), 'rate': rate, 'wait_for_subscribers': True,
+                                 params={'bag': str(source), 'rate': rate, 'wait_for_node': 'recorder_node',
                                          'wait_timeout': 20.0,
                                          'exclude': [topics.CLOCK, topics.PROBE_TARGET]}) as rep:
             assert _wait_exit(rep, 40.0), rep.output()

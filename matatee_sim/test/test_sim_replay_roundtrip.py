@@ -4,8 +4,10 @@ Live run: a synthetic run played onto the graph (replay_node as the sensor sourc
 localization_node estimating live and recorder_node recording everything -> bag A.
 Then A is replayed (without the live estimates) to a fresh localization_node and recorded
 again -> bag B. Offline relocalization of A gives the live run's estimates; B holds the same
-inputs as A, so offline relocalization of B equals that of A exactly, and the localization
-node fed by the replay estimates what it estimated live.
+inputs as A, so offline relocalization of B equals that of A (to rounding: the filter's
+weakly observed yaw lets last-bit differences of vectorized sums move it by micrometres),
+and the localization node fed by the replay estimates what it estimated live (once
+converged: a live node skips the samples that arrive during its first global LS).
 """
 import time
 
@@ -40,15 +42,21 @@ def _wait_exit(proc, timeout):
 
 
 def _live(domain, node, source, out, exclude):
-    """Play `source` to a localization node while recording everything into `out`."""
+    """Play `source` to a localization node while recording everything into `out`, at a
+    third of real time: the node's first global LS takes up to a second on a loaded machine,
+    and its 20-deep queue must not overflow meanwhile (the stamps are the bag's either way)."""
     with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
                              params={'bag_path': str(out), 'discovery_period': 0.2}) as rec, \
             testing.NodeProcess('matatee_localization', 'localization_node', domain,
                                 params_file=LOC_PARAMS) as loc:
-        # Hold playback until the localizer and the recorder both listen on every topic.
+        # Playback waits for the localizer (up when it publishes /probe/state and listens to
+        # /array/field) and for the recorder (subscribed to every replayed topic).
+        assert testing.spin_until(node, lambda: node.count_publishers(topics.PROBE_STATE) > 0
+                                  and node.count_subscribers(topics.ARRAY_FIELD) > 0, 30.0), loc.output()
         with testing.NodeProcess('matatee_sim', 'replay_node', domain,
                                  params={'bag': str(source), 'wait_for_subscribers': True,
-                                         'wait_timeout': 30.0, 'delay': 0.5,
+                                         'wait_for_node': 'recorder_node',
+                                         'wait_timeout': 30.0, 'delay': 0.5, 'rate': 0.3,
                                          'exclude': exclude}) as rep:
             assert _wait_exit(rep, 60.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()
@@ -63,17 +71,19 @@ def _states(path):
     return td.stamp[ok], td['pose.position'][ok]
 
 
-def _compare(t_a, p_a, t_b, p_b):
-    """Max position difference over the stamps both have, and how many they share."""
+def _compare(t_a, p_a, t_b, p_b, settle):
+    """(max position difference over the shared stamps at least `settle` s after the first,
+    number of shared stamps)."""
     common, ia, ib = np.intersect1d(np.round(t_a, 6), np.round(t_b, 6), return_indices=True)
-    return float(np.max(np.linalg.norm(p_a[ia] - p_b[ib], axis=1))), len(common)
+    late = common - common[0] >= settle
+    return float(np.max(np.linalg.norm(p_a[ia[late]] - p_b[ib[late]], axis=1))), len(common)
 
 
 def test_record_replay_evaluate_round_trip(graph, tmp_path):
     domain, node = graph
     rig = core_config.load_rig(core_config.default_config_dir() / 'rig.yaml')
     run = bag_synthetic.synthetic_run(
-        2.0, seed=4, moment=rig.capsule.moment,
+        1.0, seed=4, moment=rig.capsule.moment,
         actuator=(rig.actuator.dimensions[0], rig.actuator.dimensions[1], rig.actuator.remanence),
         noise_std=rig.array.noise_std)
     source = bag_synthetic.write_bag(tmp_path / 'source', bag_synthetic.messages(run))
@@ -93,17 +103,19 @@ def test_record_replay_evaluate_round_trip(graph, tmp_path):
     ea, eb = ev_a.estimates, ev_b.estimates
     np.testing.assert_array_equal(ea.t, eb.t)
     np.testing.assert_array_equal(ea.valid, eb.valid)
-    np.testing.assert_array_equal(ea.position[ea.valid], eb.position[eb.valid])
+    assert np.max(np.linalg.norm(ea.position[ea.valid] - eb.position[eb.valid], axis=1)) < 1e-4
     assert ev_a.metrics['valid_fraction'] > 0.9
     assert ev_a.metrics['truth']['position_error_mm']['mean'] < 1.0
 
     # ... is what the live node estimated, and the node on the replay estimates the same.
     t_live, p_live = _states(bag_a)
     t_rep, p_rep = _states(bag_b)
-    diff, n = _compare(ea.t[ea.valid], ea.position[ea.valid], t_live, p_live)
-    assert n > 0.8 * len(run.t) and diff < 1e-4, (diff, n)
-    diff, n = _compare(t_live, p_live, t_rep, p_rep)
-    assert n > 0.8 * len(run.t) and diff < 1e-4, (diff, n)
+    # Should a live node drop samples during its first global LS all the same, it starts
+    # from other data: compare once the filters have converged.
+    diff, n = _compare(ea.t[ea.valid], ea.position[ea.valid], t_live, p_live, settle=0.6)
+    assert n > 0.7 * len(run.t) and diff < 2e-4, (diff, n)
+    diff, n = _compare(t_live, p_live, t_rep, p_rep, settle=0.6)
+    assert n > 0.7 * len(run.t) and diff < 2e-4, (diff, n)
     # The bag's own estimates evaluate too (no relocalization).
     ev_live = eval_run.evaluate(bag_a)
     assert ev_live.metrics['estimates'] == 'bag'

@@ -29,8 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .field_dipole import capsule_field_and_jacobian, dipole_field, dipole_field_many
-from .rotation import magnet_axis, magnet_axis_d_yaw
+from .field_dipole import capsule_field_and_jacobian, dipole_field_many
 
 __all__ = ['magnet_axis_d_roll_pitch', 'capsule_field_and_jacobian_6dof',
            'capsule_jacobian_6dof', 'fisher_information', 'fisher_information_6dof',
@@ -70,35 +69,18 @@ def magnet_axis_d_roll_pitch(roll, pitch, yaw):
 
 def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
     """B (N, 3) and d B / d [p_c, yaw, roll, pitch] (N, 3, 6). The first four
-    columns are the paper's J_i (field_dipole.capsule_field_and_jacobian).
-    b is linear in m, b = G(p) m, and every angle derivative of the unit
-    axis lies in the plane normal to it, spanned by u1 = d m_hat/d yaw
-    (normalized) and u2 = m_hat x u1. G u1 is the yaw column already
-    computed, so one more field evaluation (G u2) gives the roll and pitch
-    columns; for a (near) vertical axis, where d m_hat / d yaw vanishes,
-    both are evaluated directly."""
+    columns are the paper's J_i (field_dipole.capsule_field_and_jacobian);
+    b is linear in m, so d b / d angle is eq. 1 evaluated for the moment
+    |m| d m_hat / d angle (both at once with dipole_field_many)."""
     s = np.asarray(sensors, dtype=float)
     B, J4 = capsule_field_and_jacobian(s, position, yaw, roll, pitch, moment_magnitude)
     p = np.asarray(position, dtype=float)
-    mm = float(moment_magnitude)
-    roll, pitch, yaw = float(roll), float(pitch), float(yaw)
-    d_rp = magnet_axis_d_roll_pitch(roll, pitch, yaw)          # (3, 2)
+    dm = float(moment_magnitude) * magnet_axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
+    d = dipole_field_many(s, np.stack([p, p]), dm.T)            # (2, N, 3)
     J = np.empty((s.shape[0], 3, 6))
     J[:, :, :4] = J4
-    d_yaw = magnet_axis_d_yaw(roll, pitch, yaw)
-    n_yaw = math.sqrt(float(d_yaw @ d_yaw))
-    if n_yaw > 1e-3:
-        u1 = d_yaw / n_yaw
-        u2 = np.cross(magnet_axis(roll, pitch, yaw), u1)
-        Gu1 = J4[:, :, 3] / (mm * n_yaw)
-        Gu2 = dipole_field(s, p, u2)
-        c = np.stack([u1 @ d_rp, u2 @ d_rp])                    # (2 basis, 2 angles)
-        J[:, :, 4] = mm * (c[0, 0] * Gu1 + c[1, 0] * Gu2)
-        J[:, :, 5] = mm * (c[0, 1] * Gu1 + c[1, 1] * Gu2)
-    else:
-        d = dipole_field_many(s, np.stack([p, p]), (mm * d_rp).T)   # (2, N, 3)
-        J[:, :, 4] = d[0]
-        J[:, :, 5] = d[1]
+    J[:, :, 4] = d[0]
+    J[:, :, 5] = d[1]
     return B, J
 
 
