@@ -35,7 +35,7 @@ test-core: setup
 	@$(ENV) pytest -q src/matatee_core/test
 
 demo: build
-	@$(ENV) python -m matatee_core.cli demo
+	@$(ENV) install/matatee_sim/lib/matatee_sim/bringup esophagus
 
 bench: build
 	@$(ENV) for b in bench/bench_*.py; do echo "== $$b"; python $$b || exit 1; done

@@ -15,6 +15,8 @@ trajectory_node:
     centreline_file: esophagus_centreline.csv  # CSV of x, y, z rows in order along the esophagus (header
                                   # lines skipped); relative = against the config directory.
                                   # Default esophagus_centreline.csv
+    centreline_s_start: 0.0       # m of arc length where the path starts on the centreline. Default 0.0
+    centreline_s_end: -1.0        # m of arc length where it ends; -1 = the end of the centreline. Default -1.0
     centreline_scale: 1.0         # factor from the file's unit to m (1e-3 for a file in mm). Default 1.0
     centreline_smoothing: 0.0     # m^2, B-spline smoothing s (scipy splprep); 0 = through every point. Default 0.0
     rotation_axis: x              # x: turn about the probe x axis (heading); y: ante/retroflex about the

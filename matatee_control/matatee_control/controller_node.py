@@ -219,7 +219,11 @@ class ControllerNode(Node):
                 raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
                                                f'{topics.WORLD_FRAME!r}')
             t, p_c, _, status, _ = conversions.probe_state_to_numpy(msg)
-            m_c = conversions.unit3(msg.magnet_axis, 'probe magnet_axis')
+            if status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED):
+                m_c = conversions.unit3(msg.magnet_axis, 'probe magnet_axis')
+            else:
+                # No estimate carries no axis; the loop holds on this status and never uses it.
+                m_c = np.array([0.0, 0.0, -1.0])
         except conversions.MessageError as exc:
             return self._reject('state', exc)
         self.counts['states'] += 1

@@ -56,6 +56,10 @@ class TrajectoryNode(Node):
         p.declare('speed', 0.01, 'm/s along the line or the centreline', lo=1e-5, hi=0.5, **ro)
         p.declare('centreline_file', 'esophagus_centreline.csv', 'CSV of x, y, z points in order; '
                   'relative paths against the config directory', **ro)
+        p.declare('centreline_s_start', 0.0, 'm of arc length where the path starts on the centreline',
+                  lo=0.0, hi=10.0, **ro)
+        p.declare('centreline_s_end', -1.0, 'm of arc length where it ends; -1 = the end of the centreline',
+                  lo=-1.0, hi=10.0, **ro)
         p.declare('centreline_scale', 1.0, 'factor from the file\'s unit to m (1e-3 for mm)',
                   lo=1e-9, hi=1e3, **ro)
         p.declare('centreline_smoothing', 0.0, 'B-spline smoothing s of splprep (m^2); 0 = '
@@ -85,6 +89,7 @@ class TrajectoryNode(Node):
                 self.points = load_centreline_csv(path, p.centreline_scale)
             except OSError as exc:
                 raise ParameterError(f"parameter 'centreline_file': cannot read {path}: {exc.strerror}") from exc
+            self.points = _crop(self.points, p.centreline_s_start, p.centreline_s_end)
         # build once now: bad parameters stop the node at start, not when it is armed
         self._check_workspace(self._make_path(0.0, None))
         self.path = None
@@ -207,6 +212,20 @@ class TrajectoryNode(Node):
         level = WARN if self.phase == 'waiting' else OK
         return [diagnostics.make_status(f'{self.get_name()}: trajectory', level,
                                         f'{self.phase} {100 * self.progress:.0f} %', values)]
+
+
+def _crop(points, s_start, s_end, step=0.005):
+    """The centreline between arc lengths s_start and s_end (m), resampled every `step` m
+    on its B-spline (the scenario's travel is a part of the whole esophagus)."""
+    if s_start == 0.0 and s_end < 0.0:
+        return points  # the whole centreline, as the file gives it
+    full = CentrelinePath(points, 1.0)
+    end = full.length if s_end < 0 else min(s_end, full.length)
+    if not 0.0 <= s_start < end:
+        raise ParameterError(f'centreline_s_start {s_start} m must be below centreline_s_end '
+                             f'{end} m (the centreline is {full.length:.4f} m long)')
+    n = max(int(round((end - s_start) / step)), 3) + 1
+    return np.array([full.point_at(si) for si in np.linspace(s_start, end, n)])
 
 
 def main(args=None):

@@ -115,13 +115,16 @@ class RecorderNode(Node):
                          'started': datetime.now().isoformat(timespec='seconds')})
         self._subs = {}
         self._skipped = {}
-        self._throttle = diagnostics.Throttle(10.0)
         self._t_start = time.monotonic()
         self._closed = False
-        self.get_logger().info(f'recording into {path}')
-        self._discover()
-        self.create_timer(p.discovery_period, self._discover)
-        self._diag = diagnostics.DiagnosticsPublisher(self, self._status, p.diagnostics_period)
+        try:
+            self.get_logger().info(f'recording into {path}')
+            self._diag = diagnostics.DiagnosticsPublisher(self, self._status, p.diagnostics_period)
+            self.create_timer(p.discovery_period, self._discover)
+            self._discover()   # last: once subscribed, the node is fully up
+        except BaseException:  # Ctrl-C while starting: still leave a closed, valid bag
+            self.close()
+            raise
 
     # ------------------------------------------------------------ discovery
 
@@ -202,7 +205,7 @@ class RecorderNode(Node):
         return [diagnostics.make_status('recorder_node: bag', level, msg, values)]
 
     def close(self):
-        if self._closed:
+        if getattr(self, '_closed', True):
             return
         self._closed = True
         self._writer.close()

@@ -33,7 +33,7 @@ def _repo_bags_dir(config_dir: Path) -> Path:
 
 SUPPORTED_TRAJECTORY_PARAMS = {
     'path', 'line_start', 'line_end', 'magnet_axis', 'speed', 'centreline_file', 'centreline_s_start',
-    'centreline_s_end', 'centreline_normal', 'rotation_axis', 'rotation_angle', 'rotation_rate',
+    'centreline_s_end', 'rotation_axis', 'rotation_angle', 'rotation_rate',
     'start_delay', 'wait_for_tracking', 'exit_on_end'}
 
 
@@ -50,7 +50,7 @@ def trajectory_params(scn, config_dir: Path) -> dict | None:
         params.update(path='centreline', centreline_file=str(tr.centreline),
                       centreline_s_start=float(tr.s_start), centreline_s_end=float(tr.s_end),
                       speed=float((tr.s_end - tr.s_start) / tr.duration),
-                      centreline_normal=tr.normal)
+                      )
         params = {k: v for k, v in params.items() if k in SUPPORTED_TRAJECTORY_PARAMS}
     elif tr.type == 'rotation':
         import math

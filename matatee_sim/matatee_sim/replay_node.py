@@ -140,15 +140,19 @@ class ReplayNode(Node):
             rclpy.try_shutdown(context=self.context)
 
     def _waiting_for(self):
-        """Replayed topics still missing a subscriber (or the wait_for_node)."""
+        """Replayed topics still missing a subscriber (or the wait_for_node's)."""
         name = self.params.wait_for_node
         out = []
         for t, pub in self._pubs.items():
-            if self.params.wait_for_subscribers and pub.get_subscription_count() == 0:
+            matched = pub.get_subscription_count()
+            if self.params.wait_for_subscribers and matched == 0:
                 out.append(t)
-            elif name and not any(i.node_name == name
-                                  for i in self.get_subscriptions_info_by_topic(t)):
-                out.append(t)
+            elif name:
+                # The graph can list a subscription before our writer has matched it (and
+                # then a volatile message would be lost): wait for both.
+                infos = self.get_subscriptions_info_by_topic(t)
+                if not any(i.node_name == name for i in infos) or matched < len(infos):
+                    out.append(t)
         return out
 
     def _wait_subscribers(self):

@@ -79,6 +79,9 @@ TUBE_DEFAULTS = ContactParams(k_n=500.0, c_n=1.0, mu_s=0.2, mu_k=0.15,
                               k_t=2.5e4, c_t=50.0, angular_damping=3e-4)
 
 
+_SLIP_EPS = 1e-3   # m/s, floor of |u_t| in the implicit sliding friction (caps its damping)
+
+
 class _Friction:
     """Per-sphere penalty normal force and stick-slip tangential force.
 
@@ -104,7 +107,8 @@ class _Friction:
         stiffness A = k_t I + (k_n - k_t) n n^T and damping C (same form with
         c_t, c_n) enter as J^T (h^2 A + h C) J with J = [I, -[r]x], and its
         velocity force h J^T A u (u: contact-point velocity) on the right-hand
-        side. Sliding contacts have no tangential stiffness (Coulomb force)."""
+        side. Sliding contacts have no tangential stiffness; their Coulomb
+        force enters C as the viscous mu_k N / |u_t| (see `contact`)."""
         kn, kt, ct = self.kn_eff, self.kt_eff, self.ct_eff
         cn = self.params.c_n if kn > 0.0 else 0.0
         a = h * h * kt + h * ct
@@ -164,8 +168,17 @@ class _Friction:
         self.ct_eff = ct
         self.kn_eff = prm.k_n
         if mag > lim:
-            self.kt_eff = 0.0          # sliding: Coulomb force, no tangential stiffness
-            self.ct_eff = 0.0
+            # Sliding: Coulomb force, no tangential stiffness. Explicit, mu_k N
+            # would reverse a slow contact within one step (at 9 N on 35 g,
+            # 0.1 m/s per ms) and chatter forever (a period-2 limit cycle, all
+            # contacts slipping); its implicit linearization as a viscous
+            # force mu_k N / |u_t| (Coulomb = c |u_t|) lets backward Euler only
+            # brake the contact to rest, never reverse it.
+            self.kt_eff = 0.0
+            un = vx * nx + vy * ny + vz * nz
+            wtx, wty, wtz = vx - un * nx, vy - un * ny, vz - un * nz
+            ut = math.sqrt(wtx * wtx + wty * wty + wtz * wtz)
+            self.ct_eff = prm.mu_k * fn / max(ut, _SLIP_EPS)
             sc = prm.mu_k * fn / mag
             tx *= sc
             ty *= sc
