@@ -130,7 +130,9 @@ def bench_recorder_node(tmp, mix, factor=10.0, seconds=3.0):
     got = sum(info.topics[t].count for t, _, _ in mix if t in info.topics)
     sent = n * len(mix)
     size = sum(len(d) for _, _, d in mix) * n
+    lost_by_topic = {t: n - info.topics[t].count if t in info.topics else n for t, _, _ in mix}
     return {'sent': sent, 'recorded': got, 'lost': sent - got, 'publish_seconds': pub_dt,
+            'lost_by_topic': {t: v for t, v in lost_by_topic.items() if v},
             'msgs_per_s': got / pub_dt, 'mb_per_s': size / 1e6 / pub_dt * got / sent,
             'rate_factor': factor}
 

@@ -1,0 +1,46 @@
+"""bringup: the whole graph as separate processes; Ctrl-C stops all of them and closes the bag."""
+import os
+import re
+import signal
+import subprocess
+import time
+
+from matatee_common import testing
+from matatee_core import bag_read
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is gone for our purpose only once reaped; bringup reaps its children
+    with open(f'/proc/{pid}/stat') as f:
+        return f.read().split()[2] != 'Z'
+
+
+def test_ctrl_c_leaves_no_process_and_a_readable_bag(tmp_path):
+    bag = tmp_path / 'run'
+    exe = testing.executable('matatee_sim', 'bringup')
+    proc = subprocess.Popen([str(exe), 'line', '--no-evaluate', '--out', str(bag),
+                             '--domain-id', str(testing.fresh_domain_id())],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=testing.ros_env(0))
+    pids, lines = [], []
+    deadline = time.monotonic() + 60
+    while len(pids) < 5 and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        lines.append(line)
+        m = re.search(r'started \S+ \(pid (\d+)', line)
+        if m:
+            pids.append(int(m.group(1)))
+    assert len(pids) == 5, ''.join(lines)
+    time.sleep(8.0)  # let the graph run and the recorder write
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert 'SIGINT: stopping the graph' in out
+    assert proc.returncode != 0  # interrupted: the run did not complete
+    assert not [p for p in pids if _alive(p)]
+    info = bag_read.bag_info(bag)
+    assert info.message_count > 100
+    assert '/array/field' in info.topics and '/probe/state' in info.topics
