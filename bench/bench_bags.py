@@ -91,7 +91,6 @@ def bench_recorder_node(tmp, mix, factor=10.0, seconds=3.0):
         from matatee_common import testing
     except ImportError as exc:
         return {'skipped': f'no ROS environment ({exc}); run under `make bench`'}
-    from rclpy.serialization import deserialize_message  # noqa: F401 (types must import)
     from matatee_drivers.recorder_node import message_class
     domain = testing.fresh_domain_id()
     rclpy.init(domain_id=domain)

@@ -14,7 +14,7 @@ localization_node:
     min_sensors: 8             # fewer usable sensors (OK, unsaturated, not gated out) is a bad update
     imu_timeout: 0.1           # s; an older IMU sample marks the state DEGRADED (yaw prediction stops)
     actuator_timeout: 0.2      # s; an older actuator pose marks the state DEGRADED (its field is extrapolated)
-    max_relative_residual: 0.5 # |z - h(x)| / |z| above this is a bad update (probe gone or filter diverged)
+    max_relative_residual: 0.7 # |z - h(x)| / |z| above this is a bad update (probe gone: about 0.85 or more)
     reinit_interval: 0.1       # s between global LS attempts while INITIALIZING or LOST
     frame_id: array            # frame of /probe/state and /probe/pose: {W}
     calibration_file: ""       # rig calibration (matatee calibrate; e.g. calibration_sim.yaml for the sim rig):

@@ -63,7 +63,7 @@ class LocalizationNode(Node):
                   read_only=True)
         P.declare('actuator_timeout', 0.2, 's; an older actuator pose marks the state DEGRADED', lo=0.0, hi=10.0,
                   read_only=True)
-        P.declare('max_relative_residual', 0.5, '|z - h(x)| / |z| above this is a bad update', lo=1e-3, hi=10.0,
+        P.declare('max_relative_residual', 0.7, '|z - h(x)| / |z| above this is a bad update', lo=1e-3, hi=10.0,
                   read_only=True)
         P.declare('reinit_interval', 0.1, 's between global LS attempts while not tracking', lo=0.0, hi=10.0,
                   read_only=True)

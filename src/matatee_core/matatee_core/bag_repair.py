@@ -122,7 +122,7 @@ def _decompress(data, compression, size):
     raise _Corrupt(f'unsupported chunk compression {compression!r}')
 
 
-def _take(found, op, rec, in_chunk):
+def _take(found, op, rec):
     if op == OP_SCHEMA:
         sid, schema = _parse_schema(rec)
         found.schemas[sid] = schema
@@ -166,7 +166,7 @@ def scan_mcap(path) -> Recovered:
                     part = Recovered()
                     part.schemas, part.channels = dict(found.schemas), dict(found.channels)
                     for iop, irec, _ in _records(raw, 0, len(raw)):
-                        _take(part, iop, irec, True)
+                        _take(part, iop, irec)
                 except (_Corrupt, struct.error, UnicodeDecodeError, ValueError, OSError) as exc:
                     found.stop_reason = f'damaged chunk at byte {nxt - len(rec) - 9}: {exc}'
                     break
@@ -175,7 +175,7 @@ def scan_mcap(path) -> Recovered:
                 found.chunks += 1
             elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
                 try:
-                    _take(found, op, rec, False)
+                    _take(found, op, rec)
                 except (_Corrupt, struct.error, UnicodeDecodeError) as exc:
                     found.stop_reason = f'damaged record at byte {nxt - len(rec) - 9}: {exc}'
                     break

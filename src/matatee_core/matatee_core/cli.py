@@ -44,8 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=module.HELP, description=module.__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         module.configure(p)
-        if p.get_default('_run') is None:
-            p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run)
     return parser
 
 

@@ -20,16 +20,14 @@ def configure(p):
     info = sub.add_parser('info', help='what a bag holds')
     info.add_argument('bag', type=Path)
     info.add_argument('--json', action='store_true', help='print JSON')
-    info.set_defaults(_run=run_info)
     rep = sub.add_parser('repair', help='recover a bag left unclosed by a killed recorder')
     rep.add_argument('bag', type=Path)
     rep.add_argument('--out', type=Path, metavar='DIR', help='write the repaired bag here '
                      '(default: in place)')
-    rep.set_defaults(_run=run_repair)
 
 
-def run(args):  # the subparsers set _run; kept for the registry's interface
-    return args._run(args)
+def run(args) -> int:
+    return {'info': run_info, 'repair': run_repair}[args.bag_command](args)
 
 
 def _qos_text(ti):

@@ -109,8 +109,11 @@ def test_push_displaces_the_probe_sideways():
     w = SimWorld(cfg, disturbances=[d])
     w.advance(2.0)
     y = w.ground_truth()[0][1]
-    # the finger spring stops pushing when friction (mu_k N) balances it
-    assert 0.08 < y < 0.1
+    # the finger spring stops pushing when friction (mu_k N) balances it; in the
+    # stick-slip of a spring-driven mass a slip can overshoot the anchor by up to
+    # v sqrt(m / k) (anchor speed 0.1 m/s; 2.4 mm), then it coasts against mu_k N
+    overshoot = 0.1 * math.sqrt(w.body.mass / 60.0)
+    assert 0.08 < y < 0.1 + overshoot
 
 
 def test_scripted_actuator_refuses_commands_and_absent_actuator_too():
@@ -147,3 +150,20 @@ def test_config_from_the_rig_file():
     assert w.read_array()[0].field.shape == (rig.array.count, 3)
     with pytest.raises(ValueError, match='unknown SimConfig field'):
         sim_config_from_rig(rig, colour='red')
+
+
+def test_probe_pressed_on_the_ceiling_comes_to_rest():
+    # ~13 N of attraction 100 mm above: explicit Coulomb friction used to reverse
+    # the contacts every step (a yaw chatter of +-12 rad/s that never decayed and
+    # left the probe effectively frictionless); stuck, it must be at rest
+    cfg = SimConfig(contact='plates', plates_z=(0.0915, 0.1085), probe_position=(0.0, 0.0, 0.1),
+                    probe_rpy=(math.pi, 0, 0), actuator_position=(0.0, 0.0, 0.2),
+                    actuator_axis=(0.0, 0.0, -1.0), tether=TetherParams(enabled=False))
+    w = SimWorld(cfg)
+    w.advance(0.5)
+    assert np.linalg.norm(w.magnetic_wrench()[0]) > 5.0
+    assert all(w.contact.stuck[k] for k in range(8) if w.contact._fr.active[k])
+    assert w.body.kinetic_energy() < 1e-12
+    p0 = w.ground_truth()[0]
+    w.advance(1.0)
+    assert np.linalg.norm(w.ground_truth()[0] - p0) < 1e-5

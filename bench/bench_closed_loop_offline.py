@@ -1,0 +1,171 @@
+"""Offline closed loop of the `line` scenario (paper Sec. V-C, Fig. 9), no ROS:
+sim_world.SimWorld (config/rig.yaml, config/scenarios/line.yaml) + the controller node's
+whole cycle (matatee_control.control_loop.ControlLoop, parameters from
+config/controller_node.yaml), the estimate = ground truth + small Gaussian noise at 100 Hz,
+the actuator commanded with SimWorld.command_actuator and measured with actuator_pose.
+
+Prints a table with the paper's figures and our targets; writes
+bench/results/closed_loop_offline.json. Options: --duration s, --noise m, --seeds n,
+--set name=value (override a controller_node.yaml parameter, repeatable).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'src' / 'matatee_core'))
+sys.path.insert(0, str(ROOT / 'matatee_control'))
+
+from matatee_core import config as core_config, sim_scenarios, sim_world   # noqa: E402
+from matatee_core.ctl_actuator_solver import ActuatorSolverConfig          # noqa: E402
+from matatee_core.ctl_pd import PDGains                                    # noqa: E402
+from matatee_core.ctl_safety import SafetyConfig                           # noqa: E402
+from matatee_core.ctl_trajectory import LinePath                           # noqa: E402
+from matatee_control.control_loop import ControlLoop, ControlLoopConfig    # noqa: E402
+
+PAPER = {'lateral_mm': (1.97, 2.97), 'angle_deg': (3.63, 1.75)}
+TARGET = {'lateral_mm': 1.0, 'angle_deg': 2.0}
+
+
+def load_params(overrides):
+    p = yaml.safe_load((ROOT / 'config' / 'controller_node.yaml').read_text())
+    p = p['controller_node']['ros__parameters']
+    for kv in overrides:
+        k, v = kv.split('=', 1)
+        if k not in p:
+            raise ValueError(f'--set: unknown parameter {k!r}')
+        p[k] = type(p[k])(yaml.safe_load(v)) if not isinstance(p[k], list) else yaml.safe_load(v)
+    return p
+
+
+def make_loop(p, rig):
+    solver = ActuatorSolverConfig(
+        workspace_lo=tuple(rig.actuator_workspace.lo), workspace_hi=tuple(rig.actuator_workspace.hi),
+        capsule_moment=rig.capsule.moment, actuator_moment=rig.actuator.moment,
+        max_translation_step=p['max_translation_step'], max_rotation_step=p['max_rotation_step'],
+        max_speed=p['max_speed'], max_angular_speed=p['max_angular_speed'],
+        min_distance=p['min_distance'], force_scale=p['force_scale'], torque_scale=p['torque_scale'],
+        magnitude_weight=p['magnitude_weight'], motion_weight=p['motion_weight'],
+        ok_tolerance=p['ok_tolerance'], max_iterations=p['max_iterations'])
+    safety = SafetyConfig(
+        workspace_lo=tuple(rig.probe_workspace.lo), workspace_hi=tuple(rig.probe_workspace.hi),
+        state_timeout=p['state_timeout'], target_timeout=p['target_timeout'] or None,
+        future_tolerance=p['future_tolerance'],
+        healthy_statuses=tuple(s.upper() for s in p['healthy_statuses']))
+    gains = PDGains(kp=p['kp'], kd=p['kd'], kpo=p['kpo'], kdo=p['kdo'],
+                    velocity_deadband=p['velocity_deadband'])
+    return ControlLoop(ControlLoopConfig(
+        gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
+        gravity=tuple(rig.gravity), friction=p['friction'], velocity_window=p['velocity_window'],
+        velocity_max_gap=p['velocity_max_gap'], wrench_filter_tau=p['wrench_filter_tau'],
+        hold_on_refused_target=p['hold_on_refused_target'],
+        actuator_pose_timeout=p['actuator_pose_timeout'], nominal_dt=p['nominal_dt'],
+        max_dt=p['max_dt']))
+
+
+def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False):
+    rig = core_config.load_rig(str(ROOT / 'config' / 'rig.yaml'))
+    scn = sim_scenarios.load_scenario(str(ROOT / 'config' / 'scenarios' / 'line.yaml'))
+    cfg = sim_world.sim_config_from_rig(rig, use_rig_arm_base=True)
+    world = sim_scenarios.build_world(scn, config=cfg)
+    tr = scn.trajectory
+    path = LinePath(tr.start, tr.end, tr.speed, tr.moment, t0=start_delay)
+    loop = make_loop(p, rig)
+    rng = np.random.default_rng(seed)
+    log = []
+    refused = 0
+    dt = 1.0 / rate
+    while world.t < duration - 1e-9:
+        t = world.t
+        p_a, R_a = world.actuator_pose()
+        loop.on_actuator_pose(t, p_a, R_a[:, 2])
+        tgt = path.target(t)
+        loop.on_target(t, tgt.p_d, tgt.m_d)
+        p_c, R_c = world.ground_truth()
+        m_c = R_c[:, 2] + rng.normal(0.0, noise / 0.05, 3)     # ~noise m over a 50 mm lever
+        cmd = loop.on_state(t, t, p_c + rng.normal(0.0, noise, 3), m_c / np.linalg.norm(m_c),
+                            'TRACKING')
+        if cmd is not None and not cmd.holding:
+            try:
+                world.command_actuator(cmd.p_a, cmd.m_a)
+            except ValueError:
+                refused += 1
+        v, _ = world.probe_velocity()
+        ang = math.degrees(math.acos(min(1.0, max(-1.0, float(R_c[:, 2] @ tgt.m_d)))))
+        log.append((t, *p_c, *tgt.p_d, ang, *p_a, np.linalg.norm(v),
+                    -1 if cmd is None else int(cmd.status)))
+        if verbose and int(round(t * rate)) % 50 == 0:
+            print(f't={t:5.2f} p=({p_c[0]:+.4f},{p_c[1]:+.4f},{p_c[2]:.4f}) '
+                  f'target=({tgt.p_d[0]:+.4f},{tgt.p_d[1]:+.4f}) ang={ang:5.1f} '
+                  f'pa=({p_a[0]:+.3f},{p_a[1]:+.3f},{p_a[2]:.3f}) |v|={np.linalg.norm(v):.3f} '
+                  f'{"-" if cmd is None else cmd.status.name}')
+        world.advance(t + dt)
+    a = np.array(log)
+    t = a[:, 0]
+    lateral = np.abs(a[:, 2] - 0.0)           # target line y = 0
+    along = a[:, 1] - a[:, 4]
+    ss = t >= start_delay + 9.0                # the paper: after 9 s of travel
+    moving = (t >= start_delay) & (t <= path.duration + start_delay)
+    if not np.any(ss):                         # a short run: its last quarter
+        ss = t >= 0.75 * t[-1]
+    res = {
+        'seed': seed,
+        'lateral_mm_mean': float(1e3 * lateral[ss].mean()),
+        'lateral_mm_std': float(1e3 * lateral[ss].std()),
+        'lateral_mm_max': float(1e3 * lateral[ss].max()),
+        'along_mm_mean': float(1e3 * np.abs(along[ss]).mean()),
+        'angle_deg_mean': float(a[ss, 7].mean()),
+        'angle_deg_std': float(a[ss, 7].std()),
+        'probe_speed_max': float(a[:, 11].max()),
+        'actuator_z_min': float(a[:, 10].min()),
+        'commands_refused': refused,
+        'status_counts': {int(k): int(v) for k, v in zip(*np.unique(a[:, 12], return_counts=True))},
+        'final_position': a[-1, 1:4].tolist(),
+    }
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--duration', type=float, default=None, help='s (default: the scenario, 20)')
+    ap.add_argument('--noise', type=float, default=3e-4, help='m, std of the position estimate noise')
+    ap.add_argument('--seeds', type=int, default=2)
+    ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE')
+    ap.add_argument('--verbose', action='store_true')
+    ap.add_argument('--no-json', action='store_true')
+    a = ap.parse_args(argv)
+    p = load_params(a.set)
+    duration = a.duration or 20.0
+    t0 = time.time()
+    runs = [run(p, s, duration, a.noise, verbose=a.verbose) for s in range(a.seeds)]
+    lat = np.array([r['lateral_mm_mean'] for r in runs])
+    ang = np.array([r['angle_deg_mean'] for r in runs])
+    print(f'offline closed loop, line scenario, {duration:g} s, estimate noise {a.noise*1e3:g} mm, '
+          f'{a.seeds} seeds, overrides {a.set or "none"}, {time.time() - t0:.0f} s wall')
+    print(f'{"metric (t >= 10 s)":34s} {"measured":>18s} {"target":>8s} {"paper":>14s}')
+    print(f'{"lateral |y| error, mm":34s} {lat.mean():8.2f} +- {np.mean([r["lateral_mm_std"] for r in runs]):6.2f}'
+          f' {TARGET["lateral_mm"]:8.2f} {PAPER["lateral_mm"][0]:6.2f} +- {PAPER["lateral_mm"][1]:.2f}')
+    print(f'{"magnet axis angle error, deg":34s} {ang.mean():8.2f} +- {np.mean([r["angle_deg_std"] for r in runs]):6.2f}'
+          f' {TARGET["angle_deg"]:8.2f} {PAPER["angle_deg"][0]:6.2f} +- {PAPER["angle_deg"][1]:.2f}')
+    for r in runs:
+        print(f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
+              f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg, '
+              f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
+              f'refused {r["commands_refused"]}, statuses {r["status_counts"]}, final {np.round(r["final_position"], 3).tolist()}')
+    if not a.no_json:
+        out = {'duration': duration, 'noise': a.noise, 'overrides': a.set, 'paper': PAPER,
+               'target': TARGET, 'runs': runs,
+               'lateral_mm_mean': float(lat.mean()), 'angle_deg_mean': float(ang.mean())}
+        (ROOT / 'bench' / 'results' / 'closed_loop_offline.json').write_text(json.dumps(out, indent=2))
+
+
+if __name__ == '__main__':
+    main()
