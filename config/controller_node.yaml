@@ -21,14 +21,17 @@ controller_node:
     hold_on_refused_target: true  # a target outside the probe workspace (rig.yaml probe_workspace) holds until
                                   # a valid one arrives; false = the previous target stays until stale. Default true
     # ---- PD law, eq. 19 (gains in {W}, the same on every axis) ----
-    kp: 15.0                      # N/m, position gain Kp (10 mm error -> 0.15 N). Default 15.0
-    kd: 1.5                       # N s/m, velocity gain Kd (about critical for a 30 g probe). Default 1.5
+    kp: 40.0                      # N/m, position gain Kp (10 mm error -> 0.4 N). Static friction on the
+                                  # plates (mu_s N, 0.2-0.5 N) leaves e = f/Kp: 15 N/m stalled at 20-30 mm
+                                  # (bench/bench_closed_loop_offline.py). Default 15.0 in the node
+    kd: 3.0                       # N s/m, velocity gain Kd (offline: 3 against 40 N/m). Default 1.5 in the node
     kpo: 0.02                     # N m, orientation gain Kpo on e_o = m_c x m_d (unitless). Default 0.02
     kdo: 0.001                    # N m s, orientation rate gain Kdo. Default 0.001
     velocity_deadband: 0.01       # m/s, below this probe speed the friction compensation ramps to 0
                                   # (eq. 17 is undefined at rest). Default 0.01
-    friction: 0.1                 # N, constant friction resistance f_res compensated (eq. 17; the paper's
-                                  # 0.05-0.2 N range). Default 0.1
+    friction: 0.3                 # N, constant friction resistance f_res compensated (eq. 17; the paper's
+                                  # 0.05-0.2 N range; the sim's plates need more, mu_k ~0.35 on 0.5-1 N of
+                                  # load). Default 0.1 in the node
     velocity_window: 5            # probe states in the simple moving average of the velocity (Sec. IV-D-2).
                                   # Default 5
     velocity_max_gap: 0.5         # s, a longer gap between states restarts the average. Default 0.5
@@ -38,13 +41,18 @@ controller_node:
     # ---- actuator pose solver, eq. 20 (W = rig.yaml actuator_workspace) ----
     max_translation_step: 0.01    # m, per-cycle actuator translation limit, per axis. Default 0.01
     max_rotation_step: 0.17453292519943295  # rad, per-cycle actuator rotation limit (10 deg). Default 0.1745
-    max_speed: 0.25               # m/s, actuator speed limit per axis, times the time between states
-                                  # (ur5_node's limit is also 0.25 m/s). Default 0.25
-    max_angular_speed: 1.5707963267948966   # rad/s, actuator rotation speed limit (90 deg/s). Default 1.5708
+    max_speed: 0.05               # m/s, actuator speed limit per axis, times the time between states
+                                  # (ur5_node's limit is 0.25 m/s; the line runs at 0.02 m/s). At 0.25 m/s
+                                  # and 90 deg/s the arm's joints (1.4 rad/s^2) fall out of step and the
+                                  # magnet swung to z = 0.02 m, below the probe. Default 0.25 in the node
+    max_angular_speed: 0.3        # rad/s, actuator rotation speed limit (17 deg/s; see max_speed).
+                                  # Default 1.5708 in the node
     min_distance: 0.18            # m, least actuator-to-probe distance: caps the coaxial force near 1.3 N.
                                   # Default 0.18
     force_scale: 0.1              # N, force residuals are divided by this. Default 0.1
-    torque_scale: 0.005           # N m, torque residuals are divided by this. Default 0.005
+    torque_scale: 0.001           # N m, torque residuals are divided by this. 0.005 let the solver buy
+                                  # lateral force with 0.035 N m of torque that rolled the probe 14 deg and
+                                  # wedged it between the plates. Default 0.005 in the node
     magnitude_weight: 1.0         # weight of (|m_a| / M - 1), picks |m_a| = M; 0 = the paper's free m_a.
                                   # Default 1.0
     motion_weight: 0.0            # weight of the motion from the previous pose (biases the solution);

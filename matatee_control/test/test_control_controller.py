@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Bool
 
@@ -40,6 +41,8 @@ P_A = np.array([0.0, 0.0, 0.33])
 MOVING = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED)
 HOLD, ESTOP = ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
+# the node runs with config/controller_node.yaml: its gains and limits, not the declared defaults
+PARAMS = yaml.safe_load((CONFIG / 'controller_node.yaml').read_text())['controller_node']['ros__parameters']
 
 
 def state_msg(status=ProbeState.STATUS_TRACKING, p=P_C, m=DOWN, stamp=None, nan=False):
@@ -174,13 +177,14 @@ def test_normal_state_and_target_give_a_command_inside_W(ctl):
         assert np.linalg.norm(p - P_C) >= 0.18 - 1e-9            # min_distance
         # eq. 19 at rest (a still probe): f_d = Kp e_p - m g, tau_d = Kpo (m_c x m_d) = 0
         f_d, tau_d = conversions.wrench_to_numpy(cmd.desired_wrench)
-        np.testing.assert_allclose(f_d, 15.0 * (P_D - P_C) - RIG.probe_mass * RIG.gravity, atol=1e-9)
+        np.testing.assert_allclose(f_d, PARAMS['kp'] * (P_D - P_C) - RIG.probe_mass * RIG.gravity,
+                                   atol=1e-9)
         np.testing.assert_allclose(tau_d, 0.0, atol=1e-12)
         assert cmd.solve_time > 0.0 and cmd.solver_iterations >= 0
-    # the first command after the start moved at most one step (2.5 mm: the speed limit over the
+    # the first command after the start moved at most one step (the speed limit over the
     # nominal 10 ms) from the measured pose
     p0, _ = pose_of(first)
-    assert np.max(np.abs(p0 - P_A)) <= 0.25 * 0.01 + 1e-9
+    assert np.max(np.abs(p0 - P_A)) <= PARAMS['max_speed'] * PARAMS['nominal_dt'] + 1e-9
     def solves():
         d = loop.h.diag(SOLVER)
         return int(d.get('solver_OK', 0)) + int(d.get('solver_LIMITED', 0))

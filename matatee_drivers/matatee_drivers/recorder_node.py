@@ -105,6 +105,8 @@ class RecorderNode(Node):
 
         path = Path(p.bag_path) if p.bag_path else bag_directory(
             Path(p.bag_root) if p.bag_root else default_bag_root(), p.scenario)
+        if path.exists():
+            raise ValueError(f'bag_path {str(path)!r} exists already; a bag is never overwritten')
         path.parent.mkdir(parents=True, exist_ok=True)
         self.bag_path = path
         self._writer = BagWriter(

@@ -26,6 +26,7 @@ from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file, run_node
 from matatee_core import config as core_config
+from matatee_core.loc_actuator_track import ActuatorTrack
 from matatee_core.loc_background import BackgroundAccumulator
 from matatee_core.loc_health import HealthConfig, LocalizationPipeline
 from matatee_core.loc_separation import ActuatorParams
@@ -102,7 +103,8 @@ class LocalizationNode(Node):
         self.rejected = {'array': 0, 'imu': 0, 'actuator_pose': 0, 'background': 0}
         self.last_rejection = ''
         self.latency = deque(maxlen=2000)
-        self.actuator_poses = deque(maxlen=50)  # (t, p_a, R_a), for interpolation to array stamps
+        # Poses interpolated to each array stamp: at 0.25 m/s an 8 ms old pose is 2 mm off.
+        self.actuator_track = ActuatorTrack(P.actuator_timeout)
         self.compute = deque(maxlen=2000)
         self.status_counts = {k: 0 for k in _STATUS}
         self.last_estimate = None
@@ -179,27 +181,10 @@ class LocalizationNode(Node):
             t = cv.stamp_to_sec(msg.header.stamp)
         except ValueError as exc:
             return self._reject('actuator_pose', exc)
-        if self.actuator_poses and t <= self.actuator_poses[-1][0]:
-            return self._reject('actuator_pose', f'stamp {t:.6f} s not after the previous one')
-        self.actuator_poses.append((t, p, R))
-
-    def _actuator_at(self, t):
-        """The actuator pose at the array sample's instant: interpolated between the two
-        poses around t, or extrapolated at most one arm period past the newest. Why: at
-        0.25 m/s a pose 8 ms old puts the actuator 2 mm off, and its field gradient at the
-        sensors turns that into tens of uT, far above the capsule's signal far away."""
-        poses = self.actuator_poses
-        if not poses:
-            return None
-        t_new, p_new, R_new = poses[-1]
-        if t - t_new > self.params.actuator_timeout:
-            return poses[-1]  # stale: pass its true stamp so the pipeline degrades
-        for (t0, p0, R0), (t1, p1, R1) in zip(reversed(list(poses)[:-1]), reversed(poses)):
-            if t0 <= t <= t1 or t > t1:
-                a = (t - t0) / (t1 - t0)
-                a = min(a, 1.0 + min(t1 - t0, 0.01) / (t1 - t0))
-                return t, p0 + a * (p1 - p0), _blend(R0, R1, a)
-        return poses[0]
+        try:
+            self.actuator_track.add(t, p, R)
+        except ValueError as exc:
+            self._reject('actuator_pose', exc)
 
     def on_array(self, msg: SensorArrayField):
         arrival = time.perf_counter()
@@ -213,7 +198,7 @@ class LocalizationNode(Node):
             return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
         cpu0 = time.process_time()
         try:
-            pose = self._actuator_at(t)
+            pose = self.actuator_track.at(t)
             if pose is not None and (self._last_pose_t is None or pose[0] > self._last_pose_t):
                 self.pipeline.on_actuator_pose(*pose)
                 self._last_pose_t = pose[0]
@@ -368,12 +353,6 @@ class LocalizationNode(Node):
         if self.last_rejection:
             values['last_rejection'] = self.last_rejection
         yield diag.make_status('localization_node: estimate', level, message, values)
-
-
-def _blend(R0, R1, a):
-    """Rotation a of the way from R0 to R1 (a may slightly exceed 1: extrapolation)."""
-    from matatee_core.rotation import matrix_to_rotvec, rotvec_to_matrix
-    return R0 @ rotvec_to_matrix(a * matrix_to_rotvec(R0.T @ R1))
 
 
 def main(args=None):

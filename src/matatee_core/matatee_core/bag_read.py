@@ -78,8 +78,8 @@ def _open_reader(path):
         why = ('the MCAP file is truncated or was never closed (recorder killed?). '
                f'Run `matatee bag repair {path}`' if truncated else 'cannot be opened')
         raise BagError(f'{path}: {why}: {text}') from None
-    except (OSError, KeyError, ValueError) as exc:
-        raise BagError(f'{path}: cannot be opened: {exc}') from None
+    except Exception as exc:  # rosbags on a damaged metadata.yaml or storage file
+        raise BagError(f'{path}: cannot be opened: {type(exc).__name__}: {exc}') from None
     return reader
 
 

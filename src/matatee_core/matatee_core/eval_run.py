@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .loc_actuator_track import ActuatorTrack  # noqa: F401 (shared with localization_node)
+
 from . import bag_read, eval_metrics
 from .bag_read import BagError
 
@@ -190,42 +192,6 @@ def pipeline_inputs(bag: bag_read.BagData):
         notes.append(f'{ARRAY_BACKGROUND} has {len(bg)} messages; the first is used')
     return (sensors, moment, actuator, background.reshape(n, 3),
             float(geo['full_scale'][0]), float(geo['noise_std'][0]), notes)
-
-
-class ActuatorTrack:
-    """The actuator pose at an array sample's instant, as localization_node computes it:
-    linear in position and along the geodesic in rotation between the two poses around t,
-    extrapolated at most 10 ms past the newest; an older-than-timeout newest pose is passed
-    with its own stamp (so the pipeline marks the state DEGRADED). Why interpolate: at
-    0.25 m/s a pose 8 ms old puts the actuator 2 mm off, tens of uT at the sensors."""
-
-    def __init__(self, timeout, keep=50):
-        self.timeout = float(timeout)
-        self.keep = int(keep)
-        self.poses = []             # (t, p (3,), R (3, 3)), stamps increasing
-
-    def add(self, t, p, R):
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
-            raise ValueError(f'actuator pose at {t} is not finite')
-        if self.poses and t <= self.poses[-1][0]:
-            raise ValueError(f'actuator pose stamp {t:.6f} s not after the previous one')
-        self.poses.append((float(t), np.asarray(p, float), np.asarray(R, float)))
-        if len(self.poses) > self.keep:
-            del self.poses[:-self.keep]
-
-    def at(self, t):
-        from .rotation import matrix_to_rotvec, rotvec_to_matrix
-        poses = self.poses
-        if not poses:
-            return None
-        if t - poses[-1][0] > self.timeout:
-            return poses[-1]
-        for (t0, p0, R0), (t1, p1, R1) in zip(reversed(poses[:-1]), reversed(poses)):
-            if t0 <= t <= t1 or t > t1:
-                a = (t - t0) / (t1 - t0)
-                a = min(a, 1.0 + min(t1 - t0, 0.01) / (t1 - t0))
-                return t, p0 + a * (p1 - p0), R0 @ rotvec_to_matrix(a * matrix_to_rotvec(R0.T @ R1))
-        return poses[0]
 
 
 def _rig(path, notes):

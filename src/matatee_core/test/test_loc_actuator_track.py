@@ -1,0 +1,38 @@
+"""Actuator pose at an array stamp: interpolation, bounded extrapolation, stale pass-through."""
+import numpy as np
+import pytest
+
+from matatee_core.loc_actuator_track import ActuatorTrack
+from matatee_core.rotation import rot_z, rotation_angle
+
+
+def test_interpolates_position_and_rotation():
+    tr = ActuatorTrack(timeout=0.2)
+    tr.add(0.0, [0, 0, 0.3], rot_z(0.0))
+    tr.add(0.008, [0.002, 0, 0.3], rot_z(0.08))
+    t, p, R = tr.at(0.004)
+    assert t == 0.004
+    np.testing.assert_allclose(p, [0.001, 0, 0.3], atol=1e-15)
+    assert rotation_angle(R, rot_z(0.04)) < 1e-12
+
+
+def test_extrapolation_capped_and_stale_passed_with_its_stamp():
+    tr = ActuatorTrack(timeout=0.2)
+    tr.add(0.0, [0, 0, 0.3], np.eye(3))
+    tr.add(0.008, [0.008, 0, 0.3], np.eye(3))   # 1 m/s
+    _, p, _ = tr.at(0.012)
+    assert p[0] == pytest.approx(0.012)
+    _, p, _ = tr.at(0.1)                         # capped at 10 ms past the newest
+    assert p[0] == pytest.approx(0.018)
+    t, p, _ = tr.at(0.5)                         # stale: the newest pose, its own stamp
+    assert t == 0.008 and p[0] == pytest.approx(0.008)
+
+
+def test_rejects_bad_poses():
+    tr = ActuatorTrack(timeout=0.2)
+    tr.add(1.0, [0, 0, 0.3], np.eye(3))
+    with pytest.raises(ValueError, match='not after'):
+        tr.add(1.0, [0, 0, 0.3], np.eye(3))
+    with pytest.raises(ValueError, match='not finite'):
+        tr.add(2.0, [np.nan, 0, 0.3], np.eye(3))
+    assert tr.at(1.5)[0] == 1.0
