@@ -8,7 +8,7 @@ import numpy as np
 class ActuatorTrack:
     """The actuator pose at an array sample's instant, as localization_node computes it:
     linear in position and along the geodesic in rotation between the two poses around t,
-    extrapolated at most 10 ms past the newest; an older-than-timeout newest pose is passed
+    extrapolated at most one pose interval (and 10 ms) past the newest; an older-than-timeout newest pose is passed
     with its own stamp (so the pipeline marks the state DEGRADED). Why interpolate: at
     0.25 m/s a pose 8 ms old puts the actuator 2 mm off, tens of uT at the sensors."""
 

@@ -22,8 +22,8 @@ def test_extrapolation_capped_and_stale_passed_with_its_stamp():
     tr.add(0.008, [0.008, 0, 0.3], np.eye(3))   # 1 m/s
     _, p, _ = tr.at(0.012)
     assert p[0] == pytest.approx(0.012)
-    _, p, _ = tr.at(0.1)                         # capped at 10 ms past the newest
-    assert p[0] == pytest.approx(0.018)
+    _, p, _ = tr.at(0.1)                         # capped
+    assert p[0] == pytest.approx(0.016)   # one pose interval (8 ms) past the newest
     t, p, _ = tr.at(0.5)                         # stale: the newest pose, its own stamp
     assert t == 0.008 and p[0] == pytest.approx(0.008)
 
