@@ -35,10 +35,11 @@ touch "$venv/COLCON_IGNORE"
 for f in local_setup.sh local_setup.bash; do [ -f "$venv/$f" ] || echo "# intentionally empty: the venv is activated by tools/env.sh" > "$venv/$f"; done
 pip=("$venv/bin/python" -m pip install --quiet --disable-pip-version-check -c "$req/constraints.txt")
 if [ $mode = pypi-ros ]; then
-  "${pip[@]}" -r "$req/ros-jazzy.in" -r "$req/python.in"
+  # (this machine's pip config names local index folders that do not all exist: drop its noise)
+  "${pip[@]}" -r "$req/ros-jazzy.in" -r "$req/python.in" 2>&1 | { grep -v '^WARNING: Location' || true; }
   "$venv/bin/python" "$root/tools/fix_ros_wheel_cmake.py" "$venv"
 else
-  "${pip[@]}" -r "$req/python.in"
+  "${pip[@]}" -r "$req/python.in" 2>&1 | { grep -v '^WARNING: Location' || true; }
 fi
 echo "$want" > "$stamp"
 echo "setup: done"

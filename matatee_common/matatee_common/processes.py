@@ -9,6 +9,29 @@ import time
 from pathlib import Path
 
 
+_next_domain = [os.getpid() % 90]
+_held_domains = []  # lock files kept open: a domain id stays ours until this process exits
+
+
+def claim_domain_id() -> int:
+    """A ROS domain id (10..99) that no other bringup or test run on this machine holds: each
+    id is claimed with an exclusive lock on /tmp/matatee-domain-<id>.lock, kept until exit, so
+    concurrent runs never hear each other's graphs."""
+    import fcntl
+    for _ in range(90):
+        domain = 10 + _next_domain[0] % 90
+        _next_domain[0] += 1
+        f = open(f'/tmp/matatee-domain-{domain}.lock', 'w')
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _held_domains.append(f)
+        return domain
+    raise RuntimeError('no free ROS domain id in 10..99 (other runs hold them all)')
+
+
 def ros_env(domain_id: int, **extra) -> dict:
     """This environment with loopback-only DDS on the given domain id."""
     env = dict(os.environ)

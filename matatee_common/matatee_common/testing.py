@@ -1,33 +1,15 @@
 """Helpers for tests that run nodes as separate processes over real (loopback-only) DDS."""
 from __future__ import annotations
 
-import itertools
-import os
 import sys
 import time
 
-from .processes import NodeProcess, executable, ros_env  # noqa: F401 (re-exported for tests)
-
-_domains = itertools.count((os.getpid() % 40) * 2)
-_held = []  # lock files kept open: a domain id stays ours until this process exits
+from .processes import NodeProcess, claim_domain_id, executable, ros_env  # noqa: F401 (re-exported)
 
 
 def fresh_domain_id() -> int:
-    """A domain id (10..99) no other process of this machine's test runs holds: each id is
-    claimed with an exclusive lock on /tmp/matatee-domain-<id>.lock, kept until exit, so
-    concurrent pytest runs never hear each other."""
-    import fcntl
-    for _ in range(90):
-        domain = 10 + next(_domains) % 90
-        f = open(f'/tmp/matatee-domain-{domain}.lock', 'w')
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
-            continue
-        _held.append(f)
-        return domain
-    raise RuntimeError('no free ROS domain id in 10..99 (other test runs hold them all)')
+    """A domain id for one test that no other run on this machine holds (processes.claim_domain_id)."""
+    return claim_domain_id()
 
 
 def spin_until(node, predicate, timeout, period=0.02) -> bool:

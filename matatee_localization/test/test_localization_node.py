@@ -37,7 +37,7 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
     with testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'line'}) as sim, \
             testing.NodeProcess('matatee_localization', 'localization_node', domain,
                                 params_file=testing.config_path('localization_node.yaml')) as loc:
-        tracking = lambda: sum(s.status == ProbeState.STATUS_TRACKING for s in states) > 100
+        tracking = lambda: sum(s.status == ProbeState.STATUS_TRACKING for s in states) > 100 and truth
         assert testing.spin_until(node, tracking, 60), loc.output() + sim.output()
         est = states[-1]
         p_est, R_est = cv.pose_to_numpy(est.pose)

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from matatee_common.processes import NodeProcess
+from matatee_common.processes import NodeProcess, claim_domain_id
 from matatee_core import config as core_config
 from matatee_core import sim_scenarios
 
@@ -73,7 +73,7 @@ class Bringup:
         self.scenario = sim_scenarios.load_scenario(path)
         self.scenario_path = path
         self.filter = filter_name
-        self.domain_id = domain_id if domain_id is not None else 10 + os.getpid() % 90
+        self.domain_id = domain_id if domain_id is not None else claim_domain_id()
         stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
         self.bag_dir = Path(out_dir) if out_dir else _repo_bags_dir(self.config_dir) / f'{stamp}_{self.scenario.name}'
         self.log_dir = self.bag_dir.with_name(self.bag_dir.name + '_logs')
