@@ -109,8 +109,13 @@ class NodeProcess:
 
 
 def _param(v) -> str:
+    """A -p value as rcl reads it (YAML): strings quoted, since YAML 1.1 reads y / no / on
+    as booleans."""
     if isinstance(v, bool):
         return 'true' if v else 'false'
+    if isinstance(v, str):
+        import json
+        return json.dumps(v)
     if isinstance(v, (list, tuple)):
         return '[' + ','.join(_param(x) for x in v) + ']'
     return str(v)

@@ -1,0 +1,104 @@
+"""Closed loop on the sim, the whole graph as processes (bringup), the paper's experiments.
+
+Each trial is one `bringup` run (sim, localization, controller, trajectory, recorder) with its
+own noise seed, recorded and evaluated from the bag: tracking error (estimate against
+/probe/target: lateral offset and magnet-axis angle, as the paper measures it), localization
+error against /sim/ground_truth, the controller's solve time, and the largest force the
+dipole model predicts on the probe. Table + bench/results/closed_loop.json.
+
+    python bench/bench_closed_loop.py [--trials 3] [--scenarios line,esophagus,...]
+"""
+import argparse
+import json
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from matatee_core import bag_read, eval_run, sim_scenarios
+from matatee_sim import bringup
+
+PAPER = {k: v['paper'] for k, v in bringup.EVALUATION.items()}
+TARGET = {'line': '<= 1.0 mm, 2.0 deg', 'esophagus': '<= 3 mm, 4 deg'}
+
+
+def pooled(pairs):
+    """Mean and std over trials pooled from per-trial (mean, std)."""
+    if not pairs:
+        return math.nan, math.nan
+    m = np.array([p[0] for p in pairs])
+    s = np.array([p[1] for p in pairs])
+    mean = float(m.mean())
+    return mean, float(math.sqrt(max(np.mean(s ** 2 + m ** 2) - mean ** 2, 0.0)))
+
+
+def trial(name, seed, root):
+    out = Path(root) / f'{name}_{seed}'
+    run = bringup.Bringup(name, out_dir=out, seed=seed, log=lambda *_: None)
+    ok = run.run(timeout=300)
+    spec = bringup.EVALUATION[name]
+    try:
+        ev = eval_run.evaluate(out, path=spec['path'], steady_after=spec['steady_after'])
+    except (ValueError, OSError) as exc:
+        print(f'{name} seed {seed}: not evaluated: {exc}', flush=True)
+        return {'seed': seed, 'completed': False, 'error': str(exc), 'solve_ms': (math.nan, math.nan),
+                'max_force_N': math.nan, 'hold_fraction': math.nan}
+    m = ev.metrics
+    row = {'seed': seed, 'completed': ok, 'valid_fraction': m['valid_fraction']}
+    if 'path' in m:
+        ss = m['path']['steady_state']
+        row['lateral_mm'] = (ss['lateral_offset_mm']['mean'], ss['lateral_offset_mm']['std'])
+        row['axis_deg'] = (ss['axis_error_deg']['mean'], ss['axis_error_deg']['std'])
+    if 'truth' in m:
+        row['loc_mm'] = (m['truth']['position_error_mm']['mean'], m['truth']['position_error_mm']['std'])
+    bag = bag_read.read_bag(out, ['/actuator/command'])
+    cmd = bag['/actuator/command']
+    st = np.asarray(cmd['solve_time'], float)
+    status = np.asarray(cmd['status'])
+    f = np.asarray(cmd['predicted_wrench.force'], float)[:, :3]
+    solving = status <= 2
+    row['solve_ms'] = (float(np.percentile(st[solving], 50) * 1e3), float(np.percentile(st[solving], 99) * 1e3)) \
+        if solving.any() else (math.nan, math.nan)
+    row['max_force_N'] = float(np.linalg.norm(f[solving], axis=1).max()) if solving.any() else math.nan
+    row['hold_fraction'] = float(np.mean(status == 3))
+    return row
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--trials', type=int, default=3)
+    ap.add_argument('--scenarios', default='line,line_push,esophagus,rotation_roll,rotation_pitch')
+    args = ap.parse_args()
+    results = {}
+    with tempfile.TemporaryDirectory() as root:
+        for name in args.scenarios.split(','):
+            sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
+            n = args.trials if name in ('line', 'esophagus') else 1
+            rows = [trial(name, 100 + k, root) for k in range(n)]
+            results[name] = rows
+            print(f'{name}: {len(rows)} trial(s) done', flush=True)
+    print(f'\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 | max |f| '
+          f'| HOLD | target | paper |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    summary = {}
+    for name, rows in results.items():
+        lat = pooled([r['lateral_mm'] for r in rows if 'lateral_mm' in r])
+        ax = pooled([r['axis_deg'] for r in rows if 'axis_deg' in r])
+        loc = pooled([r['loc_mm'] for r in rows if 'loc_mm' in r])
+        sp50 = float(np.nanmean([r['solve_ms'][0] for r in rows]))
+        sp99 = float(np.nanmax([r['solve_ms'][1] for r in rows]))
+        fmax = float(np.nanmax([r['max_force_N'] for r in rows]))
+        hold = float(np.mean([r['hold_fraction'] for r in rows]))
+        summary[name] = dict(trials=rows, lateral_mm=lat, axis_deg=ax, localization_mm=loc,
+                             solve_ms_p50=sp50, solve_ms_p99=sp99, max_force_N=fmax, hold_fraction=hold,
+                             target=TARGET.get(name), paper=PAPER.get(name))
+        print(f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} deg '
+              f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms | {fmax:.2f} N | {100 * hold:.0f} % '
+              f'| {TARGET.get(name, "-")} | {PAPER.get(name, "-")} |')
+    path = Path(__file__).resolve().parent / 'results' / 'closed_loop.json'
+    path.write_text(json.dumps(summary, indent=2, default=float))
+
+
+if __name__ == '__main__':
+    main()
