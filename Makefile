@@ -35,7 +35,9 @@ test-core: setup
 	@$(ENV) pytest -q src/matatee_core/test
 
 demo: build
-	@$(ENV) install/matatee_sim/lib/matatee_sim/bringup esophagus
+	@# Sim time at half speed: the five processes share 2 cores, and on /clock that keeps every
+	@# probe state fresh (the controller holds on a state older than 100 ms of sim time).
+	@$(ENV) install/matatee_sim/lib/matatee_sim/bringup esophagus --rate 0.5
 
 bench: build
 	@$(ENV) for b in bench/bench_*.py; do echo "== $$b"; python $$b || exit 1; done

@@ -177,11 +177,11 @@ def _tail(path, lines=15) -> str:
 # paper measures tracking; 'truth': the estimate against /sim/ground_truth (localization).
 EVALUATION = {
     'line': dict(metric='path', path='line', steady_after=9.0, paper='1.97 +- 2.97 mm, 3.63 +- 1.75 deg',
-                 what='steady-state tracking error after 9 s (5 trials)'),
+                 what='steady-state tracking error after 9 s'),
     'line_push': dict(metric='path', path='line', steady_after=0.0, paper='3.23 +- 4.80 mm, 3.86 +- 2.40 deg',
                       what='tracking error around two 100 mm pushes'),
     'esophagus': dict(metric='path', path='bag', steady_after=0.0, paper='5.40 +- 3.21 mm, 7.84 +- 4.73 deg',
-                      what='tracking error along the esophagus (5 trials)'),
+                      what='tracking error along the esophagus'),
     'spiral': dict(metric='truth', path=None, steady_after=0.0, paper='3.06 +- 1.33 mm, 0.69 +- 0.29 deg',
                    what='localization error on the 10 mm/s spiral (EKF)'),
     'fixed_points': dict(metric='truth', path=None, steady_after=0.0, paper='Table I: mean per axis -2.03 / 2.47 / '
