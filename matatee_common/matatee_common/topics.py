@@ -4,6 +4,7 @@ ARRAY_FIELD = '/array/field'            # matatee_msgs/SensorArrayField
 ARRAY_GEOMETRY = '/array/geometry'      # matatee_msgs/ArrayGeometry, latched
 ARRAY_BACKGROUND = '/array/background'  # matatee_msgs/BackgroundField, latched
 RIG_MAGNETS = '/rig/magnets'            # matatee_msgs/MagnetParameters, latched
+RIG_CALIBRATION = '/rig/calibration'    # std_msgs/String (latched): the calibration file in force
 IMU = '/imu/data'                       # sensor_msgs/Imu
 ACTUATOR_POSE = '/actuator/pose'        # geometry_msgs/PoseStamped
 ACTUATOR_COMMAND = '/actuator/command'  # matatee_msgs/ActuatorCommand

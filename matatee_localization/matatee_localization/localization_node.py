@@ -19,6 +19,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import Imu
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from matatee_common import conversions as cv
@@ -88,6 +89,10 @@ class LocalizationNode(Node):
         self.pub_state = self.create_publisher(ProbeState, topics.PROBE_STATE, qos.STATE)
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, topics.PROBE_POSE, qos.STATE)
         self.pub_background = self.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED)
+        if self.calibration_text is not None:
+            # Latched, so every bag of the run carries the calibration its estimates used.
+            self.pub_calibration = self.create_publisher(String, topics.RIG_CALIBRATION, qos.LATCHED)
+            self.pub_calibration.publish(String(data=self.calibration_text))
         self.create_subscription(SensorArrayField, topics.ARRAY_FIELD, self.on_array, qos.SENSOR)
         self.create_subscription(Imu, topics.IMU, self.on_imu, qos.SENSOR)
         self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self.on_actuator, qos.SENSOR)
@@ -117,6 +122,7 @@ class LocalizationNode(Node):
     def _load_calibration(self, path):
         """Sensor correction, actuator remanence and capsule moment from a calibration file."""
         self.sensor_calibration = None
+        self.calibration_text = None
         self.actuator_remanence = self.rig.actuator.remanence
         self.capsule_moment = self.rig.capsule.moment
         if not path:
@@ -131,6 +137,7 @@ class LocalizationNode(Node):
             self.sensor_calibration = calib_file.array_calibration(cal)
         self.actuator_remanence = abs(float(cal.actuator_remanence))
         self.capsule_moment = float(cal.capsule_moment)
+        self.calibration_text = calib_file.calibration_text(cal)
         self.get_logger().info(f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
                                f'sensors {"fitted" if self.sensor_calibration is not None else "nominal"}, '
                                f'actuator Br {self.actuator_remanence:.4f} T, |m_c| {self.capsule_moment:.3f} A m^2')

@@ -8,10 +8,12 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from matatee_common import conversions as cv
 from matatee_common import qos, testing, topics
+from matatee_core import calib_file
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
 from matatee_msgs.srv import CalibrateBackground
 
@@ -32,11 +34,14 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
     node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
     node.create_subscription(PoseStamped, topics.GROUND_TRUTH, truth.append, qos.SENSOR)
     bad_pub = node.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
+    calibrations = []
+    node.create_subscription(String, topics.RIG_CALIBRATION, calibrations.append, qos.LATCHED)
     diags = []
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
     with testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'line'}) as sim, \
             testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                                params_file=testing.config_path('localization_node.yaml')) as loc:
+                                params_file=testing.config_path('localization_node.yaml'),
+                                params={'calibration_file': 'calibration_sim.yaml'}) as loc:
         tracking = lambda: sum(s.status == ProbeState.STATUS_TRACKING for s in states) > 100 and truth
         assert testing.spin_until(node, tracking, 60), loc.output() + sim.output()
         est = states[-1]
@@ -44,6 +49,10 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
         p_true, R_true = cv.pose_to_numpy(truth[-1].pose)
         assert np.linalg.norm(p_est - p_true) < 0.01  # 10 mm: the live graph, realistic sensor errors
         assert est.sensors_used >= 30 and est.filter == 'team'
+        # The calibration in force is latched on /rig/calibration, so bags carry it.
+        assert testing.spin_until(node, lambda: calibrations, 10)
+        cal = calib_file.parse_calibration_text(calibrations[-1].data)
+        assert 'sensors' not in cal.nominal and len(cal.sensor_ids) == 36
         cov = np.array(est.covariance).reshape(4, 4)
         assert np.all(np.linalg.eigvalsh(cov) > 0)
         # Malformed: wrong length, NaN on an OK sensor, unknown sensor count.
