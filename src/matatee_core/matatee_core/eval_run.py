@@ -29,6 +29,7 @@ ARRAY_FIELD = '/array/field'
 ARRAY_GEOMETRY = '/array/geometry'
 ARRAY_BACKGROUND = '/array/background'
 RIG_MAGNETS = '/rig/magnets'
+RIG_CALIBRATION = '/rig/calibration'
 IMU = '/imu/data'
 ACTUATOR_POSE = '/actuator/pose'
 PROBE_STATE = '/probe/state'
@@ -219,11 +220,15 @@ def _calibration(path, rig, n):
     p = Path(path)
     if not p.is_absolute() and not p.is_file():
         p = core_config.default_config_dir() / path
-    raw = calib_file.load_calibration(p)
-    cal = calib_file.resolve_calibration(raw, rig)
+    return _calibration_terms(calib_file.load_calibration(p), rig, n, str(p))
+
+
+def _calibration_terms(raw, rig, n, source):
+    from . import calib_file
+    cal = calib_file.resolve_calibration(raw, rig) if rig is not None else raw
     sensors = calib_file.array_calibration(cal) if 'sensors' not in raw.nominal else None
     if sensors is not None and sensors.n_sensors != n:
-        raise ValueError(f'calibration_file {p}: {sensors.n_sensors} sensors, the bag has {n}')
+        raise ValueError(f'calibration {source}: {sensors.n_sensors} sensors, the bag has {n}')
     return float(cal.capsule_moment), abs(float(cal.actuator_remanence)), sensors
 
 
@@ -243,8 +248,18 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     rig = _rig(opts.get('rig_file') or '', notes)
     if rig is not None:
         kw['workspace_lo'], kw['workspace_hi'] = rig.probe_workspace.lo, rig.probe_workspace.hi
-    if opts.get('calibration_file'):
-        moment, actuator_br, kw['calibration'] = _calibration(opts['calibration_file'], rig, len(sensors))
+    recorded = _latched(bag, RIG_CALIBRATION) if RIG_CALIBRATION in bag else None
+    if opts.get('calibration_file') or recorded is not None:
+        if opts.get('calibration_file'):
+            terms = _calibration(opts['calibration_file'], rig, len(sensors))
+        else:
+            # The calibration the live node used, latched in the bag.
+            from . import calib_file
+            text = str(np.asarray(recorded['data']).ravel()[-1])
+            terms = _calibration_terms(calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag'),
+                                       None, len(sensors), RIG_CALIBRATION)
+            notes.append(f'calibration from the bag ({RIG_CALIBRATION})')
+        moment, actuator_br, kw['calibration'] = terms
         if actuator is not None:
             actuator = actuator._replace(remanence=actuator_br)
             kw['actuator'] = actuator
@@ -394,7 +409,7 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
     if relocalize_with is None and options.get('filter'):
         relocalize_with = options['filter']
     if relocalize_with:
-        wanted |= set(RELOCALIZE_INPUTS) | {ACTUATOR_POSE}
+        wanted |= set(RELOCALIZE_INPUTS) | {ACTUATOR_POSE, RIG_CALIBRATION}
         required = list(RELOCALIZE_INPUTS)
     else:
         wanted.add(PROBE_STATE)

@@ -182,3 +182,36 @@ def test_subcommand_registry_is_one_line_per_command():
     parser = cli.build_parser()
     with pytest.raises(SystemExit):
         parser.parse_args(['no-such-command'])
+
+
+def test_relocalization_uses_the_calibration_latched_in_the_bag(run, tmp_path):
+    """A bag that carries /rig/calibration is re-localized with it, as the live node was."""
+    from matatee_core import calib_file, config
+    rig = config.load_rig(Path(__file__).resolve().parents[3] / 'config' / 'rig.yaml')
+    import dataclasses
+    cal = calib_file.resolve_calibration(calib_file.nominal_calibration(rig), rig)
+    # identity sensors, and the synthetic run's own magnets
+    cal = dataclasses.replace(cal, capsule_moment=float(run.moment),
+                              actuator_remanence=float(run.actuator.remanence))
+    text = calib_file.calibration_text(cal)
+    store = bag_types.typestore()
+    msgs = bag_synthetic.messages(run, store)
+    t0 = msgs[0][2]
+    msgs.append(('/rig/calibration', 'std_msgs/msg/String', t0, store.types['std_msgs/msg/String'](data=text)))
+    msgs.sort(key=lambda m: m[2])
+    with_cal = bag_synthetic.write_bag(tmp_path / 'with', msgs, store)
+    plain = bag_synthetic.write_bag(tmp_path / 'plain', bag_synthetic.messages(run, store), store)
+    ev = eval_run.evaluate(with_cal, 'team')
+    assert any('calibration from the bag' in n for n in ev.notes)
+    ref = eval_run.evaluate(plain, 'team')
+    assert not any('calibration' in n for n in ref.notes)
+    # The identity calibration changes nothing but the route the data takes.
+    np.testing.assert_allclose(ev.estimates.position, ref.estimates.position, atol=1e-7)
+    # ... and a different recorded capsule moment moves the estimates: the bag's calibration is used.
+    store2 = bag_types.typestore()
+    off = calib_file.calibration_text(dataclasses.replace(cal, capsule_moment=1.05 * float(run.moment)))
+    msgs2 = [m for m in msgs if m[0] != '/rig/calibration'] + [
+        ('/rig/calibration', 'std_msgs/msg/String', t0, store2.types['std_msgs/msg/String'](data=off))]
+    msgs2.sort(key=lambda m: m[2])
+    other = eval_run.evaluate(bag_synthetic.write_bag(tmp_path / 'off', msgs2, store2), 'team')
+    assert np.max(np.abs(other.estimates.position - ref.estimates.position)) > 1e-4
