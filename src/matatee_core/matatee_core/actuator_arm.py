@@ -55,6 +55,13 @@ import numpy as np
 
 from .rotation import frame_from_axis
 from .ur5_kinematics import UR5Limits, UnreachableError, select_closest, ur5_fk, ur5_ik
+from . import validate as _validate
+from .validate import vec3 as _vec3
+
+
+def _unit3(v, name):
+    """A direction; this module's own threshold for a vector too short to have one."""
+    return _validate.unit3(v, name, tiny=1e-9)
 
 __all__ = [
     'DEFAULT_BASE_POSE_WORLD', 'DEFAULT_FLANGE_TO_MAGNET', 'DEFAULT_Q_HOME',
@@ -138,23 +145,6 @@ class ArmGeometry:
 
 
 _DEFAULT_GEOMETRY = ArmGeometry()
-
-
-def _vec3(v, name):
-    v = np.asarray(v, dtype=float)
-    if v.shape != (3,):
-        raise ValueError(f'{name} must have shape (3,), got {v.shape}')
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return v
-
-
-def _unit3(v, name):
-    v = _vec3(v, name)
-    n = math.sqrt(float(v @ v))
-    if n < 1e-9:
-        raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
-    return v / n
 
 
 def _q6(q, name, limits):

@@ -77,6 +77,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .force_dipole import dipole_force_torque_jacobian
+from .validate import vec3 as _vec3, unit3 as _unit3
 
 __all__ = [
     'SolverStatus', 'ActuatorSolverConfig', 'ActuatorSolution',
@@ -89,23 +90,6 @@ class SolverStatus(str, enum.Enum):
     LIMITED = 'LIMITED'
     INFEASIBLE = 'INFEASIBLE'
     FAILED = 'FAILED'
-
-
-def _vec3(v, name):
-    a = np.asarray(v, dtype=float)
-    if a.shape != (3,):
-        raise ValueError(f'{name} must have shape (3,), got {a.shape} ({v!r})')
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return a
-
-
-def _unit3(v, name):
-    a = _vec3(v, name)
-    n = math.sqrt(float(a @ a))
-    if n < 1e-12:
-        raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
-    return a / n
 
 
 def _positive(x, name, allow_inf=False):

@@ -44,6 +44,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import validate as _validate
+from .validate import vec3 as _vec3
+
+
+def _unit3(v, name):
+    """A direction; this module's own threshold for a vector too short to have one."""
+    return _validate.unit3(v, name, tiny=1e-9)
+
 __all__ = [
     'PDGains', 'VelocityEstimator', 'pose_errors', 'velocity_errors',
     'friction_force', 'pd_wrench', 'STANDARD_GRAVITY',
@@ -51,23 +59,6 @@ __all__ = [
 
 # Gravitational acceleration in {W} (z up), m/s^2.
 STANDARD_GRAVITY = (0.0, 0.0, -9.80665)
-
-
-def _vec3(v, name):
-    a = np.asarray(v, dtype=float)
-    if a.shape != (3,):
-        raise ValueError(f'{name} must have shape (3,), got {a.shape} ({v!r})')
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return a
-
-
-def _unit3(v, name):
-    a = _vec3(v, name)
-    n = math.sqrt(float(a @ a))
-    if n < 1e-9:
-        raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
-    return a / n
 
 
 def _gain(value, name):

@@ -26,6 +26,13 @@ import numpy as np
 from scipy import interpolate
 
 from .rotation import rotvec_to_matrix
+from . import validate as _validate
+from .validate import vec3 as _vec3
+
+
+def _unit3(v, name):
+    """A direction; this module's own threshold for a vector too short to have one."""
+    return _validate.unit3(v, name, tiny=1e-9)
 
 __all__ = ['PathTarget', 'LinePath', 'CentrelinePath', 'RotationPath',
            'load_centreline_csv', 'vertical_plane_axis']
@@ -38,23 +45,6 @@ class PathTarget(NamedTuple):
     m_d: np.ndarray
     progress: float
     done: bool
-
-
-def _vec3(v, name):
-    a = np.asarray(v, dtype=float)
-    if a.shape != (3,):
-        raise ValueError(f'{name} must have shape (3,), got {a.shape} ({v!r})')
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return a
-
-
-def _unit3(v, name):
-    a = _vec3(v, name)
-    n = math.sqrt(float(a @ a))
-    if n < 1e-9:
-        raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
-    return a / n
 
 
 def _positive(x, name):

@@ -15,6 +15,7 @@ import numpy as np
 
 from .magnets import MU0
 from .rotation import magnet_axis_and_d_yaw
+from .validate import vec3 as _vec3
 
 __all__ = [
     'dipole_field', 'dipole_field_jacobian_position',
@@ -34,15 +35,6 @@ def _sensors(sensors):
     if s.ndim != 2 or s.shape[1] != 3:
         raise ValueError(f'sensors must have shape (N, 3), got {s.shape}')
     return s
-
-
-def _vec3(v, name):
-    v = np.asarray(v, dtype=float)
-    if v.shape != (3,):
-        raise ValueError(f'{name} must have shape (3,), got {v.shape}')
-    if not np.isfinite(v).all():
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return v
 
 
 def _geometry(sensors, position):

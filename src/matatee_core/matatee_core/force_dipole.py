@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from .magnets import MU0
+from .validate import vec3 as _vec3
 
 __all__ = ['field_gradient_dipole', 'dipole_force_torque',
            'dipole_force_torque_jacobian']
@@ -27,15 +28,6 @@ __all__ = ['field_gradient_dipole', 'dipole_force_torque',
 _K = MU0 / (4.0 * math.pi)
 _EYE3 = np.eye(3)
 _MIN_R2 = 1e-18     # m^2; closer than 1 nm the dipole model is singular
-
-
-def _vec3(v, name):
-    v = np.asarray(v, dtype=float)
-    if v.shape != (3,):
-        raise ValueError(f'{name} must have shape (3,), got {v.shape}')
-    if not np.isfinite(v).all():
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return v
 
 
 def _separation(a, b, what):

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from .validate import vec3 as _vec3, unit3 as _unit3
+
 __all__ = [
     'rot_x', 'rot_y', 'rot_z', 'rpy_to_matrix', 'matrix_to_rpy',
     'magnet_axis', 'magnet_axis_d_yaw', 'magnet_axis_and_d_yaw',
@@ -35,23 +37,6 @@ def _angle(a, name):
     if not np.all(np.isfinite(a)):
         raise ValueError(f'{name} must be finite, got {a!r}')
     return a
-
-
-def _vec3(v, name):
-    v = np.asarray(v, dtype=float)
-    if v.shape != (3,):
-        raise ValueError(f'{name} must have shape (3,), got {v.shape}')
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return v
-
-
-def _unit3(v, name):
-    v = _vec3(v, name)
-    n = math.sqrt(v @ v)
-    if n < 1e-12:
-        raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
-    return v / n
 
 
 def _rotmat(R, name, check_orthonormal=True):

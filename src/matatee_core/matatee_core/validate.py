@@ -1,0 +1,24 @@
+"""Argument checks shared by the core's functions: a bad input is a ValueError that names the
+argument and the value, before any computation."""
+import math
+
+import numpy as np
+
+
+def vec3(v, name):
+    """v as a finite float (3,) array."""
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,):
+        raise ValueError(f'{name} must have shape (3,), got {a.shape} ({v!r})')
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f'{name} must be finite, got {v!r}')
+    return a
+
+
+def unit3(v, name, tiny=1e-12):
+    """v normalized; a vector shorter than `tiny` has no direction."""
+    a = vec3(v, name)
+    n = math.sqrt(float(a @ a))
+    if n < tiny:
+        raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
+    return a / n
