@@ -69,3 +69,29 @@ class Throttle:
             return True
         self.suppressed[key] = self.suppressed.get(key, 0) + 1
         return False
+
+
+class ChangeLog:
+    """A node's DiagnosticStatus list from (concern, level, message, values) summaries, with one
+    log line per concern whenever its level changes (not at every report)."""
+
+    def __init__(self, node, hardware_id=''):
+        self._node = node
+        self._hardware_id = hardware_id
+        self._levels = {}
+
+    def __call__(self, summaries):
+        name = self._node.get_name()
+        statuses = []
+        for concern, level, message, values in summaries:
+            value = level_value(level)
+            if self._levels.get(concern) != value:
+                # One call site per severity: rclpy refuses a severity change at one site.
+                if value == 0:
+                    self._node.get_logger().info(f'{concern}: {message}')
+                else:
+                    self._node.get_logger().warning(f'{concern}: {message}')
+                self._levels[concern] = value
+            statuses.append(make_status(f'{name}: {concern}', level, message, values,
+                                        hardware_id=self._hardware_id))
+        return statuses

@@ -70,7 +70,7 @@ class ImuNode(Node):
         self.overflows = 0
         self.last = None            # (ImuFrame, ImuSample in {C})
         self._throttle = diagnostics.Throttle(5.0)
-        self._levels = {}
+        self._diag_log = diagnostics.ChangeLog(self, hardware_id=self.p.port)
         self._guard = self.create_guard_condition(self._on_frames)
         self.stream = FrameStream(
             p.port, p.baud, wire_imu.make_decoder(), wakeup=self._guard.trigger,
@@ -122,21 +122,9 @@ class ImuNode(Node):
         return 0, f'{self.published} published, {sum(self.dropped.values())} dropped', values
 
     def _collect(self):
-        name = self.get_name()
         out = list(self.stream.summaries(self.p.stale_timeout, self.p.expected_rate))
         out.append(('imu', *self._imu_summary()))
-        statuses = []
-        for concern, level, message, values in out:
-            if self._levels.get(concern) != level:
-                # One call site per severity: rclpy refuses a severity change at one site.
-                if level == 0:
-                    self.get_logger().info(f'{concern}: {message}')
-                else:
-                    self.get_logger().warning(f'{concern}: {message}')
-                self._levels[concern] = level
-            statuses.append(diagnostics.make_status(f'{name}: {concern}', level, message, values,
-                                                    hardware_id=self.p.port))
-        return statuses
+        return self._diag_log(out)
 
     def close(self):
         self.stream.stop()

@@ -71,7 +71,7 @@ class SensorArrayNode(Node):
         self.rejected = 0
         self.last_status = None
         self._throttle = diagnostics.Throttle(5.0)
-        self._levels = {}
+        self._diag_log = diagnostics.ChangeLog(self, hardware_id=self.p.port)
         self._guard = self.create_guard_condition(self._on_frames)
         self.stream = FrameStream(
             p.port, p.baud, wire_array.make_decoder(self.converter.n_boards, self.converter.slots),
@@ -121,23 +121,9 @@ class SensorArrayNode(Node):
         return 1, ', '.join(f'{len(v)} {k}' for k, v in bad.items()), values
 
     def _collect(self):
-        name = self.get_name()
-        out = []
-        for concern, level, message, values in self.stream.summaries(self.p.stale_timeout, self.array.rate):
-            out.append((concern, level, message, values))
+        out = list(self.stream.summaries(self.p.stale_timeout, self.array.rate))
         out.append(('sensors', *self._sensor_summary()))
-        statuses = []
-        for concern, level, message, values in out:
-            if self._levels.get(concern) != level:
-                # One call site per severity: rclpy refuses a severity change at one site.
-                if level == 0:
-                    self.get_logger().info(f'{concern}: {message}')
-                else:
-                    self.get_logger().warning(f'{concern}: {message}')
-                self._levels[concern] = level
-            statuses.append(diagnostics.make_status(f'{name}: {concern}', level, message, values,
-                                                    hardware_id=self.p.port))
-        return statuses
+        return self._diag_log(out)
 
     def close(self):
         self.stream.stop()

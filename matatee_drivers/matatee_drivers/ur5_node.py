@@ -425,7 +425,7 @@ class UR5Node(Node):
         self._restart_at = 0.0
         self._restart_backoff = p.reconnect_min
         self._throttle = diagnostics.Throttle(2.0)
-        self._levels = {}
+        self._diag_log = diagnostics.ChangeLog(self, hardware_id=self.p.robot_ip)
         self._summary = None
         self._ctx = multiprocessing.get_context('spawn')
         self.proc = None
@@ -635,7 +635,6 @@ class UR5Node(Node):
     # -------------------------------------------------------------- diagnostics
 
     def _collect(self):
-        name = self.get_name()
         st = self.state
         c = (st or {}).get('counters', {})
         link = ('running' if self.proc is not None and self.proc.is_alive() else 'restarting')
@@ -678,18 +677,7 @@ class UR5Node(Node):
             cmd_values[f'held_{status}'] = self.held[status]
         refused_now = bool(st) and str(st.get('mode', '')).startswith('holding: refused')
         cmd = ((WARN if refused_now else OK), cmd_values['mode'], cmd_values)
-        statuses = []
-        for concern, (level, message, values) in (('connection', conn), ('robot', robot), ('command', cmd)):
-            if self._levels.get(concern) != level:
-                # One call site per severity: rclpy refuses a severity change at one site.
-                if level == OK:
-                    self.get_logger().info(f'{concern}: {message}')
-                else:
-                    self.get_logger().warning(f'{concern}: {message}')
-                self._levels[concern] = level
-            statuses.append(diagnostics.make_status(f'{name}: {concern}', level, message, values,
-                                                    hardware_id=self.p.robot_ip))
-        return statuses
+        return self._diag_log((c, *s) for c, s in (('connection', conn), ('robot', robot), ('command', cmd)))
 
     def close(self):
         self._stop_link()

@@ -128,15 +128,10 @@ class LocalizationNode(Node):
         if not path:
             return
         from matatee_core import calib_file
-        cal_path = Path(path)
-        if not cal_path.is_absolute() and not cal_path.is_file():
-            cal_path = core_config.default_config_dir() / path
+        cal_path = calib_file.calibration_path(path)
         raw = calib_file.load_calibration(cal_path)
-        cal = calib_file.resolve_calibration(raw, self.rig)
-        if 'sensors' not in raw.nominal:
-            self.sensor_calibration = calib_file.array_calibration(cal)
-        self.actuator_remanence = abs(float(cal.actuator_remanence))
-        self.capsule_moment = float(cal.capsule_moment)
+        self.capsule_moment, self.actuator_remanence, self.sensor_calibration, cal = \
+            calib_file.localization_terms(raw, self.rig, self.n, str(cal_path))
         self.calibration_text = calib_file.calibration_text(cal)
         self.get_logger().info(f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
                                f'sensors {"fitted" if self.sensor_calibration is not None else "nominal"}, '

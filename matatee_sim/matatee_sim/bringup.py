@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
+import math
 import signal
 import subprocess
 import sys
@@ -31,13 +31,7 @@ def _repo_bags_dir(config_dir: Path) -> Path:
     return config_dir.parent / 'bags'
 
 
-SUPPORTED_TRAJECTORY_PARAMS = {
-    'path', 'line_start', 'line_end', 'magnet_axis', 'speed', 'centreline_file', 'centreline_s_start',
-    'centreline_s_end', 'rotation_axis', 'rotation_angle', 'rotation_rate',
-    'start_delay', 'wait_for_tracking', 'exit_on_end'}
-
-
-def trajectory_params(scn, config_dir: Path) -> dict | None:
+def trajectory_params(scn) -> dict | None:
     """trajectory_node parameters for a scenario's target path; None when it has none."""
     tr = scn.trajectory
     if tr.type == 'none':
@@ -49,11 +43,8 @@ def trajectory_params(scn, config_dir: Path) -> dict | None:
     elif tr.type == 'esophagus':
         params.update(path='centreline', centreline_file=str(tr.centreline),
                       centreline_s_start=float(tr.s_start), centreline_s_end=float(tr.s_end),
-                      speed=float((tr.s_end - tr.s_start) / tr.duration),
-                      )
-        params = {k: v for k, v in params.items() if k in SUPPORTED_TRAJECTORY_PARAMS}
+                      speed=float((tr.s_end - tr.s_start) / tr.duration))
     elif tr.type == 'rotation':
-        import math
         params.update(path='rotation', rotation_axis=tr.axis,
                       rotation_angle=math.radians(tr.angle_deg),
                       rotation_rate=abs(math.radians(tr.angle_deg)) / tr.duration,
@@ -113,7 +104,7 @@ class Bringup:
                         {'filter': self.filter, 'calibration_file': 'calibration_sim.yaml'})
         if scn.actuator.drive == 'controller':
             self._start('matatee_control', 'controller_node')
-        traj = trajectory_params(scn, self.config_dir)
+        traj = trajectory_params(scn)
         if traj is not None and scn.actuator.drive == 'controller':
             self._start('matatee_control', 'trajectory_node', traj)
 

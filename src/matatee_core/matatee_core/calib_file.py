@@ -43,7 +43,7 @@ from .calib_model import CalibParams
 from .config import ConfigError, read_yaml
 from .rotation import matrix_to_rpy, rot_x, rot_y, rpy_to_matrix
 
-__all__ = ['SCHEMA_VERSION', 'CALIBRATION_TOPIC', 'Calibration', 'nominal_calibration',
+__all__ = ['SCHEMA_VERSION', 'CALIBRATION_TOPIC', 'calibration_path', 'localization_terms', 'Calibration', 'nominal_calibration',
            'calibration_from_dict', 'load_calibration', 'parse_calibration_text',
            'resolve_calibration', 'calibration_text', 'save_calibration', 'to_calib_params',
            'with_params', 'with_capsule', 'actuator_moment', 'capsule_axis_in_probe',
@@ -643,3 +643,22 @@ def save_calibration(cal, path):
     tmp.write_text(text)
     tmp.replace(path)
     return path
+
+
+def calibration_path(path):
+    """A calibration file named by a parameter: as given, else under the config directory."""
+    from .config import default_config_dir
+    p = Path(path)
+    return p if p.is_absolute() or p.is_file() else default_config_dir() / path
+
+
+def localization_terms(raw, rig, n, source=''):
+    """What localization takes from a calibration, as localization_node and the offline
+    evaluator both use it: (capsule moment A m^2, actuator Br T, ArrayCalibration or None when
+    the sensors are nominal, the resolved Calibration). rig resolves "nominal" sections (None:
+    the calibration must already be resolved, e.g. the text recorded in a bag)."""
+    cal = resolve_calibration(raw, rig) if rig is not None else raw
+    sensors = array_calibration(cal) if 'sensors' not in raw.nominal else None
+    if sensors is not None and sensors.n_sensors != n:
+        raise ValueError(f'calibration {source}: {sensors.n_sensors} sensors, expected {n}')
+    return float(cal.capsule_moment), abs(float(cal.actuator_remanence)), sensors, cal

@@ -27,6 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .validate import positive as _positive
+
 __all__ = [
     'SafetyState', 'SafetyConfig', 'Transition', 'SafetyDecision', 'TargetCheck',
     'SafetySupervisor',
@@ -67,16 +69,6 @@ def _time(t, name='t'):
         raise ValueError(f'{name} must be a real number, got {t!r}') from None
     if not math.isfinite(v):
         raise ValueError(f'{name} must be finite, got {t!r}')
-    return v
-
-
-def _positive(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f'{name} must be positive and finite, got {x!r}')
     return v
 
 

@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .rotation import rotvec_to_matrix
+from .validate import finite as _finite
 
 __all__ = ['TeleopConfig', 'TeleopTarget', 'TeleopIntegrator', 'JoySample',
            'apply_deadzone', 'keyboard_to_joy', 'KEY_BINDINGS']
@@ -36,16 +37,6 @@ def _index(x, name, allow_disabled=True):
     if x < (-1 if allow_disabled else 0):
         raise ValueError(f'{name} must be >= {-1 if allow_disabled else 0}, got {x!r}')
     return int(x)
-
-
-def _finite(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {x!r}')
-    return v
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from scipy import interpolate
 
 from .rotation import rotvec_to_matrix
 from . import validate as _validate
-from .validate import vec3 as _vec3
+from .validate import positive as _positive, finite as _finite, vec3 as _vec3
 
 
 def _unit3(v, name):
@@ -45,26 +45,6 @@ class PathTarget(NamedTuple):
     m_d: np.ndarray
     progress: float
     done: bool
-
-
-def _positive(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f'{name} must be positive and finite, got {x!r}')
-    return v
-
-
-def _finite(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {x!r}')
-    return v
 
 
 def vertical_plane_axis(tangent):

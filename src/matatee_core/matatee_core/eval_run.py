@@ -211,25 +211,13 @@ def _rig(path, notes):
 
 
 def _calibration(path, rig, n):
-    """(capsule moment or None, actuator Br or None, ArrayCalibration or None), as
-    localization_node reads a calibration file."""
+    """(capsule moment, actuator Br, ArrayCalibration or None), as localization_node reads a
+    calibration file."""
     from . import calib_file
-    from . import config as core_config
     if rig is None:
         raise ValueError('calibration_file needs the rig description (rig_file)')
-    p = Path(path)
-    if not p.is_absolute() and not p.is_file():
-        p = core_config.default_config_dir() / path
-    return _calibration_terms(calib_file.load_calibration(p), rig, n, str(p))
-
-
-def _calibration_terms(raw, rig, n, source):
-    from . import calib_file
-    cal = calib_file.resolve_calibration(raw, rig) if rig is not None else raw
-    sensors = calib_file.array_calibration(cal) if 'sensors' not in raw.nominal else None
-    if sensors is not None and sensors.n_sensors != n:
-        raise ValueError(f'calibration {source}: {sensors.n_sensors} sensors, the bag has {n}')
-    return float(cal.capsule_moment), abs(float(cal.actuator_remanence)), sensors
+    p = calib_file.calibration_path(path)
+    return calib_file.localization_terms(calib_file.load_calibration(p), rig, n, str(p))[:3]
 
 
 def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
@@ -256,8 +244,9 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
             # The calibration the live node used, latched in the bag.
             from . import calib_file
             text = str(np.asarray(recorded['data']).ravel()[-1])
-            terms = _calibration_terms(calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag'),
-                                       None, len(sensors), RIG_CALIBRATION)
+            terms = calib_file.localization_terms(
+                calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag'),
+                None, len(sensors), RIG_CALIBRATION)[:3]
             notes.append(f'calibration from the bag ({RIG_CALIBRATION})')
         moment, actuator_br, kw['calibration'] = terms
         if actuator is not None:

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from .magnets import MU0
+from .validate import positive as _positive, finite as _finite
 
 __all__ = ['cel', 'cylinder_field_local', 'cylinder_field']
 
@@ -174,26 +175,6 @@ def _local(rho, z, R, L, b0):
         b_rho = np.where(on_edge, 0.0, b_rho)
         b_z = np.where(on_edge, 0.0, b_z)
     return b_rho, b_z
-
-
-def _positive(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f'{name} must be positive and finite, got {x!r}')
-    return v
-
-
-def _finite(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {x!r}')
-    return v
 
 
 def cylinder_field_local(rho, z, radius, half_length, magnetization):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .rotation import matrix_to_rotvec, rotvec_to_matrix
+
 
 class ActuatorTrack:
     """The actuator pose at an array sample's instant, as localization_node computes it:
@@ -27,7 +29,6 @@ class ActuatorTrack:
             del self.poses[:-self.keep]
 
     def at(self, t):
-        from .rotation import matrix_to_rotvec, rotvec_to_matrix
         poses = self.poses
         if not poses:
             return None

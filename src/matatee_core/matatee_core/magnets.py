@@ -7,24 +7,16 @@ config/. The single vacuum permeability of the library is defined here.
 import math
 
 import numpy as np
+
 from scipy.constants import mu_0
+
+from .validate import positive as _positive
 
 __all__ = ['MU0', 'moment_from_remanence', 'cuboid_volume', 'cylinder_volume']
 
 # Vacuum permeability (T m / A), CODATA 2022 via scipy; same value magpylib
 # uses, so oracle comparisons are not limited by the constant.
 MU0 = float(mu_0)
-
-
-def _positive(x, name):
-    """x as a float, or ValueError naming the argument."""
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f'{name} must be positive and finite, got {x!r}')
-    return v
 
 
 def moment_from_remanence(remanence, volume):

@@ -22,3 +22,25 @@ def unit3(v, name, tiny=1e-12):
     if n < tiny:
         raise ValueError(f'{name} must be a non-zero vector, got {v!r}')
     return a / n
+
+
+def finite(x, name):
+    """x as a finite float."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a real number, got {x!r}') from None
+    if not math.isfinite(v):
+        raise ValueError(f'{name} must be finite, got {x!r}')
+    return v
+
+
+def positive(x, name):
+    """x as a finite float > 0."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a real number, got {x!r}') from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise ValueError(f'{name} must be positive and finite, got {x!r}')
+    return v
