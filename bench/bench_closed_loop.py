@@ -6,7 +6,11 @@ own noise seed, recorded and evaluated from the bag: tracking error (estimate ag
 error against /sim/ground_truth, the controller's solve time, and the largest force the
 dipole model predicts on the probe. Table + bench/results/closed_loop.json.
 
-    python bench/bench_closed_loop.py [--trials 3] [--scenarios line,esophagus,...]
+    python bench/bench_closed_loop.py [--trials 3] [--scenarios line,esophagus,...] [--rate 1.0]
+
+--rate is the sim's rate_factor (sim seconds per wall second): every node runs on the sim's
+/clock, so on a machine too small for the five processes at real time a lower rate measures
+the control law rather than the scheduler (the HOLD column shows the state_stale holds).
 """
 import argparse
 import json
@@ -33,9 +37,9 @@ def pooled(pairs):
     return mean, float(math.sqrt(max(np.mean(s ** 2 + m ** 2) - mean ** 2, 0.0)))
 
 
-def trial(name, seed, root):
+def trial(name, seed, root, rate=1.0):
     out = Path(root) / f'{name}_{seed}'
-    run = bringup.Bringup(name, out_dir=out, seed=seed, log=lambda *_: None)
+    run = bringup.Bringup(name, out_dir=out, seed=seed, rate_factor=rate, log=lambda *_: None)
     ok = run.run(timeout=300)
     spec = bringup.EVALUATION[name]
     try:
@@ -69,15 +73,18 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--trials', type=int, default=3)
     ap.add_argument('--scenarios', default='line,line_push,esophagus,rotation_roll,rotation_pitch')
+    ap.add_argument('--rate', type=float, default=1.0, help='sim seconds per wall second')
+    ap.add_argument('--out', default=None, help='JSON path (default bench/results/closed_loop.json)')
     args = ap.parse_args()
     results = {}
     with tempfile.TemporaryDirectory() as root:
         for name in args.scenarios.split(','):
             sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
             n = args.trials if name in ('line', 'esophagus') else 1
-            rows = [trial(name, 100 + k, root) for k in range(n)]
+            rows = [trial(name, 100 + k, root, args.rate) for k in range(n)]
             results[name] = rows
             print(f'{name}: {len(rows)} trial(s) done', flush=True)
+    print(f'\nrate {args.rate:g}x real time')
     print(f'\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 | max |f| '
           f'| HOLD | target | paper |')
     print('|---|---|---|---|---|---|---|---|---|')
@@ -90,13 +97,13 @@ def main():
         sp99 = float(np.nanmax([r['solve_ms'][1] for r in rows]))
         fmax = float(np.nanmax([r['max_force_N'] for r in rows]))
         hold = float(np.mean([r['hold_fraction'] for r in rows]))
-        summary[name] = dict(trials=rows, lateral_mm=lat, axis_deg=ax, localization_mm=loc,
+        summary[name] = dict(rate=args.rate, trials=rows, lateral_mm=lat, axis_deg=ax, localization_mm=loc,
                              solve_ms_p50=sp50, solve_ms_p99=sp99, max_force_N=fmax, hold_fraction=hold,
                              target=TARGET.get(name), paper=PAPER.get(name))
         print(f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} deg '
               f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms | {fmax:.2f} N | {100 * hold:.0f} % '
               f'| {TARGET.get(name, "-")} | {PAPER.get(name, "-")} |')
-    path = Path(__file__).resolve().parent / 'results' / 'closed_loop.json'
+    path = Path(args.out) if args.out else Path(__file__).resolve().parent / 'results' / 'closed_loop.json'
     path.write_text(json.dumps(summary, indent=2, default=float))
 
 

@@ -61,10 +61,12 @@ def make_loop(p, rig):
         future_tolerance=p['future_tolerance'],
         healthy_statuses=tuple(s.upper() for s in p['healthy_statuses']))
     gains = PDGains(kp=p['kp'], kd=p['kd'], kpo=p['kpo'], kdo=p['kdo'],
-                    velocity_deadband=p['velocity_deadband'])
+                    velocity_deadband=p['velocity_deadband'],
+                    force_limit=p['force_limit'] if p['force_limit'] > 0 else math.inf)
     return ControlLoop(ControlLoopConfig(
         gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
         gravity=tuple(rig.gravity), friction=p['friction'], velocity_window=p['velocity_window'],
+        target_feedforward=p['target_feedforward'], max_target_speed=p['max_target_speed'],
         velocity_max_gap=p['velocity_max_gap'], wrench_filter_tau=p['wrench_filter_tau'],
         hold_on_refused_target=p['hold_on_refused_target'],
         actuator_pose_timeout=p['actuator_pose_timeout'], nominal_dt=p['nominal_dt'],

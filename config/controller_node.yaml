@@ -6,6 +6,9 @@
 controller_node:
   ros__parameters:
     rig_file: ""                  # rig description; "" = config/rig.yaml. Default ""
+    calibration_file: ""          # rig calibration (matatee calibrate; relative = under config/): the actuator
+                                  # remanence (|m_a| = Br V / mu0) and capsule moment the eq. 20 solver uses;
+                                  # "" = rig.yaml design values. Give it the file localization_node reads. Default ""
     # ---- safety (always on) ----
     state_timeout: 0.1            # s, a /probe/state older than this holds the actuator (10 EKF periods at
                                   # 100 Hz); the safety timer notices within one safety period. Default 0.1
@@ -32,9 +35,18 @@ controller_node:
     friction: 0.3                 # N, constant friction resistance f_res compensated (eq. 17; the paper's
                                   # 0.05-0.2 N range; the sim's plates need more, mu_k ~0.35 on 0.5-1 N of
                                   # load). Default 0.1 in the node
+    force_limit: 0.15             # N, cap of |f_d + f_g|, the request beyond gravity compensation (direction
+                                  # kept); 0 = none (the paper). Kp e_p alone asks 4 N at the line's 100 mm
+                                  # offset: eq. 20 then chases an unreachable wrench, the actuator dives and the
+                                  # vertical pull pins the probe (offline 4.2 mm -> 1.5 mm). Default 0 in the node
     velocity_window: 5            # probe states in the simple moving average of the velocity (Sec. IV-D-2).
                                   # Default 5
     velocity_max_gap: 0.5         # s, a longer gap between states restarts the average. Default 0.5
+    target_feedforward: false     # de_p = p_d dot - p_c dot, p_d dot = moving average of the target stream
+                                  # (velocity_window samples, header stamps); false = the paper's de_p =
+                                  # -p_c dot, which brakes a probe following a moving target. Default false
+    max_target_speed: 0.1         # m/s, a target changing faster than this jumped (a new path, a teleop step):
+                                  # no feed-forward for it. Default 0.1
     wrench_filter_tau: 0.0        # s, time constant of a first-order low-pass of the desired wrench; 0 = none.
                                   # (Offline, 0.02-0.1 s did not take the noisy loop out of LIMITED and 10
                                   # samples + a filter destabilized it; see the report.) Default 0.0

@@ -4,6 +4,18 @@ sim_node:
   ros__parameters:
     scenario: esophagus      # name under config/scenarios/ or a YAML path (default esophagus)
     rig_file: ""             # rig description; "" = config/rig.yaml
+    # Miscalibrated rig (docs/calibration.md, "Simulating a miscalibrated rig"); both calibration YAML
+    # (config/calibration.yaml schema), a name under config/ or a path. Default "" for both = the nominal
+    # rig.yaml values, the sim as before.
+    calibration_file: ""     # what the software BELIEVES (give the same file to localization_node,
+                             # controller_node): its base.xyz (m, {W}) / base.rpy (rad, R = Rz Ry Rx) = T_WB
+                             # and actuator.magnet_offset (m, flange frame) / axis_tilt (rad) = T_FA turn
+                             # each /actuator/command into a flange target and report /actuator/pose from
+                             # the flange, as ur5_node does. Default "" = nominal
+    truth_calibration_file: ""  # the PHYSICAL rig: its actuator.remanence (T), axis_tilt (rad), magnet_offset
+                             # (m, flange frame) and base (m / rad, {W}) make the fields at the sensors and
+                             # the force/torque on the capsule. Its sensors and capsule sections are not
+                             # used (sensor errors: rig_seed). Default "" = nominal
     seed: -1                 # seed of the noise of every sample; -1 = the scenario's own
     rig_seed: 2026           # seed of the sensors' offset/gain/misalignment errors: the simulated rig's own,
                              # fixed across scenarios (config/calibration_sim.yaml was fitted to it); -1 = from seed

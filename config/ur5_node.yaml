@@ -1,13 +1,21 @@
 # ur5_node: the UR5 carrying the actuator magnet, over RTDE (ur_rtde).
 # /actuator/command ({W}) -> servoL TCP targets in the robot base frame; actual TCP pose ->
 # /actuator/pose ({W}, actuator magnet frame {A}); /diagnostics. Every parameter is read at start.
-# The arm's base pose in {W}, the magnet offset from the flange and the workspace W come from
-# config/rig.yaml (arm_base, flange_to_magnet, actuator_workspace), not from here.
+# The arm's base pose in {W} and the magnet offset from the flange come from config/rig.yaml
+# (arm_base, flange_to_magnet) or, when calibration_file is set, from that calibration (base,
+# actuator.magnet_offset / axis_tilt); the workspace W from rig.yaml (actuator_workspace).
 ur5_node:
   ros__parameters:
     robot_ip: 192.168.1.10    # address of the UR controller (pendant: Setup Robot > Network); ur_rtde's
                               # ports are fixed: RTDE 30004, dashboard 29999, script 30003. Default 192.168.1.10
     rig_file: ""              # rig description; "" = config/rig.yaml. Default ""
+    calibration_file: ""      # rig calibration YAML (docs/calibration.md; a name under config/ or a path).
+                              # Its base.xyz (m, {W}) / base.rpy (rad, R = Rz Ry Rx) give T_WB, its
+                              # actuator.magnet_offset (m, flange frame) / axis_tilt (rad; axis in the
+                              # flange frame = Ry(ty) Rx(tx) z) give T_FA: every command is converted to a
+                              # TCP pose, and /actuator/pose computed from the actual TCP, through them.
+                              # Give the same file as the localization node and the controller.
+                              # Default "" = nominal (rig.yaml arm_base, flange_to_magnet along tool z)
     control_rate: 125.0       # Hz, RTDE receive/control rate and servoL period: 125 for a CB3, 500 for an
                               # e-Series. /actuator/pose is published at this rate. Default 125.0
     servo_lookahead_time: 0.1 # s, servoL lookahead_time (UR range 0.03-0.2): larger smooths the path and

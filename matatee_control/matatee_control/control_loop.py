@@ -59,6 +59,10 @@ class ControlLoopConfig:
     """gains, solver, safety: the core configs; probe_mass (kg), gravity (m/s^2, {W}),
     friction (N, f_res of eq. 17); velocity_window (samples), velocity_max_gap (s);
     wrench_filter_tau (s, 0 = no filter); hold_on_refused_target;
+    target_feedforward: de_p = p_d dot - p_c dot with p_d dot the moving average of the target
+    stream (same window), instead of the paper's de_p = -p_c dot, which brakes a probe that
+    follows a moving target; max_target_speed (m/s): a faster target change is a jump, not a
+    motion, and gets no feed-forward;
     actuator_pose_timeout (s, 0 = only require one pose ever);
     nominal_dt (s, the first cycle after a hold), max_dt (s, cap of one cycle's dt)."""
 
@@ -72,6 +76,8 @@ class ControlLoopConfig:
     velocity_max_gap: float = 0.5
     wrench_filter_tau: float = 0.0
     hold_on_refused_target: bool = True
+    target_feedforward: bool = False
+    max_target_speed: float = 0.1
     actuator_pose_timeout: float = 0.5
     nominal_dt: float = 0.01
     max_dt: float = 0.05
@@ -81,7 +87,7 @@ class ControlLoopConfig:
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f'{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}')
         for name in ('probe_mass', 'friction', 'velocity_max_gap', 'wrench_filter_tau',
-                     'actuator_pose_timeout', 'nominal_dt', 'max_dt'):
+                     'actuator_pose_timeout', 'nominal_dt', 'max_dt', 'max_target_speed'):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0.0:
                 raise ValueError(f'{name} must be finite and >= 0, got {getattr(self, name)!r}')
@@ -157,6 +163,7 @@ class ControlLoop:
         self.supervisor = SafetySupervisor(config.safety)
         self.solver = ActuatorSolver(config.solver, model=model)
         self.velocity = VelocityEstimator(config.velocity_window, config.velocity_max_gap)
+        self.target_velocity = VelocityEstimator(config.velocity_window, config.velocity_max_gap)
         self.wrench_filter = LowPass(config.wrench_filter_tau)
         self._healthy = set(config.safety.healthy_statuses)
         self._target = None            # (p_d, m_d) last accepted
@@ -188,16 +195,34 @@ class ControlLoop:
         if self.mode != 'ACTIVE' and self._hold_pose is None:
             self._hold_pose = (p.copy(), m.copy())
 
-    def on_target(self, t, p_d, m_d):
-        """A target received at t; returns ctl_safety.TargetCheck."""
+    def on_target(self, t, p_d, m_d, stamp=None):
+        """A target received at t (stamp: its header time, for its velocity; default t);
+        returns ctl_safety.TargetCheck."""
         check = self.supervisor.update_target(t, p_d)
         if check.accepted:
             m = np.asarray(m_d, dtype=float)
             self._target = (np.asarray(p_d, dtype=float).copy(), m / np.linalg.norm(m))
             self._refusal = None
+            ts = float(t if stamp is None else stamp)
+            try:
+                self.target_velocity.update(ts, self._target[0], self._target[1])
+            except ValueError:           # stamp went backwards: restart the average
+                self.target_velocity.reset()
+                self.target_velocity.update(ts, self._target[0], self._target[1])
         else:
             self._refusal = check.reason
+            self.target_velocity.reset()
         return check
+
+    def target_feedforward_velocity(self):
+        """p_d dot used by the PD law (m/s, {W}): None without feed-forward (the paper's
+        de_p = -p_c dot), zero for a target that jumps faster than max_target_speed."""
+        if not self.config.target_feedforward:
+            return None
+        v_d, _ = self.target_velocity.velocity()
+        if float(np.linalg.norm(v_d)) > self.config.max_target_speed:
+            return np.zeros(3)
+        return v_d
 
     def estop(self, t, reason=''):
         """Engage the latched e-stop; returns the ESTOP command to publish at once (or None
@@ -325,7 +350,7 @@ class ControlLoop:
         p_d, m_d = self._target
         v, m_dot = self.velocity.velocity()
         e_p, e_o = pose_errors(p_c, m_c, p_d, m_d)
-        de_p, de_o = velocity_errors(v, m_dot, m_d)
+        de_p, de_o = velocity_errors(v, m_dot, m_d, p_d_dot=self.target_feedforward_velocity())
         f_d, tau_d = pd_wrench(e_p, de_p, e_o, de_o, v, cfg.gains, cfg.probe_mass, cfg.friction,
                                gravity=cfg.gravity)
         w = self.wrench_filter(np.concatenate([f_d, tau_d]), dt)

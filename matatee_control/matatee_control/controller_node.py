@@ -23,7 +23,7 @@ from std_msgs.msg import Bool
 
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, config_file, run_node
-from matatee_core import config as core_config
+from matatee_core import calib_file, config as core_config
 from matatee_core.ctl_actuator_solver import ActuatorSolverConfig
 from matatee_core.ctl_pd import PDGains
 from matatee_core.ctl_safety import SafetyConfig
@@ -57,6 +57,8 @@ class ControllerNode(Node):
         ro = {'read_only': True}
         p.declare('rig_file', '', 'rig description (magnets, W, probe workspace, probe mass, '
                   'gravity); empty = config/rig.yaml', **ro)
+        p.declare('calibration_file', '', 'rig calibration (matatee calibrate): the actuator remanence '
+                  'and capsule moment of eq. 20; empty = the rig.yaml design values', **ro)
         # safety
         p.declare('state_timeout', 0.1, 's, a probe state older than this holds the actuator',
                   lo=0.001, hi=10.0, **ro)
@@ -81,10 +83,16 @@ class ControllerNode(Node):
                   lo=1e-6, hi=1.0, **ro)
         p.declare('friction', 0.1, 'N, constant friction resistance f_res compensated (eq. 17)',
                   lo=0.0, hi=10.0, **ro)
+        p.declare('force_limit', 0.0, 'N, cap of the desired force beyond gravity compensation '
+                  '(|f_d + f_g|); 0 = none, as the paper', lo=0.0, hi=100.0, **ro)
         p.declare('velocity_window', 5, 'probe states in the simple moving average of the velocity',
                   lo=1, hi=1000, **ro)
         p.declare('velocity_max_gap', 0.5, 's, a longer gap between states restarts the average',
                   lo=0.001, hi=60.0, **ro)
+        p.declare('target_feedforward', False, 'de_p = p_d dot - p_c dot with p_d dot the moving average '
+                  'of the target stream; false = the paper (de_p = -p_c dot)', **ro)
+        p.declare('max_target_speed', 0.1, 'm/s, a faster target change is a jump: no feed-forward',
+                  lo=1e-6, hi=10.0, **ro)
         p.declare('wrench_filter_tau', 0.0, 's, time constant of a first-order low-pass of the '
                   'desired wrench; 0 = none', lo=0.0, hi=10.0, **ro)
         # actuator pose solver (eq. 20)
@@ -121,9 +129,10 @@ class ControllerNode(Node):
             raise ParameterError(f'max_dt = {p.max_dt} s is below nominal_dt = {p.nominal_dt} s')
         self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         rig = self.rig
+        capsule_moment, actuator_moment = self._magnet_moments(p.calibration_file)
         solver = ActuatorSolverConfig(
             workspace_lo=tuple(rig.actuator_workspace.lo), workspace_hi=tuple(rig.actuator_workspace.hi),
-            capsule_moment=rig.capsule.moment, actuator_moment=rig.actuator.moment,
+            capsule_moment=capsule_moment, actuator_moment=actuator_moment,
             max_translation_step=p.max_translation_step, max_rotation_step=p.max_rotation_step,
             max_speed=p.max_speed, max_angular_speed=p.max_angular_speed, min_distance=p.min_distance,
             force_scale=p.force_scale, torque_scale=p.torque_scale,
@@ -134,10 +143,12 @@ class ControllerNode(Node):
             state_timeout=p.state_timeout, target_timeout=p.target_timeout or None,
             future_tolerance=p.future_tolerance,
             healthy_statuses=tuple(s.upper() for s in p.healthy_statuses))
-        gains = PDGains(kp=p.kp, kd=p.kd, kpo=p.kpo, kdo=p.kdo, velocity_deadband=p.velocity_deadband)
+        gains = PDGains(kp=p.kp, kd=p.kd, kpo=p.kpo, kdo=p.kdo, velocity_deadband=p.velocity_deadband,
+                        force_limit=p.force_limit if p.force_limit > 0.0 else math.inf)
         self.loop = ControlLoop(ControlLoopConfig(
             gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
             gravity=tuple(rig.gravity), friction=p.friction, velocity_window=p.velocity_window,
+            target_feedforward=p.target_feedforward, max_target_speed=p.max_target_speed,
             velocity_max_gap=p.velocity_max_gap, wrench_filter_tau=p.wrench_filter_tau,
             hold_on_refused_target=p.hold_on_refused_target,
             actuator_pose_timeout=p.actuator_pose_timeout, nominal_dt=p.nominal_dt, max_dt=p.max_dt))
@@ -170,6 +181,20 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ helpers
 
+
+    def _magnet_moments(self, path):
+        """(capsule, actuator) moment magnitudes, A m^2: calibrated when a file is given."""
+        if not path:
+            self.get_logger().info('calibration: none, rig.yaml design values '
+                                   f'(|m_c| {self.rig.capsule.moment:.4g}, |m_a| {self.rig.actuator.moment:.4g} A m^2)')
+            return self.rig.capsule.moment, self.rig.actuator.moment
+        cal_path = calib_file.calibration_path(path)
+        cal = calib_file.load_calibration(cal_path, self.rig)
+        m_c = float(cal.capsule_moment)
+        m_a = calib_file.actuator_moment(cal, self.rig.actuator.volume)
+        self.get_logger().info(f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
+                               f'|m_c| {m_c:.4g}, |m_a| {m_a:.4g} A m^2')
+        return m_c, m_a
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
@@ -252,7 +277,8 @@ class ControllerNode(Node):
             return self._reject('target', exc)
         self.counts['targets'] += 1
         self._t_target = now
-        check = self.loop.on_target(now, p_d, m_d)
+        stamp = conversions.stamp_to_sec(msg.header.stamp)
+        check = self.loop.on_target(now, p_d, m_d, stamp=stamp if stamp > 0.0 else None)
         if not check.accepted:
             self.counts['targets_refused'] += 1
             if self._throttle('refused target'):

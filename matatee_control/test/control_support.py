@@ -10,9 +10,22 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 
-from matatee_common import topics
+from matatee_common import conversions, topics
+from matatee_msgs.msg import ProbeState
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
+
+
+def probe_state_msg(p, R, stamp=None, status=ProbeState.STATUS_TRACKING):
+    """A /probe/state as localization publishes it: pose (p, R) in {W}, stamped now or at stamp."""
+    msg = ProbeState()
+    msg.header.stamp = conversions.sec_to_stamp(time.time() if stamp is None else stamp)
+    msg.header.frame_id = topics.WORLD_FRAME
+    msg.pose = conversions.numpy_to_pose(p, R)
+    msg.heading = conversions.to_vector3(R[:, 0])
+    msg.magnet_axis = conversions.to_vector3(R[:, 2])
+    msg.status = status
+    return msg
 
 
 class Harness:

@@ -22,7 +22,7 @@ from matatee_core import rotation
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
 
-from control_support import CONFIG, Harness
+from control_support import CONFIG, Harness, probe_state_msg
 
 NODE = 'controller_node'
 SAFETY = f'{NODE}: safety'
@@ -45,17 +45,19 @@ RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 PARAMS = yaml.safe_load((CONFIG / 'controller_node.yaml').read_text())['controller_node']['ros__parameters']
 
 
+def expected_force(e_p):
+    """f_d of eq. 19 for a still probe under config/controller_node.yaml's gains and force cap."""
+    f = PARAMS['kp'] * np.asarray(e_p, float)
+    lim = PARAMS['force_limit']
+    if lim > 0 and np.linalg.norm(f) > lim:
+        f = f * (lim / np.linalg.norm(f))
+    return f - RIG.probe_mass * RIG.gravity
+
+
 def state_msg(status=ProbeState.STATUS_TRACKING, p=P_C, m=DOWN, stamp=None, nan=False):
-    R = rotation.frame_from_axis(m, [1.0, 0.0, 0.0])
-    msg = ProbeState()
-    msg.header.stamp = conversions.sec_to_stamp(time.time() if stamp is None else stamp)
-    msg.header.frame_id = topics.WORLD_FRAME
-    msg.pose = conversions.numpy_to_pose(p, R)
+    msg = probe_state_msg(p, rotation.frame_from_axis(m, [1.0, 0.0, 0.0]), stamp=stamp, status=status)
     if nan:
         msg.pose.position.x = float('nan')
-    msg.heading = conversions.to_vector3(R[:, 0])
-    msg.magnet_axis = conversions.to_vector3(R[:, 2])
-    msg.status = status
     return msg
 
 
@@ -175,10 +177,10 @@ def test_normal_state_and_target_give_a_command_inside_W(ctl):
         assert RIG.actuator_workspace.contains(p)
         assert abs(np.linalg.norm(m) - 1.0) < 1e-9
         assert np.linalg.norm(p - P_C) >= 0.18 - 1e-9            # min_distance
-        # eq. 19 at rest (a still probe): f_d = Kp e_p - m g, tau_d = Kpo (m_c x m_d) = 0
+        # eq. 19 at rest (a still probe): f_d = Kp e_p - m g with |Kp e_p| capped at force_limit,
+        # tau_d = Kpo (m_c x m_d) = 0
         f_d, tau_d = conversions.wrench_to_numpy(cmd.desired_wrench)
-        np.testing.assert_allclose(f_d, PARAMS['kp'] * (P_D - P_C) - RIG.probe_mass * RIG.gravity,
-                                   atol=1e-9)
+        np.testing.assert_allclose(f_d, expected_force(P_D - P_C), atol=1e-9)
         np.testing.assert_allclose(tau_d, 0.0, atol=1e-12)
         assert cmd.solve_time > 0.0 and cmd.solver_iterations >= 0
     # the first command after the start moved at most one step (the speed limit over the

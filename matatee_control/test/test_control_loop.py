@@ -253,3 +253,38 @@ def test_fault_holds_the_frozen_pose_and_resumes_from_the_measured_one():
     assert h.status == CommandStatus.HOLD and h.message.endswith('cycle_error: test')
     np.testing.assert_array_equal(h.p_a, cmd.p_a)
     assert loop.on_state(0.01, 0.01, (0.0, 0.0, 0.10), DOWN, 'TRACKING').status in MOVING
+
+
+def _moving_target_cycle(loop, v_target, jump_at=None):
+    """A still probe, a target moving at v_target (m/s, {W}) from stamps 0.01 s apart; returns
+    the last command."""
+    p_c = np.array([0.0, 0.0, 0.10])
+    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.33), DOWN)
+    cmd = None
+    for k in range(8):
+        t = 0.01 * k
+        p_d = p_c + np.asarray(v_target) * t + (0.05 if jump_at is not None and k >= jump_at else 0.0)
+        loop.on_actuator_pose(t, (0.0, 0.0, 0.33), DOWN)
+        loop.on_target(t + 0.003, p_d, DOWN, stamp=t)      # received late: the stamp counts
+        cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
+    return cmd, p_d - p_c
+
+
+def test_target_feedforward_adds_kd_times_the_target_velocity():
+    v = np.array([0.02, -0.01, 0.0])
+    cmd, e_p = _moving_target_cycle(make_loop(target_feedforward=True), v)
+    # eq. 19 with de_p = p_d dot - p_c dot (the probe is still): Kp e_p + Kd v - m g
+    np.testing.assert_allclose(cmd.f_d, 15.0 * e_p + 1.5 * v - MASS * np.array(G), atol=1e-12)
+    # without it (the paper): de_p = -p_c dot = 0
+    cmd, e_p = _moving_target_cycle(make_loop(), v)
+    np.testing.assert_allclose(cmd.f_d, 15.0 * e_p - MASS * np.array(G), atol=1e-12)
+
+
+def test_target_jump_gets_no_feedforward():
+    # a 50 mm step in the window: 50 mm / 0.05 s = 1 m/s > max_target_speed
+    loop = make_loop(target_feedforward=True, max_target_speed=0.1)
+    cmd, e_p = _moving_target_cycle(loop, [0.0, 0.0, 0.0], jump_at=5)
+    np.testing.assert_array_equal(loop.target_feedforward_velocity(), np.zeros(3))
+    np.testing.assert_allclose(cmd.f_d, 15.0 * e_p - MASS * np.array(G), atol=1e-12)
+    with pytest.raises(ValueError, match='max_target_speed'):
+        make_loop(max_target_speed=float('nan'))

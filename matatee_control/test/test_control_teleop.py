@@ -18,7 +18,7 @@ from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
-from control_support import CONFIG, Harness
+from control_support import CONFIG, Harness, probe_state_msg
 
 NODE = 'teleop_node'
 DIAG = f'{NODE}: teleop'
@@ -46,14 +46,7 @@ def joy(axes=None, enable=False, turbo=False):
 
 
 def state(p=P_PROBE, R=R_PROBE):
-    m = ProbeState()
-    m.header.stamp = conversions.sec_to_stamp(time.time())
-    m.header.frame_id = topics.WORLD_FRAME
-    m.pose = conversions.numpy_to_pose(p, R)
-    m.heading = conversions.to_vector3(R[:, 0])
-    m.magnet_axis = conversions.to_vector3(R[:, 2])
-    m.status = ProbeState.STATUS_TRACKING
-    return m
+    return probe_state_msg(p, R)
 
 
 def unpack(msg):

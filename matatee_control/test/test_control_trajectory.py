@@ -17,22 +17,14 @@ from matatee_core import rotation
 from matatee_core.ctl_trajectory import load_centreline_csv
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
-from control_support import CONFIG, Harness
+from control_support import CONFIG, Harness, probe_state_msg
 
 NODE = 'trajectory_node'
 DOWN = np.array([0.0, 0.0, -1.0])
 
 
 def state(status, p=(0.0, 0.0, 0.1), R=None):
-    R = np.eye(3) if R is None else R
-    m = ProbeState()
-    m.header.stamp = conversions.sec_to_stamp(time.time())
-    m.header.frame_id = topics.WORLD_FRAME
-    m.pose = conversions.numpy_to_pose(p, R)
-    m.heading = conversions.to_vector3(R[:, 0])
-    m.magnet_axis = conversions.to_vector3(R[:, 2])
-    m.status = status
-    return m
+    return probe_state_msg(p, np.eye(3) if R is None else R, status=status)
 
 
 def run_path(tmp_path, params, status_plan, timeout=20.0, R=None):

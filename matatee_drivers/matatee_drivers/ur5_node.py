@@ -4,7 +4,9 @@
 frame (ur5_tcp.ArmTcp: the free rotation about the magnet axis chosen for least joint motion)
 -> servoL streamed at the controller rate, each step speed-limited from the previous one.
 The actual TCP pose (getActualTCPPose) -> the actuator magnet frame in {W} -> /actuator/pose
-(geometry_msgs/PoseStamped) at the controller rate. /diagnostics: connection, robot and safety
+(geometry_msgs/PoseStamped) at the controller rate. Both conversions use T_WB and T_FA of
+`calibration_file` (config/calibration.yaml schema) when it is set, else rig.yaml's nominal
+arm_base and flange_to_magnet. /diagnostics: connection, robot and safety
 state, commands refused, last error.
 
 Refused (throttled error, counted, and the arm holds with servoStop): a malformed command,
@@ -38,6 +40,7 @@ from rclpy.node import Node
 
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, config_file, run_node
+from matatee_core import calib_file
 from matatee_core import config as core_config
 from matatee_core import rotation
 from matatee_core.ur5_kinematics import UnreachableError
@@ -393,7 +396,7 @@ class UR5Node(Node):
         self.p = p
         self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         self.workspace = self.rig.actuator_workspace
-        self.arm = ur5_tcp.ArmTcp(ur5_tcp.geometry_from_rig(self.rig), list(p.tool_offset))
+        self.arm, self.calibration_summary = self._make_arm(p)
         self.weights = np.asarray(p.joint_weights, dtype=float)
         self.link_cfg = dict(
             robot_ip=p.robot_ip, control_rate=p.control_rate,
@@ -436,7 +439,23 @@ class UR5Node(Node):
         self.get_logger().info(
             f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead {p.servo_lookahead_time:g} s, '
             f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} rad/s, '
-            f'tool {list(p.tool_offset)}, base {self.rig.arm_base_xyz.tolist()} in {{W}}')
+            f'tool {list(p.tool_offset)}, base {np.round(self.arm.T_WB[:3, 3], 6).tolist()} in {{W}}')
+        self.get_logger().info(self.calibration_summary)
+
+    def _make_arm(self, p):
+        """ArmTcp with the nominal geometry (rig.yaml) or the calibration file's T_WB and T_FA,
+        and the line saying which is in force. A bad file raises ConfigError naming file and key."""
+        if not p.calibration_file:
+            return (ur5_tcp.ArmTcp(ur5_tcp.geometry_from_rig(self.rig), list(p.tool_offset)),
+                    'calibration: nominal (rig.yaml arm_base, flange_to_magnet '
+                    f'{self.rig.flange_to_magnet:g} m along tool z)')
+        path = calib_file.calibration_path(p.calibration_file)
+        cal = calib_file.load_calibration(path, self.rig)
+        arm = ur5_tcp.arm_from_calibration(cal, list(p.tool_offset))
+        return arm, (f'calibration {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): '
+                     f'base xyz {np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad, '
+                     f'magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
+                     f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg')
 
     def _declare(self):
         p = Parameters(self)
@@ -445,6 +464,9 @@ class UR5Node(Node):
                   'script 30003)', **ro)
         p.declare('rig_file', '', 'rig description (arm_base, flange_to_magnet, actuator_workspace); '
                   'empty = config/rig.yaml', **ro)
+        p.declare('calibration_file', '', 'rig calibration (matatee calibrate; config/ or a path): base '
+                  'transform T_WB and flange-to-magnet transform T_FA for commands and /actuator/pose; '
+                  'empty = nominal (rig.yaml arm_base, flange_to_magnet)', **ro)
         p.declare('control_rate', 125.0, 'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
                   lo=1.0, hi=500.0, **ro)
         p.declare('servo_lookahead_time', 0.1, 's, servoL lookahead_time (UR range 0.03-0.2): '

@@ -3,14 +3,19 @@
 Frames: world {W} (the array), the UR5 DH base {B} = the controller's ``base`` frame at
 T_WB (rig.yaml arm_base, R = Rz Ry Rx), the flange {F} (tool0), the controller's TCP {T}
 at T_FT (the tool offset set on the controller), and the actuator magnet {A}: the flange
-moved flange_to_magnet along tool z, z_A = magnet axis m_a (matatee_core.actuator_arm).
+moved flange_to_magnet along tool z, z_A = magnet axis m_a (matatee_core.actuator_arm) - or,
+with a calibration (config/calibration.yaml, calib_file), T_WB from its base section and
+T_FA from actuator.magnet_offset / actuator.axis_tilt (matatee_core.calib_arm).
 
 A UR pose is [x y z rx ry rz]: position (m) and the rotation vector (axis * angle, rad) of
 the TCP in {B}, as getActualTCPPose returns and servoL takes (URScript manual, "pose").
 
 The free rotation about m_a (the actuator is axially symmetric) is chosen for least joint
 motion by actuator_arm.joints_for_magnet; the TCP pose is then FK of those joints, so the
-controller's own IK for servoL lands on the same configuration.
+controller's own IK for servoL lands on the same configuration. With a calibrated T_FA that
+is not a pure offset along tool z, the same rule (joint 6 kept) is solved for by
+calib_arm.joints_for_magnet_calibrated, so that T_WB T_BF T_FA puts the magnet centre at p_a
+with its axis along m_a exactly.
 """
 from __future__ import annotations
 
@@ -18,12 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from matatee_core import rotation
+from matatee_core import calib_arm, rotation
 from matatee_core.actuator_arm import ArmGeometry, joints_for_magnet
 from matatee_core.ur5_kinematics import UR5Limits, ur5_fk
 
 __all__ = ['ur_pose_to_matrix', 'matrix_to_ur_pose', 'base_pose_from_rig', 'geometry_from_rig',
-           'invert', 'TcpTarget', 'ArmTcp', 'step_pose_towards', 'pose_distance',
+           'geometry_from_calibration', 'arm_from_calibration', 'invert', 'TcpTarget', 'ArmTcp', 'step_pose_towards', 'pose_distance',
            'angle_between_axes']
 
 
@@ -84,6 +89,25 @@ def geometry_from_rig(rig, limits: UR5Limits | None = None) -> ArmGeometry:
                        limits=limits or UR5Limits())
 
 
+def geometry_from_calibration(cal, limits: UR5Limits | None = None):
+    """(ArmGeometry, T_FA (4, 4)) of a resolved calib_file.Calibration: T_WB from base.xyz /
+    base.rpy (R = Rz Ry Rx), T_FA from actuator.axis_tilt and actuator.magnet_offset (flange
+    frame). The geometry's flange_to_magnet is the offset along tool z when T_FA is exactly
+    that (the nominal form), else max(offset z, 0) (then unused: ArmTcp takes T_FA)."""
+    T_FA = calib_arm.flange_to_magnet_matrix(cal.actuator_axis_tilt, cal.actuator_magnet_offset)
+    f = calib_arm.axial_offset(T_FA)
+    geom = ArmGeometry(base_pose_world=base_pose_from_rig(cal.base_xyz, cal.base_rpy),
+                       flange_to_magnet=f if f is not None else max(float(cal.actuator_magnet_offset[2]), 0.0),
+                       limits=limits or UR5Limits())
+    return geom, T_FA
+
+
+def arm_from_calibration(cal, tool_offset=(0.0,) * 6, limits: UR5Limits | None = None) -> 'ArmTcp':
+    """ArmTcp with the calibrated T_WB and T_FA of a resolved calib_file.Calibration."""
+    geom, T_FA = geometry_from_calibration(cal, limits)
+    return ArmTcp(geom, tool_offset, flange_to_magnet_transform=T_FA)
+
+
 @dataclass(frozen=True)
 class TcpTarget:
     """What one actuator command becomes."""
@@ -98,10 +122,12 @@ class ArmTcp:
 
     geom: ArmGeometry (T_WB, flange_to_magnet, joint limits); tool_offset: the TCP on the
     controller as a UR pose in the flange frame (m, rad), e.g. [0, 0, 0.1, 0, 0, 0] = the
-    magnet centre, [0]*6 = the flange.
+    magnet centre, [0]*6 = the flange. flange_to_magnet_transform: T_FA (4, 4), the magnet
+    frame in the flange frame (a calibration's; see arm_from_calibration); None = the
+    offset geom.flange_to_magnet along tool z.
     """
 
-    def __init__(self, geom: ArmGeometry, tool_offset=(0.0,) * 6):
+    def __init__(self, geom: ArmGeometry, tool_offset=(0.0,) * 6, flange_to_magnet_transform=None):
         if not isinstance(geom, ArmGeometry):
             raise ValueError(f'geom must be an ArmGeometry, got {type(geom).__name__}')
         self.geom = geom
@@ -110,9 +136,14 @@ class ArmTcp:
         self.T_BW = np.array(geom.T_base_world)
         self.T_FT = ur_pose_to_matrix(self.tool_offset)
         self.T_TF = invert(self.T_FT)
-        T_FA = np.eye(4)
-        T_FA[2, 3] = geom.flange_to_magnet
+        if flange_to_magnet_transform is None:
+            T_FA = np.eye(4)
+            T_FA[2, 3] = geom.flange_to_magnet
+        else:
+            T_FA = calib_arm.rigid_transform(flange_to_magnet_transform, 'flange_to_magnet_transform')
         self.T_FA = T_FA
+        # The nominal model (actuator_arm's) applies when T_FA is its offset along tool z.
+        self.axial = calib_arm.axial_offset(T_FA) == geom.flange_to_magnet
         self.T_TA = self.T_TF @ T_FA   # the magnet frame seen from the TCP
         self.T_AT = invert(self.T_TA)
 
@@ -155,10 +186,15 @@ class ArmTcp:
 
     def command_to_tcp(self, p_a, m_a, q_current, weights=None) -> TcpTarget:
         """TCP pose for an actuator command (p_a (3,) m, m_a (3,) unit, in {W}), the rotation
-        about m_a chosen for least joint motion from q_current (joints_for_magnet). Raises
+        about m_a chosen for least joint motion from q_current (joints_for_magnet; for a
+        calibrated T_FA off the tool axis, joint 6 kept as there: calib_arm). Raises
         UnreachableError (a ValueError) when no configuration within the limits reaches it.
         """
-        q = joints_for_magnet(p_a, m_a, q_current, self.geom, weights)
+        if self.axial:
+            q = joints_for_magnet(p_a, m_a, q_current, self.geom, weights)
+        else:
+            q = calib_arm.joints_for_magnet_calibrated(p_a, m_a, q_current, self.T_WB, self.T_FA,
+                                                       self.geom.limits, weights)
         pose = self.tcp_from_joints(q)
         p, R = self.magnet_from_tcp(pose)
         return TcpTarget(pose=pose, q=q, p_a=p, R_a=R)

@@ -347,3 +347,111 @@ def test_bad_parameters_stop_the_node_with_a_message(tmp_path, params, word):
         rc = proc.stop()
     assert rc == 2, proc.output()
     assert word in proc.output()
+
+
+# ------------------------------------------------------------------ calibration file
+
+CAL_TILT = (math.radians(0.9), math.radians(-0.6))              # rad
+CAL_OFFSET = (0.0015, -0.0008, 0.0985)                          # m, flange frame
+CAL_SHIFT = np.array([0.002, -0.003, 0.0015])                   # m, {W}
+CAL_TURN = np.radians([0.2, -0.3, 0.4])                         # rad, added to rig.yaml's rpy
+
+
+def _write_calibration(path, tilt=CAL_TILT, rpy=None):
+    data = {'schema_version': 1, 'date': '2026-12-13T12:34:56+00:00', 'source_bag': 'bags/test_sweep_42',
+            'actuator': {'remanence': {'value': float(RIG.actuator.remanence)},
+                         'axis_tilt': {'value': list(tilt), 'std': None, 'determined': True},
+                         'magnet_offset': {'value': list(CAL_OFFSET)}},
+            'base': {'xyz': {'value': (RIG.arm_base_xyz + CAL_SHIFT).tolist()},
+                     'rpy': {'value': rpy if rpy is not None else (RIG.arm_base_rpy + CAL_TURN).tolist()}},
+            'sensors': 'nominal', 'capsule': 'nominal'}
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _calibrated_chain():
+    """T_WB and T_FA of the calibration written above, composed with scipy (independent)."""
+    from scipy.spatial.transform import Rotation
+    T_WB = np.eye(4)
+    T_WB[:3, :3] = Rotation.from_euler('xyz', RIG.arm_base_rpy + CAL_TURN).as_matrix()
+    T_WB[:3, 3] = RIG.arm_base_xyz + CAL_SHIFT
+    T_FA = np.eye(4)
+    T_FA[:3, :3] = (Rotation.from_euler('y', CAL_TILT[1]) * Rotation.from_euler('x', CAL_TILT[0])).as_matrix()
+    T_FA[:3, 3] = CAL_OFFSET
+    return T_WB, T_FA
+
+
+def test_calibration_file_sets_the_transforms_of_commands_and_poses(peer, graph, tmp_path):
+    from matatee_core.ur5_kinematics import ur5_fk
+    path = _write_calibration(tmp_path / 'cal.yaml')
+    T_WB, T_FA = _calibrated_chain()
+    T_TF = np.linalg.inv(ur5_tcp.ur_pose_to_matrix(PARAMS['tool_offset']))
+
+    def calibrated_magnet():
+        T = T_WB @ ur5_fk(np.asarray(peer.snapshot()['q'])) @ T_FA
+        return T[:3, 3], T[:3, :3]
+
+    proc = testing.NodeProcess('matatee_drivers', 'ur5_node', graph.domain, params_file=CONFIG,
+                               params={'robot_ip': '127.0.0.1', 'diagnostics_period': 0.2,
+                                       'reconnect_min': 0.2, 'reconnect_max': 1.0,
+                                       'calibration_file': str(path)},
+                               log_dir=tmp_path)
+    try:
+        assert graph.until(lambda: graph.pub.get_subscription_count() > 0 and len(graph.poses) > 10, 20), \
+            proc.output()
+        assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 10), proc.output()
+        out = proc.output()
+        assert str(path) in out and '2026-12-13T12:34:56' in out and 'bags/test_sweep_42' in out, out
+        # Receive path: T_WB T_BF(q) T_FA, not the nominal chain.
+        p_ref, R_ref = calibrated_magnet()
+        p, R = conversions.pose_to_numpy(graph.poses[-1].pose)
+        np.testing.assert_allclose(p, p_ref, atol=1e-9)
+        np.testing.assert_allclose(R, R_ref, atol=1e-9)
+        assert np.linalg.norm(p - peer_magnet(peer)[0]) > 2e-3
+        # Command path: the last servoL target, mapped back through the same transforms, is the
+        # command exactly; the nominal driver would have sent a different pose.
+        p_t = p_ref + np.array([0.012, -0.01, 0.006])
+        m_t = np.array([math.sin(math.radians(6)), 0.0, -math.cos(math.radians(6))])
+
+        def back(pkt):
+            T = T_WB @ ur5_tcp.ur_pose_to_matrix(pkt.pose) @ T_TF @ T_FA
+            return T[:3, 3], T[:3, 2]
+
+        def arrived():
+            pkts = peer.servo_log
+            return (pkts and np.linalg.norm(back(pkts[-1])[0] - p_t) < 1e-9
+                    and np.linalg.norm(calibrated_magnet()[0] - p_t) < 2e-4)
+        assert graph.stream(p_t, m_t, until=arrived, timeout=10), proc.output()
+        p_last, m_last = back(peer.servo_log[-1])
+        np.testing.assert_allclose(p_last, p_t, atol=1e-9)
+        np.testing.assert_allclose(m_last, m_t, atol=1e-9)
+        nominal = ARM.command_to_tcp(p_t, m_t, peer.snapshot()['q']).pose
+        assert np.linalg.norm(ur5_tcp.ur_pose_to_matrix(nominal)[:3, 3]
+                              - ur5_tcp.ur_pose_to_matrix(peer.servo_log[-1].pose)[:3, 3]) > 2e-3
+        # And the reported pose follows the arm through the calibrated chain.
+        assert graph.until(lambda: np.allclose(conversions.pose_to_numpy(graph.poses[-1].pose)[0],
+                                               calibrated_magnet()[0], atol=1e-9), 3)
+        assert np.linalg.norm(conversions.pose_to_numpy(graph.poses[-1].pose)[0] - p_t) < 2e-4
+        assert proc.alive(), proc.output()
+    finally:
+        rc = proc.stop()
+    assert rc == 0, proc.output()
+
+
+@pytest.mark.parametrize('kind, word', [('tilt', 'actuator.axis_tilt.value'), ('rpy', 'base.rpy.value[1]'),
+                                        ('missing', 'cannot read')])
+def test_bad_calibration_file_stops_the_node_naming_file_and_key(tmp_path, kind, word):
+    path = tmp_path / 'bad_cal.yaml'
+    if kind == 'tilt':
+        _write_calibration(path, tilt=[0.01, 0.02, 0.03])
+    elif kind == 'rpy':
+        _write_calibration(path, rpy=[0.0, 'x', 0.0])
+    proc = testing.NodeProcess('matatee_drivers', 'ur5_node', testing.fresh_domain_id(), params_file=CONFIG,
+                               params={'robot_ip': '127.0.0.1', 'calibration_file': str(path)},
+                               log_dir=tmp_path)
+    try:
+        proc.proc.wait(30)
+    finally:
+        rc = proc.stop()
+    assert rc == 2, proc.output()
+    assert str(path) in proc.output() and word in proc.output(), proc.output()

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from matatee_core import rotation
 from matatee_core.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, magnet_pose_from_joints
 from matatee_core.config import default_config_dir, load_rig
 from matatee_core.ur5_kinematics import UnreachableError, joint_motion_cost, ur5_fk, ur5_ik
@@ -228,3 +229,145 @@ def test_step_pose_towards_within_limits_returns_the_target():
     np.testing.assert_array_equal(pose, b)
     with pytest.raises(ValueError, match='max_distance'):
         ur5_tcp.step_pose_towards(a, b, -1.0, 0.01)
+
+
+# ------------------------------------------------------------------ calibrated transforms
+
+TILT = (math.radians(0.9), math.radians(-0.6))                   # rad, (tx, ty)
+OFFSET = (0.0015, -0.0008, 0.0985)                               # m, flange frame
+BASE_SHIFT = (0.002, -0.003, 0.0015)                             # m, {W}
+BASE_TURN = (math.radians(0.2), math.radians(-0.3), math.radians(0.4))   # rad, added to rig rpy
+
+
+def _calibration(rig, tilt=(0.0, 0.0), offset=None, shift=(0.0, 0.0, 0.0), turn=(0.0, 0.0, 0.0)):
+    from matatee_core import calib_file
+    off = [0.0, 0.0, rig.flange_to_magnet] if offset is None else list(offset)
+    data = {'schema_version': 1, 'date': '2026-12-13T12:00:00+00:00', 'source_bag': 'bags/test_sweep',
+            'actuator': {'remanence': {'value': float(rig.actuator.remanence)},
+                         'axis_tilt': {'value': list(tilt)}, 'magnet_offset': {'value': off}},
+            'base': {'xyz': {'value': (np.asarray(rig.arm_base_xyz) + shift).tolist()},
+                     'rpy': {'value': (np.asarray(rig.arm_base_rpy) + turn).tolist()}},
+            'sensors': 'nominal', 'capsule': 'nominal'}
+    return calib_file.resolve_calibration(calib_file.calibration_from_dict(data, 'test'), rig)
+
+
+def _independent_chain(rig, cal):
+    """T_WB and T_FA composed here: R = Rz Ry Rx (scipy), axis tilt R_y(ty) R_x(tx) (scipy)."""
+    T_WB = np.eye(4)
+    T_WB[:3, :3] = Rotation.from_euler('xyz', cal.base_rpy).as_matrix()
+    T_WB[:3, 3] = cal.base_xyz
+    T_FA = np.eye(4)
+    tx, ty = cal.actuator_axis_tilt
+    T_FA[:3, :3] = (Rotation.from_euler('y', ty) * Rotation.from_euler('x', tx)).as_matrix()
+    T_FA[:3, 3] = cal.actuator_magnet_offset
+    return T_WB, T_FA
+
+
+@pytest.mark.parametrize('tool_offset', [[0, 0, 0.1, 0, 0, 0], [0.01, -0.02, 0.07, 0.3, -0.2, 0.5]])
+def test_calibrated_receive_and_inverse_match_numpy_composition(rig, tool_offset):
+    cal = _calibration(rig, TILT, OFFSET, BASE_SHIFT, BASE_TURN)
+    arm = ur5_tcp.arm_from_calibration(cal, tool_offset)
+    T_WB, T_FA = _independent_chain(rig, cal)
+    np.testing.assert_allclose(arm.T_WB, T_WB, atol=1e-15)
+    np.testing.assert_allclose(arm.T_FA, T_FA, atol=1e-15)
+    assert not arm.axial
+    T_FT = ur5_tcp.ur_pose_to_matrix(tool_offset)
+    rng = np.random.default_rng(RNG_SEED + 20)
+    for q in rng.uniform(-math.pi, math.pi, size=(30, 6)):
+        tcp = ur5_tcp.matrix_to_ur_pose(ur5_fk(q) @ T_FT)
+        p, R = arm.magnet_from_tcp(tcp)
+        T_ref = T_WB @ ur5_fk(q) @ T_FA
+        np.testing.assert_allclose(p, T_ref[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(R, T_ref[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(ur5_tcp.ur_pose_to_matrix(arm.tcp_from_magnet(p, R)),
+                                   ur5_fk(q) @ T_FT, atol=1e-12)
+
+
+def test_nominal_calibration_is_the_nominal_arm(rig, arm):
+    from matatee_core import calib_file
+    cal = calib_file.load_calibration(default_config_dir() / 'calibration.yaml', rig)
+    arm_c = ur5_tcp.arm_from_calibration(cal, arm.tool_offset)
+    assert arm_c.axial
+    np.testing.assert_array_equal(arm_c.T_WB, arm.T_WB)
+    np.testing.assert_array_equal(arm_c.T_FA, arm.T_FA)
+    q0 = np.array(DEFAULT_Q_HOME)
+    a = arm.command_to_tcp([0.02, 0.01, 0.34], [0.1, 0.0, -1.0], q0)
+    b = arm_c.command_to_tcp([0.02, 0.01, 0.34], [0.1, 0.0, -1.0], q0)
+    np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def _command(rng, p0):
+    tilt = rng.uniform(0, math.radians(30))
+    az = rng.uniform(-math.pi, math.pi)
+    return (p0 + rng.uniform(-0.05, 0.05, 3),
+            np.array([math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)]))
+
+
+def test_calibrated_commands_round_trip_exactly_and_keep_joint_6(rig, arm):
+    cal = _calibration(rig, TILT, OFFSET, BASE_SHIFT, BASE_TURN)
+    arm_c = ur5_tcp.arm_from_calibration(cal, arm.tool_offset)
+    T_WB, T_FA = _independent_chain(rig, cal)
+    T_TF = np.linalg.inv(ur5_tcp.ur_pose_to_matrix(arm.tool_offset))
+    q0 = np.array(DEFAULT_Q_HOME)
+    p0, _ = arm.magnet_from_joints(q0)
+    rng = np.random.default_rng(RNG_SEED + 21)
+    for _ in range(25):
+        p_a, m_a = _command(rng, p0)
+        tgt = arm_c.command_to_tcp(p_a, m_a, q0)
+        T = T_WB @ ur5_tcp.ur_pose_to_matrix(tgt.pose) @ T_TF @ T_FA
+        np.testing.assert_allclose(T[:3, 3], p_a, atol=1e-9)
+        np.testing.assert_allclose(T[:3, 2], m_a, atol=1e-9)
+        np.testing.assert_allclose(tgt.p_a, p_a, atol=1e-9)
+        assert tgt.q[5] == pytest.approx(q0[5], abs=1e-9)        # the driver's rule
+        # The controller's IK of that TCP pose has the chosen joints among its solutions.
+        sols = ur5_ik(ur5_tcp.ur_pose_to_matrix(tgt.pose) @ T_TF)
+        assert np.min(np.abs(np.angle(np.exp(1j * (sols - tgt.q)))).max(axis=1)) < 1e-8
+        # The nominal reading of the same TCP pose is off by the calibration's difference.
+        p_nom, R_nom = arm.magnet_from_tcp(tgt.pose)
+        assert np.linalg.norm(p_nom - p_a) > 1e-3
+
+
+def test_calibrated_commands_differ_from_nominal_by_the_expected_amount(rig, arm):
+    """One calibration term at a time, against the nominal TCP pose of the same command
+    (TCP = the nominal magnet centre, tool_offset [0, 0, 0.1, 0, 0, 0])."""
+    q0 = np.array(DEFAULT_Q_HOME)
+    p0, _ = arm.magnet_from_joints(q0)
+    rng = np.random.default_rng(RNG_SEED + 22)
+    arms = {k: ur5_tcp.arm_from_calibration(_calibration(rig, **kw), arm.tool_offset)
+            for k, kw in dict(tilt={'tilt': TILT}, offset={'offset': OFFSET},
+                              shift={'shift': BASE_SHIFT}).items()}
+    for _ in range(10):
+        p_a, m_a = _command(rng, p0)
+        nom = ur5_tcp.ur_pose_to_matrix(arm.command_to_tcp(p_a, m_a, q0).pose)
+        # Tilt only: the tool axis leans from the magnet axis by the tilt angle.
+        t = ur5_tcp.ur_pose_to_matrix(arms['tilt'].command_to_tcp(p_a, m_a, q0).pose)
+        ang = rotation.axis_angle_between(t[:3, 2], nom[:3, 2])
+        assert ang == pytest.approx(math.acos(math.cos(TILT[0]) * math.cos(TILT[1])), abs=1e-9)
+        # Offset only: the TCP (nominal magnet centre) is |d - (0, 0, 0.1)| from the magnet.
+        o = ur5_tcp.ur_pose_to_matrix(arms['offset'].command_to_tcp(p_a, m_a, q0).pose)
+        assert np.linalg.norm(o[:3, 3] - nom[:3, 3]) == pytest.approx(
+            np.linalg.norm(np.subtract(OFFSET, [0, 0, 0.1])), abs=1e-9)
+        # Base shift only: the TCP moves by -R_BW shift in {B}, its axis stays.
+        s = ur5_tcp.ur_pose_to_matrix(arms['shift'].command_to_tcp(p_a, m_a, q0).pose)
+        np.testing.assert_allclose(s[:3, 3] - nom[:3, 3], -arm.T_BW[:3, :3] @ BASE_SHIFT, atol=1e-9)
+        np.testing.assert_allclose(s[:3, 2], nom[:3, 2], atol=1e-9)
+
+
+def test_calibrated_ik_with_an_axial_magnet_is_actuator_arms():
+    from matatee_core import calib_arm
+    from matatee_core.actuator_arm import joints_for_magnet
+    geom = ArmGeometry()
+    T_FA = np.eye(4)
+    T_FA[2, 3] = geom.flange_to_magnet
+    q0 = np.array(DEFAULT_Q_HOME)
+    p0, _ = magnet_pose_from_joints(q0, geom)
+    rng = np.random.default_rng(RNG_SEED + 23)
+    for _ in range(10):
+        p_a, m_a = _command(rng, p0)
+        np.testing.assert_allclose(calib_arm.joints_for_magnet_calibrated(p_a, m_a, q0, geom.T_world_base, T_FA),
+                                   joints_for_magnet(p_a, m_a, q0, geom), atol=1e-12)
+    with pytest.raises(UnreachableError):
+        calib_arm.joints_for_magnet_calibrated([0.0, 2.0, 0.3], [0, 0, -1], q0, geom.T_world_base,
+                                               calib_arm.flange_to_magnet_matrix(TILT, OFFSET))
+    with pytest.raises(ValueError, match='T_FA'):
+        calib_arm.joints_for_magnet_calibrated(p0, [0, 0, -1], q0, geom.T_world_base, 2 * T_FA)

@@ -8,6 +8,12 @@ matatee_core.sim_world (exact finite magnets; deliberately not the estimator's m
 Time: by default the sim runs in real time against the wall clock and stamps messages with
 the wall time of each sample. With publish_clock=true it runs `rate_factor` times real time
 and publishes /clock from 0; every other node then needs use_sim_time:=true.
+
+Miscalibrated rig (docs/calibration.md): `calibration_file` is what the rest of the system
+believes (the file the localization node, the controller and ur5_node get): commands become
+joint targets, and /actuator/pose is reported, through its T_WB and T_FA, as ur5_node does.
+`truth_calibration_file` is the physical rig: its actuator Br, T_FA and T_WB make the fields
+at the sensors and the wrench on the capsule. Either empty = the nominal rig.yaml values.
 """
 from __future__ import annotations
 
@@ -28,6 +34,7 @@ from matatee_common import conversions as cv
 from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file
+from matatee_core import calib_file
 from matatee_core import config as core_config
 from matatee_core import sim_scenarios, sim_sensors, sim_world
 from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, MagnetParameters,
@@ -40,6 +47,12 @@ class SimNode(Node):
         P = self.params = Parameters(self)
         P.declare('scenario', 'esophagus', 'scenario name under config/scenarios/ or a YAML path', read_only=True)
         P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
+        P.declare('calibration_file', '', 'rig calibration the software believes (base T_WB, flange-to-magnet '
+                  'T_FA: commands and /actuator/pose as ur5_node converts them); config/ or a path; '
+                  'empty = nominal rig.yaml', read_only=True)
+        P.declare('truth_calibration_file', '', 'calibration YAML of the simulated PHYSICAL rig (actuator Br, '
+                  'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal rig.yaml',
+                  read_only=True)
         P.declare('seed', -1, 'seed of the noise of every sample; -1 = the scenario\'s own', lo=-1, read_only=True)
         P.declare('rig_seed', 2026, 'seed of the sensors\' offset/gain/misalignment errors (the simulated rig\'s own, '
                   'fixed across scenarios so one calibration serves them all); -1 = drawn from seed', lo=-1,
@@ -83,6 +96,7 @@ class SimNode(Node):
             gyro_noise_density=P.imu_gyro_noise_density,
             roll_pitch_noise_std=P.imu_tilt_noise_std, roll_pitch_bias_std=P.imu_tilt_bias_std)
         overrides = {} if P.seed < 0 else {'seed': P.seed}
+        overrides.update(self._calibrations(P.calibration_file, P.truth_calibration_file))
         if P.rig_seed >= 0:
             overrides['rig_seed'] = P.rig_seed
         self.world = sim_scenarios.build_world(self.scenario, config=cfg, **overrides)
@@ -116,6 +130,40 @@ class SimNode(Node):
         self.get_logger().info(
             f'scenario {self.scenario.name!r}: {self.scenario.description} ({self.scenario.duration:g} s, '
             f'seed {self.world.config.seed}, {"clock x%g" % P.rate_factor if P.publish_clock else "real time"})')
+        for line in self.calibration_lines:
+            self.get_logger().info(line)
+
+    def _calibrations(self, believed, truth):
+        """SimConfig overrides of the believed and true arm geometry and Br (none when both
+        files are empty: the nominal sim, unchanged). ConfigError names a bad file and key."""
+        self.calibration_lines = []
+        if not believed and not truth:
+            return {}
+
+        def load(name, what):
+            if not name:
+                cal = calib_file.nominal_calibration(self.rig)
+                self.calibration_lines.append(f'{what}: nominal (rig.yaml)')
+                return cal
+            path = calib_file.calibration_path(name)
+            cal = calib_file.load_calibration(path, self.rig)
+            self.calibration_lines.append(
+                f'{what}: {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): actuator Br '
+                f'{cal.actuator_remanence:.4f} T, magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
+                f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg, base xyz '
+                f'{np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad')
+            return cal
+
+        bel = load(believed, 'believed calibration (commands, /actuator/pose)')
+        tru = load(truth, 'true rig (physics)')
+
+        def nested(T):
+            return tuple(tuple(float(v) for v in row) for row in T)
+        return dict(arm_base_pose_world=nested(bel.base_transform),
+                    flange_to_magnet_transform=nested(bel.flange_to_magnet_transform),
+                    true_arm_base_pose_world=nested(tru.base_transform),
+                    true_flange_to_magnet_transform=nested(tru.flange_to_magnet_transform),
+                    true_actuator_remanence=float(tru.actuator_remanence))
 
     # ---------------------------------------------------------------- latched rig description
     def _publish_latched(self):

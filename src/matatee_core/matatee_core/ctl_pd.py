@@ -36,6 +36,14 @@ actuator 200 mm from the 3.8 A m^2 capsule (PAPER-NOTES item 8):
     short axes, ~m L^2 / 12 = 8e-6 kg m^2 for 58 mm and 30 g
     (2 sqrt(Kpo I) = 8e-4).
   - velocity_deadband = 0.01 m/s: the paper's propulsion speed (200 mm in 20 s).
+
+Force saturation (not in the paper): force_limit caps |f_d + f_g|, the part of
+the request beyond gravity compensation, keeping its direction. A PD law asks
+Kp e_p: with Kp = 40 N/m the paper's 100 mm initial offset asks for 4 N, five
+times what the actuator can give at 200 mm. Eq. 20 then chases an unreachable
+wrench: the actuator dives to the least distance, the vertical pull presses
+the probe on its guide and friction stalls it (bench_closed_loop_offline:
+4.2 mm off the line with no limit, 1.5 mm with 0.3 N). Default inf = the paper.
 """
 
 import math
@@ -96,7 +104,8 @@ class PDGains:
     a 3x3 matrix in {W}. See the module docstring for how defaults were chosen.
 
     kp: N/m, kd: N s/m, kpo: N m/rad, kdo: N m s/rad,
-    velocity_deadband: m/s, below which eq. 17's direction is ramped to zero.
+    velocity_deadband: m/s, below which eq. 17's direction is ramped to zero;
+    force_limit: N, cap of |f_d + f_g| (module docstring); inf = none.
     """
 
     kp: object = 15.0
@@ -104,6 +113,7 @@ class PDGains:
     kpo: object = 0.02
     kdo: object = 1e-3
     velocity_deadband: float = 0.01
+    force_limit: float = math.inf
 
     def __post_init__(self):
         mats = []
@@ -124,6 +134,13 @@ class PDGains:
         if v == 0.0:
             raise ValueError('velocity_deadband must be > 0 (eq. 17 is undefined at rest)')
         object.__setattr__(self, 'velocity_deadband', v)
+        try:
+            lim = float(self.force_limit)
+        except (TypeError, ValueError):
+            raise ValueError(f'force_limit must be a real number, got {self.force_limit!r}') from None
+        if math.isnan(lim) or lim <= 0.0:
+            raise ValueError(f'force_limit must be > 0 (inf = no limit), got {self.force_limit!r}')
+        object.__setattr__(self, 'force_limit', lim)
         for K in mats:
             K.setflags(write=False)
         object.__setattr__(self, '_matrices', tuple(mats))
@@ -239,8 +256,8 @@ def pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction,
         tau_d = Kpo e_o + Kdo de_o,
 
     f_res from friction_force(p_c_dot, friction, gains.velocity_deadband)
-    (eq. 17). mass in kg, friction (f_res magnitude) in N, gravity in m/s^2
-    ({W}, z up). Returns (f_d (N), tau_d (N m)).
+    (eq. 17); then |f_d + f_g| is capped at gains.force_limit. mass in kg,
+    friction (f_res magnitude) in N, gravity in m/s^2 ({W}, z up). Returns (f_d (N), tau_d (N m)).
     """
     if not isinstance(gains, PDGains):
         raise ValueError(f'gains must be a PDGains, got {type(gains).__name__}')
@@ -253,6 +270,10 @@ def pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction,
     Kp, Kd, Kpo, Kdo = gains.matrices()
     f_g = mass * g
     f_res = friction_force(p_c_dot, friction, gains.velocity_deadband)
-    f_d = Kp @ e_p + Kd @ de_p - f_g - f_res
+    f_fb = Kp @ e_p + Kd @ de_p - f_res
+    n = math.sqrt(float(f_fb @ f_fb))
+    if n > gains.force_limit:
+        f_fb = f_fb * (gains.force_limit / n)
+    f_d = f_fb - f_g
     tau_d = Kpo @ e_o + Kdo @ de_o
     return f_d, tau_d

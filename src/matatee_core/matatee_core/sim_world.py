@@ -26,6 +26,15 @@ Speed (bench/bench_sim.py): the exact magpylib wrench costs ~0.23 ms, so it is
 evaluated only when the capsule has moved 0.5 mm relative to the actuator
 (first-order extrapolation with the exact gradient in between, sim_magnets);
 the array's exact fields are cached per magnet while it does not move.
+
+Believed vs true rig (docs/calibration.md, "Simulating a miscalibrated rig"): the arm
+geometry in SimConfig (arm_base_pose_world, flange_to_magnet or flange_to_magnet_transform)
+is what the software believes - a magnet command becomes a joint target through it, as
+ur5_node converts it, and actuator_pose() is reported through it from the joints. The
+optional true_* fields are the physical rig: the fields at the sensors and the wrench on the
+capsule come from the magnet at T_WB_true T_BF(q) T_FA_true with remanence
+true_actuator_remanence (calib_arm). All None (the default): truth = belief, and the code
+path is the nominal one (actuator_arm), unchanged.
 """
 from __future__ import annotations
 
@@ -37,7 +46,9 @@ import numpy as np
 
 from .actuator_arm import (DEFAULT_BASE_POSE_WORLD, DEFAULT_FLANGE_TO_MAGNET, DEFAULT_Q_HOME,
                            ArmGeometry, ArmServo, UnreachableError, joints_for_magnet)
+from . import calib_arm
 from .rotation import rpy_to_matrix
+from .ur5_kinematics import ur5_fk
 from .sim_contacts import TUBE_DEFAULTS, ContactParams, HeldPose, PlateContact, TubeContact
 from .sim_magnets import CapsuleWrench, capsule_energy_exact
 from .sim_probe import ProbeBody, ProbeParams, TetherParams, _cross
@@ -84,6 +95,12 @@ class SimConfig:
     actuator_box_hi: tuple = (0.30, 0.30, 0.50)            # m
     actuator_position: tuple = (0.0, 0.0, 0.35)            # m, initial actuator centre
     actuator_axis: tuple = (0.0, 0.0, -1.0)                # initial magnet axis, {W}
+    # believed vs true rig (module docstring): None = believed model / truth = belief
+    flange_to_magnet_transform: Optional[tuple] = None     # 4x4 T_FA believed (flange frame);
+                                                           # None = flange_to_magnet along tool z
+    true_arm_base_pose_world: Optional[tuple] = None       # 4x4 T_WB of the physical arm
+    true_flange_to_magnet_transform: Optional[tuple] = None  # 4x4 T_FA of the physical magnet
+    true_actuator_remanence: Optional[float] = None        # T, physical Br (None = actuator_remanence)
     # probe and surroundings
     contact: str = 'free'                    # one of CONTACT_MODELS
     probe_position: tuple = (0.0, 0.0, 0.10)  # m, initial capsule centre
@@ -117,6 +134,40 @@ class SimConfig:
             raise ValueError('SimConfig.sensor_positions must be (N,3)')
         if self.arm_rate > self.physics_rate:
             raise ValueError(f'SimConfig.arm_rate {self.arm_rate!r} exceeds physics_rate {self.physics_rate!r}')
+        for name in ('flange_to_magnet_transform', 'true_arm_base_pose_world',
+                     'true_flange_to_magnet_transform'):
+            if getattr(self, name) is not None:
+                calib_arm.rigid_transform(getattr(self, name), f'SimConfig.{name}')
+        if self.true_actuator_remanence is not None:
+            br = float(self.true_actuator_remanence)
+            if not math.isfinite(br) or br == 0.0:   # < 0: magnetized against the axis, allowed
+                raise ValueError(f'SimConfig.true_actuator_remanence must be finite and non-zero, '
+                                 f'got {self.true_actuator_remanence!r}')
+
+    def arm_chain(self):
+        """(T_WB, T_FA) believed and (T_WB, T_FA) true, 4x4 each, or None when the nominal
+        model (actuator_arm: a magnet on the tool axis, truth = belief) describes both."""
+        bel_B = ArmGeometry(base_pose_world=self.arm_base_pose_world,
+                            flange_to_magnet=self.flange_to_magnet).T_world_base
+        if self.flange_to_magnet_transform is None:
+            bel_A = np.eye(4)
+            bel_A[2, 3] = float(self.flange_to_magnet)
+        else:
+            bel_A = np.asarray(self.flange_to_magnet_transform, dtype=float)
+        tru_B = bel_B if self.true_arm_base_pose_world is None else ArmGeometry(
+            base_pose_world=self.true_arm_base_pose_world, flange_to_magnet=0.0).T_world_base
+        tru_A = (bel_A if self.true_flange_to_magnet_transform is None
+                 else np.asarray(self.true_flange_to_magnet_transform, dtype=float))
+        if (calib_arm.axial_offset(bel_A) == float(self.flange_to_magnet)
+                and np.array_equal(tru_B, bel_B) and np.array_equal(tru_A, bel_A)):
+            return None
+        return (np.array(bel_B), bel_A.copy()), (np.array(tru_B), tru_A.copy())
+
+    @property
+    def physical_actuator_remanence(self):
+        """Br (T) of the simulated magnet: true_actuator_remanence, else actuator_remanence."""
+        return float(self.actuator_remanence if self.true_actuator_remanence is None
+                     else self.true_actuator_remanence)
 
 
 def sim_config_from_rig(rig, use_rig_arm_base=False, **overrides):
@@ -191,6 +242,11 @@ class SimWorld:
     actuator_script: t -> (p_a, m_a) or None; when given, the actuator
     follows it (sampled at the arm rate) and command_actuator is refused.
     disturbances: Disturbance list.
+
+    With the believed and true arm geometry different (SimConfig.arm_chain), the arm is
+    driven through the believed one (calib_arm.joints_for_magnet_calibrated, joint 6 kept
+    as ur5_node does) and the magnet physics uses the true one: actuator_pose() is the
+    believed (reported) pose, actuator_true_pose() the physical one.
     """
 
     def __init__(self, config: SimConfig, *, held_pose: Callable | None = None,
@@ -213,6 +269,9 @@ class SimWorld:
         self._script = actuator_script
         self._p_a = np.asarray(cfg.actuator_position, float)
         self._R_a = None
+        self._chain = cfg.arm_chain()
+        self._reported = None          # (p_a, R_a) believed, when self._chain
+        Br = cfg.physical_actuator_remanence
         if cfg.actuator_present:
             geom = ArmGeometry(base_pose_world=cfg.arm_base_pose_world,
                                flange_to_magnet=cfg.flange_to_magnet)
@@ -220,13 +279,16 @@ class SimWorld:
                       else (cfg.actuator_position, cfg.actuator_axis))
             self._check_actuator_target(p0, m0)
             try:
-                q0 = joints_for_magnet(np.asarray(p0, float), np.asarray(m0, float),
-                                       np.asarray(cfg.arm_q_home, float), geom)
+                q0 = self._joints_for(np.asarray(p0, float), np.asarray(m0, float),
+                                      np.asarray(cfg.arm_q_home, float), geom)
             except UnreachableError as exc:
                 raise ValueError(f'initial actuator pose unreachable: {exc}') from None
             self.arm = ArmServo(geom, q0)
-            self._p_a, self._R_a = (np.asarray(a) for a in self.arm.pose())
-        self._target = None if self.arm is None else (self._p_a.copy(), self._R_a[:, 2].copy())
+            self._update_arm_pose()
+        self._target = None
+        if self.arm is not None:
+            p_rep, R_rep = self.actuator_pose()
+            self._target = (p_rep, R_rep[:, 2].copy())
 
         # probe and contact
         R_c0 = rpy_to_matrix(*cfg.probe_rpy)
@@ -237,7 +299,7 @@ class SimWorld:
         wrench = None
         if self.arm is not None and cfg.contact in ('plates', 'tube', 'free'):
             wrench = CapsuleWrench(pr.magnet_size, self._j_c, cfg.actuator_diameter,
-                                   cfg.actuator_length, cfg.actuator_remanence,
+                                   cfg.actuator_length, Br,
                                    n_gauss=cfg.wrench_gauss, refresh_distance=cfg.wrench_refresh)
         self.wrench = wrench
         if cfg.contact == 'held':
@@ -263,7 +325,7 @@ class SimWorld:
         self.array = MagnetArrayModel(
             np.asarray(cfg.sensor_positions, float), cfg.array, r_array, cfg.earth_field,
             capsule=(pr.magnet_size, self._j_c) if self.capsule_present else None,
-            actuator=((cfg.actuator_diameter, cfg.actuator_length, cfg.actuator_remanence)
+            actuator=((cfg.actuator_diameter, cfg.actuator_length, Br)
                       if self.arm is not None else None),
             cal_rng=None if cfg.rig_seed is None else np.random.default_rng(int(cfg.rig_seed)))
         self.imu = ImuModel(cfg.imu, r_imu, cfg.gravity) if self.capsule_present else None
@@ -299,8 +361,7 @@ class SimWorld:
             adt = self._arm_every * dt
             if not self.arm.at_target():
                 self.arm.step(adt)
-                p_a, R_a = self.arm.pose()
-                self._p_a, self._R_a = np.asarray(p_a), np.asarray(R_a)
+                self._update_arm_pose()
         if self.body is not None:
             pf, pp = self._push_force(self.t)
             self.body.step(dt, self._p_a if self.arm is not None else None, self._R_a, pf, pp)
@@ -319,6 +380,24 @@ class SimWorld:
             self._imu_queue.append(self._imu_sample(t))
 
     # ---------------------------------------------------------------- actuator
+    def _joints_for(self, p, m, q_current, geom):
+        """The joint target of a magnet command, through the believed geometry."""
+        if self._chain is None:
+            return joints_for_magnet(p, m, q_current, geom)
+        (T_WB, T_FA), _ = self._chain
+        return calib_arm.joints_for_magnet_calibrated(p, m, q_current, T_WB, T_FA, geom.limits)
+
+    def _update_arm_pose(self):
+        """Physical magnet pose (and the believed one) from the arm's joints."""
+        if self._chain is None:
+            p_a, R_a = self.arm.pose()
+            self._p_a, self._R_a = np.asarray(p_a), np.asarray(R_a)
+            return
+        (bel_B, bel_A), (tru_B, tru_A) = self._chain
+        T_BF = ur5_fk(self.arm.q)
+        self._p_a, self._R_a = calib_arm.magnet_pose_from_flange(T_BF, tru_B, tru_A)
+        self._reported = calib_arm.magnet_pose_from_flange(T_BF, bel_B, bel_A)
+
     def _check_actuator_target(self, p_a, m_a):
         p = np.asarray(p_a, dtype=float)
         m = np.asarray(m_a, dtype=float)
@@ -334,7 +413,10 @@ class SimWorld:
     def _set_arm_target(self, p_a, m_a):
         p, m = self._check_actuator_target(p_a, m_a)
         try:
-            self.arm.set_target(p, m)
+            if self._chain is None:
+                self.arm.set_target(p, m)
+            else:
+                self.arm.set_target_joints(self._joints_for(p, m, self.arm.q, self.arm.geometry))
         except UnreachableError as exc:
             raise ValueError(f'actuator pose unreachable: {exc}') from None
         self._target = (p, m)
@@ -350,7 +432,17 @@ class SimWorld:
         self._set_arm_target(p_a, m_a)
 
     def actuator_pose(self):
-        """Actual actuator (p_a (3,), R_a (3,3)) in {W} (None, None if absent)."""
+        """Actual actuator (p_a (3,), R_a (3,3)) in {W} as the driver reports it: through the
+        believed geometry from the joints (None, None if absent)."""
+        if self.arm is None:
+            return None, None
+        if self._chain is not None:
+            return self._reported[0].copy(), self._reported[1].copy()
+        return self._p_a.copy(), self._R_a.copy()
+
+    def actuator_true_pose(self):
+        """The physical magnet's (p_a, R_a) in {W} (true_* geometry; = actuator_pose() when
+        truth = belief); (None, None) if absent."""
         if self.arm is None:
             return None, None
         return self._p_a.copy(), self._R_a.copy()
@@ -408,7 +500,7 @@ class SimWorld:
             cfg = self.config
             e += capsule_energy_exact(self._p_c, self._R_c, cfg.probe.magnet_size, self._j_c,
                                       self._p_a, self._R_a, cfg.actuator_diameter,
-                                      cfg.actuator_length, cfg.actuator_remanence)
+                                      cfg.actuator_length, cfg.physical_actuator_remanence)
         return e
 
     def _push_force(self, t):

@@ -180,3 +180,28 @@ def test_gain_validation():
         pd_wrench(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), PDGains(),
                   mass=0.03, friction=float('nan'))
     assert PDGains(kp=np.array([1.0, 2.0, 3.0])) == PDGains(kp=(1.0, 2.0, 3.0))
+
+
+def test_force_limit_caps_the_request_beyond_gravity_keeping_its_direction():
+    gains = PDGains(kp=40.0, kd=0.0, kpo=0.0, kdo=0.0, force_limit=0.3)
+    # 100 mm off in y and 1 mm low: Kp e_p = (0, -4, 0.04) N, |.| = 4.0002 N
+    f, _ = pd_wrench([0, -0.1, 0.001], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], gains,
+                     mass=0.03, friction=0.0, gravity=G)
+    fb = f - np.array([0.0, 0.0, 0.03 * 9.81])          # remove the gravity compensation
+    assert np.linalg.norm(fb) == pytest.approx(0.3, rel=1e-12)
+    np.testing.assert_allclose(fb / 0.3, np.array([0, -4, 0.04]) / math.hypot(4, 0.04), atol=1e-12)
+    # below the cap: untouched (the paper's law)
+    f_small, _ = pd_wrench([0.001, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], gains,
+                           mass=0.03, friction=0.0, gravity=G)
+    np.testing.assert_allclose(f_small, [0.04, 0, 0.03 * 9.81], atol=1e-12)
+    # default: no cap
+    f_inf, _ = pd_wrench([0, -0.1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0],
+                         PDGains(kp=40.0), mass=0.0, friction=0.0, gravity=G)
+    np.testing.assert_allclose(f_inf, [0, -4, 0], atol=1e-12)
+
+
+def test_force_limit_validation():
+    for bad in (0.0, -1.0, float('nan'), 'x'):
+        with pytest.raises(ValueError, match='force_limit'):
+            PDGains(force_limit=bad)
+    assert PDGains(force_limit=float('inf')).force_limit == math.inf
