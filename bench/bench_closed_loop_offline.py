@@ -1,12 +1,22 @@
 """Offline closed loop of the `line` scenario (paper Sec. V-C, Fig. 9), no ROS:
 sim_world.SimWorld (config/rig.yaml, config/scenarios/line.yaml) + the controller node's
 whole cycle (matatee_control.control_loop.ControlLoop, parameters from
-config/controller_node.yaml), the estimate = ground truth + small Gaussian noise at 100 Hz,
-the actuator commanded with SimWorld.command_actuator and measured with actuator_pose.
+config/controller_node.yaml), the estimate = ground truth + an error at 100 Hz, the actuator
+commanded with SimWorld.command_actuator and measured with actuator_pose.
+
+Two estimate-error models, each a row of the table:
+  - white: independent Gaussian errors each sample (--noise m on the position, --noise / 50 mm
+    rad on each magnet-axis component), the idealized estimator;
+  - correlated: a first-order Gauss-Markov error of std --live-noise m and --live-angle rad with
+    correlation time --live-tau s, the figures measured on the live loop's /probe/state against
+    /sim/ground_truth (bringup line, team filter: 0.66-0.81 mm and 0.010-0.013 rad per axis,
+    sample-to-sample steps 0.13 mm and 0.0025 rad, i.e. tau ~0.5 s). This row predicts the
+    closed loop through DDS (bench_closed_loop.py); the gap between the rows is what slowly
+    wandering estimates cost this loop.
 
 Prints a table with the paper's figures and our targets; writes
 bench/results/closed_loop_offline.json. Options: --duration s, --noise m, --seeds n,
---set name=value (override a controller_node.yaml parameter, repeatable).
+--set name=value (override a controller_node.yaml parameter, repeatable), --models.
 """
 from __future__ import annotations
 
@@ -73,7 +83,24 @@ def make_loop(p, rig):
         max_dt=p['max_dt']))
 
 
-def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False):
+class EstimateError:
+    """Position (m) and magnet-axis (rad per component) error of the estimate: white when
+    tau = 0, else first-order Gauss-Markov with correlation time tau (s), stationary std."""
+
+    def __init__(self, rng, pos_std, axis_std, tau, dt):
+        self.rng, self.pos_std, self.axis_std = rng, pos_std, axis_std
+        self.a = math.exp(-dt / tau) if tau > 0 else 0.0
+        self.b = math.sqrt(1.0 - self.a ** 2)
+        self.e_p = rng.normal(0.0, pos_std, 3) if tau > 0 else np.zeros(3)
+        self.e_m = rng.normal(0.0, axis_std, 3) if tau > 0 else np.zeros(3)
+
+    def __call__(self):
+        self.e_p = self.a * self.e_p + self.b * self.rng.normal(0.0, self.pos_std, 3)
+        self.e_m = self.a * self.e_m + self.b * self.rng.normal(0.0, self.axis_std, 3)
+        return self.e_p, self.e_m
+
+
+def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, axis_noise=None, tau=0.0):
     rig = core_config.load_rig(str(ROOT / 'config' / 'rig.yaml'))
     scn = sim_scenarios.load_scenario(str(ROOT / 'config' / 'scenarios' / 'line.yaml'))
     cfg = sim_world.sim_config_from_rig(rig, use_rig_arm_base=True)
@@ -82,6 +109,7 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False):
     path = LinePath(tr.start, tr.end, tr.speed, tr.moment, t0=start_delay)
     loop = make_loop(p, rig)
     rng = np.random.default_rng(seed)
+    error = EstimateError(rng, noise, noise / 0.05 if axis_noise is None else axis_noise, tau, 1.0 / rate)
     log = []
     refused = 0
     dt = 1.0 / rate
@@ -92,9 +120,9 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False):
         tgt = path.target(t)
         loop.on_target(t, tgt.p_d, tgt.m_d)
         p_c, R_c = world.ground_truth()
-        m_c = R_c[:, 2] + rng.normal(0.0, noise / 0.05, 3)     # ~noise m over a 50 mm lever
-        cmd = loop.on_state(t, t, p_c + rng.normal(0.0, noise, 3), m_c / np.linalg.norm(m_c),
-                            'TRACKING')
+        e_p, e_m = error()
+        m_c = R_c[:, 2] + e_m
+        cmd = loop.on_state(t, t, p_c + e_p, m_c / np.linalg.norm(m_c), 'TRACKING')
         if cmd is not None and not cmd.holding:
             try:
                 world.command_actuator(cmd.p_a, cmd.m_a)
@@ -138,7 +166,11 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=None, help='s (default: the scenario, 20)')
-    ap.add_argument('--noise', type=float, default=3e-4, help='m, std of the position estimate noise')
+    ap.add_argument('--noise', type=float, default=3e-4, help='m, std of the white position error')
+    ap.add_argument('--live-noise', type=float, default=7e-4, help='m, std of the correlated position error')
+    ap.add_argument('--live-angle', type=float, default=0.011, help='rad, std of the correlated axis error')
+    ap.add_argument('--live-tau', type=float, default=0.5, help='s, correlation time of the correlated error')
+    ap.add_argument('--models', default='white,correlated', help='estimate-error models to run')
     ap.add_argument('--seeds', type=int, default=2)
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE')
     ap.add_argument('--verbose', action='store_true')
@@ -146,26 +178,46 @@ def main(argv=None):
     a = ap.parse_args(argv)
     p = load_params(a.set)
     duration = a.duration or 20.0
+    models = {'white': dict(noise=a.noise, axis_noise=a.noise / 0.05, tau=0.0),
+              'correlated': dict(noise=a.live_noise, axis_noise=a.live_angle, tau=a.live_tau)}
+    chosen = [m.strip() for m in a.models.split(',') if m.strip()]
+    for m in chosen:
+        if m not in models:
+            ap.error(f'--models: unknown model {m!r} (known: {", ".join(models)})')
     t0 = time.time()
-    runs = [run(p, s, duration, a.noise, verbose=a.verbose) for s in range(a.seeds)]
-    lat = np.array([r['lateral_mm_mean'] for r in runs])
-    ang = np.array([r['angle_deg_mean'] for r in runs])
-    print(f'offline closed loop, line scenario, {duration:g} s, estimate noise {a.noise*1e3:g} mm, '
-          f'{a.seeds} seeds, overrides {a.set or "none"}, {time.time() - t0:.0f} s wall')
-    print(f'{"metric (t >= 10 s)":34s} {"measured":>18s} {"target":>8s} {"paper":>14s}')
-    print(f'{"lateral |y| error, mm":34s} {lat.mean():8.2f} +- {np.mean([r["lateral_mm_std"] for r in runs]):6.2f}'
-          f' {TARGET["lateral_mm"]:8.2f} {PAPER["lateral_mm"][0]:6.2f} +- {PAPER["lateral_mm"][1]:.2f}')
-    print(f'{"magnet axis angle error, deg":34s} {ang.mean():8.2f} +- {np.mean([r["angle_deg_std"] for r in runs]):6.2f}'
-          f' {TARGET["angle_deg"]:8.2f} {PAPER["angle_deg"][0]:6.2f} +- {PAPER["angle_deg"][1]:.2f}')
-    for r in runs:
-        print(f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
-              f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg, '
-              f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
-              f'refused {r["commands_refused"]}, statuses {r["status_counts"]}, final {np.round(r["final_position"], 3).tolist()}')
+    results = {}
+    for m in chosen:
+        kw = models[m]
+        results[m] = [run(p, s, duration, kw['noise'], verbose=a.verbose, axis_noise=kw['axis_noise'],
+                          tau=kw['tau']) for s in range(a.seeds)]
+    print(f'offline closed loop, line scenario, {duration:g} s, {a.seeds} seeds, overrides '
+          f'{a.set or "none"}, {time.time() - t0:.0f} s wall')
+    print(f'{"estimate error model":44s} {"lateral |y|, mm":>16s} {"axis, deg":>14s} {"target":>12s} '
+          f'{"paper":>26s}')
+    summary = {}
+    for m in chosen:
+        runs = results[m]
+        kw = models[m]
+        lat = np.array([r['lateral_mm_mean'] for r in runs])
+        ang = np.array([r['angle_deg_mean'] for r in runs])
+        lat_sd = float(np.mean([r['lateral_mm_std'] for r in runs]))
+        ang_sd = float(np.mean([r['angle_deg_std'] for r in runs]))
+        label = (f'{m}: {kw["noise"] * 1e3:g} mm, {math.degrees(kw["axis_noise"]):.2f} deg'
+                 + (f', tau {kw["tau"]:g} s' if kw['tau'] > 0 else ''))
+        print(f'{label:44s} {lat.mean():7.2f} +- {lat_sd:5.2f} {ang.mean():6.2f} +- {ang_sd:4.2f} '
+              f'{TARGET["lateral_mm"]:5.1f} mm {TARGET["angle_deg"]:3.1f} deg '
+              f'{PAPER["lateral_mm"][0]:5.2f} +- {PAPER["lateral_mm"][1]:.2f} mm, '
+              f'{PAPER["angle_deg"][0]:.2f} deg')
+        for r in runs:
+            print(f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
+                  f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg, '
+                  f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
+                  f'refused {r["commands_refused"]}, statuses {r["status_counts"]}')
+        summary[m] = {'error_model': kw, 'runs': runs, 'lateral_mm_mean': float(lat.mean()),
+                      'lateral_mm_std': lat_sd, 'angle_deg_mean': float(ang.mean()), 'angle_deg_std': ang_sd}
     if not a.no_json:
-        out = {'duration': duration, 'noise': a.noise, 'overrides': a.set, 'paper': PAPER,
-               'target': TARGET, 'runs': runs,
-               'lateral_mm_mean': float(lat.mean()), 'angle_deg_mean': float(ang.mean())}
+        out = {'duration': duration, 'seeds': a.seeds, 'overrides': a.set, 'paper': PAPER,
+               'target': TARGET, 'models': summary}
         (ROOT / 'bench' / 'results' / 'closed_loop_offline.json').write_text(json.dumps(out, indent=2))
 
 

@@ -52,11 +52,15 @@ def trajectory_params(scn) -> dict | None:
     return params
 
 
+#: The calibration of the simulated rig (config/), given to every node of a run.
+SIM_CALIBRATION = 'calibration_sim.yaml'
+
+
 class Bringup:
     """The processes of one run; `run()` blocks until the scenario ends or a signal stops it."""
 
     def __init__(self, scenario: str, *, filter_name='team', domain_id=None, out_dir=None,
-                 record=True, rate_factor=1.0, seed=-1, log=print):
+                 record=True, rate_factor=1.0, seed=-1, log=print, truth_calibration=''):
         self.config_dir = core_config.default_config_dir()
         path = Path(scenario)
         if not path.suffix:
@@ -71,6 +75,7 @@ class Bringup:
         self.record = record
         self.rate_factor = float(rate_factor)
         self.seed = int(seed)
+        self.truth_calibration = str(truth_calibration or '')
         self.log = log
         self.nodes: list[NodeProcess] = []
         self._stopping = False
@@ -95,15 +100,18 @@ class Bringup:
         if self.record:
             self.recorder = self._start('matatee_drivers', 'recorder_node',
                                         {'bag_path': str(self.bag_dir), 'scenario': scn.name})
+        # One calibration for every node, as on a real rig; the sim rig's sensors carry fixed
+        # errors (sim_node rig_seed) and this file is their calibration. The sim's physical truth
+        # is nominal unless truth_calibration names a miscalibrated rig.
+        cal = {'calibration_file': SIM_CALIBRATION}
         self.sim = self._start('matatee_sim', 'sim_node',
                                {'scenario': str(self.scenario_path), 'exit_on_end': True,
-                                'publish_clock': True, 'rate_factor': self.rate_factor, 'seed': self.seed})
+                                'publish_clock': True, 'rate_factor': self.rate_factor, 'seed': self.seed,
+                                'truth_calibration_file': self.truth_calibration, **cal})
         if scn.probe.contact != 'absent':
-            # The sim rig's sensors carry fixed errors (sim_node rig_seed): use their calibration.
-            self._start('matatee_localization', 'localization_node',
-                        {'filter': self.filter, 'calibration_file': 'calibration_sim.yaml'})
+            self._start('matatee_localization', 'localization_node', {'filter': self.filter, **cal})
         if scn.actuator.drive == 'controller':
-            self._start('matatee_control', 'controller_node')
+            self._start('matatee_control', 'controller_node', cal)
         traj = trajectory_params(scn)
         if traj is not None and scn.actuator.drive == 'controller':
             self._start('matatee_control', 'trajectory_node', traj)
@@ -237,10 +245,16 @@ def main(argv=None) -> int:
     parser.add_argument('--rate', type=float, default=1.0,
                         help='sim seconds per wall second (default 1: real time; the graph runs on /clock)')
     parser.add_argument('--timeout', type=float, default=None, help='wall seconds before giving up')
+    parser.add_argument('--truth-calibration', default='',
+                        help='calibration YAML of the simulated physical rig (actuator Br, axis tilt, '
+                             'magnet offset, base); the nodes keep believing config/' + SIM_CALIBRATION)
     args = parser.parse_args(argv)
     try:
+        if args.truth_calibration and not Path(args.truth_calibration).is_file():
+            raise FileNotFoundError(f'--truth-calibration: no such file: {args.truth_calibration}')
         run = Bringup(args.scenario, filter_name=args.filter, domain_id=args.domain_id,
-                      out_dir=args.out, record=not args.no_record, rate_factor=args.rate, seed=args.seed)
+                      out_dir=args.out, record=not args.no_record, rate_factor=args.rate, seed=args.seed,
+                      truth_calibration=str(Path(args.truth_calibration).resolve()) if args.truth_calibration else '')
     except (core_config.ConfigError, ValueError, FileNotFoundError) as exc:
         print(f'bringup: {exc}', file=sys.stderr)
         return 2
