@@ -37,6 +37,45 @@ def pooled(pairs):
     return mean, float(math.sqrt(max(np.mean(s ** 2 + m ** 2) - mean ** 2, 0.0)))
 
 
+RECOVERED_MM = 5.0     # mm: a push is recovered when the probe is back within this of the line
+
+
+def push_recovery(gt_t, gt_p, scenario, line_y=0.0):
+    """Per disturbance of the scenario, from the ground truth (the paper timed its pushes on
+    video): start (s), peak lateral offset from the line y = line_y (mm), recovery time (s
+    from the start until the probe is first back within RECOVERED_MM of the line after the
+    push ended; nan if never) and the mean offset from then to the next push (mm). The start
+    is found as the sim finds it: the first sample past at_time, or with travel along
+    travel_axis from the scenario's start position >= at_travel, after the previous push."""
+    out = []
+    t_free = gt_t[0]
+    lateral = np.abs(gt_p[:, 1] - line_y) * 1e3
+    start = np.asarray(scenario.probe.position, float)
+    starts = []
+    for d in scenario.disturbances:
+        if d.at_time is not None:
+            hit = (gt_t >= d.at_time) & (gt_t >= t_free)
+        else:
+            hit = ((gt_p - start) @ np.asarray(d.travel_axis, float) >= d.at_travel) & (gt_t >= t_free)
+        i0 = int(np.argmax(hit)) if hit.any() else None
+        starts.append(None if i0 is None else gt_t[i0])
+        if i0 is not None:
+            t_free = gt_t[i0] + d.duration
+    for k, (d, t0) in enumerate(zip(scenario.disturbances, starts)):
+        if t0 is None:
+            out.append({'start_s': math.nan, 'peak_mm': math.nan, 'recovery_s': math.nan,
+                        'after_mm': math.nan})
+            continue
+        t_next = next((t for t in starts[k + 1:] if t is not None), gt_t[-1])
+        span = (gt_t >= t0) & (gt_t <= t_next)
+        back = np.flatnonzero(span & (gt_t >= t0 + d.duration) & (lateral < RECOVERED_MM))
+        rec = float(gt_t[back[0]] - t0) if back.size else math.nan
+        after = span & (gt_t >= t0 + rec) if back.size else np.zeros_like(span)
+        out.append({'start_s': float(t0), 'peak_mm': float(lateral[span].max()), 'recovery_s': rec,
+                    'after_mm': float(lateral[after].mean()) if after.any() else math.nan})
+    return out
+
+
 def trial(name, seed, root, rate=1.0):
     out = Path(root) / f'{name}_{seed}'
     run = bringup.Bringup(name, out_dir=out, seed=seed, rate_factor=rate, log=lambda *_: None)
@@ -56,7 +95,11 @@ def trial(name, seed, root, rate=1.0):
         row['axis_deg'] = (ss['axis_error_deg']['mean'], ss['axis_error_deg']['std'])
     if 'truth' in m:
         row['loc_mm'] = (m['truth']['position_error_mm']['mean'], m['truth']['position_error_mm']['std'])
-    bag = bag_read.read_bag(out, ['/actuator/command'])
+    bag = bag_read.read_bag(out, ['/actuator/command', '/sim/ground_truth'])
+    scn = sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
+    if scn.disturbances:
+        gt = bag['/sim/ground_truth']
+        row['pushes'] = push_recovery(gt.stamp, np.asarray(gt['pose.position'], float), scn)
     cmd = bag['/actuator/command']
     st = np.asarray(cmd['solve_time'], float)
     status = np.asarray(cmd['status'])
@@ -71,7 +114,7 @@ def trial(name, seed, root, rate=1.0):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--trials', type=int, default=3)
+    ap.add_argument('--trials', type=int, default=5)
     ap.add_argument('--scenarios', default='line,line_push,esophagus,rotation_roll,rotation_pitch')
     ap.add_argument('--rate', type=float, default=1.0, help='sim seconds per wall second')
     ap.add_argument('--out', default=None, help='JSON path (default bench/results/closed_loop.json)')
@@ -80,7 +123,7 @@ def main():
     with tempfile.TemporaryDirectory() as root:
         for name in args.scenarios.split(','):
             sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
-            n = args.trials if name in ('line', 'esophagus') else 1
+            n = args.trials if name in ('line', 'esophagus') else 1   # the issue: 5 seeded trials of each
             rows = [trial(name, 100 + k, root, args.rate) for k in range(n)]
             results[name] = rows
             print(f'{name}: {len(rows)} trial(s) done', flush=True)
@@ -103,6 +146,12 @@ def main():
         print(f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} deg '
               f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms | {fmax:.2f} N | {100 * hold:.0f} % '
               f'| {TARGET.get(name, "-")} | {PAPER.get(name, "-")} |')
+    for name, rows in results.items():
+        for r in rows:
+            for k, pu in enumerate(r.get('pushes', ())):
+                print(f'{name} seed {r["seed"]}: push {k + 1} at {pu["start_s"]:.1f} s: peak {pu["peak_mm"]:.1f} mm, '
+                      f'back within {RECOVERED_MM:g} mm after {pu["recovery_s"]:.2f} s, then '
+                      f'{pu["after_mm"]:.1f} mm mean offset until the next push / the end')
     path = Path(args.out) if args.out else Path(__file__).resolve().parent / 'results' / 'closed_loop.json'
     path.write_text(json.dumps(summary, indent=2, default=float))
 
