@@ -19,7 +19,8 @@ from .validate import vec3 as _vec3
 
 __all__ = [
     'dipole_field', 'dipole_field_jacobian_position',
-    'capsule_field_and_jacobian', 'stack_jacobian', 'dipole_field_many',
+    'capsule_field_and_jacobian', 'dipole_fields_and_jacobian', 'stack_jacobian',
+    'dipole_field_many',
 ]
 
 _K = MU0 / (4.0 * math.pi)
@@ -134,26 +135,40 @@ def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch,
                          f'got {moment_magnitude!r}')
     md = magnet_axis_and_d_yaw(roll, pitch, yaw)      # (3, 2): [m_hat, dm_hat/dyaw]
     md *= mag
-    r, inv_r2, k3 = _geometry(s, p)
-    k3 = _K * k3                                    # mu0 / (4 pi |r|^3)
-    # B and dB/dyaw together, eq. 1 for m and dm: k3 (3 (r.v) r/|r|^2 - v).
-    # Layout (2, N, 3) so that B = X[0] comes out contiguous.
-    q3 = (md.T @ r.T) * (3.0 * inv_r2)              # (2, N)
-    X = q3[:, :, None] * r
-    X -= md.T[:, None, :]
-    X *= k3[:, None]                                # X[0] = B, X[1] = dB/dyaw
-    B = X[0]
+    X, Jp = dipole_fields_and_jacobian(s, p, md)
     J = np.empty((s.shape[0], 3, 4))
+    J[:, :, :3] = Jp
     J[:, :, 3] = X[1]
+    return X[0], J
+
+
+def dipole_fields_and_jacobian(sensors, position, moments):
+    """Eq. 1 at the sensors for K moments at one position, in one pass, and
+    the paper's d b / d p_c of the first one (Sec. IV-C-3).
+
+    sensors (N, 3) m, checked by the caller (an (N, 3) float array);
+    position (3,) m; moments (3, K) A m^2: column 0 is the dipole's moment,
+    the others are its derivatives with respect to the angles (b is linear in
+    m, so d b / d angle is eq. 1 for |m| d m_hat / d angle). Returns X (K, N, 3)
+    with X[0] = B, and J_p (N, 3, 3).
+    """
+    r, inv_r2, k3 = _geometry(sensors, position)
+    k3 = _K * k3                                    # mu0 / (4 pi |r|^3)
+    # eq. 1 for every column v: k3 (3 (r.v) r/|r|^2 - v); layout (K, N, 3) so
+    # that B = X[0] comes out contiguous.
+    q3 = (moments.T @ r.T) * (3.0 * inv_r2)         # (K, N)
+    X = q3[:, :, None] * r
+    X -= moments.T[:, None, :]
+    X *= k3[:, None]
+    B = X[0]
     # Paper's d b / d p_c as c [a I + r w^T + w r^T] (see _jac_from), with
     # w and c a rewritten in terms of B to reuse it:
     # w = (5 B - k3 m) / (2 |r|^2), c a = -k3 q3[0].
-    w = (5.0 * B - k3[:, None] * md[:, 0]) * (0.5 * inv_r2)[:, None]
+    w = (5.0 * B - k3[:, None] * moments[:, 0]) * (0.5 * inv_r2)[:, None]
     Jp = r[:, :, None] * w[:, None, :]
     Jp += Jp.transpose(0, 2, 1)
     Jp += (-k3 * q3[0])[:, None, None] * _EYE3
-    J[:, :, :3] = Jp
-    return B, J
+    return X, Jp
 
 
 def stack_jacobian(J):

@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .field_dipole import capsule_field_and_jacobian, dipole_field_many
+from .field_dipole import capsule_field_and_jacobian, dipole_fields_and_jacobian
+from .rotation import magnet_axis_and_d_yaw
 
 __all__ = ['magnet_axis_d_roll_pitch', 'capsule_field_and_jacobian_6dof',
            'capsule_jacobian_6dof', 'fisher_information', 'fisher_information_6dof',
@@ -71,17 +72,27 @@ def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_
     """B (N, 3) and d B / d [p_c, yaw, roll, pitch] (N, 3, 6). The first four
     columns are the paper's J_i (field_dipole.capsule_field_and_jacobian);
     b is linear in m, so d b / d angle is eq. 1 evaluated for the moment
-    |m| d m_hat / d angle (both at once with dipole_field_many)."""
+    |m| d m_hat / d angle (all columns at once with dipole_fields_and_jacobian)."""
     s = np.asarray(sensors, dtype=float)
-    B, J4 = capsule_field_and_jacobian(s, position, yaw, roll, pitch, moment_magnitude)
+    if s.ndim != 2 or s.shape[1] != 3:
+        raise ValueError(f'sensors must have shape (N, 3), got {s.shape}')
     p = np.asarray(position, dtype=float)
-    dm = float(moment_magnitude) * magnet_axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
-    d = dipole_field_many(s, np.stack([p, p]), dm.T)            # (2, N, 3)
+    if p.shape != (3,):
+        raise ValueError(f'position must have shape (3,), got {p.shape}')
+    mag = float(moment_magnitude)
+    if not math.isfinite(mag) or mag <= 0.0:
+        raise ValueError(f'moment_magnitude must be positive and finite, got {moment_magnitude!r}')
+    md = np.empty((3, 4))                                       # m, dm/dyaw, dm/droll, dm/dpitch
+    md[:, :2] = magnet_axis_and_d_yaw(roll, pitch, yaw)
+    md[:, 2:] = magnet_axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
+    md *= mag
+    X, Jp = dipole_fields_and_jacobian(s, p, md)
     J = np.empty((s.shape[0], 3, 6))
-    J[:, :, :4] = J4
-    J[:, :, 4] = d[0]
-    J[:, :, 5] = d[1]
-    return B, J
+    J[:, :, :3] = Jp
+    J[:, :, 3] = X[1]
+    J[:, :, 4] = X[2]
+    J[:, :, 5] = X[3]
+    return X[0], J
 
 
 def capsule_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):

@@ -191,3 +191,16 @@ def test_single_sensor_and_empty():
 def test_bad_inputs_raise(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_dipole_fields_and_jacobian_matches_eq1_per_column_and_the_position_jacobian():
+    rng = np.random.default_rng(11)
+    sensors = rng.uniform(-0.3, 0.3, (36, 3)) * np.array([1.0, 1.0, 0.0])
+    p = np.array([0.02, -0.03, 0.12])
+    moments = rng.normal(0.0, 3.0, (3, 4))
+    X, Jp = fd.dipole_fields_and_jacobian(sensors, p, moments)
+    assert X.shape == (4, 36, 3) and Jp.shape == (36, 3, 3)
+    for k in range(4):
+        np.testing.assert_allclose(X[k], fd.dipole_field(sensors, p, moments[:, k]), rtol=1e-12, atol=1e-20)
+    np.testing.assert_allclose(Jp, fd.dipole_field_jacobian_position(sensors, p, moments[:, 0]),
+                               rtol=1e-12, atol=1e-18)
