@@ -54,7 +54,7 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
 import math
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri   # inverse chi-square survival function (scipy.stats costs 0.6 s to import)
 
 from .field_dipole import capsule_field_and_jacobian
 from .loc_crlb import capsule_field_and_jacobian_6dof
@@ -157,10 +157,10 @@ class TeamFilter:
         self.actuator_model_error = _real(actuator_model_error, 'actuator_model_error', 0.0)
         self.sensor_gate = None if sensor_gate is None else _prob(sensor_gate, 'sensor_gate')
         self.update_gate = None if update_gate is None else _prob(update_gate, 'update_gate')
-        self._gate3 = math.inf if sensor_gate is None else float(chi2.ppf(self.sensor_gate, 3))
+        self._gate3 = math.inf if sensor_gate is None else float(chdtri(3, 1.0 - self.sensor_gate))
         dofs = np.arange(3 * n + 3)
         self._gate_all = (np.full(dofs.size, np.inf) if update_gate is None else
-                          np.r_[np.inf, chi2.ppf(self.update_gate, dofs[1:])])
+                          np.r_[np.inf, chdtri(dofs[1:], 1.0 - self.update_gate)])
         self.max_rejected_fraction = _real(max_rejected_fraction, 'max_rejected_fraction', 0.0)
         self.max_iterations = int(max_iterations)
         if self.max_iterations < 1:
