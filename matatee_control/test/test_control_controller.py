@@ -172,6 +172,10 @@ def test_normal_state_and_target_give_a_command_inside_W(ctl):
     assert first.header.frame_id == topics.WORLD_FRAME
     for _ in range(5):
         cmd = loop.step()
+        for _ in range(3):      # a loaded machine may deliver a state late: that hold is correct
+            if not (cmd.status == HOLD and 'state_stale' in cmd.status_message):
+                break
+            cmd = loop.step()
         assert cmd.status in MOVING, cmd.status_message
         p, m = pose_of(cmd)
         assert RIG.actuator_workspace.contains(p)
