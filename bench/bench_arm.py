@@ -21,7 +21,6 @@ Usage: python bench/bench_arm.py [--seconds S]
 
 import argparse
 import json
-import math
 import os
 import platform
 import sys

@@ -128,8 +128,8 @@ def main():
             results[name] = rows
             print(f'{name}: {len(rows)} trial(s) done', flush=True)
     print(f'\nrate {args.rate:g}x real time')
-    print(f'\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 | max |f| '
-          f'| HOLD | target | paper |')
+    print('\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 | max |f| '
+          '| HOLD | target | paper |')
     print('|---|---|---|---|---|---|---|---|---|')
     summary = {}
     for name, rows in results.items():

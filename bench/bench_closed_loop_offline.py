@@ -143,7 +143,6 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
     lateral = np.abs(a[:, 2] - 0.0)           # target line y = 0
     along = a[:, 1] - a[:, 4]
     ss = t >= start_delay + 9.0                # the paper: after 9 s of travel
-    moving = (t >= start_delay) & (t <= path.duration + start_delay)
     if not np.any(ss):                         # a short run: its last quarter
         ss = t >= 0.75 * t[-1]
     res = {

@@ -36,7 +36,7 @@ from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file
 from matatee_core import calib_file
 from matatee_core import config as core_config
-from matatee_core import sim_scenarios, sim_sensors, sim_world
+from matatee_core import sim_scenarios, sim_world
 from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, MagnetParameters,
                               SensorArrayField)
 

@@ -209,7 +209,6 @@ def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_tr
     if not (math.isfinite(noise_std) and noise_std > 0):
         raise ValueError(f'noise_std must be positive, got {noise_std!r}')
     dwells = find_dwells(t_pose, p_a, R_a, min_duration=min_duration + settle)
-    N = F.shape[1]
     means, masks, sigmas, poses = [], [], [], []
     for t0, t1, k in dwells:
         sel = (ta >= t0 + settle) & (ta <= t1)

@@ -77,7 +77,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .force_dipole import dipole_force_torque_jacobian
-from .validate import vec3 as _vec3, unit3 as _unit3
+from .validate import nonneg as _nonneg, positive as _positive, unit3 as _unit3, vec3 as _vec3
 
 __all__ = [
     'SolverStatus', 'ActuatorSolverConfig', 'ActuatorSolution',
@@ -90,27 +90,6 @@ class SolverStatus(str, enum.Enum):
     LIMITED = 'LIMITED'
     INFEASIBLE = 'INFEASIBLE'
     FAILED = 'FAILED'
-
-
-def _positive(x, name, allow_inf=False):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if math.isnan(v) or v <= 0.0 or (math.isinf(v) and not allow_inf):
-        what = 'positive (inf allowed)' if allow_inf else 'positive and finite'
-        raise ValueError(f'{name} must be {what}, got {x!r}')
-    return v
-
-
-def _nonneg(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v) or v < 0.0:
-        raise ValueError(f'{name} must be finite and >= 0, got {x!r}')
-    return v
 
 
 def project_torque(tau, m_c):

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import validate as _validate
-from .validate import vec3 as _vec3
+from .validate import nonneg as _nonneg, vec3 as _vec3
 
 
 def _unit3(v, name):
@@ -86,16 +86,6 @@ def _gain(value, name):
     if np.any(np.linalg.eigvalsh(0.5 * (K + K.T)) < -1e-12):
         raise ValueError(f'{name} must be positive semi-definite, got {value!r}')
     return K
-
-
-def _nonneg(x, name):
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v) or v < 0.0:
-        raise ValueError(f'{name} must be finite and >= 0, got {x!r}')
-    return v
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from scipy.linalg import lapack
 from .field_dipole import capsule_field_and_jacobian, stack_jacobian
 from .loc_least_squares import wrap_angle
 from .rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
+from .validate import finite as _real, vec3 as _vec3
 
 __all__ = ['PaperEKF', 'EKFUpdate', 'paper_process_noise', 'GRAVITY']
 
@@ -77,21 +78,6 @@ class EKFUpdate:
     iterations: int = 1
 
 
-def _vec3(v, name):
-    a = np.asarray(v, dtype=float)
-    if a.shape != (3,) or not np.isfinite(a).all():
-        raise ValueError(f'{name} must be a finite 3-vector, got {v!r}')
-    return a
-
-
-def _real(v, name):
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {v!r}') from None
-    if not math.isfinite(f):
-        raise ValueError(f'{name} must be finite, got {v!r}')
-    return f
 
 
 def check_mask(mask, n):

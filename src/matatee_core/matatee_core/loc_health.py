@@ -19,7 +19,7 @@ calls on_imu / on_actuator_pose / on_array with numpy arrays.
 """
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np

@@ -24,6 +24,7 @@ from scipy.optimize import least_squares
 
 from .field_dipole import capsule_field_and_jacobian, dipole_field_many
 from .rotation import rot_x, rot_y
+from .validate import finite as _angle
 
 __all__ = ['LSResult', 'CapsuleLeastSquares', 'LeastSquaresTracker',
            'wrap_angle', 'covariance_from_information']
@@ -108,14 +109,6 @@ def _as_sensors(sensors):
     return s
 
 
-def _angle(a, name):
-    try:
-        v = float(a)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {a!r}') from None
-    if not math.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {a!r}')
-    return v
 
 
 class CapsuleLeastSquares:

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .field_cylinder import cylinder_field
+from .validate import vec3 as _vec3
 
 __all__ = ['ActuatorParams', 'actuator_field', 'capsule_field',
            'saturated_mask']
@@ -49,11 +50,6 @@ class ActuatorParams(NamedTuple):
         return out
 
 
-def _vec3(v, name):
-    a = np.asarray(v, dtype=float)
-    if a.shape != (3,) or not np.isfinite(a).all():
-        raise ValueError(f'{name} must be a finite 3-vector, got {v!r}')
-    return a
 
 
 def actuator_field(sensors, actuator_position, actuator_axis, actuator_params):

@@ -35,12 +35,24 @@ def finite(x, name):
     return v
 
 
-def positive(x, name):
-    """x as a finite float > 0."""
+def positive(x, name, allow_inf=False):
+    """x as a float > 0, finite unless allow_inf (inf = "no limit")."""
     try:
         v = float(x)
     except (TypeError, ValueError):
         raise ValueError(f'{name} must be a real number, got {x!r}') from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise ValueError(f'{name} must be positive and finite, got {x!r}')
+    if math.isnan(v) or v <= 0.0 or (math.isinf(v) and not allow_inf):
+        what = 'positive (inf allowed)' if allow_inf else 'positive and finite'
+        raise ValueError(f'{name} must be {what}, got {x!r}')
+    return v
+
+
+def nonneg(x, name):
+    """x as a finite float >= 0."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a real number, got {x!r}') from None
+    if not math.isfinite(v) or v < 0.0:
+        raise ValueError(f'{name} must be finite and >= 0, got {x!r}')
     return v

@@ -180,7 +180,7 @@ def test_sweep_from_series_averages_dwells_and_recovers_flange_poses():
     p_rep, _ = cm.magnet_poses(TBF, Pn)
     R_rep = np.einsum('ij,kjl->kil', Pn.base_rotation, TBF[:, :3, :3]) @ cm.flange_to_magnet_transform(Pn)[:3, :3]
     # 2 s dwell per pose, 1 s of motion between (poses interpolated, readings garbage)
-    t_pose, pp, RR, t_arr, F, st = [], [], [], [], [], []
+    t_pose, pp, RR, F, st = [], [], [], [], []
     t = 0.0
     for k in range(K):
         for _ in range(250):                                   # 125 Hz for 2 s

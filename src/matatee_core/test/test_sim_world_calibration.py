@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from matatee_core import calib_file
 from matatee_core.config import default_config_dir, load_rig
 from matatee_core.sim_sensors import ArrayParams
-from matatee_core.sim_world import SimConfig, SimWorld, sim_config_from_rig
+from matatee_core.sim_world import SimWorld, sim_config_from_rig
 from matatee_core.ur5_kinematics import ur5_fk
 
 RIG = load_rig(default_config_dir() / 'rig.yaml')
