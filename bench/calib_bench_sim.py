@@ -20,6 +20,7 @@ import numpy as np
 
 from matatee_core.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, joints_for_magnet
 from matatee_core.calib_model import CalibParams, flange_to_magnet_transform
+from matatee_core.calib_sweep import sweep_joints
 from matatee_core.magnets import cuboid_volume, moment_from_remanence
 from matatee_core.rotation import matrix_to_rotvec, rotvec_to_matrix
 from matatee_core.sim_paths import Polyline, s_path_points, spiral_points
@@ -93,28 +94,9 @@ def draw_rig(seed, spreads=SPREADS):
 
 
 # ------------------------------------------------------------------ the sweep
-def sweep_poses(xs=(-0.2, 0.0, 0.2), ys=(-0.2, 0.0, 0.2), zs=(0.30, 0.42), tilt_deg=30.0,
-                directions=((1, 0), (-1, 0), (0, 1), (0, -1)), q6=(0.0, math.pi / 2, -math.pi / 2),
-                geom=None):
-    """Joint angles of the recommended sweep (docs/calibration.md): each grid
-    position with the axis down and tilted toward +-x, +-y, joint 6 cycling
-    through q6 (the magnet is symmetric, so only the calibration sees it)."""
-    geom = geom or ArmGeometry()
-    t = math.radians(tilt_deg)
-    axes = [np.array([0.0, 0.0, -1.0])] + [
-        np.array([dx * math.sin(t), dy * math.sin(t), -math.cos(t)]) for dx, dy in directions]
-    q = np.array(DEFAULT_Q_HOME)
-    out = []
-    for z in zs:
-        for x in xs:
-            for y in ys:
-                for a in axes:
-                    q = joints_for_magnet(np.array([x, y, z]), a, q, geom)
-                    qq = q.copy()
-                    if q6 is not None:
-                        qq[5] = q6[len(out) % len(q6)]
-                    out.append(qq)
-    return np.array(out)
+def sweep_poses(geom=None, **kw):
+    """Joint angles of the recommended sweep (matatee_core.calib_sweep.sweep_joints)."""
+    return sweep_joints(geom=geom, **kw)
 
 
 def scenario_grid_poses(scn, geom=None):

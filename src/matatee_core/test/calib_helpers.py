@@ -6,7 +6,8 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from matatee_core.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, joints_for_magnet
+from matatee_core import calib_sweep
+from matatee_core.actuator_arm import ArmGeometry
 from matatee_core.calib_model import CalibParams
 from matatee_core.sim_magnets import cylinder_field_exact
 from matatee_core.sim_sensors import grid_positions
@@ -20,24 +21,9 @@ GEOM = ArmGeometry()
 T_NOMINAL = np.array(GEOM.T_world_base)
 
 
-def sweep_joints(xs=(-0.2, 0.0, 0.2), ys=(-0.2, 0.0, 0.2), zs=(0.30, 0.42), tilt_deg=30.0,
-                 directions=((1, 0), (-1, 0), (0, 1), (0, -1)), q6=(0.0, math.pi / 2, -math.pi / 2)):
-    """Joint angles (K, 6): every grid position with the axis down and tilted
-    tilt_deg toward each direction, joint 6 cycling through q6."""
-    t = math.radians(tilt_deg)
-    axes = [np.array([0.0, 0.0, -1.0])] + [
-        np.array([dx * math.sin(t), dy * math.sin(t), -math.cos(t)]) for dx, dy in directions]
-    q = np.array(DEFAULT_Q_HOME)
-    out = []
-    for z in zs:
-        for x in xs:
-            for y in ys:
-                for a in axes:
-                    q = joints_for_magnet(np.array([x, y, z]), a, q, GEOM)
-                    qq = q.copy()
-                    qq[5] = q6[len(out) % len(q6)]
-                    out.append(qq)
-    return np.array(out)
+def sweep_joints(**kw):
+    """Joint angles (K, 6) of the recommended sweep through GEOM (calib_sweep.sweep_joints)."""
+    return calib_sweep.sweep_joints(geom=GEOM, **kw)
 
 
 def true_params(rng, n=36, normalize_gauge=True):

@@ -237,3 +237,17 @@ def test_gauge_is_dropped_when_no_gain_can_be_fitted():
     assert all(s == 'not_determined' for s in fit.gain_status)
     assert fit.gauge == '' and fit.estimates['actuator.remanence'].status == 'fitted'
     assert abs(fit.params.remanence - P.remanence) <= 1e-6 * P.remanence
+
+
+def test_recommended_sweep_poses_reach_each_grid_position_with_each_axis():
+    from matatee_core import calib_sweep
+    from matatee_core.actuator_arm import magnet_pose_from_joints
+    q = calib_sweep.sweep_joints(xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, -1)))
+    axes = calib_sweep.sweep_axes(30.0, ((1, 0), (0, -1)))
+    assert q.shape == (2 * 3, 6)
+    np.testing.assert_allclose(axes[1], [0.5, 0.0, -math.sqrt(3) / 2], atol=1e-12)
+    for k, (x, a) in enumerate((x, a) for x in (-0.2, 0.2) for a in axes):
+        p, R = magnet_pose_from_joints(q[k], GEOM)
+        np.testing.assert_allclose(p, [x, 0.0, 0.36], atol=1e-9)
+        np.testing.assert_allclose(R[:, 2], a, atol=1e-9)
+    np.testing.assert_allclose(q[:3, 5], [0.0, math.pi / 2, -math.pi / 2])   # joint 6 cycles
