@@ -37,6 +37,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
+from std_msgs.msg import String
 
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, config_file, run_node
@@ -396,7 +397,11 @@ class UR5Node(Node):
         self.p = p
         self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         self.workspace = self.rig.actuator_workspace
-        self.arm, self.calibration_summary = self._make_arm(p)
+        self.arm, self.calibration_summary, cal = self._make_arm(p)
+        if cal is not None:
+            # Latched, so a bag of this run (a calibration sweep too) says how its poses were reported.
+            self.pub_calibration = self.create_publisher(String, topics.RIG_CALIBRATION, qos.LATCHED)
+            self.pub_calibration.publish(String(data=calib_file.calibration_text(cal)))
         self.weights = np.asarray(p.joint_weights, dtype=float)
         self.link_cfg = dict(
             robot_ip=p.robot_ip, control_rate=p.control_rate,
@@ -443,19 +448,21 @@ class UR5Node(Node):
         self.get_logger().info(self.calibration_summary)
 
     def _make_arm(self, p):
-        """ArmTcp with the nominal geometry (rig.yaml) or the calibration file's T_WB and T_FA,
-        and the line saying which is in force. A bad file raises ConfigError naming file and key."""
+        """(ArmTcp with the nominal geometry (rig.yaml) or the calibration file's T_WB and T_FA,
+        the line saying which is in force, the Calibration or None). A bad file raises
+        ConfigError naming file and key."""
         if not p.calibration_file:
             return (ur5_tcp.ArmTcp(ur5_tcp.geometry_from_rig(self.rig), list(p.tool_offset)),
                     'calibration: nominal (rig.yaml arm_base, flange_to_magnet '
-                    f'{self.rig.flange_to_magnet:g} m along tool z)')
+                    f'{self.rig.flange_to_magnet:g} m along tool z)', None)
         path = calib_file.calibration_path(p.calibration_file)
         cal = calib_file.load_calibration(path, self.rig)
         arm = ur5_tcp.arm_from_calibration(cal, list(p.tool_offset))
-        return arm, (f'calibration {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): '
-                     f'base xyz {np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad, '
-                     f'magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
-                     f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg')
+        summary = (f'calibration {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): '
+                   f'base xyz {np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad, '
+                   f'magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
+                   f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg')
+        return arm, summary, cal
 
     def _declare(self):
         p = Parameters(self)

@@ -16,7 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 
 from matatee_common import conversions, qos, testing, topics
-from matatee_core import rotation
+from matatee_core import calib_file, rotation
 from matatee_core.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet, magnet_pose_from_joints
 from matatee_core.config import default_config_dir, load_rig
 from matatee_drivers import ur5_tcp, ur_peer
@@ -391,12 +391,20 @@ def test_calibration_file_sets_the_transforms_of_commands_and_poses(peer, graph,
         T = T_WB @ ur5_fk(np.asarray(peer.snapshot()['q'])) @ T_FA
         return T[:3, 3], T[:3, :3]
 
+    from std_msgs.msg import String
+    texts = []
+    graph.node.create_subscription(String, topics.RIG_CALIBRATION, lambda m: texts.append(m.data), qos.LATCHED)
     proc = testing.NodeProcess('matatee_drivers', 'ur5_node', graph.domain, params_file=CONFIG,
                                params={'robot_ip': '127.0.0.1', 'diagnostics_period': 0.2,
                                        'reconnect_min': 0.2, 'reconnect_max': 1.0,
                                        'calibration_file': str(path)},
                                log_dir=tmp_path)
     try:
+        # the calibration in force is latched, so a bag of a sweep says how its poses were reported
+        assert graph.until(lambda: texts, 20), proc.output()
+        latched = calib_file.parse_calibration_text(texts[-1], 'latched', RIG)
+        np.testing.assert_allclose(latched.base_transform, T_WB, atol=1e-12)
+        np.testing.assert_allclose(latched.flange_to_magnet_transform, T_FA, atol=1e-12)
         assert graph.until(lambda: graph.pub.get_subscription_count() > 0 and len(graph.poses) > 10, 20), \
             proc.output()
         assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 10), proc.output()

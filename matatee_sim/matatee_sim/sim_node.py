@@ -155,6 +155,10 @@ class SimNode(Node):
             return cal
 
         bel = load(believed, 'believed calibration (commands, /actuator/pose)')
+        if believed:
+            # Latched as ur5_node does, so a bag of this run says how its poses were reported.
+            self.pub_calibration = self.create_publisher(String, topics.RIG_CALIBRATION, qos.LATCHED)
+            self.pub_calibration.publish(String(data=calib_file.calibration_text(bel)))
         tru = load(truth, 'true rig (physics)')
 
         def nested(T):

@@ -53,8 +53,11 @@ def test_sweep_of_a_miscalibrated_sim_recovers_its_true_actuator_and_base(tmp_pa
           '--domain-id', str(domain), '--out', str(bag), '--no-evaluate',
           '--truth-calibration', str(truth_path), '--timeout', '300'], 330, env)
     fitted_path = tmp_path / 'fitted.yaml'
-    report = _run([shutil.which('matatee', path=env.get('PATH')), 'calibrate', str(bag), '--out', str(fitted_path),
-                   '--calibration', str(default_config_dir() / 'calibration_sim.yaml')], 300, env)
+    # no --calibration: the sim latched the believed calibration on /rig/calibration, so the bag
+    # says how its actuator poses were reported
+    report = _run([shutil.which('matatee', path=env.get('PATH')), 'calibrate', str(bag), '--out', str(fitted_path)],
+                  300, env)
+    assert 'bag /rig/calibration' in report and 'has no /rig/calibration' not in report, report
     fit = calib_file.load_calibration(fitted_path, RIG)
     truth = calib_file.load_calibration(truth_path, RIG)
     assert fit.source_bag and str(bag) in fit.source_bag

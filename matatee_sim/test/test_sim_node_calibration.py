@@ -121,6 +121,33 @@ def test_truth_file_moves_the_physics_not_the_reported_pose(graph, tmp_path):
     assert np.abs(b[ok] - B_bel[ok]).max() > 100 * lsb
 
 
+def test_believed_calibration_is_latched_on_rig_calibration(graph, tmp_path):
+    """As ur5_node does: a bag of the run (a calibration sweep, with no localization node) says
+    how its actuator poses were reported. Without a calibration_file nothing is latched."""
+    from std_msgs.msg import String
+    from matatee_core import calib_file
+    domain, node = graph
+    texts = []
+    node.create_subscription(String, topics.RIG_CALIBRATION, lambda m: texts.append(m.data), qos.LATCHED)
+    poses = []
+    node.create_subscription(PoseStamped, topics.ACTUATOR_POSE, poses.append, qos.SENSOR)
+    params = dict(IDEAL, scenario=str(_scenario(tmp_path)), calibration_file='calibration_sim.yaml')
+    with testing.NodeProcess('matatee_sim', 'sim_node', domain, params=params) as sim:
+        assert testing.spin_until(node, lambda: texts and poses, 40), sim.output()
+    expected = calib_file.load_calibration(calib_file.calibration_path('calibration_sim.yaml'), RIG)
+    got = calib_file.parse_calibration_text(texts[-1], 'latched', RIG)
+    assert texts[-1] == calib_file.calibration_text(expected)
+    assert got.date == expected.date and np.allclose(got.sensor_gain, expected.sensor_gain)
+    # the first sim's endpoints gone, then a sim without a calibration_file
+    assert testing.spin_until(node, lambda: node.count_publishers(topics.RIG_CALIBRATION) == 0, 10)
+    texts.clear()
+    poses.clear()
+    with testing.NodeProcess('matatee_sim', 'sim_node', domain,
+                             params=dict(IDEAL, scenario=str(_scenario(tmp_path)))) as sim:
+        assert testing.spin_until(node, lambda: len(poses) > 20, 40), sim.output()
+        assert node.count_publishers(topics.RIG_CALIBRATION) == 0 and not texts
+
+
 @pytest.mark.parametrize('which', ['truth_calibration_file', 'calibration_file'])
 def test_malformed_calibration_stops_the_sim_naming_file_and_key(graph, tmp_path, which):
     domain, _ = graph

@@ -110,7 +110,11 @@ def _calibration_in_force(bag, args, rig, warn):
     topic = calib_file.CALIBRATION_TOPIC
     if topic in bag:
         texts = bag[topic]['data']
-        text = texts[-1] if isinstance(texts, list) else str(np.asarray(texts).ravel()[-1])
+        texts = list(texts) if isinstance(texts, list) else [str(x) for x in np.asarray(texts).ravel()]
+        text = texts[-1]
+        if len(set(texts)) > 1:
+            warn(f'warning: the bag carries {len(set(texts))} different calibrations on {topic} '
+                 '(the nodes of the run were given different files); using the last one')
         if args.calibration:
             warn(f'note: the bag carries its calibration on {topic}; --calibration {args.calibration} '
                  'is used instead')

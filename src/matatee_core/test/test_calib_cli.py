@@ -67,6 +67,22 @@ def test_bag_without_recorded_calibration_uses_the_default_with_a_warning(truth,
     assert 'actuator.remanence' in io.out and not (tmp_path / 'nocal.calibration.yaml').exists()
 
 
+def test_bag_with_two_different_calibrations_warns_and_uses_the_last(truth, nominal, tmp_path, capsys):
+    """Two nodes of a run given different files latch different texts: the report says so."""
+    import dataclasses
+    q = sweep_joints(xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0), (0, -1)))
+    other = dataclasses.replace(nominal, date='2026-01-01T00:00:00+00:00')
+    msgs = list(sweep_bag_messages(q, truth, nominal.base_transform, nominal.flange_to_magnet_transform,
+                                   calibration_text=calib_file.calibration_text(other)))
+    msgs.insert(1, ('/rig/calibration', 'std_msgs/msg/String', 0.0,
+                    dict(data=calib_file.calibration_text(nominal))))
+    path = tmp_path / 'twocal'
+    write_bag(path, msgs)
+    assert cli_calibrate.main([str(path), '--dry-run', '--fit', 'actuator,base']) == 0
+    io = capsys.readouterr()
+    assert '2 different calibrations on /rig/calibration' in io.err, io.err
+
+
 def test_too_short_bag_is_a_clear_error(truth, nominal, tmp_path, capsys):
     q = sweep_joints(xs=(0.0,), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1)))
     path = tmp_path / 'short'
