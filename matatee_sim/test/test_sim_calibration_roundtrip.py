@@ -68,15 +68,13 @@ def test_sweep_of_a_miscalibrated_sim_recovers_its_true_actuator_and_base(tmp_pa
     gauge_tol = 4.0 * 0.005 / math.sqrt(3 * RIG.array.count)
     assert abs(fit.actuator_remanence / truth.actuator_remanence - 1.0) < gauge_tol, report
     assert abs(fit.actuator_remanence - truth.actuator_remanence) < 0.1 * abs(RIG.actuator.remanence - BR)
-    # the geometry: each parameter within 2.5 % of the issue's spread of a real rig (flange offset
-    # 2 mm, axis 1 deg, base 3 mm / 0.5 deg) and of the miscalibration it undoes. Not "within k
-    # sigma": the gauge above moves the axial offset with Br (|B| ~ Br / r^3: 0.056 % of Br is
-    # 47 um at 250 mm), and chi2/dof is 4 (residual below).
+    # the geometry: each parameter within a few micrometres / thousandths of a degree of the
+    # truth (measured: 0.1-0.7 um, 7e-5 deg) and within 5 % of the miscalibration it undoes.
     checks = [('actuator.axis_tilt', fit.actuator_axis_tilt, truth.actuator_axis_tilt, [0.0, 0.0],
-               math.radians(0.025)),
+               math.radians(0.001)),
               ('actuator.magnet_offset', fit.actuator_magnet_offset, truth.actuator_magnet_offset,
-               [0.0, 0.0, RIG.flange_to_magnet], 0.05e-3),
-              ('base.xyz', fit.base_xyz, truth.base_xyz, RIG.arm_base_xyz, 0.075e-3)]
+               [0.0, 0.0, RIG.flange_to_magnet], 5e-6),
+              ('base.xyz', fit.base_xyz, truth.base_xyz, RIG.arm_base_xyz, 5e-6)]
     for key, got, want, nominal, tol in checks:
         got, want, nominal = (np.asarray(x, float) for x in (got, want, nominal))
         assert np.all(fit.determined.get(key, True)), f'{key}: not determined by the sweep\n{report}'
@@ -85,9 +83,9 @@ def test_sweep_of_a_miscalibrated_sim_recovers_its_true_actuator_and_base(tmp_pa
     # base orientation: the rotation between fitted and true base frames
     err = rotation_angle(rpy_to_matrix(*fit.base_rpy), rpy_to_matrix(*truth.base_rpy))
     off = rotation_angle(rpy_to_matrix(*RIG.arm_base_rpy), rpy_to_matrix(*truth.base_rpy))
-    assert err < math.radians(0.0125) and err < 0.05 * off, \
+    assert err < math.radians(0.0005) and err < 0.05 * off, \
         f'base.rpy: {math.degrees(err):.4f} deg off (nominal {math.degrees(off):.3f})\n{report}'
-    # the residual field after the fit comes down to the order of the noise (measured 1.9x here;
-    # bench_calibration's rig, without the live graph, reaches 1.05x)
+    # the residual field after the fit is within the issue's 1.5x the noise of a dwell mean
+    # (measured 0.92x; 1.9x before the dwell's pose was taken from its averaged window)
     res = fit.fit['sweep']['residual_rms_uT']
-    assert res['after'] < 3.0 * res['noise'] and res['before'] > 100 * res['after'], report
+    assert res['after'] < 1.5 * res['noise'] and res['before'] > 100 * res['after'], report

@@ -197,7 +197,8 @@ def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_tr
     the sensors' filters); the array samples inside are averaged per sensor
     over samples with status OK. sigma = max(noise_std, sample std) /
     sqrt(n). A sensor with fewer than min_samples OK samples in a dwell is
-    masked there.
+    masked there. The dwell's pose is the reported one nearest the middle of
+    that averaged window.
     """
     ta = np.asarray(t_array, float)
     F = np.asarray(field, float)
@@ -209,6 +210,7 @@ def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_tr
     if not (math.isfinite(noise_std) and noise_std > 0):
         raise ValueError(f'noise_std must be positive, got {noise_std!r}')
     dwells = find_dwells(t_pose, p_a, R_a, min_duration=min_duration + settle)
+    tp = np.asarray(t_pose, float)
     means, masks, sigmas, poses = [], [], [], []
     for t0, t1, k in dwells:
         sel = (ta >= t0 + settle) & (ta <= t1)
@@ -225,7 +227,10 @@ def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_tr
         means.append(np.where(good[:, None], mean, np.nan))
         masks.append(good)
         sigmas.append(np.maximum(noise_std, sd) / np.sqrt(np.maximum(n, 1)))
-        poses.append(k)
+        # The pose of the averaged window, not the run's first sample: an arm settling within
+        # pos_tol still moves up to 20 um after the run begins (~1 uT next to the magnet).
+        t_mid = 0.5 * (t0 + settle + t1)
+        poses.append(min(max(int(np.argmin(np.abs(tp - t_mid))), k), len(tp) - 1))
     if not poses:
         raise CalibrationError(f'{source or "data"}: no stationary actuator poses of at least '
                                f'{min_duration + settle:.2f} s with array samples')

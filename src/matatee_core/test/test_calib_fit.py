@@ -251,3 +251,29 @@ def test_recommended_sweep_poses_reach_each_grid_position_with_each_axis():
         np.testing.assert_allclose(p, [x, 0.0, 0.36], atol=1e-9)
         np.testing.assert_allclose(R[:, 2], a, atol=1e-9)
     np.testing.assert_allclose(q[:3, 5], [0.0, math.pi / 2, -math.pi / 2])   # joint 6 cycles
+
+
+def test_dwell_pose_is_the_settled_one_not_the_first_sample_of_the_run():
+    """An arm that settles within pos_tol after the still run begins: the dwell's pose must be
+    the one of the averaged window (the bug: the run's first sample, up to 20 um off, ~1 uT
+    next to the magnet)."""
+    R = np.eye(3)
+    R[:, 2] = [0.0, 0.0, -1.0]
+    R[:, 1] = [0.0, -1.0, 0.0]
+    final = np.array([0.0, 0.0, 0.30])
+    t_pose = np.arange(0.0, 2.0, 0.01)
+    creep = np.clip(1.0 - t_pose / 0.15, 0.0, 1.0)[:, None] * np.array([1.5e-5, 0.0, 0.0])
+    p_a = final + creep                                   # 15 um off at the start, still after 0.15 s
+    R_a = np.repeat(R[None], t_pose.size, axis=0)
+    t_arr = np.arange(0.0, 2.0, 0.01)
+    from matatee_core.sim_magnets import cylinder_field_exact
+    B = cylinder_field_exact(SENSORS, final, R, 0.090, 0.090, BR)
+    field = np.repeat(B[None], t_arr.size, axis=0)
+    status = np.zeros(field.shape[:2], dtype=int)
+    data = cf.sweep_from_series(t_arr, field, status, t_pose, p_a, R_a, SENSORS, T_NOMINAL,
+                                       cm.flange_to_magnet_transform(
+                                           cm.nominal_params(len(SENSORS), BR, T_NOMINAL)),
+                                       0.045, 0.090, noise_std=3e-7, settle=0.2, min_duration=0.5)
+    p_model, _ = cm.magnet_poses(data.flange_poses,
+                                          cm.nominal_params(len(SENSORS), BR, T_NOMINAL))
+    np.testing.assert_allclose(p_model[0], final, atol=1e-12)
