@@ -162,9 +162,13 @@ def test_command_inside_w_moves_the_arm_with_speed_limited_servol(peer, graph, n
     m_t = np.array([math.sin(math.radians(8)), 0.0, -math.cos(math.radians(8))])
     def arrived():
         # The node has stepped its setpoint onto the command, and the arm has followed.
+        # (position and axis: on a loaded machine the axis may still be turning when the
+        # position is in)
         pkts = peer.servo_log
+        p_now, R_now = peer_magnet(peer)
         return (pkts and np.linalg.norm(ARM.magnet_from_tcp(pkts[-1].pose)[0] - p_t) < 1e-9
-                and np.linalg.norm(peer_magnet(peer)[0] - p_t) < 2e-4)
+                and np.linalg.norm(p_now - p_t) < 2e-4
+                and math.degrees(rotation.axis_angle_between(R_now[:, 2], m_t)) < 0.05)
     assert graph.stream(p_t, m_t, until=arrived, timeout=10)
     p, R = peer_magnet(peer)
     assert math.degrees(rotation.axis_angle_between(R[:, 2], m_t)) < 0.05
