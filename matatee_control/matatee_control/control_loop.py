@@ -203,12 +203,13 @@ class ControlLoop:
             m = np.asarray(m_d, dtype=float)
             self._target = (np.asarray(p_d, dtype=float).copy(), m / np.linalg.norm(m))
             self._refusal = None
-            ts = float(t if stamp is None else stamp)
-            try:
-                self.target_velocity.update(ts, self._target[0], self._target[1])
-            except ValueError:           # stamp went backwards: restart the average
-                self.target_velocity.reset()
-                self.target_velocity.update(ts, self._target[0], self._target[1])
+            if self.config.target_feedforward:
+                ts = float(t if stamp is None else stamp)
+                try:
+                    self.target_velocity.update(ts, self._target[0], self._target[1])
+                except ValueError:       # stamp went backwards: restart the average
+                    self.target_velocity.reset()
+                    self.target_velocity.update(ts, self._target[0], self._target[1])
         else:
             self._refusal = check.reason
             self.target_velocity.reset()

@@ -94,7 +94,7 @@ def geometry_from_calibration(cal, limits: UR5Limits | None = None):
     base.rpy (R = Rz Ry Rx), T_FA from actuator.axis_tilt and actuator.magnet_offset (flange
     frame). The geometry's flange_to_magnet is the offset along tool z when T_FA is exactly
     that (the nominal form), else max(offset z, 0) (then unused: ArmTcp takes T_FA)."""
-    T_FA = calib_arm.flange_to_magnet_matrix(cal.actuator_axis_tilt, cal.actuator_magnet_offset)
+    T_FA = cal.flange_to_magnet_transform
     f = calib_arm.axial_offset(T_FA)
     geom = ArmGeometry(base_pose_world=base_pose_from_rig(cal.base_xyz, cal.base_rpy),
                        flange_to_magnet=f if f is not None else max(float(cal.actuator_magnet_offset[2]), 0.0),

@@ -356,6 +356,7 @@ def test_calibrated_commands_differ_from_nominal_by_the_expected_amount(rig, arm
 def test_calibrated_ik_with_an_axial_magnet_is_actuator_arms():
     from matatee_core import calib_arm
     from matatee_core.actuator_arm import joints_for_magnet
+    from matatee_core.calib_model import flange_to_magnet_matrix
     geom = ArmGeometry()
     T_FA = np.eye(4)
     T_FA[2, 3] = geom.flange_to_magnet
@@ -368,6 +369,6 @@ def test_calibrated_ik_with_an_axial_magnet_is_actuator_arms():
                                    joints_for_magnet(p_a, m_a, q0, geom), atol=1e-12)
     with pytest.raises(UnreachableError):
         calib_arm.joints_for_magnet_calibrated([0.0, 2.0, 0.3], [0, 0, -1], q0, geom.T_world_base,
-                                               calib_arm.flange_to_magnet_matrix(TILT, OFFSET))
+                                               flange_to_magnet_matrix(TILT, OFFSET))
     with pytest.raises(ValueError, match='T_FA'):
         calib_arm.joints_for_magnet_calibrated(p0, [0, 0, -1], q0, geom.T_world_base, 2 * T_FA)

@@ -24,11 +24,11 @@ import math
 
 import numpy as np
 
-from .rotation import frame_from_axis, rot_x, rot_y, rotvec_to_matrix
+from .rotation import frame_from_axis, rotvec_to_matrix
 from .ur5_kinematics import UR5Limits, UnreachableError, select_closest, ur5_fk, ur5_ik
 from .validate import vec3 as _vec3
 
-__all__ = ['flange_to_magnet_matrix', 'rigid_transform', 'axial_offset', 'magnet_pose_from_flange',
+__all__ = ['rigid_transform', 'axial_offset', 'magnet_pose_from_flange',
            'magnet_pose_from_joints_calibrated', 'flange_pose_for_magnet',
            'joints_for_magnet_calibrated']
 
@@ -46,18 +46,6 @@ def rigid_transform(T, name='T'):
     if err > 1e-9 or np.linalg.det(R) <= 0.0 or np.abs(a[3] - [0.0, 0.0, 0.0, 1.0]).max() > 0.0:
         raise ValueError(f'{name} must be a rigid transform (|R^T R - I| = {err:.1e}, last row {a[3].tolist()})')
     return a.copy()
-
-
-def flange_to_magnet_matrix(axis_tilt, magnet_offset):
-    """T_FA (4, 4): rotation R_y(ty) R_x(tx), origin magnet_offset (3,) m in the flange
-    frame (calib_file.Calibration.flange_to_magnet_transform)."""
-    t = np.asarray(axis_tilt, dtype=float)
-    if t.shape != (2,) or not np.all(np.isfinite(t)):
-        raise ValueError(f'axis_tilt must be 2 finite angles (rad), got {axis_tilt!r}')
-    T = np.eye(4)
-    T[:3, :3] = rot_y(t[1]) @ rot_x(t[0])
-    T[:3, 3] = _vec3(magnet_offset, 'magnet_offset')
-    return T
 
 
 def axial_offset(T_FA):

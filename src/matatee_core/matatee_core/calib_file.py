@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .calib_model import CalibParams
+from .calib_model import CalibParams, flange_to_magnet_matrix
 from .config import ConfigError, read_yaml
 from .rotation import matrix_to_rpy, rot_x, rot_y, rpy_to_matrix
 
@@ -107,10 +107,7 @@ class Calibration:
     def flange_to_magnet_transform(self):
         """T_FA (4, 4): flange (tool0) -> actuator frame {A} (z = magnet axis)."""
         self._need('actuator')
-        T = np.eye(4)
-        T[:3, :3] = rot_y(self.actuator_axis_tilt[1]) @ rot_x(self.actuator_axis_tilt[0])
-        T[:3, 3] = self.actuator_magnet_offset
-        return T
+        return flange_to_magnet_matrix(self.actuator_axis_tilt, self.actuator_magnet_offset)
 
     def correct_field(self, field):
         """G_i^-1 (b_i - o_i) for readings (..., N, 3) T in /array/field order."""

@@ -180,14 +180,24 @@ def axis_in_flange_derivatives(tilt):
     return np.array([[-sy * sx, cy * cx], [-cx, 0.0], [-cy * sx, -sy * cx]])
 
 
-def flange_to_magnet_transform(params):
-    """T_FA (4, 4): rotation R_y(ty) R_x(tx) (z -> the magnet axis), origin
-    at the magnet centre."""
-    tx, ty = params.axis_tilt
+def flange_to_magnet_matrix(axis_tilt, magnet_offset):
+    """T_FA (4, 4) in the flange frame: rotation R_y(ty) R_x(tx) (z -> the magnet
+    axis), origin magnet_offset (3,) m, the magnet centre. axis_tilt (tx, ty) rad."""
+    t = np.asarray(axis_tilt, dtype=float)
+    o = np.asarray(magnet_offset, dtype=float)
+    if t.shape != (2,) or not np.all(np.isfinite(t)):
+        raise ValueError(f'axis_tilt must be 2 finite angles (rad), got {axis_tilt!r}')
+    if o.shape != (3,) or not np.all(np.isfinite(o)):
+        raise ValueError(f'magnet_offset must be a finite 3-vector (m), got {magnet_offset!r}')
     T = np.eye(4)
-    T[:3, :3] = rot_y(ty) @ rot_x(tx)
-    T[:3, 3] = params.magnet_offset
+    T[:3, :3] = rot_y(t[1]) @ rot_x(t[0])
+    T[:3, 3] = o
     return T
+
+
+def flange_to_magnet_transform(params):
+    """T_FA (4, 4) of CalibParams (flange_to_magnet_matrix)."""
+    return flange_to_magnet_matrix(params.axis_tilt, params.magnet_offset)
 
 
 def left_jacobian(w):

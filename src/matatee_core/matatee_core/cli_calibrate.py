@@ -35,6 +35,7 @@ import numpy as np
 
 from . import calib_file
 from .bag_read import BagError, array_samples, read_bag, rotations
+from .bag_read import poses as bag_poses
 from .calib_capsule import capsule_data_from_series, fit_capsule, format_capsule_report
 from .calib_fit import CalibrationError, fit_sweep, format_sweep_report, parse_fit, sweep_from_series
 from .config import ConfigError, default_config_dir, load_rig
@@ -51,27 +52,10 @@ IMU = '/imu/data'
 GROUND_TRUTH = '/sim/ground_truth'
 
 
-def _vec(td, key, comps):
-    """(K, len(comps)) column of a Point / Vector3 / Quaternion field. bag_read
-    stacks these as one column; with rosbags 0.11 message classes (whose
-    dataclass fields include '__msgtype__') it yields per-component columns
-    instead: accept both."""
-    if key in td:
-        return np.asarray(td[key], float).reshape(len(td), -1)
-    return np.column_stack([np.asarray(td[f'{key}.{c}'], float) for c in comps])
-
-
 def _poses(td, prefix='pose'):
     """(t, p (K, 3), R (K, 3, 3)) of a PoseStamped topic; BagError on a bad pose."""
-    p = _vec(td, f'{prefix}.position', 'xyz')
-    q = _vec(td, f'{prefix}.orientation', 'xyzw')
-    n = np.linalg.norm(q, axis=1)
-    bad = ~np.isfinite(n) | (n < 0.5) | (n > 1.5) | ~np.isfinite(p).all(axis=1)
-    if bad.any():
-        k = int(np.flatnonzero(bad)[0])
-        raise BagError(f'topic {td.name}: message {k} has an invalid pose '
-                       f'(position {p[k].tolist()}, quaternion {q[k].tolist()})')
-    return td.stamp, p, rotations(q / n[:, None])
+    t, p, q = bag_poses(td, prefix)
+    return t, p, rotations(q)
 
 
 HELP = 'calibrate actuator, base, sensors or capsule from a recorded sweep'
@@ -186,7 +170,7 @@ def calibrate_bag(args, out=print, warn=None):
         if args.frame == 'imu':
             bag.require(IMU)
             imu = bag[IMU]
-            R_imu = rotations(_vec(imu, 'orientation', 'xyzw'))
+            R_imu = rotations(np.asarray(imu['orientation'], float))
             rp = np.array([matrix_to_rpy(R)[:2] for R in R_imu])
             t_imu, roll, pitch = imu.stamp, rp[:, 0], rp[:, 1]
         act = None
