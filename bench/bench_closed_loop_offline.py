@@ -1,5 +1,5 @@
-"""Offline closed loop of the `line` scenario (paper Sec. V-C, Fig. 9), no ROS:
-sim_world.SimWorld (config/rig.yaml, config/scenarios/line.yaml) + the controller node's
+"""Offline closed loop of the `line` (paper Sec. V-C, Fig. 9) or `esophagus` (Sec. V-D) scenario,
+no ROS: sim_world.SimWorld (config/rig.yaml, config/scenarios/<scenario>.yaml) + the controller node's
 whole cycle (matatee_control.control_loop.ControlLoop, parameters from
 config/controller_node.yaml), the estimate = ground truth + an error at 100 Hz, the actuator
 commanded with SimWorld.command_actuator and measured with actuator_pose.
@@ -14,9 +14,15 @@ Two estimate-error models, each a row of the table:
     closed loop through DDS (bench_closed_loop.py); the gap between the rows is what slowly
     wandering estimates cost this loop.
 
+Metrics as bench_closed_loop.py evaluates the bags (and the paper its runs): the ESTIMATE's
+distance to the target path (the line's after 9 s of travel, the esophagus' over the whole run)
+and its magnet-axis angle to m_d; beside them the same for the ground truth (what the estimate
+error adds).
+
 Prints a table with the paper's figures and our targets; writes
-bench/results/closed_loop_offline.json. Options: --duration s, --noise m, --seeds n,
---set name=value (override a controller_node.yaml parameter, repeatable), --models.
+bench/results/closed_loop_offline[_<scenario>].json. Options: --scenario, --duration s,
+--noise m, --seeds n, --set name=value (override a controller_node.yaml parameter,
+repeatable), --models.
 """
 from __future__ import annotations
 
@@ -38,11 +44,16 @@ from matatee_core import config as core_config, sim_scenarios, sim_world   # noq
 from matatee_core.ctl_actuator_solver import ActuatorSolverConfig          # noqa: E402
 from matatee_core.ctl_pd import PDGains                                    # noqa: E402
 from matatee_core.ctl_safety import SafetyConfig                           # noqa: E402
-from matatee_core.ctl_trajectory import LinePath                           # noqa: E402
+from matatee_core.ctl_trajectory import (CentrelinePath, LinePath, crop_centreline,  # noqa: E402
+                                         load_centreline_csv)
+from matatee_core.eval_metrics import lateral_offset                       # noqa: E402
 from matatee_control.control_loop import ControlLoop, ControlLoopConfig    # noqa: E402
 
-PAPER = {'lateral_mm': (1.97, 2.97), 'angle_deg': (3.63, 1.75)}
-TARGET = {'lateral_mm': 1.0, 'angle_deg': 2.0}
+PAPER = {'line': {'lateral_mm': (1.97, 2.97), 'angle_deg': (3.63, 1.75)},
+         'esophagus': {'lateral_mm': (5.40, 3.21), 'angle_deg': (7.84, 4.73)}}
+TARGET = {'line': {'lateral_mm': 1.0, 'angle_deg': 2.0},
+          'esophagus': {'lateral_mm': 3.0, 'angle_deg': 4.0}}
+STEADY_AFTER = {'line': 9.0, 'esophagus': 0.0}   # s of travel before the error counts (the paper's)
 
 
 def load_params(overrides):
@@ -52,7 +63,9 @@ def load_params(overrides):
         k, v = kv.split('=', 1)
         if k not in p:
             raise ValueError(f'--set: unknown parameter {k!r}')
-        p[k] = type(p[k])(yaml.safe_load(v)) if not isinstance(p[k], list) else yaml.safe_load(v)
+        value = yaml.safe_load(v)
+        # a gain may be given per axis ([x, y, z], {W}) where the file has one number
+        p[k] = value if isinstance(p[k], list) or isinstance(value, list) else type(p[k])(value)
     return p
 
 
@@ -72,7 +85,8 @@ def make_loop(p, rig):
         healthy_statuses=tuple(s.upper() for s in p['healthy_statuses']))
     gains = PDGains(kp=p['kp'], kd=p['kd'], kpo=p['kpo'], kdo=p['kdo'],
                     velocity_deadband=p['velocity_deadband'],
-                    force_limit=p['force_limit'] if p['force_limit'] > 0 else math.inf)
+                    force_limit=p['force_limit'] if p['force_limit'] > 0 else math.inf,
+                    ki=p.get('ki', 0.0), integral_limit=p.get('integral_limit', 0.05))
     return ControlLoop(ControlLoopConfig(
         gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
         gravity=tuple(rig.gravity), friction=p['friction'], velocity_window=p['velocity_window'],
@@ -100,13 +114,26 @@ class EstimateError:
         return self.e_p, self.e_m
 
 
-def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, axis_noise=None, tau=0.0):
+def target_path(scn, start_delay):
+    """(path object, (M, 3) polyline of it) of a line or esophagus scenario, as bringup gives
+    them to trajectory_node."""
+    tr = scn.trajectory
+    if tr.type == 'line':
+        return LinePath(tr.start, tr.end, tr.speed, tr.moment, t0=start_delay), \
+            np.array([tr.start, tr.end], dtype=float)
+    if tr.type == 'esophagus':
+        pts = crop_centreline(load_centreline_csv(tr.centreline), tr.s_start, tr.s_end)
+        return CentrelinePath(pts, (tr.s_end - tr.s_start) / tr.duration, t0=start_delay), pts
+    raise ValueError(f'scenario {scn.name!r}: trajectory {tr.type!r} has no offline bench')
+
+
+def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, axis_noise=None, tau=0.0,
+        scenario='line'):
     rig = core_config.load_rig(str(ROOT / 'config' / 'rig.yaml'))
-    scn = sim_scenarios.load_scenario(str(ROOT / 'config' / 'scenarios' / 'line.yaml'))
+    scn = sim_scenarios.load_scenario(str(ROOT / 'config' / 'scenarios' / f'{scenario}.yaml'))
     cfg = sim_world.sim_config_from_rig(rig, use_rig_arm_base=True)
     world = sim_scenarios.build_world(scn, config=cfg)
-    tr = scn.trajectory
-    path = LinePath(tr.start, tr.end, tr.speed, tr.moment, t0=start_delay)
+    path, polyline = target_path(scn, start_delay)
     loop = make_loop(p, rig)
     rng = np.random.default_rng(seed)
     error = EstimateError(rng, noise, noise / 0.05 if axis_noise is None else axis_noise, tau, 1.0 / rate)
@@ -130,8 +157,10 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
                 refused += 1
         v, _ = world.probe_velocity()
         ang = math.degrees(math.acos(min(1.0, max(-1.0, float(R_c[:, 2] @ tgt.m_d)))))
+        m_est = m_c / np.linalg.norm(m_c)
+        ang_est = math.degrees(math.acos(min(1.0, max(-1.0, float(m_est @ tgt.m_d)))))
         log.append((t, *p_c, *tgt.p_d, ang, *p_a, np.linalg.norm(v),
-                    -1 if cmd is None else int(cmd.status)))
+                    -1 if cmd is None else int(cmd.status), *(p_c + e_p), ang_est))
         if verbose and int(round(t * rate)) % 50 == 0:
             print(f't={t:5.2f} p=({p_c[0]:+.4f},{p_c[1]:+.4f},{p_c[2]:.4f}) '
                   f'target=({tgt.p_d[0]:+.4f},{tgt.p_d[1]:+.4f}) ang={ang:5.1f} '
@@ -140,9 +169,10 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
         world.advance(t + dt)
     a = np.array(log)
     t = a[:, 0]
-    lateral = np.abs(a[:, 2] - 0.0)           # target line y = 0
-    along = a[:, 1] - a[:, 4]
-    ss = t >= start_delay + 9.0                # the paper: after 9 s of travel
+    lateral = lateral_offset(a[:, 13:16], polyline)      # the estimate's, as the paper and the bags
+    lateral_truth = lateral_offset(a[:, 1:4], polyline)
+    along = np.linalg.norm(a[:, 1:4] - a[:, 4:7], axis=1) if scenario == 'esophagus' else a[:, 1] - a[:, 4]
+    ss = t >= start_delay + STEADY_AFTER[scenario]
     if not np.any(ss):                         # a short run: its last quarter
         ss = t >= 0.75 * t[-1]
     res = {
@@ -151,8 +181,10 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
         'lateral_mm_std': float(1e3 * lateral[ss].std()),
         'lateral_mm_max': float(1e3 * lateral[ss].max()),
         'along_mm_mean': float(1e3 * np.abs(along[ss]).mean()),
-        'angle_deg_mean': float(a[ss, 7].mean()),
-        'angle_deg_std': float(a[ss, 7].std()),
+        'angle_deg_mean': float(a[ss, 16].mean()),
+        'angle_deg_std': float(a[ss, 16].std()),
+        'truth_lateral_mm_mean': float(1e3 * lateral_truth[ss].mean()),
+        'truth_angle_deg_mean': float(a[ss, 7].mean()),
         'probe_speed_max': float(a[:, 11].max()),
         'actuator_z_min': float(a[:, 10].min()),
         'commands_refused': refused,
@@ -164,7 +196,8 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--duration', type=float, default=None, help='s (default: the scenario, 20)')
+    ap.add_argument('--scenario', default='line', choices=sorted(PAPER))
+    ap.add_argument('--duration', type=float, default=None, help="s (default: the scenario's)")
     ap.add_argument('--noise', type=float, default=3e-4, help='m, std of the white position error')
     ap.add_argument('--live-noise', type=float, default=7e-4, help='m, std of the correlated position error')
     ap.add_argument('--live-angle', type=float, default=0.011, help='rad, std of the correlated axis error')
@@ -176,7 +209,9 @@ def main(argv=None):
     ap.add_argument('--no-json', action='store_true')
     a = ap.parse_args(argv)
     p = load_params(a.set)
-    duration = a.duration or 20.0
+    scn = sim_scenarios.load_scenario(str(ROOT / 'config' / 'scenarios' / f'{a.scenario}.yaml'))
+    duration = a.duration or scn.duration
+    paper, target = PAPER[a.scenario], TARGET[a.scenario]
     models = {'white': dict(noise=a.noise, axis_noise=a.noise / 0.05, tau=0.0),
               'correlated': dict(noise=a.live_noise, axis_noise=a.live_angle, tau=a.live_tau)}
     chosen = [m.strip() for m in a.models.split(',') if m.strip()]
@@ -188,11 +223,11 @@ def main(argv=None):
     for m in chosen:
         kw = models[m]
         results[m] = [run(p, s, duration, kw['noise'], verbose=a.verbose, axis_noise=kw['axis_noise'],
-                          tau=kw['tau']) for s in range(a.seeds)]
-    print(f'offline closed loop, line scenario, {duration:g} s, {a.seeds} seeds, overrides '
+                          tau=kw['tau'], scenario=a.scenario) for s in range(a.seeds)]
+    print(f'offline closed loop, {a.scenario} scenario, {duration:g} s, {a.seeds} seeds, overrides '
           f'{a.set or "none"}, {time.time() - t0:.0f} s wall')
-    print(f'{"estimate error model":44s} {"lateral |y|, mm":>16s} {"axis, deg":>14s} {"target":>12s} '
-          f'{"paper":>26s}')
+    print(f'{"estimate error model":44s} {"lateral, mm":>16s} {"axis, deg":>14s} {"target":>12s} '
+          f'{"paper":>26s} {"truth: lateral, axis":>22s}')
     summary = {}
     for m in chosen:
         runs = results[m]
@@ -204,20 +239,25 @@ def main(argv=None):
         label = (f'{m}: {kw["noise"] * 1e3:g} mm, {math.degrees(kw["axis_noise"]):.2f} deg'
                  + (f', tau {kw["tau"]:g} s' if kw['tau'] > 0 else ''))
         print(f'{label:44s} {lat.mean():7.2f} +- {lat_sd:5.2f} {ang.mean():6.2f} +- {ang_sd:4.2f} '
-              f'{TARGET["lateral_mm"]:5.1f} mm {TARGET["angle_deg"]:3.1f} deg '
-              f'{PAPER["lateral_mm"][0]:5.2f} +- {PAPER["lateral_mm"][1]:.2f} mm, '
-              f'{PAPER["angle_deg"][0]:.2f} deg')
+              f'{target["lateral_mm"]:5.1f} mm {target["angle_deg"]:3.1f} deg '
+              f'{paper["lateral_mm"][0]:5.2f} +- {paper["lateral_mm"][1]:.2f} mm, '
+              f'{paper["angle_deg"][0]:.2f} deg '
+              f'{np.mean([r["truth_lateral_mm_mean"] for r in runs]):9.2f} mm '
+              f'{np.mean([r["truth_angle_deg_mean"] for r in runs]):5.2f} deg')
         for r in runs:
             print(f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
                   f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg, '
                   f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
                   f'refused {r["commands_refused"]}, statuses {r["status_counts"]}')
         summary[m] = {'error_model': kw, 'runs': runs, 'lateral_mm_mean': float(lat.mean()),
-                      'lateral_mm_std': lat_sd, 'angle_deg_mean': float(ang.mean()), 'angle_deg_std': ang_sd}
+                      'lateral_mm_std': lat_sd, 'angle_deg_mean': float(ang.mean()), 'angle_deg_std': ang_sd,
+                      'truth_lateral_mm_mean': float(np.mean([r['truth_lateral_mm_mean'] for r in runs])),
+                      'truth_angle_deg_mean': float(np.mean([r['truth_angle_deg_mean'] for r in runs]))}
     if not a.no_json:
-        out = {'duration': duration, 'seeds': a.seeds, 'overrides': a.set, 'paper': PAPER,
-               'target': TARGET, 'models': summary}
-        (ROOT / 'bench' / 'results' / 'closed_loop_offline.json').write_text(json.dumps(out, indent=2))
+        out = {'scenario': a.scenario, 'duration': duration, 'seeds': a.seeds, 'overrides': a.set,
+               'paper': paper, 'target': target, 'models': summary}
+        name = 'closed_loop_offline' + ('' if a.scenario == 'line' else f'_{a.scenario}') + '.json'
+        (ROOT / 'bench' / 'results' / name).write_text(json.dumps(out, indent=2))
 
 
 if __name__ == '__main__':

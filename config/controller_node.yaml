@@ -24,17 +24,26 @@ controller_node:
     hold_on_refused_target: true  # a target outside the probe workspace (rig.yaml probe_workspace) holds until
                                   # a valid one arrives; false = the previous target stays until stale. Default true
     # ---- PD law, eq. 19 (gains in {W}, the same on every axis) ----
-    kp: 40.0                      # N/m, position gain Kp (10 mm error -> 0.4 N). Static friction on the
-                                  # plates (mu_s N, 0.2-0.5 N) leaves e = f/Kp: 15 N/m stalled at 20-30 mm
-                                  # (bench/bench_closed_loop_offline.py). Default 15.0 in the node
-    kd: 3.0                       # N s/m, velocity gain Kd (offline: 3 against 40 N/m). Default 1.5 in the node
+    kp: 5.0                       # N/m, position gain Kp (10 mm error -> 50 mN). The lateral force the
+                                  # actuator gives a floating probe without a torque is ~1 N per m of offset
+                                  # at 250 mm: a stiffer law saturates and limit-cycles (40 N/m: 4.5 mm on the
+                                  # line offline, 8.7 mm live; bench/bench_closed_loop_offline.py). Default 15.0
+                                  # in the node
+    kd: 0.5                       # N s/m, velocity gain Kd (about critical for 5 N/m and the 35 g probe).
+                                  # Default 1.5 in the node
+    ki: [0.0, 0.0, 20.0]          # N/(m s), integral gain on e_p per axis (x, y, z in {W}); not in the paper.
+                                  # The z integral carries what gravity compensation misses (the sim's probe
+                                  # is 35.6 g, rig.yaml says 32 g: 35 mN, 7 mm of error at Kp 5 N/m, so the
+                                  # probe would lie on the floor plate). Default [0, 0, 0] in the node
+    integral_limit: 0.05          # N, bound of each axis of the integral force (anti-windup). Default 0.05
     kpo: 0.02                     # N m, orientation gain Kpo on e_o = m_c x m_d (unitless). Default 0.02
     kdo: 0.001                    # N m s, orientation rate gain Kdo. Default 0.001
     velocity_deadband: 0.01       # m/s, below this probe speed the friction compensation ramps to 0
                                   # (eq. 17 is undefined at rest). Default 0.01
-    friction: 0.3                 # N, constant friction resistance f_res compensated (eq. 17; the paper's
-                                  # 0.05-0.2 N range; the sim's plates need more, mu_k ~0.35 on 0.5-1 N of
-                                  # load). Default 0.1 in the node
+    friction: 0.0                 # N, constant friction resistance f_res compensated (eq. 17; the paper's
+                                  # 0.05-0.2 N). A probe held floating carries ~0.02 N of normal load, and
+                                  # f_res along the measured velocity is negative damping: 0.1 N took the
+                                  # line from 1.3 mm to 13 mm offline. Default 0.1 in the node
     force_limit: 0.15             # N, cap of |f_d + f_g|, the request beyond gravity compensation (direction
                                   # kept); 0 = none (the paper). Kp e_p alone asks 4 N at the line's 100 mm
                                   # offset: eq. 20 then chases an unreachable wrench, the actuator dives and the
@@ -42,9 +51,10 @@ controller_node:
     velocity_window: 5            # probe states in the simple moving average of the velocity (Sec. IV-D-2).
                                   # Default 5
     velocity_max_gap: 0.5         # s, a longer gap between states restarts the average. Default 0.5
-    target_feedforward: false     # de_p = p_d dot - p_c dot, p_d dot = moving average of the target stream
+    target_feedforward: true      # de_p = p_d dot - p_c dot, p_d dot = moving average of the target stream
                                   # (velocity_window samples, header stamps); false = the paper's de_p =
-                                  # -p_c dot, which brakes a probe following a moving target. Default false
+                                  # -p_c dot, which brakes a probe following a moving target (with Kd 0.5,
+                                  # 10 mN at the line's 20 mm/s: a lag of 2 mm). Default false
     max_target_speed: 0.1         # m/s, a target changing faster than this jumped (a new path, a teleop step):
                                   # no feed-forward for it. Default 0.1
     wrench_filter_tau: 0.0        # s, time constant of a first-order low-pass of the desired wrench; 0 = none.
@@ -62,9 +72,10 @@ controller_node:
     min_distance: 0.18            # m, least actuator-to-probe distance: caps the coaxial force near 1.3 N.
                                   # Default 0.18
     force_scale: 0.1              # N, force residuals are divided by this. Default 0.1
-    torque_scale: 0.001           # N m, torque residuals are divided by this. 0.005 let the solver buy
+    torque_scale: 0.002           # N m, torque residuals are divided by this. 0.005 let the solver buy
                                   # lateral force with 0.035 N m of torque that rolled the probe 14 deg and
-                                  # wedged it between the plates. Default 0.005 in the node
+                                  # wedged it between the plates; 0.001 keeps the axis but starves the
+                                  # lateral force (line 1.6 vs 1.3 mm offline). Default 0.005 in the node
     magnitude_weight: 1.0         # weight of (|m_a| / M - 1), picks |m_a| = M; 0 = the paper's free m_a.
                                   # Default 1.0
     motion_weight: 0.0            # weight of the motion from the previous pose (biases the solution);

@@ -17,6 +17,10 @@ sim_node:
                              # the force/torque on the capsule. Its sensors and capsule sections are not
                              # used (sensor errors: rig_seed). Default "" = nominal
     seed: -1                 # seed of the noise of every sample; -1 = the scenario's own
+    arm_joint_acceleration: 5.0  # rad/s^2, acceleration limit of every joint of the simulated UR5 servo. The
+                             # UR5 is torque-limited and servoL (ur5_node) applies no movej acceleration;
+                             # 5.0 = the conservative figure in UR's ROS 2 driver (ur_moveit_config).
+                             # 1.4 (movej's default) lags 7 mm behind a 50 mm/s command. Default 5.0
     rig_seed: 2026           # seed of the sensors' offset/gain/misalignment errors: the simulated rig's own,
                              # fixed across scenarios (config/calibration_sim.yaml was fitted to it); -1 = from seed
     rate_factor: 1.0         # sim s per wall s (default 1.0 = real time)

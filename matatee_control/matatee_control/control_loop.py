@@ -28,7 +28,8 @@ from typing import NamedTuple
 import numpy as np
 
 from matatee_core.ctl_actuator_solver import ActuatorSolver, ActuatorSolverConfig, SolverStatus
-from matatee_core.ctl_pd import PDGains, VelocityEstimator, pd_wrench, pose_errors, velocity_errors
+from matatee_core.ctl_pd import (ErrorIntegral, PDGains, VelocityEstimator, pd_wrench, pose_errors,
+                                 velocity_errors)
 from matatee_core.ctl_safety import SafetyConfig, SafetyState, SafetySupervisor
 from matatee_core.force_dipole import dipole_force_torque
 
@@ -162,6 +163,7 @@ class ControlLoop:
         self.config = config
         self.supervisor = SafetySupervisor(config.safety)
         self.solver = ActuatorSolver(config.solver, model=model)
+        self.integral = ErrorIntegral(config.gains)
         self.velocity = VelocityEstimator(config.velocity_window, config.velocity_max_gap)
         self.target_velocity = VelocityEstimator(config.velocity_window, config.velocity_max_gap)
         self.wrench_filter = LowPass(config.wrench_filter_tau)
@@ -341,8 +343,9 @@ class ControlLoop:
     def _solve(self, t_now, stamp, p_c, m_c):
         cfg = self.config
         if self._resume:
-            # start from where the arm really is
+            # start from where the arm really is, with an empty integral
             self.solver.reset(self._measured[1], self._measured[2])
+            self.integral.reset()
             dt = cfg.nominal_dt
         else:
             dt = stamp - self._last_cycle_stamp if self._last_cycle_stamp is not None else cfg.nominal_dt
@@ -352,8 +355,9 @@ class ControlLoop:
         v, m_dot = self.velocity.velocity()
         e_p, e_o = pose_errors(p_c, m_c, p_d, m_d)
         de_p, de_o = velocity_errors(v, m_dot, m_d, p_d_dot=self.target_feedforward_velocity())
+        f_i = self.integral.update(e_p, dt) if self.integral.active else None
         f_d, tau_d = pd_wrench(e_p, de_p, e_o, de_o, v, cfg.gains, cfg.probe_mass, cfg.friction,
-                               gravity=cfg.gravity)
+                               gravity=cfg.gravity, f_i=f_i)
         w = self.wrench_filter(np.concatenate([f_d, tau_d]), dt)
         f_d, tau_d = w[:3], w[3:]
         sol = self.solver.solve(p_c, m_c, f_d, tau_d, dt)

@@ -50,6 +50,12 @@ def _statuses(value):
                              f"['TRACKING', 'DEGRADED'], got {names!r}")
 
 
+def _axis_gains(value):
+    v = list(value)
+    if len(v) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0.0 for x in v):
+        raise ParameterError(f"parameter 'ki' must be 3 finite numbers >= 0 (x, y, z in {{W}}), got {v!r}")
+
+
 class ControllerNode(Node):
     def __init__(self):
         super().__init__('controller_node')
@@ -79,6 +85,10 @@ class ControllerNode(Node):
         p.declare('kd', 1.5, 'N s/m, velocity gain Kd', lo=0.0, hi=1e4, **ro)
         p.declare('kpo', 0.02, 'N m, orientation gain Kpo (on e_o = m_c x m_d)', lo=0.0, hi=100.0, **ro)
         p.declare('kdo', 1e-3, 'N m s, orientation rate gain Kdo', lo=0.0, hi=100.0, **ro)
+        p.declare('ki', [0.0, 0.0, 0.0], 'N/(m s), integral gain on e_p per axis (x, y, z in {W}); '
+                  '0 = the paper\'s PD', check=_axis_gains, **ro)
+        p.declare('integral_limit', 0.05, 'N, bound of each axis of the integral force (anti-windup)',
+                  lo=0.0, hi=10.0, **ro)
         p.declare('velocity_deadband', 0.01, 'm/s, below it the friction direction ramps to 0',
                   lo=1e-6, hi=1.0, **ro)
         p.declare('friction', 0.1, 'N, constant friction resistance f_res compensated (eq. 17)',
@@ -144,7 +154,8 @@ class ControllerNode(Node):
             future_tolerance=p.future_tolerance,
             healthy_statuses=tuple(s.upper() for s in p.healthy_statuses))
         gains = PDGains(kp=p.kp, kd=p.kd, kpo=p.kpo, kdo=p.kdo, velocity_deadband=p.velocity_deadband,
-                        force_limit=p.force_limit if p.force_limit > 0.0 else math.inf)
+                        force_limit=p.force_limit if p.force_limit > 0.0 else math.inf,
+                        ki=[float(k) for k in p.ki], integral_limit=p.integral_limit)
         self.loop = ControlLoop(ControlLoopConfig(
             gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
             gravity=tuple(rig.gravity), friction=p.friction, velocity_window=p.velocity_window,

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, config_file, run_node
 from matatee_core import config as core_config
-from matatee_core.ctl_trajectory import CentrelinePath, LinePath, RotationPath
+from matatee_core.ctl_trajectory import CentrelinePath, LinePath, RotationPath, crop_centreline
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
 OK, WARN = 0, 1
@@ -89,7 +89,10 @@ class TrajectoryNode(Node):
                 self.points = load_centreline_csv(path, p.centreline_scale)
             except OSError as exc:
                 raise ParameterError(f"parameter 'centreline_file': cannot read {path}: {exc.strerror}") from exc
-            self.points = _crop(self.points, p.centreline_s_start, p.centreline_s_end)
+            try:
+                self.points = crop_centreline(self.points, p.centreline_s_start, p.centreline_s_end)
+            except ValueError as exc:
+                raise ParameterError(str(exc)) from None
         # build once now: bad parameters stop the node at start, not when it is armed
         self._check_workspace(self._make_path(0.0, None))
         self.path = None
@@ -212,20 +215,6 @@ class TrajectoryNode(Node):
         level = WARN if self.phase == 'waiting' else OK
         return [diagnostics.make_status(f'{self.get_name()}: trajectory', level,
                                         f'{self.phase} {100 * self.progress:.0f} %', values)]
-
-
-def _crop(points, s_start, s_end, step=0.005):
-    """The centreline between arc lengths s_start and s_end (m), resampled every `step` m
-    on its B-spline (the scenario's travel is a part of the whole esophagus)."""
-    if s_start == 0.0 and s_end < 0.0:
-        return points  # the whole centreline, as the file gives it
-    full = CentrelinePath(points, 1.0)
-    end = full.length if s_end < 0 else min(s_end, full.length)
-    if not 0.0 <= s_start < end:
-        raise ParameterError(f'centreline_s_start {s_start} m must be below centreline_s_end '
-                             f'{end} m (the centreline is {full.length:.4f} m long)')
-    n = max(int(round((end - s_start) / step)), 3) + 1
-    return np.array([full.point_at(si) for si in np.linspace(s_start, end, n)])
 
 
 def main(args=None):

@@ -27,7 +27,7 @@ def make_loop(**kw):
     safety = SafetyConfig(P_LO, P_HI, state_timeout=kw.pop('state_timeout', 0.1),
                           target_timeout=kw.pop('target_timeout', 1.0))
     solver = ActuatorSolverConfig(W_LO, W_HI, MC, MA, **kw.pop('solver', {}))
-    return ControlLoop(ControlLoopConfig(gains=PDGains(), solver=solver, safety=safety,
+    return ControlLoop(ControlLoopConfig(gains=kw.pop('gains', PDGains()), solver=solver, safety=safety,
                                          probe_mass=MASS, gravity=G, friction=0.1, **kw))
 
 
@@ -288,3 +288,25 @@ def test_target_jump_gets_no_feedforward():
     np.testing.assert_allclose(cmd.f_d, 15.0 * e_p - MASS * np.array(G), atol=1e-12)
     with pytest.raises(ValueError, match='max_target_speed'):
         make_loop(max_target_speed=float('nan'))
+
+
+def test_integral_accumulates_per_cycle_and_restarts_after_a_hold():
+    """With Ki the z force grows by Ki e_z dt per state (dt from the stamps, the first cycle
+    nominal_dt); a hold empties it, so the first cycle after the resume adds one step again."""
+    ki = 20.0
+    loop = make_loop(gains=PDGains(ki=(0.0, 0.0, ki)))
+    p_c, p_d = np.array([0.0, 0.0, 0.10]), np.array([0.0, 0.0, 0.102])
+    base = 15.0 * (p_d - p_c) - MASS * np.array(G)
+    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.33), DOWN)
+    loop.on_target(0.0, p_d, DOWN)
+    for k in range(5):
+        t = 0.01 * k
+        loop.on_actuator_pose(t, (0.0, 0.0, 0.33), DOWN)
+        cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
+        assert cmd.status in MOVING
+        assert cmd.f_d[2] - base[2] == pytest.approx(ki * 0.002 * 0.01 * (k + 1), rel=1e-9)
+    hold = loop.fault(0.045, 'cycle_error: test')
+    assert hold.status == CommandStatus.HOLD
+    loop.on_actuator_pose(0.05, (0.0, 0.0, 0.33), DOWN)
+    cmd = loop.on_state(0.05, 0.05, p_c, DOWN, 'TRACKING')
+    assert cmd.f_d[2] - base[2] == pytest.approx(ki * 0.002 * 0.01, rel=1e-9)

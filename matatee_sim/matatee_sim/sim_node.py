@@ -53,6 +53,9 @@ class SimNode(Node):
         P.declare('truth_calibration_file', '', 'calibration YAML of the simulated PHYSICAL rig (actuator Br, '
                   'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal rig.yaml',
                   read_only=True)
+        P.declare('arm_joint_acceleration', 5.0, 'rad/s^2, joint acceleration limit of the simulated UR5 servo '
+                  '(torque-limited robot; 5.0 = UR\'s ROS 2 driver\'s conservative figure)', lo=0.1, hi=40.0,
+                  read_only=True)
         P.declare('seed', -1, 'seed of the noise of every sample; -1 = the scenario\'s own', lo=-1, read_only=True)
         P.declare('rig_seed', 2026, 'seed of the sensors\' offset/gain/misalignment errors (the simulated rig\'s own, '
                   'fixed across scenarios so one calibration serves them all); -1 = drawn from seed', lo=-1,
@@ -96,6 +99,7 @@ class SimNode(Node):
             gyro_noise_density=P.imu_gyro_noise_density,
             roll_pitch_noise_std=P.imu_tilt_noise_std, roll_pitch_bias_std=P.imu_tilt_bias_std)
         overrides = {} if P.seed < 0 else {'seed': P.seed}
+        overrides['arm_joint_acceleration'] = P.arm_joint_acceleration
         overrides.update(self._calibrations(P.calibration_file, P.truth_calibration_file))
         if P.rig_seed >= 0:
             overrides['rig_seed'] = P.rig_seed

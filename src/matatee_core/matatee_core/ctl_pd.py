@@ -61,7 +61,7 @@ def _unit3(v, name):
     return _validate.unit3(v, name, tiny=1e-9)
 
 __all__ = [
-    'PDGains', 'VelocityEstimator', 'pose_errors', 'velocity_errors',
+    'PDGains', 'VelocityEstimator', 'ErrorIntegral', 'pose_errors', 'velocity_errors',
     'friction_force', 'pd_wrench', 'STANDARD_GRAVITY',
 ]
 
@@ -94,8 +94,10 @@ class PDGains:
     a 3x3 matrix in {W}. See the module docstring for how defaults were chosen.
 
     kp: N/m, kd: N s/m, kpo: N m/rad, kdo: N m s/rad,
+    ki: N/(m s), integral gain on e_p (not in the paper; 0 = the paper's PD);
     velocity_deadband: m/s, below which eq. 17's direction is ramped to zero;
-    force_limit: N, cap of |f_d + f_g| (module docstring); inf = none.
+    force_limit: N, cap of |f_d + f_g| (module docstring); inf = none;
+    integral_limit: N, per-axis bound of the integral force (anti-windup).
     """
 
     kp: object = 15.0
@@ -104,10 +106,12 @@ class PDGains:
     kdo: object = 1e-3
     velocity_deadband: float = 0.01
     force_limit: float = math.inf
+    ki: object = 0.0
+    integral_limit: float = 0.05
 
     def __post_init__(self):
         mats = []
-        for name in ('kp', 'kd', 'kpo', 'kdo'):
+        for name in ('kp', 'kd', 'kpo', 'kdo', 'ki'):
             value = getattr(self, name)
             K = _gain(value, name)
             mats.append(K)
@@ -131,13 +135,51 @@ class PDGains:
         if math.isnan(lim) or lim <= 0.0:
             raise ValueError(f'force_limit must be > 0 (inf = no limit), got {self.force_limit!r}')
         object.__setattr__(self, 'force_limit', lim)
+        object.__setattr__(self, 'integral_limit', _nonneg(self.integral_limit, 'integral_limit'))
         for K in mats:
             K.setflags(write=False)
         object.__setattr__(self, '_matrices', tuple(mats))
 
     def matrices(self):
         """(Kp, Kd, Kpo, Kdo) as read-only 3x3 arrays."""
-        return self._matrices
+        return self._matrices[:4]
+
+    @property
+    def ki_matrix(self):
+        """Ki as a read-only 3x3 array."""
+        return self._matrices[4]
+
+
+class ErrorIntegral:
+    """The integral force f_i = Ki sum(e_p dt) of a PID position law (not in the paper),
+    each axis bounded by integral_limit (N; the bound is applied to the running sum, so it
+    does not wind up beyond it). It takes out what a PD law leaves as a steady error: a
+    probe heavier than the configured mass (gravity compensation short by the difference),
+    a constant tether pull or drag. reset() empties it (on every resume after a hold)."""
+
+    def __init__(self, gains):
+        if not isinstance(gains, PDGains):
+            raise ValueError(f'gains must be a PDGains, got {type(gains).__name__}')
+        self._Ki = gains.ki_matrix
+        self._limit = gains.integral_limit
+        self.active = bool(np.any(self._Ki != 0.0)) and self._limit > 0.0
+        self._f = np.zeros(3)
+
+    @property
+    def force(self):
+        """Current integral force (N, {W}), a copy."""
+        return self._f.copy()
+
+    def reset(self):
+        self._f = np.zeros(3)
+
+    def update(self, e_p, dt):
+        """Add Ki e_p dt (e_p m, dt s >= 0); returns the bounded integral force (N)."""
+        e_p = _vec3(e_p, 'e_p')
+        dt = _nonneg(dt, 'dt')
+        if self.active:
+            self._f = np.clip(self._f + (self._Ki @ e_p) * dt, -self._limit, self._limit)
+        return self._f.copy()
 
 
 class VelocityEstimator:
@@ -239,14 +281,15 @@ def friction_force(p_c_dot, friction, velocity_deadband):
 
 
 def pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction,
-              gravity=STANDARD_GRAVITY):
+              gravity=STANDARD_GRAVITY, f_i=None):
     """Desired force and torque on the probe, paper eq. 19:
 
         f_d   = Kp e_p + Kd de_p - f_g - f_res,   f_g = mass * gravity,
         tau_d = Kpo e_o + Kdo de_o,
 
     f_res from friction_force(p_c_dot, friction, gains.velocity_deadband)
-    (eq. 17); then |f_d + f_g| is capped at gains.force_limit. mass in kg,
+    (eq. 17); f_i (N, optional: ErrorIntegral.force) is added to the feedback;
+    then |f_d + f_g| is capped at gains.force_limit. mass in kg,
     friction (f_res magnitude) in N, gravity in m/s^2 ({W}, z up). Returns (f_d (N), tau_d (N m)).
     """
     if not isinstance(gains, PDGains):
@@ -261,6 +304,8 @@ def pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction,
     f_g = mass * g
     f_res = friction_force(p_c_dot, friction, gains.velocity_deadband)
     f_fb = Kp @ e_p + Kd @ de_p - f_res
+    if f_i is not None:
+        f_fb = f_fb + _vec3(f_i, 'f_i')
     n = math.sqrt(float(f_fb @ f_fb))
     if n > gains.force_limit:
         f_fb = f_fb * (gains.force_limit / n)

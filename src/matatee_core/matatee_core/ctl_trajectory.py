@@ -35,7 +35,7 @@ def _unit3(v, name):
     return _validate.unit3(v, name, tiny=1e-9)
 
 __all__ = ['PathTarget', 'LinePath', 'CentrelinePath', 'RotationPath',
-           'load_centreline_csv', 'vertical_plane_axis']
+           'load_centreline_csv', 'crop_centreline', 'vertical_plane_axis']
 
 _DOWN = np.array([0.0, 0.0, -1.0])
 
@@ -190,6 +190,22 @@ class CentrelinePath:
         _, u = self._u_of(t)
         d = np.array(interpolate.splev(u, self._tck, der=1), dtype=float)
         return d / np.linalg.norm(d)
+
+
+def crop_centreline(points, s_start, s_end, step=0.005):
+    """The centreline (N, 3) between arc lengths s_start and s_end (m; s_end < 0 = its end),
+    resampled every `step` m on its B-spline: a scenario travels a part of the whole
+    esophagus. s_start = 0 with s_end < 0 returns the points as given. ValueError when
+    s_start is not below the end."""
+    if s_start == 0.0 and s_end < 0.0:
+        return np.asarray(points, dtype=float)
+    full = CentrelinePath(points, 1.0)
+    end = full.length if s_end < 0 else min(s_end, full.length)
+    if not 0.0 <= s_start < end:
+        raise ValueError(f'centreline_s_start {s_start} m must be below centreline_s_end '
+                         f'{end} m (the centreline is {full.length:.4f} m long)')
+    n = max(int(round((end - s_start) / step)), 3) + 1
+    return np.array([full.point_at(si) for si in np.linspace(s_start, end, n)])
 
 
 class RotationPath:

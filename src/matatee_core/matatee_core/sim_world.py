@@ -48,7 +48,7 @@ from .actuator_arm import (DEFAULT_BASE_POSE_WORLD, DEFAULT_FLANGE_TO_MAGNET, DE
                            ArmGeometry, ArmServo, UnreachableError, joints_for_magnet)
 from . import calib_arm
 from .rotation import rpy_to_matrix
-from .ur5_kinematics import ur5_fk
+from .ur5_kinematics import UR5Limits, ur5_fk
 from .sim_contacts import TUBE_DEFAULTS, ContactParams, HeldPose, PlateContact, TubeContact
 from .sim_magnets import CapsuleWrench, capsule_energy_exact
 from .sim_probe import ProbeBody, ProbeParams, TetherParams, _cross
@@ -73,6 +73,11 @@ class SimConfig:
                                              # the rig's own, fixed across runs; None = from `seed`
     physics_rate: float = 1000.0             # Hz, fixed integration step
     arm_rate: float = 125.0                  # Hz, UR5 (CB3) servo/RTDE rate
+    arm_joint_acceleration: float = 5.0      # rad/s^2, every joint's acceleration limit in the servo.
+                                             # The UR5 has torque limits only; servoL/servoJ (ur5_node)
+                                             # do not apply movej's 1.4 rad/s^2 default. 5.0 = the
+                                             # conservative figure of UR's own ROS 2 driver
+                                             # (ur_moveit_config joint_limits.yaml)
     gravity: tuple = (0.0, 0.0, -9.81)       # m/s^2, {W}
     # magnets (paper Sec. V-A; Br ranges in PAPER-NOTES item 8)
     probe: ProbeParams = dataclasses.field(default_factory=ProbeParams)  # capsule: magnet_size, magnet_remanence
@@ -117,7 +122,8 @@ class SimConfig:
             arr = np.asarray(v, dtype=float)
             if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
                 raise ValueError(f'SimConfig.{name} must be finite{" and positive" if positive else ""}, got {v!r}')
-        for name in ('physics_rate', 'arm_rate', 'actuator_diameter', 'actuator_length',
+        for name in ('physics_rate', 'arm_rate', 'arm_joint_acceleration', 'actuator_diameter',
+                     'actuator_length',
                      'actuator_remanence', 'tube_radius'):
             fin(name, getattr(self, name), positive=True)
         for name in ('gravity', 'earth_field', 'actuator_box_lo', 'actuator_box_hi',
@@ -274,7 +280,8 @@ class SimWorld:
         Br = cfg.physical_actuator_remanence
         if cfg.actuator_present:
             geom = ArmGeometry(base_pose_world=cfg.arm_base_pose_world,
-                               flange_to_magnet=cfg.flange_to_magnet)
+                               flange_to_magnet=cfg.flange_to_magnet,
+                               limits=UR5Limits(qdd_max=float(cfg.arm_joint_acceleration)))
             p0, m0 = (actuator_script(0.0) if actuator_script is not None
                       else (cfg.actuator_position, cfg.actuator_axis))
             self._check_actuator_target(p0, m0)

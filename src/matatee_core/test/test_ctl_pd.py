@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_pd import (PDGains, VelocityEstimator, friction_force, pd_wrench,
-                                 pose_errors, velocity_errors)
+from matatee_core.ctl_pd import (ErrorIntegral, PDGains, VelocityEstimator, friction_force,
+                                 pd_wrench, pose_errors, velocity_errors)
 
 G = (0.0, 0.0, -9.81)
 
@@ -205,3 +205,42 @@ def test_force_limit_validation():
         with pytest.raises(ValueError, match='force_limit'):
             PDGains(force_limit=bad)
     assert PDGains(force_limit=float('inf')).force_limit == math.inf
+
+
+def test_error_integral_hand_computed_and_bounded():
+    """f_i = Ki sum(e_p dt) per axis, each axis clipped to integral_limit; reset empties it."""
+    gains = PDGains(ki=(0.0, 2.0, 20.0), integral_limit=0.05)
+    acc = ErrorIntegral(gains)
+    assert acc.active
+    e = np.array([0.01, 0.002, -0.001])
+    f = acc.update(e, 0.01)
+    np.testing.assert_allclose(f, [0.0, 2.0 * 0.002 * 0.01, -20.0 * 0.001 * 0.01], atol=1e-15)
+    for _ in range(1000):                       # z would reach -0.2 N unbounded
+        f = acc.update(e, 0.01)
+    np.testing.assert_allclose(f, [0.0, 1001 * 4e-5, -0.05], rtol=1e-12)
+    f = acc.update(-e, 0.01)                    # no wind-up past the bound: it comes back at once
+    assert f[2] == pytest.approx(-0.05 + 2e-4)
+    acc.reset()
+    np.testing.assert_array_equal(acc.force, np.zeros(3))
+    assert not ErrorIntegral(PDGains()).active  # ki = 0: the paper's PD
+    with pytest.raises(ValueError):
+        PDGains(integral_limit=-1.0)
+    with pytest.raises(ValueError):
+        acc.update(e, -0.01)
+
+
+def test_integral_removes_the_steady_error_of_a_mass_mismatch():
+    """Eq. 18's plant with a probe 10 % heavier than the law's mass: the PD alone settles
+    m_err g / Kp low (closed form); with a z integral the error goes to 0."""
+    m_true, m_model, dt, kp = 0.0355, 0.032, 1e-3, 5.0
+    for ki, expect in ((0.0, -(m_true - m_model) * 9.81 / kp), (20.0, 0.0)):
+        gains = PDGains(kp=kp, kd=0.5, ki=(0.0, 0.0, ki), integral_limit=0.1)
+        acc = ErrorIntegral(gains)
+        p, v = np.zeros(3), np.zeros(3)
+        for _ in range(int(20.0 / dt)):
+            e_p, _ = pose_errors(p, [0, 0, 1], np.zeros(3), [0, 0, 1])
+            f_i = acc.update(e_p, dt) if acc.active else None
+            f_d, _ = pd_wrench(e_p, -v, np.zeros(3), np.zeros(3), v, gains, m_model, 0.0, gravity=G, f_i=f_i)
+            v = v + (f_d + m_true * np.array(G)) / m_true * dt
+            p = p + v * dt
+        assert p[2] == pytest.approx(expect, abs=2e-5)

@@ -147,3 +147,23 @@ def test_rotation_anteflex_about_y_minus_15deg():
         RotationPath([0, 0, 0], z, z, 'x', 0.1, 1.0)
     with pytest.raises(ValueError, match='rate'):
         RotationPath([0, 0, 0], z, x, 'x', 0.1, -1.0)
+
+
+def test_crop_centreline_keeps_the_arc_between_its_limits():
+    """On a circle arc of radius 0.2 m the cropped points lie on the arc, every `step` m,
+    from arc length s_start to s_end; s_end past the end stops at the end."""
+    from matatee_core.ctl_trajectory import crop_centreline
+    th = np.linspace(0.0, 1.0, 60)
+    pts = np.column_stack([0.2 * np.cos(th), 0.2 * np.sin(th), 0.1 + 0.02 * th])
+    out = crop_centreline(pts, 0.03, 0.13, step=0.005)
+    assert len(out) == 21
+    full = CentrelinePath(pts, 1.0)
+    np.testing.assert_allclose(out[0], full.point_at(0.03), atol=1e-12)
+    np.testing.assert_allclose(out[-1], full.point_at(0.13), atol=1e-12)
+    np.testing.assert_allclose(np.hypot(out[:, 0], out[:, 1]), 0.2, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(out, axis=0), axis=1), 0.005, rtol=1e-3)
+    tail = crop_centreline(pts, 0.1, 5.0)
+    np.testing.assert_allclose(tail[-1], pts[-1], atol=1e-9)
+    assert np.array_equal(crop_centreline(pts, 0.0, -1.0), pts)   # the whole centreline, as given
+    with pytest.raises(ValueError, match='below'):
+        crop_centreline(pts, 0.15, 0.1)

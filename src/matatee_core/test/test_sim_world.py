@@ -58,6 +58,33 @@ def test_actuator_moves_to_its_command():
     np.testing.assert_allclose(p, pf)
 
 
+@pytest.mark.parametrize('accel', [1.4, 5.0])
+def test_arm_joint_acceleration_limits_the_servo(accel):
+    """SimConfig.arm_joint_acceleration is every joint's acceleration limit: sampled at the
+    arm rate, no joint's speed changes faster, and after n servo steps of dt the joint that
+    moves most has covered a dt^2 n (n + 1) / 2 (the servo accelerates at the limit)."""
+    w = _plates(arm_joint_acceleration=accel)
+    q0 = w.arm.q
+    w.command_actuator((0.06, -0.04, 0.32), (0.0, 0.0, -1.0))
+    dt = 1.0 / w.config.arm_rate
+    qd_prev, peak = w.arm.qd, 0.0
+    for k in range(1, 13):
+        w.advance(k * dt)
+        qd = w.arm.qd
+        peak = max(peak, float(np.max(np.abs(qd - qd_prev))) / dt)
+        qd_prev = qd
+    assert peak <= accel * (1 + 1e-9)
+    assert peak > 0.99 * accel
+    j = int(np.argmax(np.abs(w.arm.q_target - q0)))
+    assert abs(w.arm.q[j] - q0[j]) == pytest.approx(accel * dt * dt * 12 * 13 / 2, rel=1e-6)
+
+
+def test_arm_joint_acceleration_must_be_positive():
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match='arm_joint_acceleration'):
+            SimConfig(arm_joint_acceleration=bad).validate()
+
+
 def test_sensor_rates_stamps_and_shapes():
     w = _plates()
     w.advance(1.0)
