@@ -23,19 +23,21 @@ controller_node:
                                   # start from where the arm is); 0 = one pose ever received will do. Default 0.5
     hold_on_refused_target: true  # a target outside the probe workspace (rig.yaml probe_workspace) holds until
                                   # a valid one arrives; false = the previous target stays until stale. Default true
-    # ---- PD law, eq. 19 (gains in {W}, the same on every axis) ----
-    kp: 5.0                       # N/m, position gain Kp (10 mm error -> 50 mN). The lateral force the
-                                  # actuator gives a floating probe without a torque is ~1 N per m of offset
-                                  # at 250 mm: a stiffer law saturates and limit-cycles (40 N/m: 4.5 mm on the
-                                  # line offline, 8.7 mm live; bench/bench_closed_loop_offline.py). Default 15.0
-                                  # in the node
-    kd: 0.5                       # N s/m, velocity gain Kd (about critical for 5 N/m and the 35 g probe).
-                                  # Default 1.5 in the node
-    ki: [0.0, 0.0, 20.0]          # N/(m s), integral gain on e_p per axis (x, y, z in {W}); not in the paper.
-                                  # The z integral carries what gravity compensation misses (the sim's probe
-                                  # is 35.6 g, rig.yaml says 32 g: 35 mN, 7 mm of error at Kp 5 N/m, so the
-                                  # probe would lie on the floor plate). Default [0, 0, 0] in the node
-    integral_limit: 0.05          # N, bound of each axis of the integral force (anti-windup). Default 0.05
+    # ---- PD law, eq. 19 (gains per axis of {W}), and an integral term (not in the paper) ----
+    kp: [5.0, 5.0, 5.0]           # N/m, position gain Kp per axis (x, y, z in {W}; 10 mm -> 50 mN). Default
+                                  # [15, 15, 15] in the node. The actuator gives a floating probe ~1 N per m of
+                                  # offset without a torque: a stiffer law saturates and limit-cycles (line,
+                                  # live: 40 N/m 8.7 mm, 8 N/m 1.18 mm, z at 30 N/m 1.16 mm, this 1.09 mm)
+    kd: [0.5, 0.5, 0.5]           # N s/m, velocity gain Kd per axis (x, y, z in {W}; about critical for
+                                  # 5 N/m and the 35 g probe). Default [1.5, 1.5, 1.5] in the node
+    ki: [0.0, 2.0, 20.0]          # N/(m s), integral gain on e_p per axis (x, y, z in {W}; not in the paper).
+                                  # Default [0, 0, 0] in the node. z: what gravity compensation misses (sim
+                                  # probe 35.6 g, rig.yaml 32 g: 35 mN, 7 mm at Kp 5 N/m, on the floor plate);
+                                  # y: the mN by which the dipole model's lateral force is off
+    integral_limit: [0.005, 0.005, 0.05]  # N, bound of the integral force per axis (x, y, z in {W}; anti-
+                                  # windup): lateral a few mN, vertical the weight error. Default 0.05 each
+    integral_zone: 0.005          # m, an axis integrates only while its |e_p| is below this (the line's 100 mm
+                                  # approach winds nothing up); 0 = always. Default 0
     kpo: 0.02                     # N m, orientation gain Kpo on e_o = m_c x m_d (unitless). Default 0.02
     kdo: 0.001                    # N m s, orientation rate gain Kdo. Default 0.001
     velocity_deadband: 0.01       # m/s, below this probe speed the friction compensation ramps to 0
@@ -63,10 +65,10 @@ controller_node:
     # ---- actuator pose solver, eq. 20 (W = rig.yaml actuator_workspace) ----
     max_translation_step: 0.01    # m, per-cycle actuator translation limit, per axis. Default 0.01
     max_rotation_step: 0.17453292519943295  # rad, per-cycle actuator rotation limit (10 deg). Default 0.1745
-    max_speed: 0.05               # m/s, actuator speed limit per axis, times the time between states
-                                  # (ur5_node's limit is 0.25 m/s; the line runs at 0.02 m/s). At 0.25 m/s
-                                  # and 90 deg/s the arm's joints (1.4 rad/s^2) fall out of step and the
-                                  # magnet swung to z = 0.02 m, below the probe. Default 0.25 in the node
+    max_speed: 0.05               # m/s, actuator speed limit per axis, times the time between states.
+                                  # Default 0.25 in the node (ur5_node's limit). The solver is at it on most
+                                  # cycles, so it sets the loop's gain: 0.08 m/s and 0.5 rad/s took the line
+                                  # from 1.3 to 6 mm offline
     max_angular_speed: 0.3        # rad/s, actuator rotation speed limit (17 deg/s; see max_speed).
                                   # Default 1.5708 in the node
     min_distance: 0.18            # m, least actuator-to-probe distance: caps the coaxial force near 1.3 N.

@@ -50,10 +50,13 @@ def _statuses(value):
                              f"['TRACKING', 'DEGRADED'], got {names!r}")
 
 
-def _axis_gains(value):
-    v = list(value)
-    if len(v) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0.0 for x in v):
-        raise ParameterError(f"parameter 'ki' must be 3 finite numbers >= 0 (x, y, z in {{W}}), got {v!r}")
+def _axes(name):
+    def check(value):
+        v = list(value)
+        if len(v) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0.0 for x in v):
+            raise ParameterError(f'parameter {name!r} must be 3 finite numbers >= 0 (x, y, z in {{W}}), '
+                                 f'got {v!r}')
+    return check
 
 
 class ControllerNode(Node):
@@ -81,13 +84,17 @@ class ControllerNode(Node):
         p.declare('hold_on_refused_target', True, 'a target outside the probe workspace holds until '
                   'a valid one arrives (false: the previous target stays until stale)', **ro)
         # PD (eq. 19) and velocity
-        p.declare('kp', 15.0, 'N/m, position gain Kp', lo=0.0, hi=1e4, **ro)
-        p.declare('kd', 1.5, 'N s/m, velocity gain Kd', lo=0.0, hi=1e4, **ro)
+        p.declare('kp', [15.0, 15.0, 15.0], 'N/m, position gain Kp per axis (x, y, z in {W})',
+                  check=_axes('kp'), **ro)
+        p.declare('kd', [1.5, 1.5, 1.5], 'N s/m, velocity gain Kd per axis (x, y, z in {W})',
+                  check=_axes('kd'), **ro)
         p.declare('kpo', 0.02, 'N m, orientation gain Kpo (on e_o = m_c x m_d)', lo=0.0, hi=100.0, **ro)
         p.declare('kdo', 1e-3, 'N m s, orientation rate gain Kdo', lo=0.0, hi=100.0, **ro)
         p.declare('ki', [0.0, 0.0, 0.0], 'N/(m s), integral gain on e_p per axis (x, y, z in {W}); '
-                  '0 = the paper\'s PD', check=_axis_gains, **ro)
-        p.declare('integral_limit', 0.05, 'N, bound of each axis of the integral force (anti-windup)',
+                  '0 = the paper\'s PD', check=_axes('ki'), **ro)
+        p.declare('integral_limit', [0.05, 0.05, 0.05], 'N, bound of the integral force per axis (x, y, z '
+                  'in {W}; anti-windup)', check=_axes('integral_limit'), **ro)
+        p.declare('integral_zone', 0.0, 'm, an axis integrates only while its |e_p| is below this; 0 = always',
                   lo=0.0, hi=10.0, **ro)
         p.declare('velocity_deadband', 0.01, 'm/s, below it the friction direction ramps to 0',
                   lo=1e-6, hi=1.0, **ro)
@@ -153,9 +160,11 @@ class ControllerNode(Node):
             state_timeout=p.state_timeout, target_timeout=p.target_timeout or None,
             future_tolerance=p.future_tolerance,
             healthy_statuses=tuple(s.upper() for s in p.healthy_statuses))
-        gains = PDGains(kp=p.kp, kd=p.kd, kpo=p.kpo, kdo=p.kdo, velocity_deadband=p.velocity_deadband,
+        gains = PDGains(kp=[float(k) for k in p.kp], kd=[float(k) for k in p.kd], kpo=p.kpo, kdo=p.kdo,
+                        velocity_deadband=p.velocity_deadband,
                         force_limit=p.force_limit if p.force_limit > 0.0 else math.inf,
-                        ki=[float(k) for k in p.ki], integral_limit=p.integral_limit)
+                        ki=[float(k) for k in p.ki], integral_limit=[float(v) for v in p.integral_limit],
+                        integral_zone=p.integral_zone if p.integral_zone > 0.0 else math.inf)
         self.loop = ControlLoop(ControlLoopConfig(
             gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
             gravity=tuple(rig.gravity), friction=p.friction, velocity_window=p.velocity_window,

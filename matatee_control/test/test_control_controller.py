@@ -47,7 +47,7 @@ PARAMS = yaml.safe_load((CONFIG / 'controller_node.yaml').read_text())['controll
 
 def expected_force(e_p):
     """f_d of eq. 19 for a still probe under config/controller_node.yaml's gains and force cap."""
-    f = PARAMS['kp'] * np.asarray(e_p, float)
+    f = np.asarray(PARAMS['kp'], float) * np.asarray(e_p, float)
     lim = PARAMS['force_limit']
     if lim > 0 and np.linalg.norm(f) > lim:
         f = f * (lim / np.linalg.norm(f))

@@ -97,7 +97,10 @@ class PDGains:
     ki: N/(m s), integral gain on e_p (not in the paper; 0 = the paper's PD);
     velocity_deadband: m/s, below which eq. 17's direction is ramped to zero;
     force_limit: N, cap of |f_d + f_g| (module docstring); inf = none;
-    integral_limit: N, per-axis bound of the integral force (anti-windup).
+    integral_limit: N, bound of the integral force, one for every axis or
+        (x, y, z) in {W} (anti-windup);
+    integral_zone: m, an axis integrates only while its |e_p| is below this
+        (conditional integration: a 100 mm approach winds nothing up); inf = always.
     """
 
     kp: object = 15.0
@@ -107,7 +110,8 @@ class PDGains:
     velocity_deadband: float = 0.01
     force_limit: float = math.inf
     ki: object = 0.0
-    integral_limit: float = 0.05
+    integral_limit: object = 0.05
+    integral_zone: float = math.inf
 
     def __post_init__(self):
         mats = []
@@ -135,7 +139,20 @@ class PDGains:
         if math.isnan(lim) or lim <= 0.0:
             raise ValueError(f'force_limit must be > 0 (inf = no limit), got {self.force_limit!r}')
         object.__setattr__(self, 'force_limit', lim)
-        object.__setattr__(self, 'integral_limit', _nonneg(self.integral_limit, 'integral_limit'))
+        try:
+            lim_i = np.broadcast_to(np.asarray(self.integral_limit, dtype=float), (3,))
+        except (TypeError, ValueError):
+            lim_i = None
+        if lim_i is None or not np.all(np.isfinite(lim_i)) or np.any(lim_i < 0.0):
+            raise ValueError(f'integral_limit must be one or three finite numbers >= 0, got {self.integral_limit!r}')
+        object.__setattr__(self, 'integral_limit', tuple(float(v) for v in lim_i))
+        try:
+            zone = float(self.integral_zone)
+        except (TypeError, ValueError):
+            zone = math.nan
+        if math.isnan(zone) or zone <= 0.0:
+            raise ValueError(f'integral_zone must be > 0 (inf = always), got {self.integral_zone!r}')
+        object.__setattr__(self, 'integral_zone', zone)
         for K in mats:
             K.setflags(write=False)
         object.__setattr__(self, '_matrices', tuple(mats))
@@ -155,14 +172,16 @@ class ErrorIntegral:
     each axis bounded by integral_limit (N; the bound is applied to the running sum, so it
     does not wind up beyond it). It takes out what a PD law leaves as a steady error: a
     probe heavier than the configured mass (gravity compensation short by the difference),
-    a constant tether pull or drag. reset() empties it (on every resume after a hold)."""
+    a constant tether pull or drag, the bias of the dipole model's force. Each axis
+    integrates only inside integral_zone. reset() empties it (on every resume after a hold)."""
 
     def __init__(self, gains):
         if not isinstance(gains, PDGains):
             raise ValueError(f'gains must be a PDGains, got {type(gains).__name__}')
         self._Ki = gains.ki_matrix
-        self._limit = gains.integral_limit
-        self.active = bool(np.any(self._Ki != 0.0)) and self._limit > 0.0
+        self._limit = np.array(gains.integral_limit)
+        self._zone = gains.integral_zone
+        self.active = bool(np.any(self._Ki != 0.0)) and bool(np.any(self._limit > 0.0))
         self._f = np.zeros(3)
 
     @property
@@ -174,11 +193,13 @@ class ErrorIntegral:
         self._f = np.zeros(3)
 
     def update(self, e_p, dt):
-        """Add Ki e_p dt (e_p m, dt s >= 0); returns the bounded integral force (N)."""
+        """Add Ki e_p dt (e_p m, dt s >= 0), only on the axes whose |e_p| is inside the
+        integral zone; returns the bounded integral force (N)."""
         e_p = _vec3(e_p, 'e_p')
         dt = _nonneg(dt, 'dt')
         if self.active:
-            self._f = np.clip(self._f + (self._Ki @ e_p) * dt, -self._limit, self._limit)
+            e_in = np.where(np.abs(e_p) < self._zone, e_p, 0.0)
+            self._f = np.clip(self._f + (self._Ki @ e_in) * dt, -self._limit, self._limit)
         return self._f.copy()
 
 

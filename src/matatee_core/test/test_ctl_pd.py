@@ -244,3 +244,18 @@ def test_integral_removes_the_steady_error_of_a_mass_mismatch():
             v = v + (f_d + m_true * np.array(G)) / m_true * dt
             p = p + v * dt
         assert p[2] == pytest.approx(expect, abs=2e-5)
+
+
+def test_error_integral_zone_and_per_axis_limits():
+    """An axis integrates only while |e_p| < integral_zone; the limits are per axis."""
+    gains = PDGains(ki=(2.0, 2.0, 20.0), integral_limit=(0.005, 0.005, 0.05), integral_zone=0.005)
+    acc = ErrorIntegral(gains)
+    f = acc.update([0.1, 0.004, -0.002], 0.01)       # x far outside the zone: not integrated
+    np.testing.assert_allclose(f, [0.0, 2.0 * 0.004 * 0.01, -20.0 * 0.002 * 0.01], atol=1e-15)
+    for _ in range(10000):
+        f = acc.update([0.004, 0.004, 0.004], 0.01)
+    np.testing.assert_allclose(f, [0.005, 0.005, 0.05], atol=1e-15)
+    for bad in (dict(integral_zone=0.0), dict(integral_zone=float('nan')),
+                dict(integral_limit=(0.1, 0.1)), dict(integral_limit=(0.1, -0.1, 0.1))):
+        with pytest.raises(ValueError):
+            PDGains(**bad)
