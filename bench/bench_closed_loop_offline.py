@@ -1,5 +1,5 @@
-"""Offline closed loop of the `line` (paper Sec. V-C, Fig. 9) or `esophagus` (Sec. V-D) scenario,
-no ROS: sim_world.SimWorld (config/rig.yaml, config/scenarios/<scenario>.yaml) + the controller node's
+"""Offline closed loop of the `line` (paper Sec. V-C, Fig. 9), `esophagus` (Sec. V-D) or
+`rotation_roll` / `rotation_pitch` (the +15 / -15 deg turns of Sec. V-D) scenario, no ROS: sim_world.SimWorld (config/rig.yaml, config/scenarios/<scenario>.yaml) + the controller node's
 whole cycle (matatee_control.control_loop.ControlLoop, parameters from
 config/controller_node.yaml), the estimate = ground truth + an error at 100 Hz, the actuator
 commanded with SimWorld.command_actuator and measured with actuator_pose.
@@ -15,9 +15,9 @@ Two estimate-error models, each a row of the table:
     wandering estimates cost this loop.
 
 Metrics as bench_closed_loop.py evaluates the bags (and the paper its runs): the ESTIMATE's
-distance to the target path (the line's after 9 s of travel, the esophagus' over the whole run)
-and its magnet-axis angle to m_d; beside them the same for the ground truth (what the estimate
-error adds).
+distance to the target path (the line's after 9 s of travel, the esophagus' over the whole run,
+a rotation's from the point it holds) and its magnet-axis angle to m_d (a rotation: also the
+final one); beside them the same for the ground truth (what the estimate error adds).
 
 Prints a table with the paper's figures and our targets; writes
 bench/results/closed_loop_offline[_<scenario>].json. Options: --scenario, --duration s,
@@ -44,16 +44,21 @@ from matatee_core import config as core_config, sim_scenarios, sim_world   # noq
 from matatee_core.ctl_actuator_solver import ActuatorSolverConfig          # noqa: E402
 from matatee_core.ctl_pd import PDGains                                    # noqa: E402
 from matatee_core.ctl_safety import SafetyConfig                           # noqa: E402
-from matatee_core.ctl_trajectory import (CentrelinePath, LinePath, crop_centreline,  # noqa: E402
-                                         load_centreline_csv)
+from matatee_core.ctl_trajectory import (CentrelinePath, LinePath, RotationPath,  # noqa: E402
+                                         crop_centreline, load_centreline_csv)
 from matatee_core.eval_metrics import lateral_offset                       # noqa: E402
 from matatee_control.control_loop import ControlLoop, ControlLoopConfig    # noqa: E402
 
+_NONE = {'lateral_mm': (math.nan, math.nan), 'angle_deg': (math.nan, math.nan)}
 PAPER = {'line': {'lateral_mm': (1.97, 2.97), 'angle_deg': (3.63, 1.75)},
-         'esophagus': {'lateral_mm': (5.40, 3.21), 'angle_deg': (7.84, 4.73)}}
+         'esophagus': {'lateral_mm': (5.40, 3.21), 'angle_deg': (7.84, 4.73)},
+         'rotation_roll': _NONE, 'rotation_pitch': _NONE}          # qualitative in the paper
+_FREE = {'lateral_mm': math.nan, 'angle_deg': math.nan}
 TARGET = {'line': {'lateral_mm': 1.0, 'angle_deg': 2.0},
-          'esophagus': {'lateral_mm': 3.0, 'angle_deg': 4.0}}
-STEADY_AFTER = {'line': 9.0, 'esophagus': 0.0}   # s of travel before the error counts (the paper's)
+          'esophagus': {'lateral_mm': 3.0, 'angle_deg': 4.0},
+          'rotation_roll': _FREE, 'rotation_pitch': _FREE}
+# s of travel before the error counts (the paper's 9 s on the line)
+STEADY_AFTER = {'line': 9.0, 'esophagus': 0.0, 'rotation_roll': 0.0, 'rotation_pitch': 0.0}
 
 
 def load_params(overrides):
@@ -86,6 +91,7 @@ def make_loop(p, rig):
     gains = PDGains(kp=p['kp'], kd=p['kd'], kpo=p['kpo'], kdo=p['kdo'],
                     velocity_deadband=p['velocity_deadband'],
                     force_limit=p['force_limit'] if p['force_limit'] > 0 else math.inf,
+                    torque_limit=p['torque_limit'] if p['torque_limit'] > 0 else math.inf,
                     ki=p.get('ki', 0.0), integral_limit=p.get('integral_limit', 0.05),
                     integral_zone=p.get('integral_zone', 0.0) or math.inf)
     return ControlLoop(ControlLoopConfig(
@@ -115,10 +121,15 @@ class EstimateError:
         return self.e_p, self.e_m
 
 
-def target_path(scn, start_delay):
-    """(path object, (M, 3) polyline of it) of a line or esophagus scenario, as bringup gives
-    them to trajectory_node."""
+def target_path(scn, start_delay, world):
+    """(path object, (M, 3) polyline of it) of a line, esophagus or rotation scenario, as
+    bringup gives them to trajectory_node (a rotation from the probe's pose in `world`)."""
     tr = scn.trajectory
+    if tr.type == 'rotation':
+        p_c, R_c = world.ground_truth()
+        angle = math.radians(tr.angle_deg)
+        return RotationPath(p_c, R_c[:, 2], R_c[:, 0], tr.axis, angle, abs(angle) / tr.duration,
+                            t0=tr.start_time or 0.0), p_c[None, :].copy()
     if tr.type == 'line':
         return LinePath(tr.start, tr.end, tr.speed, tr.moment, t0=start_delay), \
             np.array([tr.start, tr.end], dtype=float)
@@ -129,12 +140,14 @@ def target_path(scn, start_delay):
 
 
 def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, axis_noise=None, tau=0.0,
-        scenario='line'):
+        scenario='line', control_start=0.0):
+    """One seeded run; the controller gets its first state at control_start (s): before it the
+    actuator stays where the scenario puts it, as in bringup while localization initializes."""
     rig = core_config.load_rig(str(ROOT / 'config' / 'rig.yaml'))
     scn = sim_scenarios.load_scenario(str(ROOT / 'config' / 'scenarios' / f'{scenario}.yaml'))
     cfg = sim_world.sim_config_from_rig(rig, use_rig_arm_base=True)
     world = sim_scenarios.build_world(scn, config=cfg)
-    path, polyline = target_path(scn, start_delay)
+    path, polyline = target_path(scn, start_delay, world)
     loop = make_loop(p, rig)
     rng = np.random.default_rng(seed)
     error = EstimateError(rng, noise, noise / 0.05 if axis_noise is None else axis_noise, tau, 1.0 / rate)
@@ -150,7 +163,8 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
         p_c, R_c = world.ground_truth()
         e_p, e_m = error()
         m_c = R_c[:, 2] + e_m
-        cmd = loop.on_state(t, t, p_c + e_p, m_c / np.linalg.norm(m_c), 'TRACKING')
+        cmd = (loop.on_state(t, t, p_c + e_p, m_c / np.linalg.norm(m_c), 'TRACKING')
+               if t >= control_start else None)
         if cmd is not None and not cmd.holding:
             try:
                 world.command_actuator(cmd.p_a, cmd.m_a)
@@ -172,7 +186,7 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
     t = a[:, 0]
     lateral = lateral_offset(a[:, 13:16], polyline)      # the estimate's, as the paper and the bags
     lateral_truth = lateral_offset(a[:, 1:4], polyline)
-    along = np.linalg.norm(a[:, 1:4] - a[:, 4:7], axis=1) if scenario == 'esophagus' else a[:, 1] - a[:, 4]
+    along = a[:, 1] - a[:, 4] if scenario == 'line' else np.linalg.norm(a[:, 1:4] - a[:, 4:7], axis=1)
     ss = t >= start_delay + STEADY_AFTER[scenario]
     if not np.any(ss):                         # a short run: its last quarter
         ss = t >= 0.75 * t[-1]
@@ -185,6 +199,7 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
         'angle_deg_mean': float(a[ss, 16].mean()),
         'angle_deg_std': float(a[ss, 16].std()),
         'truth_lateral_mm_mean': float(1e3 * lateral_truth[ss].mean()),
+        'final_angle_deg': float(a[-1, 16]),
         'truth_angle_deg_mean': float(a[ss, 7].mean()),
         'probe_speed_max': float(a[:, 11].max()),
         'actuator_z_min': float(a[:, 10].min()),
@@ -206,6 +221,8 @@ def main(argv=None):
     ap.add_argument('--models', default='white,correlated', help='estimate-error models to run')
     ap.add_argument('--seeds', type=int, default=2)
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE')
+    ap.add_argument('--control-start', type=float, default=0.0,
+                    help='s of sim time before the controller starts (bringup: ~1 s of initialization)')
     ap.add_argument('--verbose', action='store_true')
     ap.add_argument('--no-json', action='store_true')
     a = ap.parse_args(argv)
@@ -224,7 +241,8 @@ def main(argv=None):
     for m in chosen:
         kw = models[m]
         results[m] = [run(p, s, duration, kw['noise'], verbose=a.verbose, axis_noise=kw['axis_noise'],
-                          tau=kw['tau'], scenario=a.scenario) for s in range(a.seeds)]
+                          tau=kw['tau'], scenario=a.scenario, control_start=a.control_start)
+                      for s in range(a.seeds)]
     print(f'offline closed loop, {a.scenario} scenario, {duration:g} s, {a.seeds} seeds, overrides '
           f'{a.set or "none"}, {time.time() - t0:.0f} s wall')
     print(f'{"estimate error model":44s} {"lateral, mm":>16s} {"axis, deg":>14s} {"target":>12s} '
@@ -247,7 +265,8 @@ def main(argv=None):
               f'{np.mean([r["truth_angle_deg_mean"] for r in runs]):5.2f} deg')
         for r in runs:
             print(f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
-                  f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg, '
+                  f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg '
+                  f'(final {r["final_angle_deg"]:.2f}), '
                   f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
                   f'refused {r["commands_refused"]}, statuses {r["status_counts"]}')
         summary[m] = {'error_model': kw, 'runs': runs, 'lateral_mm_mean': float(lat.mean()),

@@ -50,6 +50,10 @@ controller_node:
                                   # kept); 0 = none (the paper). Kp e_p alone asks 4 N at the line's 100 mm
                                   # offset: eq. 20 then chases an unreachable wrench, the actuator dives and the
                                   # vertical pull pins the probe (offline 4.2 mm -> 1.5 mm). Default 0 in the node
+    torque_limit: 0.001           # N m, cap of |tau_d| (direction kept); 0 = none (the paper). Default 0 in the
+                                  # node. An orientation the probe cannot take (a -15 deg pitch in the 20 mm
+                                  # tube: its 58 mm length allows ~5 deg) kept asking 3.5 mN m, and eq. 20 bought
+                                  # it with an axial pull that slid the probe 60-70 mm down the tube (live)
     velocity_window: 5            # probe states in the simple moving average of the velocity (Sec. IV-D-2).
                                   # Default 5
     velocity_max_gap: 0.5         # s, a longer gap between states restarts the average. Default 0.5

@@ -102,6 +102,8 @@ class ControllerNode(Node):
                   lo=0.0, hi=10.0, **ro)
         p.declare('force_limit', 0.0, 'N, cap of the desired force beyond gravity compensation '
                   '(|f_d + f_g|); 0 = none, as the paper', lo=0.0, hi=100.0, **ro)
+        p.declare('torque_limit', 0.0, 'N m, cap of the desired torque |tau_d|; 0 = none, as the paper',
+                  lo=0.0, hi=10.0, **ro)
         p.declare('velocity_window', 5, 'probe states in the simple moving average of the velocity',
                   lo=1, hi=1000, **ro)
         p.declare('velocity_max_gap', 0.5, 's, a longer gap between states restarts the average',
@@ -163,6 +165,7 @@ class ControllerNode(Node):
         gains = PDGains(kp=[float(k) for k in p.kp], kd=[float(k) for k in p.kd], kpo=p.kpo, kdo=p.kdo,
                         velocity_deadband=p.velocity_deadband,
                         force_limit=p.force_limit if p.force_limit > 0.0 else math.inf,
+                        torque_limit=p.torque_limit if p.torque_limit > 0.0 else math.inf,
                         ki=[float(k) for k in p.ki], integral_limit=[float(v) for v in p.integral_limit],
                         integral_zone=p.integral_zone if p.integral_zone > 0.0 else math.inf)
         self.loop = ControlLoop(ControlLoopConfig(
@@ -370,10 +373,16 @@ class ControllerNode(Node):
                              last_status=(CommandStatus(loop.last_output.status).name
                                           if loop.last_output else 'none'),
                              last_message=(loop.last_output.message if loop.last_output else ''),
-                             last_cost=(loop.last_output.cost if loop.last_output else 0.0))
+                             last_cost=(loop.last_output.cost if loop.last_output else 0.0),
+                             integral_force_N=np.round(loop.integral.force, 5).tolist())
         last = loop.last_output
+        saturated = loop.integral.saturated_axes()
         if last is not None and last.status == CommandStatus.INFEASIBLE:
             solver = (WARN, 'desired wrench not reachable inside W: best feasible pose')
+        elif saturated:
+            # a persistent force the integral cannot carry: mass, tether or magnet model off
+            solver = (WARN, f'integral force at its limit on {"".join(saturated)}: a steady force the '
+                            'model misses (probe mass, tether, magnet calibration?)')
         elif loop.solver_counts['FAILED'] and 'solver_failed' in (reason_kind(r) for r in loop.reasons):
             solver = (ERROR, f'solver failed: {loop.last_solver_message}')
         else:

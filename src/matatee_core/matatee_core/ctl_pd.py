@@ -37,6 +37,16 @@ actuator 200 mm from the 3.8 A m^2 capsule (PAPER-NOTES item 8):
     (2 sqrt(Kpo I) = 8e-4).
   - velocity_deadband = 0.01 m/s: the paper's propulsion speed (200 mm in 20 s).
 
+Torque saturation (not in the paper): torque_limit caps |tau_d|. An orientation the
+probe cannot take (a pitch its guide does not allow) otherwise keeps asking the
+full Kpo e_o, and eq. 20 trades position for it.
+
+Integral term (not in the paper, ErrorIntegral): f_i = Ki sum(e_p dt) is added to
+the feedback, each axis bounded (integral_limit) and integrating only while its
+error is small (integral_zone). A PD law with Kp = 5 N/m leaves m_err g / Kp of
+steady error for a mass error m_err: 3.5 g (the sim's probe against rig.yaml's)
+is 7 mm, i.e. the probe lies on the floor plate of the line experiment.
+
 Force saturation (not in the paper): force_limit caps |f_d + f_g|, the part of
 the request beyond gravity compensation, keeping its direction. A PD law asks
 Kp e_p: with Kp = 40 N/m the paper's 100 mm initial offset asks for 4 N, five
@@ -97,6 +107,7 @@ class PDGains:
     ki: N/(m s), integral gain on e_p (not in the paper; 0 = the paper's PD);
     velocity_deadband: m/s, below which eq. 17's direction is ramped to zero;
     force_limit: N, cap of |f_d + f_g| (module docstring); inf = none;
+    torque_limit: N m, cap of |tau_d| (direction kept; module docstring); inf = none;
     integral_limit: N, bound of the integral force, one for every axis or
         (x, y, z) in {W} (anti-windup);
     integral_zone: m, an axis integrates only while its |e_p| is below this
@@ -109,6 +120,7 @@ class PDGains:
     kdo: object = 1e-3
     velocity_deadband: float = 0.01
     force_limit: float = math.inf
+    torque_limit: float = math.inf
     ki: object = 0.0
     integral_limit: object = 0.05
     integral_zone: float = math.inf
@@ -139,6 +151,13 @@ class PDGains:
         if math.isnan(lim) or lim <= 0.0:
             raise ValueError(f'force_limit must be > 0 (inf = no limit), got {self.force_limit!r}')
         object.__setattr__(self, 'force_limit', lim)
+        try:
+            tlim = float(self.torque_limit)
+        except (TypeError, ValueError):
+            tlim = math.nan
+        if math.isnan(tlim) or tlim <= 0.0:
+            raise ValueError(f'torque_limit must be > 0 (inf = no limit), got {self.torque_limit!r}')
+        object.__setattr__(self, 'torque_limit', tlim)
         try:
             lim_i = np.broadcast_to(np.asarray(self.integral_limit, dtype=float), (3,))
         except (TypeError, ValueError):
@@ -191,6 +210,11 @@ class ErrorIntegral:
 
     def reset(self):
         self._f = np.zeros(3)
+
+    def saturated_axes(self):
+        """Names ('x', 'y', 'z') of the axes whose integral sits at its limit."""
+        at = (self._limit > 0.0) & (np.abs(self._f) >= self._limit * (1.0 - 1e-9))
+        return tuple(n for n, a in zip('xyz', at) if a and self.active)
 
     def update(self, e_p, dt):
         """Add Ki e_p dt (e_p m, dt s >= 0), only on the axes whose |e_p| is inside the
@@ -332,4 +356,7 @@ def pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction,
         f_fb = f_fb * (gains.force_limit / n)
     f_d = f_fb - f_g
     tau_d = Kpo @ e_o + Kdo @ de_o
+    n = math.sqrt(float(tau_d @ tau_d))
+    if n > gains.torque_limit:
+        tau_d = tau_d * (gains.torque_limit / n)
     return f_d, tau_d

@@ -22,6 +22,13 @@ the CB3 UR5's control rate; the actuator pose is held between its ticks),
 array and IMU at 100 Hz with jittered instants; a sample is taken at the first
 physics step at or after its instant and stamped with that step's time.
 
+Arm: each joint runs to its target under the UR5's speed limit and
+`arm_joint_acceleration` (5 rad/s^2). The robot itself is torque-limited and a
+servoL stream (ur5_node) applies no movej acceleration; 5 rad/s^2 is the
+conservative figure of UR's ROS 2 driver (ur_moveit_config joint_limits.yaml).
+movej's 1.4 rad/s^2 left the magnet 7 mm (p50) behind the controller's commands
+on the line experiment, 2.2 mm at 5 rad/s^2.
+
 Speed (bench/bench_sim.py): the exact magpylib wrench costs ~0.23 ms, so it is
 evaluated only when the capsule has moved 0.5 mm relative to the actuator
 (first-order extrapolation with the exact gradient in between, sim_magnets);

@@ -200,6 +200,21 @@ def test_force_limit_caps_the_request_beyond_gravity_keeping_its_direction():
     np.testing.assert_allclose(f_inf, [0, -4, 0], atol=1e-12)
 
 
+def test_torque_limit_caps_the_desired_torque_keeping_its_direction():
+    gains = PDGains(kp=0.0, kd=0.0, kpo=0.02, kdo=0.0, torque_limit=0.001)
+    e_o = np.cross([0.0, 0.0, -1.0], [math.sin(0.3), 0.0, -math.cos(0.3)])   # 0.3 rad off
+    _, tau = pd_wrench([0, 0, 0], [0, 0, 0], e_o, [0, 0, 0], [0, 0, 0], gains, mass=0.0,
+                       friction=0.0, gravity=G)
+    assert np.linalg.norm(tau) == pytest.approx(0.001, rel=1e-12)   # 0.02 sin 0.3 = 5.9 mN m, capped
+    np.testing.assert_allclose(tau / 0.001, e_o / np.linalg.norm(e_o), atol=1e-12)
+    _, small = pd_wrench([0, 0, 0], [0, 0, 0], 0.01 * e_o, [0, 0, 0], [0, 0, 0], gains, mass=0.0,
+                         friction=0.0, gravity=G)
+    np.testing.assert_allclose(small, 0.02 * 0.01 * e_o, atol=1e-15)             # below: eq. 19
+    for bad in (0.0, -1.0, float('nan')):
+        with pytest.raises(ValueError, match='torque_limit'):
+            PDGains(torque_limit=bad)
+
+
 def test_force_limit_validation():
     for bad in (0.0, -1.0, float('nan'), 'x'):
         with pytest.raises(ValueError, match='force_limit'):
@@ -255,6 +270,9 @@ def test_error_integral_zone_and_per_axis_limits():
     for _ in range(10000):
         f = acc.update([0.004, 0.004, 0.004], 0.01)
     np.testing.assert_allclose(f, [0.005, 0.005, 0.05], atol=1e-15)
+    assert acc.saturated_axes() == ('x', 'y', 'z')
+    acc.update([0.0, -0.004, 0.0], 0.01)
+    assert acc.saturated_axes() == ('x', 'z')
     for bad in (dict(integral_zone=0.0), dict(integral_zone=float('nan')),
                 dict(integral_limit=(0.1, 0.1)), dict(integral_limit=(0.1, -0.1, 0.1))):
         with pytest.raises(ValueError):
