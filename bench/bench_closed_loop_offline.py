@@ -92,8 +92,8 @@ def make_loop(p, rig):
                     velocity_deadband=p['velocity_deadband'],
                     force_limit=p['force_limit'] if p['force_limit'] > 0 else math.inf,
                     torque_limit=p['torque_limit'] if p['torque_limit'] > 0 else math.inf,
-                    ki=p.get('ki', 0.0), integral_limit=p.get('integral_limit', 0.05),
-                    integral_zone=p.get('integral_zone', 0.0) or math.inf)
+                    ki=p['ki'], integral_limit=p['integral_limit'],
+                    integral_zone=p['integral_zone'] if p['integral_zone'] > 0 else math.inf)
     return ControlLoop(ControlLoopConfig(
         gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
         gravity=tuple(rig.gravity), friction=p['friction'], velocity_window=p['velocity_window'],
