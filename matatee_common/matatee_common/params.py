@@ -20,6 +20,19 @@ class ParameterError(ValueError):
     pass
 
 
+def finite_vector(name, n, minimum=None, what='numbers'):
+    """A `check` for Parameters.declare: the value must be n finite numbers (each >= minimum
+    when given); `what` names them in the message (e.g. 'angles in rad')."""
+    bound = '' if minimum is None else f' >= {minimum:g}'
+
+    def check(value):
+        v = list(value)
+        if len(v) != n or not all(isinstance(x, (int, float)) and math.isfinite(x)
+                                  and (minimum is None or x >= minimum) for x in v):
+            raise ParameterError(f'parameter {name!r} must be {n} finite {what}{bound}, got {v!r}')
+    return check
+
+
 class Parameters:
     """Declares and validates one node's parameters; read values as attributes."""
 

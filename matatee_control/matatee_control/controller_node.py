@@ -22,7 +22,7 @@ from rclpy.node import Node
 from std_msgs.msg import Bool
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import ParameterError, Parameters, config_file, run_node
+from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
 from matatee_core import calib_file, config as core_config
 from matatee_core.ctl_actuator_solver import ActuatorSolverConfig
 from matatee_core.ctl_pd import PDGains
@@ -50,13 +50,7 @@ def _statuses(value):
                              f"['TRACKING', 'DEGRADED'], got {names!r}")
 
 
-def _axes(name):
-    def check(value):
-        v = list(value)
-        if len(v) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0.0 for x in v):
-            raise ParameterError(f'parameter {name!r} must be 3 finite numbers >= 0 (x, y, z in {{W}}), '
-                                 f'got {v!r}')
-    return check
+_AXES = 'numbers (x, y, z in {W})'
 
 
 class ControllerNode(Node):
@@ -85,15 +79,15 @@ class ControllerNode(Node):
                   'a valid one arrives (false: the previous target stays until stale)', **ro)
         # PD (eq. 19) and velocity
         p.declare('kp', [15.0, 15.0, 15.0], 'N/m, position gain Kp per axis (x, y, z in {W})',
-                  check=_axes('kp'), **ro)
+                  check=finite_vector('kp', 3, minimum=0.0, what=_AXES), **ro)
         p.declare('kd', [1.5, 1.5, 1.5], 'N s/m, velocity gain Kd per axis (x, y, z in {W})',
-                  check=_axes('kd'), **ro)
+                  check=finite_vector('kd', 3, minimum=0.0, what=_AXES), **ro)
         p.declare('kpo', 0.02, 'N m, orientation gain Kpo (on e_o = m_c x m_d)', lo=0.0, hi=100.0, **ro)
         p.declare('kdo', 1e-3, 'N m s, orientation rate gain Kdo', lo=0.0, hi=100.0, **ro)
         p.declare('ki', [0.0, 0.0, 0.0], 'N/(m s), integral gain on e_p per axis (x, y, z in {W}); '
-                  '0 = the paper\'s PD', check=_axes('ki'), **ro)
+                  '0 = the paper\'s PD', check=finite_vector('ki', 3, minimum=0.0, what=_AXES), **ro)
         p.declare('integral_limit', [0.05, 0.05, 0.05], 'N, bound of the integral force per axis (x, y, z '
-                  'in {W}; anti-windup)', check=_axes('integral_limit'), **ro)
+                  'in {W}; anti-windup)', check=finite_vector('integral_limit', 3, minimum=0.0, what=_AXES), **ro)
         p.declare('integral_zone', 0.0, 'm, an axis integrates only while its |e_p| is below this; 0 = always',
                   lo=0.0, hi=10.0, **ro)
         p.declare('velocity_deadband', 0.01, 'm/s, below it the friction direction ramps to 0',

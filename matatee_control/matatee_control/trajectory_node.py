@@ -21,19 +21,12 @@ import rclpy
 from rclpy.node import Node
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import ParameterError, Parameters, config_file, run_node
+from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
 from matatee_core import config as core_config
 from matatee_core.ctl_trajectory import CentrelinePath, LinePath, RotationPath, crop_centreline
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
 OK, WARN = 0, 1
-
-
-def _finite3(name):
-    def check(v):
-        if len(v) != 3 or not all(math.isfinite(x) for x in v):
-            raise ParameterError(f'parameter {name!r} must be 3 finite numbers, got {list(v)!r}')
-    return check
 
 
 def resolve_config_path(path: str):
@@ -49,10 +42,12 @@ class TrajectoryNode(Node):
         p = Parameters(self)
         ro = {'read_only': True}
         p.declare('path', 'line', 'line | centreline | rotation', choices=('line', 'centreline', 'rotation'), **ro)
-        p.declare('line_start', [-0.12, 0.0, 0.10], 'm, {W}: start of the line', check=_finite3('line_start'), **ro)
-        p.declare('line_end', [0.08, 0.0, 0.10], 'm, {W}: end of the line', check=_finite3('line_end'), **ro)
+        p.declare('line_start', [-0.12, 0.0, 0.10], 'm, {W}: start of the line',
+                  check=finite_vector('line_start', 3), **ro)
+        p.declare('line_end', [0.08, 0.0, 0.10], 'm, {W}: end of the line',
+                  check=finite_vector('line_end', 3), **ro)
         p.declare('magnet_axis', [0.0, 0.0, -1.0], 'unit, {W}: target magnet axis of the line',
-                  check=_finite3('magnet_axis'), **ro)
+                  check=finite_vector('magnet_axis', 3), **ro)
         p.declare('speed', 0.01, 'm/s along the line or the centreline', lo=1e-5, hi=0.5, **ro)
         p.declare('centreline_file', 'esophagus_centreline.csv', 'CSV of x, y, z points in order; '
                   'relative paths against the config directory', **ro)

@@ -11,22 +11,16 @@ from __future__ import annotations
 
 import collections
 
-import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import ParameterError, Parameters, run_node
+from matatee_common.params import ParameterError, Parameters, finite_vector, run_node
 from matatee_core import rotation
 
 from . import wire_imu
 from .serial_port import FrameStream
 from .wire_common import DeviceClock
-
-
-def _rpy_check(v):
-    if len(v) != 3 or not all(np.isfinite(v)):
-        raise ParameterError(f"parameter 'mount_rpy' must be 3 finite angles in rad, got {list(v)!r}")
 
 
 class ImuNode(Node):
@@ -38,7 +32,7 @@ class ImuNode(Node):
         p.declare('baud', 115200, 'baud rate, 8N1', lo=1200, hi=12_000_000, **ro)
         p.declare('frame_id', topics.PROBE_FRAME, 'header.frame_id: the data are expressed in the probe frame {C}', **ro)
         p.declare('mount_rpy', [0.0, 0.0, 0.0], 'rad, orientation of the chip axes in {C} (R_CI = Rz Ry Rx); '
-                  'vectors map as v_C = R_CI v_chip', check=_rpy_check, **ro)
+                  'vectors map as v_C = R_CI v_chip', check=finite_vector('mount_rpy', 3, what='angles in rad'), **ro)
         p.declare('accel_noise', 0.016, 'm/s^2, per-axis accelerometer std (covariance = its square)',
                   lo=1e-6, hi=100.0, **ro)
         p.declare('gyro_noise', 0.0019, 'rad/s, per-axis gyro std', lo=1e-7, hi=10.0, **ro)

@@ -40,7 +40,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import ParameterError, Parameters, config_file, run_node
+from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
 from matatee_core import calib_file
 from matatee_core import config as core_config
 from matatee_core import rotation
@@ -378,13 +378,6 @@ def link_main(conn, cfg):
 
 # ====================================================================== the node
 
-def _six_finite(name):
-    def check(v):
-        if len(v) != 6 or not all(math.isfinite(x) for x in v):
-            raise ParameterError(f'parameter {name!r} must be 6 finite numbers, got {list(v)!r}')
-    return check
-
-
 class UR5Node(Node):
     def __init__(self):
         super().__init__('ur5_node')
@@ -493,11 +486,12 @@ class UR5Node(Node):
                   'limits times this is refused', lo=0.01, hi=10.0, **ro)
         p.declare('command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro)
         p.declare('tool_offset', [0.0, 0.0, 0.1, 0.0, 0.0, 0.0], 'm, rad: the controller TCP in the flange '
-                  'frame [x y z rx ry rz] (default: the magnet centre)', check=_six_finite('tool_offset'), **ro)
+                  'frame [x y z rx ry rz] (default: the magnet centre)',
+                  check=finite_vector('tool_offset', 6), **ro)
         p.declare('set_tcp_on_connect', True, 'set tool_offset as the controller TCP (setTcp) on every '
                   'connect; false = the pendant TCP must equal tool_offset', **ro)
         p.declare('joint_weights', [1.0, 1.0, 1.0, 1.0, 1.0, 1.0], 'weights of the least-joint-motion '
-                  'choice of the rotation about the magnet axis', check=_six_finite('joint_weights'), **ro)
+                  'choice of the rotation about the magnet axis', check=finite_vector('joint_weights', 6), **ro)
         p.declare('reconnect_min', 0.5, 's, first delay before reconnecting (doubles)', lo=0.01, hi=60.0, **ro)
         p.declare('reconnect_max', 5.0, 's, cap of the reconnect delay', lo=0.01, hi=600.0, **ro)
         p.declare('connect_timeout', 10.0, 's a connect or script upload may take before the robot link '

@@ -144,34 +144,17 @@ class PDGains:
         if v == 0.0:
             raise ValueError('velocity_deadband must be > 0 (eq. 17 is undefined at rest)')
         object.__setattr__(self, 'velocity_deadband', v)
-        try:
-            lim = float(self.force_limit)
-        except (TypeError, ValueError):
-            raise ValueError(f'force_limit must be a real number, got {self.force_limit!r}') from None
-        if math.isnan(lim) or lim <= 0.0:
-            raise ValueError(f'force_limit must be > 0 (inf = no limit), got {self.force_limit!r}')
-        object.__setattr__(self, 'force_limit', lim)
-        try:
-            tlim = float(self.torque_limit)
-        except (TypeError, ValueError):
-            tlim = math.nan
-        if math.isnan(tlim) or tlim <= 0.0:
-            raise ValueError(f'torque_limit must be > 0 (inf = no limit), got {self.torque_limit!r}')
-        object.__setattr__(self, 'torque_limit', tlim)
+        # inf = no limit / integrate always
+        for name in ('force_limit', 'torque_limit', 'integral_zone'):
+            object.__setattr__(self, name, _validate.positive(getattr(self, name), name, allow_inf=True))
         try:
             lim_i = np.broadcast_to(np.asarray(self.integral_limit, dtype=float), (3,))
         except (TypeError, ValueError):
             lim_i = None
         if lim_i is None or not np.all(np.isfinite(lim_i)) or np.any(lim_i < 0.0):
-            raise ValueError(f'integral_limit must be one or three finite numbers >= 0, got {self.integral_limit!r}')
+            raise ValueError('integral_limit must be one or three finite numbers >= 0, '
+                             f'got {self.integral_limit!r}')
         object.__setattr__(self, 'integral_limit', tuple(float(v) for v in lim_i))
-        try:
-            zone = float(self.integral_zone)
-        except (TypeError, ValueError):
-            zone = math.nan
-        if math.isnan(zone) or zone <= 0.0:
-            raise ValueError(f'integral_zone must be > 0 (inf = always), got {self.integral_zone!r}')
-        object.__setattr__(self, 'integral_zone', zone)
         for K in mats:
             K.setflags(write=False)
         object.__setattr__(self, '_matrices', tuple(mats))
