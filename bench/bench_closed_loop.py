@@ -76,6 +76,20 @@ def push_recovery(gt_t, gt_p, scenario, line_y=0.0):
     return out
 
 
+def line_offset_components(bag_dir, scn, steady_after):
+    """Mean |dy|, |dz| (mm) of the estimate from a horizontal line along x (the scenario's
+    start y, z) over the steady window: the in-plane offset (the plates hold z) and the
+    vertical one, whose root-sum-square the tracking column's 3-D distance combines."""
+    bag = bag_read.read_bag(bag_dir, ['/probe/state', '/probe/target'])
+    st, tg = bag['/probe/state'], bag['/probe/target']
+    p = np.asarray(st['pose.position'], float)
+    keep = (st.stamp >= tg.stamp[0] + steady_after) & (st.stamp <= tg.stamp[-1])
+    y0, z0 = scn.trajectory.start[1], scn.trajectory.start[2]
+    if not keep.any():
+        return (math.nan, math.nan)
+    return (float(1e3 * np.abs(p[keep, 1] - y0).mean()), float(1e3 * np.abs(p[keep, 2] - z0).mean()))
+
+
 def trial(name, seed, root, rate=1.0):
     out = Path(root) / f'{name}_{seed}'
     run = bringup.Bringup(name, out_dir=out, seed=seed, rate_factor=rate, log=lambda *_: None)
@@ -107,6 +121,12 @@ def trial(name, seed, root, rate=1.0):
     solving = status <= 2
     row['solve_ms'] = (float(np.percentile(st[solving], 50) * 1e3), float(np.percentile(st[solving], 99) * 1e3)) \
         if solving.any() else (math.nan, math.nan)
+    if 'solve_cpu_time' in cmd.fields and solving.any():
+        # the solve's own CPU time: the wall time less what the shared machine's scheduler took
+        ct = np.asarray(cmd['solve_cpu_time'], float)[solving]
+        row['solve_cpu_ms'] = (float(np.percentile(ct, 50) * 1e3), float(np.percentile(ct, 99) * 1e3))
+    if scn.trajectory.type == 'line' and 'path' in m:
+        row['line_offset_mm'] = line_offset_components(out, scn, spec['steady_after'])
     row['max_force_N'] = float(np.linalg.norm(f[solving], axis=1).max()) if solving.any() else math.nan
     row['hold_fraction'] = float(np.mean(status == 3))
     return row
@@ -128,7 +148,7 @@ def main():
             results[name] = rows
             print(f'{name}: {len(rows)} trial(s) done', flush=True)
     print(f'\nrate {args.rate:g}x real time')
-    print('\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 | max |f| '
+    print('\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 (CPU) | max |f| '
           '| HOLD | target | paper |')
     print('|---|---|---|---|---|---|---|---|---|')
     summary = {}
@@ -138,14 +158,28 @@ def main():
         loc = pooled([r['loc_mm'] for r in rows if 'loc_mm' in r])
         sp50 = float(np.nanmean([r['solve_ms'][0] for r in rows]))
         sp99 = float(np.nanmax([r['solve_ms'][1] for r in rows]))
+        cpu = [r['solve_cpu_ms'] for r in rows if 'solve_cpu_ms' in r]
+        cp50 = float(np.nanmean([c[0] for c in cpu])) if cpu else math.nan
+        cp99 = float(np.nanmax([c[1] for c in cpu])) if cpu else math.nan
+        comps = [r['line_offset_mm'] for r in rows if 'line_offset_mm' in r]
         fmax = float(np.nanmax([r['max_force_N'] for r in rows]))
         hold = float(np.mean([r['hold_fraction'] for r in rows]))
         summary[name] = dict(rate=args.rate, trials=rows, lateral_mm=lat, axis_deg=ax, localization_mm=loc,
-                             solve_ms_p50=sp50, solve_ms_p99=sp99, max_force_N=fmax, hold_fraction=hold,
+                             solve_ms_p50=sp50, solve_ms_p99=sp99, solve_cpu_ms_p50=cp50,
+                             solve_cpu_ms_p99=cp99, max_force_N=fmax, hold_fraction=hold,
                              target=TARGET.get(name), paper=PAPER.get(name))
+        if comps:
+            summary[name]['line_offset_mm'] = dict(in_plane_y=float(np.mean([c[0] for c in comps])),
+                                                   vertical_z=float(np.mean([c[1] for c in comps])))
         print(f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} deg '
-              f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms | {fmax:.2f} N | {100 * hold:.0f} % '
+              f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms ({cp50:.2f} / {cp99:.2f}) '
+              f'| {fmax:.2f} N | {100 * hold:.0f} % '
               f'| {TARGET.get(name, "-")} | {PAPER.get(name, "-")} |')
+    for name, s in summary.items():
+        if 'line_offset_mm' in s:
+            c = s['line_offset_mm']
+            print(f'{name}: estimate off the line in y (in-plane) {c["in_plane_y"]:.2f} mm, in z (between '
+                  f'the plates) {c["vertical_z"]:.2f} mm (mean |dy|, |dz|)')
     for name, rows in results.items():
         for r in rows:
             for k, pu in enumerate(r.get('pushes', ())):

@@ -294,13 +294,13 @@ def _crlb_at(rec, every=1.0):
     return float(math.sqrt(np.mean(pos))), float(math.sqrt(np.mean(yaw))), sigma
 
 
-def _pcrb_team(rec, dt=0.01, imu_sigma=1e-6):
+def _pcrb_team(rec, dt=0.01, imu_sigma=1e-6, team_options=None):
     """Steady-state posterior bound for the team filter's own motion model
     (its state, F and Q), RMS over the static points ('matched'). With roll
     and pitch in the state, the measurement information is the 6-DOF
     Fisher information of the field plus the IMU's on roll and pitch: the
     'matched' IMU angles are exact, so imu_sigma is tiny."""
-    f = TeamFilter(rec.sensors, rec.moment)
+    f = TeamFilter(rec.sensors, rec.moment, **(team_options or {}))
     F, Q = f.transition(dt)
     out_p, out_y = [], []
     r, pi, y = np.radians(TILT_RPY_DEG)
@@ -318,14 +318,23 @@ def _pcrb_team(rec, dt=0.01, imu_sigma=1e-6):
     return float(math.sqrt(np.mean(out_p))), float(math.sqrt(np.mean(out_y)))
 
 
-def evaluate(rec, ls_solver, calibration=None):
+def node_team_options():
+    """The team filter's keywords as localization_node runs it (config/localization_node.yaml
+    team.*), so this bench measures the node's configuration."""
+    from matatee_core.eval_run import load_params
+    options, _ = load_params(HERE.parents[1] / 'config' / 'localization_node.yaml')
+    return dict(options.get('team_options', {}))
+
+
+def evaluate(rec, ls_solver, calibration=None, team_options=None):
     res = {'frames': sum(1 for e in rec.events if e[1] == 'array'), 'filters': {}}
     names = FILTERS + (('team+cal',) if calibration is not None else ())
+    team = dict(team_options or {})
     for name in names:
         if name == 'team+cal':
-            frames, fps = replay(rec, 'team', ls_solver, calibration, TEAM_CAL_OPTIONS)
+            frames, fps = replay(rec, 'team', ls_solver, calibration, {**team, **TEAM_CAL_OPTIONS})
         else:
-            frames, fps = replay(rec, name, ls_solver)
+            frames, fps = replay(rec, name, ls_solver, filter_options=team if name == 'team' else None)
         pos, ori, axis, dpos, drpy, lost = _errors(frames, rec.segments)
         r = dict(pos_mm=_stats(pos), ori_deg=_stats(ori), axis_deg=_stats(axis), pos_rms_mm=float(np.sqrt(np.mean(pos ** 2)))
                  if len(pos) else math.nan, frames_scored=int(len(pos)), frames_not_tracking=lost,
@@ -351,7 +360,7 @@ def evaluate(rec, ls_solver, calibration=None):
     res['crlb'] = dict(pos_rms_mm=cp, yaw_std_deg=cy, sigma_T=sigma,
                        note='single frame, sensor noise only, roll/pitch known')
     if rec.name == 'matched':
-        pp, py = _pcrb_team(rec)
+        pp, py = _pcrb_team(rec, team_options=team)
         res['pcrb_team'] = dict(pos_rms_mm=pp, yaw_std_deg=py,
                                 note="steady-state posterior bound, team filter's own model")
     return res
@@ -363,7 +372,11 @@ def main():
     ap.add_argument('--runs', default='spiral,fixed_points,spiral_vertical,fixed_vertical,matched')
     ap.add_argument('--full', action='store_true',
                     help='complete protocols: whole spiral, all 20 points (several minutes)')
+    ap.add_argument('--team-defaults', action='store_true',
+                    help="the team filter's built-in defaults instead of config/localization_node.yaml team.*")
     args = ap.parse_args()
+    team_options = {} if args.team_defaults else node_team_options()
+    print(f'team filter options: {team_options or "built-in defaults"}', flush=True)
     runs = [r.strip() for r in args.runs.split(',') if r.strip()]
     t0 = time.perf_counter()
     solver = None
@@ -392,7 +405,7 @@ def main():
             if rec.seed not in calibrations:
                 calibrations[rec.seed] = array_calibration(rec.seed)
             cal = calibrations[rec.seed]
-        results[run] = evaluate(rec, solver, cal)
+        results[run] = evaluate(rec, solver, cal, team_options)
         results[run]['seconds'] = dict(record=t_rec, total=time.perf_counter() - ts)
         print(f'[{run}: {time.perf_counter() - ts:.1f} s]', flush=True)
 
@@ -432,6 +445,7 @@ def main():
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(dict(benchmark='localization_accuracy', full=args.full,
                                        paper=PAPER, tilt_rpy_deg=TILT_RPY_DEG, warmup_s=WARMUP,
+                                       team_options=team_options,
                                        runs=results, seconds=time.perf_counter() - t0), indent=2))
     print(f'\nwrote {RESULTS} ({time.perf_counter() - t0:.0f} s)')
 

@@ -24,12 +24,16 @@ controller_node:
     hold_on_refused_target: true  # a target outside the probe workspace (rig.yaml probe_workspace) holds until
                                   # a valid one arrives; false = the previous target stays until stale. Default true
     # ---- PD law, eq. 19 (gains per axis of {W}), and an integral term (not in the paper) ----
-    kp: [5.0, 5.0, 5.0]           # N/m, position gain Kp per axis (x, y, z in {W}; 10 mm -> 50 mN). Default
+    kp: [5.0, 8.0, 2.0]           # N/m, position gain Kp per axis (x, y, z in {W}; 10 mm -> 50 mN). Default
                                   # [15, 15, 15] in the node. The actuator gives a floating probe ~1 N per m of
                                   # offset without a torque: a stiffer law saturates and limit-cycles (line,
-                                  # live: 40 N/m 8.7 mm, 8 N/m 1.18 mm, z at 30 N/m 1.16 mm, this 1.09 mm)
-    kd: [0.5, 0.5, 0.5]           # N s/m, velocity gain Kd per axis (x, y, z in {W}; about critical for
-                                  # 5 N/m and the 35 g probe). Default [1.5, 1.5, 1.5] in the node
+                                  # live: 40 N/m 8.7 mm). z soft: between the line's plates the probe rocked
+                                  # on its ends at 3-6 Hz (0.5 mm rms) with z at 5 N/m; the integral holds
+                                  # the weight. Line, live, 3-5 seeds: [5, 5, 5] 1.14 mm, [5, 5, 2] 0.89 mm,
+                                  # this 0.82 mm (with localization_node team.accel_noise 5)
+    kd: [0.5, 0.5, 0.1]           # N s/m, velocity gain Kd per axis (x, y, z in {W}; x, y about critical for
+                                  # 5 N/m and the 35 g probe; z: the velocity estimate's noise, ~15 mm/s rms,
+                                  # is 1.5 mN here). Default [1.5, 1.5, 1.5] in the node
     ki: [0.0, 2.0, 20.0]          # N/(m s), integral gain on e_p per axis (x, y, z in {W}; not in the paper).
                                   # Default [0, 0, 0] in the node. z: what gravity compensation misses (sim
                                   # probe 35.6 g, rig.yaml 32 g: 35 mN, 7 mm at Kp 5 N/m, on the floor plate);

@@ -263,7 +263,7 @@ def probe_state_to_numpy(msg: ProbeState):
 # ------------------------------------------------------------------ actuator command
 
 def command_msg(t, p_a, m_a, f_d, tau_d, f_pred, tau_pred, status, message='',
-                cost=0.0, iterations=0, solve_time=0.0) -> ActuatorCommand:
+                cost=0.0, iterations=0, solve_time=0.0, solve_cpu_time=0.0) -> ActuatorCommand:
     msg = ActuatorCommand()
     msg.header.stamp = sec_to_stamp(t)
     msg.header.frame_id = WORLD_FRAME
@@ -276,6 +276,7 @@ def command_msg(t, p_a, m_a, f_d, tau_d, f_pred, tau_pred, status, message='',
     msg.solver_cost = float(cost)
     msg.solver_iterations = int(iterations)
     msg.solve_time = float(solve_time)
+    msg.solve_cpu_time = float(solve_cpu_time)
     return msg
 
 

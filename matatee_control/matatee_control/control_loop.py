@@ -113,7 +113,8 @@ class Command(NamedTuple):
     message: str
     cost: float = 0.0
     iterations: int = 0
-    solve_time: float = 0.0
+    solve_time: float = 0.0        # s, wall clock
+    cpu_time: float = 0.0          # s, the solve's CPU time on this thread
 
     @property
     def holding(self) -> bool:
@@ -184,6 +185,7 @@ class ControlLoop:
         self.solver_counts = Counter({s.value: 0 for s in SolverStatus})
         self.output_counts = Counter({s.name: 0 for s in CommandStatus})
         self.solve_times = deque(maxlen=1000)
+        self.solve_cpu_times = deque(maxlen=1000)
         self.last_solver_message = ''
 
     # ------------------------------------------------------------------ inputs
@@ -363,6 +365,7 @@ class ControlLoop:
         sol = self.solver.solve(p_c, m_c, f_d, tau_d, dt)
         self.solver_counts[sol.status.value] += 1
         self.solve_times.append(sol.solve_time)
+        self.solve_cpu_times.append(sol.cpu_time)
         self.last_solver_message = sol.message
         if sol.status is SolverStatus.FAILED:
             # the solver's own fallback may be a new pose: hold the frozen one instead
@@ -376,7 +379,8 @@ class ControlLoop:
                               else sol.status.value)
         cmd = Command(float(t_now), status, sol.p_a.copy(), sol.m_hat_a.copy(), f_d.copy(),
                       tau_d.copy(), np.asarray(sol.force, float), np.asarray(sol.torque, float),
-                      msg, float(sol.cost), int(sol.iterations), float(sol.solve_time))
+                      msg, float(sol.cost), int(sol.iterations), float(sol.solve_time),
+                      float(sol.cpu_time))
         self.output_counts[status.name] += 1
         self.last_output = cmd
         return cmd
@@ -394,11 +398,12 @@ class ControlLoop:
         except ValueError:          # coincident positions: no dipole prediction
             return None
 
-    def solve_time_percentiles(self):
-        """(p50, p99) of the last 1000 solve times (s), or (nan, nan)."""
-        if not self.solve_times:
+    def solve_time_percentiles(self, cpu=False):
+        """(p50, p99) of the last 1000 solve times (s; cpu: their CPU times), or (nan, nan)."""
+        times = self.solve_cpu_times if cpu else self.solve_times
+        if not times:
             return math.nan, math.nan
-        a = np.asarray(self.solve_times)
+        a = np.asarray(times)
         return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
     @property

@@ -226,7 +226,8 @@ class ControllerNode(Node):
             msg = conversions.command_msg(
                 cmd.t, cmd.p_a, cmd.m_a, cmd.f_d, cmd.tau_d, cmd.f_pred, cmd.tau_pred,
                 _MSG_STATUS[cmd.status], cmd.message, cost=cmd.cost,
-                iterations=min(cmd.iterations, 65535), solve_time=cmd.solve_time)
+                iterations=min(cmd.iterations, 65535), solve_time=cmd.solve_time,
+                solve_cpu_time=cmd.cpu_time)
             self.pub.publish(msg)
             self.counts['commands'] += 1
         self._report_transitions()
@@ -361,9 +362,11 @@ class ControllerNode(Node):
         level = {'ACTIVE': OK, 'HOLD': WARN, 'ESTOP': ERROR}[loop.mode]
         message = loop.mode if not loop.reasons else f'{loop.mode}: {"; ".join(loop.reasons)}'
         p50, p99 = loop.solve_time_percentiles()
+        c50, c99 = loop.solve_time_percentiles(cpu=True)
         solver_values = {f'solver_{k}': v for k, v in loop.solver_counts.items()}
         solver_values.update({f'commands_{k}': v for k, v in loop.output_counts.items()})
         solver_values.update(solve_time_p50_ms=1e3 * p50, solve_time_p99_ms=1e3 * p99,
+                             solve_cpu_p50_ms=1e3 * c50, solve_cpu_p99_ms=1e3 * c99,
                              last_status=(CommandStatus(loop.last_output.status).name
                                           if loop.last_output else 'none'),
                              last_message=(loop.last_output.message if loop.last_output else ''),

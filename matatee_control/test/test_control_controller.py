@@ -187,6 +187,8 @@ def test_normal_state_and_target_give_a_command_inside_W(ctl):
         np.testing.assert_allclose(f_d, expected_force(P_D - P_C), atol=1e-9)
         np.testing.assert_allclose(tau_d, 0.0, atol=1e-12)
         assert cmd.solve_time > 0.0 and cmd.solver_iterations >= 0
+        # CPU time of one thread cannot exceed the wall time it spanned (1 ms: clock granularity)
+        assert 0.0 < cmd.solve_cpu_time <= cmd.solve_time + 1e-3
     # the first command after the start moved at most one step (the speed limit over the
     # nominal 10 ms) from the measured pose
     p0, _ = pose_of(first)
@@ -197,6 +199,7 @@ def test_normal_state_and_target_give_a_command_inside_W(ctl):
     assert loop.h.spin_until(lambda: solves() >= 6, 3.0), loop.h.diag(SOLVER)
     d = loop.h.diag(SOLVER)
     assert float(d['solve_time_p50_ms']) > 0.0 and float(d['solve_time_p99_ms']) >= float(d['solve_time_p50_ms'])
+    assert 0.0 < float(d['solve_cpu_p50_ms']) <= float(d['solve_cpu_p99_ms'])
 
 
 @pytest.mark.parametrize('status,reason', [(ProbeState.STATUS_LOST, 'localization_lost'),

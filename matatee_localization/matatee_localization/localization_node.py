@@ -38,6 +38,18 @@ _STATUS = {'INITIALIZING': ProbeState.STATUS_INITIALIZING, 'TRACKING': ProbeStat
            'LOST': ProbeState.STATUS_LOST}
 
 
+# team.<name> parameters: TeamFilter keyword, (default, min, max, description). The defaults
+# are TeamFilter's own (test_localization_node checks that they agree).
+TEAM_FILTER_PARAMETERS = {
+    'accel_noise': (0.05, 0.0, 1e3, 'm^2/s^3, white-acceleration spectral density of the '
+                    'constant-velocity model (larger: less lag, more noise)'),
+    'velocity_time_constant': (1.0, 1e-3, 1e3, 's, decay of the velocity state toward zero'),
+    'imu_tilt_noise': (math.radians(1.0), 1e-6, 1.0, 'rad, std of the IMU roll/pitch as a measurement'),
+    'capsule_model_error': (0.012, 0.0, 1.0, 'relative error of the capsule dipole model at a sensor'),
+    'actuator_model_error': (0.01, 0.0, 1.0, 'relative error of the subtracted actuator field at a sensor'),
+}
+
+
 class LocalizationNode(Node):
     def __init__(self):
         super().__init__('localization_node')
@@ -65,11 +77,17 @@ class LocalizationNode(Node):
                   read_only=True)
         P.declare('actuator_timeout', 0.2, 's; an older actuator pose marks the state DEGRADED', lo=0.0, hi=10.0,
                   read_only=True)
+        P.declare('actuator_wait', 0.02, 's; an array sample newer than the newest actuator pose waits up to '
+                  'this (in array time) for a pose at or after its stamp; 0 = extrapolate at once',
+                  lo=0.0, hi=0.5, read_only=True)
         P.declare('max_relative_residual', 0.7, '|z - h(x)| / |z| above this is a bad update', lo=1e-3, hi=10.0,
                   read_only=True)
         P.declare('reinit_interval', 0.1, 's between global LS attempts while not tracking', lo=0.0, hi=10.0,
                   read_only=True)
         P.declare('frame_id', topics.WORLD_FRAME, 'frame of the published pose ({W})', read_only=True)
+        # The team filter's noise model (loc_filter_team.TeamFilter; ignored by "paper" and "ls").
+        for name, (default, lo, hi, text) in TEAM_FILTER_PARAMETERS.items():
+            P.declare(f'team.{name}', default, text, lo=lo, hi=hi, read_only=True)
 
         self.rig = core_config.load_rig(config_file(P.rig_file, 'rig.yaml'))
         self.n = self.rig.array.count
@@ -110,6 +128,10 @@ class LocalizationNode(Node):
         self.latency = deque(maxlen=2000)
         # Poses interpolated to each array stamp: at 0.25 m/s an 8 ms old pose is 2 mm off.
         self.actuator_track = ActuatorTrack(P.actuator_timeout)
+        # Array samples waiting for the actuator pose of their instant (arrival order kept):
+        # extrapolating the pose 8 ms at 0.1 m/s is 1 mm of actuator, percent of its field.
+        self._waiting = deque()
+        self.waited = {'samples': 0, 'timed_out': 0, 'max_wait_s': 0.0}
         self.compute = deque(maxlen=2000)
         self.status_counts = {k: 0 for k in _STATUS}
         self.last_estimate = None
@@ -149,9 +171,13 @@ class LocalizationNode(Node):
             background_samples=P.background_samples, actuator=actuator,
             full_scale=self.rig.array.full_scale, sensor_noise=self.rig.array.noise_std,
             workspace_lo=self.rig.probe_workspace.lo, workspace_hi=self.rig.probe_workspace.hi,
-            health=self.health)
+            health=self.health, filter_options=self.team_options() if P.filter == 'team' else None)
         self.background_source = source
         self._last_pose_t = None  # the new pipeline has seen no actuator pose yet
+
+    def team_options(self):
+        """TeamFilter keyword arguments from the team.* parameters."""
+        return {name: getattr(self.params, f'team.{name}') for name in TEAM_FILTER_PARAMETERS}
 
     def _reject(self, kind, exc):
         self.rejected[kind] += 1
@@ -187,7 +213,29 @@ class LocalizationNode(Node):
             self.actuator_track.add(t, p, R)
         except ValueError as exc:
             self._reject('actuator_pose', exc)
+        self._flush_waiting()
 
+    def _must_wait(self, t):
+        """Whether an array sample at t should wait for a newer actuator pose: the actuator
+        is subtracted, its stream is alive, and no pose at or after t has arrived yet."""
+        poses = self.actuator_track.poses
+        if not (self.params.subtract_actuator and self.params.actuator_wait > 0.0 and poses):
+            return False
+        newest = poses[-1][0]
+        return newest < t and t - newest <= self.params.actuator_timeout
+
+    def _flush_waiting(self, newest_array_t=None):
+        """Process waiting samples, oldest first, whose pose has come or whose wait is over
+        (a newer array sample is more than actuator_wait past it)."""
+        while self._waiting:
+            msg, t, field, status, arrival = self._waiting[0]
+            overdue = newest_array_t is not None and newest_array_t - t > self.params.actuator_wait
+            if self._must_wait(t) and not overdue:
+                return
+            self._waiting.popleft()
+            if overdue and self._must_wait(t):
+                self.waited['timed_out'] += 1
+            self._localize(msg, t, field, status, arrival)
     def on_array(self, msg: SensorArrayField):
         arrival = time.perf_counter()
         try:
@@ -198,6 +246,18 @@ class LocalizationNode(Node):
             self._calibration_sample(field, status)
         if self.pipeline is None:
             return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
+        if self._waiting or self._must_wait(t):
+            if self._must_wait(t):
+                self.waited['samples'] += 1
+            self._waiting.append((msg, t, field, status, arrival))
+            self._flush_waiting(newest_array_t=t)
+            return
+        self._localize(msg, t, field, status, arrival)
+
+    def _localize(self, msg, t, field, status, arrival):
+        if self.pipeline is None:            # a background change while the sample waited
+            return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
+        self.waited['max_wait_s'] = max(self.waited['max_wait_s'], time.perf_counter() - arrival)
         cpu0 = time.process_time()
         try:
             pose = self.actuator_track.at(t)
@@ -346,7 +406,10 @@ class LocalizationNode(Node):
                   'latency_p50_ms': 1e3 * float(np.percentile(lat, 50)),
                   'latency_p99_ms': 1e3 * float(np.percentile(lat, 99)),
                   **{f'rejected_{k}': v for k, v in self.rejected.items()},
-                  **{f'frames_{k.lower()}': v for k, v in self.status_counts.items()}}
+                  **{f'frames_{k.lower()}': v for k, v in self.status_counts.items()},
+                  # samples that waited for their actuator pose; timeouts were extrapolated
+                  'actuator_waits': self.waited['samples'], 'actuator_wait_timeouts': self.waited['timed_out'],
+                  'actuator_wait_max_ms': 1e3 * self.waited['max_wait_s']}
         if est is not None:
             values.update(sensors_used=est.sensors_used, residual_rms_T=est.residual_rms, nis=est.nis)
         message = status if est is None else (est.reason or status)

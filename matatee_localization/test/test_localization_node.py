@@ -115,3 +115,83 @@ def test_background_calibration_service(graph, tmp_path):
         assert np.abs(mean - truth).max() < 4 * 3e-7 / math.sqrt(50) + 1e-8
         assert (tmp_path / 'bg.npz').is_file()
         assert testing.spin_until(node, lambda: backgrounds and backgrounds[-1].samples == 50, 10)
+
+
+def test_team_filter_parameters_default_to_the_filter_and_are_checked():
+    import inspect
+
+    import yaml
+
+    from matatee_core.config import default_config_dir
+    from matatee_core.loc_filter_team import TeamFilter
+    from matatee_localization.localization_node import TEAM_FILTER_PARAMETERS
+    sig = inspect.signature(TeamFilter).parameters
+    for name, (default, lo, hi, _) in TEAM_FILTER_PARAMETERS.items():
+        assert sig[name].default == pytest.approx(default), name
+        assert lo <= default <= hi, name
+    # the node's YAML documents exactly these (values may differ from the defaults)
+    node = yaml.safe_load((default_config_dir() / 'localization_node.yaml').read_text())
+    assert set(node['localization_node']['ros__parameters']['team']) == set(TEAM_FILTER_PARAMETERS)
+
+
+def test_out_of_range_team_parameter_stops_the_node_with_its_name():
+    domain = testing.fresh_domain_id()
+    with testing.NodeProcess('matatee_localization', 'localization_node', domain,
+                             params={'team.accel_noise': -1.0}) as node:
+        deadline = time.monotonic() + 20.0
+        while node.alive() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not node.alive() and node.proc.returncode == 2
+        assert 'team.accel_noise' in node.output()
+
+
+def test_array_sample_waits_for_the_actuator_pose_of_its_instant(graph):
+    """A sample newer than the newest /actuator/pose is localized when a pose at or after its
+    stamp arrives (interpolated, not extrapolated), or once a newer sample is actuator_wait
+    past it; samples keep their order."""
+    domain, node = graph
+    states = []
+    node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
+    arr = node.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
+    act = node.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.SENSOR)
+    bg = node.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED)
+    zeros = np.zeros((36, 3))
+    bg.publish(cv.background_msg(0.0, zeros, np.full_like(zeros, 3e-7), 10, 'test'))
+    stamps = lambda: [round(cv.stamp_to_sec(s.header.stamp), 6) for s in states]
+    R = np.diag([1.0, -1.0, -1.0])             # actuator axis -z, 300 mm above the array
+    pose = lambda t: act.publish(cv.pose_stamped(t, np.array([0.0, 0.0, 0.3]), R))
+    sample = lambda t: arr.publish(cv.numpy_to_array_field(t, zeros, np.zeros(36, np.uint8), 0))
+    with testing.NodeProcess('matatee_localization', 'localization_node', domain,
+                             params={'actuator_wait': 0.02}) as loc:
+        assert testing.spin_until(node, lambda: arr.get_subscription_count() and act.get_subscription_count()
+                                  and bg.get_subscription_count(), 20), loc.output()
+        # the background is latched: samples are localized once it is in
+        def localized(t):
+            return testing.spin_until(node, lambda: t in stamps(), 10)
+        k = 0
+        while not states or cv.stamp_to_sec(states[-1].header.stamp) < 0.5:
+            t = 0.5 + 0.01 * k if k else 0.5
+            pose(t)
+            sample(t)
+            k += 1
+            testing.spin_until(node, lambda: False, 0.05)
+            assert k < 100, loc.output()
+        pose(1.000)
+        sample(1.000)
+        assert localized(1.0), stamps()[-5:]                 # its pose is there: at once
+        sample(1.004)
+        testing.spin_until(node, lambda: 1.004 in stamps(), 1.0)
+        assert 1.004 not in stamps()                       # newer than every pose: it waits
+        pose(1.008)
+        assert localized(1.004)                            # its pose came: localized
+        sample(1.010)
+        testing.spin_until(node, lambda: 1.010 in stamps(), 1.0)
+        assert 1.010 not in stamps()
+        sample(1.040)                                      # 30 ms on, past the 20 ms wait
+        assert localized(1.010)
+        testing.spin_until(node, lambda: 1.040 in stamps(), 1.0)
+        assert 1.040 not in stamps()                       # waits for a pose in its turn
+        order = [t for t in stamps() if t >= 1.0]
+        assert order == sorted(order) == [1.0, 1.004, 1.010]
+        assert loc.alive()
+

@@ -17,4 +17,6 @@ uint8 status                         # STATUS_*
 string status_message                # why, in words
 float64 solver_cost                  # weighted squared wrench residual at the solution
 uint16 solver_iterations
-float64 solve_time                   # s
+float64 solve_time                   # s, wall clock of the solve
+float64 solve_cpu_time               # s, CPU time of the solve on the controller's thread (its own
+                                     # cost: solve_time minus what a loaded scheduler took)

@@ -174,7 +174,9 @@ class ActuatorSolution:
     relative_error: |weighted residual| / |weighted request|;
     iterations (LM steps), evaluations (model calls), status (SolverStatus),
     active (names of active constraints: 'workspace', 'translation_step',
-    'rotation_step', 'min_distance'), solve_time (s, wall clock), message.
+    'rotation_step', 'min_distance'), solve_time (s, wall clock), cpu_time (s, CPU time of
+    the calling thread: the solve's own cost, without the time a loaded scheduler took),
+    message.
     """
 
     p_a: np.ndarray
@@ -192,6 +194,7 @@ class ActuatorSolution:
     solve_time: float = 0.0
     message: str = ''
     evaluations: int = 0
+    cpu_time: float = 0.0
 
 
 # m: length scale of the actuator position (a few per-cycle steps): scales the
@@ -494,7 +497,7 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
         default force_dipole.dipole_force_torque_jacobian.
     Returns ActuatorSolution.
     """
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.thread_time()
     if not isinstance(config, ActuatorSolverConfig):
         raise ValueError(f'config must be an ActuatorSolverConfig, got {type(config).__name__}')
     cfg = config
@@ -547,7 +550,7 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
             force_desired=f_d.copy(), torque_desired=tau_p, cost=0.5 * err * err,
             relative_error=rel, iterations=int(iterations), status=status,
             active=tuple(active), solve_time=time.perf_counter() - t_start,
-            message=message, evaluations=int(evaluations) + 1)
+            message=message, evaluations=int(evaluations) + 1, cpu_time=time.thread_time() - cpu_start)
 
     if np.any(lo > hi):
         # previous pose farther from W than one step: no pose meets both

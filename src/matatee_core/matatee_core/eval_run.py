@@ -61,7 +61,8 @@ def load_params(path):
     Known keys: filter, background_samples, full_scale, sensor_noise, workspace_lo,
     workspace_hi, the mappings health (HealthConfig fields), filter_options, ls_options, and
     localization_node's parameters: the HealthConfig fields by name, subtract_actuator,
-    rig_file (the probe workspace) and calibration_file (as the node applies it), so the
+    rig_file (the probe workspace), calibration_file (as the node applies it) and team.* (the
+    team filter's noise model, as team_options; used only by the team filter), so the
     node's own YAML reproduces its run. Returns (options, ignored keys).
     """
     import yaml
@@ -82,7 +83,7 @@ def load_params(path):
             data = only['ros__parameters'] or {}
     flat = {}
     for k, v in data.items():
-        if isinstance(v, dict) and k in _NESTED_KEYS:
+        if isinstance(v, dict) and (k in _NESTED_KEYS or k == 'team'):
             for kk, vv in v.items():
                 flat[f'{k}.{kk}'] = vv
         else:
@@ -100,6 +101,9 @@ def load_params(path):
             options.setdefault('health', {})[k] = v
         elif head in _NESTED_KEYS and tail:
             options.setdefault(head, {})[tail] = v
+        elif head == 'team' and tail:
+            # localization_node's team.* parameters: the team filter's keywords
+            options.setdefault('team_options', {})[tail] = v
         else:
             ignored.append(k)
     return options, sorted(ignored)
@@ -263,6 +267,8 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     for k in ('filter_options', 'ls_options'):
         if k in opts:
             kw[k] = dict(opts[k])
+    if filter == 'team' and opts.get('team_options'):
+        kw['filter_options'] = {**opts['team_options'], **kw.get('filter_options', {})}
     try:
         pipe = LocalizationPipeline(sensors, moment, **kw)
     except TypeError as exc:

@@ -85,6 +85,25 @@ def test_relocalization_tracks_the_synthetic_capsule(bag, run):
     np.testing.assert_array_equal(again.position, ev.estimates.position)
 
 
+def test_team_parameters_reach_the_team_filter_only(bag, tmp_path):
+    # localization_node's team.* parameters, nested as the node's YAML writes them
+    f = tmp_path / 'loc.yaml'
+    f.write_text('localization_node:\n  ros__parameters:\n    filter: team\n'
+                 '    team:\n      accel_noise: 5.0\n      actuator_model_error: 0.02\n')
+    opts, ignored = eval_run.load_params(f)
+    assert opts['team_options'] == {'accel_noise': 5.0, 'actuator_model_error': 0.02} and ignored == []
+    data = eval_run.bag_read.read_bag(bag)
+    default = eval_run.relocalize(data, 'team')
+    tuned = eval_run.relocalize(data, 'team', opts)
+    # a faster motion model and a larger actuator error give other estimates of the same run
+    assert np.abs(tuned.position - default.position).max() > 1e-7
+    assert tuned.valid.mean() > 0.95
+    # the paper's EKF has no such keywords: they are not passed to it
+    paper = eval_run.relocalize(data, 'paper')
+    paper_opts = eval_run.relocalize(data, 'paper', opts)
+    np.testing.assert_array_equal(paper.position, paper_opts.position)
+
+
 def test_report_files(bag, tmp_path):
     from matatee_core.eval_report import write_report
     ev = eval_run.evaluate(bag, path='bag')
