@@ -51,7 +51,8 @@ _NESTED_KEYS = ('health', 'filter_options', 'ls_options')
 # localization_node's own parameter names (config/localization_node.yaml) that map here.
 _HEALTH_KEYS = ('lost_timeout', 'max_nis_per_dof', 'max_relative_residual', 'min_sensors',
                 'imu_timeout', 'actuator_timeout', 'reinit_interval')
-_NODE_KEYS = ('subtract_actuator', 'rig_file', 'calibration_file')
+_NODE_KEYS = ('subtract_actuator', 'rig_file', 'calibration_file', 'actuator_wait')
+ACTUATOR_WAIT = 0.02               # s, localization_node's default actuator_wait
 
 
 def load_params(path):
@@ -224,6 +225,22 @@ def _calibration(path, rig, n):
     return calib_file.localization_terms(calib_file.load_calibration(p), rig, n, str(p))[:3]
 
 
+def _array_turns(t_arr, t_act, wait, timeout):
+    """When each array sample is localized (s, on the stamps' clock), as localization_node
+    does it: at its stamp, or, when no actuator pose at its stamp exists but the stream is
+    alive (the newest earlier pose within `timeout`), at the first later pose or `wait`
+    after its stamp, whichever is first."""
+    t_arr = np.asarray(t_arr, float)
+    t_act = np.sort(np.asarray(t_act, float))
+    if wait <= 0.0 or len(t_act) == 0:
+        return t_arr.copy()
+    j = np.searchsorted(t_act, t_arr, side='left')          # first pose at or after t
+    nxt = np.where(j < len(t_act), t_act[np.minimum(j, len(t_act) - 1)], np.inf)
+    prev = np.where(j > 0, t_act[np.maximum(j - 1, 0)], -np.inf)
+    waits = (nxt > t_arr) & (t_arr - prev <= timeout)
+    return np.where(waits, np.minimum(nxt, t_arr + wait), t_arr)
+
+
 def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
     """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
     from .loc_health import HealthConfig, LocalizationPipeline
@@ -293,8 +310,11 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
             notes.append(f'no {ACTUATOR_POSE} in the bag: actuator field not subtracted')
     # Header-stamp order, so the result depends on the bag's content only (not on how DDS
     # interleaved the topics on the way to the recorder); at equal stamps the actuator pose
-    # and the IMU sample go before the array sample.
-    times = np.concatenate([t_act, t_imu, t_arr])
+    # and the IMU sample go before the array sample. An array sample waits, as in the node
+    # (actuator_wait), for the first pose at or after its stamp.
+    t_run = _array_turns(t_arr, t_act if actuator is not None else np.zeros(0),
+                         float(opts.get('actuator_wait', ACTUATOR_WAIT)), pipe.health_config.actuator_timeout)
+    times = np.concatenate([t_act, t_imu, t_run])
     kinds = np.concatenate([np.zeros(len(t_act), int), np.ones(len(t_imu), int),
                             np.full(len(t_arr), 2)])
     index = np.concatenate([np.arange(len(t_act)), np.arange(len(t_imu)), np.arange(len(t_arr))])

@@ -104,6 +104,17 @@ def test_team_parameters_reach_the_team_filter_only(bag, tmp_path):
     np.testing.assert_array_equal(paper.position, paper_opts.position)
 
 
+def test_array_samples_wait_for_their_actuator_pose_as_the_node_does():
+    t_arr = np.array([1.000, 1.010, 1.020, 1.030, 1.500])
+    t_act = np.array([1.000, 1.008, 1.016, 1.200])
+    turns = eval_run._array_turns(t_arr, t_act, wait=0.02, timeout=0.2)
+    # 1.000 has its pose; 1.010 and 1.020 wait for the next pose (1.016 only covers 1.010);
+    # 1.030's next pose is 170 ms away: it waits the 20 ms; 1.500's stream is 300 ms stale
+    np.testing.assert_allclose(turns, [1.000, 1.016, 1.040, 1.050, 1.500])
+    np.testing.assert_array_equal(eval_run._array_turns(t_arr, t_act, 0.0, 0.2), t_arr)
+    np.testing.assert_array_equal(eval_run._array_turns(t_arr, [], 0.02, 0.2), t_arr)
+
+
 def test_report_files(bag, tmp_path):
     from matatee_core.eval_report import write_report
     ev = eval_run.evaluate(bag, path='bag')
