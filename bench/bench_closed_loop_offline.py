@@ -10,9 +10,10 @@ Two estimate-error models, each a row of the table:
   - correlated: a first-order Gauss-Markov error of std --live-noise m and --live-angle rad with
     correlation time --live-tau s, the figures measured on the live loop's /probe/state against
     /sim/ground_truth (bringup line, team filter: 0.66-0.81 mm and 0.010-0.013 rad per axis,
-    sample-to-sample steps 0.13 mm and 0.0025 rad, i.e. tau ~0.5 s). This row predicts the
-    closed loop through DDS (bench_closed_loop.py); the gap between the rows is what slowly
-    wandering estimates cost this loop.
+    sample-to-sample steps 0.13 mm and 0.0025 rad, i.e. tau ~0.5 s). This row predicted the
+    closed loop through DDS (bench_closed_loop.py) in session 3; the gap between the rows is
+    what slowly wandering estimates cost this loop. Neither has the filter's lag or the
+    transport's latency (the live line rocks between its plates on that latency).
 
 Metrics as bench_closed_loop.py evaluates the bags (and the paper its runs): the ESTIMATE's
 distance to the target path (the line's after 9 s of travel, the esophagus' over the whole run,

@@ -30,7 +30,8 @@ controller_node:
                                   # live: 40 N/m 8.7 mm). z soft: between the line's plates the probe rocked
                                   # on its ends at 3-6 Hz (0.5 mm rms) with z at 5 N/m; the integral holds
                                   # the weight. Line, live, 3-5 seeds: [5, 5, 5] 1.14 mm, [5, 5, 2] 0.89 mm,
-                                  # this 0.82 mm (with localization_node team.accel_noise 5)
+                                  # this 0.82 mm (localization_node team.accel_noise 5); with its
+                                  # actuator_wait too, 5 trials: 0.87 mm (bench_closed_loop)
     kd: [0.5, 0.5, 0.1]           # N s/m, velocity gain Kd per axis (x, y, z in {W}; x, y about critical for
                                   # 5 N/m and the 35 g probe; z: the velocity estimate's noise, ~15 mm/s rms,
                                   # is 1.5 mN here). Default [1.5, 1.5, 1.5] in the node
