@@ -236,6 +236,7 @@ class LocalizationNode(Node):
             if overdue and self._must_wait(t):
                 self.waited['timed_out'] += 1
             self._localize(msg, t, field, status, arrival)
+
     def on_array(self, msg: SensorArrayField):
         arrival = time.perf_counter()
         try:
@@ -255,8 +256,6 @@ class LocalizationNode(Node):
         self._localize(msg, t, field, status, arrival)
 
     def _localize(self, msg, t, field, status, arrival):
-        if self.pipeline is None:            # a background change while the sample waited
-            return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
         self.waited['max_wait_s'] = max(self.waited['max_wait_s'], time.perf_counter() - arrival)
         cpu0 = time.process_time()
         try:
