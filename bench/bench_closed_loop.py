@@ -76,11 +76,10 @@ def push_recovery(gt_t, gt_p, scenario, line_y=0.0):
     return out
 
 
-def line_offset_components(bag_dir, scn, steady_after):
+def line_offset_components(bag, scn, steady_after):
     """Mean |dy|, |dz| (mm) of the estimate from a horizontal line along x (the scenario's
     start y, z) over the steady window: the in-plane offset (the plates hold z) and the
     vertical one, whose root-sum-square the tracking column's 3-D distance combines."""
-    bag = bag_read.read_bag(bag_dir, ['/probe/state', '/probe/target'])
     st, tg = bag['/probe/state'], bag['/probe/target']
     p = np.asarray(st['pose.position'], float)
     keep = (st.stamp >= tg.stamp[0] + steady_after) & (st.stamp <= tg.stamp[-1])
@@ -109,7 +108,7 @@ def trial(name, seed, root, rate=1.0):
         row['axis_deg'] = (ss['axis_error_deg']['mean'], ss['axis_error_deg']['std'])
     if 'truth' in m:
         row['loc_mm'] = (m['truth']['position_error_mm']['mean'], m['truth']['position_error_mm']['std'])
-    bag = bag_read.read_bag(out, ['/actuator/command', '/sim/ground_truth'])
+    bag = bag_read.read_bag(out, ['/actuator/command', '/sim/ground_truth', '/probe/state', '/probe/target'])
     scn = sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
     if scn.disturbances:
         gt = bag['/sim/ground_truth']
@@ -126,7 +125,7 @@ def trial(name, seed, root, rate=1.0):
         ct = np.asarray(cmd['solve_cpu_time'], float)[solving]
         row['solve_cpu_ms'] = (float(np.percentile(ct, 50) * 1e3), float(np.percentile(ct, 99) * 1e3))
     if scn.trajectory.type == 'line' and 'path' in m:
-        row['line_offset_mm'] = line_offset_components(out, scn, spec['steady_after'])
+        row['line_offset_mm'] = line_offset_components(bag, scn, spec['steady_after'])
     row['max_force_N'] = float(np.linalg.norm(f[solving], axis=1).max()) if solving.any() else math.nan
     row['hold_fraction'] = float(np.mean(status == 3))
     return row

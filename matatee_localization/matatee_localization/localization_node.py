@@ -8,6 +8,7 @@ The math is matatee_core.loc_health.LocalizationPipeline; this node converts and
 """
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections import deque
@@ -27,7 +28,8 @@ from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file, run_node
 from matatee_core import config as core_config
-from matatee_core.loc_actuator_track import ActuatorTrack
+from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack
+from matatee_core.loc_filter_team import TeamFilter
 from matatee_core.loc_background import BackgroundAccumulator
 from matatee_core.loc_health import HealthConfig, LocalizationPipeline
 from matatee_core.loc_separation import ActuatorParams
@@ -38,16 +40,16 @@ _STATUS = {'INITIALIZING': ProbeState.STATUS_INITIALIZING, 'TRACKING': ProbeStat
            'LOST': ProbeState.STATUS_LOST}
 
 
-# team.<name> parameters: TeamFilter keyword, (default, min, max, description). The defaults
-# are TeamFilter's own (test_localization_node checks that they agree).
-TEAM_FILTER_PARAMETERS = {
-    'accel_noise': (0.05, 0.0, 1e3, 'm^2/s^3, white-acceleration spectral density of the '
-                    'constant-velocity model (larger: less lag, more noise)'),
-    'velocity_time_constant': (1.0, 1e-3, 1e3, 's, decay of the velocity state toward zero'),
-    'imu_tilt_noise': (math.radians(1.0), 1e-6, 1.0, 'rad, std of the IMU roll/pitch as a measurement'),
-    'capsule_model_error': (0.012, 0.0, 1.0, 'relative error of the capsule dipole model at a sensor'),
-    'actuator_model_error': (0.01, 0.0, 1.0, 'relative error of the subtracted actuator field at a sensor'),
-}
+# team.<name> parameters: TeamFilter keyword -> (default, min, max, description); the defaults
+# are TeamFilter's own.
+_TEAM_DEFAULTS = inspect.signature(TeamFilter).parameters
+TEAM_FILTER_PARAMETERS = {name: (float(_TEAM_DEFAULTS[name].default), lo, hi, text) for name, lo, hi, text in (
+    ('accel_noise', 0.0, 1e3, 'm^2/s^3, white-acceleration spectral density of the constant-velocity '
+     'model (larger: less lag, more noise)'),
+    ('velocity_time_constant', 1e-3, 1e3, 's, decay of the velocity state toward zero'),
+    ('imu_tilt_noise', 1e-6, 1.0, 'rad, std of the IMU roll/pitch as a measurement'),
+    ('capsule_model_error', 0.0, 1.0, 'relative error of the capsule dipole model at a sensor'),
+    ('actuator_model_error', 0.0, 1.0, 'relative error of the subtracted actuator field at a sensor'))}
 
 
 class LocalizationNode(Node):
@@ -77,7 +79,7 @@ class LocalizationNode(Node):
                   read_only=True)
         P.declare('actuator_timeout', 0.2, 's; an older actuator pose marks the state DEGRADED', lo=0.0, hi=10.0,
                   read_only=True)
-        P.declare('actuator_wait', 0.02, 's; an array sample newer than the newest actuator pose waits up to '
+        P.declare('actuator_wait', ACTUATOR_WAIT, 's; an array sample newer than the newest actuator pose waits up to '
                   'this (in array time) for a pose at or after its stamp; 0 = extrapolate at once',
                   lo=0.0, hi=0.5, read_only=True)
         P.declare('max_relative_residual', 0.7, '|z - h(x)| / |z| above this is a bad update', lo=1e-3, hi=10.0,
@@ -216,13 +218,10 @@ class LocalizationNode(Node):
         self._flush_waiting()
 
     def _must_wait(self, t):
-        """Whether an array sample at t should wait for a newer actuator pose: the actuator
-        is subtracted, its stream is alive, and no pose at or after t has arrived yet."""
-        poses = self.actuator_track.poses
-        if not (self.params.subtract_actuator and self.params.actuator_wait > 0.0 and poses):
-            return False
-        newest = poses[-1][0]
-        return newest < t and t - newest <= self.params.actuator_timeout
+        """Whether an array sample at t waits for a newer actuator pose (the actuator is
+        subtracted and ActuatorTrack.awaits(t))."""
+        P = self.params
+        return P.subtract_actuator and P.actuator_wait > 0.0 and self.actuator_track.awaits(t)
 
     def _flush_waiting(self, newest_array_t=None):
         """Process waiting samples, oldest first, whose pose has come or whose wait is over
@@ -230,10 +229,11 @@ class LocalizationNode(Node):
         while self._waiting:
             msg, t, field, status, arrival = self._waiting[0]
             overdue = newest_array_t is not None and newest_array_t - t > self.params.actuator_wait
-            if self._must_wait(t) and not overdue:
+            pending = self._must_wait(t)
+            if pending and not overdue:
                 return
             self._waiting.popleft()
-            if overdue and self._must_wait(t):
+            if pending:
                 self.waited['timed_out'] += 1
             self._localize(msg, t, field, status, arrival)
 
@@ -247,9 +247,9 @@ class LocalizationNode(Node):
             self._calibration_sample(field, status)
         if self.pipeline is None:
             return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
-        if self._waiting or self._must_wait(t):
-            if self._must_wait(t):
-                self.waited['samples'] += 1
+        pending = self._must_wait(t)
+        if self._waiting or pending:
+            self.waited['samples'] += pending
             self._waiting.append((msg, t, field, status, arrival))
             self._flush_waiting(newest_array_t=t)
             return

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .loc_actuator_track import ActuatorTrack  # noqa: F401 (shared with localization_node)
+from .loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack, array_turns  # shared with localization_node
 
 from . import bag_read, eval_metrics
 from .bag_read import BagError
@@ -52,7 +52,6 @@ _NESTED_KEYS = ('health', 'filter_options', 'ls_options')
 _HEALTH_KEYS = ('lost_timeout', 'max_nis_per_dof', 'max_relative_residual', 'min_sensors',
                 'imu_timeout', 'actuator_timeout', 'reinit_interval')
 _NODE_KEYS = ('subtract_actuator', 'rig_file', 'calibration_file', 'actuator_wait')
-ACTUATOR_WAIT = 0.02               # s, localization_node's default actuator_wait
 
 
 def load_params(path):
@@ -225,22 +224,6 @@ def _calibration(path, rig, n):
     return calib_file.localization_terms(calib_file.load_calibration(p), rig, n, str(p))[:3]
 
 
-def _array_turns(t_arr, t_act, wait, timeout):
-    """When each array sample is localized (s, on the stamps' clock), as localization_node
-    does it: at its stamp, or, when no actuator pose at its stamp exists but the stream is
-    alive (the newest earlier pose within `timeout`), at the first later pose or `wait`
-    after its stamp, whichever is first."""
-    t_arr = np.asarray(t_arr, float)
-    t_act = np.sort(np.asarray(t_act, float))
-    if wait <= 0.0 or len(t_act) == 0:
-        return t_arr.copy()
-    j = np.searchsorted(t_act, t_arr, side='left')          # first pose at or after t
-    nxt = np.where(j < len(t_act), t_act[np.minimum(j, len(t_act) - 1)], np.inf)
-    prev = np.where(j > 0, t_act[np.maximum(j - 1, 0)], -np.inf)
-    waits = (nxt > t_arr) & (t_arr - prev <= timeout)
-    return np.where(waits, np.minimum(nxt, t_arr + wait), t_arr)
-
-
 def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
     """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
     from .loc_health import HealthConfig, LocalizationPipeline
@@ -312,8 +295,8 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     # interleaved the topics on the way to the recorder); at equal stamps the actuator pose
     # and the IMU sample go before the array sample. An array sample waits, as in the node
     # (actuator_wait), for the first pose at or after its stamp.
-    t_run = _array_turns(t_arr, t_act if actuator is not None else np.zeros(0),
-                         float(opts.get('actuator_wait', ACTUATOR_WAIT)), pipe.health_config.actuator_timeout)
+    t_run = array_turns(t_arr, t_act if actuator is not None else np.zeros(0),
+                        float(opts.get('actuator_wait', ACTUATOR_WAIT)), pipe.health_config.actuator_timeout)
     times = np.concatenate([t_act, t_imu, t_run])
     kinds = np.concatenate([np.zeros(len(t_act), int), np.ones(len(t_imu), int),
                             np.full(len(t_arr), 2)])

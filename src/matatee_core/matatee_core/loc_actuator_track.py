@@ -6,6 +6,8 @@ import numpy as np
 
 from .rotation import matrix_to_rotvec, rotvec_to_matrix
 
+WAIT = 0.02     # s, how long an array sample waits for the pose of its instant (localization_node)
+
 
 class ActuatorTrack:
     """The actuator pose at an array sample's instant, as localization_node computes it:
@@ -28,6 +30,14 @@ class ActuatorTrack:
         if len(self.poses) > self.keep:
             del self.poses[:-self.keep]
 
+    def awaits(self, t):
+        """Whether an array sample at t should wait for a newer pose: the stream is alive (its
+        newest pose within the timeout) and no pose at or after t has arrived yet."""
+        if not self.poses:
+            return False
+        newest = self.poses[-1][0]
+        return newest < t and t - newest <= self.timeout
+
     def at(self, t):
         poses = self.poses
         if not poses:
@@ -40,3 +50,19 @@ class ActuatorTrack:
                 a = min(a, 1.0 + min(t1 - t0, 0.01) / (t1 - t0))
                 return t, p0 + a * (p1 - p0), R0 @ rotvec_to_matrix(a * matrix_to_rotvec(R0.T @ R1))
         return poses[0]
+
+
+def array_turns(t_arr, t_act, wait, timeout):
+    """When each array sample is localized (s, on the stamps' clock), the rule of
+    ActuatorTrack.awaits over a whole recording: at its stamp, or, when no actuator pose at its
+    stamp exists but the stream is alive (the newest earlier pose within `timeout`), at the
+    first later pose or `wait` after its stamp, whichever is first."""
+    t_arr = np.asarray(t_arr, float)
+    t_act = np.sort(np.asarray(t_act, float))
+    if wait <= 0.0 or len(t_act) == 0:
+        return t_arr.copy()
+    j = np.searchsorted(t_act, t_arr, side='left')          # first pose at or after t
+    nxt = np.where(j < len(t_act), t_act[np.minimum(j, len(t_act) - 1)], np.inf)
+    prev = np.where(j > 0, t_act[np.maximum(j - 1, 0)], -np.inf)
+    waits = (nxt > t_arr) & (t_arr - prev <= timeout)
+    return np.where(waits, np.minimum(nxt, t_arr + wait), t_arr)

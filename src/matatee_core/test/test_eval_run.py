@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from matatee_core import bag_synthetic, bag_types, cli, eval_run
+from matatee_core.loc_actuator_track import array_turns
 from matatee_core.rotation import rot_x, rpy_to_matrix
 
 OFFSET = np.array([0.002, -0.003, 0.001])    # estimate - truth, m
@@ -107,12 +108,12 @@ def test_team_parameters_reach_the_team_filter_only(bag, tmp_path):
 def test_array_samples_wait_for_their_actuator_pose_as_the_node_does():
     t_arr = np.array([1.000, 1.010, 1.020, 1.030, 1.500])
     t_act = np.array([1.000, 1.008, 1.016, 1.200])
-    turns = eval_run._array_turns(t_arr, t_act, wait=0.02, timeout=0.2)
+    turns = array_turns(t_arr, t_act, wait=0.02, timeout=0.2)
     # 1.000 has its pose; 1.010 and 1.020 wait for the next pose (1.016 only covers 1.010);
     # 1.030's next pose is 170 ms away: it waits the 20 ms; 1.500's stream is 300 ms stale
     np.testing.assert_allclose(turns, [1.000, 1.016, 1.040, 1.050, 1.500])
-    np.testing.assert_array_equal(eval_run._array_turns(t_arr, t_act, 0.0, 0.2), t_arr)
-    np.testing.assert_array_equal(eval_run._array_turns(t_arr, [], 0.02, 0.2), t_arr)
+    np.testing.assert_array_equal(array_turns(t_arr, t_act, 0.0, 0.2), t_arr)
+    np.testing.assert_array_equal(array_turns(t_arr, [], 0.02, 0.2), t_arr)
 
 
 def test_report_files(bag, tmp_path):

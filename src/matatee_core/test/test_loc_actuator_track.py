@@ -36,3 +36,13 @@ def test_rejects_bad_poses():
     with pytest.raises(ValueError, match='not finite'):
         tr.add(2.0, [np.nan, 0, 0.3], np.eye(3))
     assert tr.at(1.5)[0] == 1.0
+
+
+def test_awaits_a_newer_pose_only_while_the_stream_is_alive():
+    track = ActuatorTrack(timeout=0.2)
+    assert not track.awaits(1.0)                       # no pose yet: nothing to wait for
+    track.add(1.0, np.zeros(3), np.eye(3))
+    assert not track.awaits(1.0)                       # the pose of its instant is there
+    assert not track.awaits(0.99)                      # older sample: interpolated/held
+    assert track.awaits(1.004)                         # newer than every pose
+    assert not track.awaits(1.25)                      # stream 250 ms old: stale, no wait
