@@ -59,6 +59,10 @@ class Parameters:
         except KeyError:
             raise AttributeError(name) from None
 
+    def values(self):
+        """Every declared parameter's current value, name -> value (a copy)."""
+        return dict(self._values)
+
     def _validate(self, name, value):
         lo, hi, choices, check, kind = self._checks[name]
         if kind is float and isinstance(value, int) and not isinstance(value, bool):

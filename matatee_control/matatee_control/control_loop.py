@@ -8,14 +8,18 @@ everything here is testable without DDS. Per probe state (the localization rate)
   -> optional first-order low-pass of the wrench -> actuator pose (eq. 20,
   ctl_actuator_solver.ActuatorSolver: inside W, per-cycle limits, minimum distance, warm start).
 
-Safety (ctl_safety.SafetySupervisor, plus three rules of this loop):
+Safety (ctl_safety.SafetySupervisor: stale, invalid or out-of-workspace states, stale or
+missing targets, e-stop; plus the rules of this loop):
   - a refused target (outside the probe workspace) holds until a valid one arrives
     (hold_on_refused_target; the supervisor alone would keep the previous target);
-  - no measured actuator pose yet, or one older than actuator_pose_timeout: hold (the solver's
-    per-cycle limits are measured from where the arm is);
+  - the measured actuator pose (ctl_actuator_pose.ActuatorPoseMonitor): none yet, stale by its
+    stamp, just jumped, farther than the shared command limit from the last command while
+    moving (the arm does not follow), or, to resume, from the pose the arm was told to hold;
+  - conditions set by the node (set_condition: e.g. a second publisher on /actuator/pose);
   - solver FAILED (the arm more than one step outside W, or a non-finite model): hold.
 A hold publishes the pose frozen when the hold began (the last commanded pose, else the
-measured one) and never a new one; a resumed loop starts from the measured pose.
+measured one) and never a new one; a resumed loop starts from the measured pose, and only
+from one that agrees with the arm's recent history and with the held pose.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from matatee_core.ctl_actuator_pose import ActuatorPoseConfig, ActuatorPoseMonitor
 from matatee_core.ctl_actuator_solver import ActuatorSolver, ActuatorSolverConfig, SolverStatus
 from matatee_core.ctl_pd import (ErrorIntegral, PDGains, VelocityEstimator, pd_wrench, pose_errors,
                                  velocity_errors)
@@ -34,7 +39,7 @@ from matatee_core.ctl_safety import SafetyConfig, SafetyState, SafetySupervisor
 from matatee_core.force_dipole import dipole_force_torque
 
 __all__ = ['CommandStatus', 'ControlLoopConfig', 'Command', 'ModeTransition', 'LowPass',
-           'ControlLoop', 'reason_kind']
+           'ControlLoop', 'reason_kind', 'loop_config']
 
 
 class CommandStatus(enum.IntEnum):
@@ -64,7 +69,7 @@ class ControlLoopConfig:
     stream (same window), instead of the paper's de_p = -p_c dot, which brakes a probe that
     follows a moving target; max_target_speed (m/s): a faster target change is a jump, not a
     motion, and gets no feed-forward;
-    actuator_pose_timeout (s, 0 = only require one pose ever);
+    actuator_pose: ActuatorPoseConfig (the measured pose's checks);
     nominal_dt (s, the first cycle after a hold), max_dt (s, cap of one cycle's dt)."""
 
     gains: PDGains
@@ -79,16 +84,17 @@ class ControlLoopConfig:
     hold_on_refused_target: bool = True
     target_feedforward: bool = False
     max_target_speed: float = 0.1
-    actuator_pose_timeout: float = 0.5
+    actuator_pose: ActuatorPoseConfig = ActuatorPoseConfig()
     nominal_dt: float = 0.01
     max_dt: float = 0.05
 
     def __post_init__(self):
-        for name, kind in (('gains', PDGains), ('solver', ActuatorSolverConfig), ('safety', SafetyConfig)):
+        for name, kind in (('gains', PDGains), ('solver', ActuatorSolverConfig), ('safety', SafetyConfig),
+                           ('actuator_pose', ActuatorPoseConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f'{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}')
         for name in ('probe_mass', 'friction', 'velocity_max_gap', 'wrench_filter_tau',
-                     'actuator_pose_timeout', 'nominal_dt', 'max_dt', 'max_target_speed'):
+                     'nominal_dt', 'max_dt', 'max_target_speed'):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0.0:
                 raise ValueError(f'{name} must be finite and >= 0, got {getattr(self, name)!r}')
@@ -151,6 +157,48 @@ class LowPass:
         return self._y.copy()
 
 
+def loop_config(values, rig, capsule_moment, actuator_moment):
+    """ControlLoopConfig from controller_node's parameter values (a mapping name -> value,
+    as config/controller_node.yaml holds them), the rig (config.Rig: W, the probe workspace,
+    mass, gravity, the shared actuator command limit) and the moments (A m^2) eq. 20 uses.
+    One builder for the node and the offline bench."""
+    v = values
+    solver = ActuatorSolverConfig(
+        workspace_lo=tuple(rig.actuator_workspace.lo), workspace_hi=tuple(rig.actuator_workspace.hi),
+        capsule_moment=capsule_moment, actuator_moment=actuator_moment,
+        max_translation_step=v['max_translation_step'], max_rotation_step=v['max_rotation_step'],
+        max_speed=v['max_speed'], max_angular_speed=v['max_angular_speed'], min_distance=v['min_distance'],
+        force_scale=v['force_scale'], torque_scale=v['torque_scale'],
+        magnitude_weight=v['magnitude_weight'], motion_weight=v['motion_weight'],
+        ok_tolerance=v['ok_tolerance'], max_iterations=v['max_iterations'])
+    safety = SafetyConfig(
+        workspace_lo=tuple(rig.probe_workspace.lo), workspace_hi=tuple(rig.probe_workspace.hi),
+        state_timeout=v['state_timeout'], target_timeout=v['target_timeout'] or None,
+        future_tolerance=v['future_tolerance'],
+        healthy_statuses=tuple(s.upper() for s in v['healthy_statuses']))
+
+    def cap(x):      # 0 = no limit
+        return x if x > 0.0 else math.inf
+    gains = PDGains(kp=[float(k) for k in v['kp']], kd=[float(k) for k in v['kd']], kpo=v['kpo'],
+                    kdo=v['kdo'], velocity_deadband=v['velocity_deadband'],
+                    force_limit=cap(v['force_limit']), torque_limit=cap(v['torque_limit']),
+                    ki=[float(k) for k in v['ki']], integral_limit=[float(x) for x in v['integral_limit']],
+                    integral_zone=cap(v['integral_zone']))
+    limit = rig.actuator_command_limit
+    pose = ActuatorPoseConfig(
+        timeout=v['actuator_pose_timeout'], future_tolerance=v['future_tolerance'],
+        max_speed=v['actuator_max_speed'], max_angular_speed=v['actuator_max_angular_speed'],
+        jump_tolerance=v['actuator_jump_tolerance'], jump_angle_tolerance=v['actuator_jump_angle_tolerance'],
+        max_distance=limit.max_distance, max_angle=limit.max_angle, settle_time=v['actuator_settle_time'])
+    return ControlLoopConfig(
+        gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass, gravity=tuple(rig.gravity),
+        friction=v['friction'], velocity_window=v['velocity_window'],
+        target_feedforward=v['target_feedforward'], max_target_speed=v['max_target_speed'],
+        velocity_max_gap=v['velocity_max_gap'], wrench_filter_tau=v['wrench_filter_tau'],
+        hold_on_refused_target=v['hold_on_refused_target'], actuator_pose=pose,
+        nominal_dt=v['nominal_dt'], max_dt=v['max_dt'])
+
+
 _ZERO = np.zeros(3)
 
 
@@ -171,7 +219,8 @@ class ControlLoop:
         self._healthy = set(config.safety.healthy_statuses)
         self._target = None            # (p_d, m_d) last accepted
         self._refusal = None           # reason while the last target was refused
-        self._measured = None          # (t_received, p_a, m_a)
+        self.actuator = ActuatorPoseMonitor(config.actuator_pose)
+        self._conditions = {}          # key -> hold reason set by the node
         self._commanded = None         # (p_a, m_a) last moving command
         self._hold_pose = None         # frozen while holding
         self._state = None             # (stamp, p_c, m_c, status) latest
@@ -190,14 +239,32 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ inputs
 
-    def on_actuator_pose(self, t, p_a, m_a):
-        """Measured actuator pose (magnet centre, moment direction) received at t."""
-        p = np.asarray(p_a, dtype=float)
-        m = np.asarray(m_a, dtype=float)
-        m = m / np.linalg.norm(m)
-        self._measured = (float(t), p.copy(), m)
-        if self.mode != 'ACTIVE' and self._hold_pose is None:
-            self._hold_pose = (p.copy(), m.copy())
+    def on_actuator_pose(self, t, p_a, m_a, stamp=None):
+        """Measured actuator pose (magnet centre, moment direction) received at t, stamped
+        at stamp (default t). Returns '' when accepted, else why it was rejected (nothing
+        changed; ctl_actuator_pose)."""
+        why = self.actuator.add(t, t if stamp is None else stamp, p_a, m_a)
+        if not why and self.mode != 'ACTIVE' and self._hold_pose is None:
+            self._hold_pose = self.actuator.pose
+        return why
+
+    def set_condition(self, key, reason):
+        """A hold reason of the caller's that stays until cleared (reason '' or None)."""
+        if reason:
+            self._conditions[key] = str(reason)
+        else:
+            self._conditions.pop(key, None)
+
+    def reset_time(self):
+        """The clock jumped back: forget everything stamped on the old timeline (the
+        measured poses, the velocity averages, the cycle time, the stamps of the latest state
+        and target) and hold until fresh inputs arrive; the hold pose and the e-stop are kept."""
+        self.supervisor.reset_time()
+        self.actuator.reset()
+        self.velocity.reset()
+        self.target_velocity.reset()
+        self._last_cycle_stamp = None
+        self._resume = True
 
     def on_target(self, t, p_d, m_d, stamp=None):
         """A target received at t (stamp: its header time, for its velocity; default t);
@@ -239,19 +306,22 @@ class ControlLoop:
         """Release the e-stop; returns the command to publish now (a HOLD while other reasons
         remain; motion resumes with the next probe state)."""
         self.supervisor.release(t)
+        if self.actuator.pose is not None and not self.actuator.reasons(t):
+            # the operator released: hold (and later resume) where the arm is now
+            self._hold_pose = self.actuator.pose
         reasons = self._reasons(t)
         if reasons:
             return self._hold(t, reasons, note='estop_released')
-        self._resume = True
-        return None
+        return self._hold(t, ('estop_released: motion resumes with the next probe state',))
 
     # ------------------------------------------------------------------ cycles
 
-    def on_state(self, t_now, stamp, p_c, m_c, status):
+    def on_state(self, t_now, stamp, p_c, m_c, status, valid=True, reason=''):
         """One control cycle on a probe state (stamp: its header time; status: 'TRACKING',
-        'LOST', ...). Returns the Command to publish (None: no actuator pose known yet)."""
+        'LOST', ...; valid: ProbeState.valid, reason: its status_message). Returns the
+        Command to publish (None: no actuator pose known yet)."""
         status = str(status).upper()
-        self.supervisor.update_state(stamp, status)
+        self.supervisor.update_state(stamp, status, valid=valid, position=p_c, reason=reason)
         p_c = np.asarray(p_c, dtype=float)
         m_c = np.asarray(m_c, dtype=float)
         m_c = m_c / np.linalg.norm(m_c)
@@ -293,11 +363,16 @@ class ControlLoop:
         cfg = self.config
         if self._refusal is not None and cfg.hold_on_refused_target:
             reasons.append(f'target_refused: {self._refusal}')
-        if self._measured is None:
-            reasons.append('no_actuator_pose')
-        elif cfg.actuator_pose_timeout > 0.0 and t - self._measured[0] > cfg.actuator_pose_timeout:
-            reasons.append(f'actuator_pose_stale: age {t - self._measured[0]:.3f} s > '
-                           f'{cfg.actuator_pose_timeout} s')
+        reasons.extend(self.actuator.reasons(t))
+        if self.mode == 'ACTIVE' and self._commanded is not None:
+            far = self.actuator.offset_reason('actuator_not_following', *self._commanded, 'the last command')
+        elif self._hold_pose is not None:
+            far = self.actuator.offset_reason('actuator_pose_disagrees', *self._hold_pose, 'the held pose')
+        else:
+            far = ''
+        if far:
+            reasons.append(far)
+        reasons.extend(self._conditions.values())
         return tuple(reasons)
 
     def _set_mode(self, t, mode, reasons):
@@ -325,8 +400,8 @@ class ControlLoop:
             # freeze the pose once, when the hold begins
             if self._commanded is not None:
                 self._hold_pose = (self._commanded[0].copy(), self._commanded[1].copy())
-            elif self._measured is not None:
-                self._hold_pose = (self._measured[1].copy(), self._measured[2].copy())
+            elif self.actuator.pose is not None:
+                self._hold_pose = self.actuator.pose
         self._set_mode(t, mode, reasons)
         self._resume = True
         self.wrench_filter.reset()
@@ -346,7 +421,7 @@ class ControlLoop:
         cfg = self.config
         if self._resume:
             # start from where the arm really is, with an empty integral
-            self.solver.reset(self._measured[1], self._measured[2])
+            self.solver.reset(*self.actuator.pose)
             self.integral.reset()
             dt = cfg.nominal_dt
         else:
@@ -412,7 +487,8 @@ class ControlLoop:
 
     @property
     def measured(self):
-        return self._measured
+        """(stamp, p_a, m_a) of the newest accepted actuator pose, or None."""
+        return self.actuator.latest
 
     @property
     def commanded(self):

@@ -5,15 +5,20 @@ and friction compensated) -> actuator pose (eq. 20, inside the safe box W, per-c
 -> /actuator/command, one per probe state. The cycle itself is control_loop.ControlLoop.
 
 Safety, always on: the actuator holds (STATUS_HOLD, the pose frozen when the hold began) when
-the probe state is stale, LOST or INITIALIZING, the target is stale or was refused (outside the
-probe workspace), no fresh actuator pose is known, or the solver fails; an emergency stop
-(/emergency_stop true, or the service engage=true) gives STATUS_ESTOP until it is released
-with the service. A timer re-checks between states, so a stale state holds within one timer
-period even when no state arrives. Every transition is logged and sent on /diagnostics.
+the probe state is stale, LOST or INITIALIZING, not valid (ProbeState.valid, docs/validity.md)
+or outside the probe workspace; the target is stale or was refused (outside the probe
+workspace); the measured actuator pose is missing, stale, in a foreign frame, out of order,
+jumped, or disagrees with the last command or the held pose; a second publisher shares
+/actuator/pose or /actuator/command; the node's clock jumped back; or the solver fails. An
+emergency stop (/emergency_stop true, or the service engage=true) gives STATUS_ESTOP until it
+is released with the service (a false on the topic never releases). The checks run on every
+input and on a steady timer at safety_rate, so a stale state holds within one control period
+of its limit. Transitions are logged (rate-limited) and counted on /diagnostics.
 """
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -24,13 +29,10 @@ from std_msgs.msg import Bool
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
 from matatee_core import calib_file, config as core_config
-from matatee_core.ctl_actuator_solver import ActuatorSolverConfig
-from matatee_core.ctl_pd import PDGains
-from matatee_core.ctl_safety import SafetyConfig
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
 
-from .control_loop import CommandStatus, ControlLoop, ControlLoopConfig, reason_kind
+from .control_loop import CommandStatus, ControlLoop, loop_config, reason_kind
 
 STATUS_NAMES = {ProbeState.STATUS_INITIALIZING: 'INITIALIZING', ProbeState.STATUS_TRACKING: 'TRACKING',
                 ProbeState.STATUS_LOST: 'LOST', ProbeState.STATUS_DEGRADED: 'DEGRADED'}
@@ -73,8 +75,18 @@ class ControllerNode(Node):
                   'motion (subset of TRACKING, DEGRADED)', check=_statuses, **ro)
         p.declare('state_age_from', 'header', 'age of a probe state from its header stamp (the '
                   'array sample) or from its receipt time', choices=('header', 'receipt'), **ro)
-        p.declare('actuator_pose_timeout', 0.5, 's, a measured actuator pose older than this holds; '
-                  '0 = any pose ever received will do', lo=0.0, hi=3600.0, **ro)
+        p.declare('actuator_pose_timeout', 0.5, 's, a measured actuator pose older than this (by its stamp) '
+                  'holds; 0 = any pose ever received will do', lo=0.0, hi=3600.0, **ro)
+        p.declare('actuator_max_speed', 1.0, 'm/s, fastest the actuator magnet centre can move: a faster change '
+                  'between two measured poses is a jump (hold until they agree again)', lo=1e-3, hi=10.0, **ro)
+        p.declare('actuator_max_angular_speed', math.pi, 'rad/s, fastest the actuator axis can turn (jumps '
+                  'likewise)', lo=1e-3, hi=100.0, **ro)
+        p.declare('actuator_jump_tolerance', 0.005, 'm, measurement noise allowed on top of actuator_max_speed',
+                  lo=0.0, hi=0.1, **ro)
+        p.declare('actuator_jump_angle_tolerance', math.radians(3.0), 'rad, noise allowed on top of '
+                  'actuator_max_angular_speed', lo=0.0, hi=1.0, **ro)
+        p.declare('actuator_settle_time', 0.1, 's, measured poses must agree this long after a jump before '
+                  'the loop resumes on them', lo=0.0, hi=10.0, **ro)
         p.declare('hold_on_refused_target', True, 'a target outside the probe workspace holds until '
                   'a valid one arrives (false: the previous target stays until stale)', **ro)
         # PD (eq. 19) and velocity
@@ -134,7 +146,13 @@ class ControllerNode(Node):
         p.declare('max_dt', 0.05, 's, cap of the time between states used for the speed limits',
                   lo=1e-4, hi=1.0, **ro)
         # node
-        p.declare('safety_rate', 50.0, 'Hz, timer that holds when no state arrives', lo=1.0, hi=1000.0, **ro)
+        p.declare('safety_rate', 100.0, 'Hz, steady timer that re-checks the safety rules when no input '
+                  'arrives (one control period at 100 Hz)', lo=1.0, hi=1000.0, **ro)
+        p.declare('graph_check_period', 0.2, 's between checks of the graph for a second publisher on '
+                  '/actuator/pose or /actuator/command', lo=0.01, hi=10.0, **ro)
+        p.declare('transition_log_period', 5.0, 's: after a mode transition is logged, further ones are '
+                  'summarized at most once per this period (all are counted on /diagnostics)',
+                  lo=0.0, hi=3600.0, **ro)
         p.declare('diagnostics_period', 1.0, 's between /diagnostics reports (and at once on every '
                   'transition)', lo=0.05, hi=60.0, **ro)
         self.p = p
@@ -143,32 +161,7 @@ class ControllerNode(Node):
         self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         rig = self.rig
         capsule_moment, actuator_moment = self._magnet_moments(p.calibration_file)
-        solver = ActuatorSolverConfig(
-            workspace_lo=tuple(rig.actuator_workspace.lo), workspace_hi=tuple(rig.actuator_workspace.hi),
-            capsule_moment=capsule_moment, actuator_moment=actuator_moment,
-            max_translation_step=p.max_translation_step, max_rotation_step=p.max_rotation_step,
-            max_speed=p.max_speed, max_angular_speed=p.max_angular_speed, min_distance=p.min_distance,
-            force_scale=p.force_scale, torque_scale=p.torque_scale,
-            magnitude_weight=p.magnitude_weight, motion_weight=p.motion_weight,
-            ok_tolerance=p.ok_tolerance, max_iterations=p.max_iterations)
-        safety = SafetyConfig(
-            workspace_lo=tuple(rig.probe_workspace.lo), workspace_hi=tuple(rig.probe_workspace.hi),
-            state_timeout=p.state_timeout, target_timeout=p.target_timeout or None,
-            future_tolerance=p.future_tolerance,
-            healthy_statuses=tuple(s.upper() for s in p.healthy_statuses))
-        gains = PDGains(kp=[float(k) for k in p.kp], kd=[float(k) for k in p.kd], kpo=p.kpo, kdo=p.kdo,
-                        velocity_deadband=p.velocity_deadband,
-                        force_limit=p.force_limit if p.force_limit > 0.0 else math.inf,
-                        torque_limit=p.torque_limit if p.torque_limit > 0.0 else math.inf,
-                        ki=[float(k) for k in p.ki], integral_limit=[float(v) for v in p.integral_limit],
-                        integral_zone=p.integral_zone if p.integral_zone > 0.0 else math.inf)
-        self.loop = ControlLoop(ControlLoopConfig(
-            gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
-            gravity=tuple(rig.gravity), friction=p.friction, velocity_window=p.velocity_window,
-            target_feedforward=p.target_feedforward, max_target_speed=p.max_target_speed,
-            velocity_max_gap=p.velocity_max_gap, wrench_filter_tau=p.wrench_filter_tau,
-            hold_on_refused_target=p.hold_on_refused_target,
-            actuator_pose_timeout=p.actuator_pose_timeout, nominal_dt=p.nominal_dt, max_dt=p.max_dt))
+        self.loop = ControlLoop(loop_config(p.values(), rig, capsule_moment, actuator_moment))
 
         self.pub = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
         self.create_subscription(ProbeState, topics.PROBE_STATE, self._on_state, qos.STATE)
@@ -178,11 +171,19 @@ class ControllerNode(Node):
         self.create_service(SetEmergencyStop, topics.SET_ESTOP, self._on_set_estop)
         self.period = 1.0 / p.safety_rate
         # a steady timer: it fires even when /clock stops (use_sim_time); ages use the node clock
-        self.create_timer(self.period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.period, self._on_timer, clock=steady)
+        self.create_timer(p.graph_check_period, self._check_graph, clock=steady)
         self._throttle = diagnostics.Throttle(2.0)
         self.counts = {k: 0 for k in ('states', 'states_rejected', 'targets', 'targets_rejected',
                                       'targets_refused', 'poses', 'poses_rejected', 'estop_true',
-                                      'estop_false_ignored', 'commands', 'cycle_errors')}
+                                      'estop_false_ignored', 'commands', 'cycle_errors', 'clock_jumps_back')}
+        self.transition_counts = Counter()       # 'HOLD' -> transitions into HOLD, ...
+        self.transition_reasons = Counter()      # reason kind of each transition into HOLD or ESTOP
+        self._transition_log = diagnostics.Throttle(p.transition_log_period)
+        self._unlogged = 0
+        self._last_now = None
+        self.publishers_seen = {}                # topic -> other publishers' names, while any
         self._rejected_at_report = 0
         self.last_error = ''
         self.last_transition = 'none'
@@ -213,7 +214,17 @@ class ControllerNode(Node):
                                f'|m_c| {m_c:.4g}, |m_a| {m_a:.4g} A m^2')
         return m_c, m_a
     def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        """The node clock (s); a jump back (a sim restarted, a bag replayed again) resets every
+        time state of the loop, once, and holds until fresh inputs arrive."""
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if self._last_now is not None and now < self._last_now - 1e-3:
+            self.counts['clock_jumps_back'] += 1
+            self.get_logger().warning(f'clock jumped back {self._last_now - now:.3f} s: time state reset, '
+                                      'holding until fresh inputs arrive')
+            self.loop.reset_time()
+            self._t_state = self._t_target = self._t_pose = None
+        self._last_now = now
+        return now
 
     def _reject(self, what, exc):
         self.counts[f'{what}s_rejected'] += 1
@@ -237,12 +248,10 @@ class ControllerNode(Node):
         for tr in self.loop.pop_transitions():
             text = f'{tr.from_mode} -> {tr.to_mode}: {tr.reason}'
             self.last_transition = f'{tr.time:.3f}: {text}'
-            if tr.to_mode == 'ACTIVE':
-                self.get_logger().info(text)
-            elif tr.to_mode == 'HOLD':
-                self.get_logger().warning(text)
-            else:
-                self.get_logger().error(text)
+            self.transition_counts[tr.to_mode] += 1
+            if tr.to_mode != 'ACTIVE':
+                self.transition_reasons[reason_kind(tr.reason)] += 1
+            self._log_transition(tr, text)
             changed = True
         kinds = tuple(reason_kind(r) for r in self.loop.reasons)
         if kinds != self._reason_kinds:
@@ -253,6 +262,18 @@ class ControllerNode(Node):
         if changed:
             self.diagnostics.report()
 
+    def _log_transition(self, tr, text):
+        """ESTOP always; others rate-limited: a loaded machine flapping ACTIVE <-> HOLD would
+        otherwise fill the log (every one is counted on /diagnostics)."""
+        if tr.to_mode != 'ESTOP' and not self._transition_log('transition'):
+            self._unlogged += 1
+            return
+        if self._unlogged:
+            text += f' ({self._unlogged} more transitions since the last one logged; see /diagnostics)'
+            self._unlogged = 0
+        log = self.get_logger()
+        {'ACTIVE': log.info, 'HOLD': log.warning}.get(tr.to_mode, log.error)(text)
+
     # ------------------------------------------------------------------ callbacks
 
     def _on_state(self, msg):
@@ -262,10 +283,11 @@ class ControllerNode(Node):
                 raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
                                                f'{topics.WORLD_FRAME!r}')
             t, p_c, _, status, _ = conversions.probe_state_to_numpy(msg)
-            if status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED):
+            valid = bool(msg.valid) and status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
+            if valid:
                 m_c = conversions.unit3(msg.magnet_axis, 'probe magnet_axis')
             else:
-                # No estimate carries no axis; the loop holds on this status and never uses it.
+                # Not valid: the loop holds on it and never uses its axis (which may be absent).
                 m_c = np.array([0.0, 0.0, -1.0])
         except conversions.MessageError as exc:
             return self._reject('state', exc)
@@ -274,7 +296,7 @@ class ControllerNode(Node):
         name = STATUS_NAMES.get(status, f'UNKNOWN_{status}')
         stamp = t if self.p.state_age_from == 'header' else now
         try:
-            cmd = self.loop.on_state(now, stamp, p_c, m_c, name)
+            cmd = self.loop.on_state(now, stamp, p_c, m_c, name, valid=valid, reason=msg.status_message)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # never die in a cycle: hold, say why, keep running
             self.counts['cycle_errors'] += 1
@@ -301,17 +323,50 @@ class ControllerNode(Node):
             self.counts['targets_refused'] += 1
             if self._throttle('refused target'):
                 self.get_logger().warning(f'target refused: {check.reason}')
-        self._report_transitions()
+        self._check(now)
 
     def _on_pose(self, msg):
         now = self._now()
         try:
+            if msg.header.frame_id not in ('', topics.WORLD_FRAME):
+                raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
+                                               f'{topics.WORLD_FRAME!r}')
             p_a, R_a = conversions.pose_to_numpy(msg.pose, 'actuator pose')
-        except conversions.MessageError as exc:
-            return self._reject('pose', exc)
-        self.counts['poses'] += 1
-        self._t_pose = now
-        self.loop.on_actuator_pose(now, p_a, R_a[:, 2])
+            stamp = conversions.stamp_to_sec(msg.header.stamp)
+            why = self.loop.on_actuator_pose(now, p_a, R_a[:, 2], stamp=stamp if stamp > 0.0 else now)
+            if why:
+                raise conversions.MessageError(why)
+        except (conversions.MessageError, ValueError) as exc:
+            self._reject('pose', exc)
+        else:
+            self.counts['poses'] += 1
+            self._t_pose = now
+        self._check(now)
+
+    def _check(self, now):
+        """The safety rules on an input that is not a state: a hold the moment one fails."""
+        self._publish(self.loop.tick(now, self.period))
+
+    def _check_graph(self):
+        """A second publisher on the actuator's topics (a replay, a second driver or
+        controller) holds: two sources of truth for where the arm is or should go."""
+        me = self.get_namespace().rstrip('/') + '/' + self.get_name()
+        allowed = {topics.ACTUATOR_POSE: 1, topics.ACTUATOR_COMMAND: 0}     # besides this node
+        for topic, limit in allowed.items():
+            others = sorted(n for n in (f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                                        for i in self.get_publishers_info_by_topic(topic)) if n != me)
+            key = f'publishers {topic}'
+            if len(others) > limit:
+                reason = f'second_publisher: {topic} from {", ".join(others)}'
+                if self.publishers_seen.get(topic) != others:
+                    self.get_logger().error(f'{reason}: holding until only one remains')
+                self.publishers_seen[topic] = others
+                self.loop.set_condition(key, reason)
+            elif topic in self.publishers_seen:
+                self.get_logger().info(f'{topic}: one publisher again ({", ".join(others) or "none"})')
+                del self.publishers_seen[topic]
+                self.loop.set_condition(key, None)
+        self._check(self._now())
 
     def _on_estop(self, msg):
         if msg.data:
@@ -319,11 +374,13 @@ class ControllerNode(Node):
             if not self.loop.supervisor.estopped:
                 self._publish(self.loop.estop(self._now(), f'{topics.ESTOP} true'))
         else:
-            # a false is no release: releasing takes the service, on purpose
+            # A false is no release, on purpose: a latched or stuck false publisher must never
+            # release a stop. Releasing takes the service (an explicit request with a reason).
             self.counts['estop_false_ignored'] += 1
-            if self.loop.supervisor.estopped and self._throttle('estop false'):
-                self.get_logger().info(f'{topics.ESTOP} false ignored: release with the '
-                                       f'{topics.SET_ESTOP} service')
+            if self._throttle('estop false'):
+                state = 'the e-stop stays engaged' if self.loop.supervisor.estopped else 'no e-stop engaged'
+                self.get_logger().warning(f'{topics.ESTOP} false ignored ({state}): a false never releases; '
+                                          f'release with the {topics.SET_ESTOP} service')
 
     def _on_set_estop(self, request, response):
         now = self._now()
@@ -338,6 +395,7 @@ class ControllerNode(Node):
             self._publish(self.loop.release(now))
             response.success = True
             state = 'released' if was else 'was not engaged'
+            # the mode the loop is in now: HOLD until the next probe state (or a hold reason)
             response.message = (f'ESTOP {state}; now {self.loop.mode}'
                                 + (f': {"; ".join(self.loop.reasons)}' if self.loop.reasons else ''))
         return response
@@ -355,7 +413,11 @@ class ControllerNode(Node):
         hold = None if loop.last_output is None or not loop.last_output.holding else loop.last_output
         safety_values = dict(
             mode=loop.mode, reasons='; '.join(loop.reasons) or 'none', supervisor_state=sup.state.value,
-            estop=sup.estopped, last_transition=self.last_transition, transitions=len(loop.transitions),
+            estop=sup.estopped, last_transition=self.last_transition,
+            transitions=sum(self.transition_counts.values()),
+            **{f'transitions_to_{k.lower()}': self.transition_counts[k] for k in ('ACTIVE', 'HOLD', 'ESTOP')},
+            **{f'holds_{k}': n for k, n in sorted(self.transition_reasons.items())},
+            second_publishers='; '.join(f'{t}: {", ".join(n)}' for t, n in self.publishers_seen.items()) or 'none',
             refused_targets=sup.refused_targets,
             last_refusal=sup.last_refusal[1] if sup.last_refusal else 'none',
             hold_pose=(np.round(hold.p_a, 4).tolist() if hold is not None else 'none'))

@@ -65,19 +65,19 @@ def test_first_command_within_one_step_of_measured_pose_and_approach_walks_in():
     translation step per axis and the speed limit, and it converges to OK over the probe."""
     loop = make_loop()
     p_c, p_d = np.array([0.0, 0.0, 0.10]), np.array([0.0, 0.0, 0.10])
-    prev = np.array([0.2, 0.0, 0.30])
+    prev, axis = np.array([0.2, 0.0, 0.30]), DOWN
     loop.on_actuator_pose(0.0, prev, DOWN)
     loop.on_target(0.0, p_d, DOWN)
     statuses = []
     for k in range(200):
         t = 0.01 * k
-        loop.on_actuator_pose(t, prev, DOWN)     # the arm follows exactly
+        loop.on_actuator_pose(t, prev, axis)     # the arm follows exactly
         loop.on_target(t, p_d, DOWN)
         cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
         assert cmd.status in MOVING
         step = np.max(np.abs(cmd.p_a - prev))
         assert step <= min(0.01, 0.25 * 0.01) + 1e-12
-        prev = cmd.p_a
+        prev, axis = cmd.p_a, cmd.m_a
         statuses.append(cmd.status)
     assert statuses[0] == CommandStatus.LIMITED
     assert statuses[-1] == CommandStatus.OK
@@ -101,14 +101,14 @@ def test_unhealthy_status_holds_in_the_same_cycle_with_the_last_commanded_pose(s
     np.testing.assert_array_equal(hold.m_a, cmd.m_a)
     # the arm drifts (measured pose changes) while holding: the hold pose does not
     for k in range(6, 20):
-        loop.on_actuator_pose(0.01 * k, (0.05, 0.0, 0.3 + 0.001 * k), DOWN)
+        loop.on_actuator_pose(0.01 * k, (0.03, 0.0, 0.3 + 0.001 * k), DOWN)
         h = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, status)
         assert h.status == CommandStatus.HOLD
         np.testing.assert_array_equal(h.p_a, cmd.p_a)
     # resumed: starts from where the arm really is (the measured pose), within one step
     res = loop.on_state(0.2, 0.2, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
     assert res.status in MOVING
-    assert np.max(np.abs(res.p_a - np.array([0.05, 0.0, 0.319]))) <= 0.25 * 0.01 + 1e-12
+    assert np.max(np.abs(res.p_a - np.array([0.03, 0.0, 0.319]))) <= 0.25 * 0.01 + 1e-12
     kinds = [reason_kind(r) for r in loop.transitions[-2].reason.split('; ')]
     assert loop.transitions[-2].to_mode == 'HOLD' and kinds[0].startswith('localization')
 
@@ -139,10 +139,12 @@ def test_stale_target_and_refused_target_hold():
     activate(loop)
     t = 0.0
     statuses = []
+    arm = (np.array([0.0, 0.0, 0.33]), DOWN)
     while t < 0.5:
         t += 0.01
-        loop.on_actuator_pose(t, (0.0, 0.0, 0.33), DOWN)
+        loop.on_actuator_pose(t, *arm)
         statuses.append((t, loop.on_state(t, t, (0.0, 0.0, 0.10), DOWN, 'TRACKING')))
+        arm = (statuses[-1][1].p_a, statuses[-1][1].m_a)      # the arm follows
     for tk, c in statuses:
         if tk <= 0.3 - 1e-9:
             assert c.status in MOVING, tk
@@ -180,10 +182,15 @@ def test_estop_latches_until_released():
         c = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
         assert c.status == CommandStatus.ESTOP
         np.testing.assert_array_equal(c.p_a, cmd.p_a)
-    assert loop.release(0.095) is None          # nothing else holds
+    r = loop.release(0.095)                     # nothing else holds: HOLD until the next state, and says so
+    assert r.status == CommandStatus.HOLD and loop.mode == 'HOLD'
+    assert reason_kind(loop.reasons[0]) == 'estop_released'
+    # released, the hold is where the arm stopped (its measured pose), not the old command
+    np.testing.assert_array_equal(r.p_a, loop.measured[1])
+    np.testing.assert_array_equal(r.p_a, (0.0, 0.0, 0.33))
     assert loop.on_state(0.1, 0.1, (0.0, 0.0, 0.10), DOWN, 'TRACKING').status in MOVING
     modes = [(tr.from_mode, tr.to_mode) for tr in loop.transitions]
-    assert modes == [('HOLD', 'ACTIVE'), ('ACTIVE', 'ESTOP'), ('ESTOP', 'ACTIVE')]
+    assert modes == [('HOLD', 'ACTIVE'), ('ACTIVE', 'ESTOP'), ('ESTOP', 'HOLD'), ('HOLD', 'ACTIVE')]
 
 
 def test_no_actuator_pose_holds_and_publishes_nothing_without_a_pose():
@@ -202,12 +209,12 @@ def test_solver_failure_is_a_hold_without_a_new_pose():
     """The arm measured far outside W (more than one step): the solver fails; the loop holds
     the measured pose and never commands the solver's fallback."""
     loop = make_loop()
-    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.60), DOWN)
+    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.47), DOWN)      # 20 mm above W, 8 steps
     loop.on_target(0.0, (0.0, 0.0, 0.10), DOWN)
     for k in range(5):
         c = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
         assert c.status == CommandStatus.HOLD and 'solver_failed' in c.message
-        np.testing.assert_array_equal(c.p_a, [0.0, 0.0, 0.60])
+        np.testing.assert_array_equal(c.p_a, [0.0, 0.0, 0.47])
     assert loop.solver_counts['FAILED'] == 5
     # brought back to within one step of W (2.5 mm at 0.25 m/s x 10 ms): projected in, moves
     loop.on_actuator_pose(0.05, (0.0, 0.0, 0.452), DOWN)
@@ -310,3 +317,103 @@ def test_integral_accumulates_per_cycle_and_restarts_after_a_hold():
     loop.on_actuator_pose(0.05, (0.0, 0.0, 0.33), DOWN)
     cmd = loop.on_state(0.05, 0.05, p_c, DOWN, 'TRACKING')
     assert cmd.f_d[2] - base[2] == pytest.approx(ki * 0.002 * 0.01, rel=1e-9)
+
+
+# ---------------------------------------------------------------- integrity (issue 14)
+
+def _run(loop, t0, n, p_a=(0.0, 0.0, 0.33), status='TRACKING', follow=True, **state):
+    """n cycles 10 ms apart from t0: the arm reports p_a (or follows the commands); returns the
+    commands."""
+    out, arm = [], (np.asarray(p_a, float), DOWN)
+    for k in range(n):
+        t = t0 + 0.01 * k
+        loop.on_actuator_pose(t, *arm)
+        loop.on_target(t, (0.01, 0.0, 0.10), DOWN)
+        c = loop.on_state(t, t, state.pop('p_c', (0.0, 0.0, 0.10)), DOWN, status, **state)
+        out.append(c)
+        if follow and c is not None:
+            arm = (c.p_a, c.m_a)
+    return out
+
+
+def test_invalid_state_holds_from_the_first_cycle_and_says_why():
+    loop = make_loop()
+    cmd = _run(loop, 0.0, 3)[-1]
+    assert cmd.status in MOVING
+    h = loop.on_state(0.03, 0.03, (0.0, 0.0, 0.10), DOWN, 'DEGRADED', valid=False,
+                      reason='relative residual 0.9 > 0.7')
+    assert h.status == CommandStatus.HOLD and 'state_invalid: relative residual 0.9' in h.message
+    np.testing.assert_array_equal(h.p_a, cmd.p_a)
+    # a state published as valid but outside the probe workspace holds too (z above 0.23 m)
+    loop = make_loop()
+    _run(loop, 0.0, 3)
+    h = loop.on_state(0.03, 0.03, (0.0, 0.0, 0.60), DOWN, 'TRACKING')
+    assert h.status == CommandStatus.HOLD and reason_kind(h.message) == 'state_outside_workspace'
+
+
+def test_resume_refused_from_a_pose_far_from_the_held_one_until_it_agrees():
+    """The issue's fault: the measured pose stream moves 150 mm (a second source) while the
+    loop holds; resuming would start eq. 20 there. It stays in HOLD and says why."""
+    loop = make_loop()
+    cmd = _run(loop, 0.0, 5)[-1]
+    held = loop.on_state(0.05, 0.05, (0.0, 0.0, 0.10), DOWN, 'LOST')
+    assert held.status == CommandStatus.HOLD
+    far = cmd.p_a + [0.15, 0.0, 0.0]
+    # the far stream arrives smoothly (no jump: 150 mm over 1 s)
+    for k in range(100):
+        t = 0.06 + 0.01 * k
+        loop.on_actuator_pose(t, cmd.p_a + [0.0015 * (k + 1), 0.0, 0.0], cmd.m_a)
+    for k in range(20):
+        t = 1.06 + 0.01 * k
+        loop.on_actuator_pose(t, far, cmd.m_a)
+        loop.on_target(t, (0.01, 0.0, 0.10), DOWN)
+        c = loop.on_state(t, t, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+        assert c.status == CommandStatus.HOLD and 'actuator_pose_disagrees' in c.message, c.message
+        np.testing.assert_array_equal(c.p_a, cmd.p_a)
+    # back where it was told to hold (a jump: it settles first), then resumes from there
+    back = _run(loop, 1.3, 15, p_a=cmd.p_a)
+    first = next(c for c in back if c.status in MOVING)
+    assert first.t >= 1.3 + 0.1 - 1e-9
+    assert np.linalg.norm(first.p_a - cmd.p_a) <= 0.01 * math.sqrt(3) + 1e-12
+
+
+def test_pose_jump_holds_until_the_history_settles_then_resumes_there():
+    loop = make_loop()
+    cmd = _run(loop, 0.0, 5)[-1]
+    jumped = cmd.p_a + [0.03, 0.0, 0.0]          # 30 mm in 10 ms: faster than 1 m/s
+    loop.on_actuator_pose(0.05, jumped, cmd.m_a)
+    c = loop.on_state(0.05, 0.05, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
+    assert c.status == CommandStatus.HOLD and 'actuator_pose_jump' in c.message
+    cs = _run(loop, 0.06, 15, p_a=jumped, follow=False)
+    first_moving = next(i for i, c in enumerate(cs) if c.status in MOVING)
+    # settle_time 0.1 s after the jump at 0.05 s
+    assert 0.06 + 0.01 * first_moving >= 0.15 - 1e-9
+    assert all(c.status == CommandStatus.HOLD for c in cs[:first_moving])
+
+
+def test_arm_not_following_the_commands_holds():
+    """Moving, the measured pose stays put while the commands walk away (a protective stop, a
+    wrong pose stream): beyond the shared limit (50 mm) it holds at once."""
+    loop = make_loop(solver={'max_speed': 1.0, 'max_translation_step': 0.01})
+    loop.on_actuator_pose(0.0, (0.2, 0.0, 0.30), DOWN)
+    out = _run(loop, 0.0, 30, p_a=(0.2, 0.0, 0.30), follow=False)
+    first_hold = next(c for c in out if c.status == CommandStatus.HOLD)
+    assert 'actuator_not_following' in first_hold.message
+    moving = [c for c in out if c.status in MOVING]
+    last = moving[-1]
+    # no moving command beyond the limit plus one step from where the arm is
+    assert np.linalg.norm(last.p_a - np.array([0.2, 0.0, 0.30])) <= 0.05 + 0.01 * math.sqrt(3) + 1e-9
+
+
+def test_condition_holds_until_cleared_and_clock_reset_forgets_the_old_timeline():
+    loop = make_loop()
+    _run(loop, 0.0, 3)
+    loop.set_condition('publishers', 'second_publisher: /actuator/pose from /sim_node, /replay_node')
+    h = loop.tick(0.03, 0.01)
+    assert h.status == CommandStatus.HOLD and 'second_publisher' in h.message
+    loop.set_condition('publishers', None)
+    assert _run(loop, 0.04, 2)[-1].status in MOVING
+    # the clock restarts at 0 (a sim restarted): old stamps would be "from the future"
+    loop.reset_time()
+    assert loop.tick(0.0, 0.01).status == CommandStatus.HOLD
+    assert _run(loop, 0.001, 3)[-1].status in MOVING

@@ -10,6 +10,9 @@ reported):
     future_tolerance;
   - localization status LOST or INITIALIZING, or any status not listed in
     healthy_statuses (an unknown status fails safe);
+  - a state the localization marked not valid (docs/validity.md), or whose position
+    lies outside the probe workspace box (checked here again: the controller moves only
+    on an estimate inside the workspace, whoever published it);
   - no target yet, or the latest accepted target is older than
     target_timeout (None: a target stays valid until replaced).
 Targets whose position lies outside the probe workspace box are refused: the
@@ -139,6 +142,9 @@ class SafetySupervisor:
         self._reasons = ('no_state', 'no_target')
         self._state_stamp = None
         self._status = None
+        self._state_valid = False
+        self._state_reason = ''
+        self._state_position = None
         self._target_stamp = None
         self._target = None
         self._estopped = False
@@ -149,15 +155,24 @@ class SafetySupervisor:
         self.last_refusal = None   # (time, reason)
 
     # --- inputs -----------------------------------------------------------
-    def update_state(self, stamp, status):
+    def update_state(self, stamp, status, valid=True, position=None, reason=''):
         """A probe state with header stamp (s) and localization status
-        (e.g. 'TRACKING', 'LOST', 'INITIALIZING'; case-insensitive)."""
+        (e.g. 'TRACKING', 'LOST', 'INITIALIZING'; case-insensitive); valid: the
+        localization's verdict (ProbeState.valid), with its reason (status_message)
+        when not valid; position (3,) m in {W}, checked against the workspace box
+        (None: not checked here; ControlLoop always passes it)."""
         stamp = _time(stamp, 'stamp')
         if not isinstance(status, str):
             raise ValueError(f'status must be a str, got {status!r}')
+        p = None if position is None else np.asarray(position, dtype=float)
+        if p is not None and p.shape != (3,):
+            raise ValueError(f'position must have shape (3,), got {p.shape}')
         if self._state_stamp is None or stamp >= self._state_stamp:
             self._state_stamp = stamp
             self._status = status.strip().upper()
+            self._state_valid = bool(valid)
+            self._state_reason = str(reason)
+            self._state_position = p
 
     def update_target(self, t, p_d):
         """A target position p_d (m) received at time t. Refused (and not
@@ -178,6 +193,16 @@ class SafetySupervisor:
         self.refused_targets += 1
         self.last_refusal = (t, reason)
         return TargetCheck(False, reason)
+
+    def reset_time(self):
+        """The caller's clock jumped back: the stamps of the latest state and target belong
+        to the old timeline, so both are forgotten (hold until fresh ones arrive); the
+        e-stop and the transition log are kept."""
+        self._state_stamp = None
+        self._status = None
+        self._state_valid = False
+        self._state_position = None
+        self._target_stamp = None
 
     @property
     def target(self):
@@ -220,6 +245,15 @@ class SafetySupervisor:
                 reasons.append('localization_initializing')
             elif self._status not in cfg.healthy_statuses:
                 reasons.append(f'localization_status_unknown: {self._status}')
+            elif not self._state_valid:
+                reasons.append(f'state_invalid: {self._state_reason or "localization marked it not valid"}')
+            else:
+                p = self._state_position
+                if p is not None and not np.all(np.isfinite(p)):
+                    reasons.append('state_invalid: position not finite')
+                elif p is not None and (np.any(p < self._lo) or np.any(p > self._hi)):
+                    reasons.append(f'state_outside_workspace: p_c = {tuple(np.round(p, 4).tolist())} not in '
+                                   f'[{cfg.workspace_lo}, {cfg.workspace_hi}]')
         if self._target_stamp is None:
             reasons.append('no_target')
         elif cfg.target_timeout is not None:

@@ -139,3 +139,28 @@ def test_config_validation():
         sup.update_state(0.0, 3)
     with pytest.raises(ValueError, match='p_d'):
         sup.update_target(0.0, [0, 0])
+
+
+def test_invalid_or_out_of_workspace_state_holds_until_a_valid_one_inside():
+    sup = ready(0.0)
+    sup.update_state(0.01, 'DEGRADED', valid=False, position=[0.0, 0.0, 0.1], reason='NIS/dof 40 > 10')
+    d = sup.evaluate(0.01)
+    assert d.state is SafetyState.HOLD and d.reasons == ('state_invalid: NIS/dof 40 > 10',)
+    sup.update_state(0.02, 'TRACKING', valid=True, position=[0.0, 0.0, 0.25])     # z above 0.2 m
+    assert sup.evaluate(0.02).reasons[0].startswith('state_outside_workspace')
+    sup.update_state(0.03, 'TRACKING', valid=True, position=[0.0, 0.0, float('nan')])
+    assert sup.evaluate(0.03).reasons == ('state_invalid: position not finite',)
+    sup.update_state(0.04, 'TRACKING', valid=True, position=[0.0, 0.0, 0.19])
+    assert sup.evaluate(0.04).state is SafetyState.ACTIVE
+
+
+def test_reset_time_forgets_state_and_target_stamps_but_not_the_estop():
+    sup = ready(10.0)
+    sup.estop(10.0, 'operator')
+    sup.reset_time()
+    d = sup.evaluate(0.0)                     # the clock restarted at 0
+    assert d.state is SafetyState.ESTOP and 'no_state' in d.reasons and 'no_target' in d.reasons
+    sup.update_state(0.0, 'TRACKING')
+    sup.update_target(0.0, [0.0, 0.0, 0.1])
+    sup.release(0.01)
+    assert sup.evaluate(0.01).state is SafetyState.ACTIVE
