@@ -42,13 +42,10 @@ sys.path.insert(0, str(ROOT / 'src' / 'matatee_core'))
 sys.path.insert(0, str(ROOT / 'matatee_control'))
 
 from matatee_core import config as core_config, sim_scenarios, sim_world   # noqa: E402
-from matatee_core.ctl_actuator_solver import ActuatorSolverConfig          # noqa: E402
-from matatee_core.ctl_pd import PDGains                                    # noqa: E402
-from matatee_core.ctl_safety import SafetyConfig                           # noqa: E402
 from matatee_core.ctl_trajectory import (CentrelinePath, LinePath, RotationPath,  # noqa: E402
                                          crop_centreline, load_centreline_csv)
 from matatee_core.eval_metrics import lateral_offset                       # noqa: E402
-from matatee_control.control_loop import ControlLoop, ControlLoopConfig    # noqa: E402
+from matatee_control.control_loop import ControlLoop, loop_config          # noqa: E402
 
 _NONE = {'lateral_mm': (math.nan, math.nan), 'angle_deg': (math.nan, math.nan)}
 PAPER = {'line': {'lateral_mm': (1.97, 2.97), 'angle_deg': (3.63, 1.75)},
@@ -76,33 +73,8 @@ def load_params(overrides):
 
 
 def make_loop(p, rig):
-    solver = ActuatorSolverConfig(
-        workspace_lo=tuple(rig.actuator_workspace.lo), workspace_hi=tuple(rig.actuator_workspace.hi),
-        capsule_moment=rig.capsule.moment, actuator_moment=rig.actuator.moment,
-        max_translation_step=p['max_translation_step'], max_rotation_step=p['max_rotation_step'],
-        max_speed=p['max_speed'], max_angular_speed=p['max_angular_speed'],
-        min_distance=p['min_distance'], force_scale=p['force_scale'], torque_scale=p['torque_scale'],
-        magnitude_weight=p['magnitude_weight'], motion_weight=p['motion_weight'],
-        ok_tolerance=p['ok_tolerance'], max_iterations=p['max_iterations'])
-    safety = SafetyConfig(
-        workspace_lo=tuple(rig.probe_workspace.lo), workspace_hi=tuple(rig.probe_workspace.hi),
-        state_timeout=p['state_timeout'], target_timeout=p['target_timeout'] or None,
-        future_tolerance=p['future_tolerance'],
-        healthy_statuses=tuple(s.upper() for s in p['healthy_statuses']))
-    gains = PDGains(kp=p['kp'], kd=p['kd'], kpo=p['kpo'], kdo=p['kdo'],
-                    velocity_deadband=p['velocity_deadband'],
-                    force_limit=p['force_limit'] if p['force_limit'] > 0 else math.inf,
-                    torque_limit=p['torque_limit'] if p['torque_limit'] > 0 else math.inf,
-                    ki=p['ki'], integral_limit=p['integral_limit'],
-                    integral_zone=p['integral_zone'] if p['integral_zone'] > 0 else math.inf)
-    return ControlLoop(ControlLoopConfig(
-        gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass,
-        gravity=tuple(rig.gravity), friction=p['friction'], velocity_window=p['velocity_window'],
-        target_feedforward=p['target_feedforward'], max_target_speed=p['max_target_speed'],
-        velocity_max_gap=p['velocity_max_gap'], wrench_filter_tau=p['wrench_filter_tau'],
-        hold_on_refused_target=p['hold_on_refused_target'],
-        actuator_pose_timeout=p['actuator_pose_timeout'], nominal_dt=p['nominal_dt'],
-        max_dt=p['max_dt']))
+    """The node's loop from its config file's values (control_loop.loop_config)."""
+    return ControlLoop(loop_config(p, rig, rig.capsule.moment, rig.actuator.moment))
 
 
 class EstimateError:

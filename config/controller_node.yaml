@@ -19,8 +19,16 @@ controller_node:
                                   # always hold; [TRACKING] also holds on DEGRADED). Default [TRACKING, DEGRADED]
     state_age_from: header        # "header": a state's age from its stamp (the array sample's time);
                                   # "receipt": from when it arrived. Default header
-    actuator_pose_timeout: 0.5    # s, a measured /actuator/pose older than this holds (the per-cycle limits
-                                  # start from where the arm is); 0 = one pose ever received will do. Default 0.5
+    actuator_pose_timeout: 0.5    # s, a measured /actuator/pose older than this (by its stamp) holds (the per-cycle
+                                  # limits start from where the arm is); 0 = one pose ever received will do. Default 0.5
+    actuator_max_speed: 1.0       # m/s, the fastest the magnet centre can move: two measured poses farther apart
+                                  # than this x their time difference (+ the tolerance) are a jump. Default 1.0
+    actuator_max_angular_speed: 3.141592653589793  # rad/s, the same for the magnet axis. Default pi
+    actuator_jump_tolerance: 0.005  # m, pose noise allowed on top of actuator_max_speed. Default 0.005
+    actuator_jump_angle_tolerance: 0.05235987755982988  # rad, axis noise allowed likewise (3 deg). Default 0.0524
+    actuator_settle_time: 0.1     # s, after a jump the poses must agree this long before the loop resumes; the
+                                  # farthest a pose may be from the last command or the held pose is rig.yaml's
+                                  # actuator_command_limit (shared with sim_node and ur5_node). Default 0.1
     hold_on_refused_target: true  # a target outside the probe workspace (rig.yaml probe_workspace) holds until
                                   # a valid one arrives; false = the previous target stays until stale. Default true
     # ---- PD law, eq. 19 (gains per axis of {W}), and an integral term (not in the paper) ----
@@ -97,6 +105,12 @@ controller_node:
                                   # Default 0.01
     max_dt: 0.05                  # s, cap of the time between states used for the speed limits. Default 0.05
     # ---- node ----
-    safety_rate: 50.0             # Hz, timer that publishes STATUS_HOLD when no state arrives. Default 50.0
+    safety_rate: 100.0            # Hz, steady timer re-checking the safety rules between inputs (every input is
+                                  # checked on arrival too): a stale state holds within 10 ms of its limit. Default 100
+    graph_check_period: 0.2       # s between checks for a second publisher on /actuator/pose or /actuator/command
+                                  # (a replay, a second driver or controller): the loop holds while there is one.
+                                  # Default 0.2
+    transition_log_period: 5.0    # s: mode transitions after a logged one are summarized at most once per period
+                                  # (every one is counted on /diagnostics: transitions_to_*, holds_*). Default 5.0
     diagnostics_period: 1.0       # s between /diagnostics reports (also at once on every transition).
                                   # Default 1.0

@@ -321,7 +321,7 @@ class ControlLoop:
         'LOST', ...; valid: ProbeState.valid, reason: its status_message). Returns the
         Command to publish (None: no actuator pose known yet)."""
         status = str(status).upper()
-        self.supervisor.update_state(stamp, status, valid=valid, position=p_c, reason=reason)
+        self.supervisor.update_state(stamp, status, valid=valid, position=p_c, reason=reason, t_now=t_now)
         p_c = np.asarray(p_c, dtype=float)
         m_c = np.asarray(m_c, dtype=float)
         m_c = m_c / np.linalg.norm(m_c)

@@ -271,8 +271,13 @@ class ControllerNode(Node):
         if self._unlogged:
             text += f' ({self._unlogged} more transitions since the last one logged; see /diagnostics)'
             self._unlogged = 0
-        log = self.get_logger()
-        {'ACTIVE': log.info, 'HOLD': log.warning}.get(tr.to_mode, log.error)(text)
+        # one call site per severity: rclpy refuses a call site whose severity changes
+        if tr.to_mode == 'ACTIVE':
+            self.get_logger().info(text)
+        elif tr.to_mode == 'HOLD':
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().error(text)
 
     # ------------------------------------------------------------------ callbacks
 

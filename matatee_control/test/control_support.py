@@ -6,19 +6,34 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 
-from matatee_common import conversions, topics
-from matatee_msgs.msg import ProbeState
+from geometry_msgs.msg import PoseStamped
+from std_msgs.msg import Bool
+
+from matatee_common import conversions, qos, testing, topics
+from matatee_core import rotation
+from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
+from matatee_msgs.srv import SetEmergencyStop
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
+EPS = 0.002          # s, stamp rounding between the two processes' readings of one clock
+DOWN = np.array([0.0, 0.0, -1.0])
+P_C = np.array([0.0, 0.0, 0.10])
+P_D = np.array([0.015, -0.01, 0.10])
+P_A = np.array([0.0, 0.0, 0.33])
+MOVING = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED)
+HOLD, ESTOP = ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP
 
 
-def probe_state_msg(p, R, stamp=None, status=ProbeState.STATUS_TRACKING):
-    """A /probe/state as localization publishes it: pose (p, R) in {W}, stamped now or at stamp."""
+def probe_state_msg(p, R, stamp=None, status=ProbeState.STATUS_TRACKING, valid=None):
+    """A /probe/state as localization publishes it: pose (p, R) in {W}, stamped now or at stamp;
+    valid by default when TRACKING or DEGRADED (docs/validity.md)."""
     msg = ProbeState()
+    msg.valid = (status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)) if valid is None else valid
     msg.header.stamp = conversions.sec_to_stamp(time.time() if stamp is None else stamp)
     msg.header.frame_id = topics.WORLD_FRAME
     msg.pose = conversions.numpy_to_pose(p, R)
@@ -91,3 +106,122 @@ class Harness:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
+
+
+def state_msg(status=ProbeState.STATUS_TRACKING, p=P_C, m=DOWN, stamp=None, nan=False):
+    msg = probe_state_msg(p, rotation.frame_from_axis(m, [1.0, 0.0, 0.0]), stamp=stamp, status=status)
+    if nan:
+        msg.pose.position.x = float('nan')
+    return msg
+
+
+class Loop:
+    """The harness in lockstep with the controller. The arm stays at P_A, or with
+    follow=True reports the latest command's pose (an arm that follows exactly)."""
+
+    def __init__(self, h, follow=False):
+        self.h = h
+        self.cmds = h.msgs['cmd']
+        self.t_target = None
+        self.t_state = None
+        self.follow = follow
+
+    def target(self, p=P_D, m=DOWN):
+        self.h.publish('target', conversions.target_msg(time.time(), p, m, source='test'))
+        self.t_target = time.time()
+
+    def pose(self, p=P_A, m=DOWN):
+        if self.follow and self.cmds:
+            c = self.cmds[-1][1]
+            p = [c.position.x, c.position.y, c.position.z]
+            m = [c.magnet_axis.x, c.magnet_axis.y, c.magnet_axis.z]
+        self.h.publish('pose', conversions.pose_stamped(time.time(), p, rotation.frame_from_axis(m)))
+
+    def step(self, status=ProbeState.STATUS_TRACKING, target=True, pace=0.01, moving=False):
+        """Publish (target,) pose and one state; return the first command computed after it
+        (stamped after it; with moving=True the first such MOVING one: the safety timer never
+        sends those, so it is this state's reply and nothing is left in flight)."""
+        if self.t_state is not None:     # ~100 Hz, the localization rate
+            self.h.spin_until(lambda: time.time() - self.t_state >= pace, 1.0, period=0.002)
+        n = len(self.cmds)
+        if target:
+            self.target()
+        self.pose()
+        t_pub = self.t_state = time.time()
+        self.h.publish('state', state_msg(status, stamp=self.t_state))
+
+        def reply():
+            for _, c in self.cmds[n:]:
+                if conversions.stamp_to_sec(c.header.stamp) >= t_pub - EPS and (
+                        not moving or c.status in MOVING):
+                    return c
+            return None
+        assert self.h.spin_until(lambda: reply() is not None, 3.0, period=0.001), 'no command'
+        return reply()
+
+    def resumes(self, steps=3):
+        """True when the controller moves again within `steps` states (a target published with a
+        state may reach the node after it: topics are not ordered with each other)."""
+        return any(self.step().status in MOVING for _ in range(steps))
+
+    def next_command(self, timeout=2.0):
+        n = len(self.cmds)
+        assert self.h.spin_until(lambda: len(self.cmds) > n, timeout, period=0.001), 'no command'
+        return self.cmds[n]
+
+    def activate(self, estop_client):
+        """Steps until the controller moves (releasing a latched e-stop first)."""
+        cmd = self.step()
+        if cmd.status == ESTOP:
+            call(self.h, estop_client, False, 'test setup')
+        for _ in range(300):
+            cmd = self.step()
+            if cmd.status in MOVING:
+                try:
+                    return self.step(moving=True)     # in sync: no reply left in flight
+                except AssertionError:            # that state arrived stale (a loaded machine)
+                    continue
+        raise AssertionError(f'never active: last {cmd.status} {cmd.status_message}')
+
+
+def call(h, client, engage, reason):
+    req = SetEmergencyStop.Request(engage=engage, reason=reason)
+    fut = client.call_async(req)
+    assert h.spin_until(fut.done, 5.0), 'service did not answer'
+    return fut.result()
+
+
+def pose_of(cmd):
+    return (np.array([cmd.position.x, cmd.position.y, cmd.position.z]),
+            np.array([cmd.magnet_axis.x, cmd.magnet_axis.y, cmd.magnet_axis.z]))
+
+
+def assert_same_pose(cmd, ref):
+    p, m = pose_of(cmd)
+    p0, m0 = pose_of(ref)
+    np.testing.assert_array_equal(p, p0)
+    np.testing.assert_array_equal(m, m0)
+
+
+def controller_under_test(log_dir, params, node_name='controller_node', follow=False):
+    """A generator for a module fixture: controller_node (config/controller_node.yaml + params)
+    as a process on a fresh domain, the harness playing its inputs (Loop(follow)); yields
+    (Loop, e-stop client, NodeProcess) and checks the node survived."""
+    domain = testing.fresh_domain_id()
+    h = Harness(domain, publishers={
+        'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+        'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
+        'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
+        'estop': (Bool, topics.ESTOP, qos.STATE)},
+        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)})
+    node = testing.NodeProcess('matatee_control', node_name, domain,
+                               params_file=CONFIG / 'controller_node.yaml', params=params, log_dir=log_dir)
+    client = h.node.create_client(SetEmergencyStop, topics.SET_ESTOP)
+    try:
+        assert h.wait_for_peers(), node.output()
+        assert h.spin_until(client.service_is_ready, 10.0), node.output()
+        yield Loop(h, follow), client, node
+        assert node.alive(), node.output()
+    finally:
+        node.stop()
+        h.close()

@@ -13,16 +13,14 @@ import time
 import numpy as np
 import pytest
 import yaml
-from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Bool
 
-from matatee_common import conversions, qos, testing, topics
+from matatee_common import conversions, topics
 from matatee_core import config as core_config
-from matatee_core import rotation
-from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
-from matatee_msgs.srv import SetEmergencyStop
+from matatee_msgs.msg import ProbeState
 
-from control_support import CONFIG, Harness, probe_state_msg
+from control_support import (CONFIG, EPS, ESTOP, HOLD, MOVING, P_A, P_C, P_D, assert_same_pose, call,
+                             controller_under_test, pose_of, state_msg)
 
 NODE = 'controller_node'
 SAFETY = f'{NODE}: safety'
@@ -33,13 +31,6 @@ STATE_TIMEOUT = 0.1
 SAFETY_RATE = 50.0
 PERIOD = 1.0 / SAFETY_RATE
 SLACK = 0.25         # s, delivery and scheduling slack of a loaded 2-core machine
-EPS = 0.002          # s, stamp rounding between the two processes' readings of one clock
-DOWN = np.array([0.0, 0.0, -1.0])
-P_C = np.array([0.0, 0.0, 0.10])
-P_D = np.array([0.015, -0.01, 0.10])
-P_A = np.array([0.0, 0.0, 0.33])
-MOVING = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED)
-HOLD, ESTOP = ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 # the node runs with config/controller_node.yaml: its gains and limits, not the declared defaults
 PARAMS = yaml.safe_load((CONFIG / 'controller_node.yaml').read_text())['controller_node']['ros__parameters']
@@ -54,114 +45,11 @@ def expected_force(e_p):
     return f - RIG.probe_mass * RIG.gravity
 
 
-def state_msg(status=ProbeState.STATUS_TRACKING, p=P_C, m=DOWN, stamp=None, nan=False):
-    msg = probe_state_msg(p, rotation.frame_from_axis(m, [1.0, 0.0, 0.0]), stamp=stamp, status=status)
-    if nan:
-        msg.pose.position.x = float('nan')
-    return msg
-
-
-class Loop:
-    """The harness in lockstep with the controller."""
-
-    def __init__(self, h):
-        self.h = h
-        self.cmds = h.msgs['cmd']
-        self.t_target = None
-        self.t_state = None
-
-    def target(self, p=P_D, m=DOWN):
-        self.h.publish('target', conversions.target_msg(time.time(), p, m, source='test'))
-        self.t_target = time.time()
-
-    def pose(self, p=P_A, m=DOWN):
-        self.h.publish('pose', conversions.pose_stamped(time.time(), p, rotation.frame_from_axis(m)))
-
-    def step(self, status=ProbeState.STATUS_TRACKING, target=True, pace=0.01, moving=False):
-        """Publish (target,) pose and one state; return the first command computed after it
-        (stamped after it; with moving=True the first such MOVING one: the safety timer never
-        sends those, so it is this state's reply and nothing is left in flight)."""
-        if self.t_state is not None:     # ~100 Hz, the localization rate
-            self.h.spin_until(lambda: time.time() - self.t_state >= pace, 1.0, period=0.002)
-        n = len(self.cmds)
-        if target:
-            self.target()
-        self.pose()
-        t_pub = self.t_state = time.time()
-        self.h.publish('state', state_msg(status, stamp=self.t_state))
-
-        def reply():
-            for _, c in self.cmds[n:]:
-                if conversions.stamp_to_sec(c.header.stamp) >= t_pub - EPS and (
-                        not moving or c.status in MOVING):
-                    return c
-            return None
-        assert self.h.spin_until(lambda: reply() is not None, 3.0, period=0.001), 'no command'
-        return reply()
-
-    def resumes(self, steps=3):
-        """True when the controller moves again within `steps` states (a target published with a
-        state may reach the node after it: topics are not ordered with each other)."""
-        return any(self.step().status in MOVING for _ in range(steps))
-
-    def next_command(self, timeout=2.0):
-        n = len(self.cmds)
-        assert self.h.spin_until(lambda: len(self.cmds) > n, timeout, period=0.001), 'no command'
-        return self.cmds[n]
-
-    def activate(self, estop_client):
-        """Steps until the controller moves (releasing a latched e-stop first)."""
-        cmd = self.step()
-        if cmd.status == ESTOP:
-            call(self.h, estop_client, False, 'test setup')
-        for _ in range(300):
-            cmd = self.step()
-            if cmd.status in MOVING:
-                return self.step(moving=True)     # in sync: no reply left in flight
-        raise AssertionError(f'never active: last {cmd.status} {cmd.status_message}')
-
-
-def call(h, client, engage, reason):
-    req = SetEmergencyStop.Request(engage=engage, reason=reason)
-    fut = client.call_async(req)
-    assert h.spin_until(fut.done, 5.0), 'service did not answer'
-    return fut.result()
-
-
-def pose_of(cmd):
-    return (np.array([cmd.position.x, cmd.position.y, cmd.position.z]),
-            np.array([cmd.magnet_axis.x, cmd.magnet_axis.y, cmd.magnet_axis.z]))
-
-
-def assert_same_pose(cmd, ref):
-    p, m = pose_of(cmd)
-    p0, m0 = pose_of(ref)
-    np.testing.assert_array_equal(p, p0)
-    np.testing.assert_array_equal(m, m0)
-
-
 @pytest.fixture(scope='module')
 def ctl(tmp_path_factory):
-    domain = testing.fresh_domain_id()
-    h = Harness(domain, publishers={
-        'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-        'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
-        'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
-        'estop': (Bool, topics.ESTOP, qos.STATE)},
-        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)})
-    node = testing.NodeProcess('matatee_control', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
-                               params=dict(target_timeout=TARGET_TIMEOUT, state_timeout=STATE_TIMEOUT,
-                                           safety_rate=SAFETY_RATE, diagnostics_period=0.2),
-                               log_dir=tmp_path_factory.mktemp('controller'))
-    client = h.node.create_client(SetEmergencyStop, topics.SET_ESTOP)
-    try:
-        assert h.wait_for_peers(), node.output()
-        assert h.spin_until(client.service_is_ready, 10.0), node.output()
-        yield Loop(h), client, node
-        assert node.alive(), node.output()
-    finally:
-        node.stop()
-        h.close()
+    yield from controller_under_test(tmp_path_factory.mktemp('controller'), dict(
+        target_timeout=TARGET_TIMEOUT, state_timeout=STATE_TIMEOUT, safety_rate=SAFETY_RATE,
+        diagnostics_period=0.2))
 
 
 def test_normal_state_and_target_give_a_command_inside_W(ctl):

@@ -155,19 +155,23 @@ class SafetySupervisor:
         self.last_refusal = None   # (time, reason)
 
     # --- inputs -----------------------------------------------------------
-    def update_state(self, stamp, status, valid=True, position=None, reason=''):
+    def update_state(self, stamp, status, valid=True, position=None, reason='', t_now=None):
         """A probe state with header stamp (s) and localization status
         (e.g. 'TRACKING', 'LOST', 'INITIALIZING'; case-insensitive); valid: the
         localization's verdict (ProbeState.valid), with its reason (status_message)
         when not valid; position (3,) m in {W}, checked against the workspace box
-        (None: not checked here; ControlLoop always passes it)."""
+        (None: not checked here; ControlLoop always passes it). t_now: the caller's time;
+        when given, a kept state stamped beyond future_tolerance ahead of it (the old
+        timeline of a clock that jumped back, delivered late) is replaced by any newer one."""
         stamp = _time(stamp, 'stamp')
         if not isinstance(status, str):
             raise ValueError(f'status must be a str, got {status!r}')
         p = None if position is None else np.asarray(position, dtype=float)
         if p is not None and p.shape != (3,):
             raise ValueError(f'position must have shape (3,), got {p.shape}')
-        if self._state_stamp is None or stamp >= self._state_stamp:
+        ahead = (t_now is not None and self._state_stamp is not None
+                 and self._state_stamp > _time(t_now, 't_now') + self.config.future_tolerance)
+        if self._state_stamp is None or stamp >= self._state_stamp or ahead:
             self._state_stamp = stamp
             self._status = status.strip().upper()
             self._state_valid = bool(valid)

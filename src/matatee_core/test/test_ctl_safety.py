@@ -164,3 +164,15 @@ def test_reset_time_forgets_state_and_target_stamps_but_not_the_estop():
     sup.update_target(0.0, [0.0, 0.0, 0.1])
     sup.release(0.01)
     assert sup.evaluate(0.01).state is SafetyState.ACTIVE
+
+
+def test_a_kept_state_from_the_future_gives_way_to_the_new_timeline():
+    """After a clock jump back a state of the old timeline may still arrive; it holds
+    (from the future) and a state of the new timeline replaces it."""
+    sup = ready(1.0)
+    sup.update_state(100.0, 'TRACKING', t_now=1.0)
+    assert sup.evaluate(1.0).reasons[0].startswith('state_from_future')
+    sup.update_state(1.01, 'TRACKING', t_now=1.01)
+    assert sup.evaluate(1.01).state is SafetyState.ACTIVE
+    sup.update_state(0.5, 'TRACKING', t_now=1.02)       # an old one of this timeline: ignored
+    assert sup.evaluate(1.02).state is SafetyState.ACTIVE
