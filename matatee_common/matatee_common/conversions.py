@@ -263,9 +263,10 @@ def probe_state_to_numpy(msg: ProbeState):
 # ------------------------------------------------------------------ actuator command
 
 def command_msg(t, p_a, m_a, f_d, tau_d, f_pred, tau_pred, status, message='',
-                cost=0.0, iterations=0, solve_time=0.0, solve_cpu_time=0.0) -> ActuatorCommand:
+                cost=0.0, iterations=0, solve_time=0.0, solve_cpu_time=0.0, state_stamp=0.0) -> ActuatorCommand:
     msg = ActuatorCommand()
     msg.header.stamp = sec_to_stamp(t)
+    msg.state_stamp = sec_to_stamp(state_stamp)
     msg.header.frame_id = WORLD_FRAME
     msg.position = to_point(p_a)
     msg.magnet_axis = to_vector3(m_a)

@@ -121,6 +121,7 @@ class Command(NamedTuple):
     iterations: int = 0
     solve_time: float = 0.0        # s, wall clock
     cpu_time: float = 0.0          # s, the solve's CPU time on this thread
+    state_stamp: float = 0.0       # s, stamp of the probe state it answers; 0 = none (a check's hold)
 
     @property
     def holding(self) -> bool:
@@ -337,8 +338,13 @@ class ControlLoop:
         self._state = (float(stamp), p_c, m_c, status)
         reasons = self._reasons(t_now)
         if reasons:
-            return self._hold(t_now, reasons)
-        return self._solve(t_now, float(stamp), p_c, m_c)
+            cmd = self._hold(t_now, reasons)
+        else:
+            cmd = self._solve(t_now, float(stamp), p_c, m_c)
+        if cmd is not None:
+            cmd = cmd._replace(state_stamp=float(stamp))
+            self.last_output = cmd
+        return cmd
 
     def fault(self, t_now, reason):
         """Hold now for a reason of the caller's (e.g. an unexpected error in a cycle)."""

@@ -238,7 +238,7 @@ class ControllerNode(Node):
                 cmd.t, cmd.p_a, cmd.m_a, cmd.f_d, cmd.tau_d, cmd.f_pred, cmd.tau_pred,
                 _MSG_STATUS[cmd.status], cmd.message, cost=cmd.cost,
                 iterations=min(cmd.iterations, 65535), solve_time=cmd.solve_time,
-                solve_cpu_time=cmd.cpu_time)
+                solve_cpu_time=cmd.cpu_time, state_stamp=cmd.state_stamp)
             self.pub.publish(msg)
             self.counts['commands'] += 1
         self._report_transitions()

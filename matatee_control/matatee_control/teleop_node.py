@@ -91,7 +91,8 @@ class TeleopNode(Node):
         self.target = None         # (p_d, m_d, x_d)
         self.state = None          # (t_received, p_c, m_c, x_c, status)
         self.reason = 'no_joy'
-        self.counts = {'joy': 0, 'joy_rejected': 0, 'states': 0, 'states_rejected': 0, 'published': 0}
+        self.counts = {'joy': 0, 'joy_rejected': 0, 'states': 0, 'states_rejected': 0, 'states_not_valid': 0,
+                       'published': 0}
         self.last_error = ''
         self._throttle = diagnostics.Throttle(2.0)
         self.pub = self.create_publisher(ProbeTarget, topics.PROBE_TARGET, qos.STATE)
@@ -121,6 +122,11 @@ class TeleopNode(Node):
         self.counts['joy'] += 1
 
     def _on_state(self, msg):
+        if not (msg.valid and msg.status in _USABLE):
+            # not valid (docs/validity.md): no initial target from it, and it may carry no axis
+            self.counts['states_not_valid'] += 1
+            self.state = None
+            return
         try:
             _, p_c, R_c, status, _ = conversions.probe_state_to_numpy(msg)
             m_c = conversions.unit3(msg.magnet_axis, 'probe magnet_axis')
@@ -136,12 +142,10 @@ class TeleopNode(Node):
         """The probe's estimated pose, if a usable state is fresh; else None (and why)."""
         st = self.state
         if st is None:
-            return None, 'no probe state for the initial target'
+            return None, 'no valid probe state for the initial target'
         t, p_c, m_c, x_c, status = st
         if now - t > self.p.state_timeout:
             return None, f'probe state {now - t:.2f} s old'
-        if status not in _USABLE:
-            return None, f'probe status {status} (not tracking)'
         return (self._clamp(p_c), m_c, x_c), ''
 
     def _clamp(self, p):

@@ -138,23 +138,24 @@ class Loop:
         self.h.publish('pose', conversions.pose_stamped(time.time(), p, rotation.frame_from_axis(m)))
 
     def step(self, status=ProbeState.STATUS_TRACKING, target=True, pace=0.01, moving=False):
-        """Publish (target,) pose and one state; return the first command computed after it
-        (stamped after it; with moving=True the first such MOVING one: the safety timer never
-        sends those, so it is this state's reply and nothing is left in flight)."""
+        """Publish (target,) pose and one state; return the command that answers it
+        (ActuatorCommand.state_stamp is its stamp); with moving=True it must be a MOVING one
+        (else 'no command'). Holds the node's checks send between states are skipped."""
         if self.t_state is not None:     # ~100 Hz, the localization rate
             self.h.spin_until(lambda: time.time() - self.t_state >= pace, 1.0, period=0.002)
         n = len(self.cmds)
         if target:
             self.target()
         self.pose()
-        t_pub = self.t_state = time.time()
-        self.h.publish('state', state_msg(status, stamp=self.t_state))
+        self.t_state = time.time()
+        msg = state_msg(status, stamp=self.t_state)
+        self.h.publish('state', msg)
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
 
         def reply():
             for _, c in self.cmds[n:]:
-                if conversions.stamp_to_sec(c.header.stamp) >= t_pub - EPS and (
-                        not moving or c.status in MOVING):
-                    return c
+                if (c.state_stamp.sec, c.state_stamp.nanosec) == stamp:
+                    return c if not moving or c.status in MOVING else None
             return None
         assert self.h.spin_until(lambda: reply() is not None, 3.0, period=0.001), 'no command'
         return reply()

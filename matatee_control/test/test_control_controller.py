@@ -115,6 +115,10 @@ def test_stale_state_holds_within_timeout_plus_one_timer_period(ctl):
     assert last.status in MOVING
     t_last = loop.t_state                      # the last state's stamp; now no more states
     t_recv, hold = loop.next_command(timeout=2.0)
+    while hold.status in MOVING:               # a reply still in flight (a loaded machine)
+        assert conversions.stamp_to_sec(hold.header.stamp) - t_last <= STATE_TIMEOUT
+        last = hold
+        t_recv, hold = loop.next_command(timeout=2.0)
     assert hold.status == HOLD and 'state_stale' in hold.status_message
     age = conversions.stamp_to_sec(hold.header.stamp) - t_last
     assert STATE_TIMEOUT < age <= STATE_TIMEOUT + PERIOD + SLACK, age

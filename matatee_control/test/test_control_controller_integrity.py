@@ -41,6 +41,18 @@ def holds_with(loop, kind, steps=30):
     raise AssertionError(f'no hold with {kind}: last {c.status} {c.status_message}')
 
 
+def first_hold(loop, n, reason):
+    """The first HOLD after command n carries `reason` and the pose of the last moving command
+    before it (a reply to an earlier state may still have been in flight)."""
+    assert loop.h.spin_until(lambda: any(c.status == HOLD for _, c in loop.cmds[n:]), 3.0)
+    i = next(i for i in range(n, len(loop.cmds)) if loop.cmds[i][1].status == HOLD)
+    hold = loop.cmds[i][1]
+    assert reason in hold.status_message, hold.status_message
+    last = next(c for _, c in reversed(loop.cmds[:i]) if c.status in MOVING)
+    assert_same_pose(hold, last)
+    return hold
+
+
 def test_foreign_frame_actuator_pose_is_rejected_and_moves_nothing(ctl):
     """The issue's stream at the real pose + 150 mm in a foreign frame: rejected, counted;
     the commands stay where the real arm is."""
@@ -58,25 +70,19 @@ def test_foreign_frame_actuator_pose_is_rejected_and_moves_nothing(ctl):
 
 def test_invalid_state_and_state_outside_workspace_hold_in_their_cycle(ctl):
     loop, client, _ = ctl
-    last = loop.activate(client)
+    loop.activate(client)
     n = len(loop.cmds)
     msg = state_msg(ProbeState.STATUS_DEGRADED, stamp=time.time())
     msg.valid = False
     msg.status_message = 'estimate left the workspace'
     loop.h.publish('state', msg)
-    assert loop.h.spin_until(lambda: any(c.status == HOLD for _, c in loop.cmds[n:]), 3.0)
-    hold = next(c for _, c in loop.cmds[n:] if c.status == HOLD)
-    assert 'state_invalid: estimate left the workspace' in hold.status_message
-    assert_same_pose(hold, last)
-    assert loop.resumes()
-    last = loop.activate(client)
+    first_hold(loop, n, 'state_invalid: estimate left the workspace')
+    assert loop.resumes(steps=10)
+    loop.activate(client)
     n = len(loop.cmds)
     loop.h.publish('state', state_msg(p=np.array([0.0, 0.0, 0.629]), stamp=time.time()))   # valid, but z = 629 mm
-    assert loop.h.spin_until(lambda: any(c.status == HOLD for _, c in loop.cmds[n:]), 3.0)
-    hold = next(c for _, c in loop.cmds[n:] if c.status == HOLD)
-    assert 'state_outside_workspace' in hold.status_message
-    assert_same_pose(hold, last)
-    assert loop.resumes()
+    first_hold(loop, n, 'state_outside_workspace')
+    assert loop.resumes(steps=10)
 
 
 @pytest.mark.parametrize('topic,msg_type', [(topics.ACTUATOR_POSE, PoseStamped),
@@ -109,8 +115,9 @@ def test_estop_release_reply_is_the_mode_in_force_and_false_is_logged(ctl):
     assert call(loop.h, client, True, 'test engage').success
     loop.h.publish('estop', Bool(data=False))
     res = call(loop.h, client, False, 'test release')
-    assert res.success and 'now HOLD' in res.message and 'now ESTOP' not in res.message, res.message
-    assert 'motion resumes with the next probe state' in res.message
+    # HOLD until the next state: 'estop_released: motion resumes with the next probe state',
+    # or the reason in force (the last state went stale during the call)
+    assert res.success and 'now HOLD: ' in res.message and 'now ESTOP' not in res.message, res.message
     assert loop.resumes()
     assert loop.h.spin_until(lambda: 'false ignored' in node.output(), 5.0)
     d = loop.h.diag(SAFETY)

@@ -159,3 +159,24 @@ def test_teleop_maps_each_axis_and_ignores_input_without_deadman(teleop):
     got = drive(h, 1.2, send_joy=False)               # probe states only, no Joy
     assert all(t <= t_last_joy + JOY_TIMEOUT + 0.1 for t, *_ in got)
     assert h.spin_until(lambda: h.diag(DIAG).get('reason') == 'joy_stale', 3.0)
+
+
+def test_states_that_are_not_valid_give_no_initial_target_and_no_error(teleop):
+    """INITIALIZING states carry no pose and a zero axis (docs/validity.md): with the deadman
+    held, no target comes from them, they are counted as not valid, never rejected or logged
+    as errors; the first valid state starts the target."""
+    h, node = teleop
+    n = len(h.msgs['target'])
+    for _ in range(20):
+        h.publish('joy', joy(enable=True))
+        msg = ProbeState()
+        msg.header.stamp = conversions.sec_to_stamp(time.time())
+        msg.header.frame_id = topics.WORLD_FRAME
+        msg.status = ProbeState.STATUS_INITIALIZING
+        h.publish('state', msg)
+        h.spin_until(lambda: False, 0.02)
+    assert h.spin_until(lambda: int(h.diag(DIAG).get('states_not_valid', 0)) >= 10, 3.0), h.diagnostics
+    assert int(h.diag(DIAG).get('states_rejected', 0)) == 0
+    assert len(h.msgs['target']) == n
+    assert drive(h, 0.4, enable=True)
+    assert '[ERROR]' not in node.output()

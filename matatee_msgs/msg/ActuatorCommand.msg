@@ -8,7 +8,9 @@ uint8 STATUS_INFEASIBLE = 2  # desired wrench not reachable inside W: best feasi
 uint8 STATUS_HOLD = 3        # safety hold: the pose is the last safe one; do not move
 uint8 STATUS_ESTOP = 4       # emergency stop latched: do not move
 
-std_msgs/Header header               # frame_id: "array" = {W}
+std_msgs/Header header               # stamp: when it was computed (node clock); frame_id: "array" = {W}
+builtin_interfaces/Time state_stamp  # header stamp of the /probe/state this command answers; zero for a
+                                     # hold sent on the safety timer or on another input
 geometry_msgs/Point position         # m, {W}; actuator magnet centre p_a
 geometry_msgs/Vector3 magnet_axis    # unit, {W}; actuator moment direction m_a (actuator z)
 geometry_msgs/Wrench desired_wrench  # N, N m, {W}; f_d, tau_d on the capsule (PD, eq. 19)
