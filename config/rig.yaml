@@ -41,5 +41,13 @@ actuator_workspace:          # the safe box W of eq. 20, for the actuator magnet
   lo: [-0.28, -0.28, 0.200]  # m (reachable with the mount above, tilts up to 45 deg)
   hi: [0.28, 0.28, 0.450]    # m
 
+actuator_command_limit:      # every consumer of /actuator/command (sim_node, ur5_node) refuses a command
+                             # whose magnet centre is farther than this from the current (actual) one, or
+                             # whose axis is turned more, and holds the arm where it is. The controller
+                             # steps at most 10 mm per axis and cycle; 50 mm and 18 deg are 0.2 s at
+                             # ur5_node's speed limits (0.25 m/s, 90 deg/s)
+  max_distance: 0.05         # m, {W}
+  max_angle: 0.3142          # rad (18 deg)
+
 probe_mass: 0.032            # kg, probe tip with magnet, IMU and shell
 gravity: [0.0, 0.0, -9.81]   # m/s^2, {W}

@@ -3,7 +3,9 @@
 # /actuator/pose ({W}, actuator magnet frame {A}); /diagnostics. Every parameter is read at start.
 # The arm's base pose in {W} and the magnet offset from the flange come from config/rig.yaml
 # (arm_base, flange_to_magnet) or, when calibration_file is set, from that calibration (base,
-# actuator.magnet_offset / axis_tilt); the workspace W from rig.yaml (actuator_workspace).
+# actuator.magnet_offset / axis_tilt); the workspace W from rig.yaml (actuator_workspace), and so
+# does the distance limit of a command from the ACTUAL pose (actuator_command_limit, shared with
+# sim_node: 50 mm, 18 deg; a command beyond it is refused and the arm holds).
 ur5_node:
   ros__parameters:
     robot_ip: 192.168.1.10    # address of the UR controller (pendant: Setup Robot > Network); ur_rtde's
@@ -30,9 +32,6 @@ ur5_node:
                               # Default 0.25
     max_angular_speed: 1.5708 # rad/s, rotation speed limit of the actuator frame (90 deg/s), per servo step
                               # likewise. Default 1.5708
-    command_horizon: 0.2      # s: a command whose magnet centre is farther from the ACTUAL one than
-                              # max_linear_speed x this (50 mm), or whose axis is turned more than
-                              # max_angular_speed x this (18 deg), is refused and the arm holds. Default 0.2
     command_timeout: 0.2      # s without an /actuator/command before the arm is stopped (servoStop).
                               # Default 0.2
     tool_offset: [0.0, 0.0, 0.1, 0.0, 0.0, 0.0]

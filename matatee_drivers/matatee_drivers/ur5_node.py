@@ -11,8 +11,10 @@ state, commands refused, last error.
 
 Refused (throttled error, counted, and the arm holds with servoStop): a malformed command,
 a magnet centre outside the actuator workspace W (rig.yaml actuator_workspace), a pose farther
-from the ACTUAL pose than the speed limits allow within `command_horizon`, a pose out of the
-arm's reach, any command while the robot is not connected. STATUS_HOLD / STATUS_ESTOP:
+from the ACTUAL pose than rig.yaml's actuator_command_limit (the check sim_node makes too:
+matatee_core.actuator_limit), a pose out of the arm's reach, any command while the robot is
+not connected. A second publisher on /actuator/command or /actuator/pose is reported on
+/diagnostics (`publishers`, ERROR naming the other nodes). STATUS_HOLD / STATUS_ESTOP:
 servoStop, no motion. No command for `command_timeout`: servoStop. A protective stop (or any
 safety stop, or robot mode not RUNNING) holds: nothing is sent until the operator clears it on
 the pendant; then the control script is uploaded again and motion resumes with the next
@@ -27,7 +29,6 @@ exponential backoff by itself.
 from __future__ import annotations
 
 import collections
-import math
 import multiprocessing
 import signal
 import threading
@@ -41,9 +42,9 @@ from std_msgs.msg import String
 
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
-from matatee_core import calib_file
+from matatee_common.publishers import PublisherWatch
+from matatee_core import actuator_limit, calib_file
 from matatee_core import config as core_config
-from matatee_core import rotation
 from matatee_core.ur5_kinematics import UnreachableError
 from matatee_msgs.msg import ActuatorCommand
 
@@ -421,6 +422,7 @@ class UR5Node(Node):
         self.refused = collections.Counter()
         self.held = collections.Counter()
         self.last_refusal = ''
+        self.last_too_far = None       # actuator_limit.CommandOffset of the last command refused as too far
         self.node_error = ''
         self.link_restarts = 0
         self._restart_at = 0.0
@@ -432,6 +434,9 @@ class UR5Node(Node):
         self.proc = None
         self.conn = None
         self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._collect, p.diagnostics_period)
+        # One controller commands the arm; nobody else reports its pose.
+        self.publisher_watch = PublisherWatch(self, {topics.ACTUATOR_COMMAND: 1, topics.ACTUATOR_POSE: 0},
+                                              on_change=self.diagnostics.report)
         self._start_link()
         self.watchdog = self.create_timer(0.05, self._watchdog)
         self.get_logger().info(
@@ -478,12 +483,10 @@ class UR5Node(Node):
                   'controllers; logged)', lo=0.0, hi=15.0, **ro)
         p.declare('stop_deceleration', 10.0, 'm/s^2, servoStop deceleration (ur_rtde default 10)',
                   lo=0.1, hi=40.0, **ro)
-        p.declare('max_linear_speed', 0.25, 'm/s, speed limit of the actuator centre: servo steps and the '
-                  'command check', lo=0.001, hi=1.0, **ro)
-        p.declare('max_angular_speed', 1.5708, 'rad/s, rotation speed limit of the actuator: servo steps '
-                  'and the command check', lo=0.001, hi=3.2, **ro)
-        p.declare('command_horizon', 0.2, 's, a command farther from the ACTUAL pose than the speed '
-                  'limits times this is refused', lo=0.01, hi=10.0, **ro)
+        p.declare('max_linear_speed', 0.25, 'm/s, speed limit of the actuator centre per servo step',
+                  lo=0.001, hi=1.0, **ro)
+        p.declare('max_angular_speed', 1.5708, 'rad/s, rotation speed limit of the actuator per servo step',
+                  lo=0.001, hi=3.2, **ro)
         p.declare('command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro)
         p.declare('tool_offset', [0.0, 0.0, 0.1, 0.0, 0.0, 0.0], 'm, rad: the controller TCP in the flange '
                   'frame [x y z rx ry rz] (default: the magnet centre)',
@@ -639,13 +642,10 @@ class UR5Node(Node):
             return self._refuse('workspace', f'magnet centre {np.round(p_a, 4).tolist()} m is outside the '
                                 f'actuator workspace W {self.workspace.lo.tolist()}..{self.workspace.hi.tolist()}')
         p_act, R_act = self.arm.magnet_from_tcp(st['tcp'])
-        dist = float(np.linalg.norm(p_a - p_act))
-        turn = rotation.axis_angle_between(m_a, R_act[:, 2])
-        horizon = self.p.command_horizon
-        if dist > self.p.max_linear_speed * horizon or turn > self.p.max_angular_speed * horizon:
-            return self._refuse('speed', f'{dist * 1e3:.1f} mm and {math.degrees(turn):.1f} deg from the actual '
-                                f'pose: beyond {self.p.max_linear_speed:g} m/s, {self.p.max_angular_speed:g} rad/s '
-                                f'over {horizon:g} s')
+        offset = actuator_limit.check_command(self.rig.actuator_command_limit, p_a, m_a, p_act, R_act[:, 2])
+        if offset.refusal:
+            self.last_too_far = offset
+            return self._refuse('too_far', offset.refusal)
         try:
             tgt = self.arm.command_to_tcp(p_a, m_a, np.asarray(st['q']), self.weights)
         except UnreachableError as exc:
@@ -694,13 +694,17 @@ class UR5Node(Node):
                           commands_refused=sum(self.refused.values()), last_refusal=self.last_refusal,
                           servoL_sent=c.get('servoL', 0), servo_stops=c.get('servo_stops', 0),
                           command_timeouts=c.get('command_timeouts', 0))
-        for reason in ('malformed', 'workspace', 'speed', 'unreachable', 'not_connected'):
+        far = self.last_too_far
+        cmd_values.update(refused_too_far_distance_m=far.distance if far else 'none',
+                          refused_too_far_angle_rad=far.angle if far else 'none')
+        for reason in ('malformed', 'workspace', 'too_far', 'unreachable', 'not_connected'):
             cmd_values[f'refused_{reason}'] = self.refused[reason]
         for status in ('HOLD', 'ESTOP'):
             cmd_values[f'held_{status}'] = self.held[status]
         refused_now = bool(st) and str(st.get('mode', '')).startswith('holding: refused')
         cmd = ((WARN if refused_now else OK), cmd_values['mode'], cmd_values)
-        return self._diag_log((c, *s) for c, s in (('connection', conn), ('robot', robot), ('command', cmd)))
+        statuses = self._diag_log((c, *s) for c, s in (('connection', conn), ('robot', robot), ('command', cmd)))
+        return statuses + [self.publisher_watch.status(hardware_id=self.p.robot_ip)]
 
     def close(self):
         self._stop_link()

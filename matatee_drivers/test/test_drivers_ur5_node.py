@@ -4,6 +4,7 @@ on 127.0.0.1 (ports fixed by ur_rtde: one peer and one node per test, sequential
 Oracles: FK of the peer's joints through matatee_core.actuator_arm (receive path), the
 peer's log of the servoL / servoStop packets it received (command path), /diagnostics.
 """
+import contextlib
 import math
 import time
 from pathlib import Path
@@ -101,11 +102,13 @@ def graph():
     rclpy.shutdown()
 
 
-@pytest.fixture
-def node(peer, graph, tmp_path):
+@contextlib.contextmanager
+def running_node(graph, tmp_path, **params):
+    """ur5_node connected to the peer, with config/ur5_node.yaml and `params` on top; it must
+    still be alive at the end and exit 0."""
     proc = testing.NodeProcess('matatee_drivers', 'ur5_node', graph.domain, params_file=CONFIG,
                                params={'robot_ip': '127.0.0.1', 'diagnostics_period': 0.2,
-                                       'reconnect_min': 0.2, 'reconnect_max': 1.0},
+                                       'reconnect_min': 0.2, 'reconnect_max': 1.0, **params},
                                log_dir=tmp_path)
     try:
         assert graph.until(lambda: graph.pub.get_subscription_count() > 0 and len(graph.poses) > 10, 20), \
@@ -116,6 +119,12 @@ def node(peer, graph, tmp_path):
     finally:
         rc = proc.stop()
     assert rc == 0, proc.output()
+
+
+@pytest.fixture
+def node(peer, graph, tmp_path):
+    with running_node(graph, tmp_path) as proc:
+        yield proc
 
 
 def peer_magnet(peer):
@@ -196,7 +205,7 @@ def test_command_inside_w_moves_the_arm_with_speed_limited_servol(peer, graph, n
     assert graph.until(lambda: int(graph.value('command', 'commands_accepted', 0)) > 0, 3)
 
 
-def test_commands_outside_w_too_fast_or_malformed_are_refused_and_never_sent(peer, graph, node):
+def test_commands_outside_w_too_far_or_malformed_are_refused_and_never_sent(peer, graph, node):
     # Put the arm 10 mm below the top of W, so an outside command is a small step away.
     top = RIG.actuator_workspace.hi[2]
     q_top = joints_for_magnet([0.0, 0.0, top - 0.01], DOWN, Q0, GEOM)
@@ -206,19 +215,66 @@ def test_commands_outside_w_too_fast_or_malformed_are_refused_and_never_sent(pee
     outside = p0 + [0.0, 0.0, 0.02]
     assert not RIG.actuator_workspace.contains(outside)
     graph.stream(outside, timeout=0.5)
-    too_fast = p0 + [0.08, 0.0, -0.05]              # inside W, 94 mm from the actual pose
-    assert RIG.actuator_workspace.contains(too_fast)
-    graph.stream(too_fast, timeout=0.5)
+    too_far = p0 + [0.08, 0.0, -0.05]               # inside W, 94 mm from the actual pose
+    assert RIG.actuator_workspace.contains(too_far)
+    graph.stream(too_far, timeout=0.5)
     graph.command([float('nan'), 0.0, 0.3])
     graph.command(p0, [0.0, 0.0, 0.0])               # not a unit axis
     assert graph.until(lambda: int(graph.value('command', 'refused_malformed', 0)) >= 2, 5)
     assert int(graph.value('command', 'refused_workspace')) >= 40
-    assert int(graph.value('command', 'refused_speed')) >= 40
+    assert int(graph.value('command', 'refused_too_far')) >= 40
+    assert float(graph.value('command', 'refused_too_far_distance_m')) == pytest.approx(0.0943, abs=1e-4)
     assert int(graph.value('command', 'commands_accepted')) == 0
     assert graph.diag['command'][0] == 1          # WARN while holding on a refusal
     assert peer.servo_log == []                   # the robot never saw any of them
     np.testing.assert_allclose(peer.snapshot()['q'], q_top, atol=0)
     assert 'refused' in node.output()
+
+
+def _rig_with_limit(path, max_distance, max_angle):
+    """config/rig.yaml with another actuator_command_limit (m, rad)."""
+    data = yaml.safe_load((default_config_dir() / 'rig.yaml').read_text())
+    data['actuator_command_limit'] = {'max_distance': max_distance, 'max_angle': max_angle}
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_the_command_limit_is_rig_yamls(peer, graph, tmp_path):
+    """rig.yaml's actuator_command_limit, the one sim_node applies, is the one ur5_node applies:
+    with a rig file of 20 mm / 5 deg, commands the shipped 50 mm / 18 deg lets through (30 mm;
+    8 deg) are refused and never reach the robot, and one 15 mm away still moves the arm."""
+    assert RIG.actuator_command_limit.max_distance > 0.03 and math.radians(8) < RIG.actuator_command_limit.max_angle
+    rig_file = _rig_with_limit(tmp_path / 'rig_20mm.yaml', 0.02, math.radians(5))
+    with running_node(graph, tmp_path, rig_file=str(rig_file)) as proc:
+        p0, _ = peer_magnet(peer)
+        graph.stream(p0 + [0.03, 0.0, 0.0], timeout=0.5)
+        tilted = [math.sin(math.radians(8)), 0.0, -math.cos(math.radians(8))]
+        graph.stream(p0, tilted, timeout=0.5)
+        assert graph.until(lambda: int(graph.value('command', 'refused_too_far', 0)) >= 60, 5), proc.output()
+        assert float(graph.value('command', 'refused_too_far_angle_rad')) == pytest.approx(math.radians(8), abs=1e-6)
+        assert 'beyond the limit of 20 mm, 5.0 deg' in graph.value('command', 'last_refusal')
+        assert int(graph.value('command', 'commands_accepted')) == 0 and peer.servo_log == []
+        near = p0 + [0.015, 0.0, 0.0]
+        assert graph.stream(near, until=lambda: np.linalg.norm(peer_magnet(peer)[0] - near) < 2e-4, timeout=10)
+        assert int(graph.value('command', 'commands_accepted')) > 0
+
+
+def test_a_second_publisher_on_the_command_is_reported(peer, graph, node):
+    me = '/' + graph.node.get_name()
+    assert graph.until(lambda: graph.value('publishers', topics.ACTUATOR_COMMAND) == me, 5), graph.diag
+    assert graph.diag['publishers'][0] == 0
+    second = rclpy.create_node('replayed_bag')
+    try:
+        second.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
+        assert graph.until(lambda: graph.diag['publishers'][0] == 2, 10), graph.diag
+        assert graph.value('publishers', topics.ACTUATOR_COMMAND) == f'/replayed_bag, {me}'
+        assert '/replayed_bag' in graph.diag['publishers'][1]
+        assert graph.value('publishers', topics.ACTUATOR_POSE) == 'none'
+    finally:
+        second.destroy_node()
+    assert graph.until(lambda: graph.diag['publishers'][0] == 0, 10), graph.diag
+    out = node.output()
+    assert out.count(f'other publisher(s) on {topics.ACTUATOR_COMMAND}') == 1, out
 
 
 # ------------------------------------------------------------------ stops

@@ -5,6 +5,12 @@ and ur5_node do, plus /sim/ground_truth and the latched rig description (/array/
 /array/background, /rig/magnets, /sim/scenario); obeys /actuator/command. The physics is
 matatee_core.sim_world (exact finite magnets; deliberately not the estimator's models).
 
+Commands are checked as ur5_node checks them: a malformed one, one outside W, one farther from
+the current arm pose than rig.yaml's actuator_command_limit (actuator_limit.check_command) or
+one the arm cannot reach is refused (throttled log, counted on /diagnostics with the distance)
+and the arm holds where it is; HOLD / ESTOP hold it too. A second publisher on
+/actuator/command or /actuator/pose is reported on /diagnostics (matatee_common.publishers).
+
 Time: by default the sim runs in real time against the wall clock and stamps messages with
 the wall time of each sample. With publish_clock=true it runs `rate_factor` times real time
 and publishes /clock from 0; every other node then needs use_sim_time:=true.
@@ -34,7 +40,8 @@ from matatee_common import conversions as cv
 from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file
-from matatee_core import calib_file
+from matatee_common.publishers import PublisherWatch
+from matatee_core import actuator_limit, calib_file
 from matatee_core import config as core_config
 from matatee_core import sim_scenarios, sim_world
 from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, MagnetParameters,
@@ -122,14 +129,18 @@ class SimNode(Node):
                             tilt_var=cfg.imu.roll_pitch_noise_std ** 2 + cfg.imu.roll_pitch_bias_std ** 2)
         self.seq = 0
         self.arm_ticks = -1
-        self.counts = {'commands': 0, 'refused': 0, 'holds': 0, 'lag_skips': 0}
+        self.counts = {'commands': 0, 'refused': 0, 'refused_too_far': 0, 'holds': 0, 'lag_skips': 0}
         self.last_refusal = ''
+        self.last_too_far = None       # actuator_limit.CommandOffset of the last command refused as too far
         self.throttle = diag.Throttle(2.0)
         self.wall0 = time.monotonic()
         self.sim_offset = 0.0  # sim time skipped after falling behind
         self._clock_t = -1.0
         self.ended = False
         self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
+        # One controller commands the arm; nobody else reports its pose.
+        self.publisher_watch = PublisherWatch(self, {topics.ACTUATOR_COMMAND: 1, topics.ACTUATOR_POSE: 0},
+                                              on_change=self.diagnostics.report)
         self.timer = self.create_timer(P.tick_period, self.tick)
         self.get_logger().info(
             f'scenario {self.scenario.name!r}: {self.scenario.description} ({self.scenario.duration:g} s, '
@@ -201,10 +212,26 @@ class SimNode(Node):
         if status in (ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP):
             self.counts['holds'] += 1
             return self._hold()
+        too_far = self._too_far(p_a, m_a)
+        if too_far:
+            return self._refuse(f'/actuator/command refused: {too_far}', 'too_far')
         try:
             self.world.command_actuator(p_a, m_a)
         except ValueError as exc:
             self._refuse(f'/actuator/command refused: {exc}', 'refused')
+
+    def _too_far(self, p_a, m_a):
+        """Why a command is too far from where the arm is (rig.yaml actuator_command_limit, as
+        ur5_node checks it), or None: within the limit, or no arm to measure from (then
+        command_actuator refuses it)."""
+        p, R = self.world.actuator_pose()
+        if p is None:
+            return None
+        offset = actuator_limit.check_command(self.rig.actuator_command_limit, p_a, m_a, p, R[:, 2])
+        if offset.refusal:
+            self.counts['refused_too_far'] += 1
+            self.last_too_far = offset
+        return offset.refusal
 
     def _hold(self):
         """Stop the arm where it is (not at its last target)."""
@@ -291,9 +318,13 @@ class SimNode(Node):
         msg = 'running' if not self.ended else 'scenario done'
         if self.last_refusal:
             msg += f'; last refusal: {self.last_refusal}'
+        far = self.last_too_far
         yield diag.make_status('sim_node: world', level, msg, {
             'scenario': self.scenario.name, 'sim_time_s': w.t, 'real_time_factor': w.t / wall,
-            'array_samples': self.seq, **self.counts, **w.stats()})
+            'array_samples': self.seq, **self.counts,
+            'refused_too_far_distance_m': far.distance if far else 'none',
+            'refused_too_far_angle_rad': far.angle if far else 'none', **w.stats()})
+        yield self.publisher_watch.status()
 
 
 def main(args=None):

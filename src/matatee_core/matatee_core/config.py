@@ -68,6 +68,14 @@ class BoxConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CommandLimitConfig:
+    """How far an /actuator/command may be from the actuator's current (actual) pose: every
+    consumer of the topic refuses one beyond either limit (actuator_limit.check_command)."""
+    max_distance: float        # m, magnet centre of the command from the actual one, {W}
+    max_angle: float           # rad, command axis from the actual magnet axis, in (0, pi]
+
+
+@dataclasses.dataclass(frozen=True)
 class RigConfig:
     array: ArrayConfig
     capsule: MagnetConfig
@@ -78,6 +86,7 @@ class RigConfig:
     earth_field: np.ndarray    # (3,) T, {W}: nominal environmental field (sim; initial background)
     probe_workspace: BoxConfig  # where probe targets may lie
     actuator_workspace: BoxConfig  # the safe box W of eq. 20
+    actuator_command_limit: CommandLimitConfig  # a command this far from the actual pose is refused
     probe_mass: float          # kg
     gravity: np.ndarray        # (3,) m/s^2, {W}
     source: str                # the file it came from
@@ -142,6 +151,13 @@ def _box(path, key, table) -> BoxConfig:
     return BoxConfig(lo, hi)
 
 
+def _command_limit(path, key, table) -> CommandLimitConfig:
+    _check_keys(path, key, table, ('max_distance', 'max_angle'))
+    return CommandLimitConfig(
+        max_distance=number(path, f'{key}.max_distance', table['max_distance'], positive=True),
+        max_angle=number(path, f'{key}.max_angle', table['max_angle'], positive=True, hi=math.pi))
+
+
 def _magnet(path, key, table) -> MagnetConfig:
     _check_keys(path, key, table, ('shape', 'dimensions', 'remanence'), ('moment',))
     shape = table['shape']
@@ -201,7 +217,8 @@ def read_yaml(path) -> Any:
 def rig_from_dict(data, source='<dict>') -> RigConfig:
     _check_keys(source, 'rig', data,
                 ('array', 'capsule', 'actuator', 'flange_to_magnet', 'arm_base', 'earth_field',
-                 'probe_workspace', 'actuator_workspace', 'probe_mass'), ('gravity',))
+                 'probe_workspace', 'actuator_workspace', 'actuator_command_limit', 'probe_mass'),
+                ('gravity',))
     base = data['arm_base']
     _check_keys(source, 'arm_base', base, ('xyz', 'rpy'))
     rig = RigConfig(
@@ -214,6 +231,7 @@ def rig_from_dict(data, source='<dict>') -> RigConfig:
         earth_field=vector(source, 'earth_field', data['earth_field'], 3),
         probe_workspace=_box(source, 'probe_workspace', data['probe_workspace']),
         actuator_workspace=_box(source, 'actuator_workspace', data['actuator_workspace']),
+        actuator_command_limit=_command_limit(source, 'actuator_command_limit', data['actuator_command_limit']),
         probe_mass=number(source, 'probe_mass', data['probe_mass'], positive=True),
         gravity=vector(source, 'gravity', data.get('gravity', [0.0, 0.0, -9.81]), 3),
         source=str(source))

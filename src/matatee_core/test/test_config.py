@@ -63,6 +63,12 @@ def _bad(rig_dict, path, value):
     (('earth_field',), [0.0, 0.0, 0.5], 'not an environmental field'),
     (('capsule', 'colour'), 'red', r"unknown key\(s\) \['colour'\]"),
     (('probe_mass',), KeyError, r"missing key\(s\) \['probe_mass'\]"),
+    (('actuator_command_limit',), KeyError, r"missing key\(s\) \['actuator_command_limit'\]"),
+    (('actuator_command_limit', 'max_distance'), 0.0, 'actuator_command_limit.max_distance: must be > 0'),
+    (('actuator_command_limit', 'max_distance'), float('inf'), 'actuator_command_limit.max_distance: must be finite'),
+    (('actuator_command_limit', 'max_angle'), 4.0, 'actuator_command_limit.max_angle: must be <= 3.14'),
+    (('actuator_command_limit', 'max_angle'), KeyError, r"missing key\(s\) \['max_angle'\]"),
+    (('actuator_command_limit', 'max_speed'), 0.25, r"unknown key\(s\) \['max_speed'\]"),
 ])
 def test_bad_values_are_named(rig_dict, path, value, words):
     with pytest.raises(config.ConfigError, match=words) as err:
