@@ -47,15 +47,15 @@ def graph_messages(store):
     v = T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=1.0)
     state = T['matatee_msgs/msg/ProbeState'](
         header=ps.header, pose=ps.pose, covariance=np.zeros(16), heading=v, magnet_axis=v,
-        roll=0.0, pitch=0.0, yaw=0.0, status=1, status_message='', filter='team',
+        roll=0.0, pitch=0.0, yaw=0.0, status=1, valid=True, status_message='', filter='team',
         residual_rms=0.0, nis=0.0, sensors_used=36, latency=0.0, compute_time=0.0)
     pose_cov = T['geometry_msgs/msg/PoseWithCovarianceStamped'](
         header=ps.header, pose=T['geometry_msgs/msg/PoseWithCovariance'](pose=ps.pose, covariance=np.zeros(36)))
     w = T['geometry_msgs/msg/Wrench'](force=v, torque=v)
     cmd = T['matatee_msgs/msg/ActuatorCommand'](
-        header=ps.header, position=ps.pose.position, magnet_axis=v, desired_wrench=w,
-        predicted_wrench=w, status=0, status_message='ok', solver_cost=0.0, solver_iterations=3,
-        solve_time=0.001)
+        header=ps.header, state_stamp=ps.header.stamp, position=ps.pose.position, magnet_axis=v,
+        desired_wrench=w, predicted_wrench=w, status=0, status_message='ok', solver_cost=0.0,
+        solver_iterations=3, solve_time=0.001, solve_cpu_time=0.001)
     for topic, msgtype, msg in (('/probe/state', 'matatee_msgs/msg/ProbeState', state),
                                 ('/probe/pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', pose_cov),
                                 ('/actuator/command', 'matatee_msgs/msg/ActuatorCommand', cmd)):

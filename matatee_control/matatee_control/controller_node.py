@@ -27,6 +27,7 @@ from rclpy.node import Node
 from std_msgs.msg import Bool
 
 from matatee_common import conversions, diagnostics, qos, topics
+from matatee_common.publishers import PublisherWatch
 from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
 from matatee_core import calib_file, config as core_config
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
@@ -173,7 +174,6 @@ class ControllerNode(Node):
         # a steady timer: it fires even when /clock stops (use_sim_time); ages use the node clock
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.period, self._on_timer, clock=steady)
-        self.create_timer(p.graph_check_period, self._check_graph, clock=steady)
         self._throttle = diagnostics.Throttle(2.0)
         self.counts = {k: 0 for k in ('states', 'states_rejected', 'targets', 'targets_rejected',
                                       'targets_refused', 'poses', 'poses_rejected', 'estop_true',
@@ -183,7 +183,9 @@ class ControllerNode(Node):
         self._transition_log = diagnostics.Throttle(p.transition_log_period)
         self._unlogged = 0
         self._last_now = None
-        self.publishers_seen = {}                # topic -> other publishers' names, while any
+        # at most the driver on /actuator/pose, nobody else on /actuator/command
+        self.publisher_watch = PublisherWatch(self, {topics.ACTUATOR_POSE: 1, topics.ACTUATOR_COMMAND: 0},
+                                         on_change=self._on_publishers, period=p.graph_check_period)
         self._rejected_at_report = 0
         self.last_error = ''
         self.last_transition = 'none'
@@ -352,25 +354,14 @@ class ControllerNode(Node):
         """The safety rules on an input that is not a state: a hold the moment one fails."""
         self._publish(self.loop.tick(now, self.period))
 
-    def _check_graph(self):
+    def _on_publishers(self):
         """A second publisher on the actuator's topics (a replay, a second driver or
         controller) holds: two sources of truth for where the arm is or should go."""
-        me = self.get_namespace().rstrip('/') + '/' + self.get_name()
-        allowed = {topics.ACTUATOR_POSE: 1, topics.ACTUATOR_COMMAND: 0}     # besides this node
-        for topic, limit in allowed.items():
-            others = sorted(n for n in (f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                                        for i in self.get_publishers_info_by_topic(topic)) if n != me)
-            key = f'publishers {topic}'
-            if len(others) > limit:
-                reason = f'second_publisher: {topic} from {", ".join(others)}'
-                if self.publishers_seen.get(topic) != others:
-                    self.get_logger().error(f'{reason}: holding until only one remains')
-                self.publishers_seen[topic] = others
-                self.loop.set_condition(key, reason)
-            elif topic in self.publishers_seen:
-                self.get_logger().info(f'{topic}: one publisher again ({", ".join(others) or "none"})')
-                del self.publishers_seen[topic]
-                self.loop.set_condition(key, None)
+        excess = self.publisher_watch.excess()
+        for topic in self.publisher_watch.others:
+            names = excess.get(topic)
+            self.loop.set_condition(f'publishers {topic}',
+                                    f'second_publisher: {topic} from {", ".join(names)}' if names else None)
         self._check(self._now())
 
     def _on_estop(self, msg):
@@ -422,7 +413,6 @@ class ControllerNode(Node):
             transitions=sum(self.transition_counts.values()),
             **{f'transitions_to_{k.lower()}': self.transition_counts[k] for k in ('ACTIVE', 'HOLD', 'ESTOP')},
             **{f'holds_{k}': n for k, n in sorted(self.transition_reasons.items())},
-            second_publishers='; '.join(f'{t}: {", ".join(n)}' for t, n in self.publishers_seen.items()) or 'none',
             refused_targets=sup.refused_targets,
             last_refusal=sup.last_refusal[1] if sup.last_refusal else 'none',
             hold_pose=(np.round(hold.p_a, 4).tolist() if hold is not None else 'none'))
@@ -464,7 +454,8 @@ class ControllerNode(Node):
         self._rejected_at_report = rejected
         return [diagnostics.make_status(f'{name}: safety', level, message, safety_values),
                 diagnostics.make_status(f'{name}: solver', solver[0], solver[1], solver_values),
-                diagnostics.make_status(f'{name}: inputs', inputs[0], inputs[1], input_values)]
+                diagnostics.make_status(f'{name}: inputs', inputs[0], inputs[1], input_values),
+                self.publisher_watch.status()]
 
 
 def main(args=None):

@@ -171,18 +171,20 @@ class Loop:
         return self.cmds[n]
 
     def activate(self, estop_client):
-        """Steps until the controller moves (releasing a latched e-stop first)."""
-        cmd = self.step()
-        if cmd.status == ESTOP:
-            call(self.h, estop_client, False, 'test setup')
+        """Steps until the controller moves (releasing a latched e-stop first). A state may get
+        no reply (it arrived before any actuator pose) or arrive stale on a loaded machine:
+        such steps are retried."""
+        cmd = None
         for _ in range(300):
-            cmd = self.step()
-            if cmd.status in MOVING:
-                try:
+            try:
+                cmd = self.step()
+                if cmd.status == ESTOP:
+                    call(self.h, estop_client, False, 'test setup')
+                elif cmd.status in MOVING:
                     return self.step(moving=True)     # in sync: no reply left in flight
-                except AssertionError:            # that state arrived stale (a loaded machine)
-                    continue
-        raise AssertionError(f'never active: last {cmd.status} {cmd.status_message}')
+            except AssertionError:
+                continue
+        raise AssertionError(f'never active: last {cmd and cmd.status} {cmd and cmd.status_message}')
 
 
 def call(h, client, engage, reason):

@@ -97,7 +97,8 @@ def test_second_publisher_holds_until_it_is_gone(ctl, topic, msg_type):
     try:
         hold = holds_with(loop, 'second_publisher')
         assert '/replay_node' in hold.status_message
-        assert loop.h.spin_until(lambda: '/replay_node' in loop.h.diag(SAFETY).get('second_publishers', ''), 3.0)
+        assert loop.h.spin_until(lambda: '/replay_node' in loop.h.diagnostics.get(f'{NODE}: publishers',
+                                                                                  (0, ''))[1], 3.0)
         assert all(loop.step().status == HOLD for _ in range(5))
     finally:
         other.destroy_publisher(pub)

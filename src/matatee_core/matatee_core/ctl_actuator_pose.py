@@ -26,18 +26,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from .rotation import axis_angle_between
+from .actuator_limit import check_command
 from .validate import finite, nonneg, positive, unit3, vec3
 
-__all__ = ['ActuatorPoseConfig', 'ActuatorPoseMonitor', 'pose_offset']
-
-
-def pose_offset(p_a, m_a, p_b, m_b):
-    """(distance m, angle rad) between two actuator poses (magnet centres, unit axes)."""
-    d = float(np.linalg.norm(np.asarray(p_a, float) - np.asarray(p_b, float)))
-    return d, float(axis_angle_between(m_a, m_b))
+__all__ = ['ActuatorPoseConfig', 'ActuatorPoseMonitor']
 
 
 @dataclass(frozen=True)
@@ -45,8 +37,9 @@ class ActuatorPoseConfig:
     """timeout (s, by stamp; 0 = any accepted pose will do); future_tolerance (s);
     max_speed (m/s) and max_angular_speed (rad/s): the fastest the arm can move (a faster
     change between two poses is a jump); jump_tolerance (m) and jump_angle_tolerance (rad):
-    noise allowed on top; max_distance (m) and max_angle (rad): the shared command limit,
-    here the largest offset of the measured pose from the last command or the hold pose;
+    noise allowed on top; max_distance (m) and max_angle (rad): the shared command limit
+    (rig.yaml actuator_command_limit, actuator_limit.check_command), here the largest offset
+    of the measured pose from the last command or the hold pose;
     settle_time (s): how long a new history must agree before the loop may resume on it."""
 
     timeout: float = 0.5
@@ -96,7 +89,7 @@ class ActuatorPoseMonitor:
             t0, p0, m0 = self.latest
             if stamp < t0:
                 return f'actuator pose stamp {stamp:.3f} s is before the previous {t0:.3f} s'
-            d, a = pose_offset(p, m, p0, m0)
+            d, a, _ = check_command(cfg, p, m, p0, m0)
             dt = stamp - t0
             if d > cfg.max_speed * dt + cfg.jump_tolerance or a > cfg.max_angular_speed * dt + cfg.jump_angle_tolerance:
                 self.jumps += 1
@@ -128,9 +121,9 @@ class ActuatorPoseMonitor:
         if self.latest is None or p_ref is None:
             return ''
         _, p, m = self.latest
-        d, a = pose_offset(p, m, p_ref, m_ref)
         cfg = self.config
-        if d > cfg.max_distance or a > cfg.max_angle:
+        d, a, refused = check_command(cfg, p, m, p_ref, m_ref)
+        if refused:
             return (f'{kind}: measured actuator pose {1e3 * d:.0f} mm, {math.degrees(a):.1f} deg from '
                     f'{what} (limit {1e3 * cfg.max_distance:.0f} mm, {math.degrees(cfg.max_angle):.0f} deg)')
         return ''

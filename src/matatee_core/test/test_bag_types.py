@@ -63,7 +63,9 @@ def test_schema_text_parses_back_to_the_same_types(name):
 def test_type_hash_matches_what_rmw_reports():
     """RIHS01 values read from rmw (Fast DDS, rclpy 7.1.6 get_publishers_info_by_topic)."""
     assert bag_types.type_hash('matatee_msgs/msg/ProbeState') == \
-        'RIHS01_150466891c33d86e3848b58115c9e59dec4c1024d41f6cedb119e7754252c799'
+        'RIHS01_532c5e1c8b220eab47af2d4a80a46e06df20bbc559f3618ad3a3e7e0ddad9d66'
+    assert bag_types.type_hash('matatee_msgs/msg/ActuatorCommand') == \
+        'RIHS01_bf9f8a30ee099ddeaa8fee1934d5b48c9a7895fcb173916e154c93e59e85d158'
     assert bag_types.type_hash('sensor_msgs/msg/Imu') == \
         'RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b'
 

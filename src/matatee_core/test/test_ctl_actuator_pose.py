@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_actuator_pose import ActuatorPoseConfig, ActuatorPoseMonitor, pose_offset
+from matatee_core.ctl_actuator_pose import ActuatorPoseConfig, ActuatorPoseMonitor
 
 DOWN = np.array([0.0, 0.0, -1.0])
 P0 = np.array([0.0, 0.0, 0.33])
@@ -14,12 +14,6 @@ P0 = np.array([0.0, 0.0, 0.33])
 def tilted(deg):
     a = math.radians(deg)
     return np.array([math.sin(a), 0.0, -math.cos(a)])
-
-
-def test_pose_offset_closed_form():
-    d, a = pose_offset(P0 + [0.03, 0.04, 0.0], tilted(30.0), P0, DOWN)
-    assert d == pytest.approx(0.05, abs=1e-15)
-    assert a == pytest.approx(math.radians(30.0), abs=1e-12)
 
 
 def test_out_of_order_and_future_stamps_are_rejected_and_change_nothing():

@@ -32,7 +32,7 @@ def _state_messages(run, store):
                         header=ps.header, pose=ps.pose, covariance=np.zeros(16),
                         heading=bag_synthetic._vec(T, 'Vector3', R[:, 0]),
                         magnet_axis=bag_synthetic._vec(T, 'Vector3', axis), roll=0.0, pitch=0.0,
-                        yaw=0.0, status=0 if k < N_INIT else 1, status_message='',
+                        yaw=0.0, status=0 if k < N_INIT else 1, valid=k >= N_INIT, status_message='',
                         filter='team', residual_rms=0.0, nis=0.0, sensors_used=36,
                         latency=0.001, compute_time=0.0005)))
     return out
