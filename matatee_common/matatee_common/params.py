@@ -4,11 +4,29 @@ A node declares each parameter once with a default, a description that names its
 an optional range; values from `--params-file config/<node>.yaml` are checked at start (a
 bad one stops the node with a message naming the parameter) and at runtime (a bad set is
 rejected and nothing changes).
+
+Every node refuses, at start, a parameter it does not declare (a misspelled `state_timout`
+would otherwise run silently with the default): exit status 2, the key named and the nearest
+declared key suggested. Which keys are checked: those given to the node by name -- a params
+file entry whose node name is the node's own (`controller_node:`, `/controller_node:`,
+`/**/controller_node:`) -- and `-p key:=value` on its command line (one node per process). Keys
+under an entry whose node name is a wildcard (`/**:`, `/ns/*:`) are shared by every node it
+matches: a node cannot tell whether another one declares them, so they are not checked.
+rclpy's own parameters (use_sim_time, qos_overrides.*, ...) are known.
+
+Every file error at start is a configuration error too (exit status 2, one line, no
+traceback): a missing, unreadable or malformed --params-file, and any file a parameter names
+(rig_file, calibration_file, background_file, scenario, centreline_file, ...) that cannot be
+read.
 """
 from __future__ import annotations
 
+import difflib
 import math
+import pickle
+import re
 import sys
+import zipfile
 from pathlib import Path
 
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, SetParametersResult)
@@ -90,6 +108,22 @@ class Parameters:
         return SetParametersResult(successful=True)
 
 
+#: What a loader raises on a file it cannot use: missing or unreadable (OSError), not in the
+#: expected form (ValueError, a missing array: KeyError), truncated (EOFError, BadZipFile), or
+#: not an .npz at all (UnpicklingError).
+FILE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError)
+
+
+def read_file(name: str, path, load, *args, **kwargs):
+    """load(path, *args, **kwargs) for the file parameter `name` names; a file it cannot use
+    is a ParameterError naming the parameter and the file (a configuration error at start)."""
+    try:
+        return load(path, *args, **kwargs)
+    except FILE_ERRORS as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise ParameterError(f'parameter {name!r}: cannot use {path}: {why}') from None
+
+
 def config_file(path: str, default_name: str) -> Path:
     """A config file from a parameter: empty -> the repository's config/<default_name>."""
     if path:
@@ -97,9 +131,103 @@ def config_file(path: str, default_name: str) -> Path:
     return core_config.default_config_dir() / default_name
 
 
+#: Parameters rclpy declares (or reads) on its own, by name prefix, beside what a node declares.
+RCLPY_PARAMETER_PREFIXES = ('qos_overrides.',)
+
+
+def ros_params_files(argv) -> list:
+    """The --params-file paths of the ROS argument sections (--ros-args ... [--]) of argv."""
+    files, in_ros, it = [], False, iter(argv)
+    for arg in it:
+        if arg == '--ros-args':
+            in_ros = True
+        elif arg == '--':
+            in_ros = False
+        elif in_ros and arg == '--params-file':
+            files.append(next(it, ''))
+    return files
+
+
+def _parameter_entries(data, path=()):
+    """(node name path, flattened parameter names) of each `ros__parameters` table of a
+    params file's YAML, nested namespaces included (`/ns: {node: {ros__parameters: ...}}`)."""
+    if not isinstance(data, dict):
+        return
+    for key, value in data.items():
+        if key == 'ros__parameters':
+            yield path, set(_flatten(value))
+        else:
+            yield from _parameter_entries(value, path + (str(key),))
+
+
+def _flatten(table, prefix=''):
+    """Parameter names as rcl flattens a nested table: {team: {accel_noise: 5}} -> team.accel_noise."""
+    for key, value in (table or {}).items() if isinstance(table, dict) else ():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            yield from _flatten(value, name + '.')
+        else:
+            yield name
+
+
+def shared_parameter_keys(params_files, node_name) -> set:
+    """Keys of the params files that reach this node only through a wildcard entry (`/**`,
+    `/ns/*`): meant for every node the wildcard matches, so not checked against this node's
+    declarations. Keys also under an entry named for the node are not shared."""
+    shared, own = set(), set()
+    for data in params_files:
+        for path, keys in _parameter_entries(data):
+            name = '/'.join(path).rstrip('/').rsplit('/', 1)[-1]
+            if name == node_name:
+                own |= keys
+            elif '*' in name:
+                shared |= keys
+    return shared - own
+
+
+def unknown_parameters(node, params_files) -> list:
+    """One message per parameter given to `node` (its parameter overrides: params files and
+    -p, as rcl matched them to its name) that it did not declare, with the nearest declared
+    name; [] when all are known. params_files: the parsed YAML of each --params-file."""
+    # rclpy keeps the overrides rcl resolved for this node (files + -p) in _parameter_overrides.
+    given = set(getattr(node, '_parameter_overrides', {}))
+    shared = shared_parameter_keys(params_files, node.get_name())
+    declared = sorted(getattr(node, '_parameters', {}))
+    messages = []
+    for key in sorted(given - shared):
+        if node.has_parameter(key) or key.startswith(RCLPY_PARAMETER_PREFIXES):
+            continue
+        nearest = difflib.get_close_matches(key, declared, n=1, cutoff=0.0)
+        hint = f' (nearest declared: {nearest[0]!r})' if nearest else ''
+        messages.append(f'unknown parameter {key!r} for {node.get_name()}{hint}')
+    return messages
+
+
+def _read_params_files(argv) -> list:
+    """The parsed YAML of each --params-file in argv; a missing, unreadable or invalid one is
+    a ConfigError naming it (rcl would fail on it too, with a less direct message)."""
+    return [core_config.read_yaml(path) for path in ros_params_files(argv)]
+
+
+def _configuration_error(node_class, exc) -> int:
+    """Print one line (no traceback) naming what is wrong; exit status 2."""
+    # rcl appends its source locations (", at /project/src/parser.c:271"): not the user's.
+    text = re.sub(r', at /\S+:\d+', '', ' '.join(str(exc).split()))
+    print(f'[{node_class.__name__}] configuration error: {text}', file=sys.stderr, flush=True)
+    return 2
+
+
+def _file_error(exc: OSError) -> str:
+    """An OSError at start as a configuration error: the file and why it cannot be used."""
+    if exc.filename is None:
+        return str(exc)
+    return f'cannot read {exc.filename}: {exc.strerror or exc}'
+
+
 def run_node(node_class, args=None):
-    """main() body shared by every node: init, spin, clean shutdown on Ctrl-C / SIGTERM;
-    a configuration error stops the node with its message and exit status 2."""
+    """main() body shared by every node: init, spin, clean shutdown on Ctrl-C / SIGTERM.
+    A configuration error stops the node with a one-line message and exit status 2: a bad
+    --params-file, a bad value, a file that cannot be read, an undeclared parameter."""
     import signal
 
     import rclpy
@@ -107,23 +235,40 @@ def run_node(node_class, args=None):
 
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
 
-    rclpy.init(args=args)
+    argv = sys.argv if args is None else list(args)
+    try:
+        params_files = _read_params_files(argv)
+        rclpy.init(args=args)
+    except (core_config.ConfigError, RuntimeError) as exc:   # rcl's RCLError is a RuntimeError
+        return _configuration_error(node_class, exc)
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     try:
         node = node_class()
+    except OSError as exc:
+        rclpy.try_shutdown()
+        return _configuration_error(node_class, _file_error(exc))
     except (ParameterError, core_config.ConfigError, ValueError,
             InvalidParameterValueException, ParameterException) as exc:
-        print(f'[{node_class.__name__}] configuration error: {exc}', file=sys.stderr, flush=True)
         rclpy.try_shutdown()
-        return 2
+        return _configuration_error(node_class, exc)
+    unknown = unknown_parameters(node, params_files)
+    if unknown:
+        _close(node)
+        rclpy.try_shutdown()
+        return _configuration_error(node_class, '; '.join(unknown))
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        close = getattr(node, 'close', None)
-        if close is not None:
-            close()
-        node.destroy_node()
+        _close(node)
         rclpy.try_shutdown()
     return 0
+
+
+def _close(node):
+    """A node's own close() (a bag, a link process), then destroy_node()."""
+    close = getattr(node, 'close', None)
+    if close is not None:
+        close()
+    node.destroy_node()

@@ -7,6 +7,10 @@ Sec. V-C and V-D; matatee_core.ctl_trajectory):
   rotation    in place about the probe x ('x', turn) or y ('y', flex) axis, from the probe's
               estimated pose at the start.
 
+Only a state that carries an estimate is used: `valid` set and status TRACKING or DEGRADED
+(ProbeState.msg); the INITIALIZING states localization publishes while it starts are ignored
+(counted on /diagnostics as states_ignored), not errors.
+
 Phases: waiting (for the probe to be TRACKING, if wait_for_tracking) -> start delay (the start
 target is published, so the controller can bring the probe there) -> running (progress logged
 every 10 %) -> holding the final target for hold_at_end -> done: publishing stops; with
@@ -21,12 +25,16 @@ import rclpy
 from rclpy.node import Node
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
+from matatee_common.params import (ParameterError, Parameters, config_file, finite_vector, read_file,
+                                   run_node)
 from matatee_core import config as core_config
 from matatee_core.ctl_trajectory import CentrelinePath, LinePath, RotationPath, crop_centreline
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
 OK, WARN = 0, 1
+#: States whose pose may be used, and then only when their `valid` flag is set
+#: (ProbeState.msg): an INITIALIZING, LOST or invalid state carries no estimate.
+USABLE_STATUS = (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
 
 
 def resolve_config_path(path: str):
@@ -80,10 +88,7 @@ class TrajectoryNode(Node):
         if p.path == 'centreline':
             from matatee_core.ctl_trajectory import load_centreline_csv
             path = resolve_config_path(p.centreline_file)
-            try:
-                self.points = load_centreline_csv(path, p.centreline_scale)
-            except OSError as exc:
-                raise ParameterError(f"parameter 'centreline_file': cannot read {path}: {exc.strerror}") from exc
+            self.points = read_file('centreline_file', path, load_centreline_csv, p.centreline_scale)
             try:
                 self.points = crop_centreline(self.points, p.centreline_s_start, p.centreline_s_end)
             except ValueError as exc:
@@ -97,6 +102,7 @@ class TrajectoryNode(Node):
         self.progress = 0.0
         self.next_decile = 1
         self.published = 0
+        self.states_ignored = 0
         self.pub = self.create_publisher(ProbeTarget, topics.PROBE_TARGET, qos.STATE)
         self.create_subscription(ProbeState, topics.PROBE_STATE, self._on_state, qos.STATE)
         self.create_timer(1.0 / p.rate, self._on_timer)
@@ -145,6 +151,9 @@ class TrajectoryNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_state(self, msg):
+        if not (msg.valid and msg.status in USABLE_STATUS):
+            self.states_ignored += 1   # no estimate in it: nothing to start from, nothing wrong
+            return
         try:
             _, p_c, R_c, status, _ = conversions.probe_state_to_numpy(msg)
             m_c = conversions.unit3(msg.magnet_axis, 'probe magnet_axis')
@@ -156,9 +165,7 @@ class TrajectoryNode(Node):
         x_c = h if np.all(np.isfinite(h)) and np.linalg.norm(h) > 0.5 else R_c[:, 0]
         self.state = (self._now(), p_c, m_c, x_c, status)
         if self.phase == 'waiting':
-            ready = (status == ProbeState.STATUS_TRACKING if self.p.wait_for_tracking
-                     else status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED))
-            if ready:
+            if status == ProbeState.STATUS_TRACKING or not self.p.wait_for_tracking:
                 self._arm(self._now())
 
     def _arm(self, now):
@@ -206,6 +213,7 @@ class TrajectoryNode(Node):
 
     def _collect(self):
         values = dict(path=self.p.path, phase=self.phase, progress=self.progress, published=self.published,
+                      states_ignored=self.states_ignored,
                       duration=(self.path.duration if self.path is not None else 'not started'))
         level = WARN if self.phase == 'waiting' else OK
         return [diagnostics.make_status(f'{self.get_name()}: trajectory', level,

@@ -23,13 +23,26 @@ NODE = 'trajectory_node'
 DOWN = np.array([0.0, 0.0, -1.0])
 
 
-def state(status, p=(0.0, 0.0, 0.1), R=None):
-    return probe_state_msg(p, np.eye(3) if R is None else R, status=status)
+ESTIMATE = (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
+
+
+def state(status, p=(0.0, 0.0, 0.1), R=None, valid=None):
+    """A state as localization publishes it: with an estimate (valid) when TRACKING or DEGRADED
+    unless `valid` says otherwise; an INITIALIZING one as it starts: no pose, no axes."""
+    if status == ProbeState.STATUS_INITIALIZING:
+        msg = ProbeState(status=status, status_message='waiting for the background')
+        msg.header.stamp = conversions.sec_to_stamp(time.time())
+        msg.header.frame_id = topics.WORLD_FRAME
+        msg.pose.orientation.w = 1.0
+        return msg
+    msg = probe_state_msg(p, np.eye(3) if R is None else R, status=status)
+    msg.valid = status in ESTIMATE if valid is None else valid
+    return msg
 
 
 def run_path(tmp_path, params, status_plan, timeout=20.0, R=None):
-    """Start the node, publish probe states (status_plan: [(seconds, status), ...], the last one
-    until the node exits), collect targets; returns (targets, exit code, log)."""
+    """Start the node, publish probe states (status_plan: [(seconds, status[, valid]), ...], the
+    last one until the node exits), collect targets; returns (targets, exit code, log)."""
     domain = testing.fresh_domain_id()
     h = Harness(domain, publishers={'state': (ProbeState, topics.PROBE_STATE, qos.STATE)},
                 subscriptions={'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE)})
@@ -39,11 +52,11 @@ def run_path(tmp_path, params, status_plan, timeout=20.0, R=None):
         assert h.wait_for_peers(), node.output()
         deadline = time.time() + timeout
         phases = []
-        for seconds, status in status_plan:
+        for seconds, status, *valid in status_plan:
             n = len(h.msgs['target'])
             end = time.time() + seconds
             while node.alive() and time.time() < min(end, deadline):
-                h.publish('state', state(status, R=R))
+                h.publish('state', state(status, R=R, valid=(valid or [None])[0]))
                 t_next = time.time() + 0.01
                 h.spin_until(lambda: time.time() >= t_next, 0.05, period=0.002)
             phases.append(h.msgs['target'][n:])
@@ -85,6 +98,20 @@ def test_line_at_the_configured_speed_then_exit_0(tmp_path):
     for pct in range(10, 101, 10):
         assert f'progress {pct} %' in log
     assert 'done' in log
+
+
+def test_states_without_an_estimate_are_ignored_without_an_error(tmp_path):
+    """A normal start: localization's INITIALIZING states (no pose, zero axes), then a TRACKING
+    state whose valid flag is false and a LOST one: none starts the path, none is an ERROR;
+    the first valid TRACKING state does."""
+    targets, phases, code, log = run_path(
+        tmp_path, dict(path='line', start_delay=0.1, hold_at_end=0.1, speed=0.2, wait_for_tracking=True),
+        [(0.5, ProbeState.STATUS_INITIALIZING), (0.5, ProbeState.STATUS_TRACKING, False),
+         (0.5, ProbeState.STATUS_LOST), (30.0, ProbeState.STATUS_TRACKING)])
+    assert code == 0, log
+    assert phases[:3] == [[], [], []], 'a target from a state without an estimate'
+    assert targets and targets[-1][1] == 1.0
+    assert '[ERROR]' not in log and 'unit vector' not in log, log
 
 
 def test_centreline_axis_normal_to_tangent_in_vertical_plane(tmp_path):

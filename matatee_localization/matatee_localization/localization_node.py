@@ -26,7 +26,7 @@ from std_srvs.srv import Trigger
 from matatee_common import conversions as cv
 from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
-from matatee_common.params import Parameters, config_file, run_node
+from matatee_common.params import Parameters, config_file, read_file, run_node
 from matatee_core import config as core_config
 from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack
 from matatee_core.loc_filter_team import TeamFilter
@@ -101,7 +101,7 @@ class LocalizationNode(Node):
                                    max_relative_residual=P.max_relative_residual,
                                    reinit_interval=P.reinit_interval)
         if P.background_source == 'file':
-            acc = BackgroundAccumulator.load(P.background_file, n_sensors=self.n)
+            acc = read_file('background_file', P.background_file, BackgroundAccumulator.load, n_sensors=self.n)
             self._make_pipeline(acc, f'file {P.background_file}')
         elif P.background_source == 'collect':
             self._make_pipeline(None, 'collecting')
