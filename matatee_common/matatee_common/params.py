@@ -244,6 +244,9 @@ def run_node(node_class, args=None):
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     try:
         node = node_class()
+    except KeyboardInterrupt:      # Ctrl-C while starting: a stop, as during spin
+        rclpy.try_shutdown()
+        return 0
     except OSError as exc:
         rclpy.try_shutdown()
         return _configuration_error(node_class, _file_error(exc))
@@ -251,12 +254,10 @@ def run_node(node_class, args=None):
             InvalidParameterValueException, ParameterException) as exc:
         rclpy.try_shutdown()
         return _configuration_error(node_class, exc)
-    unknown = unknown_parameters(node, params_files)
-    if unknown:
-        _close(node)
-        rclpy.try_shutdown()
-        return _configuration_error(node_class, '; '.join(unknown))
     try:
+        unknown = unknown_parameters(node, params_files)
+        if unknown:
+            return _configuration_error(node_class, '; '.join(unknown))
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -51,6 +51,29 @@ def executable(package: str, name: str) -> Path:
     raise FileNotFoundError(f'{package}/{name} not installed (run colcon build; source install/setup.bash)')
 
 
+def missing_subscriptions(domain_id: int, node_name: str, topic_names, timeout: float, alive=None) -> list:
+    """Wait until the node called `node_name` has a subscription on every topic of topic_names,
+    as the graph shows it to a new participant on that domain (loopback DDS); returns the topics
+    still without one after `timeout` s, or as soon as alive() turns false ([] = all there)."""
+    import rclpy
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'   # as every node of the run
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = rclpy.create_node('matatee_graph_probe', context=context, enable_rosout=False,
+                             start_parameter_services=False)
+    pending = list(topic_names)
+    deadline = time.monotonic() + timeout
+    try:
+        while pending and time.monotonic() < deadline and (alive is None or alive()):
+            pending = [t for t in pending
+                       if not any(i.node_name == node_name for i in node.get_subscriptions_info_by_topic(t))]
+            time.sleep(0.05)   # the graph fills from DDS discovery; nothing to spin
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    return pending
+
+
 class NodeProcess:
     """A node started from its installed executable, as `ros2 run` would; output to a log file."""
 

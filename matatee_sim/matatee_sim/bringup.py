@@ -2,7 +2,10 @@
 
 Each node is a separate process started from its installed executable, as `ros2 run` would,
 with its config/<node>.yaml parameters, on a domain id of its own and loopback-only DDS
-(launch is not available from PyPI, so this is the launch file). The sim ends the run: it
+(launch is not available from PyPI, so this is the launch file). The recorder starts first
+and every other node only once the recorder has subscribed to every topic of the graph (its
+subscriptions seen on the graph; a recorder that does not get there within RECORDER_TIMEOUT
+fails the run loudly), so the bag has each topic from its first message. The sim ends the run: it
 exits when the scenario's duration has passed. Ctrl-C (SIGINT) or SIGTERM stops every node
 in reverse order, the recorder last so the bag is closed with everything in it, and nothing
 is left running.
@@ -22,7 +25,8 @@ import sys
 import time
 from pathlib import Path
 
-from matatee_common.processes import NodeProcess, claim_domain_id
+from matatee_common import topics
+from matatee_common.processes import NodeProcess, claim_domain_id, missing_subscriptions
 from matatee_core import config as core_config
 from matatee_core import sim_scenarios
 
@@ -54,6 +58,12 @@ def trajectory_params(scn) -> dict | None:
 
 #: The calibration of the simulated rig (config/), given to every node of a run.
 SIM_CALIBRATION = 'calibration_sim.yaml'
+#: s (wall) the recorder may take to subscribe to every topic before the run fails.
+RECORDER_TIMEOUT = 60.0
+
+
+class StartError(RuntimeError):
+    """The graph could not be brought up (the message says which node and why)."""
 
 
 class Bringup:
@@ -100,6 +110,7 @@ class Bringup:
         if self.record:
             self.recorder = self._start('matatee_drivers', 'recorder_node',
                                         {'bag_path': str(self.bag_dir), 'scenario': scn.name})
+            self._wait_for_recorder()
         # One calibration for every node, as on a real rig; the sim rig's sensors carry fixed
         # errors (sim_node rig_seed) and this file is their calibration. The sim's physical truth
         # is nominal unless truth_calibration names a miscalibrated rig.
@@ -115,6 +126,20 @@ class Bringup:
         traj = trajectory_params(scn)
         if traj is not None and scn.actuator.drive == 'controller':
             self._start('matatee_control', 'trajectory_node', traj)
+
+    def _wait_for_recorder(self):
+        """Until the recorder has subscribed to every topic of the graph (matatee_common.topics:
+        it does so at start, before they are published), so nothing the sim or the other nodes
+        publish from their first message on is lost to discovery; StartError otherwise."""
+        t0 = time.monotonic()
+        missing = missing_subscriptions(self.domain_id, 'recorder_node', sorted(topics.TYPES),
+                                        RECORDER_TIMEOUT, alive=self.recorder.alive)
+        if missing or not self.recorder.alive():
+            raise StartError(f'recorder_node has not subscribed to {missing or "its topics"} '
+                             + (f'after {RECORDER_TIMEOUT:g} s' if self.recorder.alive() else
+                                f'(it exited with {self.recorder.proc.returncode})')
+                             + f'; last lines of {self.recorder.log_path}:\n' + _tail(self.recorder.log_path))
+        self.log(f'  recorder_node subscribed to {len(topics.TYPES)} topics in {time.monotonic() - t0:.1f} s')
 
     def wait(self, timeout=None) -> bool:
         """Until the sim exits (scenario over) or any node dies; True when the run completed."""
@@ -157,6 +182,9 @@ class Bringup:
         try:
             self.start()
             ok = self.wait(timeout)
+        except StartError as exc:
+            self.log(f'bringup: {exc}')
+            ok = False
         finally:
             self.stop()
             for s, h in previous.items():

@@ -44,3 +44,29 @@ def test_ctrl_c_leaves_no_process_and_a_readable_bag(tmp_path):
     info = bag_read.bag_info(bag)
     assert info.message_count > 100
     assert '/array/field' in info.topics and '/probe/state' in info.topics
+
+
+def test_the_bag_starts_with_the_sims_first_sample(tmp_path):
+    """bringup starts the sim only once the recorder has subscribed to every topic: the bag's
+    first /array/field sample is the sim's first (sequence 0, stamped at t = 0 on /clock) and
+    none is missing after it; the first /clock and the latched rig description are there too."""
+    from matatee_core import sim_scenarios
+    scenario = tmp_path / 'short_line.yaml'
+    text = (sim_scenarios.scenario_dir() / 'line.yaml').read_text()
+    scenario.write_text(re.sub(r'(?m)^duration: [0-9.]+', 'duration: 2.0', text))
+    bag = tmp_path / 'run'
+    exe = testing.executable('matatee_sim', 'bringup')
+    proc = subprocess.run([str(exe), str(scenario), '--no-evaluate', '--out', str(bag),
+                           '--domain-id', str(testing.fresh_domain_id()), '--timeout', '600'],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          env=testing.ros_env(0), timeout=900)
+    assert proc.returncode == 0, proc.stdout
+    assert 'recorder_node subscribed to' in proc.stdout
+    data = bag_read.read_bag(bag, ['/array/field', '/clock', '/array/geometry', '/rig/magnets'])
+    seq = data['/array/field']['sequence']
+    assert seq[0] == 0, proc.stdout
+    assert list(seq) == list(range(len(seq)))            # none lost after it either
+    assert len(seq) >= 200                               # 2 s at 100 Hz
+    assert data['/array/field']['stamp'][0] < 0.011      # s of sim time: the first sample period
+    assert data['/clock']['clock'][0] < 0.011
+    assert len(data['/array/geometry']) == 1 and len(data['/rig/magnets']) == 1
