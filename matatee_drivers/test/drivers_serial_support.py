@@ -10,10 +10,19 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from matatee_common import topics
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
+
+#: The subscription of a test that must see every message a driver publishes (as the recorder
+#: does: a deep history). qos.SENSOR keeps 20, for consumers that want fresh data: a burst of
+#: more than 20 frames (a driver catching up after its process or the device waited) while the
+#: test process is descheduled replaces the oldest in the reader's history before the test
+#: takes them -- frames the driver did publish, lost by the listener.
+EVERY_MESSAGE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
 class Pty:

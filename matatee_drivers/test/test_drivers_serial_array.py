@@ -17,7 +17,7 @@ from matatee_core import config as core_config
 from matatee_drivers import wire_array
 from matatee_msgs.msg import ArrayGeometry, SensorArrayField
 
-from drivers_serial_support import CONFIG, Listener, Pty, point_link
+from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener, Pty, point_link
 
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 LSB = RIG.array.lsb
@@ -38,7 +38,7 @@ class Rig:
     def __init__(self, tmp_path, port, **params):
         self.domain = testing.fresh_domain_id()
         self.listener = Listener(self.domain, {
-            'field': (SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR),
+            'field': (SensorArrayField, topics.ARRAY_FIELD, EVERY_MESSAGE),
             'geometry': (ArrayGeometry, topics.ARRAY_GEOMETRY, qos.LATCHED)})
         base = dict(port=str(port), diagnostics_period=0.2, reconnect_min=0.05, reconnect_max=0.4)
         base.update(params)

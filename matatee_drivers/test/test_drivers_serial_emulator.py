@@ -15,12 +15,13 @@ from matatee_drivers import wire_array
 from matatee_msgs.msg import SensorArrayField
 from sensor_msgs.msg import Imu
 
-from drivers_serial_support import CONFIG, Listener
+from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener
 
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 IDS = list(RIG.array.sensor_ids)
 BOARD = np.array([wire_array.parse_sensor_id(s)[0] for s in IDS])
 LSB = RIG.array.lsb
+FRAMES = 'sensor_array_node: frames'
 
 
 def start(tmp_path, domain, emulator_args, extra=None):
@@ -42,8 +43,8 @@ def test_synthetic_source_through_ptys(tmp_path):
     domain = testing.fresh_domain_id()
     field = np.array([1e-5, 2e-5, -4e-5])
     sigma = 3e-7
-    lst = Listener(domain, {'field': (SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR),
-                            'imu': (Imu, topics.IMU, qos.SENSOR)})
+    lst = Listener(domain, {'field': (SensorArrayField, topics.ARRAY_FIELD, EVERY_MESSAGE),
+                            'imu': (Imu, topics.IMU, EVERY_MESSAGE)})
     procs = start(tmp_path, domain, [
         '--array-link', str(tmp_path / 'array'), '--imu-link', str(tmp_path / 'imu'),
         '--field', ','.join(map(str, field)), '--noise', str(sigma), '--saturate', 'b4s1',
@@ -54,7 +55,14 @@ def test_synthetic_source_through_ptys(tmp_path):
         assert lst.spin_until(lambda: len(lst.msgs['field']) >= n and len(lst.msgs['imu']) >= n, 25.0), logs(procs)
         msgs = [m for _, m in lst.msgs['field'][:n]]
         seqs = [m.sequence for m in msgs]
-        assert seqs == list(range(seqs[0], seqs[0] + n))          # consecutive: nothing lost on the way
+        assert seqs == sorted(set(seqs)), seqs                     # in order, each once
+        # Consecutive, unless the driver itself says it dropped frames: the wire's frames_lost,
+        # or its bounded queue, which drops the oldest when its node waits for 2 s (a loaded
+        # machine). Nothing is lost on the way without being counted.
+        missing = seqs[-1] - seqs[0] + 1 - n
+        assert missing == 0 or lst.spin_until(
+            lambda: lst.diag_int(FRAMES, 'queue_dropped', 0) + lst.diag_int(FRAMES, 'frames_lost', 0) >= missing,
+            10.0), (seqs, lst.diag(FRAMES))
         fields = np.array([np.reshape(m.field, (-1, 3)) for m in msgs])
         status = np.array([list(m.status) for m in msgs])
         k_sat = IDS.index('b4s1')
@@ -90,8 +98,8 @@ def test_synthetic_source_through_ptys(tmp_path):
 def test_live_source_re_encodes_what_it_hears(tmp_path):
     domain = testing.fresh_domain_id()
     sim_field, sim_imu = f'/sim{topics.ARRAY_FIELD}', f'/sim{topics.IMU}'
-    lst = Listener(domain, {'field': (SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR),
-                            'imu': (Imu, topics.IMU, qos.SENSOR)})
+    lst = Listener(domain, {'field': (SensorArrayField, topics.ARRAY_FIELD, EVERY_MESSAGE),
+                            'imu': (Imu, topics.IMU, EVERY_MESSAGE)})
     pub_field = lst.node.create_publisher(SensorArrayField, sim_field, qos.SENSOR)
     pub_imu = lst.node.create_publisher(Imu, sim_imu, qos.SENSOR)
     procs = start(tmp_path, domain, [

@@ -10,12 +10,12 @@ import time
 import numpy as np
 import yaml
 
-from matatee_common import conversions, qos, testing, topics
+from matatee_common import conversions, testing, topics
 from matatee_core import rotation
 from matatee_drivers import wire_imu
 from sensor_msgs.msg import Imu
 
-from drivers_serial_support import CONFIG, Listener, Pty
+from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener, Pty
 
 NODE = 'imu_node'
 SERIAL, FRAMES, IMU = f'{NODE}: serial', f'{NODE}: frames', f'{NODE}: imu'
@@ -36,7 +36,7 @@ def test_imu_values_faults_and_reconnect(tmp_path):
     domain = testing.fresh_domain_id()
     link = tmp_path / 'matatee_imu'
     pty = Pty(link)
-    lst = Listener(domain, {'imu': (Imu, topics.IMU, qos.SENSOR)})
+    lst = Listener(domain, {'imu': (Imu, topics.IMU, EVERY_MESSAGE)})
     node = testing.NodeProcess('matatee_drivers', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
                                params=dict(port=str(link), mount_rpy=[0.0, 0.0, math.pi / 2],
                                            diagnostics_period=0.2, reconnect_min=0.05, reconnect_max=0.4),
