@@ -10,16 +10,42 @@ localization_node:
     background_samples: 200    # frames averaged by "collect" and by the calibration service (2 s at 100 Hz)
     background_save_path: bags/background.npz   # where the calibration service saves (relative to the cwd)
     subtract_actuator: true    # subtract the actuator's field (Derby-Olbert cylinder, measured /actuator/pose)
-    lost_timeout: 0.3          # s of consecutive bad updates before LOST (then automatic global re-init)
-    min_sensors: 8             # fewer usable sensors (OK, unsaturated, not gated out) is a bad update
-    imu_timeout: 0.1           # s; an older IMU sample marks the state DEGRADED (yaw prediction stops)
-    actuator_timeout: 0.2      # s; an older actuator pose marks the state DEGRADED (its field is extrapolated)
+    # Validity (docs/validity.md): /probe/state's valid is true only when every rule passes.
+    lost_timeout: 0.3          # s an estimate may stay not valid (failing, or recovering from a failure) before LOST
+                               # (then automatic global re-init). Default 0.3
+    recovery_time: 0.1         # s of passing updates after a failure before the estimate is valid again; a shorter
+                               # good run does not end the failure run, so an estimate failing on and off still
+                               # reaches LOST. Default 0.1 (10 updates at 100 Hz)
+    max_position_std: 0.02     # m, largest position std of the covariance for a valid estimate. The filters report
+                               # up to ~7 mm in the workspace (paper EKF at 200 mm, its N is 30x the real noise);
+                               # a filter that lost the probe grows it by its process noise. Default 0.02
+    min_sensors: 8             # fewer usable sensors (OK, unsaturated, not gated out) is a failed update
+    max_nis_per_dof: 0.0       # NIS / dof above this is a failed update (the global LS fix: its residual over the
+                               # filter's noise). 0 = the filter's own: team 10 (its noise model is the real one),
+                               # paper 1 (its N = (1e-5 T)^2 is 1100x the real noise variance). Default 0
+    imu_timeout: 0.1           # s; an older IMU sample marks the state DEGRADED (yaw prediction stops); valid stays
+                               # true while every rule passes (they measure what the stale input does to the fit)
+    actuator_timeout: 0.2      # s; an older actuator pose marks the state DEGRADED (its field is extrapolated);
+                               # valid as for imu_timeout
     actuator_wait: 0.02        # s (array time); an array sample newer than the newest /actuator/pose waits up to
                                # this for a pose at or after its stamp, so the actuator's field is interpolated
                                # rather than extrapolated (a bag relocalized with the poses 5 / 10 ms late:
                                # esophagus error 0.54 -> 0.76 / 1.28 mm mean). 0 = never wait. Default 0.02
-    max_relative_residual: 0.7 # |z - h(x)| / |z| above this is a bad update (probe gone: about 0.85 or more)
+    max_relative_residual: 0.7 # |z - h(x)| / |z| above this is a failed update (probe gone: about 0.85 or more)
     reinit_interval: 0.1       # s between global LS attempts while INITIALIZING or LOST
+    time_jump_tolerance: 0.1   # s; an /array/field, /imu/data or /actuator/pose stamp more than this before its
+                               # stream's previous one, or the node's clock jumping back as much (a restarted sim
+                               # /clock, a bag replayed again), resets the filter, the queues and all time state
+                               # and localization carries on with the new timeline (counted on /diagnostics:
+                               # time_resets); a smaller step back is an out-of-order sample, refused. Default 0.1
+    # calibrate_background refuses (nothing changes) a field that is not a plausible background:
+    background_max_change: 1.0e-5  # T, a sensor farther than this from the previous background. Drift between
+                               # calibrations is a few uT; a capsule 0.2 m away adds ~100 uT, 0.4 m ~12 uT. Default 1e-5
+    background_max_earth_deviation: 2.5e-5  # T, a sensor farther than this from rig.yaml earth_field: offsets of twice the
+                               # IIS2MDC's typical +-60 mG on every axis (21 uT as a vector) plus a 5 % gain error of
+                               # the 48 uT field; a steel-rich room may need more. Default 2.5e-5
+    background_max_std: 1.5e-6 # T, a sensor whose per-axis std over the window exceeds this (5x the 3e-7 T sensor
+                               # noise: something moved during the calibration). Default 1.5e-6
     frame_id: array            # frame of /probe/state and /probe/pose: {W}
     calibration_file: ""       # rig calibration (matatee calibrate; e.g. calibration_sim.yaml for the sim rig):
                                # sensor gains/misalignment, actuator Br, capsule moment; "" = rig.yaml values

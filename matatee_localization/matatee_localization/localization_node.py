@@ -1,10 +1,15 @@
 """localization_node: the probe's 6-DOF pose from the array and the IMU (paper Algorithm 1).
 
 Subscribes /array/field, /imu/data, /actuator/pose (and the latched /array/background when
-`background_source` is "topic"); publishes /probe/state, /probe/pose and /diagnostics.
-Services: <calibrate_background> averages /array/field with no magnets present, adopts it,
-saves it and publishes it latched; <reset> restarts from a global least-squares fix.
-The math is matatee_core.loc_health.LocalizationPipeline; this node converts and reports.
+`background_source` is "topic"); publishes /probe/state (with `valid`, docs/validity.md),
+/probe/pose (valid estimates only) and /diagnostics.
+Services: <calibrate_background> averages /array/field with no magnets present and, when the
+result is a plausible background (loc_background.implausible_background), adopts it, saves it
+and publishes it latched; <reset> forgets the filter and all time state and restarts from a
+global least-squares fix. An input stamp (or the node's clock) jumping back more than
+time_jump_tolerance does the same, counted on /diagnostics (robot_localization's
+reset-on-time-jump). The math is matatee_core.loc_health.LocalizationPipeline; this node
+converts and reports.
 """
 from __future__ import annotations
 
@@ -17,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import Imu
@@ -30,14 +37,16 @@ from matatee_common.params import Parameters, config_file, run_node
 from matatee_core import config as core_config
 from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack
 from matatee_core.loc_filter_team import TeamFilter
-from matatee_core.loc_background import BackgroundAccumulator
-from matatee_core.loc_health import HealthConfig, LocalizationPipeline
+from matatee_core.loc_background import BackgroundAccumulator, BackgroundLimits, implausible_background
+from matatee_core.loc_health import LocalizationPipeline
 from matatee_core.loc_separation import ActuatorParams
+from matatee_core.loc_validity import HealthConfig, time_went_back
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
 from matatee_msgs.srv import CalibrateBackground
 
 _STATUS = {'INITIALIZING': ProbeState.STATUS_INITIALIZING, 'TRACKING': ProbeState.STATUS_TRACKING,
-           'LOST': ProbeState.STATUS_LOST}
+           'DEGRADED': ProbeState.STATUS_DEGRADED, 'LOST': ProbeState.STATUS_LOST}
+_INPUTS = ('array', 'imu', 'actuator_pose')     # the stamped input streams
 
 
 # team.<name> parameters: TeamFilter keyword -> (default, min, max, description); the defaults
@@ -73,7 +82,23 @@ class LocalizationNode(Node):
                   'Br, capsule moment; empty = none (the nominal rig.yaml values)', read_only=True)
         P.declare('subtract_actuator', True, 'subtract the actuator field (cylinder model) from each sample',
                   read_only=True)
-        P.declare('lost_timeout', 0.3, 's of bad updates before LOST', lo=0.0, hi=10.0, read_only=True)
+        P.declare('lost_timeout', 0.3, 's an estimate may stay not valid (failing or recovering) before LOST',
+                  lo=0.0, hi=10.0, read_only=True)
+        P.declare('recovery_time', 0.1, 's of passing updates after a failure before the estimate is valid again',
+                  lo=0.0, hi=10.0, read_only=True)
+        P.declare('max_nis_per_dof', 0.0, 'NIS / dof above this is a failed update; 0 = the filter\'s default '
+                  '(team 10, paper 1: loc_validity.DEFAULT_NIS_PER_DOF)', lo=0.0, hi=1e6, read_only=True)
+        P.declare('max_position_std', 0.02, 'm; a covariance with a larger position std is not valid',
+                  lo=1e-5, hi=10.0, read_only=True)
+        P.declare('time_jump_tolerance', 0.1, 's; an input stamp or the clock jumping back more than this '
+                  'restarts localization on the new timeline (less: the sample is refused)',
+                  lo=0.0, hi=3600.0, read_only=True)
+        P.declare('background_max_change', 1e-5, 'T; calibrate_background refuses a sensor farther than this '
+                  'from the previous background', lo=1e-8, hi=1e-2, read_only=True)
+        P.declare('background_max_earth_deviation', 2.5e-5, 'T; calibrate_background refuses a sensor farther '
+                  'than this from rig.yaml earth_field', lo=1e-8, hi=1e-2, read_only=True)
+        P.declare('background_max_std', 1.5e-6, 'T; calibrate_background refuses a sensor whose std over the '
+                  'window is above this', lo=1e-9, hi=1e-2, read_only=True)
         P.declare('min_sensors', 8, 'fewer usable sensors than this is a bad update', lo=3, hi=1000, read_only=True)
         P.declare('imu_timeout', 0.1, 's; an older IMU sample marks the state DEGRADED', lo=0.0, hi=10.0,
                   read_only=True)
@@ -96,10 +121,15 @@ class LocalizationNode(Node):
         self.pipeline = None
         self._last_pose_t = None
         self._load_calibration(P.calibration_file)
-        self.health = HealthConfig(lost_timeout=P.lost_timeout, min_sensors=P.min_sensors,
-                                   imu_timeout=P.imu_timeout, actuator_timeout=P.actuator_timeout,
+        self.health = HealthConfig(lost_timeout=P.lost_timeout, recovery_time=P.recovery_time,
+                                   min_sensors=P.min_sensors, imu_timeout=P.imu_timeout,
+                                   actuator_timeout=P.actuator_timeout,
                                    max_relative_residual=P.max_relative_residual,
-                                   reinit_interval=P.reinit_interval)
+                                   max_nis_per_dof=P.max_nis_per_dof or None,
+                                   max_position_std=P.max_position_std, reinit_interval=P.reinit_interval,
+                                   time_jump_tolerance=P.time_jump_tolerance)
+        self.background_limits = BackgroundLimits(P.background_max_change, P.background_max_earth_deviation,
+                                                  P.background_max_std)
         if P.background_source == 'file':
             acc = BackgroundAccumulator.load(P.background_file, n_sensors=self.n)
             self._make_pipeline(acc, f'file {P.background_file}')
@@ -136,6 +166,16 @@ class LocalizationNode(Node):
         self.waited = {'samples': 0, 'timed_out': 0, 'max_wait_s': 0.0}
         self.compute = deque(maxlen=2000)
         self.status_counts = {k: 0 for k in _STATUS}
+        self.invalid_states = 0
+        # Time going backwards: the newest stamp of each input stream, restarts so far.
+        self._newest = dict.fromkeys(_INPUTS)
+        self.time_resets = 0
+        self.last_time_reset = ''
+        self.refused_backgrounds = 0
+        self._clock_jumps = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, on_clock_change=False,
+                          min_backward=Duration(nanoseconds=-max(int(P.time_jump_tolerance * 1e9), 1))),
+            post_callback=self._on_clock_jump)
         self.last_estimate = None
         self.calibration = None  # (accumulator, Future, deadline) while the service runs
         self.create_timer(0.5, self._calibration_watchdog)
@@ -187,6 +227,38 @@ class LocalizationNode(Node):
         if self.throttle(kind):
             self.get_logger().error(f'rejected {kind} message: {exc} ({self.rejected[kind]} so far)')
 
+    # ---------------------------------------------------------------- time
+    def _clear_time_state(self):
+        """Forget the filter and every queue and stamp: the pipeline (filter, IMU history,
+        latest inputs), the actuator poses, the samples waiting for theirs."""
+        if self.pipeline is not None:
+            self.pipeline.reset(clear_inputs=True)
+        self.actuator_track.clear()
+        self._waiting.clear()
+        self._last_pose_t = None
+        self._newest = dict.fromkeys(_INPUTS)
+
+    def _restart_timeline(self, why):
+        """Time went backwards: restart on the new timeline, count it, say so (WARN, once per
+        jump; throttled if jumps keep coming, e.g. two publishers with different clocks)."""
+        self.time_resets += 1
+        self.last_time_reset = why
+        self._clear_time_state()
+        if self.throttle('time_reset'):
+            self.get_logger().warn(f'time went backwards: {why}; filter and queues reset, localization '
+                                   f'restarts on the new timeline ({self.time_resets} so far)')
+
+    def _stamp_seen(self, stream, t):
+        """Check an input stamp against its stream's newest: a jump back restarts."""
+        newest = self._newest[stream]
+        if time_went_back(t, newest, self.health.time_jump_tolerance):
+            self._restart_timeline(f'{stream} stamp {t:.6f} s is {newest - t:.3f} s before the previous one')
+            newest = None
+        self._newest[stream] = t if newest is None else max(newest, t)
+
+    def _on_clock_jump(self, jump):
+        self._restart_timeline(f'the node clock jumped back {-jump.delta.nanoseconds * 1e-9:.3f} s')
+
     # ---------------------------------------------------------------- inputs
     def on_background(self, msg: BackgroundField):
         try:
@@ -201,16 +273,24 @@ class LocalizationNode(Node):
             return
         try:
             t, accel, gyro, roll, pitch = cv.imu_to_numpy(msg)
+        except ValueError as exc:
+            return self._reject('imu', exc)
+        self._stamp_seen('imu', t)
+        try:
             self.pipeline.on_imu(t, accel, gyro, roll, pitch)
         except ValueError as exc:
             self._reject('imu', exc)
 
     def on_actuator(self, msg: PoseStamped):
+        frame = msg.header.frame_id
+        if frame not in ('', topics.WORLD_FRAME):
+            return self._reject('actuator_pose', f'frame_id {frame!r} is not {topics.WORLD_FRAME!r} ({{W}})')
         try:
             p, R = cv.pose_to_numpy(msg.pose, 'actuator pose')
             t = cv.stamp_to_sec(msg.header.stamp)
         except ValueError as exc:
             return self._reject('actuator_pose', exc)
+        self._stamp_seen('actuator_pose', t)
         try:
             self.actuator_track.add(t, p, R)
         except ValueError as exc:
@@ -247,6 +327,7 @@ class LocalizationNode(Node):
             self._calibration_sample(field, status)
         if self.pipeline is None:
             return self._publish_waiting(msg.header.stamp, 'waiting for /array/background')
+        self._stamp_seen('array', t)
         pending = self._must_wait(t)
         if self._waiting or pending:
             self.waited['samples'] += pending
@@ -282,15 +363,15 @@ class LocalizationNode(Node):
         self.pub_state.publish(out)
 
     def _publish(self, stamp, est, arrival, compute):
-        self.status_counts[est.status] = self.status_counts.get(est.status, 0) + 1
+        status = est.reported_status
+        self.status_counts[status] += 1
+        self.invalid_states += not est.valid
         self.last_estimate = est
         out = ProbeState()
         out.header.stamp = stamp
         out.header.frame_id = self.params.frame_id
-        status = _STATUS[est.status]
-        if status == ProbeState.STATUS_TRACKING and est.degraded:
-            status = ProbeState.STATUS_DEGRADED
-        out.status = status
+        out.status = _STATUS[status]
+        out.valid = bool(est.valid)
         out.status_message = '; '.join([r for r in (est.reason, *est.degraded_reasons) if r])
         out.filter = est.filter
         have_pose = bool(np.all(np.isfinite(est.position)) and np.all(np.isfinite(est.R)))
@@ -333,8 +414,9 @@ class LocalizationNode(Node):
         if self.pipeline is None:
             response.success, response.message = False, 'no background yet: nothing to reset'
             return response
-        self.pipeline.reset()
-        response.success, response.message = True, 'reset: re-initializing by global least squares'
+        self._clear_time_state()
+        response.success, response.message = True, ('reset: filter, queues and time state cleared; '
+                                                    're-initializing by global least squares')
         self.get_logger().info(response.message)
         return response
 
@@ -356,6 +438,16 @@ class LocalizationNode(Node):
         if acc is None:
             response.success = False
             response.message = f'calibration timed out: fewer than {samples} usable frames arrived'
+            return response
+        problems = implausible_background(acc, self.background_limits, self.rig.earth_field,
+                                          None if self.pipeline is None else self.pipeline.background)
+        if problems:
+            self.refused_backgrounds += 1
+            response.success = False
+            response.message = (f'refused, nothing changed: the field of {samples} frames is not a plausible '
+                                f'background (a magnet near the array, or something moving?): '
+                                + '; '.join(problems))
+            self.get_logger().error(response.message)
             return response
         try:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -396,10 +488,8 @@ class LocalizationNode(Node):
         if self.pipeline is None:
             yield diag.make_status('localization_node: estimate', diag.WARN, 'waiting for /array/background')
             return
-        status = est.status if est is not None else 'INITIALIZING'
-        level = {'TRACKING': diag.OK, 'INITIALIZING': diag.WARN, 'LOST': diag.ERROR}[status]
-        if est is not None and est.degraded and level == diag.OK:
-            level = diag.WARN
+        status = est.reported_status if est is not None else 'INITIALIZING'
+        level = {'TRACKING': diag.OK, 'DEGRADED': diag.WARN, 'INITIALIZING': diag.WARN, 'LOST': diag.ERROR}[status]
         lat = np.array(self.latency) if self.latency else np.zeros(1)
         values = {'filter': self.params.filter, 'status': status, 'background': self.background_source,
                   'latency_p50_ms': 1e3 * float(np.percentile(lat, 50)),
@@ -408,9 +498,15 @@ class LocalizationNode(Node):
                   **{f'frames_{k.lower()}': v for k, v in self.status_counts.items()},
                   # samples that waited for their actuator pose; timeouts were extrapolated
                   'actuator_waits': self.waited['samples'], 'actuator_wait_timeouts': self.waited['timed_out'],
-                  'actuator_wait_max_ms': 1e3 * self.waited['max_wait_s']}
+                  'actuator_wait_max_ms': 1e3 * self.waited['max_wait_s'],
+                  'states_invalid': self.invalid_states,
+                  # restarts on a jump back in time (input stamps or the clock)
+                  'time_resets': self.time_resets, 'refused_backgrounds': self.refused_backgrounds}
         if est is not None:
-            values.update(sensors_used=est.sensors_used, residual_rms_T=est.residual_rms, nis=est.nis)
+            values.update(valid=est.valid, sensors_used=est.sensors_used, residual_rms_T=est.residual_rms,
+                          nis=est.nis)
+        if self.last_time_reset:
+            values['last_time_reset'] = self.last_time_reset
         message = status if est is None else (est.reason or status)
         if est is not None and est.degraded:
             message += ' (degraded: ' + '; '.join(est.degraded_reasons) + ')'

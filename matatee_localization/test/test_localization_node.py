@@ -1,5 +1,7 @@
 """localization_node as a separate process over DDS: tracks the sim's probe, rejects malformed
-messages and keeps running, calibrates the background by service."""
+messages and keeps running, calibrates the background by service; never calls a state outside
+the workspace valid, survives time going backwards, refuses an implausible background and a
+foreign-frame actuator pose (issue 14)."""
 import math
 import time
 
@@ -7,7 +9,8 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from sensor_msgs.msg import Imu
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -87,10 +90,12 @@ def _diag_value(diags, key):
 
 
 def test_background_calibration_service(graph, tmp_path):
-    """No magnets: a constant field + noise; the service averages, saves and publishes it."""
+    """No magnets: the Earth field + sensor offsets + noise; the service averages, saves and
+    publishes it."""
     domain, node = graph
     rng = np.random.default_rng(4)
-    truth = rng.normal(0, 3e-5, (36, 3))
+    earth = np.array([0.0, 2.2e-5, -4.3e-5])         # T, config/rig.yaml earth_field
+    truth = earth + rng.uniform(-6e-6, 6e-6, (36, 3))
     pub = node.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
     backgrounds = []
     node.create_subscription(BackgroundField, topics.ARRAY_BACKGROUND, backgrounds.append, qos.LATCHED)
@@ -195,3 +200,214 @@ def test_array_sample_waits_for_the_actuator_pose_of_its_instant(graph):
         assert order == sorted(order) == [1.0, 1.004, 1.010]
         assert loc.alive()
 
+
+
+# ------------------------------------------------------------------ integrity (issue 14)
+
+RPY = (0.35, -0.25, 1.2)      # rad: a tilted capsule, so its yaw is observable
+
+
+class Feed:
+    """A synthetic rig on the test's own node: latched /array/background (the Earth field plus
+    offsets), /imu/data and /array/field of a static capsule (the estimator's dipole model at
+    config/rig.yaml's sensors, 3e-7 T noise), optionally /clock. Frames {W}, SI units."""
+
+    def __init__(self, node, seed=1):
+        from rosgraph_msgs.msg import Clock
+
+        from matatee_core import config as core_config
+        from matatee_core.field_dipole import dipole_field
+        from matatee_core.rotation import magnet_axis
+        self.node, self.Clock = node, Clock
+        rig = core_config.load_rig(testing.config_path('rig.yaml'))
+        self.sensors, self.moment = rig.array.positions, rig.capsule.moment
+        self.dipole, self.axis = dipole_field, magnet_axis
+        self.rng = np.random.default_rng(seed)
+        self.background = rig.earth_field + self.rng.uniform(-6e-6, 6e-6, self.sensors.shape)
+        self.arr = node.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
+        self.imu = node.create_publisher(Imu, topics.IMU, qos.SENSOR)
+        self.bg = node.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED)
+        self.clock = node.create_publisher(Clock, topics.CLOCK, 10)
+        self.bg.publish(cv.background_msg(0.0, self.background, np.full_like(self.background, 3e-7), 100, 'test'))
+        self.seq = 0
+
+    def field(self, p):
+        m = self.moment * self.axis(*RPY)
+        B = self.background + self.dipole(self.sensors, np.asarray(p, float), m)
+        return B + self.rng.normal(0.0, 3e-7, B.shape)
+
+    def connected(self):
+        return self.arr.get_subscription_count() and self.imu.get_subscription_count() \
+            and self.bg.get_subscription_count()
+
+    def step(self, t, p, clock=None):
+        """One 100 Hz sample at stamp t (s) of the capsule at p (m); /clock first if given."""
+        if clock is not None:
+            self.clock.publish(self.Clock(clock=cv.sec_to_stamp(clock)))
+        self.imu.publish(cv.numpy_to_imu(t, np.array([0.0, 0.0, 9.81]), np.zeros(3), RPY[0], RPY[1],
+                                         accel_var=1e-4, gyro_var=1e-6, tilt_var=1e-6))
+        self.arr.publish(cv.numpy_to_array_field(t, self.field(p), np.zeros(len(self.sensors), np.uint8),
+                                                 self.seq))
+        self.seq += 1
+        rclpy.spin_once(self.node, timeout_sec=0.01)
+
+    def run(self, t0, p, until, timeout=60.0, clock0=None, also=None):
+        """Samples every 10 ms from t0 until until() holds, also(t) before each; returns the
+        next stamp (and clock)."""
+        k, deadline = 0, time.monotonic() + timeout
+        while not until() and time.monotonic() < deadline:
+            if also is not None:
+                also(t0 + 0.01 * k)
+            self.step(t0 + 0.01 * k, p, None if clock0 is None else clock0 + 0.01 * k)
+            k += 1
+        assert until(), f'condition not met within {timeout} s'
+        return t0 + 0.01 * k, None if clock0 is None else clock0 + 0.01 * k
+
+
+INSIDE = (0.04, -0.06, 0.11)          # m, {W}: in rig.yaml's probe workspace
+NO_ACTUATOR = {'subtract_actuator': False}
+
+
+def _stamp(s):
+    return cv.stamp_to_sec(s.header.stamp)
+
+
+def test_a_state_outside_the_workspace_is_never_valid_and_degraded_from_the_first_sample(graph):
+    """x = 265 mm, 15 mm beyond the workspace (0.25 m): the global fix finds the capsule (its
+    search covers a margin) but no state is valid, each says why, and LOST follows."""
+    domain, node = graph
+    states, poses = [], []
+    node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
+    node.create_subscription(PoseWithCovarianceStamped, topics.PROBE_POSE, poses.append, qos.STATE)
+    feed = Feed(node)
+    with testing.NodeProcess('matatee_localization', 'localization_node', domain, params=NO_ACTUATOR) as loc:
+        assert testing.spin_until(node, feed.connected, 20), loc.output()
+        lost = lambda: any(s.status == ProbeState.STATUS_LOST for s in states)
+        feed.run(100.0, (0.265, 0.0, 0.11), lambda: (lost() and len(states) > 60) or len(states) > 300)
+        located = [s for s in states if s.status != ProbeState.STATUS_INITIALIZING]
+        first = located[0]
+        assert first.status == ProbeState.STATUS_DEGRADED and not first.valid
+        assert 'outside the probe workspace (x = 265 mm)' in first.status_message
+        assert abs(first.pose.position.x - 0.265) < 0.002        # the fix itself is right
+        assert not any(s.valid for s in states)
+        # LOST at the first sample localized lost_timeout (0.3 s) or more after the first fix
+        k = next(i for i, s in enumerate(located) if s.status == ProbeState.STATUS_LOST)
+        assert _stamp(located[k]) - _stamp(first) >= 0.3 - 1e-6
+        assert all(_stamp(s) - _stamp(first) < 0.3 - 1e-6 for s in located[:k])
+        assert not poses and loc.alive()
+
+
+def _reset(node):
+    client = node.create_client(Trigger, topics.RESET_LOCALIZATION)
+    assert client.wait_for_service(timeout_sec=10)
+    fut = client.call_async(Trigger.Request())
+    assert testing.spin_until(node, fut.done, 10) and fut.result().success
+    return fut.result()
+
+
+def _tracking_after(states, t):
+    """TRACKING (on this node: valid, no input stale) on a sample stamped t or later."""
+    return lambda: any(s.status == ProbeState.STATUS_TRACKING and _stamp(s) >= t - 1e-9 for s in states)
+
+
+def test_a_stamp_or_clock_jump_back_resets_and_tracking_resumes(graph):
+    """Stamps 1000 s -> 10 s (a second publisher, a bag replayed again): no sample is refused as
+    'before the previous'; the filter restarts and tracks on the new timeline. Then the node's
+    own /clock jumps back: the same. Both counted on /diagnostics."""
+    domain, node = graph
+    states, diags = [], []
+    node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
+    feed = Feed(node, seed=2)
+    with testing.NodeProcess('matatee_localization', 'localization_node', domain,
+                             params={**NO_ACTUATOR, 'use_sim_time': True}) as loc:
+        assert testing.spin_until(node, feed.connected, 20), loc.output()
+        # /diagnostics comes on the node's (sim) clock: keep the samples and /clock coming.
+        resets = lambda n: lambda: _diag_value(diags, 'time_resets') == str(n)
+        t, c = feed.run(1000.0, INSIDE, _tracking_after(states, 1000.0), clock0=500.0)
+        t, c = feed.run(10.0, INSIDE, _tracking_after(states, 10.0), clock0=c)        # stamps jump back
+        t, c = feed.run(t, INSIDE, resets(1), clock0=c)
+        assert 'stamp' in _diag_value(diags, 'last_time_reset')
+        t, c = feed.run(t, INSIDE, resets(2), clock0=100.0)                       # the clock jumps back
+        assert 'clock jumped back' in _diag_value(diags, 'last_time_reset')
+        feed.run(t, INSIDE, _tracking_after(states, t), clock0=c)
+        late = [s for s in states if _stamp(s) >= 10.0]
+        assert late[-1].status == ProbeState.STATUS_TRACKING and late[-1].valid
+        assert abs(late[-1].pose.position.z - INSIDE[2]) < 0.001
+        out = loc.output()
+        assert 'rejected' not in out and loc.alive()          # no sample refused as out of order
+        assert '[WARN]' in out and 'time went backwards: ' in out and ' stamp ' in out
+
+
+def test_reset_clears_all_time_state(graph):
+    """After /localization/reset a sample stamped before the last one (within the jump
+    tolerance, so not a time jump) is localized: the reset forgot every stamp."""
+    domain, node = graph
+    states = []
+    node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
+    feed = Feed(node, seed=3)
+    with testing.NodeProcess('matatee_localization', 'localization_node', domain, params=NO_ACTUATOR) as loc:
+        assert testing.spin_until(node, feed.connected, 20), loc.output()
+        t, _ = feed.run(1000.0, INSIDE, _tracking_after(states, 1000.1))
+        last = t - 0.01                       # the newest sample sent: wait until it is localized
+        assert testing.spin_until(node, lambda: any(abs(_stamp(s) - last) < 1e-6 for s in states), 20)
+        res = _reset(node)
+        restart = t - 0.05                    # 40 ms before the newest sample
+        feed.run(restart, INSIDE, _tracking_after(states, restart))
+        assert any(abs(_stamp(s) - restart) < 1e-6 for s in states)     # localized, not refused
+        assert states[-1].valid and 'time state cleared' in res.message
+        assert 'rejected array' not in loc.output() and loc.alive()
+
+
+def test_calibrating_the_background_with_a_magnet_present_is_refused_and_changes_nothing(graph, tmp_path):
+    """The capsule sits 110 mm above the array during the calibration: the service refuses,
+    naming the sensors and fields; no file, no new latched background, the estimate goes on."""
+    domain, node = graph
+    states, backgrounds = [], []
+    node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
+    node.create_subscription(BackgroundField, topics.ARRAY_BACKGROUND, backgrounds.append, qos.LATCHED)
+    feed = Feed(node, seed=4)
+    with testing.NodeProcess('matatee_localization', 'localization_node', domain, params=NO_ACTUATOR) as loc:
+        assert testing.spin_until(node, feed.connected, 20), loc.output()
+        t, _ = feed.run(100.0, INSIDE, _tracking_after(states, 100.0))
+        client = node.create_client(CalibrateBackground, topics.CALIBRATE_BACKGROUND)
+        assert client.wait_for_service(timeout_sec=10)
+        path = tmp_path / 'bg.npz'
+        fut = client.call_async(CalibrateBackground.Request(samples=50, save_path=str(path)))
+        t, _ = feed.run(t, INSIDE, fut.done)
+        res = fut.result()
+        assert not res.success, res.message
+        assert res.message.startswith('refused, nothing changed')
+        assert 'far from the Earth field (limit 25 uT): sensor ' in res.message
+        assert 'far from the previous background (limit 10 uT): sensor ' in res.message
+        assert not path.exists()
+        n = len(states)
+        tracking = lambda: sum(s.status == ProbeState.STATUS_TRACKING for s in states[n:]) > 50
+        feed.run(t, INSIDE, tracking)                                           # the old background holds
+        assert all(b.source == 'test' for b in backgrounds), [b.source for b in backgrounds]
+        assert states[-1].valid and abs(states[-1].pose.position.z - INSIDE[2]) < 0.001 and loc.alive()
+
+
+def test_an_actuator_pose_in_a_foreign_frame_is_rejected(graph):
+    """/actuator/pose with frame_id 'base_link' (not '' or {W}): refused, counted, not used."""
+    domain, node = graph
+    states, diags = [], []
+    node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
+    act = node.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.SENSOR)
+    feed = Feed(node, seed=5)
+    R = np.diag([1.0, -1.0, -1.0])           # actuator axis -z, 400 mm above the array
+    sent = []
+
+    def foreign(t):
+        act.publish(cv.pose_stamped(t, np.array([0.0, 0.0, 0.4]), R, frame_id='base_link'))
+        sent.append(t)
+    with testing.NodeProcess('matatee_localization', 'localization_node', domain) as loc:
+        assert testing.spin_until(node, lambda: feed.connected() and act.get_subscription_count(), 20), \
+            loc.output()
+        feed.run(100.0, INSIDE, lambda: len(sent) >= 20 and states, also=foreign)
+        assert testing.spin_until(node, lambda: int(_diag_value(diags, 'rejected_actuator_pose') or 0)
+                                  >= len(sent) - 2, 20), diags[-1:]
+        assert "frame_id 'base_link' is not 'array'" in _diag_value(diags, 'last_rejection')
+        assert 'no actuator pose' in states[-1].status_message     # none was used
+        assert loc.alive()

@@ -49,8 +49,9 @@ _PIPELINE_KEYS = ('background_samples', 'full_scale', 'sensor_noise', 'workspace
                   'workspace_hi')
 _NESTED_KEYS = ('health', 'filter_options', 'ls_options')
 # localization_node's own parameter names (config/localization_node.yaml) that map here.
-_HEALTH_KEYS = ('lost_timeout', 'max_nis_per_dof', 'max_relative_residual', 'min_sensors',
-                'imu_timeout', 'actuator_timeout', 'reinit_interval')
+_HEALTH_KEYS = ('lost_timeout', 'recovery_time', 'max_nis_per_dof', 'max_relative_residual',
+                'max_position_std', 'min_sensors', 'imu_timeout', 'actuator_timeout',
+                'reinit_interval', 'time_jump_tolerance')
 _NODE_KEYS = ('subtract_actuator', 'rig_file', 'calibration_file', 'actuator_wait')
 
 
@@ -120,7 +121,7 @@ class Estimates:
     position: np.ndarray           # (K, 3) m
     R: np.ndarray                  # (K, 3, 3)
     magnet_axis: np.ndarray        # (K, 3)
-    valid: np.ndarray              # (K,) bool: tracking
+    valid: np.ndarray              # (K,) bool: valid (docs/validity.md)
     status: list                   # (K,) status names
     compute_time: np.ndarray       # (K,) s per update (NaN if unknown)
     rejected: dict = field(default_factory=dict)   # topic -> inputs the pipeline refused
@@ -132,13 +133,18 @@ class Estimates:
 
 
 def bag_estimates(bag: bag_read.BagData) -> Estimates:
-    """The live run's estimates, from /probe/state."""
+    """The live run's estimates, from /probe/state. Valid: the message's valid flag (docs/
+    validity.md); a bag recorded before ProbeState had one: status TRACKING or DEGRADED."""
     td = bag[PROBE_STATE]
     t, p, q = _poses_lenient(td)
     status = np.asarray(td['status']).astype(int)
     names = {0: 'INITIALIZING', 1: 'TRACKING', 2: 'LOST', 3: 'DEGRADED'}
     filt = td['filter'][0] if len(td) and isinstance(td['filter'], list) else ''
-    valid = ((status == _TRACKING) | (status == _DEGRADED)) & np.isfinite(p).all(axis=1)
+    if 'valid' in td:
+        valid = np.asarray(td['valid']).astype(bool)
+    else:
+        valid = (status == _TRACKING) | (status == _DEGRADED)
+    valid &= np.isfinite(p).all(axis=1)
     R = np.full((len(td), 3, 3), np.nan)
     ok = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
     if ok.any():

@@ -21,6 +21,15 @@ class ActuatorTrack:
         self.keep = int(keep)
         self.poses = []             # (t, p (3,), R (3, 3)), stamps increasing
 
+    def clear(self):
+        """Forget every pose (time went backwards, or a reset): the next pose starts anew."""
+        self.poses = []
+
+    @property
+    def newest_stamp(self):
+        """s, the newest pose's stamp (None: no pose)."""
+        return self.poses[-1][0] if self.poses else None
+
     def add(self, t, p, R):
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
             raise ValueError(f'actuator pose at {t} is not finite')

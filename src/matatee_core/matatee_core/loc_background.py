@@ -8,18 +8,25 @@ paragraph after eq. 13): mostly the Earth's field plus each sensor's offset.
 Welford's running mean and variance (Welford, Technometrics 4(3), 1962),
 per sensor, skipping samples a sensor flags as not OK.
 
+`implausible_background` says why a collected field cannot be a background
+(a magnet is near, or something moved during the window) before anything
+adopts it.
+
 Sensor status convention (shared by all loc_* modules): status 0 = OK;
 any other integer flags the sample (saturated, invalid, stale ...) and the
 sample is ignored.
 """
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ['SENSOR_OK', 'BackgroundAccumulator', 'check_array_sample',
-           'usable_mask']
+from .validate import positive
+
+__all__ = ['SENSOR_OK', 'BackgroundAccumulator', 'BackgroundLimits', 'check_array_sample',
+           'implausible_background', 'usable_mask']
 
 SENSOR_OK = 0
 
@@ -194,3 +201,50 @@ class BackgroundAccumulator:
         if expected is not None and int(expected) != n:
             raise ValueError(f'{path}: background has {n} sensors, expected n_sensors={expected}')
         return cls(n, n_samples)
+
+
+@dataclass(frozen=True)
+class BackgroundLimits:
+    """How far a background may be from what is expected (T; each sensor's field as a
+    vector, its std per axis). max_change: from the previous background; max_earth_deviation:
+    from the configured Earth field (the sensor offsets and gain errors are in it);
+    max_std: over the averaging window (the sensor noise is 3e-7 T)."""
+    max_change: float = 1e-5
+    max_earth_deviation: float = 2.5e-5
+    max_std: float = 1.5e-6
+
+    def __post_init__(self):
+        for name in ('max_change', 'max_earth_deviation', 'max_std'):
+            positive(getattr(self, name), f'BackgroundLimits.{name}')
+
+
+def _worst(values, limit, what, shown=4):
+    """'' if no value exceeds limit, else the sensors that do, worst first, in uT."""
+    v = np.where(np.isfinite(values), values, -np.inf)
+    over = np.flatnonzero(v > limit)
+    if over.size == 0:
+        return ''
+    order = over[np.argsort(-v[over])]
+    listed = ', '.join(f'sensor {i} {1e6 * v[i]:.1f} uT' for i in order[:shown])
+    more = f' and {order.size - shown} more' if order.size > shown else ''
+    return f'{what} (limit {1e6 * limit:.3g} uT): {listed}{more}'
+
+
+def implausible_background(acc, limits, earth_field=None, previous=None):
+    """Why the field collected in `acc` (a ready BackgroundAccumulator) is not a plausible
+    background, as a list of sentences naming the sensors and numbers; [] if it is.
+
+    earth_field (3,) T: the configured Earth field (None: not checked); previous (N, 3) T:
+    the background in use (None: none yet; NaN rows are skipped)."""
+    mean = acc.mean
+    problems = []
+    if previous is not None:
+        change = np.linalg.norm(mean - np.asarray(previous, dtype=float), axis=1)
+        problems.append(_worst(change, limits.max_change, 'far from the previous background'))
+    if earth_field is not None:
+        dev = np.linalg.norm(mean - np.asarray(earth_field, dtype=float)[None, :], axis=1)
+        problems.append(_worst(dev, limits.max_earth_deviation, 'far from the Earth field'))
+    sd = acc.std
+    std = np.max(np.where(np.isfinite(sd), sd, -np.inf), axis=1)     # worst axis; -inf: unknown
+    problems.append(_worst(std, limits.max_std, 'too variable over the window (std)'))
+    return [p for p in problems if p]

@@ -3,19 +3,25 @@ plus the bookkeeping a running system needs).
 
 `HealthMonitor` is the status machine
 
-    INITIALIZING --(global LS succeeds)--> TRACKING --(bad for lost_timeout)--> LOST
+    INITIALIZING --(global LS succeeds)--> TRACKING --(not valid for lost_timeout)--> LOST
     LOST --(global LS succeeds)--> TRACKING
 
-"bad" = the update was rejected or inconsistent (NIS / dof above a limit,
-fewer than min_sensors usable, LS failure, estimate outside the workspace).
-DEGRADED is a flag beside the status: the IMU or the actuator pose is stale.
+Every update while TRACKING, the global LS fix that starts it included, is judged by the
+validity rules of loc_validity (docs/validity.md: usable sensors, accepted update, inside
+the probe workspace, covariance, relative residual, NIS); an estimate is valid only when
+they all pass and no earlier failure is still being recovered from. DEGRADED (what
+/probe/state reports for a TRACKING estimate that is not valid, or whose IMU or actuator
+pose is stale) is `LocalizationEstimate.reported_status`.
 
 `LocalizationPipeline` ties together the background (loc_background), the
 separation of the capsule field (loc_separation), the global LS
 initialization (loc_least_squares), the chosen tracker ('paper' =
 loc_ekf_paper.PaperEKF, 'team' = loc_filter_team.TeamFilter, 'ls' =
 loc_least_squares.LeastSquaresTracker) and the monitor. ROS-free: a node
-calls on_imu / on_actuator_pose / on_array with numpy arrays.
+calls on_imu / on_actuator_pose / on_array with numpy arrays. An input stamped
+more than time_jump_tolerance before its stream's previous one restarts it on
+the new timeline (restart_timeline), as robot_localization resets on a jump
+back in time.
 """
 
 import math
@@ -32,6 +38,8 @@ from .loc_filter_team import TeamFilter
 from .loc_least_squares import (CapsuleLeastSquares, LeastSquaresTracker,
                                 DEFAULT_WORKSPACE_HI, DEFAULT_WORKSPACE_LO)
 from .loc_separation import ActuatorParams, actuator_field, saturated_mask
+from .loc_validity import (HealthConfig, UpdateFacts, ValidityRules, is_valid, reported_status,
+                           time_went_back)
 from .rotation import magnet_axis, rpy_to_matrix
 
 __all__ = ['Status', 'HealthConfig', 'HealthMonitor', 'LocalizationEstimate',
@@ -44,90 +52,57 @@ class Status(str, Enum):
     LOST = 'LOST'
 
 
-@dataclass(frozen=True)
-class HealthConfig:
-    """lost_timeout (s): how long updates must stay bad before LOST.
-    max_nis_per_dof: NIS / dof above which an update counts as bad (None =
-    the filter's default: team 10, paper 1000 -- its N = (1e-5 T)^2 I is not
-    the real noise, so its NIS scale is arbitrary). min_sensors: fewer usable
-    sensors is bad. max_relative_residual: |z - h(x)| / |z| after the update
-    above this is bad (the dipole no longer explains the capsule field: the
-    probe is gone, or the filter diverged; filter-independent, unlike the
-    NIS). imu_timeout, actuator_timeout (s): older inputs set
-    DEGRADED. reinit_interval (s): minimum time between global LS attempts
-    while not tracking (each costs tens of ms)."""
-    lost_timeout: float = 0.3
-    max_nis_per_dof: float = None
-    max_relative_residual: float = 0.7
-    min_sensors: int = 8
-    imu_timeout: float = 0.1
-    actuator_timeout: float = 0.2
-    reinit_interval: float = 0.1
-
-    def __post_init__(self):
-        for name in ('lost_timeout', 'imu_timeout', 'actuator_timeout', 'reinit_interval'):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f'HealthConfig.{name} must be finite and >= 0, got {v!r}')
-        if not (isinstance(self.max_relative_residual, (int, float))
-                and self.max_relative_residual > 0):
-            raise ValueError('HealthConfig.max_relative_residual must be > 0, '
-                             f'got {self.max_relative_residual!r}')
-        if self.max_nis_per_dof is not None and not self.max_nis_per_dof > 0:
-            raise ValueError(f'HealthConfig.max_nis_per_dof must be > 0, got {self.max_nis_per_dof!r}')
-        if int(self.min_sensors) < 3:
-            raise ValueError(f'HealthConfig.min_sensors must be >= 3, got {self.min_sensors!r}')
-
-
-_DEFAULT_NIS = {'team': 10.0, 'paper': 1000.0, 'ls': math.inf}
-
-
 class HealthMonitor:
-    """Status machine; see the module docstring. Times in seconds."""
+    """Status machine; see the module docstring and docs/validity.md. Times in seconds.
 
-    def __init__(self, config=None, filter_name='team'):
+    While TRACKING, each update brings the reasons its validity rules failed (() = all
+    passed). A failure starts a run (bad_since) that only ends after recovery_time of
+    passing updates (so a few good updates between failures do not restart the clock);
+    while the run lasts the estimate is not valid ('recovering'), and once it has lasted
+    lost_timeout the status is LOST."""
+
+    def __init__(self, config=None):
         self.config = HealthConfig() if config is None else config
-        self.max_nis_per_dof = (self.config.max_nis_per_dof if self.config.max_nis_per_dof
-                                is not None else _DEFAULT_NIS[filter_name])
         self.reset()
 
     def reset(self):
         self.status = Status.INITIALIZING
-        self.bad_since = None
+        self.bad_since = None        # s, first failure of the current run; None = none
+        self.good_since = None       # s, first passing update since the run's last failure
+        self.last_failure = ''
         self.last_reinit_attempt = None
         self.reason = ''
 
-    def judge(self, accepted, nis, dof, sensors_used, inside=True, relative_residual=0.0):
-        """'' if an update is good, else why not."""
-        if sensors_used < self.config.min_sensors:
-            return f'{sensors_used} usable sensors < min_sensors {self.config.min_sensors}'
-        if not accepted:
-            return 'update rejected'
-        if not inside:
-            return 'estimate left the workspace'
-        if relative_residual > self.config.max_relative_residual:
-            return (f'relative residual {relative_residual:.3g} > '
-                    f'{self.config.max_relative_residual:.3g}')
-        if dof > 0 and math.isfinite(nis) and nis / dof > self.max_nis_per_dof:
-            return f'NIS/dof {nis / dof:.3g} > {self.max_nis_per_dof:.3g}'
-        if not math.isfinite(nis) and math.isfinite(self.max_nis_per_dof):
-            return 'NIS not finite'
-        return ''
+    @property
+    def recovering(self):
+        """Whether a failure run is still open (the estimate is not valid)."""
+        return self.bad_since is not None
 
-    def on_update(self, t, bad_reason):
-        """Record a tracking update at time t; returns the status."""
+    def on_update(self, t, failures):
+        """Record a tracking update at time t with its failed rules; returns the status."""
         if self.status != Status.TRACKING:
             return self.status
-        if not bad_reason:
-            self.bad_since = None
-            self.reason = ''
-        else:
+        cfg = self.config
+        if failures:
             if self.bad_since is None:
                 self.bad_since = t
-            self.reason = bad_reason
-            if t - self.bad_since >= self.config.lost_timeout:
-                self.status = Status.LOST
-                self.reason = f'LOST: {bad_reason} for {t - self.bad_since:.3f} s'
+            self.good_since = None
+            self.last_failure = '; '.join(failures)
+            self.reason = self.last_failure
+        elif self.bad_since is not None:
+            if self.good_since is None:
+                self.good_since = t
+            if t - self.good_since >= cfg.recovery_time:
+                self.bad_since = self.good_since = None
+                self.last_failure = self.reason = ''
+            else:
+                self.reason = (f'recovering from "{self.last_failure}" ({t - self.good_since:.3f} of '
+                               f'{cfg.recovery_time:.3g} s passing)')
+        else:
+            self.reason = ''
+        if self.bad_since is not None and t - self.bad_since >= cfg.lost_timeout:
+            self.status = Status.LOST
+            self.reason = f'LOST: not valid for {t - self.bad_since:.3f} s ({self.last_failure})'
         return self.status
 
     def reinit_due(self, t):
@@ -138,8 +113,8 @@ class HealthMonitor:
         self.last_reinit_attempt = t
         if success:
             self.status = Status.TRACKING
-            self.bad_since = None
-            self.reason = ''
+            self.bad_since = self.good_since = None
+            self.last_failure = self.reason = ''
         else:
             self.reason = reason
         return self.status
@@ -150,7 +125,9 @@ class LocalizationEstimate:
     """One output of the pipeline (what /probe/state carries).
 
     t (s); status ('INITIALIZING' | 'TRACKING' | 'LOST'); degraded and
-    degraded_reasons (stale IMU / actuator pose); valid = status TRACKING.
+    degraded_reasons (stale IMU / actuator pose); valid: loc_validity.is_valid
+    (TRACKING, every rule passed, no failure being recovered from); failures:
+    the rules this update failed (docs/validity.md).
     position (3,) m, yaw/roll/pitch rad, R (3, 3) = Rz Ry Rx, magnet_axis =
     R[:, 2], heading = R[:, 0] (NaN before the first fix; the last estimate
     while LOST). covariance (4, 4) of [x y z yaw] (m^2, rad^2).
@@ -181,6 +158,12 @@ class LocalizationEstimate:
     filter: str
     source: str
     reason: str = ''
+    failures: tuple = ()
+
+    @property
+    def reported_status(self):
+        """'INITIALIZING' | 'TRACKING' | 'DEGRADED' | 'LOST': what /probe/state says."""
+        return reported_status(self.status, self.valid, self.degraded)
 
 
 def _finite_time(t, name='t'):
@@ -244,6 +227,9 @@ class LocalizationPipeline:
         self.workspace_lo = np.asarray(workspace_lo, dtype=float)
         self.workspace_hi = np.asarray(workspace_hi, dtype=float)
         self.health_config = HealthConfig() if health is None else health
+        self.rules = ValidityRules(self.health_config, self.workspace_lo, self.workspace_hi, filter)
+        self.time_resets = 0              # restarts on a jump back in time (restart_timeline)
+        self.last_time_reset = ''
         if ls_solver is not None:
             if not isinstance(ls_solver, CapsuleLeastSquares) or ls_solver.sensors.shape != s.shape \
                     or not np.array_equal(ls_solver.sensors, s) \
@@ -316,8 +302,9 @@ class LocalizationPipeline:
     def reset(self, clear_inputs=False):
         """Back to INITIALIZING: a new global LS on the next frame (the
         background is kept if it was given or has been collected). The
-        latest IMU sample and actuator pose are kept unless clear_inputs."""
-        self.health = HealthMonitor(self.health_config, self.filter_name)
+        latest IMU sample and actuator pose are kept unless clear_inputs,
+        which forgets every input and stamp (all time state)."""
+        self.health = HealthMonitor(self.health_config)
         self.filter = self._make_filter() if self.background is not None else None
         if clear_inputs or not hasattr(self, '_imu'):
             self._imu = None              # (t, accel, gyro, roll, pitch) latest
@@ -326,6 +313,22 @@ class LocalizationPipeline:
         self._imu_since = []              # samples since the last array frame
         self._t_filter = None
         self.last_estimate = None
+
+    def restart_timeline(self, why):
+        """Time went backwards (`why` says how): forget the filter and every input and
+        stamp, count it, and take the next inputs as a new timeline."""
+        self.time_resets += 1
+        self.last_time_reset = why
+        self.reset(clear_inputs=True)
+
+    def _check_time(self, stream, t, previous):
+        """Restart on a jump back of more than time_jump_tolerance; a smaller step back is
+        an out-of-order sample, refused (ValueError, nothing changed)."""
+        if time_went_back(t, previous, self.health_config.time_jump_tolerance):
+            self.restart_timeline(f'{stream} stamp {t:.6f} s is {previous - t:.3f} s before the '
+                                  f'previous one')
+        elif previous is not None and t < previous:
+            raise ValueError(f't = {t} is before the previous {stream} at {previous}')
 
     @property
     def status(self):
@@ -341,8 +344,7 @@ class LocalizationPipeline:
         w = _vec(gyro, 'gyro')
         r = _finite_time(roll, 'roll')
         p = _finite_time(pitch, 'pitch')
-        if self._imu is not None and t < self._imu[0]:
-            raise ValueError(f't = {t} is before the previous IMU sample at {self._imu[0]}')
+        self._check_time('IMU sample', t, None if self._imu is None else self._imu[0])
         self._imu = (t, a, w, r, p)
         self._imu_since.append((t, a, w))
         if len(self._imu_since) > 1000:     # no array frames for a while
@@ -359,8 +361,7 @@ class LocalizationPipeline:
         err = float(np.abs(R.T @ R - np.eye(3)).max())
         if err > 1e-4 or np.linalg.det(R) < 0:
             raise ValueError(f'R_a is not a rotation matrix (|R^T R - I| = {err:.2e})')
-        if self._actuator is not None and t < self._actuator[0]:
-            raise ValueError(f't = {t} is before the previous actuator pose at {self._actuator[0]}')
+        self._check_time('actuator pose', t, None if self._actuator is None else self._actuator[0])
         self._actuator = (t, p, R)
 
     def on_array(self, t, field, status=None):
@@ -369,8 +370,7 @@ class LocalizationPipeline:
         ValueError on malformed input, leaving the pipeline unchanged."""
         t = _finite_time(t)
         f, st = check_array_sample(field, status, self.n_sensors)
-        if self._t_array is not None and t < self._t_array:
-            raise ValueError(f't = {t} is before the previous array sample at {self._t_array}')
+        self._check_time('array sample', t, self._t_array)
         # Inputs are valid: from here on state may change.
         self._t_array = t
         if self.background is None:
@@ -444,33 +444,26 @@ class LocalizationPipeline:
             self.filter.initialize(res.x, roll, pitch, P0=P0)
         self._t_filter = t
         self._imu_since = []
-        n_used = res.sensors_used
-        rec = dict(x=res.x, roll=roll, pitch=pitch, cov=P0 if self.filter_name == 'team'
-                   else self._cov(), nis=math.nan, dof=3 * n_used,
-                   used=mask.copy(), rms=res.residual_rms, source='ls_init')
-        return self._estimate(t, rec, degraded)
-
-    def _cov(self):
-        return self.filter.covariance
+        # The fix is judged like every update: its covariance is the LS's own (the team
+        # filter starts from it, slightly widened), its NIS the fit's weighted residual.
+        cov = P0 if self.filter_name == 'team' else res.covariance
+        rms, rel, chi2 = self._residual(z, mask, res.x, roll, pitch, b_a)
+        dof = 3 * res.sensors_used - 4
+        facts = UpdateFacts(res.x[:3], cov, res.sensors_used, nis=chi2, dof=dof, relative_residual=rel)
+        rec = dict(x=res.x, roll=roll, pitch=pitch, cov=cov, nis=chi2, dof=dof,
+                   used=mask.copy(), rms=rms, source='ls_init')
+        return self._judged(t, facts, rec, degraded)
 
     def _track(self, t, z, mask, roll, pitch, b_a, imu_samples, degraded):
         dt = max(t - self._t_filter, 0.0)
         if self.filter_name == 'ls':
-            if mask.sum() < 2:
-                res = None
-            else:
-                res = self.filter.update(z, roll, pitch, mask=mask)
+            res = self.filter.update(z, roll, pitch, mask=mask) if mask.sum() >= 2 else None
             x = self.filter.x
             if res is None:
-                accepted, nis, dof, used, rms = False, math.nan, 0, mask & False, math.nan
+                accepted, rejection, nis, dof, used = False, 'fewer than 2 usable sensors', math.nan, 0, mask & False
             else:
-                accepted, used, rms = res.success, mask.copy(), res.residual_rms
-                dof = 3 * res.sensors_used
-                nis = math.nan
-            bad = self.health.judge(accepted, nis, dof, int(used.sum()), self._inside(x))
-            if res is not None and not res.success and res.reason:
-                bad = f'{bad}: {res.reason}'
-            cov = self.filter.covariance
+                accepted, rejection, used = res.success, res.reason, mask.copy()
+                nis, dof = math.nan, 3 * res.sensors_used
         else:
             if imu_samples:
                 accel = np.mean([s[1] for s in imu_samples], axis=0)
@@ -484,46 +477,52 @@ class LocalizationPipeline:
                 u = self.filter.update(z, roll, pitch, mask=mask)
             x = self.filter.x[:4].copy()
             roll, pitch = self.filter.roll, self.filter.pitch   # estimated, or the IMU's
-            used = u.mask
-            nis, dof = u.nis, u.dof
-            rms, rel = self._residual(z, used, x, roll, pitch, b_a)
-            bad = self.health.judge(u.accepted, nis, dof, u.sensors_used, self._inside(x),
-                                    0.0 if math.isnan(rel) else rel)
-            if not u.accepted and u.reason:
-                bad = f'{bad}: {u.reason}'
-            cov = self.filter.covariance
+            accepted, rejection, used, nis, dof = u.accepted, u.reason, u.mask, u.nis, u.dof
         self._t_filter = t
-        self.health.on_update(t, bad)
+        rms, rel, _ = self._residual(z, used, x, roll, pitch, b_a)
+        cov = self.filter.covariance
+        facts = UpdateFacts(x[:3], cov, int(used.sum()), accepted, rejection, nis, dof, rel)
         rec = dict(x=x, roll=roll, pitch=pitch, cov=cov, nis=nis, dof=dof, used=used,
                    rms=rms, source='filter')
-        return self._estimate(t, rec, degraded, reason=self.health.reason)
+        return self._judged(t, facts, rec, degraded)
 
-    def _inside(self, x):
-        m = 0.05
-        return bool(np.all(x[:3] >= self.workspace_lo - m) and np.all(x[:3] <= self.workspace_hi + m))
+    def _judged(self, t, facts, rec, degraded):
+        """The estimate of a tracking update (or LS fix), judged by the validity rules."""
+        failures = self.rules.failures(facts)
+        self.health.on_update(t, failures)
+        return self._estimate(t, rec, degraded, reason=self.health.reason, failures=failures)
+
+    def _noise_variance(self, B, b_a, used, p):
+        """Per used sensor, the per-axis variance (T^2) the filter assumes: the team
+        filter's noise model, the paper's sigma^2, or the nominal sensor noise ('ls')."""
+        if self.filter_name == 'team':
+            return self.filter.measurement_variance(B, b_a, used, p)
+        sigma = self.filter.sigma if self.filter_name == 'paper' else self.sensor_noise
+        return np.full(B.shape[0], sigma ** 2)
 
     def _residual(self, z, used, x, roll, pitch, b_a=None):
-        """(RMS (T), |r| / |z|) of the field residual over the used sensors;
-        the ratio is weighted by the team filter's noise model (sensors
-        under the actuator count less), unweighted for the paper's."""
+        """(RMS (T), |r| / |z|, chi2) of the field residual over the used sensors;
+        the ratio is weighted by the team filter's noise model (sensors under the
+        actuator count less), unweighted for the others; chi2 = sum of r^2 over the
+        filter's assumed variance (_noise_variance)."""
         if used.sum() == 0:
-            return math.nan, math.nan
+            return math.nan, math.nan, math.nan
         try:
             B, _ = capsule_field_and_jacobian(self.sensors[used], x[:3], x[3], roll, pitch,
                                               self.moment_magnitude)
         except ValueError:
-            return math.nan, math.nan
+            return math.nan, math.nan, math.nan
         r = z[used] - B
         rms = float(np.sqrt(np.mean(r * r)))
+        sd = np.sqrt(self._noise_variance(B, b_a, used, x[:3]))[:, None]
+        chi2 = float(np.sum((r / sd) ** 2))
         zu = z[used]
         if self.filter_name == 'team':
-            var = self.filter.measurement_variance(B, b_a, used, x[:3])
-            r = r / np.sqrt(var)[:, None]
-            zu = zu / np.sqrt(var)[:, None]
+            r, zu = r / sd, zu / sd
         zn = float(np.linalg.norm(zu))
-        return rms, (float(np.linalg.norm(r)) / zn if zn > 0 else math.inf)
+        return rms, (float(np.linalg.norm(r)) / zn if zn > 0 else math.inf), chi2
 
-    def _estimate(self, t, rec, degraded=(), reason=''):
+    def _estimate(self, t, rec, degraded=(), reason='', failures=()):
         n = self.n_sensors
         status = self.health.status.value
         if rec is None and self.last_estimate is not None \
@@ -544,14 +543,16 @@ class LocalizationPipeline:
         else:
             x = rec['x']
             R = rpy_to_matrix(rec['roll'], rec['pitch'], x[3])
+            valid = rec['source'] != 'none' and is_valid(status, failures, self.health.recovering)
             est = LocalizationEstimate(
                 t=t, status=status, degraded=bool(degraded), degraded_reasons=tuple(degraded),
-                valid=status == Status.TRACKING.value, position=np.array(x[:3], dtype=float),
+                valid=valid, position=np.array(x[:3], dtype=float),
                 yaw=float(x[3]), roll=float(rec['roll']), pitch=float(rec['pitch']), R=R,
                 magnet_axis=magnet_axis(rec['roll'], rec['pitch'], x[3]), heading=R[:, 0].copy(),
                 covariance=np.array(rec['cov'], dtype=float), residual_rms=float(rec['rms']),
                 nis=float(rec['nis']), nis_dof=int(rec['dof']),
                 sensors_used=int(np.sum(rec['used'])), sensor_mask=np.array(rec['used'], bool),
-                filter=self.filter_name, source=rec['source'], reason=reason)
+                filter=self.filter_name, source=rec['source'], reason=reason,
+                failures=tuple(failures))
         self.last_estimate = est
         return est

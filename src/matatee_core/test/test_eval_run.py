@@ -18,12 +18,14 @@ from matatee_core.rotation import rot_x, rpy_to_matrix
 OFFSET = np.array([0.002, -0.003, 0.001])    # estimate - truth, m
 TILT = 0.05                                  # rad, estimate = truth * Rx(TILT)
 N_INIT = 10                                  # leading samples marked INITIALIZING
+BAD = range(50, 60)                          # samples DEGRADED with valid false (docs/validity.md)
 
 
 def _state_messages(run, store):
     T = store.types
     out = []
     for k, t in enumerate(run.t):
+        status = 0 if k < N_INIT else 3 if k in BAD else 1
         R = rpy_to_matrix(*run.rpy[k]) @ rot_x(TILT)
         ps = bag_synthetic._pose_stamped(T, float(t), run.p_c[k] + OFFSET, R)
         axis = R[:, 2]
@@ -32,7 +34,7 @@ def _state_messages(run, store):
                         header=ps.header, pose=ps.pose, covariance=np.zeros(16),
                         heading=bag_synthetic._vec(T, 'Vector3', R[:, 0]),
                         magnet_axis=bag_synthetic._vec(T, 'Vector3', axis), roll=0.0, pitch=0.0,
-                        yaw=0.0, status=0 if k < N_INIT else 1, status_message='',
+                        yaw=0.0, status=status, valid=status == 1, status_message='',
                         filter='team', residual_rms=0.0, nis=0.0, sensors_used=36,
                         latency=0.001, compute_time=0.0005)))
     return out
@@ -55,9 +57,9 @@ def test_metrics_of_known_offsets(bag, run):
     ev = eval_run.evaluate(bag, steady_after=1.0, path='line')
     m = ev.metrics
     K = len(run.t)
-    assert m['samples'] == K and m['valid'] == K - N_INIT
+    assert m['samples'] == K and m['valid'] == K - N_INIT - len(BAD)    # by the valid flag
     tr = m['truth']
-    assert tr['matched'] == K - N_INIT
+    assert tr['matched'] == K - N_INIT - len(BAD)
     assert tr['position_error_mm']['mean'] == pytest.approx(1e3 * np.linalg.norm(OFFSET), abs=1e-9)
     assert tr['position_error_mm']['std'] == pytest.approx(0.0, abs=1e-9)
     assert tr['rotation_error_deg']['mean'] == pytest.approx(math.degrees(TILT), abs=1e-6)
@@ -72,6 +74,16 @@ def test_metrics_of_known_offsets(bag, run):
     assert pa['lateral_offset_mm']['mean'] == pytest.approx(1e3 * math.hypot(dy, OFFSET[2]), abs=1e-6)
     assert pa['axis_error_deg']['mean'] == pytest.approx(math.degrees(TILT), abs=1e-6)
     assert m['first_valid_s'] == pytest.approx(N_INIT * 0.01, abs=1e-6)
+
+
+def test_a_bag_without_the_valid_flag_counts_by_status(bag, run):
+    """Bags recorded before ProbeState had `valid`: TRACKING and DEGRADED states count."""
+    data = eval_run.bag_read.read_bag(bag, [eval_run.PROBE_STATE])
+    est = eval_run.bag_estimates(data)
+    assert int(est.valid.sum()) == len(run.t) - N_INIT - len(BAD)
+    del data[eval_run.PROBE_STATE].fields['valid']
+    est = eval_run.bag_estimates(data)
+    assert int(est.valid.sum()) == len(run.t) - N_INIT
 
 
 def test_relocalization_tracks_the_synthetic_capsule(bag, run):

@@ -46,3 +46,16 @@ def test_awaits_a_newer_pose_only_while_the_stream_is_alive():
     assert not track.awaits(0.99)                      # older sample: interpolated/held
     assert track.awaits(1.004)                         # newer than every pose
     assert not track.awaits(1.25)                      # stream 250 ms old: stale, no wait
+
+
+def test_clear_forgets_every_pose_so_an_earlier_stamp_is_accepted():
+    track = ActuatorTrack(0.2)
+    for k in range(3):
+        track.add(10.0 + 0.01 * k, np.array([0.0, 0.0, 0.3]), np.eye(3))
+    assert track.newest_stamp == pytest.approx(10.02)
+    with pytest.raises(ValueError):
+        track.add(1.0, np.zeros(3), np.eye(3))
+    track.clear()
+    assert track.newest_stamp is None and track.at(1.0) is None
+    track.add(1.0, np.zeros(3), np.eye(3))
+    assert track.at(1.0)[0] == 1.0

@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
 
-from matatee_core.loc_background import BackgroundAccumulator, check_array_sample
+from loc_helpers import SENSORS
+from matatee_core.field_dipole import dipole_field
+from matatee_core.loc_background import (BackgroundAccumulator, BackgroundLimits, check_array_sample,
+                                         implausible_background)
 
 
 def _samples(n_frames=50, n=6, seed=0):
@@ -93,3 +96,54 @@ def test_check_array_sample_allows_nan_only_in_flagged_sensors():
     assert s.tolist() == [0, 2, 0, 0]
     with pytest.raises(ValueError):
         check_array_sample(f, None, 4)
+
+
+EARTH = np.array([0.0, 2.2e-5, -4.3e-5])
+
+
+def _background(extra=None, noise=3e-7, n=36, frames=100, seed=5):
+    """A collected background: the Earth field + sensor offsets (+-6 uT, IIS2MDC typical) +
+    noise, plus an `extra` field (N, 3) or a function of the frame index."""
+    rng = np.random.default_rng(seed)
+    offsets = rng.uniform(-6e-6, 6e-6, (n, 3))
+    acc = BackgroundAccumulator(n, frames)
+    for k in range(frames):
+        f = EARTH + offsets + rng.normal(0, noise, (n, 3))
+        if extra is not None:
+            f = f + (extra(k) if callable(extra) else extra)
+        acc.add(f)
+    return acc, EARTH + offsets
+
+
+def _capsule_at(p, moment=(0.0, 0.0, -3.8)):
+    return dipole_field(SENSORS, np.asarray(p, float), np.asarray(moment, float))
+
+
+def test_a_plain_background_is_plausible():
+    acc, previous = _background()
+    assert implausible_background(acc, BackgroundLimits(), EARTH, previous + 2e-6) == []
+    assert implausible_background(acc, BackgroundLimits(), None, None) == []
+
+
+def test_a_magnet_nearby_makes_the_background_implausible():
+    """A capsule 0.2 m above the array adds ~100 uT under it: far from the Earth field and
+    from the previous background; the message names the sensors and the numbers."""
+    clean, previous = _background()
+    acc, _ = _background(_capsule_at([0.06, 0.06, 0.2]))
+    problems = implausible_background(acc, BackgroundLimits(), EARTH, previous)
+    assert len(problems) == 2
+    assert problems[0].startswith('far from the previous background (limit 10 uT): sensor ')
+    assert problems[1].startswith('far from the Earth field (limit 25 uT): sensor ')
+    assert ' uT' in problems[0] and 'more' in problems[0]
+
+
+def test_a_field_changing_during_the_window_is_implausible():
+    drift = lambda k: _capsule_at([0.0, 0.0, 0.4 + 0.002 * k])        # a magnet moving away
+    acc, previous = _background(drift)
+    problems = implausible_background(acc, BackgroundLimits(), None, None)
+    assert len(problems) == 1 and problems[0].startswith('too variable over the window (std) (limit 1.5 uT)')
+
+
+def test_background_limits_are_checked():
+    with pytest.raises(ValueError, match='max_std'):
+        BackgroundLimits(max_std=0.0)

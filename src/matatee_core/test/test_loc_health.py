@@ -214,15 +214,109 @@ def test_malformed_inputs_raise_and_leave_state_unchanged(solver):
 
 
 def test_health_monitor_timing():
-    m = HealthMonitor(HealthConfig(lost_timeout=0.3), 'team')
+    m = HealthMonitor(HealthConfig(lost_timeout=0.3, recovery_time=0.1))
     assert m.status == Status.INITIALIZING
-    assert m.on_update(0.0, 'bad') == Status.INITIALIZING   # not tracking yet: no-op
+    assert m.on_update(0.0, ('bad',)) == Status.INITIALIZING   # not tracking yet: no-op
     m.on_reinit(0.0, True)
-    assert m.on_update(0.1, 'bad') == Status.TRACKING
-    assert m.on_update(0.2, '') == Status.TRACKING           # a good update resets the timer
-    assert m.on_update(0.3, 'bad') == Status.TRACKING
-    assert m.on_update(0.59, 'bad') == Status.TRACKING
-    assert m.on_update(0.6, 'bad') == Status.LOST
-    assert m.judge(True, 30.0, 3, 10) == ''
-    assert 'NIS' in m.judge(True, 300.0, 3, 10)
-    assert 'sensors' in m.judge(True, 1.0, 3, 2)
+    assert m.on_update(0.1, ('bad',)) == Status.TRACKING and m.recovering
+    assert m.on_update(0.2, ()) == Status.TRACKING and m.recovering   # one pass: still recovering
+    assert m.on_update(0.31, ()) == Status.TRACKING and not m.recovering   # 0.11 s of passes: clean
+    assert m.on_update(0.4, ('bad',)) == Status.TRACKING
+    assert m.on_update(0.69, ('bad',)) == Status.TRACKING
+    assert m.on_update(0.71, ('bad',)) == Status.LOST
+    assert 'bad' in m.reason and 'LOST' in m.reason
+
+
+EARTH_BG = EARTH[None, :].repeat(36, 0)
+
+
+def test_estimate_outside_the_workspace_is_degraded_from_the_global_fix_on(solver):
+    """The LS search covers the workspace plus a margin; a fix in the margin starts tracking
+    but is never valid (no silent margin), says why at once and goes LOST on time."""
+    cfg = HealthConfig(lost_timeout=0.2)
+    pl = LocalizationPipeline(SENSORS, MOMENT, background=EARTH_BG, health=cfg, ls_solver=solver)
+    rig = Rig(pl, seed=7)
+    rig.offsets[:] = 0.0
+    below = (np.array([0.02, -0.03, 0.035]), 0.35, -0.25, 1.2)   # z 15 mm under the 50 mm floor
+    es = [rig.step(pose=below) for _ in range(30)]
+    first = es[0]
+    assert first.source == 'ls_init' and first.status == 'TRACKING'
+    assert not first.valid and first.reported_status == 'DEGRADED'
+    assert 'outside the probe workspace (z = 35 mm)' in first.reason
+    assert np.linalg.norm(first.position - below[0]) < 1e-3    # the fix itself is right
+    assert not any(e.valid for e in es)
+    lost = next(e for e in es if e.status == 'LOST')
+    assert lost.t - first.t <= cfg.lost_timeout + 1e-9
+
+
+def test_an_estimate_crossing_the_workspace_edge_reaches_lost(solver):
+    """In and out of the workspace (3 samples each): the passing updates between failures do
+    not restart the LOST clock, and none of them is valid (recovering)."""
+    cfg = HealthConfig()            # lost_timeout 0.3 s, recovery_time 0.1 s
+    pl = LocalizationPipeline(SENSORS, MOMENT, filter='ls', background=EARTH_BG, health=cfg,
+                              ls_solver=solver)
+    rig = Rig(pl, seed=8)
+    rig.offsets[:] = 0.0
+    inside = (np.array([0.235, 0.05, 0.1]), 0.35, -0.25, 1.2)
+    outside = (np.array([0.265, 0.05, 0.1]), 0.35, -0.25, 1.2)
+    for _ in range(5):
+        assert rig.step(pose=inside).valid
+    t_out = rig.t
+    es = [rig.step(pose=outside if (k // 3) % 2 == 0 else inside) for k in range(40)]
+    assert not any(e.valid for e in es)
+    assert any('recovering from "outside the probe workspace' in e.reason for e in es)
+    lost = next(e for e in es if e.status == 'LOST')
+    assert lost.t - t_out <= cfg.lost_timeout + 1e-9
+    back = [rig.step(pose=inside) for _ in range(30)]       # inside for good: valid again
+    assert back[-1].valid and back[-1].reported_status == 'TRACKING'
+
+
+def test_inconsistent_global_fix_is_not_valid(solver):
+    """The NIS test applies from the first sample: a field ten times noisier than the filter's
+    model fails it at the LS fix already."""
+    pl = LocalizationPipeline(SENSORS, MOMENT, background=EARTH_BG, ls_solver=solver)
+    rig = Rig(pl, seed=9, noise=10 * SIGMA)
+    rig.offsets[:] = 0.0
+    first = rig.step()
+    assert first.source == 'ls_init' and not first.valid
+    assert first.reported_status == 'DEGRADED' and 'NIS/dof' in first.reason
+
+
+def test_valid_only_after_recovery_time_of_passing_updates(solver):
+    cfg = HealthConfig(lost_timeout=1.0, recovery_time=0.1)
+    pl = LocalizationPipeline(SENSORS, MOMENT, background=EARTH_BG, health=cfg, ls_solver=solver)
+    rig = Rig(pl, seed=10)
+    rig.offsets[:] = 0.0
+    for _ in range(5):
+        assert rig.step().valid
+    bad = rig.step(invalid=range(30))                         # 6 sensors: a failure
+    assert not bad.valid and 'usable sensors' in bad.reason
+    after = [rig.step() for _ in range(15)]
+    first = next(i for i, e in enumerate(after) if e.valid)
+    assert after[first].t - after[0].t >= cfg.recovery_time - 1e-9
+    assert first <= round(cfg.recovery_time / DT) + 1
+    assert all('recovering' in e.reason for e in after[:first])
+
+
+@pytest.mark.parametrize('stream', ['array', 'imu'])
+def test_time_going_back_restarts_the_pipeline(stream, solver):
+    """A jump back beyond time_jump_tolerance: no sample is refused as 'before the previous';
+    the filter and all time state restart and tracking resumes on the new timeline."""
+    pl = LocalizationPipeline(SENSORS, MOMENT, background=EARTH_BG, ls_solver=solver,
+                              actuator=ACTUATOR)              # time_jump_tolerance 0.1 s
+    rig = Rig(pl, seed=11, actuator=True)
+    rig.offsets[:] = 0.0
+    rig.t = 100.0
+    for _ in range(10):
+        assert rig.step().valid
+    rig.t = 5.0
+    if stream == 'imu':
+        pl.on_imu(rig.t, specific_force(*POSE[1:]), np.zeros(3), POSE[1], POSE[2])
+        assert pl.status == 'INITIALIZING' and pl._actuator is None and pl._t_array is None
+    es = [rig.step() for _ in range(10)]
+    assert pl.time_resets == 1 and 'before the previous one' in pl.last_time_reset
+    assert es[0].source == 'ls_init' and es[-1].valid
+    assert np.linalg.norm(es[-1].position - POSE[0]) < 3e-4
+    with pytest.raises(ValueError, match='before the previous'):   # a small step back is refused
+        pl.on_array(rig.t - 0.05, EARTH_BG)
+    assert pl.time_resets == 1

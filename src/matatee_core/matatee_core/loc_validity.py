@@ -1,0 +1,209 @@
+"""What makes a localization estimate valid: the one definition (docs/validity.md).
+
+An estimate is valid when the pipeline is TRACKING and every rule below passes for this
+update, and no failure is still being recovered from (`recovery_time`). Each rule is a small
+function returning '' when it passes, else why not in words (what /probe/state's
+status_message and /diagnostics carry):
+
+- sensors_rule: at least min_sensors sensors went into the update;
+- update_rule: the filter accepted the update (not gated, innovation covariance usable);
+- workspace_rule: the position lies inside the probe workspace (rig.yaml probe_workspace),
+  no margin;
+- covariance_rule: the covariance is finite, symmetric and positive definite, and its
+  position block's largest standard deviation is at most max_position_std;
+- residual_rule: |z - h(x)| / |z| <= max_relative_residual (the dipole explains the field);
+- nis_rule: NIS / dof <= max_nis_per_dof (the innovation is consistent with the filter's
+  own uncertainty).
+
+`HealthConfig` holds every threshold; `ValidityRules` applies them to one update's
+`UpdateFacts`; `reported_status` is the status a consumer sees. ROS-free and pure: the
+pipeline (loc_health) gathers the facts, this module judges them.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .validate import nonneg, positive
+
+__all__ = ['HealthConfig', 'UpdateFacts', 'ValidityRules', 'DEFAULT_NIS_PER_DOF',
+           'sensors_rule', 'update_rule', 'workspace_rule', 'covariance_rule',
+           'residual_rule', 'nis_rule', 'is_valid', 'reported_status', 'time_went_back']
+
+#: NIS / dof limit per filter when HealthConfig.max_nis_per_dof is None, each relative to the
+#: filter's own noise model. team: the model is the real noise; a consistent update gives ~1
+#: and 10 is far in the chi-square tail at any dof. paper: N = (1e-5 T)^2 I is ~1100x the real
+#: noise variance, so consistent updates give 0.001-0.05 (fixed_points); 1 = innovations as
+#: large as its own assumed 10 uT noise (the former 1000, 316 uT RMS, tested nothing: the
+#: filter stayed valid metres off). ls: no prior, hence no innovation test (inf).
+DEFAULT_NIS_PER_DOF = {'team': 10.0, 'paper': 1.0, 'ls': math.inf}
+
+
+@dataclass(frozen=True)
+class HealthConfig:
+    """Thresholds of the validity rules and of the status machine (docs/validity.md).
+
+    lost_timeout (s): how long the estimate may stay not valid (failing, or recovering from
+        a failure) while TRACKING before LOST.
+    recovery_time (s): after a failure, how long every update must pass before the estimate
+        is valid again (and the failure run that counts toward LOST ends).
+    max_nis_per_dof: NIS / dof limit (None = DEFAULT_NIS_PER_DOF of the filter).
+    max_relative_residual: |z - h(x)| / |z| limit after the update.
+    max_position_std (m): limit on the largest position standard deviation of the
+        covariance (sqrt of the largest eigenvalue of its 3 x 3 position block).
+    min_sensors: fewer sensors in an update is a failure.
+    imu_timeout, actuator_timeout (s): older inputs mark the state DEGRADED (still valid
+        when every rule passes: the rules measure what the stale input does to the fit).
+    reinit_interval (s): minimum time between global LS attempts while not tracking.
+    time_jump_tolerance (s): an input stamp more than this before its stream's previous one
+        means time went backwards (the pipeline restarts on the new timeline); less is an
+        out-of-order sample, refused.
+    """
+    lost_timeout: float = 0.3
+    recovery_time: float = 0.1
+    max_nis_per_dof: float = None
+    max_relative_residual: float = 0.7
+    max_position_std: float = 0.02
+    min_sensors: int = 8
+    imu_timeout: float = 0.1
+    actuator_timeout: float = 0.2
+    reinit_interval: float = 0.1
+    time_jump_tolerance: float = 0.1
+
+    def __post_init__(self):
+        for name in ('lost_timeout', 'recovery_time', 'imu_timeout', 'actuator_timeout',
+                     'reinit_interval', 'time_jump_tolerance'):
+            nonneg(getattr(self, name), f'HealthConfig.{name}')
+        for name in ('max_relative_residual', 'max_position_std'):
+            positive(getattr(self, name), f'HealthConfig.{name}')
+        if self.max_nis_per_dof is not None:
+            positive(self.max_nis_per_dof, 'HealthConfig.max_nis_per_dof', allow_inf=True)
+        if int(self.min_sensors) < 3:
+            raise ValueError(f'HealthConfig.min_sensors must be >= 3, got {self.min_sensors!r}')
+
+
+@dataclass(frozen=True)
+class UpdateFacts:
+    """What one update (a filter step or a global LS fix) produced, for the rules.
+
+    position (3,) m in {W}; covariance (4, 4) of [x y z yaw] (m^2, rad^2); sensors_used;
+    accepted / rejection: the filter's verdict and its reason; nis, dof: normalized
+    innovation squared (NaN when the filter has none) and its degrees of freedom;
+    relative_residual: |z - h(x)| / |z| after the update (NaN when not computable).
+    """
+    position: np.ndarray
+    covariance: np.ndarray
+    sensors_used: int
+    accepted: bool = True
+    rejection: str = ''
+    nis: float = math.nan
+    dof: int = 0
+    relative_residual: float = math.nan
+
+
+def sensors_rule(sensors_used, min_sensors):
+    if sensors_used < min_sensors:
+        return f'{sensors_used} usable sensors < min_sensors {min_sensors}'
+    return ''
+
+
+def update_rule(accepted, rejection=''):
+    if not accepted:
+        return 'update rejected' + (f': {rejection}' if rejection else '')
+    return ''
+
+
+def workspace_rule(position, lo, hi):
+    """The position (m, {W}) must lie in the box [lo, hi] (m) on every axis."""
+    p = np.asarray(position, dtype=float)
+    if not np.isfinite(p).all():
+        return 'position not finite'
+    below, above = p < np.asarray(lo, float), p > np.asarray(hi, float)
+    if below.any() or above.any():
+        axes = ', '.join(f'{"xyz"[i]} = {1e3 * p[i]:.0f} mm' for i in np.flatnonzero(below | above))
+        return f'outside the probe workspace ({axes})'
+    return ''
+
+
+def covariance_rule(covariance, max_position_std):
+    """Finite, symmetric, positive definite (Cholesky of the correlation matrix, so the
+    test does not depend on m vs rad scales), position std at most max_position_std (m).
+    The yaw variance is not bounded: yaw is unobservable when the magnet axis is vertical."""
+    P = np.asarray(covariance, dtype=float)
+    if P.shape != (4, 4) or not np.isfinite(P).all():
+        return 'covariance not finite'
+    d = np.diag(P)
+    if not np.all(d > 0) or not np.allclose(P, P.T, rtol=1e-6, atol=0.0):
+        return 'covariance not positive definite'
+    s = np.sqrt(d)
+    try:
+        np.linalg.cholesky(P / np.outer(s, s))
+    except np.linalg.LinAlgError:
+        return 'covariance not positive definite'
+    std = math.sqrt(max(float(np.linalg.eigvalsh(P[:3, :3]).max()), 0.0))
+    if std > max_position_std:
+        return f'position std {1e3 * std:.3g} mm > max_position_std {1e3 * max_position_std:.3g} mm'
+    return ''
+
+
+def residual_rule(relative_residual, max_relative_residual):
+    if not math.isfinite(relative_residual):
+        return 'relative residual not finite'
+    if relative_residual > max_relative_residual:
+        return f'relative residual {relative_residual:.3g} > {max_relative_residual:.3g}'
+    return ''
+
+
+def nis_rule(nis, dof, max_nis_per_dof):
+    if not math.isfinite(max_nis_per_dof):
+        return ''
+    if not math.isfinite(nis) or dof <= 0:
+        return 'NIS not finite'
+    if nis / dof > max_nis_per_dof:
+        return f'NIS/dof {nis / dof:.3g} > {max_nis_per_dof:.3g}'
+    return ''
+
+
+class ValidityRules:
+    """The rules with their thresholds: config (HealthConfig), the probe workspace
+    lo/hi (m, {W}) and the filter's name (for the default NIS limit)."""
+
+    def __init__(self, config, workspace_lo, workspace_hi, filter_name):
+        self.config = config
+        self.workspace_lo = np.asarray(workspace_lo, dtype=float)
+        self.workspace_hi = np.asarray(workspace_hi, dtype=float)
+        self.max_nis_per_dof = (config.max_nis_per_dof if config.max_nis_per_dof is not None
+                                else DEFAULT_NIS_PER_DOF[filter_name])
+
+    def failures(self, facts: UpdateFacts):
+        """The failed rules' reasons, in the order of the module docstring; () = passes."""
+        c = self.config
+        found = (sensors_rule(facts.sensors_used, c.min_sensors),
+                 update_rule(facts.accepted, facts.rejection),
+                 workspace_rule(facts.position, self.workspace_lo, self.workspace_hi),
+                 covariance_rule(facts.covariance, c.max_position_std),
+                 residual_rule(facts.relative_residual, c.max_relative_residual),
+                 nis_rule(facts.nis, facts.dof, self.max_nis_per_dof))
+        return tuple(r for r in found if r)
+
+
+def is_valid(status, failures, recovering):
+    """Valid: TRACKING, no rule failed on this update, no failure still being recovered from."""
+    return status == 'TRACKING' and not failures and not recovering
+
+
+def reported_status(status, valid, degraded):
+    """The status a consumer sees (ProbeState.STATUS_*): TRACKING only when valid and no
+    input is stale; a TRACKING estimate that is not valid or has a stale input is DEGRADED."""
+    if status == 'TRACKING' and (not valid or degraded):
+        return 'DEGRADED'
+    return status
+
+
+def time_went_back(t, previous, tolerance):
+    """Whether stamp t (s) is more than tolerance (s) before the previous stamp of its stream
+    (None: none yet): time went backwards (a restarted /clock, a replayed bag, another
+    publisher), and the filter must start again on the new timeline."""
+    return previous is not None and t < previous - tolerance
