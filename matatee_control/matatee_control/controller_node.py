@@ -177,7 +177,8 @@ class ControllerNode(Node):
         self._throttle = diagnostics.Throttle(2.0)
         self.counts = {k: 0 for k in ('states', 'states_rejected', 'targets', 'targets_rejected',
                                       'targets_refused', 'poses', 'poses_rejected', 'estop_true',
-                                      'estop_false_ignored', 'commands', 'cycle_errors', 'clock_jumps_back')}
+                                      'estop_false_ignored', 'commands', 'cycle_errors', 'clock_jumps_back',
+                                      'inputs_before_clock')}
         self.transition_counts = Counter()       # 'HOLD' -> transitions into HOLD, ...
         self.transition_reasons = Counter()      # reason kind of each transition into HOLD or ESTOP
         self._transition_log = diagnostics.Throttle(p.transition_log_period)
@@ -285,6 +286,8 @@ class ControllerNode(Node):
 
     def _on_state(self, msg):
         now = self._now()
+        if not self._clock_started(now):
+            return
         try:
             if msg.header.frame_id not in ('', topics.WORLD_FRAME):
                 raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
@@ -315,6 +318,8 @@ class ControllerNode(Node):
 
     def _on_target(self, msg):
         now = self._now()
+        if not self._clock_started(now):
+            return
         try:
             if msg.header.frame_id not in ('', topics.WORLD_FRAME):
                 raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
@@ -334,6 +339,8 @@ class ControllerNode(Node):
 
     def _on_pose(self, msg):
         now = self._now()
+        if not self._clock_started(now):
+            return
         try:
             if msg.header.frame_id not in ('', topics.WORLD_FRAME):
                 raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
@@ -349,6 +356,14 @@ class ControllerNode(Node):
             self.counts['poses'] += 1
             self._t_pose = now
         self._check(now)
+
+    def _clock_started(self, now):
+        """False while a sim-time clock reads 0 (no /clock yet): no input can be judged for age,
+        so none is taken (the loop stays in HOLD), counted, not logged as an error."""
+        if now > 0.0:
+            return True
+        self.counts['inputs_before_clock'] += 1
+        return False
 
     def _check(self, now):
         """The safety rules on an input that is not a state: a hold the moment one fails."""
