@@ -125,7 +125,7 @@ class LocalizationNode(Node):
                                    min_sensors=P.min_sensors, imu_timeout=P.imu_timeout,
                                    actuator_timeout=P.actuator_timeout,
                                    max_relative_residual=P.max_relative_residual,
-                                   max_nis_per_dof=P.max_nis_per_dof or None,
+                                   max_nis_per_dof=P.max_nis_per_dof,
                                    max_position_std=P.max_position_std, reinit_interval=P.reinit_interval,
                                    time_jump_tolerance=P.time_jump_tolerance)
         self.background_limits = BackgroundLimits(P.background_max_change, P.background_max_earth_deviation,

@@ -49,7 +49,7 @@ class HealthConfig:
         a failure) while TRACKING before LOST.
     recovery_time (s): after a failure, how long every update must pass before the estimate
         is valid again (and the failure run that counts toward LOST ends).
-    max_nis_per_dof: NIS / dof limit (None = DEFAULT_NIS_PER_DOF of the filter).
+    max_nis_per_dof: NIS / dof limit (None or 0 = DEFAULT_NIS_PER_DOF of the filter).
     max_relative_residual: |z - h(x)| / |z| limit after the update.
     max_position_std (m): limit on the largest position standard deviation of the
         covariance (sqrt of the largest eigenvalue of its 3 x 3 position block).
@@ -78,8 +78,10 @@ class HealthConfig:
             nonneg(getattr(self, name), f'HealthConfig.{name}')
         for name in ('max_relative_residual', 'max_position_std'):
             positive(getattr(self, name), f'HealthConfig.{name}')
-        if self.max_nis_per_dof is not None:
+        if self.max_nis_per_dof:
             positive(self.max_nis_per_dof, 'HealthConfig.max_nis_per_dof', allow_inf=True)
+        elif self.max_nis_per_dof is not None:
+            nonneg(self.max_nis_per_dof, 'HealthConfig.max_nis_per_dof')
         if int(self.min_sensors) < 3:
             raise ValueError(f'HealthConfig.min_sensors must be >= 3, got {self.min_sensors!r}')
 
@@ -174,8 +176,7 @@ class ValidityRules:
         self.config = config
         self.workspace_lo = np.asarray(workspace_lo, dtype=float)
         self.workspace_hi = np.asarray(workspace_hi, dtype=float)
-        self.max_nis_per_dof = (config.max_nis_per_dof if config.max_nis_per_dof is not None
-                                else DEFAULT_NIS_PER_DOF[filter_name])
+        self.max_nis_per_dof = config.max_nis_per_dof or DEFAULT_NIS_PER_DOF[filter_name]
 
     def failures(self, facts: UpdateFacts):
         """The failed rules' reasons, in the order of the module docstring; () = passes."""

@@ -57,6 +57,7 @@ def test_rules_report_every_failure():
     assert [f.split(' ')[0] for f in found] == ['outside', 'position', 'relative', 'NIS/dof']
     assert rules.max_nis_per_dof == DEFAULT_NIS_PER_DOF['team']
     assert ValidityRules(HealthConfig(max_nis_per_dof=3.0), LO, HI, 'paper').max_nis_per_dof == 3.0
+    assert ValidityRules(HealthConfig(max_nis_per_dof=0.0), LO, HI, 'paper').max_nis_per_dof == 1.0
 
 
 def test_valid_and_reported_status():
@@ -76,7 +77,7 @@ def test_time_went_back():
 
 
 @pytest.mark.parametrize('field, value', [('recovery_time', -1.0), ('max_position_std', 0.0),
-                                          ('time_jump_tolerance', math.inf)])
+                                          ('time_jump_tolerance', math.inf), ('max_nis_per_dof', -1.0)])
 def test_config_is_checked(field, value):
     with pytest.raises(ValueError, match=field):
         HealthConfig(**{field: value})
