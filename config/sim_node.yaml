@@ -26,6 +26,7 @@ sim_node:
     rate_factor: 1.0         # sim s per wall s (default 1.0 = real time)
     publish_clock: false     # true: publish /clock from 0 and stamp with sim time (others: use_sim_time)
     exit_on_end: false       # exit 0 when the scenario's duration has passed (bringup uses true)
+    start_after_subscriber: ""  # node whose subscriptions to the streams must be matched before the first step (bringup: recorder_node); "" = at once (default "")
     tick_period: 0.002       # s, wall period of the stepping timer (default 2 ms)
     max_lag: 0.25            # s of sim time it may fall behind real time before slowing sim time
     # Sensor error model (defaults: datasheet values).

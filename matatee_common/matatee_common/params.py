@@ -192,7 +192,7 @@ def unknown_parameters(node, params_files) -> list:
     # rclpy keeps the overrides rcl resolved for this node (files + -p) in _parameter_overrides.
     given = set(getattr(node, '_parameter_overrides', {}))
     shared = shared_parameter_keys(params_files, node.get_name())
-    declared = sorted(getattr(node, '_parameters', {}))
+    declared = sorted(node.list_parameters([], 0).names)   # depth 0: every name, nested too
     messages = []
     for key in sorted(given - shared):
         if node.has_parameter(key) or key.startswith(RCLPY_PARAMETER_PREFIXES):

@@ -51,6 +51,14 @@ def executable(package: str, name: str) -> Path:
     raise FileNotFoundError(f'{package}/{name} not installed (run colcon build; source install/setup.bash)')
 
 
+def subscriber_matched(node, publisher, node_name: str) -> bool:
+    """True once `publisher` is matched with every subscription the graph of `node` shows on
+    its topic, one of them node_name's. A publisher whose first message that node must get
+    (the recorder) waits for this: a volatile subscription gets nothing sent before the match."""
+    infos = node.get_subscriptions_info_by_topic(publisher.topic_name)
+    return any(i.node_name == node_name for i in infos) and publisher.get_subscription_count() >= len(infos)
+
+
 def missing_subscriptions(domain_id: int, node_name: str, topic_names, timeout: float, alive=None) -> list:
     """Wait until the node called `node_name` has a subscription on every topic of topic_names,
     as the graph shows it to a new participant on that domain (loopback DDS); returns the topics

@@ -5,7 +5,9 @@ with its config/<node>.yaml parameters, on a domain id of its own and loopback-o
 (launch is not available from PyPI, so this is the launch file). The recorder starts first
 and every other node only once the recorder has subscribed to every topic of the graph (its
 subscriptions seen on the graph; a recorder that does not get there within RECORDER_TIMEOUT
-fails the run loudly), so the bag has each topic from its first message. The sim ends the run: it
+fails the run loudly), and the sim's first step waits until the recorder is matched on each of
+its streams (sim_node start_after_subscriber), so the bag has each topic from its first message
+(what a publisher sends before the match never reaches a volatile subscription). The sim ends the run: it
 exits when the scenario's duration has passed. Ctrl-C (SIGINT) or SIGTERM stops every node
 in reverse order, the recorder last so the bag is closed with everything in it, and nothing
 is left running.
@@ -115,10 +117,13 @@ class Bringup:
         # errors (sim_node rig_seed) and this file is their calibration. The sim's physical truth
         # is nominal unless truth_calibration names a miscalibrated rig.
         cal = {'calibration_file': SIM_CALIBRATION}
+        # The sim's first step waits for the recorder's match on its streams: its first sample
+        # is the bag's (a sample sent before the match is not delivered).
+        start = {'start_after_subscriber': 'recorder_node'} if self.record else {}
         self.sim = self._start('matatee_sim', 'sim_node',
                                {'scenario': str(self.scenario_path), 'exit_on_end': True,
                                 'publish_clock': True, 'rate_factor': self.rate_factor, 'seed': self.seed,
-                                'truth_calibration_file': self.truth_calibration, **cal})
+                                'truth_calibration_file': self.truth_calibration, **cal, **start})
         if scn.probe.contact != 'absent':
             self._start('matatee_localization', 'localization_node', {'filter': self.filter, **cal})
         if scn.actuator.drive == 'controller':

@@ -34,6 +34,7 @@ from matatee_common import conversions as cv
 from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file
+from matatee_common.processes import subscriber_matched
 from matatee_core import calib_file
 from matatee_core import config as core_config
 from matatee_core import sim_scenarios, sim_world
@@ -63,6 +64,9 @@ class SimNode(Node):
         P.declare('rate_factor', 1.0, 'sim seconds per wall second (1 = real time)', lo=0.05, hi=100.0)
         P.declare('publish_clock', False, 'publish /clock from 0 (others need use_sim_time:=true)', read_only=True)
         P.declare('exit_on_end', False, 'exit when the scenario duration has passed', read_only=True)
+        P.declare('start_after_subscriber', '', 'node (bringup: recorder_node) whose subscriptions to the sim\'s '
+                  'streams must be matched before the first step, so it gets every sample; "" = start at once',
+                  read_only=True)
         P.declare('tick_period', 0.002, 's, wall period of the stepping timer', lo=0.0005, hi=0.05, read_only=True)
         P.declare('max_lag', 0.25, 's of sim time the sim may fall behind before it skips ahead (and says so)',
                   lo=0.01, hi=5.0)
@@ -130,6 +134,9 @@ class SimNode(Node):
         self._clock_t = -1.0
         self.ended = False
         self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
+        self.streams = [p for p in (self.pub_field, self.pub_imu, self.pub_actuator, self.pub_truth,
+                                    self.pub_clock) if p is not None]
+        self.waiting_for = P.start_after_subscriber
         self.timer = self.create_timer(P.tick_period, self.tick)
         self.get_logger().info(
             f'scenario {self.scenario.name!r}: {self.scenario.description} ({self.scenario.duration:g} s, '
@@ -225,7 +232,7 @@ class SimNode(Node):
 
     # ---------------------------------------------------------------- stepping
     def tick(self):
-        if self.ended:
+        if self.ended or (self.waiting_for and not self._subscriber_ready()):
             return
         P = self.params
         target = (time.monotonic() - self.wall0) * P.rate_factor + self.sim_offset
@@ -247,6 +254,18 @@ class SimNode(Node):
             self._publish_clock(self.world.t)
         if self.world.t >= self.scenario.duration - 1e-9:
             self._end()
+
+    def _subscriber_ready(self) -> bool:
+        """start_after_subscriber matched on every stream: sim time starts now."""
+        pending = [p.topic_name for p in self.streams if not subscriber_matched(self, p, self.waiting_for)]
+        if pending:
+            if self.throttle('start'):
+                self.get_logger().info(f'waiting for {self.waiting_for} on {pending} before the first step')
+            return False
+        self.get_logger().info(f'{self.waiting_for} subscribed to every stream: starting')
+        self.waiting_for = ''
+        self.wall0 = time.monotonic()
+        return True
 
     def _publish_clock(self, t):
         if t > self._clock_t:

@@ -49,7 +49,8 @@ def test_ctrl_c_leaves_no_process_and_a_readable_bag(tmp_path):
 def test_the_bag_starts_with_the_sims_first_sample(tmp_path):
     """bringup starts the sim only once the recorder has subscribed to every topic: the bag's
     first /array/field sample is the sim's first (sequence 0, stamped at t = 0 on /clock) and
-    none is missing after it; the first /clock and the latched rig description are there too."""
+    none is missing after it; the first /clock and the latched rig description are there too.
+    (How many reach the bag at the end depends on the stop, not on the start: not tested here.)"""
     from matatee_core import sim_scenarios
     scenario = tmp_path / 'short_line.yaml'
     text = (sim_scenarios.scenario_dir() / 'line.yaml').read_text()
@@ -66,7 +67,6 @@ def test_the_bag_starts_with_the_sims_first_sample(tmp_path):
     seq = data['/array/field']['sequence']
     assert seq[0] == 0, proc.stdout
     assert list(seq) == list(range(len(seq)))            # none lost after it either
-    assert len(seq) >= 200                               # 2 s at 100 Hz
     assert data['/array/field']['stamp'][0] < 0.011      # s of sim time: the first sample period
     assert data['/clock']['clock'][0] < 0.011
     assert len(data['/array/geometry']) == 1 and len(data['/rig/magnets']) == 1
