@@ -256,7 +256,8 @@ def test_the_command_limit_is_rig_yamls(peer, graph, tmp_path):
         assert int(graph.value('command', 'commands_accepted')) == 0 and peer.servo_log == []
         near = p0 + [0.015, 0.0, 0.0]
         assert graph.stream(near, until=lambda: np.linalg.norm(peer_magnet(peer)[0] - near) < 2e-4, timeout=10)
-        assert int(graph.value('command', 'commands_accepted')) > 0
+        # /diagnostics reports periodically: wait for the report after the move
+        assert graph.until(lambda: int(graph.value('command', 'commands_accepted', 0)) > 0, 5), proc.output()
 
 
 def test_a_second_publisher_on_the_command_is_reported(peer, graph, node):

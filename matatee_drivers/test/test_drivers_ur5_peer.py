@@ -117,6 +117,10 @@ def test_protective_stop_blocks_servol_until_the_script_is_uploaded_again(peer):
         while not r.isProtectiveStopped() and time.monotonic() < deadline:
             time.sleep(0.01)
         out['pstop_seen'] = r.isProtectiveStopped()
+        # the control interface's program state may trail the receive interface by a cycle
+        # on a loaded machine: wait for it (deadline-bounded), then record it
+        while c.isProgramRunning() and time.monotonic() < deadline:
+            time.sleep(0.01)
         out['running_in_pstop'] = c.isProgramRunning()
         out['servo_in_pstop'] = c.servoL(pose, 0.3, 0.6, 0.008, 0.1, 300)
         print('TRIED', flush=True)
