@@ -18,12 +18,19 @@ SIM = ('matatee_sim', 'sim_node')
 TRAJECTORY = ('matatee_control', 'trajectory_node')
 
 
-def start_failure(node, ros_args, timeout=120.0):
+@pytest.fixture(scope='module')
+def domain():
+    """One domain id for every start of this module (a machine has 90): each node stops before
+    it talks to anyone."""
+    return testing.fresh_domain_id()
+
+
+def start_failure(domain, node, ros_args, timeout=120.0):
     """(exit status, stderr) of a node started with these ROS arguments, which must stop it."""
     package, name = node
     cmd = [str(testing.executable(package, name)), '--ros-args', *ros_args]
-    proc = subprocess.run(cmd, env=testing.ros_env(testing.fresh_domain_id()), capture_output=True,
-                          text=True, timeout=timeout)
+    proc = subprocess.run(cmd, env=testing.ros_env(domain), capture_output=True, text=True,
+                          timeout=timeout)
     return proc.returncode, proc.stderr
 
 
@@ -48,22 +55,22 @@ def params_file(tmp_path, text, name='params.yaml'):
     (LOCALIZATION, 'lost_timout', 'lost_timeout'),
     (SIM, 'rate_facter', 'rate_factor'),
 ])
-def test_an_undeclared_key_under_the_node_name_stops_it(tmp_path, node, typo, nearest):
+def test_an_undeclared_key_under_the_node_name_stops_it(domain, tmp_path, node, typo, nearest):
     path = params_file(tmp_path, f'{node[1]}:\n  ros__parameters:\n    {typo}: 0.5\n')
-    assert_configuration_error(*start_failure(node, ['--params-file', path]),
+    assert_configuration_error(*start_failure(domain, node, ['--params-file', path]),
                                f"unknown parameter '{typo}'", f"nearest declared: '{nearest}'")
 
 
-def test_an_undeclared_key_under_a_namespaced_or_nested_entry_stops_it(tmp_path):
+def test_an_undeclared_key_under_a_namespaced_or_nested_entry_stops_it(domain, tmp_path):
     for text in ('/**/controller_node:\n  ros__parameters:\n    team:\n      kp_z: 1.0\n',
                  '/:\n  controller_node:\n    ros__parameters:\n      team:\n        kp_z: 1.0\n'):
         path = params_file(tmp_path, text)
-        assert_configuration_error(*start_failure(CONTROLLER, ['--params-file', path]),
+        assert_configuration_error(*start_failure(domain, CONTROLLER, ['--params-file', path]),
                                    "unknown parameter 'team.kp_z'")
 
 
-def test_an_undeclared_key_on_the_command_line_stops_it():
-    assert_configuration_error(*start_failure(LOCALIZATION, ['-p', 'min_sensor:=8']),
+def test_an_undeclared_key_on_the_command_line_stops_it(domain):
+    assert_configuration_error(*start_failure(domain, LOCALIZATION, ['-p', 'min_sensor:=8']),
                                "unknown parameter 'min_sensor'", "nearest declared: 'min_sensors'")
 
 
@@ -101,11 +108,11 @@ def test_a_key_under_the_wildcard_is_shared_and_does_not_stop_the_node(tmp_path)
     ('controller_node:\n  ros__parameters:\n    kp: [1, 2\n', ['invalid YAML']),   # YAML syntax
     ('controller_node:\n  state_timeout: 0.1\n', ['ros__parameters']),       # not a params file
 ])
-def test_a_missing_or_malformed_params_file(tmp_path, text, named):
+def test_a_missing_or_malformed_params_file(domain, tmp_path, text, named):
     path = tmp_path / 'controller.yaml'
     if text is not None:
         path.write_text(text)
-    assert_configuration_error(*start_failure(CONTROLLER, ['--params-file', str(path)]),
+    assert_configuration_error(*start_failure(domain, CONTROLLER, ['--params-file', str(path)]),
                                str(path), *named)
 
 
@@ -119,19 +126,19 @@ def test_a_missing_or_malformed_params_file(tmp_path, text, named):
     (SIM, {'truth_calibration_file': '{missing}'}),
     (TRAJECTORY, {'path': 'centreline', 'centreline_file': '{missing}'}),
 ])
-def test_a_file_that_cannot_be_read(tmp_path, node, params):
+def test_a_file_that_cannot_be_read(domain, tmp_path, node, params):
     files = {'missing': str(tmp_path / 'no_such_file.yaml'), 'garbage': str(tmp_path / 'garbage.npz')}
     (tmp_path / 'garbage.npz').write_bytes(b'not an npz archive\n')
     args = []
     for key, value in params.items():
         args += ['-p', f'{key}:={value.format(**files)}']
     named = [v.format(**files) for v in params.values() if v.startswith('{')]
-    assert_configuration_error(*start_failure(node, args), *named)
+    assert_configuration_error(*start_failure(domain, node, args), *named)
 
 
-def test_a_scenario_whose_centreline_is_missing(tmp_path):
+def test_a_scenario_whose_centreline_is_missing(domain, tmp_path):
     """The sim's scenario names its own file (the tube's centreline), relative to itself."""
     from matatee_core import sim_scenarios
     text = (sim_scenarios.scenario_dir() / 'esophagus.yaml').read_text()
     scenario = params_file(tmp_path, text.replace('../esophagus_centreline.csv', 'gone.csv'), 'esophagus.yaml')
-    assert_configuration_error(*start_failure(SIM, ['-p', f'scenario:={scenario}']), 'gone.csv')
+    assert_configuration_error(*start_failure(domain, SIM, ['-p', f'scenario:={scenario}']), 'gone.csv')
