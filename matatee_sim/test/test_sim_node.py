@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from rclpy.qos import HistoryPolicy, QoSProfile
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import Imu
 
@@ -26,8 +27,13 @@ def graph():
 
 
 def _collect(node, msg_type, topic, q=qos.SENSOR):
+    """Every message of a topic, with its receipt time. The listener keeps 10,000 (the
+    profile's reliability and durability): a Python test process that falls behind a 100 Hz
+    stream on a loaded machine must not drop what the sim did publish."""
     got = []
-    node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)), q)
+    keep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=q.reliability,
+                      durability=q.durability)
+    node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)), keep)
     return got
 
 
@@ -43,12 +49,17 @@ def test_sim_publishes_every_topic_and_obeys_a_command(graph):
     cmd_pub = node.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
     with testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'line'}) as sim:
         assert testing.spin_until(node, lambda: len(fields) > 20 and geom and bg and mags, 40), sim.output()
-        # Rates over a 2 s window.
+        # Rates of the sample schedule over a 2 s window, from the samples' own stamps (the
+        # median interval): what this Python listener manages to take per wall second is its
+        # own throughput on a loaded machine, not the sim's rate
         n0 = {k: len(v) for k, v in dict(f=fields, i=imus, p=poses, t=truth).items()}
         t0 = time.monotonic()
         testing.spin_until(node, lambda: time.monotonic() - t0 > 2.0, 3.0)
-        dt = time.monotonic() - t0
-        rates = {k: (len(v) - n0[k]) / dt for k, v in dict(f=fields, i=imus, p=poses, t=truth).items()}
+
+        def rate(got, n):
+            stamps = np.array([cv.stamp_to_sec(m.header.stamp) for _, m in got[n:]])
+            return 1.0 / float(np.median(np.diff(stamps)))
+        rates = {k: rate(v, n0[k]) for k, v in dict(f=fields, i=imus, p=poses, t=truth).items()}
         assert 80 < rates['f'] < 120 and 80 < rates['i'] < 120 and 80 < rates['t'] < 120, rates
         assert 100 < rates['p'] < 150, rates
         _, field, status, _ = cv.array_field_to_numpy(fields[-1][1], expected_count=36)
@@ -74,12 +85,14 @@ def test_sim_publishes_every_topic_and_obeys_a_command(graph):
         cmd_pub.publish(bad)
         cmd_pub.publish(far)
         n = len(fields)
+        # the refusals are logged when the sim's executor takes the commands (a sim catching up
+        # after its start steps first): wait for them, then for 50 more samples
+        assert testing.spin_until(node, lambda: 'refused' in sim.output() and 'NaN' in sim.output(), 10.0), \
+            sim.output()
         assert testing.spin_until(node, lambda: len(fields) > n + 50, 5.0)
         p, _ = cv.pose_to_numpy(poses[-1][1].pose)
         assert np.linalg.norm(p - goal) < 2e-3
         assert sim.alive()
-    out = sim.output()
-    assert 'refused' in out and 'NaN' in out
 
 
 def test_unknown_scenario_stops_at_start_with_its_name(graph):
