@@ -262,13 +262,42 @@ def run_node(node_class, args=None):
         unknown = unknown_parameters(node, params_files)
         if unknown:
             return _configuration_error(node_class, '; '.join(unknown))
-        rclpy.spin(node)
+        _spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         _close(node)
         rclpy.try_shutdown()
     return 0
+
+
+def _spin(node):
+    """rclpy.spin that survives a message rclpy cannot take (a publisher of another build of a
+    type with the same name deserializes to garbage, and rclpy raises RuntimeError from inside
+    the executor, outside every callback): logged (throttled), counted, and the node goes on."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from . import diagnostics
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    throttle = diagnostics.Throttle(2.0)
+    failures = 0
+    try:
+        while rclpy.ok():
+            try:
+                executor.spin_once(timeout_sec=0.5)
+            except RuntimeError as exc:
+                if not rclpy.ok():
+                    break
+                if 'Unable to convert' not in str(exc):     # not a take failure: a real error
+                    raise
+                failures += 1
+                if throttle('take'):
+                    node.get_logger().error(f'a message could not be taken and was dropped ({failures} so far; '
+                                            f'a publisher of another build of the type?): {exc}')
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
 
 
 def _close(node):

@@ -37,7 +37,8 @@ from matatee_common.params import Parameters, config_file, read_file, run_node
 from matatee_core import config as core_config
 from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack
 from matatee_core.loc_filter_team import TeamFilter
-from matatee_core.loc_background import BackgroundAccumulator, BackgroundLimits, implausible_background
+from matatee_core.loc_background import (BackgroundAccumulator, BackgroundLimits, check_array_sample,
+                                         implausible_background)
 from matatee_core.loc_health import LocalizationPipeline
 from matatee_core.loc_separation import ActuatorParams
 from matatee_core.loc_validity import HealthConfig, time_went_back
@@ -321,7 +322,10 @@ class LocalizationNode(Node):
         arrival = time.perf_counter()
         try:
             t, field, status, _ = cv.array_field_to_numpy(msg, expected_count=self.n)
-        except cv.MessageError as exc:
+            # whole-sample check first: a malformed sample must not move the stream's time
+            # (a NaN frame stamped ahead would make every good one after it "go back")
+            check_array_sample(field, status, self.n)
+        except ValueError as exc:
             return self._reject('array', exc)
         if self.calibration is not None:
             self._calibration_sample(field, status)
