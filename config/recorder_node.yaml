@@ -8,7 +8,6 @@ recorder_node:
     bag_path: ""              # full bag folder path, must not exist; overrides bag_root/scenario (default "")
     topics: ["*"]             # topics to record, names or fnmatch patterns; ["*"] = all (default ["*"])
     exclude: ["/rosout", "/parameter_events"]  # topics never recorded (default as shown)
-    subscribe_at_start: true  # subscribe at once to the graph's own topics (matatee_common.topics), before they are published (default true)
     discovery_period: 0.5     # s, how often new topics are looked for (default 0.5)
     queue_depth: 1000         # messages, KEEP_LAST depth of every subscription (default 1000)
     chunk_size: 262144        # bytes per MCAP chunk; a SIGKILL loses at most the open chunk (default 262144)

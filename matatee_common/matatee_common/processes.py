@@ -53,33 +53,55 @@ def executable(package: str, name: str) -> Path:
 
 def subscriber_matched(node, publisher, node_name: str) -> bool:
     """True once `publisher` is matched with every subscription the graph of `node` shows on
-    its topic, one of them node_name's. A publisher whose first message that node must get
-    (the recorder) waits for this: a volatile subscription gets nothing sent before the match."""
+    its topic, one of them node_name's: the graph can list a subscription before the writer
+    has matched it. A publisher whose first message that node must get (the recorder) waits
+    for this: a volatile subscription gets nothing sent before the match."""
     infos = node.get_subscriptions_info_by_topic(publisher.topic_name)
     return any(i.node_name == node_name for i in infos) and publisher.get_subscription_count() >= len(infos)
 
 
-def missing_subscriptions(domain_id: int, node_name: str, topic_names, timeout: float, alive=None) -> list:
-    """Wait until the node called `node_name` has a subscription on every topic of topic_names,
-    as the graph shows it to a new participant on that domain (loopback DDS); returns the topics
-    still without one after `timeout` s, or as soon as alive() turns false ([] = all there)."""
+def unsubscribed_topics(domain_id: int, subscriber: str, publishers, timeout: float, alive=None,
+                        exclude=()) -> list:
+    """Wait until the node `subscriber` (a recorder) has a subscription on every topic that the
+    nodes named in `publishers` publish, fnmatch patterns of `exclude` aside, as the graph shows
+    them to a new participant on that domain (loopback DDS). Returns what is still missing after
+    `timeout` s, or as soon as alive() turns false ([] = all there): topic names, or
+    '<node>: no topics yet' for a publisher the graph does not show with a topic of its own."""
     import rclpy
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'   # as every node of the run
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
     node = rclpy.create_node('matatee_graph_probe', context=context, enable_rosout=False,
                              start_parameter_services=False)
-    pending = list(topic_names)
     deadline = time.monotonic() + timeout
     try:
-        while pending and time.monotonic() < deadline and (alive is None or alive()):
-            pending = [t for t in pending
-                       if not any(i.node_name == node_name for i in node.get_subscriptions_info_by_topic(t))]
+        while True:
+            missing = _unsubscribed(node, subscriber, publishers, exclude)
+            if not missing or time.monotonic() > deadline or (alive is not None and not alive()):
+                return missing
             time.sleep(0.05)   # the graph fills from DDS discovery; nothing to spin
     finally:
         node.destroy_node()
         rclpy.shutdown(context=context)
-    return pending
+
+
+def _unsubscribed(node, subscriber, publishers, exclude) -> list:
+    """One look at the graph for unsubscribed_topics."""
+    import fnmatch
+
+    from rclpy.node import NodeNameNonExistentError
+    missing = []
+    for name in publishers:
+        try:
+            published = node.get_publisher_names_and_types_by_node(name, '/')
+        except NodeNameNonExistentError:
+            published = []
+        own = [t for t, _ in published if not any(fnmatch.fnmatchcase(t, pat) for pat in exclude)]
+        if not own:
+            missing.append(f'{name}: no topics yet')
+        missing += [t for t in own if not any(
+            i.node_name == subscriber for i in node.get_subscriptions_info_by_topic(t))]
+    return sorted(set(missing))
 
 
 class NodeProcess:

@@ -18,21 +18,6 @@ ESTOP = '/emergency_stop'               # std_msgs/Bool: true latches the stop
 DIAGNOSTICS = '/diagnostics'            # diagnostic_msgs/DiagnosticArray
 CLOCK = '/clock'                        # rosgraph_msgs/Clock
 
-#: Every topic of the graph with its type, for a subscriber that must be there before any
-#: publisher is (recorder_node at the start of a run); LATCHED_TOPICS are published
-#: TRANSIENT_LOCAL (qos.LATCHED), the others with qos.SENSOR / qos.STATE (/diagnostics, /clock:
-#: reliable, volatile too).
-TYPES = {
-    ARRAY_FIELD: 'matatee_msgs/msg/SensorArrayField', ARRAY_GEOMETRY: 'matatee_msgs/msg/ArrayGeometry',
-    ARRAY_BACKGROUND: 'matatee_msgs/msg/BackgroundField', RIG_MAGNETS: 'matatee_msgs/msg/MagnetParameters',
-    RIG_CALIBRATION: 'std_msgs/msg/String', IMU: 'sensor_msgs/msg/Imu',
-    ACTUATOR_POSE: 'geometry_msgs/msg/PoseStamped', ACTUATOR_COMMAND: 'matatee_msgs/msg/ActuatorCommand',
-    PROBE_STATE: 'matatee_msgs/msg/ProbeState', PROBE_POSE: 'geometry_msgs/msg/PoseWithCovarianceStamped',
-    PROBE_TARGET: 'matatee_msgs/msg/ProbeTarget', GROUND_TRUTH: 'geometry_msgs/msg/PoseStamped',
-    SIM_SCENARIO: 'std_msgs/msg/String', JOY: 'sensor_msgs/msg/Joy', ESTOP: 'std_msgs/msg/Bool',
-    DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray', CLOCK: 'rosgraph_msgs/msg/Clock'}
-LATCHED_TOPICS = frozenset({ARRAY_GEOMETRY, ARRAY_BACKGROUND, RIG_MAGNETS, RIG_CALIBRATION, SIM_SCENARIO})
-
 CALIBRATE_BACKGROUND = '/localization/calibrate_background'  # matatee_msgs/srv/CalibrateBackground
 RESET_LOCALIZATION = '/localization/reset'                   # std_srvs/Trigger
 SET_ESTOP = '/controller/set_emergency_stop'                 # matatee_msgs/srv/SetEmergencyStop

@@ -1,16 +1,10 @@
 """recorder_node: every topic of a run (or a configured set) into one rosbag2 MCAP bag under
 bags/<YYYYmmdd-HHMMSS>_<scenario>/.
 
-The graph's own topics (matatee_common.topics.TYPES) are subscribed at start, with their
-contract type and QoS, before anything publishes them: a run started after the recorder (bringup
-waits for these subscriptions) loses none of its first messages to discovery time. Other topics
-are found on a timer (get_topic_names_and_types). Every subscription is raw, so the callback
-gets CDR bytes and only queues them; recorder_bag.BagWriter writes on its own thread. A topic
-enters the bag when its first publisher is seen (or its first message arrives), with the
-publishers' offered QoS profiles in the metadata. The subscription's QoS matches every
-publisher (TRANSIENT_LOCAL when all of them are latched, BEST_EFFORT when any is); a publisher
-the current subscription cannot match (a best-effort one on a contract topic) makes the
-recorder subscribe again with a QoS that does.
+Topics are found on a timer (get_topic_names_and_types) and subscribed with raw=True, so the
+callback gets CDR bytes and only queues them; recorder_bag.BagWriter writes on its own thread.
+Each subscription takes its QoS from the topic's publishers (TRANSIENT_LOCAL when all of them
+are latched, BEST_EFFORT when any is), and their offered profiles go into the bag's metadata.
 SIGINT / SIGTERM close the bag cleanly; after a SIGKILL run `matatee bag repair BAG`.
 """
 from __future__ import annotations
@@ -23,10 +17,11 @@ from datetime import datetime
 from pathlib import Path
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from matatee_common import diagnostics, qos, topics
+from matatee_common import diagnostics
 from matatee_common.params import Parameters, run_node
 from matatee_core import bag_types
 from matatee_core import config as core_config
@@ -62,11 +57,6 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
-def _policies(profile):
-    """What decides whether a subscription matches a publisher (of what subscription_qos sets)."""
-    return profile.reliability, profile.durability
-
-
 def subscription_qos(publisher_qos, depth) -> QoSProfile:
     """A QoS that matches every publisher: reliable only if all are, latched only if all are."""
     reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in publisher_qos)
@@ -91,8 +81,6 @@ class RecorderNode(Node):
                   read_only=True)
         p.declare('exclude', ['/rosout', '/parameter_events'],
                   'topics (or patterns) never recorded', read_only=True)
-        p.declare('subscribe_at_start', True, 'subscribe at once to the graph\'s own topics that '
-                  'topics/exclude select (contract type and QoS), before they are published', read_only=True)
         p.declare('discovery_period', 0.5, 's, how often new topics are looked for',
                   lo=0.05, hi=10.0, read_only=True)
         p.declare('queue_depth', 1000, 'messages, KEEP_LAST depth of every subscription',
@@ -128,18 +116,17 @@ class RecorderNode(Node):
             custom_data={'scenario': p.scenario, 'recorder': 'matatee_drivers/recorder_node',
                          'host': socket.gethostname(),
                          'started': datetime.now().isoformat(timespec='seconds')})
-        self._subs = {}       # topic -> raw subscription
-        self._types = {}      # topic -> 'pkg/msg/Type' subscribed with
-        self._handles = {}    # topic -> bag handle, once the topic is in the bag
+        self._subs = {}
         self._skipped = {}
         self._t_start = time.monotonic()
         self._closed = False
         try:
             self.get_logger().info(f'recording into {path}')
             self._diag = diagnostics.DiagnosticsPublisher(self, self._status, p.diagnostics_period)
-            self.create_timer(p.discovery_period, self._discover)
-            if p.subscribe_at_start:
-                self._subscribe_contract()
+            # On the steady clock, not /clock: a publisher may wait for the recorder before the
+            # first /clock (bringup's sim does).
+            self.create_timer(p.discovery_period, self._discover,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
             self._discover()   # last: once subscribed, the node is fully up
         except BaseException:  # Ctrl-C while starting: still leave a closed, valid bag
             self.close()
@@ -152,22 +139,13 @@ class RecorderNode(Node):
             return False
         return any(fnmatch.fnmatchcase(topic, pat) for pat in self._patterns)
 
-    def _subscribe_contract(self):
-        """Subscribe to every topic of the graph's contract that topics/exclude select, with
-        the QoS its publishers offer (qos.LATCHED for the latched ones, else reliable volatile)."""
-        for topic, msgtype in topics.TYPES.items():
-            if self._wanted(topic):
-                offered = qos.LATCHED if topic in topics.LATCHED_TOPICS else qos.SENSOR
-                self._subscribe(topic, msgtype, subscription_qos([offered], self._depth))
-        self.get_logger().info(f'recording the graph\'s topics from their first message: {sorted(self._subs)}')
-
     def _discover(self):
         if self.params.max_duration > 0.0 and time.monotonic() - self._t_start > self.params.max_duration:
             self.get_logger().info(f'max_duration {self.params.max_duration} s reached, stopping')
             rclpy.try_shutdown(context=self.context)  # spin returns; run_node closes the bag
             return
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._skipped or not self._wanted(topic):
+            if topic in self._subs or topic in self._skipped or not self._wanted(topic):
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
@@ -176,47 +154,25 @@ class RecorderNode(Node):
                 self._skip(topic, f'has several types {types}')
                 continue
             msgtype = types[0]
-            if topic in self._types and bag_types.normalize_type(msgtype) != self._types[topic]:
-                self._skip(topic, f'has the type {msgtype}, not {self._types[topic]} (matatee_common.topics)')
+            try:
+                cls = message_class(msgtype)
+                qos_offered = [bag_types.qos_from_profile(i.qos_profile) for i in infos]
+                handle = self._writer.add_topic(topic, msgtype, qos_offered)
+            except (ImportError, AttributeError, ValueError) as exc:
+                self._skip(topic, f'type {msgtype} cannot be recorded: {exc}')
                 continue
-            if topic not in self._handles:
-                try:
-                    message_class(msgtype)
-                    self._add_to_bag(topic, msgtype, infos)
-                except (ImportError, AttributeError, ValueError) as exc:
-                    self._skip(topic, f'type {msgtype} cannot be recorded: {exc}')
-                    continue
-            qos_wanted = subscription_qos([i.qos_profile for i in infos], self._depth)
-            sub = self._subs.get(topic)
-            if sub is None or _policies(sub.qos_profile) != _policies(qos_wanted):
-                again = self._subscribe(topic, msgtype, qos_wanted)
-                self.get_logger().info(
-                    f'{"subscribed again to" if again else "recording"} {topic} [{msgtype}] '
-                    f'{"latched" if qos_wanted.durability == DurabilityPolicy.TRANSIENT_LOCAL else ""}'.rstrip())
-
-    def _subscribe(self, topic, msgtype, qos_profile):
-        """(Re)subscribe to a topic, raw, with this QoS; True when it replaced a subscription."""
-        cls = message_class(msgtype)
-        old = self._subs.pop(topic, None)
-        if old is not None:
-            self.destroy_subscription(old)
-        self._types[topic] = bag_types.normalize_type(msgtype)
-        self._subs[topic] = self.create_subscription(cls, topic, self._callback(topic), qos_profile, raw=True)
-        return old is not None
-
-    def _add_to_bag(self, topic, msgtype, infos):
-        """The topic's bag handle, created with its publishers' offered QoS (when a message
-        comes before the graph shows a publisher: the QoS subscribed with, which matches it)."""
-        offered = [i.qos_profile for i in infos] or [self._subs[topic].qos_profile]
-        handle = self._writer.add_topic(topic, msgtype, [bag_types.qos_from_profile(q) for q in offered])
-        self._handles[topic] = handle
-        return handle
+            qos = subscription_qos([i.qos_profile for i in infos], self._depth)
+            self._subs[topic] = self.create_subscription(
+                cls, topic, self._callback(handle, topic), qos, raw=True)
+            self.get_logger().info(
+                f'recording {topic} [{msgtype}] '
+                f'{"latched" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else ""}'.rstrip())
 
     def _skip(self, topic, why):
         self._skipped[topic] = why
         self.get_logger().warning(f'not recording {topic}: {why}')
 
-    def _callback(self, topic):
+    def _callback(self, handle, topic):
         """The raw callback: queue this message, then drain what else the reader holds.
 
         The default executor costs tens of microseconds per callback in Python; taking the
@@ -226,13 +182,8 @@ class RecorderNode(Node):
         now = self._now_ns
         subs = self._subs
         burst = self._burst
-        handles = self._handles
 
         def on_message(data):
-            handle = handles.get(topic)
-            if handle is None:   # a first message before discovery saw its publisher
-                handle = self._add_to_bag(topic, self._types[topic],
-                                          self.get_publishers_info_by_topic(topic))
             put(handle, now(), data)
             sub = subs.get(topic)
             if sub is None:

@@ -8,14 +8,12 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 
 from matatee_common import conversions as cv
 from matatee_common import qos, testing, topics
-from matatee_common.processes import missing_subscriptions
 from matatee_core import config as core_config
 from matatee_msgs.msg import ArrayGeometry, ProbeState, SensorArrayField
 
@@ -132,16 +130,10 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
 def test_bag_folder_name_and_bad_parameter(graph, tmp_path):
     domain, node = graph
     pub = node.create_publisher(Imu, topics.IMU, qos.SENSOR)
-    recorded = []
-    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: recorded.extend(
-        int(kv.value) for s in m.status if s.name == 'recorder_node: bag' for kv in s.values
-        if kv.key == 'messages'), 10)
     with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
                              params={'bag_root': str(tmp_path), 'scenario': 'line push',
                                      'topics': [topics.IMU], 'discovery_period': 0.2}) as rec:
         assert testing.spin_until(node, lambda: pub.get_subscription_count() > 0, 20.0), rec.output()
-        pub.publish(Imu())
-        assert testing.spin_until(node, lambda: recorded and recorded[-1] == 1, 20.0), rec.output()
         assert rec.stop() == 0
     (bag,) = list(tmp_path.iterdir())
     stamp, scenario = bag.name.split('_', 1)
@@ -157,58 +149,3 @@ def test_bag_folder_name_and_bad_parameter(graph, tmp_path):
             time.sleep(0.1)
         assert not bad.alive() and bad.proc.returncode == 2
         assert "compression" in bad.output() and 'lzma' in bad.output()
-
-
-def _recorded(bag, topic, msg_class):
-    from rosbags.rosbag2 import Reader
-    with Reader(bag) as reader:
-        return [deserialize_message(bytes(raw), msg_class)
-                for conn, _t, raw in reader.messages() if conn.topic == topic]
-
-
-def test_the_graphs_topics_are_subscribed_before_anything_publishes_them(graph, tmp_path):
-    """The recorder subscribes to the contract topics at start: a publisher that appears after
-    that and publishes at once (no wait for a match, as the sim does) has its first message in
-    the bag, with its offered QoS; a best-effort publisher of a contract topic, which the
-    contract's reliable subscription cannot match, is recorded too (the recorder subscribes
-    again with a QoS that matches it)."""
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Joy
-    domain, node = graph
-    bag = tmp_path / 'bag'
-    with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_path': str(bag), 'discovery_period': 0.2}) as rec:
-        missing = missing_subscriptions(domain, 'recorder_node', sorted(topics.TYPES), 60.0,
-                                                alive=rec.alive)
-        assert missing == [], rec.output()
-        pub = node.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
-        for k in range(20):
-            pub.publish(cv.numpy_to_array_field(1.0 + 0.01 * k, np.zeros((36, 3)), np.zeros(36), k))
-        joy = node.create_publisher(Joy, topics.JOY, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
-        # Best effort: keep publishing until the recorder has matched it (then some arrive).
-        got = testing.spin_until(node, lambda: joy.publish(Joy(axes=[0.5])) or 'subscribed again to /joy'
-                                 in rec.output(), 30.0)
-        assert got, rec.output()
-        for _ in range(20):
-            joy.publish(Joy(axes=[0.5]))
-            testing.spin_until(node, lambda: False, 0.01)
-        testing.spin_until(node, lambda: False, 1.0)     # what is in flight
-        assert rec.stop() == 0, rec.output()
-    fields = _recorded(bag, topics.ARRAY_FIELD, SensorArrayField)
-    assert [m.sequence for m in fields] == list(range(20)), rec.output()
-    assert len(_recorded(bag, topics.JOY, Joy)) > 0, rec.output()
-    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-    by_topic = {t['topic_metadata']['name']: t for t in meta['topics_with_message_count']}
-    assert by_topic[topics.ARRAY_FIELD]['topic_metadata']['offered_qos_profiles'][0]['reliability'] == 'reliable'
-    assert topics.PROBE_TARGET not in by_topic      # subscribed, never published: not in the bag
-
-
-def test_every_contract_type_can_be_recorded():
-    """Each topics.TYPES type imports and has a schema to embed (else the first message of a
-    contract topic would fail the recorder)."""
-    from matatee_core import bag_types
-    from matatee_drivers.recorder_node import message_class
-    store = bag_types.typestore()
-    for topic, msgtype in topics.TYPES.items():
-        assert message_class(msgtype).__name__ == msgtype.rsplit('/', 1)[1], topic
-        assert bag_types.message_definition(msgtype, store), topic

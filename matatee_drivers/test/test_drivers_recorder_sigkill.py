@@ -75,10 +75,7 @@ def test_sigkill_leaves_a_repairable_bag(graph, tmp_path):
     assert report.action == 'recovered'
     seq = bag_read.read_bag(bag, [topics.ARRAY_FIELD])[topics.ARRAY_FIELD]['sequence']
     assert list(seq) == expected                 # exactly what the complete chunks held
-    # A gap-free run of what was sent, from the first message the recorder received: the
-    # publisher existed before the recorder, and DDS does not deliver to a subscription what
-    # was sent before its own side matched the publisher (a loaded machine: 0-2 messages).
-    assert list(seq) == list(range(seq[0], seq[0] + len(seq))) and seq[0] < sent
+    assert list(seq) == list(range(len(seq)))    # a gap-free prefix of what was sent
     # Lost: the open chunk, at most one flush period (plus delivery), here 200 Hz x 0.2 s;
     # a generous bound for a loaded machine.
-    assert len(seq) >= sent - seq[0] - 200 * (flush + 0.5), (len(seq), sent)
+    assert len(seq) >= sent - 200 * (flush + 0.5), (len(seq), sent)

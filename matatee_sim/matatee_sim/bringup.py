@@ -2,12 +2,11 @@
 
 Each node is a separate process started from its installed executable, as `ros2 run` would,
 with its config/<node>.yaml parameters, on a domain id of its own and loopback-only DDS
-(launch is not available from PyPI, so this is the launch file). The recorder starts first
-and every other node only once the recorder has subscribed to every topic of the graph (its
-subscriptions seen on the graph; a recorder that does not get there within RECORDER_TIMEOUT
-fails the run loudly), and the sim's first step waits until the recorder is matched on each of
-its streams (sim_node start_after_subscriber), so the bag has each topic from its first message
-(what a publisher sends before the match never reaches a volatile subscription). The sim ends the run: it
+(launch is not available from PyPI, so this is the launch file). The recorder starts first,
+the sim last (the others wait for its /clock); the sim's first step waits until the recorder is
+matched on each of its streams (sim_node start_after_subscriber), and bringup until the graph
+shows the recorder subscribed to every topic of every node (or fails the run loudly after
+RECORDER_TIMEOUT), so the bag has each topic from its first message. The sim ends the run: it
 exits when the scenario's duration has passed. Ctrl-C (SIGINT) or SIGTERM stops every node
 in reverse order, the recorder last so the bag is closed with everything in it, and nothing
 is left running.
@@ -27,8 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from matatee_common import topics
-from matatee_common.processes import NodeProcess, claim_domain_id, missing_subscriptions
+from matatee_common.processes import NodeProcess, claim_domain_id, unsubscribed_topics
 from matatee_core import config as core_config
 from matatee_core import sim_scenarios
 
@@ -62,6 +60,8 @@ def trajectory_params(scn) -> dict | None:
 SIM_CALIBRATION = 'calibration_sim.yaml'
 #: s (wall) the recorder may take to subscribe to every topic before the run fails.
 RECORDER_TIMEOUT = 60.0
+#: Topics the recorder never records (config/recorder_node.yaml exclude): not waited for.
+RECORDER_EXCLUDE = ('/rosout', '/parameter_events')
 
 
 class StartError(RuntimeError):
@@ -112,18 +112,10 @@ class Bringup:
         if self.record:
             self.recorder = self._start('matatee_drivers', 'recorder_node',
                                         {'bag_path': str(self.bag_dir), 'scenario': scn.name})
-            self._wait_for_recorder()
         # One calibration for every node, as on a real rig; the sim rig's sensors carry fixed
         # errors (sim_node rig_seed) and this file is their calibration. The sim's physical truth
         # is nominal unless truth_calibration names a miscalibrated rig.
         cal = {'calibration_file': SIM_CALIBRATION}
-        # The sim's first step waits for the recorder's match on its streams: its first sample
-        # is the bag's (a sample sent before the match is not delivered).
-        start = {'start_after_subscriber': 'recorder_node'} if self.record else {}
-        self.sim = self._start('matatee_sim', 'sim_node',
-                               {'scenario': str(self.scenario_path), 'exit_on_end': True,
-                                'publish_clock': True, 'rate_factor': self.rate_factor, 'seed': self.seed,
-                                'truth_calibration_file': self.truth_calibration, **cal, **start})
         if scn.probe.contact != 'absent':
             self._start('matatee_localization', 'localization_node', {'filter': self.filter, **cal})
         if scn.actuator.drive == 'controller':
@@ -131,20 +123,31 @@ class Bringup:
         traj = trajectory_params(scn)
         if traj is not None and scn.actuator.drive == 'controller':
             self._start('matatee_control', 'trajectory_node', traj)
+        # The sim last: the others wait for its /clock. Its first step waits for the recorder's
+        # match on its streams, so its first sample is the bag's.
+        start = {'start_after_subscriber': 'recorder_node'} if self.record else {}
+        self.sim = self._start('matatee_sim', 'sim_node',
+                               {'scenario': str(self.scenario_path), 'exit_on_end': True,
+                                'publish_clock': True, 'rate_factor': self.rate_factor, 'seed': self.seed,
+                                'truth_calibration_file': self.truth_calibration, **cal, **start})
+        if self.record:
+            self._wait_for_recorder()
 
     def _wait_for_recorder(self):
-        """Until the recorder has subscribed to every topic of the graph (matatee_common.topics:
-        it does so at start, before they are published), so nothing the sim or the other nodes
-        publish from their first message on is lost to discovery; StartError otherwise."""
+        """Until the graph shows the recorder subscribed to every topic the other nodes publish
+        (it subscribes once it sees a publisher: then it has every message sent after the
+        publisher saw it too); StartError naming what is missing otherwise."""
         t0 = time.monotonic()
-        missing = missing_subscriptions(self.domain_id, 'recorder_node', sorted(topics.TYPES),
-                                        RECORDER_TIMEOUT, alive=self.recorder.alive)
-        if missing or not self.recorder.alive():
-            raise StartError(f'recorder_node has not subscribed to {missing or "its topics"} '
-                             + (f'after {RECORDER_TIMEOUT:g} s' if self.recorder.alive() else
-                                f'(it exited with {self.recorder.proc.returncode})')
-                             + f'; last lines of {self.recorder.log_path}:\n' + _tail(self.recorder.log_path))
-        self.log(f'  recorder_node subscribed to {len(topics.TYPES)} topics in {time.monotonic() - t0:.1f} s')
+        names = [n.name for n in self.nodes if n is not self.recorder]
+        missing = unsubscribed_topics(self.domain_id, 'recorder_node', names, RECORDER_TIMEOUT,
+                                      alive=lambda: all(n.alive() for n in self.nodes),
+                                      exclude=RECORDER_EXCLUDE)
+        dead = [f'{n.name} (exit {n.proc.returncode})' for n in self.nodes if not n.alive()]
+        if missing or dead:
+            raise StartError(f'the recorder is not subscribed to {missing}' + (f'; exited: {dead}' if dead else
+                             f' after {RECORDER_TIMEOUT:g} s') + f'; last lines of {self.recorder.log_path}:\n'
+                             + _tail(self.recorder.log_path))
+        self.log(f'  recorder_node subscribed to every topic of {names} in {time.monotonic() - t0:.1f} s')
 
     def wait(self, timeout=None) -> bool:
         """Until the sim exits (scenario over) or any node dies; True when the run completed."""

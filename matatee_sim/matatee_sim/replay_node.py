@@ -23,6 +23,7 @@ from rosgraph_msgs.msg import Clock
 
 from matatee_common import diagnostics, topics
 from matatee_common.params import Parameters, run_node
+from matatee_common.processes import subscriber_matched
 from matatee_core import bag_read, bag_types
 
 # diagnostic_msgs levels as ints (make_status wants an int; DiagnosticStatus.OK is bytes).
@@ -147,12 +148,8 @@ class ReplayNode(Node):
             matched = pub.get_subscription_count()
             if self.params.wait_for_subscribers and matched == 0:
                 out.append(t)
-            elif name:
-                # The graph can list a subscription before our writer has matched it (and
-                # then a volatile message would be lost): wait for both.
-                infos = self.get_subscriptions_info_by_topic(t)
-                if not any(i.node_name == name for i in infos) or matched < len(infos):
-                    out.append(t)
+            elif name and not subscriber_matched(self, pub, name):
+                out.append(t)
         return out
 
     def _wait_subscribers(self):

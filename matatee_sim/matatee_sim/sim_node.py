@@ -42,6 +42,10 @@ from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, M
                               SensorArrayField)
 
 
+#: s (wall) the sim waits for start_after_subscriber before it gives up.
+START_WAIT = 60.0
+
+
 class SimNode(Node):
     def __init__(self):
         super().__init__('sim_node')
@@ -256,8 +260,12 @@ class SimNode(Node):
             self._end()
 
     def _subscriber_ready(self) -> bool:
-        """start_after_subscriber matched on every stream: sim time starts now."""
+        """start_after_subscriber matched on every stream: sim time starts now. Not within
+        START_WAIT s: the sim exits with status 1 (bringup reports it)."""
         pending = [p.topic_name for p in self.streams if not subscriber_matched(self, p, self.waiting_for)]
+        if pending and time.monotonic() - self.wall0 > START_WAIT:
+            self.get_logger().error(f'{self.waiting_for} has not subscribed to {pending} in {START_WAIT:g} s')
+            raise SystemExit(1)
         if pending:
             if self.throttle('start'):
                 self.get_logger().info(f'waiting for {self.waiting_for} on {pending} before the first step')

@@ -27,14 +27,14 @@ def test_ctrl_c_leaves_no_process_and_a_readable_bag(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=testing.ros_env(0))
     pids, lines = [], []
-    deadline = time.monotonic() + 60
-    while len(pids) < 5 and time.monotonic() < deadline:
+    deadline = time.monotonic() + 120
+    while not (lines and 'subscribed to every topic' in lines[-1]) and time.monotonic() < deadline:
         line = proc.stdout.readline()
         lines.append(line)
         m = re.search(r'started \S+ \(pid (\d+)', line)
         if m:
             pids.append(int(m.group(1)))
-    assert len(pids) == 5, ''.join(lines)
+    assert len(pids) == 5 and 'subscribed' in lines[-1], ''.join(lines)   # the graph is up
     time.sleep(8.0)  # let the graph run and the recorder write
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
