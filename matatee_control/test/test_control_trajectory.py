@@ -125,10 +125,14 @@ def test_centreline_axis_normal_to_tangent_in_vertical_plane(tmp_path):
     np.testing.assert_allclose(P[0], points[0], atol=1e-9)
     np.testing.assert_allclose(P[-1], points[-1], atol=1e-9)
     assert len(P) >= 20
+    checked = 0
     for k in range(1, len(P) - 1):
         h1, h2 = np.linalg.norm(P[k] - P[k - 1]), np.linalg.norm(P[k + 1] - P[k])
         if min(h1, h2) < 1e-4:
             continue                                # at the ends, where the target stands
+        if max(h1, h2) > 0.012:
+            continue      # a gap of > 3 nominal steps (a descheduled node): the estimate's error grows as h^2
+        checked += 1
         # tangent at P[k]: the non-uniform three-point derivative in (chord) arc length, second
         # order even though the stamps jitter
         tangent = (-h2 / (h1 * (h1 + h2)) * P[k - 1] + (h2 - h1) / (h1 * h2) * P[k]
@@ -139,6 +143,7 @@ def test_centreline_axis_normal_to_tangent_in_vertical_plane(tmp_path):
         side = np.cross([0.0, 0.0, 1.0], tangent)   # normal of the vertical plane holding it
         assert abs(M[k] @ side) < 1e-2 * np.linalg.norm(side) + 1e-9
         assert M[k][2] < 0.0
+    assert checked >= 10
 
 
 def test_rotation_from_the_probe_pose(tmp_path):
