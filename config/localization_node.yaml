@@ -47,6 +47,8 @@ localization_node:
     background_max_std: 1.5e-6 # T, a sensor whose per-axis std over the window exceeds this (5x the 3e-7 T sensor
                                # noise: something moved during the calibration). Default 1.5e-6
     frame_id: array            # frame of /probe/state and /probe/pose: {W}
+    queue_size: 20             # samples each input subscription queues while the node is busy (a first global
+                               # LS takes 0.1-1 s); a full queue drops its oldest
     calibration_file: ""       # rig calibration (matatee calibrate; e.g. calibration_sim.yaml for the sim rig):
                                # sensor gains/misalignment, actuator Br, capsule moment; "" = rig.yaml values
     # The team filter's noise model (filter "team" only; loc_filter_team.TeamFilter). Defaults are

@@ -13,6 +13,8 @@ replay_node:
     delay: 0.0                # s between the latched messages and the first timed one (default 0.0)
     wait_for_subscribers: false  # hold playback until every replayed topic has a subscriber (default false)
     wait_for_node: ""         # node (e.g. recorder_node) that must subscribe to every replayed topic first; "" = none (default "")
+    wait_for_consumers: [""]  # nodes (e.g. [localization_node]) subscribed and matched on the replayed topics they
+                              # take before playback, so they get the first messages; [""] = none (default [""])
     wait_timeout: 10.0        # s, longest wait for subscribers (default 10.0)
     queue_depth: 100          # messages, KEEP_LAST depth of the volatile publishers (default 100)
     exit_on_end: true         # shut down when playback ends, unless looping (default true)

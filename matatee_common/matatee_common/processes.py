@@ -10,13 +10,13 @@ from pathlib import Path
 
 
 _next_domain = [os.getpid() % 90]
-_held_domains = []  # lock files kept open: a domain id stays ours until this process exits
+_held_domains = []  # lock files kept open: a domain id stays ours until released or this process exits
 
 
 def claim_domain_id() -> int:
     """A ROS domain id (10..99) that no other bringup or test run on this machine holds: each
-    id is claimed with an exclusive lock on /tmp/matatee-domain-<id>.lock, kept until exit, so
-    concurrent runs never hear each other's graphs."""
+    id is claimed with an exclusive lock on /tmp/matatee-domain-<id>.lock, kept until
+    release_domain_ids or exit, so concurrent runs never hear each other's graphs."""
     import fcntl
     for _ in range(90):
         domain = 10 + _next_domain[0] % 90
@@ -30,6 +30,19 @@ def claim_domain_id() -> int:
         _held_domains.append(f)
         return domain
     raise RuntimeError('no free ROS domain id in 10..99 (other runs hold them all)')
+
+
+def held_domain_count() -> int:
+    """How many domain ids this process holds (a mark for release_domain_ids)."""
+    return len(_held_domains)
+
+
+def release_domain_ids(keep: int = 0) -> None:
+    """Give back every domain id claimed after the first `keep` (a test module's ids once its
+    processes are stopped), so one long test run does not hold all 90 until it exits. This process
+    does not claim a released id again soon (claims go round the range)."""
+    while len(_held_domains) > keep:
+        _held_domains.pop().close()  # closing the file drops its lock
 
 
 def ros_env(domain_id: int, **extra) -> dict:

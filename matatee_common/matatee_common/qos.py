@@ -5,6 +5,14 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 # a short queue so a slow consumer sees fresh data rather than a backlog.
 SENSOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def sensor(depth: int) -> QoSProfile:
+    """SENSOR with another queue depth (a node's queue_size parameter, as robot_localization's)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=SENSOR.reliability,
+                      durability=SENSOR.durability)
+
+
 # Estimates and commands: same, depth for bursts.
 STATE = SENSOR
 # Rig description published once and kept for late joiners (and for the bag).

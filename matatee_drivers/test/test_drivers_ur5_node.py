@@ -189,8 +189,11 @@ def test_command_inside_w_moves_the_arm_with_speed_limited_servol(peer, graph, n
     p_last, R_last = ARM.magnet_from_tcp(pkts[-1].pose)
     np.testing.assert_allclose(p_last, p_t, atol=1e-9)
     np.testing.assert_allclose(R_last[:, 2], m_t, atol=1e-9)
-    expected = ARM.command_to_tcp(p_t, m_t, peer.snapshot()['q']).pose
-    np.testing.assert_allclose(T_last, ur5_tcp.ur_pose_to_matrix(expected), atol=1e-4)
+    # The node chose that rotation from the joints when it solved, the reference from the joints
+    # now: on a loaded machine the arm has moved on by up to ~0.01 deg, a wrong choice is degrees.
+    expected = ur5_tcp.ur_pose_to_matrix(ARM.command_to_tcp(p_t, m_t, peer.snapshot()['q']).pose)
+    np.testing.assert_allclose(T_last[:3, 3], expected[:3, 3], atol=1e-6)
+    assert math.degrees(rotation.rotation_angle(T_last[:3, :3], expected[:3, :3])) < 0.1
     # It starts at the actual pose and moves the magnet at most max_linear_speed / rate per packet.
     p0_base = (ARM.T_BW @ np.append(p0, 1.0))[:3]
     assert np.linalg.norm(_magnet_point(pkts[0].pose) - p0_base) <= PARAMS['max_linear_speed'] / RATE + 1e-9

@@ -113,6 +113,9 @@ class LocalizationNode(Node):
         P.declare('reinit_interval', 0.1, 's between global LS attempts while not tracking', lo=0.0, hi=10.0,
                   read_only=True)
         P.declare('frame_id', topics.WORLD_FRAME, 'frame of the published pose ({W})', read_only=True)
+        P.declare('queue_size', qos.SENSOR.depth, 'samples each input subscription queues while the node is busy '
+                  '(a first global LS takes ~0.1-1 s); a full queue drops its oldest', lo=1, hi=100000,
+                  read_only=True)
         # The team filter's noise model (loc_filter_team.TeamFilter; ignored by "paper" and "ls").
         for name, (default, lo, hi, text) in TEAM_FILTER_PARAMETERS.items():
             P.declare(f'team.{name}', default, text, lo=lo, hi=hi, read_only=True)
@@ -144,9 +147,10 @@ class LocalizationNode(Node):
             # Latched, so every bag of the run carries the calibration its estimates used.
             self.pub_calibration = self.create_publisher(String, topics.RIG_CALIBRATION, qos.LATCHED)
             self.pub_calibration.publish(String(data=self.calibration_text))
-        self.create_subscription(SensorArrayField, topics.ARRAY_FIELD, self.on_array, qos.SENSOR)
-        self.create_subscription(Imu, topics.IMU, self.on_imu, qos.SENSOR)
-        self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self.on_actuator, qos.SENSOR)
+        inputs = qos.sensor(P.queue_size)
+        self.create_subscription(SensorArrayField, topics.ARRAY_FIELD, self.on_array, inputs)
+        self.create_subscription(Imu, topics.IMU, self.on_imu, inputs)
+        self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self.on_actuator, inputs)
         if P.background_source == 'topic':
             self.create_subscription(BackgroundField, topics.ARRAY_BACKGROUND, self.on_background, qos.LATCHED)
         # Its own callback group: while the service coroutine waits for frames, the default

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -73,6 +74,8 @@ class ReplayNode(Node):
                   'a subscriber (or wait_timeout passes)', read_only=True)
         p.declare('wait_for_node', '', 'node name (e.g. recorder_node) that must subscribe to '
                   'every replayed topic before playback; empty = none', read_only=True)
+        p.declare('wait_for_consumers', [''], 'nodes (e.g. localization_node) that must be subscribed and '
+                  'matched on the replayed topics they take before playback; [""] = none', read_only=True)
         p.declare('wait_timeout', 10.0, 's, longest wait for subscribers', lo=0.0, hi=600.0,
                   read_only=True)
         p.declare('queue_depth', 100, 'messages, KEEP_LAST depth of the (volatile) publishers',
@@ -138,22 +141,45 @@ class ReplayNode(Node):
             self.get_logger().error(f'playback failed: {self.error}')
         if self.params.exit_on_end and not self._stop.is_set():
             self._diag.report()
+            self._wait_delivered()
             rclpy.try_shutdown(context=self.context)
 
+    def _wait_delivered(self, timeout=2.0):
+        """Before exit, until every reliable subscriber has acknowledged what was sent: a writer
+        destroyed at once loses its last messages to a subscriber still catching up."""
+        deadline = time.monotonic() + timeout
+        for topic, pub in self._pubs.items():
+            left = deadline - time.monotonic()
+            if left <= 0 or not pub.wait_for_all_acked(Duration(seconds=left)):
+                self.get_logger().warning(f'exiting before every subscriber acknowledged {topic}')
+                return
+
+    def _consumers(self):
+        return [n for n in self.params.wait_for_consumers if n]
+
     def _waiting_for(self):
-        """Replayed topics still missing a subscriber (or the wait_for_node's)."""
+        """Replayed topics still missing a subscriber (or the wait_for_node's), and consumers
+        not yet seen on any replayed topic or not yet matched on one they take. A consumer's
+        subscription the graph shows before the writer matches it would miss the first messages
+        (a volatile topic gets nothing sent before the match)."""
         name = self.params.wait_for_node
         out = []
+        seen = set()
         for t, pub in self._pubs.items():
             matched = pub.get_subscription_count()
             if self.params.wait_for_subscribers and matched == 0:
                 out.append(t)
             elif name and not subscriber_matched(self, pub, name):
                 out.append(t)
+            taking = {i.node_name for i in self.get_subscriptions_info_by_topic(t)} & set(self._consumers())
+            seen |= taking
+            if taking and t not in out and not all(subscriber_matched(self, pub, c) for c in taking):
+                out.append(t)
+        out += [f'{c}: no subscription yet' for c in self._consumers() if c not in seen]
         return out
 
     def _wait_subscribers(self):
-        if not (self.params.wait_for_subscribers or self.params.wait_for_node):
+        if not (self.params.wait_for_subscribers or self.params.wait_for_node or self._consumers()):
             return
         self.state = 'waiting for subscribers'
         deadline = time.monotonic() + self.params.wait_timeout

@@ -8,7 +8,7 @@ import pytest
 import rclpy
 from rosbags.rosbag2 import Reader
 
-from matatee_common import qos, testing, topics
+from matatee_common import conversions, qos, testing, topics
 from matatee_core import bag_read, bag_synthetic
 from matatee_msgs.msg import ArrayGeometry, SensorArrayField
 
@@ -72,11 +72,13 @@ def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
             continue
         assert len(got[topic]) == len(msgs), topic
         assert all(_same_cdr(a, b) for (_, a), (_, b) in zip(got[topic], msgs)), topic  # in order
-    # Timing: receive-time offsets scaled by 1/rate (DDS and scheduling add a few ms).
+    # Timing: receive-time offsets scaled by 1/rate (DDS and scheduling add a few ms), against
+    # the median offset (one late first message must not shift every other one).
     ts = np.array([t for t, _ in src[topics.ARRAY_FIELD]]) * 1e-9
     tr = np.array([t for t, _ in got[topics.ARRAY_FIELD]]) * 1e-9
-    err = (tr - tr[0]) - (ts - ts[0]) / rate
-    assert abs(np.median(err)) < 0.005 and np.max(np.abs(err)) < 0.05, err
+    lag = tr - ts / rate
+    err = lag - np.median(lag)
+    assert np.median(np.abs(err)) < 0.005 and np.max(np.abs(err)) < 0.05, err
     # Latched topics went out first.
     assert got[topics.ARRAY_GEOMETRY][0][0] <= got[topics.ARRAY_FIELD][0][0]
     # /clock: the bag's time, non-decreasing, inside the bag's span, ~100 Hz of wall time.
@@ -111,3 +113,32 @@ def test_bad_bag_stops_the_node_with_a_message(graph, tmp_path):
         assert _wait_exit(rep, 20.0)
         assert rep.proc.returncode == 2
         assert 'no such bag' in rep.output()
+
+
+def test_waits_for_a_named_consumer_so_it_gets_the_first_sample(graph, source):
+    domain, node = graph
+    first = bag_read.read_bag(source, [topics.ARRAY_FIELD])[topics.ARRAY_FIELD]
+    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
+                             params={'bag': str(source), 'rate': 4.0, 'wait_timeout': 60.0,
+                                     'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
+                                     'wait_for_consumers': ['replay_test_probe']}) as rep:
+        # The whole bag would be over in 0.25 s: subscribe only once the replay has been up a while.
+        assert testing.spin_until(node, lambda: node.count_publishers(topics.ARRAY_FIELD) > 0, 30.0)
+        testing.spin_until(node, lambda: False, 1.5)
+        assert rep.alive(), rep.output()
+        fields = []
+        node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.sensor(1000))
+        assert testing.spin_until(node, lambda: not rep.alive() and len(fields) >= len(first), 30.0), \
+            (len(fields), rep.output())
+    got = [conversions.stamp_to_sec(m.header.stamp) for m in fields]
+    np.testing.assert_allclose(got, first.stamp, atol=1e-6)   # from the first, in order
+
+
+def test_a_consumer_that_never_comes_is_named_when_the_wait_times_out(graph, source):
+    domain, _ = graph
+    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
+                             params={'bag': str(source), 'rate': 4.0, 'wait_timeout': 1.0,
+                                     'wait_for_consumers': ['nobody_node']}) as rep:
+        assert _wait_exit(rep, 30.0)
+        assert rep.proc.returncode == 0
+        assert 'nobody_node: no subscription yet' in rep.output()

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 import rclpy
 
-from matatee_common import testing, topics
+from matatee_common import conversions, qos, testing, topics
 from matatee_core import bag_read, bag_synthetic, eval_run
 from matatee_core import config as core_config
+from matatee_msgs.msg import ProbeState
 
 LOC_PARAMS = core_config.default_config_dir() / 'localization_node.yaml'
 NOT_REPLAYED = [topics.CLOCK, '/rosout', '/parameter_events', topics.DIAGNOSTICS,
@@ -41,28 +42,42 @@ def _wait_exit(proc, timeout):
     return not proc.alive()
 
 
-def _live(domain, node, source, out, exclude):
+def _live(domain, node, source, out, exclude, last):
     """Play `source` to a localization node while recording everything into `out`, at a
-    third of real time: the node's first global LS takes up to a second on a loaded machine,
-    and its 20-deep queue must not overflow meanwhile (the stamps are the bag's either way)."""
+    third of real time. The node's first global LS takes up to a second or more on a loaded
+    machine: its input queues hold the whole run (queue_size), so it drops nothing meanwhile
+    and estimates every sample however slow the machine (the stamps are the bag's either way)."""
+    states = []
+    sub = node.create_subscription(
+        ProbeState, topics.PROBE_STATE,
+        lambda m: states.append(round(conversions.stamp_to_sec(m.header.stamp), 6)), qos.sensor(1000))
     with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
                              params={'bag_path': str(out), 'discovery_period': 0.2}) as rec, \
             testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                                params_file=LOC_PARAMS) as loc:
+                                params_file=LOC_PARAMS, params={'queue_size': 1000}) as loc:
         # Playback waits for the localizer (up when it publishes /probe/state and listens to
-        # /array/field) and for the recorder (subscribed to every replayed topic).
-        assert testing.spin_until(node, lambda: node.count_publishers(topics.PROBE_STATE) > 0
-                                  and node.count_subscribers(topics.ARRAY_FIELD) > 0, 30.0), loc.output()
+        # /array/field), for the recorder on /probe/state (so it has the first state) and, in
+        # replay_node, for the recorder on every replayed topic.
+        def ready():
+            recording = [i.node_name for i in node.get_subscriptions_info_by_topic(topics.PROBE_STATE)]
+            return (node.count_publishers(topics.PROBE_STATE) > 0 and 'recorder_node' in recording
+                    and node.count_subscribers(topics.ARRAY_FIELD) > 0)
+        assert testing.spin_until(node, ready, 30.0), loc.output()
         with testing.NodeProcess('matatee_sim', 'replay_node', domain,
                                  params={'bag': str(source), 'wait_for_subscribers': True,
                                          'wait_for_node': 'recorder_node',
+                                         'wait_for_consumers': ['localization_node'],
                                          'wait_timeout': 30.0, 'delay': 0.5, 'rate': 0.3,
                                          'exclude': exclude}) as rep:
             assert _wait_exit(rep, 60.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()
+        # A loaded localizer works through its queue after the replay ends: wait for the state
+        # of the last sample, then give the recorder a moment for it.
+        assert testing.spin_until(node, lambda: states and states[-1] >= last, 60.0), loc.output()
         testing.spin_until(node, lambda: False, 1.0)
         assert loc.alive(), loc.output()
         assert rec.stop() == 0, rec.output()
+    node.destroy_subscription(sub)
 
 
 def _states(path):
@@ -88,8 +103,9 @@ def test_record_replay_evaluate_round_trip(graph, tmp_path):
         noise_std=rig.array.noise_std)
     source = bag_synthetic.write_bag(tmp_path / 'source', bag_synthetic.messages(run))
     bag_a, bag_b = tmp_path / 'live', tmp_path / 'replayed'
-    _live(domain, node, source, bag_a, [topics.CLOCK])
-    _live(domain, node, bag_a, bag_b, NOT_REPLAYED)
+    last = round(float(run.t[-1]), 6)
+    _live(domain, node, source, bag_a, [topics.CLOCK], last)
+    _live(domain, node, bag_a, bag_b, NOT_REPLAYED, last)
 
     info_a, info_b = bag_read.bag_info(bag_a), bag_read.bag_info(bag_b)
     for t in (topics.ARRAY_FIELD, topics.IMU, topics.ACTUATOR_POSE, topics.ARRAY_GEOMETRY,
@@ -107,19 +123,21 @@ def test_record_replay_evaluate_round_trip(graph, tmp_path):
     assert ev_a.metrics['valid_fraction'] > 0.9
     assert ev_a.metrics['truth']['position_error_mm']['mean'] < 1.0
 
-    # ... is what the live node estimated, and the node on the replay estimates the same.
+    # ... is what the live node estimated, and the node on the replay estimates the same: one
+    # state per array sample (nothing dropped), the valid ones equal once the filters converge
+    # (the live node's first fix ran on the sample that arrived first, not necessarily the same).
+    for bag in (bag_a, bag_b):
+        td = bag_read.read_bag(bag, [topics.PROBE_STATE])[topics.PROBE_STATE]
+        missing = np.setdiff1d(np.round(run.t, 6), np.round(td.stamp, 6))
+        assert len(td.stamp) == len(run.t), (bag, np.searchsorted(np.round(run.t, 6), missing))
     t_live, p_live = _states(bag_a)
     t_rep, p_rep = _states(bag_b)
-    # Should a live node drop samples during its first global LS all the same, it starts
-    # from other data: compare once the filters have converged.
-    diff, n = _compare(ea.t[ea.valid], ea.position[ea.valid], t_live, p_live, settle=0.6)
-    assert n > 0.7 * len(run.t) and diff < 2e-4, (diff, n)
-    diff, n = _compare(t_live, p_live, t_rep, p_rep, settle=0.6)
-    assert n > 0.7 * len(run.t) and diff < 2e-4, (diff, n)
-    # The bag's own estimates evaluate too (no relocalization).
+    diff, n = _compare(ea.t[ea.valid], ea.position[ea.valid], t_live, p_live, settle=0.3)
+    assert n > 0.9 * len(run.t) and diff < 2e-4, (diff, n)
+    diff, n = _compare(t_live, p_live, t_rep, p_rep, settle=0.3)
+    assert n > 0.9 * len(run.t) and diff < 2e-4, (diff, n)
+    # The bag's own estimates evaluate too (no relocalization), to the relocalization's mean.
     ev_live = eval_run.evaluate(bag_a)
     assert ev_live.metrics['estimates'] == 'bag'
-    # Over the whole run, not only after convergence: a live node that dropped frames during
-    # its first global fix (a loaded machine) starts later, so the means agree to 0.25 mm.
     assert ev_live.metrics['truth']['position_error_mm']['mean'] == pytest.approx(
-        ev_a.metrics['truth']['position_error_mm']['mean'], abs=0.25)
+        ev_a.metrics['truth']['position_error_mm']['mean'], abs=0.1)
