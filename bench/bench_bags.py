@@ -29,7 +29,7 @@ from matatee_core import bag_synthetic, bag_types, eval_run  # noqa: E402
 from matatee_drivers.recorder_bag import BagWriter  # noqa: E402
 
 GRAPH_RATE_HZ = 100.0
-# The graph's periodic topics (DESIGN.md): sensors, truth, estimate, target, command.
+# The graph's periodic topics (docs/design.md#topics): sensors, truth, estimate, target, command.
 GRAPH_TOPICS = ['/array/field', '/imu/data', '/actuator/pose', '/sim/ground_truth',
                 '/probe/state', '/probe/pose', '/probe/target', '/actuator/command']
 

@@ -2,7 +2,7 @@
 # calibration_file) and by device_emulator (which inverts it).
 #
 # Model, per sensor:  b = gain @ (lsb * raw - offset)
-#   raw     the sensor's 3 int16 outputs, in its own x y z axes (docs/protocol.md)
+#   raw     the sensor's 3 int16 outputs, in its own x y z axes (matatee_drivers/docs/protocol.md)
 #   lsb     T per LSB, from config/rig.yaml array.lsb (1.5e-7 T = 1.5 mG)
 #   offset  T, 3 values, sensor axes: hard-iron / zero-field offset (|each| <= full scale)
 #   gain    3x3, dimensionless: sensitivity, soft-iron and misalignment, and the rotation of the

@@ -7,7 +7,7 @@ if [ -f /opt/ros/jazzy/setup.bash ] && [ "${ROS_DISTRO:-}" = jazzy ]; then
 fi
 . "$_matatee_venv/bin/activate"
 if [ -z "${ROS_DISTRO:-}" ]; then
-  # PyPI ROS: ament's resource index lives in the venv (ROS2-ON-PYPI.md, trap 2).
+  # PyPI ROS: ament's resource index lives in the venv (docs/ros2-on-pypi.md#trap-2).
   export AMENT_PREFIX_PATH=$_matatee_venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}
   export CMAKE_PREFIX_PATH=$_matatee_venv${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}
   export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}

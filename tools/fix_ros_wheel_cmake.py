@@ -4,7 +4,7 @@
 The PyPI wheels of ROS 2 Jazzy were built in a manylinux container; their exported
 targets name /opt/python/cpXY-cpXY/include/pythonX.Y and that interpreter's numpy
 include dir, which do not exist here, so CMake's generate step fails
-(ROS2-ON-PYPI.md, trap 3). This rewrites both strings to this interpreter's paths.
+(docs/ros2-on-pypi.md#trap-3). This rewrites both strings to this interpreter's paths.
 Idempotent: a second run finds nothing to change.
 """
 import pathlib

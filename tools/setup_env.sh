@@ -2,7 +2,7 @@
 # Set up what is missing for building and running MA-TEE, and nothing more.
 #   - A sourced ROS 2 Jazzy (ROS_DISTRO=jazzy, /opt/ros/jazzy): build against it; only the
 #     project's pure-Python dependencies go into a venv that sees the system packages.
-#   - Otherwise: a venv with ROS 2 Jazzy from PyPI wheels (ROS2-ON-PYPI.md) plus those deps.
+#   - Otherwise: a venv with ROS 2 Jazzy from PyPI wheels (docs/ros2-on-pypi.md) plus those deps.
 # Idempotent: a stamp records the hash of the requirement files; nothing changed -> exit at once.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)

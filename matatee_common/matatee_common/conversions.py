@@ -1,4 +1,4 @@
-"""Message <-> numpy conversions, written once for every node (DESIGN.md).
+"""Message <-> numpy conversions, written once for every node (docs/design.md#layout).
 
 Readers validate: a wrong length, a NaN where a number must be, or an unknown sensor count
 raises `MessageError` (a ValueError) with what was wrong, so a node can reject the message,

@@ -2,7 +2,7 @@
 on 30003, all on 127.0.0.1, in plain Python (standard library + matatee_core kinematics).
 
 It speaks enough of each protocol for ur_rtde 1.6.5's RTDEReceiveInterface and
-RTDEControlInterface (see /work/shared/UR-RTDE-NOTES.md for the wire facts), and behaves like
+RTDEControlInterface (docs/ur-rtde.md has the wire facts), and behaves like
 an arm where a test can check it:
 
 - joint state integrated at the controller rate (125 Hz for a 3.x controller); servoL targets go
@@ -49,7 +49,7 @@ RTDE_PORT = 30004
 DASHBOARD_PORT = 29999
 SCRIPT_PORT = 30003
 
-# RTDE packet types (UR RTDE guide; UR-RTDE-NOTES.md).
+# RTDE packet types (UR RTDE guide; docs/ur-rtde.md#rtde-packets).
 REQUEST_PROTOCOL_VERSION = 86   # 'V'
 GET_URCONTROL_VERSION = 118     # 'v'
 TEXT_MESSAGE = 77               # 'M'

@@ -207,7 +207,7 @@ def _tail(path, lines=15) -> str:
         return '(no log)'
 
 
-# What each scenario is measured by, and the paper's figure for it (DESIGN.md, Sec. V).
+# What each scenario is measured by, and the paper's figure for it (docs/design.md#results, Sec. V).
 # metric 'path': the estimate against /probe/target (lateral offset, magnet-axis angle), as the
 # paper measures tracking; 'truth': the estimate against /sim/ground_truth (localization).
 EVALUATION = {

@@ -2,7 +2,7 @@
 5-DOF actuator pose, and a simulated joint servo with speed and acceleration
 limits.
 
-Frames (DESIGN.md): world {W} = the sensor array, z up. The UR5's DH base
+Frames (docs/design.md#frames): world {W} = the sensor array, z up. The UR5's DH base
 frame {0} (ur5_kinematics) sits at ``base_pose_world`` in {W}. The actuator
 frame {A} is the flange frame moved ``flange_to_magnet`` (100 mm, paper
 Sec. V-A) along the tool z axis: z of {A} = actuator magnet axis m_a = tool z.

@@ -8,7 +8,7 @@ from a recorded /actuator/pose); the array reads the field. The model is
     p_a  = R_WB (R_BF d + t_BF) + t_WB,   m_a = R_WB R_BF a(tilt)
     b_i  = G_i B_cyl(p_i; p_a, m_a, Br) + o_i                    (sensor i)
 
-with the parameters the paper takes as exact (DESIGN.md, paper Sec. V-A):
+with the parameters the paper takes as exact (docs/design.md#hardware, paper Sec. V-A):
 
 * actuator: remanence Br (T; |m_a| = Br V / mu0), axis misalignment
   a(tx, ty) = R_y(ty) R_x(tx) e_z = (sin ty cos tx, -sin tx, cos ty cos tx)
@@ -333,7 +333,7 @@ def _cel_complex(kc, p, c, s):
 
 def _local_complex(rho, z, R, L, b0):
     """Derby & Olbert's (b_rho, b_z) for complex rho, z (same formulas as
-    field_cylinder._local; gamma = (R - rho)/(R + rho), PAPER-NOTES item 1)."""
+    field_cylinder._local; gamma = (R - rho)/(R + rho), docs/paper-errata.md E1)."""
     zp, zm = z + L, z - L
     rp, rm = rho + R, R - rho
     ap = 1.0 / np.sqrt(zp * zp + rp * rp)

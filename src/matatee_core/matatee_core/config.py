@@ -51,7 +51,7 @@ class MagnetConfig:
 
     @property
     def moment(self) -> float:
-        """|m| in A m^2 (PAPER-NOTES item 8: m = Br V / mu0 unless calibrated)."""
+        """|m| in A m^2 (docs/paper-errata.md E8: m = Br V / mu0 unless calibrated)."""
         if self.moment_override > 0.0:
             return self.moment_override
         return magnets.moment_from_remanence(self.remanence, self.volume)

@@ -106,7 +106,7 @@ class ActuatorSolverConfig:
 
     workspace_lo, workspace_hi: corners of the safe box W for p_a (m, {W}).
     capsule_moment, actuator_moment: dipole moment magnitudes (A m^2)
-        (paper hardware ~3.8 and ~600; PAPER-NOTES item 8: from config/).
+        (paper hardware ~3.8 and ~600; docs/paper-errata.md E8: from config/).
     max_translation_step (m), max_rotation_step (rad): per-cycle limits from
         the previous commanded pose; max_speed (m/s), max_angular_speed
         (rad/s) limit the same by dt. inf disables a limit.

@@ -22,7 +22,7 @@ compensation is mostly noise.
 
 Default gains (PDGains), reasoned for the paper's hardware: a ~30 g probe,
 ~0.85 N maximum force and ~0.06 N m maximum torque with the 600 A m^2
-actuator 200 mm from the 3.8 A m^2 capsule (PAPER-NOTES item 8):
+actuator 200 mm from the 3.8 A m^2 capsule (docs/paper-errata.md E8):
   - Kp = 15 N/m: 10 mm of error asks for 0.15 N, of the order of the friction
     (0.05-0.2 N); 50 mm asks for 0.75 N, near the coupling limit.
   - Kd = 1.5 N s/m: critical damping of the bare 30 g mass would be

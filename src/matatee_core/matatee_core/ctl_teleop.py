@@ -1,5 +1,5 @@
 """Joystick teleoperation of the probe target in the probe-centric DOFs of
-Sec. IV-A (PAPER-NOTES item 5):
+Sec. IV-A (docs/paper-errata.md E5):
   - advance / withdraw: translation along the heading x_d,
   - turn left / right: rotation about the probe x axis (x_d),
   - retroflex / anteflex: rotation about the probe y axis, y_d = m_d x x_d

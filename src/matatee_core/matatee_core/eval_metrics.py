@@ -2,7 +2,7 @@
 
 * Position error: Euclidean distance |p_est - p_true| (Sec. V-B).
 * Orientation error: the minimum rotation angle between estimate and truth,
-  arccos((tr(R_est^T R_true) - 1) / 2) (Sec. V-B; PAPER-NOTES item 6).
+  arccos((tr(R_est^T R_true) - 1) / 2) (Sec. V-B; docs/paper-errata.md E6).
 * Table I: signed per-axis mean +- std of p_est - p_true, and of the roll, pitch, yaw
   differences (R = Rz(yaw) Ry(pitch) Rx(roll)), wrapped to (-pi, pi].
 * Tracking (Sec. V-C): lateral offset of the estimate from the desired path, the angle between

@@ -4,7 +4,7 @@ on the bag's raw fields, IMU and actuator poses, and compare them with the groun
 (/sim/ground_truth) or the desired path (/probe/target) with the paper's metrics
 (eval_metrics).
 
-The bag alone is enough (DESIGN.md): the array geometry, background field and magnet
+The bag alone is enough (docs/design.md#bags): the array geometry, background field and magnet
 parameters come from its latched topics. Inputs are fed in header-stamp order (at equal
 stamps the actuator pose and the IMU sample first), so a bag's evaluation depends on its
 content only; the actuator pose is interpolated to each array stamp as localization_node
@@ -24,7 +24,7 @@ from .loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack, array_turn
 from . import bag_read, eval_metrics
 from .bag_read import BagError
 
-# DESIGN.md's topic contract (the nodes take these from matatee_common.topics).
+# The topic contract (docs/design.md#topics; the nodes take these from matatee_common.topics).
 ARRAY_FIELD = '/array/field'
 ARRAY_GEOMETRY = '/array/geometry'
 ARRAY_BACKGROUND = '/array/background'

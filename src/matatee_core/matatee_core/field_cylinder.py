@@ -6,7 +6,7 @@ complete elliptic integral cel (Numer. Math. 13, 305-315 (1969)). This is the
 paper's cylinder block, eqs. 2-13 (Sec. IV-C-1: C(kc, p, c, s), b_rho, b_z,
 b_phi, alpha, beta, k, xi, eta, P_1, P_2), with ONE CORRECTION: the paper's
 eta = (rho - R)/(rho + R) has the wrong sign; Derby & Olbert's
-gamma = (R - rho)/(R + rho) is used (PAPER-NOTES item 1; with the paper's sign
+gamma = (R - rho)/(R + rho) is used (docs/paper-errata.md E1; with the paper's sign
 b_z of the 90 x 90 mm actuator is wrong by ~0.2 T).
 
 Valid everywhere: outside, inside (as B, not H), on the axis, and on the

@@ -123,7 +123,7 @@ def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch,
     and J (N, 3, 4) = [d b_ic / d p_c, d b_ic / d yaw] (the paper's J_i,
     Sec. IV-C-3). d b / d yaw is eq. 1 applied to |m_c| d m_hat_c / d yaw, since
     b is linear in m. Roll and pitch come from the IMU; yaw's column vanishes
-    for a vertical moment (PAPER-NOTES item 3).
+    for a vertical moment (docs/paper-errata.md E3).
     """
     s = _sensors(sensors)
     p = np.asarray(position, dtype=float)
@@ -174,7 +174,7 @@ def dipole_fields_and_jacobian(sensors, position, moments):
 def stack_jacobian(J):
     """The EKF's H (3N, 4): J_1 ... J_N (each 3 x 4) stacked as rows, matching
     h = [b_1^T ... b_N^T]^T = B.reshape(-1) (paper Sec. IV-C-3, H; stacked,
-    not concatenated: PAPER-NOTES item 2).
+    not concatenated: docs/paper-errata.md E2).
     """
     J = np.asarray(J, dtype=float)
     if J.ndim != 3 or J.shape[1] != 3:

@@ -19,7 +19,7 @@ unbiased estimator has cov >= I^-1.
   entries); its fixed point is the Kalman filter's steady-state Riccati
   solution.
 
-Yaw about a vertical moment is unobservable (PAPER-NOTES item 3): I is then
+Yaw about a vertical moment is unobservable (docs/paper-errata.md E3): I is then
 singular and the yaw bound infinite; `crlb` reports inf there.
 """
 

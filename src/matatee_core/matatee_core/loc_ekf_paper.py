@@ -7,18 +7,18 @@ background and actuator subtraction (loc_separation).
 
 Prediction (eqs. 16-18, with the paper's zero prior velocity v_c = 0):
     p_bar = p + 1/2 (R_c a + g) dt^2,    a = accelerometer reading (specific
-        force, probe frame), g = [0, 0, -9.81] m/s^2 (PAPER-NOTES item 7)
+        force, probe frame), g = [0, 0, -9.81] m/s^2 (docs/paper-errata.md E7)
     R_bar = R_c R{omega dt},  yaw_bar = ZYX yaw of R_bar
     P_bar = F P F^T + Q,  F = I_4  (eq. 19)
 Correction (eqs. 20-24):
     K = P_bar H^T (H P_bar H^T + N)^-1      (the 3N x 3N inverse)
     x = x_bar + K (z - h(x_bar))
     P = (I - K H) P_bar (I - K H)^T + K N K^T   (Joseph form)
-with H (3N x 4) the stacked J_i (PAPER-NOTES item 2), N = sigma^2 I_3N,
+with H (3N x 4) the stacked J_i (docs/paper-errata.md E2), N = sigma^2 I_3N,
 sigma = 1e-5 T.
 
-Q "= diag(0.01, 0.01, 0.01, 30)" (eq. 19 text) mixes units (PAPER-NOTES
-item 4). Readings offered (`q_reading`):
+Q "= diag(0.01, 0.01, 0.01, 30)" (eq. 19 text) mixes units
+(docs/paper-errata.md E4). Readings offered (`q_reading`):
   'literal' (default): the four numbers entered as covariance entries of the
       SI state, i.e. 0.01 m^2 per position axis and 30 rad^2 in yaw. The
       paper's H differentiates m_hat by yaw in radians, so its state's yaw is

@@ -4,8 +4,8 @@ robust gating, and an information-form iterated update.
 
 Differences from the paper's EKF (loc_ekf_paper) and why:
 
-* Process noise in consistent units, scaled by the step dt (PAPER-NOTES
-  item 4). Motion model 'constant_velocity' (state [p, yaw, v], white
+* Process noise in consistent units, scaled by the step dt
+  (docs/paper-errata.md E4). Motion model 'constant_velocity' (state [p, yaw, v], white
   acceleration of spectral density q_a m^2/s^3; Bar-Shalom, Li & Kirubarajan,
   "Estimation with Applications to Tracking and Navigation", 2001, Sec. 6.2.2)
   or 'random_walk' (state [p, yaw], q_p m^2/s). The accelerometer is not
@@ -13,7 +13,7 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   roll/pitch error makes it a 0.17 m/s^2 bias.
 * Yaw from the gyro, R_bar = R_c R{omega dt} as in the paper, with angle
   random walk q_yaw rad^2/s; its variance is capped at max_yaw_std^2 so a
-  vertical magnet axis (yaw unobservable from the field, PAPER-NOTES item 3)
+  vertical magnet axis (yaw unobservable from the field, docs/paper-errata.md E3)
   leaves yaw to the gyro without the covariance blowing up. Yaw is wrapped
   to (-pi, pi] after every step and in every state difference.
 * Measurement covariance per sensor, isotropic:

@@ -44,8 +44,8 @@ def wrap_angle(a):
 
 def covariance_from_information(info, max_var=None):
     """Inverse of a symmetric information matrix, robust to directions with
-    (almost) no information (the yaw of a vertical moment, PAPER-NOTES
-    item 3): eigenvalues below 1e-12 of the largest are treated as zero
+    (almost) no information (the yaw of a vertical moment,
+    docs/paper-errata.md E3): eigenvalues below 1e-12 of the largest are treated as zero
     information and get variance `max_var` (per axis of the state; default
     1e12), so the result stays finite and positive definite."""
     info = 0.5 * (info + info.T)
@@ -241,8 +241,8 @@ class CapsuleLeastSquares:
         A = (GtG.transpose(0, 2, 1) @ wm).reshape(-1, 3, 3)      # G'WG (K, 3, 3)
         u_h = math.hypot(math.sin(pitch) * math.cos(roll), math.sin(roll))
         if u_h < 1e-6:
-            # Vertical moment: the field does not depend on yaw (PAPER-NOTES
-            # item 3); keep the prior instead of an arbitrary grid value.
+            # Vertical moment: the field does not depend on yaw
+            # (docs/paper-errata.md E3); keep the prior instead of an arbitrary grid value.
             yaws = np.array([float(yaw_prior)])
         else:
             yaws = np.linspace(-math.pi, math.pi, self.n_yaw, endpoint=False)

@@ -2,7 +2,7 @@
 
 Paper Sec. IV-C-1: b~_i,c = b~_i - b_i,a - b~_i,e, the measurement minus the
 actuator's model field (Derby & Olbert cylinder, paper eqs. 2-13 with the sign
-of eta corrected, PAPER-NOTES item 1; field_cylinder.cylinder_field) minus the
+of eta corrected, docs/paper-errata.md E1; field_cylinder.cylinder_field) minus the
 background measured before the magnets were present (loc_background).
 """
 

@@ -21,8 +21,8 @@ MU0 = float(mu_0)
 
 def moment_from_remanence(remanence, volume):
     """Dipole moment magnitude |m| = Br V / mu0 (A m^2) of a uniformly
-    magnetized magnet: M = Br / mu0 (A/m) times the volume (PAPER-NOTES
-    item 8; e.g. Furlani, "Permanent Magnet and Electromechanical Devices",
+    magnetized magnet: M = Br / mu0 (A/m) times the volume
+    (docs/paper-errata.md E8; e.g. Furlani, "Permanent Magnet and Electromechanical Devices",
     2001, Sec. 2.7, B = mu0 (H + M) with H = 0 at remanence).
 
     remanence: Br in T; volume: m^3.

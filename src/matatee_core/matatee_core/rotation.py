@@ -153,7 +153,7 @@ def magnet_axis_d_yaw(roll, pitch, yaw):
           0 ]
 
     Zero when roll = pitch = 0: yaw about a vertical moment is unobservable
-    (PAPER-NOTES item 3).
+    (docs/paper-errata.md E3).
     """
     if _scalar_angles(roll, pitch, yaw):
         a, b, g = float(roll), float(pitch), float(yaw)
@@ -296,7 +296,7 @@ def matrix_to_rotvec(R):
 
 def rotation_angle(Ra, Rb):
     """Minimum rotation angle (rad, in [0, pi]) between Ra and Rb: the angle of
-    Ra^T Rb, theta = arccos((tr(Ra^T Rb) - 1) / 2) (PAPER-NOTES item 6,
+    Ra^T Rb, theta = arccos((tr(Ra^T Rb) - 1) / 2) (docs/paper-errata.md E6,
     the paper's Sec. V-B orientation error).
 
     Evaluated as atan2(sin, cos) with sin theta = |vee(D - D^T)| / 2: arccos

@@ -16,7 +16,7 @@ physics its own model does not contain:
 * full rigid-body rotation with the gyroscopic term.
 
 Frames: {C} = capsule magnet frame, origin at the magnet centre, x = heading,
-z = magnet axis (DESIGN.md); state in {W} (REP-103). SI units.
+z = magnet axis (docs/design.md#frames); state in {W} (REP-103). SI units.
 
 Integration: fixed step, semi-implicit (symplectic) Euler - velocities first
 from the forces at the current pose, then positions from the new velocities;
@@ -82,7 +82,7 @@ class ProbeParams:
     body_size: tuple = (0.058, 0.016, 0.015)        # probe envelope (paper: 58 x 16 x 15 mm)
     body_centre: tuple = (0.0, 0.0, 0.0)            # envelope centre in {C}
     magnet_size: tuple = (0.020, 0.015, 0.011)      # N52 cuboid (paper), x y z(magnetization)
-    magnet_remanence: float = 1.45                  # T, N52 Br 1.43-1.48 (PAPER-NOTES 8)
+    magnet_remanence: float = 1.45                  # T, N52 Br 1.43-1.48 (docs/paper-errata.md E8)
     parts: tuple = dataclasses.field(default_factory=_default_parts)
     # Contact geometry: the rounded envelope as 8 spheres of this radius at the
     # corners of the envelope shrunk by it (TPE-wrapped edges are rounded).

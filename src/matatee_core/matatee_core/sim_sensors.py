@@ -42,7 +42,7 @@ IMU (ICM-20948, TDK InvenSense DS-000189 rev. 1.3):
 * roll and pitch output (on-chip/host fusion): 0.2 deg std white error plus a
   fixed per-run bias of 0.2 deg std (assumption, per the brief).
 The accelerometer measures specific force in the probe frame,
-a_meas = R_c^T (a - g) (PAPER-NOTES item 7), at the IMU's location.
+a_meas = R_c^T (a - g) (docs/paper-errata.md E7), at the IMU's location.
 
 Everything is deterministic given a seed: independent child generators (numpy
 SeedSequence.spawn) draw calibration errors, noise and jitter.

@@ -73,7 +73,7 @@ def _default_sensors():
 @dataclasses.dataclass
 class SimConfig:
     """Every number of the simulated rig; defaults = the paper's hardware
-    (Sec. V-A; DESIGN.md) and the assumptions documented in sim_probe,
+    (Sec. V-A; docs/design.md#hardware) and the assumptions documented in sim_probe,
     sim_contacts and sim_sensors. Positions in m in {W}."""
     seed: int = 0
     rig_seed: Optional[int] = None           # seed of the sensors' offset/gain/misalignment errors:
@@ -86,7 +86,7 @@ class SimConfig:
                                              # conservative figure of UR's own ROS 2 driver
                                              # (ur_moveit_config joint_limits.yaml)
     gravity: tuple = (0.0, 0.0, -9.81)       # m/s^2, {W}
-    # magnets (paper Sec. V-A; Br ranges in PAPER-NOTES item 8)
+    # magnets (paper Sec. V-A; Br ranges in docs/paper-errata.md E8)
     probe: ProbeParams = dataclasses.field(default_factory=ProbeParams)  # capsule: magnet_size, magnet_remanence
     actuator_diameter: float = 0.090         # m
     actuator_length: float = 0.090           # m

@@ -42,7 +42,7 @@ def cylinder_actuator(p_a, R_a):
 
 
 def specific_force(roll, pitch, yaw, accel_world=(0.0, 0.0, 0.0)):
-    """Accelerometer reading R^T (a - g) (PAPER-NOTES item 7)."""
+    """Accelerometer reading R^T (a - g) (docs/paper-errata.md E7)."""
     R = rpy_to_matrix(roll, pitch, yaw)
     return R.T @ (np.asarray(accel_world, float) - G)
 

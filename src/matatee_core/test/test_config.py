@@ -24,7 +24,7 @@ def test_shipped_rig_matches_the_paper():
     np.testing.assert_allclose(xs, [-0.3, -0.18, -0.06, 0.06, 0.18, 0.3])
     np.testing.assert_allclose(np.diff(xs), 0.12)
     assert rig.capsule.shape == 'cuboid' and rig.actuator.shape == 'cylinder'
-    # PAPER-NOTES item 8: about 3.8 and 600 A m^2 from Br V / mu0.
+    # docs/paper-errata.md E8: about 3.8 and 600 A m^2 from Br V / mu0.
     assert 3.6 < rig.capsule.moment < 4.0
     assert 580 < rig.actuator.moment < 640
     # 9 boards x 4 sensors, each id once.

@@ -158,7 +158,7 @@ def test_matches_magpylib_in_rotated_poses(rng):
 
 
 def test_actuator_reference_point_and_paper_sign_erratum():
-    # PAPER-NOTES item 1: rho = 0.1 m, z = 0.05 m.
+    # docs/paper-errata.md E1: rho = 0.1 m, z = 0.05 m.
     ref = magpy_cylinder(R_A, LEN_A, BR_A).getB([0.1, 0.0, 0.05])
     b_rho, b_z = fc.cylinder_field_local(0.1, 0.05, R_A, LEN_A / 2, BR_A / MU0)
     assert b_rho == pytest.approx(ref[0], rel=1e-9)

@@ -71,7 +71,7 @@ def test_torque_matches_magpylib_field(rng):
 
 
 def test_coaxial_closed_form():
-    # PAPER-NOTES item 8: 600 and 3.8 A m^2, coaxial, 200 mm apart.
+    # docs/paper-errata.md E8: 600 and 3.8 A m^2, coaxial, 200 mm apart.
     m_a, m_c, r = 600.0, 3.8, 0.2
     F = 3 * MU0 * m_a * m_c / (2 * math.pi * r ** 4)
     f, tau = fdp.dipole_force_torque([0, 0, 0.1], [0, 0, m_c], [0, 0, 0.1 + r], [0, 0, m_a])

@@ -102,7 +102,7 @@ def test_whole_update_gate_keeps_the_prediction():
 
 
 def test_vertical_axis_yaw_carried_by_the_gyro_and_variance_capped():
-    # m = +z: the field does not depend on yaw (PAPER-NOTES item 3).
+    # m = +z: the field does not depend on yaw (docs/paper-errata.md E3).
     f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
                    max_yaw_std=0.2, **EXACT)
     run = list(linear_run([0.05, 0.05, 0.12], [0.0, 0.0, 0.0], 0.0, 0.0, 3.0, 0.8, n=200))

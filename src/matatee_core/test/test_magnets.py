@@ -22,7 +22,7 @@ def test_volumes():
 
 
 def test_paper_moments():
-    # PAPER-NOTES item 8: about 3.8 and 600 A m^2.
+    # docs/paper-errata.md E8: about 3.8 and 600 A m^2.
     m_c = magnets.moment_from_remanence(1.45, magnets.cuboid_volume((0.020, 0.015, 0.011)))
     m_a = magnets.moment_from_remanence(1.32, magnets.cylinder_volume(0.09, 0.09))
     assert 3.7 < m_c < 3.9

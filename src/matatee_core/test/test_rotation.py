@@ -134,7 +134,7 @@ def test_magnet_axis_d_yaw_matches_finite_difference(rng):
 
 @pytest.mark.parametrize('yaw', [0.0, 0.7, -2.5])
 def test_vertical_axis_yaw_derivative_vanishes(yaw):
-    # PAPER-NOTES item 3: yaw is unobservable for a vertical moment.
+    # docs/paper-errata.md E3: yaw is unobservable for a vertical moment.
     np.testing.assert_allclose(rot.magnet_axis(0.0, 0.0, yaw), [0, 0, 1], atol=1e-15)
     np.testing.assert_array_equal(rot.magnet_axis_d_yaw(0.0, 0.0, yaw), np.zeros(3))
     # m = -z (roll = pi), the paper's line experiments.
@@ -155,7 +155,7 @@ def test_rotation_angle(rng):
 
 
 def test_rotation_angle_equals_arccos_formula(rng):
-    # PAPER-NOTES item 6, away from 0 and pi where arccos is well conditioned.
+    # docs/paper-errata.md E6, away from 0 and pi where arccos is well conditioned.
     for Ra, Rb in zip(Rotation.random(20, random_state=1).as_matrix(),
                       Rotation.random(20, random_state=2).as_matrix()):
         ref = math.acos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))

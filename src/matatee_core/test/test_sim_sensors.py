@@ -117,7 +117,7 @@ def test_imu_specific_force_noise_and_roll_pitch():
     quiet = ImuParams(accel_noise_density=0, gyro_noise_density=0, accel_bias_std=0, gyro_bias_std=0,
                       accel_lsb=0, gyro_lsb=0, roll_pitch_noise_std=0, roll_pitch_bias_std=0)
     s = ImuModel(quiet, np.random.default_rng(0), (0, 0, -9.81)).measure(0.0, R, np.zeros(3), np.zeros(3))
-    # at rest the accelerometer reads -g in the probe frame (PAPER-NOTES 7): R a + g = 0
+    # at rest the accelerometer reads -g in the probe frame (docs/paper-errata.md E7): R a + g = 0
     np.testing.assert_allclose(R @ s.accel + np.array([0, 0, -9.81]), 0.0, atol=1e-12)
     roll, pitch, _ = matrix_to_rpy(R)
     assert s.roll == pytest.approx(roll) and s.pitch == pytest.approx(pitch)
