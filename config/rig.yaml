@@ -21,7 +21,7 @@ actuator:                    # magnet on the UR5, axis = actuator z
   shape: cylinder
   dimensions: [0.090, 0.090]  # m; diameter, length
   remanence: 1.35            # T, N45 (1.32-1.38 T)
-  moment: 0.0                # A m^2; 0 = Br V / mu0 (about 611 A m^2)
+  moment: 0.0                # A m^2; 0 = Br V / mu0 (about 615 A m^2)
 
 flange_to_magnet: 0.100      # m, magnet centre from the UR5 flange along tool z (paper)
 
