@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / 'matatee_drivers'))
 
 import numpy as np  # noqa: E402
 
-from matatee_core import bag_synthetic, bag_types, eval_run  # noqa: E402
+from matatee_core import bag_synthetic, bag_types, eval_run, loc_tracker  # noqa: E402
 from matatee_drivers.recorder_bag import BagWriter  # noqa: E402
 
 GRAPH_RATE_HZ = 100.0
@@ -140,7 +140,7 @@ def bench_evaluate(tmp, duration=20.0):
     run = bag_synthetic.synthetic_run(duration, path='spiral', seed=1)
     bag = bag_synthetic.write_bag(Path(tmp) / 'eval', bag_synthetic.messages(run))
     out = {}
-    for filt in ('team', 'paper', 'ls'):
+    for filt in loc_tracker.names():
         t0 = time.perf_counter()
         ev = eval_run.evaluate(bag, filt)
         wall = time.perf_counter() - t0

@@ -60,7 +60,8 @@ sys.path.insert(0, str(HERE.parent))
 import calib_bench_sim as sim  # noqa: E402
 from matatee_core import calib_capsule, calib_file, calib_fit, calib_model  # noqa: E402
 from matatee_core.config import load_rig  # noqa: E402
-from matatee_core.loc_health import HealthConfig, LocalizationPipeline  # noqa: E402
+from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
+from matatee_core.loc_validity import HealthConfig  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
 from matatee_core.loc_separation import ActuatorParams  # noqa: E402
 from matatee_core.rotation import axis_angle_between, rotation_angle  # noqa: E402

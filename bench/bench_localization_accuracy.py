@@ -69,7 +69,8 @@ from matatee_core.field_dipole import dipole_field  # noqa: E402
 from matatee_core.loc_crlb import (crlb, fisher_information, fisher_information_6dof,  # noqa: E402
                                    steady_state_pcrb)
 from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
-from matatee_core.loc_health import LocalizationPipeline  # noqa: E402
+from matatee_core import loc_tracker  # noqa: E402
+from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
 from matatee_core.loc_calibration import fit_array_calibration  # noqa: E402
 from matatee_core.loc_separation import ActuatorParams, actuator_field  # noqa: E402
@@ -78,7 +79,6 @@ from matatee_core.rotation import (axis_angle_between, magnet_axis, matrix_to_rp
                                    rotation_angle, rpy_to_matrix)
 
 RESULTS = HERE.parent / 'results' / 'localization_accuracy.json'
-FILTERS = ('ls', 'paper', 'team')
 TILT_RPY_DEG = (25.0, -15.0, 30.0)
 WARMUP = 0.5          # s excluded after the start of each run / fixed point
 BACKGROUND_SAMPLES = 100
@@ -328,7 +328,7 @@ def node_team_options():
 
 def evaluate(rec, ls_solver, calibration=None, team_options=None):
     res = {'frames': sum(1 for e in rec.events if e[1] == 'array'), 'filters': {}}
-    names = FILTERS + (('team+cal',) if calibration is not None else ())
+    names = loc_tracker.names() + (('team+cal',) if calibration is not None else ())
     team = dict(team_options or {})
     for name in names:
         if name == 'team+cal':

@@ -39,7 +39,7 @@ sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 from matatee_core.field_dipole import dipole_field  # noqa: E402
 from matatee_core.loc_ekf_paper import PaperEKF  # noqa: E402
 from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
-from matatee_core.loc_health import LocalizationPipeline  # noqa: E402
+from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares, LeastSquaresTracker  # noqa: E402
 from matatee_core.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
 from matatee_core.rotation import magnet_axis, rpy_to_matrix  # noqa: E402

@@ -81,6 +81,10 @@ class Parameters:
         """Every declared parameter's current value, name -> value (a copy)."""
         return dict(self._values)
 
+    def choices(self, name):
+        """The values parameter `name` may take (None: any)."""
+        return self._checks[name][2]
+
     def _validate(self, name, value):
         lo, hi, choices, check, kind = self._checks[name]
         if kind is float and isinstance(value, int) and not isinstance(value, bool):

@@ -8,7 +8,7 @@ result is a plausible background (loc_background.implausible_background), adopts
 and publishes it latched; <reset> forgets the filter and all time state and restarts from a
 global least-squares fix. An input stamp (or the node's clock) jumping back more than
 time_jump_tolerance does the same, counted on /diagnostics (robot_localization's
-reset-on-time-jump). The math is matatee_core.loc_health.LocalizationPipeline; this node
+reset-on-time-jump). The math is matatee_core.loc_pipeline.LocalizationPipeline; this node
 converts and reports.
 """
 from __future__ import annotations
@@ -35,11 +35,12 @@ from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file, read_file, run_node
 from matatee_core import config as core_config
+from matatee_core import loc_tracker
 from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack
 from matatee_core.loc_filter_team import TeamFilter
 from matatee_core.loc_background import (BackgroundAccumulator, BackgroundLimits, check_array_sample,
                                          implausible_background)
-from matatee_core.loc_health import LocalizationPipeline
+from matatee_core.loc_pipeline import LocalizationPipeline
 from matatee_core.loc_separation import ActuatorParams
 from matatee_core.loc_validity import HealthConfig, time_went_back
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
@@ -66,8 +67,8 @@ class LocalizationNode(Node):
     def __init__(self):
         super().__init__('localization_node')
         P = self.params = Parameters(self)
-        P.declare('filter', 'team', 'tracker: "team" (ours), "paper" (the paper\'s EKF) or "ls" (LS per frame)',
-                  choices=('team', 'paper', 'ls'), read_only=True)
+        P.declare('filter', 'team', 'tracker (loc_tracker): ' + loc_tracker.describe(),
+                  choices=loc_tracker.names(), read_only=True)
         P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
         P.declare('background_source', 'topic',
                   '"topic": latched /array/background; "file": background_file; "collect": average '
@@ -88,7 +89,7 @@ class LocalizationNode(Node):
         P.declare('recovery_time', 0.1, 's of passing updates after a failure before the estimate is valid again',
                   lo=0.0, hi=10.0, read_only=True)
         P.declare('max_nis_per_dof', 0.0, 'NIS / dof above this is a failed update; 0 = the filter\'s default '
-                  '(team 10, paper 1: loc_validity.DEFAULT_NIS_PER_DOF)', lo=0.0, hi=1e6, read_only=True)
+                  '(team 10, paper 1: the tracker\'s default_nis_per_dof)', lo=0.0, hi=1e6, read_only=True)
         P.declare('max_position_std', 0.02, 'm; a covariance with a larger position std is not valid',
                   lo=1e-5, hi=10.0, read_only=True)
         P.declare('time_jump_tolerance', 0.1, 's; an input stamp or the clock jumping back more than this '

@@ -414,3 +414,23 @@ def test_an_actuator_pose_in_a_foreign_frame_is_rejected(graph):
         assert "frame_id 'base_link' is not 'array'" in _diag_value(diags, 'last_rejection')
         assert 'no actuator pose' in states[-1].status_message     # none was used
         assert loc.alive()
+
+
+def test_filter_parameter_offers_the_tracker_registry():
+    """The `filter` parameter's choices and description come from loc_tracker (one list)."""
+    from matatee_core import loc_tracker
+    from matatee_localization.localization_node import LocalizationNode
+    loc_tracker.register('registry_probe', lambda ctx, **kw: None, 'a tracker only this test offers')
+    rclpy.init(domain_id=testing.fresh_domain_id())
+    try:
+        node = LocalizationNode()
+        try:
+            assert tuple(node.params.choices('filter')) == loc_tracker.names()
+            assert 'registry_probe' in loc_tracker.names()
+            text = node.describe_parameter('filter').description
+            assert all(loc_tracker.entry(n).description in text for n in loc_tracker.names())
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+        loc_tracker.unregister('registry_probe')

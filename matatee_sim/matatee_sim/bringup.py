@@ -28,6 +28,7 @@ from pathlib import Path
 
 from matatee_common.processes import NodeProcess, claim_domain_id, unsubscribed_topics
 from matatee_core import config as core_config
+from matatee_core import loc_tracker
 from matatee_core import sim_scenarios
 
 
@@ -268,11 +269,11 @@ def evaluate(bag_dir: Path, scenario, log=print) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='bringup', description=__doc__.split('\n\n')[0])
     parser.add_argument('scenario', help='scenario name under config/scenarios/ or a YAML path')
-    parser.add_argument('--filter', default='team', choices=('team', 'paper', 'ls'),
-                        help='localization filter in the loop (default: team)')
+    parser.add_argument('--filter', default='team', choices=loc_tracker.names(),
+                        help='localization filter in the loop (default: team): ' + loc_tracker.describe())
     parser.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: per run)')
     parser.add_argument('--out', default=None, help='bag directory (default: bags/<date-time>_<scenario>)')
     parser.add_argument('--no-record', action='store_true', help='do not record a bag')
@@ -284,7 +285,11 @@ def main(argv=None) -> int:
     parser.add_argument('--truth-calibration', default='',
                         help='calibration YAML of the simulated physical rig (actuator Br, axis tilt, '
                              'magnet offset, base); the nodes keep believing config/' + SIM_CALIBRATION)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         if args.truth_calibration and not Path(args.truth_calibration).is_file():
             raise FileNotFoundError(f'--truth-calibration: no such file: {args.truth_calibration}')

@@ -70,3 +70,18 @@ def test_the_bag_starts_with_the_sims_first_sample(tmp_path):
     assert data['/array/field']['stamp'][0] < 0.011      # s of sim time: the first sample period
     assert data['/clock']['clock'][0] < 0.011
     assert len(data['/array/geometry']) == 1 and len(data['/rig/magnets']) == 1
+
+
+def test_filter_choices_are_the_tracker_registry():
+    from matatee_core import loc_tracker
+    from matatee_sim import bringup
+
+    def choices():
+        return next(a for a in bringup.build_parser()._actions if a.dest == 'filter').choices
+
+    assert tuple(choices()) == loc_tracker.names()
+    loc_tracker.register('registry_probe', lambda ctx, **kw: None, 'a tracker only this test offers')
+    try:
+        assert tuple(choices()) == loc_tracker.names() and 'registry_probe' in choices()
+    finally:
+        loc_tracker.unregister('registry_probe')

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from . import loc_tracker
+
 HELP = 'evaluate a recorded run against its ground truth or desired path'
 
 
 def configure(p):
     p.add_argument('bag', type=Path, help='bag folder (rosbag2, MCAP)')
-    p.add_argument('--relocalize', choices=('paper', 'team', 'ls'),
+    p.add_argument('--relocalize', choices=loc_tracker.names(),
                    help='re-run localization offline with this filter (default: use /probe/state)')
     p.add_argument('--params', type=Path, metavar='FILE',
                    help='localization parameters (YAML, flat or a ROS parameter file)')

@@ -1,5 +1,5 @@
 """Offline evaluation of a recorded run: take the estimates the bag holds (/probe/state) or
-re-run localization (loc_health.LocalizationPipeline with the 'paper', 'team' or 'ls' filter)
+re-run localization (loc_pipeline.LocalizationPipeline with a tracker of loc_tracker.names())
 on the bag's raw fields, IMU and actuator poses, and compare them with the ground truth
 (/sim/ground_truth) or the desired path (/probe/target) with the paper's metrics
 (eval_metrics).
@@ -21,7 +21,7 @@ import numpy as np
 
 from .loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack, array_turns  # shared with localization_node
 
-from . import bag_read, eval_metrics
+from . import bag_read, eval_metrics, loc_tracker
 from .bag_read import BagError
 
 # DESIGN.md's topic contract (the nodes take these from matatee_common.topics).
@@ -37,7 +37,6 @@ PROBE_TARGET = '/probe/target'
 GROUND_TRUTH = '/sim/ground_truth'
 
 RELOCALIZE_INPUTS = (ARRAY_FIELD, IMU, ARRAY_GEOMETRY, ARRAY_BACKGROUND, RIG_MAGNETS)
-FILTERS = ('paper', 'team', 'ls')
 PATH_MODES = ('line', 'bag')
 _TRACKING, _DEGRADED = 1, 3        # ProbeState.STATUS_*
 _CYLINDER = 1                      # MagnetParameters.SHAPE_CYLINDER
@@ -93,9 +92,10 @@ def load_params(path):
     for k, v in flat.items():
         head, _, tail = k.partition('.')
         if k == 'filter':
-            if v not in FILTERS:
-                raise ValueError(f'--params {path}: filter must be one of {FILTERS}, got {v!r}')
-            options['filter'] = v
+            try:
+                options['filter'] = loc_tracker.check_name(v)
+            except ValueError as exc:
+                raise ValueError(f'--params {path}: {exc}') from None
         elif k in _PIPELINE_KEYS or k in _NODE_KEYS:
             options[k] = v
         elif k in _HEALTH_KEYS:
@@ -232,9 +232,9 @@ def _calibration(path, rig, n):
 
 def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
     """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
-    from .loc_health import HealthConfig, LocalizationPipeline
-    if filter not in FILTERS:
-        raise ValueError(f'filter must be one of {FILTERS}, got {filter!r}')
+    from .loc_pipeline import LocalizationPipeline
+    from .loc_validity import HealthConfig
+    loc_tracker.check_name(filter)
     bag.require(*RELOCALIZE_INPUTS)
     sensors, moment, actuator, background, full_scale, noise, notes = pipeline_inputs(bag)
     opts = dict(options or {})
@@ -400,8 +400,8 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
     Table I per axis, steady state) and, with path='line' | 'bag', against /probe/target
     (lateral offset and magnet-axis angle, steady state)."""
     wall0 = time.perf_counter()
-    if relocalize_with is not None and relocalize_with not in FILTERS:
-        raise ValueError(f'--relocalize must be one of {FILTERS}, got {relocalize_with!r}')
+    if relocalize_with is not None:
+        loc_tracker.check_name(relocalize_with, '--relocalize')
     if path is not None and path not in PATH_MODES:
         raise ValueError(f'--path must be one of {PATH_MODES}, got {path!r}')
     if not (math.isfinite(steady_after) and steady_after >= 0.0):

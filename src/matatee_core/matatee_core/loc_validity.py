@@ -17,7 +17,7 @@ status_message and /diagnostics carry):
 
 `HealthConfig` holds every threshold; `ValidityRules` applies them to one update's
 `UpdateFacts`; `reported_status` is the status a consumer sees. ROS-free and pure: the
-pipeline (loc_health) gathers the facts, this module judges them.
+pipeline (loc_pipeline) gathers the facts, this module judges them.
 """
 from __future__ import annotations
 
@@ -28,17 +28,9 @@ import numpy as np
 
 from .validate import nonneg, positive
 
-__all__ = ['HealthConfig', 'UpdateFacts', 'ValidityRules', 'DEFAULT_NIS_PER_DOF',
+__all__ = ['HealthConfig', 'UpdateFacts', 'ValidityRules',
            'sensors_rule', 'update_rule', 'workspace_rule', 'covariance_rule',
            'residual_rule', 'nis_rule', 'is_valid', 'reported_status', 'time_went_back']
-
-#: NIS / dof limit per filter when HealthConfig.max_nis_per_dof is None, each relative to the
-#: filter's own noise model. team: the model is the real noise; a consistent update gives ~1
-#: and 10 is far in the chi-square tail at any dof. paper: N = (1e-5 T)^2 I is ~1100x the real
-#: noise variance, so consistent updates give 0.001-0.05 (fixed_points); 1 = innovations as
-#: large as its own assumed 10 uT noise (the former 1000, 316 uT RMS, tested nothing: the
-#: filter stayed valid metres off). ls: no prior, hence no innovation test (inf).
-DEFAULT_NIS_PER_DOF = {'team': 10.0, 'paper': 1.0, 'ls': math.inf}
 
 
 @dataclass(frozen=True)
@@ -49,7 +41,7 @@ class HealthConfig:
         a failure) while TRACKING before LOST.
     recovery_time (s): after a failure, how long every update must pass before the estimate
         is valid again (and the failure run that counts toward LOST ends).
-    max_nis_per_dof: NIS / dof limit (None or 0 = DEFAULT_NIS_PER_DOF of the filter).
+    max_nis_per_dof: NIS / dof limit (None or 0 = the tracker's default_nis_per_dof, loc_tracker).
     max_relative_residual: |z - h(x)| / |z| limit after the update.
     max_position_std (m): limit on the largest position standard deviation of the
         covariance (sqrt of the largest eigenvalue of its 3 x 3 position block).
@@ -170,13 +162,14 @@ def nis_rule(nis, dof, max_nis_per_dof):
 
 class ValidityRules:
     """The rules with their thresholds: config (HealthConfig), the probe workspace
-    lo/hi (m, {W}) and the filter's name (for the default NIS limit)."""
+    lo/hi (m, {W}) and the NIS / dof limit when config has none (the tracker's
+    default_nis_per_dof, each relative to its own noise model)."""
 
-    def __init__(self, config, workspace_lo, workspace_hi, filter_name):
+    def __init__(self, config, workspace_lo, workspace_hi, default_nis_per_dof):
         self.config = config
         self.workspace_lo = np.asarray(workspace_lo, dtype=float)
         self.workspace_hi = np.asarray(workspace_hi, dtype=float)
-        self.max_nis_per_dof = config.max_nis_per_dof or DEFAULT_NIS_PER_DOF[filter_name]
+        self.max_nis_per_dof = config.max_nis_per_dof or float(default_nis_per_dof)
 
     def failures(self, facts: UpdateFacts):
         """The failed rules' reasons, in the order of the module docstring; () = passes."""

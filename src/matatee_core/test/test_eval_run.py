@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from matatee_core import bag_synthetic, bag_types, cli, eval_run
+from matatee_core import bag_synthetic, bag_types, cli, eval_run, loc_tracker
 from matatee_core.loc_actuator_track import array_turns
 from matatee_core.rotation import rot_x, rpy_to_matrix
 
@@ -155,7 +155,7 @@ def test_params_file_ros_style_and_ignored_keys(tmp_path):
     node_file = default_config_dir() / 'localization_node.yaml'
     if node_file.is_file():
         opts, _ = eval_run.load_params(node_file)
-        assert 'lost_timeout' in opts['health'] and opts['filter'] in eval_run.FILTERS
+        assert 'lost_timeout' in opts['health'] and opts['filter'] in loc_tracker.names()
     f.write_text('filter: kalman\n')
     with pytest.raises(ValueError, match="filter must be one of"):
         eval_run.load_params(f)

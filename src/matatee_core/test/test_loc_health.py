@@ -6,7 +6,8 @@ import pytest
 
 from loc_helpers import (ACTUATOR, EARTH, MOMENT, SENSORS, cylinder_actuator, dipole_capsule,
                          specific_force, yaw_error)
-from matatee_core.loc_health import (HealthConfig, HealthMonitor, LocalizationPipeline, Status)
+from matatee_core.loc_health import HealthConfig, HealthMonitor, Status
+from matatee_core.loc_pipeline import LocalizationPipeline
 from matatee_core.loc_least_squares import CapsuleLeastSquares
 from matatee_core.rotation import frame_from_axis
 
@@ -165,8 +166,9 @@ def test_waiting_for_imu_before_localizing(solver):
 
 
 def _snapshot(pl):
-    return (pl.status, None if pl.filter.x is None else pl.filter.x.copy(),
-            None if getattr(pl.filter, 'P', None) is None else pl.filter.P.copy(),
+    tr = pl.tracker
+    return (pl.status, tr.state.copy() if tr.initialized else None,
+            tr.covariance.copy() if tr.initialized else None,
             pl._t_array, pl._imu, pl._actuator, pl.last_estimate, len(pl._imu_since))
 
 

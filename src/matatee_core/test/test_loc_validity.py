@@ -4,10 +4,11 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.loc_validity import (DEFAULT_NIS_PER_DOF, HealthConfig, UpdateFacts, ValidityRules,
+from matatee_core.loc_validity import (HealthConfig, UpdateFacts, ValidityRules,
                                        covariance_rule, is_valid, nis_rule, reported_status,
                                        residual_rule, sensors_rule, time_went_back, update_rule,
                                        workspace_rule)
+from matatee_core.loc_tracker_adapters import TeamTracker
 
 LO, HI = np.array([-0.25, -0.25, 0.03]), np.array([0.25, 0.25, 0.23])
 GOOD_COV = np.diag([1e-8, 2e-8, 3e-8, 1e-4])
@@ -47,7 +48,7 @@ def test_consistency_rules():
 
 
 def test_rules_report_every_failure():
-    rules = ValidityRules(HealthConfig(), LO, HI, 'team')
+    rules = ValidityRules(HealthConfig(), LO, HI, TeamTracker.default_nis_per_dof)
     good = UpdateFacts(np.array([0.0, 0.0, 0.1]), GOOD_COV, 36, nis=100.0, dof=108,
                        relative_residual=0.05)
     assert rules.failures(good) == ()
@@ -55,9 +56,9 @@ def test_rules_report_every_failure():
                       nis=5000.0, dof=108, relative_residual=0.95)
     found = rules.failures(bad)
     assert [f.split(' ')[0] for f in found] == ['outside', 'position', 'relative', 'NIS/dof']
-    assert rules.max_nis_per_dof == DEFAULT_NIS_PER_DOF['team']
-    assert ValidityRules(HealthConfig(max_nis_per_dof=3.0), LO, HI, 'paper').max_nis_per_dof == 3.0
-    assert ValidityRules(HealthConfig(max_nis_per_dof=0.0), LO, HI, 'paper').max_nis_per_dof == 1.0
+    assert rules.max_nis_per_dof == 10.0
+    assert ValidityRules(HealthConfig(max_nis_per_dof=3.0), LO, HI, 1.0).max_nis_per_dof == 3.0
+    assert ValidityRules(HealthConfig(max_nis_per_dof=0.0), LO, HI, 1.0).max_nis_per_dof == 1.0
 
 
 def test_valid_and_reported_status():
