@@ -35,9 +35,9 @@ sim_node:
     array_noise_std: 3.0e-7          # T, per-axis RMS noise; IIS2MDC DS12150: 3 mG RMS (high resolution)
     array_offset_std: 2.0e-6         # T, per-axis zero-gauss offset std; IIS2MDC: +-60 mG typical = 3 sigma
     array_gain_std: 0.005            # relative sensitivity error std per axis; IIS2MDC sensitivity tolerance
-    array_misalignment_std: 0.00873  # rad (0.5 deg), per-sensor axis misalignment std: board mounting
+    array_misalignment_std: 0.008726646259971648  # rad (0.5 deg), per-sensor axis misalignment std (mounting)
     array_jitter_std: 3.0e-4         # s, std of each 100 Hz sample instant: host polling
-    imu_accel_noise_density: 2.2555e-3  # m/s^2/sqrt(Hz); ICM-20948 DS-000189 Table 2: 230 ug/sqrt(Hz)
-    imu_gyro_noise_density: 2.618e-4    # rad/s/sqrt(Hz); ICM-20948: 0.015 dps/sqrt(Hz)
-    imu_tilt_noise_std: 0.00349      # rad (0.2 deg), white roll/pitch error per sample: 6-axis attitude estimate
-    imu_tilt_bias_std: 0.00349       # rad (0.2 deg), fixed roll/pitch error per run
+    imu_accel_noise_density: 0.0022555294999999998  # m/s^2/sqrt(Hz); ICM-20948 Table 2: 230 ug/sqrt(Hz)
+    imu_gyro_noise_density: 0.0002617993877991494  # rad/s/sqrt(Hz); ICM-20948: 0.015 dps/sqrt(Hz)
+    imu_tilt_noise_std: 0.003490658503988659  # rad (0.2 deg), white roll/pitch error per sample
+    imu_tilt_bias_std: 0.003490658503988659  # rad (0.2 deg), fixed roll/pitch error per run

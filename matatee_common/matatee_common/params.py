@@ -32,6 +32,7 @@ from pathlib import Path
 from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, SetParametersResult)
 
 from matatee_core import config as core_config
+from matatee_core import param_spec
 
 
 class ParameterError(ValueError):
@@ -110,6 +111,37 @@ class Parameters:
             if p.name in self._checks:
                 self._values[p.name] = p.value
         return SetParametersResult(successful=True)
+
+
+def _subset_check(name, choices):
+    def check(value):
+        names = list(value)
+        if not names or any(not isinstance(n, str) or n.upper() not in choices for n in names):
+            raise ParameterError(f'parameter {name!r} must be a non-empty subset of {list(choices)}, '
+                                 f'got {names!r}')
+    return check
+
+
+def declare_from(params: Parameters, cls, prefix: str = '', *, only=None, read_only=True) -> list:
+    """Declare the parameters of core config dataclass `cls` (its `param_spec.param` fields:
+    default, unit, range and description are the dataclass's) as `prefix` + name; returns
+    their ParamSpecs. Build the config from the values with config_from."""
+    specs = param_spec.param_specs(cls, prefix, only)
+    for s in specs:
+        lo, hi, choices, check = s.lo, s.hi, s.choices, None
+        if s.size:
+            check = finite_vector(s.name, s.size, minimum=lo, what=f'numbers ({s.unit})')
+            lo = hi = None
+        elif choices is not None and isinstance(s.default, (tuple, list)):
+            check, choices = _subset_check(s.name, choices), None
+        params.declare(s.name, s.param_default, s.description, lo=lo, hi=hi, choices=choices,
+                       check=check, read_only=read_only)
+    return specs
+
+
+def config_from(params: Parameters, cls, prefix: str = '', **fixed):
+    """cls from the declared values of its parameters (declare_from) and the other fields in fixed."""
+    return param_spec.config_from(cls, params.values(), prefix, **fixed)
 
 
 #: What a loader raises on a file it cannot use: missing or unreadable (OSError), not in the

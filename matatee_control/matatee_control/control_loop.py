@@ -37,9 +37,11 @@ from matatee_core.ctl_pd import (ErrorIntegral, PDGains, VelocityEstimator, pd_w
                                  velocity_errors)
 from matatee_core.ctl_safety import SafetyConfig, SafetyState, SafetySupervisor
 from matatee_core.force_dipole import dipole_force_torque
+from matatee_core.param_spec import config_from, param
 
 __all__ = ['CommandStatus', 'ControlLoopConfig', 'Command', 'ModeTransition', 'LowPass',
-           'ControlLoop', 'reason_kind', 'loop_config']
+           'ControlLoop', 'reason_kind', 'loop_config', 'LOOP_PARAMETERS',
+           'ACTUATOR_POSE_PREFIX']
 
 
 class CommandStatus(enum.IntEnum):
@@ -77,16 +79,26 @@ class ControlLoopConfig:
     safety: SafetyConfig
     probe_mass: float
     gravity: tuple = (0.0, 0.0, -9.81)
-    friction: float = 0.1
-    velocity_window: int = 5
-    velocity_max_gap: float = 0.5
-    wrench_filter_tau: float = 0.0
-    hold_on_refused_target: bool = True
-    target_feedforward: bool = False
-    max_target_speed: float = 0.1
+    # 0: f_res along the measured velocity is negative damping for a floating probe (docs/tuning.md)
+    friction: float = param(0.0, 'N', 'constant friction resistance f_res compensated (eq. 17)',
+                            lo=0.0, hi=10.0)
+    velocity_window: int = param(5, '', 'probe states in the simple moving average of the velocity',
+                                 lo=1, hi=1000)
+    velocity_max_gap: float = param(0.5, 's', 'a longer gap between states restarts the average',
+                                    lo=0.001, hi=60.0)
+    wrench_filter_tau: float = param(0.0, 's', 'time constant of a first-order low-pass of the desired '
+                                     'wrench; 0 = none', lo=0.0, hi=10.0)
+    hold_on_refused_target: bool = param(True, '', 'a target outside the probe workspace holds until a '
+                                         'valid one arrives (false: the previous one stays until stale)')
+    target_feedforward: bool = param(True, '', 'de_p = p_d dot - p_c dot, p_d dot the moving average of '
+                                     "the target stream; false = the paper's de_p = -p_c dot")
+    max_target_speed: float = param(0.1, 'm/s', 'a faster target change is a jump: no feed-forward',
+                                    lo=1e-6, hi=10.0)
     actuator_pose: ActuatorPoseConfig = ActuatorPoseConfig()
-    nominal_dt: float = 0.01
-    max_dt: float = 0.05
+    nominal_dt: float = param(0.01, 's', 'time step assumed for the first cycle after a hold',
+                              lo=1e-4, hi=1.0)
+    max_dt: float = param(0.05, 's', 'cap of the time between states used for the speed limits',
+                          lo=1e-4, hi=1.0)
 
     def __post_init__(self):
         for name, kind in (('gains', PDGains), ('solver', ActuatorSolverConfig), ('safety', SafetyConfig),
@@ -164,40 +176,25 @@ def loop_config(values, rig, capsule_moment, actuator_moment):
     mass, gravity, the shared actuator command limit) and the moments (A m^2) eq. 20 uses.
     One builder for the node and the offline bench."""
     v = values
-    solver = ActuatorSolverConfig(
-        workspace_lo=tuple(rig.actuator_workspace.lo), workspace_hi=tuple(rig.actuator_workspace.hi),
-        capsule_moment=capsule_moment, actuator_moment=actuator_moment,
-        max_translation_step=v['max_translation_step'], max_rotation_step=v['max_rotation_step'],
-        max_speed=v['max_speed'], max_angular_speed=v['max_angular_speed'], min_distance=v['min_distance'],
-        force_scale=v['force_scale'], torque_scale=v['torque_scale'],
-        magnitude_weight=v['magnitude_weight'], motion_weight=v['motion_weight'],
-        ok_tolerance=v['ok_tolerance'], max_iterations=v['max_iterations'])
-    safety = SafetyConfig(
-        workspace_lo=tuple(rig.probe_workspace.lo), workspace_hi=tuple(rig.probe_workspace.hi),
-        state_timeout=v['state_timeout'], target_timeout=v['target_timeout'] or None,
-        future_tolerance=v['future_tolerance'],
-        healthy_statuses=tuple(s.upper() for s in v['healthy_statuses']))
-
-    def cap(x):      # 0 = no limit
-        return x if x > 0.0 else math.inf
-    gains = PDGains(kp=[float(k) for k in v['kp']], kd=[float(k) for k in v['kd']], kpo=v['kpo'],
-                    kdo=v['kdo'], velocity_deadband=v['velocity_deadband'],
-                    force_limit=cap(v['force_limit']), torque_limit=cap(v['torque_limit']),
-                    ki=[float(k) for k in v['ki']], integral_limit=[float(x) for x in v['integral_limit']],
-                    integral_zone=cap(v['integral_zone']))
+    solver = config_from(
+        ActuatorSolverConfig, v, workspace_lo=tuple(rig.actuator_workspace.lo),
+        workspace_hi=tuple(rig.actuator_workspace.hi), capsule_moment=capsule_moment,
+        actuator_moment=actuator_moment)
+    safety = config_from(SafetyConfig, v, workspace_lo=tuple(rig.probe_workspace.lo),
+                         workspace_hi=tuple(rig.probe_workspace.hi))
     limit = rig.actuator_command_limit
-    pose = ActuatorPoseConfig(
-        timeout=v['actuator_pose_timeout'], future_tolerance=v['future_tolerance'],
-        max_speed=v['actuator_max_speed'], max_angular_speed=v['actuator_max_angular_speed'],
-        jump_tolerance=v['actuator_jump_tolerance'], jump_angle_tolerance=v['actuator_jump_angle_tolerance'],
-        max_distance=limit.max_distance, max_angle=limit.max_angle, settle_time=v['actuator_settle_time'])
-    return ControlLoopConfig(
-        gains=gains, solver=solver, safety=safety, probe_mass=rig.probe_mass, gravity=tuple(rig.gravity),
-        friction=v['friction'], velocity_window=v['velocity_window'],
-        target_feedforward=v['target_feedforward'], max_target_speed=v['max_target_speed'],
-        velocity_max_gap=v['velocity_max_gap'], wrench_filter_tau=v['wrench_filter_tau'],
-        hold_on_refused_target=v['hold_on_refused_target'], actuator_pose=pose,
-        nominal_dt=v['nominal_dt'], max_dt=v['max_dt'])
+    pose = config_from(ActuatorPoseConfig, v, prefix=ACTUATOR_POSE_PREFIX,
+                       future_tolerance=safety.future_tolerance, max_distance=limit.max_distance,
+                       max_angle=limit.max_angle)
+    return config_from(ControlLoopConfig, v, gains=config_from(PDGains, v), solver=solver, safety=safety,
+                       probe_mass=rig.probe_mass, gravity=tuple(rig.gravity), actuator_pose=pose)
+
+
+#: controller_node's parameters, as (config class, name prefix): one declaration each, from the
+#: dataclass fields (matatee_core.param_spec); loop_config builds the loop from their values.
+ACTUATOR_POSE_PREFIX = 'actuator_'
+LOOP_PARAMETERS = ((SafetyConfig, ''), (ActuatorPoseConfig, ACTUATOR_POSE_PREFIX), (PDGains, ''),
+                   (ControlLoopConfig, ''), (ActuatorSolverConfig, ''))
 
 
 _ZERO = np.zeros(3)

@@ -28,12 +28,12 @@ from std_msgs.msg import Bool
 
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.publishers import PublisherWatch
-from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
+from matatee_common.params import ParameterError, Parameters, config_file, declare_from, run_node
 from matatee_core import calib_file, config as core_config
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
 
-from .control_loop import CommandStatus, ControlLoop, loop_config, reason_kind
+from .control_loop import LOOP_PARAMETERS, CommandStatus, ControlLoop, loop_config, reason_kind
 
 STATUS_NAMES = {ProbeState.STATUS_INITIALIZING: 'INITIALIZING', ProbeState.STATUS_TRACKING: 'TRACKING',
                 ProbeState.STATUS_LOST: 'LOST', ProbeState.STATUS_DEGRADED: 'DEGRADED'}
@@ -46,16 +46,6 @@ _MSG_STATUS = {CommandStatus.OK: ActuatorCommand.STATUS_OK,
                CommandStatus.ESTOP: ActuatorCommand.STATUS_ESTOP}
 
 
-def _statuses(value):
-    names = list(value)
-    if not names or any(n.upper() not in ('TRACKING', 'DEGRADED') for n in names):
-        raise ParameterError(f"parameter 'healthy_statuses' must be a non-empty subset of "
-                             f"['TRACKING', 'DEGRADED'], got {names!r}")
-
-
-_AXES = 'numbers (x, y, z in {W})'
-
-
 class ControllerNode(Node):
     def __init__(self):
         super().__init__('controller_node')
@@ -65,87 +55,11 @@ class ControllerNode(Node):
                   'gravity); empty = config/rig.yaml', **ro)
         p.declare('calibration_file', '', 'rig calibration (matatee calibrate): the actuator remanence '
                   'and capsule moment of eq. 20; empty = the rig.yaml design values', **ro)
-        # safety
-        p.declare('state_timeout', 0.1, 's, a probe state older than this holds the actuator',
-                  lo=0.001, hi=10.0, **ro)
-        p.declare('target_timeout', 1.0, 's, a target older than this holds the actuator; 0 = a '
-                  'target stays valid until replaced', lo=0.0, hi=3600.0, **ro)
-        p.declare('future_tolerance', 0.05, 's, a state stamped further in the future holds',
-                  lo=0.0, hi=10.0, **ro)
-        p.declare('healthy_statuses', ['TRACKING', 'DEGRADED'], 'localization statuses that allow '
-                  'motion (subset of TRACKING, DEGRADED)', check=_statuses, **ro)
+        # safety, PD law (eq. 19), solver (eq. 20), loop: declared from the core config dataclasses
+        for cls, prefix in LOOP_PARAMETERS:
+            declare_from(p, cls, prefix)
         p.declare('state_age_from', 'header', 'age of a probe state from its header stamp (the '
                   'array sample) or from its receipt time', choices=('header', 'receipt'), **ro)
-        p.declare('actuator_pose_timeout', 0.5, 's, a measured actuator pose older than this (by its stamp) '
-                  'holds; 0 = any pose ever received will do', lo=0.0, hi=3600.0, **ro)
-        p.declare('actuator_max_speed', 1.0, 'm/s, fastest the actuator magnet centre can move: a faster change '
-                  'between two measured poses is a jump (hold until they agree again)', lo=1e-3, hi=10.0, **ro)
-        p.declare('actuator_max_angular_speed', math.pi, 'rad/s, fastest the actuator axis can turn (jumps '
-                  'likewise)', lo=1e-3, hi=100.0, **ro)
-        p.declare('actuator_jump_tolerance', 0.005, 'm, measurement noise allowed on top of actuator_max_speed',
-                  lo=0.0, hi=0.1, **ro)
-        p.declare('actuator_jump_angle_tolerance', math.radians(3.0), 'rad, noise allowed on top of '
-                  'actuator_max_angular_speed', lo=0.0, hi=1.0, **ro)
-        p.declare('actuator_settle_time', 0.1, 's, measured poses must agree this long after a jump before '
-                  'the loop resumes on them', lo=0.0, hi=10.0, **ro)
-        p.declare('hold_on_refused_target', True, 'a target outside the probe workspace holds until '
-                  'a valid one arrives (false: the previous target stays until stale)', **ro)
-        # PD (eq. 19) and velocity
-        p.declare('kp', [15.0, 15.0, 15.0], 'N/m, position gain Kp per axis (x, y, z in {W})',
-                  check=finite_vector('kp', 3, minimum=0.0, what=_AXES), **ro)
-        p.declare('kd', [1.5, 1.5, 1.5], 'N s/m, velocity gain Kd per axis (x, y, z in {W})',
-                  check=finite_vector('kd', 3, minimum=0.0, what=_AXES), **ro)
-        p.declare('kpo', 0.02, 'N m, orientation gain Kpo (on e_o = m_c x m_d)', lo=0.0, hi=100.0, **ro)
-        p.declare('kdo', 1e-3, 'N m s, orientation rate gain Kdo', lo=0.0, hi=100.0, **ro)
-        p.declare('ki', [0.0, 0.0, 0.0], 'N/(m s), integral gain on e_p per axis (x, y, z in {W}); '
-                  '0 = the paper\'s PD', check=finite_vector('ki', 3, minimum=0.0, what=_AXES), **ro)
-        p.declare('integral_limit', [0.05, 0.05, 0.05], 'N, bound of the integral force per axis (x, y, z '
-                  'in {W}; anti-windup)', check=finite_vector('integral_limit', 3, minimum=0.0, what=_AXES), **ro)
-        p.declare('integral_zone', 0.0, 'm, an axis integrates only while its |e_p| is below this; 0 = always',
-                  lo=0.0, hi=10.0, **ro)
-        p.declare('velocity_deadband', 0.01, 'm/s, below it the friction direction ramps to 0',
-                  lo=1e-6, hi=1.0, **ro)
-        p.declare('friction', 0.1, 'N, constant friction resistance f_res compensated (eq. 17)',
-                  lo=0.0, hi=10.0, **ro)
-        p.declare('force_limit', 0.0, 'N, cap of the desired force beyond gravity compensation '
-                  '(|f_d + f_g|); 0 = none, as the paper', lo=0.0, hi=100.0, **ro)
-        p.declare('torque_limit', 0.0, 'N m, cap of the desired torque |tau_d|; 0 = none, as the paper',
-                  lo=0.0, hi=10.0, **ro)
-        p.declare('velocity_window', 5, 'probe states in the simple moving average of the velocity',
-                  lo=1, hi=1000, **ro)
-        p.declare('velocity_max_gap', 0.5, 's, a longer gap between states restarts the average',
-                  lo=0.001, hi=60.0, **ro)
-        p.declare('target_feedforward', False, 'de_p = p_d dot - p_c dot with p_d dot the moving average '
-                  'of the target stream; false = the paper (de_p = -p_c dot)', **ro)
-        p.declare('max_target_speed', 0.1, 'm/s, a faster target change is a jump: no feed-forward',
-                  lo=1e-6, hi=10.0, **ro)
-        p.declare('wrench_filter_tau', 0.0, 's, time constant of a first-order low-pass of the '
-                  'desired wrench; 0 = none', lo=0.0, hi=10.0, **ro)
-        # actuator pose solver (eq. 20)
-        p.declare('max_translation_step', 0.01, 'm, per-cycle actuator translation limit (per axis)',
-                  lo=1e-5, hi=1.0, **ro)
-        p.declare('max_rotation_step', math.radians(10.0), 'rad, per-cycle actuator rotation limit',
-                  lo=1e-5, hi=math.pi, **ro)
-        p.declare('max_speed', 0.25, 'm/s, actuator speed limit (per axis, times the cycle dt)',
-                  lo=1e-4, hi=2.0, **ro)
-        p.declare('max_angular_speed', math.radians(90.0), 'rad/s, actuator rotation speed limit',
-                  lo=1e-4, hi=10.0, **ro)
-        p.declare('min_distance', 0.18, 'm, least actuator-to-probe distance (caps the force)',
-                  lo=0.0, hi=1.0, **ro)
-        p.declare('force_scale', 0.1, 'N, force residual weight 1/force_scale', lo=1e-6, hi=100.0, **ro)
-        p.declare('torque_scale', 0.005, 'N m, torque residual weight 1/torque_scale',
-                  lo=1e-9, hi=10.0, **ro)
-        p.declare('magnitude_weight', 1.0, 'weight of (|m_a|/M - 1); 0 = the paper\'s free m_a',
-                  lo=0.0, hi=1e6, **ro)
-        p.declare('motion_weight', 0.0, 'weight of the motion from the previous pose; 0 = none',
-                  lo=0.0, hi=1e6, **ro)
-        p.declare('ok_tolerance', 0.02, 'relative weighted wrench error reported as OK',
-                  lo=1e-9, hi=10.0, **ro)
-        p.declare('max_iterations', 30, 'Levenberg-Marquardt iterations per cycle', lo=1, hi=1000, **ro)
-        p.declare('nominal_dt', 0.01, 's, cycle time assumed for the first cycle after a hold',
-                  lo=1e-4, hi=1.0, **ro)
-        p.declare('max_dt', 0.05, 's, cap of the time between states used for the speed limits',
-                  lo=1e-4, hi=1.0, **ro)
         # node
         p.declare('safety_rate', 100.0, 'Hz, steady timer that re-checks the safety rules when no input '
                   'arrives (one control period at 100 Hz)', lo=1.0, hi=1000.0, **ro)

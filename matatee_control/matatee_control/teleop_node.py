@@ -17,35 +17,27 @@ from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import Parameters, config_file, run_node
+from matatee_common.params import Parameters, config_file, config_from, declare_from, run_node
 from matatee_core import config as core_config
 from matatee_core.ctl_teleop import TeleopConfig, TeleopIntegrator
+from matatee_core.param_spec import config_kwargs
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
 OK, WARN = 0, 1
 _USABLE = (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
 
 
+#: The Joy layout parameters shared with keyboard_teleop (same names, same defaults).
+MAPPING = ('enable_button', 'enable_turbo_button', 'axis_advance', 'axis_turn', 'axis_flex')
+
+
 def declare_mapping(p, read_only=True):
-    """The Joy layout parameters shared with keyboard_teleop (same names, same defaults)."""
-    d = TeleopConfig()
-    ro = {'read_only': read_only}
-    p.declare('enable_button', d.enable_button, 'Joy button index of the deadman (must be held)',
-              lo=0, hi=127, **ro)
-    p.declare('enable_turbo_button', d.enable_turbo_button, 'Joy button index of turbo (-1 = none)',
-              lo=-1, hi=127, **ro)
-    p.declare('axis_advance', d.axis_advance, 'Joy axis index of advance (+) / withdraw (-), -1 = off',
-              lo=-1, hi=127, **ro)
-    p.declare('axis_turn', d.axis_turn, 'Joy axis index of turn left (+) / right (-) about probe x, '
-              '-1 = off', lo=-1, hi=127, **ro)
-    p.declare('axis_flex', d.axis_flex, 'Joy axis index of retroflex (+) / anteflex (-) about probe y, '
-              '-1 = off', lo=-1, hi=127, **ro)
+    """The Joy layout parameters (MAPPING), from TeleopConfig."""
+    declare_from(p, TeleopConfig, only=MAPPING, read_only=read_only)
 
 
 def mapping_config(p, **kwargs) -> TeleopConfig:
-    return TeleopConfig(enable_button=p.enable_button, enable_turbo_button=p.enable_turbo_button,
-                        axis_advance=p.axis_advance, axis_turn=p.axis_turn, axis_flex=p.axis_flex,
-                        **kwargs)
+    return TeleopConfig(**config_kwargs(TeleopConfig, p.values(), only=MAPPING), **kwargs)
 
 
 class TeleopNode(Node):
@@ -53,23 +45,7 @@ class TeleopNode(Node):
         super().__init__('teleop_node')
         p = Parameters(self)
         ro = {'read_only': True}
-        d = TeleopConfig()
-        declare_mapping(p)
-        p.declare('scale_advance', d.scale_advance, 'm/s at full advance axis (negative flips)',
-                  lo=-1.0, hi=1.0, **ro)
-        p.declare('scale_turn', d.scale_turn, 'rad/s at full turn axis (negative flips)', lo=-10.0, hi=10.0, **ro)
-        p.declare('scale_flex', d.scale_flex, 'rad/s at full flex axis (negative flips)', lo=-10.0, hi=10.0, **ro)
-        p.declare('scale_advance_turbo', d.turbo_scale_advance, 'm/s at full advance axis with turbo',
-                  lo=-1.0, hi=1.0, **ro)
-        p.declare('scale_turn_turbo', d.turbo_scale_turn, 'rad/s at full turn axis with turbo',
-                  lo=-10.0, hi=10.0, **ro)
-        p.declare('scale_flex_turbo', d.turbo_scale_flex, 'rad/s at full flex axis with turbo',
-                  lo=-10.0, hi=10.0, **ro)
-        p.declare('deadzone', d.deadzone, 'axis values below this read 0 (rescaled above)',
-                  lo=0.0, hi=0.99, **ro)
-        p.declare('joy_timeout', d.joy_timeout, 's, a Joy message older than this holds the target',
-                  lo=0.001, hi=60.0, **ro)
-        p.declare('max_dt', d.max_dt, 's, longest step integrated at once', lo=0.001, hi=1.0, **ro)
+        declare_from(p, TeleopConfig)      # the Joy layout, scales and limits
         p.declare('rate', 50.0, 'Hz, integration and publishing rate of the target', lo=1.0, hi=1000.0, **ro)
         p.declare('publish_when_disabled', False, 'keep publishing the held target while the deadman '
                   'is released or Joy is stale (false: publish only while enabled)', **ro)
@@ -80,11 +56,7 @@ class TeleopNode(Node):
         p.declare('rig_file', '', 'rig description (probe workspace); empty = config/rig.yaml', **ro)
         p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
         self.p = p
-        self.cfg = mapping_config(
-            p, scale_advance=p.scale_advance, scale_turn=p.scale_turn, scale_flex=p.scale_flex,
-            turbo_scale_advance=p.scale_advance_turbo, turbo_scale_turn=p.scale_turn_turbo,
-            turbo_scale_flex=p.scale_flex_turbo, deadzone=p.deadzone, joy_timeout=p.joy_timeout,
-            max_dt=p.max_dt)
+        self.cfg = config_from(p, TeleopConfig)
         rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         self.lo, self.hi = rig.probe_workspace.lo, rig.probe_workspace.hi
         self.integrator = TeleopIntegrator(self.cfg)

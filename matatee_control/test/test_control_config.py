@@ -1,5 +1,5 @@
 """config/<node>.yaml of each control node: the same parameter names as the node declares, each
-commented with its default, and loadable (types and ranges accepted by the node itself)."""
+commented, and loadable (types and ranges accepted by the node itself)."""
 import re
 
 import pytest
@@ -21,17 +21,12 @@ def test_yaml_matches_declared_parameters_and_loads(name, monkeypatch):
     data = yaml.safe_load(path.read_text())
     assert list(data) == [name]
     values = data[name]['ros__parameters']
-    # every parameter line carries a comment with its default
-    keys_with_default = set()
-    lines = path.read_text().splitlines()
-    for i, line in enumerate(lines):
+    # every parameter line carries its comment (unit + meaning; the value is the default:
+    # matatee_common/test/test_config_defaults.py)
+    for line in path.read_text().splitlines():
         m = re.match(r'^    (\w+):', line)
         if m:
-            block = ' '.join([line] + [ln for ln in lines[i + 1:i + 4] if re.match(r'^\s+#', ln)])
             assert '#' in line, f'{name}: {m.group(1)} has no comment'
-            if 'Default' in block:
-                keys_with_default.add(m.group(1))
-    assert keys_with_default == set(values), set(values) ^ keys_with_default
 
     monkeypatch.setenv('ROS_DOMAIN_ID', str(testing.fresh_domain_id()))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

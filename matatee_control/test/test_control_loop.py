@@ -23,11 +23,23 @@ DOWN = np.array([0.0, 0.0, -1.0])
 MOVING = (CommandStatus.OK, CommandStatus.LIMITED, CommandStatus.INFEASIBLE)
 
 
+# The settings these tests were written for: the paper's law (no caps, no integral), the
+# former solver limits, no feed-forward. The dataclass defaults are the tuned rig's (docs/tuning.md).
+PAPER_GAINS = dict(kp=15.0, kd=1.5, ki=0.0, integral_limit=0.05, force_limit=math.inf,
+                   torque_limit=math.inf, integral_zone=math.inf)
+FORMER_SOLVER = dict(max_speed=0.25, max_angular_speed=math.radians(90.0), torque_scale=0.005)
+
+
+def gains(**kw):
+    return PDGains(**{**PAPER_GAINS, **kw})
+
+
 def make_loop(**kw):
     safety = SafetyConfig(P_LO, P_HI, state_timeout=kw.pop('state_timeout', 0.1),
                           target_timeout=kw.pop('target_timeout', 1.0))
-    solver = ActuatorSolverConfig(W_LO, W_HI, MC, MA, **kw.pop('solver', {}))
-    return ControlLoop(ControlLoopConfig(gains=kw.pop('gains', PDGains()), solver=solver, safety=safety,
+    solver = ActuatorSolverConfig(W_LO, W_HI, MC, MA, **{**FORMER_SOLVER, **kw.pop('solver', {})})
+    kw.setdefault('target_feedforward', False)
+    return ControlLoop(ControlLoopConfig(gains=kw.pop('gains', gains()), solver=solver, safety=safety,
                                          probe_mass=MASS, gravity=G, friction=0.1, **kw))
 
 
@@ -301,7 +313,7 @@ def test_integral_accumulates_per_cycle_and_restarts_after_a_hold():
     """With Ki the z force grows by Ki e_z dt per state (dt from the stamps, the first cycle
     nominal_dt); a hold empties it, so the first cycle after the resume adds one step again."""
     ki = 20.0
-    loop = make_loop(gains=PDGains(ki=(0.0, 0.0, ki)))
+    loop = make_loop(gains=gains(ki=(0.0, 0.0, ki)))
     p_c, p_d = np.array([0.0, 0.0, 0.10]), np.array([0.0, 0.0, 0.102])
     base = 15.0 * (p_d - p_c) - MASS * np.array(G)
     loop.on_actuator_pose(0.0, (0.0, 0.0, 0.33), DOWN)

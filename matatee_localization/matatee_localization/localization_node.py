@@ -33,7 +33,7 @@ from std_srvs.srv import Trigger
 from matatee_common import conversions as cv
 from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
-from matatee_common.params import Parameters, config_file, read_file, run_node
+from matatee_common.params import Parameters, config_file, config_from, declare_from, read_file, run_node
 from matatee_core import config as core_config
 from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack
 from matatee_core.loc_filter_team import TeamFilter
@@ -48,6 +48,7 @@ from matatee_msgs.srv import CalibrateBackground
 _STATUS = {'INITIALIZING': ProbeState.STATUS_INITIALIZING, 'TRACKING': ProbeState.STATUS_TRACKING,
            'DEGRADED': ProbeState.STATUS_DEGRADED, 'LOST': ProbeState.STATUS_LOST}
 _INPUTS = ('array', 'imu', 'actuator_pose')     # the stamped input streams
+BACKGROUND_PREFIX = 'background_'    # BackgroundLimits' parameters
 
 
 # team.<name> parameters: TeamFilter keyword -> (default, min, max, description); the defaults
@@ -83,35 +84,12 @@ class LocalizationNode(Node):
                   'Br, capsule moment; empty = none (the nominal rig.yaml values)', read_only=True)
         P.declare('subtract_actuator', True, 'subtract the actuator field (cylinder model) from each sample',
                   read_only=True)
-        P.declare('lost_timeout', 0.3, 's an estimate may stay not valid (failing or recovering) before LOST',
-                  lo=0.0, hi=10.0, read_only=True)
-        P.declare('recovery_time', 0.1, 's of passing updates after a failure before the estimate is valid again',
-                  lo=0.0, hi=10.0, read_only=True)
-        P.declare('max_nis_per_dof', 0.0, 'NIS / dof above this is a failed update; 0 = the filter\'s default '
-                  '(team 10, paper 1: loc_validity.DEFAULT_NIS_PER_DOF)', lo=0.0, hi=1e6, read_only=True)
-        P.declare('max_position_std', 0.02, 'm; a covariance with a larger position std is not valid',
-                  lo=1e-5, hi=10.0, read_only=True)
-        P.declare('time_jump_tolerance', 0.1, 's; an input stamp or the clock jumping back more than this '
-                  'restarts localization on the new timeline (less: the sample is refused)',
-                  lo=0.0, hi=3600.0, read_only=True)
-        P.declare('background_max_change', 1e-5, 'T; calibrate_background refuses a sensor farther than this '
-                  'from the previous background', lo=1e-8, hi=1e-2, read_only=True)
-        P.declare('background_max_earth_deviation', 2.5e-5, 'T; calibrate_background refuses a sensor farther '
-                  'than this from rig.yaml earth_field', lo=1e-8, hi=1e-2, read_only=True)
-        P.declare('background_max_std', 1.5e-6, 'T; calibrate_background refuses a sensor whose std over the '
-                  'window is above this', lo=1e-9, hi=1e-2, read_only=True)
-        P.declare('min_sensors', 8, 'fewer usable sensors than this is a bad update', lo=3, hi=1000, read_only=True)
-        P.declare('imu_timeout', 0.1, 's; an older IMU sample marks the state DEGRADED', lo=0.0, hi=10.0,
-                  read_only=True)
-        P.declare('actuator_timeout', 0.2, 's; an older actuator pose marks the state DEGRADED', lo=0.0, hi=10.0,
-                  read_only=True)
+        # validity thresholds (docs/validity.md) and background checks: from the core dataclasses
+        declare_from(P, HealthConfig)
+        declare_from(P, BackgroundLimits, BACKGROUND_PREFIX)
         P.declare('actuator_wait', ACTUATOR_WAIT, 's; an array sample newer than the newest actuator pose waits up to '
                   'this (in array time) for a pose at or after its stamp; 0 = extrapolate at once',
                   lo=0.0, hi=0.5, read_only=True)
-        P.declare('max_relative_residual', 0.7, '|z - h(x)| / |z| above this is a bad update', lo=1e-3, hi=10.0,
-                  read_only=True)
-        P.declare('reinit_interval', 0.1, 's between global LS attempts while not tracking', lo=0.0, hi=10.0,
-                  read_only=True)
         P.declare('frame_id', topics.WORLD_FRAME, 'frame of the published pose ({W})', read_only=True)
         P.declare('queue_size', qos.SENSOR.depth, 'samples each input subscription queues while the node is busy '
                   '(a first global LS takes ~0.1-1 s); a full queue drops its oldest', lo=1, hi=100000,
@@ -125,15 +103,8 @@ class LocalizationNode(Node):
         self.pipeline = None
         self._last_pose_t = None
         self._load_calibration(P.calibration_file)
-        self.health = HealthConfig(lost_timeout=P.lost_timeout, recovery_time=P.recovery_time,
-                                   min_sensors=P.min_sensors, imu_timeout=P.imu_timeout,
-                                   actuator_timeout=P.actuator_timeout,
-                                   max_relative_residual=P.max_relative_residual,
-                                   max_nis_per_dof=P.max_nis_per_dof,
-                                   max_position_std=P.max_position_std, reinit_interval=P.reinit_interval,
-                                   time_jump_tolerance=P.time_jump_tolerance)
-        self.background_limits = BackgroundLimits(P.background_max_change, P.background_max_earth_deviation,
-                                                  P.background_max_std)
+        self.health = config_from(P, HealthConfig)
+        self.background_limits = config_from(P, BackgroundLimits, BACKGROUND_PREFIX)
         if P.background_source == 'file':
             acc = read_file('background_file', P.background_file, BackgroundAccumulator.load, n_sensors=self.n)
             self._make_pipeline(acc, f'file {P.background_file}')

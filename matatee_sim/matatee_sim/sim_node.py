@@ -39,12 +39,13 @@ from std_msgs.msg import String
 from matatee_common import conversions as cv
 from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
-from matatee_common.params import Parameters, config_file
+from matatee_common.params import Parameters, config_file, declare_from
 from matatee_common.processes import subscriber_matched
 from matatee_common.publishers import PublisherWatch
 from matatee_core import actuator_limit, calib_file
 from matatee_core import config as core_config
-from matatee_core import sim_scenarios, sim_world
+from matatee_core import sim_scenarios, sim_sensors, sim_world
+from matatee_core.param_spec import config_kwargs
 from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, MagnetParameters,
                               SensorArrayField)
 
@@ -81,23 +82,9 @@ class SimNode(Node):
         P.declare('tick_period', 0.002, 's, wall period of the stepping timer', lo=0.0005, hi=0.05, read_only=True)
         P.declare('max_lag', 0.25, 's of sim time the sim may fall behind before it skips ahead (and says so)',
                   lo=0.01, hi=5.0)
-        # Sensor error model: each value with its source (IIS2MDC DS12150, ICM-20948 DS-000189).
-        P.declare('array_noise_std', 3.0e-7, 'T, per-axis RMS noise (IIS2MDC: 3 mG RMS)', lo=0.0, hi=1e-4, read_only=True)
-        P.declare('array_offset_std', 2.0e-6, 'T, per-axis zero-gauss offset std (IIS2MDC: +-60 mG typ = 3 sigma)',
-                  lo=0.0, hi=1e-3, read_only=True)
-        P.declare('array_gain_std', 0.005, 'relative per-axis sensitivity error std (IIS2MDC sensitivity tolerance)',
-                  lo=0.0, hi=0.2, read_only=True)
-        P.declare('array_misalignment_std', math.radians(0.5), 'rad, per-sensor axis misalignment std (mounting)',
-                  lo=0.0, hi=0.2, read_only=True)
-        P.declare('array_jitter_std', 3.0e-4, 's, std of each sample instant (host polling)', lo=0.0, hi=5e-3, read_only=True)
-        P.declare('imu_accel_noise_density', 230e-6 * 9.80665, 'm/s^2/sqrt(Hz) (ICM-20948: 230 ug/sqrt(Hz))',
-                  lo=0.0, hi=1.0, read_only=True)
-        P.declare('imu_gyro_noise_density', math.radians(0.015), 'rad/s/sqrt(Hz) (ICM-20948: 0.015 dps/sqrt(Hz))',
-                  lo=0.0, hi=1.0, read_only=True)
-        P.declare('imu_tilt_noise_std', math.radians(0.2), 'rad, white error of roll/pitch per sample', lo=0.0, hi=0.2,
-                  read_only=True)
-        P.declare('imu_tilt_bias_std', math.radians(0.2), 'rad, fixed roll/pitch error per run', lo=0.0, hi=0.2,
-                  read_only=True)
+        # Sensor error model (IIS2MDC DS12150, ICM-20948 DS-000189): from the core dataclasses.
+        declare_from(P, sim_sensors.ArrayParams, 'array_')
+        declare_from(P, sim_sensors.ImuParams, 'imu_')
 
         self.rig = core_config.load_rig(config_file(P.rig_file, 'rig.yaml'))
         path = Path(P.scenario)
@@ -105,14 +92,8 @@ class SimNode(Node):
             path = sim_scenarios.scenario_dir() / f'{P.scenario}.yaml'
         self.scenario = sim_scenarios.load_scenario(path)
         cfg = sim_world.sim_config_from_rig(self.rig, use_rig_arm_base=True)
-        cfg.array = dataclasses.replace(
-            cfg.array, noise_std=P.array_noise_std, offset_std=P.array_offset_std,
-            gain_std=P.array_gain_std, misalignment_std=P.array_misalignment_std,
-            jitter_std=P.array_jitter_std)
-        cfg.imu = dataclasses.replace(
-            cfg.imu, accel_noise_density=P.imu_accel_noise_density,
-            gyro_noise_density=P.imu_gyro_noise_density,
-            roll_pitch_noise_std=P.imu_tilt_noise_std, roll_pitch_bias_std=P.imu_tilt_bias_std)
+        cfg.array = dataclasses.replace(cfg.array, **config_kwargs(sim_sensors.ArrayParams, P.values(), 'array_'))
+        cfg.imu = dataclasses.replace(cfg.imu, **config_kwargs(sim_sensors.ImuParams, P.values(), 'imu_'))
         overrides = {} if P.seed < 0 else {'seed': P.seed}
         overrides['arm_joint_acceleration'] = P.arm_joint_acceleration
         overrides.update(self._calibrations(P.calibration_file, P.truth_calibration_file))

@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 from .actuator_limit import check_command
+from .param_spec import param
 from .validate import finite, nonneg, positive, unit3, vec3
 
 __all__ = ['ActuatorPoseConfig', 'ActuatorPoseMonitor']
@@ -42,15 +43,20 @@ class ActuatorPoseConfig:
     of the measured pose from the last command or the hold pose;
     settle_time (s): how long a new history must agree before the loop may resume on it."""
 
-    timeout: float = 0.5
-    future_tolerance: float = 0.05
-    max_speed: float = 1.0
-    max_angular_speed: float = math.pi
-    jump_tolerance: float = 0.005
-    jump_angle_tolerance: float = math.radians(3.0)
-    max_distance: float = 0.05
+    timeout: float = param(0.5, 's', 'a measured actuator pose older than this (by its stamp) holds; '
+                           '0 = one pose ever received will do', lo=0.0, hi=3600.0, name='pose_timeout')
+    future_tolerance: float = 0.05      # the node gives SafetyConfig's
+    max_speed: float = param(1.0, 'm/s', 'fastest the magnet centre can move: a faster change between two '
+                             'measured poses is a jump', lo=1e-3, hi=10.0)
+    max_angular_speed: float = param(math.pi, 'rad/s', 'fastest the magnet axis can turn (jumps likewise)',
+                                     lo=1e-3, hi=100.0)
+    jump_tolerance: float = param(0.005, 'm', 'pose noise allowed on top of max_speed', lo=0.0, hi=0.1)
+    jump_angle_tolerance: float = param(math.radians(3.0), 'rad', 'axis noise allowed on top of '
+                                        'max_angular_speed', lo=0.0, hi=1.0)
+    max_distance: float = 0.05          # rig.yaml actuator_command_limit
     max_angle: float = math.radians(18.0)
-    settle_time: float = 0.1
+    settle_time: float = param(0.1, 's', 'after a jump the poses must agree this long before the loop '
+                               'resumes', lo=0.0, hi=10.0)
 
     def __post_init__(self):
         for name in ('timeout', 'future_tolerance', 'jump_tolerance', 'jump_angle_tolerance', 'settle_time'):

@@ -77,6 +77,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .force_dipole import dipole_force_torque_jacobian
+from .param_spec import param
 from .validate import nonneg as _nonneg, positive as _positive, unit3 as _unit3, vec3 as _vec3
 
 __all__ = [
@@ -126,17 +127,25 @@ class ActuatorSolverConfig:
     workspace_hi: tuple
     capsule_moment: float
     actuator_moment: float
-    max_translation_step: float = 0.01
-    max_rotation_step: float = math.radians(10.0)
-    max_speed: float = 0.25
-    max_angular_speed: float = math.radians(90.0)
-    min_distance: float = 0.18
-    force_scale: float = 0.1
-    torque_scale: float = 0.005
-    magnitude_weight: float = 1.0
-    motion_weight: float = 0.0
-    ok_tolerance: float = 0.02
-    max_iterations: int = 30
+    max_translation_step: float = param(0.01, 'm', 'per-cycle actuator translation limit, per axis of {W}',
+                                        lo=1e-5, hi=1.0)
+    max_rotation_step: float = param(math.radians(10.0), 'rad', 'per-cycle actuator rotation limit',
+                                     lo=1e-5, hi=math.pi)
+    # The solver is at the speed limits on most cycles, so they set the loop gain (docs/tuning.md).
+    max_speed: float = param(0.05, 'm/s', 'actuator speed limit per axis of {W}, times the time between '
+                             'states', lo=1e-4, hi=2.0)
+    max_angular_speed: float = param(0.3, 'rad/s', 'actuator rotation speed limit', lo=1e-4, hi=10.0)
+    min_distance: float = param(0.18, 'm', 'least actuator-to-probe distance (caps the coaxial force '
+                                'near 1.3 N)', lo=0.0, hi=1.0)
+    force_scale: float = param(0.1, 'N', 'force residuals are divided by this', lo=1e-6, hi=100.0)
+    torque_scale: float = param(0.002, 'N m', 'torque residuals are divided by this', lo=1e-9, hi=10.0)
+    magnitude_weight: float = param(1.0, '', 'weight of (|m_a| / M - 1), picks |m_a| = M; 0 = the '
+                                    "paper's free m_a", lo=0.0, hi=1e6)
+    motion_weight: float = param(0.0, '', 'weight of the motion from the previous pose; 0 = none',
+                                 lo=0.0, hi=1e6)
+    ok_tolerance: float = param(0.02, '', 'relative weighted wrench error reported as STATUS_OK',
+                                lo=1e-9, hi=10.0)
+    max_iterations: int = param(30, '', 'Levenberg-Marquardt iterations per cycle', lo=1, hi=1000)
 
     def __post_init__(self):
         lo = _vec3(self.workspace_lo, 'workspace_lo')

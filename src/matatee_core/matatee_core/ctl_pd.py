@@ -63,6 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import validate as _validate
+from .param_spec import param
 from .validate import nonneg as _nonneg, vec3 as _vec3
 
 
@@ -114,16 +115,23 @@ class PDGains:
         (conditional integration: a 100 mm approach winds nothing up); inf = always.
     """
 
-    kp: object = 15.0
-    kd: object = 1.5
-    kpo: object = 0.02
-    kdo: object = 1e-3
-    velocity_deadband: float = 0.01
-    force_limit: float = math.inf
-    torque_limit: float = math.inf
-    ki: object = 0.0
-    integral_limit: object = 0.05
-    integral_zone: float = math.inf
+    # Defaults: the gains tuned on the sim rig (docs/tuning.md).
+    kp: object = param((5.0, 8.0, 2.0), 'N/m', 'position gain Kp per axis (x, y, z in {W})', lo=0.0, size=3)
+    kd: object = param((0.5, 0.5, 0.1), 'N s/m', 'velocity gain Kd per axis (x, y, z in {W})', lo=0.0, size=3)
+    kpo: object = param(0.02, 'N m', 'orientation gain Kpo on e_o = m_c x m_d (unitless)', lo=0.0, hi=100.0)
+    kdo: object = param(1e-3, 'N m s', 'orientation rate gain Kdo', lo=0.0, hi=100.0)
+    velocity_deadband: float = param(0.01, 'm/s', 'below this probe speed the friction compensation ramps '
+                                     'to 0 (eq. 17 is undefined at rest)', lo=1e-6, hi=1.0)
+    force_limit: float = param(0.15, 'N', 'cap of |f_d + f_g|, the request beyond gravity compensation '
+                               '(direction kept); 0 = none (the paper)', lo=0.0, hi=100.0, zero_is=math.inf)
+    torque_limit: float = param(0.001, 'N m', 'cap of |tau_d| (direction kept); 0 = none (the paper)',
+                                lo=0.0, hi=10.0, zero_is=math.inf)
+    ki: object = param((0.0, 2.0, 20.0), 'N/(m s)', 'integral gain on e_p per axis (x, y, z in {W}; not in '
+                       "the paper); 0 = the paper's PD", lo=0.0, size=3)
+    integral_limit: object = param((0.005, 0.005, 0.05), 'N', 'bound of the integral force per axis (x, y, z '
+                                   'in {W}; anti-windup)', lo=0.0, size=3)
+    integral_zone: float = param(0.005, 'm', 'an axis integrates only while its |e_p| is below this; '
+                                 '0 = always', lo=0.0, hi=10.0, zero_is=math.inf)
 
     def __post_init__(self):
         mats = []

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .param_spec import param
 from .validate import positive as _positive
 
 __all__ = [
@@ -86,10 +87,14 @@ class SafetyConfig:
 
     workspace_lo: tuple
     workspace_hi: tuple
-    state_timeout: float = 0.1
-    target_timeout: object = 1.0
-    future_tolerance: float = 0.05
-    healthy_statuses: tuple = ('TRACKING', 'DEGRADED')
+    state_timeout: float = param(0.1, 's', 'a probe state older than this holds the actuator',
+                                 lo=0.001, hi=10.0)
+    target_timeout: object = param(1.0, 's', 'a target older than this holds the actuator; 0 = a target '
+                                   'stays valid until replaced', lo=0.0, hi=3600.0, zero_is=None)
+    future_tolerance: float = param(0.05, 's', 'a state stamped further ahead of the clock holds',
+                                    lo=0.0, hi=10.0)
+    healthy_statuses: tuple = param(('TRACKING', 'DEGRADED'), '', 'localization statuses that allow motion '
+                                    '(LOST and INITIALIZING always hold)', choices=('TRACKING', 'DEGRADED'))
     history: int = 1000
 
     def __post_init__(self):

@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .param_spec import param
 from .rotation import rotvec_to_matrix
 from .validate import finite as _finite
 
@@ -52,20 +53,29 @@ class TeleopConfig:
     integrated at once (a stalled caller must not jump the target).
     """
 
-    enable_button: int = 4
-    enable_turbo_button: int = 5
-    axis_advance: int = 1
-    axis_turn: int = 0
-    axis_flex: int = 4
-    scale_advance: float = 0.01
-    scale_turn: float = math.radians(15.0)
-    scale_flex: float = math.radians(15.0)
-    turbo_scale_advance: float = 0.02
-    turbo_scale_turn: float = math.radians(30.0)
-    turbo_scale_flex: float = math.radians(30.0)
-    deadzone: float = 0.1
-    joy_timeout: float = 0.5
-    max_dt: float = 0.1
+    enable_button: int = param(4, '', 'Joy button index of the deadman (must be held)', lo=0, hi=127)
+    enable_turbo_button: int = param(5, '', 'Joy button index of turbo (-1 = none)', lo=-1, hi=127)
+    axis_advance: int = param(1, '', 'Joy axis index of advance (+) / withdraw (-), -1 = off',
+                              lo=-1, hi=127)
+    axis_turn: int = param(0, '', 'Joy axis index of turn left (+) / right (-) about probe x, -1 = off',
+                           lo=-1, hi=127)
+    axis_flex: int = param(4, '', 'Joy axis index of retroflex (+) / anteflex (-) about probe y, -1 = off',
+                           lo=-1, hi=127)
+    scale_advance: float = param(0.01, 'm/s', 'at full advance axis, along the heading (probe x; negative flips)',
+                                 lo=-1.0, hi=1.0)
+    scale_turn: float = param(math.radians(15.0), 'rad/s', 'at full turn axis (negative flips)',
+                              lo=-10.0, hi=10.0)
+    scale_flex: float = param(math.radians(15.0), 'rad/s', 'at full flex axis (negative flips)',
+                              lo=-10.0, hi=10.0)
+    turbo_scale_advance: float = param(0.02, 'm/s', 'at full advance axis with turbo', lo=-1.0, hi=1.0,
+                                       name='scale_advance_turbo')
+    turbo_scale_turn: float = param(math.radians(30.0), 'rad/s', 'at full turn axis with turbo',
+                                    lo=-10.0, hi=10.0, name='scale_turn_turbo')
+    turbo_scale_flex: float = param(math.radians(30.0), 'rad/s', 'at full flex axis with turbo',
+                                    lo=-10.0, hi=10.0, name='scale_flex_turbo')
+    deadzone: float = param(0.1, '', 'axis values below this read 0 (rescaled above)', lo=0.0, hi=0.99)
+    joy_timeout: float = param(0.5, 's', 'a Joy message older than this holds the target', lo=0.001, hi=60.0)
+    max_dt: float = param(0.1, 's', 'longest step integrated at once', lo=0.001, hi=1.0)
 
     def __post_init__(self):
         _index(self.enable_button, 'enable_button', allow_disabled=False)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .param_spec import param
 from .validate import positive
 
 __all__ = ['SENSOR_OK', 'BackgroundAccumulator', 'BackgroundLimits', 'check_array_sample',
@@ -209,9 +210,12 @@ class BackgroundLimits:
     vector, its std per axis). max_change: from the previous background; max_earth_deviation:
     from the configured Earth field (the sensor offsets and gain errors are in it);
     max_std: over the averaging window (the sensor noise is 3e-7 T)."""
-    max_change: float = 1e-5
-    max_earth_deviation: float = 2.5e-5
-    max_std: float = 1.5e-6
+    max_change: float = param(1e-5, 'T', 'calibrate_background refuses a sensor farther than this from '
+                              'the previous background', lo=1e-8, hi=1e-2)
+    max_earth_deviation: float = param(2.5e-5, 'T', 'calibrate_background refuses a sensor farther than '
+                                       'this from rig.yaml earth_field', lo=1e-8, hi=1e-2)
+    max_std: float = param(1.5e-6, 'T', 'calibrate_background refuses a sensor whose std over the window '
+                           'is above this', lo=1e-9, hi=1e-2)
 
     def __post_init__(self):
         for name in ('max_change', 'max_earth_deviation', 'max_std'):

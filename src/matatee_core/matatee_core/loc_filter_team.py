@@ -91,8 +91,8 @@ class TeamFilter:
     motion_model: 'constant_velocity' (velocity in the state) or
     'random_walk'. estimate_tilt: roll and pitch as states, the IMU's as a
     measurement of std imu_tilt_noise (rad).
-    accel_noise q_a (m^2/s^3, constant velocity) / position_noise q_p (m^2/s,
-    random walk); yaw_noise / tilt_noise (rad^2/s) angle random walk with a
+    accel_noise q_a (m^2/s^3, constant velocity; 5 follows a floating probe, docs/tuning.md)
+    / position_noise q_p (m^2/s, random walk); yaw_noise / tilt_noise (rad^2/s) angle random walk with a
     gyro sample, yaw_noise_no_gyro without; the velocity decays as
     exp(-dt / velocity_time_constant) (s).
     sensor_noise: sigma per axis (T), scalar or (N,); capsule_model_error,
@@ -113,7 +113,7 @@ class TeamFilter:
 
     def __init__(self, sensors, moment_magnitude, *, motion_model='constant_velocity',
                  estimate_tilt=True, imu_tilt_noise=math.radians(1.0),
-                 accel_noise=0.05, position_noise=1e-5, yaw_noise=1e-4, tilt_noise=1e-4,
+                 accel_noise=5.0, position_noise=1e-5, yaw_noise=1e-4, tilt_noise=1e-4,
                  yaw_noise_no_gyro=0.1, velocity_time_constant=1.0,
                  sensor_noise=3e-7, capsule_model_error=0.012, capsule_size_error=1e-4,
                  actuator_model_error=0.01,

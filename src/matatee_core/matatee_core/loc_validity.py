@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .param_spec import param
 from .validate import nonneg, positive
 
 __all__ = ['HealthConfig', 'UpdateFacts', 'ValidityRules', 'DEFAULT_NIS_PER_DOF',
@@ -61,16 +62,24 @@ class HealthConfig:
         means time went backwards (the pipeline restarts on the new timeline); less is an
         out-of-order sample, refused.
     """
-    lost_timeout: float = 0.3
-    recovery_time: float = 0.1
-    max_nis_per_dof: float = None
-    max_relative_residual: float = 0.7
-    max_position_std: float = 0.02
-    min_sensors: int = 8
-    imu_timeout: float = 0.1
-    actuator_timeout: float = 0.2
-    reinit_interval: float = 0.1
-    time_jump_tolerance: float = 0.1
+    lost_timeout: float = param(0.3, 's', 'an estimate may stay not valid (failing or recovering) this '
+                                'long before LOST', lo=0.0, hi=10.0)
+    recovery_time: float = param(0.1, 's', 'of passing updates after a failure before the estimate is '
+                                 'valid again', lo=0.0, hi=10.0)
+    max_nis_per_dof: float = param(None, '', "NIS / dof above this is a failed update; 0 = the filter's "
+                                   'default (DEFAULT_NIS_PER_DOF)', lo=0.0, hi=1e6, zero_is=None)
+    max_relative_residual: float = param(0.7, '', '|z - h(x)| / |z| above this is a failed update',
+                                         lo=1e-3, hi=10.0)
+    max_position_std: float = param(0.02, 'm', 'a covariance with a larger position std is not valid',
+                                    lo=1e-5, hi=10.0)
+    min_sensors: int = param(8, '', 'fewer usable sensors than this is a failed update', lo=3, hi=1000)
+    imu_timeout: float = param(0.1, 's', 'an older IMU sample marks the state DEGRADED', lo=0.0, hi=10.0)
+    actuator_timeout: float = param(0.2, 's', 'an older actuator pose marks the state DEGRADED',
+                                    lo=0.0, hi=10.0)
+    reinit_interval: float = param(0.1, 's', 'between global LS attempts while not tracking', lo=0.0, hi=10.0)
+    time_jump_tolerance: float = param(0.1, 's', 'an input stamp or the clock jumping back more than this '
+                                       'restarts localization on the new timeline (less: the sample is '
+                                       'refused)', lo=0.0, hi=3600.0)
 
     def __post_init__(self):
         for name in ('lost_timeout', 'recovery_time', 'imu_timeout', 'actuator_timeout',

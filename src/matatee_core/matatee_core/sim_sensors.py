@@ -54,6 +54,7 @@ import math
 
 import numpy as np
 
+from .param_spec import param
 from .rotation import matrix_to_rpy, rotvec_to_matrix
 from .sim_magnets import cuboid_field_exact, cylinder_field_exact
 
@@ -80,11 +81,17 @@ class ArrayParams:
     """IIS2MDC array error model (see module docstring for sources)."""
     lsb: float = 1.5e-7                    # T per LSB (1.5 mG)
     code_limit: int = 32767                # signed 16-bit output
-    noise_std: float = 3.0e-7              # T, per axis per sample (3 mG RMS)
-    offset_std: float = 2.0e-6             # T, per axis (zero-gauss level; +-60 mG typ = 3 sigma)
-    gain_std: float = 0.005                # relative, per axis
-    misalignment_std: float = math.radians(0.5)  # rad, per sensor, about a random axis
-    jitter_std: float = 3.0e-4             # s, of each 100 Hz sample instant
+    # Parameters of sim_node, prefixed array_.
+    noise_std: float = param(3.0e-7, 'T', 'per-axis RMS noise per sample (IIS2MDC: 3 mG RMS)',
+                             lo=0.0, hi=1e-4)
+    offset_std: float = param(2.0e-6, 'T', 'per-axis zero-gauss offset std (IIS2MDC: +-60 mG typ = 3 sigma)',
+                              lo=0.0, hi=1e-3)
+    gain_std: float = param(0.005, '', 'relative per-axis sensitivity error std (IIS2MDC tolerance)',
+                            lo=0.0, hi=0.2)
+    misalignment_std: float = param(math.radians(0.5), 'rad', 'per-sensor axis misalignment std about a '
+                                    'random axis (mounting; 0.5 deg)', lo=0.0, hi=0.2)
+    jitter_std: float = param(3.0e-4, 's', 'std of each 100 Hz sample instant (host polling)',
+                              lo=0.0, hi=5e-3)
     rate: float = 100.0                    # Hz
     dead_sensors: tuple = ()               # indices reported INVALID
 
@@ -101,15 +108,20 @@ class ArrayParams:
 @dataclasses.dataclass(frozen=True)
 class ImuParams:
     """ICM-20948 error model (see module docstring for sources)."""
-    accel_noise_density: float = 230e-6 * _G0     # m/s^2/sqrt(Hz)
-    gyro_noise_density: float = math.radians(0.015)  # rad/s/sqrt(Hz)
+    # Parameters of sim_node, prefixed imu_.
+    accel_noise_density: float = param(230e-6 * _G0, 'm/s^2/sqrt(Hz)', 'accelerometer noise density '
+                                       '(ICM-20948: 230 ug/sqrt(Hz))', lo=0.0, hi=1.0)
+    gyro_noise_density: float = param(math.radians(0.015), 'rad/s/sqrt(Hz)', 'gyro noise density '
+                                      '(ICM-20948: 0.015 dps/sqrt(Hz))', lo=0.0, hi=1.0)
     bandwidth: float = 50.0                       # Hz, equivalent noise bandwidth
     accel_bias_std: float = 25e-3 * _G0 / 3.0     # m/s^2, per axis, fixed per run
     gyro_bias_std: float = math.radians(0.05)     # rad/s, per axis, fixed per run
     accel_lsb: float = _G0 / 16384.0              # m/s^2 per LSB (+-2 g)
     gyro_lsb: float = math.radians(1.0 / 131.0)   # rad/s per LSB (+-250 dps)
-    roll_pitch_noise_std: float = math.radians(0.2)  # rad, white, per sample
-    roll_pitch_bias_std: float = math.radians(0.2)   # rad, fixed per run
+    roll_pitch_noise_std: float = param(math.radians(0.2), 'rad', 'white roll/pitch error per sample '
+                                        '(0.2 deg)', lo=0.0, hi=0.2, name='tilt_noise_std')
+    roll_pitch_bias_std: float = param(math.radians(0.2), 'rad', 'fixed roll/pitch error per run (0.2 deg)',
+                                       lo=0.0, hi=0.2, name='tilt_bias_std')
     jitter_std: float = 3.0e-4                    # s
     rate: float = 100.0                           # Hz
 

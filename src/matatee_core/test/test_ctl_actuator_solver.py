@@ -18,13 +18,20 @@ LO, HI = (-0.3, -0.3, 0.15), (0.3, 0.3, 0.45)
 INF = math.inf
 
 
+def former(**kw):
+    """ActuatorSolverConfig with the limits and weights these tests were written for (the
+    defaults are the tuned rig's, docs/tuning.md)."""
+    return ActuatorSolverConfig(**{**dict(max_speed=0.25, max_angular_speed=math.radians(90.0),
+                                          torque_scale=0.005), **kw})
+
+
 def free_config(**kw):
     """No per-cycle limits: eq. 20 with the box W only."""
     args = dict(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C, actuator_moment=M_A,
                 max_translation_step=INF, max_rotation_step=INF, max_speed=INF,
                 max_angular_speed=INF, min_distance=0.0, max_iterations=100)
     args.update(kw)
-    return ActuatorSolverConfig(**args)
+    return former(**args)
 
 
 def rotate(u, axis, angle):
@@ -154,10 +161,10 @@ def test_per_cycle_limited_optimum_matches_slsqp():
     solution is the constrained optimum: scipy's SLSQP with the cone as an
     explicit inequality finds no lower cost."""
     step, rot = 0.003, math.radians(2.0)
-    cfg = ActuatorSolverConfig(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                               actuator_moment=M_A, max_translation_step=step,
-                               max_rotation_step=rot, max_speed=INF, max_angular_speed=INF,
-                               min_distance=0.0)
+    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
+                 actuator_moment=M_A, max_translation_step=step,
+                 max_rotation_step=rot, max_speed=INF, max_angular_speed=INF,
+                 min_distance=0.0)
     p_c = np.array([0.0, 0.0, 0.1])
     m_hat_c = unit([0.1, 0.0, -1.0])
     p_prev, u_prev = np.array([0.0, 0.0, 0.33]), np.array([0.0, 0.0, -1.0])
@@ -207,10 +214,10 @@ def test_motion_weight_trades_wrench_for_smaller_moves():
 def test_infeasible_requests_stay_inside_w_and_limits():
     rng = np.random.default_rng(11)
     step, rot, vmax, wmax = 0.004, math.radians(3.0), 0.2, math.radians(60.0)
-    cfg = ActuatorSolverConfig(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                               actuator_moment=M_A, max_translation_step=step,
-                               max_rotation_step=rot, max_speed=vmax, max_angular_speed=wmax,
-                               min_distance=0.15)
+    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
+                 actuator_moment=M_A, max_translation_step=step,
+                 max_rotation_step=rot, max_speed=vmax, max_angular_speed=wmax,
+                 min_distance=0.15)
     p_c = np.array([0.0, 0.0, 0.1])
     p_prev = np.array([0.0, 0.0, 0.32])
     u_prev = np.array([0.0, 0.0, -1.0])
@@ -249,8 +256,8 @@ def test_unreachable_force_is_infeasible_at_min_distance():
 
 
 def test_unsatisfiable_constraints_give_safe_poses():
-    cfg = ActuatorSolverConfig(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                               actuator_moment=M_A, max_translation_step=0.005, min_distance=0.15)
+    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
+                 actuator_moment=M_A, max_translation_step=0.005, min_distance=0.15)
     # previous pose far outside W: no pose satisfies both W and the step limit
     sol = solve_actuator_pose(cfg, [0, 0, 0.1], [0, 0, -1], [0, 0, 0.1], [0, 0, 0],
                               [0.0, 0.0, 0.6], [0, 0, -1], dt=0.01)
@@ -290,8 +297,8 @@ def test_torque_along_capsule_axis_is_dropped():
 
 
 def test_solver_class_tracks_moving_probe_warm_started():
-    cfg = ActuatorSolverConfig(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                               actuator_moment=M_A)
+    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
+                 actuator_moment=M_A)
     solver = ActuatorSolver(cfg)
     with pytest.raises(ValueError, match='p_a_prev'):
         solver.solve([0, 0, 0.1], [0, 0, -1], [0, 0, 0.3], [0, 0, 0], dt=0.01)
@@ -312,11 +319,11 @@ def test_solver_class_tracks_moving_probe_warm_started():
 
 def test_validation():
     with pytest.raises(ValueError, match='workspace_lo'):
-        ActuatorSolverConfig(workspace_lo=(0, 0, 1), workspace_hi=(1, 1, 0.5), capsule_moment=1,
-                             actuator_moment=1)
+        former(workspace_lo=(0, 0, 1), workspace_hi=(1, 1, 0.5), capsule_moment=1,
+               actuator_moment=1)
     with pytest.raises(ValueError, match='actuator_moment'):
-        ActuatorSolverConfig(workspace_lo=LO, workspace_hi=HI, capsule_moment=1,
-                             actuator_moment=-1)
+        former(workspace_lo=LO, workspace_hi=HI, capsule_moment=1,
+               actuator_moment=-1)
     cfg = free_config()
     with pytest.raises(ValueError, match='dt'):
         solve_actuator_pose(cfg, [0, 0, 0.1], [0, 0, 1], [0, 0, 0], [0, 0, 0],

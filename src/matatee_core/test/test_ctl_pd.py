@@ -12,8 +12,14 @@ from matatee_core.ctl_pd import (ErrorIntegral, PDGains, VelocityEstimator, fric
 G = (0.0, 0.0, -9.81)
 
 
+def paper(**kw):
+    """PDGains of the paper's law (no caps, no integral) with kw: the defaults are the tuned rig's."""
+    return PDGains(**{**dict(kp=15.0, kd=1.5, ki=0.0, force_limit=math.inf, torque_limit=math.inf,
+                             integral_zone=math.inf), **kw})
+
+
 def test_pd_wrench_hand_computed():
-    gains = PDGains(kp=10.0, kd=2.0, kpo=0.03, kdo=0.002, velocity_deadband=0.01)
+    gains = paper(kp=10.0, kd=2.0, kpo=0.03, kdo=0.002, velocity_deadband=0.01)
     v = np.array([0.02, 0.0, 0.0])            # |v| above the deadband
     e_p = np.array([0.01, -0.02, 0.0])
     de_p = -v
@@ -28,7 +34,7 @@ def test_pd_wrench_hand_computed():
 
 
 def test_pd_wrench_matrix_gains_hand_computed():
-    gains = PDGains(kp=(1.0, 2.0, 3.0), kd=0.0, kpo=[[0, 0, 0], [0, 0, 0], [0, 0, 1.0]], kdo=0.0)
+    gains = paper(kp=(1.0, 2.0, 3.0), kd=0.0, kpo=[[0, 0, 0], [0, 0, 0], [0, 0, 1.0]], kdo=0.0)
     f, tau = pd_wrench([1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0], [0, 0, 0], gains,
                        mass=0.0, friction=0.0, gravity=G)
     np.testing.assert_allclose(f, [1, 2, 3])
@@ -183,7 +189,7 @@ def test_gain_validation():
 
 
 def test_force_limit_caps_the_request_beyond_gravity_keeping_its_direction():
-    gains = PDGains(kp=40.0, kd=0.0, kpo=0.0, kdo=0.0, force_limit=0.3)
+    gains = paper(kp=40.0, kd=0.0, kpo=0.0, kdo=0.0, force_limit=0.3)
     # 100 mm off in y and 1 mm low: Kp e_p = (0, -4, 0.04) N, |.| = 4.0002 N
     f, _ = pd_wrench([0, -0.1, 0.001], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], gains,
                      mass=0.03, friction=0.0, gravity=G)
@@ -194,9 +200,9 @@ def test_force_limit_caps_the_request_beyond_gravity_keeping_its_direction():
     f_small, _ = pd_wrench([0.001, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], gains,
                            mass=0.03, friction=0.0, gravity=G)
     np.testing.assert_allclose(f_small, [0.04, 0, 0.03 * 9.81], atol=1e-12)
-    # default: no cap
+    # the paper: no cap
     f_inf, _ = pd_wrench([0, -0.1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0],
-                         PDGains(kp=40.0), mass=0.0, friction=0.0, gravity=G)
+                         paper(kp=40.0), mass=0.0, friction=0.0, gravity=G)
     np.testing.assert_allclose(f_inf, [0, -4, 0], atol=1e-12)
 
 
@@ -224,7 +230,7 @@ def test_force_limit_validation():
 
 def test_error_integral_hand_computed_and_bounded():
     """f_i = Ki sum(e_p dt) per axis, each axis clipped to integral_limit; reset empties it."""
-    gains = PDGains(ki=(0.0, 2.0, 20.0), integral_limit=0.05)
+    gains = paper(ki=(0.0, 2.0, 20.0), integral_limit=0.05)
     acc = ErrorIntegral(gains)
     assert acc.active
     e = np.array([0.01, 0.002, -0.001])
@@ -237,7 +243,7 @@ def test_error_integral_hand_computed_and_bounded():
     assert f[2] == pytest.approx(-0.05 + 2e-4)
     acc.reset()
     np.testing.assert_array_equal(acc.force, np.zeros(3))
-    assert not ErrorIntegral(PDGains()).active  # ki = 0: the paper's PD
+    assert not ErrorIntegral(paper()).active  # ki = 0: the paper's PD
     with pytest.raises(ValueError):
         PDGains(integral_limit=-1.0)
     with pytest.raises(ValueError):
@@ -249,7 +255,7 @@ def test_integral_removes_the_steady_error_of_a_mass_mismatch():
     m_err g / Kp low (closed form); with a z integral the error goes to 0."""
     m_true, m_model, dt, kp = 0.0355, 0.032, 1e-3, 5.0
     for ki, expect in ((0.0, -(m_true - m_model) * 9.81 / kp), (20.0, 0.0)):
-        gains = PDGains(kp=kp, kd=0.5, ki=(0.0, 0.0, ki), integral_limit=0.1)
+        gains = paper(kp=kp, kd=0.5, ki=(0.0, 0.0, ki), integral_limit=0.1)
         acc = ErrorIntegral(gains)
         p, v = np.zeros(3), np.zeros(3)
         for _ in range(int(20.0 / dt)):
