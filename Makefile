@@ -1,5 +1,6 @@
 # MA-TEE: every target sets up what is missing, then does its job.
 #   make test   - set up, build, run every test
+#   make test-quick - set up, build, run the tests that start no ROS/DDS (pytest -m "not dds")
 #   make demo   - set up, build, run the closed-loop esophagus experiment in the sim
 #   make build  - set up and colcon build (skipped when no source changed)
 #   make bench  - run the benchmarks under bench/ (tables + JSON in bench/results/)
@@ -10,7 +11,7 @@ ENV := source tools/env.sh &&
 PACKAGES := matatee_msgs matatee_common src/matatee_core matatee_localization matatee_control matatee_drivers matatee_sim
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -name '*.pyc' 2>/dev/null) colcon.meta
 
-.PHONY: setup build test test-core demo bench clean freeze
+.PHONY: setup build test test-quick test-core demo bench clean freeze
 
 setup:
 	@tools/setup_env.sh
@@ -31,8 +32,11 @@ log:
 test: build
 	@$(ENV) pytest -q
 
+test-quick: build
+	@$(ENV) pytest -q -m "not dds"
+
 test-core: setup
-	@$(ENV) pytest -q src/matatee_core/test
+	@$(ENV) pytest -q -m "not dds" src/matatee_core/test
 
 demo: build
 	@# Sim time at half speed: the five processes share 2 cores, and on /clock that keeps every

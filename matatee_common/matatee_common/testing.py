@@ -1,6 +1,7 @@
 """Helpers for tests that run nodes as separate processes over real (loopback-only) DDS."""
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 
@@ -10,6 +11,60 @@ from .processes import NodeProcess, claim_domain_id, executable, ros_env  # noqa
 def fresh_domain_id() -> int:
     """A domain id for one test that no other run on this machine holds (processes.claim_domain_id)."""
     return claim_domain_id()
+
+
+@contextlib.contextmanager
+def probe_graph(name: str):
+    """The test's side of the ROS graph: rclpy initialised on a fresh domain id and one node
+    called `name` on it; yields (domain, node), destroys the node and shuts rclpy down after.
+    The name is the one other nodes see (e.g. replay_node's wait_for_consumers)."""
+    import rclpy
+    domain = fresh_domain_id()
+    rclpy.init(domain_id=domain)
+    try:
+        node = rclpy.create_node(name)
+        try:
+            yield domain, node
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
+def wait_exit(proc, timeout, period=0.05) -> bool:
+    """Wait up to timeout (s) for a NodeProcess to exit by itself; True if it did."""
+    deadline = time.monotonic() + timeout
+    while proc.alive() and time.monotonic() < deadline:
+        time.sleep(period)
+    return not proc.alive()
+
+
+class RecorderReports:
+    """recorder_node's /diagnostics reports as `node` receives them: (messages written, writer
+    queue length) in order of arrival. Instead of a fixed wait before stopping a recorder:
+    mark() once the last message it must get is on its way, then spin until settled(mark)."""
+
+    def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from .topics import DIAGNOSTICS
+        self.reports = []
+        self.subscription = node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag, 50)
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            if st.name == 'recorder_node: bag':
+                values = {kv.key: kv.value for kv in st.values}
+                self.reports.append((int(values['messages']), int(values['queue'])))
+
+    def mark(self) -> int:
+        return len(self.reports)
+
+    def settled(self, mark, at_least=0) -> bool:
+        """Two reports since the mark, the last with an empty writer queue and at least
+        `at_least` messages written: the recorder ran a full report period after taking
+        whatever was on its way at the mark, and wrote it all."""
+        new = self.reports[mark:]
+        return len(new) >= 2 and new[-1][1] == 0 and new[-1][0] >= at_least
 
 
 def spin_until(node, predicate, timeout, period=0.02) -> bool:

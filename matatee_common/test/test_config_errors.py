@@ -12,6 +12,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from matatee_common import testing, topics
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 CONTROLLER = ('matatee_control', 'controller_node')
 LOCALIZATION = ('matatee_localization', 'localization_node')
 SIM = ('matatee_sim', 'sim_node')

@@ -4,7 +4,11 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from matatee_common import testing
+
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
 
 TALKER = r'''
 import rclpy, time
@@ -22,7 +26,10 @@ for seq in range(5):
     msg.status = bytes([0] * 35 + [1])
     pub.publish(msg)
     rclpy.spin_once(node, timeout_sec=0.1)
-time.sleep(1.0)
+# Stay up (reliable delivery of the last ones) until the listener, done, leaves the graph.
+deadline = time.monotonic() + 30
+while pub.get_subscription_count() > 0 and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.05)
 '''
 
 LISTENER = r'''

@@ -10,6 +10,8 @@ from matatee_common import testing
 
 from control_support import CONFIG
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 NODES = {'controller_node': 'matatee_control.controller_node:ControllerNode',
          'teleop_node': 'matatee_control.teleop_node:TeleopNode',
          'trajectory_node': 'matatee_control.trajectory_node:TrajectoryNode'}

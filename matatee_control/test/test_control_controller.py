@@ -22,6 +22,8 @@ from matatee_msgs.msg import ProbeState
 from control_support import (CONFIG, EPS, ESTOP, HOLD, MOVING, P_A, P_C, P_D, assert_same_pose, call,
                              controller_under_test, pose_of, state_msg)
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 NODE = 'controller_node'
 SAFETY = f'{NODE}: safety'
 SOLVER = f'{NODE}: solver'

@@ -16,6 +16,8 @@ from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 
 from control_support import CONFIG, Harness, probe_state_msg
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 NODE = 'controller_node'
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 DOWN = np.array([0.0, 0.0, -1.0])

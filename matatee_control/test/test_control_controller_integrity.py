@@ -19,6 +19,8 @@ from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from control_support import (CONFIG, DOWN, HOLD, MOVING, P_A, P_D, Harness, assert_same_pose,
                              call, controller_under_test, pose_of, state_msg)
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 NODE = 'controller_node'
 SAFETY = f'{NODE}: safety'
 INPUTS = f'{NODE}: inputs'
@@ -138,7 +140,10 @@ def test_transition_logs_are_rate_limited_but_all_counted(ctl):
         assert any(loop.step(ProbeState.STATUS_LOST).status == HOLD for _ in range(10))
         assert loop.resumes(steps=20)
     assert loop.h.spin_until(lambda: int(loop.h.diag(SAFETY).get('transitions_to_hold', 0)) >= n0 + 20, 3.0)
-    time.sleep(0.5)      # let the log reach the file
+    # An unthrottled line logged after every transition: once it is in the file, so is every
+    # line the node logged before it (one stream, in order).
+    assert call(loop.h, client, False, 'log sentinel').success
+    assert loop.h.spin_until(lambda: 'e-stop release requested (log sentinel)' in node.output(), 10.0)
     assert node.output().count('ACTIVE -> HOLD') - before <= 1
 
 

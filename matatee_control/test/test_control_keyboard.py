@@ -17,6 +17,8 @@ from matatee_common import qos, testing, topics
 
 from control_support import Harness
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 ENABLE, TURBO = 4, 5
 AX_ADV, AX_TURN, AX_FLEX = 1, 0, 4
 KEY_TIMEOUT = 0.3
@@ -105,10 +107,11 @@ def test_keys_become_joy_with_implied_deadman_and_the_terminal_is_restored(rig, 
     _, m = h.msgs['joy'][-1]
     assert not enabled(m) and all(a == 0.0 for a in m.axes)
 
+    t_key = time.time()
     term.write(b'w')
     assert wait_joy(h, lambda m: enabled(m) and m.axes[AX_ADV] == 1.0 and m.buttons[TURBO] == 0)
-    t_key = time.time()
-    # released key_timeout after the last key
+    # released key_timeout after the last key, not before: a lower bound from before the key
+    # was written, which a loaded machine (later reads, later deliveries) can only lengthen
     assert wait_joy(h, lambda m: not enabled(m) and m.axes[AX_ADV] == 0.0)
     assert time.time() - t_key >= KEY_TIMEOUT - 0.05
 
@@ -135,8 +138,8 @@ def test_keys_become_joy_with_implied_deadman_and_the_terminal_is_restored(rig, 
 
     term.write(b'q')
     assert proc.wait(10) == 0
-    h.spin_until(lambda: False, 0.3)
-    assert not enabled(h.msgs['joy'][-1][1])               # a last neutral sample on the way out
+    # a last neutral sample on the way out (the node has exited: nothing comes after it)
+    assert h.spin_until(lambda: not enabled(h.msgs['joy'][-1][1]), 5.0)
     assert termios.tcgetattr(term.slave) == term.before
 
 

@@ -20,6 +20,8 @@ from matatee_msgs.msg import ProbeState, ProbeTarget
 
 from control_support import CONFIG, Harness, probe_state_msg
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 NODE = 'teleop_node'
 DIAG = f'{NODE}: teleop'
 ENABLE, TURBO = 4, 5

@@ -11,6 +11,7 @@ import math
 import time
 
 import numpy as np
+import pytest
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation
@@ -18,6 +19,8 @@ from matatee_core.ctl_trajectory import load_centreline_csv
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
 from control_support import CONFIG, Harness, probe_state_msg
+
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
 
 NODE = 'trajectory_node'
 DOWN = np.array([0.0, 0.0, -1.0])
@@ -60,8 +63,9 @@ def run_path(tmp_path, params, status_plan, timeout=20.0, R=None):
                 t_next = time.time() + 0.01
                 h.spin_until(lambda: time.time() >= t_next, 0.05, period=0.002)
             phases.append(h.msgs['target'][n:])
-        h.spin_until(lambda: False, 0.1)       # the last targets in flight
         code = node.proc.wait(max(deadline - time.time(), 1.0))
+        # the last targets in flight: taken once the node's writer has left the graph
+        h.spin_until(lambda: h.node.count_publishers(topics.PROBE_TARGET) == 0, 5.0)
         targets = [(conversions.target_to_numpy(m), m.progress, m.source) for _, m in h.msgs['target']]
         return targets, phases, code, node.output()
     finally:

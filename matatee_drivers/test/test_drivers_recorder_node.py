@@ -6,7 +6,6 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import deserialize_message
@@ -17,15 +16,13 @@ from matatee_common import qos, testing, topics
 from matatee_core import config as core_config
 from matatee_msgs.msg import ArrayGeometry, ProbeState, SensorArrayField
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node('recorder_test_probe')
-    yield domain, node
-    node.destroy_node()
-    rclpy.shutdown()
+    with testing.probe_graph('recorder_test_probe') as g:
+        yield g
 
 
 def _publishers(node):
@@ -49,9 +46,10 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
     bag = tmp_path / 'bag'
     rng = np.random.default_rng(0)
     sent = {t: [] for t in pubs}
+    written = testing.RecorderReports(node)
     with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
                              params={'bag_path': str(bag), 'discovery_period': 0.2,
-                                     'flush_period': 0.2}) as rec:
+                                     'flush_period': 0.2, 'diagnostics_period': 0.2}) as rec:
         assert testing.spin_until(
             node, lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
             and geo_pub.get_subscription_count() > 0, 20.0), rec.output()
@@ -72,8 +70,11 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
             delay = t0 + 0.01 * (k + 1) - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-        # Let the last messages arrive, then stop as Ctrl-C would.
-        testing.spin_until(node, lambda: False, 1.0)
+        # Let the last messages arrive (the recorder has written at least what was sent), then
+        # stop as Ctrl-C would.
+        mark, n_sent = written.mark(), 1 + sum(len(m) for m in sent.values())
+        assert testing.spin_until(node, lambda: written.settled(mark, n_sent), 30.0), \
+            (n_sent, written.reports[-3:], rec.output())
         assert rec.stop() == 0, rec.output()
     out = rec.output()
     assert 'closed' in out and '0 dropped' in out, out
@@ -144,8 +145,5 @@ def test_bag_folder_name_and_bad_parameter(graph, tmp_path):
     assert names == {topics.IMU}     # the configured set only, not /diagnostics
     with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
                              params={'bag_root': str(tmp_path), 'compression': 'lzma'}) as bad:
-        deadline = time.monotonic() + 20.0
-        while bad.alive() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not bad.alive() and bad.proc.returncode == 2
+        assert testing.wait_exit(bad, 20.0) and bad.proc.returncode == 2
         assert "compression" in bad.output() and 'lzma' in bad.output()

@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
@@ -17,15 +16,13 @@ from matatee_common import qos, testing, topics
 from matatee_core import bag_read, bag_repair
 from matatee_msgs.msg import SensorArrayField
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node('recorder_kill_probe')
-    yield domain, node
-    node.destroy_node()
-    rclpy.shutdown()
+    with testing.probe_graph('recorder_kill_probe') as g:
+        yield g
 
 
 def _streamed_sequences(data):

@@ -19,6 +19,8 @@ from matatee_msgs.msg import ArrayGeometry, SensorArrayField
 
 from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener, Pty, point_link
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 LSB = RIG.array.lsb
 NODE = 'sensor_array_node'

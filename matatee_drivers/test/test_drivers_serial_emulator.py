@@ -8,6 +8,7 @@ import math
 import time
 
 import numpy as np
+import pytest
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import config as core_config
@@ -16,6 +17,8 @@ from matatee_msgs.msg import SensorArrayField
 from sensor_msgs.msg import Imu
 
 from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener
+
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
 
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 IDS = list(RIG.array.sensor_ids)

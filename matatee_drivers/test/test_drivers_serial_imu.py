@@ -8,6 +8,7 @@ import math
 import time
 
 import numpy as np
+import pytest
 import yaml
 
 from matatee_common import conversions, testing, topics
@@ -16,6 +17,8 @@ from matatee_drivers import wire_imu
 from sensor_msgs.msg import Imu
 
 from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener, Pty
+
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
 
 NODE = 'imu_node'
 SERIAL, FRAMES, IMU = f'{NODE}: serial', f'{NODE}: frames', f'{NODE}: imu'

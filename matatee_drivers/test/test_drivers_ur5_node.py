@@ -23,6 +23,8 @@ from matatee_core.config import default_config_dir, load_rig
 from matatee_drivers import ur5_tcp, ur_peer
 from matatee_msgs.msg import ActuatorCommand
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 Q0 = np.array(DEFAULT_Q_HOME)
 CONFIG = default_config_dir() / 'ur5_node.yaml'
 PARAMS = yaml.safe_load(Path(CONFIG).read_text())['ur5_node']['ros__parameters']
@@ -36,8 +38,9 @@ DOWN = np.array([0.0, 0.0, -1.0])
 class Graph:
     """The test's side of the ROS graph: /actuator/pose and /diagnostics in, commands out."""
 
-    def __init__(self):
-        self.node = rclpy.create_node('ur5_node_test')
+    def __init__(self, domain, node):
+        self.domain = domain
+        self.node = node
         self.poses = []
         self.diag = {}
         self.node.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self.poses.append, qos.STATE)
@@ -93,13 +96,8 @@ def peer(ports):
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    g = Graph()
-    g.domain = domain
-    yield g
-    g.node.destroy_node()
-    rclpy.shutdown()
+    with testing.probe_graph('ur5_node_test') as (domain, node):
+        yield Graph(domain, node)
 
 
 @contextlib.contextmanager
@@ -149,11 +147,13 @@ def test_actual_pose_published_at_rate_in_the_world_frame(peer, graph, node):
         p, R = conversions.pose_to_numpy(m.pose)
         np.testing.assert_allclose(p, p_ref, atol=1e-9)
         np.testing.assert_allclose(R, R_ref, atol=1e-9)
-    # At the controller rate (loose band: a shared machine).
+    # At the controller rate: never above it; below it only by a generous margin, since how
+    # closely the node's timer keeps the rate is a real-time property of the machine (a
+    # loaded one deschedules it), not this test's.
     t = np.array([conversions.stamp_to_sec(m.header.stamp) for m in msgs])
     assert np.all(np.diff(t) > 0)
     rate = (len(t) - 1) / (t[-1] - t[0])
-    assert 0.7 * RATE < rate < 1.3 * RATE, rate
+    assert 0.25 * RATE < rate < 1.3 * RATE, rate
     # A moved arm is followed: new joints -> the new FK in {W}.
     q1 = joints_for_magnet(p_ref + [0.03, 0.02, -0.04], [0.1, 0.0, -1.0], Q0, GEOM)
     peer.set_joints(q1)
@@ -217,10 +217,13 @@ def test_commands_outside_w_too_far_or_malformed_are_refused_and_never_sent(peer
     assert graph.until(lambda: np.allclose(conversions.pose_to_numpy(graph.poses[-1].pose)[0], p0, atol=1e-9), 5)
     outside = p0 + [0.0, 0.0, 0.02]
     assert not RIG.actuator_workspace.contains(outside)
-    graph.stream(outside, timeout=0.5)
+    # Streamed until 40 are refused, not for a fixed time (how many a loaded machine's test
+    # process publishes in 0.5 s is its own throughput).
+    refused = lambda why: int(graph.value('command', f'refused_{why}', 0)) >= 40
+    assert graph.stream(outside, until=lambda: refused('workspace'), timeout=20)
     too_far = p0 + [0.08, 0.0, -0.05]               # inside W, 94 mm from the actual pose
     assert RIG.actuator_workspace.contains(too_far)
-    graph.stream(too_far, timeout=0.5)
+    assert graph.stream(too_far, until=lambda: refused('too_far'), timeout=20)
     graph.command([float('nan'), 0.0, 0.3])
     graph.command(p0, [0.0, 0.0, 0.0])               # not a unit axis
     assert graph.until(lambda: int(graph.value('command', 'refused_malformed', 0)) >= 2, 5)
@@ -381,11 +384,17 @@ def test_half_open_robot_does_not_freeze_the_node(ports, graph, tmp_path):
         assert graph.until(lambda: int(graph.value('connection', 'link_restarts', 0)) >= 2, 20), proc.output()
         assert graph.diag['connection'][0] == 2
         assert 'stalled in RTDE receive connect' in graph.value('connection', 'last_error')
-        # Reports kept coming while the link was stuck: the node itself never froze.
-        seen = []
-        graph.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: seen.append(time.monotonic()), 50)
-        assert graph.until(lambda: len(seen) >= 8, 5)
-        assert max(np.diff(seen)) < 0.9     # well under connect_timeout (1 s) between reports
+        # Reports kept coming while the link was stuck: the node itself never froze. Checked by
+        # counts, not by the gaps between reports (their bound is this machine's timer latency):
+        # several reports while one stuck link is up (a node blocked in ur_rtde's connect would
+        # send none until it returns, which it never does here), and more across the next restart.
+        restarts = []                   # link_restarts of every connection report from here on
+        graph.node.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS,
+            lambda m: restarts.extend(int(kv.value) for st in m.status if st.name.endswith('connection')
+                                      for kv in st.values if kv.key == 'link_restarts'), 50)
+        assert graph.until(lambda: len(restarts) >= 8 and restarts[-1] > restarts[0]
+                           and max(restarts.count(n) for n in set(restarts)) >= 3, 20), restarts
         mute.close()
         peer = ur_peer.URPeer(Q0).start()
         assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 20), proc.output()

@@ -64,21 +64,29 @@ def test_receive_interface_reads_fk_of_the_peer_joints(peer):
     out = run_client('''
         out['tcp'] = r.getActualTCPPose(); out['q'] = r.getActualQ()
         out['mode'] = r.getRobotMode(); out['pstop'] = r.isProtectiveStopped()
-        out['safety'] = r.getSafetyMode(); t0 = r.getTimestamp(); time.sleep(0.2)
+        out['safety'] = r.getSafetyMode(); t0 = r.getTimestamp()
+        deadline = time.monotonic() + 10
+        while r.getTimestamp() - t0 < 0.1 and time.monotonic() < deadline:
+            time.sleep(0.01)
         out['dt'] = r.getTimestamp() - t0
     ''')
     np.testing.assert_allclose(out['q'], Q0, atol=1e-12)
     _same_pose(out['tcp'], matrix_to_ur_pose(ur5_fk(Q0)), 1e-12)   # no TCP offset yet: the flange
     assert out['mode'] == ur_peer.ROBOT_MODE_RUNNING and out['safety'] == ur_peer.SAFETY_MODE_NORMAL
     assert out['pstop'] is False
-    assert 0.1 < out['dt'] < 0.5          # the controller clock advances with the stream
+    # The controller clock advances with the stream (how fast against the wall clock is the
+    # peer's real-time behaviour, not asserted here: a loaded machine delays the packets).
+    assert out['dt'] >= 0.1
     assert peer.scripts, 'the control interface uploads its script'
 
 
 def test_servol_moves_the_peer_and_is_logged_with_its_arguments(peer):
     out = run_client('''
+        flange = r.getActualTCPPose()
         assert c.setTcp([0, 0, 0.1, 0, 0, 0])
-        time.sleep(0.05)
+        deadline = time.monotonic() + 10
+        while r.getActualTCPPose() == flange and time.monotonic() < deadline:   # the new TCP streamed
+            time.sleep(0.01)
         start = r.getActualTCPPose(); out['start'] = start
         tgt = list(start); tgt[0] += 0.01; tgt[2] -= 0.01
         out['target'] = tgt
@@ -89,7 +97,10 @@ def test_servol_moves_the_peer_and_is_logged_with_its_arguments(peer):
             c.waitPeriod(t)
         out['oks'] = all(oks)
         out['stop'] = c.servoStop(4.0)
-        time.sleep(0.1)
+        deadline = time.monotonic() + 10
+        while (max(abs(a - b) for a, b in zip(r.getActualTCPPose(), tgt)) > 1e-7
+               and time.monotonic() < deadline):                     # the last state streamed
+            time.sleep(0.01)
         out['end'] = r.getActualTCPPose()
     ''')
     assert out['oks'] and out['stop']

@@ -20,15 +20,13 @@ from matatee_core import calib_file
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
 from matatee_msgs.srv import CalibrateBackground
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node('loc_test_probe')
-    yield domain, node
-    node.destroy_node()
-    rclpy.shutdown()
+    with testing.probe_graph('loc_test_probe') as g:
+        yield g
 
 
 def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
@@ -143,10 +141,7 @@ def test_out_of_range_team_parameter_stops_the_node_with_its_name():
     domain = testing.fresh_domain_id()
     with testing.NodeProcess('matatee_localization', 'localization_node', domain,
                              params={'team.accel_noise': -1.0}) as node:
-        deadline = time.monotonic() + 20.0
-        while node.alive() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not node.alive() and node.proc.returncode == 2
+        assert testing.wait_exit(node, 20.0) and node.proc.returncode == 2
         assert 'team.accel_noise' in node.output()
 
 

@@ -5,8 +5,13 @@ import signal
 import subprocess
 import time
 
-from matatee_common import testing
+import pytest
+
+from matatee_common import qos, testing, topics
 from matatee_core import bag_read
+from matatee_msgs.msg import ProbeState, SensorArrayField
+
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
 
 
 def _alive(pid):
@@ -19,11 +24,21 @@ def _alive(pid):
         return f.read().split()[2] != 'Z'
 
 
-def test_ctrl_c_leaves_no_process_and_a_readable_bag(tmp_path):
+@pytest.fixture
+def graph():
+    with testing.probe_graph('bringup_test_probe') as g:
+        yield g
+
+
+def test_ctrl_c_leaves_no_process_and_a_readable_bag(graph, tmp_path):
+    domain, node = graph
+    fields, states = [], []
+    node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.SENSOR)
+    node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
     bag = tmp_path / 'run'
     exe = testing.executable('matatee_sim', 'bringup')
     proc = subprocess.Popen([str(exe), 'line', '--no-evaluate', '--out', str(bag),
-                             '--domain-id', str(testing.fresh_domain_id())],
+                             '--domain-id', str(domain)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=testing.ros_env(0))
     pids, lines = [], []
@@ -35,7 +50,9 @@ def test_ctrl_c_leaves_no_process_and_a_readable_bag(tmp_path):
         if m:
             pids.append(int(m.group(1)))
     assert len(pids) == 5 and 'subscribed' in lines[-1], ''.join(lines)   # the graph is up
-    time.sleep(8.0)  # let the graph run and the recorder write
+    # Let the graph run until what the bag must hold is on the wire (the recorder subscribed
+    # to every topic before the sim started, so it gets what this listener gets).
+    assert testing.spin_until(node, lambda: len(fields) > 100 and states, 120), ''.join(lines)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert 'SIGINT: stopping the graph' in out

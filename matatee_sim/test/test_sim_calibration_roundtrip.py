@@ -14,6 +14,8 @@ from matatee_core import calib_file
 from matatee_core.config import default_config_dir, load_rig
 from matatee_core.rotation import rotation_angle, rpy_to_matrix
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 RIG = load_rig(default_config_dir() / 'rig.yaml')
 BR = 1.35 * 1.015                                     # T: +1.5 %
 TILT = [math.radians(0.6), math.radians(-0.8)]        # rad

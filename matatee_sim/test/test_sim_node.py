@@ -15,15 +15,13 @@ from matatee_common import qos, testing, topics
 from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, MagnetParameters,
                               SensorArrayField)
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node('sim_test_probe')
-    yield domain, node
-    node.destroy_node()
-    rclpy.shutdown()
+    with testing.probe_graph('sim_test_probe') as g:
+        yield g
 
 
 def _collect(node, msg_type, topic, q=qos.SENSOR):

@@ -7,7 +7,6 @@ import math
 import magpylib as magpy
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from geometry_msgs.msg import PoseStamped
 from scipy.spatial.transform import Rotation
@@ -16,6 +15,8 @@ from matatee_common import conversions as cv
 from matatee_common import qos, testing, topics
 from matatee_core.config import default_config_dir, load_rig
 from matatee_msgs.msg import ActuatorCommand, SensorArrayField
+
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
 
 RIG = load_rig(default_config_dir() / 'rig.yaml')
 BR = float(RIG.actuator.remanence)
@@ -29,12 +30,8 @@ IDEAL = {'array_noise_std': 0.0, 'array_offset_std': 0.0, 'array_gain_std': 0.0,
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node('sim_calibration_test')
-    yield domain, node
-    node.destroy_node()
-    rclpy.shutdown()
+    with testing.probe_graph('sim_calibration_test') as g:
+        yield g
 
 
 def _scenario(tmp_path):

@@ -14,6 +14,8 @@ from matatee_common import qos, testing, topics
 from matatee_core.config import default_config_dir, load_rig
 from matatee_msgs.msg import ActuatorCommand
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 RIG = load_rig(default_config_dir() / 'rig.yaml')
 LIMIT = RIG.actuator_command_limit
 DOWN = [0.0, 0.0, -1.0]

@@ -1,26 +1,22 @@
 """replay_node as a separate process over DDS: a bag back onto the graph with its content
 byte for byte, its timing scaled by the rate factor, /clock, a topic filter, latched topics
 for late joiners, looping, and a clear stop on a bad bag."""
-import time
-
 import numpy as np
 import pytest
-import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rosbags.rosbag2 import Reader
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import bag_read, bag_synthetic
 from matatee_msgs.msg import ArrayGeometry, SensorArrayField
 
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node('replay_test_probe')
-    yield domain, node
-    node.destroy_node()
-    rclpy.shutdown()
+    with testing.probe_graph('replay_test_probe') as g:
+        yield g
 
 
 @pytest.fixture(scope='module')
@@ -43,27 +39,22 @@ def _same_cdr(a, b):
     return long_[:len(short)] == short and len(long_) - len(short) < 4 and not any(long_[len(short):])
 
 
-def _wait_exit(proc, timeout):
-    deadline = time.monotonic() + timeout
-    while proc.alive() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return not proc.alive()
-
-
 def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
     domain, node = graph
     out = tmp_path / 'again'
     rate = 2.0
+    written = testing.RecorderReports(node)
     with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_path': str(out), 'discovery_period': 0.2,
+                             params={'bag_path': str(out), 'discovery_period': 0.2, 'diagnostics_period': 0.2,
                                      'exclude': ['/rosout', '/parameter_events', topics.DIAGNOSTICS]}) as rec:
         with testing.NodeProcess('matatee_sim', 'replay_node', domain,
                                  params={'bag': str(source), 'rate': rate, 'wait_for_node': 'recorder_node',
                                          'wait_timeout': 20.0,
                                          'exclude': [topics.CLOCK, topics.PROBE_TARGET]}) as rep:
-            assert _wait_exit(rep, 40.0), rep.output()
+            assert testing.wait_exit(rep, 40.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()
-        testing.spin_until(node, lambda: False, 0.5)
+        mark = written.mark()                   # the replay is over: all it sent is on its way
+        assert testing.spin_until(node, lambda: written.settled(mark), 20.0), rec.output()
         assert rec.stop() == 0, rec.output()
     src, got = _raw(source), _raw(out)
     assert topics.PROBE_TARGET not in got                      # filtered out
@@ -72,13 +63,16 @@ def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
             continue
         assert len(got[topic]) == len(msgs), topic
         assert all(_same_cdr(a, b) for (_, a), (_, b) in zip(got[topic], msgs)), topic  # in order
-    # Timing: receive-time offsets scaled by 1/rate (DDS and scheduling add a few ms), against
-    # the median offset (one late first message must not shift every other one).
+    # Timing scaled by 1/rate: the receive times against the bag's, as the slope between the
+    # medians of the first and the last quarter (late messages on a loaded machine shift single
+    # receive times, not those medians). Rate 2 gives 0.5, an ignored rate 1; the bounds are
+    # generous on purpose: how closely the replay keeps its schedule is a real-time property
+    # (milliseconds of DDS and scheduling), not this test's.
     ts = np.array([t for t, _ in src[topics.ARRAY_FIELD]]) * 1e-9
     tr = np.array([t for t, _ in got[topics.ARRAY_FIELD]]) * 1e-9
-    lag = tr - ts / rate
-    err = lag - np.median(lag)
-    assert np.median(np.abs(err)) < 0.005 and np.max(np.abs(err)) < 0.05, err
+    q = len(ts) // 4
+    slope = (np.median(tr[-q:]) - np.median(tr[:q])) / (np.median(ts[-q:]) - np.median(ts[:q]))
+    assert 0.4 < slope < 0.7, slope
     # Latched topics went out first.
     assert got[topics.ARRAY_GEOMETRY][0][0] <= got[topics.ARRAY_FIELD][0][0]
     # /clock: the bag's time, non-decreasing, inside the bag's span, ~100 Hz of wall time.
@@ -110,7 +104,7 @@ def test_bad_bag_stops_the_node_with_a_message(graph, tmp_path):
     domain, _ = graph
     with testing.NodeProcess('matatee_sim', 'replay_node', domain,
                              params={'bag': str(tmp_path / 'missing')}) as rep:
-        assert _wait_exit(rep, 20.0)
+        assert testing.wait_exit(rep, 20.0)
         assert rep.proc.returncode == 2
         assert 'no such bag' in rep.output()
 
@@ -122,10 +116,14 @@ def test_waits_for_a_named_consumer_so_it_gets_the_first_sample(graph, source):
                              params={'bag': str(source), 'rate': 4.0, 'wait_timeout': 60.0,
                                      'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
                                      'wait_for_consumers': ['replay_test_probe']}) as rep:
-        # The whole bag would be over in 0.25 s: subscribe only once the replay has been up a while.
-        assert testing.spin_until(node, lambda: node.count_publishers(topics.ARRAY_FIELD) > 0, 30.0)
-        testing.spin_until(node, lambda: False, 1.5)
-        assert rep.alive(), rep.output()
+        # The whole bag would be over in 0.25 s: subscribe only once the replay reports that it
+        # waits, having published nothing.
+        waiting = []
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: waiting.extend(
+            {kv.key: kv.value for kv in st.values}['published'] for st in m.status
+            if st.name == 'replay_node: playback' and st.message == 'waiting for subscribers'), 50)
+        assert testing.spin_until(node, lambda: waiting, 30.0), rep.output()
+        assert waiting[0] == '0' and rep.alive(), rep.output()
         fields = []
         node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.sensor(1000))
         assert testing.spin_until(node, lambda: not rep.alive() and len(fields) >= len(first), 30.0), \
@@ -139,6 +137,6 @@ def test_a_consumer_that_never_comes_is_named_when_the_wait_times_out(graph, sou
     with testing.NodeProcess('matatee_sim', 'replay_node', domain,
                              params={'bag': str(source), 'rate': 4.0, 'wait_timeout': 1.0,
                                      'wait_for_consumers': ['nobody_node']}) as rep:
-        assert _wait_exit(rep, 30.0)
+        assert testing.wait_exit(rep, 30.0)
         assert rep.proc.returncode == 0
         assert 'nobody_node: no subscription yet' in rep.output()

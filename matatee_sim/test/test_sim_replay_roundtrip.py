@@ -9,16 +9,15 @@ weakly observed yaw lets last-bit differences of vectorized sums move it by micr
 and the localization node fed by the replay estimates what it estimated live (once
 converged: a live node skips the samples that arrive during its first global LS).
 """
-import time
-
 import numpy as np
 import pytest
-import rclpy
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import bag_read, bag_synthetic, eval_run
 from matatee_core import config as core_config
 from matatee_msgs.msg import ProbeState
+
+pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
 
 LOC_PARAMS = core_config.default_config_dir() / 'localization_node.yaml'
 NOT_REPLAYED = [topics.CLOCK, '/rosout', '/parameter_events', topics.DIAGNOSTICS,
@@ -27,19 +26,8 @@ NOT_REPLAYED = [topics.CLOCK, '/rosout', '/parameter_events', topics.DIAGNOSTICS
 
 @pytest.fixture
 def graph():
-    domain = testing.fresh_domain_id()
-    rclpy.init(domain_id=domain)
-    node = rclpy.create_node('roundtrip_probe')
-    yield domain, node
-    node.destroy_node()
-    rclpy.shutdown()
-
-
-def _wait_exit(proc, timeout):
-    deadline = time.monotonic() + timeout
-    while proc.alive() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return not proc.alive()
+    with testing.probe_graph('roundtrip_probe') as g:
+        yield g
 
 
 def _live(domain, node, source, out, exclude, last):
@@ -51,8 +39,10 @@ def _live(domain, node, source, out, exclude, last):
     sub = node.create_subscription(
         ProbeState, topics.PROBE_STATE,
         lambda m: states.append(round(conversions.stamp_to_sec(m.header.stamp), 6)), qos.sensor(1000))
+    written = testing.RecorderReports(node)
     with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_path': str(out), 'discovery_period': 0.2}) as rec, \
+                             params={'bag_path': str(out), 'discovery_period': 0.2,
+                                     'diagnostics_period': 0.2}) as rec, \
             testing.NodeProcess('matatee_localization', 'localization_node', domain,
                                 params_file=LOC_PARAMS, params={'queue_size': 1000}) as loc:
         # Playback waits for the localizer (up when it publishes /probe/state and listens to
@@ -69,15 +59,17 @@ def _live(domain, node, source, out, exclude, last):
                                          'wait_for_consumers': ['localization_node'],
                                          'wait_timeout': 30.0, 'delay': 0.5, 'rate': 0.3,
                                          'exclude': exclude}) as rep:
-            assert _wait_exit(rep, 60.0), rep.output()
+            assert testing.wait_exit(rep, 60.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()
         # A loaded localizer works through its queue after the replay ends: wait for the state
-        # of the last sample, then give the recorder a moment for it.
+        # of the last sample, then for the recorder to have written it.
         assert testing.spin_until(node, lambda: states and states[-1] >= last, 60.0), loc.output()
-        testing.spin_until(node, lambda: False, 1.0)
+        mark = written.mark()
+        assert testing.spin_until(node, lambda: written.settled(mark), 20.0), rec.output()
         assert loc.alive(), loc.output()
         assert rec.stop() == 0, rec.output()
     node.destroy_subscription(sub)
+    node.destroy_subscription(written.subscription)
 
 
 def _states(path):
