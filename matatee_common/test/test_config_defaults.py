@@ -15,6 +15,8 @@ import yaml
 from matatee_common import params, testing
 from matatee_core import config as core_config
 
+pytestmark = pytest.mark.dds
+
 NODES = {'controller_node': 'matatee_control.controller_node:ControllerNode',
          'teleop_node': 'matatee_control.teleop_node:TeleopNode',
          'trajectory_node': 'matatee_control.trajectory_node:TrajectoryNode',

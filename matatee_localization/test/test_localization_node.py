@@ -288,7 +288,8 @@ def test_a_state_outside_the_workspace_is_never_valid_and_degraded_from_the_firs
         # LOST at the first sample localized lost_timeout (0.3 s) or more after the first fix
         k = next(i for i, s in enumerate(located) if s.status == ProbeState.STATUS_LOST)
         assert _stamp(located[k]) - _stamp(first) >= 0.3 - 1e-6
-        assert all(_stamp(s) - _stamp(first) < 0.3 - 1e-6 for s in located[:k])
+        # (at exactly 0.3 s either way: the stamps' float difference is 0.3 +- 1e-14)
+        assert all(_stamp(s) - _stamp(first) < 0.3 + 1e-6 for s in located[:k])
         assert not poses and loc.alive()
 
 
