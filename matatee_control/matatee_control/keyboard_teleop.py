@@ -17,6 +17,7 @@ import sys
 import termios
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -144,6 +145,8 @@ def main(args=None):
         if node is not None:
             if rclpy.ok():
                 node.publish(node.neutral)   # release the deadman now, not after joy_timeout
+                # ... and see it delivered: a writer destroyed at once can lose its last sample
+                node.pub.wait_for_all_acked(Duration(seconds=1.0))
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

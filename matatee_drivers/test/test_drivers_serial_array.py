@@ -215,6 +215,7 @@ def test_faulty_streams_publish_only_good_frames_and_count_every_fault(make_rig)
     rig.wait_published(rig.good)
 
     # Nothing but the good frames was published, each exactly once.
+    rig.wait_published(rig.good)   # the fields are a topic of their own: they may trail the diagnostics
     published = [m.sequence for m in rig.received()]
     assert sorted(published) == sorted(rig.good) and len(published) == len(set(published))
     ids = list(RIG.array.sensor_ids)
@@ -284,6 +285,7 @@ def test_port_absent_then_lost_mid_stream_then_back_at_the_stable_path(make_rig,
     first = rig.seq
     pty2.write(b''.join(rig.frame() for _ in range(5)))
     rig.wait_published(range(first, rig.seq))
+    rig.wait_published(rig.good)   # the fields are a topic of their own: they may trail the diagnostics
     published = [m.sequence for m in rig.received()]
     assert sorted(published) == sorted(rig.good)
     rig.wait_diag(lambda: lst.diag_int(FRAMES, 'frames_ok') == rig.decoded())

@@ -106,8 +106,9 @@ def test_imu_values_faults_and_reconnect(tmp_path):
         pty.write(b''.join(bad) + bytes(corrupted) + good)
         seq += 8
         decoded += len(bad) + 1
-        wait(lambda: lst.diag_int(FRAMES, 'frames_ok') == decoded and lst.diag_int(IMU, 'published') == decoded - len(bad),
-             'fault counts')
+        # (the diagnostics and the Imu messages are separate topics: wait for both)
+        wait(lambda: lst.diag_int(FRAMES, 'frames_ok') == decoded and lst.diag_int(IMU, 'published') == decoded - len(bad)
+             and len(lst.msgs['imu']) >= n1 + 1, 'fault counts')
         assert len(lst.msgs['imu']) == n1 + 1
         _, _, _, roll, pitch = conversions.imu_to_numpy(lst.msgs['imu'][-1][1])
         # The good one: under the Rz(90 deg) mount, chip roll 2 / pitch -3 deg is probe roll 3 / pitch 2.
