@@ -35,8 +35,12 @@ import numpy as np  # noqa: E402
 HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
-from matatee_core.actuator_arm import (DEFAULT_Q_HOME, ArmGeometry, ArmServo,  # noqa: E402
-                                       joints_for_magnet)
+from matatee_core.actuator_arm import (  # noqa: E402 - after the sys.path edit above
+    DEFAULT_Q_HOME,
+    ArmGeometry,
+    ArmServo,
+    joints_for_magnet,
+)
 from matatee_core.rotation import frame_from_axis  # noqa: E402
 from matatee_core.ur5_kinematics import ur5_fk, ur5_ik, ur5_ik_branches  # noqa: E402
 
@@ -44,8 +48,9 @@ RESULTS = HERE.parent / 'results' / 'arm.json'
 
 
 def workspace_poses(n, rng):
-    p = np.column_stack([rng.uniform(-0.25, 0.25, n), rng.uniform(-0.25, 0.25, n),
-                         rng.uniform(0.25, 0.45, n)])
+    p = np.column_stack(
+        [rng.uniform(-0.25, 0.25, n), rng.uniform(-0.25, 0.25, n), rng.uniform(0.25, 0.45, n)]
+    )
     tilt = np.radians(rng.uniform(0.0, 45.0, n))
     az = rng.uniform(0.0, 2 * np.pi, n)
     m = np.column_stack([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), -np.cos(tilt)])
@@ -108,7 +113,8 @@ def main():
     rows['ik_single'] = summarize(time_calls(ur5_ik, [(t,) for t in T], sec))
     rows['ik_batch1000'] = summarize(time_calls(ur5_ik_branches, [(T_batch,)], sec), per_call=1000)
     rows['joints_for_magnet'] = summarize(
-        time_calls(joints_for_magnet, [(p[k], m[k], qh, geom) for k in range(len(p))], sec))
+        time_calls(joints_for_magnet, [(p[k], m[k], qh, geom) for k in range(len(p))], sec)
+    )
     servo = ArmServo(geom)
     servo.set_target(p[0], m[0])
     rows['servo_step'] = summarize(time_calls(servo.step, [(0.001,)], sec))
@@ -122,19 +128,27 @@ def main():
         worst = max(worst, float(np.abs(pa - p[k]).max()), float(np.abs(T_wf[:3, 2] - m[k]).max()))
 
     targets = {  # minimum calls (or poses) per second
-        'fk_single': 1e4, 'fk_batch1000': 1e4, 'ik_single': 1e3, 'ik_batch1000': 1e3,
-        'joints_for_magnet': 1e3, 'servo_step': 1e4,
+        'fk_single': 1e4,
+        'fk_batch1000': 1e4,
+        'ik_single': 1e3,
+        'ik_batch1000': 1e3,
+        'joints_for_magnet': 1e3,
+        'servo_step': 1e4,
     }
     units = {'fk_batch1000': 'poses/s', 'ik_batch1000': 'poses/s'}
-    print(f'{"measurement":<20} {"target /s":>11} {"measured /s":>12} {"mean us":>9} '
-          f'{"p99 us":>9} {"max us":>9}  ok')
+    print(
+        f'{"measurement":<20} {"target /s":>11} {"measured /s":>12} {"mean us":>9} '
+        f'{"p99 us":>9} {"max us":>9}  ok'
+    )
     for name, r in rows.items():
         ok = r['per_second'] >= targets[name]
         r['target_per_second'] = targets[name]
         r['unit'] = units.get(name, 'calls/s')
         r['meets_target'] = bool(ok)
-        print(f'{name:<20} {targets[name]:>11.0f} {r["per_second"]:>12.0f} {r["mean_us"]:>9.1f} '
-              f'{r["p99_us"]:>9.1f} {r["max_us"]:>9.1f}  {"yes" if ok else "NO"}')
+        print(
+            f'{name:<20} {targets[name]:>11.0f} {r["per_second"]:>12.0f} {r["mean_us"]:>9.1f} '
+            f'{r["p99_us"]:>9.1f} {r["max_us"]:>9.1f}  {"yes" if ok else "NO"}'
+        )
     print(f'joints_for_magnet worst pose error over {len(p)} poses: {worst:.1e} (m / unit axis)')
 
     out = {

@@ -11,6 +11,7 @@
 Target: recorder >= 10x the full graph's rate (every sensor and estimate topic at 100 Hz);
 evaluation >= 20x real time with the team's filter.
 """
+
 import json
 import os
 import shutil
@@ -30,8 +31,16 @@ from matatee_drivers.recorder_bag import BagWriter  # noqa: E402
 
 GRAPH_RATE_HZ = 100.0
 # The graph's periodic topics (docs/design.md#topics): sensors, truth, estimate, target, command.
-GRAPH_TOPICS = ['/array/field', '/imu/data', '/actuator/pose', '/sim/ground_truth',
-                '/probe/state', '/probe/pose', '/probe/target', '/actuator/command']
+GRAPH_TOPICS = [
+    '/array/field',
+    '/imu/data',
+    '/actuator/pose',
+    '/sim/ground_truth',
+    '/probe/state',
+    '/probe/pose',
+    '/probe/target',
+    '/actuator/command',
+]
 
 
 def graph_messages(store):
@@ -40,25 +49,60 @@ def graph_messages(store):
     msgs = {m[0]: m for m in bag_synthetic.messages(run, store)}
     T = store.types
     out = []
-    for topic in ('/array/field', '/imu/data', '/actuator/pose', '/sim/ground_truth', '/probe/target'):
+    for topic in (
+        '/array/field',
+        '/imu/data',
+        '/actuator/pose',
+        '/sim/ground_truth',
+        '/probe/target',
+    ):
         _, msgtype, _, msg = msgs[topic]
         out.append((topic, msgtype, bytes(store.serialize_cdr(msg, msgtype))))
     ps = msgs['/sim/ground_truth'][3]
     v = T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=1.0)
     state = T['matatee_msgs/msg/ProbeState'](
-        header=ps.header, pose=ps.pose, covariance=np.zeros(16), heading=v, magnet_axis=v,
-        roll=0.0, pitch=0.0, yaw=0.0, status=1, valid=True, status_message='', filter='team',
-        residual_rms=0.0, nis=0.0, sensors_used=36, latency=0.0, compute_time=0.0)
+        header=ps.header,
+        pose=ps.pose,
+        covariance=np.zeros(16),
+        heading=v,
+        magnet_axis=v,
+        roll=0.0,
+        pitch=0.0,
+        yaw=0.0,
+        status=1,
+        valid=True,
+        status_message='',
+        filter='team',
+        residual_rms=0.0,
+        nis=0.0,
+        sensors_used=36,
+        latency=0.0,
+        compute_time=0.0,
+    )
     pose_cov = T['geometry_msgs/msg/PoseWithCovarianceStamped'](
-        header=ps.header, pose=T['geometry_msgs/msg/PoseWithCovariance'](pose=ps.pose, covariance=np.zeros(36)))
+        header=ps.header,
+        pose=T['geometry_msgs/msg/PoseWithCovariance'](pose=ps.pose, covariance=np.zeros(36)),
+    )
     w = T['geometry_msgs/msg/Wrench'](force=v, torque=v)
     cmd = T['matatee_msgs/msg/ActuatorCommand'](
-        header=ps.header, state_stamp=ps.header.stamp, position=ps.pose.position, magnet_axis=v,
-        desired_wrench=w, predicted_wrench=w, status=0, status_message='ok', solver_cost=0.0,
-        solver_iterations=3, solve_time=0.001, solve_cpu_time=0.001)
-    for topic, msgtype, msg in (('/probe/state', 'matatee_msgs/msg/ProbeState', state),
-                                ('/probe/pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', pose_cov),
-                                ('/actuator/command', 'matatee_msgs/msg/ActuatorCommand', cmd)):
+        header=ps.header,
+        state_stamp=ps.header.stamp,
+        position=ps.pose.position,
+        magnet_axis=v,
+        desired_wrench=w,
+        predicted_wrench=w,
+        status=0,
+        status_message='ok',
+        solver_cost=0.0,
+        solver_iterations=3,
+        solve_time=0.001,
+        solve_cpu_time=0.001,
+    )
+    for topic, msgtype, msg in (
+        ('/probe/state', 'matatee_msgs/msg/ProbeState', state),
+        ('/probe/pose', 'geometry_msgs/msg/PoseWithCovarianceStamped', pose_cov),
+        ('/actuator/command', 'matatee_msgs/msg/ActuatorCommand', cmd),
+    ):
         out.append((topic, msgtype, bytes(store.serialize_cdr(msg, msgtype))))
     return out
 
@@ -78,8 +122,14 @@ def bench_writer(tmp, mix, seconds_of_graph=60.0):
     dt = time.perf_counter() - t0
     st = w.stats
     assert st.dropped == 0 and not st.error, st
-    return {'messages': st.messages, 'megabytes': st.bytes / 1e6, 'seconds': dt,
-            'msgs_per_s': st.messages / dt, 'mb_per_s': st.bytes / 1e6 / dt, 'chunks': st.chunks}
+    return {
+        'messages': st.messages,
+        'megabytes': st.bytes / 1e6,
+        'seconds': dt,
+        'msgs_per_s': st.messages / dt,
+        'mb_per_s': st.bytes / 1e6 / dt,
+        'chunks': st.chunks,
+    }
 
 
 def bench_recorder_node(tmp, mix, factor=10.0, seconds=3.0):
@@ -92,20 +142,34 @@ def bench_recorder_node(tmp, mix, factor=10.0, seconds=3.0):
     except ImportError as exc:
         return {'skipped': f'no ROS environment ({exc}); run under `make bench`'}
     from matatee_drivers.recorder_node import message_class
+
     domain = testing.fresh_domain_id()
     rclpy.init(domain_id=domain)
     node = rclpy.create_node('bench_bags_publisher')
     # The graph's QoS (matatee_common.qos.SENSOR: reliable, KEEP_LAST 20 = 200 ms at 100 Hz)
     # with the depth scaled by the rate factor, so a publisher keeps the same 200 ms of slack.
-    q = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(20 * factor),
-                   reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    q = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=int(20 * factor),
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
     pubs = [node.create_publisher(message_class(mt), t, q) for t, mt, _ in mix]
     bag = Path(tmp) / 'node'
-    rec = testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                              params={'bag_path': str(bag), 'discovery_period': 0.2,
-                                      'exclude': ['/rosout', '/parameter_events', '/diagnostics']})
+    rec = testing.NodeProcess(
+        'matatee_drivers',
+        'recorder_node',
+        domain,
+        params={
+            'bag_path': str(bag),
+            'discovery_period': 0.2,
+            'exclude': ['/rosout', '/parameter_events', '/diagnostics'],
+        },
+    )
     try:
-        ok = testing.spin_until(node, lambda: all(p.get_subscription_count() > 0 for p in pubs), 30.0)
+        ok = testing.spin_until(
+            node, lambda: all(p.get_subscription_count() > 0 for p in pubs), 30.0
+        )
         if not ok:
             return {'skipped': 'recorder did not subscribe: ' + rec.output()[-300:]}
         rate = factor * GRAPH_RATE_HZ
@@ -125,15 +189,22 @@ def bench_recorder_node(tmp, mix, factor=10.0, seconds=3.0):
         node.destroy_node()
         rclpy.shutdown()
     from matatee_core import bag_read
+
     info = bag_read.bag_info(bag)
     got = sum(info.topics[t].count for t, _, _ in mix if t in info.topics)
     sent = n * len(mix)
     size = sum(len(d) for _, _, d in mix) * n
     lost_by_topic = {t: n - info.topics[t].count if t in info.topics else n for t, _, _ in mix}
-    return {'sent': sent, 'recorded': got, 'lost': sent - got, 'publish_seconds': pub_dt,
-            'lost_by_topic': {t: v for t, v in lost_by_topic.items() if v},
-            'msgs_per_s': got / pub_dt, 'mb_per_s': size / 1e6 / pub_dt * got / sent,
-            'rate_factor': factor}
+    return {
+        'sent': sent,
+        'recorded': got,
+        'lost': sent - got,
+        'publish_seconds': pub_dt,
+        'lost_by_topic': {t: v for t, v in lost_by_topic.items() if v},
+        'msgs_per_s': got / pub_dt,
+        'mb_per_s': size / 1e6 / pub_dt * got / sent,
+        'rate_factor': factor,
+    }
 
 
 def bench_evaluate(tmp, duration=20.0):
@@ -145,10 +216,14 @@ def bench_evaluate(tmp, duration=20.0):
         ev = eval_run.evaluate(bag, filt)
         wall = time.perf_counter() - t0
         ct = ev.estimates.compute_time
-        out[filt] = {'recorded_s': ev.duration, 'wall_s': wall, 'x_realtime': ev.duration / wall,
-                     'relocalize_wall_s': ev.estimates.wall_time,
-                     'update_ms_median': float(np.nanmedian(ct) * 1e3),
-                     'position_error_mm': ev.metrics['truth']['position_error_mm']['mean']}
+        out[filt] = {
+            'recorded_s': ev.duration,
+            'wall_s': wall,
+            'x_realtime': ev.duration / wall,
+            'relocalize_wall_s': ev.estimates.wall_time,
+            'update_ms_median': float(np.nanmedian(ct) * 1e3),
+            'position_error_mm': ev.metrics['truth']['position_error_mm']['mean'],
+        }
     return out
 
 
@@ -166,30 +241,46 @@ def main():
         shutil.rmtree(tmp, ignore_errors=True)
     rows = [
         ('full graph rate (8 topics x 100 Hz)', f'{graph_msgs:.0f} msg/s, {graph_mb:.3f} MB/s', ''),
-        ('bag writer alone', f'{writer["msgs_per_s"]:.0f} msg/s, {writer["mb_per_s"]:.1f} MB/s',
-         f'>= {10 * graph_msgs:.0f} msg/s: {writer["msgs_per_s"] / graph_msgs:.0f}x'),
+        (
+            'bag writer alone',
+            f'{writer["msgs_per_s"]:.0f} msg/s, {writer["mb_per_s"]:.1f} MB/s',
+            f'>= {10 * graph_msgs:.0f} msg/s: {writer["msgs_per_s"] / graph_msgs:.0f}x',
+        ),
     ]
     if 'skipped' in node:
         rows.append(('recorder_node over DDS', node['skipped'], ''))
     else:
-        rows.append(('recorder_node over DDS at 10x',
-                     f'{node["msgs_per_s"]:.0f} msg/s, {node["mb_per_s"]:.2f} MB/s, '
-                     f'{node["lost"]} of {node["sent"]} lost',
-                     f'>= {10 * graph_msgs:.0f} msg/s, 0 lost'))
+        rows.append(
+            (
+                'recorder_node over DDS at 10x',
+                f'{node["msgs_per_s"]:.0f} msg/s, {node["mb_per_s"]:.2f} MB/s, '
+                f'{node["lost"]} of {node["sent"]} lost',
+                f'>= {10 * graph_msgs:.0f} msg/s, 0 lost',
+            )
+        )
     for filt, r in evaluation.items():
         target = '>= 20x' if filt == 'team' else ''
-        rows.append((f'evaluate --relocalize {filt} (20 s bag)',
-                     f'{r["x_realtime"]:.1f}x real time ({r["update_ms_median"]:.2f} ms/update median)',
-                     target))
+        rows.append(
+            (
+                f'evaluate --relocalize {filt} (20 s bag)',
+                f'{r["x_realtime"]:.1f}x real time ({r["update_ms_median"]:.2f} ms/update median)',
+                target,
+            )
+        )
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     print(f'{"benchmark":<{w0}}  {"measured":<{w1}}  target')
     for a, b, c in rows:
         print(f'{a:<{w0}}  {b:<{w1}}  {c}')
     result = {
-        'graph': {'msgs_per_s': graph_msgs, 'mb_per_s': graph_mb,
-                  'message_bytes': {t: len(d) for t, _, d in mix}},
-        'writer': writer, 'recorder_node': node, 'evaluate': evaluation,
+        'graph': {
+            'msgs_per_s': graph_msgs,
+            'mb_per_s': graph_mb,
+            'message_bytes': {t: len(d) for t, _, d in mix},
+        },
+        'writer': writer,
+        'recorder_node': node,
+        'evaluate': evaluation,
         'targets': {'recorder_msgs_per_s': 10 * graph_msgs, 'evaluate_team_x_realtime': 20.0},
         'machine': {'cpus': os.cpu_count(), 'load_avg': os.getloadavg()},
     }

@@ -58,12 +58,13 @@ sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 sys.path.insert(0, str(HERE.parent))
 
 import calib_bench_sim as sim  # noqa: E402
+
 from matatee_core import calib_capsule, calib_file, calib_fit, calib_model  # noqa: E402
 from matatee_core.config import load_rig  # noqa: E402
-from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
-from matatee_core.loc_validity import HealthConfig  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
 from matatee_core.loc_separation import ActuatorParams  # noqa: E402
+from matatee_core.loc_validity import HealthConfig  # noqa: E402
 from matatee_core.rotation import axis_angle_between, rotation_angle  # noqa: E402
 from matatee_core.sim_scenarios import load_scenario, scenario_dir  # noqa: E402
 
@@ -72,7 +73,7 @@ CAL_OUT = HERE.parent / 'results' / 'calibration_bench.yaml'
 TILT_RPY = tuple(math.radians(a) for a in (25.0, -15.0, 30.0))
 NOISE = 3e-7
 LSB = 1.5e-7
-WARMUP = 0.5                       # s after each point's start, not scored
+WARMUP = 0.5  # s after each point's start, not scored
 # Global LS retries at most every 0.5 s while not tracking (default 0.1 s): the
 # uncalibrated runs spend most of their time re-initializing otherwise.
 HEALTH = HealthConfig(reinit_interval=0.5)
@@ -83,8 +84,11 @@ TABLE_I = {
     150: ([(-1.39, 6.18), (2.06, 3.73), (-0.48, 3.31)], [(3.11, 2.10), (0.34, 0.42), (3.14, 2.09)]),
     200: ([(-2.42, 8.10), (3.97, 5.16), (-2.23, 8.12)], [(4.11, 3.35), (0.29, 0.34), (4.13, 3.34)]),
 }
-POINTS = [(x, y, z) for z in (0.05, 0.10, 0.15, 0.20)
-          for (x, y) in ((-0.18, -0.18), (-0.18, 0.18), (0.0, 0.0), (0.18, -0.18), (0.18, 0.18))]
+POINTS = [
+    (x, y, z)
+    for z in (0.05, 0.10, 0.15, 0.20)
+    for (x, y) in ((-0.18, -0.18), (-0.18, 0.18), (0.0, 0.0), (0.18, -0.18), (0.18, 0.18))
+]
 
 
 def paper_rms(rows):
@@ -93,7 +97,7 @@ def paper_rms(rows):
 
 def rms(x):
     x = np.asarray(x, float)
-    return float(np.sqrt(np.mean(x ** 2))) if x.size else math.nan
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
 
 
 # ------------------------------------------------------------------ 1. sweep
@@ -109,21 +113,35 @@ def parameter_table(rig, fit, R_ref):
     for j, name in enumerate(calib_model.GLOBAL_NAMES):
         e = fit.estimates[name]
         truth = th_t[j] * (s_true if j == 0 else 1.0)
-        rows[name] = dict(unit=e.unit, nominal=float(th_n[j]), true=float(truth),
-                          true_absolute=float(th_t[j]), fitted=e.value, std=e.std, status=e.status,
-                          error=None if e.value is None else float(th_f[j] - truth),
-                          error_over_std=None if e.value is None or not e.std else float((th_f[j] - truth) / e.std),
-                          error_before=float(th_n[j] - th_t[j]))
+        rows[name] = dict(
+            unit=e.unit,
+            nominal=float(th_n[j]),
+            true=float(truth),
+            true_absolute=float(th_t[j]),
+            fitted=e.value,
+            std=e.std,
+            status=e.status,
+            error=None if e.value is None else float(th_f[j] - truth),
+            error_over_std=None
+            if e.value is None or not e.std
+            else float((th_f[j] - truth) / e.std),
+            error_before=float(th_n[j] - th_t[j]),
+        )
     G_t = T.sensor_gain / s_true
     fitted = [i for i, st in enumerate(fit.gain_status) if st == 'fitted']
     dG = (fit.params.sensor_gain - G_t)[fitted]
     zG = dG / fit.gain_std[fitted]
     dO = (fit.params.sensor_offset - T.sensor_offset)[fitted]
-    sensors = dict(gain_error_rms=rms(dG), gain_error_max=float(np.abs(dG).max()),
-                   gain_error_before_rms=rms((np.eye(3) - G_t)[fitted]),
-                   gain_error_over_std_rms=rms(zG), offset_error_rms_T=rms(dO),
-                   offset_error_max_T=float(np.abs(dO).max()), sensors_fitted=len(fitted),
-                   true_mean_gain=s_true)
+    sensors = dict(
+        gain_error_rms=rms(dG),
+        gain_error_max=float(np.abs(dG).max()),
+        gain_error_before_rms=rms((np.eye(3) - G_t)[fitted]),
+        gain_error_over_std_rms=rms(zG),
+        offset_error_rms_T=rms(dO),
+        offset_error_max_T=float(np.abs(dO).max()),
+        sensors_fitted=len(fitted),
+        true_mean_gain=s_true,
+    )
     return rows, sensors
 
 
@@ -148,11 +166,24 @@ def per_sample_residual(series, data_poses_t, fit, settle=0.2):
 
 def run_sweep(rig, nominal_cal, q, label):
     P0 = calib_file.to_calib_params(nominal_cal)
-    ser = sim.sweep_series(rig, q, nominal_cal.base_transform, nominal_cal.flange_to_magnet_transform)
+    ser = sim.sweep_series(
+        rig, q, nominal_cal.base_transform, nominal_cal.flange_to_magnet_transform
+    )
     data = calib_fit.sweep_from_series(
-        ser['t_array'], ser['field'], ser['status'], ser['t_pose'], ser['p_a'], ser['R_a'],
-        rig.sensors, nominal_cal.base_transform, nominal_cal.flange_to_magnet_transform,
-        0.045, 0.090, noise_std=NOISE, source=label)
+        ser['t_array'],
+        ser['field'],
+        ser['status'],
+        ser['t_pose'],
+        ser['p_a'],
+        ser['R_a'],
+        rig.sensors,
+        nominal_cal.base_transform,
+        nominal_cal.flange_to_magnet_transform,
+        0.045,
+        0.090,
+        noise_std=NOISE,
+        source=label,
+    )
     t0 = time.perf_counter()
     fit = calib_fit.fit_sweep(data, P0)
     return ser, data, fit, time.perf_counter() - t0
@@ -168,10 +199,19 @@ def localize(rig, recording, cal, ls_solver, moment, filter_options=None, use_se
     bg = [rig.array.measure(np.zeros((36, 3)))[0] for _ in range(100)]
     errs = []
     for seg in recording:
-        pl = LocalizationPipeline(rig.sensors, moment, filter='team', background_samples=100,
-                                  actuator=act, full_scale=32767 * LSB, sensor_noise=NOISE,
-                                  ls_solver=ls_solver, calibration=arr_cal,
-                                  filter_options=filter_options, health=HEALTH)
+        pl = LocalizationPipeline(
+            rig.sensors,
+            moment,
+            filter='team',
+            background_samples=100,
+            actuator=act,
+            full_scale=32767 * LSB,
+            sensor_noise=NOISE,
+            ls_solver=ls_solver,
+            calibration=arr_cal,
+            filter_options=filter_options,
+            health=HEALTH,
+        )
         for b in bg:
             pl.on_array(0.0, b)
         t_start = seg['frames'][0][0]
@@ -185,8 +225,15 @@ def localize(rig, recording, cal, ls_solver, moment, filter_options=None, use_se
             if t - t_start < WARMUP:
                 continue
             fresh = e.source != 'none' and np.isfinite(e.position).all()
-            err = (e.position - p_true, rotation_angle(e.R, R_true),
-                   axis_angle_between(e.R[:, 2], R_true[:, 2])) if fresh else None
+            err = (
+                (
+                    e.position - p_true,
+                    rotation_angle(e.R, R_true),
+                    axis_angle_between(e.R[:, 2], R_true[:, 2]),
+                )
+                if fresh
+                else None
+            )
             # (tracking?, error of this frame's own estimate or None)
             out.append((e.status == 'TRACKING', err))
         errs.append(out)
@@ -197,7 +244,9 @@ def summarize(errs):
     by_h = {}
     for seg_err, pt in zip(errs, POINTS):
         h = int(round(pt[2] * 1000))
-        d = by_h.setdefault(h, dict(dp=[], ori=[], axis=[], lost=0, frames=0, any_dp=[], any_ori=[]))
+        d = by_h.setdefault(
+            h, dict(dp=[], ori=[], axis=[], lost=0, frames=0, any_dp=[], any_ori=[])
+        )
         for tracking, e in seg_err:
             d['frames'] += 1
             if e is not None:
@@ -212,17 +261,23 @@ def summarize(errs):
     out = {}
     for h, d in sorted(by_h.items()):
         dp = np.array(d['dp']).reshape(-1, 3)
-        out[h] = dict(signed_pos_mm=[(float(dp[:, i].mean()), float(dp[:, i].std())) for i in range(3)]
-                      if len(dp) else None,
-                      pos_rms_mm=rms(np.linalg.norm(dp, axis=1)) if len(dp) else math.nan,
-                      ori_rms_deg=rms(d['ori']), axis_rms_deg=rms(d['axis']),
-                      frames=d['frames'], not_tracking=d['lost'],
-                      # every estimate the pipeline made (LS re-initializations while lost included)
-                      any_estimates=len(d['any_dp']),
-                      any_pos_rms_mm=rms(np.linalg.norm(np.reshape(d['any_dp'], (-1, 3)), axis=1))
-                      if d['any_dp'] else math.nan,
-                      any_ori_rms_deg=rms(d['any_ori']),
-                      tracking_fraction=1.0 - d['lost'] / max(d['frames'], 1))
+        out[h] = dict(
+            signed_pos_mm=[(float(dp[:, i].mean()), float(dp[:, i].std())) for i in range(3)]
+            if len(dp)
+            else None,
+            pos_rms_mm=rms(np.linalg.norm(dp, axis=1)) if len(dp) else math.nan,
+            ori_rms_deg=rms(d['ori']),
+            axis_rms_deg=rms(d['axis']),
+            frames=d['frames'],
+            not_tracking=d['lost'],
+            # every estimate the pipeline made (LS re-initializations while lost included)
+            any_estimates=len(d['any_dp']),
+            any_pos_rms_mm=rms(np.linalg.norm(np.reshape(d['any_dp'], (-1, 3)), axis=1))
+            if d['any_dp']
+            else math.nan,
+            any_ori_rms_deg=rms(d['any_ori']),
+            tracking_fraction=1.0 - d['lost'] / max(d['frames'], 1),
+        )
     return out
 
 
@@ -230,8 +285,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--seed', type=int, default=7, help='draw of the true rig')
     ap.add_argument('--points', type=int, default=20, help='fixed points (1-20; 20 = the protocol)')
-    ap.add_argument('--stride', type=int, default=2,
-                    help='use every n-th 100 Hz array frame of the fixed-point runs (2 = 50 Hz)')
+    ap.add_argument(
+        '--stride',
+        type=int,
+        default=2,
+        help='use every n-th 100 Hz array frame of the fixed-point runs (2 = 50 Hz)',
+    )
     args = ap.parse_args()
     t_all = time.perf_counter()
     rig_cfg = load_rig(HERE.parents[1] / 'config' / 'rig.yaml')
@@ -249,44 +308,71 @@ def main():
     rows, sensors = parameter_table(rig, fit, R_ref)
     ok = np.isfinite(fit.residual_after)
     ratio_mean = fit.residual_after[ok] / fit.noise[ok]
-    sample_noise = math.sqrt(NOISE ** 2 + LSB ** 2 / 12.0)
+    sample_noise = math.sqrt(NOISE**2 + LSB**2 / 12.0)
     ps_after = per_sample_residual(ser, data.flange_poses, fit)
     res['sweep'] = dict(
-        poses=fit.n_poses, fit_seconds=t_fit, nfev=fit.nfev, chi2_per_dof=fit.chi2 / fit.dof,
-        jacobian_rank=fit.rank_requested, n_requested=fit.n_requested,
-        not_determined=list(fit.not_determined), gauge=fit.gauge, parameters=rows, sensors=sensors,
-        residual_uT=dict(before_rms=rms(fit.residual_before[ok]) * 1e6,
-                         after_rms=rms(fit.residual_after[ok]) * 1e6,
-                         noise_of_mean_rms=rms(fit.noise[ok]) * 1e6,
-                         after_over_noise_max=float(ratio_mean.max()),
-                         after_over_noise_median=float(np.median(ratio_mean)),
-                         per_sample_after_rms=rms(ps_after) * 1e6,
-                         per_sample_noise=sample_noise * 1e6,
-                         per_sample_after_over_noise_max=float((ps_after / sample_noise).max()),
-                         per_sensor_before=(fit.residual_before * 1e6).tolist(),
-                         per_sensor_after=(fit.residual_after * 1e6).tolist()))
+        poses=fit.n_poses,
+        fit_seconds=t_fit,
+        nfev=fit.nfev,
+        chi2_per_dof=fit.chi2 / fit.dof,
+        jacobian_rank=fit.rank_requested,
+        n_requested=fit.n_requested,
+        not_determined=list(fit.not_determined),
+        gauge=fit.gauge,
+        parameters=rows,
+        sensors=sensors,
+        residual_uT=dict(
+            before_rms=rms(fit.residual_before[ok]) * 1e6,
+            after_rms=rms(fit.residual_after[ok]) * 1e6,
+            noise_of_mean_rms=rms(fit.noise[ok]) * 1e6,
+            after_over_noise_max=float(ratio_mean.max()),
+            after_over_noise_median=float(np.median(ratio_mean)),
+            per_sample_after_rms=rms(ps_after) * 1e6,
+            per_sample_noise=sample_noise * 1e6,
+            per_sample_after_over_noise_max=float((ps_after / sample_noise).max()),
+            per_sensor_before=(fit.residual_before * 1e6).tolist(),
+            per_sensor_after=(fit.residual_after * 1e6).tolist(),
+        ),
+    )
     # the scenario's grid
     scn = load_scenario(scenario_dir() / 'calibration_sweep.yaml')
     q_s = sim.scenario_grid_poses(scn, rig.nominal)
     _, _, fit_s, _ = run_sweep(rig, nominal, q_s, 'calibration_sweep.yaml grid')
     ok_s = np.isfinite(fit_s.residual_after)
     res['scenario_sweep'] = dict(
-        poses=fit_s.n_poses, jacobian_rank=fit_s.rank_requested, n_requested=fit_s.n_requested,
-        not_determined=list(fit_s.not_determined), null_directions=list(fit_s.null_directions),
-        residual_after_rms_uT=rms(fit_s.residual_after[ok_s]) * 1e6)
+        poses=fit_s.n_poses,
+        jacobian_rank=fit_s.rank_requested,
+        n_requested=fit_s.n_requested,
+        not_determined=list(fit_s.not_determined),
+        null_directions=list(fit_s.null_directions),
+        residual_after_rms_uT=rms(fit_s.residual_after[ok_s]) * 1e6,
+    )
 
     cal = calib_file.from_sweep_fit(nominal, fit, source_bag='(bench) sim sweep')
 
     # 2. capsule on the spiral
     spi = sim.spiral_series(rig, TILT_RPY)
     cdata = calib_capsule.capsule_data_from_series(
-        spi['t'], spi['field'], spi['status'], spi['t'], spi['p_c'], spi['R_c'], rig.sensors,
-        noise_std=NOISE, t_imu=spi['t'], roll=spi['roll'], pitch=spi['pitch'], frame='imu',
-        calibration=cal, sample_interval=0.0, source='sim spiral')
+        spi['t'],
+        spi['field'],
+        spi['status'],
+        spi['t'],
+        spi['p_c'],
+        spi['R_c'],
+        rig.sensors,
+        noise_std=NOISE,
+        t_imu=spi['t'],
+        roll=spi['roll'],
+        pitch=spi['pitch'],
+        frame='imu',
+        calibration=cal,
+        sample_interval=0.0,
+        source='sim spiral',
+    )
     m_nom = rig_cfg.capsule.moment
     cfit = calib_capsule.fit_capsule(cdata, m_nom)
     s_true = sensors['true_mean_gain']
-    m_true = rig.capsule_moment * s_true        # in the gauge's units (array mean gain = 1)
+    m_true = rig.capsule_moment * s_true  # in the gauge's units (array mean gain = 1)
     imu_bias = rig.imu.roll_pitch_bias
     # Axis error in {W} over the spiral: the IMU's frame times the axis used.
     R_imu = cdata.rotations
@@ -295,24 +381,34 @@ def main():
     ang_before = [axis_angle_between(R[:, 2], true_axis) for R in R_imu]
     ang_after = [axis_angle_between(R @ ax_fit, true_axis) for R in R_imu]
     res['capsule'] = dict(
-        poses=cfit.n_poses, rank=cfit.rank, not_determined=list(cfit.not_determined),
-        moment_nominal=m_nom, moment_true=m_true, moment_true_absolute=rig.capsule_moment,
-        moment_fitted=cfit.moment, moment_std=cfit.moment_std,
+        poses=cfit.n_poses,
+        rank=cfit.rank,
+        not_determined=list(cfit.not_determined),
+        moment_nominal=m_nom,
+        moment_true=m_true,
+        moment_true_absolute=rig.capsule_moment,
+        moment_fitted=cfit.moment,
+        moment_std=cfit.moment_std,
         moment_error_rel=None if cfit.moment is None else cfit.moment / m_true - 1,
         moment_error_rel_before=m_nom / m_true - 1,
         axis_tilt_fitted_deg=[None if v is None else math.degrees(v) for v in cfit.axis_tilt],
         axis_tilt_std_deg=[None if v is None else math.degrees(v) for v in cfit.axis_tilt_std],
         imu_roll_pitch_bias_deg=np.degrees(imu_bias).tolist(),
-        axis_error_rms_deg=dict(before=math.degrees(rms(ang_before)), after=math.degrees(rms(ang_after))),
+        axis_error_rms_deg=dict(
+            before=math.degrees(rms(ang_before)), after=math.degrees(rms(ang_after))
+        ),
         note='true magnet axis = probe z; the fitted tilt is the axis in the IMU frame, '
-             'i.e. minus the IMU tilt bias to first order',
-        residual_uT=dict(before=rms(cfit.residual_before[np.isfinite(cfit.residual_before)]) * 1e6,
-                         after=rms(cfit.residual_after[np.isfinite(cfit.residual_after)]) * 1e6))
+        'i.e. minus the IMU tilt bias to first order',
+        residual_uT=dict(
+            before=rms(cfit.residual_before[np.isfinite(cfit.residual_before)]) * 1e6,
+            after=rms(cfit.residual_after[np.isfinite(cfit.residual_after)]) * 1e6,
+        ),
+    )
     cal = calib_file.from_capsule_fit(cal, cfit, source_bag='(bench) sim spiral')
     calib_file.save_calibration(cal, CAL_OUT)
 
     # 3. fixed points before / after
-    pts = POINTS[:max(1, min(args.points, 20))]
+    pts = POINTS[: max(1, min(args.points, 20))]
     t0 = time.perf_counter()
     rec = sim.fixed_point_recording(rig, pts, TILT_RPY, stride=args.stride)
     t_rec = time.perf_counter() - t0
@@ -321,9 +417,16 @@ def main():
     t0 = time.perf_counter()
     before = summarize(localize(rig, rec, nominal, solver, m_nom, use_sensor_cal=False))
     t_before = time.perf_counter() - t0
-    after = summarize(localize(rig, rec, cal, solver_after, cal.capsule_moment,
-                               filter_options=dict(capsule_model_error=0.006,
-                                                   actuator_model_error=0.002)))
+    after = summarize(
+        localize(
+            rig,
+            rec,
+            cal,
+            solver_after,
+            cal.capsule_moment,
+            filter_options=dict(capsule_model_error=0.006, actuator_model_error=0.002),
+        )
+    )
     t_after = time.perf_counter() - t0 - t_before
     # The same calibration with the filter's default model-error settings (the
     # 'after' run tightens them, which the calibration justifies).
@@ -331,81 +434,134 @@ def main():
     table = {}
     for h in sorted(after):
         pos_ref, ori_ref = TABLE_I[h]
-        table[h] = dict(before=before[h], after=after[h], after_default_filter=after_default[h],
-                        paper_pos_rms_mm=paper_rms(pos_ref),
-                        paper_ori_rms_deg=paper_rms(ori_ref), paper_signed_pos_mm=pos_ref,
-                        paper_signed_ori_deg=ori_ref)
-    res['fixed_points'] = dict(points=len(pts), probe_rpy_deg=[25.0, -15.0, 30.0],
-                               frame_rate_hz=100.0 / args.stride, by_height_mm=table,
-                               seconds=dict(record=t_rec, before=t_before, after=t_after))
+        table[h] = dict(
+            before=before[h],
+            after=after[h],
+            after_default_filter=after_default[h],
+            paper_pos_rms_mm=paper_rms(pos_ref),
+            paper_ori_rms_deg=paper_rms(ori_ref),
+            paper_signed_pos_mm=pos_ref,
+            paper_signed_ori_deg=ori_ref,
+        )
+    res['fixed_points'] = dict(
+        points=len(pts),
+        probe_rpy_deg=[25.0, -15.0, 30.0],
+        frame_rate_hz=100.0 / args.stride,
+        by_height_mm=table,
+        seconds=dict(record=t_rec, before=t_before, after=t_after),
+    )
 
     # targets
-    resid_ok = res['sweep']['residual_uT']['after_over_noise_max'] <= 1.5 and \
-        res['sweep']['residual_uT']['per_sample_after_over_noise_max'] <= 1.5
-    fp_ok = all(v['after']['tracking_fraction'] > 0.9 and
-                v['after']['pos_rms_mm'] <= v['paper_pos_rms_mm'] and
-                v['after']['ori_rms_deg'] <= v['paper_ori_rms_deg'] for v in table.values())
-    res['targets'] = dict(residual_within_1p5x_noise=bool(resid_ok),
-                          fixed_points_at_or_below_table_I=bool(fp_ok))
+    resid_ok = (
+        res['sweep']['residual_uT']['after_over_noise_max'] <= 1.5
+        and res['sweep']['residual_uT']['per_sample_after_over_noise_max'] <= 1.5
+    )
+    fp_ok = all(
+        v['after']['tracking_fraction'] > 0.9
+        and v['after']['pos_rms_mm'] <= v['paper_pos_rms_mm']
+        and v['after']['ori_rms_deg'] <= v['paper_ori_rms_deg']
+        for v in table.values()
+    )
+    res['targets'] = dict(
+        residual_within_1p5x_noise=bool(resid_ok), fixed_points_at_or_below_table_I=bool(fp_ok)
+    )
     res['seconds'] = time.perf_counter() - t_all
 
     # ------------------------------------------------------------ print
-    print(f'calibration sweep: {fit.n_poses} poses, Jacobian rank {fit.rank_requested} of '
-          f'{fit.n_requested} (gauge: array mean gain = 1), chi2/dof {fit.chi2 / fit.dof:.3f}, '
-          f'fit {t_fit:.2f} s; not determined: {", ".join(fit.not_determined) or "none"}')
-    print(f'{"parameter":22s} {"nominal":>11s} {"true":>11s} {"fitted":>11s} {"error":>10s} '
-          f'{"1-sigma":>9s} {"err/sig":>7s}   (mm, deg, T)')
+    print(
+        f'calibration sweep: {fit.n_poses} poses, Jacobian rank {fit.rank_requested} of '
+        f'{fit.n_requested} (gauge: array mean gain = 1), chi2/dof {fit.chi2 / fit.dof:.3f}, '
+        f'fit {t_fit:.2f} s; not determined: {", ".join(fit.not_determined) or "none"}'
+    )
+    print(
+        f'{"parameter":22s} {"nominal":>11s} {"true":>11s} {"fitted":>11s} {"error":>10s} '
+        f'{"1-sigma":>9s} {"err/sig":>7s}   (mm, deg, T)'
+    )
     for name, r in rows.items():
         k = 1e3 if r['unit'] == 'm' else (180 / math.pi if r['unit'] == 'rad' else 1.0)
         fv = 'n/d' if r['fitted'] is None else f'{r["fitted"] * k:11.5f}'
         er = '' if r['error'] is None else f'{r["error"] * k:10.2e}'
         sd = '' if r['std'] is None else f'{r["std"] * k:9.2e}'
         z = '' if r['error_over_std'] is None else f'{r["error_over_std"]:7.2f}'
-        print(f'{name:22s} {r["nominal"] * k:11.5f} {r["true"] * k:11.5f} {fv:>11s} {er:>10s} {sd:>9s} {z:>7s}')
-    print(f'sensor gains: error RMS {sensors["gain_error_rms"]:.2e} (before {sensors["gain_error_before_rms"]:.2e}), '
-          f'max {sensors["gain_error_max"]:.2e}, err/sigma RMS {sensors["gain_error_over_std_rms"]:.2f}; '
-          f'offsets error RMS {sensors["offset_error_rms_T"] * 1e9:.2f} nT')
+        print(
+            f'{name:22s} {r["nominal"] * k:11.5f} {r["true"] * k:11.5f} {fv:>11s} {er:>10s} {sd:>9s} {z:>7s}'
+        )
+    print(
+        f'sensor gains: error RMS {sensors["gain_error_rms"]:.2e} (before {sensors["gain_error_before_rms"]:.2e}), '
+        f'max {sensors["gain_error_max"]:.2e}, err/sigma RMS {sensors["gain_error_over_std_rms"]:.2f}; '
+        f'offsets error RMS {sensors["offset_error_rms_T"] * 1e9:.2f} nT'
+    )
     r = res['sweep']['residual_uT']
-    print(f'residual field (uT, RMS over sensors): before {r["before_rms"]:.3f}, after {r["after_rms"]:.4f}; '
-          f'noise of the dwell means {r["noise_of_mean_rms"]:.4f} -> after/noise max {r["after_over_noise_max"]:.2f} '
-          f'(target <= 1.5); per sample after {r["per_sample_after_rms"]:.3f} vs noise {r["per_sample_noise"]:.3f} '
-          f'-> max ratio {r["per_sample_after_over_noise_max"]:.2f} (target <= 1.5)')
+    print(
+        f'residual field (uT, RMS over sensors): before {r["before_rms"]:.3f}, after {r["after_rms"]:.4f}; '
+        f'noise of the dwell means {r["noise_of_mean_rms"]:.4f} -> after/noise max {r["after_over_noise_max"]:.2f} '
+        f'(target <= 1.5); per sample after {r["per_sample_after_rms"]:.3f} vs noise {r["per_sample_noise"]:.3f} '
+        f'-> max ratio {r["per_sample_after_over_noise_max"]:.2f} (target <= 1.5)'
+    )
     s = res['scenario_sweep']
-    print(f'scenario calibration_sweep.yaml ({s["poses"]} poses): rank {s["jacobian_rank"]} of {s["n_requested"]}, '
-          f'not determined: {", ".join(s["not_determined"]) or "none"}')
+    print(
+        f'scenario calibration_sweep.yaml ({s["poses"]} poses): rank {s["jacobian_rank"]} of {s["n_requested"]}, '
+        f'not determined: {", ".join(s["not_determined"]) or "none"}'
+    )
     c = res['capsule']
-    print(f'capsule (spiral, {c["poses"]} poses): moment nominal {c["moment_nominal"]:.4f}, true {c["moment_true"]:.4f}, '
-          f'fitted {c["moment_fitted"]:.4f} +- {c["moment_std"]:.1e} A m^2 (error {100 * c["moment_error_rel"]:+.3f} %, '
-          f'before {100 * c["moment_error_rel_before"]:+.2f} %); axis tilt {c["axis_tilt_fitted_deg"][0]:+.3f}, '
-          f'{c["axis_tilt_fitted_deg"][1]:+.3f} deg in the IMU frame; magnet axis error in {{W}} '
-          f'{c["axis_error_rms_deg"]["before"]:.3f} -> {c["axis_error_rms_deg"]["after"]:.3f} deg RMS '
-          f'(IMU roll/pitch bias {c["imu_roll_pitch_bias_deg"][0]:+.3f}, {c["imu_roll_pitch_bias_deg"][1]:+.3f} deg)')
-    print(f'\nfixed points ({len(pts)} points, tilted probe, team filter, {100 / args.stride:.0f} Hz):')
-    print(f'{"height":>6s} {"before: pos RMS mm":>19s} {"ori deg":>8s} {"after: pos RMS mm":>18s} {"ori deg":>8s} '
-          f'{"axis deg":>9s} {"Table I: pos mm":>16s} {"ori deg":>8s}')
+    print(
+        f'capsule (spiral, {c["poses"]} poses): moment nominal {c["moment_nominal"]:.4f}, true {c["moment_true"]:.4f}, '
+        f'fitted {c["moment_fitted"]:.4f} +- {c["moment_std"]:.1e} A m^2 (error {100 * c["moment_error_rel"]:+.3f} %, '
+        f'before {100 * c["moment_error_rel_before"]:+.2f} %); axis tilt {c["axis_tilt_fitted_deg"][0]:+.3f}, '
+        f'{c["axis_tilt_fitted_deg"][1]:+.3f} deg in the IMU frame; magnet axis error in {{W}} '
+        f'{c["axis_error_rms_deg"]["before"]:.3f} -> {c["axis_error_rms_deg"]["after"]:.3f} deg RMS '
+        f'(IMU roll/pitch bias {c["imu_roll_pitch_bias_deg"][0]:+.3f}, {c["imu_roll_pitch_bias_deg"][1]:+.3f} deg)'
+    )
+    print(
+        f'\nfixed points ({len(pts)} points, tilted probe, team filter, {100 / args.stride:.0f} Hz):'
+    )
+    print(
+        f'{"height":>6s} {"before: pos RMS mm":>19s} {"ori deg":>8s} {"after: pos RMS mm":>18s} {"ori deg":>8s} '
+        f'{"axis deg":>9s} {"Table I: pos mm":>16s} {"ori deg":>8s}'
+    )
+
     def cell(d, key, w):
         if d['tracking_fraction'] == 0:
             return f'{"LOST":>{w}s}'
         return f'{d[key]:{w}.2f}'
+
     for h, v in table.items():
         b, a = v['before'], v['after']
-        print(f'{h:6d} {cell(b, "pos_rms_mm", 19)} {cell(b, "ori_rms_deg", 8)} {cell(a, "pos_rms_mm", 18)} '
-              f'{cell(a, "ori_rms_deg", 8)} {cell(a, "axis_rms_deg", 9)} {v["paper_pos_rms_mm"]:16.2f} '
-              f'{v["paper_ori_rms_deg"]:8.2f}   tracking {100 * b["tracking_fraction"]:.0f} % -> '
-              f'{100 * a["tracking_fraction"]:.0f} %')
-    print('  before, every estimate made (global LS fixes while lost included): ' + ', '.join(
-        f'{h} mm {v["before"]["any_pos_rms_mm"]:.1f} mm {v["before"]["any_ori_rms_deg"]:.1f} deg '
-        f'({v["before"]["any_estimates"]} estimates)' for h, v in table.items()))
-    print('  after, with the filter defaults (capsule / actuator model error 1.2 % / 1 %): ' + ', '.join(
-        f'{h} mm {cell(v["after_default_filter"], "pos_rms_mm", 1)} mm {cell(v["after_default_filter"], "ori_rms_deg", 1)} deg'
-        for h, v in table.items()))
+        print(
+            f'{h:6d} {cell(b, "pos_rms_mm", 19)} {cell(b, "ori_rms_deg", 8)} {cell(a, "pos_rms_mm", 18)} '
+            f'{cell(a, "ori_rms_deg", 8)} {cell(a, "axis_rms_deg", 9)} {v["paper_pos_rms_mm"]:16.2f} '
+            f'{v["paper_ori_rms_deg"]:8.2f}   tracking {100 * b["tracking_fraction"]:.0f} % -> '
+            f'{100 * a["tracking_fraction"]:.0f} %'
+        )
+    print(
+        '  before, every estimate made (global LS fixes while lost included): '
+        + ', '.join(
+            f'{h} mm {v["before"]["any_pos_rms_mm"]:.1f} mm {v["before"]["any_ori_rms_deg"]:.1f} deg '
+            f'({v["before"]["any_estimates"]} estimates)'
+            for h, v in table.items()
+        )
+    )
+    print(
+        '  after, with the filter defaults (capsule / actuator model error 1.2 % / 1 %): '
+        + ', '.join(
+            f'{h} mm {cell(v["after_default_filter"], "pos_rms_mm", 1)} mm {cell(v["after_default_filter"], "ori_rms_deg", 1)} deg'
+            for h, v in table.items()
+        )
+    )
     for h, v in table.items():
         a = v['after']['signed_pos_mm']
         if a:
-            print(f'  {h} mm after, signed per axis: ' + ' '.join(f'{m:+.2f}+-{s:.2f}' for m, s in a)
-                  + '   (Table I: ' + ' '.join(f'{m:+.2f}+-{s:.2f}' for m, s in v['paper_signed_pos_mm']) + ')')
-    print(f'\ntargets: residual <= 1.5 x noise: {"PASS" if resid_ok else "FAIL"}; '
-          f'fixed points <= Table I at every height: {"PASS" if fp_ok else "FAIL"}')
+            print(
+                f'  {h} mm after, signed per axis: '
+                + ' '.join(f'{m:+.2f}+-{s:.2f}' for m, s in a)
+                + '   (Table I: '
+                + ' '.join(f'{m:+.2f}+-{s:.2f}' for m, s in v['paper_signed_pos_mm'])
+                + ')'
+            )
+    print(
+        f'\ntargets: residual <= 1.5 x noise: {"PASS" if resid_ok else "FAIL"}; '
+        f'fixed points <= Table I at every height: {"PASS" if fp_ok else "FAIL"}'
+    )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(res, indent=2, default=_json_default))
     print(f'wrote {RESULTS} and {CAL_OUT} ({res["seconds"]:.0f} s)')

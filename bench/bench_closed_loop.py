@@ -12,6 +12,7 @@ dipole model predicts on the probe. Table + bench/results/closed_loop.json.
 /clock, so on a machine too small for the five processes at real time a lower rate measures
 the control law rather than the scheduler (the HOLD column shows the state_stale holds).
 """
+
 import argparse
 import json
 import math
@@ -34,10 +35,10 @@ def pooled(pairs):
     m = np.array([p[0] for p in pairs])
     s = np.array([p[1] for p in pairs])
     mean = float(m.mean())
-    return mean, float(math.sqrt(max(np.mean(s ** 2 + m ** 2) - mean ** 2, 0.0)))
+    return mean, float(math.sqrt(max(np.mean(s**2 + m**2) - mean**2, 0.0)))
 
 
-RECOVERED_MM = 5.0     # mm: a push is recovered when the probe is back within this of the line
+RECOVERED_MM = 5.0  # mm: a push is recovered when the probe is back within this of the line
 
 
 def push_recovery(gt_t, gt_p, scenario, line_y=0.0):
@@ -56,23 +57,37 @@ def push_recovery(gt_t, gt_p, scenario, line_y=0.0):
         if d.at_time is not None:
             hit = (gt_t >= d.at_time) & (gt_t >= t_free)
         else:
-            hit = ((gt_p - start) @ np.asarray(d.travel_axis, float) >= d.at_travel) & (gt_t >= t_free)
+            hit = ((gt_p - start) @ np.asarray(d.travel_axis, float) >= d.at_travel) & (
+                gt_t >= t_free
+            )
         i0 = int(np.argmax(hit)) if hit.any() else None
         starts.append(None if i0 is None else gt_t[i0])
         if i0 is not None:
             t_free = gt_t[i0] + d.duration
     for k, (d, t0) in enumerate(zip(scenario.disturbances, starts)):
         if t0 is None:
-            out.append({'start_s': math.nan, 'peak_mm': math.nan, 'recovery_s': math.nan,
-                        'after_mm': math.nan})
+            out.append(
+                {
+                    'start_s': math.nan,
+                    'peak_mm': math.nan,
+                    'recovery_s': math.nan,
+                    'after_mm': math.nan,
+                }
+            )
             continue
-        t_next = next((t for t in starts[k + 1:] if t is not None), gt_t[-1])
+        t_next = next((t for t in starts[k + 1 :] if t is not None), gt_t[-1])
         span = (gt_t >= t0) & (gt_t <= t_next)
         back = np.flatnonzero(span & (gt_t >= t0 + d.duration) & (lateral < RECOVERED_MM))
         rec = float(gt_t[back[0]] - t0) if back.size else math.nan
         after = span & (gt_t >= t0 + rec) if back.size else np.zeros_like(span)
-        out.append({'start_s': float(t0), 'peak_mm': float(lateral[span].max()), 'recovery_s': rec,
-                    'after_mm': float(lateral[after].mean()) if after.any() else math.nan})
+        out.append(
+            {
+                'start_s': float(t0),
+                'peak_mm': float(lateral[span].max()),
+                'recovery_s': rec,
+                'after_mm': float(lateral[after].mean()) if after.any() else math.nan,
+            }
+        )
     return out
 
 
@@ -86,7 +101,10 @@ def line_offset_components(bag, scn, steady_after):
     y0, z0 = scn.trajectory.start[1], scn.trajectory.start[2]
     if not keep.any():
         return (math.nan, math.nan)
-    return (float(1e3 * np.abs(p[keep, 1] - y0).mean()), float(1e3 * np.abs(p[keep, 2] - z0).mean()))
+    return (
+        float(1e3 * np.abs(p[keep, 1] - y0).mean()),
+        float(1e3 * np.abs(p[keep, 2] - z0).mean()),
+    )
 
 
 def trial(name, seed, root, rate=1.0):
@@ -98,8 +116,14 @@ def trial(name, seed, root, rate=1.0):
         ev = eval_run.evaluate(out, path=spec['path'], steady_after=spec['steady_after'])
     except (ValueError, OSError) as exc:
         print(f'{name} seed {seed}: not evaluated: {exc}', flush=True)
-        return {'seed': seed, 'completed': False, 'error': str(exc), 'solve_ms': (math.nan, math.nan),
-                'max_force_N': math.nan, 'hold_fraction': math.nan}
+        return {
+            'seed': seed,
+            'completed': False,
+            'error': str(exc),
+            'solve_ms': (math.nan, math.nan),
+            'max_force_N': math.nan,
+            'hold_fraction': math.nan,
+        }
     m = ev.metrics
     row = {'seed': seed, 'completed': ok, 'valid_fraction': m['valid_fraction']}
     if 'path' in m:
@@ -107,8 +131,13 @@ def trial(name, seed, root, rate=1.0):
         row['lateral_mm'] = (ss['lateral_offset_mm']['mean'], ss['lateral_offset_mm']['std'])
         row['axis_deg'] = (ss['axis_error_deg']['mean'], ss['axis_error_deg']['std'])
     if 'truth' in m:
-        row['loc_mm'] = (m['truth']['position_error_mm']['mean'], m['truth']['position_error_mm']['std'])
-    bag = bag_read.read_bag(out, ['/actuator/command', '/sim/ground_truth', '/probe/state', '/probe/target'])
+        row['loc_mm'] = (
+            m['truth']['position_error_mm']['mean'],
+            m['truth']['position_error_mm']['std'],
+        )
+    bag = bag_read.read_bag(
+        out, ['/actuator/command', '/sim/ground_truth', '/probe/state', '/probe/target']
+    )
     scn = sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
     if scn.disturbances:
         gt = bag['/sim/ground_truth']
@@ -118,15 +147,23 @@ def trial(name, seed, root, rate=1.0):
     status = np.asarray(cmd['status'])
     f = np.asarray(cmd['predicted_wrench.force'], float)[:, :3]
     solving = status <= 2
-    row['solve_ms'] = (float(np.percentile(st[solving], 50) * 1e3), float(np.percentile(st[solving], 99) * 1e3)) \
-        if solving.any() else (math.nan, math.nan)
+    row['solve_ms'] = (
+        (float(np.percentile(st[solving], 50) * 1e3), float(np.percentile(st[solving], 99) * 1e3))
+        if solving.any()
+        else (math.nan, math.nan)
+    )
     if 'solve_cpu_time' in cmd.fields and solving.any():
         # the solve's own CPU time: the wall time less what the shared machine's scheduler took
         ct = np.asarray(cmd['solve_cpu_time'], float)[solving]
-        row['solve_cpu_ms'] = (float(np.percentile(ct, 50) * 1e3), float(np.percentile(ct, 99) * 1e3))
+        row['solve_cpu_ms'] = (
+            float(np.percentile(ct, 50) * 1e3),
+            float(np.percentile(ct, 99) * 1e3),
+        )
     if scn.trajectory.type == 'line' and 'path' in m:
         row['line_offset_mm'] = line_offset_components(bag, scn, spec['steady_after'])
-    row['max_force_N'] = float(np.linalg.norm(f[solving], axis=1).max()) if solving.any() else math.nan
+    row['max_force_N'] = (
+        float(np.linalg.norm(f[solving], axis=1).max()) if solving.any() else math.nan
+    )
     row['hold_fraction'] = float(np.mean(status == 3))
     return row
 
@@ -136,19 +173,25 @@ def main():
     ap.add_argument('--trials', type=int, default=5)
     ap.add_argument('--scenarios', default='line,line_push,esophagus,rotation_roll,rotation_pitch')
     ap.add_argument('--rate', type=float, default=1.0, help='sim seconds per wall second')
-    ap.add_argument('--out', default=None, help='JSON path (default bench/results/closed_loop.json)')
+    ap.add_argument(
+        '--out', default=None, help='JSON path (default bench/results/closed_loop.json)'
+    )
     args = ap.parse_args()
     results = {}
     with tempfile.TemporaryDirectory() as root:
         for name in args.scenarios.split(','):
             sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
-            n = args.trials if name in ('line', 'esophagus') else 1   # the issue: 5 seeded trials of each
+            n = (
+                args.trials if name in ('line', 'esophagus') else 1
+            )  # the issue: 5 seeded trials of each
             rows = [trial(name, 100 + k, root, args.rate) for k in range(n)]
             results[name] = rows
             print(f'{name}: {len(rows)} trial(s) done', flush=True)
     print(f'\nrate {args.rate:g}x real time')
-    print('\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 (CPU) | max |f| '
-          '| HOLD | target | paper |')
+    print(
+        '\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 (CPU) | max |f| '
+        '| HOLD | target | paper |'
+    )
     print('|---|---|---|---|---|---|---|---|---|')
     summary = {}
     for name, rows in results.items():
@@ -163,29 +206,52 @@ def main():
         comps = [r['line_offset_mm'] for r in rows if 'line_offset_mm' in r]
         fmax = float(np.nanmax([r['max_force_N'] for r in rows]))
         hold = float(np.mean([r['hold_fraction'] for r in rows]))
-        summary[name] = dict(rate=args.rate, trials=rows, lateral_mm=lat, axis_deg=ax, localization_mm=loc,
-                             solve_ms_p50=sp50, solve_ms_p99=sp99, solve_cpu_ms_p50=cp50,
-                             solve_cpu_ms_p99=cp99, max_force_N=fmax, hold_fraction=hold,
-                             target=TARGET.get(name), paper=PAPER.get(name))
+        summary[name] = dict(
+            rate=args.rate,
+            trials=rows,
+            lateral_mm=lat,
+            axis_deg=ax,
+            localization_mm=loc,
+            solve_ms_p50=sp50,
+            solve_ms_p99=sp99,
+            solve_cpu_ms_p50=cp50,
+            solve_cpu_ms_p99=cp99,
+            max_force_N=fmax,
+            hold_fraction=hold,
+            target=TARGET.get(name),
+            paper=PAPER.get(name),
+        )
         if comps:
-            summary[name]['line_offset_mm'] = dict(in_plane_y=float(np.mean([c[0] for c in comps])),
-                                                   vertical_z=float(np.mean([c[1] for c in comps])))
-        print(f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} deg '
-              f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms ({cp50:.2f} / {cp99:.2f}) '
-              f'| {fmax:.2f} N | {100 * hold:.0f} % '
-              f'| {TARGET.get(name, "-")} | {PAPER.get(name, "-")} |')
+            summary[name]['line_offset_mm'] = dict(
+                in_plane_y=float(np.mean([c[0] for c in comps])),
+                vertical_z=float(np.mean([c[1] for c in comps])),
+            )
+        print(
+            f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} deg '
+            f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms ({cp50:.2f} / {cp99:.2f}) '
+            f'| {fmax:.2f} N | {100 * hold:.0f} % '
+            f'| {TARGET.get(name, "-")} | {PAPER.get(name, "-")} |'
+        )
     for name, s in summary.items():
         if 'line_offset_mm' in s:
             c = s['line_offset_mm']
-            print(f'{name}: estimate off the line in y (in-plane) {c["in_plane_y"]:.2f} mm, in z (between '
-                  f'the plates) {c["vertical_z"]:.2f} mm (mean |dy|, |dz|)')
+            print(
+                f'{name}: estimate off the line in y (in-plane) {c["in_plane_y"]:.2f} mm, in z (between '
+                f'the plates) {c["vertical_z"]:.2f} mm (mean |dy|, |dz|)'
+            )
     for name, rows in results.items():
         for r in rows:
             for k, pu in enumerate(r.get('pushes', ())):
-                print(f'{name} seed {r["seed"]}: push {k + 1} at {pu["start_s"]:.1f} s: peak {pu["peak_mm"]:.1f} mm, '
-                      f'back within {RECOVERED_MM:g} mm after {pu["recovery_s"]:.2f} s, then '
-                      f'{pu["after_mm"]:.1f} mm mean offset until the next push / the end')
-    path = Path(args.out) if args.out else Path(__file__).resolve().parent / 'results' / 'closed_loop.json'
+                print(
+                    f'{name} seed {r["seed"]}: push {k + 1} at {pu["start_s"]:.1f} s: peak {pu["peak_mm"]:.1f} mm, '
+                    f'back within {RECOVERED_MM:g} mm after {pu["recovery_s"]:.2f} s, then '
+                    f'{pu["after_mm"]:.1f} mm mean offset until the next push / the end'
+                )
+    path = (
+        Path(args.out)
+        if args.out
+        else Path(__file__).resolve().parent / 'results' / 'closed_loop.json'
+    )
     path.write_text(json.dumps(summary, indent=2, default=float))
 
 

@@ -25,6 +25,7 @@ bench/results/closed_loop_offline[_<scenario>].json. Options: --scenario, --dura
 --noise m, --seeds n, --set name=value (override a controller_node.yaml parameter,
 repeatable), --models.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,20 +42,32 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'src' / 'matatee_core'))
 sys.path.insert(0, str(ROOT / 'matatee_control'))
 
-from matatee_core import config as core_config, sim_scenarios, sim_world   # noqa: E402
-from matatee_core.ctl_trajectory import (CentrelinePath, LinePath, RotationPath,  # noqa: E402
-                                         crop_centreline, load_centreline_csv)
-from matatee_core.eval_metrics import lateral_offset                       # noqa: E402
-from matatee_control.control_loop import ControlLoop, loop_config          # noqa: E402
+from matatee_control.control_loop import ControlLoop, loop_config  # noqa: E402
+from matatee_core import config as core_config  # noqa: E402
+from matatee_core import sim_scenarios, sim_world  # noqa: E402 - after the sys.path edit above
+from matatee_core.ctl_trajectory import (  # noqa: E402 - after the sys.path edit above
+    CentrelinePath,
+    LinePath,
+    RotationPath,
+    crop_centreline,
+    load_centreline_csv,
+)
+from matatee_core.eval_metrics import lateral_offset  # noqa: E402
 
 _NONE = {'lateral_mm': (math.nan, math.nan), 'angle_deg': (math.nan, math.nan)}
-PAPER = {'line': {'lateral_mm': (1.97, 2.97), 'angle_deg': (3.63, 1.75)},
-         'esophagus': {'lateral_mm': (5.40, 3.21), 'angle_deg': (7.84, 4.73)},
-         'rotation_roll': _NONE, 'rotation_pitch': _NONE}          # qualitative in the paper
+PAPER = {
+    'line': {'lateral_mm': (1.97, 2.97), 'angle_deg': (3.63, 1.75)},
+    'esophagus': {'lateral_mm': (5.40, 3.21), 'angle_deg': (7.84, 4.73)},
+    'rotation_roll': _NONE,
+    'rotation_pitch': _NONE,
+}  # qualitative in the paper
 _FREE = {'lateral_mm': math.nan, 'angle_deg': math.nan}
-TARGET = {'line': {'lateral_mm': 1.0, 'angle_deg': 2.0},
-          'esophagus': {'lateral_mm': 3.0, 'angle_deg': 4.0},
-          'rotation_roll': _FREE, 'rotation_pitch': _FREE}
+TARGET = {
+    'line': {'lateral_mm': 1.0, 'angle_deg': 2.0},
+    'esophagus': {'lateral_mm': 3.0, 'angle_deg': 4.0},
+    'rotation_roll': _FREE,
+    'rotation_pitch': _FREE,
+}
 # s of travel before the error counts (the paper's 9 s on the line)
 STEADY_AFTER = {'line': 9.0, 'esophagus': 0.0, 'rotation_roll': 0.0, 'rotation_pitch': 0.0}
 
@@ -84,7 +97,7 @@ class EstimateError:
     def __init__(self, rng, pos_std, axis_std, tau, dt):
         self.rng, self.pos_std, self.axis_std = rng, pos_std, axis_std
         self.a = math.exp(-dt / tau) if tau > 0 else 0.0
-        self.b = math.sqrt(1.0 - self.a ** 2)
+        self.b = math.sqrt(1.0 - self.a**2)
         self.e_p = rng.normal(0.0, pos_std, 3) if tau > 0 else np.zeros(3)
         self.e_m = rng.normal(0.0, axis_std, 3) if tau > 0 else np.zeros(3)
 
@@ -101,19 +114,38 @@ def target_path(scn, start_delay, world):
     if tr.type == 'rotation':
         p_c, R_c = world.ground_truth()
         angle = math.radians(tr.angle_deg)
-        return RotationPath(p_c, R_c[:, 2], R_c[:, 0], tr.axis, angle, abs(angle) / tr.duration,
-                            t0=tr.start_time or 0.0), p_c[None, :].copy()
+        return RotationPath(
+            p_c,
+            R_c[:, 2],
+            R_c[:, 0],
+            tr.axis,
+            angle,
+            abs(angle) / tr.duration,
+            t0=tr.start_time or 0.0,
+        ), p_c[None, :].copy()
     if tr.type == 'line':
-        return LinePath(tr.start, tr.end, tr.speed, tr.moment, t0=start_delay), \
-            np.array([tr.start, tr.end], dtype=float)
+        return LinePath(tr.start, tr.end, tr.speed, tr.moment, t0=start_delay), np.array(
+            [tr.start, tr.end], dtype=float
+        )
     if tr.type == 'esophagus':
         pts = crop_centreline(load_centreline_csv(tr.centreline), tr.s_start, tr.s_end)
         return CentrelinePath(pts, (tr.s_end - tr.s_start) / tr.duration, t0=start_delay), pts
     raise ValueError(f'scenario {scn.name!r}: trajectory {tr.type!r} has no offline bench')
 
 
-def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, axis_noise=None, tau=0.0,
-        scenario='line', control_start=0.0):
+def run(
+    p,
+    seed,
+    duration,
+    noise,
+    start_delay=1.0,
+    rate=100.0,
+    verbose=False,
+    axis_noise=None,
+    tau=0.0,
+    scenario='line',
+    control_start=0.0,
+):
     """One seeded run; the controller gets its first state at control_start (s): before it the
     actuator stays where the scenario puts it, as in bringup while localization initializes."""
     rig = core_config.load_rig(str(ROOT / 'config' / 'rig.yaml'))
@@ -123,7 +155,9 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
     path, polyline = target_path(scn, start_delay, world)
     loop = make_loop(p, rig)
     rng = np.random.default_rng(seed)
-    error = EstimateError(rng, noise, noise / 0.05 if axis_noise is None else axis_noise, tau, 1.0 / rate)
+    error = EstimateError(
+        rng, noise, noise / 0.05 if axis_noise is None else axis_noise, tau, 1.0 / rate
+    )
     log = []
     refused = 0
     dt = 1.0 / rate
@@ -136,8 +170,11 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
         p_c, R_c = world.ground_truth()
         e_p, e_m = error()
         m_c = R_c[:, 2] + e_m
-        cmd = (loop.on_state(t, t, p_c + e_p, m_c / np.linalg.norm(m_c), 'TRACKING')
-               if t >= control_start else None)
+        cmd = (
+            loop.on_state(t, t, p_c + e_p, m_c / np.linalg.norm(m_c), 'TRACKING')
+            if t >= control_start
+            else None
+        )
         if cmd is not None and not cmd.holding:
             try:
                 world.command_actuator(cmd.p_a, cmd.m_a)
@@ -147,21 +184,36 @@ def run(p, seed, duration, noise, start_delay=1.0, rate=100.0, verbose=False, ax
         ang = math.degrees(math.acos(min(1.0, max(-1.0, float(R_c[:, 2] @ tgt.m_d)))))
         m_est = m_c / np.linalg.norm(m_c)
         ang_est = math.degrees(math.acos(min(1.0, max(-1.0, float(m_est @ tgt.m_d)))))
-        log.append((t, *p_c, *tgt.p_d, ang, *p_a, np.linalg.norm(v),
-                    -1 if cmd is None else int(cmd.status), *(p_c + e_p), ang_est))
+        log.append(
+            (
+                t,
+                *p_c,
+                *tgt.p_d,
+                ang,
+                *p_a,
+                np.linalg.norm(v),
+                -1 if cmd is None else int(cmd.status),
+                *(p_c + e_p),
+                ang_est,
+            )
+        )
         if verbose and int(round(t * rate)) % 50 == 0:
-            print(f't={t:5.2f} p=({p_c[0]:+.4f},{p_c[1]:+.4f},{p_c[2]:.4f}) '
-                  f'target=({tgt.p_d[0]:+.4f},{tgt.p_d[1]:+.4f}) ang={ang:5.1f} '
-                  f'pa=({p_a[0]:+.3f},{p_a[1]:+.3f},{p_a[2]:.3f}) |v|={np.linalg.norm(v):.3f} '
-                  f'{"-" if cmd is None else cmd.status.name}')
+            print(
+                f't={t:5.2f} p=({p_c[0]:+.4f},{p_c[1]:+.4f},{p_c[2]:.4f}) '
+                f'target=({tgt.p_d[0]:+.4f},{tgt.p_d[1]:+.4f}) ang={ang:5.1f} '
+                f'pa=({p_a[0]:+.3f},{p_a[1]:+.3f},{p_a[2]:.3f}) |v|={np.linalg.norm(v):.3f} '
+                f'{"-" if cmd is None else cmd.status.name}'
+            )
         world.advance(t + dt)
     a = np.array(log)
     t = a[:, 0]
-    lateral = lateral_offset(a[:, 13:16], polyline)      # the estimate's, as the paper and the bags
+    lateral = lateral_offset(a[:, 13:16], polyline)  # the estimate's, as the paper and the bags
     lateral_truth = lateral_offset(a[:, 1:4], polyline)
-    along = a[:, 1] - a[:, 4] if scenario == 'line' else np.linalg.norm(a[:, 1:4] - a[:, 4:7], axis=1)
+    along = (
+        a[:, 1] - a[:, 4] if scenario == 'line' else np.linalg.norm(a[:, 1:4] - a[:, 4:7], axis=1)
+    )
     ss = t >= start_delay + STEADY_AFTER[scenario]
-    if not np.any(ss):                         # a short run: its last quarter
+    if not np.any(ss):  # a short run: its last quarter
         ss = t >= 0.75 * t[-1]
     res = {
         'seed': seed,
@@ -188,14 +240,24 @@ def main(argv=None):
     ap.add_argument('--scenario', default='line', choices=sorted(PAPER))
     ap.add_argument('--duration', type=float, default=None, help="s (default: the scenario's)")
     ap.add_argument('--noise', type=float, default=3e-4, help='m, std of the white position error')
-    ap.add_argument('--live-noise', type=float, default=7e-4, help='m, std of the correlated position error')
-    ap.add_argument('--live-angle', type=float, default=0.011, help='rad, std of the correlated axis error')
-    ap.add_argument('--live-tau', type=float, default=0.5, help='s, correlation time of the correlated error')
+    ap.add_argument(
+        '--live-noise', type=float, default=7e-4, help='m, std of the correlated position error'
+    )
+    ap.add_argument(
+        '--live-angle', type=float, default=0.011, help='rad, std of the correlated axis error'
+    )
+    ap.add_argument(
+        '--live-tau', type=float, default=0.5, help='s, correlation time of the correlated error'
+    )
     ap.add_argument('--models', default='white,correlated', help='estimate-error models to run')
     ap.add_argument('--seeds', type=int, default=2)
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE')
-    ap.add_argument('--control-start', type=float, default=0.0,
-                    help='s of sim time before the controller starts (bringup: ~1 s of initialization)')
+    ap.add_argument(
+        '--control-start',
+        type=float,
+        default=0.0,
+        help='s of sim time before the controller starts (bringup: ~1 s of initialization)',
+    )
     ap.add_argument('--verbose', action='store_true')
     ap.add_argument('--no-json', action='store_true')
     a = ap.parse_args(argv)
@@ -203,8 +265,10 @@ def main(argv=None):
     scn = sim_scenarios.load_scenario(str(ROOT / 'config' / 'scenarios' / f'{a.scenario}.yaml'))
     duration = a.duration or scn.duration
     paper, target = PAPER[a.scenario], TARGET[a.scenario]
-    models = {'white': dict(noise=a.noise, axis_noise=a.noise / 0.05, tau=0.0),
-              'correlated': dict(noise=a.live_noise, axis_noise=a.live_angle, tau=a.live_tau)}
+    models = {
+        'white': dict(noise=a.noise, axis_noise=a.noise / 0.05, tau=0.0),
+        'correlated': dict(noise=a.live_noise, axis_noise=a.live_angle, tau=a.live_tau),
+    }
     chosen = [m.strip() for m in a.models.split(',') if m.strip()]
     for m in chosen:
         if m not in models:
@@ -213,13 +277,28 @@ def main(argv=None):
     results = {}
     for m in chosen:
         kw = models[m]
-        results[m] = [run(p, s, duration, kw['noise'], verbose=a.verbose, axis_noise=kw['axis_noise'],
-                          tau=kw['tau'], scenario=a.scenario, control_start=a.control_start)
-                      for s in range(a.seeds)]
-    print(f'offline closed loop, {a.scenario} scenario, {duration:g} s, {a.seeds} seeds, overrides '
-          f'{a.set or "none"}, {time.time() - t0:.0f} s wall')
-    print(f'{"estimate error model":44s} {"lateral, mm":>16s} {"axis, deg":>14s} {"target":>12s} '
-          f'{"paper":>26s} {"truth: lateral, axis":>22s}')
+        results[m] = [
+            run(
+                p,
+                s,
+                duration,
+                kw['noise'],
+                verbose=a.verbose,
+                axis_noise=kw['axis_noise'],
+                tau=kw['tau'],
+                scenario=a.scenario,
+                control_start=a.control_start,
+            )
+            for s in range(a.seeds)
+        ]
+    print(
+        f'offline closed loop, {a.scenario} scenario, {duration:g} s, {a.seeds} seeds, overrides '
+        f'{a.set or "none"}, {time.time() - t0:.0f} s wall'
+    )
+    print(
+        f'{"estimate error model":44s} {"lateral, mm":>16s} {"axis, deg":>14s} {"target":>12s} '
+        f'{"paper":>26s} {"truth: lateral, axis":>22s}'
+    )
     summary = {}
     for m in chosen:
         runs = results[m]
@@ -228,27 +307,45 @@ def main(argv=None):
         ang = np.array([r['angle_deg_mean'] for r in runs])
         lat_sd = float(np.mean([r['lateral_mm_std'] for r in runs]))
         ang_sd = float(np.mean([r['angle_deg_std'] for r in runs]))
-        label = (f'{m}: {kw["noise"] * 1e3:g} mm, {math.degrees(kw["axis_noise"]):.2f} deg'
-                 + (f', tau {kw["tau"]:g} s' if kw['tau'] > 0 else ''))
-        print(f'{label:44s} {lat.mean():7.2f} +- {lat_sd:5.2f} {ang.mean():6.2f} +- {ang_sd:4.2f} '
-              f'{target["lateral_mm"]:5.1f} mm {target["angle_deg"]:3.1f} deg '
-              f'{paper["lateral_mm"][0]:5.2f} +- {paper["lateral_mm"][1]:.2f} mm, '
-              f'{paper["angle_deg"][0]:.2f} deg '
-              f'{np.mean([r["truth_lateral_mm_mean"] for r in runs]):9.2f} mm '
-              f'{np.mean([r["truth_angle_deg_mean"] for r in runs]):5.2f} deg')
+        label = f'{m}: {kw["noise"] * 1e3:g} mm, {math.degrees(kw["axis_noise"]):.2f} deg' + (
+            f', tau {kw["tau"]:g} s' if kw['tau'] > 0 else ''
+        )
+        print(
+            f'{label:44s} {lat.mean():7.2f} +- {lat_sd:5.2f} {ang.mean():6.2f} +- {ang_sd:4.2f} '
+            f'{target["lateral_mm"]:5.1f} mm {target["angle_deg"]:3.1f} deg '
+            f'{paper["lateral_mm"][0]:5.2f} +- {paper["lateral_mm"][1]:.2f} mm, '
+            f'{paper["angle_deg"][0]:.2f} deg '
+            f'{np.mean([r["truth_lateral_mm_mean"] for r in runs]):9.2f} mm '
+            f'{np.mean([r["truth_angle_deg_mean"] for r in runs]):5.2f} deg'
+        )
         for r in runs:
-            print(f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
-                  f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg '
-                  f'(final {r["final_angle_deg"]:.2f}), '
-                  f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
-                  f'refused {r["commands_refused"]}, statuses {r["status_counts"]}')
-        summary[m] = {'error_model': kw, 'runs': runs, 'lateral_mm_mean': float(lat.mean()),
-                      'lateral_mm_std': lat_sd, 'angle_deg_mean': float(ang.mean()), 'angle_deg_std': ang_sd,
-                      'truth_lateral_mm_mean': float(np.mean([r['truth_lateral_mm_mean'] for r in runs])),
-                      'truth_angle_deg_mean': float(np.mean([r['truth_angle_deg_mean'] for r in runs]))}
+            print(
+                f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
+                f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg '
+                f'(final {r["final_angle_deg"]:.2f}), '
+                f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
+                f'refused {r["commands_refused"]}, statuses {r["status_counts"]}'
+            )
+        summary[m] = {
+            'error_model': kw,
+            'runs': runs,
+            'lateral_mm_mean': float(lat.mean()),
+            'lateral_mm_std': lat_sd,
+            'angle_deg_mean': float(ang.mean()),
+            'angle_deg_std': ang_sd,
+            'truth_lateral_mm_mean': float(np.mean([r['truth_lateral_mm_mean'] for r in runs])),
+            'truth_angle_deg_mean': float(np.mean([r['truth_angle_deg_mean'] for r in runs])),
+        }
     if not a.no_json:
-        out = {'scenario': a.scenario, 'duration': duration, 'seeds': a.seeds, 'overrides': a.set,
-               'paper': paper, 'target': target, 'models': summary}
+        out = {
+            'scenario': a.scenario,
+            'duration': duration,
+            'seeds': a.seeds,
+            'overrides': a.set,
+            'paper': paper,
+            'target': target,
+            'models': summary,
+        }
         name = 'closed_loop_offline' + ('' if a.scenario == 'line' else f'_{a.scenario}') + '.json'
         (ROOT / 'bench' / 'results' / name).write_text(json.dumps(out, indent=2))
 

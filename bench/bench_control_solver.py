@@ -46,9 +46,18 @@ sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
 from matatee_core.config import load_rig  # noqa: E402
 from matatee_core.ctl_actuator_solver import (  # noqa: E402
-    ActuatorSolver, ActuatorSolverConfig, SolverStatus)
+    ActuatorSolver,
+    ActuatorSolverConfig,
+    SolverStatus,
+)
 from matatee_core.ctl_pd import (  # noqa: E402
-    PDGains, VelocityEstimator, friction_force, pd_wrench, pose_errors, velocity_errors)
+    PDGains,
+    VelocityEstimator,
+    friction_force,
+    pd_wrench,
+    pose_errors,
+    velocity_errors,
+)
 from matatee_core.ctl_trajectory import LinePath  # noqa: E402
 from matatee_core.force_dipole import dipole_force_torque  # noqa: E402
 from matatee_core.magnets import MU0  # noqa: E402
@@ -56,17 +65,17 @@ from matatee_core.magnets import MU0  # noqa: E402
 RESULTS = HERE.parent / 'results' / 'control_solver.json'
 RIG = HERE.parents[1] / 'config' / 'rig.yaml'
 
-RATE = 100.0          # Hz, control loop (the EKF's rate)
-SUBSTEPS = 10         # plant integration steps per cycle
-FRICTION = 0.1        # N, constant friction of eq. 17 (paper: 0.05-0.2 N range; both plant
-                      # and controller)
+RATE = 100.0  # Hz, control loop (the EKF's rate)
+SUBSTEPS = 10  # plant integration steps per cycle
+FRICTION = 0.1  # N, constant friction of eq. 17 (paper: 0.05-0.2 N range; both plant
+# and controller)
 TETHER_DAMPING = 0.3  # N s/m, the tether as a damper (Sec. IV-D-1), plant only
 # Localization noise of the noisy scenario, white per 100 Hz sample (an
 # assumption: the paper reports errors over whole runs, 1-3 mm and < 1 deg,
 # not their spectrum).
-Y_OFFSET = 0.10       # m, initial lateral offset of the noisy run (paper: ~100 mm)
-POS_NOISE = 0.5e-3    # m, std of the position estimate per axis
-AXIS_NOISE = math.radians(0.5)   # rad, std of the moment-direction estimate
+Y_OFFSET = 0.10  # m, initial lateral offset of the noisy run (paper: ~100 mm)
+POS_NOISE = 0.5e-3  # m, std of the position estimate per axis
+AXIS_NOISE = math.radians(0.5)  # rad, std of the moment-direction estimate
 
 
 def closed_loop(rig, seconds, pos_noise, axis_noise, y_offset=0.0, seed=0):
@@ -77,9 +86,12 @@ def closed_loop(rig, seconds, pos_noise, axis_noise, y_offset=0.0, seed=0):
     g = rig.gravity
     z_probe = 0.10
     path = LinePath([-0.12, 0.0, z_probe], [0.18, 0.0, z_probe], speed=0.01, m_d=[0, 0, -1.0])
-    cfg = ActuatorSolverConfig(workspace_lo=tuple(rig.actuator_workspace.lo),
-                               workspace_hi=tuple(rig.actuator_workspace.hi),
-                               capsule_moment=m_c_mag, actuator_moment=m_a_mag)
+    cfg = ActuatorSolverConfig(
+        workspace_lo=tuple(rig.actuator_workspace.lo),
+        workspace_hi=tuple(rig.actuator_workspace.hi),
+        capsule_moment=m_c_mag,
+        actuator_moment=m_a_mag,
+    )
     solver = ActuatorSolver(cfg)
     gains = PDGains()
     est = VelocityEstimator(window=5)
@@ -91,8 +103,18 @@ def closed_loop(rig, seconds, pos_noise, axis_noise, y_offset=0.0, seed=0):
     solver.reset(p + [0.0, 0.0, 0.22], [0.0, 0.0, -1.0])
     dt = 1.0 / RATE
     n = int(round(seconds * RATE))
-    rec = {'solve_time': [], 'cpu_time': [], 'iterations': [], 'evaluations': [], 'status': [],
-           'distance': [], 'lateral': [], 't': [], 'force_pred': [], 'force_req': []}
+    rec = {
+        'solve_time': [],
+        'cpu_time': [],
+        'iterations': [],
+        'evaluations': [],
+        'status': [],
+        'distance': [],
+        'lateral': [],
+        't': [],
+        'force_pred': [],
+        'force_req': [],
+    }
     for k in range(n):
         t = k * dt
         p_hat = p + rng.normal(0.0, pos_noise, 3)
@@ -130,7 +152,7 @@ def force_at_200mm(rig):
     mc = rig.capsule.moment
     ma = rig.actuator.moment
     r = 0.200
-    closed = 3.0 * MU0 * ma * mc / (2.0 * math.pi * r ** 4)
+    closed = 3.0 * MU0 * ma * mc / (2.0 * math.pi * r**4)
     f_dip, _ = dipole_force_torque([0, 0, 0.1], [0, 0, -mc], [0, 0, 0.1 + r], [0, 0, -ma])
     out = {'closed_form_N': closed, 'dipole_model_N': float(f_dip[2])}
     # off-axis: the largest force over actuator directions at 200 mm straight
@@ -144,15 +166,20 @@ def force_at_200mm(rig):
     out['max_over_actuator_direction_N'] = best
     try:
         import magpylib as magpy
-        cyl = magpy.magnet.Cylinder(dimension=tuple(rig.actuator.dimensions),
-                                    polarization=(0, 0, -rig.actuator.remanence),
-                                    position=(0, 0, 0.1 + r))
-        cub = magpy.magnet.Cuboid(dimension=tuple(rig.capsule.dimensions),
-                                  polarization=(0, 0, -rig.capsule.remanence),
-                                  position=(0, 0, 0.1))
+
+        cyl = magpy.magnet.Cylinder(
+            dimension=tuple(rig.actuator.dimensions),
+            polarization=(0, 0, -rig.actuator.remanence),
+            position=(0, 0, 0.1 + r),
+        )
+        cub = magpy.magnet.Cuboid(
+            dimension=tuple(rig.capsule.dimensions),
+            polarization=(0, 0, -rig.capsule.remanence),
+            position=(0, 0, 0.1),
+        )
         F, T = magpy.getFT(cyl, cub, meshing=(8, 8, 8))
         out['magpylib_finite_magnets_N'] = float(np.asarray(F).ravel()[2])
-    except Exception as exc:   # magpylib is an oracle here, not a dependency
+    except Exception as exc:  # magpylib is an oracle here, not a dependency
         out['magpylib_finite_magnets_N'] = None
         out['magpylib_error'] = repr(exc)
     return out
@@ -169,21 +196,37 @@ def summarize(rec):
     after9 = lat[t >= 9.0]
     return {
         'cycles': int(len(st)),
-        'solver_time_ms': {'p50': float(np.percentile(st, 50)),
-                           'p99': float(np.percentile(st, 99)), 'max': float(st.max())},
-        'solver_cpu_time_ms': {'p50': float(np.percentile(ct, 50)),
-                               'p99': float(np.percentile(ct, 99)), 'max': float(ct.max())},
-        'iterations': {'p50': float(np.percentile(it, 50)),
-                       'p99': float(np.percentile(it, 99)), 'max': int(it.max())},
-        'evaluations': {'p50': float(np.percentile(ev, 50)),
-                        'p99': float(np.percentile(ev, 99)), 'max': int(ev.max())},
+        'solver_time_ms': {
+            'p50': float(np.percentile(st, 50)),
+            'p99': float(np.percentile(st, 99)),
+            'max': float(st.max()),
+        },
+        'solver_cpu_time_ms': {
+            'p50': float(np.percentile(ct, 50)),
+            'p99': float(np.percentile(ct, 99)),
+            'max': float(ct.max()),
+        },
+        'iterations': {
+            'p50': float(np.percentile(it, 50)),
+            'p99': float(np.percentile(it, 99)),
+            'max': int(it.max()),
+        },
+        'evaluations': {
+            'p50': float(np.percentile(ev, 50)),
+            'p99': float(np.percentile(ev, 99)),
+            'max': int(ev.max()),
+        },
         'status_counts': {s.value: rec['status'].count(s.value) for s in SolverStatus},
-        'distance_mm': {'p5': float(1e3 * np.percentile(dist, 5)),
-                        'p50': float(1e3 * np.percentile(dist, 50)),
-                        'p95': float(1e3 * np.percentile(dist, 95))},
-        'lateral_error_after_9s_mm': ({'mean': float(1e3 * after9.mean()),
-                                       'std': float(1e3 * after9.std())}
-                                      if after9.size else None),
+        'distance_mm': {
+            'p5': float(1e3 * np.percentile(dist, 5)),
+            'p50': float(1e3 * np.percentile(dist, 50)),
+            'p95': float(1e3 * np.percentile(dist, 95)),
+        },
+        'lateral_error_after_9s_mm': (
+            {'mean': float(1e3 * after9.mean()), 'std': float(1e3 * after9.std())}
+            if after9.size
+            else None
+        ),
     }
 
 
@@ -195,8 +238,9 @@ def main():
     wall = time.perf_counter()
     runs = {
         'noise_free': summarize(closed_loop(rig, args.seconds, 0.0, 0.0)),
-        'noisy': summarize(closed_loop(rig, args.seconds, POS_NOISE, AXIS_NOISE,
-                                       y_offset=Y_OFFSET)),
+        'noisy': summarize(
+            closed_loop(rig, args.seconds, POS_NOISE, AXIS_NOISE, y_offset=Y_OFFSET)
+        ),
     }
     wall = time.perf_counter() - wall
     forces = force_at_200mm(rig)
@@ -208,35 +252,64 @@ def main():
         ('solver time p50 (ms)', '-', per_run(lambda r: f"{r['solver_time_ms']['p50']:.3f}")),
         ('solver time p99 (ms)', '< 5', per_run(lambda r: f"{r['solver_time_ms']['p99']:.3f}")),
         ('solver time max (ms)', '-', per_run(lambda r: f"{r['solver_time_ms']['max']:.3f}")),
-        ('solver CPU time p50 / p99 (ms)', '< 5', per_run(
-            lambda r: '{p50:.3f} / {p99:.3f}'.format(**r['solver_cpu_time_ms']))),
-        ('LM iterations p50 / p99 / max', '-', per_run(
-            lambda r: '{p50:.0f} / {p99:.0f} / {max}'.format(**r['iterations']))),
-        ('model evaluations p50 / p99', '-', per_run(
-            lambda r: '{p50:.0f} / {p99:.0f}'.format(**r['evaluations']))),
-        ('status OK / LIMITED / INFEAS. / FAILED', '-', per_run(
-            lambda r: ' / '.join(str(r['status_counts'][s.value]) for s in SolverStatus))),
-        ('actuator-probe distance p5-p95 (mm)', '200-250', per_run(
-            lambda r: '{p5:.0f}-{p95:.0f}'.format(**r['distance_mm']))),
-        ('lateral error after 9 s (mm)', 'paper 1.97 +- 2.97', per_run(
-            lambda r: '{mean:.2f} +- {std:.2f}'.format(**r['lateral_error_after_9s_mm']))),
+        (
+            'solver CPU time p50 / p99 (ms)',
+            '< 5',
+            per_run(lambda r: '{p50:.3f} / {p99:.3f}'.format(**r['solver_cpu_time_ms'])),
+        ),
+        (
+            'LM iterations p50 / p99 / max',
+            '-',
+            per_run(lambda r: '{p50:.0f} / {p99:.0f} / {max}'.format(**r['iterations'])),
+        ),
+        (
+            'model evaluations p50 / p99',
+            '-',
+            per_run(lambda r: '{p50:.0f} / {p99:.0f}'.format(**r['evaluations'])),
+        ),
+        (
+            'status OK / LIMITED / INFEAS. / FAILED',
+            '-',
+            per_run(lambda r: ' / '.join(str(r['status_counts'][s.value]) for s in SolverStatus)),
+        ),
+        (
+            'actuator-probe distance p5-p95 (mm)',
+            '200-250',
+            per_run(lambda r: '{p5:.0f}-{p95:.0f}'.format(**r['distance_mm'])),
+        ),
+        (
+            'lateral error after 9 s (mm)',
+            'paper 1.97 +- 2.97',
+            per_run(lambda r: '{mean:.2f} +- {std:.2f}'.format(**r['lateral_error_after_9s_mm'])),
+        ),
         ('force at 200 mm, closed form (N)', 'paper 0.85', f'{forces["closed_form_N"]:.3f}'),
         ('force at 200 mm, dipole model (N)', 'paper 0.85', f'{forces["dipole_model_N"]:.3f}'),
-        ('max over actuator direction (N)', '= coaxial',
-         f'{forces["max_over_actuator_direction_N"]:.3f}'),
-        ('force at 200 mm, magpylib finite (N)', 'paper 0.85',
-         'n/a' if forces['magpylib_finite_magnets_N'] is None
-         else f'{forces["magpylib_finite_magnets_N"]:.3f}'),
+        (
+            'max over actuator direction (N)',
+            '= coaxial',
+            f'{forces["max_over_actuator_direction_N"]:.3f}',
+        ),
+        (
+            'force at 200 mm, magpylib finite (N)',
+            'paper 0.85',
+            'n/a'
+            if forces['magpylib_finite_magnets_N'] is None
+            else f'{forces["magpylib_finite_magnets_N"]:.3f}',
+        ),
     ]
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
-    print(f'bench_control_solver: 2 x {runs["noisy"]["cycles"]} cycles at {RATE:.0f} Hz '
-          f'({args.seconds:.0f} s simulated each, {wall:.1f} s wall); closed-loop columns: '
-          f'noise-free, on the line | noisy ({1e3 * POS_NOISE:.1f} mm, '
-          f'{math.degrees(AXIS_NOISE):.1f} deg), starting {1e3 * Y_OFFSET:.0f} mm off the line')
+    print(
+        f'bench_control_solver: 2 x {runs["noisy"]["cycles"]} cycles at {RATE:.0f} Hz '
+        f'({args.seconds:.0f} s simulated each, {wall:.1f} s wall); closed-loop columns: '
+        f'noise-free, on the line | noisy ({1e3 * POS_NOISE:.1f} mm, '
+        f'{math.degrees(AXIS_NOISE):.1f} deg), starting {1e3 * Y_OFFSET:.0f} mm off the line'
+    )
     load = os.getloadavg()[0] if hasattr(os, 'getloadavg') else float('nan')
-    print(f'(wall times include preemption: 1-min load average {load:.2f} on '
-          f'{os.cpu_count()} CPUs; CPU time is this thread only)')
+    print(
+        f'(wall times include preemption: 1-min load average {load:.2f} on '
+        f'{os.cpu_count()} CPUs; CPU time is this thread only)'
+    )
     print(f'{"quantity".ljust(w0)}  {"target".ljust(w1)}  measured')
     for a, b, c in rows:
         print(f'{a.ljust(w0)}  {b.ljust(w1)}  {c}')

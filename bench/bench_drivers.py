@@ -4,6 +4,7 @@ last byte written into a pseudo-terminal to the published message received over 
     source tools/env.sh && python bench/bench_drivers.py     (or: make bench)
 
 Table with targets beside measured values; JSON in bench/results/drivers.json."""
+
 import json
 import os
 import platform
@@ -23,16 +24,18 @@ from matatee_drivers import wire_array, wire_imu  # noqa: E402
 
 FRAMES = 20_000
 LATENCY_FRAMES = 500
-TARGET_PARSE = 5000.0        # frames/s (brief)
-TARGET_LATENCY_P99 = 10e-3   # s: one 100 Hz period
+TARGET_PARSE = 5000.0  # frames/s (brief)
+TARGET_LATENCY_P99 = 10e-3  # s: one 100 Hz period
 
 
 def parse_throughput(rig):
     rng = np.random.default_rng(0)
     ready = np.full(9, wire_array.BOARD_DATA_READY)
     raws = rng.integers(-3000, 3000, (64, 9, 4, 3))
-    stream = b''.join(wire_array.encode_array(i, i * 10_000, raws[i % 64], ready) for i in range(FRAMES))
-    chunks = [stream[i:i + 4096] for i in range(0, len(stream), 4096)]
+    stream = b''.join(
+        wire_array.encode_array(i, i * 10_000, raws[i % 64], ready) for i in range(FRAMES)
+    )
+    chunks = [stream[i : i + 4096] for i in range(0, len(stream), 4096)]
     conv = wire_array.ArrayConverter(rig.array.sensor_ids, rig.array.lsb, rig.array.full_scale)
     best_parse = best_full = 0.0
     for _ in range(3):
@@ -70,27 +73,35 @@ def latency(node_name, frame_of, msg_type, topic, seq_of):
     ex.add_node(node)
     got = {}
     state = {}
-    node.create_subscription(msg_type, topic, lambda m: got.setdefault(seq_of(m), time.perf_counter()), qos.SENSOR)
+    node.create_subscription(
+        msg_type, topic, lambda m: got.setdefault(seq_of(m), time.perf_counter()), qos.SENSOR
+    )
 
     def on_diag(msg):
         for st in msg.status:
             if st.name == f'{node_name}: serial':
                 state.update({kv.key: kv.value for kv in st.values})
+
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
-    proc = testing.NodeProcess('matatee_drivers', node_name, domain,
-                               params_file=ROOT / 'config' / f'{node_name}.yaml',
-                               params={'port': os.ttyname(slave), 'diagnostics_period': 0.2})
+    proc = testing.NodeProcess(
+        'matatee_drivers',
+        node_name,
+        domain,
+        params_file=ROOT / 'config' / f'{node_name}.yaml',
+        params={'port': os.ttyname(slave), 'diagnostics_period': 0.2},
+    )
 
     def spin_until(pred, timeout):
         end = time.monotonic() + timeout
         while time.monotonic() < end and not pred():
             ex.spin_once(timeout_sec=0.005)
         return pred()
+
     try:
         if not spin_until(lambda: state.get('state') == 'open', 30.0):
             raise RuntimeError(f'{node_name} did not open the port:\n{proc.output()[-2000:]}')
         seq = 0
-        while not got:                      # warm-up: discovery complete both ways
+        while not got:  # warm-up: discovery complete both ways
             os.write(master, frame_of(seq))
             seq += 1
             spin_until(lambda: bool(got), 0.3)
@@ -100,7 +111,7 @@ def latency(node_name, frame_of, msg_type, topic, seq_of):
         lat = []
         for _ in range(LATENCY_FRAMES):
             frame = frame_of(seq)
-            next_send = time.perf_counter() + 0.01          # 100 Hz
+            next_send = time.perf_counter() + 0.01  # 100 Hz
             os.write(master, frame)
             t_write = time.perf_counter()
             if not spin_until(lambda: seq in got, 2.0):
@@ -109,8 +120,12 @@ def latency(node_name, frame_of, msg_type, topic, seq_of):
             seq += 1
             spin_until(lambda: time.perf_counter() >= next_send, 0.02)
         lat = np.array(lat)
-        return {'p50': float(np.percentile(lat, 50)), 'p99': float(np.percentile(lat, 99)),
-                'max': float(lat.max()), 'frames': len(lat)}
+        return {
+            'p50': float(np.percentile(lat, 50)),
+            'p99': float(np.percentile(lat, 99)),
+            'max': float(lat.max()),
+            'frames': len(lat),
+        }
     finally:
         proc.stop()
         ex.shutdown()
@@ -123,32 +138,81 @@ def latency(node_name, frame_of, msg_type, topic, seq_of):
 def main():
     rig = core_config.load_rig(ROOT / 'config' / 'rig.yaml')
     parse, full = parse_throughput(rig)
-    results = {'machine': platform.processor() or platform.machine(), 'python': platform.python_version(),
-               'parse_frames_per_s': parse, 'parse_convert_frames_per_s': full,
-               'target_parse_frames_per_s': TARGET_PARSE}
-    rows = [('array frames parsed (decoder)', f'{parse:,.0f} /s', f'>= {TARGET_PARSE:,.0f} /s', parse >= TARGET_PARSE),
-            ('array frames parsed + converted', f'{full:,.0f} /s', f'>= {TARGET_PARSE:,.0f} /s', full >= TARGET_PARSE)]
+    results = {
+        'machine': platform.processor() or platform.machine(),
+        'python': platform.python_version(),
+        'parse_frames_per_s': parse,
+        'parse_convert_frames_per_s': full,
+        'target_parse_frames_per_s': TARGET_PARSE,
+    }
+    rows = [
+        (
+            'array frames parsed (decoder)',
+            f'{parse:,.0f} /s',
+            f'>= {TARGET_PARSE:,.0f} /s',
+            parse >= TARGET_PARSE,
+        ),
+        (
+            'array frames parsed + converted',
+            f'{full:,.0f} /s',
+            f'>= {TARGET_PARSE:,.0f} /s',
+            full >= TARGET_PARSE,
+        ),
+    ]
     try:
-        from matatee_msgs.msg import SensorArrayField
         from sensor_msgs.msg import Imu
 
         from matatee_common import topics
+        from matatee_msgs.msg import SensorArrayField
+
         ready = np.full(9, wire_array.BOARD_DATA_READY)
         rng = np.random.default_rng(1)
         raws = rng.integers(-3000, 3000, (16, 9, 4, 3))
-        arr = latency('sensor_array_node', lambda s: wire_array.encode_array(s, s * 10_000, raws[s % 16], ready),
-                      SensorArrayField, topics.ARRAY_FIELD, lambda m: m.sequence)
-        imu = latency('imu_node', lambda s: wire_imu.encode_imu(s, s, (0, 0, 8192), (0, 0, 0), s % 1000, 0, 2500,
-                                                                wire_imu.IMU_DATA_READY | wire_imu.IMU_ATTITUDE_VALID, 5),
-                      Imu, topics.IMU, lambda m: round(np.degrees(2 * np.arctan2(m.orientation.x, m.orientation.w)) * 100))
+        arr = latency(
+            'sensor_array_node',
+            lambda s: wire_array.encode_array(s, s * 10_000, raws[s % 16], ready),
+            SensorArrayField,
+            topics.ARRAY_FIELD,
+            lambda m: m.sequence,
+        )
+        imu = latency(
+            'imu_node',
+            lambda s: wire_imu.encode_imu(
+                s,
+                s,
+                (0, 0, 8192),
+                (0, 0, 0),
+                s % 1000,
+                0,
+                2500,
+                wire_imu.IMU_DATA_READY | wire_imu.IMU_ATTITUDE_VALID,
+                5,
+            ),
+            Imu,
+            topics.IMU,
+            lambda m: round(np.degrees(2 * np.arctan2(m.orientation.x, m.orientation.w)) * 100),
+        )
         results['array_latency_s'] = arr
         results['imu_latency_s'] = imu
         results['target_latency_p99_s'] = TARGET_LATENCY_P99
         for name, r in (('array', arr), ('IMU', imu)):
             rows.append((f'{name} latency p50 (pty -> DDS)', f'{r["p50"] * 1e3:.2f} ms', '-', True))
-            rows.append((f'{name} latency p99', f'{r["p99"] * 1e3:.2f} ms', f'< {TARGET_LATENCY_P99 * 1e3:.0f} ms',
-                         r['p99'] < TARGET_LATENCY_P99))
-            rows.append((f'{name} latency max ({r["frames"]} frames)', f'{r["max"] * 1e3:.2f} ms', '-', True))
+            rows.append(
+                (
+                    f'{name} latency p99',
+                    f'{r["p99"] * 1e3:.2f} ms',
+                    f'< {TARGET_LATENCY_P99 * 1e3:.0f} ms',
+                    r['p99'] < TARGET_LATENCY_P99,
+                )
+            )
+            rows.append(
+                (
+                    f'{name} latency max ({r["frames"]} frames)',
+                    f'{r["max"] * 1e3:.2f} ms',
+                    '-',
+                    True,
+                )
+            )
     except (ImportError, FileNotFoundError) as exc:
         results['latency_skipped'] = str(exc)
         rows.append(('latency', 'skipped', 'source tools/env.sh', False))

@@ -32,9 +32,14 @@ sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
 from matatee_core.field_cylinder import cylinder_field  # noqa: E402
 from matatee_core.field_dipole import (  # noqa: E402
-    capsule_field_and_jacobian, dipole_field, stack_jacobian)
+    capsule_field_and_jacobian,
+    dipole_field,
+    stack_jacobian,
+)
 from matatee_core.force_dipole import (  # noqa: E402
-    dipole_force_torque, dipole_force_torque_jacobian)
+    dipole_force_torque,
+    dipole_force_torque_jacobian,
+)
 from matatee_core.rotation import magnet_axis  # noqa: E402
 
 RESULTS = HERE.parent / 'results' / 'kernels.json'
@@ -52,7 +57,7 @@ def rate(fn, seconds, repeats=15):
     """
     fn()
     n = 1
-    while True:                        # calibrate a block of ~10 ms
+    while True:  # calibrate a block of ~10 ms
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
@@ -72,8 +77,9 @@ def rate(fn, seconds, repeats=15):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--seconds', type=float, default=2.0,
-                    help='timing budget per kernel (default 2 s)')
+    ap.add_argument(
+        '--seconds', type=float, default=2.0, help='timing budget per kernel (default 2 s)'
+    )
     args = ap.parse_args()
     if hasattr(os, 'sched_setaffinity'):
         try:
@@ -89,42 +95,60 @@ def main():
     m_a = 600.0 * axis_a
 
     cases = [
-        ('capsule_field_and_jacobian (36 sensors)', 20000.0,
-         lambda: capsule_field_and_jacobian(SENSORS, p_c, yaw, roll, pitch, 3.8)),
-        ('cylinder_field (36 sensors)', 5000.0,
-         lambda: cylinder_field(SENSORS, p_a, axis_a, 0.045, 0.09, 1.35)),
-        ('dipole_force_torque_jacobian', None,
-         lambda: dipole_force_torque_jacobian(p_c, m_c, p_a, m_a)),
+        (
+            'capsule_field_and_jacobian (36 sensors)',
+            20000.0,
+            lambda: capsule_field_and_jacobian(SENSORS, p_c, yaw, roll, pitch, 3.8),
+        ),
+        (
+            'cylinder_field (36 sensors)',
+            5000.0,
+            lambda: cylinder_field(SENSORS, p_a, axis_a, 0.045, 0.09, 1.35),
+        ),
+        (
+            'dipole_force_torque_jacobian',
+            None,
+            lambda: dipole_force_torque_jacobian(p_c, m_c, p_a, m_a),
+        ),
         ('dipole_field (36 sensors)', None, lambda: dipole_field(SENSORS, p_c, m_c)),
-        ('capsule_field_and_jacobian + stack_jacobian', None,
-         lambda: stack_jacobian(
-             capsule_field_and_jacobian(SENSORS, p_c, yaw, roll, pitch, 3.8)[1])),
+        (
+            'capsule_field_and_jacobian + stack_jacobian',
+            None,
+            lambda: stack_jacobian(
+                capsule_field_and_jacobian(SENSORS, p_c, yaw, roll, pitch, 3.8)[1]
+            ),
+        ),
         ('dipole_force_torque', None, lambda: dipole_force_torque(p_c, m_c, p_a, m_a)),
     ]
 
     rows = []
     for name, target, fn in cases:
         med, best, calls = rate(fn, args.seconds)
-        rows.append({
-            'kernel': name,
-            'calls_per_s_median': round(med, 1),
-            'calls_per_s_best': round(best, 1),
-            'us_per_call_best': round(1e6 / best, 2),
-            'us_per_call_median': round(1e6 / med, 2),
-            'calls_timed': calls,
-            'target_calls_per_s': target,
-            'meets_target': None if target is None else bool(best >= target),
-            'meets_target_at_median': None if target is None else bool(med >= target),
-        })
+        rows.append(
+            {
+                'kernel': name,
+                'calls_per_s_median': round(med, 1),
+                'calls_per_s_best': round(best, 1),
+                'us_per_call_best': round(1e6 / best, 2),
+                'us_per_call_median': round(1e6 / med, 2),
+                'calls_timed': calls,
+                'target_calls_per_s': target,
+                'meets_target': None if target is None else bool(best >= target),
+                'meets_target_at_median': None if target is None else bool(med >= target),
+            }
+        )
 
     w = max(len(r['kernel']) for r in rows)
-    print(f'{"kernel":<{w}}  {"calls/s (best)":>14}  {"median":>8}  {"us/call":>8}  '
-          f'{"target":>8}  ok')
+    print(
+        f'{"kernel":<{w}}  {"calls/s (best)":>14}  {"median":>8}  {"us/call":>8}  {"target":>8}  ok'
+    )
     for r in rows:
         tgt = '-' if r['target_calls_per_s'] is None else f'{r["target_calls_per_s"]:.0f}'
         ok = '' if r['meets_target'] is None else ('yes' if r['meets_target'] else 'NO')
-        print(f'{r["kernel"]:<{w}}  {r["calls_per_s_best"]:>14.0f}  '
-              f'{r["calls_per_s_median"]:>8.0f}  {r["us_per_call_best"]:>8.1f}  {tgt:>8}  {ok}')
+        print(
+            f'{r["kernel"]:<{w}}  {r["calls_per_s_best"]:>14.0f}  '
+            f'{r["calls_per_s_median"]:>8.0f}  {r["us_per_call_best"]:>8.1f}  {tgt:>8}  {ok}'
+        )
 
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     out = {

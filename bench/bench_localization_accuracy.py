@@ -65,29 +65,40 @@ import numpy as np  # noqa: E402
 HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
-from matatee_core.field_dipole import dipole_field  # noqa: E402
-from matatee_core.loc_crlb import (crlb, fisher_information, fisher_information_6dof,  # noqa: E402
-                                   steady_state_pcrb)
-from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
 from matatee_core import loc_tracker  # noqa: E402
-from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
-from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.field_dipole import dipole_field  # noqa: E402
 from matatee_core.loc_calibration import fit_array_calibration  # noqa: E402
+from matatee_core.loc_crlb import (  # noqa: E402 - after the sys.path edit above
+    crlb,
+    fisher_information,
+    fisher_information_6dof,
+    steady_state_pcrb,
+)
+from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
+from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
 from matatee_core.loc_separation import ActuatorParams, actuator_field  # noqa: E402
 from matatee_core.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
-from matatee_core.rotation import (axis_angle_between, magnet_axis, matrix_to_rpy,  # noqa: E402
-                                   rotation_angle, rpy_to_matrix)
+from matatee_core.rotation import (  # noqa: E402 - after the sys.path edit above
+    axis_angle_between,
+    magnet_axis,
+    matrix_to_rpy,
+    rotation_angle,
+    rpy_to_matrix,
+)
 
 RESULTS = HERE.parent / 'results' / 'localization_accuracy.json'
 TILT_RPY_DEG = (25.0, -15.0, 30.0)
-WARMUP = 0.5          # s excluded after the start of each run / fixed point
+WARMUP = 0.5  # s excluded after the start of each run / fixed point
 BACKGROUND_SAMPLES = 100
 
 PAPER = {
     'spiral': {'paper': (3.06, 1.33, 0.69, 0.29), 'ls': (3.21, 1.36, 0.83, 0.57)},
     # Table I, "Average" row: signed per-axis mean +- std (mm, deg), EKF.
-    'fixed_points_table1': {'pos_mm': [(-2.03, 6.28), (2.47, 4.61), (0.06, 6.34)],
-                            'ori_deg': [(3.29, 4.19), (0.28, 0.34), (3.33, 4.18)]},
+    'fixed_points_table1': {
+        'pos_mm': [(-2.03, 6.28), (2.47, 4.61), (0.06, 6.34)],
+        'ori_deg': [(3.29, 4.19), (0.28, 0.34), (3.33, 4.18)],
+    },
 }
 
 
@@ -96,39 +107,45 @@ PAPER = {
 class Recording:
     """A replayable stream: events sorted by time, plus the background and
     the truth at each array sample."""
+
     name: str
     sensors: np.ndarray
     moment: float
-    actuator: object            # ActuatorParams or None
+    actuator: object  # ActuatorParams or None
     full_scale: float
     noise_std: float
     lsb: float
-    background: list            # raw (N, 3) arrays taken with no magnet
-    events: list                # (t, kind, payload)
-    segments: list              # (t_start, t_end, label) for per-point stats
+    background: list  # raw (N, 3) arrays taken with no magnet
+    events: list  # (t, kind, payload)
+    segments: list  # (t_start, t_end, label) for per-point stats
     tilted: bool
-    seed: object = None         # the sim's seed (= the array's calibration errors)
+    seed: object = None  # the sim's seed (= the array's calibration errors)
 
 
 def _sim_recording(name, scn_name, tilted, max_time=None, points=None):
     """Run a scenario of the simulator and record everything a bag would."""
     from matatee_core.sim_scenarios import build_world, load_scenario, scenario_dir
+
     scn = load_scenario(scenario_dir() / f'{scn_name}.yaml')
     if tilted:
         scn = dataclasses.replace(scn, probe=dataclasses.replace(scn.probe, rpy_deg=TILT_RPY_DEG))
     if points is not None:
         sp = scn.probe.script
         sel = tuple(sp.points[i] for i in points)
-        scn = dataclasses.replace(scn, probe=dataclasses.replace(
-            scn.probe, script=dataclasses.replace(sp, points=sel)),
-            duration=len(sel) * sp.dwell)
+        scn = dataclasses.replace(
+            scn,
+            probe=dataclasses.replace(scn.probe, script=dataclasses.replace(sp, points=sel)),
+            duration=len(sel) * sp.dwell,
+        )
     world = build_world(scn)
     cfg = world.config
     duration = scn.duration if max_time is None else min(scn.duration, max_time)
     # The paper measures the environment before the magnets come in: the
     # same sensors (offsets, gains, misalignment) seeing only the Earth field.
-    bg = [world.array.measure(np.zeros_like(world.array.positions))[0]
-          for _ in range(BACKGROUND_SAMPLES)]
+    bg = [
+        world.array.measure(np.zeros_like(world.array.positions))[0]
+        for _ in range(BACKGROUND_SAMPLES)
+    ]
     events = []
     act_present = world.arm is not None
     while world.t < duration - 1e-9:
@@ -152,13 +169,25 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None):
         segments = [(0.0, duration, 'path')]
     pr = cfg.probe
     return Recording(
-        name=name, sensors=world.array.positions.copy(),
+        name=name,
+        sensors=world.array.positions.copy(),
         moment=moment_from_remanence(pr.magnet_remanence, cuboid_volume(pr.magnet_size)),
-        actuator=(ActuatorParams.from_dimensions(cfg.actuator_diameter, cfg.actuator_length,
-                                                 cfg.actuator_remanence) if act_present else None),
-        full_scale=cfg.array.code_limit * cfg.array.lsb, noise_std=cfg.array.noise_std,
-        lsb=cfg.array.lsb, background=bg, events=events, segments=segments, tilted=tilted,
-        seed=scn.seed)
+        actuator=(
+            ActuatorParams.from_dimensions(
+                cfg.actuator_diameter, cfg.actuator_length, cfg.actuator_remanence
+            )
+            if act_present
+            else None
+        ),
+        full_scale=cfg.array.code_limit * cfg.array.lsb,
+        noise_std=cfg.array.noise_std,
+        lsb=cfg.array.lsb,
+        background=bg,
+        events=events,
+        segments=segments,
+        tilted=tilted,
+        seed=scn.seed,
+    )
 
 
 def dipole_model_frames(n_points=20, dwell=1.5, rate=100.0, sigma=3e-7, seed=5):
@@ -175,8 +204,11 @@ def dipole_model_frames(n_points=20, dwell=1.5, rate=100.0, sigma=3e-7, seed=5):
     accel = R.T @ np.array([0.0, 0.0, 9.81])
     events, segments, t = [], [], 0.0
     heights = (0.05, 0.10, 0.15, 0.20)
-    pts = [(x, y, z) for z in heights for (x, y) in
-           ((-0.18, -0.18), (-0.18, 0.18), (0.0, 0.0), (0.18, -0.18), (0.18, 0.18))][:n_points]
+    pts = [
+        (x, y, z)
+        for z in heights
+        for (x, y) in ((-0.18, -0.18), (-0.18, 0.18), (0.0, 0.0), (0.18, -0.18), (0.18, 0.18))
+    ][:n_points]
     dt = 1.0 / rate
     for p in pts:
         p = np.array(p)
@@ -184,13 +216,25 @@ def dipole_model_frames(n_points=20, dwell=1.5, rate=100.0, sigma=3e-7, seed=5):
         t0 = t
         for _ in range(int(dwell * rate)):
             events.append((t, 'imu', (accel, np.zeros(3), roll, pitch)))
-            events.append((t, 'array', (B + rng.normal(0, sigma, B.shape), np.zeros(36, int), p, R)))
+            events.append(
+                (t, 'array', (B + rng.normal(0, sigma, B.shape), np.zeros(36, int), p, R))
+            )
             t += dt
         segments.append((t0, t, tuple(p)))
     bg = [rng.normal(0, sigma, (36, 3)) for _ in range(BACKGROUND_SAMPLES)]
-    return Recording(name='matched', sensors=sensors, moment=moment, actuator=None,
-                     full_scale=4.9e-3, noise_std=sigma, lsb=0.0, background=bg, events=events,
-                     segments=segments, tilted=True)
+    return Recording(
+        name='matched',
+        sensors=sensors,
+        moment=moment,
+        actuator=None,
+        full_scale=4.9e-3,
+        noise_std=sigma,
+        lsb=0.0,
+        background=bg,
+        events=events,
+        segments=segments,
+        tilted=True,
+    )
 
 
 # ------------------------------------------------------------------ replay
@@ -199,11 +243,13 @@ def array_calibration(seed, max_time=None):
     (loc_calibration) from config/scenarios/calibration_sweep.yaml run on the
     same simulated array (same seed = same sensor errors: same hardware)."""
     from matatee_core.sim_scenarios import build_world, load_scenario, scenario_dir
+
     scn = dataclasses.replace(load_scenario(scenario_dir() / 'calibration_sweep.yaml'), seed=seed)
     world = build_world(scn)
     cfg = world.config
-    act = ActuatorParams.from_dimensions(cfg.actuator_diameter, cfg.actuator_length,
-                                         cfg.actuator_remanence)
+    act = ActuatorParams.from_dimensions(
+        cfg.actuator_diameter, cfg.actuator_length, cfg.actuator_remanence
+    )
     meas, model, status = [], [], []
     duration = scn.duration if max_time is None else min(max_time, scn.duration)
     while world.t < duration - 1e-9:
@@ -222,11 +268,18 @@ TEAM_CAL_OPTIONS = dict(capsule_model_error=0.006, actuator_model_error=0.002)
 def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None):
     """Feed a recording to a pipeline; per array frame: (t, status, p_est,
     R_est, p_true, R_true, estimate)."""
-    pl = LocalizationPipeline(rec.sensors, rec.moment, filter=filter_name,
-                              background_samples=BACKGROUND_SAMPLES, actuator=rec.actuator,
-                              full_scale=rec.full_scale, sensor_noise=rec.noise_std,
-                              ls_solver=ls_solver, calibration=calibration,
-                              filter_options=filter_options)
+    pl = LocalizationPipeline(
+        rec.sensors,
+        rec.moment,
+        filter=filter_name,
+        background_samples=BACKGROUND_SAMPLES,
+        actuator=rec.actuator,
+        full_scale=rec.full_scale,
+        sensor_noise=rec.noise_std,
+        ls_solver=ls_solver,
+        calibration=calibration,
+        filter_options=filter_options,
+    )
     for b in rec.background:
         pl.on_array(0.0, b)
     out = []
@@ -280,7 +333,7 @@ def _crlb_at(rec, every=1.0):
     """Single-frame CRLB over the truth poses (sampled every `every` s),
     combined as an RMS (sqrt of the mean bound variance), comparable with
     the RMS errors."""
-    sigma = math.sqrt(rec.noise_std ** 2 + rec.lsb ** 2 / 12.0)
+    sigma = math.sqrt(rec.noise_std**2 + rec.lsb**2 / 12.0)
     pos, yaw, last_t = [], [], -1e9
     for t, kind, d in rec.events:
         if kind != 'array' or t - last_t < every:
@@ -306,13 +359,14 @@ def _pcrb_team(rec, dt=0.01, imu_sigma=1e-6, team_options=None):
     r, pi, y = np.radians(TILT_RPY_DEG)
     for s0, s1, p in rec.segments:
         if f.estimate_tilt:
-            I = fisher_information_6dof(rec.sensors, np.array(p), y, r, pi, rec.moment,
-                                        rec.noise_std)
-            I[4, 4] += imu_sigma ** -2
-            I[5, 5] += imu_sigma ** -2
+            info = fisher_information_6dof(
+                rec.sensors, np.array(p), y, r, pi, rec.moment, rec.noise_std
+            )
+            info[4, 4] += imu_sigma**-2
+            info[5, 5] += imu_sigma**-2
         else:
-            I = fisher_information(rec.sensors, np.array(p), y, r, pi, rec.moment, rec.noise_std)
-        P = steady_state_pcrb(I, Q, F)
+            info = fisher_information(rec.sensors, np.array(p), y, r, pi, rec.moment, rec.noise_std)
+        P = steady_state_pcrb(info, Q, F)
         out_p.append(1e6 * np.trace(P[:3, :3]))
         out_y.append(math.degrees(1.0) ** 2 * P[3, 3])
     return float(math.sqrt(np.mean(out_p))), float(math.sqrt(np.mean(out_y)))
@@ -322,6 +376,7 @@ def node_team_options():
     """The team filter's keywords as localization_node runs it (config/localization_node.yaml
     team.*), so this bench measures the node's configuration."""
     from matatee_core.eval_run import load_params
+
     options, _ = load_params(HERE.parents[1] / 'config' / 'localization_node.yaml')
     return dict(options.get('team_options', {}))
 
@@ -334,12 +389,20 @@ def evaluate(rec, ls_solver, calibration=None, team_options=None):
         if name == 'team+cal':
             frames, fps = replay(rec, 'team', ls_solver, calibration, {**team, **TEAM_CAL_OPTIONS})
         else:
-            frames, fps = replay(rec, name, ls_solver, filter_options=team if name == 'team' else None)
+            frames, fps = replay(
+                rec, name, ls_solver, filter_options=team if name == 'team' else None
+            )
         pos, ori, axis, dpos, drpy, lost = _errors(frames, rec.segments)
-        r = dict(pos_mm=_stats(pos), ori_deg=_stats(ori), axis_deg=_stats(axis), pos_rms_mm=float(np.sqrt(np.mean(pos ** 2)))
-                 if len(pos) else math.nan, frames_scored=int(len(pos)), frames_not_tracking=lost,
-                 yaw_rms_deg=float(np.sqrt(np.mean(drpy[:, 2] ** 2))) if len(drpy) else math.nan,
-                 replay_fps=fps)
+        r = dict(
+            pos_mm=_stats(pos),
+            ori_deg=_stats(ori),
+            axis_deg=_stats(axis),
+            pos_rms_mm=float(np.sqrt(np.mean(pos**2))) if len(pos) else math.nan,
+            frames_scored=int(len(pos)),
+            frames_not_tracking=lost,
+            yaw_rms_deg=float(np.sqrt(np.mean(drpy[:, 2] ** 2))) if len(drpy) else math.nan,
+            replay_fps=fps,
+        )
         if len(dpos):
             r['signed_pos_mm'] = [_stats(dpos[:, i]) for i in range(3)]
             r['signed_rpy_deg'] = [_stats(drpy[:, i]) for i in range(3)]
@@ -351,18 +414,27 @@ def evaluate(rec, ls_solver, calibration=None, team_options=None):
                     segs = [s for s in rec.segments if round(s[2][2], 3) == h]
                     fr = [f for f in frames if any(s[0] <= f[0] < s[1] for s in segs)]
                     hp, ho, _, hdp, _, _ = _errors(fr, segs)
-                    by_h[f'{h * 1e3:.0f}'] = dict(pos_mm=_stats(hp), ori_deg=_stats(ho),
-                                                   signed_pos_mm=[_stats(hdp[:, i]) for i in range(3)]
-                                                   if len(hdp) else None)
+                    by_h[f'{h * 1e3:.0f}'] = dict(
+                        pos_mm=_stats(hp),
+                        ori_deg=_stats(ho),
+                        signed_pos_mm=[_stats(hdp[:, i]) for i in range(3)] if len(hdp) else None,
+                    )
                 r['by_height'] = by_h
         res['filters'][name] = r
     cp, cy, sigma = _crlb_at(rec)
-    res['crlb'] = dict(pos_rms_mm=cp, yaw_std_deg=cy, sigma_T=sigma,
-                       note='single frame, sensor noise only, roll/pitch known')
+    res['crlb'] = dict(
+        pos_rms_mm=cp,
+        yaw_std_deg=cy,
+        sigma_T=sigma,
+        note='single frame, sensor noise only, roll/pitch known',
+    )
     if rec.name == 'matched':
         pp, py = _pcrb_team(rec, team_options=team)
-        res['pcrb_team'] = dict(pos_rms_mm=pp, yaw_std_deg=py,
-                                note="steady-state posterior bound, team filter's own model")
+        res['pcrb_team'] = dict(
+            pos_rms_mm=pp,
+            yaw_std_deg=py,
+            note="steady-state posterior bound, team filter's own model",
+        )
     return res
 
 
@@ -370,10 +442,16 @@ def evaluate(rec, ls_solver, calibration=None, team_options=None):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--runs', default='spiral,fixed_points,spiral_vertical,fixed_vertical,matched')
-    ap.add_argument('--full', action='store_true',
-                    help='complete protocols: whole spiral, all 20 points (several minutes)')
-    ap.add_argument('--team-defaults', action='store_true',
-                    help="the team filter's built-in defaults instead of config/localization_node.yaml team.*")
+    ap.add_argument(
+        '--full',
+        action='store_true',
+        help='complete protocols: whole spiral, all 20 points (several minutes)',
+    )
+    ap.add_argument(
+        '--team-defaults',
+        action='store_true',
+        help="the team filter's built-in defaults instead of config/localization_node.yaml team.*",
+    )
     args = ap.parse_args()
     team_options = {} if args.team_defaults else node_team_options()
     print(f'team filter options: {team_options or "built-in defaults"}', flush=True)
@@ -410,8 +488,10 @@ def main():
         print(f'[{run}: {time.perf_counter() - ts:.1f} s]', flush=True)
 
     print()
-    print(f'{"run":15s} {"estimator":9s} {"position mm":>17s} {"orientation deg":>17s} '
-          f'{"axis deg":>15s} {"RMS mm":>7s} {"not trk":>7s} {"paper (mm / deg)":>24s}')
+    print(
+        f'{"run":15s} {"estimator":9s} {"position mm":>17s} {"orientation deg":>17s} '
+        f'{"axis deg":>15s} {"RMS mm":>7s} {"not trk":>7s} {"paper (mm / deg)":>24s}'
+    )
     for run, r in results.items():
         for name in r['filters']:
             f = r['filters'][name]
@@ -419,20 +499,28 @@ def main():
             if run == 'spiral' and name in PAPER['spiral']:
                 a = PAPER['spiral'][name]
                 ref = f'{a[0]:.2f}+-{a[1]:.2f} / {a[2]:.2f}+-{a[3]:.2f}'
-            print(f'{run:15s} {name:9s} {f["pos_mm"][0]:8.3f}+-{f["pos_mm"][1]:6.3f} '
-                  f'{f["ori_deg"][0]:8.3f}+-{f["ori_deg"][1]:6.3f} '
-                  f'{f["axis_deg"][0]:6.3f}+-{f["axis_deg"][1]:6.3f} {f["pos_rms_mm"]:7.3f} '
-                  f'{f["frames_not_tracking"]:7d} {ref:>24s}')
+            print(
+                f'{run:15s} {name:9s} {f["pos_mm"][0]:8.3f}+-{f["pos_mm"][1]:6.3f} '
+                f'{f["ori_deg"][0]:8.3f}+-{f["ori_deg"][1]:6.3f} '
+                f'{f["axis_deg"][0]:6.3f}+-{f["axis_deg"][1]:6.3f} {f["pos_rms_mm"]:7.3f} '
+                f'{f["frames_not_tracking"]:7d} {ref:>24s}'
+            )
         c = r['crlb']
-        print(f'{run:15s} {"CRLB":9s} {c["pos_rms_mm"]:8.4f} (RMS)    {c["yaw_std_deg"]:8.4f} (yaw std)')
+        print(
+            f'{run:15s} {"CRLB":9s} {c["pos_rms_mm"]:8.4f} (RMS)    {c["yaw_std_deg"]:8.4f} (yaw std)'
+        )
         if 'pcrb_team' in r:
             c = r['pcrb_team']
             tr = r['filters']['team']
-            print(f'{run:15s} {"PCRB team":9s} {c["pos_rms_mm"]:8.4f} (RMS)    {c["yaw_std_deg"]:8.4f} (yaw std)'
-                  f'   team RMS / PCRB = {tr["pos_rms_mm"] / c["pos_rms_mm"]:.2f} (position), '
-                  f'{tr["yaw_rms_deg"] / c["yaw_std_deg"]:.2f} (yaw)')
+            print(
+                f'{run:15s} {"PCRB team":9s} {c["pos_rms_mm"]:8.4f} (RMS)    {c["yaw_std_deg"]:8.4f} (yaw std)'
+                f'   team RMS / PCRB = {tr["pos_rms_mm"] / c["pos_rms_mm"]:.2f} (position), '
+                f'{tr["yaw_rms_deg"] / c["yaw_std_deg"]:.2f} (yaw)'
+            )
     if 'fixed_points' in results:
-        print('\nfixed_points, team vs paper EKF vs Table I (signed mean +- std per axis, all points):')
+        print(
+            '\nfixed_points, team vs paper EKF vs Table I (signed mean +- std per axis, all points):'
+        )
         for name in ('paper', 'team', 'team+cal'):
             f = results['fixed_points']['filters'].get(name, {})
             if 'signed_pos_mm' in f:
@@ -440,13 +528,28 @@ def main():
                 so = ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in f['signed_rpy_deg'])
                 print(f'  {name:8s} pos mm x y z: {sp}   rpy deg: {so}')
         t1 = PAPER['fixed_points_table1']
-        print('  Table I  pos mm x y z: ' + ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in t1['pos_mm'])
-              + '   deg x y z: ' + ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in t1['ori_deg']))
+        print(
+            '  Table I  pos mm x y z: '
+            + ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in t1['pos_mm'])
+            + '   deg x y z: '
+            + ' '.join(f'{m:+6.2f}+-{s:5.2f}' for m, s in t1['ori_deg'])
+        )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(dict(benchmark='localization_accuracy', full=args.full,
-                                       paper=PAPER, tilt_rpy_deg=TILT_RPY_DEG, warmup_s=WARMUP,
-                                       team_options=team_options,
-                                       runs=results, seconds=time.perf_counter() - t0), indent=2))
+    RESULTS.write_text(
+        json.dumps(
+            dict(
+                benchmark='localization_accuracy',
+                full=args.full,
+                paper=PAPER,
+                tilt_rpy_deg=TILT_RPY_DEG,
+                warmup_s=WARMUP,
+                team_options=team_options,
+                runs=results,
+                seconds=time.perf_counter() - t0,
+            ),
+            indent=2,
+        )
+    )
     print(f'\nwrote {RESULTS} ({time.perf_counter() - t0:.0f} s)')
 
 

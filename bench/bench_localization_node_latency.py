@@ -6,6 +6,7 @@ ProbeState.latency) and end to end as this process sees it (receipt of /probe/st
 receipt of the /array/field with the same stamp). Table + bench/results/localization_node_latency.json.
 Run from the repository with the environment of tools/env.sh.
 """
+
 import json
 import sys
 import time
@@ -32,14 +33,22 @@ def main():
 
     def on_state(msg):
         if msg.status == ProbeState.STATUS_TRACKING:
-            states.append((time.perf_counter(), (msg.header.stamp.sec, msg.header.stamp.nanosec), msg.latency))
+            states.append(
+                (time.perf_counter(), (msg.header.stamp.sec, msg.header.stamp.nanosec), msg.latency)
+            )
 
     node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, on_field, qos.SENSOR)
     node.create_subscription(ProbeState, topics.PROBE_STATE, on_state, qos.STATE)
-    with testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'fixed_points'}), \
-            testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                                params_file=testing.config_path('localization_node.yaml'),
-                                params={'calibration_file': 'calibration_sim.yaml'}) as loc:
+    with (
+        testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'fixed_points'}),
+        testing.NodeProcess(
+            'matatee_localization',
+            'localization_node',
+            domain,
+            params_file=testing.config_path('localization_node.yaml'),
+            params={'calibration_file': 'calibration_sim.yaml'},
+        ) as loc,
+    ):
         if not testing.spin_until(node, lambda: len(states) > 50, 90):
             sys.exit('localization never tracked:\n' + loc.output())
         states.clear()
@@ -50,12 +59,21 @@ def main():
     own = np.array([s[2] for s in states]) * 1e3
     e2e = np.array([(t - arrivals[k]) * 1e3 for t, k, _ in states if k in arrivals])
     rows = {'node (arrival -> publish)': own, 'end to end (as a subscriber sees it)': e2e}
-    out = {'estimates': len(states), 'seconds': SECONDS, 'rate_hz': len(states) / SECONDS,
-           'target_p99_ms': TARGET_P99_MS}
-    print(f'{"latency":40s} {"p50 ms":>8s} {"p99 ms":>8s} {"max ms":>8s}  target p99 < {TARGET_P99_MS} ms')
+    out = {
+        'estimates': len(states),
+        'seconds': SECONDS,
+        'rate_hz': len(states) / SECONDS,
+        'target_p99_ms': TARGET_P99_MS,
+    }
+    print(
+        f'{"latency":40s} {"p50 ms":>8s} {"p99 ms":>8s} {"max ms":>8s}  target p99 < {TARGET_P99_MS} ms'
+    )
     for name, v in rows.items():
-        p50, p99, mx = (float(np.percentile(v, 50)), float(np.percentile(v, 99)), float(v.max())) if v.size else (
-            float('nan'),) * 3
+        p50, p99, mx = (
+            (float(np.percentile(v, 50)), float(np.percentile(v, 99)), float(v.max()))
+            if v.size
+            else (float('nan'),) * 3
+        )
         print(f'{name:40s} {p50:8.2f} {p99:8.2f} {mx:8.2f}')
         out[name] = {'p50_ms': p50, 'p99_ms': p99, 'max_ms': mx, 'samples': int(v.size)}
     print(f'{len(states)} estimates in {SECONDS:g} s ({len(states) / SECONDS:.0f} Hz)')

@@ -39,8 +39,8 @@ sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 from matatee_core.field_dipole import dipole_field  # noqa: E402
 from matatee_core.loc_ekf_paper import PaperEKF  # noqa: E402
 from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
-from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
 from matatee_core.loc_least_squares import CapsuleLeastSquares, LeastSquaresTracker  # noqa: E402
+from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
 from matatee_core.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
 from matatee_core.rotation import magnet_axis, rpy_to_matrix  # noqa: E402
 
@@ -63,8 +63,15 @@ def make_frames(n, seed=0):
         yaw = 0.5 + 0.2 * math.sin(0.01 * k)
         R = rpy_to_matrix(ROLL, PITCH, yaw)
         B = dipole_field(SENSORS, p, MOMENT * magnet_axis(ROLL, PITCH, yaw))
-        out.append((p, yaw, B + rng.normal(0, SIGMA, B.shape),
-                    R.T @ np.array([0, 0, 9.81]), np.array([0.0, 0.0, 0.002])))
+        out.append(
+            (
+                p,
+                yaw,
+                B + rng.normal(0, SIGMA, B.shape),
+                R.T @ np.array([0, 0, 9.81]),
+                np.array([0.0, 0.0, 0.002]),
+            )
+        )
     return out
 
 
@@ -108,14 +115,26 @@ def main():
     for label, make in [
         ('paper EKF step (predict+update)', lambda: PaperEKF(SENSORS, MOMENT)),
         ('team filter step (default: CV + tilt states)', lambda: TeamFilter(SENSORS, MOMENT)),
-        ('team filter step, CV, IMU tilt taken exact',
-         lambda: TeamFilter(SENSORS, MOMENT, estimate_tilt=False)),
-        ('team filter step, random walk, tilt exact',
-         lambda: TeamFilter(SENSORS, MOMENT, motion_model='random_walk', estimate_tilt=False)),
+        (
+            'team filter step, CV, IMU tilt taken exact',
+            lambda: TeamFilter(SENSORS, MOMENT, estimate_tilt=False),
+        ),
+        (
+            'team filter step, random walk, tilt exact',
+            lambda: TeamFilter(SENSORS, MOMENT, motion_model='random_walk', estimate_tilt=False),
+        ),
     ]:
         best, med = bench_filter(make, frames, args.seconds)
-        rows.append(dict(name=label, unit='steps/s', best=best, median=med,
-                         target=5000.0, higher_is_better=True))
+        rows.append(
+            dict(
+                name=label,
+                unit='steps/s',
+                best=best,
+                median=med,
+                target=5000.0,
+                higher_is_better=True,
+            )
+        )
 
     t0 = time.perf_counter()
     ls = CapsuleLeastSquares(SENSORS, MOMENT)
@@ -131,8 +150,16 @@ def main():
         tr.update(fr[2], ROLL, PITCH)
 
     best, med = blocks(ls_step, 200, args.seconds)
-    rows.append(dict(name='LS tracking solve (warm start)', unit='solves/s', best=best,
-                     median=med, target=500.0, higher_is_better=True))
+    rows.append(
+        dict(
+            name='LS tracking solve (warm start)',
+            unit='solves/s',
+            best=best,
+            median=med,
+            target=500.0,
+            higher_is_better=True,
+        )
+    )
 
     # Global init from no prior at random poses over the workspace.
     rng = np.random.default_rng(7)
@@ -144,15 +171,34 @@ def main():
         res = ls.solve(z, r, pi)
         times.append(res.elapsed * 1e3)
         fails += int(not res.success or np.linalg.norm(res.position - p) > 1e-3)
-    rows.append(dict(name='global init (grid + multi-start LM)', unit='ms', best=min(times),
-                     median=statistics.median(times), worst=max(times), target=100.0,
-                     higher_is_better=False, failures=fails, trials=len(times)))
-    rows.append(dict(name='global init grid precompute (once)', unit='ms', best=t_grid * 1e3,
-                     median=t_grid * 1e3, target=None, higher_is_better=False,
-                     grid_nodes=int(ls.grid_positions.shape[0])))
+    rows.append(
+        dict(
+            name='global init (grid + multi-start LM)',
+            unit='ms',
+            best=min(times),
+            median=statistics.median(times),
+            worst=max(times),
+            target=100.0,
+            higher_is_better=False,
+            failures=fails,
+            trials=len(times),
+        )
+    )
+    rows.append(
+        dict(
+            name='global init grid precompute (once)',
+            unit='ms',
+            best=t_grid * 1e3,
+            median=t_grid * 1e3,
+            target=None,
+            higher_is_better=False,
+            grid_nodes=int(ls.grid_positions.shape[0]),
+        )
+    )
 
-    pl = LocalizationPipeline(SENSORS, MOMENT, filter='team',
-                              background=np.zeros((36, 3)), ls_solver=ls)
+    pl = LocalizationPipeline(
+        SENSORS, MOMENT, filter='team', background=np.zeros((36, 3)), ls_solver=ls
+    )
     state = {'t': 0.0}
 
     def pl_step(i):
@@ -163,26 +209,53 @@ def main():
 
     pl_step(0)
     best, med = blocks(pl_step, 300, args.seconds)
-    rows.append(dict(name='pipeline on_imu + on_array (team)', unit='frames/s', best=best,
-                     median=med, target=100.0, higher_is_better=True))
+    rows.append(
+        dict(
+            name='pipeline on_imu + on_array (team)',
+            unit='frames/s',
+            best=best,
+            median=med,
+            target=100.0,
+            higher_is_better=True,
+        )
+    )
 
     print(f'{"benchmark":46s} {"best":>10s} {"median":>10s} {"target":>10s} unit   ok')
     for r in rows:
         tgt = r['target']
-        ok = '' if tgt is None else ('yes' if (r['best'] >= tgt if r['higher_is_better']
-                                                else r.get('worst', r['best']) <= tgt) else 'NO')
+        ok = (
+            ''
+            if tgt is None
+            else (
+                'yes'
+                if (r['best'] >= tgt if r['higher_is_better'] else r.get('worst', r['best']) <= tgt)
+                else 'NO'
+            )
+        )
         r['meets_target'] = None if tgt is None else ok == 'yes'
         tg = '-' if tgt is None else (f'>= {tgt:g}' if r['higher_is_better'] else f'< {tgt:g}')
         extra = f' (worst {r["worst"]:.1f})' if 'worst' in r else ''
-        print(f'{r["name"]:46s} {r["best"]:10.1f} {r["median"]:10.1f} {tg:>10s} '
-              f'{r["unit"]:6s} {ok}{extra}')
+        print(
+            f'{r["name"]:46s} {r["best"]:10.1f} {r["median"]:10.1f} {tg:>10s} '
+            f'{r["unit"]:6s} {ok}{extra}'
+        )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(dict(
-        benchmark='localization_speed', python=platform.python_version(),
-        numpy=np.__version__, machine=platform.machine(), sensors=int(SENSORS.shape[0]),
-        note='best = fastest block (others only slow blocks down); median beside it',
-        load_average=os.getloadavg(), cores=os.cpu_count(),
-        rows=rows), indent=2))
+    RESULTS.write_text(
+        json.dumps(
+            dict(
+                benchmark='localization_speed',
+                python=platform.python_version(),
+                numpy=np.__version__,
+                machine=platform.machine(),
+                sensors=int(SENSORS.shape[0]),
+                note='best = fastest block (others only slow blocks down); median beside it',
+                load_average=os.getloadavg(),
+                cores=os.cpu_count(),
+                rows=rows,
+            ),
+            indent=2,
+        )
+    )
     print(f'load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; wrote {RESULTS}')
 
 

@@ -11,6 +11,7 @@ commands), at 100 Hz, moving, then stops the states and keeps everything else. T
 Target: the hold within one control period (10 ms) of the limit. Table +
 bench/results/stale_hold.json. Run from the repository with the environment of tools/env.sh.
 """
+
 import argparse
 import json
 import sys
@@ -44,15 +45,24 @@ class Rig:
         self.executor.add_node(node)
         self.t_sim = 1.0
         self.wall0 = time.monotonic()
-        self.pubs = {k: node.create_publisher(t, n, qos.STATE) for k, (t, n) in dict(
-            state=(ProbeState, topics.PROBE_STATE), target=(ProbeTarget, topics.PROBE_TARGET),
-            pose=(PoseStamped, topics.ACTUATOR_POSE)).items()}
+        self.pubs = {
+            k: node.create_publisher(t, n, qos.STATE)
+            for k, (t, n) in dict(
+                state=(ProbeState, topics.PROBE_STATE),
+                target=(ProbeTarget, topics.PROBE_TARGET),
+                pose=(PoseStamped, topics.ACTUATOR_POSE),
+            ).items()
+        }
         self.clock = node.create_publisher(Clock, topics.CLOCK, 10) if sim else None
-        self.cmds = []                  # (wall receipt, command)
-        node.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND,
-                                 lambda m: self.cmds.append((time.monotonic(), m)), qos.STATE)
+        self.cmds = []  # (wall receipt, command)
+        node.create_subscription(
+            ActuatorCommand,
+            topics.ACTUATOR_COMMAND,
+            lambda m: self.cmds.append((time.monotonic(), m)),
+            qos.STATE,
+        )
         self.arm = (P_A, DOWN)
-        self.ticks = []                 # (sim time published, wall time) in sim mode
+        self.ticks = []  # (sim time published, wall time) in sim mode
 
     def now(self):
         return self.t_sim if self.sim else time.time()
@@ -81,7 +91,9 @@ class Rig:
     def publish_inputs(self, state=True):
         """Pose, target and (unless state=False) a probe state stamped now; returns now."""
         t = self.now()
-        self.pubs['pose'].publish(conversions.pose_stamped(t, self.arm[0], rotation.frame_from_axis(self.arm[1])))
+        self.pubs['pose'].publish(
+            conversions.pose_stamped(t, self.arm[0], rotation.frame_from_axis(self.arm[1]))
+        )
         self.pubs['target'].publish(conversions.target_msg(t, P_D, DOWN, source='bench'))
         if state:
             msg = ProbeState()
@@ -107,17 +119,22 @@ def trial(rig, timeout):
         rig.spin(0.01)
         moving = moving + 1 if any(c.status in MOVING for _, c in rig.cmds[n:]) else 0
         if time.monotonic() > deadline:
-            raise RuntimeError('the controller never moved: ' + (rig.cmds[-1][1].status_message if rig.cmds else
-                                                                  'no command'))
+            raise RuntimeError(
+                'the controller never moved: '
+                + (rig.cmds[-1][1].status_message if rig.cmds else 'no command')
+            )
     n = len(rig.cmds)
     while rig.now() - t_last < timeout + 1.0:
-        rig.publish_inputs(state=False)         # the arm and the target go on
+        rig.publish_inputs(state=False)  # the arm and the target go on
         rig.spin(0.008)
         for wall, c in rig.cmds[n:]:
             t_hold = conversions.stamp_to_sec(c.header.stamp)
             # a hold before the limit is an earlier state delivered late (a loaded machine)
-            if c.status == ActuatorCommand.STATUS_HOLD and 'state_stale' in c.status_message \
-                    and t_hold >= t_last + timeout - 1e-3:
+            if (
+                c.status == ActuatorCommand.STATUS_HOLD
+                and 'state_stale' in c.status_message
+                and t_hold >= t_last + timeout - 1e-3
+            ):
                 return t_hold - (t_last + timeout), wall - rig.wall_at(t_last + timeout)
     raise RuntimeError('no state_stale hold within 1 s of the limit')
 
@@ -128,12 +145,20 @@ def run(mode, trials, log_dir):
     rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node('stale_hold_bench', context=context)
     rig = Rig(node, mode == 'sim', context)
-    params = yaml.safe_load((CONFIG / 'controller_node.yaml').read_text())['controller_node']['ros__parameters']
+    params = yaml.safe_load((CONFIG / 'controller_node.yaml').read_text())['controller_node'][
+        'ros__parameters'
+    ]
     timeout = float(params['state_timeout'])
     extra = {'use_sim_time': True} if mode == 'sim' else {}
     delays = []
-    with testing.NodeProcess('matatee_control', 'controller_node', domain, params_file=CONFIG / 'controller_node.yaml',
-                             params=extra, log_dir=log_dir) as ctl:
+    with testing.NodeProcess(
+        'matatee_control',
+        'controller_node',
+        domain,
+        params_file=CONFIG / 'controller_node.yaml',
+        params=extra,
+        log_dir=log_dir,
+    ) as ctl:
         deadline = time.monotonic() + 30.0
         while not all(p.get_subscription_count() for p in rig.pubs.values()):
             rig.spin(0.05)
@@ -154,8 +179,10 @@ def main():
     out = {'target_ms': TARGET_MS, 'trials': args.trials}
     log_dir = Path('log/bench_stale_hold')
     log_dir.mkdir(parents=True, exist_ok=True)
-    print(f'{"clock":6s} {"measured in":12s} {"p50 ms":>8s} {"p99 ms":>8s} {"max ms":>8s}  '
-          f'target: hold within {TARGET_MS:g} ms of the limit')
+    print(
+        f'{"clock":6s} {"measured in":12s} {"p50 ms":>8s} {"p99 ms":>8s} {"max ms":>8s}  '
+        f'target: hold within {TARGET_MS:g} ms of the limit'
+    )
     for mode in ('wall', 'sim'):
         d, timeout = run(mode, args.trials, log_dir)
         out[mode] = {'state_timeout_s': timeout}
@@ -163,8 +190,13 @@ def main():
             v = d[:, col]
             p50, p99, mx = float(np.percentile(v, 50)), float(np.percentile(v, 99)), float(v.max())
             print(f'{mode:6s} {name:12s} {p50:8.2f} {p99:8.2f} {mx:8.2f}')
-            out[mode][name.replace(' ', '_')] = {'p50_ms': p50, 'p99_ms': p99, 'max_ms': mx,
-                                                 'min_ms': float(v.min()), 'samples': int(v.size)}
+            out[mode][name.replace(' ', '_')] = {
+                'p50_ms': p50,
+                'p99_ms': p99,
+                'max_ms': mx,
+                'min_ms': float(v.min()),
+                'samples': int(v.size),
+            }
     path = Path(__file__).resolve().parent / 'results' / 'stale_hold.json'
     path.write_text(json.dumps(out, indent=2))
 

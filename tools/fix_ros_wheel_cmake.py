@@ -7,6 +7,7 @@ include dir, which do not exist here, so CMake's generate step fails
 (docs/ros2-on-pypi.md#trap-3). This rewrites both strings to this interpreter's paths.
 Idempotent: a second run finds nothing to change.
 """
+
 import pathlib
 import re
 import sys
@@ -20,8 +21,12 @@ def main(prefix: str) -> int:
     numpy_include = numpy.get_include()
     # Longest pattern first: the numpy path contains the python prefix.
     patterns = [
-        (re.compile(r'/opt/python/cp3\d+-cp3\d+/lib/python3\.\d+/site-packages/numpy/_core/include'),
-         numpy_include),
+        (
+            re.compile(
+                r'/opt/python/cp3\d+-cp3\d+/lib/python3\.\d+/site-packages/numpy/_core/include'
+            ),
+            numpy_include,
+        ),
         (re.compile(r'/opt/python/cp3\d+-cp3\d+/include/python3\.\d+'), include),
     ]
     changed = 0

@@ -4,6 +4,7 @@ Readers validate: a wrong length, a NaN where a number must be, or an unknown se
 raises `MessageError` (a ValueError) with what was wrong, so a node can reject the message,
 log it throttled, count it on /diagnostics and keep running.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,8 +15,15 @@ from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3, Wre
 from sensor_msgs.msg import Imu
 
 from matatee_core import rotation
-from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField,
-                              MagnetParameters, ProbeState, ProbeTarget, SensorArrayField)
+from matatee_msgs.msg import (
+    ActuatorCommand,
+    ArrayGeometry,
+    BackgroundField,
+    MagnetParameters,
+    ProbeState,
+    ProbeTarget,
+    SensorArrayField,
+)
 
 from .topics import WORLD_FRAME
 
@@ -25,6 +33,7 @@ class MessageError(ValueError):
 
 
 # ------------------------------------------------------------------ time
+
 
 def stamp_to_sec(stamp: Time) -> float:
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
@@ -41,6 +50,7 @@ def sec_to_stamp(t: float) -> Time:
 
 
 # ------------------------------------------------------------------ geometry primitives
+
 
 def _finite(values, what):
     arr = np.asarray(values, dtype=float)
@@ -111,6 +121,7 @@ def wrench_to_numpy(w: Wrench):
 
 # ------------------------------------------------------------------ array
 
+
 def array_field_to_numpy(msg: SensorArrayField, expected_count: int | None = None):
     """(t s, field (N,3) T, status (N,) uint8, sequence) from /array/field.
 
@@ -120,13 +131,17 @@ def array_field_to_numpy(msg: SensorArrayField, expected_count: int | None = Non
     n3 = len(msg.field)
     n = len(msg.status)
     if n == 0 or n3 != 3 * n:
-        raise MessageError(f'field has {n3} values for {n} sensor status entries (need 3 per sensor)')
+        raise MessageError(
+            f'field has {n3} values for {n} sensor status entries (need 3 per sensor)'
+        )
     if expected_count is not None and n != expected_count:
         raise MessageError(f'{n} sensors in the message, the array geometry has {expected_count}')
     field = np.asarray(msg.field, dtype=float).reshape(n, 3)
     status = np.asarray(msg.status, dtype=np.uint8)
     if np.any(status > SensorArrayField.STATUS_STALE):
-        raise MessageError(f'unknown sensor status value(s) {sorted(set(status[status > 3].tolist()))}')
+        raise MessageError(
+            f'unknown sensor status value(s) {sorted(set(status[status > 3].tolist()))}'
+        )
     ok = status == SensorArrayField.STATUS_OK
     if not np.all(np.isfinite(field[ok])):
         raise MessageError('an OK sensor carries NaN or inf')
@@ -159,7 +174,9 @@ def geometry_msg(array, t=0.0) -> ArrayGeometry:
 
 def geometry_positions(msg: ArrayGeometry) -> np.ndarray:
     if len(msg.positions) == 0 or len(msg.positions) % 3:
-        raise MessageError(f'ArrayGeometry.positions has {len(msg.positions)} values, not 3 per sensor')
+        raise MessageError(
+            f'ArrayGeometry.positions has {len(msg.positions)} values, not 3 per sensor'
+        )
     return _finite(msg.positions, 'ArrayGeometry.positions').reshape(-1, 3)
 
 
@@ -187,7 +204,11 @@ def magnets_msg(rig, t=0.0) -> MagnetParameters:
     msg.header.stamp = sec_to_stamp(t)
     msg.header.frame_id = WORLD_FRAME
     for prefix, mag in (('capsule', rig.capsule), ('actuator', rig.actuator)):
-        shape = MagnetParameters.SHAPE_CUBOID if mag.shape == 'cuboid' else MagnetParameters.SHAPE_CYLINDER
+        shape = (
+            MagnetParameters.SHAPE_CUBOID
+            if mag.shape == 'cuboid'
+            else MagnetParameters.SHAPE_CYLINDER
+        )
         dims = list(mag.dimensions) + [0.0] * (3 - len(mag.dimensions))
         setattr(msg, f'{prefix}_shape', shape)
         setattr(msg, f'{prefix}_dimensions', [float(d) for d in dims])
@@ -199,6 +220,7 @@ def magnets_msg(rig, t=0.0) -> MagnetParameters:
 
 # ------------------------------------------------------------------ IMU
 
+
 def imu_to_numpy(msg: Imu):
     """(t, accel (3,) m/s^2 specific force in {C}, gyro (3,) rad/s in {C}, roll, pitch).
 
@@ -206,7 +228,9 @@ def imu_to_numpy(msg: Imu):
     does not measure it (orientation_covariance[8] = -1 or large, per sensor_msgs/Imu).
     """
     if msg.orientation_covariance[0] < 0.0:
-        raise MessageError('IMU has no orientation (orientation_covariance[0] = -1): roll/pitch needed')
+        raise MessageError(
+            'IMU has no orientation (orientation_covariance[0] = -1): roll/pitch needed'
+        )
     R = quaternion_to_matrix(msg.orientation, 'IMU orientation')
     roll, pitch, _ = rotation.matrix_to_rpy(R)
     accel = vec3(msg.linear_acceleration, 'IMU linear_acceleration')
@@ -214,8 +238,9 @@ def imu_to_numpy(msg: Imu):
     return stamp_to_sec(msg.header.stamp), accel, gyro, float(roll), float(pitch)
 
 
-def numpy_to_imu(t, accel, gyro, roll, pitch, *, accel_var, gyro_var, tilt_var,
-                 frame_id='probe_imu') -> Imu:
+def numpy_to_imu(
+    t, accel, gyro, roll, pitch, *, accel_var, gyro_var, tilt_var, frame_id='probe_imu'
+) -> Imu:
     """sensor_msgs/Imu with roll/pitch in the orientation (yaw = 0, marked unknown)."""
     msg = Imu()
     msg.header.stamp = sec_to_stamp(t)
@@ -226,11 +251,22 @@ def numpy_to_imu(t, accel, gyro, roll, pitch, *, accel_var, gyro_var, tilt_var,
     msg.angular_velocity = to_vector3(gyro)
     msg.angular_velocity_covariance = [gyro_var, 0.0, 0.0, 0.0, gyro_var, 0.0, 0.0, 0.0, gyro_var]
     msg.linear_acceleration = to_vector3(accel)
-    msg.linear_acceleration_covariance = [accel_var, 0.0, 0.0, 0.0, accel_var, 0.0, 0.0, 0.0, accel_var]
+    msg.linear_acceleration_covariance = [
+        accel_var,
+        0.0,
+        0.0,
+        0.0,
+        accel_var,
+        0.0,
+        0.0,
+        0.0,
+        accel_var,
+    ]
     return msg
 
 
 # ------------------------------------------------------------------ probe target / state
+
 
 def target_msg(t, p_d, m_d, heading=None, source='', progress=-1.0) -> ProbeTarget:
     msg = ProbeTarget()
@@ -262,8 +298,23 @@ def probe_state_to_numpy(msg: ProbeState):
 
 # ------------------------------------------------------------------ actuator command
 
-def command_msg(t, p_a, m_a, f_d, tau_d, f_pred, tau_pred, status, message='',
-                cost=0.0, iterations=0, solve_time=0.0, solve_cpu_time=0.0, state_stamp=0.0) -> ActuatorCommand:
+
+def command_msg(
+    t,
+    p_a,
+    m_a,
+    f_d,
+    tau_d,
+    f_pred,
+    tau_pred,
+    status,
+    message='',
+    cost=0.0,
+    iterations=0,
+    solve_time=0.0,
+    solve_cpu_time=0.0,
+    state_stamp=0.0,
+) -> ActuatorCommand:
     msg = ActuatorCommand()
     msg.header.stamp = sec_to_stamp(t)
     msg.state_stamp = sec_to_stamp(state_stamp)
@@ -283,5 +334,9 @@ def command_msg(t, p_a, m_a, f_d, tau_d, f_pred, tau_pred, status, message='',
 
 def command_to_numpy(msg: ActuatorCommand):
     """(t, p_a (3,), m_a (3,) unit, status)."""
-    return (stamp_to_sec(msg.header.stamp), vec3(msg.position, 'command position'),
-            unit3(msg.magnet_axis, 'command magnet_axis'), int(msg.status))
+    return (
+        stamp_to_sec(msg.header.stamp),
+        vec3(msg.position, 'command position'),
+        unit3(msg.magnet_axis, 'command magnet_axis'),
+        int(msg.status),
+    )

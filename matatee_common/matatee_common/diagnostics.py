@@ -1,13 +1,14 @@
 """/diagnostics in the robot_localization / diagnostic_updater style, without diagnostic_updater
 (not on PyPI): each node reports one status per concern, with key/value details that say what
 is wrong, at a fixed rate and on every change of level."""
+
 from __future__ import annotations
 
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-OK = DiagnosticStatus.OK        # bytes b'\x00'
+OK = DiagnosticStatus.OK  # bytes b'\x00'
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
@@ -40,6 +41,7 @@ class DiagnosticsPublisher:
 
     def __init__(self, node, collect, period=1.0):
         from .topics import DIAGNOSTICS
+
         self._node = node
         self._collect = collect
         self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
@@ -92,6 +94,9 @@ class ChangeLog:
                 else:
                     self._node.get_logger().warning(f'{concern}: {message}')
                 self._levels[concern] = value
-            statuses.append(make_status(f'{name}: {concern}', level, message, values,
-                                        hardware_id=self._hardware_id))
+            statuses.append(
+                make_status(
+                    f'{name}: {concern}', level, message, values, hardware_id=self._hardware_id
+                )
+            )
         return statuses

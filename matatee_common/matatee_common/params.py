@@ -19,6 +19,7 @@ traceback): a missing, unreadable or malformed --params-file, and any file a par
 (rig_file, calibration_file, background_file, scenario, centreline_file, ...) that cannot be
 read.
 """
+
 from __future__ import annotations
 
 import difflib
@@ -29,7 +30,7 @@ import sys
 import zipfile
 from pathlib import Path
 
-from rcl_interfaces.msg import (FloatingPointRange, ParameterDescriptor, SetParametersResult)
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 
 from matatee_core import config as core_config
 from matatee_core import param_spec
@@ -46,9 +47,12 @@ def finite_vector(name, n, minimum=None, what='numbers'):
 
     def check(value):
         v = list(value)
-        if len(v) != n or not all(isinstance(x, (int, float)) and math.isfinite(x)
-                                  and (minimum is None or x >= minimum) for x in v):
+        if len(v) != n or not all(
+            isinstance(x, (int, float)) and math.isfinite(x) and (minimum is None or x >= minimum)
+            for x in v
+        ):
             raise ParameterError(f'parameter {name!r} must be {n} finite {what}{bound}, got {v!r}')
+
     return check
 
 
@@ -61,11 +65,23 @@ class Parameters:
         self._values = {}
         node.add_on_set_parameters_callback(self._on_set)
 
-    def declare(self, name, default, description, *, lo=None, hi=None, choices=None,
-                read_only=False, check=None):
+    def declare(
+        self,
+        name,
+        default,
+        description,
+        *,
+        lo=None,
+        hi=None,
+        choices=None,
+        read_only=False,
+        check=None,
+    ):
         desc = ParameterDescriptor(description=description, read_only=read_only)
         if isinstance(default, float) and lo is not None and hi is not None:
-            desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+            desc.floating_point_range = [
+                FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+            ]
         self._checks[name] = (lo, hi, choices, check, type(default))
         value = self._node.declare_parameter(name, default, desc).value
         self._validate(name, value)
@@ -121,8 +137,10 @@ def _subset_check(name, choices):
     def check(value):
         names = list(value)
         if not names or any(not isinstance(n, str) or n.upper() not in choices for n in names):
-            raise ParameterError(f'parameter {name!r} must be a non-empty subset of {list(choices)}, '
-                                 f'got {names!r}')
+            raise ParameterError(
+                f'parameter {name!r} must be a non-empty subset of {list(choices)}, got {names!r}'
+            )
+
     return check
 
 
@@ -138,8 +156,16 @@ def declare_from(params: Parameters, cls, prefix: str = '', *, only=None, read_o
             lo = hi = None
         elif choices is not None and isinstance(s.default, (tuple, list)):
             check, choices = _subset_check(s.name, choices), None
-        params.declare(s.name, s.param_default, s.description, lo=lo, hi=hi, choices=choices,
-                       check=check, read_only=read_only)
+        params.declare(
+            s.name,
+            s.param_default,
+            s.description,
+            lo=lo,
+            hi=hi,
+            choices=choices,
+            check=check,
+            read_only=read_only,
+        )
     return specs
 
 
@@ -232,7 +258,7 @@ def unknown_parameters(node, params_files) -> list:
     # rclpy keeps the overrides rcl resolved for this node (files + -p) in _parameter_overrides.
     given = set(getattr(node, '_parameter_overrides', {}))
     shared = shared_parameter_keys(params_files, node.get_name())
-    declared = sorted(node.list_parameters([], 0).names)   # depth 0: every name, nested too
+    declared = sorted(node.list_parameters([], 0).names)  # depth 0: every name, nested too
     messages = []
     for key in sorted(given - shared):
         if node.has_parameter(key) or key.startswith(RCLPY_PARAMETER_PREFIXES):
@@ -271,27 +297,31 @@ def run_node(node_class, args=None):
     import signal
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException
-
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
+    from rclpy.executors import ExternalShutdownException
 
     argv = sys.argv if args is None else list(args)
     try:
         params_files = _read_params_files(argv)
         rclpy.init(args=args)
-    except (core_config.ConfigError, RuntimeError) as exc:   # rcl's RCLError is a RuntimeError
+    except (core_config.ConfigError, RuntimeError) as exc:  # rcl's RCLError is a RuntimeError
         return _configuration_error(node_class, exc)
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     try:
         node = node_class()
-    except KeyboardInterrupt:      # Ctrl-C while starting: a stop, as during spin
+    except KeyboardInterrupt:  # Ctrl-C while starting: a stop, as during spin
         rclpy.try_shutdown()
         return 0
     except OSError as exc:
         rclpy.try_shutdown()
         return _configuration_error(node_class, _file_error(exc))
-    except (ParameterError, core_config.ConfigError, ValueError,
-            InvalidParameterValueException, ParameterException) as exc:
+    except (
+        ParameterError,
+        core_config.ConfigError,
+        ValueError,
+        InvalidParameterValueException,
+        ParameterException,
+    ) as exc:
         rclpy.try_shutdown()
         return _configuration_error(node_class, exc)
     try:
@@ -313,7 +343,9 @@ def _spin(node):
     the executor, outside every callback): logged (throttled), counted, and the node goes on."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+
     from . import diagnostics
+
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     throttle = diagnostics.Throttle(2.0)
@@ -325,12 +357,14 @@ def _spin(node):
             except RuntimeError as exc:
                 if not rclpy.ok():
                     break
-                if 'Unable to convert' not in str(exc):     # not a take failure: a real error
+                if 'Unable to convert' not in str(exc):  # not a take failure: a real error
                     raise
                 failures += 1
                 if throttle('take'):
-                    node.get_logger().error(f'a message could not be taken and was dropped ({failures} so far; '
-                                            f'a publisher of another build of the type?): {exc}')
+                    node.get_logger().error(
+                        f'a message could not be taken and was dropped ({failures} so far; '
+                        f'a publisher of another build of the type?): {exc}'
+                    )
     finally:
         executor.remove_node(node)
         executor.shutdown()

@@ -1,5 +1,6 @@
 """Start nodes from their installed executables, as `ros2 run` would, each in its own process
 group (so a stop reaches its children too), with output to a log file. Used by bringup and tests."""
+
 from __future__ import annotations
 
 import os
@@ -7,7 +8,6 @@ import signal
 import subprocess
 import time
 from pathlib import Path
-
 
 _next_domain = [os.getpid() % 90]
 _held_domains = []  # lock files kept open: a domain id stays ours until released or this process exits
@@ -18,6 +18,7 @@ def claim_domain_id() -> int:
     id is claimed with an exclusive lock on /tmp/matatee-domain-<id>.lock, kept until
     release_domain_ids or exit, so concurrent runs never hear each other's graphs."""
     import fcntl
+
     for _ in range(90):
         domain = 10 + _next_domain[0] % 90
         _next_domain[0] += 1
@@ -61,7 +62,9 @@ def executable(package: str, name: str) -> Path:
         path = Path(prefix) / 'lib' / package / name
         if path.is_file():
             return path
-    raise FileNotFoundError(f'{package}/{name} not installed (run colcon build; source install/setup.bash)')
+    raise FileNotFoundError(
+        f'{package}/{name} not installed (run colcon build; source install/setup.bash)'
+    )
 
 
 def subscriber_matched(node, publisher, node_name: str) -> bool:
@@ -70,29 +73,34 @@ def subscriber_matched(node, publisher, node_name: str) -> bool:
     has matched it. A publisher whose first message that node must get (the recorder) waits
     for this: a volatile subscription gets nothing sent before the match."""
     infos = node.get_subscriptions_info_by_topic(publisher.topic_name)
-    return any(i.node_name == node_name for i in infos) and publisher.get_subscription_count() >= len(infos)
+    return any(
+        i.node_name == node_name for i in infos
+    ) and publisher.get_subscription_count() >= len(infos)
 
 
-def unsubscribed_topics(domain_id: int, subscriber: str, publishers, timeout: float, alive=None,
-                        exclude=()) -> list:
+def unsubscribed_topics(
+    domain_id: int, subscriber: str, publishers, timeout: float, alive=None, exclude=()
+) -> list:
     """Wait until the node `subscriber` (a recorder) has a subscription on every topic that the
     nodes named in `publishers` publish, fnmatch patterns of `exclude` aside, as the graph shows
     them to a new participant on that domain (loopback DDS). Returns what is still missing after
     `timeout` s, or as soon as alive() turns false ([] = all there): topic names, or
     '<node>: no topics yet' for a publisher the graph does not show with a topic of its own."""
     import rclpy
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'   # as every node of the run
+
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'  # as every node of the run
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
-    node = rclpy.create_node('matatee_graph_probe', context=context, enable_rosout=False,
-                             start_parameter_services=False)
+    node = rclpy.create_node(
+        'matatee_graph_probe', context=context, enable_rosout=False, start_parameter_services=False
+    )
     deadline = time.monotonic() + timeout
     try:
         while True:
             missing = _unsubscribed(node, subscriber, publishers, exclude)
             if not missing or time.monotonic() > deadline or (alive is not None and not alive()):
                 return missing
-            time.sleep(0.05)   # the graph fills from DDS discovery; nothing to spin
+            time.sleep(0.05)  # the graph fills from DDS discovery; nothing to spin
     finally:
         node.destroy_node()
         rclpy.shutdown(context=context)
@@ -103,6 +111,7 @@ def _unsubscribed(node, subscriber, publishers, exclude) -> list:
     import fnmatch
 
     from rclpy.node import NodeNameNonExistentError
+
     missing = []
     for name in publishers:
         try:
@@ -112,15 +121,20 @@ def _unsubscribed(node, subscriber, publishers, exclude) -> list:
         own = [t for t, _ in published if not any(fnmatch.fnmatchcase(t, pat) for pat in exclude)]
         if not own:
             missing.append(f'{name}: no topics yet')
-        missing += [t for t in own if not any(
-            i.node_name == subscriber for i in node.get_subscriptions_info_by_topic(t))]
+        missing += [
+            t
+            for t in own
+            if not any(i.node_name == subscriber for i in node.get_subscriptions_info_by_topic(t))
+        ]
     return sorted(set(missing))
 
 
 class NodeProcess:
     """A node started from its installed executable, as `ros2 run` would; output to a log file."""
 
-    def __init__(self, package, name, domain_id, args=(), params_file=None, params=None, log_dir=None):
+    def __init__(
+        self, package, name, domain_id, args=(), params_file=None, params=None, log_dir=None
+    ):
         cmd = [str(executable(package, name))]
         ros_args = []
         if params_file:
@@ -135,8 +149,13 @@ class NodeProcess:
         self.log_path = log_dir / f'{name}-{domain_id}-{os.getpid()}-{time.monotonic_ns()}.log'
         self._log = open(self.log_path, 'w')
         self.name = name
-        self.proc = subprocess.Popen(cmd, env=ros_env(domain_id), stdout=self._log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd,
+            env=ros_env(domain_id),
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     def output(self) -> str:
         if not self._log.closed:
@@ -181,9 +200,8 @@ def _param(v) -> str:
         return 'true' if v else 'false'
     if isinstance(v, str):
         import json
+
         return json.dumps(v)
     if isinstance(v, (list, tuple)):
         return '[' + ','.join(_param(x) for x in v) + ']'
     return str(v)
-
-

@@ -6,6 +6,7 @@ reported on /diagnostics (ERROR, naming the other nodes) and logged once per cha
 The check asks the ROS graph (Node.get_publishers_info_by_topic) on a timer; this node's own
 publishers on a topic are not counted, a second process with the same node name is.
 """
+
 from __future__ import annotations
 
 from . import diagnostics
@@ -24,7 +25,9 @@ class PublisherWatch:
         self._node = node
         self._allowed = dict(allowed)
         self._on_change = on_change
-        self.others = {topic: () for topic in self._allowed}   # topic -> other publishers' node names
+        self.others = {
+            topic: () for topic in self._allowed
+        }  # topic -> other publishers' node names
         self._timer = node.create_timer(period, self.check)
 
     def _other_publishers(self, topic):
@@ -42,7 +45,11 @@ class PublisherWatch:
 
     def excess(self):
         """{topic: other publishers} for every topic with more of them than allowed."""
-        return {topic: names for topic, names in self.others.items() if len(names) > self._allowed[topic]}
+        return {
+            topic: names
+            for topic, names in self.others.items()
+            if len(names) > self._allowed[topic]
+        }
 
     def check(self):
         """Query the graph; log each topic whose set of other publishers changed."""
@@ -56,14 +63,18 @@ class PublisherWatch:
             if len(names) > allowed:
                 self._node.get_logger().error(self._describe(topic, names))
             else:
-                self._node.get_logger().info(f'{topic}: publishers now {", ".join(names) or "none"} '
-                                             f'(at most {allowed} expected)')
+                self._node.get_logger().info(
+                    f'{topic}: publishers now {", ".join(names) or "none"} '
+                    f'(at most {allowed} expected)'
+                )
         if changed and self._on_change is not None:
             self._on_change()
 
     def _describe(self, topic, names):
-        return (f'{len(names)} other publisher(s) on {topic}, at most {self._allowed[topic]} expected: '
-                f'{", ".join(names)}')
+        return (
+            f'{len(names)} other publisher(s) on {topic}, at most {self._allowed[topic]} expected: '
+            f'{", ".join(names)}'
+        )
 
     def status(self, hardware_id=''):
         """'<node>: publishers' for /diagnostics: ERROR naming every excess, else OK; the other
@@ -72,6 +83,10 @@ class PublisherWatch:
         values = {topic: ', '.join(names) or 'none' for topic, names in self.others.items()}
         level, message = diagnostics.OK, 'one source per topic'
         if excess:
-            level, message = diagnostics.ERROR, '; '.join(self._describe(t, n) for t, n in excess.items())
-        return diagnostics.make_status(f'{self._node.get_name()}: publishers', level, message, values,
-                                       hardware_id=hardware_id)
+            level, message = (
+                diagnostics.ERROR,
+                '; '.join(self._describe(t, n) for t, n in excess.items()),
+            )
+        return diagnostics.make_status(
+            f'{self._node.get_name()}: publishers', level, message, values, hardware_id=hardware_id
+        )

@@ -1,4 +1,5 @@
 """Helpers for tests that run nodes as separate processes over real (loopback-only) DDS."""
+
 from __future__ import annotations
 
 import contextlib
@@ -19,6 +20,7 @@ def probe_graph(name: str):
     called `name` on it; yields (domain, node), destroys the node and shuts rclpy down after.
     The name is the one other nodes see (e.g. replay_node's wait_for_consumers)."""
     import rclpy
+
     domain = fresh_domain_id()
     rclpy.init(domain_id=domain)
     try:
@@ -46,9 +48,13 @@ class RecorderReports:
 
     def __init__(self, node):
         from diagnostic_msgs.msg import DiagnosticArray
+
         from .topics import DIAGNOSTICS
+
         self.reports = []
-        self.subscription = node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag, 50)
+        self.subscription = node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS, self._on_diag, 50
+        )
 
     def _on_diag(self, msg):
         for st in msg.status:
@@ -70,6 +76,7 @@ class RecorderReports:
 def spin_until(node, predicate, timeout, period=0.02) -> bool:
     """Spin `node` until predicate() is true or timeout (s) passes; returns predicate()."""
     import rclpy
+
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():
@@ -85,4 +92,5 @@ def python_node_cmd(code: str) -> list:
 def config_path(name: str):
     """A file of the repository's config/ (what bringup passes as --params-file)."""
     from matatee_core.config import default_config_dir
+
     return default_config_dir() / name

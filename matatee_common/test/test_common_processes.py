@@ -1,4 +1,5 @@
 """Parameter values on the command line as rcl reads them (YAML); domain ids claimed and released."""
+
 import subprocess
 import sys
 
@@ -7,7 +8,7 @@ from matatee_common.processes import _param
 
 
 def test_strings_are_quoted_so_yaml_keeps_them_strings():
-    assert _param('y') == '"y"'          # unquoted, YAML 1.1 reads y as true
+    assert _param('y') == '"y"'  # unquoted, YAML 1.1 reads y as true
     assert _param('/a b/c.yaml') == '"/a b/c.yaml"'
 
 
@@ -19,10 +20,12 @@ def test_numbers_bools_lists():
 
 def _held_elsewhere(domain: int) -> bool:
     """Whether another process finds the domain id's lock taken."""
-    probe = ('import fcntl, sys\n'
-             f'f = open("/tmp/matatee-domain-{domain}.lock", "w")\n'
-             'try:\n    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)\n'
-             'except OSError:\n    sys.exit(1)\n')
+    probe = (
+        'import fcntl, sys\n'
+        f'f = open("/tmp/matatee-domain-{domain}.lock", "w")\n'
+        'try:\n    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)\n'
+        'except OSError:\n    sys.exit(1)\n'
+    )
     return subprocess.run([sys.executable, '-c', probe]).returncode == 1
 
 

@@ -5,6 +5,7 @@ the node does not declare, or a declared one the file leaves out, fails) and the
 Each node is built in-process with no parameters given; Parameters.declare is wrapped to record
 every default as declared (a node that then stops at start, replay_node without a bag, has
 declared them all by then)."""
+
 import importlib
 import math
 
@@ -17,16 +18,18 @@ from matatee_core import config as core_config
 
 pytestmark = pytest.mark.dds
 
-NODES = {'controller_node': 'matatee_control.controller_node:ControllerNode',
-         'teleop_node': 'matatee_control.teleop_node:TeleopNode',
-         'trajectory_node': 'matatee_control.trajectory_node:TrajectoryNode',
-         'localization_node': 'matatee_localization.localization_node:LocalizationNode',
-         'imu_node': 'matatee_drivers.imu_node:ImuNode',
-         'recorder_node': 'matatee_drivers.recorder_node:RecorderNode',
-         'sensor_array_node': 'matatee_drivers.sensor_array_node:SensorArrayNode',
-         'ur5_node': 'matatee_drivers.ur5_node:UR5Node',
-         'replay_node': 'matatee_sim.replay_node:ReplayNode',
-         'sim_node': 'matatee_sim.sim_node:SimNode'}
+NODES = {
+    'controller_node': 'matatee_control.controller_node:ControllerNode',
+    'teleop_node': 'matatee_control.teleop_node:TeleopNode',
+    'trajectory_node': 'matatee_control.trajectory_node:TrajectoryNode',
+    'localization_node': 'matatee_localization.localization_node:LocalizationNode',
+    'imu_node': 'matatee_drivers.imu_node:ImuNode',
+    'recorder_node': 'matatee_drivers.recorder_node:RecorderNode',
+    'sensor_array_node': 'matatee_drivers.sensor_array_node:SensorArrayNode',
+    'ur5_node': 'matatee_drivers.ur5_node:UR5Node',
+    'replay_node': 'matatee_sim.replay_node:ReplayNode',
+    'sim_node': 'matatee_sim.sim_node:SimNode',
+}
 
 
 @pytest.fixture(scope='module')
@@ -50,6 +53,7 @@ def declared_defaults(name, monkeypatch) -> dict:
     def recording(self, key, default, *args, **kwargs):
         recorded[key] = default
         return declare(self, key, default, *args, **kwargs)
+
     monkeypatch.setattr(params.Parameters, 'declare', recording)
     module, cls = NODES[name].split(':')
     node_class = getattr(importlib.import_module(module), cls)
@@ -58,7 +62,7 @@ def declared_defaults(name, monkeypatch) -> dict:
         try:
             node = node_class()
         except (params.ParameterError, ValueError, OSError):
-            node = None             # stopped after its declarations (replay_node: no bag given)
+            node = None  # stopped after its declarations (replay_node: no bag given)
         if node is not None:
             params._close(node)
     finally:
@@ -70,11 +74,17 @@ def same(yaml_value, default) -> bool:
     """Equal as the node would take it: floats to 1e-12 (a YAML literal of math.radians(3)
     may round the last digit), lists elementwise, everything else exactly and of its type."""
     if isinstance(default, (list, tuple)):
-        return (isinstance(yaml_value, list) and len(yaml_value) == len(default)
-                and all(same(a, b) for a, b in zip(yaml_value, default)))
+        return (
+            isinstance(yaml_value, list)
+            and len(yaml_value) == len(default)
+            and all(same(a, b) for a, b in zip(yaml_value, default))
+        )
     if isinstance(default, float):
-        return (isinstance(yaml_value, (int, float)) and not isinstance(yaml_value, bool)
-                and math.isclose(yaml_value, default, rel_tol=1e-12, abs_tol=0.0))
+        return (
+            isinstance(yaml_value, (int, float))
+            and not isinstance(yaml_value, bool)
+            and math.isclose(yaml_value, default, rel_tol=1e-12, abs_tol=0.0)
+        )
     return type(yaml_value) is type(default) and yaml_value == default
 
 

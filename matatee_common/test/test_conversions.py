@@ -1,4 +1,5 @@
 """Conversions between messages and numpy: round trips and rejection of malformed input."""
+
 import math
 
 import numpy as np
@@ -22,12 +23,15 @@ def test_array_field_round_trip():
     assert seq == 77
 
 
-@pytest.mark.parametrize('mutate, words', [
-    (lambda m: setattr(m, 'field', list(m.field)[:-1]), '3 per sensor'),
-    (lambda m: setattr(m, 'status', bytes([0] * 35)), '3 per sensor'),
-    (lambda m: setattr(m, 'field', [math.nan] + list(m.field)[1:]), 'NaN'),
-    (lambda m: setattr(m, 'status', bytes([9] + [0] * 35)), 'unknown sensor status'),
-])
+@pytest.mark.parametrize(
+    'mutate, words',
+    [
+        (lambda m: setattr(m, 'field', list(m.field)[:-1]), '3 per sensor'),
+        (lambda m: setattr(m, 'status', bytes([0] * 35)), '3 per sensor'),
+        (lambda m: setattr(m, 'field', [math.nan] + list(m.field)[1:]), 'NaN'),
+        (lambda m: setattr(m, 'status', bytes([9] + [0] * 35)), 'unknown sensor status'),
+    ],
+)
 def test_array_field_rejects_malformed(mutate, words):
     msg = cv.numpy_to_array_field(1.0, np.zeros((36, 3)), np.zeros(36, np.uint8), 0)
     mutate(msg)
@@ -58,8 +62,16 @@ def test_pose_round_trip():
 
 
 def test_imu_round_trip_keeps_roll_pitch():
-    msg = cv.numpy_to_imu(3.5, [0.1, 0.2, 9.7], [0.01, -0.02, 0.03], 0.25, -0.15,
-                          accel_var=1e-4, gyro_var=1e-6, tilt_var=1e-5)
+    msg = cv.numpy_to_imu(
+        3.5,
+        [0.1, 0.2, 9.7],
+        [0.01, -0.02, 0.03],
+        0.25,
+        -0.15,
+        accel_var=1e-4,
+        gyro_var=1e-6,
+        tilt_var=1e-5,
+    )
     t, a, w, roll, pitch = cv.imu_to_numpy(msg)
     assert t == pytest.approx(3.5)
     np.testing.assert_allclose(a, [0.1, 0.2, 9.7])

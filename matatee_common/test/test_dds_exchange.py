@@ -1,5 +1,6 @@
 """Two nodes in separate processes exchange a matatee_msgs message over loopback DDS:
 proves the interface build (rosidl C + Python typesupport) and the runtime."""
+
 import json
 import subprocess
 import sys
@@ -8,7 +9,7 @@ import pytest
 
 from matatee_common import testing
 
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 TALKER = r'''
 import rclpy, time
@@ -48,10 +49,20 @@ print(json.dumps([[m.sequence, len(m.field), m.field[7], list(m.status)[-1]] for
 
 def test_custom_message_crosses_processes():
     env = testing.ros_env(testing.fresh_domain_id())
-    listener = subprocess.Popen([sys.executable, '-c', LISTENER], env=env,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    talker = subprocess.Popen([sys.executable, '-c', TALKER], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    listener = subprocess.Popen(
+        [sys.executable, '-c', LISTENER],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    talker = subprocess.Popen(
+        [sys.executable, '-c', TALKER],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     out, err = listener.communicate(timeout=60)
     talker.communicate(timeout=60)
     assert listener.returncode == 0, err

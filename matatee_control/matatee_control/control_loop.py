@@ -21,6 +21,7 @@ A hold publishes the pose frozen when the hold began (the last commanded pose, e
 measured one) and never a new one; a resumed loop starts from the measured pose, and only
 from one that agrees with the arm's recent history and with the held pose.
 """
+
 from __future__ import annotations
 
 import enum
@@ -33,19 +34,35 @@ import numpy as np
 
 from matatee_core.ctl_actuator_pose import ActuatorPoseConfig, ActuatorPoseMonitor
 from matatee_core.ctl_actuator_solver import ActuatorSolver, ActuatorSolverConfig, SolverStatus
-from matatee_core.ctl_pd import (ErrorIntegral, PDGains, VelocityEstimator, pd_wrench, pose_errors,
-                                 velocity_errors)
+from matatee_core.ctl_pd import (
+    ErrorIntegral,
+    PDGains,
+    VelocityEstimator,
+    pd_wrench,
+    pose_errors,
+    velocity_errors,
+)
 from matatee_core.ctl_safety import SafetyConfig, SafetyState, SafetySupervisor
 from matatee_core.force_dipole import dipole_force_torque
 from matatee_core.param_spec import config_from, param
 
-__all__ = ['CommandStatus', 'ControlLoopConfig', 'Command', 'ModeTransition', 'LowPass',
-           'ControlLoop', 'reason_kind', 'loop_config', 'LOOP_PARAMETERS',
-           'ACTUATOR_POSE_PREFIX']
+__all__ = [
+    'CommandStatus',
+    'ControlLoopConfig',
+    'Command',
+    'ModeTransition',
+    'LowPass',
+    'ControlLoop',
+    'reason_kind',
+    'loop_config',
+    'LOOP_PARAMETERS',
+    'ACTUATOR_POSE_PREFIX',
+]
 
 
 class CommandStatus(enum.IntEnum):
     """matatee_msgs/ActuatorCommand STATUS_* values."""
+
     OK = 0
     LIMITED = 1
     INFEASIBLE = 2
@@ -53,8 +70,11 @@ class CommandStatus(enum.IntEnum):
     ESTOP = 4
 
 
-_FROM_SOLVER = {SolverStatus.OK: CommandStatus.OK, SolverStatus.LIMITED: CommandStatus.LIMITED,
-                SolverStatus.INFEASIBLE: CommandStatus.INFEASIBLE}
+_FROM_SOLVER = {
+    SolverStatus.OK: CommandStatus.OK,
+    SolverStatus.LIMITED: CommandStatus.LIMITED,
+    SolverStatus.INFEASIBLE: CommandStatus.INFEASIBLE,
+}
 
 
 def reason_kind(reason: str) -> str:
@@ -80,33 +100,65 @@ class ControlLoopConfig:
     probe_mass: float
     gravity: tuple = (0.0, 0.0, -9.81)
     # 0: f_res along the measured velocity is negative damping for a floating probe (docs/tuning.md)
-    friction: float = param(0.0, 'N', 'constant friction resistance f_res compensated (eq. 17)',
-                            lo=0.0, hi=10.0)
-    velocity_window: int = param(5, '', 'probe states in the simple moving average of the velocity',
-                                 lo=1, hi=1000)
-    velocity_max_gap: float = param(0.5, 's', 'a longer gap between states restarts the average',
-                                    lo=0.001, hi=60.0)
-    wrench_filter_tau: float = param(0.0, 's', 'time constant of a first-order low-pass of the desired '
-                                     'wrench; 0 = none', lo=0.0, hi=10.0)
-    hold_on_refused_target: bool = param(True, '', 'a target outside the probe workspace holds until a '
-                                         'valid one arrives (false: the previous one stays until stale)')
-    target_feedforward: bool = param(True, '', 'de_p = p_d dot - p_c dot, p_d dot the moving average of '
-                                     "the target stream; false = the paper's de_p = -p_c dot")
-    max_target_speed: float = param(0.1, 'm/s', 'a faster target change is a jump: no feed-forward',
-                                    lo=1e-6, hi=10.0)
+    friction: float = param(
+        0.0, 'N', 'constant friction resistance f_res compensated (eq. 17)', lo=0.0, hi=10.0
+    )
+    velocity_window: int = param(
+        5, '', 'probe states in the simple moving average of the velocity', lo=1, hi=1000
+    )
+    velocity_max_gap: float = param(
+        0.5, 's', 'a longer gap between states restarts the average', lo=0.001, hi=60.0
+    )
+    wrench_filter_tau: float = param(
+        0.0,
+        's',
+        'time constant of a first-order low-pass of the desired wrench; 0 = none',
+        lo=0.0,
+        hi=10.0,
+    )
+    hold_on_refused_target: bool = param(
+        True,
+        '',
+        'a target outside the probe workspace holds until a '
+        'valid one arrives (false: the previous one stays until stale)',
+    )
+    target_feedforward: bool = param(
+        True,
+        '',
+        'de_p = p_d dot - p_c dot, p_d dot the moving average of '
+        "the target stream; false = the paper's de_p = -p_c dot",
+    )
+    max_target_speed: float = param(
+        0.1, 'm/s', 'a faster target change is a jump: no feed-forward', lo=1e-6, hi=10.0
+    )
     actuator_pose: ActuatorPoseConfig = ActuatorPoseConfig()
-    nominal_dt: float = param(0.01, 's', 'time step assumed for the first cycle after a hold',
-                              lo=1e-4, hi=1.0)
-    max_dt: float = param(0.05, 's', 'cap of the time between states used for the speed limits',
-                          lo=1e-4, hi=1.0)
+    nominal_dt: float = param(
+        0.01, 's', 'time step assumed for the first cycle after a hold', lo=1e-4, hi=1.0
+    )
+    max_dt: float = param(
+        0.05, 's', 'cap of the time between states used for the speed limits', lo=1e-4, hi=1.0
+    )
 
     def __post_init__(self):
-        for name, kind in (('gains', PDGains), ('solver', ActuatorSolverConfig), ('safety', SafetyConfig),
-                           ('actuator_pose', ActuatorPoseConfig)):
+        for name, kind in (
+            ('gains', PDGains),
+            ('solver', ActuatorSolverConfig),
+            ('safety', SafetyConfig),
+            ('actuator_pose', ActuatorPoseConfig),
+        ):
             if not isinstance(getattr(self, name), kind):
-                raise ValueError(f'{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}')
-        for name in ('probe_mass', 'friction', 'velocity_max_gap', 'wrench_filter_tau',
-                     'nominal_dt', 'max_dt', 'max_target_speed'):
+                raise ValueError(
+                    f'{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}'
+                )
+        for name in (
+            'probe_mass',
+            'friction',
+            'velocity_max_gap',
+            'wrench_filter_tau',
+            'nominal_dt',
+            'max_dt',
+            'max_target_speed',
+        ):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0.0:
                 raise ValueError(f'{name} must be finite and >= 0, got {getattr(self, name)!r}')
@@ -120,6 +172,7 @@ class ControlLoopConfig:
 
 class Command(NamedTuple):
     """What to publish on /actuator/command (SI, {W})."""
+
     t: float
     status: CommandStatus
     p_a: np.ndarray
@@ -131,9 +184,9 @@ class Command(NamedTuple):
     message: str
     cost: float = 0.0
     iterations: int = 0
-    solve_time: float = 0.0        # s, wall clock
-    cpu_time: float = 0.0          # s, the solve's CPU time on this thread
-    state_stamp: float = 0.0       # s, stamp of the probe state it answers; 0 = none (a check's hold)
+    solve_time: float = 0.0  # s, wall clock
+    cpu_time: float = 0.0  # s, the solve's CPU time on this thread
+    state_stamp: float = 0.0  # s, stamp of the probe state it answers; 0 = none (a check's hold)
 
     @property
     def holding(self) -> bool:
@@ -142,7 +195,7 @@ class Command(NamedTuple):
 
 class ModeTransition(NamedTuple):
     time: float
-    from_mode: str     # 'ACTIVE' | 'HOLD' | 'ESTOP'
+    from_mode: str  # 'ACTIVE' | 'HOLD' | 'ESTOP'
     to_mode: str
     reason: str
 
@@ -177,24 +230,50 @@ def loop_config(values, rig, capsule_moment, actuator_moment):
     One builder for the node and the offline bench."""
     v = values
     solver = config_from(
-        ActuatorSolverConfig, v, workspace_lo=tuple(rig.actuator_workspace.lo),
-        workspace_hi=tuple(rig.actuator_workspace.hi), capsule_moment=capsule_moment,
-        actuator_moment=actuator_moment)
-    safety = config_from(SafetyConfig, v, workspace_lo=tuple(rig.probe_workspace.lo),
-                         workspace_hi=tuple(rig.probe_workspace.hi))
+        ActuatorSolverConfig,
+        v,
+        workspace_lo=tuple(rig.actuator_workspace.lo),
+        workspace_hi=tuple(rig.actuator_workspace.hi),
+        capsule_moment=capsule_moment,
+        actuator_moment=actuator_moment,
+    )
+    safety = config_from(
+        SafetyConfig,
+        v,
+        workspace_lo=tuple(rig.probe_workspace.lo),
+        workspace_hi=tuple(rig.probe_workspace.hi),
+    )
     limit = rig.actuator_command_limit
-    pose = config_from(ActuatorPoseConfig, v, prefix=ACTUATOR_POSE_PREFIX,
-                       future_tolerance=safety.future_tolerance, max_distance=limit.max_distance,
-                       max_angle=limit.max_angle)
-    return config_from(ControlLoopConfig, v, gains=config_from(PDGains, v), solver=solver, safety=safety,
-                       probe_mass=rig.probe_mass, gravity=tuple(rig.gravity), actuator_pose=pose)
+    pose = config_from(
+        ActuatorPoseConfig,
+        v,
+        prefix=ACTUATOR_POSE_PREFIX,
+        future_tolerance=safety.future_tolerance,
+        max_distance=limit.max_distance,
+        max_angle=limit.max_angle,
+    )
+    return config_from(
+        ControlLoopConfig,
+        v,
+        gains=config_from(PDGains, v),
+        solver=solver,
+        safety=safety,
+        probe_mass=rig.probe_mass,
+        gravity=tuple(rig.gravity),
+        actuator_pose=pose,
+    )
 
 
 #: controller_node's parameters, as (config class, name prefix): one declaration each, from the
 #: dataclass fields (matatee_core.param_spec); loop_config builds the loop from their values.
 ACTUATOR_POSE_PREFIX = 'actuator_'
-LOOP_PARAMETERS = ((SafetyConfig, ''), (ActuatorPoseConfig, ACTUATOR_POSE_PREFIX), (PDGains, ''),
-                   (ControlLoopConfig, ''), (ActuatorSolverConfig, ''))
+LOOP_PARAMETERS = (
+    (SafetyConfig, ''),
+    (ActuatorPoseConfig, ACTUATOR_POSE_PREFIX),
+    (PDGains, ''),
+    (ControlLoopConfig, ''),
+    (ActuatorSolverConfig, ''),
+)
 
 
 _ZERO = np.zeros(3)
@@ -215,18 +294,18 @@ class ControlLoop:
         self.target_velocity = VelocityEstimator(config.velocity_window, config.velocity_max_gap)
         self.wrench_filter = LowPass(config.wrench_filter_tau)
         self._healthy = set(config.safety.healthy_statuses)
-        self._target = None            # (p_d, m_d) last accepted
-        self._refusal = None           # reason while the last target was refused
+        self._target = None  # (p_d, m_d) last accepted
+        self._refusal = None  # reason while the last target was refused
         self.actuator = ActuatorPoseMonitor(config.actuator_pose)
-        self._conditions = {}          # key -> hold reason set by the node
-        self._commanded = None         # (p_a, m_a) last moving command
-        self._hold_pose = None         # frozen while holding
-        self._state = None             # (stamp, p_c, m_c, status) latest
+        self._conditions = {}  # key -> hold reason set by the node
+        self._commanded = None  # (p_a, m_a) last moving command
+        self._hold_pose = None  # frozen while holding
+        self._state = None  # (stamp, p_c, m_c, status) latest
         self._last_cycle_stamp = None
-        self._resume = True            # next active cycle starts from the measured pose
+        self._resume = True  # next active cycle starts from the measured pose
         self.mode = 'HOLD'
         self.reasons = ('no_state', 'no_target')
-        self.last_output = None        # Command
+        self.last_output = None  # Command
         self._transitions = deque(maxlen=1000)
         self._unread = 0
         self.solver_counts = Counter({s.value: 0 for s in SolverStatus})
@@ -276,7 +355,7 @@ class ControlLoop:
                 ts = float(t if stamp is None else stamp)
                 try:
                     self.target_velocity.update(ts, self._target[0], self._target[1])
-                except ValueError:       # stamp went backwards: restart the average
+                except ValueError:  # stamp went backwards: restart the average
                     self.target_velocity.reset()
                     self.target_velocity.update(ts, self._target[0], self._target[1])
         else:
@@ -319,14 +398,16 @@ class ControlLoop:
         'LOST', ...; valid: ProbeState.valid, reason: its status_message). Returns the
         Command to publish (None: no actuator pose known yet)."""
         status = str(status).upper()
-        self.supervisor.update_state(stamp, status, valid=valid, position=p_c, reason=reason, t_now=t_now)
+        self.supervisor.update_state(
+            stamp, status, valid=valid, position=p_c, reason=reason, t_now=t_now
+        )
         p_c = np.asarray(p_c, dtype=float)
         m_c = np.asarray(m_c, dtype=float)
         m_c = m_c / np.linalg.norm(m_c)
         if status in self._healthy:
             try:
                 self.velocity.update(stamp, p_c, m_c)
-            except ValueError:           # stamp went backwards (a bag looped): restart
+            except ValueError:  # stamp went backwards (a bag looped): restart
                 self.velocity.reset()
                 self.velocity.update(stamp, p_c, m_c)
                 self._last_cycle_stamp = None
@@ -362,15 +443,19 @@ class ControlLoop:
     # ------------------------------------------------------------------ internals
 
     def _reasons(self, t):
-        reasons = list(self.supervisor.evaluate(t).reasons)   # keeps the supervisor's state current
+        reasons = list(self.supervisor.evaluate(t).reasons)  # keeps the supervisor's state current
         cfg = self.config
         if self._refusal is not None and cfg.hold_on_refused_target:
             reasons.append(f'target_refused: {self._refusal}')
         reasons.extend(self.actuator.reasons(t))
         if self.mode == 'ACTIVE' and self._commanded is not None:
-            far = self.actuator.offset_reason('actuator_not_following', *self._commanded, 'the last command')
+            far = self.actuator.offset_reason(
+                'actuator_not_following', *self._commanded, 'the last command'
+            )
         elif self._hold_pose is not None:
-            far = self.actuator.offset_reason('actuator_pose_disagrees', *self._hold_pose, 'the held pose')
+            far = self.actuator.offset_reason(
+                'actuator_pose_disagrees', *self._hold_pose, 'the held pose'
+            )
         else:
             far = ''
         if far:
@@ -390,7 +475,7 @@ class ControlLoop:
         """Mode transitions since the previous call, oldest first."""
         n = self._unread
         self._unread = 0
-        return tuple(self._transitions)[len(self._transitions) - n:] if n else ()
+        return tuple(self._transitions)[len(self._transitions) - n :] if n else ()
 
     @property
     def transitions(self):
@@ -414,8 +499,17 @@ class ControlLoop:
         text = '; '.join(([note] if note else []) + list(reasons))
         p_h, m_h = self._hold_pose
         f_pred, tau_pred = self.predicted_wrench(p_h, m_h) or (_ZERO, _ZERO)
-        cmd = Command(float(t), status, p_h.copy(), m_h.copy(), _ZERO.copy(), _ZERO.copy(),
-                      np.array(f_pred, dtype=float), np.array(tau_pred, dtype=float), text)
+        cmd = Command(
+            float(t),
+            status,
+            p_h.copy(),
+            m_h.copy(),
+            _ZERO.copy(),
+            _ZERO.copy(),
+            np.array(f_pred, dtype=float),
+            np.array(tau_pred, dtype=float),
+            text,
+        )
         self.output_counts[status.name] += 1
         self.last_output = cmd
         return cmd
@@ -428,7 +522,11 @@ class ControlLoop:
             self.integral.reset()
             dt = cfg.nominal_dt
         else:
-            dt = stamp - self._last_cycle_stamp if self._last_cycle_stamp is not None else cfg.nominal_dt
+            dt = (
+                stamp - self._last_cycle_stamp
+                if self._last_cycle_stamp is not None
+                else cfg.nominal_dt
+            )
             dt = min(max(dt, 1e-3), cfg.max_dt)
         self._last_cycle_stamp = stamp
         p_d, m_d = self._target
@@ -436,8 +534,18 @@ class ControlLoop:
         e_p, e_o = pose_errors(p_c, m_c, p_d, m_d)
         de_p, de_o = velocity_errors(v, m_dot, m_d, p_d_dot=self.target_feedforward_velocity())
         f_i = self.integral.update(e_p, dt) if self.integral.active else None
-        f_d, tau_d = pd_wrench(e_p, de_p, e_o, de_o, v, cfg.gains, cfg.probe_mass, cfg.friction,
-                               gravity=cfg.gravity, f_i=f_i)
+        f_d, tau_d = pd_wrench(
+            e_p,
+            de_p,
+            e_o,
+            de_o,
+            v,
+            cfg.gains,
+            cfg.probe_mass,
+            cfg.friction,
+            gravity=cfg.gravity,
+            f_i=f_i,
+        )
         w = self.wrench_filter(np.concatenate([f_d, tau_d]), dt)
         f_d, tau_d = w[:3], w[3:]
         sol = self.solver.solve(p_c, m_c, f_d, tau_d, dt)
@@ -453,12 +561,24 @@ class ControlLoop:
         self._commanded = (sol.p_a.copy(), sol.m_hat_a.copy())
         self._set_mode(t_now, 'ACTIVE', ())
         status = _FROM_SOLVER[sol.status]
-        msg = sol.message or (f'{sol.status.value}: ' + ', '.join(sol.active) if sol.active
-                              else sol.status.value)
-        cmd = Command(float(t_now), status, sol.p_a.copy(), sol.m_hat_a.copy(), f_d.copy(),
-                      tau_d.copy(), np.asarray(sol.force, float), np.asarray(sol.torque, float),
-                      msg, float(sol.cost), int(sol.iterations), float(sol.solve_time),
-                      float(sol.cpu_time))
+        msg = sol.message or (
+            f'{sol.status.value}: ' + ', '.join(sol.active) if sol.active else sol.status.value
+        )
+        cmd = Command(
+            float(t_now),
+            status,
+            sol.p_a.copy(),
+            sol.m_hat_a.copy(),
+            f_d.copy(),
+            tau_d.copy(),
+            np.asarray(sol.force, float),
+            np.asarray(sol.torque, float),
+            msg,
+            float(sol.cost),
+            int(sol.iterations),
+            float(sol.solve_time),
+            float(sol.cpu_time),
+        )
         self.output_counts[status.name] += 1
         self.last_output = cmd
         return cmd
@@ -471,9 +591,13 @@ class ControlLoop:
             return None
         _, p_c, m_c, _ = self._state
         try:
-            return dipole_force_torque(p_c, self.config.solver.capsule_moment * m_c, p_a,
-                                       self.config.solver.actuator_moment * np.asarray(m_a, float))
-        except ValueError:          # coincident positions: no dipole prediction
+            return dipole_force_torque(
+                p_c,
+                self.config.solver.capsule_moment * m_c,
+                p_a,
+                self.config.solver.actuator_moment * np.asarray(m_a, float),
+            )
+        except ValueError:  # coincident positions: no dipole prediction
             return None
 
     def solve_time_percentiles(self, cpu=False):

@@ -15,6 +15,7 @@ is released with the service (a false on the topic never releases). The checks r
 input and on a steady timer at safety_rate, so a stale state holds within one control period
 of its limit. Transitions are logged (rate-limited) and counted on /diagnostics.
 """
+
 from __future__ import annotations
 
 import math
@@ -27,23 +28,30 @@ from rclpy.node import Node
 from std_msgs.msg import Bool
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.publishers import PublisherWatch
 from matatee_common.params import ParameterError, Parameters, config_file, declare_from, run_node
-from matatee_core import calib_file, config as core_config
+from matatee_common.publishers import PublisherWatch
+from matatee_core import calib_file
+from matatee_core import config as core_config
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
 
 from .control_loop import LOOP_PARAMETERS, CommandStatus, ControlLoop, loop_config, reason_kind
 
-STATUS_NAMES = {ProbeState.STATUS_INITIALIZING: 'INITIALIZING', ProbeState.STATUS_TRACKING: 'TRACKING',
-                ProbeState.STATUS_LOST: 'LOST', ProbeState.STATUS_DEGRADED: 'DEGRADED'}
+STATUS_NAMES = {
+    ProbeState.STATUS_INITIALIZING: 'INITIALIZING',
+    ProbeState.STATUS_TRACKING: 'TRACKING',
+    ProbeState.STATUS_LOST: 'LOST',
+    ProbeState.STATUS_DEGRADED: 'DEGRADED',
+}
 # DiagnosticStatus levels as ints (make_status wants ints).
 OK, WARN, ERROR = 0, 1, 2
-_MSG_STATUS = {CommandStatus.OK: ActuatorCommand.STATUS_OK,
-               CommandStatus.LIMITED: ActuatorCommand.STATUS_LIMITED,
-               CommandStatus.INFEASIBLE: ActuatorCommand.STATUS_INFEASIBLE,
-               CommandStatus.HOLD: ActuatorCommand.STATUS_HOLD,
-               CommandStatus.ESTOP: ActuatorCommand.STATUS_ESTOP}
+_MSG_STATUS = {
+    CommandStatus.OK: ActuatorCommand.STATUS_OK,
+    CommandStatus.LIMITED: ActuatorCommand.STATUS_LIMITED,
+    CommandStatus.INFEASIBLE: ActuatorCommand.STATUS_INFEASIBLE,
+    CommandStatus.HOLD: ActuatorCommand.STATUS_HOLD,
+    CommandStatus.ESTOP: ActuatorCommand.STATUS_ESTOP,
+}
 
 
 class ControllerNode(Node):
@@ -51,25 +59,67 @@ class ControllerNode(Node):
         super().__init__('controller_node')
         p = Parameters(self)
         ro = {'read_only': True}
-        p.declare('rig_file', '', 'rig description (magnets, W, probe workspace, probe mass, '
-                  'gravity); empty = config/rig.yaml', **ro)
-        p.declare('calibration_file', '', 'rig calibration (matatee calibrate): the actuator remanence '
-                  'and capsule moment of eq. 20; empty = the rig.yaml design values', **ro)
+        p.declare(
+            'rig_file',
+            '',
+            'rig description (magnets, W, probe workspace, probe mass, '
+            'gravity); empty = config/rig.yaml',
+            **ro,
+        )
+        p.declare(
+            'calibration_file',
+            '',
+            'rig calibration (matatee calibrate): the actuator remanence '
+            'and capsule moment of eq. 20; empty = the rig.yaml design values',
+            **ro,
+        )
         # safety, PD law (eq. 19), solver (eq. 20), loop: declared from the core config dataclasses
         for cls, prefix in LOOP_PARAMETERS:
             declare_from(p, cls, prefix)
-        p.declare('state_age_from', 'header', 'age of a probe state from its header stamp (the '
-                  'array sample) or from its receipt time', choices=('header', 'receipt'), **ro)
+        p.declare(
+            'state_age_from',
+            'header',
+            'age of a probe state from its header stamp (the '
+            'array sample) or from its receipt time',
+            choices=('header', 'receipt'),
+            **ro,
+        )
         # node
-        p.declare('safety_rate', 100.0, 'Hz, steady timer that re-checks the safety rules when no input '
-                  'arrives (one control period at 100 Hz)', lo=1.0, hi=1000.0, **ro)
-        p.declare('graph_check_period', 0.2, 's between checks of the graph for a second publisher on '
-                  '/actuator/pose or /actuator/command', lo=0.01, hi=10.0, **ro)
-        p.declare('transition_log_period', 5.0, 's: after a mode transition is logged, further ones are '
-                  'summarized at most once per this period (all are counted on /diagnostics)',
-                  lo=0.0, hi=3600.0, **ro)
-        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports (and at once on every '
-                  'transition)', lo=0.05, hi=60.0, **ro)
+        p.declare(
+            'safety_rate',
+            100.0,
+            'Hz, steady timer that re-checks the safety rules when no input '
+            'arrives (one control period at 100 Hz)',
+            lo=1.0,
+            hi=1000.0,
+            **ro,
+        )
+        p.declare(
+            'graph_check_period',
+            0.2,
+            's between checks of the graph for a second publisher on '
+            '/actuator/pose or /actuator/command',
+            lo=0.01,
+            hi=10.0,
+            **ro,
+        )
+        p.declare(
+            'transition_log_period',
+            5.0,
+            's: after a mode transition is logged, further ones are '
+            'summarized at most once per this period (all are counted on /diagnostics)',
+            lo=0.0,
+            hi=3600.0,
+            **ro,
+        )
+        p.declare(
+            'diagnostics_period',
+            1.0,
+            's between /diagnostics reports (and at once on every transition)',
+            lo=0.05,
+            hi=60.0,
+            **ro,
+        )
         self.p = p
         if p.max_dt < p.nominal_dt:
             raise ParameterError(f'max_dt = {p.max_dt} s is below nominal_dt = {p.nominal_dt} s')
@@ -89,55 +139,82 @@ class ControllerNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.period, self._on_timer, clock=steady)
         self._throttle = diagnostics.Throttle(2.0)
-        self.counts = {k: 0 for k in ('states', 'states_rejected', 'targets', 'targets_rejected',
-                                      'targets_refused', 'poses', 'poses_rejected', 'estop_true',
-                                      'estop_false_ignored', 'commands', 'cycle_errors', 'clock_jumps_back',
-                                      'inputs_before_clock')}
-        self.transition_counts = Counter()       # 'HOLD' -> transitions into HOLD, ...
-        self.transition_reasons = Counter()      # reason kind of each transition into HOLD or ESTOP
+        self.counts = {
+            k: 0
+            for k in (
+                'states',
+                'states_rejected',
+                'targets',
+                'targets_rejected',
+                'targets_refused',
+                'poses',
+                'poses_rejected',
+                'estop_true',
+                'estop_false_ignored',
+                'commands',
+                'cycle_errors',
+                'clock_jumps_back',
+                'inputs_before_clock',
+            )
+        }
+        self.transition_counts = Counter()  # 'HOLD' -> transitions into HOLD, ...
+        self.transition_reasons = Counter()  # reason kind of each transition into HOLD or ESTOP
         self._transition_log = diagnostics.Throttle(p.transition_log_period)
         self._unlogged = 0
         self._last_now = None
         # at most the driver on /actuator/pose, nobody else on /actuator/command
-        self.publisher_watch = PublisherWatch(self, {topics.ACTUATOR_POSE: 1, topics.ACTUATOR_COMMAND: 0},
-                                         on_change=self._on_publishers, period=p.graph_check_period)
+        self.publisher_watch = PublisherWatch(
+            self,
+            {topics.ACTUATOR_POSE: 1, topics.ACTUATOR_COMMAND: 0},
+            on_change=self._on_publishers,
+            period=p.graph_check_period,
+        )
         self._rejected_at_report = 0
         self.last_error = ''
         self.last_transition = 'none'
         self._reason_kinds = ()
         self._t_state = self._t_target = self._t_pose = None
-        self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._collect, p.diagnostics_period)
+        self.diagnostics = diagnostics.DiagnosticsPublisher(
+            self, self._collect, p.diagnostics_period
+        )
         self.get_logger().info(
             f'controller: W {rig.actuator_workspace.lo.tolist()}..{rig.actuator_workspace.hi.tolist()} m, '
             f'probe workspace {rig.probe_workspace.lo.tolist()}..{rig.probe_workspace.hi.tolist()} m, '
             f'|m_c| {rig.capsule.moment:.3g} A m^2, |m_a| {rig.actuator.moment:.4g} A m^2; '
             f'state_timeout {p.state_timeout:g} s, target_timeout {p.target_timeout:g} s; holding '
-            'until a state, a target and an actuator pose arrive')
+            'until a state, a target and an actuator pose arrive'
+        )
 
     # ------------------------------------------------------------------ helpers
-
 
     def _magnet_moments(self, path):
         """(capsule, actuator) moment magnitudes, A m^2: calibrated when a file is given."""
         if not path:
-            self.get_logger().info('calibration: none, rig.yaml design values '
-                                   f'(|m_c| {self.rig.capsule.moment:.4g}, |m_a| {self.rig.actuator.moment:.4g} A m^2)')
+            self.get_logger().info(
+                'calibration: none, rig.yaml design values '
+                f'(|m_c| {self.rig.capsule.moment:.4g}, |m_a| {self.rig.actuator.moment:.4g} A m^2)'
+            )
             return self.rig.capsule.moment, self.rig.actuator.moment
         cal_path = calib_file.calibration_path(path)
         cal = calib_file.load_calibration(cal_path, self.rig)
         m_c = float(cal.capsule_moment)
         m_a = calib_file.actuator_moment(cal, self.rig.actuator.volume)
-        self.get_logger().info(f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
-                               f'|m_c| {m_c:.4g}, |m_a| {m_a:.4g} A m^2')
+        self.get_logger().info(
+            f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
+            f'|m_c| {m_c:.4g}, |m_a| {m_a:.4g} A m^2'
+        )
         return m_c, m_a
+
     def _now(self) -> float:
         """The node clock (s); a jump back (a sim restarted, a bag replayed again) resets every
         time state of the loop, once, and holds until fresh inputs arrive."""
         now = self.get_clock().now().nanoseconds * 1e-9
         if self._last_now is not None and now < self._last_now - 1e-3:
             self.counts['clock_jumps_back'] += 1
-            self.get_logger().warning(f'clock jumped back {self._last_now - now:.3f} s: time state reset, '
-                                      'holding until fresh inputs arrive')
+            self.get_logger().warning(
+                f'clock jumped back {self._last_now - now:.3f} s: time state reset, '
+                'holding until fresh inputs arrive'
+            )
             self.loop.reset_time()
             self._t_state = self._t_target = self._t_pose = None
         self._last_now = now
@@ -152,10 +229,21 @@ class ControllerNode(Node):
     def _publish(self, cmd):
         if cmd is not None:
             msg = conversions.command_msg(
-                cmd.t, cmd.p_a, cmd.m_a, cmd.f_d, cmd.tau_d, cmd.f_pred, cmd.tau_pred,
-                _MSG_STATUS[cmd.status], cmd.message, cost=cmd.cost,
-                iterations=min(cmd.iterations, 65535), solve_time=cmd.solve_time,
-                solve_cpu_time=cmd.cpu_time, state_stamp=cmd.state_stamp)
+                cmd.t,
+                cmd.p_a,
+                cmd.m_a,
+                cmd.f_d,
+                cmd.tau_d,
+                cmd.f_pred,
+                cmd.tau_pred,
+                _MSG_STATUS[cmd.status],
+                cmd.message,
+                cost=cmd.cost,
+                iterations=min(cmd.iterations, 65535),
+                solve_time=cmd.solve_time,
+                solve_cpu_time=cmd.cpu_time,
+                state_stamp=cmd.state_stamp,
+            )
             self.pub.publish(msg)
             self.counts['commands'] += 1
         self._report_transitions()
@@ -173,7 +261,9 @@ class ControllerNode(Node):
         kinds = tuple(reason_kind(r) for r in self.loop.reasons)
         if kinds != self._reason_kinds:
             if not changed and kinds:
-                self.get_logger().info(f'{self.loop.mode}: reasons now {"; ".join(self.loop.reasons)}')
+                self.get_logger().info(
+                    f'{self.loop.mode}: reasons now {"; ".join(self.loop.reasons)}'
+                )
             self._reason_kinds = kinds
             changed = True
         if changed:
@@ -186,7 +276,9 @@ class ControllerNode(Node):
             self._unlogged += 1
             return
         if self._unlogged:
-            text += f' ({self._unlogged} more transitions since the last one logged; see /diagnostics)'
+            text += (
+                f' ({self._unlogged} more transitions since the last one logged; see /diagnostics)'
+            )
             self._unlogged = 0
         # one call site per severity: rclpy refuses a call site whose severity changes
         if tr.to_mode == 'ACTIVE':
@@ -204,10 +296,14 @@ class ControllerNode(Node):
             return
         try:
             if msg.header.frame_id not in ('', topics.WORLD_FRAME):
-                raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
-                                               f'{topics.WORLD_FRAME!r}')
+                raise conversions.MessageError(
+                    f'frame_id {msg.header.frame_id!r}, expected {topics.WORLD_FRAME!r}'
+                )
             t, p_c, _, status, _ = conversions.probe_state_to_numpy(msg)
-            valid = bool(msg.valid) and status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
+            valid = bool(msg.valid) and status in (
+                ProbeState.STATUS_TRACKING,
+                ProbeState.STATUS_DEGRADED,
+            )
             if valid:
                 m_c = conversions.unit3(msg.magnet_axis, 'probe magnet_axis')
             else:
@@ -220,7 +316,9 @@ class ControllerNode(Node):
         name = STATUS_NAMES.get(status, f'UNKNOWN_{status}')
         stamp = t if self.p.state_age_from == 'header' else now
         try:
-            cmd = self.loop.on_state(now, stamp, p_c, m_c, name, valid=valid, reason=msg.status_message)
+            cmd = self.loop.on_state(
+                now, stamp, p_c, m_c, name, valid=valid, reason=msg.status_message
+            )
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # never die in a cycle: hold, say why, keep running
             self.counts['cycle_errors'] += 1
@@ -236,8 +334,9 @@ class ControllerNode(Node):
             return
         try:
             if msg.header.frame_id not in ('', topics.WORLD_FRAME):
-                raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
-                                               f'{topics.WORLD_FRAME!r}')
+                raise conversions.MessageError(
+                    f'frame_id {msg.header.frame_id!r}, expected {topics.WORLD_FRAME!r}'
+                )
             _, p_d, m_d, _ = conversions.target_to_numpy(msg)
         except conversions.MessageError as exc:
             return self._reject('target', exc)
@@ -257,11 +356,14 @@ class ControllerNode(Node):
             return
         try:
             if msg.header.frame_id not in ('', topics.WORLD_FRAME):
-                raise conversions.MessageError(f'frame_id {msg.header.frame_id!r}, expected '
-                                               f'{topics.WORLD_FRAME!r}')
+                raise conversions.MessageError(
+                    f'frame_id {msg.header.frame_id!r}, expected {topics.WORLD_FRAME!r}'
+                )
             p_a, R_a = conversions.pose_to_numpy(msg.pose, 'actuator pose')
             stamp = conversions.stamp_to_sec(msg.header.stamp)
-            why = self.loop.on_actuator_pose(now, p_a, R_a[:, 2], stamp=stamp if stamp > 0.0 else now)
+            why = self.loop.on_actuator_pose(
+                now, p_a, R_a[:, 2], stamp=stamp if stamp > 0.0 else now
+            )
             if why:
                 raise conversions.MessageError(why)
         except (conversions.MessageError, ValueError) as exc:
@@ -289,8 +391,10 @@ class ControllerNode(Node):
         excess = self.publisher_watch.excess()
         for topic in self.publisher_watch.others:
             names = excess.get(topic)
-            self.loop.set_condition(f'publishers {topic}',
-                                    f'second_publisher: {topic} from {", ".join(names)}' if names else None)
+            self.loop.set_condition(
+                f'publishers {topic}',
+                f'second_publisher: {topic} from {", ".join(names)}' if names else None,
+            )
         self._check(self._now())
 
     def _on_estop(self, msg):
@@ -303,9 +407,15 @@ class ControllerNode(Node):
             # release a stop. Releasing takes the service (an explicit request with a reason).
             self.counts['estop_false_ignored'] += 1
             if self._throttle('estop false'):
-                state = 'the e-stop stays engaged' if self.loop.supervisor.estopped else 'no e-stop engaged'
-                self.get_logger().warning(f'{topics.ESTOP} false ignored ({state}): a false never releases; '
-                                          f'release with the {topics.SET_ESTOP} service')
+                state = (
+                    'the e-stop stays engaged'
+                    if self.loop.supervisor.estopped
+                    else 'no e-stop engaged'
+                )
+                self.get_logger().warning(
+                    f'{topics.ESTOP} false ignored ({state}): a false never releases; '
+                    f'release with the {topics.SET_ESTOP} service'
+                )
 
     def _on_set_estop(self, request, response):
         now = self._now()
@@ -316,13 +426,16 @@ class ControllerNode(Node):
             response.message = f'ESTOP engaged: {reason}'
         else:
             was = self.loop.supervisor.estopped
-            self.get_logger().warning(f'e-stop release requested ({request.reason or "no reason given"})')
+            self.get_logger().warning(
+                f'e-stop release requested ({request.reason or "no reason given"})'
+            )
             self._publish(self.loop.release(now))
             response.success = True
             state = 'released' if was else 'was not engaged'
             # the mode the loop is in now: HOLD until the next probe state (or a hold reason)
-            response.message = (f'ESTOP {state}; now {self.loop.mode}'
-                                + (f': {"; ".join(self.loop.reasons)}' if self.loop.reasons else ''))
+            response.message = f'ESTOP {state}; now {self.loop.mode}' + (
+                f': {"; ".join(self.loop.reasons)}' if self.loop.reasons else ''
+            )
         return response
 
     def _on_timer(self):
@@ -335,56 +448,88 @@ class ControllerNode(Node):
         loop = self.loop
         now = self._now()
         sup = loop.supervisor
-        hold = None if loop.last_output is None or not loop.last_output.holding else loop.last_output
+        hold = (
+            None if loop.last_output is None or not loop.last_output.holding else loop.last_output
+        )
         safety_values = dict(
-            mode=loop.mode, reasons='; '.join(loop.reasons) or 'none', supervisor_state=sup.state.value,
-            estop=sup.estopped, last_transition=self.last_transition,
+            mode=loop.mode,
+            reasons='; '.join(loop.reasons) or 'none',
+            supervisor_state=sup.state.value,
+            estop=sup.estopped,
+            last_transition=self.last_transition,
             transitions=sum(self.transition_counts.values()),
-            **{f'transitions_to_{k.lower()}': self.transition_counts[k] for k in ('ACTIVE', 'HOLD', 'ESTOP')},
+            **{
+                f'transitions_to_{k.lower()}': self.transition_counts[k]
+                for k in ('ACTIVE', 'HOLD', 'ESTOP')
+            },
             **{f'holds_{k}': n for k, n in sorted(self.transition_reasons.items())},
             refused_targets=sup.refused_targets,
             last_refusal=sup.last_refusal[1] if sup.last_refusal else 'none',
-            hold_pose=(np.round(hold.p_a, 4).tolist() if hold is not None else 'none'))
+            hold_pose=(np.round(hold.p_a, 4).tolist() if hold is not None else 'none'),
+        )
         level = {'ACTIVE': OK, 'HOLD': WARN, 'ESTOP': ERROR}[loop.mode]
         message = loop.mode if not loop.reasons else f'{loop.mode}: {"; ".join(loop.reasons)}'
         p50, p99 = loop.solve_time_percentiles()
         c50, c99 = loop.solve_time_percentiles(cpu=True)
         solver_values = {f'solver_{k}': v for k, v in loop.solver_counts.items()}
         solver_values.update({f'commands_{k}': v for k, v in loop.output_counts.items()})
-        solver_values.update(solve_time_p50_ms=1e3 * p50, solve_time_p99_ms=1e3 * p99,
-                             solve_cpu_p50_ms=1e3 * c50, solve_cpu_p99_ms=1e3 * c99,
-                             last_status=(CommandStatus(loop.last_output.status).name
-                                          if loop.last_output else 'none'),
-                             last_message=(loop.last_output.message if loop.last_output else ''),
-                             last_cost=(loop.last_output.cost if loop.last_output else 0.0),
-                             integral_force_N=np.round(loop.integral.force, 5).tolist())
+        solver_values.update(
+            solve_time_p50_ms=1e3 * p50,
+            solve_time_p99_ms=1e3 * p99,
+            solve_cpu_p50_ms=1e3 * c50,
+            solve_cpu_p99_ms=1e3 * c99,
+            last_status=(
+                CommandStatus(loop.last_output.status).name if loop.last_output else 'none'
+            ),
+            last_message=(loop.last_output.message if loop.last_output else ''),
+            last_cost=(loop.last_output.cost if loop.last_output else 0.0),
+            integral_force_N=np.round(loop.integral.force, 5).tolist(),
+        )
         last = loop.last_output
         saturated = loop.integral.saturated_axes()
         if last is not None and last.status == CommandStatus.INFEASIBLE:
             solver = (WARN, 'desired wrench not reachable inside W: best feasible pose')
         elif saturated:
             # a persistent force the integral cannot carry: mass, tether or magnet model off
-            solver = (WARN, f'integral force at its limit on {"".join(saturated)}: a steady force the '
-                            'model misses (probe mass, tether, magnet calibration?)')
-        elif loop.solver_counts['FAILED'] and 'solver_failed' in (reason_kind(r) for r in loop.reasons):
+            solver = (
+                WARN,
+                f'integral force at its limit on {"".join(saturated)}: a steady force the '
+                'model misses (probe mass, tether, magnet calibration?)',
+            )
+        elif loop.solver_counts['FAILED'] and 'solver_failed' in (
+            reason_kind(r) for r in loop.reasons
+        ):
             solver = (ERROR, f'solver failed: {loop.last_solver_message}')
         else:
             solver = (OK, f'p99 {1e3 * p99:.2f} ms' if math.isfinite(p99) else 'no solve yet')
 
         def age(t):
             return 'never' if t is None else now - t
-        rejected = sum(self.counts[k] for k in ('states_rejected', 'targets_rejected', 'poses_rejected'))
-        input_values = dict(self.counts, state_age=age(self._t_state), target_age=age(self._t_target),
-                            actuator_pose_age=age(self._t_pose), last_error=self.last_error or 'none')
+
+        rejected = sum(
+            self.counts[k] for k in ('states_rejected', 'targets_rejected', 'poses_rejected')
+        )
+        input_values = dict(
+            self.counts,
+            state_age=age(self._t_state),
+            target_age=age(self._t_target),
+            actuator_pose_age=age(self._t_pose),
+            last_error=self.last_error or 'none',
+        )
         if rejected > self._rejected_at_report:
-            inputs = (WARN, f'{rejected - self._rejected_at_report} malformed message(s) since the last report')
+            inputs = (
+                WARN,
+                f'{rejected - self._rejected_at_report} malformed message(s) since the last report',
+            )
         else:
             inputs = (OK, 'inputs well-formed')
         self._rejected_at_report = rejected
-        return [diagnostics.make_status(f'{name}: safety', level, message, safety_values),
-                diagnostics.make_status(f'{name}: solver', solver[0], solver[1], solver_values),
-                diagnostics.make_status(f'{name}: inputs', inputs[0], inputs[1], input_values),
-                self.publisher_watch.status()]
+        return [
+            diagnostics.make_status(f'{name}: safety', level, message, safety_values),
+            diagnostics.make_status(f'{name}: solver', solver[0], solver[1], solver_values),
+            diagnostics.make_status(f'{name}: inputs', inputs[0], inputs[1], input_values),
+            self.publisher_watch.status(),
+        ]
 
 
 def main(args=None):

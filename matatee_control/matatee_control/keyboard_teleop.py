@@ -9,6 +9,7 @@ and its auto-repeat keeps it alive), then a neutral sample with the deadman rele
 Joy is published at `rate` all the time, so teleop_node can tell a quiet keyboard from a dead
 one. Space releases at once; q (or Ctrl-C) quits after a last neutral sample.
 """
+
 from __future__ import annotations
 
 import os
@@ -37,15 +38,21 @@ KEY_MAP = """MA-TEE keyboard teleop (publishes sensor_msgs/Joy on {topic})
   space   stop now          q   quit
 Keep a key pressed to keep moving; {timeout:g} s after the last key the deadman is released."""
 
-_NAMES = {'w': 'advance', 's': 'withdraw', 'a': 'turn left', 'd': 'turn right', 'r': 'retroflex',
-          'f': 'anteflex'}
+_NAMES = {
+    'w': 'advance',
+    's': 'withdraw',
+    'a': 'turn left',
+    'd': 'turn right',
+    'r': 'retroflex',
+    'f': 'anteflex',
+}
 
 
 def set_raw(fd):
     """Characters one at a time, no echo; signals (Ctrl-C) kept. Returns the old attributes."""
     old = termios.tcgetattr(fd)
     new = termios.tcgetattr(fd)
-    new[3] &= ~(termios.ICANON | termios.ECHO)       # lflag
+    new[3] &= ~(termios.ICANON | termios.ECHO)  # lflag
     new[6][termios.VMIN] = 0
     new[6][termios.VTIME] = 0
     termios.tcsetattr(fd, termios.TCSANOW, new)
@@ -58,8 +65,14 @@ class KeyboardTeleop(Node):
         p = Parameters(self)
         declare_mapping(p)
         p.declare('rate', 20.0, 'Hz, Joy publishing rate', lo=1.0, hi=1000.0, read_only=True)
-        p.declare('key_timeout', 0.6, 's a key press is held (longer than the terminal\'s '
-                  'auto-repeat delay)', lo=0.01, hi=10.0, read_only=True)
+        p.declare(
+            'key_timeout',
+            0.6,
+            's a key press is held (longer than the terminal\'s auto-repeat delay)',
+            lo=0.01,
+            hi=10.0,
+            read_only=True,
+        )
         self.p = p
         self.cfg = mapping_config(p)
         self.fd = fd
@@ -80,7 +93,7 @@ class KeyboardTeleop(Node):
         keys = ''
         while select.select([self.fd], [], [], 0.0)[0]:
             data = os.read(self.fd, 64)
-            if not data:         # end of input: the terminal is gone
+            if not data:  # end of input: the terminal is gone
                 self.done = True
                 break
             keys += data.decode('utf-8', errors='ignore')
@@ -123,6 +136,7 @@ def main(args=None):
         print('keyboard_teleop: stdin is not a terminal (run it in a terminal)', file=sys.stderr)
         return 2
     import signal
+
     fd = sys.stdin.fileno()
     old = termios.tcgetattr(fd)
     rclpy.init(args=args)
@@ -144,7 +158,7 @@ def main(args=None):
         termios.tcsetattr(fd, termios.TCSADRAIN, old)
         if node is not None:
             if rclpy.ok():
-                node.publish(node.neutral)   # release the deadman now, not after joy_timeout
+                node.publish(node.neutral)  # release the deadman now, not after joy_timeout
                 # ... and see it delivered: a writer destroyed at once can lose its last sample
                 node.pub.wait_for_all_acked(Duration(seconds=1.0))
             node.destroy_node()

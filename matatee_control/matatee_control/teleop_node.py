@@ -10,6 +10,7 @@ older than joy_timeout, the target stops moving (the last one is kept) and, unle
 publish_when_disabled, nothing is published: the controller's target then goes stale and
 the actuator holds, as teleop_twist_joy stops the robot when the deadman is let go.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -45,37 +46,73 @@ class TeleopNode(Node):
         super().__init__('teleop_node')
         p = Parameters(self)
         ro = {'read_only': True}
-        declare_from(p, TeleopConfig)      # the Joy layout, scales and limits
-        p.declare('rate', 50.0, 'Hz, integration and publishing rate of the target', lo=1.0, hi=1000.0, **ro)
-        p.declare('publish_when_disabled', False, 'keep publishing the held target while the deadman '
-                  'is released or Joy is stale (false: publish only while enabled)', **ro)
-        p.declare('state_timeout', 0.5, 's, the probe state used for the initial target must be '
-                  'younger than this', lo=0.001, hi=60.0, **ro)
-        p.declare('clamp_to_workspace', True, 'keep the target position inside the probe workspace '
-                  '(rig.yaml probe_workspace), so the controller does not refuse it', **ro)
-        p.declare('rig_file', '', 'rig description (probe workspace); empty = config/rig.yaml', **ro)
-        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
+        declare_from(p, TeleopConfig)  # the Joy layout, scales and limits
+        p.declare(
+            'rate',
+            50.0,
+            'Hz, integration and publishing rate of the target',
+            lo=1.0,
+            hi=1000.0,
+            **ro,
+        )
+        p.declare(
+            'publish_when_disabled',
+            False,
+            'keep publishing the held target while the deadman '
+            'is released or Joy is stale (false: publish only while enabled)',
+            **ro,
+        )
+        p.declare(
+            'state_timeout',
+            0.5,
+            's, the probe state used for the initial target must be younger than this',
+            lo=0.001,
+            hi=60.0,
+            **ro,
+        )
+        p.declare(
+            'clamp_to_workspace',
+            True,
+            'keep the target position inside the probe workspace '
+            '(rig.yaml probe_workspace), so the controller does not refuse it',
+            **ro,
+        )
+        p.declare(
+            'rig_file', '', 'rig description (probe workspace); empty = config/rig.yaml', **ro
+        )
+        p.declare(
+            'diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro
+        )
         self.p = p
         self.cfg = config_from(p, TeleopConfig)
         rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         self.lo, self.hi = rig.probe_workspace.lo, rig.probe_workspace.hi
         self.integrator = TeleopIntegrator(self.cfg)
-        self.target = None         # (p_d, m_d, x_d)
-        self.state = None          # (t_received, p_c, m_c, x_c, status)
+        self.target = None  # (p_d, m_d, x_d)
+        self.state = None  # (t_received, p_c, m_c, x_c, status)
         self.reason = 'no_joy'
-        self.counts = {'joy': 0, 'joy_rejected': 0, 'states': 0, 'states_rejected': 0, 'states_not_valid': 0,
-                       'published': 0}
+        self.counts = {
+            'joy': 0,
+            'joy_rejected': 0,
+            'states': 0,
+            'states_rejected': 0,
+            'states_not_valid': 0,
+            'published': 0,
+        }
         self.last_error = ''
         self._throttle = diagnostics.Throttle(2.0)
         self.pub = self.create_publisher(ProbeTarget, topics.PROBE_TARGET, qos.STATE)
         self.create_subscription(Joy, topics.JOY, self._on_joy, qos.SENSOR)
         self.create_subscription(ProbeState, topics.PROBE_STATE, self._on_state, qos.STATE)
         self.create_timer(1.0 / p.rate, self._on_timer)
-        self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._collect, p.diagnostics_period)
+        self.diagnostics = diagnostics.DiagnosticsPublisher(
+            self, self._collect, p.diagnostics_period
+        )
         self.get_logger().info(
             f'teleop: deadman button {p.enable_button}, turbo {p.enable_turbo_button}; axes advance '
             f'{p.axis_advance}, turn {p.axis_turn}, flex {p.axis_flex}; scales {p.scale_advance:g} m/s, '
-            f'{p.scale_turn:g} rad/s, {p.scale_flex:g} rad/s')
+            f'{p.scale_turn:g} rad/s, {p.scale_flex:g} rad/s'
+        )
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
@@ -138,8 +175,10 @@ class TeleopNode(Node):
                 return
             # the integrator's first update has dt = 0: the target starts exactly here
             self.target = target
-            self.get_logger().info(f'teleop started at the probe pose p = '
-                                   f'{np.round(target[0], 4).tolist()} m, m = {np.round(target[1], 3).tolist()}')
+            self.get_logger().info(
+                f'teleop started at the probe pose p = '
+                f'{np.round(target[0], 4).tolist()} m, m = {np.round(target[1], 3).tolist()}'
+            )
         try:
             out = self.integrator.update(now, *self.target)
         except ValueError as exc:
@@ -147,13 +186,20 @@ class TeleopNode(Node):
         self.reason = out.reason
         self.target = (self._clamp(out.p_d), out.m_d, out.x_d)
         if out.reason in ('moving', 'idle') or self.p.publish_when_disabled:
-            self.pub.publish(conversions.target_msg(now, self.target[0], self.target[1],
-                                                    heading=self.target[2], source='teleop'))
+            self.pub.publish(
+                conversions.target_msg(
+                    now, self.target[0], self.target[1], heading=self.target[2], source='teleop'
+                )
+            )
             self.counts['published'] += 1
 
     def _collect(self):
-        values = dict(self.counts, reason=self.reason, last_error=self.last_error or 'none',
-                      target=('none' if self.target is None else np.round(self.target[0], 4).tolist()))
+        values = dict(
+            self.counts,
+            reason=self.reason,
+            last_error=self.last_error or 'none',
+            target=('none' if self.target is None else np.round(self.target[0], 4).tolist()),
+        )
         enabled = self.reason in ('moving', 'idle')
         level = OK if self.reason not in ('joy_stale',) else WARN
         message = ('enabled: ' if enabled else 'holding: ') + self.reason

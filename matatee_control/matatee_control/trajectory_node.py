@@ -16,6 +16,7 @@ target is published, so the controller can bring the probe there) -> running (pr
 every 10 %) -> holding the final target for hold_at_end -> done: publishing stops; with
 exit_on_end the node exits with status 0, for a bringup script to notice.
 """
+
 from __future__ import annotations
 
 import math
@@ -25,8 +26,14 @@ import rclpy
 from rclpy.node import Node
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import (ParameterError, Parameters, config_file, finite_vector, read_file,
-                                   run_node)
+from matatee_common.params import (
+    ParameterError,
+    Parameters,
+    config_file,
+    finite_vector,
+    read_file,
+    run_node,
+)
 from matatee_core import config as core_config
 from matatee_core.ctl_trajectory import CentrelinePath, LinePath, RotationPath, crop_centreline
 from matatee_msgs.msg import ProbeState, ProbeTarget
@@ -40,6 +47,7 @@ USABLE_STATUS = (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)
 def resolve_config_path(path: str):
     """A path from a parameter: absolute as is, relative against the config directory."""
     from pathlib import Path
+
     p = Path(path).expanduser()
     return p if p.is_absolute() else core_config.default_config_dir() / p
 
@@ -49,46 +57,124 @@ class TrajectoryNode(Node):
         super().__init__('trajectory_node')
         p = Parameters(self)
         ro = {'read_only': True}
-        p.declare('path', 'line', 'line | centreline | rotation', choices=('line', 'centreline', 'rotation'), **ro)
-        p.declare('line_start', [-0.12, 0.0, 0.10], 'm, {W}: start of the line',
-                  check=finite_vector('line_start', 3), **ro)
-        p.declare('line_end', [0.08, 0.0, 0.10], 'm, {W}: end of the line',
-                  check=finite_vector('line_end', 3), **ro)
-        p.declare('magnet_axis', [0.0, 0.0, -1.0], 'unit, {W}: target magnet axis of the line',
-                  check=finite_vector('magnet_axis', 3), **ro)
+        p.declare(
+            'path',
+            'line',
+            'line | centreline | rotation',
+            choices=('line', 'centreline', 'rotation'),
+            **ro,
+        )
+        p.declare(
+            'line_start',
+            [-0.12, 0.0, 0.10],
+            'm, {W}: start of the line',
+            check=finite_vector('line_start', 3),
+            **ro,
+        )
+        p.declare(
+            'line_end',
+            [0.08, 0.0, 0.10],
+            'm, {W}: end of the line',
+            check=finite_vector('line_end', 3),
+            **ro,
+        )
+        p.declare(
+            'magnet_axis',
+            [0.0, 0.0, -1.0],
+            'unit, {W}: target magnet axis of the line',
+            check=finite_vector('magnet_axis', 3),
+            **ro,
+        )
         p.declare('speed', 0.01, 'm/s along the line or the centreline', lo=1e-5, hi=0.5, **ro)
-        p.declare('centreline_file', 'esophagus_centreline.csv', 'CSV of x, y, z points in order; '
-                  'relative paths against the config directory', **ro)
-        p.declare('centreline_s_start', 0.0, 'm of arc length where the path starts on the centreline',
-                  lo=0.0, hi=10.0, **ro)
-        p.declare('centreline_s_end', -1.0, 'm of arc length where it ends; -1 = the end of the centreline',
-                  lo=-1.0, hi=10.0, **ro)
-        p.declare('centreline_scale', 1.0, 'factor from the file\'s unit to m (1e-3 for mm)',
-                  lo=1e-9, hi=1e3, **ro)
-        p.declare('centreline_smoothing', 0.0, 'B-spline smoothing s of splprep (m^2); 0 = '
-                  'interpolate the points', lo=0.0, hi=1.0, **ro)
-        p.declare('rotation_axis', 'x', "x (turn about the probe x axis) | y (ante/retroflex about y)",
-                  choices=('x', 'y'), **ro)
-        p.declare('rotation_angle', math.radians(15.0), 'rad, signed (right hand about the axis)',
-                  lo=-2.0 * math.pi, hi=2.0 * math.pi, **ro)
+        p.declare(
+            'centreline_file',
+            'esophagus_centreline.csv',
+            'CSV of x, y, z points in order; relative paths against the config directory',
+            **ro,
+        )
+        p.declare(
+            'centreline_s_start',
+            0.0,
+            'm of arc length where the path starts on the centreline',
+            lo=0.0,
+            hi=10.0,
+            **ro,
+        )
+        p.declare(
+            'centreline_s_end',
+            -1.0,
+            'm of arc length where it ends; -1 = the end of the centreline',
+            lo=-1.0,
+            hi=10.0,
+            **ro,
+        )
+        p.declare(
+            'centreline_scale',
+            1.0,
+            'factor from the file\'s unit to m (1e-3 for mm)',
+            lo=1e-9,
+            hi=1e3,
+            **ro,
+        )
+        p.declare(
+            'centreline_smoothing',
+            0.0,
+            'B-spline smoothing s of splprep (m^2); 0 = interpolate the points',
+            lo=0.0,
+            hi=1.0,
+            **ro,
+        )
+        p.declare(
+            'rotation_axis',
+            'x',
+            "x (turn about the probe x axis) | y (ante/retroflex about y)",
+            choices=('x', 'y'),
+            **ro,
+        )
+        p.declare(
+            'rotation_angle',
+            math.radians(15.0),
+            'rad, signed (right hand about the axis)',
+            lo=-2.0 * math.pi,
+            hi=2.0 * math.pi,
+            **ro,
+        )
         p.declare('rotation_rate', math.radians(15.0), 'rad/s', lo=1e-4, hi=10.0, **ro)
-        p.declare('start_delay', 1.0, 's from the start (the probe first TRACKING) to the path\'s '
-                  'motion; the start target is published meanwhile', lo=0.0, hi=3600.0, **ro)
+        p.declare(
+            'start_delay',
+            1.0,
+            's from the start (the probe first TRACKING) to the path\'s '
+            'motion; the start target is published meanwhile',
+            lo=0.0,
+            hi=3600.0,
+            **ro,
+        )
         p.declare('wait_for_tracking', True, 'start only once the probe is TRACKING', **ro)
         p.declare('rate', 50.0, 'Hz, target publishing rate', lo=1.0, hi=1000.0, **ro)
-        p.declare('hold_at_end', 2.0, 's the final target is kept published', lo=0.0, hi=3600.0, **ro)
+        p.declare(
+            'hold_at_end', 2.0, 's the final target is kept published', lo=0.0, hi=3600.0, **ro
+        )
         p.declare('exit_on_end', False, 'exit with status 0 when the path is done', **ro)
-        p.declare('rig_file', '', 'rig description (probe workspace the path must lie in); '
-                  'empty = config/rig.yaml', **ro)
-        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
+        p.declare(
+            'rig_file',
+            '',
+            'rig description (probe workspace the path must lie in); empty = config/rig.yaml',
+            **ro,
+        )
+        p.declare(
+            'diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro
+        )
         self.p = p
         rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         self.workspace = rig.probe_workspace
         self.points = None
         if p.path == 'centreline':
             from matatee_core.ctl_trajectory import load_centreline_csv
+
             path = resolve_config_path(p.centreline_file)
-            self.points = read_file('centreline_file', path, load_centreline_csv, p.centreline_scale)
+            self.points = read_file(
+                'centreline_file', path, load_centreline_csv, p.centreline_scale
+            )
             try:
                 self.points = crop_centreline(self.points, p.centreline_s_start, p.centreline_s_end)
             except ValueError as exc:
@@ -107,10 +193,17 @@ class TrajectoryNode(Node):
         self.create_subscription(ProbeState, topics.PROBE_STATE, self._on_state, qos.STATE)
         self.create_timer(1.0 / p.rate, self._on_timer)
         self._throttle = diagnostics.Throttle(2.0)
-        self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._collect, p.diagnostics_period)
-        self.get_logger().info(f'trajectory: {self._describe()}; '
-                               + ('waiting for the probe to be TRACKING' if self.phase == 'waiting'
-                                  else f'starting in {p.start_delay:g} s'))
+        self.diagnostics = diagnostics.DiagnosticsPublisher(
+            self, self._collect, p.diagnostics_period
+        )
+        self.get_logger().info(
+            f'trajectory: {self._describe()}; '
+            + (
+                'waiting for the probe to be TRACKING'
+                if self.phase == 'waiting'
+                else f'starting in {p.start_delay:g} s'
+            )
+        )
 
     # ------------------------------------------------------------------ paths
 
@@ -120,11 +213,18 @@ class TrajectoryNode(Node):
             return LinePath(p.line_start, p.line_end, p.speed, p.magnet_axis, t0=t0)
         if p.path == 'centreline':
             return CentrelinePath(self.points, p.speed, t0=t0, smoothing=p.centreline_smoothing)
-        if state is None:   # at start: a stand-in pose, to check the angle and rate only
-            state = (None, np.array(self.workspace.lo + self.workspace.hi) / 2, np.array([0.0, 0.0, -1.0]),
-                     np.array([1.0, 0.0, 0.0]), ProbeState.STATUS_TRACKING)
+        if state is None:  # at start: a stand-in pose, to check the angle and rate only
+            state = (
+                None,
+                np.array(self.workspace.lo + self.workspace.hi) / 2,
+                np.array([0.0, 0.0, -1.0]),
+                np.array([1.0, 0.0, 0.0]),
+                ProbeState.STATUS_TRACKING,
+            )
         _, p_c, m_c, x_c, _ = state
-        return RotationPath(p_c, m_c, x_c, p.rotation_axis, p.rotation_angle, p.rotation_rate, t0=t0)
+        return RotationPath(
+            p_c, m_c, x_c, p.rotation_axis, p.rotation_angle, p.rotation_rate, t0=t0
+        )
 
     def _check_workspace(self, path):
         if isinstance(path, RotationPath):
@@ -134,7 +234,8 @@ class TrajectoryNode(Node):
             if not self.workspace.contains(q):
                 raise ParameterError(
                     f'the {self.p.path} path leaves the probe workspace {self.workspace.lo.tolist()}..'
-                    f'{self.workspace.hi.tolist()} m at {np.round(q, 4).tolist()} (t = {t:.2f} s)')
+                    f'{self.workspace.hi.tolist()} m at {np.round(q, 4).tolist()} (t = {t:.2f} s)'
+                )
 
     def _describe(self):
         p = self.p
@@ -142,8 +243,10 @@ class TrajectoryNode(Node):
             return f'line {list(p.line_start)} -> {list(p.line_end)} m at {p.speed:g} m/s'
         if p.path == 'centreline':
             return f'centreline {p.centreline_file} ({len(self.points)} points) at {p.speed:g} m/s'
-        return (f'rotation about probe {p.rotation_axis} by {math.degrees(p.rotation_angle):g} deg at '
-                f'{math.degrees(p.rotation_rate):g} deg/s')
+        return (
+            f'rotation about probe {p.rotation_axis} by {math.degrees(p.rotation_angle):g} deg at '
+            f'{math.degrees(p.rotation_rate):g} deg/s'
+        )
 
     # ------------------------------------------------------------------ callbacks
 
@@ -152,7 +255,7 @@ class TrajectoryNode(Node):
 
     def _on_state(self, msg):
         if not (msg.valid and msg.status in USABLE_STATUS):
-            self.states_ignored += 1   # no estimate in it: nothing to start from, nothing wrong
+            self.states_ignored += 1  # no estimate in it: nothing to start from, nothing wrong
             return
         try:
             _, p_c, R_c, status, _ = conversions.probe_state_to_numpy(msg)
@@ -176,8 +279,10 @@ class TrajectoryNode(Node):
                 self.get_logger().error(f'cannot start the path from the probe pose: {exc}')
             return
         self.phase = 'delay'
-        self.get_logger().info(f'started: {self._describe()}, {self.path.duration:.2f} s after a '
-                               f'{self.p.start_delay:g} s delay')
+        self.get_logger().info(
+            f'started: {self._describe()}, {self.path.duration:.2f} s after a '
+            f'{self.p.start_delay:g} s delay'
+        )
 
     def _on_timer(self):
         now = self._now()
@@ -190,16 +295,22 @@ class TrajectoryNode(Node):
             self.phase = 'running'
         self.progress = tgt.progress
         while self.next_decile <= 10 and tgt.progress >= self.next_decile / 10 - 1e-9:
-            self.get_logger().info(f'progress {10 * self.next_decile} %: p_d = {np.round(tgt.p_d, 4).tolist()} m')
+            self.get_logger().info(
+                f'progress {10 * self.next_decile} %: p_d = {np.round(tgt.p_d, 4).tolist()} m'
+            )
             self.next_decile += 1
         if tgt.done and self.phase == 'running':
             self.phase = 'holding'
             self.t_end = now
-            self.get_logger().info(f'path complete; holding the final target for {self.p.hold_at_end:g} s')
+            self.get_logger().info(
+                f'path complete; holding the final target for {self.p.hold_at_end:g} s'
+            )
         if self.phase == 'holding' and now - self.t_end >= self.p.hold_at_end:
             self.phase = 'done'
             self.diagnostics.report()
-            self.get_logger().info('done: no more targets' + (', exiting' if self.p.exit_on_end else ''))
+            self.get_logger().info(
+                'done: no more targets' + (', exiting' if self.p.exit_on_end else '')
+            )
             if self.p.exit_on_end:
                 rclpy.try_shutdown()
             return
@@ -207,17 +318,36 @@ class TrajectoryNode(Node):
         heading = heading - (heading @ tgt.m_d) * tgt.m_d
         n = float(np.linalg.norm(heading))
         heading = heading / n if n > 1e-6 else None
-        self.pub.publish(conversions.target_msg(now, tgt.p_d, tgt.m_d, heading=heading,
-                                                source=f'trajectory:{self.p.path}', progress=tgt.progress))
+        self.pub.publish(
+            conversions.target_msg(
+                now,
+                tgt.p_d,
+                tgt.m_d,
+                heading=heading,
+                source=f'trajectory:{self.p.path}',
+                progress=tgt.progress,
+            )
+        )
         self.published += 1
 
     def _collect(self):
-        values = dict(path=self.p.path, phase=self.phase, progress=self.progress, published=self.published,
-                      states_ignored=self.states_ignored,
-                      duration=(self.path.duration if self.path is not None else 'not started'))
+        values = dict(
+            path=self.p.path,
+            phase=self.phase,
+            progress=self.progress,
+            published=self.published,
+            states_ignored=self.states_ignored,
+            duration=(self.path.duration if self.path is not None else 'not started'),
+        )
         level = WARN if self.phase == 'waiting' else OK
-        return [diagnostics.make_status(f'{self.get_name()}: trajectory', level,
-                                        f'{self.phase} {100 * self.progress:.0f} %', values)]
+        return [
+            diagnostics.make_status(
+                f'{self.get_name()}: trajectory',
+                level,
+                f'{self.phase} {100 * self.progress:.0f} %',
+                values,
+            )
+        ]
 
 
 def main(args=None):

@@ -1,6 +1,7 @@
 """Shared by the test_control_*.py node tests: a harness node in the test process (its own rclpy
 context on the test's domain) that plays localization, the target source, the arm driver and
 the operator, and records what the node under test publishes."""
+
 from __future__ import annotations
 
 import time
@@ -9,9 +10,8 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
-
 from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Bool
 
 from matatee_common import conversions, qos, testing, topics
@@ -20,7 +20,7 @@ from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
-EPS = 0.002          # s, stamp rounding between the two processes' readings of one clock
+EPS = 0.002  # s, stamp rounding between the two processes' readings of one clock
 DOWN = np.array([0.0, 0.0, -1.0])
 P_C = np.array([0.0, 0.0, 0.10])
 P_D = np.array([0.015, -0.01, 0.10])
@@ -33,7 +33,11 @@ def probe_state_msg(p, R, stamp=None, status=ProbeState.STATUS_TRACKING, valid=N
     """A /probe/state as localization publishes it: pose (p, R) in {W}, stamped now or at stamp;
     valid by default when TRACKING or DEGRADED (docs/validity.md)."""
     msg = ProbeState()
-    msg.valid = (status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED)) if valid is None else valid
+    msg.valid = (
+        (status in (ProbeState.STATUS_TRACKING, ProbeState.STATUS_DEGRADED))
+        if valid is None
+        else valid
+    )
     msg.header.stamp = conversions.sec_to_stamp(time.time() if stamp is None else stamp)
     msg.header.frame_id = topics.WORLD_FRAME
     msg.pose = conversions.numpy_to_pose(p, R)
@@ -66,6 +70,7 @@ class Harness:
     def _store(self, key):
         def callback(msg):
             self.msgs[key].append((time.time(), msg))
+
         return callback
 
     def _on_diag(self, msg):
@@ -89,11 +94,16 @@ class Harness:
 
     def wait_for_peers(self, timeout=20.0) -> bool:
         """Every publisher has a subscriber and every subscription a publisher."""
+
         def ready():
             pubs = all(p.get_subscription_count() > 0 for p in self.pubs.values())
-            subs = all(self.node.count_publishers(s.topic_name) > 0
-                       for s in self.node.subscriptions if s.topic_name != topics.DIAGNOSTICS)
+            subs = all(
+                self.node.count_publishers(s.topic_name) > 0
+                for s in self.node.subscriptions
+                if s.topic_name != topics.DIAGNOSTICS
+            )
             return pubs and subs
+
         return self.spin_until(ready, timeout, period=0.05)
 
     def publish(self, key, msg):
@@ -109,7 +119,9 @@ class Harness:
 
 
 def state_msg(status=ProbeState.STATUS_TRACKING, p=P_C, m=DOWN, stamp=None, nan=False):
-    msg = probe_state_msg(p, rotation.frame_from_axis(m, [1.0, 0.0, 0.0]), stamp=stamp, status=status)
+    msg = probe_state_msg(
+        p, rotation.frame_from_axis(m, [1.0, 0.0, 0.0]), stamp=stamp, status=status
+    )
     if nan:
         msg.pose.position.x = float('nan')
     return msg
@@ -135,13 +147,15 @@ class Loop:
             c = self.cmds[-1][1]
             p = [c.position.x, c.position.y, c.position.z]
             m = [c.magnet_axis.x, c.magnet_axis.y, c.magnet_axis.z]
-        self.h.publish('pose', conversions.pose_stamped(time.time(), p, rotation.frame_from_axis(m)))
+        self.h.publish(
+            'pose', conversions.pose_stamped(time.time(), p, rotation.frame_from_axis(m))
+        )
 
     def step(self, status=ProbeState.STATUS_TRACKING, target=True, pace=0.01, moving=False):
         """Publish (target,) pose and one state; return the command that answers it
         (ActuatorCommand.state_stamp is its stamp); with moving=True it must be a MOVING one
         (else 'no command'). Holds the node's checks send between states are skipped."""
-        if self.t_state is not None:     # ~100 Hz, the localization rate
+        if self.t_state is not None:  # ~100 Hz, the localization rate
             self.h.spin_until(lambda: time.time() - self.t_state >= pace, 1.0, period=0.002)
         n = len(self.cmds)
         if target:
@@ -157,6 +171,7 @@ class Loop:
                 if (c.state_stamp.sec, c.state_stamp.nanosec) == stamp:
                     return c if not moving or c.status in MOVING else None
             return None
+
         assert self.h.spin_until(lambda: reply() is not None, 3.0, period=0.001), 'no command'
         return reply()
 
@@ -181,10 +196,12 @@ class Loop:
                 if cmd.status == ESTOP:
                     call(self.h, estop_client, False, 'test setup')
                 elif cmd.status in MOVING:
-                    return self.step(moving=True)     # in sync: no reply left in flight
+                    return self.step(moving=True)  # in sync: no reply left in flight
             except AssertionError:
                 continue
-        raise AssertionError(f'never active: last {cmd and cmd.status} {cmd and cmd.status_message}')
+        raise AssertionError(
+            f'never active: last {cmd and cmd.status} {cmd and cmd.status_message}'
+        )
 
 
 def call(h, client, engage, reason):
@@ -195,8 +212,10 @@ def call(h, client, engage, reason):
 
 
 def pose_of(cmd):
-    return (np.array([cmd.position.x, cmd.position.y, cmd.position.z]),
-            np.array([cmd.magnet_axis.x, cmd.magnet_axis.y, cmd.magnet_axis.z]))
+    return (
+        np.array([cmd.position.x, cmd.position.y, cmd.position.z]),
+        np.array([cmd.magnet_axis.x, cmd.magnet_axis.y, cmd.magnet_axis.z]),
+    )
 
 
 def assert_same_pose(cmd, ref):
@@ -211,14 +230,24 @@ def controller_under_test(log_dir, params, node_name='controller_node', follow=F
     as a process on a fresh domain, the harness playing its inputs (Loop(follow)); yields
     (Loop, e-stop client, NodeProcess) and checks the node survived."""
     domain = testing.fresh_domain_id()
-    h = Harness(domain, publishers={
-        'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-        'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
-        'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
-        'estop': (Bool, topics.ESTOP, qos.STATE)},
-        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)})
-    node = testing.NodeProcess('matatee_control', node_name, domain,
-                               params_file=CONFIG / 'controller_node.yaml', params=params, log_dir=log_dir)
+    h = Harness(
+        domain,
+        publishers={
+            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+            'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
+            'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
+            'estop': (Bool, topics.ESTOP, qos.STATE),
+        },
+        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)},
+    )
+    node = testing.NodeProcess(
+        'matatee_control',
+        node_name,
+        domain,
+        params_file=CONFIG / 'controller_node.yaml',
+        params=params,
+        log_dir=log_dir,
+    )
     client = h.node.create_client(SetEmergencyStop, topics.SET_ESTOP)
     try:
         assert h.wait_for_peers(), node.output()

@@ -1,10 +1,12 @@
 """controller_node reads the rig calibration: the moments its eq. 20 solver and its predicted
 wrench use are the calibrated ones, and a bad calibration file stops it at start with the
 file and key named. Separate processes over DDS, as in test_control_controller.py."""
+
 import time
 
 import numpy as np
 import pytest
+from control_support import CONFIG, Harness, probe_state_msg
 from geometry_msgs.msg import PoseStamped
 
 from matatee_common import conversions, qos, testing, topics
@@ -14,17 +16,15 @@ from matatee_core.force_dipole import dipole_force_torque
 from matatee_core.magnets import moment_from_remanence
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 
-from control_support import CONFIG, Harness, probe_state_msg
-
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 NODE = 'controller_node'
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 DOWN = np.array([0.0, 0.0, -1.0])
 P_C = np.array([0.0, 0.0, 0.10])
 P_A = np.array([0.0, 0.0, 0.33])
-BR = 1.35 * 1.03            # T, 3 % above rig.yaml's 1.35 T
-M_C = 1.05 * RIG.capsule.moment   # A m^2, 5 % above rig.yaml's
+BR = 1.35 * 1.03  # T, 3 % above rig.yaml's 1.35 T
+M_C = 1.05 * RIG.capsule.moment  # A m^2, 5 % above rig.yaml's
 MOVING = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED)
 
 CALIBRATION = f"""schema_version: 1
@@ -46,23 +46,37 @@ def test_controller_uses_the_calibrated_moments(tmp_path):
     path = tmp_path / 'calibration.yaml'
     path.write_text(CALIBRATION)
     domain = testing.fresh_domain_id()
-    h = Harness(domain, publishers={
-        'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-        'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
-        'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE)},
-        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)})
-    node = testing.NodeProcess('matatee_control', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
-                               params=dict(calibration_file=str(path), target_timeout=0.0),
-                               log_dir=tmp_path)
+    h = Harness(
+        domain,
+        publishers={
+            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+            'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
+            'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
+        },
+        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)},
+    )
+    node = testing.NodeProcess(
+        'matatee_control',
+        NODE,
+        domain,
+        params_file=CONFIG / f'{NODE}.yaml',
+        params=dict(calibration_file=str(path), target_timeout=0.0),
+        log_dir=tmp_path,
+    )
     try:
         assert h.wait_for_peers(), node.output()
         moving = []
         deadline = time.monotonic() + 20.0
         while len(moving) < 3 and time.monotonic() < deadline:
             now = time.time()
-            h.publish('target', conversions.target_msg(now, P_C + [0.01, 0.0, 0.0], DOWN, source='test'))
+            h.publish(
+                'target', conversions.target_msg(now, P_C + [0.01, 0.0, 0.0], DOWN, source='test')
+            )
             h.publish('pose', conversions.pose_stamped(now, P_A, rotation.frame_from_axis(DOWN)))
-            h.publish('state', probe_state_msg(P_C, rotation.frame_from_axis(DOWN, [1.0, 0.0, 0.0]), stamp=now))
+            h.publish(
+                'state',
+                probe_state_msg(P_C, rotation.frame_from_axis(DOWN, [1.0, 0.0, 0.0]), stamp=now),
+            )
             h.spin_until(lambda: False, 0.01, period=0.002)
             moving = [c for _, c in h.msgs['cmd'] if c.status in MOVING]
         assert moving, node.output()
@@ -75,7 +89,9 @@ def test_controller_uses_the_calibrated_moments(tmp_path):
             # the calibrated moments, not rig.yaml's (those give a force 1.03 * 1.05 = 8 % off)
             np.testing.assert_allclose(f_pred, f, rtol=1e-9, atol=1e-12)
             np.testing.assert_allclose(tau_pred, tau, rtol=1e-9, atol=1e-15)
-            f_nominal, _ = dipole_force_torque(P_C, RIG.capsule.moment * DOWN, p_a, RIG.actuator.moment * u_a)
+            f_nominal, _ = dipole_force_torque(
+                P_C, RIG.capsule.moment * DOWN, p_a, RIG.actuator.moment * u_a
+            )
             assert np.linalg.norm(f_nominal - f) > 0.05 * np.linalg.norm(f)
         assert 'calibration' in node.output() and str(path) in node.output()
         assert node.alive(), node.output()
@@ -84,16 +100,25 @@ def test_controller_uses_the_calibrated_moments(tmp_path):
         h.close()
 
 
-@pytest.mark.parametrize('text,key', [
-    (CALIBRATION.replace(f'{BR!r}', '.nan'), 'actuator.remanence'),
-    (CALIBRATION.replace('schema_version: 1', 'schema_version: 7'), 'schema_version'),
-])
+@pytest.mark.parametrize(
+    'text,key',
+    [
+        (CALIBRATION.replace(f'{BR!r}', '.nan'), 'actuator.remanence'),
+        (CALIBRATION.replace('schema_version: 1', 'schema_version: 7'), 'schema_version'),
+    ],
+)
 def test_bad_calibration_file_stops_the_node_naming_file_and_key(tmp_path, text, key):
     path = tmp_path / 'bad_calibration.yaml'
     path.write_text(text)
     domain = testing.fresh_domain_id()
-    with testing.NodeProcess('matatee_control', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
-                             params=dict(calibration_file=str(path)), log_dir=tmp_path) as node:
+    with testing.NodeProcess(
+        'matatee_control',
+        NODE,
+        domain,
+        params_file=CONFIG / f'{NODE}.yaml',
+        params=dict(calibration_file=str(path)),
+        log_dir=tmp_path,
+    ) as node:
         node.proc.wait(30)
     out = node.output()
     assert node.proc.returncode != 0, out

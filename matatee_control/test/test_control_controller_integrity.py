@@ -3,11 +3,26 @@ process plays localization, the target source and the arm driver (control_suppor
 lockstep), and adds the faults: an actuator pose stream in a foreign frame or far away, a
 second publisher on /actuator/pose or /actuator/command, states the localization marked not
 valid or outside the workspace, the e-stop released, the clock jumping back."""
+
 import time
 
 import numpy as np
 import pytest
 import rclpy
+from control_support import (
+    CONFIG,
+    DOWN,
+    HOLD,
+    MOVING,
+    P_A,
+    P_D,
+    Harness,
+    assert_same_pose,
+    call,
+    controller_under_test,
+    pose_of,
+    state_msg,
+)
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
@@ -16,10 +31,7 @@ from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 
-from control_support import (CONFIG, DOWN, HOLD, MOVING, P_A, P_D, Harness, assert_same_pose,
-                             call, controller_under_test, pose_of, state_msg)
-
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 NODE = 'controller_node'
 SAFETY = f'{NODE}: safety'
@@ -29,8 +41,11 @@ GRAPH_PERIOD = 0.1
 
 @pytest.fixture(scope='module')
 def ctl(tmp_path_factory):
-    yield from controller_under_test(tmp_path_factory.mktemp('integrity'), dict(
-        diagnostics_period=0.2, graph_check_period=GRAPH_PERIOD, transition_log_period=60.0), follow=True)
+    yield from controller_under_test(
+        tmp_path_factory.mktemp('integrity'),
+        dict(diagnostics_period=0.2, graph_check_period=GRAPH_PERIOD, transition_log_period=60.0),
+        follow=True,
+    )
 
 
 def holds_with(loop, kind, steps=30):
@@ -62,11 +77,17 @@ def test_foreign_frame_actuator_pose_is_rejected_and_moves_nothing(ctl):
     loop.activate(client)
     n_rejected = int(loop.h.diag(INPUTS).get('poses_rejected', 0))
     for _ in range(10):
-        loop.h.publish('pose', conversions.pose_stamped(time.time(), P_A + [0.15, 0.0, 0.0],
-                                                        rotation.frame_from_axis(DOWN), frame_id='base'))
+        loop.h.publish(
+            'pose',
+            conversions.pose_stamped(
+                time.time(), P_A + [0.15, 0.0, 0.0], rotation.frame_from_axis(DOWN), frame_id='base'
+            ),
+        )
         cmd = loop.step()
         assert np.linalg.norm(pose_of(cmd)[0] - P_A) < 0.03, cmd.status_message
-    assert loop.h.spin_until(lambda: int(loop.h.diag(INPUTS).get('poses_rejected', 0)) >= n_rejected + 10, 3.0)
+    assert loop.h.spin_until(
+        lambda: int(loop.h.diag(INPUTS).get('poses_rejected', 0)) >= n_rejected + 10, 3.0
+    )
     assert "frame_id 'base'" in loop.h.diag(INPUTS)['last_error']
 
 
@@ -82,13 +103,17 @@ def test_invalid_state_and_state_outside_workspace_hold_in_their_cycle(ctl):
     assert loop.resumes(steps=10)
     loop.activate(client)
     n = len(loop.cmds)
-    loop.h.publish('state', state_msg(p=np.array([0.0, 0.0, 0.629]), stamp=time.time()))   # valid, but z = 629 mm
+    loop.h.publish(
+        'state', state_msg(p=np.array([0.0, 0.0, 0.629]), stamp=time.time())
+    )  # valid, but z = 629 mm
     first_hold(loop, n, 'state_outside_workspace')
     assert loop.resumes(steps=10)
 
 
-@pytest.mark.parametrize('topic,msg_type', [(topics.ACTUATOR_POSE, PoseStamped),
-                                            (topics.ACTUATOR_COMMAND, ActuatorCommand)])
+@pytest.mark.parametrize(
+    'topic,msg_type',
+    [(topics.ACTUATOR_POSE, PoseStamped), (topics.ACTUATOR_COMMAND, ActuatorCommand)],
+)
 def test_second_publisher_holds_until_it_is_gone(ctl, topic, msg_type):
     """A second node publishing on the actuator's topics (a replay, a second driver): the
     controller holds and names it on /diagnostics; gone, the loop resumes."""
@@ -99,8 +124,9 @@ def test_second_publisher_holds_until_it_is_gone(ctl, topic, msg_type):
     try:
         hold = holds_with(loop, 'second_publisher')
         assert '/replay_node' in hold.status_message
-        assert loop.h.spin_until(lambda: '/replay_node' in loop.h.diagnostics.get(f'{NODE}: publishers',
-                                                                                  (0, ''))[1], 3.0)
+        assert loop.h.spin_until(
+            lambda: '/replay_node' in loop.h.diagnostics.get(f'{NODE}: publishers', (0, ''))[1], 3.0
+        )
         assert all(loop.step().status == HOLD for _ in range(5))
     finally:
         other.destroy_publisher(pub)
@@ -120,7 +146,9 @@ def test_estop_release_reply_is_the_mode_in_force_and_false_is_logged(ctl):
     res = call(loop.h, client, False, 'test release')
     # HOLD until the next state: 'estop_released: motion resumes with the next probe state',
     # or the reason in force (the last state went stale during the call)
-    assert res.success and 'now HOLD: ' in res.message and 'now ESTOP' not in res.message, res.message
+    assert res.success and 'now HOLD: ' in res.message and 'now ESTOP' not in res.message, (
+        res.message
+    )
     assert loop.resumes()
     assert loop.h.spin_until(lambda: 'false ignored' in node.output(), 5.0)
     d = loop.h.diag(SAFETY)
@@ -139,11 +167,15 @@ def test_transition_logs_are_rate_limited_but_all_counted(ctl):
         # replies in flight, states delivered late on a loaded machine: step until it shows
         assert any(loop.step(ProbeState.STATUS_LOST).status == HOLD for _ in range(10))
         assert loop.resumes(steps=20)
-    assert loop.h.spin_until(lambda: int(loop.h.diag(SAFETY).get('transitions_to_hold', 0)) >= n0 + 20, 3.0)
+    assert loop.h.spin_until(
+        lambda: int(loop.h.diag(SAFETY).get('transitions_to_hold', 0)) >= n0 + 20, 3.0
+    )
     # An unthrottled line logged after every transition: once it is in the file, so is every
     # line the node logged before it (one stream, in order).
     assert call(loop.h, client, False, 'log sentinel').success
-    assert loop.h.spin_until(lambda: 'e-stop release requested (log sentinel)' in node.output(), 10.0)
+    assert loop.h.spin_until(
+        lambda: 'e-stop release requested (log sentinel)' in node.output(), 10.0
+    )
     assert node.output().count('ACTIVE -> HOLD') - before <= 1
 
 
@@ -151,14 +183,24 @@ def test_clock_jump_back_resets_time_state_and_the_loop_carries_on(tmp_path):
     """use_sim_time: /clock at 100 s, then restarted at 1 s (a sim restarted, a bag replayed
     again). Without a reset every new stamp is 'before the previous' and the loop never moves."""
     domain = testing.fresh_domain_id()
-    h = Harness(domain, publishers={
-        'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-        'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
-        'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
-        'clock': (Clock, topics.CLOCK, 10)},
-        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)})
-    node = testing.NodeProcess('matatee_control', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
-                               params=dict(use_sim_time=True), log_dir=tmp_path)
+    h = Harness(
+        domain,
+        publishers={
+            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+            'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
+            'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
+            'clock': (Clock, topics.CLOCK, 10),
+        },
+        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)},
+    )
+    node = testing.NodeProcess(
+        'matatee_control',
+        NODE,
+        domain,
+        params_file=CONFIG / f'{NODE}.yaml',
+        params=dict(use_sim_time=True),
+        log_dir=tmp_path,
+    )
     try:
         assert h.wait_for_peers(), node.output()
 
@@ -176,6 +218,7 @@ def test_clock_jump_back_resets_time_state_and_the_loop_carries_on(tmp_path):
                 h.spin_until(lambda: len(h.msgs['cmd']) > n, 1.0)
                 out.extend(c.status for _, c in h.msgs['cmd'][n:])
             return out
+
         assert any(s in MOVING for s in run(100.0, 60)), node.output()
         after = run(1.0, 60)
         assert any(s in MOVING for s in after[-20:]), node.output()

@@ -3,6 +3,7 @@ master become sensor_msgs/Joy on /joy in teleop_node's layout (deadman pressed w
 held, turbo for upper case), the deadman is released key_timeout after the last key, and the
 terminal's attributes are restored however the program ends (q, SIGINT, a configuration error
 after the terminal was switched)."""
+
 import os
 import select
 import signal
@@ -11,13 +12,12 @@ import termios
 import time
 
 import pytest
+from control_support import Harness
 from sensor_msgs.msg import Joy
 
 from matatee_common import qos, testing, topics
 
-from control_support import Harness
-
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 ENABLE, TURBO = 4, 5
 AX_ADV, AX_TURN, AX_FLEX = 1, 0, 4
@@ -57,8 +57,14 @@ def start(term, domain, tmp_path, **params):
     for k, v in {**dict(key_timeout=KEY_TIMEOUT, rate=20.0), **params}.items():
         cmd += ['-p', f'{k}:={v}']
     log = open(tmp_path / f'keyboard-{time.monotonic_ns()}.log', 'w')
-    proc = subprocess.Popen(cmd, stdin=term.slave, stdout=term.slave, stderr=log,
-                            env=testing.ros_env(domain), start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        stdin=term.slave,
+        stdout=term.slave,
+        stderr=log,
+        env=testing.ros_env(domain),
+        start_new_session=True,
+    )
     return proc, log
 
 
@@ -101,8 +107,8 @@ def test_keys_become_joy_with_implied_deadman_and_the_terminal_is_restored(rig, 
     proc, log = start(term, domain, tmp_path)
     procs.append((proc, log))
     assert h.spin_until(lambda: len(h.msgs['joy']) >= 2, 20.0), term.read()
-    assert not term.lflag() & termios.ICANON and not term.lflag() & termios.ECHO   # raw-ish
-    assert 'advance' in term.read() and 'quit' in term.output.decode()              # the key map
+    assert not term.lflag() & termios.ICANON and not term.lflag() & termios.ECHO  # raw-ish
+    assert 'advance' in term.read() and 'quit' in term.output.decode()  # the key map
     # neutral while idle: deadman released, axes at 0
     _, m = h.msgs['joy'][-1]
     assert not enabled(m) and all(a == 0.0 for a in m.axes)
@@ -115,13 +121,25 @@ def test_keys_become_joy_with_implied_deadman_and_the_terminal_is_restored(rig, 
     assert wait_joy(h, lambda m: not enabled(m) and m.axes[AX_ADV] == 0.0)
     assert time.time() - t_key >= KEY_TIMEOUT - 0.05
 
-    for key, axis, value, turbo in ((b'a', AX_TURN, 1.0, 0), (b'd', AX_TURN, -1.0, 0),
-                                    (b'r', AX_FLEX, 1.0, 0), (b'f', AX_FLEX, -1.0, 0),
-                                    (b's', AX_ADV, -1.0, 0), (b'D', AX_TURN, -1.0, 1)):
+    for key, axis, value, turbo in (
+        (b'a', AX_TURN, 1.0, 0),
+        (b'd', AX_TURN, -1.0, 0),
+        (b'r', AX_FLEX, 1.0, 0),
+        (b'f', AX_FLEX, -1.0, 0),
+        (b's', AX_ADV, -1.0, 0),
+        (b'D', AX_TURN, -1.0, 1),
+    ):
         term.write(key)
-        assert wait_joy(h, lambda m: enabled(m) and m.axes[axis] == value and m.buttons[TURBO] == turbo
-                        and sum(abs(a) for a in m.axes) == 1.0), key
-        term.write(b' ')                                  # space: released at once
+        assert wait_joy(
+            h,
+            lambda m: (
+                enabled(m)
+                and m.axes[axis] == value
+                and m.buttons[TURBO] == turbo
+                and sum(abs(a) for a in m.axes) == 1.0
+            ),
+        ), key
+        term.write(b' ')  # space: released at once
         assert wait_joy(h, lambda m: not enabled(m)), key
 
     # a held key (auto-repeat every 0.1 s < key_timeout): no gap in the deadman
@@ -149,7 +167,7 @@ def test_terminal_restored_on_sigint_and_on_a_configuration_error(rig, tmp_path)
     procs.append((proc, log))
     assert h.spin_until(lambda: len(h.msgs['joy']) >= 1, 20.0)
     assert termios.tcgetattr(term.slave) != term.before
-    os.killpg(proc.pid, signal.SIGINT)                     # Ctrl-C
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C
     assert proc.wait(10) == 0
     assert termios.tcgetattr(term.slave) == term.before
 
@@ -161,7 +179,12 @@ def test_terminal_restored_on_sigint_and_on_a_configuration_error(rig, tmp_path)
 
 
 def test_refuses_a_stdin_that_is_not_a_terminal(tmp_path):
-    proc = subprocess.run([str(testing.executable('matatee_control', 'keyboard_teleop'))],
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=30,
-                          env=testing.ros_env(testing.fresh_domain_id()))
+    proc = subprocess.run(
+        [str(testing.executable('matatee_control', 'keyboard_teleop'))],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=testing.ros_env(testing.fresh_domain_id()),
+    )
     assert proc.returncode == 2 and 'not a terminal' in proc.stderr

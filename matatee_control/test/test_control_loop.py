@@ -1,13 +1,19 @@
 """control_loop.ControlLoop without DDS: the PD wrench against its closed form, the safety holds
 (each within the cycle that sees the fault), the frozen hold pose, the resume from the measured
 actuator pose, the per-cycle limits of the approach, and the solver's failure mapped to a hold."""
+
 import math
 
 import numpy as np
 import pytest
 
-from matatee_control.control_loop import (CommandStatus, ControlLoop, ControlLoopConfig, LowPass,
-                                          reason_kind)
+from matatee_control.control_loop import (
+    CommandStatus,
+    ControlLoop,
+    ControlLoopConfig,
+    LowPass,
+    reason_kind,
+)
 from matatee_core.ctl_actuator_solver import ActuatorSolverConfig
 from matatee_core.ctl_pd import PDGains
 from matatee_core.ctl_safety import SafetyConfig
@@ -25,8 +31,15 @@ MOVING = (CommandStatus.OK, CommandStatus.LIMITED, CommandStatus.INFEASIBLE)
 
 # The settings these tests were written for: the paper's law (no caps, no integral), the
 # former solver limits, no feed-forward. The dataclass defaults are the tuned rig's (docs/tuning.md).
-PAPER_GAINS = dict(kp=15.0, kd=1.5, ki=0.0, integral_limit=0.05, force_limit=math.inf,
-                   torque_limit=math.inf, integral_zone=math.inf)
+PAPER_GAINS = dict(
+    kp=15.0,
+    kd=1.5,
+    ki=0.0,
+    integral_limit=0.05,
+    force_limit=math.inf,
+    torque_limit=math.inf,
+    integral_zone=math.inf,
+)
 FORMER_SOLVER = dict(max_speed=0.25, max_angular_speed=math.radians(90.0), torque_scale=0.005)
 
 
@@ -35,12 +48,25 @@ def gains(**kw):
 
 
 def make_loop(**kw):
-    safety = SafetyConfig(P_LO, P_HI, state_timeout=kw.pop('state_timeout', 0.1),
-                          target_timeout=kw.pop('target_timeout', 1.0))
+    safety = SafetyConfig(
+        P_LO,
+        P_HI,
+        state_timeout=kw.pop('state_timeout', 0.1),
+        target_timeout=kw.pop('target_timeout', 1.0),
+    )
     solver = ActuatorSolverConfig(W_LO, W_HI, MC, MA, **{**FORMER_SOLVER, **kw.pop('solver', {})})
     kw.setdefault('target_feedforward', False)
-    return ControlLoop(ControlLoopConfig(gains=kw.pop('gains', gains()), solver=solver, safety=safety,
-                                         probe_mass=MASS, gravity=G, friction=0.1, **kw))
+    return ControlLoop(
+        ControlLoopConfig(
+            gains=kw.pop('gains', gains()),
+            solver=solver,
+            safety=safety,
+            probe_mass=MASS,
+            gravity=G,
+            friction=0.1,
+            **kw,
+        )
+    )
 
 
 def activate(loop, t=0.0, p_c=(0.0, 0.0, 0.10), p_d=(0.01, 0.0, 0.10), p_a=(0.0, 0.0, 0.33)):
@@ -51,17 +77,23 @@ def activate(loop, t=0.0, p_c=(0.0, 0.0, 0.10), p_d=(0.01, 0.0, 0.10), p_a=(0.0,
 
 def test_pd_wrench_matches_closed_form_and_command_stays_in_limits():
     loop = make_loop()
-    p_c, p_d, p_a = np.array([0.0, 0.0, 0.10]), np.array([0.02, -0.01, 0.11]), np.array([0.0, 0.0, 0.33])
+    p_c, p_d, p_a = (
+        np.array([0.0, 0.0, 0.10]),
+        np.array([0.02, -0.01, 0.11]),
+        np.array([0.0, 0.0, 0.33]),
+    )
     m_d = np.array([math.sin(0.2), 0.0, -math.cos(0.2)])
     loop.on_actuator_pose(0.0, p_a, DOWN)
     loop.on_target(0.0, p_d, m_d)
-    for k in range(3):               # the same pose three times: zero velocity
+    for k in range(3):  # the same pose three times: zero velocity
         cmd = loop.on_state(0.01 * k, 0.01 * k, p_c, DOWN, 'TRACKING')
         assert cmd.status in MOVING
         # eq. 19 at rest: f_d = Kp e_p - m g (friction ramps to 0), tau_d = Kpo m_c x m_d
         np.testing.assert_allclose(cmd.f_d, 15.0 * (p_d - p_c) - MASS * np.array(G), atol=1e-12)
         np.testing.assert_allclose(cmd.tau_d, 0.02 * np.cross(DOWN, m_d), atol=1e-12)
-        assert np.all(cmd.p_a >= np.array(W_LO) - 1e-12) and np.all(cmd.p_a <= np.array(W_HI) + 1e-12)
+        assert np.all(cmd.p_a >= np.array(W_LO) - 1e-12) and np.all(
+            cmd.p_a <= np.array(W_HI) + 1e-12
+        )
         assert abs(np.linalg.norm(cmd.m_a) - 1.0) < 1e-12
         # the predicted wrench is the dipole model's at the commanded pose
         f, tau = dipole_force_torque(p_c, MC * DOWN, cmd.p_a, MA * cmd.m_a)
@@ -83,7 +115,7 @@ def test_first_command_within_one_step_of_measured_pose_and_approach_walks_in():
     statuses = []
     for k in range(200):
         t = 0.01 * k
-        loop.on_actuator_pose(t, prev, axis)     # the arm follows exactly
+        loop.on_actuator_pose(t, prev, axis)  # the arm follows exactly
         loop.on_target(t, p_d, DOWN)
         cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
         assert cmd.status in MOVING
@@ -96,7 +128,7 @@ def test_first_command_within_one_step_of_measured_pose_and_approach_walks_in():
     # converged over the probe: coaxial and at the height where the dipole force is m g
     assert abs(prev[0]) < 1e-3 and abs(prev[1]) < 1e-3
     r = prev[2] - p_c[2]
-    f_coax = 3 * MU0 * MA * MC / (2 * math.pi * r ** 4)
+    f_coax = 3 * MU0 * MA * MC / (2 * math.pi * r**4)
     assert abs(f_coax - MASS * 9.81) / (MASS * 9.81) < 0.02
 
 
@@ -156,7 +188,7 @@ def test_stale_target_and_refused_target_hold():
         t += 0.01
         loop.on_actuator_pose(t, *arm)
         statuses.append((t, loop.on_state(t, t, (0.0, 0.0, 0.10), DOWN, 'TRACKING')))
-        arm = (statuses[-1][1].p_a, statuses[-1][1].m_a)      # the arm follows
+        arm = (statuses[-1][1].p_a, statuses[-1][1].m_a)  # the arm follows
     for tk, c in statuses:
         if tk <= 0.3 - 1e-9:
             assert c.status in MOVING, tk
@@ -181,7 +213,7 @@ def test_refused_target_without_hold_option_keeps_previous_target():
     assert not loop.on_target(0.005, (0.3, 0.0, 0.10), DOWN).accepted
     c = loop.on_state(0.01, 0.01, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
     assert c.status in MOVING
-    np.testing.assert_allclose(c.f_d[0], 15.0 * 0.01, atol=1e-12)   # still the old target
+    np.testing.assert_allclose(c.f_d[0], 15.0 * 0.01, atol=1e-12)  # still the old target
 
 
 def test_estop_latches_until_released():
@@ -194,7 +226,7 @@ def test_estop_latches_until_released():
         c = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
         assert c.status == CommandStatus.ESTOP
         np.testing.assert_array_equal(c.p_a, cmd.p_a)
-    r = loop.release(0.095)                     # nothing else holds: HOLD until the next state, and says so
+    r = loop.release(0.095)  # nothing else holds: HOLD until the next state, and says so
     assert r.status == CommandStatus.HOLD and loop.mode == 'HOLD'
     assert reason_kind(loop.reasons[0]) == 'estop_released'
     # released, the hold is where the arm stopped (its measured pose), not the old command
@@ -221,7 +253,7 @@ def test_solver_failure_is_a_hold_without_a_new_pose():
     """The arm measured far outside W (more than one step): the solver fails; the loop holds
     the measured pose and never commands the solver's fallback."""
     loop = make_loop()
-    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.47), DOWN)      # 20 mm above W, 8 steps
+    loop.on_actuator_pose(0.0, (0.0, 0.0, 0.47), DOWN)  # 20 mm above W, 8 steps
     loop.on_target(0.0, (0.0, 0.0, 0.10), DOWN)
     for k in range(5):
         c = loop.on_state(0.01 * k, 0.01 * k, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
@@ -258,7 +290,9 @@ def test_unreachable_wrench_sends_the_best_pose_inside_W_as_infeasible():
         cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
         loop.on_actuator_pose(t, cmd.p_a, cmd.m_a)
         assert cmd.status in MOVING
-        assert np.all(cmd.p_a >= np.array(W_LO) - 1e-12) and np.all(cmd.p_a <= np.array(W_HI) + 1e-12)
+        assert np.all(cmd.p_a >= np.array(W_LO) - 1e-12) and np.all(
+            cmd.p_a <= np.array(W_HI) + 1e-12
+        )
         assert np.linalg.norm(cmd.p_a - p_c) >= 0.18 - 1e-9
         statuses.append(cmd.status)
     assert statuses[-50:] == [CommandStatus.INFEASIBLE] * 50
@@ -282,9 +316,11 @@ def _moving_target_cycle(loop, v_target, jump_at=None):
     cmd = None
     for k in range(8):
         t = 0.01 * k
-        p_d = p_c + np.asarray(v_target) * t + (0.05 if jump_at is not None and k >= jump_at else 0.0)
+        p_d = (
+            p_c + np.asarray(v_target) * t + (0.05 if jump_at is not None and k >= jump_at else 0.0)
+        )
         loop.on_actuator_pose(t, (0.0, 0.0, 0.33), DOWN)
-        loop.on_target(t + 0.003, p_d, DOWN, stamp=t)      # received late: the stamp counts
+        loop.on_target(t + 0.003, p_d, DOWN, stamp=t)  # received late: the stamp counts
         cmd = loop.on_state(t, t, p_c, DOWN, 'TRACKING')
     return cmd, p_d - p_c
 
@@ -333,6 +369,7 @@ def test_integral_accumulates_per_cycle_and_restarts_after_a_hold():
 
 # ---------------------------------------------------------------- integrity (issue 14)
 
+
 def _run(loop, t0, n, p_a=(0.0, 0.0, 0.33), status='TRACKING', follow=True, **state):
     """n cycles 10 ms apart from t0: the arm reports p_a (or follows the commands); returns the
     commands."""
@@ -352,8 +389,15 @@ def test_invalid_state_holds_from_the_first_cycle_and_says_why():
     loop = make_loop()
     cmd = _run(loop, 0.0, 3)[-1]
     assert cmd.status in MOVING
-    h = loop.on_state(0.03, 0.03, (0.0, 0.0, 0.10), DOWN, 'DEGRADED', valid=False,
-                      reason='relative residual 0.9 > 0.7')
+    h = loop.on_state(
+        0.03,
+        0.03,
+        (0.0, 0.0, 0.10),
+        DOWN,
+        'DEGRADED',
+        valid=False,
+        reason='relative residual 0.9 > 0.7',
+    )
     assert h.status == CommandStatus.HOLD and 'state_invalid: relative residual 0.9' in h.message
     np.testing.assert_array_equal(h.p_a, cmd.p_a)
     # a state published as valid but outside the probe workspace holds too (z above 0.23 m)
@@ -392,7 +436,7 @@ def test_resume_refused_from_a_pose_far_from_the_held_one_until_it_agrees():
 def test_pose_jump_holds_until_the_history_settles_then_resumes_there():
     loop = make_loop()
     cmd = _run(loop, 0.0, 5)[-1]
-    jumped = cmd.p_a + [0.03, 0.0, 0.0]          # 30 mm in 10 ms: faster than 1 m/s
+    jumped = cmd.p_a + [0.03, 0.0, 0.0]  # 30 mm in 10 ms: faster than 1 m/s
     loop.on_actuator_pose(0.05, jumped, cmd.m_a)
     c = loop.on_state(0.05, 0.05, (0.0, 0.0, 0.10), DOWN, 'TRACKING')
     assert c.status == CommandStatus.HOLD and 'actuator_pose_jump' in c.message
@@ -414,13 +458,17 @@ def test_arm_not_following_the_commands_holds():
     moving = [c for c in out if c.status in MOVING]
     last = moving[-1]
     # no moving command beyond the limit plus one step from where the arm is
-    assert np.linalg.norm(last.p_a - np.array([0.2, 0.0, 0.30])) <= 0.05 + 0.01 * math.sqrt(3) + 1e-9
+    assert (
+        np.linalg.norm(last.p_a - np.array([0.2, 0.0, 0.30])) <= 0.05 + 0.01 * math.sqrt(3) + 1e-9
+    )
 
 
 def test_condition_holds_until_cleared_and_clock_reset_forgets_the_old_timeline():
     loop = make_loop()
     _run(loop, 0.0, 3)
-    loop.set_condition('publishers', 'second_publisher: /actuator/pose from /sim_node, /replay_node')
+    loop.set_condition(
+        'publishers', 'second_publisher: /actuator/pose from /sim_node, /replay_node'
+    )
     h = loop.tick(0.03, 0.01)
     assert h.status == CommandStatus.HOLD and 'second_publisher' in h.message
     loop.set_condition('publishers', None)

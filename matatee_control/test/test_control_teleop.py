@@ -7,20 +7,20 @@ scale_advance; turn rotates m_d about x_d and flex about y_d = m_d x x_d at thei
 (Rodrigues' rotation); negative values reverse, turbo uses the turbo scales, the deadzone
 reads 0. Nothing is published without the deadman, the first target is the probe's estimated
 pose, a released deadman or a stale Joy stream stops the target where it is."""
+
 import math
 import time
 
 import numpy as np
 import pytest
+from control_support import CONFIG, Harness, probe_state_msg
 from sensor_msgs.msg import Joy
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
-from control_support import CONFIG, Harness, probe_state_msg
-
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 NODE = 'teleop_node'
 DIAG = f'{NODE}: teleop'
@@ -29,7 +29,7 @@ AX_ADV, AX_TURN, AX_FLEX = 1, 0, 4
 S_ADV, S_ROT = 0.01, math.radians(15.0)
 T_ADV, T_ROT = 0.02, math.radians(30.0)
 JOY_TIMEOUT = 0.5
-R_PROBE = rotation.rpy_to_matrix(0.2, -0.3, 0.7)     # a tilted probe: no axis is special
+R_PROBE = rotation.rpy_to_matrix(0.2, -0.3, 0.7)  # a tilted probe: no axis is special
 P_PROBE = np.array([0.02, -0.03, 0.09])
 
 
@@ -59,11 +59,22 @@ def unpack(msg):
 @pytest.fixture()
 def teleop(tmp_path):
     domain = testing.fresh_domain_id()
-    h = Harness(domain, publishers={'joy': (Joy, topics.JOY, qos.SENSOR),
-                                    'state': (ProbeState, topics.PROBE_STATE, qos.STATE)},
-                subscriptions={'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE)})
-    node = testing.NodeProcess('matatee_control', NODE, domain, params_file=CONFIG / f'{NODE}.yaml',
-                               params=dict(diagnostics_period=0.2), log_dir=tmp_path)
+    h = Harness(
+        domain,
+        publishers={
+            'joy': (Joy, topics.JOY, qos.SENSOR),
+            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+        },
+        subscriptions={'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE)},
+    )
+    node = testing.NodeProcess(
+        'matatee_control',
+        NODE,
+        domain,
+        params_file=CONFIG / f'{NODE}.yaml',
+        params=dict(diagnostics_period=0.2),
+        log_dir=tmp_path,
+    )
     try:
         assert h.wait_for_peers(), node.output()
         yield h, node
@@ -84,7 +95,7 @@ def drive(h, duration, probe_at=P_PROBE, send_joy=True, skip=0, **joy_kw):
         h.publish('state', state(p=probe_at))
         t_next = time.time() + 0.02
         h.spin_until(lambda: time.time() >= t_next, 0.05, period=0.002)
-    return [unpack(m) for _, m in h.msgs['target'][n + skip:]]
+    return [unpack(m) for _, m in h.msgs['target'][n + skip :]]
 
 
 def pairs(targets):
@@ -96,8 +107,12 @@ def test_teleop_maps_each_axis_and_ignores_input_without_deadman(teleop):
     h, node = teleop
     # 1. full stick deflection without the deadman: nothing at all
     got = drive(h, 0.6, axes={AX_ADV: 1.0, AX_TURN: 1.0, AX_FLEX: 1.0})
-    assert h.spin_until(lambda: int(h.diag(DIAG).get('joy', 0)) >= 10
-                        and h.diag(DIAG).get('reason') == 'not_enabled', 3.0), h.diagnostics
+    assert h.spin_until(
+        lambda: (
+            int(h.diag(DIAG).get('joy', 0)) >= 10 and h.diag(DIAG).get('reason') == 'not_enabled'
+        ),
+        3.0,
+    ), h.diagnostics
     got += drive(h, 0.2, axes={AX_ADV: 1.0})
     assert got == []
 
@@ -124,8 +139,9 @@ def test_teleop_maps_each_axis_and_ignores_input_without_deadman(teleop):
             th = w * (t1 - t0)
             c, s = math.cos(th), math.sin(th)
 
-            def rot(v):   # Rodrigues about the unit axis k: v c + (k x v) s + k (k . v)(1 - c)
+            def rot(v):  # Rodrigues about the unit axis k: v c + (k x v) s + k (k . v)(1 - c)
                 return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1.0 - c)
+
             np.testing.assert_allclose(m1, rot(m0), atol=1e-9)
             np.testing.assert_allclose(x1, rot(x0), atol=1e-9)
             np.testing.assert_allclose(p1, p0, atol=1e-12)
@@ -143,8 +159,9 @@ def test_teleop_maps_each_axis_and_ignores_input_without_deadman(teleop):
     check_rotation(drive(h, 0.4, turbo=True, axes={AX_FLEX: -1.0}, **on), -T_ROT, 'y')
     # inside the deadzone: enabled but still
     still = drive(h, 0.4, axes={AX_ADV: 0.05, AX_TURN: -0.08, AX_FLEX: 0.09}, **on)
-    assert len(still) >= 5 and all(np.array_equal(s[1], still[0][1]) and np.array_equal(s[2], still[0][2])
-                                   for s in still)
+    assert len(still) >= 5 and all(
+        np.array_equal(s[1], still[0][1]) and np.array_equal(s[2], still[0][2]) for s in still
+    )
     last = still[-1]
 
     # 4. deadman released with the stick deflected: nothing published, the target kept
@@ -153,12 +170,16 @@ def test_teleop_maps_each_axis_and_ignores_input_without_deadman(teleop):
     assert late == []
     # 5. pressed again, the probe elsewhere: continues from the kept target, not the probe pose
     got = drive(h, 0.3, probe_at=P_PROBE + [0.05, 0.02, 0.0], enable=True)
-    assert got and np.allclose(got[-1][1], last[1], atol=1e-12) and np.allclose(got[-1][2], last[2], atol=1e-12)
+    assert (
+        got
+        and np.allclose(got[-1][1], last[1], atol=1e-12)
+        and np.allclose(got[-1][2], last[2], atol=1e-12)
+    )
 
     # 6. Joy stream stops with the deadman held and the stick deflected: the target stops
     drive(h, 0.3, enable=True, axes={AX_ADV: 1.0})
     t_last_joy = time.time()
-    got = drive(h, 1.2, send_joy=False)               # probe states only, no Joy
+    got = drive(h, 1.2, send_joy=False)  # probe states only, no Joy
     assert all(t <= t_last_joy + JOY_TIMEOUT + 0.1 for t, *_ in got)
     assert h.spin_until(lambda: h.diag(DIAG).get('reason') == 'joy_stale', 3.0)
 
@@ -177,7 +198,9 @@ def test_states_that_are_not_valid_give_no_initial_target_and_no_error(teleop):
         msg.status = ProbeState.STATUS_INITIALIZING
         h.publish('state', msg)
         h.spin_until(lambda: False, 0.02)
-    assert h.spin_until(lambda: int(h.diag(DIAG).get('states_not_valid', 0)) >= 10, 3.0), h.diagnostics
+    assert h.spin_until(lambda: int(h.diag(DIAG).get('states_not_valid', 0)) >= 10, 3.0), (
+        h.diagnostics
+    )
     assert int(h.diag(DIAG).get('states_rejected', 0)) == 0
     assert len(h.msgs['target']) == n
     assert drive(h, 0.4, enable=True)

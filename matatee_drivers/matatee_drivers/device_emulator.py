@@ -15,6 +15,7 @@ scale, a board in I2C error.
     device_emulator --array-port pty --array-link /tmp/matatee_array --imu-port pty
     ros2 run matatee_drivers sensor_array_node --ros-args -p port:=/tmp/matatee_array
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,8 +35,8 @@ from matatee_core import field_dipole, rotation
 
 from . import wire_array, wire_imu
 
-
 # ---------------------------------------------------------------- outputs
+
 
 class PtyEndpoint:
     """A pseudo-terminal pair: the emulator writes the master, a driver opens the slave path.
@@ -71,7 +72,7 @@ class PtyEndpoint:
                 n = os.write(self.master, self._pending)
             except BlockingIOError:
                 return
-            except OSError:     # EIO: no reader has it open right now; keep the backlog
+            except OSError:  # EIO: no reader has it open right now; keep the backlog
                 return
             del self._pending[:n]
             self.written += n
@@ -91,6 +92,7 @@ class SerialEndpoint:
 
     def __init__(self, port: str, baud: int):
         import serial
+
         self._ser = serial.Serial(port=port, baudrate=baud, write_timeout=0.5)
         self.path = port
         self.link = None
@@ -99,6 +101,7 @@ class SerialEndpoint:
 
     def write(self, frame: bytes):
         import serial
+
         try:
             self.written += self._ser.write(frame)
         except serial.SerialTimeoutException:
@@ -130,30 +133,33 @@ def open_endpoint(spec: str, link: str | None, baud: int):
 
 # ---------------------------------------------------------------- samples and the emitter
 
+
 class ArraySample(NamedTuple):
-    field: np.ndarray            # (N, 3) T, {W}, geometry order
-    status: np.ndarray           # (N,) SensorArrayField STATUS_*
+    field: np.ndarray  # (N, 3) T, {W}, geometry order
+    status: np.ndarray  # (N,) SensorArrayField STATUS_*
     sequence: int | None = None  # None: the emitter counts
     device_time: int | None = None  # us; None: the emitter's clock
 
 
 class Event(NamedTuple):
-    t: float                     # s from the start of the source
-    kind: str                    # 'array' | 'imu'
-    sample: object               # ArraySample | wire_imu.ImuSample (chip axes)
+    t: float  # s from the start of the source
+    kind: str  # 'array' | 'imu'
+    sample: object  # ArraySample | wire_imu.ImuSample (chip axes)
 
 
 class Faults(NamedTuple):
-    corrupt: float = 0.0         # probability a frame gets one flipped payload byte
-    drop: float = 0.0            # probability a frame is not sent (its sequence is used)
-    saturate: tuple = ()         # sensor ids stuck at +full scale
-    board_error: tuple = ()      # boards reporting I2C error
+    corrupt: float = 0.0  # probability a frame gets one flipped payload byte
+    drop: float = 0.0  # probability a frame is not sent (its sequence is used)
+    saturate: tuple = ()  # sensor ids stuck at +full scale
+    board_error: tuple = ()  # boards reporting I2C error
 
 
 class Emitter:
     """Encodes samples into frames, injects faults, writes them to the endpoints."""
 
-    def __init__(self, converter: wire_array.ArrayConverter, array_out, imu_out, faults=Faults(), seed=0):
+    def __init__(
+        self, converter: wire_array.ArrayConverter, array_out, imu_out, faults=Faults(), seed=0
+    ):
         self.converter = converter
         self.array_out = array_out
         self.imu_out = imu_out
@@ -166,7 +172,9 @@ class Emitter:
         ids = list(converter.sensor_ids)
         for sid in faults.saturate:
             if sid not in ids:
-                raise ValueError(f'--saturate {sid!r}: not a sensor id of the array ({ids[0]} .. {ids[-1]})')
+                raise ValueError(
+                    f'--saturate {sid!r}: not a sensor id of the array ({ids[0]} .. {ids[-1]})'
+                )
         for b in faults.board_error:
             if not 0 <= b < converter.n_boards:
                 raise ValueError(f'--board-error {b!r}: boards are 0..{converter.n_boards - 1}')
@@ -182,7 +190,7 @@ class Emitter:
             return
         if self.faults.corrupt and self.rng.random() < self.faults.corrupt:
             b = bytearray(frame)
-            i = int(self.rng.integers(9, len(b) - 2))   # a payload byte: the CRC catches it
+            i = int(self.rng.integers(9, len(b) - 2))  # a payload byte: the CRC catches it
             b[i] ^= 1 << int(self.rng.integers(0, 8))
             frame = bytes(b)
         out.write(frame)
@@ -231,15 +239,29 @@ class Emitter:
 
 # ---------------------------------------------------------------- sources
 
-def synthetic_events(rig, *, rate=100.0, imu_rate=100.0, field=None, noise=None, capsule=None,
-                     roll=0.0, pitch=0.0, imu_noise=(0.016, 0.0019, 0.0087), temperature=30.0,
-                     seed=0) -> Iterator[Event]:
+
+def synthetic_events(
+    rig,
+    *,
+    rate=100.0,
+    imu_rate=100.0,
+    field=None,
+    noise=None,
+    capsule=None,
+    roll=0.0,
+    pitch=0.0,
+    imu_noise=(0.016, 0.0019, 0.0087),
+    temperature=30.0,
+    seed=0,
+) -> Iterator[Event]:
     """Endless time-ordered events: a static field plus Gaussian noise at every sensor and a
     static IMU. field: (3,) T uniform (default the rig's earth field); capsule: (x, y, z, roll,
     pitch, yaw) adds the capsule's dipole field (matatee_core.field_dipole) at that pose."""
     rng = np.random.default_rng(seed)
     a = rig.array
-    base = np.tile(np.asarray(rig.earth_field if field is None else field, dtype=float), (a.count, 1))
+    base = np.tile(
+        np.asarray(rig.earth_field if field is None else field, dtype=float), (a.count, 1)
+    )
     if capsule is not None:
         x, y, z, cr, cp, cy = capsule
         m = rig.capsule.moment * rotation.magnet_axis(cr, cp, cy)
@@ -247,18 +269,28 @@ def synthetic_events(rig, *, rate=100.0, imu_rate=100.0, field=None, noise=None,
     sigma = a.noise_std if noise is None else float(noise)
     status = np.zeros(a.count, dtype=np.uint8)
     R_WI = rotation.rpy_to_matrix(roll, pitch, 0.0)
-    f_chip = R_WI.T @ np.array([0.0, 0.0, wire_imu.STANDARD_GRAVITY])   # specific force at rest
+    f_chip = R_WI.T @ np.array([0.0, 0.0, wire_imu.STANDARD_GRAVITY])  # specific force at rest
     sa, sg, st = imu_noise
     ka = ki = 0
     while True:
         ta, ti = ka / rate if rate > 0 else math.inf, ki / imu_rate if imu_rate > 0 else math.inf
         if ta <= ti:
-            yield Event(ta, 'array', ArraySample(base + sigma * rng.standard_normal(base.shape), status))
+            yield Event(
+                ta, 'array', ArraySample(base + sigma * rng.standard_normal(base.shape), status)
+            )
             ka += 1
         else:
-            yield Event(ti, 'imu', wire_imu.ImuSample(
-                f_chip + sa * rng.standard_normal(3), sg * rng.standard_normal(3),
-                roll + st * rng.standard_normal(), pitch + st * rng.standard_normal(), temperature))
+            yield Event(
+                ti,
+                'imu',
+                wire_imu.ImuSample(
+                    f_chip + sa * rng.standard_normal(3),
+                    sg * rng.standard_normal(3),
+                    roll + st * rng.standard_normal(),
+                    pitch + st * rng.standard_normal(),
+                    temperature,
+                ),
+            )
             ki += 1
 
 
@@ -268,14 +300,22 @@ def _bag_source(path, rig, **_):
     /imu/data) in time order. The pacer, the encoding and the fault injection are shared."""
     raise NotImplementedError(
         'the bag source is not written yet: implement device_emulator._bag_source(path, rig) '
-        'to yield Event(t, kind, sample) from the bag (see its docstring)')
+        'to yield Event(t, kind, sample) from the bag (see its docstring)'
+    )
 
 
 BAG_SOURCE = _bag_source
 
 
-def run_paced(events: Iterator[Event], emitter: Emitter, stop: threading.Event, *, speed=1.0,
-              duration=0.0, endpoints=()):
+def run_paced(
+    events: Iterator[Event],
+    emitter: Emitter,
+    stop: threading.Event,
+    *,
+    speed=1.0,
+    duration=0.0,
+    endpoints=(),
+):
     """Emit events at their timestamps (scaled by 1/speed) until `stop`, `duration` (s of source
     time, 0 = no limit) or the source ends. Sleeps between events; never spins."""
     start = time.monotonic()
@@ -293,6 +333,7 @@ def run_paced(events: Iterator[Event], emitter: Emitter, stop: threading.Event, 
 
 
 # ---------------------------------------------------------------- live (ROS)
+
 
 def run_live(emitter: Emitter, rig, ros_args, endpoints):
     import rclpy
@@ -323,7 +364,9 @@ def run_live(emitter: Emitter, rig, ros_args, endpoints):
             counts['rejected'] += 1
             log.error(f'/imu/data message not re-encoded: {exc}', throttle_duration_sec=5.0)
             return
-        emitter.emit_imu(wire_imu.ImuSample(accel, gyro, roll, pitch, 30.0), int(t * 1e6) & 0xFFFFFFFF)
+        emitter.emit_imu(
+            wire_imu.ImuSample(accel, gyro, roll, pitch, 30.0), int(t * 1e6) & 0xFFFFFFFF
+        )
 
     node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, on_field, qos.SENSOR)
     node.create_subscription(Imu, topics.IMU, on_imu, qos.SENSOR)
@@ -340,15 +383,21 @@ def run_live(emitter: Emitter, rig, ros_args, endpoints):
 
 # ---------------------------------------------------------------- command line
 
+
 def _floats(n):
     def parse(text):
         try:
             v = [float(x) for x in text.split(',')]
         except ValueError:
-            raise argparse.ArgumentTypeError(f'expected {n} comma-separated numbers, got {text!r}') from None
+            raise argparse.ArgumentTypeError(
+                f'expected {n} comma-separated numbers, got {text!r}'
+            ) from None
         if len(v) != n or not all(math.isfinite(x) for x in v):
-            raise argparse.ArgumentTypeError(f'expected {n} comma-separated finite numbers, got {text!r}')
+            raise argparse.ArgumentTypeError(
+                f'expected {n} comma-separated finite numbers, got {text!r}'
+            )
         return v
+
     return parse
 
 
@@ -362,59 +411,100 @@ def _probability(text):
 def build_parser():
     ap = argparse.ArgumentParser(prog='device_emulator', description=__doc__.split('\n\n')[0])
     ap.add_argument('--source', choices=['synthetic', 'live', 'bag'], default='synthetic')
-    ap.add_argument('--array-port', default='pty', help="'pty' (create one), a serial device, or 'none'")
+    ap.add_argument(
+        '--array-port', default='pty', help="'pty' (create one), a serial device, or 'none'"
+    )
     ap.add_argument('--imu-port', default='pty', help="'pty', a serial device, or 'none'")
     ap.add_argument('--array-link', help='symlink to point at the array pty slave (a stable path)')
     ap.add_argument('--imu-link', help='symlink to point at the IMU pty slave')
     ap.add_argument('--array-baud', type=int, default=921600)
     ap.add_argument('--imu-baud', type=int, default=115200)
     ap.add_argument('--rig', default='', help='rig.yaml; default config/rig.yaml')
-    ap.add_argument('--calibration', default='', help="calibration to invert; default config/array_calibration.yaml, 'identity' for none")
-    ap.add_argument('--rate', type=float, default=None, help='Hz, array frames (default: rig array.rate)')
+    ap.add_argument(
+        '--calibration',
+        default='',
+        help="calibration to invert; default config/array_calibration.yaml, 'identity' for none",
+    )
+    ap.add_argument(
+        '--rate', type=float, default=None, help='Hz, array frames (default: rig array.rate)'
+    )
     ap.add_argument('--imu-rate', type=float, default=100.0, help='Hz, IMU frames')
-    ap.add_argument('--field', type=_floats(3), help='T, uniform static field Bx,By,Bz (default: rig earth_field)')
-    ap.add_argument('--noise', type=float, help='T, per-axis noise std (default: rig array.noise_std)')
-    ap.add_argument('--capsule', type=_floats(6), help='x,y,z,roll,pitch,yaw (m, rad): add the capsule dipole')
+    ap.add_argument(
+        '--field',
+        type=_floats(3),
+        help='T, uniform static field Bx,By,Bz (default: rig earth_field)',
+    )
+    ap.add_argument(
+        '--noise', type=float, help='T, per-axis noise std (default: rig array.noise_std)'
+    )
+    ap.add_argument(
+        '--capsule', type=_floats(6), help='x,y,z,roll,pitch,yaw (m, rad): add the capsule dipole'
+    )
     ap.add_argument('--roll', type=float, default=0.0, help='rad, synthetic IMU roll')
     ap.add_argument('--pitch', type=float, default=0.0, help='rad, synthetic IMU pitch')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--duration', type=float, default=0.0, help='s of data, 0 = until stopped')
     ap.add_argument('--speed', type=float, default=1.0, help='pacing factor (synthetic, bag)')
     ap.add_argument('--bag', help='bag directory (source bag)')
-    ap.add_argument('--corrupt', type=_probability, default=0.0, help='probability of a corrupted frame')
+    ap.add_argument(
+        '--corrupt', type=_probability, default=0.0, help='probability of a corrupted frame'
+    )
     ap.add_argument('--drop', type=_probability, default=0.0, help='probability of a dropped frame')
-    ap.add_argument('--saturate', action='append', default=[], metavar='ID', help='sensor id stuck at full scale (repeatable)')
-    ap.add_argument('--board-error', action='append', type=int, default=[], metavar='B', help='board in I2C error (repeatable)')
+    ap.add_argument(
+        '--saturate',
+        action='append',
+        default=[],
+        metavar='ID',
+        help='sensor id stuck at full scale (repeatable)',
+    )
+    ap.add_argument(
+        '--board-error',
+        action='append',
+        type=int,
+        default=[],
+        metavar='B',
+        help='board in I2C error (repeatable)',
+    )
     return ap
 
 
 def main(args=None):
     from rclpy.utilities import remove_ros_args
+
     argv = list(sys.argv if args is None else args)
     ns = build_parser().parse_args(remove_ros_args(argv)[1:])
     try:
-        rig = core_config.load_rig(core_config.default_config_dir() / 'rig.yaml' if not ns.rig else ns.rig)
+        rig = core_config.load_rig(
+            core_config.default_config_dir() / 'rig.yaml' if not ns.rig else ns.rig
+        )
         ids = rig.array.sensor_ids
         if ns.calibration == 'identity':
             offsets, gains = wire_array.identity_calibration(rig.array.count)
         else:
             path = ns.calibration or core_config.default_config_dir() / 'array_calibration.yaml'
             offsets, gains = wire_array.load_calibration(path, ids, rig.array.full_scale)
-        converter = wire_array.ArrayConverter(ids, rig.array.lsb, rig.array.full_scale, offsets, gains,
-                                              stuck_frames=0)
+        converter = wire_array.ArrayConverter(
+            ids, rig.array.lsb, rig.array.full_scale, offsets, gains, stuck_frames=0
+        )
         if ns.speed <= 0 or (ns.rate is not None and ns.rate <= 0) or ns.imu_rate < 0:
-            raise ValueError(f'--speed and --rate must be > 0, --imu-rate >= 0, got {ns.speed}, {ns.rate}, {ns.imu_rate}')
+            raise ValueError(
+                f'--speed and --rate must be > 0, --imu-rate >= 0, got {ns.speed}, {ns.rate}, {ns.imu_rate}'
+            )
         faults = Faults(ns.corrupt, ns.drop, tuple(ns.saturate), tuple(ns.board_error))
         array_out = open_endpoint(ns.array_port, ns.array_link, ns.array_baud)
         imu_out = open_endpoint(ns.imu_port, ns.imu_link, ns.imu_baud)
         emitter = Emitter(converter, array_out, imu_out, faults, ns.seed)
-    except (ValueError, OSError) as exc:   # ConfigError is a ValueError
+    except (ValueError, OSError) as exc:  # ConfigError is a ValueError
         print(f'device_emulator: {exc}', file=sys.stderr, flush=True)
         return 2
     endpoints = [e for e in (array_out, imu_out) if e is not None]
     for name, ep in (('array', array_out), ('imu', imu_out)):
         if ep is not None:
-            print(f'device_emulator: {name} port {ep.path}' + (f' (link {ep.link})' if ep.link else ''), flush=True)
+            print(
+                f'device_emulator: {name} port {ep.path}'
+                + (f' (link {ep.link})' if ep.link else ''),
+                flush=True,
+            )
     print(f'device_emulator: source {ns.source}', flush=True)
     stop = threading.Event()
     try:
@@ -424,20 +514,33 @@ def main(args=None):
             signal.signal(signal.SIGTERM, lambda *_: stop.set())
             signal.signal(signal.SIGINT, lambda *_: stop.set())
             if ns.source == 'synthetic':
-                events = synthetic_events(rig, rate=ns.rate or rig.array.rate, imu_rate=ns.imu_rate,
-                                          field=ns.field, noise=ns.noise, capsule=ns.capsule,
-                                          roll=ns.roll, pitch=ns.pitch, seed=ns.seed)
+                events = synthetic_events(
+                    rig,
+                    rate=ns.rate or rig.array.rate,
+                    imu_rate=ns.imu_rate,
+                    field=ns.field,
+                    noise=ns.noise,
+                    capsule=ns.capsule,
+                    roll=ns.roll,
+                    pitch=ns.pitch,
+                    seed=ns.seed,
+                )
             else:
                 if not ns.bag:
                     raise ValueError('--source bag needs --bag PATH')
                 events = BAG_SOURCE(ns.bag, rig)
-            run_paced(events, emitter, stop, speed=ns.speed, duration=ns.duration, endpoints=endpoints)
+            run_paced(
+                events, emitter, stop, speed=ns.speed, duration=ns.duration, endpoints=endpoints
+            )
     except (ValueError, NotImplementedError) as exc:
         print(f'device_emulator: {exc}', file=sys.stderr, flush=True)
         return 2
     finally:
-        print(f'device_emulator: sent {emitter.sent}, dropped by full buffers '
-              f'{[e.dropped for e in endpoints]}', flush=True)
+        print(
+            f'device_emulator: sent {emitter.sent}, dropped by full buffers '
+            f'{[e.dropped for e in endpoints]}',
+            flush=True,
+        )
         for ep in endpoints:
             ep.close()
     return 0

@@ -6,6 +6,7 @@ bytes. Writing uses rosbags' rosbag2 Writer; chunks are closed by size (chunk_si
 (flush_period) and flushed to the OS at once, so a SIGKILL loses at most the open chunk and
 `matatee bag repair` recovers everything before it.
 """
+
 from __future__ import annotations
 
 import queue
@@ -36,7 +37,7 @@ class WriterStats:
     bytes: int = 0
     dropped: int = 0
     chunks: int = 0
-    topics: dict = field(default_factory=dict)   # topic -> TopicStats
+    topics: dict = field(default_factory=dict)  # topic -> TopicStats
     error: str = ''
 
 
@@ -53,8 +54,17 @@ class BagWriter:
         custom_data: str -> str written into metadata.yaml's custom_data.
     """
 
-    def __init__(self, path, *, chunk_size=256 * 1024, flush_period=1.0, compression='none',
-                 max_queue=200_000, custom_data=None, store=None):
+    def __init__(
+        self,
+        path,
+        *,
+        chunk_size=256 * 1024,
+        flush_period=1.0,
+        compression='none',
+        max_queue=200_000,
+        custom_data=None,
+        store=None,
+    ):
         if not 1024 <= chunk_size <= 1 << 20:
             # rosbags closes a chunk at 1 MiB by itself.
             raise ValueError(f'chunk_size must be in [1024, 1048576] bytes, got {chunk_size!r}')
@@ -69,8 +79,8 @@ class BagWriter:
         self.stats = WriterStats()
         self._store = store if store is not None else bag_types.typestore()
         self._queue = queue.SimpleQueue()
-        self._handles = {}           # topic -> handle (int), set by add_topic
-        self._connections = []       # handle -> rosbags Connection (writer thread only)
+        self._handles = {}  # topic -> handle (int), set by add_topic
+        self._connections = []  # handle -> rosbags Connection (writer thread only)
         self._lock = threading.Lock()
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         if compression == 'zstd':
@@ -78,7 +88,7 @@ class BagWriter:
         for k, v in (custom_data or {}).items():
             self._writer.set_custom_data(str(k), str(v))
         self._writer.open()
-        self._chunk_opened = None    # monotonic time the open chunk got its first message
+        self._chunk_opened = None  # monotonic time the open chunk got its first message
         self._closed = False
         self._thread = threading.Thread(target=self._run, name='bag-writer', daemon=True)
         self._thread.start()
@@ -151,8 +161,9 @@ class BagWriter:
                     self._maybe_flush()
                 else:
                     _, handle, topic, msgtype, msgdef, digest, qos = item
-                    conn = writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=digest,
-                                                 offered_qos_profiles=list(qos))
+                    conn = writer.add_connection(
+                        topic, msgtype, msgdef=msgdef, rihs01=digest, offered_qos_profiles=list(qos)
+                    )
                     while len(conns) <= handle:
                         conns.append(None)
                     conns[handle] = conn
@@ -170,8 +181,11 @@ class BagWriter:
         storage = self._writer.storage
         if storage.chunk.bio.tell() >= self.chunk_size:
             self._flush_chunk()
-        elif (self.flush_period > 0.0 and self._chunk_opened is not None
-              and time.monotonic() - self._chunk_opened >= self.flush_period):
+        elif (
+            self.flush_period > 0.0
+            and self._chunk_opened is not None
+            and time.monotonic() - self._chunk_opened >= self.flush_period
+        ):
             self._flush_chunk()
 
     def _flush_chunk(self):

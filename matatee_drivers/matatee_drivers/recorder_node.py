@@ -7,6 +7,7 @@ Each subscription takes its QoS from the topic's publishers (TRANSIENT_LOCAL whe
 are latched, BEST_EFFORT when any is), and their offered profiles go into the bag's metadata.
 SIGINT / SIGTERM close the bag cleanly; after a SIGKILL run `matatee bag repair BAG`.
 """
+
 from __future__ import annotations
 
 import fnmatch
@@ -62,39 +63,97 @@ def subscription_qos(publisher_qos, depth) -> QoSProfile:
     reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in publisher_qos)
     latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in publisher_qos)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
 
 
 class RecorderNode(Node):
-
     def __init__(self):
         super().__init__('recorder_node')
         p = Parameters(self)
-        p.declare('bag_root', '', 'directory the bag folder is created in; empty = <repo>/bags',
-                  read_only=True)
+        p.declare(
+            'bag_root',
+            '',
+            'directory the bag folder is created in; empty = <repo>/bags',
+            read_only=True,
+        )
         p.declare('scenario', 'run', 'scenario name, the bag folder suffix', read_only=True)
-        p.declare('bag_path', '', 'full bag folder path (must not exist); overrides bag_root and '
-                  'scenario when set', read_only=True)
-        p.declare('topics', ['*'], 'topics to record: names or fnmatch patterns; ["*"] = all',
-                  read_only=True)
-        p.declare('exclude', ['/rosout', '/parameter_events'],
-                  'topics (or patterns) never recorded', read_only=True)
-        p.declare('discovery_period', 0.5, 's, how often new topics are looked for',
-                  lo=0.05, hi=10.0, read_only=True)
-        p.declare('queue_depth', 1000, 'messages, KEEP_LAST depth of every subscription',
-                  lo=1, hi=100000, read_only=True)
-        p.declare('chunk_size', 262144, 'bytes of messages per MCAP chunk (a SIGKILL loses at '
-                  'most the open chunk)', lo=1024, hi=1048576, read_only=True)
-        p.declare('flush_period', 1.0, 's, a chunk older than this is written even if not full; '
-                  '0 = by size only', lo=0.0, hi=60.0, read_only=True)
-        p.declare('compression', 'none', 'MCAP chunk compression', choices=('none', 'zstd'),
-                  read_only=True)
-        p.declare('max_duration', 0.0, 's of recording after which the node stops; 0 = until '
-                  'stopped', lo=0.0, hi=1e6, read_only=True)
-        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.1, hi=60.0,
-                  read_only=True)
+        p.declare(
+            'bag_path',
+            '',
+            'full bag folder path (must not exist); overrides bag_root and scenario when set',
+            read_only=True,
+        )
+        p.declare(
+            'topics',
+            ['*'],
+            'topics to record: names or fnmatch patterns; ["*"] = all',
+            read_only=True,
+        )
+        p.declare(
+            'exclude',
+            ['/rosout', '/parameter_events'],
+            'topics (or patterns) never recorded',
+            read_only=True,
+        )
+        p.declare(
+            'discovery_period',
+            0.5,
+            's, how often new topics are looked for',
+            lo=0.05,
+            hi=10.0,
+            read_only=True,
+        )
+        p.declare(
+            'queue_depth',
+            1000,
+            'messages, KEEP_LAST depth of every subscription',
+            lo=1,
+            hi=100000,
+            read_only=True,
+        )
+        p.declare(
+            'chunk_size',
+            262144,
+            'bytes of messages per MCAP chunk (a SIGKILL loses at most the open chunk)',
+            lo=1024,
+            hi=1048576,
+            read_only=True,
+        )
+        p.declare(
+            'flush_period',
+            1.0,
+            's, a chunk older than this is written even if not full; 0 = by size only',
+            lo=0.0,
+            hi=60.0,
+            read_only=True,
+        )
+        p.declare(
+            'compression',
+            'none',
+            'MCAP chunk compression',
+            choices=('none', 'zstd'),
+            read_only=True,
+        )
+        p.declare(
+            'max_duration',
+            0.0,
+            's of recording after which the node stops; 0 = until stopped',
+            lo=0.0,
+            hi=1e6,
+            read_only=True,
+        )
+        p.declare(
+            'diagnostics_period',
+            1.0,
+            's between /diagnostics reports',
+            lo=0.1,
+            hi=60.0,
+            read_only=True,
+        )
         self.params = p
         self._patterns = list(p.topics)
         self._exclude = list(p.exclude)
@@ -104,18 +163,27 @@ class RecorderNode(Node):
         clock = self.get_clock()
         self._now_ns = (lambda: clock.now().nanoseconds) if use_sim_time else time.time_ns
 
-        path = Path(p.bag_path) if p.bag_path else bag_directory(
-            Path(p.bag_root) if p.bag_root else default_bag_root(), p.scenario)
+        path = (
+            Path(p.bag_path)
+            if p.bag_path
+            else bag_directory(Path(p.bag_root) if p.bag_root else default_bag_root(), p.scenario)
+        )
         if path.exists():
             raise ValueError(f'bag_path {str(path)!r} exists already; a bag is never overwritten')
         path.parent.mkdir(parents=True, exist_ok=True)
         self.bag_path = path
         self._writer = BagWriter(
-            path, chunk_size=p.chunk_size, flush_period=p.flush_period,
+            path,
+            chunk_size=p.chunk_size,
+            flush_period=p.flush_period,
             compression=p.compression,
-            custom_data={'scenario': p.scenario, 'recorder': 'matatee_drivers/recorder_node',
-                         'host': socket.gethostname(),
-                         'started': datetime.now().isoformat(timespec='seconds')})
+            custom_data={
+                'scenario': p.scenario,
+                'recorder': 'matatee_drivers/recorder_node',
+                'host': socket.gethostname(),
+                'started': datetime.now().isoformat(timespec='seconds'),
+            },
+        )
         self._subs = {}
         self._skipped = {}
         self._t_start = time.monotonic()
@@ -125,9 +193,10 @@ class RecorderNode(Node):
             self._diag = diagnostics.DiagnosticsPublisher(self, self._status, p.diagnostics_period)
             # On the steady clock, not /clock: a publisher may wait for the recorder before the
             # first /clock (bringup's sim does).
-            self.create_timer(p.discovery_period, self._discover,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
-            self._discover()   # last: once subscribed, the node is fully up
+            self.create_timer(
+                p.discovery_period, self._discover, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            )
+            self._discover()  # last: once subscribed, the node is fully up
         except BaseException:  # Ctrl-C while starting: still leave a closed, valid bag
             self.close()
             raise
@@ -140,7 +209,10 @@ class RecorderNode(Node):
         return any(fnmatch.fnmatchcase(topic, pat) for pat in self._patterns)
 
     def _discover(self):
-        if self.params.max_duration > 0.0 and time.monotonic() - self._t_start > self.params.max_duration:
+        if (
+            self.params.max_duration > 0.0
+            and time.monotonic() - self._t_start > self.params.max_duration
+        ):
             self.get_logger().info(f'max_duration {self.params.max_duration} s reached, stopping')
             rclpy.try_shutdown(context=self.context)  # spin returns; run_node closes the bag
             return
@@ -163,10 +235,12 @@ class RecorderNode(Node):
                 continue
             qos = subscription_qos([i.qos_profile for i in infos], self._depth)
             self._subs[topic] = self.create_subscription(
-                cls, topic, self._callback(handle, topic), qos, raw=True)
+                cls, topic, self._callback(handle, topic), qos, raw=True
+            )
             self.get_logger().info(
                 f'recording {topic} [{msgtype}] '
-                f'{"latched" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else ""}'.rstrip())
+                f'{"latched" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else ""}'.rstrip()
+            )
 
     def _skip(self, topic, why):
         self._skipped[topic] = why
@@ -194,6 +268,7 @@ class RecorderNode(Node):
                     if taken is None:
                         break
                     put(handle, now(), taken[0])
+
         return on_message
 
     # ------------------------------------------------------------ diagnostics, shutdown
@@ -205,9 +280,16 @@ class RecorderNode(Node):
             level, msg = _ERROR, f'bag writer failed: {st.error}'
         elif st.dropped:
             level, msg = _WARN, f'{st.dropped} messages dropped (writer queue full)'
-        values = {'bag': str(self.bag_path), 'topics': len(self._subs), 'messages': st.messages,
-                  'megabytes': st.bytes / 1e6, 'dropped': st.dropped, 'chunks': st.chunks,
-                  'queue': self._writer.queue_length, 'skipped_topics': len(self._skipped)}
+        values = {
+            'bag': str(self.bag_path),
+            'topics': len(self._subs),
+            'messages': st.messages,
+            'megabytes': st.bytes / 1e6,
+            'dropped': st.dropped,
+            'chunks': st.chunks,
+            'queue': self._writer.queue_length,
+            'skipped_topics': len(self._skipped),
+        }
         return [diagnostics.make_status('recorder_node: bag', level, msg, values)]
 
     def close(self):
@@ -219,7 +301,8 @@ class RecorderNode(Node):
         self.get_logger().info(
             f'closed {self.bag_path}: {st.messages} messages, {st.bytes / 1e6:.2f} MB, '
             f'{len(self._subs)} topics, {st.dropped} dropped'
-            + (f', writer error: {st.error}' if st.error else ''))
+            + (f', writer error: {st.error}' if st.error else '')
+        )
 
 
 def main(args=None):

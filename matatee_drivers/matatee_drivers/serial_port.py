@@ -6,6 +6,7 @@ arrives, queues the good frames with their host receive time and calls `wakeup()
 passes a guard condition's trigger, so the executor runs the publisher as soon as a frame is
 complete). On any error it closes the port and reopens it with exponential backoff, capped.
 """
+
 from __future__ import annotations
 
 import collections
@@ -16,7 +17,7 @@ import serial
 
 STATE_STARTING = 'starting'
 STATE_OPEN = 'open'
-STATE_WAITING = 'waiting'    # not open; the next attempt is scheduled
+STATE_WAITING = 'waiting'  # not open; the next attempt is scheduled
 STATE_STOPPED = 'stopped'
 
 
@@ -24,15 +25,28 @@ class SerialReader:
     """Owns the port and the reader thread; calls on_data(host_time, bytes) from the thread and
     on_disconnect() when an open port is lost."""
 
-    def __init__(self, port: str, baud: int, on_data, *, on_disconnect=None, clock=time.time,
-                 reconnect_min: float = 0.1, reconnect_max: float = 2.0, read_timeout: float = 0.1,
-                 exclusive: bool = True, serial_factory=serial.Serial):
+    def __init__(
+        self,
+        port: str,
+        baud: int,
+        on_data,
+        *,
+        on_disconnect=None,
+        clock=time.time,
+        reconnect_min: float = 0.1,
+        reconnect_max: float = 2.0,
+        read_timeout: float = 0.1,
+        exclusive: bool = True,
+        serial_factory=serial.Serial,
+    ):
         if not port:
             raise ValueError('port must name a device, got an empty string')
         if not int(baud) > 0:
             raise ValueError(f'baud must be > 0, got {baud!r}')
         if not 0.0 < reconnect_min <= reconnect_max:
-            raise ValueError(f'need 0 < reconnect_min <= reconnect_max, got {reconnect_min!r}, {reconnect_max!r}')
+            raise ValueError(
+                f'need 0 < reconnect_min <= reconnect_max, got {reconnect_min!r}, {reconnect_max!r}'
+            )
         if not read_timeout > 0.0:
             raise ValueError(f'read_timeout must be > 0 s, got {read_timeout!r}')
         self.port = str(port)
@@ -57,12 +71,14 @@ class SerialReader:
         self.bytes_read = 0
         self.last_error = ''
         self.retry_delay = self.reconnect_min
-        self.last_data = None        # time.monotonic() of the last bytes
+        self.last_data = None  # time.monotonic() of the last bytes
         self.opened_at = None
 
     def start(self):
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name=f'serial {self.port}', daemon=True)
+            self._thread = threading.Thread(
+                target=self._run, name=f'serial {self.port}', daemon=True
+            )
             self._thread.start()
 
     def stop(self, timeout: float = 2.0):
@@ -72,7 +88,7 @@ class SerialReader:
         if ser is not None:
             try:
                 ser.cancel_read()
-            except Exception:   # noqa: BLE001 - best effort; the read times out anyway
+            except Exception:  # noqa: BLE001 - best effort; the read times out anyway
                 pass
         if self._thread is not None:
             self._thread.join(timeout)
@@ -85,13 +101,17 @@ class SerialReader:
         if ser is not None:
             try:
                 ser.close()
-            except Exception:   # noqa: BLE001 - the device may already be gone
+            except Exception:  # noqa: BLE001 - the device may already be gone
                 pass
 
     def _open(self) -> bool:
         try:
-            ser = self._factory(port=self.port, baudrate=self.baud, timeout=self._read_timeout,
-                                exclusive=self._exclusive)
+            ser = self._factory(
+                port=self.port,
+                baudrate=self.baud,
+                timeout=self._read_timeout,
+                exclusive=self._exclusive,
+            )
         except (serial.SerialException, OSError, ValueError) as exc:
             self.open_failures += 1
             self.last_error = f'open {self.port}: {exc}'
@@ -163,9 +183,10 @@ class FrameStream:
         self.queue_dropped = 0
         self._queue = collections.deque()
         self._qlock = threading.Lock()
-        self._last_summary = (None, None)   # (frame counters, monotonic time) at the last summary
-        self.reader = SerialReader(port, baud, self._on_data, on_disconnect=self._on_disconnect,
-                                   **reader_args)
+        self._last_summary = (None, None)  # (frame counters, monotonic time) at the last summary
+        self.reader = SerialReader(
+            port, baud, self._on_data, on_disconnect=self._on_disconnect, **reader_args
+        )
 
     def start(self):
         self.reader.start()
@@ -186,7 +207,7 @@ class FrameStream:
         if self.wakeup is not None:
             try:
                 self.wakeup()
-            except Exception:   # noqa: BLE001 - the node is shutting down
+            except Exception:  # noqa: BLE001 - the node is shutting down
                 pass
 
     def _on_disconnect(self):
@@ -203,9 +224,14 @@ class FrameStream:
         r = self.reader
         since = None if r.last_data is None else time.monotonic() - r.last_data
         return {
-            'port': r.port, 'baud': r.baud, 'state': r.state, 'opens': r.opens,
-            'open_failures': r.open_failures, 'disconnects': r.disconnects,
-            'bytes_read': r.bytes_read, 'retry_delay': r.retry_delay,
+            'port': r.port,
+            'baud': r.baud,
+            'state': r.state,
+            'opens': r.opens,
+            'open_failures': r.open_failures,
+            'disconnects': r.disconnects,
+            'bytes_read': r.bytes_read,
+            'retry_delay': r.retry_delay,
             'seconds_since_data': -1.0 if since is None else since,
             'last_error': r.last_error or '-',
         }
@@ -224,7 +250,10 @@ class FrameStream:
         frames = self.frame_values()
         r = self.reader
         if r.state != STATE_OPEN:
-            link_level, link_msg = 2, f'{r.port} not open, retry in {r.retry_delay:.2g} s: {r.last_error or "-"}'
+            link_level, link_msg = (
+                2,
+                f'{r.port} not open, retry in {r.retry_delay:.2g} s: {r.last_error or "-"}',
+            )
         elif r.last_data is None or now - r.last_data > stale_timeout:
             since = now - (r.last_data if r.last_data is not None else r.opened_at or now)
             link_level, link_msg = 2, f'{r.port} open, no data for {since:.2g} s'
@@ -234,8 +263,15 @@ class FrameStream:
         dt = None if last_t is None else now - last_t
         rate = 0.0 if not dt else (frames['frames_ok'] - last['frames_ok']) / dt
         frames['rate'] = rate
-        faults = ('crc_errors', 'truncated', 'bad_headers', 'garbage_bytes', 'sequence_gaps',
-                  'sequence_resets', 'queue_dropped')
+        faults = (
+            'crc_errors',
+            'truncated',
+            'bad_headers',
+            'garbage_bytes',
+            'sequence_gaps',
+            'sequence_resets',
+            'queue_dropped',
+        )
         new = {k: frames[k] - (last[k] if last else 0) for k in faults}
         new = {k: v for k, v in new.items() if v}
         self._last_summary = (frames, now)

@@ -26,6 +26,7 @@ hold the GIL and block indefinitely on a half-open connection, and servoStop wai
 heartbeat and kills and restarts a link that stops answering; the link reconnects with
 exponential backoff by itself.
 """
+
 from __future__ import annotations
 
 import collections
@@ -41,7 +42,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from matatee_common import conversions, diagnostics, qos, topics
-from matatee_common.params import ParameterError, Parameters, finite_vector, config_file, run_node
+from matatee_common.params import ParameterError, Parameters, config_file, finite_vector, run_node
 from matatee_common.publishers import PublisherWatch
 from matatee_core import actuator_limit, calib_file
 from matatee_core import config as core_config
@@ -50,19 +51,47 @@ from matatee_msgs.msg import ActuatorCommand
 
 from . import ur5_tcp
 
-ROBOT_MODES = {-1: 'NO_CONTROLLER', 0: 'DISCONNECTED', 1: 'CONFIRM_SAFETY', 2: 'BOOTING',
-               3: 'POWER_OFF', 4: 'POWER_ON', 5: 'IDLE', 6: 'BACKDRIVE', 7: 'RUNNING',
-               8: 'UPDATING_FIRMWARE'}
+ROBOT_MODES = {
+    -1: 'NO_CONTROLLER',
+    0: 'DISCONNECTED',
+    1: 'CONFIRM_SAFETY',
+    2: 'BOOTING',
+    3: 'POWER_OFF',
+    4: 'POWER_ON',
+    5: 'IDLE',
+    6: 'BACKDRIVE',
+    7: 'RUNNING',
+    8: 'UPDATING_FIRMWARE',
+}
 ROBOT_MODE_RUNNING = 7
-SAFETY_MODES = {1: 'NORMAL', 2: 'REDUCED', 3: 'PROTECTIVE_STOP', 4: 'RECOVERY',
-                5: 'SAFEGUARD_STOP', 6: 'SYSTEM_EMERGENCY_STOP', 7: 'ROBOT_EMERGENCY_STOP',
-                8: 'VIOLATION', 9: 'FAULT', 10: 'VALIDATE_JOINT_ID', 11: 'UNDEFINED_SAFETY_MODE',
-                12: 'AUTOMATIC_MODE_SAFEGUARD_STOP', 13: 'SYSTEM_THREE_POSITION_ENABLING_STOP'}
+SAFETY_MODES = {
+    1: 'NORMAL',
+    2: 'REDUCED',
+    3: 'PROTECTIVE_STOP',
+    4: 'RECOVERY',
+    5: 'SAFEGUARD_STOP',
+    6: 'SYSTEM_EMERGENCY_STOP',
+    7: 'ROBOT_EMERGENCY_STOP',
+    8: 'VIOLATION',
+    9: 'FAULT',
+    10: 'VALIDATE_JOINT_ID',
+    11: 'UNDEFINED_SAFETY_MODE',
+    12: 'AUTOMATIC_MODE_SAFEGUARD_STOP',
+    13: 'SYSTEM_THREE_POSITION_ENABLING_STOP',
+}
 # safety_status_bits (UR RTDE guide): 2 protective stopped, 3 recovery, 4 safeguard stopped,
 # 5 system e-stop, 6 robot e-stop, 7 e-stopped, 8 violation, 9 fault, 10 stopped due to safety.
-SAFETY_BIT_NAMES = {2: 'protective stopped', 3: 'recovery mode', 4: 'safeguard stopped',
-                    5: 'system emergency stopped', 6: 'robot emergency stopped',
-                    7: 'emergency stopped', 8: 'violation', 9: 'fault', 10: 'stopped due to safety'}
+SAFETY_BIT_NAMES = {
+    2: 'protective stopped',
+    3: 'recovery mode',
+    4: 'safeguard stopped',
+    5: 'system emergency stopped',
+    6: 'robot emergency stopped',
+    7: 'emergency stopped',
+    8: 'violation',
+    9: 'fault',
+    10: 'stopped due to safety',
+}
 SAFETY_STOP_MASK = sum(1 << b for b in SAFETY_BIT_NAMES)
 PROTECTIVE_STOPPED = 1 << 2
 RUNTIME_PLAYING = 2
@@ -73,13 +102,28 @@ SCRIPT_START_WAIT = 5.0
 # s the script must be seen stopped, with no safety stop, before it is uploaded again: the two
 # RTDE streams (control and receive interface) are not read at the same instant.
 SCRIPT_DEAD_DEBOUNCE = 0.1
-RECEIVE_VARIABLES = ['timestamp', 'actual_q', 'actual_TCP_pose', 'robot_mode', 'safety_mode',
-                     'safety_status_bits', 'runtime_state', 'robot_status_bits']
-STATUS_NAMES = {ActuatorCommand.STATUS_OK: 'OK', ActuatorCommand.STATUS_LIMITED: 'LIMITED',
-                ActuatorCommand.STATUS_INFEASIBLE: 'INFEASIBLE', ActuatorCommand.STATUS_HOLD: 'HOLD',
-                ActuatorCommand.STATUS_ESTOP: 'ESTOP'}
-MOVING_STATUSES = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED,
-                   ActuatorCommand.STATUS_INFEASIBLE)
+RECEIVE_VARIABLES = [
+    'timestamp',
+    'actual_q',
+    'actual_TCP_pose',
+    'robot_mode',
+    'safety_mode',
+    'safety_status_bits',
+    'runtime_state',
+    'robot_status_bits',
+]
+STATUS_NAMES = {
+    ActuatorCommand.STATUS_OK: 'OK',
+    ActuatorCommand.STATUS_LIMITED: 'LIMITED',
+    ActuatorCommand.STATUS_INFEASIBLE: 'INFEASIBLE',
+    ActuatorCommand.STATUS_HOLD: 'HOLD',
+    ActuatorCommand.STATUS_ESTOP: 'ESTOP',
+}
+MOVING_STATUSES = (
+    ActuatorCommand.STATUS_OK,
+    ActuatorCommand.STATUS_LIMITED,
+    ActuatorCommand.STATUS_INFEASIBLE,
+)
 
 
 # DiagnosticStatus levels as ints, for comparisons (diagnostics.OK etc. are bytes in rclpy).
@@ -92,6 +136,7 @@ def safety_stop_reason(bits: int) -> str:
 
 
 # ====================================================================== robot link (child)
+
 
 class _Gone(Exception):
     """The node (parent) is gone: stop and exit."""
@@ -115,7 +160,7 @@ class RobotLink:
         self.point = np.asarray(cfg['magnet_in_tcp'], dtype=float)
         self.r = None
         self.c = None
-        self.target = None           # (t_received, pose6)
+        self.target = None  # (t_received, pose6)
         self.hold_reason = 'no command yet'
         self.servoing = False
         self.setpoint = None
@@ -183,7 +228,7 @@ class RobotLink:
     def _drop_receive(self, why):
         if self.r is not None or self.c is not None:
             self._error(why)
-        self._drop_control(None)    # the control interface shares the lost robot
+        self._drop_control(None)  # the control interface shares the lost robot
         if self.r is not None:
             r, self.r = self.r, None
             self._busy('receive disconnect', 5.0)
@@ -196,6 +241,7 @@ class RobotLink:
     def _connect(self, now):
         import rtde_control
         import rtde_receive
+
         ip, rate = self.cfg['robot_ip'], self.cfg['control_rate']
         if self.r is None and self._due('receive', now):
             self._busy('RTDE receive connect', self.cfg['connect_timeout'])
@@ -224,9 +270,20 @@ class RobotLink:
     # -------------------------------------------------------------- one cycle
 
     def _read(self, now):
-        st = dict(t=now, rtde_connected=False, control_connected=False, tcp=None, q=None,
-                  fresh=False, robot_mode=None, safety_mode=None, safety_bits=None,
-                  protective_stopped=False, runtime_state=None, program_running=False)
+        st = dict(
+            t=now,
+            rtde_connected=False,
+            control_connected=False,
+            tcp=None,
+            q=None,
+            fresh=False,
+            robot_mode=None,
+            safety_mode=None,
+            safety_bits=None,
+            protective_stopped=False,
+            runtime_state=None,
+            program_running=False,
+        )
         if self.r is None:
             return st
         try:
@@ -234,12 +291,16 @@ class RobotLink:
                 self._drop_receive('RTDE connection lost')
                 return st
             stamp = self.r.getTimestamp()
-            st.update(rtde_connected=True,
-                      tcp=list(self.r.getActualTCPPose()), q=list(self.r.getActualQ()),
-                      robot_mode=int(self.r.getRobotMode()), safety_mode=int(self.r.getSafetyMode()),
-                      safety_bits=int(self.r.getSafetyStatusBits()),
-                      protective_stopped=bool(self.r.isProtectiveStopped()),
-                      runtime_state=int(self.r.getRuntimeState()))
+            st.update(
+                rtde_connected=True,
+                tcp=list(self.r.getActualTCPPose()),
+                q=list(self.r.getActualQ()),
+                robot_mode=int(self.r.getRobotMode()),
+                safety_mode=int(self.r.getSafetyMode()),
+                safety_bits=int(self.r.getSafetyStatusBits()),
+                protective_stopped=bool(self.r.isProtectiveStopped()),
+                runtime_state=int(self.r.getRuntimeState()),
+            )
         except RuntimeError as exc:
             self._drop_receive(f'RTDE receive: {exc}')
             return st
@@ -251,8 +312,9 @@ class RobotLink:
                     st['control_connected'] = True
                     # Running in the control interface's view AND in the receive stream's, so
                     # that it agrees with the safety bits read from the same packet.
-                    st['program_running'] = (bool(self.c.isProgramRunning())
-                                             and st['runtime_state'] == RUNTIME_PLAYING)
+                    st['program_running'] = (
+                        bool(self.c.isProgramRunning()) and st['runtime_state'] == RUNTIME_PLAYING
+                    )
                 else:
                     self._drop_control('RTDE control connection lost')
             except RuntimeError as exc:
@@ -273,14 +335,20 @@ class RobotLink:
             self.counters['command_timeouts'] += 1
         if usable and self.target is not None:
             if not self.servoing or self.setpoint is None:
-                self.setpoint = np.asarray(st['tcp'], dtype=float)   # start from where the arm is
+                self.setpoint = np.asarray(st['tcp'], dtype=float)  # start from where the arm is
                 self.counters['servo_starts'] += 1
-            self.setpoint, _ = ur5_tcp.step_pose_towards(self.setpoint, self.target[1],
-                                                         self.max_step, self.max_turn, self.point)
+            self.setpoint, _ = ur5_tcp.step_pose_towards(
+                self.setpoint, self.target[1], self.max_step, self.max_turn, self.point
+            )
             try:
-                ok = c.servoL(self.setpoint.tolist(), self.cfg['servo_speed'],
-                              self.cfg['servo_acceleration'], self.dt,
-                              self.cfg['servo_lookahead_time'], self.cfg['servo_gain'])
+                ok = c.servoL(
+                    self.setpoint.tolist(),
+                    self.cfg['servo_speed'],
+                    self.cfg['servo_acceleration'],
+                    self.dt,
+                    self.cfg['servo_lookahead_time'],
+                    self.cfg['servo_gain'],
+                )
             except RuntimeError as exc:
                 ok = False
                 self._error(f'servoL: {exc}')
@@ -330,9 +398,14 @@ class RobotLink:
             mode = 'servoing'
         else:
             mode = f'holding: {self.hold_reason}'
-        st.update(servoing=self.servoing, mode=mode, safety_stop=safety,
-                  counters=dict(self.counters), last_error=self.last_error,
-                  setpoint=None if self.setpoint is None else self.setpoint.tolist())
+        st.update(
+            servoing=self.servoing,
+            mode=mode,
+            safety_stop=safety,
+            counters=dict(self.counters),
+            last_error=self.last_error,
+            setpoint=None if self.setpoint is None else self.setpoint.tolist(),
+        )
 
     def run(self):
         next_t = time.monotonic()
@@ -379,6 +452,7 @@ def link_main(conn, cfg):
 
 # ====================================================================== the node
 
+
 class UR5Node(Node):
     def __init__(self):
         super().__init__('ur5_node')
@@ -394,35 +468,49 @@ class UR5Node(Node):
         self.arm, self.calibration_summary, cal = self._make_arm(p)
         if cal is not None:
             # Latched, so a bag of this run (a calibration sweep too) says how its poses were reported.
-            self.pub_calibration = self.create_publisher(String, topics.RIG_CALIBRATION, qos.LATCHED)
+            self.pub_calibration = self.create_publisher(
+                String, topics.RIG_CALIBRATION, qos.LATCHED
+            )
             self.pub_calibration.publish(String(data=calib_file.calibration_text(cal)))
         self.weights = np.asarray(p.joint_weights, dtype=float)
         self.link_cfg = dict(
-            robot_ip=p.robot_ip, control_rate=p.control_rate,
-            servo_lookahead_time=p.servo_lookahead_time, servo_gain=p.servo_gain,
-            servo_speed=p.servo_speed, servo_acceleration=p.servo_acceleration,
-            stop_deceleration=p.stop_deceleration, max_linear_speed=p.max_linear_speed,
-            max_angular_speed=p.max_angular_speed, command_timeout=p.command_timeout,
-            tool_offset=list(p.tool_offset), set_tcp_on_connect=p.set_tcp_on_connect,
-            magnet_in_tcp=self.arm.magnet_in_tcp.tolist(), reconnect_min=p.reconnect_min,
-            reconnect_max=p.reconnect_max, connect_timeout=p.connect_timeout,
-            stall_timeout=p.stall_timeout)
+            robot_ip=p.robot_ip,
+            control_rate=p.control_rate,
+            servo_lookahead_time=p.servo_lookahead_time,
+            servo_gain=p.servo_gain,
+            servo_speed=p.servo_speed,
+            servo_acceleration=p.servo_acceleration,
+            stop_deceleration=p.stop_deceleration,
+            max_linear_speed=p.max_linear_speed,
+            max_angular_speed=p.max_angular_speed,
+            command_timeout=p.command_timeout,
+            tool_offset=list(p.tool_offset),
+            set_tcp_on_connect=p.set_tcp_on_connect,
+            magnet_in_tcp=self.arm.magnet_in_tcp.tolist(),
+            reconnect_min=p.reconnect_min,
+            reconnect_max=p.reconnect_max,
+            connect_timeout=p.connect_timeout,
+            stall_timeout=p.stall_timeout,
+        )
 
         self.pub = self.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.STATE)
-        self.sub = self.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, self._on_command,
-                                            qos.STATE)
+        self.sub = self.create_subscription(
+            ActuatorCommand, topics.ACTUATOR_COMMAND, self._on_command, qos.STATE
+        )
         self._lock = threading.Lock()
         self._inbox = collections.deque(maxlen=1000)
         self._guard = self.create_guard_condition(self._on_link)
-        self.state = None              # latest ('state') dict from the link
-        self.busy = None               # (what, deadline) while the link is in a blocking call
+        self.state = None  # latest ('state') dict from the link
+        self.busy = None  # (what, deadline) while the link is in a blocking call
         self.last_heartbeat = None
         self.published = 0
         self.accepted = 0
         self.refused = collections.Counter()
         self.held = collections.Counter()
         self.last_refusal = ''
-        self.last_too_far = None       # actuator_limit.CommandOffset of the last command refused as too far
+        self.last_too_far = (
+            None  # actuator_limit.CommandOffset of the last command refused as too far
+        )
         self.node_error = ''
         self.link_restarts = 0
         self._restart_at = 0.0
@@ -433,16 +521,22 @@ class UR5Node(Node):
         self._ctx = multiprocessing.get_context('spawn')
         self.proc = None
         self.conn = None
-        self.diagnostics = diagnostics.DiagnosticsPublisher(self, self._collect, p.diagnostics_period)
+        self.diagnostics = diagnostics.DiagnosticsPublisher(
+            self, self._collect, p.diagnostics_period
+        )
         # One controller commands the arm; nobody else reports its pose.
-        self.publisher_watch = PublisherWatch(self, {topics.ACTUATOR_COMMAND: 1, topics.ACTUATOR_POSE: 0},
-                                              on_change=self.diagnostics.report)
+        self.publisher_watch = PublisherWatch(
+            self,
+            {topics.ACTUATOR_COMMAND: 1, topics.ACTUATOR_POSE: 0},
+            on_change=self.diagnostics.report,
+        )
         self._start_link()
         self.watchdog = self.create_timer(0.05, self._watchdog)
         self.get_logger().info(
             f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead {p.servo_lookahead_time:g} s, '
             f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} rad/s, '
-            f'tool {list(p.tool_offset)}, base {np.round(self.arm.T_WB[:3, 3], 6).tolist()} in {{W}}')
+            f'tool {list(p.tool_offset)}, base {np.round(self.arm.T_WB[:3, 3], 6).tolist()} in {{W}}'
+        )
         self.get_logger().info(self.calibration_summary)
 
     def _make_arm(self, p):
@@ -450,70 +544,181 @@ class UR5Node(Node):
         the line saying which is in force, the Calibration or None). A bad file raises
         ConfigError naming file and key."""
         if not p.calibration_file:
-            return (ur5_tcp.ArmTcp(ur5_tcp.geometry_from_rig(self.rig), list(p.tool_offset)),
-                    'calibration: nominal (rig.yaml arm_base, flange_to_magnet '
-                    f'{self.rig.flange_to_magnet:g} m along tool z)', None)
+            return (
+                ur5_tcp.ArmTcp(ur5_tcp.geometry_from_rig(self.rig), list(p.tool_offset)),
+                'calibration: nominal (rig.yaml arm_base, flange_to_magnet '
+                f'{self.rig.flange_to_magnet:g} m along tool z)',
+                None,
+            )
         path = calib_file.calibration_path(p.calibration_file)
         cal = calib_file.load_calibration(path, self.rig)
         arm = ur5_tcp.arm_from_calibration(cal, list(p.tool_offset))
-        summary = (f'calibration {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): '
-                   f'base xyz {np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad, '
-                   f'magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
-                   f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg')
+        summary = (
+            f'calibration {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): '
+            f'base xyz {np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad, '
+            f'magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
+            f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg'
+        )
         return arm, summary, cal
 
     def _declare(self):
         p = Parameters(self)
         ro = {'read_only': True}
-        p.declare('robot_ip', '192.168.1.10', 'address of the UR controller (RTDE 30004, dashboard 29999, '
-                  'script 30003)', **ro)
-        p.declare('rig_file', '', 'rig description (arm_base, flange_to_magnet, actuator_workspace); '
-                  'empty = config/rig.yaml', **ro)
-        p.declare('calibration_file', '', 'rig calibration (matatee calibrate; config/ or a path): base '
-                  'transform T_WB and flange-to-magnet transform T_FA for commands and /actuator/pose; '
-                  'empty = nominal (rig.yaml arm_base, flange_to_magnet)', **ro)
-        p.declare('control_rate', 125.0, 'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
-                  lo=1.0, hi=500.0, **ro)
-        p.declare('servo_lookahead_time', 0.1, 's, servoL lookahead_time (UR range 0.03-0.2): '
-                  'larger = smoother, more lag', lo=0.03, hi=0.2, **ro)
-        p.declare('servo_gain', 300.0, 'servoL proportional gain (UR range 100-2000)', lo=100.0, hi=2000.0, **ro)
-        p.declare('servo_speed', 0.25, 'm/s, servoL speed argument (ignored by current controllers; logged)',
-                  lo=0.0, hi=3.0, **ro)
-        p.declare('servo_acceleration', 1.2, 'm/s^2, servoL acceleration argument (ignored by current '
-                  'controllers; logged)', lo=0.0, hi=15.0, **ro)
-        p.declare('stop_deceleration', 10.0, 'm/s^2, servoStop deceleration (ur_rtde default 10)',
-                  lo=0.1, hi=40.0, **ro)
-        p.declare('max_linear_speed', 0.25, 'm/s, speed limit of the actuator centre per servo step',
-                  lo=0.001, hi=1.0, **ro)
-        p.declare('max_angular_speed', 1.5708, 'rad/s, rotation speed limit of the actuator per servo step',
-                  lo=0.001, hi=3.2, **ro)
-        p.declare('command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro)
-        p.declare('tool_offset', [0.0, 0.0, 0.1, 0.0, 0.0, 0.0], 'm, rad: the controller TCP in the flange '
-                  'frame [x y z rx ry rz] (default: the magnet centre)',
-                  check=finite_vector('tool_offset', 6), **ro)
-        p.declare('set_tcp_on_connect', True, 'set tool_offset as the controller TCP (setTcp) on every '
-                  'connect; false = the pendant TCP must equal tool_offset', **ro)
-        p.declare('joint_weights', [1.0, 1.0, 1.0, 1.0, 1.0, 1.0], 'weights of the least-joint-motion '
-                  'choice of the rotation about the magnet axis', check=finite_vector('joint_weights', 6), **ro)
-        p.declare('reconnect_min', 0.5, 's, first delay before reconnecting (doubles)', lo=0.01, hi=60.0, **ro)
+        p.declare(
+            'robot_ip',
+            '192.168.1.10',
+            'address of the UR controller (RTDE 30004, dashboard 29999, script 30003)',
+            **ro,
+        )
+        p.declare(
+            'rig_file',
+            '',
+            'rig description (arm_base, flange_to_magnet, actuator_workspace); '
+            'empty = config/rig.yaml',
+            **ro,
+        )
+        p.declare(
+            'calibration_file',
+            '',
+            'rig calibration (matatee calibrate; config/ or a path): base '
+            'transform T_WB and flange-to-magnet transform T_FA for commands and /actuator/pose; '
+            'empty = nominal (rig.yaml arm_base, flange_to_magnet)',
+            **ro,
+        )
+        p.declare(
+            'control_rate',
+            125.0,
+            'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
+            lo=1.0,
+            hi=500.0,
+            **ro,
+        )
+        p.declare(
+            'servo_lookahead_time',
+            0.1,
+            's, servoL lookahead_time (UR range 0.03-0.2): larger = smoother, more lag',
+            lo=0.03,
+            hi=0.2,
+            **ro,
+        )
+        p.declare(
+            'servo_gain',
+            300.0,
+            'servoL proportional gain (UR range 100-2000)',
+            lo=100.0,
+            hi=2000.0,
+            **ro,
+        )
+        p.declare(
+            'servo_speed',
+            0.25,
+            'm/s, servoL speed argument (ignored by current controllers; logged)',
+            lo=0.0,
+            hi=3.0,
+            **ro,
+        )
+        p.declare(
+            'servo_acceleration',
+            1.2,
+            'm/s^2, servoL acceleration argument (ignored by current controllers; logged)',
+            lo=0.0,
+            hi=15.0,
+            **ro,
+        )
+        p.declare(
+            'stop_deceleration',
+            10.0,
+            'm/s^2, servoStop deceleration (ur_rtde default 10)',
+            lo=0.1,
+            hi=40.0,
+            **ro,
+        )
+        p.declare(
+            'max_linear_speed',
+            0.25,
+            'm/s, speed limit of the actuator centre per servo step',
+            lo=0.001,
+            hi=1.0,
+            **ro,
+        )
+        p.declare(
+            'max_angular_speed',
+            1.5708,
+            'rad/s, rotation speed limit of the actuator per servo step',
+            lo=0.001,
+            hi=3.2,
+            **ro,
+        )
+        p.declare(
+            'command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro
+        )
+        p.declare(
+            'tool_offset',
+            [0.0, 0.0, 0.1, 0.0, 0.0, 0.0],
+            'm, rad: the controller TCP in the flange '
+            'frame [x y z rx ry rz] (default: the magnet centre)',
+            check=finite_vector('tool_offset', 6),
+            **ro,
+        )
+        p.declare(
+            'set_tcp_on_connect',
+            True,
+            'set tool_offset as the controller TCP (setTcp) on every '
+            'connect; false = the pendant TCP must equal tool_offset',
+            **ro,
+        )
+        p.declare(
+            'joint_weights',
+            [1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+            'weights of the least-joint-motion choice of the rotation about the magnet axis',
+            check=finite_vector('joint_weights', 6),
+            **ro,
+        )
+        p.declare(
+            'reconnect_min',
+            0.5,
+            's, first delay before reconnecting (doubles)',
+            lo=0.01,
+            hi=60.0,
+            **ro,
+        )
         p.declare('reconnect_max', 5.0, 's, cap of the reconnect delay', lo=0.01, hi=600.0, **ro)
-        p.declare('connect_timeout', 10.0, 's a connect or script upload may take before the robot link '
-                  'is restarted', lo=1.0, hi=120.0, **ro)
-        p.declare('stall_timeout', 1.0, 's without a heartbeat from the robot link (outside connects) '
-                  'before it is restarted', lo=0.05, hi=60.0, **ro)
-        p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
+        p.declare(
+            'connect_timeout',
+            10.0,
+            's a connect or script upload may take before the robot link is restarted',
+            lo=1.0,
+            hi=120.0,
+            **ro,
+        )
+        p.declare(
+            'stall_timeout',
+            1.0,
+            's without a heartbeat from the robot link (outside connects) before it is restarted',
+            lo=0.05,
+            hi=60.0,
+            **ro,
+        )
+        p.declare(
+            'diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro
+        )
         if p.reconnect_max < p.reconnect_min:
-            raise ParameterError(f'reconnect_max = {p.reconnect_max} s is below reconnect_min = {p.reconnect_min} s')
+            raise ParameterError(
+                f'reconnect_max = {p.reconnect_max} s is below reconnect_min = {p.reconnect_min} s'
+            )
         if any(w < 0.0 for w in p.joint_weights):
-            raise ParameterError(f"parameter 'joint_weights' must be >= 0, got {list(p.joint_weights)!r}")
+            raise ParameterError(
+                f"parameter 'joint_weights' must be >= 0, got {list(p.joint_weights)!r}"
+            )
         return p
 
     # -------------------------------------------------------------- robot link process
 
     def _start_link(self):
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=link_main, args=(child, self.link_cfg), daemon=True,
-                                 name='ur5_link')
+        proc = self._ctx.Process(
+            target=link_main, args=(child, self.link_cfg), daemon=True, name='ur5_link'
+        )
         proc.start()
         child.close()
         self.proc, self.conn = proc, parent
@@ -521,7 +726,9 @@ class UR5Node(Node):
         # Spawning a Python process and importing ur_rtde, numpy and rclpy takes seconds on a
         # loaded machine: its own allowance, before the link's first heartbeat.
         self.busy = ('process start', time.monotonic() + LINK_START_TIMEOUT)
-        threading.Thread(target=self._reader, args=(parent,), daemon=True, name='ur5_link_reader').start()
+        threading.Thread(
+            target=self._reader, args=(parent,), daemon=True, name='ur5_link_reader'
+        ).start()
 
     def _reader(self, conn):
         """Moves link messages into the inbox and wakes the executor."""
@@ -534,14 +741,14 @@ class UR5Node(Node):
                 self._inbox.append((time.monotonic(), msg))
             try:
                 self._guard.trigger()
-            except Exception:   # the node is being destroyed
+            except Exception:  # the node is being destroyed
                 return
 
     def _to_link(self, *msg):
         try:
             self.conn.send(msg)
         except (OSError, BrokenPipeError, ValueError):
-            pass   # the watchdog restarts a dead link
+            pass  # the watchdog restarts a dead link
 
     def _stop_link(self, kill=False):
         proc, conn = self.proc, self.conn
@@ -574,8 +781,11 @@ class UR5Node(Node):
         dead = not self.proc.is_alive()
         if not (stalled or dead):
             return
-        why = (f'robot link exited (code {self.proc.exitcode})' if dead
-               else f'robot link stalled in {what}')
+        why = (
+            f'robot link exited (code {self.proc.exitcode})'
+            if dead
+            else f'robot link stalled in {what}'
+        )
         self.node_error = why
         self.get_logger().error(f'{why}: restarting it in {self._restart_backoff:g} s')
         self._stop_link(kill=True)
@@ -607,11 +817,16 @@ class UR5Node(Node):
             t = self.get_clock().now().nanoseconds * 1e-9 - age
             self.pub.publish(conversions.pose_stamped(t, p_a, R_a, topics.WORLD_FRAME))
             self.published += 1
-        summary = (st['rtde_connected'], st['control_connected'], st['program_running'],
-                   st.get('safety_stop'), st['robot_mode'])
+        summary = (
+            st['rtde_connected'],
+            st['control_connected'],
+            st['program_running'],
+            st.get('safety_stop'),
+            st['robot_mode'],
+        )
         if summary != self._summary:
             self._summary = summary
-            self.diagnostics.report()   # at once on a change of connection or safety state
+            self.diagnostics.report()  # at once on a change of connection or safety state
 
     # -------------------------------------------------------------- commands
 
@@ -639,10 +854,15 @@ class UR5Node(Node):
         if st is None or st['tcp'] is None or st['q'] is None:
             return self._refuse('not_connected', 'no actual pose: robot not connected')
         if not self.workspace.contains(p_a):
-            return self._refuse('workspace', f'magnet centre {np.round(p_a, 4).tolist()} m is outside the '
-                                f'actuator workspace W {self.workspace.lo.tolist()}..{self.workspace.hi.tolist()}')
+            return self._refuse(
+                'workspace',
+                f'magnet centre {np.round(p_a, 4).tolist()} m is outside the '
+                f'actuator workspace W {self.workspace.lo.tolist()}..{self.workspace.hi.tolist()}',
+            )
         p_act, R_act = self.arm.magnet_from_tcp(st['tcp'])
-        offset = actuator_limit.check_command(self.rig.actuator_command_limit, p_a, m_a, p_act, R_act[:, 2])
+        offset = actuator_limit.check_command(
+            self.rig.actuator_command_limit, p_a, m_a, p_act, R_act[:, 2]
+        )
         if offset.refusal:
             self.last_too_far = offset
             return self._refuse('too_far', offset.refusal)
@@ -660,16 +880,20 @@ class UR5Node(Node):
     def _collect(self):
         st = self.state
         c = (st or {}).get('counters', {})
-        link = ('running' if self.proc is not None and self.proc.is_alive() else 'restarting')
-        conn_values = dict(robot_ip=self.p.robot_ip, link=link, link_restarts=self.link_restarts,
-                           rtde_connected=bool(st and st['rtde_connected']),
-                           control_connected=bool(st and st['control_connected']),
-                           program_running=bool(st and st['program_running']),
-                           receive_connects=c.get('receive_connects', 0),
-                           control_connects=c.get('control_connects', 0),
-                           script_uploads=c.get('script_uploads', 0),
-                           poses_published=self.published,
-                           last_error=(st or {}).get('last_error', '') or self.node_error)
+        link = 'running' if self.proc is not None and self.proc.is_alive() else 'restarting'
+        conn_values = dict(
+            robot_ip=self.p.robot_ip,
+            link=link,
+            link_restarts=self.link_restarts,
+            rtde_connected=bool(st and st['rtde_connected']),
+            control_connected=bool(st and st['control_connected']),
+            program_running=bool(st and st['program_running']),
+            receive_connects=c.get('receive_connects', 0),
+            control_connects=c.get('control_connects', 0),
+            script_uploads=c.get('script_uploads', 0),
+            poses_published=self.published,
+            last_error=(st or {}).get('last_error', '') or self.node_error,
+        )
         if st is None or not st['rtde_connected']:
             conn = (ERROR, 'disconnected', conn_values)
         elif not st['control_connected']:
@@ -679,31 +903,42 @@ class UR5Node(Node):
         else:
             conn = (OK, 'connected', conn_values)
         bits = (st or {}).get('safety_bits')
-        robot_values = dict(robot_mode=ROBOT_MODES.get((st or {}).get('robot_mode'), 'unknown'),
-                            safety_mode=SAFETY_MODES.get((st or {}).get('safety_mode'), 'unknown'),
-                            safety_status_bits=f'0x{bits:x}' if bits is not None else 'unknown',
-                            protective_stopped=bool((st or {}).get('protective_stopped')),
-                            runtime_state=(st or {}).get('runtime_state'))
+        robot_values = dict(
+            robot_mode=ROBOT_MODES.get((st or {}).get('robot_mode'), 'unknown'),
+            safety_mode=SAFETY_MODES.get((st or {}).get('safety_mode'), 'unknown'),
+            safety_status_bits=f'0x{bits:x}' if bits is not None else 'unknown',
+            protective_stopped=bool((st or {}).get('protective_stopped')),
+            runtime_state=(st or {}).get('runtime_state'),
+        )
         if st is None or not st['rtde_connected']:
             robot = (STALE, 'no robot state', robot_values)
         elif st.get('safety_stop'):
             robot = (ERROR, f"holding, {st['safety_stop']}", robot_values)
         else:
             robot = (OK, robot_values['robot_mode'].lower(), robot_values)
-        cmd_values = dict(mode=(st or {}).get('mode', 'no robot link'), commands_accepted=self.accepted,
-                          commands_refused=sum(self.refused.values()), last_refusal=self.last_refusal,
-                          servoL_sent=c.get('servoL', 0), servo_stops=c.get('servo_stops', 0),
-                          command_timeouts=c.get('command_timeouts', 0))
+        cmd_values = dict(
+            mode=(st or {}).get('mode', 'no robot link'),
+            commands_accepted=self.accepted,
+            commands_refused=sum(self.refused.values()),
+            last_refusal=self.last_refusal,
+            servoL_sent=c.get('servoL', 0),
+            servo_stops=c.get('servo_stops', 0),
+            command_timeouts=c.get('command_timeouts', 0),
+        )
         far = self.last_too_far
-        cmd_values.update(refused_too_far_distance_m=far.distance if far else 'none',
-                          refused_too_far_angle_rad=far.angle if far else 'none')
+        cmd_values.update(
+            refused_too_far_distance_m=far.distance if far else 'none',
+            refused_too_far_angle_rad=far.angle if far else 'none',
+        )
         for reason in ('malformed', 'workspace', 'too_far', 'unreachable', 'not_connected'):
             cmd_values[f'refused_{reason}'] = self.refused[reason]
         for status in ('HOLD', 'ESTOP'):
             cmd_values[f'held_{status}'] = self.held[status]
         refused_now = bool(st) and str(st.get('mode', '')).startswith('holding: refused')
         cmd = ((WARN if refused_now else OK), cmd_values['mode'], cmd_values)
-        statuses = self._diag_log((c, *s) for c, s in (('connection', conn), ('robot', robot), ('command', cmd)))
+        statuses = self._diag_log(
+            (c, *s) for c, s in (('connection', conn), ('robot', robot), ('command', cmd))
+        )
         return statuses + [self.publisher_watch.status(hardware_id=self.p.robot_ip)]
 
     def close(self):

@@ -17,6 +17,7 @@ is not a pure offset along tool z, the same rule (joint 6 kept) is solved for by
 calib_arm.joints_for_magnet_calibrated, so that T_WB T_BF T_FA puts the magnet centre at p_a
 with its axis along m_a exactly.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,9 +28,20 @@ from matatee_core import calib_arm, rotation
 from matatee_core.actuator_arm import ArmGeometry, joints_for_magnet
 from matatee_core.ur5_kinematics import UR5Limits, ur5_fk
 
-__all__ = ['ur_pose_to_matrix', 'matrix_to_ur_pose', 'base_pose_from_rig', 'geometry_from_rig',
-           'geometry_from_calibration', 'arm_from_calibration', 'invert', 'TcpTarget', 'ArmTcp', 'step_pose_towards', 'pose_distance',
-           'angle_between_axes']
+__all__ = [
+    'ur_pose_to_matrix',
+    'matrix_to_ur_pose',
+    'base_pose_from_rig',
+    'geometry_from_rig',
+    'geometry_from_calibration',
+    'arm_from_calibration',
+    'invert',
+    'TcpTarget',
+    'ArmTcp',
+    'step_pose_towards',
+    'pose_distance',
+    'angle_between_axes',
+]
 
 
 def _pose6(pose, name='pose'):
@@ -74,8 +86,14 @@ def base_pose_from_rig(xyz, rpy) -> np.ndarray:
     """T_WB from rig.yaml arm_base: origin xyz (m), orientation R = Rz(yaw) Ry(pitch) Rx(roll)."""
     xyz = np.asarray(xyz, dtype=float)
     rpy = np.asarray(rpy, dtype=float)
-    if xyz.shape != (3,) or rpy.shape != (3,) or not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(rpy))):
-        raise ValueError(f'arm base must be xyz (3,) m and rpy (3,) rad, got xyz={xyz!r}, rpy={rpy!r}')
+    if (
+        xyz.shape != (3,)
+        or rpy.shape != (3,)
+        or not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(rpy)))
+    ):
+        raise ValueError(
+            f'arm base must be xyz (3,) m and rpy (3,) rad, got xyz={xyz!r}, rpy={rpy!r}'
+        )
     T = np.eye(4)
     T[:3, :3] = rotation.rpy_to_matrix(*rpy)
     T[:3, 3] = xyz
@@ -84,9 +102,11 @@ def base_pose_from_rig(xyz, rpy) -> np.ndarray:
 
 def geometry_from_rig(rig, limits: UR5Limits | None = None) -> ArmGeometry:
     """ArmGeometry of a matatee_core.config.RigConfig (arm_base, flange_to_magnet)."""
-    return ArmGeometry(base_pose_world=base_pose_from_rig(rig.arm_base_xyz, rig.arm_base_rpy),
-                       flange_to_magnet=float(rig.flange_to_magnet),
-                       limits=limits or UR5Limits())
+    return ArmGeometry(
+        base_pose_world=base_pose_from_rig(rig.arm_base_xyz, rig.arm_base_rpy),
+        flange_to_magnet=float(rig.flange_to_magnet),
+        limits=limits or UR5Limits(),
+    )
 
 
 def geometry_from_calibration(cal, limits: UR5Limits | None = None):
@@ -96,9 +116,11 @@ def geometry_from_calibration(cal, limits: UR5Limits | None = None):
     that (the nominal form), else max(offset z, 0) (then unused: ArmTcp takes T_FA)."""
     T_FA = cal.flange_to_magnet_transform
     f = calib_arm.axial_offset(T_FA)
-    geom = ArmGeometry(base_pose_world=base_pose_from_rig(cal.base_xyz, cal.base_rpy),
-                       flange_to_magnet=f if f is not None else max(float(cal.actuator_magnet_offset[2]), 0.0),
-                       limits=limits or UR5Limits())
+    geom = ArmGeometry(
+        base_pose_world=base_pose_from_rig(cal.base_xyz, cal.base_rpy),
+        flange_to_magnet=f if f is not None else max(float(cal.actuator_magnet_offset[2]), 0.0),
+        limits=limits or UR5Limits(),
+    )
     return geom, T_FA
 
 
@@ -111,10 +133,11 @@ def arm_from_calibration(cal, tool_offset=(0.0,) * 6, limits: UR5Limits | None =
 @dataclass(frozen=True)
 class TcpTarget:
     """What one actuator command becomes."""
-    pose: np.ndarray     # (6,) UR pose of the TCP in {B}, for servoL
-    q: np.ndarray        # (6,) rad, the joints the pose was made from (least motion)
-    p_a: np.ndarray      # (3,) m, {W}: actuator centre at those joints
-    R_a: np.ndarray      # (3, 3), {W}: actuator frame (z = m_a) at those joints
+
+    pose: np.ndarray  # (6,) UR pose of the TCP in {B}, for servoL
+    q: np.ndarray  # (6,) rad, the joints the pose was made from (least motion)
+    p_a: np.ndarray  # (3,) m, {W}: actuator centre at those joints
+    R_a: np.ndarray  # (3, 3), {W}: actuator frame (z = m_a) at those joints
 
 
 class ArmTcp:
@@ -140,11 +163,13 @@ class ArmTcp:
             T_FA = np.eye(4)
             T_FA[2, 3] = geom.flange_to_magnet
         else:
-            T_FA = calib_arm.rigid_transform(flange_to_magnet_transform, 'flange_to_magnet_transform')
+            T_FA = calib_arm.rigid_transform(
+                flange_to_magnet_transform, 'flange_to_magnet_transform'
+            )
         self.T_FA = T_FA
         # The nominal model (actuator_arm's) applies when T_FA is its offset along tool z.
         self.axial = calib_arm.axial_offset(T_FA) == geom.flange_to_magnet
-        self.T_TA = self.T_TF @ T_FA   # the magnet frame seen from the TCP
+        self.T_TA = self.T_TF @ T_FA  # the magnet frame seen from the TCP
         self.T_AT = invert(self.T_TA)
 
     @property
@@ -193,8 +218,9 @@ class ArmTcp:
         if self.axial:
             q = joints_for_magnet(p_a, m_a, q_current, self.geom, weights)
         else:
-            q = calib_arm.joints_for_magnet_calibrated(p_a, m_a, q_current, self.T_WB, self.T_FA,
-                                                       self.geom.limits, weights)
+            q = calib_arm.joints_for_magnet_calibrated(
+                p_a, m_a, q_current, self.T_WB, self.T_FA, self.geom.limits, weights
+            )
         pose = self.tcp_from_joints(q)
         p, R = self.magnet_from_tcp(pose)
         return TcpTarget(pose=pose, q=q, p_a=p, R_a=R)
@@ -217,12 +243,14 @@ def step_pose_towards(pose_from, pose_to, max_distance, max_angle, point=(0.0, 0
     <= max_distance (m) and the rotation step <= max_angle (rad). Returns (pose, reached).
     """
     if not (max_distance >= 0.0 and max_angle >= 0.0):
-        raise ValueError(f'max_distance and max_angle must be >= 0, got {max_distance!r}, {max_angle!r}')
+        raise ValueError(
+            f'max_distance and max_angle must be >= 0, got {max_distance!r}, {max_angle!r}'
+        )
     Ta, Tb = ur_pose_to_matrix(pose_from), ur_pose_to_matrix(pose_to)
     c = np.asarray(point, dtype=float)
     pa = Ta[:3, :3] @ c + Ta[:3, 3]
     pb = Tb[:3, :3] @ c + Tb[:3, 3]
-    w = rotation.matrix_to_rotvec(Ta[:3, :3].T @ Tb[:3, :3])   # in the from-frame
+    w = rotation.matrix_to_rotvec(Ta[:3, :3].T @ Tb[:3, :3])  # in the from-frame
     dist, ang = float(np.linalg.norm(pb - pa)), float(np.linalg.norm(w))
     s = 1.0
     if dist > max_distance:
@@ -242,4 +270,3 @@ def step_pose_towards(pose_from, pose_to, max_distance, max_angle, point=(0.0, 0
 def angle_between_axes(R_a, R_b) -> float:
     """Angle (rad) between the z axes (magnet axes) of two frames."""
     return rotation.axis_angle_between(np.asarray(R_a)[:, 2], np.asarray(R_b)[:, 2])
-

@@ -26,6 +26,7 @@ stops (only an unreachable servo target stops the program), TCP speed limits.
 
 Run standalone: python -m matatee_drivers.ur_peer [--q0 ...] (Ctrl-C to stop).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,14 +51,14 @@ DASHBOARD_PORT = 29999
 SCRIPT_PORT = 30003
 
 # RTDE packet types (UR RTDE guide; docs/ur-rtde.md#rtde-packets).
-REQUEST_PROTOCOL_VERSION = 86   # 'V'
-GET_URCONTROL_VERSION = 118     # 'v'
-TEXT_MESSAGE = 77               # 'M'
-DATA_PACKAGE = 85               # 'U'
-SETUP_OUTPUTS = 79              # 'O'
-SETUP_INPUTS = 73               # 'I'
-START = 83                      # 'S'
-PAUSE = 80                      # 'P'
+REQUEST_PROTOCOL_VERSION = 86  # 'V'
+GET_URCONTROL_VERSION = 118  # 'v'
+TEXT_MESSAGE = 77  # 'M'
+DATA_PACKAGE = 85  # 'U'
+SETUP_OUTPUTS = 79  # 'O'
+SETUP_INPUTS = 73  # 'I'
+START = 83  # 'S'
+PAUSE = 80  # 'P'
 
 # Controller enums (UR RTDE guide / ur_rtde).
 ROBOT_MODE_RUNNING = 7
@@ -85,62 +86,122 @@ CMD_SET_TCP = 29
 # command is answered "done" (register 0 = 2) and then "ready" once the client clears it.
 REALTIME_COMMANDS = {CMD_SERVOJ, CMD_SERVOL}
 
-_FMT = {'BOOL': '?', 'UINT8': 'B', 'UINT32': 'I', 'UINT64': 'Q', 'INT32': 'i', 'DOUBLE': 'd',
-        'VECTOR3D': '3d', 'VECTOR6D': '6d', 'VECTOR6INT32': '6i', 'VECTOR6UINT32': '6I'}
+_FMT = {
+    'BOOL': '?',
+    'UINT8': 'B',
+    'UINT32': 'I',
+    'UINT64': 'Q',
+    'INT32': 'i',
+    'DOUBLE': 'd',
+    'VECTOR3D': '3d',
+    'VECTOR6D': '6d',
+    'VECTOR6INT32': '6i',
+    'VECTOR6UINT32': '6I',
+}
 
 _V6 = 'VECTOR6D'
 # Output variables of the UR RTDE guide (CB3 3.x / e-Series 5.x).
 _OUTPUT_TYPES = {
-    'timestamp': 'DOUBLE', 'target_q': _V6, 'target_qd': _V6, 'target_qdd': _V6,
-    'target_current': _V6, 'target_moment': _V6, 'actual_q': _V6, 'actual_qd': _V6,
-    'actual_current': _V6, 'joint_control_output': _V6, 'actual_TCP_pose': _V6,
-    'actual_TCP_speed': _V6, 'actual_TCP_force': _V6, 'target_TCP_pose': _V6,
-    'target_TCP_speed': _V6, 'actual_digital_input_bits': 'UINT64', 'joint_temperatures': _V6,
-    'actual_execution_time': 'DOUBLE', 'robot_mode': 'INT32', 'joint_mode': 'VECTOR6INT32',
-    'safety_mode': 'INT32', 'safety_status': 'INT32', 'actual_tool_accelerometer': 'VECTOR3D',
-    'speed_scaling': 'DOUBLE', 'target_speed_fraction': 'DOUBLE', 'actual_momentum': 'DOUBLE',
-    'actual_main_voltage': 'DOUBLE', 'actual_robot_voltage': 'DOUBLE',
-    'actual_robot_current': 'DOUBLE', 'actual_joint_voltage': _V6,
-    'actual_digital_output_bits': 'UINT64', 'runtime_state': 'UINT32',
-    'elbow_position': 'VECTOR3D', 'elbow_velocity': 'VECTOR3D',
-    'robot_status_bits': 'UINT32', 'safety_status_bits': 'UINT32',
-    'analog_io_types': 'UINT32', 'standard_analog_input0': 'DOUBLE',
-    'standard_analog_input1': 'DOUBLE', 'standard_analog_output0': 'DOUBLE',
-    'standard_analog_output1': 'DOUBLE', 'io_current': 'DOUBLE',
-    'euromap67_input_bits': 'UINT32', 'euromap67_output_bits': 'UINT32',
-    'euromap67_24V_voltage': 'DOUBLE', 'euromap67_24V_current': 'DOUBLE',
-    'tool_mode': 'UINT32', 'tool_analog_input_types': 'UINT32', 'tool_analog_input0': 'DOUBLE',
-    'tool_analog_input1': 'DOUBLE', 'tool_output_voltage': 'INT32',
-    'tool_output_current': 'DOUBLE', 'tool_temperature': 'DOUBLE', 'tcp_force_scalar': 'DOUBLE',
-    'output_bit_registers0_to_31': 'UINT32', 'output_bit_registers32_to_63': 'UINT32',
-    'input_bit_registers0_to_31': 'UINT32', 'input_bit_registers32_to_63': 'UINT32',
-    'payload': 'DOUBLE', 'payload_cog': 'VECTOR3D', 'payload_inertia': _V6,
-    'script_control_line': 'UINT32', 'ft_raw_wrench': _V6,
-    'joint_position_deviation_ratio': 'DOUBLE', 'collision_detection_ratio': 'DOUBLE',
-    'time_scale_source': 'INT32', 'actual_joint_torques': _V6,
-    'tool_output_mode': 'UINT8', 'tool_digital_output0_mode': 'UINT8',
+    'timestamp': 'DOUBLE',
+    'target_q': _V6,
+    'target_qd': _V6,
+    'target_qdd': _V6,
+    'target_current': _V6,
+    'target_moment': _V6,
+    'actual_q': _V6,
+    'actual_qd': _V6,
+    'actual_current': _V6,
+    'joint_control_output': _V6,
+    'actual_TCP_pose': _V6,
+    'actual_TCP_speed': _V6,
+    'actual_TCP_force': _V6,
+    'target_TCP_pose': _V6,
+    'target_TCP_speed': _V6,
+    'actual_digital_input_bits': 'UINT64',
+    'joint_temperatures': _V6,
+    'actual_execution_time': 'DOUBLE',
+    'robot_mode': 'INT32',
+    'joint_mode': 'VECTOR6INT32',
+    'safety_mode': 'INT32',
+    'safety_status': 'INT32',
+    'actual_tool_accelerometer': 'VECTOR3D',
+    'speed_scaling': 'DOUBLE',
+    'target_speed_fraction': 'DOUBLE',
+    'actual_momentum': 'DOUBLE',
+    'actual_main_voltage': 'DOUBLE',
+    'actual_robot_voltage': 'DOUBLE',
+    'actual_robot_current': 'DOUBLE',
+    'actual_joint_voltage': _V6,
+    'actual_digital_output_bits': 'UINT64',
+    'runtime_state': 'UINT32',
+    'elbow_position': 'VECTOR3D',
+    'elbow_velocity': 'VECTOR3D',
+    'robot_status_bits': 'UINT32',
+    'safety_status_bits': 'UINT32',
+    'analog_io_types': 'UINT32',
+    'standard_analog_input0': 'DOUBLE',
+    'standard_analog_input1': 'DOUBLE',
+    'standard_analog_output0': 'DOUBLE',
+    'standard_analog_output1': 'DOUBLE',
+    'io_current': 'DOUBLE',
+    'euromap67_input_bits': 'UINT32',
+    'euromap67_output_bits': 'UINT32',
+    'euromap67_24V_voltage': 'DOUBLE',
+    'euromap67_24V_current': 'DOUBLE',
+    'tool_mode': 'UINT32',
+    'tool_analog_input_types': 'UINT32',
+    'tool_analog_input0': 'DOUBLE',
+    'tool_analog_input1': 'DOUBLE',
+    'tool_output_voltage': 'INT32',
+    'tool_output_current': 'DOUBLE',
+    'tool_temperature': 'DOUBLE',
+    'tcp_force_scalar': 'DOUBLE',
+    'output_bit_registers0_to_31': 'UINT32',
+    'output_bit_registers32_to_63': 'UINT32',
+    'input_bit_registers0_to_31': 'UINT32',
+    'input_bit_registers32_to_63': 'UINT32',
+    'payload': 'DOUBLE',
+    'payload_cog': 'VECTOR3D',
+    'payload_inertia': _V6,
+    'script_control_line': 'UINT32',
+    'ft_raw_wrench': _V6,
+    'joint_position_deviation_ratio': 'DOUBLE',
+    'collision_detection_ratio': 'DOUBLE',
+    'time_scale_source': 'INT32',
+    'actual_joint_torques': _V6,
+    'tool_output_mode': 'UINT8',
+    'tool_digital_output0_mode': 'UINT8',
     'tool_digital_output1_mode': 'UINT8',
 }
 _INPUT_TYPES = {
-    'speed_slider_mask': 'UINT32', 'speed_slider_fraction': 'DOUBLE',
-    'standard_digital_output_mask': 'UINT8', 'standard_digital_output': 'UINT8',
-    'configurable_digital_output_mask': 'UINT8', 'configurable_digital_output': 'UINT8',
-    'tool_digital_output_mask': 'UINT8', 'tool_digital_output': 'UINT8',
-    'standard_analog_output_mask': 'UINT8', 'standard_analog_output_type': 'UINT8',
-    'standard_analog_output_0': 'DOUBLE', 'standard_analog_output_1': 'DOUBLE',
-    'input_bit_registers0_to_31': 'UINT32', 'input_bit_registers32_to_63': 'UINT32',
+    'speed_slider_mask': 'UINT32',
+    'speed_slider_fraction': 'DOUBLE',
+    'standard_digital_output_mask': 'UINT8',
+    'standard_digital_output': 'UINT8',
+    'configurable_digital_output_mask': 'UINT8',
+    'configurable_digital_output': 'UINT8',
+    'tool_digital_output_mask': 'UINT8',
+    'tool_digital_output': 'UINT8',
+    'standard_analog_output_mask': 'UINT8',
+    'standard_analog_output_type': 'UINT8',
+    'standard_analog_output_0': 'DOUBLE',
+    'standard_analog_output_1': 'DOUBLE',
+    'input_bit_registers0_to_31': 'UINT32',
+    'input_bit_registers32_to_63': 'UINT32',
     'external_force_torque': _V6,
 }
 
 
 def _register_type(name):
     """Type of a general-purpose register variable, or None."""
-    for prefix, kind, lo, hi in (('int_register_', 'INT32', 0, 47),
-                                 ('double_register_', 'DOUBLE', 0, 47),
-                                 ('bit_register_', 'BOOL', 64, 127)):
+    for prefix, kind, lo, hi in (
+        ('int_register_', 'INT32', 0, 47),
+        ('double_register_', 'DOUBLE', 0, 47),
+        ('bit_register_', 'BOOL', 64, 127),
+    ):
         for side in ('input_', 'output_'):
             if name.startswith(side + prefix):
-                idx = name[len(side + prefix):]
+                idx = name[len(side + prefix) :]
                 if idx.isdigit() and lo <= int(idx) <= hi:
                     return kind
     return None
@@ -160,28 +221,29 @@ def input_type(name):
 @dataclass
 class ServoPacket:
     """One servoL as the peer received it (the input registers of recipe 2)."""
-    t: float                 # s, peer monotonic clock
-    pose: np.ndarray         # (6,) TCP target in base, m and axis-angle rad
+
+    t: float  # s, peer monotonic clock
+    pose: np.ndarray  # (6,) TCP target in base, m and axis-angle rad
     speed: float
     acceleration: float
-    time: float              # s, blocking time of the servo step
-    lookahead_time: float    # s
+    time: float  # s, blocking time of the servo step
+    lookahead_time: float  # s
     gain: float
 
 
 @dataclass
 class PeerState:
-    arm: ArmServo                   # joints, velocities, joint target
-    mode: str = 'idle'              # idle | servo | stopping
-    tcp: np.ndarray = field(default_factory=lambda: np.zeros(6))   # flange -> TCP offset
+    arm: ArmServo  # joints, velocities, joint target
+    mode: str = 'idle'  # idle | servo | stopping
+    tcp: np.ndarray = field(default_factory=lambda: np.zeros(6))  # flange -> TCP offset
     runtime_state: int = RUNTIME_STOPPED
     robot_status_bits: int = STATUS_POWER_ON
     safety_status_bits: int = SAFETY_NORMAL
     safety_mode: int = SAFETY_MODE_NORMAL
     robot_mode: int = ROBOT_MODE_RUNNING
     out_int0: int = 0
-    inputs: dict = field(default_factory=dict)     # latest value of every input variable
-    last_cmd: int = 0                              # input_int_register_0 last acted on
+    inputs: dict = field(default_factory=dict)  # latest value of every input variable
+    last_cmd: int = 0  # input_int_register_0 last acted on
     start_time: float = field(default_factory=time.monotonic)
 
 
@@ -207,7 +269,7 @@ def exclusive_ports(timeout=240.0, path=PORTS_LOCK):
                 time.sleep(0.05)
         yield
     finally:
-        f.close()   # releases the lock
+        f.close()  # releases the lock
 
 
 def _recv_exact(sock, n):
@@ -227,9 +289,20 @@ def _packet(ptype, payload=b''):
 class URPeer:
     """The loopback controller. `start()` binds the three ports; `stop()` closes everything."""
 
-    def __init__(self, q0=None, *, host='127.0.0.1', version=(3, 15, 7, 106331), rate=125.0,
-                 limits=None, tcp_offset=None, pstop_kills_script=True, script_start_delay=0.05,
-                 ports=(RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT), verbose=False):
+    def __init__(
+        self,
+        q0=None,
+        *,
+        host='127.0.0.1',
+        version=(3, 15, 7, 106331),
+        rate=125.0,
+        limits=None,
+        tcp_offset=None,
+        pstop_kills_script=True,
+        script_start_delay=0.05,
+        ports=(RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT),
+        verbose=False,
+    ):
         if host not in ('127.0.0.1', 'localhost'):
             raise ValueError(f'host must be loopback, got {host!r}')
         q0 = np.array(DEFAULT_Q_HOME if q0 is None else q0, dtype=float)
@@ -247,15 +320,17 @@ class URPeer:
         self.ports = tuple(ports)
         self.verbose = bool(verbose)
         # The arm in its own base frame: joint servo of matatee_core.actuator_arm.
-        self._geom = ArmGeometry(base_pose_world=np.eye(4), flange_to_magnet=0.0, limits=self.limits)
+        self._geom = ArmGeometry(
+            base_pose_world=np.eye(4), flange_to_magnet=0.0, limits=self.limits
+        )
         self.state = PeerState(arm=ArmServo(self._geom, q0=q0))
         if tcp_offset is not None:
             self.state.tcp = np.asarray(tcp_offset, dtype=float).copy()
         self.lock = threading.RLock()
         self.servo_log: list[ServoPacket] = []
-        self.stop_log: list[tuple[float, float]] = []      # (t, deceleration)
+        self.stop_log: list[tuple[float, float]] = []  # (t, deceleration)
         self.events: list[tuple[float, str, object]] = []  # (t, what, detail)
-        self.scripts: list[str] = []                       # every uploaded program
+        self.scripts: list[str] = []  # every uploaded program
         self.dashboard_log: list[str] = []
         self._threads: list[threading.Thread] = []
         self._listeners: list[socket.socket] = []
@@ -268,8 +343,9 @@ class URPeer:
     def start(self):
         self._running.set()
         try:
-            for port, handler in zip(self.ports, (self._rtde_conn, self._dashboard_conn,
-                                                  self._script_conn)):
+            for port, handler in zip(
+                self.ports, (self._rtde_conn, self._dashboard_conn, self._script_conn)
+            ):
                 srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
                 srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 srv.bind((self.host, port))
@@ -377,12 +453,21 @@ class URPeer:
         """A consistent copy of the arm's state and register handshake."""
         with self.lock:
             st = self.state
-            return dict(q=st.arm.q, qd=st.arm.qd, q_target=st.arm.q_target,
-                        tcp_pose=self._tcp_pose_locked(), flange=ur5_fk(st.arm.q),
-                        tcp_offset=st.tcp.copy(), mode=st.mode,
-                        runtime_state=st.runtime_state, robot_status_bits=st.robot_status_bits,
-                        safety_status_bits=st.safety_status_bits, out_int0=st.out_int0,
-                        servo_count=len(self.servo_log), stop_count=len(self.stop_log))
+            return dict(
+                q=st.arm.q,
+                qd=st.arm.qd,
+                q_target=st.arm.q_target,
+                tcp_pose=self._tcp_pose_locked(),
+                flange=ur5_fk(st.arm.q),
+                tcp_offset=st.tcp.copy(),
+                mode=st.mode,
+                runtime_state=st.runtime_state,
+                robot_status_bits=st.robot_status_bits,
+                safety_status_bits=st.safety_status_bits,
+                out_int0=st.out_int0,
+                servo_count=len(self.servo_log),
+                stop_count=len(self.stop_log),
+            )
 
     def wait_for(self, predicate, timeout, period=0.01) -> bool:
         deadline = time.monotonic() + timeout
@@ -443,7 +528,10 @@ class URPeer:
             return
         cmd = int(st.inputs.get('input_int_register_0', 0))
         if self.verbose and cmd != st.last_cmd:
-            print(f'[ur_peer] input_int_register_0 {st.last_cmd} -> {cmd} (runtime {st.runtime_state})', flush=True)
+            print(
+                f'[ur_peer] input_int_register_0 {st.last_cmd} -> {cmd} (runtime {st.runtime_state})',
+                flush=True,
+            )
         if st.runtime_state != RUNTIME_PLAYING:
             st.last_cmd = cmd
             return
@@ -467,9 +555,9 @@ class URPeer:
                 return
             st.mode = 'servo'
         elif cmd in REALTIME_COMMANDS:
-            pass                      # recorded in inputs, not modelled (servoJ)
+            pass  # recorded in inputs, not modelled (servoJ)
         elif cmd == st.last_cmd:
-            return                    # the same blocking command again: already answered
+            return  # the same blocking command again: already answered
         elif cmd == CMD_SERVOSTOP:
             self.stop_log.append((time.monotonic(), d[0]))
             # Brake to rest: the target becomes the stopping point at the joint acceleration
@@ -579,7 +667,11 @@ class URPeer:
         if low == 'safetystatus':
             return 'Safetystatus: ' + ('PROTECTIVE_STOP' if st.safety_mode == 3 else 'NORMAL')
         if low == 'programstate':
-            return 'PLAYING rtde_control' if st.runtime_state == RUNTIME_PLAYING else 'STOPPED <unnamed>'
+            return (
+                'PLAYING rtde_control'
+                if st.runtime_state == RUNTIME_PLAYING
+                else 'STOPPED <unnamed>'
+            )
         if low == 'running':
             return f'Program running: {str(st.runtime_state == RUNTIME_PLAYING).lower()}'
         if low == 'is in remote control':
@@ -601,8 +693,8 @@ class URPeer:
     # ------------------------------------------------------------------ port 30004
 
     def _rtde_conn(self, conn):
-        outputs = {}    # recipe id -> (names, types, frequency)
-        inputs = {}     # recipe id -> (names, types)
+        outputs = {}  # recipe id -> (names, types, frequency)
+        inputs = {}  # recipe id -> (names, types)
         sender = None
         send_lock = threading.Lock()
 
@@ -627,8 +719,11 @@ class URPeer:
                 if 'NOT_FOUND' not in types:
                     outputs[rid] = (names, types, freq)
                 self._event('rtde_outputs', (rid, names, freq))
-                send(ptype, struct.pack('>B', rid if 'NOT_FOUND' not in types else 0)
-                     + ','.join(types).encode())
+                send(
+                    ptype,
+                    struct.pack('>B', rid if 'NOT_FOUND' not in types else 0)
+                    + ','.join(types).encode(),
+                )
             elif ptype == SETUP_INPUTS:
                 names = [n for n in payload.decode().split(',') if n]
                 types = [input_type(n) for n in names]
@@ -653,7 +748,7 @@ class URPeer:
                     continue
                 names, types = inputs[rid]
                 fmt = '>' + ''.join(_FMT[t] for t in types)
-                values = struct.unpack(fmt, payload[1:1 + struct.calcsize(fmt)])
+                values = struct.unpack(fmt, payload[1 : 1 + struct.calcsize(fmt)])
                 with self.lock:
                     self._on_inputs_locked(dict(zip(names, values)))
             elif ptype == TEXT_MESSAGE:
@@ -712,7 +807,7 @@ class URPeer:
         if name == 'speed_scaling' or name == 'target_speed_fraction':
             return 1.0
         if name == 'joint_mode':
-            return (253,) * 6    # JOINT_RUNNING_MODE
+            return (253,) * 6  # JOINT_RUNNING_MODE
         if name == 'output_int_register_0':
             return st.out_int0
         if name.startswith('input_') and name in st.inputs:
@@ -742,8 +837,11 @@ def main(argv=None):
         while True:
             time.sleep(1.0)
             s = peer.snapshot()
-            print(f"q={np.round(s['q'], 3).tolist()} tcp={np.round(s['tcp_pose'], 4).tolist()} "
-                  f"runtime={s['runtime_state']} servoL={s['servo_count']}", flush=True)
+            print(
+                f"q={np.round(s['q'], 3).tolist()} tcp={np.round(s['tcp_pose'], 4).tolist()} "
+                f"runtime={s['runtime_state']} servoL={s['servo_count']}",
+                flush=True,
+            )
     except KeyboardInterrupt:
         pass
     finally:

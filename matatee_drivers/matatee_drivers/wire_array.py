@@ -11,6 +11,7 @@ ROS-free, numpy only. Payload of frame type TYPE_ARRAY, little-endian:
 
 B = 9 boards, S = 4 sensors per board for the MA-TEE array: 229 bytes, 240 with the framing.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,10 +28,12 @@ from .wire_common import TYPE_ARRAY, FrameDecoder, encode_frame
 N_BOARDS = 9
 SLOTS = 4
 
-BOARD_DATA_READY = 0x01   # every sensor of the board gave a new sample since the last frame
-BOARD_I2C_ERROR = 0x02    # a read on the board failed this cycle: its samples are not valid
-BOARD_OVERFLOW = 0x04     # a sensor overran (IIS2MDC STATUS_REG Zyxor): a sample was lost, this one is good
-BOARD_RESERVED = 0xF8     # sent as 0
+BOARD_DATA_READY = 0x01  # every sensor of the board gave a new sample since the last frame
+BOARD_I2C_ERROR = 0x02  # a read on the board failed this cycle: its samples are not valid
+BOARD_OVERFLOW = (
+    0x04  # a sensor overran (IIS2MDC STATUS_REG Zyxor): a sample was lost, this one is good
+)
+BOARD_RESERVED = 0xF8  # sent as 0
 
 RAW_MIN = -32768
 RAW_MAX = 32767
@@ -61,9 +64,9 @@ def make_decoder(n_boards: int = N_BOARDS, slots: int = SLOTS) -> FrameDecoder:
 @dataclasses.dataclass(frozen=True)
 class ArrayFrame:
     sequence: int
-    device_time: int           # us, uint32
-    board_status: np.ndarray   # (B,) uint8, BOARD_* flags
-    raw: np.ndarray            # (B, S, 3) int16, board order
+    device_time: int  # us, uint32
+    board_status: np.ndarray  # (B,) uint8, BOARD_* flags
+    raw: np.ndarray  # (B, S, 3) int16, board order
 
 
 def encode_array(sequence: int, device_time: int, raw, board_status) -> bytes:
@@ -75,28 +78,42 @@ def encode_array(sequence: int, device_time: int, raw, board_status) -> bytes:
     if status.shape != (raw.shape[0],):
         raise ValueError(f'board_status must have shape ({raw.shape[0]},), got {status.shape}')
     if not np.issubdtype(raw.dtype, np.integer) or raw.min() < RAW_MIN or raw.max() > RAW_MAX:
-        raise ValueError(f'raw must be integers in [{RAW_MIN}, {RAW_MAX}], got dtype {raw.dtype}, '
-                         f'range [{raw.min()}, {raw.max()}]')
+        raise ValueError(
+            f'raw must be integers in [{RAW_MIN}, {RAW_MAX}], got dtype {raw.dtype}, '
+            f'range [{raw.min()}, {raw.max()}]'
+        )
     if not np.issubdtype(status.dtype, np.integer) or status.min() < 0 or status.max() > 0xFF:
         raise ValueError(f'board_status must be bytes 0..255, got {status.tolist()}')
-    payload = (_TIME.pack(int(device_time) & 0xFFFFFFFF) + status.astype(np.uint8).tobytes()
-               + raw.astype('<i2').tobytes())
+    payload = (
+        _TIME.pack(int(device_time) & 0xFFFFFFFF)
+        + status.astype(np.uint8).tobytes()
+        + raw.astype('<i2').tobytes()
+    )
     return encode_frame(TYPE_ARRAY, sequence, payload)
 
 
-def decode_array(frame: wire_common.Frame, n_boards: int = N_BOARDS, slots: int = SLOTS) -> ArrayFrame:
+def decode_array(
+    frame: wire_common.Frame, n_boards: int = N_BOARDS, slots: int = SLOTS
+) -> ArrayFrame:
     """The fields of a frame the decoder accepted (type TYPE_ARRAY, checked length)."""
     if frame.type != TYPE_ARRAY or len(frame.payload) != payload_length(n_boards, slots):
-        raise ValueError(f'not an array frame of {n_boards}x{slots} sensors: type {frame.type}, '
-                         f'{len(frame.payload)} payload bytes')
+        raise ValueError(
+            f'not an array frame of {n_boards}x{slots} sensors: type {frame.type}, '
+            f'{len(frame.payload)} payload bytes'
+        )
     p = frame.payload
     status = np.frombuffer(p, dtype=np.uint8, count=n_boards, offset=4)
     raw = np.frombuffer(p, dtype='<i2', count=3 * n_boards * slots, offset=4 + n_boards)
-    return ArrayFrame(frame.sequence, _TIME.unpack_from(p, 0)[0], status,
-                      raw.reshape(n_boards, slots, 3).astype(np.int16))
+    return ArrayFrame(
+        frame.sequence,
+        _TIME.unpack_from(p, 0)[0],
+        status,
+        raw.reshape(n_boards, slots, 3).astype(np.int16),
+    )
 
 
 # ---------------------------------------------------------------- board order <-> geometry order
+
 
 def parse_sensor_id(sensor_id: str):
     m = _ID.match(str(sensor_id))
@@ -112,12 +129,16 @@ def wire_order(sensor_ids, n_boards: int = N_BOARDS, slots: int = SLOTS) -> np.n
     for sid in sensor_ids:
         b, s = parse_sensor_id(sid)
         if not (0 <= b < n_boards and 0 <= s < slots):
-            raise ValueError(f'sensor id {sid!r} outside the wire layout of {n_boards} boards x {slots} slots')
+            raise ValueError(
+                f'sensor id {sid!r} outside the wire layout of {n_boards} boards x {slots} slots'
+            )
         index.append(b * slots + s)
     index = np.asarray(index, dtype=np.intp)
     if len(index) != n_boards * slots or len(set(index.tolist())) != len(index):
-        raise ValueError(f'sensor_ids must name each of the {n_boards}x{slots} (board, slot) pairs once, '
-                         f'got {len(index)} ids, {len(set(index.tolist()))} distinct')
+        raise ValueError(
+            f'sensor_ids must name each of the {n_boards}x{slots} (board, slot) pairs once, '
+            f'got {len(index)} ids, {len(set(index.tolist()))} distinct'
+        )
     return index
 
 
@@ -131,6 +152,7 @@ def layout_of(sensor_ids):
 
 # ---------------------------------------------------------------- calibration
 
+
 def identity_calibration(count: int):
     return np.zeros((count, 3)), np.tile(np.eye(3), (count, 1, 1))
 
@@ -142,54 +164,71 @@ def calibration_from_dict(data, sensor_ids, full_scale: float, source='<dict>'):
     Every sensor must be listed once; a wrong shape, a non-finite value, an offset beyond full
     scale or an ill-conditioned gain is a ConfigError naming the file and the key."""
     if not isinstance(data, dict) or set(data) != {'sensors'}:
-        raise core_config.ConfigError(f'{source}: expected a mapping with the single key "sensors", '
-                                      f'got {sorted(data) if isinstance(data, dict) else data!r}')
+        raise core_config.ConfigError(
+            f'{source}: expected a mapping with the single key "sensors", '
+            f'got {sorted(data) if isinstance(data, dict) else data!r}'
+        )
     table = data['sensors']
     if not isinstance(table, dict):
-        raise core_config.ConfigError(f'{source}: sensors: expected a mapping of sensor id to entry, got {table!r}')
+        raise core_config.ConfigError(
+            f'{source}: sensors: expected a mapping of sensor id to entry, got {table!r}'
+        )
     ids = list(sensor_ids)
     unknown = sorted(set(map(str, table)) - set(ids))
     missing = [s for s in ids if s not in table]
     if unknown or missing:
-        raise core_config.ConfigError(f'{source}: sensors: unknown id(s) {unknown}, missing id(s) {missing}')
+        raise core_config.ConfigError(
+            f'{source}: sensors: unknown id(s) {unknown}, missing id(s) {missing}'
+        )
     offsets = np.zeros((len(ids), 3))
     gains = np.zeros((len(ids), 3, 3))
     for k, sid in enumerate(ids):
         entry = table[sid]
         key = f'sensors.{sid}'
         if not isinstance(entry, dict) or set(entry) != {'offset', 'gain'}:
-            raise core_config.ConfigError(f'{source}: {key}: expected keys offset and gain, got {entry!r}')
+            raise core_config.ConfigError(
+                f'{source}: {key}: expected keys offset and gain, got {entry!r}'
+            )
         offsets[k] = core_config.vector(source, f'{key}.offset', entry['offset'], 3)
         if np.any(np.abs(offsets[k]) > full_scale):
-            raise core_config.ConfigError(f'{source}: {key}.offset: {offsets[k].tolist()} T exceeds the full scale {full_scale} T')
+            raise core_config.ConfigError(
+                f'{source}: {key}.offset: {offsets[k].tolist()} T exceeds the full scale {full_scale} T'
+            )
         g = entry['gain']
         if not isinstance(g, list) or len(g) != 3:
-            raise core_config.ConfigError(f'{source}: {key}.gain: expected a 3x3 list of lists, got {g!r}')
+            raise core_config.ConfigError(
+                f'{source}: {key}.gain: expected a 3x3 list of lists, got {g!r}'
+            )
         for i in range(3):
             gains[k, i] = core_config.vector(source, f'{key}.gain[{i}]', g[i], 3)
         cond = np.linalg.cond(gains[k])
         if not cond < 1e3:
-            raise core_config.ConfigError(f'{source}: {key}.gain: condition number {cond:.3g} (singular or '
-                                          f'nearly so; a gain/misalignment matrix is close to a rotation)')
+            raise core_config.ConfigError(
+                f'{source}: {key}.gain: condition number {cond:.3g} (singular or '
+                f'nearly so; a gain/misalignment matrix is close to a rotation)'
+            )
     return offsets, gains
 
 
 def load_calibration(path, sensor_ids, full_scale: float):
     """Read config/array_calibration.yaml (see calibration_from_dict)."""
-    return calibration_from_dict(core_config.read_yaml(path), sensor_ids, full_scale, source=str(path))
+    return calibration_from_dict(
+        core_config.read_yaml(path), sensor_ids, full_scale, source=str(path)
+    )
 
 
 # ---------------------------------------------------------------- conversion
 
+
 @dataclasses.dataclass
 class ConverterStats:
     frames: int = 0
-    saturated: int = 0        # sensor-samples flagged STATUS_SATURATED
-    invalid: int = 0          # sensor-samples flagged STATUS_INVALID (board error or stuck)
-    stale: int = 0            # sensor-samples flagged STATUS_STALE
-    stuck: int = 0            # of the invalid: identical raw for stuck_frames frames
-    board_errors: int = 0     # board-frames with BOARD_I2C_ERROR
-    overflows: int = 0        # board-frames with BOARD_OVERFLOW
+    saturated: int = 0  # sensor-samples flagged STATUS_SATURATED
+    invalid: int = 0  # sensor-samples flagged STATUS_INVALID (board error or stuck)
+    stale: int = 0  # sensor-samples flagged STATUS_STALE
+    stuck: int = 0  # of the invalid: identical raw for stuck_frames frames
+    board_errors: int = 0  # board-frames with BOARD_I2C_ERROR
+    overflows: int = 0  # board-frames with BOARD_OVERFLOW
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -205,8 +244,15 @@ class ArrayConverter:
     data), OK. State: the stuck-sensor run lengths.
     """
 
-    def __init__(self, sensor_ids, lsb: float, full_scale: float, offsets=None, gains=None,
-                 stuck_frames: int = 50):
+    def __init__(
+        self,
+        sensor_ids,
+        lsb: float,
+        full_scale: float,
+        offsets=None,
+        gains=None,
+        stuck_frames: int = 50,
+    ):
         self.sensor_ids = tuple(sensor_ids)
         self.n_boards, self.slots = layout_of(self.sensor_ids)
         self.index = wire_order(self.sensor_ids, self.n_boards, self.slots)
@@ -245,14 +291,19 @@ class ArrayConverter:
     def convert(self, frame: ArrayFrame):
         """(field (N,3) T, status (N,) uint8) of one decoded frame."""
         if frame.raw.shape != (self.n_boards, self.slots, 3):
-            raise ValueError(f'frame has {frame.raw.shape} samples, the array needs ({self.n_boards}, {self.slots}, 3)')
+            raise ValueError(
+                f'frame has {frame.raw.shape} samples, the array needs ({self.n_boards}, {self.slots}, 3)'
+            )
         raw = frame.raw.reshape(-1, 3)[self.index]
         bs = frame.board_status[self.board]
         err = (bs & BOARD_I2C_ERROR) != 0
         fresh = ((bs & BOARD_DATA_READY) != 0) & ~err
         field = np.einsum('nij,nj->ni', self.gains, raw * self.lsb - self.offsets)
-        saturated = (np.any(raw >= self.raw_hi, axis=1) | np.any(raw <= self.raw_lo, axis=1)
-                     | np.any(np.abs(field) > self.full_scale, axis=1))
+        saturated = (
+            np.any(raw >= self.raw_hi, axis=1)
+            | np.any(raw <= self.raw_lo, axis=1)
+            | np.any(np.abs(field) > self.full_scale, axis=1)
+        )
         stuck = np.zeros(self.count, dtype=bool)
         if self.stuck_frames:
             if self._last_raw is None:

@@ -13,6 +13,7 @@ Frame, all multi-byte fields little-endian:
     9       L     payload
     9+L     2     crc      uint16, CRC-16/CCITT-FALSE over bytes 2 .. 9+L-1 (all but sync and crc)
 """
+
 from __future__ import annotations
 
 import binascii
@@ -21,12 +22,12 @@ import dataclasses
 import struct
 from typing import Mapping, NamedTuple
 
-SYNC = b'\xA5\x5A'
-HEADER = struct.Struct('<2sHBI')    # sync, length, type, sequence
-HEADER_SIZE = HEADER.size           # 9
+SYNC = b'\xa5\x5a'
+HEADER = struct.Struct('<2sHBI')  # sync, length, type, sequence
+HEADER_SIZE = HEADER.size  # 9
 CRC_SIZE = 2
-OVERHEAD = HEADER_SIZE + CRC_SIZE   # 11 bytes around every payload
-MAX_PAYLOAD = 1024                  # no frame type is longer; bounds the decoder's buffer
+OVERHEAD = HEADER_SIZE + CRC_SIZE  # 11 bytes around every payload
+MAX_PAYLOAD = 1024  # no frame type is longer; bounds the decoder's buffer
 
 TYPE_ARRAY = 0x01
 TYPE_IMU = 0x02
@@ -65,17 +66,18 @@ class Frame(NamedTuple):
 @dataclasses.dataclass
 class DecoderStats:
     """Cumulative counters of one decoder (reported on /diagnostics as they are)."""
-    bytes_in: int = 0          # every byte fed
-    frames_ok: int = 0         # frames that passed header and CRC checks (the only ones emitted)
-    crc_errors: int = 0        # complete frames whose CRC did not match (corrupted in transit)
-    truncated: int = 0         # frames cut short: the next frame's header starts inside, or the
-                               # stream ended (reset) part-way through one
-    bad_headers: int = 0       # sync found but type/length not a known pair (false sync or corrupt)
-    garbage_bytes: int = 0     # bytes discarded: not part of any good frame
-    resyncs: int = 0           # times the decoder lost lock and skipped bytes to find a frame
-    sequence_gaps: int = 0     # times sequence jumped forward by more than 1
-    frames_lost: int = 0       # frames missing in those gaps
-    sequence_resets: int = 0   # times sequence went backwards or repeated (device reboot)
+
+    bytes_in: int = 0  # every byte fed
+    frames_ok: int = 0  # frames that passed header and CRC checks (the only ones emitted)
+    crc_errors: int = 0  # complete frames whose CRC did not match (corrupted in transit)
+    truncated: int = 0  # frames cut short: the next frame's header starts inside, or the
+    # stream ended (reset) part-way through one
+    bad_headers: int = 0  # sync found but type/length not a known pair (false sync or corrupt)
+    garbage_bytes: int = 0  # bytes discarded: not part of any good frame
+    resyncs: int = 0  # times the decoder lost lock and skipped bytes to find a frame
+    sequence_gaps: int = 0  # times sequence jumped forward by more than 1
+    frames_lost: int = 0  # frames missing in those gaps
+    sequence_resets: int = 0  # times sequence went backwards or repeated (device reboot)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -95,7 +97,9 @@ class FrameDecoder:
             raise ValueError('frame_types must name at least one (type: payload length)')
         for t, n in frame_types.items():
             if not 0 <= int(t) <= 0xFF or not 0 <= int(n) <= MAX_PAYLOAD:
-                raise ValueError(f'frame_types entry {t!r}: {n!r} is not a type 0..255 with length 0..{MAX_PAYLOAD}')
+                raise ValueError(
+                    f'frame_types entry {t!r}: {n!r} is not a type 0..255 with length 0..{MAX_PAYLOAD}'
+                )
         self._types = {int(t): int(n) for t, n in frame_types.items()}
         self._buf = bytearray()
         self._skipping = False
@@ -169,7 +173,10 @@ class FrameDecoder:
             end = pos + HEADER_SIZE + length + CRC_SIZE
             if n < end:
                 break
-            if crc16(memoryview(buf)[pos + 2:end - CRC_SIZE]) != _U16.unpack_from(buf, end - CRC_SIZE)[0]:
+            if (
+                crc16(memoryview(buf)[pos + 2 : end - CRC_SIZE])
+                != _U16.unpack_from(buf, end - CRC_SIZE)[0]
+            ):
                 # Truncated or corrupted? A header starting inside (up to the last byte) says
                 # truncated; wait until such a header would be complete, so the verdict does
                 # not depend on where the chunks end.
@@ -182,7 +189,7 @@ class FrameDecoder:
                 self._discard(1)
                 pos += 1
                 continue
-            out.append(Frame(ftype, seq, bytes(buf[pos + HEADER_SIZE:end - CRC_SIZE])))
+            out.append(Frame(ftype, seq, bytes(buf[pos + HEADER_SIZE : end - CRC_SIZE])))
             stats.frames_ok += 1
             self._skipping = False
             self._sequence(ftype, seq)
@@ -237,7 +244,7 @@ class DeviceClock:
         self._last_raw = None
         self._last_host = None
         self._unwrapped = 0
-        self._mins = collections.deque()   # (device s, offset s), offsets increasing
+        self._mins = collections.deque()  # (device s, offset s), offsets increasing
 
     def update(self, device_us: int, host_time: float) -> float:
         """Host-time stamp of the sample taken at device time `device_us` and received at

@@ -13,6 +13,7 @@ ROS-free, numpy only. Payload of frame type TYPE_IMU (24 bytes), little-endian:
     22      1     status       IMU_* bit flags
     23      1     config       bits 0-1 ACCEL_FS_SEL, bits 2-3 GYRO_FS_SEL, bits 4-7 zero
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,20 +28,20 @@ from . import wire_common
 from .wire_common import TYPE_IMU, FrameDecoder, encode_frame
 
 PAYLOAD = struct.Struct('<I3h3hhhhBB')
-PAYLOAD_LENGTH = PAYLOAD.size              # 24
-FRAME_LENGTH = PAYLOAD_LENGTH + wire_common.OVERHEAD   # 35
+PAYLOAD_LENGTH = PAYLOAD.size  # 24
+FRAME_LENGTH = PAYLOAD_LENGTH + wire_common.OVERHEAD  # 35
 
-IMU_DATA_READY = 0x01       # accel and gyro are a new sample
-IMU_BUS_ERROR = 0x02        # the chip did not answer (SPI/I2C): the sample is not valid
-IMU_ATTITUDE_VALID = 0x04   # roll/pitch come from a converged attitude estimate
-IMU_FIFO_OVERFLOW = 0x08    # the chip's FIFO overflowed: samples were lost before this one
+IMU_DATA_READY = 0x01  # accel and gyro are a new sample
+IMU_BUS_ERROR = 0x02  # the chip did not answer (SPI/I2C): the sample is not valid
+IMU_ATTITUDE_VALID = 0x04  # roll/pitch come from a converged attitude estimate
+IMU_FIFO_OVERFLOW = 0x08  # the chip's FIFO overflowed: samples were lost before this one
 IMU_RESERVED = 0xF0
 
 CONFIG_RESERVED = 0xF0
 
 STANDARD_GRAVITY = 9.80665  # m/s^2, the "g" of accelerometer data sheets (CGPM 1901)
 
-ROLL_LIMIT = 18000          # centi-degrees
+ROLL_LIMIT = 18000  # centi-degrees
 PITCH_LIMIT = 9000
 
 
@@ -68,14 +69,14 @@ def make_decoder() -> FrameDecoder:
 @dataclasses.dataclass(frozen=True)
 class ImuFrame:
     sequence: int
-    device_time: int        # us, uint32
-    accel: tuple            # 3 x int16 LSB
-    gyro: tuple             # 3 x int16 LSB
-    roll: int               # centi-degrees
-    pitch: int              # centi-degrees
-    temperature: int        # centi-degrees C
-    status: int             # IMU_* flags
-    config: int             # full-scale selects
+    device_time: int  # us, uint32
+    accel: tuple  # 3 x int16 LSB
+    gyro: tuple  # 3 x int16 LSB
+    roll: int  # centi-degrees
+    pitch: int  # centi-degrees
+    temperature: int  # centi-degrees C
+    status: int  # IMU_* flags
+    config: int  # full-scale selects
 
     @property
     def accel_fs(self) -> int:
@@ -86,15 +87,30 @@ class ImuFrame:
         return (self.config >> 2) & 0x03
 
 
-def encode_imu(sequence: int, device_time: int, accel, gyro, roll: int, pitch: int,
-               temperature: int, status: int, config: int) -> bytes:
+def encode_imu(
+    sequence: int,
+    device_time: int,
+    accel,
+    gyro,
+    roll: int,
+    pitch: int,
+    temperature: int,
+    status: int,
+    config: int,
+) -> bytes:
     """A complete IMU frame from raw integer fields (see the module docstring)."""
     ints = [*accel, *gyro, roll, pitch, temperature]
-    if len(ints) != 9 or any(not isinstance(v, (int, np.integer)) or not -32768 <= int(v) <= 32767 for v in ints):
-        raise ValueError(f'accel, gyro (3 each), roll, pitch, temperature must be int16 integers, got {ints!r}')
+    if len(ints) != 9 or any(
+        not isinstance(v, (int, np.integer)) or not -32768 <= int(v) <= 32767 for v in ints
+    ):
+        raise ValueError(
+            f'accel, gyro (3 each), roll, pitch, temperature must be int16 integers, got {ints!r}'
+        )
     if not 0 <= int(status) <= 0xFF or not 0 <= int(config) <= 0xFF:
         raise ValueError(f'status and config must be bytes, got {status!r}, {config!r}')
-    payload = PAYLOAD.pack(int(device_time) & 0xFFFFFFFF, *(int(v) for v in ints), int(status), int(config))
+    payload = PAYLOAD.pack(
+        int(device_time) & 0xFFFFFFFF, *(int(v) for v in ints), int(status), int(config)
+    )
     return encode_frame(TYPE_IMU, sequence, payload)
 
 
@@ -125,19 +141,24 @@ def fault(frame: ImuFrame):
 
 @dataclasses.dataclass(frozen=True)
 class ImuSample:
-    accel: np.ndarray       # (3,) m/s^2, specific force
-    gyro: np.ndarray        # (3,) rad/s
-    roll: float             # rad
-    pitch: float            # rad
-    temperature: float      # deg C
+    accel: np.ndarray  # (3,) m/s^2, specific force
+    gyro: np.ndarray  # (3,) rad/s
+    roll: float  # rad
+    pitch: float  # rad
+    temperature: float  # deg C
 
 
 def to_si(frame: ImuFrame) -> ImuSample:
     """SI values in the chip's axes."""
     a = np.asarray(frame.accel, dtype=float) * (STANDARD_GRAVITY / accel_lsb_per_g(frame.accel_fs))
     w = np.asarray(frame.gyro, dtype=float) * (math.radians(1.0) / gyro_lsb_per_dps(frame.gyro_fs))
-    return ImuSample(a, w, math.radians(frame.roll / 100.0), math.radians(frame.pitch / 100.0),
-                     frame.temperature / 100.0)
+    return ImuSample(
+        a,
+        w,
+        math.radians(frame.roll / 100.0),
+        math.radians(frame.pitch / 100.0),
+        frame.temperature / 100.0,
+    )
 
 
 def to_probe_frame(sample: ImuSample, R_CI) -> ImuSample:
@@ -151,17 +172,33 @@ def to_probe_frame(sample: ImuSample, R_CI) -> ImuSample:
         return sample
     R_WI = rotation.rpy_to_matrix(sample.roll, sample.pitch, 0.0)
     roll, pitch, _ = rotation.matrix_to_rpy(R_WI @ R_CI.T)
-    return ImuSample(R_CI @ sample.accel, R_CI @ sample.gyro, float(roll), float(pitch), sample.temperature)
+    return ImuSample(
+        R_CI @ sample.accel, R_CI @ sample.gyro, float(roll), float(pitch), sample.temperature
+    )
 
 
-def from_si(sequence: int, device_time: int, accel, gyro, roll: float, pitch: float,
-            temperature: float = 30.0, *, accel_fs: int = 1, gyro_fs: int = 1,
-            status: int = IMU_DATA_READY | IMU_ATTITUDE_VALID) -> bytes:
+def from_si(
+    sequence: int,
+    device_time: int,
+    accel,
+    gyro,
+    roll: float,
+    pitch: float,
+    temperature: float = 30.0,
+    *,
+    accel_fs: int = 1,
+    gyro_fs: int = 1,
+    status: int = IMU_DATA_READY | IMU_ATTITUDE_VALID,
+) -> bytes:
     """An IMU frame from SI values in the chip's axes (the emulator's path): rounded to the
     wire's resolution and clipped to its range, as the chip would."""
     a = np.asarray(accel, dtype=float)
     w = np.asarray(gyro, dtype=float)
-    if a.shape != (3,) or w.shape != (3,) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(w))):
+    if (
+        a.shape != (3,)
+        or w.shape != (3,)
+        or not (np.all(np.isfinite(a)) and np.all(np.isfinite(w)))
+    ):
         raise ValueError(f'accel and gyro must be 3 finite numbers each, got {a!r}, {w!r}')
     for name, v in (('roll', roll), ('pitch', pitch), ('temperature', temperature)):
         if not math.isfinite(v):
@@ -172,6 +209,9 @@ def from_si(sequence: int, device_time: int, accel, gyro, roll: float, pitch: fl
 
     acc = q(a, accel_lsb_per_g(accel_fs) / STANDARD_GRAVITY)
     gyr = q(w, gyro_lsb_per_dps(gyro_fs) / math.radians(1.0))
-    r, p = q([math.degrees(roll)], 100.0, -ROLL_LIMIT, ROLL_LIMIT)[0], q([math.degrees(pitch)], 100.0, -PITCH_LIMIT, PITCH_LIMIT)[0]
+    r, p = (
+        q([math.degrees(roll)], 100.0, -ROLL_LIMIT, ROLL_LIMIT)[0],
+        q([math.degrees(pitch)], 100.0, -PITCH_LIMIT, PITCH_LIMIT)[0],
+    )
     t = q([temperature], 100.0)[0]
     return encode_imu(sequence, device_time, acc, gyr, r, p, t, status, accel_fs | (gyro_fs << 2))

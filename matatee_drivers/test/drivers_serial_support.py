@@ -1,5 +1,6 @@
 """Shared by the test_drivers_serial_*.py tests: real pseudo-terminals the test writes into,
 and a listener node in the test process (its own rclpy context on the test's domain)."""
+
 from __future__ import annotations
 
 import os
@@ -21,8 +22,12 @@ CONFIG = Path(__file__).resolve().parents[2] / 'config'
 #: more than 20 frames (a driver catching up after its process or the device waited) while the
 #: test process is descheduled replaces the oldest in the reader's history before the test
 #: takes them -- frames the driver did publish, lost by the listener.
-EVERY_MESSAGE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
-                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+EVERY_MESSAGE = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 
 
 class Pty:
@@ -68,7 +73,7 @@ class Listener:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.msgs = {}
-        self.diagnostics = {}        # status name -> (level, message, {key: value}) latest
+        self.diagnostics = {}  # status name -> (level, message, {key: value}) latest
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
         for name, (msg_type, topic, profile) in subscriptions.items():
             self.msgs[name] = []
@@ -77,6 +82,7 @@ class Listener:
     def _store(self, name):
         def callback(msg):
             self.msgs[name].append((time.time(), msg))
+
         return callback
 
     def _on_diag(self, msg):

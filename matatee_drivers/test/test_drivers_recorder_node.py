@@ -2,6 +2,7 @@
 MCAP bag that rosbags and the mcap library (independent readers) accept, with metadata
 version 9, the offered QoS (latched topics latched), the type hashes rmw reports, and our
 custom messages' ros2msg schemas embedded; rclpy's own deserializer gets the messages back."""
+
 import time
 
 import numpy as np
@@ -16,7 +17,7 @@ from matatee_common import qos, testing, topics
 from matatee_core import config as core_config
 from matatee_msgs.msg import ArrayGeometry, ProbeState, SensorArrayField
 
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 
 @pytest.fixture
@@ -47,24 +48,50 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
     rng = np.random.default_rng(0)
     sent = {t: [] for t in pubs}
     written = testing.RecorderReports(node)
-    with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_path': str(bag), 'discovery_period': 0.2,
-                                     'flush_period': 0.2, 'diagnostics_period': 0.2}) as rec:
+    with testing.NodeProcess(
+        'matatee_drivers',
+        'recorder_node',
+        domain,
+        params={
+            'bag_path': str(bag),
+            'discovery_period': 0.2,
+            'flush_period': 0.2,
+            'diagnostics_period': 0.2,
+        },
+    ) as rec:
         assert testing.spin_until(
-            node, lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
-            and geo_pub.get_subscription_count() > 0, 20.0), rec.output()
+            node,
+            lambda: (
+                all(p.get_subscription_count() > 0 for p in pubs.values())
+                and geo_pub.get_subscription_count() > 0
+            ),
+            20.0,
+        ), rec.output()
         # The full graph's sensor rates: every topic at 100 Hz, for 1.5 s.
         t0 = time.monotonic()
         for k in range(150):
             t = 100.0 + 0.01 * k
             f = cv.numpy_to_array_field(t, rng.normal(0, 1e-5, (36, 3)), np.zeros(36), k)
-            imu = cv.numpy_to_imu(t, [0, 0, 9.81], [0.0, 0.0, 0.01 * k], 0.1, -0.05,
-                                  accel_var=1e-4, gyro_var=1e-6, tilt_var=1e-5)
+            imu = cv.numpy_to_imu(
+                t,
+                [0, 0, 9.81],
+                [0.0, 0.0, 0.01 * k],
+                0.1,
+                -0.05,
+                accel_var=1e-4,
+                gyro_var=1e-6,
+                tilt_var=1e-5,
+            )
             pose = cv.pose_stamped(t, [0.01 * k, 0.0, 0.3], np.eye(3))
             truth = cv.pose_stamped(t, [0.0, 0.001 * k, 0.1], np.eye(3))
             state = ProbeState(header=f.header, status=1, filter='team', nis=float(k))
-            for topic, msg in ((topics.ARRAY_FIELD, f), (topics.IMU, imu), (topics.ACTUATOR_POSE, pose),
-                               (topics.GROUND_TRUTH, truth), (topics.PROBE_STATE, state)):
+            for topic, msg in (
+                (topics.ARRAY_FIELD, f),
+                (topics.IMU, imu),
+                (topics.ACTUATOR_POSE, pose),
+                (topics.GROUND_TRUTH, truth),
+                (topics.PROBE_STATE, state),
+            ):
                 pubs[topic].publish(msg)
                 sent[topic].append(msg)
             delay = t0 + 0.01 * (k + 1) - time.monotonic()
@@ -73,8 +100,11 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
         # Let the last messages arrive (the recorder has written at least what was sent), then
         # stop as Ctrl-C would.
         mark, n_sent = written.mark(), 1 + sum(len(m) for m in sent.values())
-        assert testing.spin_until(node, lambda: written.settled(mark, n_sent), 30.0), \
-            (n_sent, written.reports[-3:], rec.output())
+        assert testing.spin_until(node, lambda: written.settled(mark, n_sent), 30.0), (
+            n_sent,
+            written.reports[-3:],
+            rec.output(),
+        )
         assert rec.stop() == 0, rec.output()
     out = rec.output()
     assert 'closed' in out and '0 dropped' in out, out
@@ -89,20 +119,27 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
     latched = by_topic[topics.ARRAY_GEOMETRY]
     assert latched['message_count'] == 1
     assert latched['topic_metadata']['offered_qos_profiles'][0]['durability'] == 'transient_local'
-    assert by_topic[topics.ARRAY_FIELD]['topic_metadata']['offered_qos_profiles'][0]['reliability'] == 'reliable'
+    assert (
+        by_topic[topics.ARRAY_FIELD]['topic_metadata']['offered_qos_profiles'][0]['reliability']
+        == 'reliable'
+    )
     infos = node.get_publishers_info_by_topic(topics.PROBE_STATE)
-    assert by_topic[topics.PROBE_STATE]['topic_metadata']['type_description_hash'] == \
-        str(infos[0].topic_type_hash)
+    assert by_topic[topics.PROBE_STATE]['topic_metadata']['type_description_hash'] == str(
+        infos[0].topic_type_hash
+    )
 
     # rosbags reads it; rclpy's deserializer gives back exactly what was published.
     from rosbags.rosbag2 import Reader
+
     got = {}
     with Reader(bag) as reader:
         for conn, _t, raw in reader.messages():
             got.setdefault(conn.topic, []).append(bytes(raw))
     fields = [deserialize_message(b, SensorArrayField) for b in got[topics.ARRAY_FIELD]]
     assert [m.sequence for m in fields] == list(range(150))
-    np.testing.assert_array_equal(np.array(fields[77].field), np.array(sent[topics.ARRAY_FIELD][77].field))
+    np.testing.assert_array_equal(
+        np.array(fields[77].field), np.array(sent[topics.ARRAY_FIELD][77].field)
+    )
     imus = [deserialize_message(b, Imu) for b in got[topics.IMU]]
     assert imus[42].angular_velocity.z == pytest.approx(0.42)
     g = deserialize_message(got[topics.ARRAY_GEOMETRY][0], ArrayGeometry)
@@ -110,6 +147,7 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
 
     # The mcap library: ros2 profile, ros2msg schemas with their dependencies, CRC-checked.
     from mcap.reader import make_reader
+
     with open(next(bag.glob('*.mcap')), 'rb') as fh:
         reader = make_reader(fh)
         header = reader.get_header()
@@ -131,10 +169,20 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
 def test_bag_folder_name_and_bad_parameter(graph, tmp_path):
     domain, node = graph
     pub = node.create_publisher(Imu, topics.IMU, qos.SENSOR)
-    with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_root': str(tmp_path), 'scenario': 'line push',
-                                     'topics': [topics.IMU], 'discovery_period': 0.2}) as rec:
-        assert testing.spin_until(node, lambda: pub.get_subscription_count() > 0, 20.0), rec.output()
+    with testing.NodeProcess(
+        'matatee_drivers',
+        'recorder_node',
+        domain,
+        params={
+            'bag_root': str(tmp_path),
+            'scenario': 'line push',
+            'topics': [topics.IMU],
+            'discovery_period': 0.2,
+        },
+    ) as rec:
+        assert testing.spin_until(node, lambda: pub.get_subscription_count() > 0, 20.0), (
+            rec.output()
+        )
         assert rec.stop() == 0
     (bag,) = list(tmp_path.iterdir())
     stamp, scenario = bag.name.split('_', 1)
@@ -142,8 +190,12 @@ def test_bag_folder_name_and_bad_parameter(graph, tmp_path):
     meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['custom_data']['scenario'] == 'line push'
     names = {t['topic_metadata']['name'] for t in meta['topics_with_message_count']}
-    assert names == {topics.IMU}     # the configured set only, not /diagnostics
-    with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_root': str(tmp_path), 'compression': 'lzma'}) as bad:
+    assert names == {topics.IMU}  # the configured set only, not /diagnostics
+    with testing.NodeProcess(
+        'matatee_drivers',
+        'recorder_node',
+        domain,
+        params={'bag_root': str(tmp_path), 'compression': 'lzma'},
+    ) as bad:
         assert testing.wait_exit(bad, 20.0) and bad.proc.returncode == 2
         assert "compression" in bad.output() and 'lzma' in bad.output()

@@ -6,20 +6,20 @@ ArrayGeometry), stamps, and that *only* the good frames are published; truncated
 random and bursty streams, a sensor stuck at full scale, a board in error, sequence gaps, each
 counted exactly on /diagnostics; the port absent at start, closing mid-stream and coming back
 at a symlinked stable path, with capped backoff; the node running throughout."""
+
 import time
 
 import numpy as np
 import pytest
 import yaml
+from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener, Pty, point_link
 
 from matatee_common import qos, testing, topics
 from matatee_core import config as core_config
 from matatee_drivers import wire_array
 from matatee_msgs.msg import ArrayGeometry, SensorArrayField
 
-from drivers_serial_support import CONFIG, EVERY_MESSAGE, Listener, Pty, point_link
-
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
 LSB = RIG.array.lsb
@@ -39,16 +39,26 @@ class Rig:
 
     def __init__(self, tmp_path, port, **params):
         self.domain = testing.fresh_domain_id()
-        self.listener = Listener(self.domain, {
-            'field': (SensorArrayField, topics.ARRAY_FIELD, EVERY_MESSAGE),
-            'geometry': (ArrayGeometry, topics.ARRAY_GEOMETRY, qos.LATCHED)})
+        self.listener = Listener(
+            self.domain,
+            {
+                'field': (SensorArrayField, topics.ARRAY_FIELD, EVERY_MESSAGE),
+                'geometry': (ArrayGeometry, topics.ARRAY_GEOMETRY, qos.LATCHED),
+            },
+        )
         base = dict(port=str(port), diagnostics_period=0.2, reconnect_min=0.05, reconnect_max=0.4)
         base.update(params)
-        self.node = testing.NodeProcess('matatee_drivers', NODE, self.domain,
-                                        params_file=CONFIG / f'{NODE}.yaml', params=base, log_dir=tmp_path)
+        self.node = testing.NodeProcess(
+            'matatee_drivers',
+            NODE,
+            self.domain,
+            params_file=CONFIG / f'{NODE}.yaml',
+            params=base,
+            log_dir=tmp_path,
+        )
         self.seq = 0
-        self.good = {}                # sequence -> (raw, board status) of every good frame written
-        self.unseen = 0               # warm-up frames decoded by the node before discovery finished
+        self.good = {}  # sequence -> (raw, board status) of every good frame written
+        self.unseen = 0  # warm-up frames decoded by the node before discovery finished
 
     def frame(self, raw=None, status=READY, seq=None, record=True):
         seq = self.seq if seq is None else seq
@@ -63,8 +73,12 @@ class Rig:
 
     def wait_published(self, seqs, timeout=10.0):
         want = set(seqs)
-        ok = self.listener.spin_until(lambda: want <= {m.sequence for m in self.received()}, timeout)
-        assert ok, f'never published {sorted(want - {m.sequence for m in self.received()})}:\n{self.node.output()[-3000:]}'
+        ok = self.listener.spin_until(
+            lambda: want <= {m.sequence for m in self.received()}, timeout
+        )
+        assert ok, (
+            f'never published {sorted(want - {m.sequence for m in self.received()})}:\n{self.node.output()[-3000:]}'
+        )
 
     def warm_up(self, pty):
         """Good frames until one arrives: discovery is complete both ways after that. Frames
@@ -74,7 +88,9 @@ class Rig:
         deadline = time.monotonic() + 20.0
         start = self.seq
         while not self.received():
-            assert time.monotonic() < deadline, f'no message from the node:\n{self.node.output()[-3000:]}'
+            assert time.monotonic() < deadline, (
+                f'no message from the node:\n{self.node.output()[-3000:]}'
+            )
             pty.write(self.frame())
             self.listener.spin_until(lambda: bool(self.received()), 0.3)
         # Reliable, in-order delivery: frames before the first one received are lost for good,
@@ -90,7 +106,9 @@ class Rig:
 
     def wait_diag(self, predicate, timeout=10.0):
         ok = self.listener.spin_until(predicate, timeout)
-        assert ok, f'decoded {self.decoded()} seq {self.seq}, diagnostics: {self.listener.diagnostics}\n{self.node.output()[-3000:]}'
+        assert ok, (
+            f'decoded {self.decoded()} seq {self.seq}, diagnostics: {self.listener.diagnostics}\n{self.node.output()[-3000:]}'
+        )
 
     def close(self):
         """Stop the node; True if it was still running (it must survive every fault)."""
@@ -108,6 +126,7 @@ def make_rig(tmp_path):
     def make(port, **params):
         rigs.append(Rig(tmp_path, port, **params))
         return rigs[-1]
+
     yield make
     for r in rigs:
         r.close()
@@ -146,22 +165,36 @@ def test_good_stream_values_order_geometry_and_stamps(make_rig, tmp_path):
     rig.wait_published(range(first, rig.seq))
     after = time.time()
     msgs = [m for m in rig.received() if m.sequence >= first]
-    assert [m.sequence for m in msgs] == list(range(first, rig.seq))    # in order, each once
+    assert [m.sequence for m in msgs] == list(range(first, rig.seq))  # in order, each once
     for m in msgs:
         raw, _ = rig.good[m.sequence]
-        np.testing.assert_allclose(np.reshape(m.field, (-1, 3)), expected_field(raw, offsets, gains, ids),
-                                   rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(
+            np.reshape(m.field, (-1, 3)),
+            expected_field(raw, offsets, gains, ids),
+            rtol=1e-12,
+            atol=1e-18,
+        )
         assert list(m.status) == [SensorArrayField.STATUS_OK] * 36
         assert m.header.frame_id == topics.WORLD_FRAME
         stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
         assert before - 0.01 <= stamp <= after
     # The module's status constants are the message's.
-    assert (wire_array.STATUS_OK, wire_array.STATUS_SATURATED, wire_array.STATUS_INVALID,
-            wire_array.STATUS_STALE) == (SensorArrayField.STATUS_OK, SensorArrayField.STATUS_SATURATED,
-                                         SensorArrayField.STATUS_INVALID, SensorArrayField.STATUS_STALE)
+    assert (
+        wire_array.STATUS_OK,
+        wire_array.STATUS_SATURATED,
+        wire_array.STATUS_INVALID,
+        wire_array.STATUS_STALE,
+    ) == (
+        SensorArrayField.STATUS_OK,
+        SensorArrayField.STATUS_SATURATED,
+        SensorArrayField.STATUS_INVALID,
+        SensorArrayField.STATUS_STALE,
+    )
     rig.wait_diag(lambda: lst.diag_int(FRAMES, 'frames_ok') == rig.decoded())
     d = lst.diag(FRAMES)
-    assert all(int(d[k]) == 0 for k in ('crc_errors', 'truncated', 'garbage_bytes', 'sequence_gaps'))
+    assert all(
+        int(d[k]) == 0 for k in ('crc_errors', 'truncated', 'garbage_bytes', 'sequence_gaps')
+    )
     assert lst.diag(SERIAL)['state'] == 'open'
     assert lst.diagnostics[SENSORS][0] == 0
     assert rig.close()
@@ -193,7 +226,7 @@ def test_faulty_streams_publish_only_good_frames_and_count_every_fault(make_rig)
     pty.write(b''.join(rig.frame() for _ in range(10)))
     one = rig.frame()
     for i in range(len(one)):
-        pty.write(one[i:i + 1])
+        pty.write(one[i : i + 1])
     rig.wait_published(rig.good)
     # A sensor stuck at full scale (b4s1), a board in I2C error (6), a board without new data (2).
     sat_seqs, err_seqs, stale_seqs = [], [], []
@@ -215,7 +248,9 @@ def test_faulty_streams_publish_only_good_frames_and_count_every_fault(make_rig)
     rig.wait_published(rig.good)
 
     # Nothing but the good frames was published, each exactly once.
-    rig.wait_published(rig.good)   # the fields are a topic of their own: they may trail the diagnostics
+    rig.wait_published(
+        rig.good
+    )  # the fields are a topic of their own: they may trail the diagnostics
     published = [m.sequence for m in rig.received()]
     assert sorted(published) == sorted(rig.good) and len(published) == len(set(published))
     ids = list(RIG.array.sensor_ids)
@@ -226,7 +261,9 @@ def test_faulty_streams_publish_only_good_frames_and_count_every_fault(make_rig)
         field = np.reshape(m.field, (-1, 3))
         raw, _ = rig.good[m.sequence]
         ok = status == SensorArrayField.STATUS_OK
-        np.testing.assert_allclose(field[ok], expected_field(raw, *wire_array.identity_calibration(36), ids)[ok])
+        np.testing.assert_allclose(
+            field[ok], expected_field(raw, *wire_array.identity_calibration(36), ids)[ok]
+        )
         expect = np.zeros(36, int)
         if m.sequence in sat_seqs:
             expect[k_sat] = SensorArrayField.STATUS_SATURATED
@@ -238,7 +275,11 @@ def test_faulty_streams_publish_only_good_frames_and_count_every_fault(make_rig)
         assert status.tolist() == expect.tolist(), m.sequence
 
     total = rig.decoded()
-    rig.wait_diag(lambda: lst.diag_int(FRAMES, 'frames_ok') == total and lst.diag_int(SENSORS, 'frames') == total)
+    rig.wait_diag(
+        lambda: (
+            lst.diag_int(FRAMES, 'frames_ok') == total and lst.diag_int(SENSORS, 'frames') == total
+        )
+    )
     d = lst.diag(FRAMES)
     assert int(d['crc_errors']) == 1
     assert int(d['truncated']) == 1
@@ -249,7 +290,7 @@ def test_faulty_streams_publish_only_good_frames_and_count_every_fault(make_rig)
     s = lst.diag(SENSORS)
     assert int(s['saturated']) == 9 and int(s['invalid']) == 12 and int(s['stale']) == 8
     assert int(s['board_errors']) == 3 and int(s['published']) == total and int(s['rejected']) == 0
-    assert s['saturated_now'] == '-' and s['invalid_now'] == '-'    # the last frame was clean
+    assert s['saturated_now'] == '-' and s['invalid_now'] == '-'  # the last frame was clean
     assert rig.close(), 'the node died'
 
 
@@ -259,10 +300,15 @@ def test_port_absent_then_lost_mid_stream_then_back_at_the_stable_path(make_rig,
     rig = make_rig(link)
     lst = rig.listener
     # Absent at start: retries with a doubling delay capped at reconnect_max.
-    rig.wait_diag(lambda: lst.diag_int(SERIAL, 'open_failures') >= 5 and lst.diag(SERIAL).get('retry_delay') == '0.4')
+    rig.wait_diag(
+        lambda: (
+            lst.diag_int(SERIAL, 'open_failures') >= 5
+            and lst.diag(SERIAL).get('retry_delay') == '0.4'
+        )
+    )
     d = lst.diag(SERIAL)
     assert d['state'] == 'waiting' and 'open' in d['last_error'] and int(d['opens']) == 0
-    assert lst.diagnostics[SERIAL][0] == 2          # ERROR while the port is missing
+    assert lst.diagnostics[SERIAL][0] == 2  # ERROR while the port is missing
 
     pty1 = Pty(link)
     rig.warm_up(pty1)
@@ -275,17 +321,23 @@ def test_port_absent_then_lost_mid_stream_then_back_at_the_stable_path(make_rig,
     pty1.write(half)
     rig.wait_diag(lambda: lst.diag_int(SERIAL, 'bytes_read') >= bytes_before + 120)
     pty1.close()
-    rig.wait_diag(lambda: lst.diag_int(SERIAL, 'disconnects') == 1 and lst.diag(SERIAL)['state'] == 'waiting')
+    rig.wait_diag(
+        lambda: lst.diag_int(SERIAL, 'disconnects') == 1 and lst.diag(SERIAL)['state'] == 'waiting'
+    )
     assert lst.diag_int(FRAMES, 'truncated') == 1
     assert rig.node.alive()
 
     # A new device node appears behind the same stable path.
     pty2 = Pty(link)
-    rig.wait_diag(lambda: lst.diag_int(SERIAL, 'opens') == 2 and lst.diag(SERIAL)['state'] == 'open')
+    rig.wait_diag(
+        lambda: lst.diag_int(SERIAL, 'opens') == 2 and lst.diag(SERIAL)['state'] == 'open'
+    )
     first = rig.seq
     pty2.write(b''.join(rig.frame() for _ in range(5)))
     rig.wait_published(range(first, rig.seq))
-    rig.wait_published(rig.good)   # the fields are a topic of their own: they may trail the diagnostics
+    rig.wait_published(
+        rig.good
+    )  # the fields are a topic of their own: they may trail the diagnostics
     published = [m.sequence for m in rig.received()]
     assert sorted(published) == sorted(rig.good)
     rig.wait_diag(lambda: lst.diag_int(FRAMES, 'frames_ok') == rig.decoded())

@@ -1,5 +1,6 @@
 """serial_port.SerialReader / FrameStream without ROS, on a real pseudo-terminal and on a port
 that cannot be opened: frames queued with receive times, wake-ups, summary levels, backoff."""
+
 import os
 import threading
 import time
@@ -21,15 +22,24 @@ def poll(pred, timeout=5.0):
 
 
 def frame(seq):
-    return wire_array.encode_array(seq, seq, np.full((9, 4, 3), seq % 100), np.full(9, wire_array.BOARD_DATA_READY))
+    return wire_array.encode_array(
+        seq, seq, np.full((9, 4, 3), seq % 100), np.full(9, wire_array.BOARD_DATA_READY)
+    )
 
 
 def test_frame_stream_on_a_pty_queues_frames_and_summarizes_faults():
     master, slave = os.openpty()
     tty.setraw(slave)
     woken = threading.Event()
-    stream = serial_port.FrameStream(os.ttyname(slave), 921600, wire_array.make_decoder(), wakeup=woken.set,
-                                     queue_size=5, clock=time.time, read_timeout=0.05)
+    stream = serial_port.FrameStream(
+        os.ttyname(slave),
+        921600,
+        wire_array.make_decoder(),
+        wakeup=woken.set,
+        queue_size=5,
+        clock=time.time,
+        read_timeout=0.05,
+    )
     try:
         stream.start()
         assert poll(lambda: stream.reader.state == serial_port.STATE_OPEN)
@@ -38,7 +48,9 @@ def test_frame_stream_on_a_pty_queues_frames_and_summarizes_faults():
         assert woken.wait(5.0)
         assert poll(lambda: stream.decoder.stats.frames_ok == 2)
         got = stream.drain()
-        assert [f.sequence for _, f in got] == [0, 1] and all(t0 <= t <= time.time() for t, _ in got)
+        assert [f.sequence for _, f in got] == [0, 1] and all(
+            t0 <= t <= time.time() for t, _ in got
+        )
         assert stream.drain() == []
         (link, lvl, msg, values), (name, flvl, fmsg, fvalues) = stream.summaries(stale_timeout=10.0)
         assert (link, lvl, name, flvl) == ('serial', 0, 'frames', 0) and values['state'] == 'open'
@@ -60,7 +72,7 @@ def test_frame_stream_on_a_pty_queues_frames_and_summarizes_faults():
         os.write(master, b''.join(frame(s) for s in range(5, 13)))
         assert poll(lambda: stream.decoder.stats.frames_ok == 12)
         assert [f.sequence for _, f in stream.drain()][-5:] == [8, 9, 10, 11, 12]
-        assert stream.queue_dropped == 5      # 3, 4 were still queued: 10 frames into 5 places
+        assert stream.queue_dropped == 5  # 3, 4 were still queued: 10 frames into 5 places
         # Silence beyond stale_timeout: the link is in ERROR while open.
         (_, lvl, msg, _), _ = stream.summaries(stale_timeout=1e-6)
         assert lvl == 2 and 'no data' in msg
@@ -70,7 +82,11 @@ def test_frame_stream_on_a_pty_queues_frames_and_summarizes_faults():
         os.close(master)
         os.close(slave)
         master = slave = None
-        assert poll(lambda: stream.reader.disconnects == 1 and stream.reader.state == serial_port.STATE_WAITING)
+        assert poll(
+            lambda: (
+                stream.reader.disconnects == 1 and stream.reader.state == serial_port.STATE_WAITING
+            )
+        )
         assert stream.decoder.stats.truncated == 1
         (_, lvl, msg, values), _ = stream.summaries(stale_timeout=10.0)
         assert lvl == 2 and 'not open' in msg and 'read' in values['last_error']
@@ -87,6 +103,7 @@ def test_backoff_doubles_to_the_cap_and_resets_once_data_flows():
 
     class Flaky:
         """Fails to open `fail` times, then opens and delivers one chunk, then fails to read."""
+
         fail = 6
 
         def __init__(self, **kwargs):
@@ -112,8 +129,14 @@ def test_backoff_doubles_to_the_cap_and_resets_once_data_flows():
             pass
 
     seen = []
-    reader = serial_port.SerialReader('/dev/fake', 9600, lambda t, d: seen.append(d), serial_factory=Flaky,
-                                      reconnect_min=0.01, reconnect_max=0.04)
+    reader = serial_port.SerialReader(
+        '/dev/fake',
+        9600,
+        lambda t, d: seen.append(d),
+        serial_factory=Flaky,
+        reconnect_min=0.01,
+        reconnect_max=0.04,
+    )
     delays = []
     try:
         reader.start()
@@ -126,5 +149,5 @@ def test_backoff_doubles_to_the_cap_and_resets_once_data_flows():
     # Waits before attempts 2..7: 0.01, 0.02, 0.04, 0.04, 0.04, 0.04 (never shorter than scheduled).
     scheduled = [0.01, 0.02, 0.04, 0.04, 0.04, 0.04]
     assert all(d >= s * 0.99 for d, s in zip(delays, scheduled))
-    assert reader.retry_delay == 0.01        # data flowed on the last connection: back to the minimum
+    assert reader.retry_delay == 0.01  # data flowed on the last connection: back to the minimum
     assert reader.state == serial_port.STATE_STOPPED

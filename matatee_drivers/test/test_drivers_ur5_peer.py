@@ -5,6 +5,7 @@ ur_rtde's constructors hold the GIL while they wait for the controller, so the c
 a subprocess and the peer (Python threads) in the test process. Ports are ur_rtde's fixed
 ones on 127.0.0.1: one peer at a time, started and stopped per test.
 """
+
 import json
 import math
 import subprocess
@@ -39,21 +40,28 @@ def peer(ports):
 def client_code(body):
     """A client program: r = RTDEReceiveInterface, c = RTDEControlInterface, then `body`, which
     fills the dict `out`, printed as JSON at the end."""
-    return textwrap.dedent('''
+    return (
+        textwrap.dedent('''
         import json, time
         import rtde_control, rtde_receive
         out = {}
         r = rtde_receive.RTDEReceiveInterface('127.0.0.1')
         c = rtde_control.RTDEControlInterface('127.0.0.1')
-    ''') + textwrap.dedent(body) + '\nprint("RESULT " + json.dumps(out), flush=True)\n'
+    ''')
+        + textwrap.dedent(body)
+        + '\nprint("RESULT " + json.dumps(out), flush=True)\n'
+    )
 
 
 def run_client(body, timeout=30):
-    proc = subprocess.run([sys.executable, '-c', client_code(body)], capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, '-c', client_code(body)], capture_output=True, text=True, timeout=timeout
+    )
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith('RESULT ')]
-    assert proc.returncode == 0 and lines, f'client failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}'
-    return json.loads(lines[-1][len('RESULT '):])
+    assert proc.returncode == 0 and lines, (
+        f'client failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}'
+    )
+    return json.loads(lines[-1][len('RESULT ') :])
 
 
 def _same_pose(a, b, atol):
@@ -71,7 +79,7 @@ def test_receive_interface_reads_fk_of_the_peer_joints(peer):
         out['dt'] = r.getTimestamp() - t0
     ''')
     np.testing.assert_allclose(out['q'], Q0, atol=1e-12)
-    _same_pose(out['tcp'], matrix_to_ur_pose(ur5_fk(Q0)), 1e-12)   # no TCP offset yet: the flange
+    _same_pose(out['tcp'], matrix_to_ur_pose(ur5_fk(Q0)), 1e-12)  # no TCP offset yet: the flange
     assert out['mode'] == ur_peer.ROBOT_MODE_RUNNING and out['safety'] == ur_peer.SAFETY_MODE_NORMAL
     assert out['pstop'] is False
     # The controller clock advances with the stream (how fast against the wall clock is the
@@ -112,8 +120,13 @@ def test_servol_moves_the_peer_and_is_logged_with_its_arguments(peer):
     assert len(pkts) == 150
     last = pkts[-1]
     np.testing.assert_allclose(last.pose, out['target'], atol=1e-12)
-    assert (last.speed, last.acceleration, last.time, last.lookahead_time, last.gain) == \
-        pytest.approx((0.3, 0.6, 0.008, 0.1, 300))
+    assert (
+        last.speed,
+        last.acceleration,
+        last.time,
+        last.lookahead_time,
+        last.gain,
+    ) == pytest.approx((0.3, 0.6, 0.008, 0.1, 300))
     assert peer.stop_log and peer.stop_log[-1][1] == pytest.approx(4.0)
     assert peer.stop_log[-1][0] > last.t
 
@@ -143,15 +156,19 @@ def test_protective_stop_blocks_servol_until_the_script_is_uploaded_again(peer):
             time.sleep(0.01)
         out['servo_after'] = c.servoL(pose, 0.3, 0.6, 0.008, 0.1, 300)
     '''
-    proc = subprocess.Popen([sys.executable, '-c', client_code(body)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, '-c', client_code(body)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert peer.wait_for(lambda: len(peer.servo_log) >= 1, 20)
         n_before = len(peer.servo_log)
         peer.protective_stop()
         assert peer.snapshot()['runtime_state'] == ur_peer.RUNTIME_STOPPED
-        assert proc.stdout.readline().strip() == 'TRIED'    # the client tried servoL while stopped
-        assert len(peer.servo_log) == n_before              # ... and it never reached the robot
+        assert proc.stdout.readline().strip() == 'TRIED'  # the client tried servoL while stopped
+        assert len(peer.servo_log) == n_before  # ... and it never reached the robot
         uploads = len(peer.scripts)
         peer.clear_protective_stop()
         stdout, stderr = proc.communicate(timeout=30)
@@ -189,8 +206,12 @@ def test_script_death_on_demand_is_seen_by_the_client(peer):
         out['running_after_kill'] = c.isProgramRunning()
         out['servo_after_kill'] = c.servoL(r.getActualTCPPose(), 0.3, 0.6, 0.008, 0.1, 300)
     '''
-    proc = subprocess.Popen([sys.executable, '-c', client_code(body)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, '-c', client_code(body)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stdout.readline().strip() == 'UP'
         peer.kill_script()
@@ -206,9 +227,10 @@ def test_script_death_on_demand_is_seen_by_the_client(peer):
 
 # ------------------------------------------------------------------ the arm model (no sockets)
 
+
 def _servo_packet(peer, pose):
     regs = {'input_int_register_0': ur_peer.CMD_SERVOL}
-    values = list(pose) + [0.25, 1.2, 0.008, 0.1, 300]   # pose, speed, accel, time, lookahead, gain
+    values = list(pose) + [0.25, 1.2, 0.008, 0.1, 300]  # pose, speed, accel, time, lookahead, gain
     regs.update({f'input_double_register_{i}': float(v) for i, v in enumerate(values)})
     with peer.lock:
         peer._on_inputs_locked(regs)
@@ -216,7 +238,7 @@ def _servo_packet(peer, pose):
 
 def test_servo_tracking_respects_joint_speed_and_acceleration_limits():
     limits = UR5Limits(qd_max=(1.0,) * 6, qdd_max=(5.0,) * 6)
-    p = ur_peer.URPeer(Q0, limits=limits)      # not started: stepped by hand
+    p = ur_peer.URPeer(Q0, limits=limits)  # not started: stepped by hand
     p.state.runtime_state = ur_peer.RUNTIME_PLAYING
     T = ur5_fk(Q0)
     T[:3, 3] += [0.05, -0.05, 0.03]

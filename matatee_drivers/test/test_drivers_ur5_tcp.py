@@ -1,4 +1,5 @@
 """ur5_tcp: UR poses vs scipy, world <-> base transforms, command -> TCP pose, servo steps."""
+
 import math
 
 import numpy as np
@@ -33,6 +34,7 @@ def arm(rig):
 
 # ------------------------------------------------------------------ UR pose <-> matrix
 
+
 def test_ur_pose_to_matrix_matches_scipy_rotvec():
     rng = np.random.default_rng(RNG_SEED)
     for w in _random_rotvecs(rng, 200):
@@ -47,9 +49,17 @@ def test_matrix_to_ur_pose_round_trip_and_angle_range():
     rng = np.random.default_rng(RNG_SEED + 1)
     mats = Rotation.random(300, random_state=RNG_SEED).as_matrix()
     # Edge cases: identity, exactly pi about an axis, tiny angles.
-    mats = np.concatenate([mats, [np.eye(3), Rotation.from_rotvec([math.pi, 0, 0]).as_matrix(),
-                                  Rotation.from_rotvec([0, 1e-9, 0]).as_matrix(),
-                                  Rotation.from_rotvec(math.pi * np.array([0.6, 0.0, 0.8])).as_matrix()]])
+    mats = np.concatenate(
+        [
+            mats,
+            [
+                np.eye(3),
+                Rotation.from_rotvec([math.pi, 0, 0]).as_matrix(),
+                Rotation.from_rotvec([0, 1e-9, 0]).as_matrix(),
+                Rotation.from_rotvec(math.pi * np.array([0.6, 0.0, 0.8])).as_matrix(),
+            ],
+        ]
+    )
     for R in mats:
         T = np.eye(4)
         T[:3, :3] = R
@@ -63,7 +73,7 @@ def test_matrix_to_ur_pose_round_trip_and_angle_range():
 
 def test_scipy_rotvec_round_trips_through_ur_pose():
     rng = np.random.default_rng(RNG_SEED + 2)
-    for w in _random_rotvecs(rng, 200) * 0.999:   # below pi: the rotvec is unique
+    for w in _random_rotvecs(rng, 200) * 0.999:  # below pi: the rotvec is unique
         pose = ur5_tcp.matrix_to_ur_pose(ur5_tcp.ur_pose_to_matrix(np.concatenate([[0, 0, 0], w])))
         np.testing.assert_allclose(pose[3:], w, atol=1e-10)
 
@@ -77,6 +87,7 @@ def test_bad_pose_raises_naming_argument():
 
 # ------------------------------------------------------------------ world <-> base
 
+
 def test_base_pose_from_rig_is_rz_ry_rx(rig):
     rng = np.random.default_rng(RNG_SEED + 3)
     for _ in range(50):
@@ -84,7 +95,9 @@ def test_base_pose_from_rig_is_rz_ry_rx(rig):
         xyz = rng.uniform(-1, 1, 3)
         T = ur5_tcp.base_pose_from_rig(xyz, rpy)
         # scipy lower-case 'xyz' = extrinsic x, then y, then z: R = Rz Ry Rx.
-        np.testing.assert_allclose(T[:3, :3], Rotation.from_euler('xyz', rpy).as_matrix(), atol=1e-12)
+        np.testing.assert_allclose(
+            T[:3, :3], Rotation.from_euler('xyz', rpy).as_matrix(), atol=1e-12
+        )
         np.testing.assert_allclose(T[:3, 3], xyz)
     g = ur5_tcp.geometry_from_rig(rig)
     np.testing.assert_allclose(g.T_world_base[:3, 3], rig.arm_base_xyz)
@@ -94,7 +107,9 @@ def test_base_pose_from_rig_is_rz_ry_rx(rig):
 def test_world_base_transforms_are_inverse_and_move_points(arm, rig):
     rng = np.random.default_rng(RNG_SEED + 4)
     for _ in range(20):
-        T = ur5_tcp.ur_pose_to_matrix(np.concatenate([rng.uniform(-1, 1, 3), _random_rotvecs(rng, 1)[0]]))
+        T = ur5_tcp.ur_pose_to_matrix(
+            np.concatenate([rng.uniform(-1, 1, 3), _random_rotvecs(rng, 1)[0]])
+        )
         np.testing.assert_allclose(arm.base_to_world(arm.world_to_base(T)), T, atol=1e-12)
     # The base origin in {B} is arm_base.xyz in {W}; a point 1 m along base z is 1 m along the
     # base's own z axis in {W}, R_WB[:, 2] = Rz Ry Rx e_z (scipy).
@@ -103,13 +118,17 @@ def test_world_base_transforms_are_inverse_and_move_points(arm, rig):
     Tz = np.eye(4)
     Tz[2, 3] = 1.0
     z_w = arm.base_to_world(Tz)[:3, 3] - rig.arm_base_xyz
-    np.testing.assert_allclose(z_w, Rotation.from_euler('xyz', rig.arm_base_rpy).apply([0, 0, 1]), atol=1e-12)
+    np.testing.assert_allclose(
+        z_w, Rotation.from_euler('xyz', rig.arm_base_rpy).apply([0, 0, 1]), atol=1e-12
+    )
 
 
 # ------------------------------------------------------------------ receive path
 
-@pytest.mark.parametrize('tool_offset', [[0, 0, 0.1, 0, 0, 0], [0, 0, 0, 0, 0, 0],
-                                         [0.01, -0.02, 0.07, 0.3, -0.2, 0.5]])
+
+@pytest.mark.parametrize(
+    'tool_offset', [[0, 0, 0.1, 0, 0, 0], [0, 0, 0, 0, 0, 0], [0.01, -0.02, 0.07, 0.3, -0.2, 0.5]]
+)
 def test_magnet_from_tcp_matches_actuator_arm_fk(rig, tool_offset):
     """The node's path (controller TCP pose -> {W}) agrees with actuator_arm's FK of the joints."""
     geom = ur5_tcp.geometry_from_rig(rig)
@@ -130,12 +149,15 @@ def test_tcp_from_magnet_inverts_magnet_from_tcp(arm):
         pose = np.concatenate([rng.uniform(-0.8, 0.8, 3), _random_rotvecs(rng, 1)[0]])
         p, R = arm.magnet_from_tcp(pose)
         back = arm.tcp_from_magnet(p, R)
-        np.testing.assert_allclose(ur5_tcp.ur_pose_to_matrix(back), ur5_tcp.ur_pose_to_matrix(pose), atol=1e-12)
+        np.testing.assert_allclose(
+            ur5_tcp.ur_pose_to_matrix(back), ur5_tcp.ur_pose_to_matrix(pose), atol=1e-12
+        )
     # With the TCP at the magnet centre, the magnet is the TCP origin.
     np.testing.assert_allclose(arm.magnet_in_tcp, [0, 0, 0], atol=1e-15)
 
 
 # ------------------------------------------------------------------ command path
+
 
 def test_command_to_tcp_reaches_the_commanded_magnet_pose(arm):
     q0 = np.array(DEFAULT_Q_HOME)
@@ -145,11 +167,15 @@ def test_command_to_tcp_reaches_the_commanded_magnet_pose(arm):
         p_a = p0 + rng.uniform(-0.05, 0.05, 3)
         tilt = rng.uniform(0, math.radians(30))
         az = rng.uniform(-math.pi, math.pi)
-        m_a = np.array([math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)])
+        m_a = np.array(
+            [math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)]
+        )
         tgt = arm.command_to_tcp(p_a, m_a, q0)
         # Independent check: the controller's IK of that TCP pose has the chosen joints among its
         # solutions, and FK of them puts the magnet where commanded.
-        T_flange = ur5_tcp.ur_pose_to_matrix(tgt.pose) @ np.linalg.inv(ur5_tcp.ur_pose_to_matrix(arm.tool_offset))
+        T_flange = ur5_tcp.ur_pose_to_matrix(tgt.pose) @ np.linalg.inv(
+            ur5_tcp.ur_pose_to_matrix(arm.tool_offset)
+        )
         sols = ur5_ik(T_flange)
         assert np.min(np.abs(np.angle(np.exp(1j * (sols - tgt.q)))).max(axis=1)) < 1e-8
         p, R = magnet_pose_from_joints(tgt.q, arm.geom)
@@ -177,10 +203,10 @@ def test_command_to_tcp_picks_least_joint_motion_about_the_axis(arm):
         T_wf[:3, :3] = R
         T_wf[:3, 3] = p_a - arm.geom.flange_to_magnet * z
         for q in ur5_ik(arm.T_BW @ T_wf):
-            q = q + 2 * math.pi * np.round((q0 - q) / (2 * math.pi))   # nearest 2 pi equivalent
+            q = q + 2 * math.pi * np.round((q0 - q) / (2 * math.pi))  # nearest 2 pi equivalent
             best = min(best, joint_motion_cost(q, q0))
     assert cost <= best + 1e-9
-    assert tgt.q[5] == pytest.approx(q0[5])   # the free rotation is joint 6: kept
+    assert tgt.q[5] == pytest.approx(q0[5])  # the free rotation is joint 6: kept
 
 
 def test_command_out_of_reach_raises_unreachable(arm):
@@ -189,6 +215,7 @@ def test_command_out_of_reach_raises_unreachable(arm):
 
 
 # ------------------------------------------------------------------ servo steps
+
 
 def test_step_pose_towards_limits_the_magnet_step_and_the_turn():
     rng = np.random.default_rng(RNG_SEED + 8)
@@ -233,21 +260,32 @@ def test_step_pose_towards_within_limits_returns_the_target():
 
 # ------------------------------------------------------------------ calibrated transforms
 
-TILT = (math.radians(0.9), math.radians(-0.6))                   # rad, (tx, ty)
-OFFSET = (0.0015, -0.0008, 0.0985)                               # m, flange frame
-BASE_SHIFT = (0.002, -0.003, 0.0015)                             # m, {W}
-BASE_TURN = (math.radians(0.2), math.radians(-0.3), math.radians(0.4))   # rad, added to rig rpy
+TILT = (math.radians(0.9), math.radians(-0.6))  # rad, (tx, ty)
+OFFSET = (0.0015, -0.0008, 0.0985)  # m, flange frame
+BASE_SHIFT = (0.002, -0.003, 0.0015)  # m, {W}
+BASE_TURN = (math.radians(0.2), math.radians(-0.3), math.radians(0.4))  # rad, added to rig rpy
 
 
 def _calibration(rig, tilt=(0.0, 0.0), offset=None, shift=(0.0, 0.0, 0.0), turn=(0.0, 0.0, 0.0)):
     from matatee_core import calib_file
+
     off = [0.0, 0.0, rig.flange_to_magnet] if offset is None else list(offset)
-    data = {'schema_version': 1, 'date': '2026-12-13T12:00:00+00:00', 'source_bag': 'bags/test_sweep',
-            'actuator': {'remanence': {'value': float(rig.actuator.remanence)},
-                         'axis_tilt': {'value': list(tilt)}, 'magnet_offset': {'value': off}},
-            'base': {'xyz': {'value': (np.asarray(rig.arm_base_xyz) + shift).tolist()},
-                     'rpy': {'value': (np.asarray(rig.arm_base_rpy) + turn).tolist()}},
-            'sensors': 'nominal', 'capsule': 'nominal'}
+    data = {
+        'schema_version': 1,
+        'date': '2026-12-13T12:00:00+00:00',
+        'source_bag': 'bags/test_sweep',
+        'actuator': {
+            'remanence': {'value': float(rig.actuator.remanence)},
+            'axis_tilt': {'value': list(tilt)},
+            'magnet_offset': {'value': off},
+        },
+        'base': {
+            'xyz': {'value': (np.asarray(rig.arm_base_xyz) + shift).tolist()},
+            'rpy': {'value': (np.asarray(rig.arm_base_rpy) + turn).tolist()},
+        },
+        'sensors': 'nominal',
+        'capsule': 'nominal',
+    }
     return calib_file.resolve_calibration(calib_file.calibration_from_dict(data, 'test'), rig)
 
 
@@ -279,12 +317,14 @@ def test_calibrated_receive_and_inverse_match_numpy_composition(rig, tool_offset
         T_ref = T_WB @ ur5_fk(q) @ T_FA
         np.testing.assert_allclose(p, T_ref[:3, 3], atol=1e-12)
         np.testing.assert_allclose(R, T_ref[:3, :3], atol=1e-12)
-        np.testing.assert_allclose(ur5_tcp.ur_pose_to_matrix(arm.tcp_from_magnet(p, R)),
-                                   ur5_fk(q) @ T_FT, atol=1e-12)
+        np.testing.assert_allclose(
+            ur5_tcp.ur_pose_to_matrix(arm.tcp_from_magnet(p, R)), ur5_fk(q) @ T_FT, atol=1e-12
+        )
 
 
 def test_nominal_calibration_is_the_nominal_arm(rig, arm):
     from matatee_core import calib_file
+
     cal = calib_file.load_calibration(default_config_dir() / 'calibration.yaml', rig)
     arm_c = ur5_tcp.arm_from_calibration(cal, arm.tool_offset)
     assert arm_c.axial
@@ -299,8 +339,10 @@ def test_nominal_calibration_is_the_nominal_arm(rig, arm):
 def _command(rng, p0):
     tilt = rng.uniform(0, math.radians(30))
     az = rng.uniform(-math.pi, math.pi)
-    return (p0 + rng.uniform(-0.05, 0.05, 3),
-            np.array([math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)]))
+    return (
+        p0 + rng.uniform(-0.05, 0.05, 3),
+        np.array([math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)]),
+    )
 
 
 def test_calibrated_commands_round_trip_exactly_and_keep_joint_6(rig, arm):
@@ -318,7 +360,7 @@ def test_calibrated_commands_round_trip_exactly_and_keep_joint_6(rig, arm):
         np.testing.assert_allclose(T[:3, 3], p_a, atol=1e-9)
         np.testing.assert_allclose(T[:3, 2], m_a, atol=1e-9)
         np.testing.assert_allclose(tgt.p_a, p_a, atol=1e-9)
-        assert tgt.q[5] == pytest.approx(q0[5], abs=1e-9)        # the driver's rule
+        assert tgt.q[5] == pytest.approx(q0[5], abs=1e-9)  # the driver's rule
         # The controller's IK of that TCP pose has the chosen joints among its solutions.
         sols = ur5_ik(ur5_tcp.ur_pose_to_matrix(tgt.pose) @ T_TF)
         assert np.min(np.abs(np.angle(np.exp(1j * (sols - tgt.q)))).max(axis=1)) < 1e-8
@@ -333,9 +375,12 @@ def test_calibrated_commands_differ_from_nominal_by_the_expected_amount(rig, arm
     q0 = np.array(DEFAULT_Q_HOME)
     p0, _ = arm.magnet_from_joints(q0)
     rng = np.random.default_rng(RNG_SEED + 22)
-    arms = {k: ur5_tcp.arm_from_calibration(_calibration(rig, **kw), arm.tool_offset)
-            for k, kw in dict(tilt={'tilt': TILT}, offset={'offset': OFFSET},
-                              shift={'shift': BASE_SHIFT}).items()}
+    arms = {
+        k: ur5_tcp.arm_from_calibration(_calibration(rig, **kw), arm.tool_offset)
+        for k, kw in dict(
+            tilt={'tilt': TILT}, offset={'offset': OFFSET}, shift={'shift': BASE_SHIFT}
+        ).items()
+    }
     for _ in range(10):
         p_a, m_a = _command(rng, p0)
         nom = ur5_tcp.ur_pose_to_matrix(arm.command_to_tcp(p_a, m_a, q0).pose)
@@ -346,7 +391,8 @@ def test_calibrated_commands_differ_from_nominal_by_the_expected_amount(rig, arm
         # Offset only: the TCP (nominal magnet centre) is |d - (0, 0, 0.1)| from the magnet.
         o = ur5_tcp.ur_pose_to_matrix(arms['offset'].command_to_tcp(p_a, m_a, q0).pose)
         assert np.linalg.norm(o[:3, 3] - nom[:3, 3]) == pytest.approx(
-            np.linalg.norm(np.subtract(OFFSET, [0, 0, 0.1])), abs=1e-9)
+            np.linalg.norm(np.subtract(OFFSET, [0, 0, 0.1])), abs=1e-9
+        )
         # Base shift only: the TCP moves by -R_BW shift in {B}, its axis stays.
         s = ur5_tcp.ur_pose_to_matrix(arms['shift'].command_to_tcp(p_a, m_a, q0).pose)
         np.testing.assert_allclose(s[:3, 3] - nom[:3, 3], -arm.T_BW[:3, :3] @ BASE_SHIFT, atol=1e-9)
@@ -357,6 +403,7 @@ def test_calibrated_ik_with_an_axial_magnet_is_actuator_arms():
     from matatee_core import calib_arm
     from matatee_core.actuator_arm import joints_for_magnet
     from matatee_core.calib_model import flange_to_magnet_matrix
+
     geom = ArmGeometry()
     T_FA = np.eye(4)
     T_FA[2, 3] = geom.flange_to_magnet
@@ -365,10 +412,18 @@ def test_calibrated_ik_with_an_axial_magnet_is_actuator_arms():
     rng = np.random.default_rng(RNG_SEED + 23)
     for _ in range(10):
         p_a, m_a = _command(rng, p0)
-        np.testing.assert_allclose(calib_arm.joints_for_magnet_calibrated(p_a, m_a, q0, geom.T_world_base, T_FA),
-                                   joints_for_magnet(p_a, m_a, q0, geom), atol=1e-12)
+        np.testing.assert_allclose(
+            calib_arm.joints_for_magnet_calibrated(p_a, m_a, q0, geom.T_world_base, T_FA),
+            joints_for_magnet(p_a, m_a, q0, geom),
+            atol=1e-12,
+        )
     with pytest.raises(UnreachableError):
-        calib_arm.joints_for_magnet_calibrated([0.0, 2.0, 0.3], [0, 0, -1], q0, geom.T_world_base,
-                                               flange_to_magnet_matrix(TILT, OFFSET))
+        calib_arm.joints_for_magnet_calibrated(
+            [0.0, 2.0, 0.3],
+            [0, 0, -1],
+            q0,
+            geom.T_world_base,
+            flange_to_magnet_matrix(TILT, OFFSET),
+        )
     with pytest.raises(ValueError, match='T_FA'):
         calib_arm.joints_for_magnet_calibrated(p0, [0, 0, -1], q0, geom.T_world_base, 2 * T_FA)

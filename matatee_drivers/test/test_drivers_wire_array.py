@@ -2,6 +2,7 @@
 order, LSB -> tesla, calibration, saturation / invalid / stale / stuck flags, calibration file
 validation. Oracles: the sensor positions of the rig (which board/slot sits where, stated in
 the document), explicit per-sensor loops, the int16 limits."""
+
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +11,15 @@ import yaml
 
 from matatee_core import config as core_config
 from matatee_drivers import wire_array
-from matatee_drivers.wire_array import (BOARD_DATA_READY, BOARD_I2C_ERROR, BOARD_OVERFLOW,
-                                        STATUS_INVALID, STATUS_OK, STATUS_SATURATED, STATUS_STALE)
+from matatee_drivers.wire_array import (
+    BOARD_DATA_READY,
+    BOARD_I2C_ERROR,
+    BOARD_OVERFLOW,
+    STATUS_INVALID,
+    STATUS_OK,
+    STATUS_SATURATED,
+    STATUS_STALE,
+)
 
 CONFIG = core_config.default_config_dir()
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
@@ -21,7 +29,11 @@ FS = RIG.array.full_scale
 
 
 def frame(raw, status=None, seq=0):
-    st = np.full(9, BOARD_DATA_READY, dtype=np.uint8) if status is None else np.asarray(status, np.uint8)
+    st = (
+        np.full(9, BOARD_DATA_READY, dtype=np.uint8)
+        if status is None
+        else np.asarray(status, np.uint8)
+    )
     return wire_array.ArrayFrame(seq, 0, st, np.asarray(raw, dtype=np.int16))
 
 
@@ -41,7 +53,7 @@ def test_board_and_slot_places_are_the_documented_ones():
 
 def test_wire_order_reorders_board_order_to_geometry_order():
     idx = wire_array.wire_order(IDS)
-    raw = np.arange(36 * 3).reshape(9, 4, 3)          # sample value = 3 * (4b + s) + axis
+    raw = np.arange(36 * 3).reshape(9, 4, 3)  # sample value = 3 * (4b + s) + axis
     geo = raw.reshape(-1, 3)[idx]
     for k, sid in enumerate(IDS):
         b, s = wire_array.parse_sensor_id(sid)
@@ -85,7 +97,7 @@ def test_saturation_at_int16_limits_and_beyond_full_scale():
     raw = np.zeros((9, 4, 3), int)
     raw[2, 1, 0] = 32767
     raw[3, 0, 2] = -32768
-    raw[4, 2, 1] = 32766                 # one LSB below: 4.9e-3 T < 5e-3 T, not saturated
+    raw[4, 2, 1] = 32766  # one LSB below: 4.9e-3 T < 5e-3 T, not saturated
     field, status = conv.convert(frame(raw))
     sat = {IDS[k] for k in np.flatnonzero(status == STATUS_SATURATED)}
     assert sat == {'b2s1', 'b3s0'}
@@ -105,10 +117,10 @@ def test_board_flags_map_to_invalid_stale_and_overflow_counts():
     conv = wire_array.ArrayConverter(IDS, LSB, FS, stuck_frames=0)
     st = np.full(9, BOARD_DATA_READY)
     st[3] |= BOARD_I2C_ERROR
-    st[5] = 0                           # no new data
+    st[5] = 0  # no new data
     st[6] |= BOARD_OVERFLOW
     raw = np.ones((9, 4, 3), int)
-    raw[3] = 32767                      # an errored board's bytes are not trusted, not even as saturated
+    raw[3] = 32767  # an errored board's bytes are not trusted, not even as saturated
     field, status = conv.convert(frame(raw, st))
     board = np.array([wire_array.parse_sensor_id(s)[0] for s in IDS])
     assert np.all(status[board == 3] == STATUS_INVALID) and np.all(np.isnan(field[board == 3]))
@@ -128,12 +140,12 @@ def test_stuck_sensor_is_invalid_after_exactly_stuck_frames():
         raw[7, 2] = (10, 20, 30)
         st = np.full(9, BOARD_DATA_READY)
         if i == 2:
-            st[7] = 0                   # a stale repeat neither extends nor breaks the run
+            st[7] = 0  # a stale repeat neither extends nor breaks the run
         _, status = conv.convert(frame(raw, st))
         seen.append(int(status[k]))
         assert np.all(np.delete(status, k) != STATUS_INVALID)
     assert seen == [0, 0, STATUS_STALE, 0, 0, STATUS_INVALID, STATUS_INVALID, STATUS_INVALID]
-    raw[7, 2] = (11, 20, 30)            # it moves again
+    raw[7, 2] = (11, 20, 30)  # it moves again
     _, status = conv.convert(frame(raw))
     assert status[k] == STATUS_OK and conv.stats.stuck == 3
     with pytest.raises(ValueError, match='stuck_frames'):
@@ -161,18 +173,33 @@ def _default_table():
     return yaml.safe_load((CONFIG / 'array_calibration.yaml').read_text())
 
 
-@pytest.mark.parametrize('edit, match', [
-    (lambda d: d['sensors']['b2s1'].update(offset=[0.0, 0.0]), r'b2s1\.offset'),
-    (lambda d: d['sensors']['b2s1'].update(offset=[0.0, float('nan'), 0.0]), r'b2s1\.offset\[1\].*finite'),
-    (lambda d: d['sensors']['b2s1'].update(offset=[0.0, 0.0, 0.01]), r'b2s1\.offset.*full scale'),
-    (lambda d: d['sensors']['b2s1'].update(gain=[[1, 0, 0], [0, 1, 0]]), r'b2s1\.gain'),
-    (lambda d: d['sensors']['b2s1'].update(gain=[[1, 0, 0], [0, 1], [0, 0, 1]]), r'b2s1\.gain\[1\]'),
-    (lambda d: d['sensors']['b2s1'].update(gain=[[1, 0, 0], [1, 0, 0], [0, 0, 1]]), r'b2s1\.gain.*condition'),
-    (lambda d: d['sensors'].pop('b8s3'), r"missing id\(s\) \['b8s3'\]"),
-    (lambda d: d['sensors'].update(b9s0=d['sensors']['b0s0']), r"unknown id\(s\) \['b9s0'\]"),
-    (lambda d: d['sensors']['b0s0'].update(scale=1.0), r'b0s0: expected keys'),
-    (lambda d: d.update(extra=1), 'single key'),
-])
+@pytest.mark.parametrize(
+    'edit, match',
+    [
+        (lambda d: d['sensors']['b2s1'].update(offset=[0.0, 0.0]), r'b2s1\.offset'),
+        (
+            lambda d: d['sensors']['b2s1'].update(offset=[0.0, float('nan'), 0.0]),
+            r'b2s1\.offset\[1\].*finite',
+        ),
+        (
+            lambda d: d['sensors']['b2s1'].update(offset=[0.0, 0.0, 0.01]),
+            r'b2s1\.offset.*full scale',
+        ),
+        (lambda d: d['sensors']['b2s1'].update(gain=[[1, 0, 0], [0, 1, 0]]), r'b2s1\.gain'),
+        (
+            lambda d: d['sensors']['b2s1'].update(gain=[[1, 0, 0], [0, 1], [0, 0, 1]]),
+            r'b2s1\.gain\[1\]',
+        ),
+        (
+            lambda d: d['sensors']['b2s1'].update(gain=[[1, 0, 0], [1, 0, 0], [0, 0, 1]]),
+            r'b2s1\.gain.*condition',
+        ),
+        (lambda d: d['sensors'].pop('b8s3'), r"missing id\(s\) \['b8s3'\]"),
+        (lambda d: d['sensors'].update(b9s0=d['sensors']['b0s0']), r"unknown id\(s\) \['b9s0'\]"),
+        (lambda d: d['sensors']['b0s0'].update(scale=1.0), r'b0s0: expected keys'),
+        (lambda d: d.update(extra=1), 'single key'),
+    ],
+)
 def test_bad_calibration_is_a_config_error_naming_the_key(edit, match, tmp_path: Path):
     data = _default_table()
     edit(data)

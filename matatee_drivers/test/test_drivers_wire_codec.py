@@ -2,6 +2,7 @@
 
 Oracles: a bitwise CRC written here from the catalogue parameters, frames packed by hand with
 struct from the protocol tables, and the hex test vectors parsed out of protocol.md itself."""
+
 import re
 import struct
 from pathlib import Path
@@ -39,7 +40,7 @@ def frames_of(decoder, stream, chunks=None):
     else:
         pos = 0
         for n in chunks:
-            out += decoder.feed(stream[pos:pos + n])
+            out += decoder.feed(stream[pos : pos + n])
             pos += n
         out += decoder.feed(stream[pos:])
     return out
@@ -55,8 +56,10 @@ def test_crc_check_value_and_independent_bitwise_crc():
 
 
 def _hex_block_after(text, marker):
-    block = text[text.index(marker):]
-    line = next(ln for ln in block.splitlines() if re.fullmatch(r'\s+(?:[0-9a-f]{2}\s?|\.\.\.\s?)+', ln))
+    block = text[text.index(marker) :]
+    line = next(
+        ln for ln in block.splitlines() if re.fullmatch(r'\s+(?:[0-9a-f]{2}\s?|\.\.\.\s?)+', ln)
+    )
     return line.split()
 
 
@@ -64,7 +67,9 @@ def test_protocol_md_test_vectors_match_the_encoder():
     text = PROTOCOL_MD.read_text()
     imu_hex = _hex_block_after(text, '- IMU frame: sequence 7')
     expected = bytes.fromhex(''.join(imu_hex))
-    got = wire_imu.encode_imu(7, 1_000_000, (100, -200, 8192), (-65, 0, 131), 1234, -567, 3150, 0x05, 0x05)
+    got = wire_imu.encode_imu(
+        7, 1_000_000, (100, -200, 8192), (-65, 0, 131), 1234, -567, 3150, 0x05, 0x05
+    )
     assert got == expected and len(got) == 35
     # The decoder reads back the values the document states.
     f = wire_imu.decode_imu(wire_imu.make_decoder().feed(expected)[0])
@@ -75,7 +80,7 @@ def test_protocol_md_test_vectors_match_the_encoder():
 
     arr_hex = _hex_block_after(text, '- Array frame: sequence 42')
     cut = arr_hex.index('...')
-    head, tail = bytes.fromhex(''.join(arr_hex[:cut])), bytes.fromhex(''.join(arr_hex[cut + 1:]))
+    head, tail = bytes.fromhex(''.join(arr_hex[:cut])), bytes.fromhex(''.join(arr_hex[cut + 1 :]))
     raw = np.zeros((9, 4, 3), dtype=np.int16)
     raw[0, 0] = (1, 2, 3)
     raw[8, 3] = (-1, -2, 32767)
@@ -97,7 +102,7 @@ def test_array_frame_bytes_as_the_protocol_table_lays_them_out():
         for s in range(4):
             payload += struct.pack('<3h', *raw[b, s])
     body = struct.pack('<HBI', 229, 0x01, seq) + payload
-    expected = b'\xA5\x5A' + body + struct.pack('<H', crc_bitwise(body))
+    expected = b'\xa5\x5a' + body + struct.pack('<H', crc_bitwise(body))
     assert wire_array.encode_array(seq, dev, raw, status) == expected
     # Offset of board b slot s axis a as stated in the document.
     b, s, a = 5, 2, 1
@@ -105,9 +110,13 @@ def test_array_frame_bytes_as_the_protocol_table_lays_them_out():
 
 
 def test_imu_frame_bytes_as_the_protocol_table_lays_them_out():
-    body = struct.pack('<HBI', 24, 0x02, 3) + struct.pack('<I3h3hhhhBB', 99, 1, -2, 3, -4, 5, -6, 700, -800, 2500, 0x07, 0x09)
-    expected = b'\xA5\x5A' + body + struct.pack('<H', crc_bitwise(body))
-    assert wire_imu.encode_imu(3, 99, (1, -2, 3), (-4, 5, -6), 700, -800, 2500, 0x07, 0x09) == expected
+    body = struct.pack('<HBI', 24, 0x02, 3) + struct.pack(
+        '<I3h3hhhhBB', 99, 1, -2, 3, -4, 5, -6, 700, -800, 2500, 0x07, 0x09
+    )
+    expected = b'\xa5\x5a' + body + struct.pack('<H', crc_bitwise(body))
+    assert (
+        wire_imu.encode_imu(3, 99, (1, -2, 3), (-4, 5, -6), 700, -800, 2500, 0x07, 0x09) == expected
+    )
 
 
 def test_round_trip_array_and_imu():
@@ -124,7 +133,9 @@ def test_round_trip_array_and_imu():
     idec = wire_imu.make_decoder()
     for seq in range(20):
         v = [int(x) for x in rng.integers(-32768, 32768, size=9)]
-        (f,) = idec.feed(wire_imu.encode_imu(seq, 2**32 - 1, v[:3], v[3:6], v[6], v[7], v[8], seq, 0x0F))
+        (f,) = idec.feed(
+            wire_imu.encode_imu(seq, 2**32 - 1, v[:3], v[3:6], v[6], v[7], v[8], seq, 0x0F)
+        )
         x = wire_imu.decode_imu(f)
         assert (list(x.accel) + list(x.gyro) + [x.roll, x.pitch, x.temperature]) == v
         assert x.device_time == 2**32 - 1 and x.status == seq and x.accel_fs == 3 and x.gyro_fs == 3
@@ -152,7 +163,7 @@ def test_resync_after_garbage_counts_every_discarded_byte():
     assert dec.stats.resyncs == 1 and dec.stats.frames_ok == 10 and dec.stats.crc_errors == 0
     # Garbage between frames: one resync per burst.
     dec = wire_array.make_decoder()
-    out = dec.feed(frames[0] + b'\x00\xA5\xA5' + frames[1] + garbage[:77] + frames[2])
+    out = dec.feed(frames[0] + b'\x00\xa5\xa5' + frames[1] + garbage[:77] + frames[2])
     assert [f.sequence for f in out] == [0, 1, 2]
     assert dec.stats.garbage_bytes == 3 + 77 and dec.stats.resyncs == 2
 
@@ -169,15 +180,24 @@ def test_random_noise_never_yields_a_frame():
 def test_a_flipped_bit_anywhere_never_reaches_the_output(where):
     rng = np.random.default_rng(6)
     good0, bad, good2 = (array_frame(i, rng) for i in range(3))
-    span = {'sync': (0, 2), 'length': (2, 4), 'type': (4, 5), 'sequence': (5, 9),
-            'payload': (9, 238), 'crc': (238, 240)}[where]
+    span = {
+        'sync': (0, 2),
+        'length': (2, 4),
+        'type': (4, 5),
+        'sequence': (5, 9),
+        'payload': (9, 238),
+        'crc': (238, 240),
+    }[where]
     for pos in range(*span):
         for bit in (0, 7):
             corrupted = bytearray(bad)
             corrupted[pos] ^= 1 << bit
             dec = wire_array.make_decoder()
             out = dec.feed(good0 + bytes(corrupted) + good2)
-            assert out == [wire_common.Frame(1, 0, good0[9:-2]), wire_common.Frame(1, 2, good2[9:-2])]
+            assert out == [
+                wire_common.Frame(1, 0, good0[9:-2]),
+                wire_common.Frame(1, 2, good2[9:-2]),
+            ]
             st = dec.stats
             assert st.frames_ok == 2 and st.garbage_bytes == 240
             if where in ('sequence', 'payload', 'crc'):
@@ -213,9 +233,9 @@ def test_output_and_counters_do_not_depend_on_chunking():
         f = bytearray(array_frame(i, rng))
         kind = i % 5
         if kind == 1:
-            f[int(rng.integers(9, 240))] ^= 0x10          # corrupted
+            f[int(rng.integers(9, 240))] ^= 0x10  # corrupted
         elif kind == 2:
-            f = f[:int(rng.integers(20, 230))]           # truncated
+            f = f[: int(rng.integers(20, 230))]  # truncated
         elif kind == 3:
             parts.append(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
         parts.append(bytes(f))

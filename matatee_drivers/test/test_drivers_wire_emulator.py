@@ -1,5 +1,6 @@
 """device_emulator's encoding side, ROS-free: the synthetic source, fault injection as the host
 decoder sees it, and the pty endpoint (real pseudo-terminal, read back from its slave)."""
+
 import itertools
 import math
 import os
@@ -26,14 +27,28 @@ class Capture:
 
 
 def converter():
-    return wire_array.ArrayConverter(RIG.array.sensor_ids, RIG.array.lsb, RIG.array.full_scale, stuck_frames=0)
+    return wire_array.ArrayConverter(
+        RIG.array.sensor_ids, RIG.array.lsb, RIG.array.full_scale, stuck_frames=0
+    )
 
 
 def test_synthetic_events_are_time_ordered_at_their_rates_and_carry_the_field():
     capsule = (0.02, -0.03, 0.12, 0.3, -0.2, 1.0)
-    events = list(itertools.islice(device_emulator.synthetic_events(
-        RIG, rate=100.0, imu_rate=50.0, noise=0.0, capsule=capsule, roll=0.1, pitch=-0.2,
-        imu_noise=(0, 0, 0)), 300))
+    events = list(
+        itertools.islice(
+            device_emulator.synthetic_events(
+                RIG,
+                rate=100.0,
+                imu_rate=50.0,
+                noise=0.0,
+                capsule=capsule,
+                roll=0.1,
+                pitch=-0.2,
+                imu_noise=(0, 0, 0),
+            ),
+            300,
+        )
+    )
     t = [e.t for e in events]
     assert t == sorted(t)
     arr = [e for e in events if e.kind == 'array']
@@ -41,7 +56,9 @@ def test_synthetic_events_are_time_ordered_at_their_rates_and_carry_the_field():
     assert len(arr) == 2 * len(imu)
     np.testing.assert_allclose(np.diff([e.t for e in arr]), 0.01)
     m = RIG.capsule.moment * rotation.magnet_axis(*capsule[3:])
-    expected = RIG.earth_field + field_dipole.dipole_field(RIG.array.positions, np.array(capsule[:3]), m)
+    expected = RIG.earth_field + field_dipole.dipole_field(
+        RIG.array.positions, np.array(capsule[:3]), m
+    )
     np.testing.assert_allclose(arr[0].sample.field, expected, rtol=1e-12)
     s = imu[0].sample
     assert (s.roll, s.pitch) == (0.1, -0.2)
@@ -76,12 +93,14 @@ def test_fault_injection_is_what_the_decoder_counts():
     n = 200
     sample = device_emulator.ArraySample(np.zeros((36, 3)), np.zeros(36, np.uint8))
     out = Capture()
-    em = device_emulator.Emitter(converter(), out, None, device_emulator.Faults(corrupt=1.0), seed=1)
+    em = device_emulator.Emitter(
+        converter(), out, None, device_emulator.Faults(corrupt=1.0), seed=1
+    )
     for _ in range(n):
         em.emit_array(sample)
     dec = wire_array.make_decoder()
     assert dec.feed(bytes(out.data)) == []
-    dec.reset()                                # the last one is held for its verdict until then
+    dec.reset()  # the last one is held for its verdict until then
     assert dec.stats.crc_errors == n and dec.stats.truncated == 0
     out = Capture()
     em = device_emulator.Emitter(converter(), out, None, device_emulator.Faults(drop=0.3), seed=2)
@@ -92,9 +111,13 @@ def test_fault_injection_is_what_the_decoder_counts():
     first, last = got[0].sequence, got[-1].sequence
     assert 100 < len(got) < 180 and dec.stats.frames_lost == (last - first + 1) - len(got)
     out = Capture()
-    em = device_emulator.Emitter(converter(), out, None, device_emulator.Faults(saturate=('b2s3',), board_error=(7,)))
+    em = device_emulator.Emitter(
+        converter(), out, None, device_emulator.Faults(saturate=('b2s3',), board_error=(7,))
+    )
     em.emit_array(sample)
-    field, status = converter().convert(wire_array.decode_array(wire_array.make_decoder().feed(bytes(out.data))[0]))
+    field, status = converter().convert(
+        wire_array.decode_array(wire_array.make_decoder().feed(bytes(out.data))[0])
+    )
     ids = list(RIG.array.sensor_ids)
     board = np.array([wire_array.parse_sensor_id(s)[0] for s in ids])
     assert status[ids.index('b2s3')] == wire_array.STATUS_SATURATED
@@ -110,7 +133,7 @@ def test_pty_endpoint_delivers_bytes_raw_and_drops_whole_frames_when_nobody_read
     try:
         assert os.readlink(link) == ep.path and os.path.exists(ep.path)
         fd = os.open(str(link), os.O_RDONLY | os.O_NOCTTY)
-        frame = bytes(range(256)) * 4          # every byte value, CR and LF included: raw mode
+        frame = bytes(range(256)) * 4  # every byte value, CR and LF included: raw mode
         ep.write(frame)
         got = b''
         while len(got) < len(frame):

@@ -11,6 +11,7 @@ time_jump_tolerance does the same, counted on /diagnostics (robot_localization's
 reset-on-time-jump). The math is matatee_core.loc_pipeline.LocalizationPipeline; this node
 converts and reports.
 """
+
 from __future__ import annotations
 
 import inspect
@@ -33,68 +34,143 @@ from std_srvs.srv import Trigger
 from matatee_common import conversions as cv
 from matatee_common import diagnostics as diag
 from matatee_common import qos, topics
-from matatee_common.params import Parameters, config_file, config_from, declare_from, read_file, run_node
+from matatee_common.params import (
+    Parameters,
+    config_file,
+    config_from,
+    declare_from,
+    read_file,
+    run_node,
+)
 from matatee_core import config as core_config
 from matatee_core import loc_tracker
-from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack
+from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT
+from matatee_core.loc_actuator_track import ActuatorTrack
+from matatee_core.loc_background import (
+    BackgroundAccumulator,
+    BackgroundLimits,
+    check_array_sample,
+    implausible_background,
+)
 from matatee_core.loc_filter_team import TeamFilter
-from matatee_core.loc_background import (BackgroundAccumulator, BackgroundLimits, check_array_sample,
-                                         implausible_background)
 from matatee_core.loc_pipeline import LocalizationPipeline
 from matatee_core.loc_separation import ActuatorParams
 from matatee_core.loc_validity import HealthConfig, time_went_back
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
 from matatee_msgs.srv import CalibrateBackground
 
-_STATUS = {'INITIALIZING': ProbeState.STATUS_INITIALIZING, 'TRACKING': ProbeState.STATUS_TRACKING,
-           'DEGRADED': ProbeState.STATUS_DEGRADED, 'LOST': ProbeState.STATUS_LOST}
-_INPUTS = ('array', 'imu', 'actuator_pose')     # the stamped input streams
-BACKGROUND_PREFIX = 'background_'    # BackgroundLimits' parameters
+_STATUS = {
+    'INITIALIZING': ProbeState.STATUS_INITIALIZING,
+    'TRACKING': ProbeState.STATUS_TRACKING,
+    'DEGRADED': ProbeState.STATUS_DEGRADED,
+    'LOST': ProbeState.STATUS_LOST,
+}
+_INPUTS = ('array', 'imu', 'actuator_pose')  # the stamped input streams
+BACKGROUND_PREFIX = 'background_'  # BackgroundLimits' parameters
 
 
 # team.<name> parameters: TeamFilter keyword -> (default, min, max, description); the defaults
 # are TeamFilter's own.
 _TEAM_DEFAULTS = inspect.signature(TeamFilter).parameters
-TEAM_FILTER_PARAMETERS = {name: (float(_TEAM_DEFAULTS[name].default), lo, hi, text) for name, lo, hi, text in (
-    ('accel_noise', 0.0, 1e3, 'm^2/s^3, white-acceleration spectral density of the constant-velocity '
-     'model (larger: less lag, more noise)'),
-    ('velocity_time_constant', 1e-3, 1e3, 's, decay of the velocity state toward zero'),
-    ('imu_tilt_noise', 1e-6, 1.0, 'rad, std of the IMU roll/pitch as a measurement'),
-    ('capsule_model_error', 0.0, 1.0, 'relative error of the capsule dipole model at a sensor'),
-    ('actuator_model_error', 0.0, 1.0, 'relative error of the subtracted actuator field at a sensor'))}
+TEAM_FILTER_PARAMETERS = {
+    name: (float(_TEAM_DEFAULTS[name].default), lo, hi, text)
+    for name, lo, hi, text in (
+        (
+            'accel_noise',
+            0.0,
+            1e3,
+            'm^2/s^3, white-acceleration spectral density of the constant-velocity '
+            'model (larger: less lag, more noise)',
+        ),
+        ('velocity_time_constant', 1e-3, 1e3, 's, decay of the velocity state toward zero'),
+        ('imu_tilt_noise', 1e-6, 1.0, 'rad, std of the IMU roll/pitch as a measurement'),
+        ('capsule_model_error', 0.0, 1.0, 'relative error of the capsule dipole model at a sensor'),
+        (
+            'actuator_model_error',
+            0.0,
+            1.0,
+            'relative error of the subtracted actuator field at a sensor',
+        ),
+    )
+}
 
 
 class LocalizationNode(Node):
     def __init__(self):
         super().__init__('localization_node')
         P = self.params = Parameters(self)
-        P.declare('filter', 'team', 'tracker (loc_tracker): ' + loc_tracker.describe(),
-                  choices=loc_tracker.names(), read_only=True)
+        P.declare(
+            'filter',
+            'team',
+            'tracker (loc_tracker): ' + loc_tracker.describe(),
+            choices=loc_tracker.names(),
+            read_only=True,
+        )
         P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
-        P.declare('background_source', 'topic',
-                  '"topic": latched /array/background; "file": background_file; "collect": average '
-                  'background_samples frames at start (no magnets present)',
-                  choices=('topic', 'file', 'collect'), read_only=True)
-        P.declare('background_file', '', 'background .npz/.yaml (background_source "file"; calibration output)',
-                  read_only=True)
-        P.declare('background_samples', 200, 'frames averaged by "collect" and by the calibration service',
-                  lo=1, hi=100000, read_only=True)
-        P.declare('background_save_path', 'bags/background.npz',
-                  'where the calibration service writes the background (relative: to the working dir)')
-        P.declare('calibration_file', '', 'rig calibration (matatee calibrate): sensor gains/misalignment, actuator '
-                  'Br, capsule moment; empty = none (the nominal rig.yaml values)', read_only=True)
-        P.declare('subtract_actuator', True, 'subtract the actuator field (cylinder model) from each sample',
-                  read_only=True)
+        P.declare(
+            'background_source',
+            'topic',
+            '"topic": latched /array/background; "file": background_file; "collect": average '
+            'background_samples frames at start (no magnets present)',
+            choices=('topic', 'file', 'collect'),
+            read_only=True,
+        )
+        P.declare(
+            'background_file',
+            '',
+            'background .npz/.yaml (background_source "file"; calibration output)',
+            read_only=True,
+        )
+        P.declare(
+            'background_samples',
+            200,
+            'frames averaged by "collect" and by the calibration service',
+            lo=1,
+            hi=100000,
+            read_only=True,
+        )
+        P.declare(
+            'background_save_path',
+            'bags/background.npz',
+            'where the calibration service writes the background (relative: to the working dir)',
+        )
+        P.declare(
+            'calibration_file',
+            '',
+            'rig calibration (matatee calibrate): sensor gains/misalignment, actuator '
+            'Br, capsule moment; empty = none (the nominal rig.yaml values)',
+            read_only=True,
+        )
+        P.declare(
+            'subtract_actuator',
+            True,
+            'subtract the actuator field (cylinder model) from each sample',
+            read_only=True,
+        )
         # validity thresholds (docs/validity.md) and background checks: from the core dataclasses
         declare_from(P, HealthConfig)
         declare_from(P, BackgroundLimits, BACKGROUND_PREFIX)
-        P.declare('actuator_wait', ACTUATOR_WAIT, 's; an array sample newer than the newest actuator pose waits up to '
-                  'this (in array time) for a pose at or after its stamp; 0 = extrapolate at once',
-                  lo=0.0, hi=0.5, read_only=True)
-        P.declare('frame_id', topics.WORLD_FRAME, 'frame of the published pose ({W})', read_only=True)
-        P.declare('queue_size', qos.SENSOR.depth, 'samples each input subscription queues while the node is busy '
-                  '(a first global LS takes ~0.1-1 s); a full queue drops its oldest', lo=1, hi=100000,
-                  read_only=True)
+        P.declare(
+            'actuator_wait',
+            ACTUATOR_WAIT,
+            's; an array sample newer than the newest actuator pose waits up to '
+            'this (in array time) for a pose at or after its stamp; 0 = extrapolate at once',
+            lo=0.0,
+            hi=0.5,
+            read_only=True,
+        )
+        P.declare(
+            'frame_id', topics.WORLD_FRAME, 'frame of the published pose ({W})', read_only=True
+        )
+        P.declare(
+            'queue_size',
+            qos.SENSOR.depth,
+            'samples each input subscription queues while the node is busy '
+            '(a first global LS takes ~0.1-1 s); a full queue drops its oldest',
+            lo=1,
+            hi=100000,
+            read_only=True,
+        )
         # The team filter's noise model (loc_filter_team.TeamFilter; ignored by "paper" and "ls").
         for name, (default, lo, hi, text) in TEAM_FILTER_PARAMETERS.items():
             P.declare(f'team.{name}', default, text, lo=lo, hi=hi, read_only=True)
@@ -107,28 +183,42 @@ class LocalizationNode(Node):
         self.health = config_from(P, HealthConfig)
         self.background_limits = config_from(P, BackgroundLimits, BACKGROUND_PREFIX)
         if P.background_source == 'file':
-            acc = read_file('background_file', P.background_file, BackgroundAccumulator.load, n_sensors=self.n)
+            acc = read_file(
+                'background_file', P.background_file, BackgroundAccumulator.load, n_sensors=self.n
+            )
             self._make_pipeline(acc, f'file {P.background_file}')
         elif P.background_source == 'collect':
             self._make_pipeline(None, 'collecting')
 
         self.pub_state = self.create_publisher(ProbeState, topics.PROBE_STATE, qos.STATE)
-        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, topics.PROBE_POSE, qos.STATE)
-        self.pub_background = self.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED)
+        self.pub_pose = self.create_publisher(
+            PoseWithCovarianceStamped, topics.PROBE_POSE, qos.STATE
+        )
+        self.pub_background = self.create_publisher(
+            BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED
+        )
         if self.calibration_text is not None:
             # Latched, so every bag of the run carries the calibration its estimates used.
-            self.pub_calibration = self.create_publisher(String, topics.RIG_CALIBRATION, qos.LATCHED)
+            self.pub_calibration = self.create_publisher(
+                String, topics.RIG_CALIBRATION, qos.LATCHED
+            )
             self.pub_calibration.publish(String(data=self.calibration_text))
         inputs = qos.sensor(P.queue_size)
         self.create_subscription(SensorArrayField, topics.ARRAY_FIELD, self.on_array, inputs)
         self.create_subscription(Imu, topics.IMU, self.on_imu, inputs)
         self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self.on_actuator, inputs)
         if P.background_source == 'topic':
-            self.create_subscription(BackgroundField, topics.ARRAY_BACKGROUND, self.on_background, qos.LATCHED)
+            self.create_subscription(
+                BackgroundField, topics.ARRAY_BACKGROUND, self.on_background, qos.LATCHED
+            )
         # Its own callback group: while the service coroutine waits for frames, the default
         # (mutually exclusive) group must stay free to deliver them.
-        self.create_service(CalibrateBackground, topics.CALIBRATE_BACKGROUND, self.on_calibrate,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(
+            CalibrateBackground,
+            topics.CALIBRATE_BACKGROUND,
+            self.on_calibrate,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
         self.create_service(Trigger, topics.RESET_LOCALIZATION, self.on_reset)
 
         self.throttle = diag.Throttle(2.0)
@@ -150,9 +240,13 @@ class LocalizationNode(Node):
         self.last_time_reset = ''
         self.refused_backgrounds = 0
         self._clock_jumps = self.get_clock().create_jump_callback(
-            JumpThreshold(min_forward=None, on_clock_change=False,
-                          min_backward=Duration(nanoseconds=-max(int(P.time_jump_tolerance * 1e9), 1))),
-            post_callback=self._on_clock_jump)
+            JumpThreshold(
+                min_forward=None,
+                on_clock_change=False,
+                min_backward=Duration(nanoseconds=-max(int(P.time_jump_tolerance * 1e9), 1)),
+            ),
+            post_callback=self._on_clock_jump,
+        )
         self.last_estimate = None
         self.calibration = None  # (accumulator, Future, deadline) while the service runs
         self.create_timer(0.5, self._calibration_watchdog)
@@ -169,28 +263,42 @@ class LocalizationNode(Node):
         if not path:
             return
         from matatee_core import calib_file
+
         cal_path = calib_file.calibration_path(path)
         raw = calib_file.load_calibration(cal_path)
-        self.capsule_moment, self.actuator_remanence, self.sensor_calibration, cal = \
+        self.capsule_moment, self.actuator_remanence, self.sensor_calibration, cal = (
             calib_file.localization_terms(raw, self.rig, self.n, str(cal_path))
+        )
         self.calibration_text = calib_file.calibration_text(cal)
-        self.get_logger().info(f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
-                               f'sensors {"fitted" if self.sensor_calibration is not None else "nominal"}, '
-                               f'actuator Br {self.actuator_remanence:.4f} T, |m_c| {self.capsule_moment:.3f} A m^2')
+        self.get_logger().info(
+            f'calibration {cal_path} ({cal.date}, from {cal.source_bag or "design values"}): '
+            f'sensors {"fitted" if self.sensor_calibration is not None else "nominal"}, '
+            f'actuator Br {self.actuator_remanence:.4f} T, |m_c| {self.capsule_moment:.3f} A m^2'
+        )
 
     def _make_pipeline(self, background, source):
         P = self.params
         actuator = None
         if P.subtract_actuator:
             a = self.rig.actuator
-            actuator = ActuatorParams.from_dimensions(a.dimensions[0], a.dimensions[1], self.actuator_remanence)
+            actuator = ActuatorParams.from_dimensions(
+                a.dimensions[0], a.dimensions[1], self.actuator_remanence
+            )
         self.pipeline = LocalizationPipeline(
-            self.rig.array.positions, self.capsule_moment, filter=P.filter, background=background,
+            self.rig.array.positions,
+            self.capsule_moment,
+            filter=P.filter,
+            background=background,
             calibration=self.sensor_calibration,
-            background_samples=P.background_samples, actuator=actuator,
-            full_scale=self.rig.array.full_scale, sensor_noise=self.rig.array.noise_std,
-            workspace_lo=self.rig.probe_workspace.lo, workspace_hi=self.rig.probe_workspace.hi,
-            health=self.health, filter_options=self.team_options() if P.filter == 'team' else None)
+            background_samples=P.background_samples,
+            actuator=actuator,
+            full_scale=self.rig.array.full_scale,
+            sensor_noise=self.rig.array.noise_std,
+            workspace_lo=self.rig.probe_workspace.lo,
+            workspace_hi=self.rig.probe_workspace.hi,
+            health=self.health,
+            filter_options=self.team_options() if P.filter == 'team' else None,
+        )
         self.background_source = source
         self._last_pose_t = None  # the new pipeline has seen no actuator pose yet
 
@@ -202,7 +310,9 @@ class LocalizationNode(Node):
         self.rejected[kind] += 1
         self.last_rejection = f'{kind}: {exc}'
         if self.throttle(kind):
-            self.get_logger().error(f'rejected {kind} message: {exc} ({self.rejected[kind]} so far)')
+            self.get_logger().error(
+                f'rejected {kind} message: {exc} ({self.rejected[kind]} so far)'
+            )
 
     # ---------------------------------------------------------------- time
     def _clear_time_state(self):
@@ -222,14 +332,18 @@ class LocalizationNode(Node):
         self.last_time_reset = why
         self._clear_time_state()
         if self.throttle('time_reset'):
-            self.get_logger().warn(f'time went backwards: {why}; filter and queues reset, localization '
-                                   f'restarts on the new timeline ({self.time_resets} so far)')
+            self.get_logger().warn(
+                f'time went backwards: {why}; filter and queues reset, localization '
+                f'restarts on the new timeline ({self.time_resets} so far)'
+            )
 
     def _stamp_seen(self, stream, t):
         """Check an input stamp against its stream's newest: a jump back restarts."""
         newest = self._newest[stream]
         if time_went_back(t, newest, self.health.time_jump_tolerance):
-            self._restart_timeline(f'{stream} stamp {t:.6f} s is {newest - t:.3f} s before the previous one')
+            self._restart_timeline(
+                f'{stream} stamp {t:.6f} s is {newest - t:.3f} s before the previous one'
+            )
             newest = None
         self._newest[stream] = t if newest is None else max(newest, t)
 
@@ -261,7 +375,9 @@ class LocalizationNode(Node):
     def on_actuator(self, msg: PoseStamped):
         frame = msg.header.frame_id
         if frame not in ('', topics.WORLD_FRAME):
-            return self._reject('actuator_pose', f'frame_id {frame!r} is not {topics.WORLD_FRAME!r} ({{W}})')
+            return self._reject(
+                'actuator_pose', f'frame_id {frame!r} is not {topics.WORLD_FRAME!r} ({{W}})'
+            )
         try:
             p, R = cv.pose_to_numpy(msg.pose, 'actuator pose')
             t = cv.stamp_to_sec(msg.header.stamp)
@@ -363,7 +479,9 @@ class LocalizationNode(Node):
         else:
             out.pose.orientation.w = 1.0
         cov = np.asarray(est.covariance, dtype=float)
-        out.covariance = cov.ravel().tolist() if cov.shape == (4, 4) and np.all(np.isfinite(cov)) else [0.0] * 16
+        out.covariance = (
+            cov.ravel().tolist() if cov.shape == (4, 4) and np.all(np.isfinite(cov)) else [0.0] * 16
+        )
         out.residual_rms = float(est.residual_rms) if math.isfinite(est.residual_rms) else 0.0
         out.nis = float(est.nis) if math.isfinite(est.nis) else 0.0
         out.sensors_used = int(est.sensors_used)
@@ -395,8 +513,13 @@ class LocalizationNode(Node):
             response.success, response.message = False, 'no background yet: nothing to reset'
             return response
         self._clear_time_state()
-        response.success, response.message = True, ('reset: filter, queues and time state cleared; '
-                                                    're-initializing by global least squares')
+        response.success, response.message = (
+            True,
+            (
+                'reset: filter, queues and time state cleared; '
+                're-initializing by global least squares'
+            ),
+        )
         self.get_logger().info(response.message)
         return response
 
@@ -419,14 +542,20 @@ class LocalizationNode(Node):
             response.success = False
             response.message = f'calibration timed out: fewer than {samples} usable frames arrived'
             return response
-        problems = implausible_background(acc, self.background_limits, self.rig.earth_field,
-                                          None if self.pipeline is None else self.pipeline.background)
+        problems = implausible_background(
+            acc,
+            self.background_limits,
+            self.rig.earth_field,
+            None if self.pipeline is None else self.pipeline.background,
+        )
         if problems:
             self.refused_backgrounds += 1
             response.success = False
-            response.message = (f'refused, nothing changed: the field of {samples} frames is not a plausible '
-                                f'background (a magnet near the array, or something moving?): '
-                                + '; '.join(problems))
+            response.message = (
+                f'refused, nothing changed: the field of {samples} frames is not a plausible '
+                f'background (a magnet near the array, or something moving?): '
+                + '; '.join(problems)
+            )
             self.get_logger().error(response.message)
             return response
         try:
@@ -445,8 +574,11 @@ class LocalizationNode(Node):
         return response
 
     def _calibration_watchdog(self):
-        if self.calibration is not None and not self.calibration[1].done() \
-                and time.monotonic() > self.calibration[2]:
+        if (
+            self.calibration is not None
+            and not self.calibration[1].done()
+            and time.monotonic() > self.calibration[2]
+        ):
             self.calibration[1].set_result(None)
 
     def _calibration_sample(self, field, status):
@@ -466,25 +598,42 @@ class LocalizationNode(Node):
     def collect_diagnostics(self):
         est = self.last_estimate
         if self.pipeline is None:
-            yield diag.make_status('localization_node: estimate', diag.WARN, 'waiting for /array/background')
+            yield diag.make_status(
+                'localization_node: estimate', diag.WARN, 'waiting for /array/background'
+            )
             return
         status = est.reported_status if est is not None else 'INITIALIZING'
-        level = {'TRACKING': diag.OK, 'DEGRADED': diag.WARN, 'INITIALIZING': diag.WARN, 'LOST': diag.ERROR}[status]
+        level = {
+            'TRACKING': diag.OK,
+            'DEGRADED': diag.WARN,
+            'INITIALIZING': diag.WARN,
+            'LOST': diag.ERROR,
+        }[status]
         lat = np.array(self.latency) if self.latency else np.zeros(1)
-        values = {'filter': self.params.filter, 'status': status, 'background': self.background_source,
-                  'latency_p50_ms': 1e3 * float(np.percentile(lat, 50)),
-                  'latency_p99_ms': 1e3 * float(np.percentile(lat, 99)),
-                  **{f'rejected_{k}': v for k, v in self.rejected.items()},
-                  **{f'frames_{k.lower()}': v for k, v in self.status_counts.items()},
-                  # samples that waited for their actuator pose; timeouts were extrapolated
-                  'actuator_waits': self.waited['samples'], 'actuator_wait_timeouts': self.waited['timed_out'],
-                  'actuator_wait_max_ms': 1e3 * self.waited['max_wait_s'],
-                  'states_invalid': self.invalid_states,
-                  # restarts on a jump back in time (input stamps or the clock)
-                  'time_resets': self.time_resets, 'refused_backgrounds': self.refused_backgrounds}
+        values = {
+            'filter': self.params.filter,
+            'status': status,
+            'background': self.background_source,
+            'latency_p50_ms': 1e3 * float(np.percentile(lat, 50)),
+            'latency_p99_ms': 1e3 * float(np.percentile(lat, 99)),
+            **{f'rejected_{k}': v for k, v in self.rejected.items()},
+            **{f'frames_{k.lower()}': v for k, v in self.status_counts.items()},
+            # samples that waited for their actuator pose; timeouts were extrapolated
+            'actuator_waits': self.waited['samples'],
+            'actuator_wait_timeouts': self.waited['timed_out'],
+            'actuator_wait_max_ms': 1e3 * self.waited['max_wait_s'],
+            'states_invalid': self.invalid_states,
+            # restarts on a jump back in time (input stamps or the clock)
+            'time_resets': self.time_resets,
+            'refused_backgrounds': self.refused_backgrounds,
+        }
         if est is not None:
-            values.update(valid=est.valid, sensors_used=est.sensors_used, residual_rms_T=est.residual_rms,
-                          nis=est.nis)
+            values.update(
+                valid=est.valid,
+                sensors_used=est.sensors_used,
+                residual_rms_T=est.residual_rms,
+                nis=est.nis,
+            )
         if self.last_time_reset:
             values['last_time_reset'] = self.last_time_reset
         message = status if est is None else (est.reason or status)

@@ -2,6 +2,7 @@
 messages and keeps running, calibrates the background by service; never calls a state outside
 the workspace valid, survives time going backwards, refuses an implausible background and a
 foreign-frame actuator pose (issue 14)."""
+
 import math
 import time
 
@@ -20,7 +21,7 @@ from matatee_core import calib_file
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
 from matatee_msgs.srv import CalibrateBackground
 
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 
 @pytest.fixture
@@ -39,16 +40,27 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
     node.create_subscription(String, topics.RIG_CALIBRATION, calibrations.append, qos.LATCHED)
     diags = []
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
-    with testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'line'}) as sim, \
-            testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                                params_file=testing.config_path('localization_node.yaml'),
-                                params={'calibration_file': 'calibration_sim.yaml'}) as loc:
-        tracking = lambda: sum(s.status == ProbeState.STATUS_TRACKING for s in states) > 100 and truth
+    with (
+        testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'line'}) as sim,
+        testing.NodeProcess(
+            'matatee_localization',
+            'localization_node',
+            domain,
+            params_file=testing.config_path('localization_node.yaml'),
+            params={'calibration_file': 'calibration_sim.yaml'},
+        ) as loc,
+    ):
+
+        def tracking():
+            return sum(s.status == ProbeState.STATUS_TRACKING for s in states) > 100 and truth
+
         assert testing.spin_until(node, tracking, 60), loc.output() + sim.output()
         est = states[-1]
         p_est, R_est = cv.pose_to_numpy(est.pose)
         p_true, R_true = cv.pose_to_numpy(truth[-1].pose)
-        assert np.linalg.norm(p_est - p_true) < 0.01  # 10 mm: the live graph, realistic sensor errors
+        assert (
+            np.linalg.norm(p_est - p_true) < 0.01
+        )  # 10 mm: the live graph, realistic sensor errors
         assert est.sensors_used >= 30 and est.filter == 'team'
         # The calibration in force is latched on /rig/calibration, so bags carry it.
         assert testing.spin_until(node, lambda: calibrations, 10)
@@ -59,7 +71,9 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
         # Malformed: wrong length, NaN on an OK sensor, unknown sensor count.
         short = cv.numpy_to_array_field(time.time(), np.zeros((36, 3)), np.zeros(36, np.uint8), 0)
         short.field = list(short.field)[:-3]
-        nan = cv.numpy_to_array_field(time.time(), np.full((36, 3), math.nan), np.zeros(36, np.uint8), 0)
+        nan = cv.numpy_to_array_field(
+            time.time(), np.full((36, 3), math.nan), np.zeros(36, np.uint8), 0
+        )
         few = cv.numpy_to_array_field(time.time(), np.zeros((16, 3)), np.zeros(16, np.uint8), 0)
         for m in (short, nan, few):
             bad_pub.publish(m)
@@ -72,9 +86,13 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
         fut = client.call_async(Trigger.Request())
         assert testing.spin_until(node, fut.done, 10) and fut.result().success
         n = len(states)
-        assert testing.spin_until(node, lambda: any(s.status == ProbeState.STATUS_TRACKING for s in states[n + 5:]), 20)
+        assert testing.spin_until(
+            node, lambda: any(s.status == ProbeState.STATUS_TRACKING for s in states[n + 5 :]), 20
+        )
         # All three counted on /diagnostics (the log line is throttled).
-        assert testing.spin_until(node, lambda: _diag_value(diags, 'rejected_array') == '3', 5), diags[-1:]
+        assert testing.spin_until(node, lambda: _diag_value(diags, 'rejected_array') == '3', 5), (
+            diags[-1:]
+        )
     assert 'rejected array message' in loc.output()
 
 
@@ -92,13 +110,16 @@ def test_background_calibration_service(graph, tmp_path):
     publishes it."""
     domain, node = graph
     rng = np.random.default_rng(4)
-    earth = np.array([0.0, 2.2e-5, -4.3e-5])         # T, config/rig.yaml earth_field
+    earth = np.array([0.0, 2.2e-5, -4.3e-5])  # T, config/rig.yaml earth_field
     truth = earth + rng.uniform(-6e-6, 6e-6, (36, 3))
     pub = node.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
     backgrounds = []
-    node.create_subscription(BackgroundField, topics.ARRAY_BACKGROUND, backgrounds.append, qos.LATCHED)
-    with testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                             params={'background_source': 'collect'}) as loc:
+    node.create_subscription(
+        BackgroundField, topics.ARRAY_BACKGROUND, backgrounds.append, qos.LATCHED
+    )
+    with testing.NodeProcess(
+        'matatee_localization', 'localization_node', domain, params={'background_source': 'collect'}
+    ) as loc:
         client = node.create_client(CalibrateBackground, topics.CALIBRATE_BACKGROUND)
         assert client.wait_for_service(timeout_sec=20), loc.output()
         testing.spin_until(node, lambda: pub.get_subscription_count() > 0, 10)
@@ -128,6 +149,7 @@ def test_team_filter_parameters_default_to_the_filter_and_are_checked():
     from matatee_core.config import default_config_dir
     from matatee_core.loc_filter_team import TeamFilter
     from matatee_localization.localization_node import TEAM_FILTER_PARAMETERS
+
     sig = inspect.signature(TeamFilter).parameters
     for name, (default, lo, hi, _) in TEAM_FILTER_PARAMETERS.items():
         assert sig[name].default == pytest.approx(default), name
@@ -139,8 +161,9 @@ def test_team_filter_parameters_default_to_the_filter_and_are_checked():
 
 def test_out_of_range_team_parameter_stops_the_node_with_its_name():
     domain = testing.fresh_domain_id()
-    with testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                             params={'team.accel_noise': -1.0}) as node:
+    with testing.NodeProcess(
+        'matatee_localization', 'localization_node', domain, params={'team.accel_noise': -1.0}
+    ) as node:
         assert testing.wait_exit(node, 20.0) and node.proc.returncode == 2
         assert 'team.accel_noise' in node.output()
 
@@ -157,17 +180,35 @@ def test_array_sample_waits_for_the_actuator_pose_of_its_instant(graph):
     bg = node.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED)
     zeros = np.zeros((36, 3))
     bg.publish(cv.background_msg(0.0, zeros, np.full_like(zeros, 3e-7), 10, 'test'))
-    stamps = lambda: [round(cv.stamp_to_sec(s.header.stamp), 6) for s in states]
-    R = np.diag([1.0, -1.0, -1.0])             # actuator axis -z, 300 mm above the array
-    pose = lambda t: act.publish(cv.pose_stamped(t, np.array([0.0, 0.0, 0.3]), R))
-    sample = lambda t: arr.publish(cv.numpy_to_array_field(t, zeros, np.zeros(36, np.uint8), 0))
-    with testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                             params={'actuator_wait': 0.02}) as loc:
-        assert testing.spin_until(node, lambda: arr.get_subscription_count() and act.get_subscription_count()
-                                  and bg.get_subscription_count(), 20), loc.output()
+
+    def stamps():
+        return [round(cv.stamp_to_sec(s.header.stamp), 6) for s in states]
+
+    R = np.diag([1.0, -1.0, -1.0])  # actuator axis -z, 300 mm above the array
+
+    def pose(t):
+        return act.publish(cv.pose_stamped(t, np.array([0.0, 0.0, 0.3]), R))
+
+    def sample(t):
+        return arr.publish(cv.numpy_to_array_field(t, zeros, np.zeros(36, np.uint8), 0))
+
+    with testing.NodeProcess(
+        'matatee_localization', 'localization_node', domain, params={'actuator_wait': 0.02}
+    ) as loc:
+        assert testing.spin_until(
+            node,
+            lambda: (
+                arr.get_subscription_count()
+                and act.get_subscription_count()
+                and bg.get_subscription_count()
+            ),
+            20,
+        ), loc.output()
+
         # the background is latched: samples are localized once it is in
         def localized(t):
             return testing.spin_until(node, lambda: t in stamps(), 10)
+
         k = 0
         while not states or cv.stamp_to_sec(states[-1].header.stamp) < 0.5:
             t = 0.5 + 0.01 * k if k else 0.5
@@ -178,28 +219,27 @@ def test_array_sample_waits_for_the_actuator_pose_of_its_instant(graph):
             assert k < 100, loc.output()
         pose(1.000)
         sample(1.000)
-        assert localized(1.0), stamps()[-5:]                 # its pose is there: at once
+        assert localized(1.0), stamps()[-5:]  # its pose is there: at once
         sample(1.004)
         testing.spin_until(node, lambda: 1.004 in stamps(), 1.0)
-        assert 1.004 not in stamps()                       # newer than every pose: it waits
+        assert 1.004 not in stamps()  # newer than every pose: it waits
         pose(1.008)
-        assert localized(1.004)                            # its pose came: localized
+        assert localized(1.004)  # its pose came: localized
         sample(1.010)
         testing.spin_until(node, lambda: 1.010 in stamps(), 1.0)
         assert 1.010 not in stamps()
-        sample(1.040)                                      # 30 ms on, past the 20 ms wait
+        sample(1.040)  # 30 ms on, past the 20 ms wait
         assert localized(1.010)
         testing.spin_until(node, lambda: 1.040 in stamps(), 1.0)
-        assert 1.040 not in stamps()                       # waits for a pose in its turn
+        assert 1.040 not in stamps()  # waits for a pose in its turn
         order = [t for t in stamps() if t >= 1.0]
         assert order == sorted(order) == [1.0, 1.004, 1.010]
         assert loc.alive()
 
 
-
 # ------------------------------------------------------------------ integrity (issue 14)
 
-RPY = (0.35, -0.25, 1.2)      # rad: a tilted capsule, so its yaw is observable
+RPY = (0.35, -0.25, 1.2)  # rad: a tilted capsule, so its yaw is observable
 
 
 class Feed:
@@ -213,6 +253,7 @@ class Feed:
         from matatee_core import config as core_config
         from matatee_core.field_dipole import dipole_field
         from matatee_core.rotation import magnet_axis
+
         self.node, self.Clock = node, Clock
         rig = core_config.load_rig(testing.config_path('rig.yaml'))
         self.sensors, self.moment = rig.array.positions, rig.capsule.moment
@@ -223,7 +264,11 @@ class Feed:
         self.imu = node.create_publisher(Imu, topics.IMU, qos.SENSOR)
         self.bg = node.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, qos.LATCHED)
         self.clock = node.create_publisher(Clock, topics.CLOCK, 10)
-        self.bg.publish(cv.background_msg(0.0, self.background, np.full_like(self.background, 3e-7), 100, 'test'))
+        self.bg.publish(
+            cv.background_msg(
+                0.0, self.background, np.full_like(self.background, 3e-7), 100, 'test'
+            )
+        )
         self.seq = 0
 
     def field(self, p):
@@ -232,17 +277,33 @@ class Feed:
         return B + self.rng.normal(0.0, 3e-7, B.shape)
 
     def connected(self):
-        return self.arr.get_subscription_count() and self.imu.get_subscription_count() \
+        return (
+            self.arr.get_subscription_count()
+            and self.imu.get_subscription_count()
             and self.bg.get_subscription_count()
+        )
 
     def step(self, t, p, clock=None):
         """One 100 Hz sample at stamp t (s) of the capsule at p (m); /clock first if given."""
         if clock is not None:
             self.clock.publish(self.Clock(clock=cv.sec_to_stamp(clock)))
-        self.imu.publish(cv.numpy_to_imu(t, np.array([0.0, 0.0, 9.81]), np.zeros(3), RPY[0], RPY[1],
-                                         accel_var=1e-4, gyro_var=1e-6, tilt_var=1e-6))
-        self.arr.publish(cv.numpy_to_array_field(t, self.field(p), np.zeros(len(self.sensors), np.uint8),
-                                                 self.seq))
+        self.imu.publish(
+            cv.numpy_to_imu(
+                t,
+                np.array([0.0, 0.0, 9.81]),
+                np.zeros(3),
+                RPY[0],
+                RPY[1],
+                accel_var=1e-4,
+                gyro_var=1e-6,
+                tilt_var=1e-6,
+            )
+        )
+        self.arr.publish(
+            cv.numpy_to_array_field(
+                t, self.field(p), np.zeros(len(self.sensors), np.uint8), self.seq
+            )
+        )
         self.seq += 1
         rclpy.spin_once(self.node, timeout_sec=0.01)
 
@@ -259,7 +320,7 @@ class Feed:
         return t0 + 0.01 * k, None if clock0 is None else clock0 + 0.01 * k
 
 
-INSIDE = (0.04, -0.06, 0.11)          # m, {W}: in rig.yaml's probe workspace
+INSIDE = (0.04, -0.06, 0.11)  # m, {W}: in rig.yaml's probe workspace
 NO_ACTUATOR = {'subtract_actuator': False}
 
 
@@ -275,15 +336,22 @@ def test_a_state_outside_the_workspace_is_never_valid_and_degraded_from_the_firs
     node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
     node.create_subscription(PoseWithCovarianceStamped, topics.PROBE_POSE, poses.append, qos.STATE)
     feed = Feed(node)
-    with testing.NodeProcess('matatee_localization', 'localization_node', domain, params=NO_ACTUATOR) as loc:
+    with testing.NodeProcess(
+        'matatee_localization', 'localization_node', domain, params=NO_ACTUATOR
+    ) as loc:
         assert testing.spin_until(node, feed.connected, 20), loc.output()
-        lost = lambda: any(s.status == ProbeState.STATUS_LOST for s in states)
-        feed.run(100.0, (0.265, 0.0, 0.11), lambda: (lost() and len(states) > 60) or len(states) > 300)
+
+        def lost():
+            return any(s.status == ProbeState.STATUS_LOST for s in states)
+
+        feed.run(
+            100.0, (0.265, 0.0, 0.11), lambda: (lost() and len(states) > 60) or len(states) > 300
+        )
         located = [s for s in states if s.status != ProbeState.STATUS_INITIALIZING]
         first = located[0]
         assert first.status == ProbeState.STATUS_DEGRADED and not first.valid
         assert 'outside the probe workspace (x = 265 mm)' in first.status_message
-        assert abs(first.pose.position.x - 0.265) < 0.002        # the fix itself is right
+        assert abs(first.pose.position.x - 0.265) < 0.002  # the fix itself is right
         assert not any(s.valid for s in states)
         # LOST at the first sample localized lost_timeout (0.3 s) or more after the first fix
         k = next(i for i, s in enumerate(located) if s.status == ProbeState.STATUS_LOST)
@@ -303,7 +371,9 @@ def _reset(node):
 
 def _tracking_after(states, t):
     """TRACKING (on this node: valid, no input stale) on a sample stamped t or later."""
-    return lambda: any(s.status == ProbeState.STATUS_TRACKING and _stamp(s) >= t - 1e-9 for s in states)
+    return lambda: any(
+        s.status == ProbeState.STATUS_TRACKING and _stamp(s) >= t - 1e-9 for s in states
+    )
 
 
 def test_a_stamp_or_clock_jump_back_resets_and_tracking_resumes(graph):
@@ -315,23 +385,30 @@ def test_a_stamp_or_clock_jump_back_resets_and_tracking_resumes(graph):
     node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
     feed = Feed(node, seed=2)
-    with testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                             params={**NO_ACTUATOR, 'use_sim_time': True}) as loc:
+    with testing.NodeProcess(
+        'matatee_localization',
+        'localization_node',
+        domain,
+        params={**NO_ACTUATOR, 'use_sim_time': True},
+    ) as loc:
         assert testing.spin_until(node, feed.connected, 20), loc.output()
+
         # /diagnostics comes on the node's (sim) clock: keep the samples and /clock coming.
-        resets = lambda n: lambda: _diag_value(diags, 'time_resets') == str(n)
+        def resets(n):
+            return lambda: _diag_value(diags, 'time_resets') == str(n)
+
         t, c = feed.run(1000.0, INSIDE, _tracking_after(states, 1000.0), clock0=500.0)
-        t, c = feed.run(10.0, INSIDE, _tracking_after(states, 10.0), clock0=c)        # stamps jump back
+        t, c = feed.run(10.0, INSIDE, _tracking_after(states, 10.0), clock0=c)  # stamps jump back
         t, c = feed.run(t, INSIDE, resets(1), clock0=c)
         assert 'stamp' in _diag_value(diags, 'last_time_reset')
-        t, c = feed.run(t, INSIDE, resets(2), clock0=100.0)                       # the clock jumps back
+        t, c = feed.run(t, INSIDE, resets(2), clock0=100.0)  # the clock jumps back
         assert 'clock jumped back' in _diag_value(diags, 'last_time_reset')
         feed.run(t, INSIDE, _tracking_after(states, t), clock0=c)
         late = [s for s in states if _stamp(s) >= 10.0]
         assert late[-1].status == ProbeState.STATUS_TRACKING and late[-1].valid
         assert abs(late[-1].pose.position.z - INSIDE[2]) < 0.001
         out = loc.output()
-        assert 'rejected' not in out and loc.alive()          # no sample refused as out of order
+        assert 'rejected' not in out and loc.alive()  # no sample refused as out of order
         assert '[WARN]' in out and 'time went backwards: ' in out and ' stamp ' in out
 
 
@@ -342,28 +419,38 @@ def test_reset_clears_all_time_state(graph):
     states = []
     node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
     feed = Feed(node, seed=3)
-    with testing.NodeProcess('matatee_localization', 'localization_node', domain, params=NO_ACTUATOR) as loc:
+    with testing.NodeProcess(
+        'matatee_localization', 'localization_node', domain, params=NO_ACTUATOR
+    ) as loc:
         assert testing.spin_until(node, feed.connected, 20), loc.output()
         t, _ = feed.run(1000.0, INSIDE, _tracking_after(states, 1000.1))
-        last = t - 0.01                       # the newest sample sent: wait until it is localized
-        assert testing.spin_until(node, lambda: any(abs(_stamp(s) - last) < 1e-6 for s in states), 20)
+        last = t - 0.01  # the newest sample sent: wait until it is localized
+        assert testing.spin_until(
+            node, lambda: any(abs(_stamp(s) - last) < 1e-6 for s in states), 20
+        )
         res = _reset(node)
-        restart = t - 0.05                    # 40 ms before the newest sample
+        restart = t - 0.05  # 40 ms before the newest sample
         feed.run(restart, INSIDE, _tracking_after(states, restart))
-        assert any(abs(_stamp(s) - restart) < 1e-6 for s in states)     # localized, not refused
+        assert any(abs(_stamp(s) - restart) < 1e-6 for s in states)  # localized, not refused
         assert states[-1].valid and 'time state cleared' in res.message
         assert 'rejected array' not in loc.output() and loc.alive()
 
 
-def test_calibrating_the_background_with_a_magnet_present_is_refused_and_changes_nothing(graph, tmp_path):
+def test_calibrating_the_background_with_a_magnet_present_is_refused_and_changes_nothing(
+    graph, tmp_path
+):
     """The capsule sits 110 mm above the array during the calibration: the service refuses,
     naming the sensors and fields; no file, no new latched background, the estimate goes on."""
     domain, node = graph
     states, backgrounds = [], []
     node.create_subscription(ProbeState, topics.PROBE_STATE, states.append, qos.STATE)
-    node.create_subscription(BackgroundField, topics.ARRAY_BACKGROUND, backgrounds.append, qos.LATCHED)
+    node.create_subscription(
+        BackgroundField, topics.ARRAY_BACKGROUND, backgrounds.append, qos.LATCHED
+    )
     feed = Feed(node, seed=4)
-    with testing.NodeProcess('matatee_localization', 'localization_node', domain, params=NO_ACTUATOR) as loc:
+    with testing.NodeProcess(
+        'matatee_localization', 'localization_node', domain, params=NO_ACTUATOR
+    ) as loc:
         assert testing.spin_until(node, feed.connected, 20), loc.output()
         t, _ = feed.run(100.0, INSIDE, _tracking_after(states, 100.0))
         client = node.create_client(CalibrateBackground, topics.CALIBRATE_BACKGROUND)
@@ -378,10 +465,15 @@ def test_calibrating_the_background_with_a_magnet_present_is_refused_and_changes
         assert 'far from the previous background (limit 10 uT): sensor ' in res.message
         assert not path.exists()
         n = len(states)
-        tracking = lambda: sum(s.status == ProbeState.STATUS_TRACKING for s in states[n:]) > 50
-        feed.run(t, INSIDE, tracking)                                           # the old background holds
+
+        def tracking():
+            return sum(s.status == ProbeState.STATUS_TRACKING for s in states[n:]) > 50
+
+        feed.run(t, INSIDE, tracking)  # the old background holds
         assert all(b.source == 'test' for b in backgrounds), [b.source for b in backgrounds]
-        assert states[-1].valid and abs(states[-1].pose.position.z - INSIDE[2]) < 0.001 and loc.alive()
+        assert (
+            states[-1].valid and abs(states[-1].pose.position.z - INSIDE[2]) < 0.001 and loc.alive()
+        )
 
 
 def test_an_actuator_pose_in_a_foreign_frame_is_rejected(graph):
@@ -392,23 +484,26 @@ def test_an_actuator_pose_in_a_foreign_frame_is_rejected(graph):
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diags.append, 10)
     act = node.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.SENSOR)
     feed = Feed(node, seed=5)
-    R = np.diag([1.0, -1.0, -1.0])           # actuator axis -z, 400 mm above the array
+    R = np.diag([1.0, -1.0, -1.0])  # actuator axis -z, 400 mm above the array
     sent = []
 
     def foreign(t):
         act.publish(cv.pose_stamped(t, np.array([0.0, 0.0, 0.4]), R, frame_id='base_link'))
         sent.append(t)
+
     with testing.NodeProcess('matatee_localization', 'localization_node', domain) as loc:
-        assert testing.spin_until(node, lambda: feed.connected() and act.get_subscription_count(), 20), \
-            loc.output()
+        assert testing.spin_until(
+            node, lambda: feed.connected() and act.get_subscription_count(), 20
+        ), loc.output()
         feed.run(100.0, INSIDE, lambda: len(sent) >= 20 and states, also=foreign)
         # counted (the node's 20-deep sensor queue may drop some on a loaded machine: at least
         # one, never more than were sent), and none used
-        assert testing.spin_until(node, lambda: int(_diag_value(diags, 'rejected_actuator_pose') or 0)
-                                  >= 1, 20), diags[-1:]
+        assert testing.spin_until(
+            node, lambda: int(_diag_value(diags, 'rejected_actuator_pose') or 0) >= 1, 20
+        ), diags[-1:]
         assert int(_diag_value(diags, 'rejected_actuator_pose')) <= len(sent)
         assert "frame_id 'base_link' is not 'array'" in _diag_value(diags, 'last_rejection')
-        assert 'no actuator pose' in states[-1].status_message     # none was used
+        assert 'no actuator pose' in states[-1].status_message  # none was used
         assert loc.alive()
 
 
@@ -416,7 +511,10 @@ def test_filter_parameter_offers_the_tracker_registry():
     """The `filter` parameter's choices and description come from loc_tracker (one list)."""
     from matatee_core import loc_tracker
     from matatee_localization.localization_node import LocalizationNode
-    loc_tracker.register('registry_probe', lambda ctx, **kw: None, 'a tracker only this test offers')
+
+    loc_tracker.register(
+        'registry_probe', lambda ctx, **kw: None, 'a tracker only this test offers'
+    )
     rclpy.init(domain_id=testing.fresh_domain_id())
     try:
         node = LocalizationNode()

@@ -15,6 +15,7 @@ is left running.
     bringup line --filter paper        # same graph, the paper's EKF in the loop
     bringup spiral --no-evaluate
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,8 +29,7 @@ from pathlib import Path
 
 from matatee_common.processes import NodeProcess, claim_domain_id, unsubscribed_topics
 from matatee_core import config as core_config
-from matatee_core import loc_tracker
-from matatee_core import sim_scenarios
+from matatee_core import loc_tracker, sim_scenarios
 
 
 def _repo_bags_dir(config_dir: Path) -> Path:
@@ -43,17 +43,29 @@ def trajectory_params(scn) -> dict | None:
         return None
     params = {'wait_for_tracking': True, 'exit_on_end': False}
     if tr.type == 'line':
-        params.update(path='line', line_start=list(tr.start), line_end=list(tr.end),
-                      speed=float(tr.speed), magnet_axis=list(tr.moment))
+        params.update(
+            path='line',
+            line_start=list(tr.start),
+            line_end=list(tr.end),
+            speed=float(tr.speed),
+            magnet_axis=list(tr.moment),
+        )
     elif tr.type == 'esophagus':
-        params.update(path='centreline', centreline_file=str(tr.centreline),
-                      centreline_s_start=float(tr.s_start), centreline_s_end=float(tr.s_end),
-                      speed=float((tr.s_end - tr.s_start) / tr.duration))
+        params.update(
+            path='centreline',
+            centreline_file=str(tr.centreline),
+            centreline_s_start=float(tr.s_start),
+            centreline_s_end=float(tr.s_end),
+            speed=float((tr.s_end - tr.s_start) / tr.duration),
+        )
     elif tr.type == 'rotation':
-        params.update(path='rotation', rotation_axis=tr.axis,
-                      rotation_angle=math.radians(tr.angle_deg),
-                      rotation_rate=abs(math.radians(tr.angle_deg)) / tr.duration,
-                      start_delay=float(tr.start_time or 0.0))
+        params.update(
+            path='rotation',
+            rotation_axis=tr.axis,
+            rotation_angle=math.radians(tr.angle_deg),
+            rotation_rate=abs(math.radians(tr.angle_deg)) / tr.duration,
+            start_delay=float(tr.start_time or 0.0),
+        )
     return params
 
 
@@ -72,8 +84,19 @@ class StartError(RuntimeError):
 class Bringup:
     """The processes of one run; `run()` blocks until the scenario ends or a signal stops it."""
 
-    def __init__(self, scenario: str, *, filter_name='team', domain_id=None, out_dir=None,
-                 record=True, rate_factor=1.0, seed=-1, log=print, truth_calibration=''):
+    def __init__(
+        self,
+        scenario: str,
+        *,
+        filter_name='team',
+        domain_id=None,
+        out_dir=None,
+        record=True,
+        rate_factor=1.0,
+        seed=-1,
+        log=print,
+        truth_calibration='',
+    ):
         self.config_dir = core_config.default_config_dir()
         path = Path(scenario)
         if not path.suffix:
@@ -83,7 +106,11 @@ class Bringup:
         self.filter = filter_name
         self.domain_id = domain_id if domain_id is not None else claim_domain_id()
         stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
-        self.bag_dir = Path(out_dir) if out_dir else _repo_bags_dir(self.config_dir) / f'{stamp}_{self.scenario.name}'
+        self.bag_dir = (
+            Path(out_dir)
+            if out_dir
+            else _repo_bags_dir(self.config_dir) / f'{stamp}_{self.scenario.name}'
+        )
         self.log_dir = self.bag_dir.with_name(self.bag_dir.name + '_logs')
         self.record = record
         self.rate_factor = float(rate_factor)
@@ -100,19 +127,29 @@ class Bringup:
         if name != 'sim_node':
             params.setdefault('use_sim_time', True)
         params_file = self.config_dir / f'{name}.yaml'
-        node = NodeProcess(package, name, self.domain_id,
-                           params_file=params_file if params_file.is_file() else None,
-                           params=params, log_dir=self.log_dir)
+        node = NodeProcess(
+            package,
+            name,
+            self.domain_id,
+            params_file=params_file if params_file.is_file() else None,
+            params=params,
+            log_dir=self.log_dir,
+        )
         self.nodes.append(node)
         self.log(f'  started {package}/{name} (pid {node.proc.pid}, log {node.log_path})')
         return node
 
     def start(self):
         scn = self.scenario
-        self.log(f'bringup: scenario {scn.name!r} ({scn.description}); domain {self.domain_id}, loopback DDS')
+        self.log(
+            f'bringup: scenario {scn.name!r} ({scn.description}); domain {self.domain_id}, loopback DDS'
+        )
         if self.record:
-            self.recorder = self._start('matatee_drivers', 'recorder_node',
-                                        {'bag_path': str(self.bag_dir), 'scenario': scn.name})
+            self.recorder = self._start(
+                'matatee_drivers',
+                'recorder_node',
+                {'bag_path': str(self.bag_dir), 'scenario': scn.name},
+            )
         # One calibration for every node, as on a real rig; the sim rig's sensors carry fixed
         # errors (sim_node rig_seed) and this file is their calibration. The sim's physical truth
         # is nominal unless truth_calibration names a miscalibrated rig.
@@ -127,10 +164,20 @@ class Bringup:
         # The sim last: the others wait for its /clock. Its first step waits for the recorder's
         # match on its streams, so its first sample is the bag's.
         start = {'start_after_subscriber': 'recorder_node'} if self.record else {}
-        self.sim = self._start('matatee_sim', 'sim_node',
-                               {'scenario': str(self.scenario_path), 'exit_on_end': True,
-                                'publish_clock': True, 'rate_factor': self.rate_factor, 'seed': self.seed,
-                                'truth_calibration_file': self.truth_calibration, **cal, **start})
+        self.sim = self._start(
+            'matatee_sim',
+            'sim_node',
+            {
+                'scenario': str(self.scenario_path),
+                'exit_on_end': True,
+                'publish_clock': True,
+                'rate_factor': self.rate_factor,
+                'seed': self.seed,
+                'truth_calibration_file': self.truth_calibration,
+                **cal,
+                **start,
+            },
+        )
         if self.record:
             self._wait_for_recorder()
 
@@ -140,15 +187,25 @@ class Bringup:
         publisher saw it too); StartError naming what is missing otherwise."""
         t0 = time.monotonic()
         names = [n.name for n in self.nodes if n is not self.recorder]
-        missing = unsubscribed_topics(self.domain_id, 'recorder_node', names, RECORDER_TIMEOUT,
-                                      alive=lambda: all(n.alive() for n in self.nodes),
-                                      exclude=RECORDER_EXCLUDE)
+        missing = unsubscribed_topics(
+            self.domain_id,
+            'recorder_node',
+            names,
+            RECORDER_TIMEOUT,
+            alive=lambda: all(n.alive() for n in self.nodes),
+            exclude=RECORDER_EXCLUDE,
+        )
         dead = [f'{n.name} (exit {n.proc.returncode})' for n in self.nodes if not n.alive()]
         if missing or dead:
-            raise StartError(f'the recorder is not subscribed to {missing}' + (f'; exited: {dead}' if dead else
-                             f' after {RECORDER_TIMEOUT:g} s') + f'; last lines of {self.recorder.log_path}:\n'
-                             + _tail(self.recorder.log_path))
-        self.log(f'  recorder_node subscribed to every topic of {names} in {time.monotonic() - t0:.1f} s')
+            raise StartError(
+                f'the recorder is not subscribed to {missing}'
+                + (f'; exited: {dead}' if dead else f' after {RECORDER_TIMEOUT:g} s')
+                + f'; last lines of {self.recorder.log_path}:\n'
+                + _tail(self.recorder.log_path)
+            )
+        self.log(
+            f'  recorder_node subscribed to every topic of {names} in {time.monotonic() - t0:.1f} s'
+        )
 
     def wait(self, timeout=None) -> bool:
         """Until the sim exits (scenario over) or any node dies; True when the run completed."""
@@ -158,8 +215,10 @@ class Bringup:
                 return self.sim.proc.returncode == 0
             for node in self.nodes:
                 if node.proc.poll() is not None and node is not self.sim:
-                    self.log(f'bringup: {node.name} exited with {node.proc.returncode}; '
-                             f'last lines of {node.log_path}:\n' + _tail(node.log_path))
+                    self.log(
+                        f'bringup: {node.name} exited with {node.proc.returncode}; '
+                        f'last lines of {node.log_path}:\n' + _tail(node.log_path)
+                    )
                     return False
             if deadline is not None and time.monotonic() > deadline:
                 self.log('bringup: timed out')
@@ -185,6 +244,7 @@ class Bringup:
             self.log(f'bringup: {signal.Signals(signum).name}: stopping the graph')
             self._stopping = True
             self.interrupted = True
+
         self.interrupted = False
         for s in previous:
             signal.signal(s, on_signal)
@@ -212,20 +272,55 @@ def _tail(path, lines=15) -> str:
 # metric 'path': the estimate against /probe/target (lateral offset, magnet-axis angle), as the
 # paper measures tracking; 'truth': the estimate against /sim/ground_truth (localization).
 EVALUATION = {
-    'line': dict(metric='path', path='line', steady_after=9.0, paper='1.97 +- 2.97 mm, 3.63 +- 1.75 deg',
-                 what='steady-state tracking error after 9 s'),
-    'line_push': dict(metric='path', path='line', steady_after=0.0, paper='3.23 +- 4.80 mm, 3.86 +- 2.40 deg',
-                      what='tracking error around two 100 mm pushes'),
-    'esophagus': dict(metric='path', path='bag', steady_after=0.0, paper='5.40 +- 3.21 mm, 7.84 +- 4.73 deg',
-                      what='tracking error along the esophagus'),
-    'spiral': dict(metric='truth', path=None, steady_after=0.0, paper='3.06 +- 1.33 mm, 0.69 +- 0.29 deg',
-                   what='localization error on the 10 mm/s spiral (EKF)'),
-    'fixed_points': dict(metric='truth', path=None, steady_after=0.0, paper='Table I: mean per axis -2.03 / 2.47 / '
-                         '0.06 mm, 3.29 / 0.28 / 3.33 deg', what='localization error, actuator moving above'),
-    'rotation_roll': dict(metric='path', path='bag', steady_after=0.0, paper='(qualitative: +15 deg turn)',
-                          what='orientation error during the +15 deg roll'),
-    'rotation_pitch': dict(metric='path', path='bag', steady_after=0.0, paper='(qualitative: -15 deg anteflex)',
-                           what='orientation error during the -15 deg pitch'),
+    'line': dict(
+        metric='path',
+        path='line',
+        steady_after=9.0,
+        paper='1.97 +- 2.97 mm, 3.63 +- 1.75 deg',
+        what='steady-state tracking error after 9 s',
+    ),
+    'line_push': dict(
+        metric='path',
+        path='line',
+        steady_after=0.0,
+        paper='3.23 +- 4.80 mm, 3.86 +- 2.40 deg',
+        what='tracking error around two 100 mm pushes',
+    ),
+    'esophagus': dict(
+        metric='path',
+        path='bag',
+        steady_after=0.0,
+        paper='5.40 +- 3.21 mm, 7.84 +- 4.73 deg',
+        what='tracking error along the esophagus',
+    ),
+    'spiral': dict(
+        metric='truth',
+        path=None,
+        steady_after=0.0,
+        paper='3.06 +- 1.33 mm, 0.69 +- 0.29 deg',
+        what='localization error on the 10 mm/s spiral (EKF)',
+    ),
+    'fixed_points': dict(
+        metric='truth',
+        path=None,
+        steady_after=0.0,
+        paper='Table I: mean per axis -2.03 / 2.47 / 0.06 mm, 3.29 / 0.28 / 3.33 deg',
+        what='localization error, actuator moving above',
+    ),
+    'rotation_roll': dict(
+        metric='path',
+        path='bag',
+        steady_after=0.0,
+        paper='(qualitative: +15 deg turn)',
+        what='orientation error during the +15 deg roll',
+    ),
+    'rotation_pitch': dict(
+        metric='path',
+        path='bag',
+        steady_after=0.0,
+        paper='(qualitative: -15 deg anteflex)',
+        what='orientation error during the -15 deg pitch',
+    ),
 }
 
 
@@ -237,16 +332,23 @@ def results_table(scenario_name, evaluation) -> str:
 
     def ms(d):
         return f"{d['mean']:.2f} +- {d['std']:.2f}"
+
     if spec and spec['metric'] == 'path' and 'path' in m:
         ss = m['path']['steady_state']
-        rows.append(f"| {scenario_name} | {spec['what']} | {ms(ss['lateral_offset_mm'])} mm, "
-                    f"{ms(ss['axis_error_deg'])} deg | {spec['paper']} |")
+        rows.append(
+            f"| {scenario_name} | {spec['what']} | {ms(ss['lateral_offset_mm'])} mm, "
+            f"{ms(ss['axis_error_deg'])} deg | {spec['paper']} |"
+        )
     if 'truth' in m:
         tr = m['truth']
-        rows.append(f"| {scenario_name} | localization error vs ground truth | {ms(tr['position_error_mm'])} mm, "
-                    f"{ms(tr['rotation_error_deg'])} deg | {spec['paper'] if spec and spec['metric'] == 'truth' else '-'} |")
-    rows.append(f"| {scenario_name} | valid estimates | {100 * m['valid_fraction']:.1f} % at "
-                f"{m['estimate_rate_hz']:.0f} Hz | 80-90 Hz (EKF) |")
+        rows.append(
+            f"| {scenario_name} | localization error vs ground truth | {ms(tr['position_error_mm'])} mm, "
+            f"{ms(tr['rotation_error_deg'])} deg | {spec['paper'] if spec and spec['metric'] == 'truth' else '-'} |"
+        )
+    rows.append(
+        f"| {scenario_name} | valid estimates | {100 * m['valid_fraction']:.1f} % at "
+        f"{m['estimate_rate_hz']:.0f} Hz | 80-90 Hz (EKF) |"
+    )
     return '\n'.join(rows)
 
 
@@ -254,8 +356,16 @@ def evaluate(bag_dir: Path, scenario, log=print) -> int:
     """Evaluate the run's bag: report + plots beside it (matatee evaluate), table on stdout."""
     spec = EVALUATION.get(scenario.name, dict(path=None, steady_after=0.0))
     out = bag_dir.with_name(bag_dir.name + '_report')
-    cmd = ['matatee', 'evaluate', str(bag_dir), '--out', str(out), '--quiet',
-           '--steady-after', str(spec['steady_after'])]
+    cmd = [
+        'matatee',
+        'evaluate',
+        str(bag_dir),
+        '--out',
+        str(out),
+        '--quiet',
+        '--steady-after',
+        str(spec['steady_after']),
+    ]
     if spec.get('path'):
         cmd += ['--path', spec['path']]
     log('bringup: ' + ' '.join(cmd))
@@ -263,6 +373,7 @@ def evaluate(bag_dir: Path, scenario, log=print) -> int:
     if code != 0:
         return code
     from matatee_core import eval_run
+
     ev = eval_run.evaluate(bag_dir, path=spec.get('path'), steady_after=spec['steady_after'])
     print('\n' + results_table(scenario.name, ev) + '\n')
     log(f'bringup: report and plots in {out}')
@@ -272,19 +383,36 @@ def evaluate(bag_dir: Path, scenario, log=print) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='bringup', description=__doc__.split('\n\n')[0])
     parser.add_argument('scenario', help='scenario name under config/scenarios/ or a YAML path')
-    parser.add_argument('--filter', default='team', choices=loc_tracker.names(),
-                        help='localization filter in the loop (default: team): ' + loc_tracker.describe())
-    parser.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: per run)')
-    parser.add_argument('--out', default=None, help='bag directory (default: bags/<date-time>_<scenario>)')
+    parser.add_argument(
+        '--filter',
+        default='team',
+        choices=loc_tracker.names(),
+        help='localization filter in the loop (default: team): ' + loc_tracker.describe(),
+    )
+    parser.add_argument(
+        '--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: per run)'
+    )
+    parser.add_argument(
+        '--out', default=None, help='bag directory (default: bags/<date-time>_<scenario>)'
+    )
     parser.add_argument('--no-record', action='store_true', help='do not record a bag')
     parser.add_argument('--no-evaluate', action='store_true', help='do not evaluate the bag')
-    parser.add_argument('--seed', type=int, default=-1, help="sim noise seed (default: the scenario's)")
-    parser.add_argument('--rate', type=float, default=1.0,
-                        help='sim seconds per wall second (default 1: real time; the graph runs on /clock)')
+    parser.add_argument(
+        '--seed', type=int, default=-1, help="sim noise seed (default: the scenario's)"
+    )
+    parser.add_argument(
+        '--rate',
+        type=float,
+        default=1.0,
+        help='sim seconds per wall second (default 1: real time; the graph runs on /clock)',
+    )
     parser.add_argument('--timeout', type=float, default=None, help='wall seconds before giving up')
-    parser.add_argument('--truth-calibration', default='',
-                        help='calibration YAML of the simulated physical rig (actuator Br, axis tilt, '
-                             'magnet offset, base); the nodes keep believing config/' + SIM_CALIBRATION)
+    parser.add_argument(
+        '--truth-calibration',
+        default='',
+        help='calibration YAML of the simulated physical rig (actuator Br, axis tilt, '
+        'magnet offset, base); the nodes keep believing config/' + SIM_CALIBRATION,
+    )
     return parser
 
 
@@ -293,9 +421,18 @@ def main(argv=None) -> int:
     try:
         if args.truth_calibration and not Path(args.truth_calibration).is_file():
             raise FileNotFoundError(f'--truth-calibration: no such file: {args.truth_calibration}')
-        run = Bringup(args.scenario, filter_name=args.filter, domain_id=args.domain_id,
-                      out_dir=args.out, record=not args.no_record, rate_factor=args.rate, seed=args.seed,
-                      truth_calibration=str(Path(args.truth_calibration).resolve()) if args.truth_calibration else '')
+        run = Bringup(
+            args.scenario,
+            filter_name=args.filter,
+            domain_id=args.domain_id,
+            out_dir=args.out,
+            record=not args.no_record,
+            rate_factor=args.rate,
+            seed=args.seed,
+            truth_calibration=str(Path(args.truth_calibration).resolve())
+            if args.truth_calibration
+            else '',
+        )
     except (core_config.ConfigError, ValueError, FileNotFoundError) as exc:
         print(f'bringup: {exc}', file=sys.stderr)
         return 2

@@ -8,6 +8,7 @@ again, so a node started on the replay gets the rig description before the first
 A topic filter (fnmatch patterns) picks what is replayed: leave out /probe/state, say, to
 compare a new localization node with the recorded one.
 """
+
 from __future__ import annotations
 
 import fnmatch
@@ -40,70 +41,142 @@ def message_class(msgtype: str):
 def publisher_qos(info: bag_read.TopicInfo, depth) -> QoSProfile:
     """The recorded publishers' QoS: best effort if any was, latched if all were."""
     from rosbags.interfaces import QosReliability
+
     best_effort = any(q.reliability == QosReliability.BEST_EFFORT for q in info.qos)
     if info.latched:
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, min(info.count, 100)),
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=max(1, min(info.count, 100)),
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
         reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE)
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 class ReplayNode(Node):
-
     def __init__(self):
         super().__init__('replay_node')
         p = Parameters(self)
         p.declare('bag', '', 'bag folder to replay (required)', read_only=True)
-        p.declare('rate', 1.0, 'playback speed: bag seconds per wall second', lo=0.01, hi=100.0,
-                  read_only=True)
+        p.declare(
+            'rate',
+            1.0,
+            'playback speed: bag seconds per wall second',
+            lo=0.01,
+            hi=100.0,
+            read_only=True,
+        )
         p.declare('loop', False, 'start again from the beginning at the end', read_only=True)
         p.declare('publish_clock', True, 'publish /clock with the bag time', read_only=True)
-        p.declare('clock_rate', 100.0, 'Hz, /clock messages per wall second', lo=1.0, hi=1000.0,
-                  read_only=True)
+        p.declare(
+            'clock_rate',
+            100.0,
+            'Hz, /clock messages per wall second',
+            lo=1.0,
+            hi=1000.0,
+            read_only=True,
+        )
         p.declare('topics', ['*'], 'topics to replay: names or fnmatch patterns', read_only=True)
-        p.declare('exclude', [topics.CLOCK, '/rosout', '/parameter_events'],
-                  'topics (or patterns) never replayed', read_only=True)
-        p.declare('start_offset', 0.0, 's into the bag where playback starts', lo=0.0, hi=1e7,
-                  read_only=True)
-        p.declare('delay', 0.0, 's between the latched messages and the first timed one',
-                  lo=0.0, hi=600.0, read_only=True)
-        p.declare('wait_for_subscribers', False, 'hold playback until every replayed topic has '
-                  'a subscriber (or wait_timeout passes)', read_only=True)
-        p.declare('wait_for_node', '', 'node name (e.g. recorder_node) that must subscribe to '
-                  'every replayed topic before playback; empty = none', read_only=True)
-        p.declare('wait_for_consumers', [''], 'nodes (e.g. localization_node) that must be subscribed and '
-                  'matched on the replayed topics they take before playback; [""] = none', read_only=True)
-        p.declare('wait_timeout', 10.0, 's, longest wait for subscribers', lo=0.0, hi=600.0,
-                  read_only=True)
-        p.declare('queue_depth', 100, 'messages, KEEP_LAST depth of the (volatile) publishers',
-                  lo=1, hi=100000, read_only=True)
-        p.declare('exit_on_end', True, 'shut the node down when playback ends (not when looping)',
-                  read_only=True)
+        p.declare(
+            'exclude',
+            [topics.CLOCK, '/rosout', '/parameter_events'],
+            'topics (or patterns) never replayed',
+            read_only=True,
+        )
+        p.declare(
+            'start_offset',
+            0.0,
+            's into the bag where playback starts',
+            lo=0.0,
+            hi=1e7,
+            read_only=True,
+        )
+        p.declare(
+            'delay',
+            0.0,
+            's between the latched messages and the first timed one',
+            lo=0.0,
+            hi=600.0,
+            read_only=True,
+        )
+        p.declare(
+            'wait_for_subscribers',
+            False,
+            'hold playback until every replayed topic has a subscriber (or wait_timeout passes)',
+            read_only=True,
+        )
+        p.declare(
+            'wait_for_node',
+            '',
+            'node name (e.g. recorder_node) that must subscribe to '
+            'every replayed topic before playback; empty = none',
+            read_only=True,
+        )
+        p.declare(
+            'wait_for_consumers',
+            [''],
+            'nodes (e.g. localization_node) that must be subscribed and '
+            'matched on the replayed topics they take before playback; [""] = none',
+            read_only=True,
+        )
+        p.declare(
+            'wait_timeout',
+            10.0,
+            's, longest wait for subscribers',
+            lo=0.0,
+            hi=600.0,
+            read_only=True,
+        )
+        p.declare(
+            'queue_depth',
+            100,
+            'messages, KEEP_LAST depth of the (volatile) publishers',
+            lo=1,
+            hi=100000,
+            read_only=True,
+        )
+        p.declare(
+            'exit_on_end',
+            True,
+            'shut the node down when playback ends (not when looping)',
+            read_only=True,
+        )
         self.params = p
         if not p.bag:
             raise ValueError('parameter bag is empty: give the bag folder to replay')
         self.bag_path = Path(p.bag)
-        info = bag_read.bag_info(self.bag_path)   # BagError (a ValueError) stops the node
+        info = bag_read.bag_info(self.bag_path)  # BagError (a ValueError) stops the node
         self.info = info
-        chosen = [t for t in sorted(info.topics) if self._wanted(t, p.topics, p.exclude)
-                  and info.topics[t].count > 0]
+        chosen = [
+            t
+            for t in sorted(info.topics)
+            if self._wanted(t, p.topics, p.exclude) and info.topics[t].count > 0
+        ]
         self._pubs = {}
         for t in chosen:
             ti = info.topics[t]
             try:
                 cls = message_class(ti.msgtype)
             except (ImportError, AttributeError, ValueError) as exc:
-                self.get_logger().warning(f'not replaying {t}: type {ti.msgtype} unavailable ({exc})')
+                self.get_logger().warning(
+                    f'not replaying {t}: type {ti.msgtype} unavailable ({exc})'
+                )
                 continue
             self._pubs[t] = self.create_publisher(cls, t, publisher_qos(ti, p.queue_depth))
         if not self._pubs:
-            raise ValueError(f'{self.bag_path}: no topic to replay (topics {p.topics}, '
-                             f'exclude {p.exclude}; the bag has {sorted(info.topics)})')
+            raise ValueError(
+                f'{self.bag_path}: no topic to replay (topics {p.topics}, '
+                f'exclude {p.exclude}; the bag has {sorted(info.topics)})'
+            )
         self._latched = [t for t in self._pubs if info.topics[t].latched]
-        self._clock_pub = self.create_publisher(Clock, topics.CLOCK, 10) if p.publish_clock else None
+        self._clock_pub = (
+            self.create_publisher(Clock, topics.CLOCK, 10) if p.publish_clock else None
+        )
         self.published = 0
         self.loops = 0
         self.bag_time = None
@@ -113,7 +186,8 @@ class ReplayNode(Node):
         self._diag = diagnostics.DiagnosticsPublisher(self, self._status, 1.0)
         self.get_logger().info(
             f'replaying {len(self._pubs)} topics of {self.bag_path} '
-            f'({info.duration:.1f} s, {info.message_count} messages) at rate {p.rate}')
+            f'({info.duration:.1f} s, {info.message_count} messages) at rate {p.rate}'
+        )
         self._thread = threading.Thread(target=self._run, name='replay', daemon=True)
         self._thread.start()
 
@@ -171,9 +245,15 @@ class ReplayNode(Node):
                 out.append(t)
             elif name and not subscriber_matched(self, pub, name):
                 out.append(t)
-            taking = {i.node_name for i in self.get_subscriptions_info_by_topic(t)} & set(self._consumers())
+            taking = {i.node_name for i in self.get_subscriptions_info_by_topic(t)} & set(
+                self._consumers()
+            )
             seen |= taking
-            if taking and t not in out and not all(subscriber_matched(self, pub, c) for c in taking):
+            if (
+                taking
+                and t not in out
+                and not all(subscriber_matched(self, pub, c) for c in taking)
+            ):
                 out.append(t)
         out += [f'{c}: no subscription yet' for c in self._consumers() if c not in seen]
         return out
@@ -197,11 +277,15 @@ class ReplayNode(Node):
 
     def _play_once(self, first=True):
         from rosbags.rosbag2 import Reader
+
         rate = self.params.rate
         with Reader(self.bag_path) as reader:
             latched = [c for c in reader.connections if c.topic in self._latched]
-            timed = [c for c in reader.connections
-                     if c.topic in self._pubs and c.topic not in self._latched]
+            timed = [
+                c
+                for c in reader.connections
+                if c.topic in self._pubs and c.topic not in self._latched
+            ]
             if latched:
                 for topic, t, raw in self._messages(reader, latched):
                     self._pubs[topic].publish(bytes(raw))
@@ -249,13 +333,23 @@ class ReplayNode(Node):
 
     def _status(self):
         level = _ERROR if self.error else _OK
-        values = {'bag': str(self.bag_path), 'state': self.state, 'published': self.published,
-                  'loops': self.loops, 'topics': len(self._pubs)}
+        values = {
+            'bag': str(self.bag_path),
+            'state': self.state,
+            'published': self.published,
+            'loops': self.loops,
+            'topics': len(self._pubs),
+        }
         if self.bag_time is not None and self.info.message_count:
             values['bag_time'] = self.bag_time * 1e-9
-            values['progress'] = (self.bag_time * 1e-9 - self.info.start) / max(self.info.duration, 1e-9)
-        return [diagnostics.make_status('replay_node: playback', level,
-                                        self.error or self.state, values)]
+            values['progress'] = (self.bag_time * 1e-9 - self.info.start) / max(
+                self.info.duration, 1e-9
+            )
+        return [
+            diagnostics.make_status(
+                'replay_node: playback', level, self.error or self.state, values
+            )
+        ]
 
     def close(self):
         self._stop.set()

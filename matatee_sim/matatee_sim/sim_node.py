@@ -21,6 +21,7 @@ joint targets, and /actuator/pose is reported, through its T_WB and T_FA, as ur5
 `truth_calibration_file` is the physical rig: its actuator Br, T_FA and T_WB make the fields
 at the sensors and the wrench on the capsule. Either empty = the nominal rig.yaml values.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -42,13 +43,16 @@ from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file, declare_from
 from matatee_common.processes import subscriber_matched
 from matatee_common.publishers import PublisherWatch
-from matatee_core import actuator_limit, calib_file
+from matatee_core import actuator_limit, calib_file, sim_scenarios, sim_sensors, sim_world
 from matatee_core import config as core_config
-from matatee_core import sim_scenarios, sim_sensors, sim_world
 from matatee_core.param_spec import config_kwargs
-from matatee_msgs.msg import (ActuatorCommand, ArrayGeometry, BackgroundField, MagnetParameters,
-                              SensorArrayField)
-
+from matatee_msgs.msg import (
+    ActuatorCommand,
+    ArrayGeometry,
+    BackgroundField,
+    MagnetParameters,
+    SensorArrayField,
+)
 
 #: s (wall) the sim waits for start_after_subscriber before it gives up.
 START_WAIT = 60.0
@@ -58,30 +62,86 @@ class SimNode(Node):
     def __init__(self):
         super().__init__('sim_node')
         P = self.params = Parameters(self)
-        P.declare('scenario', 'esophagus', 'scenario name under config/scenarios/ or a YAML path', read_only=True)
+        P.declare(
+            'scenario',
+            'esophagus',
+            'scenario name under config/scenarios/ or a YAML path',
+            read_only=True,
+        )
         P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
-        P.declare('calibration_file', '', 'rig calibration the software believes (base T_WB, flange-to-magnet '
-                  'T_FA: commands and /actuator/pose as ur5_node converts them); config/ or a path; '
-                  'empty = nominal rig.yaml', read_only=True)
-        P.declare('truth_calibration_file', '', 'calibration YAML of the simulated PHYSICAL rig (actuator Br, '
-                  'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal rig.yaml',
-                  read_only=True)
-        P.declare('arm_joint_acceleration', 5.0, 'rad/s^2, joint acceleration limit of the simulated UR5 servo '
-                  '(torque-limited robot; 5.0 = UR\'s ROS 2 driver\'s conservative figure)', lo=0.1, hi=40.0,
-                  read_only=True)
-        P.declare('seed', -1, 'seed of the noise of every sample; -1 = the scenario\'s own', lo=-1, read_only=True)
-        P.declare('rig_seed', 2026, 'seed of the sensors\' offset/gain/misalignment errors (the simulated rig\'s own, '
-                  'fixed across scenarios so one calibration serves them all); -1 = drawn from seed', lo=-1,
-                  read_only=True)
-        P.declare('rate_factor', 1.0, 'sim seconds per wall second (1 = real time)', lo=0.05, hi=100.0)
-        P.declare('publish_clock', False, 'publish /clock from 0 (others need use_sim_time:=true)', read_only=True)
-        P.declare('exit_on_end', False, 'exit when the scenario duration has passed', read_only=True)
-        P.declare('start_after_subscriber', '', 'node (bringup: recorder_node) whose subscriptions to the sim\'s '
-                  'streams must be matched before the first step, so it gets every sample; "" = start at once',
-                  read_only=True)
-        P.declare('tick_period', 0.002, 's, wall period of the stepping timer', lo=0.0005, hi=0.05, read_only=True)
-        P.declare('max_lag', 0.25, 's of sim time the sim may fall behind before it skips ahead (and says so)',
-                  lo=0.01, hi=5.0)
+        P.declare(
+            'calibration_file',
+            '',
+            'rig calibration the software believes (base T_WB, flange-to-magnet '
+            'T_FA: commands and /actuator/pose as ur5_node converts them); config/ or a path; '
+            'empty = nominal rig.yaml',
+            read_only=True,
+        )
+        P.declare(
+            'truth_calibration_file',
+            '',
+            'calibration YAML of the simulated PHYSICAL rig (actuator Br, '
+            'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal rig.yaml',
+            read_only=True,
+        )
+        P.declare(
+            'arm_joint_acceleration',
+            5.0,
+            'rad/s^2, joint acceleration limit of the simulated UR5 servo '
+            '(torque-limited robot; 5.0 = UR\'s ROS 2 driver\'s conservative figure)',
+            lo=0.1,
+            hi=40.0,
+            read_only=True,
+        )
+        P.declare(
+            'seed',
+            -1,
+            'seed of the noise of every sample; -1 = the scenario\'s own',
+            lo=-1,
+            read_only=True,
+        )
+        P.declare(
+            'rig_seed',
+            2026,
+            'seed of the sensors\' offset/gain/misalignment errors (the simulated rig\'s own, '
+            'fixed across scenarios so one calibration serves them all); -1 = drawn from seed',
+            lo=-1,
+            read_only=True,
+        )
+        P.declare(
+            'rate_factor', 1.0, 'sim seconds per wall second (1 = real time)', lo=0.05, hi=100.0
+        )
+        P.declare(
+            'publish_clock',
+            False,
+            'publish /clock from 0 (others need use_sim_time:=true)',
+            read_only=True,
+        )
+        P.declare(
+            'exit_on_end', False, 'exit when the scenario duration has passed', read_only=True
+        )
+        P.declare(
+            'start_after_subscriber',
+            '',
+            'node (bringup: recorder_node) whose subscriptions to the sim\'s '
+            'streams must be matched before the first step, so it gets every sample; "" = start at once',
+            read_only=True,
+        )
+        P.declare(
+            'tick_period',
+            0.002,
+            's, wall period of the stepping timer',
+            lo=0.0005,
+            hi=0.05,
+            read_only=True,
+        )
+        P.declare(
+            'max_lag',
+            0.25,
+            's of sim time the sim may fall behind before it skips ahead (and says so)',
+            lo=0.01,
+            hi=5.0,
+        )
         # Sensor error model (IIS2MDC DS12150, ICM-20948 DS-000189): from the core dataclasses.
         declare_from(P, sim_sensors.ArrayParams, 'array_')
         declare_from(P, sim_sensors.ImuParams, 'imu_')
@@ -92,8 +152,12 @@ class SimNode(Node):
             path = sim_scenarios.scenario_dir() / f'{P.scenario}.yaml'
         self.scenario = sim_scenarios.load_scenario(path)
         cfg = sim_world.sim_config_from_rig(self.rig, use_rig_arm_base=True)
-        cfg.array = dataclasses.replace(cfg.array, **config_kwargs(sim_sensors.ArrayParams, P.values(), 'array_'))
-        cfg.imu = dataclasses.replace(cfg.imu, **config_kwargs(sim_sensors.ImuParams, P.values(), 'imu_'))
+        cfg.array = dataclasses.replace(
+            cfg.array, **config_kwargs(sim_sensors.ArrayParams, P.values(), 'array_')
+        )
+        cfg.imu = dataclasses.replace(
+            cfg.imu, **config_kwargs(sim_sensors.ImuParams, P.values(), 'imu_')
+        )
         overrides = {} if P.seed < 0 else {'seed': P.seed}
         overrides['arm_joint_acceleration'] = P.arm_joint_acceleration
         overrides.update(self._calibrations(P.calibration_file, P.truth_calibration_file))
@@ -108,19 +172,31 @@ class SimNode(Node):
         self.pub_truth = self.create_publisher(PoseStamped, topics.GROUND_TRUTH, qos.SENSOR)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK, 10) if P.publish_clock else None
         self.pub_scenario = self.create_publisher(String, topics.SIM_SCENARIO, qos.LATCHED)
-        self.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.STATE)
+        self.create_subscription(
+            ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.STATE
+        )
 
         self.time_base = 0.0 if P.publish_clock else time.time()
         self._publish_latched()
 
-        self.imu_var = dict(accel_var=(cfg.imu.accel_noise_density ** 2) * cfg.imu.bandwidth,
-                            gyro_var=(cfg.imu.gyro_noise_density ** 2) * cfg.imu.bandwidth,
-                            tilt_var=cfg.imu.roll_pitch_noise_std ** 2 + cfg.imu.roll_pitch_bias_std ** 2)
+        self.imu_var = dict(
+            accel_var=(cfg.imu.accel_noise_density**2) * cfg.imu.bandwidth,
+            gyro_var=(cfg.imu.gyro_noise_density**2) * cfg.imu.bandwidth,
+            tilt_var=cfg.imu.roll_pitch_noise_std**2 + cfg.imu.roll_pitch_bias_std**2,
+        )
         self.seq = 0
         self.arm_ticks = -1
-        self.counts = {'commands': 0, 'refused': 0, 'refused_too_far': 0, 'holds': 0, 'lag_skips': 0}
+        self.counts = {
+            'commands': 0,
+            'refused': 0,
+            'refused_too_far': 0,
+            'holds': 0,
+            'lag_skips': 0,
+        }
         self.last_refusal = ''
-        self.last_too_far = None       # actuator_limit.CommandOffset of the last command refused as too far
+        self.last_too_far = (
+            None  # actuator_limit.CommandOffset of the last command refused as too far
+        )
         self.throttle = diag.Throttle(2.0)
         self.wall0 = time.monotonic()
         self.sim_offset = 0.0  # sim time skipped after falling behind
@@ -128,15 +204,28 @@ class SimNode(Node):
         self.ended = False
         self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
         # One controller commands the arm; nobody else reports its pose.
-        self.publisher_watch = PublisherWatch(self, {topics.ACTUATOR_COMMAND: 1, topics.ACTUATOR_POSE: 0},
-                                              on_change=self.diagnostics.report)
-        self.streams = [p for p in (self.pub_field, self.pub_imu, self.pub_actuator, self.pub_truth,
-                                    self.pub_clock) if p is not None]
+        self.publisher_watch = PublisherWatch(
+            self,
+            {topics.ACTUATOR_COMMAND: 1, topics.ACTUATOR_POSE: 0},
+            on_change=self.diagnostics.report,
+        )
+        self.streams = [
+            p
+            for p in (
+                self.pub_field,
+                self.pub_imu,
+                self.pub_actuator,
+                self.pub_truth,
+                self.pub_clock,
+            )
+            if p is not None
+        ]
         self.waiting_for = P.start_after_subscriber
         self.timer = self.create_timer(P.tick_period, self.tick)
         self.get_logger().info(
             f'scenario {self.scenario.name!r}: {self.scenario.description} ({self.scenario.duration:g} s, '
-            f'seed {self.world.config.seed}, {"clock x%g" % P.rate_factor if P.publish_clock else "real time"})')
+            f'seed {self.world.config.seed}, {"clock x%g" % P.rate_factor if P.publish_clock else "real time"})'
+        )
         for line in self.calibration_lines:
             self.get_logger().info(line)
 
@@ -158,29 +247,37 @@ class SimNode(Node):
                 f'{what}: {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): actuator Br '
                 f'{cal.actuator_remanence:.4f} T, magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
                 f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg, base xyz '
-                f'{np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad')
+                f'{np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad'
+            )
             return cal
 
         bel = load(believed, 'believed calibration (commands, /actuator/pose)')
         if believed:
             # Latched as ur5_node does, so a bag of this run says how its poses were reported.
-            self.pub_calibration = self.create_publisher(String, topics.RIG_CALIBRATION, qos.LATCHED)
+            self.pub_calibration = self.create_publisher(
+                String, topics.RIG_CALIBRATION, qos.LATCHED
+            )
             self.pub_calibration.publish(String(data=calib_file.calibration_text(bel)))
         tru = load(truth, 'true rig (physics)')
 
         def nested(T):
             return tuple(tuple(float(v) for v in row) for row in T)
-        return dict(arm_base_pose_world=nested(bel.base_transform),
-                    flange_to_magnet_transform=nested(bel.flange_to_magnet_transform),
-                    true_arm_base_pose_world=nested(tru.base_transform),
-                    true_flange_to_magnet_transform=nested(tru.flange_to_magnet_transform),
-                    true_actuator_remanence=float(tru.actuator_remanence))
+
+        return dict(
+            arm_base_pose_world=nested(bel.base_transform),
+            flange_to_magnet_transform=nested(bel.flange_to_magnet_transform),
+            true_arm_base_pose_world=nested(tru.base_transform),
+            true_flange_to_magnet_transform=nested(tru.flange_to_magnet_transform),
+            true_actuator_remanence=float(tru.actuator_remanence),
+        )
 
     # ---------------------------------------------------------------- latched rig description
     def _publish_latched(self):
         latched = qos.LATCHED
         self.pub_geometry = self.create_publisher(ArrayGeometry, topics.ARRAY_GEOMETRY, latched)
-        self.pub_background = self.create_publisher(BackgroundField, topics.ARRAY_BACKGROUND, latched)
+        self.pub_background = self.create_publisher(
+            BackgroundField, topics.ARRAY_BACKGROUND, latched
+        )
         self.pub_magnets = self.create_publisher(MagnetParameters, topics.RIG_MAGNETS, latched)
         t = self.time_base
         self.pub_geometry.publish(cv.geometry_msg(self.rig.array, t))
@@ -188,10 +285,19 @@ class SimNode(Node):
         # What a long calibration with no magnets present would converge to: the Earth field
         # seen through each simulated sensor's own offset, gain and misalignment.
         arr = self.world.array
-        background = np.einsum('nij,j->ni', np.transpose(arr.misalignment, (0, 2, 1)), arr.earth) * arr.gain + arr.offset
-        self.pub_background.publish(cv.background_msg(
-            t, background, np.full_like(background, arr.params.noise_std), 0,
-            'sim: exact background (magnets absent)'))
+        background = (
+            np.einsum('nij,j->ni', np.transpose(arr.misalignment, (0, 2, 1)), arr.earth) * arr.gain
+            + arr.offset
+        )
+        self.pub_background.publish(
+            cv.background_msg(
+                t,
+                background,
+                np.full_like(background, arr.params.noise_std),
+                0,
+                'sim: exact background (magnets absent)',
+            )
+        )
         self.pub_scenario.publish(String(data=f'{self.scenario.name}: running'))
 
     # ---------------------------------------------------------------- commands
@@ -257,7 +363,9 @@ class SimNode(Node):
             target -= skip
             self.counts['lag_skips'] += 1
             if self.pub_clock is None and self.throttle('lag'):
-                self.get_logger().warning(f'sim fell {limit + skip:.3f} s behind real time: slowing sim time')
+                self.get_logger().warning(
+                    f'sim fell {limit + skip:.3f} s behind real time: slowing sim time'
+                )
         target = min(target, self.scenario.duration)
         while self.world.t < target - 1e-12:
             self.world.step()
@@ -270,13 +378,19 @@ class SimNode(Node):
     def _subscriber_ready(self) -> bool:
         """start_after_subscriber matched on every stream: sim time starts now. Not within
         START_WAIT s: the sim exits with status 1 (bringup reports it)."""
-        pending = [p.topic_name for p in self.streams if not subscriber_matched(self, p, self.waiting_for)]
+        pending = [
+            p.topic_name for p in self.streams if not subscriber_matched(self, p, self.waiting_for)
+        ]
         if pending and time.monotonic() - self.wall0 > START_WAIT:
-            self.get_logger().error(f'{self.waiting_for} has not subscribed to {pending} in {START_WAIT:g} s')
+            self.get_logger().error(
+                f'{self.waiting_for} has not subscribed to {pending} in {START_WAIT:g} s'
+            )
             raise SystemExit(1)
         if pending:
             if self.throttle('start'):
-                self.get_logger().info(f'waiting for {self.waiting_for} on {pending} before the first step')
+                self.get_logger().info(
+                    f'waiting for {self.waiting_for} on {pending} before the first step'
+                )
             return False
         self.get_logger().info(f'{self.waiting_for} subscribed to every stream: starting')
         self.waiting_for = ''
@@ -301,8 +415,17 @@ class SimNode(Node):
                 p_c, R_c = w.ground_truth()
                 self.pub_truth.publish(cv.pose_stamped(tb + s.stamp, p_c, R_c))
         for s in w.read_imu():
-            self.pub_imu.publish(cv.numpy_to_imu(tb + s.stamp, s.accel, s.gyro, s.roll, s.pitch,
-                                                 frame_id=topics.PROBE_FRAME, **self.imu_var))
+            self.pub_imu.publish(
+                cv.numpy_to_imu(
+                    tb + s.stamp,
+                    s.accel,
+                    s.gyro,
+                    s.roll,
+                    s.pitch,
+                    frame_id=topics.PROBE_FRAME,
+                    **self.imu_var,
+                )
+            )
         ticks = int(math.floor(w.t * w.config.arm_rate + 1e-9))
         if ticks != self.arm_ticks:
             self.arm_ticks = ticks
@@ -313,8 +436,10 @@ class SimNode(Node):
     def _end(self):
         self.ended = True
         self.pub_scenario.publish(String(data=f'{self.scenario.name}: done'))
-        self.get_logger().info(f'scenario {self.scenario.name!r} done at t = {self.world.t:.3f} s '
-                               f'({self.counts["refused"]} commands refused)')
+        self.get_logger().info(
+            f'scenario {self.scenario.name!r} done at t = {self.world.t:.3f} s '
+            f'({self.counts["refused"]} commands refused)'
+        )
         if self.params.exit_on_end:
             self.diagnostics.report()
             rclpy.try_shutdown()
@@ -327,14 +452,25 @@ class SimNode(Node):
         if self.last_refusal:
             msg += f'; last refusal: {self.last_refusal}'
         far = self.last_too_far
-        yield diag.make_status('sim_node: world', level, msg, {
-            'scenario': self.scenario.name, 'sim_time_s': w.t, 'real_time_factor': w.t / wall,
-            'array_samples': self.seq, **self.counts,
-            'refused_too_far_distance_m': far.distance if far else 'none',
-            'refused_too_far_angle_rad': far.angle if far else 'none', **w.stats()})
+        yield diag.make_status(
+            'sim_node: world',
+            level,
+            msg,
+            {
+                'scenario': self.scenario.name,
+                'sim_time_s': w.t,
+                'real_time_factor': w.t / wall,
+                'array_samples': self.seq,
+                **self.counts,
+                'refused_too_far_distance_m': far.distance if far else 'none',
+                'refused_too_far_angle_rad': far.angle if far else 'none',
+                **w.stats(),
+            },
+        )
         yield self.publisher_watch.status()
 
 
 def main(args=None):
     from matatee_common.params import run_node
+
     return run_node(SimNode, args)

@@ -2,6 +2,7 @@
 separate process over DDS: /actuator/pose is the believed pose (= the command), the fields at
 the sensors are the TRUE magnet's (magpylib, with the flange pose recovered from the reported
 pose through the believed chain); a malformed truth file stops the node naming file and key."""
+
 import math
 
 import magpylib as magpy
@@ -16,7 +17,7 @@ from matatee_common import qos, testing, topics
 from matatee_core.config import default_config_dir, load_rig
 from matatee_msgs.msg import ActuatorCommand, SensorArrayField
 
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 RIG = load_rig(default_config_dir() / 'rig.yaml')
 BR = float(RIG.actuator.remanence)
@@ -24,8 +25,12 @@ TILT = (math.radians(1.0), math.radians(-0.5))
 OFFSET = (0.0012, -0.0006, 0.0990)
 SHIFT = np.array([0.002, -0.0015, 0.001])
 # An ideal array (no noise, offsets, gains, misalignment): a reading = the field, quantized.
-IDEAL = {'array_noise_std': 0.0, 'array_offset_std': 0.0, 'array_gain_std': 0.0,
-         'array_misalignment_std': 0.0}
+IDEAL = {
+    'array_noise_std': 0.0,
+    'array_offset_std': 0.0,
+    'array_gain_std': 0.0,
+    'array_misalignment_std': 0.0,
+}
 
 
 @pytest.fixture
@@ -37,22 +42,47 @@ def graph():
 def _scenario(tmp_path):
     """No capsule, the actuator commanded: the array sees the actuator and the Earth only."""
     path = tmp_path / 'actuator_only.yaml'
-    path.write_text(yaml.safe_dump({
-        'name': 'actuator_only', 'description': 'actuator commanded, no capsule', 'duration': 60.0, 'seed': 1,
-        'probe': {'contact': 'absent'},
-        'actuator': {'drive': 'controller', 'position': [0.0, 0.0, 0.35], 'axis': [0.0, 0.0, -1.0]},
-        'trajectory': {'type': 'none'}}))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                'name': 'actuator_only',
+                'description': 'actuator commanded, no capsule',
+                'duration': 60.0,
+                'seed': 1,
+                'probe': {'contact': 'absent'},
+                'actuator': {
+                    'drive': 'controller',
+                    'position': [0.0, 0.0, 0.35],
+                    'axis': [0.0, 0.0, -1.0],
+                },
+                'trajectory': {'type': 'none'},
+            }
+        )
+    )
     return path
 
 
 def _truth(path, tilt=TILT):
-    path.write_text(yaml.safe_dump({
-        'schema_version': 1, 'date': '2026-12-13T09:00:00+00:00', 'source_bag': 'bags/truth_draw',
-        'actuator': {'remanence': {'value': 1.02 * BR}, 'axis_tilt': {'value': list(tilt)},
-                     'magnet_offset': {'value': list(OFFSET)}},
-        'base': {'xyz': {'value': (RIG.arm_base_xyz + SHIFT).tolist()},
-                 'rpy': {'value': RIG.arm_base_rpy.tolist()}},
-        'sensors': 'nominal', 'capsule': 'nominal'}))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                'schema_version': 1,
+                'date': '2026-12-13T09:00:00+00:00',
+                'source_bag': 'bags/truth_draw',
+                'actuator': {
+                    'remanence': {'value': 1.02 * BR},
+                    'axis_tilt': {'value': list(tilt)},
+                    'magnet_offset': {'value': list(OFFSET)},
+                },
+                'base': {
+                    'xyz': {'value': (RIG.arm_base_xyz + SHIFT).tolist()},
+                    'rpy': {'value': RIG.arm_base_rpy.tolist()},
+                },
+                'sensors': 'nominal',
+                'capsule': 'nominal',
+            }
+        )
+    )
     return path
 
 
@@ -61,14 +91,20 @@ def _chain(xyz, rpy, tilt, offset):
     T_WB[:3, :3] = Rotation.from_euler('xyz', rpy).as_matrix()
     T_WB[:3, 3] = xyz
     T_FA = np.eye(4)
-    T_FA[:3, :3] = (Rotation.from_euler('y', tilt[1]) * Rotation.from_euler('x', tilt[0])).as_matrix()
+    T_FA[:3, :3] = (
+        Rotation.from_euler('y', tilt[1]) * Rotation.from_euler('x', tilt[0])
+    ).as_matrix()
     T_FA[:3, 3] = offset
     return T_WB, T_FA
 
 
 def _cylinder(T, Br):
-    mag = magpy.magnet.Cylinder(dimension=tuple(RIG.actuator.dimensions), polarization=(0.0, 0.0, Br),
-                                position=T[:3, 3], orientation=Rotation.from_matrix(T[:3, :3]))
+    mag = magpy.magnet.Cylinder(
+        dimension=tuple(RIG.actuator.dimensions),
+        polarization=(0.0, 0.0, Br),
+        position=T[:3, 3],
+        orientation=Rotation.from_matrix(T[:3, :3]),
+    )
     return mag.getB(np.asarray(RIG.array.positions, float))
 
 
@@ -81,18 +117,24 @@ def test_truth_file_moves_the_physics_not_the_reported_pose(graph, tmp_path):
     truth = _truth(tmp_path / 'truth.yaml')
     params = dict(IDEAL, scenario=str(_scenario(tmp_path)), truth_calibration_file=str(truth))
     with testing.NodeProcess('matatee_sim', 'sim_node', domain, params=params) as sim:
-        assert testing.spin_until(node, lambda: len(poses) > 5 and len(fields) > 5
-                                  and pub.get_subscription_count() > 0, 40), sim.output()
+        assert testing.spin_until(
+            node,
+            lambda: len(poses) > 5 and len(fields) > 5 and pub.get_subscription_count() > 0,
+            40,
+        ), sim.output()
         out = sim.output()
         assert str(truth) in out and '2026-12-13T09:00:00' in out and 'bags/truth_draw' in out, out
         goal = np.array([0.02, -0.015, 0.34])
         axis = np.array([math.sin(math.radians(5)), 0.0, -math.cos(math.radians(5))])
-        cmd = cv.command_msg(0.0, goal, axis, [0] * 3, [0] * 3, [0] * 3, [0] * 3, ActuatorCommand.STATUS_OK)
+        cmd = cv.command_msg(
+            0.0, goal, axis, [0] * 3, [0] * 3, [0] * 3, [0] * 3, ActuatorCommand.STATUS_OK
+        )
 
         def arrived():
             pub.publish(cmd)
             p, R = cv.pose_to_numpy(poses[-1].pose)
             return np.linalg.norm(p - goal) < 1e-9 and np.linalg.norm(R[:, 2] - axis) < 1e-9
+
         assert testing.spin_until(node, arrived, 15.0), sim.output()
         # The believed pose is reported: exactly the command (as ur5_node would report it).
         p_rep, R_rep = cv.pose_to_numpy(poses[-1].pose)
@@ -104,7 +146,9 @@ def test_truth_file_moves_the_physics_not_the_reported_pose(graph, tmp_path):
         assert sim.alive()
     # The physics: the flange pose undone from the report through the BELIEVED (nominal) chain,
     # then the TRUE chain and Br.
-    bel_WB, bel_FA = _chain(RIG.arm_base_xyz, RIG.arm_base_rpy, (0.0, 0.0), (0.0, 0.0, RIG.flange_to_magnet))
+    bel_WB, bel_FA = _chain(
+        RIG.arm_base_xyz, RIG.arm_base_rpy, (0.0, 0.0), (0.0, 0.0, RIG.flange_to_magnet)
+    )
     tru_WB, tru_FA = _chain(RIG.arm_base_xyz + SHIFT, RIG.arm_base_rpy, TILT, OFFSET)
     T_rep = np.eye(4)
     T_rep[:3, :3], T_rep[:3, 3] = R_rep, p_rep
@@ -122,10 +166,14 @@ def test_believed_calibration_is_latched_on_rig_calibration(graph, tmp_path):
     """As ur5_node does: a bag of the run (a calibration sweep, with no localization node) says
     how its actuator poses were reported. Without a calibration_file nothing is latched."""
     from std_msgs.msg import String
+
     from matatee_core import calib_file
+
     domain, node = graph
     texts = []
-    node.create_subscription(String, topics.RIG_CALIBRATION, lambda m: texts.append(m.data), qos.LATCHED)
+    node.create_subscription(
+        String, topics.RIG_CALIBRATION, lambda m: texts.append(m.data), qos.LATCHED
+    )
     poses = []
     node.create_subscription(PoseStamped, topics.ACTUATOR_POSE, poses.append, qos.SENSOR)
     params = dict(IDEAL, scenario=str(_scenario(tmp_path)), calibration_file='calibration_sim.yaml')
@@ -139,8 +187,9 @@ def test_believed_calibration_is_latched_on_rig_calibration(graph, tmp_path):
     assert testing.spin_until(node, lambda: node.count_publishers(topics.RIG_CALIBRATION) == 0, 10)
     texts.clear()
     poses.clear()
-    with testing.NodeProcess('matatee_sim', 'sim_node', domain,
-                             params=dict(IDEAL, scenario=str(_scenario(tmp_path)))) as sim:
+    with testing.NodeProcess(
+        'matatee_sim', 'sim_node', domain, params=dict(IDEAL, scenario=str(_scenario(tmp_path)))
+    ) as sim:
         assert testing.spin_until(node, lambda: len(poses) > 20, 40), sim.output()
         assert node.count_publishers(topics.RIG_CALIBRATION) == 0 and not texts
 
@@ -149,7 +198,9 @@ def test_believed_calibration_is_latched_on_rig_calibration(graph, tmp_path):
 def test_malformed_calibration_stops_the_sim_naming_file_and_key(graph, tmp_path, which):
     domain, _ = graph
     bad = _truth(tmp_path / 'bad_truth.yaml', tilt=[0.01])
-    with testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'line', which: str(bad)}) as sim:
+    with testing.NodeProcess(
+        'matatee_sim', 'sim_node', domain, params={'scenario': 'line', which: str(bad)}
+    ) as sim:
         sim.proc.wait(30)
     assert sim.proc.returncode == 2, sim.output()
     assert str(bad) in sim.output() and 'actuator.axis_tilt.value' in sim.output(), sim.output()

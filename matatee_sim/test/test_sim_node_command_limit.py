@@ -1,6 +1,7 @@
 """sim_node as a separate process over DDS: a command far from the arm (inside W) is refused as
 ur5_node refuses it, with rig.yaml's shared limit, and the arm holds; one within the limit still
 moves it; a second publisher on /actuator/command or /actuator/pose is reported on /diagnostics."""
+
 import time
 
 import numpy as np
@@ -14,7 +15,7 @@ from matatee_common import qos, testing, topics
 from matatee_core.config import default_config_dir, load_rig
 from matatee_msgs.msg import ActuatorCommand
 
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 RIG = load_rig(default_config_dir() / 'rig.yaml')
 LIMIT = RIG.actuator_command_limit
@@ -29,8 +30,12 @@ class Probe:
         self.poses = []
         self.diag = {}
         self.reports = 0
-        node.create_subscription(PoseStamped, topics.ACTUATOR_POSE,
-                                 lambda m: self.poses.append(cv.pose_to_numpy(m.pose)[0]), qos.SENSOR)
+        node.create_subscription(
+            PoseStamped,
+            topics.ACTUATOR_POSE,
+            lambda m: self.poses.append(cv.pose_to_numpy(m.pose)[0]),
+            qos.SENSOR,
+        )
         node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
         self.pub = node.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
 
@@ -46,7 +51,9 @@ class Probe:
         return testing.spin_until(self.node, predicate, timeout)
 
     def command(self, p_a, status=ActuatorCommand.STATUS_OK):
-        self.pub.publish(cv.command_msg(time.time(), p_a, DOWN, [0] * 3, [0] * 3, [0] * 3, [0] * 3, status))
+        self.pub.publish(
+            cv.command_msg(time.time(), p_a, DOWN, [0] * 3, [0] * 3, [0] * 3, [0] * 3, status)
+        )
 
 
 @pytest.fixture
@@ -56,9 +63,17 @@ def sim():
     node = rclpy.create_node('sim_limit_test')
     probe = Probe(node)
     try:
-        with testing.NodeProcess('matatee_sim', 'sim_node', domain, params={'scenario': 'line'}) as proc:
-            assert probe.until(lambda: len(probe.poses) > 20 and probe.pub.get_subscription_count() > 0
-                               and 'sim_node: world' in probe.diag, 40), proc.output()
+        with testing.NodeProcess(
+            'matatee_sim', 'sim_node', domain, params={'scenario': 'line'}
+        ) as proc:
+            assert probe.until(
+                lambda: (
+                    len(probe.poses) > 20
+                    and probe.pub.get_subscription_count() > 0
+                    and 'sim_node: world' in probe.diag
+                ),
+                40,
+            ), proc.output()
             probe.proc = proc
             yield probe
             assert proc.alive(), proc.output()
@@ -77,12 +92,15 @@ def _far_inside_w(p0, distance):
 
 def test_a_far_command_inside_w_is_refused_and_the_arm_holds(sim):
     p0 = sim.poses[-1]
-    far = _far_inside_w(p0, 0.331)                     # the issue's 331 mm, inside W
+    far = _far_inside_w(p0, 0.331)  # the issue's 331 mm, inside W
     assert RIG.actuator_workspace.contains(far)
-    sim.command(far)                                   # one command, as in the issue
-    assert sim.until(lambda: int(sim.value('sim_node: world', 'refused_too_far', 0)) == 1, 10), \
+    sim.command(far)  # one command, as in the issue
+    assert sim.until(lambda: int(sim.value('sim_node: world', 'refused_too_far', 0)) == 1, 10), (
         sim.proc.output()
-    assert float(sim.value('sim_node: world', 'refused_too_far_distance_m')) == pytest.approx(0.331, abs=1e-4)
+    )
+    assert float(sim.value('sim_node: world', 'refused_too_far_distance_m')) == pytest.approx(
+        0.331, abs=1e-4
+    )
     assert sim.diag['sim_node: world'][0] == 1 and '331.0 mm' in sim.diag['sim_node: world'][1]
     # The arm stays where it was for the next 100 poses (0.8 s at 125 Hz): not even a start.
     n = len(sim.poses)
@@ -114,7 +132,10 @@ def test_a_second_publisher_on_command_or_pose_is_reported(sim):
         second.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
         assert sim.until(lambda: sim.diag[status][0] == 2, 10), sim.diag
         assert sim.value(status, topics.ACTUATOR_COMMAND) == f'/second_controller, {me}'
-        assert '/second_controller' in sim.diag[status][1] and topics.ACTUATOR_COMMAND in sim.diag[status][1]
+        assert (
+            '/second_controller' in sim.diag[status][1]
+            and topics.ACTUATOR_COMMAND in sim.diag[status][1]
+        )
         # Logged once, not at every check: several reports later there is still one line.
         n = sim.reports
         assert sim.until(lambda: sim.reports > n + 3, 10)

@@ -1,6 +1,7 @@
 """replay_node as a separate process over DDS: a bag back onto the graph with its content
 byte for byte, its timing scaled by the rate factor, /clock, a topic filter, latched topics
 for late joiners, looping, and a clear stop on a bad bag."""
+
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -10,7 +11,7 @@ from matatee_common import conversions, qos, testing, topics
 from matatee_core import bag_read, bag_synthetic
 from matatee_msgs.msg import ArrayGeometry, SensorArrayField
 
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 
 @pytest.fixture
@@ -22,7 +23,9 @@ def graph():
 @pytest.fixture(scope='module')
 def source(tmp_path_factory):
     run = bag_synthetic.synthetic_run(1.0, seed=2)
-    return bag_synthetic.write_bag(tmp_path_factory.mktemp('src') / 'src', bag_synthetic.messages(run))
+    return bag_synthetic.write_bag(
+        tmp_path_factory.mktemp('src') / 'src', bag_synthetic.messages(run)
+    )
 
 
 def _raw(path):
@@ -36,7 +39,11 @@ def _raw(path):
 def _same_cdr(a, b):
     """Equal serialized messages: DDS pads a payload to a multiple of 4 bytes with zeros."""
     short, long_ = sorted((a, b), key=len)
-    return long_[:len(short)] == short and len(long_) - len(short) < 4 and not any(long_[len(short):])
+    return (
+        long_[: len(short)] == short
+        and len(long_) - len(short) < 4
+        and not any(long_[len(short) :])
+    )
 
 
 def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
@@ -44,20 +51,36 @@ def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
     out = tmp_path / 'again'
     rate = 2.0
     written = testing.RecorderReports(node)
-    with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_path': str(out), 'discovery_period': 0.2, 'diagnostics_period': 0.2,
-                                     'exclude': ['/rosout', '/parameter_events', topics.DIAGNOSTICS]}) as rec:
-        with testing.NodeProcess('matatee_sim', 'replay_node', domain,
-                                 params={'bag': str(source), 'rate': rate, 'wait_for_node': 'recorder_node',
-                                         'wait_timeout': 20.0,
-                                         'exclude': [topics.CLOCK, topics.PROBE_TARGET]}) as rep:
+    with testing.NodeProcess(
+        'matatee_drivers',
+        'recorder_node',
+        domain,
+        params={
+            'bag_path': str(out),
+            'discovery_period': 0.2,
+            'diagnostics_period': 0.2,
+            'exclude': ['/rosout', '/parameter_events', topics.DIAGNOSTICS],
+        },
+    ) as rec:
+        with testing.NodeProcess(
+            'matatee_sim',
+            'replay_node',
+            domain,
+            params={
+                'bag': str(source),
+                'rate': rate,
+                'wait_for_node': 'recorder_node',
+                'wait_timeout': 20.0,
+                'exclude': [topics.CLOCK, topics.PROBE_TARGET],
+            },
+        ) as rep:
             assert testing.wait_exit(rep, 40.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()
-        mark = written.mark()                   # the replay is over: all it sent is on its way
+        mark = written.mark()  # the replay is over: all it sent is on its way
         assert testing.spin_until(node, lambda: written.settled(mark), 20.0), rec.output()
         assert rec.stop() == 0, rec.output()
     src, got = _raw(source), _raw(out)
-    assert topics.PROBE_TARGET not in got                      # filtered out
+    assert topics.PROBE_TARGET not in got  # filtered out
     for topic, msgs in src.items():
         if topic == topics.PROBE_TARGET:
             continue
@@ -86,9 +109,17 @@ def test_latched_for_late_joiners_and_loop(graph, source):
     domain, node = graph
     fields = []
     node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.SENSOR)
-    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
-                             params={'bag': str(source), 'loop': True, 'rate': 4.0,
-                                     'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY]}) as rep:
+    with testing.NodeProcess(
+        'matatee_sim',
+        'replay_node',
+        domain,
+        params={
+            'bag': str(source),
+            'loop': True,
+            'rate': 4.0,
+            'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
+        },
+    ) as rep:
         assert testing.spin_until(node, lambda: len(fields) > 150, 30.0), rep.output()
         seq = [m.sequence for m in fields]
         assert any(b < a for a, b in zip(seq, seq[1:])), 'looped back to the start'
@@ -102,8 +133,9 @@ def test_latched_for_late_joiners_and_loop(graph, source):
 
 def test_bad_bag_stops_the_node_with_a_message(graph, tmp_path):
     domain, _ = graph
-    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
-                             params={'bag': str(tmp_path / 'missing')}) as rep:
+    with testing.NodeProcess(
+        'matatee_sim', 'replay_node', domain, params={'bag': str(tmp_path / 'missing')}
+    ) as rep:
         assert testing.wait_exit(rep, 20.0)
         assert rep.proc.returncode == 2
         assert 'no such bag' in rep.output()
@@ -112,31 +144,57 @@ def test_bad_bag_stops_the_node_with_a_message(graph, tmp_path):
 def test_waits_for_a_named_consumer_so_it_gets_the_first_sample(graph, source):
     domain, node = graph
     first = bag_read.read_bag(source, [topics.ARRAY_FIELD])[topics.ARRAY_FIELD]
-    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
-                             params={'bag': str(source), 'rate': 4.0, 'wait_timeout': 60.0,
-                                     'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
-                                     'wait_for_consumers': ['replay_test_probe']}) as rep:
+    with testing.NodeProcess(
+        'matatee_sim',
+        'replay_node',
+        domain,
+        params={
+            'bag': str(source),
+            'rate': 4.0,
+            'wait_timeout': 60.0,
+            'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
+            'wait_for_consumers': ['replay_test_probe'],
+        },
+    ) as rep:
         # The whole bag would be over in 0.25 s: subscribe only once the replay reports that it
         # waits, having published nothing.
         waiting = []
-        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: waiting.extend(
-            {kv.key: kv.value for kv in st.values}['published'] for st in m.status
-            if st.name == 'replay_node: playback' and st.message == 'waiting for subscribers'), 50)
+        node.create_subscription(
+            DiagnosticArray,
+            topics.DIAGNOSTICS,
+            lambda m: waiting.extend(
+                {kv.key: kv.value for kv in st.values}['published']
+                for st in m.status
+                if st.name == 'replay_node: playback' and st.message == 'waiting for subscribers'
+            ),
+            50,
+        )
         assert testing.spin_until(node, lambda: waiting, 30.0), rep.output()
         assert waiting[0] == '0' and rep.alive(), rep.output()
         fields = []
-        node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.sensor(1000))
-        assert testing.spin_until(node, lambda: not rep.alive() and len(fields) >= len(first), 30.0), \
-            (len(fields), rep.output())
+        node.create_subscription(
+            SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.sensor(1000)
+        )
+        assert testing.spin_until(
+            node, lambda: not rep.alive() and len(fields) >= len(first), 30.0
+        ), (len(fields), rep.output())
     got = [conversions.stamp_to_sec(m.header.stamp) for m in fields]
-    np.testing.assert_allclose(got, first.stamp, atol=1e-6)   # from the first, in order
+    np.testing.assert_allclose(got, first.stamp, atol=1e-6)  # from the first, in order
 
 
 def test_a_consumer_that_never_comes_is_named_when_the_wait_times_out(graph, source):
     domain, _ = graph
-    with testing.NodeProcess('matatee_sim', 'replay_node', domain,
-                             params={'bag': str(source), 'rate': 4.0, 'wait_timeout': 1.0,
-                                     'wait_for_consumers': ['nobody_node']}) as rep:
+    with testing.NodeProcess(
+        'matatee_sim',
+        'replay_node',
+        domain,
+        params={
+            'bag': str(source),
+            'rate': 4.0,
+            'wait_timeout': 1.0,
+            'wait_for_consumers': ['nobody_node'],
+        },
+    ) as rep:
         assert testing.wait_exit(rep, 30.0)
         assert rep.proc.returncode == 0
         assert 'nobody_node: no subscription yet' in rep.output()

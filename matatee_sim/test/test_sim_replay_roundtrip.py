@@ -9,6 +9,7 @@ weakly observed yaw lets last-bit differences of vectorized sums move it by micr
 and the localization node fed by the replay estimates what it estimated live (once
 converged: a live node skips the samples that arrive during its first global LS).
 """
+
 import numpy as np
 import pytest
 
@@ -17,11 +18,17 @@ from matatee_core import bag_read, bag_synthetic, eval_run
 from matatee_core import config as core_config
 from matatee_msgs.msg import ProbeState
 
-pytestmark = pytest.mark.dds      # starts ROS/DDS (pytest.ini)
+pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
 LOC_PARAMS = core_config.default_config_dir() / 'localization_node.yaml'
-NOT_REPLAYED = [topics.CLOCK, '/rosout', '/parameter_events', topics.DIAGNOSTICS,
-                topics.PROBE_STATE, topics.PROBE_POSE]
+NOT_REPLAYED = [
+    topics.CLOCK,
+    '/rosout',
+    '/parameter_events',
+    topics.DIAGNOSTICS,
+    topics.PROBE_STATE,
+    topics.PROBE_POSE,
+]
 
 
 @pytest.fixture
@@ -37,28 +44,56 @@ def _live(domain, node, source, out, exclude, last):
     and estimates every sample however slow the machine (the stamps are the bag's either way)."""
     states = []
     sub = node.create_subscription(
-        ProbeState, topics.PROBE_STATE,
-        lambda m: states.append(round(conversions.stamp_to_sec(m.header.stamp), 6)), qos.sensor(1000))
+        ProbeState,
+        topics.PROBE_STATE,
+        lambda m: states.append(round(conversions.stamp_to_sec(m.header.stamp), 6)),
+        qos.sensor(1000),
+    )
     written = testing.RecorderReports(node)
-    with testing.NodeProcess('matatee_drivers', 'recorder_node', domain,
-                             params={'bag_path': str(out), 'discovery_period': 0.2,
-                                     'diagnostics_period': 0.2}) as rec, \
-            testing.NodeProcess('matatee_localization', 'localization_node', domain,
-                                params_file=LOC_PARAMS, params={'queue_size': 1000}) as loc:
+    with (
+        testing.NodeProcess(
+            'matatee_drivers',
+            'recorder_node',
+            domain,
+            params={'bag_path': str(out), 'discovery_period': 0.2, 'diagnostics_period': 0.2},
+        ) as rec,
+        testing.NodeProcess(
+            'matatee_localization',
+            'localization_node',
+            domain,
+            params_file=LOC_PARAMS,
+            params={'queue_size': 1000},
+        ) as loc,
+    ):
         # Playback waits for the localizer (up when it publishes /probe/state and listens to
         # /array/field), for the recorder on /probe/state (so it has the first state) and, in
         # replay_node, for the recorder on every replayed topic.
         def ready():
-            recording = [i.node_name for i in node.get_subscriptions_info_by_topic(topics.PROBE_STATE)]
-            return (node.count_publishers(topics.PROBE_STATE) > 0 and 'recorder_node' in recording
-                    and node.count_subscribers(topics.ARRAY_FIELD) > 0)
+            recording = [
+                i.node_name for i in node.get_subscriptions_info_by_topic(topics.PROBE_STATE)
+            ]
+            return (
+                node.count_publishers(topics.PROBE_STATE) > 0
+                and 'recorder_node' in recording
+                and node.count_subscribers(topics.ARRAY_FIELD) > 0
+            )
+
         assert testing.spin_until(node, ready, 30.0), loc.output()
-        with testing.NodeProcess('matatee_sim', 'replay_node', domain,
-                                 params={'bag': str(source), 'wait_for_subscribers': True,
-                                         'wait_for_node': 'recorder_node',
-                                         'wait_for_consumers': ['localization_node'],
-                                         'wait_timeout': 30.0, 'delay': 0.5, 'rate': 0.3,
-                                         'exclude': exclude}) as rep:
+        with testing.NodeProcess(
+            'matatee_sim',
+            'replay_node',
+            domain,
+            params={
+                'bag': str(source),
+                'wait_for_subscribers': True,
+                'wait_for_node': 'recorder_node',
+                'wait_for_consumers': ['localization_node'],
+                'wait_timeout': 30.0,
+                'delay': 0.5,
+                'rate': 0.3,
+                'exclude': exclude,
+            },
+        ) as rep:
             assert testing.wait_exit(rep, 60.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()
         # A loaded localizer works through its queue after the replay ends: wait for the state
@@ -90,9 +125,12 @@ def test_record_replay_evaluate_round_trip(graph, tmp_path):
     domain, node = graph
     rig = core_config.load_rig(core_config.default_config_dir() / 'rig.yaml')
     run = bag_synthetic.synthetic_run(
-        1.0, seed=4, moment=rig.capsule.moment,
+        1.0,
+        seed=4,
+        moment=rig.capsule.moment,
         actuator=(rig.actuator.dimensions[0], rig.actuator.dimensions[1], rig.actuator.remanence),
-        noise_std=rig.array.noise_std)
+        noise_std=rig.array.noise_std,
+    )
     source = bag_synthetic.write_bag(tmp_path / 'source', bag_synthetic.messages(run))
     bag_a, bag_b = tmp_path / 'live', tmp_path / 'replayed'
     last = round(float(run.t[-1]), 6)
@@ -100,10 +138,20 @@ def test_record_replay_evaluate_round_trip(graph, tmp_path):
     _live(domain, node, bag_a, bag_b, NOT_REPLAYED, last)
 
     info_a, info_b = bag_read.bag_info(bag_a), bag_read.bag_info(bag_b)
-    for t in (topics.ARRAY_FIELD, topics.IMU, topics.ACTUATOR_POSE, topics.ARRAY_GEOMETRY,
-              topics.ARRAY_BACKGROUND, topics.RIG_MAGNETS, topics.GROUND_TRUTH):
-        assert info_a.topics[t].count == info_b.topics[t].count == \
-            bag_read.bag_info(source).topics[t].count, t
+    for t in (
+        topics.ARRAY_FIELD,
+        topics.IMU,
+        topics.ACTUATOR_POSE,
+        topics.ARRAY_GEOMETRY,
+        topics.ARRAY_BACKGROUND,
+        topics.RIG_MAGNETS,
+        topics.GROUND_TRUTH,
+    ):
+        assert (
+            info_a.topics[t].count
+            == info_b.topics[t].count
+            == bag_read.bag_info(source).topics[t].count
+        ), t
 
     # Offline relocalization with the node's own parameters.
     ev_a = eval_run.evaluate(bag_a, 'team', params_file=LOC_PARAMS)
@@ -132,4 +180,5 @@ def test_record_replay_evaluate_round_trip(graph, tmp_path):
     ev_live = eval_run.evaluate(bag_a)
     assert ev_live.metrics['estimates'] == 'bag'
     assert ev_live.metrics['truth']['position_error_mm']['mean'] == pytest.approx(
-        ev_a.metrics['truth']['position_error_mm']['mean'], abs=0.1)
+        ev_a.metrics['truth']['position_error_mm']['mean'], abs=0.1
+    )

@@ -12,7 +12,10 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         # config/ of the repository, for installs away from the checkout.
-        ('share/' + package_name + '/config', glob('../../config/*.yaml') + glob('../../config/*.csv')),
+        (
+            'share/' + package_name + '/config',
+            glob('../../config/*.yaml') + glob('../../config/*.csv'),
+        ),
         ('share/' + package_name + '/config/scenarios', glob('../../config/scenarios/*.yaml')),
     ],
     install_requires=['setuptools'],

@@ -53,9 +53,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .rotation import frame_from_axis
-from .ur5_kinematics import UR5Limits, UnreachableError, select_closest, ur5_fk, ur5_ik
 from . import validate as _validate
+from .rotation import frame_from_axis
+from .ur5_kinematics import UnreachableError, UR5Limits, select_closest, ur5_fk, ur5_ik
 from .validate import vec3 as _vec3
 
 
@@ -63,10 +63,17 @@ def _unit3(v, name):
     """A direction; this module's own threshold for a vector too short to have one."""
     return _validate.unit3(v, name, tiny=1e-9)
 
+
 __all__ = [
-    'DEFAULT_BASE_POSE_WORLD', 'DEFAULT_FLANGE_TO_MAGNET', 'DEFAULT_Q_HOME',
-    'ArmGeometry', 'UnreachableError', 'magnet_pose_from_joints',
-    'joints_for_magnet', 'in_box', 'ArmServo',
+    'DEFAULT_BASE_POSE_WORLD',
+    'DEFAULT_FLANGE_TO_MAGNET',
+    'DEFAULT_Q_HOME',
+    'ArmGeometry',
+    'UnreachableError',
+    'magnet_pose_from_joints',
+    'joints_for_magnet',
+    'in_box',
+    'ArmServo',
 ]
 
 
@@ -95,8 +102,9 @@ def _pose4(T, name):
     R = T[:3, :3]
     err = np.abs(R.T @ R - np.eye(3)).max()
     if err > 1e-6 or np.linalg.det(R) < 0.0 or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-12:
-        raise ValueError(f'{name} must be a rigid transform (|R^T R - I| = {err:.1e}, '
-                         f'last row {T[3]})')
+        raise ValueError(
+            f'{name} must be a rigid transform (|R^T R - I| = {err:.1e}, last row {T[3]})'
+        )
     # Nearest rotation (polar factor), so a pose rounded in a message or YAML
     # file is stored exactly rigid and its inverse is exact.
     U, _, Vt = np.linalg.svd(R)
@@ -120,6 +128,7 @@ class ArmGeometry:
     nested tuples; the array is ``T_world_base``). flange_to_magnet: actuator
     centre from the flange along tool z, m. limits: joint limits.
     """
+
     base_pose_world: tuple = DEFAULT_BASE_POSE_WORLD
     flange_to_magnet: float = DEFAULT_FLANGE_TO_MAGNET
     limits: UR5Limits = UR5Limits()
@@ -130,8 +139,9 @@ class ArmGeometry:
         T = _pose4(self.base_pose_world, 'base_pose_world')
         off = float(self.flange_to_magnet)
         if not math.isfinite(off) or off < 0.0:
-            raise ValueError('flange_to_magnet must be finite and >= 0, '
-                             f'got {self.flange_to_magnet!r}')
+            raise ValueError(
+                f'flange_to_magnet must be finite and >= 0, got {self.flange_to_magnet!r}'
+            )
         if not isinstance(self.limits, UR5Limits):
             raise ValueError(f'limits must be a UR5Limits, got {type(self.limits).__name__}')
         R, t = T[:3, :3], T[:3, 3]
@@ -192,8 +202,9 @@ def joints_for_magnet(p_a, m_a, q_current, geom=_DEFAULT_GEOMETRY, weights=None)
     T[:3, 3] = Tbw[:3, :3] @ p_a + Tbw[:3, 3] - geom.flange_to_magnet * m_b
     sols = ur5_ik(T, geom.limits, q6_singular=qc[5])
     if len(sols) == 0:
-        raise UnreachableError(f'actuator pose p_a={p_a.tolist()}, m_a={m_a.tolist()} '
-                               'is out of the UR5 workspace')
+        raise UnreachableError(
+            f'actuator pose p_a={p_a.tolist()}, m_a={m_a.tolist()} is out of the UR5 workspace'
+        )
     sols[:, 5] = qc[5]
     return select_closest(sols, qc, weights, geom.limits)
 
@@ -298,6 +309,6 @@ class ArmServo:
 
     def at_target(self, tol=1e-9):
         """Whether every joint is within tol (rad) of the target and at rest."""
-        return bool(np.all(np.abs(self._target - self._q) <= tol)
-                    and np.all(np.abs(self._qd) <= tol))
-
+        return bool(
+            np.all(np.abs(self._target - self._q) <= tol) and np.all(np.abs(self._qd) <= tol)
+        )

@@ -7,6 +7,7 @@ from a wrong pose, and the arm must not jump there.
 
 Pure numpy; positions in m and axes in {W}; angles in rad.
 """
+
 from __future__ import annotations
 
 import math
@@ -19,9 +20,9 @@ __all__ = ['CommandOffset', 'check_command']
 
 
 class CommandOffset(NamedTuple):
-    distance: float            # m, |p_command - p_actual|
-    angle: float               # rad, between the command axis and the actual axis, [0, pi]
-    refusal: Optional[str]     # why the command is refused; None = within the limit
+    distance: float  # m, |p_command - p_actual|
+    angle: float  # rad, between the command axis and the actual axis, [0, pi]
+    refusal: Optional[str]  # why the command is refused; None = within the limit
 
 
 def check_command(limit, p_command, m_command, p_actual, m_actual) -> CommandOffset:
@@ -34,10 +35,14 @@ def check_command(limit, p_command, m_command, p_actual, m_actual) -> CommandOff
     p_c = validate.vec3(p_command, 'p_command')
     p_a = validate.vec3(p_actual, 'p_actual')
     distance = math.sqrt(float((p_c - p_a) @ (p_c - p_a)))
-    angle = axis_angle_between(validate.unit3(m_command, 'm_command'), validate.unit3(m_actual, 'm_actual'))
+    angle = axis_angle_between(
+        validate.unit3(m_command, 'm_command'), validate.unit3(m_actual, 'm_actual')
+    )
     refusal = None
     if distance > limit.max_distance or angle > limit.max_angle:
-        refusal = (f'{distance * 1e3:.1f} mm and {math.degrees(angle):.1f} deg from the actual pose: '
-                   f'beyond the limit of {limit.max_distance * 1e3:g} mm, '
-                   f'{math.degrees(limit.max_angle):.1f} deg (rig.yaml actuator_command_limit)')
+        refusal = (
+            f'{distance * 1e3:.1f} mm and {math.degrees(angle):.1f} deg from the actual pose: '
+            f'beyond the limit of {limit.max_distance * 1e3:g} mm, '
+            f'{math.degrees(limit.max_angle):.1f} deg (rig.yaml actuator_command_limit)'
+        )
     return CommandOffset(distance, angle, refusal)

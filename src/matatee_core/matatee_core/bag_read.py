@@ -10,6 +10,7 @@ Anything wrong with the bag is a `BagError` saying what and where: a missing bag
 a truncated or unclosed file (recorder killed: run `matatee bag repair`), a topic that is not
 there, a message that does not decode.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,24 +29,25 @@ class BagError(ValueError):
 
 # ------------------------------------------------------------------ info
 
+
 @dataclass(frozen=True)
 class TopicInfo:
     name: str
     msgtype: str
     count: int
-    qos: tuple            # rosbags Qos profiles offered by the recorded publishers
+    qos: tuple  # rosbags Qos profiles offered by the recorded publishers
     latched: bool
 
 
 @dataclass(frozen=True)
 class BagInfo:
     path: Path
-    storage: str          # 'mcap' | 'sqlite3'
-    version: int          # metadata.yaml version (0 for a bare .mcap file)
-    start: float          # s since the epoch (log time of the first message)
-    end: float            # s
+    storage: str  # 'mcap' | 'sqlite3'
+    version: int  # metadata.yaml version (0 for a bare .mcap file)
+    start: float  # s since the epoch (log time of the first message)
+    end: float  # s
     message_count: int
-    topics: dict          # name -> TopicInfo
+    topics: dict  # name -> TopicInfo
     custom: dict
     ros_distro: str
     size_bytes: int
@@ -65,18 +67,35 @@ def _open_reader(path):
         raise BagError(f'{path}: no such bag (expected a bag folder with metadata.yaml)')
     if path.is_dir() and not (path / 'metadata.yaml').exists():
         mcaps = sorted(path.glob('*.mcap'))
-        hint = (f'; it holds {mcaps[0].name}: the recorder was probably killed before closing '
-                f'it. Run `matatee bag repair {path}`' if mcaps else '')
+        hint = (
+            f'; it holds {mcaps[0].name}: the recorder was probably killed before closing '
+            f'it. Run `matatee bag repair {path}`'
+            if mcaps
+            else ''
+        )
         raise BagError(f'{path}: not a rosbag2 bag: metadata.yaml is missing{hint}')
     try:
         reader = Reader(path)
         reader.open()
     except ReaderError as exc:
         text = str(exc)
-        truncated = any(s in text for s in ('end magic', 'Truncated', 'footer', 'summary',
-                                            'seems to be empty', 'Invalid MCAP'))
-        why = ('the MCAP file is truncated or was never closed (recorder killed?). '
-               f'Run `matatee bag repair {path}`' if truncated else 'cannot be opened')
+        truncated = any(
+            s in text
+            for s in (
+                'end magic',
+                'Truncated',
+                'footer',
+                'summary',
+                'seems to be empty',
+                'Invalid MCAP',
+            )
+        )
+        why = (
+            'the MCAP file is truncated or was never closed (recorder killed?). '
+            f'Run `matatee bag repair {path}`'
+            if truncated
+            else 'cannot be opened'
+        )
         raise BagError(f'{path}: {why}: {text}') from None
     except Exception as exc:  # rosbags on a damaged metadata.yaml or storage file
         raise BagError(f'{path}: cannot be opened: {type(exc).__name__}: {exc}') from None
@@ -85,14 +104,16 @@ def _open_reader(path):
 
 def _info_from_reader(path, reader) -> BagInfo:
     from rosbags.interfaces import ConnectionExtRosbag2
+
     topics = {}
     for name, ti in reader.topics.items():
         qos = []
         for c in ti.connections:
             if isinstance(c.ext, ConnectionExtRosbag2):
                 qos.extend(c.ext.offered_qos_profiles)
-        topics[name] = TopicInfo(name, ti.msgtype or '', int(ti.msgcount), tuple(qos),
-                                 bag_types.is_latched(qos))
+        topics[name] = TopicInfo(
+            name, ti.msgtype or '', int(ti.msgcount), tuple(qos), bag_types.is_latched(qos)
+        )
     path = Path(path)
     files = [path] if path.is_file() else [p for p in path.iterdir() if p.is_file()]
     storage = getattr(reader.storage, 'storages', None)
@@ -102,6 +123,7 @@ def _info_from_reader(path, reader) -> BagInfo:
     version = 0
     if path.is_dir():
         import yaml
+
         try:
             meta = yaml.safe_load((path / 'metadata.yaml').read_text())
             version = int(meta['rosbag2_bagfile_information']['version'])
@@ -109,11 +131,17 @@ def _info_from_reader(path, reader) -> BagInfo:
             version = 0
     count = int(reader.message_count)
     return BagInfo(
-        path=path, storage=kind, version=version,
+        path=path,
+        storage=kind,
+        version=version,
         start=reader.start_time * 1e-9 if count else math.nan,
         end=(reader.end_time - 1) * 1e-9 if count else math.nan,
-        message_count=count, topics=topics, custom=dict(reader.storage.metadata.custom or {}),
-        ros_distro=str(reader.ros_distro or ''), size_bytes=sum(f.stat().st_size for f in files))
+        message_count=count,
+        topics=topics,
+        custom=dict(reader.storage.metadata.custom or {}),
+        ros_distro=str(reader.ros_distro or ''),
+        size_bytes=sum(f.stat().st_size for f in files),
+    )
 
 
 def bag_info(path) -> BagInfo:
@@ -133,8 +161,11 @@ _QUAT = ('x', 'y', 'z', 'w')
 
 def _fields(msg):
     # Constants are upper case (ROS 2 field names must be lower case): not columns.
-    return tuple(k for k in getattr(msg, '__dataclass_fields__', {})
-                 if not k.startswith('__') and not k.isupper())
+    return tuple(
+        k
+        for k in getattr(msg, '__dataclass_fields__', {})
+        if not k.startswith('__') and not k.isupper()
+    )
 
 
 def _plan(msg, prefix=''):
@@ -184,12 +215,14 @@ def _stack(key, kind, col):
 
 # ------------------------------------------------------------------ reading
 
+
 @dataclass
 class TopicData:
     """One topic's messages as columns (see the module docstring for the names)."""
+
     name: str
     msgtype: str
-    log_time: np.ndarray                  # (K,) s since the epoch, receive time
+    log_time: np.ndarray  # (K,) s since the epoch, receive time
     fields: dict = field(default_factory=dict)
 
     def __len__(self):
@@ -199,8 +232,10 @@ class TopicData:
         try:
             return self.fields[key]
         except KeyError:
-            raise BagError(f'topic {self.name} [{self.msgtype}] has no field {key!r}; '
-                           f'it has {sorted(self.fields)}') from None
+            raise BagError(
+                f'topic {self.name} [{self.msgtype}] has no field {key!r}; '
+                f'it has {sorted(self.fields)}'
+            ) from None
 
     def __contains__(self, key):
         return key in self.fields
@@ -215,7 +250,7 @@ class TopicData:
 class BagData:
     path: Path
     info: BagInfo
-    topics: dict                          # name -> TopicData
+    topics: dict  # name -> TopicData
 
     def __contains__(self, topic):
         return topic in self.topics and len(self.topics[topic]) > 0
@@ -230,9 +265,12 @@ class BagData:
         """BagError naming every topic that is absent or has no messages."""
         missing = [t for t in topics if t not in self]
         if missing:
-            have = ', '.join(f'{k} ({v.count})' for k, v in sorted(self.info.topics.items())) or 'none'
-            raise BagError(f'{self.path}: missing topic(s) {", ".join(missing)} '
-                           f'(the bag has: {have})')
+            have = (
+                ', '.join(f'{k} ({v.count})' for k, v in sorted(self.info.topics.items())) or 'none'
+            )
+            raise BagError(
+                f'{self.path}: missing topic(s) {", ".join(missing)} (the bag has: {have})'
+            )
 
 
 def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> BagData:
@@ -253,10 +291,12 @@ def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> Ba
         conns = [c for c in reader.connections if c.topic in wanted]
         for c in conns:
             if not bag_types.has_type(store, c.msgtype):
-                raise BagError(f'{path}: topic {c.topic} has type {c.msgtype}, which is not '
-                               'known (not a ROS 2 Jazzy or matatee_msgs type)')
+                raise BagError(
+                    f'{path}: topic {c.topic} has type {c.msgtype}, which is not '
+                    'known (not a ROS 2 Jazzy or matatee_msgs type)'
+                )
         total = sum(c.msgcount for c in conns)
-        state = {}                       # topic -> [msgtype, plan, columns, log_times]
+        state = {}  # topic -> [msgtype, plan, columns, log_times]
         done = 0
         step = max(total // 100, 500)
         deserialize = store.deserialize_cdr
@@ -270,7 +310,8 @@ def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> Ba
                     raise BagError(
                         f'{path}: topic {conn.topic} message {k} (log time {t_ns * 1e-9:.6f} s) '
                         f'is corrupt: cannot decode it as {conn.msgtype} '
-                        f'({type(exc).__name__}: {exc})') from None
+                        f'({type(exc).__name__}: {exc})'
+                    ) from None
                 entry = state.get(conn.topic)
                 if entry is None:
                     plan = _plan(msg)
@@ -278,7 +319,9 @@ def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> Ba
                 try:
                     _collect(entry[2], entry[1], msg)
                 except AttributeError as exc:
-                    raise BagError(f'{path}: topic {conn.topic} mixes message layouts: {exc}') from None
+                    raise BagError(
+                        f'{path}: topic {conn.topic} mixes message layouts: {exc}'
+                    ) from None
                 entry[3].append(t_ns)
                 done += 1
                 if progress is not None and done % step == 0:
@@ -286,8 +329,10 @@ def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> Ba
         except BagError:
             raise
         except Exception as exc:  # the storage layer: a damaged chunk, a bad record
-            raise BagError(f'{path}: the bag is damaged after {done} messages '
-                           f'({type(exc).__name__}: {exc}). Try `matatee bag repair {path}`') from None
+            raise BagError(
+                f'{path}: the bag is damaged after {done} messages '
+                f'({type(exc).__name__}: {exc}). Try `matatee bag repair {path}`'
+            ) from None
         if progress is not None:
             progress(done, total)
     finally:
@@ -308,14 +353,17 @@ def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> Ba
 
 # ------------------------------------------------------------------ typed views
 
+
 def array_samples(td: TopicData):
     """(t (K,), field (K, N, 3) T, status (K, N) uint8) of a SensorArrayField topic."""
     f, st = td['field'], td['status']
     if isinstance(f, list) or isinstance(st, list):
         raise BagError(f'topic {td.name}: the sensor count changes between messages')
     if f.ndim != 2 or st.ndim != 2 or f.shape[1] != 3 * st.shape[1] or st.shape[1] == 0:
-        raise BagError(f'topic {td.name}: {f.shape[-1]} field values for {st.shape[-1]} sensors '
-                       '(need 3 per sensor)')
+        raise BagError(
+            f'topic {td.name}: {f.shape[-1]} field values for {st.shape[-1]} sensors '
+            '(need 3 per sensor)'
+        )
     return td.stamp, f.reshape(len(td), -1, 3).astype(float), st.astype(np.uint8)
 
 
@@ -327,14 +375,17 @@ def poses(td: TopicData, prefix='pose'):
     bad = ~np.isfinite(n) | (n < 0.5) | (n > 1.5) | ~np.isfinite(p).all(axis=1)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise BagError(f'topic {td.name}: message {k} has an invalid pose '
-                       f'(position {p[k].tolist()}, quaternion {q[k].tolist()})')
+        raise BagError(
+            f'topic {td.name}: message {k} has an invalid pose '
+            f'(position {p[k].tolist()}, quaternion {q[k].tolist()})'
+        )
     return td.stamp, p, q / n[:, None]
 
 
 def rotations(q):
     """(K, 3, 3) rotation matrices of (K, 4) quaternions [x y z w] (rotation.matrix_from_quat)."""
     from .rotation import matrix_from_quat
+
     q = np.asarray(q, dtype=float).reshape(-1, 4)
     if len(q) == 0:
         return np.zeros((0, 3, 3))

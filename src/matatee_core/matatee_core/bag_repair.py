@@ -8,6 +8,7 @@ first chunk survived is recovered with its schema text and offered QoS profiles.
 
 A bag that already opens and whose metadata agrees with its storage is left alone.
 """
+
 from __future__ import annotations
 
 import shutil
@@ -19,7 +20,14 @@ from . import bag_types
 from .bag_read import BagError
 
 MAGIC = b'\x89MCAP0\r\n'
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
+    0x01,
+    0x02,
+    0x03,
+    0x04,
+    0x05,
+    0x06,
+)
 OP_DATA_END = 0x0F
 
 _U16 = struct.Struct('<H')
@@ -36,24 +44,25 @@ class _Corrupt(Exception):
 @dataclass
 class Recovered:
     """What a scan of one MCAP file found."""
-    schemas: dict = field(default_factory=dict)      # id -> (name, encoding, text)
-    channels: dict = field(default_factory=dict)     # id -> (schema_id, topic, encoding, metadata)
-    messages: list = field(default_factory=list)     # (channel_id, log_time ns, data)
+
+    schemas: dict = field(default_factory=dict)  # id -> (name, encoding, text)
+    channels: dict = field(default_factory=dict)  # id -> (schema_id, topic, encoding, metadata)
+    messages: list = field(default_factory=list)  # (channel_id, log_time ns, data)
     chunks: int = 0
-    valid_bytes: int = 0      # file offset after the last record used
+    valid_bytes: int = 0  # file offset after the last record used
     file_bytes: int = 0
-    complete: bool = False    # reached DataEnd / Footer
+    complete: bool = False  # reached DataEnd / Footer
     stop_reason: str = ''
 
 
 @dataclass
 class RepairReport:
     path: Path
-    action: str               # 'none' (healthy) | 'recovered'
+    action: str  # 'none' (healthy) | 'recovered'
     output: Path
     messages: int = 0
     chunks: int = 0
-    topics: dict = field(default_factory=dict)       # topic -> messages
+    topics: dict = field(default_factory=dict)  # topic -> messages
     dropped_bytes: int = 0
     backup: Path | None = None
     note: str = ''
@@ -64,7 +73,7 @@ def _string(buf, pos):
     pos += 4
     if pos + n > len(buf):
         raise _Corrupt('string runs past its record')
-    return bytes(buf[pos:pos + n]).decode('utf-8'), pos + n
+    return bytes(buf[pos : pos + n]).decode('utf-8'), pos + n
 
 
 def _records(buf, pos, end):
@@ -77,7 +86,7 @@ def _records(buf, pos, end):
         start = pos + 9
         if start + length > end:
             raise _Corrupt(f'record (opcode 0x{op:02x}, {length} bytes) cut off at byte {pos}')
-        yield op, buf[start:start + length], start + length
+        yield op, buf[start : start + length], start + length
         pos = start + length
 
 
@@ -86,7 +95,7 @@ def _parse_schema(rec):
     name, p = _string(rec, 2)
     encoding, p = _string(rec, p)
     (n,) = _U32.unpack_from(rec, p)
-    data = bytes(rec[p + 4:p + 4 + n])
+    data = bytes(rec[p + 4 : p + 4 + n])
     if len(data) != n:
         raise _Corrupt(f'schema {name} data cut off')
     return sid, (name, encoding, data.decode('utf-8'))
@@ -118,6 +127,7 @@ def _decompress(data, compression, size):
         return zstd.decompress(bytes(data))
     if compression == 'lz4':
         import lz4.frame
+
         return lz4.frame.decompress(bytes(data))
     raise _Corrupt(f'unsupported chunk compression {compression!r}')
 
@@ -131,12 +141,13 @@ def _take(found, op, rec):
         found.channels[cid] = channel
     elif op == OP_MESSAGE:
         cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(rec, 0)
-        found.messages.append((cid, log_time, bytes(rec[_MSG_HEAD.size:])))
+        found.messages.append((cid, log_time, bytes(rec[_MSG_HEAD.size :])))
 
 
 def scan_mcap(path) -> Recovered:
     """Everything readable in an MCAP file, in file order, up to the first damage."""
     import zlib
+
     data = memoryview(Path(path).read_bytes())
     found = Recovered(file_bytes=len(data))
     if bytes(data[:8]) != MAGIC:
@@ -153,7 +164,7 @@ def scan_mcap(path) -> Recovered:
                     _start, _end, size, crc = _CHUNK_HEAD.unpack_from(rec, 0)
                     compression, p = _string(rec, _CHUNK_HEAD.size)
                     (n,) = _U64.unpack_from(rec, p)
-                    body = rec[p + 8:p + 8 + n]
+                    body = rec[p + 8 : p + 8 + n]
                     if len(body) != n:
                         raise _Corrupt('chunk data cut off')
                     raw = _decompress(body, compression, size)
@@ -198,11 +209,13 @@ def _bag_files(path: Path):
 
 def _healthy(path: Path) -> bool:
     from .bag_read import bag_info
+
     try:
         info = bag_info(path)
     except BagError:
         return False
     from rosbags.rosbag2.storage_mcap import McapReader
+
     try:
         for mcap in path.glob('*.mcap'):
             r = McapReader(mcap)
@@ -220,6 +233,7 @@ def _hash(msgtype, text, store):
     if bag_types.has_type(store, msgtype):
         return bag_types.type_hash(msgtype, store)
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
     fresh = get_typestore(Stores.ROS2_JAZZY)
     try:
         fresh.register(get_types_from_msg(text, msgtype))
@@ -250,8 +264,13 @@ def write_recovered(found: Recovered, out: Path, store=None):
             except Exception:
                 continue
             conns[cid] = writer.add_connection(
-                topic, msgtype, msgdef=text, rihs01=_hash(msgtype, text, store),
-                serialization_format=encoding or 'cdr', offered_qos_profiles=qos)
+                topic,
+                msgtype,
+                msgdef=text,
+                rihs01=_hash(msgtype, text, store),
+                serialization_format=encoding or 'cdr',
+                offered_qos_profiles=qos,
+            )
             counts[topic] = 0
         for cid, t, data in sorted(found.messages, key=lambda m: m[1]):
             conn = conns.get(cid)
@@ -301,7 +320,14 @@ def repair_bag(path, out=None, store=None) -> RepairReport:
         finally:
             shutil.rmtree(tmp_root, ignore_errors=True)
         out = bag_dir
-    return RepairReport(path, 'recovered', out, messages=sum(counts.values()),
-                        chunks=found.chunks, topics=counts,
-                        dropped_bytes=found.file_bytes - found.valid_bytes, backup=backup,
-                        note=found.stop_reason if not found.complete else 'storage was complete')
+    return RepairReport(
+        path,
+        'recovered',
+        out,
+        messages=sum(counts.values()),
+        chunks=found.chunks,
+        topics=counts,
+        dropped_bytes=found.file_bytes - found.valid_bytes,
+        backup=backup,
+        note=found.stop_reason if not found.complete else 'storage was complete',
+    )

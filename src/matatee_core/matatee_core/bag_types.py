@@ -10,6 +10,7 @@ type's own .msg text, then each dependency not seen before, depth first in sorte
 "\\n" + 80 "=" + "\\nMSG: pkg/Type\\n" + its text. That is what `ros2 bag record` embeds as the
 MCAP schema (encoding "ros2msg") and what Foxglove and rosbags parse.
 """
+
 from __future__ import annotations
 
 import functools
@@ -18,15 +19,40 @@ import re
 from pathlib import Path
 from typing import NamedTuple
 
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 CUSTOM_PACKAGE = 'matatee_msgs'
 
 # Primitive field types of the ROS 2 .msg IDL (rosidl_adapter), never dependencies.
-_PRIMITIVES = frozenset({
-    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
-    'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring', 'time', 'duration'})
+_PRIMITIVES = frozenset(
+    {
+        'bool',
+        'byte',
+        'char',
+        'float32',
+        'float64',
+        'int8',
+        'uint8',
+        'int16',
+        'uint16',
+        'int32',
+        'uint32',
+        'int64',
+        'uint64',
+        'string',
+        'wstring',
+        'time',
+        'duration',
+    }
+)
 # The field-type token at the start of a line ("foo_msgs/Bar[] bar", "uint8 X=1").
 _FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 _DELIMITER = '=' * 80 + '\n'
@@ -190,8 +216,10 @@ def type_hash(msgtype: str, store=None) -> str:
 
 # ------------------------------------------------------------------ QoS
 
+
 class QosFields(NamedTuple):
     """A QoS profile as plain integers (rmw enum values) and nanoseconds."""
+
     history: int
     depth: int
     reliability: int
@@ -234,19 +262,29 @@ def qos_from_profile(profile) -> Qos:
         _qos_time(_duration_ns(profile.lifespan)),
         _enum(QosLiveliness, profile.liveliness),
         _qos_time(_duration_ns(profile.liveliness_lease_duration)),
-        bool(profile.avoid_ros_namespace_conventions))
+        bool(profile.avoid_ros_namespace_conventions),
+    )
 
 
 def qos_fields(qos: Qos) -> QosFields:
     """Plain fields of a rosbags Qos, for building an rclpy QoSProfile again."""
+
     def ns(t):
         if (t.sec, t.nsec) == (9223372036, 854775807):
             return _INFINITE_NS
         return int(t.sec) * 1_000_000_000 + int(t.nsec)
-    return QosFields(int(qos.history.value), int(qos.depth), int(qos.reliability.value),
-                     int(qos.durability.value), ns(qos.deadline), ns(qos.lifespan),
-                     int(qos.liveliness.value), ns(qos.liveliness_lease_duration),
-                     bool(qos.avoid_ros_namespace_conventions))
+
+    return QosFields(
+        int(qos.history.value),
+        int(qos.depth),
+        int(qos.reliability.value),
+        int(qos.durability.value),
+        ns(qos.deadline),
+        ns(qos.lifespan),
+        int(qos.liveliness.value),
+        ns(qos.liveliness_lease_duration),
+        bool(qos.avoid_ros_namespace_conventions),
+    )
 
 
 def is_latched(qos_profiles) -> bool:

@@ -18,6 +18,7 @@ for every psi; psi only picks which of the equivalent arm poses is taken.
 Used by the UR5 driver (matatee_drivers.ur5_tcp) and the sim (sim_world), so that the sim
 converts a magnet command to a flange target exactly as the driver does.
 """
+
 from __future__ import annotations
 
 import math
@@ -25,12 +26,17 @@ import math
 import numpy as np
 
 from .rotation import frame_from_axis, rotvec_to_matrix
-from .ur5_kinematics import UR5Limits, UnreachableError, select_closest, ur5_fk, ur5_ik
+from .ur5_kinematics import UnreachableError, UR5Limits, select_closest, ur5_fk, ur5_ik
 from .validate import vec3 as _vec3
 
-__all__ = ['rigid_transform', 'axial_offset', 'magnet_pose_from_flange',
-           'magnet_pose_from_joints_calibrated', 'flange_pose_for_magnet',
-           'joints_for_magnet_calibrated']
+__all__ = [
+    'rigid_transform',
+    'axial_offset',
+    'magnet_pose_from_flange',
+    'magnet_pose_from_joints_calibrated',
+    'flange_pose_for_magnet',
+    'joints_for_magnet_calibrated',
+]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -44,7 +50,9 @@ def rigid_transform(T, name='T'):
     R = a[:3, :3]
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     if err > 1e-9 or np.linalg.det(R) <= 0.0 or np.abs(a[3] - [0.0, 0.0, 0.0, 1.0]).max() > 0.0:
-        raise ValueError(f'{name} must be a rigid transform (|R^T R - I| = {err:.1e}, last row {a[3].tolist()})')
+        raise ValueError(
+            f'{name} must be a rigid transform (|R^T R - I| = {err:.1e}, last row {a[3].tolist()})'
+        )
     return a.copy()
 
 
@@ -52,8 +60,12 @@ def axial_offset(T_FA):
     """The offset f (m) when T_FA is exactly a translation (0, 0, f >= 0) along tool z -
     actuator_arm's nominal model - else None."""
     T = np.asarray(T_FA, dtype=float)
-    if (np.array_equal(T[:3, :3], np.eye(3)) and T[0, 3] == 0.0 and T[1, 3] == 0.0
-            and T[2, 3] >= 0.0):
+    if (
+        np.array_equal(T[:3, :3], np.eye(3))
+        and T[0, 3] == 0.0
+        and T[1, 3] == 0.0
+        and T[2, 3] >= 0.0
+    ):
         return float(T[2, 3])
     return None
 
@@ -61,7 +73,11 @@ def axial_offset(T_FA):
 def magnet_pose_from_flange(T_BF, T_WB, T_FA):
     """Actuator frame in {W} for flange poses T_BF (..., 4, 4) in {B}: (p_a (..., 3),
     R_a (..., 3, 3)) of T_WB T_BF T_FA; R_a[..., :, 2] is the magnet axis m_a."""
-    T = np.asarray(T_WB, dtype=float) @ np.asarray(T_BF, dtype=float) @ np.asarray(T_FA, dtype=float)
+    T = (
+        np.asarray(T_WB, dtype=float)
+        @ np.asarray(T_BF, dtype=float)
+        @ np.asarray(T_FA, dtype=float)
+    )
     return T[..., :3, 3].copy(), T[..., :3, :3].copy()
 
 
@@ -97,8 +113,9 @@ def _flange_pose(p_b, m_b, R0, psi, TFA):
     return T
 
 
-def joints_for_magnet_calibrated(p_a, m_a, q_current, T_WB, T_FA, limits=None, weights=None,
-                                 max_iter=30, tol=1e-12):
+def joints_for_magnet_calibrated(
+    p_a, m_a, q_current, T_WB, T_FA, limits=None, weights=None, max_iter=30, tol=1e-12
+):
     """Joints (6,) putting the magnet centre at p_a (3,) and its axis along m_a (3,) in {W}
     through T_WB T_BF(q) T_FA, with joint 6 kept at q_current[5] (the driver's rule,
     actuator_arm.joints_for_magnet, for any T_FA; module docstring).
@@ -132,14 +149,15 @@ def joints_for_magnet_calibrated(p_a, m_a, q_current, T_WB, T_FA, limits=None, w
     def solve(psi):
         sols = ur5_ik(_flange_pose(p_b, m_b, R0, psi, TFA), limits, q6_singular=qc[5])
         if len(sols) == 0:
-            raise UnreachableError(f'actuator pose p_a={p.tolist()}, m_a={m.tolist()} '
-                                   'is out of the UR5 workspace')
+            raise UnreachableError(
+                f'actuator pose p_a={p.tolist()}, m_a={m.tolist()} is out of the UR5 workspace'
+            )
         s = sols.copy()
         s[:, 5] = qc[5]
-        q = select_closest(s, qc, weights, limits)        # the branch: by joints 1-5
+        q = select_closest(s, qc, weights, limits)  # the branch: by joints 1-5
         d = np.abs(np.angle(np.exp(1j * (sols[:, :5] - q[:5])))).max(axis=1)
         q6 = float(sols[int(np.argmin(d)), 5])
-        q6 += _TWO_PI * round((qc[5] - q6) / _TWO_PI)     # the 2 pi equivalent nearest q6_current
+        q6 += _TWO_PI * round((qc[5] - q6) / _TWO_PI)  # the 2 pi equivalent nearest q6_current
         if q6 > hi:
             q6 -= _TWO_PI
         if q6 < lo:
@@ -152,7 +170,7 @@ def joints_for_magnet_calibrated(p_a, m_a, q_current, T_WB, T_FA, limits=None, w
     best = (abs(f0), q)
     if abs(f0) <= tol:
         return q
-    psi1 = psi0 - f0                                       # slope 1: exact for an axial magnet
+    psi1 = psi0 - f0  # slope 1: exact for an axial magnet
     for _ in range(max_iter):
         q, f1 = solve(psi1)
         if abs(f1) < best[0]:
@@ -161,6 +179,6 @@ def joints_for_magnet_calibrated(p_a, m_a, q_current, T_WB, T_FA, limits=None, w
             break
         slope = (f1 - f0) / (psi1 - psi0) if psi1 != psi0 else 1.0
         if not math.isfinite(slope) or abs(slope) < 0.1:
-            slope = 1.0                                    # a branch jump: fall back to slope 1
+            slope = 1.0  # a branch jump: fall back to slope 1
         psi0, f0, psi1 = psi1, f1, psi1 - f1 / slope
     return best[1]

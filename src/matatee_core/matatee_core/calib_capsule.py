@@ -21,6 +21,7 @@ b_dip is linear in the moment vector m: db/dm = mu0 / (4 pi r^3)
 cuboid's higher multipoles near the magnet; pairs closer than min_distance
 are left out (the error falls as (size / r)^2).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -34,8 +35,17 @@ from .field_dipole import dipole_field_many
 from .magnets import MU0
 from .rotation import matrix_to_rpy, rpy_to_matrix
 
-__all__ = ['CAPSULE_NAMES', 'CAPSULE_PRIOR', 'CapsuleData', 'CapsuleFit', 'capsule_axis',
-           'capsule_model', 'capsule_data_from_series', 'fit_capsule', 'format_capsule_report']
+__all__ = [
+    'CAPSULE_NAMES',
+    'CAPSULE_PRIOR',
+    'CapsuleData',
+    'CapsuleFit',
+    'capsule_axis',
+    'capsule_model',
+    'capsule_data_from_series',
+    'fit_capsule',
+    'format_capsule_report',
+]
 
 CAPSULE_NAMES = ('capsule.moment', 'capsule.axis_tilt_x', 'capsule.axis_tilt_y')
 #: A-priori tolerances: |m_c| 2 % (N52 Br 1.43-1.48 T), axis 1 deg.
@@ -57,6 +67,7 @@ class CapsuleData:
     """sensors (N, 3) m; positions (K, 3) m and rotations (K, 3, 3) of the
     probe frame in {W}; field (K, N, 3) T corrected readings (background
     included); mask (K, N) usable pairs; sigma (K, N) T per axis."""
+
     sensors: np.ndarray
     positions: np.ndarray
     rotations: np.ndarray
@@ -75,15 +86,29 @@ class CapsuleData:
         if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
             raise ValueError(f'CapsuleData.sensors must be finite (N, 3), got {s.shape}')
         K, N = p.shape[0] if p.ndim == 2 else -1, s.shape[0]
-        if p.shape != (K, 3) or R.shape != (K, 3, 3) or not (np.isfinite(p).all() and np.isfinite(R).all()):
-            raise ValueError(f'CapsuleData.positions (K, 3) and rotations (K, 3, 3) must be finite, '
-                             f'got {p.shape} and {R.shape}')
+        if (
+            p.shape != (K, 3)
+            or R.shape != (K, 3, 3)
+            or not (np.isfinite(p).all() and np.isfinite(R).all())
+        ):
+            raise ValueError(
+                f'CapsuleData.positions (K, 3) and rotations (K, 3, 3) must be finite, '
+                f'got {p.shape} and {R.shape}'
+            )
         if f.shape != (K, N, 3) or m.shape != (K, N) or sg.shape != (K, N):
-            raise ValueError(f'CapsuleData.field must be {(K, N, 3)}, mask and sigma {(K, N)}; got '
-                             f'{f.shape}, {m.shape}, {sg.shape}')
+            raise ValueError(
+                f'CapsuleData.field must be {(K, N, 3)}, mask and sigma {(K, N)}; got '
+                f'{f.shape}, {m.shape}, {sg.shape}'
+            )
         m = m & np.isfinite(f).all(axis=2) & np.isfinite(sg) & (sg > 0)
-        for name, a in (('sensors', s), ('positions', p), ('rotations', R), ('field', f),
-                        ('mask', m), ('sigma', sg)):
+        for name, a in (
+            ('sensors', s),
+            ('positions', p),
+            ('rotations', R),
+            ('field', f),
+            ('mask', m),
+            ('sigma', sg),
+        ):
             a = a.copy()
             a.setflags(write=False)
             object.__setattr__(self, name, a)
@@ -99,6 +124,7 @@ class CapsuleFit:
     their 1-sigma, status per CAPSULE_NAMES ('fitted' | 'held' |
     'not_determined'), rank of the Jacobian, residual RMS per sensor
     before (start values) and after (T), noise (N,) T, chi2, dof."""
+
     moment: float | None
     moment_std: float | None
     axis_tilt: tuple
@@ -139,7 +165,11 @@ def _interp_rows(t_src, values, t):
     """Linear interpolation of rows of values (M, ...) at times t (clamped)."""
     t_src = np.asarray(t_src, float)
     v = np.asarray(values, float)
-    idx = np.clip(np.searchsorted(t_src, t) - 1, 0, len(t_src) - 2) if len(t_src) > 1 else np.zeros(len(t), int)
+    idx = (
+        np.clip(np.searchsorted(t_src, t) - 1, 0, len(t_src) - 2)
+        if len(t_src) > 1
+        else np.zeros(len(t), int)
+    )
     if len(t_src) == 1:
         return np.repeat(v[:1], len(t), axis=0)
     t0, t1 = t_src[idx], t_src[idx + 1]
@@ -148,10 +178,27 @@ def _interp_rows(t_src, values, t):
     return v[idx] * (1 - w) + v[idx + 1] * w
 
 
-def capsule_data_from_series(t_array, field, status, t_pose, p_c, R_c, sensors, *, noise_std,
-                             t_imu=None, roll=None, pitch=None, frame='imu', calibration=None,
-                             actuator_field=None, sample_interval=0.1, min_distance=0.10, max_pose_gap=0.05,
-                             source=''):
+def capsule_data_from_series(
+    t_array,
+    field,
+    status,
+    t_pose,
+    p_c,
+    R_c,
+    sensors,
+    *,
+    noise_std,
+    t_imu=None,
+    roll=None,
+    pitch=None,
+    frame='imu',
+    calibration=None,
+    actuator_field=None,
+    sample_interval=0.1,
+    min_distance=0.10,
+    max_pose_gap=0.05,
+    source='',
+):
     """CapsuleData from recorded series: array samples (t_array (S,), field
     (S, N, 3), status (S, N)), known probe poses (t_pose (M,), p_c (M, 3),
     R_c (M, 3, 3); e.g. /sim/ground_truth), optionally the IMU's roll and
@@ -180,7 +227,9 @@ def capsule_data_from_series(t_array, field, status, t_pose, p_c, R_c, sensors, 
             last = tk
     sel = np.asarray(sel, dtype=int)
     near = np.abs(tp[np.clip(np.searchsorted(tp, ta[sel]), 0, tp.size - 1)] - ta[sel])
-    near = np.minimum(near, np.abs(tp[np.clip(np.searchsorted(tp, ta[sel]) - 1, 0, tp.size - 1)] - ta[sel]))
+    near = np.minimum(
+        near, np.abs(tp[np.clip(np.searchsorted(tp, ta[sel]) - 1, 0, tp.size - 1)] - ta[sel])
+    )
     sel = sel[(near <= max_pose_gap) & (ta[sel] >= tp[0]) & (ta[sel] <= tp[-1])]
     if sel.size == 0:
         raise CalibrationError(f'{source or "data"}: no array sample lies within the known poses')
@@ -189,7 +238,9 @@ def capsule_data_from_series(t_array, field, status, t_pose, p_c, R_c, sensors, 
     Rk = np.asarray(R_c, float)[np.clip(np.searchsorted(tp, t), 0, tp.size - 1)]
     if frame == 'imu':
         if t_imu is None or roll is None or pitch is None or len(t_imu) == 0:
-            raise CalibrationError(f'{source or "data"}: frame "imu" needs IMU samples (roll, pitch)')
+            raise CalibrationError(
+                f'{source or "data"}: frame "imu" needs IMU samples (roll, pitch)'
+            )
         ti = np.asarray(t_imu, float)
         rp = _interp_rows(ti, np.column_stack([roll, pitch]), t)
         yaw = np.array([matrix_to_rpy(R)[2] for R in Rk])
@@ -212,7 +263,7 @@ def _residual_jac(data, x, free, start, want_jac):
     m, tilt = th[0], th[1:3]
     a, da = capsule_axis(tilt)
     R = data.rotations
-    mv = np.einsum('kij,j->ki', R, a)                       # unit moment directions (K, 3)
+    mv = np.einsum('kij,j->ki', R, a)  # unit moment directions (K, 3)
     r = data.sensors[None, :, :] - data.positions[:, None, :]
     r2 = np.einsum('kni,kni->kn', r, r)
     r2 = np.where(data.mask, r2, 1.0)
@@ -226,7 +277,7 @@ def _residual_jac(data, x, free, start, want_jac):
     rr = (B - np.where(data.mask[..., None], data.field, 0.0)) * w[..., None]
 
     def center(v):
-        w2 = w ** 2
+        w2 = w**2
         den = np.maximum(w2.sum(axis=0), 1e-300)
         mean = np.einsum('kn,kn...->n...', w, v) / den.reshape((-1,) + (1,) * (v.ndim - 2))
         return v - w.reshape(w.shape + (1,) * (v.ndim - 2)) * mean[None]
@@ -243,8 +294,17 @@ def _residual_jac(data, x, free, start, want_jac):
     return res, J, B
 
 
-def fit_capsule(data, moment0, tilt0=(0.0, 0.0), fit=('moment', 'axis_tilt'), *,
-                undetermined_std=0.5, null_rtol=1e-10, min_poses=20, max_nfev=100):
+def fit_capsule(
+    data,
+    moment0,
+    tilt0=(0.0, 0.0),
+    fit=('moment', 'axis_tilt'),
+    *,
+    undetermined_std=0.5,
+    null_rtol=1e-10,
+    min_poses=20,
+    max_nfev=100,
+):
     """Fit |m_c| and the axis tilt (module docstring). data: CapsuleData;
     moment0 (A m^2), tilt0 (2,) rad: start values (nominal); fit: any of
     'moment', 'axis_tilt'. A parameter the data cannot determine (in a null
@@ -268,8 +328,9 @@ def fit_capsule(data, moment0, tilt0=(0.0, 0.0), fit=('moment', 'axis_tilt'), *,
     src = data.source or 'capsule data'
     n_used = int(data.mask.any(axis=1).sum())
     if n_used < min_poses:
-        raise CalibrationError(f'{src}: only {n_used} probe poses with usable readings, '
-                               f'need at least {min_poses}')
+        raise CalibrationError(
+            f'{src}: only {n_used} probe poses with usable readings, need at least {min_poses}'
+        )
     start = np.r_[m0, t0]
     scale = np.array([CAPSULE_PRIOR[0] * m0, CAPSULE_PRIOR[1], CAPSULE_PRIOR[2]])
     nd = set()
@@ -290,10 +351,17 @@ def fit_capsule(data, moment0, tilt0=(0.0, 0.0), fit=('moment', 'axis_tilt'), *,
     nfev, success, message = 0, True, 'nothing to fit'
     x = start[free]
     if free:
-        sol = least_squares(lambda v: _residual_jac(data, v, free, start, False)[0], x,
-                            jac=lambda v: _residual_jac(data, v, free, start, True)[1],
-                            method='lm', x_scale=scale[free], xtol=1e-14, ftol=1e-14, gtol=1e-14,
-                            max_nfev=max_nfev * (len(free) + 1))
+        sol = least_squares(
+            lambda v: _residual_jac(data, v, free, start, False)[0],
+            x,
+            jac=lambda v: _residual_jac(data, v, free, start, True)[1],
+            method='lm',
+            x_scale=scale[free],
+            xtol=1e-14,
+            ftol=1e-14,
+            gtol=1e-14,
+            max_nfev=max_nfev * (len(free) + 1),
+        )
         x, nfev, success, message = sol.x, int(sol.nfev), bool(sol.success), str(sol.message)
     th = start.copy()
     th[free] = x
@@ -306,7 +374,7 @@ def fit_capsule(data, moment0, tilt0=(0.0, 0.0), fit=('moment', 'axis_tilt'), *,
     if free:
         U, sv, Vt = np.linalg.svd(J * scale[free], full_matrices=False)
         rank = int((sv > null_rtol * max(sv[0], 1e-300)).sum())
-        C = (Vt.T / sv ** 2) @ Vt
+        C = (Vt.T / sv**2) @ Vt
         for k, j in enumerate(free):
             stds[j] = float(math.sqrt(C[k, k]) * scale[j] * factor)
     status = {}
@@ -321,15 +389,36 @@ def fit_capsule(data, moment0, tilt0=(0.0, 0.0), fit=('moment', 'axis_tilt'), *,
         else:
             status[name] = 'held'
             vals.append(float(start[j]))
-    noise = np.array([math.sqrt(float(np.mean(data.sigma[data.mask[:, i], i] ** 2)))
-                      if data.mask[:, i].any() else np.nan for i in range(data.sensors.shape[0])])
+    noise = np.array(
+        [
+            math.sqrt(float(np.mean(data.sigma[data.mask[:, i], i] ** 2)))
+            if data.mask[:, i].any()
+            else np.nan
+            for i in range(data.sensors.shape[0])
+        ]
+    )
     return CapsuleFit(
-        moment=vals[0], moment_std=stds[0], axis_tilt=(vals[1], vals[2]),
-        axis_tilt_std=(stds[1], stds[2]), status=status, start=(m0, float(t0[0]), float(t0[1])),
-        rank=rank, n_free=len(free), singular_values=sv,
-        residual_before=_rms(data, start), residual_after=_rms(data, th), noise=noise, chi2=chi2,
-        dof=dof, n_poses=data.n_poses, nfev=nfev, success=success, message=message,
-        not_determined=tuple(CAPSULE_NAMES[j] for j in sorted(nd)), source=data.source)
+        moment=vals[0],
+        moment_std=stds[0],
+        axis_tilt=(vals[1], vals[2]),
+        axis_tilt_std=(stds[1], stds[2]),
+        status=status,
+        start=(m0, float(t0[0]), float(t0[1])),
+        rank=rank,
+        n_free=len(free),
+        singular_values=sv,
+        residual_before=_rms(data, start),
+        residual_after=_rms(data, th),
+        noise=noise,
+        chi2=chi2,
+        dof=dof,
+        n_poses=data.n_poses,
+        nfev=nfev,
+        success=success,
+        message=message,
+        not_determined=tuple(CAPSULE_NAMES[j] for j in sorted(nd)),
+        source=data.source,
+    )
 
 
 def _rms(data, th):
@@ -344,20 +433,38 @@ def _rms(data, th):
 
 
 def format_capsule_report(fit: CapsuleFit):
-    L = [f'capsule calibration: {fit.source or "(data)"}: {fit.n_poses} poses, Jacobian rank '
-         f'{fit.rank} of {fit.n_free}, chi2/dof = {fit.chi2 / max(fit.dof, 1):.3g} ({fit.message})']
-    rows = [('capsule.moment [A m^2]', fit.start[0], fit.moment, fit.moment_std, 1.0),
-            ('capsule.axis_tilt_x [deg]', fit.start[1], fit.axis_tilt[0], fit.axis_tilt_std[0], 180 / math.pi),
-            ('capsule.axis_tilt_y [deg]', fit.start[2], fit.axis_tilt[1], fit.axis_tilt_std[1], 180 / math.pi)]
+    L = [
+        f'capsule calibration: {fit.source or "(data)"}: {fit.n_poses} poses, Jacobian rank '
+        f'{fit.rank} of {fit.n_free}, chi2/dof = {fit.chi2 / max(fit.dof, 1):.3g} ({fit.message})'
+    ]
+    rows = [
+        ('capsule.moment [A m^2]', fit.start[0], fit.moment, fit.moment_std, 1.0),
+        (
+            'capsule.axis_tilt_x [deg]',
+            fit.start[1],
+            fit.axis_tilt[0],
+            fit.axis_tilt_std[0],
+            180 / math.pi,
+        ),
+        (
+            'capsule.axis_tilt_y [deg]',
+            fit.start[2],
+            fit.axis_tilt[1],
+            fit.axis_tilt_std[1],
+            180 / math.pi,
+        ),
+    ]
     for (label, s, v, e, k), name in zip(rows, CAPSULE_NAMES):
         val = 'NOT DETERMINED' if v is None else f'{v * k:.6g}'
         sd = '' if e is None else f'{e * k:.3g}'
         L.append(f'{label:26s} {s * k:12.6g} {val:>14s} {sd:>10s}  {fit.status[name]}')
     ok = np.isfinite(fit.residual_after)
     if ok.any():
-        L.append(f'residual RMS over sensors: before {math.sqrt(np.mean(fit.residual_before[ok] ** 2)) * 1e6:.3f} uT, '
-                 f'after {math.sqrt(np.mean(fit.residual_after[ok] ** 2)) * 1e6:.3f} uT, '
-                 f'noise {math.sqrt(np.mean(fit.noise[ok] ** 2)) * 1e6:.3f} uT')
+        L.append(
+            f'residual RMS over sensors: before {math.sqrt(np.mean(fit.residual_before[ok] ** 2)) * 1e6:.3f} uT, '
+            f'after {math.sqrt(np.mean(fit.residual_after[ok] ** 2)) * 1e6:.3f} uT, '
+            f'noise {math.sqrt(np.mean(fit.noise[ok] ** 2)) * 1e6:.3f} uT'
+        )
     if fit.not_determined:
         L.append('NOT DETERMINED: ' + ', '.join(fit.not_determined))
     return '\n'.join(L)

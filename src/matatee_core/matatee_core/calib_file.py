@@ -28,6 +28,7 @@ Units SI; angles in rad; frames: {W} array, flange = UR5 tool0, {C} probe.
 Every value is validated: a wrong key, type, shape or a NaN is a
 ConfigError naming the file and the key.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -43,11 +44,28 @@ from .calib_model import CalibParams, flange_to_magnet_matrix
 from .config import ConfigError, read_yaml
 from .rotation import matrix_to_rpy, rot_x, rot_y, rpy_to_matrix
 
-__all__ = ['SCHEMA_VERSION', 'CALIBRATION_TOPIC', 'calibration_path', 'localization_terms', 'Calibration', 'nominal_calibration',
-           'calibration_from_dict', 'load_calibration', 'parse_calibration_text',
-           'resolve_calibration', 'calibration_text', 'save_calibration', 'to_calib_params',
-           'with_params', 'with_capsule', 'actuator_moment', 'capsule_axis_in_probe',
-           'array_calibration', 'from_sweep_fit', 'from_capsule_fit']
+__all__ = [
+    'SCHEMA_VERSION',
+    'CALIBRATION_TOPIC',
+    'calibration_path',
+    'localization_terms',
+    'Calibration',
+    'nominal_calibration',
+    'calibration_from_dict',
+    'load_calibration',
+    'parse_calibration_text',
+    'resolve_calibration',
+    'calibration_text',
+    'save_calibration',
+    'to_calib_params',
+    'with_params',
+    'with_capsule',
+    'actuator_moment',
+    'capsule_axis_in_probe',
+    'array_calibration',
+    'from_sweep_fit',
+    'from_capsule_fit',
+]
 
 SCHEMA_VERSION = 1
 #: Where the recorder finds the calibration in force (std_msgs/String, latched, YAML text).
@@ -71,6 +89,7 @@ class Calibration:
     std / determined: {parameter key: value}, keys as in the file
     ('actuator.remanence', 'base.xyz', 'sensors.gain', ...).
     """
+
     schema_version: int
     date: str
     source_bag: str
@@ -114,23 +133,44 @@ class Calibration:
         self._need('sensors')
         b = np.asarray(field, dtype=float)
         if b.shape[-2:] != self.sensor_offset.shape:
-            raise ValueError(f'field must have shape (..., {self.sensor_offset.shape[0]}, 3), '
-                             f'got {b.shape}')
+            raise ValueError(
+                f'field must have shape (..., {self.sensor_offset.shape[0]}, 3), got {b.shape}'
+            )
         Ginv = np.linalg.inv(self.sensor_gain)
         return np.einsum('nij,...nj->...ni', Ginv, b - self.sensor_offset)
 
     def _need(self, section):
         if section in self.nominal:
-            raise ValueError(f'{self.source or "calibration"}: section {section!r} is "nominal": '
-                             'resolve it with the rig first (resolve_calibration / load_calibration(path, rig))')
+            raise ValueError(
+                f'{self.source or "calibration"}: section {section!r} is "nominal": '
+                'resolve it with the rig first (resolve_calibration / load_calibration(path, rig))'
+            )
 
 
 # ------------------------------------------------------------------ construction
 def nominal_calibration(rig=None, date=None):
     """The identity calibration (every section nominal), resolved with rig
     (config.RigConfig) when given."""
-    cal = Calibration(SCHEMA_VERSION, date or _now(), '', None, None, None, None, None, None, None,
-                      None, None, None, {}, {}, frozenset(_SECTIONS), {}, '<nominal>')
+    cal = Calibration(
+        SCHEMA_VERSION,
+        date or _now(),
+        '',
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        None,
+        {},
+        {},
+        frozenset(_SECTIONS),
+        {},
+        '<nominal>',
+    )
     return resolve_calibration(cal, rig) if rig is not None else cal
 
 
@@ -144,16 +184,20 @@ def resolve_calibration(cal, rig):
     identity with the rig's ids; capsule moment from rig.capsule."""
     n = rig.array.count
     if cal.sensor_ids is not None and 'sensors' not in cal.nominal and len(cal.sensor_ids) != n:
-        raise ConfigError(f'{cal.source}: sensors: {len(cal.sensor_ids)} entries, the rig has {n} sensors')
+        raise ConfigError(
+            f'{cal.source}: sensors: {len(cal.sensor_ids)} entries, the rig has {n} sensors'
+        )
     if not cal.nominal:
         return cal
     kw = {}
     std = dict(cal.std)
     det = dict(cal.determined)
     if 'actuator' in cal.nominal:
-        kw.update(actuator_remanence=float(rig.actuator.remanence),
-                  actuator_axis_tilt=_ro(np.zeros(2)),
-                  actuator_magnet_offset=_ro(np.array([0.0, 0.0, float(rig.flange_to_magnet)])))
+        kw.update(
+            actuator_remanence=float(rig.actuator.remanence),
+            actuator_axis_tilt=_ro(np.zeros(2)),
+            actuator_magnet_offset=_ro(np.array([0.0, 0.0, float(rig.flange_to_magnet)])),
+        )
         for k in ('actuator.remanence', 'actuator.axis_tilt', 'actuator.magnet_offset'):
             std[k], det[k] = None, False
     if 'base' in cal.nominal:
@@ -161,8 +205,11 @@ def resolve_calibration(cal, rig):
         for k in ('base.xyz', 'base.rpy'):
             std[k], det[k] = None, False
     if 'sensors' in cal.nominal:
-        kw.update(sensor_ids=tuple(rig.array.sensor_ids), sensor_gain=_ro(np.tile(np.eye(3), (n, 1, 1))),
-                  sensor_offset=_ro(np.zeros((n, 3))))
+        kw.update(
+            sensor_ids=tuple(rig.array.sensor_ids),
+            sensor_gain=_ro(np.tile(np.eye(3), (n, 1, 1))),
+            sensor_offset=_ro(np.zeros((n, 3))),
+        )
         for k in ('sensors.gain', 'sensors.offset'):
             std[k], det[k] = None, False
     if 'capsule' in cal.nominal:
@@ -183,27 +230,47 @@ def to_calib_params(cal):
     forward model)."""
     for s in ('actuator', 'base', 'sensors'):
         cal._need(s)
-    return CalibParams(cal.actuator_remanence, cal.actuator_axis_tilt, cal.actuator_magnet_offset,
-                       cal.base_xyz, rpy_to_matrix(*cal.base_rpy), cal.sensor_gain,
-                       cal.sensor_offset)
+    return CalibParams(
+        cal.actuator_remanence,
+        cal.actuator_axis_tilt,
+        cal.actuator_magnet_offset,
+        cal.base_xyz,
+        rpy_to_matrix(*cal.base_rpy),
+        cal.sensor_gain,
+        cal.sensor_offset,
+    )
 
 
-def with_params(cal, params, *, std=None, determined=None, source_bag=None, date=None, fit=None,
-                sections=('actuator', 'base', 'sensors')):
+def with_params(
+    cal,
+    params,
+    *,
+    std=None,
+    determined=None,
+    source_bag=None,
+    date=None,
+    fit=None,
+    sections=('actuator', 'base', 'sensors'),
+):
     """cal with the actuator / base / sensor values of params (CalibParams),
     their std and determined flags ({key: value}; keys as in the file), a
     new date and source bag."""
     kw = {}
     if 'actuator' in sections:
-        kw.update(actuator_remanence=float(params.remanence), actuator_axis_tilt=_ro(params.axis_tilt),
-                  actuator_magnet_offset=_ro(params.magnet_offset))
+        kw.update(
+            actuator_remanence=float(params.remanence),
+            actuator_axis_tilt=_ro(params.axis_tilt),
+            actuator_magnet_offset=_ro(params.magnet_offset),
+        )
     if 'base' in sections:
-        kw.update(base_xyz=_ro(params.base_position),
-                  base_rpy=_ro(matrix_to_rpy(params.base_rotation)))
+        kw.update(
+            base_xyz=_ro(params.base_position), base_rpy=_ro(matrix_to_rpy(params.base_rotation))
+        )
     if 'sensors' in sections:
         if cal.sensor_ids is not None and len(cal.sensor_ids) != params.n_sensors:
-            raise ValueError(f'params have {params.n_sensors} sensors, the calibration '
-                             f'{len(cal.sensor_ids)}')
+            raise ValueError(
+                f'params have {params.n_sensors} sensors, the calibration {len(cal.sensor_ids)}'
+            )
         kw.update(sensor_gain=_ro(params.sensor_gain), sensor_offset=_ro(params.sensor_offset))
         if cal.sensor_ids is None:
             kw['sensor_ids'] = tuple(f's{i}' for i in range(params.n_sensors))
@@ -212,13 +279,20 @@ def with_params(cal, params, *, std=None, determined=None, source_bag=None, date
     d = dict(cal.determined)
     d.update(determined or {})
     return dataclasses.replace(
-        cal, nominal=cal.nominal - set(sections), std=s, determined=d,
+        cal,
+        nominal=cal.nominal - set(sections),
+        std=s,
+        determined=d,
         source_bag=cal.source_bag if source_bag is None else str(source_bag),
-        date=date or _now(), fit=dict(fit) if fit is not None else cal.fit, **kw)
+        date=date or _now(),
+        fit=dict(fit) if fit is not None else cal.fit,
+        **kw,
+    )
 
 
-def with_capsule(cal, moment, axis_tilt, *, std=None, determined=None, source_bag=None, date=None,
-                 fit=None):
+def with_capsule(
+    cal, moment, axis_tilt, *, std=None, determined=None, source_bag=None, date=None, fit=None
+):
     """cal with the capsule moment (A m^2) and axis tilt (2,) rad."""
     s = dict(cal.std)
     s.update(std or {})
@@ -228,15 +302,22 @@ def with_capsule(cal, moment, axis_tilt, *, std=None, determined=None, source_ba
     if fit:
         f['capsule'] = dict(fit)
     return dataclasses.replace(
-        cal, capsule_moment=float(moment), capsule_axis_tilt=_ro(axis_tilt),
-        nominal=cal.nominal - {'capsule'}, std=s, determined=d,
+        cal,
+        capsule_moment=float(moment),
+        capsule_axis_tilt=_ro(axis_tilt),
+        nominal=cal.nominal - {'capsule'},
+        std=s,
+        determined=d,
         source_bag=cal.source_bag if source_bag is None else str(source_bag),
-        date=date or _now(), fit=f)
+        date=date or _now(),
+        fit=f,
+    )
 
 
 def actuator_moment(cal, volume):
     """|m_a| = Br V / mu0 (A m^2) of the calibrated actuator (volume m^3)."""
     from .magnets import moment_from_remanence
+
     cal._need('actuator')
     return moment_from_remanence(abs(cal.actuator_remanence), volume)
 
@@ -258,11 +339,13 @@ def from_sweep_fit(cal, fit, source_bag='', date=None):
         return (np.array([np.nan if v is None else v for v in st]), tuple(det))
 
     std, det = {}, {}
-    groups = {'actuator.remanence': ['actuator.remanence'],
-              'actuator.axis_tilt': ['actuator.axis_tilt_x', 'actuator.axis_tilt_y'],
-              'actuator.magnet_offset': ['actuator.offset_x', 'actuator.offset_y', 'actuator.offset_z'],
-              'base.xyz': ['base.x', 'base.y', 'base.z'],
-              'base.rpy': ['base.rot_x', 'base.rot_y', 'base.rot_z']}
+    groups = {
+        'actuator.remanence': ['actuator.remanence'],
+        'actuator.axis_tilt': ['actuator.axis_tilt_x', 'actuator.axis_tilt_y'],
+        'actuator.magnet_offset': ['actuator.offset_x', 'actuator.offset_y', 'actuator.offset_z'],
+        'base.xyz': ['base.x', 'base.y', 'base.z'],
+        'base.rpy': ['base.rot_x', 'base.rot_y', 'base.rot_z'],
+    }
     sections = []
     for key, names in groups.items():
         if any(e[n].status != 'held' for n in names):
@@ -270,7 +353,7 @@ def from_sweep_fit(cal, fit, source_bag='', date=None):
             sec = key.split('.')[0]
             if sec not in sections:
                 sections.append(sec)
-    if 'actuator' in sections:            # the section is written whole
+    if 'actuator' in sections:  # the section is written whole
         for key in ('actuator.remanence', 'actuator.axis_tilt', 'actuator.magnet_offset'):
             if key not in std:
                 std[key], det[key] = pick(groups[key], key, False)
@@ -287,15 +370,28 @@ def from_sweep_fit(cal, fit, source_bag='', date=None):
     ok = np.isfinite(fit.residual_after)
     summary = dict(cal.fit)
     summary['sweep'] = {
-        'source': fit.source, 'poses': fit.n_poses,
+        'source': fit.source,
+        'poses': fit.n_poses,
         'jacobian_rank': f'{fit.rank_requested} of {fit.n_requested}',
-        'not_determined': list(fit.not_determined), 'gauge': fit.gauge,
+        'not_determined': list(fit.not_determined),
+        'gauge': fit.gauge,
         'chi2_per_dof': round(fit.chi2 / max(fit.dof, 1), 4),
-        'residual_rms_uT': {'before': round(float(np.sqrt(np.mean(fit.residual_before[ok] ** 2))) * 1e6, 4),
-                            'after': round(float(np.sqrt(np.mean(fit.residual_after[ok] ** 2))) * 1e6, 4),
-                            'noise': round(float(np.sqrt(np.mean(fit.noise[ok] ** 2))) * 1e6, 4)}}
-    return with_params(cal, fit.params, std=std, determined=det, source_bag=source_bag, date=date,
-                       fit=summary, sections=tuple(sections))
+        'residual_rms_uT': {
+            'before': round(float(np.sqrt(np.mean(fit.residual_before[ok] ** 2))) * 1e6, 4),
+            'after': round(float(np.sqrt(np.mean(fit.residual_after[ok] ** 2))) * 1e6, 4),
+            'noise': round(float(np.sqrt(np.mean(fit.noise[ok] ** 2))) * 1e6, 4),
+        },
+    }
+    return with_params(
+        cal,
+        fit.params,
+        std=std,
+        determined=det,
+        source_bag=source_bag,
+        date=date,
+        fit=summary,
+        sections=tuple(sections),
+    )
 
 
 def from_capsule_fit(cal, fit, source_bag='', date=None):
@@ -303,17 +399,35 @@ def from_capsule_fit(cal, fit, source_bag='', date=None):
     m, t = fit.values()
     st = fit.status
     ok = np.isfinite(fit.residual_after)
-    summary = {'source': fit.source, 'poses': fit.n_poses, 'jacobian_rank': f'{fit.rank} of {fit.n_free}',
-               'not_determined': list(fit.not_determined),
-               'residual_rms_uT': {'before': round(float(np.sqrt(np.mean(fit.residual_before[ok] ** 2))) * 1e6, 4),
-                                   'after': round(float(np.sqrt(np.mean(fit.residual_after[ok] ** 2))) * 1e6, 4)}}
+    summary = {
+        'source': fit.source,
+        'poses': fit.n_poses,
+        'jacobian_rank': f'{fit.rank} of {fit.n_free}',
+        'not_determined': list(fit.not_determined),
+        'residual_rms_uT': {
+            'before': round(float(np.sqrt(np.mean(fit.residual_before[ok] ** 2))) * 1e6, 4),
+            'after': round(float(np.sqrt(np.mean(fit.residual_after[ok] ** 2))) * 1e6, 4),
+        },
+    }
     return with_capsule(
-        cal, m, t, std={'capsule.moment': fit.moment_std,
-                        'capsule.axis_tilt': None if None in fit.axis_tilt_std else np.array(fit.axis_tilt_std)},
-        determined={'capsule.moment': st['capsule.moment'] == 'fitted',
-                    'capsule.axis_tilt': (st['capsule.axis_tilt_x'] == 'fitted',
-                                          st['capsule.axis_tilt_y'] == 'fitted')},
-        source_bag=source_bag, date=date, fit=summary)
+        cal,
+        m,
+        t,
+        std={
+            'capsule.moment': fit.moment_std,
+            'capsule.axis_tilt': None if None in fit.axis_tilt_std else np.array(fit.axis_tilt_std),
+        },
+        determined={
+            'capsule.moment': st['capsule.moment'] == 'fitted',
+            'capsule.axis_tilt': (
+                st['capsule.axis_tilt_x'] == 'fitted',
+                st['capsule.axis_tilt_y'] == 'fitted',
+            ),
+        },
+        source_bag=source_bag,
+        date=date,
+        fit=summary,
+    )
 
 
 def array_calibration(cal):
@@ -321,12 +435,17 @@ def array_calibration(cal):
     LocalizationPipeline(calibration=...) takes (a current background
     replaces the offsets at use time)."""
     from .loc_calibration import ArrayCalibration
+
     cal._need('sensors')
     n = len(cal.sensor_ids)
     # A sensor whose gain was not determined keeps G = I and stays usable.
-    return ArrayCalibration(gain=np.array(cal.sensor_gain), offset=np.array(cal.sensor_offset),
-                            residual_rms=np.full(n, np.nan), samples=np.zeros(n, np.int64),
-                            valid=np.ones(n, bool))
+    return ArrayCalibration(
+        gain=np.array(cal.sensor_gain),
+        offset=np.array(cal.sensor_offset),
+        residual_rms=np.full(n, np.nan),
+        samples=np.zeros(n, np.int64),
+        valid=np.ones(n, bool),
+    )
 
 
 def capsule_axis_in_probe(cal):
@@ -350,8 +469,11 @@ class _P:
         allowed = set(required) | set(optional)
         for k in v:
             if k not in allowed:
-                self.fail(f'{key}.{k}' if key else str(k),
-                          f'unknown key (allowed: {sorted(allowed)})', v[k])
+                self.fail(
+                    f'{key}.{k}' if key else str(k),
+                    f'unknown key (allowed: {sorted(allowed)})',
+                    v[k],
+                )
         for k in required:
             if k not in v:
                 self.fail(f'{key}.{k}' if key else k, 'missing required key', None)
@@ -375,10 +497,18 @@ class _P:
         except ValueError:
             a = np.empty(0)
         if a.shape != shape:
-            self.fail(key, f'expected {"a number" if shape == () else "an array of shape " + str(shape)}'
-                      + (' or null' if allow_null else ''), v)
-        flat = [math.nan if (x is None and allow_null) else
-                self.num(f'{key}[{i}]' if shape else key, x, positive) for i, x in enumerate(a.ravel())]
+            self.fail(
+                key,
+                f'expected {"a number" if shape == () else "an array of shape " + str(shape)}'
+                + (' or null' if allow_null else ''),
+                v,
+            )
+        flat = [
+            math.nan
+            if (x is None and allow_null)
+            else self.num(f'{key}[{i}]' if shape else key, x, positive)
+            for i, x in enumerate(a.ravel())
+        ]
         return _ro(np.array(flat, dtype=float).reshape(shape))
 
     def param(self, key, v, shape, positive=False, nonneg_std=True):
@@ -390,13 +520,20 @@ class _P:
             self.fail(f'{key}.std', 'must be >= 0', v.get('std'))
         det = v.get('determined', True)
         if isinstance(det, list):
-            if len(det) != (int(np.prod(shape)) if shape else 1) or not all(isinstance(x, bool) for x in det):
-                self.fail(f'{key}.determined', 'expected true/false or a list of them, one per value', det)
+            if len(det) != (int(np.prod(shape)) if shape else 1) or not all(
+                isinstance(x, bool) for x in det
+            ):
+                self.fail(
+                    f'{key}.determined', 'expected true/false or a list of them, one per value', det
+                )
             det = tuple(det)
         elif not isinstance(det, bool):
             self.fail(f'{key}.determined', 'expected true or false', det)
-        return (float(val) if shape == () else val), (None if std is None else
-                                                       (float(std) if shape == () else std)), det
+        return (
+            (float(val) if shape == () else val),
+            (None if std is None else (float(std) if shape == () else std)),
+            det,
+        )
 
 
 def calibration_from_dict(data, source='<dict>'):
@@ -425,9 +562,20 @@ def calibration_from_dict(data, source='<dict>'):
     fit = data.get('fit') or {}
     if not isinstance(fit, dict):
         P.fail('fit', 'expected a mapping', fit)
-    kw = dict.fromkeys(('actuator_remanence', 'actuator_axis_tilt', 'actuator_magnet_offset',
-                        'base_xyz', 'base_rpy', 'sensor_ids', 'sensor_gain', 'sensor_offset',
-                        'capsule_moment', 'capsule_axis_tilt'))
+    kw = dict.fromkeys(
+        (
+            'actuator_remanence',
+            'actuator_axis_tilt',
+            'actuator_magnet_offset',
+            'base_xyz',
+            'base_rpy',
+            'sensor_ids',
+            'sensor_gain',
+            'sensor_offset',
+            'capsule_moment',
+            'capsule_axis_tilt',
+        )
+    )
     std, det, nominal = {}, {}, set()
 
     def put(key, triple):
@@ -442,16 +590,28 @@ def calibration_from_dict(data, source='<dict>'):
             continue
         if sec == 'actuator':
             P.table(sec, v, ['remanence', 'axis_tilt', 'magnet_offset'])
-            kw['actuator_remanence'] = put('actuator.remanence', P.param('actuator.remanence', v['remanence'], ()))
-            kw['actuator_axis_tilt'] = put('actuator.axis_tilt', P.param('actuator.axis_tilt', v['axis_tilt'], (2,)))
-            kw['actuator_magnet_offset'] = put('actuator.magnet_offset',
-                                               P.param('actuator.magnet_offset', v['magnet_offset'], (3,)))
+            kw['actuator_remanence'] = put(
+                'actuator.remanence', P.param('actuator.remanence', v['remanence'], ())
+            )
+            kw['actuator_axis_tilt'] = put(
+                'actuator.axis_tilt', P.param('actuator.axis_tilt', v['axis_tilt'], (2,))
+            )
+            kw['actuator_magnet_offset'] = put(
+                'actuator.magnet_offset',
+                P.param('actuator.magnet_offset', v['magnet_offset'], (3,)),
+            )
             if abs(kw['actuator_remanence']) > 2.0:
-                P.fail('actuator.remanence.value', 'not a permanent magnet remanence (|Br| <= 2 T)',
-                       kw['actuator_remanence'])
+                P.fail(
+                    'actuator.remanence.value',
+                    'not a permanent magnet remanence (|Br| <= 2 T)',
+                    kw['actuator_remanence'],
+                )
             if np.any(np.abs(kw['actuator_axis_tilt']) > 0.5):
-                P.fail('actuator.axis_tilt.value', 'a misalignment above 0.5 rad is not a calibration',
-                       v['axis_tilt']['value'])
+                P.fail(
+                    'actuator.axis_tilt.value',
+                    'a misalignment above 0.5 rad is not a calibration',
+                    v['axis_tilt']['value'],
+                )
         elif sec == 'base':
             P.table(sec, v, ['xyz', 'rpy'])
             kw['base_xyz'] = put('base.xyz', P.param('base.xyz', v['xyz'], (3,)))
@@ -460,9 +620,12 @@ def calibration_from_dict(data, source='<dict>'):
             P.table(sec, v, ['entries'])
             ents = v['entries']
             if not isinstance(ents, list) or not ents:
-                P.fail('sensors.entries', 'expected a non-empty list (one entry per sensor, '
-                       '/array/field order)', ents)
-            ids, G, O, Gs, Os, dets = [], [], [], [], [], []
+                P.fail(
+                    'sensors.entries',
+                    'expected a non-empty list (one entry per sensor, /array/field order)',
+                    ents,
+                )
+            ids, gains, offsets, Gs, Os, dets = [], [], [], [], [], []
             for i, e in enumerate(ents):
                 k = f'sensors.entries[{i}]'
                 P.table(k, e, ['id', 'gain', 'offset'], ['gain_std', 'offset_std', 'determined'])
@@ -473,8 +636,8 @@ def calibration_from_dict(data, source='<dict>'):
                 c = np.linalg.cond(g)
                 if not math.isfinite(c) or c > 1e3:
                     P.fail(f'{k}.gain', f'singular or ill-conditioned (cond {c:.3g})', e['gain'])
-                G.append(g)
-                O.append(P.arr(f'{k}.offset', e['offset'], (3,)))
+                gains.append(g)
+                offsets.append(P.arr(f'{k}.offset', e['offset'], (3,)))
                 Gs.append(P.arr(f'{k}.gain_std', e.get('gain_std'), (3, 3), allow_null=True))
                 Os.append(P.arr(f'{k}.offset_std', e.get('offset_std'), (3,), allow_null=True))
                 d = e.get('determined', True)
@@ -485,8 +648,8 @@ def calibration_from_dict(data, source='<dict>'):
                 dup = sorted({x for x in ids if ids.count(x) > 1})
                 P.fail('sensors.entries', f'duplicate sensor ids {dup}', ids)
             kw['sensor_ids'] = tuple(ids)
-            kw['sensor_gain'] = _ro(np.array(G))
-            kw['sensor_offset'] = _ro(np.array(O))
+            kw['sensor_gain'] = _ro(np.array(gains))
+            kw['sensor_offset'] = _ro(np.array(offsets))
             nan33, nan3 = np.full((3, 3), np.nan), np.full(3, np.nan)
             std['sensors.gain'] = _ro(np.array([nan33 if s is None else s for s in Gs]))
             std['sensors.offset'] = _ro(np.array([nan3 if s is None else s for s in Os]))
@@ -494,13 +657,29 @@ def calibration_from_dict(data, source='<dict>'):
             det['sensors.offset'] = tuple(dets)
         else:
             P.table(sec, v, ['moment', 'axis_tilt'])
-            kw['capsule_moment'] = put('capsule.moment', P.param('capsule.moment', v['moment'], (), positive=True))
-            kw['capsule_axis_tilt'] = put('capsule.axis_tilt', P.param('capsule.axis_tilt', v['axis_tilt'], (2,)))
+            kw['capsule_moment'] = put(
+                'capsule.moment', P.param('capsule.moment', v['moment'], (), positive=True)
+            )
+            kw['capsule_axis_tilt'] = put(
+                'capsule.axis_tilt', P.param('capsule.axis_tilt', v['axis_tilt'], (2,))
+            )
             if np.any(np.abs(kw['capsule_axis_tilt']) > 0.5):
-                P.fail('capsule.axis_tilt.value', 'a misalignment above 0.5 rad is not a calibration',
-                       v['axis_tilt']['value'])
-    return Calibration(ver, date, bag, std=std, determined=det, nominal=frozenset(nominal), fit=fit,
-                       source=str(source), **kw)
+                P.fail(
+                    'capsule.axis_tilt.value',
+                    'a misalignment above 0.5 rad is not a calibration',
+                    v['axis_tilt']['value'],
+                )
+    return Calibration(
+        ver,
+        date,
+        bag,
+        std=std,
+        determined=det,
+        nominal=frozenset(nominal),
+        fit=fit,
+        source=str(source),
+        **kw,
+    )
 
 
 def parse_calibration_text(text, source='<text>', rig=None):
@@ -550,13 +729,17 @@ def calibration_text(cal, header=True):
     """The YAML text of a calibration (sections left "nominal" stay so)."""
     L = []
     if header:
-        L += ['# MA-TEE rig calibration (schema: matatee_core/calib_file.py, procedure: docs/calibration.md).',
-              '# Read by the localization node, the controller, the UR5 driver and the sim; recorded into',
-              f'# every bag on {CALIBRATION_TOPIC}. SI units, angles in rad. Each parameter: value, 1-sigma',
-              '# std (null = unknown), determined (false = nominal value kept, or only a combination known).']
-    L += [f'schema_version: {cal.schema_version}',
-          f'date: {json.dumps(cal.date)}        # when it was made (ISO 8601)',
-          f'source_bag: {json.dumps(cal.source_bag)}   # bag it was fitted from ("" = none)']
+        L += [
+            '# MA-TEE rig calibration (schema: matatee_core/calib_file.py, procedure: docs/calibration.md).',
+            '# Read by the localization node, the controller, the UR5 driver and the sim; recorded into',
+            f'# every bag on {CALIBRATION_TOPIC}. SI units, angles in rad. Each parameter: value, 1-sigma',
+            '# std (null = unknown), determined (false = nominal value kept, or only a combination known).',
+        ]
+    L += [
+        f'schema_version: {cal.schema_version}',
+        f'date: {json.dumps(cal.date)}        # when it was made (ISO 8601)',
+        f'source_bag: {json.dumps(cal.source_bag)}   # bag it was fitted from ("" = none)',
+    ]
     sd, dt = cal.std, cal.determined
 
     def g(k, default=True):
@@ -567,28 +750,44 @@ def calibration_text(cal, header=True):
         L.append(f'  {name}: {_param(value, *g(key))}')
 
     if 'actuator' in cal.nominal:
-        L.append('actuator: nominal    # rig.yaml Br, axis = tool z, centre flange_to_magnet along tool z')
+        L.append(
+            'actuator: nominal    # rig.yaml Br, axis = tool z, centre flange_to_magnet along tool z'
+        )
     else:
         L.append('actuator:             # N45 cylinder on the UR5 flange')
         par('remanence', cal.actuator_remanence, 'actuator.remanence', 'T, Br (|m_a| = Br V / mu0)')
-        par('axis_tilt', cal.actuator_axis_tilt, 'actuator.axis_tilt',
-            'rad (tx, ty): magnet axis = Ry(ty) Rx(tx) tool z')
-        par('magnet_offset', cal.actuator_magnet_offset, 'actuator.magnet_offset',
-            'm, magnet centre in the flange (tool0) frame')
+        par(
+            'axis_tilt',
+            cal.actuator_axis_tilt,
+            'actuator.axis_tilt',
+            'rad (tx, ty): magnet axis = Ry(ty) Rx(tx) tool z',
+        )
+        par(
+            'magnet_offset',
+            cal.actuator_magnet_offset,
+            'actuator.magnet_offset',
+            'm, magnet centre in the flange (tool0) frame',
+        )
     if 'base' in cal.nominal:
         L.append('base: nominal        # rig.yaml arm_base')
     else:
         L.append('base:                 # UR5 base frame in {W}')
         par('xyz', cal.base_xyz, 'base.xyz', 'm, base origin in {W}')
-        par('rpy', cal.base_rpy, 'base.rpy',
-            'rad, R = Rz(yaw) Ry(pitch) Rx(roll); std: of the rotation about {W} x, y, z')
+        par(
+            'rpy',
+            cal.base_rpy,
+            'base.rpy',
+            'rad, R = Rz(yaw) Ry(pitch) Rx(roll); std: of the rotation about {W} x, y, z',
+        )
     if 'sensors' in cal.nominal:
         L.append('sensors: nominal     # identity: G = I, o = 0 for every sensor')
     else:
-        L += ['sensors:              # reading b = gain @ B + offset on /array/field',
-              '  # consumers apply gain^-1 (b - offset); /array/field order; offset in T (includes',
-              '  # gain x the background during the sweep: a current background replaces it)',
-              '  entries:']
+        L += [
+            'sensors:              # reading b = gain @ B + offset on /array/field',
+            '  # consumers apply gain^-1 (b - offset); /array/field order; offset in T (includes',
+            '  # gain x the background during the sweep: a current background replaces it)',
+            '  entries:',
+        ]
         gs = sd.get('sensors.gain')
         os_ = sd.get('sensors.offset')
         dets = dt.get('sensors.gain', (True,) * len(cal.sensor_ids))
@@ -606,14 +805,20 @@ def calibration_text(cal, header=True):
     else:
         L.append('capsule:              # N52 cuboid in the probe tip')
         par('moment', cal.capsule_moment, 'capsule.moment', 'A m^2, |m_c|')
-        par('axis_tilt', cal.capsule_axis_tilt, 'capsule.axis_tilt',
-            'rad (tx, ty): magnet axis in {C} (IMU frame) = Ry(ty) Rx(tx) z')
+        par(
+            'axis_tilt',
+            cal.capsule_axis_tilt,
+            'capsule.axis_tilt',
+            'rad (tx, ty): magnet axis in {C} (IMU frame) = Ry(ty) Rx(tx) z',
+        )
     if cal.fit:
-        L.append('fit:                  # summary of the fit(s) that made this file (informational)')
+        L.append(
+            'fit:                  # summary of the fit(s) that made this file (informational)'
+        )
         body = yaml.safe_dump(_plain(cal.fit), default_flow_style=None, sort_keys=False, width=100)
         L += ['  ' + ln for ln in body.rstrip().splitlines()]
     text = '\n'.join(L) + '\n'
-    calibration_from_dict(yaml.safe_load(text), '<generated>')    # never write what cannot be read
+    calibration_from_dict(yaml.safe_load(text), '<generated>')  # never write what cannot be read
     return text
 
 
@@ -645,6 +850,7 @@ def save_calibration(cal, path):
 def calibration_path(path):
     """A calibration file named by a parameter: as given, else under the config directory."""
     from .config import default_config_dir
+
     p = Path(path)
     return p if p.is_absolute() or p.is_file() else default_config_dir() / path
 

@@ -39,6 +39,7 @@ sensors' factory sensitivity: the mean diagonal gain is 1 and Br is
 determined in those units (status 'gauge'); with gauge=None Br is reported
 not determined.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -47,14 +48,31 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from .calib_model import (GLOBAL_NAMES, GLOBAL_UNITS, CalibParams, apply_sensor_model,
-                          flange_poses_from_magnet_poses, global_vector, sweep_true_field,
-                          sweep_true_field_and_jacobian, with_global)
+from .calib_model import (
+    GLOBAL_NAMES,
+    GLOBAL_UNITS,
+    CalibParams,
+    apply_sensor_model,
+    flange_poses_from_magnet_poses,
+    global_vector,
+    sweep_true_field,
+    sweep_true_field_and_jacobian,
+    with_global,
+)
 
 __all__ = [
-    'CalibrationError', 'SweepData', 'ParameterEstimate', 'SweepFit', 'PRIOR_SCALE',
-    'FIT_GROUPS', 'parse_fit', 'sweep_from_series', 'find_dwells', 'fit_sweep',
-    'sweep_residuals', 'format_sweep_report',
+    'CalibrationError',
+    'SweepData',
+    'ParameterEstimate',
+    'SweepFit',
+    'PRIOR_SCALE',
+    'FIT_GROUPS',
+    'parse_fit',
+    'sweep_from_series',
+    'find_dwells',
+    'fit_sweep',
+    'sweep_residuals',
+    'format_sweep_report',
 ]
 
 
@@ -66,14 +84,21 @@ class CalibrationError(ValueError):
 #: identifiability test measures uncertainties in these units. Remanence is
 #: relative (x Br), the others absolute.
 PRIOR_SCALE = {
-    'actuator.remanence': 0.02, 'actuator.axis_tilt_x': math.radians(1.0),
-    'actuator.axis_tilt_y': math.radians(1.0), 'actuator.offset_x': 0.002,
-    'actuator.offset_y': 0.002, 'actuator.offset_z': 0.002, 'base.x': 0.003, 'base.y': 0.003,
-    'base.z': 0.003, 'base.rot_x': math.radians(0.5), 'base.rot_y': math.radians(0.5),
+    'actuator.remanence': 0.02,
+    'actuator.axis_tilt_x': math.radians(1.0),
+    'actuator.axis_tilt_y': math.radians(1.0),
+    'actuator.offset_x': 0.002,
+    'actuator.offset_y': 0.002,
+    'actuator.offset_z': 0.002,
+    'base.x': 0.003,
+    'base.y': 0.003,
+    'base.z': 0.003,
+    'base.rot_x': math.radians(0.5),
+    'base.rot_y': math.radians(0.5),
     'base.rot_z': math.radians(0.5),
 }
-GAIN_SCALE = 0.02         # per gain-matrix entry
-OFFSET_SCALE = 1e-6       # T per offset component
+GAIN_SCALE = 0.02  # per gain-matrix entry
+OFFSET_SCALE = 1e-6  # T per offset component
 
 FIT_GROUPS = {
     'actuator': GLOBAL_NAMES[0:6],
@@ -96,8 +121,10 @@ def parse_fit(fit):
         elif it in GLOBAL_NAMES:
             names.append(it)
         else:
-            raise ValueError(f'fit: unknown group or parameter {it!r}; groups: '
-                             f'{sorted(FIT_GROUPS)}, parameters: {list(GLOBAL_NAMES)}')
+            raise ValueError(
+                f'fit: unknown group or parameter {it!r}; groups: '
+                f'{sorted(FIT_GROUPS)}, parameters: {list(GLOBAL_NAMES)}'
+            )
     if not names:
         raise ValueError(f'fit: nothing to fit in {fit!r}')
     idx = sorted({GLOBAL_NAMES.index(n) for n in names if n != 'sensors'})
@@ -115,6 +142,7 @@ class SweepData:
     sigma (K, N) T: standard error of each mean, per axis.
     radius, length (m): the actuator cylinder. source: where it came from.
     """
+
     sensors: np.ndarray
     flange_poses: np.ndarray
     field: np.ndarray
@@ -130,7 +158,9 @@ class SweepData:
             raise ValueError(f'SweepData.sensors must be finite (N, 3), got shape {s.shape}')
         T = np.asarray(self.flange_poses, float)
         if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.isfinite(T).all():
-            raise ValueError(f'SweepData.flange_poses must be finite (K, 4, 4), got shape {T.shape}')
+            raise ValueError(
+                f'SweepData.flange_poses must be finite (K, 4, 4), got shape {T.shape}'
+            )
         K, N = T.shape[0], s.shape[0]
         f = np.asarray(self.field, float)
         m = np.asarray(self.mask, bool)
@@ -138,15 +168,21 @@ class SweepData:
         if f.shape != (K, N, 3):
             raise ValueError(f'SweepData.field must have shape {(K, N, 3)}, got {f.shape}')
         if m.shape != (K, N) or sg.shape != (K, N):
-            raise ValueError(f'SweepData.mask and sigma must have shape {(K, N)}, '
-                             f'got {m.shape} and {sg.shape}')
+            raise ValueError(
+                f'SweepData.mask and sigma must have shape {(K, N)}, got {m.shape} and {sg.shape}'
+            )
         m = m & np.isfinite(f).all(axis=2) & np.isfinite(sg) & (sg > 0)
         for name in ('radius', 'length'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f'SweepData.{name} must be a positive number, got {v!r}')
-        for name, a in (('sensors', s), ('flange_poses', T), ('field', f), ('mask', m),
-                        ('sigma', sg)):
+        for name, a in (
+            ('sensors', s),
+            ('flange_poses', T),
+            ('field', f),
+            ('mask', m),
+            ('sigma', sg),
+        ):
             a = a.copy()
             a.setflags(write=False)
             object.__setattr__(self, name, a)
@@ -184,9 +220,25 @@ def find_dwells(t, p, R, *, pos_tol=2e-5, ang_tol=1e-4, min_duration=0.5):
     return out
 
 
-def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_transform,
-                      flange_to_magnet_tf, radius, length, *, noise_std, settle=0.2,
-                      min_duration=0.5, min_samples=5, source=''):
+def sweep_from_series(
+    t_array,
+    field,
+    status,
+    t_pose,
+    p_a,
+    R_a,
+    sensors,
+    base_transform,
+    flange_to_magnet_tf,
+    radius,
+    length,
+    *,
+    noise_std,
+    settle=0.2,
+    min_duration=0.5,
+    min_samples=5,
+    source='',
+):
     """SweepData from recorded series: array samples (t_array (S,), field
     (S, N, 3) T, status (S, N), 0 = OK) and reported actuator poses (t_pose
     (M,), p_a (M, 3), R_a (M, 3, 3)), computed by the driver with
@@ -205,8 +257,10 @@ def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_tr
     st = np.asarray(status)
     S = ta.shape[0]
     if F.ndim != 3 or F.shape[0] != S or F.shape[2] != 3 or st.shape != F.shape[:2]:
-        raise ValueError(f'field must be (S, N, 3) and status (S, N) for S = {S} samples, '
-                         f'got {F.shape} and {st.shape}')
+        raise ValueError(
+            f'field must be (S, N, 3) and status (S, N) for S = {S} samples, '
+            f'got {F.shape} and {st.shape}'
+        )
     if not (math.isfinite(noise_std) and noise_std > 0):
         raise ValueError(f'noise_std must be positive, got {noise_std!r}')
     dwells = find_dwells(t_pose, p_a, R_a, min_duration=min_duration + settle)
@@ -221,7 +275,9 @@ def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_tr
         n = ok.sum(axis=0)
         fz = np.where(ok[..., None], f, 0.0)
         mean = fz.sum(axis=0) / np.maximum(n, 1)[:, None]
-        var = (np.where(ok[..., None], f - mean, 0.0) ** 2).sum(axis=0) / np.maximum(n - 1, 1)[:, None]
+        var = (np.where(ok[..., None], f - mean, 0.0) ** 2).sum(axis=0) / np.maximum(n - 1, 1)[
+            :, None
+        ]
         sd = np.sqrt(var.mean(axis=1))
         good = n >= min_samples
         means.append(np.where(good[:, None], mean, np.nan))
@@ -232,13 +288,24 @@ def sweep_from_series(t_array, field, status, t_pose, p_a, R_a, sensors, base_tr
         t_mid = 0.5 * (t0 + settle + t1)
         poses.append(min(max(int(np.argmin(np.abs(tp - t_mid))), k), len(tp) - 1))
     if not poses:
-        raise CalibrationError(f'{source or "data"}: no stationary actuator poses of at least '
-                               f'{min_duration + settle:.2f} s with array samples')
+        raise CalibrationError(
+            f'{source or "data"}: no stationary actuator poses of at least '
+            f'{min_duration + settle:.2f} s with array samples'
+        )
     k = np.asarray(poses)
-    T = flange_poses_from_magnet_poses(np.asarray(p_a, float)[k], np.asarray(R_a, float)[k],
-                                       base_transform, flange_to_magnet_tf)
-    return SweepData(np.asarray(sensors, float), T, np.array(means), np.array(masks),
-                     np.array(sigmas), float(radius), float(length), source)
+    T = flange_poses_from_magnet_poses(
+        np.asarray(p_a, float)[k], np.asarray(R_a, float)[k], base_transform, flange_to_magnet_tf
+    )
+    return SweepData(
+        np.asarray(sensors, float),
+        T,
+        np.array(means),
+        np.array(masks),
+        np.array(sigmas),
+        float(radius),
+        float(length),
+        source,
+    )
 
 
 # ------------------------------------------------------------------ result
@@ -249,6 +316,7 @@ class ParameterEstimate:
     (fixed by the array-scale gauge), 'held' (not asked for), or
     'not_determined'. std in the parameter's unit (None unless fitted or
     gauge)."""
+
     name: str
     unit: str
     start: float
@@ -280,6 +348,7 @@ class SweepFit:
     not_determined: names. null_directions: [{name: weight}] among the
     globals at the start (after the gauge). gauge: '' or a description.
     """
+
     params: CalibParams
     estimates: dict
     gain_std: np.ndarray
@@ -317,10 +386,14 @@ class _Problem:
         self.R_ref = R_ref
         self.theta0 = global_vector(start, R_ref)
         self.free = list(free_global)
-        self.free_gain = np.asarray(free_gain, bool)         # (N,)
-        self.used = data.mask.sum(axis=0) > 0                # sensors with any data
-        self.scale_g = np.array([PRIOR_SCALE[n] * (abs(self.theta0[0]) if i == 0 else 1.0)
-                                 for i, n in enumerate(GLOBAL_NAMES)])
+        self.free_gain = np.asarray(free_gain, bool)  # (N,)
+        self.used = data.mask.sum(axis=0) > 0  # sensors with any data
+        self.scale_g = np.array(
+            [
+                PRIOR_SCALE[n] * (abs(self.theta0[0]) if i == 0 else 1.0)
+                for i, n in enumerate(GLOBAL_NAMES)
+            ]
+        )
 
     def theta(self, x):
         th = self.theta0.copy()
@@ -347,7 +420,7 @@ class _Problem:
         Q, Rq = np.linalg.qr(Xw)
         rhs = (y - fixed) * w[:, None]
         c = np.linalg.lstsq(Rq, Q.T @ rhs, rcond=None)[0]
-        r = rhs - Q @ (Q.T @ rhs)          # whitened data-minus-model residual
+        r = rhs - Q @ (Q.T @ rhs)  # whitened data-minus-model residual
         if self.free_gain[i]:
             G, o = c[:3].T, c[3]
         else:
@@ -372,14 +445,16 @@ class _Problem:
         return G, o, np.concatenate(res) if res else np.zeros(0), parts
 
     def fun(self, x):
-        B = sweep_true_field(self.d.sensors, self.d.flange_poses, self.params(x),
-                             self.d.radius, self.d.length)
+        B = sweep_true_field(
+            self.d.sensors, self.d.flange_poses, self.params(x), self.d.radius, self.d.length
+        )
         return self.solve_linear(B)[2]
 
     def jac(self, x):
         p = self.params(x)
-        B, J = sweep_true_field_and_jacobian(self.d.sensors, self.d.flange_poses, p,
-                                             self.d.radius, self.d.length, self.R_ref)
+        B, J = sweep_true_field_and_jacobian(
+            self.d.sensors, self.d.flange_poses, p, self.d.radius, self.d.length, self.R_ref
+        )
         G, _, _, parts = self.solve_linear(B)
         blocks = []
         for i, part in enumerate(parts):
@@ -401,8 +476,9 @@ class _Problem:
         terms per axis. Also the whitened residual r and the solved G, o."""
         d = self.d
         p = self.params(x)
-        B, J = sweep_true_field_and_jacobian(d.sensors, d.flange_poses, p, d.radius, d.length,
-                                             self.R_ref)
+        B, J = sweep_true_field_and_jacobian(
+            d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref
+        )
         G, o, r, _ = self.solve_linear(B)
         nf = len(self.free)
         sg = self.scale_g[self.free]
@@ -414,7 +490,9 @@ class _Problem:
             rows = d.mask[:, i]
             w = 1.0 / d.sigma[rows, i]
             Bi = B[rows, i, :]
-            Jg = np.einsum('ab,kbj->kaj', G[i], J[rows, i][..., self.free]) * (w[:, None, None] * sg)
+            Jg = np.einsum('ab,kbj->kaj', G[i], J[rows, i][..., self.free]) * (
+                w[:, None, None] * sg
+            )
             if self.free_gain[i]:
                 Xs = np.column_stack([Bi * GAIN_SCALE, np.full(Bi.shape[0], OFFSET_SCALE)])
             else:
@@ -428,17 +506,17 @@ class _Problem:
 
 @dataclasses.dataclass
 class _Analysis:
-    ref: float                 # largest eigenvalue of A (scale of the problem)
-    S: np.ndarray              # Schur complement: information of the globals alone
-    lam: np.ndarray            # eigenvalues of S
+    ref: float  # largest eigenvalue of A (scale of the problem)
+    S: np.ndarray  # Schur complement: information of the globals alone
+    lam: np.ndarray  # eigenvalues of S
     V: np.ndarray
-    null: np.ndarray           # bool per eigenvalue of S
-    Sinv: np.ndarray           # covariance of the globals (scaled; on the non-null space)
-    std_g: np.ndarray          # scaled marginal std of the globals (inf: in a null direction)
-    part_g: np.ndarray         # null-space participation of each global
-    Dinv: dict                 # sensor i -> (m, m) inverse of D (non-null part)
-    std_s: dict                # sensor i -> (3, m) scaled marginal std
-    singular: list             # sensors whose D is singular
+    null: np.ndarray  # bool per eigenvalue of S
+    Sinv: np.ndarray  # covariance of the globals (scaled; on the non-null space)
+    std_g: np.ndarray  # scaled marginal std of the globals (inf: in a null direction)
+    part_g: np.ndarray  # null-space participation of each global
+    Dinv: dict  # sensor i -> (m, m) inverse of D (non-null part)
+    std_s: dict  # sensor i -> (3, m) scaled marginal std
+    singular: list  # sensors whose D is singular
     rank: int
 
 
@@ -478,7 +556,7 @@ def _analyse(A, blocks, null_rtol):
         Di = Dinv[i]
         sd = np.empty((3, D.shape[0]))
         for a in range(3):
-            X = Di @ C[:, a].T                       # (m, nf)
+            X = Di @ C[:, a].T  # (m, nf)
             cov = Di + X @ Sinv @ X.T
             sd[a] = np.sqrt(np.maximum(np.diag(cov), 0.0))
         if i in singular:
@@ -511,8 +589,17 @@ def sweep_residuals(data, params):
 
 
 # ------------------------------------------------------------------ the fit
-def fit_sweep(data, start, fit=('actuator', 'base', 'sensors'), *, gauge='array_scale',
-              undetermined_std=0.5, null_rtol=1e-10, min_poses=8, max_nfev=50):
+def fit_sweep(
+    data,
+    start,
+    fit=('actuator', 'base', 'sensors'),
+    *,
+    gauge='array_scale',
+    undetermined_std=0.5,
+    null_rtol=1e-10,
+    min_poses=8,
+    max_nfev=50,
+):
     """Calibrate from a sweep. data: SweepData; start: CalibParams (the
     nominal calibration, or the one in force); fit: groups / names (see
     parse_fit). Offsets are always fitted (they carry the background).
@@ -538,16 +625,18 @@ def fit_sweep(data, start, fit=('actuator', 'base', 'sensors'), *, gauge='array_
     free_global, fit_gains = parse_fit(fit)
     src = data.source or 'sweep'
     if data.n_poses < min_poses:
-        raise CalibrationError(f'{src}: only {data.n_poses} stationary actuator poses, '
-                               f'need at least {min_poses}')
+        raise CalibrationError(
+            f'{src}: only {data.n_poses} stationary actuator poses, need at least {min_poses}'
+        )
     used = data.mask.sum(axis=0)
     if not (used > 0).any():
-        raise CalibrationError(f'{src}: no sensor has a usable reading in any pose '
-                               '(all saturated or invalid)')
+        raise CalibrationError(
+            f'{src}: no sensor has a usable reading in any pose (all saturated or invalid)'
+        )
     R_ref = start.base_rotation
     N = data.n_sensors
-    held = set()            # global indices held at the start value
-    nd = set()              # global indices not (individually) determined
+    held = set()  # global indices held at the start value
+    nd = set()  # global indices not (individually) determined
     gain_free = np.full(N, bool(fit_gains)) & (used > 0)
     gain_nd = np.zeros(N, bool)
     gauge_on = False
@@ -563,24 +652,28 @@ def fit_sweep(data, start, fit=('actuator', 'base', 'sensors'), *, gauge='array_
             rank0 = an.rank
             n0 = len(prob.free) + sum(3 * D.shape[0] for _, D, _ in blocks)
         sing = [i for i in an.singular if gain_free[i]]
-        if sing:                            # too few / too alike poses for a gain matrix
+        if sing:  # too few / too alike poses for a gain matrix
             gain_free[sing] = False
             gain_nd[sing] = True
-            if gauge_on and not gain_free.any():      # no gains left to carry the scale
+            if gauge_on and not gain_free.any():  # no gains left to carry the scale
                 gauge_on = False
                 held.discard(0)
             continue
         if gauge == 'array_scale' and not gauge_on and 0 in prob.free and gain_free.any():
             k = prob.free.index(0)
-            if an.S[k, k] <= 1e-8 * A[k, k]:   # Br is explained by the gains' scale
+            if an.S[k, k] <= 1e-8 * A[k, k]:  # Br is explained by the gains' scale
                 gauge_on = True
                 held.add(0)
                 continue
         if null_dirs is None:
             null_dirs = tuple(
-                {GLOBAL_NAMES[prob.free[k]]: round(float(an.V[k, j]), 3)
-                 for k in np.argsort(-np.abs(an.V[:, j])) if abs(an.V[k, j]) > 0.05}
-                for j in np.flatnonzero(an.null))
+                {
+                    GLOBAL_NAMES[prob.free[k]]: round(float(an.V[k, j]), 3)
+                    for k in np.argsort(-np.abs(an.V[:, j]))
+                    if abs(an.V[k, j]) > 0.05
+                }
+                for j in np.flatnonzero(an.null)
+            )
         bad = [k for k in range(len(prob.free)) if an.std_g[k] > undetermined_std]
         if bad:
             nd.update(prob.free[k] for k in bad)
@@ -602,9 +695,17 @@ def fit_sweep(data, start, fit=('actuator', 'base', 'sensors'), *, gauge='array_
     nfev, success, message = 0, True, 'linear solve only'
     x = prob.theta0[prob.free]
     if prob.free:
-        sol = least_squares(prob.fun, x, jac=prob.jac, method='lm',
-                            x_scale=prob.scale_g[prob.free], xtol=1e-14, ftol=1e-14,
-                            gtol=1e-14, max_nfev=max_nfev * (len(prob.free) + 1))
+        sol = least_squares(
+            prob.fun,
+            x,
+            jac=prob.jac,
+            method='lm',
+            x_scale=prob.scale_g[prob.free],
+            xtol=1e-14,
+            ftol=1e-14,
+            gtol=1e-14,
+            max_nfev=max_nfev * (len(prob.free) + 1),
+        )
         x, nfev, success, message = sol.x, int(sol.nfev), bool(sol.success), str(sol.message)
 
     # 3) covariance at the solution, scaled by the reduced chi-square if > 1.
@@ -657,34 +758,69 @@ def fit_sweep(data, start, fit=('actuator', 'base', 'sensors'), *, gauge='array_
             status, val, e = 'fitted', float(theta[j]), gstd[j]
         else:
             status, val, e = 'held', float(prob.theta0[j]), None
-        estimates[name] = ParameterEstimate(name, GLOBAL_UNITS[j], float(prob.theta0[j]), val, e,
-                                            status)
+        estimates[name] = ParameterEstimate(
+            name, GLOBAL_UNITS[j], float(prob.theta0[j]), val, e, status
+        )
     unused = used == 0
-    gstat = tuple('unused' if unused[i] else 'not_determined' if gain_nd[i]
-                  else 'fitted' if prob.free_gain[i] else 'held' for i in range(N))
+    gstat = tuple(
+        'unused'
+        if unused[i]
+        else 'not_determined'
+        if gain_nd[i]
+        else 'fitted'
+        if prob.free_gain[i]
+        else 'held'
+        for i in range(N)
+    )
     ostat = tuple('unused' if unused[i] else 'fitted' for i in range(N))
     names = [GLOBAL_NAMES[j] for j in sorted(nd)]
     names += [f'sensor[{i}].gain' for i in range(N) if gain_nd[i]]
     names += [f'sensor[{i}].offset' for i in range(N) if unused[i]]
-    noise = np.array([math.sqrt(float(np.mean(data.sigma[data.mask[:, i], i] ** 2)))
-                      if data.mask[:, i].any() else np.nan for i in range(N)])
+    noise = np.array(
+        [
+            math.sqrt(float(np.mean(data.sigma[data.mask[:, i], i] ** 2)))
+            if data.mask[:, i].any()
+            else np.nan
+            for i in range(N)
+        ]
+    )
     return SweepFit(
-        params=params, estimates=estimates, gain_std=gain_std, offset_std=offset_std,
-        gain_status=gstat, offset_status=ostat,
-        residual_before=_rms_per_sensor(data, start), residual_after=_rms_per_sensor(data, params),
-        noise=noise, chi2=chi2, dof=dof, rank=an.rank, n_free=n_free, rank_requested=rank0,
-        n_requested=n0, eigenvalues=an.lam, not_determined=tuple(names),
-        null_directions=null_dirs or (), gauge=gauge_txt, n_poses=data.n_poses, nfev=nfev,
-        success=success, message=message, source=data.source)
+        params=params,
+        estimates=estimates,
+        gain_std=gain_std,
+        offset_std=offset_std,
+        gain_status=gstat,
+        offset_status=ostat,
+        residual_before=_rms_per_sensor(data, start),
+        residual_after=_rms_per_sensor(data, params),
+        noise=noise,
+        chi2=chi2,
+        dof=dof,
+        rank=an.rank,
+        n_free=n_free,
+        rank_requested=rank0,
+        n_requested=n0,
+        eigenvalues=an.lam,
+        not_determined=tuple(names),
+        null_directions=null_dirs or (),
+        gauge=gauge_txt,
+        n_poses=data.n_poses,
+        nfev=nfev,
+        success=success,
+        message=message,
+        source=data.source,
+    )
 
 
 # ------------------------------------------------------------------ report
 def format_sweep_report(fit: SweepFit):
     """Human-readable report: parameters with 1-sigma, residuals, rank."""
-    lines = [f'calibration sweep: {fit.source or "(data)"}: {fit.n_poses} poses, '
-             f'Jacobian rank {fit.rank_requested} of {fit.n_requested} requested parameters '
-             f'({fit.rank} of {fit.n_free} after holding the undetermined), chi2/dof = '
-             f'{fit.chi2 / max(fit.dof, 1):.3g}, {fit.nfev} evaluations ({fit.message})']
+    lines = [
+        f'calibration sweep: {fit.source or "(data)"}: {fit.n_poses} poses, '
+        f'Jacobian rank {fit.rank_requested} of {fit.n_requested} requested parameters '
+        f'({fit.rank} of {fit.n_free} after holding the undetermined), chi2/dof = '
+        f'{fit.chi2 / max(fit.dof, 1):.3g}, {fit.nfev} evaluations ({fit.message})'
+    ]
     if fit.gauge:
         lines.append(f'gauge: {fit.gauge}')
     lines.append(f'{"parameter":24s} {"start":>14s} {"fitted":>14s} {"1-sigma":>12s}  status')
@@ -693,25 +829,35 @@ def format_sweep_report(fit: SweepFit):
         u = {'m': 'mm', 'rad': 'deg', 'T': 'T'}[e.unit]
         val = 'NOT DETERMINED' if e.status == 'not_determined' else f'{e.value * k:.6g}'
         sd = '' if e.std is None or not math.isfinite(e.std) else f'{e.std * k:.3g}'
-        lines.append(f'{name + " [" + u + "]":24s} {e.start * k:14.6g} {val:>14s} {sd:>12s}  {e.status}')
+        lines.append(
+            f'{name + " [" + u + "]":24s} {e.start * k:14.6g} {val:>14s} {sd:>12s}  {e.status}'
+        )
     fg = [i for i, s in enumerate(fit.gain_status) if s == 'fitted']
     if fg:
         dev = np.array([np.abs(fit.params.sensor_gain[i] - np.eye(3)).max() for i in fg])
         gsd = np.nanmax(fit.gain_std[fg])
-        lines.append(f'sensor gains: {len(fg)} fitted, max |G - I| = {dev.max():.4f}, '
-                     f'max 1-sigma = {gsd:.2g}')
+        lines.append(
+            f'sensor gains: {len(fg)} fitted, max |G - I| = {dev.max():.4f}, '
+            f'max 1-sigma = {gsd:.2g}'
+        )
     lines.append(f'{"sensor":>6s} {"before uT":>10s} {"after uT":>10s} {"noise uT":>10s}')
     for i in range(len(fit.residual_before)):
-        lines.append(f'{i:6d} {fit.residual_before[i] * 1e6:10.3f} {fit.residual_after[i] * 1e6:10.3f} '
-                     f'{fit.noise[i] * 1e6:10.3f}')
+        lines.append(
+            f'{i:6d} {fit.residual_before[i] * 1e6:10.3f} {fit.residual_after[i] * 1e6:10.3f} '
+            f'{fit.noise[i] * 1e6:10.3f}'
+        )
     ok = np.isfinite(fit.residual_after)
     if ok.any():
-        lines.append(f'{"RMS":>6s} {math.sqrt(np.mean(fit.residual_before[ok] ** 2)) * 1e6:10.3f} '
-                     f'{math.sqrt(np.mean(fit.residual_after[ok] ** 2)) * 1e6:10.3f} '
-                     f'{math.sqrt(np.mean(fit.noise[ok] ** 2)) * 1e6:10.3f}')
+        lines.append(
+            f'{"RMS":>6s} {math.sqrt(np.mean(fit.residual_before[ok] ** 2)) * 1e6:10.3f} '
+            f'{math.sqrt(np.mean(fit.residual_after[ok] ** 2)) * 1e6:10.3f} '
+            f'{math.sqrt(np.mean(fit.noise[ok] ** 2)) * 1e6:10.3f}'
+        )
     if fit.not_determined:
-        lines.append('NOT DETERMINED by this sweep (kept at the start values): '
-                     + ', '.join(fit.not_determined))
+        lines.append(
+            'NOT DETERMINED by this sweep (kept at the start values): '
+            + ', '.join(fit.not_determined)
+        )
     for d in fit.null_directions[:6]:
         lines.append('  null direction: ' + ', '.join(f'{k} {v:+.2f}' for k, v in d.items()))
     return '\n'.join(lines)

@@ -35,6 +35,7 @@ b_z u in closed form (see `cylinder_field_derivatives`).
 
 Pure numpy. SI units, {W} = array frame (REP-103).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -44,26 +45,46 @@ import numpy as np
 
 from .field_cylinder import cylinder_field_local
 from .magnets import MU0
-from .rotation import rot_x, rot_y, rotvec_to_matrix, matrix_to_rotvec, skew
+from .rotation import matrix_to_rotvec, rot_x, rot_y, rotvec_to_matrix, skew
 from .ur5_kinematics import ur5_fk
 
 __all__ = [
-    'GLOBAL_NAMES', 'GLOBAL_UNITS', 'CalibParams', 'nominal_params',
-    'axis_in_flange', 'axis_in_flange_derivatives', 'flange_to_magnet_transform',
-    'left_jacobian', 'magnet_poses', 'magnet_pose_derivatives',
-    'flange_poses_from_joints', 'flange_poses_from_magnet_poses',
-    'cylinder_local_derivatives', 'cylinder_field_derivatives',
-    'sweep_true_field', 'sweep_true_field_and_jacobian', 'apply_sensor_model',
-    'correct_readings', 'global_vector', 'with_global',
+    'GLOBAL_NAMES',
+    'GLOBAL_UNITS',
+    'CalibParams',
+    'nominal_params',
+    'axis_in_flange',
+    'axis_in_flange_derivatives',
+    'flange_to_magnet_transform',
+    'left_jacobian',
+    'magnet_poses',
+    'magnet_pose_derivatives',
+    'flange_poses_from_joints',
+    'flange_poses_from_magnet_poses',
+    'cylinder_local_derivatives',
+    'cylinder_field_derivatives',
+    'sweep_true_field',
+    'sweep_true_field_and_jacobian',
+    'apply_sensor_model',
+    'correct_readings',
+    'global_vector',
+    'with_global',
 ]
 
 #: Order of the 12 global parameters (everything but the sensors).
 GLOBAL_NAMES = (
     'actuator.remanence',
-    'actuator.axis_tilt_x', 'actuator.axis_tilt_y',
-    'actuator.offset_x', 'actuator.offset_y', 'actuator.offset_z',
-    'base.x', 'base.y', 'base.z',
-    'base.rot_x', 'base.rot_y', 'base.rot_z',
+    'actuator.axis_tilt_x',
+    'actuator.axis_tilt_y',
+    'actuator.offset_x',
+    'actuator.offset_y',
+    'actuator.offset_z',
+    'base.x',
+    'base.y',
+    'base.z',
+    'base.rot_x',
+    'base.rot_y',
+    'base.rot_z',
 )
 GLOBAL_UNITS = ('T', 'rad', 'rad', 'm', 'm', 'm', 'm', 'm', 'm', 'rad', 'rad', 'rad')
 
@@ -83,6 +104,7 @@ class CalibParams:
     (3,): magnet centre in the flange frame (m). base_position (3,): t_WB (m).
     base_rotation (3, 3): R_WB. sensor_gain (N, 3, 3), sensor_offset (N, 3) T.
     """
+
     remanence: float
     axis_tilt: np.ndarray
     magnet_offset: np.ndarray
@@ -95,13 +117,20 @@ class CalibParams:
         def arr(name, shape):
             a = np.array(getattr(self, name), dtype=float)
             if a.shape != shape or not np.isfinite(a).all():
-                raise ValueError(f'CalibParams.{name} must be a finite array of shape {shape}, '
-                                 f'got {np.shape(getattr(self, name))}')
+                raise ValueError(
+                    f'CalibParams.{name} must be a finite array of shape {shape}, '
+                    f'got {np.shape(getattr(self, name))}'
+                )
             a.setflags(write=False)
             object.__setattr__(self, name, a)
+
         br = self.remanence
-        if isinstance(br, bool) or not isinstance(br, (int, float, np.floating)) \
-                or not math.isfinite(float(br)) or float(br) == 0.0:
+        if (
+            isinstance(br, bool)
+            or not isinstance(br, (int, float, np.floating))
+            or not math.isfinite(float(br))
+            or float(br) == 0.0
+        ):
             raise ValueError(f'CalibParams.remanence must be finite and non-zero, got {br!r}')
         object.__setattr__(self, 'remanence', float(br))
         arr('axis_tilt', (2,))
@@ -143,8 +172,15 @@ def nominal_params(n_sensors, remanence, base_transform, flange_to_magnet=0.100)
     n = int(n_sensors)
     if n < 1:
         raise ValueError(f'n_sensors must be >= 1, got {n_sensors!r}')
-    return CalibParams(remanence, np.zeros(2), np.array([0.0, 0.0, float(flange_to_magnet)]),
-                       T[:3, 3], T[:3, :3], np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3)))
+    return CalibParams(
+        remanence,
+        np.zeros(2),
+        np.array([0.0, 0.0, float(flange_to_magnet)]),
+        T[:3, 3],
+        T[:3, :3],
+        np.tile(np.eye(3), (n, 1, 1)),
+        np.zeros((n, 3)),
+    )
 
 
 def global_vector(params, R_ref=None):
@@ -152,8 +188,9 @@ def global_vector(params, R_ref=None):
     rotation as w, R_WB = Exp(w) R_ref (R_ref defaults to R_WB: w = 0)."""
     R_ref = params.base_rotation if R_ref is None else np.asarray(R_ref, float)
     w = matrix_to_rotvec(params.base_rotation @ R_ref.T)
-    return np.concatenate([[params.remanence], params.axis_tilt, params.magnet_offset,
-                           params.base_position, w])
+    return np.concatenate(
+        [[params.remanence], params.axis_tilt, params.magnet_offset, params.base_position, w]
+    )
 
 
 def with_global(params, theta, R_ref):
@@ -161,9 +198,13 @@ def with_global(params, theta, R_ref):
     th = np.asarray(theta, dtype=float)
     if th.shape != (12,) or not np.isfinite(th).all():
         raise ValueError(f'theta must be 12 finite values, got {theta!r}')
-    return params.replace(remanence=th[0], axis_tilt=th[1:3], magnet_offset=th[3:6],
-                          base_position=th[6:9],
-                          base_rotation=rotvec_to_matrix(th[9:12]) @ np.asarray(R_ref, float))
+    return params.replace(
+        remanence=th[0],
+        axis_tilt=th[1:3],
+        magnet_offset=th[3:6],
+        base_position=th[6:9],
+        base_rotation=rotvec_to_matrix(th[9:12]) @ np.asarray(R_ref, float),
+    )
 
 
 # --------------------------------------------------------------- pose chain
@@ -220,7 +261,9 @@ def _flange_stack(flange_poses):
     if T.ndim == 2:
         T = T[None]
     if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f'flange_poses must be finite (K, 4, 4), got shape {np.shape(flange_poses)}')
+        raise ValueError(
+            f'flange_poses must be finite (K, 4, 4), got shape {np.shape(flange_poses)}'
+        )
     return T
 
 
@@ -249,11 +292,11 @@ def magnet_pose_derivatives(flange_poses, params, R_ref):
     Jl = left_jacobian(w)
     RB = T[:, :3, :3]
     q = np.einsum('kij,j->ki', RB, params.magnet_offset) + T[:, :3, 3]
-    v = q @ R_WB.T                                   # p - t_WB
+    v = q @ R_WB.T  # p - t_WB
     p = v + t_WB
     a = axis_in_flange(params.axis_tilt)
     da = axis_in_flange_derivatives(params.axis_tilt)
-    RWF = np.einsum('ij,kjl->kil', R_WB, RB)         # R_WB R_BF
+    RWF = np.einsum('ij,kjl->kil', R_WB, RB)  # R_WB R_BF
     u = np.einsum('kij,j->ki', RWF, a)
     dp = np.zeros((K, 3, 12))
     du = np.zeros((K, 3, 12))
@@ -289,11 +332,16 @@ def flange_poses_from_magnet_poses(p_a, R_a, base_transform, flange_to_magnet_tf
     p = np.asarray(p_a, dtype=float).reshape(-1, 3)
     R = np.asarray(R_a, dtype=float).reshape(-1, 3, 3)
     if p.shape[0] != R.shape[0]:
-        raise ValueError(f'p_a and R_a must have the same length, got {p.shape[0]} and {R.shape[0]}')
+        raise ValueError(
+            f'p_a and R_a must have the same length, got {p.shape[0]} and {R.shape[0]}'
+        )
     TWA = np.tile(np.eye(4), (p.shape[0], 1, 1))
     TWA[:, :3, :3], TWA[:, :3, 3] = R, p
-    return np.linalg.inv(np.asarray(base_transform, float)) @ TWA @ np.linalg.inv(
-        np.asarray(flange_to_magnet_tf, float))
+    return (
+        np.linalg.inv(np.asarray(base_transform, float))
+        @ TWA
+        @ np.linalg.inv(np.asarray(flange_to_magnet_tf, float))
+    )
 
 
 # --------------------------------------------------------------- field and derivatives
@@ -383,8 +431,9 @@ def cylinder_local_derivatives(rho, z, radius, half_length, remanence):
     b_rho, b_z = np.real(br).copy(), np.real(bz).copy()
     brz, bzz = np.imag(br) / h, np.imag(bz) / h
     if near.any():
-        b_rho[near], b_z[near] = cylinder_field_local(rho[near], z[near], R, L,
-                                                      float(remanence) / MU0)
+        b_rho[near], b_z[near] = cylinder_field_local(
+            rho[near], z[near], R, L, float(remanence) / MU0
+        )
     # b_rho / rho: b_rho carries ~1e-18 T of rounding near the axis, so
     # below 1e-7 R the axis limit (error O(rho^2)) is the better value.
     axis = rho < 1e-7 * R
@@ -439,14 +488,24 @@ def cylinder_field_derivatives(sensors, position, axis, radius, length, remanenc
     hu = np.einsum('mi,mj->mij', rh, u)
     uh = np.einsum('mi,mj->mij', u, rh)
     g = brr - f
-    dBdr = (f[:, None, None] * (I3 - uu) + g[:, None, None] * hh + brz[:, None, None] * hu
-            + bzr[:, None, None] * uh + bzz[:, None, None] * uu)
+    dBdr = (
+        f[:, None, None] * (I3 - uu)
+        + g[:, None, None] * hh
+        + brz[:, None, None] * hu
+        + bzr[:, None, None] * uh
+        + bzz[:, None, None] * uu
+    )
     hr = np.einsum('mi,mj->mij', rh, r)
     ur = np.einsum('mi,mj->mij', u, r)
-    dBdu = (-(z * g)[:, None, None] * hh + brz[:, None, None] * hr
-            - f[:, None, None] * ur - (f * z)[:, None, None] * I3
-            - (z * bzr)[:, None, None] * uh + bzz[:, None, None] * ur
-            + bz[:, None, None] * I3)
+    dBdu = (
+        -(z * g)[:, None, None] * hh
+        + brz[:, None, None] * hr
+        - f[:, None, None] * ur
+        - (f * z)[:, None, None] * I3
+        - (z * bzr)[:, None, None] * uh
+        + bzz[:, None, None] * ur
+        + bz[:, None, None] * I3
+    )
     return B, -dBdr, dBdu
 
 
@@ -489,8 +548,9 @@ def sweep_true_field_and_jacobian(sensors, flange_poses, params, radius, length,
     S = np.broadcast_to(s[None], (K, N, 3)).reshape(-1, 3)
     P = np.broadcast_to(p[:, None], (K, N, 3)).reshape(-1, 3)
     U = np.broadcast_to(u[:, None], (K, N, 3)).reshape(-1, 3)
-    B, dBdp, dBdu = cylinder_field_derivatives(S, P, U, float(radius), float(length),
-                                               params.remanence)
+    B, dBdp, dBdu = cylinder_field_derivatives(
+        S, P, U, float(radius), float(length), params.remanence
+    )
     B = B.reshape(K, N, 3)
     dBdp = dBdp.reshape(K, N, 3, 3)
     dBdu = dBdu.reshape(K, N, 3, 3)
@@ -501,8 +561,9 @@ def sweep_true_field_and_jacobian(sensors, flange_poses, params, radius, length,
 
 def apply_sensor_model(B, gain, offset):
     """Readings b = G_i B + o_i: B (..., N, 3) T, gain (N, 3, 3), offset (N, 3)."""
-    return np.einsum('nij,...nj->...ni', np.asarray(gain, float), np.asarray(B, float)) \
-        + np.asarray(offset, float)
+    return np.einsum(
+        'nij,...nj->...ni', np.asarray(gain, float), np.asarray(B, float)
+    ) + np.asarray(offset, float)
 
 
 def correct_readings(b, gain, offset):

@@ -7,6 +7,7 @@ not: a cylinder is symmetric; the flange offset and axis tilt do).
 Joint angles come from matatee_core.actuator_arm (the nominal geometry the
 robot is commanded through, as on a real rig).
 """
+
 from __future__ import annotations
 
 import math
@@ -23,12 +24,19 @@ def sweep_axes(tilt_deg=30.0, directions=((1, 0), (-1, 0), (0, 1), (0, -1))):
     (dx, dy) direction."""
     t = math.radians(float(tilt_deg))
     return [np.array([0.0, 0.0, -1.0])] + [
-        np.array([dx * math.sin(t), dy * math.sin(t), -math.cos(t)]) for dx, dy in directions]
+        np.array([dx * math.sin(t), dy * math.sin(t), -math.cos(t)]) for dx, dy in directions
+    ]
 
 
-def sweep_joints(xs=(-0.2, 0.0, 0.2), ys=(-0.2, 0.0, 0.2), zs=(0.30, 0.42), tilt_deg=30.0,
-                 directions=((1, 0), (-1, 0), (0, 1), (0, -1)),
-                 q6=(0.0, math.pi / 2, -math.pi / 2), geom=None):
+def sweep_joints(
+    xs=(-0.2, 0.0, 0.2),
+    ys=(-0.2, 0.0, 0.2),
+    zs=(0.30, 0.42),
+    tilt_deg=30.0,
+    directions=((1, 0), (-1, 0), (0, 1), (0, -1)),
+    q6=(0.0, math.pi / 2, -math.pi / 2),
+    geom=None,
+):
     """Joint angles (K, 6) of the sweep: every grid position (m, {W}: the
     actuator centre) with each of sweep_axes(tilt_deg, directions), in order
     z, x, y, axis; joint 6 cycles through q6 (rad; None = as the IK leaves it).

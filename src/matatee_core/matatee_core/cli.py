@@ -5,6 +5,7 @@ registered here with one line.
     matatee evaluate BAG [--relocalize paper|team|ls] ...
     matatee bag info BAG | matatee bag repair BAG
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,6 +29,7 @@ def _expected_errors():
     errors = [CommandError, ValueError, OSError]
     try:
         from .config import ConfigError
+
         errors.append(ConfigError)
     except ImportError:
         pass
@@ -36,13 +38,18 @@ def _expected_errors():
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='matatee', description='MA-TEE offline tools: bags, evaluation, calibration, demo.')
+        prog='matatee', description='MA-TEE offline tools: bags, evaluation, calibration, demo.'
+    )
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
     for name, module_name in SUBCOMMANDS.items():
         module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=module.HELP, description=module.__doc__,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p = sub.add_parser(
+            name,
+            help=module.HELP,
+            description=module.__doc__,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         module.configure(p)
         p.set_defaults(_run=module.run)
     return parser

@@ -5,6 +5,7 @@ repair: recover a bag whose recorder was killed (no metadata.yaml, no MCAP summa
 every complete chunk, write a valid bag (in place, the damaged file kept as *.damaged, or
 into --out).
 """
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,9 @@ def configure(p):
     info.add_argument('--json', action='store_true', help='print JSON')
     rep = sub.add_parser('repair', help='recover a bag left unclosed by a killed recorder')
     rep.add_argument('bag', type=Path)
-    rep.add_argument('--out', type=Path, metavar='DIR', help='write the repaired bag here '
-                     '(default: in place)')
+    rep.add_argument(
+        '--out', type=Path, metavar='DIR', help='write the repaired bag here (default: in place)'
+    )
 
 
 def run(args) -> int:
@@ -45,19 +47,32 @@ def _time(t):
 
 def run_info(args) -> int:
     from .bag_read import bag_info
+
     info = bag_info(args.bag)
     if args.json:
-        out = {'path': str(info.path), 'storage': info.storage, 'version': info.version,
-               'start': info.start, 'end': info.end, 'duration': info.duration,
-               'messages': info.message_count, 'size_bytes': info.size_bytes,
-               'custom_data': info.custom, 'ros_distro': info.ros_distro,
-               'topics': {n: {'type': t.msgtype, 'count': t.count, 'latched': t.latched,
-                              'qos': _qos_text(t)} for n, t in sorted(info.topics.items())}}
+        out = {
+            'path': str(info.path),
+            'storage': info.storage,
+            'version': info.version,
+            'start': info.start,
+            'end': info.end,
+            'duration': info.duration,
+            'messages': info.message_count,
+            'size_bytes': info.size_bytes,
+            'custom_data': info.custom,
+            'ros_distro': info.ros_distro,
+            'topics': {
+                n: {'type': t.msgtype, 'count': t.count, 'latched': t.latched, 'qos': _qos_text(t)}
+                for n, t in sorted(info.topics.items())
+            },
+        }
         print(json.dumps(out, indent=2, default=lambda o: None if o != o else o))
         return 0
     d = info.duration
     print(f'Bag:        {info.path}')
-    print(f'Storage:    {info.storage} (metadata version {info.version}, {info.size_bytes / 1e6:.2f} MB)')
+    print(
+        f'Storage:    {info.storage} (metadata version {info.version}, {info.size_bytes / 1e6:.2f} MB)'
+    )
     print(f'Duration:   {d:.3f} s')
     print(f'Start:      {_time(info.start)}')
     print(f'End:        {_time(info.end)}')
@@ -69,20 +84,33 @@ def run_info(args) -> int:
     tw = max([len(t.msgtype) for t in info.topics.values()] + [4])
     print(f'  {"topic":<{w}}  {"type":<{tw}}  {"count":>7}  {"avg Hz":>8}  qos')
     for name, ti in sorted(info.topics.items()):
-        rate = f'{(ti.count - 1) / d:8.1f}' if d > 0 and ti.count > 1 and not ti.latched else '       -'
-        print(f'  {name:<{w}}  {ti.msgtype:<{tw}}  {ti.count:>7}  {rate}  '
-              f'{_qos_text(ti)}{" (latched)" if ti.latched else ""}')
+        rate = (
+            f'{(ti.count - 1) / d:8.1f}'
+            if d > 0 and ti.count > 1 and not ti.latched
+            else '       -'
+        )
+        print(
+            f'  {name:<{w}}  {ti.msgtype:<{tw}}  {ti.count:>7}  {rate}  '
+            f'{_qos_text(ti)}{" (latched)" if ti.latched else ""}'
+        )
     return 0
 
 
 def run_repair(args) -> int:
     from .bag_repair import repair_bag
+
     r = repair_bag(args.bag, args.out)
     if r.action == 'none':
         print(f'{r.path}: {r.note}')
         return 0
-    print(f'repaired {r.path} -> {r.output}: {r.messages} messages in {r.chunks} chunks recovered'
-          + (f', {r.dropped_bytes} bytes after the last complete record dropped' if r.dropped_bytes else ''))
+    print(
+        f'repaired {r.path} -> {r.output}: {r.messages} messages in {r.chunks} chunks recovered'
+        + (
+            f', {r.dropped_bytes} bytes after the last complete record dropped'
+            if r.dropped_bytes
+            else ''
+        )
+    )
     print(f'  stopped at: {r.note}')
     for topic, n in sorted(r.topics.items()):
         print(f'  {topic}: {n}')

@@ -25,6 +25,7 @@ before and after, the Jacobian's rank and what the data could not determine.
 Exit status: 0 done, 2 the bag, the configuration or the data cannot
 calibrate (the message says why).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,7 +38,13 @@ from . import calib_file
 from .bag_read import BagError, array_samples, read_bag, rotations
 from .bag_read import poses as bag_poses
 from .calib_capsule import capsule_data_from_series, fit_capsule, format_capsule_report
-from .calib_fit import CalibrationError, fit_sweep, format_sweep_report, parse_fit, sweep_from_series
+from .calib_fit import (
+    CalibrationError,
+    fit_sweep,
+    format_sweep_report,
+    parse_fit,
+    sweep_from_series,
+)
 from .config import ConfigError, default_config_dir, load_rig
 from .loc_separation import ActuatorParams, actuator_field
 from .rotation import matrix_to_rpy
@@ -63,23 +70,42 @@ HELP = 'calibrate actuator, base, sensors or capsule from a recorded sweep'
 
 def add_arguments(p):
     p.add_argument('bag', help='bag folder (rosbag2, MCAP or sqlite3)')
-    p.add_argument('--out', default=None,
-                   help='calibration YAML to write (default: BAG.calibration.yaml beside the bag)')
+    p.add_argument(
+        '--out',
+        default=None,
+        help='calibration YAML to write (default: BAG.calibration.yaml beside the bag)',
+    )
     p.add_argument('--force', action='store_true', help='overwrite --out if it exists')
-    p.add_argument('--fit', default='actuator,base,sensors',
-                   help="what to fit: groups actuator, base, sensors and/or parameter names "
-                        "(e.g. actuator.remanence,base.z); or 'capsule' (default %(default)s)")
-    p.add_argument('--calibration', default=None,
-                   help='the calibration in force when the bag was recorded, if the bag does not '
-                        'carry it (default for bags without it: config/calibration.yaml)')
+    p.add_argument(
+        '--fit',
+        default='actuator,base,sensors',
+        help="what to fit: groups actuator, base, sensors and/or parameter names "
+        "(e.g. actuator.remanence,base.z); or 'capsule' (default %(default)s)",
+    )
+    p.add_argument(
+        '--calibration',
+        default=None,
+        help='the calibration in force when the bag was recorded, if the bag does not '
+        'carry it (default for bags without it: config/calibration.yaml)',
+    )
     p.add_argument('--rig', default=None, help='rig description (default: config/rig.yaml)')
-    p.add_argument('--probe-pose-topic', default=GROUND_TRUTH,
-                   help='capsule mode: known probe poses, geometry_msgs/PoseStamped (default %(default)s)')
-    p.add_argument('--frame', choices=('imu', 'pose'), default='imu',
-                   help="capsule mode: axis relative to the IMU's roll/pitch (imu) or the known "
-                        'orientation (pose)')
-    p.add_argument('--no-gauge', action='store_true',
-                   help='do not fix the array scale: Br is then not determined with the gains')
+    p.add_argument(
+        '--probe-pose-topic',
+        default=GROUND_TRUTH,
+        help='capsule mode: known probe poses, geometry_msgs/PoseStamped (default %(default)s)',
+    )
+    p.add_argument(
+        '--frame',
+        choices=('imu', 'pose'),
+        default='imu',
+        help="capsule mode: axis relative to the IMU's roll/pitch (imu) or the known "
+        'orientation (pose)',
+    )
+    p.add_argument(
+        '--no-gauge',
+        action='store_true',
+        help='do not fix the array scale: Br is then not determined with the gains',
+    )
     p.add_argument('--dry-run', action='store_true', help='report only, write nothing')
     return p
 
@@ -94,20 +120,30 @@ def _calibration_in_force(bag, args, rig, warn):
     topic = calib_file.CALIBRATION_TOPIC
     if topic in bag:
         texts = bag[topic]['data']
-        texts = list(texts) if isinstance(texts, list) else [str(x) for x in np.asarray(texts).ravel()]
+        texts = (
+            list(texts) if isinstance(texts, list) else [str(x) for x in np.asarray(texts).ravel()]
+        )
         text = texts[-1]
         if len(set(texts)) > 1:
-            warn(f'warning: the bag carries {len(set(texts))} different calibrations on {topic} '
-                 '(the nodes of the run were given different files); using the last one')
+            warn(
+                f'warning: the bag carries {len(set(texts))} different calibrations on {topic} '
+                '(the nodes of the run were given different files); using the last one'
+            )
         if args.calibration:
-            warn(f'note: the bag carries its calibration on {topic}; --calibration {args.calibration} '
-                 'is used instead')
+            warn(
+                f'note: the bag carries its calibration on {topic}; --calibration {args.calibration} '
+                'is used instead'
+            )
         else:
-            return calib_file.parse_calibration_text(text, f'{bag.path}:{topic}', rig), f'bag {topic}'
+            return calib_file.parse_calibration_text(
+                text, f'{bag.path}:{topic}', rig
+            ), f'bag {topic}'
     path = Path(args.calibration) if args.calibration else default_config_dir() / 'calibration.yaml'
     if not args.calibration:
-        warn(f'warning: the bag has no {topic}; assuming the actuator poses were reported with '
-             f'{path} (pass --calibration FILE if not)')
+        warn(
+            f'warning: the bag has no {topic}; assuming the actuator poses were reported with '
+            f'{path} (pass --calibration FILE if not)'
+        )
     return calib_file.load_calibration(path, rig), str(path)
 
 
@@ -118,7 +154,11 @@ def _geometry(bag, rig):
         pos = g['positions']
         pos = np.asarray(pos[-1] if isinstance(pos, list) else pos[-1], float).reshape(-1, 3)
         ids = g['sensor_ids'] if 'sensor_ids' in g else None
-        ids = tuple(ids[-1]) if ids is not None and len(ids) else tuple(f's{i}' for i in range(len(pos)))
+        ids = (
+            tuple(ids[-1])
+            if ids is not None and len(ids)
+            else tuple(f's{i}' for i in range(len(pos)))
+        )
         noise = float(np.asarray(g['noise_std']).ravel()[-1])
         return pos, ids, noise if noise > 0 else rig.array.noise_std
     return rig.array.positions, tuple(rig.array.sensor_ids), rig.array.noise_std
@@ -140,28 +180,51 @@ def calibrate_bag(args, out=print, warn=None):
     rig = _rig(args)
     capsule = args.fit.strip() == 'capsule'
     if not capsule:
-        parse_fit(args.fit)                         # bad names fail before reading the bag
+        parse_fit(args.fit)  # bad names fail before reading the bag
     wanted = [ARRAY_FIELD, ARRAY_GEOMETRY, ACTUATOR_POSE, RIG_MAGNETS, calib_file.CALIBRATION_TOPIC]
     if capsule:
         wanted += [args.probe_pose_topic, IMU]
-    bag = read_bag(args.bag, wanted, required=[ARRAY_FIELD] + ([args.probe_pose_topic] if capsule
-                                                                else [ACTUATOR_POSE]))
+    bag = read_bag(
+        args.bag,
+        wanted,
+        required=[ARRAY_FIELD] + ([args.probe_pose_topic] if capsule else [ACTUATOR_POSE]),
+    )
     cal, cal_src = _calibration_in_force(bag, args, rig, warn)
     sensors, ids, noise = _geometry(bag, rig)
     t_arr, field, status = array_samples(bag[ARRAY_FIELD])
     if field.shape[1] != sensors.shape[0]:
-        raise BagError(f'{bag.path}: {ARRAY_FIELD} has {field.shape[1]} sensors, the geometry '
-                       f'{sensors.shape[0]}')
+        raise BagError(
+            f'{bag.path}: {ARRAY_FIELD} has {field.shape[1]} sensors, the geometry '
+            f'{sensors.shape[0]}'
+        )
     if len(cal.sensor_ids) != sensors.shape[0]:
-        raise ConfigError(f'{cal_src}: {len(cal.sensor_ids)} sensors, the bag has {sensors.shape[0]}')
+        raise ConfigError(
+            f'{cal_src}: {len(cal.sensor_ids)} sensors, the bag has {sensors.shape[0]}'
+        )
     radius, length = _actuator_size(bag, rig)
     if not capsule:
         t_p, p_a, R_a = _poses(bag[ACTUATOR_POSE])
-        data = sweep_from_series(t_arr, field, status, t_p, p_a, R_a, sensors,
-                                 cal.base_transform, cal.flange_to_magnet_transform, radius, length,
-                                 noise_std=noise, source=str(bag.path))
-        fit = fit_sweep(data, calib_file.to_calib_params(cal), args.fit,
-                        gauge=None if args.no_gauge else 'array_scale')
+        data = sweep_from_series(
+            t_arr,
+            field,
+            status,
+            t_p,
+            p_a,
+            R_a,
+            sensors,
+            cal.base_transform,
+            cal.flange_to_magnet_transform,
+            radius,
+            length,
+            noise_std=noise,
+            source=str(bag.path),
+        )
+        fit = fit_sweep(
+            data,
+            calib_file.to_calib_params(cal),
+            args.fit,
+            gauge=None if args.no_gauge else 'array_scale',
+        )
         report = format_sweep_report(fit)
         new = calib_file.from_sweep_fit(cal, fit, source_bag=str(Path(args.bag).resolve()))
     else:
@@ -180,10 +243,23 @@ def calibrate_bag(args, out=print, warn=None):
             prm = ActuatorParams(radius, length, cal.actuator_remanence)
             idx = np.clip(np.searchsorted(ta_p, t_arr, side='right') - 1, 0, len(ta_p) - 1)
             act = np.array([actuator_field(sensors, pa[k], Ra[k][:, 2], prm) for k in idx])
-        cdata = capsule_data_from_series(t_arr, field, status, t_p, p_c, R_c, sensors,
-                                         noise_std=noise, t_imu=t_imu, roll=roll, pitch=pitch,
-                                         frame=args.frame, calibration=cal, actuator_field=act,
-                                         source=str(bag.path))
+        cdata = capsule_data_from_series(
+            t_arr,
+            field,
+            status,
+            t_p,
+            p_c,
+            R_c,
+            sensors,
+            noise_std=noise,
+            t_imu=t_imu,
+            roll=roll,
+            pitch=pitch,
+            frame=args.frame,
+            calibration=cal,
+            actuator_field=act,
+            source=str(bag.path),
+        )
         fit = fit_capsule(cdata, cal.capsule_moment, cal.capsule_axis_tilt)
         report = format_capsule_report(fit)
         new = calib_file.from_capsule_fit(cal, fit, source_bag=str(Path(args.bag).resolve()))
@@ -211,7 +287,10 @@ def run(args):
         return 0
     out = Path(args.out) if args.out else _default_out(args.bag)
     if out.exists() and not args.force:
-        print(f'matatee calibrate: {out} exists; use --force to overwrite it, or --out', file=sys.stderr)
+        print(
+            f'matatee calibrate: {out} exists; use --force to overwrite it, or --out',
+            file=sys.stderr,
+        )
         return 2
     calib_file.save_calibration(new, out)
     print(f'wrote {out} (schema {new.schema_version}, {new.date}, from {new.source_bag})')
@@ -223,8 +302,11 @@ configure = add_arguments  # the cli.py dispatcher's name for it
 
 def register(subparsers):
     """Add the `calibrate` subcommand to an argparse subparsers object."""
-    p = subparsers.add_parser('calibrate', help='calibrate actuator, base, sensors or capsule from a bag',
-                              description=__doc__.split('\n\n')[0])
+    p = subparsers.add_parser(
+        'calibrate',
+        help='calibrate actuator, base, sensors or capsule from a bag',
+        description=__doc__.split('\n\n')[0],
+    )
     add_arguments(p)
     p.set_defaults(func=run)
     return p

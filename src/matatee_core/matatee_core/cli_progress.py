@@ -1,5 +1,6 @@
 """A plain progress bar on stderr for the command line (no tqdm): one line redrawn with \\r on a
 terminal; on anything else nothing, unless forced, and then a line per tenth."""
+
 from __future__ import annotations
 
 import sys
@@ -36,8 +37,10 @@ class ProgressBar:
             n = int(round(frac * self.width))
             elapsed = now - self._t0
             eta = elapsed * (1.0 - frac) / frac if frac > 0 else 0.0
-            self.stream.write(f'\r{label} [{"#" * n}{"." * (self.width - n)}] {100 * frac:5.1f}% '
-                              f'{done}/{total} {elapsed:5.1f}s, ETA {eta:5.1f}s')
+            self.stream.write(
+                f'\r{label} [{"#" * n}{"." * (self.width - n)}] {100 * frac:5.1f}% '
+                f'{done}/{total} {elapsed:5.1f}s, ETA {eta:5.1f}s'
+            )
         else:
             tenth = int(frac * 10)
             if tenth == self._last_tenth:

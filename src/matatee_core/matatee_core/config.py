@@ -5,6 +5,7 @@ a NaN or a non-positive size is a `ConfigError` naming the file, the key and the
 so a typo in a YAML file stops a node at start instead of silently using a default.
 SI units throughout; positions in the array frame {W} (REP-103, z up).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -24,12 +25,12 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class ArrayConfig:
-    positions: np.ndarray      # (N, 3) m, {W}: sensor centres, in the order of /array/field
-    sensor_ids: tuple          # N labels "b<board>s<slot>"
-    lsb: float                 # T per LSB
-    full_scale: float          # T, per-axis saturation
-    noise_std: float           # T, per-axis RMS noise of one sample
-    rate: float                # Hz
+    positions: np.ndarray  # (N, 3) m, {W}: sensor centres, in the order of /array/field
+    sensor_ids: tuple  # N labels "b<board>s<slot>"
+    lsb: float  # T per LSB
+    full_scale: float  # T, per-axis saturation
+    noise_std: float  # T, per-axis RMS noise of one sample
+    rate: float  # Hz
 
     @property
     def count(self) -> int:
@@ -38,10 +39,10 @@ class ArrayConfig:
 
 @dataclasses.dataclass(frozen=True)
 class MagnetConfig:
-    shape: str                 # "cuboid" | "cylinder"
-    dimensions: tuple          # m: cuboid (a, b, c); cylinder (diameter, length)
-    remanence: float           # T, Br
-    moment_override: float     # A m^2; 0 = derive from Br V / mu0
+    shape: str  # "cuboid" | "cylinder"
+    dimensions: tuple  # m: cuboid (a, b, c); cylinder (diameter, length)
+    remanence: float  # T, Br
+    moment_override: float  # A m^2; 0 = derive from Br V / mu0
 
     @property
     def volume(self) -> float:
@@ -59,8 +60,8 @@ class MagnetConfig:
 
 @dataclasses.dataclass(frozen=True)
 class BoxConfig:
-    lo: np.ndarray             # (3,) m, {W}
-    hi: np.ndarray             # (3,) m, {W}
+    lo: np.ndarray  # (3,) m, {W}
+    hi: np.ndarray  # (3,) m, {W}
 
     def contains(self, p) -> bool:
         p = np.asarray(p, dtype=float)
@@ -71,8 +72,9 @@ class BoxConfig:
 class CommandLimitConfig:
     """How far an /actuator/command may be from the actuator's current (actual) pose: every
     consumer of the topic refuses one beyond either limit (actuator_limit.check_command)."""
-    max_distance: float        # m, magnet centre of the command from the actual one, {W}
-    max_angle: float           # rad, command axis from the actual magnet axis, in (0, pi]
+
+    max_distance: float  # m, magnet centre of the command from the actual one, {W}
+    max_angle: float  # rad, command axis from the actual magnet axis, in (0, pi]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,20 +82,21 @@ class RigConfig:
     array: ArrayConfig
     capsule: MagnetConfig
     actuator: MagnetConfig
-    flange_to_magnet: float    # m, along tool z
-    arm_base_xyz: np.ndarray   # (3,) m, UR5 base origin in {W}
-    arm_base_rpy: np.ndarray   # (3,) rad, UR5 base orientation in {W} (R = Rz Ry Rx)
-    earth_field: np.ndarray    # (3,) T, {W}: nominal environmental field (sim; initial background)
+    flange_to_magnet: float  # m, along tool z
+    arm_base_xyz: np.ndarray  # (3,) m, UR5 base origin in {W}
+    arm_base_rpy: np.ndarray  # (3,) rad, UR5 base orientation in {W} (R = Rz Ry Rx)
+    earth_field: np.ndarray  # (3,) T, {W}: nominal environmental field (sim; initial background)
     probe_workspace: BoxConfig  # where probe targets may lie
     actuator_workspace: BoxConfig  # the safe box W of eq. 20
     actuator_command_limit: CommandLimitConfig  # a command this far from the actual pose is refused
-    probe_mass: float          # kg
-    gravity: np.ndarray        # (3,) m/s^2, {W}
-    source: str                # the file it came from
+    probe_mass: float  # kg
+    gravity: np.ndarray  # (3,) m/s^2, {W}
+    source: str  # the file it came from
 
     def arm_base_pose(self) -> np.ndarray:
         """4x4 pose of the UR5 DH base frame in {W}."""
         from .rotation import rpy_to_matrix
+
         T = np.eye(4)
         T[:3, :3] = rpy_to_matrix(*self.arm_base_rpy)
         T[:3, 3] = self.arm_base_xyz
@@ -101,6 +104,7 @@ class RigConfig:
 
 
 # ---------------------------------------------------------------- validation helpers
+
 
 def _where(path, key):
     return f'{path}: {key}'
@@ -112,7 +116,9 @@ def _check_keys(path, key, table, required, optional=()):
     allowed = set(required) | set(optional)
     unknown = sorted(set(table) - allowed)
     if unknown:
-        raise ConfigError(f'{_where(path, key)}: unknown key(s) {unknown}; allowed: {sorted(allowed)}')
+        raise ConfigError(
+            f'{_where(path, key)}: unknown key(s) {unknown}; allowed: {sorted(allowed)}'
+        )
     missing = sorted(set(required) - set(table))
     if missing:
         raise ConfigError(f'{_where(path, key)}: missing key(s) {missing}')
@@ -138,8 +144,12 @@ def number(path, key, value, *, positive=False, nonnegative=False, lo=None, hi=N
 
 def vector(path, key, value, length, *, positive=False) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != length:
-        raise ConfigError(f'{_where(path, key)}: expected a list of {length} numbers, got {value!r}')
-    return np.array([number(path, f'{key}[{i}]', v, positive=positive) for i, v in enumerate(value)])
+        raise ConfigError(
+            f'{_where(path, key)}: expected a list of {length} numbers, got {value!r}'
+        )
+    return np.array(
+        [number(path, f'{key}[{i}]', v, positive=positive) for i, v in enumerate(value)]
+    )
 
 
 def _box(path, key, table) -> BoxConfig:
@@ -147,7 +157,9 @@ def _box(path, key, table) -> BoxConfig:
     lo = vector(path, f'{key}.lo', table['lo'], 3)
     hi = vector(path, f'{key}.hi', table['hi'], 3)
     if np.any(hi <= lo):
-        raise ConfigError(f'{_where(path, key)}: hi must exceed lo on every axis, got lo={lo.tolist()} hi={hi.tolist()}')
+        raise ConfigError(
+            f'{_where(path, key)}: hi must exceed lo on every axis, got lo={lo.tolist()} hi={hi.tolist()}'
+        )
     return BoxConfig(lo, hi)
 
 
@@ -155,14 +167,17 @@ def _command_limit(path, key, table) -> CommandLimitConfig:
     _check_keys(path, key, table, ('max_distance', 'max_angle'))
     return CommandLimitConfig(
         max_distance=number(path, f'{key}.max_distance', table['max_distance'], positive=True),
-        max_angle=number(path, f'{key}.max_angle', table['max_angle'], positive=True, hi=math.pi))
+        max_angle=number(path, f'{key}.max_angle', table['max_angle'], positive=True, hi=math.pi),
+    )
 
 
 def _magnet(path, key, table) -> MagnetConfig:
     _check_keys(path, key, table, ('shape', 'dimensions', 'remanence'), ('moment',))
     shape = table['shape']
     if shape not in ('cuboid', 'cylinder'):
-        raise ConfigError(f'{_where(path, key + ".shape")}: expected "cuboid" or "cylinder", got {shape!r}')
+        raise ConfigError(
+            f'{_where(path, key + ".shape")}: expected "cuboid" or "cylinder", got {shape!r}'
+        )
     n = 3 if shape == 'cuboid' else 2
     dims = tuple(vector(path, f'{key}.dimensions', table['dimensions'], n, positive=True))
     br = number(path, f'{key}.remanence', table['remanence'], positive=True, hi=2.0)
@@ -171,12 +186,15 @@ def _magnet(path, key, table) -> MagnetConfig:
 
 
 def _array(path, key, table) -> ArrayConfig:
-    _check_keys(path, key, table, ('xs', 'ys', 'z', 'lsb', 'full_scale', 'noise_std', 'rate'),
-                ('boards',))
+    _check_keys(
+        path, key, table, ('xs', 'ys', 'z', 'lsb', 'full_scale', 'noise_std', 'rate'), ('boards',)
+    )
     xs = table['xs']
     ys = table['ys']
     if not isinstance(xs, list) or not xs or not isinstance(ys, list) or not ys:
-        raise ConfigError(f'{_where(path, key)}: xs and ys must be non-empty lists, got {xs!r}, {ys!r}')
+        raise ConfigError(
+            f'{_where(path, key)}: xs and ys must be non-empty lists, got {xs!r}, {ys!r}'
+        )
     xs = [number(path, f'{key}.xs[{i}]', v) for i, v in enumerate(xs)]
     ys = [number(path, f'{key}.ys[{i}]', v) for i, v in enumerate(ys)]
     z = number(path, f'{key}.z', table['z'])
@@ -185,7 +203,9 @@ def _array(path, key, table) -> ArrayConfig:
     boards = table.get('boards', 2)  # board edge in sensors: 2 -> 2x2 sensors per board (9 boards)
     boards = int(number(path, f'{key}.boards', boards, positive=True))
     if len(xs) % boards or len(ys) % boards:
-        raise ConfigError(f'{_where(path, key + ".boards")}: {boards} does not divide the {len(xs)}x{len(ys)} grid')
+        raise ConfigError(
+            f'{_where(path, key + ".boards")}: {boards} does not divide the {len(xs)}x{len(ys)} grid'
+        )
     per_row = len(xs) // boards
     ids = []
     for iy in range(len(ys)):
@@ -194,11 +214,13 @@ def _array(path, key, table) -> ArrayConfig:
             slot = (iy % boards) * boards + ix % boards
             ids.append(f'b{board}s{slot}')
     return ArrayConfig(
-        positions=positions, sensor_ids=tuple(ids),
+        positions=positions,
+        sensor_ids=tuple(ids),
         lsb=number(path, f'{key}.lsb', table['lsb'], positive=True),
         full_scale=number(path, f'{key}.full_scale', table['full_scale'], positive=True),
         noise_std=number(path, f'{key}.noise_std', table['noise_std'], positive=True),
-        rate=number(path, f'{key}.rate', table['rate'], positive=True))
+        rate=number(path, f'{key}.rate', table['rate'], positive=True),
+    )
 
 
 def read_yaml(path) -> Any:
@@ -215,28 +237,49 @@ def read_yaml(path) -> Any:
 
 
 def rig_from_dict(data, source='<dict>') -> RigConfig:
-    _check_keys(source, 'rig', data,
-                ('array', 'capsule', 'actuator', 'flange_to_magnet', 'arm_base', 'earth_field',
-                 'probe_workspace', 'actuator_workspace', 'actuator_command_limit', 'probe_mass'),
-                ('gravity',))
+    _check_keys(
+        source,
+        'rig',
+        data,
+        (
+            'array',
+            'capsule',
+            'actuator',
+            'flange_to_magnet',
+            'arm_base',
+            'earth_field',
+            'probe_workspace',
+            'actuator_workspace',
+            'actuator_command_limit',
+            'probe_mass',
+        ),
+        ('gravity',),
+    )
     base = data['arm_base']
     _check_keys(source, 'arm_base', base, ('xyz', 'rpy'))
     rig = RigConfig(
         array=_array(source, 'array', data['array']),
         capsule=_magnet(source, 'capsule', data['capsule']),
         actuator=_magnet(source, 'actuator', data['actuator']),
-        flange_to_magnet=number(source, 'flange_to_magnet', data['flange_to_magnet'], positive=True),
+        flange_to_magnet=number(
+            source, 'flange_to_magnet', data['flange_to_magnet'], positive=True
+        ),
         arm_base_xyz=vector(source, 'arm_base.xyz', base['xyz'], 3),
         arm_base_rpy=vector(source, 'arm_base.rpy', base['rpy'], 3),
         earth_field=vector(source, 'earth_field', data['earth_field'], 3),
         probe_workspace=_box(source, 'probe_workspace', data['probe_workspace']),
         actuator_workspace=_box(source, 'actuator_workspace', data['actuator_workspace']),
-        actuator_command_limit=_command_limit(source, 'actuator_command_limit', data['actuator_command_limit']),
+        actuator_command_limit=_command_limit(
+            source, 'actuator_command_limit', data['actuator_command_limit']
+        ),
         probe_mass=number(source, 'probe_mass', data['probe_mass'], positive=True),
         gravity=vector(source, 'gravity', data.get('gravity', [0.0, 0.0, -9.81]), 3),
-        source=str(source))
+        source=str(source),
+    )
     if np.linalg.norm(rig.earth_field) > 1e-3:
-        raise ConfigError(f'{source}: earth_field: {rig.earth_field.tolist()} T is not an environmental field (> 1 mT)')
+        raise ConfigError(
+            f'{source}: earth_field: {rig.earth_field.tolist()} T is not an environmental field (> 1 mT)'
+        )
     return rig
 
 
@@ -250,6 +293,7 @@ def default_config_dir() -> Path:
     built from (so edits to config/ take effect without a rebuild); else the copy installed
     in <prefix>/share/matatee_core/config."""
     import os
+
     env = os.environ.get('MATATEE_CONFIG_DIR')
     if env:
         return Path(env)

@@ -21,6 +21,7 @@ magnet where nobody asked. Every measured pose is checked like every other input
 
 Each check returns a reason string ('' = passes); reasons start with a kind (text before ':').
 """
+
 from __future__ import annotations
 
 import math
@@ -43,23 +44,50 @@ class ActuatorPoseConfig:
     of the measured pose from the last command or the hold pose;
     settle_time (s): how long a new history must agree before the loop may resume on it."""
 
-    timeout: float = param(0.5, 's', 'a measured actuator pose older than this (by its stamp) holds; '
-                           '0 = one pose ever received will do', lo=0.0, hi=3600.0, name='pose_timeout')
-    future_tolerance: float = 0.05      # the node gives SafetyConfig's
-    max_speed: float = param(1.0, 'm/s', 'fastest the magnet centre can move: a faster change between two '
-                             'measured poses is a jump', lo=1e-3, hi=10.0)
-    max_angular_speed: float = param(math.pi, 'rad/s', 'fastest the magnet axis can turn (jumps likewise)',
-                                     lo=1e-3, hi=100.0)
-    jump_tolerance: float = param(0.005, 'm', 'pose noise allowed on top of max_speed', lo=0.0, hi=0.1)
-    jump_angle_tolerance: float = param(math.radians(3.0), 'rad', 'axis noise allowed on top of '
-                                        'max_angular_speed', lo=0.0, hi=1.0)
-    max_distance: float = 0.05          # rig.yaml actuator_command_limit
+    timeout: float = param(
+        0.5,
+        's',
+        'a measured actuator pose older than this (by its stamp) holds; '
+        '0 = one pose ever received will do',
+        lo=0.0,
+        hi=3600.0,
+        name='pose_timeout',
+    )
+    future_tolerance: float = 0.05  # the node gives SafetyConfig's
+    max_speed: float = param(
+        1.0,
+        'm/s',
+        'fastest the magnet centre can move: a faster change between two measured poses is a jump',
+        lo=1e-3,
+        hi=10.0,
+    )
+    max_angular_speed: float = param(
+        math.pi, 'rad/s', 'fastest the magnet axis can turn (jumps likewise)', lo=1e-3, hi=100.0
+    )
+    jump_tolerance: float = param(
+        0.005, 'm', 'pose noise allowed on top of max_speed', lo=0.0, hi=0.1
+    )
+    jump_angle_tolerance: float = param(
+        math.radians(3.0), 'rad', 'axis noise allowed on top of max_angular_speed', lo=0.0, hi=1.0
+    )
+    max_distance: float = 0.05  # rig.yaml actuator_command_limit
     max_angle: float = math.radians(18.0)
-    settle_time: float = param(0.1, 's', 'after a jump the poses must agree this long before the loop '
-                               'resumes', lo=0.0, hi=10.0)
+    settle_time: float = param(
+        0.1,
+        's',
+        'after a jump the poses must agree this long before the loop resumes',
+        lo=0.0,
+        hi=10.0,
+    )
 
     def __post_init__(self):
-        for name in ('timeout', 'future_tolerance', 'jump_tolerance', 'jump_angle_tolerance', 'settle_time'):
+        for name in (
+            'timeout',
+            'future_tolerance',
+            'jump_tolerance',
+            'jump_angle_tolerance',
+            'settle_time',
+        ):
             object.__setattr__(self, name, nonneg(getattr(self, name), name))
         for name in ('max_speed', 'max_angular_speed', 'max_distance', 'max_angle'):
             object.__setattr__(self, name, positive(getattr(self, name), name))
@@ -75,8 +103,8 @@ class ActuatorPoseMonitor:
 
     def reset(self):
         """Forget every pose (a clock that jumped back: no stamp order to keep)."""
-        self.latest = None          # (stamp, p, m) newest accepted
-        self.since = None           # stamp of the first pose of the current jump-free history
+        self.latest = None  # (stamp, p, m) newest accepted
+        self.since = None  # stamp of the first pose of the current jump-free history
         self.jumps = 0
         self.last_jump = ''
 
@@ -97,10 +125,15 @@ class ActuatorPoseMonitor:
                 return f'actuator pose stamp {stamp:.3f} s is before the previous {t0:.3f} s'
             d, a, _ = check_command(cfg, p, m, p0, m0)
             dt = stamp - t0
-            if d > cfg.max_speed * dt + cfg.jump_tolerance or a > cfg.max_angular_speed * dt + cfg.jump_angle_tolerance:
+            if (
+                d > cfg.max_speed * dt + cfg.jump_tolerance
+                or a > cfg.max_angular_speed * dt + cfg.jump_angle_tolerance
+            ):
                 self.jumps += 1
-                self.last_jump = (f'{1e3 * d:.1f} mm, {math.degrees(a):.1f} deg in {1e3 * dt:.1f} ms '
-                                  f'at {stamp:.3f} s')
+                self.last_jump = (
+                    f'{1e3 * d:.1f} mm, {math.degrees(a):.1f} deg in {1e3 * dt:.1f} ms '
+                    f'at {stamp:.3f} s'
+                )
                 self.since = stamp
         else:
             self.since = stamp
@@ -117,8 +150,10 @@ class ActuatorPoseMonitor:
         if cfg.timeout > 0.0 and age > cfg.timeout:
             out.append(f'actuator_pose_stale: age {age:.3f} s > {cfg.timeout} s')
         if self.latest[0] - self.since < cfg.settle_time and self.jumps:
-            out.append(f'actuator_pose_jump: {self.last_jump}; waiting for {cfg.settle_time} s of '
-                       'agreeing poses')
+            out.append(
+                f'actuator_pose_jump: {self.last_jump}; waiting for {cfg.settle_time} s of '
+                'agreeing poses'
+            )
         return tuple(out)
 
     def offset_reason(self, kind, p_ref, m_ref, what):
@@ -130,8 +165,10 @@ class ActuatorPoseMonitor:
         cfg = self.config
         d, a, refused = check_command(cfg, p, m, p_ref, m_ref)
         if refused:
-            return (f'{kind}: measured actuator pose {1e3 * d:.0f} mm, {math.degrees(a):.1f} deg from '
-                    f'{what} (limit {1e3 * cfg.max_distance:.0f} mm, {math.degrees(cfg.max_angle):.0f} deg)')
+            return (
+                f'{kind}: measured actuator pose {1e3 * d:.0f} mm, {math.degrees(a):.1f} deg from '
+                f'{what} (limit {1e3 * cfg.max_distance:.0f} mm, {math.degrees(cfg.max_angle):.0f} deg)'
+            )
         return ''
 
     @property

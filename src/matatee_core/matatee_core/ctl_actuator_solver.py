@@ -78,11 +78,18 @@ import numpy as np
 
 from .force_dipole import dipole_force_torque_jacobian
 from .param_spec import param
-from .validate import nonneg as _nonneg, positive as _positive, unit3 as _unit3, vec3 as _vec3
+from .validate import nonneg as _nonneg
+from .validate import positive as _positive
+from .validate import unit3 as _unit3
+from .validate import vec3 as _vec3
 
 __all__ = [
-    'SolverStatus', 'ActuatorSolverConfig', 'ActuatorSolution',
-    'ActuatorSolver', 'solve_actuator_pose', 'project_torque',
+    'SolverStatus',
+    'ActuatorSolverConfig',
+    'ActuatorSolution',
+    'ActuatorSolver',
+    'solve_actuator_pose',
+    'project_torque',
 ]
 
 
@@ -127,43 +134,72 @@ class ActuatorSolverConfig:
     workspace_hi: tuple
     capsule_moment: float
     actuator_moment: float
-    max_translation_step: float = param(0.01, 'm', 'per-cycle actuator translation limit, per axis of {W}',
-                                        lo=1e-5, hi=1.0)
-    max_rotation_step: float = param(math.radians(10.0), 'rad', 'per-cycle actuator rotation limit',
-                                     lo=1e-5, hi=math.pi)
+    max_translation_step: float = param(
+        0.01, 'm', 'per-cycle actuator translation limit, per axis of {W}', lo=1e-5, hi=1.0
+    )
+    max_rotation_step: float = param(
+        math.radians(10.0), 'rad', 'per-cycle actuator rotation limit', lo=1e-5, hi=math.pi
+    )
     # The solver is at the speed limits on most cycles, so they set the loop gain (docs/tuning.md).
-    max_speed: float = param(0.05, 'm/s', 'actuator speed limit per axis of {W}, times the time between '
-                             'states', lo=1e-4, hi=2.0)
-    max_angular_speed: float = param(0.3, 'rad/s', 'actuator rotation speed limit', lo=1e-4, hi=10.0)
-    min_distance: float = param(0.18, 'm', 'least actuator-to-probe distance (caps the coaxial force '
-                                'near 1.3 N)', lo=0.0, hi=1.0)
+    max_speed: float = param(
+        0.05,
+        'm/s',
+        'actuator speed limit per axis of {W}, times the time between states',
+        lo=1e-4,
+        hi=2.0,
+    )
+    max_angular_speed: float = param(
+        0.3, 'rad/s', 'actuator rotation speed limit', lo=1e-4, hi=10.0
+    )
+    min_distance: float = param(
+        0.18,
+        'm',
+        'least actuator-to-probe distance (caps the coaxial force near 1.3 N)',
+        lo=0.0,
+        hi=1.0,
+    )
     force_scale: float = param(0.1, 'N', 'force residuals are divided by this', lo=1e-6, hi=100.0)
-    torque_scale: float = param(0.002, 'N m', 'torque residuals are divided by this', lo=1e-9, hi=10.0)
-    magnitude_weight: float = param(1.0, '', 'weight of (|m_a| / M - 1), picks |m_a| = M; 0 = the '
-                                    "paper's free m_a", lo=0.0, hi=1e6)
-    motion_weight: float = param(0.0, '', 'weight of the motion from the previous pose; 0 = none',
-                                 lo=0.0, hi=1e6)
-    ok_tolerance: float = param(0.02, '', 'relative weighted wrench error reported as STATUS_OK',
-                                lo=1e-9, hi=10.0)
+    torque_scale: float = param(
+        0.002, 'N m', 'torque residuals are divided by this', lo=1e-9, hi=10.0
+    )
+    magnitude_weight: float = param(
+        1.0,
+        '',
+        'weight of (|m_a| / M - 1), picks |m_a| = M; 0 = the paper\'s free m_a',
+        lo=0.0,
+        hi=1e6,
+    )
+    motion_weight: float = param(
+        0.0, '', 'weight of the motion from the previous pose; 0 = none', lo=0.0, hi=1e6
+    )
+    ok_tolerance: float = param(
+        0.02, '', 'relative weighted wrench error reported as STATUS_OK', lo=1e-9, hi=10.0
+    )
     max_iterations: int = param(30, '', 'Levenberg-Marquardt iterations per cycle', lo=1, hi=1000)
 
     def __post_init__(self):
         lo = _vec3(self.workspace_lo, 'workspace_lo')
         hi = _vec3(self.workspace_hi, 'workspace_hi')
         if np.any(lo >= hi):
-            raise ValueError(f'workspace_lo {tuple(lo)} must be below workspace_hi {tuple(hi)} '
-                             'on every axis')
+            raise ValueError(
+                f'workspace_lo {tuple(lo)} must be below workspace_hi {tuple(hi)} on every axis'
+            )
         object.__setattr__(self, 'workspace_lo', tuple(lo.tolist()))
         object.__setattr__(self, 'workspace_hi', tuple(hi.tolist()))
-        for name in ('capsule_moment', 'actuator_moment', 'force_scale', 'torque_scale',
-                     'ok_tolerance'):
+        for name in (
+            'capsule_moment',
+            'actuator_moment',
+            'force_scale',
+            'torque_scale',
+            'ok_tolerance',
+        ):
             object.__setattr__(self, name, _positive(getattr(self, name), name))
-        for name in ('max_translation_step', 'max_rotation_step', 'max_speed',
-                     'max_angular_speed'):
+        for name in ('max_translation_step', 'max_rotation_step', 'max_speed', 'max_angular_speed'):
             object.__setattr__(self, name, _positive(getattr(self, name), name, allow_inf=True))
         object.__setattr__(self, 'min_distance', _nonneg(self.min_distance, 'min_distance'))
-        object.__setattr__(self, 'magnitude_weight',
-                           _nonneg(self.magnitude_weight, 'magnitude_weight'))
+        object.__setattr__(
+            self, 'magnitude_weight', _nonneg(self.magnitude_weight, 'magnitude_weight')
+        )
         object.__setattr__(self, 'motion_weight', _nonneg(self.motion_weight, 'motion_weight'))
         it = self.max_iterations
         if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
@@ -234,8 +270,11 @@ def _rotate_towards(u_from, u_to, max_angle):
 
 def _tangent_basis(u):
     """Orthonormal t1, t2 with u, t1, t2 a right-handed basis (u unit)."""
-    k = 0 if abs(u[0]) <= abs(u[1]) and abs(u[0]) <= abs(u[2]) else (
-        1 if abs(u[1]) <= abs(u[2]) else 2)
+    k = (
+        0
+        if abs(u[0]) <= abs(u[1]) and abs(u[0]) <= abs(u[2])
+        else (1 if abs(u[1]) <= abs(u[2]) else 2)
+    )
     e = np.zeros(3)
     e[k] = 1.0
     t1 = e - u[k] * u
@@ -275,8 +314,8 @@ class _Problem:
         # d r_w / d x with x = [p_a / L; m_a / M]
         self.jscale = np.outer(w, np.array([_L_REF] * 3 + [M] * 3))
         self.wm = cfg.magnitude_weight
-        self.wr2 = cfg.motion_weight ** 2
-        self.d2min = cfg.min_distance ** 2
+        self.wr2 = cfg.motion_weight**2
+        self.d2min = cfg.min_distance**2
 
     def evaluate(self, p, u, s):
         """Cost, gradient (6,) and Gauss-Newton matrix (6, 6) in the local
@@ -390,7 +429,7 @@ class _Problem:
 _DIAG6 = np.diag_indices(6)
 _EYE6 = np.eye(6)
 _EW = np.zeros((6, 6))
-_EW[3, 3] = _EW[4, 4] = 1.0     # E^T E: selects the rotation step dw
+_EW[3, 3] = _EW[4, 4] = 1.0  # E^T E: selects the rotation step dw
 
 
 def _step(Ap, gp, lam, c, rho):
@@ -413,7 +452,7 @@ def _step(Ap, gp, lam, c, rho):
     for _ in range(20):
         de = np.zeros(6)
         de[3:5] = -e
-        dy = np.linalg.solve(Km, de)            # d y / d mu
+        dy = np.linalg.solve(Km, de)  # d y / d mu
         dphi = float(e @ dy[3:5]) / phi
         if dphi >= 0.0:
             break
@@ -491,8 +530,9 @@ def _lm(prob, p, u, s, max_iter, cost_stop):
     return p, u, s, it, n_eval, ok_pos, True
 
 
-def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt,
-                        warm_start=None, model=None):
+def solve_actuator_pose(
+    config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt, warm_start=None, model=None
+):
     """One cycle of eq. 20 (see module docstring).
 
     p_c, m_hat_c: capsule position (m) and moment direction (normalized here);
@@ -555,17 +595,34 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
             else:
                 status = SolverStatus.INFEASIBLE
         return ActuatorSolution(
-            p_a=p.copy(), m_hat_a=m_hat.copy(), m_a=m.copy(), force=f, torque=tau,
-            force_desired=f_d.copy(), torque_desired=tau_p, cost=0.5 * err * err,
-            relative_error=rel, iterations=int(iterations), status=status,
-            active=tuple(active), solve_time=time.perf_counter() - t_start,
-            message=message, evaluations=int(evaluations) + 1, cpu_time=time.thread_time() - cpu_start)
+            p_a=p.copy(),
+            m_hat_a=m_hat.copy(),
+            m_a=m.copy(),
+            force=f,
+            torque=tau,
+            force_desired=f_d.copy(),
+            torque_desired=tau_p,
+            cost=0.5 * err * err,
+            relative_error=rel,
+            iterations=int(iterations),
+            status=status,
+            active=tuple(active),
+            solve_time=time.perf_counter() - t_start,
+            message=message,
+            evaluations=int(evaluations) + 1,
+            cpu_time=time.thread_time() - cpu_start,
+        )
 
     if np.any(lo > hi):
         # previous pose farther from W than one step: no pose meets both
-        return finish(p_prev, M * m_hat_prev, 0, SolverStatus.FAILED, (),
-                      'previous actuator pose is more than one step outside the workspace W; '
-                      'holding it')
+        return finish(
+            p_prev,
+            M * m_hat_prev,
+            0,
+            SolverStatus.FAILED,
+            (),
+            'previous actuator pose is more than one step outside the workspace W; holding it',
+        )
 
     if warm_start is None:
         p0, m0 = p_prev, M * m_hat_prev
@@ -574,25 +631,34 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
         m0 = _vec3(warm_start[1], 'warm_start[1]')
     prob = _Problem(cfg, model, p_c, m_c, f_d, tau_p, lo, hi, p_prev, m_hat_prev, max_rot)
     # a residual 1e-4 of the request is far inside ok_tolerance: stop there
-    req2 = float(f_d @ f_d) / cfg.force_scale ** 2 + float(tau_p @ tau_p) / cfg.torque_scale ** 2
+    req2 = float(f_d @ f_d) / cfg.force_scale**2 + float(tau_p @ tau_p) / cfg.torque_scale**2
     cost_stop = 0.5 * max(1e-8 * req2, 1e-20)
     n0 = math.sqrt(float(m0 @ m0))
     if n0 < 1e-9 * M:
         m0, n0 = M * m_hat_prev, M
-    p, u, s_m, it, n_eval, ok_pos, finite = _lm(prob, p0, m0 / n0, n0 / M,
-                                                 cfg.max_iterations, cost_stop)
+    p, u, s_m, it, n_eval, ok_pos, finite = _lm(
+        prob, p0, m0 / n0, n0 / M, cfg.max_iterations, cost_stop
+    )
     if not finite:
         p, _, _, _ = prob.project(p_prev, m_hat_prev, 1.0)
-        return finish(p, M * m_hat_prev, it, SolverStatus.FAILED, (),
-                      'model returned non-finite values; holding', n_eval)
+        return finish(
+            p,
+            M * m_hat_prev,
+            it,
+            SolverStatus.FAILED,
+            (),
+            'model returned non-finite values; holding',
+            n_eval,
+        )
     m = (s_m * M) * u
 
     tol = 1e-9
     active = []
     if np.any(np.abs(p - w_lo) < tol) or np.any(np.abs(p - w_hi) < tol):
         active.append('workspace')
-    at_step = ((np.abs(p - (p_prev - step)) < tol) & (p_prev - step > w_lo)) | \
-              ((np.abs(p - (p_prev + step)) < tol) & (p_prev + step < w_hi))
+    at_step = ((np.abs(p - (p_prev - step)) < tol) & (p_prev - step > w_lo)) | (
+        (np.abs(p - (p_prev + step)) < tol) & (p_prev + step < w_hi)
+    )
     if np.any(at_step):
         active.append('translation_step')
     nm = math.sqrt(float(m @ m))
@@ -607,9 +673,16 @@ def solve_actuator_pose(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev
         clipped = bool(np.any(lo > w_lo) or np.any(hi < w_hi))
         if 'min_distance' not in active:
             active.append('min_distance')
-        return finish(p, m, it, SolverStatus.LIMITED if clipped else SolverStatus.INFEASIBLE,
-                      active, f'capsule within min_distance {cfg.min_distance} m of every '
-                      'reachable actuator position; retreating to the farthest one', n_eval)
+        return finish(
+            p,
+            m,
+            it,
+            SolverStatus.LIMITED if clipped else SolverStatus.INFEASIBLE,
+            active,
+            f'capsule within min_distance {cfg.min_distance} m of every '
+            'reachable actuator position; retreating to the farthest one',
+            n_eval,
+        )
     return finish(p, m, it, None, active, '', n_eval)
 
 
@@ -619,8 +692,7 @@ class ActuatorSolver:
 
     def __init__(self, config, model=None):
         if not isinstance(config, ActuatorSolverConfig):
-            raise ValueError('config must be an ActuatorSolverConfig, '
-                             f'got {type(config).__name__}')
+            raise ValueError(f'config must be an ActuatorSolverConfig, got {type(config).__name__}')
         self.config = config
         self._model = model if model is not None else dipole_force_torque_jacobian
         self._last = None  # (p_a, m_hat_a, m_a raw)
@@ -645,8 +717,10 @@ class ActuatorSolver:
         commanded pose (required on the first call, or call reset first)."""
         if p_a_prev is None or m_hat_a_prev is None:
             if self._last is None:
-                raise ValueError('p_a_prev and m_hat_a_prev are required before the first solve '
-                                 '(or call reset(p_a, m_hat_a))')
+                raise ValueError(
+                    'p_a_prev and m_hat_a_prev are required before the first solve '
+                    '(or call reset(p_a, m_hat_a))'
+                )
             p_prev = self._last[0] if p_a_prev is None else p_a_prev
             m_prev = self._last[1] if m_hat_a_prev is None else m_hat_a_prev
         else:
@@ -654,7 +728,17 @@ class ActuatorSolver:
         warm = None
         if self._last is not None:
             warm = (self._last[0], self._last[2])
-        sol = solve_actuator_pose(self.config, p_c, m_hat_c, f_d, tau_d, p_prev, m_prev, dt,
-                                  warm_start=warm, model=self._model)
+        sol = solve_actuator_pose(
+            self.config,
+            p_c,
+            m_hat_c,
+            f_d,
+            tau_d,
+            p_prev,
+            m_prev,
+            dt,
+            warm_start=warm,
+            model=self._model,
+        )
         self._last = (sol.p_a.copy(), sol.m_hat_a.copy(), sol.m_a.copy())
         return sol

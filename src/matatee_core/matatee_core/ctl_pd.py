@@ -64,16 +64,24 @@ import numpy as np
 
 from . import validate as _validate
 from .param_spec import param
-from .validate import nonneg as _nonneg, vec3 as _vec3
+from .validate import nonneg as _nonneg
+from .validate import vec3 as _vec3
 
 
 def _unit3(v, name):
     """A direction; this module's own threshold for a vector too short to have one."""
     return _validate.unit3(v, name, tiny=1e-9)
 
+
 __all__ = [
-    'PDGains', 'VelocityEstimator', 'ErrorIntegral', 'pose_errors', 'velocity_errors',
-    'friction_force', 'pd_wrench', 'STANDARD_GRAVITY',
+    'PDGains',
+    'VelocityEstimator',
+    'ErrorIntegral',
+    'pose_errors',
+    'velocity_errors',
+    'friction_force',
+    'pd_wrench',
+    'STANDARD_GRAVITY',
 ]
 
 # Gravitational acceleration in {W} (z up), m/s^2.
@@ -116,22 +124,62 @@ class PDGains:
     """
 
     # Defaults: the gains tuned on the sim rig (docs/tuning.md).
-    kp: object = param((5.0, 8.0, 2.0), 'N/m', 'position gain Kp per axis (x, y, z in {W})', lo=0.0, size=3)
-    kd: object = param((0.5, 0.5, 0.1), 'N s/m', 'velocity gain Kd per axis (x, y, z in {W})', lo=0.0, size=3)
-    kpo: object = param(0.02, 'N m', 'orientation gain Kpo on e_o = m_c x m_d (unitless)', lo=0.0, hi=100.0)
+    kp: object = param(
+        (5.0, 8.0, 2.0), 'N/m', 'position gain Kp per axis (x, y, z in {W})', lo=0.0, size=3
+    )
+    kd: object = param(
+        (0.5, 0.5, 0.1), 'N s/m', 'velocity gain Kd per axis (x, y, z in {W})', lo=0.0, size=3
+    )
+    kpo: object = param(
+        0.02, 'N m', 'orientation gain Kpo on e_o = m_c x m_d (unitless)', lo=0.0, hi=100.0
+    )
     kdo: object = param(1e-3, 'N m s', 'orientation rate gain Kdo', lo=0.0, hi=100.0)
-    velocity_deadband: float = param(0.01, 'm/s', 'below this probe speed the friction compensation ramps '
-                                     'to 0 (eq. 17 is undefined at rest)', lo=1e-6, hi=1.0)
-    force_limit: float = param(0.15, 'N', 'cap of |f_d + f_g|, the request beyond gravity compensation '
-                               '(direction kept); 0 = none (the paper)', lo=0.0, hi=100.0, zero_is=math.inf)
-    torque_limit: float = param(0.001, 'N m', 'cap of |tau_d| (direction kept); 0 = none (the paper)',
-                                lo=0.0, hi=10.0, zero_is=math.inf)
-    ki: object = param((0.0, 2.0, 20.0), 'N/(m s)', 'integral gain on e_p per axis (x, y, z in {W}; not in '
-                       "the paper); 0 = the paper's PD", lo=0.0, size=3)
-    integral_limit: object = param((0.005, 0.005, 0.05), 'N', 'bound of the integral force per axis (x, y, z '
-                                   'in {W}; anti-windup)', lo=0.0, size=3)
-    integral_zone: float = param(0.005, 'm', 'an axis integrates only while its |e_p| is below this; '
-                                 '0 = always', lo=0.0, hi=10.0, zero_is=math.inf)
+    velocity_deadband: float = param(
+        0.01,
+        'm/s',
+        'below this probe speed the friction compensation ramps to 0 (eq. 17 is undefined at rest)',
+        lo=1e-6,
+        hi=1.0,
+    )
+    force_limit: float = param(
+        0.15,
+        'N',
+        'cap of |f_d + f_g|, the request beyond gravity compensation '
+        '(direction kept); 0 = none (the paper)',
+        lo=0.0,
+        hi=100.0,
+        zero_is=math.inf,
+    )
+    torque_limit: float = param(
+        0.001,
+        'N m',
+        'cap of |tau_d| (direction kept); 0 = none (the paper)',
+        lo=0.0,
+        hi=10.0,
+        zero_is=math.inf,
+    )
+    ki: object = param(
+        (0.0, 2.0, 20.0),
+        'N/(m s)',
+        'integral gain on e_p per axis (x, y, z in {W}; not in the paper); 0 = the paper\'s PD',
+        lo=0.0,
+        size=3,
+    )
+    integral_limit: object = param(
+        (0.005, 0.005, 0.05),
+        'N',
+        'bound of the integral force per axis (x, y, z in {W}; anti-windup)',
+        lo=0.0,
+        size=3,
+    )
+    integral_zone: float = param(
+        0.005,
+        'm',
+        'an axis integrates only while its |e_p| is below this; 0 = always',
+        lo=0.0,
+        hi=10.0,
+        zero_is=math.inf,
+    )
 
     def __post_init__(self):
         mats = []
@@ -154,14 +202,18 @@ class PDGains:
         object.__setattr__(self, 'velocity_deadband', v)
         # inf = no limit / integrate always
         for name in ('force_limit', 'torque_limit', 'integral_zone'):
-            object.__setattr__(self, name, _validate.positive(getattr(self, name), name, allow_inf=True))
+            object.__setattr__(
+                self, name, _validate.positive(getattr(self, name), name, allow_inf=True)
+            )
         try:
             lim_i = np.broadcast_to(np.asarray(self.integral_limit, dtype=float), (3,))
         except (TypeError, ValueError):
             lim_i = None
         if lim_i is None or not np.all(np.isfinite(lim_i)) or np.any(lim_i < 0.0):
-            raise ValueError('integral_limit must be one or three finite numbers >= 0, '
-                             f'got {self.integral_limit!r}')
+            raise ValueError(
+                'integral_limit must be one or three finite numbers >= 0, '
+                f'got {self.integral_limit!r}'
+            )
         object.__setattr__(self, 'integral_limit', tuple(float(v) for v in lim_i))
         for K in mats:
             K.setflags(write=False)
@@ -316,8 +368,9 @@ def friction_force(p_c_dot, friction, velocity_deadband):
     return -f * v / max(math.sqrt(float(v @ v)), db)
 
 
-def pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction,
-              gravity=STANDARD_GRAVITY, f_i=None):
+def pd_wrench(
+    e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction, gravity=STANDARD_GRAVITY, f_i=None
+):
     """Desired force and torque on the probe, paper eq. 19:
 
         f_d   = Kp e_p + Kd de_p - f_g - f_res,   f_g = mass * gravity,

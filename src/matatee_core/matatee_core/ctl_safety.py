@@ -34,7 +34,11 @@ from .param_spec import param
 from .validate import positive as _positive
 
 __all__ = [
-    'SafetyState', 'SafetyConfig', 'Transition', 'SafetyDecision', 'TargetCheck',
+    'SafetyState',
+    'SafetyConfig',
+    'Transition',
+    'SafetyDecision',
+    'TargetCheck',
     'SafetySupervisor',
 ]
 
@@ -54,7 +58,7 @@ class Transition(NamedTuple):
 
 class SafetyDecision(NamedTuple):
     state: SafetyState
-    reasons: tuple     # every hold reason in force; () when ACTIVE
+    reasons: tuple  # every hold reason in force; () when ACTIVE
 
     @property
     def may_move(self):
@@ -87,35 +91,54 @@ class SafetyConfig:
 
     workspace_lo: tuple
     workspace_hi: tuple
-    state_timeout: float = param(0.1, 's', 'a probe state older than this holds the actuator',
-                                 lo=0.001, hi=10.0)
-    target_timeout: object = param(1.0, 's', 'a target older than this holds the actuator; 0 = a target '
-                                   'stays valid until replaced', lo=0.0, hi=3600.0, zero_is=None)
-    future_tolerance: float = param(0.05, 's', 'a state stamped further ahead of the clock holds',
-                                    lo=0.0, hi=10.0)
-    healthy_statuses: tuple = param(('TRACKING', 'DEGRADED'), '', 'localization statuses that allow motion '
-                                    '(LOST and INITIALIZING always hold)', choices=('TRACKING', 'DEGRADED'))
+    state_timeout: float = param(
+        0.1, 's', 'a probe state older than this holds the actuator', lo=0.001, hi=10.0
+    )
+    target_timeout: object = param(
+        1.0,
+        's',
+        'a target older than this holds the actuator; 0 = a target stays valid until replaced',
+        lo=0.0,
+        hi=3600.0,
+        zero_is=None,
+    )
+    future_tolerance: float = param(
+        0.05, 's', 'a state stamped further ahead of the clock holds', lo=0.0, hi=10.0
+    )
+    healthy_statuses: tuple = param(
+        ('TRACKING', 'DEGRADED'),
+        '',
+        'localization statuses that allow motion (LOST and INITIALIZING always hold)',
+        choices=('TRACKING', 'DEGRADED'),
+    )
     history: int = 1000
 
     def __post_init__(self):
         lo = np.asarray(self.workspace_lo, dtype=float)
         hi = np.asarray(self.workspace_hi, dtype=float)
-        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo))
-                                                        and np.all(np.isfinite(hi))):
-            raise ValueError(f'workspace_lo/hi must be finite 3-vectors, got '
-                             f'{self.workspace_lo!r}, {self.workspace_hi!r}')
+        if (
+            lo.shape != (3,)
+            or hi.shape != (3,)
+            or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
+        ):
+            raise ValueError(
+                f'workspace_lo/hi must be finite 3-vectors, got '
+                f'{self.workspace_lo!r}, {self.workspace_hi!r}'
+            )
         if np.any(lo >= hi):
             raise ValueError(f'workspace_lo {tuple(lo)} must be below workspace_hi {tuple(hi)}')
         object.__setattr__(self, 'workspace_lo', tuple(lo.tolist()))
         object.__setattr__(self, 'workspace_hi', tuple(hi.tolist()))
         object.__setattr__(self, 'state_timeout', _positive(self.state_timeout, 'state_timeout'))
         if self.target_timeout is not None:
-            object.__setattr__(self, 'target_timeout',
-                               _positive(self.target_timeout, 'target_timeout'))
+            object.__setattr__(
+                self, 'target_timeout', _positive(self.target_timeout, 'target_timeout')
+            )
         ft = float(self.future_tolerance)
         if not math.isfinite(ft) or ft < 0:
-            raise ValueError('future_tolerance must be finite and >= 0, '
-                             f'got {self.future_tolerance!r}')
+            raise ValueError(
+                f'future_tolerance must be finite and >= 0, got {self.future_tolerance!r}'
+            )
         object.__setattr__(self, 'future_tolerance', ft)
         hs = self.healthy_statuses
         if isinstance(hs, str) or not all(isinstance(s, str) for s in hs) or len(hs) == 0:
@@ -157,7 +180,7 @@ class SafetySupervisor:
         self._log = deque(maxlen=config.history)
         self._unread = 0
         self.refused_targets = 0
-        self.last_refusal = None   # (time, reason)
+        self.last_refusal = None  # (time, reason)
 
     # --- inputs -----------------------------------------------------------
     def update_state(self, stamp, status, valid=True, position=None, reason='', t_now=None):
@@ -174,8 +197,11 @@ class SafetySupervisor:
         p = None if position is None else np.asarray(position, dtype=float)
         if p is not None and p.shape != (3,):
             raise ValueError(f'position must have shape (3,), got {p.shape}')
-        ahead = (t_now is not None and self._state_stamp is not None
-                 and self._state_stamp > _time(t_now, 't_now') + self.config.future_tolerance)
+        ahead = (
+            t_now is not None
+            and self._state_stamp is not None
+            and self._state_stamp > _time(t_now, 't_now') + self.config.future_tolerance
+        )
         if self._state_stamp is None or stamp >= self._state_stamp or ahead:
             self._state_stamp = stamp
             self._status = status.strip().upper()
@@ -193,8 +219,10 @@ class SafetySupervisor:
         if not np.all(np.isfinite(p)):
             reason = 'target_not_finite'
         elif np.any(p < self._lo) or np.any(p > self._hi):
-            reason = (f'target_outside_workspace: p_d = {tuple(np.round(p, 4).tolist())} not in '
-                      f'[{self.config.workspace_lo}, {self.config.workspace_hi}]')
+            reason = (
+                f'target_outside_workspace: p_d = {tuple(np.round(p, 4).tolist())} not in '
+                f'[{self.config.workspace_lo}, {self.config.workspace_hi}]'
+            )
         else:
             self._target_stamp = t
             self._target = p.copy()
@@ -255,14 +283,18 @@ class SafetySupervisor:
             elif self._status not in cfg.healthy_statuses:
                 reasons.append(f'localization_status_unknown: {self._status}')
             elif not self._state_valid:
-                reasons.append(f'state_invalid: {self._state_reason or "localization marked it not valid"}')
+                reasons.append(
+                    f'state_invalid: {self._state_reason or "localization marked it not valid"}'
+                )
             else:
                 p = self._state_position
                 if p is not None and not np.all(np.isfinite(p)):
                     reasons.append('state_invalid: position not finite')
                 elif p is not None and (np.any(p < self._lo) or np.any(p > self._hi)):
-                    reasons.append(f'state_outside_workspace: p_c = {tuple(np.round(p, 4).tolist())} not in '
-                                   f'[{cfg.workspace_lo}, {cfg.workspace_hi}]')
+                    reasons.append(
+                        f'state_outside_workspace: p_c = {tuple(np.round(p, 4).tolist())} not in '
+                        f'[{cfg.workspace_lo}, {cfg.workspace_hi}]'
+                    )
         if self._target_stamp is None:
             reasons.append('no_target')
         elif cfg.target_timeout is not None:
@@ -311,4 +343,4 @@ class SafetySupervisor:
         """Transitions recorded since the previous call (for publishing)."""
         n = self._unread
         self._unread = 0
-        return tuple(self._log)[len(self._log) - n:] if n else ()
+        return tuple(self._log)[len(self._log) - n :] if n else ()

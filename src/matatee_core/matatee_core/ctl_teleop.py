@@ -28,8 +28,15 @@ from .param_spec import param
 from .rotation import rotvec_to_matrix
 from .validate import finite as _finite
 
-__all__ = ['TeleopConfig', 'TeleopTarget', 'TeleopIntegrator', 'JoySample',
-           'apply_deadzone', 'keyboard_to_joy', 'KEY_BINDINGS']
+__all__ = [
+    'TeleopConfig',
+    'TeleopTarget',
+    'TeleopIntegrator',
+    'JoySample',
+    'apply_deadzone',
+    'keyboard_to_joy',
+    'KEY_BINDINGS',
+]
 
 
 def _index(x, name, allow_disabled=True):
@@ -53,36 +60,75 @@ class TeleopConfig:
     integrated at once (a stalled caller must not jump the target).
     """
 
-    enable_button: int = param(4, '', 'Joy button index of the deadman (must be held)', lo=0, hi=127)
+    enable_button: int = param(
+        4, '', 'Joy button index of the deadman (must be held)', lo=0, hi=127
+    )
     enable_turbo_button: int = param(5, '', 'Joy button index of turbo (-1 = none)', lo=-1, hi=127)
-    axis_advance: int = param(1, '', 'Joy axis index of advance (+) / withdraw (-), -1 = off',
-                              lo=-1, hi=127)
-    axis_turn: int = param(0, '', 'Joy axis index of turn left (+) / right (-) about probe x, -1 = off',
-                           lo=-1, hi=127)
-    axis_flex: int = param(4, '', 'Joy axis index of retroflex (+) / anteflex (-) about probe y, -1 = off',
-                           lo=-1, hi=127)
-    scale_advance: float = param(0.01, 'm/s', 'at full advance axis, along the heading (probe x; negative flips)',
-                                 lo=-1.0, hi=1.0)
-    scale_turn: float = param(math.radians(15.0), 'rad/s', 'at full turn axis (negative flips)',
-                              lo=-10.0, hi=10.0)
-    scale_flex: float = param(math.radians(15.0), 'rad/s', 'at full flex axis (negative flips)',
-                              lo=-10.0, hi=10.0)
-    turbo_scale_advance: float = param(0.02, 'm/s', 'at full advance axis with turbo', lo=-1.0, hi=1.0,
-                                       name='scale_advance_turbo')
-    turbo_scale_turn: float = param(math.radians(30.0), 'rad/s', 'at full turn axis with turbo',
-                                    lo=-10.0, hi=10.0, name='scale_turn_turbo')
-    turbo_scale_flex: float = param(math.radians(30.0), 'rad/s', 'at full flex axis with turbo',
-                                    lo=-10.0, hi=10.0, name='scale_flex_turbo')
-    deadzone: float = param(0.1, '', 'axis values below this read 0 (rescaled above)', lo=0.0, hi=0.99)
-    joy_timeout: float = param(0.5, 's', 'a Joy message older than this holds the target', lo=0.001, hi=60.0)
+    axis_advance: int = param(
+        1, '', 'Joy axis index of advance (+) / withdraw (-), -1 = off', lo=-1, hi=127
+    )
+    axis_turn: int = param(
+        0, '', 'Joy axis index of turn left (+) / right (-) about probe x, -1 = off', lo=-1, hi=127
+    )
+    axis_flex: int = param(
+        4,
+        '',
+        'Joy axis index of retroflex (+) / anteflex (-) about probe y, -1 = off',
+        lo=-1,
+        hi=127,
+    )
+    scale_advance: float = param(
+        0.01,
+        'm/s',
+        'at full advance axis, along the heading (probe x; negative flips)',
+        lo=-1.0,
+        hi=1.0,
+    )
+    scale_turn: float = param(
+        math.radians(15.0), 'rad/s', 'at full turn axis (negative flips)', lo=-10.0, hi=10.0
+    )
+    scale_flex: float = param(
+        math.radians(15.0), 'rad/s', 'at full flex axis (negative flips)', lo=-10.0, hi=10.0
+    )
+    turbo_scale_advance: float = param(
+        0.02, 'm/s', 'at full advance axis with turbo', lo=-1.0, hi=1.0, name='scale_advance_turbo'
+    )
+    turbo_scale_turn: float = param(
+        math.radians(30.0),
+        'rad/s',
+        'at full turn axis with turbo',
+        lo=-10.0,
+        hi=10.0,
+        name='scale_turn_turbo',
+    )
+    turbo_scale_flex: float = param(
+        math.radians(30.0),
+        'rad/s',
+        'at full flex axis with turbo',
+        lo=-10.0,
+        hi=10.0,
+        name='scale_flex_turbo',
+    )
+    deadzone: float = param(
+        0.1, '', 'axis values below this read 0 (rescaled above)', lo=0.0, hi=0.99
+    )
+    joy_timeout: float = param(
+        0.5, 's', 'a Joy message older than this holds the target', lo=0.001, hi=60.0
+    )
     max_dt: float = param(0.1, 's', 'longest step integrated at once', lo=0.001, hi=1.0)
 
     def __post_init__(self):
         _index(self.enable_button, 'enable_button', allow_disabled=False)
         for name in ('enable_turbo_button', 'axis_advance', 'axis_turn', 'axis_flex'):
             _index(getattr(self, name), name)
-        for name in ('scale_advance', 'scale_turn', 'scale_flex', 'turbo_scale_advance',
-                     'turbo_scale_turn', 'turbo_scale_flex'):
+        for name in (
+            'scale_advance',
+            'scale_turn',
+            'scale_flex',
+            'turbo_scale_advance',
+            'turbo_scale_turn',
+            'turbo_scale_flex',
+        ):
             object.__setattr__(self, name, _finite(getattr(self, name), name))
         dz = _finite(self.deadzone, 'deadzone')
         if not 0.0 <= dz < 1.0:
@@ -104,8 +150,8 @@ class TeleopTarget(NamedTuple):
     p_d: np.ndarray
     m_d: np.ndarray
     x_d: np.ndarray
-    moving: bool      # True when a command was integrated this step
-    reason: str       # 'moving', 'no_joy', 'joy_stale', 'not_enabled', 'idle'
+    moving: bool  # True when a command was integrated this step
+    reason: str  # 'moving', 'no_joy', 'joy_stale', 'not_enabled', 'idle'
 
 
 def apply_deadzone(value, deadzone):
@@ -188,8 +234,11 @@ class TeleopIntegrator:
             raise ValueError(f'p_d must be a finite 3-vector, got {p_d!r}')
         z = np.asarray(m_d, dtype=float)
         x = np.asarray(x_d, dtype=float)
-        if z.shape != (3,) or x.shape != (3,) or not (np.all(np.isfinite(z))
-                                                      and np.all(np.isfinite(x))):
+        if (
+            z.shape != (3,)
+            or x.shape != (3,)
+            or not (np.all(np.isfinite(z)) and np.all(np.isfinite(x)))
+        ):
             raise ValueError(f'm_d and x_d must be finite 3-vectors, got {m_d!r}, {x_d!r}')
         nz = np.linalg.norm(z)
         if nz < 1e-9:
@@ -217,7 +266,6 @@ class TeleopIntegrator:
         x_new /= np.linalg.norm(x_new)
         return TeleopTarget(p_new, z_new, x_new, True, reason)
 
-
     def step(self, t, axes, buttons, p_d, m_d, x_d):
         """on_joy(t, axes, buttons) then update(t, p_d, m_d, x_d): for a node
         that integrates on each Joy message."""
@@ -227,12 +275,12 @@ class TeleopIntegrator:
 
 # key -> (advance, turn, flex) axis values; upper case = turbo
 KEY_BINDINGS = {
-    'w': (1.0, 0.0, 0.0),    # advance
-    's': (-1.0, 0.0, 0.0),   # withdraw
-    'a': (0.0, 1.0, 0.0),    # turn left  (+ about x)
-    'd': (0.0, -1.0, 0.0),   # turn right (- about x)
-    'r': (0.0, 0.0, 1.0),    # retroflex  (+ about y)
-    'f': (0.0, 0.0, -1.0),   # anteflex   (- about y)
+    'w': (1.0, 0.0, 0.0),  # advance
+    's': (-1.0, 0.0, 0.0),  # withdraw
+    'a': (0.0, 1.0, 0.0),  # turn left  (+ about x)
+    'd': (0.0, -1.0, 0.0),  # turn right (- about x)
+    'r': (0.0, 0.0, 1.0),  # retroflex  (+ about y)
+    'f': (0.0, 0.0, -1.0),  # anteflex   (- about y)
 }
 
 

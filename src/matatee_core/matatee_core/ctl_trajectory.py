@@ -25,17 +25,27 @@ from typing import NamedTuple
 import numpy as np
 from scipy import interpolate
 
-from .rotation import rotvec_to_matrix
 from . import validate as _validate
-from .validate import positive as _positive, finite as _finite, vec3 as _vec3
+from .rotation import rotvec_to_matrix
+from .validate import finite as _finite
+from .validate import positive as _positive
+from .validate import vec3 as _vec3
 
 
 def _unit3(v, name):
     """A direction; this module's own threshold for a vector too short to have one."""
     return _validate.unit3(v, name, tiny=1e-9)
 
-__all__ = ['PathTarget', 'LinePath', 'CentrelinePath', 'RotationPath',
-           'load_centreline_csv', 'crop_centreline', 'vertical_plane_axis']
+
+__all__ = [
+    'PathTarget',
+    'LinePath',
+    'CentrelinePath',
+    'RotationPath',
+    'load_centreline_csv',
+    'crop_centreline',
+    'vertical_plane_axis',
+]
 
 _DOWN = np.array([0.0, 0.0, -1.0])
 
@@ -78,8 +88,9 @@ class LinePath:
 
     def target(self, t):
         s = min(max(self.speed * (_finite(t, 't') - self.t0), 0.0), self.length)
-        return PathTarget(self.start + s * self.direction, self.m_d.copy(),
-                          s / self.length, s >= self.length)
+        return PathTarget(
+            self.start + s * self.direction, self.m_d.copy(), s / self.length, s >= self.length
+        )
 
     def heading(self, t):
         return self.direction.copy()
@@ -129,8 +140,11 @@ class CentrelinePath:
         P = P[keep]
         if len(P) < 2:
             raise ValueError(f'points must hold at least 2 distinct points, got {len(P)}')
-        if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) \
-                or not 1 <= degree <= 5:
+        if (
+            isinstance(degree, bool)
+            or not isinstance(degree, (int, np.integer))
+            or not 1 <= degree <= 5
+        ):
             raise ValueError(f'degree must be an integer in 1..5, got {degree!r}')
         smoothing = float(smoothing)
         if not math.isfinite(smoothing) or smoothing < 0:
@@ -157,7 +171,8 @@ class CentrelinePath:
         if tz[worst] > math.cos(math.radians(min_tilt)):
             raise ValueError(
                 f'the centreline tangent is within {min_tilt} deg of vertical at arc length '
-                f'{s[worst]:.4f} m: the target axis (vertical plane) is undefined there')
+                f'{s[worst]:.4f} m: the target axis (vertical plane) is undefined there'
+            )
 
     @classmethod
     def from_csv(cls, path, speed, scale=1.0, **kwargs):
@@ -202,8 +217,10 @@ def crop_centreline(points, s_start, s_end, step=0.005):
     full = CentrelinePath(points, 1.0)
     end = full.length if s_end < 0 else min(s_end, full.length)
     if not 0.0 <= s_start < end:
-        raise ValueError(f'centreline_s_start {s_start} m must be below centreline_s_end '
-                         f'{end} m (the centreline is {full.length:.4f} m long)')
+        raise ValueError(
+            f'centreline_s_start {s_start} m must be below centreline_s_end '
+            f'{end} m (the centreline is {full.length:.4f} m long)'
+        )
     n = max(int(round((end - s_start) / step)), 3) + 1
     return np.array([full.point_at(si) for si in np.linspace(s_start, end, n)])
 

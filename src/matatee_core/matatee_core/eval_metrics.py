@@ -12,6 +12,7 @@
 Standard deviations are sample standard deviations (ddof = 1; 0 for a single sample).
 Errors are in SI units (m, rad); reports convert.
 """
+
 from __future__ import annotations
 
 import math
@@ -50,6 +51,7 @@ def wrap_angle(a):
 
 # ------------------------------------------------------------------ per-sample errors
 
+
 def position_error(p_est, p_true):
     """(K,) m: Euclidean distance between estimated and true positions (Sec. V-B)."""
     p_est, p_true = _points(p_est, 'p_est'), _points(p_true, 'p_true')
@@ -87,6 +89,7 @@ def per_axis_errors(p_est, p_true, R_est, R_true):
 
 
 # ------------------------------------------------------------------ paths
+
 
 def segment_distance(points, a, b):
     """(K,) m: distance of each point to the segment a-b (a point if a == b)."""
@@ -154,6 +157,7 @@ def simplify_path(points, min_step=1e-4):
 
 # ------------------------------------------------------------------ time alignment
 
+
 def match_nearest(t_query, t_ref, tolerance):
     """(K,) index into t_ref of the sample nearest each t_query, -1 where none is within
     tolerance (s). t_ref must be non-decreasing."""
@@ -178,6 +182,7 @@ def match_previous(t_query, t_ref):
 
 # ------------------------------------------------------------------ summaries
 
+
 @dataclass(frozen=True)
 class Summary:
     n: int
@@ -188,8 +193,9 @@ class Summary:
     max: float
 
     def scaled(self, k):
-        return Summary(self.n, self.mean * k, self.std * k, self.rms * k, self.median * k,
-                       self.max * k)
+        return Summary(
+            self.n, self.mean * k, self.std * k, self.rms * k, self.median * k, self.max * k
+        )
 
     def as_dict(self):
         return asdict(self)
@@ -205,8 +211,14 @@ def summarize(x) -> Summary:
     n = int(x.size)
     if n == 0:
         return Summary(0, math.nan, math.nan, math.nan, math.nan, math.nan)
-    return Summary(n, float(x.mean()), float(x.std(ddof=1)) if n > 1 else 0.0,
-                   float(np.sqrt(np.mean(x * x))), float(np.median(x)), float(np.max(x)))
+    return Summary(
+        n,
+        float(x.mean()),
+        float(x.std(ddof=1)) if n > 1 else 0.0,
+        float(np.sqrt(np.mean(x * x))),
+        float(np.median(x)),
+        float(np.max(x)),
+    )
 
 
 def mean_std(x, axis=0):

@@ -2,6 +2,7 @@
 (matplotlib, Agg backend): the 3D trajectory against the truth and the desired path, and the
 errors over time, as in the paper's Figs. 7-9.
 """
+
 from __future__ import annotations
 
 import json
@@ -44,54 +45,82 @@ def _clean(o):
 
 def markdown(metrics) -> str:
     m = metrics
-    src = ('estimates recorded in the bag (/probe/state' + (f', filter {m["filter"]}' if m['filter'] else '')
-           + ')') if m['estimates'] == 'bag' else f'relocalized offline with the {m["filter"]} filter'
-    lines = [f'# Evaluation of `{m["bag"]}`', '',
-             f'- Estimates: {src}' + (f', parameters `{m["params_file"]}`' if m.get('params_file') else ''),
-             f'- Duration: {_num(m["duration_s"])} s, {m["samples"]} samples, {m["valid"]} valid '
-             f'({_num(100 * m["valid_fraction"], 1)} %), {_num(m["estimate_rate_hz"], 1)} Hz of valid estimates',
-             ]
+    src = (
+        (
+            'estimates recorded in the bag (/probe/state'
+            + (f', filter {m["filter"]}' if m['filter'] else '')
+            + ')'
+        )
+        if m['estimates'] == 'bag'
+        else f'relocalized offline with the {m["filter"]} filter'
+    )
+    lines = [
+        f'# Evaluation of `{m["bag"]}`',
+        '',
+        f'- Estimates: {src}'
+        + (f', parameters `{m["params_file"]}`' if m.get('params_file') else ''),
+        f'- Duration: {_num(m["duration_s"])} s, {m["samples"]} samples, {m["valid"]} valid '
+        f'({_num(100 * m["valid_fraction"], 1)} %), {_num(m["estimate_rate_hz"], 1)} Hz of valid estimates',
+    ]
     if m.get('first_valid_s') is not None:
         lines.append(f'- First valid estimate after {_num(m["first_valid_s"], 3)} s')
     if m.get('update_time_ms'):
         u = m['update_time_ms']
         lines.append(f'- Update time: {_num(u["mean"], 3)} ms mean, {_num(u["max"], 1)} ms max')
     if m.get('speed_x_realtime'):
-        lines.append(f'- Evaluated at {_num(m["speed_x_realtime"], 1)} x real time '
-                     f'({_num(m["wall_time_s"], 2)} s wall)')
+        lines.append(
+            f'- Evaluated at {_num(m["speed_x_realtime"], 1)} x real time '
+            f'({_num(m["wall_time_s"], 2)} s wall)'
+        )
     tr = m.get('truth')
     if tr:
         pe, re = tr['position_error_mm'], tr['rotation_error_deg']
         ss = tr['steady_state']
-        lines += ['', f'## Against the ground truth ({tr["topic"]}, {tr["matched"]} matched samples)', '',
-                  '| metric | mean +- std | RMS | median | max |', '|---|---|---|---|---|',
-                  f'| position error (mm) | {_pm(pe)} | {_num(pe["rms"])} | {_num(pe["median"])} | {_num(pe["max"])} |',
-                  f'| orientation error (deg) | {_pm(re)} | {_num(re["rms"])} | {_num(re["median"])} | {_num(re["max"])} |',
-                  f'| position error after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["position_error_mm"])} '
-                  f'| {_num(ss["position_error_mm"]["rms"])} | {_num(ss["position_error_mm"]["median"])} '
-                  f'| {_num(ss["position_error_mm"]["max"])} |',
-                  f'| orientation error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["rotation_error_deg"])} '
-                  f'| {_num(ss["rotation_error_deg"]["rms"])} | {_num(ss["rotation_error_deg"]["median"])} '
-                  f'| {_num(ss["rotation_error_deg"]["max"])} |',
-                  '', 'Per axis, signed estimate - truth, mean +- std (as Table I; orientation as '
-                  'roll / pitch / yaw differences):', '',
-                  '| position x (mm) | position y (mm) | position z (mm) | roll (deg) | pitch (deg) | yaw (deg) |',
-                  '|---|---|---|---|---|---|',
-                  '| ' + ' | '.join(f'{_num(v[0])} +- {_num(v[1])}' for v in
-                                    list(tr['per_axis']['position_mm'].values())
-                                    + list(tr['per_axis']['orientation_deg'].values())) + ' |']
+        lines += [
+            '',
+            f'## Against the ground truth ({tr["topic"]}, {tr["matched"]} matched samples)',
+            '',
+            '| metric | mean +- std | RMS | median | max |',
+            '|---|---|---|---|---|',
+            f'| position error (mm) | {_pm(pe)} | {_num(pe["rms"])} | {_num(pe["median"])} | {_num(pe["max"])} |',
+            f'| orientation error (deg) | {_pm(re)} | {_num(re["rms"])} | {_num(re["median"])} | {_num(re["max"])} |',
+            f'| position error after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["position_error_mm"])} '
+            f'| {_num(ss["position_error_mm"]["rms"])} | {_num(ss["position_error_mm"]["median"])} '
+            f'| {_num(ss["position_error_mm"]["max"])} |',
+            f'| orientation error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["rotation_error_deg"])} '
+            f'| {_num(ss["rotation_error_deg"]["rms"])} | {_num(ss["rotation_error_deg"]["median"])} '
+            f'| {_num(ss["rotation_error_deg"]["max"])} |',
+            '',
+            'Per axis, signed estimate - truth, mean +- std (as Table I; orientation as '
+            'roll / pitch / yaw differences):',
+            '',
+            '| position x (mm) | position y (mm) | position z (mm) | roll (deg) | pitch (deg) | yaw (deg) |',
+            '|---|---|---|---|---|---|',
+            '| '
+            + ' | '.join(
+                f'{_num(v[0])} +- {_num(v[1])}'
+                for v in list(tr['per_axis']['position_mm'].values())
+                + list(tr['per_axis']['orientation_deg'].values())
+            )
+            + ' |',
+        ]
     pa = m.get('path')
     if pa:
         lo, ae, ss = pa['lateral_offset_mm'], pa['axis_error_deg'], pa['steady_state']
-        lines += ['', f'## Tracking of the desired path (/probe/target, path = {pa["mode"]}, '
-                      f'{pa["matched"]} samples)', '',
-                  '| metric | mean +- std | RMS | max |', '|---|---|---|---|',
-                  f'| lateral offset (mm) | {_pm(lo)} | {_num(lo["rms"])} | {_num(lo["max"])} |',
-                  f'| magnet axis error (deg) | {_pm(ae)} | {_num(ae["rms"])} | {_num(ae["max"])} |',
-                  f'| lateral offset after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["lateral_offset_mm"])} '
-                  f'| {_num(ss["lateral_offset_mm"]["rms"])} | {_num(ss["lateral_offset_mm"]["max"])} |',
-                  f'| magnet axis error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["axis_error_deg"])} '
-                  f'| {_num(ss["axis_error_deg"]["rms"])} | {_num(ss["axis_error_deg"]["max"])} |']
+        lines += [
+            '',
+            f'## Tracking of the desired path (/probe/target, path = {pa["mode"]}, '
+            f'{pa["matched"]} samples)',
+            '',
+            '| metric | mean +- std | RMS | max |',
+            '|---|---|---|---|',
+            f'| lateral offset (mm) | {_pm(lo)} | {_num(lo["rms"])} | {_num(lo["max"])} |',
+            f'| magnet axis error (deg) | {_pm(ae)} | {_num(ae["rms"])} | {_num(ae["max"])} |',
+            f'| lateral offset after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["lateral_offset_mm"])} '
+            f'| {_num(ss["lateral_offset_mm"]["rms"])} | {_num(ss["lateral_offset_mm"]["max"])} |',
+            f'| magnet axis error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["axis_error_deg"])} '
+            f'| {_num(ss["axis_error_deg"]["rms"])} | {_num(ss["axis_error_deg"]["max"])} |',
+        ]
     if m.get('notes'):
         lines += ['', '## Notes', ''] + [f'- {n}' for n in m['notes']]
     return '\n'.join(lines) + '\n'
@@ -99,8 +128,10 @@ def markdown(metrics) -> str:
 
 def plot_trajectory(series, path):
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection='3d')
     if 'truth_position' in series:
@@ -125,8 +156,10 @@ def plot_trajectory(series, path):
 
 def plot_errors(series, metrics, path):
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+
     rows = []
     if 'position_error' in series:
         rows.append(('err_t', series['position_error'] * 1e3, 'position error (mm)'))
@@ -168,6 +201,8 @@ def write_report(evaluation, out_dir, plots=True) -> dict:
         errs = out / 'errors.png'
         if plot_errors(evaluation.series, metrics, errs):
             files['errors'] = errs
-        text += '\n' + ''.join(f'![{k}]({p.name})\n' for k, p in files.items() if p.suffix == '.png')
+        text += '\n' + ''.join(
+            f'![{k}]({p.name})\n' for k, p in files.items() if p.suffix == '.png'
+        )
     files['markdown'].write_text(text)
     return files

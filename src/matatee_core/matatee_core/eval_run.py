@@ -10,6 +10,7 @@ stamps the actuator pose and the IMU sample first), so a bag's evaluation depend
 content only; the actuator pose is interpolated to each array stamp as localization_node
 does, and the probe workspace comes from the rig description (config/rig.yaml or rig_file).
 """
+
 from __future__ import annotations
 
 import math
@@ -19,10 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .loc_actuator_track import WAIT as ACTUATOR_WAIT, ActuatorTrack, array_turns  # shared with localization_node
-
 from . import bag_read, eval_metrics, loc_tracker
 from .bag_read import BagError
+from .loc_actuator_track import (
+    WAIT as ACTUATOR_WAIT,
+)  # shared with localization_node
+from .loc_actuator_track import (
+    ActuatorTrack,
+    array_turns,
+)
 
 # The topic contract (docs/design.md#topics; the nodes take these from matatee_common.topics).
 ARRAY_FIELD = '/array/field'
@@ -38,19 +44,33 @@ GROUND_TRUTH = '/sim/ground_truth'
 
 RELOCALIZE_INPUTS = (ARRAY_FIELD, IMU, ARRAY_GEOMETRY, ARRAY_BACKGROUND, RIG_MAGNETS)
 PATH_MODES = ('line', 'bag')
-_TRACKING, _DEGRADED = 1, 3        # ProbeState.STATUS_*
-_CYLINDER = 1                      # MagnetParameters.SHAPE_CYLINDER
+_TRACKING, _DEGRADED = 1, 3  # ProbeState.STATUS_*
+_CYLINDER = 1  # MagnetParameters.SHAPE_CYLINDER
 
 
 # ------------------------------------------------------------------ parameters
 
-_PIPELINE_KEYS = ('background_samples', 'full_scale', 'sensor_noise', 'workspace_lo',
-                  'workspace_hi')
+_PIPELINE_KEYS = (
+    'background_samples',
+    'full_scale',
+    'sensor_noise',
+    'workspace_lo',
+    'workspace_hi',
+)
 _NESTED_KEYS = ('health', 'filter_options', 'ls_options')
 # localization_node's own parameter names (config/localization_node.yaml) that map here.
-_HEALTH_KEYS = ('lost_timeout', 'recovery_time', 'max_nis_per_dof', 'max_relative_residual',
-                'max_position_std', 'min_sensors', 'imu_timeout', 'actuator_timeout',
-                'reinit_interval', 'time_jump_tolerance')
+_HEALTH_KEYS = (
+    'lost_timeout',
+    'recovery_time',
+    'max_nis_per_dof',
+    'max_relative_residual',
+    'max_position_std',
+    'min_sensors',
+    'imu_timeout',
+    'actuator_timeout',
+    'reinit_interval',
+    'time_jump_tolerance',
+)
 _NODE_KEYS = ('subtract_actuator', 'rig_file', 'calibration_file', 'actuator_wait')
 
 
@@ -66,6 +86,7 @@ def load_params(path):
     node's own YAML reproduces its run. Returns (options, ignored keys).
     """
     import yaml
+
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
@@ -112,21 +133,23 @@ def load_params(path):
 
 # ------------------------------------------------------------------ estimates
 
+
 @dataclass
 class Estimates:
     """One estimate per array sample (relocalized) or per /probe/state message."""
-    source: str                    # 'bag' or 'relocalized'
+
+    source: str  # 'bag' or 'relocalized'
     filter: str
-    t: np.ndarray                  # (K,) s, stamp of the array sample
-    position: np.ndarray           # (K, 3) m
-    R: np.ndarray                  # (K, 3, 3)
-    magnet_axis: np.ndarray        # (K, 3)
-    valid: np.ndarray              # (K,) bool: valid (docs/validity.md)
-    status: list                   # (K,) status names
-    compute_time: np.ndarray       # (K,) s per update (NaN if unknown)
-    rejected: dict = field(default_factory=dict)   # topic -> inputs the pipeline refused
+    t: np.ndarray  # (K,) s, stamp of the array sample
+    position: np.ndarray  # (K, 3) m
+    R: np.ndarray  # (K, 3, 3)
+    magnet_axis: np.ndarray  # (K, 3)
+    valid: np.ndarray  # (K,) bool: valid (docs/validity.md)
+    status: list  # (K,) status names
+    compute_time: np.ndarray  # (K,) s per update (NaN if unknown)
+    rejected: dict = field(default_factory=dict)  # topic -> inputs the pipeline refused
     notes: list = field(default_factory=list)
-    wall_time: float = 0.0         # s spent relocalizing
+    wall_time: float = 0.0  # s spent relocalizing
 
     def __len__(self):
         return int(self.t.shape[0])
@@ -150,14 +173,30 @@ def bag_estimates(bag: bag_read.BagData) -> Estimates:
     if ok.any():
         R[ok] = bag_read.rotations(q[ok])
     valid &= ok
-    ct = np.asarray(td['compute_time'], dtype=float) if 'compute_time' in td else np.full(len(td), np.nan)
-    return Estimates('bag', str(filt), t, p, R, np.asarray(td['magnet_axis'], dtype=float),
-                     valid, [names.get(int(s), str(s)) for s in status], ct)
+    ct = (
+        np.asarray(td['compute_time'], dtype=float)
+        if 'compute_time' in td
+        else np.full(len(td), np.nan)
+    )
+    return Estimates(
+        'bag',
+        str(filt),
+        t,
+        p,
+        R,
+        np.asarray(td['magnet_axis'], dtype=float),
+        valid,
+        [names.get(int(s), str(s)) for s in status],
+        ct,
+    )
 
 
 def _poses_lenient(td, prefix='pose'):
-    return (td.stamp, np.asarray(td[f'{prefix}.position'], dtype=float),
-            np.asarray(td[f'{prefix}.orientation'], dtype=float))
+    return (
+        td.stamp,
+        np.asarray(td[f'{prefix}.position'], dtype=float),
+        np.asarray(td[f'{prefix}.orientation'], dtype=float),
+    )
 
 
 def _latched(bag, topic):
@@ -171,13 +210,15 @@ def pipeline_inputs(bag: bag_read.BagData):
     """(sensors (N,3), moment, actuator params or None, background (N,3), full_scale,
     noise_std, notes) from the bag's latched rig description."""
     from .loc_separation import ActuatorParams
+
     notes = []
     geo = _latched(bag, ARRAY_GEOMETRY)
     positions = geo['positions']
     sensors = np.asarray(positions[0], dtype=float)
     if sensors.size == 0 or sensors.size % 3:
-        raise BagError(f'{bag.path}: {ARRAY_GEOMETRY} has {sensors.size} position values, '
-                       'not 3 per sensor')
+        raise BagError(
+            f'{bag.path}: {ARRAY_GEOMETRY} has {sensors.size} position values, not 3 per sensor'
+        )
     sensors = sensors.reshape(-1, 3)
     if len(geo) > 1:
         notes.append(f'{ARRAY_GEOMETRY} has {len(geo)} messages; the first is used')
@@ -189,25 +230,36 @@ def pipeline_inputs(bag: bag_read.BagData):
     actuator = None
     if int(mag['actuator_shape'][0]) == _CYLINDER:
         dims = np.asarray(mag['actuator_dimensions'][0], dtype=float)
-        actuator = ActuatorParams.from_dimensions(dims[0], dims[1],
-                                                  float(mag['actuator_remanence'][0]))
+        actuator = ActuatorParams.from_dimensions(
+            dims[0], dims[1], float(mag['actuator_remanence'][0])
+        )
     else:
         notes.append('actuator is not a cylinder: its field is not modelled (not subtracted)')
     bg = _latched(bag, ARRAY_BACKGROUND)
     b = bg['field']
     background = np.asarray(b[0], dtype=float)
     if background.size != 3 * n:
-        raise BagError(f'{bag.path}: {ARRAY_BACKGROUND} has {background.size} values for '
-                       f'{n} sensors (need {3 * n})')
+        raise BagError(
+            f'{bag.path}: {ARRAY_BACKGROUND} has {background.size} values for '
+            f'{n} sensors (need {3 * n})'
+        )
     if len(bg) > 1:
         notes.append(f'{ARRAY_BACKGROUND} has {len(bg)} messages; the first is used')
-    return (sensors, moment, actuator, background.reshape(n, 3),
-            float(geo['full_scale'][0]), float(geo['noise_std'][0]), notes)
+    return (
+        sensors,
+        moment,
+        actuator,
+        background.reshape(n, 3),
+        float(geo['full_scale'][0]),
+        float(geo['noise_std'][0]),
+        notes,
+    )
 
 
 def _rig(path, notes):
     """The rig description for what the bag does not carry (the probe workspace)."""
     from . import config as core_config
+
     try:
         p = Path(path) if path else core_config.default_config_dir() / 'rig.yaml'
         if path and not p.is_absolute() and not p.is_file():
@@ -224,6 +276,7 @@ def _calibration(path, rig, n):
     """(capsule moment, actuator Br, ArrayCalibration or None), as localization_node reads a
     calibration file."""
     from . import calib_file
+
     if rig is None:
         raise ValueError('calibration_file needs the rig description (rig_file)')
     p = calib_file.calibration_path(path)
@@ -234,6 +287,7 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
     from .loc_pipeline import LocalizationPipeline
     from .loc_validity import HealthConfig
+
     loc_tracker.check_name(filter)
     bag.require(*RELOCALIZE_INPUTS)
     sensors, moment, actuator, background, full_scale, noise, notes = pipeline_inputs(bag)
@@ -241,8 +295,13 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     opts.pop('filter', None)
     if opts.get('subtract_actuator', True) is False:
         actuator = None
-    kw = dict(filter=filter, background=background, actuator=actuator, full_scale=full_scale,
-              sensor_noise=noise)
+    kw = dict(
+        filter=filter,
+        background=background,
+        actuator=actuator,
+        full_scale=full_scale,
+        sensor_noise=noise,
+    )
     rig = _rig(opts.get('rig_file') or '', notes)
     if rig is not None:
         kw['workspace_lo'], kw['workspace_hi'] = rig.probe_workspace.lo, rig.probe_workspace.hi
@@ -253,10 +312,14 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
         else:
             # The calibration the live node used, latched in the bag.
             from . import calib_file
+
             text = str(np.asarray(recorded['data']).ravel()[-1])
             terms = calib_file.localization_terms(
                 calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag'),
-                None, len(sensors), RIG_CALIBRATION)[:3]
+                None,
+                len(sensors),
+                RIG_CALIBRATION,
+            )[:3]
             notes.append(f'calibration from the bag ({RIG_CALIBRATION})')
         moment, actuator_br, kw['calibration'] = terms
         if actuator is not None:
@@ -282,8 +345,10 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
 
     t_arr, fields, status = bag_read.array_samples(bag[ARRAY_FIELD])
     if fields.shape[1] != len(sensors):
-        raise BagError(f'{bag.path}: {ARRAY_FIELD} has {fields.shape[1]} sensors, '
-                       f'{ARRAY_GEOMETRY} {len(sensors)}')
+        raise BagError(
+            f'{bag.path}: {ARRAY_FIELD} has {fields.shape[1]} sensors, '
+            f'{ARRAY_GEOMETRY} {len(sensors)}'
+        )
     imu = bag[IMU]
     t_imu = imu.stamp
     q_imu = np.asarray(imu['orientation'], dtype=float)
@@ -301,15 +366,21 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     # interleaved the topics on the way to the recorder); at equal stamps the actuator pose
     # and the IMU sample go before the array sample. An array sample waits, as in the node
     # (actuator_wait), for the first pose at or after its stamp.
-    t_run = array_turns(t_arr, t_act if actuator is not None else np.zeros(0),
-                        float(opts.get('actuator_wait', ACTUATOR_WAIT)), pipe.health_config.actuator_timeout)
+    t_run = array_turns(
+        t_arr,
+        t_act if actuator is not None else np.zeros(0),
+        float(opts.get('actuator_wait', ACTUATOR_WAIT)),
+        pipe.health_config.actuator_timeout,
+    )
     times = np.concatenate([t_act, t_imu, t_run])
-    kinds = np.concatenate([np.zeros(len(t_act), int), np.ones(len(t_imu), int),
-                            np.full(len(t_arr), 2)])
+    kinds = np.concatenate(
+        [np.zeros(len(t_act), int), np.ones(len(t_imu), int), np.full(len(t_arr), 2)]
+    )
     index = np.concatenate([np.arange(len(t_act)), np.arange(len(t_imu)), np.arange(len(t_arr))])
     order = np.lexsort((kinds, times))
 
     from .rotation import matrix_from_quat, matrix_to_rpy
+
     K = len(t_arr)
     pos = np.full((K, 3), np.nan)
     Rs = np.full((K, 3, 3), np.nan)
@@ -362,20 +433,33 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     for topic, n in rejected.items():
         if n:
             notes.append(f'{n} {topic} input(s) rejected by the pipeline, first: {reasons[topic]}')
-    return Estimates('relocalized', filter, t_arr, pos, Rs, axes, valid, names, ct,
-                     {k: v for k, v in rejected.items() if v}, notes, wall)
+    return Estimates(
+        'relocalized',
+        filter,
+        t_arr,
+        pos,
+        Rs,
+        axes,
+        valid,
+        names,
+        ct,
+        {k: v for k, v in rejected.items() if v},
+        notes,
+        wall,
+    )
 
 
 # ------------------------------------------------------------------ evaluation
+
 
 @dataclass
 class Evaluation:
     bag: Path
     estimates: Estimates
-    duration: float                       # s of recorded array samples
+    duration: float  # s of recorded array samples
     steady_after: float
-    metrics: dict                         # JSON-ready numbers (see evaluate)
-    series: dict                          # arrays for plots: t, errors, truth, path
+    metrics: dict  # JSON-ready numbers (see evaluate)
+    series: dict  # arrays for plots: t, errors, truth, path
     notes: list
     wall_time: float = 0.0
 
@@ -393,8 +477,16 @@ def _mm(s):
     return s.scaled(1e3).as_dict()
 
 
-def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0.0,
-             path=None, progress=None, truth_topic=GROUND_TRUTH) -> Evaluation:
+def evaluate(
+    bag_path,
+    relocalize_with=None,
+    *,
+    params_file=None,
+    steady_after=0.0,
+    path=None,
+    progress=None,
+    truth_topic=GROUND_TRUTH,
+) -> Evaluation:
     """Read the bag, take or recompute the estimates, and compute every metric that the
     bag's reference data allows: against the ground truth (position and rotation error,
     Table I per axis, steady state) and, with path='line' | 'bag', against /probe/target
@@ -423,8 +515,9 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
     read_progress = (lambda d, n: progress('reading', d, n)) if progress else None
     bag = bag_read.read_bag(bag_path, sorted(wanted), required=required, progress=read_progress)
     if relocalize_with:
-        loc_progress = (lambda d, n: progress(f'relocalizing ({relocalize_with})', d, n)) \
-            if progress else None
+        loc_progress = (
+            (lambda d, n: progress(f'relocalizing ({relocalize_with})', d, n)) if progress else None
+        )
         est = relocalize(bag, relocalize_with, options, loc_progress)
     else:
         est = bag_estimates(bag)
@@ -435,10 +528,14 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
     t_start = float(t[0])
     duration = float(t[-1] - t[0])
     metrics = {
-        'bag': str(bag_path), 'estimates': est.source, 'filter': est.filter,
+        'bag': str(bag_path),
+        'estimates': est.source,
+        'filter': est.filter,
         'params_file': str(params_file) if params_file else None,
-        'samples': len(est), 'valid': int(est.valid.sum()),
-        'valid_fraction': float(est.valid.mean()), 'duration_s': duration,
+        'samples': len(est),
+        'valid': int(est.valid.sum()),
+        'valid_fraction': float(est.valid.mean()),
+        'duration_s': duration,
         'estimate_rate_hz': float(est.valid.sum() / duration) if duration > 0 else math.nan,
         'steady_after_s': float(steady_after),
         'first_valid_s': float(t[est.valid][0] - t_start) if est.valid.any() else None,
@@ -461,27 +558,41 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
             Rt = bag_read.rotations(qt[idx[use]])
             e_p = eval_metrics.position_error(est.position[use], pt[idx[use]])
             e_r = eval_metrics.rotation_error(est.R[use], Rt)
-            d_p, d_rpy = eval_metrics.per_axis_errors(est.position[use], pt[idx[use]],
-                                                      est.R[use], Rt)
+            d_p, d_rpy = eval_metrics.per_axis_errors(
+                est.position[use], pt[idx[use]], est.R[use], Rt
+            )
             ts = t[use]
             pm, ps = eval_metrics.mean_std(d_p * 1e3)
             rm, rs = eval_metrics.mean_std(np.degrees(d_rpy))
             metrics['truth'] = {
-                'topic': truth_topic, 'matched': int(use.sum()), 'tolerance_s': tol,
+                'topic': truth_topic,
+                'matched': int(use.sum()),
+                'tolerance_s': tol,
                 'position_error_mm': _mm(eval_metrics.summarize(e_p)),
                 'rotation_error_deg': _deg(eval_metrics.summarize(e_r)),
                 'per_axis': {
                     'position_mm': {a: [float(pm[k]), float(ps[k])] for k, a in enumerate('xyz')},
-                    'orientation_deg': {a: [float(rm[k]), float(rs[k])]
-                                        for k, a in enumerate(('roll', 'pitch', 'yaw'))},
+                    'orientation_deg': {
+                        a: [float(rm[k]), float(rs[k])]
+                        for k, a in enumerate(('roll', 'pitch', 'yaw'))
+                    },
                 },
                 'steady_state': {
-                    'position_error_mm': _mm(eval_metrics.steady_state(ts, e_p, steady_after, t_start)),
-                    'rotation_error_deg': _deg(eval_metrics.steady_state(ts, e_r, steady_after, t_start)),
+                    'position_error_mm': _mm(
+                        eval_metrics.steady_state(ts, e_p, steady_after, t_start)
+                    ),
+                    'rotation_error_deg': _deg(
+                        eval_metrics.steady_state(ts, e_r, steady_after, t_start)
+                    ),
                 },
             }
-            series.update(err_t=ts - t_start, position_error=e_p, rotation_error=e_r,
-                          per_axis_position=d_p, per_axis_rpy=d_rpy)
+            series.update(
+                err_t=ts - t_start,
+                position_error=e_p,
+                rotation_error=e_r,
+                per_axis_position=d_p,
+                per_axis_rpy=d_rpy,
+            )
         else:
             notes.append(f'no valid estimate within {tol:.3g} s of a {truth_topic} sample')
     elif path is None:
@@ -499,8 +610,9 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
             try:
                 origin, direction = eval_metrics.fit_line(p_d)
             except ValueError as exc:
-                raise BagError(f'{bag_path}: --path line: {PROBE_TARGET} targets do not define '
-                               f'a line ({exc})') from None
+                raise BagError(
+                    f'{bag_path}: --path line: {PROBE_TARGET} targets do not define a line ({exc})'
+                ) from None
             offset = lambda pts: eval_metrics.line_offset(pts, origin, direction)  # noqa: E731
             s = (p_d - origin) @ direction
             series['path'] = origin + np.outer([s.min(), s.max()], direction)
@@ -511,12 +623,18 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
             ang = eval_metrics.axis_error(est.magnet_axis[use], m_d[j[use]])
             ts = t[use]
             metrics['path'] = {
-                'mode': path, 'targets': len(tg), 'matched': int(use.sum()),
+                'mode': path,
+                'targets': len(tg),
+                'matched': int(use.sum()),
                 'lateral_offset_mm': _mm(eval_metrics.summarize(lat)),
                 'axis_error_deg': _deg(eval_metrics.summarize(ang)),
                 'steady_state': {
-                    'lateral_offset_mm': _mm(eval_metrics.steady_state(ts, lat, steady_after, t_start)),
-                    'axis_error_deg': _deg(eval_metrics.steady_state(ts, ang, steady_after, t_start)),
+                    'lateral_offset_mm': _mm(
+                        eval_metrics.steady_state(ts, lat, steady_after, t_start)
+                    ),
+                    'axis_error_deg': _deg(
+                        eval_metrics.steady_state(ts, ang, steady_after, t_start)
+                    ),
                 },
             }
             series.update(path_t=ts - t_start, lateral_offset=lat, axis_error=ang)
@@ -527,5 +645,6 @@ def evaluate(bag_path, relocalize_with=None, *, params_file=None, steady_after=0
     metrics['relocalize_wall_time_s'] = est.wall_time
     metrics['speed_x_realtime'] = duration / wall if wall > 0 else None
     metrics['notes'] = notes
-    return Evaluation(Path(bag_path), est, duration, float(steady_after), metrics, series,
-                      notes, wall)
+    return Evaluation(
+        Path(bag_path), est, duration, float(steady_after), metrics, series, notes, wall
+    )

@@ -21,7 +21,8 @@ import math
 import numpy as np
 
 from .magnets import MU0
-from .validate import positive as _positive, finite as _finite
+from .validate import finite as _finite
+from .validate import positive as _positive
 
 __all__ = ['cel', 'cylinder_field_local', 'cylinder_field']
 
@@ -152,12 +153,12 @@ def _local(rho, z, R, L, b0):
     am = 1.0 / np.sqrt(zm2 + rp2)
     kp = np.sqrt(zp2 + rm2) * ap
     km = np.sqrt(zm2 + rm2) * am
-    gamma = rm / rp        # Derby's gamma = (R - rho)/(R + rho): NOT the paper's eta
+    gamma = rm / rp  # Derby's gamma = (R - rho)/(R + rho): NOT the paper's eta
     n = kp.size
     KC = np.concatenate((kp.ravel(), km.ravel()))
     edge = KC == 0.0
     if edge.any():
-        KC[edge] = 1.0     # any finite value; the result is zeroed below
+        KC[edge] = 1.0  # any finite value; the result is zeroed below
     KC = np.concatenate((KC, KC))
     g = gamma.ravel()
     one = np.ones(2 * n)
@@ -165,7 +166,7 @@ def _local(rho, z, R, L, b0):
     S = np.concatenate((-one, g, g))
     # One call for all four integrals: P1(k+), P1(k-), P2(k+), P2(k-).
     C = _cel(KC, P, 1.0, S)
-    P1p, P1m, P2p, P2m = (C[i * n:(i + 1) * n].reshape(kp.shape) for i in range(4))
+    P1p, P1m, P2p, P2m = (C[i * n : (i + 1) * n].reshape(kp.shape) for i in range(4))
     b_rho = (b0 * R) * (ap * P1p - am * P1m)
     b_z = (b0 * R) / rp * (zp * ap * P2p - zm * am * P2m)
     # On the axis P1(k+-) = 0 analytically, but k+- = 1 - ulp leaves ~1e-18 T.

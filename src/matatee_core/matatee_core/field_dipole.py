@@ -18,8 +18,11 @@ from .rotation import magnet_axis_and_d_yaw
 from .validate import vec3 as _vec3
 
 __all__ = [
-    'dipole_field', 'dipole_field_jacobian_position',
-    'capsule_field_and_jacobian', 'dipole_fields_and_jacobian', 'stack_jacobian',
+    'dipole_field',
+    'dipole_field_jacobian_position',
+    'capsule_field_and_jacobian',
+    'dipole_fields_and_jacobian',
+    'stack_jacobian',
     'dipole_field_many',
 ]
 
@@ -53,8 +56,10 @@ def _geometry(sensors, position):
         if not np.isfinite(position).all():
             raise ValueError(f'position must be finite, got {position!r}')
         i = int(np.argmin(r2))
-        raise ValueError(f'sensor {i} coincides with the dipole at {position}: '
-                         'the dipole field is singular there')
+        raise ValueError(
+            f'sensor {i} coincides with the dipole at {position}: '
+            'the dipole field is singular there'
+        )
     inv_r2 = 1.0 / r2
     inv_r3 = inv_r2 * np.sqrt(inv_r2)
     return r, inv_r2, inv_r3
@@ -115,8 +120,7 @@ def dipole_field_jacobian_position(sensors, position, moment):
     return _jac_position(r, inv_r2, inv_r3, m)
 
 
-def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch,
-                               moment_magnitude):
+def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch, moment_magnitude):
     """Measurement model h and its Jacobian for the EKF state [p_c, yaw].
 
     Returns B (N, 3): paper eq. 1 with m = |m_c| R_z(yaw) R_y(pitch) R_x(roll) e_z,
@@ -131,9 +135,8 @@ def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch,
         raise ValueError(f'position must have shape (3,), got {p.shape}')
     mag = float(moment_magnitude)
     if not math.isfinite(mag) or mag <= 0.0:
-        raise ValueError('moment_magnitude must be positive and finite, '
-                         f'got {moment_magnitude!r}')
-    md = magnet_axis_and_d_yaw(roll, pitch, yaw)      # (3, 2): [m_hat, dm_hat/dyaw]
+        raise ValueError(f'moment_magnitude must be positive and finite, got {moment_magnitude!r}')
+    md = magnet_axis_and_d_yaw(roll, pitch, yaw)  # (3, 2): [m_hat, dm_hat/dyaw]
     md *= mag
     X, Jp = dipole_fields_and_jacobian(s, p, md)
     J = np.empty((s.shape[0], 3, 4))
@@ -153,10 +156,10 @@ def dipole_fields_and_jacobian(sensors, position, moments):
     with X[0] = B, and J_p (N, 3, 3).
     """
     r, inv_r2, k3 = _geometry(sensors, position)
-    k3 = _K * k3                                    # mu0 / (4 pi |r|^3)
+    k3 = _K * k3  # mu0 / (4 pi |r|^3)
     # eq. 1 for every column v: k3 (3 (r.v) r/|r|^2 - v); layout (K, N, 3) so
     # that B = X[0] comes out contiguous.
-    q3 = (moments.T @ r.T) * (3.0 * inv_r2)         # (K, N)
+    q3 = (moments.T @ r.T) * (3.0 * inv_r2)  # (K, N)
     X = q3[:, :, None] * r
     X -= moments.T[:, None, :]
     X *= k3[:, None]
@@ -202,13 +205,15 @@ def dipole_field_many(sensors, positions, moments):
         raise ValueError('sensors must be finite')
     if not (np.isfinite(P).all() and np.isfinite(M).all()):
         raise ValueError('positions and moments must be finite')
-    r = s[None, :, :] - P[:, None, :]                       # (K, N, 3)
+    r = s[None, :, :] - P[:, None, :]  # (K, N, 3)
     r2 = np.einsum('knj,knj->kn', r, r)
     if r2.size and r2.min() < _MIN_R2:
         k, i = np.unravel_index(int(np.argmin(r2)), r2.shape)
-        raise ValueError(f'candidate {k} coincides with sensor {i}: '
-                         'the dipole field is singular there')
+        raise ValueError(
+            f'candidate {k} coincides with sensor {i}: the dipole field is singular there'
+        )
     inv_r2 = 1.0 / r2
     mr = np.einsum('knj,kj->kn', r, M)
     return (_K * inv_r2 * np.sqrt(inv_r2))[..., None] * (
-        (3.0 * mr * inv_r2)[..., None] * r - M[:, None, :])
+        (3.0 * mr * inv_r2)[..., None] * r - M[:, None, :]
+    )

@@ -22,12 +22,11 @@ import numpy as np
 from .magnets import MU0
 from .validate import vec3 as _vec3
 
-__all__ = ['field_gradient_dipole', 'dipole_force_torque',
-           'dipole_force_torque_jacobian']
+__all__ = ['field_gradient_dipole', 'dipole_force_torque', 'dipole_force_torque_jacobian']
 
 _K = MU0 / (4.0 * math.pi)
 _EYE3 = np.eye(3)
-_MIN_R2 = 1e-18     # m^2; closer than 1 nm the dipole model is singular
+_MIN_R2 = 1e-18  # m^2; closer than 1 nm the dipole model is singular
 
 
 def _separation(a, b, what):
@@ -131,7 +130,7 @@ def dipole_force_torque_jacobian(p_c, m_c, p_a, m_a):
     be = float(mc @ p)
     ga = float(ma @ mc)
     rs = math.sqrt(s)
-    s5 = 1.0 / (s * s * rs)          # s^-5/2
+    s5 = 1.0 / (s * s * rs)  # s^-5/2
     s7 = s5 / s
     s9 = s7 / s
     f = 3.0 * _K * (s5 * (al * mc + be * ma + ga * p) - 5.0 * s7 * al * be * p)
@@ -141,13 +140,19 @@ def dipole_force_torque_jacobian(p_c, m_c, p_a, m_a):
     pp = p[:, None] * p
     cma = mc[:, None] * ma
     up = (al * mc + be * ma)[:, None] * p
-    dfdp = 3.0 * _K * (
-        s5 * (cma + cma.T) - 5.0 * s7 * (up + up.T)
-        + (35.0 * s9 * al * be - 5.0 * s7 * ga) * pp
-        + (s5 * ga - 5.0 * s7 * al * be) * _EYE3)
+    dfdp = (
+        3.0
+        * _K
+        * (
+            s5 * (cma + cma.T)
+            - 5.0 * s7 * (up + up.T)
+            + (35.0 * s9 * al * be - 5.0 * s7 * ga) * pp
+            + (s5 * ga - 5.0 * s7 * al * be) * _EYE3
+        )
+    )
 
     Sc = _skew(mc)
-    D = _K * s5 * (3.0 * pp - s * _EYE3)     # b = D m_a (eq. 16)
+    D = _K * s5 * (3.0 * pp - s * _EYE3)  # b = D m_a (eq. 16)
     tau = Sc @ (D @ ma)
 
     J = np.empty((6, 6))

@@ -1,12 +1,13 @@
 """The actuator pose at each array sample's instant (localization_node and the offline
 evaluator share it, so a bag re-localizes as the live node did)."""
+
 from __future__ import annotations
 
 import numpy as np
 
 from .rotation import matrix_to_rotvec, rotvec_to_matrix
 
-WAIT = 0.02     # s, how long an array sample waits for the pose of its instant (localization_node)
+WAIT = 0.02  # s, how long an array sample waits for the pose of its instant (localization_node)
 
 
 class ActuatorTrack:
@@ -19,7 +20,7 @@ class ActuatorTrack:
     def __init__(self, timeout, keep=50):
         self.timeout = float(timeout)
         self.keep = int(keep)
-        self.poses = []             # (t, p (3,), R (3, 3)), stamps increasing
+        self.poses = []  # (t, p (3,), R (3, 3)), stamps increasing
 
     def clear(self):
         """Forget every pose (time went backwards, or a reset): the next pose starts anew."""
@@ -37,7 +38,7 @@ class ActuatorTrack:
             raise ValueError(f'actuator pose stamp {t:.6f} s not after the previous one')
         self.poses.append((float(t), np.asarray(p, float), np.asarray(R, float)))
         if len(self.poses) > self.keep:
-            del self.poses[:-self.keep]
+            del self.poses[: -self.keep]
 
     def awaits(self, t):
         """Whether an array sample at t should wait for a newer pose: the stream is alive (its
@@ -70,7 +71,7 @@ def array_turns(t_arr, t_act, wait, timeout):
     t_act = np.sort(np.asarray(t_act, float))
     if wait <= 0.0 or len(t_act) == 0:
         return t_arr.copy()
-    j = np.searchsorted(t_act, t_arr, side='left')          # first pose at or after t
+    j = np.searchsorted(t_act, t_arr, side='left')  # first pose at or after t
     nxt = np.where(j < len(t_act), t_act[np.minimum(j, len(t_act) - 1)], np.inf)
     prev = np.where(j > 0, t_act[np.maximum(j - 1, 0)], -np.inf)
     waits = (nxt > t_arr) & (t_arr - prev <= timeout)

@@ -26,8 +26,14 @@ import numpy as np
 from .param_spec import param
 from .validate import positive
 
-__all__ = ['SENSOR_OK', 'BackgroundAccumulator', 'BackgroundLimits', 'check_array_sample',
-           'implausible_background', 'usable_mask']
+__all__ = [
+    'SENSOR_OK',
+    'BackgroundAccumulator',
+    'BackgroundLimits',
+    'check_array_sample',
+    'implausible_background',
+    'usable_mask',
+]
 
 SENSOR_OK = 0
 
@@ -56,15 +62,17 @@ def check_array_sample(field, status, n_sensors):
         if s_raw.shape != (n_sensors,):
             raise ValueError(f'status must have shape ({n_sensors},), got {s_raw.shape}')
         if s_raw.dtype == bool or not np.issubdtype(s_raw.dtype, np.integer):
-            if not (np.issubdtype(s_raw.dtype, np.floating)
-                    and np.all(np.isfinite(s_raw)) and np.all(s_raw == np.round(s_raw))):
+            if not (
+                np.issubdtype(s_raw.dtype, np.floating)
+                and np.all(np.isfinite(s_raw))
+                and np.all(s_raw == np.round(s_raw))
+            ):
                 raise ValueError(f'status must be integers (0 = OK), got dtype {s_raw.dtype}')
         s = s_raw.astype(np.int64)
     bad = ~np.isfinite(f).all(axis=1) & (s == SENSOR_OK)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError(f'field of sensor {i} is not finite ({f[i]!r}) '
-                         'but its status is OK')
+        raise ValueError(f'field of sensor {i} is not finite ({f[i]!r}) but its status is OK')
     return f, s
 
 
@@ -143,6 +151,7 @@ class BackgroundAccumulator:
         path = Path(path)
         if path.suffix in ('.yaml', '.yml'):
             import yaml
+
             mean, std = self.mean, self.std
             doc = {
                 'n_sensors': self.n_sensors,
@@ -150,18 +159,22 @@ class BackgroundAccumulator:
                 'frames': int(self.frames),
                 'count': [int(c) for c in self._count],
                 # NaN has no YAML literal that round-trips everywhere: null.
-                'mean': [[None if not math.isfinite(v) else float(v) for v in row]
-                         for row in mean],
-                'std': [[None if not math.isfinite(v) else float(v) for v in row]
-                        for row in std],
+                'mean': [[None if not math.isfinite(v) else float(v) for v in row] for row in mean],
+                'std': [[None if not math.isfinite(v) else float(v) for v in row] for row in std],
             }
             path.write_text(yaml.safe_dump(doc, sort_keys=False))
         else:
             if path.suffix != '.npz':
                 raise ValueError(f'path must end in .npz, .yaml or .yml, got {str(path)!r}')
-            np.savez(path, n_sensors=self.n_sensors, n_samples=self.n_samples,
-                     frames=self.frames, count=self._count, mean=self._mean,
-                     m2=self._m2)
+            np.savez(
+                path,
+                n_sensors=self.n_sensors,
+                n_samples=self.n_samples,
+                frames=self.frames,
+                count=self._count,
+                mean=self._mean,
+                m2=self._m2,
+            )
 
     @classmethod
     def load(cls, path, n_sensors=None):
@@ -170,20 +183,23 @@ class BackgroundAccumulator:
         path = Path(path)
         if path.suffix in ('.yaml', '.yml'):
             import yaml
+
             doc = yaml.safe_load(path.read_text())
             n = int(doc['n_sensors'])
             acc = cls._checked(n, int(doc['n_samples']), n_sensors, path)
             count = np.asarray(doc['count'], dtype=np.int64)
-            mean = np.array([[np.nan if v is None else v for v in row]
-                             for row in doc['mean']], dtype=float)
-            std = np.array([[np.nan if v is None else v for v in row]
-                            for row in doc['std']], dtype=float)
+            mean = np.array(
+                [[np.nan if v is None else v for v in row] for row in doc['mean']], dtype=float
+            )
+            std = np.array(
+                [[np.nan if v is None else v for v in row] for row in doc['std']], dtype=float
+            )
             if count.shape != (n,) or mean.shape != (n, 3) or std.shape != (n, 3):
                 raise ValueError(f'{path}: count/mean/std shapes do not match n_sensors={n}')
             acc._count = count
             acc._mean = np.where(np.isfinite(mean), mean, 0.0)
             c = count[:, None].astype(float)
-            acc._m2 = np.where(np.isfinite(std), std ** 2 * np.maximum(c - 1.0, 0.0), 0.0)
+            acc._m2 = np.where(np.isfinite(std), std**2 * np.maximum(c - 1.0, 0.0), 0.0)
             acc.frames = int(doc.get('frames', int(count.max(initial=0))))
             return acc
         with np.load(path) as d:
@@ -210,12 +226,28 @@ class BackgroundLimits:
     vector, its std per axis). max_change: from the previous background; max_earth_deviation:
     from the configured Earth field (the sensor offsets and gain errors are in it);
     max_std: over the averaging window (the sensor noise is 3e-7 T)."""
-    max_change: float = param(1e-5, 'T', 'calibrate_background refuses a sensor farther than this from '
-                              'the previous background', lo=1e-8, hi=1e-2)
-    max_earth_deviation: float = param(2.5e-5, 'T', 'calibrate_background refuses a sensor farther than '
-                                       'this from rig.yaml earth_field', lo=1e-8, hi=1e-2)
-    max_std: float = param(1.5e-6, 'T', 'calibrate_background refuses a sensor whose std over the window '
-                           'is above this', lo=1e-9, hi=1e-2)
+
+    max_change: float = param(
+        1e-5,
+        'T',
+        'calibrate_background refuses a sensor farther than this from the previous background',
+        lo=1e-8,
+        hi=1e-2,
+    )
+    max_earth_deviation: float = param(
+        2.5e-5,
+        'T',
+        'calibrate_background refuses a sensor farther than this from rig.yaml earth_field',
+        lo=1e-8,
+        hi=1e-2,
+    )
+    max_std: float = param(
+        1.5e-6,
+        'T',
+        'calibrate_background refuses a sensor whose std over the window is above this',
+        lo=1e-9,
+        hi=1e-2,
+    )
 
     def __post_init__(self):
         for name in ('max_change', 'max_earth_deviation', 'max_std'):
@@ -249,6 +281,6 @@ def implausible_background(acc, limits, earth_field=None, previous=None):
         dev = np.linalg.norm(mean - np.asarray(earth_field, dtype=float)[None, :], axis=1)
         problems.append(_worst(dev, limits.max_earth_deviation, 'far from the Earth field'))
     sd = acc.std
-    std = np.max(np.where(np.isfinite(sd), sd, -np.inf), axis=1)     # worst axis; -inf: unknown
+    std = np.max(np.where(np.isfinite(sd), sd, -np.inf), axis=1)  # worst axis; -inf: unknown
     problems.append(_worst(std, limits.max_std, 'too variable over the window (std)'))
     return [p for p in problems if p]

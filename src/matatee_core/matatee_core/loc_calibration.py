@@ -35,6 +35,7 @@ class ArrayCalibration:
     """gain (N, 3, 3) A_i; offset (N, 3) c_i (T); residual_rms (N,) T of the
     fit; samples (N,) used; valid (N,) bool: fitted with enough, well
     spread samples (invalid sensors keep A = I, c = their mean reading)."""
+
     gain: np.ndarray
     offset: np.ndarray
     residual_rms: np.ndarray
@@ -71,15 +72,25 @@ class ArrayCalibration:
         path = Path(path)
         if path.suffix != '.npz':
             raise ValueError(f'path must end in .npz, got {str(path)!r}')
-        np.savez(path, gain=self.gain, offset=self.offset, residual_rms=self.residual_rms,
-                 samples=self.samples, valid=self.valid)
+        np.savez(
+            path,
+            gain=self.gain,
+            offset=self.offset,
+            residual_rms=self.residual_rms,
+            samples=self.samples,
+            valid=self.valid,
+        )
 
     @classmethod
     def load(cls, path, n_sensors=None):
         with np.load(path) as d:
-            cal = cls(gain=d['gain'].astype(float), offset=d['offset'].astype(float),
-                      residual_rms=d['residual_rms'].astype(float),
-                      samples=d['samples'].astype(np.int64), valid=d['valid'].astype(bool))
+            cal = cls(
+                gain=d['gain'].astype(float),
+                offset=d['offset'].astype(float),
+                residual_rms=d['residual_rms'].astype(float),
+                samples=d['samples'].astype(np.int64),
+                valid=d['valid'].astype(bool),
+            )
         n = cal.n_sensors
         if cal.gain.shape != (n, 3, 3) or cal.offset.shape != (n, 3):
             raise ValueError(f'{path}: inconsistent calibration arrays')
@@ -88,8 +99,7 @@ class ArrayCalibration:
         return cal
 
 
-def fit_array_calibration(measured, model_field, status=None, min_samples=30,
-                          max_condition=1e4):
+def fit_array_calibration(measured, model_field, status=None, min_samples=30, max_condition=1e4):
     """Fit A_i, c_i from K samples without the capsule.
 
     measured (K, N, 3) raw readings (T); model_field (K, N, 3) the
@@ -102,8 +112,9 @@ def fit_array_calibration(measured, model_field, status=None, min_samples=30,
     M = np.asarray(measured, dtype=float)
     F = np.asarray(model_field, dtype=float)
     if M.ndim != 3 or M.shape[2] != 3 or F.shape != M.shape:
-        raise ValueError(f'measured and model_field must both have shape (K, N, 3), '
-                         f'got {M.shape} and {F.shape}')
+        raise ValueError(
+            f'measured and model_field must both have shape (K, N, 3), got {M.shape} and {F.shape}'
+        )
     K, N, _ = M.shape
     ok = np.isfinite(M).all(axis=2) & np.isfinite(F).all(axis=2)
     if status is not None:
@@ -133,5 +144,4 @@ def fit_array_calibration(measured, model_field, status=None, min_samples=30,
         offset[i] = theta[3]
         rms[i] = float(math.sqrt(np.mean((D @ theta - M[k, i]) ** 2)))
         valid[i] = True
-    return ArrayCalibration(gain=gain, offset=offset, residual_rms=rms, samples=counts,
-                            valid=valid)
+    return ArrayCalibration(gain=gain, offset=offset, residual_rms=rms, samples=counts, valid=valid)

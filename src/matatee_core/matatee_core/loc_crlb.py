@@ -32,10 +32,19 @@ from scipy.linalg import solve_discrete_are
 from .field_dipole import capsule_field_and_jacobian, dipole_fields_and_jacobian
 from .rotation import magnet_axis_and_d_yaw
 
-__all__ = ['magnet_axis_d_roll_pitch', 'capsule_field_and_jacobian_6dof',
-           'capsule_jacobian_6dof', 'fisher_information', 'fisher_information_6dof',
-           'CRLB', 'crlb', 'crlb_many', 'pcrb_recursion', 'steady_state_pcrb',
-           'random_walk_process_noise']
+__all__ = [
+    'magnet_axis_d_roll_pitch',
+    'capsule_field_and_jacobian_6dof',
+    'capsule_jacobian_6dof',
+    'fisher_information',
+    'fisher_information_6dof',
+    'CRLB',
+    'crlb',
+    'crlb_many',
+    'pcrb_recursion',
+    'steady_state_pcrb',
+    'random_walk_process_noise',
+]
 
 
 def _sigma(sigma, n):
@@ -82,7 +91,7 @@ def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_
     mag = float(moment_magnitude)
     if not math.isfinite(mag) or mag <= 0.0:
         raise ValueError(f'moment_magnitude must be positive and finite, got {moment_magnitude!r}')
-    md = np.empty((3, 4))                                       # m, dm/dyaw, dm/droll, dm/dpitch
+    md = np.empty((3, 4))  # m, dm/dyaw, dm/droll, dm/dpitch
     md[:, :2] = magnet_axis_and_d_yaw(roll, pitch, yaw)
     md[:, 2:] = magnet_axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
     md *= mag
@@ -98,12 +107,10 @@ def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_
 def capsule_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
     """d B / d [p_c, yaw, roll, pitch] (N, 3, 6); see
     capsule_field_and_jacobian_6dof."""
-    return capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch,
-                                           moment_magnitude)[1]
+    return capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude)[1]
 
 
-def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, sigma,
-                       mask=None):
+def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None):
     """J' N^-1 J (4 x 4) for [p_c (m), yaw (rad)], roll and pitch known;
     sigma: noise std per axis (T), scalar or (N,); mask: sensors used."""
     s = np.asarray(sensors, dtype=float)
@@ -114,8 +121,9 @@ def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, si
     return np.einsum('nia,nib->ab', Jw, J)
 
 
-def fisher_information_6dof(sensors, position, yaw, roll, pitch, moment_magnitude, sigma,
-                            mask=None):
+def fisher_information_6dof(
+    sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None
+):
     """J' N^-1 J (6 x 6) for [p_c, yaw, roll, pitch]."""
     s = np.asarray(sensors, dtype=float)
     m = _mask(mask, s.shape[0])
@@ -132,6 +140,7 @@ class CRLB:
     bound on the RMS Euclidean position error; yaw_std rad (with exact roll
     and pitch also the bound on the RMS orientation error, the rotation
     angle between R(yaw) and R(yaw + e) being |e|)."""
+
     covariance: np.ndarray
     position_std: np.ndarray
     position_rms: float
@@ -155,33 +164,37 @@ def _bound_from_information(I4):
     return np.linalg.inv(I4)
 
 
-def crlb(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None,
-         imu_sigma=None):
+def crlb(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None, imu_sigma=None):
     """Cramer-Rao bound on [p_c, yaw] at one pose. imu_sigma: std (rad) of
     the IMU's roll and pitch; None = conditioned on them (exact)."""
     if imu_sigma is None:
-        I = fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude,
-                               sigma, mask)
-        cov = _bound_from_information(I)
+        info = fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask)
+        cov = _bound_from_information(info)
     else:
         si = float(imu_sigma)
         if not (math.isfinite(si) and si > 0):
             raise ValueError(f'imu_sigma must be positive, got {imu_sigma!r}')
-        I6 = fisher_information_6dof(sensors, position, yaw, roll, pitch, moment_magnitude,
-                                     sigma, mask)
-        I6[4, 4] += 1.0 / si ** 2
-        I6[5, 5] += 1.0 / si ** 2
+        I6 = fisher_information_6dof(
+            sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask
+        )
+        I6[4, 4] += 1.0 / si**2
+        I6[5, 5] += 1.0 / si**2
         # Schur complement: information on [p, yaw] with roll, pitch as nuisance.
-        I = I6[:4, :4] - I6[:4, 4:] @ np.linalg.solve(I6[4:, 4:], I6[4:, :4])
-        cov = _bound_from_information(I)
+        info = I6[:4, :4] - I6[:4, 4:] @ np.linalg.solve(I6[4:, 4:], I6[4:, :4])
+        cov = _bound_from_information(info)
     pstd = np.sqrt(np.diag(cov)[:3])
-    return CRLB(covariance=cov, position_std=pstd,
-                position_rms=float(math.sqrt(np.trace(cov[:3, :3]))),
-                yaw_std=float(math.sqrt(cov[3, 3])), fisher=I)
+    return CRLB(
+        covariance=cov,
+        position_std=pstd,
+        position_rms=float(math.sqrt(np.trace(cov[:3, :3]))),
+        yaw_std=float(math.sqrt(cov[3, 3])),
+        fisher=info,
+    )
 
 
-def crlb_many(sensors, positions, yaws, rolls, pitches, moment_magnitude, sigma,
-              mask=None, imu_sigma=None):
+def crlb_many(
+    sensors, positions, yaws, rolls, pitches, moment_magnitude, sigma, mask=None, imu_sigma=None
+):
     """`crlb` at K poses: positions (K, 3), yaws/rolls/pitches (K,) or
     scalars. Returns (position_rms (K,), yaw_std (K,), covariances (K, 4, 4))."""
     P = np.asarray(positions, dtype=float)
@@ -189,10 +202,15 @@ def crlb_many(sensors, positions, yaws, rolls, pitches, moment_magnitude, sigma,
         raise ValueError(f'positions must have shape (K, 3), got {P.shape}')
     K = P.shape[0]
     ys, rs, ps = (np.broadcast_to(np.asarray(a, dtype=float), (K,)) for a in (yaws, rolls, pitches))
-    out = [crlb(sensors, P[k], ys[k], rs[k], ps[k], moment_magnitude, sigma, mask, imu_sigma)
-           for k in range(K)]
-    return (np.array([c.position_rms for c in out]), np.array([c.yaw_std for c in out]),
-            np.stack([c.covariance for c in out]))
+    out = [
+        crlb(sensors, P[k], ys[k], rs[k], ps[k], moment_magnitude, sigma, mask, imu_sigma)
+        for k in range(K)
+    ]
+    return (
+        np.array([c.position_rms for c in out]),
+        np.array([c.yaw_std for c in out]),
+        np.stack([c.covariance for c in out]),
+    )
 
 
 def random_walk_process_noise(position_noise, yaw_noise, dt):
@@ -246,7 +264,7 @@ def steady_state_pcrb(fisher, Q, F=None):
     I_m = _embed(fisher, n)
     w, V = np.linalg.eigh(I_m)
     keep = w > 1e-12 * max(w.max(), 1e-300)
-    H = (V[:, keep] * np.sqrt(w[keep])).T            # H' H = I_m
+    H = (V[:, keep] * np.sqrt(w[keep])).T  # H' H = I_m
     try:
         Pm = solve_discrete_are(F.T, H.T, Q, np.eye(H.shape[0]))
     except (np.linalg.LinAlgError, ValueError) as e:

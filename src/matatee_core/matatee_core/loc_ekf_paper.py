@@ -41,7 +41,8 @@ from scipy.linalg import lapack
 from .field_dipole import capsule_field_and_jacobian, stack_jacobian
 from .loc_least_squares import wrap_angle
 from .rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
-from .validate import finite as _real, vec3 as _vec3
+from .validate import finite as _real
+from .validate import vec3 as _vec3
 
 __all__ = ['PaperEKF', 'EKFUpdate', 'paper_process_noise', 'GRAVITY']
 
@@ -68,6 +69,7 @@ class EKFUpdate:
     with `dof` = 3 x sensors used. sensors_used: count; mask (N,) bool: which.
     reason: why not accepted, or ''.
     """
+
     accepted: bool
     innovation_rms: float
     nis: float
@@ -76,8 +78,6 @@ class EKFUpdate:
     mask: np.ndarray
     reason: str = ''
     iterations: int = 1
-
-
 
 
 def check_mask(mask, n):
@@ -106,8 +106,9 @@ class PaperEKF:
     name = 'paper'
     dim = 4
 
-    def __init__(self, sensors, moment_magnitude, *, sigma=1e-5, q_reading='literal',
-                 gravity=GRAVITY):
+    def __init__(
+        self, sensors, moment_magnitude, *, sigma=1e-5, q_reading='literal', gravity=GRAVITY
+    ):
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
             raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
@@ -168,7 +169,7 @@ class PaperEKF:
             c0 = R @ rotvec_to_matrix(w * dt)[:, 0]
             if abs(c0[0]) + abs(c0[1]) > 1e-9:
                 self.x[3] = math.atan2(c0[1], c0[0])
-            else:                                  # gimbal lock: the full extraction
+            else:  # gimbal lock: the full extraction
                 self.x[3] = matrix_to_rpy(R @ rotvec_to_matrix(w * dt))[2]
         self.P = self.P + self.Q
 
@@ -183,36 +184,52 @@ class PaperEKF:
         n_used = int(mask.sum())
         if n_used < 2:
             self.roll, self.pitch = roll, pitch
-            return EKFUpdate(False, math.nan, math.nan, 3 * n_used, n_used, mask,
-                             reason=f'only {n_used} usable sensors')
-        B, J = capsule_field_and_jacobian(self.sensors[mask], self.x[:3], self.x[3],
-                                          roll, pitch, self.moment_magnitude)
-        H = stack_jacobian(J)                          # (3M, 4), stacked rows
+            return EKFUpdate(
+                False,
+                math.nan,
+                math.nan,
+                3 * n_used,
+                n_used,
+                mask,
+                reason=f'only {n_used} usable sensors',
+            )
+        B, J = capsule_field_and_jacobian(
+            self.sensors[mask], self.x[:3], self.x[3], roll, pitch, self.moment_magnitude
+        )
+        H = stack_jacobian(J)  # (3M, 4), stacked rows
         nu = (z[mask] - B).reshape(-1)
         PHt = self.P @ H.T
         S = H @ PHt
-        S.flat[::S.shape[0] + 1] += self.sigma ** 2    # + N = sigma^2 I
+        S.flat[:: S.shape[0] + 1] += self.sigma**2  # + N = sigma^2 I
         # S^-1 through its Cholesky factor (S is SPD): the same 3N x 3N
         # inverse as eq. 20, computed stably.
         c, info = lapack.dpotrf(S, lower=0, clean=0, overwrite_a=1)
         if info != 0:
             self.roll, self.pitch = roll, pitch
-            return EKFUpdate(False, float(np.sqrt(np.mean(nu * nu))), math.nan, nu.size,
-                             n_used, mask, reason='innovation covariance not positive definite')
+            return EKFUpdate(
+                False,
+                float(np.sqrt(np.mean(nu * nu))),
+                math.nan,
+                nu.size,
+                n_used,
+                mask,
+                reason='innovation covariance not positive definite',
+            )
         rhs = np.empty((nu.size, 5))
         rhs[:, :4] = PHt.T
         rhs[:, 4] = nu
         sol, _ = lapack.dpotrs(c, rhs, lower=0)
-        K = sol[:, :4].T                               # P H^T S^-1  (4, 3M)
+        K = sol[:, :4].T  # P H^T S^-1  (4, 3M)
         Sinv_nu = sol[:, 4]
         self.x = self.x + K @ nu
         self.x[3] = wrap_angle(self.x[3])
         IKH = np.eye(4) - K @ H
-        P = IKH @ self.P @ IKH.T + (self.sigma ** 2) * (K @ K.T)
+        P = IKH @ self.P @ IKH.T + (self.sigma**2) * (K @ K.T)
         self.P = 0.5 * (P + P.T)
         self.roll, self.pitch = roll, pitch
-        return EKFUpdate(True, float(np.sqrt(np.mean(nu * nu))), float(nu @ Sinv_nu),
-                         nu.size, n_used, mask)
+        return EKFUpdate(
+            True, float(np.sqrt(np.mean(nu * nu))), float(nu @ Sinv_nu), nu.size, n_used, mask
+        )
 
     def _require(self):
         if self.x is None:

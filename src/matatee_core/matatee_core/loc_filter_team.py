@@ -54,7 +54,9 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
 import math
 
 import numpy as np
-from scipy.special import chdtri   # inverse chi-square survival function (scipy.stats costs 0.6 s to import)
+from scipy.special import (
+    chdtri,
+)  # inverse chi-square survival function (scipy.stats costs 0.6 s to import)
 
 from .field_dipole import capsule_field_and_jacobian
 from .loc_crlb import capsule_field_and_jacobian_6dof
@@ -111,15 +113,33 @@ class TeamFilter:
 
     name = 'team'
 
-    def __init__(self, sensors, moment_magnitude, *, motion_model='constant_velocity',
-                 estimate_tilt=True, imu_tilt_noise=math.radians(1.0),
-                 accel_noise=5.0, position_noise=1e-5, yaw_noise=1e-4, tilt_noise=1e-4,
-                 yaw_noise_no_gyro=0.1, velocity_time_constant=1.0,
-                 sensor_noise=3e-7, capsule_model_error=0.012, capsule_size_error=1e-4,
-                 actuator_model_error=0.01,
-                 sensor_gate=0.9999, update_gate=1.0 - 1e-6, max_rejected_fraction=0.5,
-                 max_iterations=3, iterate_tol=5e-4, iterate_tol_yaw=2e-2,
-                 max_yaw_std=math.pi / 2, min_sensors=3):
+    def __init__(
+        self,
+        sensors,
+        moment_magnitude,
+        *,
+        motion_model='constant_velocity',
+        estimate_tilt=True,
+        imu_tilt_noise=math.radians(1.0),
+        accel_noise=5.0,
+        position_noise=1e-5,
+        yaw_noise=1e-4,
+        tilt_noise=1e-4,
+        yaw_noise_no_gyro=0.1,
+        velocity_time_constant=1.0,
+        sensor_noise=3e-7,
+        capsule_model_error=0.012,
+        capsule_size_error=1e-4,
+        actuator_model_error=0.01,
+        sensor_gate=0.9999,
+        update_gate=1.0 - 1e-6,
+        max_rejected_fraction=0.5,
+        max_iterations=3,
+        iterate_tol=5e-4,
+        iterate_tol_yaw=2e-2,
+        max_yaw_std=math.pi / 2,
+        min_sensors=3,
+    ):
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
             raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
@@ -129,11 +149,12 @@ class TeamFilter:
         if self.moment_magnitude <= 0:
             raise ValueError(f'moment_magnitude must be positive, got {moment_magnitude!r}')
         if motion_model not in ('constant_velocity', 'random_walk'):
-            raise ValueError("motion_model must be 'constant_velocity' or 'random_walk', "
-                             f'got {motion_model!r}')
+            raise ValueError(
+                f"motion_model must be 'constant_velocity' or 'random_walk', got {motion_model!r}"
+            )
         self.motion_model = motion_model
         self.estimate_tilt = bool(estimate_tilt)
-        self.n_h = 6 if self.estimate_tilt else 4          # states the field depends on
+        self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on
         self._iv = self.n_h if motion_model == 'constant_velocity' else None
         self.dim = self.n_h + (3 if self._iv is not None else 0)
         self.imu_tilt_noise = _real(imu_tilt_noise, 'imu_tilt_noise', 0.0)
@@ -159,8 +180,11 @@ class TeamFilter:
         self.update_gate = None if update_gate is None else _prob(update_gate, 'update_gate')
         self._gate3 = math.inf if sensor_gate is None else float(chdtri(3, 1.0 - self.sensor_gate))
         dofs = np.arange(3 * n + 3)
-        self._gate_all = (np.full(dofs.size, np.inf) if update_gate is None else
-                          np.r_[np.inf, chdtri(dofs[1:], 1.0 - self.update_gate)])
+        self._gate_all = (
+            np.full(dofs.size, np.inf)
+            if update_gate is None
+            else np.r_[np.inf, chdtri(dofs[1:], 1.0 - self.update_gate)]
+        )
         self.max_rejected_fraction = _real(max_rejected_fraction, 'max_rejected_fraction', 0.0)
         self.max_iterations = int(max_iterations)
         if self.max_iterations < 1:
@@ -173,7 +197,7 @@ class TeamFilter:
             raise ValueError(f'min_sensors must be >= 2, got {min_sensors!r}')
         self.x = None
         self.P = None
-        self._roll = 0.0      # IMU angles, when not estimated
+        self._roll = 0.0  # IMU angles, when not estimated
         self._pitch = 0.0
         self._fq = None
 
@@ -199,7 +223,7 @@ class TeamFilter:
 
     @property
     def velocity(self):
-        return self.x[self._iv:self._iv + 3].copy() if self._iv is not None else np.zeros(3)
+        return self.x[self._iv : self._iv + 3].copy() if self._iv is not None else np.zeros(3)
 
     def initialize(self, x0, roll, pitch, P0=None, velocity=None):
         """Start at x0 = [p, yaw] with 4 x 4 covariance P0 (default: 1 mm,
@@ -225,11 +249,11 @@ class TeamFilter:
         P[:4, :4] = 0.5 * (P0 + P0.T)
         if self.estimate_tilt:
             x[_ROLL], x[_PITCH] = roll, pitch
-            P[_ROLL, _ROLL] = P[_PITCH, _PITCH] = self.imu_tilt_noise ** 2
+            P[_ROLL, _ROLL] = P[_PITCH, _PITCH] = self.imu_tilt_noise**2
         if self._iv is not None:
             if v is not None:
-                x[self._iv:] = v
-            P[self._iv:, self._iv:] = np.eye(3) * 0.02 ** 2
+                x[self._iv :] = v
+            P[self._iv :, self._iv :] = np.eye(3) * 0.02**2
         self.x, self.P = x, P
         self._roll, self._pitch = roll, pitch
         self._cap_yaw()
@@ -239,10 +263,10 @@ class TeamFilter:
             raise ValueError('TeamFilter used before initialize()')
 
     def _cap_yaw(self):
-        vmax = self.max_yaw_std ** 2
+        vmax = self.max_yaw_std**2
         v = self.P[_YAW, _YAW]
         if v > vmax:
-            f = math.sqrt(vmax / v)   # scale row and column: stays PSD
+            f = math.sqrt(vmax / v)  # scale row and column: stays PSD
             self.P[_YAW, :] *= f
             self.P[:, _YAW] *= f
 
@@ -269,8 +293,8 @@ class TeamFilter:
             F[:3, iv:] = np.eye(3) * dt
             F[iv:, iv:] = np.eye(3) * a
             q = self.accel_noise
-            Q[:3, :3] = np.eye(3) * q * dt ** 3 / 3.0
-            Q[:3, iv:] = Q[iv:, :3] = np.eye(3) * q * dt ** 2 / 2.0
+            Q[:3, :3] = np.eye(3) * q * dt**3 / 3.0
+            Q[:3, iv:] = Q[iv:, :3] = np.eye(3) * q * dt**2 / 2.0
             Q[iv:, iv:] = np.eye(3) * q * dt
         return F, Q
 
@@ -321,8 +345,11 @@ class TeamFilter:
             return matrix_to_rpy(R)
         sr, cr = math.sin(r), math.cos(r)
         u = w[1] * sr + w[2] * cr
-        return (r + dt * (w[0] + u * math.sin(p) / cp), p + dt * (w[1] * cr - w[2] * sr),
-                y + dt * u / cp)
+        return (
+            r + dt * (w[0] + u * math.sin(p) / cp),
+            p + dt * (w[1] * cr - w[2] * sr),
+            y + dt * u / cp,
+        )
 
     # --- measurement ---------------------------------------------------------
 
@@ -331,15 +358,15 @@ class TeamFilter:
         capsule_pred: predicted capsule field at the (masked) sensors;
         position: capsule position for the finite-size term (None: skip)."""
         sn = self.sensor_noise if mask is None else self.sensor_noise[mask]
-        k2 = np.full(sn.shape, self.capsule_model_error ** 2)
+        k2 = np.full(sn.shape, self.capsule_model_error**2)
         if position is not None and self.capsule_size_error > 0:
             s = self.sensors if mask is None else self.sensors[mask]
             d = s - position
             k2 = k2 + (self.capsule_size_error / np.einsum('ni,ni->n', d, d)) ** 2
-        var = sn ** 2 + k2 * np.einsum('ni,ni->n', capsule_pred, capsule_pred)
+        var = sn**2 + k2 * np.einsum('ni,ni->n', capsule_pred, capsule_pred)
         if actuator_field is not None and self.actuator_model_error > 0:
             ba = actuator_field if mask is None else actuator_field[mask]
-            var = var + (self.actuator_model_error ** 2) * np.einsum('ni,ni->n', ba, ba)
+            var = var + (self.actuator_model_error**2) * np.einsum('ni,ni->n', ba, ba)
         return var
 
     def _model(self, sensors, x, roll, pitch):
@@ -347,8 +374,7 @@ class TeamFilter:
         estimated)."""
         mm = self.moment_magnitude
         if self.estimate_tilt:
-            return capsule_field_and_jacobian_6dof(sensors, x[:3], x[_YAW], x[_ROLL],
-                                                   x[_PITCH], mm)
+            return capsule_field_and_jacobian_6dof(sensors, x[:3], x[_YAW], x[_ROLL], x[_PITCH], mm)
         return capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
 
     def _angle_diff(self, dx):
@@ -375,8 +401,15 @@ class TeamFilter:
         idx = np.flatnonzero(mask)
         if idx.size < self.min_sensors:
             self._roll, self._pitch = roll, pitch
-            return EKFUpdate(False, math.nan, math.nan, 3 * idx.size, idx.size, mask,
-                             reason=f'only {idx.size} usable sensors (< {self.min_sensors})')
+            return EKFUpdate(
+                False,
+                math.nan,
+                math.nan,
+                3 * idx.size,
+                idx.size,
+                mask,
+                reason=f'only {idx.size} usable sensors (< {self.min_sensors})',
+            )
         x0, P0, d, nh = self.x.copy(), self.P, self.dim, self.n_h
         B, J = self._model(self.sensors[idx], x0, roll, pitch)
         nu = z[idx] - B
@@ -389,14 +422,14 @@ class TeamFilter:
             d2 = np.einsum('ni,ni->n', nu, np.linalg.solve(S, nu[:, :, None])[:, :, 0])
             keep = d2 <= self._gate3
             if keep.sum() < max(self.min_sensors, (1.0 - self.max_rejected_fraction) * idx.size):
-                prior_mismatch = True   # the prior is off, not most of the sensors
+                prior_mismatch = True  # the prior is off, not most of the sensors
             elif not keep.all():
                 idx, nu, J, var = idx[keep], nu[keep], J[keep], var[keep]
         used = np.zeros(n, dtype=bool)
         used[idx] = True
-        w3 = np.repeat(1.0 / var, 3)                   # W = diag(1 / sigma_i^2), per component
+        w3 = np.repeat(1.0 / var, 3)  # W = diag(1 / sigma_i^2), per component
         Y0 = np.linalg.inv(P0)
-        w_imu = 1.0 / self.imu_tilt_noise ** 2 if self.estimate_tilt else 0.0
+        w_imu = 1.0 / self.imu_tilt_noise**2 if self.estimate_tilt else 0.0
         z_imu = np.array([roll, pitch])
 
         def information(J, r, x, first=False):
@@ -411,9 +444,9 @@ class TeamFilter:
             if w_imu:
                 Y[_ROLL, _ROLL] += w_imu
                 Y[_PITCH, _PITCH] += w_imu
-                r_imu = z_imu - x[_ROLL:_PITCH + 1]
+                r_imu = z_imu - x[_ROLL : _PITCH + 1]
                 r_imu[0] = wrap_angle(r_imu[0])
-                g[_ROLL:_PITCH + 1] += w_imu * r_imu
+                g[_ROLL : _PITCH + 1] += w_imu * r_imu
             return Y, g, r_imu
 
         Y, g, r_imu = information(J, nu, x0, first=True)
@@ -429,16 +462,23 @@ class TeamFilter:
         innov_rms = math.sqrt(float(nuf @ nuf) / nuf.size)
         if nis > self._gate_all[dof]:
             self._roll, self._pitch = roll, pitch
-            return EKFUpdate(False, innov_rms, nis, dof, idx.size, used,
-                             reason=f'update gated: NIS {nis:.3g} > chi2_{dof} threshold '
-                                    f'{self._gate_all[dof]:.3g}'
-                                    + (' (prior mismatch)' if prior_mismatch else ''))
+            return EKFUpdate(
+                False,
+                innov_rms,
+                nis,
+                dof,
+                idx.size,
+                used,
+                reason=f'update gated: NIS {nis:.3g} > chi2_{dof} threshold '
+                f'{self._gate_all[dof]:.3g}' + (' (prior mismatch)' if prior_mismatch else ''),
+            )
         x = x0 + delta
         it = 1
         s_sub, zs = self.sensors[idx], z[idx]
         while it < self.max_iterations and (
-                delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol ** 2
-                or np.abs(delta[_YAW:nh]).max() > self.iterate_tol_yaw):
+            delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol**2
+            or np.abs(delta[_YAW:nh]).max() > self.iterate_tol_yaw
+        ):
             self._angle_diff(x)
             B, J = self._model(s_sub, x, roll, pitch)
             Y, g, _ = information(J, zs - B, x)
@@ -450,6 +490,13 @@ class TeamFilter:
         self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
         self._roll, self._pitch = roll, pitch
         self._cap_yaw()
-        return EKFUpdate(True, innov_rms, nis, dof, idx.size, used,
-                         reason='prior mismatch: per-sensor gate disabled' if prior_mismatch else '',
-                         iterations=it)
+        return EKFUpdate(
+            True,
+            innov_rms,
+            nis,
+            dof,
+            idx.size,
+            used,
+            reason='prior mismatch: per-sensor gate disabled' if prior_mismatch else '',
+            iterations=it,
+        )

@@ -41,8 +41,8 @@ class HealthMonitor:
 
     def reset(self):
         self.status = Status.INITIALIZING
-        self.bad_since = None        # s, first failure of the current run; None = none
-        self.good_since = None       # s, first passing update since the run's last failure
+        self.bad_since = None  # s, first failure of the current run; None = none
+        self.good_since = None  # s, first passing update since the run's last failure
         self.last_failure = ''
         self.last_reinit_attempt = None
         self.reason = ''
@@ -70,8 +70,10 @@ class HealthMonitor:
                 self.bad_since = self.good_since = None
                 self.last_failure = self.reason = ''
             else:
-                self.reason = (f'recovering from "{self.last_failure}" ({t - self.good_since:.3f} of '
-                               f'{cfg.recovery_time:.3g} s passing)')
+                self.reason = (
+                    f'recovering from "{self.last_failure}" ({t - self.good_since:.3f} of '
+                    f'{cfg.recovery_time:.3g} s passing)'
+                )
         else:
             self.reason = ''
         if self.bad_since is not None and t - self.bad_since >= cfg.lost_timeout:
@@ -80,8 +82,10 @@ class HealthMonitor:
         return self.status
 
     def reinit_due(self, t):
-        return (self.last_reinit_attempt is None
-                or t - self.last_reinit_attempt >= self.config.reinit_interval)
+        return (
+            self.last_reinit_attempt is None
+            or t - self.last_reinit_attempt >= self.config.reinit_interval
+        )
 
     def on_reinit(self, t, success, reason=''):
         self.last_reinit_attempt = t

@@ -26,8 +26,13 @@ from .field_dipole import capsule_field_and_jacobian, dipole_field_many
 from .rotation import rot_x, rot_y
 from .validate import finite as _angle
 
-__all__ = ['LSResult', 'CapsuleLeastSquares', 'LeastSquaresTracker',
-           'wrap_angle', 'covariance_from_information']
+__all__ = [
+    'LSResult',
+    'CapsuleLeastSquares',
+    'LeastSquaresTracker',
+    'wrap_angle',
+    'covariance_from_information',
+]
 
 # Paper workspace 0.5 x 0.5 x 0.2 m above the array, heights 50-200 mm.
 DEFAULT_WORKSPACE_LO = (-0.25, -0.25, 0.05)
@@ -80,6 +85,7 @@ class LSResult:
     of [x y z yaw] in m^2 / rad^2 from sigma^2 (J'WJ)^-1, with sigma^2 the
     residual variance when no sensor noise was given.
     """
+
     position: np.ndarray
     yaw: float
     roll: float
@@ -109,8 +115,6 @@ def _as_sensors(sensors):
     return s
 
 
-
-
 class CapsuleLeastSquares:
     """Nonlinear least squares for [p_c, yaw] over a fixed sensor array.
 
@@ -127,11 +131,23 @@ class CapsuleLeastSquares:
     (0.95 weighted); with the capsule it reaches ~0.5 only at 200 mm.
     """
 
-    def __init__(self, sensors, moment_magnitude, *,
-                 workspace_lo=DEFAULT_WORKSPACE_LO, workspace_hi=DEFAULT_WORKSPACE_HI,
-                 margin=0.03, grid_spacing=0.02, n_yaw=24, n_starts=4,
-                 max_residual_rms=5e-5, max_relative_residual=0.6,
-                 method='lm', max_nfev=100, tol=1e-10):
+    def __init__(
+        self,
+        sensors,
+        moment_magnitude,
+        *,
+        workspace_lo=DEFAULT_WORKSPACE_LO,
+        workspace_hi=DEFAULT_WORKSPACE_HI,
+        margin=0.03,
+        grid_spacing=0.02,
+        n_yaw=24,
+        n_starts=4,
+        max_residual_rms=5e-5,
+        max_relative_residual=0.6,
+        method='lm',
+        max_nfev=100,
+        tol=1e-10,
+    ):
         self.sensors = _as_sensors(sensors)
         self.n_sensors = self.sensors.shape[0]
         mm = float(moment_magnitude)
@@ -144,9 +160,12 @@ class CapsuleLeastSquares:
             raise ValueError(f'workspace_lo/hi must be 3-vectors with hi > lo, got {lo}, {hi}')
         if method not in ('lm', 'trf'):
             raise ValueError(f"method must be 'lm' or 'trf', got {method!r}")
-        for name, v in (('margin', margin), ('grid_spacing', grid_spacing),
-                        ('max_residual_rms', max_residual_rms),
-                        ('max_relative_residual', max_relative_residual)):
+        for name, v in (
+            ('margin', margin),
+            ('grid_spacing', grid_spacing),
+            ('max_residual_rms', max_residual_rms),
+            ('max_relative_residual', max_relative_residual),
+        ):
             if not (math.isfinite(v) and v >= 0) or (name == 'grid_spacing' and v <= 0):
                 raise ValueError(f'{name} must be a non-negative number, got {v!r}')
         if int(n_yaw) < 4 or int(n_starts) < 1:
@@ -170,8 +189,12 @@ class CapsuleLeastSquares:
         hi = self.workspace_hi + self.margin
         # Keep grid nodes off the sensor plane (the field is singular there).
         lo[2] = max(lo[2], 0.01)
-        axes = [np.linspace(lo[i], hi[i], max(2, int(math.ceil((hi[i] - lo[i]) / self.grid_spacing)) + 1))
-                for i in range(3)]
+        axes = [
+            np.linspace(
+                lo[i], hi[i], max(2, int(math.ceil((hi[i] - lo[i]) / self.grid_spacing)) + 1)
+            )
+            for i in range(3)
+        ]
         P = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
         K, N = P.shape[0], self.n_sensors
         G = np.empty((K, N, 3, 3))
@@ -200,8 +223,10 @@ class CapsuleLeastSquares:
         else:
             mask = np.asarray(mask)
             if mask.shape != (self.n_sensors,) or mask.dtype != bool:
-                raise ValueError(f'mask must be a bool array of shape ({self.n_sensors},), '
-                                 f'got {mask.dtype} {mask.shape}')
+                raise ValueError(
+                    f'mask must be a bool array of shape ({self.n_sensors},), '
+                    f'got {mask.dtype} {mask.shape}'
+                )
         mask = mask & np.isfinite(z).all(axis=1)
         if sigma is None:
             w = np.ones(self.n_sensors)
@@ -209,7 +234,7 @@ class CapsuleLeastSquares:
             sg = np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_sensors,))
             if not (np.isfinite(sg).all() and (sg > 0).all()):
                 raise ValueError(f'sigma must be positive and finite, got {sigma!r}')
-            w = 1.0 / sg ** 2
+            w = 1.0 / sg**2
         if mask.sum() < 2:
             raise ValueError(f'need at least 2 usable sensors, got {int(mask.sum())}')
         return z, mask, w
@@ -221,7 +246,8 @@ class CapsuleLeastSquares:
         u = rot_y(pitch) @ rot_x(roll) @ np.array([0.0, 0.0, 1.0])
         c, s = np.cos(yaws), np.sin(yaws)
         return self.moment_magnitude * np.stack(
-            [c * u[0] - s * u[1], s * u[0] + c * u[1], np.full_like(yaws, u[2])], axis=1)
+            [c * u[0] - s * u[1], s * u[0] + c * u[1], np.full_like(yaws, u[2])], axis=1
+        )
 
     def grid_search(self, field, roll, pitch, mask=None, sigma=None, yaw_prior=0.0):
         """Cost on the position x yaw grid; returns (positions (K,3), best yaw
@@ -237,8 +263,8 @@ class CapsuleLeastSquares:
         wm = np.where(mask, w, 0.0)
         zw = np.where(mask[:, None], z, 0.0) * wm[:, None]
         zz = float(np.sum(zw * np.where(mask[:, None], z, 0.0)))
-        b = np.einsum('knij,ni->kj', G, zw)                      # G'Wz (K, 3)
-        A = (GtG.transpose(0, 2, 1) @ wm).reshape(-1, 3, 3)      # G'WG (K, 3, 3)
+        b = np.einsum('knij,ni->kj', G, zw)  # G'Wz (K, 3)
+        A = (GtG.transpose(0, 2, 1) @ wm).reshape(-1, 3, 3)  # G'WG (K, 3, 3)
         u_h = math.hypot(math.sin(pitch) * math.cos(roll), math.sin(roll))
         if u_h < 1e-6:
             # Vertical moment: the field does not depend on yaw
@@ -246,9 +272,9 @@ class CapsuleLeastSquares:
             yaws = np.array([float(yaw_prior)])
         else:
             yaws = np.linspace(-math.pi, math.pi, self.n_yaw, endpoint=False)
-        M = self._moments(roll, pitch, yaws)                     # (Y, 3)
+        M = self._moments(roll, pitch, yaws)  # (Y, 3)
         quad = np.einsum('kij,yi,yj->ky', A, M, M, optimize=True)
-        cost = zz - 2.0 * (b @ M.T) + quad                       # (K, Y)
+        cost = zz - 2.0 * (b @ M.T) + quad  # (K, Y)
         iy = np.argmin(cost, axis=1)
         return P, yaws[iy], cost[np.arange(cost.shape[0]), iy]
 
@@ -270,11 +296,20 @@ class CapsuleLeastSquares:
         return (lambda x: fb(x)[0]), (lambda x: fb(x)[1])
 
     def _lm(self, fun, jac, x0, max_nfev):
-        kw = dict(jac=jac, method=self.method, x_scale='jac', max_nfev=max_nfev,
-                  ftol=self.tol, xtol=self.tol, gtol=self.tol)
+        kw = dict(
+            jac=jac,
+            method=self.method,
+            x_scale='jac',
+            max_nfev=max_nfev,
+            ftol=self.tol,
+            xtol=self.tol,
+            gtol=self.tol,
+        )
         if self.method == 'trf':
-            kw['bounds'] = (np.r_[self.workspace_lo - self.margin, -np.inf],
-                            np.r_[self.workspace_hi + self.margin, np.inf])
+            kw['bounds'] = (
+                np.r_[self.workspace_lo - self.margin, -np.inf],
+                np.r_[self.workspace_hi + self.margin, np.inf],
+            )
             x0 = np.clip(x0, kw['bounds'][0] + 1e-9, kw['bounds'][1] - 1e-9)
         return least_squares(fun, x0, **kw)
 
@@ -294,8 +329,9 @@ class CapsuleLeastSquares:
         roll, pitch = _angle(roll, 'roll'), _angle(pitch, 'pitch')
         if yaw_prior is None:
             yaw_prior = 0.0 if x0 is None else self._x0(x0)[3]
-        P, yaw_best, cost = self._grid_search(z, mask, w, roll, pitch,
-                                              _angle(yaw_prior, 'yaw_prior'))
+        P, yaw_best, cost = self._grid_search(
+            z, mask, w, roll, pitch, _angle(yaw_prior, 'yaw_prior')
+        )
         order = np.argsort(cost)
         starts = []
         sep2 = (2.5 * self.grid_spacing) ** 2
@@ -317,8 +353,15 @@ class CapsuleLeastSquares:
         t0 = time.perf_counter()
         z, mask, w = self._prepare(field, mask, sigma)
         roll, pitch = _angle(roll, 'roll'), _angle(pitch, 'pitch')
-        res = self._best_of(z, mask, w, roll, pitch, [self._x0(x0)],
-                            self.max_nfev if max_nfev is None else int(max_nfev))
+        res = self._best_of(
+            z,
+            mask,
+            w,
+            roll,
+            pitch,
+            [self._x0(x0)],
+            self.max_nfev if max_nfev is None else int(max_nfev),
+        )
         res.elapsed = time.perf_counter() - t0
         return res
 
@@ -336,7 +379,7 @@ class CapsuleLeastSquares:
             try:
                 r = self._lm(fun, jac, xs, max_nfev)
             except ValueError:
-                continue   # a start on top of a sensor: singular model
+                continue  # a start on top of a sensor: singular model
             nfev += r.nfev
             if best is None or r.cost < best.cost:
                 best = r
@@ -360,8 +403,9 @@ class CapsuleLeastSquares:
         dof = max(3 * n_used - 4, 1)
         # sigma^2 from the weighted residual (= 1 if the given sigma is right).
         s2 = float(np.sum((res * np.sqrt(w[mask])[:, None]) ** 2)) / dof
-        cov = covariance_from_information(Jw.T @ Jw / max(s2, 1e-300),
-                                          max_var=[1.0, 1.0, 1.0, math.pi ** 2])
+        cov = covariance_from_information(
+            Jw.T @ Jw / max(s2, 1e-300), max_var=[1.0, 1.0, 1.0, math.pi**2]
+        )
         converged = bool(r.status > 0)
         lo, hi = self.workspace_lo - self.margin, self.workspace_hi + self.margin
         inside = bool(np.all(x[:3] >= lo) and np.all(x[:3] <= hi))
@@ -373,13 +417,26 @@ class CapsuleLeastSquares:
         elif rms > self.max_residual_rms:
             reason = f'residual RMS {rms:.3g} T > max_residual_rms {self.max_residual_rms:.3g} T'
         elif rel > self.max_relative_residual:
-            reason = (f'relative residual {rel:.3g} > {self.max_relative_residual:.3g}: '
-                      'the dipole model does not explain the field (capsule absent?)')
-        return LSResult(position=x[:3], yaw=float(x[3]), roll=roll, pitch=pitch,
-                        success=not reason, converged=converged, reason=reason,
-                        residual_rms=rms, relative_residual=rel,
-                        cost=0.5 * float(np.sum(res * res)), covariance=cov,
-                        sensors_used=n_used, nfev=nfev, starts=n_starts)
+            reason = (
+                f'relative residual {rel:.3g} > {self.max_relative_residual:.3g}: '
+                'the dipole model does not explain the field (capsule absent?)'
+            )
+        return LSResult(
+            position=x[:3],
+            yaw=float(x[3]),
+            roll=roll,
+            pitch=pitch,
+            success=not reason,
+            converged=converged,
+            reason=reason,
+            residual_rms=rms,
+            relative_residual=rel,
+            cost=0.5 * float(np.sum(res * res)),
+            covariance=cov,
+            sensors_used=n_used,
+            nfev=nfev,
+            starts=n_starts,
+        )
 
 
 class LeastSquaresTracker:
@@ -409,8 +466,9 @@ class LeastSquaresTracker:
     def update(self, field, roll, pitch, mask=None, sigma=None):
         if self.x is None:
             raise ValueError('LeastSquaresTracker.update before reset(): no warm start')
-        res = self.solver.refine(field, roll, pitch, self.x, mask=mask, sigma=sigma,
-                                 max_nfev=self.max_nfev)
+        res = self.solver.refine(
+            field, roll, pitch, self.x, mask=mask, sigma=sigma, max_nfev=self.max_nfev
+        )
         if res.success:
             self.x = res.x
             self.covariance = res.covariance

@@ -17,13 +17,19 @@ import numpy as np
 
 from . import loc_tracker
 from .field_dipole import capsule_field_and_jacobian
-from .loc_background import BackgroundAccumulator, SENSOR_OK, check_array_sample
+from .loc_background import SENSOR_OK, BackgroundAccumulator, check_array_sample
 from .loc_calibration import ArrayCalibration
 from .loc_health import HealthMonitor, Status
-from .loc_least_squares import CapsuleLeastSquares, DEFAULT_WORKSPACE_HI, DEFAULT_WORKSPACE_LO
+from .loc_least_squares import DEFAULT_WORKSPACE_HI, DEFAULT_WORKSPACE_LO, CapsuleLeastSquares
 from .loc_separation import ActuatorParams, actuator_field, saturated_mask
-from .loc_validity import (HealthConfig, UpdateFacts, ValidityRules, is_valid, reported_status,
-                           time_went_back)
+from .loc_validity import (
+    HealthConfig,
+    UpdateFacts,
+    ValidityRules,
+    is_valid,
+    reported_status,
+    time_went_back,
+)
 from .rotation import magnet_axis, rpy_to_matrix
 from .validate import finite
 
@@ -47,6 +53,7 @@ class LocalizationEstimate:
     source: 'filter', 'ls_init' (this frame was a global LS fix) or 'none'.
     reason: why not tracking / why the update was bad, or ''.
     """
+
     t: float
     status: str
     degraded: bool
@@ -107,14 +114,30 @@ class LocalizationPipeline:
         reading - background.
     """
 
-    def __init__(self, sensors, moment_magnitude, *, filter='team', background=None,
-                 background_samples=100, actuator=None, full_scale=5e-3, sensor_noise=3e-7,
-                 workspace_lo=DEFAULT_WORKSPACE_LO, workspace_hi=DEFAULT_WORKSPACE_HI,
-                 health=None, ls_options=None, filter_options=None, ls_solver=None,
-                 calibration=None):
+    def __init__(
+        self,
+        sensors,
+        moment_magnitude,
+        *,
+        filter='team',
+        background=None,
+        background_samples=100,
+        actuator=None,
+        full_scale=5e-3,
+        sensor_noise=3e-7,
+        workspace_lo=DEFAULT_WORKSPACE_LO,
+        workspace_hi=DEFAULT_WORKSPACE_HI,
+        health=None,
+        ls_options=None,
+        filter_options=None,
+        ls_solver=None,
+        calibration=None,
+    ):
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 3 or not np.isfinite(s).all():
-            raise ValueError(f'sensors must be a finite (N, 3) array with N >= 3, got shape {s.shape}')
+            raise ValueError(
+                f'sensors must be a finite (N, 3) array with N >= 3, got shape {s.shape}'
+            )
         self.sensors = s
         self.n_sensors = n = s.shape[0]
         self.filter_name = loc_tracker.check_name(filter)
@@ -125,14 +148,19 @@ class LocalizationPipeline:
         self.workspace_lo = np.asarray(workspace_lo, dtype=float)
         self.workspace_hi = np.asarray(workspace_hi, dtype=float)
         self.health_config = HealthConfig() if health is None else health
-        self.time_resets = 0              # restarts on a jump back in time (restart_timeline)
+        self.time_resets = 0  # restarts on a jump back in time (restart_timeline)
         self.last_time_reset = ''
         if ls_solver is not None:
-            if not isinstance(ls_solver, CapsuleLeastSquares) or ls_solver.sensors.shape != s.shape \
-                    or not np.array_equal(ls_solver.sensors, s) \
-                    or ls_solver.moment_magnitude != self.moment_magnitude:
-                raise ValueError('ls_solver must be a CapsuleLeastSquares for the same sensors '
-                                 'and moment_magnitude')
+            if (
+                not isinstance(ls_solver, CapsuleLeastSquares)
+                or ls_solver.sensors.shape != s.shape
+                or not np.array_equal(ls_solver.sensors, s)
+                or ls_solver.moment_magnitude != self.moment_magnitude
+            ):
+                raise ValueError(
+                    'ls_solver must be a CapsuleLeastSquares for the same sensors '
+                    'and moment_magnitude'
+                )
             self.ls = ls_solver
         else:
             ls_kw = dict(workspace_lo=self.workspace_lo, workspace_hi=self.workspace_hi)
@@ -141,8 +169,9 @@ class LocalizationPipeline:
         self._filter_options = dict(filter_options or {})
         if calibration is not None:
             if not isinstance(calibration, ArrayCalibration) or calibration.n_sensors != n:
-                raise ValueError(f'calibration must be an ArrayCalibration for {n} sensors, '
-                                 f'got {calibration!r}')
+                raise ValueError(
+                    f'calibration must be an ArrayCalibration for {n} sensors, got {calibration!r}'
+                )
         self.calibration = calibration
         self._background_samples = int(background_samples)
         self._set_background(background)
@@ -180,16 +209,23 @@ class LocalizationPipeline:
         if std is not None:
             sd = np.asarray(std, dtype=float)
             with np.errstate(invalid='ignore'):
-                rms = np.sqrt(np.nanmean(sd ** 2, axis=1))
+                rms = np.sqrt(np.nanmean(sd**2, axis=1))
             self._bg_std = np.where(np.isfinite(rms), rms, np.nan)
 
     def _make_tracker(self):
-        ctx = loc_tracker.TrackerContext(self.sensors, self.moment_magnitude, self.ls, self.sensor_noise,
-                                         self._bg_std, self.health_config.min_sensors)
+        ctx = loc_tracker.TrackerContext(
+            self.sensors,
+            self.moment_magnitude,
+            self.ls,
+            self.sensor_noise,
+            self._bg_std,
+            self.health_config.min_sensors,
+        )
         tracker = loc_tracker.make(self.filter_name, ctx, self._filter_options)
         # The default NIS limit is the tracker's own.
-        self.rules = ValidityRules(self.health_config, self.workspace_lo, self.workspace_hi,
-                                   tracker.default_nis_per_dof)
+        self.rules = ValidityRules(
+            self.health_config, self.workspace_lo, self.workspace_hi, tracker.default_nis_per_dof
+        )
         return tracker
 
     def reset(self, clear_inputs=False):
@@ -200,10 +236,10 @@ class LocalizationPipeline:
         self.health = HealthMonitor(self.health_config)
         self.tracker = self._make_tracker() if self.background is not None else None
         if clear_inputs or not hasattr(self, '_imu'):
-            self._imu = None              # (t, accel, gyro, roll, pitch) latest
-            self._actuator = None         # (t, p_a, R_a)
+            self._imu = None  # (t, accel, gyro, roll, pitch) latest
+            self._actuator = None  # (t, p_a, R_a)
             self._t_array = None
-        self._imu_since = []              # samples since the last array frame
+        self._imu_since = []  # samples since the last array frame
         self._t_filter = None
         self.last_estimate = None
 
@@ -218,8 +254,9 @@ class LocalizationPipeline:
         """Restart on a jump back of more than time_jump_tolerance; a smaller step back is
         an out-of-order sample, refused (ValueError, nothing changed)."""
         if time_went_back(t, previous, self.health_config.time_jump_tolerance):
-            self.restart_timeline(f'{stream} stamp {t:.6f} s is {previous - t:.3f} s before the '
-                                  f'previous one')
+            self.restart_timeline(
+                f'{stream} stamp {t:.6f} s is {previous - t:.3f} s before the previous one'
+            )
         elif previous is not None and t < previous:
             raise ValueError(f't = {t} is before the previous {stream} at {previous}')
 
@@ -240,7 +277,7 @@ class LocalizationPipeline:
         self._check_time('IMU sample', t, None if self._imu is None else self._imu[0])
         self._imu = (t, a, w, r, p)
         self._imu_since.append((t, a, w))
-        if len(self._imu_since) > 1000:     # no array frames for a while
+        if len(self._imu_since) > 1000:  # no array frames for a while
             del self._imu_since[:-1000]
 
     def on_actuator_pose(self, t, p_a, R_a):
@@ -271,8 +308,11 @@ class LocalizationPipeline:
             if done:
                 self._use_background(self._bg_acc.mean, self._bg_acc.std)
                 self.tracker = self._make_tracker()
-            return self._estimate(t, None, reason=f'collecting background '
-                                  f'({self._bg_acc.frames}/{self._bg_acc.n_samples})')
+            return self._estimate(
+                t,
+                None,
+                reason=f'collecting background ({self._bg_acc.frames}/{self._bg_acc.n_samples})',
+            )
         imu = self._imu
         degraded = []
         if imu is None:
@@ -310,10 +350,15 @@ class LocalizationPipeline:
 
     def _try_init(self, t, z, mask, roll, pitch, b_a, degraded):
         if not self.health.reinit_due(t):
-            return self._estimate(t, None, degraded, reason=self.health.reason or 'waiting to re-initialize')
+            return self._estimate(
+                t, None, degraded, reason=self.health.reason or 'waiting to re-initialize'
+            )
         if mask.sum() < self.health_config.min_sensors:
-            self.health.on_reinit(t, False, f'{int(mask.sum())} usable sensors < min_sensors '
-                                            f'{self.health_config.min_sensors}')
+            self.health.on_reinit(
+                t,
+                False,
+                f'{int(mask.sum())} usable sensors < min_sensors {self.health_config.min_sensors}',
+            )
             return self._estimate(t, None, degraded, reason=self.health.reason)
         # Keep the last yaw if the axis is vertical (yaw unobservable).
         last = self.last_estimate
@@ -330,9 +375,20 @@ class LocalizationPipeline:
         self._imu_since = []
         rms, rel, chi2 = self._residual(z, mask, res.x, roll, pitch, b_a)
         dof = 3 * res.sensors_used - 4
-        facts = UpdateFacts(res.x[:3], cov, res.sensors_used, nis=chi2, dof=dof, relative_residual=rel)
-        rec = dict(x=res.x, roll=roll, pitch=pitch, cov=cov, nis=chi2, dof=dof,
-                   used=mask.copy(), rms=rms, source='ls_init')
+        facts = UpdateFacts(
+            res.x[:3], cov, res.sensors_used, nis=chi2, dof=dof, relative_residual=rel
+        )
+        rec = dict(
+            x=res.x,
+            roll=roll,
+            pitch=pitch,
+            cov=cov,
+            nis=chi2,
+            dof=dof,
+            used=mask.copy(),
+            rms=rms,
+            source='ls_init',
+        )
         return self._judged(t, facts, rec, degraded)
 
     def _track(self, t, z, mask, roll, pitch, b_a, imu_samples, degraded):
@@ -346,14 +402,23 @@ class LocalizationPipeline:
         tr.predict(dt, accel, gyro)
         u = tr.update(z, roll, pitch, mask, b_a)
         x = tr.state
-        roll, pitch = tr.roll, tr.pitch   # estimated, or the IMU's
+        roll, pitch = tr.roll, tr.pitch  # estimated, or the IMU's
         accepted, rejection, used, nis, dof = u.accepted, u.reason, u.mask, u.nis, u.dof
         self._t_filter = t
         rms, rel, _ = self._residual(z, used, x, roll, pitch, b_a)
         cov = tr.covariance
         facts = UpdateFacts(x[:3], cov, int(used.sum()), accepted, rejection, nis, dof, rel)
-        rec = dict(x=x, roll=roll, pitch=pitch, cov=cov, nis=nis, dof=dof, used=used,
-                   rms=rms, source='filter')
+        rec = dict(
+            x=x,
+            roll=roll,
+            pitch=pitch,
+            cov=cov,
+            nis=nis,
+            dof=dof,
+            used=used,
+            rms=rms,
+            source='filter',
+        )
         return self._judged(t, facts, rec, degraded)
 
     def _judged(self, t, facts, rec, degraded):
@@ -370,8 +435,9 @@ class LocalizationPipeline:
         if used.sum() == 0:
             return math.nan, math.nan, math.nan
         try:
-            B, _ = capsule_field_and_jacobian(self.sensors[used], x[:3], x[3], roll, pitch,
-                                              self.moment_magnitude)
+            B, _ = capsule_field_and_jacobian(
+                self.sensors[used], x[:3], x[3], roll, pitch, self.moment_magnitude
+            )
         except ValueError:
             return math.nan, math.nan, math.nan
         r = z[used] - B
@@ -387,34 +453,75 @@ class LocalizationPipeline:
     def _estimate(self, t, rec, degraded=(), reason='', failures=()):
         n = self.n_sensors
         status = self.health.status.value
-        if rec is None and self.last_estimate is not None \
-                and np.isfinite(self.last_estimate.position).all():
+        if (
+            rec is None
+            and self.last_estimate is not None
+            and np.isfinite(self.last_estimate.position).all()
+        ):
             last = self.last_estimate
-            rec = dict(x=np.r_[last.position, last.yaw], roll=last.roll, pitch=last.pitch,
-                       cov=last.covariance, nis=math.nan, dof=0, used=np.zeros(n, bool),
-                       rms=math.nan, source='none')
+            rec = dict(
+                x=np.r_[last.position, last.yaw],
+                roll=last.roll,
+                pitch=last.pitch,
+                cov=last.covariance,
+                nis=math.nan,
+                dof=0,
+                used=np.zeros(n, bool),
+                rms=math.nan,
+                source='none',
+            )
         if rec is None:
             nan3 = np.full(3, np.nan)
             est = LocalizationEstimate(
-                t=t, status=status, degraded=bool(degraded), degraded_reasons=tuple(degraded),
-                valid=False, position=nan3, yaw=math.nan, roll=math.nan, pitch=math.nan,
-                R=np.full((3, 3), np.nan), magnet_axis=nan3.copy(), heading=nan3.copy(),
-                covariance=np.full((4, 4), np.nan), residual_rms=math.nan, nis=math.nan,
-                nis_dof=0, sensors_used=0, sensor_mask=np.zeros(n, bool),
-                filter=self.filter_name, source='none', reason=reason)
+                t=t,
+                status=status,
+                degraded=bool(degraded),
+                degraded_reasons=tuple(degraded),
+                valid=False,
+                position=nan3,
+                yaw=math.nan,
+                roll=math.nan,
+                pitch=math.nan,
+                R=np.full((3, 3), np.nan),
+                magnet_axis=nan3.copy(),
+                heading=nan3.copy(),
+                covariance=np.full((4, 4), np.nan),
+                residual_rms=math.nan,
+                nis=math.nan,
+                nis_dof=0,
+                sensors_used=0,
+                sensor_mask=np.zeros(n, bool),
+                filter=self.filter_name,
+                source='none',
+                reason=reason,
+            )
         else:
             x = rec['x']
             R = rpy_to_matrix(rec['roll'], rec['pitch'], x[3])
             valid = rec['source'] != 'none' and is_valid(status, failures, self.health.recovering)
             est = LocalizationEstimate(
-                t=t, status=status, degraded=bool(degraded), degraded_reasons=tuple(degraded),
-                valid=valid, position=np.array(x[:3], dtype=float),
-                yaw=float(x[3]), roll=float(rec['roll']), pitch=float(rec['pitch']), R=R,
-                magnet_axis=magnet_axis(rec['roll'], rec['pitch'], x[3]), heading=R[:, 0].copy(),
-                covariance=np.array(rec['cov'], dtype=float), residual_rms=float(rec['rms']),
-                nis=float(rec['nis']), nis_dof=int(rec['dof']),
-                sensors_used=int(np.sum(rec['used'])), sensor_mask=np.array(rec['used'], bool),
-                filter=self.filter_name, source=rec['source'], reason=reason,
-                failures=tuple(failures))
+                t=t,
+                status=status,
+                degraded=bool(degraded),
+                degraded_reasons=tuple(degraded),
+                valid=valid,
+                position=np.array(x[:3], dtype=float),
+                yaw=float(x[3]),
+                roll=float(rec['roll']),
+                pitch=float(rec['pitch']),
+                R=R,
+                magnet_axis=magnet_axis(rec['roll'], rec['pitch'], x[3]),
+                heading=R[:, 0].copy(),
+                covariance=np.array(rec['cov'], dtype=float),
+                residual_rms=float(rec['rms']),
+                nis=float(rec['nis']),
+                nis_dof=int(rec['dof']),
+                sensors_used=int(np.sum(rec['used'])),
+                sensor_mask=np.array(rec['used'], bool),
+                filter=self.filter_name,
+                source=rec['source'],
+                reason=reason,
+                failures=tuple(failures),
+            )
         self.last_estimate = est
         return est

@@ -14,13 +14,13 @@ import numpy as np
 from .field_cylinder import cylinder_field
 from .validate import vec3 as _vec3
 
-__all__ = ['ActuatorParams', 'actuator_field', 'capsule_field',
-           'saturated_mask']
+__all__ = ['ActuatorParams', 'actuator_field', 'capsule_field', 'saturated_mask']
 
 
 class ActuatorParams(NamedTuple):
     """The actuator magnet as the estimator models it: an axially magnetized
     cylinder of `radius` and `length` (m) with remanence `remanence` (T)."""
+
     radius: float
     length: float
     remanence: float
@@ -43,13 +43,12 @@ class ActuatorParams(NamedTuple):
         try:
             out = cls(*(float(v) for v in vals))
         except (TypeError, ValueError):
-            raise ValueError('actuator_params needs radius (or diameter), length, '
-                             f'remanence; got {params!r}') from None
+            raise ValueError(
+                f'actuator_params needs radius (or diameter), length, remanence; got {params!r}'
+            ) from None
         if not (all(math.isfinite(v) for v in out) and out.radius > 0 and out.length > 0):
             raise ValueError(f'actuator_params must be finite with positive size, got {out}')
         return out
-
-
 
 
 def actuator_field(sensors, actuator_position, actuator_axis, actuator_params):
@@ -65,8 +64,7 @@ def actuator_field(sensors, actuator_position, actuator_axis, actuator_params):
     return cylinder_field(sensors, p, u / n, a.radius, a.length, a.remanence)
 
 
-def capsule_field(measured, background, actuator_position, actuator_axis,
-                  actuator_params, sensors):
+def capsule_field(measured, background, actuator_position, actuator_axis, actuator_params, sensors):
     """b~_c = measured - background - actuator field (N, 3) T (Sec. IV-C-1).
 
     measured, background: (N, 3) T. If actuator_position is None the scene has

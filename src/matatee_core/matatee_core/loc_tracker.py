@@ -16,6 +16,7 @@ module with a class that satisfies `Tracker` and takes (context, **options), plu
 reads `names()`. A factory may be given as 'module:attribute', imported on first use, so
 reading the names costs no filter import (scipy; the command line's --help stays fast).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -28,8 +29,18 @@ if TYPE_CHECKING:
     from .loc_ekf_paper import EKFUpdate
     from .loc_least_squares import CapsuleLeastSquares
 
-__all__ = ['Tracker', 'TrackerContext', 'TrackerEntry', 'register', 'unregister', 'names',
-           'entry', 'describe', 'check_name', 'make']
+__all__ = [
+    'Tracker',
+    'TrackerContext',
+    'TrackerEntry',
+    'register',
+    'unregister',
+    'names',
+    'entry',
+    'describe',
+    'check_name',
+    'make',
+]
 
 
 @dataclass(frozen=True)
@@ -40,6 +51,7 @@ class TrackerContext:
     sensor_noise (T): nominal per-axis noise; background_std (N,) T: per-sensor std measured
     with the background (NaN where unknown), or None; min_sensors: HealthConfig.min_sensors.
     """
+
     sensors: np.ndarray
     moment_magnitude: float
     ls: CapsuleLeastSquares
@@ -58,6 +70,7 @@ class Tracker(Protocol):
     the model uses, covariance (4, 4) of the state: valid once initialized. The name is the
     registry's (LocalizationEstimate.filter).
     """
+
     default_nis_per_dof: float
     weighted_residual: bool
 
@@ -98,11 +111,12 @@ class Tracker(Protocol):
 
 # ------------------------------------------------------------------ registry
 
+
 @dataclass(frozen=True)
 class TrackerEntry:
     name: str
-    factory: Union[Callable[..., Any], str]   # (TrackerContext, **options) -> Tracker, or 'mod:attr'
-    description: str                          # one line
+    factory: Union[Callable[..., Any], str]  # (TrackerContext, **options) -> Tracker, or 'mod:attr'
+    description: str  # one line
 
     def load(self):
         """The factory itself (a 'module:attribute' one imported)."""
@@ -158,6 +172,14 @@ def make(name, ctx: TrackerContext, options=None) -> Tracker:
 
 
 _BUILTIN = 'matatee_core.loc_tracker_adapters:'
-register('team', _BUILTIN + 'TeamTracker', 'ours: iterated EKF, per-sensor noise model, gating, tilt states')
+register(
+    'team',
+    _BUILTIN + 'TeamTracker',
+    'ours: iterated EKF, per-sensor noise model, gating, tilt states',
+)
 register('paper', _BUILTIN + 'PaperTracker', "the paper's EKF as written (Sec. IV-C-3, eqs. 14-22)")
-register('ls', _BUILTIN + 'LSTracker', "the paper's LS baseline, LM per frame from the last fix (Sec. V-B)")
+register(
+    'ls',
+    _BUILTIN + 'LSTracker',
+    "the paper's LS baseline, LM per frame from the last fix (Sec. V-B)",
+)

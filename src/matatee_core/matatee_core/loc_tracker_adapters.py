@@ -5,6 +5,7 @@ what differs between them in the pipeline (loc_pipeline): how each starts from t
 fix, which arguments its update takes, its noise model for the residual checks and its default
 NIS limit (docs/validity.md). Registered in loc_tracker.
 """
+
 import math
 
 import numpy as np
@@ -19,6 +20,7 @@ __all__ = ['TeamTracker', 'PaperTracker', 'LSTracker']
 
 class _Wrapped:
     """Shared by the adapters: `filter` is the wrapped filter, with x, covariance, roll, pitch."""
+
     weighted_residual = False
 
     @property
@@ -51,6 +53,7 @@ class _Wrapped:
 class TeamTracker(_Wrapped):
     """loc_filter_team.TeamFilter. Its sensor noise defaults to the nominal one, raised to the
     background run's measured std where larger; its min_sensors to HealthConfig's (>= 3)."""
+
     # The model is the real noise: a consistent update gives ~1, 10 is far in the chi-square tail.
     default_nis_per_dof = 10.0
     weighted_residual = True
@@ -85,6 +88,7 @@ class TeamTracker(_Wrapped):
 
 class PaperTracker(_Wrapped):
     """loc_ekf_paper.PaperEKF (eqs. 14-22), started from the fix with P0 = Q (the paper gives none)."""
+
     # N = (1e-5 T)^2 I is ~1100x the real noise variance, so consistent updates give 0.001-0.05
     # (fixed_points); 1 = innovations as large as its own assumed 10 uT noise (the former 1000,
     # 316 uT RMS, tested nothing: the filter stayed valid metres off).
@@ -101,12 +105,13 @@ class PaperTracker(_Wrapped):
         return self.filter.update(z, roll, pitch, mask=mask)
 
     def noise_variance(self, B, actuator_field, used, position):
-        return np.full(B.shape[0], self.filter.sigma ** 2)
+        return np.full(B.shape[0], self.filter.sigma**2)
 
 
 class LSTracker(_Wrapped):
     """loc_least_squares.LeastSquaresTracker: LM per frame from the last solution, no motion
     model (the paper's LS baseline, Sec. V-B); roll and pitch are the IMU's."""
+
     # No prior, hence no innovation test.
     default_nis_per_dof = math.inf
 
@@ -138,11 +143,19 @@ class LSTracker(_Wrapped):
     def update(self, z, roll, pitch, mask, actuator_field):
         self._roll, self._pitch = roll, pitch
         if mask.sum() < 2:
-            return EKFUpdate(False, math.nan, math.nan, 0, 0, mask & False,
-                             reason='fewer than 2 usable sensors')
+            return EKFUpdate(
+                False, math.nan, math.nan, 0, 0, mask & False, reason='fewer than 2 usable sensors'
+            )
         res = self.filter.update(z, roll, pitch, mask=mask)
-        return EKFUpdate(res.success, math.nan, math.nan, 3 * res.sensors_used, res.sensors_used,
-                         mask.copy(), reason=res.reason)
+        return EKFUpdate(
+            res.success,
+            math.nan,
+            math.nan,
+            3 * res.sensors_used,
+            res.sensors_used,
+            mask.copy(),
+            reason=res.reason,
+        )
 
     def noise_variance(self, B, actuator_field, used, position):
-        return np.full(B.shape[0], self.sensor_noise ** 2)
+        return np.full(B.shape[0], self.sensor_noise**2)

@@ -19,6 +19,7 @@ status_message and /diagnostics carry):
 `UpdateFacts`; `reported_status` is the status a consumer sees. ROS-free and pure: the
 pipeline (loc_pipeline) gathers the facts, this module judges them.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,9 +30,20 @@ import numpy as np
 from .param_spec import param
 from .validate import nonneg, positive
 
-__all__ = ['HealthConfig', 'UpdateFacts', 'ValidityRules',
-           'sensors_rule', 'update_rule', 'workspace_rule', 'covariance_rule',
-           'residual_rule', 'nis_rule', 'is_valid', 'reported_status', 'time_went_back']
+__all__ = [
+    'HealthConfig',
+    'UpdateFacts',
+    'ValidityRules',
+    'sensors_rule',
+    'update_rule',
+    'workspace_rule',
+    'covariance_rule',
+    'residual_rule',
+    'nis_rule',
+    'is_valid',
+    'reported_status',
+    'time_went_back',
+]
 
 
 @dataclass(frozen=True)
@@ -54,28 +66,67 @@ class HealthConfig:
         means time went backwards (the pipeline restarts on the new timeline); less is an
         out-of-order sample, refused.
     """
-    lost_timeout: float = param(0.3, 's', 'an estimate may stay not valid (failing or recovering) this '
-                                'long before LOST', lo=0.0, hi=10.0)
-    recovery_time: float = param(0.1, 's', 'of passing updates after a failure before the estimate is '
-                                 'valid again', lo=0.0, hi=10.0)
-    max_nis_per_dof: float = param(None, '', "NIS / dof above this is a failed update; 0 = the filter's "
-                                   'default (team 10, paper 1: loc_tracker default_nis_per_dof)', lo=0.0, hi=1e6, zero_is=None)
-    max_relative_residual: float = param(0.7, '', '|z - h(x)| / |z| above this is a failed update',
-                                         lo=1e-3, hi=10.0)
-    max_position_std: float = param(0.02, 'm', 'a covariance with a larger position std is not valid',
-                                    lo=1e-5, hi=10.0)
-    min_sensors: int = param(8, '', 'fewer usable sensors than this is a failed update', lo=3, hi=1000)
-    imu_timeout: float = param(0.1, 's', 'an older IMU sample marks the state DEGRADED', lo=0.0, hi=10.0)
-    actuator_timeout: float = param(0.2, 's', 'an older actuator pose marks the state DEGRADED',
-                                    lo=0.0, hi=10.0)
-    reinit_interval: float = param(0.1, 's', 'between global LS attempts while not tracking', lo=0.0, hi=10.0)
-    time_jump_tolerance: float = param(0.1, 's', 'an input stamp or the clock jumping back more than this '
-                                       'restarts localization on the new timeline (less: the sample is '
-                                       'refused)', lo=0.0, hi=3600.0)
+
+    lost_timeout: float = param(
+        0.3,
+        's',
+        'an estimate may stay not valid (failing or recovering) this long before LOST',
+        lo=0.0,
+        hi=10.0,
+    )
+    recovery_time: float = param(
+        0.1,
+        's',
+        'of passing updates after a failure before the estimate is valid again',
+        lo=0.0,
+        hi=10.0,
+    )
+    max_nis_per_dof: float = param(
+        None,
+        '',
+        "NIS / dof above this is a failed update; 0 = the filter's "
+        'default (team 10, paper 1: loc_tracker default_nis_per_dof)',
+        lo=0.0,
+        hi=1e6,
+        zero_is=None,
+    )
+    max_relative_residual: float = param(
+        0.7, '', '|z - h(x)| / |z| above this is a failed update', lo=1e-3, hi=10.0
+    )
+    max_position_std: float = param(
+        0.02, 'm', 'a covariance with a larger position std is not valid', lo=1e-5, hi=10.0
+    )
+    min_sensors: int = param(
+        8, '', 'fewer usable sensors than this is a failed update', lo=3, hi=1000
+    )
+    imu_timeout: float = param(
+        0.1, 's', 'an older IMU sample marks the state DEGRADED', lo=0.0, hi=10.0
+    )
+    actuator_timeout: float = param(
+        0.2, 's', 'an older actuator pose marks the state DEGRADED', lo=0.0, hi=10.0
+    )
+    reinit_interval: float = param(
+        0.1, 's', 'between global LS attempts while not tracking', lo=0.0, hi=10.0
+    )
+    time_jump_tolerance: float = param(
+        0.1,
+        's',
+        'an input stamp or the clock jumping back more than this '
+        'restarts localization on the new timeline (less: the sample is '
+        'refused)',
+        lo=0.0,
+        hi=3600.0,
+    )
 
     def __post_init__(self):
-        for name in ('lost_timeout', 'recovery_time', 'imu_timeout', 'actuator_timeout',
-                     'reinit_interval', 'time_jump_tolerance'):
+        for name in (
+            'lost_timeout',
+            'recovery_time',
+            'imu_timeout',
+            'actuator_timeout',
+            'reinit_interval',
+            'time_jump_tolerance',
+        ):
             nonneg(getattr(self, name), f'HealthConfig.{name}')
         for name in ('max_relative_residual', 'max_position_std'):
             positive(getattr(self, name), f'HealthConfig.{name}')
@@ -96,6 +147,7 @@ class UpdateFacts:
     innovation squared (NaN when the filter has none) and its degrees of freedom;
     relative_residual: |z - h(x)| / |z| after the update (NaN when not computable).
     """
+
     position: np.ndarray
     covariance: np.ndarray
     sensors_used: int
@@ -183,12 +235,14 @@ class ValidityRules:
     def failures(self, facts: UpdateFacts):
         """The failed rules' reasons, in the order of the module docstring; () = passes."""
         c = self.config
-        found = (sensors_rule(facts.sensors_used, c.min_sensors),
-                 update_rule(facts.accepted, facts.rejection),
-                 workspace_rule(facts.position, self.workspace_lo, self.workspace_hi),
-                 covariance_rule(facts.covariance, c.max_position_std),
-                 residual_rule(facts.relative_residual, c.max_relative_residual),
-                 nis_rule(facts.nis, facts.dof, self.max_nis_per_dof))
+        found = (
+            sensors_rule(facts.sensors_used, c.min_sensors),
+            update_rule(facts.accepted, facts.rejection),
+            workspace_rule(facts.position, self.workspace_lo, self.workspace_hi),
+            covariance_rule(facts.covariance, c.max_position_std),
+            residual_rule(facts.relative_residual, c.max_relative_residual),
+            nis_rule(facts.nis, facts.dof, self.max_nis_per_dof),
+        )
         return tuple(r for r in found if r)
 
 

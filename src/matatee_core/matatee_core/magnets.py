@@ -7,7 +7,6 @@ config/. The single vacuum permeability of the library is defined here.
 import math
 
 import numpy as np
-
 from scipy.constants import mu_0
 
 from .validate import positive as _positive

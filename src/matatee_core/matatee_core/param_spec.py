@@ -5,6 +5,7 @@ a node parameter; matatee_common.params.declare_from declares them on a node and
 builds the dataclass from the declared values. ROS-free: tests and benches read the same
 specs. Fields made with plain `field` or a default (rig values, internals) are not parameters.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,12 +13,22 @@ from typing import Any, NamedTuple
 
 __all__ = ['param', 'ParamSpec', 'param_specs', 'config_kwargs', 'config_from', 'KEY']
 
-KEY = 'param'          # the field metadata key holding a parameter's spec
+KEY = 'param'  # the field metadata key holding a parameter's spec
 _UNSET = object()
 
 
-def param(default, unit: str, doc: str, *, lo=None, hi=None, choices=None, size=None, name=None,
-          zero_is=_UNSET):
+def param(
+    default,
+    unit: str,
+    doc: str,
+    *,
+    lo=None,
+    hi=None,
+    choices=None,
+    size=None,
+    name=None,
+    zero_is=_UNSET,
+):
     """A dataclass field that is a node parameter too.
 
     unit: SI unit ('' for a count, an index or a flag); doc: what it means, with the frame of a
@@ -25,15 +36,16 @@ def param(default, unit: str, doc: str, *, lo=None, hi=None, choices=None, size=
     accepted values (of each element for a list); size: a list of `size` numbers; name: the
     parameter's name when not the field's; zero_is: the field value a parameter of 0 stands for
     (ROS has no None or inf: 0 = none, no limit)."""
-    meta = dict(unit=unit, doc=doc, lo=lo, hi=hi, choices=choices, size=size, name=name,
-                zero_is=zero_is)
+    meta = dict(
+        unit=unit, doc=doc, lo=lo, hi=hi, choices=choices, size=size, name=name, zero_is=zero_is
+    )
     return dataclasses.field(default=default, metadata={KEY: meta})
 
 
 class ParamSpec(NamedTuple):
-    name: str            # parameter name (prefix + name)
-    field: str           # dataclass field name
-    default: Any         # the field's default, as the field holds it
+    name: str  # parameter name (prefix + name)
+    field: str  # dataclass field name
+    default: Any  # the field's default, as the field holds it
     unit: str
     doc: str
     lo: Any
@@ -73,17 +85,30 @@ def param_specs(cls, prefix: str = '', only=None) -> list:
         meta = f.metadata.get(KEY)
         if meta is None or (only is not None and f.name not in only):
             continue
-        specs.append(ParamSpec(name=prefix + (meta['name'] or f.name), field=f.name, default=f.default,
-                               unit=meta['unit'], doc=meta['doc'], lo=meta['lo'], hi=meta['hi'],
-                               choices=meta['choices'], size=meta['size'], zero_is=meta['zero_is']))
+        specs.append(
+            ParamSpec(
+                name=prefix + (meta['name'] or f.name),
+                field=f.name,
+                default=f.default,
+                unit=meta['unit'],
+                doc=meta['doc'],
+                lo=meta['lo'],
+                hi=meta['hi'],
+                choices=meta['choices'],
+                size=meta['size'],
+                zero_is=meta['zero_is'],
+            )
+        )
     return specs
 
 
 def config_kwargs(cls, values, prefix: str = '', only=None) -> dict:
     """Field name -> value of cls's parameters from `values` (parameter name -> value, as a node
     declares them or config/<node>.yaml holds them); an absent one is the field's default."""
-    return {s.field: s.from_param(values[s.name]) if s.name in values else s.default
-            for s in param_specs(cls, prefix, only)}
+    return {
+        s.field: s.from_param(values[s.name]) if s.name in values else s.default
+        for s in param_specs(cls, prefix, only)
+    }
 
 
 def config_from(cls, values, prefix: str = '', **fixed):

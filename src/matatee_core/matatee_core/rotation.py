@@ -14,14 +14,26 @@ import math
 
 import numpy as np
 
-from .validate import vec3 as _vec3, unit3 as _unit3
+from .validate import unit3 as _unit3
+from .validate import vec3 as _vec3
 
 __all__ = [
-    'rot_x', 'rot_y', 'rot_z', 'rpy_to_matrix', 'matrix_to_rpy',
-    'magnet_axis', 'magnet_axis_d_yaw', 'magnet_axis_and_d_yaw',
-    'quat_from_matrix', 'matrix_from_quat',
-    'rotvec_to_matrix', 'matrix_to_rotvec', 'rotation_angle',
-    'axis_angle_between', 'frame_from_axis', 'skew',
+    'rot_x',
+    'rot_y',
+    'rot_z',
+    'rpy_to_matrix',
+    'matrix_to_rpy',
+    'magnet_axis',
+    'magnet_axis_d_yaw',
+    'magnet_axis_and_d_yaw',
+    'quat_from_matrix',
+    'matrix_from_quat',
+    'rotvec_to_matrix',
+    'matrix_to_rotvec',
+    'rotation_angle',
+    'axis_angle_between',
+    'frame_from_axis',
+    'skew',
 ]
 
 # Below this |theta| Rodrigues' coefficients use their Taylor series:
@@ -50,7 +62,8 @@ def _rotmat(R, name, check_orthonormal=True):
         if err > _ORTHO_TOL or np.linalg.det(R) < 0.0:
             raise ValueError(
                 f'{name} is not a rotation matrix (|R^T R - I| = {err:.2e}, '
-                f'det = {np.linalg.det(R):.3f})')
+                f'det = {np.linalg.det(R):.3f})'
+            )
     return R
 
 
@@ -90,15 +103,20 @@ def rpy_to_matrix(roll, pitch, yaw):
     Written out in closed form rather than as three products: one pass, and
     identical to the product to rounding.
     """
-    a, b, g = np.broadcast_arrays(_angle(roll, 'roll'), _angle(pitch, 'pitch'),
-                                  _angle(yaw, 'yaw'))
+    a, b, g = np.broadcast_arrays(_angle(roll, 'roll'), _angle(pitch, 'pitch'), _angle(yaw, 'yaw'))
     ca, sa = np.cos(a), np.sin(a)
     cb, sb = np.cos(b), np.sin(b)
     cg, sg = np.cos(g), np.sin(g)
     entries = [
-        cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa,
-        sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa,
-        -sb, cb * sa, cb * ca,
+        cg * cb,
+        cg * sb * sa - sg * ca,
+        cg * sb * ca + sg * sa,
+        sg * cb,
+        sg * sb * sa + cg * ca,
+        sg * sb * ca - cg * sa,
+        -sb,
+        cb * sa,
+        cb * ca,
     ]
     return np.stack(entries, axis=-1).reshape(a.shape + (3, 3))
 
@@ -169,8 +187,7 @@ def magnet_axis_d_yaw(roll, pitch, yaw):
     a, b, g = np.broadcast_arrays(a, b, g)
     ca, sa, sb = np.cos(a), np.sin(a), np.sin(b)
     cg, sg = np.cos(g), np.sin(g)
-    return np.stack([sa * cg - ca * sb * sg, sa * sg + ca * sb * cg,
-                     np.zeros_like(a)], axis=-1)
+    return np.stack([sa * cg - ca * sb * sg, sa * sg + ca * sb * cg, np.zeros_like(a)], axis=-1)
 
 
 def magnet_axis_and_d_yaw(roll, pitch, yaw):
@@ -184,9 +201,13 @@ def magnet_axis_and_d_yaw(roll, pitch, yaw):
     ca, sa = math.cos(a), math.sin(a)
     sb, cb = math.sin(b), math.cos(b)
     cg, sg = math.cos(g), math.sin(g)
-    return np.array([[cg * sb * ca + sg * sa, sa * cg - ca * sb * sg],
-                     [sg * sb * ca - cg * sa, sa * sg + ca * sb * cg],
-                     [cb * ca, 0.0]])
+    return np.array(
+        [
+            [cg * sb * ca + sg * sa, sa * cg - ca * sb * sg],
+            [sg * sb * ca - cg * sa, sa * sg + ca * sb * cg],
+            [cb * ca, 0.0],
+        ]
+    )
 
 
 def quat_from_matrix(R):
@@ -203,23 +224,19 @@ def quat_from_matrix(R):
     if i == 0:
         w = 0.5 * math.sqrt(max(1.0 + t, 0.0))
         f = 0.25 / w
-        q = [(R[2, 1] - R[1, 2]) * f, (R[0, 2] - R[2, 0]) * f,
-             (R[1, 0] - R[0, 1]) * f, w]
+        q = [(R[2, 1] - R[1, 2]) * f, (R[0, 2] - R[2, 0]) * f, (R[1, 0] - R[0, 1]) * f, w]
     elif i == 1:
         x = 0.5 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
         f = 0.25 / x
-        q = [x, (R[0, 1] + R[1, 0]) * f, (R[0, 2] + R[2, 0]) * f,
-             (R[2, 1] - R[1, 2]) * f]
+        q = [x, (R[0, 1] + R[1, 0]) * f, (R[0, 2] + R[2, 0]) * f, (R[2, 1] - R[1, 2]) * f]
     elif i == 2:
         y = 0.5 * math.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0))
         f = 0.25 / y
-        q = [(R[0, 1] + R[1, 0]) * f, y, (R[1, 2] + R[2, 1]) * f,
-             (R[0, 2] - R[2, 0]) * f]
+        q = [(R[0, 1] + R[1, 0]) * f, y, (R[1, 2] + R[2, 1]) * f, (R[0, 2] - R[2, 0]) * f]
     else:
         z = 0.5 * math.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0))
         f = 0.25 / z
-        q = [(R[0, 2] + R[2, 0]) * f, (R[1, 2] + R[2, 1]) * f, z,
-             (R[1, 0] - R[0, 1]) * f]
+        q = [(R[0, 2] + R[2, 0]) * f, (R[1, 2] + R[2, 1]) * f, z, (R[1, 0] - R[0, 1]) * f]
     q = np.array(q)
     q /= np.linalg.norm(q)
     # q and -q are the same rotation; fix the sign so round trips compare.
@@ -242,11 +259,13 @@ def matrix_from_quat(q):
     if n < 1e-12:
         raise ValueError('q must be a non-zero quaternion')
     x, y, z, w = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def skew(v):
@@ -306,8 +325,9 @@ def rotation_angle(Ra, Rb):
     Rb = _rotmat(Rb, 'Rb')
     D = Ra.T @ Rb
     c = 0.5 * (D[0, 0] + D[1, 1] + D[2, 2] - 1.0)
-    s = 0.5 * math.sqrt((D[2, 1] - D[1, 2]) ** 2 + (D[0, 2] - D[2, 0]) ** 2
-                        + (D[1, 0] - D[0, 1]) ** 2)
+    s = 0.5 * math.sqrt(
+        (D[2, 1] - D[1, 2]) ** 2 + (D[0, 2] - D[2, 0]) ** 2 + (D[1, 0] - D[0, 1]) ** 2
+    )
     return math.atan2(s, min(max(c, -1.0), 1.0))
 
 

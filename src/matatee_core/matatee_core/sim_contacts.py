@@ -27,6 +27,7 @@ against mu_k N. The probe integrates the contact springs implicitly (each model
 returns its linearization rows), so stiff acrylic contacts are stable at the
 1 kHz step.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -37,8 +38,15 @@ from scipy.interpolate import splev, splprep
 
 from .rotation import matrix_to_rotvec
 
-__all__ = ['ContactParams', 'PlateContact', 'TubeContact', 'HeldPose', 'implicit_matrix',
-           'fit_centreline', 'load_centreline']
+__all__ = [
+    'ContactParams',
+    'PlateContact',
+    'TubeContact',
+    'HeldPose',
+    'implicit_matrix',
+    'fit_centreline',
+    'load_centreline',
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,13 +60,14 @@ class ContactParams:
     stiffness is stable at 1 kHz although the pitch mode on the plates would
     be ~3600 rad/s (omega dt > 2 explicit).
     """
-    k_n: float = 2.0e4           # N/m, normal stiffness per sphere
-    c_n: float = 20.0            # N s/m, normal damping per sphere (zeta ~ 0.8 on 4 spheres)
-    mu_s: float = 0.45           # static friction coefficient
-    mu_k: float = 0.35           # kinetic friction coefficient (<= mu_s)
-    k_t: float = 5.5e4           # N/m per N of normal force: tangential (stick) stiffness
-    c_t: float = 110.0           # N s/m per N of normal force: tangential damping (zeta ~ 0.7
-                                 # for the resting probe: a load step does not overshoot)
+
+    k_n: float = 2.0e4  # N/m, normal stiffness per sphere
+    c_n: float = 20.0  # N s/m, normal damping per sphere (zeta ~ 0.8 on 4 spheres)
+    mu_s: float = 0.45  # static friction coefficient
+    mu_k: float = 0.35  # kinetic friction coefficient (<= mu_s)
+    k_t: float = 5.5e4  # N/m per N of normal force: tangential (stick) stiffness
+    c_t: float = 110.0  # N s/m per N of normal force: tangential damping (zeta ~ 0.7
+    # for the resting probe: a load step does not overshoot)
     angular_damping: float = 2e-4  # N m s about the centre of mass while touching
 
     def __post_init__(self):
@@ -67,7 +76,9 @@ class ContactParams:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f'ContactParams.{f.name} must be finite and >= 0, got {v!r}')
         if self.mu_k > self.mu_s:
-            raise ValueError(f'ContactParams: mu_k ({self.mu_k!r}) must not exceed mu_s ({self.mu_s!r})')
+            raise ValueError(
+                f'ContactParams: mu_k ({self.mu_k!r}) must not exceed mu_s ({self.mu_s!r})'
+            )
         if self.k_n <= 0 or self.k_t <= 0:
             raise ValueError('ContactParams: k_n and k_t must be positive')
 
@@ -75,11 +86,12 @@ class ContactParams:
 # Soft, gel-lubricated tissue (Sec. V-D: "lubricated with ultrasound coupling
 # gel"): friction of capsules on lubricated GI mucosa is ~0.1-0.3 (e.g. Lin et
 # al. 2017, the paper's [lin2017friction]); tissue is far softer than acrylic.
-TUBE_DEFAULTS = ContactParams(k_n=500.0, c_n=1.0, mu_s=0.2, mu_k=0.15,
-                              k_t=2.5e4, c_t=50.0, angular_damping=3e-4)
+TUBE_DEFAULTS = ContactParams(
+    k_n=500.0, c_n=1.0, mu_s=0.2, mu_k=0.15, k_t=2.5e4, c_t=50.0, angular_damping=3e-4
+)
 
 
-_SLIP_EPS = 1e-3   # m/s, floor of |u_t| in the implicit sliding friction (caps its damping)
+_SLIP_EPS = 1e-3  # m/s, floor of |u_t| in the implicit sliding friction (caps its damping)
 
 
 class _Friction:
@@ -113,19 +125,53 @@ class _Friction:
         cn = self.params.c_n if kn > 0.0 else 0.0
         a = h * h * kt + h * ct
         b = h * h * (kn - kt) + h * (cn - ct)
-        mx, my, mz = ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx   # r x n
+        mx, my, mz = ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx  # r x n
         arx, ary, arz = a * rx, a * ry, a * rz
         bx, by, bz = b * nx, b * ny, b * nz
         bmx, bmy, bmz = b * mx, b * my, b * mz
         un = ux * nx + uy * ny + uz * nz
         dk = (kn - kt) * un
-        gx, gy, gz = kt * ux + dk * nx, kt * uy + dk * ny, kt * uz + dk * nz    # A u
-        return (a, arx, ary, arz, arx * rx + ary * ry + arz * rz,
-                arx * rx, arx * ry, arx * rz, ary * ry, ary * rz, arz * rz,
-                bx * nx, bx * ny, bx * nz, by * ny, by * nz, bz * nz,
-                bx * mx, bx * my, bx * mz, by * mx, by * my, by * mz, bz * mx, bz * my, bz * mz,
-                bmx * mx, bmx * my, bmx * mz, bmy * my, bmy * mz, bmz * mz,
-                gx, gy, gz, ry * gz - rz * gy, rz * gx - rx * gz, rx * gy - ry * gx)
+        gx, gy, gz = kt * ux + dk * nx, kt * uy + dk * ny, kt * uz + dk * nz  # A u
+        return (
+            a,
+            arx,
+            ary,
+            arz,
+            arx * rx + ary * ry + arz * rz,
+            arx * rx,
+            arx * ry,
+            arx * rz,
+            ary * ry,
+            ary * rz,
+            arz * rz,
+            bx * nx,
+            bx * ny,
+            bx * nz,
+            by * ny,
+            by * nz,
+            bz * nz,
+            bx * mx,
+            bx * my,
+            bx * mz,
+            by * mx,
+            by * my,
+            by * mz,
+            bz * mx,
+            bz * my,
+            bz * mz,
+            bmx * mx,
+            bmx * my,
+            bmx * mz,
+            bmy * my,
+            bmy * mz,
+            bmz * mz,
+            gx,
+            gy,
+            gz,
+            ry * gz - rz * gy,
+            rz * gx - rx * gz,
+            rx * gy - ry * gx,
+        )
 
     def release(self, k):
         self.active[k] = False
@@ -158,7 +204,7 @@ class _Friction:
         tx = -kt * (px - ax) - ct * vx
         ty = -kt * (py - ay) - ct * vy
         tz = -kt * (pz - az) - ct * vz
-        tn = tx * nx + ty * ny + tz * nz          # keep the tangential part only
+        tn = tx * nx + ty * ny + tz * nz  # keep the tangential part only
         tx -= tn * nx
         ty -= tn * ny
         tz -= tn * nz
@@ -201,12 +247,14 @@ def implicit_matrix(rows):
     h13, h14, h15 = acc[20] - arz, acc[21], acc[22] + arx
     h23, h24, h25 = acc[23] + ary, acc[24] - arx, acc[25]
     h34, h35, h45 = -xy + acc[27], -xz + acc[28], -yz + acc[30]
-    H = [[sa + acc[11], acc[12], acc[13], h03, h04, h05],
-         [acc[12], sa + acc[14], acc[15], h13, h14, h15],
-         [acc[13], acc[15], sa + acc[16], h23, h24, h25],
-         [h03, h13, h23, ar2 - xx + acc[26], h34, h35],
-         [h04, h14, h24, h34, ar2 - yy + acc[29], h45],
-         [h05, h15, h25, h35, h45, ar2 - zz + acc[31]]]
+    H = [
+        [sa + acc[11], acc[12], acc[13], h03, h04, h05],
+        [acc[12], sa + acc[14], acc[15], h13, h14, h15],
+        [acc[13], acc[15], sa + acc[16], h23, h24, h25],
+        [h03, h13, h23, ar2 - xx + acc[26], h34, h35],
+        [h04, h14, h24, h34, ar2 - yy + acc[29], h45],
+        [h05, h15, h25, h35, h45, ar2 - zz + acc[31]],
+    ]
     return H, acc[32:38]
 
 
@@ -223,10 +271,11 @@ class PlateContact:
     """Two horizontal plates at z_low (floor, pushes up) and z_high (ceiling,
     pushes down), m in {W}; z_high = inf for a single floor."""
 
-    def __init__(self, z_low, z_high=math.inf, params: ContactParams = ContactParams(),
-                 count=8):
+    def __init__(self, z_low, z_high=math.inf, params: ContactParams = ContactParams(), count=8):
         if not (math.isfinite(z_low) and z_high > z_low):
-            raise ValueError(f'plates need finite z_low < z_high, got z_low={z_low!r} z_high={z_high!r}')
+            raise ValueError(
+                f'plates need finite z_low < z_high, got z_low={z_low!r} z_high={z_high!r}'
+            )
         self.z_low = float(z_low)
         self.z_high = float(z_high)
         self.params = params
@@ -307,7 +356,9 @@ def load_centreline(path):
     except (OSError, ValueError) as exc:
         raise ValueError(f'centreline file {path!s}: cannot read ({exc})') from None
     if data.shape[1] != 3 or not np.all(np.isfinite(data)):
-        raise ValueError(f'centreline file {path!s}: expected finite x,y,z columns, got shape {data.shape}')
+        raise ValueError(
+            f'centreline file {path!s}: expected finite x,y,z columns, got shape {data.shape}'
+        )
     return data
 
 
@@ -317,12 +368,22 @@ class TubeContact:
     tube continues straight along the end tangents for `extension` m (the
     esophagus goes on beyond the segmented part) and is open beyond."""
 
-    def __init__(self, centreline_points, radius=0.010, params: ContactParams = TUBE_DEFAULTS,
-                 count=8, spacing=5e-4, window=24, extension=0.10, smoothing=None):
+    def __init__(
+        self,
+        centreline_points,
+        radius=0.010,
+        params: ContactParams = TUBE_DEFAULTS,
+        count=8,
+        spacing=5e-4,
+        window=24,
+        extension=0.10,
+        smoothing=None,
+    ):
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f'tube radius must be positive, got {radius!r}')
         self.samples, self.tangents, self.arclength = fit_centreline(
-            centreline_points, smoothing=smoothing, spacing=spacing)
+            centreline_points, smoothing=smoothing, spacing=spacing
+        )
         self.radius = float(radius)
         self.extension = float(extension)
         self.params = params
@@ -358,7 +419,7 @@ class TubeContact:
             j = np.argmin(((S[cand] - x[:, None, :]) ** 2).sum(-1), axis=1)
             idx = cand[np.arange(x.shape[0]), j]
             edge = (j == 0) | (j == self._win.size - 1)
-            if edge.any():      # moved beyond the window: full search
+            if edge.any():  # moved beyond the window: full search
                 d2f = ((x[edge][:, None, :] - S[None, :, :]) ** 2).sum(-1)
                 idx[edge] = np.argmin(d2f, axis=1)
         # Project onto the segment after (or before) the nearest sample.
@@ -370,7 +431,9 @@ class TubeContact:
         seg = np.sqrt(self._seglen2[i0])
         before = (i0 == 0) & (t < 0)
         after = (i0 == nS - 2) & (t > 1)
-        inside = ~((before & (-t * seg > self.extension)) | (after & ((t - 1) * seg > self.extension)))
+        inside = ~(
+            (before & (-t * seg > self.extension)) | (after & ((t - 1) * seg > self.extension))
+        )
         t = np.where(before | after, t, np.clip(t, 0.0, 1.0))
         foot = S[i0] + t[:, None] * self._segs[i0]
         tang = self._segs[i0] / np.sqrt(self._seglen2[i0])[:, None]

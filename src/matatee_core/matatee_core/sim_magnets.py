@@ -34,6 +34,7 @@ actuator frame; with the default refresh distance 0.5 mm it is below
 dipole-like far field) and falls as 1/r^2 further out. Set
 ``refresh_distance=0`` to evaluate magpylib at every call.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,8 +45,11 @@ from magpylib import core as _mcore
 from .magnets import MU0
 
 __all__ = [
-    'cylinder_field_exact', 'cuboid_field_exact', 'CapsuleWrench',
-    'capsule_energy_exact', 'capsule_volume_points',
+    'cylinder_field_exact',
+    'cuboid_field_exact',
+    'CapsuleWrench',
+    'capsule_energy_exact',
+    'capsule_volume_points',
 ]
 
 
@@ -63,7 +67,8 @@ def _cylinder_local(local, radius, half_length, polarization):
     r = np.sqrt(x * x + y * y)
     n = local.shape[0]
     b = _mcore.magnet_cylinder_axial_Bfield(
-        np.full(n, half_length / radius), r / radius, z / radius)
+        np.full(n, half_length / radius), r / radius, z / radius
+    )
     br = b[0] * polarization
     # On the axis the radial component vanishes; avoid 0/0.
     safe = np.where(r > 0.0, r, 1.0)
@@ -103,7 +108,8 @@ def cuboid_field_exact(points, position, R, dims, polarization):
     b = _mcore.magnet_cuboid_Bfield(
         observers=local,
         dimensions=np.broadcast_to(np.asarray(dims, dtype=float), (n, 3)),
-        polarizations=np.broadcast_to(np.array([0.0, 0.0, polarization]), (n, 3)))
+        polarizations=np.broadcast_to(np.array([0.0, 0.0, polarization]), (n, 3)),
+    )
     return b @ R.T
 
 
@@ -121,9 +127,18 @@ def capsule_volume_points(dims, n=3):
     return np.column_stack([X.ravel(), Y.ravel(), Z.ravel()]), W.ravel()
 
 
-def capsule_energy_exact(p_c, R_c, capsule_dims, capsule_polarization,
-                         p_a, R_a, actuator_diameter, actuator_length,
-                         actuator_polarization, n=3):
+def capsule_energy_exact(
+    p_c,
+    R_c,
+    capsule_dims,
+    capsule_polarization,
+    p_a,
+    R_a,
+    actuator_diameter,
+    actuator_length,
+    actuator_polarization,
+    n=3,
+):
     """Interaction energy U = -int M . B_a dV (J) of the capsule in the exact
     actuator field, by an n^3 Gauss-Legendre volume rule (the potential whose
     negative gradient is the capsule force; used for energy-conservation checks).
@@ -132,8 +147,9 @@ def capsule_energy_exact(p_c, R_c, capsule_dims, capsule_polarization,
     p_c = np.asarray(p_c, dtype=float)
     R_c = np.asarray(R_c, dtype=float)
     pts = p_c + q @ R_c.T
-    B = cylinder_field_exact(pts, p_a, R_a, actuator_diameter, actuator_length,
-                             actuator_polarization)
+    B = cylinder_field_exact(
+        pts, p_a, R_a, actuator_diameter, actuator_length, actuator_polarization
+    )
     M = capsule_polarization / MU0 * R_c[:, 2]
     return -float(w @ (B @ M))
 
@@ -150,15 +166,25 @@ class CapsuleWrench:
     (0 = exact every call); gradient_step h (m) of the central differences.
     """
 
-    def __init__(self, capsule_dims, capsule_polarization, actuator_diameter,
-                 actuator_length, actuator_polarization, n_gauss=2,
-                 refresh_distance=5e-4, gradient_step=2e-4):
+    def __init__(
+        self,
+        capsule_dims,
+        capsule_polarization,
+        actuator_diameter,
+        actuator_length,
+        actuator_polarization,
+        n_gauss=2,
+        refresh_distance=5e-4,
+        gradient_step=2e-4,
+    ):
         dims = np.asarray(capsule_dims, dtype=float).reshape(3)
         if not np.all(np.isfinite(dims)) or np.any(dims <= 0):
             raise ValueError(f'capsule_dims must be three positive lengths, got {capsule_dims!r}')
-        for name, v in (('actuator_diameter', actuator_diameter),
-                        ('actuator_length', actuator_length),
-                        ('gradient_step', gradient_step)):
+        for name, v in (
+            ('actuator_diameter', actuator_diameter),
+            ('actuator_length', actuator_length),
+            ('gradient_step', gradient_step),
+        ):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f'{name} must be positive and finite, got {v!r}')
         if not (math.isfinite(refresh_distance) and refresh_distance >= 0):
@@ -177,19 +203,19 @@ class CapsuleWrench:
         k = X.size
         top = np.column_stack([X.ravel(), Y.ravel(), np.full(k, c)])
         bottom = top * np.array([1.0, 1.0, -1.0])
-        self.q = np.vstack([top, bottom])                 # face nodes in {C}
-        M = float(capsule_polarization) / MU0             # A/m
-        self.sw = np.concatenate([W, -W]) * M             # sigma * weight, A m
+        self.q = np.vstack([top, bottom])  # face nodes in {C}
+        M = float(capsule_polarization) / MU0  # A/m
+        self.sw = np.concatenate([W, -W]) * M  # sigma * weight, A m
         self._sw_col = self.sw[:, None]
         # Per-axis bound of the refresh test (a cube inscribed in the refresh ball
         # would be too strict; |d|_inf <= r / sqrt(3) keeps |d|_2 <= r).
         self._cube_limit = self.refresh_distance / math.sqrt(3.0)
         steps = np.vstack([np.zeros(3), np.eye(3) * self.h, -np.eye(3) * self.h])
-        self._steps = steps                               # (7,3)
-        self._y0 = None                                   # cache: local nodes (K,3)
-        self._B0 = None                                   # exact B at them (K,3)
-        self._G0 = None                                   # exact dB/dy (K,3,3)
-        self.evaluations = 0                              # exact magpylib calls
+        self._steps = steps  # (7,3)
+        self._y0 = None  # cache: local nodes (K,3)
+        self._B0 = None  # exact B at them (K,3)
+        self._G0 = None  # exact dB/dy (K,3,3)
+        self.evaluations = 0  # exact magpylib calls
         self.calls = 0
 
     def invalidate(self):
@@ -230,6 +256,8 @@ class CapsuleWrench:
         sB = B * self._sw_col
         # tau = sum_k r_k x (sigma_k w_k B_k) from C = sum_k r_k (sigma w B)_k^T.
         C = r.T @ sB
-        out = np.array([sB.sum(axis=0),
-                        (C[1, 2] - C[2, 1], C[2, 0] - C[0, 2], C[0, 1] - C[1, 0])]) @ R_a.T
+        out = (
+            np.array([sB.sum(axis=0), (C[1, 2] - C[2, 1], C[2, 0] - C[0, 2], C[0, 1] - C[1, 0])])
+            @ R_a.T
+        )
         return out[0], out[1]

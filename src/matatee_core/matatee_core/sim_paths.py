@@ -3,6 +3,7 @@ of the paper's experiments (Sec. V-B): the 3D spiral of the rigidly moved
 probe, the "S"-shaped actuator sweep above each fixed point, and a grid of
 actuator poses for calibration. Positions in m in {W}, speeds in m/s.
 """
+
 from __future__ import annotations
 
 import math
@@ -59,8 +60,9 @@ def spiral_points(centre, radius_start, radius_end, z_start, z_end, turns, step=
     a = np.linspace(0.0, 2 * math.pi * turns, n)
     u = a / a[-1]
     r = radius_start + (radius_end - radius_start) * u
-    return np.column_stack([centre[0] + r * np.cos(a), centre[1] + r * np.sin(a),
-                            z_start + (z_end - z_start) * u])
+    return np.column_stack(
+        [centre[0] + r * np.cos(a), centre[1] + r * np.sin(a), z_start + (z_end - z_start) * u]
+    )
 
 
 def s_path_points(centre, half_width, rows):
@@ -70,7 +72,9 @@ def s_path_points(centre, half_width, rows):
     ys = np.linspace(cy - half_width, cy + half_width, int(rows)) if rows > 1 else np.array([cy])
     pts = []
     for k, y in enumerate(ys):
-        xs = (cx - half_width, cx + half_width) if k % 2 == 0 else (cx + half_width, cx - half_width)
+        xs = (
+            (cx - half_width, cx + half_width) if k % 2 == 0 else (cx + half_width, cx - half_width)
+        )
         pts += [(xs[0], y, cz), (xs[1], y, cz)]
     return np.array(pts)
 

@@ -38,6 +38,7 @@ gives sizes, not masses):
 (TPE density about 1.15 g/cm^3 over the 4.1 cm^3 of a 1 mm skin. The rig
 config's 32 g is within the uncertainty of these guesses.)
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -49,14 +50,21 @@ from scipy.linalg.lapack import dposv as _dposv
 from .magnets import cuboid_volume
 from .sim_contacts import implicit_matrix
 
-__all__ = ['ProbePart', 'ProbeParams', 'TetherParams', 'probe_mass_properties',
-           'box_inertia', 'ProbeBody']
+__all__ = [
+    'ProbePart',
+    'ProbeParams',
+    'TetherParams',
+    'probe_mass_properties',
+    'box_inertia',
+    'ProbeBody',
+]
 
 
 @dataclasses.dataclass(frozen=True)
 class ProbePart:
     """One rigid part: mass (kg), centre (3,) in {C} (m), box size (3,) (m),
     wall (m): 0 = solid box, > 0 = hollow box of that wall thickness."""
+
     name: str
     mass: float
     centre: tuple
@@ -79,23 +87,26 @@ def _default_parts():
 class ProbeParams:
     """Geometry and parts of the probe tip (paper Sec. V-A; masses assumed,
     see module docstring). Lengths in m, in {C}."""
-    body_size: tuple = (0.058, 0.016, 0.015)        # probe envelope (paper: 58 x 16 x 15 mm)
-    body_centre: tuple = (0.0, 0.0, 0.0)            # envelope centre in {C}
-    magnet_size: tuple = (0.020, 0.015, 0.011)      # N52 cuboid (paper), x y z(magnetization)
-    magnet_remanence: float = 1.45                  # T, N52 Br 1.43-1.48 (docs/paper-errata.md E8)
+
+    body_size: tuple = (0.058, 0.016, 0.015)  # probe envelope (paper: 58 x 16 x 15 mm)
+    body_centre: tuple = (0.0, 0.0, 0.0)  # envelope centre in {C}
+    magnet_size: tuple = (0.020, 0.015, 0.011)  # N52 cuboid (paper), x y z(magnetization)
+    magnet_remanence: float = 1.45  # T, N52 Br 1.43-1.48 (docs/paper-errata.md E8)
     parts: tuple = dataclasses.field(default_factory=_default_parts)
     # Contact geometry: the rounded envelope as 8 spheres of this radius at the
     # corners of the envelope shrunk by it (TPE-wrapped edges are rounded).
     corner_radius: float = 0.003
-    tether_attach: tuple = (-0.029, 0.0, 0.0)       # tether exit at the back end, {C}
-    imu_position: tuple = (-0.0175, 0.0, 0.0)       # accelerometer location, {C}
+    tether_attach: tuple = (-0.029, 0.0, 0.0)  # tether exit at the back end, {C}
+    imu_position: tuple = (-0.0175, 0.0, 0.0)  # accelerometer location, {C}
 
     def contact_spheres(self):
         """(8,3) sphere centres in {C} and their radius (m)."""
         h = 0.5 * np.asarray(self.body_size, dtype=float) - self.corner_radius
         if np.any(h < 0):
             raise ValueError(f'corner_radius {self.corner_radius!r} exceeds half the body size')
-        s = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+        s = np.array(
+            [[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float
+        )
         return np.asarray(self.body_centre, dtype=float) + s * h, float(self.corner_radius)
 
 
@@ -107,12 +118,13 @@ class TetherParams:
     their distance, plus viscous drag at the attachment point. The values are
     assumptions (no tether data in the paper), chosen so that the tether is a
     mild damper, as the paper observes (Sec. IV-D-1)."""
-    insertion_point: tuple = (0.0, 0.0, 0.1)        # m, {W}
-    stiffness: float = 2.0                          # N/m beyond the slack length
-    slack: float = 0.5                              # m of free tether before it pulls
-    tension: float = 0.0                            # N, constant pull
-    drag: float = 0.1                               # N s/m, linear, at the attachment point
-    angular_drag: float = 2.0e-5                    # N m s, about the centre of mass
+
+    insertion_point: tuple = (0.0, 0.0, 0.1)  # m, {W}
+    stiffness: float = 2.0  # N/m beyond the slack length
+    slack: float = 0.5  # m of free tether before it pulls
+    tension: float = 0.0  # N, constant pull
+    drag: float = 0.1  # N s/m, linear, at the attachment point
+    angular_drag: float = 2.0e-5  # N m s, about the centre of mass
     enabled: bool = True
 
 
@@ -122,6 +134,7 @@ def box_inertia(mass, size, wall=0.0):
 
     def solid(m, a, b, c):
         return m / 12.0 * np.array([b * b + c * c, a * a + c * c, a * a + b * b])
+
     if wall <= 0.0:
         return solid(mass, a, b, c)
     ai, bi, ci = a - 2 * wall, b - 2 * wall, c - 2 * wall
@@ -155,18 +168,23 @@ _DLM = ((0, 0.5), (1, 0.5), (2, 1.0), (1, 0.5), (0, 0.5))
 def _quat_mul(a, b):
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
 
 
 def _quat_to_matrix(q):
     x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _quat_from_matrix(R):
@@ -216,11 +234,22 @@ class ProbeBody:
     (N m s while touching), or None for free flight.
     """
 
-    def __init__(self, params: ProbeParams, p_c, R_c, *, gravity=(0.0, 0.0, -9.81),
-                 tether: TetherParams | None = None, contact=None, wrench=None):
+    def __init__(
+        self,
+        params: ProbeParams,
+        p_c,
+        R_c,
+        *,
+        gravity=(0.0, 0.0, -9.81),
+        tether: TetherParams | None = None,
+        contact=None,
+        wrench=None,
+    ):
         self.params = params
         self.mass, self.com, self.inertia = probe_mass_properties(params)
-        if np.abs(self.inertia - np.diag(np.diag(self.inertia))).max() > 1e-12 * np.trace(self.inertia):
+        if np.abs(self.inertia - np.diag(np.diag(self.inertia))).max() > 1e-12 * np.trace(
+            self.inertia
+        ):
             raise ValueError('probe inertia must be diagonal in {C} (parts centred on the x axis)')
         self.I = np.diag(self.inertia).copy()
         self.gravity = np.asarray(gravity, dtype=float).reshape(3)
@@ -231,15 +260,16 @@ class ProbeBody:
         self._spheres = self._spheres
         # tether attachment relative to the centre of mass, in {C}
         self._attach_com = np.asarray(params.tether_attach, dtype=float) - self.com
-        self._insert_l = None if self.tether is None else \
-            [float(v) for v in self.tether.insertion_point]
+        self._insert_l = (
+            None if self.tether is None else [float(v) for v in self.tether.insertion_point]
+        )
         self._attach_com_l = self._attach_com.tolist()
         self._com_l = self.com.tolist()
         self._I_l = self.I.tolist()
         self._weight = (self.mass * self.gravity).tolist()
         self.set_pose(p_c, R_c)
-        self.last_accel = np.zeros(3)       # {W} centre-of-mass acceleration of the last step
-        self.last_alpha = np.zeros(3)       # body angular acceleration of the last step
+        self.last_accel = np.zeros(3)  # {W} centre-of-mass acceleration of the last step
+        self.last_alpha = np.zeros(3)  # body angular acceleration of the last step
         self.last_contacts = 0
         self.last_magnetic = (np.zeros(3), np.zeros(3))
 
@@ -252,7 +282,9 @@ class ProbeBody:
         self.R = _quat_to_matrix(self.q)
         self.p = p_c + self.R @ self.com
         self.v = np.zeros(3) if v is None else np.asarray(v, dtype=float).reshape(3).copy()
-        self.w = np.zeros(3) if w_body is None else np.asarray(w_body, dtype=float).reshape(3).copy()
+        self.w = (
+            np.zeros(3) if w_body is None else np.asarray(w_body, dtype=float).reshape(3).copy()
+        )
 
     def capsule_pose(self):
         """(p_c, R_c): magnet centre and frame in {W}."""
@@ -292,11 +324,11 @@ class ProbeBody:
         vx, vy, vz = self.v.tolist()
         wbx, wby, wbz = self.w.tolist()
         cx, cy, cz = self._com_l
-        gx = r00 * cx + r01 * cy + r02 * cz          # R com
+        gx = r00 * cx + r01 * cy + r02 * cz  # R com
         gy = r10 * cx + r11 * cy + r12 * cz
         gz = r20 * cx + r21 * cy + r22 * cz
-        pcx, pcy, pcz = px - gx, py - gy, pz - gz    # capsule centre
-        wx = r00 * wbx + r01 * wby + r02 * wbz       # world angular velocity
+        pcx, pcy, pcz = px - gx, py - gy, pz - gz  # capsule centre
+        wx = r00 * wbx + r01 * wby + r02 * wbz  # world angular velocity
         wy = r10 * wbx + r11 * wby + r12 * wbz
         wz = r20 * wbx + r21 * wby + r22 * wbz
         m = self.mass
@@ -319,8 +351,9 @@ class ProbeBody:
         if self.contact is not None:
             centres = ((pcx, pcy, pcz) + self._spheres @ R.T).tolist()
             rows = []
-            Fc, Tc, n = self.contact.wrench(centres, self._sphere_r, (px, py, pz), (vx, vy, vz),
-                                            (wx, wy, wz), dt, rows)
+            Fc, Tc, n = self.contact.wrench(
+                centres, self._sphere_r, (px, py, pz), (vx, vy, vz), (wx, wy, wz), dt, rows
+            )
             self.last_contacts = n
             if n:
                 Fx += Fc[0]
@@ -374,8 +407,13 @@ class ProbeBody:
             # Jacobian J = [I, -[r]x] (unconditionally stable for the springs).
             H, g = implicit_matrix(rows)
             # world inertia R diag(I) R^T (+ implicit angular damping)
-            Iw = [[I0 * Rl[i][0] * Rl[j][0] + I1 * Rl[i][1] * Rl[j][1] + I2 * Rl[i][2] * Rl[j][2]
-                   for j in range(3)] for i in range(3)]
+            Iw = [
+                [
+                    I0 * Rl[i][0] * Rl[j][0] + I1 * Rl[i][1] * Rl[j][1] + I2 * Rl[i][2] * Rl[j][2]
+                    for j in range(3)
+                ]
+                for i in range(3)
+            ]
             cd = dt * ang_drag
             for i in range(3):
                 H[i][i] += m
@@ -395,10 +433,21 @@ class ProbeBody:
             dt2 = dt * dt
             # LAPACK Cholesky solve (H is symmetric positive definite); called
             # directly, it has a third of numpy.linalg.solve's overhead.
-            _, d, info = _dposv(H, [dt * Fx - dt2 * g[0], dt * Fy - dt2 * g[1], dt * Fz - dt2 * g[2],
-                                    dt * Tx - dt2 * g[3], dt * Ty - dt2 * g[4], dt * Tz - dt2 * g[5]])
+            _, d, info = _dposv(
+                H,
+                [
+                    dt * Fx - dt2 * g[0],
+                    dt * Fy - dt2 * g[1],
+                    dt * Fz - dt2 * g[2],
+                    dt * Tx - dt2 * g[3],
+                    dt * Ty - dt2 * g[4],
+                    dt * Tz - dt2 * g[5],
+                ],
+            )
             if info != 0:
-                raise FloatingPointError(f'implicit contact step: matrix not positive definite (info={info})')
+                raise FloatingPointError(
+                    f'implicit contact step: matrix not positive definite (info={info})'
+                )
             d = d.tolist()
             nvx, nvy, nvz = vx + d[0], vy + d[1], vz + d[2]
             nwx, nwy, nwz = wx + d[3], wy + d[4], wz + d[5]

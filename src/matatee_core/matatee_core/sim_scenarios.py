@@ -11,6 +11,7 @@ ValueError naming the file, the key and the value. The result is a frozen
 dataclass tree; angles in the YAML are in degrees (readable), converted
 nowhere here - `build_world` converts them.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -28,10 +29,25 @@ from .sim_paths import PiecewiseSchedule, Polyline, s_path_points, spiral_points
 from .sim_probe import TetherParams
 from .sim_world import CONTACT_MODELS, Disturbance, SimConfig, SimWorld
 
-__all__ = ['Scenario', 'ProbeSpec', 'ActuatorSpec', 'TrajectorySpec', 'DisturbanceSpec',
-           'PlatesSpec', 'TubeSpec', 'TetherSpec', 'ProbeScriptSpec', 'ActuatorScriptSpec',
-           'load_scenario', 'scenario_from_dict', 'build_world', 'scenario_dir',
-           'actuator_script_fn', 'held_pose_fn', 'check_actuator_script']
+__all__ = [
+    'Scenario',
+    'ProbeSpec',
+    'ActuatorSpec',
+    'TrajectorySpec',
+    'DisturbanceSpec',
+    'PlatesSpec',
+    'TubeSpec',
+    'TetherSpec',
+    'ProbeScriptSpec',
+    'ActuatorScriptSpec',
+    'load_scenario',
+    'scenario_from_dict',
+    'build_world',
+    'scenario_dir',
+    'actuator_script_fn',
+    'held_pose_fn',
+    'check_actuator_script',
+]
 
 DRIVES = ('controller', 'script', 'parked', 'absent')
 TRAJECTORIES = ('line', 'esophagus', 'rotation', 'none')
@@ -40,45 +56,45 @@ TRAJECTORIES = ('line', 'esophagus', 'rotation', 'none')
 # ----------------------------------------------------------------------- specs
 @dataclasses.dataclass(frozen=True)
 class PlatesSpec:
-    z_low: float                 # m, {W}: floor plate surface
-    z_high: float                # m, {W}: ceiling plate surface
+    z_low: float  # m, {W}: floor plate surface
+    z_high: float  # m, {W}: ceiling plate surface
 
 
 @dataclasses.dataclass(frozen=True)
 class TubeSpec:
-    centreline: str              # absolute path of the CSV (x,y,z m in {W})
-    radius: float                # m
+    centreline: str  # absolute path of the CSV (x,y,z m in {W})
+    radius: float  # m
 
 
 @dataclasses.dataclass(frozen=True)
 class TetherSpec:
     enabled: bool
-    insertion_point: tuple       # m, {W}
-    stiffness: float             # N/m
-    slack: float                 # m
-    tension: float               # N
-    drag: float                  # N s/m
+    insertion_point: tuple  # m, {W}
+    stiffness: float  # N/m
+    slack: float  # m
+    tension: float  # N
+    drag: float  # N s/m
 
 
 @dataclasses.dataclass(frozen=True)
 class ProbeScriptSpec:
-    type: str                    # spiral | points
-    speed: Optional[float]       # m/s (spiral)
-    centre: Optional[tuple]      # m, {W} (spiral: x, y of the axis)
+    type: str  # spiral | points
+    speed: Optional[float]  # m/s (spiral)
+    centre: Optional[tuple]  # m, {W} (spiral: x, y of the axis)
     radius_start: Optional[float]
     radius_end: Optional[float]
     z_start: Optional[float]
     z_end: Optional[float]
     turns: Optional[float]
-    points: Optional[tuple]      # ((x,y,z), ...) m, {W} (points)
-    dwell: Optional[float]       # s per point (points)
+    points: Optional[tuple]  # ((x,y,z), ...) m, {W} (points)
+    dwell: Optional[float]  # s per point (points)
 
 
 @dataclasses.dataclass(frozen=True)
 class ProbeSpec:
     contact: str
-    position: Optional[tuple]    # m, {W}
-    rpy_deg: tuple               # deg, R_c = Rz Ry Rx
+    position: Optional[tuple]  # m, {W}
+    rpy_deg: tuple  # deg, R_c = Rz Ry Rx
     plates: Optional[PlatesSpec]
     tube: Optional[TubeSpec]
     tether: Optional[TetherSpec]
@@ -87,69 +103,71 @@ class ProbeSpec:
 
 @dataclasses.dataclass(frozen=True)
 class ActuatorScriptSpec:
-    type: str                    # s_path | waypoints | grid
-    speed: Optional[float]       # m/s
-    height: Optional[float]      # m above each probe point (s_path)
+    type: str  # s_path | waypoints | grid
+    speed: Optional[float]  # m/s
+    height: Optional[float]  # m above each probe point (s_path)
     half_width: Optional[float]  # m (s_path)
-    rows: Optional[int]          # (s_path)
-    transit: Optional[float]     # s to reach each S start (s_path)
-    points: Optional[tuple]      # m, {W} (waypoints)
-    xs: Optional[tuple]          # m (grid)
+    rows: Optional[int]  # (s_path)
+    transit: Optional[float]  # s to reach each S start (s_path)
+    points: Optional[tuple]  # m, {W} (waypoints)
+    xs: Optional[tuple]  # m (grid)
     ys: Optional[tuple]
     zs: Optional[tuple]
-    axes: Optional[tuple]        # unit vectors, {W} (grid)
-    dwell: Optional[float]       # s per grid pose
+    axes: Optional[tuple]  # unit vectors, {W} (grid)
+    dwell: Optional[float]  # s per grid pose
 
 
 @dataclasses.dataclass(frozen=True)
 class ActuatorSpec:
     drive: str
-    position: Optional[tuple]    # m, {W}: initial actuator centre
-    axis: tuple                  # {W}: initial magnet axis
+    position: Optional[tuple]  # m, {W}: initial actuator centre
+    axis: tuple  # {W}: initial magnet axis
     script: Optional[ActuatorScriptSpec]
 
 
 @dataclasses.dataclass(frozen=True)
 class TrajectorySpec:
     type: str
-    start: Optional[tuple]       # m, {W} (line)
-    end: Optional[tuple]         # m, {W} (line)
-    speed: Optional[float]       # m/s (line)
-    moment: Optional[tuple]      # desired capsule axis m_d, {W} (line)
-    centreline: Optional[str]    # CSV path (esophagus)
-    normal: Optional[str]        # up | down: desired m_d side, normal to the tangent in the vertical plane
-    s_start: Optional[float]     # m along the centreline (esophagus)
+    start: Optional[tuple]  # m, {W} (line)
+    end: Optional[tuple]  # m, {W} (line)
+    speed: Optional[float]  # m/s (line)
+    moment: Optional[tuple]  # desired capsule axis m_d, {W} (line)
+    centreline: Optional[str]  # CSV path (esophagus)
+    normal: Optional[
+        str
+    ]  # up | down: desired m_d side, normal to the tangent in the vertical plane
+    s_start: Optional[float]  # m along the centreline (esophagus)
     s_end: Optional[float]
-    duration: Optional[float]    # s (esophagus, rotation)
-    axis: Optional[str]          # x | y, probe axis (rotation)
-    angle_deg: Optional[float]   # deg (rotation)
+    duration: Optional[float]  # s (esophagus, rotation)
+    axis: Optional[str]  # x | y, probe axis (rotation)
+    angle_deg: Optional[float]  # deg (rotation)
     start_time: Optional[float]  # s (rotation)
 
 
 @dataclasses.dataclass(frozen=True)
 class DisturbanceSpec:
-    kind: str                    # push | impulse
-    at_time: Optional[float]     # s
-    at_travel: Optional[float]   # m along travel_axis
+    kind: str  # push | impulse
+    at_time: Optional[float]  # s
+    at_travel: Optional[float]  # m along travel_axis
     travel_axis: tuple
     direction: tuple
-    distance: float              # m (push)
-    duration: float              # s
-    stiffness: float             # N/m (push)
-    force: tuple                 # N, {W} (impulse)
+    distance: float  # m (push)
+    duration: float  # s
+    stiffness: float  # N/m (push)
+    force: tuple  # N, {W} (impulse)
 
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     name: str
     description: str
-    duration: float              # s of sim time
+    duration: float  # s of sim time
     seed: int
     probe: ProbeSpec
     actuator: ActuatorSpec
     trajectory: TrajectorySpec
-    disturbances: tuple          # DisturbanceSpec, ...
-    source: str                  # the file it came from
+    disturbances: tuple  # DisturbanceSpec, ...
+    source: str  # the file it came from
 
 
 # ------------------------------------------------------------------ validation
@@ -222,7 +240,9 @@ def _table(ctx, key, v, required, optional=()):
     allowed = set(required) | set(optional)
     for k in v:
         if k not in allowed:
-            ctx.fail(f'{key}.{k}' if key else str(k), f'unknown key (allowed: {sorted(allowed)})', v[k])
+            ctx.fail(
+                f'{key}.{k}' if key else str(k), f'unknown key (allowed: {sorted(allowed)})', v[k]
+            )
     for k in required:
         if k not in v:
             ctx.fail(f'{key}.{k}' if key else k, 'missing required key', None)
@@ -253,22 +273,31 @@ def _probe(ctx, d):
     plates = tube = tether = script = None
     if 'plates' in d:
         t = _table(ctx, f'{key}.plates', d['plates'], ['z_low', 'z_high'])
-        plates = PlatesSpec(_num(ctx, f'{key}.plates.z_low', t['z_low']),
-                            _num(ctx, f'{key}.plates.z_high', t['z_high']))
+        plates = PlatesSpec(
+            _num(ctx, f'{key}.plates.z_low', t['z_low']),
+            _num(ctx, f'{key}.plates.z_high', t['z_high']),
+        )
         if plates.z_high <= plates.z_low:
             ctx.fail(f'{key}.plates.z_high', 'must exceed z_low', plates.z_high)
     if contact == 'plates' and plates is None:
         ctx.fail(f'{key}.plates', 'required for contact "plates"', None)
     if 'tube' in d:
         t = _table(ctx, f'{key}.tube', d['tube'], ['centreline', 'radius'])
-        tube = TubeSpec(_path(ctx, f'{key}.tube.centreline', t['centreline']),
-                        _num(ctx, f'{key}.tube.radius', t['radius'], positive=True))
+        tube = TubeSpec(
+            _path(ctx, f'{key}.tube.centreline', t['centreline']),
+            _num(ctx, f'{key}.tube.radius', t['radius'], positive=True),
+        )
     if contact == 'tube' and tube is None:
         ctx.fail(f'{key}.tube', 'required for contact "tube"', None)
     if 'tether' in d:
         k = f'{key}.tether'
-        t = _table(ctx, k, d['tether'], ['enabled'],
-                   ['insertion_point', 'stiffness', 'slack', 'tension', 'drag'])
+        t = _table(
+            ctx,
+            k,
+            d['tether'],
+            ['enabled'],
+            ['insertion_point', 'stiffness', 'slack', 'tension', 'drag'],
+        )
         base = TetherParams()
         tether = TetherSpec(
             _bool(ctx, f'{k}.enabled', t['enabled']),
@@ -276,27 +305,59 @@ def _probe(ctx, d):
             _num(ctx, f'{k}.stiffness', t.get('stiffness', base.stiffness), nonneg=True),
             _num(ctx, f'{k}.slack', t.get('slack', base.slack), nonneg=True),
             _num(ctx, f'{k}.tension', t.get('tension', base.tension), nonneg=True),
-            _num(ctx, f'{k}.drag', t.get('drag', base.drag), nonneg=True))
+            _num(ctx, f'{k}.drag', t.get('drag', base.drag), nonneg=True),
+        )
     if 'script' in d:
         k = f'{key}.script'
         t = d['script']
-        typ = _str(ctx, f'{k}.type', (t or {}).get('type') if isinstance(t, dict) else t,
-                   ('spiral', 'points'))
+        typ = _str(
+            ctx,
+            f'{k}.type',
+            (t or {}).get('type') if isinstance(t, dict) else t,
+            ('spiral', 'points'),
+        )
         if typ == 'spiral':
-            _table(ctx, k, t, ['type', 'centre', 'radius_start', 'radius_end', 'z_start', 'z_end',
-                               'turns', 'speed'])
+            _table(
+                ctx,
+                k,
+                t,
+                [
+                    'type',
+                    'centre',
+                    'radius_start',
+                    'radius_end',
+                    'z_start',
+                    'z_end',
+                    'turns',
+                    'speed',
+                ],
+            )
             script = ProbeScriptSpec(
-                'spiral', _num(ctx, f'{k}.speed', t['speed'], positive=True),
+                'spiral',
+                _num(ctx, f'{k}.speed', t['speed'], positive=True),
                 _vec(ctx, f'{k}.centre', t['centre'], 2),
                 _num(ctx, f'{k}.radius_start', t['radius_start'], nonneg=True),
                 _num(ctx, f'{k}.radius_end', t['radius_end'], nonneg=True),
-                _num(ctx, f'{k}.z_start', t['z_start']), _num(ctx, f'{k}.z_end', t['z_end']),
-                _num(ctx, f'{k}.turns', t['turns'], positive=True), None, None)
+                _num(ctx, f'{k}.z_start', t['z_start']),
+                _num(ctx, f'{k}.z_end', t['z_end']),
+                _num(ctx, f'{k}.turns', t['turns'], positive=True),
+                None,
+                None,
+            )
         else:
             _table(ctx, k, t, ['type', 'points', 'dwell'])
-            script = ProbeScriptSpec('points', None, None, None, None, None, None, None,
-                                     _vecs(ctx, f'{k}.points', t['points']),
-                                     _num(ctx, f'{k}.dwell', t['dwell'], positive=True))
+            script = ProbeScriptSpec(
+                'points',
+                None,
+                None,
+                None,
+                None,
+                None,
+                None,
+                None,
+                _vecs(ctx, f'{k}.points', t['points']),
+                _num(ctx, f'{k}.dwell', t['dwell'], positive=True),
+            )
     if contact == 'held' and script is None:
         ctx.fail(f'{key}.script', 'required for contact "held"', None)
     if contact != 'held' and script is not None:
@@ -316,35 +377,70 @@ def _actuator(ctx, d, probe):
     if 'script' in d:
         k = f'{key}.script'
         t = d['script']
-        typ = _str(ctx, f'{k}.type', t.get('type') if isinstance(t, dict) else t,
-                   ('s_path', 'waypoints', 'grid'))
+        typ = _str(
+            ctx,
+            f'{k}.type',
+            t.get('type') if isinstance(t, dict) else t,
+            ('s_path', 'waypoints', 'grid'),
+        )
         if typ == 's_path':
             _table(ctx, k, t, ['type', 'height', 'half_width', 'rows', 'speed', 'transit'])
             script = ActuatorScriptSpec(
-                typ, _num(ctx, f'{k}.speed', t['speed'], positive=True),
+                typ,
+                _num(ctx, f'{k}.speed', t['speed'], positive=True),
                 _num(ctx, f'{k}.height', t['height'], positive=True),
                 _num(ctx, f'{k}.half_width', t['half_width'], nonneg=True),
                 _num(ctx, f'{k}.rows', t['rows'], integer=True, lo=1),
                 _num(ctx, f'{k}.transit', t['transit'], nonneg=True),
-                None, None, None, None, None, None)
+                None,
+                None,
+                None,
+                None,
+                None,
+                None,
+            )
             if probe.script is None or probe.script.type != 'points':
                 ctx.fail(f'{k}.type', 's_path runs above the points of a held probe script', typ)
             run = s_path_length(script) / script.speed + script.transit
             if run > probe.script.dwell + 1e-9:
-                ctx.fail(f'{k}.speed', f'the S path takes {run:.2f} s, longer than the '
-                         f'probe dwell {probe.script.dwell} s', script.speed)
+                ctx.fail(
+                    f'{k}.speed',
+                    f'the S path takes {run:.2f} s, longer than the '
+                    f'probe dwell {probe.script.dwell} s',
+                    script.speed,
+                )
         elif typ == 'waypoints':
             _table(ctx, k, t, ['type', 'points', 'speed'])
-            script = ActuatorScriptSpec(typ, _num(ctx, f'{k}.speed', t['speed'], positive=True),
-                                        None, None, None, None, _vecs(ctx, f'{k}.points', t['points']),
-                                        None, None, None, None, None)
+            script = ActuatorScriptSpec(
+                typ,
+                _num(ctx, f'{k}.speed', t['speed'], positive=True),
+                None,
+                None,
+                None,
+                None,
+                _vecs(ctx, f'{k}.points', t['points']),
+                None,
+                None,
+                None,
+                None,
+                None,
+            )
         else:
             _table(ctx, k, t, ['type', 'xs', 'ys', 'zs', 'axes', 'dwell'])
-            script = ActuatorScriptSpec(typ, None, None, None, None, None, None,
-                                        _nums(ctx, f'{k}.xs', t['xs']), _nums(ctx, f'{k}.ys', t['ys']),
-                                        _nums(ctx, f'{k}.zs', t['zs']),
-                                        _vecs(ctx, f'{k}.axes', t['axes'], unit=True),
-                                        _num(ctx, f'{k}.dwell', t['dwell'], positive=True))
+            script = ActuatorScriptSpec(
+                typ,
+                None,
+                None,
+                None,
+                None,
+                None,
+                None,
+                _nums(ctx, f'{k}.xs', t['xs']),
+                _nums(ctx, f'{k}.ys', t['ys']),
+                _nums(ctx, f'{k}.zs', t['zs']),
+                _vecs(ctx, f'{k}.axes', t['axes'], unit=True),
+                _num(ctx, f'{k}.dwell', t['dwell'], positive=True),
+            )
     if drive == 'script' and script is None:
         ctx.fail(f'{key}.script', 'required for drive "script"', None)
     if drive != 'script' and script is not None:
@@ -357,28 +453,47 @@ def _trajectory(ctx, d):
     if not isinstance(d, dict):
         ctx.fail(key, 'expected a mapping', d)
     typ = _str(ctx, f'{key}.type', d.get('type'), TRAJECTORIES)
-    none = dict(start=None, end=None, speed=None, moment=None, centreline=None, normal=None, s_start=None,
-                s_end=None, duration=None, axis=None, angle_deg=None, start_time=None)
+    none = dict(
+        start=None,
+        end=None,
+        speed=None,
+        moment=None,
+        centreline=None,
+        normal=None,
+        s_start=None,
+        s_end=None,
+        duration=None,
+        axis=None,
+        angle_deg=None,
+        start_time=None,
+    )
     if typ == 'line':
         _table(ctx, key, d, ['type', 'start', 'end', 'speed', 'moment'])
-        none.update(start=_vec(ctx, f'{key}.start', d['start']), end=_vec(ctx, f'{key}.end', d['end']),
-                    speed=_num(ctx, f'{key}.speed', d['speed'], positive=True),
-                    moment=_vec(ctx, f'{key}.moment', d['moment'], unit=True))
+        none.update(
+            start=_vec(ctx, f'{key}.start', d['start']),
+            end=_vec(ctx, f'{key}.end', d['end']),
+            speed=_num(ctx, f'{key}.speed', d['speed'], positive=True),
+            moment=_vec(ctx, f'{key}.moment', d['moment'], unit=True),
+        )
     elif typ == 'esophagus':
         _table(ctx, key, d, ['type', 'centreline', 'normal', 's_start', 's_end', 'duration'])
-        none.update(centreline=_path(ctx, f'{key}.centreline', d['centreline']),
-                    normal=_str(ctx, f'{key}.normal', d['normal'], ('up', 'down')),
-                    s_start=_num(ctx, f'{key}.s_start', d['s_start'], nonneg=True),
-                    s_end=_num(ctx, f'{key}.s_end', d['s_end'], positive=True),
-                    duration=_num(ctx, f'{key}.duration', d['duration'], positive=True))
+        none.update(
+            centreline=_path(ctx, f'{key}.centreline', d['centreline']),
+            normal=_str(ctx, f'{key}.normal', d['normal'], ('up', 'down')),
+            s_start=_num(ctx, f'{key}.s_start', d['s_start'], nonneg=True),
+            s_end=_num(ctx, f'{key}.s_end', d['s_end'], positive=True),
+            duration=_num(ctx, f'{key}.duration', d['duration'], positive=True),
+        )
         if none['s_end'] <= none['s_start']:
             ctx.fail(f'{key}.s_end', 'must exceed s_start', none['s_end'])
     elif typ == 'rotation':
         _table(ctx, key, d, ['type', 'axis', 'angle_deg', 'duration', 'start_time'])
-        none.update(axis=_str(ctx, f'{key}.axis', d['axis'], ('x', 'y')),
-                    angle_deg=_num(ctx, f'{key}.angle_deg', d['angle_deg'], lo=-180, hi=180),
-                    duration=_num(ctx, f'{key}.duration', d['duration'], positive=True),
-                    start_time=_num(ctx, f'{key}.start_time', d['start_time'], nonneg=True))
+        none.update(
+            axis=_str(ctx, f'{key}.axis', d['axis'], ('x', 'y')),
+            angle_deg=_num(ctx, f'{key}.angle_deg', d['angle_deg'], lo=-180, hi=180),
+            duration=_num(ctx, f'{key}.duration', d['duration'], positive=True),
+            start_time=_num(ctx, f'{key}.start_time', d['start_time'], nonneg=True),
+        )
     else:
         _table(ctx, key, d, ['type'])
     return TrajectorySpec(typ, **none)
@@ -392,28 +507,42 @@ def _disturbances(ctx, v):
     out = []
     for i, d in enumerate(v):
         k = f'disturbances[{i}]'
-        _table(ctx, k, d, ['kind', 'duration'],
-               ['at_time', 'at_travel', 'travel_axis', 'direction', 'distance', 'stiffness', 'force'])
+        _table(
+            ctx,
+            k,
+            d,
+            ['kind', 'duration'],
+            ['at_time', 'at_travel', 'travel_axis', 'direction', 'distance', 'stiffness', 'force'],
+        )
         kind = _str(ctx, f'{k}.kind', d['kind'], ('push', 'impulse'))
         if ('at_time' in d) == ('at_travel' in d):
             ctx.fail(k, 'needs exactly one of at_time, at_travel', d)
-        out.append(DisturbanceSpec(
-            kind, _opt(d, 'at_time', lambda x: _num(ctx, f'{k}.at_time', x, nonneg=True)),
-            _opt(d, 'at_travel', lambda x: _num(ctx, f'{k}.at_travel', x)),
-            _vec(ctx, f'{k}.travel_axis', d.get('travel_axis', [1.0, 0.0, 0.0]), unit=True),
-            _vec(ctx, f'{k}.direction', d.get('direction', [0.0, 1.0, 0.0]), unit=True),
-            _num(ctx, f'{k}.distance', d.get('distance', 0.1), nonneg=True),
-            _num(ctx, f'{k}.duration', d['duration'], positive=True),
-            _num(ctx, f'{k}.stiffness', d.get('stiffness', 60.0), nonneg=True),
-            _vec(ctx, f'{k}.force', d.get('force', [0.0, 0.0, 0.0]))))
+        out.append(
+            DisturbanceSpec(
+                kind,
+                _opt(d, 'at_time', lambda x: _num(ctx, f'{k}.at_time', x, nonneg=True)),
+                _opt(d, 'at_travel', lambda x: _num(ctx, f'{k}.at_travel', x)),
+                _vec(ctx, f'{k}.travel_axis', d.get('travel_axis', [1.0, 0.0, 0.0]), unit=True),
+                _vec(ctx, f'{k}.direction', d.get('direction', [0.0, 1.0, 0.0]), unit=True),
+                _num(ctx, f'{k}.distance', d.get('distance', 0.1), nonneg=True),
+                _num(ctx, f'{k}.duration', d['duration'], positive=True),
+                _num(ctx, f'{k}.stiffness', d.get('stiffness', 60.0), nonneg=True),
+                _vec(ctx, f'{k}.force', d.get('force', [0.0, 0.0, 0.0])),
+            )
+        )
     return tuple(out)
 
 
 def scenario_from_dict(data, source='<dict>', base_dir=None):
     """A validated Scenario from a parsed YAML mapping (paths relative to base_dir)."""
     ctx = _Ctx(source, Path(base_dir) if base_dir is not None else Path.cwd())
-    _table(ctx, '', data, ['name', 'duration', 'probe', 'actuator', 'trajectory'],
-           ['description', 'seed', 'disturbances'])
+    _table(
+        ctx,
+        '',
+        data,
+        ['name', 'duration', 'probe', 'actuator', 'trajectory'],
+        ['description', 'seed', 'disturbances'],
+    )
     probe = _probe(ctx, data['probe'])
     actuator = _actuator(ctx, data['actuator'], probe)
     if probe.contact == 'absent' and actuator.drive == 'absent':
@@ -423,8 +552,12 @@ def scenario_from_dict(data, source='<dict>', base_dir=None):
         description=_str(ctx, 'description', data.get('description', '')),
         duration=_num(ctx, 'duration', data['duration'], positive=True),
         seed=_num(ctx, 'seed', data.get('seed', 0), integer=True, lo=0),
-        probe=probe, actuator=actuator, trajectory=_trajectory(ctx, data['trajectory']),
-        disturbances=_disturbances(ctx, data.get('disturbances')), source=str(source))
+        probe=probe,
+        actuator=actuator,
+        trajectory=_trajectory(ctx, data['trajectory']),
+        disturbances=_disturbances(ctx, data.get('disturbances')),
+        source=str(source),
+    )
 
 
 def load_scenario(path):
@@ -444,6 +577,7 @@ def load_scenario(path):
 def scenario_dir():
     """config/scenarios (see config.default_config_dir)."""
     from .config import default_config_dir
+
     return default_config_dir() / 'scenarios'
 
 
@@ -458,8 +592,12 @@ def held_pose_fn(scn: Scenario):
     sp = scn.probe.script
     R0 = rpy_to_matrix(*np.radians(scn.probe.rpy_deg))
     if sp.type == 'spiral':
-        path = Polyline(spiral_points(sp.centre, sp.radius_start, sp.radius_end, sp.z_start,
-                                      sp.z_end, sp.turns), sp.speed)
+        path = Polyline(
+            spiral_points(
+                sp.centre, sp.radius_start, sp.radius_end, sp.z_start, sp.z_end, sp.turns
+            ),
+            sp.speed,
+        )
         return lambda t: (path.at(t)[0], R0)
     sched = PiecewiseSchedule()
     for pt in sp.points:
@@ -500,18 +638,24 @@ def check_actuator_script(scn: Scenario, config: SimConfig | None = None, step=0
     the UR5's reach (sampled every `step` s)."""
     cfg = config or SimConfig()
     fn = actuator_script_fn(scn)
-    geom = ArmGeometry(base_pose_world=cfg.arm_base_pose_world, flange_to_magnet=cfg.flange_to_magnet)
+    geom = ArmGeometry(
+        base_pose_world=cfg.arm_base_pose_world, flange_to_magnet=cfg.flange_to_magnet
+    )
     lo, hi = np.asarray(cfg.actuator_box_lo), np.asarray(cfg.actuator_box_hi)
     q = np.asarray(cfg.arm_q_home, float)
     for t in np.arange(0.0, scn.duration + 1e-9, step):
         p, m = fn(float(t))
         if np.any(p < lo - 1e-12) or np.any(p > hi + 1e-12):
-            raise ValueError(f'{scn.source}: actuator.script: pose at t={t:.2f} s, p_a={p.tolist()}, '
-                             'is outside the actuator box')
+            raise ValueError(
+                f'{scn.source}: actuator.script: pose at t={t:.2f} s, p_a={p.tolist()}, '
+                'is outside the actuator box'
+            )
         try:
             q = joints_for_magnet(p, m, q, geom)
         except UnreachableError as exc:
-            raise ValueError(f'{scn.source}: actuator.script: unreachable at t={t:.2f} s ({exc})') from None
+            raise ValueError(
+                f'{scn.source}: actuator.script: unreachable at t={t:.2f} s ({exc})'
+            ) from None
 
 
 def build_world(scn: Scenario, config: SimConfig | None = None, **overrides):
@@ -532,9 +676,15 @@ def build_world(scn: Scenario, config: SimConfig | None = None, **overrides):
         cfg.tube_radius = pr.tube.radius
     if pr.tether is not None:
         t = pr.tether
-        cfg.tether = dataclasses.replace(cfg.tether, enabled=t.enabled, insertion_point=t.insertion_point,
-                                         stiffness=t.stiffness, slack=t.slack, tension=t.tension,
-                                         drag=t.drag)
+        cfg.tether = dataclasses.replace(
+            cfg.tether,
+            enabled=t.enabled,
+            insertion_point=t.insertion_point,
+            stiffness=t.stiffness,
+            slack=t.slack,
+            tension=t.tension,
+            drag=t.drag,
+        )
     a = scn.actuator
     cfg.actuator_present = a.drive != 'absent'
     if a.position is not None:
@@ -546,8 +696,18 @@ def build_world(scn: Scenario, config: SimConfig | None = None, **overrides):
         setattr(cfg, k, v)
     held = held_pose_fn(scn) if pr.contact == 'held' else None
     script = actuator_script_fn(scn) if a.drive == 'script' else None
-    dist = [Disturbance(kind=d.kind, at_time=d.at_time, at_travel=d.at_travel,
-                        travel_axis=d.travel_axis, direction=d.direction, distance=d.distance,
-                        duration=d.duration, stiffness=d.stiffness, force=d.force)
-            for d in scn.disturbances]
+    dist = [
+        Disturbance(
+            kind=d.kind,
+            at_time=d.at_time,
+            at_travel=d.at_travel,
+            travel_axis=d.travel_axis,
+            direction=d.direction,
+            distance=d.distance,
+            duration=d.duration,
+            stiffness=d.stiffness,
+            force=d.force,
+        )
+        for d in scn.disturbances
+    ]
     return SimWorld(cfg, held_pose=held, actuator_script=script, disturbances=dist)

@@ -47,6 +47,7 @@ a_meas = R_c^T (a - g) (docs/paper-errata.md E7), at the IMU's location.
 Everything is deterministic given a seed: independent child generators (numpy
 SeedSequence.spawn) draw calibration errors, noise and jitter.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -58,15 +59,25 @@ from .param_spec import param
 from .rotation import matrix_to_rpy, rotvec_to_matrix
 from .sim_magnets import cuboid_field_exact, cylinder_field_exact
 
-__all__ = ['STATUS_OK', 'STATUS_SATURATED', 'STATUS_INVALID', 'ArrayParams', 'ImuParams',
-           'ArraySample', 'ImuSample', 'grid_positions', 'MagnetArrayModel', 'ImuModel',
-           'SampleClock']
+__all__ = [
+    'STATUS_OK',
+    'STATUS_SATURATED',
+    'STATUS_INVALID',
+    'ArrayParams',
+    'ImuParams',
+    'ArraySample',
+    'ImuSample',
+    'grid_positions',
+    'MagnetArrayModel',
+    'ImuModel',
+    'SampleClock',
+]
 
 STATUS_OK = 0
 STATUS_SATURATED = 1
 STATUS_INVALID = 2
 
-_G0 = 9.80665      # m/s^2 per g (the datasheet's g)
+_G0 = 9.80665  # m/s^2 per g (the datasheet's g)
 
 
 def grid_positions(xs=(-0.300, -0.180, -0.060, 0.060, 0.180, 0.300), ys=None, z=0.0):
@@ -79,25 +90,46 @@ def grid_positions(xs=(-0.300, -0.180, -0.060, 0.060, 0.180, 0.300), ys=None, z=
 @dataclasses.dataclass(frozen=True)
 class ArrayParams:
     """IIS2MDC array error model (see module docstring for sources)."""
-    lsb: float = 1.5e-7                    # T per LSB (1.5 mG)
-    code_limit: int = 32767                # signed 16-bit output
+
+    lsb: float = 1.5e-7  # T per LSB (1.5 mG)
+    code_limit: int = 32767  # signed 16-bit output
     # Parameters of sim_node, prefixed array_.
-    noise_std: float = param(3.0e-7, 'T', 'per-axis RMS noise per sample (IIS2MDC: 3 mG RMS)',
-                             lo=0.0, hi=1e-4)
-    offset_std: float = param(2.0e-6, 'T', 'per-axis zero-gauss offset std (IIS2MDC: +-60 mG typ = 3 sigma)',
-                              lo=0.0, hi=1e-3)
-    gain_std: float = param(0.005, '', 'relative per-axis sensitivity error std (IIS2MDC tolerance)',
-                            lo=0.0, hi=0.2)
-    misalignment_std: float = param(math.radians(0.5), 'rad', 'per-sensor axis misalignment std about a '
-                                    'random axis (mounting; 0.5 deg)', lo=0.0, hi=0.2)
-    jitter_std: float = param(3.0e-4, 's', 'std of each 100 Hz sample instant (host polling)',
-                              lo=0.0, hi=5e-3)
-    rate: float = 100.0                    # Hz
-    dead_sensors: tuple = ()               # indices reported INVALID
+    noise_std: float = param(
+        3.0e-7, 'T', 'per-axis RMS noise per sample (IIS2MDC: 3 mG RMS)', lo=0.0, hi=1e-4
+    )
+    offset_std: float = param(
+        2.0e-6,
+        'T',
+        'per-axis zero-gauss offset std (IIS2MDC: +-60 mG typ = 3 sigma)',
+        lo=0.0,
+        hi=1e-3,
+    )
+    gain_std: float = param(
+        0.005, '', 'relative per-axis sensitivity error std (IIS2MDC tolerance)', lo=0.0, hi=0.2
+    )
+    misalignment_std: float = param(
+        math.radians(0.5),
+        'rad',
+        'per-sensor axis misalignment std about a random axis (mounting; 0.5 deg)',
+        lo=0.0,
+        hi=0.2,
+    )
+    jitter_std: float = param(
+        3.0e-4, 's', 'std of each 100 Hz sample instant (host polling)', lo=0.0, hi=5e-3
+    )
+    rate: float = 100.0  # Hz
+    dead_sensors: tuple = ()  # indices reported INVALID
 
     def __post_init__(self):
-        for name in ('lsb', 'noise_std', 'offset_std', 'gain_std', 'misalignment_std',
-                     'jitter_std', 'rate'):
+        for name in (
+            'lsb',
+            'noise_std',
+            'offset_std',
+            'gain_std',
+            'misalignment_std',
+            'jitter_std',
+            'rate',
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f'ArrayParams.{name} must be finite and >= 0, got {v!r}')
@@ -108,22 +140,45 @@ class ArrayParams:
 @dataclasses.dataclass(frozen=True)
 class ImuParams:
     """ICM-20948 error model (see module docstring for sources)."""
+
     # Parameters of sim_node, prefixed imu_.
-    accel_noise_density: float = param(230e-6 * _G0, 'm/s^2/sqrt(Hz)', 'accelerometer noise density '
-                                       '(ICM-20948: 230 ug/sqrt(Hz))', lo=0.0, hi=1.0)
-    gyro_noise_density: float = param(math.radians(0.015), 'rad/s/sqrt(Hz)', 'gyro noise density '
-                                      '(ICM-20948: 0.015 dps/sqrt(Hz))', lo=0.0, hi=1.0)
-    bandwidth: float = 50.0                       # Hz, equivalent noise bandwidth
-    accel_bias_std: float = 25e-3 * _G0 / 3.0     # m/s^2, per axis, fixed per run
-    gyro_bias_std: float = math.radians(0.05)     # rad/s, per axis, fixed per run
-    accel_lsb: float = _G0 / 16384.0              # m/s^2 per LSB (+-2 g)
-    gyro_lsb: float = math.radians(1.0 / 131.0)   # rad/s per LSB (+-250 dps)
-    roll_pitch_noise_std: float = param(math.radians(0.2), 'rad', 'white roll/pitch error per sample '
-                                        '(0.2 deg)', lo=0.0, hi=0.2, name='tilt_noise_std')
-    roll_pitch_bias_std: float = param(math.radians(0.2), 'rad', 'fixed roll/pitch error per run (0.2 deg)',
-                                       lo=0.0, hi=0.2, name='tilt_bias_std')
-    jitter_std: float = 3.0e-4                    # s
-    rate: float = 100.0                           # Hz
+    accel_noise_density: float = param(
+        230e-6 * _G0,
+        'm/s^2/sqrt(Hz)',
+        'accelerometer noise density (ICM-20948: 230 ug/sqrt(Hz))',
+        lo=0.0,
+        hi=1.0,
+    )
+    gyro_noise_density: float = param(
+        math.radians(0.015),
+        'rad/s/sqrt(Hz)',
+        'gyro noise density (ICM-20948: 0.015 dps/sqrt(Hz))',
+        lo=0.0,
+        hi=1.0,
+    )
+    bandwidth: float = 50.0  # Hz, equivalent noise bandwidth
+    accel_bias_std: float = 25e-3 * _G0 / 3.0  # m/s^2, per axis, fixed per run
+    gyro_bias_std: float = math.radians(0.05)  # rad/s, per axis, fixed per run
+    accel_lsb: float = _G0 / 16384.0  # m/s^2 per LSB (+-2 g)
+    gyro_lsb: float = math.radians(1.0 / 131.0)  # rad/s per LSB (+-250 dps)
+    roll_pitch_noise_std: float = param(
+        math.radians(0.2),
+        'rad',
+        'white roll/pitch error per sample (0.2 deg)',
+        lo=0.0,
+        hi=0.2,
+        name='tilt_noise_std',
+    )
+    roll_pitch_bias_std: float = param(
+        math.radians(0.2),
+        'rad',
+        'fixed roll/pitch error per run (0.2 deg)',
+        lo=0.0,
+        hi=0.2,
+        name='tilt_bias_std',
+    )
+    jitter_std: float = 3.0e-4  # s
+    rate: float = 100.0  # Hz
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -136,18 +191,18 @@ class ImuParams:
 
 @dataclasses.dataclass(frozen=True)
 class ArraySample:
-    stamp: float              # s, sim time of the sample
-    field: np.ndarray         # (N,3) T, sensor axes (= {W} nominally)
-    status: np.ndarray        # (N,) int: 0 OK, 1 SATURATED, 2 INVALID
+    stamp: float  # s, sim time of the sample
+    field: np.ndarray  # (N,3) T, sensor axes (= {W} nominally)
+    status: np.ndarray  # (N,) int: 0 OK, 1 SATURATED, 2 INVALID
 
 
 @dataclasses.dataclass(frozen=True)
 class ImuSample:
-    stamp: float              # s
-    accel: np.ndarray         # (3,) m/s^2, specific force in {C}
-    gyro: np.ndarray          # (3,) rad/s, angular velocity in {C}
-    roll: float               # rad
-    pitch: float              # rad
+    stamp: float  # s
+    accel: np.ndarray  # (3,) m/s^2, specific force in {C}
+    gyro: np.ndarray  # (3,) rad/s, angular velocity in {C}
+    roll: float  # rad
+    pitch: float  # rad
 
 
 class SampleClock:
@@ -188,8 +243,16 @@ class MagnetArrayModel:
     polarization T) or None.
     """
 
-    def __init__(self, positions, params: ArrayParams, rng: np.random.Generator,
-                 earth_field=(0.0, 2.2e-5, -4.3e-5), capsule=None, actuator=None, cal_rng=None):
+    def __init__(
+        self,
+        positions,
+        params: ArrayParams,
+        rng: np.random.Generator,
+        earth_field=(0.0, 2.2e-5, -4.3e-5),
+        capsule=None,
+        actuator=None,
+        cal_rng=None,
+    ):
         self.positions = np.asarray(positions, dtype=float).reshape(-1, 3)
         if not np.all(np.isfinite(self.positions)):
             raise ValueError('sensor positions must be finite')
@@ -240,8 +303,13 @@ class MagnetArrayModel:
             Ba = self._cached(self._cache_a, actuator_pose)
             if Ba is None:
                 d, L, J = self.actuator
-                Ba = cylinder_field_exact(self.positions, actuator_pose[0], actuator_pose[1], d, L, J)
-                self._cache_a = ((np.array(actuator_pose[0], float), np.array(actuator_pose[1], float)), Ba)
+                Ba = cylinder_field_exact(
+                    self.positions, actuator_pose[0], actuator_pose[1], d, L, J
+                )
+                self._cache_a = (
+                    (np.array(actuator_pose[0], float), np.array(actuator_pose[1], float)),
+                    Ba,
+                )
                 self.evaluations += 1
             B = B + Ba
         if capsule_pose is not None and self.capsule is not None:
@@ -249,7 +317,10 @@ class MagnetArrayModel:
             if Bc is None:
                 dims, J = self.capsule
                 Bc = cuboid_field_exact(self.positions, capsule_pose[0], capsule_pose[1], dims, J)
-                self._cache_c = ((np.array(capsule_pose[0], float), np.array(capsule_pose[1], float)), Bc)
+                self._cache_c = (
+                    (np.array(capsule_pose[0], float), np.array(capsule_pose[1], float)),
+                    Bc,
+                )
                 self.evaluations += 1
             B = B + Bc
         return B

@@ -43,6 +43,7 @@ capsule come from the magnet at T_WB_true T_BF(q) T_FA_true with remanence
 true_actuator_remanence (calib_arm). All None (the default): truth = belief, and the code
 path is the nominal one (actuator_arm), unchanged.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -51,15 +52,29 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .actuator_arm import (DEFAULT_BASE_POSE_WORLD, DEFAULT_FLANGE_TO_MAGNET, DEFAULT_Q_HOME,
-                           ArmGeometry, ArmServo, UnreachableError, joints_for_magnet)
 from . import calib_arm
+from .actuator_arm import (
+    DEFAULT_BASE_POSE_WORLD,
+    DEFAULT_FLANGE_TO_MAGNET,
+    DEFAULT_Q_HOME,
+    ArmGeometry,
+    ArmServo,
+    UnreachableError,
+    joints_for_magnet,
+)
 from .rotation import rpy_to_matrix
-from .ur5_kinematics import UR5Limits, ur5_fk
 from .sim_contacts import TUBE_DEFAULTS, ContactParams, HeldPose, PlateContact, TubeContact
 from .sim_magnets import CapsuleWrench, capsule_energy_exact
 from .sim_probe import ProbeBody, ProbeParams, TetherParams, _cross
-from .sim_sensors import ArrayParams, ImuModel, ImuParams, MagnetArrayModel, SampleClock, grid_positions
+from .sim_sensors import (
+    ArrayParams,
+    ImuModel,
+    ImuParams,
+    MagnetArrayModel,
+    SampleClock,
+    grid_positions,
+)
+from .ur5_kinematics import UR5Limits, ur5_fk
 
 __all__ = ['SimConfig', 'SimWorld', 'Disturbance', 'CONTACT_MODELS', 'sim_config_from_rig']
 
@@ -75,52 +90,58 @@ class SimConfig:
     """Every number of the simulated rig; defaults = the paper's hardware
     (Sec. V-A; docs/design.md#hardware) and the assumptions documented in sim_probe,
     sim_contacts and sim_sensors. Positions in m in {W}."""
+
     seed: int = 0
-    rig_seed: Optional[int] = None           # seed of the sensors' offset/gain/misalignment errors:
-                                             # the rig's own, fixed across runs; None = from `seed`
-    physics_rate: float = 1000.0             # Hz, fixed integration step
-    arm_rate: float = 125.0                  # Hz, UR5 (CB3) servo/RTDE rate
-    arm_joint_acceleration: float = 5.0      # rad/s^2, every joint's acceleration limit in the servo.
-                                             # The UR5 has torque limits only; servoL/servoJ (ur5_node)
-                                             # do not apply movej's 1.4 rad/s^2 default. 5.0 = the
-                                             # conservative figure of UR's own ROS 2 driver
-                                             # (ur_moveit_config joint_limits.yaml)
-    gravity: tuple = (0.0, 0.0, -9.81)       # m/s^2, {W}
+    rig_seed: Optional[int] = None  # seed of the sensors' offset/gain/misalignment errors:
+    # the rig's own, fixed across runs; None = from `seed`
+    physics_rate: float = 1000.0  # Hz, fixed integration step
+    arm_rate: float = 125.0  # Hz, UR5 (CB3) servo/RTDE rate
+    arm_joint_acceleration: float = 5.0  # rad/s^2, every joint's acceleration limit in the servo.
+    # The UR5 has torque limits only; servoL/servoJ (ur5_node)
+    # do not apply movej's 1.4 rad/s^2 default. 5.0 = the
+    # conservative figure of UR's own ROS 2 driver
+    # (ur_moveit_config joint_limits.yaml)
+    gravity: tuple = (0.0, 0.0, -9.81)  # m/s^2, {W}
     # magnets (paper Sec. V-A; Br ranges in docs/paper-errata.md E8)
-    probe: ProbeParams = dataclasses.field(default_factory=ProbeParams)  # capsule: magnet_size, magnet_remanence
-    actuator_diameter: float = 0.090         # m
-    actuator_length: float = 0.090           # m
-    actuator_remanence: float = 1.35         # T, N45
-    actuator_present: bool = True            # False: no actuator magnet at all
-    wrench_gauss: int = 2                    # Gauss nodes per capsule face edge
-    wrench_refresh: float = 5e-4             # m, see sim_magnets.CapsuleWrench
+    probe: ProbeParams = dataclasses.field(
+        default_factory=ProbeParams
+    )  # capsule: magnet_size, magnet_remanence
+    actuator_diameter: float = 0.090  # m
+    actuator_length: float = 0.090  # m
+    actuator_remanence: float = 1.35  # T, N45
+    actuator_present: bool = True  # False: no actuator magnet at all
+    wrench_gauss: int = 2  # Gauss nodes per capsule face edge
+    wrench_refresh: float = 5e-4  # m, see sim_magnets.CapsuleWrench
     # array and environment
     sensor_positions: tuple = dataclasses.field(default_factory=_default_sensors)  # (36,3) m
     earth_field: tuple = (0.0, 2.2e-5, -4.3e-5)  # T, {W} (rig.yaml; WMM mid-latitude)
     array: ArrayParams = dataclasses.field(default_factory=ArrayParams)
     imu: ImuParams = dataclasses.field(default_factory=ImuParams)
     # arm (actuator_arm defaults: pillar mount, 100 mm flange offset)
-    arm_base_pose_world: tuple = DEFAULT_BASE_POSE_WORLD   # 4x4 T_WB
-    flange_to_magnet: float = DEFAULT_FLANGE_TO_MAGNET     # m
-    arm_q_home: tuple = DEFAULT_Q_HOME                     # rad
-    actuator_box_lo: tuple = (-0.30, -0.30, 0.20)          # m, safe box W (rig.yaml)
-    actuator_box_hi: tuple = (0.30, 0.30, 0.50)            # m
-    actuator_position: tuple = (0.0, 0.0, 0.35)            # m, initial actuator centre
-    actuator_axis: tuple = (0.0, 0.0, -1.0)                # initial magnet axis, {W}
+    arm_base_pose_world: tuple = DEFAULT_BASE_POSE_WORLD  # 4x4 T_WB
+    flange_to_magnet: float = DEFAULT_FLANGE_TO_MAGNET  # m
+    arm_q_home: tuple = DEFAULT_Q_HOME  # rad
+    actuator_box_lo: tuple = (-0.30, -0.30, 0.20)  # m, safe box W (rig.yaml)
+    actuator_box_hi: tuple = (0.30, 0.30, 0.50)  # m
+    actuator_position: tuple = (0.0, 0.0, 0.35)  # m, initial actuator centre
+    actuator_axis: tuple = (0.0, 0.0, -1.0)  # initial magnet axis, {W}
     # believed vs true rig (module docstring): None = believed model / truth = belief
-    flange_to_magnet_transform: Optional[tuple] = None     # 4x4 T_FA believed (flange frame);
-                                                           # None = flange_to_magnet along tool z
-    true_arm_base_pose_world: Optional[tuple] = None       # 4x4 T_WB of the physical arm
+    flange_to_magnet_transform: Optional[tuple] = None  # 4x4 T_FA believed (flange frame);
+    # None = flange_to_magnet along tool z
+    true_arm_base_pose_world: Optional[tuple] = None  # 4x4 T_WB of the physical arm
     true_flange_to_magnet_transform: Optional[tuple] = None  # 4x4 T_FA of the physical magnet
-    true_actuator_remanence: Optional[float] = None        # T, physical Br (None = actuator_remanence)
+    true_actuator_remanence: Optional[float] = None  # T, physical Br (None = actuator_remanence)
     # probe and surroundings
-    contact: str = 'free'                    # one of CONTACT_MODELS
+    contact: str = 'free'  # one of CONTACT_MODELS
     probe_position: tuple = (0.0, 0.0, 0.10)  # m, initial capsule centre
-    probe_rpy: tuple = (0.0, 0.0, 0.0)       # rad, initial R_c = Rz(y) Ry(p) Rx(r)
-    plates_z: tuple = (0.0915, 0.1085)       # m, floor and ceiling (15 mm probe + 2 mm play at 100 mm; ceiling may be inf)
+    probe_rpy: tuple = (0.0, 0.0, 0.0)  # rad, initial R_c = Rz(y) Ry(p) Rx(r)
+    plates_z: tuple = (
+        0.0915,
+        0.1085,
+    )  # m, floor and ceiling (15 mm probe + 2 mm play at 100 mm; ceiling may be inf)
     plate_params: ContactParams = dataclasses.field(default_factory=ContactParams)
-    tube_centreline: tuple = ()              # (M,3) m, centreline points
-    tube_radius: float = 0.010               # m (esophagus ~20 mm diameter, paper Sec. IV-D-1)
+    tube_centreline: tuple = ()  # (M,3) m, centreline points
+    tube_radius: float = 0.010  # m (esophagus ~20 mm diameter, paper Sec. IV-D-1)
     tube_params: ContactParams = TUBE_DEFAULTS
     tether: TetherParams = dataclasses.field(default_factory=TetherParams)
 
@@ -128,59 +149,102 @@ class SimConfig:
         def fin(name, v, positive=False):
             arr = np.asarray(v, dtype=float)
             if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
-                raise ValueError(f'SimConfig.{name} must be finite{" and positive" if positive else ""}, got {v!r}')
-        for name in ('physics_rate', 'arm_rate', 'arm_joint_acceleration', 'actuator_diameter',
-                     'actuator_length',
-                     'actuator_remanence', 'tube_radius'):
+                raise ValueError(
+                    f'SimConfig.{name} must be finite{" and positive" if positive else ""}, got {v!r}'
+                )
+
+        for name in (
+            'physics_rate',
+            'arm_rate',
+            'arm_joint_acceleration',
+            'actuator_diameter',
+            'actuator_length',
+            'actuator_remanence',
+            'tube_radius',
+        ):
             fin(name, getattr(self, name), positive=True)
-        for name in ('gravity', 'earth_field', 'actuator_box_lo', 'actuator_box_hi',
-                     'actuator_position', 'actuator_axis', 'probe_position', 'probe_rpy'):
+        for name in (
+            'gravity',
+            'earth_field',
+            'actuator_box_lo',
+            'actuator_box_hi',
+            'actuator_position',
+            'actuator_axis',
+            'probe_position',
+            'probe_rpy',
+        ):
             fin(name, getattr(self, name))
         z = np.asarray(self.plates_z, dtype=float)
         if z.shape != (2,) or not math.isfinite(z[0]) or np.isnan(z[1]) or z[1] <= z[0]:
-            raise ValueError(f'SimConfig.plates_z must be (z_low, z_high > z_low; z_high may be inf), got {self.plates_z!r}')
+            raise ValueError(
+                f'SimConfig.plates_z must be (z_low, z_high > z_low; z_high may be inf), got {self.plates_z!r}'
+            )
         if self.contact not in CONTACT_MODELS:
-            raise ValueError(f'SimConfig.contact must be one of {CONTACT_MODELS}, got {self.contact!r}')
+            raise ValueError(
+                f'SimConfig.contact must be one of {CONTACT_MODELS}, got {self.contact!r}'
+            )
         if self.contact == 'tube' and len(self.tube_centreline) < 4:
             raise ValueError('SimConfig.tube_centreline needs >= 4 points for contact="tube"')
         if np.asarray(self.sensor_positions, float).ndim != 2:
             raise ValueError('SimConfig.sensor_positions must be (N,3)')
         if self.arm_rate > self.physics_rate:
-            raise ValueError(f'SimConfig.arm_rate {self.arm_rate!r} exceeds physics_rate {self.physics_rate!r}')
-        for name in ('flange_to_magnet_transform', 'true_arm_base_pose_world',
-                     'true_flange_to_magnet_transform'):
+            raise ValueError(
+                f'SimConfig.arm_rate {self.arm_rate!r} exceeds physics_rate {self.physics_rate!r}'
+            )
+        for name in (
+            'flange_to_magnet_transform',
+            'true_arm_base_pose_world',
+            'true_flange_to_magnet_transform',
+        ):
             if getattr(self, name) is not None:
                 calib_arm.rigid_transform(getattr(self, name), f'SimConfig.{name}')
         if self.true_actuator_remanence is not None:
             br = float(self.true_actuator_remanence)
-            if not math.isfinite(br) or br == 0.0:   # < 0: magnetized against the axis, allowed
-                raise ValueError(f'SimConfig.true_actuator_remanence must be finite and non-zero, '
-                                 f'got {self.true_actuator_remanence!r}')
+            if not math.isfinite(br) or br == 0.0:  # < 0: magnetized against the axis, allowed
+                raise ValueError(
+                    f'SimConfig.true_actuator_remanence must be finite and non-zero, '
+                    f'got {self.true_actuator_remanence!r}'
+                )
 
     def arm_chain(self):
         """(T_WB, T_FA) believed and (T_WB, T_FA) true, 4x4 each, or None when the nominal
         model (actuator_arm: a magnet on the tool axis, truth = belief) describes both."""
-        bel_B = ArmGeometry(base_pose_world=self.arm_base_pose_world,
-                            flange_to_magnet=self.flange_to_magnet).T_world_base
+        bel_B = ArmGeometry(
+            base_pose_world=self.arm_base_pose_world, flange_to_magnet=self.flange_to_magnet
+        ).T_world_base
         if self.flange_to_magnet_transform is None:
             bel_A = np.eye(4)
             bel_A[2, 3] = float(self.flange_to_magnet)
         else:
             bel_A = np.asarray(self.flange_to_magnet_transform, dtype=float)
-        tru_B = bel_B if self.true_arm_base_pose_world is None else ArmGeometry(
-            base_pose_world=self.true_arm_base_pose_world, flange_to_magnet=0.0).T_world_base
-        tru_A = (bel_A if self.true_flange_to_magnet_transform is None
-                 else np.asarray(self.true_flange_to_magnet_transform, dtype=float))
-        if (calib_arm.axial_offset(bel_A) == float(self.flange_to_magnet)
-                and np.array_equal(tru_B, bel_B) and np.array_equal(tru_A, bel_A)):
+        tru_B = (
+            bel_B
+            if self.true_arm_base_pose_world is None
+            else ArmGeometry(
+                base_pose_world=self.true_arm_base_pose_world, flange_to_magnet=0.0
+            ).T_world_base
+        )
+        tru_A = (
+            bel_A
+            if self.true_flange_to_magnet_transform is None
+            else np.asarray(self.true_flange_to_magnet_transform, dtype=float)
+        )
+        if (
+            calib_arm.axial_offset(bel_A) == float(self.flange_to_magnet)
+            and np.array_equal(tru_B, bel_B)
+            and np.array_equal(tru_A, bel_A)
+        ):
             return None
         return (np.array(bel_B), bel_A.copy()), (np.array(tru_B), tru_A.copy())
 
     @property
     def physical_actuator_remanence(self):
         """Br (T) of the simulated magnet: true_actuator_remanence, else actuator_remanence."""
-        return float(self.actuator_remanence if self.true_actuator_remanence is None
-                     else self.true_actuator_remanence)
+        return float(
+            self.actuator_remanence
+            if self.true_actuator_remanence is None
+            else self.true_actuator_remanence
+        )
 
 
 def sim_config_from_rig(rig, use_rig_arm_base=False, **overrides):
@@ -191,14 +255,22 @@ def sim_config_from_rig(rig, use_rig_arm_base=False, **overrides):
     differ; see actuator_arm's docstring on reach). The probe mass is not
     taken: the sim derives it from its parts (sim_probe)."""
     from .rotation import rpy_to_matrix as _rpy
+
     a = rig.array
     cfg = SimConfig()
     cfg.sensor_positions = tuple(map(tuple, np.asarray(a.positions, float).tolist()))
     cfg.array = dataclasses.replace(
-        cfg.array, lsb=float(a.lsb), noise_std=float(a.noise_std), rate=float(a.rate),
-        code_limit=int(min(32767, math.floor(float(a.full_scale) / float(a.lsb)))))
-    cfg.probe = dataclasses.replace(cfg.probe, magnet_size=tuple(rig.capsule.dimensions),
-                                    magnet_remanence=float(rig.capsule.remanence))
+        cfg.array,
+        lsb=float(a.lsb),
+        noise_std=float(a.noise_std),
+        rate=float(a.rate),
+        code_limit=int(min(32767, math.floor(float(a.full_scale) / float(a.lsb)))),
+    )
+    cfg.probe = dataclasses.replace(
+        cfg.probe,
+        magnet_size=tuple(rig.capsule.dimensions),
+        magnet_remanence=float(rig.capsule.remanence),
+    )
     cfg.actuator_diameter, cfg.actuator_length = (float(v) for v in rig.actuator.dimensions)
     cfg.actuator_remanence = float(rig.actuator.remanence)
     cfg.flange_to_magnet = float(rig.flange_to_magnet)
@@ -228,6 +300,7 @@ class Disturbance:
     whatever the friction. kind 'impulse': constant `force` (3,) N for
     `duration` s. Trigger: at_time (s) or at_travel (m of capsule travel along
     travel_axis from its initial position)."""
+
     kind: str = 'push'
     at_time: Optional[float] = None
     at_travel: Optional[float] = None
@@ -262,8 +335,14 @@ class SimWorld:
     believed (reported) pose, actuator_true_pose() the physical one.
     """
 
-    def __init__(self, config: SimConfig, *, held_pose: Callable | None = None,
-                 actuator_script: Callable | None = None, disturbances=()):
+    def __init__(
+        self,
+        config: SimConfig,
+        *,
+        held_pose: Callable | None = None,
+        actuator_script: Callable | None = None,
+        disturbances=(),
+    ):
         config.validate()
         self.config = cfg = config
         self.dt = 1.0 / cfg.physics_rate
@@ -283,18 +362,27 @@ class SimWorld:
         self._p_a = np.asarray(cfg.actuator_position, float)
         self._R_a = None
         self._chain = cfg.arm_chain()
-        self._reported = None          # (p_a, R_a) believed, when self._chain
+        self._reported = None  # (p_a, R_a) believed, when self._chain
         Br = cfg.physical_actuator_remanence
         if cfg.actuator_present:
-            geom = ArmGeometry(base_pose_world=cfg.arm_base_pose_world,
-                               flange_to_magnet=cfg.flange_to_magnet,
-                               limits=UR5Limits(qdd_max=float(cfg.arm_joint_acceleration)))
-            p0, m0 = (actuator_script(0.0) if actuator_script is not None
-                      else (cfg.actuator_position, cfg.actuator_axis))
+            geom = ArmGeometry(
+                base_pose_world=cfg.arm_base_pose_world,
+                flange_to_magnet=cfg.flange_to_magnet,
+                limits=UR5Limits(qdd_max=float(cfg.arm_joint_acceleration)),
+            )
+            p0, m0 = (
+                actuator_script(0.0)
+                if actuator_script is not None
+                else (cfg.actuator_position, cfg.actuator_axis)
+            )
             self._check_actuator_target(p0, m0)
             try:
-                q0 = self._joints_for(np.asarray(p0, float), np.asarray(m0, float),
-                                      np.asarray(cfg.arm_q_home, float), geom)
+                q0 = self._joints_for(
+                    np.asarray(p0, float),
+                    np.asarray(m0, float),
+                    np.asarray(cfg.arm_q_home, float),
+                    geom,
+                )
             except UnreachableError as exc:
                 raise ValueError(f'initial actuator pose unreachable: {exc}') from None
             self.arm = ArmServo(geom, q0)
@@ -312,9 +400,15 @@ class SimWorld:
         self.contact = None
         wrench = None
         if self.arm is not None and cfg.contact in ('plates', 'tube', 'free'):
-            wrench = CapsuleWrench(pr.magnet_size, self._j_c, cfg.actuator_diameter,
-                                   cfg.actuator_length, Br,
-                                   n_gauss=cfg.wrench_gauss, refresh_distance=cfg.wrench_refresh)
+            wrench = CapsuleWrench(
+                pr.magnet_size,
+                self._j_c,
+                cfg.actuator_diameter,
+                cfg.actuator_length,
+                Br,
+                n_gauss=cfg.wrench_gauss,
+                refresh_distance=cfg.wrench_refresh,
+            )
         self.wrench = wrench
         if cfg.contact == 'held':
             if held_pose is None:
@@ -325,10 +419,18 @@ class SimWorld:
             if cfg.contact == 'plates':
                 self.contact = PlateContact(cfg.plates_z[0], cfg.plates_z[1], cfg.plate_params)
             elif cfg.contact == 'tube':
-                self.contact = TubeContact(np.asarray(cfg.tube_centreline, float), cfg.tube_radius,
-                                           cfg.tube_params)
-            self.body = ProbeBody(pr, p_c0, R_c0, gravity=cfg.gravity, tether=cfg.tether,
-                                  contact=self.contact, wrench=wrench)
+                self.contact = TubeContact(
+                    np.asarray(cfg.tube_centreline, float), cfg.tube_radius, cfg.tube_params
+                )
+            self.body = ProbeBody(
+                pr,
+                p_c0,
+                R_c0,
+                gravity=cfg.gravity,
+                tether=cfg.tether,
+                contact=self.contact,
+                wrench=wrench,
+            )
             self._p_c, self._R_c = self.body.capsule_pose()
         else:
             self._p_c, self._R_c = p_c0, R_c0
@@ -337,11 +439,16 @@ class SimWorld:
 
         # sensors
         self.array = MagnetArrayModel(
-            np.asarray(cfg.sensor_positions, float), cfg.array, r_array, cfg.earth_field,
+            np.asarray(cfg.sensor_positions, float),
+            cfg.array,
+            r_array,
+            cfg.earth_field,
             capsule=(pr.magnet_size, self._j_c) if self.capsule_present else None,
-            actuator=((cfg.actuator_diameter, cfg.actuator_length, Br)
-                      if self.arm is not None else None),
-            cal_rng=None if cfg.rig_seed is None else np.random.default_rng(int(cfg.rig_seed)))
+            actuator=(
+                (cfg.actuator_diameter, cfg.actuator_length, Br) if self.arm is not None else None
+            ),
+            cal_rng=None if cfg.rig_seed is None else np.random.default_rng(int(cfg.rig_seed)),
+        )
         self.imu = ImuModel(cfg.imu, r_imu, cfg.gravity) if self.capsule_present else None
         self._array_clock = SampleClock(cfg.array.rate, cfg.array.jitter_std, r_aclk)
         self._imu_clock = SampleClock(cfg.imu.rate, cfg.imu.jitter_std, r_iclk)
@@ -386,9 +493,13 @@ class SimWorld:
         t = self.t
         if self._array_clock.due(t):
             self._sync_pose()
-            self._array_queue.append(self.array.sample(
-                t, (self._p_c, self._R_c) if self.capsule_present else None,
-                (self._p_a, self._R_a) if self.arm is not None else None))
+            self._array_queue.append(
+                self.array.sample(
+                    t,
+                    (self._p_c, self._R_c) if self.capsule_present else None,
+                    (self._p_a, self._R_a) if self.arm is not None else None,
+                )
+            )
         if self.imu is not None and self._imu_clock.due(t):
             self._sync_pose()
             self._imu_queue.append(self._imu_sample(t))
@@ -420,8 +531,10 @@ class SimWorld:
         if m.shape != (3,) or not np.all(np.isfinite(m)) or np.linalg.norm(m) < 1e-9:
             raise ValueError(f'm_a must be a finite non-zero 3-vector, got {m_a!r}')
         if np.any(p < self.box_lo - 1e-12) or np.any(p > self.box_hi + 1e-12):
-            raise ValueError(f'p_a={p.tolist()} is outside the actuator box '
-                             f'{self.box_lo.tolist()}..{self.box_hi.tolist()}')
+            raise ValueError(
+                f'p_a={p.tolist()} is outside the actuator box '
+                f'{self.box_lo.tolist()}..{self.box_hi.tolist()}'
+            )
         return p, m / np.linalg.norm(m)
 
     def _set_arm_target(self, p_a, m_a):
@@ -512,9 +625,17 @@ class SimWorld:
         e = self.body.kinetic_energy() + self.body.gravity_energy() + self.body.tether_energy()
         if self.arm is not None:
             cfg = self.config
-            e += capsule_energy_exact(self._p_c, self._R_c, cfg.probe.magnet_size, self._j_c,
-                                      self._p_a, self._R_a, cfg.actuator_diameter,
-                                      cfg.actuator_length, cfg.physical_actuator_remanence)
+            e += capsule_energy_exact(
+                self._p_c,
+                self._R_c,
+                cfg.probe.magnet_size,
+                self._j_c,
+                self._p_a,
+                self._R_a,
+                cfg.actuator_diameter,
+                cfg.actuator_length,
+                cfg.physical_actuator_remanence,
+            )
         return e
 
     def _push_force(self, t):
@@ -527,8 +648,9 @@ class SimWorld:
                 if d.at_travel is not None:
                     self._sync_pose()
                 hit = (d.at_time is not None and t >= d.at_time) or (
-                    d.at_travel is not None and
-                    float(np.dot(self._p_c - self._p_c_start, d.travel_axis)) >= d.at_travel)
+                    d.at_travel is not None
+                    and float(np.dot(self._p_c - self._p_c_start, d.travel_axis)) >= d.at_travel
+                )
                 if hit:
                     d.t_start = t
                     d.anchor0 = self.body.p.copy()
@@ -583,7 +705,9 @@ class SimWorld:
     def stats(self):
         """Counters: physics steps, exact wrench evaluations, wrench calls,
         exact array-field evaluations."""
-        return {'steps': self.steps,
-                'wrench_evaluations': 0 if self.wrench is None else self.wrench.evaluations,
-                'wrench_calls': 0 if self.wrench is None else self.wrench.calls,
-                'array_field_evaluations': self.array.evaluations}
+        return {
+            'steps': self.steps,
+            'wrench_evaluations': 0 if self.wrench is None else self.wrench.evaluations,
+            'wrench_calls': 0 if self.wrench is None else self.wrench.calls,
+            'array_field_evaluations': self.array.evaluations,
+        }

@@ -42,9 +42,18 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    'UR5_D', 'UR5_A', 'UR5_ALPHA', 'UR5Limits', 'UnreachableError',
-    'ur5_fk', 'ur5_joint_frames', 'ur5_ik_branches', 'ur5_ik',
-    'wrap_to_limits', 'joint_motion_cost', 'select_closest',
+    'UR5_D',
+    'UR5_A',
+    'UR5_ALPHA',
+    'UR5Limits',
+    'UnreachableError',
+    'ur5_fk',
+    'ur5_joint_frames',
+    'ur5_ik_branches',
+    'ur5_ik',
+    'wrap_to_limits',
+    'joint_motion_cost',
+    'select_closest',
 ]
 
 UR5_D = (0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823)
@@ -86,6 +95,7 @@ class UR5Limits:
     joint; 1.4 rad/s^2 = URScript movej's default acceleration (UR publishes no
     acceleration limit).
     """
+
     q_min: tuple = (-_TWO_PI,) * 6
     q_max: tuple = (_TWO_PI,) * 6
     qd_max: tuple = (math.pi,) * 6
@@ -288,8 +298,7 @@ def ur5_ik(T, limits=_DEFAULT_LIMITS, q6_singular=None):
     """
     T = _transform(T)
     if T.shape != (4, 4):
-        raise ValueError(f'T must have shape (4, 4), got {T.shape} '
-                         '(ur5_ik_branches takes batches)')
+        raise ValueError(f'T must have shape (4, 4), got {T.shape} (ur5_ik_branches takes batches)')
     q, valid = ur5_ik_branches(T, q6_singular)
     q = wrap_to_limits(q[valid], limits) if valid.any() else np.empty((0, 6))
     q = q[~np.isnan(q).any(axis=1)]

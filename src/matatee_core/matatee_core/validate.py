@@ -1,5 +1,6 @@
 """Argument checks shared by the core's functions: a bad input is a ValueError that names the
 argument and the value, before any computation."""
+
 import math
 
 import numpy as np

@@ -1,6 +1,7 @@
 """Shared fixtures of the calibration tests: a sweep of UR5 joint angles and
 its readings computed independently of calib_model (explicit 4 x 4 pose
 chain with scipy rotations, magpylib's exact cylinder via sim_magnets)."""
+
 import math
 
 import numpy as np
@@ -31,15 +32,24 @@ def true_params(rng, n=36, normalize_gauge=True):
     w = rng.uniform(-1, 1, 3)
     w *= math.radians(0.5) / np.linalg.norm(w)
     R = Rotation.from_rotvec(w).as_matrix() @ T_NOMINAL[:3, :3]
-    G = np.array([np.diag(1 + rng.uniform(-0.02, 0.02, 3))
-                  @ Rotation.from_rotvec(rng.normal(size=3) * math.radians(1) / math.sqrt(3)).as_matrix()
-                  for _ in range(n)])
+    G = np.array(
+        [
+            np.diag(1 + rng.uniform(-0.02, 0.02, 3))
+            @ Rotation.from_rotvec(rng.normal(size=3) * math.radians(1) / math.sqrt(3)).as_matrix()
+            for _ in range(n)
+        ]
+    )
     if normalize_gauge:
         G /= np.mean(np.trace(G, axis1=1, axis2=2)) / 3.0
-    return CalibParams(BR * (1 + rng.uniform(-0.02, 0.02)), rng.uniform(-1, 1, 2) * math.radians(1),
-                       np.array([0, 0, 0.1]) + rng.uniform(-0.002, 0.002, 3),
-                       T_NOMINAL[:3, 3] + rng.uniform(-0.003, 0.003, 3), R, G,
-                       rng.normal(0, 2e-6, (n, 3)))
+    return CalibParams(
+        BR * (1 + rng.uniform(-0.02, 0.02)),
+        rng.uniform(-1, 1, 2) * math.radians(1),
+        np.array([0, 0, 0.1]) + rng.uniform(-0.002, 0.002, 3),
+        T_NOMINAL[:3, 3] + rng.uniform(-0.003, 0.003, 3),
+        R,
+        G,
+        rng.normal(0, 2e-6, (n, 3)),
+    )
 
 
 def true_magnet_transforms(q, P):
@@ -68,12 +78,21 @@ def write_bag(path, messages):
     fields by name (a 'stamp' key fills header.stamp); serialized with the
     project's typestore (bag_types), as the recorder does."""
     from rosbags.rosbag2 import StoragePlugin, Writer
+
     from matatee_core import bag_types
+
     store = bag_types.typestore()
     T = store.types
+
     def header(t):
         sec = int(math.floor(t))
-        return T['std_msgs/msg/Header'](stamp=T['builtin_interfaces/msg/Time'](sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1000000000), frame_id='array')
+        return T['std_msgs/msg/Header'](
+            stamp=T['builtin_interfaces/msg/Time'](
+                sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1000000000
+            ),
+            frame_id='array',
+        )
+
     w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     w.open()
     conns = {}
@@ -90,27 +109,68 @@ def write_bag(path, messages):
 def pose_msg(p, R):
     from matatee_core import bag_types
     from matatee_core.rotation import quat_from_matrix
+
     T = bag_types.typestore().types
     q = quat_from_matrix(R)
-    return {'pose': T['geometry_msgs/msg/Pose'](
-        position=T['geometry_msgs/msg/Point'](x=float(p[0]), y=float(p[1]), z=float(p[2])),
-        orientation=T['geometry_msgs/msg/Quaternion'](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))}
+    return {
+        'pose': T['geometry_msgs/msg/Pose'](
+            position=T['geometry_msgs/msg/Point'](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            orientation=T['geometry_msgs/msg/Quaternion'](
+                x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+            ),
+        )
+    }
 
 
-def sweep_bag_messages(q, P, reported_T_WB, reported_T_FA, calibration_text=None, dwell=0.8,
-                       move=0.3, noise=0.0, rng=None, sensors=SENSORS):
+def sweep_bag_messages(
+    q,
+    P,
+    reported_T_WB,
+    reported_T_FA,
+    calibration_text=None,
+    dwell=0.8,
+    move=0.3,
+    noise=0.0,
+    rng=None,
+    sensors=SENSORS,
+):
     """Messages of a sweep: latched geometry / magnets / calibration, then per
     pose a dwell of array samples (100 Hz) and reported poses (125 Hz), and a
     move (pose changing, readings off)."""
     import numpy as _np
+
     TBF, b = readings(q, P, sensors)
-    msgs = [('/array/geometry', 'matatee_msgs/msg/ArrayGeometry', 0.0, dict(
-        positions=_np.asarray(sensors, float).ravel(), sensor_ids=[f's{i}' for i in range(len(sensors))],
-        lsb=1.5e-7, full_scale=4.9e-3, noise_std=3e-7, rate=100.0)),
-        ('/rig/magnets', 'matatee_msgs/msg/MagnetParameters', 0.0, dict(
-            capsule_shape=0, capsule_dimensions=_np.array([0.02, 0.015, 0.011]), capsule_remanence=1.45,
-            capsule_moment=3.8, actuator_shape=1, actuator_dimensions=_np.array([DIAMETER, LENGTH, 0.0]),
-            actuator_remanence=BR, actuator_moment=611.0, flange_to_magnet=0.1))]
+    msgs = [
+        (
+            '/array/geometry',
+            'matatee_msgs/msg/ArrayGeometry',
+            0.0,
+            dict(
+                positions=_np.asarray(sensors, float).ravel(),
+                sensor_ids=[f's{i}' for i in range(len(sensors))],
+                lsb=1.5e-7,
+                full_scale=4.9e-3,
+                noise_std=3e-7,
+                rate=100.0,
+            ),
+        ),
+        (
+            '/rig/magnets',
+            'matatee_msgs/msg/MagnetParameters',
+            0.0,
+            dict(
+                capsule_shape=0,
+                capsule_dimensions=_np.array([0.02, 0.015, 0.011]),
+                capsule_remanence=1.45,
+                capsule_moment=3.8,
+                actuator_shape=1,
+                actuator_dimensions=_np.array([DIAMETER, LENGTH, 0.0]),
+                actuator_remanence=BR,
+                actuator_moment=611.0,
+                flange_to_magnet=0.1,
+            ),
+        ),
+    ]
     if calibration_text is not None:
         msgs.append(('/rig/calibration', 'std_msgs/msg/String', 0.0, dict(data=calibration_text)))
     t, seq = 0.01, 0
@@ -118,12 +178,25 @@ def sweep_bag_messages(q, P, reported_T_WB, reported_T_FA, calibration_text=None
         T = reported_T_WB @ TBF[k] @ reported_T_FA
         Tn = reported_T_WB @ TBF[min(k + 1, len(q) - 1)] @ reported_T_FA
         for j in range(int(dwell * 125)):
-            msgs.append(('/actuator/pose', 'geometry_msgs/msg/PoseStamped', t + j / 125, pose_msg(T[:3, 3], T[:3, :3])))
+            msgs.append(
+                (
+                    '/actuator/pose',
+                    'geometry_msgs/msg/PoseStamped',
+                    t + j / 125,
+                    pose_msg(T[:3, 3], T[:3, :3]),
+                )
+            )
         for j in range(int(dwell * 100)):
             f = b[k] + (rng.normal(0, noise, b[k].shape) if noise else 0.0)
             sat = _np.any(_np.abs(f) > 4.9e-3, axis=1)
-            msgs.append(('/array/field', 'matatee_msgs/msg/SensorArrayField', t + j / 100 + 0.002, dict(
-                sequence=seq, field=f.ravel(), status=sat.astype(_np.uint8))))
+            msgs.append(
+                (
+                    '/array/field',
+                    'matatee_msgs/msg/SensorArrayField',
+                    t + j / 100 + 0.002,
+                    dict(sequence=seq, field=f.ravel(), status=sat.astype(_np.uint8)),
+                )
+            )
             seq += 1
         t += dwell
         if k + 1 == len(q):
@@ -131,12 +204,30 @@ def sweep_bag_messages(q, P, reported_T_WB, reported_T_FA, calibration_text=None
         w = Rotation.from_matrix(T[:3, :3].T @ Tn[:3, :3]).as_rotvec()
         for j in range(int(move * 125)):
             a = (j + 1) / (move * 125)
-            msgs.append(('/actuator/pose', 'geometry_msgs/msg/PoseStamped', t + j / 125,
-                         pose_msg((1 - a) * T[:3, 3] + a * Tn[:3, 3],
-                                  T[:3, :3] @ Rotation.from_rotvec(a * w).as_matrix())))
+            msgs.append(
+                (
+                    '/actuator/pose',
+                    'geometry_msgs/msg/PoseStamped',
+                    t + j / 125,
+                    pose_msg(
+                        (1 - a) * T[:3, 3] + a * Tn[:3, 3],
+                        T[:3, :3] @ Rotation.from_rotvec(a * w).as_matrix(),
+                    ),
+                )
+            )
         for j in range(int(move * 100)):
-            msgs.append(('/array/field', 'matatee_msgs/msg/SensorArrayField', t + j / 100 + 0.002, dict(
-                sequence=seq, field=(b[k] + 1e-4).ravel(), status=_np.zeros(len(sensors), _np.uint8))))
+            msgs.append(
+                (
+                    '/array/field',
+                    'matatee_msgs/msg/SensorArrayField',
+                    t + j / 100 + 0.002,
+                    dict(
+                        sequence=seq,
+                        field=(b[k] + 1e-4).ravel(),
+                        status=_np.zeros(len(sensors), _np.uint8),
+                    ),
+                )
+            )
             seq += 1
         t += move
     msgs.sort(key=lambda m: m[2])

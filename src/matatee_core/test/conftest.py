@@ -1,4 +1,5 @@
 """Make matatee_core importable without installing it."""
+
 import sys
 from pathlib import Path
 

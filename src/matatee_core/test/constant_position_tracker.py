@@ -6,6 +6,7 @@ Constant-position Kalman filter on [p, yaw] whose measurement is the frame's LS 
 P += Q dt (x unchanged), update K = P (P + R)^-1, x += K nu, P = (I - K) P, NIS = nu' (P + R)^-1 nu
 with 4 dof.
 """
+
 import math
 
 import numpy as np
@@ -16,6 +17,7 @@ from matatee_core.loc_least_squares import wrap_angle
 
 class ConstantPositionTracker:
     """position_noise (m^2/s), yaw_noise (rad^2/s): random-walk densities of Q."""
+
     default_nis_per_dof = 10.0
     weighted_residual = False
 
@@ -55,14 +57,16 @@ class ConstantPositionTracker:
         self.roll, self.pitch = roll, pitch
         n = int(mask.sum())
         if n < 2:
-            return EKFUpdate(False, math.nan, math.nan, 0, 0, mask & False, reason='fewer than 2 sensors')
+            return EKFUpdate(
+                False, math.nan, math.nan, 0, 0, mask & False, reason='fewer than 2 sensors'
+            )
         res = self.ls.refine(z, roll, pitch, self.x, mask=mask, max_nfev=self.max_nfev)
         if not res.success:
             return EKFUpdate(False, math.nan, math.nan, 4, n, mask.copy(), reason=res.reason)
         nu = res.x - self.x
         nu[3] = wrap_angle(nu[3])
         S = self.P + res.covariance
-        K = np.linalg.solve(S.T, self.P.T).T           # P S^-1
+        K = np.linalg.solve(S.T, self.P.T).T  # P S^-1
         self.x = self.x + K @ nu
         self.x[3] = wrap_angle(self.x[3])
         P = (np.eye(4) - K) @ self.P
@@ -71,4 +75,4 @@ class ConstantPositionTracker:
         return EKFUpdate(True, math.nan, float(nu @ np.linalg.solve(S, nu)), 4, n, mask.copy())
 
     def noise_variance(self, B, actuator_field, used, position):
-        return np.full(B.shape[0], self.sensor_noise ** 2)
+        return np.full(B.shape[0], self.sensor_noise**2)

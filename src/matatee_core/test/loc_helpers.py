@@ -4,6 +4,7 @@ Independent oracles: magpylib for finite magnets (capsule Cuboid, actuator
 Cylinder); field_dipole.dipole_field (the estimator's own model) for the
 noise-free convergence tests, as the brief allows.
 """
+
 import math
 
 import magpylib as magpy
@@ -18,7 +19,7 @@ XS = (-0.300, -0.180, -0.060, 0.060, 0.180, 0.300)
 SENSORS = np.array([[x, y, 0.0] for x in XS for y in XS])
 CAPSULE_DIMS = (0.020, 0.015, 0.011)
 CAPSULE_BR = 1.45
-MOMENT = moment_from_remanence(CAPSULE_BR, cuboid_volume(CAPSULE_DIMS))   # ~3.81 A m^2
+MOMENT = moment_from_remanence(CAPSULE_BR, cuboid_volume(CAPSULE_DIMS))  # ~3.81 A m^2
 ACTUATOR = dict(diameter=0.09, length=0.09, remanence=1.35)
 EARTH = np.array([0.0, 2.2e-5, -4.3e-5])
 G = np.array([0.0, 0.0, -9.81])
@@ -29,15 +30,22 @@ def dipole_capsule(p, roll, pitch, yaw, moment=MOMENT):
 
 
 def cuboid_capsule(p, roll, pitch, yaw):
-    c = magpy.magnet.Cuboid(polarization=(0, 0, CAPSULE_BR), dimension=CAPSULE_DIMS,
-                            position=p, orientation=Rotation.from_matrix(rpy_to_matrix(roll, pitch, yaw)))
+    c = magpy.magnet.Cuboid(
+        polarization=(0, 0, CAPSULE_BR),
+        dimension=CAPSULE_DIMS,
+        position=p,
+        orientation=Rotation.from_matrix(rpy_to_matrix(roll, pitch, yaw)),
+    )
     return c.getB(SENSORS)
 
 
 def cylinder_actuator(p_a, R_a):
-    c = magpy.magnet.Cylinder(polarization=(0, 0, ACTUATOR['remanence']),
-                              dimension=(ACTUATOR['diameter'], ACTUATOR['length']),
-                              position=p_a, orientation=Rotation.from_matrix(R_a))
+    c = magpy.magnet.Cylinder(
+        polarization=(0, 0, ACTUATOR['remanence']),
+        dimension=(ACTUATOR['diameter'], ACTUATOR['length']),
+        position=p_a,
+        orientation=Rotation.from_matrix(R_a),
+    )
     return c.getB(SENSORS)
 
 

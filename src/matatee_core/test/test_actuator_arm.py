@@ -3,17 +3,33 @@
 workspace coverage of the default mount, and the limited-rate joint servo
 (checked against the closed-form trapezoidal move time).
 """
+
 import math
 
 import numpy as np
 import pytest
 
-from matatee_core.actuator_arm import (DEFAULT_BASE_POSE_WORLD, DEFAULT_FLANGE_TO_MAGNET,
-                                       DEFAULT_Q_HOME, ArmGeometry, ArmServo, UnreachableError,
-                                       in_box, joints_for_magnet, magnet_pose_from_joints)
+from matatee_core.actuator_arm import (
+    DEFAULT_BASE_POSE_WORLD,
+    DEFAULT_FLANGE_TO_MAGNET,
+    DEFAULT_Q_HOME,
+    ArmGeometry,
+    ArmServo,
+    UnreachableError,
+    in_box,
+    joints_for_magnet,
+    magnet_pose_from_joints,
+)
 from matatee_core.rotation import frame_from_axis, rot_z
-from matatee_core.ur5_kinematics import (UR5Limits, joint_motion_cost, select_closest, ur5_fk,
-                                         ur5_ik, ur5_ik_branches, ur5_joint_frames)
+from matatee_core.ur5_kinematics import (
+    UR5Limits,
+    joint_motion_cost,
+    select_closest,
+    ur5_fk,
+    ur5_ik,
+    ur5_ik_branches,
+    ur5_joint_frames,
+)
 
 QH = np.array(DEFAULT_Q_HOME)
 
@@ -29,7 +45,7 @@ def _workspace_poses(n_xy=6, heights=(0.25, 0.35, 0.45), tilts=(0, 22.5, 45), n_
         for y in np.linspace(-0.25, 0.25, n_xy):
             for h in heights:
                 for t in tilts:
-                    for az in (np.arange(n_az) * 360.0 / n_az if t > 0 else [0.0]):
+                    for az in np.arange(n_az) * 360.0 / n_az if t > 0 else [0.0]:
                         poses.append((np.array([x, y, h]), _axis(t, az)))
     return poses
 
@@ -248,8 +264,9 @@ def test_in_box():
     assert in_box([0, 0, 0.3], lo, hi) is True
     assert in_box([0.25, -0.25, 0.45], lo, hi) is True  # bounds included
     assert in_box([0, 0, 0.46], lo, hi) is False
-    np.testing.assert_array_equal(in_box(np.array([[0, 0, 0.3], [0.3, 0, 0.3]]), lo, hi),
-                                  [True, False])
+    np.testing.assert_array_equal(
+        in_box(np.array([[0, 0, 0.3], [0.3, 0, 0.3]]), lo, hi), [True, False]
+    )
     with pytest.raises(ValueError, match='lo'):
         in_box([0, 0, 0], hi, lo)
 

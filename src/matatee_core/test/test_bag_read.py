@@ -1,5 +1,6 @@
 """bag_read: a bag written by rosbags' own Writer read back into arrays, and clear BagErrors
 for every way a bag can be wrong."""
+
 import shutil
 
 import numpy as np
@@ -16,13 +17,15 @@ def run():
 
 @pytest.fixture(scope='module')
 def bag(run, tmp_path_factory):
-    return bag_synthetic.write_bag(tmp_path_factory.mktemp('b') / 'good', bag_synthetic.messages(run))
+    return bag_synthetic.write_bag(
+        tmp_path_factory.mktemp('b') / 'good', bag_synthetic.messages(run)
+    )
 
 
 def test_fields_come_back_as_the_arrays_that_were_written(run, bag):
     data = bag_read.read_bag(bag)
     t, field, status = bag_read.array_samples(data['/array/field'])
-    np.testing.assert_array_equal(field, run.field)      # float64 survives CDR bit for bit
+    np.testing.assert_array_equal(field, run.field)  # float64 survives CDR bit for bit
     np.testing.assert_array_equal(status, run.status)
     np.testing.assert_allclose(t, run.t, atol=1e-9)
     np.testing.assert_array_equal(data['/array/field']['sequence'], np.arange(len(run.t)))
@@ -30,6 +33,7 @@ def test_fields_come_back_as_the_arrays_that_were_written(run, bag):
     np.testing.assert_array_equal(p, run.p_c)
     R = bag_read.rotations(q)
     from matatee_core.rotation import rpy_to_matrix
+
     np.testing.assert_allclose(R[7], rpy_to_matrix(*run.rpy[7]), atol=1e-12)
     imu = data['/imu/data']
     np.testing.assert_array_equal(imu['angular_velocity'], run.gyro)
@@ -57,8 +61,9 @@ def test_topic_filter_reads_only_what_is_asked(bag):
 
 
 def test_missing_topic_is_a_bag_error_naming_it(run, tmp_path):
-    path = bag_synthetic.write_bag(tmp_path / 'noimu', bag_synthetic.messages(run),
-                                   skip_topics=('/imu/data',))
+    path = bag_synthetic.write_bag(
+        tmp_path / 'noimu', bag_synthetic.messages(run), skip_topics=('/imu/data',)
+    )
     with pytest.raises(BagError, match=r'missing topic\(s\) /imu/data'):
         bag_read.read_bag(path, required=['/imu/data', '/array/field'])
     data = bag_read.read_bag(path)
@@ -69,8 +74,9 @@ def test_missing_topic_is_a_bag_error_naming_it(run, tmp_path):
 
 
 def test_corrupt_message_is_a_bag_error_naming_topic_and_index(run, tmp_path):
-    path = bag_synthetic.write_bag(tmp_path / 'corrupt', bag_synthetic.messages(run),
-                                   corrupt=('/array/field', 17))
+    path = bag_synthetic.write_bag(
+        tmp_path / 'corrupt', bag_synthetic.messages(run), corrupt=('/array/field', 17)
+    )
     with pytest.raises(BagError, match=r'/array/field message 17 .* is corrupt'):
         bag_read.read_bag(path)
     # Other topics still read.
@@ -82,7 +88,7 @@ def test_truncated_mcap_is_a_bag_error_suggesting_repair(bag, tmp_path):
     shutil.copytree(bag, cut)
     mcap = next(cut.glob('*.mcap'))
     data = mcap.read_bytes()
-    mcap.write_bytes(data[:len(data) // 2])
+    mcap.write_bytes(data[: len(data) // 2])
     with pytest.raises(BagError, match='truncated.*matatee bag repair'):
         bag_read.read_bag(cut)
 
@@ -102,11 +108,19 @@ def test_missing_metadata_and_missing_bag_are_bag_errors(bag, tmp_path):
 
 
 def test_inconsistent_array_message_is_rejected():
-    td = bag_read.TopicData('/array/field', 'x', np.zeros(2),
-                            {'field': np.zeros((2, 9)), 'status': np.zeros((2, 4), np.uint8)})
+    td = bag_read.TopicData(
+        '/array/field',
+        'x',
+        np.zeros(2),
+        {'field': np.zeros((2, 9)), 'status': np.zeros((2, 4), np.uint8)},
+    )
     with pytest.raises(BagError, match='9 field values for 4 sensors'):
         bag_read.array_samples(td)
-    td = bag_read.TopicData('/p', 'x', np.zeros(1), {'pose.position': np.zeros((1, 3)),
-                                                     'pose.orientation': np.zeros((1, 4))})
+    td = bag_read.TopicData(
+        '/p',
+        'x',
+        np.zeros(1),
+        {'pose.position': np.zeros((1, 3)), 'pose.orientation': np.zeros((1, 4))},
+    )
     with pytest.raises(BagError, match='message 0 has an invalid pose'):
         bag_read.poses(td)

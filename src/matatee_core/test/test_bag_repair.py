@@ -1,5 +1,6 @@
 """bag_repair: a bag cut anywhere (a writer killed mid-write) is recovered up to its last
 complete chunk; the mcap library's own stream reader is the oracle for what survives."""
+
 import io
 import shutil
 
@@ -21,14 +22,27 @@ def _field_messages(n=2600, seed=1):
     rng = np.random.default_rng(seed)
     out = []
     run = bag_synthetic.synthetic_run(0.01)
-    out += [m for m in bag_synthetic.messages(run, targets=False, truth=False)
-            if m[0] == '/array/geometry']
+    out += [
+        m
+        for m in bag_synthetic.messages(run, targets=False, truth=False)
+        if m[0] == '/array/geometry'
+    ]
     Field = T['matatee_msgs/msg/SensorArrayField']
     for k in range(n):
         t = 1_700_000_000.0 + 0.01 * k
-        out.append(('/array/field', 'matatee_msgs/msg/SensorArrayField', int(t * 1e9), Field(
-            header=bag_synthetic._header(T, t), sequence=k, field=rng.normal(0, 1e-5, 108),
-            status=np.zeros(36, np.uint8))))
+        out.append(
+            (
+                '/array/field',
+                'matatee_msgs/msg/SensorArrayField',
+                int(t * 1e9),
+                Field(
+                    header=bag_synthetic._header(T, t),
+                    sequence=k,
+                    field=rng.normal(0, 1e-5, 108),
+                    status=np.zeros(36, np.uint8),
+                ),
+            )
+        )
     return out
 
 
@@ -54,6 +68,7 @@ def _stream_oracle(data):
 
 def _bag_messages(path):
     from rosbags.rosbag2 import Reader
+
     with Reader(path) as r:
         return [(c.topic, t, bytes(d)) for c, t, d in r.messages()]
 
@@ -64,17 +79,22 @@ def _chunk_ends(path):
     return sorted(c.chunk_start_offset + c.chunk_length for c in s.chunk_indexes)
 
 
-@pytest.mark.parametrize('where', ['mid_first_chunk', 'mid_second_chunk', 'after_second_chunk',
-                                   'in_summary'])
+@pytest.mark.parametrize(
+    'where', ['mid_first_chunk', 'mid_second_chunk', 'after_second_chunk', 'in_summary']
+)
 def test_cut_bag_recovers_every_complete_chunk(good, tmp_path, where):
     ends = _chunk_ends(good)
     assert len(ends) >= 3
     size = next(good.glob('*.mcap')).stat().st_size
-    cut_at = {'mid_first_chunk': ends[0] // 2, 'mid_second_chunk': (ends[0] + ends[1]) // 2,
-              'after_second_chunk': ends[1] + 3, 'in_summary': size - 40}[where]
+    cut_at = {
+        'mid_first_chunk': ends[0] // 2,
+        'mid_second_chunk': (ends[0] + ends[1]) // 2,
+        'after_second_chunk': ends[1] + 3,
+        'in_summary': size - 40,
+    }[where]
     bag = tmp_path / 'killed'
     shutil.copytree(good, bag)
-    (bag / 'metadata.yaml').unlink()        # the writer never got to write it
+    (bag / 'metadata.yaml').unlink()  # the writer never got to write it
     mcap = next(bag.glob('*.mcap'))
     data = mcap.read_bytes()[:cut_at]
     mcap.write_bytes(data)
@@ -93,14 +113,14 @@ def test_cut_bag_recovers_every_complete_chunk(good, tmp_path, where):
     assert got == sorted(expected, key=lambda m: m[1])
     assert report.messages == len(expected)
     if where == 'in_summary':
-        assert len(got) == len(_bag_messages(good))   # all data was there
+        assert len(got) == len(_bag_messages(good))  # all data was there
     # The repaired bag is a valid MCAP for the mcap library too (summary, index, CRC).
     with open(next(bag.glob('*.mcap')), 'rb') as f:
         n = sum(1 for _ in make_reader(f).iter_messages())
     assert n == len(got)
     info = bag_read.bag_info(bag)
     assert info.version == 9
-    assert info.topics['/array/geometry'].latched   # offered QoS recovered from the channel
+    assert info.topics['/array/geometry'].latched  # offered QoS recovered from the channel
     # Reading continues as for any bag: the sequence is a gap-free prefix.
     seq = bag_read.read_bag(bag, ['/array/field'])['/array/field']['sequence']
     np.testing.assert_array_equal(seq, np.arange(len(seq)))

@@ -1,4 +1,5 @@
 """bag_types: typestore with matatee_msgs, rosbag2-style schema text, type hashes, QoS."""
+
 import types
 
 import pytest
@@ -7,8 +8,15 @@ from rosbags.typesys import get_types_from_msg
 
 from matatee_core import bag_types
 
-CUSTOM = ['SensorArrayField', 'ArrayGeometry', 'BackgroundField', 'MagnetParameters',
-          'ProbeState', 'ProbeTarget', 'ActuatorCommand']
+CUSTOM = [
+    'SensorArrayField',
+    'ArrayGeometry',
+    'BackgroundField',
+    'MagnetParameters',
+    'ProbeState',
+    'ProbeTarget',
+    'ActuatorCommand',
+]
 
 
 def test_normalize_type_forms_and_error():
@@ -37,9 +45,9 @@ def test_schema_text_parses_back_to_the_same_types(name):
     text = bag_types.message_definition(msgtype, store)
     parts = text.split('\n' + '=' * 80 + '\n')
     file_text = (bag_types.custom_msg_dir() / f'{name}.msg').read_text()
-    if parts[0].startswith('#'):      # built from the .msg files, as rosbag2 does
+    if parts[0].startswith('#'):  # built from the .msg files, as rosbag2 does
         assert text.startswith(file_text)
-    else:                             # dependencies' .msg files not installed: rosbags' text
+    else:  # dependencies' .msg files not installed: rosbags' text
         assert text == store.generate_msgdef(msgtype, ros_version=2)[0]
     parsed = get_types_from_msg(parts[0], msgtype)
     names = [p.split('\n', 1)[0] for p in parts[1:]]
@@ -52,22 +60,34 @@ def test_schema_text_parses_back_to_the_same_types(name):
     # Every type referenced by a field is embedded.
     for typ, (_, fields) in parsed.items():
         for fname, (kind, detail) in fields:
-            ref = detail if kind.name == 'NAME' else (detail[0] if kind.name in ('ARRAY', 'SEQUENCE') else None)
+            ref = (
+                detail
+                if kind.name == 'NAME'
+                else (detail[0] if kind.name in ('ARRAY', 'SEQUENCE') else None)
+            )
             if ref is not None and isinstance(ref, tuple) and ref[0].name == 'NAME':
                 ref = ref[1]
             if isinstance(ref, str):
-                assert bag_types.normalize_type(ref) in parsed, f'{typ}.{fname} -> {ref} not embedded'
+                assert bag_types.normalize_type(ref) in parsed, (
+                    f'{typ}.{fname} -> {ref} not embedded'
+                )
     assert 'std_msgs/msg/Header' in parsed
 
 
 def test_type_hash_matches_what_rmw_reports():
     """RIHS01 values read from rmw (Fast DDS, rclpy 7.1.6 get_publishers_info_by_topic)."""
-    assert bag_types.type_hash('matatee_msgs/msg/ProbeState') == \
-        'RIHS01_532c5e1c8b220eab47af2d4a80a46e06df20bbc559f3618ad3a3e7e0ddad9d66'
-    assert bag_types.type_hash('matatee_msgs/msg/ActuatorCommand') == \
-        'RIHS01_bf9f8a30ee099ddeaa8fee1934d5b48c9a7895fcb173916e154c93e59e85d158'
-    assert bag_types.type_hash('sensor_msgs/msg/Imu') == \
-        'RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b'
+    assert (
+        bag_types.type_hash('matatee_msgs/msg/ProbeState')
+        == 'RIHS01_532c5e1c8b220eab47af2d4a80a46e06df20bbc559f3618ad3a3e7e0ddad9d66'
+    )
+    assert (
+        bag_types.type_hash('matatee_msgs/msg/ActuatorCommand')
+        == 'RIHS01_bf9f8a30ee099ddeaa8fee1934d5b48c9a7895fcb173916e154c93e59e85d158'
+    )
+    assert (
+        bag_types.type_hash('sensor_msgs/msg/Imu')
+        == 'RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b'
+    )
 
 
 def test_unknown_type_is_a_clear_error():
@@ -79,11 +99,16 @@ def _profile(history, depth, reliability, durability, deadline_ns):
     d = types.SimpleNamespace(nanoseconds=deadline_ns)
     inf = types.SimpleNamespace(nanoseconds=9223372036854775807)
     return types.SimpleNamespace(
-        history=types.SimpleNamespace(value=history), depth=depth,
+        history=types.SimpleNamespace(value=history),
+        depth=depth,
         reliability=types.SimpleNamespace(value=reliability),
-        durability=types.SimpleNamespace(value=durability), deadline=d, lifespan=inf,
-        liveliness=types.SimpleNamespace(value=1), liveliness_lease_duration=inf,
-        avoid_ros_namespace_conventions=False)
+        durability=types.SimpleNamespace(value=durability),
+        deadline=d,
+        lifespan=inf,
+        liveliness=types.SimpleNamespace(value=1),
+        liveliness_lease_duration=inf,
+        avoid_ros_namespace_conventions=False,
+    )
 
 
 def test_qos_from_an_rclpy_shaped_profile_and_back():

@@ -1,10 +1,11 @@
 """calib_capsule: capsule moment and axis tilt from known probe poses."""
+
 import math
 
 import numpy as np
 import pytest
-
 from calib_helpers import EARTH, SENSORS
+
 from matatee_core import calib_capsule as cc
 from matatee_core.calib_fit import CalibrationError
 from matatee_core.field_dipole import dipole_field
@@ -26,8 +27,9 @@ def dipole_readings(P, R_mag, moment):
 def data_for(P, R_probe, F, min_distance=0.0, noise=3e-7):
     K = len(P)
     mask = np.linalg.norm(SENSORS[None] - P[:, None], axis=2) >= min_distance
-    return cc.CapsuleData(SENSORS, P, np.repeat(R_probe[None], K, 0), F, mask,
-                          np.full((K, 36), noise), 'test')
+    return cc.CapsuleData(
+        SENSORS, P, np.repeat(R_probe[None], K, 0), F, mask, np.full((K, 36), noise), 'test'
+    )
 
 
 def test_noise_free_dipole_data_recover_moment_and_tilt():
@@ -73,15 +75,36 @@ def test_imu_frame_absorbs_the_imu_tilt():
     F = dipole_readings(SPIRAL, R_probe, M0)
     status = np.zeros((len(t), 36), int)
     data = cc.capsule_data_from_series(
-        t, F, status, t, SPIRAL, np.repeat(R_probe[None], len(t), 0), SENSORS, noise_std=3e-7,
-        t_imu=t, roll=np.full(len(t), math.radians(0.3)), pitch=np.zeros(len(t)), sample_interval=0.0,
-        min_distance=0.0)
+        t,
+        F,
+        status,
+        t,
+        SPIRAL,
+        np.repeat(R_probe[None], len(t), 0),
+        SENSORS,
+        noise_std=3e-7,
+        t_imu=t,
+        roll=np.full(len(t), math.radians(0.3)),
+        pitch=np.zeros(len(t)),
+        sample_interval=0.0,
+        min_distance=0.0,
+    )
     fit = cc.fit_capsule(data, M0)
     assert abs(fit.axis_tilt[0] + math.radians(0.3)) < 1e-9
     assert abs(fit.axis_tilt[1]) < 1e-9 and abs(fit.moment / M0 - 1) < 1e-9
     pose = cc.capsule_data_from_series(
-        t, F, status, t, SPIRAL, np.repeat(R_probe[None], len(t), 0), SENSORS, noise_std=3e-7,
-        frame='pose', sample_interval=0.0, min_distance=0.0)
+        t,
+        F,
+        status,
+        t,
+        SPIRAL,
+        np.repeat(R_probe[None], len(t), 0),
+        SENSORS,
+        noise_std=3e-7,
+        frame='pose',
+        sample_interval=0.0,
+        min_distance=0.0,
+    )
     assert abs(cc.fit_capsule(pose, M0).axis_tilt[0]) < 1e-9
 
 
@@ -91,7 +114,17 @@ def test_errors():
         cc.fit_capsule(data_for(P, np.eye(3), dipole_readings(P, np.eye(3), M0)), M0)
     with pytest.raises(CalibrationError, match='needs IMU samples'):
         t = np.arange(10.0)
-        cc.capsule_data_from_series(t, np.zeros((10, 36, 3)), np.zeros((10, 36)), t, SPIRAL[:10],
-                                    np.tile(np.eye(3), (10, 1, 1)), SENSORS, noise_std=3e-7)
+        cc.capsule_data_from_series(
+            t,
+            np.zeros((10, 36, 3)),
+            np.zeros((10, 36)),
+            t,
+            SPIRAL[:10],
+            np.tile(np.eye(3), (10, 1, 1)),
+            SENSORS,
+            noise_std=3e-7,
+        )
     with pytest.raises(ValueError, match="unknown capsule parameter 'Br'"):
-        cc.fit_capsule(data_for(SPIRAL, np.eye(3), dipole_readings(SPIRAL, np.eye(3), M0)), M0, fit='Br')
+        cc.fit_capsule(
+            data_for(SPIRAL, np.eye(3), dipole_readings(SPIRAL, np.eye(3), M0)), M0, fit='Br'
+        )

@@ -1,14 +1,22 @@
 """`matatee calibrate` (cli_calibrate) end to end on bags written like the
 recorder's: a sweep, a capsule run, and the bags it must refuse."""
+
 import math
 
 import numpy as np
 import pytest
+from calib_helpers import (
+    SENSORS,
+    T_NOMINAL,
+    pose_msg,
+    sweep_bag_messages,
+    sweep_joints,
+    true_params,
+    write_bag,
+)
 
-from calib_helpers import (SENSORS, T_NOMINAL, pose_msg, sweep_bag_messages, sweep_joints,
-                           true_params, write_bag)
-from matatee_core import calib_file, calib_model as cm
-from matatee_core import cli_calibrate
+from matatee_core import calib_file, cli_calibrate
+from matatee_core import calib_model as cm
 from matatee_core.config import default_config_dir, load_rig
 
 
@@ -29,11 +37,20 @@ def truth():
 
 @pytest.fixture(scope='module')
 def sweep_bag(tmp_path_factory, truth, nominal):
-    q = sweep_joints(xs=(-0.2, 0.2), ys=(-0.2, 0.2), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0)))
+    q = sweep_joints(
+        xs=(-0.2, 0.2), ys=(-0.2, 0.2), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0))
+    )
     path = tmp_path_factory.mktemp('bags') / 'sweep'
-    write_bag(path, sweep_bag_messages(q, truth, nominal.base_transform,
-                                       nominal.flange_to_magnet_transform,
-                                       calibration_text=calib_file.calibration_text(nominal)))
+    write_bag(
+        path,
+        sweep_bag_messages(
+            q,
+            truth,
+            nominal.base_transform,
+            nominal.flange_to_magnet_transform,
+            calibration_text=calib_file.calibration_text(nominal),
+        ),
+    )
     return path
 
 
@@ -48,7 +65,7 @@ def test_sweep_bag_to_calibration_file(sweep_bag, truth, tmp_path, capsys):
     P = calib_file.to_calib_params(cal)
     th_t = cm.global_vector(truth, T_NOMINAL[:3, :3])
     th_f = cm.global_vector(P, T_NOMINAL[:3, :3])
-    assert np.abs(th_f - th_t).max() <= 1e-7                 # noise-free bag
+    assert np.abs(th_f - th_t).max() <= 1e-7  # noise-free bag
     assert np.abs(P.sensor_gain - truth.sensor_gain).max() <= 1e-6
     assert cal.determined['actuator.remanence'] is True and cal.std['actuator.remanence'] > 0
     assert cal.fit['sweep']['poses'] == 16 and cal.fit['sweep']['not_determined'] == []
@@ -57,25 +74,51 @@ def test_sweep_bag_to_calibration_file(sweep_bag, truth, tmp_path, capsys):
     assert 'exists' in capsys.readouterr().err
 
 
-def test_bag_without_recorded_calibration_uses_the_default_with_a_warning(truth, nominal, tmp_path, capsys):
-    q = sweep_joints(xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0), (0, -1)))
+def test_bag_without_recorded_calibration_uses_the_default_with_a_warning(
+    truth, nominal, tmp_path, capsys
+):
+    q = sweep_joints(
+        xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0), (0, -1))
+    )
     path = tmp_path / 'nocal'
-    write_bag(path, sweep_bag_messages(q, truth, nominal.base_transform, nominal.flange_to_magnet_transform))
+    write_bag(
+        path,
+        sweep_bag_messages(q, truth, nominal.base_transform, nominal.flange_to_magnet_transform),
+    )
     assert cli_calibrate.main([str(path), '--dry-run', '--fit', 'actuator,base']) == 0
     io = capsys.readouterr()
     assert 'has no /rig/calibration' in io.err and 'calibration.yaml' in io.err
     assert 'actuator.remanence' in io.out and not (tmp_path / 'nocal.calibration.yaml').exists()
 
 
-def test_bag_with_two_different_calibrations_warns_and_uses_the_last(truth, nominal, tmp_path, capsys):
+def test_bag_with_two_different_calibrations_warns_and_uses_the_last(
+    truth, nominal, tmp_path, capsys
+):
     """Two nodes of a run given different files latch different texts: the report says so."""
     import dataclasses
-    q = sweep_joints(xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0), (0, -1)))
+
+    q = sweep_joints(
+        xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0), (0, -1))
+    )
     other = dataclasses.replace(nominal, date='2026-01-01T00:00:00+00:00')
-    msgs = list(sweep_bag_messages(q, truth, nominal.base_transform, nominal.flange_to_magnet_transform,
-                                   calibration_text=calib_file.calibration_text(other)))
-    msgs.insert(1, ('/rig/calibration', 'std_msgs/msg/String', 0.0,
-                    dict(data=calib_file.calibration_text(nominal))))
+    msgs = list(
+        sweep_bag_messages(
+            q,
+            truth,
+            nominal.base_transform,
+            nominal.flange_to_magnet_transform,
+            calibration_text=calib_file.calibration_text(other),
+        )
+    )
+    msgs.insert(
+        1,
+        (
+            '/rig/calibration',
+            'std_msgs/msg/String',
+            0.0,
+            dict(data=calib_file.calibration_text(nominal)),
+        ),
+    )
     path = tmp_path / 'twocal'
     write_bag(path, msgs)
     assert cli_calibrate.main([str(path), '--dry-run', '--fit', 'actuator,base']) == 0
@@ -86,19 +129,28 @@ def test_bag_with_two_different_calibrations_warns_and_uses_the_last(truth, nomi
 def test_too_short_bag_is_a_clear_error(truth, nominal, tmp_path, capsys):
     q = sweep_joints(xs=(0.0,), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1)))
     path = tmp_path / 'short'
-    write_bag(path, sweep_bag_messages(q, truth, nominal.base_transform, nominal.flange_to_magnet_transform,
-                                       calibration_text=calib_file.calibration_text(nominal)))
+    write_bag(
+        path,
+        sweep_bag_messages(
+            q,
+            truth,
+            nominal.base_transform,
+            nominal.flange_to_magnet_transform,
+            calibration_text=calib_file.calibration_text(nominal),
+        ),
+    )
     assert cli_calibrate.main([str(path), '--dry-run']) == 2
     assert 'only 3 stationary actuator poses, need at least 8' in capsys.readouterr().err
 
 
 def test_corrupt_and_incomplete_bags_are_clear_errors(sweep_bag, tmp_path, capsys):
     import shutil
+
     bad = tmp_path / 'truncated'
     shutil.copytree(sweep_bag, bad)
     mcap = next(bad.glob('*.mcap'))
     data = mcap.read_bytes()
-    mcap.write_bytes(data[:len(data) // 2])
+    mcap.write_bytes(data[: len(data) // 2])
     assert cli_calibrate.main([str(bad), '--dry-run']) == 2
     err = capsys.readouterr().err
     assert 'matatee calibrate:' in err and str(bad) in err and 'repair' in err
@@ -106,10 +158,19 @@ def test_corrupt_and_incomplete_bags_are_clear_errors(sweep_bag, tmp_path, capsy
     assert 'no such bag' in capsys.readouterr().err
     # a bag without actuator poses
     path = tmp_path / 'noposes'
-    write_bag(path, [m for m in sweep_bag_messages(sweep_joints(xs=(0.0,), ys=(0.0,), zs=(0.36,),
-                                                                directions=((1, 0),)),
-                                                   true_params(np.random.default_rng(1)), T_NOMINAL,
-                                                   np.eye(4)) if m[0] != '/actuator/pose'])
+    write_bag(
+        path,
+        [
+            m
+            for m in sweep_bag_messages(
+                sweep_joints(xs=(0.0,), ys=(0.0,), zs=(0.36,), directions=((1, 0),)),
+                true_params(np.random.default_rng(1)),
+                T_NOMINAL,
+                np.eye(4),
+            )
+            if m[0] != '/actuator/pose'
+        ],
+    )
     assert cli_calibrate.main([str(path), '--dry-run']) == 2
     assert 'missing topic(s) /actuator/pose' in capsys.readouterr().err
 
@@ -123,37 +184,76 @@ def test_capsule_bag(tmp_path, nominal, rig, capsys):
     from matatee_core.field_dipole import dipole_field
     from matatee_core.rotation import rot_x, rpy_to_matrix
     from matatee_core.sim_paths import spiral_points
+
     P = spiral_points((0.0, 0.0), 0.03, 0.22, 0.05, 0.20, 2.0)[::15]
     R_c = rpy_to_matrix(0.2, -0.1, 0.4)
     m = 3.9
-    a = R_c @ rot_x(math.radians(0.5))[:, 2]                   # magnet tilted 0.5 deg in {C}
-    geom = ('/array/geometry', 'matatee_msgs/msg/ArrayGeometry', 0.0, dict(
-        positions=SENSORS.ravel(), sensor_ids=[f's{i}' for i in range(36)], lsb=1.5e-7,
-        full_scale=4.9e-3, noise_std=3e-7, rate=100.0))
-    calt = ('/rig/calibration', 'std_msgs/msg/String', 0.0, dict(data=calib_file.calibration_text(nominal)))
+    a = R_c @ rot_x(math.radians(0.5))[:, 2]  # magnet tilted 0.5 deg in {C}
+    geom = (
+        '/array/geometry',
+        'matatee_msgs/msg/ArrayGeometry',
+        0.0,
+        dict(
+            positions=SENSORS.ravel(),
+            sensor_ids=[f's{i}' for i in range(36)],
+            lsb=1.5e-7,
+            full_scale=4.9e-3,
+            noise_std=3e-7,
+            rate=100.0,
+        ),
+    )
+    calt = (
+        '/rig/calibration',
+        'std_msgs/msg/String',
+        0.0,
+        dict(data=calib_file.calibration_text(nominal)),
+    )
     msgs = [geom, calt]
     from matatee_core import bag_types
+
     T = bag_types.typestore().types
     from matatee_core.rotation import quat_from_matrix
+
     qi = quat_from_matrix(R_c)
     for k, p in enumerate(P):
         t = 0.1 * k + 0.01
         msgs.append(('/sim/ground_truth', 'geometry_msgs/msg/PoseStamped', t, pose_msg(p, R_c)))
-        msgs.append(('/imu/data', 'sensor_msgs/msg/Imu', t, dict(
-            orientation=T['geometry_msgs/msg/Quaternion'](x=qi[0], y=qi[1], z=qi[2], w=qi[3]),
-            orientation_covariance=np.full(9, 1e-6), angular_velocity=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=0.0),
-            angular_velocity_covariance=np.zeros(9), linear_acceleration=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=9.81),
-            linear_acceleration_covariance=np.zeros(9))))
+        msgs.append(
+            (
+                '/imu/data',
+                'sensor_msgs/msg/Imu',
+                t,
+                dict(
+                    orientation=T['geometry_msgs/msg/Quaternion'](
+                        x=qi[0], y=qi[1], z=qi[2], w=qi[3]
+                    ),
+                    orientation_covariance=np.full(9, 1e-6),
+                    angular_velocity=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=0.0),
+                    angular_velocity_covariance=np.zeros(9),
+                    linear_acceleration=T['geometry_msgs/msg/Vector3'](x=0.0, y=0.0, z=9.81),
+                    linear_acceleration_covariance=np.zeros(9),
+                ),
+            )
+        )
         f = dipole_field(SENSORS, p, m * a) + np.array([0.0, 2.2e-5, -4.3e-5])
-        msgs.append(('/array/field', 'matatee_msgs/msg/SensorArrayField', t, dict(
-            sequence=k, field=f.ravel(), status=np.zeros(36, np.uint8))))
+        msgs.append(
+            (
+                '/array/field',
+                'matatee_msgs/msg/SensorArrayField',
+                t,
+                dict(sequence=k, field=f.ravel(), status=np.zeros(36, np.uint8)),
+            )
+        )
     path = tmp_path / 'spiral'
     write_bag(path, msgs)
     out = tmp_path / 'capsule.yaml'
     assert cli_calibrate.main([str(path), '--fit', 'capsule', '--out', str(out)]) == 0
     cal = calib_file.load_calibration(out)
     assert abs(cal.capsule_moment - m) <= 1e-6 * m
-    assert abs(cal.capsule_axis_tilt[0] - math.radians(0.5)) <= 1e-7 and abs(cal.capsule_axis_tilt[1]) <= 1e-7
+    assert (
+        abs(cal.capsule_axis_tilt[0] - math.radians(0.5)) <= 1e-7
+        and abs(cal.capsule_axis_tilt[1]) <= 1e-7
+    )
     assert cal.determined['capsule.moment'] is True and cal.std['capsule.moment'] > 0
     # the other sections are the calibration in force (here the nominal one)
     assert cal.actuator_remanence == nominal.actuator_remanence

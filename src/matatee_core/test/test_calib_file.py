@@ -1,13 +1,14 @@
 """calib_file: the versioned calibration YAML: round trip, the nominal file,
 resolution with rig.yaml, and errors that name the key."""
+
 import copy
 import math
 
 import numpy as np
 import pytest
 import yaml
-
 from calib_helpers import true_params
+
 from matatee_core import calib_file as cfile
 from matatee_core.config import ConfigError, default_config_dir, load_rig
 from matatee_core.rotation import rpy_to_matrix
@@ -25,17 +26,39 @@ def fitted(rig):
     rng = np.random.default_rng(21)
     P = true_params(rng)
     cal = cfile.nominal_calibration(rig)
-    std = {'actuator.remanence': 2e-5, 'actuator.axis_tilt': np.array([1e-5, 2e-5]),
-           'actuator.magnet_offset': np.array([1e-6, 2e-6, 3e-6]),
-           'base.xyz': np.array([1e-5, 1e-5, 2e-5]), 'base.rpy': np.array([1e-6, 1e-6, 1e-6]),
-           'sensors.gain': np.full((36, 3, 3), 1e-5), 'sensors.offset': np.full((36, 3), 1e-9)}
-    det = {'actuator.remanence': True, 'actuator.axis_tilt': True,
-           'actuator.magnet_offset': (True, True, False), 'base.xyz': (True, True, False),
-           'base.rpy': True, 'sensors.gain': (True,) * 35 + (False,), 'sensors.offset': (True,) * 36}
-    cal = cfile.with_params(cal, P, std=std, determined=det, source_bag='bags/x_calibration_sweep',
-                            fit={'residual_rms_after_uT': [0.03] * 3, 'rank': 443})
-    cal = cfile.with_capsule(cal, 3.81, (0.01, -0.02), std={'capsule.moment': 0.001},
-                             determined={'capsule.moment': True, 'capsule.axis_tilt': True})
+    std = {
+        'actuator.remanence': 2e-5,
+        'actuator.axis_tilt': np.array([1e-5, 2e-5]),
+        'actuator.magnet_offset': np.array([1e-6, 2e-6, 3e-6]),
+        'base.xyz': np.array([1e-5, 1e-5, 2e-5]),
+        'base.rpy': np.array([1e-6, 1e-6, 1e-6]),
+        'sensors.gain': np.full((36, 3, 3), 1e-5),
+        'sensors.offset': np.full((36, 3), 1e-9),
+    }
+    det = {
+        'actuator.remanence': True,
+        'actuator.axis_tilt': True,
+        'actuator.magnet_offset': (True, True, False),
+        'base.xyz': (True, True, False),
+        'base.rpy': True,
+        'sensors.gain': (True,) * 35 + (False,),
+        'sensors.offset': (True,) * 36,
+    }
+    cal = cfile.with_params(
+        cal,
+        P,
+        std=std,
+        determined=det,
+        source_bag='bags/x_calibration_sweep',
+        fit={'residual_rms_after_uT': [0.03] * 3, 'rank': 443},
+    )
+    cal = cfile.with_capsule(
+        cal,
+        3.81,
+        (0.01, -0.02),
+        std={'capsule.moment': 0.001},
+        determined={'capsule.moment': True, 'capsule.axis_tilt': True},
+    )
     return P, cal
 
 
@@ -100,24 +123,35 @@ def _mutated(d, fn):
     return d
 
 
-@pytest.mark.parametrize('mutate, key', [
-    (lambda d: d.update(schema_version=2), 'schema_version'),
-    (lambda d: d.update(extra=1), 'extra'),
-    (lambda d: d.pop('date'), 'date'),
-    (lambda d: d.update(date='yesterday'), 'date'),
-    (lambda d: d['actuator']['remanence'].update(value='1.3'), 'actuator.remanence.value'),
-    (lambda d: d['actuator']['remanence'].update(value=float('nan')), 'actuator.remanence.value'),
-    (lambda d: d['actuator']['axis_tilt'].update(value=[0.0]), 'actuator.axis_tilt.value'),
-    (lambda d: d['actuator']['magnet_offset'].update(std=[1.0, -1.0, 0.0]), 'actuator.magnet_offset.std'),
-    (lambda d: d['base']['xyz'].update(determined='yes'), 'base.xyz.determined'),
-    (lambda d: d['base'].pop('rpy'), 'base.rpy'),
-    (lambda d: d['sensors']['entries'][3].update(gain=[[1, 0, 0], [0, 1, 0], [0, 0, 0]]),
-     r'sensors.entries\[3\].gain'),
-    (lambda d: d['sensors']['entries'][4].update(id='b0s0'), 'duplicate sensor ids'),
-    (lambda d: d['sensors']['entries'][2].pop('offset'), r'sensors.entries\[2\].offset'),
-    (lambda d: d['capsule']['moment'].update(value=-3.8), 'capsule.moment.value'),
-    (lambda d: d.update(base='nominl'), 'base'),
-])
+@pytest.mark.parametrize(
+    'mutate, key',
+    [
+        (lambda d: d.update(schema_version=2), 'schema_version'),
+        (lambda d: d.update(extra=1), 'extra'),
+        (lambda d: d.pop('date'), 'date'),
+        (lambda d: d.update(date='yesterday'), 'date'),
+        (lambda d: d['actuator']['remanence'].update(value='1.3'), 'actuator.remanence.value'),
+        (
+            lambda d: d['actuator']['remanence'].update(value=float('nan')),
+            'actuator.remanence.value',
+        ),
+        (lambda d: d['actuator']['axis_tilt'].update(value=[0.0]), 'actuator.axis_tilt.value'),
+        (
+            lambda d: d['actuator']['magnet_offset'].update(std=[1.0, -1.0, 0.0]),
+            'actuator.magnet_offset.std',
+        ),
+        (lambda d: d['base']['xyz'].update(determined='yes'), 'base.xyz.determined'),
+        (lambda d: d['base'].pop('rpy'), 'base.rpy'),
+        (
+            lambda d: d['sensors']['entries'][3].update(gain=[[1, 0, 0], [0, 1, 0], [0, 0, 0]]),
+            r'sensors.entries\[3\].gain',
+        ),
+        (lambda d: d['sensors']['entries'][4].update(id='b0s0'), 'duplicate sensor ids'),
+        (lambda d: d['sensors']['entries'][2].pop('offset'), r'sensors.entries\[2\].offset'),
+        (lambda d: d['capsule']['moment'].update(value=-3.8), 'capsule.moment.value'),
+        (lambda d: d.update(base='nominl'), 'base'),
+    ],
+)
 def test_bad_values_are_config_errors_naming_the_key(fitted_dict, mutate, key):
     d = _mutated(fitted_dict, mutate)
     with pytest.raises(ConfigError, match=key):
@@ -145,6 +179,7 @@ def test_to_calib_params_and_moment(fitted):
     Q = cfile.to_calib_params(cal)
     assert np.array_equal(Q.sensor_gain, P.sensor_gain) and Q.remanence == P.remanence
     from matatee_core.magnets import cylinder_volume, moment_from_remanence
+
     v = cylinder_volume(0.09, 0.09)
     assert cfile.actuator_moment(cal, v) == moment_from_remanence(P.remanence, v)
     a = cfile.capsule_axis_in_probe(cal)

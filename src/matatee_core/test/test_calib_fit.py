@@ -1,12 +1,22 @@
 """calib_fit: recovery of the true parameters from sweeps generated with
 magpylib and an explicit pose chain; identifiability; error handling."""
+
 import math
 
 import numpy as np
 import pytest
+from calib_helpers import (
+    BR,
+    EARTH,
+    GEOM,
+    SENSORS,
+    T_NOMINAL,
+    readings,
+    sweep_joints,
+    true_magnet_transforms,
+    true_params,
+)
 
-from calib_helpers import (BR, EARTH, GEOM, SENSORS, T_NOMINAL, readings, sweep_joints,
-                           true_magnet_transforms, true_params)
 from matatee_core import calib_fit as cf
 from matatee_core import calib_model as cm
 from matatee_core.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet
@@ -24,7 +34,7 @@ def make_data(q, P, noise=0.0, rng=None, n_avg=100, source='test sweep'):
     sigma = np.full(b.shape[:2], NOISE / math.sqrt(n_avg))
     if noise:
         b = b + rng.normal(0.0, noise / math.sqrt(n_avg), b.shape)
-    mask = np.all(np.abs(b) < 4.9e-3, axis=2)          # saturated near the magnet
+    mask = np.all(np.abs(b) < 4.9e-3, axis=2)  # saturated near the magnet
     return cf.SweepData(SENSORS, TBF, b, mask, sigma, RADIUS, LENGTH, source)
 
 
@@ -55,7 +65,7 @@ def test_noise_free_sweep_recovers_every_parameter(full_sweep):
     assert np.abs(fit.params.sensor_gain - P.sensor_gain).max() <= 1e-6
     o_eff = np.einsum('nij,j->ni', P.sensor_gain, EARTH) + P.sensor_offset
     assert np.abs(fit.params.sensor_offset - o_eff).max() <= 1e-6 * np.abs(o_eff).max()
-    assert fit.rank_requested == fit.n_requested - 1           # the gauge direction
+    assert fit.rank_requested == fit.n_requested - 1  # the gauge direction
     assert np.nanmax(fit.residual_after) < 1e-3 * np.nanmin(fit.residual_before)
 
 
@@ -111,7 +121,7 @@ def test_without_gauge_remanence_is_not_determined_with_the_gains(full_sweep):
     fit = cf.fit_sweep(data, nominal(), gauge=None)
     assert 'actuator.remanence' in fit.not_determined
     assert fit.estimates['actuator.remanence'].value is None
-    assert fit.params.remanence == BR                             # kept at the start
+    assert fit.params.remanence == BR  # kept at the start
     assert all(s == 'fitted' for s in fit.gain_status)
 
 
@@ -131,9 +141,10 @@ def test_sensor_seen_in_too_few_poses_is_reported():
     P = true_params(rng)
     data = make_data(sweep_joints(zs=(0.35,)), P)
     mask = data.mask.copy()
-    mask[3:, 5] = False                                          # sensor 5: three poses only
-    data = cf.SweepData(data.sensors, data.flange_poses, data.field, mask, data.sigma,
-                        RADIUS, LENGTH, 'few')
+    mask[3:, 5] = False  # sensor 5: three poses only
+    data = cf.SweepData(
+        data.sensors, data.flange_poses, data.field, mask, data.sigma, RADIUS, LENGTH, 'few'
+    )
     fit = cf.fit_sweep(data, nominal())
     assert fit.gain_status[5] == 'not_determined'
     assert 'sensor[5].gain' in fit.not_determined
@@ -143,8 +154,9 @@ def test_sensor_seen_in_too_few_poses_is_reported():
 
 def test_too_short_sweep_is_a_clear_error():
     rng = np.random.default_rng(16)
-    data = make_data(sweep_joints(xs=(0.0,), ys=(0.0,), zs=(0.35,), directions=((1, 0),)),
-                     true_params(rng))
+    data = make_data(
+        sweep_joints(xs=(0.0,), ys=(0.0,), zs=(0.35,), directions=((1, 0),)), true_params(rng)
+    )
     with pytest.raises(cf.CalibrationError, match=r'only 2 stationary actuator poses'):
         cf.fit_sweep(data, nominal())
 
@@ -152,8 +164,16 @@ def test_too_short_sweep_is_a_clear_error():
 def test_all_saturated_is_a_clear_error():
     rng = np.random.default_rng(17)
     data = make_data(sweep_joints(zs=(0.35,)), true_params(rng))
-    data = cf.SweepData(data.sensors, data.flange_poses, data.field,
-                        np.zeros_like(data.mask), data.sigma, RADIUS, LENGTH, 'sat')
+    data = cf.SweepData(
+        data.sensors,
+        data.flange_poses,
+        data.field,
+        np.zeros_like(data.mask),
+        data.sigma,
+        RADIUS,
+        LENGTH,
+        'sat',
+    )
     with pytest.raises(cf.CalibrationError, match='no sensor has a usable reading'):
         cf.fit_sweep(data, nominal())
 
@@ -178,16 +198,23 @@ def test_sweep_from_series_averages_dwells_and_recovers_flange_poses():
     # Reported poses: the nominal chain (what a driver with the nominal calibration says).
     Pn = nominal()
     p_rep, _ = cm.magnet_poses(TBF, Pn)
-    R_rep = np.einsum('ij,kjl->kil', Pn.base_rotation, TBF[:, :3, :3]) @ cm.flange_to_magnet_transform(Pn)[:3, :3]
+    R_rep = (
+        np.einsum('ij,kjl->kil', Pn.base_rotation, TBF[:, :3, :3])
+        @ cm.flange_to_magnet_transform(Pn)[:3, :3]
+    )
     # 2 s dwell per pose, 1 s of motion between (poses interpolated, readings garbage)
     t_pose, pp, RR, F, st = [], [], [], [], []
     t = 0.0
     for k in range(K):
-        for _ in range(250):                                   # 125 Hz for 2 s
-            t_pose.append(t); pp.append(p_rep[k]); RR.append(R_rep[k])
+        for _ in range(250):  # 125 Hz for 2 s
+            t_pose.append(t)
+            pp.append(p_rep[k])
+            RR.append(R_rep[k])
             t += 0.008
-        for j in range(125):                                   # moving
-            t_pose.append(t); pp.append(p_rep[k] + (j + 1) * 1e-4); RR.append(R_rep[k])
+        for j in range(125):  # moving
+            t_pose.append(t)
+            pp.append(p_rep[k] + (j + 1) * 1e-4)
+            RR.append(R_rep[k])
             t += 0.008
     t_pose = np.array(t_pose)
     ta = np.arange(0.0, t, 0.01)
@@ -197,15 +224,27 @@ def test_sweep_from_series_averages_dwells_and_recovers_flange_poses():
         F.append(b[k] + (1e-4 if moving else 0.0) + rng.normal(0, NOISE, (36, 3)))
         st.append(np.zeros(36, int))
     F, st = np.array(F), np.array(st)
-    st[:, 4] = 1                                               # sensor 4 saturated throughout
-    data = cf.sweep_from_series(ta, F, st, t_pose, np.array(pp), np.array(RR), SENSORS,
-                                Pn.base_transform, cm.flange_to_magnet_transform(Pn), RADIUS,
-                                LENGTH, noise_std=NOISE, settle=0.2)
+    st[:, 4] = 1  # sensor 4 saturated throughout
+    data = cf.sweep_from_series(
+        ta,
+        F,
+        st,
+        t_pose,
+        np.array(pp),
+        np.array(RR),
+        SENSORS,
+        Pn.base_transform,
+        cm.flange_to_magnet_transform(Pn),
+        RADIUS,
+        LENGTH,
+        noise_std=NOISE,
+        settle=0.2,
+    )
     assert data.n_poses == K
     assert np.abs(data.flange_poses - TBF).max() <= 1e-12
     assert not data.mask[:, 4].any() and data.mask[:, 0].all()
     n = np.round((NOISE / data.sigma[0, 0]) ** 2)
-    assert 170 <= n <= 182                                     # 1.8 s of 100 Hz samples
+    assert 170 <= n <= 182  # 1.8 s of 100 Hz samples
     assert np.abs(data.field[:, 0] - b[:, 0]).max() < 5 * NOISE / math.sqrt(n)
     assert np.allclose(T_true[:, :3, 3], cm.magnet_poses(data.flange_poses, P)[0], atol=1e-12)
 
@@ -213,8 +252,8 @@ def test_sweep_from_series_averages_dwells_and_recovers_flange_poses():
 def test_find_dwells():
     t = np.arange(0, 10, 0.01)
     p = np.zeros((t.size, 3))
-    p[t > 4, 0] = 0.1 * (t[t > 4] - 4)                        # moving after 4 s
-    p[t > 6, 0] = 0.2                                          # still again after 6 s
+    p[t > 4, 0] = 0.1 * (t[t > 4] - 4)  # moving after 4 s
+    p[t > 6, 0] = 0.2  # still again after 6 s
     R = np.tile(np.eye(3), (t.size, 1, 1))
     d = cf.find_dwells(t, p, R, min_duration=0.5)
     assert len(d) == 2
@@ -231,8 +270,9 @@ def test_gauge_is_dropped_when_no_gain_can_be_fitted():
     mask = np.zeros_like(data.mask)
     for i in range(36):
         mask[rng.choice(np.flatnonzero(data.mask[:, i]), 3, replace=False), i] = True
-    data = cf.SweepData(data.sensors, data.flange_poses, data.field, mask, data.sigma,
-                        RADIUS, LENGTH, 'three each')
+    data = cf.SweepData(
+        data.sensors, data.flange_poses, data.field, mask, data.sigma, RADIUS, LENGTH, 'three each'
+    )
     fit = cf.fit_sweep(data, nominal())
     assert all(s == 'not_determined' for s in fit.gain_status)
     assert fit.gauge == '' and fit.estimates['actuator.remanence'].status == 'fitted'
@@ -242,7 +282,10 @@ def test_gauge_is_dropped_when_no_gain_can_be_fitted():
 def test_recommended_sweep_poses_reach_each_grid_position_with_each_axis():
     from matatee_core import calib_sweep
     from matatee_core.actuator_arm import magnet_pose_from_joints
-    q = calib_sweep.sweep_joints(xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, -1)))
+
+    q = calib_sweep.sweep_joints(
+        xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, -1))
+    )
     axes = calib_sweep.sweep_axes(30.0, ((1, 0), (0, -1)))
     assert q.shape == (2 * 3, 6)
     np.testing.assert_allclose(axes[1], [0.5, 0.0, -math.sqrt(3) / 2], atol=1e-12)
@@ -250,7 +293,7 @@ def test_recommended_sweep_poses_reach_each_grid_position_with_each_axis():
         p, R = magnet_pose_from_joints(q[k], GEOM)
         np.testing.assert_allclose(p, [x, 0.0, 0.36], atol=1e-9)
         np.testing.assert_allclose(R[:, 2], a, atol=1e-9)
-    np.testing.assert_allclose(q[:3, 5], [0.0, math.pi / 2, -math.pi / 2])   # joint 6 cycles
+    np.testing.assert_allclose(q[:3, 5], [0.0, math.pi / 2, -math.pi / 2])  # joint 6 cycles
 
 
 def test_dwell_pose_is_the_settled_one_not_the_first_sample_of_the_run():
@@ -263,17 +306,29 @@ def test_dwell_pose_is_the_settled_one_not_the_first_sample_of_the_run():
     final = np.array([0.0, 0.0, 0.30])
     t_pose = np.arange(0.0, 2.0, 0.01)
     creep = np.clip(1.0 - t_pose / 0.15, 0.0, 1.0)[:, None] * np.array([1.5e-5, 0.0, 0.0])
-    p_a = final + creep                                   # 15 um off at the start, still after 0.15 s
+    p_a = final + creep  # 15 um off at the start, still after 0.15 s
     R_a = np.repeat(R[None], t_pose.size, axis=0)
     t_arr = np.arange(0.0, 2.0, 0.01)
     from matatee_core.sim_magnets import cylinder_field_exact
+
     B = cylinder_field_exact(SENSORS, final, R, 0.090, 0.090, BR)
     field = np.repeat(B[None], t_arr.size, axis=0)
     status = np.zeros(field.shape[:2], dtype=int)
-    data = cf.sweep_from_series(t_arr, field, status, t_pose, p_a, R_a, SENSORS, T_NOMINAL,
-                                       cm.flange_to_magnet_transform(
-                                           cm.nominal_params(len(SENSORS), BR, T_NOMINAL)),
-                                       0.045, 0.090, noise_std=3e-7, settle=0.2, min_duration=0.5)
-    p_model, _ = cm.magnet_poses(data.flange_poses,
-                                          cm.nominal_params(len(SENSORS), BR, T_NOMINAL))
+    data = cf.sweep_from_series(
+        t_arr,
+        field,
+        status,
+        t_pose,
+        p_a,
+        R_a,
+        SENSORS,
+        T_NOMINAL,
+        cm.flange_to_magnet_transform(cm.nominal_params(len(SENSORS), BR, T_NOMINAL)),
+        0.045,
+        0.090,
+        noise_std=3e-7,
+        settle=0.2,
+        min_duration=0.5,
+    )
+    p_model, _ = cm.magnet_poses(data.flange_poses, cm.nominal_params(len(SENSORS), BR, T_NOMINAL))
     np.testing.assert_allclose(p_model[0], final, atol=1e-12)

@@ -1,13 +1,21 @@
 """calib_model: the cylinder field's derivatives, the pose chain and its
 derivatives, against magpylib, finite differences and explicit 4 x 4
 products."""
+
 import math
 
 import numpy as np
 import pytest
+from calib_helpers import (
+    GEOM,
+    SENSORS,
+    T_NOMINAL,
+    sweep_joints,
+    true_magnet_transforms,
+    true_params,
+)
 from scipy.spatial.transform import Rotation
 
-from calib_helpers import GEOM, SENSORS, T_NOMINAL, sweep_joints, true_magnet_transforms, true_params
 from matatee_core import calib_model as cm
 from matatee_core.actuator_arm import magnet_pose_from_joints
 from matatee_core.field_cylinder import cylinder_field, cylinder_field_local
@@ -26,9 +34,9 @@ def _points(rng, p, u):
     s[:, 2] = rng.uniform(-0.05, 0.05, 40)
     e1 = np.cross(u, [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    s[0] = p + 0.2 * u                      # on the axis
-    s[1] = p + 0.08 * u + R * e1            # rho = R, z > L
-    s[2] = p - 0.15 * u + 1e-6 * e1         # near the axis
+    s[0] = p + 0.2 * u  # on the axis
+    s[1] = p + 0.08 * u + R * e1  # rho = R, z > L
+    s[2] = p - 0.15 * u + 1e-6 * e1  # near the axis
     return s
 
 
@@ -53,6 +61,7 @@ def test_local_derivatives_against_finite_differences_of_magpylib():
         pts = np.column_stack([r, np.zeros_like(r), zz])
         b = cylinder_field_exact(pts, np.zeros(3), np.eye(3), 2 * R, LEN, BR)
         return b[:, 0], b[:, 2]
+
     h = 1e-5
     # b_rho is odd and b_z even in rho: at rho = 0, b(-h) = (-b_rho(h), b_z(h)).
     sign = np.where(rho - h < 0, -1.0, 1.0)
@@ -78,7 +87,9 @@ def test_cartesian_field_and_jacobians(axis):
     for j in range(3):
         e = np.zeros(3)
         e[j] = h
-        fd = (cylinder_field(s, p + e, u, R, LEN, BR) - cylinder_field(s, p - e, u, R, LEN, BR)) / (2 * h)
+        fd = (cylinder_field(s, p + e, u, R, LEN, BR) - cylinder_field(s, p - e, u, R, LEN, BR)) / (
+            2 * h
+        )
         assert np.all(np.abs(fd - dBdp[:, :, j]) <= 1e-6 * scale)
     # dB/du along the two tangent directions (rotating the axis)
     t1 = np.cross(u, [1.0, 0.0, 0.0])
@@ -87,8 +98,10 @@ def test_cartesian_field_and_jacobians(axis):
     a = 1e-6
     scale = np.abs(dBdu).max(axis=(1, 2))[:, None]
     for t in (t1, t2):
-        fd = (cylinder_field(s, p, math.cos(a) * u + math.sin(a) * t, R, LEN, BR)
-              - cylinder_field(s, p, math.cos(a) * u - math.sin(a) * t, R, LEN, BR)) / (2 * a)
+        fd = (
+            cylinder_field(s, p, math.cos(a) * u + math.sin(a) * t, R, LEN, BR)
+            - cylinder_field(s, p, math.cos(a) * u - math.sin(a) * t, R, LEN, BR)
+        ) / (2 * a)
         assert np.all(np.abs(fd - dBdu @ t) <= 1e-6 * scale)
 
 
@@ -97,7 +110,9 @@ def test_field_gradient_is_curl_and_divergence_free():
     rng = np.random.default_rng(3)
     u = np.array([0.3, 0.1, -0.9])
     u /= np.linalg.norm(u)
-    _, dBdp, _ = cm.cylinder_field_derivatives(_points(rng, np.zeros(3), u), np.zeros(3), u, R, LEN, BR)
+    _, dBdp, _ = cm.cylinder_field_derivatives(
+        _points(rng, np.zeros(3), u), np.zeros(3), u, R, LEN, BR
+    )
     sc = np.abs(dBdp).max()
     assert np.abs(dBdp - dBdp.transpose(0, 2, 1)).max() <= 1e-12 * sc
     assert np.abs(np.trace(dBdp, axis1=1, axis2=2)).max() <= 1e-12 * sc
@@ -130,8 +145,9 @@ def test_flange_poses_from_reported_magnet_poses_invert_the_chain():
     P = true_params(rng)
     q = sweep_joints(xs=(-0.2, 0.1), ys=(0.0,), zs=(0.3,))
     T = true_magnet_transforms(q, P)
-    TBF = cm.flange_poses_from_magnet_poses(T[:, :3, 3], T[:, :3, :3], P.base_transform,
-                                            cm.flange_to_magnet_transform(P))
+    TBF = cm.flange_poses_from_magnet_poses(
+        T[:, :3, 3], T[:, :3, :3], P.base_transform, cm.flange_to_magnet_transform(P)
+    )
     assert np.abs(TBF - ur5_fk(q)).max() <= 1e-13
 
 
@@ -165,8 +181,10 @@ def test_sweep_jacobian_against_finite_differences():
     for j in range(12):
         e = np.zeros(12)
         e[j] = steps[j]
-        fd = (cm.sweep_true_field(SENSORS, TBF, cm.with_global(P, th + e, R_ref), R, LEN)
-              - cm.sweep_true_field(SENSORS, TBF, cm.with_global(P, th - e, R_ref), R, LEN)) / (2 * steps[j])
+        fd = (
+            cm.sweep_true_field(SENSORS, TBF, cm.with_global(P, th + e, R_ref), R, LEN)
+            - cm.sweep_true_field(SENSORS, TBF, cm.with_global(P, th - e, R_ref), R, LEN)
+        ) / (2 * steps[j])
         sc = np.abs(J[..., j]).max()
         assert np.abs(fd - J[..., j]).max() <= 1e-5 * sc, cm.GLOBAL_NAMES[j]
 
@@ -182,13 +200,29 @@ def test_sensor_model_and_correction_are_inverse():
 
 def test_bad_input_names_the_argument():
     with pytest.raises(ValueError, match='sensor_gain'):
-        cm.CalibParams(1.35, np.zeros(2), np.zeros(3), np.zeros(3), np.eye(3), np.eye(3), np.zeros(3))
+        cm.CalibParams(
+            1.35, np.zeros(2), np.zeros(3), np.zeros(3), np.eye(3), np.eye(3), np.zeros(3)
+        )
     with pytest.raises(ValueError, match='remanence'):
-        cm.CalibParams(float('nan'), np.zeros(2), np.zeros(3), np.zeros(3), np.eye(3),
-                       np.tile(np.eye(3), (2, 1, 1)), np.zeros((2, 3)))
+        cm.CalibParams(
+            float('nan'),
+            np.zeros(2),
+            np.zeros(3),
+            np.zeros(3),
+            np.eye(3),
+            np.tile(np.eye(3), (2, 1, 1)),
+            np.zeros((2, 3)),
+        )
     with pytest.raises(ValueError, match='base_rotation'):
-        cm.CalibParams(1.35, np.zeros(2), np.zeros(3), np.zeros(3), 2 * np.eye(3),
-                       np.tile(np.eye(3), (2, 1, 1)), np.zeros((2, 3)))
+        cm.CalibParams(
+            1.35,
+            np.zeros(2),
+            np.zeros(3),
+            np.zeros(3),
+            2 * np.eye(3),
+            np.tile(np.eye(3), (2, 1, 1)),
+            np.zeros((2, 3)),
+        )
     P = cm.nominal_params(36, BR, T_NOMINAL)
     with pytest.raises(ValueError, match='flange_poses'):
         cm.magnet_poses(np.eye(3), P)

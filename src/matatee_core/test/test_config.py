@@ -1,5 +1,6 @@
 """Rig configuration: the shipped file loads; every kind of bad value is a ConfigError that
 names the file, the key and the value."""
+
 import copy
 from pathlib import Path
 
@@ -49,27 +50,42 @@ def _bad(rig_dict, path, value):
     return d
 
 
-@pytest.mark.parametrize('path, value, words', [
-    (('capsule', 'dimensions'), [0.02, -0.015, 0.011], r'capsule.dimensions\[1\]: must be > 0'),
-    (('capsule', 'dimensions'), [0.02, 0.015], 'expected a list of 3'),
-    (('actuator', 'remanence'), float('nan'), 'actuator.remanence: must be finite'),
-    (('actuator', 'remanence'), 13.5, 'actuator.remanence: must be <= 2.0'),
-    (('actuator', 'shape'), 'sphere', 'actuator.shape'),
-    (('array', 'lsb'), 'fast', 'array.lsb: expected a number'),
-    (('array', 'rate'), True, 'array.rate: expected a number'),
-    (('array', 'boards'), 4, 'does not divide'),
-    (('flange_to_magnet',), 0.0, 'flange_to_magnet: must be > 0'),
-    (('probe_workspace', 'hi'), [0.25, 0.25, 0.01], 'hi must exceed lo'),
-    (('earth_field',), [0.0, 0.0, 0.5], 'not an environmental field'),
-    (('capsule', 'colour'), 'red', r"unknown key\(s\) \['colour'\]"),
-    (('probe_mass',), KeyError, r"missing key\(s\) \['probe_mass'\]"),
-    (('actuator_command_limit',), KeyError, r"missing key\(s\) \['actuator_command_limit'\]"),
-    (('actuator_command_limit', 'max_distance'), 0.0, 'actuator_command_limit.max_distance: must be > 0'),
-    (('actuator_command_limit', 'max_distance'), float('inf'), 'actuator_command_limit.max_distance: must be finite'),
-    (('actuator_command_limit', 'max_angle'), 4.0, 'actuator_command_limit.max_angle: must be <= 3.14'),
-    (('actuator_command_limit', 'max_angle'), KeyError, r"missing key\(s\) \['max_angle'\]"),
-    (('actuator_command_limit', 'max_speed'), 0.25, r"unknown key\(s\) \['max_speed'\]"),
-])
+@pytest.mark.parametrize(
+    'path, value, words',
+    [
+        (('capsule', 'dimensions'), [0.02, -0.015, 0.011], r'capsule.dimensions\[1\]: must be > 0'),
+        (('capsule', 'dimensions'), [0.02, 0.015], 'expected a list of 3'),
+        (('actuator', 'remanence'), float('nan'), 'actuator.remanence: must be finite'),
+        (('actuator', 'remanence'), 13.5, 'actuator.remanence: must be <= 2.0'),
+        (('actuator', 'shape'), 'sphere', 'actuator.shape'),
+        (('array', 'lsb'), 'fast', 'array.lsb: expected a number'),
+        (('array', 'rate'), True, 'array.rate: expected a number'),
+        (('array', 'boards'), 4, 'does not divide'),
+        (('flange_to_magnet',), 0.0, 'flange_to_magnet: must be > 0'),
+        (('probe_workspace', 'hi'), [0.25, 0.25, 0.01], 'hi must exceed lo'),
+        (('earth_field',), [0.0, 0.0, 0.5], 'not an environmental field'),
+        (('capsule', 'colour'), 'red', r"unknown key\(s\) \['colour'\]"),
+        (('probe_mass',), KeyError, r"missing key\(s\) \['probe_mass'\]"),
+        (('actuator_command_limit',), KeyError, r"missing key\(s\) \['actuator_command_limit'\]"),
+        (
+            ('actuator_command_limit', 'max_distance'),
+            0.0,
+            'actuator_command_limit.max_distance: must be > 0',
+        ),
+        (
+            ('actuator_command_limit', 'max_distance'),
+            float('inf'),
+            'actuator_command_limit.max_distance: must be finite',
+        ),
+        (
+            ('actuator_command_limit', 'max_angle'),
+            4.0,
+            'actuator_command_limit.max_angle: must be <= 3.14',
+        ),
+        (('actuator_command_limit', 'max_angle'), KeyError, r"missing key\(s\) \['max_angle'\]"),
+        (('actuator_command_limit', 'max_speed'), 0.25, r"unknown key\(s\) \['max_speed'\]"),
+    ],
+)
 def test_bad_values_are_named(rig_dict, path, value, words):
     with pytest.raises(config.ConfigError, match=words) as err:
         config.rig_from_dict(_bad(rig_dict, path, value), source='rig-under-test.yaml')
@@ -94,5 +110,8 @@ def test_box_contains():
 
 def test_arm_base_pose_is_the_reachable_default_mount():
     from matatee_core import actuator_arm
+
     rig = config.load_rig(RIG)
-    np.testing.assert_allclose(rig.arm_base_pose(), np.array(actuator_arm.DEFAULT_BASE_POSE_WORLD), atol=1e-12)
+    np.testing.assert_allclose(
+        rig.arm_base_pose(), np.array(actuator_arm.DEFAULT_BASE_POSE_WORLD), atol=1e-12
+    )

@@ -1,5 +1,6 @@
 """ctl_actuator_pose: the measured actuator pose's checks against closed forms (distances and
 angles of hand-made poses), each rule failing alone."""
+
 import math
 
 import numpy as np
@@ -46,19 +47,22 @@ def test_jump_beyond_arm_speed_holds_until_the_new_history_settles():
 
 
 def test_angular_jump_and_stale_pose():
-    mon = ActuatorPoseMonitor(ActuatorPoseConfig(max_angular_speed=math.pi, jump_angle_tolerance=math.radians(3.0),
-                                                 timeout=0.5))
+    mon = ActuatorPoseMonitor(
+        ActuatorPoseConfig(
+            max_angular_speed=math.pi, jump_angle_tolerance=math.radians(3.0), timeout=0.5
+        )
+    )
     mon.add(0.0, 0.0, P0, DOWN)
-    mon.add(0.01, 0.01, P0, tilted(4.0))            # 180 deg/s x 10 ms + 3 = 4.8 deg allowed
+    mon.add(0.01, 0.01, P0, tilted(4.0))  # 180 deg/s x 10 ms + 3 = 4.8 deg allowed
     assert not mon.reasons(0.01)
-    mon.add(0.02, 0.02, P0, tilted(9.0))            # 5 deg more in 10 ms: a jump
+    mon.add(0.02, 0.02, P0, tilted(9.0))  # 5 deg more in 10 ms: a jump
     assert mon.reasons(0.02)[0].startswith('actuator_pose_jump')
     assert mon.reasons(0.53)[0].startswith('actuator_pose_stale')
 
 
 def test_offset_from_a_reference_uses_the_shared_limit():
     mon = ActuatorPoseMonitor(ActuatorPoseConfig(max_distance=0.05, max_angle=math.radians(18.0)))
-    assert mon.offset_reason('k', P0, DOWN, 'x') == ''            # no pose yet: nothing to compare
+    assert mon.offset_reason('k', P0, DOWN, 'x') == ''  # no pose yet: nothing to compare
     mon.add(0.0, 0.0, P0 + [0.0, 0.049, 0.0], DOWN)
     assert mon.offset_reason('k', P0, DOWN, 'the held pose') == ''
     mon.add(0.1, 0.1, P0 + [0.0, 0.051, 0.0], DOWN)
@@ -70,7 +74,9 @@ def test_offset_from_a_reference_uses_the_shared_limit():
     assert mon.reasons(0.3) == ('no_actuator_pose',)
 
 
-@pytest.mark.parametrize('kw', [dict(max_distance=0.0), dict(timeout=-1.0), dict(max_speed=math.nan)])
+@pytest.mark.parametrize(
+    'kw', [dict(max_distance=0.0), dict(timeout=-1.0), dict(max_speed=math.nan)]
+)
 def test_config_rejects_bad_values(kw):
     with pytest.raises(ValueError):
         ActuatorPoseConfig(**kw)

@@ -9,8 +9,13 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares, minimize
 
-from matatee_core.ctl_actuator_solver import (ActuatorSolver, ActuatorSolverConfig, SolverStatus,
-                                              project_torque, solve_actuator_pose)
+from matatee_core.ctl_actuator_solver import (
+    ActuatorSolver,
+    ActuatorSolverConfig,
+    SolverStatus,
+    project_torque,
+    solve_actuator_pose,
+)
 from matatee_core.force_dipole import dipole_force_torque
 
 M_C, M_A = 3.8, 600.0
@@ -21,23 +26,34 @@ INF = math.inf
 def former(**kw):
     """ActuatorSolverConfig with the limits and weights these tests were written for (the
     defaults are the tuned rig's, docs/tuning.md)."""
-    return ActuatorSolverConfig(**{**dict(max_speed=0.25, max_angular_speed=math.radians(90.0),
-                                          torque_scale=0.005), **kw})
+    return ActuatorSolverConfig(
+        **{**dict(max_speed=0.25, max_angular_speed=math.radians(90.0), torque_scale=0.005), **kw}
+    )
 
 
 def free_config(**kw):
     """No per-cycle limits: eq. 20 with the box W only."""
-    args = dict(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C, actuator_moment=M_A,
-                max_translation_step=INF, max_rotation_step=INF, max_speed=INF,
-                max_angular_speed=INF, min_distance=0.0, max_iterations=100)
+    args = dict(
+        workspace_lo=LO,
+        workspace_hi=HI,
+        capsule_moment=M_C,
+        actuator_moment=M_A,
+        max_translation_step=INF,
+        max_rotation_step=INF,
+        max_speed=INF,
+        max_angular_speed=INF,
+        min_distance=0.0,
+        max_iterations=100,
+    )
     args.update(kw)
     return former(**args)
 
 
 def rotate(u, axis, angle):
     k = np.asarray(axis, float) / np.linalg.norm(axis)
-    return (u * math.cos(angle) + np.cross(k, u) * math.sin(angle)
-            + k * (k @ u) * (1 - math.cos(angle)))
+    return (
+        u * math.cos(angle) + np.cross(k, u) * math.sin(angle) + k * (k @ u) * (1 - math.cos(angle))
+    )
 
 
 def unit(v):
@@ -61,8 +77,9 @@ def magpylib_wrench(p_c, m_c, p_a, m_a, h=1e-5):
 
 
 def random_reachable(rng, p_c):
-    p_a = p_c + np.array([rng.uniform(-0.06, 0.06), rng.uniform(-0.06, 0.06),
-                          rng.uniform(0.20, 0.25)])
+    p_a = p_c + np.array(
+        [rng.uniform(-0.06, 0.06), rng.uniform(-0.06, 0.06), rng.uniform(0.20, 0.25)]
+    )
     m_hat = unit(rng.normal(size=3))
     return p_a, m_hat
 
@@ -92,8 +109,16 @@ def test_predicted_wrench_is_the_physical_one():
     m_hat_c = unit([0.2, 0.1, -1.0])
     f_req = np.array([0.05, -0.1, 0.4])
     tau_req = np.array([0.004, -0.002, 0.0])
-    sol = solve_actuator_pose(free_config(magnitude_weight=0.0), p_c, m_hat_c, f_req, tau_req,
-                              p_c + [0, 0, 0.22], [0, 0, -1], dt=0.01)
+    sol = solve_actuator_pose(
+        free_config(magnitude_weight=0.0),
+        p_c,
+        m_hat_c,
+        f_req,
+        tau_req,
+        p_c + [0, 0, 0.22],
+        [0, 0, -1],
+        dt=0.01,
+    )
     f, tau = magpylib_wrench(p_c, M_C * m_hat_c, sol.p_a, M_A * sol.m_hat_a)
     np.testing.assert_allclose(sol.force, f, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(sol.torque, tau, rtol=1e-7, atol=1e-12)
@@ -108,13 +133,21 @@ def test_paper_free_moment_gives_a_scaled_wrench():
     m_hat_c = np.array([0.0, 0.0, -1.0])
     p_true, u_true = random_reachable(rng, p_c)
     f_req, tau_req = dipole_force_torque(p_c, M_C * m_hat_c, p_true, M_A * u_true)
-    sol = solve_actuator_pose(free_config(magnitude_weight=0.0), p_c, m_hat_c, f_req, tau_req,
-                              p_true + [0.03, 0.03, 0.01], u_true, dt=0.01)
-    w = np.array([10.0] * 3 + [200.0] * 3)          # the solver's residual weights
+    sol = solve_actuator_pose(
+        free_config(magnitude_weight=0.0),
+        p_c,
+        m_hat_c,
+        f_req,
+        tau_req,
+        p_true + [0.03, 0.03, 0.01],
+        u_true,
+        dt=0.01,
+    )
+    w = np.array([10.0] * 3 + [200.0] * 3)  # the solver's residual weights
     w_req = w * np.concatenate([f_req, tau_req])
     w_got = w * np.concatenate([sol.force, sol.torque])
     scale = M_A / np.linalg.norm(sol.m_a)
-    assert abs(scale - 1.0) > 0.01                  # a different member of the family
+    assert abs(scale - 1.0) > 0.01  # a different member of the family
     assert np.linalg.norm(w_got - scale * w_req) <= 1e-3 * np.linalg.norm(w_req)
 
 
@@ -138,14 +171,29 @@ def test_matches_scipy_finite_difference_least_squares(seed):
 
     def resid(x):
         f, tau = dipole_force_torque(p_c, M_C * m_hat_c, x[:3], x[3:])
-        return np.concatenate([(f - f_req) / cfg.force_scale, (tau - tau_p) / cfg.torque_scale,
-                               [cfg.magnitude_weight * (np.linalg.norm(x[3:]) / M_A - 1)]])
+        return np.concatenate(
+            [
+                (f - f_req) / cfg.force_scale,
+                (tau - tau_p) / cfg.torque_scale,
+                [cfg.magnitude_weight * (np.linalg.norm(x[3:]) / M_A - 1)],
+            ]
+        )
+
     lb = np.concatenate([lo, [-np.inf] * 3])
     ub = np.concatenate([hi, [np.inf] * 3])
-    ref = least_squares(resid, np.concatenate([p0, M_A * u0]), jac='2-point', bounds=(lb, ub),
-                        method='trf', x_scale=np.array([0.05] * 3 + [M_A] * 3),
-                        xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=2000)
-    assert ref.x[2] == pytest.approx(lo[2], abs=1e-6)        # box active in the reference
+    ref = least_squares(
+        resid,
+        np.concatenate([p0, M_A * u0]),
+        jac='2-point',
+        bounds=(lb, ub),
+        method='trf',
+        x_scale=np.array([0.05] * 3 + [M_A] * 3),
+        xtol=1e-14,
+        ftol=1e-14,
+        gtol=1e-14,
+        max_nfev=2000,
+    )
+    assert ref.x[2] == pytest.approx(lo[2], abs=1e-6)  # box active in the reference
     assert sol.p_a[2] == pytest.approx(lo[2], abs=1e-9)
     x = np.concatenate([sol.p_a, sol.m_a])
     my_cost = 0.5 * float(resid(x) @ resid(x))
@@ -161,16 +209,24 @@ def test_per_cycle_limited_optimum_matches_slsqp():
     solution is the constrained optimum: scipy's SLSQP with the cone as an
     explicit inequality finds no lower cost."""
     step, rot = 0.003, math.radians(2.0)
-    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                 actuator_moment=M_A, max_translation_step=step,
-                 max_rotation_step=rot, max_speed=INF, max_angular_speed=INF,
-                 min_distance=0.0)
+    cfg = former(
+        workspace_lo=LO,
+        workspace_hi=HI,
+        capsule_moment=M_C,
+        actuator_moment=M_A,
+        max_translation_step=step,
+        max_rotation_step=rot,
+        max_speed=INF,
+        max_angular_speed=INF,
+        min_distance=0.0,
+    )
     p_c = np.array([0.0, 0.0, 0.1])
     m_hat_c = unit([0.1, 0.0, -1.0])
     p_prev, u_prev = np.array([0.0, 0.0, 0.33]), np.array([0.0, 0.0, -1.0])
     # the wrench of a pose 30 mm and 25 deg away: not reachable in one cycle
-    f_req, tau_req = dipole_force_torque(p_c, M_C * m_hat_c, [0.03, 0.01, 0.31],
-                                         M_A * rotate(u_prev, [0, 1, 0], math.radians(25)))
+    f_req, tau_req = dipole_force_torque(
+        p_c, M_C * m_hat_c, [0.03, 0.01, 0.31], M_A * rotate(u_prev, [0, 1, 0], math.radians(25))
+    )
     tau_p = project_torque(tau_req, m_hat_c)
     sol = solve_actuator_pose(cfg, p_c, m_hat_c, f_req, tau_req, p_prev, u_prev, dt=0.01)
     assert sol.status is SolverStatus.LIMITED
@@ -179,14 +235,25 @@ def test_per_cycle_limited_optimum_matches_slsqp():
     def cost(x):
         p, m = x[:3], x[3:] * M_A
         f, tau = dipole_force_torque(p_c, M_C * m_hat_c, p, m)
-        r = np.concatenate([(f - f_req) / cfg.force_scale, (tau - tau_p) / cfg.torque_scale,
-                            [cfg.magnitude_weight * (np.linalg.norm(m) / M_A - 1)]])
+        r = np.concatenate(
+            [
+                (f - f_req) / cfg.force_scale,
+                (tau - tau_p) / cfg.torque_scale,
+                [cfg.magnitude_weight * (np.linalg.norm(m) / M_A - 1)],
+            ]
+        )
         return 0.5 * float(r @ r)
-    cone = {'type': 'ineq',
-            'fun': lambda x: x[3:] @ u_prev / np.linalg.norm(x[3:]) - math.cos(rot)}
+
+    cone = {'type': 'ineq', 'fun': lambda x: x[3:] @ u_prev / np.linalg.norm(x[3:]) - math.cos(rot)}
     bounds = [(p_prev[i] - step, p_prev[i] + step) for i in range(3)] + [(None, None)] * 3
-    ref = minimize(cost, np.concatenate([p_prev, u_prev]), method='SLSQP', bounds=bounds,
-                   constraints=[cone], options={'ftol': 1e-14, 'maxiter': 1000})
+    ref = minimize(
+        cost,
+        np.concatenate([p_prev, u_prev]),
+        method='SLSQP',
+        bounds=bounds,
+        constraints=[cone],
+        options={'ftol': 1e-14, 'maxiter': 1000},
+    )
     mine = cost(np.concatenate([sol.p_a, sol.m_a / M_A]))
     assert ref.success
     assert mine <= ref.fun * (1 + 1e-3)
@@ -203,8 +270,9 @@ def test_motion_weight_trades_wrench_for_smaller_moves():
     p0 = p_true + [0.02, 0.02, 0.0]
     moves, errors = [], []
     for w in (0.0, 0.1, 1.0):
-        sol = solve_actuator_pose(free_config(motion_weight=w), p_c, m_hat_c, f_req, tau_req,
-                                  p0, u_true, dt=0.01)
+        sol = solve_actuator_pose(
+            free_config(motion_weight=w), p_c, m_hat_c, f_req, tau_req, p0, u_true, dt=0.01
+        )
         moves.append(np.linalg.norm(sol.p_a - p0))
         errors.append(sol.relative_error)
     assert moves[0] > moves[1] > moves[2]
@@ -214,17 +282,24 @@ def test_motion_weight_trades_wrench_for_smaller_moves():
 def test_infeasible_requests_stay_inside_w_and_limits():
     rng = np.random.default_rng(11)
     step, rot, vmax, wmax = 0.004, math.radians(3.0), 0.2, math.radians(60.0)
-    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                 actuator_moment=M_A, max_translation_step=step,
-                 max_rotation_step=rot, max_speed=vmax, max_angular_speed=wmax,
-                 min_distance=0.15)
+    cfg = former(
+        workspace_lo=LO,
+        workspace_hi=HI,
+        capsule_moment=M_C,
+        actuator_moment=M_A,
+        max_translation_step=step,
+        max_rotation_step=rot,
+        max_speed=vmax,
+        max_angular_speed=wmax,
+        min_distance=0.15,
+    )
     p_c = np.array([0.0, 0.0, 0.1])
     p_prev = np.array([0.0, 0.0, 0.32])
     u_prev = np.array([0.0, 0.0, -1.0])
     statuses = set()
     for k in range(40):
         m_hat_c = unit([rng.normal(0, 0.3), rng.normal(0, 0.3), -1.0])
-        f_req = rng.normal(size=3) * rng.choice([0.1, 1.0, 5.0])   # 5 N: unreachable
+        f_req = rng.normal(size=3) * rng.choice([0.1, 1.0, 5.0])  # 5 N: unreachable
         tau_req = rng.normal(size=3) * rng.choice([0.005, 0.1])
         dt = rng.choice([0.005, 0.01, 0.05])
         sol = solve_actuator_pose(cfg, p_c, m_hat_c, f_req, tau_req, p_prev, u_prev, dt)
@@ -246,38 +321,49 @@ def test_unreachable_force_is_infeasible_at_min_distance():
     as close as allowed, no closer, and reports INFEASIBLE."""
     cfg = free_config(min_distance=0.15)
     p_c = np.array([0.0, 0.0, 0.1])
-    sol = solve_actuator_pose(cfg, p_c, [0, 0, -1], [0, 0, 10.0], [0, 0, 0],
-                              [0.0, 0.0, 0.33], [0, 0, -1], dt=0.01)
+    sol = solve_actuator_pose(
+        cfg, p_c, [0, 0, -1], [0, 0, 10.0], [0, 0, 0], [0.0, 0.0, 0.33], [0, 0, -1], dt=0.01
+    )
     assert sol.status is SolverStatus.INFEASIBLE
     assert 'min_distance' in sol.active
     assert np.linalg.norm(sol.p_a - p_c) == pytest.approx(0.15, abs=1e-6)
-    coaxial = 3 * 4e-7 * math.pi * M_A * M_C / (2 * math.pi * 0.15 ** 4)
+    coaxial = 3 * 4e-7 * math.pi * M_A * M_C / (2 * math.pi * 0.15**4)
     assert sol.force[2] == pytest.approx(coaxial, rel=1e-3)
 
 
 def test_unsatisfiable_constraints_give_safe_poses():
-    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                 actuator_moment=M_A, max_translation_step=0.005, min_distance=0.15)
+    cfg = former(
+        workspace_lo=LO,
+        workspace_hi=HI,
+        capsule_moment=M_C,
+        actuator_moment=M_A,
+        max_translation_step=0.005,
+        min_distance=0.15,
+    )
     # previous pose far outside W: no pose satisfies both W and the step limit
-    sol = solve_actuator_pose(cfg, [0, 0, 0.1], [0, 0, -1], [0, 0, 0.1], [0, 0, 0],
-                              [0.0, 0.0, 0.6], [0, 0, -1], dt=0.01)
+    sol = solve_actuator_pose(
+        cfg, [0, 0, 0.1], [0, 0, -1], [0, 0, 0.1], [0, 0, 0], [0.0, 0.0, 0.6], [0, 0, -1], dt=0.01
+    )
     assert sol.status is SolverStatus.FAILED
     np.testing.assert_array_equal(sol.p_a, [0.0, 0.0, 0.6])
     # capsule right under the actuator, closer than min_distance to all
     # reachable points: retreat to the farthest reachable one (LIMITED: the
     # step limit is what keeps it inside the distance)
-    sol = solve_actuator_pose(cfg, [0, 0, 0.14], [0, 0, -1], [0, 0, 0.1], [0, 0, 0],
-                              [0.0, 0.0, 0.2], [0, 0, -1], dt=0.01)
+    sol = solve_actuator_pose(
+        cfg, [0, 0, 0.14], [0, 0, -1], [0, 0, 0.1], [0, 0, 0], [0.0, 0.0, 0.2], [0, 0, -1], dt=0.01
+    )
     assert sol.status is SolverStatus.LIMITED and 'min_distance' in sol.active
     assert 'retreating' in sol.message
     np.testing.assert_allclose(np.abs(sol.p_a - [0, 0, 0.2]), 0.0025, atol=1e-12)
     assert sol.p_a[2] == pytest.approx(0.2025)
     # no step limit, but all of W is closer than min_distance: INFEASIBLE, at
     # the point of W farthest from the capsule (a top corner)
-    cfg = free_config(min_distance=0.15, workspace_lo=(-0.05, -0.05, 0.15),
-                      workspace_hi=(0.05, 0.05, 0.22))
-    sol = solve_actuator_pose(cfg, [0, 0, 0.14], [0, 0, -1], [0, 0, 0.1], [0, 0, 0],
-                              [0.0, 0.0, 0.2], [0, 0, -1], dt=0.01)
+    cfg = free_config(
+        min_distance=0.15, workspace_lo=(-0.05, -0.05, 0.15), workspace_hi=(0.05, 0.05, 0.22)
+    )
+    sol = solve_actuator_pose(
+        cfg, [0, 0, 0.14], [0, 0, -1], [0, 0, 0.1], [0, 0, 0], [0.0, 0.0, 0.2], [0, 0, -1], dt=0.01
+    )
     assert sol.status is SolverStatus.INFEASIBLE and 'min_distance' in sol.active
     np.testing.assert_allclose(np.abs(sol.p_a), [0.05, 0.05, 0.22])
 
@@ -288,17 +374,17 @@ def test_torque_along_capsule_axis_is_dropped():
     m_hat_c = unit([0.1, 0.0, -1.0])
     p_true, u_true = random_reachable(rng, p_c)
     f_req, tau_req = dipole_force_torque(p_c, M_C * m_hat_c, p_true, M_A * u_true)
-    spin = 0.01 * m_hat_c                  # unreachable: about the capsule's own axis
-    sol = solve_actuator_pose(free_config(), p_c, m_hat_c, f_req, tau_req + spin,
-                              p_true + [0.02, 0, 0], u_true, dt=0.01)
+    spin = 0.01 * m_hat_c  # unreachable: about the capsule's own axis
+    sol = solve_actuator_pose(
+        free_config(), p_c, m_hat_c, f_req, tau_req + spin, p_true + [0.02, 0, 0], u_true, dt=0.01
+    )
     assert abs(sol.torque_desired @ m_hat_c) < 1e-15
     np.testing.assert_allclose(sol.torque_desired, tau_req, atol=1e-12)
     assert sol.status is SolverStatus.OK
 
 
 def test_solver_class_tracks_moving_probe_warm_started():
-    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C,
-                 actuator_moment=M_A)
+    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C, actuator_moment=M_A)
     solver = ActuatorSolver(cfg)
     with pytest.raises(ValueError, match='p_a_prev'):
         solver.solve([0, 0, 0.1], [0, 0, -1], [0, 0, 0.3], [0, 0, 0], dt=0.01)
@@ -308,8 +394,9 @@ def test_solver_class_tracks_moving_probe_warm_started():
     for k in range(100):
         p_c = np.array([0.001 * k, 0.0, 0.1])
         # a wrench the actuator can make from right above the moving probe
-        f_req, tau_req = dipole_force_torque(p_c, M_C * m_hat_c, p_c + [0.005, 0, 0.22],
-                                             M_A * np.array([0, 0, -1.0]))
+        f_req, tau_req = dipole_force_torque(
+            p_c, M_C * m_hat_c, p_c + [0.005, 0, 0.22], M_A * np.array([0, 0, -1.0])
+        )
         sol = solver.solve(p_c, m_hat_c, f_req, tau_req, dt=0.01)
         assert np.max(np.abs(sol.p_a - prev)) <= cfg.max_translation_step + 1e-12
         prev = sol.p_a
@@ -319,18 +406,21 @@ def test_solver_class_tracks_moving_probe_warm_started():
 
 def test_validation():
     with pytest.raises(ValueError, match='workspace_lo'):
-        former(workspace_lo=(0, 0, 1), workspace_hi=(1, 1, 0.5), capsule_moment=1,
-               actuator_moment=1)
+        former(
+            workspace_lo=(0, 0, 1), workspace_hi=(1, 1, 0.5), capsule_moment=1, actuator_moment=1
+        )
     with pytest.raises(ValueError, match='actuator_moment'):
-        former(workspace_lo=LO, workspace_hi=HI, capsule_moment=1,
-               actuator_moment=-1)
+        former(workspace_lo=LO, workspace_hi=HI, capsule_moment=1, actuator_moment=-1)
     cfg = free_config()
     with pytest.raises(ValueError, match='dt'):
-        solve_actuator_pose(cfg, [0, 0, 0.1], [0, 0, 1], [0, 0, 0], [0, 0, 0],
-                            [0, 0, 0.3], [0, 0, 1], dt=0.0)
+        solve_actuator_pose(
+            cfg, [0, 0, 0.1], [0, 0, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0.3], [0, 0, 1], dt=0.0
+        )
     with pytest.raises(ValueError, match='m_hat_c'):
-        solve_actuator_pose(cfg, [0, 0, 0.1], [0, 0, 0], [0, 0, 0], [0, 0, 0],
-                            [0, 0, 0.3], [0, 0, 1], dt=0.01)
+        solve_actuator_pose(
+            cfg, [0, 0, 0.1], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0.3], [0, 0, 1], dt=0.01
+        )
     with pytest.raises(ValueError, match='f_d'):
-        solve_actuator_pose(cfg, [0, 0, 0.1], [0, 0, 1], [0, np.nan, 0], [0, 0, 0],
-                            [0, 0, 0.3], [0, 0, 1], dt=0.01)
+        solve_actuator_pose(
+            cfg, [0, 0, 0.1], [0, 0, 1], [0, np.nan, 0], [0, 0, 0], [0, 0, 0.3], [0, 0, 1], dt=0.01
+        )

@@ -6,21 +6,39 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_pd import (ErrorIntegral, PDGains, VelocityEstimator, friction_force,
-                                 pd_wrench, pose_errors, velocity_errors)
+from matatee_core.ctl_pd import (
+    ErrorIntegral,
+    PDGains,
+    VelocityEstimator,
+    friction_force,
+    pd_wrench,
+    pose_errors,
+    velocity_errors,
+)
 
 G = (0.0, 0.0, -9.81)
 
 
 def paper(**kw):
     """PDGains of the paper's law (no caps, no integral) with kw: the defaults are the tuned rig's."""
-    return PDGains(**{**dict(kp=15.0, kd=1.5, ki=0.0, force_limit=math.inf, torque_limit=math.inf,
-                             integral_zone=math.inf), **kw})
+    return PDGains(
+        **{
+            **dict(
+                kp=15.0,
+                kd=1.5,
+                ki=0.0,
+                force_limit=math.inf,
+                torque_limit=math.inf,
+                integral_zone=math.inf,
+            ),
+            **kw,
+        }
+    )
 
 
 def test_pd_wrench_hand_computed():
     gains = paper(kp=10.0, kd=2.0, kpo=0.03, kdo=0.002, velocity_deadband=0.01)
-    v = np.array([0.02, 0.0, 0.0])            # |v| above the deadband
+    v = np.array([0.02, 0.0, 0.0])  # |v| above the deadband
     e_p = np.array([0.01, -0.02, 0.0])
     de_p = -v
     e_o = np.array([0.0, 0.5, 0.0])
@@ -35,8 +53,17 @@ def test_pd_wrench_hand_computed():
 
 def test_pd_wrench_matrix_gains_hand_computed():
     gains = paper(kp=(1.0, 2.0, 3.0), kd=0.0, kpo=[[0, 0, 0], [0, 0, 0], [0, 0, 1.0]], kdo=0.0)
-    f, tau = pd_wrench([1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0], [0, 0, 0], gains,
-                       mass=0.0, friction=0.0, gravity=G)
+    f, tau = pd_wrench(
+        [1, 1, 1],
+        [0, 0, 0],
+        [1, 1, 1],
+        [0, 0, 0],
+        [0, 0, 0],
+        gains,
+        mass=0.0,
+        friction=0.0,
+        gravity=G,
+    )
     np.testing.assert_allclose(f, [1, 2, 3])
     np.testing.assert_allclose(tau, [0, 0, 1])
 
@@ -93,7 +120,7 @@ def test_closed_loop_orientation_converges():
     th = 1.0
     rx = np.array([[1, 0, 0], [0, math.cos(th), -math.sin(th)], [0, math.sin(th), math.cos(th)]])
     ry90 = np.array([[0, 0, 1.0], [0, 1, 0], [-1.0, 0, 0]])
-    R = rx @ ry90                               # m_c = x: 90 deg from m_d
+    R = rx @ ry90  # m_c = x: 90 deg from m_d
     w = np.zeros(3)
     for _ in range(int(0.5 / dt)):
         m_c = R[:, 2]
@@ -126,8 +153,10 @@ def test_velocity_estimator_ramp_with_jitter():
     np.testing.assert_allclose(vp, v, rtol=1e-9)
     # SMA of moment differences over the window: the chord over 5 steps
     t0 = times[-6]
-    chord = (np.array([math.sin(w * t), 0, math.cos(w * t)])
-             - np.array([math.sin(w * t0), 0, math.cos(w * t0)])) / (t - t0)
+    chord = (
+        np.array([math.sin(w * t), 0, math.cos(w * t)])
+        - np.array([math.sin(w * t0), 0, math.cos(w * t0)])
+    ) / (t - t0)
     np.testing.assert_allclose(vm, chord, rtol=1e-9)
     # close to the derivative at the window's middle
     tm = 0.5 * (t + t0)
@@ -180,42 +209,95 @@ def test_gain_validation():
     with pytest.raises(ValueError, match='velocity_deadband'):
         PDGains(velocity_deadband=0.0)
     with pytest.raises(ValueError, match='mass'):
-        pd_wrench(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), PDGains(),
-                  mass=-1, friction=0.1)
+        pd_wrench(
+            np.zeros(3),
+            np.zeros(3),
+            np.zeros(3),
+            np.zeros(3),
+            np.zeros(3),
+            PDGains(),
+            mass=-1,
+            friction=0.1,
+        )
     with pytest.raises(ValueError, match='friction'):
-        pd_wrench(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), PDGains(),
-                  mass=0.03, friction=float('nan'))
+        pd_wrench(
+            np.zeros(3),
+            np.zeros(3),
+            np.zeros(3),
+            np.zeros(3),
+            np.zeros(3),
+            PDGains(),
+            mass=0.03,
+            friction=float('nan'),
+        )
     assert PDGains(kp=np.array([1.0, 2.0, 3.0])) == PDGains(kp=(1.0, 2.0, 3.0))
 
 
 def test_force_limit_caps_the_request_beyond_gravity_keeping_its_direction():
     gains = paper(kp=40.0, kd=0.0, kpo=0.0, kdo=0.0, force_limit=0.3)
     # 100 mm off in y and 1 mm low: Kp e_p = (0, -4, 0.04) N, |.| = 4.0002 N
-    f, _ = pd_wrench([0, -0.1, 0.001], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], gains,
-                     mass=0.03, friction=0.0, gravity=G)
-    fb = f - np.array([0.0, 0.0, 0.03 * 9.81])          # remove the gravity compensation
+    f, _ = pd_wrench(
+        [0, -0.1, 0.001],
+        [0, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        gains,
+        mass=0.03,
+        friction=0.0,
+        gravity=G,
+    )
+    fb = f - np.array([0.0, 0.0, 0.03 * 9.81])  # remove the gravity compensation
     assert np.linalg.norm(fb) == pytest.approx(0.3, rel=1e-12)
     np.testing.assert_allclose(fb / 0.3, np.array([0, -4, 0.04]) / math.hypot(4, 0.04), atol=1e-12)
     # below the cap: untouched (the paper's law)
-    f_small, _ = pd_wrench([0.001, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], gains,
-                           mass=0.03, friction=0.0, gravity=G)
+    f_small, _ = pd_wrench(
+        [0.001, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        gains,
+        mass=0.03,
+        friction=0.0,
+        gravity=G,
+    )
     np.testing.assert_allclose(f_small, [0.04, 0, 0.03 * 9.81], atol=1e-12)
     # the paper: no cap
-    f_inf, _ = pd_wrench([0, -0.1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0],
-                         paper(kp=40.0), mass=0.0, friction=0.0, gravity=G)
+    f_inf, _ = pd_wrench(
+        [0, -0.1, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        [0, 0, 0],
+        paper(kp=40.0),
+        mass=0.0,
+        friction=0.0,
+        gravity=G,
+    )
     np.testing.assert_allclose(f_inf, [0, -4, 0], atol=1e-12)
 
 
 def test_torque_limit_caps_the_desired_torque_keeping_its_direction():
     gains = PDGains(kp=0.0, kd=0.0, kpo=0.02, kdo=0.0, torque_limit=0.001)
-    e_o = np.cross([0.0, 0.0, -1.0], [math.sin(0.3), 0.0, -math.cos(0.3)])   # 0.3 rad off
-    _, tau = pd_wrench([0, 0, 0], [0, 0, 0], e_o, [0, 0, 0], [0, 0, 0], gains, mass=0.0,
-                       friction=0.0, gravity=G)
-    assert np.linalg.norm(tau) == pytest.approx(0.001, rel=1e-12)   # 0.02 sin 0.3 = 5.9 mN m, capped
+    e_o = np.cross([0.0, 0.0, -1.0], [math.sin(0.3), 0.0, -math.cos(0.3)])  # 0.3 rad off
+    _, tau = pd_wrench(
+        [0, 0, 0], [0, 0, 0], e_o, [0, 0, 0], [0, 0, 0], gains, mass=0.0, friction=0.0, gravity=G
+    )
+    assert np.linalg.norm(tau) == pytest.approx(0.001, rel=1e-12)  # 0.02 sin 0.3 = 5.9 mN m, capped
     np.testing.assert_allclose(tau / 0.001, e_o / np.linalg.norm(e_o), atol=1e-12)
-    _, small = pd_wrench([0, 0, 0], [0, 0, 0], 0.01 * e_o, [0, 0, 0], [0, 0, 0], gains, mass=0.0,
-                         friction=0.0, gravity=G)
-    np.testing.assert_allclose(small, 0.02 * 0.01 * e_o, atol=1e-15)             # below: eq. 19
+    _, small = pd_wrench(
+        [0, 0, 0],
+        [0, 0, 0],
+        0.01 * e_o,
+        [0, 0, 0],
+        [0, 0, 0],
+        gains,
+        mass=0.0,
+        friction=0.0,
+        gravity=G,
+    )
+    np.testing.assert_allclose(small, 0.02 * 0.01 * e_o, atol=1e-15)  # below: eq. 19
     for bad in (0.0, -1.0, float('nan')):
         with pytest.raises(ValueError, match='torque_limit'):
             PDGains(torque_limit=bad)
@@ -236,10 +318,10 @@ def test_error_integral_hand_computed_and_bounded():
     e = np.array([0.01, 0.002, -0.001])
     f = acc.update(e, 0.01)
     np.testing.assert_allclose(f, [0.0, 2.0 * 0.002 * 0.01, -20.0 * 0.001 * 0.01], atol=1e-15)
-    for _ in range(1000):                       # z would reach -0.2 N unbounded
+    for _ in range(1000):  # z would reach -0.2 N unbounded
         f = acc.update(e, 0.01)
     np.testing.assert_allclose(f, [0.0, 1001 * 4e-5, -0.05], rtol=1e-12)
-    f = acc.update(-e, 0.01)                    # no wind-up past the bound: it comes back at once
+    f = acc.update(-e, 0.01)  # no wind-up past the bound: it comes back at once
     assert f[2] == pytest.approx(-0.05 + 2e-4)
     acc.reset()
     np.testing.assert_array_equal(acc.force, np.zeros(3))
@@ -261,7 +343,9 @@ def test_integral_removes_the_steady_error_of_a_mass_mismatch():
         for _ in range(int(20.0 / dt)):
             e_p, _ = pose_errors(p, [0, 0, 1], np.zeros(3), [0, 0, 1])
             f_i = acc.update(e_p, dt) if acc.active else None
-            f_d, _ = pd_wrench(e_p, -v, np.zeros(3), np.zeros(3), v, gains, m_model, 0.0, gravity=G, f_i=f_i)
+            f_d, _ = pd_wrench(
+                e_p, -v, np.zeros(3), np.zeros(3), v, gains, m_model, 0.0, gravity=G, f_i=f_i
+            )
             v = v + (f_d + m_true * np.array(G)) / m_true * dt
             p = p + v * dt
         assert p[2] == pytest.approx(expect, abs=2e-5)
@@ -271,7 +355,7 @@ def test_error_integral_zone_and_per_axis_limits():
     """An axis integrates only while |e_p| < integral_zone; the limits are per axis."""
     gains = PDGains(ki=(2.0, 2.0, 20.0), integral_limit=(0.005, 0.005, 0.05), integral_zone=0.005)
     acc = ErrorIntegral(gains)
-    f = acc.update([0.1, 0.004, -0.002], 0.01)       # x far outside the zone: not integrated
+    f = acc.update([0.1, 0.004, -0.002], 0.01)  # x far outside the zone: not integrated
     np.testing.assert_allclose(f, [0.0, 2.0 * 0.004 * 0.01, -20.0 * 0.002 * 0.01], atol=1e-15)
     for _ in range(10000):
         f = acc.update([0.004, 0.004, 0.004], 0.01)
@@ -279,7 +363,11 @@ def test_error_integral_zone_and_per_axis_limits():
     assert acc.saturated_axes() == ('x', 'y', 'z')
     acc.update([0.0, -0.004, 0.0], 0.01)
     assert acc.saturated_axes() == ('x', 'z')
-    for bad in (dict(integral_zone=0.0), dict(integral_zone=float('nan')),
-                dict(integral_limit=(0.1, 0.1)), dict(integral_limit=(0.1, -0.1, 0.1))):
+    for bad in (
+        dict(integral_zone=0.0),
+        dict(integral_zone=float('nan')),
+        dict(integral_limit=(0.1, 0.1)),
+        dict(integral_limit=(0.1, -0.1, 0.1)),
+    ):
         with pytest.raises(ValueError):
             PDGains(**bad)

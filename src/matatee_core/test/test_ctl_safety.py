@@ -22,20 +22,23 @@ def test_starts_in_hold_until_state_and_target():
     d = sup.evaluate(0.0)
     assert d.state is SafetyState.HOLD and not d.may_move
     assert set(d.reasons) == {'no_state', 'no_target'}
-    sup.update_state(0.0, 'tracking')         # case-insensitive
+    sup.update_state(0.0, 'tracking')  # case-insensitive
     assert sup.evaluate(0.01).reasons == ('no_target',)
     sup.update_target(0.01, [0, 0, 0.1])
     d = sup.evaluate(0.02)
     assert d.state is SafetyState.ACTIVE and d.may_move and d.reasons == ()
     tr = sup.transitions
     assert len(tr) == 1
-    assert (tr[0].time, tr[0].from_state, tr[0].to_state) == (0.02, SafetyState.HOLD,
-                                                               SafetyState.ACTIVE)
+    assert (tr[0].time, tr[0].from_state, tr[0].to_state) == (
+        0.02,
+        SafetyState.HOLD,
+        SafetyState.ACTIVE,
+    )
 
 
 def test_stale_state_holds_and_recovers():
     sup = ready(0.0)
-    assert sup.evaluate(0.1).state is SafetyState.ACTIVE        # exactly the limit: still fresh
+    assert sup.evaluate(0.1).state is SafetyState.ACTIVE  # exactly the limit: still fresh
     d = sup.evaluate(0.1001)
     assert d.state is SafetyState.HOLD
     assert d.reasons[0].startswith('state_stale')
@@ -43,8 +46,10 @@ def test_stale_state_holds_and_recovers():
     sup.update_target(0.15, [0, 0, 0.1])
     assert sup.evaluate(0.16).state is SafetyState.ACTIVE
     kinds = [(t.from_state, t.to_state) for t in sup.transitions]
-    assert kinds[-2:] == [(SafetyState.ACTIVE, SafetyState.HOLD),
-                          (SafetyState.HOLD, SafetyState.ACTIVE)]
+    assert kinds[-2:] == [
+        (SafetyState.ACTIVE, SafetyState.HOLD),
+        (SafetyState.HOLD, SafetyState.ACTIVE),
+    ]
     assert sup.transitions[-2].reason.startswith('state_stale')
 
 
@@ -54,9 +59,14 @@ def test_state_timeout_is_configurable():
     assert sup.evaluate(0.6).state is SafetyState.HOLD
 
 
-@pytest.mark.parametrize('status,reason', [('LOST', 'localization_lost'),
-                                           ('INITIALIZING', 'localization_initializing'),
-                                           ('WHATEVER', 'localization_status_unknown')])
+@pytest.mark.parametrize(
+    'status,reason',
+    [
+        ('LOST', 'localization_lost'),
+        ('INITIALIZING', 'localization_initializing'),
+        ('WHATEVER', 'localization_status_unknown'),
+    ],
+)
 def test_localization_status_holds(status, reason):
     sup = ready(0.0)
     sup.update_state(0.01, status)
@@ -104,7 +114,7 @@ def test_target_outside_workspace_refused():
     sup = ready(0.0)
     chk = sup.update_target(0.01, [0.0, 0.3, 0.1])
     assert not chk.accepted and chk.reason.startswith('target_outside_workspace')
-    assert sup.target.tolist() == [0.0, 0.0, 0.1]                 # previous kept
+    assert sup.target.tolist() == [0.0, 0.0, 0.1]  # previous kept
     assert not sup.update_target(0.02, [0.0, 0.0, float('nan')]).accepted
     assert sup.refused_targets == 2 and sup.last_refusal[0] == 0.02
     # refused targets do not refresh the target: it goes stale
@@ -117,7 +127,7 @@ def test_target_outside_workspace_refused():
 
 def test_future_stamp_and_pop_transitions():
     sup = ready(0.0)
-    sup.update_state(1.0, 'TRACKING')                              # clock skew
+    sup.update_state(1.0, 'TRACKING')  # clock skew
     d = sup.evaluate(0.05)
     assert d.state is SafetyState.HOLD and d.reasons[0].startswith('state_from_future')
     new = sup.pop_transitions()
@@ -143,10 +153,12 @@ def test_config_validation():
 
 def test_invalid_or_out_of_workspace_state_holds_until_a_valid_one_inside():
     sup = ready(0.0)
-    sup.update_state(0.01, 'DEGRADED', valid=False, position=[0.0, 0.0, 0.1], reason='NIS/dof 40 > 10')
+    sup.update_state(
+        0.01, 'DEGRADED', valid=False, position=[0.0, 0.0, 0.1], reason='NIS/dof 40 > 10'
+    )
     d = sup.evaluate(0.01)
     assert d.state is SafetyState.HOLD and d.reasons == ('state_invalid: NIS/dof 40 > 10',)
-    sup.update_state(0.02, 'TRACKING', valid=True, position=[0.0, 0.0, 0.25])     # z above 0.2 m
+    sup.update_state(0.02, 'TRACKING', valid=True, position=[0.0, 0.0, 0.25])  # z above 0.2 m
     assert sup.evaluate(0.02).reasons[0].startswith('state_outside_workspace')
     sup.update_state(0.03, 'TRACKING', valid=True, position=[0.0, 0.0, float('nan')])
     assert sup.evaluate(0.03).reasons == ('state_invalid: position not finite',)
@@ -158,7 +170,7 @@ def test_reset_time_forgets_state_and_target_stamps_but_not_the_estop():
     sup = ready(10.0)
     sup.estop(10.0, 'operator')
     sup.reset_time()
-    d = sup.evaluate(0.0)                     # the clock restarted at 0
+    d = sup.evaluate(0.0)  # the clock restarted at 0
     assert d.state is SafetyState.ESTOP and 'no_state' in d.reasons and 'no_target' in d.reasons
     sup.update_state(0.0, 'TRACKING')
     sup.update_target(0.0, [0.0, 0.0, 0.1])
@@ -174,5 +186,5 @@ def test_a_kept_state_from_the_future_gives_way_to_the_new_timeline():
     assert sup.evaluate(1.0).reasons[0].startswith('state_from_future')
     sup.update_state(1.01, 'TRACKING', t_now=1.01)
     assert sup.evaluate(1.01).state is SafetyState.ACTIVE
-    sup.update_state(0.5, 'TRACKING', t_now=1.02)       # an old one of this timeline: ignored
+    sup.update_state(0.5, 'TRACKING', t_now=1.02)  # an old one of this timeline: ignored
     assert sup.evaluate(1.02).state is SafetyState.ACTIVE

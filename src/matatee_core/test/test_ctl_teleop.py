@@ -6,14 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_teleop import (TeleopConfig, TeleopIntegrator, apply_deadzone,
-                                     keyboard_to_joy)
+from matatee_core.ctl_teleop import TeleopConfig, TeleopIntegrator, apply_deadzone, keyboard_to_joy
 
 CFG = TeleopConfig()
 P0 = np.array([0.01, -0.02, 0.1])
-X0 = np.array([0.0, 1.0, 0.0])          # heading along world y
-Z0 = np.array([0.0, 0.0, -1.0])         # magnet axis down
-Y0 = np.cross(Z0, X0)                   # probe y = z x x = (1, 0, 0)
+X0 = np.array([0.0, 1.0, 0.0])  # heading along world y
+Z0 = np.array([0.0, 0.0, -1.0])  # magnet axis down
+Y0 = np.cross(Z0, X0)  # probe y = z x x = (1, 0, 0)
 
 
 def joy(adv=0.0, turn=0.0, flex=0.0, enable=True, turbo=False, cfg=CFG):
@@ -50,7 +49,7 @@ def test_advance_moves_along_heading_only():
     np.testing.assert_allclose(out.p_d, P0 + 2.0 * CFG.scale_advance * X0, atol=1e-12)
     np.testing.assert_allclose(out.m_d, Z0, atol=1e-12)
     np.testing.assert_allclose(out.x_d, X0, atol=1e-12)
-    out = run(TeleopIntegrator(CFG), 1.0, sample=joy(adv=-1.0))          # withdraw
+    out = run(TeleopIntegrator(CFG), 1.0, sample=joy(adv=-1.0))  # withdraw
     np.testing.assert_allclose(out.p_d, P0 - CFG.scale_advance * X0, atol=1e-12)
 
 
@@ -58,20 +57,23 @@ def test_turn_rotates_about_probe_x():
     out = run(TeleopIntegrator(CFG), 1.0, sample=joy(turn=1.0))
     th = CFG.scale_turn * 1.0
     # right-handed about x: z -> z cos + (x cross z) sin
-    np.testing.assert_allclose(out.m_d, Z0 * math.cos(th) + np.cross(X0, Z0) * math.sin(th),
-                               atol=1e-12)
-    np.testing.assert_allclose(out.x_d, X0, atol=1e-12)                    # heading unchanged
+    np.testing.assert_allclose(
+        out.m_d, Z0 * math.cos(th) + np.cross(X0, Z0) * math.sin(th), atol=1e-12
+    )
+    np.testing.assert_allclose(out.x_d, X0, atol=1e-12)  # heading unchanged
     np.testing.assert_allclose(out.p_d, P0, atol=1e-15)
 
 
 def test_flex_rotates_about_probe_y():
-    out = run(TeleopIntegrator(CFG), 1.0, sample=joy(flex=-1.0))          # anteflex
+    out = run(TeleopIntegrator(CFG), 1.0, sample=joy(flex=-1.0))  # anteflex
     th = -CFG.scale_flex
-    np.testing.assert_allclose(out.m_d, Z0 * math.cos(th) + np.cross(Y0, Z0) * math.sin(th),
-                               atol=1e-12)
-    np.testing.assert_allclose(out.x_d, X0 * math.cos(th) + np.cross(Y0, X0) * math.sin(th),
-                               atol=1e-12)
-    assert abs(out.m_d @ Y0) < 1e-12                                      # y axis fixed
+    np.testing.assert_allclose(
+        out.m_d, Z0 * math.cos(th) + np.cross(Y0, Z0) * math.sin(th), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        out.x_d, X0 * math.cos(th) + np.cross(Y0, X0) * math.sin(th), atol=1e-12
+    )
+    assert abs(out.m_d @ Y0) < 1e-12  # y axis fixed
     np.testing.assert_allclose(out.p_d, P0, atol=1e-15)
 
 
@@ -97,7 +99,7 @@ def test_stale_joy_holds_target():
     integ.on_joy(0.0, *joy(adv=1.0))
     out = None
     p, z, x = P0.copy(), Z0.copy(), X0.copy()
-    for k in range(101):                     # 2 s at 50 Hz, one Joy message at t = 0
+    for k in range(101):  # 2 s at 50 Hz, one Joy message at t = 0
         out = integ.update(k / 50.0, p, z, x)
         p, z, x = out.p_d, out.m_d, out.x_d
     # moved only while the message was younger than joy_timeout (0.5 s)
@@ -124,17 +126,23 @@ def test_deadzone_and_max_dt():
 
 def test_short_joy_message_reads_zero():
     integ = TeleopIntegrator(CFG)
-    integ.on_joy(0.0, [1.0], [0, 0, 0, 0, 1])       # only axis 0 (turn) present
+    integ.on_joy(0.0, [1.0], [0, 0, 0, 0, 1])  # only axis 0 (turn) present
     integ.update(0.0, P0, Z0, X0)
     out = integ.update(0.02, P0, Z0, X0)
     assert out.moving
-    np.testing.assert_allclose(out.p_d, P0)          # advance axis 1 missing: 0
+    np.testing.assert_allclose(out.p_d, P0)  # advance axis 1 missing: 0
     assert angle(out.m_d, Z0) == pytest.approx(0.02 * CFG.scale_turn)
 
 
 def test_keyboard_mapping_drives_the_right_dof():
-    for key, dof in [('w', 'adv'), ('s', 'adv'), ('a', 'turn'), ('d', 'turn'),
-                     ('r', 'flex'), ('f', 'flex')]:
+    for key, dof in [
+        ('w', 'adv'),
+        ('s', 'adv'),
+        ('a', 'turn'),
+        ('d', 'turn'),
+        ('r', 'flex'),
+        ('f', 'flex'),
+    ]:
         out = run(TeleopIntegrator(CFG), 0.5, sample=keyboard_to_joy(key))
         moved = np.linalg.norm(out.p_d - P0) > 0
         turned = angle(out.x_d, X0) < 1e-12 and angle(out.m_d, Z0) > 0

@@ -6,14 +6,20 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_trajectory import (CentrelinePath, LinePath, RotationPath,
-                                         load_centreline_csv, vertical_plane_axis)
+from matatee_core.ctl_trajectory import (
+    CentrelinePath,
+    LinePath,
+    RotationPath,
+    load_centreline_csv,
+    vertical_plane_axis,
+)
 
 
 def helix_points(n, radius=0.1, pitch=0.02, turns=0.5, z0=0.1):
     th = np.linspace(0.0, 2 * math.pi * turns, n)
-    return np.column_stack([radius * np.cos(th), radius * np.sin(th),
-                            z0 + pitch * th / (2 * math.pi)])
+    return np.column_stack(
+        [radius * np.cos(th), radius * np.sin(th), z0 + pitch * th / (2 * math.pi)]
+    )
 
 
 def test_line_path_speed_and_end():
@@ -24,7 +30,7 @@ def test_line_path_speed_and_end():
     assert not done
     assert prog == 0.0
     p, m, prog, done = path.target(11.0)
-    np.testing.assert_allclose(p, [0.06, 0.08, 0.1], atol=1e-15)     # 10 s at 10 mm/s
+    np.testing.assert_allclose(p, [0.06, 0.08, 0.1], atol=1e-15)  # 10 s at 10 mm/s
     np.testing.assert_allclose(m, [0, 0, -1.0])
     assert prog == pytest.approx(0.2) and not done
     p, _, prog, done = path.target(100.0)
@@ -41,7 +47,7 @@ def test_line_path_speed_and_end():
 def test_centreline_arc_length_matches_helix():
     pts = helix_points(25)
     path = CentrelinePath(pts, speed=0.01)
-    exact = math.pi * math.sqrt(0.1 ** 2 + (0.02 / (2 * math.pi)) ** 2)   # half a turn
+    exact = math.pi * math.sqrt(0.1**2 + (0.02 / (2 * math.pi)) ** 2)  # half a turn
     assert path.length == pytest.approx(exact, rel=1e-4)
     assert path.duration == pytest.approx(exact / 0.01)
 
@@ -64,8 +70,13 @@ def test_centreline_constant_speed_along_the_curve():
 
 def test_centreline_target_axis_normal_vertical_plane_down():
     rng = np.random.default_rng(2)
-    base = np.column_stack([np.linspace(0, 0.2, 12), 0.02 * np.sin(np.linspace(0, 3, 12)),
-                            0.1 + 0.03 * np.sin(np.linspace(0, 2, 12))])
+    base = np.column_stack(
+        [
+            np.linspace(0, 0.2, 12),
+            0.02 * np.sin(np.linspace(0, 3, 12)),
+            0.1 + 0.03 * np.sin(np.linspace(0, 2, 12)),
+        ]
+    )
     pts = base + rng.normal(0, 2e-4, base.shape)
     path = CentrelinePath(pts, speed=0.01, smoothing=12 * (2e-4) ** 2)
     for t in np.linspace(0, path.duration, 17):
@@ -78,9 +89,9 @@ def test_centreline_target_axis_normal_vertical_plane_down():
             np.testing.assert_allclose(tan, fd / np.linalg.norm(fd), atol=1e-5)
         m = tgt.m_d
         assert np.linalg.norm(m) == pytest.approx(1.0)
-        assert abs(m @ tan) < 1e-12                                  # normal to the tangent
-        assert abs(m @ np.cross(tan, [0, 0, 1.0])) < 1e-12           # in the vertical plane
-        assert m[2] < 0                                              # on the -z side
+        assert abs(m @ tan) < 1e-12  # normal to the tangent
+        assert abs(m @ np.cross(tan, [0, 0, 1.0])) < 1e-12  # in the vertical plane
+        assert m[2] < 0  # on the -z side
         # and it is the most downward such axis: the -z direction projected
         assert m[2] == pytest.approx(-math.sqrt(1 - tan[2] ** 2), abs=1e-12)
 
@@ -114,8 +125,9 @@ def test_rotation_turn_about_x_15deg():
     """+15 deg about the probe x (the paper's turn): m_d stays normal to x,
     turns right-handedly about it, at the given rate; position held."""
     x = np.array([1.0, 0.0, 0.0])
-    path = RotationPath([0.01, 0.02, 0.1], [0, 0, -1.0], x, 'x', math.radians(15),
-                        rate=math.radians(10))
+    path = RotationPath(
+        [0.01, 0.02, 0.1], [0, 0, -1.0], x, 'x', math.radians(15), rate=math.radians(10)
+    )
     assert path.duration == pytest.approx(1.5)
     mid = path.target(0.75)
     ang = math.atan2(np.linalg.norm(np.cross([0, 0, -1.0], mid.m_d)), mid.m_d @ [0, 0, -1.0])
@@ -133,11 +145,14 @@ def test_rotation_turn_about_x_15deg():
 def test_rotation_anteflex_about_y_minus_15deg():
     x = np.array([0.0, 1.0, 0.0])
     z = np.array([0.0, 0.0, -1.0])
-    y = np.cross(z, x)                              # probe y = z x x = (1, 0, 0)
+    y = np.cross(z, x)  # probe y = z x x = (1, 0, 0)
     path = RotationPath([0, 0, 0.1], z, x + 0.3 * z, 'y', -math.radians(15), rate=1.0)
     end = path.target(5.0)
     th = -math.radians(15)
-    rot = lambda u: u * math.cos(th) + np.cross(y, u) * math.sin(th)   # u normal to y
+
+    def rot(u):
+        return u * math.cos(th) + np.cross(y, u) * math.sin(th)  # u normal to y
+
     np.testing.assert_allclose(end.m_d, rot(z), atol=1e-12)
     np.testing.assert_allclose(path.heading(5.0), rot(x), atol=1e-12)
     assert abs(end.m_d @ y) < 1e-12
@@ -153,6 +168,7 @@ def test_crop_centreline_keeps_the_arc_between_its_limits():
     """On a circle arc of radius 0.2 m the cropped points lie on the arc, every `step` m,
     from arc length s_start to s_end; s_end past the end stops at the end."""
     from matatee_core.ctl_trajectory import crop_centreline
+
     th = np.linspace(0.0, 1.0, 60)
     pts = np.column_stack([0.2 * np.cos(th), 0.2 * np.sin(th), 0.1 + 0.02 * th])
     out = crop_centreline(pts, 0.03, 0.13, step=0.005)
@@ -164,6 +180,6 @@ def test_crop_centreline_keeps_the_arc_between_its_limits():
     np.testing.assert_allclose(np.linalg.norm(np.diff(out, axis=0), axis=1), 0.005, rtol=1e-3)
     tail = crop_centreline(pts, 0.1, 5.0)
     np.testing.assert_allclose(tail[-1], pts[-1], atol=1e-9)
-    assert np.array_equal(crop_centreline(pts, 0.0, -1.0), pts)   # the whole centreline, as given
+    assert np.array_equal(crop_centreline(pts, 0.0, -1.0), pts)  # the whole centreline, as given
     with pytest.raises(ValueError, match='below'):
         crop_centreline(pts, 0.15, 0.1)

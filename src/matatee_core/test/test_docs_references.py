@@ -9,6 +9,7 @@ Every file git tracks is scanned for
 - an anchor (`docs/<page>.md#<anchor>`) or an erratum (`docs/paper-errata.md E<n>`) that the
   page does not define (a heading's GitHub anchor or an explicit `<a id="...">`).
 """
+
 from __future__ import annotations
 
 import re
@@ -21,12 +22,20 @@ import pytest
 ROOT = Path(__file__).resolve().parents[3]
 
 # Written in pieces so that this file does not cite them itself.
-FORBIDDEN = ('..' + '/shared', '/' + 'work/', 'PAPER' + '-NOTES', 'DESIGN' + '.md',
-             'ROS2' + '-ON-PYPI', 'UR-' + 'RTDE-NOTES')
+FORBIDDEN = (
+    '..' + '/shared',
+    '/' + 'work/',
+    'PAPER' + '-NOTES',
+    'DESIGN' + '.md',
+    'ROS2' + '-ON-PYPI',
+    'UR-' + 'RTDE-NOTES',
+)
 
 _PATH_CHARS = r'A-Za-z0-9_.\-'
-DOC_REF = re.compile(rf'(?<![{_PATH_CHARS}/])((?:[{_PATH_CHARS}]+/)*docs/[{_PATH_CHARS}]+\.md)'
-                     rf'(?:#([A-Za-z0-9_\-]+))?')
+DOC_REF = re.compile(
+    rf'(?<![{_PATH_CHARS}/])((?:[{_PATH_CHARS}]+/)*docs/[{_PATH_CHARS}]+\.md)'
+    rf'(?:#([A-Za-z0-9_\-]+))?'
+)
 ERRATUM_REF = re.compile(r'docs/paper-errata\.md[ \t]+(E\d+)\b')
 PARENT_REF = re.compile(rf'(?<![{_PATH_CHARS}/])((?:\.\./)+)(?=[{_PATH_CHARS}*])')
 HEADING = re.compile(r'^#{1,6}[ \t]+(.+?)[ \t#]*$', re.M)
@@ -49,8 +58,9 @@ def anchors(page: Path) -> set[str]:
 def resolve_doc(ref: str, source: Path, root: Path) -> Path | None:
     """The file a docs citation in `source` (relative to `root`) names, or None."""
     if ref.startswith('docs/'):
-        candidates = [root / ref] + [d / ref for d in (root / source).parents
-                                     if d != root and root in d.parents]
+        candidates = [root / ref] + [
+            d / ref for d in (root / source).parents if d != root and root in d.parents
+        ]
     else:
         candidates = [root / ref, (root / source).parent / ref]
     return next((c for c in candidates if c.is_file()), None)
@@ -80,7 +90,9 @@ def problems_in(text: str, source: Path, root: Path = ROOT) -> list[str]:
     errata = root / 'docs' / 'paper-errata.md'
     for m in ERRATUM_REF.finditer(text):
         if not errata.is_file() or m.group(1).lower() not in anchors(errata):
-            out.append(f'{where(m.start())}: cites docs/paper-errata.md {m.group(1)}, which it does not define')
+            out.append(
+                f'{where(m.start())}: cites docs/paper-errata.md {m.group(1)}, which it does not define'
+            )
     return out
 
 
@@ -88,7 +100,9 @@ def tracked_files(root: Path) -> list[Path]:
     if shutil.which('git') is None:
         pytest.skip('git is not installed: cannot list the tracked files')
     run = subprocess.run(['git', 'ls-files', '-z'], cwd=root, capture_output=True, check=False)
-    assert run.returncode == 0, f'git ls-files failed in {root}: {run.stderr.decode(errors="replace")}'
+    assert run.returncode == 0, (
+        f'git ls-files failed in {root}: {run.stderr.decode(errors="replace")}'
+    )
     return [Path(p) for p in run.stdout.decode().split('\0') if p]
 
 
@@ -99,10 +113,10 @@ def test_no_tracked_file_cites_outside_the_repository_or_a_missing_doc():
     for rel in files:
         path = ROOT / rel
         if not path.is_file():
-            continue          # deleted in the work tree, not yet committed
+            continue  # deleted in the work tree, not yet committed
         data = path.read_bytes()
         if b'\0' in data:
-            continue          # binary
+            continue  # binary
         found += problems_in(data.decode('utf-8', errors='replace'), rel)
     assert not found, 'bad references:\n' + '\n'.join(found)
 
@@ -115,32 +129,41 @@ def test_docs_index_lists_every_page():
     assert not missing, f'docs/README.md does not list {missing}'
 
 
-@pytest.mark.parametrize('text, words', [
-    ('see ' + '..' + '/shared/notes.md', 'outside the repository'),
-    ('see /' + 'work/shared/notes.md', 'outside the repository'),
-    ('PAPER' + '-NOTES item 3', 'outside the repository'),
-    ('(' + 'DESIGN' + '.md)', 'outside the repository'),
-    ('docs/' + 'no-such-page.md', 'does not exist'),
-    ('docs/design.md' + '#no-such-section', 'does not define'),
-    ('docs/paper-errata.md' + ' E99', 'does not define'),
-    ('path ' + '../' * 5 + 'elsewhere.txt', 'climbs above'),
-])
+@pytest.mark.parametrize(
+    'text, words',
+    [
+        ('see ' + '..' + '/shared/notes.md', 'outside the repository'),
+        ('see /' + 'work/shared/notes.md', 'outside the repository'),
+        ('PAPER' + '-NOTES item 3', 'outside the repository'),
+        ('(' + 'DESIGN' + '.md)', 'outside the repository'),
+        ('docs/' + 'no-such-page.md', 'does not exist'),
+        ('docs/design.md' + '#no-such-section', 'does not define'),
+        ('docs/paper-errata.md' + ' E99', 'does not define'),
+        ('path ' + '../' * 5 + 'elsewhere.txt', 'climbs above'),
+    ],
+)
 def test_a_bad_reference_is_caught(text, words):
     found = problems_in(text, Path('src/matatee_core/matatee_core/example.py'))
     assert len(found) == 1 and words in found[0], found
 
 
-@pytest.mark.parametrize('text', [
-    'docs/design.md#topics', 'docs/paper-errata.md E1', 'docs/paper-errata.md#e8',
-    'docs/ros2-on-pypi.md#trap-3', 'matatee_drivers/docs/protocol.md',
-    'centreline: ' + '../' + 'esophagus_centreline.csv',
-])
+@pytest.mark.parametrize(
+    'text',
+    [
+        'docs/design.md#topics',
+        'docs/paper-errata.md E1',
+        'docs/paper-errata.md#e8',
+        'docs/ros2-on-pypi.md#trap-3',
+        'matatee_drivers/docs/protocol.md',
+        'centreline: ' + '../' + 'esophagus_centreline.csv',
+    ],
+)
 def test_a_good_reference_passes(text):
     assert problems_in(text, Path('config/scenarios/example.yaml')) == []
 
 
 def test_package_docs_resolve_from_inside_the_package():
     source = Path('matatee_drivers/matatee_drivers/wire_imu.py')
-    cite = 'docs/' + 'protocol.md'      # matatee_drivers/docs/, not the root docs/
+    cite = 'docs/' + 'protocol.md'  # matatee_drivers/docs/, not the root docs/
     assert problems_in(f'({cite}, "IMU frame")', source) == []
     assert problems_in(f'({cite})', Path('README.md')) != []

@@ -1,4 +1,5 @@
 """eval_metrics against hand-computed cases."""
+
 import math
 
 import numpy as np
@@ -21,12 +22,14 @@ def test_rotation_error_is_the_minimum_rotation_angle():
     w = np.array([0.3, -0.2, 0.5])
     R_est = np.stack([rot_z(0.3), rotvec_to_matrix(w), rot_x(math.pi)])
     R_true = np.stack([np.eye(3), np.eye(3), np.eye(3)])
-    np.testing.assert_allclose(em.rotation_error(R_est, R_true),
-                               [0.3, np.linalg.norm(w), math.pi], atol=1e-12)
+    np.testing.assert_allclose(
+        em.rotation_error(R_est, R_true), [0.3, np.linalg.norm(w), math.pi], atol=1e-12
+    )
     # Relative rotation only: the same offset applied on both sides does not change it.
     Q = rpy_to_matrix(0.4, -0.1, 2.0)
-    np.testing.assert_allclose(em.rotation_error(Q @ R_est, Q @ R_true)[:2],
-                               [0.3, np.linalg.norm(w)], atol=1e-12)
+    np.testing.assert_allclose(
+        em.rotation_error(Q @ R_est, Q @ R_true)[:2], [0.3, np.linalg.norm(w)], atol=1e-12
+    )
 
 
 def test_axis_error_between_magnet_axes():
@@ -61,21 +64,22 @@ def test_mean_std_and_summary_hand_values():
 
 
 def test_steady_state_after_t0():
-    t = 100.0 + np.arange(11.0)           # starts at 100 s: t0 counts from the first sample
+    t = 100.0 + np.arange(11.0)  # starts at 100 s: t0 counts from the first sample
     err = np.arange(11.0)
     s = em.steady_state(t, err, 9.0)
     assert (s.n, s.mean) == (2, 9.5) and s.std == pytest.approx(math.sqrt(0.5))
     assert em.steady_state(t, err, 0.0).n == 11
-    assert em.steady_state(t, err, 3.0, t_start=95.0).mean == pytest.approx(5.0)   # t >= 98
+    assert em.steady_state(t, err, 3.0, t_start=95.0).mean == pytest.approx(5.0)  # t >= 98
     with pytest.raises(ValueError, match='t0 must be finite and >= 0'):
         em.steady_state(t, err, -1.0)
 
 
 def test_lateral_offset_from_a_polyline():
-    path = np.array([[0.0, 0, 0], [2.0, 0, 0], [2.0, 2.0, 0]])    # an L
+    path = np.array([[0.0, 0, 0], [2.0, 0, 0], [2.0, 2.0, 0]])  # an L
     pts = np.array([[1.0, 1.0, 0], [3.0, 1.0, 0], [-1.0, 0, 0], [2.5, 3.0, 0], [1.0, 0, 0.5]])
-    np.testing.assert_allclose(em.lateral_offset(pts, path),
-                               [1.0, 1.0, 1.0, math.hypot(0.5, 1.0), 0.5])
+    np.testing.assert_allclose(
+        em.lateral_offset(pts, path), [1.0, 1.0, 1.0, math.hypot(0.5, 1.0), 0.5]
+    )
     np.testing.assert_allclose(em.lateral_offset(pts[:1], path[:1]), [math.sqrt(2.0)])
     with pytest.raises(ValueError, match='path'):
         em.lateral_offset(pts, np.zeros((0, 3)))
@@ -97,7 +101,8 @@ def test_line_fit_and_offset():
 
 def test_time_matching():
     tr = np.array([0.0, 0.01, 0.02, 0.03])
-    np.testing.assert_array_equal(em.match_nearest([0.004, 0.018, 0.5, -0.002], tr, 0.003),
-                                  [-1, 2, -1, 0])
+    np.testing.assert_array_equal(
+        em.match_nearest([0.004, 0.018, 0.5, -0.002], tr, 0.003), [-1, 2, -1, 0]
+    )
     np.testing.assert_array_equal(em.match_previous([-1.0, 0.0, 0.015, 9.0], tr), [-1, 0, 1, 3])
     np.testing.assert_array_equal(em.match_nearest([0.1], [], 1.0), [-1])

@@ -1,6 +1,7 @@
 """Offline evaluation end to end: metrics of a bag whose estimates are the truth plus a known
 offset (hand-computed), relocalization on a synthetic run, and the `matatee` command line's
 clear errors for bad bags."""
+
 import json
 import math
 import shutil
@@ -15,10 +16,10 @@ from matatee_core import bag_synthetic, bag_types, cli, eval_run, loc_tracker
 from matatee_core.loc_actuator_track import array_turns
 from matatee_core.rotation import rot_x, rpy_to_matrix
 
-OFFSET = np.array([0.002, -0.003, 0.001])    # estimate - truth, m
-TILT = 0.05                                  # rad, estimate = truth * Rx(TILT)
-N_INIT = 10                                  # leading samples marked INITIALIZING
-BAD = range(50, 60)                          # samples DEGRADED with valid false (docs/validity.md)
+OFFSET = np.array([0.002, -0.003, 0.001])  # estimate - truth, m
+TILT = 0.05  # rad, estimate = truth * Rx(TILT)
+N_INIT = 10  # leading samples marked INITIALIZING
+BAD = range(50, 60)  # samples DEGRADED with valid false (docs/validity.md)
 
 
 def _state_messages(run, store):
@@ -29,14 +30,32 @@ def _state_messages(run, store):
         R = rpy_to_matrix(*run.rpy[k]) @ rot_x(TILT)
         ps = bag_synthetic._pose_stamped(T, float(t), run.p_c[k] + OFFSET, R)
         axis = R[:, 2]
-        out.append(('/probe/state', 'matatee_msgs/msg/ProbeState', int(round((t + 0.004) * 1e9)),
-                    T['matatee_msgs/msg/ProbeState'](
-                        header=ps.header, pose=ps.pose, covariance=np.zeros(16),
-                        heading=bag_synthetic._vec(T, 'Vector3', R[:, 0]),
-                        magnet_axis=bag_synthetic._vec(T, 'Vector3', axis), roll=0.0, pitch=0.0,
-                        yaw=0.0, status=status, valid=status == 1, status_message='',
-                        filter='team', residual_rms=0.0, nis=0.0, sensors_used=36,
-                        latency=0.001, compute_time=0.0005)))
+        out.append(
+            (
+                '/probe/state',
+                'matatee_msgs/msg/ProbeState',
+                int(round((t + 0.004) * 1e9)),
+                T['matatee_msgs/msg/ProbeState'](
+                    header=ps.header,
+                    pose=ps.pose,
+                    covariance=np.zeros(16),
+                    heading=bag_synthetic._vec(T, 'Vector3', R[:, 0]),
+                    magnet_axis=bag_synthetic._vec(T, 'Vector3', axis),
+                    roll=0.0,
+                    pitch=0.0,
+                    yaw=0.0,
+                    status=status,
+                    valid=status == 1,
+                    status_message='',
+                    filter='team',
+                    residual_rms=0.0,
+                    nis=0.0,
+                    sensors_used=36,
+                    latency=0.001,
+                    compute_time=0.0005,
+                ),
+            )
+        )
     return out
 
 
@@ -57,7 +76,7 @@ def test_metrics_of_known_offsets(bag, run):
     ev = eval_run.evaluate(bag, steady_after=1.0, path='line')
     m = ev.metrics
     K = len(run.t)
-    assert m['samples'] == K and m['valid'] == K - N_INIT - len(BAD)    # by the valid flag
+    assert m['samples'] == K and m['valid'] == K - N_INIT - len(BAD)  # by the valid flag
     tr = m['truth']
     assert tr['matched'] == K - N_INIT - len(BAD)
     assert tr['position_error_mm']['mean'] == pytest.approx(1e3 * np.linalg.norm(OFFSET), abs=1e-9)
@@ -65,13 +84,17 @@ def test_metrics_of_known_offsets(bag, run):
     assert tr['rotation_error_deg']['mean'] == pytest.approx(math.degrees(TILT), abs=1e-6)
     for k, axis in enumerate('xyz'):
         mean, std = tr['per_axis']['position_mm'][axis]
-        assert mean == pytest.approx(1e3 * OFFSET[k], abs=1e-9) and std == pytest.approx(0, abs=1e-9)
+        assert mean == pytest.approx(1e3 * OFFSET[k], abs=1e-9) and std == pytest.approx(
+            0, abs=1e-9
+        )
     # Steady state after 1.0 s of a 1.5 s run at 100 Hz: samples 100..149.
     assert tr['steady_state']['position_error_mm']['n'] == K - 100
     # The line of targets runs along x: lateral offset = |(dy, dz)| of estimate - target.
-    dy = OFFSET[1] + 0.001                    # the capsule sits 1 mm off the targets in y
+    dy = OFFSET[1] + 0.001  # the capsule sits 1 mm off the targets in y
     pa = m['path']
-    assert pa['lateral_offset_mm']['mean'] == pytest.approx(1e3 * math.hypot(dy, OFFSET[2]), abs=1e-6)
+    assert pa['lateral_offset_mm']['mean'] == pytest.approx(
+        1e3 * math.hypot(dy, OFFSET[2]), abs=1e-6
+    )
     assert pa['axis_error_deg']['mean'] == pytest.approx(math.degrees(TILT), abs=1e-6)
     assert m['first_valid_s'] == pytest.approx(N_INIT * 0.01, abs=1e-6)
 
@@ -91,8 +114,8 @@ def test_relocalization_tracks_the_synthetic_capsule(bag, run):
     m = ev.metrics
     assert m['estimates'] == 'relocalized' and m['filter'] == 'team'
     assert m['valid_fraction'] > 0.95
-    assert m['truth']['position_error_mm']['mean'] < 0.5      # the models match the data
-    assert m['truth']['rotation_error_deg']['mean'] < 2.0        # yaw: gyro + weak field cue
+    assert m['truth']['position_error_mm']['mean'] < 0.5  # the models match the data
+    assert m['truth']['rotation_error_deg']['mean'] < 2.0  # yaw: gyro + weak field cue
     # Deterministic: the same bag gives the same estimates.
     again = eval_run.relocalize(eval_run.bag_read.read_bag(bag), 'team')
     np.testing.assert_array_equal(again.position, ev.estimates.position)
@@ -101,10 +124,14 @@ def test_relocalization_tracks_the_synthetic_capsule(bag, run):
 def test_team_parameters_reach_the_team_filter_only(bag, tmp_path):
     # localization_node's team.* parameters, nested as the node's YAML writes them
     f = tmp_path / 'loc.yaml'
-    f.write_text('localization_node:\n  ros__parameters:\n    filter: team\n'
-                 '    team:\n      accel_noise: 5.0\n      actuator_model_error: 0.02\n')
+    f.write_text(
+        'localization_node:\n  ros__parameters:\n    filter: team\n'
+        '    team:\n      accel_noise: 5.0\n      actuator_model_error: 0.02\n'
+    )
     opts, ignored = eval_run.load_params(f)
-    assert opts['team_options'] == {'accel_noise': 5.0, 'actuator_model_error': 0.02} and ignored == []
+    assert (
+        opts['team_options'] == {'accel_noise': 5.0, 'actuator_model_error': 0.02} and ignored == []
+    )
     data = eval_run.bag_read.read_bag(bag)
     default = eval_run.relocalize(data, 'team')
     tuned = eval_run.relocalize(data, 'team', opts)
@@ -130,6 +157,7 @@ def test_array_samples_wait_for_their_actuator_pose_as_the_node_does():
 
 def test_report_files(bag, tmp_path):
     from matatee_core.eval_report import write_report
+
     ev = eval_run.evaluate(bag, path='bag')
     files = write_report(ev, tmp_path / 'rep')
     data = json.loads(files['json'].read_text())
@@ -143,15 +171,22 @@ def test_report_files(bag, tmp_path):
 
 def test_params_file_ros_style_and_ignored_keys(tmp_path):
     f = tmp_path / 'loc.yaml'
-    f.write_text('localization_node:\n  ros__parameters:\n    filter: paper\n'
-                 '    sensor_noise: 4.0e-7\n    health.lost_timeout: 0.5\n    min_sensors: 9\n'
-                 '    background_source: topic\n    subtract_actuator: false\n')
+    f.write_text(
+        'localization_node:\n  ros__parameters:\n    filter: paper\n'
+        '    sensor_noise: 4.0e-7\n    health.lost_timeout: 0.5\n    min_sensors: 9\n'
+        '    background_source: topic\n    subtract_actuator: false\n'
+    )
     opts, ignored = eval_run.load_params(f)
-    assert opts == {'filter': 'paper', 'sensor_noise': 4e-7, 'subtract_actuator': False,
-                    'health': {'lost_timeout': 0.5, 'min_sensors': 9}}
+    assert opts == {
+        'filter': 'paper',
+        'sensor_noise': 4e-7,
+        'subtract_actuator': False,
+        'health': {'lost_timeout': 0.5, 'min_sensors': 9},
+    }
     assert ignored == ['background_source']
     # The localization node's own file loads (its parameter names map onto the pipeline).
     from matatee_core.config import default_config_dir
+
     node_file = default_config_dir() / 'localization_node.yaml'
     if node_file.is_file():
         opts, _ = eval_run.load_params(node_file)
@@ -175,11 +210,14 @@ def _damaged(bag, tmp_path, run, kind):
     return cut
 
 
-@pytest.mark.parametrize('kind, message', [
-    ('no_imu', r'missing topic\(s\) /imu/data'),
-    ('corrupt', r'/array/field message 40 .*corrupt'),
-    ('truncated', r'truncated.*matatee bag repair'),
-])
+@pytest.mark.parametrize(
+    'kind, message',
+    [
+        ('no_imu', r'missing topic\(s\) /imu/data'),
+        ('corrupt', r'/array/field message 40 .*corrupt'),
+        ('truncated', r'truncated.*matatee bag repair'),
+    ],
+)
 def test_cli_reports_bad_bags_without_a_traceback(bag, run, tmp_path, capsys, kind, message):
     path = _damaged(bag, tmp_path, run, kind)
     rc = cli.main(['evaluate', str(path), '--relocalize', 'team', '--quiet', '--no-plots'])
@@ -187,28 +225,49 @@ def test_cli_reports_bad_bags_without_a_traceback(bag, run, tmp_path, capsys, ki
     assert rc == 2
     assert 'Traceback' not in err
     import re
+
     assert re.search(message, err), err
 
 
 def test_python_m_cli_runs_and_fails_cleanly(bag, tmp_path):
     out = tmp_path / 'r'
-    ok = subprocess.run([sys.executable, '-m', 'matatee_core.cli', 'evaluate', str(bag),
-                         '--out', str(out), '--path', 'line', '--no-plots'],
-                        capture_output=True, text=True, cwd=Path(eval_run.__file__).parents[1],
-                        timeout=120)
+    ok = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'matatee_core.cli',
+            'evaluate',
+            str(bag),
+            '--out',
+            str(out),
+            '--path',
+            'line',
+            '--no-plots',
+        ],
+        capture_output=True,
+        text=True,
+        cwd=Path(eval_run.__file__).parents[1],
+        timeout=120,
+    )
     assert ok.returncode == 0, ok.stderr
     assert 'position error 3.74 +- 0.00 mm' in ok.stdout
     assert (out / 'report.json').exists()
-    bad = subprocess.run([sys.executable, '-m', 'matatee_core.cli', 'evaluate',
-                          str(tmp_path / 'nope')], capture_output=True, text=True,
-                         cwd=Path(eval_run.__file__).parents[1], timeout=120)
+    bad = subprocess.run(
+        [sys.executable, '-m', 'matatee_core.cli', 'evaluate', str(tmp_path / 'nope')],
+        capture_output=True,
+        text=True,
+        cwd=Path(eval_run.__file__).parents[1],
+        timeout=120,
+    )
     assert bad.returncode == 2 and 'no such bag' in bad.stderr and 'Traceback' not in bad.stderr
 
 
 def test_cli_bag_info_and_repair(bag, tmp_path, capsys):
     assert cli.main(['bag', 'info', str(bag)]) == 0
     out = capsys.readouterr().out
-    assert '/array/field' in out and 'matatee_msgs/msg/SensorArrayField' in out and '(latched)' in out
+    assert (
+        '/array/field' in out and 'matatee_msgs/msg/SensorArrayField' in out and '(latched)' in out
+    )
     assert cli.main(['bag', 'info', str(bag), '--json']) == 0
     assert json.loads(capsys.readouterr().out)['topics']['/imu/data']['count'] > 0
     cut = tmp_path / 'cut'
@@ -220,8 +279,10 @@ def test_cli_bag_info_and_repair(bag, tmp_path, capsys):
 
 
 def test_subcommand_registry_is_one_line_per_command():
-    assert cli.SUBCOMMANDS == {'evaluate': 'matatee_core.cli_evaluate', 'bag': 'matatee_core.cli_bag'} \
-        or set(cli.SUBCOMMANDS) >= {'evaluate', 'bag'}
+    assert cli.SUBCOMMANDS == {
+        'evaluate': 'matatee_core.cli_evaluate',
+        'bag': 'matatee_core.cli_bag',
+    } or set(cli.SUBCOMMANDS) >= {'evaluate', 'bag'}
     parser = cli.build_parser()
     with pytest.raises(SystemExit):
         parser.parse_args(['no-such-command'])
@@ -230,17 +291,27 @@ def test_subcommand_registry_is_one_line_per_command():
 def test_relocalization_uses_the_calibration_latched_in_the_bag(run, tmp_path):
     """A bag that carries /rig/calibration is re-localized with it, as the live node was."""
     from matatee_core import calib_file, config
+
     rig = config.load_rig(Path(__file__).resolve().parents[3] / 'config' / 'rig.yaml')
     import dataclasses
+
     cal = calib_file.resolve_calibration(calib_file.nominal_calibration(rig), rig)
     # identity sensors, and the synthetic run's own magnets
-    cal = dataclasses.replace(cal, capsule_moment=float(run.moment),
-                              actuator_remanence=float(run.actuator.remanence))
+    cal = dataclasses.replace(
+        cal, capsule_moment=float(run.moment), actuator_remanence=float(run.actuator.remanence)
+    )
     text = calib_file.calibration_text(cal)
     store = bag_types.typestore()
     msgs = bag_synthetic.messages(run, store)
     t0 = msgs[0][2]
-    msgs.append(('/rig/calibration', 'std_msgs/msg/String', t0, store.types['std_msgs/msg/String'](data=text)))
+    msgs.append(
+        (
+            '/rig/calibration',
+            'std_msgs/msg/String',
+            t0,
+            store.types['std_msgs/msg/String'](data=text),
+        )
+    )
     msgs.sort(key=lambda m: m[2])
     with_cal = bag_synthetic.write_bag(tmp_path / 'with', msgs, store)
     plain = bag_synthetic.write_bag(tmp_path / 'plain', bag_synthetic.messages(run, store), store)
@@ -252,9 +323,17 @@ def test_relocalization_uses_the_calibration_latched_in_the_bag(run, tmp_path):
     np.testing.assert_allclose(ev.estimates.position, ref.estimates.position, atol=1e-7)
     # ... and a different recorded capsule moment moves the estimates: the bag's calibration is used.
     store2 = bag_types.typestore()
-    off = calib_file.calibration_text(dataclasses.replace(cal, capsule_moment=1.05 * float(run.moment)))
+    off = calib_file.calibration_text(
+        dataclasses.replace(cal, capsule_moment=1.05 * float(run.moment))
+    )
     msgs2 = [m for m in msgs if m[0] != '/rig/calibration'] + [
-        ('/rig/calibration', 'std_msgs/msg/String', t0, store2.types['std_msgs/msg/String'](data=off))]
+        (
+            '/rig/calibration',
+            'std_msgs/msg/String',
+            t0,
+            store2.types['std_msgs/msg/String'](data=off),
+        )
+    ]
     msgs2.sort(key=lambda m: m[2])
     other = eval_run.evaluate(bag_synthetic.write_bag(tmp_path / 'off', msgs2, store2), 'team')
     assert np.max(np.abs(other.estimates.position - ref.estimates.position)) > 1e-4

@@ -39,6 +39,7 @@ def rel_err(B, ref):
 
 # ---------------------------------------------------------------- cel
 
+
 def test_cel_complete_integrals():
     kc = np.array([1.0, 0.9, 0.5, 0.1, 1e-3, 1e-8, 2.0])
     np.testing.assert_allclose(fc.cel(kc, 1.0, 1.0, 1.0), ellipkm1(kc * kc), rtol=1e-14)
@@ -55,17 +56,28 @@ def test_cel_matches_carlson_both_branches(rng):
     for p in (p_pos, p_neg):
         ref = cel_carlson(kc, p, c, s)
         scale = np.abs(c) * elliprf(0.0, kc * kc, 1.0) + np.abs(s - p * c) / 3 * np.abs(
-            elliprj(0.0, kc * kc, 1.0, np.abs(p)))
+            elliprj(0.0, kc * kc, 1.0, np.abs(p))
+        )
         err = np.abs(fc.cel(kc, p, c, s) - ref) / scale
         assert err.max() < 1e-12
 
 
 def test_cel_matches_quadrature():
     for kc, p, c, s in [(0.3, 0.5, 0.7, -0.2), (0.8, 2.0, 1.0, -1.0), (0.05, 0.01, 1.0, 0.1)]:
-        ref = quad(lambda t: (c * math.cos(t) ** 2 + s * math.sin(t) ** 2)
-                   / ((math.cos(t) ** 2 + p * math.sin(t) ** 2)
-                      * math.sqrt(math.cos(t) ** 2 + kc ** 2 * math.sin(t) ** 2)),
-                   0, math.pi / 2, epsabs=0, epsrel=1e-13, limit=200)[0]
+        ref = quad(
+            lambda t: (
+                (c * math.cos(t) ** 2 + s * math.sin(t) ** 2)
+                / (
+                    (math.cos(t) ** 2 + p * math.sin(t) ** 2)
+                    * math.sqrt(math.cos(t) ** 2 + kc**2 * math.sin(t) ** 2)
+                )
+            ),
+            0,
+            math.pi / 2,
+            epsabs=0,
+            epsrel=1e-13,
+            limit=200,
+        )[0]
         assert fc.cel(kc, p, c, s) == pytest.approx(ref, rel=1e-11)
 
 
@@ -94,9 +106,14 @@ def test_cel_bad_input():
 
 # ---------------------------------------------------------------- the field
 
+
 def magpy_cylinder(radius, length, br, position=(0, 0, 0), orientation=None):
-    return magpy.magnet.Cylinder(polarization=(0, 0, br), dimension=(2 * radius, length),
-                                 position=position, orientation=orientation)
+    return magpy.magnet.Cylinder(
+        polarization=(0, 0, br),
+        dimension=(2 * radius, length),
+        position=position,
+        orientation=orientation,
+    )
 
 
 def sample_points(rng, R, L):
@@ -112,8 +129,11 @@ def sample_points(rng, R, L):
     # just outside the side surface and the end faces, and near the edges
     for eps in (1e-3, 1e-6, 1e-9):
         out.append(np.column_stack([np.full(n // 3, R * (1 + eps)), rng.uniform(-L, L, n // 3)]))
-        out.append(np.column_stack([rng.uniform(0, R, n // 3),
-                                    L * (1 + eps) * rng.choice([-1, 1], n // 3)]))
+        out.append(
+            np.column_stack(
+                [rng.uniform(0, R, n // 3), L * (1 + eps) * rng.choice([-1, 1], n // 3)]
+            )
+        )
         ang = rng.uniform(0, 0.5 * math.pi, n // 3)
         out.append(np.column_stack([R + eps * R * np.cos(ang), L + eps * L * np.sin(ang)]))
     # far: 1 m to 30 m
@@ -132,8 +152,9 @@ def to_xyz(rng, rz):
     return np.column_stack([rz[:, 0] * np.cos(phi), rz[:, 0] * np.sin(phi), rz[:, 1]])
 
 
-@pytest.mark.parametrize('R, length, br', [(R_A, LEN_A, BR_A), (0.005, 0.030, 1.2),
-                                           (0.020, 0.004, -1.4)])
+@pytest.mark.parametrize(
+    'R, length, br', [(R_A, LEN_A, BR_A), (0.005, 0.030, 1.2), (0.020, 0.004, -1.4)]
+)
 def test_matches_magpylib_outside_and_inside(rng, R, length, br):
     outside, inside = sample_points(rng, R, length / 2)
     mag = magpy_cylinder(R, length, br)
@@ -163,15 +184,15 @@ def test_actuator_reference_point_and_paper_sign_erratum():
     b_rho, b_z = fc.cylinder_field_local(0.1, 0.05, R_A, LEN_A / 2, BR_A / MU0)
     assert b_rho == pytest.approx(ref[0], rel=1e-9)
     assert b_z == pytest.approx(ref[2], rel=1e-9)
-    assert -0.0215 < b_z < -0.0200          # about -0.0204 T for Br = 1.32 T
+    assert -0.0215 < b_z < -0.0200  # about -0.0204 T for Br = 1.32 T
     # The paper's eta = (rho - R)/(rho + R) gives a field of the wrong sign.
     rho, z, R, L = 0.1, 0.05, R_A, LEN_A / 2
     eta = (rho - R) / (rho + R)
     terms = []
     for xi in (z + L, z - L):
-        a = 1 / math.sqrt(xi ** 2 + (rho + R) ** 2)
-        k = math.sqrt((xi ** 2 + (rho - R) ** 2) * a * a)
-        terms.append(xi * a * fc.cel(k, eta ** 2, 1.0, eta))
+        a = 1 / math.sqrt(xi**2 + (rho + R) ** 2)
+        k = math.sqrt((xi**2 + (rho - R) ** 2) * a * a)
+        terms.append(xi * a * fc.cel(k, eta**2, 1.0, eta))
     b_z_paper = BR_A * R / (math.pi * (rho + R)) * (terms[0] - terms[1])
     assert b_z_paper > 0.15
 
@@ -204,38 +225,48 @@ def test_surface_values_are_finite_and_side_value_is_mean():
 
 
 def test_edges_give_zero_not_nan():
-    b_rho, b_z = fc.cylinder_field_local(np.array([R_A, R_A, 0.02]),
-                                         np.array([LEN_A / 2, -LEN_A / 2, 0.0]),
-                                         R_A, LEN_A / 2, BR_A / MU0)
+    b_rho, b_z = fc.cylinder_field_local(
+        np.array([R_A, R_A, 0.02]),
+        np.array([LEN_A / 2, -LEN_A / 2, 0.0]),
+        R_A,
+        LEN_A / 2,
+        BR_A / MU0,
+    )
     np.testing.assert_array_equal(b_rho[:2], 0.0)
     np.testing.assert_array_equal(b_z[:2], 0.0)
     assert b_z[2] > 0.5
-    B = fc.cylinder_field([[R_A, 0, LEN_A / 2], [0, 0, 0]], np.zeros(3), [0, 0, 1],
-                          R_A, LEN_A, BR_A)
+    B = fc.cylinder_field(
+        [[R_A, 0, LEN_A / 2], [0, 0, 0]], np.zeros(3), [0, 0, 1], R_A, LEN_A, BR_A
+    )
     assert np.isfinite(B).all()
 
 
 def test_far_field_converges_to_dipole(rng):
-    m = BR_A * math.pi * R_A ** 2 * LEN_A / MU0
+    m = BR_A * math.pi * R_A**2 * LEN_A / MU0
     axis = Rotation.random(random_state=3).apply([0, 0, 1.0])
     dirs = rng.normal(size=(20, 3))
     dirs /= np.linalg.norm(dirs, axis=1)[:, None]
     errs = []
     for dist in (0.5, 1.0, 2.0):
         pts = dist * dirs
-        errs.append(rel_err(fc.cylinder_field(pts, np.zeros(3), axis, R_A, LEN_A, BR_A),
-                            dipole_field(pts, np.zeros(3), m * axis)).max())
+        errs.append(
+            rel_err(
+                fc.cylinder_field(pts, np.zeros(3), axis, R_A, LEN_A, BR_A),
+                dipole_field(pts, np.zeros(3), m * axis),
+            ).max()
+        )
     assert errs[0] < 0.01
     assert errs[2] < errs[1] / 3 < errs[0] / 9
 
 
 def test_local_broadcast_and_scalar():
-    b_rho, b_z = fc.cylinder_field_local(np.array([0.1, 0.2]), np.array([[0.0], [0.1]]),
-                                         R_A, LEN_A / 2, 1e6)
+    b_rho, b_z = fc.cylinder_field_local(
+        np.array([0.1, 0.2]), np.array([[0.0], [0.1]]), R_A, LEN_A / 2, 1e6
+    )
     assert b_rho.shape == (2, 2)
     s = fc.cylinder_field_local(0.1, 0.0, R_A, LEN_A / 2, 1e6)
     assert isinstance(s[0], float) and isinstance(s[1], float)
-    assert s[0] == pytest.approx(0.0, abs=1e-18)     # mid-plane: no radial field
+    assert s[0] == pytest.approx(0.0, abs=1e-18)  # mid-plane: no radial field
 
 
 def test_axis_normalized_and_moment_direction():
@@ -245,23 +276,39 @@ def test_axis_normalized_and_moment_direction():
     np.testing.assert_allclose(a, b, rtol=1e-15)
     flipped = fc.cylinder_field(pts, np.zeros(3), [0, 0, -1.0], R_A, LEN_A, BR_A)
     np.testing.assert_allclose(flipped, -b, rtol=1e-14)
-    assert b[0, 2] > 0     # above the north face the field points along the axis
+    assert b[0, 2] > 0  # above the north face the field points along the axis
 
 
-@pytest.mark.parametrize('call, match', [
-    (lambda: fc.cylinder_field_local(-0.1, 0.0, R_A, 0.045, 1e6), 'rho'),
-    (lambda: fc.cylinder_field_local(0.1, np.nan, R_A, 0.045, 1e6), 'finite'),
-    (lambda: fc.cylinder_field_local(0.1, 0.0, 0.0, 0.045, 1e6), 'radius'),
-    (lambda: fc.cylinder_field_local(0.1, 0.0, R_A, -1.0, 1e6), 'half_length'),
-    (lambda: fc.cylinder_field_local(0.1, 0.0, R_A, 0.045, np.inf), 'magnetization'),
-    (lambda: fc.cylinder_field(np.zeros((3, 2)), np.zeros(3), [0, 0, 1], R_A, LEN_A, BR_A),
-     'sensors'),
-    (lambda: fc.cylinder_field(np.ones((3, 3)), np.zeros(3), [0, 0, 0], R_A, LEN_A, BR_A), 'axis'),
-    (lambda: fc.cylinder_field(np.ones((3, 3)), [0, 0], [0, 0, 1], R_A, LEN_A, BR_A), 'position'),
-    (lambda: fc.cylinder_field(np.ones((3, 3)), np.zeros(3), [0, 0, 1], R_A, 0.0, BR_A), 'length'),
-    (lambda: fc.cylinder_field(np.ones((3, 3)), np.zeros(3), [0, 0, 1], R_A, LEN_A, 'x'),
-     'remanence'),
-])
+@pytest.mark.parametrize(
+    'call, match',
+    [
+        (lambda: fc.cylinder_field_local(-0.1, 0.0, R_A, 0.045, 1e6), 'rho'),
+        (lambda: fc.cylinder_field_local(0.1, np.nan, R_A, 0.045, 1e6), 'finite'),
+        (lambda: fc.cylinder_field_local(0.1, 0.0, 0.0, 0.045, 1e6), 'radius'),
+        (lambda: fc.cylinder_field_local(0.1, 0.0, R_A, -1.0, 1e6), 'half_length'),
+        (lambda: fc.cylinder_field_local(0.1, 0.0, R_A, 0.045, np.inf), 'magnetization'),
+        (
+            lambda: fc.cylinder_field(np.zeros((3, 2)), np.zeros(3), [0, 0, 1], R_A, LEN_A, BR_A),
+            'sensors',
+        ),
+        (
+            lambda: fc.cylinder_field(np.ones((3, 3)), np.zeros(3), [0, 0, 0], R_A, LEN_A, BR_A),
+            'axis',
+        ),
+        (
+            lambda: fc.cylinder_field(np.ones((3, 3)), [0, 0], [0, 0, 1], R_A, LEN_A, BR_A),
+            'position',
+        ),
+        (
+            lambda: fc.cylinder_field(np.ones((3, 3)), np.zeros(3), [0, 0, 1], R_A, 0.0, BR_A),
+            'length',
+        ),
+        (
+            lambda: fc.cylinder_field(np.ones((3, 3)), np.zeros(3), [0, 0, 1], R_A, LEN_A, 'x'),
+            'remanence',
+        ),
+    ],
+)
 def test_bad_inputs_raise(call, match):
     with pytest.raises(ValueError, match=match):
         call()

@@ -45,8 +45,8 @@ def test_field_matches_paper_eq1_literally(rng):
     for i, ps in enumerate(ARRAY):
         r = ps - p
         n = np.linalg.norm(r)
-        T = 3 * np.outer(r, r) - n ** 2 * np.eye(3)
-        b = fd.MU0 * 3.8 / (4 * math.pi * n ** 5) * T @ m_hat
+        T = 3 * np.outer(r, r) - n**2 * np.eye(3)
+        b = fd.MU0 * 3.8 / (4 * math.pi * n**5) * T @ m_hat
         np.testing.assert_allclose(B[i], b, rtol=1e-13)
 
 
@@ -54,7 +54,7 @@ def test_cuboid_far_field_converges_to_dipole():
     # The N52 capsule's shape; the moment from Br V / mu0.
     dims = np.array([0.020, 0.015, 0.011])
     br = 1.45
-    size = np.linalg.norm(dims)      # bounding-sphere diameter
+    size = np.linalg.norm(dims)  # bounding-sphere diameter
     m = np.array([0.0, 0.0, br * dims.prod() / fd.MU0])
     cub = magpy.magnet.Cuboid(polarization=(0, 0, br), dimension=dims)
     dirs = np.array([[0, 0, 1], [1, 0, 0], [0, 1, 0], [1, 1, 1], [1, -2, 0.5]], float)
@@ -83,8 +83,9 @@ def test_position_jacobian_matches_finite_difference(rng):
         for j in range(3):
             e = np.zeros(3)
             e[j] = h
-            num[:, :, j] = (fd.dipole_field(ARRAY, p + e, m)
-                            - fd.dipole_field(ARRAY, p - e, m)) / (2 * h)
+            num[:, :, j] = (fd.dipole_field(ARRAY, p + e, m) - fd.dipole_field(ARRAY, p - e, m)) / (
+                2 * h
+            )
         np.testing.assert_allclose(J, num, rtol=0, atol=1e-7 * np.abs(J).max())
         # Symmetric: b is curl-free and divergence-free.
         np.testing.assert_allclose(J, J.transpose(0, 2, 1), atol=1e-15 * np.abs(J).max())
@@ -98,9 +99,17 @@ def test_position_jacobian_is_paper_closed_form(rng):
     for i, ps in enumerate(ARRAY):
         r = ps - p
         n = np.linalg.norm(r)
-        ref = -3 * fd.MU0 * 3.8 / (4 * math.pi * n ** 5) * (
-            (r @ mh) * (np.eye(3) - 5 * np.outer(r, r) / n ** 2)
-            + np.outer(mh, r) + np.outer(r, mh))
+        ref = (
+            -3
+            * fd.MU0
+            * 3.8
+            / (4 * math.pi * n**5)
+            * (
+                (r @ mh) * (np.eye(3) - 5 * np.outer(r, r) / n**2)
+                + np.outer(mh, r)
+                + np.outer(r, mh)
+            )
+        )
         np.testing.assert_allclose(J[i], ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
 
 
@@ -108,6 +117,7 @@ def test_capsule_field_and_jacobian(rng):
     h_p, h_y = 1e-6, 1e-6
     for _ in range(10):
         p, yaw, roll, pitch = random_pose(rng)
+
         def h(p_, yaw_):
             return fd.capsule_field_and_jacobian(ARRAY, p_, yaw_, roll, pitch, 3.8)[0]
 
@@ -115,8 +125,9 @@ def test_capsule_field_and_jacobian(rng):
         assert B.shape == (36, 3) and J.shape == (36, 3, 4)
         assert B.flags['C_CONTIGUOUS'] and J.flags['C_CONTIGUOUS']
         m = 3.8 * magnet_axis(roll, pitch, yaw)
-        np.testing.assert_allclose(B, fd.dipole_field(ARRAY, p, m),
-                                   rtol=1e-13, atol=1e-13 * np.abs(B).max())
+        np.testing.assert_allclose(
+            B, fd.dipole_field(ARRAY, p, m), rtol=1e-13, atol=1e-13 * np.abs(B).max()
+        )
         num = np.empty_like(J)
         for j in range(3):
             e = np.zeros(3)
@@ -140,12 +151,13 @@ def test_stack_jacobian_rows_match_measurement_vector(rng):
     H = fd.stack_jacobian(J)
     assert H.shape == (108, 4)
     for i in range(36):
-        np.testing.assert_array_equal(H[3 * i:3 * i + 3], J[i])
+        np.testing.assert_array_equal(H[3 * i : 3 * i + 3], J[i])
     # Linearization of h(x) = B.reshape(-1): h(x + dx) ~ h(x) + H dx.
     dx = np.array([1e-5, -2e-5, 1e-5, 1e-4])
     B2, _ = fd.capsule_field_and_jacobian(ARRAY, p + dx[:3], yaw + dx[3], roll, pitch, 3.8)
-    np.testing.assert_allclose((B2 - B).reshape(-1), H @ dx, rtol=0,
-                               atol=1e-3 * np.abs(B2 - B).max())
+    np.testing.assert_allclose(
+        (B2 - B).reshape(-1), H @ dx, rtol=0, atol=1e-3 * np.abs(B2 - B).max()
+    )
 
 
 def test_dipole_field_many(rng):
@@ -154,40 +166,53 @@ def test_dipole_field_many(rng):
     Bk = fd.dipole_field_many(ARRAY, P, M)
     assert Bk.shape == (5, 36, 3)
     for k in range(5):
-        np.testing.assert_allclose(Bk[k], fd.dipole_field(ARRAY, P[k], M[k]), rtol=1e-14,
-                                   atol=1e-14 * np.abs(Bk[k]).max())
+        np.testing.assert_allclose(
+            Bk[k], fd.dipole_field(ARRAY, P[k], M[k]), rtol=1e-14, atol=1e-14 * np.abs(Bk[k]).max()
+        )
     shared = fd.dipole_field_many(ARRAY, P, M[0])
-    np.testing.assert_allclose(shared[3], fd.dipole_field(ARRAY, P[3], M[0]), rtol=1e-14,
-                               atol=1e-14 * np.abs(shared[3]).max())
+    np.testing.assert_allclose(
+        shared[3],
+        fd.dipole_field(ARRAY, P[3], M[0]),
+        rtol=1e-14,
+        atol=1e-14 * np.abs(shared[3]).max(),
+    )
 
 
 def test_single_sensor_and_empty():
     B = fd.dipole_field([[0.0, 0.0, 0.1]], np.zeros(3), np.array([0, 0, 1.0]))
-    assert B[0, 2] == pytest.approx(2 * fd.MU0 / (4 * math.pi * 0.1 ** 3), rel=1e-14)
+    assert B[0, 2] == pytest.approx(2 * fd.MU0 / (4 * math.pi * 0.1**3), rel=1e-14)
     assert fd.dipole_field(np.empty((0, 3)), np.zeros(3), np.ones(3)).shape == (0, 3)
 
 
-@pytest.mark.parametrize('call, match', [
-    (lambda: fd.dipole_field(np.zeros((4, 2)), np.ones(3), np.ones(3)), 'sensors'),
-    (lambda: fd.dipole_field(np.full((2, 3), np.nan), np.ones(3), np.ones(3)), 'sensors'),
-    (lambda: fd.dipole_field(np.array([[0, 0, np.inf]]), np.ones(3), np.ones(3)), 'sensors'),
-    (lambda: fd.dipole_field(ARRAY, np.ones(2), np.ones(3)), 'position'),
-    (lambda: fd.dipole_field(ARRAY, [0, np.inf, 0], np.ones(3)), 'position'),
-    (lambda: fd.dipole_field_jacobian_position(ARRAY, [0, 0, np.nan], np.ones(3)), 'position'),
-    (lambda: fd.capsule_field_and_jacobian(ARRAY, [0, 0, np.nan], 0, 0, 0, 1.0), 'position'),
-    (lambda: fd.capsule_field_and_jacobian(ARRAY[:, :2], [0, 0, 1], 0, 0, 0, 1.0), 'sensors'),
-    (lambda: fd.dipole_field_many(np.full((2, 3), np.nan), np.ones((2, 3)), np.ones(3)),
-     'sensors'),
-    (lambda: fd.dipole_field(ARRAY, np.ones(3), [np.inf, 0, 0]), 'moment'),
-    (lambda: fd.dipole_field(ARRAY, ARRAY[5], np.ones(3)), 'coincides'),
-    (lambda: fd.dipole_field_jacobian_position(ARRAY, ARRAY[0], np.ones(3)), 'coincides'),
-    (lambda: fd.capsule_field_and_jacobian(ARRAY, np.ones(3), 0, 0, 0, 0.0), 'moment_magnitude'),
-    (lambda: fd.capsule_field_and_jacobian(ARRAY, np.ones(3), np.nan, 0, 0, 1.0), 'finite'),
-    (lambda: fd.stack_jacobian(np.zeros((3, 4))), 'J'),
-    (lambda: fd.dipole_field_many(ARRAY, np.ones((2, 3)), np.ones((3, 3))), 'moments'),
-    (lambda: fd.dipole_field_many(ARRAY, np.ones(3), np.ones(3)), 'positions'),
-    (lambda: fd.dipole_field_many(ARRAY, ARRAY[:2], np.ones(3)), 'coincides'),
-])
+@pytest.mark.parametrize(
+    'call, match',
+    [
+        (lambda: fd.dipole_field(np.zeros((4, 2)), np.ones(3), np.ones(3)), 'sensors'),
+        (lambda: fd.dipole_field(np.full((2, 3), np.nan), np.ones(3), np.ones(3)), 'sensors'),
+        (lambda: fd.dipole_field(np.array([[0, 0, np.inf]]), np.ones(3), np.ones(3)), 'sensors'),
+        (lambda: fd.dipole_field(ARRAY, np.ones(2), np.ones(3)), 'position'),
+        (lambda: fd.dipole_field(ARRAY, [0, np.inf, 0], np.ones(3)), 'position'),
+        (lambda: fd.dipole_field_jacobian_position(ARRAY, [0, 0, np.nan], np.ones(3)), 'position'),
+        (lambda: fd.capsule_field_and_jacobian(ARRAY, [0, 0, np.nan], 0, 0, 0, 1.0), 'position'),
+        (lambda: fd.capsule_field_and_jacobian(ARRAY[:, :2], [0, 0, 1], 0, 0, 0, 1.0), 'sensors'),
+        (
+            lambda: fd.dipole_field_many(np.full((2, 3), np.nan), np.ones((2, 3)), np.ones(3)),
+            'sensors',
+        ),
+        (lambda: fd.dipole_field(ARRAY, np.ones(3), [np.inf, 0, 0]), 'moment'),
+        (lambda: fd.dipole_field(ARRAY, ARRAY[5], np.ones(3)), 'coincides'),
+        (lambda: fd.dipole_field_jacobian_position(ARRAY, ARRAY[0], np.ones(3)), 'coincides'),
+        (
+            lambda: fd.capsule_field_and_jacobian(ARRAY, np.ones(3), 0, 0, 0, 0.0),
+            'moment_magnitude',
+        ),
+        (lambda: fd.capsule_field_and_jacobian(ARRAY, np.ones(3), np.nan, 0, 0, 1.0), 'finite'),
+        (lambda: fd.stack_jacobian(np.zeros((3, 4))), 'J'),
+        (lambda: fd.dipole_field_many(ARRAY, np.ones((2, 3)), np.ones((3, 3))), 'moments'),
+        (lambda: fd.dipole_field_many(ARRAY, np.ones(3), np.ones(3)), 'positions'),
+        (lambda: fd.dipole_field_many(ARRAY, ARRAY[:2], np.ones(3)), 'coincides'),
+    ],
+)
 def test_bad_inputs_raise(call, match):
     with pytest.raises(ValueError, match=match):
         call()
@@ -201,6 +226,9 @@ def test_dipole_fields_and_jacobian_matches_eq1_per_column_and_the_position_jaco
     X, Jp = fd.dipole_fields_and_jacobian(sensors, p, moments)
     assert X.shape == (4, 36, 3) and Jp.shape == (36, 3, 3)
     for k in range(4):
-        np.testing.assert_allclose(X[k], fd.dipole_field(sensors, p, moments[:, k]), rtol=1e-12, atol=1e-20)
-    np.testing.assert_allclose(Jp, fd.dipole_field_jacobian_position(sensors, p, moments[:, 0]),
-                               rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(
+            X[k], fd.dipole_field(sensors, p, moments[:, k]), rtol=1e-12, atol=1e-20
+        )
+    np.testing.assert_allclose(
+        Jp, fd.dipole_field_jacobian_position(sensors, p, moments[:, 0]), rtol=1e-12, atol=1e-18
+    )

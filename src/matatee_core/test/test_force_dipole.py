@@ -73,11 +73,11 @@ def test_torque_matches_magpylib_field(rng):
 def test_coaxial_closed_form():
     # docs/paper-errata.md E8: 600 and 3.8 A m^2, coaxial, 200 mm apart.
     m_a, m_c, r = 600.0, 3.8, 0.2
-    F = 3 * MU0 * m_a * m_c / (2 * math.pi * r ** 4)
+    F = 3 * MU0 * m_a * m_c / (2 * math.pi * r**4)
     f, tau = fdp.dipole_force_torque([0, 0, 0.1], [0, 0, m_c], [0, 0, 0.1 + r], [0, 0, m_a])
-    np.testing.assert_allclose(f, [0, 0, F], rtol=1e-13, atol=1e-15)   # attraction, towards p_a
+    np.testing.assert_allclose(f, [0, 0, F], rtol=1e-13, atol=1e-15)  # attraction, towards p_a
     np.testing.assert_array_equal(tau, 0.0)
-    assert 0.84 < F < 0.88                      # the paper's "max 0.85 N"
+    assert 0.84 < F < 0.88  # the paper's "max 0.85 N"
     # Antiparallel moments repel.
     f2, _ = fdp.dipole_force_torque([0, 0, 0.1], [0, 0, -m_c], [0, 0, 0.1 + r], [0, 0, m_a])
     np.testing.assert_allclose(f2, -f, rtol=1e-14)
@@ -139,31 +139,47 @@ def test_jacobian_matches_finite_difference(rng):
         for rows in (slice(0, 3), slice(3, 6)):
             for cols in (slice(0, 3), slice(3, 6)):
                 blk = J[rows, cols]
-                np.testing.assert_allclose(blk, num[rows, cols], rtol=0,
-                                           atol=1e-7 * np.abs(blk).max())
+                np.testing.assert_allclose(
+                    blk, num[rows, cols], rtol=0, atol=1e-7 * np.abs(blk).max()
+                )
 
 
 def test_jacobian_is_linear_in_actuator_moment(rng):
     # f and tau are linear in m_a: J[:, 3:] m_a reproduces them exactly.
     p_c, m_c, p_a, m_a = random_config(rng)
     f, tau, J = fdp.dipole_force_torque_jacobian(p_c, m_c, p_a, m_a)
-    np.testing.assert_allclose(J[:, 3:] @ m_a, np.concatenate([f, tau]), rtol=1e-12,
-                               atol=1e-14 * np.linalg.norm(f))
+    np.testing.assert_allclose(
+        J[:, 3:] @ m_a, np.concatenate([f, tau]), rtol=1e-12, atol=1e-14 * np.linalg.norm(f)
+    )
     # Homogeneity in the separation: f ~ |p|^-4 so p . df/dp = -4 f, with df/dp_a = -df/dp.
     p = p_c - p_a
     np.testing.assert_allclose(-J[:3, :3] @ p, -4 * f, rtol=1e-12, atol=1e-14 * np.linalg.norm(f))
 
 
-@pytest.mark.parametrize('call, match', [
-    (lambda: fdp.dipole_force_torque(np.zeros(3), [0, 0, 1], np.zeros(3), [0, 0, 1]), 'coincide'),
-    (lambda: fdp.dipole_force_torque(np.zeros(2), [0, 0, 1], np.ones(3), [0, 0, 1]), 'p_c'),
-    (lambda: fdp.dipole_force_torque(np.zeros(3), [0, 0, np.nan], np.ones(3), [0, 0, 1]), 'm_c'),
-    (lambda: fdp.dipole_force_torque_jacobian(np.zeros(3), [0, 0, 1], np.ones(3), [1, 1]), 'm_a'),
-    (lambda: fdp.dipole_force_torque_jacobian(np.ones(3), [0, 0, 1], np.ones(3), [0, 0, 1]),
-     'coincide'),
-    (lambda: fdp.field_gradient_dipole(np.ones(3), np.ones(3), [0, 0, 1]), 'coincide'),
-    (lambda: fdp.field_gradient_dipole(np.ones(3), [np.inf, 0, 0], [0, 0, 1]), 'p_src'),
-])
+@pytest.mark.parametrize(
+    'call, match',
+    [
+        (
+            lambda: fdp.dipole_force_torque(np.zeros(3), [0, 0, 1], np.zeros(3), [0, 0, 1]),
+            'coincide',
+        ),
+        (lambda: fdp.dipole_force_torque(np.zeros(2), [0, 0, 1], np.ones(3), [0, 0, 1]), 'p_c'),
+        (
+            lambda: fdp.dipole_force_torque(np.zeros(3), [0, 0, np.nan], np.ones(3), [0, 0, 1]),
+            'm_c',
+        ),
+        (
+            lambda: fdp.dipole_force_torque_jacobian(np.zeros(3), [0, 0, 1], np.ones(3), [1, 1]),
+            'm_a',
+        ),
+        (
+            lambda: fdp.dipole_force_torque_jacobian(np.ones(3), [0, 0, 1], np.ones(3), [0, 0, 1]),
+            'coincide',
+        ),
+        (lambda: fdp.field_gradient_dipole(np.ones(3), np.ones(3), [0, 0, 1]), 'coincide'),
+        (lambda: fdp.field_gradient_dipole(np.ones(3), [np.inf, 0, 0], [0, 0, 1]), 'p_src'),
+    ],
+)
 def test_bad_inputs_raise(call, match):
     with pytest.raises(ValueError, match=match):
         call()

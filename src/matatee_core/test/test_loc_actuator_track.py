@@ -1,4 +1,5 @@
 """Actuator pose at an array stamp: interpolation, bounded extrapolation, stale pass-through."""
+
 import numpy as np
 import pytest
 
@@ -19,12 +20,12 @@ def test_interpolates_position_and_rotation():
 def test_extrapolation_capped_and_stale_passed_with_its_stamp():
     tr = ActuatorTrack(timeout=0.2)
     tr.add(0.0, [0, 0, 0.3], np.eye(3))
-    tr.add(0.008, [0.008, 0, 0.3], np.eye(3))   # 1 m/s
+    tr.add(0.008, [0.008, 0, 0.3], np.eye(3))  # 1 m/s
     _, p, _ = tr.at(0.012)
     assert p[0] == pytest.approx(0.012)
-    _, p, _ = tr.at(0.1)                         # capped
-    assert p[0] == pytest.approx(0.016)   # one pose interval (8 ms) past the newest
-    t, p, _ = tr.at(0.5)                         # stale: the newest pose, its own stamp
+    _, p, _ = tr.at(0.1)  # capped
+    assert p[0] == pytest.approx(0.016)  # one pose interval (8 ms) past the newest
+    t, p, _ = tr.at(0.5)  # stale: the newest pose, its own stamp
     assert t == 0.008 and p[0] == pytest.approx(0.008)
 
 
@@ -40,12 +41,12 @@ def test_rejects_bad_poses():
 
 def test_awaits_a_newer_pose_only_while_the_stream_is_alive():
     track = ActuatorTrack(timeout=0.2)
-    assert not track.awaits(1.0)                       # no pose yet: nothing to wait for
+    assert not track.awaits(1.0)  # no pose yet: nothing to wait for
     track.add(1.0, np.zeros(3), np.eye(3))
-    assert not track.awaits(1.0)                       # the pose of its instant is there
-    assert not track.awaits(0.99)                      # older sample: interpolated/held
-    assert track.awaits(1.004)                         # newer than every pose
-    assert not track.awaits(1.25)                      # stream 250 ms old: stale, no wait
+    assert not track.awaits(1.0)  # the pose of its instant is there
+    assert not track.awaits(0.99)  # older sample: interpolated/held
+    assert track.awaits(1.004)  # newer than every pose
+    assert not track.awaits(1.25)  # stream 250 ms old: stale, no wait
 
 
 def test_clear_forgets_every_pose_so_an_earlier_stamp_is_accepted():

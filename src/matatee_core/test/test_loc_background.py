@@ -1,10 +1,14 @@
 import numpy as np
 import pytest
-
 from loc_helpers import SENSORS
+
 from matatee_core.field_dipole import dipole_field
-from matatee_core.loc_background import (BackgroundAccumulator, BackgroundLimits, check_array_sample,
-                                         implausible_background)
+from matatee_core.loc_background import (
+    BackgroundAccumulator,
+    BackgroundLimits,
+    check_array_sample,
+    implausible_background,
+)
 
 
 def _samples(n_frames=50, n=6, seed=0):
@@ -32,10 +36,10 @@ def test_flagged_samples_are_ignored_per_sensor():
     for k, f in enumerate(F):
         f = f.copy()
         st = status.copy()
-        if k % 5 == 0:           # sensor 2 saturated now and then, with a garbage value
+        if k % 5 == 0:  # sensor 2 saturated now and then, with a garbage value
             f[2] = 5e-3
             st[2] = 1
-        if k >= 0:               # sensor 4 dead the whole time, NaN
+        if k >= 0:  # sensor 4 dead the whole time, NaN
             f[4] = np.nan
             st[4] = 2
         acc.add(f, st)
@@ -52,7 +56,7 @@ def test_save_load_round_trip(tmp_path, suffix):
     acc = BackgroundAccumulator(6, n_samples=20)
     for k, f in enumerate(F):
         st = np.zeros(6, int)
-        st[1] = 2 if k < 20 else 0     # sensor 1 never valid -> NaN mean
+        st[1] = 2 if k < 20 else 0  # sensor 1 never valid -> NaN mean
         f = f.copy()
         f[1] = np.nan
         acc.add(f, st)
@@ -74,9 +78,9 @@ def test_bad_input_raises_and_leaves_state_unchanged():
     bad = F[1].copy()
     bad[3, 0] = np.nan
     with pytest.raises(ValueError, match='sensor 3'):
-        acc.add(bad)                         # NaN in a sensor flagged OK
+        acc.add(bad)  # NaN in a sensor flagged OK
     with pytest.raises(ValueError, match='shape'):
-        acc.add(F[1][:5])                    # wrong sensor count
+        acc.add(F[1][:5])  # wrong sensor count
     with pytest.raises(ValueError, match='status'):
         acc.add(F[1], np.zeros(5, int))
     with pytest.raises(ValueError, match='status'):
@@ -138,10 +142,14 @@ def test_a_magnet_nearby_makes_the_background_implausible():
 
 
 def test_a_field_changing_during_the_window_is_implausible():
-    drift = lambda k: _capsule_at([0.0, 0.0, 0.4 + 0.002 * k])        # a magnet moving away
+    def drift(k):
+        return _capsule_at([0.0, 0.0, 0.4 + 0.002 * k])  # a magnet moving away
+
     acc, previous = _background(drift)
     problems = implausible_background(acc, BackgroundLimits(), None, None)
-    assert len(problems) == 1 and problems[0].startswith('too variable over the window (std) (limit 1.5 uT)')
+    assert len(problems) == 1 and problems[0].startswith(
+        'too variable over the window (std) (limit 1.5 uT)'
+    )
 
 
 def test_background_limits_are_checked():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
+from loc_helpers import ACTUATOR, EARTH, SENSORS, cylinder_actuator
 from scipy.spatial.transform import Rotation
 
-from loc_helpers import ACTUATOR, EARTH, SENSORS, cylinder_actuator
 from matatee_core.loc_calibration import ArrayCalibration, fit_array_calibration
 from matatee_core.loc_separation import ActuatorParams, actuator_field
 from matatee_core.rotation import frame_from_axis
@@ -23,11 +23,12 @@ def _sweep(seed=0, noise=3e-7):
                 for ax in ([0, 0, -1.0], [0.5, 0, -0.866], [0, -0.5, -0.866]):
                     R = frame_from_axis(ax)
                     p = np.array([x, y, z])
-                    B = cylinder_actuator(p, R) + EARTH          # magpylib truth
+                    B = cylinder_actuator(p, R) + EARTH  # magpylib truth
                     bm = actuator_field(SENSORS, p, R[:, 2], params)
-                    for _ in range(4):                           # 4 samples per pose
-                        meas.append(np.einsum('nij,nj->ni', A, B) + o
-                                    + rng.normal(0, noise, B.shape))
+                    for _ in range(4):  # 4 samples per pose
+                        meas.append(
+                            np.einsum('nij,nj->ni', A, B) + o + rng.normal(0, noise, B.shape)
+                        )
                         model.append(bm)
     return np.array(meas), np.array(model), A, np.einsum('nij,j->ni', A, EARTH) + o
 
@@ -36,9 +37,9 @@ def test_fit_recovers_gain_and_offset_and_correct_inverts_them():
     meas, model, A, c = _sweep()
     cal = fit_array_calibration(meas, model)
     assert cal.valid.all()
-    np.testing.assert_allclose(cal.gain, A, atol=4e-4)   # noise-limited at far sensors
+    np.testing.assert_allclose(cal.gain, A, atol=4e-4)  # noise-limited at far sensors
     np.testing.assert_allclose(cal.offset, c, atol=2e-7)
-    assert np.nanmax(cal.residual_rms) < 4e-7          # down to the noise
+    assert np.nanmax(cal.residual_rms) < 4e-7  # down to the noise
     # A reading of an unseen field is mapped back to that field.
     rng = np.random.default_rng(9)
     B = rng.normal(0, 1e-3, SENSORS.shape)
@@ -55,8 +56,8 @@ def test_flagged_samples_skipped_and_unexcited_sensor_invalid():
     K = meas.shape[0]
     status = np.zeros((K, 36), int)
     status[::3, 4] = 1
-    meas[::3, 4] = 4.9e-3                  # clipped garbage, flagged
-    model[:, 7] = model[0, 7]              # sensor 7 sees one field only
+    meas[::3, 4] = 4.9e-3  # clipped garbage, flagged
+    model[:, 7] = model[0, 7]  # sensor 7 sees one field only
     cal = fit_array_calibration(meas, model, status)
     assert cal.samples[4] == K - len(range(0, K, 3))
     np.testing.assert_allclose(cal.gain[4], A[4], atol=5e-4)

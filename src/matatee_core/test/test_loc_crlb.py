@@ -2,12 +2,19 @@ import math
 
 import numpy as np
 import pytest
-
 from loc_helpers import MOMENT, SENSORS, dipole_capsule
+
 from matatee_core.field_dipole import dipole_field
-from matatee_core.loc_crlb import (capsule_jacobian_6dof, crlb, crlb_many, fisher_information,
-                                   fisher_information_6dof, pcrb_recursion,
-                                   random_walk_process_noise, steady_state_pcrb)
+from matatee_core.loc_crlb import (
+    capsule_jacobian_6dof,
+    crlb,
+    crlb_many,
+    fisher_information,
+    fisher_information_6dof,
+    pcrb_recursion,
+    random_walk_process_noise,
+    steady_state_pcrb,
+)
 from matatee_core.loc_least_squares import CapsuleLeastSquares
 from matatee_core.rotation import magnet_axis
 
@@ -24,7 +31,7 @@ def test_6dof_jacobian_against_finite_differences(angles):
     # tilted, exactly vertical and nearly vertical axes (two code paths)
     th = np.array([0.03, -0.07, 0.11, *angles])
     J = capsule_jacobian_6dof(SENSORS, th[:3], th[3], th[4], th[5], MOMENT)
-    scale_angles = np.abs(J[:, :, 3:]).max()     # the yaw column ~0 when vertical
+    scale_angles = np.abs(J[:, :, 3:]).max()  # the yaw column ~0 when vertical
     for k in range(6):
         h = 1e-6
         d = np.zeros(6)
@@ -41,8 +48,9 @@ def test_crlb_matches_monte_carlo_least_squares():
     ls = CapsuleLeastSquares(SENSORS, MOMENT)
     rng = np.random.default_rng(21)
     z0 = dipole_capsule(p, r, pi, y)
-    est = np.array([ls.refine(z0 + rng.normal(0, SIGMA, z0.shape), r, pi, np.r_[p, y]).x
-                    for _ in range(300)])
+    est = np.array(
+        [ls.refine(z0 + rng.normal(0, SIGMA, z0.shape), r, pi, np.r_[p, y]).x for _ in range(300)]
+    )
     C = np.cov(est.T)
     ratio = np.diag(C) / np.diag(b.covariance)
     assert np.all((ratio > 0.75) & (ratio < 1.3)), ratio
@@ -62,12 +70,13 @@ def test_imu_prior_bound_between_conditioned_and_no_prior():
     p, y, r, pi = np.array([0.1, -0.1, 0.08]), -1.0, 0.2, 0.3
     cond = crlb(SENSORS, p, y, r, pi, MOMENT, SIGMA).covariance
     noisy = crlb(SENSORS, p, y, r, pi, MOMENT, SIGMA, imu_sigma=math.radians(0.3)).covariance
-    assert np.all(np.linalg.eigvalsh(noisy - cond) > -1e-18)           # noisy >= conditioned
+    assert np.all(np.linalg.eigvalsh(noisy - cond) > -1e-18)  # noisy >= conditioned
     tight = crlb(SENSORS, p, y, r, pi, MOMENT, SIGMA, imu_sigma=1e-9).covariance
     np.testing.assert_allclose(tight, cond, rtol=1e-4)
     I6 = fisher_information_6dof(SENSORS, p, y, r, pi, MOMENT, SIGMA)
-    np.testing.assert_allclose(I6[:4, :4], fisher_information(SENSORS, p, y, r, pi, MOMENT, SIGMA),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        I6[:4, :4], fisher_information(SENSORS, p, y, r, pi, MOMENT, SIGMA), rtol=1e-12
+    )
 
 
 def test_crlb_many_and_mask():
@@ -96,7 +105,7 @@ def test_pcrb_4d_random_walk_and_unobservable_yaw():
     Pss = steady_state_pcrb(I4, Q)
     seq = pcrb_recursion(I4, Q, n_steps=400)
     np.testing.assert_allclose(seq[-1], Pss, rtol=1e-6, atol=1e-20)
-    assert np.all(np.diag(Pss) < np.diag(np.linalg.inv(I4)))         # tracking helps
+    assert np.all(np.diag(Pss) < np.diag(np.linalg.inv(I4)))  # tracking helps
     I_vert = fisher_information(SENSORS, p, y, 0.0, 0.0, MOMENT, SIGMA)
     with pytest.raises(ValueError, match='steady'):
         steady_state_pcrb(I_vert, Q)

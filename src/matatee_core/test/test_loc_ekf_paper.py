@@ -2,8 +2,8 @@ import math
 
 import numpy as np
 import pytest
-
 from loc_helpers import MOMENT, SENSORS, dipole_capsule, linear_run, specific_force, yaw_error
+
 from matatee_core.field_dipole import capsule_field_and_jacobian, stack_jacobian
 from matatee_core.loc_ekf_paper import PaperEKF, paper_process_noise
 from matatee_core.loc_least_squares import CapsuleLeastSquares
@@ -20,8 +20,9 @@ def test_q_readings():
 
 def test_converges_from_global_ls_start_and_tracks_noise_free():
     roll, pitch = 0.35, -0.25
-    run = list(linear_run([-0.1, 0.05, 0.09], [0.01, -0.005, 0.002], roll, pitch,
-                          2.9, 0.3, n=120))          # yaw crosses +pi
+    run = list(
+        linear_run([-0.1, 0.05, 0.09], [0.01, -0.005, 0.002], roll, pitch, 2.9, 0.3, n=120)
+    )  # yaw crosses +pi
     ls = CapsuleLeastSquares(SENSORS, MOMENT)
     t, p, yaw, acc, gyro, B = run[0]
     res = ls.solve(B, roll, pitch)
@@ -29,7 +30,7 @@ def test_converges_from_global_ls_start_and_tracks_noise_free():
     f.initialize(res.x, roll, pitch)
     prev = run[0]
     for t, p, yaw, acc, gyro, B in run[1:]:
-        f.predict(0.01, prev[3], prev[4])      # u_{t-1}, as eq. 16-18
+        f.predict(0.01, prev[3], prev[4])  # u_{t-1}, as eq. 16-18
         u = f.update(B, roll, pitch)
         assert u.accepted and u.dof == 108
         prev = (t, p, yaw, acc, gyro)
@@ -47,11 +48,11 @@ def test_prediction_matches_closed_forms():
     f.initialize([0.0, 0.0, 0.1, y], r, pi)
     f.predict(0.01, specific_force(r, pi, y), np.zeros(3))
     np.testing.assert_allclose(f.x, [0.0, 0.0, 0.1, y], atol=1e-15)
-    np.testing.assert_allclose(f.P, paper_process_noise() * 2)   # P0 = Q, then + Q
+    np.testing.assert_allclose(f.P, paper_process_noise() * 2)  # P0 = Q, then + Q
     # Accelerating at a = [0.2, 0, 0] m/s^2: p += a dt^2 / 2 (v_c = 0).
     f.initialize([0.0, 0.0, 0.1, y], r, pi)
     f.predict(0.05, specific_force(r, pi, y, [0.2, 0.0, 0.0]), None)
-    np.testing.assert_allclose(f.x[:3], [0.5 * 0.2 * 0.05 ** 2, 0.0, 0.1], atol=1e-15)
+    np.testing.assert_allclose(f.x[:3], [0.5 * 0.2 * 0.05**2, 0.0, 0.1], atol=1e-15)
     # Level probe turning about its z: yaw += w dt.
     f.initialize([0.0, 0.0, 0.1, 3.0], 0.0, 0.0)
     f.predict(0.1, None, [0.0, 0.0, 2.0])
@@ -70,10 +71,10 @@ def test_gain_and_joseph_update_against_the_explicit_formulas():
     B, J = capsule_field_and_jacobian(SENSORS, x0[:3], x0[3], r, pi, MOMENT)
     H = stack_jacobian(J)
     Nt = 1e-10 * np.eye(108)
-    K = Pb @ H.T @ np.linalg.inv(H @ Pb @ H.T + Nt)          # eq. 20 as printed
+    K = Pb @ H.T @ np.linalg.inv(H @ Pb @ H.T + Nt)  # eq. 20 as printed
     x = x0 + K @ (z - B).reshape(-1)
     np.testing.assert_allclose(f.x, x, rtol=0, atol=1e-12)
-    P_simple = (np.eye(4) - K @ H) @ Pb                       # = Joseph for the optimal K
+    P_simple = (np.eye(4) - K @ H) @ Pb  # = Joseph for the optimal K
     np.testing.assert_allclose(f.P, P_simple, rtol=1e-6, atol=1e-20)
 
 

@@ -2,9 +2,9 @@ import math
 
 import numpy as np
 import pytest
+from loc_helpers import MOMENT, SENSORS, dipole_capsule, linear_run, yaw_error
 from scipy.stats import chi2
 
-from loc_helpers import MOMENT, SENSORS, dipole_capsule, linear_run, yaw_error
 from matatee_core.field_dipole import capsule_field_and_jacobian, stack_jacobian
 from matatee_core.loc_crlb import crlb, fisher_information, steady_state_pcrb
 from matatee_core.loc_filter_team import TeamFilter
@@ -13,16 +13,20 @@ from matatee_core.rotation import axis_angle_between, magnet_axis
 
 SIGMA = 3e-7
 # Dipole-model data and exact IMU angles: no model error to budget for.
-EXACT = dict(capsule_model_error=0.0, capsule_size_error=0.0, actuator_model_error=0.0,
-             estimate_tilt=False)
+EXACT = dict(
+    capsule_model_error=0.0, capsule_size_error=0.0, actuator_model_error=0.0, estimate_tilt=False
+)
 
 
-@pytest.mark.parametrize('model,config', [('constant_velocity', 'exact'), ('random_walk', 'exact'),
-                                          ('constant_velocity', 'default')])
+@pytest.mark.parametrize(
+    'model,config',
+    [('constant_velocity', 'exact'), ('random_walk', 'exact'), ('constant_velocity', 'default')],
+)
 def test_converges_from_global_ls_start_and_tracks_noise_free(model, config):
     roll, pitch = -0.3, 0.45
-    run = list(linear_run([0.12, -0.1, 0.16], [-0.01, 0.004, -0.003], roll, pitch,
-                          -3.0, -0.4, n=120))        # yaw crosses -pi
+    run = list(
+        linear_run([0.12, -0.1, 0.16], [-0.01, 0.004, -0.003], roll, pitch, -3.0, -0.4, n=120)
+    )  # yaw crosses -pi
     ls = CapsuleLeastSquares(SENSORS, MOMENT)
     res = ls.solve(run[0][5], roll, pitch)
     # 'default': the realistic noise budget and roll/pitch estimated.
@@ -47,8 +51,16 @@ def test_information_form_equals_the_kalman_gain_form():
     # One plain EKF step (no gates, one iteration, no model-error terms):
     # Y^-1 (information form) and K = P H' (H P H' + R)^-1 must agree.
     p, r, pi, y = np.array([0.04, 0.01, 0.09]), 0.3, 0.2, 0.8
-    f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
-                   sensor_gate=None, update_gate=None, max_iterations=1, **EXACT)
+    f = TeamFilter(
+        SENSORS,
+        MOMENT,
+        motion_model='random_walk',
+        sensor_noise=SIGMA,
+        sensor_gate=None,
+        update_gate=None,
+        max_iterations=1,
+        **EXACT,
+    )
     x0 = np.r_[p + [3e-4, -2e-4, 1e-4], y - 0.01]
     P0 = np.diag([1e-7, 2e-7, 1e-7, 1e-4])
     f.initialize(x0, r, pi, P0=P0)
@@ -56,7 +68,7 @@ def test_information_form_equals_the_kalman_gain_form():
     u = f.update(z, r, pi)
     B, J = capsule_field_and_jacobian(SENSORS, x0[:3], x0[3], r, pi, MOMENT)
     H = stack_jacobian(J)
-    S = H @ P0 @ H.T + SIGMA ** 2 * np.eye(108)
+    S = H @ P0 @ H.T + SIGMA**2 * np.eye(108)
     K = P0 @ H.T @ np.linalg.inv(S)
     nu = (z - B).reshape(-1)
     np.testing.assert_allclose(f.x, x0 + K @ nu, rtol=0, atol=1e-12)
@@ -69,13 +81,20 @@ def test_per_sensor_gate_rejects_an_injected_outlier():
     rng = np.random.default_rng(5)
     errs = {}
     for gate in (0.9999, None):
-        f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
-                       sensor_gate=gate, update_gate=None, **EXACT)
+        f = TeamFilter(
+            SENSORS,
+            MOMENT,
+            motion_model='random_walk',
+            sensor_noise=SIGMA,
+            sensor_gate=gate,
+            update_gate=None,
+            **EXACT,
+        )
         f.initialize(np.r_[p, y], r, pi, P0=np.diag([1e-8] * 3 + [1e-5]))
         e = []
         for k in range(20):
             z = dipole_capsule(p, r, pi, y) + rng.normal(0, SIGMA, (36, 3))
-            z[14] += [2e-5, -1e-5, 1.5e-5]       # one sensor 70x its noise off
+            z[14] += [2e-5, -1e-5, 1.5e-5]  # one sensor 70x its noise off
             f.predict(0.01, None, np.zeros(3))
             u = f.update(z, r, pi)
             if gate is not None:
@@ -95,7 +114,7 @@ def test_whole_update_gate_keeps_the_prediction():
     f.initialize(np.r_[p, y], r, pi, P0=np.diag([1e-8] * 3 + [1e-5]))
     f.predict(0.01, None, np.zeros(3))
     x_pred, P_pred = f.x.copy(), f.P.copy()
-    u = f.update(dipole_capsule(p + [0.06, 0.0, 0.0], r, pi, y), r, pi)   # jumped 60 mm
+    u = f.update(dipole_capsule(p + [0.06, 0.0, 0.0], r, pi, y), r, pi)  # jumped 60 mm
     assert not u.accepted and 'NIS' in u.reason
     np.testing.assert_array_equal(f.x, x_pred)
     np.testing.assert_array_equal(f.P, P_pred)
@@ -103,8 +122,9 @@ def test_whole_update_gate_keeps_the_prediction():
 
 def test_vertical_axis_yaw_carried_by_the_gyro_and_variance_capped():
     # m = +z: the field does not depend on yaw (docs/paper-errata.md E3).
-    f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
-                   max_yaw_std=0.2, **EXACT)
+    f = TeamFilter(
+        SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA, max_yaw_std=0.2, **EXACT
+    )
     run = list(linear_run([0.05, 0.05, 0.12], [0.0, 0.0, 0.0], 0.0, 0.0, 3.0, 0.8, n=200))
     f.initialize(np.r_[run[0][1], run[0][2]], 0.0, 0.0)
     for k, (t, p, yaw, acc, gyro, B) in enumerate(run[1:]):
@@ -112,26 +132,32 @@ def test_vertical_axis_yaw_carried_by_the_gyro_and_variance_capped():
         u = f.update(B, 0.0, 0.0)
         assert u.accepted
         assert np.linalg.norm(f.x[:3] - p) < 1e-6
-        assert yaw_error(f.x[3], yaw) < 1e-6          # exact gyro integration
+        assert yaw_error(f.x[3], yaw) < 1e-6  # exact gyro integration
     # No gyro: yaw variance grows, but not past the cap; P stays PD.
     for _ in range(300):
         f.predict(0.01, None, None)
         f.update(run[-1][5], 0.0, 0.0)
-    assert f.P[3, 3] == pytest.approx(0.2 ** 2)
+    assert f.P[3, 3] == pytest.approx(0.2**2)
     assert np.all(np.linalg.eigvalsh(f.P) > 0)
 
 
 def test_measurement_variance_closed_form():
-    f = TeamFilter(SENSORS[:3], MOMENT, sensor_noise=[1e-7, 2e-7, 3e-7],
-                   capsule_model_error=0.01, actuator_model_error=0.02, capsule_size_error=2e-4)
+    f = TeamFilter(
+        SENSORS[:3],
+        MOMENT,
+        sensor_noise=[1e-7, 2e-7, 3e-7],
+        capsule_model_error=0.01,
+        actuator_model_error=0.02,
+        capsule_size_error=2e-4,
+    )
     bc = np.array([[1e-5, 0, 0], [0, 2e-5, 0], [0, 0, 0]])
     ba = np.array([[0, 0, 1e-3], [0, 0, 0], [3e-3, 4e-3, 0]])
-    expect = np.array([1e-14 + 1e-14 + 4e-10, 4e-14 + 4e-14, 9e-14 + 0.02 ** 2 * 25e-6])
+    expect = np.array([1e-14 + 1e-14 + 4e-10, 4e-14 + 4e-14, 9e-14 + 0.02**2 * 25e-6])
     np.testing.assert_allclose(f.measurement_variance(bc, ba), expect, rtol=1e-12)
     # finite-size term: (s_c / r^2)^2 |b_c|^2 with r the capsule-sensor distance
-    p = SENSORS[0] + np.array([0.0, 0.0, 0.1])          # r = 0.1 m from sensor 0
+    p = SENSORS[0] + np.array([0.0, 0.0, 0.1])  # r = 0.1 m from sensor 0
     v = f.measurement_variance(bc, None, position=p)
-    assert v[0] == pytest.approx(1e-14 + (0.01 ** 2 + (2e-4 / 0.01) ** 2) * 1e-10, rel=1e-12)
+    assert v[0] == pytest.approx(1e-14 + (0.01**2 + (2e-4 / 0.01) ** 2) * 1e-10, rel=1e-12)
 
 
 def _nees_runs(model, n_runs=100, n_steps=40, seed=11, tilt=False):
@@ -140,9 +166,18 @@ def _nees_runs(model, n_runs=100, n_steps=40, seed=11, tilt=False):
     noise of the filter's imu_tilt_noise)."""
     rng = np.random.default_rng(seed)
     r, pi = 0.4, -0.3
-    kw = dict(EXACT, motion_model=model, sensor_noise=SIGMA, position_noise=1e-6,
-              accel_noise=1e-3, yaw_noise=1e-4, sensor_gate=None, update_gate=None,
-              estimate_tilt=tilt, tilt_noise=1e-4)
+    kw = dict(
+        EXACT,
+        motion_model=model,
+        sensor_noise=SIGMA,
+        position_noise=1e-6,
+        accel_noise=1e-3,
+        yaw_noise=1e-4,
+        sensor_gate=None,
+        update_gate=None,
+        estimate_tilt=tilt,
+        tilt_noise=1e-4,
+    )
     f = TeamFilter(SENSORS, MOMENT, **kw)
     F, Q = f.transition(0.01)
     Lq = np.linalg.cholesky(Q)
@@ -158,7 +193,7 @@ def _nees_runs(model, n_runs=100, n_steps=40, seed=11, tilt=False):
         f.initialize(x0, r, pi, P0=P0)
         if f._iv is not None:
             iv = f._iv
-            f.P[iv:, iv:] = np.eye(3) * 1e-12     # truth starts at rest, known
+            f.P[iv:, iv:] = np.eye(3) * 1e-12  # truth starts at rest, known
         for k in range(n_steps):
             truth = F @ truth + Lq @ rng.normal(size=f.dim)
             tr, tp = (truth[4], truth[5]) if tilt else (r, pi)
@@ -207,8 +242,13 @@ def test_estimated_tilt_removes_a_biased_imu():
     axis_imu = axis_angle_between(magnet_axis(r + bias, pi - bias, y), magnet_axis(r, pi, y))
     errs = {}
     for tilt in (True, False):
-        f = TeamFilter(SENSORS, MOMENT, motion_model='random_walk', sensor_noise=SIGMA,
-                       **dict(EXACT, estimate_tilt=tilt))
+        f = TeamFilter(
+            SENSORS,
+            MOMENT,
+            motion_model='random_walk',
+            sensor_noise=SIGMA,
+            **dict(EXACT, estimate_tilt=tilt),
+        )
         f.initialize(np.r_[p, y], r + bias, pi - bias)
         for _ in range(100):
             f.predict(0.01, None, np.zeros(3))
@@ -216,7 +256,7 @@ def test_estimated_tilt_removes_a_biased_imu():
         axis = axis_angle_between(magnet_axis(f.roll, f.pitch, f.x[3]), magnet_axis(r, pi, y))
         errs[tilt] = (axis, np.linalg.norm(f.x[:3] - p))
     assert errs[True][0] < 0.05 * axis_imu
-    assert errs[False][0] > 0.5 * axis_imu        # held to the IMU's (yaw absorbs a little)
+    assert errs[False][0] > 0.5 * axis_imu  # held to the IMU's (yaw absorbs a little)
     assert errs[True][1] < 0.05 * errs[False][1] and errs[True][1] < 2e-5
 
 
@@ -248,10 +288,14 @@ def test_realism_finite_cuboid_capsule_with_noise(which):
     # within the dipole model's own error (sub-mm, about a degree; cf.
     # test_global_init_cuboid_capsule_realism).
     from loc_helpers import cuboid_capsule
+
     from matatee_core.loc_ekf_paper import PaperEKF
+
     rng = np.random.default_rng(8)
-    for p, r, pi, y in [(np.array([0.1, -0.05, 0.08]), 0.3, -0.25, 2.0),
-                        (np.array([-0.15, 0.1, 0.17]), -0.4, 0.2, -1.0)]:
+    for p, r, pi, y in [
+        (np.array([0.1, -0.05, 0.08]), 0.3, -0.25, 2.0),
+        (np.array([-0.15, 0.1, 0.17]), -0.4, 0.2, -1.0),
+    ]:
         B = cuboid_capsule(p, r, pi, y)
         res = CapsuleLeastSquares(SENSORS, MOMENT, grid_spacing=0.03).solve(B, r, pi)
         f = TeamFilter(SENSORS, MOMENT) if which == 'team' else PaperEKF(SENSORS, MOMENT)

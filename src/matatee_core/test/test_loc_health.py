@@ -3,17 +3,25 @@ import math
 
 import numpy as np
 import pytest
+from loc_helpers import (
+    ACTUATOR,
+    EARTH,
+    MOMENT,
+    SENSORS,
+    cylinder_actuator,
+    dipole_capsule,
+    specific_force,
+    yaw_error,
+)
 
-from loc_helpers import (ACTUATOR, EARTH, MOMENT, SENSORS, cylinder_actuator, dipole_capsule,
-                         specific_force, yaw_error)
 from matatee_core.loc_health import HealthConfig, HealthMonitor, Status
-from matatee_core.loc_pipeline import LocalizationPipeline
 from matatee_core.loc_least_squares import CapsuleLeastSquares
+from matatee_core.loc_pipeline import LocalizationPipeline
 from matatee_core.rotation import frame_from_axis
 
 DT = 0.01
 SIGMA = 3e-7
-POSE = (np.array([0.04, -0.06, 0.11]), 0.35, -0.25, 1.2)     # p, roll, pitch, yaw
+POSE = (np.array([0.04, -0.06, 0.11]), 0.35, -0.25, 1.2)  # p, roll, pitch, yaw
 
 
 @pytest.fixture(scope='module')
@@ -63,8 +71,9 @@ class Rig:
 
 @pytest.mark.parametrize('name', ['team', 'paper', 'ls'])
 def test_background_init_and_tracking_with_a_moving_actuator(name, solver):
-    pl = LocalizationPipeline(SENSORS, MOMENT, filter=name, background_samples=20,
-                              actuator=ACTUATOR, ls_solver=solver)
+    pl = LocalizationPipeline(
+        SENSORS, MOMENT, filter=name, background_samples=20, actuator=ACTUATOR, ls_solver=solver
+    )
     rig = Rig(pl, seed=1)
     rig.actuator = True
     # Background is collected with the actuator present in this rig, so take
@@ -91,8 +100,9 @@ def test_background_init_and_tracking_with_a_moving_actuator(name, solver):
 
 def test_lost_when_most_sensors_fail_and_recovery(solver):
     cfg = HealthConfig(lost_timeout=0.2, min_sensors=8, reinit_interval=0.05)
-    pl = LocalizationPipeline(SENSORS, MOMENT, background=EARTH[None, :].repeat(36, 0),
-                              health=cfg, ls_solver=solver)
+    pl = LocalizationPipeline(
+        SENSORS, MOMENT, background=EARTH[None, :].repeat(36, 0), health=cfg, ls_solver=solver
+    )
     rig = Rig(pl, seed=2)
     rig.offsets[:] = 0.0
     for _ in range(10):
@@ -109,7 +119,7 @@ def test_lost_when_most_sensors_fail_and_recovery(solver):
     assert lost_at is not None
     assert cfg.lost_timeout - 1e-9 <= lost_at - t_fail <= cfg.lost_timeout + 1.5 * DT
     assert not e.valid and 'usable sensors' in e.reason
-    for _ in range(10):       # still failing: re-init refuses
+    for _ in range(10):  # still failing: re-init refuses
         assert rig.step(invalid=dead).status == 'LOST'
     back = [rig.step() for _ in range(10)]
     first = next(i for i, e in enumerate(back) if e.status == 'TRACKING')
@@ -120,8 +130,14 @@ def test_lost_when_most_sensors_fail_and_recovery(solver):
 @pytest.mark.parametrize('name', ['team', 'paper', 'ls'])
 def test_lost_when_probe_removed_and_reacquired_elsewhere(name, solver):
     cfg = HealthConfig(lost_timeout=0.15, reinit_interval=0.05)
-    pl = LocalizationPipeline(SENSORS, MOMENT, filter=name, health=cfg, ls_solver=solver,
-                              background=EARTH[None, :].repeat(36, 0))
+    pl = LocalizationPipeline(
+        SENSORS,
+        MOMENT,
+        filter=name,
+        health=cfg,
+        ls_solver=solver,
+        background=EARTH[None, :].repeat(36, 0),
+    )
     rig = Rig(pl, seed=3)
     rig.offsets[:] = 0.0
     for _ in range(10):
@@ -131,7 +147,7 @@ def test_lost_when_probe_removed_and_reacquired_elsewhere(name, solver):
     lost = [e for e in states if e.status == 'LOST']
     assert lost, [e.reason for e in states[-3:]]
     assert lost[0].t - t_gone <= cfg.lost_timeout + 1.5 * DT
-    assert all(e.status == 'LOST' for e in states[states.index(lost[0]):])   # no false re-init
+    assert all(e.status == 'LOST' for e in states[states.index(lost[0]) :])  # no false re-init
     new_pose = (np.array([-0.15, 0.12, 0.07]), -0.3, 0.4, -2.5)
     back = [rig.step(pose=new_pose) for _ in range(20)]
     assert back[-1].status == 'TRACKING'
@@ -141,23 +157,30 @@ def test_lost_when_probe_removed_and_reacquired_elsewhere(name, solver):
 
 def test_degraded_flags_for_stale_imu_and_actuator(solver):
     cfg = HealthConfig(imu_timeout=0.05, actuator_timeout=0.05)
-    pl = LocalizationPipeline(SENSORS, MOMENT, health=cfg, ls_solver=solver, actuator=ACTUATOR,
-                              background=EARTH[None, :].repeat(36, 0))
+    pl = LocalizationPipeline(
+        SENSORS,
+        MOMENT,
+        health=cfg,
+        ls_solver=solver,
+        actuator=ACTUATOR,
+        background=EARTH[None, :].repeat(36, 0),
+    )
     rig = Rig(pl, seed=4, actuator=True)
     rig.offsets[:] = 0.0
     for _ in range(5):
         assert not rig.step().degraded
     es = [rig.step(imu=False) for _ in range(10)]
     assert es[-1].degraded and any('IMU stale' in r for r in es[-1].degraded_reasons)
-    assert es[-1].valid          # still tracking, on the last roll/pitch
-    rig.actuator = False         # no more poses, magnet parked (its field gone too)
+    assert es[-1].valid  # still tracking, on the last roll/pitch
+    rig.actuator = False  # no more poses, magnet parked (its field gone too)
     es = [rig.step() for _ in range(10)]
     assert any('actuator pose stale' in r for r in es[-1].degraded_reasons)
 
 
 def test_waiting_for_imu_before_localizing(solver):
-    pl = LocalizationPipeline(SENSORS, MOMENT, ls_solver=solver,
-                              background=EARTH[None, :].repeat(36, 0))
+    pl = LocalizationPipeline(
+        SENSORS, MOMENT, ls_solver=solver, background=EARTH[None, :].repeat(36, 0)
+    )
     rig = Rig(pl, seed=5)
     rig.offsets[:] = 0.0
     e = rig.step(imu=False)
@@ -167,9 +190,16 @@ def test_waiting_for_imu_before_localizing(solver):
 
 def _snapshot(pl):
     tr = pl.tracker
-    return (pl.status, tr.state.copy() if tr.initialized else None,
-            tr.covariance.copy() if tr.initialized else None,
-            pl._t_array, pl._imu, pl._actuator, pl.last_estimate, len(pl._imu_since))
+    return (
+        pl.status,
+        tr.state.copy() if tr.initialized else None,
+        tr.covariance.copy() if tr.initialized else None,
+        pl._t_array,
+        pl._imu,
+        pl._actuator,
+        pl.last_estimate,
+        len(pl._imu_since),
+    )
 
 
 def _same(a, b):
@@ -181,8 +211,13 @@ def _same(a, b):
 
 
 def test_malformed_inputs_raise_and_leave_state_unchanged(solver):
-    pl = LocalizationPipeline(SENSORS, MOMENT, ls_solver=solver, actuator=ACTUATOR,
-                              background=EARTH[None, :].repeat(36, 0))
+    pl = LocalizationPipeline(
+        SENSORS,
+        MOMENT,
+        ls_solver=solver,
+        actuator=ACTUATOR,
+        background=EARTH[None, :].repeat(36, 0),
+    )
     rig = Rig(pl, seed=6)
     rig.offsets[:] = 0.0
     for _ in range(5):
@@ -190,12 +225,12 @@ def test_malformed_inputs_raise_and_leave_state_unchanged(solver):
     before = copy.copy(_snapshot(pl))
     good = EARTH + dipole_capsule(*[POSE[0], POSE[1], POSE[2], POSE[3]])
     bad_calls = [
-        lambda: pl.on_array(rig.t, good[:35]),                        # wrong sensor count
-        lambda: pl.on_array(rig.t, good.reshape(-1)),                 # flat
+        lambda: pl.on_array(rig.t, good[:35]),  # wrong sensor count
+        lambda: pl.on_array(rig.t, good.reshape(-1)),  # flat
         lambda: pl.on_array(rig.t, np.where(np.arange(36)[:, None] == 3, np.nan, good)),
-        lambda: pl.on_array(rig.t, good, np.zeros(35, int)),          # status length
+        lambda: pl.on_array(rig.t, good, np.zeros(35, int)),  # status length
         lambda: pl.on_array(float('nan'), good),
-        lambda: pl.on_array(0.0, good),                               # time going back
+        lambda: pl.on_array(0.0, good),  # time going back
         lambda: pl.on_imu(rig.t, [0, 0], [0, 0, 0], 0, 0),
         lambda: pl.on_imu(rig.t, [0, 0, 9.8], [0, np.inf, 0], 0, 0),
         lambda: pl.on_imu(rig.t, [0, 0, 9.8], [0, 0, 0], float('nan'), 0),
@@ -208,7 +243,7 @@ def test_malformed_inputs_raise_and_leave_state_unchanged(solver):
         with pytest.raises(ValueError):
             call()
         _same(_snapshot(pl), before)
-    assert rig.step().valid      # and it still works
+    assert rig.step().valid  # and it still works
     with pytest.raises(ValueError, match='filter'):
         LocalizationPipeline(SENSORS, MOMENT, filter='kalman', ls_solver=solver)
     with pytest.raises(ValueError, match='background'):
@@ -218,11 +253,11 @@ def test_malformed_inputs_raise_and_leave_state_unchanged(solver):
 def test_health_monitor_timing():
     m = HealthMonitor(HealthConfig(lost_timeout=0.3, recovery_time=0.1))
     assert m.status == Status.INITIALIZING
-    assert m.on_update(0.0, ('bad',)) == Status.INITIALIZING   # not tracking yet: no-op
+    assert m.on_update(0.0, ('bad',)) == Status.INITIALIZING  # not tracking yet: no-op
     m.on_reinit(0.0, True)
     assert m.on_update(0.1, ('bad',)) == Status.TRACKING and m.recovering
-    assert m.on_update(0.2, ()) == Status.TRACKING and m.recovering   # one pass: still recovering
-    assert m.on_update(0.31, ()) == Status.TRACKING and not m.recovering   # 0.11 s of passes: clean
+    assert m.on_update(0.2, ()) == Status.TRACKING and m.recovering  # one pass: still recovering
+    assert m.on_update(0.31, ()) == Status.TRACKING and not m.recovering  # 0.11 s of passes: clean
     assert m.on_update(0.4, ('bad',)) == Status.TRACKING
     assert m.on_update(0.69, ('bad',)) == Status.TRACKING
     assert m.on_update(0.71, ('bad',)) == Status.LOST
@@ -239,13 +274,13 @@ def test_estimate_outside_the_workspace_is_degraded_from_the_global_fix_on(solve
     pl = LocalizationPipeline(SENSORS, MOMENT, background=EARTH_BG, health=cfg, ls_solver=solver)
     rig = Rig(pl, seed=7)
     rig.offsets[:] = 0.0
-    below = (np.array([0.02, -0.03, 0.035]), 0.35, -0.25, 1.2)   # z 15 mm under the 50 mm floor
+    below = (np.array([0.02, -0.03, 0.035]), 0.35, -0.25, 1.2)  # z 15 mm under the 50 mm floor
     es = [rig.step(pose=below) for _ in range(30)]
     first = es[0]
     assert first.source == 'ls_init' and first.status == 'TRACKING'
     assert not first.valid and first.reported_status == 'DEGRADED'
     assert 'outside the probe workspace (z = 35 mm)' in first.reason
-    assert np.linalg.norm(first.position - below[0]) < 1e-3    # the fix itself is right
+    assert np.linalg.norm(first.position - below[0]) < 1e-3  # the fix itself is right
     assert not any(e.valid for e in es)
     lost = next(e for e in es if e.status == 'LOST')
     assert lost.t - first.t <= cfg.lost_timeout + 1e-9
@@ -254,9 +289,10 @@ def test_estimate_outside_the_workspace_is_degraded_from_the_global_fix_on(solve
 def test_an_estimate_crossing_the_workspace_edge_reaches_lost(solver):
     """In and out of the workspace (3 samples each): the passing updates between failures do
     not restart the LOST clock, and none of them is valid (recovering)."""
-    cfg = HealthConfig()            # lost_timeout 0.3 s, recovery_time 0.1 s
-    pl = LocalizationPipeline(SENSORS, MOMENT, filter='ls', background=EARTH_BG, health=cfg,
-                              ls_solver=solver)
+    cfg = HealthConfig()  # lost_timeout 0.3 s, recovery_time 0.1 s
+    pl = LocalizationPipeline(
+        SENSORS, MOMENT, filter='ls', background=EARTH_BG, health=cfg, ls_solver=solver
+    )
     rig = Rig(pl, seed=8)
     rig.offsets[:] = 0.0
     inside = (np.array([0.235, 0.05, 0.1]), 0.35, -0.25, 1.2)
@@ -269,7 +305,7 @@ def test_an_estimate_crossing_the_workspace_edge_reaches_lost(solver):
     assert any('recovering from "outside the probe workspace' in e.reason for e in es)
     lost = next(e for e in es if e.status == 'LOST')
     assert lost.t - t_out <= cfg.lost_timeout + 1e-9
-    back = [rig.step(pose=inside) for _ in range(30)]       # inside for good: valid again
+    back = [rig.step(pose=inside) for _ in range(30)]  # inside for good: valid again
     assert back[-1].valid and back[-1].reported_status == 'TRACKING'
 
 
@@ -291,7 +327,7 @@ def test_valid_only_after_recovery_time_of_passing_updates(solver):
     rig.offsets[:] = 0.0
     for _ in range(5):
         assert rig.step().valid
-    bad = rig.step(invalid=range(30))                         # 6 sensors: a failure
+    bad = rig.step(invalid=range(30))  # 6 sensors: a failure
     assert not bad.valid and 'usable sensors' in bad.reason
     after = [rig.step() for _ in range(15)]
     first = next(i for i, e in enumerate(after) if e.valid)
@@ -304,8 +340,9 @@ def test_valid_only_after_recovery_time_of_passing_updates(solver):
 def test_time_going_back_restarts_the_pipeline(stream, solver):
     """A jump back beyond time_jump_tolerance: no sample is refused as 'before the previous';
     the filter and all time state restart and tracking resumes on the new timeline."""
-    pl = LocalizationPipeline(SENSORS, MOMENT, background=EARTH_BG, ls_solver=solver,
-                              actuator=ACTUATOR)              # time_jump_tolerance 0.1 s
+    pl = LocalizationPipeline(
+        SENSORS, MOMENT, background=EARTH_BG, ls_solver=solver, actuator=ACTUATOR
+    )  # time_jump_tolerance 0.1 s
     rig = Rig(pl, seed=11, actuator=True)
     rig.offsets[:] = 0.0
     rig.t = 100.0
@@ -319,6 +356,6 @@ def test_time_going_back_restarts_the_pipeline(stream, solver):
     assert pl.time_resets == 1 and 'before the previous one' in pl.last_time_reset
     assert es[0].source == 'ls_init' and es[-1].valid
     assert np.linalg.norm(es[-1].position - POSE[0]) < 3e-4
-    with pytest.raises(ValueError, match='before the previous'):   # a small step back is refused
+    with pytest.raises(ValueError, match='before the previous'):  # a small step back is refused
         pl.on_array(rig.t - 0.05, EARTH_BG)
     assert pl.time_resets == 1

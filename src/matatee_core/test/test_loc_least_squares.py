@@ -2,10 +2,14 @@ import math
 
 import numpy as np
 import pytest
-
 from loc_helpers import MOMENT, SENSORS, cuboid_capsule, dipole_capsule, yaw_error
-from matatee_core.loc_least_squares import (CapsuleLeastSquares, LeastSquaresTracker,
-                                            covariance_from_information, wrap_angle)
+
+from matatee_core.loc_least_squares import (
+    CapsuleLeastSquares,
+    LeastSquaresTracker,
+    covariance_from_information,
+    wrap_angle,
+)
 
 
 @pytest.fixture(scope='module')
@@ -28,8 +32,12 @@ def _random_poses(n, seed, lo=(-0.25, -0.25, 0.05), hi=(0.25, 0.25, 0.20), tilt=
 def test_global_init_anywhere_in_workspace_noise_free_dipole(solver):
     poses = _random_poses(12, seed=1)
     # and the workspace corners at both extreme heights
-    poses += [(np.array([x, y, z]), 0.3, -0.2, 2.5) for x in (-0.25, 0.25)
-              for y in (-0.25, 0.25) for z in (0.05, 0.20)]
+    poses += [
+        (np.array([x, y, z]), 0.3, -0.2, 2.5)
+        for x in (-0.25, 0.25)
+        for y in (-0.25, 0.25)
+        for z in (0.05, 0.20)
+    ]
     for p, r, pi, y in poses:
         res = solver.solve(dipole_capsule(p, r, pi, y), r, pi)
         assert res.success and res.converged, res.reason
@@ -54,7 +62,7 @@ def test_global_init_with_masked_sensors(solver):
     z = dipole_capsule(p, r, pi, y)
     mask = np.ones(36, bool)
     mask[[0, 5, 7, 14, 15, 21, 22, 30]] = False
-    z[~mask] = 1.0          # garbage in dropped sensors must not matter
+    z[~mask] = 1.0  # garbage in dropped sensors must not matter
     res = solver.solve(z, r, pi, mask=mask)
     assert res.success and res.sensors_used == 28
     assert np.linalg.norm(res.position - p) < 1e-6
@@ -72,7 +80,7 @@ def test_vertical_axis_gives_position_and_a_capped_yaw_variance(solver):
     res = solver.solve(dipole_capsule(p, 0.0, 0.0, 0.7), 0.0, 0.0)
     assert res.success
     assert np.linalg.norm(res.position - p) < 1e-6
-    assert res.covariance[3, 3] > 1.0     # yaw unobservable: no information
+    assert res.covariance[3, 3] > 1.0  # yaw unobservable: no information
 
 
 def test_tracker_follows_a_slow_motion_from_its_last_solution(solver):
@@ -83,7 +91,7 @@ def test_tracker_follows_a_slow_motion_from_its_last_solution(solver):
     tr.reset(np.r_[p0, y0])
     for k in range(40):
         p = p0 + np.array([1e-3, -5e-4, 2e-4]) * k
-        y = wrap_angle(y0 + 0.01 * k)      # crosses +pi
+        y = wrap_angle(y0 + 0.01 * k)  # crosses +pi
         res = tr.update(dipole_capsule(p, r, pi, y), r, pi)
         assert res.success
         assert np.linalg.norm(res.position - p) < 1e-7

@@ -1,9 +1,13 @@
 import numpy as np
 import pytest
-
 from loc_helpers import ACTUATOR, EARTH, SENSORS, cuboid_capsule, cylinder_actuator
-from matatee_core.loc_separation import (ActuatorParams, actuator_field, capsule_field,
-                                         saturated_mask)
+
+from matatee_core.loc_separation import (
+    ActuatorParams,
+    actuator_field,
+    capsule_field,
+    saturated_mask,
+)
 from matatee_core.rotation import frame_from_axis
 
 

@@ -1,6 +1,7 @@
 """The tracker registry (loc_tracker): a new tracker is one module and one register line, and it
 runs in LocalizationPipeline and in `matatee evaluate --relocalize` (eval_run) without another
 edit; every list of filter names reads the registry."""
+
 import argparse
 import math
 import subprocess
@@ -9,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from constant_position_tracker import ConstantPositionTracker
+
 from matatee_core import bag_synthetic, bag_types, cli_evaluate, eval_run, loc_tracker
 from matatee_core.loc_pipeline import LocalizationPipeline
 from matatee_core.loc_separation import actuator_field
@@ -20,7 +21,9 @@ NEW = 'constant_position'
 
 @pytest.fixture
 def registered():
-    loc_tracker.register(NEW, ConstantPositionTracker, 'test: constant position, LS fix as the measurement')
+    loc_tracker.register(
+        NEW, ConstantPositionTracker, 'test: constant position, LS fix as the measurement'
+    )
     yield NEW
     loc_tracker.unregister(NEW)
 
@@ -54,17 +57,27 @@ def test_builtin_trackers_keep_their_validity_defaults():
 
 
 def test_names_cost_no_filter_import():
-    code = ('import sys; from matatee_core import loc_tracker, cli_evaluate; loc_tracker.names(); '
-            'print(any(m in sys.modules for m in ("scipy", "matatee_core.loc_filter_team")))')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True,
-                         cwd=str(Path(__file__).parents[1]))
+    code = (
+        'import sys; from matatee_core import loc_tracker, cli_evaluate; loc_tracker.names(); '
+        'print(any(m in sys.modules for m in ("scipy", "matatee_core.loc_filter_team")))'
+    )
+    out = subprocess.run(
+        [sys.executable, '-c', code],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=str(Path(__file__).parents[1]),
+    )
     assert out.stdout.strip() == 'False'
 
 
 def test_cli_evaluate_offers_the_registry(registered):
     assert tuple(_relocalize_options()) == loc_tracker.names() and registered in loc_tracker.names()
     loc_tracker.unregister(registered)
-    assert tuple(_relocalize_options()) == loc_tracker.names() and registered not in _relocalize_options()
+    assert (
+        tuple(_relocalize_options()) == loc_tracker.names()
+        and registered not in _relocalize_options()
+    )
 
 
 def test_registration_errors(registered):
@@ -74,7 +87,7 @@ def test_registration_errors(registered):
         loc_tracker.register('two words', ConstantPositionTracker, 'bad name')
     with pytest.raises(ValueError, match='factory'):
         loc_tracker.register('no_factory', 42, 'not callable')
-    with pytest.raises(ValueError, match=registered):        # the message lists the names
+    with pytest.raises(ValueError, match=registered):  # the message lists the names
         loc_tracker.check_name('kalman')
 
 
@@ -91,7 +104,7 @@ def test_builtin_adapters_satisfy_the_interface(run):
         tr = loc_tracker.make(name, ctx)
         assert not tr.initialized
         assert tr.initialize(fix, roll, pitch).shape == (4, 4)
-        assert isinstance(tr, loc_tracker.Tracker), name     # every member, once it has a state
+        assert isinstance(tr, loc_tracker.Tracker), name  # every member, once it has a state
         tr.predict(0.01, run.accel[1], run.gyro[1])
         u = tr.update(run.field[1] - run.background - b_a, roll, pitch, mask, b_a)
         assert u.accepted and u.mask.all(), (name, u.reason)
@@ -99,11 +112,17 @@ def test_builtin_adapters_satisfy_the_interface(run):
 
 
 def test_new_tracker_runs_in_the_pipeline(registered, run):
-    pl = LocalizationPipeline(run.sensors, run.moment, filter=registered, background=run.background,
-                              actuator=run.actuator, sensor_noise=run.noise_std)
+    pl = LocalizationPipeline(
+        run.sensors,
+        run.moment,
+        filter=registered,
+        background=run.background,
+        actuator=run.actuator,
+        sensor_noise=run.noise_std,
+    )
     assert isinstance(pl.tracker, ConstantPositionTracker)
     ests = _feed(pl, run)
-    assert pl.tracker.updates == len(run.t) - 1                  # the first frame is the LS fix
+    assert pl.tracker.updates == len(run.t) - 1  # the first frame is the LS fix
     assert ests[0].source == 'ls_init' and all(e.source == 'filter' for e in ests[1:])
     assert all(e.filter == registered for e in ests)
     valid = np.array([e.valid for e in ests])

@@ -1,13 +1,22 @@
 """Contact models: friction law, plate and tube geometry, the implicit-step
 linearization, held-pose kinematics."""
+
 import math
 
 import numpy as np
 import pytest
 
 from matatee_core.rotation import rot_z
-from matatee_core.sim_contacts import (ContactParams, HeldPose, PlateContact, TubeContact, _Friction,
-                                       fit_centreline, implicit_matrix, load_centreline)
+from matatee_core.sim_contacts import (
+    ContactParams,
+    HeldPose,
+    PlateContact,
+    TubeContact,
+    _Friction,
+    fit_centreline,
+    implicit_matrix,
+    load_centreline,
+)
 
 
 def test_mu_k_above_mu_s_is_rejected():
@@ -33,14 +42,14 @@ def test_single_contact_sticks_below_mu_s_then_slides_at_mu_k():
     fr = _Friction(prm, 1)
     N = 0.2
     k = prm.k_t * N
-    x_slip = prm.mu_s * N / k                      # displacement where |f| reaches mu_s N
+    x_slip = prm.mu_s * N / k  # displacement where |f| reaches mu_s N
     xs = np.linspace(0.0, 0.99 * x_slip, 20)
     f = _drag(fr, N, xs)
     np.testing.assert_allclose(f[:, 2], N)
-    np.testing.assert_allclose(f[:, 0], -k * xs)   # elastic stick: anchored, no slip
+    np.testing.assert_allclose(f[:, 0], -k * xs)  # elastic stick: anchored, no slip
     assert fr.stick[0]
     f = _drag(fr, N, [1.01 * x_slip, 2 * x_slip, 5 * x_slip])
-    np.testing.assert_allclose(f[:, 0], -prm.mu_k * N)   # sliding: kinetic friction
+    np.testing.assert_allclose(f[:, 0], -prm.mu_k * N)  # sliding: kinetic friction
     assert not fr.stick[0]
     # coming back: the anchor was dragged, so a small reversal re-sticks
     f = _drag(fr, N, [5 * x_slip - 1e-7])
@@ -51,9 +60,10 @@ def test_plate_contact_normal_force_supports_weight_on_four_spheres():
     plates = PlateContact(0.0, 0.05)
     r = 0.003
     k_n = plates.params.k_n
-    d = 0.25 / 4 / k_n                             # each sphere carries 0.0625 N
-    centres = [(x, y, r - d) for x in (-0.02, 0.02) for y in (-0.005, 0.005)] + \
-              [(0.0, 0.0, 0.025)] * 4              # four spheres away from both plates
+    d = 0.25 / 4 / k_n  # each sphere carries 0.0625 N
+    centres = [(x, y, r - d) for x in (-0.02, 0.02) for y in (-0.005, 0.005)] + [
+        (0.0, 0.0, 0.025)
+    ] * 4  # four spheres away from both plates
     F, T, n = plates.wrench(centres, r, (0.0, 0.0, 0.01), (0, 0, 0), (0, 0, 0))
     assert n == 4
     np.testing.assert_allclose(F, [0.0, 0.0, 0.25], atol=1e-12)
@@ -110,7 +120,9 @@ def test_centreline_fit_and_closest_point_on_an_arc():
     np.testing.assert_allclose(foot, expect, atol=2e-5)
     np.testing.assert_allclose(s, 0.1 * ang, atol=5e-5)
     # tangents of 0.5 mm chords
-    np.testing.assert_allclose(tang, np.column_stack([-np.sin(ang), np.cos(ang), 0 * ang]), atol=3e-3)
+    np.testing.assert_allclose(
+        tang, np.column_stack([-np.sin(ang), np.cos(ang), 0 * ang]), atol=3e-3
+    )
     assert inside.all()
 
 
@@ -127,7 +139,7 @@ def test_tube_wall_pushes_towards_the_axis_and_ends_extend():
         np.testing.assert_allclose(F, [0.0, 0.0, k_n * 0.001], atol=1e-9)
     tube.reset()
     F, T, n = tube.wrench([(0.26, 0.0, 0.1 - 0.008)], r, (0.26, 0, 0.1), (0, 0, 0), (0, 0, 0))
-    assert n == 0                                   # open beyond the extension
+    assert n == 0  # open beyond the extension
 
 
 def test_default_smoothing_stays_within_the_point_noise():
@@ -135,7 +147,7 @@ def test_default_smoothing_stays_within_the_point_noise():
     pts = _arc(n=30) + rng.normal(0, 3e-4, (30, 3))
     S, _, _ = fit_centreline(pts)
     d = np.min(np.linalg.norm(pts[:, None, :] - S[None, :, :], axis=2), axis=1)
-    assert d.max() < 1.5e-3 and np.sqrt(np.mean(d ** 2)) < 6e-4
+    assert d.max() < 1.5e-3 and np.sqrt(np.mean(d**2)) < 6e-4
 
 
 def test_load_centreline_errors_name_the_file(tmp_path):
@@ -154,16 +166,22 @@ def test_held_pose_kinematics_of_a_circle():
     def pose(t):
         a = om * t
         return np.array([rad * math.cos(a), rad * math.sin(a), 0.1]), rot_z(a + math.pi / 2)
+
     p, R, v, w, a, alpha = HeldPose(pose, h=1e-3).kinematics(2.0)
     ang = om * 2.0
-    np.testing.assert_allclose(v, rad * om * np.array([-math.sin(ang), math.cos(ang), 0]), atol=1e-7)
-    np.testing.assert_allclose(a, -rad * om ** 2 * np.array([math.cos(ang), math.sin(ang), 0]), atol=1e-6)
+    np.testing.assert_allclose(
+        v, rad * om * np.array([-math.sin(ang), math.cos(ang), 0]), atol=1e-7
+    )
+    np.testing.assert_allclose(
+        a, -rad * om**2 * np.array([math.cos(ang), math.sin(ang), 0]), atol=1e-6
+    )
     np.testing.assert_allclose(w, [0, 0, om], atol=1e-9)
     np.testing.assert_allclose(alpha, 0.0, atol=1e-6)
 
 
 def test_held_pose_does_not_see_a_remount_as_motion():
     from matatee_core.sim_paths import PiecewiseSchedule
+
     sched = PiecewiseSchedule()
     for x in (0.0, 0.3):
         sched.add(1.0, lambda tl, x=x: (np.array([x, 0.0, 0.1]), np.eye(3)))

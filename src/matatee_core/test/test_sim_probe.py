@@ -1,5 +1,6 @@
 """Truth dynamics of the simulated probe: exact wrench against magpylib.getFT,
 energy conservation, falling to rest, stick-slip."""
+
 import math
 
 import magpylib as magpy
@@ -10,8 +11,14 @@ from scipy.spatial.transform import Rotation
 from matatee_core.rotation import rpy_to_matrix
 from matatee_core.sim_contacts import ContactParams, PlateContact
 from matatee_core.sim_magnets import CapsuleWrench, capsule_energy_exact
-from matatee_core.sim_probe import (ProbeBody, ProbeParams, ProbePart, TetherParams, box_inertia,
-                                    probe_mass_properties)
+from matatee_core.sim_probe import (
+    ProbeBody,
+    ProbeParams,
+    ProbePart,
+    TetherParams,
+    box_inertia,
+    probe_mass_properties,
+)
 from matatee_core.sim_world import Disturbance, SimConfig, SimWorld
 
 DIMS = (0.020, 0.015, 0.011)
@@ -20,10 +27,18 @@ D_A = L_A = 0.090
 
 
 def getft(p_c, R_c, p_a, R_a, mesh=(12, 12, 12)):
-    cyl = magpy.magnet.Cylinder(dimension=(D_A, L_A), polarization=(0, 0, J_A), position=p_a,
-                                orientation=Rotation.from_matrix(R_a))
-    cub = magpy.magnet.Cuboid(dimension=DIMS, polarization=(0, 0, J_C), position=p_c,
-                              orientation=Rotation.from_matrix(R_c))
+    cyl = magpy.magnet.Cylinder(
+        dimension=(D_A, L_A),
+        polarization=(0, 0, J_A),
+        position=p_a,
+        orientation=Rotation.from_matrix(R_a),
+    )
+    cub = magpy.magnet.Cuboid(
+        dimension=DIMS,
+        polarization=(0, 0, J_C),
+        position=p_c,
+        orientation=Rotation.from_matrix(R_c),
+    )
     return magpy.getFT(cyl, cub, meshing=mesh, eps=1e-6)
 
 
@@ -34,11 +49,15 @@ def test_mass_properties_from_parts():
     assert ProbeParams().parts[0].mass == pytest.approx(7500 * 0.020 * 0.015 * 0.011)
     assert np.all(np.linalg.eigvalsh(inertia) > 0)
     # parallel-axis oracle for two point-like parts
-    prm = ProbeParams(parts=(ProbePart('a', 0.01, (0.01, 0, 0), (1e-9,) * 3),
-                             ProbePart('b', 0.03, (-0.01, 0, 0), (1e-9,) * 3)))
+    prm = ProbeParams(
+        parts=(
+            ProbePart('a', 0.01, (0.01, 0, 0), (1e-9,) * 3),
+            ProbePart('b', 0.03, (-0.01, 0, 0), (1e-9,) * 3),
+        )
+    )
     m2, c2, I2 = probe_mass_properties(prm)
     assert c2[0] == pytest.approx(-0.005)
-    assert I2[1, 1] == pytest.approx(0.01 * 0.015 ** 2 + 0.03 * 0.005 ** 2)
+    assert I2[1, 1] == pytest.approx(0.01 * 0.015**2 + 0.03 * 0.005**2)
     assert I2[0, 0] == pytest.approx(0.0, abs=1e-20)
 
 
@@ -51,7 +70,10 @@ def test_hollow_box_inertia_is_outer_minus_inner():
     def solid(mass, s):
         a, b, c = s
         return mass / 12 * np.array([b * b + c * c, a * a + c * c, a * a + b * b])
-    np.testing.assert_allclose(box_inertia(m, size, wall), solid(rho * vo, size) - solid(rho * vi, inner))
+
+    np.testing.assert_allclose(
+        box_inertia(m, size, wall), solid(rho * vo, size) - solid(rho * vi, inner)
+    )
 
 
 @pytest.mark.parametrize('sep, seed', [(0.10, 0), (0.15, 1), (0.20, 2), (0.25, 3)])
@@ -71,12 +93,12 @@ def test_wrench_matches_magpylib_getft(sep, seed):
 
 
 def test_coaxial_coupling_at_200mm():
-    I = np.eye(3)
+    eye = np.eye(3)
     p_c, p_a = np.array([0.0, 0.0, 0.1]), np.array([0.0, 0.0, 0.3])
-    f, tau = CapsuleWrench(DIMS, J_C, D_A, L_A, J_A).wrench(p_c, I, p_a, I)
-    F, _ = getft(p_c, I, p_a, I)
+    f, tau = CapsuleWrench(DIMS, J_C, D_A, L_A, J_A).wrench(p_c, eye, p_a, eye)
+    F, _ = getft(p_c, eye, p_a, eye)
     assert abs(f[2] - F[2]) <= 0.02 * abs(F[2])
-    assert 0.85 <= f[2] <= 0.90                 # attraction up, the paper's ~0.85 N
+    assert 0.85 <= f[2] <= 0.90  # attraction up, the paper's ~0.85 N
     assert np.linalg.norm(f[:2]) < 1e-9 and np.linalg.norm(tau) < 1e-9
 
 
@@ -103,9 +125,14 @@ def test_force_is_minus_gradient_of_exact_energy():
     p_a, R_a = np.array([0.0, 0.02, 0.30]), rpy_to_matrix(math.pi, 0.1, 0.0)
     f, _ = CapsuleWrench(DIMS, J_C, D_A, L_A, J_A, refresh_distance=0.0).wrench(p_c, R_c, p_a, R_a)
     h = 1e-5
-    grad = [(capsule_energy_exact(p_c + h * e, R_c, DIMS, J_C, p_a, R_a, D_A, L_A, J_A)
-             - capsule_energy_exact(p_c - h * e, R_c, DIMS, J_C, p_a, R_a, D_A, L_A, J_A)) / (2 * h)
-            for e in np.eye(3)]
+    grad = [
+        (
+            capsule_energy_exact(p_c + h * e, R_c, DIMS, J_C, p_a, R_a, D_A, L_A, J_A)
+            - capsule_energy_exact(p_c - h * e, R_c, DIMS, J_C, p_a, R_a, D_A, L_A, J_A)
+        )
+        / (2 * h)
+        for e in np.eye(3)
+    ]
     np.testing.assert_allclose(f, -np.array(grad), rtol=0, atol=2e-3 * np.linalg.norm(f))
 
 
@@ -128,8 +155,14 @@ def _tether_world(**tether):
     # Probe below the actuator, pulled down by a stiff conservative tether: a
     # stable equilibrium about which it oscillates (translation and rotation).
     t = TetherParams(insertion_point=(-0.0291, 0.0, -0.2), drag=0.0, angular_drag=0.0, **tether)
-    cfg = SimConfig(contact='free', probe_position=(0.0, 0.0, 0.1), probe_rpy=(math.pi, 0.0, 0.0),
-                    actuator_position=(0.0, 0.0, 0.3), actuator_axis=(0.0, 0.0, -1.0), tether=t)
+    cfg = SimConfig(
+        contact='free',
+        probe_position=(0.0, 0.0, 0.1),
+        probe_rpy=(math.pi, 0.0, 0.0),
+        actuator_position=(0.0, 0.0, 0.3),
+        actuator_axis=(0.0, 0.0, -1.0),
+        tether=t,
+    )
     return SimWorld(cfg)
 
 
@@ -154,16 +187,21 @@ def test_energy_is_conserved_without_friction_and_drag():
         ke.append(w.body.kinetic_energy())
     e = np.array(e)
     k_max = max(ke)
-    assert k_max > 1e-4                            # it does oscillate
-    drift = abs(e[-50:].mean() - e[:50].mean())    # secular drift over 2.5 s
+    assert k_max > 1e-4  # it does oscillate
+    drift = abs(e[-50:].mean() - e[:50].mean())  # secular drift over 2.5 s
     assert drift < 0.01 * k_max
-    assert e.max() - e.min() < 0.2 * k_max         # symplectic Euler's bounded energy error
+    assert e.max() - e.min() < 0.2 * k_max  # symplectic Euler's bounded energy error
 
 
 def _resting_world(push):
-    cfg = SimConfig(contact='plates', actuator_present=False, plates_z=(0.05, math.inf),
-                    probe_position=(0.0, 0.0, 0.0575), probe_rpy=(0.0, 0.0, 0.0),
-                    tether=TetherParams(enabled=False))
+    cfg = SimConfig(
+        contact='plates',
+        actuator_present=False,
+        plates_z=(0.05, math.inf),
+        probe_position=(0.0, 0.0, 0.0575),
+        probe_rpy=(0.0, 0.0, 0.0),
+        tether=TetherParams(enabled=False),
+    )
     d = Disturbance(kind='impulse', at_time=0.5, duration=1.0, force=push)
     return SimWorld(cfg, disturbances=[d])
 
@@ -179,13 +217,13 @@ def test_stick_below_mu_s_and_slide_above():
     x1 = hold.ground_truth()[0][0]
     hold.advance(1.5)
     x2 = hold.ground_truth()[0][0]
-    assert abs(x1 - x0) < 2e-5                     # elastic stick offset only (micrometres)
-    assert abs(x2 - x1) < 2e-5                     # no creep while the load stays
+    assert abs(x1 - x0) < 2e-5  # elastic stick offset only (micrometres)
+    assert abs(x2 - x1) < 2e-5  # no creep while the load stays
     f = 1.2 * cp.mu_s * weight
     slide = _resting_world((f, 0.0, 0.0))
     slide.advance(0.5)
     x0 = slide.ground_truth()[0][0]
     slide.advance(1.5)
     x1 = slide.ground_truth()[0][0]
-    expect = 0.5 * (f - cp.mu_k * weight) / slide.body.mass * 1.0 ** 2
+    expect = 0.5 * (f - cp.mu_k * weight) / slide.body.mass * 1.0**2
     assert x1 - x0 == pytest.approx(expect, rel=0.05)

@@ -1,11 +1,14 @@
 """The simulated rig keeps its sensor errors across runs (rig_seed); the noise follows seed."""
+
 import numpy as np
 
 from matatee_core.sim_world import SimConfig, SimWorld
 
 
 def _world(seed, rig_seed):
-    return SimWorld(SimConfig(seed=seed, rig_seed=rig_seed, contact='absent', actuator_present=False))
+    return SimWorld(
+        SimConfig(seed=seed, rig_seed=rig_seed, contact='absent', actuator_present=False)
+    )
 
 
 def test_same_rig_seed_same_sensor_errors_other_noise():

@@ -1,5 +1,6 @@
 """Scenario YAMLs: every file loads and runs; bad files are rejected naming
 the file, the key and the value."""
+
 import copy
 
 import numpy as np
@@ -7,11 +8,24 @@ import pytest
 import yaml
 
 from matatee_core.sim_contacts import TubeContact, load_centreline
-from matatee_core.sim_scenarios import (build_world, check_actuator_script, load_scenario,
-                                        scenario_dir, scenario_from_dict)
+from matatee_core.sim_scenarios import (
+    build_world,
+    check_actuator_script,
+    load_scenario,
+    scenario_dir,
+    scenario_from_dict,
+)
 
-EXPECTED = {'spiral', 'fixed_points', 'line', 'line_push', 'esophagus', 'rotation_roll',
-            'rotation_pitch', 'calibration_sweep'}
+EXPECTED = {
+    'spiral',
+    'fixed_points',
+    'line',
+    'line_push',
+    'esophagus',
+    'rotation_roll',
+    'rotation_pitch',
+    'calibration_sweep',
+}
 FILES = sorted(scenario_dir().glob('*.yaml'))
 
 
@@ -44,8 +58,13 @@ def test_scripted_scenarios_follow_the_paper():
     pts = np.array(fp.probe.script.points)
     assert len(pts) == 20
     assert sorted(set(np.round(pts[:, 2], 3))) == [0.05, 0.1, 0.15, 0.2]
-    assert set(map(tuple, np.round(pts[:, :2], 3))) == {(-0.18, -0.18), (-0.18, 0.18), (0.0, 0.0),
-                                                         (0.18, -0.18), (0.18, 0.18)}
+    assert set(map(tuple, np.round(pts[:, :2], 3))) == {
+        (-0.18, -0.18),
+        (-0.18, 0.18),
+        (0.0, 0.0),
+        (0.18, -0.18),
+        (0.18, 0.18),
+    }
     assert fp.actuator.script.height == 0.25
     sp = load_scenario(scenario_dir() / 'spiral.yaml')
     assert sp.probe.script.speed == 0.010 and sp.actuator.drive == 'absent'
@@ -63,10 +82,10 @@ def test_esophagus_centreline_shape_and_start_inside_the_tube():
     scn = load_scenario(scenario_dir() / 'esophagus.yaml')
     pts = load_centreline(scn.probe.tube.centreline)
     tube = TubeContact(pts, scn.probe.tube.radius)
-    assert 0.18 < tube.arclength[-1] < 0.26                       # ~200 mm of path plus margins
-    assert 0.10 <= pts[:, 2].min() and pts[:, 2].max() <= 0.15     # 100-150 mm above the array
+    assert 0.18 < tube.arclength[-1] < 0.26  # ~200 mm of path plus margins
+    assert 0.10 <= pts[:, 2].min() and pts[:, 2].max() <= 0.15  # 100-150 mm above the array
     span = pts.max(axis=0) - pts.min(axis=0)
-    assert span[0] > 5 * max(span[1], span[2])                      # mostly along one axis
+    assert span[0] > 5 * max(span[1], span[2])  # mostly along one axis
     assert scn.trajectory.s_end - scn.trajectory.s_start == pytest.approx(0.2)
     foot, _, s, inside, _ = tube.closest(np.array([scn.probe.position]))
     assert inside[0] and np.linalg.norm(foot[0] - scn.probe.position) < 1e-3
@@ -82,23 +101,34 @@ def _mutate(fn):
     return d
 
 
-@pytest.mark.parametrize('mutate, key, value', [
-    (lambda d: d.update(colour='red'), 'colour', 'red'),
-    (lambda d: d['probe'].update(mass=0.03), 'probe.mass', '0.03'),
-    (lambda d: d['probe'].update(position=[0.0, 0.1]), 'probe.position', '[0.0, 0.1]'),
-    (lambda d: d['probe'].update(position=[0.0, float('nan'), 0.1]), 'probe.position[1]', 'nan'),
-    (lambda d: d['probe'].update(contact='water'), 'probe.contact', 'water'),
-    (lambda d: d.update(duration='long'), 'duration', 'long'),
-    (lambda d: d.update(duration=-1.0), 'duration', '-1.0'),
-    (lambda d: d['probe']['plates'].update(z_high=0.05), 'probe.plates.z_high', '0.05'),
-    (lambda d: d['probe']['tether'].update(enabled='yes'), 'probe.tether.enabled', 'yes'),
-    (lambda d: d['actuator'].update(drive='hand'), 'actuator.drive', 'hand'),
-    (lambda d: d['actuator'].update(axis=[0, 0, 0]), 'actuator.axis', '[0, 0, 0]'),
-    (lambda d: d['trajectory'].update(speed=float('inf')), 'trajectory.speed', 'inf'),
-    (lambda d: d['trajectory'].pop('moment'), 'trajectory.moment', 'None'),
-    (lambda d: d.update(seed=1.5), 'seed', '1.5'),
-    (lambda d: d.update(disturbances=[{'kind': 'push', 'duration': 1.0}]), 'disturbances[0]', 'push'),
-])
+@pytest.mark.parametrize(
+    'mutate, key, value',
+    [
+        (lambda d: d.update(colour='red'), 'colour', 'red'),
+        (lambda d: d['probe'].update(mass=0.03), 'probe.mass', '0.03'),
+        (lambda d: d['probe'].update(position=[0.0, 0.1]), 'probe.position', '[0.0, 0.1]'),
+        (
+            lambda d: d['probe'].update(position=[0.0, float('nan'), 0.1]),
+            'probe.position[1]',
+            'nan',
+        ),
+        (lambda d: d['probe'].update(contact='water'), 'probe.contact', 'water'),
+        (lambda d: d.update(duration='long'), 'duration', 'long'),
+        (lambda d: d.update(duration=-1.0), 'duration', '-1.0'),
+        (lambda d: d['probe']['plates'].update(z_high=0.05), 'probe.plates.z_high', '0.05'),
+        (lambda d: d['probe']['tether'].update(enabled='yes'), 'probe.tether.enabled', 'yes'),
+        (lambda d: d['actuator'].update(drive='hand'), 'actuator.drive', 'hand'),
+        (lambda d: d['actuator'].update(axis=[0, 0, 0]), 'actuator.axis', '[0, 0, 0]'),
+        (lambda d: d['trajectory'].update(speed=float('inf')), 'trajectory.speed', 'inf'),
+        (lambda d: d['trajectory'].pop('moment'), 'trajectory.moment', 'None'),
+        (lambda d: d.update(seed=1.5), 'seed', '1.5'),
+        (
+            lambda d: d.update(disturbances=[{'kind': 'push', 'duration': 1.0}]),
+            'disturbances[0]',
+            'push',
+        ),
+    ],
+)
 def test_bad_files_are_rejected_naming_the_key(tmp_path, mutate, key, value):
     path = tmp_path / 'broken.yaml'
     path.write_text(yaml.safe_dump(_mutate(mutate)))

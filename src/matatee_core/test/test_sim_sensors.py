@@ -1,5 +1,6 @@
 """Sensor models: exact fields against magpylib objects, quantization,
 saturation, invalid sensors, noise statistics, seeds, IMU specific force."""
+
 import math
 
 import magpylib as magpy
@@ -9,26 +10,49 @@ from scipy.spatial.transform import Rotation
 
 from matatee_core.rotation import matrix_to_rpy, rpy_to_matrix
 from matatee_core.sim_magnets import cuboid_field_exact, cylinder_field_exact
-from matatee_core.sim_sensors import (STATUS_INVALID, STATUS_OK, STATUS_SATURATED, ArrayParams,
-                                      ImuModel, ImuParams, MagnetArrayModel, SampleClock, grid_positions)
+from matatee_core.sim_sensors import (
+    STATUS_INVALID,
+    STATUS_OK,
+    STATUS_SATURATED,
+    ArrayParams,
+    ImuModel,
+    ImuParams,
+    MagnetArrayModel,
+    SampleClock,
+    grid_positions,
+)
 
 CAPSULE = ((0.020, 0.015, 0.011), 1.45)
 ACTUATOR = (0.090, 0.090, 1.35)
 EARTH = np.array([0.0, 2.2e-5, -4.3e-5])
-QUIET = ArrayParams(noise_std=0.0, offset_std=0.0, gain_std=0.0, misalignment_std=0.0, jitter_std=0.0)
+QUIET = ArrayParams(
+    noise_std=0.0, offset_std=0.0, gain_std=0.0, misalignment_std=0.0, jitter_std=0.0
+)
 
 
 def _objects(p_c, R_c, p_a, R_a):
-    cub = magpy.magnet.Cuboid(dimension=CAPSULE[0], polarization=(0, 0, CAPSULE[1]), position=p_c,
-                              orientation=Rotation.from_matrix(R_c))
-    cyl = magpy.magnet.Cylinder(dimension=ACTUATOR[:2], polarization=(0, 0, ACTUATOR[2]), position=p_a,
-                                orientation=Rotation.from_matrix(R_a))
+    cub = magpy.magnet.Cuboid(
+        dimension=CAPSULE[0],
+        polarization=(0, 0, CAPSULE[1]),
+        position=p_c,
+        orientation=Rotation.from_matrix(R_c),
+    )
+    cyl = magpy.magnet.Cylinder(
+        dimension=ACTUATOR[:2],
+        polarization=(0, 0, ACTUATOR[2]),
+        position=p_a,
+        orientation=Rotation.from_matrix(R_a),
+    )
     return cub, cyl
 
 
 def _poses():
-    return (np.array([0.03, -0.05, 0.12]), rpy_to_matrix(0.4, -0.3, 1.0),
-            np.array([-0.02, 0.04, 0.33]), rpy_to_matrix(2.8, 0.3, -0.5))
+    return (
+        np.array([0.03, -0.05, 0.12]),
+        rpy_to_matrix(0.4, -0.3, 1.0),
+        np.array([-0.02, 0.04, 0.33]),
+        rpy_to_matrix(2.8, 0.3, -0.5),
+    )
 
 
 def test_exact_fields_equal_magpylib_objects():
@@ -36,10 +60,15 @@ def test_exact_fields_equal_magpylib_objects():
     cub, cyl = _objects(p_c, R_c, p_a, R_a)
     S = grid_positions()
     scale = np.abs(magpy.getB(cyl, S)).max()
-    np.testing.assert_allclose(cylinder_field_exact(S, p_a, R_a, *ACTUATOR), magpy.getB(cyl, S),
-                               rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(cuboid_field_exact(S, p_c, R_c, *CAPSULE), magpy.getB(cub, S),
-                               rtol=0, atol=1e-12 * np.abs(magpy.getB(cub, S)).max())
+    np.testing.assert_allclose(
+        cylinder_field_exact(S, p_a, R_a, *ACTUATOR), magpy.getB(cyl, S), rtol=0, atol=1e-12 * scale
+    )
+    np.testing.assert_allclose(
+        cuboid_field_exact(S, p_c, R_c, *CAPSULE),
+        magpy.getB(cub, S),
+        rtol=0,
+        atol=1e-12 * np.abs(magpy.getB(cub, S)).max(),
+    )
     # on the actuator axis (r = 0) the radial component is exactly zero
     on_axis = p_a - 0.2 * R_a[:, 2]
     b = cylinder_field_exact(on_axis[None], p_a, R_a, *ACTUATOR)[0]
@@ -48,10 +77,12 @@ def test_exact_fields_equal_magpylib_objects():
 
 def test_noise_free_array_reproduces_magpylib_up_to_quantization():
     p_c, R_c, p_a, R_a = _poses()
-    model = MagnetArrayModel(grid_positions(), QUIET, np.random.default_rng(0), EARTH, CAPSULE, ACTUATOR)
+    model = MagnetArrayModel(
+        grid_positions(), QUIET, np.random.default_rng(0), EARTH, CAPSULE, ACTUATOR
+    )
     s = model.sample(0.01, (p_c, R_c), (p_a, R_a))
     cub, cyl = _objects(p_c, R_c, p_a, R_a)
-    truth = magpy.getB([cub, cyl], grid_positions(), sumup=True) + EARTH   # one call, both sources
+    truth = magpy.getB([cub, cyl], grid_positions(), sumup=True) + EARTH  # one call, both sources
     ok = s.status == STATUS_OK
     assert ok.sum() > 30
     assert np.abs(s.field[ok] - truth[ok]).max() <= 0.5 * QUIET.lsb + 1e-15
@@ -92,7 +123,9 @@ def test_dead_sensor_is_invalid():
     assert s.status[3] == STATUS_INVALID and np.all(np.isnan(s.field[3]))
     assert np.all(s.status[np.arange(36) != 3] == STATUS_OK)
     with pytest.raises(ValueError, match='dead sensor'):
-        MagnetArrayModel(grid_positions(), ArrayParams(dead_sensors=(36,)), np.random.default_rng(0))
+        MagnetArrayModel(
+            grid_positions(), ArrayParams(dead_sensors=(36,)), np.random.default_rng(0)
+        )
 
 
 def test_noise_statistics_and_seeds():
@@ -100,7 +133,7 @@ def test_noise_statistics_and_seeds():
     model = MagnetArrayModel(grid_positions(), prm, np.random.default_rng(7), EARTH)
     x = np.array([model.sample(0.0).field for _ in range(200)])
     std = x.std(axis=0).mean()
-    expect = math.sqrt(3e-7 ** 2 + (1.5e-7) ** 2 / 12)   # white noise + quantization
+    expect = math.sqrt(3e-7**2 + (1.5e-7) ** 2 / 12)  # white noise + quantization
     assert std == pytest.approx(expect, rel=0.05)
     a = MagnetArrayModel(grid_positions(), ArrayParams(), np.random.default_rng(11), EARTH)
     b = MagnetArrayModel(grid_positions(), ArrayParams(), np.random.default_rng(11), EARTH)
@@ -114,9 +147,19 @@ def test_noise_statistics_and_seeds():
 
 def test_imu_specific_force_noise_and_roll_pitch():
     R = rpy_to_matrix(0.3, -0.2, 1.1)
-    quiet = ImuParams(accel_noise_density=0, gyro_noise_density=0, accel_bias_std=0, gyro_bias_std=0,
-                      accel_lsb=0, gyro_lsb=0, roll_pitch_noise_std=0, roll_pitch_bias_std=0)
-    s = ImuModel(quiet, np.random.default_rng(0), (0, 0, -9.81)).measure(0.0, R, np.zeros(3), np.zeros(3))
+    quiet = ImuParams(
+        accel_noise_density=0,
+        gyro_noise_density=0,
+        accel_bias_std=0,
+        gyro_bias_std=0,
+        accel_lsb=0,
+        gyro_lsb=0,
+        roll_pitch_noise_std=0,
+        roll_pitch_bias_std=0,
+    )
+    s = ImuModel(quiet, np.random.default_rng(0), (0, 0, -9.81)).measure(
+        0.0, R, np.zeros(3), np.zeros(3)
+    )
     # at rest the accelerometer reads -g in the probe frame (docs/paper-errata.md E7): R a + g = 0
     np.testing.assert_allclose(R @ s.accel + np.array([0, 0, -9.81]), 0.0, atol=1e-12)
     roll, pitch, _ = matrix_to_rpy(R)

@@ -1,5 +1,6 @@
 """SimWorld: actuator commands, sample rates and stamps, ground truth,
 determinism, disturbances."""
+
 import math
 
 import magpylib as magpy
@@ -13,20 +14,28 @@ from matatee_core.sim_world import Disturbance, SimConfig, SimWorld
 
 
 def _plates(**kw):
-    cfg = dict(contact='plates', probe_position=(0.0, 0.0, 0.1), probe_rpy=(math.pi, 0.0, 0.0),
-               actuator_position=(0.0, 0.0, 0.3), actuator_axis=(0.0, 0.0, -1.0),
-               tether=TetherParams(enabled=False))
+    cfg = dict(
+        contact='plates',
+        probe_position=(0.0, 0.0, 0.1),
+        probe_rpy=(math.pi, 0.0, 0.0),
+        actuator_position=(0.0, 0.0, 0.3),
+        actuator_axis=(0.0, 0.0, -1.0),
+        tether=TetherParams(enabled=False),
+    )
     cfg.update(kw)
     return SimWorld(SimConfig(**cfg))
 
 
-@pytest.mark.parametrize('p, m, what', [
-    ((np.nan, 0.0, 0.3), (0, 0, -1), 'p_a'),
-    ((0.0, 0.0, 0.3), (0, np.inf, -1), 'm_a'),
-    ((0.0, 0.0, 0.3), (0, 0, 0), 'm_a'),
-    ((0.0, 0.0, 0.6), (0, 0, -1), 'box'),
-    ((0.35, 0.0, 0.3), (0, 0, -1), 'box'),
-])
+@pytest.mark.parametrize(
+    'p, m, what',
+    [
+        ((np.nan, 0.0, 0.3), (0, 0, -1), 'p_a'),
+        ((0.0, 0.0, 0.3), (0, np.inf, -1), 'm_a'),
+        ((0.0, 0.0, 0.3), (0, 0, 0), 'm_a'),
+        ((0.0, 0.0, 0.6), (0, 0, -1), 'box'),
+        ((0.35, 0.0, 0.3), (0, 0, -1), 'box'),
+    ],
+)
 def test_bad_actuator_commands_raise_and_hold(p, m, what):
     w = _plates()
     w.command_actuator((0.02, 0.0, 0.3), (0, 0, -1))
@@ -93,7 +102,7 @@ def test_sensor_rates_stamps_and_shapes():
     st = np.array([s.stamp for s in arr])
     assert np.all(np.diff(st) > 0) and st[-1] <= 1.0
     assert arr[0].field.shape == (36, 3) and arr[0].status.shape == (36,)
-    assert w.read_array() == []                       # popped
+    assert w.read_array() == []  # popped
     w.advance(1.5)
     assert len(w.read_array()) == pytest.approx(50, abs=1)
     p, R = w.ground_truth()
@@ -107,10 +116,18 @@ def test_world_wrench_is_magpylib_coupling():
     f, tau = w.magnetic_wrench()
     p_c, R_c = w.ground_truth()
     p_a, R_a = w.actuator_pose()
-    cyl = magpy.magnet.Cylinder(dimension=(0.09, 0.09), polarization=(0, 0, 1.35), position=p_a,
-                                orientation=Rotation.from_matrix(R_a))
-    cub = magpy.magnet.Cuboid(dimension=(0.020, 0.015, 0.011), polarization=(0, 0, 1.45), position=p_c,
-                              orientation=Rotation.from_matrix(R_c))
+    cyl = magpy.magnet.Cylinder(
+        dimension=(0.09, 0.09),
+        polarization=(0, 0, 1.35),
+        position=p_a,
+        orientation=Rotation.from_matrix(R_a),
+    )
+    cub = magpy.magnet.Cuboid(
+        dimension=(0.020, 0.015, 0.011),
+        polarization=(0, 0, 1.45),
+        position=p_c,
+        orientation=Rotation.from_matrix(R_c),
+    )
     F, T = magpy.getFT(cyl, cub, meshing=(10, 10, 10), eps=1e-6)
     assert np.linalg.norm(f - F) < 0.02 * np.linalg.norm(F)
 
@@ -129,10 +146,21 @@ def test_same_seed_same_samples():
 
 
 def test_push_displaces_the_probe_sideways():
-    d = Disturbance(kind='push', at_time=0.2, direction=(0.0, 1.0, 0.0), distance=0.1, duration=1.0,
-                    stiffness=60.0)
-    cfg = SimConfig(contact='plates', probe_position=(0.0, 0.0, 0.1), probe_rpy=(math.pi, 0, 0),
-                    actuator_present=False, tether=TetherParams(enabled=False))
+    d = Disturbance(
+        kind='push',
+        at_time=0.2,
+        direction=(0.0, 1.0, 0.0),
+        distance=0.1,
+        duration=1.0,
+        stiffness=60.0,
+    )
+    cfg = SimConfig(
+        contact='plates',
+        probe_position=(0.0, 0.0, 0.1),
+        probe_rpy=(math.pi, 0, 0),
+        actuator_present=False,
+        tether=TetherParams(enabled=False),
+    )
     w = SimWorld(cfg, disturbances=[d])
     w.advance(2.0)
     y = w.ground_truth()[0][1]
@@ -144,8 +172,10 @@ def test_push_displaces_the_probe_sideways():
 
 
 def test_scripted_actuator_refuses_commands_and_absent_actuator_too():
-    w = SimWorld(SimConfig(contact='free', actuator_position=(0, 0, 0.3)),
-                 actuator_script=lambda t: (np.array([0.0, 0.0, 0.3]), np.array([0, 0, -1.0])))
+    w = SimWorld(
+        SimConfig(contact='free', actuator_position=(0, 0, 0.3)),
+        actuator_script=lambda t: (np.array([0.0, 0.0, 0.3]), np.array([0, 0, -1.0])),
+    )
     with pytest.raises(ValueError, match='script'):
         w.command_actuator((0, 0, 0.3), (0, 0, -1))
     w = SimWorld(SimConfig(contact='free', actuator_present=False))
@@ -166,6 +196,7 @@ def test_bad_config_is_rejected():
 def test_config_from_the_rig_file():
     from matatee_core.config import default_config_dir, load_rig
     from matatee_core.sim_world import sim_config_from_rig
+
     rig = load_rig(default_config_dir() / 'rig.yaml')
     cfg = sim_config_from_rig(rig, contact='free')
     np.testing.assert_allclose(np.array(cfg.sensor_positions), rig.array.positions)
@@ -183,9 +214,15 @@ def test_probe_pressed_on_the_ceiling_comes_to_rest():
     # ~13 N of attraction 100 mm above: explicit Coulomb friction used to reverse
     # the contacts every step (a yaw chatter of +-12 rad/s that never decayed and
     # left the probe effectively frictionless); stuck, it must be at rest
-    cfg = SimConfig(contact='plates', plates_z=(0.0915, 0.1085), probe_position=(0.0, 0.0, 0.1),
-                    probe_rpy=(math.pi, 0, 0), actuator_position=(0.0, 0.0, 0.2),
-                    actuator_axis=(0.0, 0.0, -1.0), tether=TetherParams(enabled=False))
+    cfg = SimConfig(
+        contact='plates',
+        plates_z=(0.0915, 0.1085),
+        probe_position=(0.0, 0.0, 0.1),
+        probe_rpy=(math.pi, 0, 0),
+        actuator_position=(0.0, 0.0, 0.2),
+        actuator_axis=(0.0, 0.0, -1.0),
+        tether=TetherParams(enabled=False),
+    )
     w = SimWorld(cfg)
     w.advance(0.5)
     assert np.linalg.norm(w.magnetic_wrench()[0]) > 5.0

@@ -2,6 +2,7 @@
 the sensors from the TRUE magnet pose and Br (oracle: magpylib, pose composed here with numpy
 4x4 products), actuator_pose() through the BELIEVED geometry, and the nominal path unchanged
 (bit-identical) when the calibrations are nominal."""
+
 import dataclasses
 import math
 
@@ -18,8 +19,15 @@ from matatee_core.ur5_kinematics import ur5_fk
 
 RIG = load_rig(default_config_dir() / 'rig.yaml')
 # An ideal array: no noise, offsets, gains, misalignment, 1e-13 T quantization, no saturation.
-IDEAL = ArrayParams(lsb=1e-13, code_limit=10 ** 13, noise_std=0.0, offset_std=0.0, gain_std=0.0,
-                    misalignment_std=0.0, jitter_std=0.0)
+IDEAL = ArrayParams(
+    lsb=1e-13,
+    code_limit=10**13,
+    noise_std=0.0,
+    offset_std=0.0,
+    gain_std=0.0,
+    misalignment_std=0.0,
+    jitter_std=0.0,
+)
 
 
 def _nested(T):
@@ -44,8 +52,14 @@ def _t_fa(tx, ty, d):
 
 
 def _config(**kw):
-    cfg = sim_config_from_rig(RIG, use_rig_arm_base=True, contact='absent', seed=3,
-                              earth_field=(0.0, 0.0, 0.0), array=IDEAL)
+    cfg = sim_config_from_rig(
+        RIG,
+        use_rig_arm_base=True,
+        contact='absent',
+        seed=3,
+        earth_field=(0.0, 0.0, 0.0),
+        array=IDEAL,
+    )
     for k, v in kw.items():
         setattr(cfg, k, v)
     return cfg
@@ -64,9 +78,12 @@ def _settle(world, p_a, m_a):
 
 
 def _magpy_field(p, R, Br):
-    mag = magpy.magnet.Cylinder(dimension=(RIG.actuator.dimensions[0], RIG.actuator.dimensions[1]),
-                                polarization=(0.0, 0.0, Br), position=p,
-                                orientation=Rotation.from_matrix(R))
+    mag = magpy.magnet.Cylinder(
+        dimension=(RIG.actuator.dimensions[0], RIG.actuator.dimensions[1]),
+        polarization=(0.0, 0.0, Br),
+        position=p,
+        orientation=Rotation.from_matrix(R),
+    )
     return mag.getB(np.asarray(RIG.array.positions, float))
 
 
@@ -81,9 +98,13 @@ def test_fields_come_from_the_true_magnet_and_the_pose_reported_from_the_believe
     T_WB_tru = T_WB_bel.copy()
     T_WB_tru[:3, :3] = dR @ T_WB_bel[:3, :3]
     T_WB_tru[:3, 3] += [0.002, -0.001, 0.0]
-    world = SimWorld(_config(true_actuator_remanence=1.02 * Br,
-                             true_flange_to_magnet_transform=_nested(T_FA_tru),
-                             true_arm_base_pose_world=_nested(T_WB_tru)))
+    world = SimWorld(
+        _config(
+            true_actuator_remanence=1.02 * Br,
+            true_flange_to_magnet_transform=_nested(T_FA_tru),
+            true_arm_base_pose_world=_nested(T_WB_tru),
+        )
+    )
     p_cmd = np.array([0.03, -0.02, 0.33])
     m_cmd = np.array([0.2, 0.1, -1.0]) / np.linalg.norm([0.2, 0.1, -1.0])
     samples = _settle(world, p_cmd, m_cmd)
@@ -104,7 +125,9 @@ def test_fields_come_from_the_true_magnet_and_the_pose_reported_from_the_believe
     B_true = _magpy_field(T_tru[:3, 3], T_tru[:3, :3], 1.02 * Br)
     B_bel = _magpy_field(T_bel[:3, 3], T_bel[:3, :3], Br)
     for s in samples:
-        np.testing.assert_allclose(s.field, B_true, rtol=0, atol=1e-11 + 1e-9 * np.abs(B_true).max())
+        np.testing.assert_allclose(
+            s.field, B_true, rtol=0, atol=1e-11 + 1e-9 * np.abs(B_true).max()
+        )
     # ... and that is far from the believed magnet's field (the error model does something).
     assert np.abs(B_true - B_bel).max() > 50 * 1e-6
     assert np.linalg.norm(p_t - p_rep) > 1e-3
@@ -133,11 +156,13 @@ def test_believed_tilt_is_commanded_exactly_and_truth_defaults_to_belief():
 def _nominal_overrides():
     """What sim_node sets for calibration files that are nominal."""
     cal = calib_file.load_calibration(default_config_dir() / 'calibration.yaml', RIG)
-    return dict(arm_base_pose_world=_nested(cal.base_transform),
-                flange_to_magnet_transform=_nested(cal.flange_to_magnet_transform),
-                true_arm_base_pose_world=_nested(cal.base_transform),
-                true_flange_to_magnet_transform=_nested(cal.flange_to_magnet_transform),
-                true_actuator_remanence=float(cal.actuator_remanence))
+    return dict(
+        arm_base_pose_world=_nested(cal.base_transform),
+        flange_to_magnet_transform=_nested(cal.flange_to_magnet_transform),
+        true_arm_base_pose_world=_nested(cal.base_transform),
+        true_flange_to_magnet_transform=_nested(cal.flange_to_magnet_transform),
+        true_actuator_remanence=float(cal.actuator_remanence),
+    )
 
 
 def test_nominal_calibrations_give_bit_identical_worlds():
@@ -150,6 +175,7 @@ def test_nominal_calibrations_give_bit_identical_worlds():
         w.command_actuator([0.02, 0.01, 0.34], [0.1, 0.0, -1.0])
         w.advance(0.3)
         return w, w.read_array(), w.read_imu()
+
     w0, a0, i0 = run()
     w1, a1, i1 = run(**_nominal_overrides())
     assert w1._chain is None and w0._chain is None
@@ -166,7 +192,7 @@ def test_nominal_calibrations_give_bit_identical_worlds():
 
 def test_bad_truth_fields_are_refused_by_name():
     T = np.eye(4)
-    T[0, 1] = 0.1                                   # not a rotation
+    T[0, 1] = 0.1  # not a rotation
     with pytest.raises(ValueError, match='true_flange_to_magnet_transform'):
         SimWorld(_config(true_flange_to_magnet_transform=_nested(T)))
     with pytest.raises(ValueError, match='true_actuator_remanence'):

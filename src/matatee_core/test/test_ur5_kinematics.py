@@ -3,6 +3,7 @@ from the DH table by hand, the product-of-exponentials formula (Lynch & Park,
 Modern Robotics, 2017, Example 4.5, with scipy's matrix exponential), and
 FK round trips of every IK solution.
 """
+
 import itertools
 import math
 
@@ -10,9 +11,17 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from matatee_core.ur5_kinematics import (UR5Limits, UnreachableError, joint_motion_cost,
-                                         select_closest, ur5_fk, ur5_ik, ur5_ik_branches,
-                                         ur5_joint_frames, wrap_to_limits)
+from matatee_core.ur5_kinematics import (
+    UnreachableError,
+    UR5Limits,
+    joint_motion_cost,
+    select_closest,
+    ur5_fk,
+    ur5_ik,
+    ur5_ik_branches,
+    ur5_joint_frames,
+    wrap_to_limits,
+)
 
 D1, A2, A3, D4, D5, D6 = 0.089159, -0.425, -0.39225, 0.10915, 0.09465, 0.0823
 
@@ -25,9 +34,14 @@ def _poe_fk(q):
     """
     L1, L2, W1, W2, H1, H2 = -A2, -A3, D4, D6, D1, D5
     M = np.array([[-1, 0, 0, L1 + L2], [0, 0, 1, W1 + W2], [0, 1, 0, H1 - H2], [0, 0, 0, 1.0]])
-    axes = [((0, 0, 1), (0, 0, 0)), ((0, 1, 0), (0, 0, H1)), ((0, 1, 0), (L1, 0, H1)),
-            ((0, 1, 0), (L1 + L2, 0, H1)), ((0, 0, -1), (L1 + L2, W1, 0)),
-            ((0, 1, 0), (L1 + L2, 0, H1 - H2))]
+    axes = [
+        ((0, 0, 1), (0, 0, 0)),
+        ((0, 1, 0), (0, 0, H1)),
+        ((0, 1, 0), (L1, 0, H1)),
+        ((0, 1, 0), (L1 + L2, 0, H1)),
+        ((0, 0, -1), (L1 + L2, W1, 0)),
+        ((0, 1, 0), (L1 + L2, 0, H1 - H2)),
+    ]
     T = np.eye(4)
     for (w, point), theta in zip(axes, q):
         w = np.array(w, float)
@@ -89,8 +103,9 @@ def test_ik_round_trip_every_solution():
         n_found.append(len(sols))
         assert 1 <= len(sols) <= 8
         assert np.all(sols >= -2 * np.pi) and np.all(sols <= 2 * np.pi)
-        np.testing.assert_allclose(ur5_fk(sols), np.broadcast_to(T, sols.shape[:1] + (4, 4)),
-                                   atol=1e-9, rtol=0)
+        np.testing.assert_allclose(
+            ur5_fk(sols), np.broadcast_to(T, sols.shape[:1] + (4, 4)), atol=1e-9, rtol=0
+        )
         # The generating configuration is among them (modulo 2 pi).
         assert _angle_dist(sols, q).max(axis=1).min() < 1e-9
         # Distinct solutions.
@@ -110,8 +125,9 @@ def test_ik_batch_branches_match_single():
     for i in range(20):
         single = ur5_ik(T[i])
         assert len(single) == valid[i].sum()
-        np.testing.assert_allclose(np.sort(single, axis=0), np.sort(qb[i][valid[i]], axis=0),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            np.sort(single, axis=0), np.sort(qb[i][valid[i]], axis=0), atol=1e-12
+        )
     assert np.all(np.isnan(qb[~valid]))
 
 

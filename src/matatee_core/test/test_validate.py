@@ -1,4 +1,5 @@
 """The shared argument checks: value returned as float, a clear error naming the argument."""
+
 import math
 
 import numpy as np
