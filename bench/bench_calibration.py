@@ -484,39 +484,53 @@ def main():
         sd = '' if r['std'] is None else f'{r["std"] * k:9.2e}'
         z = '' if r['error_over_std'] is None else f'{r["error_over_std"]:7.2f}'
         print(
-            f'{name:22s} {r["nominal"] * k:11.5f} {r["true"] * k:11.5f} {fv:>11s} {er:>10s} {sd:>9s} {z:>7s}'
+            f'{name:22s} {r["nominal"] * k:11.5f} {r["true"] * k:11.5f} {fv:>11s} {er:>10s} '
+            f'{sd:>9s} {z:>7s}'
         )
     print(
-        f'sensor gains: error RMS {sensors["gain_error_rms"]:.2e} (before {sensors["gain_error_before_rms"]:.2e}), '
-        f'max {sensors["gain_error_max"]:.2e}, err/sigma RMS {sensors["gain_error_over_std_rms"]:.2f}; '
+        f'sensor gains: error RMS {sensors["gain_error_rms"]:.2e} (before '
+        f'{sensors["gain_error_before_rms"]:.2e}), '
+        f'max {sensors["gain_error_max"]:.2e}, err/sigma RMS '
+        f'{sensors["gain_error_over_std_rms"]:.2f}; '
         f'offsets error RMS {sensors["offset_error_rms_T"] * 1e9:.2f} nT'
     )
     r = res['sweep']['residual_uT']
     print(
-        f'residual field (uT, RMS over sensors): before {r["before_rms"]:.3f}, after {r["after_rms"]:.4f}; '
-        f'noise of the dwell means {r["noise_of_mean_rms"]:.4f} -> after/noise max {r["after_over_noise_max"]:.2f} '
-        f'(target <= 1.5); per sample after {r["per_sample_after_rms"]:.3f} vs noise {r["per_sample_noise"]:.3f} '
+        f'residual field (uT, RMS over sensors): before {r["before_rms"]:.3f}, after '
+        f'{r["after_rms"]:.4f}; '
+        f'noise of the dwell means {r["noise_of_mean_rms"]:.4f} -> after/noise max '
+        f'{r["after_over_noise_max"]:.2f} '
+        f'(target <= 1.5); per sample after {r["per_sample_after_rms"]:.3f} vs noise '
+        f'{r["per_sample_noise"]:.3f} '
         f'-> max ratio {r["per_sample_after_over_noise_max"]:.2f} (target <= 1.5)'
     )
     s = res['scenario_sweep']
     print(
-        f'scenario calibration_sweep.yaml ({s["poses"]} poses): rank {s["jacobian_rank"]} of {s["n_requested"]}, '
+        f'scenario calibration_sweep.yaml ({s["poses"]} poses): rank {s["jacobian_rank"]} of '
+        f'{s["n_requested"]}, '
         f'not determined: {", ".join(s["not_determined"]) or "none"}'
     )
     c = res['capsule']
     print(
-        f'capsule (spiral, {c["poses"]} poses): moment nominal {c["moment_nominal"]:.4f}, true {c["moment_true"]:.4f}, '
-        f'fitted {c["moment_fitted"]:.4f} +- {c["moment_std"]:.1e} A m^2 (error {100 * c["moment_error_rel"]:+.3f} %, '
-        f'before {100 * c["moment_error_rel_before"]:+.2f} %); axis tilt {c["axis_tilt_fitted_deg"][0]:+.3f}, '
+        f'capsule (spiral, {c["poses"]} poses): moment nominal {c["moment_nominal"]:.4f}, true '
+        f'{c["moment_true"]:.4f}, '
+        f'fitted {c["moment_fitted"]:.4f} +- {c["moment_std"]:.1e} A m^2 (error '
+        f'{100 * c["moment_error_rel"]:+.3f} %, '
+        f'before {100 * c["moment_error_rel_before"]:+.2f} %); axis tilt '
+        f'{c["axis_tilt_fitted_deg"][0]:+.3f}, '
         f'{c["axis_tilt_fitted_deg"][1]:+.3f} deg in the IMU frame; magnet axis error in {{W}} '
-        f'{c["axis_error_rms_deg"]["before"]:.3f} -> {c["axis_error_rms_deg"]["after"]:.3f} deg RMS '
-        f'(IMU roll/pitch bias {c["imu_roll_pitch_bias_deg"][0]:+.3f}, {c["imu_roll_pitch_bias_deg"][1]:+.3f} deg)'
+        f'{c["axis_error_rms_deg"]["before"]:.3f} -> {c["axis_error_rms_deg"]["after"]:.3f} deg '
+        'RMS '
+        f'(IMU roll/pitch bias {c["imu_roll_pitch_bias_deg"][0]:+.3f}, '
+        f'{c["imu_roll_pitch_bias_deg"][1]:+.3f} deg)'
     )
     print(
-        f'\nfixed points ({len(pts)} points, tilted probe, team filter, {100 / args.stride:.0f} Hz):'
+        f'\nfixed points ({len(pts)} points, tilted probe, team filter, {100 / args.stride:.0f} '
+        'Hz):'
     )
     print(
-        f'{"height":>6s} {"before: pos RMS mm":>19s} {"ori deg":>8s} {"after: pos RMS mm":>18s} {"ori deg":>8s} '
+        f'{"height":>6s} {"before: pos RMS mm":>19s} {"ori deg":>8s} {"after: pos RMS mm":>18s} '
+        f'{"ori deg":>8s} '
         f'{"axis deg":>9s} {"Table I: pos mm":>16s} {"ori deg":>8s}'
     )
 
@@ -528,15 +542,18 @@ def main():
     for h, v in table.items():
         b, a = v['before'], v['after']
         print(
-            f'{h:6d} {cell(b, "pos_rms_mm", 19)} {cell(b, "ori_rms_deg", 8)} {cell(a, "pos_rms_mm", 18)} '
-            f'{cell(a, "ori_rms_deg", 8)} {cell(a, "axis_rms_deg", 9)} {v["paper_pos_rms_mm"]:16.2f} '
+            f'{h:6d} {cell(b, "pos_rms_mm", 19)} {cell(b, "ori_rms_deg", 8)} '
+            f'{cell(a, "pos_rms_mm", 18)} '
+            f'{cell(a, "ori_rms_deg", 8)} {cell(a, "axis_rms_deg", 9)} '
+            f'{v["paper_pos_rms_mm"]:16.2f} '
             f'{v["paper_ori_rms_deg"]:8.2f}   tracking {100 * b["tracking_fraction"]:.0f} % -> '
             f'{100 * a["tracking_fraction"]:.0f} %'
         )
     print(
         '  before, every estimate made (global LS fixes while lost included): '
         + ', '.join(
-            f'{h} mm {v["before"]["any_pos_rms_mm"]:.1f} mm {v["before"]["any_ori_rms_deg"]:.1f} deg '
+            f'{h} mm {v["before"]["any_pos_rms_mm"]:.1f} mm {v["before"]["any_ori_rms_deg"]:.1f} '
+            'deg '
             f'({v["before"]["any_estimates"]} estimates)'
             for h, v in table.items()
         )
@@ -544,7 +561,8 @@ def main():
     print(
         '  after, with the filter defaults (capsule / actuator model error 1.2 % / 1 %): '
         + ', '.join(
-            f'{h} mm {cell(v["after_default_filter"], "pos_rms_mm", 1)} mm {cell(v["after_default_filter"], "ori_rms_deg", 1)} deg'
+            f'{h} mm {cell(v["after_default_filter"], "pos_rms_mm", 1)} mm '
+            f'{cell(v["after_default_filter"], "ori_rms_deg", 1)} deg'
             for h, v in table.items()
         )
     )

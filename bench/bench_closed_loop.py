@@ -189,7 +189,8 @@ def main():
             print(f'{name}: {len(rows)} trial(s) done', flush=True)
     print(f'\nrate {args.rate:g}x real time')
     print(
-        '\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 (CPU) | max |f| '
+        '\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 (CPU) | '
+        'max |f| '
         '| HOLD | target | paper |'
     )
     print('|---|---|---|---|---|---|---|---|---|')
@@ -227,8 +228,10 @@ def main():
                 vertical_z=float(np.mean([c[1] for c in comps])),
             )
         print(
-            f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} deg '
-            f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms ({cp50:.2f} / {cp99:.2f}) '
+            f'| {name} | {len(rows)} | {lat[0]:.2f} +- {lat[1]:.2f} mm, {ax[0]:.2f} +- {ax[1]:.2f} '
+            'deg '
+            f'| {loc[0]:.2f} +- {loc[1]:.2f} mm | {sp50:.2f} / {sp99:.2f} ms ({cp50:.2f} / '
+            f'{cp99:.2f}) '
             f'| {fmax:.2f} N | {100 * hold:.0f} % '
             f'| {TARGET.get(name, "-")} | {PAPER.get(name, "-")} |'
         )
@@ -236,14 +239,16 @@ def main():
         if 'line_offset_mm' in s:
             c = s['line_offset_mm']
             print(
-                f'{name}: estimate off the line in y (in-plane) {c["in_plane_y"]:.2f} mm, in z (between '
+                f'{name}: estimate off the line in y (in-plane) {c["in_plane_y"]:.2f} mm, in z '
+                '(between '
                 f'the plates) {c["vertical_z"]:.2f} mm (mean |dy|, |dz|)'
             )
     for name, rows in results.items():
         for r in rows:
             for k, pu in enumerate(r.get('pushes', ())):
                 print(
-                    f'{name} seed {r["seed"]}: push {k + 1} at {pu["start_s"]:.1f} s: peak {pu["peak_mm"]:.1f} mm, '
+                    f'{name} seed {r["seed"]}: push {k + 1} at {pu["start_s"]:.1f} s: peak '
+                    f'{pu["peak_mm"]:.1f} mm, '
                     f'back within {RECOVERED_MM:g} mm after {pu["recovery_s"]:.2f} s, then '
                     f'{pu["after_mm"]:.1f} mm mean offset until the next push / the end'
                 )

@@ -1,5 +1,6 @@
 """Offline closed loop of the `line` (paper Sec. V-C, Fig. 9), `esophagus` (Sec. V-D) or
-`rotation_roll` / `rotation_pitch` (the +15 / -15 deg turns of Sec. V-D) scenario, no ROS: sim_world.SimWorld (config/rig.yaml, config/scenarios/<scenario>.yaml) + the controller node's
+`rotation_roll` / `rotation_pitch` (the +15 / -15 deg turns of Sec. V-D) scenario, no ROS:
+sim_world.SimWorld (config/rig.yaml, config/scenarios/<scenario>.yaml) + the controller node's
 whole cycle (matatee_control.control_loop.ControlLoop, parameters from
 config/controller_node.yaml), the estimate = ground truth + an error at 100 Hz, the actuator
 commanded with SimWorld.command_actuator and measured with actuator_pose.
@@ -320,10 +321,12 @@ def main(argv=None):
         )
         for r in runs:
             print(
-                f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max {r["lateral_mm_max"]:.2f}), '
+                f'  seed {r["seed"]}: lateral {r["lateral_mm_mean"]:.2f} mm (max '
+                f'{r["lateral_mm_max"]:.2f}), '
                 f'along {r["along_mm_mean"]:.1f} mm, angle {r["angle_deg_mean"]:.2f} deg '
                 f'(final {r["final_angle_deg"]:.2f}), '
-                f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min {r["actuator_z_min"]:.3f} m, '
+                f'max probe speed {r["probe_speed_max"]:.2f} m/s, actuator z min '
+                f'{r["actuator_z_min"]:.3f} m, '
                 f'refused {r["commands_refused"]}, statuses {r["status_counts"]}'
             )
         summary[m] = {

@@ -507,19 +507,22 @@ def main():
             )
         c = r['crlb']
         print(
-            f'{run:15s} {"CRLB":9s} {c["pos_rms_mm"]:8.4f} (RMS)    {c["yaw_std_deg"]:8.4f} (yaw std)'
+            f'{run:15s} {"CRLB":9s} {c["pos_rms_mm"]:8.4f} (RMS)    {c["yaw_std_deg"]:8.4f} (yaw '
+            'std)'
         )
         if 'pcrb_team' in r:
             c = r['pcrb_team']
             tr = r['filters']['team']
             print(
-                f'{run:15s} {"PCRB team":9s} {c["pos_rms_mm"]:8.4f} (RMS)    {c["yaw_std_deg"]:8.4f} (yaw std)'
+                f'{run:15s} {"PCRB team":9s} {c["pos_rms_mm"]:8.4f} (RMS)    '
+                f'{c["yaw_std_deg"]:8.4f} (yaw std)'
                 f'   team RMS / PCRB = {tr["pos_rms_mm"] / c["pos_rms_mm"]:.2f} (position), '
                 f'{tr["yaw_rms_deg"] / c["yaw_std_deg"]:.2f} (yaw)'
             )
     if 'fixed_points' in results:
         print(
-            '\nfixed_points, team vs paper EKF vs Table I (signed mean +- std per axis, all points):'
+            '\nfixed_points, team vs paper EKF vs Table I (signed mean +- std per axis, all '
+            'points):'
         )
         for name in ('paper', 'team', 'team+cal'):
             f = results['fixed_points']['filters'].get(name, {})

@@ -3,7 +3,8 @@
 
 Two figures per estimate: the node's own (arrival of the array message to publish, carried in
 ProbeState.latency) and end to end as this process sees it (receipt of /probe/state minus
-receipt of the /array/field with the same stamp). Table + bench/results/localization_node_latency.json.
+receipt of the /array/field with the same stamp).
+Table + bench/results/localization_node_latency.json.
 Run from the repository with the environment of tools/env.sh.
 """
 
@@ -66,7 +67,8 @@ def main():
         'target_p99_ms': TARGET_P99_MS,
     }
     print(
-        f'{"latency":40s} {"p50 ms":>8s} {"p99 ms":>8s} {"max ms":>8s}  target p99 < {TARGET_P99_MS} ms'
+        f'{"latency":40s} {"p50 ms":>8s} {"p99 ms":>8s} {"max ms":>8s}  target p99 < '
+        f'{TARGET_P99_MS} ms'
     )
     for name, v in rows.items():
         p50, p99, mx = (

@@ -107,8 +107,10 @@ def main():
     for r in rows:
         ok = 'ok' if r['rtf_cpu'] >= TARGET_RTF else 'MISS'
         print(
-            f'{r["scenario"]:30s} {r["sim_s"]:6.0f} {r["steps_per_cpu_s"]:9.0f} {r["rtf_cpu"]:8.1f} '
-            f'{r["rtf_wall"]:8.1f} {">=" + str(TARGET_RTF):>7s} {r["wrench_exact_evaluations"]:12d} '
+            f'{r["scenario"]:30s} {r["sim_s"]:6.0f} {r["steps_per_cpu_s"]:9.0f} '
+            f'{r["rtf_cpu"]:8.1f} '
+            f'{r["rtf_wall"]:8.1f} {">=" + str(TARGET_RTF):>7s} '
+            f'{r["wrench_exact_evaluations"]:12d} '
             f'{r["array_field_evaluations"]:11d}  {ok}'
         )
     print(

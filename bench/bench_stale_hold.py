@@ -109,7 +109,8 @@ class Rig:
 
 
 def trial(rig, timeout):
-    """Move (5 cycles in a row), stop the states; returns (sim delay s, wall delay s) of the hold."""
+    """Move (5 cycles in a row), stop the states;
+    returns (sim delay s, wall delay s) of the hold."""
     moving = 0
     deadline = time.monotonic() + 60.0
     while moving < 5:

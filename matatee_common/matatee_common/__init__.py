@@ -1,1 +1,2 @@
-"""MA-TEE shared ROS glue: message/numpy conversions, QoS profiles, parameter loading, diagnostics."""
+"""MA-TEE shared ROS glue: message/numpy conversions, QoS profiles, parameter loading,
+diagnostics."""

@@ -170,7 +170,8 @@ def declare_from(params: Parameters, cls, prefix: str = '', *, only=None, read_o
 
 
 def config_from(params: Parameters, cls, prefix: str = '', **fixed):
-    """cls from the declared values of its parameters (declare_from) and the other fields in fixed."""
+    """cls from the declared values of its parameters (declare_from)
+    and the other fields in fixed."""
     return param_spec.config_from(cls, params.values(), prefix, **fixed)
 
 
@@ -227,7 +228,8 @@ def _parameter_entries(data, path=()):
 
 
 def _flatten(table, prefix=''):
-    """Parameter names as rcl flattens a nested table: {team: {accel_noise: 5}} -> team.accel_noise."""
+    """Parameter names as rcl flattens a nested table:
+    {team: {accel_noise: 5}} -> team.accel_noise."""
     for key, value in (table or {}).items() if isinstance(table, dict) else ():
         name = f'{prefix}{key}'
         if isinstance(value, dict):

@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 
 _next_domain = [os.getpid() % 90]
-_held_domains = []  # lock files kept open: a domain id stays ours until released or this process exits
+# lock files kept open: a domain id stays ours until released or this process exits
+_held_domains = []
 
 
 def claim_domain_id() -> int:

@@ -10,7 +10,8 @@ from .processes import NodeProcess, claim_domain_id, executable, ros_env  # noqa
 
 
 def fresh_domain_id() -> int:
-    """A domain id for one test that no other run on this machine holds (processes.claim_domain_id)."""
+    """A domain id for one test that no other run on this machine holds
+    (processes.claim_domain_id)."""
     return claim_domain_id()
 
 

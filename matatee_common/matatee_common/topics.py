@@ -1,4 +1,5 @@
-"""Topic and service names: the graph's contract (docs/design.md#topics). One place, never literals in nodes."""
+"""Topic and service names: the graph's contract (docs/design.md#topics).
+One place, never literals in nodes."""
 
 ARRAY_FIELD = '/array/field'  # matatee_msgs/SensorArrayField
 ARRAY_GEOMETRY = '/array/geometry'  # matatee_msgs/ArrayGeometry, latched

@@ -1,4 +1,5 @@
-"""Parameter values on the command line as rcl reads them (YAML); domain ids claimed and released."""
+"""Parameter values on the command line as rcl reads them (YAML);
+domain ids claimed and released."""
 
 import subprocess
 import sys

@@ -178,8 +178,10 @@ class ControllerNode(Node):
             self, self._collect, p.diagnostics_period
         )
         self.get_logger().info(
-            f'controller: W {rig.actuator_workspace.lo.tolist()}..{rig.actuator_workspace.hi.tolist()} m, '
-            f'probe workspace {rig.probe_workspace.lo.tolist()}..{rig.probe_workspace.hi.tolist()} m, '
+            'controller: W '
+            f'{rig.actuator_workspace.lo.tolist()}..{rig.actuator_workspace.hi.tolist()} m, '
+            f'probe workspace {rig.probe_workspace.lo.tolist()}..{rig.probe_workspace.hi.tolist()} '
+            'm, '
             f'|m_c| {rig.capsule.moment:.3g} A m^2, |m_a| {rig.actuator.moment:.4g} A m^2; '
             f'state_timeout {p.state_timeout:g} s, target_timeout {p.target_timeout:g} s; holding '
             'until a state, a target and an actuator pose arrive'

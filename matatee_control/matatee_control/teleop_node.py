@@ -109,8 +109,10 @@ class TeleopNode(Node):
             self, self._collect, p.diagnostics_period
         )
         self.get_logger().info(
-            f'teleop: deadman button {p.enable_button}, turbo {p.enable_turbo_button}; axes advance '
-            f'{p.axis_advance}, turn {p.axis_turn}, flex {p.axis_flex}; scales {p.scale_advance:g} m/s, '
+            f'teleop: deadman button {p.enable_button}, turbo {p.enable_turbo_button}; axes '
+            'advance '
+            f'{p.axis_advance}, turn {p.axis_turn}, flex {p.axis_flex}; scales {p.scale_advance:g} '
+            'm/s, '
             f'{p.scale_turn:g} rad/s, {p.scale_flex:g} rad/s'
         )
 

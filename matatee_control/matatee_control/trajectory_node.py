@@ -233,7 +233,8 @@ class TrajectoryNode(Node):
             q = path.target(t).p_d
             if not self.workspace.contains(q):
                 raise ParameterError(
-                    f'the {self.p.path} path leaves the probe workspace {self.workspace.lo.tolist()}..'
+                    f'the {self.p.path} path leaves the probe workspace '
+                    f'{self.workspace.lo.tolist()}..'
                     f'{self.workspace.hi.tolist()} m at {np.round(q, 4).tolist()} (t = {t:.2f} s)'
                 )
 

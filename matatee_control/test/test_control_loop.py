@@ -30,7 +30,8 @@ MOVING = (CommandStatus.OK, CommandStatus.LIMITED, CommandStatus.INFEASIBLE)
 
 
 # The settings these tests were written for: the paper's law (no caps, no integral), the
-# former solver limits, no feed-forward. The dataclass defaults are the tuned rig's (docs/tuning.md).
+# former solver limits, no feed-forward. The dataclass defaults are the tuned rig's
+# (docs/tuning.md).
 PAPER_GAINS = dict(
     kp=15.0,
     kd=1.5,

@@ -163,7 +163,8 @@ def test_centreline_axis_normal_to_tangent_in_vertical_plane(tmp_path):
         if min(h1, h2) < 1e-4:
             continue  # at the ends, where the target stands
         if max(h1, h2) > 0.012:
-            continue  # a gap of > 3 nominal steps (a descheduled node): the estimate's error grows as h^2
+            # a gap of > 3 nominal steps (a descheduled node): the estimate's error grows as h^2
+            continue
         checked += 1
         # tangent at P[k]: the non-uniform three-point derivative in (chord) arc length, second
         # order even though the stamps jitter

@@ -488,7 +488,8 @@ def main(args=None):
         )
         if ns.speed <= 0 or (ns.rate is not None and ns.rate <= 0) or ns.imu_rate < 0:
             raise ValueError(
-                f'--speed and --rate must be > 0, --imu-rate >= 0, got {ns.speed}, {ns.rate}, {ns.imu_rate}'
+                f'--speed and --rate must be > 0, --imu-rate >= 0, got {ns.speed}, {ns.rate}, '
+                f'{ns.imu_rate}'
             )
         faults = Faults(ns.corrupt, ns.drop, tuple(ns.saturate), tuple(ns.board_error))
         array_out = open_endpoint(ns.array_port, ns.array_link, ns.array_baud)

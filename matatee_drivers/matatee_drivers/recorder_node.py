@@ -237,10 +237,8 @@ class RecorderNode(Node):
             self._subs[topic] = self.create_subscription(
                 cls, topic, self._callback(handle, topic), qos, raw=True
             )
-            self.get_logger().info(
-                f'recording {topic} [{msgtype}] '
-                f'{"latched" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else ""}'.rstrip()
-            )
+            latched = 'latched' if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else ''
+            self.get_logger().info(f'recording {topic} [{msgtype}] {latched}'.rstrip())
 
     def _skip(self, topic, why):
         self._skipped[topic] = why

@@ -176,7 +176,8 @@ class SensorArrayNode(Node):
         )
         self.stream.start()
         self.get_logger().info(
-            f'reading {p.port} at {p.baud} baud: {self.converter.count} sensors on {self.converter.n_boards} '
+            f'reading {p.port} at {p.baud} baud: {self.converter.count} sensors on '
+            f'{self.converter.n_boards} '
             f'boards, calibration {cal_path}, stamps from {p.stamp_source}'
         )
 

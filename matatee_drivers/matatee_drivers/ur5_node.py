@@ -467,7 +467,8 @@ class UR5Node(Node):
         self.workspace = self.rig.actuator_workspace
         self.arm, self.calibration_summary, cal = self._make_arm(p)
         if cal is not None:
-            # Latched, so a bag of this run (a calibration sweep too) says how its poses were reported.
+            # Latched, so a bag of this run (a calibration sweep too)
+            # says how its poses were reported.
             self.pub_calibration = self.create_publisher(
                 String, topics.RIG_CALIBRATION, qos.LATCHED
             )
@@ -533,9 +534,12 @@ class UR5Node(Node):
         self._start_link()
         self.watchdog = self.create_timer(0.05, self._watchdog)
         self.get_logger().info(
-            f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead {p.servo_lookahead_time:g} s, '
-            f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} rad/s, '
-            f'tool {list(p.tool_offset)}, base {np.round(self.arm.T_WB[:3, 3], 6).tolist()} in {{W}}'
+            f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead '
+            f'{p.servo_lookahead_time:g} s, '
+            f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} '
+            'rad/s, '
+            f'tool {list(p.tool_offset)}, base {np.round(self.arm.T_WB[:3, 3], 6).tolist()} in '
+            '{W}'
         )
         self.get_logger().info(self.calibration_summary)
 
@@ -555,7 +559,8 @@ class UR5Node(Node):
         arm = ur5_tcp.arm_from_calibration(cal, list(p.tool_offset))
         summary = (
             f'calibration {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): '
-            f'base xyz {np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad, '
+            f'base xyz {np.round(cal.base_xyz, 6).tolist()} m rpy '
+            f'{np.round(cal.base_rpy, 6).tolist()} rad, '
             f'magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
             f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg'
         )

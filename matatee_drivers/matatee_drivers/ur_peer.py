@@ -529,7 +529,8 @@ class URPeer:
         cmd = int(st.inputs.get('input_int_register_0', 0))
         if self.verbose and cmd != st.last_cmd:
             print(
-                f'[ur_peer] input_int_register_0 {st.last_cmd} -> {cmd} (runtime {st.runtime_state})',
+                f'[ur_peer] input_int_register_0 {st.last_cmd} -> {cmd} (runtime '
+                f'{st.runtime_state})',
                 flush=True,
             )
         if st.runtime_state != RUNTIME_PLAYING:

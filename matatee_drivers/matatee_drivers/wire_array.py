@@ -192,7 +192,8 @@ def calibration_from_dict(data, sensor_ids, full_scale: float, source='<dict>'):
         offsets[k] = core_config.vector(source, f'{key}.offset', entry['offset'], 3)
         if np.any(np.abs(offsets[k]) > full_scale):
             raise core_config.ConfigError(
-                f'{source}: {key}.offset: {offsets[k].tolist()} T exceeds the full scale {full_scale} T'
+                f'{source}: {key}.offset: {offsets[k].tolist()} T exceeds the full scale '
+                f'{full_scale} T'
             )
         g = entry['gain']
         if not isinstance(g, list) or len(g) != 3:
@@ -292,7 +293,8 @@ class ArrayConverter:
         """(field (N,3) T, status (N,) uint8) of one decoded frame."""
         if frame.raw.shape != (self.n_boards, self.slots, 3):
             raise ValueError(
-                f'frame has {frame.raw.shape} samples, the array needs ({self.n_boards}, {self.slots}, 3)'
+                f'frame has {frame.raw.shape} samples, the array needs ({self.n_boards}, '
+                f'{self.slots}, 3)'
             )
         raw = frame.raw.reshape(-1, 3)[self.index]
         bs = frame.board_status[self.board]
@@ -311,7 +313,8 @@ class ArrayConverter:
                 self._last_raw = raw.copy()
             else:
                 same = np.all(raw == self._last_raw, axis=1)
-                # A stale repeat neither extends nor breaks a run; a fresh differing sample restarts it.
+                # A stale repeat neither extends nor breaks a run;
+                # a fresh differing sample restarts it.
                 self._run = np.where(fresh, np.where(same, self._run + 1, 1), self._run)
                 self._last_raw = np.where(fresh[:, None], raw, self._last_raw)
             stuck = self._run >= self.stuck_frames

@@ -98,7 +98,8 @@ class FrameDecoder:
         for t, n in frame_types.items():
             if not 0 <= int(t) <= 0xFF or not 0 <= int(n) <= MAX_PAYLOAD:
                 raise ValueError(
-                    f'frame_types entry {t!r}: {n!r} is not a type 0..255 with length 0..{MAX_PAYLOAD}'
+                    f'frame_types entry {t!r}: {n!r} is not a type 0..255 with length '
+                    f'0..{MAX_PAYLOAD}'
                 )
         self._types = {int(t): int(n) for t, n in frame_types.items()}
         self._buf = bytearray()

@@ -46,7 +46,8 @@ PITCH_LIMIT = 9000
 
 
 def accel_lsb_per_g(fs_sel: int) -> float:
-    """ICM-20948 ACCEL_FS_SEL 0..3 = +-2/4/8/16 g -> 16384/8192/4096/2048 LSB/g (DS-000189 table 3)."""
+    """ICM-20948 ACCEL_FS_SEL 0..3 = +-2/4/8/16 g -> 16384/8192/4096/2048 LSB/g
+    (DS-000189 table 3)."""
     return 16384.0 / (1 << _sel(fs_sel, 'accel_fs'))
 
 

@@ -77,7 +77,8 @@ class Rig:
             lambda: want <= {m.sequence for m in self.received()}, timeout
         )
         assert ok, (
-            f'never published {sorted(want - {m.sequence for m in self.received()})}:\n{self.node.output()[-3000:]}'
+            'never published '
+            f'{sorted(want - {m.sequence for m in self.received()})}:\n{self.node.output()[-3000:]}'
         )
 
     def warm_up(self, pty):
@@ -107,7 +108,8 @@ class Rig:
     def wait_diag(self, predicate, timeout=10.0):
         ok = self.listener.spin_until(predicate, timeout)
         assert ok, (
-            f'decoded {self.decoded()} seq {self.seq}, diagnostics: {self.listener.diagnostics}\n{self.node.output()[-3000:]}'
+            f'decoded {self.decoded()} seq {self.seq}, diagnostics: '
+            f'{self.listener.diagnostics}\n{self.node.output()[-3000:]}'
         )
 
     def close(self):

@@ -140,7 +140,8 @@ def test_imu_values_faults_and_reconnect(tmp_path):
         )
         assert len(lst.msgs['imu']) == n1 + 1
         _, _, _, roll, pitch = conversions.imu_to_numpy(lst.msgs['imu'][-1][1])
-        # The good one: under the Rz(90 deg) mount, chip roll 2 / pitch -3 deg is probe roll 3 / pitch 2.
+        # The good one: under the Rz(90 deg) mount,
+        # chip roll 2 / pitch -3 deg is probe roll 3 / pitch 2.
         assert abs(roll - math.radians(3.0)) < 1e-3 and abs(pitch - math.radians(2.0)) < 1e-3
         d = lst.diag(IMU)
         for reason in (

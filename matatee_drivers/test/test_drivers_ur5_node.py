@@ -78,7 +78,8 @@ class Graph:
     def stream(
         self, p_a, m_a=DOWN, status=ActuatorCommand.STATUS_OK, until=None, timeout=5.0, period=0.01
     ):
-        """Publish the command at 1/period Hz (the controller's 100 Hz) until `until()` or timeout."""
+        """Publish the command at 1/period Hz (the controller's 100 Hz)
+        until `until()` or timeout."""
         deadline = time.monotonic() + timeout
         next_t = time.monotonic()
         while time.monotonic() < deadline:

@@ -93,7 +93,8 @@ def test_servol_moves_the_peer_and_is_logged_with_its_arguments(peer):
         flange = r.getActualTCPPose()
         assert c.setTcp([0, 0, 0.1, 0, 0, 0])
         deadline = time.monotonic() + 10
-        while r.getActualTCPPose() == flange and time.monotonic() < deadline:   # the new TCP streamed
+        # the new TCP streamed
+        while r.getActualTCPPose() == flange and time.monotonic() < deadline:
             time.sleep(0.01)
         start = r.getActualTCPPose(); out['start'] = start
         tgt = list(start); tgt[0] += 0.01; tgt[2] -= 0.01

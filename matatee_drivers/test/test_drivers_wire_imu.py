@@ -134,7 +134,8 @@ def test_device_clock_maps_to_host_time_through_the_wrap():
     stamps = np.array([clock.update(d, t) for d, t in zip(dev, t_recv)])
     err = stamps - t_true
     settled = err[500:]
-    # Within the least delay seen (0.2 ms + a few us of drift over the window), never later than receipt.
+    # Within the least delay seen (0.2 ms + a few us of drift over the window),
+    # never later than receipt.
     assert np.all(stamps <= t_recv + 1e-9)
     assert np.all(settled > 0.0) and np.all(settled < 2e-4 + 5.0 * 50e-6 + 1e-4)
     assert np.std(np.diff(stamps[500:])) < 2e-5 < np.std(np.diff(t_recv[500:]))

@@ -142,7 +142,8 @@ class Bringup:
     def start(self):
         scn = self.scenario
         self.log(
-            f'bringup: scenario {scn.name!r} ({scn.description}); domain {self.domain_id}, loopback DDS'
+            f'bringup: scenario {scn.name!r} ({scn.description}); domain {self.domain_id}, '
+            'loopback DDS'
         )
         if self.record:
             self.recorder = self._start(
@@ -342,8 +343,10 @@ def results_table(scenario_name, evaluation) -> str:
     if 'truth' in m:
         tr = m['truth']
         rows.append(
-            f"| {scenario_name} | localization error vs ground truth | {ms(tr['position_error_mm'])} mm, "
-            f"{ms(tr['rotation_error_deg'])} deg | {spec['paper'] if spec and spec['metric'] == 'truth' else '-'} |"
+            f"| {scenario_name} | localization error vs ground truth | "
+            f"{ms(tr['position_error_mm'])} mm, "
+            f"{ms(tr['rotation_error_deg'])} deg | "
+            f"{spec['paper'] if spec and spec['metric'] == 'truth' else '-'} |"
         )
     rows.append(
         f"| {scenario_name} | valid estimates | {100 * m['valid_fraction']:.1f} % at "

@@ -81,7 +81,8 @@ class SimNode(Node):
             'truth_calibration_file',
             '',
             'calibration YAML of the simulated PHYSICAL rig (actuator Br, '
-            'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal rig.yaml',
+            'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal '
+            'rig.yaml',
             read_only=True,
         )
         P.declare(
@@ -124,7 +125,8 @@ class SimNode(Node):
             'start_after_subscriber',
             '',
             'node (bringup: recorder_node) whose subscriptions to the sim\'s '
-            'streams must be matched before the first step, so it gets every sample; "" = start at once',
+            'streams must be matched before the first step, so it gets every sample; "" = start at '
+            'once',
             read_only=True,
         )
         P.declare(
@@ -223,8 +225,10 @@ class SimNode(Node):
         self.waiting_for = P.start_after_subscriber
         self.timer = self.create_timer(P.tick_period, self.tick)
         self.get_logger().info(
-            f'scenario {self.scenario.name!r}: {self.scenario.description} ({self.scenario.duration:g} s, '
-            f'seed {self.world.config.seed}, {"clock x%g" % P.rate_factor if P.publish_clock else "real time"})'
+            f'scenario {self.scenario.name!r}: {self.scenario.description} '
+            f'({self.scenario.duration:g} s, '
+            f'seed {self.world.config.seed}, '
+            f'{"clock x%g" % P.rate_factor if P.publish_clock else "real time"})'
         )
         for line in self.calibration_lines:
             self.get_logger().info(line)
@@ -244,10 +248,14 @@ class SimNode(Node):
             path = calib_file.calibration_path(name)
             cal = calib_file.load_calibration(path, self.rig)
             self.calibration_lines.append(
-                f'{what}: {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): actuator Br '
-                f'{cal.actuator_remanence:.4f} T, magnet offset {np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
-                f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg, base xyz '
-                f'{np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} rad'
+                f'{what}: {path} (date {cal.date}, source_bag {cal.source_bag or "none"}): '
+                'actuator Br '
+                f'{cal.actuator_remanence:.4f} T, magnet offset '
+                f'{np.round(cal.actuator_magnet_offset, 6).tolist()} m, '
+                f'axis tilt {np.round(np.degrees(cal.actuator_axis_tilt), 4).tolist()} deg, base '
+                'xyz '
+                f'{np.round(cal.base_xyz, 6).tolist()} m rpy {np.round(cal.base_rpy, 6).tolist()} '
+                'rad'
             )
             return cal
 

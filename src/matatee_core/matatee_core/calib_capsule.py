@@ -461,7 +461,8 @@ def format_capsule_report(fit: CapsuleFit):
     ok = np.isfinite(fit.residual_after)
     if ok.any():
         L.append(
-            f'residual RMS over sensors: before {math.sqrt(np.mean(fit.residual_before[ok] ** 2)) * 1e6:.3f} uT, '
+            'residual RMS over sensors: before '
+            f'{math.sqrt(np.mean(fit.residual_before[ok] ** 2)) * 1e6:.3f} uT, '
             f'after {math.sqrt(np.mean(fit.residual_after[ok] ** 2)) * 1e6:.3f} uT, '
             f'noise {math.sqrt(np.mean(fit.noise[ok] ** 2)) * 1e6:.3f} uT'
         )

@@ -730,10 +730,14 @@ def calibration_text(cal, header=True):
     L = []
     if header:
         L += [
-            '# MA-TEE rig calibration (schema: matatee_core/calib_file.py, procedure: docs/calibration.md).',
-            '# Read by the localization node, the controller, the UR5 driver and the sim; recorded into',
-            f'# every bag on {CALIBRATION_TOPIC}. SI units, angles in rad. Each parameter: value, 1-sigma',
-            '# std (null = unknown), determined (false = nominal value kept, or only a combination known).',
+            '# MA-TEE rig calibration (schema: matatee_core/calib_file.py, procedure: '
+            'docs/calibration.md).',
+            '# Read by the localization node, the controller, the UR5 driver and the sim; recorded '
+            'into',
+            f'# every bag on {CALIBRATION_TOPIC}. SI units, angles in rad. Each parameter: value, '
+            '1-sigma',
+            '# std (null = unknown), determined (false = nominal value kept, or only a combination '
+            'known).',
         ]
     L += [
         f'schema_version: {cal.schema_version}',
@@ -751,7 +755,8 @@ def calibration_text(cal, header=True):
 
     if 'actuator' in cal.nominal:
         L.append(
-            'actuator: nominal    # rig.yaml Br, axis = tool z, centre flange_to_magnet along tool z'
+            'actuator: nominal    # rig.yaml Br, axis = tool z, centre flange_to_magnet along tool '
+            'z'
         )
     else:
         L.append('actuator:             # N45 cylinder on the UR5 flange')
@@ -792,7 +797,10 @@ def calibration_text(cal, header=True):
         os_ = sd.get('sensors.offset')
         dets = dt.get('sensors.gain', (True,) * len(cal.sensor_ids))
         for i, sid in enumerate(cal.sensor_ids):
-            e = f'    - {{id: {sid}, gain: {_lst(cal.sensor_gain[i])}, offset: {_lst(cal.sensor_offset[i])}'
+            e = (
+                f'    - {{id: {sid}, gain: {_lst(cal.sensor_gain[i])}, '
+                f'offset: {_lst(cal.sensor_offset[i])}'
+            )
             if gs is not None and np.isfinite(gs[i]).all():
                 e += f', gain_std: {_lst(gs[i])}'
             if os_ is not None and np.isfinite(os_[i]).all():

@@ -71,7 +71,8 @@ def run_info(args) -> int:
     d = info.duration
     print(f'Bag:        {info.path}')
     print(
-        f'Storage:    {info.storage} (metadata version {info.version}, {info.size_bytes / 1e6:.2f} MB)'
+        f'Storage:    {info.storage} (metadata version {info.version}, {info.size_bytes / 1e6:.2f} '
+        'MB)'
     )
     print(f'Duration:   {d:.3f} s')
     print(f'Start:      {_time(info.start)}')

@@ -131,7 +131,8 @@ def _calibration_in_force(bag, args, rig, warn):
             )
         if args.calibration:
             warn(
-                f'note: the bag carries its calibration on {topic}; --calibration {args.calibration} '
+                f'note: the bag carries its calibration on {topic}; --calibration '
+                f'{args.calibration} '
                 'is used instead'
             )
         else:

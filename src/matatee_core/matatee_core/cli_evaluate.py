@@ -101,8 +101,10 @@ def run(args) -> int:
     if pa:
         ss = pa['steady_state']
         print(
-            f'lateral offset after {m["steady_after_s"]:g} s {ss["lateral_offset_mm"]["mean"]:.2f} +- '
-            f'{ss["lateral_offset_mm"]["std"]:.2f} mm, axis error {ss["axis_error_deg"]["mean"]:.2f} +- '
+            f'lateral offset after {m["steady_after_s"]:g} s {ss["lateral_offset_mm"]["mean"]:.2f} '
+            '+- '
+            f'{ss["lateral_offset_mm"]["std"]:.2f} mm, axis error '
+            f'{ss["axis_error_deg"]["mean"]:.2f} +- '
             f'{ss["axis_error_deg"]["std"]:.2f} deg'
         )
     for note in m.get('notes', []):

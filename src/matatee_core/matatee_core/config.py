@@ -158,7 +158,8 @@ def _box(path, key, table) -> BoxConfig:
     hi = vector(path, f'{key}.hi', table['hi'], 3)
     if np.any(hi <= lo):
         raise ConfigError(
-            f'{_where(path, key)}: hi must exceed lo on every axis, got lo={lo.tolist()} hi={hi.tolist()}'
+            f'{_where(path, key)}: hi must exceed lo on every axis, got lo={lo.tolist()} '
+            f'hi={hi.tolist()}'
         )
     return BoxConfig(lo, hi)
 
@@ -204,7 +205,8 @@ def _array(path, key, table) -> ArrayConfig:
     boards = int(number(path, f'{key}.boards', boards, positive=True))
     if len(xs) % boards or len(ys) % boards:
         raise ConfigError(
-            f'{_where(path, key + ".boards")}: {boards} does not divide the {len(xs)}x{len(ys)} grid'
+            f'{_where(path, key + ".boards")}: {boards} does not divide the {len(xs)}x{len(ys)} '
+            'grid'
         )
     per_row = len(xs) // boards
     ids = []
@@ -278,7 +280,8 @@ def rig_from_dict(data, source='<dict>') -> RigConfig:
     )
     if np.linalg.norm(rig.earth_field) > 1e-3:
         raise ConfigError(
-            f'{source}: earth_field: {rig.earth_field.tolist()} T is not an environmental field (> 1 mT)'
+            f'{source}: earth_field: {rig.earth_field.tolist()} T is not an environmental field (> '
+            '1 mT)'
         )
     return rig
 

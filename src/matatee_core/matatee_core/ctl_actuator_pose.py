@@ -167,7 +167,8 @@ class ActuatorPoseMonitor:
         if refused:
             return (
                 f'{kind}: measured actuator pose {1e3 * d:.0f} mm, {math.degrees(a):.1f} deg from '
-                f'{what} (limit {1e3 * cfg.max_distance:.0f} mm, {math.degrees(cfg.max_angle):.0f} deg)'
+                f'{what} (limit {1e3 * cfg.max_distance:.0f} mm, {math.degrees(cfg.max_angle):.0f} '
+                'deg)'
             )
         return ''
 

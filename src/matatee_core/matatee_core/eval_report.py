@@ -60,7 +60,8 @@ def markdown(metrics) -> str:
         f'- Estimates: {src}'
         + (f', parameters `{m["params_file"]}`' if m.get('params_file') else ''),
         f'- Duration: {_num(m["duration_s"])} s, {m["samples"]} samples, {m["valid"]} valid '
-        f'({_num(100 * m["valid_fraction"], 1)} %), {_num(m["estimate_rate_hz"], 1)} Hz of valid estimates',
+        f'({_num(100 * m["valid_fraction"], 1)} %), {_num(m["estimate_rate_hz"], 1)} Hz of valid '
+        'estimates',
     ]
     if m.get('first_valid_s') is not None:
         lines.append(f'- First valid estimate after {_num(m["first_valid_s"], 3)} s')
@@ -82,19 +83,25 @@ def markdown(metrics) -> str:
             '',
             '| metric | mean +- std | RMS | median | max |',
             '|---|---|---|---|---|',
-            f'| position error (mm) | {_pm(pe)} | {_num(pe["rms"])} | {_num(pe["median"])} | {_num(pe["max"])} |',
-            f'| orientation error (deg) | {_pm(re)} | {_num(re["rms"])} | {_num(re["median"])} | {_num(re["max"])} |',
-            f'| position error after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["position_error_mm"])} '
+            f'| position error (mm) | {_pm(pe)} | {_num(pe["rms"])} | {_num(pe["median"])} | '
+            f'{_num(pe["max"])} |',
+            f'| orientation error (deg) | {_pm(re)} | {_num(re["rms"])} | {_num(re["median"])} | '
+            f'{_num(re["max"])} |',
+            f'| position error after {_num(m["steady_after_s"], 1)} s (mm) | '
+            f'{_pm(ss["position_error_mm"])} '
             f'| {_num(ss["position_error_mm"]["rms"])} | {_num(ss["position_error_mm"]["median"])} '
             f'| {_num(ss["position_error_mm"]["max"])} |',
-            f'| orientation error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["rotation_error_deg"])} '
-            f'| {_num(ss["rotation_error_deg"]["rms"])} | {_num(ss["rotation_error_deg"]["median"])} '
+            f'| orientation error after {_num(m["steady_after_s"], 1)} s (deg) | '
+            f'{_pm(ss["rotation_error_deg"])} '
+            f'| {_num(ss["rotation_error_deg"]["rms"])} | '
+            f'{_num(ss["rotation_error_deg"]["median"])} '
             f'| {_num(ss["rotation_error_deg"]["max"])} |',
             '',
             'Per axis, signed estimate - truth, mean +- std (as Table I; orientation as '
             'roll / pitch / yaw differences):',
             '',
-            '| position x (mm) | position y (mm) | position z (mm) | roll (deg) | pitch (deg) | yaw (deg) |',
+            '| position x (mm) | position y (mm) | position z (mm) | roll (deg) | pitch (deg) | '
+            'yaw (deg) |',
             '|---|---|---|---|---|---|',
             '| '
             + ' | '.join(
@@ -116,9 +123,11 @@ def markdown(metrics) -> str:
             '|---|---|---|---|',
             f'| lateral offset (mm) | {_pm(lo)} | {_num(lo["rms"])} | {_num(lo["max"])} |',
             f'| magnet axis error (deg) | {_pm(ae)} | {_num(ae["rms"])} | {_num(ae["max"])} |',
-            f'| lateral offset after {_num(m["steady_after_s"], 1)} s (mm) | {_pm(ss["lateral_offset_mm"])} '
+            f'| lateral offset after {_num(m["steady_after_s"], 1)} s (mm) | '
+            f'{_pm(ss["lateral_offset_mm"])} '
             f'| {_num(ss["lateral_offset_mm"]["rms"])} | {_num(ss["lateral_offset_mm"]["max"])} |',
-            f'| magnet axis error after {_num(m["steady_after_s"], 1)} s (deg) | {_pm(ss["axis_error_deg"])} '
+            f'| magnet axis error after {_num(m["steady_after_s"], 1)} s (deg) | '
+            f'{_pm(ss["axis_error_deg"])} '
             f'| {_num(ss["axis_error_deg"]["rms"])} | {_num(ss["axis_error_deg"]["max"])} |',
         ]
     if m.get('notes'):

@@ -13,9 +13,10 @@ WAIT = 0.02  # s, how long an array sample waits for the pose of its instant (lo
 class ActuatorTrack:
     """The actuator pose at an array sample's instant, as localization_node computes it:
     linear in position and along the geodesic in rotation between the two poses around t,
-    extrapolated at most one pose interval (and 10 ms) past the newest; an older-than-timeout newest pose is passed
-    with its own stamp (so the pipeline marks the state DEGRADED). Why interpolate: at
-    0.25 m/s a pose 8 ms old puts the actuator 2 mm off, tens of uT at the sensors."""
+    extrapolated at most one pose interval (and 10 ms) past the newest; an older-than-timeout
+    newest pose is passed with its own stamp (so the pipeline marks the state DEGRADED).
+    Why interpolate: at 0.25 m/s a pose 8 ms old puts the actuator 2 mm off,
+    tens of uT at the sensors."""
 
     def __init__(self, timeout, keep=50):
         self.timeout = float(timeout)

@@ -168,7 +168,9 @@ def crlb(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None
     """Cramer-Rao bound on [p_c, yaw] at one pose. imu_sigma: std (rad) of
     the IMU's roll and pitch; None = conditioned on them (exact)."""
     if imu_sigma is None:
-        info = fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask)
+        info = fisher_information(
+            sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask
+        )
         cov = _bound_from_information(info)
     else:
         si = float(imu_sigma)

@@ -94,8 +94,8 @@ class TeamFilter:
     'random_walk'. estimate_tilt: roll and pitch as states, the IMU's as a
     measurement of std imu_tilt_noise (rad).
     accel_noise q_a (m^2/s^3, constant velocity; 5 follows a floating probe, docs/tuning.md)
-    / position_noise q_p (m^2/s, random walk); yaw_noise / tilt_noise (rad^2/s) angle random walk with a
-    gyro sample, yaw_noise_no_gyro without; the velocity decays as
+    / position_noise q_p (m^2/s, random walk); yaw_noise / tilt_noise (rad^2/s) angle random walk
+    with a gyro sample, yaw_noise_no_gyro without; the velocity decays as
     exp(-dt / velocity_time_constant) (s).
     sensor_noise: sigma per axis (T), scalar or (N,); capsule_model_error,
     actuator_model_error: the relative k_c, k_a; capsule_size_error: s_c

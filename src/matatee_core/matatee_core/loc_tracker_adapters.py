@@ -87,7 +87,8 @@ class TeamTracker(_Wrapped):
 
 
 class PaperTracker(_Wrapped):
-    """loc_ekf_paper.PaperEKF (eqs. 14-22), started from the fix with P0 = Q (the paper gives none)."""
+    """loc_ekf_paper.PaperEKF (eqs. 14-22), started from the fix with P0 = Q
+    (the paper gives none)."""
 
     # N = (1e-5 T)^2 I is ~1100x the real noise variance, so consistent updates give 0.001-0.05
     # (fixed_points); 1 = innovations as large as its own assumed 10 uT noise (the former 1000,

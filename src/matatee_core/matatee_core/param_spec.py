@@ -1,4 +1,5 @@
-"""Node parameters kept on the core config dataclasses: default, unit, range and meaning in one place.
+"""Node parameters kept on the core config dataclasses: default, unit, range and meaning in one
+place.
 
 A field made with `param(...)` is both a dataclass field (its default is the node's default) and
 a node parameter; matatee_common.params.declare_from declares them on a node and config_from

@@ -293,9 +293,9 @@ class PlateContact:
     def wrench(self, centres, radius, p, v, w, h=None, rows=None):
         """Total contact force (3,) and torque about p (3,) as lists and the
         number of touching spheres; with step h and a list `rows`, also appends
-        each touching contact's implicit-step terms (`_Friction.implicit_terms`). centres: list of (x, y, z) sphere centres
-        in {W}; p, v: centre of mass position and velocity; w: angular
-        velocity in {W} (all plain float sequences)."""
+        each touching contact's implicit-step terms (`_Friction.implicit_terms`).
+        centres: list of (x, y, z) sphere centres in {W}; p, v: centre of mass position and
+        velocity; w: angular velocity in {W} (all plain float sequences)."""
         F = [0.0, 0.0, 0.0]
         T = [0.0, 0.0, 0.0]
         n = 0

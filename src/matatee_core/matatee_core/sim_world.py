@@ -150,7 +150,8 @@ class SimConfig:
             arr = np.asarray(v, dtype=float)
             if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
                 raise ValueError(
-                    f'SimConfig.{name} must be finite{" and positive" if positive else ""}, got {v!r}'
+                    f'SimConfig.{name} must be finite{" and positive" if positive else ""}, got '
+                    f'{v!r}'
                 )
 
         for name in (
@@ -177,7 +178,8 @@ class SimConfig:
         z = np.asarray(self.plates_z, dtype=float)
         if z.shape != (2,) or not math.isfinite(z[0]) or np.isnan(z[1]) or z[1] <= z[0]:
             raise ValueError(
-                f'SimConfig.plates_z must be (z_low, z_high > z_low; z_high may be inf), got {self.plates_z!r}'
+                'SimConfig.plates_z must be (z_low, z_high > z_low; z_high may be inf), got '
+                f'{self.plates_z!r}'
             )
         if self.contact not in CONTACT_MODELS:
             raise ValueError(

@@ -20,7 +20,8 @@ G = (0.0, 0.0, -9.81)
 
 
 def paper(**kw):
-    """PDGains of the paper's law (no caps, no integral) with kw: the defaults are the tuned rig's."""
+    """PDGains of the paper's law (no caps, no integral) with kw:
+    the defaults are the tuned rig's."""
     return PDGains(
         **{
             **dict(

@@ -91,7 +91,8 @@ def problems_in(text: str, source: Path, root: Path = ROOT) -> list[str]:
     for m in ERRATUM_REF.finditer(text):
         if not errata.is_file() or m.group(1).lower() not in anchors(errata):
             out.append(
-                f'{where(m.start())}: cites docs/paper-errata.md {m.group(1)}, which it does not define'
+                f'{where(m.start())}: cites docs/paper-errata.md {m.group(1)}, which it does not '
+                'define'
             )
     return out
 

@@ -321,7 +321,8 @@ def test_relocalization_uses_the_calibration_latched_in_the_bag(run, tmp_path):
     assert not any('calibration' in n for n in ref.notes)
     # The identity calibration changes nothing but the route the data takes.
     np.testing.assert_allclose(ev.estimates.position, ref.estimates.position, atol=1e-7)
-    # ... and a different recorded capsule moment moves the estimates: the bag's calibration is used.
+    # ... and a different recorded capsule moment moves the estimates:
+    # the bag's calibration is used.
     store2 = bag_types.typestore()
     off = calib_file.calibration_text(
         dataclasses.replace(cal, capsule_moment=1.05 * float(run.moment))
