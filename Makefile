@@ -1,5 +1,6 @@
 # MA-TEE: every target sets up what is missing, then does its job.
-#   make test   - set up, build, run every test
+#   make test   - set up, build, lint (ruff), run every test
+#   make lint   - set up, ruff check + ruff format --check (config: ruff.toml)
 #   make test-quick - set up, build, run the tests that start no ROS/DDS (pytest -m "not dds")
 #   make demo   - set up, build, run the closed-loop esophagus experiment in the sim
 #   make build  - set up and colcon build (skipped when no source changed)
@@ -11,7 +12,7 @@ ENV := source tools/env.sh &&
 PACKAGES := matatee_msgs matatee_common src/matatee_core matatee_localization matatee_control matatee_drivers matatee_sim
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -name '*.pyc' 2>/dev/null) colcon.meta
 
-.PHONY: setup build test test-quick test-core demo bench clean freeze
+.PHONY: setup build lint test test-quick test-core demo bench clean freeze
 
 setup:
 	@tools/setup_env.sh
@@ -29,7 +30,12 @@ build: setup log
 log:
 	@mkdir -p log
 
-test: build
+# Lint failure = test failure. `ruff format --diff .` shows what the formatter would change.
+lint: setup
+	@echo 'ruff check . && ruff format --check .'
+	@$(ENV) ruff check . && ruff format --check .
+
+test: build lint
 	@$(ENV) pytest -q
 
 test-quick: build
