@@ -217,9 +217,14 @@ def test_array_sample_waits_for_the_actuator_pose_of_its_instant(graph):
             k += 1
             testing.spin_until(node, lambda: False, 0.05)
             assert k < 100, loc.output()
+        # A live pose stream up to 1.0 s: should pose(1.000) reach the node after sample(1.004)
+        # (two topics, no order between them), 1.004 is still within actuator_timeout of the
+        # newest pose and waits, as it must.
+        for t in (0.6, 0.7, 0.8, 0.9):
+            pose(t)
         pose(1.000)
         sample(1.000)
-        assert localized(1.0), stamps()[-5:]  # its pose is there: at once
+        assert localized(1.0), stamps()[-5:]  # its pose is there (or comes): localized
         sample(1.004)
         testing.spin_until(node, lambda: 1.004 in stamps(), 1.0)
         assert 1.004 not in stamps()  # newer than every pose: it waits
