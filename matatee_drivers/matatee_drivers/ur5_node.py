@@ -499,6 +499,7 @@ class UR5Node(Node):
             ActuatorCommand, topics.ACTUATOR_COMMAND, self._on_command, qos.STATE
         )
         self._lock = threading.Lock()
+        self._closing = False  # set under _lock by close(): no guard trigger after it
         self._inbox = collections.deque(maxlen=1000)
         self._guard = self.create_guard_condition(self._on_link)
         self.state = None  # latest ('state') dict from the link
@@ -743,11 +744,12 @@ class UR5Node(Node):
             except (EOFError, OSError):
                 return
             with self._lock:
+                # A trigger racing destroy_node() is a use after free (SIGSEGV at shutdown):
+                # close() sets _closing under this lock before the guard condition goes.
+                if self._closing:
+                    return
                 self._inbox.append((time.monotonic(), msg))
-            try:
                 self._guard.trigger()
-            except Exception:  # the node is being destroyed
-                return
 
     def _to_link(self, *msg):
         try:
@@ -947,6 +949,8 @@ class UR5Node(Node):
         return statuses + [self.publisher_watch.status(hardware_id=self.p.robot_ip)]
 
     def close(self):
+        with self._lock:
+            self._closing = True
         self._stop_link()
 
 
