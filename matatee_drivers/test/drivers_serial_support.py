@@ -39,6 +39,7 @@ class Pty:
         tty.setraw(self.slave)
         self.path = os.ttyname(self.slave)
         self.open = True
+        self.link = link
         if link is not None:
             point_link(link, self.path)
 
@@ -50,6 +51,11 @@ class Pty:
 
     def close(self):
         if self.open:
+            # The device vanishes with its stable path (as udev drops /dev/serial/by-id links):
+            # a link left on /dev/pts/N would reach whoever opens that number next.
+            ours = self.link is not None and os.path.islink(self.link)
+            if ours and os.readlink(self.link) == self.path:
+                point_link(self.link, f'{self.link}.gone')
             os.close(self.master)
             os.close(self.slave)
             self.open = False
