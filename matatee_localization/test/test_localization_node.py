@@ -217,28 +217,32 @@ def test_array_sample_waits_for_the_actuator_pose_of_its_instant(graph):
             k += 1
             testing.spin_until(node, lambda: False, 0.05)
             assert k < 100, loc.output()
-        # A live pose stream up to 1.0 s: should pose(1.000) reach the node after sample(1.004)
-        # (two topics, no order between them), 1.004 is still within actuator_timeout of the
-        # newest pose and waits, as it must.
-        for t in (0.6, 0.7, 0.8, 0.9):
-            pose(t)
-        pose(1.000)
-        sample(1.000)
-        assert localized(1.0), stamps()[-5:]  # its pose is there (or comes): localized
-        sample(1.004)
-        testing.spin_until(node, lambda: 1.004 in stamps(), 1.0)
-        assert 1.004 not in stamps()  # newer than every pose: it waits
-        pose(1.008)
-        assert localized(1.004)  # its pose came: localized
-        sample(1.010)
-        testing.spin_until(node, lambda: 1.010 in stamps(), 1.0)
-        assert 1.010 not in stamps()
-        sample(1.040)  # 30 ms on, past the 20 ms wait
-        assert localized(1.010)
-        testing.spin_until(node, lambda: 1.040 in stamps(), 1.0)
-        assert 1.040 not in stamps()  # waits for a pose in its turn
-        order = [t for t in stamps() if t >= 1.0]
-        assert order == sorted(order) == [1.0, 1.004, 1.010]
+        # The pose stream stays live (steps of 10 ms, well inside actuator_timeout): the node's
+        # executor takes the two topics in no fixed order, so under load a sample can be handled
+        # before poses queued ahead of it; a gap in the stream would then make it "dead" and the
+        # sample would skip its wait.
+        b = round(0.5 + 0.01 * k, 6)  # 10 ms after the last pose of the loop
+
+        def at(dt):
+            return round(b + dt, 6)
+
+        pose(b)
+        sample(b)
+        assert localized(b), stamps()[-5:]  # its pose is there (or comes): localized
+        sample(at(0.004))
+        testing.spin_until(node, lambda: at(0.004) in stamps(), 1.0)
+        assert at(0.004) not in stamps()  # newer than every pose: it waits
+        pose(at(0.008))
+        assert localized(at(0.004))  # its pose came: localized
+        sample(at(0.010))
+        testing.spin_until(node, lambda: at(0.010) in stamps(), 1.0)
+        assert at(0.010) not in stamps()
+        sample(at(0.040))  # 30 ms on, past the 20 ms wait
+        assert localized(at(0.010))
+        testing.spin_until(node, lambda: at(0.040) in stamps(), 1.0)
+        assert at(0.040) not in stamps()  # waits for a pose in its turn
+        order = [t for t in stamps() if t >= b]
+        assert order == sorted(order) == [b, at(0.004), at(0.010)]
         assert loc.alive()
 
 
