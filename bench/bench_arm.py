@@ -3,7 +3,7 @@
 
 Measured on random actuator poses over the workspace (centre over the
 0.5 x 0.5 m array, 0.25-0.45 m high, axis within 45 deg of -z) with the
-default mount (matatee_core.actuator_arm):
+default mount (matatee_core.arm.actuator_arm):
 
 - ur5_fk, one configuration per call, and batched (1000 per call);
 - ur5_ik, one flange pose per call (all <= 8 solutions), and ur5_ik_branches
@@ -35,14 +35,14 @@ import numpy as np  # noqa: E402
 HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
-from matatee_core.actuator_arm import (  # noqa: E402 - after the sys.path edit above
+from matatee_core.arm.actuator_arm import (  # noqa: E402 - after the sys.path edit above
     DEFAULT_Q_HOME,
     ArmGeometry,
     ArmServo,
     joints_for_magnet,
 )
+from matatee_core.arm.ur5_kinematics import ur5_fk, ur5_ik, ur5_ik_branches  # noqa: E402
 from matatee_core.rotation import frame_from_axis  # noqa: E402
-from matatee_core.ur5_kinematics import ur5_fk, ur5_ik, ur5_ik_branches  # noqa: E402
 
 RESULTS = HERE.parent / 'results' / 'arm.json'
 

@@ -26,7 +26,10 @@ sys.path.insert(0, str(ROOT / 'matatee_drivers'))
 
 import numpy as np  # noqa: E402
 
-from matatee_core import bag_synthetic, bag_types, eval_run, loc_tracker  # noqa: E402
+from matatee_core.bags import synthetic as bag_synthetic  # noqa: E402
+from matatee_core.bags import types as bag_types  # noqa: E402
+from matatee_core.evaluation import run as eval_run  # noqa: E402
+from matatee_core.localization import tracker as loc_tracker  # noqa: E402
 from matatee_drivers.recorder_bag import BagWriter  # noqa: E402
 
 GRAPH_RATE_HZ = 100.0
@@ -188,7 +191,7 @@ def bench_recorder_node(tmp, mix, factor=10.0, seconds=3.0):
         rec.stop()
         node.destroy_node()
         rclpy.shutdown()
-    from matatee_core import bag_read
+    from matatee_core.bags import read as bag_read
 
     info = bag_read.bag_info(bag)
     got = sum(info.topics[t].count for t, _, _ in mix if t in info.topics)

@@ -3,7 +3,7 @@
 and of the capsule from the spiral, in simulation; localization on the
 20-fixed-point protocol before and after.
 
-The simulated rig (bench/calib_bench_sim.py, built on matatee_core.sim_sensors)
+The simulated rig (bench/calib_bench_sim.py, built on matatee_core.sim.sensors)
 has its true parameters drawn away from the nominal ones with the issue's
 spreads: actuator Br +-2 %, axis +-1 deg, flange offset +-2 mm, base
 +-3 mm / +-0.5 deg (uniform), sensor gains 2 % and misalignment 1 deg
@@ -59,14 +59,17 @@ sys.path.insert(0, str(HERE.parent))
 
 import calib_bench_sim as sim  # noqa: E402
 
-from matatee_core import calib_capsule, calib_file, calib_fit, calib_model  # noqa: E402
+from matatee_core.calibration import capsule as calib_capsule  # noqa: E402
+from matatee_core.calibration import file as calib_file  # noqa: E402
+from matatee_core.calibration import fit as calib_fit  # noqa: E402
+from matatee_core.calibration import model as calib_model  # noqa: E402
 from matatee_core.config import load_rig  # noqa: E402
-from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
-from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
-from matatee_core.loc_separation import ActuatorParams  # noqa: E402
-from matatee_core.loc_validity import HealthConfig  # noqa: E402
+from matatee_core.localization.least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.localization.pipeline import LocalizationPipeline  # noqa: E402
+from matatee_core.localization.separation import ActuatorParams  # noqa: E402
+from matatee_core.localization.validity import HealthConfig  # noqa: E402
 from matatee_core.rotation import axis_angle_between, rotation_angle  # noqa: E402
-from matatee_core.sim_scenarios import load_scenario, scenario_dir  # noqa: E402
+from matatee_core.sim.scenarios import load_scenario, scenario_dir  # noqa: E402
 
 RESULTS = HERE.parent / 'results' / 'calibration.json'
 CAL_OUT = HERE.parent / 'results' / 'calibration_bench.yaml'

@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from matatee_core import bag_read, eval_run, sim_scenarios
+from matatee_core.bags import read as bag_read
+from matatee_core.evaluation import run as eval_run
+from matatee_core.sim import scenarios as sim_scenarios
 from matatee_sim import bringup
 
 PAPER = {k: v['paper'] for k, v in bringup.EVALUATION.items()}

@@ -1,7 +1,7 @@
 """Offline closed loop of the `line` (paper Sec. V-C, Fig. 9), `esophagus` (Sec. V-D) or
 `rotation_roll` / `rotation_pitch` (the +15 / -15 deg turns of Sec. V-D) scenario, no ROS:
 sim_world.SimWorld (config/rig.yaml, config/scenarios/<scenario>.yaml) + the controller node's
-whole cycle (matatee_control.control_loop.ControlLoop, parameters from
+whole cycle (matatee_core.control.loop.ControlLoop, parameters from
 config/controller_node.yaml), the estimate = ground truth + an error at 100 Hz, the actuator
 commanded with SimWorld.command_actuator and measured with actuator_pose.
 
@@ -43,17 +43,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'src' / 'matatee_core'))
 sys.path.insert(0, str(ROOT / 'matatee_control'))
 
-from matatee_control.control_loop import ControlLoop, loop_config  # noqa: E402
 from matatee_core import config as core_config  # noqa: E402
-from matatee_core import sim_scenarios, sim_world  # noqa: E402 - after the sys.path edit above
-from matatee_core.ctl_trajectory import (  # noqa: E402 - after the sys.path edit above
+from matatee_core.control.loop import ControlLoop, loop_config  # noqa: E402
+from matatee_core.control.trajectory import (  # noqa: E402 - after the sys.path edit above
     CentrelinePath,
     LinePath,
     RotationPath,
     crop_centreline,
     load_centreline_csv,
 )
-from matatee_core.eval_metrics import lateral_offset  # noqa: E402
+from matatee_core.evaluation.metrics import lateral_offset  # noqa: E402
+from matatee_core.sim import scenarios as sim_scenarios  # noqa: E402 - after the sys.path edit above
+from matatee_core.sim import world as sim_world  # noqa: E402 - after the sys.path edit above
 
 _NONE = {'lateral_mm': (math.nan, math.nan), 'angle_deg': (math.nan, math.nan)}
 PAPER = {

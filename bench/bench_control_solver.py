@@ -45,12 +45,12 @@ HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
 from matatee_core.config import load_rig  # noqa: E402
-from matatee_core.ctl_actuator_solver import (  # noqa: E402
+from matatee_core.control.actuator_solver import (  # noqa: E402
     ActuatorSolver,
     ActuatorSolverConfig,
     SolverStatus,
 )
-from matatee_core.ctl_pd import (  # noqa: E402
+from matatee_core.control.pd import (  # noqa: E402
     PDGains,
     VelocityEstimator,
     friction_force,
@@ -58,9 +58,9 @@ from matatee_core.ctl_pd import (  # noqa: E402
     pose_errors,
     velocity_errors,
 )
-from matatee_core.ctl_trajectory import LinePath  # noqa: E402
-from matatee_core.force_dipole import dipole_force_torque  # noqa: E402
-from matatee_core.magnets import MU0  # noqa: E402
+from matatee_core.control.trajectory import LinePath  # noqa: E402
+from matatee_core.magnetics.force_dipole import dipole_force_torque  # noqa: E402
+from matatee_core.magnetics.magnets import MU0  # noqa: E402
 
 RESULTS = HERE.parent / 'results' / 'control_solver.json'
 RIG = HERE.parents[1] / 'config' / 'rig.yaml'

@@ -30,13 +30,13 @@ import numpy as np  # noqa: E402
 HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
-from matatee_core.field_cylinder import cylinder_field  # noqa: E402
-from matatee_core.field_dipole import (  # noqa: E402
+from matatee_core.magnetics.field_cylinder import cylinder_field  # noqa: E402
+from matatee_core.magnetics.field_dipole import (  # noqa: E402
     capsule_field_and_jacobian,
     dipole_field,
     stack_jacobian,
 )
-from matatee_core.force_dipole import (  # noqa: E402
+from matatee_core.magnetics.force_dipole import (  # noqa: E402
     dipole_force_torque,
     dipole_force_torque_jacobian,
 )

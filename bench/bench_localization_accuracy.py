@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Localization accuracy on the paper's protocols (Sec. V-B), in simulation.
 
-Data come from the project's simulator (matatee_core.sim_world /
+Data come from the project's simulator (matatee_core.sim.world /
 sim_scenarios / sim_sensors: exact finite magnets via magpylib -- N52 cuboid
 capsule, N45 cylinder actuator on the UR5 -- plus Earth field, sensor
 offsets, 0.5 % gain and 0.5 deg misalignment errors, 3 mG noise, 1.5 mG
@@ -65,20 +65,20 @@ import numpy as np  # noqa: E402
 HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
-from matatee_core import loc_tracker  # noqa: E402
-from matatee_core.field_dipole import dipole_field  # noqa: E402
-from matatee_core.loc_calibration import fit_array_calibration  # noqa: E402
-from matatee_core.loc_crlb import (  # noqa: E402 - after the sys.path edit above
+from matatee_core.calibration.array_affine import fit_array_calibration  # noqa: E402
+from matatee_core.localization import tracker as loc_tracker  # noqa: E402
+from matatee_core.localization.crlb import (  # noqa: E402 - after the sys.path edit above
     crlb,
     fisher_information,
     fisher_information_6dof,
     steady_state_pcrb,
 )
-from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
-from matatee_core.loc_least_squares import CapsuleLeastSquares  # noqa: E402
-from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
-from matatee_core.loc_separation import ActuatorParams, actuator_field  # noqa: E402
-from matatee_core.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
+from matatee_core.localization.filter_team import TeamFilter  # noqa: E402
+from matatee_core.localization.least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.localization.pipeline import LocalizationPipeline  # noqa: E402
+from matatee_core.localization.separation import ActuatorParams, actuator_field  # noqa: E402
+from matatee_core.magnetics.field_dipole import dipole_field  # noqa: E402
+from matatee_core.magnetics.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
 from matatee_core.rotation import (  # noqa: E402 - after the sys.path edit above
     axis_angle_between,
     magnet_axis,
@@ -124,7 +124,7 @@ class Recording:
 
 def _sim_recording(name, scn_name, tilted, max_time=None, points=None):
     """Run a scenario of the simulator and record everything a bag would."""
-    from matatee_core.sim_scenarios import build_world, load_scenario, scenario_dir
+    from matatee_core.sim.scenarios import build_world, load_scenario, scenario_dir
 
     scn = load_scenario(scenario_dir() / f'{scn_name}.yaml')
     if tilted:
@@ -242,7 +242,7 @@ def array_calibration(seed, max_time=None):
     """Team addition: calibrate the array's gains and misalignment
     (loc_calibration) from config/scenarios/calibration_sweep.yaml run on the
     same simulated array (same seed = same sensor errors: same hardware)."""
-    from matatee_core.sim_scenarios import build_world, load_scenario, scenario_dir
+    from matatee_core.sim.scenarios import build_world, load_scenario, scenario_dir
 
     scn = dataclasses.replace(load_scenario(scenario_dir() / 'calibration_sweep.yaml'), seed=seed)
     world = build_world(scn)
@@ -375,7 +375,7 @@ def _pcrb_team(rec, dt=0.01, imu_sigma=1e-6, team_options=None):
 def node_team_options():
     """The team filter's keywords as localization_node runs it (config/localization_node.yaml
     team.*), so this bench measures the node's configuration."""
-    from matatee_core.eval_run import load_params
+    from matatee_core.evaluation.run import load_params
 
     options, _ = load_params(HERE.parents[1] / 'config' / 'localization_node.yaml')
     return dict(options.get('team_options', {}))

@@ -36,12 +36,12 @@ import numpy as np  # noqa: E402
 HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1] / 'src' / 'matatee_core'))
 
-from matatee_core.field_dipole import dipole_field  # noqa: E402
-from matatee_core.loc_ekf_paper import PaperEKF  # noqa: E402
-from matatee_core.loc_filter_team import TeamFilter  # noqa: E402
-from matatee_core.loc_least_squares import CapsuleLeastSquares, LeastSquaresTracker  # noqa: E402
-from matatee_core.loc_pipeline import LocalizationPipeline  # noqa: E402
-from matatee_core.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
+from matatee_core.localization.ekf_paper import PaperEKF  # noqa: E402
+from matatee_core.localization.filter_team import TeamFilter  # noqa: E402
+from matatee_core.localization.least_squares import CapsuleLeastSquares, LeastSquaresTracker  # noqa: E402
+from matatee_core.localization.pipeline import LocalizationPipeline  # noqa: E402
+from matatee_core.magnetics.field_dipole import dipole_field  # noqa: E402
+from matatee_core.magnetics.magnets import cuboid_volume, moment_from_remanence  # noqa: E402
 from matatee_core.rotation import magnet_axis, rpy_to_matrix  # noqa: E402
 
 RESULTS = HERE.parent / 'results' / 'localization_speed.json'

@@ -17,8 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'matatee_co
 import numpy as np
 
 from matatee_core.rotation import rpy_to_matrix
-from matatee_core.sim_magnets import CapsuleWrench
-from matatee_core.sim_scenarios import build_world, load_scenario, scenario_dir
+from matatee_core.sim.magnets import CapsuleWrench
+from matatee_core.sim.scenarios import build_world, load_scenario, scenario_dir
 
 TARGET_RTF = 10.0
 

@@ -1,7 +1,7 @@
 """Bench helper for bench_calibration.py: a simulated rig whose actuator magnet,
 robot base and sensors differ from the nominal calibration.
 
-Built from matatee_core.sim_sensors (MagnetArrayModel: magpylib's exact
+Built from matatee_core.sim.sensors (MagnetArrayModel: magpylib's exact
 cylinder and cuboid fields, per-sensor gain / misalignment / offset, Earth
 field, 3 mG noise, 1.5 mG quantization, 16-bit clipping; ImuModel) with the
 true pose chain T_WA = T_WB T_BF(q) T_FA composed here: SimWorld has a
@@ -19,20 +19,20 @@ import math
 
 import numpy as np
 
-from matatee_core.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, joints_for_magnet
-from matatee_core.calib_model import CalibParams, flange_to_magnet_transform
-from matatee_core.calib_sweep import sweep_joints
-from matatee_core.magnets import cuboid_volume, moment_from_remanence
+from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, joints_for_magnet
+from matatee_core.arm.ur5_kinematics import ur5_fk
+from matatee_core.calibration.model import CalibParams, flange_to_magnet_transform
+from matatee_core.calibration.sweep import sweep_joints
+from matatee_core.magnetics.magnets import cuboid_volume, moment_from_remanence
 from matatee_core.rotation import matrix_to_rotvec, rotvec_to_matrix
-from matatee_core.sim_paths import Polyline, s_path_points, spiral_points
-from matatee_core.sim_sensors import (
+from matatee_core.sim.paths import Polyline, s_path_points, spiral_points
+from matatee_core.sim.sensors import (
     ArrayParams,
     ImuModel,
     ImuParams,
     MagnetArrayModel,
     grid_positions,
 )
-from matatee_core.ur5_kinematics import ur5_fk
 
 ACTUATOR_DIAMETER = ACTUATOR_LENGTH = 0.090
 ACTUATOR_BR = 1.35  # T, N45 nominal (rig.yaml)
@@ -121,7 +121,7 @@ def draw_rig(seed, spreads=SPREADS):
 
 # ------------------------------------------------------------------ the sweep
 def sweep_poses(geom=None, **kw):
-    """Joint angles of the recommended sweep (matatee_core.calib_sweep.sweep_joints)."""
+    """Joint angles of the recommended sweep (matatee_core.calibration.sweep.sweep_joints)."""
     return sweep_joints(geom=geom, **kw)
 
 

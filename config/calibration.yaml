@@ -3,7 +3,7 @@
 # One file read by the localization node (actuator field model, sensor correction, capsule
 # moment), the controller and the UR5 driver (base transform, flange-to-magnet transform,
 # actuator moment) and the sim (its nominal geometry); recorded into every bag on
-# /rig/calibration. Schema and loader: src/matatee_core/matatee_core/calib_file.py; how to
+# /rig/calibration. Schema and loader: src/matatee_core/matatee_core/calibration/file.py; how to
 # make a real one: docs/calibration.md (`matatee calibrate BAG --out config/calibration.yaml`).
 #
 # "nominal" = take the design values of config/rig.yaml:

@@ -3,7 +3,7 @@
 #   matatee calibrate /tmp/sweep_new --fit sensors --out config/calibration_sim.yaml
 # (chi2/dof 0.95, residual 0.024 uT vs 0.026 uT noise per dwell mean).
 # bringup gives it to every node of a sim run. Not for a real rig.
-# MA-TEE rig calibration (schema: matatee_core/calib_file.py, procedure: docs/calibration.md).
+# MA-TEE rig calibration (schema: matatee_core/calibration/file.py, procedure: docs/calibration.md).
 # Read by the localization node, the controller, the UR5 driver and the sim; recorded into
 # every bag on /rig/calibration. SI units, angles in rad. Each parameter: value, 1-sigma
 # std (null = unknown), determined (false = nominal value kept, or only a combination known).

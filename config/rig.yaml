@@ -27,7 +27,7 @@ flange_to_magnet: 0.100      # m, magnet centre from the UR5 flange along tool z
 
 arm_base:                    # UR5 controller's DH base frame in {W} (measured by hand on a real rig)
   # A pedestal beside the array, leaning 30 deg toward it: a floor mount cannot reach the
-  # whole workspace with 45 deg magnet tilts (see matatee_core/actuator_arm.py).
+  # whole workspace with 45 deg magnet tilts (see matatee_core/arm/actuator_arm.py).
   xyz: [0.0, -0.41, 0.75]    # m
   rpy: [-0.5235987755982988, 0.0, 0.0]   # rad, R = Rz(yaw) Ry(pitch) Rx(roll): Rx(-30 deg)
 

@@ -1,4 +1,4 @@
-# sim_node: the rig in magnet physics (matatee_core.sim_world), in place of all three drivers.
+# sim_node: the rig in magnet physics (matatee_core.sim.world), in place of all three drivers.
 # ros2 run matatee_sim sim_node --ros-args --params-file config/sim_node.yaml -p scenario:=line
 # /actuator/command is checked as ur5_node checks it: a command outside W or farther from the arm's
 # current pose than rig.yaml's actuator_command_limit (50 mm, 18 deg) is refused and the arm holds.

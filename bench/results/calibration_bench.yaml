@@ -1,4 +1,4 @@
-# MA-TEE rig calibration (schema: matatee_core/calib_file.py, procedure: docs/calibration.md).
+# MA-TEE rig calibration (schema: matatee_core/calibration/file.py, procedure: docs/calibration.md).
 # Read by the localization node, the controller, the UR5 driver and the sim; recorded into
 # every bag on /rig/calibration. SI units, angles in rad. Each parameter: value, 1-sigma
 # std (null = unknown), determined (false = nominal value kept, or only a combination known).

@@ -169,7 +169,7 @@ def test_a_file_that_cannot_be_read(domain, tmp_path, node, params):
 
 def test_a_scenario_whose_centreline_is_missing(domain, tmp_path):
     """The sim's scenario names its own file (the tube's centreline), relative to itself."""
-    from matatee_core import sim_scenarios
+    from matatee_core.sim import scenarios as sim_scenarios
 
     text = (sim_scenarios.scenario_dir() / 'esophagus.yaml').read_text()
     scenario = params_file(

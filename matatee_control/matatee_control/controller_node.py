@@ -30,12 +30,17 @@ from std_msgs.msg import Bool
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, config_file, declare_from, run_node
 from matatee_common.publishers import PublisherWatch
-from matatee_core import calib_file
 from matatee_core import config as core_config
+from matatee_core.calibration import file as calib_file
+from matatee_core.control.loop import (
+    LOOP_PARAMETERS,
+    CommandStatus,
+    ControlLoop,
+    loop_config,
+    reason_kind,
+)
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 from matatee_msgs.srv import SetEmergencyStop
-
-from .control_loop import LOOP_PARAMETERS, CommandStatus, ControlLoop, loop_config, reason_kind
 
 STATUS_NAMES = {
     ProbeState.STATUS_INITIALIZING: 'INITIALIZING',

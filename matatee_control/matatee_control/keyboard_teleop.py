@@ -2,7 +2,7 @@
 joystick (teleop_node turns it into /probe/target).
 
 The terminal is put in raw-ish mode (no line buffering, no echo; Ctrl-C still interrupts) and
-restored on every way out, exceptions included. A movement key (matatee_core.ctl_teleop
+restored on every way out, exceptions included. A movement key (matatee_core.control.teleop
 KEY_BINDINGS; upper case = turbo) presses the deadman and its axis; the sample is held for
 key_timeout after the last key (a terminal reports presses, not releases: keep the key down
 and its auto-repeat keeps it alive), then a neutral sample with the deadman released is sent.
@@ -26,7 +26,7 @@ from sensor_msgs.msg import Joy
 
 from matatee_common import diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters
-from matatee_core.ctl_teleop import KEY_BINDINGS, keyboard_to_joy
+from matatee_core.control.teleop import KEY_BINDINGS, keyboard_to_joy
 
 from .teleop_node import declare_mapping, mapping_config
 

@@ -1,6 +1,6 @@
 """teleop_node: a joystick (sensor_msgs/Joy on /joy) moves /probe/target in the probe-centric
 DOFs of paper Sec. IV-A: advance / withdraw along the heading, turn about the probe x axis,
-ante- / retroflex about the probe y axis (matatee_core.ctl_teleop).
+ante- / retroflex about the probe y axis (matatee_core.control.teleop).
 
 Mapping in teleop_twist_joy's style: enable_button (deadman), enable_turbo_button, axis_* and
 scale_* / scale_*_turbo, deadzone. Nothing moves without the deadman: the target starts at the
@@ -20,7 +20,7 @@ from sensor_msgs.msg import Joy
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import Parameters, config_file, config_from, declare_from, run_node
 from matatee_core import config as core_config
-from matatee_core.ctl_teleop import TeleopConfig, TeleopIntegrator
+from matatee_core.control.teleop import TeleopConfig, TeleopIntegrator
 from matatee_core.param_spec import config_kwargs
 from matatee_msgs.msg import ProbeState, ProbeTarget
 

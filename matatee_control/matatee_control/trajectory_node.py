@@ -1,5 +1,5 @@
 """trajectory_node: /probe/target along a path at a configured speed (the paper's experiments,
-Sec. V-C and V-D; matatee_core.ctl_trajectory):
+Sec. V-C and V-D; matatee_core.control.trajectory):
 
   line        straight line_start -> line_end, fixed magnet_axis;
   centreline  an esophagus centreline from a CSV of points, fitted with a B-spline, followed by
@@ -35,7 +35,7 @@ from matatee_common.params import (
     run_node,
 )
 from matatee_core import config as core_config
-from matatee_core.ctl_trajectory import CentrelinePath, LinePath, RotationPath, crop_centreline
+from matatee_core.control.trajectory import CentrelinePath, LinePath, RotationPath, crop_centreline
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
 OK, WARN = 0, 1
@@ -169,7 +169,7 @@ class TrajectoryNode(Node):
         self.workspace = rig.probe_workspace
         self.points = None
         if p.path == 'centreline':
-            from matatee_core.ctl_trajectory import load_centreline_csv
+            from matatee_core.control.trajectory import load_centreline_csv
 
             path = resolve_config_path(p.centreline_file)
             self.points = read_file(

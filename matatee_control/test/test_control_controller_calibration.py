@@ -12,8 +12,8 @@ from geometry_msgs.msg import PoseStamped
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import config as core_config
 from matatee_core import rotation
-from matatee_core.force_dipole import dipole_force_torque
-from matatee_core.magnets import moment_from_remanence
+from matatee_core.magnetics.force_dipole import dipole_force_torque
+from matatee_core.magnetics.magnets import moment_from_remanence
 from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)

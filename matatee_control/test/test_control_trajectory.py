@@ -17,7 +17,7 @@ from control_support import CONFIG, Harness, probe_state_msg
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation
-from matatee_core.ctl_trajectory import load_centreline_csv
+from matatee_core.control.trajectory import load_centreline_csv
 from matatee_msgs.msg import ProbeState, ProbeTarget
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)

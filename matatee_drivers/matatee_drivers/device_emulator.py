@@ -31,7 +31,8 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from matatee_core import config as core_config
-from matatee_core import field_dipole, rotation
+from matatee_core import rotation
+from matatee_core.magnetics import field_dipole
 
 from . import wire_array, wire_imu
 
@@ -256,7 +257,8 @@ def synthetic_events(
 ) -> Iterator[Event]:
     """Endless time-ordered events: a static field plus Gaussian noise at every sensor and a
     static IMU. field: (3,) T uniform (default the rig's earth field); capsule: (x, y, z, roll,
-    pitch, yaw) adds the capsule's dipole field (matatee_core.field_dipole) at that pose."""
+    pitch, yaw) adds the capsule's dipole field (matatee_core.magnetics.field_dipole) at that
+    pose."""
     rng = np.random.default_rng(seed)
     a = rig.array
     base = np.tile(

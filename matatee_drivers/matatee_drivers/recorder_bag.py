@@ -18,7 +18,7 @@ from pathlib import Path
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-from matatee_core import bag_types
+from matatee_core.bags import types as bag_types
 
 _STOP = object()
 

@@ -24,8 +24,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from matatee_common import diagnostics
 from matatee_common.params import Parameters, run_node
-from matatee_core import bag_types
 from matatee_core import config as core_config
+from matatee_core.bags import types as bag_types
 
 from .recorder_bag import BagWriter
 

@@ -12,7 +12,7 @@ state, commands refused, last error.
 Refused (throttled error, counted, and the arm holds with servoStop): a malformed command,
 a magnet centre outside the actuator workspace W (rig.yaml actuator_workspace), a pose farther
 from the ACTUAL pose than rig.yaml's actuator_command_limit (the check sim_node makes too:
-matatee_core.actuator_limit), a pose out of the arm's reach, any command while the robot is
+matatee_core.arm.actuator_limit), a pose out of the arm's reach, any command while the robot is
 not connected. A second publisher on /actuator/command or /actuator/pose is reported on
 /diagnostics (`publishers`, ERROR naming the other nodes). STATUS_HOLD / STATUS_ESTOP:
 servoStop, no motion. No command for `command_timeout`: servoStop. A protective stop (or any
@@ -44,9 +44,10 @@ from std_msgs.msg import String
 from matatee_common import conversions, diagnostics, qos, topics
 from matatee_common.params import ParameterError, Parameters, config_file, finite_vector, run_node
 from matatee_common.publishers import PublisherWatch
-from matatee_core import actuator_limit, calib_file
 from matatee_core import config as core_config
-from matatee_core.ur5_kinematics import UnreachableError
+from matatee_core.arm import actuator_limit
+from matatee_core.arm.ur5_kinematics import UnreachableError
+from matatee_core.calibration import file as calib_file
 from matatee_msgs.msg import ActuatorCommand
 
 from . import ur5_tcp

@@ -3,9 +3,9 @@
 Frames: world {W} (the array), the UR5 DH base {B} = the controller's ``base`` frame at
 T_WB (rig.yaml arm_base, R = Rz Ry Rx), the flange {F} (tool0), the controller's TCP {T}
 at T_FT (the tool offset set on the controller), and the actuator magnet {A}: the flange
-moved flange_to_magnet along tool z, z_A = magnet axis m_a (matatee_core.actuator_arm) - or,
+moved flange_to_magnet along tool z, z_A = magnet axis m_a (matatee_core.arm.actuator_arm) - or,
 with a calibration (config/calibration.yaml, calib_file), T_WB from its base section and
-T_FA from actuator.magnet_offset / actuator.axis_tilt (matatee_core.calib_arm).
+T_FA from actuator.magnet_offset / actuator.axis_tilt (matatee_core.calibration.arm).
 
 A UR pose is [x y z rx ry rz]: position (m) and the rotation vector (axis * angle, rad) of
 the TCP in {B}, as getActualTCPPose returns and servoL takes (URScript manual, "pose").
@@ -24,9 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from matatee_core import calib_arm, rotation
-from matatee_core.actuator_arm import ArmGeometry, joints_for_magnet
-from matatee_core.ur5_kinematics import UR5Limits, ur5_fk
+from matatee_core import rotation
+from matatee_core.arm.actuator_arm import ArmGeometry, joints_for_magnet
+from matatee_core.arm.ur5_kinematics import UR5Limits, ur5_fk
+from matatee_core.calibration import arm as calib_arm
 
 __all__ = [
     'ur_pose_to_matrix',

@@ -6,8 +6,8 @@ RTDEControlInterface (docs/ur-rtde.md has the wire facts), and behaves like
 an arm where a test can check it:
 
 - joint state integrated at the controller rate (125 Hz for a 3.x controller); servoL targets go
-  through ur5_ik + select_closest (matatee_core.ur5_kinematics) to joint targets, tracked by
-  matatee_core.actuator_arm.ArmServo under per-joint speed and acceleration limits (UR5Limits;
+  through ur5_ik + select_closest (matatee_core.arm.ur5_kinematics) to joint targets, tracked by
+  matatee_core.arm.actuator_arm.ArmServo under per-joint speed and acceleration limits (UR5Limits;
   default pi rad/s and 15 rad/s^2); actual_q is those joints, actual_TCP_pose = FK(q) T_flange_tcp
   as UR's axis-angle [x y z rx ry rz];
 - the control script is not run: its register handshake is mimicked (PLAYING after upload,
@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from matatee_core.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, ArmServo
-from matatee_core.ur5_kinematics import UR5Limits, select_closest, ur5_fk, ur5_ik
+from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, ArmServo
+from matatee_core.arm.ur5_kinematics import UR5Limits, select_closest, ur5_fk, ur5_ik
 
 from .ur5_tcp import matrix_to_ur_pose as transform_to_pose
 from .ur5_tcp import ur_pose_to_matrix as pose_to_transform
@@ -319,7 +319,7 @@ class URPeer:
         self.script_start_delay = float(script_start_delay)
         self.ports = tuple(ports)
         self.verbose = bool(verbose)
-        # The arm in its own base frame: joint servo of matatee_core.actuator_arm.
+        # The arm in its own base frame: joint servo of matatee_core.arm.actuator_arm.
         self._geom = ArmGeometry(
             base_pose_world=np.eye(4), flange_to_magnet=0.0, limits=self.limits
         )

@@ -14,7 +14,8 @@ from mcap.stream_reader import StreamReader
 
 from matatee_common import conversions as cv
 from matatee_common import qos, testing, topics
-from matatee_core import bag_read, bag_repair
+from matatee_core.bags import read as bag_read
+from matatee_core.bags import repair as bag_repair
 from matatee_msgs.msg import SensorArrayField
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)

@@ -1,7 +1,7 @@
 """ur5_node as a separate process, with the real ur_rtde client, against the loopback UR peer
 on 127.0.0.1 (ports fixed by ur_rtde: one peer and one node per test, sequential).
 
-Oracles: FK of the peer's joints through matatee_core.actuator_arm (receive path), the
+Oracles: FK of the peer's joints through matatee_core.arm.actuator_arm (receive path), the
 peer's log of the servoL / servoStop packets it received (command path), /diagnostics.
 """
 
@@ -18,8 +18,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 
 from matatee_common import conversions, qos, testing, topics
-from matatee_core import calib_file, rotation
-from matatee_core.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet, magnet_pose_from_joints
+from matatee_core import rotation
+from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet, magnet_pose_from_joints
+from matatee_core.calibration import file as calib_file
 from matatee_core.config import default_config_dir, load_rig
 from matatee_drivers import ur5_tcp, ur_peer
 from matatee_msgs.msg import ActuatorCommand
@@ -582,7 +583,7 @@ def _calibrated_chain():
 
 
 def test_calibration_file_sets_the_transforms_of_commands_and_poses(peer, graph, tmp_path):
-    from matatee_core.ur5_kinematics import ur5_fk
+    from matatee_core.arm.ur5_kinematics import ur5_fk
 
     path = _write_calibration(tmp_path / 'cal.yaml')
     T_WB, T_FA = _calibrated_chain()

@@ -15,8 +15,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from matatee_core.actuator_arm import DEFAULT_Q_HOME
-from matatee_core.ur5_kinematics import UR5Limits, ur5_fk
+from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME
+from matatee_core.arm.ur5_kinematics import UR5Limits, ur5_fk
 from matatee_drivers import ur_peer
 from matatee_drivers.ur5_tcp import matrix_to_ur_pose, ur_pose_to_matrix
 

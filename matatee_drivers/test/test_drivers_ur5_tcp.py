@@ -7,9 +7,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from matatee_core import rotation
-from matatee_core.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, magnet_pose_from_joints
+from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, magnet_pose_from_joints
+from matatee_core.arm.ur5_kinematics import UnreachableError, joint_motion_cost, ur5_fk, ur5_ik
 from matatee_core.config import default_config_dir, load_rig
-from matatee_core.ur5_kinematics import UnreachableError, joint_motion_cost, ur5_fk, ur5_ik
 from matatee_drivers import ur5_tcp
 
 RNG_SEED = 20240613
@@ -267,7 +267,7 @@ BASE_TURN = (math.radians(0.2), math.radians(-0.3), math.radians(0.4))  # rad, a
 
 
 def _calibration(rig, tilt=(0.0, 0.0), offset=None, shift=(0.0, 0.0, 0.0), turn=(0.0, 0.0, 0.0)):
-    from matatee_core import calib_file
+    from matatee_core.calibration import file as calib_file
 
     off = [0.0, 0.0, rig.flange_to_magnet] if offset is None else list(offset)
     data = {
@@ -323,7 +323,7 @@ def test_calibrated_receive_and_inverse_match_numpy_composition(rig, tool_offset
 
 
 def test_nominal_calibration_is_the_nominal_arm(rig, arm):
-    from matatee_core import calib_file
+    from matatee_core.calibration import file as calib_file
 
     cal = calib_file.load_calibration(default_config_dir() / 'calibration.yaml', rig)
     arm_c = ur5_tcp.arm_from_calibration(cal, arm.tool_offset)
@@ -400,9 +400,9 @@ def test_calibrated_commands_differ_from_nominal_by_the_expected_amount(rig, arm
 
 
 def test_calibrated_ik_with_an_axial_magnet_is_actuator_arms():
-    from matatee_core import calib_arm
-    from matatee_core.actuator_arm import joints_for_magnet
-    from matatee_core.calib_model import flange_to_magnet_matrix
+    from matatee_core.arm.actuator_arm import joints_for_magnet
+    from matatee_core.calibration import arm as calib_arm
+    from matatee_core.calibration.model import flange_to_magnet_matrix
 
     geom = ArmGeometry()
     T_FA = np.eye(4)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from matatee_core import config as core_config
-from matatee_core import field_dipole, rotation
+from matatee_core import rotation
+from matatee_core.magnetics import field_dipole
 from matatee_drivers import device_emulator, wire_array, wire_imu
 
 RIG = core_config.load_rig(core_config.default_config_dir() / 'rig.yaml')

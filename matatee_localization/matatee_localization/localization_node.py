@@ -8,7 +8,7 @@ result is a plausible background (loc_background.implausible_background), adopts
 and publishes it latched; <reset> forgets the filter and all time state and restarts from a
 global least-squares fix. An input stamp (or the node's clock) jumping back more than
 time_jump_tolerance does the same, counted on /diagnostics (robot_localization's
-reset-on-time-jump). The math is matatee_core.loc_pipeline.LocalizationPipeline; this node
+reset-on-time-jump). The math is matatee_core.localization.pipeline.LocalizationPipeline; this node
 converts and reports.
 """
 
@@ -43,19 +43,19 @@ from matatee_common.params import (
     run_node,
 )
 from matatee_core import config as core_config
-from matatee_core import loc_tracker
-from matatee_core.loc_actuator_track import WAIT as ACTUATOR_WAIT
-from matatee_core.loc_actuator_track import ActuatorTrack
-from matatee_core.loc_background import (
+from matatee_core.localization import tracker as loc_tracker
+from matatee_core.localization.actuator_track import WAIT as ACTUATOR_WAIT
+from matatee_core.localization.actuator_track import ActuatorTrack
+from matatee_core.localization.background import (
     BackgroundAccumulator,
     BackgroundLimits,
     check_array_sample,
     implausible_background,
 )
-from matatee_core.loc_filter_team import TeamFilter
-from matatee_core.loc_pipeline import LocalizationPipeline
-from matatee_core.loc_separation import ActuatorParams
-from matatee_core.loc_validity import HealthConfig, time_went_back
+from matatee_core.localization.filter_team import TeamFilter
+from matatee_core.localization.pipeline import LocalizationPipeline
+from matatee_core.localization.separation import ActuatorParams
+from matatee_core.localization.validity import HealthConfig, time_went_back
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
 from matatee_msgs.srv import CalibrateBackground
 
@@ -262,7 +262,7 @@ class LocalizationNode(Node):
         self.capsule_moment = self.rig.capsule.moment
         if not path:
             return
-        from matatee_core import calib_file
+        from matatee_core.calibration import file as calib_file
 
         cal_path = calib_file.calibration_path(path)
         raw = calib_file.load_calibration(cal_path)

@@ -17,7 +17,7 @@ from std_srvs.srv import Trigger
 
 from matatee_common import conversions as cv
 from matatee_common import qos, testing, topics
-from matatee_core import calib_file
+from matatee_core.calibration import file as calib_file
 from matatee_msgs.msg import BackgroundField, ProbeState, SensorArrayField
 from matatee_msgs.srv import CalibrateBackground
 
@@ -47,7 +47,9 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
             'localization_node',
             domain,
             params_file=testing.config_path('localization_node.yaml'),
-            params={'calibration_file': 'calibration_sim.yaml'},
+            # a deep queue: a node behind the 100 Hz sim (a loaded machine) must not drop the
+            # three malformed samples unread (keep-last), or they would not all be counted
+            params={'calibration_file': 'calibration_sim.yaml', 'queue_size': 1000},
         ) as loc,
     ):
 
@@ -91,7 +93,9 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
         )
         # All three counted on /diagnostics (the log line is throttled).
         assert testing.spin_until(node, lambda: _diag_value(diags, 'rejected_array') == '3', 5), (
-            diags[-1:]
+            len(diags),
+            _diag_value(diags, 'rejected_array'),
+            loc.output()[-3000:],
         )
     assert 'rejected array message' in loc.output()
 
@@ -147,7 +151,7 @@ def test_team_filter_parameters_default_to_the_filter_and_are_checked():
     import yaml
 
     from matatee_core.config import default_config_dir
-    from matatee_core.loc_filter_team import TeamFilter
+    from matatee_core.localization.filter_team import TeamFilter
     from matatee_localization.localization_node import TEAM_FILTER_PARAMETERS
 
     sig = inspect.signature(TeamFilter).parameters
@@ -260,7 +264,7 @@ class Feed:
         from rosgraph_msgs.msg import Clock
 
         from matatee_core import config as core_config
-        from matatee_core.field_dipole import dipole_field
+        from matatee_core.magnetics.field_dipole import dipole_field
         from matatee_core.rotation import magnet_axis
 
         self.node, self.Clock = node, Clock
@@ -518,7 +522,7 @@ def test_an_actuator_pose_in_a_foreign_frame_is_rejected(graph):
 
 def test_filter_parameter_offers_the_tracker_registry():
     """The `filter` parameter's choices and description come from loc_tracker (one list)."""
-    from matatee_core import loc_tracker
+    from matatee_core.localization import tracker as loc_tracker
     from matatee_localization.localization_node import LocalizationNode
 
     loc_tracker.register(

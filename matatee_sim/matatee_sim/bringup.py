@@ -29,7 +29,8 @@ from pathlib import Path
 
 from matatee_common.processes import NodeProcess, claim_domain_id, unsubscribed_topics
 from matatee_core import config as core_config
-from matatee_core import loc_tracker, sim_scenarios
+from matatee_core.localization import tracker as loc_tracker
+from matatee_core.sim import scenarios as sim_scenarios
 
 
 def _repo_bags_dir(config_dir: Path) -> Path:
@@ -375,7 +376,7 @@ def evaluate(bag_dir: Path, scenario, log=print) -> int:
     code = subprocess.call(cmd, stdout=subprocess.DEVNULL)
     if code != 0:
         return code
-    from matatee_core import eval_run
+    from matatee_core.evaluation import run as eval_run
 
     ev = eval_run.evaluate(bag_dir, path=spec.get('path'), steady_after=spec['steady_after'])
     print('\n' + results_table(scenario.name, ev) + '\n')

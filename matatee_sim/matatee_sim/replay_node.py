@@ -26,7 +26,8 @@ from rosgraph_msgs.msg import Clock
 from matatee_common import diagnostics, topics
 from matatee_common.params import Parameters, run_node
 from matatee_common.processes import subscriber_matched
-from matatee_core import bag_read, bag_types
+from matatee_core.bags import read as bag_read
+from matatee_core.bags import types as bag_types
 
 # diagnostic_msgs levels as ints (make_status wants an int; DiagnosticStatus.OK is bytes).
 _OK, _WARN, _ERROR = 0, 1, 2

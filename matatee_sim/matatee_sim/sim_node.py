@@ -3,7 +3,7 @@
 Publishes /array/field, /imu/data and /actuator/pose exactly as sensor_array_node, imu_node
 and ur5_node do, plus /sim/ground_truth and the latched rig description (/array/geometry,
 /array/background, /rig/magnets, /sim/scenario); obeys /actuator/command. The physics is
-matatee_core.sim_world (exact finite magnets; deliberately not the estimator's models).
+matatee_core.sim.world (exact finite magnets; deliberately not the estimator's models).
 
 Commands are checked as ur5_node checks them: a malformed one, one outside W, one farther from
 the current arm pose than rig.yaml's actuator_command_limit (actuator_limit.check_command) or
@@ -43,9 +43,13 @@ from matatee_common import qos, topics
 from matatee_common.params import Parameters, config_file, declare_from
 from matatee_common.processes import subscriber_matched
 from matatee_common.publishers import PublisherWatch
-from matatee_core import actuator_limit, calib_file, sim_scenarios, sim_sensors, sim_world
 from matatee_core import config as core_config
+from matatee_core.arm import actuator_limit
+from matatee_core.calibration import file as calib_file
 from matatee_core.param_spec import config_kwargs
+from matatee_core.sim import scenarios as sim_scenarios
+from matatee_core.sim import sensors as sim_sensors
+from matatee_core.sim import world as sim_world
 from matatee_msgs.msg import (
     ActuatorCommand,
     ArrayGeometry,

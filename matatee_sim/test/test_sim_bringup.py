@@ -9,7 +9,7 @@ import time
 import pytest
 
 from matatee_common import qos, testing, topics
-from matatee_core import bag_read
+from matatee_core.bags import read as bag_read
 from matatee_msgs.msg import ProbeState, SensorArrayField
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
@@ -72,7 +72,7 @@ def test_the_bag_starts_with_the_sims_first_sample(tmp_path):
     first /array/field sample is the sim's first (sequence 0, stamped at t = 0 on /clock) and
     none is missing after it; the first /clock and the latched rig description are there too.
     (How many reach the bag at the end depends on the stop, not on the start: not tested here.)"""
-    from matatee_core import sim_scenarios
+    from matatee_core.sim import scenarios as sim_scenarios
 
     scenario = tmp_path / 'short_line.yaml'
     text = (sim_scenarios.scenario_dir() / 'line.yaml').read_text()
@@ -109,7 +109,7 @@ def test_the_bag_starts_with_the_sims_first_sample(tmp_path):
 
 
 def test_filter_choices_are_the_tracker_registry():
-    from matatee_core import loc_tracker
+    from matatee_core.localization import tracker as loc_tracker
     from matatee_sim import bringup
 
     def choices():

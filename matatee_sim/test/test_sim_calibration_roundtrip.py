@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from matatee_common import testing
-from matatee_core import calib_file
+from matatee_core.calibration import file as calib_file
 from matatee_core.config import default_config_dir, load_rig
 from matatee_core.rotation import rotation_angle, rpy_to_matrix
 

@@ -167,7 +167,7 @@ def test_believed_calibration_is_latched_on_rig_calibration(graph, tmp_path):
     how its actuator poses were reported. Without a calibration_file nothing is latched."""
     from std_msgs.msg import String
 
-    from matatee_core import calib_file
+    from matatee_core.calibration import file as calib_file
 
     domain, node = graph
     texts = []

@@ -8,7 +8,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rosbags.rosbag2 import Reader
 
 from matatee_common import conversions, qos, testing, topics
-from matatee_core import bag_read, bag_synthetic
+from matatee_core.bags import read as bag_read
+from matatee_core.bags import synthetic as bag_synthetic
 from matatee_msgs.msg import ArrayGeometry, SensorArrayField
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)

@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from matatee_common import conversions, qos, testing, topics
-from matatee_core import bag_read, bag_synthetic, eval_run
 from matatee_core import config as core_config
+from matatee_core.bags import read as bag_read
+from matatee_core.bags import synthetic as bag_synthetic
+from matatee_core.evaluation import run as eval_run
 from matatee_msgs.msg import ProbeState
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)

@@ -26,7 +26,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'matatee = matatee_core.cli:main',
+            'matatee = matatee_core.cli.main:main',
         ],
     },
 )

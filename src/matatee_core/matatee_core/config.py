@@ -16,7 +16,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from . import magnets
+from matatee_core.magnetics import magnets
 
 
 class ConfigError(ValueError):
@@ -95,7 +95,7 @@ class RigConfig:
 
     def arm_base_pose(self) -> np.ndarray:
         """4x4 pose of the UR5 DH base frame in {W}."""
-        from .rotation import rpy_to_matrix
+        from matatee_core.rotation import rpy_to_matrix
 
         T = np.eye(4)
         T[:3, :3] = rpy_to_matrix(*self.arm_base_rpy)

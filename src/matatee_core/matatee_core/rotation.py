@@ -14,8 +14,8 @@ import math
 
 import numpy as np
 
-from .validate import unit3 as _unit3
-from .validate import vec3 as _vec3
+from matatee_core.validate import unit3 as _unit3
+from matatee_core.validate import vec3 as _vec3
 
 __all__ = [
     'rot_x',

@@ -7,12 +7,12 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from matatee_core import calib_sweep
-from matatee_core.actuator_arm import ArmGeometry
-from matatee_core.calib_model import CalibParams
-from matatee_core.sim_magnets import cylinder_field_exact
-from matatee_core.sim_sensors import grid_positions
-from matatee_core.ur5_kinematics import ur5_fk
+from matatee_core.arm.actuator_arm import ArmGeometry
+from matatee_core.arm.ur5_kinematics import ur5_fk
+from matatee_core.calibration import sweep as calib_sweep
+from matatee_core.calibration.model import CalibParams
+from matatee_core.sim.magnets import cylinder_field_exact
+from matatee_core.sim.sensors import grid_positions
 
 SENSORS = grid_positions()
 EARTH = np.array([0.0, 2.2e-5, -4.3e-5])
@@ -79,7 +79,7 @@ def write_bag(path, messages):
     project's typestore (bag_types), as the recorder does."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from matatee_core import bag_types
+    from matatee_core.bags import types as bag_types
 
     store = bag_types.typestore()
     T = store.types
@@ -107,7 +107,7 @@ def write_bag(path, messages):
 
 
 def pose_msg(p, R):
-    from matatee_core import bag_types
+    from matatee_core.bags import types as bag_types
     from matatee_core.rotation import quat_from_matrix
 
     T = bag_types.typestore().types

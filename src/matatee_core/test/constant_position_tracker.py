@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-from matatee_core.loc_ekf_paper import EKFUpdate
-from matatee_core.loc_least_squares import wrap_angle
+from matatee_core.localization.ekf_paper import EKFUpdate
+from matatee_core.localization.least_squares import wrap_angle
 
 
 class ConstantPositionTracker:

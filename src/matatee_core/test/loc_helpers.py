@@ -11,8 +11,8 @@ import magpylib as magpy
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from matatee_core.field_dipole import dipole_field
-from matatee_core.magnets import cuboid_volume, moment_from_remanence
+from matatee_core.magnetics.field_dipole import dipole_field
+from matatee_core.magnetics.magnets import cuboid_volume, moment_from_remanence
 from matatee_core.rotation import magnet_axis, rpy_to_matrix
 
 XS = (-0.300, -0.180, -0.060, 0.060, 0.180, 0.300)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.actuator_arm import (
+from matatee_core.arm.actuator_arm import (
     DEFAULT_BASE_POSE_WORLD,
     DEFAULT_FLANGE_TO_MAGNET,
     DEFAULT_Q_HOME,
@@ -20,8 +20,7 @@ from matatee_core.actuator_arm import (
     joints_for_magnet,
     magnet_pose_from_joints,
 )
-from matatee_core.rotation import frame_from_axis, rot_z
-from matatee_core.ur5_kinematics import (
+from matatee_core.arm.ur5_kinematics import (
     UR5Limits,
     joint_motion_cost,
     select_closest,
@@ -30,6 +29,7 @@ from matatee_core.ur5_kinematics import (
     ur5_ik_branches,
     ur5_joint_frames,
 )
+from matatee_core.rotation import frame_from_axis, rot_z
 
 QH = np.array(DEFAULT_Q_HOME)
 

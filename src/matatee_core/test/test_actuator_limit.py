@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from matatee_core import config
-from matatee_core.actuator_limit import check_command
+from matatee_core.arm.actuator_limit import check_command
 from matatee_core.rotation import rot_x, rot_z
 
 RIG = Path(__file__).resolve().parents[3] / 'config' / 'rig.yaml'

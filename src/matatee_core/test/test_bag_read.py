@@ -6,8 +6,9 @@ import shutil
 import numpy as np
 import pytest
 
-from matatee_core import bag_read, bag_synthetic
-from matatee_core.bag_read import BagError
+from matatee_core.bags import read as bag_read
+from matatee_core.bags import synthetic as bag_synthetic
+from matatee_core.bags.read import BagError
 
 
 @pytest.fixture(scope='module')

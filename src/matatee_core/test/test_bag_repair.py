@@ -11,8 +11,11 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from matatee_core import bag_read, bag_repair, bag_synthetic, bag_types
-from matatee_core.bag_read import BagError
+from matatee_core.bags import read as bag_read
+from matatee_core.bags import repair as bag_repair
+from matatee_core.bags import synthetic as bag_synthetic
+from matatee_core.bags import types as bag_types
+from matatee_core.bags.read import BagError
 
 
 def _field_messages(n=2600, seed=1):

@@ -6,7 +6,7 @@ import pytest
 from rosbags.interfaces import QosDurability, QosHistory, QosReliability, QosTime
 from rosbags.typesys import get_types_from_msg
 
-from matatee_core import bag_types
+from matatee_core.bags import types as bag_types
 
 CUSTOM = [
     'SensorArrayField',

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from calib_helpers import EARTH, SENSORS
 
-from matatee_core import calib_capsule as cc
-from matatee_core.calib_fit import CalibrationError
-from matatee_core.field_dipole import dipole_field
-from matatee_core.magnets import cuboid_volume, moment_from_remanence
+from matatee_core.calibration import capsule as cc
+from matatee_core.calibration.fit import CalibrationError
+from matatee_core.magnetics.field_dipole import dipole_field
+from matatee_core.magnetics.magnets import cuboid_volume, moment_from_remanence
 from matatee_core.rotation import rot_x, rot_y, rpy_to_matrix
-from matatee_core.sim_magnets import cuboid_field_exact
-from matatee_core.sim_paths import spiral_points
+from matatee_core.sim.magnets import cuboid_field_exact
+from matatee_core.sim.paths import spiral_points
 
 DIMS = (0.020, 0.015, 0.011)
 M0 = moment_from_remanence(1.45, cuboid_volume(DIMS))

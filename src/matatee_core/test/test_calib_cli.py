@@ -15,8 +15,9 @@ from calib_helpers import (
     write_bag,
 )
 
-from matatee_core import calib_file, cli_calibrate
-from matatee_core import calib_model as cm
+from matatee_core.calibration import file as calib_file
+from matatee_core.calibration import model as cm
+from matatee_core.cli import calibrate as cli_calibrate
 from matatee_core.config import default_config_dir, load_rig
 
 
@@ -181,9 +182,9 @@ def test_bad_fit_names_fail_before_reading(sweep_bag, capsys):
 
 
 def test_capsule_bag(tmp_path, nominal, rig, capsys):
-    from matatee_core.field_dipole import dipole_field
+    from matatee_core.magnetics.field_dipole import dipole_field
     from matatee_core.rotation import rot_x, rpy_to_matrix
-    from matatee_core.sim_paths import spiral_points
+    from matatee_core.sim.paths import spiral_points
 
     P = spiral_points((0.0, 0.0), 0.03, 0.22, 0.05, 0.20, 2.0)[::15]
     R_c = rpy_to_matrix(0.2, -0.1, 0.4)
@@ -209,7 +210,7 @@ def test_capsule_bag(tmp_path, nominal, rig, capsys):
         dict(data=calib_file.calibration_text(nominal)),
     )
     msgs = [geom, calt]
-    from matatee_core import bag_types
+    from matatee_core.bags import types as bag_types
 
     T = bag_types.typestore().types
     from matatee_core.rotation import quat_from_matrix

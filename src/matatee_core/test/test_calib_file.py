@@ -9,7 +9,7 @@ import pytest
 import yaml
 from calib_helpers import true_params
 
-from matatee_core import calib_file as cfile
+from matatee_core.calibration import file as cfile
 from matatee_core.config import ConfigError, default_config_dir, load_rig
 from matatee_core.rotation import rpy_to_matrix
 
@@ -178,7 +178,7 @@ def test_to_calib_params_and_moment(fitted):
     P, cal = fitted
     Q = cfile.to_calib_params(cal)
     assert np.array_equal(Q.sensor_gain, P.sensor_gain) and Q.remanence == P.remanence
-    from matatee_core.magnets import cylinder_volume, moment_from_remanence
+    from matatee_core.magnetics.magnets import cylinder_volume, moment_from_remanence
 
     v = cylinder_volume(0.09, 0.09)
     assert cfile.actuator_moment(cal, v) == moment_from_remanence(P.remanence, v)

@@ -17,9 +17,9 @@ from calib_helpers import (
     true_params,
 )
 
-from matatee_core import calib_fit as cf
-from matatee_core import calib_model as cm
-from matatee_core.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet
+from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet
+from matatee_core.calibration import fit as cf
+from matatee_core.calibration import model as cm
 
 RADIUS, LENGTH = 0.045, 0.090
 NOISE = 3e-7
@@ -280,8 +280,8 @@ def test_gauge_is_dropped_when_no_gain_can_be_fitted():
 
 
 def test_recommended_sweep_poses_reach_each_grid_position_with_each_axis():
-    from matatee_core import calib_sweep
-    from matatee_core.actuator_arm import magnet_pose_from_joints
+    from matatee_core.arm.actuator_arm import magnet_pose_from_joints
+    from matatee_core.calibration import sweep as calib_sweep
 
     q = calib_sweep.sweep_joints(
         xs=(-0.2, 0.2), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, -1))
@@ -309,7 +309,7 @@ def test_dwell_pose_is_the_settled_one_not_the_first_sample_of_the_run():
     p_a = final + creep  # 15 um off at the start, still after 0.15 s
     R_a = np.repeat(R[None], t_pose.size, axis=0)
     t_arr = np.arange(0.0, 2.0, 0.01)
-    from matatee_core.sim_magnets import cylinder_field_exact
+    from matatee_core.sim.magnets import cylinder_field_exact
 
     B = cylinder_field_exact(SENSORS, final, R, 0.090, 0.090, BR)
     field = np.repeat(B[None], t_arr.size, axis=0)

@@ -16,13 +16,13 @@ from calib_helpers import (
 )
 from scipy.spatial.transform import Rotation
 
-from matatee_core import calib_model as cm
-from matatee_core.actuator_arm import magnet_pose_from_joints
-from matatee_core.field_cylinder import cylinder_field, cylinder_field_local
-from matatee_core.magnets import MU0
+from matatee_core.arm.actuator_arm import magnet_pose_from_joints
+from matatee_core.arm.ur5_kinematics import ur5_fk
+from matatee_core.calibration import model as cm
+from matatee_core.magnetics.field_cylinder import cylinder_field, cylinder_field_local
+from matatee_core.magnetics.magnets import MU0
 from matatee_core.rotation import frame_from_axis
-from matatee_core.sim_magnets import cylinder_field_exact
-from matatee_core.ur5_kinematics import ur5_fk
+from matatee_core.sim.magnets import cylinder_field_exact
 
 R, LEN, BR = 0.045, 0.090, 1.35
 

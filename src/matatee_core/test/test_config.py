@@ -109,7 +109,7 @@ def test_box_contains():
 
 
 def test_arm_base_pose_is_the_reachable_default_mount():
-    from matatee_core import actuator_arm
+    from matatee_core.arm import actuator_arm
 
     rig = config.load_rig(RIG)
     np.testing.assert_allclose(

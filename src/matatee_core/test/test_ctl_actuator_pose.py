@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_actuator_pose import ActuatorPoseConfig, ActuatorPoseMonitor
+from matatee_core.control.actuator_pose import ActuatorPoseConfig, ActuatorPoseMonitor
 
 DOWN = np.array([0.0, 0.0, -1.0])
 P0 = np.array([0.0, 0.0, 0.33])

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares, minimize
 
-from matatee_core.ctl_actuator_solver import (
+from matatee_core.control.actuator_solver import (
     ActuatorSolver,
     ActuatorSolverConfig,
     SolverStatus,
     project_torque,
     solve_actuator_pose,
 )
-from matatee_core.force_dipole import dipole_force_torque
+from matatee_core.magnetics.force_dipole import dipole_force_torque
 
 M_C, M_A = 3.8, 600.0
 LO, HI = (-0.3, -0.3, 0.15), (0.3, 0.3, 0.45)

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_pd import (
+from matatee_core.control.pd import (
     ErrorIntegral,
     PDGains,
     VelocityEstimator,

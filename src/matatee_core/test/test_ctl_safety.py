@@ -3,7 +3,7 @@ targets, and the transition record."""
 
 import pytest
 
-from matatee_core.ctl_safety import SafetyConfig, SafetyState, SafetySupervisor
+from matatee_core.control.safety import SafetyConfig, SafetyState, SafetySupervisor
 
 LO, HI = (-0.25, -0.25, 0.0), (0.25, 0.25, 0.2)
 

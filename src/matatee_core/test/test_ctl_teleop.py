@@ -6,7 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_teleop import TeleopConfig, TeleopIntegrator, apply_deadzone, keyboard_to_joy
+from matatee_core.control.teleop import (
+    TeleopConfig,
+    TeleopIntegrator,
+    apply_deadzone,
+    keyboard_to_joy,
+)
 
 CFG = TeleopConfig()
 P0 = np.array([0.01, -0.02, 0.1])

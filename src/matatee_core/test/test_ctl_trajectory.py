@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.ctl_trajectory import (
+from matatee_core.control.trajectory import (
     CentrelinePath,
     LinePath,
     RotationPath,
@@ -167,7 +167,7 @@ def test_rotation_anteflex_about_y_minus_15deg():
 def test_crop_centreline_keeps_the_arc_between_its_limits():
     """On a circle arc of radius 0.2 m the cropped points lie on the arc, every `step` m,
     from arc length s_start to s_end; s_end past the end stops at the end."""
-    from matatee_core.ctl_trajectory import crop_centreline
+    from matatee_core.control.trajectory import crop_centreline
 
     th = np.linspace(0.0, 1.0, 60)
     pts = np.column_stack([0.2 * np.cos(th), 0.2 * np.sin(th), 0.1 + 0.02 * th])

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core import eval_metrics as em
+from matatee_core.evaluation import metrics as em
 from matatee_core.rotation import rot_x, rot_z, rotvec_to_matrix, rpy_to_matrix
 
 

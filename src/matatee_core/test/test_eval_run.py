@@ -12,8 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from matatee_core import bag_synthetic, bag_types, cli, eval_run, loc_tracker
-from matatee_core.loc_actuator_track import array_turns
+from matatee_core.bags import synthetic as bag_synthetic
+from matatee_core.bags import types as bag_types
+from matatee_core.cli import main as cli
+from matatee_core.evaluation import run as eval_run
+from matatee_core.localization import tracker as loc_tracker
+from matatee_core.localization.actuator_track import array_turns
 from matatee_core.rotation import rot_x, rpy_to_matrix
 
 OFFSET = np.array([0.002, -0.003, 0.001])  # estimate - truth, m
@@ -156,7 +160,7 @@ def test_array_samples_wait_for_their_actuator_pose_as_the_node_does():
 
 
 def test_report_files(bag, tmp_path):
-    from matatee_core.eval_report import write_report
+    from matatee_core.evaluation.report import write_report
 
     ev = eval_run.evaluate(bag, path='bag')
     files = write_report(ev, tmp_path / 'rep')
@@ -280,8 +284,8 @@ def test_cli_bag_info_and_repair(bag, tmp_path, capsys):
 
 def test_subcommand_registry_is_one_line_per_command():
     assert cli.SUBCOMMANDS == {
-        'evaluate': 'matatee_core.cli_evaluate',
-        'bag': 'matatee_core.cli_bag',
+        'evaluate': 'matatee_core.cli.evaluate',
+        'bag': 'matatee_core.cli.bag',
     } or set(cli.SUBCOMMANDS) >= {'evaluate', 'bag'}
     parser = cli.build_parser()
     with pytest.raises(SystemExit):
@@ -290,7 +294,8 @@ def test_subcommand_registry_is_one_line_per_command():
 
 def test_relocalization_uses_the_calibration_latched_in_the_bag(run, tmp_path):
     """A bag that carries /rig/calibration is re-localized with it, as the live node was."""
-    from matatee_core import calib_file, config
+    from matatee_core import config
+    from matatee_core.calibration import file as calib_file
 
     rig = config.load_rig(Path(__file__).resolve().parents[3] / 'config' / 'rig.yaml')
     import dataclasses

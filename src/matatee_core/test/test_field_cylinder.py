@@ -10,9 +10,9 @@ from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 from scipy.special import ellipe, ellipkm1, elliprf, elliprj
 
-from matatee_core import field_cylinder as fc
-from matatee_core.field_dipole import dipole_field
-from matatee_core.magnets import MU0
+from matatee_core.magnetics import field_cylinder as fc
+from matatee_core.magnetics.field_dipole import dipole_field
+from matatee_core.magnetics.magnets import MU0
 
 SEED = 11
 

@@ -6,7 +6,7 @@ import magpylib as magpy
 import numpy as np
 import pytest
 
-from matatee_core import field_dipole as fd
+from matatee_core.magnetics import field_dipole as fd
 from matatee_core.rotation import magnet_axis
 
 SEED = 7

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from matatee_core import force_dipole as fdp
-from matatee_core.magnets import MU0
+from matatee_core.magnetics import force_dipole as fdp
+from matatee_core.magnetics.magnets import MU0
 
 SEED = 5
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from matatee_core.loc_actuator_track import ActuatorTrack
+from matatee_core.localization.actuator_track import ActuatorTrack
 from matatee_core.rotation import rot_z, rotation_angle
 
 

@@ -2,13 +2,13 @@ import numpy as np
 import pytest
 from loc_helpers import SENSORS
 
-from matatee_core.field_dipole import dipole_field
-from matatee_core.loc_background import (
+from matatee_core.localization.background import (
     BackgroundAccumulator,
     BackgroundLimits,
     check_array_sample,
     implausible_background,
 )
+from matatee_core.magnetics.field_dipole import dipole_field
 
 
 def _samples(n_frames=50, n=6, seed=0):

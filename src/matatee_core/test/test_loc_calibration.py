@@ -3,8 +3,8 @@ import pytest
 from loc_helpers import ACTUATOR, EARTH, SENSORS, cylinder_actuator
 from scipy.spatial.transform import Rotation
 
-from matatee_core.loc_calibration import ArrayCalibration, fit_array_calibration
-from matatee_core.loc_separation import ActuatorParams, actuator_field
+from matatee_core.calibration.array_affine import ArrayCalibration, fit_array_calibration
+from matatee_core.localization.separation import ActuatorParams, actuator_field
 from matatee_core.rotation import frame_from_axis
 
 

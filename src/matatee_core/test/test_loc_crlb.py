@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 from loc_helpers import MOMENT, SENSORS, dipole_capsule
 
-from matatee_core.field_dipole import dipole_field
-from matatee_core.loc_crlb import (
+from matatee_core.localization.crlb import (
     capsule_jacobian_6dof,
     crlb,
     crlb_many,
@@ -15,7 +14,8 @@ from matatee_core.loc_crlb import (
     random_walk_process_noise,
     steady_state_pcrb,
 )
-from matatee_core.loc_least_squares import CapsuleLeastSquares
+from matatee_core.localization.least_squares import CapsuleLeastSquares
+from matatee_core.magnetics.field_dipole import dipole_field
 from matatee_core.rotation import magnet_axis
 
 SIGMA = 3e-7

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from loc_helpers import MOMENT, SENSORS, dipole_capsule, linear_run, specific_force, yaw_error
 
-from matatee_core.field_dipole import capsule_field_and_jacobian, stack_jacobian
-from matatee_core.loc_ekf_paper import PaperEKF, paper_process_noise
-from matatee_core.loc_least_squares import CapsuleLeastSquares
+from matatee_core.localization.ekf_paper import PaperEKF, paper_process_noise
+from matatee_core.localization.least_squares import CapsuleLeastSquares
+from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian, stack_jacobian
 
 
 def test_q_readings():

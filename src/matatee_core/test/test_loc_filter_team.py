@@ -5,10 +5,10 @@ import pytest
 from loc_helpers import MOMENT, SENSORS, dipole_capsule, linear_run, yaw_error
 from scipy.stats import chi2
 
-from matatee_core.field_dipole import capsule_field_and_jacobian, stack_jacobian
-from matatee_core.loc_crlb import crlb, fisher_information, steady_state_pcrb
-from matatee_core.loc_filter_team import TeamFilter
-from matatee_core.loc_least_squares import CapsuleLeastSquares
+from matatee_core.localization.crlb import crlb, fisher_information, steady_state_pcrb
+from matatee_core.localization.filter_team import TeamFilter
+from matatee_core.localization.least_squares import CapsuleLeastSquares
+from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian, stack_jacobian
 from matatee_core.rotation import axis_angle_between, magnet_axis
 
 SIGMA = 3e-7
@@ -289,7 +289,7 @@ def test_realism_finite_cuboid_capsule_with_noise(which):
     # test_global_init_cuboid_capsule_realism).
     from loc_helpers import cuboid_capsule
 
-    from matatee_core.loc_ekf_paper import PaperEKF
+    from matatee_core.localization.ekf_paper import PaperEKF
 
     rng = np.random.default_rng(8)
     for p, r, pi, y in [

@@ -14,9 +14,9 @@ from loc_helpers import (
     yaw_error,
 )
 
-from matatee_core.loc_health import HealthConfig, HealthMonitor, Status
-from matatee_core.loc_least_squares import CapsuleLeastSquares
-from matatee_core.loc_pipeline import LocalizationPipeline
+from matatee_core.localization.health import HealthConfig, HealthMonitor, Status
+from matatee_core.localization.least_squares import CapsuleLeastSquares
+from matatee_core.localization.pipeline import LocalizationPipeline
 from matatee_core.rotation import frame_from_axis
 
 DT = 0.01

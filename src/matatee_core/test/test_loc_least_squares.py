@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from loc_helpers import MOMENT, SENSORS, cuboid_capsule, dipole_capsule, yaw_error
 
-from matatee_core.loc_least_squares import (
+from matatee_core.localization.least_squares import (
     CapsuleLeastSquares,
     LeastSquaresTracker,
     covariance_from_information,

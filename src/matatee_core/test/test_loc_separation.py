@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from loc_helpers import ACTUATOR, EARTH, SENSORS, cuboid_capsule, cylinder_actuator
 
-from matatee_core.loc_separation import (
+from matatee_core.localization.separation import (
     ActuatorParams,
     actuator_field,
     capsule_field,

@@ -12,9 +12,13 @@ import numpy as np
 import pytest
 from constant_position_tracker import ConstantPositionTracker
 
-from matatee_core import bag_synthetic, bag_types, cli_evaluate, eval_run, loc_tracker
-from matatee_core.loc_pipeline import LocalizationPipeline
-from matatee_core.loc_separation import actuator_field
+from matatee_core.bags import synthetic as bag_synthetic
+from matatee_core.bags import types as bag_types
+from matatee_core.cli import evaluate as cli_evaluate
+from matatee_core.evaluation import run as eval_run
+from matatee_core.localization import tracker as loc_tracker
+from matatee_core.localization.pipeline import LocalizationPipeline
+from matatee_core.localization.separation import actuator_field
 
 NEW = 'constant_position'
 
@@ -58,8 +62,9 @@ def test_builtin_trackers_keep_their_validity_defaults():
 
 def test_names_cost_no_filter_import():
     code = (
-        'import sys; from matatee_core import loc_tracker, cli_evaluate; loc_tracker.names(); '
-        'print(any(m in sys.modules for m in ("scipy", "matatee_core.loc_filter_team")))'
+        'import sys; from matatee_core.localization import tracker; '
+        'from matatee_core.cli import evaluate; tracker.names(); '
+        'print(any(m in sys.modules for m in ("scipy", "matatee_core.localization.filter_team")))'
     )
     out = subprocess.run(
         [sys.executable, '-c', code],

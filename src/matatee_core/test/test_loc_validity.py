@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from matatee_core.loc_tracker_adapters import TeamTracker
-from matatee_core.loc_validity import (
+from matatee_core.localization.tracker_adapters import TeamTracker
+from matatee_core.localization.validity import (
     HealthConfig,
     UpdateFacts,
     ValidityRules,

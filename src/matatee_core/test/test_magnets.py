@@ -7,7 +7,7 @@ import magpylib as magpy
 import numpy as np
 import pytest
 
-from matatee_core import magnets
+from matatee_core.magnetics import magnets
 
 
 def test_mu0_is_codata():

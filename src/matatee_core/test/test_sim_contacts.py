@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from matatee_core.rotation import rot_z
-from matatee_core.sim_contacts import (
+from matatee_core.sim.contacts import (
     ContactParams,
     HeldPose,
     PlateContact,
@@ -180,7 +180,7 @@ def test_held_pose_kinematics_of_a_circle():
 
 
 def test_held_pose_does_not_see_a_remount_as_motion():
-    from matatee_core.sim_paths import PiecewiseSchedule
+    from matatee_core.sim.paths import PiecewiseSchedule
 
     sched = PiecewiseSchedule()
     for x in (0.0, 0.3):

@@ -9,9 +9,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from matatee_core.rotation import rpy_to_matrix
-from matatee_core.sim_contacts import ContactParams, PlateContact
-from matatee_core.sim_magnets import CapsuleWrench, capsule_energy_exact
-from matatee_core.sim_probe import (
+from matatee_core.sim.contacts import ContactParams, PlateContact
+from matatee_core.sim.magnets import CapsuleWrench, capsule_energy_exact
+from matatee_core.sim.probe import (
     ProbeBody,
     ProbeParams,
     ProbePart,
@@ -19,7 +19,7 @@ from matatee_core.sim_probe import (
     box_inertia,
     probe_mass_properties,
 )
-from matatee_core.sim_world import Disturbance, SimConfig, SimWorld
+from matatee_core.sim.world import Disturbance, SimConfig, SimWorld
 
 DIMS = (0.020, 0.015, 0.011)
 J_C, J_A = 1.45, 1.35

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from matatee_core.sim_world import SimConfig, SimWorld
+from matatee_core.sim.world import SimConfig, SimWorld
 
 
 def _world(seed, rig_seed):

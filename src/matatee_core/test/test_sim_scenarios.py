@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from matatee_core.sim_contacts import TubeContact, load_centreline
-from matatee_core.sim_scenarios import (
+from matatee_core.sim.contacts import TubeContact, load_centreline
+from matatee_core.sim.scenarios import (
     build_world,
     check_actuator_script,
     load_scenario,

@@ -9,8 +9,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from matatee_core.rotation import matrix_to_rpy, rpy_to_matrix
-from matatee_core.sim_magnets import cuboid_field_exact, cylinder_field_exact
-from matatee_core.sim_sensors import (
+from matatee_core.sim.magnets import cuboid_field_exact, cylinder_field_exact
+from matatee_core.sim.sensors import (
     STATUS_INVALID,
     STATUS_OK,
     STATUS_SATURATED,

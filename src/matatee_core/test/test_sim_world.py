@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from matatee_core.actuator_arm import magnet_pose_from_joints
-from matatee_core.sim_probe import TetherParams
-from matatee_core.sim_world import Disturbance, SimConfig, SimWorld
+from matatee_core.arm.actuator_arm import magnet_pose_from_joints
+from matatee_core.sim.probe import TetherParams
+from matatee_core.sim.world import Disturbance, SimConfig, SimWorld
 
 
 def _plates(**kw):
@@ -195,7 +195,7 @@ def test_bad_config_is_rejected():
 
 def test_config_from_the_rig_file():
     from matatee_core.config import default_config_dir, load_rig
-    from matatee_core.sim_world import sim_config_from_rig
+    from matatee_core.sim.world import sim_config_from_rig
 
     rig = load_rig(default_config_dir() / 'rig.yaml')
     cfg = sim_config_from_rig(rig, contact='free')

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from matatee_core import calib_file
+from matatee_core.arm.ur5_kinematics import ur5_fk
+from matatee_core.calibration import file as calib_file
 from matatee_core.config import default_config_dir, load_rig
-from matatee_core.sim_sensors import ArrayParams
-from matatee_core.sim_world import SimWorld, sim_config_from_rig
-from matatee_core.ur5_kinematics import ur5_fk
+from matatee_core.sim.sensors import ArrayParams
+from matatee_core.sim.world import SimWorld, sim_config_from_rig
 
 RIG = load_rig(default_config_dir() / 'rig.yaml')
 # An ideal array: no noise, offsets, gains, misalignment, 1e-13 T quantization, no saturation.

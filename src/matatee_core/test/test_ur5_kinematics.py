@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from matatee_core.ur5_kinematics import (
+from matatee_core.arm.ur5_kinematics import (
     UnreachableError,
     UR5Limits,
     joint_motion_cost,

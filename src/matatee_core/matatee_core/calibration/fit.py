@@ -1,0 +1,863 @@
+"""Fitting the calibration sweep: actuator Br, axis tilt and flange offset,
+robot base in {W}, and per-sensor gain matrices and offsets, by nonlinear
+least squares on the model of calib_model, with uncertainties and an
+identifiability report.
+
+Data: the sweep's stationary actuator poses ("dwells"), each with the mean
+array reading over the dwell and its standard error (`SweepData`,
+`sweep_from_series` cuts them out of recorded time series).
+
+Method. The readings are linear in the sensor parameters (G_i, o_i) once the
+field B is known, so the problem is separable (Golub & Pereyra, SIAM J.
+Numer. Anal. 10(2), 1973): for given global parameters theta (the 12 of
+calib_model.GLOBAL_NAMES) each sensor's (G_i, o_i) is a weighted linear least
+squares solve, and scipy.optimize.least_squares (Levenberg-Marquardt)
+minimizes the projected residual over theta with Kaufman's Jacobian (BIT
+15, 1975): J = P_i W G_i dB/dtheta, P_i the projector off the span of that
+sensor's design [B^T 1]. At zero residual it is the exact Jacobian.
+
+Uncertainty: the Fisher information N = J^T W^2 J of every free parameter
+(global and per-sensor), W = 1 / sigma; covariance N^-1, scaled by the
+reduced chi-square when that exceeds 1 (unmodelled error or noise above
+the assumed sigma).
+
+Identifiability. Each parameter has an a-priori tolerance (`PRIOR_SCALE`,
+the spread the issue quotes: Br 2 %, axis 1 deg, flange 2 mm, base 3 mm /
+0.5 deg, gains 2 %). In units of these, the eigen-decomposition of N gives
+(a) numerically null directions (eigenvalue below null_rtol of the largest:
+the sweep cannot see that combination at all) and (b) the marginal standard
+deviation of every parameter. A parameter in a null direction, or whose
+standard deviation exceeds `undetermined_std` (default 0.5) of its
+tolerance, is NOT DETERMINED: it is held at its start (nominal) value,
+reported as such, and the rest is refitted. The rank is the number of
+non-null directions.
+
+Gauge. Scaling every gain G_i by 1/s and Br by s leaves every reading
+unchanged: when the gains and Br are fitted together their common scale is
+a null direction. With gauge='array_scale' (default) it is fixed by the
+sensors' factory sensitivity: the mean diagonal gain is 1 and Br is
+determined in those units (status 'gauge'); with gauge=None Br is reported
+not determined.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from matatee_core.calibration.model import (
+    GLOBAL_NAMES,
+    GLOBAL_UNITS,
+    CalibParams,
+    apply_sensor_model,
+    flange_poses_from_magnet_poses,
+    global_vector,
+    sweep_true_field,
+    sweep_true_field_and_jacobian,
+    with_global,
+)
+
+__all__ = [
+    'CalibrationError',
+    'SweepData',
+    'ParameterEstimate',
+    'SweepFit',
+    'PRIOR_SCALE',
+    'FIT_GROUPS',
+    'parse_fit',
+    'sweep_from_series',
+    'find_dwells',
+    'fit_sweep',
+    'sweep_residuals',
+    'format_sweep_report',
+]
+
+
+class CalibrationError(ValueError):
+    """Data that cannot calibrate (too few poses, no usable sensors, ...)."""
+
+
+#: A-priori tolerance of each global parameter (the issue's spreads); the
+#: identifiability test measures uncertainties in these units. Remanence is
+#: relative (x Br), the others absolute.
+PRIOR_SCALE = {
+    'actuator.remanence': 0.02,
+    'actuator.axis_tilt_x': math.radians(1.0),
+    'actuator.axis_tilt_y': math.radians(1.0),
+    'actuator.offset_x': 0.002,
+    'actuator.offset_y': 0.002,
+    'actuator.offset_z': 0.002,
+    'base.x': 0.003,
+    'base.y': 0.003,
+    'base.z': 0.003,
+    'base.rot_x': math.radians(0.5),
+    'base.rot_y': math.radians(0.5),
+    'base.rot_z': math.radians(0.5),
+}
+GAIN_SCALE = 0.02  # per gain-matrix entry
+OFFSET_SCALE = 1e-6  # T per offset component
+
+FIT_GROUPS = {
+    'actuator': GLOBAL_NAMES[0:6],
+    'base': GLOBAL_NAMES[6:12],
+    'sensors': ('sensors',),
+}
+
+
+def parse_fit(fit):
+    """Global parameter indices and whether the gain matrices are fitted,
+    from group names ('actuator', 'base', 'sensors') and/or parameter names
+    (GLOBAL_NAMES), as a list or a comma-separated string."""
+    items = fit.split(',') if isinstance(fit, str) else list(fit)
+    names = []
+    for it in (s.strip() for s in items):
+        if not it:
+            continue
+        if it in FIT_GROUPS:
+            names.extend(FIT_GROUPS[it])
+        elif it in GLOBAL_NAMES:
+            names.append(it)
+        else:
+            raise ValueError(
+                f'fit: unknown group or parameter {it!r}; groups: '
+                f'{sorted(FIT_GROUPS)}, parameters: {list(GLOBAL_NAMES)}'
+            )
+    if not names:
+        raise ValueError(f'fit: nothing to fit in {fit!r}')
+    idx = sorted({GLOBAL_NAMES.index(n) for n in names if n != 'sensors'})
+    return idx, 'sensors' in names
+
+
+# ------------------------------------------------------------------ data
+@dataclasses.dataclass(frozen=True)
+class SweepData:
+    """The sweep as the fit sees it.
+
+    sensors (N, 3) m, {W}. flange_poses (K, 4, 4): T_BF of each dwell.
+    field (K, N, 3) T: mean reading per dwell (NaN where unusable).
+    mask (K, N) bool: usable (not saturated / invalid during the dwell).
+    sigma (K, N) T: standard error of each mean, per axis.
+    radius, length (m): the actuator cylinder. source: where it came from.
+    """
+
+    sensors: np.ndarray
+    flange_poses: np.ndarray
+    field: np.ndarray
+    mask: np.ndarray
+    sigma: np.ndarray
+    radius: float
+    length: float
+    source: str = ''
+
+    def __post_init__(self):
+        s = np.asarray(self.sensors, float)
+        if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
+            raise ValueError(f'SweepData.sensors must be finite (N, 3), got shape {s.shape}')
+        T = np.asarray(self.flange_poses, float)
+        if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(
+                f'SweepData.flange_poses must be finite (K, 4, 4), got shape {T.shape}'
+            )
+        K, N = T.shape[0], s.shape[0]
+        f = np.asarray(self.field, float)
+        m = np.asarray(self.mask, bool)
+        sg = np.asarray(self.sigma, float)
+        if f.shape != (K, N, 3):
+            raise ValueError(f'SweepData.field must have shape {(K, N, 3)}, got {f.shape}')
+        if m.shape != (K, N) or sg.shape != (K, N):
+            raise ValueError(
+                f'SweepData.mask and sigma must have shape {(K, N)}, got {m.shape} and {sg.shape}'
+            )
+        m = m & np.isfinite(f).all(axis=2) & np.isfinite(sg) & (sg > 0)
+        for name in ('radius', 'length'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f'SweepData.{name} must be a positive number, got {v!r}')
+        for name, a in (
+            ('sensors', s),
+            ('flange_poses', T),
+            ('field', f),
+            ('mask', m),
+            ('sigma', sg),
+        ):
+            a = a.copy()
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    @property
+    def n_poses(self):
+        return int(self.flange_poses.shape[0])
+
+    @property
+    def n_sensors(self):
+        return int(self.sensors.shape[0])
+
+
+def find_dwells(t, p, R, *, pos_tol=2e-5, ang_tol=1e-4, min_duration=0.5):
+    """Intervals where the reported actuator pose is still: [(t_start, t_end,
+    index of a representative pose)], from pose samples t (M,), p (M, 3),
+    R (M, 3, 3). A run of consecutive samples all within pos_tol (m) and
+    ang_tol (rad) of its first, lasting at least min_duration (s)."""
+    t = np.asarray(t, float)
+    p = np.asarray(p, float)
+    R = np.asarray(R, float)
+    out = []
+    i, M = 0, t.shape[0]
+    while i < M:
+        j = i + 1
+        while j < M:
+            dp = np.linalg.norm(p[j] - p[i])
+            c = 0.5 * (np.trace(R[i].T @ R[j]) - 1.0)
+            if dp > pos_tol or math.acos(min(max(c, -1.0), 1.0)) > ang_tol:
+                break
+            j += 1
+        if t[j - 1] - t[i] >= min_duration:
+            out.append((float(t[i]), float(t[j - 1]), i))
+        i = j
+    return out
+
+
+def sweep_from_series(
+    t_array,
+    field,
+    status,
+    t_pose,
+    p_a,
+    R_a,
+    sensors,
+    base_transform,
+    flange_to_magnet_tf,
+    radius,
+    length,
+    *,
+    noise_std,
+    settle=0.2,
+    min_duration=0.5,
+    min_samples=5,
+    source='',
+):
+    """SweepData from recorded series: array samples (t_array (S,), field
+    (S, N, 3) T, status (S, N), 0 = OK) and reported actuator poses (t_pose
+    (M,), p_a (M, 3), R_a (M, 3, 3)), computed by the driver with
+    base_transform T_WB and flange_to_magnet_tf T_FA (4 x 4 each; the
+    calibration in force when the bag was recorded).
+
+    Each dwell (find_dwells) loses its first `settle` s (the arm settling,
+    the sensors' filters); the array samples inside are averaged per sensor
+    over samples with status OK. sigma = max(noise_std, sample std) /
+    sqrt(n). A sensor with fewer than min_samples OK samples in a dwell is
+    masked there. The dwell's pose is the reported one nearest the middle of
+    that averaged window.
+    """
+    ta = np.asarray(t_array, float)
+    F = np.asarray(field, float)
+    st = np.asarray(status)
+    S = ta.shape[0]
+    if F.ndim != 3 or F.shape[0] != S or F.shape[2] != 3 or st.shape != F.shape[:2]:
+        raise ValueError(
+            f'field must be (S, N, 3) and status (S, N) for S = {S} samples, '
+            f'got {F.shape} and {st.shape}'
+        )
+    if not (math.isfinite(noise_std) and noise_std > 0):
+        raise ValueError(f'noise_std must be positive, got {noise_std!r}')
+    dwells = find_dwells(t_pose, p_a, R_a, min_duration=min_duration + settle)
+    tp = np.asarray(t_pose, float)
+    means, masks, sigmas, poses = [], [], [], []
+    for t0, t1, k in dwells:
+        sel = (ta >= t0 + settle) & (ta <= t1)
+        if sel.sum() < min_samples:
+            continue
+        f = F[sel]
+        ok = (st[sel] == 0) & np.isfinite(f).all(axis=2)
+        n = ok.sum(axis=0)
+        fz = np.where(ok[..., None], f, 0.0)
+        mean = fz.sum(axis=0) / np.maximum(n, 1)[:, None]
+        var = (np.where(ok[..., None], f - mean, 0.0) ** 2).sum(axis=0) / np.maximum(n - 1, 1)[
+            :, None
+        ]
+        sd = np.sqrt(var.mean(axis=1))
+        good = n >= min_samples
+        means.append(np.where(good[:, None], mean, np.nan))
+        masks.append(good)
+        sigmas.append(np.maximum(noise_std, sd) / np.sqrt(np.maximum(n, 1)))
+        # The pose of the averaged window, not the run's first sample: an arm settling within
+        # pos_tol still moves up to 20 um after the run begins (~1 uT next to the magnet).
+        t_mid = 0.5 * (t0 + settle + t1)
+        poses.append(min(max(int(np.argmin(np.abs(tp - t_mid))), k), len(tp) - 1))
+    if not poses:
+        raise CalibrationError(
+            f'{source or "data"}: no stationary actuator poses of at least '
+            f'{min_duration + settle:.2f} s with array samples'
+        )
+    k = np.asarray(poses)
+    T = flange_poses_from_magnet_poses(
+        np.asarray(p_a, float)[k], np.asarray(R_a, float)[k], base_transform, flange_to_magnet_tf
+    )
+    return SweepData(
+        np.asarray(sensors, float),
+        T,
+        np.array(means),
+        np.array(masks),
+        np.array(sigmas),
+        float(radius),
+        float(length),
+        source,
+    )
+
+
+# ------------------------------------------------------------------ result
+@dataclasses.dataclass(frozen=True)
+class ParameterEstimate:
+    """One global parameter. value None = not determined (the sweep cannot
+    fix it; the calibration keeps `start`). status: 'fitted', 'gauge'
+    (fixed by the array-scale gauge), 'held' (not asked for), or
+    'not_determined'. std in the parameter's unit (None unless fitted or
+    gauge)."""
+
+    name: str
+    unit: str
+    start: float
+    value: float | None
+    std: float | None
+    status: str
+
+    @property
+    def determined(self):
+        return self.status in ('fitted', 'gauge')
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepFit:
+    """Outcome of fit_sweep.
+
+    params: CalibParams to use (not-determined parameters at their start
+    values). estimates: {name: ParameterEstimate} for GLOBAL_NAMES.
+    gain_std (N, 3, 3), offset_std (N, 3): 1-sigma of the sensor parameters
+    (NaN where not determined); gain_status, offset_status (N,): 'fitted' |
+    'held' | 'not_determined' | 'unused'. residual_before / residual_after
+    (N,) T: RMS of reading minus model over the sensor's dwells and axes,
+    with the start and the fitted parameters (offsets refitted in both:
+    they carry the background). noise (N,) T: RMS standard error of those
+    means (what a perfect model leaves). chi2, dof. rank_requested of
+    n_requested: rank of the Jacobian of everything asked for, at the start;
+    rank of n_free: after holding what is not determined (the final fit).
+    eigenvalues: of the globals' Schur complement (scaled units).
+    not_determined: names. null_directions: [{name: weight}] among the
+    globals at the start (after the gauge). gauge: '' or a description.
+    """
+
+    params: CalibParams
+    estimates: dict
+    gain_std: np.ndarray
+    offset_std: np.ndarray
+    gain_status: tuple
+    offset_status: tuple
+    residual_before: np.ndarray
+    residual_after: np.ndarray
+    noise: np.ndarray
+    chi2: float
+    dof: int
+    rank: int
+    n_free: int
+    rank_requested: int
+    n_requested: int
+    eigenvalues: np.ndarray
+    not_determined: tuple
+    null_directions: tuple
+    gauge: str
+    n_poses: int
+    nfev: int
+    success: bool
+    message: str
+    source: str = ''
+
+
+# ------------------------------------------------------------------ internals
+class _Problem:
+    """The sweep with a choice of free parameters; evaluates residuals,
+    Jacobians and the information matrix."""
+
+    def __init__(self, data, start, free_global, free_gain, R_ref):
+        self.d = data
+        self.start = start
+        self.R_ref = R_ref
+        self.theta0 = global_vector(start, R_ref)
+        self.free = list(free_global)
+        self.free_gain = np.asarray(free_gain, bool)  # (N,)
+        self.used = data.mask.sum(axis=0) > 0  # sensors with any data
+        self.scale_g = np.array(
+            [
+                PRIOR_SCALE[n] * (abs(self.theta0[0]) if i == 0 else 1.0)
+                for i, n in enumerate(GLOBAL_NAMES)
+            ]
+        )
+
+    def theta(self, x):
+        th = self.theta0.copy()
+        th[self.free] = x
+        return th
+
+    def params(self, x):
+        return with_global(self.start, self.theta(x), self.R_ref)
+
+    # per-sensor weighted linear solve on the design [B^T 1] or [1]
+    def _sensor_solve(self, i, B, held_gain):
+        d = self.d
+        rows = d.mask[:, i]
+        w = 1.0 / d.sigma[rows, i]
+        y = d.field[rows, i, :]
+        Bi = B[rows, i, :]
+        if self.free_gain[i]:
+            X = np.column_stack([Bi, np.ones(Bi.shape[0])])
+            fixed = np.zeros_like(y)
+        else:
+            X = np.ones((Bi.shape[0], 1))
+            fixed = Bi @ held_gain[i].T
+        Xw = X * w[:, None]
+        Q, Rq = np.linalg.qr(Xw)
+        rhs = (y - fixed) * w[:, None]
+        c = np.linalg.lstsq(Rq, Q.T @ rhs, rcond=None)[0]
+        r = rhs - Q @ (Q.T @ rhs)  # whitened data-minus-model residual
+        if self.free_gain[i]:
+            G, o = c[:3].T, c[3]
+        else:
+            G, o = held_gain[i], c[0]
+        return rows, w, Q, -r, G, o
+
+    def solve_linear(self, B):
+        """Per-sensor (G, o) for the field B (K, N, 3); returns (gains,
+        offsets, whitened residual vector, per-sensor parts)."""
+        N = self.d.n_sensors
+        G = np.array(self.start.sensor_gain)
+        o = np.array(self.start.sensor_offset)
+        parts, res = [], []
+        for i in range(N):
+            if not self.used[i]:
+                parts.append(None)
+                continue
+            rows, w, Q, r, Gi, oi = self._sensor_solve(i, B, self.start.sensor_gain)
+            G[i], o[i] = Gi, oi
+            parts.append((rows, w, Q))
+            res.append(r.ravel())
+        return G, o, np.concatenate(res) if res else np.zeros(0), parts
+
+    def fun(self, x):
+        B = sweep_true_field(
+            self.d.sensors, self.d.flange_poses, self.params(x), self.d.radius, self.d.length
+        )
+        return self.solve_linear(B)[2]
+
+    def jac(self, x):
+        p = self.params(x)
+        B, J = sweep_true_field_and_jacobian(
+            self.d.sensors, self.d.flange_poses, p, self.d.radius, self.d.length, self.R_ref
+        )
+        G, _, _, parts = self.solve_linear(B)
+        blocks = []
+        for i, part in enumerate(parts):
+            if part is None:
+                continue
+            rows, w, Q = part
+            Ji = np.einsum('ab,kbj->kaj', G[i], J[rows, i][..., self.free]) * w[:, None, None]
+            flat = Ji.reshape(Ji.shape[0], -1)
+            flat = flat - Q @ (Q.T @ flat)
+            blocks.append(flat.reshape(Ji.shape).reshape(-1, len(self.free)))
+        return np.vstack(blocks)
+
+    def information(self, x):
+        """Fisher information J^T W^2 J of the free parameters in scaled units
+        (each parameter divided by its a-priori tolerance), in blocks: A
+        (nf, nf) global-global; per used sensor (i, D (m, m), C (nf, 3, m)) with
+        D the information of one axis' linear parameters [G_a0 G_a1 G_a2 o_a]
+        (or [o_a]; the same for the three axes) and C the global-linear cross
+        terms per axis. Also the whitened residual r and the solved G, o."""
+        d = self.d
+        p = self.params(x)
+        B, J = sweep_true_field_and_jacobian(
+            d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref
+        )
+        G, o, r, _ = self.solve_linear(B)
+        nf = len(self.free)
+        sg = self.scale_g[self.free]
+        A = np.zeros((nf, nf))
+        blocks = []
+        for i in range(d.n_sensors):
+            if not self.used[i]:
+                continue
+            rows = d.mask[:, i]
+            w = 1.0 / d.sigma[rows, i]
+            Bi = B[rows, i, :]
+            Jg = np.einsum('ab,kbj->kaj', G[i], J[rows, i][..., self.free]) * (
+                w[:, None, None] * sg
+            )
+            if self.free_gain[i]:
+                Xs = np.column_stack([Bi * GAIN_SCALE, np.full(Bi.shape[0], OFFSET_SCALE)])
+            else:
+                Xs = np.full((Bi.shape[0], 1), OFFSET_SCALE)
+            Xs = Xs * w[:, None]
+            A += np.einsum('kaj,kal->jl', Jg, Jg)
+            C = np.einsum('kaj,km->jam', Jg, Xs)
+            blocks.append((i, Xs.T @ Xs, C))
+        return A, blocks, r, G, o
+
+
+@dataclasses.dataclass
+class _Analysis:
+    ref: float  # largest eigenvalue of A (scale of the problem)
+    S: np.ndarray  # Schur complement: information of the globals alone
+    lam: np.ndarray  # eigenvalues of S
+    V: np.ndarray
+    null: np.ndarray  # bool per eigenvalue of S
+    Sinv: np.ndarray  # covariance of the globals (scaled; on the non-null space)
+    std_g: np.ndarray  # scaled marginal std of the globals (inf: in a null direction)
+    part_g: np.ndarray  # null-space participation of each global
+    Dinv: dict  # sensor i -> (m, m) inverse of D (non-null part)
+    std_s: dict  # sensor i -> (3, m) scaled marginal std
+    singular: list  # sensors whose D is singular
+    rank: int
+
+
+def _analyse(A, blocks, null_rtol):
+    """Identifiability of the free parameters from the information blocks:
+    per-sensor blocks first, the Schur complement S = A - sum C D^-1 C^T for
+    the globals, marginal standard deviations of everything (scaled units;
+    inf for a parameter in a null direction)."""
+    nf = A.shape[0]
+    ref = float(np.linalg.eigvalsh(A)[-1]) if nf else 1.0
+    S = A.copy()
+    Dinv, singular, rank = {}, [], 0
+    for i, D, C in blocks:
+        lam, V = np.linalg.eigh(D)
+        ok = lam > null_rtol * max(lam[-1], 1e-300)
+        if not ok.all():
+            singular.append(i)
+        Di = (V[:, ok] / lam[ok]) @ V[:, ok].T
+        Dinv[i] = Di
+        rank += 3 * int(ok.sum())
+        for a in range(3):
+            S -= C[:, a] @ Di @ C[:, a].T
+    S = 0.5 * (S + S.T)
+    if nf:
+        lam, V = np.linalg.eigh(S)
+        null = lam <= null_rtol * max(ref, 1e-300)
+        good = ~null
+        Sinv = (V[:, good] / lam[good]) @ V[:, good].T
+        part = (V[:, null] ** 2).sum(axis=1)
+        std_g = np.where(part > 1e-6, np.inf, np.sqrt(np.maximum(np.diag(Sinv), 0.0)))
+        rank += int(good.sum())
+    else:
+        lam, V, null = np.zeros(0), np.zeros((0, 0)), np.zeros(0, bool)
+        Sinv, part, std_g = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
+    std_s = {}
+    for i, D, C in blocks:
+        Di = Dinv[i]
+        sd = np.empty((3, D.shape[0]))
+        for a in range(3):
+            X = Di @ C[:, a].T  # (m, nf)
+            cov = Di + X @ Sinv @ X.T
+            sd[a] = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        if i in singular:
+            sd[:] = np.inf
+        std_s[i] = sd
+    return _Analysis(ref, S, lam, V, null, Sinv, std_g, part, Dinv, std_s, singular, rank)
+
+
+def _rms_per_sensor(data, params):
+    """RMS (N,) of reading minus model with params' gains and the best
+    offsets (the offsets carry the background), over each sensor's dwells."""
+    B = sweep_true_field(data.sensors, data.flange_poses, params, data.radius, data.length)
+    pred = apply_sensor_model(B, params.sensor_gain, np.zeros_like(params.sensor_offset))
+    out = np.full(data.n_sensors, np.nan)
+    for i in range(data.n_sensors):
+        rows = data.mask[:, i]
+        if not rows.any():
+            continue
+        w2 = 1.0 / data.sigma[rows, i] ** 2
+        r = data.field[rows, i] - pred[rows, i]
+        o = (r * w2[:, None]).sum(axis=0) / w2.sum()
+        out[i] = math.sqrt(float(np.mean((r - o) ** 2)))
+    return out
+
+
+def sweep_residuals(data, params):
+    """(before-style) RMS per sensor (N,) T of data minus model for params,
+    offsets refitted per sensor (see SweepFit.residual_before)."""
+    return _rms_per_sensor(data, params)
+
+
+# ------------------------------------------------------------------ the fit
+def fit_sweep(
+    data,
+    start,
+    fit=('actuator', 'base', 'sensors'),
+    *,
+    gauge='array_scale',
+    undetermined_std=0.5,
+    null_rtol=1e-10,
+    min_poses=8,
+    max_nfev=50,
+):
+    """Calibrate from a sweep. data: SweepData; start: CalibParams (the
+    nominal calibration, or the one in force); fit: groups / names (see
+    parse_fit). Offsets are always fitted (they carry the background).
+
+    Parameters the sweep cannot determine (module docstring) are reported
+    'not_determined' with no value. Of a set that only a combination of
+    determines (a null direction), the one with the largest share is held
+    at its start value and the others absorb the combination, so the
+    returned params still reproduce the sweep.
+
+    Returns a SweepFit; raises CalibrationError when the data cannot
+    calibrate at all (fewer than min_poses dwells, no usable sensor)."""
+    if not isinstance(data, SweepData):
+        raise ValueError(f'data must be a SweepData, got {type(data).__name__}')
+    if not isinstance(start, CalibParams):
+        raise ValueError(f'start must be a CalibParams, got {type(start).__name__}')
+    if start.n_sensors != data.n_sensors:
+        raise ValueError(f'start has {start.n_sensors} sensors, the data {data.n_sensors}')
+    if gauge not in ('array_scale', None):
+        raise ValueError(f"gauge must be 'array_scale' or None, got {gauge!r}")
+    if not (undetermined_std > 0):
+        raise ValueError(f'undetermined_std must be > 0, got {undetermined_std!r}')
+    free_global, fit_gains = parse_fit(fit)
+    src = data.source or 'sweep'
+    if data.n_poses < min_poses:
+        raise CalibrationError(
+            f'{src}: only {data.n_poses} stationary actuator poses, need at least {min_poses}'
+        )
+    used = data.mask.sum(axis=0)
+    if not (used > 0).any():
+        raise CalibrationError(
+            f'{src}: no sensor has a usable reading in any pose (all saturated or invalid)'
+        )
+    R_ref = start.base_rotation
+    N = data.n_sensors
+    held = set()  # global indices held at the start value
+    nd = set()  # global indices not (individually) determined
+    gain_free = np.full(N, bool(fit_gains)) & (used > 0)
+    gain_nd = np.zeros(N, bool)
+    gauge_on = False
+    null_dirs = None
+    rank0 = n0 = None
+
+    # 1) identifiability at the start point.
+    for _ in range(4 * N + 30):
+        prob = _Problem(data, start, [j for j in free_global if j not in held], gain_free, R_ref)
+        A, blocks, _, _, _ = prob.information(prob.theta0[prob.free])
+        an = _analyse(A, blocks, null_rtol)
+        if rank0 is None:
+            rank0 = an.rank
+            n0 = len(prob.free) + sum(3 * D.shape[0] for _, D, _ in blocks)
+        sing = [i for i in an.singular if gain_free[i]]
+        if sing:  # too few / too alike poses for a gain matrix
+            gain_free[sing] = False
+            gain_nd[sing] = True
+            if gauge_on and not gain_free.any():  # no gains left to carry the scale
+                gauge_on = False
+                held.discard(0)
+            continue
+        if gauge == 'array_scale' and not gauge_on and 0 in prob.free and gain_free.any():
+            k = prob.free.index(0)
+            if an.S[k, k] <= 1e-8 * A[k, k]:  # Br is explained by the gains' scale
+                gauge_on = True
+                held.add(0)
+                continue
+        if null_dirs is None:
+            null_dirs = tuple(
+                {
+                    GLOBAL_NAMES[prob.free[k]]: round(float(an.V[k, j]), 3)
+                    for k in np.argsort(-np.abs(an.V[:, j]))
+                    if abs(an.V[k, j]) > 0.05
+                }
+                for j in np.flatnonzero(an.null)
+            )
+        bad = [k for k in range(len(prob.free)) if an.std_g[k] > undetermined_std]
+        if bad:
+            nd.update(prob.free[k] for k in bad)
+            worst = max(bad, key=lambda k: (an.part_g[k], an.std_g[k]))
+            held.add(prob.free[worst])
+            continue
+        sbad = [i for i, sd in an.std_s.items() if gain_free[i] and (sd > undetermined_std).any()]
+        if sbad:
+            gain_free[sbad] = False
+            gain_nd[sbad] = True
+            if gauge_on and not gain_free.any():
+                gauge_on = False
+                held.discard(0)
+            continue
+        break
+    prob = _Problem(data, start, [j for j in free_global if j not in held], gain_free, R_ref)
+
+    # 2) the fit over the free global parameters (sensors by linear solves inside).
+    nfev, success, message = 0, True, 'linear solve only'
+    x = prob.theta0[prob.free]
+    if prob.free:
+        sol = least_squares(
+            prob.fun,
+            x,
+            jac=prob.jac,
+            method='lm',
+            x_scale=prob.scale_g[prob.free],
+            xtol=1e-14,
+            ftol=1e-14,
+            gtol=1e-14,
+            max_nfev=max_nfev * (len(prob.free) + 1),
+        )
+        x, nfev, success, message = sol.x, int(sol.nfev), bool(sol.success), str(sol.message)
+
+    # 3) covariance at the solution, scaled by the reduced chi-square if > 1.
+    A, blocks, r, G, o = prob.information(x)
+    an = _analyse(A, blocks, null_rtol)
+    chi2 = float(r @ r)
+    n_free = len(prob.free) + sum(3 * D.shape[0] for _, D, _ in blocks)
+    dof = max(int(r.size) - n_free, 1)
+    factor = math.sqrt(max(1.0, chi2 / dof))
+    theta = prob.theta(x)
+    gain_std = np.full((N, 3, 3), np.nan)
+    offset_std = np.full((N, 3), np.nan)
+    for i, D, _ in blocks:
+        sd = an.std_s[i] * factor
+        if D.shape[0] == 4:
+            gain_std[i] = sd[:, :3] * GAIN_SCALE
+        offset_std[i] = sd[:, -1] * OFFSET_SCALE
+    gstd = {j: float(an.std_g[k] * factor * prob.scale_g[j]) for k, j in enumerate(prob.free)}
+    gauge_txt = ''
+    if gauge_on:
+        # Mean diagonal gain = 1: G /= s, Br *= s; var(s) from the gains' covariance
+        # (Sum_i c^T D_i^-1 c + u^T S^-1 u, u = Sum_i C_i D_i^-1 c; scaled units).
+        fg = [(i, D, C) for i, D, C in blocks if D.shape[0] == 4]
+        n_g = len(fg)
+        s = float(np.mean([np.trace(G[i]) / 3.0 for i, _, _ in fg]))
+        var, u = 0.0, np.zeros(len(prob.free))
+        for i, D, C in fg:
+            Di = an.Dinv[i]
+            for a_ in range(3):
+                c = np.zeros(4)
+                c[a_] = GAIN_SCALE / (3.0 * n_g)
+                var += float(c @ Di @ c)
+                u += C[:, a_] @ (Di @ c)
+        var += float(u @ an.Sinv @ u)
+        idx = [i for i, _, _ in fg]
+        G[idx] = G[idx] / s
+        gain_std[idx] = gain_std[idx] / s
+        theta[0] = theta[0] * s
+        gstd[0] = abs(prob.theta0[0]) * math.sqrt(max(var, 0.0)) * factor
+        gauge_txt = f'array_scale (mean diagonal gain = 1; raw scale s = {s:.6f})'
+    params = with_global(start, theta, R_ref).replace(sensor_gain=G, sensor_offset=o)
+
+    estimates = {}
+    for j, name in enumerate(GLOBAL_NAMES):
+        if j in nd:
+            status, val, e = 'not_determined', None, None
+        elif j == 0 and gauge_on:
+            status, val, e = 'gauge', float(theta[0]), gstd[0]
+        elif j in prob.free:
+            status, val, e = 'fitted', float(theta[j]), gstd[j]
+        else:
+            status, val, e = 'held', float(prob.theta0[j]), None
+        estimates[name] = ParameterEstimate(
+            name, GLOBAL_UNITS[j], float(prob.theta0[j]), val, e, status
+        )
+    unused = used == 0
+    gstat = tuple(
+        'unused'
+        if unused[i]
+        else 'not_determined'
+        if gain_nd[i]
+        else 'fitted'
+        if prob.free_gain[i]
+        else 'held'
+        for i in range(N)
+    )
+    ostat = tuple('unused' if unused[i] else 'fitted' for i in range(N))
+    names = [GLOBAL_NAMES[j] for j in sorted(nd)]
+    names += [f'sensor[{i}].gain' for i in range(N) if gain_nd[i]]
+    names += [f'sensor[{i}].offset' for i in range(N) if unused[i]]
+    noise = np.array(
+        [
+            math.sqrt(float(np.mean(data.sigma[data.mask[:, i], i] ** 2)))
+            if data.mask[:, i].any()
+            else np.nan
+            for i in range(N)
+        ]
+    )
+    return SweepFit(
+        params=params,
+        estimates=estimates,
+        gain_std=gain_std,
+        offset_std=offset_std,
+        gain_status=gstat,
+        offset_status=ostat,
+        residual_before=_rms_per_sensor(data, start),
+        residual_after=_rms_per_sensor(data, params),
+        noise=noise,
+        chi2=chi2,
+        dof=dof,
+        rank=an.rank,
+        n_free=n_free,
+        rank_requested=rank0,
+        n_requested=n0,
+        eigenvalues=an.lam,
+        not_determined=tuple(names),
+        null_directions=null_dirs or (),
+        gauge=gauge_txt,
+        n_poses=data.n_poses,
+        nfev=nfev,
+        success=success,
+        message=message,
+        source=data.source,
+    )
+
+
+# ------------------------------------------------------------------ report
+def format_sweep_report(fit: SweepFit):
+    """Human-readable report: parameters with 1-sigma, residuals, rank."""
+    lines = [
+        f'calibration sweep: {fit.source or "(data)"}: {fit.n_poses} poses, '
+        f'Jacobian rank {fit.rank_requested} of {fit.n_requested} requested parameters '
+        f'({fit.rank} of {fit.n_free} after holding the undetermined), chi2/dof = '
+        f'{fit.chi2 / max(fit.dof, 1):.3g}, {fit.nfev} evaluations ({fit.message})'
+    ]
+    if fit.gauge:
+        lines.append(f'gauge: {fit.gauge}')
+    lines.append(f'{"parameter":24s} {"start":>14s} {"fitted":>14s} {"1-sigma":>12s}  status')
+    for name, e in fit.estimates.items():
+        k = 1e3 if e.unit == 'm' else (180 / math.pi if e.unit == 'rad' else 1.0)
+        u = {'m': 'mm', 'rad': 'deg', 'T': 'T'}[e.unit]
+        val = 'NOT DETERMINED' if e.status == 'not_determined' else f'{e.value * k:.6g}'
+        sd = '' if e.std is None or not math.isfinite(e.std) else f'{e.std * k:.3g}'
+        lines.append(
+            f'{name + " [" + u + "]":24s} {e.start * k:14.6g} {val:>14s} {sd:>12s}  {e.status}'
+        )
+    fg = [i for i, s in enumerate(fit.gain_status) if s == 'fitted']
+    if fg:
+        dev = np.array([np.abs(fit.params.sensor_gain[i] - np.eye(3)).max() for i in fg])
+        gsd = np.nanmax(fit.gain_std[fg])
+        lines.append(
+            f'sensor gains: {len(fg)} fitted, max |G - I| = {dev.max():.4f}, '
+            f'max 1-sigma = {gsd:.2g}'
+        )
+    lines.append(f'{"sensor":>6s} {"before uT":>10s} {"after uT":>10s} {"noise uT":>10s}')
+    for i in range(len(fit.residual_before)):
+        lines.append(
+            f'{i:6d} {fit.residual_before[i] * 1e6:10.3f} {fit.residual_after[i] * 1e6:10.3f} '
+            f'{fit.noise[i] * 1e6:10.3f}'
+        )
+    ok = np.isfinite(fit.residual_after)
+    if ok.any():
+        lines.append(
+            f'{"RMS":>6s} {math.sqrt(np.mean(fit.residual_before[ok] ** 2)) * 1e6:10.3f} '
+            f'{math.sqrt(np.mean(fit.residual_after[ok] ** 2)) * 1e6:10.3f} '
+            f'{math.sqrt(np.mean(fit.noise[ok] ** 2)) * 1e6:10.3f}'
+        )
+    if fit.not_determined:
+        lines.append(
+            'NOT DETERMINED by this sweep (kept at the start values): '
+            + ', '.join(fit.not_determined)
+        )
+    for d in fit.null_directions[:6]:
+        lines.append('  null direction: ' + ', '.join(f'{k} {v:+.2f}' for k, v in d.items()))
+    return '\n'.join(lines)

@@ -1,0 +1,2 @@
+"""`matatee`, the project's command line (no ROS needed): one module per subcommand, dispatched
+from main.py."""

@@ -1,0 +1,327 @@
+"""`matatee calibrate BAG`: offline calibration from a recorded bag.
+
+Sweep mode (default, --fit actuator,base,sensors or any subset / parameter
+names of calib_fit.parse_fit): a calibration sweep bag (sim scenario
+calibration_sweep, or the real-rig procedure of docs/calibration.md) ->
+actuator Br, axis tilt and flange offset, UR5 base in {W}, per-sensor gain
+matrices and offsets (calib_fit.fit_sweep).
+
+Capsule mode (--fit capsule): a bag with the probe held by the robot at
+known poses (the spiral scenario; poses on --probe-pose-topic, default
+/sim/ground_truth) -> capsule moment and magnet-axis tilt in the IMU frame
+(calib_capsule.fit_capsule), after the sensor correction of the calibration
+in force.
+
+The calibration in force when the bag was recorded (the one the driver
+used to report /actuator/pose) is read from the bag (calib_file.
+CALIBRATION_TOPIC); a bag without it needs --calibration FILE. Sensor
+positions and noise come from /array/geometry, the actuator's size from
+/rig/magnets, else from config/rig.yaml. The result is written to --out
+(default: BAG.calibration.yaml beside the bag; never over an existing file
+without --force) with the date and the bag it came from, and a report is
+printed: each parameter with its 1-sigma, the residual field per sensor
+before and after, the Jacobian's rank and what the data could not determine.
+
+Exit status: 0 done, 2 the bag, the configuration or the data cannot
+calibrate (the message says why).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from matatee_core.bags.read import BagError, array_samples, read_bag, rotations
+from matatee_core.bags.read import poses as bag_poses
+from matatee_core.calibration import file as calib_file
+from matatee_core.calibration.capsule import (
+    capsule_data_from_series,
+    fit_capsule,
+    format_capsule_report,
+)
+from matatee_core.calibration.fit import (
+    CalibrationError,
+    fit_sweep,
+    format_sweep_report,
+    parse_fit,
+    sweep_from_series,
+)
+from matatee_core.config import ConfigError, default_config_dir, load_rig
+from matatee_core.localization.separation import ActuatorParams, actuator_field
+from matatee_core.rotation import matrix_to_rpy
+
+__all__ = ['add_arguments', 'run', 'main', 'register', 'calibrate_bag']
+
+ARRAY_FIELD = '/array/field'
+ARRAY_GEOMETRY = '/array/geometry'
+ACTUATOR_POSE = '/actuator/pose'
+RIG_MAGNETS = '/rig/magnets'
+IMU = '/imu/data'
+GROUND_TRUTH = '/sim/ground_truth'
+
+
+def _poses(td, prefix='pose'):
+    """(t, p (K, 3), R (K, 3, 3)) of a PoseStamped topic; BagError on a bad pose."""
+    t, p, q = bag_poses(td, prefix)
+    return t, p, rotations(q)
+
+
+HELP = 'calibrate actuator, base, sensors or capsule from a recorded sweep'
+
+
+def add_arguments(p):
+    p.add_argument('bag', help='bag folder (rosbag2, MCAP or sqlite3)')
+    p.add_argument(
+        '--out',
+        default=None,
+        help='calibration YAML to write (default: BAG.calibration.yaml beside the bag)',
+    )
+    p.add_argument('--force', action='store_true', help='overwrite --out if it exists')
+    p.add_argument(
+        '--fit',
+        default='actuator,base,sensors',
+        help="what to fit: groups actuator, base, sensors and/or parameter names "
+        "(e.g. actuator.remanence,base.z); or 'capsule' (default %(default)s)",
+    )
+    p.add_argument(
+        '--calibration',
+        default=None,
+        help='the calibration in force when the bag was recorded, if the bag does not '
+        'carry it (default for bags without it: config/calibration.yaml)',
+    )
+    p.add_argument('--rig', default=None, help='rig description (default: config/rig.yaml)')
+    p.add_argument(
+        '--probe-pose-topic',
+        default=GROUND_TRUTH,
+        help='capsule mode: known probe poses, geometry_msgs/PoseStamped (default %(default)s)',
+    )
+    p.add_argument(
+        '--frame',
+        choices=('imu', 'pose'),
+        default='imu',
+        help="capsule mode: axis relative to the IMU's roll/pitch (imu) or the known "
+        'orientation (pose)',
+    )
+    p.add_argument(
+        '--no-gauge',
+        action='store_true',
+        help='do not fix the array scale: Br is then not determined with the gains',
+    )
+    p.add_argument('--dry-run', action='store_true', help='report only, write nothing')
+    return p
+
+
+def _rig(args):
+    path = Path(args.rig) if args.rig else default_config_dir() / 'rig.yaml'
+    return load_rig(path)
+
+
+def _calibration_in_force(bag, args, rig, warn):
+    """(Calibration, where it came from)."""
+    topic = calib_file.CALIBRATION_TOPIC
+    if topic in bag:
+        texts = bag[topic]['data']
+        texts = (
+            list(texts) if isinstance(texts, list) else [str(x) for x in np.asarray(texts).ravel()]
+        )
+        text = texts[-1]
+        if len(set(texts)) > 1:
+            warn(
+                f'warning: the bag carries {len(set(texts))} different calibrations on {topic} '
+                '(the nodes of the run were given different files); using the last one'
+            )
+        if args.calibration:
+            warn(
+                f'note: the bag carries its calibration on {topic}; --calibration '
+                f'{args.calibration} '
+                'is used instead'
+            )
+        else:
+            return calib_file.parse_calibration_text(
+                text, f'{bag.path}:{topic}', rig
+            ), f'bag {topic}'
+    path = Path(args.calibration) if args.calibration else default_config_dir() / 'calibration.yaml'
+    if not args.calibration:
+        warn(
+            f'warning: the bag has no {topic}; assuming the actuator poses were reported with '
+            f'{path} (pass --calibration FILE if not)'
+        )
+    return calib_file.load_calibration(path, rig), str(path)
+
+
+def _geometry(bag, rig):
+    """(sensor positions (N, 3), ids, noise_std) from /array/geometry, else rig."""
+    if ARRAY_GEOMETRY in bag:
+        g = bag[ARRAY_GEOMETRY]
+        pos = g['positions']
+        pos = np.asarray(pos[-1] if isinstance(pos, list) else pos[-1], float).reshape(-1, 3)
+        ids = g['sensor_ids'] if 'sensor_ids' in g else None
+        ids = (
+            tuple(ids[-1])
+            if ids is not None and len(ids)
+            else tuple(f's{i}' for i in range(len(pos)))
+        )
+        noise = float(np.asarray(g['noise_std']).ravel()[-1])
+        return pos, ids, noise if noise > 0 else rig.array.noise_std
+    return rig.array.positions, tuple(rig.array.sensor_ids), rig.array.noise_std
+
+
+def _actuator_size(bag, rig):
+    if RIG_MAGNETS in bag:
+        d = np.asarray(bag[RIG_MAGNETS]['actuator_dimensions'], float).reshape(-1, 3)[-1]
+        if d[0] > 0 and d[1] > 0:
+            return 0.5 * float(d[0]), float(d[1])
+    dims = rig.actuator.dimensions
+    return 0.5 * float(dims[0]), float(dims[1])
+
+
+def calibrate_bag(args, out=print, warn=None):
+    """Run one calibration; returns (Calibration, report text). Raises
+    BagError, CalibrationError, ConfigError, ValueError with a message."""
+    warn = warn or (lambda s: print(s, file=sys.stderr))
+    rig = _rig(args)
+    capsule = args.fit.strip() == 'capsule'
+    if not capsule:
+        parse_fit(args.fit)  # bad names fail before reading the bag
+    wanted = [ARRAY_FIELD, ARRAY_GEOMETRY, ACTUATOR_POSE, RIG_MAGNETS, calib_file.CALIBRATION_TOPIC]
+    if capsule:
+        wanted += [args.probe_pose_topic, IMU]
+    bag = read_bag(
+        args.bag,
+        wanted,
+        required=[ARRAY_FIELD] + ([args.probe_pose_topic] if capsule else [ACTUATOR_POSE]),
+    )
+    cal, cal_src = _calibration_in_force(bag, args, rig, warn)
+    sensors, ids, noise = _geometry(bag, rig)
+    t_arr, field, status = array_samples(bag[ARRAY_FIELD])
+    if field.shape[1] != sensors.shape[0]:
+        raise BagError(
+            f'{bag.path}: {ARRAY_FIELD} has {field.shape[1]} sensors, the geometry '
+            f'{sensors.shape[0]}'
+        )
+    if len(cal.sensor_ids) != sensors.shape[0]:
+        raise ConfigError(
+            f'{cal_src}: {len(cal.sensor_ids)} sensors, the bag has {sensors.shape[0]}'
+        )
+    radius, length = _actuator_size(bag, rig)
+    if not capsule:
+        t_p, p_a, R_a = _poses(bag[ACTUATOR_POSE])
+        data = sweep_from_series(
+            t_arr,
+            field,
+            status,
+            t_p,
+            p_a,
+            R_a,
+            sensors,
+            cal.base_transform,
+            cal.flange_to_magnet_transform,
+            radius,
+            length,
+            noise_std=noise,
+            source=str(bag.path),
+        )
+        fit = fit_sweep(
+            data,
+            calib_file.to_calib_params(cal),
+            args.fit,
+            gauge=None if args.no_gauge else 'array_scale',
+        )
+        report = format_sweep_report(fit)
+        new = calib_file.from_sweep_fit(cal, fit, source_bag=str(Path(args.bag).resolve()))
+    else:
+        t_p, p_c, R_c = _poses(bag[args.probe_pose_topic])
+        t_imu = roll = pitch = None
+        if args.frame == 'imu':
+            bag.require(IMU)
+            imu = bag[IMU]
+            R_imu = rotations(np.asarray(imu['orientation'], float))
+            rp = np.array([matrix_to_rpy(R)[:2] for R in R_imu])
+            t_imu, roll, pitch = imu.stamp, rp[:, 0], rp[:, 1]
+        act = None
+        if ACTUATOR_POSE in bag:
+            # An actuator in the scene: subtract its field with the calibration in force.
+            ta_p, pa, Ra = _poses(bag[ACTUATOR_POSE])
+            prm = ActuatorParams(radius, length, cal.actuator_remanence)
+            idx = np.clip(np.searchsorted(ta_p, t_arr, side='right') - 1, 0, len(ta_p) - 1)
+            act = np.array([actuator_field(sensors, pa[k], Ra[k][:, 2], prm) for k in idx])
+        cdata = capsule_data_from_series(
+            t_arr,
+            field,
+            status,
+            t_p,
+            p_c,
+            R_c,
+            sensors,
+            noise_std=noise,
+            t_imu=t_imu,
+            roll=roll,
+            pitch=pitch,
+            frame=args.frame,
+            calibration=cal,
+            actuator_field=act,
+            source=str(bag.path),
+        )
+        fit = fit_capsule(cdata, cal.capsule_moment, cal.capsule_axis_tilt)
+        report = format_capsule_report(fit)
+        new = calib_file.from_capsule_fit(cal, fit, source_bag=str(Path(args.bag).resolve()))
+    report = f'calibration in force: {cal_src}\n' + report
+    return new, report
+
+
+def _default_out(bag):
+    p = Path(bag).resolve()
+    return p.with_name(p.name + '.calibration.yaml')
+
+
+def run(args):
+    """Entry for the dispatcher: returns the exit status."""
+    try:
+        new, report = calibrate_bag(args)
+    except (BagError, CalibrationError, ConfigError) as exc:
+        print(f'matatee calibrate: {exc}', file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f'matatee calibrate: {exc}', file=sys.stderr)
+        return 2
+    print(report)
+    if args.dry_run:
+        return 0
+    out = Path(args.out) if args.out else _default_out(args.bag)
+    if out.exists() and not args.force:
+        print(
+            f'matatee calibrate: {out} exists; use --force to overwrite it, or --out',
+            file=sys.stderr,
+        )
+        return 2
+    calib_file.save_calibration(new, out)
+    print(f'wrote {out} (schema {new.schema_version}, {new.date}, from {new.source_bag})')
+    return 0
+
+
+configure = add_arguments  # the cli.py dispatcher's name for it
+
+
+def register(subparsers):
+    """Add the `calibrate` subcommand to an argparse subparsers object."""
+    p = subparsers.add_parser(
+        'calibrate',
+        help='calibrate actuator, base, sensors or capsule from a bag',
+        description=__doc__.split('\n\n')[0],
+    )
+    add_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog='matatee calibrate', description=__doc__.split('\n\n')[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,652 @@
+"""Offline evaluation of a recorded run: take the estimates the bag holds (/probe/state) or
+re-run localization (loc_pipeline.LocalizationPipeline with a tracker of loc_tracker.names())
+on the bag's raw fields, IMU and actuator poses, and compare them with the ground truth
+(/sim/ground_truth) or the desired path (/probe/target) with the paper's metrics
+(eval_metrics).
+
+The bag alone is enough (docs/design.md#bags): the array geometry, background field and magnet
+parameters come from its latched topics. Inputs are fed in header-stamp order (at equal
+stamps the actuator pose and the IMU sample first), so a bag's evaluation depends on its
+content only; the actuator pose is interpolated to each array stamp as localization_node
+does, and the probe workspace comes from the rig description (config/rig.yaml or rig_file).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from matatee_core.bags import read as bag_read
+from matatee_core.bags.read import BagError
+from matatee_core.evaluation import metrics as eval_metrics
+from matatee_core.localization import tracker as loc_tracker
+from matatee_core.localization.actuator_track import (
+    WAIT as ACTUATOR_WAIT,
+)  # shared with localization_node
+from matatee_core.localization.actuator_track import (
+    ActuatorTrack,
+    array_turns,
+)
+
+# The topic contract (docs/design.md#topics; the nodes take these from matatee_common.topics).
+ARRAY_FIELD = '/array/field'
+ARRAY_GEOMETRY = '/array/geometry'
+ARRAY_BACKGROUND = '/array/background'
+RIG_MAGNETS = '/rig/magnets'
+RIG_CALIBRATION = '/rig/calibration'
+IMU = '/imu/data'
+ACTUATOR_POSE = '/actuator/pose'
+PROBE_STATE = '/probe/state'
+PROBE_TARGET = '/probe/target'
+GROUND_TRUTH = '/sim/ground_truth'
+
+RELOCALIZE_INPUTS = (ARRAY_FIELD, IMU, ARRAY_GEOMETRY, ARRAY_BACKGROUND, RIG_MAGNETS)
+PATH_MODES = ('line', 'bag')
+_TRACKING, _DEGRADED = 1, 3  # ProbeState.STATUS_*
+_CYLINDER = 1  # MagnetParameters.SHAPE_CYLINDER
+
+
+# ------------------------------------------------------------------ parameters
+
+_PIPELINE_KEYS = (
+    'background_samples',
+    'full_scale',
+    'sensor_noise',
+    'workspace_lo',
+    'workspace_hi',
+)
+_NESTED_KEYS = ('health', 'filter_options', 'ls_options')
+# localization_node's own parameter names (config/localization_node.yaml) that map here.
+_HEALTH_KEYS = (
+    'lost_timeout',
+    'recovery_time',
+    'max_nis_per_dof',
+    'max_relative_residual',
+    'max_position_std',
+    'min_sensors',
+    'imu_timeout',
+    'actuator_timeout',
+    'reinit_interval',
+    'time_jump_tolerance',
+)
+_NODE_KEYS = ('subtract_actuator', 'rig_file', 'calibration_file', 'actuator_wait')
+
+
+def load_params(path):
+    """Pipeline options from a YAML file: a flat mapping or a ROS parameter file
+    (`<node>: ros__parameters: ...`, dotted names for nested keys).
+
+    Known keys: filter, background_samples, full_scale, sensor_noise, workspace_lo,
+    workspace_hi, the mappings health (HealthConfig fields), filter_options, ls_options, and
+    localization_node's parameters: the HealthConfig fields by name, subtract_actuator,
+    rig_file (the probe workspace), calibration_file (as the node applies it) and team.* (the
+    team filter's noise model, as team_options; used only by the team filter), so the
+    node's own YAML reproduces its run. Returns (options, ignored keys).
+    """
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ValueError(f'--params {path}: cannot read: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f'--params {path}: invalid YAML: {exc}') from None
+    if data is None:
+        return {}, []
+    if not isinstance(data, dict):
+        raise ValueError(f'--params {path}: expected a mapping, got {type(data).__name__}')
+    if len(data) == 1:
+        (only,) = data.values()
+        if isinstance(only, dict) and 'ros__parameters' in only:
+            data = only['ros__parameters'] or {}
+    flat = {}
+    for k, v in data.items():
+        if isinstance(v, dict) and (k in _NESTED_KEYS or k == 'team'):
+            for kk, vv in v.items():
+                flat[f'{k}.{kk}'] = vv
+        else:
+            flat[str(k)] = v
+    options, ignored = {}, []
+    for k, v in flat.items():
+        head, _, tail = k.partition('.')
+        if k == 'filter':
+            try:
+                options['filter'] = loc_tracker.check_name(v)
+            except ValueError as exc:
+                raise ValueError(f'--params {path}: {exc}') from None
+        elif k in _PIPELINE_KEYS or k in _NODE_KEYS:
+            options[k] = v
+        elif k in _HEALTH_KEYS:
+            options.setdefault('health', {})[k] = v
+        elif head in _NESTED_KEYS and tail:
+            options.setdefault(head, {})[tail] = v
+        elif head == 'team' and tail:
+            # localization_node's team.* parameters: the team filter's keywords
+            options.setdefault('team_options', {})[tail] = v
+        else:
+            ignored.append(k)
+    return options, sorted(ignored)
+
+
+# ------------------------------------------------------------------ estimates
+
+
+@dataclass
+class Estimates:
+    """One estimate per array sample (relocalized) or per /probe/state message."""
+
+    source: str  # 'bag' or 'relocalized'
+    filter: str
+    t: np.ndarray  # (K,) s, stamp of the array sample
+    position: np.ndarray  # (K, 3) m
+    R: np.ndarray  # (K, 3, 3)
+    magnet_axis: np.ndarray  # (K, 3)
+    valid: np.ndarray  # (K,) bool: valid (docs/validity.md)
+    status: list  # (K,) status names
+    compute_time: np.ndarray  # (K,) s per update (NaN if unknown)
+    rejected: dict = field(default_factory=dict)  # topic -> inputs the pipeline refused
+    notes: list = field(default_factory=list)
+    wall_time: float = 0.0  # s spent relocalizing
+
+    def __len__(self):
+        return int(self.t.shape[0])
+
+
+def bag_estimates(bag: bag_read.BagData) -> Estimates:
+    """The live run's estimates, from /probe/state. Valid: the message's valid flag (docs/
+    validity.md); a bag recorded before ProbeState had one: status TRACKING or DEGRADED."""
+    td = bag[PROBE_STATE]
+    t, p, q = _poses_lenient(td)
+    status = np.asarray(td['status']).astype(int)
+    names = {0: 'INITIALIZING', 1: 'TRACKING', 2: 'LOST', 3: 'DEGRADED'}
+    filt = td['filter'][0] if len(td) and isinstance(td['filter'], list) else ''
+    if 'valid' in td:
+        valid = np.asarray(td['valid']).astype(bool)
+    else:
+        valid = (status == _TRACKING) | (status == _DEGRADED)
+    valid &= np.isfinite(p).all(axis=1)
+    R = np.full((len(td), 3, 3), np.nan)
+    ok = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
+    if ok.any():
+        R[ok] = bag_read.rotations(q[ok])
+    valid &= ok
+    ct = (
+        np.asarray(td['compute_time'], dtype=float)
+        if 'compute_time' in td
+        else np.full(len(td), np.nan)
+    )
+    return Estimates(
+        'bag',
+        str(filt),
+        t,
+        p,
+        R,
+        np.asarray(td['magnet_axis'], dtype=float),
+        valid,
+        [names.get(int(s), str(s)) for s in status],
+        ct,
+    )
+
+
+def _poses_lenient(td, prefix='pose'):
+    return (
+        td.stamp,
+        np.asarray(td[f'{prefix}.position'], dtype=float),
+        np.asarray(td[f'{prefix}.orientation'], dtype=float),
+    )
+
+
+def _latched(bag, topic):
+    td = bag[topic]
+    if len(td) == 0:
+        raise BagError(f'{bag.path}: topic {topic} has no message')
+    return td
+
+
+def pipeline_inputs(bag: bag_read.BagData):
+    """(sensors (N,3), moment, actuator params or None, background (N,3), full_scale,
+    noise_std, notes) from the bag's latched rig description."""
+    from matatee_core.localization.separation import ActuatorParams
+
+    notes = []
+    geo = _latched(bag, ARRAY_GEOMETRY)
+    positions = geo['positions']
+    sensors = np.asarray(positions[0], dtype=float)
+    if sensors.size == 0 or sensors.size % 3:
+        raise BagError(
+            f'{bag.path}: {ARRAY_GEOMETRY} has {sensors.size} position values, not 3 per sensor'
+        )
+    sensors = sensors.reshape(-1, 3)
+    if len(geo) > 1:
+        notes.append(f'{ARRAY_GEOMETRY} has {len(geo)} messages; the first is used')
+    n = len(sensors)
+    mag = _latched(bag, RIG_MAGNETS)
+    moment = float(mag['capsule_moment'][0])
+    if not moment > 0.0:
+        raise BagError(f'{bag.path}: {RIG_MAGNETS} capsule_moment is {moment}, must be > 0')
+    actuator = None
+    if int(mag['actuator_shape'][0]) == _CYLINDER:
+        dims = np.asarray(mag['actuator_dimensions'][0], dtype=float)
+        actuator = ActuatorParams.from_dimensions(
+            dims[0], dims[1], float(mag['actuator_remanence'][0])
+        )
+    else:
+        notes.append('actuator is not a cylinder: its field is not modelled (not subtracted)')
+    bg = _latched(bag, ARRAY_BACKGROUND)
+    b = bg['field']
+    background = np.asarray(b[0], dtype=float)
+    if background.size != 3 * n:
+        raise BagError(
+            f'{bag.path}: {ARRAY_BACKGROUND} has {background.size} values for '
+            f'{n} sensors (need {3 * n})'
+        )
+    if len(bg) > 1:
+        notes.append(f'{ARRAY_BACKGROUND} has {len(bg)} messages; the first is used')
+    return (
+        sensors,
+        moment,
+        actuator,
+        background.reshape(n, 3),
+        float(geo['full_scale'][0]),
+        float(geo['noise_std'][0]),
+        notes,
+    )
+
+
+def _rig(path, notes):
+    """The rig description for what the bag does not carry (the probe workspace)."""
+    from matatee_core import config as core_config
+
+    try:
+        p = Path(path) if path else core_config.default_config_dir() / 'rig.yaml'
+        if path and not p.is_absolute() and not p.is_file():
+            p = core_config.default_config_dir() / path
+        return core_config.load_rig(p)
+    except core_config.ConfigError as exc:
+        if path:
+            raise ValueError(f'rig_file: {exc}') from None
+        notes.append(f'no rig.yaml found ({exc}): the pipeline\'s default workspace is used')
+        return None
+
+
+def _calibration(path, rig, n):
+    """(capsule moment, actuator Br, ArrayCalibration or None), as localization_node reads a
+    calibration file."""
+    from matatee_core.calibration import file as calib_file
+
+    if rig is None:
+        raise ValueError('calibration_file needs the rig description (rig_file)')
+    p = calib_file.calibration_path(path)
+    return calib_file.localization_terms(calib_file.load_calibration(p), rig, n, str(p))[:3]
+
+
+def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
+    """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
+    from matatee_core.localization.pipeline import LocalizationPipeline
+    from matatee_core.localization.validity import HealthConfig
+
+    loc_tracker.check_name(filter)
+    bag.require(*RELOCALIZE_INPUTS)
+    sensors, moment, actuator, background, full_scale, noise, notes = pipeline_inputs(bag)
+    opts = dict(options or {})
+    opts.pop('filter', None)
+    if opts.get('subtract_actuator', True) is False:
+        actuator = None
+    kw = dict(
+        filter=filter,
+        background=background,
+        actuator=actuator,
+        full_scale=full_scale,
+        sensor_noise=noise,
+    )
+    rig = _rig(opts.get('rig_file') or '', notes)
+    if rig is not None:
+        kw['workspace_lo'], kw['workspace_hi'] = rig.probe_workspace.lo, rig.probe_workspace.hi
+    recorded = _latched(bag, RIG_CALIBRATION) if RIG_CALIBRATION in bag else None
+    if opts.get('calibration_file') or recorded is not None:
+        if opts.get('calibration_file'):
+            terms = _calibration(opts['calibration_file'], rig, len(sensors))
+        else:
+            # The calibration the live node used, latched in the bag.
+            from matatee_core.calibration import file as calib_file
+
+            text = str(np.asarray(recorded['data']).ravel()[-1])
+            terms = calib_file.localization_terms(
+                calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag'),
+                None,
+                len(sensors),
+                RIG_CALIBRATION,
+            )[:3]
+            notes.append(f'calibration from the bag ({RIG_CALIBRATION})')
+        moment, actuator_br, kw['calibration'] = terms
+        if actuator is not None:
+            actuator = actuator._replace(remanence=actuator_br)
+            kw['actuator'] = actuator
+    for k in _PIPELINE_KEYS:
+        if k in opts:
+            kw[k] = opts[k]
+    if 'health' in opts:
+        try:
+            kw['health'] = HealthConfig(**opts['health'])
+        except TypeError as exc:
+            raise ValueError(f'parameters: health: {exc}') from None
+    for k in ('filter_options', 'ls_options'):
+        if k in opts:
+            kw[k] = dict(opts[k])
+    if filter == 'team' and opts.get('team_options'):
+        kw['filter_options'] = {**opts['team_options'], **kw.get('filter_options', {})}
+    try:
+        pipe = LocalizationPipeline(sensors, moment, **kw)
+    except TypeError as exc:
+        raise ValueError(f'parameters: {exc}') from None
+
+    t_arr, fields, status = bag_read.array_samples(bag[ARRAY_FIELD])
+    if fields.shape[1] != len(sensors):
+        raise BagError(
+            f'{bag.path}: {ARRAY_FIELD} has {fields.shape[1]} sensors, '
+            f'{ARRAY_GEOMETRY} {len(sensors)}'
+        )
+    imu = bag[IMU]
+    t_imu = imu.stamp
+    q_imu = np.asarray(imu['orientation'], dtype=float)
+    acc = np.asarray(imu['linear_acceleration'], dtype=float)
+    gyr = np.asarray(imu['angular_velocity'], dtype=float)
+    cov0 = np.asarray(imu['orientation_covariance'], dtype=float)[:, 0]
+    if ACTUATOR_POSE in bag:
+        td = bag[ACTUATOR_POSE]
+        t_act, p_act, q_act = _poses_lenient(td)
+    else:
+        t_act, p_act, q_act = np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))
+        if actuator is not None:
+            notes.append(f'no {ACTUATOR_POSE} in the bag: actuator field not subtracted')
+    # Header-stamp order, so the result depends on the bag's content only (not on how DDS
+    # interleaved the topics on the way to the recorder); at equal stamps the actuator pose
+    # and the IMU sample go before the array sample. An array sample waits, as in the node
+    # (actuator_wait), for the first pose at or after its stamp.
+    t_run = array_turns(
+        t_arr,
+        t_act if actuator is not None else np.zeros(0),
+        float(opts.get('actuator_wait', ACTUATOR_WAIT)),
+        pipe.health_config.actuator_timeout,
+    )
+    times = np.concatenate([t_act, t_imu, t_run])
+    kinds = np.concatenate(
+        [np.zeros(len(t_act), int), np.ones(len(t_imu), int), np.full(len(t_arr), 2)]
+    )
+    index = np.concatenate([np.arange(len(t_act)), np.arange(len(t_imu)), np.arange(len(t_arr))])
+    order = np.lexsort((kinds, times))
+
+    from matatee_core.rotation import matrix_from_quat, matrix_to_rpy
+
+    K = len(t_arr)
+    pos = np.full((K, 3), np.nan)
+    Rs = np.full((K, 3, 3), np.nan)
+    axes = np.full((K, 3), np.nan)
+    valid = np.zeros(K, bool)
+    names = [''] * K
+    ct = np.full(K, np.nan)
+    rejected = {ARRAY_FIELD: 0, IMU: 0, ACTUATOR_POSE: 0}
+    reasons = {}
+    track = ActuatorTrack(pipe.health_config.actuator_timeout)
+    last_pose_t = None
+    wall0 = time.perf_counter()
+    done = 0
+    step = max(K // 200, 1)
+    for j in order:
+        kind, i = kinds[j], index[j]
+        try:
+            if kind == 2:
+                c0 = time.perf_counter()
+                pose = track.at(t_arr[i])
+                if pose is not None and (last_pose_t is None or pose[0] > last_pose_t):
+                    pipe.on_actuator_pose(*pose)
+                    last_pose_t = pose[0]
+                est = pipe.on_array(t_arr[i], fields[i], status[i])
+                ct[i] = time.perf_counter() - c0
+                names[i] = est.status
+                if est.valid:
+                    valid[i] = True
+                    pos[i], Rs[i], axes[i] = est.position, est.R, est.magnet_axis
+                done += 1
+                if progress is not None and done % step == 0:
+                    progress(done, K)
+            elif kind == 1:
+                if not cov0[i] >= 0.0:
+                    raise ValueError('IMU has no orientation (orientation_covariance[0] = -1)')
+                roll, pitch, _ = matrix_to_rpy(matrix_from_quat(q_imu[i]))
+                pipe.on_imu(t_imu[i], acc[i], gyr[i], roll, pitch)
+            else:
+                track.add(t_act[i], p_act[i], matrix_from_quat(q_act[i]))
+        except ValueError as exc:
+            topic = (ACTUATOR_POSE, IMU, ARRAY_FIELD)[kind]
+            rejected[topic] += 1
+            reasons.setdefault(topic, str(exc))
+            if kind == 2:
+                names[i] = 'REJECTED'
+                done += 1
+    if progress is not None:
+        progress(K, K)
+    wall = time.perf_counter() - wall0
+    for topic, n in rejected.items():
+        if n:
+            notes.append(f'{n} {topic} input(s) rejected by the pipeline, first: {reasons[topic]}')
+    return Estimates(
+        'relocalized',
+        filter,
+        t_arr,
+        pos,
+        Rs,
+        axes,
+        valid,
+        names,
+        ct,
+        {k: v for k, v in rejected.items() if v},
+        notes,
+        wall,
+    )
+
+
+# ------------------------------------------------------------------ evaluation
+
+
+@dataclass
+class Evaluation:
+    bag: Path
+    estimates: Estimates
+    duration: float  # s of recorded array samples
+    steady_after: float
+    metrics: dict  # JSON-ready numbers (see evaluate)
+    series: dict  # arrays for plots: t, errors, truth, path
+    notes: list
+    wall_time: float = 0.0
+
+    @property
+    def speed(self):
+        """Recorded seconds evaluated per wall second."""
+        return self.duration / self.wall_time if self.wall_time > 0 else math.inf
+
+
+def _deg(s):
+    return s.scaled(180.0 / math.pi).as_dict()
+
+
+def _mm(s):
+    return s.scaled(1e3).as_dict()
+
+
+def evaluate(
+    bag_path,
+    relocalize_with=None,
+    *,
+    params_file=None,
+    steady_after=0.0,
+    path=None,
+    progress=None,
+    truth_topic=GROUND_TRUTH,
+) -> Evaluation:
+    """Read the bag, take or recompute the estimates, and compute every metric that the
+    bag's reference data allows: against the ground truth (position and rotation error,
+    Table I per axis, steady state) and, with path='line' | 'bag', against /probe/target
+    (lateral offset and magnet-axis angle, steady state)."""
+    wall0 = time.perf_counter()
+    if relocalize_with is not None:
+        loc_tracker.check_name(relocalize_with, '--relocalize')
+    if path is not None and path not in PATH_MODES:
+        raise ValueError(f'--path must be one of {PATH_MODES}, got {path!r}')
+    if not (math.isfinite(steady_after) and steady_after >= 0.0):
+        raise ValueError(f'--steady-after must be >= 0 s, got {steady_after!r}')
+    options, ignored = load_params(params_file) if params_file else ({}, [])
+    notes = [f'parameters ignored (not pipeline options): {", ".join(ignored)}'] if ignored else []
+    wanted = {truth_topic, PROBE_TARGET}
+    required = []
+    if relocalize_with is None and options.get('filter'):
+        relocalize_with = options['filter']
+    if relocalize_with:
+        wanted |= set(RELOCALIZE_INPUTS) | {ACTUATOR_POSE, RIG_CALIBRATION}
+        required = list(RELOCALIZE_INPUTS)
+    else:
+        wanted.add(PROBE_STATE)
+        required = [PROBE_STATE]
+    if path is not None:
+        required.append(PROBE_TARGET)
+    read_progress = (lambda d, n: progress('reading', d, n)) if progress else None
+    bag = bag_read.read_bag(bag_path, sorted(wanted), required=required, progress=read_progress)
+    if relocalize_with:
+        loc_progress = (
+            (lambda d, n: progress(f'relocalizing ({relocalize_with})', d, n)) if progress else None
+        )
+        est = relocalize(bag, relocalize_with, options, loc_progress)
+    else:
+        est = bag_estimates(bag)
+    notes += est.notes
+    if len(est) == 0:
+        raise BagError(f'{bag_path}: no estimates to evaluate')
+    t = est.t
+    t_start = float(t[0])
+    duration = float(t[-1] - t[0])
+    metrics = {
+        'bag': str(bag_path),
+        'estimates': est.source,
+        'filter': est.filter,
+        'params_file': str(params_file) if params_file else None,
+        'samples': len(est),
+        'valid': int(est.valid.sum()),
+        'valid_fraction': float(est.valid.mean()),
+        'duration_s': duration,
+        'estimate_rate_hz': float(est.valid.sum() / duration) if duration > 0 else math.nan,
+        'steady_after_s': float(steady_after),
+        'first_valid_s': float(t[est.valid][0] - t_start) if est.valid.any() else None,
+        'rejected_inputs': est.rejected,
+    }
+    ct = est.compute_time[np.isfinite(est.compute_time)]
+    if ct.size:
+        metrics['update_time_ms'] = {'mean': float(ct.mean() * 1e3), 'max': float(ct.max() * 1e3)}
+    series = {'t': t - t_start, 'valid': est.valid, 'position': est.position}
+
+    if truth_topic in bag:
+        tt, pt, qt = _poses_lenient(bag[truth_topic])
+        dt = np.diff(tt)
+        tol = max(0.6 * float(np.median(dt)) if dt.size else 0.01, 1e-3)
+        idx = eval_metrics.match_nearest(t, tt, tol)
+        use = est.valid & (idx >= 0)
+        series['truth_position'] = pt
+        series['truth_t'] = tt - t_start
+        if use.any():
+            Rt = bag_read.rotations(qt[idx[use]])
+            e_p = eval_metrics.position_error(est.position[use], pt[idx[use]])
+            e_r = eval_metrics.rotation_error(est.R[use], Rt)
+            d_p, d_rpy = eval_metrics.per_axis_errors(
+                est.position[use], pt[idx[use]], est.R[use], Rt
+            )
+            ts = t[use]
+            pm, ps = eval_metrics.mean_std(d_p * 1e3)
+            rm, rs = eval_metrics.mean_std(np.degrees(d_rpy))
+            metrics['truth'] = {
+                'topic': truth_topic,
+                'matched': int(use.sum()),
+                'tolerance_s': tol,
+                'position_error_mm': _mm(eval_metrics.summarize(e_p)),
+                'rotation_error_deg': _deg(eval_metrics.summarize(e_r)),
+                'per_axis': {
+                    'position_mm': {a: [float(pm[k]), float(ps[k])] for k, a in enumerate('xyz')},
+                    'orientation_deg': {
+                        a: [float(rm[k]), float(rs[k])]
+                        for k, a in enumerate(('roll', 'pitch', 'yaw'))
+                    },
+                },
+                'steady_state': {
+                    'position_error_mm': _mm(
+                        eval_metrics.steady_state(ts, e_p, steady_after, t_start)
+                    ),
+                    'rotation_error_deg': _deg(
+                        eval_metrics.steady_state(ts, e_r, steady_after, t_start)
+                    ),
+                },
+            }
+            series.update(
+                err_t=ts - t_start,
+                position_error=e_p,
+                rotation_error=e_r,
+                per_axis_position=d_p,
+                per_axis_rpy=d_rpy,
+            )
+        else:
+            notes.append(f'no valid estimate within {tol:.3g} s of a {truth_topic} sample')
+    elif path is None:
+        notes.append(f'no {truth_topic} in the bag and no --path: only the estimates are reported')
+
+    if path is not None:
+        tg = bag[PROBE_TARGET]
+        p_d = np.asarray(tg['position'], dtype=float)
+        m_d = np.asarray(tg['magnet_axis'], dtype=float)
+        if path == 'bag':
+            poly = eval_metrics.simplify_path(p_d)
+            offset = lambda pts: eval_metrics.lateral_offset(pts, poly)  # noqa: E731
+            series['path'] = poly
+        else:
+            try:
+                origin, direction = eval_metrics.fit_line(p_d)
+            except ValueError as exc:
+                raise BagError(
+                    f'{bag_path}: --path line: {PROBE_TARGET} targets do not define a line ({exc})'
+                ) from None
+            offset = lambda pts: eval_metrics.line_offset(pts, origin, direction)  # noqa: E731
+            s = (p_d - origin) @ direction
+            series['path'] = origin + np.outer([s.min(), s.max()], direction)
+        j = eval_metrics.match_previous(t, tg.stamp)
+        use = est.valid & (j >= 0)
+        if use.any():
+            lat = offset(est.position[use])
+            ang = eval_metrics.axis_error(est.magnet_axis[use], m_d[j[use]])
+            ts = t[use]
+            metrics['path'] = {
+                'mode': path,
+                'targets': len(tg),
+                'matched': int(use.sum()),
+                'lateral_offset_mm': _mm(eval_metrics.summarize(lat)),
+                'axis_error_deg': _deg(eval_metrics.summarize(ang)),
+                'steady_state': {
+                    'lateral_offset_mm': _mm(
+                        eval_metrics.steady_state(ts, lat, steady_after, t_start)
+                    ),
+                    'axis_error_deg': _deg(
+                        eval_metrics.steady_state(ts, ang, steady_after, t_start)
+                    ),
+                },
+            }
+            series.update(path_t=ts - t_start, lateral_offset=lat, axis_error=ang)
+        else:
+            notes.append(f'no valid estimate at or after the first {PROBE_TARGET}')
+    wall = time.perf_counter() - wall0
+    metrics['wall_time_s'] = wall
+    metrics['relocalize_wall_time_s'] = est.wall_time
+    metrics['speed_x_realtime'] = duration / wall if wall > 0 else None
+    metrics['notes'] = notes
+    return Evaluation(
+        Path(bag_path), est, duration, float(steady_after), metrics, series, notes, wall
+    )

@@ -1,0 +1,278 @@
+"""Cramer-Rao lower bounds for capsule localization with the sensor array.
+
+Measurement model: z = h(theta) + n, n ~ N(0, diag(sigma_i^2 I_3)), h the
+capsule dipole field at the N sensors (paper eq. 1). For Gaussian noise the
+Fisher information is I(theta) = J' N^-1 J (Kay, "Fundamentals of
+Statistical Signal Processing: Estimation Theory", 1993, eq. 3.31) and any
+unbiased estimator has cov >= I^-1.
+
+* Conditioned on roll and pitch (the paper's assumption that the IMU gives
+  them exactly): theta = [p_c, yaw], J = the paper's J_i stacked.
+* With the IMU as a noisy prior on roll and pitch (std sigma_imu), theta is
+  extended to [p_c, yaw, roll, pitch]; the IMU adds diag(0, 0, 0, 0,
+  1/sigma_imu^2, 1/sigma_imu^2) and the bound on [p_c, yaw] is the 4 x 4
+  block of the inverse (roll, pitch as nuisance parameters).
+* Tracking (posterior) bound for a linear-Gaussian motion model x_k+1 =
+  F x_k + w, w ~ N(0, Q): Tichavsky, Muravchik & Nehorai, IEEE TSP 46(5),
+  1998, eq. 21, which here reduces to J_k+1 = (F J_k^-1 F' + Q)^-1 + I_m,
+  I_m the measurement Fisher information (embedded in the first four state
+  entries); its fixed point is the Kalman filter's steady-state Riccati
+  solution.
+
+Yaw about a vertical moment is unobservable (docs/paper-errata.md E3): I is then
+singular and the yaw bound infinite; `crlb` reports inf there.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from matatee_core.magnetics.field_dipole import (
+    capsule_field_and_jacobian,
+    dipole_fields_and_jacobian,
+)
+from matatee_core.rotation import magnet_axis_and_d_yaw
+
+__all__ = [
+    'magnet_axis_d_roll_pitch',
+    'capsule_field_and_jacobian_6dof',
+    'capsule_jacobian_6dof',
+    'fisher_information',
+    'fisher_information_6dof',
+    'CRLB',
+    'crlb',
+    'crlb_many',
+    'pcrb_recursion',
+    'steady_state_pcrb',
+    'random_walk_process_noise',
+]
+
+
+def _sigma(sigma, n):
+    s = np.broadcast_to(np.asarray(sigma, dtype=float), (n,))
+    if not (np.isfinite(s).all() and (s > 0).all()):
+        raise ValueError(f'sigma must be positive and finite, got {sigma!r}')
+    return s
+
+
+def _mask(mask, n):
+    if mask is None:
+        return np.ones(n, dtype=bool)
+    m = np.asarray(mask)
+    if m.shape != (n,) or m.dtype != bool:
+        raise ValueError(f'mask must be a bool array of shape ({n},), got {m.dtype} {m.shape}')
+    return m
+
+
+def magnet_axis_d_roll_pitch(roll, pitch, yaw):
+    """d m_hat / d roll and d m_hat / d pitch (3, 2) for
+    m_hat = R_z(yaw) R_y(pitch) R_x(roll) e_z
+          = [cg sb ca + sg sa, sg sb ca - cg sa, cb ca]
+    (a = roll, b = pitch, g = yaw; differentiated by hand, checked by finite
+    differences in test_loc_crlb)."""
+    ca, sa = math.cos(roll), math.sin(roll)
+    cb, sb = math.cos(pitch), math.sin(pitch)
+    cg, sg = math.cos(yaw), math.sin(yaw)
+    d_roll = np.array([-cg * sb * sa + sg * ca, -sg * sb * sa - cg * ca, -cb * sa])
+    d_pitch = np.array([cg * cb * ca, sg * cb * ca, -sb * ca])
+    return np.column_stack([d_roll, d_pitch])
+
+
+def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
+    """B (N, 3) and d B / d [p_c, yaw, roll, pitch] (N, 3, 6). The first four
+    columns are the paper's J_i (field_dipole.capsule_field_and_jacobian);
+    b is linear in m, so d b / d angle is eq. 1 evaluated for the moment
+    |m| d m_hat / d angle (all columns at once with dipole_fields_and_jacobian)."""
+    s = np.asarray(sensors, dtype=float)
+    if s.ndim != 2 or s.shape[1] != 3:
+        raise ValueError(f'sensors must have shape (N, 3), got {s.shape}')
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,):
+        raise ValueError(f'position must have shape (3,), got {p.shape}')
+    mag = float(moment_magnitude)
+    if not math.isfinite(mag) or mag <= 0.0:
+        raise ValueError(f'moment_magnitude must be positive and finite, got {moment_magnitude!r}')
+    md = np.empty((3, 4))  # m, dm/dyaw, dm/droll, dm/dpitch
+    md[:, :2] = magnet_axis_and_d_yaw(roll, pitch, yaw)
+    md[:, 2:] = magnet_axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
+    md *= mag
+    X, Jp = dipole_fields_and_jacobian(s, p, md)
+    J = np.empty((s.shape[0], 3, 6))
+    J[:, :, :3] = Jp
+    J[:, :, 3] = X[1]
+    J[:, :, 4] = X[2]
+    J[:, :, 5] = X[3]
+    return X[0], J
+
+
+def capsule_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
+    """d B / d [p_c, yaw, roll, pitch] (N, 3, 6); see
+    capsule_field_and_jacobian_6dof."""
+    return capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude)[1]
+
+
+def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None):
+    """J' N^-1 J (4 x 4) for [p_c (m), yaw (rad)], roll and pitch known;
+    sigma: noise std per axis (T), scalar or (N,); mask: sensors used."""
+    s = np.asarray(sensors, dtype=float)
+    m = _mask(mask, s.shape[0])
+    sg = _sigma(sigma, s.shape[0])[m]
+    _, J = capsule_field_and_jacobian(s[m], position, yaw, roll, pitch, moment_magnitude)
+    Jw = J / sg[:, None, None] ** 2
+    return np.einsum('nia,nib->ab', Jw, J)
+
+
+def fisher_information_6dof(
+    sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None
+):
+    """J' N^-1 J (6 x 6) for [p_c, yaw, roll, pitch]."""
+    s = np.asarray(sensors, dtype=float)
+    m = _mask(mask, s.shape[0])
+    sg = _sigma(sigma, s.shape[0])[m]
+    J = capsule_jacobian_6dof(s[m], position, yaw, roll, pitch, moment_magnitude)
+    Jw = J / sg[:, None, None] ** 2
+    return np.einsum('nia,nib->ab', Jw, J)
+
+
+@dataclass
+class CRLB:
+    """covariance (4, 4) bound on [x y z yaw] (m^2, rad^2; inf in yaw when
+    unobservable); position_std (3,) m; position_rms = sqrt(trace) m, the
+    bound on the RMS Euclidean position error; yaw_std rad (with exact roll
+    and pitch also the bound on the RMS orientation error, the rotation
+    angle between R(yaw) and R(yaw + e) being |e|)."""
+
+    covariance: np.ndarray
+    position_std: np.ndarray
+    position_rms: float
+    yaw_std: float
+    fisher: np.ndarray
+
+
+def _bound_from_information(I4):
+    """Inverse with an unobservable yaw (column of J ~ 0) mapped to inf."""
+    I4 = 0.5 * (I4 + I4.T)
+    d = np.sqrt(np.clip(np.diag(I4), 1e-300, None))
+    # Yaw information relative to what a 1 rad change would give at the same
+    # scale as position: below 1e-12 after normalization it is numerically 0.
+    C = I4 / np.outer(d, d)
+    if np.linalg.cond(C) > 1e12 or I4[3, 3] <= 0:
+        cov = np.full((4, 4), np.nan)
+        cov[:3, :3] = np.linalg.inv(I4[:3, :3])
+        cov[3, :], cov[:, 3] = np.nan, np.nan
+        cov[3, 3] = np.inf
+        return cov
+    return np.linalg.inv(I4)
+
+
+def crlb(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None, imu_sigma=None):
+    """Cramer-Rao bound on [p_c, yaw] at one pose. imu_sigma: std (rad) of
+    the IMU's roll and pitch; None = conditioned on them (exact)."""
+    if imu_sigma is None:
+        info = fisher_information(
+            sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask
+        )
+        cov = _bound_from_information(info)
+    else:
+        si = float(imu_sigma)
+        if not (math.isfinite(si) and si > 0):
+            raise ValueError(f'imu_sigma must be positive, got {imu_sigma!r}')
+        I6 = fisher_information_6dof(
+            sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask
+        )
+        I6[4, 4] += 1.0 / si**2
+        I6[5, 5] += 1.0 / si**2
+        # Schur complement: information on [p, yaw] with roll, pitch as nuisance.
+        info = I6[:4, :4] - I6[:4, 4:] @ np.linalg.solve(I6[4:, 4:], I6[4:, :4])
+        cov = _bound_from_information(info)
+    pstd = np.sqrt(np.diag(cov)[:3])
+    return CRLB(
+        covariance=cov,
+        position_std=pstd,
+        position_rms=float(math.sqrt(np.trace(cov[:3, :3]))),
+        yaw_std=float(math.sqrt(cov[3, 3])),
+        fisher=info,
+    )
+
+
+def crlb_many(
+    sensors, positions, yaws, rolls, pitches, moment_magnitude, sigma, mask=None, imu_sigma=None
+):
+    """`crlb` at K poses: positions (K, 3), yaws/rolls/pitches (K,) or
+    scalars. Returns (position_rms (K,), yaw_std (K,), covariances (K, 4, 4))."""
+    P = np.asarray(positions, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f'positions must have shape (K, 3), got {P.shape}')
+    K = P.shape[0]
+    ys, rs, ps = (np.broadcast_to(np.asarray(a, dtype=float), (K,)) for a in (yaws, rolls, pitches))
+    out = [
+        crlb(sensors, P[k], ys[k], rs[k], ps[k], moment_magnitude, sigma, mask, imu_sigma)
+        for k in range(K)
+    ]
+    return (
+        np.array([c.position_rms for c in out]),
+        np.array([c.yaw_std for c in out]),
+        np.stack([c.covariance for c in out]),
+    )
+
+
+def random_walk_process_noise(position_noise, yaw_noise, dt):
+    """Q (4 x 4) of a random walk in [p, yaw] over a step dt: diag(q_p dt
+    (x3), q_yaw dt), q in m^2/s and rad^2/s."""
+    return np.diag([position_noise * dt] * 3 + [yaw_noise * dt])
+
+
+def _embed(I_m, n):
+    I_m = np.asarray(I_m, dtype=float)
+    k = I_m.shape[0]
+    if I_m.shape != (k, k) or k > n:
+        raise ValueError(f'fisher must be square with size <= {n}, got {I_m.shape}')
+    E = np.zeros((n, n))
+    E[:k, :k] = 0.5 * (I_m + I_m.T)
+    return E
+
+
+def pcrb_recursion(fisher, Q, F=None, P0=None, n_steps=100):
+    """Posterior CRB sequence (n_steps, n, n) for x_k+1 = F x_k + w (w ~
+    N(0, Q), n = Q's size) with the same measurement Fisher information
+    `fisher` (k x k, k <= n, the first k states) at every step.
+    P0: prior covariance at step 0 (default: no prior, i.e. the first bound
+    is the single-frame CRB). Bounds are covariances (inverse informations)."""
+    Q = np.asarray(Q, dtype=float)
+    n = Q.shape[0]
+    F = np.eye(n) if F is None else np.asarray(F, dtype=float)
+    I_m = _embed(fisher, n)
+    if P0 is None:
+        Jk = I_m.copy()
+    else:
+        Jk = np.linalg.inv(np.asarray(P0, dtype=float)) + I_m
+    out = np.empty((int(n_steps), n, n))
+    for k in range(int(n_steps)):
+        Pk = np.linalg.inv(Jk)
+        out[k] = 0.5 * (Pk + Pk.T)
+        Jk = np.linalg.inv(F @ Pk @ F.T + Q) + I_m
+    return out
+
+
+def steady_state_pcrb(fisher, Q, F=None):
+    """Fixed point of `pcrb_recursion` (n x n covariance, a-posteriori), the
+    steady-state Riccati solution: the a-priori P- solves the filter DARE
+    P- = F P- F' - F P- H' (H P- H' + I)^-1 H P- F' + Q with H' H = fisher
+    (scipy.linalg.solve_discrete_are), and P = (P-^-1 + fisher)^-1.
+    Raises ValueError if there is no steady state (an unobservable random
+    walk, e.g. yaw of a vertical moment: its bound grows without limit)."""
+    Q = np.asarray(Q, dtype=float)
+    n = Q.shape[0]
+    F = np.eye(n) if F is None else np.asarray(F, dtype=float)
+    I_m = _embed(fisher, n)
+    w, V = np.linalg.eigh(I_m)
+    keep = w > 1e-12 * max(w.max(), 1e-300)
+    H = (V[:, keep] * np.sqrt(w[keep])).T  # H' H = I_m
+    try:
+        Pm = solve_discrete_are(F.T, H.T, Q, np.eye(H.shape[0]))
+    except (np.linalg.LinAlgError, ValueError) as e:
+        raise ValueError(f'no steady-state posterior bound (unobservable state?): {e}') from None
+    P = np.linalg.inv(np.linalg.inv(Pm) + I_m)
+    return 0.5 * (P + P.T)

@@ -1,0 +1,502 @@
+"""The team's tracking filter for the capsule: the paper's measurement model
+(dipole, eq. 1; Jacobian J_i of Sec. IV-C-3) with a consistent noise model,
+robust gating, and an information-form iterated update.
+
+Differences from the paper's EKF (loc_ekf_paper) and why:
+
+* Process noise in consistent units, scaled by the step dt
+  (docs/paper-errata.md E4). Motion model 'constant_velocity' (state [p, yaw, v], white
+  acceleration of spectral density q_a m^2/s^3; Bar-Shalom, Li & Kirubarajan,
+  "Estimation with Applications to Tracking and Navigation", 2001, Sec. 6.2.2)
+  or 'random_walk' (state [p, yaw], q_p m^2/s). The accelerometer is not
+  integrated: at 100 Hz 1/2 (R a + g) dt^2 is micrometres, while a 1 deg
+  roll/pitch error makes it a 0.17 m/s^2 bias.
+* Yaw from the gyro, R_bar = R_c R{omega dt} as in the paper, with angle
+  random walk q_yaw rad^2/s; its variance is capped at max_yaw_std^2 so a
+  vertical magnet axis (yaw unobservable from the field, docs/paper-errata.md E3)
+  leaves yaw to the gyro without the covariance blowing up. Yaw is wrapped
+  to (-pi, pi] after every step and in every state difference.
+* Measurement covariance per sensor, isotropic:
+      sigma_i^2 = sigma_noise,i^2 + (k_c^2 + (s_c / r_i^2)^2) |b_c,i|^2
+                  + k_a^2 |b_a,i|^2
+  -- the sensor's own noise (IIS2MDC ~3 mG RMS = 3e-7 T; or what the
+  background run measured); relative errors k_c, k_a of the capsule and
+  actuator fields (sensor gain and misalignment, ~0.5 % and 0.5 deg, and the
+  IMU's roll/pitch error for the capsule; an imperfect actuator model, whose
+  field is 10-100x the capsule's); and the finite size of the capsule: the
+  next multipole term of a magnet of size a falls as r^-5 against the
+  dipole's r^-3, so the dipole's relative error grows as (a / r)^2 near the
+  magnet (s_c ~ 1e-4 m^2 for the 20 x 15 x 11 mm cuboid: 4 % at 50 mm, 1 %
+  at 100 mm, checked against magpylib), with r_i the capsule-sensor distance.
+* Sensors dropped by the caller's mask (status flags, saturation) and by a
+  per-sensor Mahalanobis gate on the predicted innovation, nu_i' S_i^-1 nu_i
+  > chi2_3(p) with S_i = J_i P J_i' + sigma_i^2 I_3 (3 x 3 each); a whole
+  update gate on NIS > chi2_3M(p) (update skipped, the prior kept).
+* Optionally (estimate_tilt, default) roll and pitch are states too: the
+  IMU's angles become a measurement (std imu_tilt_noise, default 1 deg: a
+  MEMS IMU's 0.2-0.3 deg includes a slowly varying bias that a white-noise
+  model would average into the estimate) instead of being taken as exact
+  (the paper's assumption, Sec. IV-C-1). The field pins the magnet axis
+  (2 DOF) far better than the IMU, and an axis error biases the position (a
+  tilted dipole looks like a displaced one); estimating the tilt removes
+  both. The rotation about the magnet axis stays with the IMU and the gyro:
+  the field of a dipole does not depend on it. The bound is loc_crlb.crlb(imu_sigma=...).
+  State then [p, yaw, roll, pitch (, v)]; all three angles are propagated
+  with the gyro by ZYX Euler-angle kinematics.
+* Information-form update (Gauss-Newton on the MAP cost, an iterated EKF;
+  Bell & Cathey, IEEE TAC 38(2), 1993): Y = P_bar^-1 + H' W H (state-sized),
+  never the 3N x 3N innovation covariance; the NIS comes from the Woodbury
+  identity nu' S^-1 nu = nu' W nu - g' Y^-1 g, g = H' W nu. Extra iterations
+  run only while the step is large (re-acquisition), so tracking costs one
+  model evaluation per update.
+"""
+
+import math
+
+import numpy as np
+from scipy.special import (
+    chdtri,
+)  # inverse chi-square survival function (scipy.stats costs 0.6 s to import)
+
+from matatee_core.localization.crlb import capsule_field_and_jacobian_6dof
+from matatee_core.localization.ekf_paper import EKFUpdate, check_field, check_mask
+from matatee_core.localization.least_squares import wrap_angle
+from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian
+from matatee_core.rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
+
+__all__ = ['TeamFilter']
+
+_YAW, _ROLL, _PITCH = 3, 4, 5
+
+
+def _real(v, name, lo=None):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a real number, got {v!r}') from None
+    if not math.isfinite(f) or (lo is not None and f < lo):
+        raise ValueError(f'{name} must be finite{"" if lo is None else f" and >= {lo}"}, got {v!r}')
+    return f
+
+
+def _prob(v, name):
+    f = _real(v, name)
+    if not 0.0 < f < 1.0:
+        raise ValueError(f'{name} must be a probability in (0, 1), got {v!r}')
+    return f
+
+
+class TeamFilter:
+    """Capsule tracker; see the module docstring for the model.
+
+    sensors (N, 3) m; moment_magnitude |m_c| A m^2.
+    motion_model: 'constant_velocity' (velocity in the state) or
+    'random_walk'. estimate_tilt: roll and pitch as states, the IMU's as a
+    measurement of std imu_tilt_noise (rad).
+    accel_noise q_a (m^2/s^3, constant velocity; 5 follows a floating probe, docs/tuning.md)
+    / position_noise q_p (m^2/s, random walk); yaw_noise / tilt_noise (rad^2/s) angle random walk
+    with a gyro sample, yaw_noise_no_gyro without; the velocity decays as
+    exp(-dt / velocity_time_constant) (s).
+    sensor_noise: sigma per axis (T), scalar or (N,); capsule_model_error,
+    actuator_model_error: the relative k_c, k_a; capsule_size_error: s_c
+    (m^2), 0 for a point dipole. sensor_gate, update_gate: acceptance
+    probabilities of the chi-square gates (None = no gate);
+    max_rejected_fraction: if the per-sensor gate would drop more than this
+    fraction, the prior is judged wrong rather than the sensors and no sensor
+    is dropped. max_iterations; another Gauss-Newton iteration runs while the
+    last step exceeds iterate_tol (m) in position or iterate_tol_yaw (rad) in
+    an angle. max_yaw_std (rad): cap on the yaw std.
+
+    State layout: x[0:3] = p, x[3] = yaw, (x[4], x[5] = roll, pitch), then
+    the velocity; `covariance` is always the 4 x 4 block of [x y z yaw].
+    """
+
+    name = 'team'
+
+    def __init__(
+        self,
+        sensors,
+        moment_magnitude,
+        *,
+        motion_model='constant_velocity',
+        estimate_tilt=True,
+        imu_tilt_noise=math.radians(1.0),
+        accel_noise=5.0,
+        position_noise=1e-5,
+        yaw_noise=1e-4,
+        tilt_noise=1e-4,
+        yaw_noise_no_gyro=0.1,
+        velocity_time_constant=1.0,
+        sensor_noise=3e-7,
+        capsule_model_error=0.012,
+        capsule_size_error=1e-4,
+        actuator_model_error=0.01,
+        sensor_gate=0.9999,
+        update_gate=1.0 - 1e-6,
+        max_rejected_fraction=0.5,
+        max_iterations=3,
+        iterate_tol=5e-4,
+        iterate_tol_yaw=2e-2,
+        max_yaw_std=math.pi / 2,
+        min_sensors=3,
+    ):
+        s = np.asarray(sensors, dtype=float)
+        if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
+            raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
+        self.sensors = s
+        self.n_sensors = n = s.shape[0]
+        self.moment_magnitude = _real(moment_magnitude, 'moment_magnitude', 0.0)
+        if self.moment_magnitude <= 0:
+            raise ValueError(f'moment_magnitude must be positive, got {moment_magnitude!r}')
+        if motion_model not in ('constant_velocity', 'random_walk'):
+            raise ValueError(
+                f"motion_model must be 'constant_velocity' or 'random_walk', got {motion_model!r}"
+            )
+        self.motion_model = motion_model
+        self.estimate_tilt = bool(estimate_tilt)
+        self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on
+        self._iv = self.n_h if motion_model == 'constant_velocity' else None
+        self.dim = self.n_h + (3 if self._iv is not None else 0)
+        self.imu_tilt_noise = _real(imu_tilt_noise, 'imu_tilt_noise', 0.0)
+        if self.estimate_tilt and self.imu_tilt_noise <= 0:
+            raise ValueError(f'imu_tilt_noise must be > 0, got {imu_tilt_noise!r}')
+        self.accel_noise = _real(accel_noise, 'accel_noise', 0.0)
+        self.position_noise = _real(position_noise, 'position_noise', 0.0)
+        self.yaw_noise = _real(yaw_noise, 'yaw_noise', 0.0)
+        self.tilt_noise = _real(tilt_noise, 'tilt_noise', 0.0)
+        self.yaw_noise_no_gyro = _real(yaw_noise_no_gyro, 'yaw_noise_no_gyro', 0.0)
+        tau = float(velocity_time_constant)
+        if not tau > 0:
+            raise ValueError(f'velocity_time_constant must be > 0, got {velocity_time_constant!r}')
+        self.velocity_time_constant = tau
+        sn = np.broadcast_to(np.asarray(sensor_noise, dtype=float), (n,)).copy()
+        if not (np.isfinite(sn).all() and (sn > 0).all()):
+            raise ValueError(f'sensor_noise must be positive and finite, got {sensor_noise!r}')
+        self.sensor_noise = sn
+        self.capsule_model_error = _real(capsule_model_error, 'capsule_model_error', 0.0)
+        self.capsule_size_error = _real(capsule_size_error, 'capsule_size_error', 0.0)
+        self.actuator_model_error = _real(actuator_model_error, 'actuator_model_error', 0.0)
+        self.sensor_gate = None if sensor_gate is None else _prob(sensor_gate, 'sensor_gate')
+        self.update_gate = None if update_gate is None else _prob(update_gate, 'update_gate')
+        self._gate3 = math.inf if sensor_gate is None else float(chdtri(3, 1.0 - self.sensor_gate))
+        dofs = np.arange(3 * n + 3)
+        self._gate_all = (
+            np.full(dofs.size, np.inf)
+            if update_gate is None
+            else np.r_[np.inf, chdtri(dofs[1:], 1.0 - self.update_gate)]
+        )
+        self.max_rejected_fraction = _real(max_rejected_fraction, 'max_rejected_fraction', 0.0)
+        self.max_iterations = int(max_iterations)
+        if self.max_iterations < 1:
+            raise ValueError(f'max_iterations must be >= 1, got {max_iterations!r}')
+        self.iterate_tol = _real(iterate_tol, 'iterate_tol', 0.0)
+        self.iterate_tol_yaw = _real(iterate_tol_yaw, 'iterate_tol_yaw', 0.0)
+        self.max_yaw_std = _real(max_yaw_std, 'max_yaw_std', 0.0)
+        self.min_sensors = int(min_sensors)
+        if self.min_sensors < 2:
+            raise ValueError(f'min_sensors must be >= 2, got {min_sensors!r}')
+        self.x = None
+        self.P = None
+        self._roll = 0.0  # IMU angles, when not estimated
+        self._pitch = 0.0
+        self._fq = None
+
+    # --- state ---------------------------------------------------------------
+
+    @property
+    def initialized(self):
+        return self.x is not None
+
+    @property
+    def covariance(self):
+        """4 x 4 covariance of [x y z yaw] (m^2, rad^2)."""
+        return self.P[:4, :4].copy()
+
+    @property
+    def roll(self):
+        """Roll used by the model (rad): the state's, or the last IMU value."""
+        return float(self.x[_ROLL]) if self.estimate_tilt and self.x is not None else self._roll
+
+    @property
+    def pitch(self):
+        return float(self.x[_PITCH]) if self.estimate_tilt and self.x is not None else self._pitch
+
+    @property
+    def velocity(self):
+        return self.x[self._iv : self._iv + 3].copy() if self._iv is not None else np.zeros(3)
+
+    def initialize(self, x0, roll, pitch, P0=None, velocity=None):
+        """Start at x0 = [p, yaw] with 4 x 4 covariance P0 (default: 1 mm,
+        ~3 deg std; e.g. the LS covariance) and the IMU's roll, pitch;
+        velocity (3,) m/s (default 0, std 20 mm/s) for the constant velocity
+        model."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (4,) or not np.isfinite(x0).all():
+            raise ValueError(f'x0 must be a finite [x, y, z, yaw], got {x0!r}')
+        P0 = np.diag([1e-6, 1e-6, 1e-6, 3e-3]) if P0 is None else np.array(P0, dtype=float)
+        if P0.shape != (4, 4) or not np.isfinite(P0).all():
+            raise ValueError(f'P0 must be a finite 4 x 4 matrix, got shape {P0.shape}')
+        roll, pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
+        v = None
+        if velocity is not None and self._iv is not None:
+            v = np.asarray(velocity, dtype=float)
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f'velocity must be a finite 3-vector, got {velocity!r}')
+        x = np.zeros(self.dim)
+        x[:4] = x0
+        x[_YAW] = wrap_angle(x[_YAW])
+        P = np.zeros((self.dim, self.dim))
+        P[:4, :4] = 0.5 * (P0 + P0.T)
+        if self.estimate_tilt:
+            x[_ROLL], x[_PITCH] = roll, pitch
+            P[_ROLL, _ROLL] = P[_PITCH, _PITCH] = self.imu_tilt_noise**2
+        if self._iv is not None:
+            if v is not None:
+                x[self._iv :] = v
+            P[self._iv :, self._iv :] = np.eye(3) * 0.02**2
+        self.x, self.P = x, P
+        self._roll, self._pitch = roll, pitch
+        self._cap_yaw()
+
+    def _require(self):
+        if self.x is None:
+            raise ValueError('TeamFilter used before initialize()')
+
+    def _cap_yaw(self):
+        vmax = self.max_yaw_std**2
+        v = self.P[_YAW, _YAW]
+        if v > vmax:
+            f = math.sqrt(vmax / v)  # scale row and column: stays PSD
+            self.P[_YAW, :] *= f
+            self.P[:, _YAW] *= f
+
+    # --- prediction ----------------------------------------------------------
+
+    def transition(self, dt):
+        """(F, Q) of the motion model for a step dt (s) with a gyro sample
+        (copies)."""
+        if self._fq is None or self._fq[0] != dt:
+            self._fq = (dt,) + self._transition(dt)
+        return self._fq[1].copy(), self._fq[2].copy()
+
+    def _transition(self, dt):
+        d, iv = self.dim, self._iv
+        F = np.eye(d)
+        Q = np.zeros((d, d))
+        Q[_YAW, _YAW] = self.yaw_noise * dt
+        if self.estimate_tilt:
+            Q[_ROLL, _ROLL] = Q[_PITCH, _PITCH] = self.tilt_noise * dt
+        if iv is None:
+            Q[:3, :3] = np.eye(3) * self.position_noise * dt
+        else:
+            a = math.exp(-dt / self.velocity_time_constant)
+            F[:3, iv:] = np.eye(3) * dt
+            F[iv:, iv:] = np.eye(3) * a
+            q = self.accel_noise
+            Q[:3, :3] = np.eye(3) * q * dt**3 / 3.0
+            Q[:3, iv:] = Q[iv:, :3] = np.eye(3) * q * dt**2 / 2.0
+            Q[iv:, iv:] = np.eye(3) * q * dt
+        return F, Q
+
+    def predict(self, dt, accel=None, gyro=None):
+        """Advance by dt (s). gyro (3,) rad/s, probe frame (None: no IMU
+        sample, the angles held with the larger yaw_noise_no_gyro). accel is
+        accepted for interface parity with PaperEKF and not used."""
+        self._require()
+        dt = _real(dt, 'dt', 0.0)
+        if accel is not None:
+            a = np.asarray(accel, dtype=float)
+            if a.shape != (3,) or not np.isfinite(a).all():
+                raise ValueError(f'accel must be a finite 3-vector, got {accel!r}')
+        w = None
+        if gyro is not None:
+            w = np.asarray(gyro, dtype=float)
+            if w.shape != (3,) or not np.isfinite(w).all():
+                raise ValueError(f'gyro must be a finite 3-vector, got {gyro!r}')
+        F, Q = self.transition(dt)
+        x = F @ self.x
+        if w is not None:
+            r, p, y = self._angles_after(w, dt)
+            x[_YAW] = y
+            if self.estimate_tilt:
+                x[_ROLL], x[_PITCH] = wrap_angle(r), p
+        else:
+            Q[_YAW, _YAW] = self.yaw_noise_no_gyro * dt
+            if self.estimate_tilt:
+                Q[_ROLL, _ROLL] = Q[_PITCH, _PITCH] = self.yaw_noise_no_gyro * dt
+        x[_YAW] = wrap_angle(x[_YAW])
+        P = F @ self.P @ F.T + Q
+        self.x, self.P = x, 0.5 * (P + P.T)
+        self._cap_yaw()
+
+    def _angles_after(self, w, dt):
+        """(roll, pitch, yaw) of R_c R{omega dt} (paper eq. 18). ZYX
+        Euler-angle kinematics (e.g. Titterton & Weston, "Strapdown Inertial
+        Navigation Technology", 2004, eq. 3.52):
+            roll_dot  = w_x + (w_y sin r + w_z cos r) tan p
+            pitch_dot = w_y cos r - w_z sin r
+            yaw_dot   = (w_y sin r + w_z cos r) / cos p
+        first order in dt like the composition, and a few scalar operations.
+        Near gimbal lock the exact composition is used."""
+        r, p, y = self.roll, self.pitch, float(self.x[_YAW])
+        cp = math.cos(p)
+        if abs(cp) < 0.05:
+            R = rpy_to_matrix(r, p, y) @ rotvec_to_matrix(w * dt)
+            return matrix_to_rpy(R)
+        sr, cr = math.sin(r), math.cos(r)
+        u = w[1] * sr + w[2] * cr
+        return (
+            r + dt * (w[0] + u * math.sin(p) / cp),
+            p + dt * (w[1] * cr - w[2] * sr),
+            y + dt * u / cp,
+        )
+
+    # --- measurement ---------------------------------------------------------
+
+    def measurement_variance(self, capsule_pred, actuator_field=None, mask=None, position=None):
+        """sigma_i^2 (N,) or (M,) (T^2): sensor noise + model error terms.
+        capsule_pred: predicted capsule field at the (masked) sensors;
+        position: capsule position for the finite-size term (None: skip)."""
+        sn = self.sensor_noise if mask is None else self.sensor_noise[mask]
+        k2 = np.full(sn.shape, self.capsule_model_error**2)
+        if position is not None and self.capsule_size_error > 0:
+            s = self.sensors if mask is None else self.sensors[mask]
+            d = s - position
+            k2 = k2 + (self.capsule_size_error / np.einsum('ni,ni->n', d, d)) ** 2
+        var = sn**2 + k2 * np.einsum('ni,ni->n', capsule_pred, capsule_pred)
+        if actuator_field is not None and self.actuator_model_error > 0:
+            ba = actuator_field if mask is None else actuator_field[mask]
+            var = var + (self.actuator_model_error**2) * np.einsum('ni,ni->n', ba, ba)
+        return var
+
+    def _model(self, sensors, x, roll, pitch):
+        """B and d B / d x[:n_h] at state x (roll, pitch: the IMU's when not
+        estimated)."""
+        mm = self.moment_magnitude
+        if self.estimate_tilt:
+            return capsule_field_and_jacobian_6dof(sensors, x[:3], x[_YAW], x[_ROLL], x[_PITCH], mm)
+        return capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
+
+    def _angle_diff(self, dx):
+        dx[_YAW] = wrap_angle(dx[_YAW])
+        if self.estimate_tilt:
+            dx[_ROLL] = wrap_angle(dx[_ROLL])
+        return dx
+
+    def update(self, field, roll, pitch, mask=None, actuator_field=None):
+        """One measurement update. field: capsule field b~_c (N, 3) T;
+        roll, pitch: IMU angles now (rad) -- exact, or with estimate_tilt a
+        measurement; mask (N,) bool usable sensors; actuator_field (N, 3) T:
+        the actuator model field at the sensors (for the model-error term;
+        None = no actuator). Returns EKFUpdate, whose mask is the set of
+        sensors actually used (nis/dof include the IMU angles if estimated)."""
+        self._require()
+        n = self.n_sensors
+        z = check_field(field, n)
+        roll, pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
+        mask = check_mask(mask, n) & np.isfinite(z).all(axis=1)
+        if actuator_field is not None:
+            actuator_field = check_field(actuator_field, n, 'actuator_field')
+            mask &= np.isfinite(actuator_field).all(axis=1)
+        idx = np.flatnonzero(mask)
+        if idx.size < self.min_sensors:
+            self._roll, self._pitch = roll, pitch
+            return EKFUpdate(
+                False,
+                math.nan,
+                math.nan,
+                3 * idx.size,
+                idx.size,
+                mask,
+                reason=f'only {idx.size} usable sensors (< {self.min_sensors})',
+            )
+        x0, P0, d, nh = self.x.copy(), self.P, self.dim, self.n_h
+        B, J = self._model(self.sensors[idx], x0, roll, pitch)
+        nu = z[idx] - B
+        var = self.measurement_variance(B, actuator_field, idx, x0[:3])
+        prior_mismatch = False
+        if self.sensor_gate is not None:
+            # Per-sensor gate: S_i = J_i P_h J_i' + var_i I (P_h: the states h depends on).
+            S = J @ P0[:nh, :nh] @ J.transpose(0, 2, 1)
+            S[:, [0, 1, 2], [0, 1, 2]] += var[:, None]
+            d2 = np.einsum('ni,ni->n', nu, np.linalg.solve(S, nu[:, :, None])[:, :, 0])
+            keep = d2 <= self._gate3
+            if keep.sum() < max(self.min_sensors, (1.0 - self.max_rejected_fraction) * idx.size):
+                prior_mismatch = True  # the prior is off, not most of the sensors
+            elif not keep.all():
+                idx, nu, J, var = idx[keep], nu[keep], J[keep], var[keep]
+        used = np.zeros(n, dtype=bool)
+        used[idx] = True
+        w3 = np.repeat(1.0 / var, 3)  # W = diag(1 / sigma_i^2), per component
+        Y0 = np.linalg.inv(P0)
+        w_imu = 1.0 / self.imu_tilt_noise**2 if self.estimate_tilt else 0.0
+        z_imu = np.array([roll, pitch])
+
+        def information(J, r, x, first=False):
+            """Y and g = H' W r + H_imu' R^-1 r_imu + Y0 (x0 - x) at x."""
+            Hf = J.reshape(-1, nh)
+            HtW = Hf.T * w3
+            Y = Y0.copy()
+            Y[:nh, :nh] += HtW @ Hf
+            g = np.zeros(d) if first else Y0 @ self._angle_diff(x0 - x)
+            g[:nh] += HtW @ r.reshape(-1)
+            r_imu = None
+            if w_imu:
+                Y[_ROLL, _ROLL] += w_imu
+                Y[_PITCH, _PITCH] += w_imu
+                r_imu = z_imu - x[_ROLL : _PITCH + 1]
+                r_imu[0] = wrap_angle(r_imu[0])
+                g[_ROLL : _PITCH + 1] += w_imu * r_imu
+            return Y, g, r_imu
+
+        Y, g, r_imu = information(J, nu, x0, first=True)
+        Yinv = np.linalg.inv(Y)
+        delta = Yinv @ g
+        nuf = nu.reshape(-1)
+        # Woodbury: nu' S^-1 nu = nu' W nu - g' Y^-1 g (field and IMU together).
+        nis = float(nuf @ (w3 * nuf) - g @ delta)
+        dof = nuf.size
+        if w_imu:
+            nis += float(w_imu * (r_imu @ r_imu))
+            dof += 2
+        innov_rms = math.sqrt(float(nuf @ nuf) / nuf.size)
+        if nis > self._gate_all[dof]:
+            self._roll, self._pitch = roll, pitch
+            return EKFUpdate(
+                False,
+                innov_rms,
+                nis,
+                dof,
+                idx.size,
+                used,
+                reason=f'update gated: NIS {nis:.3g} > chi2_{dof} threshold '
+                f'{self._gate_all[dof]:.3g}' + (' (prior mismatch)' if prior_mismatch else ''),
+            )
+        x = x0 + delta
+        it = 1
+        s_sub, zs = self.sensors[idx], z[idx]
+        while it < self.max_iterations and (
+            delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol**2
+            or np.abs(delta[_YAW:nh]).max() > self.iterate_tol_yaw
+        ):
+            self._angle_diff(x)
+            B, J = self._model(s_sub, x, roll, pitch)
+            Y, g, _ = information(J, zs - B, x)
+            Yinv = np.linalg.inv(Y)
+            delta = Yinv @ g
+            x = x + delta
+            it += 1
+        self._angle_diff(x)
+        self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
+        self._roll, self._pitch = roll, pitch
+        self._cap_yaw()
+        return EKFUpdate(
+            True,
+            innov_rms,
+            nis,
+            dof,
+            idx.size,
+            used,
+            reason='prior mismatch: per-sensor gate disabled' if prior_mismatch else '',
+            iterations=it,
+        )

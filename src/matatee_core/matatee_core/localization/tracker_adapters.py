@@ -1,0 +1,162 @@
+"""The built-in trackers behind loc_tracker's interface: thin adapters around
+loc_filter_team.TeamFilter ('team'), loc_ekf_paper.PaperEKF ('paper', eqs. 14-22) and
+loc_least_squares.LeastSquaresTracker ('ls', Sec. V-B). The math is the filters'; here is only
+what differs between them in the pipeline (loc_pipeline): how each starts from the global LS
+fix, which arguments its update takes, its noise model for the residual checks and its default
+NIS limit (docs/validity.md). Registered in loc_tracker.
+"""
+
+import math
+
+import numpy as np
+
+from matatee_core.localization.ekf_paper import EKFUpdate, PaperEKF
+from matatee_core.localization.filter_team import TeamFilter
+from matatee_core.localization.least_squares import LeastSquaresTracker
+from matatee_core.localization.tracker import TrackerContext
+
+__all__ = ['TeamTracker', 'PaperTracker', 'LSTracker']
+
+
+class _Wrapped:
+    """Shared by the adapters: `filter` is the wrapped filter, with x, covariance, roll, pitch."""
+
+    weighted_residual = False
+
+    @property
+    def initialized(self):
+        return self.filter.initialized
+
+    @property
+    def state(self):
+        return self.filter.x[:4].copy()
+
+    @property
+    def roll(self):
+        return self.filter.roll
+
+    @property
+    def pitch(self):
+        return self.filter.pitch
+
+    @property
+    def covariance(self):
+        return self.filter.covariance
+
+    def ls_sigma(self, z, actuator_field):
+        return None
+
+    def predict(self, dt, accel, gyro):
+        self.filter.predict(dt, accel, gyro)
+
+
+class TeamTracker(_Wrapped):
+    """loc_filter_team.TeamFilter. Its sensor noise defaults to the nominal one, raised to the
+    background run's measured std where larger; its min_sensors to HealthConfig's (>= 3)."""
+
+    # The model is the real noise: a consistent update gives ~1, 10 is far in the chi-square tail.
+    default_nis_per_dof = 10.0
+    weighted_residual = True
+
+    def __init__(self, ctx: TrackerContext, **options):
+        n = len(ctx.sensors)
+        noise = np.full(n, ctx.sensor_noise)
+        if ctx.background_std is not None:
+            bg = ctx.background_std
+            noise = np.where(np.isfinite(bg), np.maximum(noise, bg), noise)
+        options.setdefault('sensor_noise', noise)
+        options.setdefault('min_sensors', max(3, min(ctx.min_sensors, n)))
+        self.filter = TeamFilter(ctx.sensors, ctx.moment_magnitude, **options)
+
+    def ls_sigma(self, z, actuator_field):
+        # The noise model without the capsule terms (unknown before the fix): sensors under
+        # the actuator count less.
+        return np.sqrt(self.filter.measurement_variance(np.zeros_like(z), actuator_field))
+
+    def initialize(self, fix, roll, pitch):
+        # Started from the LS covariance, slightly widened.
+        P0 = fix.covariance + np.diag([1e-8, 1e-8, 1e-8, 1e-4])
+        self.filter.initialize(fix.x, roll, pitch, P0=P0)
+        return P0
+
+    def update(self, z, roll, pitch, mask, actuator_field):
+        return self.filter.update(z, roll, pitch, mask=mask, actuator_field=actuator_field)
+
+    def noise_variance(self, B, actuator_field, used, position):
+        return self.filter.measurement_variance(B, actuator_field, used, position)
+
+
+class PaperTracker(_Wrapped):
+    """loc_ekf_paper.PaperEKF (eqs. 14-22), started from the fix with P0 = Q
+    (the paper gives none)."""
+
+    # N = (1e-5 T)^2 I is ~1100x the real noise variance, so consistent updates give 0.001-0.05
+    # (fixed_points); 1 = innovations as large as its own assumed 10 uT noise (the former 1000,
+    # 316 uT RMS, tested nothing: the filter stayed valid metres off).
+    default_nis_per_dof = 1.0
+
+    def __init__(self, ctx: TrackerContext, **options):
+        self.filter = PaperEKF(ctx.sensors, ctx.moment_magnitude, **options)
+
+    def initialize(self, fix, roll, pitch):
+        self.filter.initialize(fix.x, roll, pitch)
+        return fix.covariance
+
+    def update(self, z, roll, pitch, mask, actuator_field):
+        return self.filter.update(z, roll, pitch, mask=mask)
+
+    def noise_variance(self, B, actuator_field, used, position):
+        return np.full(B.shape[0], self.filter.sigma**2)
+
+
+class LSTracker(_Wrapped):
+    """loc_least_squares.LeastSquaresTracker: LM per frame from the last solution, no motion
+    model (the paper's LS baseline, Sec. V-B); roll and pitch are the IMU's."""
+
+    # No prior, hence no innovation test.
+    default_nis_per_dof = math.inf
+
+    def __init__(self, ctx: TrackerContext, **options):
+        self.filter = LeastSquaresTracker(ctx.ls, **options)
+        self.sensor_noise = ctx.sensor_noise
+        self._roll = self._pitch = math.nan
+
+    @property
+    def state(self):
+        return self.filter.x
+
+    @property
+    def roll(self):
+        return self._roll
+
+    @property
+    def pitch(self):
+        return self._pitch
+
+    def initialize(self, fix, roll, pitch):
+        self.filter.reset(fix.x, fix.covariance)
+        self._roll, self._pitch = roll, pitch
+        return fix.covariance
+
+    def predict(self, dt, accel, gyro):
+        pass
+
+    def update(self, z, roll, pitch, mask, actuator_field):
+        self._roll, self._pitch = roll, pitch
+        if mask.sum() < 2:
+            return EKFUpdate(
+                False, math.nan, math.nan, 0, 0, mask & False, reason='fewer than 2 usable sensors'
+            )
+        res = self.filter.update(z, roll, pitch, mask=mask)
+        return EKFUpdate(
+            res.success,
+            math.nan,
+            math.nan,
+            3 * res.sensors_used,
+            res.sensors_used,
+            mask.copy(),
+            reason=res.reason,
+        )
+
+    def noise_variance(self, B, actuator_field, used, position):
+        return np.full(B.shape[0], self.sensor_noise**2)
