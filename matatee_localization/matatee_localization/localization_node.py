@@ -99,6 +99,19 @@ class LocalizationNode(Node):
     def __init__(self):
         super().__init__('localization_node')
         P = self.params = Parameters(self)
+        self._declare_parameters(P)
+        self._load_rig_and_background(P)
+        self._create_interfaces(P)
+        self._init_counters(P)
+        self._watch_clock(P)
+        self.last_estimate = None
+        self.calibration = None  # (accumulator, Future, deadline) while the service runs
+        self.create_timer(0.5, self._calibration_watchdog)
+        self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
+        self.get_logger().info(f'filter {P.filter!r}, background from {P.background_source}')
+
+    def _declare_parameters(self, P):
+        """Every parameter, documented (config/localization_node.yaml holds the values)."""
         P.declare(
             'filter',
             'team',
@@ -175,6 +188,9 @@ class LocalizationNode(Node):
         for name, (default, lo, hi, text) in TEAM_FILTER_PARAMETERS.items():
             P.declare(f'team.{name}', default, text, lo=lo, hi=hi, read_only=True)
 
+    def _load_rig_and_background(self, P):
+        """The rig, its calibration, the health and background limits, and the pipeline when
+        the background comes from a file or is collected here."""
         self.rig = core_config.load_rig(config_file(P.rig_file, 'rig.yaml'))
         self.n = self.rig.array.count
         self.pipeline = None
@@ -190,6 +206,8 @@ class LocalizationNode(Node):
         elif P.background_source == 'collect':
             self._make_pipeline(None, 'collecting')
 
+    def _create_interfaces(self, P):
+        """Publishers (the calibration in force latched), subscriptions and services."""
         self.pub_state = self.create_publisher(ProbeState, topics.PROBE_STATE, qos.STATE)
         self.pub_pose = self.create_publisher(
             PoseWithCovarianceStamped, topics.PROBE_POSE, qos.STATE
@@ -221,6 +239,8 @@ class LocalizationNode(Node):
         )
         self.create_service(Trigger, topics.RESET_LOCALIZATION, self.on_reset)
 
+    def _init_counters(self, P):
+        """Queues, counters and the actuator track the callbacks and diagnostics share."""
         self.throttle = diag.Throttle(2.0)
         self.rejected = {'array': 0, 'imu': 0, 'actuator_pose': 0, 'background': 0}
         self.last_rejection = ''
@@ -239,6 +259,9 @@ class LocalizationNode(Node):
         self.time_resets = 0
         self.last_time_reset = ''
         self.refused_backgrounds = 0
+
+    def _watch_clock(self, P):
+        """A jump back of the clock (a bag replayed again, a sim restart) restarts the timeline."""
         self._clock_jumps = self.get_clock().create_jump_callback(
             JumpThreshold(
                 min_forward=None,
@@ -247,11 +270,6 @@ class LocalizationNode(Node):
             ),
             post_callback=self._on_clock_jump,
         )
-        self.last_estimate = None
-        self.calibration = None  # (accumulator, Future, deadline) while the service runs
-        self.create_timer(0.5, self._calibration_watchdog)
-        self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
-        self.get_logger().info(f'filter {P.filter!r}, background from {P.background_source}')
 
     # ---------------------------------------------------------------- setup
     def _load_calibration(self, path):
