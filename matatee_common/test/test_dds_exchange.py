@@ -47,22 +47,20 @@ print(json.dumps([[m.sequence, len(m.field), m.field[7], list(m.status)[-1]] for
 '''
 
 
+def _python(code, env):
+    """A separate Python process running `code`, its output captured."""
+    return subprocess.Popen(
+        [sys.executable, '-c', code],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 def test_custom_message_crosses_processes():
     env = testing.ros_env(testing.fresh_domain_id())
-    listener = subprocess.Popen(
-        [sys.executable, '-c', LISTENER],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    talker = subprocess.Popen(
-        [sys.executable, '-c', TALKER],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    listener, talker = (_python(code, env) for code in (LISTENER, TALKER))
     out, err = listener.communicate(timeout=60)
     talker.communicate(timeout=60)
     assert listener.returncode == 0, err

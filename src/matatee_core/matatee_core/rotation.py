@@ -146,15 +146,21 @@ def _scalar_angles(*angles):
     return all(isinstance(x, (int, float)) or np.ndim(x) == 0 for x in angles)
 
 
+def _finite_floats(roll, pitch, yaw):
+    """Three scalar angles (rad) as floats; a NaN or inf is a ValueError."""
+    a, b, g = float(roll), float(pitch), float(yaw)
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(g)):
+        raise ValueError(f'roll, pitch, yaw must be finite, got {(a, b, g)}')
+    return a, b, g
+
+
 def magnet_axis(roll, pitch, yaw):
     """Capsule moment direction m_hat_c = R_z(yaw) R_y(pitch) R_x(roll) [0,0,1]^T
     (paper eq. 1, definition of m_hat_c below it). Third column of R_c.
     """
     if _scalar_angles(roll, pitch, yaw):
         # Fast path: the EKF calls this at every step with three floats.
-        a, b, g = float(roll), float(pitch), float(yaw)
-        if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(g)):
-            raise ValueError(f'roll, pitch, yaw must be finite, got {(a, b, g)}')
+        a, b, g = _finite_floats(roll, pitch, yaw)
         ca, sa = math.cos(a), math.sin(a)
         sb, cb = math.sin(b), math.cos(b)
         cg, sg = math.cos(g), math.sin(g)
@@ -174,9 +180,7 @@ def magnet_axis_d_yaw(roll, pitch, yaw):
     (docs/paper-errata.md E3).
     """
     if _scalar_angles(roll, pitch, yaw):
-        a, b, g = float(roll), float(pitch), float(yaw)
-        if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(g)):
-            raise ValueError(f'roll, pitch, yaw must be finite, got {(a, b, g)}')
+        a, b, g = _finite_floats(roll, pitch, yaw)
         ca, sa = math.cos(a), math.sin(a)
         sb = math.sin(b)
         cg, sg = math.cos(g), math.sin(g)
@@ -195,9 +199,7 @@ def magnet_axis_and_d_yaw(roll, pitch, yaw):
     (same formulas as magnet_axis and magnet_axis_d_yaw; the EKF needs both
     at every step, and sharing the sines and cosines halves the cost).
     """
-    a, b, g = float(roll), float(pitch), float(yaw)
-    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(g)):
-        raise ValueError(f'roll, pitch, yaw must be finite, got {(a, b, g)}')
+    a, b, g = _finite_floats(roll, pitch, yaw)
     ca, sa = math.cos(a), math.sin(a)
     sb, cb = math.sin(b), math.cos(b)
     cg, sg = math.cos(g), math.sin(g)

@@ -478,13 +478,18 @@ class LocalizationPipeline:
                 rms=math.nan,
                 source='none',
             )
+        common = dict(
+            t=t,
+            status=status,
+            degraded=bool(degraded),
+            degraded_reasons=tuple(degraded),
+            filter=self.filter_name,
+            reason=reason,
+        )
         if rec is None:
             nan3 = np.full(3, np.nan)
             est = LocalizationEstimate(
-                t=t,
-                status=status,
-                degraded=bool(degraded),
-                degraded_reasons=tuple(degraded),
+                **common,
                 valid=False,
                 position=nan3,
                 yaw=math.nan,
@@ -499,19 +504,14 @@ class LocalizationPipeline:
                 nis_dof=0,
                 sensors_used=0,
                 sensor_mask=np.zeros(n, bool),
-                filter=self.filter_name,
                 source='none',
-                reason=reason,
             )
         else:
             x = rec['x']
             R = rpy_to_matrix(rec['roll'], rec['pitch'], x[3])
             valid = rec['source'] != 'none' and is_valid(status, failures, self.health.recovering)
             est = LocalizationEstimate(
-                t=t,
-                status=status,
-                degraded=bool(degraded),
-                degraded_reasons=tuple(degraded),
+                **common,
                 valid=valid,
                 position=np.array(x[:3], dtype=float),
                 yaw=float(x[3]),
@@ -526,9 +526,7 @@ class LocalizationPipeline:
                 nis_dof=int(rec['dof']),
                 sensors_used=int(np.sum(rec['used'])),
                 sensor_mask=np.array(rec['used'], bool),
-                filter=self.filter_name,
                 source=rec['source'],
-                reason=reason,
                 failures=tuple(failures),
             )
         self.last_estimate = est
