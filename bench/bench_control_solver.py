@@ -185,6 +185,15 @@ def force_at_200mm(rig):
     return out
 
 
+def _spread(x, kind):
+    """Median, 99th percentile and maximum of one per-cycle figure (max as `kind`)."""
+    return {
+        'p50': float(np.percentile(x, 50)),
+        'p99': float(np.percentile(x, 99)),
+        'max': kind(x.max()),
+    }
+
+
 def summarize(rec):
     st = np.array(rec['solve_time']) * 1e3
     ct = np.array(rec['cpu_time']) * 1e3
@@ -196,26 +205,10 @@ def summarize(rec):
     after9 = lat[t >= 9.0]
     return {
         'cycles': int(len(st)),
-        'solver_time_ms': {
-            'p50': float(np.percentile(st, 50)),
-            'p99': float(np.percentile(st, 99)),
-            'max': float(st.max()),
-        },
-        'solver_cpu_time_ms': {
-            'p50': float(np.percentile(ct, 50)),
-            'p99': float(np.percentile(ct, 99)),
-            'max': float(ct.max()),
-        },
-        'iterations': {
-            'p50': float(np.percentile(it, 50)),
-            'p99': float(np.percentile(it, 99)),
-            'max': int(it.max()),
-        },
-        'evaluations': {
-            'p50': float(np.percentile(ev, 50)),
-            'p99': float(np.percentile(ev, 99)),
-            'max': int(ev.max()),
-        },
+        'solver_time_ms': _spread(st, float),
+        'solver_cpu_time_ms': _spread(ct, float),
+        'iterations': _spread(it, int),
+        'evaluations': _spread(ev, int),
         'status_counts': {s.value: rec['status'].count(s.value) for s in SolverStatus},
         'distance_mm': {
             'p5': float(1e3 * np.percentile(dist, 5)),

@@ -105,6 +105,12 @@ def bench_filter(make, frames, seconds):
     return blocks(step, 500, seconds)
 
 
+def rate_row(name, unit, rates, target):
+    """A throughput row (higher is better): (best, median) per second from blocks()."""
+    best, med = rates
+    return dict(name=name, unit=unit, best=best, median=med, target=target, higher_is_better=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--seconds', type=float, default=3.0, help='time per measurement')
@@ -124,17 +130,7 @@ def main():
             lambda: TeamFilter(SENSORS, MOMENT, motion_model='random_walk', estimate_tilt=False),
         ),
     ]:
-        best, med = bench_filter(make, frames, args.seconds)
-        rows.append(
-            dict(
-                name=label,
-                unit='steps/s',
-                best=best,
-                median=med,
-                target=5000.0,
-                higher_is_better=True,
-            )
-        )
+        rows.append(rate_row(label, 'steps/s', bench_filter(make, frames, args.seconds), 5000.0))
 
     t0 = time.perf_counter()
     ls = CapsuleLeastSquares(SENSORS, MOMENT)
@@ -149,17 +145,8 @@ def main():
             tr.reset(np.r_[fr[0], fr[1]])
         tr.update(fr[2], ROLL, PITCH)
 
-    best, med = blocks(ls_step, 200, args.seconds)
-    rows.append(
-        dict(
-            name='LS tracking solve (warm start)',
-            unit='solves/s',
-            best=best,
-            median=med,
-            target=500.0,
-            higher_is_better=True,
-        )
-    )
+    rates = blocks(ls_step, 200, args.seconds)
+    rows.append(rate_row('LS tracking solve (warm start)', 'solves/s', rates, 500.0))
 
     # Global init from no prior at random poses over the workspace.
     rng = np.random.default_rng(7)
@@ -208,17 +195,8 @@ def main():
         pl.on_array(state['t'], fr[2])
 
     pl_step(0)
-    best, med = blocks(pl_step, 300, args.seconds)
-    rows.append(
-        dict(
-            name='pipeline on_imu + on_array (team)',
-            unit='frames/s',
-            best=best,
-            median=med,
-            target=100.0,
-            higher_is_better=True,
-        )
-    )
+    rates = blocks(pl_step, 300, args.seconds)
+    rows.append(rate_row('pipeline on_imu + on_array (team)', 'frames/s', rates, 100.0))
 
     print(f'{"benchmark":46s} {"best":>10s} {"median":>10s} {"target":>10s} unit   ok')
     for r in rows:
