@@ -20,18 +20,17 @@ safety stop, or robot mode not RUNNING) holds: nothing is sent until the operato
 the pendant; then the control script is uploaded again and motion resumes with the next
 command, from the actual pose.
 
-ur_rtde runs in a child process (the robot link), never in the node's own: its constructors
-hold the GIL and block indefinitely on a half-open connection, and servoStop waits forever for
-"done" once the link is gone (both observed with ur_rtde 1.6.5). The node watches the link's
-heartbeat and kills and restarts a link that stops answering; the link reconnects with
-exponential backoff by itself.
+ur_rtde runs in a child process, the robot link (ur5_link: what crosses the Pipe is listed
+there), never in the node's own: its constructors hold the GIL and block indefinitely on a
+half-open connection, and servoStop waits forever for "done" once the link is gone (both
+observed with ur_rtde 1.6.5). The node watches the link's heartbeat and kills and restarts a
+link that stops answering; the link reconnects with exponential backoff by itself.
 """
 
 from __future__ import annotations
 
 import collections
 import multiprocessing
-import signal
 import threading
 import time
 
@@ -50,21 +49,10 @@ from matatee_core.arm.ur5_kinematics import UnreachableError
 from matatee_core.calibration import file as calib_file
 from matatee_msgs.msg import ActuatorCommand
 
-from . import ur5_tcp
+from . import ur5_link, ur5_tcp
+from .driver_params import check_reconnect_order, declare_diagnostics_period, declare_reconnect
+from .ur5_link import ROBOT_MODES
 
-ROBOT_MODES = {
-    -1: 'NO_CONTROLLER',
-    0: 'DISCONNECTED',
-    1: 'CONFIRM_SAFETY',
-    2: 'BOOTING',
-    3: 'POWER_OFF',
-    4: 'POWER_ON',
-    5: 'IDLE',
-    6: 'BACKDRIVE',
-    7: 'RUNNING',
-    8: 'UPDATING_FIRMWARE',
-}
-ROBOT_MODE_RUNNING = 7
 SAFETY_MODES = {
     1: 'NORMAL',
     2: 'REDUCED',
@@ -80,39 +68,8 @@ SAFETY_MODES = {
     12: 'AUTOMATIC_MODE_SAFEGUARD_STOP',
     13: 'SYSTEM_THREE_POSITION_ENABLING_STOP',
 }
-# safety_status_bits (UR RTDE guide): 2 protective stopped, 3 recovery, 4 safeguard stopped,
-# 5 system e-stop, 6 robot e-stop, 7 e-stopped, 8 violation, 9 fault, 10 stopped due to safety.
-SAFETY_BIT_NAMES = {
-    2: 'protective stopped',
-    3: 'recovery mode',
-    4: 'safeguard stopped',
-    5: 'system emergency stopped',
-    6: 'robot emergency stopped',
-    7: 'emergency stopped',
-    8: 'violation',
-    9: 'fault',
-    10: 'stopped due to safety',
-}
-SAFETY_STOP_MASK = sum(1 << b for b in SAFETY_BIT_NAMES)
-PROTECTIVE_STOPPED = 1 << 2
-RUNTIME_PLAYING = 2
 # s the robot-link process may take from spawn to its first message.
 LINK_START_TIMEOUT = 20.0
-# s between control-script uploads while it does not run (ur_rtde's own wait for PLAYING is 5 s).
-SCRIPT_START_WAIT = 5.0
-# s the script must be seen stopped, with no safety stop, before it is uploaded again: the two
-# RTDE streams (control and receive interface) are not read at the same instant.
-SCRIPT_DEAD_DEBOUNCE = 0.1
-RECEIVE_VARIABLES = [
-    'timestamp',
-    'actual_q',
-    'actual_TCP_pose',
-    'robot_mode',
-    'safety_mode',
-    'safety_status_bits',
-    'runtime_state',
-    'robot_status_bits',
-]
 STATUS_NAMES = {
     ActuatorCommand.STATUS_OK: 'OK',
     ActuatorCommand.STATUS_LIMITED: 'LIMITED',
@@ -131,324 +88,168 @@ MOVING_STATUSES = (
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 
-def safety_stop_reason(bits: int) -> str:
-    """Words for the stop bits set in safety_status_bits ('' when none)."""
-    return ', '.join(name for b, name in SAFETY_BIT_NAMES.items() if bits & (1 << b))
+# ====================================================================== parameters
+
+_RO = {'read_only': True}
+# reconnect_min, reconnect_max (s) of the RTDE interfaces and the link, and their descriptions
+ROBOT_RECONNECT = (
+    0.5,
+    5.0,
+    's, first delay before reconnecting (doubles)',
+    's, cap of the reconnect delay',
+)
 
 
-# ====================================================================== robot link (child)
+def declare_robot(p: Parameters):
+    """Where the robot is, and the rig geometry and calibration its poses go through."""
+    p.declare(
+        'robot_ip',
+        '192.168.1.10',
+        'address of the UR controller (RTDE 30004, dashboard 29999, script 30003)',
+        **_RO,
+    )
+    p.declare(
+        'rig_file',
+        '',
+        'rig description (arm_base, flange_to_magnet, actuator_workspace); empty = config/rig.yaml',
+        **_RO,
+    )
+    p.declare(
+        'calibration_file',
+        '',
+        'rig calibration (matatee calibrate; config/ or a path): base '
+        'transform T_WB and flange-to-magnet transform T_FA for commands and /actuator/pose; '
+        'empty = nominal (rig.yaml arm_base, flange_to_magnet)',
+        **_RO,
+    )
 
 
-class _Gone(Exception):
-    """The node (parent) is gone: stop and exit."""
+def declare_servo(p: Parameters):
+    """The servoL stream: its rate and arguments, servoStop's deceleration, the speed limits of
+    each step, the command timeout."""
+    p.declare(
+        'control_rate',
+        125.0,
+        'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
+        lo=1.0,
+        hi=500.0,
+        **_RO,
+    )
+    p.declare(
+        'servo_lookahead_time',
+        0.1,
+        's, servoL lookahead_time (UR range 0.03-0.2): larger = smoother, more lag',
+        lo=0.03,
+        hi=0.2,
+        **_RO,
+    )
+    p.declare(
+        'servo_gain',
+        300.0,
+        'servoL proportional gain (UR range 100-2000)',
+        lo=100.0,
+        hi=2000.0,
+        **_RO,
+    )
+    p.declare(
+        'servo_speed',
+        0.25,
+        'm/s, servoL speed argument (ignored by current controllers; logged)',
+        lo=0.0,
+        hi=3.0,
+        **_RO,
+    )
+    p.declare(
+        'servo_acceleration',
+        1.2,
+        'm/s^2, servoL acceleration argument (ignored by current controllers; logged)',
+        lo=0.0,
+        hi=15.0,
+        **_RO,
+    )
+    p.declare(
+        'stop_deceleration',
+        10.0,
+        'm/s^2, servoStop deceleration (ur_rtde default 10)',
+        lo=0.1,
+        hi=40.0,
+        **_RO,
+    )
+
+    p.declare(
+        'max_linear_speed',
+        0.25,
+        'm/s, speed limit of the actuator centre per servo step',
+        lo=0.001,
+        hi=1.0,
+        **_RO,
+    )
+    p.declare(
+        'max_angular_speed',
+        1.5708,
+        'rad/s, rotation speed limit of the actuator per servo step',
+        lo=0.001,
+        hi=3.2,
+        **_RO,
+    )
+    p.declare(
+        'command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **_RO
+    )
 
 
-class RobotLink:
-    """The child process's loop: one ur_rtde receive and control interface, the servo stream,
-    holds and stops, reconnection with backoff. ROS-free; talks to the node over a Pipe.
+def declare_tool(p: Parameters):
+    """The controller TCP, and the weights of the choice of the free rotation."""
+    p.declare(
+        'tool_offset',
+        [0.0, 0.0, 0.1, 0.0, 0.0, 0.0],
+        'm, rad: the controller TCP in the flange '
+        'frame [x y z rx ry rz] (default: the magnet centre)',
+        check=finite_vector('tool_offset', 6),
+        **_RO,
+    )
+    p.declare(
+        'set_tcp_on_connect',
+        True,
+        'set tool_offset as the controller TCP (setTcp) on every '
+        'connect; false = the pendant TCP must equal tool_offset',
+        **_RO,
+    )
+    p.declare(
+        'joint_weights',
+        [1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+        'weights of the least-joint-motion choice of the rotation about the magnet axis',
+        check=finite_vector('joint_weights', 6),
+        **_RO,
+    )
 
-    From the node: ('target', t_received, pose6) a TCP target in {B} (fresh for
-    command_timeout after t_received, monotonic clock); ('hold', reason); ('quit',).
-    To the node, every cycle: ('state', dict); before a call that may block: ('busy', what, s).
-    """
 
-    def __init__(self, cfg: dict, conn):
-        self.cfg = cfg
-        self.conn = conn
-        self.dt = 1.0 / cfg['control_rate']
-        self.max_step = cfg['max_linear_speed'] * self.dt
-        self.max_turn = cfg['max_angular_speed'] * self.dt
-        self.point = np.asarray(cfg['magnet_in_tcp'], dtype=float)
-        self.r = None
-        self.c = None
-        self.target = None  # (t_received, pose6)
-        self.hold_reason = 'no command yet'
-        self.servoing = False
-        self.setpoint = None
-        self.counters = collections.Counter()
-        self.last_error = ''
-        self.last_stamp = None
-        self.script_dead_since = None
-        self.retry = {k: [0.0, cfg['reconnect_min']] for k in ('receive', 'control', 'script')}
+def declare_link_watch(p: Parameters):
+    """Reconnects, the watchdog of the robot link, and the /diagnostics period."""
+    declare_reconnect(p, *ROBOT_RECONNECT)
+    p.declare(
+        'connect_timeout',
+        10.0,
+        's a connect or script upload may take before the robot link is restarted',
+        lo=1.0,
+        hi=120.0,
+        **_RO,
+    )
+    p.declare(
+        'stall_timeout',
+        1.0,
+        's without a heartbeat from the robot link (outside connects) before it is restarted',
+        lo=0.05,
+        hi=60.0,
+        **_RO,
+    )
+    declare_diagnostics_period(p)
 
-    # -------------------------------------------------------------- plumbing
 
-    def _send(self, *msg):
-        try:
-            self.conn.send(msg)
-        except (OSError, EOFError, BrokenPipeError) as exc:
-            raise _Gone() from exc
-
-    def _busy(self, what, seconds):
-        self._send('busy', what, float(seconds))
-
-    def _error(self, text):
-        self.last_error = text
-        self.counters['errors'] += 1
-
-    def _due(self, key, now):
-        return now >= self.retry[key][0]
-
-    def _failed(self, key, now):
-        backoff = self.retry[key][1]
-        self.retry[key] = [now + backoff, min(2.0 * backoff, self.cfg['reconnect_max'])]
-
-    def _succeeded(self, key):
-        self.retry[key] = [0.0, self.cfg['reconnect_min']]
-
-    def _drain(self):
-        try:
-            while self.conn.poll():
-                msg = self.conn.recv()
-                if msg[0] == 'target':
-                    self.target = (float(msg[1]), np.asarray(msg[2], dtype=float))
-                    self.hold_reason = ''
-                elif msg[0] == 'hold':
-                    self.target = None
-                    self.hold_reason = str(msg[1])
-                elif msg[0] == 'quit':
-                    raise _Gone()
-        except (EOFError, OSError) as exc:
-            raise _Gone() from exc
-
-    # -------------------------------------------------------------- connection
-
-    def _drop_control(self, why):
-        if self.c is not None:
-            if why:
-                self._error(why)
-            c, self.c = self.c, None
-            self.servoing = False
-            self._busy('control disconnect', 5.0)
-            try:
-                c.disconnect()
-            except RuntimeError:
-                pass
-            del c
-
-    def _drop_receive(self, why):
-        if self.r is not None or self.c is not None:
-            self._error(why)
-        self._drop_control(None)  # the control interface shares the lost robot
-        if self.r is not None:
-            r, self.r = self.r, None
-            self._busy('receive disconnect', 5.0)
-            try:
-                r.disconnect()
-            except RuntimeError:
-                pass
-            del r
-
-    def _connect(self, now):
-        import rtde_control
-        import rtde_receive
-
-        ip, rate = self.cfg['robot_ip'], self.cfg['control_rate']
-        if self.r is None and self._due('receive', now):
-            self._busy('RTDE receive connect', self.cfg['connect_timeout'])
-            try:
-                self.r = rtde_receive.RTDEReceiveInterface(ip, rate, RECEIVE_VARIABLES)
-                self.counters['receive_connects'] += 1
-                self._succeeded('receive')
-            except RuntimeError as exc:
-                self._error(f'RTDE receive: {exc}')
-                self._failed('receive', now)
-                return
-        if self.r is not None and self.c is None and self._due('control', now):
-            self._busy('RTDE control connect (script upload)', self.cfg['connect_timeout'])
-            try:
-                c = rtde_control.RTDEControlInterface(ip, rate)
-                if self.cfg['set_tcp_on_connect'] and not c.setTcp(list(self.cfg['tool_offset'])):
-                    raise RuntimeError('setTcp refused by the controller')
-                self.c = c
-                self.counters['control_connects'] += 1
-                self.servoing = False
-                self._succeeded('control')
-            except RuntimeError as exc:
-                self._error(f'RTDE control: {exc}')
-                self._failed('control', now)
-
-    # -------------------------------------------------------------- one cycle
-
-    def _read(self, now):
-        st = dict(
-            t=now,
-            rtde_connected=False,
-            control_connected=False,
-            tcp=None,
-            q=None,
-            fresh=False,
-            robot_mode=None,
-            safety_mode=None,
-            safety_bits=None,
-            protective_stopped=False,
-            runtime_state=None,
-            program_running=False,
+def check_joint_weights(p: Parameters):
+    if any(w < 0.0 for w in p.joint_weights):
+        raise ParameterError(
+            f"parameter 'joint_weights' must be >= 0, got {list(p.joint_weights)!r}"
         )
-        if self.r is None:
-            return st
-        try:
-            if not self.r.isConnected():
-                self._drop_receive('RTDE connection lost')
-                return st
-            stamp = self.r.getTimestamp()
-            st.update(
-                rtde_connected=True,
-                tcp=list(self.r.getActualTCPPose()),
-                q=list(self.r.getActualQ()),
-                robot_mode=int(self.r.getRobotMode()),
-                safety_mode=int(self.r.getSafetyMode()),
-                safety_bits=int(self.r.getSafetyStatusBits()),
-                protective_stopped=bool(self.r.isProtectiveStopped()),
-                runtime_state=int(self.r.getRuntimeState()),
-            )
-        except RuntimeError as exc:
-            self._drop_receive(f'RTDE receive: {exc}')
-            return st
-        st['fresh'] = stamp != self.last_stamp
-        self.last_stamp = stamp
-        if self.c is not None:
-            try:
-                if self.c.isConnected():
-                    st['control_connected'] = True
-                    # Running in the control interface's view AND in the receive stream's, so
-                    # that it agrees with the safety bits read from the same packet.
-                    st['program_running'] = (
-                        bool(self.c.isProgramRunning()) and st['runtime_state'] == RUNTIME_PLAYING
-                    )
-                else:
-                    self._drop_control('RTDE control connection lost')
-            except RuntimeError as exc:
-                self._drop_control(f'RTDE control: {exc}')
-        return st
-
-    def _act(self, now, st):
-        c = self.c
-        control = st['control_connected'] and c is not None
-        bits = (st['safety_bits'] or 0) | (PROTECTIVE_STOPPED if st['protective_stopped'] else 0)
-        safety = safety_stop_reason(bits)
-        if st['robot_mode'] is not None and st['robot_mode'] != ROBOT_MODE_RUNNING:
-            safety = safety or f"robot mode {ROBOT_MODES.get(st['robot_mode'], st['robot_mode'])}"
-        usable = control and st['program_running'] and not safety and st['tcp'] is not None
-        if self.target is not None and now - self.target[0] > self.cfg['command_timeout']:
-            self.target = None
-            self.hold_reason = 'command timeout'
-            self.counters['command_timeouts'] += 1
-        if usable and self.target is not None:
-            if not self.servoing or self.setpoint is None:
-                self.setpoint = np.asarray(st['tcp'], dtype=float)  # start from where the arm is
-                self.counters['servo_starts'] += 1
-            self.setpoint, _ = ur5_tcp.step_pose_towards(
-                self.setpoint, self.target[1], self.max_step, self.max_turn, self.point
-            )
-            try:
-                ok = c.servoL(
-                    self.setpoint.tolist(),
-                    self.cfg['servo_speed'],
-                    self.cfg['servo_acceleration'],
-                    self.dt,
-                    self.cfg['servo_lookahead_time'],
-                    self.cfg['servo_gain'],
-                )
-            except RuntimeError as exc:
-                ok = False
-                self._error(f'servoL: {exc}')
-            self.servoing = bool(ok)
-            if ok:
-                self.counters['servoL'] += 1
-            else:
-                self.counters['servoL_rejected'] += 1
-                self._error('servoL not accepted by the control script')
-        elif self.servoing:
-            self.servoing = False
-            if usable:
-                self._busy('servoStop', self.cfg['stall_timeout'])
-                try:
-                    if c.servoStop(self.cfg['stop_deceleration']):
-                        self.counters['servo_stops'] += 1
-                    else:
-                        self._error('servoStop not accepted by the control script')
-                except RuntimeError as exc:
-                    self._error(f'servoStop: {exc}')
-        # The script stops with a protective stop (and on errors): upload it again once the
-        # robot is back to normal.
-        if not (control and not st['program_running'] and not safety):
-            self.script_dead_since = None
-            if st['program_running']:
-                self._succeeded('script')
-        elif self.script_dead_since is None:
-            self.script_dead_since = now
-        elif now - self.script_dead_since >= SCRIPT_DEAD_DEBOUNCE and self._due('script', now):
-            self._busy('reuploadScript', self.cfg['connect_timeout'])
-            try:
-                if not c.reuploadScript():
-                    self._error('reuploadScript failed')
-            except RuntimeError as exc:
-                self._error(f'reuploadScript: {exc}')
-            self.counters['script_uploads'] += 1
-            # reuploadScript returns before the program runs (observed): give it time to start.
-            self._failed('script', now)
-            self.retry['script'][0] = max(self.retry['script'][0], now + SCRIPT_START_WAIT)
-        if safety:
-            mode = f'safety stop: {safety}'
-        elif not control:
-            mode = 'control interface not connected'
-        elif not st['program_running']:
-            mode = 'control script not running'
-        elif self.servoing:
-            mode = 'servoing'
-        else:
-            mode = f'holding: {self.hold_reason}'
-        st.update(
-            servoing=self.servoing,
-            mode=mode,
-            safety_stop=safety,
-            counters=dict(self.counters),
-            last_error=self.last_error,
-            setpoint=None if self.setpoint is None else self.setpoint.tolist(),
-        )
-
-    def run(self):
-        next_t = time.monotonic()
-        try:
-            while True:
-                now = time.monotonic()
-                self._drain()
-                if self.r is None or self.c is None:
-                    self._connect(now)
-                st = self._read(time.monotonic())
-                self._act(time.monotonic(), st)
-                self._send('state', st)
-                next_t += self.dt
-                delay = next_t - time.monotonic()
-                if delay > 0.0:
-                    time.sleep(delay)
-                else:
-                    next_t = time.monotonic()
-        except _Gone:
-            pass
-        finally:
-            self._shutdown()
-
-    def _shutdown(self):
-        if self.servoing and self.c is not None:
-            try:
-                self.c.servoStop(self.cfg['stop_deceleration'])
-            except RuntimeError:
-                pass
-        for iface in (self.c, self.r):
-            if iface is not None:
-                try:
-                    iface.disconnect()
-                except RuntimeError:
-                    pass
-
-
-def link_main(conn, cfg):
-    """Entry point of the robot-link child process."""
-    # Ctrl-C reaches the whole process group: the node decides when the link stops.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    RobotLink(cfg, conn).run()
 
 
 # ====================================================================== the node
@@ -457,73 +258,18 @@ def link_main(conn, cfg):
 class UR5Node(Node):
     def __init__(self):
         super().__init__('ur5_node')
-        try:
-            p = self._declare()
-        except InvalidParameterValueException as exc:
-            # rclpy's own range check and Parameters' set-callback reject a bad value at
-            # declaration with this; run_node reports ParameterErrors cleanly (exit status 2).
-            raise ParameterError(str(exc)) from None
-        self.p = p
-        self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
-        self.workspace = self.rig.actuator_workspace
-        self.arm, self.calibration_summary, cal = self._make_arm(p)
-        if cal is not None:
-            # Latched, so a bag of this run (a calibration sweep too)
-            # says how its poses were reported.
-            self.pub_calibration = self.create_publisher(
-                String, topics.RIG_CALIBRATION, qos.LATCHED
-            )
-            self.pub_calibration.publish(String(data=calib_file.calibration_text(cal)))
-        self.weights = np.asarray(p.joint_weights, dtype=float)
-        self.link_cfg = dict(
-            robot_ip=p.robot_ip,
-            control_rate=p.control_rate,
-            servo_lookahead_time=p.servo_lookahead_time,
-            servo_gain=p.servo_gain,
-            servo_speed=p.servo_speed,
-            servo_acceleration=p.servo_acceleration,
-            stop_deceleration=p.stop_deceleration,
-            max_linear_speed=p.max_linear_speed,
-            max_angular_speed=p.max_angular_speed,
-            command_timeout=p.command_timeout,
-            tool_offset=list(p.tool_offset),
-            set_tcp_on_connect=p.set_tcp_on_connect,
-            magnet_in_tcp=self.arm.magnet_in_tcp.tolist(),
-            reconnect_min=p.reconnect_min,
-            reconnect_max=p.reconnect_max,
-            connect_timeout=p.connect_timeout,
-            stall_timeout=p.stall_timeout,
-        )
-
+        self.p = p = self._declare()
+        self._load_arm(p)
+        self.link_cfg = self._link_config(p)
         self.pub = self.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.STATE)
         self.sub = self.create_subscription(
             ActuatorCommand, topics.ACTUATOR_COMMAND, self._on_command, qos.STATE
         )
-        self._lock = threading.Lock()
-        self._closing = False  # set under _lock by close(): no guard trigger after it
-        self._inbox = collections.deque(maxlen=1000)
-        self._guard = self.create_guard_condition(self._on_link)
-        self.state = None  # latest ('state') dict from the link
-        self.busy = None  # (what, deadline) while the link is in a blocking call
-        self.last_heartbeat = None
-        self.published = 0
-        self.accepted = 0
-        self.refused = collections.Counter()
-        self.held = collections.Counter()
-        self.last_refusal = ''
-        self.last_too_far = (
-            None  # actuator_limit.CommandOffset of the last command refused as too far
-        )
-        self.node_error = ''
-        self.link_restarts = 0
-        self._restart_at = 0.0
-        self._restart_backoff = p.reconnect_min
+        self._init_link_watch(p)
+        self._init_command_counts()
         self._throttle = diagnostics.Throttle(2.0)
         self._diag_log = diagnostics.ChangeLog(self, hardware_id=self.p.robot_ip)
         self._summary = None
-        self._ctx = multiprocessing.get_context('spawn')
-        self.proc = None
-        self.conn = None
         self.diagnostics = diagnostics.DiagnosticsPublisher(
             self, self._collect, p.diagnostics_period
         )
@@ -535,15 +281,40 @@ class UR5Node(Node):
         )
         self._start_link()
         self.watchdog = self.create_timer(0.05, self._watchdog)
-        self.get_logger().info(
-            f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead '
-            f'{p.servo_lookahead_time:g} s, '
-            f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} '
-            'rad/s, '
-            f'tool {list(p.tool_offset)}, base {np.round(self.arm.T_WB[:3, 3], 6).tolist()} in '
-            '{W}'
-        )
-        self.get_logger().info(self.calibration_summary)
+        self._log_start(p)
+
+    def _declare(self):
+        p = Parameters(self)
+        try:
+            for declare in (
+                declare_robot,
+                declare_servo,
+                declare_tool,
+                declare_link_watch,
+            ):
+                declare(p)
+        except InvalidParameterValueException as exc:
+            # rclpy's own range check and Parameters' set-callback reject a bad value at
+            # declaration with this; run_node reports ParameterErrors cleanly (exit status 2).
+            raise ParameterError(str(exc)) from None
+        check_reconnect_order(p)
+        check_joint_weights(p)
+        return p
+
+    def _load_arm(self, p):
+        """The rig, its actuator workspace W, and the arm's transforms (nominal or calibrated);
+        a calibration in force is latched on /rig/calibration."""
+        self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
+        self.workspace = self.rig.actuator_workspace
+        self.arm, self.calibration_summary, cal = self._make_arm(p)
+        if cal is not None:
+            # Latched, so a bag of this run (a calibration sweep too)
+            # says how its poses were reported.
+            self.pub_calibration = self.create_publisher(
+                String, topics.RIG_CALIBRATION, qos.LATCHED
+            )
+            self.pub_calibration.publish(String(data=calib_file.calibration_text(cal)))
+        self.weights = np.asarray(p.joint_weights, dtype=float)
 
     def _make_arm(self, p):
         """(ArmTcp with the nominal geometry (rig.yaml) or the calibration file's T_WB and T_FA,
@@ -568,166 +339,69 @@ class UR5Node(Node):
         )
         return arm, summary, cal
 
-    def _declare(self):
-        p = Parameters(self)
-        ro = {'read_only': True}
-        p.declare(
-            'robot_ip',
-            '192.168.1.10',
-            'address of the UR controller (RTDE 30004, dashboard 29999, script 30003)',
-            **ro,
+    def _link_config(self, p) -> dict:
+        """The robot link's `cfg` (ur5_link): what the child process is given at spawn."""
+        return dict(
+            robot_ip=p.robot_ip,
+            control_rate=p.control_rate,
+            servo_lookahead_time=p.servo_lookahead_time,
+            servo_gain=p.servo_gain,
+            servo_speed=p.servo_speed,
+            servo_acceleration=p.servo_acceleration,
+            stop_deceleration=p.stop_deceleration,
+            max_linear_speed=p.max_linear_speed,
+            max_angular_speed=p.max_angular_speed,
+            command_timeout=p.command_timeout,
+            tool_offset=list(p.tool_offset),
+            set_tcp_on_connect=p.set_tcp_on_connect,
+            magnet_in_tcp=self.arm.magnet_in_tcp.tolist(),
+            reconnect_min=p.reconnect_min,
+            reconnect_max=p.reconnect_max,
+            connect_timeout=p.connect_timeout,
+            stall_timeout=p.stall_timeout,
         )
-        p.declare(
-            'rig_file',
-            '',
-            'rig description (arm_base, flange_to_magnet, actuator_workspace); '
-            'empty = config/rig.yaml',
-            **ro,
+
+    def _init_link_watch(self, p):
+        """The node's side of the robot link: inbox, heartbeat, restart backoff."""
+        self._lock = threading.Lock()
+        self._closing = False  # set under _lock by close(): no guard trigger after it
+        self._inbox = collections.deque(maxlen=1000)
+        self._guard = self.create_guard_condition(self._on_link)
+        self.state = None  # latest ('state') dict from the link
+        self.busy = None  # (what, deadline) while the link is in a blocking call
+        self.last_heartbeat = None
+        self.node_error = ''
+        self.link_restarts = 0
+        self._restart_at = 0.0
+        self._restart_backoff = p.reconnect_min
+        self._ctx = multiprocessing.get_context('spawn')
+        self.proc = None
+        self.conn = None
+
+    def _init_command_counts(self):
+        self.published = 0
+        self.accepted = 0
+        self.refused = collections.Counter()
+        self.held = collections.Counter()
+        self.last_refusal = ''
+        # actuator_limit.CommandOffset of the last command refused as too far
+        self.last_too_far = None
+
+    def _log_start(self, p):
+        self.get_logger().info(
+            f'UR5 at {p.robot_ip}, {p.control_rate:g} Hz servoL (lookahead '
+            f'{p.servo_lookahead_time:g} s, '
+            f'gain {p.servo_gain:g}), limits {p.max_linear_speed:g} m/s {p.max_angular_speed:g} '
+            'rad/s, '
+            f'tool {list(p.tool_offset)}, base {np.round(self.arm.T_WB[:3, 3], 6).tolist()} in '
+            '{W}'
         )
-        p.declare(
-            'calibration_file',
-            '',
-            'rig calibration (matatee calibrate; config/ or a path): base '
-            'transform T_WB and flange-to-magnet transform T_FA for commands and /actuator/pose; '
-            'empty = nominal (rig.yaml arm_base, flange_to_magnet)',
-            **ro,
-        )
-        p.declare(
-            'control_rate',
-            125.0,
-            'Hz, RTDE and servoL rate: 125 for a CB3, 500 for an e-Series',
-            lo=1.0,
-            hi=500.0,
-            **ro,
-        )
-        p.declare(
-            'servo_lookahead_time',
-            0.1,
-            's, servoL lookahead_time (UR range 0.03-0.2): larger = smoother, more lag',
-            lo=0.03,
-            hi=0.2,
-            **ro,
-        )
-        p.declare(
-            'servo_gain',
-            300.0,
-            'servoL proportional gain (UR range 100-2000)',
-            lo=100.0,
-            hi=2000.0,
-            **ro,
-        )
-        p.declare(
-            'servo_speed',
-            0.25,
-            'm/s, servoL speed argument (ignored by current controllers; logged)',
-            lo=0.0,
-            hi=3.0,
-            **ro,
-        )
-        p.declare(
-            'servo_acceleration',
-            1.2,
-            'm/s^2, servoL acceleration argument (ignored by current controllers; logged)',
-            lo=0.0,
-            hi=15.0,
-            **ro,
-        )
-        p.declare(
-            'stop_deceleration',
-            10.0,
-            'm/s^2, servoStop deceleration (ur_rtde default 10)',
-            lo=0.1,
-            hi=40.0,
-            **ro,
-        )
-        p.declare(
-            'max_linear_speed',
-            0.25,
-            'm/s, speed limit of the actuator centre per servo step',
-            lo=0.001,
-            hi=1.0,
-            **ro,
-        )
-        p.declare(
-            'max_angular_speed',
-            1.5708,
-            'rad/s, rotation speed limit of the actuator per servo step',
-            lo=0.001,
-            hi=3.2,
-            **ro,
-        )
-        p.declare(
-            'command_timeout', 0.2, 's without a command before servoStop', lo=0.01, hi=10.0, **ro
-        )
-        p.declare(
-            'tool_offset',
-            [0.0, 0.0, 0.1, 0.0, 0.0, 0.0],
-            'm, rad: the controller TCP in the flange '
-            'frame [x y z rx ry rz] (default: the magnet centre)',
-            check=finite_vector('tool_offset', 6),
-            **ro,
-        )
-        p.declare(
-            'set_tcp_on_connect',
-            True,
-            'set tool_offset as the controller TCP (setTcp) on every '
-            'connect; false = the pendant TCP must equal tool_offset',
-            **ro,
-        )
-        p.declare(
-            'joint_weights',
-            [1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
-            'weights of the least-joint-motion choice of the rotation about the magnet axis',
-            check=finite_vector('joint_weights', 6),
-            **ro,
-        )
-        p.declare(
-            'reconnect_min',
-            0.5,
-            's, first delay before reconnecting (doubles)',
-            lo=0.01,
-            hi=60.0,
-            **ro,
-        )
-        p.declare('reconnect_max', 5.0, 's, cap of the reconnect delay', lo=0.01, hi=600.0, **ro)
-        p.declare(
-            'connect_timeout',
-            10.0,
-            's a connect or script upload may take before the robot link is restarted',
-            lo=1.0,
-            hi=120.0,
-            **ro,
-        )
-        p.declare(
-            'stall_timeout',
-            1.0,
-            's without a heartbeat from the robot link (outside connects) before it is restarted',
-            lo=0.05,
-            hi=60.0,
-            **ro,
-        )
-        p.declare(
-            'diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro
-        )
-        if p.reconnect_max < p.reconnect_min:
-            raise ParameterError(
-                f'reconnect_max = {p.reconnect_max} s is below reconnect_min = {p.reconnect_min} s'
-            )
-        if any(w < 0.0 for w in p.joint_weights):
-            raise ParameterError(
-                f"parameter 'joint_weights' must be >= 0, got {list(p.joint_weights)!r}"
-            )
-        return p
+        self.get_logger().info(self.calibration_summary)
 
     # -------------------------------------------------------------- robot link process
 
     def _start_link(self):
-        parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(
-            target=link_main, args=(child, self.link_cfg), daemon=True, name='ur5_link'
-        )
-        proc.start()
-        child.close()
+        proc, parent = ur5_link.spawn(self._ctx, self.link_cfg)
         self.proc, self.conn = proc, parent
         self.last_heartbeat = time.monotonic()
         # Spawning a Python process and importing ur_rtde, numpy and rclpy takes seconds on a
@@ -838,6 +512,8 @@ class UR5Node(Node):
 
     # -------------------------------------------------------------- commands
 
+    # -------------------------------------------------------------- commands
+
     def _refuse(self, reason, text):
         self.refused[reason] += 1
         self.last_refusal = text
@@ -888,6 +564,16 @@ class UR5Node(Node):
     def _collect(self):
         st = self.state
         c = (st or {}).get('counters', {})
+        conn = self._connection_status(st, c)
+        robot = self._robot_status(st)
+        cmd = self._command_status(st, c)
+        statuses = self._diag_log(
+            (c, *s) for c, s in (('connection', conn), ('robot', robot), ('command', cmd))
+        )
+        return statuses + [self.publisher_watch.status(hardware_id=self.p.robot_ip)]
+
+    def _connection_status(self, st, c):
+        """(level, message, values) of the robot link and the RTDE interfaces."""
         link = 'running' if self.proc is not None and self.proc.is_alive() else 'restarting'
         conn_values = dict(
             robot_ip=self.p.robot_ip,
@@ -903,13 +589,16 @@ class UR5Node(Node):
             last_error=(st or {}).get('last_error', '') or self.node_error,
         )
         if st is None or not st['rtde_connected']:
-            conn = (ERROR, 'disconnected', conn_values)
-        elif not st['control_connected']:
-            conn = (WARN, 'receiving only: control interface not connected', conn_values)
-        elif not st['program_running']:
-            conn = (WARN, 'connected, control script not running', conn_values)
-        else:
-            conn = (OK, 'connected', conn_values)
+            return (ERROR, 'disconnected', conn_values)
+        if not st['control_connected']:
+            return (WARN, 'receiving only: control interface not connected', conn_values)
+        if not st['program_running']:
+            return (WARN, 'connected, control script not running', conn_values)
+        return (OK, 'connected', conn_values)
+
+    @staticmethod
+    def _robot_status(st):
+        """(level, message, values) of the robot's mode and safety state."""
         bits = (st or {}).get('safety_bits')
         robot_values = dict(
             robot_mode=ROBOT_MODES.get((st or {}).get('robot_mode'), 'unknown'),
@@ -919,11 +608,13 @@ class UR5Node(Node):
             runtime_state=(st or {}).get('runtime_state'),
         )
         if st is None or not st['rtde_connected']:
-            robot = (STALE, 'no robot state', robot_values)
-        elif st.get('safety_stop'):
-            robot = (ERROR, f"holding, {st['safety_stop']}", robot_values)
-        else:
-            robot = (OK, robot_values['robot_mode'].lower(), robot_values)
+            return (STALE, 'no robot state', robot_values)
+        if st.get('safety_stop'):
+            return (ERROR, f"holding, {st['safety_stop']}", robot_values)
+        return (OK, robot_values['robot_mode'].lower(), robot_values)
+
+    def _command_status(self, st, c):
+        """(level, message, values) of the commands: accepted, refused, held, the stream."""
         cmd_values = dict(
             mode=(st or {}).get('mode', 'no robot link'),
             commands_accepted=self.accepted,
@@ -943,11 +634,7 @@ class UR5Node(Node):
         for status in ('HOLD', 'ESTOP'):
             cmd_values[f'held_{status}'] = self.held[status]
         refused_now = bool(st) and str(st.get('mode', '')).startswith('holding: refused')
-        cmd = ((WARN if refused_now else OK), cmd_values['mode'], cmd_values)
-        statuses = self._diag_log(
-            (c, *s) for c, s in (('connection', conn), ('robot', robot), ('command', cmd))
-        )
-        return statuses + [self.publisher_watch.status(hardware_id=self.p.robot_ip)]
+        return ((WARN if refused_now else OK), cmd_values['mode'], cmd_values)
 
     def close(self):
         with self._lock:
