@@ -5,6 +5,7 @@ custom messages' ros2msg schemas embedded; rclpy's own deserializer gets the mes
 
 import time
 
+import drivers_recorder_support as support
 import numpy as np
 import pytest
 import yaml
@@ -19,11 +20,7 @@ from matatee_msgs.msg import ArrayGeometry, ProbeState, SensorArrayField
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
-
-@pytest.fixture
-def graph():
-    with testing.probe_graph('recorder_test_probe') as g:
-        yield g
+graph = support.graph  # the fixture
 
 
 def _publishers(node):
@@ -48,17 +45,7 @@ def test_records_a_full_graph_without_loss(graph, tmp_path):
     rng = np.random.default_rng(0)
     sent = {t: [] for t in pubs}
     written = testing.RecorderReports(node)
-    with testing.NodeProcess(
-        'matatee_drivers',
-        'recorder_node',
-        domain,
-        params={
-            'bag_path': str(bag),
-            'discovery_period': 0.2,
-            'flush_period': 0.2,
-            'diagnostics_period': 0.2,
-        },
-    ) as rec:
+    with support.recorder_process(domain, bag, flush_period=0.2, diagnostics_period=0.2) as rec:
         assert testing.spin_until(
             node,
             lambda: (

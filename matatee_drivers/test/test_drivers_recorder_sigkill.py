@@ -7,6 +7,7 @@ import os
 import signal
 import time
 
+import drivers_recorder_support as support
 import numpy as np
 import pytest
 from mcap.records import Channel, Message
@@ -20,11 +21,7 @@ from matatee_msgs.msg import SensorArrayField
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
-
-@pytest.fixture
-def graph():
-    with testing.probe_graph('recorder_kill_probe') as g:
-        yield g
+graph = support.graph  # the fixture
 
 
 def _streamed_sequences(data):
@@ -47,17 +44,7 @@ def test_sigkill_leaves_a_repairable_bag(graph, tmp_path):
     pub = node.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
     bag = tmp_path / 'killed'
     flush = 0.2
-    rec = testing.NodeProcess(
-        'matatee_drivers',
-        'recorder_node',
-        domain,
-        params={
-            'bag_path': str(bag),
-            'discovery_period': 0.2,
-            'flush_period': flush,
-            'chunk_size': 65536,
-        },
-    )
+    rec = support.recorder_process(domain, bag, flush_period=flush, chunk_size=65536)
     try:
         assert testing.spin_until(node, lambda: pub.get_subscription_count() > 0, 20.0), (
             rec.output()

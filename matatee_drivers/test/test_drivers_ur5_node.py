@@ -10,6 +10,7 @@ import math
 import time
 from pathlib import Path
 
+import drivers_ur5_support as support
 import numpy as np
 import pytest
 import rclpy
@@ -19,7 +20,7 @@ from geometry_msgs.msg import PoseStamped
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation
-from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME, joints_for_magnet, magnet_pose_from_joints
+from matatee_core.arm.actuator_arm import joints_for_magnet, magnet_pose_from_joints
 from matatee_core.calibration import file as calib_file
 from matatee_core.config import default_config_dir, load_rig
 from matatee_drivers import ur5_tcp, ur_peer
@@ -27,7 +28,7 @@ from matatee_msgs.msg import ActuatorCommand
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
-Q0 = np.array(DEFAULT_Q_HOME)
+Q0 = support.Q0
 CONFIG = default_config_dir() / 'ur5_node.yaml'
 PARAMS = yaml.safe_load(Path(CONFIG).read_text())['ur5_node']['ros__parameters']
 RATE = PARAMS['control_rate']
@@ -93,18 +94,7 @@ class Graph:
         return until is not None and until()
 
 
-@pytest.fixture
-def ports():
-    """ur_rtde's fixed ports, exclusively (other pytest runs on this machine wait)."""
-    with ur_peer.exclusive_ports():
-        yield
-
-
-@pytest.fixture
-def peer(ports):
-    p = ur_peer.URPeer(Q0).start()
-    yield p
-    p.stop()
+ports, peer = support.ports, support.peer  # the fixtures
 
 
 @pytest.fixture
@@ -113,11 +103,10 @@ def graph():
         yield Graph(domain, node)
 
 
-@contextlib.contextmanager
-def running_node(graph, tmp_path, **params):
-    """ur5_node connected to the peer, with config/ur5_node.yaml and `params` on top; it must
-    still be alive at the end and exit 0."""
-    proc = testing.NodeProcess(
+def node_process(graph, tmp_path, **params):
+    """ur5_node as a process on the graph's domain, on the loopback robot: config/ur5_node.yaml,
+    quick reports and reconnects, `params` on top."""
+    return testing.NodeProcess(
         'matatee_drivers',
         'ur5_node',
         graph.domain,
@@ -131,13 +120,44 @@ def running_node(graph, tmp_path, **params):
         },
         log_dir=tmp_path,
     )
+
+
+def wait_until_connected(graph, proc):
+    """The node publishes poses, listens for commands and runs the control script."""
+    assert graph.until(
+        lambda: graph.pub.get_subscription_count() > 0 and len(graph.poses) > 10, 20
+    ), f'ur5_node did not come up:\n{proc.output()}'
+    assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 10), (
+        proc.output()
+    )
+
+
+def refused_start_output(tmp_path, **params):
+    """The output of ur5_node started with `params` (on config/ur5_node.yaml) it must refuse:
+    it stops at start with exit status 2, on a domain of its own."""
+    proc = testing.NodeProcess(
+        'matatee_drivers',
+        'ur5_node',
+        testing.fresh_domain_id(),
+        params_file=CONFIG,
+        params={**params, 'robot_ip': '127.0.0.1'},
+        log_dir=tmp_path,
+    )
     try:
-        assert graph.until(
-            lambda: graph.pub.get_subscription_count() > 0 and len(graph.poses) > 10, 20
-        ), f'ur5_node did not come up:\n{proc.output()}'
-        assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 10), (
-            proc.output()
-        )
+        proc.proc.wait(30)
+    finally:
+        rc = proc.stop()
+    assert rc == 2, proc.output()
+    return proc.output()
+
+
+@contextlib.contextmanager
+def running_node(graph, tmp_path, **params):
+    """ur5_node connected to the peer, with config/ur5_node.yaml and `params` on top; it must
+    still be alive at the end and exit 0."""
+    proc = node_process(graph, tmp_path, **params)
+    try:
+        wait_until_connected(graph, proc)
         yield proc
         assert proc.alive(), f'ur5_node died:\n{proc.output()}'
     finally:
@@ -452,20 +472,7 @@ def test_half_open_robot_does_not_freeze_the_node(ports, graph, tmp_path):
     mute.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     mute.bind(('127.0.0.1', ur_peer.RTDE_PORT))
     mute.listen(8)  # the kernel completes the handshake; nobody replies
-    proc = testing.NodeProcess(
-        'matatee_drivers',
-        'ur5_node',
-        graph.domain,
-        params_file=CONFIG,
-        params={
-            'robot_ip': '127.0.0.1',
-            'diagnostics_period': 0.2,
-            'connect_timeout': 1.0,
-            'reconnect_min': 0.2,
-            'reconnect_max': 0.5,
-        },
-        log_dir=tmp_path,
-    )
+    proc = node_process(graph, tmp_path, connect_timeout=1.0, reconnect_max=0.5)
     peer = None
     try:
         assert graph.until(lambda: int(graph.value('connection', 'link_restarts', 0)) >= 2, 20), (
@@ -522,20 +529,7 @@ def test_half_open_robot_does_not_freeze_the_node(ports, graph, tmp_path):
     ],
 )
 def test_bad_parameters_stop_the_node_with_a_message(tmp_path, params, word):
-    proc = testing.NodeProcess(
-        'matatee_drivers',
-        'ur5_node',
-        testing.fresh_domain_id(),
-        params_file=CONFIG,
-        params=dict(params, robot_ip='127.0.0.1'),
-        log_dir=tmp_path,
-    )
-    try:
-        proc.proc.wait(30)
-    finally:
-        rc = proc.stop()
-    assert rc == 2, proc.output()
-    assert word in proc.output()
+    assert word in refused_start_output(tmp_path, **params)
 
 
 # ------------------------------------------------------------------ calibration file
@@ -599,32 +593,14 @@ def test_calibration_file_sets_the_transforms_of_commands_and_poses(peer, graph,
     graph.node.create_subscription(
         String, topics.RIG_CALIBRATION, lambda m: texts.append(m.data), qos.LATCHED
     )
-    proc = testing.NodeProcess(
-        'matatee_drivers',
-        'ur5_node',
-        graph.domain,
-        params_file=CONFIG,
-        params={
-            'robot_ip': '127.0.0.1',
-            'diagnostics_period': 0.2,
-            'reconnect_min': 0.2,
-            'reconnect_max': 1.0,
-            'calibration_file': str(path),
-        },
-        log_dir=tmp_path,
-    )
+    proc = node_process(graph, tmp_path, calibration_file=str(path))
     try:
         # the calibration in force is latched, so a bag of a sweep says how its poses were reported
         assert graph.until(lambda: texts, 20), proc.output()
         latched = calib_file.parse_calibration_text(texts[-1], 'latched', RIG)
         np.testing.assert_allclose(latched.base_transform, T_WB, atol=1e-12)
         np.testing.assert_allclose(latched.flange_to_magnet_transform, T_FA, atol=1e-12)
-        assert graph.until(
-            lambda: graph.pub.get_subscription_count() > 0 and len(graph.poses) > 10, 20
-        ), proc.output()
-        assert graph.until(lambda: graph.value('connection', 'program_running') == 'True', 10), (
-            proc.output()
-        )
+        wait_until_connected(graph, proc)
         out = proc.output()
         assert str(path) in out and '2026-12-13T12:34:56' in out and 'bags/test_sweep_42' in out, (
             out
@@ -694,17 +670,5 @@ def test_bad_calibration_file_stops_the_node_naming_file_and_key(tmp_path, kind,
         _write_calibration(path, tilt=[0.01, 0.02, 0.03])
     elif kind == 'rpy':
         _write_calibration(path, rpy=[0.0, 'x', 0.0])
-    proc = testing.NodeProcess(
-        'matatee_drivers',
-        'ur5_node',
-        testing.fresh_domain_id(),
-        params_file=CONFIG,
-        params={'robot_ip': '127.0.0.1', 'calibration_file': str(path)},
-        log_dir=tmp_path,
-    )
-    try:
-        proc.proc.wait(30)
-    finally:
-        rc = proc.stop()
-    assert rc == 2, proc.output()
-    assert str(path) in proc.output() and word in proc.output(), proc.output()
+    out = refused_start_output(tmp_path, calibration_file=str(path))
+    assert str(path) in out and word in out, out

@@ -6,35 +6,25 @@ a subprocess and the peer (Python threads) in the test process. Ports are ur_rtd
 ones on 127.0.0.1: one peer at a time, started and stopped per test.
 """
 
+import contextlib
 import json
 import math
 import subprocess
 import sys
 import textwrap
 
+import drivers_ur5_support as support
 import numpy as np
 import pytest
 
-from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME
 from matatee_core.arm.ur5_kinematics import UR5Limits, ur5_fk
 from matatee_drivers import ur_peer
 from matatee_drivers.ur5_tcp import matrix_to_ur_pose, ur_pose_to_matrix
 
-Q0 = np.array(DEFAULT_Q_HOME)
+Q0 = support.Q0
 
 
-@pytest.fixture
-def ports():
-    """ur_rtde's fixed ports, exclusively (other pytest runs on this machine wait)."""
-    with ur_peer.exclusive_ports():
-        yield
-
-
-@pytest.fixture
-def peer(ports):
-    p = ur_peer.URPeer(Q0).start()
-    yield p
-    p.stop()
+ports, peer = support.ports, support.peer  # the fixtures
 
 
 def client_code(body):
@@ -57,11 +47,37 @@ def run_client(body, timeout=30):
     proc = subprocess.run(
         [sys.executable, '-c', client_code(body)], capture_output=True, text=True, timeout=timeout
     )
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith('RESULT ')]
-    assert proc.returncode == 0 and lines, (
+    assert proc.returncode == 0 and _result_lines(proc.stdout), (
         f'client failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}'
     )
-    return json.loads(lines[-1][len('RESULT ') :])
+    return client_result(proc.stdout)
+
+
+@contextlib.contextmanager
+def client_in_background(body):
+    """The client program running beside the test (which reads its stdout as it goes); killed
+    if it is still running at the end."""
+    proc = subprocess.Popen(
+        [sys.executable, '-c', client_code(body)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def _result_lines(stdout):
+    return [ln for ln in stdout.splitlines() if ln.startswith('RESULT ')]
+
+
+def client_result(stdout):
+    """The `out` dict the client printed last."""
+    return json.loads(_result_lines(stdout)[-1][len('RESULT ') :])
 
 
 def _same_pose(a, b, atol):
@@ -157,13 +173,7 @@ def test_protective_stop_blocks_servol_until_the_script_is_uploaded_again(peer):
             time.sleep(0.01)
         out['servo_after'] = c.servoL(pose, 0.3, 0.6, 0.008, 0.1, 300)
     '''
-    proc = subprocess.Popen(
-        [sys.executable, '-c', client_code(body)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
+    with client_in_background(body) as proc:
         assert peer.wait_for(lambda: len(peer.servo_log) >= 1, 20)
         n_before = len(peer.servo_log)
         peer.protective_stop()
@@ -173,11 +183,7 @@ def test_protective_stop_blocks_servol_until_the_script_is_uploaded_again(peer):
         uploads = len(peer.scripts)
         peer.clear_protective_stop()
         stdout, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    out = json.loads([ln for ln in stdout.splitlines() if ln.startswith('RESULT ')][-1][7:])
+    out = client_result(stdout)
     assert out['servo_before'] and out['pstop_seen']
     assert out['running_in_pstop'] is False and out['servo_in_pstop'] is False
     assert out['reupload'] and out['servo_after']
@@ -207,21 +213,11 @@ def test_script_death_on_demand_is_seen_by_the_client(peer):
         out['running_after_kill'] = c.isProgramRunning()
         out['servo_after_kill'] = c.servoL(r.getActualTCPPose(), 0.3, 0.6, 0.008, 0.1, 300)
     '''
-    proc = subprocess.Popen(
-        [sys.executable, '-c', client_code(body)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
+    with client_in_background(body) as proc:
         assert proc.stdout.readline().strip() == 'UP'
         peer.kill_script()
         stdout, _ = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    out = json.loads([ln for ln in stdout.splitlines() if ln.startswith('RESULT ')][-1][7:])
+    out = client_result(stdout)
     assert out['running'] is True and out['running_after_kill'] is False
     assert out['servo_after_kill'] is False and peer.servo_log == []
 
