@@ -108,6 +108,11 @@ def project_torque(tau, m_c):
     return tau - (tau @ m) * m
 
 
+def _residual_scale(kind, default, unit, lo, hi):
+    """force_scale or torque_scale: the residual weight 1/scale (module docstring)."""
+    return param(default, unit, f'{kind} residuals are divided by this', lo=lo, hi=hi)
+
+
 @dataclass(frozen=True)
 class ActuatorSolverConfig:
     """Settings of the eq. 20 solver (SI).
@@ -158,10 +163,8 @@ class ActuatorSolverConfig:
         lo=0.0,
         hi=1.0,
     )
-    force_scale: float = param(0.1, 'N', 'force residuals are divided by this', lo=1e-6, hi=100.0)
-    torque_scale: float = param(
-        0.002, 'N m', 'torque residuals are divided by this', lo=1e-9, hi=10.0
-    )
+    force_scale: float = _residual_scale('force', 0.1, 'N', lo=1e-6, hi=100.0)
+    torque_scale: float = _residual_scale('torque', 0.002, 'N m', lo=1e-9, hi=10.0)
     magnitude_weight: float = param(
         1.0,
         '',
@@ -530,6 +533,184 @@ def _lm(prob, p, u, s, max_iter, cost_stop):
     return p, u, s, it, n_eval, ok_pos, True
 
 
+@dataclass(frozen=True, eq=False)
+class _Cycle:
+    """One cycle's checked inputs and the limits eq. 20 is solved within: the safe box W
+    (w_lo, w_hi), the per-cycle translation box (lo, hi: W intersected with the step from
+    p_prev) and rotation cone (max_rot about m_hat_prev)."""
+
+    cfg: ActuatorSolverConfig
+    model: object
+    p_c: np.ndarray
+    m_c: np.ndarray  # capsule moment vector, capsule_moment m_hat_c
+    f_d: np.ndarray
+    tau_p: np.ndarray  # tau_d projected normal to m_hat_c (project_torque)
+    p_prev: np.ndarray
+    m_hat_prev: np.ndarray
+    step: float
+    max_rot: float
+    w_lo: np.ndarray
+    w_hi: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    t_start: float  # perf_counter and thread_time at the call, for solve_time / cpu_time
+    cpu_start: float
+
+
+def _cycle(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt, model, clocks):
+    """Check solve_actuator_pose's arguments and derive the cycle's limits."""
+    if not isinstance(config, ActuatorSolverConfig):
+        raise ValueError(f'config must be an ActuatorSolverConfig, got {type(config).__name__}')
+    cfg = config
+    p_c, m_hat_c = _vec3(p_c, 'p_c'), _unit3(m_hat_c, 'm_hat_c')
+    f_d, tau_d = _vec3(f_d, 'f_d'), _vec3(tau_d, 'tau_d')
+    p_prev, m_hat_prev = _vec3(p_a_prev, 'p_a_prev'), _unit3(m_hat_a_prev, 'm_hat_a_prev')
+    dt = _positive(dt, 'dt')
+    step = min(cfg.max_translation_step, cfg.max_speed * dt)
+    w_lo = np.array(cfg.workspace_lo)
+    w_hi = np.array(cfg.workspace_hi)
+    return _Cycle(
+        cfg=cfg,
+        model=dipole_force_torque_jacobian if model is None else model,
+        p_c=p_c,
+        m_c=cfg.capsule_moment * m_hat_c,
+        f_d=f_d,
+        tau_p=tau_d - (tau_d @ m_hat_c) * m_hat_c,
+        p_prev=p_prev,
+        m_hat_prev=m_hat_prev,
+        step=step,
+        max_rot=min(cfg.max_rotation_step, cfg.max_angular_speed * dt, math.pi),
+        w_lo=w_lo,
+        w_hi=w_hi,
+        lo=np.maximum(w_lo, p_prev - step),
+        hi=np.minimum(w_hi, p_prev + step),
+        t_start=clocks[0],
+        cpu_start=clocks[1],
+    )
+
+
+def _predicted_wrench(c, p, m_hat):
+    """The wrench the arm will produce at (p, actuator_moment m_hat); NaN if the model fails."""
+    try:
+        f, tau, _ = c.model(c.p_c, c.m_c, p, c.cfg.actuator_moment * m_hat)
+        return np.asarray(f, dtype=float), np.asarray(tau, dtype=float)
+    except (ValueError, FloatingPointError, ZeroDivisionError):
+        nan = np.full(3, np.nan)
+        return nan, nan
+
+
+def _reached_status(rel, active, ok_tolerance):
+    """OK within tolerance; else LIMITED while a per-cycle limit clips the step, INFEASIBLE
+    when none does (module docstring)."""
+    if rel <= ok_tolerance:
+        return SolverStatus.OK
+    if 'translation_step' in active or 'rotation_step' in active:
+        return SolverStatus.LIMITED
+    return SolverStatus.INFEASIBLE
+
+
+def _solution(c, p, m, iterations, status, active, message, evaluations=0):
+    """The ActuatorSolution of pose (p, m), its wrench predicted with the normalized moment;
+    status None: judged from that wrench (_reached_status)."""
+    cfg = c.cfg
+    nm = math.sqrt(float(m @ m))
+    m_hat = m / nm if nm > 0 and math.isfinite(nm) else c.m_hat_prev
+    f, tau = _predicted_wrench(c, p, m_hat)
+    res = np.concatenate([(f - c.f_d) / cfg.force_scale, (tau - c.tau_p) / cfg.torque_scale])
+    req = np.concatenate([c.f_d / cfg.force_scale, c.tau_p / cfg.torque_scale])
+    err = float(np.linalg.norm(res))
+    rel = err / max(float(np.linalg.norm(req)), 1e-9)
+    if not np.isfinite(err):
+        status = SolverStatus.FAILED
+        message = message or 'non-finite predicted wrench'
+    elif status is None:
+        status = _reached_status(rel, active, cfg.ok_tolerance)
+    return ActuatorSolution(
+        p_a=p.copy(),
+        m_hat_a=m_hat.copy(),
+        m_a=m.copy(),
+        force=f,
+        torque=tau,
+        force_desired=c.f_d.copy(),
+        torque_desired=c.tau_p,
+        cost=0.5 * err * err,
+        relative_error=rel,
+        iterations=int(iterations),
+        status=status,
+        active=tuple(active),
+        solve_time=time.perf_counter() - c.t_start,
+        message=message,
+        evaluations=int(evaluations) + 1,
+        cpu_time=time.thread_time() - c.cpu_start,
+    )
+
+
+def _start_point(c, warm_start):
+    """(p_a, u, s) to start LM from: the warm start, else the previous pose at moment M."""
+    M = c.cfg.actuator_moment
+    if warm_start is None:
+        p0, m0 = c.p_prev, M * c.m_hat_prev
+    else:
+        p0 = _vec3(warm_start[0], 'warm_start[0]')
+        m0 = _vec3(warm_start[1], 'warm_start[1]')
+    n0 = math.sqrt(float(m0 @ m0))
+    if n0 < 1e-9 * M:
+        m0, n0 = M * c.m_hat_prev, M
+    return p0, m0 / n0, n0 / M
+
+
+def _cost_stop(c):
+    """Wrench cost at which LM stops: a residual 1e-4 of the request is far inside
+    ok_tolerance."""
+    cfg = c.cfg
+    req2 = (
+        float(c.f_d @ c.f_d) / cfg.force_scale**2 + float(c.tau_p @ c.tau_p) / cfg.torque_scale**2
+    )
+    return 0.5 * max(1e-8 * req2, 1e-20)
+
+
+def _active_constraints(c, p, m):
+    """Names of the constraints the pose (p, m) is on (ActuatorSolution.active)."""
+    tol = 1e-9
+    active = []
+    if np.any(np.abs(p - c.w_lo) < tol) or np.any(np.abs(p - c.w_hi) < tol):
+        active.append('workspace')
+    # a step-box face counts only where it lies inside W (else it is W's face)
+    at_step = ((np.abs(p - (c.p_prev - c.step)) < tol) & (c.p_prev - c.step > c.w_lo)) | (
+        (np.abs(p - (c.p_prev + c.step)) < tol) & (c.p_prev + c.step < c.w_hi)
+    )
+    if np.any(at_step):
+        active.append('translation_step')
+    nm = math.sqrt(float(m @ m))
+    u_prev = c.m_hat_prev
+    ang = math.atan2(np.linalg.norm(np.cross(u_prev, m / nm)), float(u_prev @ m) / nm)
+    if c.max_rot < math.pi and ang >= c.max_rot - 1e-9:
+        active.append('rotation_step')
+    d_min = c.cfg.min_distance
+    if d_min > 0 and np.linalg.norm(p - c.p_c) <= d_min * (1 + 1e-9):
+        active.append('min_distance')
+    return active
+
+
+def _retreat(c, p, m, it, n_eval, active):
+    """No reachable position is min_distance from the capsule: the farthest one, LIMITED when
+    the step limit is what stops the retreat, INFEASIBLE when W itself does."""
+    clipped = bool(np.any(c.lo > c.w_lo) or np.any(c.hi < c.w_hi))
+    if 'min_distance' not in active:
+        active.append('min_distance')
+    return _solution(
+        c,
+        p,
+        m,
+        it,
+        SolverStatus.LIMITED if clipped else SolverStatus.INFEASIBLE,
+        active,
+        f'capsule within min_distance {c.cfg.min_distance} m of every '
+        'reachable actuator position; retreating to the farthest one',
+        n_eval,
+    )
+
+
 def solve_actuator_pose(
     config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt, warm_start=None, model=None
 ):
@@ -546,104 +727,33 @@ def solve_actuator_pose(
         default force_dipole.dipole_force_torque_jacobian.
     Returns ActuatorSolution.
     """
-    t_start, cpu_start = time.perf_counter(), time.thread_time()
-    if not isinstance(config, ActuatorSolverConfig):
-        raise ValueError(f'config must be an ActuatorSolverConfig, got {type(config).__name__}')
-    cfg = config
-    p_c = _vec3(p_c, 'p_c')
-    m_hat_c = _unit3(m_hat_c, 'm_hat_c')
-    f_d = _vec3(f_d, 'f_d')
-    tau_d = _vec3(tau_d, 'tau_d')
-    p_prev = _vec3(p_a_prev, 'p_a_prev')
-    m_hat_prev = _unit3(m_hat_a_prev, 'm_hat_a_prev')
-    dt = _positive(dt, 'dt')
-    if model is None:
-        model = dipole_force_torque_jacobian
-    M = cfg.actuator_moment
-    m_c = cfg.capsule_moment * m_hat_c
-    tau_p = tau_d - (tau_d @ m_hat_c) * m_hat_c
-
-    step = min(cfg.max_translation_step, cfg.max_speed * dt)
-    max_rot = min(cfg.max_rotation_step, cfg.max_angular_speed * dt, math.pi)
-    w_lo = np.array(cfg.workspace_lo)
-    w_hi = np.array(cfg.workspace_hi)
-    lo = np.maximum(w_lo, p_prev - step)
-    hi = np.minimum(w_hi, p_prev + step)
-
-    def finish(p, m, iterations, status, active, message, evaluations=0):
-        nm = math.sqrt(float(m @ m))
-        m_hat = m / nm if nm > 0 and math.isfinite(nm) else m_hat_prev
-        try:
-            f, tau, _ = model(p_c, m_c, p, M * m_hat)
-            f = np.asarray(f, dtype=float)
-            tau = np.asarray(tau, dtype=float)
-        except (ValueError, FloatingPointError, ZeroDivisionError):
-            f = tau = np.full(3, np.nan)
-        res = np.concatenate([(f - f_d) / cfg.force_scale, (tau - tau_p) / cfg.torque_scale])
-        req = np.concatenate([f_d / cfg.force_scale, tau_p / cfg.torque_scale])
-        err = float(np.linalg.norm(res))
-        rel = err / max(float(np.linalg.norm(req)), 1e-9)
-        if not np.isfinite(err):
-            status = SolverStatus.FAILED
-            message = message or 'non-finite predicted wrench'
-        elif status is None:
-            cyc = 'translation_step' in active or 'rotation_step' in active
-            if rel <= cfg.ok_tolerance:
-                status = SolverStatus.OK
-            elif cyc:
-                status = SolverStatus.LIMITED
-            else:
-                status = SolverStatus.INFEASIBLE
-        return ActuatorSolution(
-            p_a=p.copy(),
-            m_hat_a=m_hat.copy(),
-            m_a=m.copy(),
-            force=f,
-            torque=tau,
-            force_desired=f_d.copy(),
-            torque_desired=tau_p,
-            cost=0.5 * err * err,
-            relative_error=rel,
-            iterations=int(iterations),
-            status=status,
-            active=tuple(active),
-            solve_time=time.perf_counter() - t_start,
-            message=message,
-            evaluations=int(evaluations) + 1,
-            cpu_time=time.thread_time() - cpu_start,
-        )
-
-    if np.any(lo > hi):
+    clocks = time.perf_counter(), time.thread_time()
+    c = _cycle(config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt, model, clocks)
+    M = c.cfg.actuator_moment
+    if np.any(c.lo > c.hi):
         # previous pose farther from W than one step: no pose meets both
-        return finish(
-            p_prev,
-            M * m_hat_prev,
+        return _solution(
+            c,
+            c.p_prev,
+            M * c.m_hat_prev,
             0,
             SolverStatus.FAILED,
             (),
             'previous actuator pose is more than one step outside the workspace W; holding it',
         )
-
-    if warm_start is None:
-        p0, m0 = p_prev, M * m_hat_prev
-    else:
-        p0 = _vec3(warm_start[0], 'warm_start[0]')
-        m0 = _vec3(warm_start[1], 'warm_start[1]')
-    prob = _Problem(cfg, model, p_c, m_c, f_d, tau_p, lo, hi, p_prev, m_hat_prev, max_rot)
-    # a residual 1e-4 of the request is far inside ok_tolerance: stop there
-    req2 = float(f_d @ f_d) / cfg.force_scale**2 + float(tau_p @ tau_p) / cfg.torque_scale**2
-    cost_stop = 0.5 * max(1e-8 * req2, 1e-20)
-    n0 = math.sqrt(float(m0 @ m0))
-    if n0 < 1e-9 * M:
-        m0, n0 = M * m_hat_prev, M
+    p0, u0, s0 = _start_point(c, warm_start)
+    prob = _Problem(
+        c.cfg, c.model, c.p_c, c.m_c, c.f_d, c.tau_p, c.lo, c.hi, c.p_prev, c.m_hat_prev, c.max_rot
+    )
     p, u, s_m, it, n_eval, ok_pos, finite = _lm(
-        prob, p0, m0 / n0, n0 / M, cfg.max_iterations, cost_stop
+        prob, p0, u0, s0, c.cfg.max_iterations, _cost_stop(c)
     )
     if not finite:
-        p, _, _, _ = prob.project(p_prev, m_hat_prev, 1.0)
-        return finish(
+        p, _, _, _ = prob.project(c.p_prev, c.m_hat_prev, 1.0)
+        return _solution(
+            c,
             p,
-            M * m_hat_prev,
+            M * c.m_hat_prev,
             it,
             SolverStatus.FAILED,
             (),
@@ -651,39 +761,10 @@ def solve_actuator_pose(
             n_eval,
         )
     m = (s_m * M) * u
-
-    tol = 1e-9
-    active = []
-    if np.any(np.abs(p - w_lo) < tol) or np.any(np.abs(p - w_hi) < tol):
-        active.append('workspace')
-    at_step = ((np.abs(p - (p_prev - step)) < tol) & (p_prev - step > w_lo)) | (
-        (np.abs(p - (p_prev + step)) < tol) & (p_prev + step < w_hi)
-    )
-    if np.any(at_step):
-        active.append('translation_step')
-    nm = math.sqrt(float(m @ m))
-    ang = math.atan2(np.linalg.norm(np.cross(m_hat_prev, m / nm)), float(m_hat_prev @ m) / nm)
-    if max_rot < math.pi and ang >= max_rot - 1e-9:
-        active.append('rotation_step')
-    if cfg.min_distance > 0 and np.linalg.norm(p - p_c) <= cfg.min_distance * (1 + 1e-9):
-        active.append('min_distance')
+    active = _active_constraints(c, p, m)
     if not ok_pos:
-        # retreat as far as this cycle allows: LIMITED when the step limit is
-        # what stops it, INFEASIBLE when W itself does
-        clipped = bool(np.any(lo > w_lo) or np.any(hi < w_hi))
-        if 'min_distance' not in active:
-            active.append('min_distance')
-        return finish(
-            p,
-            m,
-            it,
-            SolverStatus.LIMITED if clipped else SolverStatus.INFEASIBLE,
-            active,
-            f'capsule within min_distance {cfg.min_distance} m of every '
-            'reachable actuator position; retreating to the farthest one',
-            n_eval,
-        )
-    return finish(p, m, it, None, active, '', n_eval)
+        return _retreat(c, p, m, it, n_eval, active)
+    return _solution(c, p, m, it, None, active, '', n_eval)
 
 
 class ActuatorSolver:

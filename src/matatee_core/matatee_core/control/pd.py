@@ -56,6 +56,7 @@ the probe on its guide and friction stalls it (bench_closed_loop_offline:
 4.2 mm off the line with no limit, 1.5 mm with 0.3 N). Default inf = the paper.
 """
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -66,12 +67,6 @@ from matatee_core import validate as _validate
 from matatee_core.param_spec import param
 from matatee_core.validate import nonneg as _nonneg
 from matatee_core.validate import vec3 as _vec3
-
-
-def _unit3(v, name):
-    """A direction; this module's own threshold for a vector too short to have one."""
-    return _validate.unit3(v, name, tiny=1e-9)
-
 
 __all__ = [
     'PDGains',
@@ -86,6 +81,9 @@ __all__ = [
 
 # Gravitational acceleration in {W} (z up), m/s^2.
 STANDARD_GRAVITY = (0.0, 0.0, -9.80665)
+
+# A direction; this module's own threshold for a vector too short to have one.
+_unit3 = functools.partial(_validate.unit3, tiny=1e-9)
 
 
 def _gain(value, name):
@@ -107,6 +105,13 @@ def _gain(value, name):
     return K
 
 
+def _per_axis(default, unit, quantity, aside='', after=''):
+    """A parameter of one value >= 0 per axis of {W}, documented as
+    '<quantity> per axis (x, y, z in {W}<aside>)<after>'."""
+    doc = f'{quantity} per axis (x, y, z in {{W}}{aside}){after}'
+    return param(default, unit, doc, lo=0.0, size=3)
+
+
 @dataclass(frozen=True)
 class PDGains:
     """Gains of eq. 19 (SI). Each gain is a scalar (k I), a 3-vector (diag) or
@@ -124,12 +129,8 @@ class PDGains:
     """
 
     # Defaults: the gains tuned on the sim rig (docs/tuning.md).
-    kp: object = param(
-        (5.0, 8.0, 2.0), 'N/m', 'position gain Kp per axis (x, y, z in {W})', lo=0.0, size=3
-    )
-    kd: object = param(
-        (0.5, 0.5, 0.1), 'N s/m', 'velocity gain Kd per axis (x, y, z in {W})', lo=0.0, size=3
-    )
+    kp: object = _per_axis((5.0, 8.0, 2.0), 'N/m', 'position gain Kp')
+    kd: object = _per_axis((0.5, 0.5, 0.1), 'N s/m', 'velocity gain Kd')
     kpo: object = param(
         0.02, 'N m', 'orientation gain Kpo on e_o = m_c x m_d (unitless)', lo=0.0, hi=100.0
     )
@@ -158,19 +159,15 @@ class PDGains:
         hi=10.0,
         zero_is=math.inf,
     )
-    ki: object = param(
+    ki: object = _per_axis(
         (0.0, 2.0, 20.0),
         'N/(m s)',
-        'integral gain on e_p per axis (x, y, z in {W}; not in the paper); 0 = the paper\'s PD',
-        lo=0.0,
-        size=3,
+        'integral gain on e_p',
+        aside='; not in the paper',
+        after="; 0 = the paper's PD",
     )
-    integral_limit: object = param(
-        (0.005, 0.005, 0.05),
-        'N',
-        'bound of the integral force per axis (x, y, z in {W}; anti-windup)',
-        lo=0.0,
-        size=3,
+    integral_limit: object = _per_axis(
+        (0.005, 0.005, 0.05), 'N', 'bound of the integral force', aside='; anti-windup'
     )
     integral_zone: float = param(
         0.005,
@@ -383,10 +380,8 @@ def pd_wrench(
     """
     if not isinstance(gains, PDGains):
         raise ValueError(f'gains must be a PDGains, got {type(gains).__name__}')
-    e_p = _vec3(e_p, 'e_p')
-    de_p = _vec3(de_p, 'de_p')
-    e_o = _vec3(e_o, 'e_o')
-    de_o = _vec3(de_o, 'de_o')
+    e_p, de_p = _vec3(e_p, 'e_p'), _vec3(de_p, 'de_p')
+    e_o, de_o = _vec3(e_o, 'e_o'), _vec3(de_o, 'de_o')
     mass = _nonneg(mass, 'mass')
     g = _vec3(gravity, 'gravity')
     Kp, Kd, Kpo, Kdo = gains.matrices()

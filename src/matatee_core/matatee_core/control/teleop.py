@@ -47,6 +47,16 @@ def _index(x, name, allow_disabled=True):
     return int(x)
 
 
+def _rotation_scale(axis, deg_per_s, turbo=False):
+    """The rate (rad/s) at full deflection of the turn or flex axis; turbo: the rate with
+    the turbo button held (parameter scale_<axis>_turbo)."""
+    if turbo:
+        doc, name = f'at full {axis} axis with turbo', f'scale_{axis}_turbo'
+    else:
+        doc, name = f'at full {axis} axis (negative flips)', None
+    return param(math.radians(deg_per_s), 'rad/s', doc, lo=-10.0, hi=10.0, name=name)
+
+
 @dataclass(frozen=True)
 class TeleopConfig:
     """Joystick mapping (defaults: a common gamepad, LB = button 4 as deadman,
@@ -84,31 +94,13 @@ class TeleopConfig:
         lo=-1.0,
         hi=1.0,
     )
-    scale_turn: float = param(
-        math.radians(15.0), 'rad/s', 'at full turn axis (negative flips)', lo=-10.0, hi=10.0
-    )
-    scale_flex: float = param(
-        math.radians(15.0), 'rad/s', 'at full flex axis (negative flips)', lo=-10.0, hi=10.0
-    )
+    scale_turn: float = _rotation_scale('turn', 15.0)
+    scale_flex: float = _rotation_scale('flex', 15.0)
     turbo_scale_advance: float = param(
         0.02, 'm/s', 'at full advance axis with turbo', lo=-1.0, hi=1.0, name='scale_advance_turbo'
     )
-    turbo_scale_turn: float = param(
-        math.radians(30.0),
-        'rad/s',
-        'at full turn axis with turbo',
-        lo=-10.0,
-        hi=10.0,
-        name='scale_turn_turbo',
-    )
-    turbo_scale_flex: float = param(
-        math.radians(30.0),
-        'rad/s',
-        'at full flex axis with turbo',
-        lo=-10.0,
-        hi=10.0,
-        name='scale_flex_turbo',
-    )
+    turbo_scale_turn: float = _rotation_scale('turn', 30.0, turbo=True)
+    turbo_scale_flex: float = _rotation_scale('flex', 30.0, turbo=True)
     deadzone: float = param(
         0.1, '', 'axis values below this read 0 (rescaled above)', lo=0.0, hi=0.99
     )

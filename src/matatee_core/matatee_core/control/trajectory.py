@@ -19,6 +19,7 @@ heading(t) -> the probe x axis implied by the path. Before t0 the target is
 the start, after the end it stays at the end (done = True).
 """
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -31,12 +32,6 @@ from matatee_core.validate import finite as _finite
 from matatee_core.validate import positive as _positive
 from matatee_core.validate import vec3 as _vec3
 
-
-def _unit3(v, name):
-    """A direction; this module's own threshold for a vector too short to have one."""
-    return _validate.unit3(v, name, tiny=1e-9)
-
-
 __all__ = [
     'PathTarget',
     'LinePath',
@@ -48,6 +43,9 @@ __all__ = [
 ]
 
 _DOWN = np.array([0.0, 0.0, -1.0])
+
+# A direction; this module's own threshold for a vector too short to have one.
+_unit3 = functools.partial(_validate.unit3, tiny=1e-9)
 
 
 class PathTarget(NamedTuple):
