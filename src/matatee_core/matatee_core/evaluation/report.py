@@ -43,21 +43,27 @@ def _clean(o):
     return o
 
 
-def markdown(metrics) -> str:
-    m = metrics
-    src = (
-        (
-            'estimates recorded in the bag (/probe/state'
-            + (f', filter {m["filter"]}' if m['filter'] else '')
-            + ')'
-        )
-        if m['estimates'] == 'bag'
-        else f'relocalized offline with the {m["filter"]} filter'
+def _row(label, s, columns):
+    """A table row: label, mean +- std, then s[column] for each column."""
+    return f'| {label} | {_pm(s)} |' + ''.join(f' {_num(s[c])} |' for c in columns)
+
+
+def _source(m):
+    if m['estimates'] != 'bag':
+        return f'relocalized offline with the {m["filter"]} filter'
+    return (
+        'estimates recorded in the bag (/probe/state'
+        + (f', filter {m["filter"]}' if m['filter'] else '')
+        + ')'
     )
+
+
+def _run_lines(m):
+    """The header: what was evaluated, how much of it, how fast."""
     lines = [
         f'# Evaluation of `{m["bag"]}`',
         '',
-        f'- Estimates: {src}'
+        f'- Estimates: {_source(m)}'
         + (f', parameters `{m["params_file"]}`' if m.get('params_file') else ''),
         f'- Duration: {_num(m["duration_s"])} s, {m["samples"]} samples, {m["valid"]} valid '
         f'({_num(100 * m["valid_fraction"], 1)} %), {_num(m["estimate_rate_hz"], 1)} Hz of valid '
@@ -73,63 +79,65 @@ def markdown(metrics) -> str:
             f'- Evaluated at {_num(m["speed_x_realtime"], 1)} x real time '
             f'({_num(m["wall_time_s"], 2)} s wall)'
         )
-    tr = m.get('truth')
-    if tr:
-        pe, re = tr['position_error_mm'], tr['rotation_error_deg']
-        ss = tr['steady_state']
-        lines += [
-            '',
-            f'## Against the ground truth ({tr["topic"]}, {tr["matched"]} matched samples)',
-            '',
-            '| metric | mean +- std | RMS | median | max |',
-            '|---|---|---|---|---|',
-            f'| position error (mm) | {_pm(pe)} | {_num(pe["rms"])} | {_num(pe["median"])} | '
-            f'{_num(pe["max"])} |',
-            f'| orientation error (deg) | {_pm(re)} | {_num(re["rms"])} | {_num(re["median"])} | '
-            f'{_num(re["max"])} |',
-            f'| position error after {_num(m["steady_after_s"], 1)} s (mm) | '
-            f'{_pm(ss["position_error_mm"])} '
-            f'| {_num(ss["position_error_mm"]["rms"])} | {_num(ss["position_error_mm"]["median"])} '
-            f'| {_num(ss["position_error_mm"]["max"])} |',
-            f'| orientation error after {_num(m["steady_after_s"], 1)} s (deg) | '
-            f'{_pm(ss["rotation_error_deg"])} '
-            f'| {_num(ss["rotation_error_deg"]["rms"])} | '
-            f'{_num(ss["rotation_error_deg"]["median"])} '
-            f'| {_num(ss["rotation_error_deg"]["max"])} |',
-            '',
-            'Per axis, signed estimate - truth, mean +- std (as Table I; orientation as '
-            'roll / pitch / yaw differences):',
-            '',
-            '| position x (mm) | position y (mm) | position z (mm) | roll (deg) | pitch (deg) | '
-            'yaw (deg) |',
-            '|---|---|---|---|---|---|',
-            '| '
-            + ' | '.join(
-                f'{_num(v[0])} +- {_num(v[1])}'
-                for v in list(tr['per_axis']['position_mm'].values())
-                + list(tr['per_axis']['orientation_deg'].values())
-            )
-            + ' |',
-        ]
-    pa = m.get('path')
-    if pa:
-        lo, ae, ss = pa['lateral_offset_mm'], pa['axis_error_deg'], pa['steady_state']
-        lines += [
-            '',
-            f'## Tracking of the desired path (/probe/target, path = {pa["mode"]}, '
-            f'{pa["matched"]} samples)',
-            '',
-            '| metric | mean +- std | RMS | max |',
-            '|---|---|---|---|',
-            f'| lateral offset (mm) | {_pm(lo)} | {_num(lo["rms"])} | {_num(lo["max"])} |',
-            f'| magnet axis error (deg) | {_pm(ae)} | {_num(ae["rms"])} | {_num(ae["max"])} |',
-            f'| lateral offset after {_num(m["steady_after_s"], 1)} s (mm) | '
-            f'{_pm(ss["lateral_offset_mm"])} '
-            f'| {_num(ss["lateral_offset_mm"]["rms"])} | {_num(ss["lateral_offset_mm"]["max"])} |',
-            f'| magnet axis error after {_num(m["steady_after_s"], 1)} s (deg) | '
-            f'{_pm(ss["axis_error_deg"])} '
-            f'| {_num(ss["axis_error_deg"]["rms"])} | {_num(ss["axis_error_deg"]["max"])} |',
-        ]
+    return lines
+
+
+def _truth_lines(tr, steady_after):
+    """Against the ground truth: the error table and the per-axis row of Table I."""
+    ss = tr['steady_state']
+    columns = ('rms', 'median', 'max')
+    after = f'after {_num(steady_after, 1)} s'
+    per_axis = list(tr['per_axis']['position_mm'].values()) + list(
+        tr['per_axis']['orientation_deg'].values()
+    )
+    return [
+        '',
+        f'## Against the ground truth ({tr["topic"]}, {tr["matched"]} matched samples)',
+        '',
+        '| metric | mean +- std | RMS | median | max |',
+        '|---|---|---|---|---|',
+        _row('position error (mm)', tr['position_error_mm'], columns),
+        _row('orientation error (deg)', tr['rotation_error_deg'], columns),
+        _row(f'position error {after} (mm)', ss['position_error_mm'], columns),
+        _row(f'orientation error {after} (deg)', ss['rotation_error_deg'], columns),
+        '',
+        'Per axis, signed estimate - truth, mean +- std (as Table I; orientation as '
+        'roll / pitch / yaw differences):',
+        '',
+        '| position x (mm) | position y (mm) | position z (mm) | roll (deg) | pitch (deg) | '
+        'yaw (deg) |',
+        '|---|---|---|---|---|---|',
+        '| ' + ' | '.join(f'{_num(v[0])} +- {_num(v[1])}' for v in per_axis) + ' |',
+    ]
+
+
+def _path_lines(pa, steady_after):
+    """Tracking of the desired path: lateral offset and magnet-axis error."""
+    ss = pa['steady_state']
+    columns = ('rms', 'max')
+    after = f'after {_num(steady_after, 1)} s'
+    return [
+        '',
+        f'## Tracking of the desired path (/probe/target, path = {pa["mode"]}, '
+        f'{pa["matched"]} samples)',
+        '',
+        '| metric | mean +- std | RMS | max |',
+        '|---|---|---|---|',
+        _row('lateral offset (mm)', pa['lateral_offset_mm'], columns),
+        _row('magnet axis error (deg)', pa['axis_error_deg'], columns),
+        _row(f'lateral offset {after} (mm)', ss['lateral_offset_mm'], columns),
+        _row(f'magnet axis error {after} (deg)', ss['axis_error_deg'], columns),
+    ]
+
+
+def markdown(metrics) -> str:
+    """report.md: the run, then the ground-truth and path tables the metrics hold, then notes."""
+    m = metrics
+    lines = _run_lines(m)
+    if m.get('truth'):
+        lines += _truth_lines(m['truth'], m['steady_after_s'])
+    if m.get('path'):
+        lines += _path_lines(m['path'], m['steady_after_s'])
     if m.get('notes'):
         lines += ['', '## Notes', ''] + [f'- {n}' for n in m['notes']]
     return '\n'.join(lines) + '\n'

@@ -285,16 +285,26 @@ def _calibration(path, rig, n):
     return calib_file.localization_terms(calib_file.load_calibration(p), rig, n, str(p))[:3]
 
 
-def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
-    """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
-    from matatee_core.localization.pipeline import LocalizationPipeline
+def _recorded_calibration_terms(recorded, n):
+    """(capsule moment, actuator Br, ArrayCalibration) of the calibration the live node used,
+    latched in the bag (recorded: its /rig/calibration messages)."""
+    from matatee_core.calibration import file as calib_file
+
+    text = str(np.asarray(recorded['data']).ravel()[-1])
+    return calib_file.localization_terms(
+        calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag'),
+        None,
+        n,
+        RIG_CALIBRATION,
+    )[:3]
+
+
+def _pipeline_setup(bag, filter, opts):
+    """(sensors, moment, actuator, LocalizationPipeline keywords, notes): the bag's rig
+    description with what opts (load_params) and a calibration change in it."""
     from matatee_core.localization.validity import HealthConfig
 
-    loc_tracker.check_name(filter)
-    bag.require(*RELOCALIZE_INPUTS)
     sensors, moment, actuator, background, full_scale, noise, notes = pipeline_inputs(bag)
-    opts = dict(options or {})
-    opts.pop('filter', None)
     if opts.get('subtract_actuator', True) is False:
         actuator = None
     kw = dict(
@@ -308,21 +318,15 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
     if rig is not None:
         kw['workspace_lo'], kw['workspace_hi'] = rig.probe_workspace.lo, rig.probe_workspace.hi
     recorded = _latched(bag, RIG_CALIBRATION) if RIG_CALIBRATION in bag else None
-    if opts.get('calibration_file') or recorded is not None:
-        if opts.get('calibration_file'):
-            terms = _calibration(opts['calibration_file'], rig, len(sensors))
-        else:
-            # The calibration the live node used, latched in the bag.
-            from matatee_core.calibration import file as calib_file
-
-            text = str(np.asarray(recorded['data']).ravel()[-1])
-            terms = calib_file.localization_terms(
-                calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag'),
-                None,
-                len(sensors),
-                RIG_CALIBRATION,
-            )[:3]
-            notes.append(f'calibration from the bag ({RIG_CALIBRATION})')
+    # a calibration file given beats the one recorded in the bag
+    if opts.get('calibration_file'):
+        terms = _calibration(opts['calibration_file'], rig, len(sensors))
+    elif recorded is not None:
+        terms = _recorded_calibration_terms(recorded, len(sensors))
+        notes.append(f'calibration from the bag ({RIG_CALIBRATION})')
+    else:
+        terms = None
+    if terms is not None:
         moment, actuator_br, kw['calibration'] = terms
         if actuator is not None:
             actuator = actuator._replace(remanence=actuator_br)
@@ -340,6 +344,132 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
             kw[k] = dict(opts[k])
     if filter == 'team' and opts.get('team_options'):
         kw['filter_options'] = {**opts['team_options'], **kw.get('filter_options', {})}
+    return sensors, moment, actuator, kw, notes
+
+
+# Input kinds of the replay, in their order at equal stamps.
+_POSE, _IMU, _ARRAY = 0, 1, 2
+_KIND_TOPICS = (ACTUATOR_POSE, IMU, ARRAY_FIELD)
+
+
+def _replay_order(t_act, t_imu, t_run):
+    """(kinds, index, order): every input's kind and index in its topic, and the header-stamp
+    order to feed them in (an array sample at its turn, t_run)."""
+    times = np.concatenate([t_act, t_imu, t_run])
+    kinds = np.concatenate(
+        [np.full(len(t_act), _POSE), np.full(len(t_imu), _IMU), np.full(len(t_run), _ARRAY)]
+    )
+    index = np.concatenate([np.arange(len(t_act)), np.arange(len(t_imu)), np.arange(len(t_run))])
+    return kinds, index, np.lexsort((kinds, times))
+
+
+class _Replay:
+    """The bag's inputs fed to the pipeline one at a time, as localization_node takes them,
+    and the estimates collected per array sample."""
+
+    def __init__(self, bag, pipe, t_arr, fields, status, actuator_poses):
+        from matatee_core.rotation import matrix_from_quat, matrix_to_rpy
+
+        self._quat_matrix, self._rpy = matrix_from_quat, matrix_to_rpy
+        self.pipe = pipe
+        self.t_arr, self.fields, self.status = t_arr, fields, status
+        imu = bag[IMU]
+        self.t_imu = imu.stamp
+        self.q_imu = np.asarray(imu['orientation'], dtype=float)
+        self.acc = np.asarray(imu['linear_acceleration'], dtype=float)
+        self.gyr = np.asarray(imu['angular_velocity'], dtype=float)
+        self.cov0 = np.asarray(imu['orientation_covariance'], dtype=float)[:, 0]
+        self.t_act, self.p_act, self.q_act = actuator_poses
+        K = len(t_arr)
+        self.position = np.full((K, 3), np.nan)
+        self.R = np.full((K, 3, 3), np.nan)
+        self.axis = np.full((K, 3), np.nan)
+        self.valid = np.zeros(K, bool)
+        self.names = [''] * K
+        self.compute_time = np.full(K, np.nan)
+        self.rejected = {ARRAY_FIELD: 0, IMU: 0, ACTUATOR_POSE: 0}
+        self.reasons = {}
+        self.track = ActuatorTrack(pipe.health_config.actuator_timeout)
+        self._last_pose_t = None
+
+    def array(self, i):
+        c0 = time.perf_counter()
+        # the actuator pose interpolated to the array stamp, each one once (localization_node)
+        pose = self.track.at(self.t_arr[i])
+        if pose is not None and (self._last_pose_t is None or pose[0] > self._last_pose_t):
+            self.pipe.on_actuator_pose(*pose)
+            self._last_pose_t = pose[0]
+        est = self.pipe.on_array(self.t_arr[i], self.fields[i], self.status[i])
+        self.compute_time[i] = time.perf_counter() - c0
+        self.names[i] = est.status
+        if est.valid:
+            self.valid[i] = True
+            self.position[i], self.R[i], self.axis[i] = est.position, est.R, est.magnet_axis
+
+    def imu(self, i):
+        if not self.cov0[i] >= 0.0:
+            raise ValueError('IMU has no orientation (orientation_covariance[0] = -1)')
+        roll, pitch, _ = self._rpy(self._quat_matrix(self.q_imu[i]))
+        self.pipe.on_imu(self.t_imu[i], self.acc[i], self.gyr[i], roll, pitch)
+
+    def actuator_pose(self, i):
+        self.track.add(self.t_act[i], self.p_act[i], self._quat_matrix(self.q_act[i]))
+
+    def refused(self, kind, i, exc):
+        """An input the pipeline refused: counted, the first reason kept."""
+        topic = _KIND_TOPICS[kind]
+        self.rejected[topic] += 1
+        self.reasons.setdefault(topic, str(exc))
+        if kind == _ARRAY:
+            self.names[i] = 'REJECTED'
+
+    def run(self, kinds, index, order, progress):
+        K = len(self.t_arr)
+        feed = (self.actuator_pose, self.imu, self.array)
+        done = 0
+        step = max(K // 200, 1)
+        for j in order:
+            kind, i = kinds[j], index[j]
+            try:
+                feed[kind](i)
+            except ValueError as exc:
+                self.refused(kind, i, exc)
+                if kind == _ARRAY:
+                    done += 1
+                continue
+            if kind == _ARRAY:
+                done += 1
+                if progress is not None and done % step == 0:
+                    progress(done, K)
+        if progress is not None:
+            progress(K, K)
+
+    def rejection_notes(self):
+        return [
+            f'{n} {topic} input(s) rejected by the pipeline, first: {self.reasons[topic]}'
+            for topic, n in self.rejected.items()
+            if n
+        ]
+
+
+def _actuator_poses(bag, actuator, notes):
+    """(t, p, q) of /actuator/pose; empty when the bag has none."""
+    if ACTUATOR_POSE in bag:
+        return _poses_lenient(bag[ACTUATOR_POSE])
+    if actuator is not None:
+        notes.append(f'no {ACTUATOR_POSE} in the bag: actuator field not subtracted')
+    return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))
+
+
+def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
+    """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
+    from matatee_core.localization.pipeline import LocalizationPipeline
+
+    loc_tracker.check_name(filter)
+    bag.require(*RELOCALIZE_INPUTS)
+    opts = dict(options or {})
+    opts.pop('filter', None)
+    sensors, moment, actuator, kw, notes = _pipeline_setup(bag, filter, opts)
     try:
         pipe = LocalizationPipeline(sensors, moment, **kw)
     except TypeError as exc:
@@ -351,101 +481,32 @@ def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None
             f'{bag.path}: {ARRAY_FIELD} has {fields.shape[1]} sensors, '
             f'{ARRAY_GEOMETRY} {len(sensors)}'
         )
-    imu = bag[IMU]
-    t_imu = imu.stamp
-    q_imu = np.asarray(imu['orientation'], dtype=float)
-    acc = np.asarray(imu['linear_acceleration'], dtype=float)
-    gyr = np.asarray(imu['angular_velocity'], dtype=float)
-    cov0 = np.asarray(imu['orientation_covariance'], dtype=float)[:, 0]
-    if ACTUATOR_POSE in bag:
-        td = bag[ACTUATOR_POSE]
-        t_act, p_act, q_act = _poses_lenient(td)
-    else:
-        t_act, p_act, q_act = np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))
-        if actuator is not None:
-            notes.append(f'no {ACTUATOR_POSE} in the bag: actuator field not subtracted')
+    replay = _Replay(bag, pipe, t_arr, fields, status, _actuator_poses(bag, actuator, notes))
     # Header-stamp order, so the result depends on the bag's content only (not on how DDS
     # interleaved the topics on the way to the recorder); at equal stamps the actuator pose
     # and the IMU sample go before the array sample. An array sample waits, as in the node
     # (actuator_wait), for the first pose at or after its stamp.
     t_run = array_turns(
         t_arr,
-        t_act if actuator is not None else np.zeros(0),
+        replay.t_act if actuator is not None else np.zeros(0),
         float(opts.get('actuator_wait', ACTUATOR_WAIT)),
         pipe.health_config.actuator_timeout,
     )
-    times = np.concatenate([t_act, t_imu, t_run])
-    kinds = np.concatenate(
-        [np.zeros(len(t_act), int), np.ones(len(t_imu), int), np.full(len(t_arr), 2)]
-    )
-    index = np.concatenate([np.arange(len(t_act)), np.arange(len(t_imu)), np.arange(len(t_arr))])
-    order = np.lexsort((kinds, times))
-
-    from matatee_core.rotation import matrix_from_quat, matrix_to_rpy
-
-    K = len(t_arr)
-    pos = np.full((K, 3), np.nan)
-    Rs = np.full((K, 3, 3), np.nan)
-    axes = np.full((K, 3), np.nan)
-    valid = np.zeros(K, bool)
-    names = [''] * K
-    ct = np.full(K, np.nan)
-    rejected = {ARRAY_FIELD: 0, IMU: 0, ACTUATOR_POSE: 0}
-    reasons = {}
-    track = ActuatorTrack(pipe.health_config.actuator_timeout)
-    last_pose_t = None
     wall0 = time.perf_counter()
-    done = 0
-    step = max(K // 200, 1)
-    for j in order:
-        kind, i = kinds[j], index[j]
-        try:
-            if kind == 2:
-                c0 = time.perf_counter()
-                pose = track.at(t_arr[i])
-                if pose is not None and (last_pose_t is None or pose[0] > last_pose_t):
-                    pipe.on_actuator_pose(*pose)
-                    last_pose_t = pose[0]
-                est = pipe.on_array(t_arr[i], fields[i], status[i])
-                ct[i] = time.perf_counter() - c0
-                names[i] = est.status
-                if est.valid:
-                    valid[i] = True
-                    pos[i], Rs[i], axes[i] = est.position, est.R, est.magnet_axis
-                done += 1
-                if progress is not None and done % step == 0:
-                    progress(done, K)
-            elif kind == 1:
-                if not cov0[i] >= 0.0:
-                    raise ValueError('IMU has no orientation (orientation_covariance[0] = -1)')
-                roll, pitch, _ = matrix_to_rpy(matrix_from_quat(q_imu[i]))
-                pipe.on_imu(t_imu[i], acc[i], gyr[i], roll, pitch)
-            else:
-                track.add(t_act[i], p_act[i], matrix_from_quat(q_act[i]))
-        except ValueError as exc:
-            topic = (ACTUATOR_POSE, IMU, ARRAY_FIELD)[kind]
-            rejected[topic] += 1
-            reasons.setdefault(topic, str(exc))
-            if kind == 2:
-                names[i] = 'REJECTED'
-                done += 1
-    if progress is not None:
-        progress(K, K)
+    replay.run(*_replay_order(replay.t_act, replay.t_imu, t_run), progress)
     wall = time.perf_counter() - wall0
-    for topic, n in rejected.items():
-        if n:
-            notes.append(f'{n} {topic} input(s) rejected by the pipeline, first: {reasons[topic]}')
+    notes += replay.rejection_notes()
     return Estimates(
         'relocalized',
         filter,
         t_arr,
-        pos,
-        Rs,
-        axes,
-        valid,
-        names,
-        ct,
-        {k: v for k, v in rejected.items() if v},
+        replay.position,
+        replay.R,
+        replay.axis,
+        replay.valid,
+        replay.names,
+        replay.compute_time,
+        {k: v for k, v in replay.rejected.items() if v},
         notes,
         wall,
     )
@@ -479,6 +540,158 @@ def _mm(s):
     return s.scaled(1e3).as_dict()
 
 
+def _check_evaluate_args(relocalize_with, path, steady_after):
+    if relocalize_with is not None:
+        loc_tracker.check_name(relocalize_with, '--relocalize')
+    if path is not None and path not in PATH_MODES:
+        raise ValueError(f'--path must be one of {PATH_MODES}, got {path!r}')
+    if not (math.isfinite(steady_after) and steady_after >= 0.0):
+        raise ValueError(f'--steady-after must be >= 0 s, got {steady_after!r}')
+
+
+def _topics(truth_topic, relocalize_with, path):
+    """(topics to read, topics the bag must have) for the estimates and references asked."""
+    wanted = {truth_topic, PROBE_TARGET}
+    if relocalize_with:
+        wanted |= set(RELOCALIZE_INPUTS) | {ACTUATOR_POSE, RIG_CALIBRATION}
+        required = list(RELOCALIZE_INPUTS)
+    else:
+        wanted.add(PROBE_STATE)
+        required = [PROBE_STATE]
+    if path is not None:
+        required.append(PROBE_TARGET)
+    return wanted, required
+
+
+def _stage(progress, label):
+    """progress(label, done, total) as a (done, total) callback; None without progress."""
+    return (lambda d, n: progress(label, d, n)) if progress else None
+
+
+def _run_metrics(bag_path, est, params_file, steady_after):
+    """The metrics of the estimates themselves: count, validity, rate, update time."""
+    t = est.t
+    duration = float(t[-1] - t[0])
+    metrics = {
+        'bag': str(bag_path),
+        'estimates': est.source,
+        'filter': est.filter,
+        'params_file': str(params_file) if params_file else None,
+        'samples': len(est),
+        'valid': int(est.valid.sum()),
+        'valid_fraction': float(est.valid.mean()),
+        'duration_s': duration,
+        'estimate_rate_hz': float(est.valid.sum() / duration) if duration > 0 else math.nan,
+        'steady_after_s': float(steady_after),
+        'first_valid_s': float(t[est.valid][0] - t[0]) if est.valid.any() else None,
+        'rejected_inputs': est.rejected,
+    }
+    ct = est.compute_time[np.isfinite(est.compute_time)]
+    if ct.size:
+        metrics['update_time_ms'] = {'mean': float(ct.mean() * 1e3), 'max': float(ct.max() * 1e3)}
+    return metrics
+
+
+def _steady_state(ts, errors, steady_after, t_start, unit):
+    """Summary of the errors after steady_after s (unit: _mm or _deg)."""
+    return unit(eval_metrics.steady_state(ts, errors, steady_after, t_start))
+
+
+def _truth_metrics(bag, est, truth_topic, steady_after, series, notes):
+    """Position and rotation error against the ground truth, per axis as Table I, and in
+    steady state; None when no valid estimate matches a truth sample."""
+    t, t_start = est.t, float(est.t[0])
+    tt, pt, qt = _poses_lenient(bag[truth_topic])
+    dt = np.diff(tt)
+    tol = max(0.6 * float(np.median(dt)) if dt.size else 0.01, 1e-3)
+    idx = eval_metrics.match_nearest(t, tt, tol)
+    use = est.valid & (idx >= 0)
+    series['truth_position'] = pt
+    series['truth_t'] = tt - t_start
+    if not use.any():
+        notes.append(f'no valid estimate within {tol:.3g} s of a {truth_topic} sample')
+        return None
+    Rt = bag_read.rotations(qt[idx[use]])
+    e_p = eval_metrics.position_error(est.position[use], pt[idx[use]])
+    e_r = eval_metrics.rotation_error(est.R[use], Rt)
+    d_p, d_rpy = eval_metrics.per_axis_errors(est.position[use], pt[idx[use]], est.R[use], Rt)
+    ts = t[use]
+    pm, ps = eval_metrics.mean_std(d_p * 1e3)
+    rm, rs = eval_metrics.mean_std(np.degrees(d_rpy))
+    series.update(
+        err_t=ts - t_start,
+        position_error=e_p,
+        rotation_error=e_r,
+        per_axis_position=d_p,
+        per_axis_rpy=d_rpy,
+    )
+    return {
+        'topic': truth_topic,
+        'matched': int(use.sum()),
+        'tolerance_s': tol,
+        'position_error_mm': _mm(eval_metrics.summarize(e_p)),
+        'rotation_error_deg': _deg(eval_metrics.summarize(e_r)),
+        'per_axis': {
+            'position_mm': {a: [float(pm[k]), float(ps[k])] for k, a in enumerate('xyz')},
+            'orientation_deg': {
+                a: [float(rm[k]), float(rs[k])] for k, a in enumerate(('roll', 'pitch', 'yaw'))
+            },
+        },
+        'steady_state': {
+            'position_error_mm': _steady_state(ts, e_p, steady_after, t_start, _mm),
+            'rotation_error_deg': _steady_state(ts, e_r, steady_after, t_start, _deg),
+        },
+    }
+
+
+def _lateral_offset(bag_path, path, p_d, series):
+    """The distance from the desired path (path 'bag': the targets' polyline; 'line': the
+    line fitted to them) as a function of positions; the path drawn goes into series."""
+    if path == 'bag':
+        poly = eval_metrics.simplify_path(p_d)
+        series['path'] = poly
+        return lambda pts: eval_metrics.lateral_offset(pts, poly)
+    try:
+        origin, direction = eval_metrics.fit_line(p_d)
+    except ValueError as exc:
+        raise BagError(
+            f'{bag_path}: --path line: {PROBE_TARGET} targets do not define a line ({exc})'
+        ) from None
+    s = (p_d - origin) @ direction
+    series['path'] = origin + np.outer([s.min(), s.max()], direction)
+    return lambda pts: eval_metrics.line_offset(pts, origin, direction)
+
+
+def _path_metrics(bag, bag_path, est, path, steady_after, series, notes):
+    """Lateral offset from the desired path and magnet-axis angle to the target's, and in
+    steady state; None when no valid estimate follows a target."""
+    t, t_start = est.t, float(est.t[0])
+    tg = bag[PROBE_TARGET]
+    p_d = np.asarray(tg['position'], dtype=float)
+    m_d = np.asarray(tg['magnet_axis'], dtype=float)
+    offset = _lateral_offset(bag_path, path, p_d, series)
+    j = eval_metrics.match_previous(t, tg.stamp)
+    use = est.valid & (j >= 0)
+    if not use.any():
+        notes.append(f'no valid estimate at or after the first {PROBE_TARGET}')
+        return None
+    lat = offset(est.position[use])
+    ang = eval_metrics.axis_error(est.magnet_axis[use], m_d[j[use]])
+    ts = t[use]
+    series.update(path_t=ts - t_start, lateral_offset=lat, axis_error=ang)
+    return {
+        'mode': path,
+        'targets': len(tg),
+        'matched': int(use.sum()),
+        'lateral_offset_mm': _mm(eval_metrics.summarize(lat)),
+        'axis_error_deg': _deg(eval_metrics.summarize(ang)),
+        'steady_state': {
+            'lateral_offset_mm': _steady_state(ts, lat, steady_after, t_start, _mm),
+            'axis_error_deg': _steady_state(ts, ang, steady_after, t_start, _deg),
+        },
+    }
+
+
 def evaluate(
     bag_path,
     relocalize_with=None,
@@ -494,155 +707,37 @@ def evaluate(
     Table I per axis, steady state) and, with path='line' | 'bag', against /probe/target
     (lateral offset and magnet-axis angle, steady state)."""
     wall0 = time.perf_counter()
-    if relocalize_with is not None:
-        loc_tracker.check_name(relocalize_with, '--relocalize')
-    if path is not None and path not in PATH_MODES:
-        raise ValueError(f'--path must be one of {PATH_MODES}, got {path!r}')
-    if not (math.isfinite(steady_after) and steady_after >= 0.0):
-        raise ValueError(f'--steady-after must be >= 0 s, got {steady_after!r}')
+    _check_evaluate_args(relocalize_with, path, steady_after)
     options, ignored = load_params(params_file) if params_file else ({}, [])
     notes = [f'parameters ignored (not pipeline options): {", ".join(ignored)}'] if ignored else []
-    wanted = {truth_topic, PROBE_TARGET}
-    required = []
     if relocalize_with is None and options.get('filter'):
         relocalize_with = options['filter']
+    wanted, required = _topics(truth_topic, relocalize_with, path)
+    bag = bag_read.read_bag(
+        bag_path, sorted(wanted), required=required, progress=_stage(progress, 'reading')
+    )
     if relocalize_with:
-        wanted |= set(RELOCALIZE_INPUTS) | {ACTUATOR_POSE, RIG_CALIBRATION}
-        required = list(RELOCALIZE_INPUTS)
-    else:
-        wanted.add(PROBE_STATE)
-        required = [PROBE_STATE]
-    if path is not None:
-        required.append(PROBE_TARGET)
-    read_progress = (lambda d, n: progress('reading', d, n)) if progress else None
-    bag = bag_read.read_bag(bag_path, sorted(wanted), required=required, progress=read_progress)
-    if relocalize_with:
-        loc_progress = (
-            (lambda d, n: progress(f'relocalizing ({relocalize_with})', d, n)) if progress else None
-        )
-        est = relocalize(bag, relocalize_with, options, loc_progress)
+        stage = _stage(progress, f'relocalizing ({relocalize_with})')
+        est = relocalize(bag, relocalize_with, options, stage)
     else:
         est = bag_estimates(bag)
     notes += est.notes
     if len(est) == 0:
         raise BagError(f'{bag_path}: no estimates to evaluate')
-    t = est.t
-    t_start = float(t[0])
-    duration = float(t[-1] - t[0])
-    metrics = {
-        'bag': str(bag_path),
-        'estimates': est.source,
-        'filter': est.filter,
-        'params_file': str(params_file) if params_file else None,
-        'samples': len(est),
-        'valid': int(est.valid.sum()),
-        'valid_fraction': float(est.valid.mean()),
-        'duration_s': duration,
-        'estimate_rate_hz': float(est.valid.sum() / duration) if duration > 0 else math.nan,
-        'steady_after_s': float(steady_after),
-        'first_valid_s': float(t[est.valid][0] - t_start) if est.valid.any() else None,
-        'rejected_inputs': est.rejected,
-    }
-    ct = est.compute_time[np.isfinite(est.compute_time)]
-    if ct.size:
-        metrics['update_time_ms'] = {'mean': float(ct.mean() * 1e3), 'max': float(ct.max() * 1e3)}
-    series = {'t': t - t_start, 'valid': est.valid, 'position': est.position}
-
+    metrics = _run_metrics(bag_path, est, params_file, steady_after)
+    series = {'t': est.t - float(est.t[0]), 'valid': est.valid, 'position': est.position}
     if truth_topic in bag:
-        tt, pt, qt = _poses_lenient(bag[truth_topic])
-        dt = np.diff(tt)
-        tol = max(0.6 * float(np.median(dt)) if dt.size else 0.01, 1e-3)
-        idx = eval_metrics.match_nearest(t, tt, tol)
-        use = est.valid & (idx >= 0)
-        series['truth_position'] = pt
-        series['truth_t'] = tt - t_start
-        if use.any():
-            Rt = bag_read.rotations(qt[idx[use]])
-            e_p = eval_metrics.position_error(est.position[use], pt[idx[use]])
-            e_r = eval_metrics.rotation_error(est.R[use], Rt)
-            d_p, d_rpy = eval_metrics.per_axis_errors(
-                est.position[use], pt[idx[use]], est.R[use], Rt
-            )
-            ts = t[use]
-            pm, ps = eval_metrics.mean_std(d_p * 1e3)
-            rm, rs = eval_metrics.mean_std(np.degrees(d_rpy))
-            metrics['truth'] = {
-                'topic': truth_topic,
-                'matched': int(use.sum()),
-                'tolerance_s': tol,
-                'position_error_mm': _mm(eval_metrics.summarize(e_p)),
-                'rotation_error_deg': _deg(eval_metrics.summarize(e_r)),
-                'per_axis': {
-                    'position_mm': {a: [float(pm[k]), float(ps[k])] for k, a in enumerate('xyz')},
-                    'orientation_deg': {
-                        a: [float(rm[k]), float(rs[k])]
-                        for k, a in enumerate(('roll', 'pitch', 'yaw'))
-                    },
-                },
-                'steady_state': {
-                    'position_error_mm': _mm(
-                        eval_metrics.steady_state(ts, e_p, steady_after, t_start)
-                    ),
-                    'rotation_error_deg': _deg(
-                        eval_metrics.steady_state(ts, e_r, steady_after, t_start)
-                    ),
-                },
-            }
-            series.update(
-                err_t=ts - t_start,
-                position_error=e_p,
-                rotation_error=e_r,
-                per_axis_position=d_p,
-                per_axis_rpy=d_rpy,
-            )
-        else:
-            notes.append(f'no valid estimate within {tol:.3g} s of a {truth_topic} sample')
+        truth = _truth_metrics(bag, est, truth_topic, steady_after, series, notes)
+        if truth is not None:
+            metrics['truth'] = truth
     elif path is None:
         notes.append(f'no {truth_topic} in the bag and no --path: only the estimates are reported')
-
     if path is not None:
-        tg = bag[PROBE_TARGET]
-        p_d = np.asarray(tg['position'], dtype=float)
-        m_d = np.asarray(tg['magnet_axis'], dtype=float)
-        if path == 'bag':
-            poly = eval_metrics.simplify_path(p_d)
-            offset = lambda pts: eval_metrics.lateral_offset(pts, poly)  # noqa: E731
-            series['path'] = poly
-        else:
-            try:
-                origin, direction = eval_metrics.fit_line(p_d)
-            except ValueError as exc:
-                raise BagError(
-                    f'{bag_path}: --path line: {PROBE_TARGET} targets do not define a line ({exc})'
-                ) from None
-            offset = lambda pts: eval_metrics.line_offset(pts, origin, direction)  # noqa: E731
-            s = (p_d - origin) @ direction
-            series['path'] = origin + np.outer([s.min(), s.max()], direction)
-        j = eval_metrics.match_previous(t, tg.stamp)
-        use = est.valid & (j >= 0)
-        if use.any():
-            lat = offset(est.position[use])
-            ang = eval_metrics.axis_error(est.magnet_axis[use], m_d[j[use]])
-            ts = t[use]
-            metrics['path'] = {
-                'mode': path,
-                'targets': len(tg),
-                'matched': int(use.sum()),
-                'lateral_offset_mm': _mm(eval_metrics.summarize(lat)),
-                'axis_error_deg': _deg(eval_metrics.summarize(ang)),
-                'steady_state': {
-                    'lateral_offset_mm': _mm(
-                        eval_metrics.steady_state(ts, lat, steady_after, t_start)
-                    ),
-                    'axis_error_deg': _deg(
-                        eval_metrics.steady_state(ts, ang, steady_after, t_start)
-                    ),
-                },
-            }
-            series.update(path_t=ts - t_start, lateral_offset=lat, axis_error=ang)
-        else:
-            notes.append(f'no valid estimate at or after the first {PROBE_TARGET}')
+        tracking = _path_metrics(bag, bag_path, est, path, steady_after, series, notes)
+        if tracking is not None:
+            metrics['path'] = tracking
     wall = time.perf_counter() - wall0
+    duration = metrics['duration_s']
     metrics['wall_time_s'] = wall
     metrics['relocalize_wall_time_s'] = est.wall_time
     metrics['speed_x_realtime'] = duration / wall if wall > 0 else None
