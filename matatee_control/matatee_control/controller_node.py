@@ -59,114 +59,111 @@ _MSG_STATUS = {
 }
 
 
+# What /diagnostics counts (ControllerNode.counts).
+_COUNTS = (
+    'states',
+    'states_rejected',
+    'targets',
+    'targets_rejected',
+    'targets_refused',
+    'poses',
+    'poses_rejected',
+    'estop_true',
+    'estop_false_ignored',
+    'commands',
+    'cycle_errors',
+    'clock_jumps_back',
+    'inputs_before_clock',
+)
+
+
+def _declare_parameters(p):
+    """The node's parameters: rig and calibration, the core configs' (safety, PD law eq. 19,
+    solver eq. 20, loop), and the node's own timing."""
+    ro = {'read_only': True}
+    p.declare(
+        'rig_file',
+        '',
+        'rig description (magnets, W, probe workspace, probe mass, '
+        'gravity); empty = config/rig.yaml',
+        **ro,
+    )
+    p.declare(
+        'calibration_file',
+        '',
+        'rig calibration (matatee calibrate): the actuator remanence '
+        'and capsule moment of eq. 20; empty = the rig.yaml design values',
+        **ro,
+    )
+    # safety, PD law (eq. 19), solver (eq. 20), loop: declared from the core config dataclasses
+    for cls, prefix in LOOP_PARAMETERS:
+        declare_from(p, cls, prefix)
+    p.declare(
+        'state_age_from',
+        'header',
+        'age of a probe state from its header stamp (the array sample) or from its receipt time',
+        choices=('header', 'receipt'),
+        **ro,
+    )
+    # node
+    p.declare(
+        'safety_rate',
+        100.0,
+        'Hz, steady timer that re-checks the safety rules when no input '
+        'arrives (one control period at 100 Hz)',
+        lo=1.0,
+        hi=1000.0,
+        **ro,
+    )
+    p.declare(
+        'graph_check_period',
+        0.2,
+        's between checks of the graph for a second publisher on '
+        '/actuator/pose or /actuator/command',
+        lo=0.01,
+        hi=10.0,
+        **ro,
+    )
+    p.declare(
+        'transition_log_period',
+        5.0,
+        's: after a mode transition is logged, further ones are '
+        'summarized at most once per this period (all are counted on /diagnostics)',
+        lo=0.0,
+        hi=3600.0,
+        **ro,
+    )
+    p.declare(
+        'diagnostics_period',
+        1.0,
+        's between /diagnostics reports (and at once on every transition)',
+        lo=0.05,
+        hi=60.0,
+        **ro,
+    )
+
+
+def _check_world_frame(msg):
+    """MessageError unless the message's header names {W} (or no frame)."""
+    if msg.header.frame_id not in ('', topics.WORLD_FRAME):
+        raise conversions.MessageError(
+            f'frame_id {msg.header.frame_id!r}, expected {topics.WORLD_FRAME!r}'
+        )
+
+
 class ControllerNode(Node):
     def __init__(self):
         super().__init__('controller_node')
         p = Parameters(self)
-        ro = {'read_only': True}
-        p.declare(
-            'rig_file',
-            '',
-            'rig description (magnets, W, probe workspace, probe mass, '
-            'gravity); empty = config/rig.yaml',
-            **ro,
-        )
-        p.declare(
-            'calibration_file',
-            '',
-            'rig calibration (matatee calibrate): the actuator remanence '
-            'and capsule moment of eq. 20; empty = the rig.yaml design values',
-            **ro,
-        )
-        # safety, PD law (eq. 19), solver (eq. 20), loop: declared from the core config dataclasses
-        for cls, prefix in LOOP_PARAMETERS:
-            declare_from(p, cls, prefix)
-        p.declare(
-            'state_age_from',
-            'header',
-            'age of a probe state from its header stamp (the '
-            'array sample) or from its receipt time',
-            choices=('header', 'receipt'),
-            **ro,
-        )
-        # node
-        p.declare(
-            'safety_rate',
-            100.0,
-            'Hz, steady timer that re-checks the safety rules when no input '
-            'arrives (one control period at 100 Hz)',
-            lo=1.0,
-            hi=1000.0,
-            **ro,
-        )
-        p.declare(
-            'graph_check_period',
-            0.2,
-            's between checks of the graph for a second publisher on '
-            '/actuator/pose or /actuator/command',
-            lo=0.01,
-            hi=10.0,
-            **ro,
-        )
-        p.declare(
-            'transition_log_period',
-            5.0,
-            's: after a mode transition is logged, further ones are '
-            'summarized at most once per this period (all are counted on /diagnostics)',
-            lo=0.0,
-            hi=3600.0,
-            **ro,
-        )
-        p.declare(
-            'diagnostics_period',
-            1.0,
-            's between /diagnostics reports (and at once on every transition)',
-            lo=0.05,
-            hi=60.0,
-            **ro,
-        )
+        _declare_parameters(p)
         self.p = p
         if p.max_dt < p.nominal_dt:
             raise ParameterError(f'max_dt = {p.max_dt} s is below nominal_dt = {p.nominal_dt} s')
         self.rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
-        rig = self.rig
         capsule_moment, actuator_moment = self._magnet_moments(p.calibration_file)
-        self.loop = ControlLoop(loop_config(p.values(), rig, capsule_moment, actuator_moment))
-
-        self.pub = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
-        self.create_subscription(ProbeState, topics.PROBE_STATE, self._on_state, qos.STATE)
-        self.create_subscription(ProbeTarget, topics.PROBE_TARGET, self._on_target, qos.STATE)
-        self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self._on_pose, qos.STATE)
-        self.create_subscription(Bool, topics.ESTOP, self._on_estop, qos.STATE)
-        self.create_service(SetEmergencyStop, topics.SET_ESTOP, self._on_set_estop)
-        self.period = 1.0 / p.safety_rate
-        # a steady timer: it fires even when /clock stops (use_sim_time); ages use the node clock
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(self.period, self._on_timer, clock=steady)
-        self._throttle = diagnostics.Throttle(2.0)
-        self.counts = {
-            k: 0
-            for k in (
-                'states',
-                'states_rejected',
-                'targets',
-                'targets_rejected',
-                'targets_refused',
-                'poses',
-                'poses_rejected',
-                'estop_true',
-                'estop_false_ignored',
-                'commands',
-                'cycle_errors',
-                'clock_jumps_back',
-                'inputs_before_clock',
-            )
-        }
-        self.transition_counts = Counter()  # 'HOLD' -> transitions into HOLD, ...
-        self.transition_reasons = Counter()  # reason kind of each transition into HOLD or ESTOP
-        self._transition_log = diagnostics.Throttle(p.transition_log_period)
-        self._unlogged = 0
-        self._last_now = None
+        self.loop = ControlLoop(loop_config(p.values(), self.rig, capsule_moment, actuator_moment))
+        self._connect(p.safety_rate)
+        self._init_bookkeeping(p.transition_log_period)
         # at most the driver on /actuator/pose, nobody else on /actuator/command
         self.publisher_watch = PublisherWatch(
             self,
@@ -174,14 +171,41 @@ class ControllerNode(Node):
             on_change=self._on_publishers,
             period=p.graph_check_period,
         )
+        self.diagnostics = diagnostics.DiagnosticsPublisher(
+            self, self._collect, p.diagnostics_period
+        )
+        self._log_start()
+
+    def _connect(self, safety_rate):
+        """Topics, the e-stop service and the safety timer."""
+        self.pub = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)
+        self.create_subscription(ProbeState, topics.PROBE_STATE, self._on_state, qos.STATE)
+        self.create_subscription(ProbeTarget, topics.PROBE_TARGET, self._on_target, qos.STATE)
+        self.create_subscription(PoseStamped, topics.ACTUATOR_POSE, self._on_pose, qos.STATE)
+        self.create_subscription(Bool, topics.ESTOP, self._on_estop, qos.STATE)
+        self.create_service(SetEmergencyStop, topics.SET_ESTOP, self._on_set_estop)
+        self.period = 1.0 / safety_rate
+        # a steady timer: it fires even when /clock stops (use_sim_time); ages use the node clock
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.period, self._on_timer, clock=steady)
+
+    def _init_bookkeeping(self, transition_log_period):
+        """Counters, transition log and input ages for /diagnostics."""
+        self._throttle = diagnostics.Throttle(2.0)
+        self.counts = {k: 0 for k in _COUNTS}
+        self.transition_counts = Counter()  # 'HOLD' -> transitions into HOLD, ...
+        self.transition_reasons = Counter()  # reason kind of each transition into HOLD or ESTOP
+        self._transition_log = diagnostics.Throttle(transition_log_period)
+        self._unlogged = 0
+        self._last_now = None
         self._rejected_at_report = 0
         self.last_error = ''
         self.last_transition = 'none'
         self._reason_kinds = ()
         self._t_state = self._t_target = self._t_pose = None
-        self.diagnostics = diagnostics.DiagnosticsPublisher(
-            self, self._collect, p.diagnostics_period
-        )
+
+    def _log_start(self):
+        rig, p = self.rig, self.p
         self.get_logger().info(
             'controller: W '
             f'{rig.actuator_workspace.lo.tolist()}..{rig.actuator_workspace.hi.tolist()} m, '
@@ -298,14 +322,11 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ callbacks
 
     def _on_state(self, msg):
-        now = self._now()
-        if not self._clock_started(now):
+        now = self._input_time()
+        if now is None:
             return
         try:
-            if msg.header.frame_id not in ('', topics.WORLD_FRAME):
-                raise conversions.MessageError(
-                    f'frame_id {msg.header.frame_id!r}, expected {topics.WORLD_FRAME!r}'
-                )
+            _check_world_frame(msg)
             t, p_c, _, status, _ = conversions.probe_state_to_numpy(msg)
             valid = bool(msg.valid) and status in (
                 ProbeState.STATUS_TRACKING,
@@ -336,14 +357,11 @@ class ControllerNode(Node):
         self._publish(cmd)
 
     def _on_target(self, msg):
-        now = self._now()
-        if not self._clock_started(now):
+        now = self._input_time()
+        if now is None:
             return
         try:
-            if msg.header.frame_id not in ('', topics.WORLD_FRAME):
-                raise conversions.MessageError(
-                    f'frame_id {msg.header.frame_id!r}, expected {topics.WORLD_FRAME!r}'
-                )
+            _check_world_frame(msg)
             _, p_d, m_d, _ = conversions.target_to_numpy(msg)
         except conversions.MessageError as exc:
             return self._reject('target', exc)
@@ -358,14 +376,11 @@ class ControllerNode(Node):
         self._check(now)
 
     def _on_pose(self, msg):
-        now = self._now()
-        if not self._clock_started(now):
+        now = self._input_time()
+        if now is None:
             return
         try:
-            if msg.header.frame_id not in ('', topics.WORLD_FRAME):
-                raise conversions.MessageError(
-                    f'frame_id {msg.header.frame_id!r}, expected {topics.WORLD_FRAME!r}'
-                )
+            _check_world_frame(msg)
             p_a, R_a = conversions.pose_to_numpy(msg.pose, 'actuator pose')
             stamp = conversions.stamp_to_sec(msg.header.stamp)
             why = self.loop.on_actuator_pose(
@@ -380,13 +395,15 @@ class ControllerNode(Node):
             self._t_pose = now
         self._check(now)
 
-    def _clock_started(self, now):
-        """False while a sim-time clock reads 0 (no /clock yet): no input can be judged for age,
-        so none is taken (the loop stays in HOLD), counted, not logged as an error."""
+    def _input_time(self):
+        """The node clock for an input; None while a sim-time clock reads 0 (no /clock yet):
+        no input can be judged for age, so none is taken (the loop stays in HOLD), counted, not
+        logged as an error."""
+        now = self._now()
         if now > 0.0:
-            return True
+            return now
         self.counts['inputs_before_clock'] += 1
-        return False
+        return None
 
     def _check(self, now):
         """The safety rules on an input that is not a state: a hold the moment one fails."""
@@ -452,13 +469,22 @@ class ControllerNode(Node):
 
     def _collect(self):
         name = self.get_name()
-        loop = self.loop
         now = self._now()
+        return [
+            diagnostics.make_status(f'{name}: safety', *self._safety_status()),
+            diagnostics.make_status(f'{name}: solver', *self._solver_status()),
+            diagnostics.make_status(f'{name}: inputs', *self._inputs_status(now)),
+            self.publisher_watch.status(),
+        ]
+
+    def _safety_status(self):
+        """(level, message, values): the loop's mode, why, and its transitions."""
+        loop = self.loop
         sup = loop.supervisor
         hold = (
             None if loop.last_output is None or not loop.last_output.holding else loop.last_output
         )
-        safety_values = dict(
+        values = dict(
             mode=loop.mode,
             reasons='; '.join(loop.reasons) or 'none',
             supervisor_state=sup.state.value,
@@ -476,39 +502,45 @@ class ControllerNode(Node):
         )
         level = {'ACTIVE': OK, 'HOLD': WARN, 'ESTOP': ERROR}[loop.mode]
         message = loop.mode if not loop.reasons else f'{loop.mode}: {"; ".join(loop.reasons)}'
+        return level, message, values
+
+    def _solver_status(self):
+        """(level, message, values): eq. 20's outcomes and solve times, the integral force."""
+        loop = self.loop
+        last = loop.last_output
         p50, p99 = loop.solve_time_percentiles()
         c50, c99 = loop.solve_time_percentiles(cpu=True)
-        solver_values = {f'solver_{k}': v for k, v in loop.solver_counts.items()}
-        solver_values.update({f'commands_{k}': v for k, v in loop.output_counts.items()})
-        solver_values.update(
+        values = {f'solver_{k}': v for k, v in loop.solver_counts.items()}
+        values.update({f'commands_{k}': v for k, v in loop.output_counts.items()})
+        values.update(
             solve_time_p50_ms=1e3 * p50,
             solve_time_p99_ms=1e3 * p99,
             solve_cpu_p50_ms=1e3 * c50,
             solve_cpu_p99_ms=1e3 * c99,
-            last_status=(
-                CommandStatus(loop.last_output.status).name if loop.last_output else 'none'
-            ),
-            last_message=(loop.last_output.message if loop.last_output else ''),
-            last_cost=(loop.last_output.cost if loop.last_output else 0.0),
+            last_status=(CommandStatus(last.status).name if last else 'none'),
+            last_message=(last.message if last else ''),
+            last_cost=(last.cost if last else 0.0),
             integral_force_N=np.round(loop.integral.force, 5).tolist(),
         )
-        last = loop.last_output
         saturated = loop.integral.saturated_axes()
         if last is not None and last.status == CommandStatus.INFEASIBLE:
-            solver = (WARN, 'desired wrench not reachable inside W: best feasible pose')
-        elif saturated:
+            return WARN, 'desired wrench not reachable inside W: best feasible pose', values
+        if saturated:
             # a persistent force the integral cannot carry: mass, tether or magnet model off
-            solver = (
-                WARN,
+            message = (
                 f'integral force at its limit on {"".join(saturated)}: a steady force the '
-                'model misses (probe mass, tether, magnet calibration?)',
+                'model misses (probe mass, tether, magnet calibration?)'
             )
-        elif loop.solver_counts['FAILED'] and 'solver_failed' in (
+            return WARN, message, values
+        if loop.solver_counts['FAILED'] and 'solver_failed' in (
             reason_kind(r) for r in loop.reasons
         ):
-            solver = (ERROR, f'solver failed: {loop.last_solver_message}')
-        else:
-            solver = (OK, f'p99 {1e3 * p99:.2f} ms' if math.isfinite(p99) else 'no solve yet')
+            return ERROR, f'solver failed: {loop.last_solver_message}', values
+        return OK, (f'p99 {1e3 * p99:.2f} ms' if math.isfinite(p99) else 'no solve yet'), values
+
+    def _inputs_status(self, now):
+        """(level, message, values): input counts and ages; WARN on malformed messages since
+        the last report."""
 
         def age(t):
             return 'never' if t is None else now - t
@@ -516,27 +548,18 @@ class ControllerNode(Node):
         rejected = sum(
             self.counts[k] for k in ('states_rejected', 'targets_rejected', 'poses_rejected')
         )
-        input_values = dict(
+        values = dict(
             self.counts,
             state_age=age(self._t_state),
             target_age=age(self._t_target),
             actuator_pose_age=age(self._t_pose),
             last_error=self.last_error or 'none',
         )
-        if rejected > self._rejected_at_report:
-            inputs = (
-                WARN,
-                f'{rejected - self._rejected_at_report} malformed message(s) since the last report',
-            )
-        else:
-            inputs = (OK, 'inputs well-formed')
+        since = rejected - self._rejected_at_report
         self._rejected_at_report = rejected
-        return [
-            diagnostics.make_status(f'{name}: safety', level, message, safety_values),
-            diagnostics.make_status(f'{name}: solver', solver[0], solver[1], solver_values),
-            diagnostics.make_status(f'{name}: inputs', inputs[0], inputs[1], input_values),
-            self.publisher_watch.status(),
-        ]
+        if since > 0:
+            return WARN, f'{since} malformed message(s) since the last report', values
+        return OK, 'inputs well-formed', values
 
 
 def main(args=None):

@@ -52,133 +52,129 @@ def resolve_config_path(path: str):
     return p if p.is_absolute() else core_config.default_config_dir() / p
 
 
+def _declare_path_parameters(p):
+    """What the path is: line, centreline or rotation, and its speed or rate."""
+    ro = {'read_only': True}
+    p.declare(
+        'path',
+        'line',
+        'line | centreline | rotation',
+        choices=('line', 'centreline', 'rotation'),
+        **ro,
+    )
+    p.declare(
+        'line_start',
+        [-0.12, 0.0, 0.10],
+        'm, {W}: start of the line',
+        check=finite_vector('line_start', 3),
+        **ro,
+    )
+    p.declare(
+        'line_end',
+        [0.08, 0.0, 0.10],
+        'm, {W}: end of the line',
+        check=finite_vector('line_end', 3),
+        **ro,
+    )
+    p.declare(
+        'magnet_axis',
+        [0.0, 0.0, -1.0],
+        'unit, {W}: target magnet axis of the line',
+        check=finite_vector('magnet_axis', 3),
+        **ro,
+    )
+    p.declare('speed', 0.01, 'm/s along the line or the centreline', lo=1e-5, hi=0.5, **ro)
+    p.declare(
+        'centreline_file',
+        'esophagus_centreline.csv',
+        'CSV of x, y, z points in order; relative paths against the config directory',
+        **ro,
+    )
+    p.declare(
+        'centreline_s_start',
+        0.0,
+        'm of arc length where the path starts on the centreline',
+        lo=0.0,
+        hi=10.0,
+        **ro,
+    )
+    p.declare(
+        'centreline_s_end',
+        -1.0,
+        'm of arc length where it ends; -1 = the end of the centreline',
+        lo=-1.0,
+        hi=10.0,
+        **ro,
+    )
+    p.declare(
+        'centreline_scale',
+        1.0,
+        'factor from the file\'s unit to m (1e-3 for mm)',
+        lo=1e-9,
+        hi=1e3,
+        **ro,
+    )
+    p.declare(
+        'centreline_smoothing',
+        0.0,
+        'B-spline smoothing s of splprep (m^2); 0 = interpolate the points',
+        lo=0.0,
+        hi=1.0,
+        **ro,
+    )
+    p.declare(
+        'rotation_axis',
+        'x',
+        "x (turn about the probe x axis) | y (ante/retroflex about y)",
+        choices=('x', 'y'),
+        **ro,
+    )
+    p.declare(
+        'rotation_angle',
+        math.radians(15.0),
+        'rad, signed (right hand about the axis)',
+        lo=-2.0 * math.pi,
+        hi=2.0 * math.pi,
+        **ro,
+    )
+    p.declare('rotation_rate', math.radians(15.0), 'rad/s', lo=1e-4, hi=10.0, **ro)
+
+
+def _declare_run_parameters(p):
+    """When the path starts and ends, the rig it must lie in, diagnostics."""
+    ro = {'read_only': True}
+    p.declare(
+        'start_delay',
+        1.0,
+        's from the start (the probe first TRACKING) to the path\'s '
+        'motion; the start target is published meanwhile',
+        lo=0.0,
+        hi=3600.0,
+        **ro,
+    )
+    p.declare('wait_for_tracking', True, 'start only once the probe is TRACKING', **ro)
+    p.declare('rate', 50.0, 'Hz, target publishing rate', lo=1.0, hi=1000.0, **ro)
+    p.declare('hold_at_end', 2.0, 's the final target is kept published', lo=0.0, hi=3600.0, **ro)
+    p.declare('exit_on_end', False, 'exit with status 0 when the path is done', **ro)
+    p.declare(
+        'rig_file',
+        '',
+        'rig description (probe workspace the path must lie in); empty = config/rig.yaml',
+        **ro,
+    )
+    p.declare('diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro)
+
+
 class TrajectoryNode(Node):
     def __init__(self):
         super().__init__('trajectory_node')
         p = Parameters(self)
-        ro = {'read_only': True}
-        p.declare(
-            'path',
-            'line',
-            'line | centreline | rotation',
-            choices=('line', 'centreline', 'rotation'),
-            **ro,
-        )
-        p.declare(
-            'line_start',
-            [-0.12, 0.0, 0.10],
-            'm, {W}: start of the line',
-            check=finite_vector('line_start', 3),
-            **ro,
-        )
-        p.declare(
-            'line_end',
-            [0.08, 0.0, 0.10],
-            'm, {W}: end of the line',
-            check=finite_vector('line_end', 3),
-            **ro,
-        )
-        p.declare(
-            'magnet_axis',
-            [0.0, 0.0, -1.0],
-            'unit, {W}: target magnet axis of the line',
-            check=finite_vector('magnet_axis', 3),
-            **ro,
-        )
-        p.declare('speed', 0.01, 'm/s along the line or the centreline', lo=1e-5, hi=0.5, **ro)
-        p.declare(
-            'centreline_file',
-            'esophagus_centreline.csv',
-            'CSV of x, y, z points in order; relative paths against the config directory',
-            **ro,
-        )
-        p.declare(
-            'centreline_s_start',
-            0.0,
-            'm of arc length where the path starts on the centreline',
-            lo=0.0,
-            hi=10.0,
-            **ro,
-        )
-        p.declare(
-            'centreline_s_end',
-            -1.0,
-            'm of arc length where it ends; -1 = the end of the centreline',
-            lo=-1.0,
-            hi=10.0,
-            **ro,
-        )
-        p.declare(
-            'centreline_scale',
-            1.0,
-            'factor from the file\'s unit to m (1e-3 for mm)',
-            lo=1e-9,
-            hi=1e3,
-            **ro,
-        )
-        p.declare(
-            'centreline_smoothing',
-            0.0,
-            'B-spline smoothing s of splprep (m^2); 0 = interpolate the points',
-            lo=0.0,
-            hi=1.0,
-            **ro,
-        )
-        p.declare(
-            'rotation_axis',
-            'x',
-            "x (turn about the probe x axis) | y (ante/retroflex about y)",
-            choices=('x', 'y'),
-            **ro,
-        )
-        p.declare(
-            'rotation_angle',
-            math.radians(15.0),
-            'rad, signed (right hand about the axis)',
-            lo=-2.0 * math.pi,
-            hi=2.0 * math.pi,
-            **ro,
-        )
-        p.declare('rotation_rate', math.radians(15.0), 'rad/s', lo=1e-4, hi=10.0, **ro)
-        p.declare(
-            'start_delay',
-            1.0,
-            's from the start (the probe first TRACKING) to the path\'s '
-            'motion; the start target is published meanwhile',
-            lo=0.0,
-            hi=3600.0,
-            **ro,
-        )
-        p.declare('wait_for_tracking', True, 'start only once the probe is TRACKING', **ro)
-        p.declare('rate', 50.0, 'Hz, target publishing rate', lo=1.0, hi=1000.0, **ro)
-        p.declare(
-            'hold_at_end', 2.0, 's the final target is kept published', lo=0.0, hi=3600.0, **ro
-        )
-        p.declare('exit_on_end', False, 'exit with status 0 when the path is done', **ro)
-        p.declare(
-            'rig_file',
-            '',
-            'rig description (probe workspace the path must lie in); empty = config/rig.yaml',
-            **ro,
-        )
-        p.declare(
-            'diagnostics_period', 1.0, 's between /diagnostics reports', lo=0.05, hi=60.0, **ro
-        )
+        _declare_path_parameters(p)
+        _declare_run_parameters(p)
         self.p = p
         rig = core_config.load_rig(config_file(p.rig_file, 'rig.yaml'))
         self.workspace = rig.probe_workspace
-        self.points = None
-        if p.path == 'centreline':
-            from matatee_core.control.trajectory import load_centreline_csv
-
-            path = resolve_config_path(p.centreline_file)
-            self.points = read_file(
-                'centreline_file', path, load_centreline_csv, p.centreline_scale
-            )
-            try:
-                self.points = crop_centreline(self.points, p.centreline_s_start, p.centreline_s_end)
-            except ValueError as exc:
-                raise ParameterError(str(exc)) from None
+        self.points = self._centreline_points() if p.path == 'centreline' else None
         # build once now: bad parameters stop the node at start, not when it is armed
         self._check_workspace(self._make_path(0.0, None))
         self.path = None
@@ -204,6 +200,18 @@ class TrajectoryNode(Node):
                 else f'starting in {p.start_delay:g} s'
             )
         )
+
+    def _centreline_points(self):
+        """The centreline file's points (m), cropped to [centreline_s_start, centreline_s_end]."""
+        from matatee_core.control.trajectory import load_centreline_csv
+
+        p = self.p
+        path = resolve_config_path(p.centreline_file)
+        points = read_file('centreline_file', path, load_centreline_csv, p.centreline_scale)
+        try:
+            return crop_centreline(points, p.centreline_s_start, p.centreline_s_end)
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
 
     # ------------------------------------------------------------------ paths
 
