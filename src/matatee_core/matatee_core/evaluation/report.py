@@ -82,24 +82,34 @@ def _run_lines(m):
     return lines
 
 
+_COLUMN_NAMES = {'rms': 'RMS', 'median': 'median', 'max': 'max'}
+
+
+def _error_table(title, columns, rows):
+    """A section: its title, then a table of one row per (label, summary): mean +- std and
+    the summary's columns."""
+    head = '| metric | mean +- std | ' + ' | '.join(_COLUMN_NAMES[c] for c in columns) + ' |'
+    rule = '|---|---|' + '---|' * len(columns)
+    return ['', title, '', head, rule] + [_row(label, s, columns) for label, s in rows]
+
+
 def _truth_lines(tr, steady_after):
     """Against the ground truth: the error table and the per-axis row of Table I."""
     ss = tr['steady_state']
-    columns = ('rms', 'median', 'max')
     after = f'after {_num(steady_after, 1)} s'
     per_axis = list(tr['per_axis']['position_mm'].values()) + list(
         tr['per_axis']['orientation_deg'].values()
     )
-    return [
-        '',
+    return _error_table(
         f'## Against the ground truth ({tr["topic"]}, {tr["matched"]} matched samples)',
-        '',
-        '| metric | mean +- std | RMS | median | max |',
-        '|---|---|---|---|---|',
-        _row('position error (mm)', tr['position_error_mm'], columns),
-        _row('orientation error (deg)', tr['rotation_error_deg'], columns),
-        _row(f'position error {after} (mm)', ss['position_error_mm'], columns),
-        _row(f'orientation error {after} (deg)', ss['rotation_error_deg'], columns),
+        ('rms', 'median', 'max'),
+        [
+            ('position error (mm)', tr['position_error_mm']),
+            ('orientation error (deg)', tr['rotation_error_deg']),
+            (f'position error {after} (mm)', ss['position_error_mm']),
+            (f'orientation error {after} (deg)', ss['rotation_error_deg']),
+        ],
+    ) + [
         '',
         'Per axis, signed estimate - truth, mean +- std (as Table I; orientation as '
         'roll / pitch / yaw differences):',
@@ -114,20 +124,18 @@ def _truth_lines(tr, steady_after):
 def _path_lines(pa, steady_after):
     """Tracking of the desired path: lateral offset and magnet-axis error."""
     ss = pa['steady_state']
-    columns = ('rms', 'max')
     after = f'after {_num(steady_after, 1)} s'
-    return [
-        '',
+    return _error_table(
         f'## Tracking of the desired path (/probe/target, path = {pa["mode"]}, '
         f'{pa["matched"]} samples)',
-        '',
-        '| metric | mean +- std | RMS | max |',
-        '|---|---|---|---|',
-        _row('lateral offset (mm)', pa['lateral_offset_mm'], columns),
-        _row('magnet axis error (deg)', pa['axis_error_deg'], columns),
-        _row(f'lateral offset {after} (mm)', ss['lateral_offset_mm'], columns),
-        _row(f'magnet axis error {after} (deg)', ss['axis_error_deg'], columns),
-    ]
+        ('rms', 'max'),
+        [
+            ('lateral offset (mm)', pa['lateral_offset_mm']),
+            ('magnet axis error (deg)', pa['axis_error_deg']),
+            (f'lateral offset {after} (mm)', ss['lateral_offset_mm']),
+            (f'magnet axis error {after} (deg)', ss['axis_error_deg']),
+        ],
+    )
 
 
 def markdown(metrics) -> str:
