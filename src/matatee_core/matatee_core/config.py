@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+import numpy.typing as npt
 import yaml
 
 from matatee_core.magnetics import magnets
@@ -63,7 +65,7 @@ class BoxConfig:
     lo: np.ndarray  # (3,) m, {W}
     hi: np.ndarray  # (3,) m, {W}
 
-    def contains(self, p) -> bool:
+    def contains(self, p: npt.ArrayLike) -> bool:
         p = np.asarray(p, dtype=float)
         return bool(np.all(np.isfinite(p)) and np.all(p >= self.lo) and np.all(p <= self.hi))
 
@@ -124,7 +126,16 @@ def _check_keys(path, key, table, required, optional=()):
         raise ConfigError(f'{_where(path, key)}: missing key(s) {missing}')
 
 
-def number(path, key, value, *, positive=False, nonnegative=False, lo=None, hi=None) -> float:
+def number(
+    path: str | os.PathLike[str],
+    key: str,
+    value: object,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    lo: float | None = None,
+    hi: float | None = None,
+) -> float:
     """A finite real; bools are rejected (YAML's `yes` is not a number)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f'{_where(path, key)}: expected a number, got {value!r}')
@@ -142,7 +153,9 @@ def number(path, key, value, *, positive=False, nonnegative=False, lo=None, hi=N
     return v
 
 
-def vector(path, key, value, length, *, positive=False) -> np.ndarray:
+def vector(
+    path: str | os.PathLike[str], key: str, value: object, length: int, *, positive: bool = False
+) -> npt.NDArray[np.float64]:
     if not isinstance(value, (list, tuple)) or len(value) != length:
         raise ConfigError(
             f'{_where(path, key)}: expected a list of {length} numbers, got {value!r}'
@@ -225,7 +238,7 @@ def _array(path, key, table) -> ArrayConfig:
     )
 
 
-def read_yaml(path) -> Any:
+def read_yaml(path: str | os.PathLike[str]) -> Any:
     """Parse a YAML file; a missing file or bad syntax is a ConfigError naming it."""
     path = Path(path)
     try:
@@ -238,7 +251,7 @@ def read_yaml(path) -> Any:
         raise ConfigError(f'{path}: invalid YAML: {exc}') from exc
 
 
-def rig_from_dict(data, source='<dict>') -> RigConfig:
+def rig_from_dict(data: Any, source: str | os.PathLike[str] = '<dict>') -> RigConfig:
     _check_keys(
         source,
         'rig',
@@ -286,7 +299,7 @@ def rig_from_dict(data, source='<dict>') -> RigConfig:
     return rig
 
 
-def load_rig(path) -> RigConfig:
+def load_rig(path: str | os.PathLike[str]) -> RigConfig:
     """Load and validate config/rig.yaml (or any file of that shape)."""
     return rig_from_dict(read_yaml(path), source=str(path))
 

@@ -10,26 +10,28 @@ specs. Fields made with plain `field` or a default (rig values, internals) are n
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
+from collections.abc import Collection, Mapping, Sequence
+from typing import Any, NamedTuple, TypeVar
 
 __all__ = ['param', 'ParamSpec', 'param_specs', 'config_kwargs', 'config_from', 'KEY']
 
 KEY = 'param'  # the field metadata key holding a parameter's spec
 _UNSET = object()
+_Config = TypeVar('_Config')
 
 
 def param(
-    default,
+    default: Any,
     unit: str,
     doc: str,
     *,
-    lo=None,
-    hi=None,
-    choices=None,
-    size=None,
-    name=None,
-    zero_is=_UNSET,
-):
+    lo: float | None = None,
+    hi: float | None = None,
+    choices: Sequence[Any] | None = None,
+    size: int | None = None,
+    name: str | None = None,
+    zero_is: Any = _UNSET,
+) -> Any:
     """A dataclass field that is a node parameter too.
 
     unit: SI unit ('' for a count, an index or a flag); doc: what it means, with the frame of a
@@ -60,18 +62,18 @@ class ParamSpec(NamedTuple):
         return f'{self.unit}, {self.doc}' if self.unit else self.doc
 
     @property
-    def param_default(self):
+    def param_default(self) -> Any:
         """The default as a ROS parameter value."""
         return self.to_param(self.default)
 
-    def to_param(self, value):
+    def to_param(self, value: Any) -> Any:
         if self.zero_is is not _UNSET and value == self.zero_is:
             return 0.0
         if isinstance(value, tuple):
             return list(value)
         return value
 
-    def from_param(self, value):
+    def from_param(self, value: Any) -> Any:
         if self.zero_is is not _UNSET and value == 0:
             return self.zero_is
         if isinstance(value, list) or hasattr(value, 'tolist'):
@@ -79,7 +81,9 @@ class ParamSpec(NamedTuple):
         return value
 
 
-def param_specs(cls, prefix: str = '', only=None) -> list:
+def param_specs(
+    cls: type, prefix: str = '', only: Collection[str] | None = None
+) -> list[ParamSpec]:
     """The parameters of dataclass `cls`, in field order; only: field names to keep."""
     specs = []
     for f in dataclasses.fields(cls):
@@ -103,7 +107,9 @@ def param_specs(cls, prefix: str = '', only=None) -> list:
     return specs
 
 
-def config_kwargs(cls, values, prefix: str = '', only=None) -> dict:
+def config_kwargs(
+    cls: type, values: Mapping[str, Any], prefix: str = '', only: Collection[str] | None = None
+) -> dict[str, Any]:
     """Field name -> value of cls's parameters from `values` (parameter name -> value, as a node
     declares them or config/<node>.yaml holds them); an absent one is the field's default."""
     return {
@@ -112,7 +118,9 @@ def config_kwargs(cls, values, prefix: str = '', only=None) -> dict:
     }
 
 
-def config_from(cls, values, prefix: str = '', **fixed):
+def config_from(
+    cls: type[_Config], values: Mapping[str, Any], prefix: str = '', **fixed: Any
+) -> _Config:
     """cls built from parameter values (config_kwargs) and the fields given in `fixed` (rig
     values, moments: what is not a parameter)."""
     return cls(**config_kwargs(cls, values, prefix), **fixed)

@@ -10,9 +10,12 @@ Pure numpy, no state. Angle inputs of rot_* / rpy_to_matrix / magnet_axis
 broadcast: array angles give stacks (..., 3, 3) or (..., 3).
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.validate import unit3 as _unit3
 from matatee_core.validate import vec3 as _vec3
@@ -81,22 +84,24 @@ def _elementary(a, axis):
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
-def rot_x(a):
+def rot_x(a: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Rotation by angle a (rad) about x: the paper's R_x(alpha), Sec. IV-C-1."""
     return _elementary(a, 0)
 
 
-def rot_y(a):
+def rot_y(a: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Rotation by angle a (rad) about y: the paper's R_y(beta), Sec. IV-C-1."""
     return _elementary(a, 1)
 
 
-def rot_z(a):
+def rot_z(a: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Rotation by angle a (rad) about z: the paper's R_z(gamma), Sec. IV-C-1."""
     return _elementary(a, 2)
 
 
-def rpy_to_matrix(roll, pitch, yaw):
+def rpy_to_matrix(
+    roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """R = R_z(yaw) R_y(pitch) R_x(roll) (paper Sec. IV-C-1, R_c; intrinsic
     ZYX / ROS tf 'RPY').
 
@@ -121,7 +126,7 @@ def rpy_to_matrix(roll, pitch, yaw):
     return np.stack(entries, axis=-1).reshape(a.shape + (3, 3))
 
 
-def matrix_to_rpy(R):
+def matrix_to_rpy(R: npt.ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) with R = R_z(yaw) R_y(pitch) R_x(roll); inverse of
     rpy_to_matrix. pitch in [-pi/2, pi/2], roll and yaw in (-pi, pi].
 
@@ -146,7 +151,9 @@ def _scalar_angles(*angles):
     return all(isinstance(x, (int, float)) or np.ndim(x) == 0 for x in angles)
 
 
-def magnet_axis(roll, pitch, yaw):
+def magnet_axis(
+    roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Capsule moment direction m_hat_c = R_z(yaw) R_y(pitch) R_x(roll) [0,0,1]^T
     (paper eq. 1, definition of m_hat_c below it). Third column of R_c.
     """
@@ -162,7 +169,9 @@ def magnet_axis(roll, pitch, yaw):
     return rpy_to_matrix(roll, pitch, yaw)[..., :, 2]
 
 
-def magnet_axis_d_yaw(roll, pitch, yaw):
+def magnet_axis_d_yaw(
+    roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """d m_hat_c / d yaw, the paper's closed form (Sec. IV-C-3, the expression
     for d m_hat_c / d gamma used in J_i):
 
@@ -190,7 +199,7 @@ def magnet_axis_d_yaw(roll, pitch, yaw):
     return np.stack([sa * cg - ca * sb * sg, sa * sg + ca * sb * cg, np.zeros_like(a)], axis=-1)
 
 
-def magnet_axis_and_d_yaw(roll, pitch, yaw):
+def magnet_axis_and_d_yaw(roll: float, pitch: float, yaw: float) -> npt.NDArray[np.float64]:
     """(3, 2) array [m_hat_c, d m_hat_c / d yaw] for scalar angles, in one pass
     (same formulas as magnet_axis and magnet_axis_d_yaw; the EKF needs both
     at every step, and sharing the sines and cosines halves the cost).
@@ -210,7 +219,7 @@ def magnet_axis_and_d_yaw(roll, pitch, yaw):
     )
 
 
-def quat_from_matrix(R):
+def quat_from_matrix(R: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Unit quaternion [x, y, z, w] (ROS order) of a rotation matrix, w >= 0.
 
     Shepperd's method (J. Guidance Control 1(3), 1978, 223-224): take the
@@ -243,7 +252,7 @@ def quat_from_matrix(R):
     return -q if q[3] < 0.0 else q
 
 
-def matrix_from_quat(q):
+def matrix_from_quat(q: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Rotation matrix of a quaternion [x, y, z, w] (ROS order); q is
     normalized first (messages carry rounded quaternions).
 
@@ -268,7 +277,7 @@ def matrix_from_quat(q):
     )
 
 
-def skew(v):
+def skew(v: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """[v]_x, the matrix with [v]_x u = v x u."""
     x, y, z = _vec3(v, 'v')
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -281,7 +290,7 @@ def _cross(u, v):
     return np.array([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
 
 
-def rotvec_to_matrix(w):
+def rotvec_to_matrix(w: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Rotation matrix of an axis-angle vector w (angle |w| rad about w/|w|),
     Rodrigues' formula R = I + sin(t)/t [w]_x + (1 - cos t)/t^2 [w]_x^2.
 
@@ -301,7 +310,7 @@ def rotvec_to_matrix(w):
     return np.eye(3) + a * K + b * (K @ K)
 
 
-def matrix_to_rotvec(R):
+def matrix_to_rotvec(R: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Axis-angle vector of a rotation matrix (inverse of rotvec_to_matrix),
     angle in [0, pi]. Goes through the quaternion for robustness at 0 and pi.
     """
@@ -313,7 +322,7 @@ def matrix_to_rotvec(R):
     return np.array([x, y, z]) * (angle / s)
 
 
-def rotation_angle(Ra, Rb):
+def rotation_angle(Ra: npt.ArrayLike, Rb: npt.ArrayLike) -> float:
     """Minimum rotation angle (rad, in [0, pi]) between Ra and Rb: the angle of
     Ra^T Rb, theta = arccos((tr(Ra^T Rb) - 1) / 2) (docs/paper-errata.md E6,
     the paper's Sec. V-B orientation error).
@@ -331,7 +340,7 @@ def rotation_angle(Ra, Rb):
     return math.atan2(s, min(max(c, -1.0), 1.0))
 
 
-def axis_angle_between(u, v):
+def axis_angle_between(u: npt.ArrayLike, v: npt.ArrayLike) -> float:
     """Angle (rad, in [0, pi]) between two vectors, atan2(|u x v|, u . v).
 
     Accurate at 0 and pi, where arccos(u . v) is not; scale-invariant, so
@@ -343,7 +352,9 @@ def axis_angle_between(u, v):
     return math.atan2(math.sqrt(c @ c), float(u @ v))
 
 
-def frame_from_axis(z_axis, x_hint=None):
+def frame_from_axis(
+    z_axis: npt.ArrayLike, x_hint: npt.ArrayLike | None = None
+) -> npt.NDArray[np.float64]:
     """A rotation matrix whose third column is z_axis / |z_axis| and whose
     first column is x_hint projected onto the plane normal to z (Gram-Schmidt),
     i.e. the x closest to x_hint.

@@ -1,12 +1,15 @@
 """Argument checks shared by the core's functions: a bad input is a ValueError that names the
 argument and the value, before any computation."""
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 
-def vec3(v, name):
+def vec3(v: npt.ArrayLike, name: str) -> npt.NDArray[np.float64]:
     """v as a finite float (3,) array."""
     a = np.asarray(v, dtype=float)
     if a.shape != (3,):
@@ -16,7 +19,7 @@ def vec3(v, name):
     return a
 
 
-def unit3(v, name, tiny=1e-12):
+def unit3(v: npt.ArrayLike, name: str, tiny: float = 1e-12) -> npt.NDArray[np.float64]:
     """v normalized; a vector shorter than `tiny` has no direction."""
     a = vec3(v, name)
     n = math.sqrt(float(a @ a))
@@ -25,7 +28,7 @@ def unit3(v, name, tiny=1e-12):
     return a / n
 
 
-def finite(x, name):
+def finite(x: object, name: str) -> float:
     """x as a finite float."""
     try:
         v = float(x)
@@ -36,7 +39,7 @@ def finite(x, name):
     return v
 
 
-def positive(x, name, allow_inf=False):
+def positive(x: object, name: str, allow_inf: bool = False) -> float:
     """x as a float > 0, finite unless allow_inf (inf = "no limit")."""
     try:
         v = float(x)
@@ -48,7 +51,7 @@ def positive(x, name, allow_inf=False):
     return v
 
 
-def nonneg(x, name):
+def nonneg(x: object, name: str) -> float:
     """x as a finite float >= 0."""
     try:
         v = float(x)

@@ -48,10 +48,13 @@ steps of a dt deceleration stop exactly at the target, and is limited to
 change by at most a dt per step.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core import validate as _validate
 from matatee_core.arm.ur5_kinematics import (
@@ -141,7 +144,7 @@ class ArmGeometry:
     T_world_base: np.ndarray = field(init=False, repr=False, compare=False)
     T_base_world: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         T = _pose4(self.base_pose_world, 'base_pose_world')
         off = float(self.flange_to_magnet)
         if not math.isfinite(off) or off < 0.0:
@@ -174,7 +177,9 @@ def _q6(q, name, limits):
     return q
 
 
-def magnet_pose_from_joints(q, geom=_DEFAULT_GEOMETRY):
+def magnet_pose_from_joints(
+    q: npt.ArrayLike, geom: ArmGeometry = _DEFAULT_GEOMETRY
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Actuator frame {A} in {W} for joints q (..., 6): (p_a (..., 3),
     R_a (..., 3, 3)). T_WA = T_WB T_06(q) Tz(flange_to_magnet); R_a[..., :, 2]
     is the actuator magnet axis m_a (tool z).
@@ -185,7 +190,13 @@ def magnet_pose_from_joints(q, geom=_DEFAULT_GEOMETRY):
     return p, R
 
 
-def joints_for_magnet(p_a, m_a, q_current, geom=_DEFAULT_GEOMETRY, weights=None):
+def joints_for_magnet(
+    p_a: npt.ArrayLike,
+    m_a: npt.ArrayLike,
+    q_current: npt.ArrayLike,
+    geom: ArmGeometry = _DEFAULT_GEOMETRY,
+    weights: npt.ArrayLike | None = None,
+) -> npt.NDArray[np.float64]:
     """Joints placing the actuator centre at p_a (3,) in {W} with magnet axis
     m_a (3,; normalized here), least weighted joint motion from q_current
     (ur5_kinematics.select_closest, weights default 1).
@@ -215,7 +226,7 @@ def joints_for_magnet(p_a, m_a, q_current, geom=_DEFAULT_GEOMETRY, weights=None)
     return select_closest(sols, qc, weights, geom.limits)
 
 
-def in_box(p, lo, hi):
+def in_box(p: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike) -> bool | npt.NDArray[np.bool_]:
     """Whether point(s) p (3,) or (N, 3) lie in the axis-aligned box
     lo <= p <= hi (bounds included); bool or (N,) bool array.
     """
@@ -237,7 +248,12 @@ class ArmServo:
     the joints are moving, as on the real arm.
     """
 
-    def __init__(self, geom=_DEFAULT_GEOMETRY, q0=DEFAULT_Q_HOME, weights=None):
+    def __init__(
+        self,
+        geom: ArmGeometry = _DEFAULT_GEOMETRY,
+        q0: npt.ArrayLike = DEFAULT_Q_HOME,
+        weights: npt.ArrayLike | None = None,
+    ) -> None:
         if not isinstance(geom, ArmGeometry):
             raise ValueError(f'geom must be an ArmGeometry, got {type(geom).__name__}')
         self._geom = geom
@@ -251,25 +267,25 @@ class ArmServo:
         self._hi = np.asarray(geom.limits.q_max)
 
     @property
-    def geometry(self):
+    def geometry(self) -> ArmGeometry:
         return self._geom
 
     @property
-    def q(self):
+    def q(self) -> npt.NDArray[np.float64]:
         """Actual joint angles (rad), a copy."""
         return self._q.copy()
 
     @property
-    def qd(self):
+    def qd(self) -> npt.NDArray[np.float64]:
         """Actual joint velocities (rad/s), a copy."""
         return self._qd.copy()
 
     @property
-    def q_target(self):
+    def q_target(self) -> npt.NDArray[np.float64]:
         """Joint target (rad), a copy."""
         return self._target.copy()
 
-    def set_target(self, p_a, m_a):
+    def set_target(self, p_a: npt.ArrayLike, m_a: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Command the actuator pose (p_a, m_a) in {W}. The joint target is the
         IK solution nearest the actual joints. Raises ValueError for
         non-finite input and UnreachableError out of reach; the previous
@@ -279,12 +295,12 @@ class ArmServo:
         self._target = q
         return q.copy()
 
-    def set_target_joints(self, q):
+    def set_target_joints(self, q: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Command a joint target directly (within the limits)."""
         self._target = _q6(q, 'q', self._geom.limits).copy()
         return self._target.copy()
 
-    def step(self, dt):
+    def step(self, dt: float) -> npt.NDArray[np.float64]:
         """Advance the joints by dt seconds toward the target; returns q."""
         dt = float(dt)
         if not math.isfinite(dt) or dt <= 0.0:
@@ -305,15 +321,15 @@ class ArmServo:
         self._q, self._qd = q, v
         return q.copy()
 
-    def pose(self):
+    def pose(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Actual actuator pose (p_a (3,), R_a (3, 3)) in {W}, from FK."""
         return magnet_pose_from_joints(self._q, self._geom)
 
-    def target_pose(self):
+    def target_pose(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Commanded actuator pose (p_a, R_a) in {W}, FK of the joint target."""
         return magnet_pose_from_joints(self._target, self._geom)
 
-    def at_target(self, tol=1e-9):
+    def at_target(self, tol: float = 1e-9) -> bool:
         """Whether every joint is within tol (rad) of the target and at rest."""
         return bool(
             np.all(np.abs(self._target - self._q) <= tol) and np.all(np.abs(self._qd) <= tol)

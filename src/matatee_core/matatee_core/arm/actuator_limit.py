@@ -11,12 +11,25 @@ Pure numpy; positions in m and axes in {W}; angles in rad.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Optional
+from typing import NamedTuple, Optional, Protocol
+
+import numpy.typing as npt
 
 from matatee_core import validate
 from matatee_core.rotation import axis_angle_between
 
 __all__ = ['CommandOffset', 'check_command']
+
+
+class _CommandLimit(Protocol):
+    """What check_command reads of `limit`: config.CommandLimitConfig, or a node config with
+    the same two fields."""
+
+    @property
+    def max_distance(self) -> float: ...  # m
+
+    @property
+    def max_angle(self) -> float: ...  # rad
 
 
 class CommandOffset(NamedTuple):
@@ -25,7 +38,13 @@ class CommandOffset(NamedTuple):
     refusal: Optional[str]  # why the command is refused; None = within the limit
 
 
-def check_command(limit, p_command, m_command, p_actual, m_actual) -> CommandOffset:
+def check_command(
+    limit: _CommandLimit,
+    p_command: npt.ArrayLike,
+    m_command: npt.ArrayLike,
+    p_actual: npt.ArrayLike,
+    m_actual: npt.ArrayLike,
+) -> CommandOffset:
     """Distance and angle of a command (magnet centre p_command (3,) m, axis m_command (3,),
     any non-zero length) from the actual pose (p_actual, m_actual), and the refusal reason
     when either exceeds `limit` (config.CommandLimitConfig: max_distance m, max_angle rad).

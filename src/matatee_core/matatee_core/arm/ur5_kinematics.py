@@ -36,10 +36,13 @@ is URScript's own default for joint moves, movej(q, a=1.4 rad/s^2, v=1.05 rad/s)
 (URScript Programming Language manual, CB3 3.x, "movej").
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = [
     'UR5_D',
@@ -101,7 +104,7 @@ class UR5Limits:
     qd_max: tuple = (math.pi,) * 6
     qdd_max: tuple = (1.4,) * 6
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ('q_min', 'q_max'):
             object.__setattr__(self, name, _six(getattr(self, name), name))
         for name in ('qd_max', 'qdd_max'):
@@ -160,7 +163,7 @@ def _dh_links(q):
     return A
 
 
-def ur5_joint_frames(q):
+def ur5_joint_frames(q: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Poses T_0i of DH frames i = 0..6 in {0}, shape (..., 7, 4, 4).
 
     Frame i sits on joint i+1's axis (frame 6 = flange); useful for checking
@@ -173,7 +176,7 @@ def ur5_joint_frames(q):
     return np.stack(frames, axis=-3)
 
 
-def ur5_fk(q):
+def ur5_fk(q: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Flange (tool0) pose T_06 = A_1 ... A_6 in the base frame {0}, shape
     (..., 4, 4) for joints q of shape (..., 6) (standard DH, module docstring).
     """
@@ -189,7 +192,9 @@ def _wrap_pi(a):
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-def ur5_ik_branches(T, q6_singular=None):
+def ur5_ik_branches(
+    T: npt.ArrayLike, q6_singular: npt.ArrayLike | None = None
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
     """All 8 closed-form IK branches of flange poses T (..., 4, 4) in {0}
     (Hawkins 2013, sec. 2.3).
 
@@ -269,7 +274,9 @@ def ur5_ik_branches(T, q6_singular=None):
     return q.reshape(batch + (8, 6)), valid.reshape(batch + (8,))
 
 
-def wrap_to_limits(q, limits=_DEFAULT_LIMITS):
+def wrap_to_limits(
+    q: npt.ArrayLike, limits: UR5Limits = _DEFAULT_LIMITS
+) -> npt.NDArray[np.float64]:
     """Joint angles shifted by multiples of 2 pi into [q_min, q_max], taking the
     representative nearest 0 (for the +-2 pi limits: the one in [-pi, pi)).
     Angles with no representative in range become NaN. Shape (..., 6).
@@ -288,7 +295,9 @@ def wrap_to_limits(q, limits=_DEFAULT_LIMITS):
     return best
 
 
-def ur5_ik(T, limits=_DEFAULT_LIMITS, q6_singular=None):
+def ur5_ik(
+    T: npt.ArrayLike, limits: UR5Limits = _DEFAULT_LIMITS, q6_singular: npt.ArrayLike | None = None
+) -> npt.NDArray[np.float64]:
     """Inverse kinematics of one flange pose T (4, 4) in {0}: the distinct
     solutions, shape (K, 6) with K in 0..8, each joint wrapped into the limits
     (wrap_to_limits). K = 0 (an empty (0, 6) array) for unreachable poses and
@@ -318,7 +327,9 @@ def _weights(weights):
     return w
 
 
-def joint_motion_cost(q, q_current, weights=None):
+def joint_motion_cost(
+    q: npt.ArrayLike, q_current: npt.ArrayLike, weights: npt.ArrayLike | None = None
+) -> float | npt.NDArray[np.float64]:
     """Weighted squared joint motion sum_i w_i (q_i - q_current_i)^2, over the
     last axis (broadcasts). Angles are compared as they are, not modulo 2 pi:
     with +-2 pi limits, q and q + 2 pi are different arm states.
@@ -329,7 +340,12 @@ def joint_motion_cost(q, q_current, weights=None):
     return np.sum(_weights(weights) * d * d, axis=-1)
 
 
-def select_closest(solutions, q_current, weights=None, limits=_DEFAULT_LIMITS):
+def select_closest(
+    solutions: npt.ArrayLike,
+    q_current: npt.ArrayLike,
+    weights: npt.ArrayLike | None = None,
+    limits: UR5Limits = _DEFAULT_LIMITS,
+) -> npt.NDArray[np.float64]:
     """The IK solution needing least weighted joint motion from q_current
     (joint_motion_cost, weights default 1).
 

@@ -15,12 +15,19 @@ from __future__ import annotations
 
 import math
 import operator
+import os
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.bags import types as bag_types
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 
 class BagError(ValueError):
@@ -144,7 +151,7 @@ def _info_from_reader(path, reader) -> BagInfo:
     )
 
 
-def bag_info(path) -> BagInfo:
+def bag_info(path: str | os.PathLike[str]) -> BagInfo:
     """What a bag holds (topics, types, counts, QoS, time span), without reading messages."""
     reader = _open_reader(path)
     try:
@@ -225,10 +232,10 @@ class TopicData:
     log_time: np.ndarray  # (K,) s since the epoch, receive time
     fields: dict = field(default_factory=dict)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return int(self.log_time.shape[0])
 
-    def __getitem__(self, key):
+    def __getitem__(self, key: str) -> np.ndarray | list[Any]:
         try:
             return self.fields[key]
         except KeyError:
@@ -237,7 +244,7 @@ class TopicData:
                 f'it has {sorted(self.fields)}'
             ) from None
 
-    def __contains__(self, key):
+    def __contains__(self, key: object) -> bool:
         return key in self.fields
 
     @property
@@ -252,16 +259,16 @@ class BagData:
     info: BagInfo
     topics: dict  # name -> TopicData
 
-    def __contains__(self, topic):
+    def __contains__(self, topic: object) -> bool:
         return topic in self.topics and len(self.topics[topic]) > 0
 
-    def __getitem__(self, topic) -> TopicData:
+    def __getitem__(self, topic: str) -> TopicData:
         if topic not in self.topics:
             have = ', '.join(sorted(self.info.topics)) or 'none'
             raise BagError(f'{self.path}: topic {topic} is not in the bag (topics: {have})')
         return self.topics[topic]
 
-    def require(self, *topics):
+    def require(self, *topics: str) -> None:
         """BagError naming every topic that is absent or has no messages."""
         missing = [t for t in topics if t not in self]
         if missing:
@@ -273,7 +280,14 @@ class BagData:
             )
 
 
-def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> BagData:
+def read_bag(
+    path: str | os.PathLike[str],
+    topics: Iterable[str] | None = None,
+    *,
+    required: Iterable[str] = (),
+    progress: Callable[[int, int], object] | None = None,
+    store: Typestore | None = None,
+) -> BagData:
     """Read the messages of `topics` (None = all) into TopicData tables.
 
     required: topics that must be present with at least one message (BagError otherwise,
@@ -354,7 +368,9 @@ def read_bag(path, topics=None, *, required=(), progress=None, store=None) -> Ba
 # ------------------------------------------------------------------ typed views
 
 
-def array_samples(td: TopicData):
+def array_samples(
+    td: TopicData,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.uint8]]:
     """(t (K,), field (K, N, 3) T, status (K, N) uint8) of a SensorArrayField topic."""
     f, st = td['field'], td['status']
     if isinstance(f, list) or isinstance(st, list):
@@ -367,7 +383,9 @@ def array_samples(td: TopicData):
     return td.stamp, f.reshape(len(td), -1, 3).astype(float), st.astype(np.uint8)
 
 
-def poses(td: TopicData, prefix='pose'):
+def poses(
+    td: TopicData, prefix: str = 'pose'
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(t (K,), p (K, 3) m, q (K, 4) [x y z w]) of a PoseStamped-like topic."""
     p = td[f'{prefix}.position']
     q = td[f'{prefix}.orientation']
@@ -382,7 +400,7 @@ def poses(td: TopicData, prefix='pose'):
     return td.stamp, p, q / n[:, None]
 
 
-def rotations(q):
+def rotations(q: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """(K, 3, 3) rotation matrices of (K, 4) quaternions [x y z w] (rotation.matrix_from_quat)."""
     from matatee_core.rotation import matrix_from_quat
 

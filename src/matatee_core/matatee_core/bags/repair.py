@@ -11,13 +11,18 @@ A bag that already opens and whose metadata agrees with its storage is left alon
 
 from __future__ import annotations
 
+import os
 import shutil
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from matatee_core.bags import types as bag_types
 from matatee_core.bags.read import BagError
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 MAGIC = b'\x89MCAP0\r\n'
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = (
@@ -144,7 +149,7 @@ def _take(found, op, rec):
         found.messages.append((cid, log_time, bytes(rec[_MSG_HEAD.size :])))
 
 
-def scan_mcap(path) -> Recovered:
+def scan_mcap(path: str | os.PathLike[str]) -> Recovered:
     """Everything readable in an MCAP file, in file order, up to the first damage."""
     import zlib
 
@@ -242,7 +247,7 @@ def _hash(msgtype, text, store):
         return 'RIHS01_' + '0' * 64  # unknown type: rosbag2 accepts an empty-looking hash
 
 
-def write_recovered(found: Recovered, out: Path, store=None):
+def write_recovered(found: Recovered, out: Path, store: Typestore | None = None) -> dict[str, int]:
     """A new bag at `out` (must not exist) holding what scan_mcap recovered."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.metadata import parse_qos
@@ -284,7 +289,11 @@ def write_recovered(found: Recovered, out: Path, store=None):
     return counts
 
 
-def repair_bag(path, out=None, store=None) -> RepairReport:
+def repair_bag(
+    path: str | os.PathLike[str],
+    out: str | os.PathLike[str] | None = None,
+    store: Typestore | None = None,
+) -> RepairReport:
     """Repair the bag at `path` in place (the damaged MCAP kept as <name>.damaged) or into a
     new bag folder `out`. A healthy bag is left alone (action 'none')."""
     path = Path(path)

@@ -11,15 +11,25 @@ Gaussian noise, so a relocalization that works must converge on them. This is no
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.bags import types as bag_types
-from matatee_core.magnetics.field_dipole import dipole_field
 from matatee_core.localization.separation import ActuatorParams, actuator_field
+from matatee_core.magnetics.field_dipole import dipole_field
 from matatee_core.rotation import frame_from_axis, magnet_axis, quat_from_matrix, rpy_to_matrix
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+# One bag message: (topic, msgtype, log_time ns, message).
+BagMessage = tuple[str, str, int, Any]
 
 
 @dataclass
@@ -41,7 +51,7 @@ class SyntheticRun:
     noise_std: float
 
 
-def grid_sensors(pitch=0.12, n=6):
+def grid_sensors(pitch: float = 0.12, n: int = 6) -> npt.NDArray[np.float64]:
     """The paper's array: n x n sensors at `pitch` m, centred on the origin, z = 0, row-major
     over y then x (the order of config.load_rig)."""
     c = (np.arange(n) - (n - 1) / 2.0) * pitch
@@ -49,17 +59,17 @@ def grid_sensors(pitch=0.12, n=6):
 
 
 def synthetic_run(
-    duration=2.0,
-    rate=100.0,
+    duration: float = 2.0,
+    rate: float = 100.0,
     *,
-    path='line',
-    seed=0,
-    noise_std=3e-7,
-    t0=1_700_000_000.0,
-    moment=3.8,
-    actuator=(0.09, 0.09, 1.35),
-    height=0.10,
-    with_actuator=True,
+    path: str = 'line',
+    seed: int = 0,
+    noise_std: float = 3e-7,
+    t0: float = 1_700_000_000.0,
+    moment: float = 3.8,
+    actuator: tuple[float, float, float] = (0.09, 0.09, 1.35),
+    height: float = 0.10,
+    with_actuator: bool = True,
 ) -> SyntheticRun:
     """Samples of a capsule moving at ~10 mm/s ('line': along x at `height`; 'spiral':
     a rising spiral), tilted 10 deg so yaw is observable, yaw turning slowly."""
@@ -151,7 +161,14 @@ def _pose_stamped(T, t, p, R):
     )
 
 
-def messages(run: SyntheticRun, store=None, *, targets=True, truth=True, latency=0.002):
+def messages(
+    run: SyntheticRun,
+    store: Typestore | None = None,
+    *,
+    targets: bool = True,
+    truth: bool = True,
+    latency: float = 0.002,
+) -> list[BagMessage]:
     """(topic, msgtype, log_time ns, message) in log-time order: the latched rig description
     first, then per sample the actuator pose, IMU, array field, truth and target."""
     store = store if store is not None else bag_types.typestore()
@@ -271,7 +288,14 @@ def messages(run: SyntheticRun, store=None, *, targets=True, truth=True, latency
     return out
 
 
-def write_bag(path, msgs, store=None, *, skip_topics=(), corrupt=None):
+def write_bag(
+    path: str | os.PathLike[str],
+    msgs: Iterable[BagMessage],
+    store: Typestore | None = None,
+    *,
+    skip_topics: Collection[str] = (),
+    corrupt: tuple[str, int] | None = None,
+) -> Path:
     """Write (topic, msgtype, log_time ns, message) with rosbags' Writer (MCAP, version 9).
 
     corrupt: (topic, index) whose serialized bytes are cut short, to test readers.

@@ -16,8 +16,9 @@ from __future__ import annotations
 import functools
 import os
 import re
+from collections.abc import Iterable
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from rosbags.interfaces import (
     Qos,
@@ -28,6 +29,9 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 CUSTOM_PACKAGE = 'matatee_msgs'
 
@@ -133,13 +137,13 @@ def _typestore_cached(custom_dir: str):
     return store
 
 
-def typestore(custom_dir: str | Path | None = None):
+def typestore(custom_dir: str | Path | None = None) -> Typestore:
     """The ROS 2 Jazzy typestore with every matatee_msgs message registered (built once per
     directory; treat it as read-only)."""
     return _typestore_cached(str(Path(custom_dir) if custom_dir else custom_msg_dir()))
 
 
-def has_type(store, msgtype: str) -> bool:
+def has_type(store: Typestore, msgtype: str) -> bool:
     return normalize_type(msgtype) in store.fielddefs
 
 
@@ -160,7 +164,9 @@ def _dependencies(text: str, package: str) -> list[str]:
     return sorted(deps)
 
 
-def message_definition(msgtype: str, store=None, custom_dir: str | Path | None = None) -> str:
+def message_definition(
+    msgtype: str, store: Typestore | None = None, custom_dir: str | Path | None = None
+) -> str:
     """The full `ros2msg` schema text of msgtype with its dependencies (module docstring).
 
     Uses each type's .msg file where one is found (comments kept, as rosbag2 does); otherwise
@@ -205,7 +211,7 @@ class _Fallback(Exception):
     pass
 
 
-def type_hash(msgtype: str, store=None) -> str:
+def type_hash(msgtype: str, store: Typestore | None = None) -> str:
     """RIHS01 type description hash (REP 2011), as rmw reports it and rosbag2 stores it."""
     store = store if store is not None else typestore()
     msgtype = normalize_type(msgtype)
@@ -251,7 +257,7 @@ def _enum(kind, value):
         return kind.UNKNOWN
 
 
-def qos_from_profile(profile) -> Qos:
+def qos_from_profile(profile: Any) -> Qos:
     """rosbags Qos from anything shaped like rclpy's QoSProfile (read by attribute)."""
     return Qos(
         _enum(QosHistory, profile.history),
@@ -287,7 +293,7 @@ def qos_fields(qos: Qos) -> QosFields:
     )
 
 
-def is_latched(qos_profiles) -> bool:
+def is_latched(qos_profiles: Iterable[Qos]) -> bool:
     """True when every offered profile is TRANSIENT_LOCAL (a latched topic)."""
     profiles = list(qos_profiles)
     return bool(profiles) and all(q.durability == QosDurability.TRANSIENT_LOCAL for q in profiles)

@@ -8,6 +8,7 @@ into --out).
 
 from __future__ import annotations
 
+import argparse
 import json
 from datetime import datetime, timezone
 from pathlib import Path
@@ -15,7 +16,7 @@ from pathlib import Path
 HELP = 'inspect or repair a bag'
 
 
-def configure(p):
+def configure(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest='bag_command', metavar='ACTION')
     sub.required = True
     info = sub.add_parser('info', help='what a bag holds')
@@ -28,7 +29,7 @@ def configure(p):
     )
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     return {'info': run_info, 'repair': run_repair}[args.bag_command](args)
 
 
@@ -45,7 +46,7 @@ def _time(t):
     return datetime.fromtimestamp(t, tz=timezone.utc).isoformat(timespec='milliseconds')
 
 
-def run_info(args) -> int:
+def run_info(args: argparse.Namespace) -> int:
     from matatee_core.bags.read import bag_info
 
     info = bag_info(args.bag)
@@ -97,7 +98,7 @@ def run_info(args) -> int:
     return 0
 
 
-def run_repair(args) -> int:
+def run_repair(args: argparse.Namespace) -> int:
     from matatee_core.bags.repair import repair_bag
 
     r = repair_bag(args.bag, args.out)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +73,7 @@ def _poses(td, prefix='pose'):
 HELP = 'calibrate actuator, base, sensors or capsule from a recorded sweep'
 
 
-def add_arguments(p):
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('bag', help='bag folder (rosbag2, MCAP or sqlite3)')
     p.add_argument(
         '--out',
@@ -178,7 +179,11 @@ def _actuator_size(bag, rig):
     return 0.5 * float(dims[0]), float(dims[1])
 
 
-def calibrate_bag(args, out=print, warn=None):
+def calibrate_bag(
+    args: argparse.Namespace,
+    out: Callable[[str], object] = print,
+    warn: Callable[[str], object] | None = None,
+) -> tuple[calib_file.Calibration, str]:
     """Run one calibration; returns (Calibration, report text). Raises
     BagError, CalibrationError, ConfigError, ValueError with a message."""
     warn = warn or (lambda s: print(s, file=sys.stderr))
@@ -277,7 +282,7 @@ def _default_out(bag):
     return p.with_name(p.name + '.calibration.yaml')
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     """Entry for the dispatcher: returns the exit status."""
     try:
         new, report = calibrate_bag(args)
@@ -305,7 +310,9 @@ def run(args):
 configure = add_arguments  # the cli.py dispatcher's name for it
 
 
-def register(subparsers):
+def register(
+    subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse.ArgumentParser:
     """Add the `calibrate` subcommand to an argparse subparsers object."""
     p = subparsers.add_parser(
         'calibrate',
@@ -317,7 +324,7 @@ def register(subparsers):
     return p
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='matatee calibrate', description=__doc__.split('\n\n')[0])
     add_arguments(ap)
     return run(ap.parse_args(argv))

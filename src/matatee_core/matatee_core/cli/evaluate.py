@@ -13,6 +13,7 @@ examples:
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from matatee_core.localization import tracker as loc_tracker
@@ -20,7 +21,7 @@ from matatee_core.localization import tracker as loc_tracker
 HELP = 'evaluate a recorded run against its ground truth or desired path'
 
 
-def configure(p):
+def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument('bag', type=Path, help='bag folder (rosbag2, MCAP)')
     p.add_argument(
         '--relocalize',
@@ -65,7 +66,7 @@ def configure(p):
     )
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     from matatee_core.cli.progress import ProgressBar
     from matatee_core.evaluation.report import write_report
     from matatee_core.evaluation.run import evaluate

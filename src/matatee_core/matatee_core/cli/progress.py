@@ -5,12 +5,19 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import TextIO
 
 
 class ProgressBar:
     """Call as bar(label, done, total); finish() ends the line."""
 
-    def __init__(self, stream=None, enabled=None, width=30, min_interval=0.1):
+    def __init__(
+        self,
+        stream: TextIO | None = None,
+        enabled: bool | None = None,
+        width: int = 30,
+        min_interval: float = 0.1,
+    ) -> None:
         self.stream = stream if stream is not None else sys.stderr
         tty = bool(getattr(self.stream, 'isatty', lambda: False)())
         self.enabled = tty if enabled is None else bool(enabled)
@@ -22,7 +29,7 @@ class ProgressBar:
         self._last = 0.0
         self._last_tenth = -1
 
-    def __call__(self, label, done, total):
+    def __call__(self, label: str, done: float, total: float) -> None:
         if not self.enabled:
             return
         now = time.monotonic()
@@ -49,7 +56,7 @@ class ProgressBar:
             self.stream.write(f'{label}: {100 * frac:3.0f}% ({done}/{total})\n')
         self.stream.flush()
 
-    def finish(self):
+    def finish(self) -> None:
         if self.enabled and self.tty and self._label is not None:
             self.stream.write('\n')
             self.stream.flush()

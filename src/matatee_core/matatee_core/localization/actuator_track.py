@@ -4,6 +4,7 @@ evaluator share it, so a bag re-localizes as the live node did)."""
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.rotation import matrix_to_rotvec, rotvec_to_matrix
 
@@ -18,21 +19,21 @@ class ActuatorTrack:
     Why interpolate: at 0.25 m/s a pose 8 ms old puts the actuator 2 mm off,
     tens of uT at the sensors."""
 
-    def __init__(self, timeout, keep=50):
+    def __init__(self, timeout: float, keep: int = 50) -> None:
         self.timeout = float(timeout)
         self.keep = int(keep)
         self.poses = []  # (t, p (3,), R (3, 3)), stamps increasing
 
-    def clear(self):
+    def clear(self) -> None:
         """Forget every pose (time went backwards, or a reset): the next pose starts anew."""
         self.poses = []
 
     @property
-    def newest_stamp(self):
+    def newest_stamp(self) -> float | None:
         """s, the newest pose's stamp (None: no pose)."""
         return self.poses[-1][0] if self.poses else None
 
-    def add(self, t, p, R):
+    def add(self, t: float, p: npt.ArrayLike, R: npt.ArrayLike) -> None:
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
             raise ValueError(f'actuator pose at {t} is not finite')
         if self.poses and t <= self.poses[-1][0]:
@@ -41,7 +42,7 @@ class ActuatorTrack:
         if len(self.poses) > self.keep:
             del self.poses[: -self.keep]
 
-    def awaits(self, t):
+    def awaits(self, t: float) -> bool:
         """Whether an array sample at t should wait for a newer pose: the stream is alive (its
         newest pose within the timeout) and no pose at or after t has arrived yet."""
         if not self.poses:
@@ -49,7 +50,7 @@ class ActuatorTrack:
         newest = self.poses[-1][0]
         return newest < t and t - newest <= self.timeout
 
-    def at(self, t):
+    def at(self, t: float) -> tuple[float, npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         poses = self.poses
         if not poses:
             return None
@@ -63,7 +64,9 @@ class ActuatorTrack:
         return poses[0]
 
 
-def array_turns(t_arr, t_act, wait, timeout):
+def array_turns(
+    t_arr: npt.ArrayLike, t_act: npt.ArrayLike, wait: float, timeout: float
+) -> npt.NDArray[np.float64]:
     """When each array sample is localized (s, on the stamps' clock), the rule of
     ActuatorTrack.awaits over a whole recording: at its stamp, or, when no actuator pose at its
     stamp exists but the stream is alive (the newest earlier pose within `timeout`), at the

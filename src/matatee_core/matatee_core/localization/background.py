@@ -17,11 +17,15 @@ any other integer flags the sample (saturated, invalid, stale ...) and the
 sample is ignored.
 """
 
+from __future__ import annotations
+
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.param_spec import param
 from matatee_core.validate import positive
@@ -44,7 +48,9 @@ def _positive_int(x, name):
     return int(x)
 
 
-def check_array_sample(field, status, n_sensors):
+def check_array_sample(
+    field: npt.ArrayLike, status: npt.ArrayLike | None, n_sensors: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
     """Validate one array sample; returns (field (N, 3) float, status (N,) int).
 
     field: (N, 3) T. status: (N,) integers, 0 = OK (None = all OK). A NaN or
@@ -76,7 +82,7 @@ def check_array_sample(field, status, n_sensors):
     return f, s
 
 
-def usable_mask(status):
+def usable_mask(status: npt.ArrayLike) -> npt.NDArray[np.bool_]:
     """Boolean mask of sensors whose status is OK (0)."""
     return np.asarray(status) == SENSOR_OK
 
@@ -90,18 +96,18 @@ class BackgroundAccumulator:
     NaN); downstream code must drop it.
     """
 
-    def __init__(self, n_sensors, n_samples=100):
+    def __init__(self, n_sensors: int, n_samples: int = 100) -> None:
         self.n_sensors = _positive_int(n_sensors, 'n_sensors')
         self.n_samples = _positive_int(n_samples, 'n_samples')
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         self._count = np.zeros(self.n_sensors, dtype=np.int64)
         self._mean = np.zeros((self.n_sensors, 3))
         self._m2 = np.zeros((self.n_sensors, 3))
         self.frames = 0
 
-    def add(self, field, status=None):
+    def add(self, field: npt.ArrayLike, status: npt.ArrayLike | None = None) -> bool:
         """Add one array sample (field (N, 3) T, status (N,) 0 = OK).
         Returns `ready`. Raises ValueError (state unchanged) on bad input."""
         f, s = check_array_sample(field, status, self.n_sensors)
@@ -115,28 +121,28 @@ class BackgroundAccumulator:
         return self.ready
 
     @property
-    def ready(self):
+    def ready(self) -> bool:
         return self.frames >= self.n_samples
 
     @property
-    def count(self):
+    def count(self) -> npt.NDArray[np.int64]:
         """Number of accepted samples per sensor (N,)."""
         return self._count.copy()
 
     @property
-    def valid(self):
+    def valid(self) -> npt.NDArray[np.bool_]:
         """Sensors with at least one accepted sample (N,) bool."""
         return self._count > 0
 
     @property
-    def mean(self):
+    def mean(self) -> npt.NDArray[np.float64]:
         """Background field (N, 3) T; NaN for sensors with no sample."""
         m = self._mean.copy()
         m[~self.valid] = np.nan
         return m
 
     @property
-    def std(self):
+    def std(self) -> npt.NDArray[np.float64]:
         """Sample standard deviation per axis (N, 3) T (NaN below 2 samples)."""
         c = self._count[:, None].astype(float)
         with np.errstate(invalid='ignore', divide='ignore'):
@@ -146,7 +152,7 @@ class BackgroundAccumulator:
 
     # --- persistence -------------------------------------------------------
 
-    def save(self, path):
+    def save(self, path: str | os.PathLike[str]) -> None:
         """Write mean, std, per-sensor count to `path` (.npz, or .yaml/.yml)."""
         path = Path(path)
         if path.suffix in ('.yaml', '.yml'):
@@ -177,7 +183,9 @@ class BackgroundAccumulator:
             )
 
     @classmethod
-    def load(cls, path, n_sensors=None):
+    def load(
+        cls, path: str | os.PathLike[str], n_sensors: int | None = None
+    ) -> BackgroundAccumulator:
         """Read a file written by `save`. If `n_sensors` is given it must match
         the file's sensor count (ValueError otherwise)."""
         path = Path(path)
@@ -249,7 +257,7 @@ class BackgroundLimits:
         hi=1e-2,
     )
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ('max_change', 'max_earth_deviation', 'max_std'):
             positive(getattr(self, name), f'BackgroundLimits.{name}')
 
@@ -266,7 +274,12 @@ def _worst(values, limit, what, shown=4):
     return f'{what} (limit {1e6 * limit:.3g} uT): {listed}{more}'
 
 
-def implausible_background(acc, limits, earth_field=None, previous=None):
+def implausible_background(
+    acc: BackgroundAccumulator,
+    limits: BackgroundLimits,
+    earth_field: npt.ArrayLike | None = None,
+    previous: npt.ArrayLike | None = None,
+) -> list[str]:
     """Why the field collected in `acc` (a ready BackgroundAccumulator) is not a plausible
     background, as a list of sentences naming the sensors and numbers; [] if it is.
 

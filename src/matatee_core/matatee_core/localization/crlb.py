@@ -23,10 +23,13 @@ Yaw about a vertical moment is unobservable (docs/paper-errata.md E3): I is then
 singular and the yaw bound infinite; `crlb` reports inf there.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import solve_discrete_are
 
 from matatee_core.magnetics.field_dipole import (
@@ -66,7 +69,7 @@ def _mask(mask, n):
     return m
 
 
-def magnet_axis_d_roll_pitch(roll, pitch, yaw):
+def magnet_axis_d_roll_pitch(roll: float, pitch: float, yaw: float) -> npt.NDArray[np.float64]:
     """d m_hat / d roll and d m_hat / d pitch (3, 2) for
     m_hat = R_z(yaw) R_y(pitch) R_x(roll) e_z
           = [cg sb ca + sg sa, sg sb ca - cg sa, cb ca]
@@ -80,7 +83,14 @@ def magnet_axis_d_roll_pitch(roll, pitch, yaw):
     return np.column_stack([d_roll, d_pitch])
 
 
-def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
+def capsule_field_and_jacobian_6dof(
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    yaw: float,
+    roll: float,
+    pitch: float,
+    moment_magnitude: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """B (N, 3) and d B / d [p_c, yaw, roll, pitch] (N, 3, 6). The first four
     columns are the paper's J_i (field_dipole.capsule_field_and_jacobian);
     b is linear in m, so d b / d angle is eq. 1 evaluated for the moment
@@ -107,13 +117,29 @@ def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_
     return X[0], J
 
 
-def capsule_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude):
+def capsule_jacobian_6dof(
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    yaw: float,
+    roll: float,
+    pitch: float,
+    moment_magnitude: float,
+) -> npt.NDArray[np.float64]:
     """d B / d [p_c, yaw, roll, pitch] (N, 3, 6); see
     capsule_field_and_jacobian_6dof."""
     return capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude)[1]
 
 
-def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None):
+def fisher_information(
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    yaw: float,
+    roll: float,
+    pitch: float,
+    moment_magnitude: float,
+    sigma: npt.ArrayLike,
+    mask: npt.NDArray[np.bool_] | None = None,
+) -> npt.NDArray[np.float64]:
     """J' N^-1 J (4 x 4) for [p_c (m), yaw (rad)], roll and pitch known;
     sigma: noise std per axis (T), scalar or (N,); mask: sensors used."""
     s = np.asarray(sensors, dtype=float)
@@ -125,8 +151,15 @@ def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, si
 
 
 def fisher_information_6dof(
-    sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None
-):
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    yaw: float,
+    roll: float,
+    pitch: float,
+    moment_magnitude: float,
+    sigma: npt.ArrayLike,
+    mask: npt.NDArray[np.bool_] | None = None,
+) -> npt.NDArray[np.float64]:
     """J' N^-1 J (6 x 6) for [p_c, yaw, roll, pitch]."""
     s = np.asarray(sensors, dtype=float)
     m = _mask(mask, s.shape[0])
@@ -167,7 +200,17 @@ def _bound_from_information(I4):
     return np.linalg.inv(I4)
 
 
-def crlb(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None, imu_sigma=None):
+def crlb(
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    yaw: float,
+    roll: float,
+    pitch: float,
+    moment_magnitude: float,
+    sigma: npt.ArrayLike,
+    mask: npt.NDArray[np.bool_] | None = None,
+    imu_sigma: float | None = None,
+) -> CRLB:
     """Cramer-Rao bound on [p_c, yaw] at one pose. imu_sigma: std (rad) of
     the IMU's roll and pitch; None = conditioned on them (exact)."""
     if imu_sigma is None:
@@ -198,8 +241,16 @@ def crlb(sensors, position, yaw, roll, pitch, moment_magnitude, sigma, mask=None
 
 
 def crlb_many(
-    sensors, positions, yaws, rolls, pitches, moment_magnitude, sigma, mask=None, imu_sigma=None
-):
+    sensors: npt.ArrayLike,
+    positions: npt.ArrayLike,
+    yaws: npt.ArrayLike,
+    rolls: npt.ArrayLike,
+    pitches: npt.ArrayLike,
+    moment_magnitude: float,
+    sigma: npt.ArrayLike,
+    mask: npt.NDArray[np.bool_] | None = None,
+    imu_sigma: float | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """`crlb` at K poses: positions (K, 3), yaws/rolls/pitches (K,) or
     scalars. Returns (position_rms (K,), yaw_std (K,), covariances (K, 4, 4))."""
     P = np.asarray(positions, dtype=float)
@@ -218,7 +269,9 @@ def crlb_many(
     )
 
 
-def random_walk_process_noise(position_noise, yaw_noise, dt):
+def random_walk_process_noise(
+    position_noise: float, yaw_noise: float, dt: float
+) -> npt.NDArray[np.float64]:
     """Q (4 x 4) of a random walk in [p, yaw] over a step dt: diag(q_p dt
     (x3), q_yaw dt), q in m^2/s and rad^2/s."""
     return np.diag([position_noise * dt] * 3 + [yaw_noise * dt])
@@ -234,7 +287,13 @@ def _embed(I_m, n):
     return E
 
 
-def pcrb_recursion(fisher, Q, F=None, P0=None, n_steps=100):
+def pcrb_recursion(
+    fisher: npt.ArrayLike,
+    Q: npt.ArrayLike,
+    F: npt.ArrayLike | None = None,
+    P0: npt.ArrayLike | None = None,
+    n_steps: int = 100,
+) -> npt.NDArray[np.float64]:
     """Posterior CRB sequence (n_steps, n, n) for x_k+1 = F x_k + w (w ~
     N(0, Q), n = Q's size) with the same measurement Fisher information
     `fisher` (k x k, k <= n, the first k states) at every step.
@@ -256,7 +315,9 @@ def pcrb_recursion(fisher, Q, F=None, P0=None, n_steps=100):
     return out
 
 
-def steady_state_pcrb(fisher, Q, F=None):
+def steady_state_pcrb(
+    fisher: npt.ArrayLike, Q: npt.ArrayLike, F: npt.ArrayLike | None = None
+) -> npt.NDArray[np.float64]:
     """Fixed point of `pcrb_recursion` (n x n covariance, a-posteriori), the
     steady-state Riccati solution: the a-priori P- solves the filter DARE
     P- = F P- F' - F P- H' (H P- H' + I)^-1 H P- F' + Q with H' H = fisher

@@ -32,10 +32,13 @@ Gauss-Newton step from the prediction: the paper's EKF behaves much like its
 LS (which matches the small EKF-vs-LS gap it reports).
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import lapack
 
 from matatee_core.localization.least_squares import wrap_angle
@@ -49,7 +52,7 @@ __all__ = ['PaperEKF', 'EKFUpdate', 'paper_process_noise', 'GRAVITY']
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
-def paper_process_noise(reading='literal'):
+def paper_process_noise(reading: str = 'literal') -> npt.NDArray[np.float64]:
     """The paper's Q (4 x 4, m^2 and rad^2) under one of the readings above."""
     if reading == 'literal':
         return np.diag([0.01, 0.01, 0.01, 30.0])
@@ -80,7 +83,7 @@ class EKFUpdate:
     iterations: int = 1
 
 
-def check_mask(mask, n):
+def check_mask(mask: npt.ArrayLike | None, n: int) -> npt.NDArray[np.bool_]:
     if mask is None:
         return np.ones(n, dtype=bool)
     m = np.asarray(mask)
@@ -89,7 +92,7 @@ def check_mask(mask, n):
     return m.copy()
 
 
-def check_field(z, n, name='field'):
+def check_field(z: npt.ArrayLike, n: int, name: str = 'field') -> npt.NDArray[np.float64]:
     z = np.asarray(z, dtype=float)
     if z.shape == (3 * n,):
         z = z.reshape(n, 3)
@@ -107,8 +110,14 @@ class PaperEKF:
     dim = 4
 
     def __init__(
-        self, sensors, moment_magnitude, *, sigma=1e-5, q_reading='literal', gravity=GRAVITY
-    ):
+        self,
+        sensors: npt.ArrayLike,
+        moment_magnitude: float,
+        *,
+        sigma: float = 1e-5,
+        q_reading: str = 'literal',
+        gravity: npt.ArrayLike = GRAVITY,
+    ) -> None:
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
             raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
@@ -129,10 +138,12 @@ class PaperEKF:
         self.pitch = 0.0
 
     @property
-    def initialized(self):
+    def initialized(self) -> bool:
         return self.x is not None
 
-    def initialize(self, x0, roll, pitch, P0=None):
+    def initialize(
+        self, x0: npt.ArrayLike, roll: float, pitch: float, P0: npt.ArrayLike | None = None
+    ) -> None:
         """Start from x0 = [p, yaw] (the LS initial localization, Algorithm 1
         lines 1-3). P0 defaults to Q (the paper does not give one)."""
         x0 = np.asarray(x0, dtype=float)
@@ -147,10 +158,12 @@ class PaperEKF:
         self.roll, self.pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
 
     @property
-    def covariance(self):
+    def covariance(self) -> npt.NDArray[np.float64]:
         return self.P.copy()
 
-    def predict(self, dt, accel=None, gyro=None):
+    def predict(
+        self, dt: float, accel: npt.ArrayLike | None = None, gyro: npt.ArrayLike | None = None
+    ) -> None:
         """Eqs. 16-19 with v_c = 0. accel: accelerometer specific force (3,)
         m/s^2 in the probe frame; gyro (3,) rad/s in the probe frame. Either
         None = that part of the prediction is skipped (no IMU sample)."""
@@ -173,7 +186,9 @@ class PaperEKF:
                 self.x[3] = matrix_to_rpy(R @ rotvec_to_matrix(w * dt))[2]
         self.P = self.P + self.Q
 
-    def update(self, field, roll, pitch, mask=None):
+    def update(
+        self, field: npt.ArrayLike, roll: float, pitch: float, mask: npt.ArrayLike | None = None
+    ) -> EKFUpdate:
         """Eqs. 20-24. field: capsule field (N, 3) T; roll, pitch: the IMU's
         angles now; mask (N,) bool: usable sensors (default all; non-finite
         rows are always dropped)."""

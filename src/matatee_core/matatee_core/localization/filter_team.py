@@ -51,9 +51,12 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   model evaluation per update.
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+import numpy.typing as npt
 from scipy.special import (
     chdtri,
 )  # inverse chi-square survival function (scipy.stats costs 0.6 s to import)
@@ -115,31 +118,31 @@ class TeamFilter:
 
     def __init__(
         self,
-        sensors,
-        moment_magnitude,
+        sensors: npt.ArrayLike,
+        moment_magnitude: float,
         *,
-        motion_model='constant_velocity',
-        estimate_tilt=True,
-        imu_tilt_noise=math.radians(1.0),
-        accel_noise=5.0,
-        position_noise=1e-5,
-        yaw_noise=1e-4,
-        tilt_noise=1e-4,
-        yaw_noise_no_gyro=0.1,
-        velocity_time_constant=1.0,
-        sensor_noise=3e-7,
-        capsule_model_error=0.012,
-        capsule_size_error=1e-4,
-        actuator_model_error=0.01,
-        sensor_gate=0.9999,
-        update_gate=1.0 - 1e-6,
-        max_rejected_fraction=0.5,
-        max_iterations=3,
-        iterate_tol=5e-4,
-        iterate_tol_yaw=2e-2,
-        max_yaw_std=math.pi / 2,
-        min_sensors=3,
-    ):
+        motion_model: str = 'constant_velocity',
+        estimate_tilt: bool = True,
+        imu_tilt_noise: float = math.radians(1.0),
+        accel_noise: float = 5.0,
+        position_noise: float = 1e-5,
+        yaw_noise: float = 1e-4,
+        tilt_noise: float = 1e-4,
+        yaw_noise_no_gyro: float = 0.1,
+        velocity_time_constant: float = 1.0,
+        sensor_noise: npt.ArrayLike = 3e-7,
+        capsule_model_error: float = 0.012,
+        capsule_size_error: float = 1e-4,
+        actuator_model_error: float = 0.01,
+        sensor_gate: float | None = 0.9999,
+        update_gate: float | None = 1.0 - 1e-6,
+        max_rejected_fraction: float = 0.5,
+        max_iterations: int = 3,
+        iterate_tol: float = 5e-4,
+        iterate_tol_yaw: float = 2e-2,
+        max_yaw_std: float = math.pi / 2,
+        min_sensors: int = 3,
+    ) -> None:
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
             raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
@@ -204,28 +207,35 @@ class TeamFilter:
     # --- state ---------------------------------------------------------------
 
     @property
-    def initialized(self):
+    def initialized(self) -> bool:
         return self.x is not None
 
     @property
-    def covariance(self):
+    def covariance(self) -> npt.NDArray[np.float64]:
         """4 x 4 covariance of [x y z yaw] (m^2, rad^2)."""
         return self.P[:4, :4].copy()
 
     @property
-    def roll(self):
+    def roll(self) -> float:
         """Roll used by the model (rad): the state's, or the last IMU value."""
         return float(self.x[_ROLL]) if self.estimate_tilt and self.x is not None else self._roll
 
     @property
-    def pitch(self):
+    def pitch(self) -> float:
         return float(self.x[_PITCH]) if self.estimate_tilt and self.x is not None else self._pitch
 
     @property
-    def velocity(self):
+    def velocity(self) -> npt.NDArray[np.float64]:
         return self.x[self._iv : self._iv + 3].copy() if self._iv is not None else np.zeros(3)
 
-    def initialize(self, x0, roll, pitch, P0=None, velocity=None):
+    def initialize(
+        self,
+        x0: npt.ArrayLike,
+        roll: float,
+        pitch: float,
+        P0: npt.ArrayLike | None = None,
+        velocity: npt.ArrayLike | None = None,
+    ) -> None:
         """Start at x0 = [p, yaw] with 4 x 4 covariance P0 (default: 1 mm,
         ~3 deg std; e.g. the LS covariance) and the IMU's roll, pitch;
         velocity (3,) m/s (default 0, std 20 mm/s) for the constant velocity
@@ -272,7 +282,7 @@ class TeamFilter:
 
     # --- prediction ----------------------------------------------------------
 
-    def transition(self, dt):
+    def transition(self, dt: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(F, Q) of the motion model for a step dt (s) with a gyro sample
         (copies)."""
         if self._fq is None or self._fq[0] != dt:
@@ -298,7 +308,9 @@ class TeamFilter:
             Q[iv:, iv:] = np.eye(3) * q * dt
         return F, Q
 
-    def predict(self, dt, accel=None, gyro=None):
+    def predict(
+        self, dt: float, accel: npt.ArrayLike | None = None, gyro: npt.ArrayLike | None = None
+    ) -> None:
         """Advance by dt (s). gyro (3,) rad/s, probe frame (None: no IMU
         sample, the angles held with the larger yaw_noise_no_gyro). accel is
         accepted for interface parity with PaperEKF and not used."""
@@ -353,7 +365,13 @@ class TeamFilter:
 
     # --- measurement ---------------------------------------------------------
 
-    def measurement_variance(self, capsule_pred, actuator_field=None, mask=None, position=None):
+    def measurement_variance(
+        self,
+        capsule_pred: npt.ArrayLike,
+        actuator_field: npt.NDArray[np.float64] | None = None,
+        mask: npt.NDArray[np.bool_] | None = None,
+        position: npt.ArrayLike | None = None,
+    ) -> npt.NDArray[np.float64]:
         """sigma_i^2 (N,) or (M,) (T^2): sensor noise + model error terms.
         capsule_pred: predicted capsule field at the (masked) sensors;
         position: capsule position for the finite-size term (None: skip)."""
@@ -383,7 +401,14 @@ class TeamFilter:
             dx[_ROLL] = wrap_angle(dx[_ROLL])
         return dx
 
-    def update(self, field, roll, pitch, mask=None, actuator_field=None):
+    def update(
+        self,
+        field: npt.ArrayLike,
+        roll: float,
+        pitch: float,
+        mask: npt.ArrayLike | None = None,
+        actuator_field: npt.ArrayLike | None = None,
+    ) -> EKFUpdate:
         """One measurement update. field: capsule field b~_c (N, 3) T;
         roll, pitch: IMU angles now (rad) -- exact, or with estimate_tilt a
         measurement; mask (N,) bool usable sensors; actuator_field (N, 3) T:

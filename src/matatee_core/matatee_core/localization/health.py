@@ -13,6 +13,9 @@ they all pass and no earlier failure is still being recovered from. DEGRADED (wh
 pose is stale) is `LocalizationEstimate.reported_status` (loc_pipeline).
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 from enum import Enum
 
 from matatee_core.localization.validity import HealthConfig
@@ -35,11 +38,11 @@ class HealthMonitor:
     while the run lasts the estimate is not valid ('recovering'), and once it has lasted
     lost_timeout the status is LOST."""
 
-    def __init__(self, config=None):
+    def __init__(self, config: HealthConfig | None = None) -> None:
         self.config = HealthConfig() if config is None else config
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         self.status = Status.INITIALIZING
         self.bad_since = None  # s, first failure of the current run; None = none
         self.good_since = None  # s, first passing update since the run's last failure
@@ -48,11 +51,11 @@ class HealthMonitor:
         self.reason = ''
 
     @property
-    def recovering(self):
+    def recovering(self) -> bool:
         """Whether a failure run is still open (the estimate is not valid)."""
         return self.bad_since is not None
 
-    def on_update(self, t, failures):
+    def on_update(self, t: float, failures: Sequence[str]) -> Status:
         """Record a tracking update at time t with its failed rules; returns the status."""
         if self.status != Status.TRACKING:
             return self.status
@@ -81,13 +84,13 @@ class HealthMonitor:
             self.reason = f'LOST: not valid for {t - self.bad_since:.3f} s ({self.last_failure})'
         return self.status
 
-    def reinit_due(self, t):
+    def reinit_due(self, t: float) -> bool:
         return (
             self.last_reinit_attempt is None
             or t - self.last_reinit_attempt >= self.config.reinit_interval
         )
 
-    def on_reinit(self, t, success, reason=''):
+    def on_reinit(self, t: float, success: bool, reason: str = '') -> Status:
         self.last_reinit_attempt = t
         if success:
             self.status = Status.TRACKING

@@ -15,11 +15,14 @@ precomputed once per array geometry; per call only G_k'Wz and G_k'WG_k
 few well-separated nodes.
 """
 
+from __future__ import annotations
+
 import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import least_squares
 
 from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian, dipole_field_many
@@ -39,7 +42,7 @@ DEFAULT_WORKSPACE_LO = (-0.25, -0.25, 0.05)
 DEFAULT_WORKSPACE_HI = (0.25, 0.25, 0.20)
 
 
-def wrap_angle(a):
+def wrap_angle(a: float) -> float:
     """Angle wrapped to (-pi, pi]."""
     w = math.fmod(float(a) + math.pi, 2.0 * math.pi)
     if w <= 0.0:
@@ -47,7 +50,9 @@ def wrap_angle(a):
     return w - math.pi
 
 
-def covariance_from_information(info, max_var=None):
+def covariance_from_information(
+    info: npt.NDArray[np.float64], max_var: npt.ArrayLike | None = None
+) -> npt.NDArray[np.float64]:
     """Inverse of a symmetric information matrix, robust to directions with
     (almost) no information (the yaw of a vertical moment,
     docs/paper-errata.md E3): eigenvalues below 1e-12 of the largest are treated as zero
@@ -104,7 +109,7 @@ class LSResult:
     candidates: list = field(default_factory=list)
 
     @property
-    def x(self):
+    def x(self) -> npt.NDArray[np.float64]:
         return np.array([*self.position, self.yaw])
 
 
@@ -133,21 +138,21 @@ class CapsuleLeastSquares:
 
     def __init__(
         self,
-        sensors,
-        moment_magnitude,
+        sensors: npt.ArrayLike,
+        moment_magnitude: float,
         *,
-        workspace_lo=DEFAULT_WORKSPACE_LO,
-        workspace_hi=DEFAULT_WORKSPACE_HI,
-        margin=0.03,
-        grid_spacing=0.02,
-        n_yaw=24,
-        n_starts=4,
-        max_residual_rms=5e-5,
-        max_relative_residual=0.6,
-        method='lm',
-        max_nfev=100,
-        tol=1e-10,
-    ):
+        workspace_lo: npt.ArrayLike = DEFAULT_WORKSPACE_LO,
+        workspace_hi: npt.ArrayLike = DEFAULT_WORKSPACE_HI,
+        margin: float = 0.03,
+        grid_spacing: float = 0.02,
+        n_yaw: int = 24,
+        n_starts: int = 4,
+        max_residual_rms: float = 5e-5,
+        max_relative_residual: float = 0.6,
+        method: str = 'lm',
+        max_nfev: int = 100,
+        tol: float = 1e-10,
+    ) -> None:
         self.sensors = _as_sensors(sensors)
         self.n_sensors = self.sensors.shape[0]
         mm = float(moment_magnitude)
@@ -207,7 +212,7 @@ class CapsuleLeastSquares:
         self._grid = (P, G, GtG)
 
     @property
-    def grid_positions(self):
+    def grid_positions(self) -> npt.NDArray[np.float64]:
         if self._grid is None:
             self._build_grid()
         return self._grid[0]
@@ -249,7 +254,15 @@ class CapsuleLeastSquares:
             [c * u[0] - s * u[1], s * u[0] + c * u[1], np.full_like(yaws, u[2])], axis=1
         )
 
-    def grid_search(self, field, roll, pitch, mask=None, sigma=None, yaw_prior=0.0):
+    def grid_search(
+        self,
+        field: npt.ArrayLike,
+        roll: float,
+        pitch: float,
+        mask: npt.ArrayLike | None = None,
+        sigma: npt.ArrayLike | None = None,
+        yaw_prior: float = 0.0,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Cost on the position x yaw grid; returns (positions (K,3), best yaw
         per node (K,), best weighted cost per node (K,))."""
         z, mask, w = self._prepare(field, mask, sigma)
@@ -313,7 +326,16 @@ class CapsuleLeastSquares:
             x0 = np.clip(x0, kw['bounds'][0] + 1e-9, kw['bounds'][1] - 1e-9)
         return least_squares(fun, x0, **kw)
 
-    def solve(self, field, roll, pitch, mask=None, sigma=None, x0=None, yaw_prior=None):
+    def solve(
+        self,
+        field: npt.ArrayLike,
+        roll: float,
+        pitch: float,
+        mask: npt.ArrayLike | None = None,
+        sigma: npt.ArrayLike | None = None,
+        x0: npt.ArrayLike | None = None,
+        yaw_prior: float | None = None,
+    ) -> LSResult:
         """Global localization: grid search over the workspace, then LM from
         the best `n_starts` nodes (and from x0 = [p, yaw] if given).
         yaw_prior (rad): the yaw kept when the moment is vertical and yaw
@@ -348,7 +370,16 @@ class CapsuleLeastSquares:
         res.candidates = [(P[k].copy(), float(yaw_best[k]), float(cost[k])) for k in starts]
         return res
 
-    def refine(self, field, roll, pitch, x0, mask=None, sigma=None, max_nfev=None):
+    def refine(
+        self,
+        field: npt.ArrayLike,
+        roll: float,
+        pitch: float,
+        x0: npt.ArrayLike,
+        mask: npt.ArrayLike | None = None,
+        sigma: npt.ArrayLike | None = None,
+        max_nfev: int | None = None,
+    ) -> LSResult:
         """Local LM from x0 = [p (3), yaw] (the warm-started tracking solve)."""
         t0 = time.perf_counter()
         z, mask, w = self._prepare(field, mask, sigma)
@@ -447,7 +478,7 @@ class LeastSquaresTracker:
     failed solve the last good solution is kept as the warm start.
     """
 
-    def __init__(self, solver, max_nfev=30):
+    def __init__(self, solver: CapsuleLeastSquares, max_nfev: int = 30) -> None:
         if not isinstance(solver, CapsuleLeastSquares):
             raise ValueError(f'solver must be a CapsuleLeastSquares, got {type(solver).__name__}')
         self.solver = solver
@@ -456,14 +487,21 @@ class LeastSquaresTracker:
         self.covariance = None
 
     @property
-    def initialized(self):
+    def initialized(self) -> bool:
         return self.x is not None
 
-    def reset(self, x, covariance=None):
+    def reset(self, x: npt.ArrayLike, covariance: npt.ArrayLike | None = None) -> None:
         self.x = CapsuleLeastSquares._x0(x)
         self.covariance = None if covariance is None else np.array(covariance, dtype=float)
 
-    def update(self, field, roll, pitch, mask=None, sigma=None):
+    def update(
+        self,
+        field: npt.ArrayLike,
+        roll: float,
+        pitch: float,
+        mask: npt.ArrayLike | None = None,
+        sigma: npt.ArrayLike | None = None,
+    ) -> LSResult:
         if self.x is None:
             raise ValueError('LeastSquaresTracker.update before reset(): no warm start')
         res = self.solver.refine(

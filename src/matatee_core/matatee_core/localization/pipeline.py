@@ -10,10 +10,15 @@ previous one restarts it on the new timeline (restart_timeline), as robot_locali
 resets on a jump back in time.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.calibration.array_affine import ArrayCalibration
 from matatee_core.localization import tracker as loc_tracker
@@ -86,7 +91,7 @@ class LocalizationEstimate:
     failures: tuple = ()
 
     @property
-    def reported_status(self):
+    def reported_status(self) -> str:
         """'INITIALIZING' | 'TRACKING' | 'DEGRADED' | 'LOST': what /probe/state says."""
         return reported_status(self.status, self.valid, self.degraded)
 
@@ -124,23 +129,23 @@ class LocalizationPipeline:
 
     def __init__(
         self,
-        sensors,
-        moment_magnitude,
+        sensors: npt.ArrayLike,
+        moment_magnitude: float,
         *,
-        filter='team',
-        background=None,
-        background_samples=100,
-        actuator=None,
-        full_scale=5e-3,
-        sensor_noise=3e-7,
-        workspace_lo=DEFAULT_WORKSPACE_LO,
-        workspace_hi=DEFAULT_WORKSPACE_HI,
-        health=None,
-        ls_options=None,
-        filter_options=None,
-        ls_solver=None,
-        calibration=None,
-    ):
+        filter: str = 'team',
+        background: npt.ArrayLike | BackgroundAccumulator | None = None,
+        background_samples: int = 100,
+        actuator: object = None,
+        full_scale: float | None = 5e-3,
+        sensor_noise: float = 3e-7,
+        workspace_lo: npt.ArrayLike = DEFAULT_WORKSPACE_LO,
+        workspace_hi: npt.ArrayLike = DEFAULT_WORKSPACE_HI,
+        health: HealthConfig | None = None,
+        ls_options: Mapping[str, Any] | None = None,
+        filter_options: Mapping[str, Any] | None = None,
+        ls_solver: CapsuleLeastSquares | None = None,
+        calibration: ArrayCalibration | None = None,
+    ) -> None:
         s = np.asarray(sensors, dtype=float)
         if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 3 or not np.isfinite(s).all():
             raise ValueError(
@@ -236,7 +241,7 @@ class LocalizationPipeline:
         )
         return tracker
 
-    def reset(self, clear_inputs=False):
+    def reset(self, clear_inputs: bool = False) -> None:
         """Back to INITIALIZING: a new global LS on the next frame (the
         background is kept if it was given or has been collected). The
         latest IMU sample and actuator pose are kept unless clear_inputs,
@@ -251,7 +256,7 @@ class LocalizationPipeline:
         self._t_filter = None
         self.last_estimate = None
 
-    def restart_timeline(self, why):
+    def restart_timeline(self, why: str) -> None:
         """Time went backwards (`why` says how): forget the filter and every input and
         stamp, count it, and take the next inputs as a new timeline."""
         self.time_resets += 1
@@ -269,12 +274,14 @@ class LocalizationPipeline:
             raise ValueError(f't = {t} is before the previous {stream} at {previous}')
 
     @property
-    def status(self):
+    def status(self) -> str:
         return self.health.status.value
 
     # --- inputs --------------------------------------------------------------
 
-    def on_imu(self, t, accel, gyro, roll, pitch):
+    def on_imu(
+        self, t: float, accel: npt.ArrayLike, gyro: npt.ArrayLike, roll: float, pitch: float
+    ) -> None:
         """IMU sample: accel (3,) m/s^2 specific force and gyro (3,) rad/s in
         the probe frame; roll, pitch (rad) from the IMU's fusion."""
         t = finite(t, 't')
@@ -288,7 +295,7 @@ class LocalizationPipeline:
         if len(self._imu_since) > 1000:  # no array frames for a while
             del self._imu_since[:-1000]
 
-    def on_actuator_pose(self, t, p_a, R_a):
+    def on_actuator_pose(self, t: float, p_a: npt.ArrayLike, R_a: npt.ArrayLike) -> None:
         """Actuator magnet pose in {W}: centre p_a (3,) m, orientation R_a
         (3, 3) with the magnet axis R_a[:, 2]."""
         t = finite(t, 't')
@@ -302,7 +309,9 @@ class LocalizationPipeline:
         self._check_time('actuator pose', t, None if self._actuator is None else self._actuator[0])
         self._actuator = (t, p, R)
 
-    def on_array(self, t, field, status=None):
+    def on_array(
+        self, t: float, field: npt.ArrayLike, status: npt.ArrayLike | None = None
+    ) -> LocalizationEstimate:
         """Array sample: field (N, 3) T (raw, sensor readings), status (N,)
         ints, 0 = OK (None: all OK). Returns a LocalizationEstimate. Raises
         ValueError on malformed input, leaving the pipeline unchanged."""

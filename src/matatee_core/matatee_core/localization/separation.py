@@ -6,10 +6,13 @@ of eta corrected, docs/paper-errata.md E1; field_cylinder.cylinder_field) minus 
 background measured before the magnets were present (loc_background).
 """
 
+from __future__ import annotations
+
 import math
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.magnetics.field_cylinder import cylinder_field
 from matatee_core.validate import vec3 as _vec3
@@ -26,11 +29,11 @@ class ActuatorParams(NamedTuple):
     remanence: float
 
     @classmethod
-    def from_dimensions(cls, diameter, length, remanence):
+    def from_dimensions(cls, diameter: float, length: float, remanence: float) -> ActuatorParams:
         return cls(0.5 * float(diameter), float(length), float(remanence))
 
     @classmethod
-    def coerce(cls, params):
+    def coerce(cls, params: object) -> ActuatorParams:
         """ActuatorParams from itself, a mapping with radius (or diameter),
         length, remanence, or any object with those attributes."""
         if isinstance(params, cls):
@@ -51,7 +54,12 @@ class ActuatorParams(NamedTuple):
         return out
 
 
-def actuator_field(sensors, actuator_position, actuator_axis, actuator_params):
+def actuator_field(
+    sensors: npt.ArrayLike,
+    actuator_position: npt.ArrayLike,
+    actuator_axis: npt.ArrayLike,
+    actuator_params: object,
+) -> npt.NDArray[np.float64]:
     """Model field b_i,a (N, 3) T of the actuator at the sensors (paper eqs.
     2-13 via field_cylinder.cylinder_field). actuator_axis: the magnet axis
     (R_a[:, 2], any length)."""
@@ -64,7 +72,14 @@ def actuator_field(sensors, actuator_position, actuator_axis, actuator_params):
     return cylinder_field(sensors, p, u / n, a.radius, a.length, a.remanence)
 
 
-def capsule_field(measured, background, actuator_position, actuator_axis, actuator_params, sensors):
+def capsule_field(
+    measured: npt.ArrayLike,
+    background: npt.ArrayLike,
+    actuator_position: npt.ArrayLike | None,
+    actuator_axis: npt.ArrayLike | None,
+    actuator_params: object,
+    sensors: npt.ArrayLike,
+) -> npt.NDArray[np.float64]:
     """b~_c = measured - background - actuator field (N, 3) T (Sec. IV-C-1).
 
     measured, background: (N, 3) T. If actuator_position is None the scene has
@@ -87,7 +102,9 @@ def capsule_field(measured, background, actuator_position, actuator_axis, actuat
     return out
 
 
-def saturated_mask(measured, full_scale, margin=0.98):
+def saturated_mask(
+    measured: npt.ArrayLike, full_scale: float, margin: float = 0.98
+) -> npt.NDArray[np.bool_]:
     """Sensors (N,) whose raw reading is within `margin` of the per-axis full
     scale on any axis: their value is clipped, not measured (IIS2MDC +-50 G).
     Non-finite rows count as saturated."""

@@ -20,6 +20,7 @@ reading the names costs no filter import (scipy; the command line's --help stays
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable, Optional, Protocol, Union, runtime_checkable
 
@@ -27,7 +28,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from matatee_core.localization.ekf_paper import EKFUpdate
-    from matatee_core.localization.least_squares import CapsuleLeastSquares
+    from matatee_core.localization.least_squares import CapsuleLeastSquares, LSResult
 
 __all__ = [
     'Tracker',
@@ -89,22 +90,35 @@ class Tracker(Protocol):
     @property
     def covariance(self) -> np.ndarray: ...
 
-    def ls_sigma(self, z, actuator_field) -> Optional[np.ndarray]:
+    def ls_sigma(self, z: np.ndarray, actuator_field: Optional[np.ndarray]) -> Optional[np.ndarray]:
         """Per-sensor std (T) that weights the global LS (None: unweighted); z (N, 3)."""
 
-    def initialize(self, fix, roll, pitch) -> np.ndarray:
+    def initialize(self, fix: LSResult, roll: float, pitch: float) -> np.ndarray:
         """Start from a successful global LS fix (loc_least_squares.LSResult: x, covariance);
         returns the covariance the fix is judged with."""
 
-    def predict(self, dt, accel, gyro) -> None:
+    def predict(self, dt: float, accel: Optional[np.ndarray], gyro: Optional[np.ndarray]) -> None:
         """Propagate over dt (s); accel (3,) m/s^2, gyro (3,) rad/s in the probe frame, or None."""
 
-    def update(self, z, roll, pitch, mask, actuator_field) -> EKFUpdate:
+    def update(
+        self,
+        z: np.ndarray,
+        roll: float,
+        pitch: float,
+        mask: np.ndarray,
+        actuator_field: Optional[np.ndarray],
+    ) -> EKFUpdate:
         """Correct with the capsule field z (N, 3) T (NaN rows unusable), the IMU's roll and
         pitch, the usable sensors mask (N,) and the subtracted actuator field (N, 3) or None.
         Returns accepted, reason (why not), mask (sensors used), nis and dof."""
 
-    def noise_variance(self, B, actuator_field, used, position) -> np.ndarray:
+    def noise_variance(
+        self,
+        B: np.ndarray,
+        actuator_field: Optional[np.ndarray],
+        used: np.ndarray,
+        position: np.ndarray,
+    ) -> np.ndarray:
         """Per used sensor, the per-axis variance (T^2) the tracker assumes, given the
         predicted capsule field B (M, 3) at the used sensors."""
 
@@ -118,7 +132,7 @@ class TrackerEntry:
     factory: Union[Callable[..., Any], str]  # (TrackerContext, **options) -> Tracker, or 'mod:attr'
     description: str  # one line
 
-    def load(self):
+    def load(self) -> Callable[..., Any]:
         """The factory itself (a 'module:attribute' one imported)."""
         if callable(self.factory):
             return self.factory
@@ -129,7 +143,9 @@ class TrackerEntry:
 _REGISTRY: dict = {}
 
 
-def register(name, factory, description, *, replace=False):
+def register(
+    name: str, factory: Union[Callable[..., Any], str], description: str, *, replace: bool = False
+) -> None:
     """Offer a tracker under `name`: factory(TrackerContext, **options) -> Tracker, or its
     'module:attribute'. replace: allow a name already taken."""
     if not isinstance(name, str) or not name.isidentifier():
@@ -141,32 +157,32 @@ def register(name, factory, description, *, replace=False):
     _REGISTRY[name] = TrackerEntry(name, factory, str(description))
 
 
-def unregister(name):
+def unregister(name: str) -> None:
     _REGISTRY.pop(name, None)
 
 
-def names():
+def names() -> tuple[str, ...]:
     """The registered tracker names, in registration order."""
     return tuple(_REGISTRY)
 
 
-def entry(name):
+def entry(name: str) -> TrackerEntry:
     check_name(name)
     return _REGISTRY[name]
 
 
-def describe():
+def describe() -> str:
     """One text naming every tracker with its description (parameter and --help texts)."""
     return '; '.join(f'"{e.name}": {e.description}' for e in _REGISTRY.values())
 
 
-def check_name(name, what='filter'):
+def check_name(name: str, what: str = 'filter') -> str:
     if name not in _REGISTRY:
         raise ValueError(f'{what} must be one of {names()}, got {name!r}')
     return name
 
 
-def make(name, ctx: TrackerContext, options=None) -> Tracker:
+def make(name: str, ctx: TrackerContext, options: Optional[Mapping[str, Any]] = None) -> Tracker:
     """A new tracker `name` for ctx, with extra keyword options for its constructor."""
     return entry(name).load()(ctx, **dict(options or {}))
 

@@ -6,13 +6,17 @@ fix, which arguments its update takes, its noise model for the residual checks a
 NIS limit (docs/validity.md). Registered in loc_tracker.
 """
 
+from __future__ import annotations
+
 import math
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.localization.ekf_paper import EKFUpdate, PaperEKF
 from matatee_core.localization.filter_team import TeamFilter
-from matatee_core.localization.least_squares import LeastSquaresTracker
+from matatee_core.localization.least_squares import LeastSquaresTracker, LSResult
 from matatee_core.localization.tracker import TrackerContext
 
 __all__ = ['TeamTracker', 'PaperTracker', 'LSTracker']
@@ -24,29 +28,33 @@ class _Wrapped:
     weighted_residual = False
 
     @property
-    def initialized(self):
+    def initialized(self) -> bool:
         return self.filter.initialized
 
     @property
-    def state(self):
+    def state(self) -> npt.NDArray[np.float64]:
         return self.filter.x[:4].copy()
 
     @property
-    def roll(self):
+    def roll(self) -> float:
         return self.filter.roll
 
     @property
-    def pitch(self):
+    def pitch(self) -> float:
         return self.filter.pitch
 
     @property
-    def covariance(self):
+    def covariance(self) -> npt.NDArray[np.float64] | None:
         return self.filter.covariance
 
-    def ls_sigma(self, z, actuator_field):
+    def ls_sigma(
+        self, z: npt.NDArray[np.float64], actuator_field: npt.NDArray[np.float64] | None
+    ) -> npt.NDArray[np.float64] | None:
         return None
 
-    def predict(self, dt, accel, gyro):
+    def predict(
+        self, dt: float, accel: npt.NDArray[np.float64] | None, gyro: npt.NDArray[np.float64] | None
+    ) -> None:
         self.filter.predict(dt, accel, gyro)
 
 
@@ -58,7 +66,7 @@ class TeamTracker(_Wrapped):
     default_nis_per_dof = 10.0
     weighted_residual = True
 
-    def __init__(self, ctx: TrackerContext, **options):
+    def __init__(self, ctx: TrackerContext, **options: Any) -> None:
         n = len(ctx.sensors)
         noise = np.full(n, ctx.sensor_noise)
         if ctx.background_std is not None:
@@ -68,21 +76,36 @@ class TeamTracker(_Wrapped):
         options.setdefault('min_sensors', max(3, min(ctx.min_sensors, n)))
         self.filter = TeamFilter(ctx.sensors, ctx.moment_magnitude, **options)
 
-    def ls_sigma(self, z, actuator_field):
+    def ls_sigma(
+        self, z: npt.NDArray[np.float64], actuator_field: npt.NDArray[np.float64] | None
+    ) -> npt.NDArray[np.float64]:
         # The noise model without the capsule terms (unknown before the fix): sensors under
         # the actuator count less.
         return np.sqrt(self.filter.measurement_variance(np.zeros_like(z), actuator_field))
 
-    def initialize(self, fix, roll, pitch):
+    def initialize(self, fix: LSResult, roll: float, pitch: float) -> npt.NDArray[np.float64]:
         # Started from the LS covariance, slightly widened.
         P0 = fix.covariance + np.diag([1e-8, 1e-8, 1e-8, 1e-4])
         self.filter.initialize(fix.x, roll, pitch, P0=P0)
         return P0
 
-    def update(self, z, roll, pitch, mask, actuator_field):
+    def update(
+        self,
+        z: npt.NDArray[np.float64],
+        roll: float,
+        pitch: float,
+        mask: npt.NDArray[np.bool_],
+        actuator_field: npt.NDArray[np.float64] | None,
+    ) -> EKFUpdate:
         return self.filter.update(z, roll, pitch, mask=mask, actuator_field=actuator_field)
 
-    def noise_variance(self, B, actuator_field, used, position):
+    def noise_variance(
+        self,
+        B: npt.NDArray[np.float64],
+        actuator_field: npt.NDArray[np.float64] | None,
+        used: npt.NDArray[np.bool_],
+        position: npt.NDArray[np.float64],
+    ) -> npt.NDArray[np.float64]:
         return self.filter.measurement_variance(B, actuator_field, used, position)
 
 
@@ -95,17 +118,30 @@ class PaperTracker(_Wrapped):
     # 316 uT RMS, tested nothing: the filter stayed valid metres off).
     default_nis_per_dof = 1.0
 
-    def __init__(self, ctx: TrackerContext, **options):
+    def __init__(self, ctx: TrackerContext, **options: Any) -> None:
         self.filter = PaperEKF(ctx.sensors, ctx.moment_magnitude, **options)
 
-    def initialize(self, fix, roll, pitch):
+    def initialize(self, fix: LSResult, roll: float, pitch: float) -> npt.NDArray[np.float64]:
         self.filter.initialize(fix.x, roll, pitch)
         return fix.covariance
 
-    def update(self, z, roll, pitch, mask, actuator_field):
+    def update(
+        self,
+        z: npt.NDArray[np.float64],
+        roll: float,
+        pitch: float,
+        mask: npt.NDArray[np.bool_],
+        actuator_field: npt.NDArray[np.float64] | None,
+    ) -> EKFUpdate:
         return self.filter.update(z, roll, pitch, mask=mask)
 
-    def noise_variance(self, B, actuator_field, used, position):
+    def noise_variance(
+        self,
+        B: npt.NDArray[np.float64],
+        actuator_field: npt.NDArray[np.float64] | None,
+        used: npt.NDArray[np.bool_],
+        position: npt.NDArray[np.float64],
+    ) -> npt.NDArray[np.float64]:
         return np.full(B.shape[0], self.filter.sigma**2)
 
 
@@ -116,32 +152,41 @@ class LSTracker(_Wrapped):
     # No prior, hence no innovation test.
     default_nis_per_dof = math.inf
 
-    def __init__(self, ctx: TrackerContext, **options):
+    def __init__(self, ctx: TrackerContext, **options: Any) -> None:
         self.filter = LeastSquaresTracker(ctx.ls, **options)
         self.sensor_noise = ctx.sensor_noise
         self._roll = self._pitch = math.nan
 
     @property
-    def state(self):
+    def state(self) -> npt.NDArray[np.float64] | None:
         return self.filter.x
 
     @property
-    def roll(self):
+    def roll(self) -> float:
         return self._roll
 
     @property
-    def pitch(self):
+    def pitch(self) -> float:
         return self._pitch
 
-    def initialize(self, fix, roll, pitch):
+    def initialize(self, fix: LSResult, roll: float, pitch: float) -> npt.NDArray[np.float64]:
         self.filter.reset(fix.x, fix.covariance)
         self._roll, self._pitch = roll, pitch
         return fix.covariance
 
-    def predict(self, dt, accel, gyro):
+    def predict(
+        self, dt: float, accel: npt.NDArray[np.float64] | None, gyro: npt.NDArray[np.float64] | None
+    ) -> None:
         pass
 
-    def update(self, z, roll, pitch, mask, actuator_field):
+    def update(
+        self,
+        z: npt.NDArray[np.float64],
+        roll: float,
+        pitch: float,
+        mask: npt.NDArray[np.bool_],
+        actuator_field: npt.NDArray[np.float64] | None,
+    ) -> EKFUpdate:
         self._roll, self._pitch = roll, pitch
         if mask.sum() < 2:
             return EKFUpdate(
@@ -158,5 +203,11 @@ class LSTracker(_Wrapped):
             reason=res.reason,
         )
 
-    def noise_variance(self, B, actuator_field, used, position):
+    def noise_variance(
+        self,
+        B: npt.NDArray[np.float64],
+        actuator_field: npt.NDArray[np.float64] | None,
+        used: npt.NDArray[np.bool_],
+        position: npt.NDArray[np.float64],
+    ) -> npt.NDArray[np.float64]:
         return np.full(B.shape[0], self.sensor_noise**2)

@@ -23,9 +23,11 @@ pipeline (loc_pipeline) gathers the facts, this module judges them.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.param_spec import param
 from matatee_core.validate import nonneg, positive
@@ -118,7 +120,7 @@ class HealthConfig:
         hi=3600.0,
     )
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in (
             'lost_timeout',
             'recovery_time',
@@ -158,19 +160,19 @@ class UpdateFacts:
     relative_residual: float = math.nan
 
 
-def sensors_rule(sensors_used, min_sensors):
+def sensors_rule(sensors_used: int, min_sensors: int) -> str:
     if sensors_used < min_sensors:
         return f'{sensors_used} usable sensors < min_sensors {min_sensors}'
     return ''
 
 
-def update_rule(accepted, rejection=''):
+def update_rule(accepted: bool, rejection: str = '') -> str:
     if not accepted:
         return 'update rejected' + (f': {rejection}' if rejection else '')
     return ''
 
 
-def workspace_rule(position, lo, hi):
+def workspace_rule(position: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike) -> str:
     """The position (m, {W}) must lie in the box [lo, hi] (m) on every axis."""
     p = np.asarray(position, dtype=float)
     if not np.isfinite(p).all():
@@ -182,7 +184,7 @@ def workspace_rule(position, lo, hi):
     return ''
 
 
-def covariance_rule(covariance, max_position_std):
+def covariance_rule(covariance: npt.ArrayLike, max_position_std: float) -> str:
     """Finite, symmetric, positive definite (Cholesky of the correlation matrix, so the
     test does not depend on m vs rad scales), position std at most max_position_std (m).
     The yaw variance is not bounded: yaw is unobservable when the magnet axis is vertical."""
@@ -203,7 +205,7 @@ def covariance_rule(covariance, max_position_std):
     return ''
 
 
-def residual_rule(relative_residual, max_relative_residual):
+def residual_rule(relative_residual: float, max_relative_residual: float) -> str:
     if not math.isfinite(relative_residual):
         return 'relative residual not finite'
     if relative_residual > max_relative_residual:
@@ -211,7 +213,7 @@ def residual_rule(relative_residual, max_relative_residual):
     return ''
 
 
-def nis_rule(nis, dof, max_nis_per_dof):
+def nis_rule(nis: float, dof: int, max_nis_per_dof: float) -> str:
     if not math.isfinite(max_nis_per_dof):
         return ''
     if not math.isfinite(nis) or dof <= 0:
@@ -226,13 +228,19 @@ class ValidityRules:
     lo/hi (m, {W}) and the NIS / dof limit when config has none (the tracker's
     default_nis_per_dof, each relative to its own noise model)."""
 
-    def __init__(self, config, workspace_lo, workspace_hi, default_nis_per_dof):
+    def __init__(
+        self,
+        config: HealthConfig,
+        workspace_lo: npt.ArrayLike,
+        workspace_hi: npt.ArrayLike,
+        default_nis_per_dof: float,
+    ) -> None:
         self.config = config
         self.workspace_lo = np.asarray(workspace_lo, dtype=float)
         self.workspace_hi = np.asarray(workspace_hi, dtype=float)
         self.max_nis_per_dof = config.max_nis_per_dof or float(default_nis_per_dof)
 
-    def failures(self, facts: UpdateFacts):
+    def failures(self, facts: UpdateFacts) -> tuple[str, ...]:
         """The failed rules' reasons, in the order of the module docstring; () = passes."""
         c = self.config
         found = (
@@ -246,12 +254,12 @@ class ValidityRules:
         return tuple(r for r in found if r)
 
 
-def is_valid(status, failures, recovering):
+def is_valid(status: str, failures: Sequence[str], recovering: bool) -> bool:
     """Valid: TRACKING, no rule failed on this update, no failure still being recovered from."""
     return status == 'TRACKING' and not failures and not recovering
 
 
-def reported_status(status, valid, degraded):
+def reported_status(status: str, valid: bool, degraded: bool) -> str:
     """The status a consumer sees (ProbeState.STATUS_*): TRACKING only when valid and no
     input is stale; a TRACKING estimate that is not valid or has a stale input is DEGRADED."""
     if status == 'TRACKING' and (not valid or degraded):
@@ -259,7 +267,7 @@ def reported_status(status, valid, degraded):
     return status
 
 
-def time_went_back(t, previous, tolerance):
+def time_went_back(t: float, previous: float | None, tolerance: float) -> bool:
     """Whether stamp t (s) is more than tolerance (s) before the previous stamp of its stream
     (None: none yet): time went backwards (a restarted /clock, a replayed bag, another
     publisher), and the filter must start again on the new timeline."""

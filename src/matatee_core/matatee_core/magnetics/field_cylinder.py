@@ -16,9 +16,12 @@ logarithmically infinite and the field is undefined: B = 0 is returned
 there, as magpylib does.
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.magnetics.magnets import MU0
 from matatee_core.validate import finite as _finite
@@ -108,7 +111,9 @@ def _cel(kc, p, c, s):
     return (0.5 * math.pi) * (ss + cc * em) / (em * (em + pp))
 
 
-def cel(kc, p, c, s):
+def cel(
+    kc: npt.ArrayLike, p: npt.ArrayLike, c: npt.ArrayLike, s: npt.ArrayLike
+) -> float | npt.NDArray[np.float64]:
     """Generalized complete elliptic integral (paper eq. 2)
 
         C(kc, p, c, s) = int_0^{pi/2} (c cos^2 t + s sin^2 t) /
@@ -178,7 +183,9 @@ def _local(rho, z, R, L, b0):
     return b_rho, b_z
 
 
-def cylinder_field_local(rho, z, radius, half_length, magnetization):
+def cylinder_field_local(
+    rho: npt.ArrayLike, z: npt.ArrayLike, radius: float, half_length: float, magnetization: float
+) -> tuple[float | npt.NDArray[np.float64], float | npt.NDArray[np.float64]]:
     """(b_rho, b_z) in T of a cylinder of radius R, length 2L, centred at the
     origin and magnetized along +z with M (A/m; mu0 M = Br), at cylindrical
     coordinates (rho >= 0, z) in m. rho and z broadcast. b_phi = 0.
@@ -204,7 +211,14 @@ def cylinder_field_local(rho, z, radius, half_length, magnetization):
     return b_rho.reshape(shape)[()], b_z.reshape(shape)[()]
 
 
-def cylinder_field(sensors, position, axis, radius, length, remanence):
+def cylinder_field(
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    axis: npt.ArrayLike,
+    radius: float,
+    length: float,
+    remanence: float,
+) -> npt.NDArray[np.float64]:
     """Field B (N, 3) in T at sensors (N, 3) m of a cylinder magnet centred at
     position (3,) m, magnetized along the unit vector axis (3,) (the moment
     direction), of the given radius (m) and total length (m, = 2L), with

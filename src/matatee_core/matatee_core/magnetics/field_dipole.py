@@ -9,9 +9,12 @@ sensors: sensors (N, 3) in m, world frame; B in T.
 (paper eq. 1; Jackson, Classical Electrodynamics, 3rd ed., eq. 5.56).
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.magnetics.magnets import MU0
 from matatee_core.rotation import magnet_axis_and_d_yaw
@@ -93,7 +96,9 @@ def _jac_position(r, inv_r2, inv_r3, m):
     return _jac_from(r, t, -3.0 * _K * inv_r3 * inv_r2, a, m)
 
 
-def dipole_field(sensors, position, moment):
+def dipole_field(
+    sensors: npt.ArrayLike, position: npt.ArrayLike, moment: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Field B (N, 3) in T of a point dipole with moment (3,) A m^2 at
     position (3,) m, at sensors (N, 3) m. Paper eq. 1 with m = |m_c| m_hat_c.
     """
@@ -106,7 +111,9 @@ def dipole_field(sensors, position, moment):
     return _field(r, inv_r2, inv_r3, m)
 
 
-def dipole_field_jacobian_position(sensors, position, moment):
+def dipole_field_jacobian_position(
+    sensors: npt.ArrayLike, position: npt.ArrayLike, moment: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """d B_i / d position (N, 3, 3), derivative w.r.t. the dipole's position
     p_c (r_i = p_i - p_c, so it is minus the spatial gradient at the sensor).
     The paper's closed form for d b_ic / d p_c (Sec. IV-C-3, in J_i).
@@ -120,7 +127,14 @@ def dipole_field_jacobian_position(sensors, position, moment):
     return _jac_position(r, inv_r2, inv_r3, m)
 
 
-def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch, moment_magnitude):
+def capsule_field_and_jacobian(
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    yaw: float,
+    roll: float,
+    pitch: float,
+    moment_magnitude: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Measurement model h and its Jacobian for the EKF state [p_c, yaw].
 
     Returns B (N, 3): paper eq. 1 with m = |m_c| R_z(yaw) R_y(pitch) R_x(roll) e_z,
@@ -145,7 +159,11 @@ def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch, moment_magni
     return X[0], J
 
 
-def dipole_fields_and_jacobian(sensors, position, moments):
+def dipole_fields_and_jacobian(
+    sensors: npt.NDArray[np.float64],
+    position: npt.NDArray[np.float64],
+    moments: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Eq. 1 at the sensors for K moments at one position, in one pass, and
     the paper's d b / d p_c of the first one (Sec. IV-C-3).
 
@@ -174,7 +192,7 @@ def dipole_fields_and_jacobian(sensors, position, moments):
     return X, Jp
 
 
-def stack_jacobian(J):
+def stack_jacobian(J: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """The EKF's H (3N, 4): J_1 ... J_N (each 3 x 4) stacked as rows, matching
     h = [b_1^T ... b_N^T]^T = B.reshape(-1) (paper Sec. IV-C-3, H; stacked,
     not concatenated: docs/paper-errata.md E2).
@@ -185,7 +203,9 @@ def stack_jacobian(J):
     return J.reshape(3 * J.shape[0], J.shape[2])
 
 
-def dipole_field_many(sensors, positions, moments):
+def dipole_field_many(
+    sensors: npt.ArrayLike, positions: npt.ArrayLike, moments: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Fields (K, N, 3) in T of K candidate dipoles at once (paper eq. 1),
     for a coarse global search in localization.
 

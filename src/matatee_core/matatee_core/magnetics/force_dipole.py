@@ -15,9 +15,12 @@ Equation numbers follow the project's numbering of the paper (14 = F_f,
 16 = F_b, 20 = F_actuator_update in the LaTeX labels).
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.magnetics.magnets import MU0
 from matatee_core.validate import vec3 as _vec3
@@ -66,7 +69,9 @@ def _field(p, p2, m):
     return (_K / (p2 * math.sqrt(p2))) * ((3.0 * float(m @ p) / p2) * p - m)
 
 
-def field_gradient_dipole(position_field, p_src, m_src):
+def field_gradient_dipole(
+    position_field: npt.ArrayLike, p_src: npt.ArrayLike, m_src: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Spatial gradient (3, 3) G_ij = d b_i / d x_j at position_field of the
     field of a dipole m_src at p_src (gradient of paper eq. 16; Jackson 3rd
     ed. eq. 5.56 differentiated). Symmetric and traceless in free space.
@@ -78,7 +83,9 @@ def field_gradient_dipole(position_field, p_src, m_src):
     return _gradient(p, p2, m)
 
 
-def dipole_force_torque(p_c, m_c, p_a, m_a):
+def dipole_force_torque(
+    p_c: npt.ArrayLike, m_c: npt.ArrayLike, p_a: npt.ArrayLike, m_a: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Force f (3,) N and torque tau (3,) N m on the capsule dipole m_c at p_c
     in the field of the actuator dipole m_a at p_a: f = grad(m_c . b_a)
     (paper eq. 14, closed form of Yung et al. 1998) and tau = m_c x b_a
@@ -103,7 +110,9 @@ def _force(p, p2, mc, ma):
     return c * (al * mc + be * ma + (ga - 5.0 * al * be / p2) * p)
 
 
-def dipole_force_torque_jacobian(p_c, m_c, p_a, m_a):
+def dipole_force_torque_jacobian(
+    p_c: npt.ArrayLike, m_c: npt.ArrayLike, p_a: npt.ArrayLike, m_a: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(f, tau, J) with J (6, 6) = d [f; tau] / d [p_a; m_a], analytic.
 
     With p = p_c - p_a, alpha = m_a.p, beta = m_c.p, gamma = m_a.m_c, s = |p|^2,

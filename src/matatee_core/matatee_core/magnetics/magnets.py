@@ -4,9 +4,12 @@ No magnet literals here: the N52 capsule and N45 actuator values live in
 config/. The single vacuum permeability of the library is defined here.
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+import numpy.typing as npt
 from scipy.constants import mu_0
 
 from matatee_core.validate import positive as _positive
@@ -18,7 +21,7 @@ __all__ = ['MU0', 'moment_from_remanence', 'cuboid_volume', 'cylinder_volume']
 MU0 = float(mu_0)
 
 
-def moment_from_remanence(remanence, volume):
+def moment_from_remanence(remanence: float, volume: float) -> float:
     """Dipole moment magnitude |m| = Br V / mu0 (A m^2) of a uniformly
     magnetized magnet: M = Br / mu0 (A/m) times the volume
     (docs/paper-errata.md E8; e.g. Furlani, "Permanent Magnet and Electromechanical Devices",
@@ -29,7 +32,7 @@ def moment_from_remanence(remanence, volume):
     return _positive(remanence, 'remanence') * _positive(volume, 'volume') / MU0
 
 
-def cuboid_volume(dims):
+def cuboid_volume(dims: npt.ArrayLike) -> float:
     """Volume a b c (m^3) of a cuboid with edge lengths dims = (a, b, c) in m."""
     try:
         d = np.asarray(dims, dtype=float)
@@ -41,7 +44,7 @@ def cuboid_volume(dims):
     return a * b * c
 
 
-def cylinder_volume(diameter, length):
+def cylinder_volume(diameter: float, length: float) -> float:
     """Volume pi d^2 L / 4 (m^3) of a cylinder of diameter d and length L (m)."""
     d = _positive(diameter, 'diameter')
     return math.pi * d * d * _positive(length, 'length') / 4.0
