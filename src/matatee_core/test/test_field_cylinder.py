@@ -104,6 +104,21 @@ def test_cel_bad_input():
         fc.cel(0.5, np.inf, 1.0, 1.0)
 
 
+def test_cel_complex_step(rng):
+    # Complex inputs (Re kc > 0, Re p > 0) give the analytic continuation: the real part is
+    # the real cel (to rounding), Im cel(x + i h) / h the derivative (calibration's complex step).
+    n = 200
+    kc = 10.0 ** rng.uniform(-4, 1, n)
+    p = 10.0 ** rng.uniform(-6, 1, n)
+    s = rng.normal(size=n)
+    h = 1e-20
+    out = fc.cel(kc + 1j * h, p + 0j, 1.0, s)
+    np.testing.assert_allclose(out.real, fc.cel(kc, p, 1.0, s), rtol=2e-15)
+    d = 1e-6 * kc
+    fd = (fc.cel(kc + d, p, 1.0, s) - fc.cel(kc - d, p, 1.0, s)) / (2.0 * d)
+    np.testing.assert_allclose(out.imag / h, fd, rtol=1e-6, atol=1e-9)
+
+
 # ---------------------------------------------------------------- the field
 
 

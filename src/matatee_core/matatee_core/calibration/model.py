@@ -28,10 +28,10 @@ not in field_cylinder, so they are here: the local components
 b_rho(rho, z), b_z(rho, z) are differentiated by complex-step
 differentiation (Squire & Trapp, SIAM Rev. 40(1), 1998:
 f'(x) = Im f(x + i h) / h, exact to rounding since nothing is subtracted)
-through our own complex-capable transcription of Bulirsch's cel (the one in
-field_cylinder takes abs() and compares values, so it accepts no complex
-input); the Cartesian Jacobians then follow from B = (b_rho / rho) r_perp +
-b_z u in closed form (see `cylinder_field_derivatives`).
+through field_cylinder's Bulirsch cel, which is analytic in complex
+arguments (no abs() or comparison of complex values); the Cartesian
+Jacobians then follow from B = (b_rho / rho) r_perp + b_z u in closed form
+(see `cylinder_field_derivatives`).
 
 Pure numpy. SI units, {W} = array frame (REP-103).
 """
@@ -44,7 +44,7 @@ import math
 import numpy as np
 
 from matatee_core.arm.ur5_kinematics import ur5_fk
-from matatee_core.magnetics.field_cylinder import cylinder_field_local
+from matatee_core.magnetics.field_cylinder import cel, cylinder_field_local
 from matatee_core.magnetics.magnets import MU0
 from matatee_core.rotation import matrix_to_rotvec, rot_x, rot_y, rotvec_to_matrix, skew
 
@@ -91,8 +91,6 @@ GLOBAL_UNITS = ('T', 'rad', 'rad', 'm', 'm', 'm', 'm', 'm', 'm', 'rad', 'rad', '
 # Complex step in units of the magnet radius: anything tiny works (no
 # subtraction), this keeps Im parts far from underflow.
 _CS_STEP = 1e-20
-_CEL_TOL = 1.5e-8
-_CEL_MAX_ITER = 60
 
 
 # --------------------------------------------------------------- parameters
@@ -345,40 +343,6 @@ def flange_poses_from_magnet_poses(p_a, R_a, base_transform, flange_to_magnet_tf
 
 
 # --------------------------------------------------------------- field and derivatives
-def _cel_complex(kc, p, c, s):
-    """Bulirsch's cel(kc, p, c, s) (Numer. Math. 13 (1969) 305; as printed in
-    Derby & Olbert 2010, appendix) for complex arrays with Re kc > 0 and
-    Re p > 0, written without abs() or comparisons of complex values so that
-    it is analytic in its arguments (for complex-step derivatives). The
-    iteration count is fixed by the real parts (the loop only depends on kc)."""
-    k = kc
-    pp = np.sqrt(p)
-    ss = s / pp
-    cc = c
-    em = 1.0
-    f = cc
-    cc = cc + ss / pp
-    g = k / pp
-    ss = 2.0 * (ss + f * g)
-    pp = g + pp
-    g = em
-    em = k + em
-    kk = k
-    for _ in range(_CEL_MAX_ITER):
-        if np.all(np.abs(np.real(g) - np.real(k)) <= np.real(g) * _CEL_TOL):
-            break
-        k = 2.0 * np.sqrt(kk)
-        kk = k * em
-        f = cc
-        cc = cc + ss / pp
-        g = kk / pp
-        ss = 2.0 * (ss + f * g)
-        pp = g + pp
-        g = em
-        em = k + em
-    return (0.5 * math.pi) * (ss + cc * em) / (em * (em + pp))
-
-
 def _local_complex(rho, z, R, L, b0):
     """Derby & Olbert's (b_rho, b_z) for complex rho, z (same formulas as
     field_cylinder._local; gamma = (R - rho)/(R + rho), docs/paper-errata.md E1)."""
@@ -390,10 +354,10 @@ def _local_complex(rho, z, R, L, b0):
     km = np.sqrt(zm * zm + rm * rm) * am
     gam = rm / rp
     one = np.ones_like(kp)
-    P1p = _cel_complex(kp, one, 1.0, -one)
-    P1m = _cel_complex(km, one, 1.0, -one)
-    P2p = _cel_complex(kp, gam * gam, 1.0, gam)
-    P2m = _cel_complex(km, gam * gam, 1.0, gam)
+    P1p = cel(kp, one, 1.0, -one)
+    P1m = cel(km, one, 1.0, -one)
+    P2p = cel(kp, gam * gam, 1.0, gam)
+    P2m = cel(km, gam * gam, 1.0, gam)
     b_rho = (b0 * R) * (ap * P1p - am * P1m)
     b_z = (b0 * R) / rp * (zp * ap * P2p - zm * am * P2m)
     return b_rho, b_z

@@ -58,35 +58,17 @@ def _agm_iterations(kc):
 
 
 def _cel(kc, p, c, s):
-    """Bulirsch's cel for broadcast float arrays, kc != 0 (not checked)."""
-    k = np.abs(kc)
+    """Bulirsch's cel for broadcast arrays, kc != 0 (not checked).
+
+    Real arrays take any kc and p. Complex arrays need Re kc > 0 and Re p > 0:
+    then nothing takes abs() of or compares a complex value, so the result is
+    analytic in the arguments and a complex step through it gives derivatives
+    (calibration/model.py); the iteration count follows the real parts.
+    """
+    k = kc if np.iscomplexobj(kc) else np.abs(kc)
     if k.size == 0:
-        return np.empty(k.shape)
-    pos = p > 0.0
-    if pos.all():
-        pp = np.sqrt(p)
-        ss = s / pp
-        cc = c
-    else:
-        # p <= 0: Bulirsch's transformation to an equivalent p > 0 integral
-        # (the Cauchy principal value for p < 0).
-        pq = np.where(pos, p, 1.0)
-        pp = np.sqrt(pq)
-        ss = s / pp
-        cc = np.broadcast_to(c, k.shape)
-        neg = ~pos
-        f = kc[neg] ** 2
-        pn, cn, sn = p[neg], cc[neg], s[neg]
-        q = (1.0 - f) * (sn - cn * pn)
-        g = 1.0 - pn
-        ppn = np.sqrt((f - pn) / g)
-        ccn = (cn - sn) / g
-        pp = pp.copy()
-        ss = ss.copy()
-        cc = cc.copy()
-        pp[neg] = ppn
-        cc[neg] = ccn
-        ss[neg] = -q / (g * g * ppn) + ccn * ppn
+        return np.empty(k.shape, dtype=np.result_type(k, p, c, s))
+    pp, cc, ss = _positive_p(kc, p, c, s)
     # Bulirsch's first step with em = 1, then the fixed-count loop.
     f = cc
     cc = cc + ss / pp
@@ -95,7 +77,8 @@ def _cel(kc, p, c, s):
     pp = g + pp
     em = k + 1.0
     kk = k
-    n = max(_agm_iterations(float(k.min())), _agm_iterations(float(k.max())))
+    k_re = np.real(k)
+    n = max(_agm_iterations(float(k_re.min())), _agm_iterations(float(k_re.max())))
     for _ in range(n):
         k = 2.0 * np.sqrt(kk)
         kk = k * em
@@ -106,6 +89,34 @@ def _cel(kc, p, c, s):
         pp = g + pp
         em = k + em
     return (0.5 * math.pi) * (ss + cc * em) / (em * (em + pp))
+
+
+def _positive_p(kc, p, c, s):
+    """Bulirsch's start (sqrt p, c, s / sqrt p), for p <= 0 through his
+    transformation to an equivalent p > 0 integral (the Cauchy principal
+    value for p < 0)."""
+    pos = np.real(p) > 0.0
+    if pos.all():
+        pp = np.sqrt(p)
+        return pp, c, s / pp
+    pq = np.where(pos, p, 1.0)
+    pp = np.sqrt(pq)
+    ss = s / pp
+    cc = np.broadcast_to(c, pp.shape)
+    neg = ~pos
+    f = kc[neg] ** 2
+    pn, cn, sn = p[neg], cc[neg], s[neg]
+    q = (1.0 - f) * (sn - cn * pn)
+    g = 1.0 - pn
+    ppn = np.sqrt((f - pn) / g)
+    ccn = (cn - sn) / g
+    pp = pp.copy()
+    ss = ss.copy()
+    cc = cc.copy()
+    pp[neg] = ppn
+    cc[neg] = ccn
+    ss[neg] = -q / (g * g * ppn) + ccn * ppn
+    return pp, cc, ss
 
 
 def cel(kc, p, c, s):
@@ -119,18 +130,21 @@ def cel(kc, p, c, s):
     p > 0 and p <= 0 branches (p < 0 gives the Cauchy principal value).
     Relative accuracy ~1e-15. kc = 0 (a divergent integral) gives NaN.
     Special cases: K(k) = cel(kc, 1, 1, 1), E(k) = cel(kc, 1, 1, kc^2).
+    Complex inputs (Re kc > 0, Re p > 0) give the analytic continuation,
+    for complex-step derivatives.
     """
-    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (kc, p, c, s)))
+    dtype = np.result_type(*(np.asarray(x) for x in (kc, p, c, s)), float)
+    arrs = np.broadcast_arrays(*(np.asarray(x, dtype=dtype) for x in (kc, p, c, s)))
     for name, a in zip(('kc', 'p', 'c', 's'), arrs):
         if not np.isfinite(a).all():
             raise ValueError(f'cel: {name} must be finite')
-    kc, p, c, s = (np.array(a, dtype=float, ndmin=1) for a in arrs)
+    kc, p, c, s = (np.array(a, dtype=dtype, ndmin=1) for a in arrs)
     shape = arrs[0].shape
     zero = kc == 0.0
     if zero.all():
-        return np.full(shape, np.nan)[()]
+        return np.full(shape, np.nan, dtype=dtype)[()]
     if zero.any():
-        out = np.full(kc.shape, np.nan)
+        out = np.full(kc.shape, np.nan, dtype=dtype)
         ok = ~zero
         out[ok] = _cel(kc[ok], p[ok], c[ok], s[ok])
         return out.reshape(shape)[()]
