@@ -4,6 +4,7 @@ argument and the value, before any computation."""
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 
 def vec3(v, name):
@@ -57,3 +58,47 @@ def nonneg(x, name):
     if not math.isfinite(v) or v < 0.0:
         raise ValueError(f'{name} must be finite and >= 0, got {x!r}')
     return v
+
+
+def positive_int(x: object, name: str) -> int:
+    """x as an int > 0 (an integer type, not a bool or a float)."""
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x <= 0:
+        raise ValueError(f'{name} must be a positive integer, got {x!r}')
+    return int(x)
+
+
+def probability(x: object, name: str) -> float:
+    """x as a float strictly between 0 and 1."""
+    v = finite(x, name)
+    if not 0.0 < v < 1.0:
+        raise ValueError(f'{name} must be a probability in (0, 1), got {x!r}')
+    return v
+
+
+def points(a: npt.ArrayLike, name: str, min_count: int = 0) -> np.ndarray:
+    """a as a finite float (N, 3) array with N >= min_count (sensor positions and the like)."""
+    p = np.asarray(a, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < min_count or not np.isfinite(p).all():
+        least = f' with N >= {min_count}' if min_count else ''
+        raise ValueError(f'{name} must be a finite (N, 3) array{least}, got shape {p.shape}')
+    return p
+
+
+def positive_array(x: npt.ArrayLike, n: int, name: str) -> np.ndarray:
+    """x (a scalar or (n,)) as a new float (n,) array of positive finite values (a noise std
+    per sensor, say)."""
+    a = np.broadcast_to(np.asarray(x, dtype=float), (n,))
+    if not (np.isfinite(a).all() and (a > 0).all()):
+        raise ValueError(f'{name} must be positive and finite, got {x!r}')
+    return a.copy()
+
+
+def bool_mask(mask: npt.ArrayLike | None, n: int, name: str = 'mask') -> np.ndarray:
+    """A new bool (n,) array: a copy of mask, all True for None. Integers are refused, so
+    that an index list cannot pass for a mask."""
+    if mask is None:
+        return np.ones(n, dtype=bool)
+    m = np.asarray(mask)
+    if m.shape != (n,) or m.dtype != bool:
+        raise ValueError(f'{name} must be a bool array of shape ({n},), got {m.dtype} {m.shape}')
+    return m.copy()

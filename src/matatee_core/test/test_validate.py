@@ -31,3 +31,27 @@ def test_vec3_and_unit3():
     np.testing.assert_allclose(validate.unit3([0, 0, 2], 'u'), [0, 0, 1])
     with pytest.raises(ValueError, match='u'):
         validate.unit3([0, 0, 0], 'u')
+
+
+def test_counts_arrays_and_masks():
+    assert validate.positive_int(np.int64(3), 'n') == 3
+    for bad in (0, -1, 2.0, True):
+        with pytest.raises(ValueError, match='n must be a positive integer'):
+            validate.positive_int(bad, 'n')
+    assert validate.probability(0.5, 'g') == 0.5
+    with pytest.raises(ValueError, match=r'g must be a probability in \(0, 1\)'):
+        validate.probability(1.0, 'g')
+    assert validate.points([[0, 0, 1]], 's').dtype == float
+    with pytest.raises(ValueError, match=r's must be a finite \(N, 3\) array with N >= 2'):
+        validate.points([[0, 0, 1]], 's', min_count=2)
+    with pytest.raises(ValueError, match=r's must be a finite \(N, 3\) array, got'):
+        validate.points([[0, np.nan, 1]], 's')
+    np.testing.assert_array_equal(validate.positive_array(2e-7, 3, 'sigma'), [2e-7] * 3)
+    with pytest.raises(ValueError, match='sigma must be positive and finite'):
+        validate.positive_array([1.0, 0.0], 2, 'sigma')
+    m = np.array([True, False])
+    out = validate.bool_mask(m, 2)
+    assert out is not m and out.tolist() == [True, False]
+    assert validate.bool_mask(None, 2).tolist() == [True, True]
+    with pytest.raises(ValueError, match=r'mask must be a bool array of shape \(2,\)'):
+        validate.bool_mask([1, 0], 2)

@@ -47,6 +47,7 @@ from matatee_core.arm.ur5_kinematics import ur5_fk
 from matatee_core.magnetics.field_cylinder import cel, cylinder_field_local
 from matatee_core.magnetics.magnets import MU0
 from matatee_core.rotation import matrix_to_rotvec, rot_x, rot_y, rotvec_to_matrix, skew
+from matatee_core.validate import points
 
 __all__ = [
     'GLOBAL_NAMES',
@@ -487,18 +488,11 @@ def _true_field_flat(sensors, p, u, radius, length, remanence):
     return f[..., None] * rv + bz[..., None] * uu
 
 
-def _check_sensors(sensors):
-    s = np.asarray(sensors, dtype=float)
-    if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
-        raise ValueError(f'sensors must be a finite (N, 3) array, got shape {np.shape(sensors)}')
-    return s
-
-
 def sweep_true_field(sensors, flange_poses, params, radius, length):
     """Actuator field B (K, N, 3) T in {W} at the sensors (N, 3) for flange
     poses T_BF (K, 4, 4), before the sensor model. radius, length: the
     cylinder's (m)."""
-    s = _check_sensors(sensors)
+    s = points(sensors, 'sensors')
     p, u = magnet_poses(flange_poses, params)
     return _true_field_flat(s, p, u, float(radius), float(length), params.remanence)
 
@@ -506,7 +500,7 @@ def sweep_true_field(sensors, flange_poses, params, radius, length):
 def sweep_true_field_and_jacobian(sensors, flange_poses, params, radius, length, R_ref):
     """B (K, N, 3) and dB/dtheta (K, N, 3, 12) with respect to the global
     parameters (GLOBAL_NAMES; base rotation w about R_ref)."""
-    s = _check_sensors(sensors)
+    s = points(sensors, 'sensors')
     p, u, dp, du = magnet_pose_derivatives(flange_poses, params, R_ref)
     K, N = p.shape[0], s.shape[0]
     S = np.broadcast_to(s[None], (K, N, 3)).reshape(-1, 3)

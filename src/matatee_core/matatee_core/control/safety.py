@@ -31,6 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from matatee_core.param_spec import param
+from matatee_core.validate import finite as _time
 from matatee_core.validate import positive as _positive
 
 __all__ = [
@@ -68,16 +69,6 @@ class SafetyDecision(NamedTuple):
 class TargetCheck(NamedTuple):
     accepted: bool
     reason: str
-
-
-def _time(t, name='t'):
-    try:
-        v = float(t)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {t!r}') from None
-    if not math.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {t!r}')
-    return v
 
 
 @dataclass(frozen=True)
@@ -212,7 +203,7 @@ class SafetySupervisor:
     def update_target(self, t, p_d):
         """A target position p_d (m) received at time t. Refused (and not
         stored) when outside the workspace box or not finite."""
-        t = _time(t)
+        t = _time(t, 't')
         p = np.asarray(p_d, dtype=float)
         if p.shape != (3,):
             raise ValueError(f'p_d must have shape (3,), got {p.shape}')
@@ -248,7 +239,7 @@ class SafetySupervisor:
 
     def estop(self, t, reason=''):
         """Engage the e-stop (latched). Takes effect at once."""
-        t = _time(t)
+        t = _time(t, 't')
         self._estopped = True
         self._estop_reason = str(reason)
         return self.evaluate(t)
@@ -256,14 +247,14 @@ class SafetySupervisor:
     def release(self, t):
         """Release a latched e-stop; the supervisor then goes to HOLD or ACTIVE
         by the other conditions."""
-        t = _time(t)
+        t = _time(t, 't')
         self._estopped = False
         return self.evaluate(t, release=True)
 
     # --- decision ---------------------------------------------------------
     def hold_reasons(self, t):
         """All reasons to hold at time t, in priority order."""
-        t = _time(t)
+        t = _time(t, 't')
         cfg = self.config
         reasons = []
         if self._estopped:
@@ -305,7 +296,7 @@ class SafetySupervisor:
 
     def evaluate(self, t, release=False):
         """Decision at time t; records a transition when the state changes."""
-        t = _time(t)
+        t = _time(t, 't')
         reasons = self.hold_reasons(t)
         if self._estopped:
             new = SafetyState.ESTOP

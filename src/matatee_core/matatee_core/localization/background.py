@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from matatee_core.param_spec import param
-from matatee_core.validate import positive
+from matatee_core.validate import positive, positive_int
 
 __all__ = [
     'SENSOR_OK',
@@ -36,12 +36,6 @@ __all__ = [
 ]
 
 SENSOR_OK = 0
-
-
-def _positive_int(x, name):
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x <= 0:
-        raise ValueError(f'{name} must be a positive integer, got {x!r}')
-    return int(x)
 
 
 def check_array_sample(field, status, n_sensors):
@@ -91,8 +85,8 @@ class BackgroundAccumulator:
     """
 
     def __init__(self, n_sensors, n_samples=100):
-        self.n_sensors = _positive_int(n_sensors, 'n_sensors')
-        self.n_samples = _positive_int(n_samples, 'n_samples')
+        self.n_sensors = positive_int(n_sensors, 'n_sensors')
+        self.n_samples = positive_int(n_samples, 'n_samples')
         self.reset()
 
     def reset(self):
@@ -220,6 +214,11 @@ class BackgroundAccumulator:
         return cls(n, n_samples)
 
 
+def _refusal_limit(default, which, lo=1e-8):
+    """A BackgroundLimits field (T): calibrate_background refuses a sensor `which`."""
+    return param(default, 'T', f'calibrate_background refuses a sensor {which}', lo=lo, hi=1e-2)
+
+
 @dataclass(frozen=True)
 class BackgroundLimits:
     """How far a background may be from what is expected (T; each sensor's field as a
@@ -227,27 +226,11 @@ class BackgroundLimits:
     from the configured Earth field (the sensor offsets and gain errors are in it);
     max_std: over the averaging window (the sensor noise is 3e-7 T)."""
 
-    max_change: float = param(
-        1e-5,
-        'T',
-        'calibrate_background refuses a sensor farther than this from the previous background',
-        lo=1e-8,
-        hi=1e-2,
+    max_change: float = _refusal_limit(1e-5, 'farther than this from the previous background')
+    max_earth_deviation: float = _refusal_limit(
+        2.5e-5, 'farther than this from rig.yaml earth_field'
     )
-    max_earth_deviation: float = param(
-        2.5e-5,
-        'T',
-        'calibrate_background refuses a sensor farther than this from rig.yaml earth_field',
-        lo=1e-8,
-        hi=1e-2,
-    )
-    max_std: float = param(
-        1.5e-6,
-        'T',
-        'calibrate_background refuses a sensor whose std over the window is above this',
-        lo=1e-9,
-        hi=1e-2,
-    )
+    max_std: float = _refusal_limit(1.5e-6, 'whose std over the window is above this', lo=1e-9)
 
     def __post_init__(self):
         for name in ('max_change', 'max_earth_deviation', 'max_std'):

@@ -30,10 +30,12 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from matatee_core.magnetics.field_dipole import (
+    capsule_arguments,
     capsule_field_and_jacobian,
     dipole_fields_and_jacobian,
 )
 from matatee_core.rotation import magnet_axis_and_d_yaw
+from matatee_core.validate import bool_mask, positive_array
 
 __all__ = [
     'magnet_axis_d_roll_pitch',
@@ -48,22 +50,6 @@ __all__ = [
     'steady_state_pcrb',
     'random_walk_process_noise',
 ]
-
-
-def _sigma(sigma, n):
-    s = np.broadcast_to(np.asarray(sigma, dtype=float), (n,))
-    if not (np.isfinite(s).all() and (s > 0).all()):
-        raise ValueError(f'sigma must be positive and finite, got {sigma!r}')
-    return s
-
-
-def _mask(mask, n):
-    if mask is None:
-        return np.ones(n, dtype=bool)
-    m = np.asarray(mask)
-    if m.shape != (n,) or m.dtype != bool:
-        raise ValueError(f'mask must be a bool array of shape ({n},), got {m.dtype} {m.shape}')
-    return m
 
 
 def magnet_axis_d_roll_pitch(roll, pitch, yaw):
@@ -85,15 +71,7 @@ def capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_
     columns are the paper's J_i (field_dipole.capsule_field_and_jacobian);
     b is linear in m, so d b / d angle is eq. 1 evaluated for the moment
     |m| d m_hat / d angle (all columns at once with dipole_fields_and_jacobian)."""
-    s = np.asarray(sensors, dtype=float)
-    if s.ndim != 2 or s.shape[1] != 3:
-        raise ValueError(f'sensors must have shape (N, 3), got {s.shape}')
-    p = np.asarray(position, dtype=float)
-    if p.shape != (3,):
-        raise ValueError(f'position must have shape (3,), got {p.shape}')
-    mag = float(moment_magnitude)
-    if not math.isfinite(mag) or mag <= 0.0:
-        raise ValueError(f'moment_magnitude must be positive and finite, got {moment_magnitude!r}')
+    s, p, mag = capsule_arguments(sensors, position, moment_magnitude)
     md = np.empty((3, 4))  # m, dm/dyaw, dm/droll, dm/dpitch
     md[:, :2] = magnet_axis_and_d_yaw(roll, pitch, yaw)
     md[:, 2:] = magnet_axis_d_roll_pitch(float(roll), float(pitch), float(yaw))
@@ -117,8 +95,8 @@ def fisher_information(sensors, position, yaw, roll, pitch, moment_magnitude, si
     """J' N^-1 J (4 x 4) for [p_c (m), yaw (rad)], roll and pitch known;
     sigma: noise std per axis (T), scalar or (N,); mask: sensors used."""
     s = np.asarray(sensors, dtype=float)
-    m = _mask(mask, s.shape[0])
-    sg = _sigma(sigma, s.shape[0])[m]
+    m = bool_mask(mask, s.shape[0])
+    sg = positive_array(sigma, s.shape[0], 'sigma')[m]
     _, J = capsule_field_and_jacobian(s[m], position, yaw, roll, pitch, moment_magnitude)
     Jw = J / sg[:, None, None] ** 2
     return np.einsum('nia,nib->ab', Jw, J)
@@ -129,8 +107,8 @@ def fisher_information_6dof(
 ):
     """J' N^-1 J (6 x 6) for [p_c, yaw, roll, pitch]."""
     s = np.asarray(sensors, dtype=float)
-    m = _mask(mask, s.shape[0])
-    sg = _sigma(sigma, s.shape[0])[m]
+    m = bool_mask(mask, s.shape[0])
+    sg = positive_array(sigma, s.shape[0], 'sigma')[m]
     J = capsule_jacobian_6dof(s[m], position, yaw, roll, pitch, moment_magnitude)
     Jw = J / sg[:, None, None] ** 2
     return np.einsum('nia,nib->ab', Jw, J)

@@ -41,6 +41,7 @@ from scipy.linalg import lapack
 from matatee_core.localization.least_squares import wrap_angle
 from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian, stack_jacobian
 from matatee_core.rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
+from matatee_core.validate import bool_mask, points
 from matatee_core.validate import finite as _real
 from matatee_core.validate import vec3 as _vec3
 
@@ -80,15 +81,6 @@ class EKFUpdate:
     iterations: int = 1
 
 
-def check_mask(mask, n):
-    if mask is None:
-        return np.ones(n, dtype=bool)
-    m = np.asarray(mask)
-    if m.shape != (n,) or m.dtype != bool:
-        raise ValueError(f'mask must be a bool array of shape ({n},), got {m.dtype} {m.shape}')
-    return m.copy()
-
-
 def check_field(z, n, name='field'):
     z = np.asarray(z, dtype=float)
     if z.shape == (3 * n,):
@@ -109,9 +101,7 @@ class PaperEKF:
     def __init__(
         self, sensors, moment_magnitude, *, sigma=1e-5, q_reading='literal', gravity=GRAVITY
     ):
-        s = np.asarray(sensors, dtype=float)
-        if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
-            raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
+        s = points(sensors, 'sensors')
         self.sensors = s
         self.n_sensors = s.shape[0]
         self.moment_magnitude = _real(moment_magnitude, 'moment_magnitude')
@@ -180,7 +170,7 @@ class PaperEKF:
         self._require()
         z = check_field(field, self.n_sensors)
         roll, pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
-        mask = check_mask(mask, self.n_sensors) & np.isfinite(z).all(axis=1)
+        mask = bool_mask(mask, self.n_sensors) & np.isfinite(z).all(axis=1)
         n_used = int(mask.sum())
         if n_used < 2:
             self.roll, self.pitch = roll, pitch

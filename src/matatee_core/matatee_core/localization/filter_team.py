@@ -59,31 +59,15 @@ from scipy.special import (
 )  # inverse chi-square survival function (scipy.stats costs 0.6 s to import)
 
 from matatee_core.localization.crlb import capsule_field_and_jacobian_6dof
-from matatee_core.localization.ekf_paper import EKFUpdate, check_field, check_mask
+from matatee_core.localization.ekf_paper import EKFUpdate, check_field
 from matatee_core.localization.least_squares import wrap_angle
 from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian
 from matatee_core.rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
+from matatee_core.validate import bool_mask, finite, nonneg, points, positive_array, probability
 
 __all__ = ['TeamFilter']
 
 _YAW, _ROLL, _PITCH = 3, 4, 5
-
-
-def _real(v, name, lo=None):
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise ValueError(f'{name} must be a real number, got {v!r}') from None
-    if not math.isfinite(f) or (lo is not None and f < lo):
-        raise ValueError(f'{name} must be finite{"" if lo is None else f" and >= {lo}"}, got {v!r}')
-    return f
-
-
-def _prob(v, name):
-    f = _real(v, name)
-    if not 0.0 < f < 1.0:
-        raise ValueError(f'{name} must be a probability in (0, 1), got {v!r}')
-    return f
 
 
 class TeamFilter:
@@ -140,12 +124,10 @@ class TeamFilter:
         max_yaw_std=math.pi / 2,
         min_sensors=3,
     ):
-        s = np.asarray(sensors, dtype=float)
-        if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
-            raise ValueError(f'sensors must be a finite (N, 3) array, got shape {s.shape}')
+        s = points(sensors, 'sensors')
         self.sensors = s
         self.n_sensors = n = s.shape[0]
-        self.moment_magnitude = _real(moment_magnitude, 'moment_magnitude', 0.0)
+        self.moment_magnitude = nonneg(moment_magnitude, 'moment_magnitude')
         if self.moment_magnitude <= 0:
             raise ValueError(f'moment_magnitude must be positive, got {moment_magnitude!r}')
         if motion_model not in ('constant_velocity', 'random_walk'):
@@ -157,27 +139,24 @@ class TeamFilter:
         self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on
         self._iv = self.n_h if motion_model == 'constant_velocity' else None
         self.dim = self.n_h + (3 if self._iv is not None else 0)
-        self.imu_tilt_noise = _real(imu_tilt_noise, 'imu_tilt_noise', 0.0)
+        self.imu_tilt_noise = nonneg(imu_tilt_noise, 'imu_tilt_noise')
         if self.estimate_tilt and self.imu_tilt_noise <= 0:
             raise ValueError(f'imu_tilt_noise must be > 0, got {imu_tilt_noise!r}')
-        self.accel_noise = _real(accel_noise, 'accel_noise', 0.0)
-        self.position_noise = _real(position_noise, 'position_noise', 0.0)
-        self.yaw_noise = _real(yaw_noise, 'yaw_noise', 0.0)
-        self.tilt_noise = _real(tilt_noise, 'tilt_noise', 0.0)
-        self.yaw_noise_no_gyro = _real(yaw_noise_no_gyro, 'yaw_noise_no_gyro', 0.0)
+        self.accel_noise = nonneg(accel_noise, 'accel_noise')
+        self.position_noise = nonneg(position_noise, 'position_noise')
+        self.yaw_noise = nonneg(yaw_noise, 'yaw_noise')
+        self.tilt_noise = nonneg(tilt_noise, 'tilt_noise')
+        self.yaw_noise_no_gyro = nonneg(yaw_noise_no_gyro, 'yaw_noise_no_gyro')
         tau = float(velocity_time_constant)
         if not tau > 0:
             raise ValueError(f'velocity_time_constant must be > 0, got {velocity_time_constant!r}')
         self.velocity_time_constant = tau
-        sn = np.broadcast_to(np.asarray(sensor_noise, dtype=float), (n,)).copy()
-        if not (np.isfinite(sn).all() and (sn > 0).all()):
-            raise ValueError(f'sensor_noise must be positive and finite, got {sensor_noise!r}')
-        self.sensor_noise = sn
-        self.capsule_model_error = _real(capsule_model_error, 'capsule_model_error', 0.0)
-        self.capsule_size_error = _real(capsule_size_error, 'capsule_size_error', 0.0)
-        self.actuator_model_error = _real(actuator_model_error, 'actuator_model_error', 0.0)
-        self.sensor_gate = None if sensor_gate is None else _prob(sensor_gate, 'sensor_gate')
-        self.update_gate = None if update_gate is None else _prob(update_gate, 'update_gate')
+        self.sensor_noise = positive_array(sensor_noise, n, 'sensor_noise')
+        self.capsule_model_error = nonneg(capsule_model_error, 'capsule_model_error')
+        self.capsule_size_error = nonneg(capsule_size_error, 'capsule_size_error')
+        self.actuator_model_error = nonneg(actuator_model_error, 'actuator_model_error')
+        self.sensor_gate = None if sensor_gate is None else probability(sensor_gate, 'sensor_gate')
+        self.update_gate = None if update_gate is None else probability(update_gate, 'update_gate')
         self._gate3 = math.inf if sensor_gate is None else float(chdtri(3, 1.0 - self.sensor_gate))
         dofs = np.arange(3 * n + 3)
         self._gate_all = (
@@ -185,13 +164,13 @@ class TeamFilter:
             if update_gate is None
             else np.r_[np.inf, chdtri(dofs[1:], 1.0 - self.update_gate)]
         )
-        self.max_rejected_fraction = _real(max_rejected_fraction, 'max_rejected_fraction', 0.0)
+        self.max_rejected_fraction = nonneg(max_rejected_fraction, 'max_rejected_fraction')
         self.max_iterations = int(max_iterations)
         if self.max_iterations < 1:
             raise ValueError(f'max_iterations must be >= 1, got {max_iterations!r}')
-        self.iterate_tol = _real(iterate_tol, 'iterate_tol', 0.0)
-        self.iterate_tol_yaw = _real(iterate_tol_yaw, 'iterate_tol_yaw', 0.0)
-        self.max_yaw_std = _real(max_yaw_std, 'max_yaw_std', 0.0)
+        self.iterate_tol = nonneg(iterate_tol, 'iterate_tol')
+        self.iterate_tol_yaw = nonneg(iterate_tol_yaw, 'iterate_tol_yaw')
+        self.max_yaw_std = nonneg(max_yaw_std, 'max_yaw_std')
         self.min_sensors = int(min_sensors)
         if self.min_sensors < 2:
             raise ValueError(f'min_sensors must be >= 2, got {min_sensors!r}')
@@ -236,7 +215,7 @@ class TeamFilter:
         P0 = np.diag([1e-6, 1e-6, 1e-6, 3e-3]) if P0 is None else np.array(P0, dtype=float)
         if P0.shape != (4, 4) or not np.isfinite(P0).all():
             raise ValueError(f'P0 must be a finite 4 x 4 matrix, got shape {P0.shape}')
-        roll, pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
+        roll, pitch = finite(roll, 'roll'), finite(pitch, 'pitch')
         v = None
         if velocity is not None and self._iv is not None:
             v = np.asarray(velocity, dtype=float)
@@ -303,7 +282,7 @@ class TeamFilter:
         sample, the angles held with the larger yaw_noise_no_gyro). accel is
         accepted for interface parity with PaperEKF and not used."""
         self._require()
-        dt = _real(dt, 'dt', 0.0)
+        dt = nonneg(dt, 'dt')
         if accel is not None:
             a = np.asarray(accel, dtype=float)
             if a.shape != (3,) or not np.isfinite(a).all():
@@ -393,8 +372,8 @@ class TeamFilter:
         self._require()
         n = self.n_sensors
         z = check_field(field, n)
-        roll, pitch = _real(roll, 'roll'), _real(pitch, 'pitch')
-        mask = check_mask(mask, n) & np.isfinite(z).all(axis=1)
+        roll, pitch = finite(roll, 'roll'), finite(pitch, 'pitch')
+        mask = bool_mask(mask, n) & np.isfinite(z).all(axis=1)
         if actuator_field is not None:
             actuator_field = check_field(actuator_field, n, 'actuator_field')
             mask &= np.isfinite(actuator_field).all(axis=1)

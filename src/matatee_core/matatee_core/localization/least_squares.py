@@ -24,6 +24,7 @@ from scipy.optimize import least_squares
 
 from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian, dipole_field_many
 from matatee_core.rotation import rot_x, rot_y
+from matatee_core.validate import bool_mask, points, positive_array
 from matatee_core.validate import finite as _angle
 
 __all__ = [
@@ -108,13 +109,6 @@ class LSResult:
         return np.array([*self.position, self.yaw])
 
 
-def _as_sensors(sensors):
-    s = np.asarray(sensors, dtype=float)
-    if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 2 or not np.isfinite(s).all():
-        raise ValueError(f'sensors must be a finite (N, 3) array with N >= 2, got shape {s.shape}')
-    return s
-
-
 class CapsuleLeastSquares:
     """Nonlinear least squares for [p_c, yaw] over a fixed sensor array.
 
@@ -148,7 +142,7 @@ class CapsuleLeastSquares:
         max_nfev=100,
         tol=1e-10,
     ):
-        self.sensors = _as_sensors(sensors)
+        self.sensors = points(sensors, 'sensors', min_count=2)
         self.n_sensors = self.sensors.shape[0]
         mm = float(moment_magnitude)
         if not (math.isfinite(mm) and mm > 0):
@@ -218,23 +212,11 @@ class CapsuleLeastSquares:
         z = np.asarray(field, dtype=float)
         if z.shape != (self.n_sensors, 3):
             raise ValueError(f'field must have shape ({self.n_sensors}, 3), got {z.shape}')
-        if mask is None:
-            mask = np.ones(self.n_sensors, dtype=bool)
-        else:
-            mask = np.asarray(mask)
-            if mask.shape != (self.n_sensors,) or mask.dtype != bool:
-                raise ValueError(
-                    f'mask must be a bool array of shape ({self.n_sensors},), '
-                    f'got {mask.dtype} {mask.shape}'
-                )
-        mask = mask & np.isfinite(z).all(axis=1)
+        mask = bool_mask(mask, self.n_sensors) & np.isfinite(z).all(axis=1)
         if sigma is None:
             w = np.ones(self.n_sensors)
         else:
-            sg = np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_sensors,))
-            if not (np.isfinite(sg).all() and (sg > 0).all()):
-                raise ValueError(f'sigma must be positive and finite, got {sigma!r}')
-            w = 1.0 / sg**2
+            w = 1.0 / positive_array(sigma, self.n_sensors, 'sigma') ** 2
         if mask.sum() < 2:
             raise ValueError(f'need at least 2 usable sensors, got {int(mask.sum())}')
         return z, mask, w

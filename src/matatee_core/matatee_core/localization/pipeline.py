@@ -39,7 +39,7 @@ from matatee_core.localization.validity import (
 )
 from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian
 from matatee_core.rotation import magnet_axis, rpy_to_matrix
-from matatee_core.validate import finite
+from matatee_core.validate import finite, points, vec3
 
 __all__ = ['LocalizationEstimate', 'LocalizationPipeline']
 
@@ -91,13 +91,6 @@ class LocalizationEstimate:
         return reported_status(self.status, self.valid, self.degraded)
 
 
-def _vec(v, name, n=3):
-    a = np.asarray(v, dtype=float)
-    if a.shape != (n,) or not np.isfinite(a).all():
-        raise ValueError(f'{name} must be a finite vector of length {n}, got {v!r}')
-    return a
-
-
 class LocalizationPipeline:
     """Background + separation + global LS + tracker + health.
 
@@ -141,11 +134,7 @@ class LocalizationPipeline:
         ls_solver=None,
         calibration=None,
     ):
-        s = np.asarray(sensors, dtype=float)
-        if s.ndim != 2 or s.shape[1] != 3 or s.shape[0] < 3 or not np.isfinite(s).all():
-            raise ValueError(
-                f'sensors must be a finite (N, 3) array with N >= 3, got shape {s.shape}'
-            )
+        s = points(sensors, 'sensors', min_count=3)
         self.sensors = s
         self.n_sensors = n = s.shape[0]
         self.filter_name = loc_tracker.check_name(filter)
@@ -278,8 +267,8 @@ class LocalizationPipeline:
         """IMU sample: accel (3,) m/s^2 specific force and gyro (3,) rad/s in
         the probe frame; roll, pitch (rad) from the IMU's fusion."""
         t = finite(t, 't')
-        a = _vec(accel, 'accel')
-        w = _vec(gyro, 'gyro')
+        a = vec3(accel, 'accel')
+        w = vec3(gyro, 'gyro')
         r = finite(roll, 'roll')
         p = finite(pitch, 'pitch')
         self._check_time('IMU sample', t, None if self._imu is None else self._imu[0])
@@ -292,7 +281,7 @@ class LocalizationPipeline:
         """Actuator magnet pose in {W}: centre p_a (3,) m, orientation R_a
         (3, 3) with the magnet axis R_a[:, 2]."""
         t = finite(t, 't')
-        p = _vec(p_a, 'p_a')
+        p = vec3(p_a, 'p_a')
         R = np.asarray(R_a, dtype=float)
         if R.shape != (3, 3) or not np.isfinite(R).all():
             raise ValueError(f'R_a must be a finite 3 x 3 matrix, got {R_a!r}')

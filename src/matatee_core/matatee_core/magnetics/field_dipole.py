@@ -12,6 +12,7 @@ sensors: sensors (N, 3) in m, world frame; B in T.
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.magnetics.magnets import MU0
 from matatee_core.rotation import magnet_axis_and_d_yaw
@@ -21,6 +22,7 @@ __all__ = [
     'dipole_field',
     'dipole_field_jacobian_position',
     'capsule_field_and_jacobian',
+    'capsule_arguments',
     'dipole_fields_and_jacobian',
     'stack_jacobian',
     'dipole_field_many',
@@ -39,6 +41,29 @@ def _sensors(sensors):
     if s.ndim != 2 or s.shape[1] != 3:
         raise ValueError(f'sensors must have shape (N, 3), got {s.shape}')
     return s
+
+
+def _sensors_and_position(sensors, position):
+    """sensors (N, 3) and position (3,) as float arrays; their finiteness is left to
+    _geometry (the hot path)."""
+    s = _sensors(sensors)
+    p = np.asarray(position, dtype=float)
+    if p.shape != (3,):
+        raise ValueError(f'position must have shape (3,), got {p.shape}')
+    return s, p
+
+
+def capsule_arguments(
+    sensors: npt.ArrayLike, position: npt.ArrayLike, moment_magnitude: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The checked (sensors (N, 3), position (3,), |m_c|) of a capsule model
+    (capsule_field_and_jacobian and its 6-DOF form): ValueError for a wrong shape
+    or a |m_c| that is not positive and finite."""
+    s, p = _sensors_and_position(sensors, position)
+    mag = float(moment_magnitude)
+    if not math.isfinite(mag) or mag <= 0.0:
+        raise ValueError(f'moment_magnitude must be positive and finite, got {moment_magnitude!r}')
+    return s, p, mag
 
 
 def _geometry(sensors, position):
@@ -97,10 +122,7 @@ def dipole_field(sensors, position, moment):
     """Field B (N, 3) in T of a point dipole with moment (3,) A m^2 at
     position (3,) m, at sensors (N, 3) m. Paper eq. 1 with m = |m_c| m_hat_c.
     """
-    s = _sensors(sensors)
-    p = np.asarray(position, dtype=float)
-    if p.shape != (3,):
-        raise ValueError(f'position must have shape (3,), got {p.shape}')
+    s, p = _sensors_and_position(sensors, position)
     m = _vec3(moment, 'moment')
     r, inv_r2, inv_r3 = _geometry(s, p)
     return _field(r, inv_r2, inv_r3, m)
@@ -111,10 +133,7 @@ def dipole_field_jacobian_position(sensors, position, moment):
     p_c (r_i = p_i - p_c, so it is minus the spatial gradient at the sensor).
     The paper's closed form for d b_ic / d p_c (Sec. IV-C-3, in J_i).
     """
-    s = _sensors(sensors)
-    p = np.asarray(position, dtype=float)
-    if p.shape != (3,):
-        raise ValueError(f'position must have shape (3,), got {p.shape}')
+    s, p = _sensors_and_position(sensors, position)
     m = _vec3(moment, 'moment')
     r, inv_r2, inv_r3 = _geometry(s, p)
     return _jac_position(r, inv_r2, inv_r3, m)
@@ -129,13 +148,7 @@ def capsule_field_and_jacobian(sensors, position, yaw, roll, pitch, moment_magni
     b is linear in m. Roll and pitch come from the IMU; yaw's column vanishes
     for a vertical moment (docs/paper-errata.md E3).
     """
-    s = _sensors(sensors)
-    p = np.asarray(position, dtype=float)
-    if p.shape != (3,):
-        raise ValueError(f'position must have shape (3,), got {p.shape}')
-    mag = float(moment_magnitude)
-    if not math.isfinite(mag) or mag <= 0.0:
-        raise ValueError(f'moment_magnitude must be positive and finite, got {moment_magnitude!r}')
+    s, p, mag = capsule_arguments(sensors, position, moment_magnitude)
     md = magnet_axis_and_d_yaw(roll, pitch, yaw)  # (3, 2): [m_hat, dm_hat/dyaw]
     md *= mag
     X, Jp = dipole_fields_and_jacobian(s, p, md)
