@@ -28,8 +28,8 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.optimize import least_squares
 
+from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm
 from matatee_core.calibration.fit import CalibrationError
 from matatee_core.magnetics.field_dipole import dipole_field_many
 from matatee_core.magnetics.magnets import MU0
@@ -101,17 +101,17 @@ class CapsuleData:
                 f'{f.shape}, {m.shape}, {sg.shape}'
             )
         m = m & np.isfinite(f).all(axis=2) & np.isfinite(sg) & (sg > 0)
-        for name, a in (
-            ('sensors', s),
-            ('positions', p),
-            ('rotations', R),
-            ('field', f),
-            ('mask', m),
-            ('sigma', sg),
-        ):
-            a = a.copy()
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
+        freeze_arrays(
+            self,
+            (
+                ('sensors', s),
+                ('positions', p),
+                ('rotations', R),
+                ('field', f),
+                ('mask', m),
+                ('sigma', sg),
+            ),
+        )
 
     @property
     def n_poses(self):
@@ -294,6 +294,74 @@ def _residual_jac(data, x, free, start, want_jac):
     return res, J, B
 
 
+def _free_capsule_parameters(fit):
+    """Indices into CAPSULE_NAMES of fit's 'moment' and 'axis_tilt' (a list or a
+    comma-separated string)."""
+    items = fit.split(',') if isinstance(fit, str) else list(fit)
+    free = []
+    for it in (s.strip() for s in items):
+        if it == 'moment':
+            free.append(0)
+        elif it == 'axis_tilt':
+            free += [1, 2]
+        elif it:
+            raise ValueError(f"fit: unknown capsule parameter {it!r}; use 'moment', 'axis_tilt'")
+    return free
+
+
+def _hold_undetermined(data, start, free, scale, undetermined_std, null_rtol):
+    """(free, not determined): parameters in a null direction of the scaled Jacobian at the
+    start, or with a 1-sigma above undetermined_std of their tolerance, are held one at a time
+    (the one with the largest null share first) until the rest is determined."""
+    nd = set()
+    while free:
+        _, J, _ = _residual_jac(data, start[free], free, start, True)
+        Js = J * scale[free]
+        sv, V = np.linalg.svd(Js, full_matrices=False)[1:]
+        null = sv <= null_rtol * max(sv[0], 1e-300)
+        part = (V[null] ** 2).sum(axis=0)
+        C = (V[~null].T / sv[~null] ** 2) @ V[~null]
+        std = np.where(part > 1e-6, np.inf, np.sqrt(np.maximum(np.diag(C), 0.0)))
+        bad = [k for k in range(len(free)) if std[k] > undetermined_std]
+        if not bad:
+            break
+        nd.update(free[k] for k in bad)
+        worst = max(bad, key=lambda k: (part[k], std[k]))
+        free = [j for k, j in enumerate(free) if k != worst]
+    return free, nd
+
+
+def _capsule_std(J, free, scale, factor, null_rtol):
+    """(1-sigma per CAPSULE_NAMES (None if not free), rank, singular values) of the scaled
+    Jacobian J at the solution, the std scaled by factor."""
+    stds = [None, None, None]
+    rank, sv = 0, np.zeros(0)
+    if free:
+        U, sv, Vt = np.linalg.svd(J * scale[free], full_matrices=False)
+        rank = int((sv > null_rtol * max(sv[0], 1e-300)).sum())
+        C = (Vt.T / sv**2) @ Vt
+        for k, j in enumerate(free):
+            stds[j] = float(math.sqrt(C[k, k]) * scale[j] * factor)
+    return stds, rank, sv
+
+
+def _capsule_values(start, th, free, nd):
+    """({name: 'fitted' | 'held' | 'not_determined'}, values (None where not determined))."""
+    status = {}
+    vals = []
+    for j, name in enumerate(CAPSULE_NAMES):
+        if j in nd:
+            status[name] = 'not_determined'
+            vals.append(None)
+        elif j in free:
+            status[name] = 'fitted'
+            vals.append(float(th[j]))
+        else:
+            status[name] = 'held'
+            vals.append(float(start[j]))
+    return status, vals
+
+
 def fit_capsule(
     data,
     moment0,
@@ -316,15 +384,7 @@ def fit_capsule(
     if not (math.isfinite(m0) and m0 > 0):
         raise ValueError(f'moment0 must be positive, got {moment0!r}')
     t0 = np.asarray(tilt0, float).reshape(2)
-    items = fit.split(',') if isinstance(fit, str) else list(fit)
-    free = []
-    for it in (s.strip() for s in items):
-        if it == 'moment':
-            free.append(0)
-        elif it == 'axis_tilt':
-            free += [1, 2]
-        elif it:
-            raise ValueError(f"fit: unknown capsule parameter {it!r}; use 'moment', 'axis_tilt'")
+    free = _free_capsule_parameters(fit)
     src = data.source or 'capsule data'
     n_used = int(data.mask.any(axis=1).sum())
     if n_used < min_poses:
@@ -333,70 +393,22 @@ def fit_capsule(
         )
     start = np.r_[m0, t0]
     scale = np.array([CAPSULE_PRIOR[0] * m0, CAPSULE_PRIOR[1], CAPSULE_PRIOR[2]])
-    nd = set()
-    while free:
-        _, J, _ = _residual_jac(data, start[free], free, start, True)
-        Js = J * scale[free]
-        sv, V = np.linalg.svd(Js, full_matrices=False)[1:]
-        null = sv <= null_rtol * max(sv[0], 1e-300)
-        part = (V[null] ** 2).sum(axis=0)
-        C = (V[~null].T / sv[~null] ** 2) @ V[~null]
-        std = np.where(part > 1e-6, np.inf, np.sqrt(np.maximum(np.diag(C), 0.0)))
-        bad = [k for k in range(len(free)) if std[k] > undetermined_std]
-        if not bad:
-            break
-        nd.update(free[k] for k in bad)
-        worst = max(bad, key=lambda k: (part[k], std[k]))
-        free = [j for k, j in enumerate(free) if k != worst]
-    nfev, success, message = 0, True, 'nothing to fit'
-    x = start[free]
-    if free:
-        sol = least_squares(
-            lambda v: _residual_jac(data, v, free, start, False)[0],
-            x,
-            jac=lambda v: _residual_jac(data, v, free, start, True)[1],
-            method='lm',
-            x_scale=scale[free],
-            xtol=1e-14,
-            ftol=1e-14,
-            gtol=1e-14,
-            max_nfev=max_nfev * (len(free) + 1),
-        )
-        x, nfev, success, message = sol.x, int(sol.nfev), bool(sol.success), str(sol.message)
+    free, nd = _hold_undetermined(data, start, free, scale, undetermined_std, null_rtol)
+    lm = solve_lm(
+        lambda v: _residual_jac(data, v, free, start, False)[0],
+        lambda v: _residual_jac(data, v, free, start, True)[1],
+        start[free],
+        scale[free],
+        max_nfev,
+    )
     th = start.copy()
-    th[free] = x
-    res, J, B = _residual_jac(data, x, free, start, bool(free))
+    th[free] = lm.x
+    res, J, B = _residual_jac(data, lm.x, free, start, bool(free))
     chi2 = float(res @ res)
     dof = max(res.size - len(free) - 3 * int((data.mask.sum(axis=0) > 0).sum()), 1)
     factor = math.sqrt(max(1.0, chi2 / dof))
-    stds = [None, None, None]
-    rank, sv = 0, np.zeros(0)
-    if free:
-        U, sv, Vt = np.linalg.svd(J * scale[free], full_matrices=False)
-        rank = int((sv > null_rtol * max(sv[0], 1e-300)).sum())
-        C = (Vt.T / sv**2) @ Vt
-        for k, j in enumerate(free):
-            stds[j] = float(math.sqrt(C[k, k]) * scale[j] * factor)
-    status = {}
-    vals = []
-    for j, name in enumerate(CAPSULE_NAMES):
-        if j in nd:
-            status[name] = 'not_determined'
-            vals.append(None)
-        elif j in free:
-            status[name] = 'fitted'
-            vals.append(float(th[j]))
-        else:
-            status[name] = 'held'
-            vals.append(float(start[j]))
-    noise = np.array(
-        [
-            math.sqrt(float(np.mean(data.sigma[data.mask[:, i], i] ** 2)))
-            if data.mask[:, i].any()
-            else np.nan
-            for i in range(data.sensors.shape[0])
-        ]
-    )
+    stds, rank, sv = _capsule_std(J, free, scale, factor, null_rtol)
+    status, vals = _capsule_values(start, th, free, nd)
     return CapsuleFit(
         moment=vals[0],
         moment_std=stds[0],
@@ -407,17 +419,8 @@ def fit_capsule(
         rank=rank,
         n_free=len(free),
         singular_values=sv,
-        residual_before=_rms(data, start),
-        residual_after=_rms(data, th),
-        noise=noise,
-        chi2=chi2,
-        dof=dof,
-        n_poses=data.n_poses,
-        nfev=nfev,
-        success=success,
-        message=message,
         not_determined=tuple(CAPSULE_NAMES[j] for j in sorted(nd)),
-        source=data.source,
+        **fit_summary(data, _rms, start, th, chi2, dof, lm),
     )
 
 

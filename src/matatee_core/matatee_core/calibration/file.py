@@ -536,15 +536,17 @@ class _P:
         )
 
 
-def calibration_from_dict(data, source='<dict>'):
-    """A Calibration from a parsed YAML mapping (not resolved)."""
-    P = _P(source)
-    P.table('', data, ['schema_version', 'date', 'source_bag'] + list(_SECTIONS), ['fit'])
+def _schema_version(P, data):
     ver = data['schema_version']
     if isinstance(ver, bool) or not isinstance(ver, int):
         P.fail('schema_version', 'expected an integer', ver)
     if ver != SCHEMA_VERSION:
         P.fail('schema_version', f'unsupported version (this loader reads {SCHEMA_VERSION})', ver)
+    return ver
+
+
+def _date(P, data):
+    """The file's date as an ISO 8601 string (YAML may have read it as a date already)."""
     date = data['date']
     if isinstance(date, (datetime.date, datetime.datetime)):
         date = date.isoformat()
@@ -554,131 +556,160 @@ def calibration_from_dict(data, source='<dict>'):
         datetime.datetime.fromisoformat(date)
     except ValueError:
         P.fail('date', 'not an ISO 8601 date / date-time', date)
+    return date
+
+
+def _source_bag(P, data):
     bag = data['source_bag']
     if bag is None:
         bag = ''
     if not isinstance(bag, str):
         P.fail('source_bag', 'expected a string (the bag path, "" for none)', bag)
+    return bag
+
+
+def _fit_summary(P, data):
     fit = data.get('fit') or {}
     if not isinstance(fit, dict):
         P.fail('fit', 'expected a mapping', fit)
-    kw = dict.fromkeys(
-        (
-            'actuator_remanence',
-            'actuator_axis_tilt',
-            'actuator_magnet_offset',
-            'base_xyz',
-            'base_rpy',
-            'sensor_ids',
-            'sensor_gain',
-            'sensor_offset',
-            'capsule_moment',
-            'capsule_axis_tilt',
-        )
-    )
-    std, det, nominal = {}, {}, set()
+    return fit
 
-    def put(key, triple):
-        val, s, d = triple
-        std[key], det[key] = s, d
+
+class _Parsed:
+    """What the sections of a file give: Calibration fields (kw), and std / determined per
+    parameter key."""
+
+    def __init__(self):
+        self.kw = dict.fromkeys(
+            (
+                'actuator_remanence',
+                'actuator_axis_tilt',
+                'actuator_magnet_offset',
+                'base_xyz',
+                'base_rpy',
+                'sensor_ids',
+                'sensor_gain',
+                'sensor_offset',
+                'capsule_moment',
+                'capsule_axis_tilt',
+            )
+        )
+        self.std, self.det = {}, {}
+
+    def param(self, P, key, v, shape, positive=False):
+        """Parameter `key` ('section.name') from its {value, std, determined} v into the field
+        section_name; returns the value."""
+        val, self.std[key], self.det[key] = P.param(key, v, shape, positive=positive)
+        self.kw[key.replace('.', '_')] = val
         return val
 
+
+def _check_misalignment(P, key, tilt, v):
+    if np.any(np.abs(tilt) > 0.5):
+        P.fail(f'{key}.value', 'a misalignment above 0.5 rad is not a calibration', v['value'])
+
+
+def _parse_actuator(P, out, v):
+    P.table('actuator', v, ['remanence', 'axis_tilt', 'magnet_offset'])
+    br = out.param(P, 'actuator.remanence', v['remanence'], ())
+    tilt = out.param(P, 'actuator.axis_tilt', v['axis_tilt'], (2,))
+    out.param(P, 'actuator.magnet_offset', v['magnet_offset'], (3,))
+    if abs(br) > 2.0:
+        P.fail('actuator.remanence.value', 'not a permanent magnet remanence (|Br| <= 2 T)', br)
+    _check_misalignment(P, 'actuator.axis_tilt', tilt, v['axis_tilt'])
+
+
+def _parse_base(P, out, v):
+    P.table('base', v, ['xyz', 'rpy'])
+    out.param(P, 'base.xyz', v['xyz'], (3,))
+    out.param(P, 'base.rpy', v['rpy'], (3,))
+
+
+def _parse_sensor_entry(P, i, e):
+    """(id, gain (3, 3), offset (3,), gain_std or None, offset_std or None, determined)."""
+    k = f'sensors.entries[{i}]'
+    P.table(k, e, ['id', 'gain', 'offset'], ['gain_std', 'offset_std', 'determined'])
+    if not isinstance(e['id'], str) or not e['id']:
+        P.fail(f'{k}.id', 'expected a sensor id string', e['id'])
+    g = P.arr(f'{k}.gain', e['gain'], (3, 3))
+    c = np.linalg.cond(g)
+    if not math.isfinite(c) or c > 1e3:
+        P.fail(f'{k}.gain', f'singular or ill-conditioned (cond {c:.3g})', e['gain'])
+    offset = P.arr(f'{k}.offset', e['offset'], (3,))
+    g_std = P.arr(f'{k}.gain_std', e.get('gain_std'), (3, 3), allow_null=True)
+    o_std = P.arr(f'{k}.offset_std', e.get('offset_std'), (3,), allow_null=True)
+    d = e.get('determined', True)
+    if not isinstance(d, bool):
+        P.fail(f'{k}.determined', 'expected true or false', d)
+    return e['id'], g, offset, g_std, o_std, d
+
+
+def _parse_sensors(P, out, v):
+    P.table('sensors', v, ['entries'])
+    ents = v['entries']
+    if not isinstance(ents, list) or not ents:
+        P.fail(
+            'sensors.entries',
+            'expected a non-empty list (one entry per sensor, /array/field order)',
+            ents,
+        )
+    ids, gains, offsets, Gs, Os, dets = zip(
+        *(_parse_sensor_entry(P, i, e) for i, e in enumerate(ents))
+    )
+    ids = list(ids)
+    if len(set(ids)) != len(ids):
+        dup = sorted({x for x in ids if ids.count(x) > 1})
+        P.fail('sensors.entries', f'duplicate sensor ids {dup}', ids)
+    out.kw['sensor_ids'] = tuple(ids)
+    out.kw['sensor_gain'] = _ro(np.array(gains))
+    out.kw['sensor_offset'] = _ro(np.array(offsets))
+    nan33, nan3 = np.full((3, 3), np.nan), np.full(3, np.nan)
+    out.std['sensors.gain'] = _ro(np.array([nan33 if s is None else s for s in Gs]))
+    out.std['sensors.offset'] = _ro(np.array([nan3 if s is None else s for s in Os]))
+    out.det['sensors.gain'] = tuple(dets)
+    out.det['sensors.offset'] = tuple(dets)
+
+
+def _parse_capsule(P, out, v):
+    P.table('capsule', v, ['moment', 'axis_tilt'])
+    out.param(P, 'capsule.moment', v['moment'], (), positive=True)
+    tilt = out.param(P, 'capsule.axis_tilt', v['axis_tilt'], (2,))
+    _check_misalignment(P, 'capsule.axis_tilt', tilt, v['axis_tilt'])
+
+
+_SECTION_PARSERS = {
+    'actuator': _parse_actuator,
+    'base': _parse_base,
+    'sensors': _parse_sensors,
+    'capsule': _parse_capsule,
+}
+
+
+def calibration_from_dict(data, source='<dict>'):
+    """A Calibration from a parsed YAML mapping (not resolved)."""
+    P = _P(source)
+    P.table('', data, ['schema_version', 'date', 'source_bag'] + list(_SECTIONS), ['fit'])
+    ver = _schema_version(P, data)
+    date = _date(P, data)
+    bag = _source_bag(P, data)
+    fit = _fit_summary(P, data)
+    out, nominal = _Parsed(), set()
     for sec in _SECTIONS:
         v = data[sec]
         if v == 'nominal':
             nominal.add(sec)
-            continue
-        if sec == 'actuator':
-            P.table(sec, v, ['remanence', 'axis_tilt', 'magnet_offset'])
-            kw['actuator_remanence'] = put(
-                'actuator.remanence', P.param('actuator.remanence', v['remanence'], ())
-            )
-            kw['actuator_axis_tilt'] = put(
-                'actuator.axis_tilt', P.param('actuator.axis_tilt', v['axis_tilt'], (2,))
-            )
-            kw['actuator_magnet_offset'] = put(
-                'actuator.magnet_offset',
-                P.param('actuator.magnet_offset', v['magnet_offset'], (3,)),
-            )
-            if abs(kw['actuator_remanence']) > 2.0:
-                P.fail(
-                    'actuator.remanence.value',
-                    'not a permanent magnet remanence (|Br| <= 2 T)',
-                    kw['actuator_remanence'],
-                )
-            if np.any(np.abs(kw['actuator_axis_tilt']) > 0.5):
-                P.fail(
-                    'actuator.axis_tilt.value',
-                    'a misalignment above 0.5 rad is not a calibration',
-                    v['axis_tilt']['value'],
-                )
-        elif sec == 'base':
-            P.table(sec, v, ['xyz', 'rpy'])
-            kw['base_xyz'] = put('base.xyz', P.param('base.xyz', v['xyz'], (3,)))
-            kw['base_rpy'] = put('base.rpy', P.param('base.rpy', v['rpy'], (3,)))
-        elif sec == 'sensors':
-            P.table(sec, v, ['entries'])
-            ents = v['entries']
-            if not isinstance(ents, list) or not ents:
-                P.fail(
-                    'sensors.entries',
-                    'expected a non-empty list (one entry per sensor, /array/field order)',
-                    ents,
-                )
-            ids, gains, offsets, Gs, Os, dets = [], [], [], [], [], []
-            for i, e in enumerate(ents):
-                k = f'sensors.entries[{i}]'
-                P.table(k, e, ['id', 'gain', 'offset'], ['gain_std', 'offset_std', 'determined'])
-                if not isinstance(e['id'], str) or not e['id']:
-                    P.fail(f'{k}.id', 'expected a sensor id string', e['id'])
-                ids.append(e['id'])
-                g = P.arr(f'{k}.gain', e['gain'], (3, 3))
-                c = np.linalg.cond(g)
-                if not math.isfinite(c) or c > 1e3:
-                    P.fail(f'{k}.gain', f'singular or ill-conditioned (cond {c:.3g})', e['gain'])
-                gains.append(g)
-                offsets.append(P.arr(f'{k}.offset', e['offset'], (3,)))
-                Gs.append(P.arr(f'{k}.gain_std', e.get('gain_std'), (3, 3), allow_null=True))
-                Os.append(P.arr(f'{k}.offset_std', e.get('offset_std'), (3,), allow_null=True))
-                d = e.get('determined', True)
-                if not isinstance(d, bool):
-                    P.fail(f'{k}.determined', 'expected true or false', d)
-                dets.append(d)
-            if len(set(ids)) != len(ids):
-                dup = sorted({x for x in ids if ids.count(x) > 1})
-                P.fail('sensors.entries', f'duplicate sensor ids {dup}', ids)
-            kw['sensor_ids'] = tuple(ids)
-            kw['sensor_gain'] = _ro(np.array(gains))
-            kw['sensor_offset'] = _ro(np.array(offsets))
-            nan33, nan3 = np.full((3, 3), np.nan), np.full(3, np.nan)
-            std['sensors.gain'] = _ro(np.array([nan33 if s is None else s for s in Gs]))
-            std['sensors.offset'] = _ro(np.array([nan3 if s is None else s for s in Os]))
-            det['sensors.gain'] = tuple(dets)
-            det['sensors.offset'] = tuple(dets)
         else:
-            P.table(sec, v, ['moment', 'axis_tilt'])
-            kw['capsule_moment'] = put(
-                'capsule.moment', P.param('capsule.moment', v['moment'], (), positive=True)
-            )
-            kw['capsule_axis_tilt'] = put(
-                'capsule.axis_tilt', P.param('capsule.axis_tilt', v['axis_tilt'], (2,))
-            )
-            if np.any(np.abs(kw['capsule_axis_tilt']) > 0.5):
-                P.fail(
-                    'capsule.axis_tilt.value',
-                    'a misalignment above 0.5 rad is not a calibration',
-                    v['axis_tilt']['value'],
-                )
+            _SECTION_PARSERS[sec](P, out, v)
     return Calibration(
         ver,
         date,
         bag,
-        std=std,
-        determined=det,
+        std=out.std,
+        determined=out.det,
         nominal=frozenset(nominal),
         fit=fit,
         source=str(source),
-        **kw,
+        **out.kw,
     )
 
 
@@ -725,106 +756,112 @@ def _param(value, std, det):
     return f'{{value: {_lst(value)}, std: {s}, determined: {d}}}'
 
 
+_HEADER = [
+    '# MA-TEE rig calibration (schema: matatee_core/calibration/file.py, procedure: '
+    'docs/calibration.md).',
+    '# Read by the localization node, the controller, the UR5 driver and the sim; recorded into',
+    f'# every bag on {CALIBRATION_TOPIC}. SI units, angles in rad. Each parameter: value, 1-sigma',
+    '# std (null = unknown), determined (false = nominal value kept, or only a combination known).',
+]
+
+#: Per section: its line when "nominal", its line otherwise, and its parameters as
+#: (name, comment); the value is the Calibration field section_name.
+_SECTION_TEXT = {
+    'actuator': (
+        'actuator: nominal    # rig.yaml Br, axis = tool z, centre flange_to_magnet along tool z',
+        'actuator:             # N45 cylinder on the UR5 flange',
+        (
+            ('remanence', 'T, Br (|m_a| = Br V / mu0)'),
+            ('axis_tilt', 'rad (tx, ty): magnet axis = Ry(ty) Rx(tx) tool z'),
+            ('magnet_offset', 'm, magnet centre in the flange (tool0) frame'),
+        ),
+    ),
+    'base': (
+        'base: nominal        # rig.yaml arm_base',
+        'base:                 # UR5 base frame in {W}',
+        (
+            ('xyz', 'm, base origin in {W}'),
+            ('rpy', 'rad, R = Rz(yaw) Ry(pitch) Rx(roll); std: of the rotation about {W} x, y, z'),
+        ),
+    ),
+    'sensors': (
+        'sensors: nominal     # identity: G = I, o = 0 for every sensor',
+        'sensors:              # reading b = gain @ B + offset on /array/field',
+        (),
+    ),
+    'capsule': (
+        'capsule: nominal     # rig.yaml moment, magnet axis = probe z',
+        'capsule:              # N52 cuboid in the probe tip',
+        (
+            ('moment', 'A m^2, |m_c|'),
+            ('axis_tilt', 'rad (tx, ty): magnet axis in {C} (IMU frame) = Ry(ty) Rx(tx) z'),
+        ),
+    ),
+}
+
+
+def _parameter_lines(cal, sec, params):
+    L = []
+    for name, comment in params:
+        key = f'{sec}.{name}'
+        value = getattr(cal, f'{sec}_{name}')
+        L.append(f'  # {comment}')
+        L.append(f'  {name}: {_param(value, cal.std.get(key), cal.determined.get(key, True))}')
+    return L
+
+
+def _sensor_lines(cal):
+    L = [
+        '  # consumers apply gain^-1 (b - offset); /array/field order; offset in T (includes',
+        '  # gain x the background during the sweep: a current background replaces it)',
+        '  entries:',
+    ]
+    gs = cal.std.get('sensors.gain')
+    os_ = cal.std.get('sensors.offset')
+    dets = cal.determined.get('sensors.gain', (True,) * len(cal.sensor_ids))
+    for i, sid in enumerate(cal.sensor_ids):
+        e = (
+            f'    - {{id: {sid}, gain: {_lst(cal.sensor_gain[i])}, '
+            f'offset: {_lst(cal.sensor_offset[i])}'
+        )
+        if gs is not None and np.isfinite(gs[i]).all():
+            e += f', gain_std: {_lst(gs[i])}'
+        if os_ is not None and np.isfinite(os_[i]).all():
+            e += f', offset_std: {_lst(os_[i])}'
+        d = dets[i] if isinstance(dets, (tuple, list)) else dets
+        e += f', determined: {"true" if d else "false"}}}'
+        L.append(e)
+    return L
+
+
+def _section_lines(cal, sec):
+    nominal_line, line, params = _SECTION_TEXT[sec]
+    if sec in cal.nominal:
+        return [nominal_line]
+    body = _sensor_lines(cal) if sec == 'sensors' else _parameter_lines(cal, sec, params)
+    return [line] + body
+
+
+def _fit_lines(fit):
+    if not fit:
+        return []
+    body = yaml.safe_dump(_plain(fit), default_flow_style=None, sort_keys=False, width=100)
+    return ['fit:                  # summary of the fit(s) that made this file (informational)'] + [
+        '  ' + ln for ln in body.rstrip().splitlines()
+    ]
+
+
 def calibration_text(cal, header=True):
     """The YAML text of a calibration (sections left "nominal" stay so)."""
-    L = []
-    if header:
-        L += [
-            '# MA-TEE rig calibration (schema: matatee_core/calibration/file.py, procedure: '
-            'docs/calibration.md).',
-            '# Read by the localization node, the controller, the UR5 driver and the sim; recorded '
-            'into',
-            f'# every bag on {CALIBRATION_TOPIC}. SI units, angles in rad. Each parameter: value, '
-            '1-sigma',
-            '# std (null = unknown), determined (false = nominal value kept, or only a combination '
-            'known).',
-        ]
+    L = list(_HEADER) if header else []
     L += [
         f'schema_version: {cal.schema_version}',
         f'date: {json.dumps(cal.date)}        # when it was made (ISO 8601)',
         f'source_bag: {json.dumps(cal.source_bag)}   # bag it was fitted from ("" = none)',
     ]
-    sd, dt = cal.std, cal.determined
-
-    def g(k, default=True):
-        return sd.get(k), dt.get(k, default)
-
-    def par(name, value, key, comment):
-        L.append(f'  # {comment}')
-        L.append(f'  {name}: {_param(value, *g(key))}')
-
-    if 'actuator' in cal.nominal:
-        L.append(
-            'actuator: nominal    # rig.yaml Br, axis = tool z, centre flange_to_magnet along tool '
-            'z'
-        )
-    else:
-        L.append('actuator:             # N45 cylinder on the UR5 flange')
-        par('remanence', cal.actuator_remanence, 'actuator.remanence', 'T, Br (|m_a| = Br V / mu0)')
-        par(
-            'axis_tilt',
-            cal.actuator_axis_tilt,
-            'actuator.axis_tilt',
-            'rad (tx, ty): magnet axis = Ry(ty) Rx(tx) tool z',
-        )
-        par(
-            'magnet_offset',
-            cal.actuator_magnet_offset,
-            'actuator.magnet_offset',
-            'm, magnet centre in the flange (tool0) frame',
-        )
-    if 'base' in cal.nominal:
-        L.append('base: nominal        # rig.yaml arm_base')
-    else:
-        L.append('base:                 # UR5 base frame in {W}')
-        par('xyz', cal.base_xyz, 'base.xyz', 'm, base origin in {W}')
-        par(
-            'rpy',
-            cal.base_rpy,
-            'base.rpy',
-            'rad, R = Rz(yaw) Ry(pitch) Rx(roll); std: of the rotation about {W} x, y, z',
-        )
-    if 'sensors' in cal.nominal:
-        L.append('sensors: nominal     # identity: G = I, o = 0 for every sensor')
-    else:
-        L += [
-            'sensors:              # reading b = gain @ B + offset on /array/field',
-            '  # consumers apply gain^-1 (b - offset); /array/field order; offset in T (includes',
-            '  # gain x the background during the sweep: a current background replaces it)',
-            '  entries:',
-        ]
-        gs = sd.get('sensors.gain')
-        os_ = sd.get('sensors.offset')
-        dets = dt.get('sensors.gain', (True,) * len(cal.sensor_ids))
-        for i, sid in enumerate(cal.sensor_ids):
-            e = (
-                f'    - {{id: {sid}, gain: {_lst(cal.sensor_gain[i])}, '
-                f'offset: {_lst(cal.sensor_offset[i])}'
-            )
-            if gs is not None and np.isfinite(gs[i]).all():
-                e += f', gain_std: {_lst(gs[i])}'
-            if os_ is not None and np.isfinite(os_[i]).all():
-                e += f', offset_std: {_lst(os_[i])}'
-            d = dets[i] if isinstance(dets, (tuple, list)) else dets
-            e += f', determined: {"true" if d else "false"}}}'
-            L.append(e)
-    if 'capsule' in cal.nominal:
-        L.append('capsule: nominal     # rig.yaml moment, magnet axis = probe z')
-    else:
-        L.append('capsule:              # N52 cuboid in the probe tip')
-        par('moment', cal.capsule_moment, 'capsule.moment', 'A m^2, |m_c|')
-        par(
-            'axis_tilt',
-            cal.capsule_axis_tilt,
-            'capsule.axis_tilt',
-            'rad (tx, ty): magnet axis in {C} (IMU frame) = Ry(ty) Rx(tx) z',
-        )
-    if cal.fit:
-        L.append(
-            'fit:                  # summary of the fit(s) that made this file (informational)'
-        )
-        body = yaml.safe_dump(_plain(cal.fit), default_flow_style=None, sort_keys=False, width=100)
-        L += ['  ' + ln for ln in body.rstrip().splitlines()]
+    for sec in _SECTIONS:
+        L += _section_lines(cal, sec)
+    L += _fit_lines(cal.fit)
     text = '\n'.join(L) + '\n'
     calibration_from_dict(yaml.safe_load(text), '<generated>')  # never write what cannot be read
     return text

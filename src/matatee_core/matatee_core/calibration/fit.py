@@ -46,8 +46,8 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.optimize import least_squares
 
+from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm
 from matatee_core.calibration.model import (
     GLOBAL_NAMES,
     GLOBAL_UNITS,
@@ -176,16 +176,9 @@ class SweepData:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f'SweepData.{name} must be a positive number, got {v!r}')
-        for name, a in (
-            ('sensors', s),
-            ('flange_poses', T),
-            ('field', f),
-            ('mask', m),
-            ('sigma', sg),
-        ):
-            a = a.copy()
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
+        freeze_arrays(
+            self, (('sensors', s), ('flange_poses', T), ('field', f), ('mask', m), ('sigma', sg))
+        )
 
     @property
     def n_poses(self):
@@ -252,17 +245,7 @@ def sweep_from_series(
     masked there. The dwell's pose is the reported one nearest the middle of
     that averaged window.
     """
-    ta = np.asarray(t_array, float)
-    F = np.asarray(field, float)
-    st = np.asarray(status)
-    S = ta.shape[0]
-    if F.ndim != 3 or F.shape[0] != S or F.shape[2] != 3 or st.shape != F.shape[:2]:
-        raise ValueError(
-            f'field must be (S, N, 3) and status (S, N) for S = {S} samples, '
-            f'got {F.shape} and {st.shape}'
-        )
-    if not (math.isfinite(noise_std) and noise_std > 0):
-        raise ValueError(f'noise_std must be positive, got {noise_std!r}')
+    ta, F, st = _check_series(t_array, field, status, noise_std)
     dwells = find_dwells(t_pose, p_a, R_a, min_duration=min_duration + settle)
     tp = np.asarray(t_pose, float)
     means, masks, sigmas, poses = [], [], [], []
@@ -270,23 +253,11 @@ def sweep_from_series(
         sel = (ta >= t0 + settle) & (ta <= t1)
         if sel.sum() < min_samples:
             continue
-        f = F[sel]
-        ok = (st[sel] == 0) & np.isfinite(f).all(axis=2)
-        n = ok.sum(axis=0)
-        fz = np.where(ok[..., None], f, 0.0)
-        mean = fz.sum(axis=0) / np.maximum(n, 1)[:, None]
-        var = (np.where(ok[..., None], f - mean, 0.0) ** 2).sum(axis=0) / np.maximum(n - 1, 1)[
-            :, None
-        ]
-        sd = np.sqrt(var.mean(axis=1))
-        good = n >= min_samples
-        means.append(np.where(good[:, None], mean, np.nan))
+        mean, good, sigma = _dwell_mean(F[sel], st[sel], noise_std, min_samples)
+        means.append(mean)
         masks.append(good)
-        sigmas.append(np.maximum(noise_std, sd) / np.sqrt(np.maximum(n, 1)))
-        # The pose of the averaged window, not the run's first sample: an arm settling within
-        # pos_tol still moves up to 20 um after the run begins (~1 uT next to the magnet).
-        t_mid = 0.5 * (t0 + settle + t1)
-        poses.append(min(max(int(np.argmin(np.abs(tp - t_mid))), k), len(tp) - 1))
+        sigmas.append(sigma)
+        poses.append(_dwell_pose(tp, t0 + settle, t1, k))
     if not poses:
         raise CalibrationError(
             f'{source or "data"}: no stationary actuator poses of at least '
@@ -306,6 +277,46 @@ def sweep_from_series(
         float(length),
         source,
     )
+
+
+def _check_series(t_array, field, status, noise_std):
+    """(t (S,), field (S, N, 3), status (S, N)) as arrays; ValueError for a shape mismatch or
+    a noise_std that is not positive."""
+    ta = np.asarray(t_array, float)
+    F = np.asarray(field, float)
+    st = np.asarray(status)
+    S = ta.shape[0]
+    if F.ndim != 3 or F.shape[0] != S or F.shape[2] != 3 or st.shape != F.shape[:2]:
+        raise ValueError(
+            f'field must be (S, N, 3) and status (S, N) for S = {S} samples, '
+            f'got {F.shape} and {st.shape}'
+        )
+    if not (math.isfinite(noise_std) and noise_std > 0):
+        raise ValueError(f'noise_std must be positive, got {noise_std!r}')
+    return ta, F, st
+
+
+def _dwell_mean(f, st, noise_std, min_samples):
+    """One dwell's samples f (S, N, 3), status (S, N) -> per sensor the mean over OK samples
+    (NaN with fewer than min_samples), whether it has enough, and its standard error
+    max(noise_std, sample std) / sqrt(n)."""
+    ok = (st == 0) & np.isfinite(f).all(axis=2)
+    n = ok.sum(axis=0)
+    fz = np.where(ok[..., None], f, 0.0)
+    mean = fz.sum(axis=0) / np.maximum(n, 1)[:, None]
+    var = (np.where(ok[..., None], f - mean, 0.0) ** 2).sum(axis=0) / np.maximum(n - 1, 1)[:, None]
+    sd = np.sqrt(var.mean(axis=1))
+    good = n >= min_samples
+    sigma = np.maximum(noise_std, sd) / np.sqrt(np.maximum(n, 1))
+    return np.where(good[:, None], mean, np.nan), good, sigma
+
+
+def _dwell_pose(tp, t_start, t_end, k):
+    """Index of the reported pose nearest the middle of the averaged window [t_start, t_end],
+    not before the run's first sample k: an arm settling within pos_tol still moves up to
+    20 um after the run begins (~1 uT next to the magnet)."""
+    t_mid = 0.5 * (t_start + t_end)
+    return min(max(int(np.argmin(np.abs(tp - t_mid))), k), len(tp) - 1)
 
 
 # ------------------------------------------------------------------ result
@@ -589,6 +600,228 @@ def sweep_residuals(data, params):
 
 
 # ------------------------------------------------------------------ the fit
+@dataclasses.dataclass
+class _Choice:
+    """What fit_sweep frees (step 1): held, global indices held at the start value; nd, those
+    not (individually) determined; gain_free / gain_nd (N,), sensors whose gain matrix is fitted
+    / not determined; gauge_on, Br fixed by the array-scale gauge; null_dirs, rank0 of n0: the
+    null directions and the rank at the start, before anything is held."""
+
+    held: set
+    nd: set
+    gain_free: np.ndarray
+    gain_nd: np.ndarray
+    gauge_on: bool = False
+    null_dirs: tuple | None = None
+    rank0: int | None = None
+    n0: int | None = None
+
+    def free(self, free_global):
+        return [j for j in free_global if j not in self.held]
+
+    def hold_gains(self, sensors):
+        """The gains of these sensors are not determined; the gauge goes with the last gain."""
+        self.gain_free[sensors] = False
+        self.gain_nd[sensors] = True
+        if self.gauge_on and not self.gain_free.any():  # no gains left to carry the scale
+            self.gauge_on = False
+            self.held.discard(0)
+
+
+def _check_fit_arguments(data, start, gauge, undetermined_std):
+    if not isinstance(data, SweepData):
+        raise ValueError(f'data must be a SweepData, got {type(data).__name__}')
+    if not isinstance(start, CalibParams):
+        raise ValueError(f'start must be a CalibParams, got {type(start).__name__}')
+    if start.n_sensors != data.n_sensors:
+        raise ValueError(f'start has {start.n_sensors} sensors, the data {data.n_sensors}')
+    if gauge not in ('array_scale', None):
+        raise ValueError(f"gauge must be 'array_scale' or None, got {gauge!r}")
+    if not (undetermined_std > 0):
+        raise ValueError(f'undetermined_std must be > 0, got {undetermined_std!r}')
+
+
+def _check_data_can_calibrate(data, min_poses):
+    """CalibrationError for too few poses or no usable reading."""
+    src = data.source or 'sweep'
+    if data.n_poses < min_poses:
+        raise CalibrationError(
+            f'{src}: only {data.n_poses} stationary actuator poses, need at least {min_poses}'
+        )
+    if not (data.mask.sum(axis=0) > 0).any():
+        raise CalibrationError(
+            f'{src}: no sensor has a usable reading in any pose (all saturated or invalid)'
+        )
+
+
+def _n_linear(blocks):
+    """Number of free sensor parameters (three axes per block)."""
+    return sum(3 * D.shape[0] for _, D, _ in blocks)
+
+
+def _null_directions(free, an):
+    """The null directions of the globals as {name: weight} (weights above 0.05)."""
+    return tuple(
+        {
+            GLOBAL_NAMES[free[k]]: round(float(an.V[k, j]), 3)
+            for k in np.argsort(-np.abs(an.V[:, j]))
+            if abs(an.V[k, j]) > 0.05
+        }
+        for j in np.flatnonzero(an.null)
+    )
+
+
+def _hold_one_more(ch, prob, A, an, gauge, undetermined_std):
+    """One step of the identifiability test at the start: hold, in this order, the gains of
+    sensors with a singular block, Br when the gains' scale explains it (the gauge), the
+    globals above undetermined_std (the one with the largest null share first), the gains
+    above it. False when nothing is left to hold."""
+    sing = [i for i in an.singular if ch.gain_free[i]]
+    if sing:  # too few / too alike poses for a gain matrix
+        ch.hold_gains(sing)
+        return True
+    if gauge == 'array_scale' and not ch.gauge_on and 0 in prob.free and ch.gain_free.any():
+        k = prob.free.index(0)
+        if an.S[k, k] <= 1e-8 * A[k, k]:  # Br is explained by the gains' scale
+            ch.gauge_on = True
+            ch.held.add(0)
+            return True
+    if ch.null_dirs is None:
+        ch.null_dirs = _null_directions(prob.free, an)
+    bad = [k for k in range(len(prob.free)) if an.std_g[k] > undetermined_std]
+    if bad:
+        ch.nd.update(prob.free[k] for k in bad)
+        worst = max(bad, key=lambda k: (an.part_g[k], an.std_g[k]))
+        ch.held.add(prob.free[worst])
+        return True
+    sbad = [i for i, sd in an.std_s.items() if ch.gain_free[i] and (sd > undetermined_std).any()]
+    if sbad:
+        ch.hold_gains(sbad)
+        return True
+    return False
+
+
+def _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol):
+    """Step 1 of fit_sweep: what the sweep determines, from the information at the start."""
+    N = data.n_sensors
+    used = data.mask.sum(axis=0) > 0
+    ch = _Choice(set(), set(), np.full(N, bool(fit_gains)) & used, np.zeros(N, bool))
+    for _ in range(4 * N + 30):
+        prob = _Problem(data, start, ch.free(free_global), ch.gain_free, start.base_rotation)
+        A, blocks, _, _, _ = prob.information(prob.theta0[prob.free])
+        an = _analyse(A, blocks, null_rtol)
+        if ch.rank0 is None:
+            ch.rank0 = an.rank
+            ch.n0 = len(prob.free) + _n_linear(blocks)
+        if not _hold_one_more(ch, prob, A, an, gauge, undetermined_std):
+            break
+    return ch
+
+
+@dataclasses.dataclass
+class _Solution:
+    """Step 3 of fit_sweep: the information at the solution x. gain_std (N, 3, 3), offset_std
+    (N, 3) and gstd {global index: std} are 1-sigma scaled by factor = sqrt(max(1, chi2/dof))."""
+
+    an: _Analysis
+    blocks: list
+    G: np.ndarray
+    o: np.ndarray
+    chi2: float
+    n_free: int
+    dof: int
+    factor: float
+    gain_std: np.ndarray
+    offset_std: np.ndarray
+    gstd: dict
+
+
+def _covariance(prob, x, null_rtol):
+    A, blocks, r, G, o = prob.information(x)
+    an = _analyse(A, blocks, null_rtol)
+    chi2 = float(r @ r)
+    n_free = len(prob.free) + _n_linear(blocks)
+    dof = max(int(r.size) - n_free, 1)
+    factor = math.sqrt(max(1.0, chi2 / dof))
+    N = prob.d.n_sensors
+    gain_std = np.full((N, 3, 3), np.nan)
+    offset_std = np.full((N, 3), np.nan)
+    for i, D, _ in blocks:
+        sd = an.std_s[i] * factor
+        if D.shape[0] == 4:
+            gain_std[i] = sd[:, :3] * GAIN_SCALE
+        offset_std[i] = sd[:, -1] * OFFSET_SCALE
+    gstd = {j: float(an.std_g[k] * factor * prob.scale_g[j]) for k, j in enumerate(prob.free)}
+    return _Solution(an, blocks, G, o, chi2, n_free, dof, factor, gain_std, offset_std, gstd)
+
+
+def _fix_array_scale(prob, sol, theta):
+    """The array-scale gauge: mean diagonal gain = 1, so G /= s and Br *= s, with var(s) from
+    the gains' covariance (Sum_i c^T D_i^-1 c + u^T S^-1 u, u = Sum_i C_i D_i^-1 c; scaled
+    units). Updates sol's gains and their std, theta[0] and its std; returns the description."""
+    an = sol.an
+    fg = [(i, D, C) for i, D, C in sol.blocks if D.shape[0] == 4]
+    n_g = len(fg)
+    s = float(np.mean([np.trace(sol.G[i]) / 3.0 for i, _, _ in fg]))
+    var, u = 0.0, np.zeros(len(prob.free))
+    for i, D, C in fg:
+        Di = an.Dinv[i]
+        for a_ in range(3):
+            c = np.zeros(4)
+            c[a_] = GAIN_SCALE / (3.0 * n_g)
+            var += float(c @ Di @ c)
+            u += C[:, a_] @ (Di @ c)
+    var += float(u @ an.Sinv @ u)
+    idx = [i for i, _, _ in fg]
+    sol.G[idx] = sol.G[idx] / s
+    sol.gain_std[idx] = sol.gain_std[idx] / s
+    theta[0] = theta[0] * s
+    sol.gstd[0] = abs(prob.theta0[0]) * math.sqrt(max(var, 0.0)) * sol.factor
+    return f'array_scale (mean diagonal gain = 1; raw scale s = {s:.6f})'
+
+
+def _estimates(prob, theta, ch, gstd):
+    """{name: ParameterEstimate} for GLOBAL_NAMES."""
+    estimates = {}
+    for j, name in enumerate(GLOBAL_NAMES):
+        if j in ch.nd:
+            status, val, e = 'not_determined', None, None
+        elif j == 0 and ch.gauge_on:
+            status, val, e = 'gauge', float(theta[0]), gstd[0]
+        elif j in prob.free:
+            status, val, e = 'fitted', float(theta[j]), gstd[j]
+        else:
+            status, val, e = 'held', float(prob.theta0[j]), None
+        estimates[name] = ParameterEstimate(
+            name, GLOBAL_UNITS[j], float(prob.theta0[j]), val, e, status
+        )
+    return estimates
+
+
+def _sensor_statuses(used, ch, free_gain):
+    """(gain_status, offset_status) per sensor."""
+    unused = ~used
+    gstat = tuple(
+        'unused'
+        if unused[i]
+        else 'not_determined'
+        if ch.gain_nd[i]
+        else 'fitted'
+        if free_gain[i]
+        else 'held'
+        for i in range(used.size)
+    )
+    ostat = tuple('unused' if unused[i] else 'fitted' for i in range(used.size))
+    return gstat, ostat
+
+
+def _not_determined_names(used, ch):
+    names = [GLOBAL_NAMES[j] for j in sorted(ch.nd)]
+    names += [f'sensor[{i}].gain' for i in range(used.size) if ch.gain_nd[i]]
+    names += [f'sensor[{i}].offset' for i in range(used.size) if not used[i]]
+    return names
+
+
 def fit_sweep(
     data,
     start,
@@ -612,203 +845,45 @@ def fit_sweep(
 
     Returns a SweepFit; raises CalibrationError when the data cannot
     calibrate at all (fewer than min_poses dwells, no usable sensor)."""
-    if not isinstance(data, SweepData):
-        raise ValueError(f'data must be a SweepData, got {type(data).__name__}')
-    if not isinstance(start, CalibParams):
-        raise ValueError(f'start must be a CalibParams, got {type(start).__name__}')
-    if start.n_sensors != data.n_sensors:
-        raise ValueError(f'start has {start.n_sensors} sensors, the data {data.n_sensors}')
-    if gauge not in ('array_scale', None):
-        raise ValueError(f"gauge must be 'array_scale' or None, got {gauge!r}")
-    if not (undetermined_std > 0):
-        raise ValueError(f'undetermined_std must be > 0, got {undetermined_std!r}')
+    _check_fit_arguments(data, start, gauge, undetermined_std)
     free_global, fit_gains = parse_fit(fit)
-    src = data.source or 'sweep'
-    if data.n_poses < min_poses:
-        raise CalibrationError(
-            f'{src}: only {data.n_poses} stationary actuator poses, need at least {min_poses}'
-        )
-    used = data.mask.sum(axis=0)
-    if not (used > 0).any():
-        raise CalibrationError(
-            f'{src}: no sensor has a usable reading in any pose (all saturated or invalid)'
-        )
+    _check_data_can_calibrate(data, min_poses)
     R_ref = start.base_rotation
-    N = data.n_sensors
-    held = set()  # global indices held at the start value
-    nd = set()  # global indices not (individually) determined
-    gain_free = np.full(N, bool(fit_gains)) & (used > 0)
-    gain_nd = np.zeros(N, bool)
-    gauge_on = False
-    null_dirs = None
-    rank0 = n0 = None
-
+    used = data.mask.sum(axis=0) > 0
     # 1) identifiability at the start point.
-    for _ in range(4 * N + 30):
-        prob = _Problem(data, start, [j for j in free_global if j not in held], gain_free, R_ref)
-        A, blocks, _, _, _ = prob.information(prob.theta0[prob.free])
-        an = _analyse(A, blocks, null_rtol)
-        if rank0 is None:
-            rank0 = an.rank
-            n0 = len(prob.free) + sum(3 * D.shape[0] for _, D, _ in blocks)
-        sing = [i for i in an.singular if gain_free[i]]
-        if sing:  # too few / too alike poses for a gain matrix
-            gain_free[sing] = False
-            gain_nd[sing] = True
-            if gauge_on and not gain_free.any():  # no gains left to carry the scale
-                gauge_on = False
-                held.discard(0)
-            continue
-        if gauge == 'array_scale' and not gauge_on and 0 in prob.free and gain_free.any():
-            k = prob.free.index(0)
-            if an.S[k, k] <= 1e-8 * A[k, k]:  # Br is explained by the gains' scale
-                gauge_on = True
-                held.add(0)
-                continue
-        if null_dirs is None:
-            null_dirs = tuple(
-                {
-                    GLOBAL_NAMES[prob.free[k]]: round(float(an.V[k, j]), 3)
-                    for k in np.argsort(-np.abs(an.V[:, j]))
-                    if abs(an.V[k, j]) > 0.05
-                }
-                for j in np.flatnonzero(an.null)
-            )
-        bad = [k for k in range(len(prob.free)) if an.std_g[k] > undetermined_std]
-        if bad:
-            nd.update(prob.free[k] for k in bad)
-            worst = max(bad, key=lambda k: (an.part_g[k], an.std_g[k]))
-            held.add(prob.free[worst])
-            continue
-        sbad = [i for i, sd in an.std_s.items() if gain_free[i] and (sd > undetermined_std).any()]
-        if sbad:
-            gain_free[sbad] = False
-            gain_nd[sbad] = True
-            if gauge_on and not gain_free.any():
-                gauge_on = False
-                held.discard(0)
-            continue
-        break
-    prob = _Problem(data, start, [j for j in free_global if j not in held], gain_free, R_ref)
-
+    ch = _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol)
+    prob = _Problem(data, start, ch.free(free_global), ch.gain_free, R_ref)
     # 2) the fit over the free global parameters (sensors by linear solves inside).
-    nfev, success, message = 0, True, 'linear solve only'
-    x = prob.theta0[prob.free]
-    if prob.free:
-        sol = least_squares(
-            prob.fun,
-            x,
-            jac=prob.jac,
-            method='lm',
-            x_scale=prob.scale_g[prob.free],
-            xtol=1e-14,
-            ftol=1e-14,
-            gtol=1e-14,
-            max_nfev=max_nfev * (len(prob.free) + 1),
-        )
-        x, nfev, success, message = sol.x, int(sol.nfev), bool(sol.success), str(sol.message)
-
+    lm = solve_lm(
+        prob.fun,
+        prob.jac,
+        prob.theta0[prob.free],
+        prob.scale_g[prob.free],
+        max_nfev,
+        nothing='linear solve only',
+    )
     # 3) covariance at the solution, scaled by the reduced chi-square if > 1.
-    A, blocks, r, G, o = prob.information(x)
-    an = _analyse(A, blocks, null_rtol)
-    chi2 = float(r @ r)
-    n_free = len(prob.free) + sum(3 * D.shape[0] for _, D, _ in blocks)
-    dof = max(int(r.size) - n_free, 1)
-    factor = math.sqrt(max(1.0, chi2 / dof))
-    theta = prob.theta(x)
-    gain_std = np.full((N, 3, 3), np.nan)
-    offset_std = np.full((N, 3), np.nan)
-    for i, D, _ in blocks:
-        sd = an.std_s[i] * factor
-        if D.shape[0] == 4:
-            gain_std[i] = sd[:, :3] * GAIN_SCALE
-        offset_std[i] = sd[:, -1] * OFFSET_SCALE
-    gstd = {j: float(an.std_g[k] * factor * prob.scale_g[j]) for k, j in enumerate(prob.free)}
-    gauge_txt = ''
-    if gauge_on:
-        # Mean diagonal gain = 1: G /= s, Br *= s; var(s) from the gains' covariance
-        # (Sum_i c^T D_i^-1 c + u^T S^-1 u, u = Sum_i C_i D_i^-1 c; scaled units).
-        fg = [(i, D, C) for i, D, C in blocks if D.shape[0] == 4]
-        n_g = len(fg)
-        s = float(np.mean([np.trace(G[i]) / 3.0 for i, _, _ in fg]))
-        var, u = 0.0, np.zeros(len(prob.free))
-        for i, D, C in fg:
-            Di = an.Dinv[i]
-            for a_ in range(3):
-                c = np.zeros(4)
-                c[a_] = GAIN_SCALE / (3.0 * n_g)
-                var += float(c @ Di @ c)
-                u += C[:, a_] @ (Di @ c)
-        var += float(u @ an.Sinv @ u)
-        idx = [i for i, _, _ in fg]
-        G[idx] = G[idx] / s
-        gain_std[idx] = gain_std[idx] / s
-        theta[0] = theta[0] * s
-        gstd[0] = abs(prob.theta0[0]) * math.sqrt(max(var, 0.0)) * factor
-        gauge_txt = f'array_scale (mean diagonal gain = 1; raw scale s = {s:.6f})'
-    params = with_global(start, theta, R_ref).replace(sensor_gain=G, sensor_offset=o)
-
-    estimates = {}
-    for j, name in enumerate(GLOBAL_NAMES):
-        if j in nd:
-            status, val, e = 'not_determined', None, None
-        elif j == 0 and gauge_on:
-            status, val, e = 'gauge', float(theta[0]), gstd[0]
-        elif j in prob.free:
-            status, val, e = 'fitted', float(theta[j]), gstd[j]
-        else:
-            status, val, e = 'held', float(prob.theta0[j]), None
-        estimates[name] = ParameterEstimate(
-            name, GLOBAL_UNITS[j], float(prob.theta0[j]), val, e, status
-        )
-    unused = used == 0
-    gstat = tuple(
-        'unused'
-        if unused[i]
-        else 'not_determined'
-        if gain_nd[i]
-        else 'fitted'
-        if prob.free_gain[i]
-        else 'held'
-        for i in range(N)
-    )
-    ostat = tuple('unused' if unused[i] else 'fitted' for i in range(N))
-    names = [GLOBAL_NAMES[j] for j in sorted(nd)]
-    names += [f'sensor[{i}].gain' for i in range(N) if gain_nd[i]]
-    names += [f'sensor[{i}].offset' for i in range(N) if unused[i]]
-    noise = np.array(
-        [
-            math.sqrt(float(np.mean(data.sigma[data.mask[:, i], i] ** 2)))
-            if data.mask[:, i].any()
-            else np.nan
-            for i in range(N)
-        ]
-    )
+    sol = _covariance(prob, lm.x, null_rtol)
+    theta = prob.theta(lm.x)
+    gauge_txt = _fix_array_scale(prob, sol, theta) if ch.gauge_on else ''
+    params = with_global(start, theta, R_ref).replace(sensor_gain=sol.G, sensor_offset=sol.o)
+    gstat, ostat = _sensor_statuses(used, ch, prob.free_gain)
     return SweepFit(
         params=params,
-        estimates=estimates,
-        gain_std=gain_std,
-        offset_std=offset_std,
+        estimates=_estimates(prob, theta, ch, sol.gstd),
+        gain_std=sol.gain_std,
+        offset_std=sol.offset_std,
         gain_status=gstat,
         offset_status=ostat,
-        residual_before=_rms_per_sensor(data, start),
-        residual_after=_rms_per_sensor(data, params),
-        noise=noise,
-        chi2=chi2,
-        dof=dof,
-        rank=an.rank,
-        n_free=n_free,
-        rank_requested=rank0,
-        n_requested=n0,
-        eigenvalues=an.lam,
-        not_determined=tuple(names),
-        null_directions=null_dirs or (),
+        rank=sol.an.rank,
+        n_free=sol.n_free,
+        rank_requested=ch.rank0,
+        n_requested=ch.n0,
+        eigenvalues=sol.an.lam,
+        not_determined=tuple(_not_determined_names(used, ch)),
+        null_directions=ch.null_dirs or (),
         gauge=gauge_txt,
-        n_poses=data.n_poses,
-        nfev=nfev,
-        success=success,
-        message=message,
-        source=data.source,
+        **fit_summary(data, _rms_per_sensor, start, params, sol.chi2, sol.dof, lm),
     )
 
 

@@ -29,6 +29,7 @@ calibrate (the message says why).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -178,14 +179,25 @@ def _actuator_size(bag, rig):
     return 0.5 * float(dims[0]), float(dims[1])
 
 
-def calibrate_bag(args, out=print, warn=None):
-    """Run one calibration; returns (Calibration, report text). Raises
-    BagError, CalibrationError, ConfigError, ValueError with a message."""
-    warn = warn or (lambda s: print(s, file=sys.stderr))
-    rig = _rig(args)
-    capsule = args.fit.strip() == 'capsule'
-    if not capsule:
-        parse_fit(args.fit)  # bad names fail before reading the bag
+@dataclasses.dataclass(frozen=True)
+class _Recording:
+    """What both modes read from the bag: the calibration in force (cal, from cal_src), the
+    sensor positions (N, 3) and noise std (T), the array samples (t, field (S, N, 3), status
+    (S, N)) and the actuator cylinder's radius and length (m)."""
+
+    bag: object
+    cal: object
+    cal_src: str
+    sensors: np.ndarray
+    noise: float
+    t: np.ndarray
+    field: np.ndarray
+    status: np.ndarray
+    radius: float
+    length: float
+
+
+def _read_recording(args, rig, capsule, warn):
     wanted = [ARRAY_FIELD, ARRAY_GEOMETRY, ACTUATOR_POSE, RIG_MAGNETS, calib_file.CALIBRATION_TOPIC]
     if capsule:
         wanted += [args.probe_pose_topic, IMU]
@@ -195,7 +207,7 @@ def calibrate_bag(args, out=print, warn=None):
         required=[ARRAY_FIELD] + ([args.probe_pose_topic] if capsule else [ACTUATOR_POSE]),
     )
     cal, cal_src = _calibration_in_force(bag, args, rig, warn)
-    sensors, ids, noise = _geometry(bag, rig)
+    sensors, _, noise = _geometry(bag, rig)
     t_arr, field, status = array_samples(bag[ARRAY_FIELD])
     if field.shape[1] != sensors.shape[0]:
         raise BagError(
@@ -207,69 +219,99 @@ def calibrate_bag(args, out=print, warn=None):
             f'{cal_src}: {len(cal.sensor_ids)} sensors, the bag has {sensors.shape[0]}'
         )
     radius, length = _actuator_size(bag, rig)
+    return _Recording(bag, cal, cal_src, sensors, noise, t_arr, field, status, radius, length)
+
+
+def _source_bag(args):
+    return str(Path(args.bag).resolve())
+
+
+def _calibrate_sweep(args, rec):
+    """Sweep mode: (new Calibration, report)."""
+    t_p, p_a, R_a = _poses(rec.bag[ACTUATOR_POSE])
+    data = sweep_from_series(
+        rec.t,
+        rec.field,
+        rec.status,
+        t_p,
+        p_a,
+        R_a,
+        rec.sensors,
+        rec.cal.base_transform,
+        rec.cal.flange_to_magnet_transform,
+        rec.radius,
+        rec.length,
+        noise_std=rec.noise,
+        source=str(rec.bag.path),
+    )
+    fit = fit_sweep(
+        data,
+        calib_file.to_calib_params(rec.cal),
+        args.fit,
+        gauge=None if args.no_gauge else 'array_scale',
+    )
+    report = format_sweep_report(fit)
+    return calib_file.from_sweep_fit(rec.cal, fit, source_bag=_source_bag(args)), report
+
+
+def _imu_roll_pitch(bag):
+    """(t, roll, pitch) of the IMU's orientation samples."""
+    bag.require(IMU)
+    imu = bag[IMU]
+    R_imu = rotations(np.asarray(imu['orientation'], float))
+    rp = np.array([matrix_to_rpy(R)[:2] for R in R_imu])
+    return imu.stamp, rp[:, 0], rp[:, 1]
+
+
+def _actuator_field_at_samples(rec):
+    """The actuator's field (S, N, 3) at each array sample, from the last reported pose and
+    the calibration in force; None without an actuator in the scene."""
+    if ACTUATOR_POSE not in rec.bag:
+        return None
+    ta_p, pa, Ra = _poses(rec.bag[ACTUATOR_POSE])
+    prm = ActuatorParams(rec.radius, rec.length, rec.cal.actuator_remanence)
+    idx = np.clip(np.searchsorted(ta_p, rec.t, side='right') - 1, 0, len(ta_p) - 1)
+    return np.array([actuator_field(rec.sensors, pa[k], Ra[k][:, 2], prm) for k in idx])
+
+
+def _calibrate_capsule(args, rec):
+    """Capsule mode: (new Calibration, report)."""
+    t_p, p_c, R_c = _poses(rec.bag[args.probe_pose_topic])
+    t_imu, roll, pitch = _imu_roll_pitch(rec.bag) if args.frame == 'imu' else (None, None, None)
+    act = _actuator_field_at_samples(rec)
+    cdata = capsule_data_from_series(
+        rec.t,
+        rec.field,
+        rec.status,
+        t_p,
+        p_c,
+        R_c,
+        rec.sensors,
+        noise_std=rec.noise,
+        t_imu=t_imu,
+        roll=roll,
+        pitch=pitch,
+        frame=args.frame,
+        calibration=rec.cal,
+        actuator_field=act,
+        source=str(rec.bag.path),
+    )
+    fit = fit_capsule(cdata, rec.cal.capsule_moment, rec.cal.capsule_axis_tilt)
+    report = format_capsule_report(fit)
+    return calib_file.from_capsule_fit(rec.cal, fit, source_bag=_source_bag(args)), report
+
+
+def calibrate_bag(args, out=print, warn=None):
+    """Run one calibration; returns (Calibration, report text). Raises
+    BagError, CalibrationError, ConfigError, ValueError with a message."""
+    warn = warn or (lambda s: print(s, file=sys.stderr))
+    rig = _rig(args)
+    capsule = args.fit.strip() == 'capsule'
     if not capsule:
-        t_p, p_a, R_a = _poses(bag[ACTUATOR_POSE])
-        data = sweep_from_series(
-            t_arr,
-            field,
-            status,
-            t_p,
-            p_a,
-            R_a,
-            sensors,
-            cal.base_transform,
-            cal.flange_to_magnet_transform,
-            radius,
-            length,
-            noise_std=noise,
-            source=str(bag.path),
-        )
-        fit = fit_sweep(
-            data,
-            calib_file.to_calib_params(cal),
-            args.fit,
-            gauge=None if args.no_gauge else 'array_scale',
-        )
-        report = format_sweep_report(fit)
-        new = calib_file.from_sweep_fit(cal, fit, source_bag=str(Path(args.bag).resolve()))
-    else:
-        t_p, p_c, R_c = _poses(bag[args.probe_pose_topic])
-        t_imu = roll = pitch = None
-        if args.frame == 'imu':
-            bag.require(IMU)
-            imu = bag[IMU]
-            R_imu = rotations(np.asarray(imu['orientation'], float))
-            rp = np.array([matrix_to_rpy(R)[:2] for R in R_imu])
-            t_imu, roll, pitch = imu.stamp, rp[:, 0], rp[:, 1]
-        act = None
-        if ACTUATOR_POSE in bag:
-            # An actuator in the scene: subtract its field with the calibration in force.
-            ta_p, pa, Ra = _poses(bag[ACTUATOR_POSE])
-            prm = ActuatorParams(radius, length, cal.actuator_remanence)
-            idx = np.clip(np.searchsorted(ta_p, t_arr, side='right') - 1, 0, len(ta_p) - 1)
-            act = np.array([actuator_field(sensors, pa[k], Ra[k][:, 2], prm) for k in idx])
-        cdata = capsule_data_from_series(
-            t_arr,
-            field,
-            status,
-            t_p,
-            p_c,
-            R_c,
-            sensors,
-            noise_std=noise,
-            t_imu=t_imu,
-            roll=roll,
-            pitch=pitch,
-            frame=args.frame,
-            calibration=cal,
-            actuator_field=act,
-            source=str(bag.path),
-        )
-        fit = fit_capsule(cdata, cal.capsule_moment, cal.capsule_axis_tilt)
-        report = format_capsule_report(fit)
-        new = calib_file.from_capsule_fit(cal, fit, source_bag=str(Path(args.bag).resolve()))
-    report = f'calibration in force: {cal_src}\n' + report
-    return new, report
+        parse_fit(args.fit)  # bad names fail before reading the bag
+    rec = _read_recording(args, rig, capsule, warn)
+    new, report = (_calibrate_capsule if capsule else _calibrate_sweep)(args, rec)
+    return new, f'calibration in force: {rec.cal_src}\n' + report
 
 
 def _default_out(bag):
