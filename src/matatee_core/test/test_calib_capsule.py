@@ -74,38 +74,27 @@ def test_imu_frame_absorbs_the_imu_tilt():
     R_probe = rpy_to_matrix(0.0, 0.0, 0.2)
     F = dipole_readings(SPIRAL, R_probe, M0)
     status = np.zeros((len(t), 36), int)
-    data = cc.capsule_data_from_series(
-        t,
-        F,
-        status,
-        t,
-        SPIRAL,
-        np.repeat(R_probe[None], len(t), 0),
-        SENSORS,
-        noise_std=3e-7,
-        t_imu=t,
-        roll=np.full(len(t), math.radians(0.3)),
-        pitch=np.zeros(len(t)),
-        sample_interval=0.0,
-        min_distance=0.0,
-    )
-    fit = cc.fit_capsule(data, M0)
+
+    def data(**frame):
+        return cc.capsule_data_from_series(
+            t,
+            F,
+            status,
+            t,
+            SPIRAL,
+            np.repeat(R_probe[None], len(t), 0),
+            SENSORS,
+            noise_std=3e-7,
+            sample_interval=0.0,
+            min_distance=0.0,
+            **frame,
+        )
+
+    imu = data(t_imu=t, roll=np.full(len(t), math.radians(0.3)), pitch=np.zeros(len(t)))
+    fit = cc.fit_capsule(imu, M0)
     assert abs(fit.axis_tilt[0] + math.radians(0.3)) < 1e-9
     assert abs(fit.axis_tilt[1]) < 1e-9 and abs(fit.moment / M0 - 1) < 1e-9
-    pose = cc.capsule_data_from_series(
-        t,
-        F,
-        status,
-        t,
-        SPIRAL,
-        np.repeat(R_probe[None], len(t), 0),
-        SENSORS,
-        noise_std=3e-7,
-        frame='pose',
-        sample_interval=0.0,
-        min_distance=0.0,
-    )
-    assert abs(cc.fit_capsule(pose, M0).axis_tilt[0]) < 1e-9
+    assert abs(cc.fit_capsule(data(frame='pose'), M0).axis_tilt[0]) < 1e-9
 
 
 def test_errors():

@@ -36,12 +36,9 @@ def truth():
     return true_params(np.random.default_rng(31))
 
 
-@pytest.fixture(scope='module')
-def sweep_bag(tmp_path_factory, truth, nominal):
-    q = sweep_joints(
-        xs=(-0.2, 0.2), ys=(-0.2, 0.2), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0))
-    )
-    path = tmp_path_factory.mktemp('bags') / 'sweep'
+def write_sweep_bag(path, q, truth, nominal):
+    """A sweep bag at path over joint angles q, the actuator poses reported and the
+    calibration recorded with `nominal`."""
     write_bag(
         path,
         sweep_bag_messages(
@@ -53,6 +50,14 @@ def sweep_bag(tmp_path_factory, truth, nominal):
         ),
     )
     return path
+
+
+@pytest.fixture(scope='module')
+def sweep_bag(tmp_path_factory, truth, nominal):
+    q = sweep_joints(
+        xs=(-0.2, 0.2), ys=(-0.2, 0.2), zs=(0.36,), directions=((1, 0), (0, 1), (-1, 0))
+    )
+    return write_sweep_bag(tmp_path_factory.mktemp('bags') / 'sweep', q, truth, nominal)
 
 
 def test_sweep_bag_to_calibration_file(sweep_bag, truth, tmp_path, capsys):
@@ -129,17 +134,7 @@ def test_bag_with_two_different_calibrations_warns_and_uses_the_last(
 
 def test_too_short_bag_is_a_clear_error(truth, nominal, tmp_path, capsys):
     q = sweep_joints(xs=(0.0,), ys=(0.0,), zs=(0.36,), directions=((1, 0), (0, 1)))
-    path = tmp_path / 'short'
-    write_bag(
-        path,
-        sweep_bag_messages(
-            q,
-            truth,
-            nominal.base_transform,
-            nominal.flange_to_magnet_transform,
-            calibration_text=calib_file.calibration_text(nominal),
-        ),
-    )
+    path = write_sweep_bag(tmp_path / 'short', q, truth, nominal)
     assert cli_calibrate.main([str(path), '--dry-run']) == 2
     assert 'only 3 stationary actuator poses, need at least 8' in capsys.readouterr().err
 
