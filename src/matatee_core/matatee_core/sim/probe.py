@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
@@ -257,7 +258,6 @@ class ProbeBody:
         self.contact = contact
         self.wrench = wrench
         self._spheres, self._sphere_r = params.contact_spheres()
-        self._spheres = self._spheres
         # tether attachment relative to the centre of mass, in {C}
         self._attach_com = np.asarray(params.tether_attach, dtype=float) - self.com
         self._insert_l = (
@@ -315,207 +315,319 @@ class ProbeBody:
         push_force (3,) N applied at push_point (3,) {W} (default: the centre
         of mass).
 
+        The wrench of eq. 17 (and beyond it, module docstring) is summed at the
+        current pose; the velocities follow from it (linearly implicit while
+        touching, the free rigid body's split flow otherwise), then the pose
+        from the new velocities.
+
         Written with plain floats for the 3-vectors: at the 1 kHz step numpy's
         per-call overhead on 3-element arrays would dominate the budget.
         """
-        R = self.R
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = Rl = R.tolist()
-        px, py, pz = self.p.tolist()
-        vx, vy, vz = self.v.tolist()
-        wbx, wby, wbz = self.w.tolist()
+        s = self._step_start()
+        net = _NetWrench(self._weight)
+        self._add_magnetic(net, s, p_a, R_a)
+        rows = self._add_contact(net, s, dt)
+        self._add_tether(net, s)
+        self._add_push(net, s, push_force, push_point)
+        if rows is not None:
+            v_new, w_new = self._implicit_contact_velocities(net, s, dt, rows)
+            q = _exp_map(self.q, w_new, dt)
+        else:
+            v_new, w_new, q = self._free_flow(net, s, dt)
+        self._commit(s, dt, v_new, w_new, q)
+
+    def _step_start(self):
+        """The state at the start of the step as plain floats (`_StepStart`)."""
+        Rl = self.R.tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = Rl
+        p = self.p.tolist()
+        wbx, wby, wbz = w_body = self.w.tolist()
         cx, cy, cz = self._com_l
-        gx = r00 * cx + r01 * cy + r02 * cz  # R com
+        gx = r00 * cx + r01 * cy + r02 * cz
         gy = r10 * cx + r11 * cy + r12 * cz
         gz = r20 * cx + r21 * cy + r22 * cz
-        pcx, pcy, pcz = px - gx, py - gy, pz - gz  # capsule centre
-        wx = r00 * wbx + r01 * wby + r02 * wbz  # world angular velocity
-        wy = r10 * wbx + r11 * wby + r12 * wbz
-        wz = r20 * wbx + r21 * wby + r22 * wbz
-        m = self.mass
-        Fx, Fy, Fz = self._weight
-        Tx = Ty = Tz = 0.0
-        ang_drag = 0.0
-        if self.wrench is not None and p_a is not None:
-            f_m, t_m = self.wrench.wrench(np.array((pcx, pcy, pcz)), R, p_a, R_a)
-            self.last_magnetic = (f_m, t_m)
-            fx, fy, fz = f_m.tolist()
-            tx, ty, tz = t_m.tolist()
-            Fx += fx
-            Fy += fy
-            Fz += fz
-            # torque about the centre of mass: tau_c + (p_c - p) x f, p_c - p = -R com
-            Tx += tx - (gy * fz - gz * fy)
-            Ty += ty - (gz * fx - gx * fz)
-            Tz += tz - (gx * fy - gy * fx)
-        n = 0
-        if self.contact is not None:
-            centres = ((pcx, pcy, pcz) + self._spheres @ R.T).tolist()
-            rows = []
-            Fc, Tc, n = self.contact.wrench(
-                centres, self._sphere_r, (px, py, pz), (vx, vy, vz), (wx, wy, wz), dt, rows
-            )
-            self.last_contacts = n
-            if n:
-                Fx += Fc[0]
-                Fy += Fc[1]
-                Fz += Fc[2]
-                Tx += Tc[0]
-                Ty += Tc[1]
-                Tz += Tc[2]
-                ang_drag += self.contact.angular_damping
-        tp = self.tether
-        if tp is not None:
-            ax, ay, az = self._attach_com_l
-            rx = r00 * ax + r01 * ay + r02 * az
-            ry = r10 * ax + r11 * ay + r12 * az
-            rz = r20 * ax + r21 * ay + r22 * az
-            ix, iy, iz = self._insert_l
-            ux, uy, uz = ix - px - rx, iy - py - ry, iz - pz - rz
-            L = math.sqrt(ux * ux + uy * uy + uz * uz)
-            fx = fy = fz = 0.0
-            if L > 1e-9:
-                pull = (tp.tension + tp.stiffness * max(0.0, L - tp.slack)) / L
-                fx, fy, fz = pull * ux, pull * uy, pull * uz
-            # Viscous drag at the attachment point (explicit: c dt / m ~ 3e-3).
-            c = tp.drag
-            fx -= c * (vx + wy * rz - wz * ry)
-            fy -= c * (vy + wz * rx - wx * rz)
-            fz -= c * (vz + wx * ry - wy * rx)
-            Fx += fx
-            Fy += fy
-            Fz += fz
-            Tx += ry * fz - rz * fy
-            Ty += rz * fx - rx * fz
-            Tz += rx * fy - ry * fx
-            ang_drag += tp.angular_drag
-        if push_force is not None:
-            fx, fy, fz = (float(v) for v in push_force)
-            Fx += fx
-            Fy += fy
-            Fz += fz
-            if push_point is not None:
-                rx, ry, rz = push_point[0] - px, push_point[1] - py, push_point[2] - pz
-                Tx += ry * fz - rz * fy
-                Ty += rz * fx - rx * fz
-                Tz += rx * fy - ry * fx
+        w = (
+            r00 * wbx + r01 * wby + r02 * wbz,
+            r10 * wbx + r11 * wby + r12 * wbz,
+            r20 * wbx + r21 * wby + r22 * wbz,
+        )
+        return _StepStart(self.R, Rl, p, self.v.tolist(), w_body, w, (gx, gy, gz))
 
-        I0, I1, I2 = self._I_l
-        if n:
-            # Contacts are stiff: linearly implicit (backward) Euler in the
-            # 6-DOF velocity, (M + dt C + dt^2 K) dxi = dt (f - dt K xi), with K, C
-            # the contact stiffness and damping seen through each contact's
-            # Jacobian J = [I, -[r]x] (unconditionally stable for the springs).
-            H, g = implicit_matrix(rows)
-            # world inertia R diag(I) R^T (+ implicit angular damping)
-            Iw = [
-                [
-                    I0 * Rl[i][0] * Rl[j][0] + I1 * Rl[i][1] * Rl[j][1] + I2 * Rl[i][2] * Rl[j][2]
-                    for j in range(3)
-                ]
-                for i in range(3)
-            ]
-            cd = dt * ang_drag
-            for i in range(3):
-                H[i][i] += m
-                Hi = H[3 + i]
-                Ii = Iw[i]
-                Hi[3] += Ii[0]
-                Hi[4] += Ii[1]
-                Hi[5] += Ii[2]
-                Hi[3 + i] += cd
-            # gyroscopic torque -w x (Iw w) and damping
-            lx = Iw[0][0] * wx + Iw[0][1] * wy + Iw[0][2] * wz
-            ly = Iw[1][0] * wx + Iw[1][1] * wy + Iw[1][2] * wz
-            lz = Iw[2][0] * wx + Iw[2][1] * wy + Iw[2][2] * wz
-            Tx += -(wy * lz - wz * ly) - ang_drag * wx
-            Ty += -(wz * lx - wx * lz) - ang_drag * wy
-            Tz += -(wx * ly - wy * lx) - ang_drag * wz
-            dt2 = dt * dt
-            # LAPACK Cholesky solve (H is symmetric positive definite); called
-            # directly, it has a third of numpy.linalg.solve's overhead.
-            _, d, info = _dposv(
-                H,
-                [
-                    dt * Fx - dt2 * g[0],
-                    dt * Fy - dt2 * g[1],
-                    dt * Fz - dt2 * g[2],
-                    dt * Tx - dt2 * g[3],
-                    dt * Ty - dt2 * g[4],
-                    dt * Tz - dt2 * g[5],
-                ],
-            )
-            if info != 0:
-                raise FloatingPointError(
-                    f'implicit contact step: matrix not positive definite (info={info})'
-                )
-            d = d.tolist()
-            nvx, nvy, nvz = vx + d[0], vy + d[1], vz + d[2]
-            nwx, nwy, nwz = wx + d[3], wy + d[4], wz + d[5]
-            # back to the body frame: R^T w
-            nbx = r00 * nwx + r10 * nwy + r20 * nwz
-            nby = r01 * nwx + r11 * nwy + r21 * nwz
-            nbz = r02 * nwx + r12 * nwy + r22 * nwz
-        else:
-            # Free: symplectic Euler - kick with the forces at the current pose,
-            # then drift. The rotational drift is the free rigid body's exact
-            # split flow (Dullweber, Leimkuhler & McLachlan, J. Chem. Phys. 107,
-            # 1997): rotations about the body axes 1,2,3,2,1, each exact, so the
-            # scheme stays symplectic (no energy drift) with the gyroscopic term.
-            h = dt / m
-            nvx, nvy, nvz = vx + h * Fx, vy + h * Fy, vz + h * Fz
-            tbx = r00 * Tx + r10 * Ty + r20 * Tz
-            tby = r01 * Tx + r11 * Ty + r21 * Tz
-            tbz = r02 * Tx + r12 * Ty + r22 * Tz
-            # angular momentum kick, damping implicit per axis
-            p0 = (I0 * wbx + dt * tbx) / (1.0 + dt * ang_drag / I0)
-            p1 = (I1 * wby + dt * tby) / (1.0 + dt * ang_drag / I1)
-            p2 = (I2 * wbz + dt * tbz) / (1.0 + dt * ang_drag / I2)
-            q = self.q
-            for axis, frac in _DLM:
-                if axis == 0:
-                    th = frac * dt * p0 / I0
-                    c, s = math.cos(th), math.sin(th)
-                    p1, p2 = c * p1 + s * p2, c * p2 - s * p1
-                elif axis == 1:
-                    th = frac * dt * p1 / I1
-                    c, s = math.cos(th), math.sin(th)
-                    p0, p2 = c * p0 - s * p2, s * p0 + c * p2
-                else:
-                    th = frac * dt * p2 / I2
-                    c, s = math.cos(th), math.sin(th)
-                    p0, p1 = c * p0 + s * p1, c * p1 - s * p0
-                sh, ch = math.sin(0.5 * th), math.cos(0.5 * th)
-                e = [0.0, 0.0, 0.0, ch]
-                e[axis] = sh
-                q = _quat_mul(q, e)
-            nbx, nby, nbz = p0 / I0, p1 / I1, p2 / I2
-            idt = 1.0 / dt
-            self.last_accel = np.array(((nvx - vx) * idt, (nvy - vy) * idt, (nvz - vz) * idt))
-            self.last_alpha = np.array(((nbx - wbx) * idt, (nby - wby) * idt, (nbz - wbz) * idt))
-            self.v = np.array((nvx, nvy, nvz))
-            self.p = np.array((px + dt * nvx, py + dt * nvy, pz + dt * nvz))
-            self.w = np.array((nbx, nby, nbz))
-            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-            self.q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-            self.R = _quat_to_matrix(self.q)
+    def _add_magnetic(self, net, s, p_a, R_a):
+        """The actuator's force and torque on the capsule (the wrench of eq. 13,
+        here of the exact finite magnets), the torque moved to the centre of mass."""
+        if self.wrench is None or p_a is None:
             return
+        gx, gy, gz = s.com
+        p_c = np.array(s.capsule_centre())
+        f_m, t_m = self.wrench.wrench(p_c, s.R, p_a, R_a)
+        self.last_magnetic = (f_m, t_m)
+        fx, fy, fz = f_m.tolist()
+        tx, ty, tz = t_m.tolist()
+        # torque about the centre of mass: tau_c + (p_c - p) x f, p_c - p = -R com
+        net.add(
+            fx, fy, fz, tx - (gy * fz - gz * fy), ty - (gz * fx - gx * fz), tz - (gx * fy - gy * fx)
+        )
+
+    def _add_contact(self, net, s, dt):
+        """The contact model's wrench on the corner spheres. Returns the touching
+        contacts' implicit-step rows, or None when nothing touches (free flight)."""
+        if self.contact is None:
+            return None
+        centres = (s.capsule_centre() + self._spheres @ s.R.T).tolist()
+        rows = []
+        Fc, Tc, n = self.contact.wrench(centres, self._sphere_r, s.p, s.v, s.w, dt, rows)
+        self.last_contacts = n
+        if not n:
+            return None
+        net.add(Fc[0], Fc[1], Fc[2], Tc[0], Tc[1], Tc[2])
+        net.angular_damping += self.contact.angular_damping
+        return rows
+
+    def _add_tether(self, net, s):
+        """The tether's pull toward the insertion point and its viscous drag, at
+        the attachment point (TetherParams)."""
+        tp = self.tether
+        if tp is None:
+            return
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.Rl
+        px, py, pz = s.p
+        vx, vy, vz = s.v
+        wx, wy, wz = s.w
+        ax, ay, az = self._attach_com_l
+        rx = r00 * ax + r01 * ay + r02 * az
+        ry = r10 * ax + r11 * ay + r12 * az
+        rz = r20 * ax + r21 * ay + r22 * az
+        ix, iy, iz = self._insert_l
+        ux, uy, uz = ix - px - rx, iy - py - ry, iz - pz - rz
+        L = math.sqrt(ux * ux + uy * uy + uz * uz)
+        fx = fy = fz = 0.0
+        if L > 1e-9:
+            pull = (tp.tension + tp.stiffness * max(0.0, L - tp.slack)) / L
+            fx, fy, fz = pull * ux, pull * uy, pull * uz
+        # Viscous drag at the attachment point (explicit: c dt / m ~ 3e-3).
+        c = tp.drag
+        fx -= c * (vx + wy * rz - wz * ry)
+        fy -= c * (vy + wz * rx - wx * rz)
+        fz -= c * (vz + wx * ry - wy * rx)
+        net.add(fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
+        net.angular_damping += tp.angular_drag
+
+    def _add_push(self, net, s, push_force, push_point):
+        """An external push (a Disturbance), at push_point or the centre of mass."""
+        if push_force is None:
+            return
+        fx, fy, fz = (float(v) for v in push_force)
+        if push_point is None:
+            net.add_force(fx, fy, fz)
+            return
+        px, py, pz = s.p
+        rx, ry, rz = push_point[0] - px, push_point[1] - py, push_point[2] - pz
+        net.add(fx, fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
+
+    def _world_inertia(self, Rl):
+        """R diag(I) R^T, the inertia about the centre of mass in {W} (nested lists)."""
+        I0, I1, I2 = self._I_l
+        return [
+            [
+                I0 * Rl[i][0] * Rl[j][0] + I1 * Rl[i][1] * Rl[j][1] + I2 * Rl[i][2] * Rl[j][2]
+                for j in range(3)
+            ]
+            for i in range(3)
+        ]
+
+    def _implicit_contact_velocities(self, net, s, dt, rows):
+        """(v {W}, w {C}) at the end of a touching step.
+
+        Contacts are stiff: linearly implicit (backward) Euler in the 6-DOF
+        velocity, (M + dt C + dt^2 K) dxi = dt (f - dt K xi), with K, C the
+        contact stiffness and damping seen through each contact's Jacobian
+        J = [I, -[r]x] (unconditionally stable for the springs)."""
+        H, g = implicit_matrix(rows)
+        Iw = self._world_inertia(s.Rl)
+        ang_drag = net.angular_damping
+        # M + dt C: mass, world inertia and the implicit angular damping
+        cd = dt * ang_drag
+        for i in range(3):
+            H[i][i] += self.mass
+            Hi = H[3 + i]
+            Ii = Iw[i]
+            Hi[3] += Ii[0]
+            Hi[4] += Ii[1]
+            Hi[5] += Ii[2]
+            Hi[3 + i] += cd
+        # gyroscopic torque -w x (Iw w) and damping
+        wx, wy, wz = s.w
+        lx = Iw[0][0] * wx + Iw[0][1] * wy + Iw[0][2] * wz
+        ly = Iw[1][0] * wx + Iw[1][1] * wy + Iw[1][2] * wz
+        lz = Iw[2][0] * wx + Iw[2][1] * wy + Iw[2][2] * wz
+        T = net.T
+        T[0] += -(wy * lz - wz * ly) - ang_drag * wx
+        T[1] += -(wz * lx - wx * lz) - ang_drag * wy
+        T[2] += -(wx * ly - wy * lx) - ang_drag * wz
+        d = _solve_spd(H, net.F, T, g, dt)
+        vx, vy, vz = s.v
+        nwx, nwy, nwz = wx + d[3], wy + d[4], wz + d[5]
+        # back to the body frame: R^T w
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.Rl
+        w_body = (
+            r00 * nwx + r10 * nwy + r20 * nwz,
+            r01 * nwx + r11 * nwy + r21 * nwz,
+            r02 * nwx + r12 * nwy + r22 * nwz,
+        )
+        return (vx + d[0], vy + d[1], vz + d[2]), w_body
+
+    def _free_flow(self, net, s, dt):
+        """(v {W}, w {C}, orientation quaternion) at the end of a free step.
+
+        Symplectic Euler - kick with the forces at the current pose, then
+        drift. The rotational drift is the free rigid body's exact split flow
+        (Dullweber, Leimkuhler & McLachlan, J. Chem. Phys. 107, 1997):
+        rotations about the body axes 1,2,3,2,1, each exact, so the scheme
+        stays symplectic (no energy drift) with the gyroscopic term."""
+        Fx, Fy, Fz = net.F
+        Tx, Ty, Tz = net.T
+        ang_drag = net.angular_damping
+        I0, I1, I2 = self._I_l
+        vx, vy, vz = s.v
+        wbx, wby, wbz = s.w_body
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = s.Rl
+        h = dt / self.mass
+        v_new = (vx + h * Fx, vy + h * Fy, vz + h * Fz)
+        tbx = r00 * Tx + r10 * Ty + r20 * Tz
+        tby = r01 * Tx + r11 * Ty + r21 * Tz
+        tbz = r02 * Tx + r12 * Ty + r22 * Tz
+        # angular momentum kick, damping implicit per axis
+        p0 = (I0 * wbx + dt * tbx) / (1.0 + dt * ang_drag / I0)
+        p1 = (I1 * wby + dt * tby) / (1.0 + dt * ang_drag / I1)
+        p2 = (I2 * wbz + dt * tbz) / (1.0 + dt * ang_drag / I2)
+        (p0, p1, p2), q = _split_rotation(self.q, (p0, p1, p2), self._I_l, dt)
+        return v_new, (p0 / I0, p1 / I1, p2 / I2), q
+
+    def _commit(self, s, dt, v_new, w_new, q):
+        """The end of the step: new velocities, the position drifted with them,
+        the unit orientation, and the accelerations they imply (for the IMU)."""
+        vx, vy, vz = s.v
+        wbx, wby, wbz = s.w_body
+        px, py, pz = s.p
+        nvx, nvy, nvz = v_new
+        nbx, nby, nbz = w_new
         idt = 1.0 / dt
         self.last_accel = np.array(((nvx - vx) * idt, (nvy - vy) * idt, (nvz - vz) * idt))
         self.last_alpha = np.array(((nbx - wbx) * idt, (nby - wby) * idt, (nbz - wbz) * idt))
         self.v = np.array((nvx, nvy, nvz))
         self.p = np.array((px + dt * nvx, py + dt * nvy, pz + dt * nvz))
         self.w = np.array((nbx, nby, nbz))
-        # Exponential map: q <- q * exp(w dt / 2).
-        wx, wy, wz = nbx * dt, nby * dt, nbz * dt
-        th = math.sqrt(wx * wx + wy * wy + wz * wz)
-        if th < 1e-8:
-            s, c = 0.5, 1.0
-        else:
-            s, c = math.sin(0.5 * th) / th, math.cos(0.5 * th)
-        q = _quat_mul(self.q, (wx * s, wy * s, wz * s, c))
         n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         self.q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
         self.R = _quat_to_matrix(self.q)
+
+
+class _StepStart(NamedTuple):
+    """A step's starting state as plain floats: R (the matrix) and Rl (nested
+    lists), centre of mass p and v in {W}, angular velocity w_body in {C} and
+    w in {W}, com = R com (the centre of mass from the magnet centre, {W})."""
+
+    R: np.ndarray
+    Rl: list
+    p: list
+    v: list
+    w_body: list
+    w: tuple
+    com: tuple
+
+    def capsule_centre(self):
+        """p_c = p - R com, the magnet centre in {W}."""
+        (px, py, pz), (gx, gy, gz) = self.p, self.com
+        return (px - gx, py - gy, pz - gz)
+
+
+class _NetWrench:
+    """The step's total force F and torque T about the centre of mass ({W},
+    lists), summed source by source from the weight, and the angular damping
+    (N m s) the sources add."""
+
+    __slots__ = ('F', 'T', 'angular_damping')
+
+    def __init__(self, weight):
+        self.F = list(weight)
+        self.T = [0.0, 0.0, 0.0]
+        self.angular_damping = 0.0
+
+    def add_force(self, fx, fy, fz):
+        F = self.F
+        F[0] += fx
+        F[1] += fy
+        F[2] += fz
+
+    def add(self, fx, fy, fz, tx, ty, tz):
+        self.add_force(fx, fy, fz)
+        T = self.T
+        T[0] += tx
+        T[1] += ty
+        T[2] += tz
+
+
+def _solve_spd(H, F, T, g, dt):
+    """The velocity change dxi (6,) of the implicit contact step:
+    H dxi = dt (f - dt g), H symmetric positive definite."""
+    dt2 = dt * dt
+    # LAPACK Cholesky solve; called directly, it has a third of
+    # numpy.linalg.solve's overhead.
+    _, d, info = _dposv(
+        H,
+        [
+            dt * F[0] - dt2 * g[0],
+            dt * F[1] - dt2 * g[1],
+            dt * F[2] - dt2 * g[2],
+            dt * T[0] - dt2 * g[3],
+            dt * T[1] - dt2 * g[4],
+            dt * T[2] - dt2 * g[5],
+        ],
+    )
+    if info != 0:
+        raise FloatingPointError(
+            f'implicit contact step: matrix not positive definite (info={info})'
+        )
+    return d.tolist()
+
+
+def _split_rotation(q, L_body, inertia, dt):
+    """The free rigid body's rotation over dt as the symmetric split 1,2,3,2,1
+    (`_DLM`): each part an exact rotation about one body axis, of the body
+    angular momentum L_body (3,) and of the orientation q. Returns (L_body, q)."""
+    p0, p1, p2 = L_body
+    I0, I1, I2 = inertia
+    for axis, frac in _DLM:
+        if axis == 0:
+            th = frac * dt * p0 / I0
+            c, s = math.cos(th), math.sin(th)
+            p1, p2 = c * p1 + s * p2, c * p2 - s * p1
+        elif axis == 1:
+            th = frac * dt * p1 / I1
+            c, s = math.cos(th), math.sin(th)
+            p0, p2 = c * p0 - s * p2, s * p0 + c * p2
+        else:
+            th = frac * dt * p2 / I2
+            c, s = math.cos(th), math.sin(th)
+            p0, p1 = c * p0 + s * p1, c * p1 - s * p0
+        sh, ch = math.sin(0.5 * th), math.cos(0.5 * th)
+        e = [0.0, 0.0, 0.0, ch]
+        e[axis] = sh
+        q = _quat_mul(q, e)
+    return (p0, p1, p2), q
+
+
+def _exp_map(q, w_body, dt):
+    """q * exp(w dt / 2): the orientation q advanced by the body angular
+    velocity w_body (3,) held over dt (not normalized)."""
+    wx, wy, wz = w_body[0] * dt, w_body[1] * dt, w_body[2] * dt
+    th = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if th < 1e-8:
+        s, c = 0.5, 1.0
+    else:
+        s, c = math.sin(0.5 * th) / th, math.cos(0.5 * th)
+    return _quat_mul(q, (wx * s, wy * s, wz * s, c))
 
 
 def _cross_rows(a, B):
