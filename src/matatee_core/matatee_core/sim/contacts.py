@@ -296,13 +296,11 @@ class PlateContact:
         each touching contact's implicit-step terms (`_Friction.implicit_terms`).
         centres: list of (x, y, z) sphere centres in {W}; p, v: centre of mass position and
         velocity; w: angular velocity in {W} (all plain float sequences)."""
-        F = [0.0, 0.0, 0.0]
-        T = [0.0, 0.0, 0.0]
-        n = 0
-        fr = self._fr
-        px, py, pz = p
-        vx, vy, vz = v
-        wx, wy, wz = w
+        return _sum_contacts(self._fr, self._touching(centres, radius), p, v, w, h, rows)
+
+    def _touching(self, centres, radius):
+        """(k, penetration d, unit normal n (3 floats), contact point (3 floats)) of each
+        sphere k touching a plate, the normal pushing the body out; the others are released."""
         for k, (cx, cy, cz) in enumerate(centres):
             d = self.z_low + radius - cz
             nz = 1.0
@@ -310,20 +308,33 @@ class PlateContact:
                 d = cz + radius - self.z_high
                 nz = -1.0
                 if d <= 0.0:
-                    fr.release(k)
+                    self._fr.release(k)
                     continue
-            # contact point and its velocity v + w x (P - p)
-            qz = cz - radius * nz
-            rx, ry, rz = cx - px, cy - py, qz - pz
-            ux = vx + wy * rz - wz * ry
-            uy = vy + wz * rx - wx * rz
-            uz = vz + wx * ry - wy * rx
-            fx, fy, fz = fr.contact(k, d, 0.0, 0.0, nz, cx, cy, qz, ux, uy, uz)
-            _accumulate(F, T, fx, fy, fz, rx, ry, rz)
-            if rows is not None:
-                rows.append(fr.implicit_terms(h, rx, ry, rz, 0.0, 0.0, nz, ux, uy, uz))
-            n += 1
-        return F, T, n
+            yield k, d, 0.0, 0.0, nz, cx, cy, cz - radius * nz
+
+
+def _sum_contacts(fr, touching, p, v, w, h, rows):
+    """The contact models' common sum (`PlateContact.wrench`): the friction model's force at
+    each touching contact from `touching` (see `PlateContact._touching`), its torque about p,
+    and its implicit-step row appended to `rows` (when not None)."""
+    F = [0.0, 0.0, 0.0]
+    T = [0.0, 0.0, 0.0]
+    n = 0
+    px, py, pz = p
+    vx, vy, vz = v
+    wx, wy, wz = w
+    for k, d, nx, ny, nz, qx, qy, qz in touching:
+        # the contact point's velocity v + w x (P - p)
+        rx, ry, rz = qx - px, qy - py, qz - pz
+        ux = vx + wy * rz - wz * ry
+        uy = vy + wz * rx - wx * rz
+        uz = vz + wx * ry - wy * rx
+        fx, fy, fz = fr.contact(k, d, nx, ny, nz, qx, qy, qz, ux, uy, uz)
+        _accumulate(F, T, fx, fy, fz, rx, ry, rz)
+        if rows is not None:
+            rows.append(fr.implicit_terms(h, rx, ry, rz, nx, ny, nz, ux, uy, uz))
+        n += 1
+    return F, T, n
 
 
 def fit_centreline(points, smoothing=None, spacing=5e-4):
@@ -450,13 +461,11 @@ class TubeContact:
 
     def wrench(self, centres, radius, p, v, w, h=None, rows=None):
         """As `PlateContact.wrench`, against the tube wall."""
-        F = [0.0, 0.0, 0.0]
-        T = [0.0, 0.0, 0.0]
-        n = 0
+        return _sum_contacts(self._fr, self._touching(centres, radius), p, v, w, h, rows)
+
+    def _touching(self, centres, radius):
+        """As `PlateContact._touching`, against the tube wall (the normal towards the axis)."""
         fr = self._fr
-        px, py, pz = p
-        vx, vy, vz = v
-        wx, wy, wz = w
         R = self.radius
         lim = self.refresh_length
         for k, c in enumerate(centres):
@@ -487,17 +496,7 @@ class TubeContact:
                 fr.release(k)
                 continue
             nx, ny, nz = -ex / rho, -ey / rho, -ez / rho
-            qx, qy, qz = cx - radius * nx, cy - radius * ny, cz - radius * nz
-            rx, ry, rz = qx - px, qy - py, qz - pz
-            ux = vx + wy * rz - wz * ry
-            uy = vy + wz * rx - wx * rz
-            uz = vz + wx * ry - wy * rx
-            fx, fy, fz = fr.contact(k, d, nx, ny, nz, qx, qy, qz, ux, uy, uz)
-            _accumulate(F, T, fx, fy, fz, rx, ry, rz)
-            if rows is not None:
-                rows.append(fr.implicit_terms(h, rx, ry, rz, nx, ny, nz, ux, uy, uz))
-            n += 1
-        return F, T, n
+            yield k, d, nx, ny, nz, cx - radius * nx, cy - radius * ny, cz - radius * nz
 
 
 class HeldPose:

@@ -87,6 +87,26 @@ def grid_positions(xs=(-0.300, -0.180, -0.060, 0.060, 0.180, 0.300), ys=None, z=
     return np.array([[x, y, z] for y in ys for x in xs], dtype=float)
 
 
+def _error_param(default, unit, doc, hi, name=None):
+    """A sim_node parameter of the sensor error model (`param_spec.param`): a noise level or
+    a spread, from 0 up to hi."""
+    return param(default, unit, doc, lo=0.0, hi=hi, name=name)
+
+
+def _angle_error_param(deg, doc, hi, name=None):
+    """`_error_param` of an angle (rad) given in degrees, as the datasheets and docs give it."""
+    return _error_param(math.radians(deg), 'rad', doc, hi, name)
+
+
+def _check_finite_nonneg(params, skip=()):
+    """ValueError naming the first field of the dataclass `params` (but those in `skip`) that
+    is not a finite number >= 0."""
+    for name in (f.name for f in dataclasses.fields(params) if f.name not in skip):
+        v = getattr(params, name)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f'{type(params).__name__}.{name} must be finite and >= 0, got {v!r}')
+
+
 @dataclasses.dataclass(frozen=True)
 class ArrayParams:
     """IIS2MDC array error model (see module docstring for sources)."""
@@ -94,45 +114,26 @@ class ArrayParams:
     lsb: float = 1.5e-7  # T per LSB (1.5 mG)
     code_limit: int = 32767  # signed 16-bit output
     # Parameters of sim_node, prefixed array_.
-    noise_std: float = param(
-        3.0e-7, 'T', 'per-axis RMS noise per sample (IIS2MDC: 3 mG RMS)', lo=0.0, hi=1e-4
+    noise_std: float = _error_param(
+        3.0e-7, 'T', 'per-axis RMS noise per sample (IIS2MDC: 3 mG RMS)', 1e-4
     )
-    offset_std: float = param(
-        2.0e-6,
-        'T',
-        'per-axis zero-gauss offset std (IIS2MDC: +-60 mG typ = 3 sigma)',
-        lo=0.0,
-        hi=1e-3,
+    offset_std: float = _error_param(
+        2.0e-6, 'T', 'per-axis zero-gauss offset std (IIS2MDC: +-60 mG typ = 3 sigma)', 1e-3
     )
-    gain_std: float = param(
-        0.005, '', 'relative per-axis sensitivity error std (IIS2MDC tolerance)', lo=0.0, hi=0.2
+    gain_std: float = _error_param(
+        0.005, '', 'relative per-axis sensitivity error std (IIS2MDC tolerance)', 0.2
     )
-    misalignment_std: float = param(
-        math.radians(0.5),
-        'rad',
-        'per-sensor axis misalignment std about a random axis (mounting; 0.5 deg)',
-        lo=0.0,
-        hi=0.2,
+    misalignment_std: float = _angle_error_param(
+        0.5, 'per-sensor axis misalignment std about a random axis (mounting; 0.5 deg)', 0.2
     )
-    jitter_std: float = param(
-        3.0e-4, 's', 'std of each 100 Hz sample instant (host polling)', lo=0.0, hi=5e-3
+    jitter_std: float = _error_param(
+        3.0e-4, 's', 'std of each 100 Hz sample instant (host polling)', 5e-3
     )
     rate: float = 100.0  # Hz
     dead_sensors: tuple = ()  # indices reported INVALID
 
     def __post_init__(self):
-        for name in (
-            'lsb',
-            'noise_std',
-            'offset_std',
-            'gain_std',
-            'misalignment_std',
-            'jitter_std',
-            'rate',
-        ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f'ArrayParams.{name} must be finite and >= 0, got {v!r}')
+        _check_finite_nonneg(self, skip=('code_limit', 'dead_sensors'))
         if self.lsb <= 0 or self.rate <= 0 or int(self.code_limit) < 1:
             raise ValueError('ArrayParams: lsb, rate and code_limit must be positive')
 
@@ -142,49 +143,34 @@ class ImuParams:
     """ICM-20948 error model (see module docstring for sources)."""
 
     # Parameters of sim_node, prefixed imu_.
-    accel_noise_density: float = param(
+    accel_noise_density: float = _error_param(
         230e-6 * _G0,
         'm/s^2/sqrt(Hz)',
         'accelerometer noise density (ICM-20948: 230 ug/sqrt(Hz))',
-        lo=0.0,
-        hi=1.0,
+        1.0,
     )
-    gyro_noise_density: float = param(
+    gyro_noise_density: float = _error_param(
         math.radians(0.015),
         'rad/s/sqrt(Hz)',
         'gyro noise density (ICM-20948: 0.015 dps/sqrt(Hz))',
-        lo=0.0,
-        hi=1.0,
+        1.0,
     )
     bandwidth: float = 50.0  # Hz, equivalent noise bandwidth
     accel_bias_std: float = 25e-3 * _G0 / 3.0  # m/s^2, per axis, fixed per run
     gyro_bias_std: float = math.radians(0.05)  # rad/s, per axis, fixed per run
     accel_lsb: float = _G0 / 16384.0  # m/s^2 per LSB (+-2 g)
     gyro_lsb: float = math.radians(1.0 / 131.0)  # rad/s per LSB (+-250 dps)
-    roll_pitch_noise_std: float = param(
-        math.radians(0.2),
-        'rad',
-        'white roll/pitch error per sample (0.2 deg)',
-        lo=0.0,
-        hi=0.2,
-        name='tilt_noise_std',
+    roll_pitch_noise_std: float = _angle_error_param(
+        0.2, 'white roll/pitch error per sample (0.2 deg)', 0.2, name='tilt_noise_std'
     )
-    roll_pitch_bias_std: float = param(
-        math.radians(0.2),
-        'rad',
-        'fixed roll/pitch error per run (0.2 deg)',
-        lo=0.0,
-        hi=0.2,
-        name='tilt_bias_std',
+    roll_pitch_bias_std: float = _angle_error_param(
+        0.2, 'fixed roll/pitch error per run (0.2 deg)', 0.2, name='tilt_bias_std'
     )
     jitter_std: float = 3.0e-4  # s
     rate: float = 100.0  # Hz
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f'ImuParams.{f.name} must be finite and >= 0, got {v!r}')
+        _check_finite_nonneg(self)
         if self.rate <= 0:
             raise ValueError('ImuParams.rate must be positive')
 
