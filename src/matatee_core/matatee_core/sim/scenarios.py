@@ -262,6 +262,20 @@ def _opt(d, k, fn):
     return fn(d[k]) if k in d else None
 
 
+def _spec(cls, **given):
+    """A spec dataclass from the `given` fields, every other field None."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = set(given) - set(names)
+    if unknown:
+        raise TypeError(f'{cls.__name__} has no fields {sorted(unknown)}')
+    return cls(**{n: given.get(n) for n in names})
+
+
+def _script_type(ctx, k, t, choices):
+    """The `type` of the script table t at key k (t itself when it is not a table)."""
+    return _str(ctx, f'{k}.type', t.get('type') if isinstance(t, dict) else t, choices)
+
+
 def _probe(ctx, d):
     key = 'probe'
     _table(ctx, key, d, ['contact'], ['position', 'rpy_deg', 'plates', 'tube', 'tether', 'script'])
@@ -270,99 +284,79 @@ def _probe(ctx, d):
     if contact in ('plates', 'tube', 'free') and position is None:
         ctx.fail(f'{key}.position', f'required for contact {contact!r}', None)
     rpy = _vec(ctx, f'{key}.rpy_deg', d.get('rpy_deg', [0.0, 0.0, 0.0]))
-    plates = tube = tether = script = None
-    if 'plates' in d:
-        t = _table(ctx, f'{key}.plates', d['plates'], ['z_low', 'z_high'])
-        plates = PlatesSpec(
-            _num(ctx, f'{key}.plates.z_low', t['z_low']),
-            _num(ctx, f'{key}.plates.z_high', t['z_high']),
-        )
-        if plates.z_high <= plates.z_low:
-            ctx.fail(f'{key}.plates.z_high', 'must exceed z_low', plates.z_high)
+    plates = _opt(d, 'plates', lambda v: _plates(ctx, f'{key}.plates', v))
     if contact == 'plates' and plates is None:
         ctx.fail(f'{key}.plates', 'required for contact "plates"', None)
-    if 'tube' in d:
-        t = _table(ctx, f'{key}.tube', d['tube'], ['centreline', 'radius'])
-        tube = TubeSpec(
-            _path(ctx, f'{key}.tube.centreline', t['centreline']),
-            _num(ctx, f'{key}.tube.radius', t['radius'], positive=True),
-        )
+    tube = _opt(d, 'tube', lambda v: _tube(ctx, f'{key}.tube', v))
     if contact == 'tube' and tube is None:
         ctx.fail(f'{key}.tube', 'required for contact "tube"', None)
-    if 'tether' in d:
-        k = f'{key}.tether'
-        t = _table(
-            ctx,
-            k,
-            d['tether'],
-            ['enabled'],
-            ['insertion_point', 'stiffness', 'slack', 'tension', 'drag'],
-        )
-        base = TetherParams()
-        tether = TetherSpec(
-            _bool(ctx, f'{k}.enabled', t['enabled']),
-            _vec(ctx, f'{k}.insertion_point', t.get('insertion_point', list(base.insertion_point))),
-            _num(ctx, f'{k}.stiffness', t.get('stiffness', base.stiffness), nonneg=True),
-            _num(ctx, f'{k}.slack', t.get('slack', base.slack), nonneg=True),
-            _num(ctx, f'{k}.tension', t.get('tension', base.tension), nonneg=True),
-            _num(ctx, f'{k}.drag', t.get('drag', base.drag), nonneg=True),
-        )
-    if 'script' in d:
-        k = f'{key}.script'
-        t = d['script']
-        typ = _str(
-            ctx,
-            f'{k}.type',
-            (t or {}).get('type') if isinstance(t, dict) else t,
-            ('spiral', 'points'),
-        )
-        if typ == 'spiral':
-            _table(
-                ctx,
-                k,
-                t,
-                [
-                    'type',
-                    'centre',
-                    'radius_start',
-                    'radius_end',
-                    'z_start',
-                    'z_end',
-                    'turns',
-                    'speed',
-                ],
-            )
-            script = ProbeScriptSpec(
-                'spiral',
-                _num(ctx, f'{k}.speed', t['speed'], positive=True),
-                _vec(ctx, f'{k}.centre', t['centre'], 2),
-                _num(ctx, f'{k}.radius_start', t['radius_start'], nonneg=True),
-                _num(ctx, f'{k}.radius_end', t['radius_end'], nonneg=True),
-                _num(ctx, f'{k}.z_start', t['z_start']),
-                _num(ctx, f'{k}.z_end', t['z_end']),
-                _num(ctx, f'{k}.turns', t['turns'], positive=True),
-                None,
-                None,
-            )
-        else:
-            _table(ctx, k, t, ['type', 'points', 'dwell'])
-            script = ProbeScriptSpec(
-                'points',
-                None,
-                None,
-                None,
-                None,
-                None,
-                None,
-                None,
-                _vecs(ctx, f'{k}.points', t['points']),
-                _num(ctx, f'{k}.dwell', t['dwell'], positive=True),
-            )
+    tether = _opt(d, 'tether', lambda v: _tether(ctx, f'{key}.tether', v))
+    script = _opt(d, 'script', lambda v: _probe_script(ctx, f'{key}.script', v))
     if contact == 'held' and script is None:
         ctx.fail(f'{key}.script', 'required for contact "held"', None)
     if contact != 'held' and script is not None:
         ctx.fail(f'{key}.script', 'only a held probe follows a script', contact)
     return ProbeSpec(contact, position, rpy, plates, tube, tether, script)
+
+
+def _plates(ctx, k, v):
+    t = _table(ctx, k, v, ['z_low', 'z_high'])
+    plates = PlatesSpec(_num(ctx, f'{k}.z_low', t['z_low']), _num(ctx, f'{k}.z_high', t['z_high']))
+    if plates.z_high <= plates.z_low:
+        ctx.fail(f'{k}.z_high', 'must exceed z_low', plates.z_high)
+    return plates
+
+
+def _tube(ctx, k, v):
+    t = _table(ctx, k, v, ['centreline', 'radius'])
+    return TubeSpec(
+        _path(ctx, f'{k}.centreline', t['centreline']),
+        _num(ctx, f'{k}.radius', t['radius'], positive=True),
+    )
+
+
+def _tether(ctx, k, v):
+    """The tether table; a missing optional key takes the TetherParams default."""
+    t = _table(ctx, k, v, ['enabled'], ['insertion_point', 'stiffness', 'slack', 'tension', 'drag'])
+    base = TetherParams()
+    return TetherSpec(
+        _bool(ctx, f'{k}.enabled', t['enabled']),
+        _vec(ctx, f'{k}.insertion_point', t.get('insertion_point', list(base.insertion_point))),
+        _num(ctx, f'{k}.stiffness', t.get('stiffness', base.stiffness), nonneg=True),
+        _num(ctx, f'{k}.slack', t.get('slack', base.slack), nonneg=True),
+        _num(ctx, f'{k}.tension', t.get('tension', base.tension), nonneg=True),
+        _num(ctx, f'{k}.drag', t.get('drag', base.drag), nonneg=True),
+    )
+
+
+def _probe_script(ctx, k, t):
+    """A held probe's script: a spiral, or points it dwells at."""
+    typ = _script_type(ctx, k, t, ('spiral', 'points'))
+    if typ == 'spiral':
+        _table(
+            ctx,
+            k,
+            t,
+            ['type', 'centre', 'radius_start', 'radius_end', 'z_start', 'z_end', 'turns', 'speed'],
+        )
+        return _spec(
+            ProbeScriptSpec,
+            type='spiral',
+            speed=_num(ctx, f'{k}.speed', t['speed'], positive=True),
+            centre=_vec(ctx, f'{k}.centre', t['centre'], 2),
+            radius_start=_num(ctx, f'{k}.radius_start', t['radius_start'], nonneg=True),
+            radius_end=_num(ctx, f'{k}.radius_end', t['radius_end'], nonneg=True),
+            z_start=_num(ctx, f'{k}.z_start', t['z_start']),
+            z_end=_num(ctx, f'{k}.z_end', t['z_end']),
+            turns=_num(ctx, f'{k}.turns', t['turns'], positive=True),
+        )
+    _table(ctx, k, t, ['type', 'points', 'dwell'])
+    return _spec(
+        ProbeScriptSpec,
+        type='points',
+        points=_vecs(ctx, f'{k}.points', t['points']),
+        dwell=_num(ctx, f'{k}.dwell', t['dwell'], positive=True),
+    )
 
 
 def _actuator(ctx, d, probe):
@@ -373,74 +367,7 @@ def _actuator(ctx, d, probe):
     if drive in ('controller', 'parked') and position is None:
         ctx.fail(f'{key}.position', f'required for drive {drive!r}', None)
     axis = _vec(ctx, f'{key}.axis', d.get('axis', [0.0, 0.0, -1.0]), unit=True)
-    script = None
-    if 'script' in d:
-        k = f'{key}.script'
-        t = d['script']
-        typ = _str(
-            ctx,
-            f'{k}.type',
-            t.get('type') if isinstance(t, dict) else t,
-            ('s_path', 'waypoints', 'grid'),
-        )
-        if typ == 's_path':
-            _table(ctx, k, t, ['type', 'height', 'half_width', 'rows', 'speed', 'transit'])
-            script = ActuatorScriptSpec(
-                typ,
-                _num(ctx, f'{k}.speed', t['speed'], positive=True),
-                _num(ctx, f'{k}.height', t['height'], positive=True),
-                _num(ctx, f'{k}.half_width', t['half_width'], nonneg=True),
-                _num(ctx, f'{k}.rows', t['rows'], integer=True, lo=1),
-                _num(ctx, f'{k}.transit', t['transit'], nonneg=True),
-                None,
-                None,
-                None,
-                None,
-                None,
-                None,
-            )
-            if probe.script is None or probe.script.type != 'points':
-                ctx.fail(f'{k}.type', 's_path runs above the points of a held probe script', typ)
-            run = s_path_length(script) / script.speed + script.transit
-            if run > probe.script.dwell + 1e-9:
-                ctx.fail(
-                    f'{k}.speed',
-                    f'the S path takes {run:.2f} s, longer than the '
-                    f'probe dwell {probe.script.dwell} s',
-                    script.speed,
-                )
-        elif typ == 'waypoints':
-            _table(ctx, k, t, ['type', 'points', 'speed'])
-            script = ActuatorScriptSpec(
-                typ,
-                _num(ctx, f'{k}.speed', t['speed'], positive=True),
-                None,
-                None,
-                None,
-                None,
-                _vecs(ctx, f'{k}.points', t['points']),
-                None,
-                None,
-                None,
-                None,
-                None,
-            )
-        else:
-            _table(ctx, k, t, ['type', 'xs', 'ys', 'zs', 'axes', 'dwell'])
-            script = ActuatorScriptSpec(
-                typ,
-                None,
-                None,
-                None,
-                None,
-                None,
-                None,
-                _nums(ctx, f'{k}.xs', t['xs']),
-                _nums(ctx, f'{k}.ys', t['ys']),
-                _nums(ctx, f'{k}.zs', t['zs']),
-                _vecs(ctx, f'{k}.axes', t['axes'], unit=True),
-                _num(ctx, f'{k}.dwell', t['dwell'], positive=True),
-            )
+    script = _opt(d, 'script', lambda v: _actuator_script(ctx, f'{key}.script', v, probe))
     if drive == 'script' and script is None:
         ctx.fail(f'{key}.script', 'required for drive "script"', None)
     if drive != 'script' and script is not None:
@@ -448,55 +375,97 @@ def _actuator(ctx, d, probe):
     return ActuatorSpec(drive, position, axis, script)
 
 
+def _actuator_script(ctx, k, t, probe):
+    """A scripted actuator: an S path above each point of a held probe, waypoints, or a grid
+    of poses it dwells at."""
+    typ = _script_type(ctx, k, t, ('s_path', 'waypoints', 'grid'))
+    if typ == 's_path':
+        return _s_path_script(ctx, k, t, probe)
+    if typ == 'waypoints':
+        _table(ctx, k, t, ['type', 'points', 'speed'])
+        return _spec(
+            ActuatorScriptSpec,
+            type=typ,
+            speed=_num(ctx, f'{k}.speed', t['speed'], positive=True),
+            points=_vecs(ctx, f'{k}.points', t['points']),
+        )
+    _table(ctx, k, t, ['type', 'xs', 'ys', 'zs', 'axes', 'dwell'])
+    return _spec(
+        ActuatorScriptSpec,
+        type=typ,
+        xs=_nums(ctx, f'{k}.xs', t['xs']),
+        ys=_nums(ctx, f'{k}.ys', t['ys']),
+        zs=_nums(ctx, f'{k}.zs', t['zs']),
+        axes=_vecs(ctx, f'{k}.axes', t['axes'], unit=True),
+        dwell=_num(ctx, f'{k}.dwell', t['dwell'], positive=True),
+    )
+
+
+def _s_path_script(ctx, k, t, probe):
+    """The S path: it must run above a held probe's points, within the probe's dwell."""
+    _table(ctx, k, t, ['type', 'height', 'half_width', 'rows', 'speed', 'transit'])
+    script = _spec(
+        ActuatorScriptSpec,
+        type='s_path',
+        speed=_num(ctx, f'{k}.speed', t['speed'], positive=True),
+        height=_num(ctx, f'{k}.height', t['height'], positive=True),
+        half_width=_num(ctx, f'{k}.half_width', t['half_width'], nonneg=True),
+        rows=_num(ctx, f'{k}.rows', t['rows'], integer=True, lo=1),
+        transit=_num(ctx, f'{k}.transit', t['transit'], nonneg=True),
+    )
+    if probe.script is None or probe.script.type != 'points':
+        ctx.fail(f'{k}.type', 's_path runs above the points of a held probe script', 's_path')
+    run = s_path_length(script) / script.speed + script.transit
+    if run > probe.script.dwell + 1e-9:
+        ctx.fail(
+            f'{k}.speed',
+            f'the S path takes {run:.2f} s, longer than the probe dwell {probe.script.dwell} s',
+            script.speed,
+        )
+    return script
+
+
 def _trajectory(ctx, d):
     key = 'trajectory'
     if not isinstance(d, dict):
         ctx.fail(key, 'expected a mapping', d)
     typ = _str(ctx, f'{key}.type', d.get('type'), TRAJECTORIES)
-    none = dict(
-        start=None,
-        end=None,
-        speed=None,
-        moment=None,
-        centreline=None,
-        normal=None,
-        s_start=None,
-        s_end=None,
-        duration=None,
-        axis=None,
-        angle_deg=None,
-        start_time=None,
-    )
     if typ == 'line':
         _table(ctx, key, d, ['type', 'start', 'end', 'speed', 'moment'])
-        none.update(
+        return _spec(
+            TrajectorySpec,
+            type=typ,
             start=_vec(ctx, f'{key}.start', d['start']),
             end=_vec(ctx, f'{key}.end', d['end']),
             speed=_num(ctx, f'{key}.speed', d['speed'], positive=True),
             moment=_vec(ctx, f'{key}.moment', d['moment'], unit=True),
         )
-    elif typ == 'esophagus':
+    if typ == 'esophagus':
         _table(ctx, key, d, ['type', 'centreline', 'normal', 's_start', 's_end', 'duration'])
-        none.update(
+        spec = _spec(
+            TrajectorySpec,
+            type=typ,
             centreline=_path(ctx, f'{key}.centreline', d['centreline']),
             normal=_str(ctx, f'{key}.normal', d['normal'], ('up', 'down')),
             s_start=_num(ctx, f'{key}.s_start', d['s_start'], nonneg=True),
             s_end=_num(ctx, f'{key}.s_end', d['s_end'], positive=True),
             duration=_num(ctx, f'{key}.duration', d['duration'], positive=True),
         )
-        if none['s_end'] <= none['s_start']:
-            ctx.fail(f'{key}.s_end', 'must exceed s_start', none['s_end'])
-    elif typ == 'rotation':
+        if spec.s_end <= spec.s_start:
+            ctx.fail(f'{key}.s_end', 'must exceed s_start', spec.s_end)
+        return spec
+    if typ == 'rotation':
         _table(ctx, key, d, ['type', 'axis', 'angle_deg', 'duration', 'start_time'])
-        none.update(
+        return _spec(
+            TrajectorySpec,
+            type=typ,
             axis=_str(ctx, f'{key}.axis', d['axis'], ('x', 'y')),
             angle_deg=_num(ctx, f'{key}.angle_deg', d['angle_deg'], lo=-180, hi=180),
             duration=_num(ctx, f'{key}.duration', d['duration'], positive=True),
             start_time=_num(ctx, f'{key}.start_time', d['start_time'], nonneg=True),
         )
-    else:
-        _table(ctx, key, d, ['type'])
-    return TrajectorySpec(typ, **none)
+    _table(ctx, key, d, ['type'])
+    return _spec(TrajectorySpec, type=typ)
 
 
 def _disturbances(ctx, v):
