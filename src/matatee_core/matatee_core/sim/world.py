@@ -357,87 +357,102 @@ class SimWorld:
         self._arm_every = max(1, int(round(cfg.physics_rate / cfg.arm_rate)))
         self.steps = 0
         seq = np.random.SeedSequence(int(cfg.seed))
-        r_array, r_imu, r_aclk, r_iclk = (np.random.default_rng(s) for s in seq.spawn(4))
+        rngs = [np.random.default_rng(s) for s in seq.spawn(4)]  # array, imu, their clocks
         self.box_lo = np.asarray(cfg.actuator_box_lo, float)
         self.box_hi = np.asarray(cfg.actuator_box_hi, float)
-        pr = cfg.probe
-        self._j_c = float(pr.magnet_remanence)
+        self._j_c = float(cfg.probe.magnet_remanence)
         self.capsule_present = cfg.contact != 'absent'
+        self._init_arm(cfg, actuator_script)
+        self._init_probe(cfg, held_pose)
+        self._init_sensors(cfg, *rngs)
+        self.disturbances = list(disturbances)
+        self._push = None
 
-        # arm and actuator
+    def _init_arm(self, cfg, actuator_script):
+        """The arm servo at the joints of the initial actuator pose (the script's at t = 0, else
+        the config's), or no arm (actuator_present=False); the initial target is that pose."""
         self.arm = None
         self._script = actuator_script
         self._p_a = np.asarray(cfg.actuator_position, float)
         self._R_a = None
         self._chain = cfg.arm_chain()
         self._reported = None  # (p_a, R_a) believed, when self._chain
-        Br = cfg.physical_actuator_remanence
-        if cfg.actuator_present:
-            geom = ArmGeometry(
-                base_pose_world=cfg.arm_base_pose_world,
-                flange_to_magnet=cfg.flange_to_magnet,
-                limits=UR5Limits(qdd_max=float(cfg.arm_joint_acceleration)),
-            )
-            p0, m0 = (
-                actuator_script(0.0)
-                if actuator_script is not None
-                else (cfg.actuator_position, cfg.actuator_axis)
-            )
-            self._check_actuator_target(p0, m0)
-            try:
-                q0 = self._joints_for(
-                    np.asarray(p0, float),
-                    np.asarray(m0, float),
-                    np.asarray(cfg.arm_q_home, float),
-                    geom,
-                )
-            except UnreachableError as exc:
-                raise ValueError(f'initial actuator pose unreachable: {exc}') from None
-            self.arm = ArmServo(geom, q0)
-            self._update_arm_pose()
         self._target = None
-        if self.arm is not None:
-            p_rep, R_rep = self.actuator_pose()
-            self._target = (p_rep, R_rep[:, 2].copy())
+        if not cfg.actuator_present:
+            return
+        geom = ArmGeometry(
+            base_pose_world=cfg.arm_base_pose_world,
+            flange_to_magnet=cfg.flange_to_magnet,
+            limits=UR5Limits(qdd_max=float(cfg.arm_joint_acceleration)),
+        )
+        p0, m0 = (
+            actuator_script(0.0)
+            if actuator_script is not None
+            else (cfg.actuator_position, cfg.actuator_axis)
+        )
+        self._check_actuator_target(p0, m0)
+        try:
+            q0 = self._joints_for(
+                np.asarray(p0, float),
+                np.asarray(m0, float),
+                np.asarray(cfg.arm_q_home, float),
+                geom,
+            )
+        except UnreachableError as exc:
+            raise ValueError(f'initial actuator pose unreachable: {exc}') from None
+        self.arm = ArmServo(geom, q0)
+        self._update_arm_pose()
+        p_rep, R_rep = self.actuator_pose()
+        self._target = (p_rep, R_rep[:, 2].copy())
 
-        # probe and contact
+    def _capsule_wrench(self, cfg):
+        """The actuator's wrench on a dynamic capsule (None: no actuator, or no dynamics)."""
+        if self.arm is None or cfg.contact not in ('plates', 'tube', 'free'):
+            return None
+        return CapsuleWrench(
+            cfg.probe.magnet_size,
+            self._j_c,
+            cfg.actuator_diameter,
+            cfg.actuator_length,
+            cfg.physical_actuator_remanence,
+            n_gauss=cfg.wrench_gauss,
+            refresh_distance=cfg.wrench_refresh,
+        )
+
+    def _contact_model(self, cfg):
+        """The surroundings of a dynamic probe (None: free flight)."""
+        if cfg.contact == 'plates':
+            return PlateContact(cfg.plates_z[0], cfg.plates_z[1], cfg.plate_params)
+        if cfg.contact == 'tube':
+            return TubeContact(
+                np.asarray(cfg.tube_centreline, float), cfg.tube_radius, cfg.tube_params
+            )
+        return None
+
+    def _init_probe(self, cfg, held_pose):
+        """The probe: held on its script, a rigid body in its surroundings (plates, tube, free),
+        or fixed at its initial pose (absent: no capsule)."""
         R_c0 = rpy_to_matrix(*cfg.probe_rpy)
         p_c0 = np.asarray(cfg.probe_position, float)
         self.held = None
         self.body = None
         self.contact = None
-        wrench = None
-        if self.arm is not None and cfg.contact in ('plates', 'tube', 'free'):
-            wrench = CapsuleWrench(
-                pr.magnet_size,
-                self._j_c,
-                cfg.actuator_diameter,
-                cfg.actuator_length,
-                Br,
-                n_gauss=cfg.wrench_gauss,
-                refresh_distance=cfg.wrench_refresh,
-            )
-        self.wrench = wrench
+        self.wrench = self._capsule_wrench(cfg)
         if cfg.contact == 'held':
             if held_pose is None:
                 raise ValueError('contact="held" needs a held_pose script')
             self.held = HeldPose(held_pose)
             self._p_c, self._R_c = (np.asarray(a, float) for a in held_pose(0.0))
         elif cfg.contact in ('plates', 'tube', 'free'):
-            if cfg.contact == 'plates':
-                self.contact = PlateContact(cfg.plates_z[0], cfg.plates_z[1], cfg.plate_params)
-            elif cfg.contact == 'tube':
-                self.contact = TubeContact(
-                    np.asarray(cfg.tube_centreline, float), cfg.tube_radius, cfg.tube_params
-                )
+            self.contact = self._contact_model(cfg)
             self.body = ProbeBody(
-                pr,
+                cfg.probe,
                 p_c0,
                 R_c0,
                 gravity=cfg.gravity,
                 tether=cfg.tether,
                 contact=self.contact,
-                wrench=wrench,
+                wrench=self.wrench,
             )
             self._p_c, self._R_c = self.body.capsule_pose()
         else:
@@ -445,15 +460,19 @@ class SimWorld:
         self._p_c_start = self._p_c.copy()
         self._pose_stale = False
 
-        # sensors
+    def _init_sensors(self, cfg, r_array, r_imu, r_aclk, r_iclk):
+        """The magnetometer array (sees both magnets and the Earth field), the IMU in the
+        capsule, and their jittered sample clocks."""
         self.array = MagnetArrayModel(
             np.asarray(cfg.sensor_positions, float),
             cfg.array,
             r_array,
             cfg.earth_field,
-            capsule=(pr.magnet_size, self._j_c) if self.capsule_present else None,
+            capsule=(cfg.probe.magnet_size, self._j_c) if self.capsule_present else None,
             actuator=(
-                (cfg.actuator_diameter, cfg.actuator_length, Br) if self.arm is not None else None
+                (cfg.actuator_diameter, cfg.actuator_length, cfg.physical_actuator_remanence)
+                if self.arm is not None
+                else None
             ),
             cal_rng=None if cfg.rig_seed is None else np.random.default_rng(int(cfg.rig_seed)),
         )
@@ -462,8 +481,6 @@ class SimWorld:
         self._imu_clock = SampleClock(cfg.imu.rate, cfg.imu.jitter_std, r_iclk)
         self._array_queue = []
         self._imu_queue = []
-        self.disturbances = list(disturbances)
-        self._push = None
 
     # ---------------------------------------------------------------- time
     @property
