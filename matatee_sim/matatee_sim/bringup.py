@@ -52,19 +52,21 @@ def trajectory_params(scn) -> dict | None:
             magnet_axis=list(tr.moment),
         )
     elif tr.type == 'esophagus':
+        speed = float((tr.s_end - tr.s_start) / tr.duration)  # the stretch in its duration
         params.update(
             path='centreline',
             centreline_file=str(tr.centreline),
             centreline_s_start=float(tr.s_start),
             centreline_s_end=float(tr.s_end),
-            speed=float((tr.s_end - tr.s_start) / tr.duration),
+            speed=speed,
         )
     elif tr.type == 'rotation':
+        angle = math.radians(tr.angle_deg)
         params.update(
             path='rotation',
             rotation_axis=tr.axis,
-            rotation_angle=math.radians(tr.angle_deg),
-            rotation_rate=abs(math.radians(tr.angle_deg)) / tr.duration,
+            rotation_angle=angle,
+            rotation_rate=abs(angle) / tr.duration,
             start_delay=float(tr.start_time or 0.0),
         )
     return params
@@ -99,9 +101,7 @@ class Bringup:
         truth_calibration='',
     ):
         self.config_dir = core_config.default_config_dir()
-        path = Path(scenario)
-        if not path.suffix:
-            path = sim_scenarios.scenario_dir() / f'{scenario}.yaml'
+        path = sim_scenarios.scenario_path(scenario)
         self.scenario = sim_scenarios.load_scenario(path)
         self.scenario_path = path
         self.filter = filter_name
@@ -273,57 +273,44 @@ def _tail(path, lines=15) -> str:
 # What each scenario is measured by, and the paper's figure for it (docs/design.md#results, Sec. V).
 # metric 'path': the estimate against /probe/target (lateral offset, magnet-axis angle), as the
 # paper measures tracking; 'truth': the estimate against /sim/ground_truth (localization).
-EVALUATION = {
-    'line': dict(
-        metric='path',
-        path='line',
-        steady_after=9.0,
-        paper='1.97 +- 2.97 mm, 3.63 +- 1.75 deg',
-        what='steady-state tracking error after 9 s',
+# scenario: (metric, path, steady_after s), as `matatee evaluate` takes them
+_MEASURED_BY = {
+    'line': ('path', 'line', 9.0),
+    'line_push': ('path', 'line', 0.0),
+    'esophagus': ('path', 'bag', 0.0),
+    'spiral': ('truth', None, 0.0),
+    'fixed_points': ('truth', None, 0.0),
+    'rotation_roll': ('path', 'bag', 0.0),
+    'rotation_pitch': ('path', 'bag', 0.0),
+}
+# scenario: what is measured, and the paper's figure for it
+_PAPER = {
+    'line': ('steady-state tracking error after 9 s', '1.97 +- 2.97 mm, 3.63 +- 1.75 deg'),
+    'line_push': ('tracking error around two 100 mm pushes', '3.23 +- 4.80 mm, 3.86 +- 2.40 deg'),
+    'esophagus': ('tracking error along the esophagus', '5.40 +- 3.21 mm, 7.84 +- 4.73 deg'),
+    'spiral': (
+        'localization error on the 10 mm/s spiral (EKF)',
+        '3.06 +- 1.33 mm, 0.69 +- 0.29 deg',
     ),
-    'line_push': dict(
-        metric='path',
-        path='line',
-        steady_after=0.0,
-        paper='3.23 +- 4.80 mm, 3.86 +- 2.40 deg',
-        what='tracking error around two 100 mm pushes',
+    'fixed_points': (
+        'localization error, actuator moving above',
+        'Table I: mean per axis -2.03 / 2.47 / 0.06 mm, 3.29 / 0.28 / 3.33 deg',
     ),
-    'esophagus': dict(
-        metric='path',
-        path='bag',
-        steady_after=0.0,
-        paper='5.40 +- 3.21 mm, 7.84 +- 4.73 deg',
-        what='tracking error along the esophagus',
-    ),
-    'spiral': dict(
-        metric='truth',
-        path=None,
-        steady_after=0.0,
-        paper='3.06 +- 1.33 mm, 0.69 +- 0.29 deg',
-        what='localization error on the 10 mm/s spiral (EKF)',
-    ),
-    'fixed_points': dict(
-        metric='truth',
-        path=None,
-        steady_after=0.0,
-        paper='Table I: mean per axis -2.03 / 2.47 / 0.06 mm, 3.29 / 0.28 / 3.33 deg',
-        what='localization error, actuator moving above',
-    ),
-    'rotation_roll': dict(
-        metric='path',
-        path='bag',
-        steady_after=0.0,
-        paper='(qualitative: +15 deg turn)',
-        what='orientation error during the +15 deg roll',
-    ),
-    'rotation_pitch': dict(
-        metric='path',
-        path='bag',
-        steady_after=0.0,
-        paper='(qualitative: -15 deg anteflex)',
-        what='orientation error during the -15 deg pitch',
+    'rotation_roll': ('orientation error during the +15 deg roll', '(qualitative: +15 deg turn)'),
+    'rotation_pitch': (
+        'orientation error during the -15 deg pitch',
+        '(qualitative: -15 deg anteflex)',
     ),
 }
+
+
+def _evaluation(name):
+    metric, path, steady_after = _MEASURED_BY[name]
+    what, paper = _PAPER[name]
+    return dict(metric=metric, path=path, steady_after=steady_after, paper=paper, what=what)
+
+
+EVALUATION = {name: _evaluation(name) for name in _MEASURED_BY}
 
 
 def results_table(scenario_name, evaluation) -> str:

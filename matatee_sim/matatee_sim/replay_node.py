@@ -59,122 +59,62 @@ def publisher_qos(info: bag_read.TopicInfo, depth) -> QoSProfile:
     )
 
 
+#: The node's parameters, all read-only: (name, default, description, (lo, hi) or None).
+_PARAMETERS = (
+    ('bag', '', 'bag folder to replay (required)', None),
+    ('rate', 1.0, 'playback speed: bag seconds per wall second', (0.01, 100.0)),
+    ('loop', False, 'start again from the beginning at the end', None),
+    ('publish_clock', True, 'publish /clock with the bag time', None),
+    ('clock_rate', 100.0, 'Hz, /clock messages per wall second', (1.0, 1000.0)),
+    ('topics', ['*'], 'topics to replay: names or fnmatch patterns', None),
+    (
+        'exclude',
+        [topics.CLOCK, '/rosout', '/parameter_events'],
+        'topics (or patterns) never replayed',
+        None,
+    ),
+    ('start_offset', 0.0, 's into the bag where playback starts', (0.0, 1e7)),
+    ('delay', 0.0, 's between the latched messages and the first timed one', (0.0, 600.0)),
+    (
+        'wait_for_subscribers',
+        False,
+        'hold playback until every replayed topic has a subscriber (or wait_timeout passes)',
+        None,
+    ),
+    (
+        'wait_for_node',
+        '',
+        'node name (e.g. recorder_node) that must subscribe to '
+        'every replayed topic before playback; empty = none',
+        None,
+    ),
+    (
+        'wait_for_consumers',
+        [''],
+        'nodes (e.g. localization_node) that must be subscribed and '
+        'matched on the replayed topics they take before playback; [""] = none',
+        None,
+    ),
+    ('wait_timeout', 10.0, 's, longest wait for subscribers', (0.0, 600.0)),
+    ('queue_depth', 100, 'messages, KEEP_LAST depth of the (volatile) publishers', (1, 100000)),
+    ('exit_on_end', True, 'shut the node down when playback ends (not when looping)', None),
+)
+
+
 class ReplayNode(Node):
     def __init__(self):
         super().__init__('replay_node')
         p = Parameters(self)
-        p.declare('bag', '', 'bag folder to replay (required)', read_only=True)
-        p.declare(
-            'rate',
-            1.0,
-            'playback speed: bag seconds per wall second',
-            lo=0.01,
-            hi=100.0,
-            read_only=True,
-        )
-        p.declare('loop', False, 'start again from the beginning at the end', read_only=True)
-        p.declare('publish_clock', True, 'publish /clock with the bag time', read_only=True)
-        p.declare(
-            'clock_rate',
-            100.0,
-            'Hz, /clock messages per wall second',
-            lo=1.0,
-            hi=1000.0,
-            read_only=True,
-        )
-        p.declare('topics', ['*'], 'topics to replay: names or fnmatch patterns', read_only=True)
-        p.declare(
-            'exclude',
-            [topics.CLOCK, '/rosout', '/parameter_events'],
-            'topics (or patterns) never replayed',
-            read_only=True,
-        )
-        p.declare(
-            'start_offset',
-            0.0,
-            's into the bag where playback starts',
-            lo=0.0,
-            hi=1e7,
-            read_only=True,
-        )
-        p.declare(
-            'delay',
-            0.0,
-            's between the latched messages and the first timed one',
-            lo=0.0,
-            hi=600.0,
-            read_only=True,
-        )
-        p.declare(
-            'wait_for_subscribers',
-            False,
-            'hold playback until every replayed topic has a subscriber (or wait_timeout passes)',
-            read_only=True,
-        )
-        p.declare(
-            'wait_for_node',
-            '',
-            'node name (e.g. recorder_node) that must subscribe to '
-            'every replayed topic before playback; empty = none',
-            read_only=True,
-        )
-        p.declare(
-            'wait_for_consumers',
-            [''],
-            'nodes (e.g. localization_node) that must be subscribed and '
-            'matched on the replayed topics they take before playback; [""] = none',
-            read_only=True,
-        )
-        p.declare(
-            'wait_timeout',
-            10.0,
-            's, longest wait for subscribers',
-            lo=0.0,
-            hi=600.0,
-            read_only=True,
-        )
-        p.declare(
-            'queue_depth',
-            100,
-            'messages, KEEP_LAST depth of the (volatile) publishers',
-            lo=1,
-            hi=100000,
-            read_only=True,
-        )
-        p.declare(
-            'exit_on_end',
-            True,
-            'shut the node down when playback ends (not when looping)',
-            read_only=True,
-        )
+        for name, default, description, bounds in _PARAMETERS:
+            lo, hi = bounds or (None, None)
+            p.declare(name, default, description, lo=lo, hi=hi, read_only=True)
         self.params = p
         if not p.bag:
             raise ValueError('parameter bag is empty: give the bag folder to replay')
         self.bag_path = Path(p.bag)
-        info = bag_read.bag_info(self.bag_path)  # BagError (a ValueError) stops the node
-        self.info = info
-        chosen = [
-            t
-            for t in sorted(info.topics)
-            if self._wanted(t, p.topics, p.exclude) and info.topics[t].count > 0
-        ]
-        self._pubs = {}
-        for t in chosen:
-            ti = info.topics[t]
-            try:
-                cls = message_class(ti.msgtype)
-            except (ImportError, AttributeError, ValueError) as exc:
-                self.get_logger().warning(
-                    f'not replaying {t}: type {ti.msgtype} unavailable ({exc})'
-                )
-                continue
-            self._pubs[t] = self.create_publisher(cls, t, publisher_qos(ti, p.queue_depth))
-        if not self._pubs:
-            raise ValueError(
-                f'{self.bag_path}: no topic to replay (topics {p.topics}, '
-                f'exclude {p.exclude}; the bag has {sorted(info.topics)})'
-            )
-        self._latched = [t for t in self._pubs if info.topics[t].latched]
+        self.info = bag_read.bag_info(self.bag_path)  # BagError (a ValueError) stops the node
+        self._pubs = self._create_publishers()
+        self._latched = [t for t in self._pubs if self.info.topics[t].latched]
         self._clock_pub = (
             self.create_publisher(Clock, topics.CLOCK, 10) if p.publish_clock else None
         )
@@ -187,10 +127,37 @@ class ReplayNode(Node):
         self._diag = diagnostics.DiagnosticsPublisher(self, self._status, 1.0)
         self.get_logger().info(
             f'replaying {len(self._pubs)} topics of {self.bag_path} '
-            f'({info.duration:.1f} s, {info.message_count} messages) at rate {p.rate}'
+            f'({self.info.duration:.1f} s, {self.info.message_count} messages) at rate {p.rate}'
         )
         self._thread = threading.Thread(target=self._run, name='replay', daemon=True)
         self._thread.start()
+
+    def _create_publishers(self):
+        """{topic: publisher} of the bag's non-empty topics the filter picks, with the recorded
+        QoS; a topic whose type is not installed is left out (logged). ValueError: none left."""
+        p, info = self.params, self.info
+        chosen = [
+            t
+            for t in sorted(info.topics)
+            if self._wanted(t, p.topics, p.exclude) and info.topics[t].count > 0
+        ]
+        pubs = {}
+        for t in chosen:
+            ti = info.topics[t]
+            try:
+                cls = message_class(ti.msgtype)
+            except (ImportError, AttributeError, ValueError) as exc:
+                self.get_logger().warning(
+                    f'not replaying {t}: type {ti.msgtype} unavailable ({exc})'
+                )
+                continue
+            pubs[t] = self.create_publisher(cls, t, publisher_qos(ti, p.queue_depth))
+        if not pubs:
+            raise ValueError(
+                f'{self.bag_path}: no topic to replay (topics {p.topics}, '
+                f'exclude {p.exclude}; the bag has {sorted(info.topics)})'
+            )
+        return pubs
 
     @staticmethod
     def _wanted(topic, patterns, exclude):

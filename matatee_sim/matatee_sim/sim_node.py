@@ -27,7 +27,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -62,152 +61,103 @@ from matatee_msgs.msg import (
 START_WAIT = 60.0
 
 
+#: The node's own parameters: (name, default, description, Parameters.declare options). Those
+#: of the sensor error model come from the core dataclasses (declare_from).
+_AT_START = dict(read_only=True)
+_PARAMETERS = (
+    ('scenario', 'esophagus', 'scenario name under config/scenarios/ or a YAML path', _AT_START),
+    ('rig_file', '', 'rig description YAML; empty = config/rig.yaml', _AT_START),
+    (
+        'calibration_file',
+        '',
+        'rig calibration the software believes (base T_WB, flange-to-magnet '
+        'T_FA: commands and /actuator/pose as ur5_node converts them); config/ or a path; '
+        'empty = nominal rig.yaml',
+        _AT_START,
+    ),
+    (
+        'truth_calibration_file',
+        '',
+        'calibration YAML of the simulated PHYSICAL rig (actuator Br, '
+        'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal '
+        'rig.yaml',
+        _AT_START,
+    ),
+    (
+        'arm_joint_acceleration',
+        5.0,
+        'rad/s^2, joint acceleration limit of the simulated UR5 servo '
+        '(torque-limited robot; 5.0 = UR\'s ROS 2 driver\'s conservative figure)',
+        dict(lo=0.1, hi=40.0, **_AT_START),
+    ),
+    (
+        'seed',
+        -1,
+        'seed of the noise of every sample; -1 = the scenario\'s own',
+        dict(lo=-1, **_AT_START),
+    ),
+    (
+        'rig_seed',
+        2026,
+        'seed of the sensors\' offset/gain/misalignment errors (the simulated rig\'s own, '
+        'fixed across scenarios so one calibration serves them all); -1 = drawn from seed',
+        dict(lo=-1, **_AT_START),
+    ),
+    ('rate_factor', 1.0, 'sim seconds per wall second (1 = real time)', dict(lo=0.05, hi=100.0)),
+    ('publish_clock', False, 'publish /clock from 0 (others need use_sim_time:=true)', _AT_START),
+    ('exit_on_end', False, 'exit when the scenario duration has passed', _AT_START),
+    (
+        'start_after_subscriber',
+        '',
+        'node (bringup: recorder_node) whose subscriptions to the sim\'s '
+        'streams must be matched before the first step, so it gets every sample; "" = start at '
+        'once',
+        _AT_START,
+    ),
+    (
+        'tick_period',
+        0.002,
+        's, wall period of the stepping timer',
+        dict(lo=0.0005, hi=0.05, **_AT_START),
+    ),
+    (
+        'max_lag',
+        0.25,
+        's of sim time the sim may fall behind before it skips ahead (and says so)',
+        dict(lo=0.01, hi=5.0),
+    ),
+)
+
+
+def _imu_variances(imu: sim_sensors.ImuParams) -> dict:
+    """The Imu message's covariances (diagonal) from the error model: white noise over the
+    noise bandwidth; roll and pitch error white plus the run's fixed bias."""
+    return dict(
+        accel_var=(imu.accel_noise_density**2) * imu.bandwidth,
+        gyro_var=(imu.gyro_noise_density**2) * imu.bandwidth,
+        tilt_var=imu.roll_pitch_noise_std**2 + imu.roll_pitch_bias_std**2,
+    )
+
+
 class SimNode(Node):
     def __init__(self):
         super().__init__('sim_node')
         P = self.params = Parameters(self)
-        P.declare(
-            'scenario',
-            'esophagus',
-            'scenario name under config/scenarios/ or a YAML path',
-            read_only=True,
-        )
-        P.declare('rig_file', '', 'rig description YAML; empty = config/rig.yaml', read_only=True)
-        P.declare(
-            'calibration_file',
-            '',
-            'rig calibration the software believes (base T_WB, flange-to-magnet '
-            'T_FA: commands and /actuator/pose as ur5_node converts them); config/ or a path; '
-            'empty = nominal rig.yaml',
-            read_only=True,
-        )
-        P.declare(
-            'truth_calibration_file',
-            '',
-            'calibration YAML of the simulated PHYSICAL rig (actuator Br, '
-            'axis tilt, magnet offset, base transform); config/ or a path; empty = nominal '
-            'rig.yaml',
-            read_only=True,
-        )
-        P.declare(
-            'arm_joint_acceleration',
-            5.0,
-            'rad/s^2, joint acceleration limit of the simulated UR5 servo '
-            '(torque-limited robot; 5.0 = UR\'s ROS 2 driver\'s conservative figure)',
-            lo=0.1,
-            hi=40.0,
-            read_only=True,
-        )
-        P.declare(
-            'seed',
-            -1,
-            'seed of the noise of every sample; -1 = the scenario\'s own',
-            lo=-1,
-            read_only=True,
-        )
-        P.declare(
-            'rig_seed',
-            2026,
-            'seed of the sensors\' offset/gain/misalignment errors (the simulated rig\'s own, '
-            'fixed across scenarios so one calibration serves them all); -1 = drawn from seed',
-            lo=-1,
-            read_only=True,
-        )
-        P.declare(
-            'rate_factor', 1.0, 'sim seconds per wall second (1 = real time)', lo=0.05, hi=100.0
-        )
-        P.declare(
-            'publish_clock',
-            False,
-            'publish /clock from 0 (others need use_sim_time:=true)',
-            read_only=True,
-        )
-        P.declare(
-            'exit_on_end', False, 'exit when the scenario duration has passed', read_only=True
-        )
-        P.declare(
-            'start_after_subscriber',
-            '',
-            'node (bringup: recorder_node) whose subscriptions to the sim\'s '
-            'streams must be matched before the first step, so it gets every sample; "" = start at '
-            'once',
-            read_only=True,
-        )
-        P.declare(
-            'tick_period',
-            0.002,
-            's, wall period of the stepping timer',
-            lo=0.0005,
-            hi=0.05,
-            read_only=True,
-        )
-        P.declare(
-            'max_lag',
-            0.25,
-            's of sim time the sim may fall behind before it skips ahead (and says so)',
-            lo=0.01,
-            hi=5.0,
-        )
+        for name, default, description, options in _PARAMETERS:
+            P.declare(name, default, description, **options)
         # Sensor error model (IIS2MDC DS12150, ICM-20948 DS-000189): from the core dataclasses.
         declare_from(P, sim_sensors.ArrayParams, 'array_')
         declare_from(P, sim_sensors.ImuParams, 'imu_')
-
         self.rig = core_config.load_rig(config_file(P.rig_file, 'rig.yaml'))
-        path = Path(P.scenario)
-        if not path.suffix:
-            path = sim_scenarios.scenario_dir() / f'{P.scenario}.yaml'
-        self.scenario = sim_scenarios.load_scenario(path)
-        cfg = sim_world.sim_config_from_rig(self.rig, use_rig_arm_base=True)
-        cfg.array = dataclasses.replace(
-            cfg.array, **config_kwargs(sim_sensors.ArrayParams, P.values(), 'array_')
-        )
-        cfg.imu = dataclasses.replace(
-            cfg.imu, **config_kwargs(sim_sensors.ImuParams, P.values(), 'imu_')
-        )
-        overrides = {} if P.seed < 0 else {'seed': P.seed}
-        overrides['arm_joint_acceleration'] = P.arm_joint_acceleration
-        overrides.update(self._calibrations(P.calibration_file, P.truth_calibration_file))
-        if P.rig_seed >= 0:
-            overrides['rig_seed'] = P.rig_seed
-        self.world = sim_scenarios.build_world(self.scenario, config=cfg, **overrides)
+        self.scenario = sim_scenarios.load_scenario(sim_scenarios.scenario_path(P.scenario))
+        cfg = self._sim_config()
+        self.world = sim_scenarios.build_world(self.scenario, config=cfg, **self._overrides())
         self.n = self.rig.array.count
-
-        self.pub_field = self.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
-        self.pub_imu = self.create_publisher(Imu, topics.IMU, qos.SENSOR)
-        self.pub_actuator = self.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.SENSOR)
-        self.pub_truth = self.create_publisher(PoseStamped, topics.GROUND_TRUTH, qos.SENSOR)
-        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, 10) if P.publish_clock else None
-        self.pub_scenario = self.create_publisher(String, topics.SIM_SCENARIO, qos.LATCHED)
-        self.create_subscription(
-            ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.STATE
-        )
-
+        self._create_streams()
         self.time_base = 0.0 if P.publish_clock else time.time()
         self._publish_latched()
-
-        self.imu_var = dict(
-            accel_var=(cfg.imu.accel_noise_density**2) * cfg.imu.bandwidth,
-            gyro_var=(cfg.imu.gyro_noise_density**2) * cfg.imu.bandwidth,
-            tilt_var=cfg.imu.roll_pitch_noise_std**2 + cfg.imu.roll_pitch_bias_std**2,
-        )
-        self.seq = 0
-        self.arm_ticks = -1
-        self.counts = {
-            'commands': 0,
-            'refused': 0,
-            'refused_too_far': 0,
-            'holds': 0,
-            'lag_skips': 0,
-        }
-        self.last_refusal = ''
-        self.last_too_far = (
-            None  # actuator_limit.CommandOffset of the last command refused as too far
-        )
-        self.throttle = diag.Throttle(2.0)
-        self.wall0 = time.monotonic()
-        self.sim_offset = 0.0  # sim time skipped after falling behind
-        self._clock_t = -1.0
-        self.ended = False
+        self.imu_var = _imu_variances(cfg.imu)
+        self._init_counters()
         self.diagnostics = diag.DiagnosticsPublisher(self, self.collect_diagnostics)
         # One controller commands the arm; nobody else reports its pose.
         self.publisher_watch = PublisherWatch(
@@ -228,6 +178,68 @@ class SimNode(Node):
         ]
         self.waiting_for = P.start_after_subscriber
         self.timer = self.create_timer(P.tick_period, self.tick)
+        self._log_start()
+
+    def _sim_config(self):
+        """The SimConfig of the rig (rig.yaml, its UR5 base pose included) with the sensor error
+        model of the parameters."""
+        values = self.params.values()
+        cfg = sim_world.sim_config_from_rig(self.rig, use_rig_arm_base=True)
+        cfg.array = dataclasses.replace(
+            cfg.array, **config_kwargs(sim_sensors.ArrayParams, values, 'array_')
+        )
+        cfg.imu = dataclasses.replace(
+            cfg.imu, **config_kwargs(sim_sensors.ImuParams, values, 'imu_')
+        )
+        return cfg
+
+    def _overrides(self):
+        """What the parameters change in the scenario's world: seeds, the arm's acceleration,
+        the believed and true calibrations."""
+        P = self.params
+        overrides = {} if P.seed < 0 else {'seed': P.seed}
+        overrides['arm_joint_acceleration'] = P.arm_joint_acceleration
+        overrides.update(self._calibrations(P.calibration_file, P.truth_calibration_file))
+        if P.rig_seed >= 0:
+            overrides['rig_seed'] = P.rig_seed
+        return overrides
+
+    def _create_streams(self):
+        """The sensor, pose and clock publishers, the scenario state, the command subscription."""
+        self.pub_field = self.create_publisher(SensorArrayField, topics.ARRAY_FIELD, qos.SENSOR)
+        self.pub_imu = self.create_publisher(Imu, topics.IMU, qos.SENSOR)
+        self.pub_actuator = self.create_publisher(PoseStamped, topics.ACTUATOR_POSE, qos.SENSOR)
+        self.pub_truth = self.create_publisher(PoseStamped, topics.GROUND_TRUTH, qos.SENSOR)
+        self.pub_clock = (
+            self.create_publisher(Clock, topics.CLOCK, 10) if self.params.publish_clock else None
+        )
+        self.pub_scenario = self.create_publisher(String, topics.SIM_SCENARIO, qos.LATCHED)
+        self.create_subscription(
+            ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.STATE
+        )
+
+    def _init_counters(self):
+        """Sequence numbers, refusal counters and the stepping clock."""
+        self.seq = 0
+        self.arm_ticks = -1
+        self.counts = {
+            'commands': 0,
+            'refused': 0,
+            'refused_too_far': 0,
+            'holds': 0,
+            'lag_skips': 0,
+        }
+        self.last_refusal = ''
+        # actuator_limit.CommandOffset of the last command refused as too far
+        self.last_too_far = None
+        self.throttle = diag.Throttle(2.0)
+        self.wall0 = time.monotonic()
+        self.sim_offset = 0.0  # sim time skipped after falling behind
+        self._clock_t = -1.0
+        self.ended = False
+
+    def _log_start(self):
+        P = self.params
         self.get_logger().info(
             f'scenario {self.scenario.name!r}: {self.scenario.description} '
             f'({self.scenario.duration:g} s, '

@@ -5,6 +5,7 @@ for late joiners, looping, and a clear stop on a bad bag."""
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from replay_support import replay_node
 from rosbags.rosbag2 import Reader
 
 from matatee_common import conversions, qos, testing, topics
@@ -63,17 +64,13 @@ def test_replays_content_timing_clock_and_filter(graph, source, tmp_path):
             'exclude': ['/rosout', '/parameter_events', topics.DIAGNOSTICS],
         },
     ) as rec:
-        with testing.NodeProcess(
-            'matatee_sim',
-            'replay_node',
+        with replay_node(
             domain,
-            params={
-                'bag': str(source),
-                'rate': rate,
-                'wait_for_node': 'recorder_node',
-                'wait_timeout': 20.0,
-                'exclude': [topics.CLOCK, topics.PROBE_TARGET],
-            },
+            source,
+            rate=rate,
+            wait_for_node='recorder_node',
+            wait_timeout=20.0,
+            exclude=[topics.CLOCK, topics.PROBE_TARGET],
         ) as rep:
             assert testing.wait_exit(rep, 40.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()
@@ -110,16 +107,8 @@ def test_latched_for_late_joiners_and_loop(graph, source):
     domain, node = graph
     fields = []
     node.create_subscription(SensorArrayField, topics.ARRAY_FIELD, fields.append, qos.SENSOR)
-    with testing.NodeProcess(
-        'matatee_sim',
-        'replay_node',
-        domain,
-        params={
-            'bag': str(source),
-            'loop': True,
-            'rate': 4.0,
-            'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
-        },
+    with replay_node(
+        domain, source, loop=True, rate=4.0, topics=[topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY]
     ) as rep:
         assert testing.spin_until(node, lambda: len(fields) > 150, 30.0), rep.output()
         seq = [m.sequence for m in fields]
@@ -134,9 +123,7 @@ def test_latched_for_late_joiners_and_loop(graph, source):
 
 def test_bad_bag_stops_the_node_with_a_message(graph, tmp_path):
     domain, _ = graph
-    with testing.NodeProcess(
-        'matatee_sim', 'replay_node', domain, params={'bag': str(tmp_path / 'missing')}
-    ) as rep:
+    with replay_node(domain, tmp_path / 'missing') as rep:
         assert testing.wait_exit(rep, 20.0)
         assert rep.proc.returncode == 2
         assert 'no such bag' in rep.output()
@@ -145,17 +132,13 @@ def test_bad_bag_stops_the_node_with_a_message(graph, tmp_path):
 def test_waits_for_a_named_consumer_so_it_gets_the_first_sample(graph, source):
     domain, node = graph
     first = bag_read.read_bag(source, [topics.ARRAY_FIELD])[topics.ARRAY_FIELD]
-    with testing.NodeProcess(
-        'matatee_sim',
-        'replay_node',
+    with replay_node(
         domain,
-        params={
-            'bag': str(source),
-            'rate': 4.0,
-            'wait_timeout': 60.0,
-            'topics': [topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
-            'wait_for_consumers': ['replay_test_probe'],
-        },
+        source,
+        rate=4.0,
+        wait_timeout=60.0,
+        topics=[topics.ARRAY_FIELD, topics.ARRAY_GEOMETRY],
+        wait_for_consumers=['replay_test_probe'],
     ) as rep:
         # The whole bag would be over in 0.25 s: subscribe only once the replay reports that it
         # waits, having published nothing.
@@ -185,16 +168,8 @@ def test_waits_for_a_named_consumer_so_it_gets_the_first_sample(graph, source):
 
 def test_a_consumer_that_never_comes_is_named_when_the_wait_times_out(graph, source):
     domain, _ = graph
-    with testing.NodeProcess(
-        'matatee_sim',
-        'replay_node',
-        domain,
-        params={
-            'bag': str(source),
-            'rate': 4.0,
-            'wait_timeout': 1.0,
-            'wait_for_consumers': ['nobody_node'],
-        },
+    with replay_node(
+        domain, source, rate=4.0, wait_timeout=1.0, wait_for_consumers=['nobody_node']
     ) as rep:
         assert testing.wait_exit(rep, 30.0)
         assert rep.proc.returncode == 0

@@ -12,6 +12,7 @@ converged: a live node skips the samples that arrive during its first global LS)
 
 import numpy as np
 import pytest
+from replay_support import replay_node
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import config as core_config
@@ -81,20 +82,16 @@ def _live(domain, node, source, out, exclude, last):
             )
 
         assert testing.spin_until(node, ready, 30.0), loc.output()
-        with testing.NodeProcess(
-            'matatee_sim',
-            'replay_node',
+        with replay_node(
             domain,
-            params={
-                'bag': str(source),
-                'wait_for_subscribers': True,
-                'wait_for_node': 'recorder_node',
-                'wait_for_consumers': ['localization_node'],
-                'wait_timeout': 30.0,
-                'delay': 0.5,
-                'rate': 0.3,
-                'exclude': exclude,
-            },
+            source,
+            wait_for_subscribers=True,
+            wait_for_node='recorder_node',
+            wait_for_consumers=['localization_node'],
+            wait_timeout=30.0,
+            delay=0.5,
+            rate=0.3,
+            exclude=exclude,
         ) as rep:
             assert testing.wait_exit(rep, 60.0), rep.output()
             assert rep.proc.returncode == 0, rep.output()

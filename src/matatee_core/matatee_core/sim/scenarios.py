@@ -44,6 +44,7 @@ __all__ = [
     'scenario_from_dict',
     'build_world',
     'scenario_dir',
+    'scenario_path',
     'actuator_script_fn',
     'held_pose_fn',
     'check_actuator_script',
@@ -548,6 +549,15 @@ def scenario_dir():
     from matatee_core.config import default_config_dir
 
     return default_config_dir() / 'scenarios'
+
+
+def scenario_path(scenario):
+    """The YAML of a scenario given by name (under scenario_dir()) or as a path (it has a
+    suffix)."""
+    path = Path(scenario)
+    if not path.suffix:
+        path = scenario_dir() / f'{scenario}.yaml'
+    return path
 
 
 # ------------------------------------------------------------------- scripts
