@@ -27,6 +27,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from matatee_core.arm.actuator_limit import check_command
 from matatee_core.param_spec import param
 from matatee_core.validate import finite, nonneg, positive, unit3, vec3
@@ -80,7 +83,7 @@ class ActuatorPoseConfig:
         hi=10.0,
     )
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in (
             'timeout',
             'future_tolerance',
@@ -97,18 +100,18 @@ class ActuatorPoseMonitor:
     """Accepted measured poses and the checks of the module docstring. Times in s on the
     caller's clock (the same as the poses' stamps)."""
 
-    def __init__(self, config: ActuatorPoseConfig | None = None):
+    def __init__(self, config: ActuatorPoseConfig | None = None) -> None:
         self.config = ActuatorPoseConfig() if config is None else config
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         """Forget every pose (a clock that jumped back: no stamp order to keep)."""
         self.latest = None  # (stamp, p, m) newest accepted
         self.since = None  # stamp of the first pose of the current jump-free history
         self.jumps = 0
         self.last_jump = ''
 
-    def add(self, t_now, stamp, p_a, m_a):
+    def add(self, t_now: float, stamp: float, p_a: npt.ArrayLike, m_a: npt.ArrayLike) -> str:
         """Check a measured pose (stamp s, centre p_a m, axis m_a) received at t_now. Returns
         '' when accepted, else why it was rejected (nothing changes). A jump is accepted (it
         restarts the history) and reported by reasons()."""
@@ -140,7 +143,7 @@ class ActuatorPoseMonitor:
         self.latest = (stamp, p.copy(), m.copy())
         return ''
 
-    def reasons(self, t):
+    def reasons(self, t: float) -> tuple[str, ...]:
         """Hold reasons of the measured pose alone at time t (age, a recent jump)."""
         cfg = self.config
         if self.latest is None:
@@ -156,7 +159,9 @@ class ActuatorPoseMonitor:
             )
         return tuple(out)
 
-    def offset_reason(self, kind, p_ref, m_ref, what):
+    def offset_reason(
+        self, kind: str, p_ref: npt.ArrayLike | None, m_ref: npt.ArrayLike, what: str
+    ) -> str:
         """'' when the newest pose lies within the shared limit of (p_ref, m_ref), else a
         reason of `kind` naming `what` the reference is."""
         if self.latest is None or p_ref is None:
@@ -173,6 +178,6 @@ class ActuatorPoseMonitor:
         return ''
 
     @property
-    def pose(self):
+    def pose(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         """(p, m) of the newest accepted pose, or None."""
         return None if self.latest is None else (self.latest[1].copy(), self.latest[2].copy())

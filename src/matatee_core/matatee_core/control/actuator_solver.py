@@ -69,12 +69,16 @@ Status:
               returned).
 """
 
+from __future__ import annotations
+
 import enum
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.magnetics.force_dipole import dipole_force_torque_jacobian
 from matatee_core.param_spec import param
@@ -92,6 +96,18 @@ __all__ = [
     'project_torque',
 ]
 
+# The wrench model eq. 20 is solved with: (p_c, m_c, p_a, m_a) -> (f, tau, J), J (6, 6) =
+# d[f; tau]/d[p_a; m_a] (default force_dipole.dipole_force_torque_jacobian).
+WrenchModel = Callable[
+    [
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+    ],
+    tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]],
+]
+
 
 class SolverStatus(str, enum.Enum):
     OK = 'OK'
@@ -100,7 +116,7 @@ class SolverStatus(str, enum.Enum):
     FAILED = 'FAILED'
 
 
-def project_torque(tau, m_c):
+def project_torque(tau: npt.ArrayLike, m_c: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """tau with its component along m_c removed: the part of a desired torque
     a field can produce, since tau = m_c x b (eq. 15) is normal to m_c."""
     tau = _vec3(tau, 'tau')
@@ -180,7 +196,7 @@ class ActuatorSolverConfig:
     )
     max_iterations: int = param(30, '', 'Levenberg-Marquardt iterations per cycle', lo=1, hi=1000)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         lo = _vec3(self.workspace_lo, 'workspace_lo')
         hi = _vec3(self.workspace_hi, 'workspace_hi')
         if np.any(lo >= hi):
@@ -299,7 +315,9 @@ class _Problem:
     Constraints: box [lo, hi] and min-distance sphere about p_c for p_a,
     rotation cone of half-angle max_rot about m_hat_prev for u."""
 
-    def __init__(self, cfg, model, p_c, m_c, f_d, tau_d, lo, hi, p_prev, m_hat_prev, max_rot):
+    def __init__(
+        self, cfg, model, p_c, m_c, f_d, tau_d, lo, hi, p_prev, m_hat_prev, max_rot
+    ) -> None:
         self.cfg = cfg
         self.model = model
         self.p_c = p_c
@@ -712,8 +730,17 @@ def _retreat(c, p, m, it, n_eval, active):
 
 
 def solve_actuator_pose(
-    config, p_c, m_hat_c, f_d, tau_d, p_a_prev, m_hat_a_prev, dt, warm_start=None, model=None
-):
+    config: ActuatorSolverConfig,
+    p_c: npt.ArrayLike,
+    m_hat_c: npt.ArrayLike,
+    f_d: npt.ArrayLike,
+    tau_d: npt.ArrayLike,
+    p_a_prev: npt.ArrayLike,
+    m_hat_a_prev: npt.ArrayLike,
+    dt: float,
+    warm_start: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+    model: WrenchModel | None = None,
+) -> ActuatorSolution:
     """One cycle of eq. 20 (see module docstring).
 
     p_c, m_hat_c: capsule position (m) and moment direction (normalized here);
@@ -771,7 +798,7 @@ class ActuatorSolver:
     """eq. 20 solved each control cycle, warm-started from the last solution
     and limited relative to the last commanded pose."""
 
-    def __init__(self, config, model=None):
+    def __init__(self, config: ActuatorSolverConfig, model: WrenchModel | None = None) -> None:
         if not isinstance(config, ActuatorSolverConfig):
             raise ValueError(f'config must be an ActuatorSolverConfig, got {type(config).__name__}')
         self.config = config
@@ -779,11 +806,11 @@ class ActuatorSolver:
         self._last = None  # (p_a, m_hat_a, m_a raw)
 
     @property
-    def last(self):
+    def last(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         """Last commanded (p_a, m_hat_a), or None."""
         return None if self._last is None else (self._last[0].copy(), self._last[1].copy())
 
-    def reset(self, p_a=None, m_hat_a=None):
+    def reset(self, p_a: npt.ArrayLike | None = None, m_hat_a: npt.ArrayLike | None = None) -> None:
         """Forget the last solution; optionally seed it with the actuator's
         measured pose."""
         if p_a is None and m_hat_a is None:
@@ -793,7 +820,16 @@ class ActuatorSolver:
         u = _unit3(m_hat_a, 'm_hat_a')
         self._last = (p, u, self.config.actuator_moment * u)
 
-    def solve(self, p_c, m_hat_c, f_d, tau_d, dt, p_a_prev=None, m_hat_a_prev=None):
+    def solve(
+        self,
+        p_c: npt.ArrayLike,
+        m_hat_c: npt.ArrayLike,
+        f_d: npt.ArrayLike,
+        tau_d: npt.ArrayLike,
+        dt: float,
+        p_a_prev: npt.ArrayLike | None = None,
+        m_hat_a_prev: npt.ArrayLike | None = None,
+    ) -> ActuatorSolution:
         """Solve one cycle. p_a_prev / m_hat_a_prev default to the last
         commanded pose (required on the first call, or call reset first)."""
         if p_a_prev is None or m_hat_a_prev is None:

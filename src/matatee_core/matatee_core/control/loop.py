@@ -27,13 +27,20 @@ from __future__ import annotations
 import enum
 import math
 from collections import Counter, deque
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.control.actuator_pose import ActuatorPoseConfig, ActuatorPoseMonitor
-from matatee_core.control.actuator_solver import ActuatorSolver, ActuatorSolverConfig, SolverStatus
+from matatee_core.control.actuator_solver import (
+    ActuatorSolver,
+    ActuatorSolverConfig,
+    SolverStatus,
+    WrenchModel,
+)
 from matatee_core.control.pd import (
     ErrorIntegral,
     PDGains,
@@ -42,9 +49,12 @@ from matatee_core.control.pd import (
     pose_errors,
     velocity_errors,
 )
-from matatee_core.control.safety import SafetyConfig, SafetyState, SafetySupervisor
+from matatee_core.control.safety import SafetyConfig, SafetyState, SafetySupervisor, TargetCheck
 from matatee_core.magnetics.force_dipole import dipole_force_torque
 from matatee_core.param_spec import config_from, param
+
+if TYPE_CHECKING:
+    from matatee_core.config import RigConfig
 
 __all__ = [
     'CommandStatus',
@@ -139,7 +149,7 @@ class ControlLoopConfig:
         0.05, 's', 'cap of the time between states used for the speed limits', lo=1e-4, hi=1.0
     )
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name, kind in (
             ('gains', PDGains),
             ('solver', ActuatorSolverConfig),
@@ -204,17 +214,17 @@ class LowPass:
     """First-order low-pass y += dt / (tau + dt) (x - y) (exponential smoothing; the discrete
     RC filter). tau = 0 passes x through. reset() restarts it from the next sample."""
 
-    def __init__(self, tau):
+    def __init__(self, tau: float) -> None:
         tau = float(tau)
         if not math.isfinite(tau) or tau < 0.0:
             raise ValueError(f'tau must be finite and >= 0, got {tau!r}')
         self.tau = tau
         self._y = None
 
-    def reset(self):
+    def reset(self) -> None:
         self._y = None
 
-    def __call__(self, x, dt):
+    def __call__(self, x: npt.ArrayLike, dt: float) -> npt.NDArray[np.float64]:
         x = np.asarray(x, dtype=float)
         if self.tau == 0.0 or self._y is None:
             self._y = x.copy()
@@ -223,7 +233,9 @@ class LowPass:
         return self._y.copy()
 
 
-def loop_config(values, rig, capsule_moment, actuator_moment):
+def loop_config(
+    values: Mapping[str, Any], rig: RigConfig, capsule_moment: float, actuator_moment: float
+) -> ControlLoopConfig:
     """ControlLoopConfig from controller_node's parameter values (a mapping name -> value,
     as config/controller_node.yaml holds them), the rig (config.Rig: W, the probe workspace,
     mass, gravity, the shared actuator command limit) and the moments (A m^2) eq. 20 uses.
@@ -283,7 +295,7 @@ class ControlLoop:
     """State of the controller between messages (module docstring). Times in s on the
     caller's clock; stamps of probe states on the same clock."""
 
-    def __init__(self, config: ControlLoopConfig, model=None):
+    def __init__(self, config: ControlLoopConfig, model: WrenchModel | None = None) -> None:
         if not isinstance(config, ControlLoopConfig):
             raise ValueError(f'config must be a ControlLoopConfig, got {type(config).__name__}')
         self.config = config
@@ -316,7 +328,9 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ inputs
 
-    def on_actuator_pose(self, t, p_a, m_a, stamp=None):
+    def on_actuator_pose(
+        self, t: float, p_a: npt.ArrayLike, m_a: npt.ArrayLike, stamp: float | None = None
+    ) -> str:
         """Measured actuator pose (magnet centre, moment direction) received at t, stamped
         at stamp (default t). Returns '' when accepted, else why it was rejected (nothing
         changed; ctl_actuator_pose)."""
@@ -325,14 +339,14 @@ class ControlLoop:
             self._hold_pose = self.actuator.pose
         return why
 
-    def set_condition(self, key, reason):
+    def set_condition(self, key: str, reason: str | None) -> None:
         """A hold reason of the caller's that stays until cleared (reason '' or None)."""
         if reason:
             self._conditions[key] = str(reason)
         else:
             self._conditions.pop(key, None)
 
-    def reset_time(self):
+    def reset_time(self) -> None:
         """The clock jumped back: forget everything stamped on the old timeline (the
         measured poses, the velocity averages, the cycle time, the stamps of the latest state
         and target) and hold until fresh inputs arrive; the hold pose and the e-stop are kept."""
@@ -343,7 +357,9 @@ class ControlLoop:
         self._last_cycle_stamp = None
         self._resume = True
 
-    def on_target(self, t, p_d, m_d, stamp=None):
+    def on_target(
+        self, t: float, p_d: npt.ArrayLike, m_d: npt.ArrayLike, stamp: float | None = None
+    ) -> TargetCheck:
         """A target received at t (stamp: its header time, for its velocity; default t);
         returns ctl_safety.TargetCheck."""
         check = self.supervisor.update_target(t, p_d)
@@ -363,7 +379,7 @@ class ControlLoop:
             self.target_velocity.reset()
         return check
 
-    def target_feedforward_velocity(self):
+    def target_feedforward_velocity(self) -> npt.NDArray[np.float64] | None:
         """p_d dot used by the PD law (m/s, {W}): None without feed-forward (the paper's
         de_p = -p_c dot), zero for a target that jumps faster than max_target_speed."""
         if not self.config.target_feedforward:
@@ -373,13 +389,13 @@ class ControlLoop:
             return np.zeros(3)
         return v_d
 
-    def estop(self, t, reason=''):
+    def estop(self, t: float, reason: str = '') -> Command | None:
         """Engage the latched e-stop; returns the ESTOP command to publish at once (or None
         when no actuator pose is known)."""
         self.supervisor.estop(t, reason)
         return self._hold(t, self._reasons(t))
 
-    def release(self, t):
+    def release(self, t: float) -> Command | None:
         """Release the e-stop; returns the command to publish now (a HOLD while other reasons
         remain; motion resumes with the next probe state)."""
         self.supervisor.release(t)
@@ -393,7 +409,16 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ cycles
 
-    def on_state(self, t_now, stamp, p_c, m_c, status, valid=True, reason=''):
+    def on_state(
+        self,
+        t_now: float,
+        stamp: float,
+        p_c: npt.ArrayLike,
+        m_c: npt.ArrayLike,
+        status: str,
+        valid: bool = True,
+        reason: str = '',
+    ) -> Command | None:
         """One control cycle on a probe state (stamp: its header time; status: 'TRACKING',
         'LOST', ...; valid: ProbeState.valid, reason: its status_message). Returns the
         Command to publish (None: no actuator pose known yet)."""
@@ -424,11 +449,11 @@ class ControlLoop:
             self.last_output = cmd
         return cmd
 
-    def fault(self, t_now, reason):
+    def fault(self, t_now: float, reason: str) -> Command | None:
         """Hold now for a reason of the caller's (e.g. an unexpected error in a cycle)."""
         return self._hold(t_now, tuple(self._reasons(t_now)) + (str(reason),))
 
-    def tick(self, t_now, period):
+    def tick(self, t_now: float, period: float) -> Command | None:
         """The timer's check (every `period` s): a HOLD when the loop must hold and nothing
         has said so within the last period (no state is arriving, or a target just went
         stale). None otherwise."""
@@ -471,14 +496,14 @@ class ControlLoop:
             self.mode = mode
         self.reasons = tuple(reasons)
 
-    def pop_transitions(self):
+    def pop_transitions(self) -> tuple[ModeTransition, ...]:
         """Mode transitions since the previous call, oldest first."""
         n = self._unread
         self._unread = 0
         return tuple(self._transitions)[len(self._transitions) - n :] if n else ()
 
     @property
-    def transitions(self):
+    def transitions(self) -> tuple[ModeTransition, ...]:
         return tuple(self._transitions)
 
     def _hold(self, t, reasons, note=''):
@@ -585,7 +610,9 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ reporting
 
-    def predicted_wrench(self, p_a, m_a):
+    def predicted_wrench(
+        self, p_a: npt.ArrayLike, m_a: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         """Dipole wrench on the capsule at the latest state from an actuator pose (or None)."""
         if self._state is None:
             return None
@@ -600,7 +627,7 @@ class ControlLoop:
         except ValueError:  # coincident positions: no dipole prediction
             return None
 
-    def solve_time_percentiles(self, cpu=False):
+    def solve_time_percentiles(self, cpu: bool = False) -> tuple[float, float]:
         """(p50, p99) of the last 1000 solve times (s; cpu: their CPU times), or (nan, nan)."""
         times = self.solve_cpu_times if cpu else self.solve_times
         if not times:
@@ -613,14 +640,14 @@ class ControlLoop:
         return self.supervisor.state
 
     @property
-    def measured(self):
+    def measured(self) -> tuple[float, npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         """(stamp, p_a, m_a) of the newest accepted actuator pose, or None."""
         return self.actuator.latest
 
     @property
-    def commanded(self):
+    def commanded(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         return self._commanded
 
     @property
-    def target(self):
+    def target(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         return self._target

@@ -56,12 +56,15 @@ the probe on its guide and friction stalls it (bench_closed_loop_offline:
 4.2 mm off the line with no limit, 1.5 mm with 0.3 N). Default inf = the paper.
 """
 
+from __future__ import annotations
+
 import functools
 import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core import validate as _validate
 from matatee_core.param_spec import param
@@ -178,7 +181,7 @@ class PDGains:
         zero_is=math.inf,
     )
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         mats = []
         for name in ('kp', 'kd', 'kpo', 'kdo', 'ki'):
             value = getattr(self, name)
@@ -216,12 +219,12 @@ class PDGains:
             K.setflags(write=False)
         object.__setattr__(self, '_matrices', tuple(mats))
 
-    def matrices(self):
+    def matrices(self) -> tuple[npt.NDArray[np.float64], ...]:
         """(Kp, Kd, Kpo, Kdo) as read-only 3x3 arrays."""
         return self._matrices[:4]
 
     @property
-    def ki_matrix(self):
+    def ki_matrix(self) -> npt.NDArray[np.float64]:
         """Ki as a read-only 3x3 array."""
         return self._matrices[4]
 
@@ -234,7 +237,7 @@ class ErrorIntegral:
     a constant tether pull or drag, the bias of the dipole model's force. Each axis
     integrates only inside integral_zone. reset() empties it (on every resume after a hold)."""
 
-    def __init__(self, gains):
+    def __init__(self, gains: PDGains) -> None:
         if not isinstance(gains, PDGains):
             raise ValueError(f'gains must be a PDGains, got {type(gains).__name__}')
         self._Ki = gains.ki_matrix
@@ -244,19 +247,19 @@ class ErrorIntegral:
         self._f = np.zeros(3)
 
     @property
-    def force(self):
+    def force(self) -> npt.NDArray[np.float64]:
         """Current integral force (N, {W}), a copy."""
         return self._f.copy()
 
-    def reset(self):
+    def reset(self) -> None:
         self._f = np.zeros(3)
 
-    def saturated_axes(self):
+    def saturated_axes(self) -> tuple[str, ...]:
         """Names ('x', 'y', 'z') of the axes whose integral sits at its limit."""
         at = (self._limit > 0.0) & (np.abs(self._f) >= self._limit * (1.0 - 1e-9))
         return tuple(n for n, a in zip('xyz', at) if a and self.active)
 
-    def update(self, e_p, dt):
+    def update(self, e_p: npt.ArrayLike, dt: float) -> npt.NDArray[np.float64]:
         """Add Ki e_p dt (e_p m, dt s >= 0), only on the axes whose |e_p| is inside the
         integral zone; returns the bounded integral force (N)."""
         e_p = _vec3(e_p, 'e_p')
@@ -279,7 +282,7 @@ class VelocityEstimator:
     Before two samples exist the velocity is zero.
     """
 
-    def __init__(self, window=5, max_gap=0.5):
+    def __init__(self, window: int = 5, max_gap: float = 0.5) -> None:
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
             raise ValueError(f'window must be an integer >= 1, got {window!r}')
         self._max_gap = _nonneg(max_gap, 'max_gap')
@@ -289,13 +292,15 @@ class VelocityEstimator:
         self._samples = deque(maxlen=self._window + 1)
 
     @property
-    def window(self):
+    def window(self) -> int:
         return self._window
 
-    def reset(self):
+    def reset(self) -> None:
         self._samples.clear()
 
-    def update(self, t, p_c, m_hat_c):
+    def update(
+        self, t: float, p_c: npt.ArrayLike, m_hat_c: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Add the pose estimate at time t (s); return (p_c dot (m/s),
         m_hat_c dot (1/s)). m_hat_c is normalized here.
 
@@ -319,7 +324,7 @@ class VelocityEstimator:
         self._samples.append((t, p, m))
         return self.velocity()
 
-    def velocity(self):
+    def velocity(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Current (p_c dot, m_hat_c dot) without adding a sample."""
         if len(self._samples) < 2:
             return np.zeros(3), np.zeros(3)
@@ -330,7 +335,9 @@ class VelocityEstimator:
         return (p1 - p0) / dt, (m1 - m0) / dt
 
 
-def pose_errors(p_c, m_c, p_d, m_d):
+def pose_errors(
+    p_c: npt.ArrayLike, m_c: npt.ArrayLike, p_d: npt.ArrayLike, m_d: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Paper Sec. IV-D-2: e_p = p_d - p_c (m), e_o = m_hat_c x m_hat_d
     (unitless, |e_o| = sin of the angle). Moments are normalized first."""
     p_c = _vec3(p_c, 'p_c')
@@ -340,7 +347,12 @@ def pose_errors(p_c, m_c, p_d, m_d):
     return p_d - p_c, np.cross(m_c, m_d)
 
 
-def velocity_errors(p_c_dot, m_c_dot, m_d, p_d_dot=None):
+def velocity_errors(
+    p_c_dot: npt.ArrayLike,
+    m_c_dot: npt.ArrayLike,
+    m_d: npt.ArrayLike,
+    p_d_dot: npt.ArrayLike | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Paper Sec. IV-D-2: de_p = -p_c dot, de_o = m_hat_c dot x m_hat_d.
 
     The paper's de_p assumes a still target; pass p_d_dot (m/s) to use
@@ -353,7 +365,9 @@ def velocity_errors(p_c_dot, m_c_dot, m_d, p_d_dot=None):
     return de_p, np.cross(w, m_d)
 
 
-def friction_force(p_c_dot, friction, velocity_deadband):
+def friction_force(
+    p_c_dot: npt.ArrayLike, friction: float, velocity_deadband: float
+) -> npt.NDArray[np.float64]:
     """Constant friction resistance of eq. 17, f_res = -f_res v / |v| (N),
     with the deadband ramp -f_res v / max(|v|, v_db) so that it is defined
     (and zero) at rest. friction: f_res magnitude (N)."""
@@ -366,8 +380,17 @@ def friction_force(p_c_dot, friction, velocity_deadband):
 
 
 def pd_wrench(
-    e_p, de_p, e_o, de_o, p_c_dot, gains, mass, friction, gravity=STANDARD_GRAVITY, f_i=None
-):
+    e_p: npt.ArrayLike,
+    de_p: npt.ArrayLike,
+    e_o: npt.ArrayLike,
+    de_o: npt.ArrayLike,
+    p_c_dot: npt.ArrayLike,
+    gains: PDGains,
+    mass: float,
+    friction: float,
+    gravity: npt.ArrayLike = STANDARD_GRAVITY,
+    f_i: npt.ArrayLike | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Desired force and torque on the probe, paper eq. 19:
 
         f_d   = Kp e_p + Kd de_p - f_g - f_res,   f_g = mass * gravity,

@@ -22,6 +22,8 @@ Each state change is recorded as Transition(time, from_state, to_state,
 reason) for a node to log and publish on /diagnostics.
 """
 
+from __future__ import annotations
+
 import enum
 import math
 from collections import deque
@@ -29,6 +31,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.param_spec import param
 from matatee_core.validate import positive as _positive
@@ -61,7 +64,7 @@ class SafetyDecision(NamedTuple):
     reasons: tuple  # every hold reason in force; () when ACTIVE
 
     @property
-    def may_move(self):
+    def may_move(self) -> bool:
         return self.state is SafetyState.ACTIVE
 
 
@@ -113,7 +116,7 @@ class SafetyConfig:
     )
     history: int = 1000
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         lo = np.asarray(self.workspace_lo, dtype=float)
         hi = np.asarray(self.workspace_hi, dtype=float)
         if (
@@ -160,7 +163,7 @@ class SafetySupervisor:
     records any transition.
     """
 
-    def __init__(self, config):
+    def __init__(self, config: SafetyConfig) -> None:
         if not isinstance(config, SafetyConfig):
             raise ValueError(f'config must be a SafetyConfig, got {type(config).__name__}')
         self.config = config
@@ -183,7 +186,15 @@ class SafetySupervisor:
         self.last_refusal = None  # (time, reason)
 
     # --- inputs -----------------------------------------------------------
-    def update_state(self, stamp, status, valid=True, position=None, reason='', t_now=None):
+    def update_state(
+        self,
+        stamp: float,
+        status: str,
+        valid: bool = True,
+        position: npt.ArrayLike | None = None,
+        reason: str = '',
+        t_now: float | None = None,
+    ) -> None:
         """A probe state with header stamp (s) and localization status
         (e.g. 'TRACKING', 'LOST', 'INITIALIZING'; case-insensitive); valid: the
         localization's verdict (ProbeState.valid), with its reason (status_message)
@@ -209,7 +220,7 @@ class SafetySupervisor:
             self._state_reason = str(reason)
             self._state_position = p
 
-    def update_target(self, t, p_d):
+    def update_target(self, t: float, p_d: npt.ArrayLike) -> TargetCheck:
         """A target position p_d (m) received at time t. Refused (and not
         stored) when outside the workspace box or not finite."""
         t = _time(t)
@@ -231,7 +242,7 @@ class SafetySupervisor:
         self.last_refusal = (t, reason)
         return TargetCheck(False, reason)
 
-    def reset_time(self):
+    def reset_time(self) -> None:
         """The caller's clock jumped back: the stamps of the latest state and target belong
         to the old timeline, so both are forgotten (hold until fresh ones arrive); the
         e-stop and the transition log are kept."""
@@ -242,18 +253,18 @@ class SafetySupervisor:
         self._target_stamp = None
 
     @property
-    def target(self):
+    def target(self) -> npt.NDArray[np.float64] | None:
         """Last accepted target position, or None."""
         return None if self._target is None else self._target.copy()
 
-    def estop(self, t, reason=''):
+    def estop(self, t: float, reason: str = '') -> SafetyDecision:
         """Engage the e-stop (latched). Takes effect at once."""
         t = _time(t)
         self._estopped = True
         self._estop_reason = str(reason)
         return self.evaluate(t)
 
-    def release(self, t):
+    def release(self, t: float) -> SafetyDecision:
         """Release a latched e-stop; the supervisor then goes to HOLD or ACTIVE
         by the other conditions."""
         t = _time(t)
@@ -261,7 +272,7 @@ class SafetySupervisor:
         return self.evaluate(t, release=True)
 
     # --- decision ---------------------------------------------------------
-    def hold_reasons(self, t):
+    def hold_reasons(self, t: float) -> tuple[str, ...]:
         """All reasons to hold at time t, in priority order."""
         t = _time(t)
         cfg = self.config
@@ -303,7 +314,7 @@ class SafetySupervisor:
                 reasons.append(f'target_stale: age {age:.3f} s > {cfg.target_timeout} s')
         return tuple(reasons)
 
-    def evaluate(self, t, release=False):
+    def evaluate(self, t: float, release: bool = False) -> SafetyDecision:
         """Decision at time t; records a transition when the state changes."""
         t = _time(t)
         reasons = self.hold_reasons(t)
@@ -327,19 +338,19 @@ class SafetySupervisor:
         return SafetyDecision(new, reasons)
 
     @property
-    def state(self):
+    def state(self) -> SafetyState:
         return self._state
 
     @property
-    def estopped(self):
+    def estopped(self) -> bool:
         return self._estopped
 
     @property
-    def transitions(self):
+    def transitions(self) -> tuple[Transition, ...]:
         """All kept transitions, oldest first."""
         return tuple(self._log)
 
-    def pop_transitions(self):
+    def pop_transitions(self) -> tuple[Transition, ...]:
         """Transitions recorded since the previous call (for publishing)."""
         n = self._unread
         self._unread = 0

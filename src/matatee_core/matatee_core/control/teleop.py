@@ -18,11 +18,15 @@ sign(a) (|a| - dz) / (1 - dz), so the command starts from 0 at the deadzone
 edge and still reaches full scale.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.param_spec import param
 from matatee_core.rotation import rotvec_to_matrix
@@ -109,7 +113,7 @@ class TeleopConfig:
     )
     max_dt: float = param(0.1, 's', 'longest step integrated at once', lo=0.001, hi=1.0)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _index(self.enable_button, 'enable_button', allow_disabled=False)
         for name in ('enable_turbo_button', 'axis_advance', 'axis_turn', 'axis_flex'):
             _index(getattr(self, name), name)
@@ -146,7 +150,7 @@ class TeleopTarget(NamedTuple):
     reason: str  # 'moving', 'no_joy', 'joy_stale', 'not_enabled', 'idle'
 
 
-def apply_deadzone(value, deadzone):
+def apply_deadzone(value: float, deadzone: float) -> float:
     """sign(a) (|a| - dz) / (1 - dz) above the deadzone, 0 inside; |a| <= 1."""
     a = max(-1.0, min(1.0, float(value)))
     if abs(a) < deadzone:
@@ -167,7 +171,7 @@ class TeleopIntegrator:
     when it is fresh and the deadman is held; otherwise the target is held.
     """
 
-    def __init__(self, config=TeleopConfig()):
+    def __init__(self, config: TeleopConfig = TeleopConfig()) -> None:
         if not isinstance(config, TeleopConfig):
             raise ValueError(f'config must be a TeleopConfig, got {type(config).__name__}')
         self.config = config
@@ -176,13 +180,13 @@ class TeleopIntegrator:
         self._buttons = ()
         self._t_last = None
 
-    def reset(self):
+    def reset(self) -> None:
         self._joy_t = None
         self._axes = ()
         self._buttons = ()
         self._t_last = None
 
-    def on_joy(self, t, axes, buttons):
+    def on_joy(self, t: float, axes: Iterable[float], buttons: Iterable[int]) -> None:
         t = _finite(t, 't')
         ax = tuple(float(a) for a in axes)
         if not all(math.isfinite(a) for a in ax):
@@ -190,7 +194,7 @@ class TeleopIntegrator:
         bt = tuple(int(b) for b in buttons)
         self._joy_t, self._axes, self._buttons = t, ax, bt
 
-    def command(self, t):
+    def command(self, t: float) -> tuple[float, float, float, str]:
         """(v_advance m/s, w_turn rad/s, w_flex rad/s, reason) in force at t."""
         t = _finite(t, 't')
         c = self.config
@@ -217,7 +221,9 @@ class TeleopIntegrator:
         moving = v != 0.0 or wt != 0.0 or wf != 0.0
         return v, wt, wf, 'moving' if moving else 'idle'
 
-    def update(self, t, p_d, m_d, x_d):
+    def update(
+        self, t: float, p_d: npt.ArrayLike, m_d: npt.ArrayLike, x_d: npt.ArrayLike
+    ) -> TeleopTarget:
         """New TeleopTarget at time t from the current target. m_d is
         normalized and x_d made normal to it (ValueError if parallel)."""
         t = _finite(t, 't')
@@ -258,7 +264,15 @@ class TeleopIntegrator:
         x_new /= np.linalg.norm(x_new)
         return TeleopTarget(p_new, z_new, x_new, True, reason)
 
-    def step(self, t, axes, buttons, p_d, m_d, x_d):
+    def step(
+        self,
+        t: float,
+        axes: Iterable[float],
+        buttons: Iterable[int],
+        p_d: npt.ArrayLike,
+        m_d: npt.ArrayLike,
+        x_d: npt.ArrayLike,
+    ) -> TeleopTarget:
         """on_joy(t, axes, buttons) then update(t, p_d, m_d, x_d): for a node
         that integrates on each Joy message."""
         self.on_joy(t, axes, buttons)
@@ -276,7 +290,7 @@ KEY_BINDINGS = {
 }
 
 
-def keyboard_to_joy(key, config=TeleopConfig()):
+def keyboard_to_joy(key: str, config: TeleopConfig = TeleopConfig()) -> JoySample:
     """Joy axes and buttons equivalent to one key press, laid out for
     `config` (KEY_BINDINGS; an upper-case key also presses turbo). Movement
     keys press the enable button; any other key (e.g. space) gives a neutral

@@ -19,11 +19,15 @@ heading(t) -> the probe x axis implied by the path. Before t0 the target is
 the start, after the end it stays at the end (done = True).
 """
 
+from __future__ import annotations
+
 import functools
 import math
+import os
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 from scipy import interpolate
 
 from matatee_core import validate as _validate
@@ -55,7 +59,7 @@ class PathTarget(NamedTuple):
     done: bool
 
 
-def vertical_plane_axis(tangent):
+def vertical_plane_axis(tangent: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Unit axis normal to `tangent`, in the vertical plane containing it, on
     the -z side: unit(-z - (-z . t) t) (Sec. V-D). ValueError if the tangent is
     vertical (the plane is then undefined)."""
@@ -71,7 +75,14 @@ class LinePath:
     """Straight line start -> end at `speed` (m/s) from time t0, with a fixed
     desired magnet axis m_d (normalized)."""
 
-    def __init__(self, start, end, speed, m_d, t0=0.0):
+    def __init__(
+        self,
+        start: npt.ArrayLike,
+        end: npt.ArrayLike,
+        speed: float,
+        m_d: npt.ArrayLike,
+        t0: float = 0.0,
+    ) -> None:
         self.start = _vec3(start, 'start')
         self.end = _vec3(end, 'end')
         d = self.end - self.start
@@ -84,17 +95,19 @@ class LinePath:
         self.t0 = _finite(t0, 't0')
         self.duration = self.length / self.speed
 
-    def target(self, t):
+    def target(self, t: float) -> PathTarget:
         s = min(max(self.speed * (_finite(t, 't') - self.t0), 0.0), self.length)
         return PathTarget(
             self.start + s * self.direction, self.m_d.copy(), s / self.length, s >= self.length
         )
 
-    def heading(self, t):
+    def heading(self, t: float) -> npt.NDArray[np.float64]:
         return self.direction.copy()
 
 
-def load_centreline_csv(path, scale=1.0):
+def load_centreline_csv(
+    path: str | os.PathLike[str], scale: float = 1.0
+) -> npt.NDArray[np.float64]:
     """(N, 3) points from a CSV of x, y, z columns (extra columns ignored;
     lines that do not parse as numbers, e.g. a header, are skipped).
     scale multiplies the values (1e-3 for a file in mm)."""
@@ -127,7 +140,15 @@ class CentrelinePath:
 
     _GRID = 4001
 
-    def __init__(self, points, speed, t0=0.0, smoothing=0.0, degree=3, min_tilt_deg=5.0):
+    def __init__(
+        self,
+        points: npt.ArrayLike,
+        speed: float,
+        t0: float = 0.0,
+        smoothing: float = 0.0,
+        degree: int = 3,
+        min_tilt_deg: float = 5.0,
+    ) -> None:
         P = np.asarray(points, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3:
             raise ValueError(f'points must have shape (N, 3), got {P.shape}')
@@ -173,39 +194,43 @@ class CentrelinePath:
             )
 
     @classmethod
-    def from_csv(cls, path, speed, scale=1.0, **kwargs):
+    def from_csv(
+        cls, path: str | os.PathLike[str], speed: float, scale: float = 1.0, **kwargs: float
+    ) -> CentrelinePath:
         return cls(load_centreline_csv(path, scale), speed, **kwargs)
 
     def _u_of(self, t):
         s = min(max(self.speed * (_finite(t, 't') - self.t0), 0.0), self.length)
         return s, float(np.interp(s, self._s, self._u))
 
-    def point_at(self, s):
+    def point_at(self, s: float) -> npt.NDArray[np.float64]:
         """Position at arc length s (m), clipped to [0, length]."""
         s = min(max(_finite(s, 's'), 0.0), self.length)
         u = float(np.interp(s, self._s, self._u))
         return np.array(interpolate.splev(u, self._tck), dtype=float)
 
-    def tangent_at(self, s):
+    def tangent_at(self, s: float) -> npt.NDArray[np.float64]:
         s = min(max(_finite(s, 's'), 0.0), self.length)
         u = float(np.interp(s, self._s, self._u))
         d = np.array(interpolate.splev(u, self._tck, der=1), dtype=float)
         return d / np.linalg.norm(d)
 
-    def target(self, t):
+    def target(self, t: float) -> PathTarget:
         s, u = self._u_of(t)
         p = np.array(interpolate.splev(u, self._tck), dtype=float)
         d = np.array(interpolate.splev(u, self._tck, der=1), dtype=float)
         m = vertical_plane_axis(d)
         return PathTarget(p, m, s / self.length, s >= self.length)
 
-    def heading(self, t):
+    def heading(self, t: float) -> npt.NDArray[np.float64]:
         _, u = self._u_of(t)
         d = np.array(interpolate.splev(u, self._tck, der=1), dtype=float)
         return d / np.linalg.norm(d)
 
 
-def crop_centreline(points, s_start, s_end, step=0.005):
+def crop_centreline(
+    points: npt.ArrayLike, s_start: float, s_end: float, step: float = 0.005
+) -> npt.NDArray[np.float64]:
     """The centreline (N, 3) between arc lengths s_start and s_end (m; s_end < 0 = its end),
     resampled every `step` m on its B-spline: a scenario travels a part of the whole
     esophagus. s_start = 0 with s_end < 0 returns the points as given. ValueError when
@@ -233,7 +258,16 @@ class RotationPath:
     about one axis leaves that axis where it is.
     """
 
-    def __init__(self, p_d, m_start, heading, axis, angle, rate, t0=0.0):
+    def __init__(
+        self,
+        p_d: npt.ArrayLike,
+        m_start: npt.ArrayLike,
+        heading: npt.ArrayLike,
+        axis: str,
+        angle: float,
+        rate: float,
+        t0: float = 0.0,
+    ) -> None:
         self.p_d = _vec3(p_d, 'p_d')
         z = _unit3(m_start, 'm_start')
         h = _unit3(heading, 'heading')
@@ -259,10 +293,10 @@ class RotationPath:
         progress = 1.0 if self.angle == 0.0 else a / abs(self.angle)
         return rotvec_to_matrix(theta * self.rotation_axis), progress
 
-    def target(self, t):
+    def target(self, t: float) -> PathTarget:
         R, progress = self._rotation(t)
         return PathTarget(self.p_d.copy(), R @ self.m_start, progress, progress >= 1.0)
 
-    def heading(self, t):
+    def heading(self, t: float) -> npt.NDArray[np.float64]:
         R, _ = self._rotation(t)
         return R @ self.x_start

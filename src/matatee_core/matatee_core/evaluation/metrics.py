@@ -19,6 +19,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core import rotation
 
@@ -42,7 +43,7 @@ def _same_length(a, b, na, nb):
         raise ValueError(f'{na} has {len(a)} samples, {nb} has {len(b)}')
 
 
-def wrap_angle(a):
+def wrap_angle(a: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Angles wrapped to (-pi, pi]."""
     a = np.asarray(a, dtype=float)
     w = np.mod(a + math.pi, 2.0 * math.pi) - math.pi
@@ -52,34 +53,36 @@ def wrap_angle(a):
 # ------------------------------------------------------------------ per-sample errors
 
 
-def position_error(p_est, p_true):
+def position_error(p_est: npt.ArrayLike, p_true: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """(K,) m: Euclidean distance between estimated and true positions (Sec. V-B)."""
     p_est, p_true = _points(p_est, 'p_est'), _points(p_true, 'p_true')
     _same_length(p_est, p_true, 'p_est', 'p_true')
     return np.linalg.norm(p_est - p_true, axis=1)
 
 
-def rotation_error(R_est, R_true):
+def rotation_error(R_est: npt.ArrayLike, R_true: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """(K,) rad: minimum rotation angle from R_est to R_true (Sec. V-B, rotation.rotation_angle)."""
     R_est, R_true = _rotations(R_est, 'R_est'), _rotations(R_true, 'R_true')
     _same_length(R_est, R_true, 'R_est', 'R_true')
     return np.array([rotation.rotation_angle(a, b) for a, b in zip(R_est, R_true)])
 
 
-def axis_error(m_est, m_ref):
+def axis_error(m_est: npt.ArrayLike, m_ref: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """(K,) rad: angle between estimated and desired magnet axes (Sec. V-C, e.g. m_c vs m_d)."""
     m_est, m_ref = _points(m_est, 'm_est'), _points(m_ref, 'm_ref')
     _same_length(m_est, m_ref, 'm_est', 'm_ref')
     return np.array([rotation.axis_angle_between(u, v) for u, v in zip(m_est, m_ref)])
 
 
-def rpy(R):
+def rpy(R: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """(K, 3) roll, pitch, yaw (rad) of a stack of rotations (rotation.matrix_to_rpy)."""
     R = _rotations(R, 'R')
     return np.array([rotation.matrix_to_rpy(Rk) for Rk in R]).reshape(-1, 3)
 
 
-def per_axis_errors(p_est, p_true, R_est, R_true):
+def per_axis_errors(
+    p_est: npt.ArrayLike, p_true: npt.ArrayLike, R_est: npt.ArrayLike, R_true: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Table I's signed errors: ((K, 3) p_est - p_true in m, (K, 3) roll/pitch/yaw differences
     est - true in rad, wrapped)."""
     p_est, p_true = _points(p_est, 'p_est'), _points(p_true, 'p_true')
@@ -91,7 +94,9 @@ def per_axis_errors(p_est, p_true, R_est, R_true):
 # ------------------------------------------------------------------ paths
 
 
-def segment_distance(points, a, b):
+def segment_distance(
+    points: npt.ArrayLike, a: npt.ArrayLike, b: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """(K,) m: distance of each point to the segment a-b (a point if a == b)."""
     points = _points(points, 'points')
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
@@ -103,7 +108,7 @@ def segment_distance(points, a, b):
     return np.linalg.norm(points - (a + s[:, None] * d), axis=1)
 
 
-def lateral_offset(points, path):
+def lateral_offset(points: npt.ArrayLike, path: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """(K,) m: distance of each point to the closest point of the polyline `path` (M, 3)
     (the paper's lateral offset from the desired trajectory, Sec. V-C)."""
     points = _points(points, 'points')
@@ -118,7 +123,7 @@ def lateral_offset(points, path):
     return out
 
 
-def fit_line(points):
+def fit_line(points: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(centroid (3,), unit direction (3,)): total-least-squares line through points (the
     principal axis of their scatter)."""
     points = _points(points, 'points')
@@ -131,7 +136,9 @@ def fit_line(points):
     return c, vt[0]
 
 
-def line_offset(points, origin, direction):
+def line_offset(
+    points: npt.ArrayLike, origin: npt.ArrayLike, direction: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """(K,) m: distance of each point to the infinite line origin + s direction."""
     points = _points(points, 'points')
     d = np.asarray(direction, dtype=float)
@@ -143,7 +150,7 @@ def line_offset(points, origin, direction):
     return np.linalg.norm(r - (r @ d)[:, None] * d, axis=1)
 
 
-def simplify_path(points, min_step=1e-4):
+def simplify_path(points: npt.ArrayLike, min_step: float = 1e-4) -> npt.NDArray[np.float64]:
     """Drop consecutive path points closer than min_step (m): a target held still repeats."""
     points = _points(points, 'points')
     if len(points) == 0:
@@ -158,7 +165,9 @@ def simplify_path(points, min_step=1e-4):
 # ------------------------------------------------------------------ time alignment
 
 
-def match_nearest(t_query, t_ref, tolerance):
+def match_nearest(
+    t_query: npt.ArrayLike, t_ref: npt.ArrayLike, tolerance: float
+) -> npt.NDArray[np.intp]:
     """(K,) index into t_ref of the sample nearest each t_query, -1 where none is within
     tolerance (s). t_ref must be non-decreasing."""
     tq = np.asarray(t_query, dtype=float)
@@ -174,7 +183,7 @@ def match_nearest(t_query, t_ref, tolerance):
     return np.where(np.abs(tr[pick] - tq) <= tolerance, pick, -1)
 
 
-def match_previous(t_query, t_ref):
+def match_previous(t_query: npt.ArrayLike, t_ref: npt.ArrayLike) -> npt.NDArray[np.intp]:
     """(K,) index of the last t_ref sample at or before each t_query, -1 before the first."""
     tr = np.asarray(t_ref, dtype=float)
     return np.searchsorted(tr, np.asarray(t_query, dtype=float), side='right') - 1
@@ -192,19 +201,19 @@ class Summary:
     median: float
     max: float
 
-    def scaled(self, k):
+    def scaled(self, k: float) -> Summary:
         return Summary(
             self.n, self.mean * k, self.std * k, self.rms * k, self.median * k, self.max * k
         )
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, float]:
         return asdict(self)
 
-    def __str__(self):
+    def __str__(self) -> str:
         return f'{self.mean:.3g} +- {self.std:.3g} (n={self.n})'
 
 
-def summarize(x) -> Summary:
+def summarize(x: npt.ArrayLike) -> Summary:
     """Mean, sample std, RMS, median, max of the finite values of x (NaN fields if none)."""
     x = np.asarray(x, dtype=float).ravel()
     x = x[np.isfinite(x)]
@@ -221,7 +230,9 @@ def summarize(x) -> Summary:
     )
 
 
-def mean_std(x, axis=0):
+def mean_std(
+    x: npt.ArrayLike, axis: int = 0
+) -> tuple[npt.NDArray[np.float64] | np.float64, npt.NDArray[np.float64]]:
     """(mean, sample std) along axis, over finite values; a Table I cell is mean +- std."""
     x = np.asarray(x, dtype=float)
     ok = np.isfinite(x)
@@ -234,7 +245,9 @@ def mean_std(x, axis=0):
     return mean, np.where(n > 1, std, np.where(n == 1, 0.0, np.nan))
 
 
-def steady_state(t, err, t0, t_start=None) -> Summary:
+def steady_state(
+    t: npt.ArrayLike, err: npt.ArrayLike, t0: float, t_start: float | None = None
+) -> Summary:
     """Summary of err over samples with t - t_start >= t0 (t_start: the first sample's time
     unless given); the paper's steady-state error after t0 s of travel."""
     t = np.asarray(t, dtype=float)

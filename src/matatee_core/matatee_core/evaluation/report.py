@@ -7,9 +7,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matatee_core.evaluation.run import Evaluation
 
 
 def _num(x, digits=2):
@@ -138,7 +144,7 @@ def _path_lines(pa, steady_after):
     )
 
 
-def markdown(metrics) -> str:
+def markdown(metrics: Mapping[str, Any]) -> str:
     """report.md: the run, then the ground-truth and path tables the metrics hold, then notes."""
     m = metrics
     lines = _run_lines(m)
@@ -151,7 +157,7 @@ def markdown(metrics) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def plot_trajectory(series, path):
+def plot_trajectory(series: Mapping[str, np.ndarray], path: str | os.PathLike[str]) -> None:
     import matplotlib
 
     matplotlib.use('Agg')
@@ -179,7 +185,9 @@ def plot_trajectory(series, path):
     plt.close(fig)
 
 
-def plot_errors(series, metrics, path):
+def plot_errors(
+    series: Mapping[str, np.ndarray], metrics: Mapping[str, Any], path: str | os.PathLike[str]
+) -> bool:
     import matplotlib
 
     matplotlib.use('Agg')
@@ -209,7 +217,9 @@ def plot_errors(series, metrics, path):
     return True
 
 
-def write_report(evaluation, out_dir, plots=True) -> dict:
+def write_report(
+    evaluation: Evaluation, out_dir: str | os.PathLike[str], plots: bool = True
+) -> dict[str, Path]:
     """Write report.json, report.md and the PNGs into out_dir; returns {kind: path}."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -14,11 +14,15 @@ does, and the probe workspace comes from the rig description (config/rig.yaml or
 from __future__ import annotations
 
 import math
+import os
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.bags import read as bag_read
 from matatee_core.bags.read import BagError
@@ -31,6 +35,9 @@ from matatee_core.localization.actuator_track import (
     ActuatorTrack,
     array_turns,
 )
+
+if TYPE_CHECKING:
+    from matatee_core.localization.separation import ActuatorParams
 
 # The topic contract (docs/design.md#topics; the nodes take these from matatee_common.topics).
 ARRAY_FIELD = '/array/field'
@@ -76,7 +83,7 @@ _HEALTH_KEYS = (
 _NODE_KEYS = ('subtract_actuator', 'rig_file', 'calibration_file', 'actuator_wait')
 
 
-def load_params(path):
+def load_params(path: str | os.PathLike[str]) -> tuple[dict[str, Any], list[str]]:
     """Pipeline options from a YAML file: a flat mapping or a ROS parameter file
     (`<node>: ros__parameters: ...`, dotted names for nested keys).
 
@@ -153,7 +160,7 @@ class Estimates:
     notes: list = field(default_factory=list)
     wall_time: float = 0.0  # s spent relocalizing
 
-    def __len__(self):
+    def __len__(self) -> int:
         return int(self.t.shape[0])
 
 
@@ -208,7 +215,17 @@ def _latched(bag, topic):
     return td
 
 
-def pipeline_inputs(bag: bag_read.BagData):
+def pipeline_inputs(
+    bag: bag_read.BagData,
+) -> tuple[
+    npt.NDArray[np.float64],
+    float,
+    ActuatorParams | None,
+    npt.NDArray[np.float64],
+    float,
+    float,
+    list[str],
+]:
     """(sensors (N,3), moment, actuator params or None, background (N,3), full_scale,
     noise_std, notes) from the bag's latched rig description."""
     from matatee_core.localization.separation import ActuatorParams
@@ -367,7 +384,7 @@ class _Replay:
     """The bag's inputs fed to the pipeline one at a time, as localization_node takes them,
     and the estimates collected per array sample."""
 
-    def __init__(self, bag, pipe, t_arr, fields, status, actuator_poses):
+    def __init__(self, bag, pipe, t_arr, fields, status, actuator_poses) -> None:
         from matatee_core.rotation import matrix_from_quat, matrix_to_rpy
 
         self._quat_matrix, self._rpy = matrix_from_quat, matrix_to_rpy
@@ -461,7 +478,12 @@ def _actuator_poses(bag, actuator, notes):
     return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4))
 
 
-def relocalize(bag: bag_read.BagData, filter='team', options=None, progress=None) -> Estimates:
+def relocalize(
+    bag: bag_read.BagData,
+    filter: str = 'team',
+    options: Mapping[str, Any] | None = None,
+    progress: Callable[[int, int], object] | None = None,
+) -> Estimates:
     """Run LocalizationPipeline over the bag's inputs; one estimate per array sample."""
     from matatee_core.localization.pipeline import LocalizationPipeline
 
@@ -527,7 +549,7 @@ class Evaluation:
     wall_time: float = 0.0
 
     @property
-    def speed(self):
+    def speed(self) -> float:
         """Recorded seconds evaluated per wall second."""
         return self.duration / self.wall_time if self.wall_time > 0 else math.inf
 
@@ -693,14 +715,14 @@ def _path_metrics(bag, bag_path, est, path, steady_after, series, notes):
 
 
 def evaluate(
-    bag_path,
-    relocalize_with=None,
+    bag_path: str | os.PathLike[str],
+    relocalize_with: str | None = None,
     *,
-    params_file=None,
-    steady_after=0.0,
-    path=None,
-    progress=None,
-    truth_topic=GROUND_TRUTH,
+    params_file: str | os.PathLike[str] | None = None,
+    steady_after: float = 0.0,
+    path: str | None = None,
+    progress: Callable[[str, int, int], object] | None = None,
+    truth_topic: str = GROUND_TRUTH,
 ) -> Evaluation:
     """Read the bag, take or recompute the estimates, and compute every metric that the
     bag's reference data allows: against the ground truth (position and rotation error,
