@@ -7,11 +7,11 @@ import math
 import magpylib as magpy
 import numpy as np
 import pytest
+from ctl_helpers import former_solver
 from scipy.optimize import least_squares, minimize
 
 from matatee_core.control.actuator_solver import (
     ActuatorSolver,
-    ActuatorSolverConfig,
     SolverStatus,
     project_torque,
     solve_actuator_pose,
@@ -23,21 +23,15 @@ LO, HI = (-0.3, -0.3, 0.15), (0.3, 0.3, 0.45)
 INF = math.inf
 
 
-def former(**kw):
-    """ActuatorSolverConfig with the limits and weights these tests were written for (the
-    defaults are the tuned rig's, docs/tuning.md)."""
-    return ActuatorSolverConfig(
-        **{**dict(max_speed=0.25, max_angular_speed=math.radians(90.0), torque_scale=0.005), **kw}
-    )
+def rig_config(**kw):
+    """The former solver (ctl_helpers.former_solver) on this file's box W and moments."""
+    args = dict(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C, actuator_moment=M_A)
+    return former_solver(**{**args, **kw})
 
 
 def free_config(**kw):
     """No per-cycle limits: eq. 20 with the box W only."""
     args = dict(
-        workspace_lo=LO,
-        workspace_hi=HI,
-        capsule_moment=M_C,
-        actuator_moment=M_A,
         max_translation_step=INF,
         max_rotation_step=INF,
         max_speed=INF,
@@ -45,8 +39,31 @@ def free_config(**kw):
         min_distance=0.0,
         max_iterations=100,
     )
-    args.update(kw)
-    return former(**args)
+    return rig_config(**{**args, **kw})
+
+
+def per_cycle_config(step, rot, max_speed=INF, max_angular_speed=INF, min_distance=0.0):
+    """Per-cycle limits from the previous pose: the step box (m) and the rotation cone (rad)."""
+    return rig_config(
+        max_translation_step=step,
+        max_rotation_step=rot,
+        max_speed=max_speed,
+        max_angular_speed=max_angular_speed,
+        min_distance=min_distance,
+    )
+
+
+def weighted_residual(cfg, p_c, m_hat_c, f_req, tau_p, p_a, m_a):
+    """The residual eq. 20 minimises, as the solver weighs it (force, projected torque,
+    magnitude term), recomputed from dipole_force_torque for the scipy references."""
+    f, tau = dipole_force_torque(p_c, M_C * m_hat_c, p_a, m_a)
+    return np.concatenate(
+        [
+            (f - f_req) / cfg.force_scale,
+            (tau - tau_p) / cfg.torque_scale,
+            [cfg.magnitude_weight * (np.linalg.norm(m_a) / M_A - 1)],
+        ]
+    )
 
 
 def rotate(u, axis, angle):
@@ -109,16 +126,9 @@ def test_predicted_wrench_is_the_physical_one():
     m_hat_c = unit([0.2, 0.1, -1.0])
     f_req = np.array([0.05, -0.1, 0.4])
     tau_req = np.array([0.004, -0.002, 0.0])
-    sol = solve_actuator_pose(
-        free_config(magnitude_weight=0.0),
-        p_c,
-        m_hat_c,
-        f_req,
-        tau_req,
-        p_c + [0, 0, 0.22],
-        [0, 0, -1],
-        dt=0.01,
-    )
+    cfg = free_config(magnitude_weight=0.0)
+    p0, u0 = p_c + [0, 0, 0.22], [0, 0, -1]
+    sol = solve_actuator_pose(cfg, p_c, m_hat_c, f_req, tau_req, p0, u0, dt=0.01)
     f, tau = magpylib_wrench(p_c, M_C * m_hat_c, sol.p_a, M_A * sol.m_hat_a)
     np.testing.assert_allclose(sol.force, f, rtol=1e-5, atol=1e-9)
     np.testing.assert_allclose(sol.torque, tau, rtol=1e-7, atol=1e-12)
@@ -133,16 +143,9 @@ def test_paper_free_moment_gives_a_scaled_wrench():
     m_hat_c = np.array([0.0, 0.0, -1.0])
     p_true, u_true = random_reachable(rng, p_c)
     f_req, tau_req = dipole_force_torque(p_c, M_C * m_hat_c, p_true, M_A * u_true)
-    sol = solve_actuator_pose(
-        free_config(magnitude_weight=0.0),
-        p_c,
-        m_hat_c,
-        f_req,
-        tau_req,
-        p_true + [0.03, 0.03, 0.01],
-        u_true,
-        dt=0.01,
-    )
+    cfg = free_config(magnitude_weight=0.0)
+    p0 = p_true + [0.03, 0.03, 0.01]
+    sol = solve_actuator_pose(cfg, p_c, m_hat_c, f_req, tau_req, p0, u_true, dt=0.01)
     w = np.array([10.0] * 3 + [200.0] * 3)  # the solver's residual weights
     w_req = w * np.concatenate([f_req, tau_req])
     w_got = w * np.concatenate([sol.force, sol.torque])
@@ -170,14 +173,7 @@ def test_matches_scipy_finite_difference_least_squares(seed):
     sol = solve_actuator_pose(cfg, p_c, m_hat_c, f_req, tau_req, p0, u0, dt=0.01)
 
     def resid(x):
-        f, tau = dipole_force_torque(p_c, M_C * m_hat_c, x[:3], x[3:])
-        return np.concatenate(
-            [
-                (f - f_req) / cfg.force_scale,
-                (tau - tau_p) / cfg.torque_scale,
-                [cfg.magnitude_weight * (np.linalg.norm(x[3:]) / M_A - 1)],
-            ]
-        )
+        return weighted_residual(cfg, p_c, m_hat_c, f_req, tau_p, x[:3], x[3:])
 
     lb = np.concatenate([lo, [-np.inf] * 3])
     ub = np.concatenate([hi, [np.inf] * 3])
@@ -209,17 +205,7 @@ def test_per_cycle_limited_optimum_matches_slsqp():
     solution is the constrained optimum: scipy's SLSQP with the cone as an
     explicit inequality finds no lower cost."""
     step, rot = 0.003, math.radians(2.0)
-    cfg = former(
-        workspace_lo=LO,
-        workspace_hi=HI,
-        capsule_moment=M_C,
-        actuator_moment=M_A,
-        max_translation_step=step,
-        max_rotation_step=rot,
-        max_speed=INF,
-        max_angular_speed=INF,
-        min_distance=0.0,
-    )
+    cfg = per_cycle_config(step, rot)
     p_c = np.array([0.0, 0.0, 0.1])
     m_hat_c = unit([0.1, 0.0, -1.0])
     p_prev, u_prev = np.array([0.0, 0.0, 0.33]), np.array([0.0, 0.0, -1.0])
@@ -233,15 +219,7 @@ def test_per_cycle_limited_optimum_matches_slsqp():
     assert {'translation_step', 'rotation_step'} <= set(sol.active)
 
     def cost(x):
-        p, m = x[:3], x[3:] * M_A
-        f, tau = dipole_force_torque(p_c, M_C * m_hat_c, p, m)
-        r = np.concatenate(
-            [
-                (f - f_req) / cfg.force_scale,
-                (tau - tau_p) / cfg.torque_scale,
-                [cfg.magnitude_weight * (np.linalg.norm(m) / M_A - 1)],
-            ]
-        )
+        r = weighted_residual(cfg, p_c, m_hat_c, f_req, tau_p, x[:3], x[3:] * M_A)
         return 0.5 * float(r @ r)
 
     cone = {'type': 'ineq', 'fun': lambda x: x[3:] @ u_prev / np.linalg.norm(x[3:]) - math.cos(rot)}
@@ -282,17 +260,7 @@ def test_motion_weight_trades_wrench_for_smaller_moves():
 def test_infeasible_requests_stay_inside_w_and_limits():
     rng = np.random.default_rng(11)
     step, rot, vmax, wmax = 0.004, math.radians(3.0), 0.2, math.radians(60.0)
-    cfg = former(
-        workspace_lo=LO,
-        workspace_hi=HI,
-        capsule_moment=M_C,
-        actuator_moment=M_A,
-        max_translation_step=step,
-        max_rotation_step=rot,
-        max_speed=vmax,
-        max_angular_speed=wmax,
-        min_distance=0.15,
-    )
+    cfg = per_cycle_config(step, rot, max_speed=vmax, max_angular_speed=wmax, min_distance=0.15)
     p_c = np.array([0.0, 0.0, 0.1])
     p_prev = np.array([0.0, 0.0, 0.32])
     u_prev = np.array([0.0, 0.0, -1.0])
@@ -332,14 +300,7 @@ def test_unreachable_force_is_infeasible_at_min_distance():
 
 
 def test_unsatisfiable_constraints_give_safe_poses():
-    cfg = former(
-        workspace_lo=LO,
-        workspace_hi=HI,
-        capsule_moment=M_C,
-        actuator_moment=M_A,
-        max_translation_step=0.005,
-        min_distance=0.15,
-    )
+    cfg = rig_config(max_translation_step=0.005, min_distance=0.15)
     # previous pose far outside W: no pose satisfies both W and the step limit
     sol = solve_actuator_pose(
         cfg, [0, 0, 0.1], [0, 0, -1], [0, 0, 0.1], [0, 0, 0], [0.0, 0.0, 0.6], [0, 0, -1], dt=0.01
@@ -384,7 +345,7 @@ def test_torque_along_capsule_axis_is_dropped():
 
 
 def test_solver_class_tracks_moving_probe_warm_started():
-    cfg = former(workspace_lo=LO, workspace_hi=HI, capsule_moment=M_C, actuator_moment=M_A)
+    cfg = rig_config()
     solver = ActuatorSolver(cfg)
     with pytest.raises(ValueError, match='p_a_prev'):
         solver.solve([0, 0, 0.1], [0, 0, -1], [0, 0, 0.3], [0, 0, 0], dt=0.01)
@@ -406,11 +367,11 @@ def test_solver_class_tracks_moving_probe_warm_started():
 
 def test_validation():
     with pytest.raises(ValueError, match='workspace_lo'):
-        former(
+        rig_config(
             workspace_lo=(0, 0, 1), workspace_hi=(1, 1, 0.5), capsule_moment=1, actuator_moment=1
         )
     with pytest.raises(ValueError, match='actuator_moment'):
-        former(workspace_lo=LO, workspace_hi=HI, capsule_moment=1, actuator_moment=-1)
+        rig_config(capsule_moment=1, actuator_moment=-1)
     cfg = free_config()
     with pytest.raises(ValueError, match='dt'):
         solve_actuator_pose(

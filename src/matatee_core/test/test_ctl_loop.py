@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from ctl_helpers import former_solver, paper_gains
 
-from matatee_core.control.actuator_solver import ActuatorSolverConfig
 from matatee_core.control.loop import (
     CommandStatus,
     ControlLoop,
@@ -15,7 +15,6 @@ from matatee_core.control.loop import (
     LowPass,
     reason_kind,
 )
-from matatee_core.control.pd import PDGains
 from matatee_core.control.safety import SafetyConfig
 from matatee_core.magnetics.force_dipole import dipole_force_torque
 from matatee_core.magnetics.magnets import MU0
@@ -29,23 +28,9 @@ DOWN = np.array([0.0, 0.0, -1.0])
 MOVING = (CommandStatus.OK, CommandStatus.LIMITED, CommandStatus.INFEASIBLE)
 
 
-# The settings these tests were written for: the paper's law (no caps, no integral), the
-# former solver limits, no feed-forward. The dataclass defaults are the tuned rig's
-# (docs/tuning.md).
-PAPER_GAINS = dict(
-    kp=15.0,
-    kd=1.5,
-    ki=0.0,
-    integral_limit=0.05,
-    force_limit=math.inf,
-    torque_limit=math.inf,
-    integral_zone=math.inf,
-)
-FORMER_SOLVER = dict(max_speed=0.25, max_angular_speed=math.radians(90.0), torque_scale=0.005)
-
-
 def gains(**kw):
-    return PDGains(**{**PAPER_GAINS, **kw})
+    """The paper's law; integral_limit as these tests were written (the default is per axis)."""
+    return paper_gains(**{'integral_limit': 0.05, **kw})
 
 
 def make_loop(**kw):
@@ -55,8 +40,8 @@ def make_loop(**kw):
         state_timeout=kw.pop('state_timeout', 0.1),
         target_timeout=kw.pop('target_timeout', 1.0),
     )
-    solver = ActuatorSolverConfig(W_LO, W_HI, MC, MA, **{**FORMER_SOLVER, **kw.pop('solver', {})})
-    kw.setdefault('target_feedforward', False)
+    solver = former_solver(W_LO, W_HI, MC, MA, **kw.pop('solver', {}))
+    kw.setdefault('target_feedforward', False)  # these tests were written without it
     return ControlLoop(
         ControlLoopConfig(
             gains=kw.pop('gains', gains()),

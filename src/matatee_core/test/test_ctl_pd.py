@@ -5,8 +5,10 @@ import math
 
 import numpy as np
 import pytest
+from ctl_helpers import paper_gains
 
 from matatee_core.control.pd import (
+    STANDARD_GRAVITY,
     ErrorIntegral,
     PDGains,
     VelocityEstimator,
@@ -19,26 +21,18 @@ from matatee_core.control.pd import (
 G = (0.0, 0.0, -9.81)
 
 
-def paper(**kw):
-    """PDGains of the paper's law (no caps, no integral) with kw:
-    the defaults are the tuned rig's."""
-    return PDGains(
-        **{
-            **dict(
-                kp=15.0,
-                kd=1.5,
-                ki=0.0,
-                force_limit=math.inf,
-                torque_limit=math.inf,
-                integral_zone=math.inf,
-            ),
-            **kw,
-        }
-    )
+ZERO = (0.0, 0.0, 0.0)
+
+
+def wrench(gains, e_p=ZERO, de_p=ZERO, e_o=ZERO, de_o=ZERO, p_c_dot=ZERO, **plant):
+    """pd_wrench (eq. 19) with the errors and the probe velocity zero unless given; plant
+    (mass, friction, gravity) defaults to a massless, frictionless probe under G."""
+    plant = {'mass': 0.0, 'friction': 0.0, 'gravity': G, **plant}
+    return pd_wrench(e_p, de_p, e_o, de_o, p_c_dot, gains, **plant)
 
 
 def test_pd_wrench_hand_computed():
-    gains = paper(kp=10.0, kd=2.0, kpo=0.03, kdo=0.002, velocity_deadband=0.01)
+    gains = paper_gains(kp=10.0, kd=2.0, kpo=0.03, kdo=0.002, velocity_deadband=0.01)
     v = np.array([0.02, 0.0, 0.0])  # |v| above the deadband
     e_p = np.array([0.01, -0.02, 0.0])
     de_p = -v
@@ -53,18 +47,9 @@ def test_pd_wrench_hand_computed():
 
 
 def test_pd_wrench_matrix_gains_hand_computed():
-    gains = paper(kp=(1.0, 2.0, 3.0), kd=0.0, kpo=[[0, 0, 0], [0, 0, 0], [0, 0, 1.0]], kdo=0.0)
-    f, tau = pd_wrench(
-        [1, 1, 1],
-        [0, 0, 0],
-        [1, 1, 1],
-        [0, 0, 0],
-        [0, 0, 0],
-        gains,
-        mass=0.0,
-        friction=0.0,
-        gravity=G,
-    )
+    kpo = [[0, 0, 0], [0, 0, 0], [0, 0, 1.0]]
+    gains = paper_gains(kp=(1.0, 2.0, 3.0), kd=0.0, kpo=kpo, kdo=0.0)
+    f, tau = wrench(gains, e_p=[1, 1, 1], e_o=[1, 1, 1])
     np.testing.assert_allclose(f, [1, 2, 3])
     np.testing.assert_allclose(tau, [0, 0, 1])
 
@@ -210,94 +195,34 @@ def test_gain_validation():
     with pytest.raises(ValueError, match='velocity_deadband'):
         PDGains(velocity_deadband=0.0)
     with pytest.raises(ValueError, match='mass'):
-        pd_wrench(
-            np.zeros(3),
-            np.zeros(3),
-            np.zeros(3),
-            np.zeros(3),
-            np.zeros(3),
-            PDGains(),
-            mass=-1,
-            friction=0.1,
-        )
+        wrench(PDGains(), mass=-1, friction=0.1, gravity=STANDARD_GRAVITY)
     with pytest.raises(ValueError, match='friction'):
-        pd_wrench(
-            np.zeros(3),
-            np.zeros(3),
-            np.zeros(3),
-            np.zeros(3),
-            np.zeros(3),
-            PDGains(),
-            mass=0.03,
-            friction=float('nan'),
-        )
+        wrench(PDGains(), mass=0.03, friction=float('nan'), gravity=STANDARD_GRAVITY)
     assert PDGains(kp=np.array([1.0, 2.0, 3.0])) == PDGains(kp=(1.0, 2.0, 3.0))
 
 
 def test_force_limit_caps_the_request_beyond_gravity_keeping_its_direction():
-    gains = paper(kp=40.0, kd=0.0, kpo=0.0, kdo=0.0, force_limit=0.3)
+    gains = paper_gains(kp=40.0, kd=0.0, kpo=0.0, kdo=0.0, force_limit=0.3)
     # 100 mm off in y and 1 mm low: Kp e_p = (0, -4, 0.04) N, |.| = 4.0002 N
-    f, _ = pd_wrench(
-        [0, -0.1, 0.001],
-        [0, 0, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        gains,
-        mass=0.03,
-        friction=0.0,
-        gravity=G,
-    )
+    f, _ = wrench(gains, e_p=[0, -0.1, 0.001], mass=0.03)
     fb = f - np.array([0.0, 0.0, 0.03 * 9.81])  # remove the gravity compensation
     assert np.linalg.norm(fb) == pytest.approx(0.3, rel=1e-12)
     np.testing.assert_allclose(fb / 0.3, np.array([0, -4, 0.04]) / math.hypot(4, 0.04), atol=1e-12)
     # below the cap: untouched (the paper's law)
-    f_small, _ = pd_wrench(
-        [0.001, 0, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        gains,
-        mass=0.03,
-        friction=0.0,
-        gravity=G,
-    )
+    f_small, _ = wrench(gains, e_p=[0.001, 0, 0], mass=0.03)
     np.testing.assert_allclose(f_small, [0.04, 0, 0.03 * 9.81], atol=1e-12)
     # the paper: no cap
-    f_inf, _ = pd_wrench(
-        [0, -0.1, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        [0, 0, 0],
-        paper(kp=40.0),
-        mass=0.0,
-        friction=0.0,
-        gravity=G,
-    )
+    f_inf, _ = wrench(paper_gains(kp=40.0), e_p=[0, -0.1, 0])
     np.testing.assert_allclose(f_inf, [0, -4, 0], atol=1e-12)
 
 
 def test_torque_limit_caps_the_desired_torque_keeping_its_direction():
     gains = PDGains(kp=0.0, kd=0.0, kpo=0.02, kdo=0.0, torque_limit=0.001)
     e_o = np.cross([0.0, 0.0, -1.0], [math.sin(0.3), 0.0, -math.cos(0.3)])  # 0.3 rad off
-    _, tau = pd_wrench(
-        [0, 0, 0], [0, 0, 0], e_o, [0, 0, 0], [0, 0, 0], gains, mass=0.0, friction=0.0, gravity=G
-    )
+    _, tau = wrench(gains, e_o=e_o)
     assert np.linalg.norm(tau) == pytest.approx(0.001, rel=1e-12)  # 0.02 sin 0.3 = 5.9 mN m, capped
     np.testing.assert_allclose(tau / 0.001, e_o / np.linalg.norm(e_o), atol=1e-12)
-    _, small = pd_wrench(
-        [0, 0, 0],
-        [0, 0, 0],
-        0.01 * e_o,
-        [0, 0, 0],
-        [0, 0, 0],
-        gains,
-        mass=0.0,
-        friction=0.0,
-        gravity=G,
-    )
+    _, small = wrench(gains, e_o=0.01 * e_o)
     np.testing.assert_allclose(small, 0.02 * 0.01 * e_o, atol=1e-15)  # below: eq. 19
     for bad in (0.0, -1.0, float('nan')):
         with pytest.raises(ValueError, match='torque_limit'):
@@ -313,7 +238,7 @@ def test_force_limit_validation():
 
 def test_error_integral_hand_computed_and_bounded():
     """f_i = Ki sum(e_p dt) per axis, each axis clipped to integral_limit; reset empties it."""
-    gains = paper(ki=(0.0, 2.0, 20.0), integral_limit=0.05)
+    gains = paper_gains(ki=(0.0, 2.0, 20.0), integral_limit=0.05)
     acc = ErrorIntegral(gains)
     assert acc.active
     e = np.array([0.01, 0.002, -0.001])
@@ -326,7 +251,7 @@ def test_error_integral_hand_computed_and_bounded():
     assert f[2] == pytest.approx(-0.05 + 2e-4)
     acc.reset()
     np.testing.assert_array_equal(acc.force, np.zeros(3))
-    assert not ErrorIntegral(paper()).active  # ki = 0: the paper's PD
+    assert not ErrorIntegral(paper_gains()).active  # ki = 0: the paper's PD
     with pytest.raises(ValueError):
         PDGains(integral_limit=-1.0)
     with pytest.raises(ValueError):
@@ -338,7 +263,7 @@ def test_integral_removes_the_steady_error_of_a_mass_mismatch():
     m_err g / Kp low (closed form); with a z integral the error goes to 0."""
     m_true, m_model, dt, kp = 0.0355, 0.032, 1e-3, 5.0
     for ki, expect in ((0.0, -(m_true - m_model) * 9.81 / kp), (20.0, 0.0)):
-        gains = paper(kp=kp, kd=0.5, ki=(0.0, 0.0, ki), integral_limit=0.1)
+        gains = paper_gains(kp=kp, kd=0.5, ki=(0.0, 0.0, ki), integral_limit=0.1)
         acc = ErrorIntegral(gains)
         p, v = np.zeros(3), np.zeros(3)
         for _ in range(int(20.0 / dt)):
