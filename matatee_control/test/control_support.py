@@ -4,6 +4,7 @@ the operator, and records what the node under test publishes."""
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -27,6 +28,21 @@ P_D = np.array([0.015, -0.01, 0.10])
 P_A = np.array([0.0, 0.0, 0.33])
 MOVING = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED)
 HOLD, ESTOP = ActuatorCommand.STATUS_HOLD, ActuatorCommand.STATUS_ESTOP
+CONTROLLER = 'controller_node'
+# controller_node's /diagnostics statuses, by name
+SAFETY, SOLVER, INPUTS, PUBLISHERS = (
+    f'{CONTROLLER}: {part}' for part in ('safety', 'solver', 'inputs', 'publishers')
+)
+# Harness topics (Harness(publishers, subscriptions)): what controller_node reads, as the
+# harness publishes it, and the command it answers with.
+CONTROLLER_INPUTS = {
+    'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+    'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
+    'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
+}
+COMMANDS = {'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)}
+# What teleop_node and trajectory_node publish.
+TARGETS = {'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE)}
 
 
 def probe_state_msg(p, R, stamp=None, status=ProbeState.STATUS_TRACKING, valid=None):
@@ -225,35 +241,43 @@ def assert_same_pose(cmd, ref):
     np.testing.assert_array_equal(m, m0)
 
 
-def controller_under_test(log_dir, params, node_name='controller_node', follow=False):
-    """A generator for a module fixture: controller_node (config/controller_node.yaml + params)
-    as a process on a fresh domain, the harness playing its inputs (Loop(follow)); yields
-    (Loop, e-stop client, NodeProcess) and checks the node survived."""
-    domain = testing.fresh_domain_id()
-    h = Harness(
-        domain,
-        publishers={
-            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-            'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
-            'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
-            'estop': (Bool, topics.ESTOP, qos.STATE),
-        },
-        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)},
-    )
-    node = testing.NodeProcess(
+def control_node(node_name, domain, params, log_dir, params_file=None):
+    """matatee_control's node_name as a process on domain: config/<node_name>.yaml (or
+    params_file) with params on top, its log in log_dir."""
+    return testing.NodeProcess(
         'matatee_control',
         node_name,
         domain,
-        params_file=CONFIG / 'controller_node.yaml',
+        params_file=CONFIG / f'{node_name}.yaml' if params_file is None else params_file,
         params=params,
         log_dir=log_dir,
     )
-    client = h.node.create_client(SetEmergencyStop, topics.SET_ESTOP)
+
+
+@contextlib.contextmanager
+def node_and_harness(node_name, log_dir, params, publishers, subscriptions, params_file=None):
+    """A Harness(publishers, subscriptions) on a fresh domain and control_node(node_name, ...) on
+    it; yields (Harness, NodeProcess) once every harness topic has its peer, stops both after."""
+    domain = testing.fresh_domain_id()
+    h = Harness(domain, publishers=publishers, subscriptions=subscriptions)
+    node = control_node(node_name, domain, params, log_dir, params_file)
     try:
         assert h.wait_for_peers(), node.output()
-        assert h.spin_until(client.service_is_ready, 10.0), node.output()
-        yield Loop(h, follow), client, node
-        assert node.alive(), node.output()
+        yield h, node
     finally:
         node.stop()
         h.close()
+
+
+def controller_under_test(log_dir, params, node_name=CONTROLLER, follow=False):
+    """A generator for a module fixture: controller_node (config/controller_node.yaml + params)
+    as a process on a fresh domain, the harness playing its inputs (Loop(follow)); yields
+    (Loop, e-stop client, NodeProcess) and checks the node survived."""
+    publishers = {**CONTROLLER_INPUTS, 'estop': (Bool, topics.ESTOP, qos.STATE)}
+    with node_and_harness(
+        node_name, log_dir, params, publishers, COMMANDS, CONFIG / f'{CONTROLLER}.yaml'
+    ) as (h, node):
+        client = h.node.create_client(SetEmergencyStop, topics.SET_ESTOP)
+        assert h.spin_until(client.service_is_ready, 10.0), node.output()
+        yield Loop(h, follow), client, node
+        assert node.alive(), node.output()

@@ -19,10 +19,13 @@ from control_support import (
     EPS,
     ESTOP,
     HOLD,
+    INPUTS,
     MOVING,
     P_A,
     P_C,
     P_D,
+    SAFETY,
+    SOLVER,
     assert_same_pose,
     call,
     controller_under_test,
@@ -37,10 +40,6 @@ from matatee_msgs.msg import ProbeState
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
-NODE = 'controller_node'
-SAFETY = f'{NODE}: safety'
-SOLVER = f'{NODE}: solver'
-INPUTS = f'{NODE}: inputs'
 TARGET_TIMEOUT = 0.3
 STATE_TIMEOUT = 0.1
 SAFETY_RATE = 50.0

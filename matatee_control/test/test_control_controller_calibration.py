@@ -6,26 +6,31 @@ import time
 
 import numpy as np
 import pytest
-from control_support import CONFIG, Harness, probe_state_msg
-from geometry_msgs.msg import PoseStamped
+from control_support import (
+    COMMANDS,
+    CONFIG,
+    CONTROLLER,
+    CONTROLLER_INPUTS,
+    DOWN,
+    MOVING,
+    P_A,
+    P_C,
+    control_node,
+    node_and_harness,
+    probe_state_msg,
+)
 
-from matatee_common import conversions, qos, testing, topics
+from matatee_common import conversions, testing
 from matatee_core import config as core_config
 from matatee_core import rotation
 from matatee_core.magnetics.force_dipole import dipole_force_torque
 from matatee_core.magnetics.magnets import moment_from_remanence
-from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
-NODE = 'controller_node'
 RIG = core_config.load_rig(CONFIG / 'rig.yaml')
-DOWN = np.array([0.0, 0.0, -1.0])
-P_C = np.array([0.0, 0.0, 0.10])
-P_A = np.array([0.0, 0.0, 0.33])
 BR = 1.35 * 1.03  # T, 3 % above rig.yaml's 1.35 T
 M_C = 1.05 * RIG.capsule.moment  # A m^2, 5 % above rig.yaml's
-MOVING = (ActuatorCommand.STATUS_OK, ActuatorCommand.STATUS_LIMITED)
 
 CALIBRATION = f"""schema_version: 1
 date: "2026-12-13T12:00:00+00:00"
@@ -45,26 +50,8 @@ capsule:
 def test_controller_uses_the_calibrated_moments(tmp_path):
     path = tmp_path / 'calibration.yaml'
     path.write_text(CALIBRATION)
-    domain = testing.fresh_domain_id()
-    h = Harness(
-        domain,
-        publishers={
-            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-            'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
-            'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
-        },
-        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)},
-    )
-    node = testing.NodeProcess(
-        'matatee_control',
-        NODE,
-        domain,
-        params_file=CONFIG / f'{NODE}.yaml',
-        params=dict(calibration_file=str(path), target_timeout=0.0),
-        log_dir=tmp_path,
-    )
-    try:
-        assert h.wait_for_peers(), node.output()
+    params = dict(calibration_file=str(path), target_timeout=0.0)
+    with node_and_harness(CONTROLLER, tmp_path, params, CONTROLLER_INPUTS, COMMANDS) as (h, node):
         moving = []
         deadline = time.monotonic() + 20.0
         while len(moving) < 3 and time.monotonic() < deadline:
@@ -95,9 +82,6 @@ def test_controller_uses_the_calibrated_moments(tmp_path):
             assert np.linalg.norm(f_nominal - f) > 0.05 * np.linalg.norm(f)
         assert 'calibration' in node.output() and str(path) in node.output()
         assert node.alive(), node.output()
-    finally:
-        node.stop()
-        h.close()
 
 
 @pytest.mark.parametrize(
@@ -111,14 +95,7 @@ def test_bad_calibration_file_stops_the_node_naming_file_and_key(tmp_path, text,
     path = tmp_path / 'bad_calibration.yaml'
     path.write_text(text)
     domain = testing.fresh_domain_id()
-    with testing.NodeProcess(
-        'matatee_control',
-        NODE,
-        domain,
-        params_file=CONFIG / f'{NODE}.yaml',
-        params=dict(calibration_file=str(path)),
-        log_dir=tmp_path,
-    ) as node:
+    with control_node(CONTROLLER, domain, dict(calibration_file=str(path)), tmp_path) as node:
         node.proc.wait(30)
     out = node.output()
     assert node.proc.returncode != 0, out

@@ -10,16 +10,21 @@ import numpy as np
 import pytest
 import rclpy
 from control_support import (
-    CONFIG,
+    COMMANDS,
+    CONTROLLER,
+    CONTROLLER_INPUTS,
     DOWN,
     HOLD,
+    INPUTS,
     MOVING,
     P_A,
     P_D,
-    Harness,
+    PUBLISHERS,
+    SAFETY,
     assert_same_pose,
     call,
     controller_under_test,
+    node_and_harness,
     pose_of,
     state_msg,
 )
@@ -27,15 +32,12 @@ from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 
-from matatee_common import conversions, qos, testing, topics
+from matatee_common import conversions, qos, topics
 from matatee_core import rotation
-from matatee_msgs.msg import ActuatorCommand, ProbeState, ProbeTarget
+from matatee_msgs.msg import ActuatorCommand, ProbeState
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
-NODE = 'controller_node'
-SAFETY = f'{NODE}: safety'
-INPUTS = f'{NODE}: inputs'
 GRAPH_PERIOD = 0.1
 
 
@@ -125,7 +127,8 @@ def test_second_publisher_holds_until_it_is_gone(ctl, topic, msg_type):
         hold = holds_with(loop, 'second_publisher')
         assert '/replay_node' in hold.status_message
         assert loop.h.spin_until(
-            lambda: '/replay_node' in loop.h.diagnostics.get(f'{NODE}: publishers', (0, ''))[1], 3.0
+            lambda: '/replay_node' in loop.h.diagnostics.get(PUBLISHERS, (0, ''))[1],
+            3.0,
         )
         assert all(loop.step().status == HOLD for _ in range(5))
     finally:
@@ -182,27 +185,9 @@ def test_transition_logs_are_rate_limited_but_all_counted(ctl):
 def test_clock_jump_back_resets_time_state_and_the_loop_carries_on(tmp_path):
     """use_sim_time: /clock at 100 s, then restarted at 1 s (a sim restarted, a bag replayed
     again). Without a reset every new stamp is 'before the previous' and the loop never moves."""
-    domain = testing.fresh_domain_id()
-    h = Harness(
-        domain,
-        publishers={
-            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-            'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE),
-            'pose': (PoseStamped, topics.ACTUATOR_POSE, qos.STATE),
-            'clock': (Clock, topics.CLOCK, 10),
-        },
-        subscriptions={'cmd': (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.STATE)},
-    )
-    node = testing.NodeProcess(
-        'matatee_control',
-        NODE,
-        domain,
-        params_file=CONFIG / f'{NODE}.yaml',
-        params=dict(use_sim_time=True),
-        log_dir=tmp_path,
-    )
-    try:
-        assert h.wait_for_peers(), node.output()
+    publishers = {**CONTROLLER_INPUTS, 'clock': (Clock, topics.CLOCK, 10)}
+    params = dict(use_sim_time=True)
+    with node_and_harness(CONTROLLER, tmp_path, params, publishers, COMMANDS) as (h, node):
 
         def run(t0, steps):
             """Clock, pose, target and state at t0 + 10 ms k (sim time); the statuses."""
@@ -223,6 +208,3 @@ def test_clock_jump_back_resets_time_state_and_the_loop_carries_on(tmp_path):
         after = run(1.0, 60)
         assert any(s in MOVING for s in after[-20:]), node.output()
         assert node.output().count('clock jumped back') == 1
-    finally:
-        node.stop()
-        h.close()

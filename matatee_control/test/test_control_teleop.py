@@ -13,12 +13,12 @@ import time
 
 import numpy as np
 import pytest
-from control_support import CONFIG, Harness, probe_state_msg
+from control_support import TARGETS, node_and_harness, probe_state_msg
 from sensor_msgs.msg import Joy
 
-from matatee_common import conversions, qos, testing, topics
+from matatee_common import conversions, qos, topics
 from matatee_core import rotation
-from matatee_msgs.msg import ProbeState, ProbeTarget
+from matatee_msgs.msg import ProbeState
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
@@ -58,30 +58,14 @@ def unpack(msg):
 
 @pytest.fixture()
 def teleop(tmp_path):
-    domain = testing.fresh_domain_id()
-    h = Harness(
-        domain,
-        publishers={
-            'joy': (Joy, topics.JOY, qos.SENSOR),
-            'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
-        },
-        subscriptions={'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE)},
-    )
-    node = testing.NodeProcess(
-        'matatee_control',
-        NODE,
-        domain,
-        params_file=CONFIG / f'{NODE}.yaml',
-        params=dict(diagnostics_period=0.2),
-        log_dir=tmp_path,
-    )
-    try:
-        assert h.wait_for_peers(), node.output()
+    publishers = {
+        'joy': (Joy, topics.JOY, qos.SENSOR),
+        'state': (ProbeState, topics.PROBE_STATE, qos.STATE),
+    }
+    params = dict(diagnostics_period=0.2)
+    with node_and_harness(NODE, tmp_path, params, publishers, TARGETS) as (h, node):
         yield h, node
         assert node.alive(), node.output()
-    finally:
-        node.stop()
-        h.close()
 
 
 def drive(h, duration, probe_at=P_PROBE, send_joy=True, skip=0, **joy_kw):

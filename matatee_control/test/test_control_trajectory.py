@@ -13,12 +13,12 @@ import time
 
 import numpy as np
 import pytest
-from control_support import CONFIG, Harness, probe_state_msg
+from control_support import CONFIG, TARGETS, control_node, node_and_harness, probe_state_msg
 
 from matatee_common import conversions, qos, testing, topics
 from matatee_core import rotation
 from matatee_core.control.trajectory import load_centreline_csv
-from matatee_msgs.msg import ProbeState, ProbeTarget
+from matatee_msgs.msg import ProbeState
 
 pytestmark = pytest.mark.dds  # starts ROS/DDS (pytest.ini)
 
@@ -46,22 +46,9 @@ def state(status, p=(0.0, 0.0, 0.1), R=None, valid=None):
 def run_path(tmp_path, params, status_plan, timeout=20.0, R=None):
     """Start the node, publish probe states (status_plan: [(seconds, status[, valid]), ...], the
     last one until the node exits), collect targets; returns (targets, exit code, log)."""
-    domain = testing.fresh_domain_id()
-    h = Harness(
-        domain,
-        publishers={'state': (ProbeState, topics.PROBE_STATE, qos.STATE)},
-        subscriptions={'target': (ProbeTarget, topics.PROBE_TARGET, qos.STATE)},
-    )
-    node = testing.NodeProcess(
-        'matatee_control',
-        NODE,
-        domain,
-        params_file=CONFIG / f'{NODE}.yaml',
-        params=dict(exit_on_end=True, **params),
-        log_dir=tmp_path,
-    )
-    try:
-        assert h.wait_for_peers(), node.output()
+    publishers = {'state': (ProbeState, topics.PROBE_STATE, qos.STATE)}
+    params = dict(exit_on_end=True, **params)
+    with node_and_harness(NODE, tmp_path, params, publishers, TARGETS) as (h, node):
         deadline = time.time() + timeout
         phases = []
         for seconds, status, *valid in status_plan:
@@ -79,9 +66,6 @@ def run_path(tmp_path, params, status_plan, timeout=20.0, R=None):
             (conversions.target_to_numpy(m), m.progress, m.source) for _, m in h.msgs['target']
         ]
         return targets, phases, code, node.output()
-    finally:
-        node.stop()
-        h.close()
 
 
 def test_line_at_the_configured_speed_then_exit_0(tmp_path):
@@ -221,14 +205,7 @@ def test_rotation_from_the_probe_pose(tmp_path):
 
 
 def test_path_outside_the_workspace_stops_the_node_at_start(tmp_path):
-    node = testing.NodeProcess(
-        'matatee_control',
-        NODE,
-        testing.fresh_domain_id(),
-        params_file=CONFIG / f'{NODE}.yaml',
-        params=dict(line_end=[0.4, 0.0, 0.1]),
-        log_dir=tmp_path,
-    )
+    node = control_node(NODE, testing.fresh_domain_id(), dict(line_end=[0.4, 0.0, 0.1]), tmp_path)
     try:
         code = node.proc.wait(20)
     finally:
