@@ -146,8 +146,9 @@ def test_centreline_axis_normal_to_tangent_in_vertical_plane(tmp_path):
         h1, h2 = np.linalg.norm(P[k] - P[k - 1]), np.linalg.norm(P[k + 1] - P[k])
         if min(h1, h2) < 1e-4:
             continue  # at the ends, where the target stands
-        if max(h1, h2) > 0.012:
-            # a gap of > 3 nominal steps (a descheduled node): the estimate's error grows as h^2
+        if h1 * h2 > 2 * 0.004**2:
+            # steps wider than nominal (0.2 m/s at 50 Hz: 4 mm; a descheduled node): the
+            # estimate's error grows as h1 h2 (0.011 at 4 mm), past the bound below at 6 mm
             continue
         checked += 1
         # tangent at P[k]: the non-uniform three-point derivative in (chord) arc length, second

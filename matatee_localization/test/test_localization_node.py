@@ -47,9 +47,7 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
             'localization_node',
             domain,
             params_file=testing.config_path('localization_node.yaml'),
-            # a deep queue: a node behind the 100 Hz sim (a loaded machine) must not drop the
-            # three malformed samples unread (keep-last), or they would not all be counted
-            params={'calibration_file': 'calibration_sim.yaml', 'queue_size': 1000},
+            params={'calibration_file': 'calibration_sim.yaml'},
         ) as loc,
     ):
 
@@ -77,8 +75,27 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
             time.time(), np.full((36, 3), math.nan), np.zeros(36, np.uint8), 0
         )
         few = cv.numpy_to_array_field(time.time(), np.zeros((16, 3)), np.zeros(16, np.uint8), 0)
-        for m in (short, nan, few):
-            bad_pub.publish(m)
+        # Each kind is rejected and counted in turn. A node behind the 100 Hz sim (a loaded
+        # machine) may drop a sample unread from its keep-last queue, so a kind is published
+        # again until its rejection shows on /diagnostics (1 Hz).
+        count = 0
+        for m, reason in (
+            (short, 'need 3 per sensor'),
+            (nan, 'NaN or inf'),
+            (few, '16 sensors in the message'),
+        ):
+
+            def rejected():
+                value = _diag_value(diags, 'rejected_array')
+                return value is not None and int(value) > count
+
+            for _ in range(10):
+                bad_pub.publish(m)
+                if testing.spin_until(node, rejected, 3):
+                    break
+            assert rejected(), (reason, _diag_value(diags, 'rejected_array'))
+            assert reason in _diag_value(diags, 'last_rejection')
+            count = int(_diag_value(diags, 'rejected_array'))
         n = len(states)
         assert testing.spin_until(node, lambda: len(states) > n + 100, 10)
         assert states[-1].status == ProbeState.STATUS_TRACKING and loc.alive()
@@ -90,12 +107,6 @@ def test_tracks_the_sim_probe_and_survives_malformed_input(graph):
         n = len(states)
         assert testing.spin_until(
             node, lambda: any(s.status == ProbeState.STATUS_TRACKING for s in states[n + 5 :]), 20
-        )
-        # All three counted on /diagnostics (the log line is throttled).
-        assert testing.spin_until(node, lambda: _diag_value(diags, 'rejected_array') == '3', 5), (
-            len(diags),
-            _diag_value(diags, 'rejected_array'),
-            loc.output()[-3000:],
         )
     assert 'rejected array message' in loc.output()
 
