@@ -90,3 +90,21 @@ class PublisherWatch:
         return diagnostics.make_status(
             f'{self._node.get_name()}: publishers', level, message, values, hardware_id=hardware_id
         )
+
+
+def wait_delivered(logger, publishers: dict, timeout: float = 2.0) -> bool:
+    """Before a node exits: wait until every reliable subscriber has acknowledged what each of
+    `publishers` ({topic: Publisher}) sent, at most `timeout` s in all. A writer destroyed at
+    once loses its last messages to a subscriber still catching up (replay_node's last sample,
+    keyboard_teleop's releasing neutral Joy). False, with a warning, if one was not."""
+    import time
+
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout
+    for topic, pub in publishers.items():
+        left = deadline - time.monotonic()
+        if left <= 0 or not pub.wait_for_all_acked(Duration(seconds=left)):
+            logger.warning(f'exiting before every subscriber acknowledged {topic}')
+            return False
+    return True

@@ -18,13 +18,12 @@ import sys
 import termios
 
 import rclpy
-from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
-from matatee_common import diagnostics, qos, topics
+from matatee_common import diagnostics, publishers, qos, topics
 from matatee_common.params import ParameterError, Parameters
 from matatee_core.control.teleop import KEY_BINDINGS, keyboard_to_joy
 
@@ -159,8 +158,7 @@ def main(args=None):
         if node is not None:
             if rclpy.ok():
                 node.publish(node.neutral)  # release the deadman now, not after joy_timeout
-                # ... and see it delivered: a writer destroyed at once can lose its last sample
-                node.pub.wait_for_all_acked(Duration(seconds=1.0))
+                publishers.wait_delivered(node.get_logger(), {topics.JOY: node.pub}, 1.0)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

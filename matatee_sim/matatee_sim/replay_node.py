@@ -18,12 +18,11 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from matatee_common import diagnostics, topics
+from matatee_common import diagnostics, publishers, topics
 from matatee_common.params import Parameters, run_node
 from matatee_common.processes import subscriber_matched
 from matatee_core.bags import read as bag_read
@@ -183,18 +182,8 @@ class ReplayNode(Node):
             self.get_logger().error(f'playback failed: {self.error}')
         if self.params.exit_on_end and not self._stop.is_set():
             self._diag.report()
-            self._wait_delivered()
+            publishers.wait_delivered(self.get_logger(), self._pubs)
             rclpy.try_shutdown(context=self.context)
-
-    def _wait_delivered(self, timeout=2.0):
-        """Before exit, until every reliable subscriber has acknowledged what was sent: a writer
-        destroyed at once loses its last messages to a subscriber still catching up."""
-        deadline = time.monotonic() + timeout
-        for topic, pub in self._pubs.items():
-            left = deadline - time.monotonic()
-            if left <= 0 or not pub.wait_for_all_acked(Duration(seconds=left)):
-                self.get_logger().warning(f'exiting before every subscriber acknowledged {topic}')
-                return
 
     def _consumers(self):
         return [n for n in self.params.wait_for_consumers if n]
