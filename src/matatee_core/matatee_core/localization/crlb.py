@@ -108,6 +108,17 @@ def capsule_jacobian_6dof(
     return capsule_field_and_jacobian_6dof(sensors, position, yaw, roll, pitch, moment_magnitude)[1]
 
 
+def _information(jacobian, sensors, pose, sigma, mask):
+    """J' N^-1 J over the masked sensors, J = jacobian(sensors, *pose) (N, 3, k); sigma: noise
+    std per axis (T), scalar or (N,)."""
+    s = np.asarray(sensors, dtype=float)
+    m = bool_mask(mask, s.shape[0])
+    sg = positive_array(sigma, s.shape[0], 'sigma')[m]
+    J = jacobian(s[m], *pose)
+    Jw = J / sg[:, None, None] ** 2
+    return np.einsum('nia,nib->ab', Jw, J)
+
+
 def fisher_information(
     sensors: npt.ArrayLike,
     position: npt.ArrayLike,
@@ -120,12 +131,13 @@ def fisher_information(
 ) -> npt.NDArray[np.float64]:
     """J' N^-1 J (4 x 4) for [p_c (m), yaw (rad)], roll and pitch known;
     sigma: noise std per axis (T), scalar or (N,); mask: sensors used."""
-    s = np.asarray(sensors, dtype=float)
-    m = bool_mask(mask, s.shape[0])
-    sg = positive_array(sigma, s.shape[0], 'sigma')[m]
-    _, J = capsule_field_and_jacobian(s[m], position, yaw, roll, pitch, moment_magnitude)
-    Jw = J / sg[:, None, None] ** 2
-    return np.einsum('nia,nib->ab', Jw, J)
+
+    def jacobian(s, *pose):
+        return capsule_field_and_jacobian(s, *pose)[1]
+
+    return _information(
+        jacobian, sensors, (position, yaw, roll, pitch, moment_magnitude), sigma, mask
+    )
 
 
 def fisher_information_6dof(
@@ -139,12 +151,8 @@ def fisher_information_6dof(
     mask: npt.NDArray[np.bool_] | None = None,
 ) -> npt.NDArray[np.float64]:
     """J' N^-1 J (6 x 6) for [p_c, yaw, roll, pitch]."""
-    s = np.asarray(sensors, dtype=float)
-    m = bool_mask(mask, s.shape[0])
-    sg = positive_array(sigma, s.shape[0], 'sigma')[m]
-    J = capsule_jacobian_6dof(s[m], position, yaw, roll, pitch, moment_magnitude)
-    Jw = J / sg[:, None, None] ** 2
-    return np.einsum('nia,nib->ab', Jw, J)
+    pose = (position, yaw, roll, pitch, moment_magnitude)
+    return _information(capsule_jacobian_6dof, sensors, pose, sigma, mask)
 
 
 @dataclass
