@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.arm.ur5_kinematics import (
     UnreachableError,
@@ -47,7 +48,7 @@ __all__ = [
 _TWO_PI = 2.0 * math.pi
 
 
-def rigid_transform(T, name='T'):
+def rigid_transform(T: npt.ArrayLike, name: str = 'T') -> npt.NDArray[np.float64]:
     """T as a float (4, 4) array after checking it is a finite rigid transform
     (|R^T R - I| <= 1e-9, det R > 0, last row [0 0 0 1]); ValueError naming `name`."""
     a = np.asarray(T, dtype=float)
@@ -62,7 +63,7 @@ def rigid_transform(T, name='T'):
     return a.copy()
 
 
-def axial_offset(T_FA):
+def axial_offset(T_FA: npt.ArrayLike) -> float | None:
     """The offset f (m) when T_FA is exactly a translation (0, 0, f >= 0) along tool z -
     actuator_arm's nominal model - else None."""
     T = np.asarray(T_FA, dtype=float)
@@ -76,7 +77,9 @@ def axial_offset(T_FA):
     return None
 
 
-def magnet_pose_from_flange(T_BF, T_WB, T_FA):
+def magnet_pose_from_flange(
+    T_BF: npt.ArrayLike, T_WB: npt.ArrayLike, T_FA: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Actuator frame in {W} for flange poses T_BF (..., 4, 4) in {B}: (p_a (..., 3),
     R_a (..., 3, 3)) of T_WB T_BF T_FA; R_a[..., :, 2] is the magnet axis m_a."""
     T = (
@@ -87,12 +90,16 @@ def magnet_pose_from_flange(T_BF, T_WB, T_FA):
     return T[..., :3, 3].copy(), T[..., :3, :3].copy()
 
 
-def magnet_pose_from_joints_calibrated(q, T_WB, T_FA):
+def magnet_pose_from_joints_calibrated(
+    q: npt.ArrayLike, T_WB: npt.ArrayLike, T_FA: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(p_a, R_a) in {W} at joints q (..., 6): T_WB ur5_fk(q) T_FA."""
     return magnet_pose_from_flange(ur5_fk(q), T_WB, T_FA)
 
 
-def flange_pose_for_magnet(p_a, m_a, psi, T_WB, T_FA):
+def flange_pose_for_magnet(
+    p_a: npt.ArrayLike, m_a: npt.ArrayLike, psi: float, T_WB: npt.ArrayLike, T_FA: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """The flange pose T_BF (4, 4) in {B} that puts the magnet centre at p_a (3,) m and its
     axis along m_a (3,; normalized here) in {W}, the free rotation being psi (rad) about m_a:
     T_BA = [Rot(m_b, psi) F(m_b), p_b] with F = rotation.frame_from_axis, and
@@ -120,8 +127,16 @@ def _flange_pose(p_b, m_b, R0, psi, TFA):
 
 
 def joints_for_magnet_calibrated(
-    p_a, m_a, q_current, T_WB, T_FA, limits=None, weights=None, max_iter=30, tol=1e-12
-):
+    p_a: npt.ArrayLike,
+    m_a: npt.ArrayLike,
+    q_current: npt.ArrayLike,
+    T_WB: npt.ArrayLike,
+    T_FA: npt.ArrayLike,
+    limits: UR5Limits | None = None,
+    weights: npt.ArrayLike | None = None,
+    max_iter: int = 30,
+    tol: float = 1e-12,
+) -> npt.NDArray[np.float64]:
     """Joints (6,) putting the magnet centre at p_a (3,) and its axis along m_a (3,) in {W}
     through T_WB T_BF(q) T_FA, with joint 6 kept at q_current[5] (the driver's rule,
     actuator_arm.joints_for_magnet, for any T_FA; module docstring).

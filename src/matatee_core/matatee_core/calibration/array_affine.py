@@ -21,11 +21,15 @@ A current background can replace c_i at use time (the Earth's field seen by
 the sensors drifts; A_i does not).
 """
 
+from __future__ import annotations
+
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ['ArrayCalibration', 'fit_array_calibration']
 
@@ -43,10 +47,12 @@ class ArrayCalibration:
     valid: np.ndarray
 
     @property
-    def n_sensors(self):
+    def n_sensors(self) -> int:
         return int(self.gain.shape[0])
 
-    def correct(self, measured, background=None):
+    def correct(
+        self, measured: npt.ArrayLike, background: npt.ArrayLike | None = None
+    ) -> npt.NDArray[np.float64]:
         """A_i^-1 (reading_i - c_i) (N, 3) T: the magnets' field at each
         sensor. background (N, 3): a current raw background to use as c_i."""
         m = np.asarray(measured, dtype=float)
@@ -68,7 +74,7 @@ class ArrayCalibration:
             self._inv_cache = inv
         return inv
 
-    def save(self, path):
+    def save(self, path: str | os.PathLike[str]) -> None:
         path = Path(path)
         if path.suffix != '.npz':
             raise ValueError(f'path must end in .npz, got {str(path)!r}')
@@ -82,7 +88,7 @@ class ArrayCalibration:
         )
 
     @classmethod
-    def load(cls, path, n_sensors=None):
+    def load(cls, path: str | os.PathLike[str], n_sensors: int | None = None) -> ArrayCalibration:
         with np.load(path) as d:
             cal = cls(
                 gain=d['gain'].astype(float),
@@ -99,7 +105,13 @@ class ArrayCalibration:
         return cal
 
 
-def fit_array_calibration(measured, model_field, status=None, min_samples=30, max_condition=1e4):
+def fit_array_calibration(
+    measured: npt.ArrayLike,
+    model_field: npt.ArrayLike,
+    status: npt.ArrayLike | None = None,
+    min_samples: int = 30,
+    max_condition: float = 1e4,
+) -> ArrayCalibration:
     """Fit A_i, c_i from K samples without the capsule.
 
     measured (K, N, 3) raw readings (T); model_field (K, N, 3) the

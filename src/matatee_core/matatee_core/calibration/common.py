@@ -5,10 +5,17 @@ each fit reports per sensor."""
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import least_squares
+
+if TYPE_CHECKING:
+    from matatee_core.calibration.capsule import CapsuleData
+    from matatee_core.calibration.fit import SweepData
+    from matatee_core.calibration.model import CalibParams
 
 __all__ = ['LMOutcome', 'freeze_arrays', 'solve_lm', 'noise_per_sensor', 'fit_summary']
 
@@ -20,7 +27,7 @@ class LMOutcome(NamedTuple):
     message: str
 
 
-def freeze_arrays(record, arrays):
+def freeze_arrays(record: object, arrays: Iterable[tuple[str, np.ndarray]]) -> None:
     """Set the fields of a frozen dataclass `record` to read-only copies of `arrays`
     ((name, array) pairs), so that a checked record cannot change after its checks."""
     for name, a in arrays:
@@ -29,7 +36,14 @@ def freeze_arrays(record, arrays):
         object.__setattr__(record, name, a)
 
 
-def solve_lm(fun, jac, x0, x_scale, max_nfev, nothing='nothing to fit'):
+def solve_lm(
+    fun: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
+    jac: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
+    x0: npt.NDArray[np.float64],
+    x_scale: npt.NDArray[np.float64],
+    max_nfev: int,
+    nothing: str = 'nothing to fit',
+) -> LMOutcome:
     """Levenberg-Marquardt (scipy's MINPACK) from x0 to the tightest tolerances, with x_scale
     the parameters' a-priori tolerances and max_nfev evaluations per parameter and one; no
     parameters: x0 unchanged, reported as `nothing`."""
@@ -49,7 +63,9 @@ def solve_lm(fun, jac, x0, x_scale, max_nfev, nothing='nothing to fit'):
     return LMOutcome(sol.x, int(sol.nfev), bool(sol.success), str(sol.message))
 
 
-def noise_per_sensor(sigma, mask):
+def noise_per_sensor(
+    sigma: npt.NDArray[np.float64], mask: npt.NDArray[np.bool_]
+) -> npt.NDArray[np.float64]:
     """RMS standard error (N,) T of each sensor's used means (what a perfect model leaves);
     NaN for a sensor with none. sigma, mask (K, N)."""
     return np.array(
@@ -60,7 +76,15 @@ def noise_per_sensor(sigma, mask):
     )
 
 
-def fit_summary(data, rms, start, fitted, chi2, dof, lm):
+def fit_summary(
+    data: SweepData | CapsuleData,
+    rms: Callable[[Any, Any], npt.NDArray[np.float64]],
+    start: CalibParams | npt.NDArray[np.float64],
+    fitted: CalibParams | npt.NDArray[np.float64],
+    chi2: float,
+    dof: int,
+    lm: LMOutcome,
+) -> dict[str, Any]:
     """The fields a SweepFit and a CapsuleFit share: residual RMS per sensor (rms(data, p))
     with the start and the fitted parameters, the noise, chi2, dof, the poses, the LM outcome
     and the data's source."""

@@ -11,15 +11,20 @@ robot is commanded through, as on a real rig).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.arm.actuator_arm import DEFAULT_Q_HOME, ArmGeometry, joints_for_magnet
 
 __all__ = ['sweep_axes', 'sweep_joints']
 
 
-def sweep_axes(tilt_deg=30.0, directions=((1, 0), (-1, 0), (0, 1), (0, -1))):
+def sweep_axes(
+    tilt_deg: float = 30.0,
+    directions: Sequence[tuple[float, float]] = ((1, 0), (-1, 0), (0, 1), (0, -1)),
+) -> list[npt.NDArray[np.float64]]:
     """Magnet axes ({W}, unit): straight down, then tilted tilt_deg toward each
     (dx, dy) direction."""
     t = math.radians(float(tilt_deg))
@@ -29,14 +34,14 @@ def sweep_axes(tilt_deg=30.0, directions=((1, 0), (-1, 0), (0, 1), (0, -1))):
 
 
 def sweep_joints(
-    xs=(-0.2, 0.0, 0.2),
-    ys=(-0.2, 0.0, 0.2),
-    zs=(0.30, 0.42),
-    tilt_deg=30.0,
-    directions=((1, 0), (-1, 0), (0, 1), (0, -1)),
-    q6=(0.0, math.pi / 2, -math.pi / 2),
-    geom=None,
-):
+    xs: Sequence[float] = (-0.2, 0.0, 0.2),
+    ys: Sequence[float] = (-0.2, 0.0, 0.2),
+    zs: Sequence[float] = (0.30, 0.42),
+    tilt_deg: float = 30.0,
+    directions: Sequence[tuple[float, float]] = ((1, 0), (-1, 0), (0, 1), (0, -1)),
+    q6: Sequence[float] | None = (0.0, math.pi / 2, -math.pi / 2),
+    geom: ArmGeometry | None = None,
+) -> npt.NDArray[np.float64]:
     """Joint angles (K, 6) of the sweep: every grid position (m, {W}: the
     actuator centre) with each of sweep_axes(tilt_deg, directions), in order
     z, x, y, axis; joint 6 cycles through q6 (rad; None = as the IK leaves it).
