@@ -40,8 +40,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.arm.ur5_kinematics import ur5_fk
 from matatee_core.magnetics.field_cylinder import cel, cylinder_field_local
@@ -112,7 +114,7 @@ class CalibParams:
     sensor_gain: np.ndarray
     sensor_offset: np.ndarray
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         def arr(name, shape):
             a = np.array(getattr(self, name), dtype=float)
             if a.shape != shape or not np.isfinite(a).all():
@@ -146,22 +148,24 @@ class CalibParams:
         arr('sensor_offset', (g.shape[0], 3))
 
     @property
-    def n_sensors(self):
+    def n_sensors(self) -> int:
         return int(self.sensor_gain.shape[0])
 
     @property
-    def base_transform(self):
+    def base_transform(self) -> npt.NDArray[np.float64]:
         """T_WB (4, 4)."""
         T = np.eye(4)
         T[:3, :3] = self.base_rotation
         T[:3, 3] = self.base_position
         return T
 
-    def replace(self, **kw):
+    def replace(self, **kw: Any) -> CalibParams:
         return dataclasses.replace(self, **kw)
 
 
-def nominal_params(n_sensors, remanence, base_transform, flange_to_magnet=0.100):
+def nominal_params(
+    n_sensors: int, remanence: float, base_transform: npt.ArrayLike, flange_to_magnet: float = 0.100
+) -> CalibParams:
     """The nominal (as-designed) parameters: axis = tool z, magnet centre
     flange_to_magnet m along tool z, base at base_transform (4, 4), sensors
     G_i = I, o_i = 0."""
@@ -182,7 +186,9 @@ def nominal_params(n_sensors, remanence, base_transform, flange_to_magnet=0.100)
     )
 
 
-def global_vector(params, R_ref=None):
+def global_vector(
+    params: CalibParams, R_ref: npt.ArrayLike | None = None
+) -> npt.NDArray[np.float64]:
     """The 12 global parameters (GLOBAL_NAMES) of params, with the base
     rotation as w, R_WB = Exp(w) R_ref (R_ref defaults to R_WB: w = 0)."""
     R_ref = params.base_rotation if R_ref is None else np.asarray(R_ref, float)
@@ -192,7 +198,7 @@ def global_vector(params, R_ref=None):
     )
 
 
-def with_global(params, theta, R_ref):
+def with_global(params: CalibParams, theta: npt.ArrayLike, R_ref: npt.ArrayLike) -> CalibParams:
     """params with the 12 global parameters theta (see global_vector)."""
     th = np.asarray(theta, dtype=float)
     if th.shape != (12,) or not np.isfinite(th).all():
@@ -207,20 +213,22 @@ def with_global(params, theta, R_ref):
 
 
 # --------------------------------------------------------------- pose chain
-def axis_in_flange(tilt):
+def axis_in_flange(tilt: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """a = R_y(ty) R_x(tx) e_z: the magnet axis in the flange frame."""
     tx, ty = (float(v) for v in np.asarray(tilt, dtype=float).reshape(2))
     return np.array([math.sin(ty) * math.cos(tx), -math.sin(tx), math.cos(ty) * math.cos(tx)])
 
 
-def axis_in_flange_derivatives(tilt):
+def axis_in_flange_derivatives(tilt: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """(3, 2): [da/dtx, da/dty] of axis_in_flange."""
     tx, ty = (float(v) for v in np.asarray(tilt, dtype=float).reshape(2))
     cx, sx, cy, sy = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
     return np.array([[-sy * sx, cy * cx], [-cx, 0.0], [-cy * sx, -sy * cx]])
 
 
-def flange_to_magnet_matrix(axis_tilt, magnet_offset):
+def flange_to_magnet_matrix(
+    axis_tilt: npt.ArrayLike, magnet_offset: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """T_FA (4, 4) in the flange frame: rotation R_y(ty) R_x(tx) (z -> the magnet
     axis), origin magnet_offset (3,) m, the magnet centre. axis_tilt (tx, ty) rad."""
     t = np.asarray(axis_tilt, dtype=float)
@@ -235,12 +243,12 @@ def flange_to_magnet_matrix(axis_tilt, magnet_offset):
     return T
 
 
-def flange_to_magnet_transform(params):
+def flange_to_magnet_transform(params: CalibParams) -> npt.NDArray[np.float64]:
     """T_FA (4, 4) of CalibParams (flange_to_magnet_matrix)."""
     return flange_to_magnet_matrix(params.axis_tilt, params.magnet_offset)
 
 
-def left_jacobian(w):
+def left_jacobian(w: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Left Jacobian of SO(3), Exp(w + dw) = Exp(J_l(w) dw) Exp(w) to first
     order (Barfoot, State Estimation for Robotics, 2017, eq. 7.77a):
     J_l = I + (1 - cos t)/t^2 [w]x + (t - sin t)/t^3 [w]x^2."""
@@ -266,7 +274,9 @@ def _flange_stack(flange_poses):
     return T
 
 
-def magnet_poses(flange_poses, params):
+def magnet_poses(
+    flange_poses: npt.ArrayLike, params: CalibParams
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Actuator magnet centres p_a (K, 3) and axes m_a (K, 3) in {W} for
     flange poses T_BF (K, 4, 4) in the base frame."""
     T = _flange_stack(flange_poses)
@@ -277,7 +287,14 @@ def magnet_poses(flange_poses, params):
     return p, u
 
 
-def magnet_pose_derivatives(flange_poses, params, R_ref):
+def magnet_pose_derivatives(
+    flange_poses: npt.ArrayLike, params: CalibParams, R_ref: npt.ArrayLike
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
     """Derivatives of (p_a, m_a) with respect to the 12 global parameters
     (GLOBAL_NAMES, base rotation as w with R_WB = Exp(w) R_ref).
 
@@ -316,14 +333,19 @@ def _skew_stack(v):
     return S
 
 
-def flange_poses_from_joints(q):
+def flange_poses_from_joints(q: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Flange poses T_BF (K, 4, 4) in the UR5 base frame from joint angles
     q (K, 6) (ur5_kinematics.ur5_fk, standard DH)."""
     q = np.asarray(q, dtype=float)
     return ur5_fk(q.reshape(-1, 6))
 
 
-def flange_poses_from_magnet_poses(p_a, R_a, base_transform, flange_to_magnet_tf):
+def flange_poses_from_magnet_poses(
+    p_a: npt.ArrayLike,
+    R_a: npt.ArrayLike,
+    base_transform: npt.ArrayLike,
+    flange_to_magnet_tf: npt.ArrayLike,
+) -> npt.NDArray[np.float64]:
     """Invert the pose chain: T_BF = T_WB^-1 T_WA T_FA^-1 for reported actuator
     poses (p_a (K, 3), R_a (K, 3, 3)) computed by a driver with the given
     base_transform T_WB and flange-to-magnet transform T_FA (both 4 x 4:
@@ -364,7 +386,16 @@ def _local_complex(rho, z, R, L, b0):
     return b_rho, b_z
 
 
-def cylinder_local_derivatives(rho, z, radius, half_length, remanence):
+def cylinder_local_derivatives(
+    rho: npt.ArrayLike, z: npt.ArrayLike, radius: float, half_length: float, remanence: float
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
     """Local field and its derivatives for an axially magnetized cylinder
     (radius R, length 2L, remanence Br) at (rho >= 0, z) off the magnet's
     surface:
@@ -414,7 +445,14 @@ def _rho_over(rho, b_rho, d_z_b_z, radius):
     return axis, np.where(axis, -0.5 * d_z_b_z, b_rho / np.where(axis, 1.0, rho))
 
 
-def cylinder_field_derivatives(sensors, position, axis, radius, length, remanence):
+def cylinder_field_derivatives(
+    sensors: npt.ArrayLike,
+    position: npt.ArrayLike,
+    axis: npt.ArrayLike,
+    radius: float,
+    length: float,
+    remanence: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """B (M, 3) T and its Jacobians dB/dp (M, 3, 3) with respect to the magnet
     centre and dB/du (M, 3, 3) with respect to the axis u, for an axially
     magnetized cylinder (Derby & Olbert, as field_cylinder.cylinder_field).
@@ -488,7 +526,13 @@ def _true_field_flat(sensors, p, u, radius, length, remanence):
     return f[..., None] * rv + bz[..., None] * uu
 
 
-def sweep_true_field(sensors, flange_poses, params, radius, length):
+def sweep_true_field(
+    sensors: npt.ArrayLike,
+    flange_poses: npt.ArrayLike,
+    params: CalibParams,
+    radius: float,
+    length: float,
+) -> npt.NDArray[np.float64]:
     """Actuator field B (K, N, 3) T in {W} at the sensors (N, 3) for flange
     poses T_BF (K, 4, 4), before the sensor model. radius, length: the
     cylinder's (m)."""
@@ -497,7 +541,14 @@ def sweep_true_field(sensors, flange_poses, params, radius, length):
     return _true_field_flat(s, p, u, float(radius), float(length), params.remanence)
 
 
-def sweep_true_field_and_jacobian(sensors, flange_poses, params, radius, length, R_ref):
+def sweep_true_field_and_jacobian(
+    sensors: npt.ArrayLike,
+    flange_poses: npt.ArrayLike,
+    params: CalibParams,
+    radius: float,
+    length: float,
+    R_ref: npt.ArrayLike,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """B (K, N, 3) and dB/dtheta (K, N, 3, 12) with respect to the global
     parameters (GLOBAL_NAMES; base rotation w about R_ref)."""
     s = points(sensors, 'sensors')
@@ -517,14 +568,18 @@ def sweep_true_field_and_jacobian(sensors, flange_poses, params, radius, length,
     return B, J
 
 
-def apply_sensor_model(B, gain, offset):
+def apply_sensor_model(
+    B: npt.ArrayLike, gain: npt.ArrayLike, offset: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Readings b = G_i B + o_i: B (..., N, 3) T, gain (N, 3, 3), offset (N, 3)."""
     return np.einsum(
         'nij,...nj->...ni', np.asarray(gain, float), np.asarray(B, float)
     ) + np.asarray(offset, float)
 
 
-def correct_readings(b, gain, offset):
+def correct_readings(
+    b: npt.ArrayLike, gain: npt.ArrayLike, offset: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """The field G_i^-1 (b - o_i) from readings b (..., N, 3): what a consumer
     of a calibration applies to every /array/field sample."""
     Ginv = np.linalg.inv(np.asarray(gain, float))
