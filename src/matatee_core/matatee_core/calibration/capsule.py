@@ -26,14 +26,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm
 from matatee_core.calibration.fit import CalibrationError
 from matatee_core.magnetics.field_dipole import dipole_field_many
 from matatee_core.magnetics.magnets import MU0
 from matatee_core.rotation import matrix_to_rpy, rpy_to_matrix
+
+if TYPE_CHECKING:
+    from matatee_core.calibration.file import Calibration
 
 __all__ = [
     'CAPSULE_NAMES',
@@ -53,7 +59,7 @@ CAPSULE_PRIOR = (0.02, math.radians(1.0), math.radians(1.0))
 _K = MU0 / (4.0 * math.pi)
 
 
-def capsule_axis(tilt):
+def capsule_axis(tilt: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """a = R_y(ty) R_x(tx) e_z and da/d(tx, ty) (3, 2)."""
     tx, ty = (float(v) for v in np.asarray(tilt, dtype=float).reshape(2))
     cx, sx, cy, sy = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
@@ -76,7 +82,7 @@ class CapsuleData:
     sigma: np.ndarray
     source: str = ''
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         s = np.asarray(self.sensors, float)
         p = np.asarray(self.positions, float)
         R = np.asarray(self.rotations, float)
@@ -114,7 +120,7 @@ class CapsuleData:
         )
 
     @property
-    def n_poses(self):
+    def n_poses(self) -> int:
         return int(self.positions.shape[0])
 
 
@@ -146,14 +152,20 @@ class CapsuleFit:
     not_determined: tuple
     source: str = ''
 
-    def values(self):
+    def values(self) -> tuple[float, tuple[float, ...]]:
         """(moment, (tx, ty)) to use: fitted where determined, else the start."""
         m = self.moment if self.moment is not None else self.start[0]
         t = tuple(v if v is not None else s for v, s in zip(self.axis_tilt, self.start[1:]))
         return m, t
 
 
-def capsule_model(sensors, positions, rotations, moment, tilt):
+def capsule_model(
+    sensors: npt.ArrayLike,
+    positions: npt.ArrayLike,
+    rotations: npt.ArrayLike,
+    moment: float,
+    tilt: npt.ArrayLike,
+) -> npt.NDArray[np.float64]:
     """Dipole field (K, N, 3) T for capsule poses and parameters."""
     a, _ = capsule_axis(tilt)
     R = np.asarray(rotations, float)
@@ -179,26 +191,26 @@ def _interp_rows(t_src, values, t):
 
 
 def capsule_data_from_series(
-    t_array,
-    field,
-    status,
-    t_pose,
-    p_c,
-    R_c,
-    sensors,
+    t_array: npt.ArrayLike,
+    field: npt.ArrayLike,
+    status: npt.ArrayLike,
+    t_pose: npt.ArrayLike,
+    p_c: npt.ArrayLike,
+    R_c: npt.ArrayLike,
+    sensors: npt.ArrayLike,
     *,
-    noise_std,
-    t_imu=None,
-    roll=None,
-    pitch=None,
-    frame='imu',
-    calibration=None,
-    actuator_field=None,
-    sample_interval=0.1,
-    min_distance=0.10,
-    max_pose_gap=0.05,
-    source='',
-):
+    noise_std: float,
+    t_imu: npt.ArrayLike | None = None,
+    roll: npt.ArrayLike | None = None,
+    pitch: npt.ArrayLike | None = None,
+    frame: str = 'imu',
+    calibration: Calibration | None = None,
+    actuator_field: npt.ArrayLike | None = None,
+    sample_interval: float = 0.1,
+    min_distance: float = 0.10,
+    max_pose_gap: float = 0.05,
+    source: str = '',
+) -> CapsuleData:
     """CapsuleData from recorded series: array samples (t_array (S,), field
     (S, N, 3), status (S, N)), known probe poses (t_pose (M,), p_c (M, 3),
     R_c (M, 3, 3); e.g. /sim/ground_truth), optionally the IMU's roll and
@@ -363,16 +375,16 @@ def _capsule_values(start, th, free, nd):
 
 
 def fit_capsule(
-    data,
-    moment0,
-    tilt0=(0.0, 0.0),
-    fit=('moment', 'axis_tilt'),
+    data: CapsuleData,
+    moment0: float,
+    tilt0: npt.ArrayLike = (0.0, 0.0),
+    fit: str | Iterable[str] = ('moment', 'axis_tilt'),
     *,
-    undetermined_std=0.5,
-    null_rtol=1e-10,
-    min_poses=20,
-    max_nfev=100,
-):
+    undetermined_std: float = 0.5,
+    null_rtol: float = 1e-10,
+    min_poses: int = 20,
+    max_nfev: int = 100,
+) -> CapsuleFit:
     """Fit |m_c| and the axis tilt (module docstring). data: CapsuleData;
     moment0 (A m^2), tilt0 (2,) rad: start values (nominal); fit: any of
     'moment', 'axis_tilt'. A parameter the data cannot determine (in a null
@@ -435,7 +447,7 @@ def _rms(data, th):
     return out
 
 
-def format_capsule_report(fit: CapsuleFit):
+def format_capsule_report(fit: CapsuleFit) -> str:
     L = [
         f'capsule calibration: {fit.source or "(data)"}: {fit.n_poses} poses, Jacobian rank '
         f'{fit.rank} of {fit.n_free}, chi2/dof = {fit.chi2 / max(fit.dof, 1):.3g} ({fit.message})'
