@@ -44,8 +44,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm
 from matatee_core.calibration.model import (
@@ -107,7 +109,7 @@ FIT_GROUPS = {
 }
 
 
-def parse_fit(fit):
+def parse_fit(fit: str | Iterable[str]) -> tuple[list[int], bool]:
     """Global parameter indices and whether the gain matrices are fitted,
     from group names ('actuator', 'base', 'sensors') and/or parameter names
     (GLOBAL_NAMES), as a list or a comma-separated string."""
@@ -152,7 +154,7 @@ class SweepData:
     length: float
     source: str = ''
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         s = np.asarray(self.sensors, float)
         if s.ndim != 2 or s.shape[1] != 3 or not np.isfinite(s).all():
             raise ValueError(f'SweepData.sensors must be finite (N, 3), got shape {s.shape}')
@@ -181,15 +183,23 @@ class SweepData:
         )
 
     @property
-    def n_poses(self):
+    def n_poses(self) -> int:
         return int(self.flange_poses.shape[0])
 
     @property
-    def n_sensors(self):
+    def n_sensors(self) -> int:
         return int(self.sensors.shape[0])
 
 
-def find_dwells(t, p, R, *, pos_tol=2e-5, ang_tol=1e-4, min_duration=0.5):
+def find_dwells(
+    t: npt.ArrayLike,
+    p: npt.ArrayLike,
+    R: npt.ArrayLike,
+    *,
+    pos_tol: float = 2e-5,
+    ang_tol: float = 1e-4,
+    min_duration: float = 0.5,
+) -> list[tuple[float, float, int]]:
     """Intervals where the reported actuator pose is still: [(t_start, t_end,
     index of a representative pose)], from pose samples t (M,), p (M, 3),
     R (M, 3, 3). A run of consecutive samples all within pos_tol (m) and
@@ -214,24 +224,24 @@ def find_dwells(t, p, R, *, pos_tol=2e-5, ang_tol=1e-4, min_duration=0.5):
 
 
 def sweep_from_series(
-    t_array,
-    field,
-    status,
-    t_pose,
-    p_a,
-    R_a,
-    sensors,
-    base_transform,
-    flange_to_magnet_tf,
-    radius,
-    length,
+    t_array: npt.ArrayLike,
+    field: npt.ArrayLike,
+    status: npt.ArrayLike,
+    t_pose: npt.ArrayLike,
+    p_a: npt.ArrayLike,
+    R_a: npt.ArrayLike,
+    sensors: npt.ArrayLike,
+    base_transform: npt.ArrayLike,
+    flange_to_magnet_tf: npt.ArrayLike,
+    radius: float,
+    length: float,
     *,
-    noise_std,
-    settle=0.2,
-    min_duration=0.5,
-    min_samples=5,
-    source='',
-):
+    noise_std: float,
+    settle: float = 0.2,
+    min_duration: float = 0.5,
+    min_samples: int = 5,
+    source: str = '',
+) -> SweepData:
     """SweepData from recorded series: array samples (t_array (S,), field
     (S, N, 3) T, status (S, N), 0 = OK) and reported actuator poses (t_pose
     (M,), p_a (M, 3), R_a (M, 3, 3)), computed by the driver with
@@ -336,7 +346,7 @@ class ParameterEstimate:
     status: str
 
     @property
-    def determined(self):
+    def determined(self) -> bool:
         return self.status in ('fitted', 'gauge')
 
 
@@ -391,7 +401,7 @@ class _Problem:
     """The sweep with a choice of free parameters; evaluates residuals,
     Jacobians and the information matrix."""
 
-    def __init__(self, data, start, free_global, free_gain, R_ref):
+    def __init__(self, data, start, free_global, free_gain, R_ref) -> None:
         self.d = data
         self.start = start
         self.R_ref = R_ref
@@ -593,7 +603,7 @@ def _rms_per_sensor(data, params):
     return out
 
 
-def sweep_residuals(data, params):
+def sweep_residuals(data: SweepData, params: CalibParams) -> npt.NDArray[np.float64]:
     """(before-style) RMS per sensor (N,) T of data minus model for params,
     offsets refitted per sensor (see SweepFit.residual_before)."""
     return _rms_per_sensor(data, params)
@@ -823,16 +833,16 @@ def _not_determined_names(used, ch):
 
 
 def fit_sweep(
-    data,
-    start,
-    fit=('actuator', 'base', 'sensors'),
+    data: SweepData,
+    start: CalibParams,
+    fit: str | Iterable[str] = ('actuator', 'base', 'sensors'),
     *,
-    gauge='array_scale',
-    undetermined_std=0.5,
-    null_rtol=1e-10,
-    min_poses=8,
-    max_nfev=50,
-):
+    gauge: str | None = 'array_scale',
+    undetermined_std: float = 0.5,
+    null_rtol: float = 1e-10,
+    min_poses: int = 8,
+    max_nfev: int = 50,
+) -> SweepFit:
     """Calibrate from a sweep. data: SweepData; start: CalibParams (the
     nominal calibration, or the one in force); fit: groups / names (see
     parse_fit). Offsets are always fitted (they carry the background).
@@ -888,7 +898,7 @@ def fit_sweep(
 
 
 # ------------------------------------------------------------------ report
-def format_sweep_report(fit: SweepFit):
+def format_sweep_report(fit: SweepFit) -> str:
     """Human-readable report: parameters with 1-sigma, residuals, rank."""
     lines = [
         f'calibration sweep: {fit.source or "(data)"}: {fit.n_poses} poses, '
