@@ -35,14 +35,23 @@ import dataclasses
 import datetime
 import json
 import math
+import os
+from collections.abc import Collection, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 import yaml
 
 from matatee_core.calibration.model import CalibParams, flange_to_magnet_matrix
-from matatee_core.config import ConfigError, read_yaml
+from matatee_core.config import ConfigError, RigConfig, read_yaml
 from matatee_core.rotation import matrix_to_rpy, rot_x, rot_y, rpy_to_matrix
+
+if TYPE_CHECKING:
+    from matatee_core.calibration.array_affine import ArrayCalibration
+    from matatee_core.calibration.capsule import CapsuleFit
+    from matatee_core.calibration.fit import SweepFit
 
 __all__ = [
     'SCHEMA_VERSION',
@@ -110,11 +119,11 @@ class Calibration:
     source: str = ''
 
     @property
-    def resolved(self):
+    def resolved(self) -> bool:
         return not self.nominal
 
     @property
-    def base_transform(self):
+    def base_transform(self) -> npt.NDArray[np.float64]:
         """T_WB (4, 4)."""
         self._need('base')
         T = np.eye(4)
@@ -123,12 +132,12 @@ class Calibration:
         return T
 
     @property
-    def flange_to_magnet_transform(self):
+    def flange_to_magnet_transform(self) -> npt.NDArray[np.float64]:
         """T_FA (4, 4): flange (tool0) -> actuator frame {A} (z = magnet axis)."""
         self._need('actuator')
         return flange_to_magnet_matrix(self.actuator_axis_tilt, self.actuator_magnet_offset)
 
-    def correct_field(self, field):
+    def correct_field(self, field: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """G_i^-1 (b_i - o_i) for readings (..., N, 3) T in /array/field order."""
         self._need('sensors')
         b = np.asarray(field, dtype=float)
@@ -148,7 +157,7 @@ class Calibration:
 
 
 # ------------------------------------------------------------------ construction
-def nominal_calibration(rig=None, date=None):
+def nominal_calibration(rig: RigConfig | None = None, date: str | None = None) -> Calibration:
     """The identity calibration (every section nominal), resolved with rig
     (config.RigConfig) when given."""
     cal = Calibration(
@@ -178,7 +187,7 @@ def _now():
     return datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
 
 
-def resolve_calibration(cal, rig):
+def resolve_calibration(cal: Calibration, rig: RigConfig) -> Calibration:
     """Fill every "nominal" section from rig (config.RigConfig): actuator Br,
     no tilt, offset (0, 0, flange_to_magnet); base from rig.arm_base; sensors
     identity with the rig's ids; capsule moment from rig.capsule."""
@@ -225,7 +234,7 @@ def _ro(a):
     return a
 
 
-def to_calib_params(cal):
+def to_calib_params(cal: Calibration) -> CalibParams:
     """calib_model.CalibParams of a resolved calibration (for the fit and the
     forward model)."""
     for s in ('actuator', 'base', 'sensors'):
@@ -242,16 +251,16 @@ def to_calib_params(cal):
 
 
 def with_params(
-    cal,
-    params,
+    cal: Calibration,
+    params: CalibParams,
     *,
-    std=None,
-    determined=None,
-    source_bag=None,
-    date=None,
-    fit=None,
-    sections=('actuator', 'base', 'sensors'),
-):
+    std: Mapping[str, Any] | None = None,
+    determined: Mapping[str, Any] | None = None,
+    source_bag: str | None = None,
+    date: str | None = None,
+    fit: Mapping[str, Any] | None = None,
+    sections: Collection[str] = ('actuator', 'base', 'sensors'),
+) -> Calibration:
     """cal with the actuator / base / sensor values of params (CalibParams),
     their std and determined flags ({key: value}; keys as in the file), a
     new date and source bag."""
@@ -291,8 +300,16 @@ def with_params(
 
 
 def with_capsule(
-    cal, moment, axis_tilt, *, std=None, determined=None, source_bag=None, date=None, fit=None
-):
+    cal: Calibration,
+    moment: float,
+    axis_tilt: npt.ArrayLike,
+    *,
+    std: Mapping[str, Any] | None = None,
+    determined: Mapping[str, Any] | None = None,
+    source_bag: str | None = None,
+    date: str | None = None,
+    fit: Mapping[str, Any] | None = None,
+) -> Calibration:
     """cal with the capsule moment (A m^2) and axis tilt (2,) rad."""
     s = dict(cal.std)
     s.update(std or {})
@@ -314,7 +331,7 @@ def with_capsule(
     )
 
 
-def actuator_moment(cal, volume):
+def actuator_moment(cal: Calibration, volume: float) -> float:
     """|m_a| = Br V / mu0 (A m^2) of the calibrated actuator (volume m^3)."""
     from matatee_core.magnetics.magnets import moment_from_remanence
 
@@ -322,7 +339,9 @@ def actuator_moment(cal, volume):
     return moment_from_remanence(abs(cal.actuator_remanence), volume)
 
 
-def from_sweep_fit(cal, fit, source_bag='', date=None):
+def from_sweep_fit(
+    cal: Calibration, fit: SweepFit, source_bag: str = '', date: str | None = None
+) -> Calibration:
     """cal updated with a calib_fit.SweepFit: actuator and base sections
     (every parameter with its std and determined flag; base.rpy's std is
     that of the rotation about {W} x, y, z), and the sensors when their
@@ -394,7 +413,9 @@ def from_sweep_fit(cal, fit, source_bag='', date=None):
     )
 
 
-def from_capsule_fit(cal, fit, source_bag='', date=None):
+def from_capsule_fit(
+    cal: Calibration, fit: CapsuleFit, source_bag: str = '', date: str | None = None
+) -> Calibration:
     """cal updated with a calib_capsule.CapsuleFit (moment, axis tilt)."""
     m, t = fit.values()
     st = fit.status
@@ -430,7 +451,7 @@ def from_capsule_fit(cal, fit, source_bag='', date=None):
     )
 
 
-def array_calibration(cal):
+def array_calibration(cal: Calibration) -> ArrayCalibration:
     """The sensor section as a loc_calibration.ArrayCalibration, the form
     LocalizationPipeline(calibration=...) takes (a current background
     replaces the offsets at use time)."""
@@ -448,7 +469,7 @@ def array_calibration(cal):
     )
 
 
-def capsule_axis_in_probe(cal):
+def capsule_axis_in_probe(cal: Calibration) -> npt.NDArray[np.float64]:
     """The capsule moment direction in {C} (3,): R_y(ty) R_x(tx) e_z."""
     cal._need('capsule')
     tx, ty = cal.capsule_axis_tilt
@@ -457,7 +478,7 @@ def capsule_axis_in_probe(cal):
 
 # ------------------------------------------------------------------ parsing
 class _P:
-    def __init__(self, source):
+    def __init__(self, source) -> None:
         self.source = source
 
     def fail(self, key, msg, value):
@@ -579,7 +600,7 @@ class _Parsed:
     """What the sections of a file give: Calibration fields (kw), and std / determined per
     parameter key."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.kw = dict.fromkeys(
             (
                 'actuator_remanence',
@@ -685,7 +706,7 @@ _SECTION_PARSERS = {
 }
 
 
-def calibration_from_dict(data, source='<dict>'):
+def calibration_from_dict(data: Any, source: str = '<dict>') -> Calibration:
     """A Calibration from a parsed YAML mapping (not resolved)."""
     P = _P(source)
     P.table('', data, ['schema_version', 'date', 'source_bag'] + list(_SECTIONS), ['fit'])
@@ -713,7 +734,9 @@ def calibration_from_dict(data, source='<dict>'):
     )
 
 
-def parse_calibration_text(text, source='<text>', rig=None):
+def parse_calibration_text(
+    text: str, source: str = '<text>', rig: RigConfig | None = None
+) -> Calibration:
     """Calibration from YAML text (e.g. the recorded CALIBRATION_TOPIC)."""
     try:
         data = yaml.safe_load(text)
@@ -723,7 +746,7 @@ def parse_calibration_text(text, source='<text>', rig=None):
     return resolve_calibration(cal, rig) if rig is not None else cal
 
 
-def load_calibration(path, rig=None):
+def load_calibration(path: str | os.PathLike[str], rig: RigConfig | None = None) -> Calibration:
     """Read and validate a calibration file; resolve "nominal" sections with
     rig (config.RigConfig) when given. ConfigError names file and key."""
     cal = calibration_from_dict(read_yaml(path), str(path))
@@ -851,7 +874,7 @@ def _fit_lines(fit):
     ]
 
 
-def calibration_text(cal, header=True):
+def calibration_text(cal: Calibration, header: bool = True) -> str:
     """The YAML text of a calibration (sections left "nominal" stay so)."""
     L = list(_HEADER) if header else []
     L += [
@@ -881,7 +904,7 @@ def _plain(x):
     return x
 
 
-def save_calibration(cal, path):
+def save_calibration(cal: Calibration, path: str | os.PathLike[str]) -> Path:
     """Write cal to path (validated first; parent directories created)."""
     text = calibration_text(cal)
     path = Path(path)
@@ -892,7 +915,7 @@ def save_calibration(cal, path):
     return path
 
 
-def calibration_path(path):
+def calibration_path(path: str | os.PathLike[str]) -> Path:
     """A calibration file named by a parameter: as given, else under the config directory."""
     from matatee_core.config import default_config_dir
 
@@ -900,7 +923,9 @@ def calibration_path(path):
     return p if p.is_absolute() or p.is_file() else default_config_dir() / path
 
 
-def localization_terms(raw, rig, n, source=''):
+def localization_terms(
+    raw: Calibration, rig: RigConfig | None, n: int, source: str = ''
+) -> tuple[float, float, ArrayCalibration | None, Calibration]:
     """What localization takes from a calibration, as localization_node and the offline
     evaluator both use it: (capsule moment A m^2, actuator Br T, ArrayCalibration or None when
     the sensors are nominal, the resolved Calibration). rig resolves "nominal" sections (None:
