@@ -32,8 +32,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+from collections.abc import Callable, Sequence
 
 import numpy as np
+import numpy.typing as npt
 from scipy.interpolate import splev, splprep
 
 from matatee_core.rotation import matrix_to_rotvec
@@ -70,7 +73,7 @@ class ContactParams:
     # for the resting probe: a load step does not overshoot)
     angular_damping: float = 2e-4  # N m s about the centre of mass while touching
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -237,7 +240,9 @@ class _Friction:
         return fn * nx + tx, fn * ny + ty, fn * nz + tz
 
 
-def implicit_matrix(rows):
+def implicit_matrix(
+    rows: Sequence[Sequence[float]],
+) -> tuple[list[list[float]], list[float]]:
     """(H (6,6) nested lists, g (6,) list) from the contacts' implicit terms
     (`_Friction.implicit_terms`): H = sum J^T (h^2 A + h C) J, g = sum J^T A u."""
     acc = [sum(c) for c in zip(*rows)]
@@ -271,7 +276,13 @@ class PlateContact:
     """Two horizontal plates at z_low (floor, pushes up) and z_high (ceiling,
     pushes down), m in {W}; z_high = inf for a single floor."""
 
-    def __init__(self, z_low, z_high=math.inf, params: ContactParams = ContactParams(), count=8):
+    def __init__(
+        self,
+        z_low: float,
+        z_high: float = math.inf,
+        params: ContactParams = ContactParams(),
+        count: int = 8,
+    ) -> None:
         if not (math.isfinite(z_low) and z_high > z_low):
             raise ValueError(
                 f'plates need finite z_low < z_high, got z_low={z_low!r} z_high={z_high!r}'
@@ -282,15 +293,24 @@ class PlateContact:
         self.angular_damping = params.angular_damping
         self._fr = _Friction(params, count)
 
-    def reset(self):
+    def reset(self) -> None:
         self._fr.reset()
 
     @property
-    def stuck(self):
+    def stuck(self) -> list[bool]:
         """Per sphere: touching and in the stick state."""
         return [a and s for a, s in zip(self._fr.active, self._fr.stick)]
 
-    def wrench(self, centres, radius, p, v, w, h=None, rows=None):
+    def wrench(
+        self,
+        centres: Sequence[Sequence[float]],
+        radius: float,
+        p: Sequence[float],
+        v: Sequence[float],
+        w: Sequence[float],
+        h: float | None = None,
+        rows: list[tuple[float, ...]] | None = None,
+    ) -> tuple[list[float], list[float], int]:
         """Total contact force (3,) and torque about p (3,) as lists and the
         number of touching spheres; with step h and a list `rows`, also appends
         each touching contact's implicit-step terms (`_Friction.implicit_terms`).
@@ -337,7 +357,9 @@ def _sum_contacts(fr, touching, p, v, w, h, rows):
     return F, T, n
 
 
-def fit_centreline(points, smoothing=None, spacing=5e-4):
+def fit_centreline(
+    points: npt.ArrayLike, smoothing: float | None = None, spacing: float = 5e-4
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Smooth B-spline through noisy centreline points (M,3) (scipy splprep,
     cubic), resampled at about `spacing` m. Returns (samples (S,3), unit
     tangents (S,3), arclength (S,)). smoothing: splprep's s (default M * (0.5
@@ -360,7 +382,7 @@ def fit_centreline(points, smoothing=None, spacing=5e-4):
     return samples, tang, np.concatenate([[0.0], np.cumsum(seg)])
 
 
-def load_centreline(path):
+def load_centreline(path: str | os.PathLike[str]) -> npt.NDArray[np.float64]:
     """Points (M,3) m in {W} from a CSV with header x,y,z (m)."""
     try:
         data = np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
@@ -381,15 +403,15 @@ class TubeContact:
 
     def __init__(
         self,
-        centreline_points,
-        radius=0.010,
+        centreline_points: npt.ArrayLike,
+        radius: float = 0.010,
         params: ContactParams = TUBE_DEFAULTS,
-        count=8,
-        spacing=5e-4,
-        window=24,
-        extension=0.10,
-        smoothing=None,
-    ):
+        count: int = 8,
+        spacing: float = 5e-4,
+        window: int = 24,
+        extension: float = 0.10,
+        smoothing: float | None = None,
+    ) -> None:
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f'tube radius must be positive, got {radius!r}')
         self.samples, self.tangents, self.arclength = fit_centreline(
@@ -411,12 +433,20 @@ class TubeContact:
         self._segs = np.diff(self.samples, axis=0)
         self._seglen2 = np.einsum('ij,ij->i', self._segs, self._segs)
 
-    def reset(self):
+    def reset(self) -> None:
         self._fr.reset()
         self._hint = [-1] * len(self._hint)
         self._foot = [None] * len(self._foot)
 
-    def closest(self, x, hint=None):
+    def closest(
+        self, x: npt.ArrayLike, hint: npt.ArrayLike | None = None
+    ) -> tuple[
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.intp],
+    ]:
         """Closest centreline points (K,3), unit tangents (K,3), arclength (K,),
         an 'inside the tube's length' mask and the nearest sample indices (K,)
         for query points x (K,3); hint (K,) = previous indices (windowed search)."""
@@ -459,7 +489,16 @@ class TubeContact:
         self._inside[k] = bool(inside[0])
         self._hint[k] = int(idx[0])
 
-    def wrench(self, centres, radius, p, v, w, h=None, rows=None):
+    def wrench(
+        self,
+        centres: Sequence[Sequence[float]],
+        radius: float,
+        p: Sequence[float],
+        v: Sequence[float],
+        w: Sequence[float],
+        h: float | None = None,
+        rows: list[tuple[float, ...]] | None = None,
+    ) -> tuple[list[float], list[float], int]:
         """As `PlateContact.wrench`, against the tube wall."""
         return _sum_contacts(self._fr, self._touching(centres, radius), p, v, w, h, rows)
 
@@ -508,14 +547,27 @@ class HeldPose:
     sequence of points) is differenced within its segment only, so a jump
     between segments is not seen as motion."""
 
-    def __init__(self, pose_fn, h=0.02):
+    def __init__(
+        self,
+        pose_fn: Callable[[float], tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]],
+        h: float = 0.02,
+    ) -> None:
         self.pose_fn = pose_fn
         self.h = float(h)
 
-    def pose(self, t):
+    def pose(self, t: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         return self.pose_fn(t)
 
-    def kinematics(self, t):
+    def kinematics(
+        self, t: float
+    ) -> tuple[
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+    ]:
         """(p, R, v {W}, w {C}, a {W}, alpha {C}) of the capsule centre at t."""
         h = self.h
         lo, hi = -math.inf, math.inf

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 from magpylib import core as _mcore
 
 from matatee_core.magnetics.magnets import MU0
@@ -79,7 +80,14 @@ def _cylinder_local(local, radius, half_length, polarization):
     return out
 
 
-def cylinder_field_exact(points, position, R, diameter, length, polarization):
+def cylinder_field_exact(
+    points: npt.ArrayLike,
+    position: npt.ArrayLike,
+    R: npt.ArrayLike,
+    diameter: float,
+    length: float,
+    polarization: float,
+) -> npt.NDArray[np.float64]:
     """Exact B (N,3) in T of an axially magnetized cylinder magnet.
 
     points (N,3) m in {W}; position (3,) magnet centre; R (3,3) magnet frame
@@ -94,7 +102,13 @@ def cylinder_field_exact(points, position, R, diameter, length, polarization):
     return _cylinder_local(local, 0.5 * diameter, 0.5 * length, polarization) @ R.T
 
 
-def cuboid_field_exact(points, position, R, dims, polarization):
+def cuboid_field_exact(
+    points: npt.ArrayLike,
+    position: npt.ArrayLike,
+    R: npt.ArrayLike,
+    dims: npt.ArrayLike,
+    polarization: float,
+) -> npt.NDArray[np.float64]:
     """Exact B (N,3) in T of a cuboid magnet magnetized along its local z.
 
     dims (a, b, c) m along the local x, y, z; polarization J in T. Same values
@@ -118,7 +132,9 @@ def _gauss(n):
     return x, w
 
 
-def capsule_volume_points(dims, n=3):
+def capsule_volume_points(
+    dims: npt.ArrayLike, n: int = 3
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """Gauss-Legendre nodes (n^3,3) in the capsule frame and volume weights (n^3,)."""
     x, w = _gauss(n)
     a, b, c = (0.5 * float(d) for d in dims)
@@ -128,17 +144,17 @@ def capsule_volume_points(dims, n=3):
 
 
 def capsule_energy_exact(
-    p_c,
-    R_c,
-    capsule_dims,
-    capsule_polarization,
-    p_a,
-    R_a,
-    actuator_diameter,
-    actuator_length,
-    actuator_polarization,
-    n=3,
-):
+    p_c: npt.ArrayLike,
+    R_c: npt.ArrayLike,
+    capsule_dims: npt.ArrayLike,
+    capsule_polarization: float,
+    p_a: npt.ArrayLike,
+    R_a: npt.ArrayLike,
+    actuator_diameter: float,
+    actuator_length: float,
+    actuator_polarization: float,
+    n: int = 3,
+) -> float:
     """Interaction energy U = -int M . B_a dV (J) of the capsule in the exact
     actuator field, by an n^3 Gauss-Legendre volume rule (the potential whose
     negative gradient is the capsule force; used for energy-conservation checks).
@@ -168,15 +184,15 @@ class CapsuleWrench:
 
     def __init__(
         self,
-        capsule_dims,
-        capsule_polarization,
-        actuator_diameter,
-        actuator_length,
-        actuator_polarization,
-        n_gauss=2,
-        refresh_distance=5e-4,
-        gradient_step=2e-4,
-    ):
+        capsule_dims: npt.ArrayLike,
+        capsule_polarization: float,
+        actuator_diameter: float,
+        actuator_length: float,
+        actuator_polarization: float,
+        n_gauss: int = 2,
+        refresh_distance: float = 5e-4,
+        gradient_step: float = 2e-4,
+    ) -> None:
         dims = np.asarray(capsule_dims, dtype=float).reshape(3)
         if not np.all(np.isfinite(dims)) or np.any(dims <= 0):
             raise ValueError(f'capsule_dims must be three positive lengths, got {capsule_dims!r}')
@@ -218,7 +234,7 @@ class CapsuleWrench:
         self.evaluations = 0  # exact magpylib calls
         self.calls = 0
 
-    def invalidate(self):
+    def invalidate(self) -> None:
         """Force an exact evaluation at the next call."""
         self._y0 = None
 
@@ -231,7 +247,13 @@ class CapsuleWrench:
         self._G0 = ((B[:, 1:4, :] - B[:, 4:7, :]) / (2.0 * self.h)).transpose(0, 2, 1)
         self.evaluations += 1
 
-    def wrench(self, p_c, R_c, p_a, R_a):
+    def wrench(
+        self,
+        p_c: npt.NDArray[np.float64],
+        R_c: npt.NDArray[np.float64],
+        p_a: npt.NDArray[np.float64],
+        R_a: npt.NDArray[np.float64],
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(f, tau) on the capsule in {W}: N and N m, torque about p_c.
 
         p_c (3,), R_c (3,3) capsule centre and frame (moment along R_c[:,2]);

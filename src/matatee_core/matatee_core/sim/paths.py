@@ -7,8 +7,11 @@ actuator poses for calibration. Positions in m in {W}, speeds in m/s.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.rotation import frame_from_axis, rpy_to_matrix
 
@@ -19,7 +22,7 @@ class Polyline:
     """Constant-speed motion along points (M,3) starting at t0: position and
     unit tangent at time t (held at the ends)."""
 
-    def __init__(self, points, speed, t0=0.0):
+    def __init__(self, points: npt.ArrayLike, speed: float, t0: float = 0.0) -> None:
         P = np.asarray(points, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 1 or not np.all(np.isfinite(P)):
             raise ValueError(f'path points must be finite (M,3), got shape {P.shape}')
@@ -39,7 +42,7 @@ class Polyline:
         self.t0 = float(t0)
         self.duration = self.length / self.speed
 
-    def at(self, t):
+    def at(self, t: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(position (3,), unit tangent (3,)) at time t."""
         s = min(max((t - self.t0) * self.speed, 0.0), self.length)
         i = int(np.searchsorted(self.arc, s, side='right')) - 1
@@ -51,7 +54,15 @@ class Polyline:
         return self.points[i] + u * d, tang
 
 
-def spiral_points(centre, radius_start, radius_end, z_start, z_end, turns, step=1e-3):
+def spiral_points(
+    centre: npt.ArrayLike,
+    radius_start: float,
+    radius_end: float,
+    z_start: float,
+    z_end: float,
+    turns: float,
+    step: float = 1e-3,
+) -> npt.NDArray[np.float64]:
     """A conical 3D spiral: radius and height change linearly with the angle,
     centred on (centre[0], centre[1]); points about `step` m apart."""
     turns = float(turns)
@@ -65,7 +76,7 @@ def spiral_points(centre, radius_start, radius_end, z_start, z_end, turns, step=
     )
 
 
-def s_path_points(centre, half_width, rows):
+def s_path_points(centre: npt.ArrayLike, half_width: float, rows: int) -> npt.NDArray[np.float64]:
     """An "S" (boustrophedon) in the horizontal plane through centre: `rows`
     lines along x of length 2 half_width, spread over 2 half_width in y."""
     cx, cy, cz = (float(v) for v in centre)
@@ -83,35 +94,40 @@ class PiecewiseSchedule:
     """Consecutive segments (t_start, duration, fn) with fn(t_local) -> value;
     the last value is held after the end."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.segments = []
         self.duration = 0.0
 
-    def add(self, duration, fn):
+    def add(self, duration: float, fn: Callable[[float], Any]) -> None:
         self.segments.append((self.duration, float(duration), fn))
         self.duration += float(duration)
 
-    def __call__(self, t):
+    def __call__(self, t: float) -> Any:
         for t0, d, fn in self.segments:
             if t < t0 + d:
                 return fn(max(t - t0, 0.0))
         t0, d, fn = self.segments[-1]
         return fn(d)
 
-    def segment_bounds(self, t):
+    def segment_bounds(self, t: float) -> tuple[float, float]:
         """(t_start, t_end) of the segment active at t."""
         k = self.index(t)
         t0, d, _ = self.segments[k]
         return t0, t0 + d
 
-    def index(self, t):
+    def index(self, t: float) -> int:
         for k, (t0, d, _) in enumerate(self.segments):
             if t < t0 + d:
                 return k
         return len(self.segments) - 1
 
 
-def heading_frame(tangent, up=(0.0, 0.0, 1.0), roll=0.0, pitch=0.0):
+def heading_frame(
+    tangent: npt.ArrayLike,
+    up: npt.ArrayLike = (0.0, 0.0, 1.0),
+    roll: float = 0.0,
+    pitch: float = 0.0,
+) -> npt.NDArray[np.float64]:
     """Probe frame with x along the horizontal part of `tangent`, then turned
     by roll/pitch about the probe's own x/y: R = R_head Ry(pitch) Rx(roll)."""
     t = np.asarray(tangent, dtype=float).copy()
