@@ -43,13 +43,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg.lapack import dposv as _dposv
 
 from matatee_core.magnetics.magnets import cuboid_volume
-from matatee_core.sim.contacts import implicit_matrix
+from matatee_core.sim.contacts import PlateContact, TubeContact, implicit_matrix
+
+if TYPE_CHECKING:  # only for the hints: sim.magnets needs magpylib
+    from matatee_core.sim.magnets import CapsuleWrench
 
 __all__ = [
     'ProbePart',
@@ -100,7 +105,7 @@ class ProbeParams:
     tether_attach: tuple = (-0.029, 0.0, 0.0)  # tether exit at the back end, {C}
     imu_position: tuple = (-0.0175, 0.0, 0.0)  # accelerometer location, {C}
 
-    def contact_spheres(self):
+    def contact_spheres(self) -> tuple[npt.NDArray[np.float64], float]:
         """(8,3) sphere centres in {C} and their radius (m)."""
         h = 0.5 * np.asarray(self.body_size, dtype=float) - self.corner_radius
         if np.any(h < 0):
@@ -129,7 +134,7 @@ class TetherParams:
     enabled: bool = True
 
 
-def box_inertia(mass, size, wall=0.0):
+def box_inertia(mass: float, size: npt.ArrayLike, wall: float = 0.0) -> npt.NDArray[np.float64]:
     """Inertia (3,) about the centre of a solid (wall=0) or hollow box."""
     a, b, c = (float(v) for v in size)
 
@@ -144,7 +149,9 @@ def box_inertia(mass, size, wall=0.0):
     return solid(rho * vo, a, b, c) - solid(rho * vi, ai, bi, ci)
 
 
-def probe_mass_properties(params: ProbeParams):
+def probe_mass_properties(
+    params: ProbeParams,
+) -> tuple[float, npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(mass kg, centre of mass (3,) in {C}, inertia (3,3) about it in {C})
     from the parts (parallel-axis theorem)."""
     masses = np.array([p.mass for p in params.parts], dtype=float)
@@ -238,14 +245,14 @@ class ProbeBody:
     def __init__(
         self,
         params: ProbeParams,
-        p_c,
-        R_c,
+        p_c: npt.ArrayLike,
+        R_c: npt.ArrayLike,
         *,
-        gravity=(0.0, 0.0, -9.81),
+        gravity: npt.ArrayLike = (0.0, 0.0, -9.81),
         tether: TetherParams | None = None,
-        contact=None,
-        wrench=None,
-    ):
+        contact: PlateContact | TubeContact | None = None,
+        wrench: CapsuleWrench | None = None,
+    ) -> None:
         self.params = params
         self.mass, self.com, self.inertia = probe_mass_properties(params)
         if np.abs(self.inertia - np.diag(np.diag(self.inertia))).max() > 1e-12 * np.trace(
@@ -274,7 +281,13 @@ class ProbeBody:
         self.last_magnetic = (np.zeros(3), np.zeros(3))
 
     # ---------------------------------------------------------------- state
-    def set_pose(self, p_c, R_c, v=None, w_body=None):
+    def set_pose(
+        self,
+        p_c: npt.ArrayLike,
+        R_c: npt.ArrayLike,
+        v: npt.ArrayLike | None = None,
+        w_body: npt.ArrayLike | None = None,
+    ) -> None:
         """Place the capsule centre at p_c with orientation R_c (velocities zero
         unless given: v of the centre of mass in {W}, w in {C})."""
         p_c, R_c = _check_pose(p_c, R_c, 'probe pose')
@@ -286,21 +299,21 @@ class ProbeBody:
             np.zeros(3) if w_body is None else np.asarray(w_body, dtype=float).reshape(3).copy()
         )
 
-    def capsule_pose(self):
+    def capsule_pose(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(p_c, R_c): magnet centre and frame in {W}."""
         return self.p - self.R @ self.com, self.R.copy()
 
-    def capsule_velocity(self):
+    def capsule_velocity(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(v_c in {W}, w in {C}) of the magnet centre."""
         return self.v + _cross(self.R @ self.w, -(self.R @ self.com)), self.w.copy()
 
-    def kinetic_energy(self):
+    def kinetic_energy(self) -> float:
         return 0.5 * self.mass * float(self.v @ self.v) + 0.5 * float(self.w @ (self.I * self.w))
 
-    def gravity_energy(self):
+    def gravity_energy(self) -> float:
         return -self.mass * float(self.gravity @ self.p)
 
-    def tether_energy(self):
+    def tether_energy(self) -> float:
         """Potential of the tether pull (J): tension L + stiffness max(0, L - slack)^2 / 2."""
         tp = self.tether
         if tp is None:
@@ -310,7 +323,14 @@ class ProbeBody:
         return tp.tension * L + 0.5 * tp.stiffness * max(0.0, L - tp.slack) ** 2
 
     # ---------------------------------------------------------------- dynamics
-    def step(self, dt, p_a=None, R_a=None, push_force=None, push_point=None):
+    def step(
+        self,
+        dt: float,
+        p_a: npt.NDArray[np.float64] | None = None,
+        R_a: npt.NDArray[np.float64] | None = None,
+        push_force: npt.ArrayLike | None = None,
+        push_point: npt.ArrayLike | None = None,
+    ) -> None:
         """Advance by dt (s). p_a, R_a: actuator pose (ignored without a wrench);
         push_force (3,) N applied at push_point (3,) {W} (default: the centre
         of mass).
@@ -549,7 +569,7 @@ class _NetWrench:
 
     __slots__ = ('F', 'T', 'angular_damping')
 
-    def __init__(self, weight):
+    def __init__(self, weight: Sequence[float]) -> None:
         self.F = list(weight)
         self.T = [0.0, 0.0, 0.0]
         self.angular_damping = 0.0
