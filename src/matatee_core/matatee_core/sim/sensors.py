@@ -52,8 +52,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.param_spec import param
 from matatee_core.rotation import matrix_to_rpy, rotvec_to_matrix
@@ -80,7 +82,11 @@ STATUS_INVALID = 2
 _G0 = 9.80665  # m/s^2 per g (the datasheet's g)
 
 
-def grid_positions(xs=(-0.300, -0.180, -0.060, 0.060, 0.180, 0.300), ys=None, z=0.0):
+def grid_positions(
+    xs: Sequence[float] = (-0.300, -0.180, -0.060, 0.060, 0.180, 0.300),
+    ys: Sequence[float] | None = None,
+    z: float = 0.0,
+) -> npt.NDArray[np.float64]:
     """Sensor centres (N,3) m in {W}, in the order of config.ArrayConfig
     (x varies fastest: index = i_y * len(xs) + i_x)."""
     ys = xs if ys is None else ys
@@ -132,7 +138,7 @@ class ArrayParams:
     rate: float = 100.0  # Hz
     dead_sensors: tuple = ()  # indices reported INVALID
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_finite_nonneg(self, skip=('code_limit', 'dead_sensors'))
         if self.lsb <= 0 or self.rate <= 0 or int(self.code_limit) < 1:
             raise ValueError('ArrayParams: lsb, rate and code_limit must be positive')
@@ -169,7 +175,7 @@ class ImuParams:
     jitter_std: float = 3.0e-4  # s
     rate: float = 100.0  # Hz
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_finite_nonneg(self)
         if self.rate <= 0:
             raise ValueError('ImuParams.rate must be positive')
@@ -195,7 +201,9 @@ class SampleClock:
     """Nominal instants k / rate with Gaussian jitter (clipped to +-40 % of a
     period so samples stay ordered); `due(t)` pops every instant <= t."""
 
-    def __init__(self, rate, jitter_std, rng, t0=0.0):
+    def __init__(
+        self, rate: float, jitter_std: float, rng: np.random.Generator, t0: float = 0.0
+    ) -> None:
         self.period = 1.0 / float(rate)
         self.jitter_std = float(jitter_std)
         self.rng = rng
@@ -210,7 +218,7 @@ class SampleClock:
             j = float(np.clip(self.rng.normal(0.0, self.jitter_std), -lim, lim))
         return max(self.t0, self.t0 + k * self.period + j)
 
-    def due(self, t):
+    def due(self, t: float) -> int:
         """Number of sample instants in (last, t]."""
         n = 0
         while self._next <= t + 1e-12:
@@ -231,14 +239,14 @@ class MagnetArrayModel:
 
     def __init__(
         self,
-        positions,
+        positions: npt.ArrayLike,
         params: ArrayParams,
         rng: np.random.Generator,
-        earth_field=(0.0, 2.2e-5, -4.3e-5),
-        capsule=None,
-        actuator=None,
-        cal_rng=None,
-    ):
+        earth_field: npt.ArrayLike = (0.0, 2.2e-5, -4.3e-5),
+        capsule: tuple[npt.ArrayLike, float] | None = None,
+        actuator: tuple[float, float, float] | None = None,
+        cal_rng: np.random.Generator | None = None,
+    ) -> None:
         self.positions = np.asarray(positions, dtype=float).reshape(-1, 3)
         if not np.all(np.isfinite(self.positions)):
             raise ValueError('sensor positions must be finite')
@@ -281,7 +289,11 @@ class MagnetArrayModel:
             return cache[1]
         return None
 
-    def true_field(self, capsule_pose=None, actuator_pose=None):
+    def true_field(
+        self,
+        capsule_pose: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+        actuator_pose: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+    ) -> npt.NDArray[np.float64]:
         """Exact field (N,3) T of the magnets present (no earth field).
         capsule_pose / actuator_pose: (p (3,), R (3,3)) or None = absent."""
         B = np.zeros_like(self.positions)
@@ -311,7 +323,9 @@ class MagnetArrayModel:
             B = B + Bc
         return B
 
-    def measure(self, B_true):
+    def measure(
+        self, B_true: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int8]]:
         """Readings (N,3) T and status (N,) from the true magnet field (N,3)."""
         prm = self.params
         B = B_true + self.earth
@@ -328,7 +342,12 @@ class MagnetArrayModel:
         status[self.dead] = STATUS_INVALID
         return out, status
 
-    def sample(self, stamp, capsule_pose=None, actuator_pose=None):
+    def sample(
+        self,
+        stamp: float,
+        capsule_pose: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+        actuator_pose: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+    ) -> ArraySample:
         """One ArraySample at sim time `stamp`."""
         field, status = self.measure(self.true_field(capsule_pose, actuator_pose))
         return ArraySample(float(stamp), field, status)
@@ -339,7 +358,12 @@ class ImuModel:
     axes along {C} at `position` ({C}, m; only its offset from the centre of
     mass matters for the specific force)."""
 
-    def __init__(self, params: ImuParams, rng: np.random.Generator, gravity=(0.0, 0.0, -9.81)):
+    def __init__(
+        self,
+        params: ImuParams,
+        rng: np.random.Generator,
+        gravity: npt.ArrayLike = (0.0, 0.0, -9.81),
+    ) -> None:
         self.params = params
         self.gravity = np.asarray(gravity, dtype=float).reshape(3)
         cal_rng, self._noise_rng = rng.spawn(2) if hasattr(rng, 'spawn') else (rng, rng)
@@ -350,7 +374,13 @@ class ImuModel:
         self._sa = params.accel_noise_density * bw
         self._sg = params.gyro_noise_density * bw
 
-    def measure(self, stamp, R_c, w_body, accel_world):
+    def measure(
+        self,
+        stamp: float,
+        R_c: npt.NDArray[np.float64],
+        w_body: npt.ArrayLike,
+        accel_world: npt.ArrayLike,
+    ) -> ImuSample:
         """ImuSample from the true orientation R_c, body angular velocity
         w_body (rad/s, {C}) and the acceleration (m/s^2, {W}) of the IMU point."""
         prm = self.params
