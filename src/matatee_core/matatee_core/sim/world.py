@@ -48,9 +48,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Optional
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import numpy as np
+import numpy.typing as npt
 
 from matatee_core.arm.actuator_arm import (
     DEFAULT_BASE_POSE_WORLD,
@@ -75,12 +77,17 @@ from matatee_core.sim.magnets import CapsuleWrench, capsule_energy_exact
 from matatee_core.sim.probe import ProbeBody, ProbeParams, TetherParams, _cross
 from matatee_core.sim.sensors import (
     ArrayParams,
+    ArraySample,
     ImuModel,
     ImuParams,
+    ImuSample,
     MagnetArrayModel,
     SampleClock,
     grid_positions,
 )
+
+if TYPE_CHECKING:
+    from matatee_core.config import RigConfig
 
 __all__ = ['SimConfig', 'SimWorld', 'Disturbance', 'CONTACT_MODELS', 'sim_config_from_rig']
 
@@ -151,7 +158,7 @@ class SimConfig:
     tube_params: ContactParams = TUBE_DEFAULTS
     tether: TetherParams = dataclasses.field(default_factory=TetherParams)
 
-    def validate(self):
+    def validate(self) -> None:
         def fin(name, v, positive=False):
             arr = np.asarray(v, dtype=float)
             if not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
@@ -214,7 +221,15 @@ class SimConfig:
                     f'got {self.true_actuator_remanence!r}'
                 )
 
-    def arm_chain(self):
+    def arm_chain(
+        self,
+    ) -> (
+        tuple[
+            tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]],
+            tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]],
+        ]
+        | None
+    ):
         """(T_WB, T_FA) believed and (T_WB, T_FA) true, 4x4 each, or None when the nominal
         model (actuator_arm: a magnet on the tool axis, truth = belief) describes both."""
         bel_B = ArmGeometry(
@@ -246,7 +261,7 @@ class SimConfig:
         return (np.array(bel_B), bel_A.copy()), (np.array(tru_B), tru_A.copy())
 
     @property
-    def physical_actuator_remanence(self):
+    def physical_actuator_remanence(self) -> float:
         """Br (T) of the simulated magnet: true_actuator_remanence, else actuator_remanence."""
         return float(
             self.actuator_remanence
@@ -255,7 +270,9 @@ class SimConfig:
         )
 
 
-def sim_config_from_rig(rig, use_rig_arm_base=False, **overrides):
+def sim_config_from_rig(
+    rig: RigConfig, use_rig_arm_base: bool = False, **overrides: Any
+) -> SimConfig:
     """A SimConfig whose array, magnets, flange offset, environment, gravity
     and actuator box come from a `config.RigConfig` (config/rig.yaml), then
     `overrides` (SimConfig field names). The rig's UR5 base pose replaces the
@@ -322,7 +339,7 @@ class Disturbance:
     t_start: Optional[float] = None
     anchor0: Optional[np.ndarray] = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.kind not in ('push', 'impulse'):
             raise ValueError(f'Disturbance.kind must be push or impulse, got {self.kind!r}')
         if (self.at_time is None) == (self.at_travel is None):
@@ -349,8 +366,8 @@ class SimWorld:
         *,
         held_pose: Callable | None = None,
         actuator_script: Callable | None = None,
-        disturbances=(),
-    ):
+        disturbances: Iterable[Disturbance] = (),
+    ) -> None:
         config.validate()
         self.config = cfg = config
         self.dt = 1.0 / cfg.physics_rate
@@ -484,11 +501,11 @@ class SimWorld:
 
     # ---------------------------------------------------------------- time
     @property
-    def t(self):
+    def t(self) -> float:
         """Sim time (s)."""
         return self.steps * self.dt
 
-    def advance(self, t_end):
+    def advance(self, t_end: float) -> None:
         """Step until the sim time reaches t_end (s)."""
         if not math.isfinite(t_end):
             raise ValueError(f't_end must be finite, got {t_end!r}')
@@ -496,7 +513,7 @@ class SimWorld:
         for _ in range(max(n, 0)):
             self.step()
 
-    def step(self):
+    def step(self) -> None:
         """One physics step of dt = 1 / physics_rate."""
         dt = self.dt
         t_next = (self.steps + 1) * dt
@@ -573,7 +590,7 @@ class SimWorld:
             raise ValueError(f'actuator pose unreachable: {exc}') from None
         self._target = (p, m)
 
-    def command_actuator(self, p_a, m_a):
+    def command_actuator(self, p_a: npt.ArrayLike, m_a: npt.ArrayLike) -> None:
         """Command the actuator magnet centre p_a (3,) m and axis m_a (3,) in
         {W}. ValueError (target kept) on NaN/inf, a point outside the actuator
         box, or a pose the UR5 cannot reach."""
@@ -583,7 +600,9 @@ class SimWorld:
             raise ValueError('the actuator follows a script in this world; commands are refused')
         self._set_arm_target(p_a, m_a)
 
-    def actuator_pose(self):
+    def actuator_pose(
+        self,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | tuple[None, None]:
         """Actual actuator (p_a (3,), R_a (3,3)) in {W} as the driver reports it: through the
         believed geometry from the joints (None, None if absent)."""
         if self.arm is None:
@@ -592,14 +611,16 @@ class SimWorld:
             return self._reported[0].copy(), self._reported[1].copy()
         return self._p_a.copy(), self._R_a.copy()
 
-    def actuator_true_pose(self):
+    def actuator_true_pose(
+        self,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | tuple[None, None]:
         """The physical magnet's (p_a, R_a) in {W} (true_* geometry; = actuator_pose() when
         truth = belief); (None, None) if absent."""
         if self.arm is None:
             return None, None
         return self._p_a.copy(), self._R_a.copy()
 
-    def actuator_target(self):
+    def actuator_target(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
         """Last accepted (p_a, m_a) command, or None."""
         return self._target
 
@@ -609,12 +630,12 @@ class SimWorld:
             self._p_c, self._R_c = self.body.capsule_pose()
             self._pose_stale = False
 
-    def ground_truth(self):
+    def ground_truth(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(p_c (3,), R_c (3,3)): capsule magnet centre and frame in {W}."""
         self._sync_pose()
         return self._p_c.copy(), self._R_c.copy()
 
-    def set_probe_pose(self, p_c, R_c):
+    def set_probe_pose(self, p_c: npt.ArrayLike, R_c: npt.ArrayLike) -> None:
         """Teleport the probe (dynamic probes only): capsule centre p_c, frame
         R_c, at rest; contact anchors are released."""
         if self.body is None:
@@ -626,7 +647,7 @@ class SimWorld:
             self.wrench.invalidate()
         self._pose_stale = True
 
-    def probe_velocity(self):
+    def probe_velocity(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(v_c {W} m/s, w {C} rad/s) of the capsule."""
         if self.body is not None:
             return self.body.capsule_velocity()
@@ -635,13 +656,13 @@ class SimWorld:
             return v, w
         return np.zeros(3), np.zeros(3)
 
-    def magnetic_wrench(self):
+    def magnetic_wrench(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Last (f, tau) of the actuator on the capsule ({W}, N, N m about p_c)."""
         if self.body is None:
             return np.zeros(3), np.zeros(3)
         return self.body.last_magnetic
 
-    def energy(self):
+    def energy(self) -> float:
         """Kinetic + gravity + tether-spring + exact magnetic interaction
         energy (J) of the dynamic probe (for conservation checks)."""
         if self.body is None:
@@ -717,17 +738,17 @@ class SimWorld:
             return self.imu.measure(t, R, w_b, a)
         return self.imu.measure(t, self._R_c, np.zeros(3), np.zeros(3))
 
-    def read_array(self):
+    def read_array(self) -> list[ArraySample]:
         """Array samples (ArraySample) due since the last call, oldest first."""
         out, self._array_queue = self._array_queue, []
         return out
 
-    def read_imu(self):
+    def read_imu(self) -> list[ImuSample]:
         """IMU samples (ImuSample) due since the last call, oldest first."""
         out, self._imu_queue = self._imu_queue, []
         return out
 
-    def stats(self):
+    def stats(self) -> dict[str, int]:
         """Counters: physics steps, exact wrench evaluations, wrench calls,
         exact array-field evaluations."""
         return {
