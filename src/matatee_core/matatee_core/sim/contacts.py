@@ -104,7 +104,7 @@ class _Friction:
     times faster than numpy's per-call overhead at the 1 kHz step.
     """
 
-    def __init__(self, params: ContactParams, count=8):
+    def __init__(self, params: ContactParams, count: int = 8) -> None:
         self.params = params
         self.anchor = [(0.0, 0.0, 0.0)] * count
         self.active = [False] * count

@@ -16,10 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
+import numpy.typing as npt
 import yaml
 
 from matatee_core.arm.actuator_arm import ArmGeometry, UnreachableError, joints_for_magnet
@@ -173,7 +176,7 @@ class Scenario:
 
 # ------------------------------------------------------------------ validation
 class _Ctx:
-    def __init__(self, source, base_dir):
+    def __init__(self, source: str, base_dir: Path) -> None:
         self.source = source
         self.base_dir = base_dir
 
@@ -503,7 +506,9 @@ def _disturbances(ctx, v):
     return tuple(out)
 
 
-def scenario_from_dict(data, source='<dict>', base_dir=None):
+def scenario_from_dict(
+    data: Any, source: str = '<dict>', base_dir: str | os.PathLike[str] | None = None
+) -> Scenario:
     """A validated Scenario from a parsed YAML mapping (paths relative to base_dir)."""
     ctx = _Ctx(source, Path(base_dir) if base_dir is not None else Path.cwd())
     _table(
@@ -530,7 +535,7 @@ def scenario_from_dict(data, source='<dict>', base_dir=None):
     )
 
 
-def load_scenario(path):
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and validate one scenario YAML; ValueError names file, key, value."""
     path = Path(path)
     try:
@@ -544,14 +549,14 @@ def load_scenario(path):
     return scenario_from_dict(data, source=str(path), base_dir=path.parent)
 
 
-def scenario_dir():
+def scenario_dir() -> Path:
     """config/scenarios (see config.default_config_dir)."""
     from matatee_core.config import default_config_dir
 
     return default_config_dir() / 'scenarios'
 
 
-def scenario_path(scenario):
+def scenario_path(scenario: str | os.PathLike[str]) -> Path:
     """The YAML of a scenario given by name (under scenario_dir()) or as a path (it has a
     suffix)."""
     path = Path(scenario)
@@ -561,12 +566,14 @@ def scenario_path(scenario):
 
 
 # ------------------------------------------------------------------- scripts
-def s_path_length(spec: ActuatorScriptSpec):
+def s_path_length(spec: ActuatorScriptSpec) -> float:
     P = s_path_points((0.0, 0.0, 0.0), spec.half_width, spec.rows)
     return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
 
 
-def held_pose_fn(scn: Scenario):
+def held_pose_fn(
+    scn: Scenario,
+) -> Callable[[float], tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]:
     """t -> (p_c, R_c) for a held probe."""
     sp = scn.probe.script
     R0 = rpy_to_matrix(*np.radians(scn.probe.rpy_deg))
@@ -585,7 +592,9 @@ def held_pose_fn(scn: Scenario):
     return sched
 
 
-def actuator_script_fn(scn: Scenario):
+def actuator_script_fn(
+    scn: Scenario,
+) -> Callable[[float], tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]]:
     """t -> (p_a, m_a) for a scripted actuator."""
     a = scn.actuator
     sp = a.script
@@ -612,7 +621,9 @@ def actuator_script_fn(scn: Scenario):
     return sched
 
 
-def check_actuator_script(scn: Scenario, config: SimConfig | None = None, step=0.25):
+def check_actuator_script(
+    scn: Scenario, config: SimConfig | None = None, step: float = 0.25
+) -> None:
     """ValueError naming the scenario if its actuator script leaves the box or
     the UR5's reach (sampled every `step` s)."""
     cfg = config or SimConfig()
@@ -637,7 +648,7 @@ def check_actuator_script(scn: Scenario, config: SimConfig | None = None, step=0
             ) from None
 
 
-def build_world(scn: Scenario, config: SimConfig | None = None, **overrides):
+def build_world(scn: Scenario, config: SimConfig | None = None, **overrides: Any) -> SimWorld:
     """The SimWorld of a scenario: `config` (default SimConfig()) with the
     scenario's contact, poses, tether, seed and scripts, then `overrides`
     (SimConfig field names)."""
