@@ -489,18 +489,8 @@ class TubeContact:
         self._inside[k] = bool(inside[0])
         self._hint[k] = int(idx[0])
 
-    def wrench(
-        self,
-        centres: Sequence[Sequence[float]],
-        radius: float,
-        p: Sequence[float],
-        v: Sequence[float],
-        w: Sequence[float],
-        h: float | None = None,
-        rows: list[tuple[float, ...]] | None = None,
-    ) -> tuple[list[float], list[float], int]:
-        """As `PlateContact.wrench`, against the tube wall."""
-        return _sum_contacts(self._fr, self._touching(centres, radius), p, v, w, h, rows)
+    # As `PlateContact.wrench` (the same sum), against the tube wall: over this `_touching`.
+    wrench = PlateContact.wrench
 
     def _touching(self, centres, radius):
         """As `PlateContact._touching`, against the tube wall (the normal towards the axis)."""
@@ -558,16 +548,7 @@ class HeldPose:
     def pose(self, t: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         return self.pose_fn(t)
 
-    def kinematics(
-        self, t: float
-    ) -> tuple[
-        npt.NDArray[np.float64],
-        npt.NDArray[np.float64],
-        npt.NDArray[np.float64],
-        npt.NDArray[np.float64],
-        npt.NDArray[np.float64],
-        npt.NDArray[np.float64],
-    ]:
+    def kinematics(self, t: float) -> tuple[npt.NDArray[np.float64], ...]:
         """(p, R, v {W}, w {C}, a {W}, alpha {C}) of the capsule centre at t."""
         h = self.h
         lo, hi = -math.inf, math.inf
