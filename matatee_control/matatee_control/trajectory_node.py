@@ -277,8 +277,15 @@ class TrajectoryNode(Node):
         x_c = h if np.all(np.isfinite(h)) and np.linalg.norm(h) > 0.5 else R_c[:, 0]
         self.state = (self._now(), p_c, m_c, x_c, status)
         if self.phase == 'waiting':
-            if status == ProbeState.STATUS_TRACKING or not self.p.wait_for_tracking:
-                self._arm(self._now())
+            if status != ProbeState.STATUS_TRACKING and self.p.wait_for_tracking:
+                return
+            # Nobody matched on /probe/target yet (the controller still discovering us): a path
+            # started now would lose its beginning to a volatile subscription.
+            if self.pub.get_subscription_count() == 0:
+                if self._throttle('listener'):
+                    self.get_logger().info(f'waiting for a subscriber on {topics.PROBE_TARGET}')
+                return
+            self._arm(self._now())
 
     def _arm(self, now):
         try:
