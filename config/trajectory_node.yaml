@@ -1,6 +1,7 @@
 # trajectory_node: /probe/target along a path at a configured speed (paper Sec. V-C, V-D).
-# Positions and directions in the array frame {W}. Waits for the probe to be TRACKING, publishes the
-# start target for start_delay, runs the path (progress in ProbeTarget.progress, logged every 10 %),
+# Positions and directions in the array frame {W}. Waits for the probe to be TRACKING and for a
+# subscriber on /probe/target (so no target is lost), publishes the start target for start_delay,
+# runs the path (progress in ProbeTarget.progress, logged every 10 %),
 # holds the final target for hold_at_end, then stops publishing (and exits 0 with exit_on_end).
 # The path must lie inside rig.yaml probe_workspace (checked at start). Every parameter is read at start.
 trajectory_node:
