@@ -96,3 +96,116 @@ def parser(doc: str, seconds: float | None = None, seconds_help: str = 'time per
     if seconds is not None:
         ap.add_argument('--seconds', type=float, default=seconds, help=seconds_help)
     return ap
+
+
+# Seed discipline (issue 16 item 2): a filter, calibration or controller change may be tuned on
+# the TUNING seeds only; the README reports the REPORT seeds, never used for tuning. A seed is a
+# bench's rig seed (the sim's seed and rig_seed: the drawn rig and its noise) or, where a bench
+# has no rig to draw, the seed of its only random stream (its docstring says which).
+TUNING_SEEDS = tuple(range(0, 10))
+REPORT_SEEDS = tuple(range(100, 105))
+SEED_SETS = {'tuning': TUNING_SEEDS, 'report': REPORT_SEEDS}
+
+
+def _seed_subset(name: str):
+    """The argparse type of --<name>-seeds: '0,2,5-7' -> (0, 2, 5, 6, 7), every seed in the
+    set `name` (an error naming the strays otherwise)."""
+
+    def parse(text: str) -> tuple[int, ...]:
+        seeds = []
+        for part in text.split(','):
+            lo, sep, hi = part.strip().partition('-')
+            try:
+                seeds += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+            except ValueError:
+                raise argparse.ArgumentTypeError(
+                    f'{text!r}: seeds are integers or ranges a-b, comma-separated'
+                ) from None
+        outside = [k for k in seeds if k not in SEED_SETS[name]]
+        if outside or not seeds:
+            raise argparse.ArgumentTypeError(
+                f'{text!r}: {outside or "no seed"} not in the {name} set {_span(SEED_SETS[name])}'
+            )
+        return tuple(dict.fromkeys(seeds))
+
+    return parse
+
+
+def _span(seeds: tuple[int, ...]) -> str:
+    """'0-9' for a run of consecutive seeds, else '0,2,5'."""
+    s = list(seeds)
+    if len(s) > 1 and s == list(range(s[0], s[-1] + 1)):
+        return f'{s[0]}-{s[-1]}'
+    return ','.join(map(str, s))
+
+
+def add_seed_options(
+    ap: argparse.ArgumentParser,
+    default: str = 'both',
+    tuning: tuple[int, ...] | None = None,
+    report: tuple[int, ...] | None = None,
+) -> None:
+    """Add ``--seeds tuning|report|both`` (the set(s) to run, `default`) and ``--tuning-seeds`` /
+    ``--report-seeds`` (a subset of a set, e.g. 0-2; default `tuning` / `report`, None = the
+    whole set) to a bench's parser; seed_sets() reads them back."""
+    if default not in (*SEED_SETS, 'both'):
+        raise ValueError(f'default {default!r}: one of tuning, report, both')
+    for name, subset in (('tuning', tuning), ('report', report)):
+        if subset is not None and (not subset or not set(subset) <= set(SEED_SETS[name])):
+            raise ValueError(f'{name} subset {subset}: not within {SEED_SETS[name]}')
+    ap.add_argument(
+        '--seeds',
+        choices=(*SEED_SETS, 'both'),
+        default=default,
+        help=f'seed set(s) to run: tuning {_span(TUNING_SEEDS)} (the only seeds to tune on), '
+        f'report {_span(REPORT_SEEDS)} (never tuned on), or both (default {default})',
+    )
+    for name, subset in (('tuning', tuning), ('report', report)):
+        ap.add_argument(
+            f'--{name}-seeds',
+            type=_seed_subset(name),
+            default=None if subset is None else tuple(subset),
+            metavar='LIST',
+            help=f'run these of the {name} seeds only, e.g. {_span(SEED_SETS[name][:3])} '
+            f'(default {_span(subset or SEED_SETS[name])})',
+        )
+
+
+def seed_sets(args: argparse.Namespace) -> dict[str, tuple[int, ...]]:
+    """The seed sets that add_seed_options' arguments chose, by name (tuning first): each the
+    whole set or the subset given."""
+    names = tuple(SEED_SETS) if args.seeds == 'both' else (args.seeds,)
+    return {n: getattr(args, f'{n}_seeds') or SEED_SETS[n] for n in names}
+
+
+def seed_record(sets: dict[str, tuple[int, ...]]) -> dict:
+    """What a results file says about its seeds: the set(s) run ('tuning', 'report' or 'both'),
+    their seeds by set, and the two sets' definitions."""
+    return {
+        'seed_set': next(iter(sets)) if len(sets) == 1 else 'both',
+        'seeds': {name: list(s) for name, s in sets.items()},
+        'tuning_seeds': list(TUNING_SEEDS),
+        'report_seeds': list(REPORT_SEEDS),
+    }
+
+
+def headline_set(sets: dict[str, tuple[int, ...]]) -> str:
+    """The set whose figures a results file keeps under its former keys: report if it ran."""
+    return 'report' if 'report' in sets else next(iter(sets))
+
+
+def pooled_mean_std(pairs: list[tuple[float, float]], counts: list[int] | None = None):
+    """Mean and std of the samples of several runs pooled, from each run's (mean, std) and its
+    sample count (default: equal counts); (nan, nan) without a run."""
+    import math
+
+    import numpy as np
+
+    if not pairs:
+        return math.nan, math.nan
+    m = np.array([p[0] for p in pairs], float)
+    s = np.array([p[1] for p in pairs], float)
+    w = np.ones(len(pairs)) if counts is None else np.asarray(counts, float)
+    mean = float(np.sum(w * m) / np.sum(w))
+    var = float(np.sum(w * (s**2 + m**2)) / np.sum(w)) - mean**2
+    return mean, math.sqrt(max(var, 0.0))

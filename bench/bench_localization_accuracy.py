@@ -44,8 +44,17 @@ noise + quantization), conditioned on the IMU's roll/pitch, averaged over
 the same truth poses (loc_crlb); for 'matched' also the team filter's
 steady-state posterior bound (PCRB) for its own motion model.
 
+Seeds (issue 16 item 2; bench/_common.py TUNING_SEEDS 0-9, REPORT_SEEDS 100-104): every run is
+repeated per seed s of the chosen set(s), the sim with seed = rig_seed = s (its noise and its
+drawn rig; the calibration sweep on the same rig), 'matched' with noise seed s; each figure is
+over the frames of all seeds of a set pooled (bounds: RMS over all their truth poses), with each
+seed's own mean beside it in the JSON. A table per set; "runs" in the JSON is the report set's
+(the tuning set's if only it ran), "by_seed_set" both. The scenarios' own seeds (spiral 1,
+fixed_points 2), which this bench used before, are tuning seeds.
+
 Writes bench/results/localization_accuracy.json. Usage:
     python bench/bench_localization_accuracy.py [--runs spiral,matched,...] [--full]
+        [--seeds tuning|report|both] [--tuning-seeds 0-4] [--report-seeds 100-102]
 """
 
 import dataclasses
@@ -113,7 +122,8 @@ class Recording:
     events: list  # (t, kind, payload)
     segments: list  # (t_start, t_end, label) for per-point stats
     tilted: bool
-    seed: object = None  # the sim's seed (= the array's calibration errors)
+    seed: object = None  # the sim's seed (its noise; the array's errors when rig_seed is None)
+    rig_seed: object = None  # the sim's rig seed (the array's errors), None = from seed
 
 
 def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrides):
@@ -182,6 +192,7 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrid
         segments=segments,
         tilted=tilted,
         seed=cfg.seed,
+        rig_seed=cfg.rig_seed,
     )
 
 
@@ -233,14 +244,14 @@ def dipole_model_frames(n_points=20, dwell=1.5, rate=100.0, sigma=3e-7, seed=5):
 
 
 # ------------------------------------------------------------------ replay
-def array_calibration(seed, max_time=None):
+def array_calibration(seed, max_time=None, rig_seed=None):
     """Team addition: calibrate the array's gains and misalignment
     (loc_calibration) from config/scenarios/calibration_sweep.yaml run on the
-    same simulated array (same seed = same sensor errors: same hardware)."""
+    same simulated array (same seed and rig_seed = same sensor errors: same hardware)."""
     from matatee_core.sim.scenarios import build_world, load_scenario, scenario_dir
 
     scn = dataclasses.replace(load_scenario(scenario_dir() / 'calibration_sweep.yaml'), seed=seed)
-    world = build_world(scn)
+    world = build_world(scn, rig_seed=rig_seed)
     cfg = world.config
     act = ActuatorParams.from_dimensions(
         cfg.actuator_diameter, cfg.actuator_length, cfg.actuator_remanence
@@ -399,13 +410,24 @@ def node_team_options():
     return dict(options.get('team_options', {}))
 
 
-def evaluate(rec, ls_solver, calibration=None, team_options=None, names=None):
-    """Errors of each tracker (`names`, default all, plus team+cal with a calibration) on a
-    recording, and the CRLB."""
-    res = {'frames': sum(1 for e in rec.events if e[1] == 'array'), 'filters': {}}
+def _by_height(frames, segments):
+    """Per height (mm, as a label) of the fixed points: _errors over that height's points."""
+    out = {}
+    for h in sorted({round(seg[2][2], 3) for seg in segments}):
+        segs = [seg for seg in segments if round(seg[2][2], 3) == h]
+        fr = [f for f in frames if any(seg[0] <= f[0] < seg[1] for seg in segs)]
+        out[f'{h * 1e3:.0f}'] = _errors(fr, segs)
+    return out
+
+
+def scores(rec, ls_solver, calibration=None, team_options=None, names=None):
+    """The raw errors of each tracker (`names`, default all, plus team+cal with a calibration)
+    on a recording, by name: _errors' arrays, the valid frames' errors and levels, the replay
+    rate and (several segments) the same per height; and the CRLB over its truth poses."""
     if names is None:
         names = loc_tracker.names() + (('team+cal',) if calibration is not None else ())
     team = dict(team_options or {})
+    out = {'frames': sum(1 for e in rec.events if e[1] == 'array'), 'filters': {}}
     for name in names:
         if name == 'team+cal':
             frames, fps = replay(rec, 'team', ls_solver, calibration, {**team, **TEAM_CAL_OPTIONS})
@@ -413,88 +435,145 @@ def evaluate(rec, ls_solver, calibration=None, team_options=None, names=None):
             frames, fps = replay(
                 rec, name, ls_solver, filter_options=team if name == 'team' else None
             )
-        pos, ori, axis, dpos, drpy, lost = _errors(frames, rec.segments)
-        r = dict(
-            pos_mm=_stats(pos),
-            ori_deg=_stats(ori),
-            axis_deg=_stats(axis),
-            pos_rms_mm=float(np.sqrt(np.mean(pos**2))) if len(pos) else math.nan,
-            frames_scored=int(len(pos)),
-            frames_not_tracking=lost,
-            yaw_rms_deg=float(np.sqrt(np.mean(drpy[:, 2] ** 2))) if len(drpy) else math.nan,
-            replay_fps=fps,
-            protection=protection_summary(*valid_errors_and_levels(frames, rec.segments)),
+        out['filters'][name] = dict(
+            errors=_errors(frames, rec.segments),
+            valid=valid_errors_and_levels(frames, rec.segments),
+            fps=fps,
+            by_height=_by_height(frames, rec.segments) if len(rec.segments) > 1 else None,
         )
-        if len(dpos):
-            r['signed_pos_mm'] = [_stats(dpos[:, i]) for i in range(3)]
-            r['signed_rpy_deg'] = [_stats(drpy[:, i]) for i in range(3)]
-            # per height, for the Table I layout
-            if len(rec.segments) > 1:
-                by_h = {}
-                heights = sorted({round(s[2][2], 3) for s in rec.segments})
-                for h in heights:
-                    segs = [s for s in rec.segments if round(s[2][2], 3) == h]
-                    fr = [f for f in frames if any(s[0] <= f[0] < s[1] for s in segs)]
-                    hp, ho, _, hdp, _, _ = _errors(fr, segs)
-                    by_h[f'{h * 1e3:.0f}'] = dict(
-                        pos_mm=_stats(hp),
-                        ori_deg=_stats(ho),
-                        signed_pos_mm=[_stats(hdp[:, i]) for i in range(3)] if len(hdp) else None,
-                    )
-                r['by_height'] = by_h
-        res['filters'][name] = r
-    cp, cy, sigma = _crlb_at(rec)
+    out['crlb'] = _crlb_at(rec)
+    if rec.name == 'matched':
+        out['pcrb_team'] = _pcrb_team(rec, team_options=team)
+    return out
+
+
+def _pool(errors_list):
+    """_errors' tuples of several runs as one: the frames' arrays concatenated, lost summed."""
+    parts = list(zip(*errors_list))
+    flat = [np.concatenate(a) for a in parts[:3]]
+    per_axis = [np.concatenate([np.reshape(x, (-1, 3)) for x in a]) for a in parts[3:5]]
+    return (*flat, *per_axis, int(sum(parts[5])))
+
+
+def _filter_summary(runs):
+    """A tracker's figures over the runs (one scores() entry per seed), frames pooled."""
+    pos, ori, axis, dpos, drpy, lost = _pool([r['errors'] for r in runs])
+    err = np.concatenate([r['valid'][0] for r in runs])
+    pl = np.concatenate([r['valid'][1] for r in runs])
+    r = dict(
+        pos_mm=_stats(pos),
+        ori_deg=_stats(ori),
+        axis_deg=_stats(axis),
+        pos_rms_mm=float(np.sqrt(np.mean(pos**2))) if len(pos) else math.nan,
+        frames_scored=int(len(pos)),
+        frames_not_tracking=lost,
+        yaw_rms_deg=float(np.sqrt(np.mean(drpy[:, 2] ** 2))) if len(drpy) else math.nan,
+        replay_fps=float(np.mean([run['fps'] for run in runs])),
+        protection=protection_summary(err, pl),
+    )
+    if len(dpos):
+        r['signed_pos_mm'] = [_stats(dpos[:, i]) for i in range(3)]
+        r['signed_rpy_deg'] = [_stats(drpy[:, i]) for i in range(3)]
+        if runs[0]['by_height'] is not None:  # per height, for the Table I layout
+            by_h = {}
+            for h in runs[0]['by_height']:
+                hp, ho, _, hdp, _, _ = _pool([run['by_height'][h] for run in runs])
+                by_h[h] = dict(
+                    pos_mm=_stats(hp),
+                    ori_deg=_stats(ho),
+                    signed_pos_mm=[_stats(hdp[:, i]) for i in range(3)] if len(hdp) else None,
+                )
+            r['by_height'] = by_h
+    return r
+
+
+def summarize(per_seed):
+    """One run's figures over seeds (scores() of each, by seed), frames pooled; the bounds as an
+    RMS over every seed's truth poses; and each seed's own mean errors."""
+    first = next(iter(per_seed.values()))
+    res = {'frames': sum(sc['frames'] for sc in per_seed.values()), 'filters': {}}
+    for name in first['filters']:
+        res['filters'][name] = _filter_summary([sc['filters'][name] for sc in per_seed.values()])
+    crlbs = np.array([sc['crlb'] for sc in per_seed.values()])
     res['crlb'] = dict(
-        pos_rms_mm=cp,
-        yaw_std_deg=cy,
-        sigma_T=sigma,
+        pos_rms_mm=float(np.sqrt(np.mean(crlbs[:, 0] ** 2))),
+        yaw_std_deg=float(np.sqrt(np.mean(crlbs[:, 1] ** 2))),
+        sigma_T=float(crlbs[0, 2]),
         note='single frame, sensor noise only, roll/pitch known',
     )
-    if rec.name == 'matched':
-        pp, py = _pcrb_team(rec, team_options=team)
+    if 'pcrb_team' in first:
+        pc = np.array([sc['pcrb_team'] for sc in per_seed.values()])
         res['pcrb_team'] = dict(
-            pos_rms_mm=pp,
-            yaw_std_deg=py,
+            pos_rms_mm=float(np.sqrt(np.mean(pc[:, 0] ** 2))),
+            yaw_std_deg=float(np.sqrt(np.mean(pc[:, 1] ** 2))),
             note="steady-state posterior bound, team filter's own model",
         )
+    res['per_seed'] = {
+        str(seed): {
+            name: dict(pos_mm=_stats(f['errors'][0]), ori_deg=_stats(f['errors'][1]))
+            for name, f in sc['filters'].items()
+        }
+        for seed, sc in per_seed.items()
+    }
+    return res
+
+
+def evaluate(rec, ls_solver, calibration=None, team_options=None, names=None):
+    """Errors of each tracker (`names`, default all, plus team+cal with a calibration) on a
+    recording, and the CRLB (summarize() of its scores() alone)."""
+    res = summarize({rec.seed: scores(rec, ls_solver, calibration, team_options, names)})
+    del res['per_seed']
     return res
 
 
 # -------------------------------------------------------------------- main
-def record(run, full):
-    """The stream of one run of the module docstring: the default set's part, or all if full."""
+def record(run, full, seed=None):
+    """The stream of one run of the module docstring: the default set's part, or all if full;
+    seed: the sim's seed and rig seed (the matched run's noise seed), None = the scenario's."""
+    rig = {} if seed is None else dict(seed=seed, rig_seed=seed)
     if run == 'spiral':
-        return _sim_recording(run, 'spiral', True, max_time=None if full else 60.0)
+        return _sim_recording(run, 'spiral', True, max_time=None if full else 60.0, **rig)
     elif run == 'spiral_vertical':
-        return _sim_recording(run, 'spiral', False, max_time=None if full else 20.0)
+        return _sim_recording(run, 'spiral', False, max_time=None if full else 20.0, **rig)
     elif run == 'fixed_points':
-        return _sim_recording(run, 'fixed_points', True, points=None if full else [0, 7, 13, 19])
+        pts = None if full else [0, 7, 13, 19]
+        return _sim_recording(run, 'fixed_points', True, points=pts, **rig)
     elif run == 'fixed_vertical':
-        return _sim_recording(run, 'fixed_points', False, points=None if full else [2, 17])
+        pts = None if full else [2, 17]
+        return _sim_recording(run, 'fixed_points', False, points=pts, **rig)
     elif run == 'matched':
-        return dipole_model_frames()
+        return dipole_model_frames() if seed is None else dipole_model_frames(seed=seed)
     else:
         raise SystemExit(f'unknown run {run!r}')
 
 
-def evaluate_runs(runs, full, team_options):
-    """evaluate() of every run, with its recording and total times; the LS solver and the
-    array calibrations (one per sim seed) shared between runs."""
+def evaluate_runs(runs, full, team_options, seeds=(None,)):
+    """Every run over `seeds` (record()'s; None = the scenario's), its frames pooled over them
+    (summarize()), with its recording and total times; the LS solver and the array calibrations
+    (one per rig) shared between runs."""
     solver = None
     results = {}
     calibrations = {}
     for run in runs:
         ts = time.perf_counter()
-        rec = record(run, full)
-        t_rec = time.perf_counter() - ts
-        if solver is None or not np.array_equal(solver.sensors, rec.sensors):
-            solver = CapsuleLeastSquares(rec.sensors, rec.moment)
-        cal = None
-        if rec.actuator is not None and rec.seed is not None:
-            if rec.seed not in calibrations:
-                calibrations[rec.seed] = array_calibration(rec.seed)
-            cal = calibrations[rec.seed]
-        results[run] = evaluate(rec, solver, cal, team_options)
+        t_rec = 0.0
+        per_seed = {}
+        for seed in seeds:
+            t1 = time.perf_counter()
+            rec = record(run, full, seed)
+            t_rec += time.perf_counter() - t1
+            if solver is None or not np.array_equal(solver.sensors, rec.sensors):
+                solver = CapsuleLeastSquares(rec.sensors, rec.moment)
+            cal = None
+            if rec.actuator is not None and rec.seed is not None:
+                key = (rec.seed, rec.rig_seed)
+                if key not in calibrations:
+                    calibrations[key] = array_calibration(rec.seed, rig_seed=rec.rig_seed)
+                cal = calibrations[key]
+            per_seed[rec.seed if seed is None else seed] = scores(rec, solver, cal, team_options)
+        results[run] = summarize(per_seed)
+        if seeds == (None,):
+            del results[run]['per_seed']
         results[run]['seconds'] = dict(record=t_rec, total=time.perf_counter() - ts)
         print(f'[{run}: {time.perf_counter() - ts:.1f} s]', flush=True)
     return results
@@ -567,21 +646,28 @@ def main():
     ap.add_argument(
         '--full',
         action='store_true',
-        help='complete protocols: whole spiral, all 20 points (several minutes)',
+        help='complete protocols: whole spiral, all 20 points (several minutes per seed)',
     )
     ap.add_argument(
         '--team-defaults',
         action='store_true',
         help="the team filter's built-in defaults instead of config/localization_node.yaml team.*",
     )
+    _common.add_seed_options(ap)
     args = ap.parse_args()
+    sets = _common.seed_sets(args)
     team_options = {} if args.team_defaults else node_team_options()
     print(f'team filter options: {team_options or "built-in defaults"}', flush=True)
     runs = [r.strip() for r in args.runs.split(',') if r.strip()]
     t0 = time.perf_counter()
-    results = evaluate_runs(runs, args.full, team_options)
-    print_errors(results)
-    print_fixed_points_signed(results)
+    by_set = {}
+    for name, seeds in sets.items():
+        print(f'== {name} seeds {list(seeds)}', flush=True)
+        by_set[name] = evaluate_runs(runs, args.full, team_options, seeds)
+    for name, results in by_set.items():
+        print(f'\n== {name} seeds {list(sets[name])}: frames of every seed pooled')
+        print_errors(results)
+        print_fixed_points_signed(results)
     result = {
         'benchmark': 'localization_accuracy',
         'full': args.full,
@@ -589,7 +675,9 @@ def main():
         'tilt_rpy_deg': TILT_RPY_DEG,
         'warmup_s': WARMUP,
         'team_options': team_options,
-        'runs': results,
+        **_common.seed_record(sets),
+        'runs': by_set[_common.headline_set(sets)],  # the report set's when it ran
+        'by_seed_set': by_set,
         'seconds': time.perf_counter() - t0,
     }
     _common.write_results(RESULTS, result, newline='')
