@@ -35,8 +35,17 @@ against the per-sample noise); fixed-point error after calibration at or
 below Table I at every height (per height, RMS 3D position error against
 the paper's sqrt(sum over axes of mean^2 + std^2), same for orientation).
 
-Writes bench/results/calibration.json (and calibration_bench.yaml, the
-calibration file produced). Usage: python bench/bench_calibration.py [--points N] [--seed S]
+Seeds (issue 16 item 2; bench/_common.py TUNING_SEEDS 0-9, REPORT_SEEDS 100-104): steps 1-3
+run on the true rig of each seed of the chosen set(s) (calib_bench_sim.draw_rig(seed): the
+drawn parameters and the noise); a table per set, one line per seed and the set's mean +- std
+over its seeds (per height: of each seed's RMS error); the full per-seed output when one seed
+runs. This bench's former single seed, 7, is a tuning seed.
+
+Writes bench/results/calibration.json: the former keys (seed, sweep, scenario_sweep, capsule,
+fixed_points, targets) are the headline set's first seed (the report set's if it ran), whose
+calibration file is calibration_bench.yaml; by_seed_set has every seed and each set's summary.
+Usage: python bench/bench_calibration.py [--points N] [--seeds tuning|report|both]
+    [--tuning-seeds 0-4] [--report-seeds 100-102]
 """
 
 import dataclasses
@@ -567,9 +576,150 @@ def print_fixed_points(table, n_points, stride):
             )
 
 
+def run_seed(seed, rig_cfg, nominal, points, stride, cal_out=None):
+    """Steps 1-3 on the true rig of `seed` (sim.draw_rig): its results (the former file's keys)
+    and (fit, parameter rows, sensor summary) for print_sweep; the calibration written to
+    cal_out if given."""
+    t_all = time.perf_counter()
+    rig = sim.draw_rig(seed)
+    R_ref = nominal.base_transform[:3, :3]
+    res = dict(benchmark='calibration', seed=seed, spreads=sim.SPREADS)
+    res['sweep'], fit, rows, sensors = sweep_calibration(rig, nominal, R_ref)
+    res['scenario_sweep'] = scenario_sweep_rank(rig, nominal)
+    cal = calib_file.from_sweep_fit(nominal, fit, source_bag='(bench) sim sweep')
+    m_nom = rig_cfg.capsule.moment
+    res['capsule'], cfit = capsule_calibration(rig, cal, m_nom, sensors)
+    cal = calib_file.from_capsule_fit(cal, cfit, source_bag='(bench) sim spiral')
+    if cal_out is not None:
+        calib_file.save_calibration(cal, cal_out)
+    res['fixed_points'] = fixed_points(rig, nominal, cal, m_nom, points, stride)
+    resid_ok, fp_ok = targets_met(res['sweep'], res['fixed_points']['by_height_mm'])
+    res['targets'] = dict(
+        residual_within_1p5x_noise=resid_ok, fixed_points_at_or_below_table_I=fp_ok
+    )
+    res['seconds'] = time.perf_counter() - t_all
+    return res, (fit, rows, sensors)
+
+
+def _mean_std(values):
+    """(mean, std) over seeds of a figure, nan values left out; (nan, nan) if none is finite."""
+    v = np.asarray([x for x in values if x is not None], float)
+    v = v[np.isfinite(v)]
+    return (float(v.mean()), float(v.std())) if v.size else (math.nan, math.nan)
+
+
+# The figures a seed set's summary gives as mean +- std over its seeds: (name, path in a seed's
+# results). Per height: see set_summary.
+SET_FIGURES = (
+    ('chi2_per_dof', ('sweep', 'chi2_per_dof')),
+    ('residual_after_uT', ('sweep', 'residual_uT', 'after_rms')),
+    ('residual_noise_of_mean_uT', ('sweep', 'residual_uT', 'noise_of_mean_rms')),
+    ('residual_after_over_noise_max', ('sweep', 'residual_uT', 'after_over_noise_max')),
+    (
+        'per_sample_after_over_noise_max',
+        ('sweep', 'residual_uT', 'per_sample_after_over_noise_max'),
+    ),
+    ('sensor_gain_error_rms', ('sweep', 'sensors', 'gain_error_rms')),
+    ('sensor_gain_error_over_std_rms', ('sweep', 'sensors', 'gain_error_over_std_rms')),
+    ('capsule_moment_error_rel', ('capsule', 'moment_error_rel')),
+    ('capsule_axis_error_after_deg', ('capsule', 'axis_error_rms_deg', 'after')),
+)
+HEIGHT_FIGURES = ('pos_rms_mm', 'ori_rms_deg', 'axis_rms_deg', 'tracking_fraction')
+
+
+def _get(d, path):
+    for k in path:
+        d = d[k]
+    return d
+
+
+def set_summary(per_seed):
+    """A seed set's figures (per_seed: each seed's run_seed results): mean +- std over its seeds
+    of SET_FIGURES, of each fitted parameter's error in sigmas (and their RMS) and, per height,
+    of the fixed points' RMS errors before / after; the seeds meeting each target."""
+    runs = list(per_seed.values())
+    out = {name: _mean_std([_get(r, path) for r in runs]) for name, path in SET_FIGURES}
+    out['parameter_error_over_std'] = {
+        name: _mean_std([r['sweep']['parameters'][name]['error_over_std'] for r in runs])
+        for name in runs[0]['sweep']['parameters']
+    }
+    z = [
+        p['error_over_std']
+        for r in runs
+        for p in r['sweep']['parameters'].values()
+        if p['error_over_std'] is not None
+    ]
+    out['parameter_error_over_std_rms'] = rms(z)
+    out['by_height_mm'] = {
+        h: {
+            when: {
+                k: _mean_std([r['fixed_points']['by_height_mm'][h][when][k] for r in runs])
+                for k in HEIGHT_FIGURES
+            }
+            for when in ('before', 'after', 'after_default_filter')
+        }
+        for h in runs[0]['fixed_points']['by_height_mm']
+    }
+    out['targets_met'] = {k: sum(bool(r['targets'][k]) for r in runs) for k in runs[0]['targets']}
+    out['seeds'] = len(runs)
+    return out
+
+
+def print_set(name, seeds, per_seed, summary):
+    """A seed set's table: one line per seed, then the set's mean +- std per height."""
+    print(f'\n== {name} seeds {list(seeds)} (true rig = calib_bench_sim.draw_rig(seed))')
+    print(
+        f'{"seed":>4s} {"chi2/dof":>8s} {"resid/noise":>11s} {"z RMS":>6s} {"capsule m %":>11s} '
+        '  after: pos RMS mm / ori deg at 50, 100, 150, 200 mm   targets'
+    )
+    for seed, r in per_seed.items():
+        z = rms(
+            [
+                p['error_over_std']
+                for p in r['sweep']['parameters'].values()
+                if p['error_over_std'] is not None
+            ]
+        )
+        fp = r['fixed_points']['by_height_mm']
+        cells = ', '.join(
+            f'{v["after"]["pos_rms_mm"]:.2f}/{v["after"]["ori_rms_deg"]:.2f}' for v in fp.values()
+        )
+        t = r['targets']
+        print(
+            f'{seed:4d} {r["sweep"]["chi2_per_dof"]:8.3f} '
+            f'{r["sweep"]["residual_uT"]["after_over_noise_max"]:11.2f} {z:6.2f} '
+            f'{100 * r["capsule"]["moment_error_rel"]:+11.3f}   {cells}   '
+            f'{"PASS" if t["residual_within_1p5x_noise"] else "FAIL"}/'
+            f'{"PASS" if t["fixed_points_at_or_below_table_I"] else "FAIL"}'
+        )
+    s = summary
+    ratio = s['residual_after_over_noise_max']
+    print(
+        f'mean +- std over the {s["seeds"]} seeds: chi2/dof {s["chi2_per_dof"][0]:.3f} +- '
+        f'{s["chi2_per_dof"][1]:.3f}; residual after {s["residual_after_uT"][0]:.4f} +- '
+        f'{s["residual_after_uT"][1]:.4f} uT (noise of the dwell means '
+        f'{s["residual_noise_of_mean_uT"][0]:.4f}), max/noise '
+        f'{ratio[0]:.2f} +- {ratio[1]:.2f}'
+        f'; parameter errors in sigmas RMS {s["parameter_error_over_std_rms"]:.2f}; targets met '
+        + ', '.join(f'{k} {v}/{s["seeds"]}' for k, v in s['targets_met'].items())
+    )
+    print(
+        f'{"height":>6s} {"before: pos RMS mm":>22s} {"after: pos RMS mm":>20s} '
+        f'{"after: ori RMS deg":>20s} {"tracking after":>15s}'
+    )
+    for h, v in s['by_height_mm'].items():
+        b, a = v['before'], v['after']
+        print(
+            f'{h:>6} {b["pos_rms_mm"][0]:12.2f} +- {b["pos_rms_mm"][1]:5.2f} '
+            f'{a["pos_rms_mm"][0]:11.2f} +- {a["pos_rms_mm"][1]:5.2f} '
+            f'{a["ori_rms_deg"][0]:11.2f} +- {a["ori_rms_deg"][1]:5.2f} '
+            f'{100 * a["tracking_fraction"][0]:14.0f} %'
+        )
+    print('  (before: nan = lost at that height on every seed; mean over the seeds that tracked)')
+
+
 def main():
     ap = _common.parser(__doc__)
-    ap.add_argument('--seed', type=int, default=7, help='draw of the true rig')
     ap.add_argument('--points', type=int, default=20, help='fixed points (1-20; 20 = the protocol)')
     ap.add_argument(
         '--stride',
@@ -577,41 +727,43 @@ def main():
         default=2,
         help='use every n-th 100 Hz array frame of the fixed-point runs (2 = 50 Hz)',
     )
+    _common.add_seed_options(ap)
     args = ap.parse_args()
+    sets = _common.seed_sets(args)
     t_all = time.perf_counter()
     rig_cfg = load_rig(HERE.parents[1] / 'config' / 'rig.yaml')
     nominal = calib_file.load_calibration(HERE.parents[1] / 'config' / 'calibration.yaml', rig_cfg)
     # The sim's sensors are in sim_sensors.grid_positions order (x-major), not
     # rig.yaml's (y-major): label them by index.
     nominal = dataclasses.replace(nominal, sensor_ids=tuple(f's{i}' for i in range(36)))
-    rig = sim.draw_rig(args.seed)
-    R_ref = nominal.base_transform[:3, :3]
-    res = dict(benchmark='calibration', seed=args.seed, spreads=sim.SPREADS)
-
-    res['sweep'], fit, rows, sensors = sweep_calibration(rig, nominal, R_ref)
-    res['scenario_sweep'] = scenario_sweep_rank(rig, nominal)
-    cal = calib_file.from_sweep_fit(nominal, fit, source_bag='(bench) sim sweep')
-    m_nom = rig_cfg.capsule.moment
-    res['capsule'], cfit = capsule_calibration(rig, cal, m_nom, sensors)
-    cal = calib_file.from_capsule_fit(cal, cfit, source_bag='(bench) sim spiral')
-    calib_file.save_calibration(cal, CAL_OUT)
-    res['fixed_points'] = fixed_points(rig, nominal, cal, m_nom, args.points, args.stride)
-    table = res['fixed_points']['by_height_mm']
-    resid_ok, fp_ok = targets_met(res['sweep'], table)
-    res['targets'] = dict(
-        residual_within_1p5x_noise=resid_ok, fixed_points_at_or_below_table_I=fp_ok
-    )
-    res['seconds'] = time.perf_counter() - t_all
-
-    print_sweep(res, fit, rows, sensors)
-    print_scenario_and_capsule(res)
-    print_fixed_points(table, res['fixed_points']['points'], args.stride)
-    print(
-        f'\ntargets: residual <= 1.5 x noise: {"PASS" if resid_ok else "FAIL"}; '
-        f'fixed points <= Table I at every height: {"PASS" if fp_ok else "FAIL"}'
-    )
-    _common.write_results(RESULTS, res, newline='', default=_json_default)
-    print(f'wrote {RESULTS} and {CAL_OUT} ({res["seconds"]:.0f} s)')
+    headline = _common.headline_set(sets)
+    single = sum(map(len, sets.values())) == 1
+    by_set, first = {}, None
+    for name, seeds in sets.items():
+        per_seed = {}
+        for seed in seeds:
+            cal_out = CAL_OUT if first is None and name == headline else None
+            res, printed = run_seed(seed, rig_cfg, nominal, args.points, args.stride, cal_out)
+            per_seed[seed] = res
+            if cal_out is not None:
+                first = res
+            print(f'[{name} seed {seed}: {res["seconds"]:.0f} s]', flush=True)
+            if single:
+                print_sweep(res, *printed)
+                print_scenario_and_capsule(res)
+                print_fixed_points(
+                    res['fixed_points']['by_height_mm'], res['fixed_points']['points'], args.stride
+                )
+        by_set[name] = dict(summary=set_summary(per_seed), per_seed=per_seed)
+    for name, d in by_set.items():
+        print_set(name, sets[name], d['per_seed'], d['summary'])
+    # The former keys: the headline set's first seed (its calibration is CAL_OUT).
+    out = dict(first)
+    out.update(_common.seed_record(sets))
+    out['by_seed_set'] = by_set
+    out['seconds'] = time.perf_counter() - t_all
+    _common.write_results(RESULTS, out, newline='', default=_json_default)
+    print(f'wrote {RESULTS} and {CAL_OUT} ({out["seconds"]:.0f} s)')
 
 
 def _json_default(x):

@@ -6,7 +6,17 @@ own noise seed, recorded and evaluated from the bag: tracking error (estimate ag
 error against /sim/ground_truth, the controller's solve time, and the largest force the
 dipole model predicts on the probe. Table + bench/results/closed_loop.json.
 
-    python bench/bench_closed_loop.py [--trials 3] [--scenarios line,esophagus,...] [--rate 1.0]
+    python bench/bench_closed_loop.py [--seeds tuning|report|both] [--report-seeds 100-102]
+        [--tuning-seeds 0-2] [--scenarios line,esophagus,...] [--rate 1.0]
+
+Seeds (issue 16 item 2; bench/_common.py): a trial's seed is the sim's noise seed; the rig is
+always sim_node's rig_seed 2026 (config/calibration_sim.yaml is its calibration). line and
+esophagus run once per seed of a set, the other scenarios on its first seed; a table per set.
+Default: both sets, the tuning set's first 3 seeds (0-2; --tuning-seeds 0-9 for all). Before
+the seed sets this bench ran seeds 100, 101, ... (--trials), the report set's: the controller's
+gains and localization's team.accel_noise / actuator_wait (docs/tuning.md) were chosen on live
+line runs of "3-5 seeds", by all signs this bench's: its report-set figures are not independent
+of that tuning until it is redone on the tuning set.
 
 --rate is the sim's rate_factor (sim seconds per wall second): every node runs on the sim's
 /clock, so on a machine too small for the five processes at real time a lower rate measures
@@ -30,14 +40,7 @@ PAPER = {k: v['paper'] for k, v in bringup.EVALUATION.items()}
 TARGET = {'line': '<= 1.0 mm, 2.0 deg', 'esophagus': '<= 3 mm, 4 deg'}
 
 
-def pooled(pairs):
-    """Mean and std over trials pooled from per-trial (mean, std)."""
-    if not pairs:
-        return math.nan, math.nan
-    m = np.array([p[0] for p in pairs])
-    s = np.array([p[1] for p in pairs])
-    mean = float(m.mean())
-    return mean, float(math.sqrt(max(np.mean(s**2 + m**2) - mean**2, 0.0)))
+pooled = _common.pooled_mean_std  # mean and std over trials pooled from per-trial (mean, std)
 
 
 RECOVERED_MM = 5.0  # mm: a push is recovered when the probe is back within this of the line
@@ -170,14 +173,19 @@ def trial(name, seed, root, rate=1.0):
     return row
 
 
-def run_trials(scenarios, trials, rate):
-    """Every scenario's trials (seeds 100, 101, ...), by scenario name."""
+SEEDED = ('line', 'esophagus')  # the scenarios run once per seed (the issue: 5 seeded trials)
+
+
+def run_trials(scenarios, seeds, rate):
+    """Every scenario's trials, by scenario name: line and esophagus one per seed, the others
+    on the first seed only."""
     results = {}
     with tempfile.TemporaryDirectory() as root:
         for name in scenarios:
             sim_scenarios.load_scenario(sim_scenarios.scenario_dir() / f'{name}.yaml')
-            n = trials if name in ('line', 'esophagus') else 1  # the issue: 5 seeded trials of each
-            rows = [trial(name, 100 + k, root, rate) for k in range(n)]
+            rows = [
+                trial(name, seed, root, rate) for seed in (seeds if name in SEEDED else seeds[:1])
+            ]
             results[name] = rows
             print(f'{name}: {len(rows)} trial(s) done', flush=True)
     return results
@@ -227,46 +235,57 @@ def print_summary_row(name, s):
     )
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--trials', type=int, default=5)
-    ap.add_argument('--scenarios', default='line,line_push,esophagus,rotation_roll,rotation_pitch')
-    ap.add_argument('--rate', type=float, default=1.0, help='sim seconds per wall second')
-    ap.add_argument(
-        '--out', default=None, help='JSON path (default bench/results/closed_loop.json)'
-    )
-    args = ap.parse_args()
-    results = run_trials(args.scenarios.split(','), args.trials, args.rate)
-    print(f'\nrate {args.rate:g}x real time')
+def print_set(name, seeds, summary, results):
+    """A seed set's markdown table, the line's offset components and the pushes."""
+    print(f'\n== {name} seeds {list(seeds)}')
     print(
         '\n| scenario | trials | tracking (lateral, axis) | localization | solve p50/p99 (CPU) | '
         'max |f| '
         '| HOLD | target | paper |'
     )
     print('|---|---|---|---|---|---|---|---|---|')
-    summary = {}
-    for name, rows in results.items():
-        summary[name] = scenario_summary(name, rows, args.rate)
-        print_summary_row(name, summary[name])
-    for name, s in summary.items():
+    for scenario, s in summary.items():
+        print_summary_row(scenario, s)
+    for scenario, s in summary.items():
         if 'line_offset_mm' in s:
             c = s['line_offset_mm']
             print(
-                f'{name}: estimate off the line in y (in-plane) {c["in_plane_y"]:.2f} mm, in z '
+                f'{scenario}: estimate off the line in y (in-plane) {c["in_plane_y"]:.2f} mm, in z '
                 '(between '
                 f'the plates) {c["vertical_z"]:.2f} mm (mean |dy|, |dz|)'
             )
-    for name, rows in results.items():
+    for scenario, rows in results.items():
         for r in rows:
             for k, pu in enumerate(r.get('pushes', ())):
                 print(
-                    f'{name} seed {r["seed"]}: push {k + 1} at {pu["start_s"]:.1f} s: peak '
+                    f'{scenario} seed {r["seed"]}: push {k + 1} at {pu["start_s"]:.1f} s: peak '
                     f'{pu["peak_mm"]:.1f} mm, '
                     f'back within {RECOVERED_MM:g} mm after {pu["recovery_s"]:.2f} s, then '
                     f'{pu["after_mm"]:.1f} mm mean offset until the next push / the end'
                 )
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--scenarios', default='line,line_push,esophagus,rotation_roll,rotation_pitch')
+    ap.add_argument('--rate', type=float, default=1.0, help='sim seconds per wall second')
+    ap.add_argument(
+        '--out', default=None, help='JSON path (default bench/results/closed_loop.json)'
+    )
+    _common.add_seed_options(ap, tuning=_common.TUNING_SEEDS[:3])
+    args = ap.parse_args()
+    sets = _common.seed_sets(args)
+    by_set = {}
+    for name, seeds in sets.items():
+        results = run_trials(args.scenarios.split(','), seeds, args.rate)
+        summary = {sc: scenario_summary(sc, rows, args.rate) for sc, rows in results.items()}
+        by_set[name] = summary
+        print_set(name, seeds, summary, results)
+    print(f'\nrate {args.rate:g}x real time')
     path = Path(args.out) if args.out else _common.RESULTS_DIR / 'closed_loop.json'
-    _common.write_results(path, summary, newline='', default=float)
+    # The former keys (one per scenario) are the report set's when it ran.
+    out = {**by_set[_common.headline_set(sets)], **_common.seed_record(sets), 'by_seed_set': by_set}
+    _common.write_results(path, out, newline='', default=float)
 
 
 if __name__ == '__main__':

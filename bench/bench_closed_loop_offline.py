@@ -21,10 +21,17 @@ distance to the target path (the line's after 9 s of travel, the esophagus' over
 a rotation's from the point it holds) and its magnet-axis angle to m_d (a rotation: also the
 final one); beside them the same for the ground truth (what the estimate error adds).
 
-Prints a table with the paper's figures and our targets; writes
-bench/results/closed_loop_offline[_<scenario>].json. Options: --scenario, --duration s,
---noise m, --seeds n, --set name=value (override a controller_node.yaml parameter,
-repeatable), --models.
+Seeds (issue 16 item 2; bench/_common.py TUNING_SEEDS 0-9, REPORT_SEEDS 100-104): a run's seed
+is that of its estimate error, the only random stream here (the world's physics is
+deterministic, its sensors are not read). The gains of docs/tuning.md were chosen offline on
+seeds 0-2 (the former --seeds 3), tuning seeds. Per set: the runs' steady samples pooled (mean
++- std) and each seed's line.
+
+Prints a table per seed set with the paper's figures and our targets; writes
+bench/results/closed_loop_offline[_<scenario>].json ("models": the report set's, the tuning
+set's if only it ran; "by_seed_set": both). Options: --scenario, --duration s, --noise m,
+--seeds tuning|report|both, --tuning-seeds / --report-seeds (subsets, e.g. 0-2), --set
+name=value (override a controller_node.yaml parameter, repeatable), --models.
 """
 
 from __future__ import annotations
@@ -250,11 +257,13 @@ def run(
 
 
 def summarize_model(m, kw, runs, target, paper):
-    """Print one estimate-error model's row and its seeds' lines; its summary for the JSON."""
+    """Print one estimate-error model's row and its seeds' lines; its summary for the JSON: the
+    steady samples of every seed pooled (equal counts: the runs are equally long), and the std of
+    the seeds' means."""
     lat = np.array([r['lateral_mm_mean'] for r in runs])
     ang = np.array([r['angle_deg_mean'] for r in runs])
-    lat_sd = float(np.mean([r['lateral_mm_std'] for r in runs]))
-    ang_sd = float(np.mean([r['angle_deg_std'] for r in runs]))
+    _, lat_sd = _common.pooled_mean_std([(r['lateral_mm_mean'], r['lateral_mm_std']) for r in runs])
+    _, ang_sd = _common.pooled_mean_std([(r['angle_deg_mean'], r['angle_deg_std']) for r in runs])
     label = f'{m}: {kw["noise"] * 1e3:g} mm, {math.degrees(kw["axis_noise"]):.2f} deg' + (
         f', tau {kw["tau"]:g} s' if kw['tau'] > 0 else ''
     )
@@ -283,6 +292,8 @@ def summarize_model(m, kw, runs, target, paper):
         'lateral_mm_std': lat_sd,
         'angle_deg_mean': float(ang.mean()),
         'angle_deg_std': ang_sd,
+        'lateral_mm_seed_std': float(lat.std()),
+        'angle_deg_seed_std': float(ang.std()),
         'truth_lateral_mm_mean': float(np.mean([r['truth_lateral_mm_mean'] for r in runs])),
         'truth_angle_deg_mean': float(np.mean([r['truth_angle_deg_mean'] for r in runs])),
     }
@@ -303,7 +314,7 @@ def argument_parser():
         '--live-tau', type=float, default=0.5, help='s, correlation time of the correlated error'
     )
     ap.add_argument('--models', default='white,correlated', help='estimate-error models to run')
-    ap.add_argument('--seeds', type=int, default=2)
+    _common.add_seed_options(ap)
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE')
     ap.add_argument(
         '--control-start',
@@ -331,44 +342,46 @@ def main(argv=None):
     for m in chosen:
         if m not in models:
             ap.error(f'--models: unknown model {m!r} (known: {", ".join(models)})')
-    t0 = time.time()
-    results = {}
-    for m in chosen:
-        kw = models[m]
-        results[m] = [
-            run(
-                p,
-                s,
-                duration,
-                kw['noise'],
-                verbose=a.verbose,
-                axis_noise=kw['axis_noise'],
-                tau=kw['tau'],
-                scenario=a.scenario,
-                control_start=a.control_start,
-            )
-            for s in range(a.seeds)
-        ]
-    print(
-        f'offline closed loop, {a.scenario} scenario, {duration:g} s, {a.seeds} seeds, overrides '
-        f'{a.set or "none"}, {time.time() - t0:.0f} s wall'
-    )
-    print(
-        f'{"estimate error model":44s} {"lateral, mm":>16s} {"axis, deg":>14s} {"target":>12s} '
-        f'{"paper":>26s} {"truth: lateral, axis":>22s}'
-    )
-    summary = {}
-    for m in chosen:
-        summary[m] = summarize_model(m, models[m], results[m], target, paper)
+    sets = _common.seed_sets(a)
+    by_set = {}
+    for name, seeds in sets.items():
+        t0 = time.time()
+        results = {}
+        for m in chosen:
+            kw = models[m]
+            results[m] = [
+                run(
+                    p,
+                    s,
+                    duration,
+                    kw['noise'],
+                    verbose=a.verbose,
+                    axis_noise=kw['axis_noise'],
+                    tau=kw['tau'],
+                    scenario=a.scenario,
+                    control_start=a.control_start,
+                )
+                for s in seeds
+            ]
+        print(
+            f'\n== {name} seeds {list(seeds)}: offline closed loop, {a.scenario} scenario, '
+            f'{duration:g} s, overrides {a.set or "none"}, {time.time() - t0:.0f} s wall'
+        )
+        print(
+            f'{"estimate error model":44s} {"lateral, mm":>16s} {"axis, deg":>14s} '
+            f'{"target":>12s} {"paper":>26s} {"truth: lateral, axis":>22s}'
+        )
+        by_set[name] = {m: summarize_model(m, models[m], results[m], target, paper) for m in chosen}
     if not a.no_json:
         out = {
             'scenario': a.scenario,
             'duration': duration,
-            'seeds': a.seeds,
+            **_common.seed_record(sets),
             'overrides': a.set,
             'paper': paper,
             'target': target,
-            'models': summary,
+            'models': by_set[_common.headline_set(sets)],  # the report set's when it ran
+            'by_seed_set': by_set,
         }
         name = 'closed_loop_offline' + ('' if a.scenario == 'line' else f'_{a.scenario}') + '.json'
         _common.write_results(_common.RESULTS_DIR / name, out, newline='')

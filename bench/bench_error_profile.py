@@ -15,14 +15,16 @@ exceeds the level published with the state; target 1 %) and the largest valid er
 
 Seed discipline (issue 16 item 2): each run uses seed = rig_seed = s. Tuning seeds are 0-9
 (TUNING_SEEDS: the only ones a filter or calibration change may be tuned on); this bench
-reports on REPORT_SEEDS 100-104, never used for tuning. --seeds tuning runs the tuning set.
+reports on REPORT_SEEDS 100-104, never used for tuning (both defined in bench/_common.py).
+--seeds tuning runs the tuning set, --seeds both the two (a table each), --tuning-seeds /
+--report-seeds a subset.
 
 Errors (bench_localization_accuracy._errors): position = Euclidean distance (mm), orientation =
 minimum rotation angle (deg), over the TRACKING frames after the first 0.5 s; per seed, then
 mean +- std over the frames of all seeds pooled.
 
 Writes bench/results/error_profile.json. Usage:
-    python bench/bench_error_profile.py [--seeds report|tuning] [--seconds 30]
+    python bench/bench_error_profile.py [--seeds report|tuning|both] [--seconds 30]
 """
 
 import time
@@ -37,8 +39,8 @@ import numpy as np  # noqa: E402
 from matatee_core.localization.least_squares import CapsuleLeastSquares  # noqa: E402
 
 RESULTS = _common.RESULTS_DIR / 'error_profile.json'
-TUNING_SEEDS = tuple(range(0, 10))
-REPORT_SEEDS = tuple(range(100, 105))
+TUNING_SEEDS = _common.TUNING_SEEDS  # the seed sets' one definition is bench/_common.py
+REPORT_SEEDS = _common.REPORT_SEEDS
 PROFILES = ('nominal', 'harsh')
 TRACKERS = ('ls', 'team', 'team robust')
 ROBUST = {'robust': 'student_t'}  # on top of the node's team options
@@ -67,25 +69,16 @@ def _run(profile, seed, seconds, team_options):
     return out
 
 
-def main():
-    ap = _common.parser(__doc__, seconds=SPIRAL_SECONDS, seconds_help='s of spiral per run')
-    ap.add_argument('--seeds', choices=('report', 'tuning'), default='report')
-    args = ap.parse_args()
-    seeds = REPORT_SEEDS if args.seeds == 'report' else TUNING_SEEDS
-    team_options = acc.node_team_options()
-    t0 = time.perf_counter()
+def run_set(seeds, seconds, team_options):
+    """Every profile over `seeds`: per profile its summary (frames of all seeds pooled) and each
+    seed's figures."""
     results = {}
-    print(
-        f'spiral, first {args.seconds:g} s, tilted probe; {args.seeds} seeds {list(seeds)} '
-        f'(tuning seeds: {list(TUNING_SEEDS)}, report seeds: {list(REPORT_SEEDS)})',
-        flush=True,
-    )
     for profile in PROFILES:
         pooled = {n: ([], [], 0, [], []) for n in TRACKERS}
         per_seed = {}
         for seed in seeds:
             ts = time.perf_counter()
-            run = _run(profile, seed, args.seconds, team_options)
+            run = _run(profile, seed, seconds, team_options)
             per_seed[seed] = {}
             for name, (pos, ori, lost, (err, pl)) in run.items():
                 p, o, n_lost, e, levels = pooled[name]
@@ -118,34 +111,54 @@ def main():
                 protection=protection,
             )
         results[profile] = dict(summary=summary, per_seed=per_seed)
+    return results
 
-    print()
+
+def print_set(name, seeds, results):
+    print(f'\n== {name} seeds {list(seeds)}: frames of every seed pooled')
     print(
         f'{"profile":8s} {"estimator":11s} {"position mm":>16s} {"orientation deg":>16s} '
         f'{"p95 mm":>7s} {"max mm":>7s} {"not trk":>7s} {"PL mm":>6s} {">PL %":>6s} '
         f'{"max valid mm":>12s}'
     )
     for profile in PROFILES:
-        for name in TRACKERS:
-            s = results[profile]['summary'][name]
+        for tracker in TRACKERS:
+            s = results[profile]['summary'][tracker]
             print(
-                f'{profile:8s} {name:11s} {s["pos_mm"][0]:7.3f} +- {s["pos_mm"][1]:5.3f} '
+                f'{profile:8s} {tracker:11s} {s["pos_mm"][0]:7.3f} +- {s["pos_mm"][1]:5.3f} '
                 f'{s["ori_deg"][0]:7.3f} +- {s["ori_deg"][1]:5.3f} {s["pos_p95_mm"]:7.3f} '
                 f'{s["pos_max_mm"]:7.2f} {s["not_tracking"]:7d} '
                 f'{s["protection"]["median_level_mm"]:6.2f} {100 * s["protection"]["exceed"]:6.2f} '
                 f'{s["protection"]["max_valid_error_mm"]:12.2f}'
             )
+
+
+def main():
+    ap = _common.parser(__doc__, seconds=SPIRAL_SECONDS, seconds_help='s of spiral per run')
+    _common.add_seed_options(ap, default='report')
+    args = ap.parse_args()
+    sets = _common.seed_sets(args)
+    team_options = acc.node_team_options()
+    t0 = time.perf_counter()
+    by_set = {}
+    for name, seeds in sets.items():
+        print(
+            f'spiral, first {args.seconds:g} s, tilted probe; {name} seeds {list(seeds)} '
+            f'(tuning seeds: {list(TUNING_SEEDS)}, report seeds: {list(REPORT_SEEDS)})',
+            flush=True,
+        )
+        by_set[name] = run_set(seeds, args.seconds, team_options)
+    for name, results in by_set.items():
+        print_set(name, sets[name], results)
     record = {
         'benchmark': 'error_profile',
         'scenario': f'spiral, tilted probe rpy {list(acc.TILT_RPY_DEG)} deg',
         'seconds_of_spiral': args.seconds,
-        'seed_set': args.seeds,
-        'seeds': list(seeds),
-        'tuning_seeds': list(TUNING_SEEDS),
-        'report_seeds': list(REPORT_SEEDS),
+        **_common.seed_record(sets),
         'warmup_s': acc.WARMUP,
         'team_options': team_options,
-        'profiles': results,
+        'profiles': by_set[_common.headline_set(sets)],  # the report set's when it ran
+        'by_seed_set': by_set,
         'seconds': time.perf_counter() - t0,
     }
     _common.write_results(RESULTS, record)
