@@ -15,7 +15,8 @@ the team filter after an array calibration against the actuator's field
 (loc_calibration, fitted on config/scenarios/calibration_sweep.yaml run on
 the same simulated array), an addition the paper does not have.
 
-Runs (default set stays within ~2 minutes; --full runs the complete protocols):
+Runs (the default set: about 4 minutes per seed on the 2-core machine; --full runs the complete
+protocols):
   spiral            config/scenarios/spiral.yaml, the probe tilted (roll 25,
                     pitch -15, yaw 30 deg) so that yaw is observable from the
                     field (the paper reports sub-degree orientation errors, so
