@@ -64,10 +64,31 @@ def test_bad_robust_options_raise():
             robust_weight(1.0, kind, c)
 
 
+def _one_linearization_filter(kind, max_reweights):
+    """A 4-state filter with the white sensor noise only, no gates and one linearization per
+    update, robust weights `kind` at c = 2."""
+    return TeamFilter(
+        SENSORS,
+        MOMENT,
+        motion_model='random_walk',
+        estimate_tilt=False,
+        sensor_noise=SIGMA,
+        capsule_model_error=0.0,
+        capsule_size_error=0.0,
+        sensor_gate=None,
+        update_gate=None,
+        max_iterations=1,
+        max_reweights=max_reweights,
+        robust=kind,
+        robust_threshold=2.0,
+    )
+
+
 def test_weighted_update_equals_the_kalman_form_with_inflated_noise():
-    # One step, no gates, one iteration: the robust update is the Kalman update with sensor
-    # i's variance sigma_i^2 / w_i, w_i from d_i^2 = nu_i' (J_i P J_i' + sigma_i^2 I)^-1 nu_i;
-    # its NIS is nu' S_w^-1 nu with that S_w; the down-weighted sensor adds less information.
+    # One step, no gates, one iteration, no reweighting: the robust update is the Kalman
+    # update with sensor i's variance sigma_i^2 / w_i, w_i from
+    # d_i^2 = nu_i' (J_i P J_i' + sigma_i^2 I)^-1 nu_i; its NIS is nu' S_w^-1 nu with that S_w;
+    # the down-weighted sensor adds less information.
     p, y = np.array([0.04, 0.01, 0.09]), 0.8
     x0 = np.r_[p + [3e-4, -2e-4, 1e-4], y - 0.01]
     P0 = np.diag([1e-7, 2e-7, 1e-7, 1e-4])
@@ -75,20 +96,7 @@ def test_weighted_update_equals_the_kalman_form_with_inflated_noise():
     z[14] += [4e-6, -3e-6, 2e-6]  # inside any gate, far outside the noise
     out = {}
     for kind in ('none', 'student_t'):
-        f = TeamFilter(
-            SENSORS,
-            MOMENT,
-            motion_model='random_walk',
-            estimate_tilt=False,
-            sensor_noise=SIGMA,
-            capsule_model_error=0.0,
-            capsule_size_error=0.0,
-            sensor_gate=None,
-            update_gate=None,
-            max_iterations=1,
-            robust=kind,
-            robust_threshold=2.0,
-        )
+        f = _one_linearization_filter(kind, max_reweights=0)
         f.initialize(x0, ROLL, PITCH, P0=P0)
         out[kind] = (f.update(z, ROLL, PITCH), f.x.copy(), f.P.copy())
     B, J = capsule_field_and_jacobian(SENSORS, x0[:3], x0[3], ROLL, PITCH, MOMENT)
@@ -106,6 +114,45 @@ def test_weighted_update_equals_the_kalman_form_with_inflated_noise():
     assert w[14] < 0.1 and w.max() <= 1.0
     # less information: the robust covariance is larger (PSD order), never smaller
     assert np.linalg.eigvalsh(P - out['none'][2]).min() > -1e-24
+
+
+def test_reweighting_ends_at_the_weights_of_its_own_linearized_residual():
+    # One linearization (max_iterations 1), re-solved with weights from its own residual: the
+    # step is (within the 0.05 weight tolerance) the Kalman update with w_i = w(d_i), d_i the
+    # sensor's residual nu_i - J_i dx after that step, and it moves off the first step's
+    # (prior-innovation) weights toward them.
+    p, y = np.array([0.04, 0.01, 0.09]), 0.8
+    x0 = np.r_[p + [3e-4, -2e-4, 1e-4], y - 0.01]
+    P0 = np.diag([1e-7, 2e-7, 1e-7, 1e-4])
+    z = dipole_capsule(p, ROLL, PITCH, y) + np.random.default_rng(0).normal(0, SIGMA, (36, 3))
+    z[14] += [4e-6, -3e-6, 2e-6]
+    xs = {}
+    for reweights in (0, 20):
+        f = _one_linearization_filter('student_t', max_reweights=reweights)
+        f.initialize(x0, ROLL, PITCH, P0=P0)
+        f.update(z, ROLL, PITCH)
+        xs[reweights] = f.x.copy()
+    B, J = capsule_field_and_jacobian(SENSORS, x0[:3], x0[3], ROLL, PITCH, MOMENT)
+    nu = z - B
+    H = stack_jacobian(J)
+
+    def kalman(w):
+        S = H @ P0 @ H.T + np.diag(np.repeat(SIGMA**2 / w, 3))
+        return x0 + P0 @ H.T @ np.linalg.solve(S, nu.reshape(-1))
+
+    def weights(x):
+        r = nu - (J @ (x - x0))
+        return 1.0 / (1.0 + (np.linalg.norm(r, axis=1) / SIGMA / 2.0) ** 2)
+
+    def off_fixed_point(x):
+        return np.linalg.norm((kalman(weights(x)) - x)[:3])
+
+    x = xs[20]
+    w_end = weights(x)
+    step = np.linalg.norm((x - x0)[:3])
+    assert off_fixed_point(x) < 0.02 * step
+    assert off_fixed_point(x) < 0.3 * off_fixed_point(xs[0])
+    assert w_end[14] < 0.1
 
 
 def _world():

@@ -58,11 +58,13 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   down-weighted sensor adds less information and the covariance grows accordingly; the NIS
   (and the whole-update gate on it) uses the same weights, nu' S_w^-1 nu with
   S_w = H P H' + diag(sigma_i^2 / w_i). Where the per-sensor gate judges the prior wrong, the
-  first step keeps unit weights (the prior is off, not the sensors). With robust weights at
-  least one further step runs (the weights from the residual at the first iterate), and more
-  while a weight still changes by more than 0.05, up to max_iterations. 'student_t' at c = 2
-  measured best (docs/tuning.md#robust-weighting); the default stays 'none' until the step's
-  1.7x cost is brought down (the live graph is CPU-bound on 2 cores, issue 18).
+  first step keeps unit weights (the prior is off, not the sensors). Each linearization is then
+  re-solved with weights from its own linearized residual r - J delta (IRLS on the linear
+  regression, as the Huber-based Kalman filters do: Karlgaard & Schaub, J. Guid. Control Dyn.
+  30(3), 2007) while a weight changes by more than 0.05, up to max_reweights times: this costs
+  no model evaluation, and a further Gauss-Newton step (a new linearization, reweighted from
+  the residual at the iterate) runs only when the step is large, as without robust weights.
+  'student_t' at c = 2 measured best (docs/tuning.md#robust-weighting).
 """
 
 from __future__ import annotations
@@ -90,8 +92,9 @@ from matatee_core.validate import finite, nonneg, points, positive_array, probab
 __all__ = ['TeamFilter']
 
 _YAW, _ROLL, _PITCH = 3, 4, 5
-# With robust weights, Gauss-Newton steps continue (up to max_iterations) while a sensor's
-# weight changed by more than this since the last step (IRLS convergence).
+# With robust weights, the weighted step is re-solved while a sensor's weight changed by more
+# than this since the last solve (IRLS convergence), at most max_reweights times per
+# linearization.
 _WEIGHT_TOL = 0.05
 
 
@@ -117,7 +120,9 @@ class TeamFilter:
     an angle. max_yaw_std (rad): cap on the yaw std.
     robust: per-sensor robust weighting, 'none', 'huber' or 'student_t'
     (localization.robust_weights); robust_threshold: its c, in sigmas of a sensor's
-    normalized 3-axis residual.
+    normalized 3-axis residual; max_reweights: re-solves of one linearization with weights
+    from its own linearized residual (0: the first step keeps the weights of the prior
+    innovation).
 
     State layout: x[0:3] = p, x[3] = yaw, (x[4], x[5] = roll, pitch), then
     the velocity; `covariance` is always the 4 x 4 block of [x y z yaw].
@@ -153,6 +158,7 @@ class TeamFilter:
         min_sensors: int = 3,
         robust: str = 'none',
         robust_threshold: float = 2.0,
+        max_reweights: int = 4,
     ) -> None:
         self._set_model(sensors, moment_magnitude, motion_model, estimate_tilt)
         # The motion model's noise (and the IMU tilt's, its prior on roll and pitch).
@@ -174,6 +180,9 @@ class TeamFilter:
         self._set_gates(sensor_gate, update_gate, max_rejected_fraction)
         self._set_iterations(max_iterations, iterate_tol, iterate_tol_yaw, max_yaw_std, min_sensors)
         self.robust, self.robust_threshold = check_robust(robust, robust_threshold)
+        self.max_reweights = int(max_reweights)
+        if self.max_reweights < 0:
+            raise ValueError(f'max_reweights must be >= 0, got {max_reweights!r}')
         self.x = None
         self.P = None
         self._roll = 0.0  # IMU angles, when not estimated
@@ -482,6 +491,8 @@ class TeamFilter:
                 reason=f'update gated: NIS {nis:.3g} > chi2_{dof} threshold '
                 f'{self._gate_all[dof]:.3g}' + (' (prior mismatch)' if prior_mismatch else ''),
             )
+        if self.robust != 'none' and self.max_reweights:
+            delta, Yinv = self._reweighted_step(form, J, nu, x0, delta, first=True)
         x, Yinv, it = self._iterate(form, x0 + delta, delta, Yinv, idx, z, roll, pitch)
         self._angle_diff(x)
         self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
@@ -517,28 +528,46 @@ class TeamFilter:
             return idx[keep], nu[keep], J[keep], var[keep], d2[keep], False
         return idx, nu, J, var, d2, False
 
+    def _reweighted_step(self, form, J, r, x, delta, first=False):
+        """IRLS on one linearization (Karlgaard & Schaub, "Huber-based divided difference
+        filtering", J. Guid. Control Dyn. 30(3), 2007: the robust update re-solves the linear
+        regression with weights from its own residual): the weights from the linearized
+        residual r - J delta after the step `delta`, the step re-solved with them, while a
+        sensor's weight changes by more than _WEIGHT_TOL (at most max_reweights times). No model
+        evaluation: the field and its Jacobian stay those at x. Returns (delta, Y^-1)."""
+        nh = self.n_h
+        Yinv = None
+        for _ in range(self.max_reweights):
+            r_lin = r - J @ delta[:nh]
+            change = form.reweight(np.sqrt(np.einsum('ni,ni->n', r_lin, r_lin) / form.var))
+            Y, g, _ = form.at(J, r, x, first=first)
+            Yinv = np.linalg.inv(Y)
+            delta = Yinv @ g
+            if change <= _WEIGHT_TOL:
+                break
+        return delta, Yinv
+
     def _iterate(self, form, x, delta, Yinv, idx, z, roll, pitch):
         """Further Gauss-Newton steps from x while the last step `delta` exceeds iterate_tol
-        (position) or iterate_tol_yaw (angles) or, with robust weights, while they are not yet
-        from a residual at an iterate or a sensor's weight changed by more than _WEIGHT_TOL
-        (each step reweights from its residual); returns (x, Y^-1 at the last step, steps)."""
+        (position) or iterate_tol_yaw (angles); with robust weights each step first reweights
+        from the residual at its iterate, then by _reweighted_step. Returns (x, Y^-1 at the last
+        step, steps)."""
         it = 1
         s_sub, zs = self.sensors[idx], z[idx]
-        reweighted = self.robust != 'none'  # weights not yet from a residual at an iterate
         while it < self.max_iterations and (
-            reweighted
-            or delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol**2
+            delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol**2
             or np.abs(delta[_YAW : self.n_h]).max() > self.iterate_tol_yaw
         ):
             self._angle_diff(x)
             B, J = self._model(s_sub, x, roll, pitch)
             r = zs - B
             if self.robust != 'none':
-                change = form.reweight(np.sqrt(np.einsum('ni,ni->n', r, r) / form.var))
-                reweighted = change > _WEIGHT_TOL
+                form.reweight(np.sqrt(np.einsum('ni,ni->n', r, r) / form.var))
             Y, g, _ = form.at(J, r, x)
             Yinv = np.linalg.inv(Y)
             delta = Yinv @ g
+            if self.robust != 'none' and self.max_reweights:
+                delta, Yinv = self._reweighted_step(form, J, r, x, delta)
             x = x + delta
             it += 1
         return x, Yinv, it
