@@ -21,6 +21,9 @@ localization_node:
     max_protection_level: 0.0  # m, a larger protection level (99 % error bound) fails an update; 0 = no limit
     protection_tau: 1.0        # s, time constant of the variance factor E[NIS/dof] scaling the protection level
     protection_floor: 0.0      # m, added to the protection level (a bias the covariance cannot show)
+    systematic_field_error: 0.01     # relative field error at a sensor that does not average out (a calibrated
+                                     # rig; 0.02 uncalibrated): added to the covariance and the protection level
+    systematic_actuator_error: 0.005 # the same for the subtracted actuator field (0.02 uncalibrated)
     imu_timeout: 0.1           # s, an older IMU sample marks the state DEGRADED
     actuator_timeout: 0.2      # s, an older actuator pose marks the state DEGRADED
     actuator_wait: 0.02        # s (array time), an array sample waits up to this for an actuator pose at or
@@ -45,3 +48,6 @@ localization_node:
       actuator_model_error: 0.01   # relative error of the subtracted actuator field at a sensor
       robust: none                 # per-sensor robust weights: "none", "huber", "student_t" (docs/tuning.md)
       robust_threshold: 2.0        # sigmas, threshold c on a sensor's normalized 3-axis residual
+      capsule_moment_std: 0.0      # relative, prior std of the capsule moment-scale state; 0 = not estimated
+      actuator_moment_std: 0.0     # relative, prior std of the actuator moment-scale state; 0 = not estimated
+      moment_time_constant: 600.0  # s, correlation time of the moment-scale states (temperature drift)

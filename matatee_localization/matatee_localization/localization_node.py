@@ -125,6 +125,27 @@ TEAM_FILTER_PARAMETERS = {
             "sigmas, the robust weighting's threshold c on a sensor's normalized residual",
             None,
         ),
+        (
+            'capsule_moment_std',
+            0.0,
+            0.5,
+            'relative, prior std of the capsule moment-scale state; 0 = not estimated',
+            None,
+        ),
+        (
+            'actuator_moment_std',
+            0.0,
+            0.5,
+            'relative, prior std of the actuator moment-scale state; 0 = not estimated',
+            None,
+        ),
+        (
+            'moment_time_constant',
+            1.0,
+            1e5,
+            's, correlation time of the moment-scale states (temperature drift)',
+            None,
+        ),
     )
 }
 

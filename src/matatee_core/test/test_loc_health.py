@@ -327,3 +327,22 @@ def test_time_going_back_restarts_the_pipeline(stream, solver):
     with pytest.raises(ValueError, match='before the previous'):  # a small step back is refused
         pl.on_array(rig.t - 0.05, EARTH_BG)
     assert pl.time_resets == 1
+
+
+@pytest.mark.parametrize('name', ['team', 'ls'])
+def test_systematic_field_error_widens_the_covariance_and_the_level(name, solver):
+    # The same run with and without HealthConfig.systematic_field_error: the estimates are the
+    # same, the covariance grows by the systematic part (integrity.systematic_covariance) and
+    # so does the protection level.
+    out = {}
+    for k in (0.0, 0.02):
+        health = HealthConfig(systematic_field_error=k)
+        rig = _offset_free_rig(solver, seed=4, filter=name, health=health)
+        out[k] = [rig.step() for _ in range(30)][-1]
+    a, b = out[0.0], out[0.02]
+    assert a.valid and b.valid
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12)
+    extra = b.covariance[:3, :3] - a.covariance[:3, :3]
+    assert np.linalg.eigvalsh(extra).min() > 0
+    assert 1e-5 < math.sqrt(np.trace(extra)) < 2e-3  # m: 2 % of the field is ~0.1-1 mm here
+    assert b.protection_level > a.protection_level

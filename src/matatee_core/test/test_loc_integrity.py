@@ -9,7 +9,12 @@ import pytest
 from scipy import stats
 
 from matatee_core.localization import validity
-from matatee_core.localization.integrity import K99_3D, VarianceFactor, protection_level
+from matatee_core.localization.integrity import (
+    K99_3D,
+    VarianceFactor,
+    protection_level,
+    systematic_covariance,
+)
 
 
 def test_k_is_the_99_percent_chi_square_quantile_of_3_dof():
@@ -102,3 +107,51 @@ def test_protection_rule_and_its_config():
         protection_level=0.006,
     )
     assert rules.failures(facts) == (validity.protection_rule(0.006, 0.005),)
+
+
+def _jacobian_and_noise(roll, pitch):
+    from loc_helpers import MOMENT, SENSORS
+
+    from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian
+
+    B, J = capsule_field_and_jacobian(
+        SENSORS, np.array([0.03, -0.02, 0.08]), 0.6, roll, pitch, MOMENT
+    )
+    var = (3e-7) ** 2 + (0.012 * np.linalg.norm(B, axis=1)) ** 2
+    return B, J, var
+
+
+def test_systematic_covariance_is_the_spread_of_the_least_squares_shift_by_sensor_biases():
+    # Monte Carlo: biases beta_i ~ N(0, c_i I_3) move the weighted LS estimate by
+    # Y^-1 H' W beta; their covariance is P_sys.
+    B, J, var = _jacobian_and_noise(0.3, -0.2)
+    c = (0.02 * np.linalg.norm(B, axis=1)) ** 2
+    P = systematic_covariance(J, var, c)
+    H = J.reshape(-1, 4)
+    w = np.repeat(1.0 / var, 3)
+    A = np.linalg.solve(H.T @ (w[:, None] * H), H.T * w)
+    rng = np.random.default_rng(11)
+    beta = rng.normal(size=(20000, H.shape[0])) * np.repeat(np.sqrt(c), 3)
+    dx = beta @ A.T
+    np.testing.assert_allclose(np.cov(dx.T), P, rtol=0.05, atol=1e-3 * np.abs(P).max())
+    # no bias, no systematic part; twice the bias std, four times the covariance
+    np.testing.assert_allclose(systematic_covariance(J, var, 0 * c), 0.0, atol=0.0)
+    np.testing.assert_allclose(systematic_covariance(J, var, 4 * c), 4 * P, rtol=1e-12)
+
+
+def test_systematic_covariance_leaves_out_an_unobserved_yaw():
+    # A vertical magnet axis: the field does not depend on yaw (docs/paper-errata.md E3).
+    B, J, var = _jacobian_and_noise(0.0, 0.0)
+    P = systematic_covariance(J, var, (0.02 * np.linalg.norm(B, axis=1)) ** 2)
+    assert np.isfinite(P).all()
+    assert abs(P[3, 3]) < 1e-12 and 1e-9 < P[0, 0] < 1e-5
+
+
+def test_the_systematic_part_adds_to_the_scaled_covariance_in_the_level():
+    P = np.diag([1e-8, 1e-8, 4e-8, 1e-4])
+    S = np.diag([3e-8, 0.0, 0.0, 0.0])
+    # lambda_max(2 P + S) = max(2e-8 + 3e-8, 8e-8) = 8e-8, then 5e-8 along x only
+    assert protection_level(P, 2.0, systematic=S) == pytest.approx(K99_3D * math.sqrt(8e-8))
+    S[0, 0] = 9e-8
+    assert protection_level(P, 2.0, systematic=S) == pytest.approx(K99_3D * math.sqrt(11e-8))
+    assert protection_level(P, 2.0, systematic=None) == protection_level(P, 2.0)

@@ -17,7 +17,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +37,7 @@ from matatee_core.localization.actuator_track import (
     array_turns,
 )
 from matatee_core.localization.integrity import coverage
+from matatee_core.localization.validity import HealthConfig
 
 if TYPE_CHECKING:
     from matatee_core.config import RigConfig
@@ -79,18 +80,7 @@ _PIPELINE_KEYS = (
 )
 _NESTED_KEYS = ('health', 'filter_options', 'ls_options')
 # localization_node's own parameter names (config/localization_node.yaml) that map here.
-_HEALTH_KEYS = (
-    'lost_timeout',
-    'recovery_time',
-    'max_nis_per_dof',
-    'max_relative_residual',
-    'max_position_std',
-    'min_sensors',
-    'imu_timeout',
-    'actuator_timeout',
-    'reinit_interval',
-    'time_jump_tolerance',
-)
+_HEALTH_KEYS = tuple(f.name for f in fields(HealthConfig))  # all of them, by name
 _NODE_KEYS = (
     'subtract_actuator',
     'rig_file',

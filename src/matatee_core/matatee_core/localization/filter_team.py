@@ -43,6 +43,13 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   the field of a dipole does not depend on it. The bound is loc_crlb.crlb(imu_sigma=...).
   State then [p, yaw, roll, pitch (, v)]; all three angles are propagated
   with the gyro by ZYX Euler-angle kinematics.
+* Optionally (capsule_moment_std, actuator_moment_std > 0) the magnets' moment scales are
+  states too: h = (1 + s_c) B_c(x) + s_a B_a, with B_a the subtracted actuator field. A
+  magnet's remanence is known to +-2 % before calibration and drifts -0.12 %/K with the room;
+  both fields are linear in the moment, so dh/ds is the field itself and each state costs one
+  Jacobian column. Each is a first-order Gauss-Markov process (stationary std the option,
+  correlation time moment_time_constant), so an unobserved scale (no actuator) keeps its
+  prior's spread, and its estimate is kept across initialize() (the same magnets).
 * Information-form update (Gauss-Newton on the MAP cost, an iterated EKF;
   Bell & Cathey, IEEE TAC 38(2), 1993): Y = P_bar^-1 + H' W H (state-sized),
   never the 3N x 3N innovation covariance; the NIS comes from the Woodbury
@@ -87,7 +94,7 @@ from matatee_core.localization.least_squares import pose_state, wrap_angle
 from matatee_core.localization.robust_weights import check_robust, robust_weight
 from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian
 from matatee_core.rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
-from matatee_core.validate import finite, nonneg, points, positive_array, probability
+from matatee_core.validate import finite, nonneg, points, positive, positive_array, probability
 
 __all__ = ['TeamFilter']
 
@@ -159,8 +166,12 @@ class TeamFilter:
         robust: str = 'none',
         robust_threshold: float = 2.0,
         max_reweights: int = 4,
+        capsule_moment_std: float = 0.0,
+        actuator_moment_std: float = 0.0,
+        moment_time_constant: float = 600.0,
     ) -> None:
         self._set_model(sensors, moment_magnitude, motion_model, estimate_tilt)
+        self._set_moment_states(capsule_moment_std, actuator_moment_std, moment_time_constant)
         # The motion model's noise (and the IMU tilt's, its prior on roll and pitch).
         self.imu_tilt_noise = nonneg(imu_tilt_noise, 'imu_tilt_noise')
         if self.estimate_tilt and self.imu_tilt_noise <= 0:
@@ -202,8 +213,29 @@ class TeamFilter:
             )
         self.motion_model = motion_model
         self.estimate_tilt = bool(estimate_tilt)
-        self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on
-        self._iv = self.n_h if motion_model == 'constant_velocity' else None
+        self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on (so far)
+
+    def _set_moment_states(self, capsule_std, actuator_std, tau):
+        """The moment-scale states (module docstring), inserted after the angles: each adds a
+        state the field depends on, so n_h grows and the velocity moves up."""
+        self.capsule_moment_std = nonneg(capsule_std, 'capsule_moment_std')
+        self.actuator_moment_std = nonneg(actuator_std, 'actuator_moment_std')
+        self.moment_time_constant = positive(tau, 'moment_time_constant')
+        self._isc = self._isa = None
+        for name, std in (('_isc', self.capsule_moment_std), ('_isa', self.actuator_moment_std)):
+            if std > 0:
+                setattr(self, name, self.n_h)
+                self.n_h += 1
+        self._moment_states = tuple(
+            (i, std)
+            for i, std in (
+                (self._isc, self.capsule_moment_std),
+                (self._isa, self.actuator_moment_std),
+            )
+            if i is not None
+        )
+        self._scales = {i: 0.0 for i, _ in self._moment_states}  # kept across initialize()
+        self._iv = self.n_h if self.motion_model == 'constant_velocity' else None
         self.dim = self.n_h + (3 if self._iv is not None else 0)
 
     def _set_measurement_noise(
@@ -263,6 +295,22 @@ class TeamFilter:
         return float(self.x[_PITCH]) if self.estimate_tilt and self.x is not None else self._pitch
 
     @property
+    def capsule_moment_scale(self) -> float:
+        """Estimated |m_c| / moment_magnitude (1 when not estimated)."""
+        return 1.0 + self._state_or_last(self._isc)
+
+    @property
+    def actuator_moment_scale(self) -> float:
+        """Estimated |m_a| / the actuator model's (1 when not estimated): the capsule field
+        the filter is given still holds (scale - 1) times the subtracted actuator field."""
+        return 1.0 + self._state_or_last(self._isa)
+
+    def _state_or_last(self, i):
+        if i is None:
+            return 0.0
+        return float(self.x[i]) if self.x is not None else self._scales[i]
+
+    @property
     def velocity(self) -> npt.NDArray[np.float64]:
         return self.x[self._iv : self._iv + 3].copy() if self._iv is not None else np.zeros(3)
 
@@ -294,6 +342,9 @@ class TeamFilter:
         if self.estimate_tilt:
             x[_ROLL], x[_PITCH] = roll, pitch
             P[_ROLL, _ROLL] = P[_PITCH, _PITCH] = self.imu_tilt_noise**2
+        for i, std in self._moment_states:
+            # the same magnets: the last estimate, with the prior's spread
+            x[i], P[i, i] = self._scales[i], std**2
         if self._iv is not None:
             if v is not None:
                 x[self._iv :] = v
@@ -330,6 +381,11 @@ class TeamFilter:
         Q[_YAW, _YAW] = self.yaw_noise * dt
         if self.estimate_tilt:
             Q[_ROLL, _ROLL] = Q[_PITCH, _PITCH] = self.tilt_noise * dt
+        for i, std in self._moment_states:
+            # first-order Gauss-Markov: stationary std `std`, correlation time tau
+            a = math.exp(-dt / self.moment_time_constant)
+            F[i, i] = a
+            Q[i, i] = std**2 * (1.0 - a * a)
         if iv is None:
             Q[:3, :3] = np.eye(3) * self.position_noise * dt
         else:
@@ -421,15 +477,29 @@ class TeamFilter:
             var = var + (self.actuator_model_error**2) * np.einsum('ni,ni->n', ba, ba)
         return var
 
-    def _model(self, sensors, x, roll, pitch):
-        """B and d B / d x[:n_h] at state x (roll, pitch: the IMU's when not
-        estimated)."""
+    def _model(self, sensors, x, roll, pitch, actuator_field=None):
+        """h and d h / d x[:n_h] at state x (roll, pitch: the IMU's when not estimated;
+        actuator_field (M, 3) T at these sensors, for the actuator's moment-scale state):
+        h = (1 + s_c) B_c(x) + s_a B_a."""
         mm = self.moment_magnitude
         if self.estimate_tilt:
-            return capsule_field_and_jacobian(
+            B, J = capsule_field_and_jacobian(
                 sensors, x[:3], x[_YAW], x[_ROLL], x[_PITCH], mm, tilt=True
             )
-        return capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
+        else:
+            B, J = capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
+        if not self._moment_states:
+            return B, J
+        columns = [J]
+        if self._isc is not None:
+            sc = 1.0 + x[self._isc]
+            columns = [J * sc, B[:, :, None]]
+            B = B * sc
+        if self._isa is not None:
+            ba = np.zeros_like(B) if actuator_field is None else actuator_field
+            columns.append(ba[:, :, None])
+            B = B + x[self._isa] * ba
+        return B, np.concatenate(columns, axis=2)
 
     def _angle_diff(self, dx):
         dx[_YAW] = wrap_angle(dx[_YAW])
@@ -464,10 +534,12 @@ class TeamFilter:
             reason = f'only {idx.size} usable sensors (< {self.min_sensors})'
             return EKFUpdate.too_few_sensors(mask, reason)
         x0 = self.x.copy()
-        B, J = self._model(self.sensors[idx], x0, roll, pitch)
+        ba = None if actuator_field is None else actuator_field[idx]
+        B, J = self._model(self.sensors[idx], x0, roll, pitch, ba)
         nu = z[idx] - B
         var = self.measurement_variance(B, actuator_field, idx, x0[:3])
         idx, nu, J, var, d2, prior_mismatch = self._gate_sensors(idx, nu, J, var)
+        ba = None if actuator_field is None else actuator_field[idx]
         used = np.zeros(self.n_sensors, dtype=bool)
         used[idx] = True
         form = _InformationForm(self, x0, var, roll, pitch)
@@ -493,9 +565,11 @@ class TeamFilter:
             )
         if self.robust != 'none' and self.max_reweights:
             delta, Yinv = self._reweighted_step(form, J, nu, x0, delta, first=True)
-        x, Yinv, it = self._iterate(form, x0 + delta, delta, Yinv, idx, z, roll, pitch)
+        x, Yinv, it = self._iterate(form, x0 + delta, delta, Yinv, idx, z, roll, pitch, ba)
         self._angle_diff(x)
         self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
+        for i, _ in self._moment_states:
+            self._scales[i] = float(x[i])
         self._roll, self._pitch = roll, pitch
         self._cap_yaw()
         return EKFUpdate(
@@ -547,7 +621,7 @@ class TeamFilter:
                 break
         return delta, Yinv
 
-    def _iterate(self, form, x, delta, Yinv, idx, z, roll, pitch):
+    def _iterate(self, form, x, delta, Yinv, idx, z, roll, pitch, ba=None):
         """Further Gauss-Newton steps from x while the last step `delta` exceeds iterate_tol
         (position) or iterate_tol_yaw (angles); with robust weights each step first reweights
         from the residual at its iterate, then by _reweighted_step. Returns (x, Y^-1 at the last
@@ -559,7 +633,7 @@ class TeamFilter:
             or np.abs(delta[_YAW : self.n_h]).max() > self.iterate_tol_yaw
         ):
             self._angle_diff(x)
-            B, J = self._model(s_sub, x, roll, pitch)
+            B, J = self._model(s_sub, x, roll, pitch, ba)
             r = zs - B
             if self.robust != 'none':
                 form.reweight(np.sqrt(np.einsum('ni,ni->n', r, r) / form.var))

@@ -14,6 +14,20 @@ Theory, 2003, ch. 4) and scales P: PL = k sqrt(s lambda_max(P)) + floor, with s 
 exponentially weighted mean over the last `tau` seconds of updates, never below 1.
 `floor` (m) is a bias the covariance cannot show (e.g. a calibration's residual position
 error); the benchmarks measure the share of samples whose error exceeds the level.
+
+Systematic errors. A filter's noise model is white: an error that does not change from one
+sample to the next (a sensor's gain or axis error, its placement, a steel part's distortion)
+does not average out as the filter assumes, so its covariance shrinks below the error that
+error leaves. Treated as a consider parameter (Schmidt; e.g. Tapley, Schutz & Born,
+"Statistical Orbit Determination", 2004, Sec. 6.2): a bias beta_i at sensor i, zero-mean with
+covariance c_i I_3 and independent between sensors, moves the weighted least-squares estimate
+by A beta with A = Y^-1 H' W (Y = H' W H, W = diag(1 / sigma_i^2)), so it adds
+
+    P_sys = Y^-1 (sum_i c_i / sigma_i^4 J_i' J_i) Y^-1,    c_i = (k_sys |b_c,i|)^2,
+
+with k_sys the relative field error that stays (systematic_covariance). A tracking filter at
+a slowly moving probe converges to that estimate, so its bias is the same. PL then bounds
+s P + P_sys.
 """
 
 from __future__ import annotations
@@ -23,9 +37,16 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from matatee_core.validate import nonneg, positive
+from matatee_core.validate import nonneg, positive, positive_array
 
-__all__ = ['K99_3D', 'VarianceFactor', 'coverage', 'largest_position_variance', 'protection_level']
+__all__ = [
+    'K99_3D',
+    'VarianceFactor',
+    'coverage',
+    'largest_position_variance',
+    'protection_level',
+    'systematic_covariance',
+]
 
 # sqrt of the 0.99 quantile of chi-square with 3 degrees of freedom (11.3449; scipy.stats.chi2).
 K99_3D = math.sqrt(11.344866730144373)
@@ -80,12 +101,38 @@ def protection_level(
     variance_factor: float = 1.0,
     floor: float = 0.0,
     k: float = K99_3D,
+    systematic: npt.ArrayLike | None = None,
 ) -> float:
-    """k sqrt(max(s, 1) lambda_max(P_pos)) + floor (m): the 99 % position error bound of an
-    estimate whose covariance (4, 4) of [x y z yaw] (or (3, 3) of the position; m^2) is P and
-    whose variance factor is s. NaN when P is not finite."""
-    if not np.isfinite(np.asarray(covariance, dtype=float)[:3, :3]).all():
+    """k sqrt(lambda_max(max(s, 1) P_pos + P_sys)) + floor (m): the 99 % position error bound
+    of an estimate whose covariance (4, 4) of [x y z yaw] (or (3, 3) of the position; m^2) is
+    P, whose variance factor is s and whose systematic part (systematic_covariance; None = 0)
+    is P_sys. NaN when P is not finite."""
+    P = np.asarray(covariance, dtype=float)[:3, :3]
+    if not np.isfinite(P).all():
         return math.nan
-    lam = largest_position_variance(covariance)
-    s = max(float(variance_factor), 1.0)
-    return k * math.sqrt(max(lam, 0.0) * s) + nonneg(floor, 'floor')
+    P = max(float(variance_factor), 1.0) * P
+    if systematic is not None:
+        P = P + np.asarray(systematic, dtype=float)[:3, :3]
+    lam = largest_position_variance(P)
+    return k * math.sqrt(max(lam, 0.0)) + nonneg(floor, 'floor')
+
+
+def systematic_covariance(
+    jacobian: npt.ArrayLike, variance: npt.ArrayLike, bias_variance: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
+    """P_sys (K, K) of the state the Jacobian (M, 3, K) is taken in (module docstring): the
+    covariance of the weighted least-squares estimate's error due to per-sensor biases of
+    variance bias_variance (M,) T^2 per axis, for the white variances `variance` (M,) T^2 of
+    the weights. A direction the field does not observe (the yaw of a vertical magnet axis)
+    gets none (pseudo-inverse, after scaling the information to unit diagonal)."""
+    J = np.asarray(jacobian, dtype=float)
+    var = positive_array(variance, J.shape[0], 'variance')
+    c = np.asarray(bias_variance, dtype=float)
+    JtJ = np.einsum('mik,mil->mkl', J, J)
+    Y = np.einsum('m,mkl->kl', 1.0 / var, JtJ)
+    G = np.einsum('m,mkl->kl', c / var**2, JtJ)
+    d = np.sqrt(np.clip(np.diag(Y), 1e-300, None))
+    Yn_inv = np.linalg.pinv(Y / np.outer(d, d), rcond=1e-12, hermitian=True)
+    A = Yn_inv / np.outer(d, d)  # Y^-1 with the unobserved directions left out
+    P = A @ G @ A
+    return 0.5 * (P + P.T)

@@ -29,7 +29,11 @@ from matatee_core.localization.background import (
     check_array_sample,
 )
 from matatee_core.localization.health import HealthMonitor, Status
-from matatee_core.localization.integrity import VarianceFactor, protection_level
+from matatee_core.localization.integrity import (
+    VarianceFactor,
+    protection_level,
+    systematic_covariance,
+)
 from matatee_core.localization.least_squares import (
     DEFAULT_WORKSPACE_HI,
     DEFAULT_WORKSPACE_LO,
@@ -117,6 +121,21 @@ class _Solution(NamedTuple):
     rms: float
     source: str
     protection_level: float
+
+
+class _Residual(NamedTuple):
+    """The field residual of an estimate (LocalizationPipeline._residual): RMS (T), |r| / |z|,
+    chi2 and the systematic covariance (4, 4) of [x y z yaw] (m^2, rad^2; None = not
+    modelled)."""
+
+    rms: float
+    rel: float
+    chi2: float
+    systematic: np.ndarray | None
+
+    @classmethod
+    def none(cls) -> _Residual:
+        return cls(math.nan, math.nan, math.nan, None)
 
 
 class LocalizationPipeline:
@@ -403,12 +422,12 @@ class LocalizationPipeline:
         cov = self.tracker.initialize(res, roll, pitch)
         self._t_filter = t
         self._imu_since = []
-        rms, rel, chi2 = self._residual(z, mask, res.x, roll, pitch, b_a)
+        fit = self._residual(z, mask, res.x, roll, pitch, b_a)
         dof = 3 * res.sensors_used - 4
         facts = UpdateFacts(
-            res.x[:3], cov, res.sensors_used, nis=chi2, dof=dof, relative_residual=rel
+            res.x[:3], cov, res.sensors_used, nis=fit.chi2, dof=dof, relative_residual=fit.rel
         )
-        return self._judged(t, facts, degraded, 'ls_init', res.x, roll, pitch, mask.copy(), rms)
+        return self._judged(t, facts, degraded, 'ls_init', res.x, roll, pitch, mask.copy(), fit)
 
     def _track(self, t, z, mask, roll, pitch, b_a, imu_samples, degraded):
         dt = max(t - self._t_filter, 0.0)
@@ -424,46 +443,62 @@ class LocalizationPipeline:
         roll, pitch = tr.roll, tr.pitch  # estimated, or the IMU's
         accepted, rejection, used, nis, dof = u.accepted, u.reason, u.mask, u.nis, u.dof
         self._t_filter = t
-        rms, rel, _ = self._residual(z, used, x, roll, pitch, b_a)
+        fit = self._residual(z, used, x, roll, pitch, b_a)
         cov = tr.covariance
-        facts = UpdateFacts(x[:3], cov, int(used.sum()), accepted, rejection, nis, dof, rel)
-        return self._judged(t, facts, degraded, 'filter', x, roll, pitch, used, rms)
+        facts = UpdateFacts(x[:3], cov, int(used.sum()), accepted, rejection, nis, dof, fit.rel)
+        return self._judged(t, facts, degraded, 'filter', x, roll, pitch, used, fit)
 
-    def _judged(self, t, facts, degraded, source, x, roll, pitch, used, rms):
+    def _judged(self, t, facts, degraded, source, x, roll, pitch, used, fit):
         """The estimate of a tracking update (or LS fix), judged by the validity rules; its
-        covariance, NIS and dof are the facts'."""
+        NIS and dof are the facts', its covariance the facts' plus the systematic part
+        (integrity.systematic_covariance) of the residual `fit`."""
         s = self.variance_factor.update(t, facts.nis, facts.dof)
-        pl = protection_level(facts.covariance, s, self.health_config.protection_floor)
-        facts = dataclasses.replace(facts, protection_level=pl)
+        hc = self.health_config
+        cov = facts.covariance
+        if fit.systematic is not None:
+            cov = cov + fit.systematic
+        pl = protection_level(facts.covariance, s, hc.protection_floor, systematic=fit.systematic)
+        facts = dataclasses.replace(facts, covariance=cov, protection_level=pl)
         failures = self.rules.failures(facts)
         self.health.on_update(t, failures)
-        rec = _Solution(
-            x, roll, pitch, facts.covariance, facts.nis, facts.dof, used, rms, source, pl
-        )
+        rec = _Solution(x, roll, pitch, cov, facts.nis, facts.dof, used, fit.rms, source, pl)
         return self._estimate(t, rec, degraded, reason=self.health.reason, failures=failures)
 
     def _residual(self, z, used, x, roll, pitch, b_a=None):
-        """(RMS (T), |r| / |z|, chi2) of the field residual over the used sensors;
-        the ratio is weighted by the tracker's noise model when its weighted_residual
-        (the team filter: sensors under the actuator count less); chi2 = sum of r^2 over
-        the tracker's assumed variance (noise_variance)."""
+        """The field residual over the used sensors (_Residual): RMS (T), |r| / |z|, chi2 and
+        the systematic covariance. The ratio is weighted by the tracker's noise model when
+        its weighted_residual (the team filter: sensors under the actuator count less); chi2
+        = sum of r^2 over the tracker's assumed variance (noise_variance). The model is the
+        tracker's (field_scales: its moment-scale estimates)."""
         if used.sum() == 0:
-            return math.nan, math.nan, math.nan
+            return _Residual.none()
+        c_scale, a_scale = getattr(self.tracker, 'field_scales', (1.0, 1.0))
         try:
-            B, _ = capsule_field_and_jacobian(
-                self.sensors[used], x[:3], x[3], roll, pitch, self.moment_magnitude
+            B, J = capsule_field_and_jacobian(
+                self.sensors[used], x[:3], x[3], roll, pitch, self.moment_magnitude * c_scale
             )
         except ValueError:
-            return math.nan, math.nan, math.nan
-        r = z[used] - B
+            return _Residual.none()
+        h = B if b_a is None or a_scale == 1.0 else B + (a_scale - 1.0) * b_a[used]
+        r = z[used] - h
         rms = float(np.sqrt(np.mean(r * r)))
-        sd = np.sqrt(self.tracker.noise_variance(B, b_a, used, x[:3]))[:, None]
+        var = self.tracker.noise_variance(B, b_a, used, x[:3])
+        sd = np.sqrt(var)[:, None]
         chi2 = float(np.sum((r / sd) ** 2))
         zu = z[used]
         if self.tracker.weighted_residual:
             r, zu = r / sd, zu / sd
         zn = float(np.linalg.norm(zu))
-        return rms, (float(np.linalg.norm(r)) / zn if zn > 0 else math.inf), chi2
+        hc = self.health_config
+        bias_var = hc.systematic_field_error**2 * np.einsum('ni,ni->n', B, B)
+        if b_a is not None and hc.systematic_actuator_error > 0:
+            ba = b_a[used]
+            bias_var = bias_var + hc.systematic_actuator_error**2 * np.einsum('ni,ni->n', ba, ba)
+        systematic = None
+        if bias_var.any():
+            systematic = systematic_covariance(J, var, bias_var)
+        rel = float(np.linalg.norm(r)) / zn if zn > 0 else math.inf
+        return _Residual(rms, rel, chi2, systematic)
 
     def _estimate(self, t, rec, degraded=(), reason='', failures=()):
         n = self.n_sensors

@@ -69,7 +69,9 @@ class Tracker(Protocol):
     innovation test). weighted_residual: the relative residual |z - h(x)| / |z| is weighted by
     noise_variance (docs/validity.md). state (4,) [x y z yaw] (m, rad), roll and pitch (rad)
     the model uses, covariance (4, 4) of the state: valid once initialized. The name is the
-    registry's (LocalizationEstimate.filter).
+    registry's (LocalizationEstimate.filter). Optional: field_scales, the (capsule, actuator)
+    moment scales of the tracker's field model (TeamFilter's moment-scale states; absent =
+    (1, 1)), used by the pipeline's residual.
     """
 
     default_nis_per_dof: float

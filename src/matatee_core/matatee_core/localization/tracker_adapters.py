@@ -29,6 +29,8 @@ class _Wrapped:
     model in _noise_variance."""
 
     weighted_residual = False
+    # (capsule, actuator) moment scales of the field model: the filter's estimates, or 1.
+    field_scales = (1.0, 1.0)
 
     @property
     def initialized(self) -> bool:
@@ -120,6 +122,10 @@ class TeamTracker(_WrappedEKF):
 
     def _update(self, z, roll, pitch, mask, actuator_field):
         return self.filter.update(z, roll, pitch, mask=mask, actuator_field=actuator_field)
+
+    @property
+    def field_scales(self) -> tuple[float, float]:
+        return self.filter.capsule_moment_scale, self.filter.actuator_moment_scale
 
     def _noise_variance(self, B, actuator_field, used, position):
         return self.filter.measurement_variance(B, actuator_field, used, position)

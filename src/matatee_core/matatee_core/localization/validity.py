@@ -153,6 +153,27 @@ class HealthConfig:
         lo=0.0,
         hi=1.0,
     )
+    # The relative field error at a sensor that stays from sample to sample (gain, axis and
+    # placement errors after the calibration in use, a steel part's distortion): its effect on
+    # the estimate is added to the covariance and the protection level
+    # (integrity.systematic_covariance; docs/validity.md#protection-level). The defaults are a
+    # calibrated rig's (1 % and 0.5 %); an uncalibrated one needs 0.02 and 0.02 (docs/tuning.md).
+    systematic_field_error: float = param(
+        0.01,
+        '',
+        'relative field error at a sensor that does not average out over time; its effect '
+        'on the position is added to the covariance and the protection level (0 = none)',
+        lo=0.0,
+        hi=1.0,
+    )
+    systematic_actuator_error: float = param(
+        0.005,
+        '',
+        'relative error of the subtracted actuator field at a sensor that does not average '
+        'out over time (its pose and moment errors); added like systematic_field_error',
+        lo=0.0,
+        hi=1.0,
+    )
 
     def __post_init__(self) -> None:
         times = (
@@ -166,7 +187,12 @@ class HealthConfig:
         config_fields(self, nonneg, times, prefix='HealthConfig.')
         limits = ('max_relative_residual', 'max_position_std', 'protection_tau')
         config_fields(self, positive, limits, prefix='HealthConfig.')
-        config_fields(self, nonneg, ('protection_floor',), prefix='HealthConfig.')
+        config_fields(
+            self,
+            nonneg,
+            ('protection_floor', 'systematic_field_error', 'systematic_actuator_error'),
+            prefix='HealthConfig.',
+        )
         if self.max_protection_level:
             positive(self.max_protection_level, 'HealthConfig.max_protection_level')
         elif self.max_protection_level is not None:
