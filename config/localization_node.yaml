@@ -24,6 +24,8 @@ localization_node:
     systematic_field_error: 0.01     # relative field error at a sensor that does not average out (a calibrated
                                      # rig; 0.02 uncalibrated): added to the covariance and the protection level
     systematic_actuator_error: 0.005 # the same for the subtracted actuator field (0.02 uncalibrated)
+    systematic_tilt_error: 0.005     # rad, a roll/pitch error that does not average out (IMU bias, magnet axis in
+                                     # the probe; 0.3 deg after the capsule calibration, 0.026 uncalibrated)
     imu_timeout: 0.1           # s, an older IMU sample marks the state DEGRADED
     actuator_timeout: 0.2      # s, an older actuator pose marks the state DEGRADED
     actuator_wait: 0.02        # s (array time), an array sample waits up to this for an actuator pose at or

@@ -155,3 +155,35 @@ def test_the_systematic_part_adds_to_the_scaled_covariance_in_the_level():
     S[0, 0] = 9e-8
     assert protection_level(P, 2.0, systematic=S) == pytest.approx(K99_3D * math.sqrt(11e-8))
     assert protection_level(P, 2.0, systematic=None) == protection_level(P, 2.0)
+
+
+def test_systematic_covariance_of_a_tilt_bias_through_the_model_and_through_the_imu():
+    # (a) roll and pitch taken as known with a bias q ~ N(0, s^2 I): the LS estimate of
+    # [p, yaw] moves by -A H_q q; (b) roll and pitch estimated with the IMU's as a measurement
+    # of variance v whose bias b ~ N(0, s^2): the estimate moves by Y^-1 Lambda b.
+    from loc_helpers import MOMENT, SENSORS
+
+    from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian
+
+    p0, s2, v = np.array([0.03, -0.02, 0.08]), math.radians(1.5) ** 2, math.radians(1.0) ** 2
+    B, J = capsule_field_and_jacobian(SENSORS, p0, 0.6, 0.3, -0.2, MOMENT, tilt=True)
+    var = (3e-7) ** 2 + (0.012 * np.linalg.norm(B, axis=1)) ** 2
+    zero = np.zeros(len(var))
+    rng = np.random.default_rng(5)
+    w = np.repeat(1.0 / var, 3)
+    q = rng.normal(0.0, math.sqrt(s2), (20000, 2))
+    H4, Hq = J[:, :, :4].reshape(-1, 4), J[:, :, 4:].reshape(-1, 2)
+    A = np.linalg.solve(H4.T @ (w[:, None] * H4), H4.T * w)
+    dx = -(q @ (A @ Hq).T)
+    P = systematic_covariance(J[:, :, :4], var, zero, J[:, :, 4:], [s2, s2])
+    np.testing.assert_allclose(np.cov(dx.T), P, rtol=0.05, atol=1e-3 * np.abs(P).max())
+    lam = np.array([0, 0, 0, 0, 1 / v, 1 / v])
+    H6 = J.reshape(-1, 6)
+    Y = H6.T @ (w[:, None] * H6) + np.diag(lam)
+    dx = (q * lam[4:]) @ np.linalg.inv(Y)[4:, :]  # Y^-1 Lambda b, Y symmetric
+    P6 = systematic_covariance(
+        J, var, zero, prior_information=lam, prior_bias_variance=[0] * 4 + [s2] * 2
+    )
+    np.testing.assert_allclose(np.cov(dx.T), P6, rtol=0.05, atol=1e-3 * np.abs(P6).max())
+    # the field pins the magnet axis: through the IMU, the yaw moves less than through the model
+    assert P6[3, 3] < P[3, 3]

@@ -118,21 +118,47 @@ def protection_level(
 
 
 def systematic_covariance(
-    jacobian: npt.ArrayLike, variance: npt.ArrayLike, bias_variance: npt.ArrayLike
+    jacobian: npt.ArrayLike,
+    variance: npt.ArrayLike,
+    bias_variance: npt.ArrayLike,
+    parameter_jacobian: npt.ArrayLike | None = None,
+    parameter_variance: npt.ArrayLike | None = None,
+    prior_information: npt.ArrayLike | None = None,
+    prior_bias_variance: npt.ArrayLike | None = None,
 ) -> npt.NDArray[np.float64]:
     """P_sys (K, K) of the state the Jacobian (M, 3, K) is taken in (module docstring): the
     covariance of the weighted least-squares estimate's error due to per-sensor biases of
     variance bias_variance (M,) T^2 per axis, for the white variances `variance` (M,) T^2 of
-    the weights. A direction the field does not observe (the yaw of a vertical magnet axis)
-    gets none (pseudo-inverse, after scaling the information to unit diagonal)."""
+    the weights. Two more kinds of bias, each optional:
+
+    * parameters q the estimate takes as known (roll and pitch from the IMU), with
+      parameter_jacobian (M, 3, L) = dh/dq and their biases' variance parameter_variance (L,):
+      A H_q C_q (A H_q)', A = Y^-1 H' W;
+    * a direct measurement of the state (the IMU's roll and pitch as a measurement), whose
+      information prior_information (K,) (diagonal; 0 where none) enters Y and whose bias has
+      the variance prior_bias_variance (K,): Y^-1 Lambda C_b Lambda Y^-1.
+
+    A direction nothing observes (the yaw of a vertical magnet axis) gets none (pseudo-inverse,
+    after scaling the information to unit diagonal)."""
     J = np.asarray(jacobian, dtype=float)
     var = positive_array(variance, J.shape[0], 'variance')
     c = np.asarray(bias_variance, dtype=float)
     JtJ = np.einsum('mik,mil->mkl', J, J)
     Y = np.einsum('m,mkl->kl', 1.0 / var, JtJ)
+    lam = None
+    if prior_information is not None:
+        lam = np.asarray(prior_information, dtype=float)
+        Y = Y + np.diag(lam)
     G = np.einsum('m,mkl->kl', c / var**2, JtJ)
     d = np.sqrt(np.clip(np.diag(Y), 1e-300, None))
     Yn_inv = np.linalg.pinv(Y / np.outer(d, d), rcond=1e-12, hermitian=True)
     A = Yn_inv / np.outer(d, d)  # Y^-1 with the unobserved directions left out
     P = A @ G @ A
+    if parameter_jacobian is not None:
+        Jq = np.asarray(parameter_jacobian, dtype=float)
+        AHq = A @ np.einsum('m,mik,mil->kl', 1.0 / var, J, Jq)  # (K, L): dx / dq
+        P = P + (AHq * np.asarray(parameter_variance, dtype=float)) @ AHq.T
+    if lam is not None and prior_bias_variance is not None:
+        AL = A * lam  # dx / d(bias of the direct measurement)
+        P = P + (AL * np.asarray(prior_bias_variance, dtype=float)) @ AL.T
     return 0.5 * (P + P.T)

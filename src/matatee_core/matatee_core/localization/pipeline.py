@@ -475,7 +475,13 @@ class LocalizationPipeline:
         c_scale, a_scale = getattr(self.tracker, 'field_scales', (1.0, 1.0))
         try:
             B, J = capsule_field_and_jacobian(
-                self.sensors[used], x[:3], x[3], roll, pitch, self.moment_magnitude * c_scale
+                self.sensors[used],
+                x[:3],
+                x[3],
+                roll,
+                pitch,
+                self.moment_magnitude * c_scale,
+                tilt=True,
             )
         except ValueError:
             return _Residual.none()
@@ -495,10 +501,23 @@ class LocalizationPipeline:
             ba = b_a[used]
             bias_var = bias_var + hc.systematic_actuator_error**2 * np.einsum('ni,ni->n', ba, ba)
         systematic = None
-        if bias_var.any():
-            systematic = systematic_covariance(J, var, bias_var)
+        if bias_var.any() or hc.systematic_tilt_error > 0:
+            systematic = self._systematic(J, var, bias_var, hc.systematic_tilt_error**2)
         rel = float(np.linalg.norm(r)) / zn if zn > 0 else math.inf
         return _Residual(rms, rel, chi2, systematic)
+
+    def _systematic(self, J, var, bias_var, tilt_var):
+        """P_sys (4, 4) of [x y z yaw] (integrity.systematic_covariance) for J (M, 3, 6) =
+        dh / d[p, yaw, roll, pitch]: a tracker that estimates roll and pitch with the IMU's as a
+        measurement of variance imu_tilt_variance (rad^2) has their bias through that
+        measurement; one that takes them from the IMU, through the model."""
+        imu_var = getattr(self.tracker, 'imu_tilt_variance', None)
+        if imu_var is None:
+            return systematic_covariance(J[:, :, :4], var, bias_var, J[:, :, 4:], [tilt_var] * 2)
+        lam = np.array([0.0, 0.0, 0.0, 0.0, 1.0, 1.0]) / imu_var
+        b = np.array([0.0, 0.0, 0.0, 0.0, tilt_var, tilt_var])
+        P = systematic_covariance(J, var, bias_var, prior_information=lam, prior_bias_variance=b)
+        return P[:4, :4]
 
     def _estimate(self, t, rec, degraded=(), reason='', failures=()):
         n = self.n_sensors

@@ -71,7 +71,9 @@ class Tracker(Protocol):
     the model uses, covariance (4, 4) of the state: valid once initialized. The name is the
     registry's (LocalizationEstimate.filter). Optional: field_scales, the (capsule, actuator)
     moment scales of the tracker's field model (TeamFilter's moment-scale states; absent =
-    (1, 1)), used by the pipeline's residual.
+    (1, 1)), used by the pipeline's residual; imu_tilt_variance (rad^2), the IMU's roll and
+    pitch as a measurement of that variance (absent or None: taken as exact), used by the
+    protection level's systematic part.
     """
 
     default_nis_per_dof: float

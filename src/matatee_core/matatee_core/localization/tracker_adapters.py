@@ -127,6 +127,12 @@ class TeamTracker(_WrappedEKF):
     def field_scales(self) -> tuple[float, float]:
         return self.filter.capsule_moment_scale, self.filter.actuator_moment_scale
 
+    @property
+    def imu_tilt_variance(self) -> float | None:
+        """rad^2, the IMU roll/pitch as a measurement (None: taken as exact)."""
+        f = self.filter
+        return f.imu_tilt_noise**2 if f.estimate_tilt else None
+
     def _noise_variance(self, B, actuator_field, used, position):
         return self.filter.measurement_variance(B, actuator_field, used, position)
 

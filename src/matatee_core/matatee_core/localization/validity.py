@@ -157,7 +157,8 @@ class HealthConfig:
     # placement errors after the calibration in use, a steel part's distortion): its effect on
     # the estimate is added to the covariance and the protection level
     # (integrity.systematic_covariance; docs/validity.md#protection-level). The defaults are a
-    # calibrated rig's (1 % and 0.5 %); an uncalibrated one needs 0.02 and 0.02 (docs/tuning.md).
+    # calibrated rig's (1 %, 0.5 % and 0.3 deg); an uncalibrated one needs 0.02, 0.02 and
+    # 1.5 deg (docs/validity.md#protection-level).
     systematic_field_error: float = param(
         0.01,
         '',
@@ -173,6 +174,15 @@ class HealthConfig:
         'out over time (its pose and moment errors); added like systematic_field_error',
         lo=0.0,
         hi=1.0,
+    )
+    systematic_tilt_error: float = param(
+        0.005,
+        'rad',
+        'std of a roll/pitch error that does not average out (the IMU bias, the magnet axis '
+        'in the probe); its effect on the position and yaw is added like '
+        'systematic_field_error',
+        lo=0.0,
+        hi=0.5,
     )
 
     def __post_init__(self) -> None:
@@ -190,7 +200,12 @@ class HealthConfig:
         config_fields(
             self,
             nonneg,
-            ('protection_floor', 'systematic_field_error', 'systematic_actuator_error'),
+            (
+                'protection_floor',
+                'systematic_field_error',
+                'systematic_actuator_error',
+                'systematic_tilt_error',
+            ),
             prefix='HealthConfig.',
         )
         if self.max_protection_level:
