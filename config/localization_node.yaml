@@ -53,3 +53,5 @@ localization_node:
       capsule_moment_std: 0.0      # relative, prior std of the capsule moment-scale state; 0 = not estimated
       actuator_moment_std: 0.0     # relative, prior std of the actuator moment-scale state; 0 = not estimated
       moment_time_constant: 600.0  # s, correlation time of the moment-scale states (temperature drift)
+      background_offset_std: 0.0   # T, prior std of a uniform background offset (3 states, {W}); 0 = not estimated
+      background_time_constant: 600.0  # s, correlation time of the background-offset states

@@ -146,6 +146,20 @@ TEAM_FILTER_PARAMETERS = {
             's, correlation time of the moment-scale states (temperature drift)',
             None,
         ),
+        (
+            'background_offset_std',
+            0.0,
+            1e-4,
+            'T, prior std of the uniform background-offset states; 0 = not estimated',
+            None,
+        ),
+        (
+            'background_time_constant',
+            1.0,
+            1e5,
+            's, correlation time of the background-offset states',
+            None,
+        ),
     )
 }
 

@@ -1,6 +1,6 @@
-"""The team filter's moment-scale states (TeamFilter capsule_moment_std, actuator_moment_std):
-the field model h = (1 + s_c) B_c(x) + s_a B_a, its Jacobian, and the scales it estimates on
-data whose magnets differ from the nominal ones."""
+"""The team filter's slow states (TeamFilter capsule_moment_std, actuator_moment_std,
+background_offset_std): the field model h = (1 + s_c) B_c(x) + s_a B_a + b_0, its Jacobian,
+and what it estimates on data whose magnets or background differ from the nominal ones."""
 
 import math
 
@@ -22,18 +22,19 @@ def _filter(**kw):
 
 
 def test_jacobian_of_the_scaled_model_matches_finite_differences():
-    f = _filter(capsule_moment_std=0.02, actuator_moment_std=0.02)
-    assert f.n_h == 8 and f.dim == 11  # p, yaw, roll, pitch, s_c, s_a | v
+    f = _filter(capsule_moment_std=0.02, actuator_moment_std=0.02, background_offset_std=1e-6)
+    assert f.n_h == 11 and f.dim == 14  # p, yaw, roll, pitch, s_c, s_a, b_0 | v
     x = np.zeros(f.dim)
     x[:3], x[3], x[4], x[5], x[6], x[7] = P_TRUE, YAW, ROLL, PITCH, 0.013, -0.021
+    x[8:11] = (4e-7, -2e-7, 1e-7)
     ba = cylinder_actuator(np.array([0.05, 0.02, 0.30]), rpy_to_matrix(math.pi, 0.2, 0.0))
 
     def h(dx):
         return f._model(SENSORS, x + np.r_[dx, np.zeros(3)], ROLL, PITCH, ba)[0]
 
     B, J = f._model(SENSORS, x, ROLL, PITCH, ba)
-    np.testing.assert_allclose(h(np.zeros(8)), B, rtol=0, atol=1e-18)
-    num = central_difference(h, 1e-7, n=8)
+    np.testing.assert_allclose(h(np.zeros(11)), B, rtol=0, atol=1e-18)
+    num = central_difference(h, 1e-7, n=11)
     np.testing.assert_allclose(J, num, rtol=1e-5, atol=1e-12)
 
 
@@ -74,6 +75,19 @@ def test_an_actuator_field_subtracted_2_percent_short_is_estimated():
     assert err_scaled < 0.2 * err_plain
 
 
+def test_a_uniform_background_offset_is_estimated():
+    # 0.4 uT left at every sensor by a background taken before the room's field drifted.
+    offset = np.array([3e-7, -2e-7, 1.5e-7])
+    field = dipole_capsule(P_TRUE, ROLL, PITCH, YAW) + offset
+    plain = _track(_filter(), field)
+    with_bg = _track(_filter(background_offset_std=1e-6), field)
+    np.testing.assert_allclose(with_bg.background_offset, offset, rtol=0, atol=5e-8)
+    np.testing.assert_array_equal(plain.background_offset, np.zeros(3))
+    err_plain = np.linalg.norm(plain.x[:3] - P_TRUE)
+    err_bg = np.linalg.norm(with_bg.x[:3] - P_TRUE)
+    assert err_bg < 0.3 * err_plain
+
+
 def test_the_scale_is_kept_across_initialize_with_the_prior_spread():
     field = dipole_capsule(P_TRUE, ROLL, PITCH, YAW, moment=0.98 * MOMENT)
     f = _track(_filter(capsule_moment_std=0.02), field)
@@ -100,6 +114,8 @@ def test_an_unobserved_scale_stays_bounded_by_its_stationary_spread():
         (dict(capsule_moment_std=-0.1), 'capsule_moment_std'),
         (dict(actuator_moment_std=math.nan), 'actuator_moment_std'),
         (dict(moment_time_constant=0.0), 'moment_time_constant'),
+        (dict(background_offset_std=-1e-7), 'background_offset_std'),
+        (dict(background_time_constant=-1.0), 'background_time_constant'),
     ],
 )
 def test_bad_moment_options_are_refused(kw, match):

@@ -50,6 +50,11 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   Jacobian column. Each is a first-order Gauss-Markov process (stationary std the option,
   correlation time moment_time_constant), so an unobserved scale (no actuator) keeps its
   prior's spread, and its estimate is kept across initialize() (the same magnets).
+* Optionally (background_offset_std > 0) a background offset b_0 (3 states, T, {W}) the same
+  at every sensor: h += b_0, what the background subtracted before the filter misses when
+  the room's field drifts (a few nT per minute; a steel cabinet's door). It is observable
+  beside the dipole because a dipole's field is not uniform over the array; Gauss-Markov with
+  correlation time background_time_constant, kept across initialize().
 * Information-form update (Gauss-Newton on the MAP cost, an iterated EKF;
   Bell & Cathey, IEEE TAC 38(2), 1993): Y = P_bar^-1 + H' W H (state-sized),
   never the 3N x 3N innovation covariance; the NIS comes from the Woodbury
@@ -129,7 +134,9 @@ class TeamFilter:
     (localization.robust_weights); robust_threshold: its c, in sigmas of a sensor's
     normalized 3-axis residual; max_reweights: re-solves of one linearization with weights
     from its own linearized residual (0: the first step keeps the weights of the prior
-    innovation).
+    innovation). capsule_moment_std, actuator_moment_std (relative) and background_offset_std
+    (T): stationary stds of the moment-scale and background-offset states (0 = not
+    estimated), with correlation times moment_time_constant and background_time_constant (s).
 
     State layout: x[0:3] = p, x[3] = yaw, (x[4], x[5] = roll, pitch), then
     the velocity; `covariance` is always the 4 x 4 block of [x y z yaw].
@@ -169,9 +176,17 @@ class TeamFilter:
         capsule_moment_std: float = 0.0,
         actuator_moment_std: float = 0.0,
         moment_time_constant: float = 600.0,
+        background_offset_std: float = 0.0,
+        background_time_constant: float = 600.0,
     ) -> None:
         self._set_model(sensors, moment_magnitude, motion_model, estimate_tilt)
-        self._set_moment_states(capsule_moment_std, actuator_moment_std, moment_time_constant)
+        self._set_slow_states(
+            capsule_moment_std,
+            actuator_moment_std,
+            moment_time_constant,
+            background_offset_std,
+            background_time_constant,
+        )
         # The motion model's noise (and the IMU tilt's, its prior on roll and pitch).
         self.imu_tilt_noise = nonneg(imu_tilt_noise, 'imu_tilt_noise')
         if self.estimate_tilt and self.imu_tilt_noise <= 0:
@@ -215,26 +230,28 @@ class TeamFilter:
         self.estimate_tilt = bool(estimate_tilt)
         self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on (so far)
 
-    def _set_moment_states(self, capsule_std, actuator_std, tau):
-        """The moment-scale states (module docstring), inserted after the angles: each adds a
-        state the field depends on, so n_h grows and the velocity moves up."""
+    def _set_slow_states(self, capsule_std, actuator_std, tau, background_std, background_tau):
+        """The moment-scale and background-offset states (module docstring), inserted after
+        the angles: each adds states the field depends on, so n_h grows and the velocity moves
+        up. _slow_states: (index, stationary std, correlation time) per state."""
         self.capsule_moment_std = nonneg(capsule_std, 'capsule_moment_std')
         self.actuator_moment_std = nonneg(actuator_std, 'actuator_moment_std')
         self.moment_time_constant = positive(tau, 'moment_time_constant')
-        self._isc = self._isa = None
-        for name, std in (('_isc', self.capsule_moment_std), ('_isa', self.actuator_moment_std)):
+        self.background_offset_std = nonneg(background_std, 'background_offset_std')
+        self.background_time_constant = positive(background_tau, 'background_time_constant')
+        self._isc = self._isa = self._ibg = None
+        slow = []
+        for name, std, n, t in (
+            ('_isc', self.capsule_moment_std, 1, tau),
+            ('_isa', self.actuator_moment_std, 1, tau),
+            ('_ibg', self.background_offset_std, 3, background_tau),
+        ):
             if std > 0:
                 setattr(self, name, self.n_h)
-                self.n_h += 1
-        self._moment_states = tuple(
-            (i, std)
-            for i, std in (
-                (self._isc, self.capsule_moment_std),
-                (self._isa, self.actuator_moment_std),
-            )
-            if i is not None
-        )
-        self._scales = {i: 0.0 for i, _ in self._moment_states}  # kept across initialize()
+                slow += [(self.n_h + k, std, float(t)) for k in range(n)]
+                self.n_h += n
+        self._slow_states = tuple(slow)
+        self._slow_last = {i: 0.0 for i, _, _ in slow}  # kept across initialize()
         self._iv = self.n_h if self.motion_model == 'constant_velocity' else None
         self.dim = self.n_h + (3 if self._iv is not None else 0)
 
@@ -308,7 +325,15 @@ class TeamFilter:
     def _state_or_last(self, i):
         if i is None:
             return 0.0
-        return float(self.x[i]) if self.x is not None else self._scales[i]
+        return float(self.x[i]) if self.x is not None else self._slow_last[i]
+
+    @property
+    def background_offset(self) -> npt.NDArray[np.float64]:
+        """Estimated uniform background offset b_0 (3,) T in {W} (0 when not estimated): what
+        the background subtracted before the filter missed, the same at every sensor."""
+        if self._ibg is None:
+            return np.zeros(3)
+        return np.array([self._state_or_last(self._ibg + k) for k in range(3)])
 
     @property
     def velocity(self) -> npt.NDArray[np.float64]:
@@ -342,9 +367,9 @@ class TeamFilter:
         if self.estimate_tilt:
             x[_ROLL], x[_PITCH] = roll, pitch
             P[_ROLL, _ROLL] = P[_PITCH, _PITCH] = self.imu_tilt_noise**2
-        for i, std in self._moment_states:
-            # the same magnets: the last estimate, with the prior's spread
-            x[i], P[i, i] = self._scales[i], std**2
+        for i, std, _ in self._slow_states:
+            # the same magnets and room: the last estimate, with the prior's spread
+            x[i], P[i, i] = self._slow_last[i], std**2
         if self._iv is not None:
             if v is not None:
                 x[self._iv :] = v
@@ -381,9 +406,9 @@ class TeamFilter:
         Q[_YAW, _YAW] = self.yaw_noise * dt
         if self.estimate_tilt:
             Q[_ROLL, _ROLL] = Q[_PITCH, _PITCH] = self.tilt_noise * dt
-        for i, std in self._moment_states:
+        for i, std, tau in self._slow_states:
             # first-order Gauss-Markov: stationary std `std`, correlation time tau
-            a = math.exp(-dt / self.moment_time_constant)
+            a = math.exp(-dt / tau)
             F[i, i] = a
             Q[i, i] = std**2 * (1.0 - a * a)
         if iv is None:
@@ -480,7 +505,7 @@ class TeamFilter:
     def _model(self, sensors, x, roll, pitch, actuator_field=None):
         """h and d h / d x[:n_h] at state x (roll, pitch: the IMU's when not estimated;
         actuator_field (M, 3) T at these sensors, for the actuator's moment-scale state):
-        h = (1 + s_c) B_c(x) + s_a B_a."""
+        h = (1 + s_c) B_c(x) + s_a B_a + b_0."""
         mm = self.moment_magnitude
         if self.estimate_tilt:
             B, J = capsule_field_and_jacobian(
@@ -488,7 +513,7 @@ class TeamFilter:
             )
         else:
             B, J = capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
-        if not self._moment_states:
+        if not self._slow_states:
             return B, J
         columns = [J]
         if self._isc is not None:
@@ -499,6 +524,9 @@ class TeamFilter:
             ba = np.zeros_like(B) if actuator_field is None else actuator_field
             columns.append(ba[:, :, None])
             B = B + x[self._isa] * ba
+        if self._ibg is not None:
+            columns.append(np.broadcast_to(np.eye(3), (B.shape[0], 3, 3)))
+            B = B + x[self._ibg : self._ibg + 3]
         return B, np.concatenate(columns, axis=2)
 
     def _angle_diff(self, dx):
@@ -568,8 +596,8 @@ class TeamFilter:
         x, Yinv, it = self._iterate(form, x0 + delta, delta, Yinv, idx, z, roll, pitch, ba)
         self._angle_diff(x)
         self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
-        for i, _ in self._moment_states:
-            self._scales[i] = float(x[i])
+        for i, _, _ in self._slow_states:
+            self._slow_last[i] = float(x[i])
         self._roll, self._pitch = roll, pitch
         self._cap_yaw()
         return EKFUpdate(
