@@ -48,7 +48,7 @@ localization_node:
       imu_tilt_noise: 0.017453292519943295  # rad, std of the IMU roll/pitch measurement (1 deg)
       capsule_model_error: 0.012   # relative error of the capsule's dipole field at a sensor
       actuator_model_error: 0.01   # relative error of the subtracted actuator field at a sensor
-      robust: none                 # per-sensor robust weights: "none", "huber", "student_t" (docs/tuning.md)
+      robust: student_t            # per-sensor robust weights: "none", "huber", "student_t" (docs/tuning.md)
       robust_threshold: 2.0        # sigmas, threshold c on a sensor's normalized 3-axis residual
       capsule_moment_std: 0.0      # relative, prior std of the capsule moment-scale state; 0 = not estimated
       actuator_moment_std: 0.0     # relative, prior std of the actuator moment-scale state; 0 = not estimated

@@ -76,7 +76,7 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   30(3), 2007) while a weight changes by more than 0.05, up to max_reweights times: this costs
   no model evaluation, and a further Gauss-Newton step (a new linearization, reweighted from
   the residual at the iterate) runs only when the step is large, as without robust weights.
-  'student_t' at c = 2 measured best (docs/tuning.md#robust-weighting).
+  'student_t' at c = 2 measured best and is the default (docs/tuning.md#robust-weighting).
 """
 
 from __future__ import annotations
@@ -170,7 +170,7 @@ class TeamFilter:
         iterate_tol_yaw: float = 2e-2,
         max_yaw_std: float = math.pi / 2,
         min_sensors: int = 3,
-        robust: str = 'none',
+        robust: str = 'student_t',
         robust_threshold: float = 2.0,
         max_reweights: int = 4,
         capsule_moment_std: float = 0.0,
