@@ -114,11 +114,17 @@ class Recording:
     segments: list  # (t_start, t_end, label) for per-point stats
     tilted: bool
     seed: object = None  # the sim's seed (= the array's calibration errors)
+    world: object = None  # the SimWorld that made it (keep_world=True), for its hidden truth
+    joints: list = None  # (6,) rad arm joints at each 'act' event, in order (keep_world=True)
 
 
-def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrides):
+def _sim_recording(
+    name, scn_name, tilted, max_time=None, points=None, keep_world=False, **overrides
+):
     """Run a scenario of the simulator and record everything a bag would; `overrides`: SimConfig
-    fields (e.g. seed, rig_seed, error_profile), as build_world takes them."""
+    fields (e.g. seed, rig_seed, error_profile), as build_world takes them. keep_world: the
+    Recording also carries the world and the arm's joints at each actuator pose (so the pose
+    can be reported again through another calibration)."""
     from matatee_core.sim.scenarios import build_world, load_scenario, scenario_dir
 
     scn = load_scenario(scenario_dir() / f'{scn_name}.yaml')
@@ -142,6 +148,7 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrid
         for _ in range(BACKGROUND_SAMPLES)
     ]
     events = []
+    joints = [] if keep_world else None
     act_present = world.arm is not None
     while world.t < duration - 1e-9:
         world.step()
@@ -154,6 +161,8 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrid
             if act_present:
                 p_a, R_a = world.actuator_pose()
                 events.append((world.t, 'act', (p_a, R_a)))
+                if keep_world:
+                    joints.append(world.arm.q)
             for s in arr:
                 events.append((s.stamp, 'array', (s.field, s.status, p_c, R_c)))
     events.sort(key=lambda e: (e[0], {'act': 0, 'imu': 1, 'array': 2}[e[1]]))
@@ -182,6 +191,8 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrid
         segments=segments,
         tilted=tilted,
         seed=cfg.seed,
+        world=world if keep_world else None,
+        joints=joints,
     )
 
 
