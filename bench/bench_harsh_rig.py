@@ -85,15 +85,16 @@ PAPER = dict(
     table1_signed=bcal.TABLE_I,
     table1_mean_yaw_deg=acc.PAPER['fixed_points_table1']['ori_deg'][2][0],
 )
-TARGETS = dict(
-    spiral_pos_mm=1.0,
-    spiral_ori_deg=1.0,
-    height_pos_mm=1.5,
-    height_ori_deg=3.0,
-    max_valid_mm=10.0,
-    team_vs_ls=0.25,
-    pl_exceed=0.01,
-)
+#: Issue 16's targets, judged on the team filter after calibration (`targets`).
+TARGETS = {
+    'spiral_pos_mm': 1.0,  # mm, mean position error on the spiral, at most
+    'spiral_ori_deg': 1.0,  # deg, mean orientation error on the spiral, at most
+    'height_pos_mm': 1.5,  # mm, mean position error at every fixed-point height, at most
+    'height_ori_deg': 3.0,  # deg, the same for the orientation
+    'max_valid_mm': 10.0,  # mm, largest error of a valid estimate on any protocol
+    'team_vs_ls': 0.25,  # relative, team's mean error below LS's by at least this share
+    'pl_exceed': 0.01,  # share of valid frames whose error exceeds the protection level, at most
+}
 
 
 # ------------------------------------------------------------------ scoring
@@ -325,14 +326,12 @@ def targets(pooled):
         max(fp['team'][h]['ori_deg'][0] for h in heights),
         TARGETS['height_ori_deg'],
     )
+    protection = [pooled[p]['after']['team']['all']['protection'] for p in pooled]
     t['max_valid_error_mm'] = (
-        max(pooled[p]['after']['team']['all']['protection']['max_valid_error_mm'] for p in pooled),
+        float(np.nanmax([pr['max_valid_error_mm'] for pr in protection])),
         TARGETS['max_valid_mm'],
     )
-    t['pl_exceed'] = (
-        max(pooled[p]['after']['team']['all']['protection']['exceed'] for p in pooled),
-        TARGETS['pl_exceed'],
-    )
+    t['pl_exceed'] = (float(np.nanmax([pr['exceed'] for pr in protection])), TARGETS['pl_exceed'])
     out = {k: dict(measured=v, target=tg, met=bool(v <= tg)) for k, (v, tg) in t.items()}
     for p in pooled:
         for q, key in (('pos', 'pos_mm'), ('ori', 'ori_deg')):

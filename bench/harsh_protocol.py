@@ -123,11 +123,10 @@ def record_sweep(rig_seed, seed=None, q=None, dwell=SWEEP_DWELL, max_move=10.0):
 
 
 def fit_sweep_like_cli(sweep, cal, noise_std):
-    """`matatee calibrate --fit sweep` (its default --fit actuator,base,sensors, gauge and
-    dwell options) on a SweepRecording reported with the calibration in force `cal`:
-    (SweepData, SweepFit, the new Calibration)."""
+    """`matatee calibrate --fit sweep` (its default --fit actuator,base,sensors and gauge; its
+    dwell options default to sweep_from_series' own, so none is passed) on a SweepRecording
+    reported with the calibration in force `cal`: (SweepData, SweepFit, the new Calibration)."""
     args = _cli_defaults()
-    dwell = {k: getattr(args, k) for k, _, _ in cli_calibrate._DWELL_OPTIONS.values()}
     data = sweep_from_series(
         sweep.t_array,
         sweep.field,
@@ -142,7 +141,6 @@ def fit_sweep_like_cli(sweep, cal, noise_std):
         sweep.world.config.actuator_length,
         noise_std=noise_std,
         source='harsh sim sweep',
-        **dwell,
     )
     fit = fit_sweep(
         data,

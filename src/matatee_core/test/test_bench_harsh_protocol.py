@@ -123,3 +123,35 @@ def test_rotating_points_run_each_of_the_20_once_over_five_seeds():
     for r in runs:  # one per height (5 points per height in fixed_points.yaml)
         assert sorted(p // 5 for p in r) == [0, 1, 2, 3]
     assert bench.points_of(3, 'all') == list(range(20))
+
+
+class _Est:
+    """The fields of a LocalizationEstimate the scoring reads."""
+
+    def __init__(self, valid, covariance, level):
+        self.valid = valid
+        self.covariance = covariance
+        self.protection_level = level
+
+
+def test_score_pools_errors_levels_and_position_nees():
+    """Two valid frames and one not valid past the warm-up, one inside it: NEES is
+    e^T P^-1 e of the valid ones (written out for a diagonal P), errors in mm."""
+    P = np.diag([1e-6, 4e-6, 9e-6, 1e-4])  # m^2 (x y z), rad^2 (yaw)
+    R = np.eye(3)
+    seg = [(0.0, 10.0, (0.0, 0.0, 0.10))]
+    e1, e2 = np.array([1e-3, 2e-3, 0.0]), np.array([0.0, 0.0, 3e-3])
+    frames = [
+        (0.1, 'TRACKING', e1, R, np.zeros(3), R, _Est(True, P, 5e-3)),  # warm-up: not scored
+        (1.0, 'TRACKING', e1, R, np.zeros(3), R, _Est(True, P, 5e-3)),
+        (2.0, 'TRACKING', e2, R, np.zeros(3), R, _Est(True, P, 2e-3)),
+        (3.0, 'LOST', e2, R, np.zeros(3), R, _Est(False, P, np.inf)),
+    ]
+    g = bench.score(frames, seg)[100]
+    np.testing.assert_allclose(g['pos'], [1e3 * np.hypot(1e-3, 2e-3), 3.0])
+    np.testing.assert_allclose(g['nees'], [1.0 + 1.0, 1.0])
+    assert g['lost'] == 1
+    s = bench.summarize([g])
+    assert s['nees_per_dof'] == pytest.approx(1.5 / 3.0)
+    assert s['protection']['exceed'] == pytest.approx(0.5)  # 3 mm > 2 mm, 2.2 mm < 5 mm
+    assert s['protection']['max_valid_error_mm'] == pytest.approx(3.0)
