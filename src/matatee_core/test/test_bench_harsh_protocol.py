@@ -155,3 +155,63 @@ def test_score_pools_errors_levels_and_position_nees():
     assert s['nees_per_dof'] == pytest.approx(1.5 / 3.0)
     assert s['protection']['exceed'] == pytest.approx(0.5)  # 3 mm > 2 mm, 2.2 mm < 5 mm
     assert s['protection']['max_valid_error_mm'] == pytest.approx(3.0)
+
+
+def test_capsule_tilt_truth_is_the_true_moment_direction_in_the_fits_imu_frame():
+    """The fit's model direction R_imu a(tx, ty) (calibration.capsule.capsule_axis) at the
+    hidden tilt the bench derives reproduces the true moment direction R_true tilt e_z, with
+    the IMU's roll/pitch biased and the known yaw off; a fit at that truth scores 0 sigmas."""
+    from types import SimpleNamespace
+
+    from matatee_core.calibration.capsule import capsule_axis
+    from matatee_core.rotation import rpy_to_matrix
+
+    tilt = rotvec_to_matrix([0.03, -0.02, 0.0])
+    R_true = rpy_to_matrix(*np.radians(acc.TILT_RPY_DEG))
+    R_known = rotvec_to_matrix([0.0, 0.0, 0.002]) @ R_true  # the known yaw 0.1 deg off
+    bias = np.radians([0.7, -0.4])
+    n = 5
+    series = dict(
+        t=np.arange(n, dtype=float),
+        t_imu=np.arange(n, dtype=float),
+        roll=np.full(n, np.radians(acc.TILT_RPY_DEG[0]) + bias[0]),
+        pitch=np.full(n, np.radians(acc.TILT_RPY_DEG[1]) + bias[1]),
+        R_true=np.repeat(R_true[None], n, 0),
+        R_known=np.repeat(R_known[None], n, 0),
+    )
+    world = SimpleNamespace(
+        rig=SimpleNamespace(capsule_axis_tilt=tilt, capsule_remanence_factor=1.01),
+        imu=SimpleNamespace(roll_pitch_bias=bias),
+    )
+    rec = SimpleNamespace(world=world, moment=3.8)
+    first = hp.capsule_against_truth(rec, series, _fit_at(3.8, (0.0, 0.0)), 1.0)
+    tx = first['parameters']['capsule.axis_tilt_x']['true']
+    ty = first['parameters']['capsule.axis_tilt_y']['true']
+    yaw = np.arctan2(R_known[1, 0], R_known[0, 0])
+    R_imu = rpy_to_matrix(series['roll'][0], series['pitch'][0], yaw)
+    np.testing.assert_allclose(R_imu @ capsule_axis((tx, ty))[0], R_true @ tilt[:, 2], atol=1e-12)
+    at_truth = hp.capsule_against_truth(rec, series, _fit_at(3.8 * 1.01, (tx, ty)), 1.0)
+    for row in at_truth['parameters'].values():
+        assert row['sigmas'] == pytest.approx(0.0, abs=1e-6)
+    assert at_truth['axis_error_deg']['after'] == pytest.approx(0.0, abs=1e-5)
+
+
+def _fit_at(moment, tilt):
+    """A CapsuleFit-like record with the given values (1-sigma 1e-3 each)."""
+    from types import SimpleNamespace
+
+    names = ('capsule.moment', 'capsule.axis_tilt_x', 'capsule.axis_tilt_y')
+    return SimpleNamespace(
+        moment=moment,
+        moment_std=1e-3,
+        axis_tilt=tuple(tilt),
+        axis_tilt_std=(1e-3, 1e-3),
+        status={n: 'fitted' for n in names},
+        values=lambda: (moment, tuple(tilt)),
+        residual_before=np.ones(3),
+        residual_after=np.ones(3),
+        noise=np.ones(3),
+        chi2=1.0,
+        dof=1,
+        n_poses=5,
+    )
