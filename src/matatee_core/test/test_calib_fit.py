@@ -89,7 +89,9 @@ def test_noisy_sweep_uncertainties_are_consistent(full_sweep):
 
 def test_constant_orientation_sweep_cannot_separate_flange_and_base_height():
     # Axis always down and joint 6 fixed: the offset along tool z moves the magnet
-    # exactly like the base's z. Neither is determined; the rest still is.
+    # exactly like the base's z. Neither is determined; the rest still is. (The reported
+    # poses taken as exact: with the arm's pose errors free, the flange's lateral offset is
+    # determined only through their prior and is not determined either.)
     rng = np.random.default_rng(13)
     P = true_params(rng)
     q, qc = [], np.array(DEFAULT_Q_HOME)
@@ -99,7 +101,7 @@ def test_constant_orientation_sweep_cannot_separate_flange_and_base_height():
                 qc = joints_for_magnet(np.array([x, y, z]), np.array([0.0, 0.0, -1.0]), qc, GEOM)
                 q.append(qc)
     data = make_data(np.array(q), P)
-    fit = cf.fit_sweep(data, nominal())
+    fit = cf.fit_sweep(data, nominal(), arm_position_std=0.0, arm_rotation_std=0.0)
     assert set(fit.not_determined) == {'actuator.offset_z', 'base.z'}
     for name in fit.not_determined:
         assert fit.estimates[name].value is None and fit.estimates[name].std is None

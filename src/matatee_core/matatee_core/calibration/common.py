@@ -17,7 +17,14 @@ if TYPE_CHECKING:
     from matatee_core.calibration.fit import SweepData
     from matatee_core.calibration.model import CalibParams
 
-__all__ = ['LMOutcome', 'freeze_arrays', 'solve_lm', 'noise_per_sensor', 'fit_summary']
+__all__ = [
+    'LMOutcome',
+    'freeze_arrays',
+    'solve_lm',
+    'solve_lm_normal',
+    'noise_per_sensor',
+    'fit_summary',
+]
 
 
 class LMOutcome(NamedTuple):
@@ -61,6 +68,65 @@ def solve_lm(
         max_nfev=max_nfev * (len(x0) + 1),
     )
     return LMOutcome(sol.x, int(sol.nfev), bool(sol.success), str(sol.message))
+
+
+def solve_lm_normal(
+    fun: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
+    jac: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
+    x0: npt.NDArray[np.float64],
+    x_scale: npt.NDArray[np.float64],
+    max_iter: int,
+    xtol: float = 1e-10,
+    ftol: float = 1e-14,
+) -> LMOutcome:
+    """Levenberg-Marquardt on the normal equations, for problems with hundreds of parameters
+    (the sweep with its per-dwell pose errors) where MINPACK's unblocked QR of the Jacobian
+    dominates: per iteration one Jacobian, J^T J by BLAS and a Cholesky solve of
+    (J^T J + mu diag(J^T J)) dx = -J^T r in the parameters scaled by x_scale (their a-priori
+    tolerances; Marquardt's scaling, mu halved on success, x4 on failure; Madsen, Nielsen &
+    Tingleff, "Methods for non-linear least squares problems", 2004, Sec. 3.2). Stops when
+    the scaled step is below xtol (1 + |x|), the relative decrease of |r|^2 below ftol, or after
+    max_iter iterations. The normal equations square the condition number: with the
+    parameters scaled to their tolerances it stays far from double precision's limit here."""
+    from scipy.linalg import cho_factor, cho_solve
+
+    sc = np.asarray(x_scale, dtype=float)
+    x = np.asarray(x0, dtype=float).copy()
+    if not x.size:
+        return LMOutcome(x, 0, True, 'nothing to fit')
+    r = fun(x)
+    cost, nfev = float(r @ r), 1
+    J = jac(x) * sc
+    mu, message, success = 1e-4, f'{max_iter} iterations reached', False
+    for _ in range(int(max_iter)):
+        H, g = J.T @ J, J.T @ r
+        d = np.maximum(np.diag(H), 1e-300)
+        while True:
+            try:
+                step = -cho_solve(cho_factor(H + mu * np.diag(d)), g)
+            except np.linalg.LinAlgError:
+                mu *= 4.0
+                continue
+            x_new = x + step * sc
+            r_new = fun(x_new)
+            nfev += 1
+            c_new = float(r_new @ r_new)
+            if c_new <= cost or mu > 1e12:
+                break
+            mu *= 4.0
+        if c_new > cost:
+            message = 'no decrease of the residual'
+            success = True
+            break
+        small = np.abs(step).max() <= xtol * (1.0 + np.abs(x / sc).max())
+        flat = cost - c_new <= ftol * cost
+        x, r, cost = x_new, r_new, c_new
+        mu = max(mu * 0.5, 1e-12)
+        if small or flat:
+            message, success = 'step below xtol' if small else 'decrease below ftol', True
+            break
+        J = jac(x) * sc
+    return LMOutcome(x, nfev, success, message)
 
 
 def noise_per_sensor(

@@ -49,7 +49,15 @@ from collections.abc import Iterable
 import numpy as np
 import numpy.typing as npt
 
-from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm
+from matatee_core.calibration.arm_accuracy import (
+    ARM_POSITION_STD,
+    ARM_ROTATION_STD,
+    ArmAccuracy,
+    field_and_jacobians,
+    field_with_pose_error,
+    pose_error_names,
+)
+from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm, solve_lm_normal
 from matatee_core.calibration.dwell import find_dwells, mean_pose, pose_noise
 from matatee_core.calibration.model import (
     GLOBAL_NAMES,
@@ -368,6 +376,9 @@ class SweepFit:
     eigenvalues: of the globals' Schur complement (scaled units).
     not_determined: names. null_directions: [{name: weight}] among the
     globals at the start (after the gauge). gauge: '' or a description.
+    arm: the prior of the per-dwell pose errors (None: poses taken as exact); pose_error (K, 6)
+    and pose_error_std (K, 6): each dwell's fitted magnet pose error (dp m, dw rad, {W};
+    calibration/arm_accuracy.py) and its 1-sigma (zeros / empty without arm).
     """
 
     params: CalibParams
@@ -389,6 +400,9 @@ class SweepFit:
     not_determined: tuple
     null_directions: tuple
     gauge: str
+    arm: ArmAccuracy | None
+    pose_error: np.ndarray
+    pose_error_std: np.ndarray
     n_poses: int
     nfev: int
     success: bool
@@ -401,7 +415,7 @@ class _Problem:
     """The sweep with a choice of free parameters; evaluates residuals,
     Jacobians and the information matrix."""
 
-    def __init__(self, data, start, free_global, free_gain, R_ref) -> None:
+    def __init__(self, data, start, free_global, free_gain, R_ref, arm=None) -> None:
         self.d = data
         self.start = start
         self.R_ref = R_ref
@@ -415,14 +429,70 @@ class _Problem:
                 for i, n in enumerate(GLOBAL_NAMES)
             ]
         )
+        # per-dwell pose errors (calibration/arm_accuracy.py): after the free globals in x
+        self.arm = arm
+        self.n_err = 0 if arm is None else 6 * data.n_poses
+        self.err_scale = np.zeros(0) if arm is None else np.tile(arm.scale, data.n_poses)
+
+    @property
+    def x0(self):
+        return np.concatenate([self.theta0[self.free], np.zeros(self.n_err)])
+
+    @property
+    def x_scale(self):
+        """A-priori tolerance of every entry of x (the free globals, then the pose errors)."""
+        return np.concatenate([self.scale_g[self.free], self.err_scale])
+
+    @property
+    def names(self):
+        return [GLOBAL_NAMES[j] for j in self.free] + (
+            pose_error_names(self.d.n_poses) if self.arm is not None else []
+        )
 
     def theta(self, x):
         th = self.theta0.copy()
-        th[self.free] = x
+        th[self.free] = x[: len(self.free)]
         return th
+
+    def pose_error(self, x):
+        """(K, 6) per-dwell pose errors of x (zeros without the arm model)."""
+        if self.arm is None:
+            return np.zeros((self.d.n_poses, 6))
+        return np.asarray(x[len(self.free) :], float).reshape(-1, 6)
 
     def params(self, x):
         return with_global(self.start, self.theta(x), self.R_ref)
+
+    def field(self, x):
+        d = self.d
+        if self.arm is None:
+            return sweep_true_field(d.sensors, d.flange_poses, self.params(x), d.radius, d.length)
+        return field_with_pose_error(
+            d.sensors, d.flange_poses, self.params(x), d.radius, d.length, self.pose_error(x)
+        )
+
+    def field_and_jacobian(self, x):
+        """B (K, N, 3) and dB/dx (K, N, 3, len(x))."""
+        d = self.d
+        p = self.params(x)
+        if self.arm is None:
+            B, J = sweep_true_field_and_jacobian(
+                d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref
+            )
+            return B, J[..., self.free]
+        B, J, Je = field_and_jacobians(
+            d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref, self.pose_error(x)
+        )
+        nf, K = len(self.free), d.n_poses
+        Jx = np.zeros(B.shape + (nf + self.n_err,))
+        Jx[..., :nf] = J[..., self.free]
+        for k in range(K):
+            Jx[k, ..., nf + 6 * k : nf + 6 * k + 6] = Je[k]
+        return B, Jx
+
+    def prior_residual(self, x):
+        """The pose errors in units of their prior std (the prior's rows of the residual)."""
+        return np.asarray(x[len(self.free) :], float) / self.err_scale
 
     # per-sensor weighted linear solve on the design [B^T 1] or [1]
     def _sensor_solve(self, i, B, held_gain):
@@ -466,26 +536,26 @@ class _Problem:
         return G, o, np.concatenate(res) if res else np.zeros(0), parts
 
     def fun(self, x):
-        B = sweep_true_field(
-            self.d.sensors, self.d.flange_poses, self.params(x), self.d.radius, self.d.length
-        )
-        return self.solve_linear(B)[2]
+        r = self.solve_linear(self.field(x))[2]
+        return np.concatenate([r, self.prior_residual(x)]) if self.n_err else r
 
     def jac(self, x):
-        p = self.params(x)
-        B, J = sweep_true_field_and_jacobian(
-            self.d.sensors, self.d.flange_poses, p, self.d.radius, self.d.length, self.R_ref
-        )
+        B, J = self.field_and_jacobian(x)
         G, _, _, parts = self.solve_linear(B)
+        n = J.shape[-1]
         blocks = []
         for i, part in enumerate(parts):
             if part is None:
                 continue
             rows, w, Q = part
-            Ji = np.einsum('ab,kbj->kaj', G[i], J[rows, i][..., self.free]) * w[:, None, None]
+            Ji = np.einsum('ab,kbj->kaj', G[i], J[rows, i]) * w[:, None, None]
             flat = Ji.reshape(Ji.shape[0], -1)
             flat = flat - Q @ (Q.T @ flat)
-            blocks.append(flat.reshape(Ji.shape).reshape(-1, len(self.free)))
+            blocks.append(flat.reshape(Ji.shape).reshape(-1, n))
+        if self.n_err:
+            prior = np.zeros((self.n_err, n))
+            prior[:, len(self.free) :] = np.diag(1.0 / self.err_scale)
+            blocks.append(prior)
         return np.vstack(blocks)
 
     def information(self, x):
@@ -496,14 +566,14 @@ class _Problem:
         (or [o_a]; the same for the three axes) and C the global-linear cross
         terms per axis. Also the whitened residual r and the solved G, o."""
         d = self.d
-        p = self.params(x)
-        B, J = sweep_true_field_and_jacobian(
-            d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref
-        )
+        B, J = self.field_and_jacobian(x)
         G, o, r, _ = self.solve_linear(B)
-        nf = len(self.free)
-        sg = self.scale_g[self.free]
+        sg = self.x_scale
+        nf = sg.size
         A = np.zeros((nf, nf))
+        if self.n_err:  # the prior of the pose errors: unit information in scaled units
+            A[len(self.free) :, len(self.free) :] = np.eye(self.n_err)
+            r = np.concatenate([r, self.prior_residual(x)])
         blocks = []
         for i in range(d.n_sensors):
             if not self.used[i]:
@@ -511,15 +581,14 @@ class _Problem:
             rows = d.mask[:, i]
             w = 1.0 / d.sigma[rows, i]
             Bi = B[rows, i, :]
-            Jg = np.einsum('ab,kbj->kaj', G[i], J[rows, i][..., self.free]) * (
-                w[:, None, None] * sg
-            )
+            Jg = np.einsum('ab,kbj->kaj', G[i], J[rows, i]) * (w[:, None, None] * sg)
             if self.free_gain[i]:
                 Xs = np.column_stack([Bi * GAIN_SCALE, np.full(Bi.shape[0], OFFSET_SCALE)])
             else:
                 Xs = np.full((Bi.shape[0], 1), OFFSET_SCALE)
             Xs = Xs * w[:, None]
-            A += np.einsum('kaj,kal->jl', Jg, Jg)
+            Jf = Jg.reshape(-1, nf)
+            A += Jf.T @ Jf
             C = np.einsum('kaj,km->jam', Jg, Xs)
             blocks.append((i, Xs.T @ Xs, C))
         return A, blocks, r, G, o
@@ -529,9 +598,9 @@ class _Problem:
 class _Analysis:
     ref: float  # largest eigenvalue of A (scale of the problem)
     S: np.ndarray  # Schur complement: information of the globals alone
-    lam: np.ndarray  # eigenvalues of S
+    lam: np.ndarray  # eigenvalues of S_g (S with the pose errors eliminated)
     V: np.ndarray
-    null: np.ndarray  # bool per eigenvalue of S
+    null: np.ndarray  # bool per eigenvalue of S_g
     Sinv: np.ndarray  # covariance of the globals (scaled; on the non-null space)
     std_g: np.ndarray  # scaled marginal std of the globals (inf: in a null direction)
     part_g: np.ndarray  # null-space participation of each global
@@ -541,13 +610,19 @@ class _Analysis:
     rank: int
 
 
-def _analyse(A, blocks, null_rtol):
+def _analyse(A, blocks, null_rtol, n_g=None):
     """Identifiability of the free parameters from the information blocks:
     per-sensor blocks first, the Schur complement S = A - sum C D^-1 C^T for
     the globals, marginal standard deviations of everything (scaled units;
-    inf for a parameter in a null direction)."""
+    inf for a parameter in a null direction).
+
+    The first n_g parameters (default all) are the globals; the rest are the per-dwell pose
+    errors, whose prior makes their block of S invertible: they are eliminated too (S_g =
+    S_gg - S_ge S_ee^-1 S_eg), the null directions are those of S_g (what the sweep cannot see
+    with the pose errors free within their prior), and Sinv is the covariance of all of them."""
     nf = A.shape[0]
-    ref = float(np.linalg.eigvalsh(A)[-1]) if nf else 1.0
+    n_g = nf if n_g is None else int(n_g)
+    ref = float(np.linalg.eigvalsh(A[:n_g, :n_g])[-1]) if n_g else 1.0
     S = A.copy()
     Dinv, singular, rank = {}, [], 0
     for i, D, C in blocks:
@@ -561,17 +636,25 @@ def _analyse(A, blocks, null_rtol):
         for a in range(3):
             S -= C[:, a] @ Di @ C[:, a].T
     S = 0.5 * (S + S.T)
-    if nf:
-        lam, V = np.linalg.eigh(S)
+    Ee_inv = np.linalg.inv(S[n_g:, n_g:]) if nf > n_g else np.zeros((0, 0))
+    Bge = S[:n_g, n_g:]
+    Sg = S[:n_g, :n_g] - Bge @ Ee_inv @ Bge.T
+    Sg = 0.5 * (Sg + Sg.T)
+    rank += nf - n_g
+    if n_g:
+        lam, V = np.linalg.eigh(Sg)
         null = lam <= null_rtol * max(ref, 1e-300)
         good = ~null
-        Sinv = (V[:, good] / lam[good]) @ V[:, good].T
+        Sg_inv = (V[:, good] / lam[good]) @ V[:, good].T
         part = (V[:, null] ** 2).sum(axis=1)
-        std_g = np.where(part > 1e-6, np.inf, np.sqrt(np.maximum(np.diag(Sinv), 0.0)))
         rank += int(good.sum())
     else:
         lam, V, null = np.zeros(0), np.zeros((0, 0)), np.zeros(0, bool)
-        Sinv, part, std_g = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
+        Sg_inv, part = np.zeros((0, 0)), np.zeros(0)
+    X = Ee_inv @ Bge.T  # (n_e, n_g)
+    Sinv = np.block([[Sg_inv, -Sg_inv @ X.T], [-X @ Sg_inv, Ee_inv + X @ Sg_inv @ X.T]])
+    part = np.concatenate([part, np.zeros(nf - n_g)])
+    std_g = np.where(part > 1e-6, np.inf, np.sqrt(np.maximum(np.diag(Sinv), 0.0)))
     std_s = {}
     for i, D, C in blocks:
         Di = Dinv[i]
@@ -586,10 +669,16 @@ def _analyse(A, blocks, null_rtol):
     return _Analysis(ref, S, lam, V, null, Sinv, std_g, part, Dinv, std_s, singular, rank)
 
 
-def _rms_per_sensor(data, params):
+def _rms_per_sensor(data, params, pose_error=None):
     """RMS (N,) of reading minus model with params' gains and the best
-    offsets (the offsets carry the background), over each sensor's dwells."""
-    B = sweep_true_field(data.sensors, data.flange_poses, params, data.radius, data.length)
+    offsets (the offsets carry the background), over each sensor's dwells; with the per-dwell
+    pose errors pose_error (K, 6) when given (arm_accuracy)."""
+    if pose_error is None:
+        B = sweep_true_field(data.sensors, data.flange_poses, params, data.radius, data.length)
+    else:
+        B = field_with_pose_error(
+            data.sensors, data.flange_poses, params, data.radius, data.length, pose_error
+        )
     pred = apply_sensor_model(B, params.sensor_gain, np.zeros_like(params.sensor_offset))
     out = np.full(data.n_sensors, np.nan)
     for i in range(data.n_sensors):
@@ -669,11 +758,12 @@ def _n_linear(blocks):
     return sum(3 * D.shape[0] for _, D, _ in blocks)
 
 
-def _null_directions(free, an):
-    """The null directions of the globals as {name: weight} (weights above 0.05)."""
+def _null_directions(names, an):
+    """The null directions of the globals (and pose errors) as {name: weight} (weights above
+    0.05)."""
     return tuple(
         {
-            GLOBAL_NAMES[free[k]]: round(float(an.V[k, j]), 3)
+            names[k]: round(float(an.V[k, j]), 3)
             for k in np.argsort(-np.abs(an.V[:, j]))
             if abs(an.V[k, j]) > 0.05
         }
@@ -697,7 +787,7 @@ def _hold_one_more(ch, prob, A, an, gauge, undetermined_std):
             ch.held.add(0)
             return True
     if ch.null_dirs is None:
-        ch.null_dirs = _null_directions(prob.free, an)
+        ch.null_dirs = _null_directions(prob.names, an)
     bad = [k for k in range(len(prob.free)) if an.std_g[k] > undetermined_std]
     if bad:
         ch.nd.update(prob.free[k] for k in bad)
@@ -711,18 +801,18 @@ def _hold_one_more(ch, prob, A, an, gauge, undetermined_std):
     return False
 
 
-def _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol):
+def _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol, arm):
     """Step 1 of fit_sweep: what the sweep determines, from the information at the start."""
     N = data.n_sensors
     used = data.mask.sum(axis=0) > 0
     ch = _Choice(set(), set(), np.full(N, bool(fit_gains)) & used, np.zeros(N, bool))
     for _ in range(4 * N + 30):
-        prob = _Problem(data, start, ch.free(free_global), ch.gain_free, start.base_rotation)
-        A, blocks, _, _, _ = prob.information(prob.theta0[prob.free])
-        an = _analyse(A, blocks, null_rtol)
+        prob = _Problem(data, start, ch.free(free_global), ch.gain_free, start.base_rotation, arm)
+        A, blocks, _, _, _ = prob.information(prob.x0)
+        an = _analyse(A, blocks, null_rtol, len(prob.free))
         if ch.rank0 is None:
             ch.rank0 = an.rank
-            ch.n0 = len(prob.free) + _n_linear(blocks)
+            ch.n0 = prob.x0.size + _n_linear(blocks)
         if not _hold_one_more(ch, prob, A, an, gauge, undetermined_std):
             break
     return ch
@@ -744,13 +834,14 @@ class _Solution:
     gain_std: np.ndarray
     offset_std: np.ndarray
     gstd: dict
+    pose_error_std: np.ndarray  # (K, 6) or (0, 6) without the arm model
 
 
 def _covariance(prob, x, null_rtol):
     A, blocks, r, G, o = prob.information(x)
-    an = _analyse(A, blocks, null_rtol)
+    an = _analyse(A, blocks, null_rtol, len(prob.free))
     chi2 = float(r @ r)
-    n_free = len(prob.free) + _n_linear(blocks)
+    n_free = x.size + _n_linear(blocks)
     dof = max(int(r.size) - n_free, 1)
     factor = math.sqrt(max(1.0, chi2 / dof))
     N = prob.d.n_sensors
@@ -762,7 +853,11 @@ def _covariance(prob, x, null_rtol):
             gain_std[i] = sd[:, :3] * GAIN_SCALE
         offset_std[i] = sd[:, -1] * OFFSET_SCALE
     gstd = {j: float(an.std_g[k] * factor * prob.scale_g[j]) for k, j in enumerate(prob.free)}
-    return _Solution(an, blocks, G, o, chi2, n_free, dof, factor, gain_std, offset_std, gstd)
+    nf = len(prob.free)
+    pe_std = (an.std_g[nf:] * factor * prob.err_scale).reshape(-1, 6)
+    return _Solution(
+        an, blocks, G, o, chi2, n_free, dof, factor, gain_std, offset_std, gstd, pe_std
+    )
 
 
 def _fix_array_scale(prob, sol, theta):
@@ -773,7 +868,7 @@ def _fix_array_scale(prob, sol, theta):
     fg = [(i, D, C) for i, D, C in sol.blocks if D.shape[0] == 4]
     n_g = len(fg)
     s = float(np.mean([np.trace(sol.G[i]) / 3.0 for i, _, _ in fg]))
-    var, u = 0.0, np.zeros(len(prob.free))
+    var, u = 0.0, np.zeros(prob.x0.size)
     for i, D, C in fg:
         Di = an.Dinv[i]
         for a_ in range(3):
@@ -842,6 +937,8 @@ def fit_sweep(
     null_rtol: float = 1e-10,
     min_poses: int = 8,
     max_nfev: int = 50,
+    arm_position_std: float = ARM_POSITION_STD,
+    arm_rotation_std: float = ARM_ROTATION_STD,
 ) -> SweepFit:
     """Calibrate from a sweep. data: SweepData; start: CalibParams (the
     nominal calibration, or the one in force); fit: groups / names (see
@@ -853,31 +950,39 @@ def fit_sweep(
     at its start value and the others absorb the combination, so the
     returned params still reproduce the sweep.
 
+    arm_position_std (m) and arm_rotation_std (rad), per axis in {W}: the prior of each
+    dwell's magnet pose error, the arm's absolute accuracy (calibration/arm_accuracy.py); both
+    0: the reported poses are taken as exact (no pose-error parameters).
+
     Returns a SweepFit; raises CalibrationError when the data cannot
     calibrate at all (fewer than min_poses dwells, no usable sensor)."""
     _check_fit_arguments(data, start, gauge, undetermined_std)
+    arm = ArmAccuracy.from_stds(arm_position_std, arm_rotation_std)
     free_global, fit_gains = parse_fit(fit)
     _check_data_can_calibrate(data, min_poses)
     R_ref = start.base_rotation
     used = data.mask.sum(axis=0) > 0
     # 1) identifiability at the start point.
-    ch = _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol)
-    prob = _Problem(data, start, ch.free(free_global), ch.gain_free, R_ref)
+    ch = _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol, arm)
+    prob = _Problem(data, start, ch.free(free_global), ch.gain_free, R_ref, arm)
     # 2) the fit over the free global parameters (sensors by linear solves inside).
-    lm = solve_lm(
-        prob.fun,
-        prob.jac,
-        prob.theta0[prob.free],
-        prob.scale_g[prob.free],
-        max_nfev,
-        nothing='linear solve only',
-    )
+    # (hundreds of parameters with the pose errors: LM on the normal equations, MINPACK's QR
+    # of a 10^4 x 500 Jacobian per iteration would dominate)
+    solver = solve_lm if arm is None else solve_lm_normal
+    lm = solver(prob.fun, prob.jac, prob.x0, prob.x_scale, max_nfev)
+    if not prob.x0.size:
+        lm = lm._replace(message='linear solve only')
     # 3) covariance at the solution, scaled by the reduced chi-square if > 1.
     sol = _covariance(prob, lm.x, null_rtol)
     theta = prob.theta(lm.x)
     gauge_txt = _fix_array_scale(prob, sol, theta) if ch.gauge_on else ''
     params = with_global(start, theta, R_ref).replace(sensor_gain=sol.G, sensor_offset=sol.o)
     gstat, ostat = _sensor_statuses(used, ch, prob.free_gain)
+    pose_error = prob.pose_error(lm.x)
+
+    def rms(d, p):  # the fitted model includes the fitted pose errors
+        return _rms_per_sensor(d, p, pose_error if p is params else None)
+
     return SweepFit(
         params=params,
         estimates=_estimates(prob, theta, ch, sol.gstd),
@@ -893,7 +998,10 @@ def fit_sweep(
         not_determined=tuple(_not_determined_names(used, ch)),
         null_directions=ch.null_dirs or (),
         gauge=gauge_txt,
-        **fit_summary(data, _rms_per_sensor, start, params, sol.chi2, sol.dof, lm),
+        arm=arm,
+        pose_error=pose_error,
+        pose_error_std=sol.pose_error_std,
+        **fit_summary(data, rms, start, params, sol.chi2, sol.dof, lm),
     )
 
 

@@ -69,6 +69,7 @@ __all__ = [
     'cylinder_field_derivatives',
     'sweep_true_field',
     'sweep_true_field_and_jacobian',
+    'chained_field_jacobian',
     'apply_sensor_model',
     'correct_readings',
     'global_vector',
@@ -558,19 +559,42 @@ def sweep_true_field_and_jacobian(
     parameters (GLOBAL_NAMES; base rotation w about R_ref)."""
     s = points(sensors, 'sensors')
     p, u, dp, du = magnet_pose_derivatives(flange_poses, params, R_ref)
+    B, J, _, _ = chained_field_jacobian(s, p, u, dp, du, radius, length, params.remanence)
+    return B, J
+
+
+def chained_field_jacobian(
+    sensors: npt.ArrayLike,
+    p: npt.ArrayLike,
+    u: npt.ArrayLike,
+    dp: npt.ArrayLike,
+    du: npt.ArrayLike,
+    radius: float,
+    length: float,
+    remanence: float,
+) -> tuple[
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+    npt.NDArray[np.float64],
+]:
+    """The field of K magnet poses (centres p (K, 3) m, axes u (K, 3)) at sensors (N, 3) m
+    and its chain rule through the poses' derivatives dp, du (K, 3, P) with respect to P
+    parameters, column 0 the remanence (zero in dp, du): B (K, N, 3) T, dB/dparameters
+    (K, N, 3, P), and the field's own dB/dp, dB/du (K, N, 3, 3) (cylinder_field_derivatives)."""
+    s = np.asarray(sensors, dtype=float).reshape(-1, 3)
+    p, u = np.asarray(p, dtype=float), np.asarray(u, dtype=float)
     K, N = p.shape[0], s.shape[0]
     S = np.broadcast_to(s[None], (K, N, 3)).reshape(-1, 3)
     P = np.broadcast_to(p[:, None], (K, N, 3)).reshape(-1, 3)
     U = np.broadcast_to(u[:, None], (K, N, 3)).reshape(-1, 3)
-    B, dBdp, dBdu = cylinder_field_derivatives(
-        S, P, U, float(radius), float(length), params.remanence
-    )
+    B, dBdp, dBdu = cylinder_field_derivatives(S, P, U, float(radius), float(length), remanence)
     B = B.reshape(K, N, 3)
     dBdp = dBdp.reshape(K, N, 3, 3)
     dBdu = dBdu.reshape(K, N, 3, 3)
     J = np.einsum('knij,kjl->knil', dBdp, dp) + np.einsum('knij,kjl->knil', dBdu, du)
-    J[..., 0] = B / params.remanence
-    return B, J
+    J[..., 0] = B / remanence
+    return B, J, dBdp, dBdu
 
 
 def apply_sensor_model(

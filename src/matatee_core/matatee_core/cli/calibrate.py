@@ -90,6 +90,16 @@ _DWELL_OPTIONS = {
     '--dwell-window': ('window', 'S', 's, window over which the pose spread is taken'),
 }
 
+#: --arm-* option -> (fit_sweep keyword, metavar, help); defaults: fit_sweep's
+_ARM_OPTIONS = {
+    '--arm-position-std': (
+        'arm_position_std',
+        'M',
+        "m per axis, {W}: the arm's absolute position accuracy at the magnet",
+    ),
+    '--arm-rotation-std': ('arm_rotation_std', 'RAD', 'rad per axis, {W}: the same for rotation'),
+}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('bag', help='bag folder (rosbag2, MCAP or sqlite3)')
@@ -131,9 +141,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         'a dwell is where the reported actuator pose is still; the tolerances are floors: a '
         'noisy pose stream is allowed a multiple of its own noise (calibration/dwell.py)',
     )
-    defaults = inspect.signature(sweep_from_series).parameters
-    for option, (keyword, metavar, text) in _DWELL_OPTIONS.items():
-        g.add_argument(
+    _add_options(g, _DWELL_OPTIONS, sweep_from_series)
+    a = p.add_argument_group(
+        "the arm's absolute accuracy (sweep mode)",
+        "prior of each dwell's magnet pose error, fitted per dwell (calibration/arm_accuracy.py, "
+        'docs/calibration.md); both 0: the reported poses are exact',
+    )
+    _add_options(a, _ARM_OPTIONS, fit_sweep)
+    return p
+
+
+def _add_options(group, table, function):
+    """Add the float options of table (option -> (keyword, metavar, help)) to group, each
+    with function's default for that keyword."""
+    defaults = inspect.signature(function).parameters
+    for option, (keyword, metavar, text) in table.items():
+        group.add_argument(
             option,
             type=float,
             default=defaults[keyword].default,
@@ -141,7 +164,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
             dest=keyword,
             help=text + ' (default %(default)g)',
         )
-    return p
 
 
 def _rig(args):
@@ -247,10 +269,11 @@ def _source_bag(args):
     return str(Path(args.bag).resolve())
 
 
-def _dwell_options(args):
-    """sweep_from_series' dwell keywords from the --dwell-* options (its own defaults for
-    those a namespace lacks, as from an older caller of calibrate_bag)."""
-    names = (keyword for keyword, _, _ in _DWELL_OPTIONS.values())
+def _options(args, table):
+    """The keywords of an option table (_DWELL_OPTIONS: sweep_from_series', _ARM_OPTIONS:
+    fit_sweep's) from args (the function's own defaults for those a namespace lacks, as from
+    an older caller of calibrate_bag)."""
+    names = (keyword for keyword, _, _ in table.values())
     return {k: getattr(args, k) for k in names if hasattr(args, k)}
 
 
@@ -271,13 +294,14 @@ def _calibrate_sweep(args, rec):
         rec.length,
         noise_std=rec.noise,
         source=str(rec.bag.path),
-        **_dwell_options(args),
+        **_options(args, _DWELL_OPTIONS),
     )
     fit = fit_sweep(
         data,
         calib_file.to_calib_params(rec.cal),
         args.fit,
         gauge=None if args.no_gauge else 'array_scale',
+        **_options(args, _ARM_OPTIONS),
     )
     report = format_sweep_report(fit)
     return calib_file.from_sweep_fit(rec.cal, fit, source_bag=_source_bag(args)), report
