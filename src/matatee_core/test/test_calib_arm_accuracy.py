@@ -6,18 +6,9 @@ rejected by its own chi-square; bad options are refused by name."""
 
 import math
 
+import calib_helpers as ch
 import numpy as np
 import pytest
-from calib_helpers import (
-    BR,
-    EARTH,
-    GEOM,
-    SENSORS,
-    T_NOMINAL,
-    sweep_joints,
-    true_magnet_transforms,
-    true_params,
-)
 from scipy.spatial.transform import Rotation
 
 from matatee_core.arm.ur5_kinematics import ur5_fk
@@ -36,62 +27,59 @@ def _sweep_with_pose_errors(seed, q):
     """(true params, true pose errors (K, 6), SweepData): readings of magnets at the chain's
     pose moved by a drawn error (dp in {W}; the axis turned by Exp(dw) in {W})."""
     rng = np.random.default_rng(seed)
-    P = true_params(rng)
+    P = ch.true_params(rng)
     err = np.column_stack(
         [rng.normal(0, POS_STD, (len(q), 3)), rng.normal(0, ROT_STD, (len(q), 3))]
     )
     b = []
-    for T, e in zip(true_magnet_transforms(q, P), err):
+    for T, e in zip(ch.true_magnet_transforms(q, P), err):
         p = T[:3, 3] + e[:3]
         R = Rotation.from_rotvec(e[3:]).as_matrix() @ T[:3, :3]
-        B = cylinder_field_exact(SENSORS, p, R, 2 * RADIUS, LENGTH, P.remanence)
-        b.append(np.einsum('nij,nj->ni', P.sensor_gain, B + EARTH) + P.sensor_offset)
+        B = cylinder_field_exact(ch.SENSORS, p, R, 2 * RADIUS, LENGTH, P.remanence)
+        b.append(np.einsum('nij,nj->ni', P.sensor_gain, B + ch.EARTH) + P.sensor_offset)
     b = np.array(b)
     sd = NOISE / math.sqrt(N_AVG)
     b = b + rng.normal(0.0, sd, b.shape)
     mask = np.all(np.abs(b) < 4.9e-3, axis=2)
-    data = cf.SweepData(SENSORS, ur5_fk(q), b, mask, np.full(b.shape[:2], sd), RADIUS, LENGTH)
+    data = cf.SweepData(ch.SENSORS, ur5_fk(q), b, mask, np.full(b.shape[:2], sd), RADIUS, LENGTH)
     return P, err, data
 
 
 def _nominal():
-    return cm.nominal_params(36, BR, T_NOMINAL, GEOM.flange_to_magnet)
+    return cm.nominal_params(36, ch.BR, ch.T_NOMINAL, ch.GEOM.flange_to_magnet)
 
 
 @pytest.fixture(scope='module')
 def sweep():
-    q = sweep_joints(xs=(-0.2, 0.0, 0.2), ys=(-0.2, 0.2), zs=(0.32,))
+    q = ch.sweep_joints(xs=(-0.2, 0.0, 0.2), ys=(-0.2, 0.2), zs=(0.32,))
     return _sweep_with_pose_errors(21, q)
 
 
 def test_jacobians_match_finite_differences():
     rng = np.random.default_rng(3)
-    P = true_params(rng)
-    q = sweep_joints(xs=(0.1,), ys=(-0.1,), zs=(0.3,), directions=((1, 0),))
-    T = ur5_fk(q)
-    e = np.column_stack([rng.normal(0, 1e-3, (len(q), 3)), rng.normal(0, 2e-3, (len(q), 3))])
-    R_ref = T_NOMINAL[:3, :3]
-    B, J, Je = aa.field_and_jacobians(SENSORS, T, P, RADIUS, LENGTH, R_ref, e)
-    np.testing.assert_allclose(
-        B, aa.field_with_pose_error(SENSORS, T, P, RADIUS, LENGTH, e), rtol=0, atol=1e-15
-    )
+    P = ch.true_params(rng)
+    q = ch.sweep_joints(xs=(0.1,), ys=(-0.1,), zs=(0.3,), directions=((1, 0),))
+    K = len(q)
+    d = cf.SweepData(
+        ch.SENSORS, ur5_fk(q), np.zeros((K, 36, 3)), np.ones((K, 36), bool),
+        np.ones((K, 36)), RADIUS, LENGTH,
+    )  # fmt: skip
+    e = np.column_stack([rng.normal(0, 1e-3, (K, 3)), rng.normal(0, 2e-3, (K, 3))])
+    R_ref = ch.T_NOMINAL[:3, :3]
+    B, J, Je = aa.field_and_jacobians(d, P, R_ref, e)
+    np.testing.assert_allclose(B, aa.field_with_pose_error(d, P, e), rtol=0, atol=1e-15)
     th = cm.global_vector(P, R_ref)
     for j, h in enumerate([1e-6] + [1e-7] * 11):
         hj = h * (abs(th[0]) if j == 0 else 1.0)
-        Bp = aa.field_with_pose_error(
-            SENSORS, T, cm.with_global(P, th + hj * np.eye(12)[j], R_ref), RADIUS, LENGTH, e
-        )
-        Bm = aa.field_with_pose_error(
-            SENSORS, T, cm.with_global(P, th - hj * np.eye(12)[j], R_ref), RADIUS, LENGTH, e
-        )
+        Bp = aa.field_with_pose_error(d, cm.with_global(P, th + hj * np.eye(12)[j], R_ref), e)
+        Bm = aa.field_with_pose_error(d, cm.with_global(P, th - hj * np.eye(12)[j], R_ref), e)
         fd = (Bp - Bm) / (2 * hj)
         assert np.abs(J[..., j] - fd).max() <= 1e-5 * np.abs(fd).max() + 1e-12, cm.GLOBAL_NAMES[j]
     for c in range(6):
-        d = np.zeros_like(e)
-        d[:, c] = 1e-7
+        de = np.zeros_like(e)
+        de[:, c] = 1e-7
         fd = (
-            aa.field_with_pose_error(SENSORS, T, P, RADIUS, LENGTH, e + d)
-            - aa.field_with_pose_error(SENSORS, T, P, RADIUS, LENGTH, e - d)
+            aa.field_with_pose_error(d, P, e + de) - aa.field_with_pose_error(d, P, e - de)
         ) / 2e-7
         assert np.abs(Je[..., c] - fd).max() <= 1e-5 * np.abs(fd).max(), aa.POSE_ERROR_NAMES[c]
 
@@ -117,7 +105,7 @@ def test_pose_errors_are_fitted_and_the_chi_square_is_honest(sweep):
     # ... while the reported chain alone is off by the arm's error
     assert np.linalg.norm(cm.magnet_poses(data.flange_poses, P)[0] - p_t, axis=1).max() > 1e-3
     # the parameters are within 4 of their (now honest) sigmas of the truth
-    th_true = cm.global_vector(P, T_NOMINAL[:3, :3])
+    th_true = cm.global_vector(P, ch.T_NOMINAL[:3, :3])
     for j, name in enumerate(cm.GLOBAL_NAMES[1:], start=1):
         e = fit.estimates[name]
         assert e.determined, name

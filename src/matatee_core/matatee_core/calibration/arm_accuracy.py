@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -49,6 +50,9 @@ from matatee_core.calibration.model import (
 )
 from matatee_core.rotation import rotvec_to_matrix
 from matatee_core.validate import nonneg
+
+if TYPE_CHECKING:
+    from matatee_core.calibration.fit import SweepData
 
 __all__ = [
     'ARM_POSITION_STD',
@@ -123,38 +127,27 @@ def _perturbed(p, u, pose_error):
 
 
 def field_with_pose_error(
-    sensors: npt.ArrayLike,
-    flange_poses: npt.ArrayLike,
-    params: CalibParams,
-    radius: float,
-    length: float,
-    pose_error: npt.ArrayLike,
+    data: SweepData, params: CalibParams, pose_error: npt.ArrayLike
 ) -> npt.NDArray[np.float64]:
-    """The actuator field B (K, N, 3) T at sensors (N, 3) m for flange poses T_BF (K, 4, 4)
-    with per-dwell pose errors pose_error (K, 6) (dp m, dw rad, {W}; module docstring)."""
-    s = np.asarray(sensors, dtype=float).reshape(-1, 3)
-    p, u = magnet_poses(flange_poses, params)
+    """The actuator field B (K, N, 3) T at the sweep's sensors for its flange poses with
+    per-dwell pose errors pose_error (K, 6) (dp m, dw rad, {W}; module docstring)."""
+    p, u = magnet_poses(data.flange_poses, params)
     p2, u2, _, _ = _perturbed(p, u, pose_error)
-    return _true_field_flat(s, p2, u2, float(radius), float(length), params.remanence)
+    return _true_field_flat(data.sensors, p2, u2, data.radius, data.length, params.remanence)
 
 
 def field_and_jacobians(
-    sensors: npt.ArrayLike,
-    flange_poses: npt.ArrayLike,
-    params: CalibParams,
-    radius: float,
-    length: float,
-    R_ref: npt.ArrayLike,
-    pose_error: npt.ArrayLike,
+    data: SweepData, params: CalibParams, R_ref: npt.ArrayLike, pose_error: npt.ArrayLike
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """The actuator field with per-dwell pose errors and its Jacobians.
 
-    sensors (N, 3) m; flange_poses T_BF (K, 4, 4); params, R_ref as in
+    data: the sweep (its sensors, flange poses T_BF and cylinder); params, R_ref as in
     model.sweep_true_field_and_jacobian; pose_error (K, 6): (dp m, dw rad) per dwell, {W}.
     Returns B (K, N, 3) T, dB/dtheta (K, N, 3, 12) for the global parameters
     (model.GLOBAL_NAMES) and dB/d(pose error of the same dwell) (K, N, 3, 6)."""
-    s = np.asarray(sensors, dtype=float).reshape(-1, 3)
-    p, u, dp, du = magnet_pose_derivatives(flange_poses, params, R_ref)
+    s = data.sensors
+    radius, length = data.radius, data.length
+    p, u, dp, du = magnet_pose_derivatives(data.flange_poses, params, R_ref)
     K = p.shape[0]
     p2, u2, Rk, dw = _perturbed(p, u, pose_error)
     du2 = np.einsum('kij,kjl->kil', Rk, du)

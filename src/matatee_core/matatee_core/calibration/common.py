@@ -21,7 +21,6 @@ __all__ = [
     'LMOutcome',
     'freeze_arrays',
     'solve_lm',
-    'solve_lm_normal',
     'noise_per_sensor',
     'fit_summary',
 ]
@@ -50,12 +49,16 @@ def solve_lm(
     x_scale: npt.NDArray[np.float64],
     max_nfev: int,
     nothing: str = 'nothing to fit',
+    normal_equations: bool = False,
 ) -> LMOutcome:
     """Levenberg-Marquardt (scipy's MINPACK) from x0 to the tightest tolerances, with x_scale
     the parameters' a-priori tolerances and max_nfev evaluations per parameter and one; no
-    parameters: x0 unchanged, reported as `nothing`."""
+    parameters: x0 unchanged, reported as `nothing`. normal_equations: LM on the normal
+    equations instead (_lm_normal; max_nfev iterations), for hundreds of parameters."""
     if not len(x0):
         return LMOutcome(x0, 0, True, nothing)
+    if normal_equations:
+        return _lm_normal(fun, jac, np.asarray(x0, float), np.asarray(x_scale, float), max_nfev)
     sol = least_squares(
         fun,
         x0,
@@ -70,19 +73,11 @@ def solve_lm(
     return LMOutcome(sol.x, int(sol.nfev), bool(sol.success), str(sol.message))
 
 
-def solve_lm_normal(
-    fun: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
-    jac: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
-    x0: npt.NDArray[np.float64],
-    x_scale: npt.NDArray[np.float64],
-    max_iter: int,
-    xtol: float = 1e-10,
-    ftol: float = 1e-14,
-) -> LMOutcome:
+def _lm_normal(fun, jac, x0, sc, max_iter, xtol=1e-10, ftol=1e-14):
     """Levenberg-Marquardt on the normal equations, for problems with hundreds of parameters
     (the sweep with its per-dwell pose errors) where MINPACK's unblocked QR of the Jacobian
     dominates: per iteration one Jacobian, J^T J by BLAS and a Cholesky solve of
-    (J^T J + mu diag(J^T J)) dx = -J^T r in the parameters scaled by x_scale (their a-priori
+    (J^T J + mu diag(J^T J)) dx = -J^T r in the parameters scaled by sc (their a-priori
     tolerances; Marquardt's scaling, mu halved on success, x4 on failure; Madsen, Nielsen &
     Tingleff, "Methods for non-linear least squares problems", 2004, Sec. 3.2). Stops when
     the scaled step is below xtol (1 + |x|), the relative decrease of |r|^2 below ftol, or after
@@ -90,10 +85,7 @@ def solve_lm_normal(
     parameters scaled to their tolerances it stays far from double precision's limit here."""
     from scipy.linalg import cho_factor, cho_solve
 
-    sc = np.asarray(x_scale, dtype=float)
-    x = np.asarray(x0, dtype=float).copy()
-    if not x.size:
-        return LMOutcome(x, 0, True, 'nothing to fit')
+    x = x0.copy()
     r = fun(x)
     cost, nfev = float(r @ r), 1
     J = jac(x) * sc

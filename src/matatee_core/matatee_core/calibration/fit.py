@@ -57,7 +57,7 @@ from matatee_core.calibration.arm_accuracy import (
     field_with_pose_error,
     pose_error_names,
 )
-from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm, solve_lm_normal
+from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm
 from matatee_core.calibration.dwell import find_dwells, mean_pose, pose_noise
 from matatee_core.calibration.model import (
     GLOBAL_NAMES,
@@ -467,9 +467,7 @@ class _Problem:
         d = self.d
         if self.arm is None:
             return sweep_true_field(d.sensors, d.flange_poses, self.params(x), d.radius, d.length)
-        return field_with_pose_error(
-            d.sensors, d.flange_poses, self.params(x), d.radius, d.length, self.pose_error(x)
-        )
+        return field_with_pose_error(d, self.params(x), self.pose_error(x))
 
     def field_and_jacobian(self, x):
         """B (K, N, 3) and dB/dx (K, N, 3, len(x))."""
@@ -480,9 +478,7 @@ class _Problem:
                 d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref
             )
             return B, J[..., self.free]
-        B, J, Je = field_and_jacobians(
-            d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref, self.pose_error(x)
-        )
+        B, J, Je = field_and_jacobians(d, p, self.R_ref, self.pose_error(x))
         nf, K = len(self.free), d.n_poses
         Jx = np.zeros(B.shape + (nf + self.n_err,))
         Jx[..., :nf] = J[..., self.free]
@@ -676,9 +672,7 @@ def _rms_per_sensor(data, params, pose_error=None):
     if pose_error is None:
         B = sweep_true_field(data.sensors, data.flange_poses, params, data.radius, data.length)
     else:
-        B = field_with_pose_error(
-            data.sensors, data.flange_poses, params, data.radius, data.length, pose_error
-        )
+        B = field_with_pose_error(data, params, pose_error)
     pred = apply_sensor_model(B, params.sensor_gain, np.zeros_like(params.sensor_offset))
     out = np.full(data.n_sensors, np.nan)
     for i in range(data.n_sensors):
@@ -968,10 +962,15 @@ def fit_sweep(
     # 2) the fit over the free global parameters (sensors by linear solves inside).
     # (hundreds of parameters with the pose errors: LM on the normal equations, MINPACK's QR
     # of a 10^4 x 500 Jacobian per iteration would dominate)
-    solver = solve_lm if arm is None else solve_lm_normal
-    lm = solver(prob.fun, prob.jac, prob.x0, prob.x_scale, max_nfev)
-    if not prob.x0.size:
-        lm = lm._replace(message='linear solve only')
+    lm = solve_lm(
+        prob.fun,
+        prob.jac,
+        prob.x0,
+        prob.x_scale,
+        max_nfev,
+        nothing='linear solve only',
+        normal_equations=arm is not None,
+    )
     # 3) covariance at the solution, scaled by the reduced chi-square if > 1.
     sol = _covariance(prob, lm.x, null_rtol)
     theta = prob.theta(lm.x)
