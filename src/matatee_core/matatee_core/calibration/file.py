@@ -44,7 +44,10 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from matatee_core.calibration import placement_file as pf
+from matatee_core.calibration.limits import limits
 from matatee_core.calibration.model import CalibParams, flange_to_magnet_matrix
+from matatee_core.calibration.placement import RIGID_HELD
 from matatee_core.config import ConfigError, RigConfig, number, read_yaml
 from matatee_core.rotation import matrix_to_rpy, rot_x, rot_y, rpy_to_matrix
 
@@ -95,6 +98,8 @@ class Calibration:
     sensor_offset (N, 3) T: reading b = G B + o on /array/field (consumers
     apply G^-1 (b - o)). capsule_moment (A m^2); capsule_axis_tilt (2,) rad:
     capsule magnet axis in the probe/IMU frame {C} = R_y(ty) R_x(tx) e_z.
+    sensor_position_offset (N, 3) m in {W}: each sensing point's offset from /array/geometry
+    (the optional sensor_positions section, calibration/placement_file.py), None without it.
     std / determined: {parameter key: value}, keys as in the file
     ('actuator.remanence', 'base.xyz', 'sensors.gain', ...).
     """
@@ -117,6 +122,7 @@ class Calibration:
     nominal: frozenset
     fit: dict
     source: str = ''
+    sensor_position_offset: np.ndarray | None = None  # (N, 3) m, {W}; None: none in the file
 
     @property
     def resolved(self) -> bool:
@@ -412,8 +418,18 @@ def from_sweep_fit(
             'after': round(float(np.sqrt(np.mean(fit.residual_after[ok] ** 2))) * 1e6, 4),
             'noise': round(float(np.sqrt(np.mean(fit.noise[ok] ** 2))) * 1e6, 4),
         },
+        'cannot_determine': limits(fit),
     }
-    return with_params(
+    if fit.arm is not None:
+        summary['sweep']['arm_accuracy'] = {
+            'position_std_m': fit.arm.position_std,
+            'rotation_std_rad': fit.arm.rotation_std,
+        }
+    if fit.placement is not None:
+        summary['sweep']['placement_held'] = RIGID_HELD
+        std[f'{pf.KEY}.offset'] = _ro(fit.sensor_position_std)
+        det[f'{pf.KEY}.offset'] = tuple(st == 'fitted' for st in fit.placement_status)
+    new = with_params(
         cal,
         fit.params,
         std=std,
@@ -423,6 +439,9 @@ def from_sweep_fit(
         fit=summary,
         sections=tuple(sections),
     )
+    if fit.placement is None:
+        return new
+    return dataclasses.replace(new, sensor_position_offset=_ro(fit.sensor_position_offset))
 
 
 def from_capsule_fit(
@@ -714,7 +733,7 @@ _SECTION_PARSERS = {
 def calibration_from_dict(data: Any, source: str = '<dict>') -> Calibration:
     """A Calibration from a parsed YAML mapping (not resolved)."""
     P = _P(source)
-    P.table('', data, ['schema_version', 'date', 'source_bag'] + list(_SECTIONS), ['fit'])
+    P.table('', data, ['schema_version', 'date', 'source_bag'] + list(_SECTIONS), ['fit', pf.KEY])
     ver = _schema_version(P, data)
     date = _date(P, data)
     bag = _source_bag(P, data)
@@ -728,6 +747,11 @@ def calibration_from_dict(data: Any, source: str = '<dict>') -> Calibration:
             P.fail(sec, 'expected "nominal" or a mapping of its parameters', v)
         else:
             _SECTION_PARSERS[sec](P, out, v)
+    if data.get(pf.KEY) is not None:
+        _, off, std, det = pf.parse_section(P, data[pf.KEY], out.kw['sensor_ids'])
+        out.kw['sensor_position_offset'] = _ro(off)
+        out.std[f'{pf.KEY}.offset'] = _ro(std)
+        out.det[f'{pf.KEY}.offset'] = det
     return Calibration(
         ver,
         date,
@@ -891,6 +915,7 @@ def calibration_text(cal: Calibration, header: bool = True) -> str:
     ]
     for sec in _SECTIONS:
         L += _section_lines(cal, sec)
+    L += pf.section_lines(cal)
     L += _fit_lines(cal.fit)
     text = '\n'.join(L) + '\n'
     calibration_from_dict(yaml.safe_load(text), '<generated>')  # never write what cannot be read

@@ -59,6 +59,7 @@ from matatee_core.calibration.arm_accuracy import (
 )
 from matatee_core.calibration.common import fit_summary, freeze_arrays, solve_lm
 from matatee_core.calibration.dwell import find_dwells, mean_pose, pose_noise
+from matatee_core.calibration.limits import arm_and_placement_lines, limits
 from matatee_core.calibration.model import (
     GLOBAL_NAMES,
     GLOBAL_UNITS,
@@ -70,6 +71,7 @@ from matatee_core.calibration.model import (
     sweep_true_field_and_jacobian,
     with_global,
 )
+from matatee_core.calibration.placement import SENSOR_POSITION_STD, SensorPlacement
 from matatee_core.validate import nonneg
 
 __all__ = [
@@ -378,7 +380,12 @@ class SweepFit:
     globals at the start (after the gauge). gauge: '' or a description.
     arm: the prior of the per-dwell pose errors (None: poses taken as exact); pose_error (K, 6)
     and pose_error_std (K, 6): each dwell's fitted magnet pose error (dp m, dw rad, {W};
-    calibration/arm_accuracy.py) and its 1-sigma (zeros / empty without arm).
+    calibration/arm_accuracy.py) and its 1-sigma (zeros / empty without arm). placement: the
+    prior of the sensor offsets (None: the geometry taken as exact); sensor_position_offset,
+    sensor_position_std (N, 3) m, {W}: each sensor's fitted offset from the geometry and its
+    1-sigma (calibration/placement.py); placement_status (N,): 'fitted', 'prior_only' (the
+    sweep does not determine it: std above undetermined_std of the prior), 'held' (no
+    placement model) or 'unused'.
     """
 
     params: CalibParams
@@ -403,6 +410,10 @@ class SweepFit:
     arm: ArmAccuracy | None
     pose_error: np.ndarray
     pose_error_std: np.ndarray
+    placement: SensorPlacement | None
+    sensor_position_offset: np.ndarray
+    sensor_position_std: np.ndarray
+    placement_status: tuple
     n_poses: int
     nfev: int
     success: bool
@@ -415,7 +426,9 @@ class _Problem:
     """The sweep with a choice of free parameters; evaluates residuals,
     Jacobians and the information matrix."""
 
-    def __init__(self, data, start, free_global, free_gain, R_ref, arm=None) -> None:
+    def __init__(
+        self, data, start, free_global, free_gain, R_ref, arm=None, placement=None
+    ) -> None:
         self.d = data
         self.start = start
         self.R_ref = R_ref
@@ -429,24 +442,38 @@ class _Problem:
                 for i, n in enumerate(GLOBAL_NAMES)
             ]
         )
-        # per-dwell pose errors (calibration/arm_accuracy.py): after the free globals in x
-        self.arm = arm
+        # after the free globals in x, the parameters with a prior ("nuisance"): the per-dwell
+        # pose errors (calibration/arm_accuracy.py), then the sensor placement coordinates
+        # (calibration/placement.py)
+        self.arm, self.placement = arm, placement
         self.n_err = 0 if arm is None else 6 * data.n_poses
-        self.err_scale = np.zeros(0) if arm is None else np.tile(arm.scale, data.n_poses)
+        self.n_pl = 0 if placement is None else placement.n_params
+        self.nuis_scale = np.concatenate(
+            [
+                np.zeros(0) if arm is None else np.tile(arm.scale, data.n_poses),
+                np.full(self.n_pl, 0.0 if placement is None else placement.std),
+            ]
+        )
+
+    @property
+    def n_nuis(self):
+        return self.n_err + self.n_pl
 
     @property
     def x0(self):
-        return np.concatenate([self.theta0[self.free], np.zeros(self.n_err)])
+        return np.concatenate([self.theta0[self.free], np.zeros(self.n_nuis)])
 
     @property
     def x_scale(self):
-        """A-priori tolerance of every entry of x (the free globals, then the pose errors)."""
-        return np.concatenate([self.scale_g[self.free], self.err_scale])
+        """A-priori tolerance of every entry of x (the free globals, then the nuisance)."""
+        return np.concatenate([self.scale_g[self.free], self.nuis_scale])
 
     @property
     def names(self):
-        return [GLOBAL_NAMES[j] for j in self.free] + (
-            pose_error_names(self.d.n_poses) if self.arm is not None else []
+        return (
+            [GLOBAL_NAMES[j] for j in self.free]
+            + (pose_error_names(self.d.n_poses) if self.arm is not None else [])
+            + [f'placement.c{m}' for m in range(self.n_pl)]
         )
 
     def theta(self, x):
@@ -458,37 +485,57 @@ class _Problem:
         """(K, 6) per-dwell pose errors of x (zeros without the arm model)."""
         if self.arm is None:
             return np.zeros((self.d.n_poses, 6))
-        return np.asarray(x[len(self.free) :], float).reshape(-1, 6)
+        nf = len(self.free)
+        return np.asarray(x[nf : nf + self.n_err], float).reshape(-1, 6)
+
+    def sensor_offsets(self, x):
+        """(N, 3) m: the sensors' placement offsets of x (zeros without the placement model)."""
+        if self.placement is None:
+            return np.zeros((self.d.n_sensors, 3))
+        return self.placement.offsets(x[len(self.free) + self.n_err :])
+
+    def data_at(self, x):
+        """The sweep with the sensors where x places them."""
+        if self.placement is None:
+            return self.d
+        return dataclasses.replace(self.d, sensors=self.d.sensors + self.sensor_offsets(x))
 
     def params(self, x):
         return with_global(self.start, self.theta(x), self.R_ref)
 
-    def field(self, x):
+    def field_of(self, params, x):
+        """The actuator field (K, N, 3) T for params with x's pose errors and placement."""
         d = self.d
-        if self.arm is None:
-            return sweep_true_field(d.sensors, d.flange_poses, self.params(x), d.radius, d.length)
-        return field_with_pose_error(d, self.params(x), self.pose_error(x))
+        if self.n_nuis == 0:
+            return sweep_true_field(d.sensors, d.flange_poses, params, d.radius, d.length)
+        return field_with_pose_error(self.data_at(x), params, self.pose_error(x))
+
+    def field(self, x):
+        return self.field_of(self.params(x), x)
 
     def field_and_jacobian(self, x):
         """B (K, N, 3) and dB/dx (K, N, 3, len(x))."""
         d = self.d
         p = self.params(x)
-        if self.arm is None:
+        if self.n_nuis == 0:
             B, J = sweep_true_field_and_jacobian(
                 d.sensors, d.flange_poses, p, d.radius, d.length, self.R_ref
             )
             return B, J[..., self.free]
-        B, J, Je = field_and_jacobians(d, p, self.R_ref, self.pose_error(x))
+        B, J, Je = field_and_jacobians(self.data_at(x), p, self.R_ref, self.pose_error(x))
         nf, K = len(self.free), d.n_poses
-        Jx = np.zeros(B.shape + (nf + self.n_err,))
+        Jx = np.zeros(B.shape + (nf + self.n_nuis,))
         Jx[..., :nf] = J[..., self.free]
-        for k in range(K):
-            Jx[k, ..., nf + 6 * k : nf + 6 * k + 6] = Je[k]
+        if self.arm is not None:
+            for k in range(K):
+                Jx[k, ..., nf + 6 * k : nf + 6 * k + 6] = Je[k]
+        if self.placement is not None:
+            Jx[..., nf + self.n_err :] = self.placement.jacobian(Je[..., :3])
         return B, Jx
 
     def prior_residual(self, x):
-        """The pose errors in units of their prior std (the prior's rows of the residual)."""
-        return np.asarray(x[len(self.free) :], float) / self.err_scale
+        """The nuisance in units of their prior std (the prior's rows of the residual)."""
+        return np.asarray(x[len(self.free) :], float) / self.nuis_scale
 
     # per-sensor weighted linear solve on the design [B^T 1] or [1]
     def _sensor_solve(self, i, B, held_gain):
@@ -533,7 +580,7 @@ class _Problem:
 
     def fun(self, x):
         r = self.solve_linear(self.field(x))[2]
-        return np.concatenate([r, self.prior_residual(x)]) if self.n_err else r
+        return np.concatenate([r, self.prior_residual(x)]) if self.n_nuis else r
 
     def jac(self, x):
         B, J = self.field_and_jacobian(x)
@@ -548,9 +595,9 @@ class _Problem:
             flat = Ji.reshape(Ji.shape[0], -1)
             flat = flat - Q @ (Q.T @ flat)
             blocks.append(flat.reshape(Ji.shape).reshape(-1, n))
-        if self.n_err:
-            prior = np.zeros((self.n_err, n))
-            prior[:, len(self.free) :] = np.diag(1.0 / self.err_scale)
+        if self.n_nuis:
+            prior = np.zeros((self.n_nuis, n))
+            prior[:, len(self.free) :] = np.diag(1.0 / self.nuis_scale)
             blocks.append(prior)
         return np.vstack(blocks)
 
@@ -567,8 +614,8 @@ class _Problem:
         sg = self.x_scale
         nf = sg.size
         A = np.zeros((nf, nf))
-        if self.n_err:  # the prior of the pose errors: unit information in scaled units
-            A[len(self.free) :, len(self.free) :] = np.eye(self.n_err)
+        if self.n_nuis:  # the nuisance's prior: unit information in scaled units
+            A[len(self.free) :, len(self.free) :] = np.eye(self.n_nuis)
             r = np.concatenate([r, self.prior_residual(x)])
         blocks = []
         for i in range(d.n_sensors):
@@ -665,14 +712,12 @@ def _analyse(A, blocks, null_rtol, n_g=None):
     return _Analysis(ref, S, lam, V, null, Sinv, std_g, part, Dinv, std_s, singular, rank)
 
 
-def _rms_per_sensor(data, params, pose_error=None):
+def _rms_per_sensor(data, params, B=None):
     """RMS (N,) of reading minus model with params' gains and the best
-    offsets (the offsets carry the background), over each sensor's dwells; with the per-dwell
-    pose errors pose_error (K, 6) when given (arm_accuracy)."""
-    if pose_error is None:
+    offsets (the offsets carry the background), over each sensor's dwells; B (K, N, 3): the
+    actuator field to use (default: params' at the sweep's poses and sensors)."""
+    if B is None:
         B = sweep_true_field(data.sensors, data.flange_poses, params, data.radius, data.length)
-    else:
-        B = field_with_pose_error(data, params, pose_error)
     pred = apply_sensor_model(B, params.sensor_gain, np.zeros_like(params.sensor_offset))
     out = np.full(data.n_sensors, np.nan)
     for i in range(data.n_sensors):
@@ -795,13 +840,17 @@ def _hold_one_more(ch, prob, A, an, gauge, undetermined_std):
     return False
 
 
-def _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol, arm):
+def _choose_free(
+    data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol, arm, placement
+):
     """Step 1 of fit_sweep: what the sweep determines, from the information at the start."""
     N = data.n_sensors
     used = data.mask.sum(axis=0) > 0
     ch = _Choice(set(), set(), np.full(N, bool(fit_gains)) & used, np.zeros(N, bool))
     for _ in range(4 * N + 30):
-        prob = _Problem(data, start, ch.free(free_global), ch.gain_free, start.base_rotation, arm)
+        prob = _Problem(
+            data, start, ch.free(free_global), ch.gain_free, start.base_rotation, arm, placement
+        )
         A, blocks, _, _, _ = prob.information(prob.x0)
         an = _analyse(A, blocks, null_rtol, len(prob.free))
         if ch.rank0 is None:
@@ -829,6 +878,7 @@ class _Solution:
     offset_std: np.ndarray
     gstd: dict
     pose_error_std: np.ndarray  # (K, 6) or (0, 6) without the arm model
+    placement_std: np.ndarray  # (N, 3) m, zeros without the placement model
 
 
 def _covariance(prob, x, null_rtol):
@@ -848,9 +898,15 @@ def _covariance(prob, x, null_rtol):
         offset_std[i] = sd[:, -1] * OFFSET_SCALE
     gstd = {j: float(an.std_g[k] * factor * prob.scale_g[j]) for k, j in enumerate(prob.free)}
     nf = len(prob.free)
-    pe_std = (an.std_g[nf:] * factor * prob.err_scale).reshape(-1, 6)
+    sd = an.std_g[nf:] * factor * prob.nuis_scale
+    pe_std = sd[: prob.n_err].reshape(-1, 6)
+    pl_std = np.zeros((prob.d.n_sensors, 3))
+    if prob.placement is not None:
+        k = nf + prob.n_err
+        cov = an.Sinv[k:, k:] * factor**2 * prob.placement.std**2
+        pl_std = prob.placement.offset_std(cov)
     return _Solution(
-        an, blocks, G, o, chi2, n_free, dof, factor, gain_std, offset_std, gstd, pe_std
+        an, blocks, G, o, chi2, n_free, dof, factor, gain_std, offset_std, gstd, pe_std, pl_std
     )
 
 
@@ -914,6 +970,16 @@ def _sensor_statuses(used, ch, free_gain):
     return gstat, ostat
 
 
+def _placement_status(used, placement, std, undetermined_std):
+    """Per sensor: 'unused', 'held' (no placement model), 'prior_only' or 'fitted'."""
+    if placement is None:
+        return tuple('unused' if not u else 'held' for u in used)
+    weak = (std > undetermined_std * placement.std).any(axis=1)
+    return tuple(
+        'unused' if not used[i] else 'prior_only' if weak[i] else 'fitted' for i in range(used.size)
+    )
+
+
 def _not_determined_names(used, ch):
     names = [GLOBAL_NAMES[j] for j in sorted(ch.nd)]
     names += [f'sensor[{i}].gain' for i in range(used.size) if ch.gain_nd[i]]
@@ -933,6 +999,7 @@ def fit_sweep(
     max_nfev: int = 50,
     arm_position_std: float = ARM_POSITION_STD,
     arm_rotation_std: float = ARM_ROTATION_STD,
+    sensor_position_std: float = SENSOR_POSITION_STD,
 ) -> SweepFit:
     """Calibrate from a sweep. data: SweepData; start: CalibParams (the
     nominal calibration, or the one in force); fit: groups / names (see
@@ -947,18 +1014,23 @@ def fit_sweep(
     arm_position_std (m) and arm_rotation_std (rad), per axis in {W}: the prior of each
     dwell's magnet pose error, the arm's absolute accuracy (calibration/arm_accuracy.py); both
     0: the reported poses are taken as exact (no pose-error parameters).
+    sensor_position_std (m, per axis in {W}): the prior of each sensor's position offset from
+    the geometry (calibration/placement.py; the array-rigid part held); 0: the geometry exact.
 
     Returns a SweepFit; raises CalibrationError when the data cannot
     calibrate at all (fewer than min_poses dwells, no usable sensor)."""
     _check_fit_arguments(data, start, gauge, undetermined_std)
     arm = ArmAccuracy.from_stds(arm_position_std, arm_rotation_std)
+    placement = SensorPlacement.for_sensors(sensor_position_std, data.sensors)
     free_global, fit_gains = parse_fit(fit)
     _check_data_can_calibrate(data, min_poses)
     R_ref = start.base_rotation
     used = data.mask.sum(axis=0) > 0
     # 1) identifiability at the start point.
-    ch = _choose_free(data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol, arm)
-    prob = _Problem(data, start, ch.free(free_global), ch.gain_free, R_ref, arm)
+    ch = _choose_free(
+        data, start, free_global, fit_gains, gauge, undetermined_std, null_rtol, arm, placement
+    )
+    prob = _Problem(data, start, ch.free(free_global), ch.gain_free, R_ref, arm, placement)
     # 2) the fit over the free global parameters (sensors by linear solves inside).
     # (hundreds of parameters with the pose errors: LM on the normal equations, MINPACK's QR
     # of a 10^4 x 500 Jacobian per iteration would dominate)
@@ -969,7 +1041,7 @@ def fit_sweep(
         prob.x_scale,
         max_nfev,
         nothing='linear solve only',
-        normal_equations=arm is not None,
+        normal_equations=prob.n_nuis > 0,
     )
     # 3) covariance at the solution, scaled by the reduced chi-square if > 1.
     sol = _covariance(prob, lm.x, null_rtol)
@@ -977,10 +1049,10 @@ def fit_sweep(
     gauge_txt = _fix_array_scale(prob, sol, theta) if ch.gauge_on else ''
     params = with_global(start, theta, R_ref).replace(sensor_gain=sol.G, sensor_offset=sol.o)
     gstat, ostat = _sensor_statuses(used, ch, prob.free_gain)
-    pose_error = prob.pose_error(lm.x)
+    B_fit = prob.field_of(params, lm.x)  # with the fitted pose errors and placement
 
-    def rms(d, p):  # the fitted model includes the fitted pose errors
-        return _rms_per_sensor(d, p, pose_error if p is params else None)
+    def rms(d, p):
+        return _rms_per_sensor(d, p, B_fit if p is params else None)
 
     return SweepFit(
         params=params,
@@ -998,8 +1070,12 @@ def fit_sweep(
         null_directions=ch.null_dirs or (),
         gauge=gauge_txt,
         arm=arm,
-        pose_error=pose_error,
+        pose_error=prob.pose_error(lm.x),
         pose_error_std=sol.pose_error_std,
+        placement=placement,
+        sensor_position_offset=prob.sensor_offsets(lm.x),
+        sensor_position_std=sol.placement_std,
+        placement_status=_placement_status(used, placement, sol.placement_std, undetermined_std),
         **fit_summary(data, rms, start, params, sol.chi2, sol.dof, lm),
     )
 
@@ -1045,11 +1121,9 @@ def format_sweep_report(fit: SweepFit) -> str:
             f'{math.sqrt(np.mean(fit.residual_after[ok] ** 2)) * 1e6:10.3f} '
             f'{math.sqrt(np.mean(fit.noise[ok] ** 2)) * 1e6:10.3f}'
         )
-    if fit.not_determined:
-        lines.append(
-            'NOT DETERMINED by this sweep (kept at the start values): '
-            + ', '.join(fit.not_determined)
-        )
-    for d in fit.null_directions[:6]:
-        lines.append('  null direction: ' + ', '.join(f'{k} {v:+.2f}' for k, v in d.items()))
+    lines += arm_and_placement_lines(fit)
+    cannot = limits(fit)
+    if cannot:
+        lines.append('what this sweep cannot determine:')
+        lines += ['  - ' + t for t in cannot]
     return '\n'.join(lines)

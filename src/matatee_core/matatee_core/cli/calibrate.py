@@ -90,14 +90,19 @@ _DWELL_OPTIONS = {
     '--dwell-window': ('window', 'S', 's, window over which the pose spread is taken'),
 }
 
-#: --arm-* option -> (fit_sweep keyword, metavar, help); defaults: fit_sweep's
-_ARM_OPTIONS = {
+#: error-model option -> (fit_sweep keyword, metavar, help); defaults: fit_sweep's
+_MODEL_OPTIONS = {
     '--arm-position-std': (
         'arm_position_std',
         'M',
         "m per axis, {W}: the arm's absolute position accuracy at the magnet",
     ),
     '--arm-rotation-std': ('arm_rotation_std', 'RAD', 'rad per axis, {W}: the same for rotation'),
+    '--sensor-position-std': (
+        'sensor_position_std',
+        'M',
+        "m per axis, {W}: prior of each sensor's offset from the geometry (0: exact)",
+    ),
 }
 
 
@@ -143,11 +148,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     _add_options(g, _DWELL_OPTIONS, sweep_from_series)
     a = p.add_argument_group(
-        "the arm's absolute accuracy (sweep mode)",
-        "prior of each dwell's magnet pose error, fitted per dwell (calibration/arm_accuracy.py, "
-        'docs/calibration.md); both 0: the reported poses are exact',
+        'error model (sweep mode)',
+        "priors of each dwell's magnet pose error (the arm's absolute accuracy, "
+        'calibration/arm_accuracy.py; both 0: the reported poses are exact) and of the sensor '
+        'placement (calibration/placement.py); docs/calibration.md',
     )
-    _add_options(a, _ARM_OPTIONS, fit_sweep)
+    _add_options(a, _MODEL_OPTIONS, fit_sweep)
     return p
 
 
@@ -270,7 +276,7 @@ def _source_bag(args):
 
 
 def _options(args, table):
-    """The keywords of an option table (_DWELL_OPTIONS: sweep_from_series', _ARM_OPTIONS:
+    """The keywords of an option table (_DWELL_OPTIONS: sweep_from_series', _MODEL_OPTIONS:
     fit_sweep's) from args (the function's own defaults for those a namespace lacks, as from
     an older caller of calibrate_bag)."""
     names = (keyword for keyword, _, _ in table.values())
@@ -301,7 +307,7 @@ def _calibrate_sweep(args, rec):
         calib_file.to_calib_params(rec.cal),
         args.fit,
         gauge=None if args.no_gauge else 'array_scale',
-        **_options(args, _ARM_OPTIONS),
+        **_options(args, _MODEL_OPTIONS),
     )
     report = format_sweep_report(fit)
     return calib_file.from_sweep_fit(rec.cal, fit, source_bag=_source_bag(args)), report
