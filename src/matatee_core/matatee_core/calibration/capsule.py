@@ -216,8 +216,8 @@ def capsule_data_from_series(
     R_c (M, 3, 3); e.g. /sim/ground_truth), optionally the IMU's roll and
     pitch (t_imu, roll, pitch) for frame='imu'. calibration: a resolved
     calib_file.Calibration whose sensor correction is applied first.
-    actuator_field (S, N, 3): a modelled actuator field to subtract (None:
-    no actuator). Array samples at least sample_interval (s) apart (the
+    actuator_field (S, N, 3) T: a modelled actuator field, subtracted from the corrected
+    readings (None: no actuator). Array samples at least sample_interval (s) apart (the
     spiral moves 1 mm in 0.1 s); pairs nearer than min_distance (m) and
     samples more than max_pose_gap (s) from a pose sample are dropped."""
     if frame not in ('imu', 'pose'):
@@ -258,10 +258,10 @@ def capsule_data_from_series(
         yaw = np.array([matrix_to_rpy(R)[2] for R in Rk])
         Rk = rpy_to_matrix(rp[:, 0], rp[:, 1], yaw)
     f = F[sel].copy()
+    if calibration is not None:  # first: the actuator's field is a field, not a reading
+        f = calibration.correct_field(f)
     if actuator_field is not None:
         f = f - np.asarray(actuator_field, float)[sel]
-    if calibration is not None:
-        f = calibration.correct_field(f)
     s = np.asarray(sensors, float)
     dist = np.linalg.norm(s[None, :, :] - P[:, None, :], axis=2)
     mask = (st[sel] == 0) & np.isfinite(f).all(axis=2) & (dist >= min_distance)

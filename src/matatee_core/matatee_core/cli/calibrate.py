@@ -8,9 +8,11 @@ matrices and offsets (calib_fit.fit_sweep).
 
 Capsule mode (--fit capsule): a bag with the probe held by the robot at
 known poses (the spiral scenario; poses on --probe-pose-topic, default
-/sim/ground_truth) -> capsule moment and magnet-axis tilt in the IMU frame
+/sim/ground_truth), or in a fixture at known points (--probe-points FILE,
+calibration/fixed_points.py; the fixed_points scenario) while the actuator
+moves -> capsule moment and magnet-axis tilt in the IMU frame
 (calib_capsule.fit_capsule), after the sensor correction of the calibration
-in force.
+given, with the actuator's field (its Br, base and flange) subtracted.
 
 The calibration in force when the bag was recorded (the one the driver
 used to report /actuator/pose) is read from the bag (calib_file.
@@ -53,6 +55,8 @@ from matatee_core.calibration.fit import (
     parse_fit,
     sweep_from_series,
 )
+from matatee_core.calibration.fixed_points import in_windows, load_points, pose_series
+from matatee_core.calibration.model import flange_poses_from_magnet_poses
 from matatee_core.cli.options import add_pose_topic
 from matatee_core.config import ConfigError, default_config_dir, load_rig
 from matatee_core.localization.separation import ActuatorParams, actuator_field
@@ -128,6 +132,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument('--rig', default=None, help='rig description (default: config/rig.yaml)')
     add_pose_topic(p, '--probe-pose-topic', 'capsule mode: known probe poses')
+    p.add_argument(
+        '--probe-points',
+        default=None,
+        metavar='FILE',
+        help='capsule mode: the known probe poses from a fixture points file instead of a '
+        'topic (calibration/fixed_points.py, docs/calibration.md)',
+    )
     p.add_argument(
         '--frame',
         choices=('imu', 'pose'),
@@ -235,17 +246,30 @@ class _Recording:
     status: np.ndarray
     radius: float
     length: float
+    reported_with: object = None  # the bag's own calibration when --calibration replaced it
+
+
+def _recorded_calibration(bag, rig, sensor_ids):
+    """The calibration the bag carries on /rig/calibration (its last one), resolved; None
+    without one."""
+    topic = calib_file.CALIBRATION_TOPIC
+    if topic not in bag:
+        return None
+    texts = bag[topic]['data']
+    texts = list(texts) if isinstance(texts, list) else [str(x) for x in np.asarray(texts).ravel()]
+    cal = calib_file.parse_calibration_text(texts[-1], f'{bag.path}:{topic}')
+    return calib_file.resolve_calibration(cal, rig, sensor_ids)
 
 
 def _read_recording(args, rig, capsule, warn):
     wanted = [ARRAY_FIELD, ARRAY_GEOMETRY, ACTUATOR_POSE, RIG_MAGNETS, calib_file.CALIBRATION_TOPIC]
+    points = capsule and getattr(args, 'probe_points', None)
     if capsule:
-        wanted += [args.probe_pose_topic, IMU]
-    bag = read_bag(
-        args.bag,
-        wanted,
-        required=[ARRAY_FIELD] + ([args.probe_pose_topic] if capsule else [ACTUATOR_POSE]),
+        wanted += [IMU] + ([] if points else [args.probe_pose_topic])
+    required = [ARRAY_FIELD] + (
+        ([] if points else [args.probe_pose_topic]) if capsule else [ACTUATOR_POSE]
     )
+    bag = read_bag(args.bag, wanted, required=required)
     described = recorded_rig(bag, rig, index=-1)
     # an array other than the rig file's (a 4x4 one, in /array/geometry) keeps its own ids
     own = described.n_sensors != rig.array.count
@@ -268,7 +292,12 @@ def _read_recording(args, rig, capsule, warn):
             f'{cal_src}: {len(cal.sensor_ids)} sensors, the bag has {sensors.shape[0]}'
         )
     radius, length = _actuator_size(described, rig)
-    return _Recording(bag, cal, cal_src, sensors, noise, t_arr, field, status, radius, length)
+    reported = None
+    if capsule and args.calibration and ACTUATOR_POSE in bag:
+        reported = _recorded_calibration(bag, rig, described.sensor_ids if own else None)
+    return _Recording(
+        bag, cal, cal_src, sensors, noise, t_arr, field, status, radius, length, reported
+    )
 
 
 def _source_bag(args):
@@ -324,10 +353,21 @@ def _imu_roll_pitch(bag):
 
 def _actuator_field_at_samples(rec):
     """The actuator's field (S, N, 3) at each array sample, from the last reported pose and
-    the calibration in force; None without an actuator in the scene."""
+    the calibration given (the sweep's: its Br, and its base and flange transform: poses the
+    driver reported with the bag's own calibration are moved to it, T_WA' = T_WB' T_WB^-1 T_WA
+    T_FA^-1 T_FA'); None without an actuator in the scene."""
     if ACTUATOR_POSE not in rec.bag:
         return None
     ta_p, pa, Ra = _poses(rec.bag[ACTUATOR_POSE])
+    if rec.reported_with is not None:
+        T_BF = flange_poses_from_magnet_poses(
+            pa,
+            Ra,
+            rec.reported_with.base_transform,
+            rec.reported_with.flange_to_magnet_transform,
+        )
+        T = rec.cal.base_transform @ T_BF @ rec.cal.flange_to_magnet_transform
+        pa, Ra = T[:, :3, 3], T[:, :3, :3]
     prm = ActuatorParams(rec.radius, rec.length, rec.cal.actuator_remanence)
     idx = np.clip(np.searchsorted(ta_p, rec.t, side='right') - 1, 0, len(ta_p) - 1)
     return np.array([actuator_field(rec.sensors, pa[k], Ra[k][:, 2], prm) for k in idx])
@@ -335,13 +375,19 @@ def _actuator_field_at_samples(rec):
 
 def _calibrate_capsule(args, rec):
     """Capsule mode: (new Calibration, report)."""
-    t_p, p_c, R_c = _poses(rec.bag[args.probe_pose_topic])
+    keep = np.ones(rec.t.shape, bool)
+    if getattr(args, 'probe_points', None):  # a fixture: the points' windows only
+        pts = load_points(args.probe_points)
+        t_p, p_c, R_c = pose_series(pts, float(rec.t[0]))
+        keep = in_windows(pts, float(rec.t[0]), rec.t)
+    else:
+        t_p, p_c, R_c = _poses(rec.bag[args.probe_pose_topic])
     t_imu, roll, pitch = _imu_roll_pitch(rec.bag) if args.frame == 'imu' else (None, None, None)
     act = _actuator_field_at_samples(rec)
     cdata = capsule_data_from_series(
-        rec.t,
-        rec.field,
-        rec.status,
+        rec.t[keep],
+        rec.field[keep],
+        rec.status[keep],
         t_p,
         p_c,
         R_c,
@@ -352,7 +398,7 @@ def _calibrate_capsule(args, rec):
         pitch=pitch,
         frame=args.frame,
         calibration=rec.cal,
-        actuator_field=act,
+        actuator_field=None if act is None else act[keep],
         source=str(rec.bag.path),
     )
     fit = fit_capsule(cdata, rec.cal.capsule_moment, rec.cal.capsule_axis_tilt)
