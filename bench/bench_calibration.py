@@ -185,7 +185,11 @@ def run_sweep(rig, nominal_cal, q, label):
         source=label,
     )
     t0 = time.perf_counter()
-    fit = calib_fit.fit_sweep(data, P0)
+    # this bench's rig has an exact arm and exact sensor positions (calib_bench_sim): the fit's
+    # arm-accuracy and placement terms (for a real rig, bench_harsh_rig) are switched off
+    fit = calib_fit.fit_sweep(
+        data, P0, arm_position_std=0.0, arm_rotation_std=0.0, sensor_position_std=0.0
+    )
     return ser, data, fit, time.perf_counter() - t0
 
 

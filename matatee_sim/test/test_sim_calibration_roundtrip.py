@@ -81,6 +81,16 @@ def _calibrate(bag, fitted_path, env):
             str(bag),
             '--out',
             str(fitted_path),
+            # this sim's arm is exact (only its base and flange are miscalibrated) and its
+            # sensors sit on the geometry: no arm pose errors, no placement (the defaults model
+            # a real arm's 1 mm and a real board's 0.15 mm, which would leave the base and
+            # flange known to ~0.1 mm instead of the micrometres checked below)
+            '--arm-position-std',
+            '0',
+            '--arm-rotation-std',
+            '0',
+            '--sensor-position-std',
+            '0',
         ],
         300,
         env,
