@@ -238,3 +238,35 @@ def sweep_bag_messages(
         t += move
     msgs.sort(key=lambda m: m[2])
     return msgs
+
+
+# ------------------------------------------------------------------ sim runs
+class WorldRecorder:
+    """What a bag of a SimWorld run would hold: `step(dt)` advances the world by dt (s) and
+    keeps the reported actuator pose (tp, pa, Ra), the array samples (t, field, status) and the
+    IMU's roll and pitch (ti, rp); `arrays()` gives them as numpy arrays."""
+
+    KEYS = ('t', 'field', 'status', 'tp', 'pa', 'Ra', 'ti', 'rp')
+
+    def __init__(self, world):
+        self.world = world
+        self.rec = {k: [] for k in self.KEYS}
+
+    def step(self, dt):
+        w, rec = self.world, self.rec
+        w.advance(w.t + dt)
+        if w.arm is not None:
+            p, R = w.actuator_pose()
+            rec['tp'].append(w.t)
+            rec['pa'].append(p)
+            rec['Ra'].append(R)
+        for s in w.read_array():
+            rec['t'].append(s.stamp)
+            rec['field'].append(s.field)
+            rec['status'].append(s.status)
+        for s in w.read_imu():
+            rec['ti'].append(s.stamp)
+            rec['rp'].append((s.roll, s.pitch))
+
+    def arrays(self):
+        return {k: np.array(v) for k, v in self.rec.items()}

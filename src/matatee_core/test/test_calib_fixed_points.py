@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from calib_helpers import WorldRecorder
 
 from matatee_core.calibration import file as calib_file
 from matatee_core.calibration import fixed_points as fp
@@ -29,21 +30,10 @@ def run():
     probe = dataclasses.replace(scn.probe, script=script)
     scn = dataclasses.replace(scn, probe=probe, duration=len(POINTS) * sp.dwell)
     world = build_world(scn, physics_rate=500.0)
-    rec = {k: [] for k in ('t', 'field', 'status', 'tp', 'pa', 'Ra', 'ti', 'rp')}
+    rec = WorldRecorder(world)
     while world.t < scn.duration - 1e-9:
-        world.advance(world.t + 0.01)
-        p, Ra = world.actuator_pose()
-        rec['tp'].append(world.t)
-        rec['pa'].append(p)
-        rec['Ra'].append(Ra)
-        for s in world.read_array():
-            rec['t'].append(s.stamp)
-            rec['field'].append(s.field)
-            rec['status'].append(s.status)
-        for s in world.read_imu():
-            rec['ti'].append(s.stamp)
-            rec['rp'].append((s.roll, s.pitch))
-    out = {k: np.array(v) for k, v in rec.items()}
+        rec.step(0.01)
+    out = rec.arrays()
     cfg = world.config
     out['m_true'] = moment_from_remanence(
         cfg.probe.magnet_remanence, cuboid_volume(cfg.probe.magnet_size)

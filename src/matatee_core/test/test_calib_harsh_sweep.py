@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from calib_helpers import WorldRecorder
 
 from matatee_core.calibration import fit as cf
 from matatee_core.calibration import sweep as calib_sweep
@@ -32,26 +33,14 @@ def harsh():
         physics_rate=250.0,
     )
     q = calib_sweep.sweep_joints(xs=(-0.2, 0.2), ys=(-0.2, 0.2), zs=(0.30,))
-    rec = {k: [] for k in ('t', 'field', 'status', 'tp', 'pa', 'Ra')}
-
-    def sample(dt):
-        w.advance(w.t + dt)
-        p, R = w.actuator_pose()
-        rec['tp'].append(w.t)
-        rec['pa'].append(p)
-        rec['Ra'].append(R)
-        for s in w.read_array():
-            rec['t'].append(s.stamp)
-            rec['field'].append(s.field)
-            rec['status'].append(s.status)
-
+    rec = WorldRecorder(w)
     for qk in q:
         w.arm.set_target_joints(qk)
         while not w.arm.at_target():
-            sample(0.04)
+            rec.step(0.04)
         for _ in range(190):  # 1.5 s still
-            sample(0.008)
-    r = {k: np.array(v) for k, v in rec.items()}
+            rec.step(0.008)
+    r = rec.arrays()
     (T_WB, T_FA), _ = w._chain  # the believed calibration the poses were reported with
     cfg = w.config
     data = cf.sweep_from_series(
