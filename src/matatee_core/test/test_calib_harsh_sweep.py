@@ -1,8 +1,9 @@
 """The sweep fit on the sim's harsh profile (issue 16, item 5): a short sweep (20 poses of the
 recommended grid) run by SimWorld on a harsh rig (rig seed 2, of the tuning set 0-9), fed
 through sweep_from_series like a bag. With the reported poses taken as exact and the geometry
-exact (the fit before issue 16) its own chi-square rejects it; with the arm's accuracy and the
-sensor placement modelled (the defaults) chi2/dof falls by more than 50x and the residual to a
+exact (the fit before issue 16) its own chi-square rejects it; with the arm's accuracy modelled
+(the default) chi2/dof falls by more than 10x, with the sensor placement too (opt-in) by more
+than 50x and the residual to a
 few times the noise (what is left: the bed frame's iron and the temperature drift, not
 modelled), and Br lands within 3 of its (chi2-scaled) sigmas of the truth in the gauge's
 units."""
@@ -16,6 +17,7 @@ from calib_helpers import WorldRecorder
 from matatee_core.calibration import fit as cf
 from matatee_core.calibration import sweep as calib_sweep
 from matatee_core.calibration.model import nominal_params
+from matatee_core.calibration.placement import SENSOR_POSITION_STD
 from matatee_core.sim.scenarios import build_world, load_scenario, scenario_dir
 
 SEED = 2
@@ -61,13 +63,16 @@ def test_the_error_model_makes_the_harsh_sweep_fit_hold_up(harsh):
     exact = cf.fit_sweep(
         data, start, arm_position_std=0.0, arm_rotation_std=0.0, sensor_position_std=0.0
     )
-    full = cf.fit_sweep(data, start)
+    arm = cf.fit_sweep(data, start)  # the defaults: the arm's accuracy
+    full = cf.fit_sweep(data, start, sensor_position_std=SENSOR_POSITION_STD)
     ok = np.isfinite(full.residual_after)
 
     def rms(x):
         return float(np.sqrt(np.mean(x[ok] ** 2)))
 
     assert exact.chi2 / exact.dof > 500  # rejected by its own test
+    assert arm.chi2 / arm.dof < exact.chi2 / exact.dof / 10
+    assert full.chi2 / full.dof < arm.chi2 / arm.dof / 2
     assert full.chi2 / full.dof < exact.chi2 / exact.dof / 50
     assert rms(full.residual_after) < 0.25 * rms(exact.residual_after)
     assert rms(full.residual_after) < 10 * rms(full.noise)

@@ -71,7 +71,7 @@ from matatee_core.calibration.model import (
     sweep_true_field_and_jacobian,
     with_global,
 )
-from matatee_core.calibration.placement import SENSOR_POSITION_STD, SensorPlacement
+from matatee_core.calibration.placement import SensorPlacement
 from matatee_core.validate import nonneg
 
 __all__ = [
@@ -999,7 +999,7 @@ def fit_sweep(
     max_nfev: int = 50,
     arm_position_std: float = ARM_POSITION_STD,
     arm_rotation_std: float = ARM_ROTATION_STD,
-    sensor_position_std: float = SENSOR_POSITION_STD,
+    sensor_position_std: float = 0.0,
 ) -> SweepFit:
     """Calibrate from a sweep. data: SweepData; start: CalibParams (the
     nominal calibration, or the one in force); fit: groups / names (see
@@ -1015,7 +1015,9 @@ def fit_sweep(
     dwell's magnet pose error, the arm's absolute accuracy (calibration/arm_accuracy.py); both
     0: the reported poses are taken as exact (no pose-error parameters).
     sensor_position_std (m, per axis in {W}): the prior of each sensor's position offset from
-    the geometry (calibration/placement.py; the array-rigid part held); 0: the geometry exact.
+    the geometry (calibration/placement.py; the array-rigid part held); 0 (default): the
+    geometry exact. placement.SENSOR_POSITION_STD (0.15 mm) is a board's placement tolerance:
+    opt in where the residual is not dominated by unmodelled distortion (see placement.py).
 
     Returns a SweepFit; raises CalibrationError when the data cannot
     calibrate at all (fewer than min_poses dwells, no usable sensor)."""

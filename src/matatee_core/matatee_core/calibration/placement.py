@@ -23,6 +23,16 @@ respect to the magnet's (dB/ds_i = -dB/dp). Whether the sweep determines each se
 is read from the fit's covariance: a sensor whose posterior std exceeds undetermined_std of
 the prior on an axis is reported as placed by the prior only.
 
+Opt-in (fit_sweep's sensor_position_std, `--sensor-position-std`, default 0). Measured on the
+sim's harsh profile (rig seeds 0-4, 90-pose sweep, with the arm's accuracy modelled): chi2/dof
+205-290 -> 11-91 and the residual 0.37-0.44 -> 0.09-0.25 uT (noise 0.027 uT); where little
+unmodelled error is left (seeds 0, 3: chi2/dof 11-15) 16 sensors' offsets are determined,
+0.03-0.04 mm off the truth (true offsets 0.145 mm RMS); where the bed frame's iron distorts
+the actuator's field strongly (seeds 1, 2, 4) the offsets absorb that distortion (4 sensors
+determined, ~13 sigma off) and Br moves by up to 0.6 % (within 2.8 of its sigmas). Hence not
+the default: a consumer of the file does not apply the offsets yet (placement_file.py) and an
+unmodelled distortion is better left visible in the chi-square.
+
 Pure numpy; SI units, {W} = array frame (REP-103).
 """
 

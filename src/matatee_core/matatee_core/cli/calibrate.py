@@ -105,7 +105,8 @@ _MODEL_OPTIONS = {
     '--sensor-position-std': (
         'sensor_position_std',
         'M',
-        "m per axis, {W}: prior of each sensor's offset from the geometry (0: exact)",
+        "m per axis, {W}: prior of each sensor's offset from the geometry, e.g. 0.00015 "
+        '(0: the geometry exact)',
     ),
 }
 
