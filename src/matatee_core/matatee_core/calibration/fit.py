@@ -1083,12 +1083,22 @@ def fit_sweep(
 
 
 # ------------------------------------------------------------------ report
+def _nuisance_text(fit):
+    n = fit.pose_error.size if fit.arm is not None else 0
+    m = 0 if fit.placement is None else fit.placement.n_params
+    parts = ([f'{n} per-dwell pose errors'] if n else []) + (
+        [f'{m} sensor placement coordinates'] if m else []
+    )
+    return '; incl. ' + ' and '.join(parts) if parts else ''
+
+
 def format_sweep_report(fit: SweepFit) -> str:
     """Human-readable report: parameters with 1-sigma, residuals, rank."""
     lines = [
         f'calibration sweep: {fit.source or "(data)"}: {fit.n_poses} poses, '
         f'Jacobian rank {fit.rank_requested} of {fit.n_requested} requested parameters '
-        f'({fit.rank} of {fit.n_free} after holding the undetermined), chi2/dof = '
+        f'({fit.rank} of {fit.n_free} after holding the undetermined{_nuisance_text(fit)}), '
+        'chi2/dof = '
         f'{fit.chi2 / max(fit.dof, 1):.3g}, {fit.nfev} evaluations ({fit.message})'
     ]
     if fit.gauge:
