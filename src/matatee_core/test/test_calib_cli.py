@@ -176,15 +176,13 @@ def test_bad_fit_names_fail_before_reading(sweep_bag, capsys):
     assert "unknown group or parameter 'bse'" in capsys.readouterr().err
 
 
-def test_capsule_bag(tmp_path, nominal, rig, capsys):
+def _capsule_bag(path, nominal, P, R_c, m, a, truth=True):
+    """A capsule-step bag at path: the probe (moment m, axis a in {W}, probe frame R_c) at the
+    positions P (one every 0.1 s from 0.01 s): /array/field (its dipole field plus the Earth's),
+    /imu/data, the geometry and calibration, and /sim/ground_truth when truth."""
     from matatee_core.magnetics.field_dipole import dipole_field
-    from matatee_core.rotation import rot_x, rpy_to_matrix
-    from matatee_core.sim.paths import spiral_points
+    from matatee_core.rotation import quat_from_matrix
 
-    P = spiral_points((0.0, 0.0), 0.03, 0.22, 0.05, 0.20, 2.0)[::15]
-    R_c = rpy_to_matrix(0.2, -0.1, 0.4)
-    m = 3.9
-    a = R_c @ rot_x(math.radians(0.5))[:, 2]  # magnet tilted 0.5 deg in {C}
     geom = (
         '/array/geometry',
         'matatee_msgs/msg/ArrayGeometry',
@@ -208,12 +206,11 @@ def test_capsule_bag(tmp_path, nominal, rig, capsys):
     from matatee_core.bags import types as bag_types
 
     T = bag_types.typestore().types
-    from matatee_core.rotation import quat_from_matrix
-
     qi = quat_from_matrix(R_c)
     for k, p in enumerate(P):
         t = 0.1 * k + 0.01
-        msgs.append(('/sim/ground_truth', 'geometry_msgs/msg/PoseStamped', t, pose_msg(p, R_c)))
+        if truth:
+            msgs.append(('/sim/ground_truth', 'geometry_msgs/msg/PoseStamped', t, pose_msg(p, R_c)))
         msgs.append(
             (
                 '/imu/data',
@@ -240,8 +237,19 @@ def test_capsule_bag(tmp_path, nominal, rig, capsys):
                 dict(sequence=k, field=f.ravel(), status=np.zeros(36, np.uint8)),
             )
         )
-    path = tmp_path / 'spiral'
     write_bag(path, msgs)
+    return path
+
+
+def test_capsule_bag(tmp_path, nominal, rig, capsys):
+    from matatee_core.rotation import rot_x, rpy_to_matrix
+    from matatee_core.sim.paths import spiral_points
+
+    P = spiral_points((0.0, 0.0), 0.03, 0.22, 0.05, 0.20, 2.0)[::15]
+    R_c = rpy_to_matrix(0.2, -0.1, 0.4)
+    m = 3.9
+    a = R_c @ rot_x(math.radians(0.5))[:, 2]  # magnet tilted 0.5 deg in {C}
+    path = _capsule_bag(tmp_path / 'spiral', nominal, P, R_c, m, a)
     out = tmp_path / 'capsule.yaml'
     assert cli_calibrate.main([str(path), '--fit', 'capsule', '--out', str(out)]) == 0
     cal = calib_file.load_calibration(out)
@@ -254,6 +262,34 @@ def test_capsule_bag(tmp_path, nominal, rig, capsys):
     # the other sections are the calibration in force (here the nominal one)
     assert cal.actuator_remanence == nominal.actuator_remanence
     assert np.array_equal(cal.sensor_gain, nominal.sensor_gain)
+
+
+def test_capsule_bag_from_fixed_points_without_a_pose_topic(tmp_path, nominal, capsys):
+    """A fixture holds the probe at 3 known points, 2 s each, and no topic carries its pose:
+    --probe-points gives the positions, the fixture's yaw and the windows."""
+    from matatee_core.rotation import rot_x, rpy_to_matrix
+
+    pts = [(0.15, -0.1, 0.06), (-0.12, 0.14, 0.08), (0.0, 0.05, 0.12)]
+    R_c = rpy_to_matrix(0.2, -0.1, 0.4)
+    m = 3.9
+    a = R_c @ rot_x(math.radians(0.5))[:, 2]
+    P = [p for p in pts for _ in range(20)]  # 20 samples at 0.1 s: 2 s per point
+    path = _capsule_bag(tmp_path / 'fixed', nominal, P, R_c, m, a, truth=False)
+    points = tmp_path / 'points.yaml'
+    points.write_text(
+        'points:\n'
+        + ''.join(f'  - {{position: {list(p)}, rpy: [0.2, -0.1, 0.4]}}\n' for p in pts)
+        + 'dwell: 2.0\nsettle: 0.2\n'
+    )
+    out = tmp_path / 'capsule.yaml'
+    args = [str(path), '--fit', 'capsule', '--probe-points', str(points), '--out', str(out)]
+    assert cli_calibrate.main(args) == 0
+    cal = calib_file.load_calibration(out)
+    assert abs(cal.capsule_moment - m) <= 1e-6 * m
+    assert abs(cal.capsule_axis_tilt[0] - math.radians(0.5)) <= 1e-6
+    # without the file the bag has no probe poses at all
+    assert cli_calibrate.main([str(path), '--fit', 'capsule', '--dry-run']) == 2
+    assert 'missing topic' in capsys.readouterr().err
 
 
 def test_a_real_rig_sweep_bag_takes_the_magnets_and_geometry_from_the_rig_file(

@@ -131,9 +131,10 @@ def pose_series(
 
 
 def in_windows(points: list[KnownPoint], t_first: float, t: npt.ArrayLike) -> npt.NDArray[np.bool_]:
-    """(S,) bool: which times t (s, the bag's clock) lie inside a point's window."""
+    """(S,) bool: which times t (s, the bag's clock) lie inside a point's window [t0, t1) (half
+    open: with windows from dwell, one ends where the next begins)."""
     t = np.asarray(t, dtype=float)
     out = np.zeros(t.shape, bool)
     for pt in points:
-        out |= (t >= t_first + pt.window[0]) & (t <= t_first + pt.window[1])
+        out |= (t >= t_first + pt.window[0]) & (t < t_first + pt.window[1])
     return out
