@@ -48,10 +48,19 @@ def limits(fit: SweepFit) -> list[str]:
             + fit.gauge
         )
     if fit.arm is not None:
+        chain = any(
+            e.status != 'held' for n, e in fit.estimates.items() if not n.endswith('remanence')
+        )
+        common = (
+            ' an arm pose error common to all dwells is in the base and flange values, known to'
+            f' about {fit.arm.position_std * 1e3:.3g} mm / sqrt({fit.n_poses}) from the prior'
+            if chain
+            else ' with the base and flange held, a pose error common to all dwells is taken by'
+            ' the per-dwell errors within their prior'
+        )
         out.append(
             "each dwell's magnet rotation about its own axis (no field changes): its prior only;"
-            " an arm pose error common to all dwells is in the base and flange values, known to"
-            f' about {fit.arm.position_std * 1e3:.3g} mm / sqrt({fit.n_poses}) from the prior'
+            + common
         )
     if fit.placement is not None:
         out.append(RIGID_HELD)
