@@ -236,3 +236,24 @@ def test_a_bad_recorded_calibration_is_refused_naming_its_section(
     err = capsys.readouterr().err
     assert '/rig/calibration in the bag' in err and message in err and 'Traceback' not in err
     assert not (Path(bag) / 'eval-ls').exists()  # nothing written
+
+
+def test_a_calibration_with_sensor_positions_moves_the_geometry(run, rig, reference, tmp_path):
+    """The sweep's placement fit (calibration/placement_file.py): a bag whose /array/geometry
+    is off the sensors by per-sensor offsets, with a calibration carrying those offsets as
+    sensor_positions, relocalizes exactly as the bag with the right geometry (and says so in
+    the geometry's source); without the section its estimates differ."""
+    import dataclasses
+
+    off = np.random.default_rng(7).normal(0.0, 2e-4, run.sensors.shape)
+    wrong = dataclasses.replace(run, sensors=run.sensors - off)
+    full = calib_file.nominal_calibration(rig)
+    placed = calib_file.calibration_text(dataclasses.replace(full, sensor_position_offset=off))
+    assert 'sensor_positions:' in placed
+    ev = eval_run.evaluate(_bag(wrong, tmp_path / 'a', calibration_text=placed), 'team')
+    assert ev.metrics['sources']['geometry'].endswith("calibration's sensor_positions offsets")
+    np.testing.assert_allclose(ev.estimates.position, reference.estimates.position, atol=1e-7)
+    plain = calib_file.calibration_text(full)
+    ev0 = eval_run.evaluate(_bag(wrong, tmp_path / 'b', calibration_text=plain), 'team')
+    assert 'sensor_positions' not in ev0.metrics['sources']['geometry']
+    assert np.nanmax(np.abs(ev0.estimates.position - reference.estimates.position)) > 1e-4

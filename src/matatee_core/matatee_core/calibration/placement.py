@@ -30,8 +30,8 @@ unmodelled error is left (seeds 0, 3: chi2/dof 11-15) 16 sensors' offsets are de
 0.03-0.04 mm off the truth (true offsets 0.145 mm RMS); where the bed frame's iron distorts
 the actuator's field strongly (seeds 1, 2, 4) the offsets absorb that distortion (4 sensors
 determined, ~13 sigma off) and Br moves by up to 0.6 % (within 2.8 of its sigmas). Hence not
-the default: a consumer of the file does not apply the offsets yet (placement_file.py) and an
-unmodelled distortion is better left visible in the chi-square.
+the default: localization_node does not apply the offsets yet (matatee evaluate does,
+placement_file.py) and an unmodelled distortion is better left visible in the chi-square.
 
 Pure numpy; SI units, {W} = array frame (REP-103).
 """

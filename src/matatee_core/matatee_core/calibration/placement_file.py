@@ -8,7 +8,8 @@ placement fit of calibration/placement.py):
 
 Absent: the sensors sit where the geometry says (every file written before issue 16). The
 ids must be those of the sensors section when that is written out. `sensor_positions(cal,
-geometry)` gives the corrected positions a consumer of the array geometry uses.
+geometry)` gives the corrected positions a consumer of the array geometry uses (the evaluator,
+evaluation/run.py; localization_node not yet).
 """
 
 from __future__ import annotations

@@ -27,6 +27,7 @@ import numpy.typing as npt
 from matatee_core.bags import read as bag_read
 from matatee_core.bags.read import BagError
 from matatee_core.bags.recorded_rig import recorded_rig
+from matatee_core.calibration.placement_file import sensor_positions
 from matatee_core.evaluation import metrics as eval_metrics
 from matatee_core.localization import tracker as loc_tracker
 from matatee_core.localization.actuator_track import (
@@ -346,25 +347,25 @@ def _rig(path, notes):
 
 
 def _calibration(path, rig, n):
-    """(capsule moment, actuator Br, ArrayCalibration or None), as localization_node reads a
-    calibration file."""
+    """(capsule moment, actuator Br, ArrayCalibration or None, resolved Calibration), as
+    localization_node reads a calibration file."""
     from matatee_core.calibration import file as calib_file
 
     if rig is None:
         raise ValueError('calibration_file needs the rig description (rig_file)')
     p = calib_file.calibration_path(path)
-    return calib_file.localization_terms(calib_file.load_calibration(p), rig, n, str(p))[:3]
+    return calib_file.localization_terms(calib_file.load_calibration(p), rig, n, str(p))
 
 
 def _recorded_calibration_terms(recorded, rig, n):
-    """(capsule moment, actuator Br, ArrayCalibration) of the calibration the live run used,
-    latched in the bag (recorded: its /rig/calibration messages); "nominal" sections are
-    resolved with rig (ConfigError without one)."""
+    """(capsule moment, actuator Br, ArrayCalibration, Calibration) of the calibration the live
+    run used, latched in the bag (recorded: its /rig/calibration messages); "nominal" sections
+    are resolved with rig (ConfigError without one)."""
     from matatee_core.calibration import file as calib_file
 
     text = str(np.asarray(recorded['data']).ravel()[-1])
     raw = calib_file.parse_calibration_text(text, f'{RIG_CALIBRATION} in the bag')
-    return calib_file.localization_terms(raw, rig, n, RIG_CALIBRATION)[:3]
+    return calib_file.localization_terms(raw, rig, n, RIG_CALIBRATION)
 
 
 def _pipeline_setup(bag, filter, opts):
@@ -402,7 +403,10 @@ def _pipeline_setup(bag, filter, opts):
         terms = None
         sources['calibration'] = 'none (the magnets above, identity sensors)'
     if terms is not None:
-        moment, actuator_br, kw['calibration'] = terms
+        moment, actuator_br, kw['calibration'], cal = terms
+        if cal.sensor_position_offset is not None:  # the sweep's placement fit
+            sensors = sensor_positions(cal, sensors)
+            sources['geometry'] += " + the calibration's sensor_positions offsets"
         if actuator is not None:
             actuator = actuator._replace(remanence=actuator_br)
             kw['actuator'] = actuator
