@@ -7,11 +7,15 @@ error_profile 'nominal' (the sim's own error sources) and 'harsh' (a real rig's 
 matatee_core/sim/error_profile.py), and run offline through the project's localization
 pipeline exactly as bench_localization_accuracy does (its recording, replay and scoring
 helpers): the paper's LS baseline, the team filter configured as localization_node runs it
-(config/localization_node.yaml team.*) and the same with robust weights (team.robust
-student_t, docs/tuning.md#robust-weighting), with the nominal rig description (the estimator
-is never told the harsh truth). No calibration: the spiral has no actuator to calibrate with.
-Beside the errors: the protection level's coverage (the share of valid frames whose error
-exceeds the level published with the state; target 1 %) and the largest valid error.
+(config/localization_node.yaml team.*: Student-t robust weights) and the same without robust
+weights (team.robust none, docs/tuning.md#robust-weighting), with the nominal rig description
+(the estimator is never told the harsh truth). No calibration: the spiral has no actuator to
+calibrate with, so the protection level's systematic terms are an uncalibrated rig's
+(validity.UNCALIBRATED_SYSTEMATIC, docs/validity.md#protection-level). Beside the errors: the
+protection level's coverage (the share of valid frames whose error exceeds the level published
+with the state; target 1 %), the largest valid error, and the consistency of the published
+covariance: NEES per dof of the position (3 dof) and of the yaw (1 dof) over the valid frames
+(1 if consistent).
 
 Seed discipline (issue 16 item 2): each run uses seed = rig_seed = s. Tuning seeds are 0-9
 (TUNING_SEEDS: the only ones a filter or calibration change may be tuned on); this bench
@@ -37,13 +41,19 @@ import bench_localization_accuracy as acc  # noqa: E402 - after bench_setup
 import numpy as np  # noqa: E402
 
 from matatee_core.localization.least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.localization.validity import (  # noqa: E402
+    UNCALIBRATED_SYSTEMATIC,
+    HealthConfig,
+)
 
 RESULTS = _common.RESULTS_DIR / 'error_profile.json'
 TUNING_SEEDS = _common.TUNING_SEEDS  # the seed sets' one definition is bench/_common.py
 REPORT_SEEDS = _common.REPORT_SEEDS
 PROFILES = ('nominal', 'harsh')
-TRACKERS = ('ls', 'team', 'team robust')
-ROBUST = {'robust': 'student_t'}  # on top of the node's team options
+TRACKERS = ('ls', 'team', 'team no robust')
+NO_ROBUST = {'robust': 'none'}  # on top of the node's team options
+#: No calibration here: the protection level's terms of an uncalibrated rig.
+HEALTH = HealthConfig(**UNCALIBRATED_SYSTEMATIC)
 SPIRAL_SECONDS = 20.0  # s of the spiral per run (heights 50 -> ~70 mm): 10 runs in < 3 min
 
 
@@ -60,13 +70,33 @@ def _run(profile, seed, seconds, team_options):
         error_profile=profile,
     )
     solver = CapsuleLeastSquares(rec.sensors, rec.moment)
+    options = {'ls': None, 'team': team_options, 'team no robust': {**team_options, **NO_ROBUST}}
     out = {}
     for name in TRACKERS:
-        options = {'ls': None, 'team': team_options, 'team robust': {**team_options, **ROBUST}}
-        frames, _ = acc.replay(rec, name.split()[0], solver, filter_options=options[name])
+        frames, _ = acc.replay(
+            rec, name.split()[0], solver, filter_options=options[name], health=HEALTH
+        )
         pos, ori, _, _, _, lost = acc._errors(frames, rec.segments)
-        out[name] = (pos, ori, lost, acc.valid_errors_and_levels(frames, rec.segments))
+        err, pl = acc.valid_errors_and_levels(frames, rec.segments)
+        nees_pos, nees_yaw = acc.valid_nees(frames, rec.segments)
+        out[name] = dict(pos=pos, ori=ori, lost=lost, err=err, pl=pl, nees=nees_pos, nyaw=nees_yaw)
     return out
+
+
+def _summary(r):
+    """The figures of one tracker's (pooled) arrays `r` (_run's)."""
+    pos, nees, nyaw = r['pos'], r['nees'], r['nyaw']
+    return dict(
+        pos_mm=acc._stats(pos),
+        ori_deg=acc._stats(r['ori']),
+        pos_p95_mm=float(np.percentile(pos, 95)) if len(pos) else float('nan'),
+        pos_max_mm=float(np.max(pos)) if len(pos) else float('nan'),
+        frames_scored=int(len(pos)),
+        not_tracking=int(r['lost']),
+        protection=acc.protection_summary(r['err'], r['pl']),
+        nees_per_dof=float(np.mean(nees) / 3.0) if len(nees) else float('nan'),
+        yaw_nees=float(np.mean(nyaw)) if len(nyaw) else float('nan'),
+    )
 
 
 def run_set(seeds, seconds, team_options):
@@ -74,21 +104,12 @@ def run_set(seeds, seconds, team_options):
     seed's figures."""
     results = {}
     for profile in PROFILES:
-        pooled = {n: ([], [], 0, [], []) for n in TRACKERS}
-        per_seed = {}
+        runs, per_seed = [], {}
         for seed in seeds:
             ts = time.perf_counter()
             run = _run(profile, seed, seconds, team_options)
-            per_seed[seed] = {}
-            for name, (pos, ori, lost, (err, pl)) in run.items():
-                p, o, n_lost, e, levels = pooled[name]
-                pooled[name] = (p + [pos], o + [ori], n_lost + lost, e + [err], levels + [pl])
-                per_seed[seed][name] = dict(
-                    pos_mm=acc._stats(pos),
-                    ori_deg=acc._stats(ori),
-                    not_tracking=lost,
-                    protection=acc.protection_summary(err, pl),
-                )
+            runs.append(run)
+            per_seed[seed] = {name: _summary(r) for name, r in run.items()}
             line = '  '.join(
                 f'{n} {r["pos_mm"][0]:.2f} mm {r["ori_deg"][0]:.2f} deg'
                 for n, r in per_seed[seed].items()
@@ -98,18 +119,16 @@ def run_set(seeds, seconds, team_options):
                 flush=True,
             )
         summary = {}
-        for name, (p, o, lost, e, levels) in pooled.items():
-            pos, ori = np.concatenate(p), np.concatenate(o)
-            protection = acc.protection_summary(np.concatenate(e), np.concatenate(levels))
-            summary[name] = dict(
-                pos_mm=acc._stats(pos),
-                ori_deg=acc._stats(ori),
-                pos_p95_mm=float(np.percentile(pos, 95)) if len(pos) else float('nan'),
-                pos_max_mm=float(np.max(pos)) if len(pos) else float('nan'),
-                frames_scored=int(len(pos)),
-                not_tracking=int(lost),
-                protection=protection,
-            )
+        for name in TRACKERS:
+            pooled = {
+                k: (
+                    sum(r[name][k] for r in runs)
+                    if k == 'lost'
+                    else np.concatenate([r[name][k] for r in runs])
+                )
+                for k in runs[0][name]
+            }
+            summary[name] = _summary(pooled)
         results[profile] = dict(summary=summary, per_seed=per_seed)
     return results
 
@@ -117,19 +136,20 @@ def run_set(seeds, seconds, team_options):
 def print_set(name, seeds, results):
     print(f'\n== {name} seeds {list(seeds)}: frames of every seed pooled')
     print(
-        f'{"profile":8s} {"estimator":11s} {"position mm":>16s} {"orientation deg":>16s} '
+        f'{"profile":8s} {"estimator":14s} {"position mm":>16s} {"orientation deg":>16s} '
         f'{"p95 mm":>7s} {"max mm":>7s} {"not trk":>7s} {"PL mm":>6s} {">PL %":>6s} '
-        f'{"max valid mm":>12s}'
+        f'{"max valid mm":>12s} {"NEES/dof":>8s} {"yaw NEES":>8s}'
     )
     for profile in PROFILES:
         for tracker in TRACKERS:
             s = results[profile]['summary'][tracker]
             print(
-                f'{profile:8s} {tracker:11s} {s["pos_mm"][0]:7.3f} +- {s["pos_mm"][1]:5.3f} '
+                f'{profile:8s} {tracker:14s} {s["pos_mm"][0]:7.3f} +- {s["pos_mm"][1]:5.3f} '
                 f'{s["ori_deg"][0]:7.3f} +- {s["ori_deg"][1]:5.3f} {s["pos_p95_mm"]:7.3f} '
                 f'{s["pos_max_mm"]:7.2f} {s["not_tracking"]:7d} '
                 f'{s["protection"]["median_level_mm"]:6.2f} {100 * s["protection"]["exceed"]:6.2f} '
-                f'{s["protection"]["max_valid_error_mm"]:12.2f}'
+                f'{s["protection"]["max_valid_error_mm"]:12.2f} {s["nees_per_dof"]:8.2f} '
+                f'{s["yaw_nees"]:8.2f}'
             )
 
 
@@ -157,6 +177,7 @@ def main():
         **_common.seed_record(sets),
         'warmup_s': acc.WARMUP,
         'team_options': team_options,
+        'health': {k: getattr(HEALTH, k) for k in UNCALIBRATED_SYSTEMATIC},
         'profiles': by_set[_common.headline_set(sets)],  # the report set's when it ran
         'by_seed_set': by_set,
         'seconds': time.perf_counter() - t0,

@@ -28,14 +28,17 @@ config/calibration.yaml, the nominal array geometry); helpers in bench/harsh_pro
    height per seed, the i-th seed of a set running point i mod 5 of each height, so the five
    report seeds run the 20 points once; --points all runs the 20 on every seed;
    each point its own trial (pipeline reset), scored per height. Trackers: 'ls' (paper's LS),
-   'paper' (paper's EKF), 'team' (config/localization_node.yaml team.*), 'team robust' (the
-   same with team.robust student_t). Errors as bench_localization_accuracy (TRACKING frames
-   after the first 0.5 s of each trial; position Euclidean mm, orientation minimum rotation
-   angle deg; signed per axis x, y, z mm and roll, pitch, yaw deg as the paper's Table I);
-   frames not tracking; the largest error of a valid estimate; the protection level's
-   exceedance share and median; NEES of the position (e^T P^-1 e / 3 with the estimate's own
-   covariance, valid frames), its mean and the share above chi2_3's 99 % quantile; the
-   single-frame CRLB at the same truth poses (bench_localization_accuracy._crlb_at).
+   'paper' (paper's EKF), 'team' (config/localization_node.yaml team.*: Student-t robust
+   weights), 'team no robust' (the same with team.robust none), 'team moments' (the same with the
+   moment-scale states, MOMENTS). The protection level's systematic terms: an uncalibrated rig's
+   before (validity.UNCALIBRATED_SYSTEMATIC), the defaults after. Errors as
+   bench_localization_accuracy (TRACKING frames after the first 0.5 s of each trial; position
+   Euclidean mm, orientation minimum rotation angle deg; signed per axis x, y, z mm and roll,
+   pitch, yaw deg as the paper's Table I); frames not tracking; the largest error of a valid
+   estimate; the protection level's exceedance share and median; NEES of the position (e^T P^-1 e
+   / 3 with the estimate's own covariance, valid frames), its mean and the share above chi2_3's
+   99 % quantile; the single-frame CRLB at the same truth poses
+   (bench_localization_accuracy._crlb_at).
 4. Calibration against the hidden truth: each fitted parameter minus its hidden HarshRig value
    in the fit's 1-sigma, chi2/dof, residual RMS against the noise; what is compared where the
    parameterizations differ: harsh_protocol.sweep_against_truth, capsule_against_truth.
@@ -68,14 +71,18 @@ import bench_calibration as bcal  # noqa: E402 - after bench_setup
 import bench_localization_accuracy as acc  # noqa: E402
 import harsh_protocol as hp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_error_profile import REPORT_SEEDS, ROBUST, TUNING_SEEDS  # noqa: E402
+from bench_error_profile import NO_ROBUST, REPORT_SEEDS, TUNING_SEEDS  # noqa: E402
 
 from matatee_core.calibration.sweep import sweep_joints  # noqa: E402
 from matatee_core.localization.least_squares import CapsuleLeastSquares  # noqa: E402
+from matatee_core.localization.validity import UNCALIBRATED_SYSTEMATIC, HealthConfig  # noqa: E402
 from matatee_core.rotation import matrix_to_rotvec  # noqa: E402
 
 RESULTS = _common.RESULTS_DIR / 'harsh_rig.json'
-TRACKERS = ('ls', 'paper', 'team', 'team robust')
+TRACKERS = ('ls', 'paper', 'team', 'team no robust', 'team moments')
+#: 'team moments': the team filter with its moment-scale states (docs/tuning.md), which can
+#: absorb a calibration's moment errors online.
+MOMENTS = {'capsule_moment_std': 0.03, 'actuator_moment_std': 0.02}
 CALS = ('before', 'after')
 SPIRAL_SECONDS = 20.0  # s of the spiral evaluated (heights 50 -> ~70 mm), as bench_error_profile
 NEES_99 = 11.345  # chi2 99 % quantile, 3 dof
@@ -190,10 +197,14 @@ def evaluate(rec, cal, team_options):
         rec, sensors = hp.reported_through(rec, cal)
     solver = CapsuleLeastSquares(rec.sensors, rec.moment)
     options = {'ls': None, 'paper': None, 'team': team_options}
-    options['team robust'] = {**team_options, **ROBUST}
+    options['team no robust'] = {**team_options, **NO_ROBUST}
+    options['team moments'] = {**team_options, **MOMENTS}
+    # the protection level's systematic terms: an uncalibrated rig's before, the defaults (a
+    # calibrated rig's) after (docs/validity.md#protection-level)
+    health = HealthConfig(**UNCALIBRATED_SYSTEMATIC) if cal is None else HealthConfig()
     out = {}
     for name in TRACKERS:
-        frames, _ = acc.replay(rec, name.split()[0], solver, sensors, options[name])
+        frames, _ = acc.replay(rec, name.split()[0], solver, sensors, options[name], health)
         out[name] = score(frames, rec.segments)
     return out
 
@@ -546,7 +557,8 @@ def main():
         tilt_rpy_deg=list(acc.TILT_RPY_DEG),
         warmup_s=acc.WARMUP,
         team_options=cfg['team_options'],
-        robust=ROBUST,
+        no_robust=NO_ROBUST,
+        moments=MOMENTS,
         trackers=list(TRACKERS),
         tuning_seeds_all=list(TUNING_SEEDS),
         report_seeds=list(REPORT_SEEDS),

@@ -282,9 +282,9 @@ def array_calibration(seed, max_time=None, rig_seed=None):
 TEAM_CAL_OPTIONS = dict(capsule_model_error=0.006, actuator_model_error=0.002)
 
 
-def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None):
-    """Feed a recording to a pipeline; per array frame: (t, status, p_est,
-    R_est, p_true, R_true, estimate)."""
+def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None, health=None):
+    """Feed a recording to a pipeline (health: its HealthConfig, None = the defaults); per array
+    frame: (t, status, p_est, R_est, p_true, R_true, estimate)."""
     pl = LocalizationPipeline(
         rec.sensors,
         rec.moment,
@@ -296,6 +296,7 @@ def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None):
         ls_solver=ls_solver,
         calibration=calibration,
         filter_options=filter_options,
+        health=health,
     )
     for b in rec.background:
         pl.on_array(0.0, b)
@@ -351,6 +352,23 @@ def valid_errors_and_levels(frames, segments):
             err.append(float(np.linalg.norm(p - p_t)))
             pl.append(e.protection_level)
     return np.array(err), np.array(pl)
+
+
+def valid_nees(frames, segments):
+    """NEES of the valid frames past the warm-up against their own covariance: (position
+    e' P^-1 e, 3 dof; yaw dyaw^2 / P_yaw, 1 dof) per frame. A consistent estimator's means are
+    3 and 1."""
+    pos, yaw = [], []
+    for t, _, p, R, p_t, R_t, e in frames:
+        seg = next(s for s in segments if s[0] - 1e-9 <= t < s[1] + 1e-9)
+        if t < seg[0] + WARMUP or not e.valid:
+            continue
+        C = np.asarray(e.covariance, dtype=float)
+        d = p - p_t
+        pos.append(float(d @ np.linalg.solve(C[:3, :3], d)))
+        dyaw = math.remainder(matrix_to_rpy(R)[2] - matrix_to_rpy(R_t)[2], 2 * math.pi)
+        yaw.append(dyaw**2 / max(float(C[3, 3]), 1e-30))
+    return np.array(pos), np.array(yaw)
 
 
 def protection_summary(err, pl):

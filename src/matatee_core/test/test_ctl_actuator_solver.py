@@ -230,7 +230,9 @@ def test_per_cycle_limited_optimum_matches_slsqp():
         method='SLSQP',
         bounds=bounds,
         constraints=[cone],
-        options={'ftol': 1e-14, 'maxiter': 1000},
+        # 1e-14 is below what SLSQP's line search resolves at this cost (~0.2): with one BLAS
+        # thread it stopped at the optimum with "Positive directional derivative" (status 8)
+        options={'ftol': 1e-12, 'maxiter': 1000},
     )
     mine = cost(np.concatenate([sol.p_a, sol.m_a / M_A]))
     assert ref.success

@@ -46,10 +46,21 @@ __all__ = [
     'residual_rule',
     'nis_rule',
     'protection_rule',
+    'UNCALIBRATED_SYSTEMATIC',
     'is_valid',
     'reported_status',
     'time_went_back',
 ]
+
+
+#: HealthConfig's systematic-error terms for a rig without calibration (docs/validity.md
+#: #protection-level): 2 % sensor gain and axis errors, 2 % actuator field, 1.5 deg of IMU
+#: bias and magnet-axis tilt together. The defaults are a calibrated rig's.
+UNCALIBRATED_SYSTEMATIC = {
+    'systematic_field_error': 0.02,
+    'systematic_actuator_error': 0.02,
+    'systematic_tilt_error': 0.026,
+}
 
 
 @dataclass(frozen=True)
