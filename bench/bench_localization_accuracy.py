@@ -125,11 +125,17 @@ class Recording:
     tilted: bool
     seed: object = None  # the sim's seed (its noise; the array's errors when rig_seed is None)
     rig_seed: object = None  # the sim's rig seed (the array's errors), None = from seed
+    world: object = None  # the SimWorld that made it (keep_world=True), for its hidden truth
+    joints: list = None  # (6,) rad arm joints at each 'act' event, in order (keep_world=True)
 
 
-def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrides):
+def _sim_recording(
+    name, scn_name, tilted, max_time=None, points=None, keep_world=False, **overrides
+):
     """Run a scenario of the simulator and record everything a bag would; `overrides`: SimConfig
-    fields (e.g. seed, rig_seed, error_profile), as build_world takes them."""
+    fields (e.g. seed, rig_seed, error_profile), as build_world takes them. keep_world: the
+    Recording also carries the world and the arm's joints at each actuator pose (so the pose
+    can be reported again through another calibration)."""
     from matatee_core.sim.scenarios import build_world, load_scenario, scenario_dir
 
     scn = load_scenario(scenario_dir() / f'{scn_name}.yaml')
@@ -153,6 +159,7 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrid
         for _ in range(BACKGROUND_SAMPLES)
     ]
     events = []
+    joints = [] if keep_world else None
     act_present = world.arm is not None
     while world.t < duration - 1e-9:
         world.step()
@@ -165,6 +172,8 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrid
             if act_present:
                 p_a, R_a = world.actuator_pose()
                 events.append((world.t, 'act', (p_a, R_a)))
+                if keep_world:
+                    joints.append(world.arm.q)
             for s in arr:
                 events.append((s.stamp, 'array', (s.field, s.status, p_c, R_c)))
     events.sort(key=lambda e: (e[0], {'act': 0, 'imu': 1, 'array': 2}[e[1]]))
@@ -194,6 +203,8 @@ def _sim_recording(name, scn_name, tilted, max_time=None, points=None, **overrid
         tilted=tilted,
         seed=cfg.seed,
         rig_seed=cfg.rig_seed,
+        world=world if keep_world else None,
+        joints=joints,
     )
 
 
@@ -272,9 +283,9 @@ def array_calibration(seed, max_time=None, rig_seed=None):
 TEAM_CAL_OPTIONS = dict(capsule_model_error=0.006, actuator_model_error=0.002)
 
 
-def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None):
-    """Feed a recording to a pipeline; per array frame: (t, status, p_est,
-    R_est, p_true, R_true, estimate)."""
+def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None, health=None):
+    """Feed a recording to a pipeline (health: its HealthConfig, None = the defaults); per array
+    frame: (t, status, p_est, R_est, p_true, R_true, estimate)."""
     pl = LocalizationPipeline(
         rec.sensors,
         rec.moment,
@@ -286,6 +297,7 @@ def replay(rec, filter_name, ls_solver, calibration=None, filter_options=None):
         ls_solver=ls_solver,
         calibration=calibration,
         filter_options=filter_options,
+        health=health,
     )
     for b in rec.background:
         pl.on_array(0.0, b)
@@ -341,6 +353,23 @@ def valid_errors_and_levels(frames, segments):
             err.append(float(np.linalg.norm(p - p_t)))
             pl.append(e.protection_level)
     return np.array(err), np.array(pl)
+
+
+def valid_nees(frames, segments):
+    """NEES of the valid frames past the warm-up against their own covariance: (position
+    e' P^-1 e, 3 dof; yaw dyaw^2 / P_yaw, 1 dof) per frame. A consistent estimator's means are
+    3 and 1."""
+    pos, yaw = [], []
+    for t, _, p, R, p_t, R_t, e in frames:
+        seg = next(s for s in segments if s[0] - 1e-9 <= t < s[1] + 1e-9)
+        if t < seg[0] + WARMUP or not e.valid:
+            continue
+        C = np.asarray(e.covariance, dtype=float)
+        d = p - p_t
+        pos.append(float(d @ np.linalg.solve(C[:3, :3], d)))
+        dyaw = math.remainder(matrix_to_rpy(R)[2] - matrix_to_rpy(R_t)[2], 2 * math.pi)
+        yaw.append(dyaw**2 / max(float(C[3, 3]), 1e-30))
+    return np.array(pos), np.array(yaw)
 
 
 def protection_summary(err, pl):

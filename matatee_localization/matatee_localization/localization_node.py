@@ -125,6 +125,41 @@ TEAM_FILTER_PARAMETERS = {
             "sigmas, the robust weighting's threshold c on a sensor's normalized residual",
             None,
         ),
+        (
+            'capsule_moment_std',
+            0.0,
+            0.5,
+            'relative, prior std of the capsule moment-scale state; 0 = not estimated',
+            None,
+        ),
+        (
+            'actuator_moment_std',
+            0.0,
+            0.5,
+            'relative, prior std of the actuator moment-scale state; 0 = not estimated',
+            None,
+        ),
+        (
+            'moment_time_constant',
+            1.0,
+            1e5,
+            's, correlation time of the moment-scale states (temperature drift)',
+            None,
+        ),
+        (
+            'background_offset_std',
+            0.0,
+            1e-4,
+            'T, prior std of the uniform background-offset states; 0 = not estimated',
+            None,
+        ),
+        (
+            'background_time_constant',
+            1.0,
+            1e5,
+            's, correlation time of the background-offset states',
+            None,
+        ),
     )
 }
 

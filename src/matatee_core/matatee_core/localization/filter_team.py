@@ -43,6 +43,18 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   the field of a dipole does not depend on it. The bound is loc_crlb.crlb(imu_sigma=...).
   State then [p, yaw, roll, pitch (, v)]; all three angles are propagated
   with the gyro by ZYX Euler-angle kinematics.
+* Optionally (capsule_moment_std, actuator_moment_std > 0) the magnets' moment scales are
+  states too: h = (1 + s_c) B_c(x) + s_a B_a, with B_a the subtracted actuator field. A
+  magnet's remanence is known to +-2 % before calibration and drifts -0.12 %/K with the room;
+  both fields are linear in the moment, so dh/ds is the field itself and each state costs one
+  Jacobian column. Each is a first-order Gauss-Markov process (stationary std the option,
+  correlation time moment_time_constant), so an unobserved scale (no actuator) keeps its
+  prior's spread, and its estimate is kept across initialize() (the same magnets).
+* Optionally (background_offset_std > 0) a background offset b_0 (3 states, T, {W}) the same
+  at every sensor: h += b_0, what the background subtracted before the filter misses when
+  the room's field drifts (a few nT per minute; a steel cabinet's door). It is observable
+  beside the dipole because a dipole's field is not uniform over the array; Gauss-Markov with
+  correlation time background_time_constant, kept across initialize().
 * Information-form update (Gauss-Newton on the MAP cost, an iterated EKF;
   Bell & Cathey, IEEE TAC 38(2), 1993): Y = P_bar^-1 + H' W H (state-sized),
   never the 3N x 3N innovation covariance; the NIS comes from the Woodbury
@@ -58,11 +70,13 @@ Differences from the paper's EKF (loc_ekf_paper) and why:
   down-weighted sensor adds less information and the covariance grows accordingly; the NIS
   (and the whole-update gate on it) uses the same weights, nu' S_w^-1 nu with
   S_w = H P H' + diag(sigma_i^2 / w_i). Where the per-sensor gate judges the prior wrong, the
-  first step keeps unit weights (the prior is off, not the sensors). With robust weights at
-  least one further step runs (the weights from the residual at the first iterate), and more
-  while a weight still changes by more than 0.05, up to max_iterations. 'student_t' at c = 2
-  measured best (docs/tuning.md#robust-weighting); the default stays 'none' until the step's
-  1.7x cost is brought down (the live graph is CPU-bound on 2 cores, issue 18).
+  first step keeps unit weights (the prior is off, not the sensors). Each linearization is then
+  re-solved with weights from its own linearized residual r - J delta (IRLS on the linear
+  regression, as the Huber-based Kalman filters do: Karlgaard & Schaub, J. Guid. Control Dyn.
+  30(3), 2007) while a weight changes by more than 0.05, up to max_reweights times: this costs
+  no model evaluation, and a further Gauss-Newton step (a new linearization, reweighted from
+  the residual at the iterate) runs only when the step is large, as without robust weights.
+  'student_t' at c = 2 measured best and is the default (docs/tuning.md#robust-weighting).
 """
 
 from __future__ import annotations
@@ -85,13 +99,14 @@ from matatee_core.localization.least_squares import pose_state, wrap_angle
 from matatee_core.localization.robust_weights import check_robust, robust_weight
 from matatee_core.magnetics.field_dipole import capsule_field_and_jacobian
 from matatee_core.rotation import matrix_to_rpy, rotvec_to_matrix, rpy_to_matrix
-from matatee_core.validate import finite, nonneg, points, positive_array, probability
+from matatee_core.validate import finite, nonneg, points, positive, positive_array, probability
 
 __all__ = ['TeamFilter']
 
 _YAW, _ROLL, _PITCH = 3, 4, 5
-# With robust weights, Gauss-Newton steps continue (up to max_iterations) while a sensor's
-# weight changed by more than this since the last step (IRLS convergence).
+# With robust weights, the weighted step is re-solved while a sensor's weight changed by more
+# than this since the last solve (IRLS convergence), at most max_reweights times per
+# linearization.
 _WEIGHT_TOL = 0.05
 
 
@@ -117,7 +132,11 @@ class TeamFilter:
     an angle. max_yaw_std (rad): cap on the yaw std.
     robust: per-sensor robust weighting, 'none', 'huber' or 'student_t'
     (localization.robust_weights); robust_threshold: its c, in sigmas of a sensor's
-    normalized 3-axis residual.
+    normalized 3-axis residual; max_reweights: re-solves of one linearization with weights
+    from its own linearized residual (0: the first step keeps the weights of the prior
+    innovation). capsule_moment_std, actuator_moment_std (relative) and background_offset_std
+    (T): stationary stds of the moment-scale and background-offset states (0 = not
+    estimated), with correlation times moment_time_constant and background_time_constant (s).
 
     State layout: x[0:3] = p, x[3] = yaw, (x[4], x[5] = roll, pitch), then
     the velocity; `covariance` is always the 4 x 4 block of [x y z yaw].
@@ -151,10 +170,23 @@ class TeamFilter:
         iterate_tol_yaw: float = 2e-2,
         max_yaw_std: float = math.pi / 2,
         min_sensors: int = 3,
-        robust: str = 'none',
+        robust: str = 'student_t',
         robust_threshold: float = 2.0,
+        max_reweights: int = 4,
+        capsule_moment_std: float = 0.0,
+        actuator_moment_std: float = 0.0,
+        moment_time_constant: float = 600.0,
+        background_offset_std: float = 0.0,
+        background_time_constant: float = 600.0,
     ) -> None:
         self._set_model(sensors, moment_magnitude, motion_model, estimate_tilt)
+        self._set_slow_states(
+            capsule_moment_std,
+            actuator_moment_std,
+            moment_time_constant,
+            background_offset_std,
+            background_time_constant,
+        )
         # The motion model's noise (and the IMU tilt's, its prior on roll and pitch).
         self.imu_tilt_noise = nonneg(imu_tilt_noise, 'imu_tilt_noise')
         if self.estimate_tilt and self.imu_tilt_noise <= 0:
@@ -174,6 +206,9 @@ class TeamFilter:
         self._set_gates(sensor_gate, update_gate, max_rejected_fraction)
         self._set_iterations(max_iterations, iterate_tol, iterate_tol_yaw, max_yaw_std, min_sensors)
         self.robust, self.robust_threshold = check_robust(robust, robust_threshold)
+        self.max_reweights = int(max_reweights)
+        if self.max_reweights < 0:
+            raise ValueError(f'max_reweights must be >= 0, got {max_reweights!r}')
         self.x = None
         self.P = None
         self._roll = 0.0  # IMU angles, when not estimated
@@ -193,8 +228,31 @@ class TeamFilter:
             )
         self.motion_model = motion_model
         self.estimate_tilt = bool(estimate_tilt)
-        self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on
-        self._iv = self.n_h if motion_model == 'constant_velocity' else None
+        self.n_h = 6 if self.estimate_tilt else 4  # states the field depends on (so far)
+
+    def _set_slow_states(self, capsule_std, actuator_std, tau, background_std, background_tau):
+        """The moment-scale and background-offset states (module docstring), inserted after
+        the angles: each adds states the field depends on, so n_h grows and the velocity moves
+        up. _slow_states: (index, stationary std, correlation time) per state."""
+        self.capsule_moment_std = nonneg(capsule_std, 'capsule_moment_std')
+        self.actuator_moment_std = nonneg(actuator_std, 'actuator_moment_std')
+        self.moment_time_constant = positive(tau, 'moment_time_constant')
+        self.background_offset_std = nonneg(background_std, 'background_offset_std')
+        self.background_time_constant = positive(background_tau, 'background_time_constant')
+        self._isc = self._isa = self._ibg = None
+        slow = []
+        for name, std, n, t in (
+            ('_isc', self.capsule_moment_std, 1, tau),
+            ('_isa', self.actuator_moment_std, 1, tau),
+            ('_ibg', self.background_offset_std, 3, background_tau),
+        ):
+            if std > 0:
+                setattr(self, name, self.n_h)
+                slow += [(self.n_h + k, std, float(t)) for k in range(n)]
+                self.n_h += n
+        self._slow_states = tuple(slow)
+        self._slow_last = {i: 0.0 for i, _, _ in slow}  # kept across initialize()
+        self._iv = self.n_h if self.motion_model == 'constant_velocity' else None
         self.dim = self.n_h + (3 if self._iv is not None else 0)
 
     def _set_measurement_noise(
@@ -254,6 +312,30 @@ class TeamFilter:
         return float(self.x[_PITCH]) if self.estimate_tilt and self.x is not None else self._pitch
 
     @property
+    def capsule_moment_scale(self) -> float:
+        """Estimated |m_c| / moment_magnitude (1 when not estimated)."""
+        return 1.0 + self._state_or_last(self._isc)
+
+    @property
+    def actuator_moment_scale(self) -> float:
+        """Estimated |m_a| / the actuator model's (1 when not estimated): the capsule field
+        the filter is given still holds (scale - 1) times the subtracted actuator field."""
+        return 1.0 + self._state_or_last(self._isa)
+
+    def _state_or_last(self, i):
+        if i is None:
+            return 0.0
+        return float(self.x[i]) if self.x is not None else self._slow_last[i]
+
+    @property
+    def background_offset(self) -> npt.NDArray[np.float64]:
+        """Estimated uniform background offset b_0 (3,) T in {W} (0 when not estimated): what
+        the background subtracted before the filter missed, the same at every sensor."""
+        if self._ibg is None:
+            return np.zeros(3)
+        return np.array([self._state_or_last(self._ibg + k) for k in range(3)])
+
+    @property
     def velocity(self) -> npt.NDArray[np.float64]:
         return self.x[self._iv : self._iv + 3].copy() if self._iv is not None else np.zeros(3)
 
@@ -285,6 +367,9 @@ class TeamFilter:
         if self.estimate_tilt:
             x[_ROLL], x[_PITCH] = roll, pitch
             P[_ROLL, _ROLL] = P[_PITCH, _PITCH] = self.imu_tilt_noise**2
+        for i, std, _ in self._slow_states:
+            # the same magnets and room: the last estimate, with the prior's spread
+            x[i], P[i, i] = self._slow_last[i], std**2
         if self._iv is not None:
             if v is not None:
                 x[self._iv :] = v
@@ -321,6 +406,11 @@ class TeamFilter:
         Q[_YAW, _YAW] = self.yaw_noise * dt
         if self.estimate_tilt:
             Q[_ROLL, _ROLL] = Q[_PITCH, _PITCH] = self.tilt_noise * dt
+        for i, std, tau in self._slow_states:
+            # first-order Gauss-Markov: stationary std `std`, correlation time tau
+            a = math.exp(-dt / tau)
+            F[i, i] = a
+            Q[i, i] = std**2 * (1.0 - a * a)
         if iv is None:
             Q[:3, :3] = np.eye(3) * self.position_noise * dt
         else:
@@ -412,15 +502,32 @@ class TeamFilter:
             var = var + (self.actuator_model_error**2) * np.einsum('ni,ni->n', ba, ba)
         return var
 
-    def _model(self, sensors, x, roll, pitch):
-        """B and d B / d x[:n_h] at state x (roll, pitch: the IMU's when not
-        estimated)."""
+    def _model(self, sensors, x, roll, pitch, actuator_field=None):
+        """h and d h / d x[:n_h] at state x (roll, pitch: the IMU's when not estimated;
+        actuator_field (M, 3) T at these sensors, for the actuator's moment-scale state):
+        h = (1 + s_c) B_c(x) + s_a B_a + b_0."""
         mm = self.moment_magnitude
         if self.estimate_tilt:
-            return capsule_field_and_jacobian(
+            B, J = capsule_field_and_jacobian(
                 sensors, x[:3], x[_YAW], x[_ROLL], x[_PITCH], mm, tilt=True
             )
-        return capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
+        else:
+            B, J = capsule_field_and_jacobian(sensors, x[:3], x[_YAW], roll, pitch, mm)
+        if not self._slow_states:
+            return B, J
+        columns = [J]
+        if self._isc is not None:
+            sc = 1.0 + x[self._isc]
+            columns = [J * sc, B[:, :, None]]
+            B = B * sc
+        if self._isa is not None:
+            ba = np.zeros_like(B) if actuator_field is None else actuator_field
+            columns.append(ba[:, :, None])
+            B = B + x[self._isa] * ba
+        if self._ibg is not None:
+            columns.append(np.broadcast_to(np.eye(3), (B.shape[0], 3, 3)))
+            B = B + x[self._ibg : self._ibg + 3]
+        return B, np.concatenate(columns, axis=2)
 
     def _angle_diff(self, dx):
         dx[_YAW] = wrap_angle(dx[_YAW])
@@ -455,10 +562,12 @@ class TeamFilter:
             reason = f'only {idx.size} usable sensors (< {self.min_sensors})'
             return EKFUpdate.too_few_sensors(mask, reason)
         x0 = self.x.copy()
-        B, J = self._model(self.sensors[idx], x0, roll, pitch)
+        ba = None if actuator_field is None else actuator_field[idx]
+        B, J = self._model(self.sensors[idx], x0, roll, pitch, ba)
         nu = z[idx] - B
         var = self.measurement_variance(B, actuator_field, idx, x0[:3])
         idx, nu, J, var, d2, prior_mismatch = self._gate_sensors(idx, nu, J, var)
+        ba = None if actuator_field is None else actuator_field[idx]
         used = np.zeros(self.n_sensors, dtype=bool)
         used[idx] = True
         form = _InformationForm(self, x0, var, roll, pitch)
@@ -482,9 +591,13 @@ class TeamFilter:
                 reason=f'update gated: NIS {nis:.3g} > chi2_{dof} threshold '
                 f'{self._gate_all[dof]:.3g}' + (' (prior mismatch)' if prior_mismatch else ''),
             )
-        x, Yinv, it = self._iterate(form, x0 + delta, delta, Yinv, idx, z, roll, pitch)
+        if self.robust != 'none' and self.max_reweights:
+            delta, Yinv = self._reweighted_step(form, J, nu, x0, delta, first=True)
+        x, Yinv, it = self._iterate(form, x0 + delta, delta, Yinv, idx, z, roll, pitch, ba)
         self._angle_diff(x)
         self.x, self.P = x, 0.5 * (Yinv + Yinv.T)
+        for i, _, _ in self._slow_states:
+            self._slow_last[i] = float(x[i])
         self._roll, self._pitch = roll, pitch
         self._cap_yaw()
         return EKFUpdate(
@@ -517,28 +630,46 @@ class TeamFilter:
             return idx[keep], nu[keep], J[keep], var[keep], d2[keep], False
         return idx, nu, J, var, d2, False
 
-    def _iterate(self, form, x, delta, Yinv, idx, z, roll, pitch):
+    def _reweighted_step(self, form, J, r, x, delta, first=False):
+        """IRLS on one linearization (Karlgaard & Schaub, "Huber-based divided difference
+        filtering", J. Guid. Control Dyn. 30(3), 2007: the robust update re-solves the linear
+        regression with weights from its own residual): the weights from the linearized
+        residual r - J delta after the step `delta`, the step re-solved with them, while a
+        sensor's weight changes by more than _WEIGHT_TOL (at most max_reweights times). No model
+        evaluation: the field and its Jacobian stay those at x. Returns (delta, Y^-1)."""
+        nh = self.n_h
+        Yinv = None
+        for _ in range(self.max_reweights):
+            r_lin = r - J @ delta[:nh]
+            change = form.reweight(np.sqrt(np.einsum('ni,ni->n', r_lin, r_lin) / form.var))
+            Y, g, _ = form.at(J, r, x, first=first)
+            Yinv = np.linalg.inv(Y)
+            delta = Yinv @ g
+            if change <= _WEIGHT_TOL:
+                break
+        return delta, Yinv
+
+    def _iterate(self, form, x, delta, Yinv, idx, z, roll, pitch, ba=None):
         """Further Gauss-Newton steps from x while the last step `delta` exceeds iterate_tol
-        (position) or iterate_tol_yaw (angles) or, with robust weights, while they are not yet
-        from a residual at an iterate or a sensor's weight changed by more than _WEIGHT_TOL
-        (each step reweights from its residual); returns (x, Y^-1 at the last step, steps)."""
+        (position) or iterate_tol_yaw (angles); with robust weights each step first reweights
+        from the residual at its iterate, then by _reweighted_step. Returns (x, Y^-1 at the last
+        step, steps)."""
         it = 1
         s_sub, zs = self.sensors[idx], z[idx]
-        reweighted = self.robust != 'none'  # weights not yet from a residual at an iterate
         while it < self.max_iterations and (
-            reweighted
-            or delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol**2
+            delta[0] ** 2 + delta[1] ** 2 + delta[2] ** 2 > self.iterate_tol**2
             or np.abs(delta[_YAW : self.n_h]).max() > self.iterate_tol_yaw
         ):
             self._angle_diff(x)
-            B, J = self._model(s_sub, x, roll, pitch)
+            B, J = self._model(s_sub, x, roll, pitch, ba)
             r = zs - B
             if self.robust != 'none':
-                change = form.reweight(np.sqrt(np.einsum('ni,ni->n', r, r) / form.var))
-                reweighted = change > _WEIGHT_TOL
+                form.reweight(np.sqrt(np.einsum('ni,ni->n', r, r) / form.var))
             Y, g, _ = form.at(J, r, x)
             Yinv = np.linalg.inv(Y)
             delta = Yinv @ g
+            if self.robust != 'none' and self.max_reweights:
+                delta, Yinv = self._reweighted_step(form, J, r, x, delta)
             x = x + delta
             it += 1
         return x, Yinv, it
