@@ -114,25 +114,6 @@ def _group_of(seg):
     return 'path' if seg[2] == 'path' else int(round(1e3 * seg[2][2]))
 
 
-def _nees(frames, segments):
-    """Position NEES (e^T P^-1 e, 3 dof) of the valid frames past the warm-up whose estimate
-    carries a finite positive-definite covariance."""
-    out = []
-    for t, _, p, _, p_t, _, e in frames:
-        seg = next(s for s in segments if s[0] - 1e-9 <= t < s[1] + 1e-9)
-        if t < seg[0] + acc.WARMUP or not e.valid:
-            continue
-        P = np.asarray(e.covariance, float)[:3, :3]
-        if not np.isfinite(P).all():
-            continue
-        d = np.asarray(p, float) - np.asarray(p_t, float)
-        try:
-            out.append(float(d @ np.linalg.solve(P, d)))
-        except np.linalg.LinAlgError:
-            continue
-    return np.array(out)
-
-
 def score(frames, segments):
     """Per group (height mm or 'path'): the frame-level arrays pooled later (positions mm,
     orientations deg, signed per axis, frames not tracking, valid errors and levels m, NEES)."""
@@ -150,7 +131,7 @@ def score(frames, segments):
             lost=lost,
             err=err,
             pl=pl,
-            nees=_nees(fr, segs),
+            nees=acc.valid_nees(fr, segs)[0],
         )
     return out
 

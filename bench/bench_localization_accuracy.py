@@ -357,16 +357,21 @@ def valid_errors_and_levels(frames, segments):
 
 def valid_nees(frames, segments):
     """NEES of the valid frames past the warm-up against their own covariance: (position
-    e' P^-1 e, 3 dof; yaw dyaw^2 / P_yaw, 1 dof) per frame. A consistent estimator's means are
-    3 and 1."""
+    e' P^-1 e, 3 dof; yaw dyaw^2 / P_yaw, 1 dof) per frame, over the frames whose covariance is
+    finite and positive definite. A consistent estimator's means are 3 and 1."""
     pos, yaw = [], []
     for t, _, p, R, p_t, R_t, e in frames:
         seg = next(s for s in segments if s[0] - 1e-9 <= t < s[1] + 1e-9)
         if t < seg[0] + WARMUP or not e.valid:
             continue
         C = np.asarray(e.covariance, dtype=float)
-        d = p - p_t
-        pos.append(float(d @ np.linalg.solve(C[:3, :3], d)))
+        if not np.isfinite(C[:4, :4]).all():
+            continue
+        d = np.asarray(p, dtype=float) - np.asarray(p_t, dtype=float)
+        try:
+            pos.append(float(d @ np.linalg.solve(C[:3, :3], d)))
+        except np.linalg.LinAlgError:
+            continue
         dyaw = math.remainder(matrix_to_rpy(R)[2] - matrix_to_rpy(R_t)[2], 2 * math.pi)
         yaw.append(dyaw**2 / max(float(C[3, 3]), 1e-30))
     return np.array(pos), np.array(yaw)

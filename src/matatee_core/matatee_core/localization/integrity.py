@@ -142,21 +142,23 @@ def systematic_covariance(
     after scaling the information to unit diagonal)."""
     J = np.asarray(jacobian, dtype=float)
     var = positive_array(variance, J.shape[0], 'variance')
-    c = np.asarray(bias_variance, dtype=float)
-    JtJ = np.einsum('mik,mil->mkl', J, J)
-    Y = np.einsum('m,mkl->kl', 1.0 / var, JtJ)
+    H = J.reshape(-1, J.shape[2])  # (3M, K): sensor i's rows 3i..3i+2
+    HtW = H.T * np.repeat(1.0 / var, 3)  # H' W
+    Y = HtW @ H
     lam = None
     if prior_information is not None:
         lam = np.asarray(prior_information, dtype=float)
         Y = Y + np.diag(lam)
-    G = np.einsum('m,mkl->kl', c / var**2, JtJ)
+    G = (H.T * np.repeat(np.asarray(bias_variance, dtype=float) / var**2, 3)) @ H
     d = np.sqrt(np.clip(np.diag(Y), 1e-300, None))
-    Yn_inv = np.linalg.pinv(Y / np.outer(d, d), rcond=1e-12, hermitian=True)
+    w, V = np.linalg.eigh(Y / np.outer(d, d))
+    keep = w > 1e-12 * max(w.max(), 1e-300)  # the pseudo-inverse's cut (pinv's rcond)
+    Yn_inv = (V[:, keep] / w[keep]) @ V[:, keep].T
     A = Yn_inv / np.outer(d, d)  # Y^-1 with the unobserved directions left out
     P = A @ G @ A
     if parameter_jacobian is not None:
-        Jq = np.asarray(parameter_jacobian, dtype=float)
-        AHq = A @ np.einsum('m,mik,mil->kl', 1.0 / var, J, Jq)  # (K, L): dx / dq
+        Hq = np.asarray(parameter_jacobian, dtype=float).reshape(H.shape[0], -1)
+        AHq = A @ (HtW @ Hq)  # (K, L): dx / dq
         P = P + (AHq * np.asarray(parameter_variance, dtype=float)) @ AHq.T
     if lam is not None and prior_bias_variance is not None:
         AL = A * lam  # dx / d(bias of the direct measurement)

@@ -453,11 +453,11 @@ class LocalizationPipeline:
         NIS and dof are the facts', its covariance the facts' plus the systematic part
         (integrity.systematic_covariance) of the residual `fit`."""
         s = self.variance_factor.update(t, facts.nis, facts.dof)
-        hc = self.health_config
         cov = facts.covariance
         if fit.systematic is not None:
             cov = cov + fit.systematic
-        pl = protection_level(facts.covariance, s, hc.protection_floor, systematic=fit.systematic)
+        floor = self.health_config.protection_floor
+        pl = protection_level(facts.covariance, s, floor, systematic=fit.systematic)
         facts = dataclasses.replace(facts, covariance=cov, protection_level=pl)
         failures = self.rules.failures(facts)
         self.health.on_update(t, failures)
